@@ -1,0 +1,157 @@
+"""The one place that initialises Taichi.
+
+CPU and float64 by default. ``ti.gpu`` and ``ti.opengl`` crash the process on a
+machine without a GPU, so they are never selected; ``cuda`` and ``vulkan`` are
+tried only when asked for, and fall back to the CPU with a one-line message.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+# Must be set before taichi is imported: no network check, no banner on stdout.
+os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "false")
+os.environ.setdefault("TI_LOG_LEVEL", "warn")
+
+import taichi as ti  # noqa: E402
+
+from .errors import InputError  # noqa: E402
+
+ARCHES = ("cpu", "cuda", "vulkan")
+PRECISIONS = ("f64", "f32")
+
+
+@dataclass(frozen=True)
+class BackendConfig:
+    arch: str = "cpu"
+    precision: str = "f64"
+    threads: int | None = None
+    cache_dir: str | None = None
+    debug: bool = False
+
+
+_active: BackendConfig | None = None
+_actual_arch: str | None = None
+
+
+def default_cache_dir() -> Path:
+    """Taichi's offline kernel cache: ``$TAIGRAN_CACHE_DIR`` or the user cache folder."""
+    env = os.environ.get("TAIGRAN_CACHE_DIR")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "taigran" / "ticache"
+
+
+def init(
+    arch: str = "cpu",
+    precision: str = "f64",
+    threads: int | None = None,
+    cache_dir: str | os.PathLike | None = None,
+    debug: bool = False,
+) -> BackendConfig:
+    """Initialise Taichi once; a second call with the same settings does nothing.
+
+    A call with different settings resets Taichi, which invalidates every field
+    made before it: build simulations after choosing the backend.
+    """
+    global _active, _actual_arch
+    if arch not in ARCHES:
+        raise InputError("backend.arch", arch, f"one of {', '.join(ARCHES)}")
+    if precision not in PRECISIONS:
+        raise InputError("backend.precision", precision, "'f64' (default) or 'f32'")
+    if threads is not None and (not isinstance(threads, int) or threads < 1):
+        raise InputError("backend.threads", threads, "a positive integer")
+    config = BackendConfig(arch, precision, threads, str(cache_dir) if cache_dir else None, debug)
+    if _active == config:
+        return config
+    if _active is not None:
+        ti.reset()
+    cache = Path(cache_dir) if cache_dir else default_cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)
+    kwargs = dict(
+        default_fp=ti.f64 if precision == "f64" else ti.f32,
+        default_ip=ti.i32,
+        offline_cache=True,
+        offline_cache_file_path=str(cache),
+        debug=debug,
+        # IEEE arithmetic as written: results match the NumPy oracle to round-off and do
+        # not depend on how LLVM reassociates; measured no slower on the 15-grain strip.
+        fast_math=False,
+    )
+    if threads is not None:
+        kwargs["cpu_max_num_threads"] = threads
+    actual = arch
+    if arch == "cpu":
+        _quiet_init(ti.cpu, kwargs)
+    else:
+        try:
+            _quiet_init(getattr(ti, arch), kwargs)
+            actual = _arch_name(ti.lang.impl.current_cfg().arch)
+        except Exception:  # noqa: BLE001 - any failure to start the device means: use the CPU
+            actual = "cpu"
+        if actual != arch:
+            print(f"taigran: arch '{arch}' is not available here; running on the CPU", file=sys.stderr)
+            ti.reset()
+            _quiet_init(ti.cpu, kwargs)
+            actual = "cpu"
+    _active = config
+    _actual_arch = actual
+    return config
+
+
+def _quiet_init(arch, kwargs: dict) -> None:
+    # ti.init prints "[Taichi] Starting on arch=..." to stdout, which would pollute piped output.
+    with contextlib.redirect_stdout(io.StringIO()):
+        ti.init(arch=arch, **kwargs)
+
+
+def _arch_name(arch) -> str:
+    name = str(arch).split(".")[-1]
+    return "cpu" if name in ("x64", "arm64") else name
+
+
+def ensure() -> BackendConfig:
+    """Initialise with the defaults unless something already did."""
+    return _active if _active is not None else init()
+
+
+def active() -> BackendConfig | None:
+    return _active
+
+
+def actual_arch() -> str:
+    """The arch kernels really run on (after any fallback)."""
+    ensure()
+    return _actual_arch or "cpu"
+
+
+def cpu_threads() -> int:
+    """Threads the CPU backend runs parallel loops on."""
+    cfg = ensure()
+    return cfg.threads or os.cpu_count() or 1
+
+
+def real():
+    """The Taichi float type of the active precision."""
+    cfg = ensure()
+    return ti.f64 if cfg.precision == "f64" else ti.f32
+
+
+def versions() -> dict:
+    import numpy
+
+    from . import __version__
+
+    return {
+        "taigran": __version__,
+        "taichi": ".".join(str(v) for v in ti.__version__),
+        "numpy": numpy.__version__,
+        "python": sys.version.split()[0],
+    }
