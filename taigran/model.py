@@ -1,0 +1,112 @@
+"""Grain types and the force-law parameters of the model (MODEL.md)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+
+# Grain types; the integer codes index the k_ij table and the per-type b.
+A, E, I = 0, 1, 2
+TYPE_NAMES = ("A", "E", "I")
+
+
+@dataclass(frozen=True)
+class Model:
+    """Parameters of the force laws. Defaults are the paper's values.
+
+    ``k_EE = None`` means "like A" (k_EE = k1, MODEL.md open choice 6).
+    """
+
+    k1: float = 1e-2
+    k2: float = 1e-5
+    k_EE: float | None = None
+    b: tuple[int, ...] = (1, 1, 1)
+    k_r: float = 50.0
+    k_v: float = 0.5
+    mass: float = 1.0
+    diameter: float = 1.0
+
+    def __post_init__(self) -> None:
+        validate_model(self)
+
+    @property
+    def k_ee(self) -> float:
+        return self.k1 if self.k_EE is None else self.k_EE
+
+    def k_table(self) -> np.ndarray:
+        """The symmetric 3x3 table k_ij indexed by type (A, E, I)."""
+        return k_table(self.k1, self.k2, self.k_ee)
+
+    @property
+    def has_binding(self) -> bool:
+        return bool(np.any(self.k_table() != 0.0))
+
+    @property
+    def has_dashpot(self) -> bool:
+        return self.k_v != 0.0
+
+
+def k_table(k1: float, k2: float, k_ee: float) -> np.ndarray:
+    """k_AA = k_AE = k_AI = k_IE = k1, k_II = k2, k_EE as given (MODEL.md, Eq. 7)."""
+    t = np.zeros((3, 3))
+    for i, j in ((A, A), (A, E), (A, I), (I, E)):
+        t[i, j] = t[j, i] = k1
+    t[I, I] = k2
+    t[E, E] = k_ee
+    return t
+
+
+def _check_nonneg(name: str, value: object, positive: bool = False) -> None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if ok:
+        ok = value > 0 if positive else value >= 0
+    if not ok:
+        raise InputError(f"model.{name}", value, "a finite number " + ("> 0" if positive else ">= 0"))
+
+
+def validate_model(m: Model) -> None:
+    for name in ("k1", "k2", "k_v"):
+        _check_nonneg(name, getattr(m, name))
+    for name in ("k_r", "mass", "diameter"):
+        _check_nonneg(name, getattr(m, name), positive=True)
+    if m.k_EE is not None:
+        _check_nonneg("k_EE", m.k_EE)
+    b = m.b
+    if (
+        not isinstance(b, (tuple, list))
+        or len(b) != 3
+        or not all(isinstance(x, int) and not isinstance(x, bool) and x >= 1 for x in b)
+    ):
+        raise InputError("model.b", b, "three positive integers [b_A, b_E, b_I]")
+
+
+@dataclass(frozen=True)
+class CollisionAnalytic:
+    """Head-on collision of two grains under the linear spring-dashpot."""
+
+    omega0: float
+    gamma: float
+    omega: float
+    contact_time: float
+    restitution: float
+
+
+def collision_analytic(k_r: float, k_v: float, m1: float, m2: float) -> CollisionAnalytic:
+    """e = exp(-gamma pi / omega), contact time pi / omega (MODEL.md)."""
+    m_eff = m1 * m2 / (m1 + m2)
+    omega0 = math.sqrt(k_r / m_eff)
+    gamma = k_v / (2.0 * m_eff)
+    if gamma >= omega0:
+        return CollisionAnalytic(omega0, gamma, 0.0, math.inf, 0.0)
+    omega = math.sqrt(omega0**2 - gamma**2)
+    t_c = math.pi / omega
+    return CollisionAnalytic(omega0, gamma, omega, t_c, math.exp(-gamma * t_c))
+
+
+def contact_time(model: Model) -> float:
+    """Contact time of two grains of the model's mass: the time scale dt must resolve."""
+    return collision_analytic(model.k_r, model.k_v, model.mass, model.mass).contact_time
