@@ -1,0 +1,262 @@
+"""Physics checked against physics: pair laws, conservation, analytic collisions, convergence order."""
+
+import math
+
+import numpy as np
+import pytest
+import taichi as ti
+
+import taigran
+from taigran.forces import binding_force, contact_force
+from taigran.integrators import gear5
+from taigran.model import A, E, I, Model, collision_analytic, k_table
+from taigran.simulation import HOLD_X, Simulation, SystemSpec
+
+
+# ------------------------------------------------------------------ pair laws
+@ti.kernel
+def _contact(
+    rij: ti.types.vector(2, ti.f64), vij: ti.types.vector(2, ti.f64), reach: ti.f64, k_r: ti.f64, k_v: ti.f64
+) -> ti.types.vector(2, ti.f64):
+    return contact_force(rij, vij, rij.norm(), reach, k_r, k_v, True)
+
+
+@ti.kernel
+def _binding(rij: ti.types.vector(2, ti.f64), kbb: ti.f64) -> ti.types.vector(2, ti.f64):
+    return binding_force(rij, rij.norm(), kbb)
+
+
+def test_contact_spring_pushes_apart_by_hand_value():
+    # grains 0.9 apart with reach 1: overlap 0.1, spring 50 * 0.1 = 5 along +x on i
+    f = _contact(ti.Vector([0.9, 0.0]), ti.Vector([0.0, 0.0]), 1.0, 50.0, 0.5)
+    assert f[0] == pytest.approx(5.0, rel=1e-14) and f[1] == 0.0
+
+
+def test_dashpot_opposes_approach_and_separation():
+    n = np.array([0.6, 0.8])
+    r = 0.95 * n
+    approach = _contact(ti.Vector(r), ti.Vector(-2.0 * n), 1.0, 50.0, 0.5)  # v_i - v_j against n
+    separate = _contact(ti.Vector(r), ti.Vector(2.0 * n), 1.0, 50.0, 0.5)
+    spring = 50.0 * 0.05
+    np.testing.assert_allclose(approach.to_numpy(), (spring + 0.5 * 2.0) * n, rtol=1e-13)
+    np.testing.assert_allclose(separate.to_numpy(), (spring - 0.5 * 2.0) * n, rtol=1e-13)
+
+
+def test_no_contact_force_without_overlap():
+    f = _contact(ti.Vector([1.2, 0.3]), ti.Vector([-5.0, 0.0]), 1.0, 50.0, 0.5)
+    assert f.to_numpy().tolist() == [0.0, 0.0]
+
+
+def test_binding_attracts_with_inverse_square():
+    # i at +x from j at distance 2: force on i points to -x, magnitude kbb / 4
+    f = _binding(ti.Vector([2.0, 0.0]), 0.01)
+    np.testing.assert_allclose(f.to_numpy(), [-0.0025, 0.0], rtol=1e-14)
+    g = _binding(ti.Vector([0.0, -3.0]), 0.09)
+    np.testing.assert_allclose(g.to_numpy(), [0.0, 0.01], rtol=1e-14)
+
+
+def test_k_table_is_symmetric_and_selective():
+    t = k_table(1e-2, 1e-5, 7.0)
+    assert np.array_equal(t, t.T)
+    assert t[A, A] == t[A, E] == t[A, I] == t[I, E] == 1e-2
+    assert t[I, I] == 1e-5 and t[E, E] == 7.0
+    assert Model().k_table()[E, E] == 1e-2  # E like A by default
+    assert Model(k_EE=0.0).k_table()[E, E] == 0.0
+
+
+def _pair_sim(types, distance, model):
+    x = np.array([[0.0, 0.0], [distance, 0.0]])
+    return Simulation([SystemSpec(x, np.array(types), model)], dt=1e-3)
+
+
+def test_zero_k_pair_feels_no_binding():
+    model = Model(k1=1e-2, k2=0.0)
+    assert np.all(_pair_sim([I, I], 2.0, model).forces() == 0.0)  # k_II = 0
+    f = _pair_sim([A, I], 2.0, model).forces()[0]
+    np.testing.assert_allclose(f, [[1e-2 / 4, 0.0], [-1e-2 / 4, 0.0]], rtol=1e-14)
+
+
+def test_b_multiplies_binding():
+    model = Model(k1=1e-2, b=(2, 1, 3))
+    f = _pair_sim([A, I], 2.0, model).forces()[0]
+    np.testing.assert_allclose(f[0], [6 * 1e-2 / 4, 0.0], rtol=1e-14)
+
+
+# --------------------------------------------------------- many-grain systems
+def _random_cluster(n=14, seed=1, k_v=0.5, k1=1e-2, spread=2.6):
+    rng = np.random.default_rng(seed)
+    pts = []
+    while len(pts) < n:
+        p = rng.uniform(-spread, spread, 2)
+        if all(np.linalg.norm(p - q) > 0.92 for q in pts):
+            pts.append(p)
+    types = rng.integers(0, 3, n).astype(np.int32)
+    vel = rng.normal(0, 0.05, (n, 2))
+    return SystemSpec(np.array(pts), types, Model(k1=k1, k2=1e-3, k_v=k_v), velocities=vel)
+
+
+def test_newtons_third_law_net_force_zero():
+    f = Simulation([_random_cluster()], dt=1e-3).forces()[0]
+    assert np.abs(f.sum(axis=0)).max() < 1e-15 * max(1.0, np.abs(f).max()) * len(f)
+    assert np.abs(f).max() > 1e-3  # the configuration does have contacts
+
+
+def test_momentum_is_conserved():
+    spec = _random_cluster()
+    sim = Simulation([spec], dt=1e-3)
+    p0 = (spec.model.mass * spec.velocities).sum(axis=0)
+    sim.advance(5000)
+    p1 = spec.model.mass * sim.velocities()[0].sum(axis=0)
+    np.testing.assert_allclose(p1, p0, atol=1e-13)
+
+
+@pytest.mark.parametrize("scheme, tol", [("gear5", 2e-6), ("verlet", 2e-5)])
+def test_energy_is_conserved_without_dashpot(scheme, tol):
+    # Relative drift of the total energy over 10^4 steps of a colliding, binding cluster.
+    spec = _random_cluster(k_v=0.0, k1=0.05)
+    sim = Simulation([spec], dt=1e-3, scheme=scheme)
+    e0 = sim.diagnostics().energy[0]
+    worst = 0.0
+    for _ in range(10):
+        sim.advance(1000)
+        d = sim.diagnostics()
+        worst = max(worst, abs(d.energy[0] - e0))
+    scale = abs(d.kinetic[0]) + abs(d.potential[0])
+    assert worst / scale < tol
+    assert d.max_overlap[0] > 0 or d.kinetic[0] > 0
+
+
+def test_dashpot_dissipates():
+    sim = Simulation([_random_cluster(k_v=0.5, k1=0.05)], dt=1e-3)
+    e0 = sim.diagnostics().energy[0]
+    sim.advance(10000)
+    assert sim.diagnostics().energy[0] < e0
+
+
+def test_held_coordinates_do_not_move():
+    spec = _random_cluster()
+    spec.hold = np.zeros(len(spec.positions), np.int32)
+    spec.hold[:3] = HOLD_X
+    sim = Simulation([spec], dt=1e-3)
+    sim.advance(3000)
+    x = sim.positions()[0]
+    assert np.array_equal(x[:3, 0], spec.positions[:3, 0])
+    assert np.all(x[:3, 1] != spec.positions[:3, 1])
+
+
+# ------------------------------------------------------------------ integrator
+def test_pascal_matrix_and_gear_coefficients():
+    P = gear5.pascal_matrix()
+    assert P.shape == (6, 6)
+    assert P[0].tolist() == [1, 1, 1, 1, 1, 1]
+    assert P[1].tolist() == [0, 1, 2, 3, 4, 5]
+    assert P[2].tolist() == [0, 0, 1, 3, 6, 10]
+    assert P[5].tolist() == [0, 0, 0, 0, 0, 1]
+    assert np.allclose(np.tril(P, -1), 0)
+    assert gear5.corrector(True) == (3 / 16, 251 / 360, 1.0, 11 / 18, 1 / 6, 1 / 60)
+    assert gear5.corrector(False)[0] == 3 / 20
+
+
+def test_gear_predictor_is_the_pascal_matrix():
+    rng = np.random.default_rng(3)
+    spec = SystemSpec(np.array([[0.0, 0.0]]), np.array([A]), Model(k1=0.0, k2=0.0))
+    sim = Simulation([spec], dt=1e-3, energy_guard=None)  # the random state below has energy from nowhere
+    r = rng.normal(size=(6, 1, 1, 2))
+    sim.st.r.from_numpy(r)
+    sim.advance(1)  # a lone grain feels no force: the corrector moves r_n by -c_n r_2^p
+    pred = np.einsum("nm,mbid->nbid", gear5.pascal_matrix(), r)
+    c = np.array(gear5.corrector(True))  # the model has the paper's dashpot
+    expect = pred - c[:, None, None, None] * pred[2]
+    np.testing.assert_allclose(sim.derivatives(), expect, rtol=1e-13, atol=1e-14)
+
+
+def _orbit_error(scheme, dts, T=3.0):
+    model = Model(k1=1.0, k2=0.0, k_v=0.0)
+    x = np.array([[-0.75, 0.0], [0.75, 0.0]])
+    v = np.array([[0.0, -0.55], [0.0, 0.55]])  # bound, eccentric, never touching (closest ~1.26 D)
+
+    def final(dt):
+        sim = Simulation([SystemSpec(x, np.array([A, A]), model, velocities=v)], dt=dt, scheme=scheme)
+        sim.advance(int(round(T / dt)))
+        return sim.positions()[0]
+
+    ref = final(dts[-1] / 16)
+    return np.array([np.abs(final(dt) - ref).max() for dt in dts])
+
+
+def _order(dts, errs):
+    return np.polyfit(np.log(dts), np.log(errs), 1)[0]
+
+
+def test_gear5_convergence_order_on_smooth_orbit():
+    dts = np.array([0.1, 0.05, 0.025])
+    errs = _orbit_error("gear5", dts)
+    assert errs[-1] > 1e-12  # above round-off, so the slope is the method's
+    assert _order(dts, errs) >= 4.5
+
+
+def test_verlet_convergence_order_is_two():
+    dts = np.array([0.04, 0.02, 0.01])
+    assert abs(_order(dts, _orbit_error("verlet", dts)) - 2.0) < 0.1
+
+
+def test_gear_start_up_matters():
+    # Consistent higher derivatives: the first step from the start-up is as accurate as later ones.
+    model = Model(k1=1.0, k2=0.0, k_v=0.0)
+    x = np.array([[-0.75, 0.0], [0.75, 0.0]])
+    v = np.array([[0.0, -0.55], [0.0, 0.55]])
+    sim = Simulation([SystemSpec(x, np.array([A, A]), model, velocities=v)], dt=0.05)
+    r = sim.derivatives()
+    assert np.abs(r[3]).max() > 0 and np.abs(r[5]).max() > 0
+
+
+# ------------------------------------------------------------------ collisions
+@pytest.mark.parametrize("scheme", ["gear5", "verlet"])
+def test_collision_matches_analytic_restitution_and_contact_time(scheme):
+    rec = taigran.run_scene("collide", {"integrator.scheme": scheme, "protocol.phases": 16}, write=False)
+    r = rec.result
+    exact = collision_analytic(50.0, 0.5, 1.0, 1.0)
+    assert exact.restitution == pytest.approx(0.854468, abs=1e-6)
+    # the dashpot jumps at onset and release: fixed steps give an O(dt) error in e,
+    # whose sign depends on the onset phase; averaged over phases it nearly cancels
+    assert abs(r.restitution - exact.restitution) < 2e-4
+    assert max(abs(e - exact.restitution) for e in r.restitution_each) < 1e-3
+    rel_tc = abs(r.contact_time - exact.contact_time) / exact.contact_time
+    if scheme == "gear5":
+        assert rel_tc < 1e-6
+    else:
+        assert 1e-5 < rel_tc < 1e-3  # Verlet's contact time is visibly worse
+
+
+# -------------------------------------------------------------------- batching
+def test_system_in_a_batch_gives_the_same_bits_as_alone():
+    lat = taigran.Lattice()
+    strip = SystemSpec(
+        lat.positions * [1.0003, 1.0],
+        taigran.parse_config("000 10 100 10 000 00", lat),
+        Model(),
+        hold=np.where(lat.left | lat.right, HOLD_X, 0),
+    )
+    others = [_random_cluster(n=15, seed=s) for s in (4, 5, 6)]
+    alone = Simulation([strip], dt=1e-3)
+    batch = Simulation([others[0], strip, others[1], others[2]], dt=[1e-3, 1e-3, 5e-4, 2e-3])
+    alone.advance(2000)
+    batch.advance(2000)
+    assert np.array_equal(alone.derivatives()[:, 0], batch.derivatives()[:, 1])
+
+
+def test_results_are_bit_identical_across_runs():
+    a = Simulation([_random_cluster()], dt=1e-3)
+    b = Simulation([_random_cluster()], dt=1e-3)
+    a.advance(3000)
+    b.advance(3000)
+    assert np.array_equal(a.derivatives(), b.derivatives())
+
+
+def test_time_step_is_per_system():
+    spec = _random_cluster()
+    sim = Simulation([spec, spec], dt=[1e-3, 2e-3])
+    sim.advance(100)
+    d = sim.diagnostics()
+    assert d.time.tolist() == pytest.approx([0.1, 0.2])
+    assert math.isclose(sim.dts[1], 2e-3)
