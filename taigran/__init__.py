@@ -1,0 +1,44 @@
+"""taigran: 2-D granular molecular dynamics in Taichi.
+
+The public API; the command line (``python -m taigran.scene``) uses nothing else.
+"""
+
+__version__ = "0.1.0"
+
+from . import backend  # noqa: E402  (sets Taichi's environment before anything imports it)
+from .analysis import ModulusFit, fit_modulus  # noqa: E402
+from .config import Scene, load_scene, scene_names  # noqa: E402
+from .errors import InputError, SimulationDiverged, TaigranError  # noqa: E402
+from .lattice import Lattice, concentration, enumerate_configs, format_config, parse_config  # noqa: E402
+from .model import Model, collision_analytic  # noqa: E402
+from .observers import Attached, Progress, ProgressBar  # noqa: E402
+from .runner import RunRecord, run_scene, write_outputs  # noqa: E402
+from .simulation import SettleCriteria, Simulation, SystemSpec  # noqa: E402
+
+__all__ = [
+    "Attached",
+    "InputError",
+    "Lattice",
+    "Model",
+    "ModulusFit",
+    "Progress",
+    "ProgressBar",
+    "RunRecord",
+    "Scene",
+    "SettleCriteria",
+    "SimulationDiverged",
+    "Simulation",
+    "SystemSpec",
+    "TaigranError",
+    "backend",
+    "collision_analytic",
+    "concentration",
+    "enumerate_configs",
+    "fit_modulus",
+    "format_config",
+    "load_scene",
+    "parse_config",
+    "run_scene",
+    "scene_names",
+    "write_outputs",
+]

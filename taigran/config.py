@@ -1,0 +1,341 @@
+"""Scenes as data: TOML files validated into dataclasses, with dotted overrides.
+
+Every field is declared once here with its type, default and valid range; the
+loader rejects unknown keys (suggesting the nearest name), wrong types and
+out-of-range values with a message that names the file, the field, the value
+and what would be valid.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import difflib
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import tomllib
+
+from .errors import InputError
+from .model import Model
+
+SCENE_DIR = Path(__file__).resolve().parent.parent / "scenes"
+
+
+@dataclass
+class SceneInfo:
+    name: str = "scene"
+    description: str = ""
+
+
+@dataclass
+class BackendSection:
+    arch: str = "cpu"
+    precision: str = "f64"
+    threads: int = 0  # 0 = all cores
+
+    def validate(self, src):
+        _choice(self, "arch", ("cpu", "cuda", "vulkan"), src)
+        _choice(self, "precision", ("f64", "f32"), src)
+        _at_least(self, "threads", 0, src)
+
+
+@dataclass
+class IntegratorSection:
+    scheme: str = "gear5"
+    dt: float = 1e-3
+
+    def validate(self, src):
+        _choice(self, "scheme", ("gear5", "verlet"), src)
+        _positive(self, "dt", src)
+
+
+@dataclass
+class AssemblySection:
+    columns: int = 6
+    rows: int = 3
+    config: str = "000 00 000 00 000 00"
+    configs: list[str] = field(default_factory=list)  # several configurations in one batch
+
+    def validate(self, src):
+        _at_least(self, "columns", 2, src)
+        _at_least(self, "rows", 2, src)
+
+
+@dataclass
+class CollideProtocol:
+    kind: str = "collide"
+    speed: float = 1.0  # relative approach speed
+    gap: float = 0.05  # initial surface gap, in units of D
+    phases: int = 8  # contact-onset phases averaged over, one system each
+
+    def validate(self, src):
+        _positive(self, "speed", src)
+        _positive(self, "gap", src)
+        _at_least(self, "phases", 1, src)
+
+
+@dataclass
+class StrainProtocol:
+    kind: str = "strain"
+    strains: list[float] = field(default_factory=lambda: [-1e-4, -5e-5, 0.0, 5e-5, 1e-4])
+    settle: str = "md"  # md | fire | paper
+    ends: str = "hold_x"  # hold_x | clamp
+    start: str = "affine"  # affine | move_end
+    t_final: float = 2000.0  # cap on the settle time (md) / fixed time (paper)
+    t_paper: float = 50.0
+    force_tol: float = 1e-7
+    kinetic_tol: float = 1e-14
+    check_every: int = 100
+    chunk_steps: int = 20000
+
+    def validate(self, src):
+        if not self.strains:
+            raise InputError("protocol.strains", self.strains, "a non-empty list of strains > -1", src)
+        for s in self.strains:
+            if not math.isfinite(s) or s <= -1:
+                raise InputError("protocol.strains", self.strains, "strains that are finite and > -1", src)
+        _choice(self, "settle", ("md", "fire", "paper"), src)
+        _choice(self, "ends", ("hold_x", "clamp"), src)
+        _choice(self, "start", ("affine", "move_end"), src)
+        for name in ("t_final", "t_paper", "force_tol", "kinetic_tol"):
+            _positive(self, name, src)
+        _at_least(self, "check_every", 1, src)
+        _at_least(self, "chunk_steps", 1, src)
+
+
+PROTOCOLS = {"collide": CollideProtocol, "strain": StrainProtocol}
+
+
+@dataclass
+class OutputSection:
+    dir: str = ""  # empty: a new folder under runs/
+    plot: bool = True
+
+
+@dataclass
+class Scene:
+    scene: SceneInfo
+    backend: BackendSection
+    model: Model
+    integrator: IntegratorSection
+    assembly: AssemblySection
+    protocol: CollideProtocol | StrainProtocol
+    output: OutputSection
+    source: str = ""
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("source")
+        return d
+
+
+SECTIONS = {
+    "scene": SceneInfo,
+    "backend": BackendSection,
+    "model": Model,
+    "integrator": IntegratorSection,
+    "assembly": AssemblySection,
+    "output": OutputSection,
+}
+
+
+# ------------------------------------------------------------------ loading
+def resolve_scene_path(name: str) -> Path:
+    """A scene name (a file in the scenes folder) or a path to a TOML file."""
+    p = Path(name)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise InputError(
+                "scene", name, "an existing .toml file or a scene name: " + ", ".join(scene_names())
+            )
+        return p
+    candidate = SCENE_DIR / f"{name}.toml"
+    if candidate.is_file():
+        return candidate
+    names = scene_names()
+    near = difflib.get_close_matches(name, names, n=1)
+    hint = f" (did you mean '{near[0]}'?)" if near else ""
+    raise InputError("scene", name, f"one of {', '.join(names)} or a path to a .toml file{hint}")
+
+
+def scene_names() -> list[str]:
+    return sorted(p.stem for p in SCENE_DIR.glob("*.toml"))
+
+
+def parse_override(text: str) -> tuple[str, object]:
+    """``a.b=value`` with a TOML value; a bare word is taken as a string."""
+    if "=" not in text:
+        raise InputError("--set", text, "key=value, e.g. integrator.dt=1e-4")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if not key or any(not part.strip() for part in key.split(".")):
+        raise InputError("--set", text, "a dotted field name before '=', e.g. integrator.dt=1e-4")
+    raw = raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key, value
+
+
+def apply_overrides(data: dict, overrides: dict[str, object] | list[str] | None) -> dict:
+    data = copy.deepcopy(data)
+    if not overrides:
+        return data
+    items = overrides.items() if isinstance(overrides, dict) else (parse_override(o) for o in overrides)
+    for key, value in items:
+        parts = key.split(".")
+        node = data
+        for part in parts[:-1]:
+            nxt = node.setdefault(part, {})
+            if not isinstance(nxt, dict):
+                raise InputError(f"--set {key}", value, f"'{part}' is a value, not a section")
+            node = nxt
+        node[parts[-1]] = value
+    return data
+
+
+def load_scene(name: str, overrides: dict[str, object] | list[str] | None = None) -> Scene:
+    """Read, override and validate a scene."""
+    path = resolve_scene_path(name)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError("scene file", str(path), f"valid TOML ({exc})", str(path)) from None
+    data = apply_overrides(data, overrides)
+    scene = scene_from_dict(data, str(path))
+    if not scene.scene.name or scene.scene.name == "scene":
+        scene.scene.name = path.stem
+    return scene
+
+
+def scene_from_dict(data: dict, source: str = "<scene>") -> Scene:
+    unknown = set(data) - set(SECTIONS) - {"protocol"}
+    for key in sorted(unknown):
+        raise InputError(
+            key, data[key], _unknown_msg(key, list(SECTIONS) + ["protocol"], "a section"), source
+        )
+    built = {}
+    for name, cls in SECTIONS.items():
+        built[name] = _build(cls, data.get(name, {}), name, source)
+    proto = data.get("protocol", {})
+    if not isinstance(proto, dict):
+        raise InputError("protocol", proto, "a table", source)
+    kind = proto.get("kind", "strain")
+    if kind not in PROTOCOLS:
+        raise InputError("protocol.kind", kind, f"one of {', '.join(PROTOCOLS)}", source)
+    built["protocol"] = _build(PROTOCOLS[kind], proto, "protocol", source)
+    return Scene(**built, source=source)
+
+
+def _unknown_msg(key: str, names: list[str], what: str) -> str:
+    near = difflib.get_close_matches(key, names, n=1)
+    hint = f"; did you mean '{near[0]}'?" if near else ""
+    return f"not {what} taigran knows (known: {', '.join(names)}){hint}"
+
+
+def _build(cls, values, section: str, source: str):
+    if not isinstance(values, dict):
+        raise InputError(section, values, "a table of fields", source)
+    hints = typing.get_type_hints(cls)
+    fields = {f.name for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in values.items():
+        if key not in fields:
+            raise InputError(f"{section}.{key}", value, _unknown_msg(key, sorted(fields), "a field"), source)
+        kwargs[key] = _coerce(value, hints[key], f"{section}.{key}", source)
+    try:
+        obj = cls(**kwargs)
+    except InputError as exc:
+        raise InputError(exc.field, exc.value, exc.valid, source) from None
+    if hasattr(obj, "validate"):
+        obj.validate(source)
+    return obj
+
+
+def _type_name(tp) -> str:
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in typing.get_args(tp))
+    if origin is list:
+        return f"a list of {_type_name(typing.get_args(tp)[0])}"
+    return {
+        float: "a number",
+        int: "an integer",
+        str: "a string",
+        bool: "true or false",
+        type(None): "unset",
+    }.get(tp, str(tp))
+
+
+def _coerce(value, tp, name: str, source: str):
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        for arg in typing.get_args(tp):
+            if arg is type(None) and value is None:
+                return None
+        for arg in typing.get_args(tp):
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(value, arg, name, source)
+            except InputError:
+                pass
+        raise InputError(name, value, _type_name(tp), source)
+    if origin is list:
+        (inner,) = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise InputError(name, value, _type_name(tp), source)
+        return [_coerce(v, inner, name, source) for v in value]
+    if origin is tuple:
+        inner = typing.get_args(tp)[0]
+        if not isinstance(value, (list, tuple)):
+            raise InputError(name, value, f"a list of {_type_name(inner)}", source)
+        return tuple(_coerce(v, inner, name, source) for v in value)
+    if tp is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if not math.isfinite(value):
+                raise InputError(name, value, "a finite number", source)
+            return float(value)
+    elif tp is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+    elif tp is bool:
+        if isinstance(value, bool):
+            return value
+    elif tp is str:
+        if isinstance(value, str):
+            return value
+    raise InputError(name, value, _type_name(tp), source)
+
+
+def _choice(obj, name, options, src):
+    value = getattr(obj, name)
+    if value not in options:
+        section = _section_of(obj)
+        raise InputError(f"{section}.{name}", value, "one of " + ", ".join(repr(o) for o in options), src)
+
+
+def _positive(obj, name, src):
+    value = getattr(obj, name)
+    if not value > 0:
+        raise InputError(f"{_section_of(obj)}.{name}", value, "a number > 0", src)
+
+
+def _at_least(obj, name, low, src):
+    value = getattr(obj, name)
+    if value < low:
+        raise InputError(f"{_section_of(obj)}.{name}", value, f"a number >= {low}", src)
+
+
+def _section_of(obj) -> str:
+    for name, cls in SECTIONS.items():
+        if isinstance(obj, cls):
+            return name
+    return "protocol"

@@ -1,0 +1,92 @@
+"""Run a scene end to end: backend, protocol, outputs. The CLI calls nothing else."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import backend, io
+from .config import Scene, load_scene
+from .observers import Attached
+from .protocols import PROTOCOL_RUNNERS
+
+
+@dataclass
+class RunRecord:
+    """A finished run: the resolved scene, its result, where it was written and how long it took."""
+
+    scene: Scene
+    result: object
+    out_dir: Path | None
+    wall_s: float
+    arch: str
+    versions: dict
+
+    def to_dict(self) -> dict:
+        d = self.result.to_dict()
+        d.update(scene=self.scene.to_dict(), versions=self.versions, arch=self.arch, wall_s=self.wall_s)
+        return d
+
+
+def default_out_dir(scene: Scene) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    base = Path("runs") / f"{scene.scene.name}-{stamp}"
+    out, k = base, 1
+    while out.exists():
+        k += 1
+        out = Path(f"{base}-{k}")
+    return out
+
+
+def init_backend(scene: Scene) -> str:
+    b = scene.backend
+    backend.init(arch=b.arch, precision=b.precision, threads=b.threads or None)
+    return backend.actual_arch()
+
+
+def run_scene(
+    scene: Scene | str,
+    overrides: dict | list[str] | None = None,
+    out: str | Path | None = None,
+    observers: list[Attached] | None = None,
+    write: bool = True,
+) -> RunRecord:
+    """Load (if given a name), run and, unless ``write=False``, write a scene's outputs."""
+    if not isinstance(scene, Scene):
+        scene = load_scene(scene, overrides)
+    start = time.perf_counter()
+    arch = init_backend(scene)
+    result = PROTOCOL_RUNNERS[scene.protocol.kind](scene, observers)
+    wall = time.perf_counter() - start
+    record = RunRecord(scene, result, None, wall, arch, backend.versions())
+    if write:
+        out_dir = Path(out) if out else Path(scene.output.dir) if scene.output.dir else default_out_dir(scene)
+        write_outputs(record, out_dir)
+    return record
+
+
+def write_outputs(record: RunRecord, out_dir: Path) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    record.out_dir = out_dir
+    io.write_json(out_dir / "results.json", record.to_dict())
+    r = record.result
+    if record.scene.protocol.kind == "strain":
+        io.write_csv(
+            out_dir / "f_of_l.csv",
+            {
+                "config": r.system_config,
+                "strain": r.strain,
+                "L": r.L,
+                "F": r.F,
+                "F_left": r.F_left,
+                "F_right": r.F_right,
+                "settled": r.settled,
+                "settle_time": r.settle_time,
+                "residual": r.residual,
+            },
+        )
+        if record.scene.output.plot:
+            from .plots import plot_f_of_l
+
+            plot_f_of_l(r, out_dir / "f_of_l.png")

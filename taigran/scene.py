@@ -1,0 +1,101 @@
+"""Command line: ``python -m taigran.scene NAME [options]``.
+
+Exit status: 0 done, 2 bad input (message, no traceback), 3 the simulation
+diverged, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+
+import taigran
+from taigran.render import add_render_arguments, finish_observers, observers_from_args
+
+EPILOG = """\
+examples:
+  python -m taigran.scene strain
+  python -m taigran.scene strain --set assembly.config="000 10 100 10 000 00"
+  python -m taigran.scene strain --set protocol.strains=[0,5e-5,1e-4] protocol.settle=fire
+  python -m taigran.scene collide --set integrator.scheme=verlet integrator.dt=1e-4
+
+Any scene field can be overridden by its dotted name (section.field=value); the
+value is read as TOML (numbers, strings, lists, true/false) and a bare word as
+a string. Outputs go to --out DIR (default: a new folder under runs/):
+results.json always; f_of_l.csv and f_of_l.png for the strain protocol.
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m taigran.scene",
+        description="Run a taigran scene. NAME is a scene in scenes/ ("
+        + ", ".join(taigran.scene_names())
+        + ") or a path to a .toml file.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("name", metavar="NAME", nargs="?", help="scene name or path to a scene file")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/NAME-DATE-TIME)")
+    p.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        nargs="+",
+        action="extend",
+        default=[],
+        dest="overrides",
+        help="override scene fields by dotted name, e.g. integrator.dt=1e-4 (repeatable)",
+    )
+    p.add_argument("--arch", choices=["cpu", "cuda", "vulkan"], help="same as --set backend.arch=...")
+    p.add_argument("--precision", choices=["f64", "f32"], help="same as --set backend.precision=...")
+    p.add_argument("--threads", type=int, metavar="N", help="CPU threads (default: all cores)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--list", action="store_true", help="list the scenes and exit")
+    p.add_argument("--debug", action="store_true", help="show Python tracebacks")
+    add_render_arguments(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.list:
+        for name in taigran.scene_names():
+            print(name)
+        return 0
+    if not args.name:
+        build_parser().print_usage(sys.stderr)
+        print("error: NAME is required (see --list)", file=sys.stderr)
+        return 2
+    overrides = list(args.overrides)
+    for flag in ("arch", "precision", "threads"):
+        if getattr(args, flag) is not None:
+            overrides.append(f"backend.{flag}={getattr(args, flag)!r}".replace("'", '"'))
+    try:
+        scene = taigran.load_scene(args.name, overrides)
+        observers = [] if args.quiet else [taigran.Attached(taigran.ProgressBar(), 0)]
+        render_observers = observers_from_args(args)  # InputError (exit 2) before any simulation
+        try:
+            record = taigran.run_scene(scene, out=args.out, observers=observers + render_observers)
+        finally:
+            finish_observers(render_observers)
+    except taigran.InputError as exc:
+        if args.debug:
+            traceback.print_exc()
+        print(f"taigran: error: {exc}", file=sys.stderr)
+        return 2
+    except taigran.SimulationDiverged as exc:
+        if args.debug:
+            traceback.print_exc()
+        print(f"taigran: the simulation diverged: {exc}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print("taigran: interrupted", file=sys.stderr)
+        return 130
+    print(record.result.summary())
+    print(f"wall time {record.wall_s:.2f} s on {record.arch}; results in {record.out_dir}/")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

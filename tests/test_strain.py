@@ -1,0 +1,164 @@
+"""The strain experiment: F(L), settling, conventions, Eq. 15, batching and outputs."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import taigran
+from taigran.analysis import fit_modulus
+from taigran.errors import InputError, SimulationDiverged
+from taigran.model import A, Model
+from taigran.simulation import CLAMP, FREE, SettleCriteria, Simulation, SystemSpec
+
+FAST = {"protocol.settle": "fire"}
+
+
+def run(overrides):
+    return taigran.run_scene("strain", overrides, write=False).result
+
+
+# ---------------------------------------------------------------- analysis
+def test_eq15_matches_least_squares_on_synthetic_data():
+    rng = np.random.default_rng(0)
+    L = np.linspace(4.3, 4.4, 7)
+    F = 3.0 * (L - 4.33) + rng.normal(0, 0.01, L.size)
+    fit = fit_modulus(L, F, L0=4.33, A0=2.5)
+    dL_dF = np.polyfit(F, L, 1)[0]  # Eq. 14 regresses L on F
+    assert fit.Y1 == pytest.approx(4.33 / 2.5 / dL_dF, rel=1e-12)
+    slope, intercept = np.polyfit(L, F, 1)
+    assert fit.slope == pytest.approx(slope, rel=1e-12)
+    assert fit.intercept == pytest.approx(intercept, rel=1e-10)
+    assert fit.r2 == pytest.approx(np.corrcoef(L, F)[0, 1] ** 2, rel=1e-12)
+
+
+def test_eq15_on_an_exact_line_gives_the_modulus():
+    L = np.array([4.0, 4.1, 4.2])
+    fit = fit_modulus(L, 5.0 * (L - 4.0), L0=4.0, A0=2.0)
+    assert fit.Y1 == pytest.approx(4.0 / 2.0 * 5.0) and fit.r2 == pytest.approx(1.0)
+
+
+def test_fit_refuses_fewer_than_two_lengths():
+    with pytest.raises(InputError, match="two distinct lengths"):
+        fit_modulus([4.33, 4.33], [0.1, 0.2], 4.33, 2.5)
+
+
+def test_constant_force_has_no_modulus():
+    assert fit_modulus([4.0, 4.1], [0.2, 0.2], 4.0, 2.5).Y1 is None
+
+
+# ---------------------------------------------------------------- physics
+def test_sign_convention_tension_positive():
+    # The lattice spacing is D; the binding pulls the rest length ~6e-4 shorter, so a
+    # strip held at L0 is stretched (tension, F > 0) and one held at L0 (1 - 1e-3) is compressed.
+    r = run({**FAST, "protocol.strains": [-1e-3, 0.0]})
+    assert r.F[0] < 0 < r.F[1]
+    assert r.F_left[1] > 0 > r.F_right[1]  # the strip pulls both end columns inwards
+
+
+def test_md_settle_matches_a_converged_reference_and_ends_balance():
+    strains = [-3e-4, 0.0]
+    md = run({"protocol.strains": strains})
+    ref = run({"protocol.strains": strains, "protocol.settle": "fire", "protocol.force_tol": 1e-12})
+    assert all(md.settled) and all(ref.settled)
+    F, Fref = np.array(md.F), np.array(ref.F)
+    assert np.abs(F - Fref).max() / np.abs(Fref).max() < 1e-4
+    np.testing.assert_allclose(md.F_left, -np.array(md.F_right), atol=1e-6)
+    assert max(md.residual) < 1e-7
+
+
+def test_fire_and_md_reach_the_same_state():
+    cfg = {"assembly.config": "000 10 100 10 000 00", "protocol.strains": [-2e-4, -1e-4]}
+    md = run(cfg)
+    fire = run({**cfg, **FAST})
+    np.testing.assert_allclose(fire.F, md.F, rtol=2e-5)
+    assert max(fire.settle_steps) < min(md.settle_steps) / 100  # and far sooner
+
+
+def test_settle_detection_on_a_damped_pair_with_a_known_answer():
+    # One grain bound to a clamped one: it settles where the spring balances the binding,
+    # k_r (D - r) = k1 / r^2, and the detector must report it settled there.
+    model = Model(k1=1e-2)
+    spec = SystemSpec(
+        np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([A, A]), model, hold=np.array([CLAMP, FREE])
+    )
+    sim = Simulation([spec], dt=1e-3)
+    sim.set_step_cap(2_000_000)
+    sim.advance(2_000_000, SettleCriteria(force_tol=1e-10, kinetic_tol=1e-20))
+    d = sim.diagnostics()
+    assert d.status == ["settled"]
+    r = np.polynomial.polynomial.Polynomial([-1e-2, 0, 50.0, -50.0]).roots()  # k_r r^2 - k_r r^3 - k1 = 0
+    r_eq = max(x.real for x in r if abs(x.imag) < 1e-12 and 0.9 < x.real < 1.0)
+    assert sim.positions()[0, 1, 0] == pytest.approx(r_eq, abs=1e-11)
+    assert d.settle_time[0] < 2000
+
+
+def test_paper_mode_runs_exactly_50000_steps():
+    r = run({"protocol.settle": "paper", "protocol.strains": [-1e-4, 0.0]})
+    assert r.settle_steps == [50_000, 50_000]
+    assert r.settle_mode == "paper"
+
+
+def test_batch_equals_separate_runs():
+    cfgs = ["000 00 000 00 000 00", "000 10 100 10 000 00"]
+    base = {"protocol.strains": [-1e-4, 0.0], "protocol.settle": "paper", "protocol.t_paper": 5.0}
+    both = run({**base, "assembly.configs": cfgs})
+    alone = [run({**base, "assembly.config": c}) for c in cfgs]
+    assert both.F == alone[0].F + alone[1].F
+    assert [f["Y1"] for f in both.fits] == [a.Y1 for a in alone]
+
+
+def test_move_end_start_and_clamped_ends_are_options():
+    a = run({**FAST, "protocol.strains": [-2e-4, 0.0], "protocol.start": "move_end"})
+    b = run({**FAST, "protocol.strains": [-2e-4, 0.0], "protocol.ends": "clamp"})
+    assert all(a.settled) and all(b.settled)
+    assert a.F[0] < a.F[1] and b.F[0] < b.F[1]
+
+
+def test_unstable_time_step_stops_with_the_engine_error():
+    with pytest.raises(SimulationDiverged) as err:
+        run({"integrator.dt": 0.5, "protocol.t_final": 200.0})
+    msg = str(err.value)
+    assert "contact time" in msg and "dt = 0.5" in msg
+
+
+@pytest.mark.parametrize(
+    "override, words",
+    [
+        ({"protocol.strains": []}, "non-empty"),
+        ({"protocol.strains": [0.0, -2.0]}, "> -1"),
+        ({"protocol.strains": [0.0, 0.0]}, "two distinct lengths"),
+        ({"assembly.config": "000 10 100"}, "15 bits"),
+        ({"assembly.config": "100 10 100 10 000 00"}, "end column"),
+        ({"assembly.configs": ["000 00 000 00 000 00", "000 2 0 000 00 000 00"]}, "assembly.configs[1]"),
+    ],
+)
+def test_bad_strains_and_configs_give_clear_errors(override, words):
+    with pytest.raises(InputError) as err:
+        run({**FAST, **override})
+    assert words in str(err.value)
+
+
+# ---------------------------------------------------------------- outputs
+def test_cli_writes_results_csv_and_plot(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.run(
+        [sys.executable, "-m", "taigran.scene", "strain", "--out", str(out), "--quiet",
+         "--set", "protocol.strains=[-2e-4,-1e-4,0]", "protocol.settle=fire"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    data = json.loads((out / "results.json").read_text())
+    for key in ("L", "F", "F_left", "F_right", "settled", "settle_time", "residual", "Y1", "slope",
+                "intercept", "r2", "config", "C", "scene", "versions", "arch", "wall_s"):  # fmt: skip
+        assert key in data, key
+    assert len(data["F"]) == 3 and data["config"] == "000 00 000 00 000 00" and data["C"] == 0.0
+    assert data["scene"]["protocol"]["strains"] == [-2e-4, -1e-4, 0.0]
+    assert data["arch"] == "cpu" and math.isfinite(data["Y1"])
+    rows = (out / "f_of_l.csv").read_text().splitlines()
+    assert rows[0].startswith("config,strain,L,F") and len(rows) == 4
+    assert (out / "f_of_l.png").stat().st_size > 5000
+    assert "Y1" in p.stdout
