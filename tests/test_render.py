@@ -1,0 +1,301 @@
+"""Rendering: headless PNG frames, the world-to-pixel map, the flags, and a live window under Xvfb."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import select
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import taigran
+from taigran import protocols, render
+from taigran.errors import InputError
+from taigran.lattice import Lattice
+from taigran.model import A, E, I
+from taigran.state import LEFT_END, NOT_END, RIGHT_END
+
+
+def _parse(argv):
+    p = argparse.ArgumentParser()
+    render.add_render_arguments(p)
+    return p.parse_args(argv)
+
+
+def _strip(columns=6, height=3):
+    lat = Lattice(columns, height)
+    ends = np.where(lat.left, LEFT_END, np.where(lat.right, RIGHT_END, NOT_END))
+    types = np.where(lat.left | lat.right, E, A)
+    types[lat.interior[::2]] = I
+    return lat, types, ends
+
+
+def _rgb(color: int) -> tuple[int, int, int]:
+    return (color >> 16) & 255, (color >> 8) & 255, color & 255
+
+
+def _read(path) -> np.ndarray:
+    with Image.open(path) as im:
+        return np.asarray(im.convert("RGB"))
+
+
+# ------------------------------------------------------------- pure layer
+def test_png_has_the_stated_size_and_each_grain_its_colour_at_its_pixel(tmp_path):
+    lat, types, ends = _strip()
+    size = (320, 200)
+    path = tmp_path / "f.png"
+    view = render.render_png(path, lat.positions, np.ones(lat.n), types, ends, "t = 0", size)
+    with Image.open(path) as im:
+        assert im.size == size
+    img = _read(path)
+    px = render.world_to_pixel(lat.positions, view)
+    for k, (col, row) in enumerate(px):
+        got = tuple(int(v) for v in img[int(row), int(col)])
+        assert got == _rgb(render.TYPE_COLORS[int(types[k])]), (k, types[k], col, row)
+    # The mapping, not only the file: the background shows just outside the assembly.
+    assert tuple(img[int(px[:, 1].mean()), 1]) == _rgb(render.BACKGROUND)
+
+
+def test_two_states_give_different_images(tmp_path):
+    lat, types, ends = _strip()
+    d = np.ones(lat.n)
+    a, b = tmp_path / "a.png", tmp_path / "b.png"
+    view = render.render_png(a, lat.positions, d, types, ends, "t = 0", (320, 200))
+    moved = lat.positions.copy()
+    moved[7] += (0.3, 0.2)
+    render.render_png(b, moved, d, types, ends, "t = 0", (320, 200), view=view)
+    ia, ib = _read(a), _read(b)
+    assert ia.shape == ib.shape
+    assert np.count_nonzero(np.any(ia != ib, axis=-1)) > 50
+
+
+def test_info_text_is_drawn_headless(tmp_path):
+    lat, types, ends = _strip()
+    a, b = tmp_path / "text.png", tmp_path / "none.png"
+    info = render.info_line(1.5, lat.L0, 1e-4, 2.5e-6, 3e-9, 0, 6, "settled")
+    assert all(
+        s in info for s in ("t = 1.5", "L = ", "strain = 0.0001", "F = 2.5000e-06", "residual = 3.00e-09")
+    )
+    render.render_png(a, lat.positions, 1.0, types, ends, info, (400, 240))
+    render.render_png(b, lat.positions, 1.0, types, ends, "", (400, 240))
+    band = render.layout((400, 240))["top"]
+    inked_a = np.count_nonzero(np.any(_read(a)[:band] != _rgb(render.BACKGROUND), axis=-1))
+    inked_b = np.count_nonzero(np.any(_read(b)[:band] != _rgb(render.BACKGROUND), axis=-1))
+    assert inked_b == 0 and inked_a > 200
+
+
+@pytest.mark.parametrize(
+    "columns, height, size",
+    [(2, 2, (800, 450)), (2, 2, (64, 64)), (200, 3, (800, 450)), (40, 2, (300, 900)), (5, 80, (800, 300))],
+)
+def test_world_to_pixel_keeps_every_grain_inside_with_a_margin(columns, height, size):
+    lat = Lattice(columns, height, diameter=1.0)
+    view = render.fit_view(render.bounds_of(lat.positions, 1.0), size)
+    lay = render.layout(size)
+    m = lay["margin"]
+    px = render.world_to_pixel(lat.positions, view)
+    r = 0.5 * view.scale
+    w, h = size
+    assert np.all(px[:, 0] - r >= m - 1e-9) and np.all(px[:, 0] + r <= w - m + 1e-9)
+    assert np.all(px[:, 1] - r >= lay["top"] + m - 1e-9) and np.all(
+        px[:, 1] + r <= h - lay["bottom"] - m + 1e-9
+    )
+    # ... and uses the room: the assembly fills the box in one direction.
+    used_w = px[:, 0].max() - px[:, 0].min() + 2 * r
+    used_h = px[:, 1].max() - px[:, 1].min() + 2 * r
+    assert used_w > w - 2 * m - 1 or used_h > h - lay["top"] - lay["bottom"] - 2 * m - 1
+    # Isotropic: a grain one diameter to the right is one diameter of pixels away.
+    one = render.world_to_pixel(np.array([[0.0, 0.0], [1.0, 1.0]]), view)
+    assert np.isclose(one[1, 0] - one[0, 0], view.scale) and np.isclose(one[0, 1] - one[1, 1], view.scale)
+
+
+def test_pair_force_sign_and_bond_colours(tmp_path):
+    kbb = np.full((3, 3), 1e-2)
+    # Overlapping pair: contact wins (compression, f > 0). Pair slightly apart: binding (tension, f < 0).
+    i, j, f = render.pair_forces(np.array([[0.0, 0.0], [0.9, 0.0]]), np.ones(2), np.array([A, A]), 50.0, kbb)
+    assert list(i) == [0] and list(j) == [1] and f[0] > 0
+    _, _, f = render.pair_forces(np.array([[0.0, 0.0], [1.05, 0.0]]), np.ones(2), np.array([A, A]), 50.0, kbb)
+    assert f[0] < 0
+    _, _, f = render.pair_forces(np.array([[0.0, 0.0], [3.0, 0.0]]), np.ones(2), np.array([A, A]), 50.0, kbb)
+    assert f.size == 0  # not neighbours
+    pos = np.array([[0.0, 0.0], [0.9, 0.0], [0.0, 3.0], [1.05, 3.0]])
+    bonds = render.pair_forces(pos, np.ones(4), np.full(4, A), 50.0, kbb)
+    path = tmp_path / "bonds.png"
+    render.render_png(path, pos, np.ones(4), np.full(4, A), None, "", (300, 300), bonds=bonds)
+    img = _read(path)
+    for color in (render.TENSION, render.COMPRESSION):
+        assert np.any(np.all(img == _rgb(color), axis=-1)), hex(color)
+
+
+# ------------------------------------------------------------------ flags
+def test_no_flags_no_observers():
+    assert render.observers_from_args(_parse([])) == []
+    assert render.observers_from_args(argparse.Namespace()) == []
+    render.finish_observers([])
+
+
+def test_gui_without_a_display_is_an_input_error_that_suggests_frames(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    with pytest.raises(InputError) as err:
+        render.observers_from_args(_parse(["--gui"]))
+    assert "no display" in str(err.value) and "--frames DIR" in str(err.value)
+
+
+def test_gui_with_an_unusable_display_is_an_input_error(monkeypatch):
+    monkeypatch.setenv("DISPLAY", ":4987")
+    with pytest.raises(InputError) as err:
+        render.observers_from_args(_parse(["--gui"]))
+    assert "display" in str(err.value) and "--frames DIR" in str(err.value)
+
+
+@pytest.mark.parametrize(
+    "argv, field",
+    [
+        (["--frames", "x", "--size", "800"], "--size"),
+        (["--frames", "x", "--size", "10x10"], "--size"),
+        (["--frames", "x", "--frame-every", "0"], "--frame-every"),
+        (["--frames", "x", "--system", "-1"], "--system"),
+        (["--gif"], "--gif"),
+    ],
+)
+def test_bad_render_flags_are_input_errors(argv, field):
+    with pytest.raises(InputError) as err:
+        render.observers_from_args(_parse(argv))
+    assert err.value.field == field
+
+
+def test_cli_gui_without_display_exits_2_before_simulating(monkeypatch, capsys):
+    from taigran import scene
+
+    if "--gui" not in scene.build_parser().format_help():
+        pytest.skip("taigran/scene.py does not add the render flags yet (add_render_arguments)")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.setattr(taigran, "run_scene", lambda *a, **k: pytest.fail("the simulation started"))
+    assert scene.main(["strain", "--gui"]) == 2
+    err = capsys.readouterr().err
+    assert "no display" in err and "--frames" in err and "Traceback" not in err
+
+
+# ------------------------------------------------------- on a real run
+def _small_sim(strains=(0.0, 0.01)):
+    taigran.backend.init(arch="cpu", precision="f64")
+    scene = taigran.load_scene(
+        "strain", ['assembly.config="000 10 100 10 000 00"', f"protocol.strains={list(strains)}"]
+    )
+    _, specs = protocols.strain_systems(scene)
+    return taigran.Simulation(specs, dt=1e-3)
+
+
+def test_frame_writer_on_a_real_run_writes_numbered_frames_and_a_gif(tmp_path):
+    sim = _small_sim()
+    out = tmp_path / "frames"
+    args = _parse(
+        [
+            "--frames",
+            str(out),
+            "--frame-every",
+            "100",
+            "--size",
+            "240x160",
+            "--system",
+            "1",
+            "--bonds",
+            "--gif",
+        ]
+    )
+    obs = render.observers_from_args(args)
+    assert len(obs) == 1 and obs[0].interval == 100
+    protocols.drive(sim, 300, observers=obs, chunk=1000)
+    render.finish_observers(obs)
+    render.finish_observers(obs)  # twice is harmless
+    frames = sorted(out.glob("frame_*.png"))
+    assert [p.name for p in frames] == ["frame_00000.png", "frame_00001.png", "frame_00002.png"]
+    for p in frames:
+        with Image.open(p) as im:
+            assert im.size == (240, 160)
+    # The strip is being stretched and shakes: consecutive frames differ.
+    assert np.any(_read(frames[0]) != _read(frames[-1]))
+    with Image.open(out / "movie.gif") as gif:
+        assert gif.n_frames == 3 and gif.size == (240, 160)
+
+
+def test_system_index_is_checked_against_the_batch(tmp_path):
+    sim = _small_sim()
+    obs = render.observers_from_args(_parse(["--frames", str(tmp_path), "--system", "2"]))
+    with pytest.raises(InputError) as err:
+        protocols.drive(sim, 100, observers=obs, chunk=100)
+    assert err.value.field == "--system" and "0 to 1" in str(err.value)
+
+
+# ------------------------------------------------------------ live window
+@pytest.fixture
+def xvfb(monkeypatch):
+    """A private X server; the test is skipped where Xvfb is missing or cannot start."""
+    exe = shutil.which("Xvfb")
+    if exe is None:
+        pytest.skip("Xvfb is not installed (Debian: apt-get install -y xvfb)")
+    r, w = os.pipe()
+    try:
+        proc = subprocess.Popen(
+            [exe, "-displayfd", str(w), "-screen", "0", "640x480x24", "-nolisten", "tcp"],
+            pass_fds=(w,),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    except OSError as exc:
+        os.close(r)
+        os.close(w)
+        pytest.skip(f"Xvfb cannot start: {exc}")
+    os.close(w)
+    # Xvfb writes the display number, then "\n", in two writes, and dies if the pipe
+    # is closed in between: read up to the newline before closing it.
+    got = b""
+    try:
+        while not got.endswith(b"\n"):
+            ready, _, _ = select.select([r], [], [], 10.0)
+            chunk = os.read(r, 64) if ready else b""
+            if not chunk:
+                break
+            got += chunk
+    finally:
+        os.close(r)
+    number = got.decode().strip()
+    if not number.isdigit() or proc.poll() is not None:
+        proc.kill()
+        proc.wait()
+        pytest.skip("Xvfb could not start (no display number within 10 s)")
+    monkeypatch.setenv("DISPLAY", f":{number}")
+    yield f":{number}"
+    proc.terminate()
+    try:
+        proc.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def test_live_window_follows_a_run_and_closing_it_stops_the_run(xvfb):
+    sim = _small_sim()
+    obs = render.observers_from_args(_parse(["--gui", "--frame-every", "50", "--size", "320x200"]))
+    window = obs[0].observer
+    assert isinstance(window, render.LiveWindow) and window.gui is not None
+    calls = []
+
+    def close_after_three(sim, progress):
+        calls.append(progress.step)
+        if len(calls) == 3:
+            window.gui.running = False  # what the window manager's close button does
+
+    try:
+        finished = protocols.drive(
+            sim, 10_000, observers=obs + [taigran.Attached(close_after_three, 50)], chunk=50
+        )
+    finally:
+        render.finish_observers(obs)
+    assert finished is False  # the window asked the run to stop
+    assert int(sim.st.steps.to_numpy().max()) == 200  # three frames, then the stop at the fourth call
+    assert window.gui is None and window.stopped
