@@ -59,7 +59,7 @@ def pair_force(st: ti.template(), b, i, j, inv_dt, binding: ti.template(), dashp
     if ti.static(binding):
         ti_ = st.gtype[b, i]
         tj = st.gtype[b, j]
-        kbb = st.kbb[b][ti_, tj]
+        kbb = st.kbb[b, ti_, tj]
         if kbb != 0:
             f += binding_force(rij, dist, kbb)
     return f

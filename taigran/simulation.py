@@ -341,7 +341,7 @@ class Simulation:
                     mo = ti.max(mo, reach - dist)
                     if ti.static(self.binding):
                         tj = self.st.gtype[b, j]
-                        kbb = self.st.kbb[b][ti_, tj]
+                        kbb = self.st.kbb[b, ti_, tj]
                         if kbb != 0:
                             pe += binding_energy(dist, kbb)
             self.st.kinetic[b] = ke
