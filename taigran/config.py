@@ -107,7 +107,39 @@ class StrainProtocol:
         _at_least(self, "chunk_steps", 1, src)
 
 
-PROTOCOLS = {"collide": CollideProtocol, "strain": StrainProtocol}
+@dataclass
+class ReproduceProtocol(StrainProtocol):
+    """The paper's tables and figures: many configurations (and k1/k2 ratios), two settle modes."""
+
+    kind: str = "reproduce"
+    strains: list[float] = field(default_factory=lambda: [-4e-4, -2e-4, 0.0])
+    settle: str = "fire"  # how the "settled" mode settles: fire | md
+    configs: list[str] = field(default_factory=list)  # an explicit list (Table 1)
+    series: str = ""  # "fill": interstitials fill grains 3, 4, 5, ... in order (Fig. 6)
+    n_interstitial: list[int] = field(default_factory=list)  # every placement of each count
+    k_ratios: list[float] = field(default_factory=list)  # k1/k2 values, k2 = k1 / ratio; empty: model.k2
+    modes: list[str] = field(default_factory=lambda: ["paper", "settled"])
+    figure: str = "y1_vs_c"  # y1_vs_c | y1_mean_vs_ratio | degeneracy
+
+    def validate(self, src):
+        super().validate(src)
+        _choice(self, "settle", ("md", "fire"), src)
+        _choice(self, "series", ("", "fill"), src)
+        _choice(self, "figure", ("y1_vs_c", "y1_mean_vs_ratio", "degeneracy"), src)
+        if not self.modes or any(m not in ("paper", "settled") for m in self.modes):
+            raise InputError("protocol.modes", self.modes, "a non-empty list of 'paper' and 'settled'", src)
+        if any(r <= 0 for r in self.k_ratios):
+            raise InputError("protocol.k_ratios", self.k_ratios, "ratios k1/k2 > 0", src)
+        if not (self.configs or self.series or self.n_interstitial):
+            raise InputError(
+                "protocol.configs",
+                self.configs,
+                "configurations: configs, series = 'fill' or n_interstitial",
+                src,
+            )
+
+
+PROTOCOLS = {"collide": CollideProtocol, "strain": StrainProtocol, "reproduce": ReproduceProtocol}
 
 
 @dataclass
@@ -123,7 +155,7 @@ class Scene:
     model: Model
     integrator: IntegratorSection
     assembly: AssemblySection
-    protocol: CollideProtocol | StrainProtocol
+    protocol: CollideProtocol | StrainProtocol | ReproduceProtocol
     output: OutputSection
     source: str = ""
 

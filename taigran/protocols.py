@@ -6,6 +6,7 @@ observers, and return plain results.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -13,11 +14,11 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from . import analysis
-from .config import CollideProtocol, Scene, StrainProtocol
+from .config import CollideProtocol, ReproduceProtocol, Scene, StrainProtocol
 from .errors import InputError
-from .lattice import Lattice, concentration, parse_config
+from .lattice import Lattice, concentration, enumerate_configs, format_config, parse_config
 from .minimize import Fire
-from .model import A, Model, collision_analytic, contact_time
+from .model import A, I, Model, collision_analytic, contact_time
 from .observers import Attached, Progress
 from .simulation import (
     CLAMP,
@@ -220,19 +221,36 @@ class StrainResult:
         return "\n".join(lines)
 
 
-def strain_systems(scene: Scene) -> tuple[Lattice, list[SystemSpec]]:
+@dataclass(frozen=True)
+class Variant:
+    """One configuration (and model) of a strain batch; every strain is applied to it."""
+
+    config: str
+    model: Model
+    label: dict = field(default_factory=dict)
+
+
+def default_variants(scene: Scene) -> list[Variant]:
+    asm = scene.assembly
+    return [Variant(c, scene.model) for c in (asm.configs or [asm.config])]
+
+
+def strain_systems(scene: Scene, variants: list[Variant] | None = None) -> tuple[Lattice, list[SystemSpec]]:
+    """One system per variant x strain, variants outer, in the order given."""
     proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
     asm = scene.assembly
     lattice = Lattice(asm.columns, asm.rows, scene.model.diameter)
-    configs = asm.configs or [asm.config]
+    variants = variants if variants is not None else default_variants(scene)
     ends = lattice.left | lattice.right
     hold = np.where(ends, CLAMP if proto.ends == "clamp" else HOLD_X, 0)
     end = np.where(lattice.left, LEFT_END, np.where(lattice.right, RIGHT_END, NOT_END))
     specs = []
-    for k, cfg in enumerate(configs):
+    for k, var in enumerate(variants):
         field_name = "assembly.config" if not asm.configs else f"assembly.configs[{k}]"
+        if proto.kind == "reproduce":
+            field_name = f"protocol.configs[{k}]"
         try:
-            types = parse_config(cfg, lattice, field_name)
+            types = parse_config(var.config, lattice, field_name)
         except InputError as exc:
             raise InputError(exc.field, exc.value, exc.valid, scene.source) from None
         for s in proto.strains:
@@ -240,77 +258,118 @@ def strain_systems(scene: Scene) -> tuple[Lattice, list[SystemSpec]]:
                 SystemSpec(
                     strained_positions(lattice, s, proto.start),
                     types,
-                    scene.model,
+                    var.model,
                     hold=hold,
                     end=end,
-                    label={"config": cfg, "strain": float(s)},
+                    label={**var.label, "config": var.config, "strain": float(s), "variant": k},
                 )
             )
     return lattice, specs
 
 
-def strain(scene: Scene, observers: list[Attached] | None = None) -> StrainResult:
-    """Set L_k = L0 (1 + s_k), settle every system of the batch, measure F_k, fit Y1 per configuration."""
+@dataclass
+class Measured:
+    """Per-system end forces and settle status after one settle mode."""
+
+    F: np.ndarray
+    F_left: np.ndarray
+    F_right: np.ndarray
+    settled: np.ndarray
+    settle_time: list
+    settle_steps: np.ndarray
+    residual: np.ndarray
+    kinetic: np.ndarray
+
+
+def settle_and_measure(
+    scene: Scene, specs: list[SystemSpec], mode: str, observers: list[Attached] | None = None
+) -> Measured:
+    """Run one batch in one settle mode (md, fire or paper) and measure F on the end columns."""
     proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
-    lattice, specs = strain_systems(scene)
     dt = scene.integrator.dt
-    start = time.perf_counter()
     sim = Simulation(specs, dt=dt, scheme=scene.integrator.scheme)
     criteria = SettleCriteria(proto.force_tol, proto.kinetic_tol, proto.check_every)
-    notes = []
-    if proto.settle == "paper":
+    if mode == "paper":
         steps = int(round(proto.t_paper / dt))
         drive(sim, steps, None, observers, proto.chunk_steps, label="strain (paper, fixed t)")
-    elif proto.settle == "md":
+    elif mode == "md":
         steps = int(math.ceil(proto.t_final / dt))
         drive(sim, steps, criteria, observers, proto.chunk_steps, label="strain (settling)")
     else:
-        t_c = contact_time(scene.model)
+        t_c = min(contact_time(s.model) for s in specs)
         fire = Fire(sim, dt_start=dt * 10, dt_max=t_c / 10)
         fire.run(
             max_iter=int(math.ceil(proto.t_final / dt)), force_tol=proto.force_tol, chunk=proto.chunk_steps
         )
     d = sim.diagnostics()
-    if proto.settle == "fire":
+    if mode == "fire":
         settled = fire.converged
         settle_steps = fire.iterations
         settle_time = [None] * sim.B
     else:
-        if proto.settle == "md":
+        if mode == "md":
             settled = np.array([s == "settled" for s in d.status])
         else:
             settled = (d.residual < proto.force_tol) & (d.kinetic < proto.kinetic_tol)
-        settle_steps = np.where(settled, d.steps, -1) if proto.settle == "md" else d.steps
+        settle_steps = np.where(settled, d.steps, -1) if mode == "md" else d.steps
         settle_time = [float(t) if ok else None for t, ok in zip(d.steps * dt, settled, strict=True)]
-    if not settled.all():
-        notes.append(
-            f"{int((~settled).sum())} of {sim.B} systems did not meet the settle tolerances "
-            f"(residual < {proto.force_tol:g}, kinetic < {proto.kinetic_tol:g}); their F is not static."
-        )
-    F = (d.f_left - d.f_right) / 2
-    strains = [s.label["strain"] for s in specs]
-    L = [lattice.L0 * (1 + s) for s in strains]
-    cfgs = [s.label["config"] for s in specs]
-    A0 = analysis.A0_PER_D2 * scene.model.diameter**2
+    return Measured(
+        F=(d.f_left - d.f_right) / 2,
+        F_left=d.f_left,
+        F_right=d.f_right,
+        settled=settled,
+        settle_time=settle_time,
+        settle_steps=np.asarray(settle_steps),
+        residual=d.residual,
+        kinetic=d.kinetic,
+    )
+
+
+def fit_variants(lattice: Lattice, specs: list[SystemSpec], F: np.ndarray, A0: float) -> list[dict]:
+    """One Eq. 15 fit per variant, over its strains."""
+    variant = np.array([s.label["variant"] for s in specs])
+    L = np.array([lattice.L0 * (1 + s.label["strain"]) for s in specs])
     fits = []
-    for cfg in dict.fromkeys(cfgs):
-        idx = [k for k, c in enumerate(cfgs) if c == cfg]
-        fit = analysis.fit_modulus(np.array(L)[idx], F[idx], lattice.L0, A0)
-        types = specs[idx[0]].types
-        fits.append({"config": cfg, "C": concentration(types), **fit.to_dict()})
+    for v in dict.fromkeys(variant.tolist()):
+        idx = np.flatnonzero(variant == v)
+        fit = analysis.fit_modulus(L[idx], F[idx], lattice.L0, A0)
+        fits.append({"config": specs[idx[0]].label["config"], "C": concentration(specs[idx[0]].types),
+                     **fit.to_dict()})  # fmt: skip
+    return fits
+
+
+def _unsettled_note(m: Measured, proto: StrainProtocol, mode: str) -> list[str]:
+    n_bad = int((~m.settled).sum())
+    if not n_bad:
+        return []
+    return [
+        f"{mode}: {n_bad} of {m.settled.size} systems did not meet the settle tolerances "
+        f"(residual < {proto.force_tol:g}, kinetic < {proto.kinetic_tol:g}); their F is not static."
+    ]
+
+
+def strain(scene: Scene, observers: list[Attached] | None = None) -> StrainResult:
+    """Set L_k = L0 (1 + s_k), settle every system of the batch, measure F_k, fit Y1 per configuration."""
+    proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
+    start = time.perf_counter()
+    lattice, specs = strain_systems(scene)
+    m = settle_and_measure(scene, specs, proto.settle, observers)
+    A0 = analysis.A0_PER_D2 * scene.model.diameter**2
+    fits = fit_variants(lattice, specs, m.F, A0)
+    strains = [s.label["strain"] for s in specs]
     first = fits[0]
     return StrainResult(
         strain=strains,
-        L=L,
-        F=F.tolist(),
-        F_left=d.f_left.tolist(),
-        F_right=d.f_right.tolist(),
-        settled=settled.tolist(),
-        settle_time=settle_time,
-        settle_steps=[int(s) for s in settle_steps],
-        residual=d.residual.tolist(),
-        kinetic=d.kinetic.tolist(),
-        system_config=cfgs,
+        L=[lattice.L0 * (1 + s) for s in strains],
+        F=m.F.tolist(),
+        F_left=m.F_left.tolist(),
+        F_right=m.F_right.tolist(),
+        settled=m.settled.tolist(),
+        settle_time=m.settle_time,
+        settle_steps=[int(s) for s in m.settle_steps],
+        residual=m.residual.tolist(),
+        kinetic=m.kinetic.tolist(),
+        system_config=[s.label["config"] for s in specs],
         fits=fits,
         settle_mode=proto.settle,
         L0=lattice.L0,
@@ -322,8 +381,118 @@ def strain(scene: Scene, observers: list[Attached] | None = None) -> StrainResul
         config=first["config"],
         C=first["C"],
         wall_s=time.perf_counter() - start,
+        notes=_unsettled_note(m, proto, proto.settle),
+    )
+
+
+# ------------------------------------------------------------- reproduction
+def fill_series(lattice: Lattice) -> list[str]:
+    """C = 0, 1/N, 2/N, ...: interstitials fill the interior grains in grain order (the paper's Fig. 6)."""
+    out = []
+    types = np.full(lattice.n, A, dtype=np.int32)
+    out.append(format_config(types, lattice))
+    for g in lattice.interior:
+        types[g] = I
+        out.append(format_config(types, lattice))
+    return out
+
+
+def reproduction_variants(scene: Scene) -> list[Variant]:
+    proto: ReproduceProtocol = scene.protocol  # type: ignore[assignment]
+    asm = scene.assembly
+    lattice = Lattice(asm.columns, asm.rows, scene.model.diameter)
+    configs = list(proto.configs)
+    if proto.series == "fill":
+        configs += fill_series(lattice)
+    for n in proto.n_interstitial:
+        configs += enumerate_configs(lattice, n)
+    configs = list(dict.fromkeys(configs))
+    ratios = proto.k_ratios or [None]
+    out = []
+    for r in ratios:
+        model = scene.model if r is None else dataclasses.replace(scene.model, k2=scene.model.k1 / r)
+        ratio = r if r is not None else (model.k1 / model.k2 if model.k2 > 0 else math.inf)
+        out += [Variant(c, model, {"k_ratio": ratio}) for c in configs]
+    return out
+
+
+@dataclass
+class ReproduceResult:
+    """One row per configuration (x k1/k2 ratio), with Y1 settled and in the paper's fixed-time mode."""
+
+    rows: list[dict]
+    figure: str
+    strains: list[float]
+    settle_mode: str
+    L0: float
+    A0: float
+    convention: str = (
+        "F is the tension (F_left - F_right) / 2 on the end columns; Y1 by Eq. 15 with L0 the lattice "
+        "length and A0 = 2.5 D^2"
+    )
+    wall_s: float = 0.0
+    notes: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def summary(self) -> str:
+        has_ratio = len({r["k_ratio"] for r in self.rows}) > 1
+        head = f"{'k1/k2':>8}  " if has_ratio else ""
+        lines = [
+            f"{head}{'config':<22}{'C':>7}{'Y1 settled':>13}{'Y1 paper':>13}{'settled':>9}{'residual':>11}"
+        ]
+        shown = self.rows if len(self.rows) <= 40 else self.rows[:20] + self.rows[-5:]
+        for r in shown:
+            ratio = f"{r['k_ratio']:>8.3g}  " if has_ratio else ""
+            y1 = "-" if r.get("Y1") is None else f"{r['Y1']:.5g}"
+            y1p = "-" if r.get("Y1_paper") is None else f"{r['Y1_paper']:.5g}"
+            ok = {True: "yes", False: "NO", None: "-"}[r.get("settled")]
+            res = "-" if r.get("residual") is None else f"{r['residual']:.1e}"
+            lines.append(f"{ratio}{r['config']:<22}{r['C']:>7.3f}{y1:>13}{y1p:>13}{ok:>9}{res:>11}")
+        if len(shown) < len(self.rows):
+            lines.insert(21, f"... {len(self.rows) - len(shown)} more rows in results.json ...")
+        lines.append(self.convention)
+        lines += self.notes
+        return "\n".join(lines)
+
+
+def reproduce(scene: Scene, observers: list[Attached] | None = None) -> ReproduceResult:
+    """Every configuration x ratio x strain as one batch per mode: the paper's fixed t = 50 and settled."""
+    proto: ReproduceProtocol = scene.protocol  # type: ignore[assignment]
+    start = time.perf_counter()
+    variants = reproduction_variants(scene)
+    lattice, specs = strain_systems(scene, variants)
+    A0 = analysis.A0_PER_D2 * scene.model.diameter**2
+    rows = [
+        {"config": v.config, "C": concentration(parse_config(v.config, lattice)), **v.label} for v in variants
+    ]
+    notes = []
+    for mode in proto.modes:
+        settle = "paper" if mode == "paper" else proto.settle
+        m = settle_and_measure(scene, specs, settle, observers)
+        fits = fit_variants(lattice, specs, m.F, A0)
+        variant = np.array([s.label["variant"] for s in specs])
+        suffix = "_paper" if mode == "paper" else ""
+        for k, (row, fit) in enumerate(zip(rows, fits, strict=True)):
+            sel = variant == k
+            row["Y1" + suffix] = fit["Y1"]
+            row["slope" + suffix] = fit["slope"]
+            row["r2" + suffix] = fit["r2"]
+            row["settled" + suffix] = bool(m.settled[sel].all())
+            row["residual" + suffix] = float(m.residual[sel].max())
+            row["F" + suffix] = m.F[sel].tolist()
+        notes += _unsettled_note(m, proto, settle)
+    return ReproduceResult(
+        rows=rows,
+        figure=proto.figure,
+        strains=list(proto.strains),
+        settle_mode=proto.settle,
+        L0=lattice.L0,
+        A0=A0,
+        wall_s=time.perf_counter() - start,
         notes=notes,
     )
 
 
-PROTOCOL_RUNNERS = {"collide": collide, "strain": strain}
+PROTOCOL_RUNNERS = {"collide": collide, "strain": strain, "reproduce": reproduce}

@@ -90,3 +90,10 @@ def write_outputs(record: RunRecord, out_dir: Path) -> None:
             from .plots import plot_f_of_l
 
             plot_f_of_l(r, out_dir / "f_of_l.png")
+    elif record.scene.protocol.kind == "reproduce":
+        keys = [k for k in r.rows[0] if not k.startswith("F")]
+        io.write_csv(out_dir / "rows.csv", {k: [row.get(k) for row in r.rows] for k in keys})
+        if record.scene.output.plot:
+            from .plots import REPRODUCTION_FIGURES
+
+            REPRODUCTION_FIGURES[r.figure](r, out_dir / f"{r.figure}.png")

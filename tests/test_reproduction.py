@@ -1,0 +1,81 @@
+"""Small versions of the reproduction scenes: configurations, C values and output shapes."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import taigran
+from taigran.lattice import Lattice
+from taigran.protocols import fill_series
+
+QUICK = {"protocol.t_paper": 0.5, "protocol.strains": [-4e-4, 0.0]}
+
+
+def test_fill_series_is_the_papers_figure6_series():
+    series = fill_series(Lattice())
+    assert len(series) == 11
+    assert series[0] == "000 00 000 00 000 00"
+    assert series[1] == "000 10 000 00 000 00"
+    assert series[2] == "000 11 000 00 000 00"
+    assert series[-1] == "000 11 111 11 111 00"
+    Cs = [taigran.concentration(taigran.parse_config(c, Lattice())) for c in series]
+    np.testing.assert_allclose(Cs, np.arange(11) / 15)
+
+
+def test_table1_rows_carry_both_modes(tmp_path):
+    rec = taigran.run_scene("table1", QUICK, out=tmp_path)
+    data = json.loads((tmp_path / "results.json").read_text())
+    rows = data["rows"]
+    assert [r["config"] for r in rows] == rec.scene.protocol.configs and len(rows) == 6
+    # C from the configuration: the paper's C = 0.2 label for 000 10 011 10 000 00 is 4/15
+    assert [round(r["C"], 4) for r in rows] == [0.0, 0.2, 0.2667, 0.2, 0.4, 0.6]
+    for r in rows:
+        assert math.isfinite(r["Y1"]) and math.isfinite(r["Y1_paper"])
+        assert r["settled"] is True and r["settled_paper"] is False  # t = 0.5 is far from settled
+    assert (tmp_path / "y1_vs_c.png").stat().st_size > 5000
+    assert (tmp_path / "rows.csv").read_text().count("\n") == 7
+
+
+def test_sweep_c_has_one_series_per_ratio():
+    r = taigran.run_scene("sweep_c", {**QUICK, "protocol.modes": ["settled"]}, write=False).result
+    assert len(r.rows) == 3 * 11
+    assert sorted({row["k_ratio"] for row in r.rows}) == [10.0, 100.0, 1000.0]
+    # k2 = k1 / ratio changes only I-I pairs: with 0 or 1 interstitial Y1 cannot depend on it
+    first = [row["Y1"] for row in r.rows if row["config"] == "000 10 000 00 000 00"]
+    assert first[0] == first[1] == first[2]
+    last = [row["Y1"] for row in r.rows if row["config"] == "000 11 111 11 111 00"]
+    assert len(set(last)) == 3
+
+
+def test_sweep_k_spans_four_decades():
+    s = taigran.load_scene("sweep_k")
+    ratios = s.protocol.k_ratios
+    assert len(ratios) >= 10 and min(ratios) == 1.0 and max(ratios) == 1e4
+
+
+def test_degeneracy_enumerates_every_placement():
+    r = taigran.run_scene(
+        "degeneracy", {**QUICK, "protocol.n_interstitial": [1], "protocol.modes": ["settled"]}, write=False
+    ).result
+    assert len(r.rows) == 10 and len({row["config"] for row in r.rows}) == 10
+    assert all(row["C"] == pytest.approx(1 / 15) for row in r.rows)
+    assert taigran.load_scene("degeneracy").protocol.n_interstitial == [3]  # 120 configurations at C = 0.2
+
+
+def test_reproduce_needs_configurations():
+    with pytest.raises(taigran.InputError, match="configurations"):
+        taigran.load_scene("table1", {"protocol.configs": []})
+
+
+def test_report_writes_the_document(tmp_path):
+    from taigran.report import main
+
+    overrides = ["protocol.t_paper=0.2", "protocol.strains=[-4e-4,0]", "protocol.k_ratios=[10,100]",
+                 "protocol.n_interstitial=[1]"]  # fmt: skip
+    assert main(["--out", str(tmp_path / "docs"), "--runs", str(tmp_path / "runs"), "--set", *overrides]) == 0
+    text = (tmp_path / "docs" / "REPRODUCTION.md").read_text()
+    for words in ("Table 1", "Figure 6", "Figure 7", "Degeneracy", "k_EE = k1", "Rank correlation"):
+        assert words in text
+    assert (tmp_path / "docs" / "reproduction" / "table1_y1_vs_c.png").exists()
