@@ -117,6 +117,20 @@ def _arch_name(arch) -> str:
     return "cpu" if name in ("x64", "arm64") else name
 
 
+def shutdown() -> None:
+    """Release Taichi now rather than at interpreter exit.
+
+    Measured here: a process that made many simulations and ti.GUI canvases
+    could segfault in the garbage collection that follows Taichi's own exit
+    handler; an explicit reset before exit does not.
+    """
+    global _active, _actual_arch
+    if _active is not None:
+        ti.reset()
+        _active = None
+        _actual_arch = None
+
+
 def ensure() -> BackendConfig:
     """Initialise with the defaults unless something already did."""
     return _active if _active is not None else init()

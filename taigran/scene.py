@@ -97,5 +97,12 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _main_and_release() -> int:
+    try:
+        return main()
+    finally:
+        taigran.backend.shutdown()
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(_main_and_release())

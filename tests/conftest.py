@@ -8,3 +8,8 @@ os.environ.setdefault("TAIGRAN_CACHE_DIR", str(Path(__file__).resolve().parent.p
 import taigran  # noqa: E402
 
 taigran.backend.init(arch="cpu", precision="f64")
+
+
+def pytest_sessionfinish(session, exitstatus):
+    # Without this the pytest process can segfault after the last test (see backend.shutdown).
+    taigran.backend.shutdown()
