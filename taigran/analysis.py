@@ -32,6 +32,12 @@ class ModulusFit:
         return asdict(self)
 
 
+def check_lengths(L) -> None:
+    """A modulus needs at least two distinct lengths."""
+    if np.unique(np.asarray(L, dtype=float)).size < 2:
+        raise InputError("protocol.strains", list(L), "at least two distinct lengths to fit a modulus")
+
+
 def fit_modulus(L, F, L0: float, A0: float) -> ModulusFit:
     """Fit F(L); refuse fewer than two distinct lengths."""
     L = np.asarray(L, dtype=float)
@@ -40,8 +46,7 @@ def fit_modulus(L, F, L0: float, A0: float) -> ModulusFit:
         raise InputError("F(L)", (L.shape, F.shape), "two 1-D arrays of equal length")
     if not (np.all(np.isfinite(L)) and np.all(np.isfinite(F))):
         raise InputError("F(L)", "non-finite values", "finite lengths and forces")
-    if np.unique(L).size < 2:
-        raise InputError("protocol.strains", L.tolist(), "at least two distinct lengths to fit a modulus")
+    check_lengths(L)
     dL = L - L.mean()
     dF = F - F.mean()
     sxy = float(np.sum(dF * dL))

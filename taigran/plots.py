@@ -23,6 +23,8 @@ def plot_f_of_l(result, path) -> None:
         ax.plot(L[sel & settled], F[sel & settled], "o", color=color)
         if np.any(sel & ~settled):
             ax.plot(L[sel & ~settled], F[sel & ~settled], "x", color=color, label="not settled")
+        if fit["slope"] is None:  # too few finite points (diverged systems) for a line
+            continue
         xs = np.linspace(L[sel].min(), L[sel].max(), 50)
         ax.plot(
             xs,

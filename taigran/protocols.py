@@ -15,7 +15,7 @@ import numpy as np
 
 from . import analysis
 from .config import CollideProtocol, ReproduceProtocol, Scene, StrainProtocol
-from .errors import InputError
+from .errors import InputError, SimulationDiverged
 from .lattice import Lattice, concentration, enumerate_configs, format_config, parse_config
 from .minimize import Fire
 from .model import A, I, Model, collision_analytic, contact_time
@@ -39,6 +39,7 @@ def drive(
     observers: list[Attached] | None = None,
     chunk: int = 20000,
     label: str = "",
+    raise_on_diverge: bool = True,
 ) -> bool:
     """Advance every system until it stops or reaches ``max_steps``; call observers between chunks.
 
@@ -51,7 +52,7 @@ def drive(
     start = time.perf_counter()
     last_call = [-1] * len(observers)
     while True:
-        sim.advance(step_chunk, settle)
+        sim.advance(step_chunk, settle, raise_on_diverge=raise_on_diverge)
         steps = sim.st.steps.to_numpy()
         running = sim.running
         p = Progress(
@@ -184,6 +185,7 @@ class StrainResult:
     residual: list[float]
     kinetic: list[float]
     system_config: list[str]
+    status: list[str]
     fits: list[dict]
     settle_mode: str
     L0: float
@@ -279,6 +281,8 @@ class Measured:
     settle_steps: np.ndarray
     residual: np.ndarray
     kinetic: np.ndarray
+    status: list[str]
+    error: Exception | None = None  # the first divergence, raised once the results are written
 
 
 def settle_and_measure(
@@ -291,10 +295,12 @@ def settle_and_measure(
     criteria = SettleCriteria(proto.force_tol, proto.kinetic_tol, proto.check_every)
     if mode == "paper":
         steps = int(round(proto.t_paper / dt))
-        drive(sim, steps, None, observers, proto.chunk_steps, label="strain (paper, fixed t)")
+        drive(
+            sim, steps, None, observers, proto.chunk_steps, "strain (paper, fixed t)", raise_on_diverge=False
+        )
     elif mode == "md":
         steps = int(math.ceil(proto.t_final / dt))
-        drive(sim, steps, criteria, observers, proto.chunk_steps, label="strain (settling)")
+        drive(sim, steps, criteria, observers, proto.chunk_steps, "strain (settling)", raise_on_diverge=False)
     else:
         t_c = min(contact_time(s.model) for s in specs)
         fire = Fire(sim, dt_start=dt * 10, dt_max=t_c / 10)
@@ -313,36 +319,57 @@ def settle_and_measure(
             settled = (d.residual < proto.force_tol) & (d.kinetic < proto.kinetic_tol)
         settle_steps = np.where(settled, d.steps, -1) if mode == "md" else d.steps
         settle_time = [float(t) if ok else None for t, ok in zip(d.steps * dt, settled, strict=True)]
+    error = None
+    try:
+        sim.raise_if_diverged()
+    except SimulationDiverged as exc:
+        error = exc
+    bad = np.array([st == "diverged" for st in d.status])
+    # A diverged system's numbers mean nothing: they are written as null, never as NaN or garbage.
+    nan_if_bad = lambda a: np.where(bad, np.nan, a)  # noqa: E731
+    if mode == "fire":
+        d.status = ["settled" if ok else "capped" for ok in settled]
     return Measured(
-        F=(d.f_left - d.f_right) / 2,
-        F_left=d.f_left,
-        F_right=d.f_right,
+        F=nan_if_bad((d.f_left - d.f_right) / 2),
+        F_left=nan_if_bad(d.f_left),
+        F_right=nan_if_bad(d.f_right),
         settled=settled,
         settle_time=settle_time,
         settle_steps=np.asarray(settle_steps),
-        residual=d.residual,
-        kinetic=d.kinetic,
+        residual=nan_if_bad(d.residual),
+        kinetic=nan_if_bad(d.kinetic),
+        status=d.status,
+        error=error,
     )
 
 
 def fit_variants(lattice: Lattice, specs: list[SystemSpec], F: np.ndarray, A0: float) -> list[dict]:
-    """One Eq. 15 fit per variant, over its strains."""
+    """One Eq. 15 fit per variant over its strains; diverged systems (F = NaN) drop out."""
     variant = np.array([s.label["variant"] for s in specs])
     L = np.array([lattice.L0 * (1 + s.label["strain"]) for s in specs])
     fits = []
     for v in dict.fromkeys(variant.tolist()):
         idx = np.flatnonzero(variant == v)
-        fit = analysis.fit_modulus(L[idx], F[idx], lattice.L0, A0)
-        fits.append({"config": specs[idx[0]].label["config"], "C": concentration(specs[idx[0]].types),
-                     **fit.to_dict()})  # fmt: skip
+        analysis.check_lengths(L[idx])
+        head = {"config": specs[idx[0]].label["config"], "C": concentration(specs[idx[0]].types)}
+        ok = idx[np.isfinite(F[idx])]
+        if np.unique(L[ok]).size < 2:
+            empty = dict.fromkeys(("Y1", "slope", "intercept", "r2"))
+            fits.append({**head, **empty, "L0": lattice.L0, "A0": A0, "n_points": int(ok.size)})
+            continue
+        fits.append({**head, **analysis.fit_modulus(L[ok], F[ok], lattice.L0, A0).to_dict()})
     return fits
 
 
 def _unsettled_note(m: Measured, proto: StrainProtocol, mode: str) -> list[str]:
-    n_bad = int((~m.settled).sum())
+    notes = []
+    n_div = sum(st == "diverged" for st in m.status)
+    if n_div:
+        notes.append(f"{mode}: {n_div} of {len(m.status)} systems DIVERGED: {m.error}")
+    n_bad = int((~m.settled).sum()) - n_div
     if not n_bad:
-        return []
-    return [
+        return notes
+    return notes + [
         f"{mode}: {n_bad} of {m.settled.size} systems did not meet the settle tolerances "
         f"(residual < {proto.force_tol:g}, kinetic < {proto.kinetic_tol:g}); their F is not static."
     ]
@@ -358,7 +385,7 @@ def strain(scene: Scene, observers: list[Attached] | None = None) -> StrainResul
     fits = fit_variants(lattice, specs, m.F, A0)
     strains = [s.label["strain"] for s in specs]
     first = fits[0]
-    return StrainResult(
+    result = StrainResult(
         strain=strains,
         L=[lattice.L0 * (1 + s) for s in strains],
         F=m.F.tolist(),
@@ -370,6 +397,7 @@ def strain(scene: Scene, observers: list[Attached] | None = None) -> StrainResul
         residual=m.residual.tolist(),
         kinetic=m.kinetic.tolist(),
         system_config=[s.label["config"] for s in specs],
+        status=m.status,
         fits=fits,
         settle_mode=proto.settle,
         L0=lattice.L0,
@@ -383,6 +411,8 @@ def strain(scene: Scene, observers: list[Attached] | None = None) -> StrainResul
         wall_s=time.perf_counter() - start,
         notes=_unsettled_note(m, proto, proto.settle),
     )
+    result.error = m.error
+    return result
 
 
 # ------------------------------------------------------------- reproduction
@@ -468,6 +498,7 @@ def reproduce(scene: Scene, observers: list[Attached] | None = None) -> Reproduc
         {"config": v.config, "C": concentration(parse_config(v.config, lattice)), **v.label} for v in variants
     ]
     notes = []
+    error = None
     for mode in proto.modes:
         settle = "paper" if mode == "paper" else proto.settle
         m = settle_and_measure(scene, specs, settle, observers)
@@ -480,10 +511,11 @@ def reproduce(scene: Scene, observers: list[Attached] | None = None) -> Reproduc
             row["slope" + suffix] = fit["slope"]
             row["r2" + suffix] = fit["r2"]
             row["settled" + suffix] = bool(m.settled[sel].all())
-            row["residual" + suffix] = float(m.residual[sel].max())
+            row["residual" + suffix] = float(np.max(m.residual[sel]))
             row["F" + suffix] = m.F[sel].tolist()
         notes += _unsettled_note(m, proto, settle)
-    return ReproduceResult(
+        error = error or m.error
+    result = ReproduceResult(
         rows=rows,
         figure=proto.figure,
         strains=list(proto.strains),
@@ -493,6 +525,8 @@ def reproduce(scene: Scene, observers: list[Attached] | None = None) -> Reproduc
         wall_s=time.perf_counter() - start,
         notes=notes,
     )
+    result.error = error
+    return result
 
 
 PROTOCOL_RUNNERS = {"collide": collide, "strain": strain, "reproduce": reproduce}

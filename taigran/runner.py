@@ -8,6 +8,7 @@ from pathlib import Path
 
 from . import backend, io
 from .config import Scene, load_scene
+from .errors import InputError
 from .observers import Attached
 from .protocols import PROTOCOL_RUNNERS
 
@@ -51,18 +52,34 @@ def run_scene(
     out: str | Path | None = None,
     observers: list[Attached] | None = None,
     write: bool = True,
+    force: bool = False,
 ) -> RunRecord:
-    """Load (if given a name), run and, unless ``write=False``, write a scene's outputs."""
+    """Load (if given a name), run and, unless ``write=False``, write a scene's outputs.
+
+    A run in which some systems diverged writes the others' results, then raises
+    the first divergence. An existing results folder is only overwritten with ``force``.
+    """
     if not isinstance(scene, Scene):
         scene = load_scene(scene, overrides)
+    out_dir = None
+    if write:
+        out_dir = Path(out) if out else Path(scene.output.dir) if scene.output.dir else default_out_dir(scene)
+        if (out_dir / "results.json").exists() and not force:
+            raise InputError(
+                "--out",
+                str(out_dir),
+                "a new or empty folder: it already holds results.json (use --force to overwrite)",
+            )
     start = time.perf_counter()
     arch = init_backend(scene)
     result = PROTOCOL_RUNNERS[scene.protocol.kind](scene, observers)
     wall = time.perf_counter() - start
     record = RunRecord(scene, result, None, wall, arch, backend.versions())
     if write:
-        out_dir = Path(out) if out else Path(scene.output.dir) if scene.output.dir else default_out_dir(scene)
         write_outputs(record, out_dir)
+    error = getattr(result, "error", None)
+    if error is not None:
+        raise error  # after the finished systems are written
     return record
 
 

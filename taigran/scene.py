@@ -50,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arch", choices=["cpu", "cuda", "vulkan"], help="same as --set backend.arch=...")
     p.add_argument("--precision", choices=["f64", "f32"], help="same as --set backend.precision=...")
     p.add_argument("--threads", type=int, metavar="N", help="CPU threads (default: all cores)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing results folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list the scenes and exit")
     p.add_argument("--debug", action="store_true", help="show Python tracebacks")
@@ -76,7 +77,9 @@ def main(argv: list[str] | None = None) -> int:
         observers = [] if args.quiet else [taigran.Attached(taigran.ProgressBar(), 0)]
         render_observers = observers_from_args(args)  # InputError (exit 2) before any simulation
         try:
-            record = taigran.run_scene(scene, out=args.out, observers=observers + render_observers)
+            record = taigran.run_scene(
+                scene, out=args.out, observers=observers + render_observers, force=args.force
+            )
         finally:
             finish_observers(render_observers)
     except taigran.InputError as exc:
@@ -88,10 +91,20 @@ def main(argv: list[str] | None = None) -> int:
         if args.debug:
             traceback.print_exc()
         print(f"taigran: the simulation diverged: {exc}", file=sys.stderr)
+        print(
+            "taigran: the systems that did not diverge were written, with null for the others",
+            file=sys.stderr,
+        )
         return 3
     except KeyboardInterrupt:
         print("taigran: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # noqa: BLE001 - a bug of ours: say so plainly, traceback on request
+        if args.debug:
+            traceback.print_exc()
+        print(f"taigran: internal error ({type(exc).__name__}: {exc}); rerun with --debug for the traceback "
+              "and please report it", file=sys.stderr)  # fmt: skip
+        return 1
     print(record.result.summary())
     print(f"wall time {record.wall_s:.2f} s on {record.arch}; results in {record.out_dir}/")
     return 0

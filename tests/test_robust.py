@@ -1,0 +1,50 @@
+"""Runs that blow up stop cleanly and write no NaN; results are never silently overwritten."""
+
+import json
+import subprocess
+import sys
+
+import taigran
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "taigran.scene", *args], capture_output=True, text=True)
+
+
+def _strict_json(path):
+    def refuse(name):
+        raise AssertionError(f"{name} in {path}")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+def test_unstable_time_step_exits_3_with_the_engine_message_and_writes_no_nan(tmp_path):
+    out = tmp_path / "unstable"
+    p = _cli("strain", "--quiet", "--out", str(out), "--set", "integrator.dt=0.5", "protocol.t_final=200")
+    assert p.returncode == 3
+    assert "diverged" in p.stderr and "contact time" in p.stderr and "Traceback" not in p.stderr
+    data = _strict_json(out / "results.json")  # no NaN / Infinity tokens
+    assert data["status"] == ["diverged"] * 6 and data["F"] == [None] * 6 and data["Y1"] is None
+    csv = (out / "f_of_l.csv").read_text().lower()
+    assert "nan" not in csv and "inf" not in csv
+
+
+def test_out_refuses_to_overwrite_results_unless_forced(tmp_path):
+    out = tmp_path / "run"
+    args = ("collide", "--quiet", "--out", str(out), "--set", "protocol.phases=1")
+    assert _cli(*args).returncode == 0
+    before = (out / "results.json").read_text()
+    p = _cli(*args)
+    assert p.returncode == 2 and "--force" in p.stderr and "Traceback" not in p.stderr
+    assert (out / "results.json").read_text() == before
+    assert _cli(*args, "--force").returncode == 0
+
+
+def test_api_raises_after_writing_what_finished(tmp_path):
+    try:
+        taigran.run_scene("strain", {"integrator.dt": 0.5, "protocol.t_final": 200.0}, out=tmp_path / "r")
+    except taigran.SimulationDiverged as exc:
+        assert exc.system == 0 and exc.dt == 0.5
+    else:
+        raise AssertionError("no SimulationDiverged")
+    assert (tmp_path / "r" / "results.json").exists()
