@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from . import analysis
+from . import analysis, interrupts
 from .config import CollideProtocol, ReproduceProtocol, Scene, StrainProtocol
 from .errors import InputError, SimulationDiverged
 from .lattice import Lattice, concentration, enumerate_configs, format_config, parse_config
@@ -64,6 +64,8 @@ def drive(
             label=label,
         )
         finished = not running.any()
+        if interrupts.requested() and not finished:
+            raise interrupts.RunInterrupted({"sim": sim.checkpoint()})
         for k, a in enumerate(observers):
             due = p.step // a.interval if a.interval > 0 else p.step
             if due != last_call[k] or finished:
@@ -101,7 +103,9 @@ class CollideResult:
         )
 
 
-def collide(scene: Scene, observers: list[Attached] | None = None) -> CollideResult:
+def collide(
+    scene: Scene, observers: list[Attached] | None = None, resume: dict | None = None
+) -> CollideResult:
     """Two grains meet head-on; measure e and the contact time from the free flight before and after."""
     proto: CollideProtocol = scene.protocol  # type: ignore[assignment]
     model: Model = scene.model
@@ -198,6 +202,7 @@ class StrainResult:
     C: float = float("nan")
     wall_s: float = 0.0
     notes: list[str] = field(default_factory=list)
+    complete: bool = True  # False in the partial results of an interrupted run
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -286,13 +291,34 @@ class Measured:
 
 
 def settle_and_measure(
-    scene: Scene, specs: list[SystemSpec], mode: str, observers: list[Attached] | None = None
+    scene: Scene,
+    specs: list[SystemSpec],
+    mode: str,
+    observers: list[Attached] | None = None,
+    resume: dict | None = None,
 ) -> Measured:
-    """Run one batch in one settle mode (md, fire or paper) and measure F on the end columns."""
+    """Run one batch in one settle mode (md, fire or paper) and measure F on the end columns.
+
+    On Ctrl-C / SIGTERM it raises RunInterrupted carrying the batch's checkpoint and
+    the measurement of the systems already finished (the others as null).
+    """
     proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
     dt = scene.integrator.dt
     sim = Simulation(specs, dt=dt, scheme=scene.integrator.scheme)
+    if resume is not None and mode != "fire":
+        sim.restore(resume)
+    try:
+        return _settle(scene, sim, specs, mode, observers)
+    except interrupts.RunInterrupted as exc:
+        exc.state["partial"] = _measure(sim, proto, mode, dt, None, interrupted=True)
+        raise
+
+
+def _settle(scene: Scene, sim: Simulation, specs, mode: str, observers) -> Measured:
+    proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
+    dt = scene.integrator.dt
     criteria = SettleCriteria(proto.force_tol, proto.kinetic_tol, proto.check_every)
+    fire = None
     if mode == "paper":
         steps = int(round(proto.t_paper / dt))
         drive(
@@ -305,13 +331,26 @@ def settle_and_measure(
         t_c = min(contact_time(s.model) for s in specs)
         fire = Fire(sim, dt_start=dt * 10, dt_max=t_c / 10)
         fire.run(
-            max_iter=int(math.ceil(proto.t_final / dt)), force_tol=proto.force_tol, chunk=proto.chunk_steps
+            max_iter=int(math.ceil(proto.t_final / dt)),
+            force_tol=proto.force_tol,
+            chunk=proto.chunk_steps,
+            on_chunk=_stop_if_requested,
         )
+    return _measure(sim, proto, mode, dt, fire)
+
+
+def _stop_if_requested(_fire) -> None:
+    if interrupts.requested():
+        raise interrupts.RunInterrupted({})  # FIRE takes seconds: a resume simply runs it again
+
+
+def _measure(sim: Simulation, proto, mode: str, dt: float, fire, interrupted: bool = False) -> Measured:
     d = sim.diagnostics()
     if mode == "fire":
-        settled = fire.converged
-        settle_steps = fire.iterations
+        settled = fire.converged if fire is not None else np.zeros(sim.B, bool)
+        settle_steps = fire.iterations if fire is not None else np.zeros(sim.B, np.int64)
         settle_time = [None] * sim.B
+        d.status = ["settled" if ok else "capped" for ok in settled]
     else:
         if mode == "md":
             settled = np.array([s == "settled" for s in d.status])
@@ -324,11 +363,13 @@ def settle_and_measure(
         sim.raise_if_diverged()
     except SimulationDiverged as exc:
         error = exc
-    bad = np.array([st == "diverged" for st in d.status])
+    if interrupted:
+        d.status = ["interrupted" if st in ("running", "capped") or mode == "fire" else st for st in d.status]
+        if mode != "md":  # paper and fire systems are only done when the whole batch is
+            settled = np.zeros(sim.B, bool)
+    bad = np.array([st in ("diverged", "interrupted") for st in d.status])
     # A diverged system's numbers mean nothing: they are written as null, never as NaN or garbage.
     nan_if_bad = lambda a: np.where(bad, np.nan, a)  # noqa: E731
-    if mode == "fire":
-        d.status = ["settled" if ok else "capped" for ok in settled]
     return Measured(
         F=nan_if_bad((d.f_left - d.f_right) / 2),
         F_left=nan_if_bad(d.f_left),
@@ -375,12 +416,22 @@ def _unsettled_note(m: Measured, proto: StrainProtocol, mode: str) -> list[str]:
     ]
 
 
-def strain(scene: Scene, observers: list[Attached] | None = None) -> StrainResult:
+def strain(scene: Scene, observers: list[Attached] | None = None, resume: dict | None = None) -> StrainResult:
     """Set L_k = L0 (1 + s_k), settle every system of the batch, measure F_k, fit Y1 per configuration."""
     proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
     start = time.perf_counter()
     lattice, specs = strain_systems(scene)
-    m = settle_and_measure(scene, specs, proto.settle, observers)
+    try:
+        m = settle_and_measure(scene, specs, proto.settle, observers, resume=(resume or {}).get("sim"))
+    except interrupts.RunInterrupted as exc:
+        exc.state["result"] = _strain_result(scene, lattice, specs, exc.state["partial"], start)
+        exc.state["result"].complete = False
+        raise
+    return _strain_result(scene, lattice, specs, m, start)
+
+
+def _strain_result(scene: Scene, lattice: Lattice, specs, m: Measured, start: float) -> StrainResult:
+    proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
     A0 = analysis.A0_PER_D2 * scene.model.diameter**2
     fits = fit_variants(lattice, specs, m.F, A0)
     strains = [s.label["strain"] for s in specs]
@@ -462,6 +513,7 @@ class ReproduceResult:
     )
     wall_s: float = 0.0
     notes: list[str] = field(default_factory=list)
+    complete: bool = True
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -487,7 +539,9 @@ class ReproduceResult:
         return "\n".join(lines)
 
 
-def reproduce(scene: Scene, observers: list[Attached] | None = None) -> ReproduceResult:
+def reproduce(
+    scene: Scene, observers: list[Attached] | None = None, resume: dict | None = None
+) -> ReproduceResult:
     """Every configuration x ratio x strain as one batch per mode: the paper's fixed t = 50 and settled."""
     proto: ReproduceProtocol = scene.protocol  # type: ignore[assignment]
     start = time.perf_counter()
@@ -499,9 +553,25 @@ def reproduce(scene: Scene, observers: list[Attached] | None = None) -> Reproduc
     ]
     notes = []
     error = None
-    for mode in proto.modes:
+    done = 0
+    if resume:  # modes finished before the interruption are not run again
+        done = resume["meta"]["modes_done"]
+        rows, notes = resume["meta"]["rows"], resume["meta"]["notes"]
+    for index, mode in enumerate(proto.modes):
+        if index < done:
+            continue
         settle = "paper" if mode == "paper" else proto.settle
-        m = settle_and_measure(scene, specs, settle, observers)
+        try:
+            m = settle_and_measure(
+                scene, specs, settle, observers, resume=resume.get("sim") if resume else None
+            )
+        except interrupts.RunInterrupted as exc:
+            exc.state["meta"] = {"modes_done": index, "rows": rows, "notes": notes}
+            exc.state["result"] = ReproduceResult(
+                rows, proto.figure, list(proto.strains), proto.settle, lattice.L0, A0, complete=False
+            )
+            raise
+        resume = None
         fits = fit_variants(lattice, specs, m.F, A0)
         variant = np.array([s.label["variant"] for s in specs])
         suffix = "_paper" if mode == "paper" else ""

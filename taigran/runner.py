@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import json
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import backend, io
-from .config import Scene, load_scene
+import numpy as np
+
+from . import backend, interrupts, io
+from .config import Scene, load_scene, scene_from_dict
 from .errors import InputError
 from .observers import Attached
 from .protocols import PROTOCOL_RUNNERS
@@ -47,19 +51,28 @@ def init_backend(scene: Scene) -> str:
 
 
 def run_scene(
-    scene: Scene | str,
+    scene: Scene | str | None,
     overrides: dict | list[str] | None = None,
     out: str | Path | None = None,
     observers: list[Attached] | None = None,
     write: bool = True,
     force: bool = False,
+    resume: str | Path | None = None,
 ) -> RunRecord:
     """Load (if given a name), run and, unless ``write=False``, write a scene's outputs.
 
     A run in which some systems diverged writes the others' results, then raises
     the first divergence. An existing results folder is only overwritten with ``force``.
     """
-    if not isinstance(scene, Scene):
+    checkpoint = None
+    if resume is not None:
+        if overrides or scene is not None:
+            raise InputError(
+                "--resume", str(resume), "alone: the scene and its overrides come from the folder"
+            )
+        scene, checkpoint = load_checkpoint(Path(resume))
+        out, force = resume, True
+    elif not isinstance(scene, Scene):
         scene = load_scene(scene, overrides)
     out_dir = None
     if write:
@@ -72,15 +85,64 @@ def run_scene(
             )
     start = time.perf_counter()
     arch = init_backend(scene)
-    result = PROTOCOL_RUNNERS[scene.protocol.kind](scene, observers)
+    try:
+        with interrupts.deferred():
+            result = PROTOCOL_RUNNERS[scene.protocol.kind](scene, observers, resume=checkpoint)
+    except interrupts.RunInterrupted as exc:
+        if write and "result" in exc.state:
+            partial = RunRecord(
+                scene, exc.state["result"], None, time.perf_counter() - start, arch, backend.versions()
+            )
+            write_outputs(partial, out_dir)
+            save_checkpoint(out_dir, exc.state)
+        raise Interrupted(out_dir if write and "result" in exc.state else None) from None
     wall = time.perf_counter() - start
     record = RunRecord(scene, result, None, wall, arch, backend.versions())
     if write:
         write_outputs(record, out_dir)
+        (out_dir / CHECKPOINT).unlink(missing_ok=True)
     error = getattr(result, "error", None)
     if error is not None:
         raise error  # after the finished systems are written
     return record
+
+
+CHECKPOINT = "checkpoint.npz"
+
+
+class Interrupted(KeyboardInterrupt):
+    """A run stopped by Ctrl-C or SIGTERM; ``out_dir`` holds its partial results and checkpoint."""
+
+    def __init__(self, out_dir: Path | None):
+        super().__init__("interrupted")
+        self.out_dir = out_dir
+
+
+def save_checkpoint(out_dir: Path, state: dict) -> None:
+    arrays = {f"sim_{k}": v for k, v in (state.get("sim") or {}).items()}
+    meta = json.dumps(io._clean(state.get("meta") or {}))
+    tmp = out_dir / f".{CHECKPOINT}.tmp.npz"
+    np.savez(tmp, meta=np.array(meta), **arrays)
+    os.replace(tmp, out_dir / CHECKPOINT)
+
+
+def load_checkpoint(folder: Path) -> tuple[Scene, dict]:
+    """The scene a folder's results were made with, and the checkpoint to continue from."""
+    results, ckpt = folder / "results.json", folder / CHECKPOINT
+    if not results.is_file():
+        raise InputError(
+            "--resume", str(folder), "a folder written by an interrupted run (no results.json here)"
+        )
+    if not ckpt.is_file():
+        raise InputError(
+            "--resume", str(folder), "an interrupted run's folder: this one has no checkpoint (it finished)"
+        )
+    data = json.loads(results.read_text())
+    scene = scene_from_dict(data["scene"], str(results))
+    with np.load(ckpt) as z:
+        sim = {k[4:]: z[k] for k in z.files if k.startswith("sim_")}
+        meta = json.loads(str(z["meta"]))
+    return scene, {"sim": sim or None, "meta": meta}
 
 
 def write_outputs(record: RunRecord, out_dir: Path) -> None:

@@ -51,6 +51,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--precision", choices=["f64", "f32"], help="same as --set backend.precision=...")
     p.add_argument("--threads", type=int, metavar="N", help="CPU threads (default: all cores)")
     p.add_argument("--force", action="store_true", help="overwrite an existing results folder")
+    p.add_argument(
+        "--resume",
+        metavar="DIR",
+        help="continue an interrupted run from DIR's checkpoint (Ctrl-C or SIGTERM write one); NAME not needed",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list the scenes and exit")
     p.add_argument("--debug", action="store_true", help="show Python tracebacks")
@@ -64,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         for name in taigran.scene_names():
             print(name)
         return 0
-    if not args.name:
+    if not args.name and not args.resume:
         build_parser().print_usage(sys.stderr)
         print("error: NAME is required (see --list)", file=sys.stderr)
         return 2
@@ -73,12 +78,20 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, flag) is not None:
             overrides.append(f"backend.{flag}={getattr(args, flag)!r}".replace("'", '"'))
     try:
-        scene = taigran.load_scene(args.name, overrides)
+        if args.resume and (args.name or overrides):
+            raise taigran.InputError(
+                "--resume", args.resume, "alone: the scene and its overrides come from DIR"
+            )
+        scene = None if args.resume else taigran.load_scene(args.name, overrides)
         observers = [] if args.quiet else [taigran.Attached(taigran.ProgressBar(), 0)]
         render_observers = observers_from_args(args)  # InputError (exit 2) before any simulation
         try:
             record = taigran.run_scene(
-                scene, out=args.out, observers=observers + render_observers, force=args.force
+                scene,
+                out=args.out,
+                observers=observers + render_observers,
+                force=args.force,
+                resume=args.resume,
             )
         finally:
             finish_observers(render_observers)
@@ -96,8 +109,13 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 3
-    except KeyboardInterrupt:
-        print("taigran: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        out_dir = getattr(exc, "out_dir", None)
+        if out_dir is not None:
+            print(f"\ntaigran: interrupted; finished systems and a checkpoint are in {out_dir}/ "
+                  f"(continue with: python -m taigran.scene --resume {out_dir})", file=sys.stderr)  # fmt: skip
+        else:
+            print("\ntaigran: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # noqa: BLE001 - a bug of ours: say so plainly, traceback on request
         if args.debug:

@@ -359,6 +359,30 @@ class Simulation:
         self.st.r.from_numpy(r)
         self._initialize()
 
+    _CHECKPOINTED = (
+        "r",
+        "steps",
+        "status",
+        "settle_step",
+        "fail_step",
+        "fail_grain",
+        "fail_reason",
+        "max_steps",
+    )
+
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        """The evolving state of every system, enough to continue bit-identically."""
+        return {name: getattr(self.st, name).to_numpy() for name in self._CHECKPOINTED}
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        """Continue from ``checkpoint()`` output of a Simulation built from the same systems."""
+        for name in self._CHECKPOINTED:
+            field_ = getattr(self.st, name)
+            value = np.asarray(state[name])
+            if value.shape != field_.shape and value.shape[: len(field_.shape)] != field_.shape:
+                raise InputError("checkpoint", name, f"the shape of this batch ({field_.shape})")
+            field_.from_numpy(value.astype(field_.to_numpy().dtype))
+
     def set_step_cap(self, max_steps: int | Sequence[int]) -> None:
         """Each system stops (status ``capped``) after this many steps in all."""
         caps = np.broadcast_to(np.asarray(max_steps, dtype=np.int64), (self.B,)).copy()

@@ -48,3 +48,42 @@ def test_api_raises_after_writing_what_finished(tmp_path):
     else:
         raise AssertionError("no SimulationDiverged")
     assert (tmp_path / "r" / "results.json").exists()
+
+
+def test_a_killed_sweep_resumes_to_the_same_results(tmp_path):
+    import os
+    import re
+    import signal
+    import time
+
+    overrides = ["protocol.settle=paper", "protocol.t_paper=400", "protocol.chunk_steps=2000",
+                 "protocol.strains=[-2e-4,0]", 'assembly.configs=["000 00 000 00 000 00","000 10 100 10 000 00"]']  # fmt: skip
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "taigran.scene", "strain", "--out", str(out), "--set", *overrides],
+        stderr=subprocess.PIPE,
+    )
+    seen, deadline = b"", time.time() + 120
+    while not re.search(rb"step [1-9]", seen) and time.time() < deadline:
+        seen += os.read(proc.stderr.fileno(), 4096)  # the progress bar: the run is under way
+    proc.send_signal(signal.SIGTERM)
+    rest = proc.communicate(timeout=120)[1]
+    assert proc.returncode == 130, (seen + rest).decode()[-500:]
+    assert b"--resume" in rest
+    partial = _strict_json(out / "results.json")
+    assert partial["complete"] is False and (out / "checkpoint.npz").exists()
+
+    p = _cli("--resume", str(out), "--quiet")
+    assert p.returncode == 0, p.stderr
+    resumed = _strict_json(out / "results.json")
+    assert resumed["complete"] is True and not (out / "checkpoint.npz").exists()
+
+    whole = taigran.run_scene("strain", overrides, write=False).result
+    assert resumed["F"] == whole.F and resumed["F_left"] == whole.F_left and resumed["residual"] == whole.residual
+
+
+def test_resume_of_a_finished_folder_says_so(tmp_path):
+    out = tmp_path / "done"
+    assert _cli("collide", "--quiet", "--out", str(out), "--set", "protocol.phases=1").returncode == 0
+    p = _cli("--resume", str(out))
+    assert p.returncode == 2 and "no checkpoint" in p.stderr
