@@ -12,17 +12,19 @@ import copy
 import dataclasses
 import difflib
 import math
+import tomllib
 import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import tomllib
-
 from .errors import InputError
 from .model import Model
 
 SCENE_DIR = Path(__file__).resolve().parent.parent / "scenes"
+MAX_GRAINS = 50_000_000
+MAX_I32 = 2**31 - 1
+MAX_STEPS = 2**62
 
 
 @dataclass
@@ -41,6 +43,7 @@ class BackendSection:
         _choice(self, "arch", ("cpu", "cuda", "vulkan"), src)
         _choice(self, "precision", ("f64", "f32"), src)
         _at_least(self, "threads", 0, src)
+        _at_most(self, "threads", 1024, src)
 
 
 @dataclass
@@ -63,6 +66,10 @@ class AssemblySection:
     def validate(self, src):
         _at_least(self, "columns", 2, src)
         _at_least(self, "rows", 2, src)
+        if self.columns * self.rows > MAX_GRAINS:
+            raise InputError(
+                "assembly.columns x assembly.rows", (self.columns, self.rows), f"at most {MAX_GRAINS:,} grains", src
+            )
 
 
 @dataclass
@@ -76,6 +83,7 @@ class CollideProtocol:
         _positive(self, "speed", src)
         _positive(self, "gap", src)
         _at_least(self, "phases", 1, src)
+        _at_most(self, "phases", 100_000, src)
 
 
 @dataclass
@@ -98,6 +106,8 @@ class StrainProtocol:
         for s in self.strains:
             if not math.isfinite(s) or s <= -1:
                 raise InputError("protocol.strains", self.strains, "strains that are finite and > -1", src)
+        if len(set(self.strains)) < 2:
+            raise InputError("protocol.strains", self.strains, "at least two distinct strains to fit a modulus", src)
         _choice(self, "settle", ("md", "fire", "paper"), src)
         _choice(self, "ends", ("hold_x", "clamp"), src)
         _choice(self, "start", ("affine", "move_end"), src)
@@ -105,6 +115,8 @@ class StrainProtocol:
             _positive(self, name, src)
         _at_least(self, "check_every", 1, src)
         _at_least(self, "chunk_steps", 1, src)
+        _at_most(self, "check_every", MAX_I32, src)
+        _at_most(self, "chunk_steps", MAX_I32, src)
 
 
 @dataclass
@@ -181,9 +193,7 @@ def resolve_scene_path(name: str) -> Path:
     p = Path(name)
     if p.suffix == ".toml" or p.exists():
         if not p.is_file():
-            raise InputError(
-                "scene", name, "an existing .toml file or a scene name: " + ", ".join(scene_names())
-            )
+            raise InputError("scene", name, "an existing .toml file or a scene name: " + ", ".join(scene_names()))
         return p
     candidate = SCENE_DIR / f"{name}.toml"
     if candidate.is_file():
@@ -235,9 +245,13 @@ def load_scene(name: str, overrides: dict[str, object] | list[str] | None = None
     """Read, override and validate a scene."""
     path = resolve_scene_path(name)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise InputError("scene file", str(path), f"valid TOML ({exc})", str(path)) from None
+    except UnicodeDecodeError as exc:
+        raise InputError("scene file", str(path), f"UTF-8 text ({exc.reason} at byte {exc.start})", str(path)) from None
+    except OSError as exc:
+        raise InputError("scene file", str(path), f"a readable file ({exc.strerror})", str(path)) from None
     data = apply_overrides(data, overrides)
     scene = scene_from_dict(data, str(path))
     if not scene.scene.name or scene.scene.name == "scene":
@@ -248,9 +262,7 @@ def load_scene(name: str, overrides: dict[str, object] | list[str] | None = None
 def scene_from_dict(data: dict, source: str = "<scene>") -> Scene:
     unknown = set(data) - set(SECTIONS) - {"protocol"}
     for key in sorted(unknown):
-        raise InputError(
-            key, data[key], _unknown_msg(key, list(SECTIONS) + ["protocol"], "a section"), source
-        )
+        raise InputError(key, data[key], _unknown_msg(key, list(SECTIONS) + ["protocol"], "a section"), source)
     built = {}
     for name, cls in SECTIONS.items():
         built[name] = _build(cls, data.get(name, {}), name, source)
@@ -258,10 +270,57 @@ def scene_from_dict(data: dict, source: str = "<scene>") -> Scene:
     if not isinstance(proto, dict):
         raise InputError("protocol", proto, "a table", source)
     kind = proto.get("kind", "strain")
-    if kind not in PROTOCOLS:
+    if not isinstance(kind, str) or kind not in PROTOCOLS:
         raise InputError("protocol.kind", kind, f"one of {', '.join(PROTOCOLS)}", source)
     built["protocol"] = _build(PROTOCOLS[kind], proto, "protocol", source)
-    return Scene(**built, source=source)
+    scene = Scene(**built, source=source)
+    _validate_across_sections(scene)
+    return scene
+
+
+def _validate_across_sections(scene: Scene) -> None:
+    """Checks that need two sections: step counts (times over dt) and bitstrings (against the lattice)."""
+    from .lattice import Lattice, parse_config
+
+    p, dt, src = scene.protocol, scene.integrator.dt, scene.source
+    for name in ("t_final", "t_paper"):
+        if hasattr(p, name) and getattr(p, name) / dt > MAX_STEPS:
+            raise InputError(
+                "integrator.dt",
+                dt,
+                f"a step that needs at most {MAX_STEPS:.3g} steps over protocol.{name} = "
+                f"{getattr(p, name):g} (lower protocol.{name} or raise dt)",
+                src,
+            )
+    if p.kind == "collide":
+        from .model import collision_analytic
+
+        m = scene.model
+        if m.k1 != 0:
+            raise InputError(
+                "model.k1", m.k1, "0 for the collide scene: restitution is defined for contact alone", src
+            )
+        if not math.isfinite(collision_analytic(m.k_r, m.k_v, m.mass, m.mass).contact_time):
+            raise InputError("model.k_v", m.k_v, "below critical damping, 2 sqrt(k_r m_eff), for a collision", src)
+        return
+    if p.kind == "strain":
+        lattice = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter)
+        asm = scene.assembly
+        named = [(f"assembly.configs[{k}]", c) for k, c in enumerate(asm.configs)] or [("assembly.config", asm.config)]
+    elif p.kind == "reproduce":
+        lattice = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter)
+        named = [(f"protocol.configs[{k}]", c) for k, c in enumerate(p.configs)]
+        for n in p.n_interstitial:
+            if not 0 <= n <= lattice.interior.size:
+                raise InputError("protocol.n_interstitial", p.n_interstitial,
+                                 f"counts from 0 to {lattice.interior.size} (the interior grains)", src)  # fmt: skip
+    else:
+        return
+    for field_name, text in named:
+        try:
+            parse_config(text, lattice, field_name)
+        except InputError as exc:
+            raise InputError(exc.field, exc.value, exc.valid, src) from None
 
 
 def _unknown_msg(key: str, names: list[str], what: str) -> str:
@@ -352,6 +411,12 @@ def _choice(obj, name, options, src):
     if value not in options:
         section = _section_of(obj)
         raise InputError(f"{section}.{name}", value, "one of " + ", ".join(repr(o) for o in options), src)
+
+
+def _at_most(obj, name, high, src):
+    value = getattr(obj, name)
+    if value > high:
+        raise InputError(f"{_section_of(obj)}.{name}", value, f"a number <= {high:,}", src)
 
 
 def _positive(obj, name, src):

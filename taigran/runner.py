@@ -67,9 +67,7 @@ def run_scene(
     checkpoint = None
     if resume is not None:
         if overrides or scene is not None:
-            raise InputError(
-                "--resume", str(resume), "alone: the scene and its overrides come from the folder"
-            )
+            raise InputError("--resume", str(resume), "alone: the scene and its overrides come from the folder")
         scene, checkpoint = load_checkpoint(Path(resume))
         out, force = resume, True
     elif not isinstance(scene, Scene):
@@ -83,6 +81,10 @@ def run_scene(
                 str(out_dir),
                 "a new or empty folder: it already holds results.json (use --force to overwrite)",
             )
+        try:  # a folder that cannot be made should fail now, not after the run
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError("--out", str(out_dir), f"a folder that can be created ({exc.strerror})") from None
     start = time.perf_counter()
     arch = init_backend(scene)
     try:
@@ -90,9 +92,7 @@ def run_scene(
             result = PROTOCOL_RUNNERS[scene.protocol.kind](scene, observers, resume=checkpoint)
     except interrupts.RunInterrupted as exc:
         if write and "result" in exc.state:
-            partial = RunRecord(
-                scene, exc.state["result"], None, time.perf_counter() - start, arch, backend.versions()
-            )
+            partial = RunRecord(scene, exc.state["result"], None, time.perf_counter() - start, arch, backend.versions())
             write_outputs(partial, out_dir)
             save_checkpoint(out_dir, exc.state)
         raise Interrupted(out_dir if write and "result" in exc.state else None) from None
@@ -130,9 +130,7 @@ def load_checkpoint(folder: Path) -> tuple[Scene, dict]:
     """The scene a folder's results were made with, and the checkpoint to continue from."""
     results, ckpt = folder / "results.json", folder / CHECKPOINT
     if not results.is_file():
-        raise InputError(
-            "--resume", str(folder), "a folder written by an interrupted run (no results.json here)"
-        )
+        raise InputError("--resume", str(folder), "a folder written by an interrupted run (no results.json here)")
     if not ckpt.is_file():
         raise InputError(
             "--resume", str(folder), "an interrupted run's folder: this one has no checkpoint (it finished)"

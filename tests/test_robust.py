@@ -56,8 +56,13 @@ def test_a_killed_sweep_resumes_to_the_same_results(tmp_path):
     import signal
     import time
 
-    overrides = ["protocol.settle=paper", "protocol.t_paper=400", "protocol.chunk_steps=2000",
-                 "protocol.strains=[-2e-4,0]", 'assembly.configs=["000 00 000 00 000 00","000 10 100 10 000 00"]']  # fmt: skip
+    overrides = [
+        "protocol.settle=paper",
+        "protocol.t_paper=400",
+        "protocol.chunk_steps=2000",
+        "protocol.strains=[-2e-4,0]",
+        'assembly.configs=["000 00 000 00 000 00","000 10 100 10 000 00"]',
+    ]
     out = tmp_path / "killed"
     proc = subprocess.Popen(
         [sys.executable, "-m", "taigran.scene", "strain", "--out", str(out), "--set", *overrides],

@@ -130,7 +130,7 @@ def test_unstable_time_step_stops_with_the_engine_error():
     [
         ({"protocol.strains": []}, "non-empty"),
         ({"protocol.strains": [0.0, -2.0]}, "> -1"),
-        ({"protocol.strains": [0.0, 0.0]}, "two distinct lengths"),
+        ({"protocol.strains": [0.0, 0.0]}, "two distinct strains"),
         ({"assembly.config": "000 10 100"}, "15 bits"),
         ({"assembly.config": "100 10 100 10 000 00"}, "end column"),
         ({"assembly.configs": ["000 00 000 00 000 00", "000 2 0 000 00 000 00"]}, "assembly.configs[1]"),
