@@ -1,0 +1,244 @@
+"""The cell-built neighbour list: the same pairs as a brute-force search, and forces equal to all pairs.
+
+Forces are gathered over each grain's list in ascending grain order, so the cell-list force
+must equal the all-pairs force with the same cutoff bit for bit, and an independent NumPy sum
+to round-off, on jammed and dilute configurations, with grains on cell borders and corners,
+in non-square boxes, for a skin of 0 (cells just wider than the cutoff) and a skin of 0.3 D.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from taigran.cells import MARGIN, NeighbourList, grid_shape
+from taigran.large import LargeSimulation
+from taigran.model import A, E, I, Model
+from taigran.simulation import SystemSpec
+
+N = 400
+CUTOFF = 2.5
+MODEL = Model(k1=1e-2, k2=3e-3, k_EE=5e-3, b=(1, 2, 3))  # every type pair with its own k b b
+
+
+def numpy_forces(x, v, types, model, rc):
+    """Independent all-pairs sum of the pair laws (MODEL.md) with the binding cut at rc."""
+    bb = np.asarray(model.b, dtype=float)
+    kbb = model.k_table() * np.outer(bb, bb)
+    rij = x[:, None, :] - x[None, :, :]
+    d = np.sqrt((rij**2).sum(-1))
+    np.fill_diagonal(d, np.inf)
+    n = rij / d[..., None]
+    xi = model.diameter - d
+    vn = ((v[:, None, :] - v[None, :, :]) * n).sum(-1)
+    mag = np.where(xi > 0, model.k_r * xi - model.k_v * vn, 0.0)
+    K = kbb[types[:, None], types[None, :]]
+    bind = np.where((K != 0) & (d < rc), -K / d**3, 0.0)
+    return (mag[..., None] * n).sum(1) + (bind[..., None] * rij).sum(1)
+
+
+def random_box(rng, lx, ly, n=N):
+    return rng.uniform(0, 1, (n, 2)) * [lx, ly]
+
+
+def jammed(rng):
+    # packing fraction 0.85 in a 3:1 box: random positions, so many deep overlaps
+    area = N * math.pi / 4 / 0.85
+    ly = math.sqrt(area / 3)
+    return random_box(rng, 3 * ly, ly)
+
+
+def dilute(rng):
+    # packing fraction 0.02 in a 4:1 box: few contacts, most pairs beyond the cutoff
+    area = N * math.pi / 4 / 0.02
+    ly = math.sqrt(area / 4)
+    return random_box(rng, 4 * ly, ly)
+
+
+def on_borders(rng, cell_width):
+    """Grains on cell borders and corners, and pairs straddling them at distances just inside and
+    just outside the cutoff, in a box whose corners (two grains) fix the grid."""
+    lx, ly = 31.0, 13.0
+    nx, ny = grid_shape(np.array([lx, ly]), cell_width, N + 16)
+    wx, wy = lx / nx, ly / ny
+    assert nx >= 3 and ny >= 3
+    pts = [(0.0, 0.0), (lx, ly)]
+    pts += [(k * wx, m * wy) for k in range(1, nx) for m in range(1, ny)]  # cell corners
+    for k in range(1, nx):  # vertical borders
+        for d in (CUTOFF * (1 - 1e-9), CUTOFF * (1 + 1e-9), 0.5 * CUTOFF, cell_width * (1 - 1e-9)):
+            y = rng.uniform(0.5, ly - 0.5)
+            pts += [(k * wx - d / 2, y), (k * wx + d / 2, y)]
+        y = rng.uniform(0.5, ly - 0.5)
+        pts += [(k * wx, y), (k * wx - CUTOFF * (1 - 1e-9), y)]  # one on the border, one a cutoff away
+    for m in range(1, ny):  # horizontal borders
+        for d in (CUTOFF * (1 - 1e-9), CUTOFF * (1 + 1e-9)):
+            x = rng.uniform(0.5, lx - 0.5)
+            pts += [(x, m * wy - d / 2), (x, m * wy + d / 2)]
+    for k in range(1, nx):  # diagonal pairs across cell corners
+        for m in range(1, ny):
+            e = CUTOFF * (1 - 1e-9) / (2 * math.sqrt(2))
+            pts += [(k * wx - e, m * wy - e), (k * wx + e, m * wy + e)]
+    pts = np.array(pts)[:N]
+    return np.vstack([pts, random_box(rng, lx, ly, N - len(pts))])
+
+
+CONFIGS = {"jammed": jammed, "dilute": dilute}
+
+
+@pytest.fixture(scope="module", params=[0.0, 0.3], ids=["skin0", "skin0.3"])
+def engine(request):
+    rng = np.random.default_rng(7)
+    types = rng.choice([A, E, I], size=N).astype(np.int32)
+    spec = SystemSpec(jammed(rng), types, MODEL, velocities=rng.normal(0, 0.1, (N, 2)))
+    sim = LargeSimulation([spec], scheme="verlet", cutoff=CUTOFF, skin=request.param, energy_guard=None)
+    return sim, types
+
+
+def set_state(sim, x, v):
+    r = sim.derivatives()
+    r[0, 0] = x
+    r[1, 0] = v * sim.dts[0]
+    sim._put_r(r)
+
+
+def brute_pairs(x, radius):
+    d = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1))
+    np.fill_diagonal(d, np.inf)
+    return [np.flatnonzero(row < radius) for row in d]
+
+
+def check_forces(sim, types, x, v):
+    set_state(sim, x, v)
+    f_cells = sim.forces()[0]
+    f_all = sim.forces_all_pairs()[0]
+    f_np = numpy_forces(x, v, types, MODEL, CUTOFF)
+    assert np.array_equal(f_cells, f_all), np.abs(f_cells - f_all).max()
+    scale = np.abs(f_np).max()
+    np.testing.assert_allclose(f_cells, f_np, rtol=1e-12, atol=1e-12 * scale)
+    # the list holds exactly the pairs within cutoff + skin of the positions it was built at
+    lists = sim.nl.lists()[0]
+    ref = sim.nl.ref.to_numpy()[0]
+    expected = brute_pairs(ref, CUTOFF + sim.skin)
+    assert all(np.array_equal(a, b) for a, b in zip(lists, expected, strict=True))
+    return f_cells
+
+
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_cell_forces_equal_all_pairs(engine, name):
+    sim, types = engine
+    rng = np.random.default_rng(11)
+    x = CONFIGS[name](rng)
+    builds = sim.nl.builds
+    check_forces(sim, types, x, rng.normal(0, 0.1, x.shape))
+    assert sim.nl.builds == builds + 1  # moving every grain far rebuilds the list
+
+
+def test_cell_forces_with_grains_on_cell_borders(engine):
+    sim, types = engine
+    rng = np.random.default_rng(12)
+    x = on_borders(rng, sim.nl.cell_width[0])
+    check_forces(sim, types, x, rng.normal(0, 0.1, x.shape))
+    grid = sim.nl.grids[0]
+    # the grid is the one the configuration was laid out on: grains really sit on its borders
+    assert grid["origin"] == [0.0, 0.0] and grid["extent"] == [31.0, 13.0]
+    assert min(grid["cell"]) >= (CUTOFF + sim.skin) * (1 + MARGIN) * (1 - 1e-15)
+
+
+def test_forces_bit_identical_across_builds_and_skins(engine):
+    sim, types = engine
+    rng = np.random.default_rng(13)
+    x, v = jammed(rng), rng.normal(0, 0.1, (N, 2))
+    first = check_forces(sim, types, x, v)
+    for _ in range(2):  # rebuilds scatter the cells in whatever order the atomics run
+        sim._set_ref()
+        sim.nl.build()
+        assert np.array_equal(sim.forces()[0], first)
+    # a list that is not rebuilt because grains moved less than skin / 2 gives the force at the new place
+    if sim.skin > 0:
+        builds = sim.nl.builds
+        x2 = x + rng.uniform(-1, 1, x.shape) * 0.2 * sim.skin
+        f2 = check_forces_no_list_check(sim, types, x2, v)
+        assert sim.nl.builds == builds
+        np.testing.assert_array_equal(f2, sim.forces_all_pairs()[0])
+
+
+def check_forces_no_list_check(sim, types, x, v):
+    set_state(sim, x, v)
+    f = sim.forces()[0]
+    scale = np.abs(f).max()
+    np.testing.assert_allclose(f, numpy_forces(x, v, types, MODEL, CUTOFF), rtol=1e-12, atol=1e-12 * scale)
+    return f
+
+
+_FIRST = {}
+
+
+def test_forces_do_not_depend_on_the_skin(engine):
+    """Different skins give different grids and lists, and the same bits (compared on the second engine)."""
+    sim, types = engine
+    rng = np.random.default_rng(14)
+    x, v = dilute(rng), rng.normal(0, 0.1, (N, 2))
+    set_state(sim, x, v)
+    f = sim.forces()[0]
+    skin, first = _FIRST.setdefault("f", (sim.skin, f))
+    if skin != sim.skin:
+        assert np.array_equal(f, first)
+
+
+# ------------------------------------------------------------ the list on its own
+def test_neighbour_list_matches_brute_force_in_a_batch():
+    rng = np.random.default_rng(3)
+    boxes = [(20.0, 20.0), (45.0, 6.0)]
+    nl = NeighbourList(2, 300, [2.5, 1.5], [0.3, 0.0])
+    x = np.stack([random_box(rng, *b, n=300) for b in boxes])
+    nl.ref.from_numpy(x)
+    nl.build()
+    lists = nl.lists()
+    for b, radius in enumerate((2.8, 1.5)):
+        for got, want in zip(lists[b], brute_pairs(x[b], radius), strict=True):
+            assert np.array_equal(got, want)
+    assert nl.n_pairs == sum(len(a) for sys in lists for a in sys)
+
+
+def test_far_flung_system_gets_wider_cells_not_a_wrong_list():
+    rng = np.random.default_rng(4)
+    nl = NeighbourList(1, 60, 2.5, 0.3)
+    x = np.vstack([random_box(rng, 10.0, 10.0, n=50), rng.uniform(-1e5, 1e5, (10, 2))])
+    nl.ref.from_numpy(x[None])
+    nl.build()
+    shape = nl.grids[0]["shape"]
+    assert shape[0] * shape[1] <= 60 + 16
+    for got, want in zip(nl.lists()[0], brute_pairs(x, 2.8), strict=True):
+        assert np.array_equal(got, want)
+
+
+def test_non_finite_system_has_no_neighbours_and_leaves_the_others_alone():
+    rng = np.random.default_rng(5)
+    x = np.stack([random_box(rng, 10.0, 10.0, n=40), random_box(rng, 10.0, 10.0, n=40)])
+    x[1, 7] = np.nan
+    nl = NeighbourList(2, 40, 2.0, 0.2)
+    nl.ref.from_numpy(x)
+    nl.build()
+    lists = nl.lists()
+    assert not nl.grids[1]["listed"] and all(len(a) == 0 for a in lists[1])
+    for got, want in zip(lists[0], brute_pairs(x[0], 2.2), strict=True):
+        assert np.array_equal(got, want)
+
+
+def test_grid_shape_cells_at_least_as_wide_as_asked():
+    rng = np.random.default_rng(6)
+    for _ in range(200):
+        ext = rng.uniform(0, 100, 2) * rng.choice([0, 1, 1, 1], 2)
+        w = rng.uniform(0.5, 10)
+        cap = int(rng.integers(1, 500))
+        n = grid_shape(ext, w, cap)
+        assert n.min() >= 1 and n[0] * n[1] <= max(cap, 1)
+        assert np.all((ext / n >= w) | (n == 1))
+    assert grid_shape(np.array([5.0, 5.0]), math.inf, 10).tolist() == [1, 1]
+
+
+def test_neighbour_list_rejects_bad_sizes():
+    with pytest.raises(ValueError, match="radius > 0"):
+        NeighbourList(1, 10, 0.0, 0.1)
+    with pytest.raises(ValueError, match="skin >= 0"):
+        NeighbourList(1, 10, 2.0, -0.1)

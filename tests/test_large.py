@@ -1,0 +1,309 @@
+"""The large-N engine against the small one, and on its own: trajectories, settling, divergence, FIRE.
+
+With every pair inside the cutoff LargeSimulation does Simulation's arithmetic in the same
+order, so the two engines step the same numbers (asserted to 1e-10 and, as designed, bit for
+bit). A hexagonal block of ~10^3 grains, strained and settled, has F_left = -F_right.
+"""
+
+import hashlib
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from taigran.errors import InputError, SimulationDiverged
+from taigran.large import (
+    LARGE_N_THRESHOLD,
+    LargeFire,
+    LargeSimulation,
+    truncation_report,
+    use_large,
+    validate_cutoff,
+)
+from taigran.lattice import Lattice, parse_config
+from taigran.minimize import Fire
+from taigran.model import A, E, I, Model, contact_time
+from taigran.protocols import strained_positions
+from taigran.simulation import HOLD_X, LEFT_END, NOT_END, RIGHT_END, SettleCriteria, Simulation, SystemSpec
+from taigran.state import CAPPED, DIVERGED, OVERLAP, RUNNING
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def strip_like(lattice, types, strain, rng=None, model=None):
+    ends = lattice.left | lattice.right
+    x = strained_positions(lattice, strain, "affine")
+    v = None
+    if rng is not None:
+        x = x + rng.normal(0, 2e-3, x.shape) * ~ends[:, None]
+        v = rng.normal(0, 2e-2, x.shape)
+    return SystemSpec(
+        x, types, model or Model(), velocities=v, hold=np.where(ends, HOLD_X, 0),
+        end=np.where(lattice.left, LEFT_END, np.where(lattice.right, RIGHT_END, NOT_END)),
+    )  # fmt: skip
+
+
+def block_types(lattice, c, rng):
+    types = np.full(lattice.n, A, np.int32)
+    types[lattice.left | lattice.right] = E
+    types[rng.choice(lattice.interior, size=int(c * lattice.interior.size), replace=False)] = I
+    return types
+
+
+def shifted_binding(x, types, model, rc):
+    """Sum over binding pairs within rc of k b b / rc: the reported potential's shift."""
+    bb = np.asarray(model.b, dtype=float)
+    kbb = (model.k_table() * np.outer(bb, bb))[types[:, None], types[None, :]]
+    d = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1))
+    iu = np.triu_indices(len(x), 1)
+    keep = (kbb[iu] != 0) & (d[iu] < rc)
+    return float((kbb[iu][keep] / rc).sum())
+
+
+# ------------------------------------------------------- against the small engine
+@pytest.mark.parametrize("scheme", ["gear5", "verlet"])
+def test_trajectories_match_small_engine_with_every_pair_inside_the_cutoff(scheme):
+    rng = np.random.default_rng(1)
+    lat = Lattice(8, 5)  # 36 grains, 6 in each end column
+    specs = [strip_like(lat, block_types(lat, 0.3, rng), s, rng) for s in (-3e-4, 1e-4)]
+    cutoffs = [50.0, math.inf]  # 50 D exceeds the system; inf keeps every pair by definition
+    small = Simulation(specs, scheme=scheme)
+    large = LargeSimulation(specs, scheme=scheme, cutoff=cutoffs)
+    assert np.array_equal(small.derivatives(), large.derivatives())  # the same Gear start-up
+    small.advance(1000)
+    large.advance(1000)
+    a, b = small.derivatives(), large.derivatives()
+    scale = np.abs(a).max(axis=(1, 2, 3), keepdims=True)
+    assert np.all(np.abs(a - b) <= 1e-10 * scale)
+    assert np.array_equal(a, b), "same arithmetic in the same order: expected the same bits"
+    ds, dl = small.diagnostics(), large.diagnostics()
+    for name in ("kinetic", "residual", "f_left", "f_right", "max_overlap"):
+        np.testing.assert_allclose(getattr(dl, name), getattr(ds, name), rtol=1e-12, atol=1e-15)
+    x = large.positions()
+    shift = [shifted_binding(x[k], specs[k].types, specs[k].model, cutoffs[k]) for k in range(2)]
+    assert shift[0] > 0 and shift[1] == 0
+    np.testing.assert_allclose(dl.potential, ds.potential + shift, rtol=1e-12)
+    assert dl.status == ds.status == ["running", "running"]
+    np.testing.assert_array_equal(dl.steps, [1000, 1000])
+
+
+def test_md_settling_stops_where_the_small_engine_stops():
+    lat = Lattice(6, 3)
+    types = parse_config("000 00 000 00 000 00", lat)
+    specs = [strip_like(lat, types, s) for s in (-5e-4, -4e-4)]  # settle near t = 16 and 19
+    crit = SettleCriteria(force_tol=1e-4, kinetic_tol=1e-8, check_every=100)
+    out = []
+    for sim in (Simulation(specs), LargeSimulation(specs, cutoff=100.0)):
+        sim.set_step_cap(200_000)
+        while sim.running.any():
+            sim.advance(20_000, crit)
+        out.append(sim.diagnostics())
+    small, large = out
+    assert small.status == large.status == ["settled", "settled"]
+    np.testing.assert_array_equal(large.settle_time, small.settle_time)
+    np.testing.assert_allclose(large.f_left, small.f_left, rtol=1e-9)
+
+
+def test_fire_matches_small_engine_fire():
+    lat = Lattice(6, 3)
+    types = parse_config("000 10 100 10 000 00", lat)
+    specs = [strip_like(lat, types, s) for s in (-3e-4, 0.0)]
+    dt, tc = 1e-3, contact_time(Model())
+    small = Simulation(specs)
+    Fire(small, dt_start=10 * dt, dt_max=tc / 10).run(max_iter=50_000, force_tol=1e-11)
+    large = LargeSimulation(specs, cutoff=math.inf)
+    fire = LargeFire(large, dt_start=10 * dt, dt_max=tc / 10)
+    fire.run(max_iter=50_000, force_tol=1e-11)
+    assert fire.converged.all() and np.all(fire.iterations < 50_000)
+    ds, dl = small.diagnostics(), large.diagnostics()
+    assert np.all(dl.residual < 1e-10)
+    np.testing.assert_allclose(dl.f_left, ds.f_left, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(dl.f_right, ds.f_right, rtol=0, atol=1e-9)
+
+
+# --------------------------------------------------------------- a block of 10^3
+@pytest.fixture(scope="module")
+def block():
+    rng = np.random.default_rng(3)
+    lat = Lattice(40, 26)  # 1020 grains
+    types = block_types(lat, 0.2, rng)
+    specs = [strip_like(lat, types, s) for s in (-3e-4, -1e-4)]
+    sim = LargeSimulation(specs, cutoff=2.5)
+    fire = LargeFire(sim, dt_start=1e-2, dt_max=contact_time(Model()) / 10)
+    fire.run(max_iter=20_000, force_tol=1e-9)
+    return lat, sim, fire
+
+
+def test_strained_block_settles_with_balanced_end_forces(block):
+    lat, sim, fire = block
+    assert lat.n == 1020 and fire.converged.all()
+    d = sim.diagnostics()
+    assert np.all(d.residual < 1e-9)
+    n_free = int((~(lat.left | lat.right)).sum())
+    # Newton's third law with a symmetric cut: the forces on all grains sum to zero, so what the
+    # end columns feel differs from equal-and-opposite only by the residual on the free grains
+    imbalance = np.abs(d.f_left + d.f_right)
+    assert np.all(imbalance <= n_free * d.residual + 1e-12)
+    assert np.all(imbalance <= 1e-5 * np.abs(d.f_left))
+    assert np.all(np.abs(d.f_left) > 1e-2)
+    F = (d.f_left - d.f_right) / 2
+    assert F[1] > F[0]  # the less compressed block pulls its ends harder: tension grows with L
+    # MD from the minimum: the settle detection sees it settled at its first check
+    sim.set_step_cap(10_000)
+    sim.advance(1000, SettleCriteria())
+    d2 = sim.diagnostics()
+    assert d2.status == ["settled", "settled"]
+    np.testing.assert_allclose(d2.settle_time, 100 * sim.dts)
+    np.testing.assert_allclose(d2.f_left, d.f_left, rtol=1e-6)
+
+
+def test_block_memory_per_grain(block):
+    lat, sim, fire = block
+    per_grain = sim.bytes_per_grain
+    assert 200 < per_grain < 600
+    assert per_grain * 10**6 < 2**30  # a 10^6-grain block: under 1 GiB of fields
+    assert sum(sim.nbytes().values()) == pytest.approx(per_grain * sim.B * sim.N)
+    assert 20 < sim.n_pairs / (sim.B * sim.N) < 40  # about pi (2.5 + 0.3)^2 x 2/sqrt(3) neighbours
+    i, j = sim.pairs(1)
+    ref = sim.nl.ref.to_numpy()[1]  # the positions the list was built at
+    d = np.linalg.norm(ref[:, None] - ref[None], axis=-1)
+    want_i, want_j = np.nonzero(np.triu(d < 2.8, k=1))
+    assert np.array_equal(i, want_i) and np.array_equal(j, want_j)
+
+
+def test_block_cell_forces_equal_all_pairs_with_the_cutoff(block):
+    lat, sim, fire = block
+    f = sim.forces()
+    assert np.array_equal(f, sim.forces_all_pairs())
+    # the cut matters at a surface: without it the end columns feel a different force
+    assert np.abs(sim.forces_all_pairs(cutoff_scale=100.0) - f).max() > 1e-3
+
+
+# ------------------------------------------------------ cutoff, divergence, caps
+def test_cutoff_cuts_binding_and_divergence_is_per_system():
+    soft = Model(k_r=0.5, k_v=0.05)
+    pair = np.array([[0.0, 0.0], [2.4, 0.0]])
+    specs = [
+        SystemSpec(pair, np.array([A, A]), Model()),  # binds: 2.4 < 2.5
+        SystemSpec(pair, np.array([A, A]), Model()),  # cut: 2.4 > 2.0
+        SystemSpec(
+            np.array([[-0.75, 0.0], [0.75, 0.0]]),
+            np.array([A, A]),
+            Model(k1=0.0),
+            velocities=np.array([[1.0, 0.0], [-1.0, 0.0]]),
+        ),  # fmt: skip
+        SystemSpec(np.array([[0.0, 0.0], [0.4, 0.0]]), np.array([A, A]), soft),  # overlap 0.6
+    ]
+    sim = LargeSimulation(specs, dt=[1e-3, 1e-3, 0.5, 1e-3], cutoff=[2.5, 2.0, 2.5, 2.5])
+    f = sim.forces()
+    np.testing.assert_allclose(f[0], [[1e-2 / 2.4**2, 0.0], [-1e-2 / 2.4**2, 0.0]], rtol=1e-14)
+    assert np.all(f[1] == 0)
+    with pytest.raises(SimulationDiverged) as err:
+        sim.advance(300)
+    assert err.value.system == 2 and err.value.dt == 0.5
+    status = sim.st.status.to_numpy()
+    assert status.tolist() == [RUNNING, RUNNING, DIVERGED, DIVERGED]
+    assert sim.st.fail_reason[3] == OVERLAP and sim.st.fail_step[3] == 100
+    sim.advance(200, raise_on_diverge=False)  # the healthy systems go on, the diverged ones stay put
+    np.testing.assert_array_equal(sim.st.steps.to_numpy(), [500, 500, int(sim.st.fail_step[2]), 100])
+    sim.set_step_cap(600)
+    sim.advance(1000, raise_on_diverge=False)
+    assert sim.st.status.to_numpy().tolist() == [CAPPED, CAPPED, DIVERGED, DIVERGED]
+    assert not sim.running.any()
+
+
+def test_cutoff_and_options_are_validated():
+    assert validate_cutoff(1) == 1.0 and validate_cutoff(math.inf) == math.inf
+    for bad in (0.99, 0.0, -1.0, math.nan, True, "2.5", None):
+        with pytest.raises(InputError, match="model.cutoff"):
+            validate_cutoff(bad)
+    spec = SystemSpec(np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([A, A]), Model())
+    with pytest.raises(InputError, match="model.cutoff"):
+        LargeSimulation([spec])  # the model has no cutoff and none is given
+    with pytest.raises(InputError, match="one per system"):
+        LargeSimulation([spec], cutoff=[2.5, 2.5])
+    with pytest.raises(InputError, match="skin"):
+        LargeSimulation([spec], cutoff=2.5, skin=-0.1)
+    with pytest.raises(InputError, match="unroll"):
+        LargeSimulation([spec], cutoff=2.5, unroll=0)
+    assert use_large(LARGE_N_THRESHOLD, 2.5) and not use_large(LARGE_N_THRESHOLD - 1, 2.5)
+    assert not use_large(10**6, None)
+
+
+def test_truncation_report_states_the_cut_tail():
+    rep = truncation_report(Model(), 2.5, size=100.0)
+    assert rep["tail_force_at_cutoff"] == pytest.approx(1e-2 / 2.5**2)
+    assert rep["contact_force_typical"] == pytest.approx(1e-2)  # k_r x (k1 / k_r)
+    assert rep["tail_over_contact"] == pytest.approx(1 / 2.5**2)
+    assert rep["energy_shift_per_pair"] == pytest.approx(1e-2 / 2.5)
+    rho = 2 / math.sqrt(3)
+    assert rep["surface_pull_cut"] == pytest.approx(2e-2 * rho * math.log(40.0))
+    assert 0 < rep["surface_cut_fraction"] < 1
+    # b = 2 for E grains: E-E pairs bind 4 k1
+    assert truncation_report(Model(b=(1, 2, 1)), 5.0)["kbb_max"] == pytest.approx(4e-2)
+    assert truncation_report(Model(), math.inf)["tail_force_at_cutoff"] == 0.0
+
+
+# ---------------------------------------------- rebuilds, skins, unroll, checkpoints
+def test_rebuild_schedule_does_not_change_the_trajectory():
+    """A gas moving ~1 D per 1000 steps: skins of 0.1 and 1.0 D rebuild at different times, unroll 1
+    and 4 launch differently, and the trajectory is the same bits (forces do not depend on the list)."""
+    rng = np.random.default_rng(9)
+    n = 200
+    grid = np.stack(np.meshgrid(np.arange(20), np.arange(10)), axis=-1).reshape(-1, 2) * 3.0
+    x = grid + rng.uniform(-0.7, 0.7, (n, 2))  # no initial overlaps
+    spec = SystemSpec(x, rng.choice([A, E, I], n).astype(np.int32), Model(k1=0.05),
+                      velocities=rng.normal(0, 1.0, (n, 2)))  # fmt: skip
+    a = LargeSimulation([spec], cutoff=3.0, skin=0.1, unroll=1)
+    b = LargeSimulation([spec], cutoff=3.0, skin=1.0, unroll=4)
+    a.advance(500)
+    saved = a.checkpoint()
+    for sim in (a, b):
+        sim.advance(1500 - int(sim.st.steps[0]))
+    assert a.rebuilds > 2 * b.rebuilds and b.rebuilds >= 1
+    assert np.array_equal(a.derivatives(), b.derivatives())
+    assert np.array_equal(a.forces(), a.forces_all_pairs())
+    end = a.derivatives()
+    a.restore(saved)
+    a.advance(1000)
+    assert np.array_equal(a.derivatives(), end)
+
+
+def test_same_bits_on_one_and_two_threads(tmp_path):
+    script = (
+        "import sys, hashlib, numpy as np, taigran\n"
+        "taigran.backend.init(threads=int(sys.argv[1]))\n"
+        "from taigran.large import LargeSimulation\n"
+        "from taigran.simulation import SystemSpec\n"
+        "from taigran.lattice import Lattice\n"
+        "from taigran.model import Model\n"
+        "lat = Lattice(24, 16)\n"
+        "rng = np.random.default_rng(2)\n"
+        "x = lat.positions * 0.999 + rng.normal(0, 2e-3, (lat.n, 2))\n"
+        "sim = LargeSimulation([SystemSpec(x, np.zeros(lat.n, np.int32), Model())], cutoff=2.5)\n"
+        "sim.advance(300)\n"
+        "d = sim.diagnostics()\n"
+        "h = hashlib.sha256(sim.derivatives().tobytes() + d.potential.tobytes() + d.kinetic.tobytes())\n"
+        "print(h.hexdigest())\n"
+        "taigran.backend.shutdown()\n"
+    )
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", script, str(t)],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        for t in (1, 2)
+    ]
+    out = []
+    for p in procs:
+        stdout, stderr = p.communicate(timeout=300)
+        assert p.returncode == 0, stderr
+        out.append(stdout.strip().splitlines()[-1])
+    assert out[0] == out[1] and len(out[0]) == 64
+    assert hashlib.sha256(b"").hexdigest() != out[0]
