@@ -15,6 +15,17 @@ from .observers import Attached, Progress, ProgressBar  # noqa: E402
 from .runner import RunRecord, run_scene, write_outputs  # noqa: E402
 from .simulation import SettleCriteria, Simulation, SystemSpec  # noqa: E402
 
+# The large-N engine (cell list, grains in parallel) loads on first use: `import taigran` stays cheap.
+
+
+def __getattr__(name):
+    if name in ("LargeSimulation", "LargeFire", "truncation_report"):
+        from . import large
+
+        return getattr(large, name)
+    raise AttributeError(name)
+
+
 __all__ = [
     "Attached",
     "InputError",

@@ -60,10 +60,14 @@ class IntegratorSection:
 class AssemblySection:
     columns: int = 6
     rows: int = 3
-    config: str = "000 00 000 00 000 00"
+    config: str = ""  # empty: every grain adhesive
     configs: list[str] = field(default_factory=list)  # several configurations in one batch
+    concentration: float | None = None  # random interstitials at this C (replaces config)
+    seed: int = 0  # of the random placement
 
     def validate(self, src):
+        if self.concentration is not None and not 0 <= self.concentration <= 1:
+            raise InputError("assembly.concentration", self.concentration, "a fraction from 0 to 1", src)
         _at_least(self, "columns", 2, src)
         _at_least(self, "rows", 2, src)
         if self.columns * self.rows > MAX_GRAINS:
@@ -99,8 +103,10 @@ class StrainProtocol:
     kinetic_tol: float = 1e-14
     check_every: int = 100
     chunk_steps: int = 20000
+    steps: int = 0  # > 0: exactly this many steps, no settling (throughput runs)
 
     def validate(self, src):
+        _at_least(self, "steps", 0, src)
         if not self.strains:
             raise InputError("protocol.strains", self.strains, "a non-empty list of strains > -1", src)
         for s in self.strains:
@@ -297,9 +303,7 @@ def _validate_across_sections(scene: Scene) -> None:
 
         m = scene.model
         if m.k1 != 0:
-            raise InputError(
-                "model.k1", m.k1, "0 for the collide scene: restitution is defined for contact alone", src
-            )
+            raise InputError("model.k1", m.k1, "0 for the collide scene: restitution is defined for contact alone", src)
         if not math.isfinite(collision_analytic(m.k_r, m.k_v, m.mass, m.mass).contact_time):
             raise InputError("model.k_v", m.k_v, "below critical damping, 2 sqrt(k_r m_eff), for a collision", src)
         return
@@ -307,6 +311,8 @@ def _validate_across_sections(scene: Scene) -> None:
         lattice = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter)
         asm = scene.assembly
         named = [(f"assembly.configs[{k}]", c) for k, c in enumerate(asm.configs)] or [("assembly.config", asm.config)]
+        if asm.concentration is not None or (not asm.configs and not asm.config):
+            named = []
     elif p.kind == "reproduce":
         lattice = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter)
         named = [(f"protocol.configs[{k}]", c) for k, c in enumerate(p.configs)]

@@ -60,7 +60,7 @@ def pair_force(st: ti.template(), b, i, j, inv_dt, binding: ti.template(), dashp
         ti_ = st.gtype[b, i]
         tj = st.gtype[b, j]
         kbb = st.kbb[b, ti_, tj]
-        if kbb != 0:
+        if kbb != 0 and dist < st.rc[b]:
             f += binding_force(rij, dist, kbb)
     return f
 

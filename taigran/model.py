@@ -29,6 +29,7 @@ class Model:
     k_v: float = 0.5
     mass: float = 1.0
     diameter: float = 1.0
+    cutoff: float | None = None  # binding range in units of D; None: every pair (the paper)
 
     def __post_init__(self) -> None:
         validate_model(self)
@@ -75,6 +76,10 @@ def validate_model(m: Model) -> None:
         _check_nonneg(name, getattr(m, name), positive=True)
     if m.k_EE is not None:
         _check_nonneg("k_EE", m.k_EE)
+    if m.cutoff is not None:
+        c = m.cutoff
+        if not isinstance(c, (int, float)) or isinstance(c, bool) or not c >= 1.0:
+            raise InputError("model.cutoff", c, "a number >= 1 (units of D: at least the contact distance)")
     b = m.b
     if (
         not isinstance(b, (tuple, list))

@@ -31,7 +31,7 @@ def plot_f_of_l(result, path) -> None:
             fit["slope"] * xs + fit["intercept"],
             "-",
             color=color,
-            label=f"{fit['config']}  C={fit['C']:.3f}  Y1={y1}",
+            label=f"{fit['config'][:24]}  C={fit['C']:.3f}  Y1={y1}",
         )
     ax.axvline(result.L0, color="0.7", lw=0.8, ls=":")
     ax.set_xlabel("L (end-column distance, D)")

@@ -103,9 +103,7 @@ class CollideResult:
         )
 
 
-def collide(
-    scene: Scene, observers: list[Attached] | None = None, resume: dict | None = None
-) -> CollideResult:
+def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict | None = None) -> CollideResult:
     """Two grains meet head-on; measure e and the contact time from the free flight before and after."""
     proto: CollideProtocol = scene.protocol  # type: ignore[assignment]
     model: Model = scene.model
@@ -125,9 +123,7 @@ def collide(
     specs = []
     for g in gaps:
         x = np.array([[-(D + g) / 2, 0.0], [(D + g) / 2, 0.0]])
-        specs.append(
-            SystemSpec(x, np.array([A, A]), model, velocities=np.array([[v / 2, 0.0], [-v / 2, 0.0]]))
-        )
+        specs.append(SystemSpec(x, np.array([A, A]), model, velocities=np.array([[v / 2, 0.0], [-v / 2, 0.0]])))
     sim = Simulation(specs, dt=dt, scheme=scene.integrator.scheme)
     t_end = gaps.max() / v + 1.5 * exact.contact_time + 0.05 * D / v
     steps = int(math.ceil(t_end / dt))
@@ -203,29 +199,49 @@ class StrainResult:
     wall_s: float = 0.0
     notes: list[str] = field(default_factory=list)
     complete: bool = True  # False in the partial results of an interrupted run
+    n_grains: int = 0
+    steps: int = 0
+    engine: str = ""
+    grain_steps_per_s: float = 0.0
+    bytes_per_grain: float | None = None
+    truncation: dict | None = None  # what a binding cutoff leaves out (None: every pair binds)
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     def summary(self) -> str:
+        if len(self.L) > 60:  # a large batch: the fits only
+            return "\n".join(self._fit_lines() + self.notes)
+
+        def num(v, spec):
+            return format(v, spec) if v is not None and v == v else "-"
+
         lines = [
             f"{'config':<22}{'strain':>11}{'L':>12}{'F (tension)':>15}{'F_left':>13}{'F_right':>13}"
             f"{'settled':>9}{'residual':>11}"
         ]
         for k in range(len(self.L)):
+            cfg = self.system_config[k]
+            cfg = cfg if len(cfg) <= 21 else cfg[:18] + "..."
             lines.append(
-                f"{self.system_config[k]:<22}{self.strain[k]:>11.3g}{self.L[k]:>12.7f}{self.F[k]:>15.7e}"
-                f"{self.F_left[k]:>13.5e}{self.F_right[k]:>13.5e}{'yes' if self.settled[k] else 'NO':>9}"
-                f"{self.residual[k]:>11.2e}"
+                f"{cfg:<22}{self.strain[k]:>11.3g}{self.L[k]:>12.7f}{num(self.F[k], '.7e'):>15}"
+                f"{num(self.F_left[k], '.5e'):>13}{num(self.F_right[k], '.5e'):>13}"
+                f"{'yes' if self.settled[k] else 'NO':>9}{num(self.residual[k], '.2e'):>11}"
             )
+        return "\n".join(lines + self._fit_lines() + self.notes)
+
+    def _fit_lines(self) -> list[str]:
+        lines = []
+        if self.n_grains > 15 and self.steps > 0:
+            lines.append(f"{self.n_grains} grains per system, {self.engine}, {self.steps:,} steps, "
+                         f"{self.grain_steps_per_s:.3g} grain-steps/s")  # fmt: skip
         for f in self.fits:
             y1 = "undefined (F constant)" if f["Y1"] is None else f"{f['Y1']:.6g}"
-            lines.append(
-                f"{f['config']}  C = {f['C']:.3f}  Y1 = {y1}  dF/dL = {f['slope']:.6g}  R^2 = {f['r2']:.6f}"
-                f"  [{self.settle_mode}]"
-            )
-        lines += self.notes
-        return "\n".join(lines)
+            cfg = f["config"] if len(f["config"]) <= 40 else f"{f['config'][:37]}..."
+            slope = "-" if f["slope"] is None else f"{f['slope']:.6g}"
+            r2 = "-" if f["r2"] is None else f"{f['r2']:.6f}"
+            lines.append(f"{cfg}  C = {f['C']:.3f}  Y1 = {y1}  dF/dL = {slope}  R^2 = {r2}  [{self.settle_mode}]")
+        return lines
 
 
 @dataclass(frozen=True)
@@ -239,7 +255,32 @@ class Variant:
 
 def default_variants(scene: Scene) -> list[Variant]:
     asm = scene.assembly
+    if asm.concentration is not None:
+        return [Variant(random_config(scene), scene.model)]
+    if not asm.configs and not asm.config:
+        lattice = Lattice(asm.columns, asm.rows, scene.model.diameter)
+        return [Variant(format_config(np.full(lattice.n, A), lattice), scene.model)]
     return [Variant(c, scene.model) for c in (asm.configs or [asm.config])]
+
+
+def random_config(scene: Scene) -> str:
+    """Interstitials at round(C x interior) interior grains chosen by the seeded generator."""
+    asm = scene.assembly
+    lattice = Lattice(asm.columns, asm.rows, scene.model.diameter)
+    types = np.full(lattice.n, A, dtype=np.int32)
+    rng = np.random.default_rng(asm.seed)
+    n_i = int(round(asm.concentration * lattice.interior.size))
+    types[rng.choice(lattice.interior, n_i, replace=False)] = I
+    return format_config(types, lattice)
+
+
+def make_engine(scene: Scene, specs: list[SystemSpec]):
+    """The small engine (systems in parallel) or, with a cutoff and many grains, the large one."""
+    from .large import LargeSimulation, use_large
+
+    if use_large(specs[0].n, scene.model.cutoff):
+        return LargeSimulation(specs, dt=scene.integrator.dt, scheme=scene.integrator.scheme)
+    return Simulation(specs, dt=scene.integrator.dt, scheme=scene.integrator.scheme)
 
 
 def strain_systems(scene: Scene, variants: list[Variant] | None = None) -> tuple[Lattice, list[SystemSpec]]:
@@ -288,6 +329,10 @@ class Measured:
     kinetic: np.ndarray
     status: list[str]
     error: Exception | None = None  # the first divergence, raised once the results are written
+    engine: str = "Simulation"
+    steps: int = 0  # steps taken by the furthest system
+    grain_steps_per_s: float = 0.0  # over the stepping alone, all systems together
+    bytes_per_grain: float | None = None
 
 
 def settle_and_measure(
@@ -304,11 +349,19 @@ def settle_and_measure(
     """
     proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
     dt = scene.integrator.dt
-    sim = Simulation(specs, dt=dt, scheme=scene.integrator.scheme)
+    sim = make_engine(scene, specs)
     if resume is not None and mode != "fire":
         sim.restore(resume)
     try:
-        return _settle(scene, sim, specs, mode, observers)
+        t0 = time.perf_counter()
+        m = _settle(scene, sim, specs, mode, observers)
+        run_s = time.perf_counter() - t0
+        steps = sim.st.steps.to_numpy()
+        m.engine = type(sim).__name__
+        m.steps = int(steps.max())
+        m.grain_steps_per_s = float(steps.sum() * sim.N / run_s) if run_s > 0 else 0.0
+        m.bytes_per_grain = getattr(sim, "bytes_per_grain", None)
+        return m
     except interrupts.RunInterrupted as exc:
         exc.state["partial"] = _measure(sim, proto, mode, dt, None, interrupted=True)
         raise
@@ -319,17 +372,20 @@ def _settle(scene: Scene, sim: Simulation, specs, mode: str, observers) -> Measu
     dt = scene.integrator.dt
     criteria = SettleCriteria(proto.force_tol, proto.kinetic_tol, proto.check_every)
     fire = None
-    if mode == "paper":
+    if proto.steps > 0:  # throughput: a fixed number of steps, no settle checks
+        drive(sim, proto.steps, None, observers, proto.chunk_steps, "strain (fixed steps)", raise_on_diverge=False)
+    elif mode == "paper":
         steps = int(round(proto.t_paper / dt))
-        drive(
-            sim, steps, None, observers, proto.chunk_steps, "strain (paper, fixed t)", raise_on_diverge=False
-        )
+        drive(sim, steps, None, observers, proto.chunk_steps, "strain (paper, fixed t)", raise_on_diverge=False)
     elif mode == "md":
         steps = int(math.ceil(proto.t_final / dt))
         drive(sim, steps, criteria, observers, proto.chunk_steps, "strain (settling)", raise_on_diverge=False)
     else:
+        from .large import LargeFire, LargeSimulation
+
         t_c = min(contact_time(s.model) for s in specs)
-        fire = Fire(sim, dt_start=dt * 10, dt_max=t_c / 10)
+        minimiser = LargeFire if isinstance(sim, LargeSimulation) else Fire
+        fire = minimiser(sim, dt_start=dt * 10, dt_max=t_c / 10)
         fire.run(
             max_iter=int(math.ceil(proto.t_final / dt)),
             force_tol=proto.force_tol,
@@ -461,9 +517,23 @@ def _strain_result(scene: Scene, lattice: Lattice, specs, m: Measured, start: fl
         C=first["C"],
         wall_s=time.perf_counter() - start,
         notes=_unsettled_note(m, proto, proto.settle),
+        n_grains=lattice.n,
+        steps=m.steps,
+        engine=m.engine,
+        grain_steps_per_s=m.grain_steps_per_s,
+        bytes_per_grain=m.bytes_per_grain,
+        truncation=_truncation(scene, lattice),
     )
     result.error = m.error
     return result
+
+
+def _truncation(scene: Scene, lattice: Lattice) -> dict | None:
+    if scene.model.cutoff is None:
+        return None
+    from .large import truncation_report
+
+    return truncation_report(scene.model, scene.model.cutoff, size=lattice.L0)
 
 
 # ------------------------------------------------------------- reproduction
@@ -521,9 +591,7 @@ class ReproduceResult:
     def summary(self) -> str:
         has_ratio = len({r["k_ratio"] for r in self.rows}) > 1
         head = f"{'k1/k2':>8}  " if has_ratio else ""
-        lines = [
-            f"{head}{'config':<22}{'C':>7}{'Y1 settled':>13}{'Y1 paper':>13}{'settled':>9}{'residual':>11}"
-        ]
+        lines = [f"{head}{'config':<22}{'C':>7}{'Y1 settled':>13}{'Y1 paper':>13}{'settled':>9}{'residual':>11}"]
         shown = self.rows if len(self.rows) <= 40 else self.rows[:20] + self.rows[-5:]
         for r in shown:
             ratio = f"{r['k_ratio']:>8.3g}  " if has_ratio else ""
@@ -539,18 +607,14 @@ class ReproduceResult:
         return "\n".join(lines)
 
 
-def reproduce(
-    scene: Scene, observers: list[Attached] | None = None, resume: dict | None = None
-) -> ReproduceResult:
+def reproduce(scene: Scene, observers: list[Attached] | None = None, resume: dict | None = None) -> ReproduceResult:
     """Every configuration x ratio x strain as one batch per mode: the paper's fixed t = 50 and settled."""
     proto: ReproduceProtocol = scene.protocol  # type: ignore[assignment]
     start = time.perf_counter()
     variants = reproduction_variants(scene)
     lattice, specs = strain_systems(scene, variants)
     A0 = analysis.A0_PER_D2 * scene.model.diameter**2
-    rows = [
-        {"config": v.config, "C": concentration(parse_config(v.config, lattice)), **v.label} for v in variants
-    ]
+    rows = [{"config": v.config, "C": concentration(parse_config(v.config, lattice)), **v.label} for v in variants]
     notes = []
     error = None
     done = 0
@@ -562,9 +626,7 @@ def reproduce(
             continue
         settle = "paper" if mode == "paper" else proto.settle
         try:
-            m = settle_and_measure(
-                scene, specs, settle, observers, resume=resume.get("sim") if resume else None
-            )
+            m = settle_and_measure(scene, specs, settle, observers, resume=resume.get("sim") if resume else None)
         except interrupts.RunInterrupted as exc:
             exc.state["meta"] = {"modes_done": index, "rows": rows, "notes": notes}
             exc.state["result"] = ReproduceResult(

@@ -160,6 +160,8 @@ class Simulation:
         st.free.from_numpy(free.astype(_np_real()))
         st.end.from_numpy(end)
         st.kbb.from_numpy(kbb.astype(_np_real()))
+        rc = [np.inf if s.model.cutoff is None else s.model.cutoff * s.model.diameter for s in self.systems]
+        st.rc.from_numpy(np.array(rc, dtype=_np_real()))
         st.k_r.from_numpy(np.array([s.model.k_r for s in self.systems], dtype=_np_real()))
         st.k_v.from_numpy(np.array([s.model.k_v for s in self.systems], dtype=_np_real()))
         st.dt.from_numpy(self.dts.astype(_np_real()))
@@ -342,8 +344,9 @@ class Simulation:
                     if ti.static(self.binding):
                         tj = self.st.gtype[b, j]
                         kbb = self.st.kbb[b, ti_, tj]
-                        if kbb != 0:
-                            pe += binding_energy(dist, kbb)
+                        if kbb != 0 and dist < self.st.rc[b]:
+                            # shifted so that the cut force conserves it; unchanged without a cutoff
+                            pe += binding_energy(dist, kbb) - binding_energy(self.st.rc[b], kbb)
             self.st.kinetic[b] = ke
             self.st.potential[b] = pe
             self.st.residual[b] = res
@@ -388,9 +391,7 @@ class Simulation:
         caps = np.broadcast_to(np.asarray(max_steps, dtype=np.int64), (self.B,)).copy()
         self.st.max_steps.from_numpy(caps)
 
-    def advance(
-        self, n_steps: int, settle: SettleCriteria | None = None, raise_on_diverge: bool = True
-    ) -> None:
+    def advance(self, n_steps: int, settle: SettleCriteria | None = None, raise_on_diverge: bool = True) -> None:
         """Run up to ``n_steps`` more steps in every running system, in one kernel launch."""
         s = settle or SettleCriteria()
         running = np.flatnonzero(self.st.status.to_numpy() == RUNNING).astype(np.int32)

@@ -41,6 +41,7 @@ class State:
         self.free = ti.Vector.field(2, real, shape=(B, N))  # 1 where a coordinate may move
         self.end = ti.field(ti.i32, shape=(B, N))
         self.kbb = ti.field(real, shape=(B, 3, 3))  # k_ij b_i b_j by type pair
+        self.rc = ti.field(real, shape=B)  # binding cutoff distance (inf: every pair)
         self.k_r = ti.field(real, shape=B)
         self.k_v = ti.field(real, shape=B)
         self.dt = ti.field(real, shape=B)

@@ -1,0 +1,53 @@
+"""The block scene: the generalised lattice, random interstitials, the large engine with a cutoff."""
+
+import json
+
+import numpy as np
+
+import taigran
+from taigran.lattice import Lattice
+from taigran.model import I
+
+
+def test_block_scene_runs_on_the_large_engine_and_states_the_truncation(tmp_path):
+    over = {"assembly.columns": 16, "assembly.rows": 14, "protocol.strains": [-3e-4, -1e-4]}
+    rec = taigran.run_scene("block", over, out=tmp_path)
+    r = rec.result
+    assert r.engine == "LargeSimulation" and r.n_grains == Lattice(16, 14).n >= 200
+    assert all(r.settled) and r.Y1 is not None and r.Y1 > 0
+    np.testing.assert_allclose(r.F_left, -np.array(r.F_right), atol=1e-5)
+    data = json.loads((tmp_path / "results.json").read_text())
+    for key in ("n_grains", "steps", "wall_s", "grain_steps_per_s", "truncation"):
+        assert key in data
+    assert data["truncation"]["tail_over_contact"] > 0
+
+
+def test_random_placement_is_seeded_and_has_the_asked_concentration():
+    def types(seed):
+        s = taigran.load_scene("block", {"assembly.seed": seed})
+        from taigran.protocols import random_config
+
+        return taigran.parse_config(random_config(s), Lattice(s.assembly.columns, s.assembly.rows))
+
+    a, b, c = types(0), types(0), types(1)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    lat = Lattice(40, 26)
+    assert np.count_nonzero(a == I) == round(0.2 * lat.interior.size)
+
+
+def test_fixed_steps_mode_reports_throughput():
+    over = {"assembly.columns": 16, "assembly.rows": 14, "protocol.steps": 200, "protocol.settle": "md"}
+    r = taigran.run_scene("block", over, write=False).result
+    assert r.steps == 200 and r.grain_steps_per_s > 0 and not any(r.settled)
+
+
+def test_large_scaling_benchmark_runs_quick(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "large_scaling.py"
+    p = subprocess.run([sys.executable, str(script), "--quick", "--out", str(tmp_path)], capture_output=True,
+                       text=True, timeout=600)  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert (tmp_path / "results.json").exists()
