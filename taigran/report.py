@@ -178,7 +178,12 @@ def build_report(records: dict, out_dir: Path, figures: Path, command: str) -> s
         + f" from {mean_s[0]:.4g} at k1/k2 = {ratios[0]:g} to {mean_s[-1]:.4g} at {ratios[-1]:g}"
         f" (settled; largest {max(mean_s):.4g} at k1/k2 = {ratios[int(np.argmax(mean_s))]:g})."
         " Only the I-I pairs change with k1/k2: every other pair keeps k1.",
-        "- *Degeneracy*: confirmed; configurations at the same C give different Y1, as the paper says.",
+        "- *Degeneracy*: "
+        + (
+            "confirmed; configurations at the same C give different Y1, as the paper says."
+            if len(np.unique(np.round(Y, 4))) > 1
+            else "not seen: every placement at this C gives the same Y1."
+        ),
         "- How much is unsettled dynamics: the paper-mode Y1 differs from the settled one by up to "
         f"{_max_rel(t1.rows):.1%} (Table 1), {_max_rel(sc.rows):.1%} (Fig. 6 series) and "
         f"{_max_rel(dg.rows):.1%} (degeneracy set): at t = 50 the strip still rattles.",
@@ -218,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for name in SCENES:
             print(f"running {name} ...", file=sys.stderr)
-            records[name] = taigran.run_scene(name, args.overrides, out=Path(args.runs) / name)
+            records[name] = taigran.run_scene(name, args.overrides, out=Path(args.runs) / name, force=True)
             fig = records[name].result.figure
             shutil.copy(Path(args.runs) / name / f"{fig}.png", figures / f"{name}_{fig}.png")
     except taigran.InputError as exc:
