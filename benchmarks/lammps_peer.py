@@ -1,0 +1,476 @@
+"""LAMMPS as a peer: the same model, the same grains, the same time step, run by Debian's ``lmp``.
+
+The mapping of taigran's model onto LAMMPS (version 29 Sep 2021 in Debian 12):
+
+* 2-D discs: ``dimension 2``, ``atom_style sphere``, ``fix nve/sphere disc`` (velocity Verlet) and
+  ``fix enforce2d``; every mass set to the model's mass (``set group all mass``).
+* Contact: ``pair_style granular`` with ``hooke k_r k_v``, ``damping velocity`` and
+  ``tangential linear_nohistory 0 0``. In that LAMMPS the normal force is
+  ``F = k_n delta - eta_n v_n`` with ``eta_n = damp`` for ``damping velocity`` (``meff * damp`` for
+  ``mass_velocity``, ``a * meff * damp`` for the default ``viscoelastic``), so ``damp = k_v`` exactly:
+  taigran's dashpot is ``k_v`` times the normal relative velocity. The two-grain collision below
+  checks it (the same restitution as taigran's Verlet to round-off, and the analytic e = 0.854468 to
+  the scheme's first-order error).
+* Binding ``k_ij b_i b_j / r^2`` (attractive, all pairs): ``pair_style table linear N`` overlaid on
+  the contact (``hybrid/overlay``), one table per LAMMPS type pair (types A, E, I are LAMMPS types
+  1, 2, 3) with E = -k/r and F = -k/r^2, cut off beyond every pair of the assembly. Pairs whose k is
+  0 get no table (they cost nothing, as in taigran).
+* Held end columns: ``fix setforce 0.0 NULL NULL`` per end column (x held, y free, as taigran's
+  HOLD_X) and zero initial x-velocity; the fix's global vector is the force the other grains exert
+  on the column before it is zeroed, i.e. taigran's F_left / F_right (``thermo_modify norm no``: with
+  ``units lj`` LAMMPS would otherwise divide extensive thermo output by the number of atoms).
+* Neighbour list: a skin of 1 D with ``check yes``; the grains never move that far, so the list is
+  built once (the log's "Neighbor list builds" is reported).
+
+Run as a script for the physics checks and a timing::
+
+    python benchmarks/lammps_peer.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+OUT = HERE / "out" / "lammps"
+LMP_NAMES = ("lmp", "lmp_serial", "lmp_stable", "lmp_mpi")
+CONFIG = "000 10 100 10 000 00"  # the paper's example configuration (C = 0.2)
+STRAIN = -3e-4  # on the contact branch of F(L): every contact carries load
+
+
+def find_lmp() -> str | None:
+    """The LAMMPS binary on the PATH, or None."""
+    for name in LMP_NAMES:
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+def lammps_version(lmp: str) -> str:
+    out = subprocess.run([lmp, "-h"], capture_output=True, text=True, timeout=60).stdout
+    m = re.search(r"Large-scale Atomic/Molecular Massively Parallel Simulator - (.+)", out)
+    return m.group(1).strip() if m else "unknown"
+
+
+# ------------------------------------------------------------------ systems
+def strip_spec(config: str = CONFIG, strain: float = STRAIN, model=None):
+    """The 15-grain strip as a taigran SystemSpec: ends held in x, affine start at L0 (1 + strain)."""
+    from taigran.lattice import Lattice, parse_config
+    from taigran.model import Model
+    from taigran.protocols import strained_positions
+    from taigran.simulation import HOLD_X, LEFT_END, NOT_END, RIGHT_END, SystemSpec
+
+    lat = Lattice()
+    hold = np.where(lat.left | lat.right, HOLD_X, 0)
+    end = np.where(lat.left, LEFT_END, np.where(lat.right, RIGHT_END, NOT_END))
+    return SystemSpec(
+        strained_positions(lat, strain, "affine"),
+        parse_config(config, lat),
+        model or Model(),
+        hold=hold,
+        end=end,
+        label={"config": config, "strain": strain},
+    )
+
+
+def collision_spec(gap: float, speed: float = 1.0, model=None):
+    """Two grains meeting head-on with relative speed ``speed`` from a surface gap ``gap``."""
+    from taigran.model import A, Model
+    from taigran.simulation import SystemSpec
+
+    model = model or Model(k1=0.0, k2=0.0)
+    D = model.diameter
+    x = np.array([[-(D + gap) / 2, 0.0], [(D + gap) / 2, 0.0]])
+    v = np.array([[speed / 2, 0.0], [-speed / 2, 0.0]])
+    return SystemSpec(x, np.array([A, A]), model, velocities=v)
+
+
+# ------------------------------------------------------------------ inputs
+@dataclass
+class LammpsRun:
+    steps: int
+    loop_time: float
+    positions: np.ndarray
+    velocities: np.ndarray
+    thermo: dict
+    neighbor_builds: int
+    breakdown: dict = field(default_factory=dict)  # section -> seconds (Pair, Neigh, Comm, Modify, ...)
+    cpu_percent: float = float("nan")  # the log's "% CPU use" over the loop
+    log: str = ""
+
+    @property
+    def steps_per_s(self) -> float:
+        return self.steps / self.loop_time if self.loop_time > 0 else float("nan")
+
+
+def _table_section(f, name: str, k: float, r_lo: float, r_hi: float, n: int) -> None:
+    f.write(f"{name}\nN {n} R {r_lo:.17g} {r_hi:.17g}\n\n")
+    for i, r in enumerate(np.linspace(r_lo, r_hi, n)):
+        f.write(f"{i + 1} {r:.17g} {-k / r:.17g} {-k / r**2:.17g}\n")
+    f.write("\n")
+
+
+def write_inputs(
+    workdir: Path,
+    spec,
+    dt: float,
+    steps: int,
+    cutoff: float | None = None,
+    table_file_points: int = 20000,
+    table_points: int = 100000,
+    dump: bool = True,
+) -> Path:
+    """Write data, table and input files for one taigran SystemSpec; return the input file."""
+    from taigran.simulation import CLAMP, HOLD_X, LEFT_END, RIGHT_END
+
+    workdir.mkdir(parents=True, exist_ok=True)
+    m = spec.model
+    x = np.asarray(spec.positions, float)
+    n = len(x)
+    v = np.zeros_like(x) if spec.velocities is None else np.asarray(spec.velocities, float)
+    hold = np.zeros(n, int) if spec.hold is None else np.asarray(spec.hold)
+    end = np.zeros(n, int) if spec.end is None else np.asarray(spec.end)
+    v = v.copy()
+    v[hold == HOLD_X, 0] = 0.0
+    v[hold == CLAMP] = 0.0
+    types = np.asarray(spec.types)
+    span = float(np.max(np.linalg.norm(x[:, None] - x[None], axis=-1)))
+    cutoff = float(cutoff or math.ceil(span + 4.0 * m.diameter))  # every pair, with room to move
+    box = cutoff + span + 10.0
+    cx, cy = x.mean(axis=0)
+    with open(workdir / "system.data", "w") as f:
+        f.write(f"taigran system, {n} grains\n\n{n} atoms\n3 atom types\n\n")
+        f.write(f"{cx - box:.6f} {cx + box:.6f} xlo xhi\n{cy - box:.6f} {cy + box:.6f} ylo yhi\n")
+        f.write("-0.5 0.5 zlo zhi\n\nAtoms # sphere\n\n")
+        for i in range(n):
+            f.write(f"{i + 1} {types[i] + 1} {m.diameter:.17g} 1.0 {x[i, 0]:.17g} {x[i, 1]:.17g} 0.0\n")
+        f.write("\nVelocities\n\n")
+        for i in range(n):
+            f.write(f"{i + 1} {v[i, 0]:.17g} {v[i, 1]:.17g} 0.0 0.0 0.0 0.0\n")
+    kbb = m.k_table() * np.outer(np.asarray(m.b, float), np.asarray(m.b, float))
+    pairs = [(a, b) for a in range(3) for b in range(a, 3) if kbb[a, b] != 0.0]
+    present = set(types.tolist())
+    pairs = [(a, b) for a, b in pairs if a in present and b in present]
+    lines = [
+        "# generated by benchmarks/lammps_peer.py: taigran's model in LAMMPS",
+        "units lj",
+        "atom_modify map array",
+        "dimension 2",
+        "atom_style sphere",
+        "boundary f f p",
+        "comm_modify vel yes",
+        "read_data system.data",
+        f"set group all mass {m.mass:.17g}",
+    ]
+    gran = f"hooke {m.k_r:.17g} {m.k_v:.17g} tangential linear_nohistory 0.0 0.0 damping velocity"
+    if pairs:
+        r_lo = 0.3 * m.diameter
+        with open(workdir / "binding.table", "w") as f:
+            f.write("# taigran binding: E = -k/r, F = -dE/dr = -k/r^2 (attractive)\n\n")
+            for a, b in pairs:
+                _table_section(f, f"K_{a + 1}_{b + 1}", kbb[a, b], r_lo, cutoff, table_file_points)
+        lines.append(f"pair_style hybrid/overlay granular table linear {table_points}")
+        lines.append(f"pair_coeff * * granular {gran}")
+        for a, b in pairs:
+            lines.append(f"pair_coeff {a + 1} {b + 1} table binding.table K_{a + 1}_{b + 1} {cutoff:.17g}")
+    else:
+        lines.append("pair_style granular")
+        lines.append(f"pair_coeff * * {gran}")
+    lines += [
+        f"neighbor {m.diameter:.6g} bin",
+        "neigh_modify delay 0 every 1 check yes",
+        "fix integrate all nve/sphere disc",
+    ]
+    thermo = ["step", "pe", "ke"]
+    for name, flag in (("left", LEFT_END), ("right", RIGHT_END)):
+        ids = np.flatnonzero(end == flag)
+        if ids.size:
+            codes = set(hold[ids].tolist())
+            if len(codes) != 1 or codes.pop() not in (HOLD_X, CLAMP):
+                raise ValueError(f"{name} end column: every grain held (HOLD_X or CLAMP) alike")
+            lines.append(f"group {name} id " + " ".join(str(i + 1) for i in ids))
+            yfix = "NULL" if hold[ids[0]] == HOLD_X else "0.0"
+            lines.append(f"fix hold_{name} {name} setforce 0.0 {yfix} NULL")
+            thermo.append(f"f_hold_{name}[1]")
+    others = np.flatnonzero((end == 0) & (hold != 0))
+    for code, yfix, name in ((HOLD_X, "NULL", "heldx"), (CLAMP, "0.0", "clamped")):
+        ids = others[hold[others] == code]
+        if ids.size:
+            lines.append(f"group {name} id " + " ".join(str(i + 1) for i in ids))
+            lines.append(f"fix hold_{name} {name} setforce 0.0 {yfix} NULL")
+    lines += [
+        "fix plane all enforce2d",
+        f"timestep {dt:.17g}",
+        "thermo_style custom " + " ".join(thermo),
+        "thermo_modify norm no format float %.17g",
+        f"thermo {max(1, int(steps))}",
+        f"run {int(steps)}",
+    ]
+    if dump:
+        lines.append("write_dump all custom final.dump id x y vx vy modify format float %.17g sort id")
+    path = workdir / "in.lammps"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def run_lammps(workdir: Path, lmp: str | None = None, timeout: float = 600) -> LammpsRun:
+    """Run ``in.lammps`` in ``workdir`` (serial) and parse the log."""
+    lmp = lmp or find_lmp()
+    if lmp is None:
+        raise RuntimeError("LAMMPS (lmp) is not on the PATH: apt-get install -y lammps")
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.run(
+        [lmp, "-in", "in.lammps", "-log", "log.lammps", "-screen", "none", "-nocite"],
+        cwd=workdir,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
+    log = (workdir / "log.lammps").read_text() if (workdir / "log.lammps").exists() else ""
+    if proc.returncode != 0:
+        tail = "\n".join((log or proc.stdout + proc.stderr).splitlines()[-15:])
+        raise RuntimeError(f"LAMMPS failed (exit {proc.returncode}) in {workdir}:\n{tail}")
+    return parse_log(workdir, log)
+
+
+def parse_log(workdir: Path, log: str) -> LammpsRun:
+    m = re.search(r"Loop time of ([0-9.eE+-]+) on \d+ procs for (\d+) steps", log)
+    if not m:
+        raise RuntimeError(f"no 'Loop time' in {workdir}/log.lammps")
+    loop_time, steps = float(m.group(1)), int(m.group(2))
+    lines = log.splitlines()
+    thermo: dict = {}
+    for k, line in enumerate(lines):
+        if line.startswith("Step ") or line.strip().startswith("Step "):
+            names = line.split()
+            rows = []
+            for row in lines[k + 1 :]:
+                if row.startswith("Loop time"):
+                    break
+                parts = row.split()
+                if len(parts) == len(names):
+                    rows.append([float(p) for p in parts])
+            thermo = {n: np.array([r[j] for r in rows]) for j, n in enumerate(names)}
+    builds = re.search(r"Neighbor list builds = (\d+)", log)
+    cpu = re.search(r"([0-9.]+)% CPU use", log)
+    breakdown = {}
+    for sec in ("Pair", "Neigh", "Comm", "Output", "Modify", "Other"):
+        bm = re.search(rf"^{sec}\s+\|\s*([0-9.eE+-]+)", log, re.M)
+        if bm:
+            breakdown[sec] = float(bm.group(1))
+        elif sec == "Other":
+            om = re.search(r"^Other\s+\|\s+\|\s*([0-9.eE+-]+)", log, re.M)
+            if om:
+                breakdown[sec] = float(om.group(1))
+    dump = workdir / "final.dump"
+    pos = vel = np.zeros((0, 2))
+    if dump.exists():
+        data = np.loadtxt(dump, skiprows=9, ndmin=2)
+        data = data[np.argsort(data[:, 0])]
+        pos, vel = data[:, 1:3], data[:, 3:5]
+    return LammpsRun(
+        steps=steps,
+        loop_time=loop_time,
+        positions=pos,
+        velocities=vel,
+        thermo=thermo,
+        neighbor_builds=int(builds.group(1)) if builds else -1,
+        cpu_percent=float(cpu.group(1)) if cpu else float("nan"),
+        breakdown=breakdown,
+        log=log,
+    )
+
+
+# ------------------------------------------------------------------ checks
+def check_collision(phases: int = 8, dt: float = 1e-3, lmp: str | None = None) -> dict:
+    """Two-grain collision at ``phases`` onset phases: LAMMPS against taigran's Verlet and the analytic e."""
+    from taigran.model import Model, collision_analytic
+    from taigran.simulation import Simulation
+
+    model = Model(k1=0.0, k2=0.0)
+    exact = collision_analytic(model.k_r, model.k_v, model.mass, model.mass)
+    speed, gap0 = 1.0, 0.05
+    gaps = gap0 + np.arange(phases) / phases * speed * dt
+    steps = int(math.ceil((gaps.max() / speed + 1.5 * exact.contact_time + 0.05) / dt))
+    e_lmp, e_tai = [], []
+    specs = [collision_spec(g, speed, model) for g in gaps]
+    sim = Simulation(specs, dt=dt, scheme="verlet")
+    sim.advance(steps)
+    v = sim.velocities()
+    e_tai = (v[:, 1, 0] - v[:, 0, 0]) / speed
+    for k, spec in enumerate(specs):
+        wd = OUT / f"collide_{k}"
+        write_inputs(wd, spec, dt, steps)
+        run = run_lammps(wd, lmp)
+        e_lmp.append((run.velocities[1, 0] - run.velocities[0, 0]) / speed)
+    e_lmp = np.array(e_lmp)
+    return {
+        "dt": dt,
+        "phases": phases,
+        "e_analytic": exact.restitution,
+        "e_lammps_mean": float(e_lmp.mean()),
+        "e_taigran_verlet_mean": float(e_tai.mean()),
+        "max_abs_diff_lammps_taigran": float(np.abs(e_lmp - e_tai).max()),
+        "e_lammps_each": e_lmp.tolist(),
+    }
+
+
+def check_strip(steps: int = 20000, dt: float = 1e-3, lmp: str | None = None) -> dict:
+    """The strip from the same strained start: LAMMPS against taigran's Verlet after ``steps`` steps."""
+    from taigran.simulation import Simulation
+
+    spec = strip_spec()
+    wd = OUT / "strip_check"
+    write_inputs(wd, spec, dt, steps)
+    run = run_lammps(wd, lmp)
+    sim = Simulation([spec], dt=dt, scheme="verlet")
+    d0 = sim.diagnostics()
+    sim.advance(steps)
+    d = sim.diagnostics()
+    x, v = sim.positions()[0], sim.velocities()[0]
+    th = run.thermo
+    return {
+        "steps": steps,
+        "dt": dt,
+        "max_position_diff": float(np.abs(run.positions - x).max()),
+        "max_velocity_diff": float(np.abs(run.velocities - v).max()),
+        "F_left_start": [float(th["f_hold_left[1]"][0]), float(d0.f_left[0])],
+        "F_left_end": [float(th["f_hold_left[1]"][-1]), float(d.f_left[0])],
+        "F_right_end": [float(th["f_hold_right[1]"][-1]), float(d.f_right[0])],
+        "energy_end": [float(th["PotEng"][-1] + th["KinEng"][-1]), float(d.energy[0])],
+        "neighbor_builds": run.neighbor_builds,
+    }
+
+
+def check_settled(t_final: float = 2500.0, dt: float = 1e-3, lmp: str | None = None) -> dict:
+    """LAMMPS run to ``t_final`` from the strained start: its end-column F against taigran's FIRE minimum."""
+    from taigran.minimize import Fire
+    from taigran.model import contact_time
+    from taigran.simulation import Simulation
+
+    spec = strip_spec()
+    steps = int(round(t_final / dt))
+    wd = OUT / "strip_settle"
+    write_inputs(wd, spec, dt, steps)
+    run = run_lammps(wd, lmp, timeout=1800)
+    sim = Simulation([spec], dt=dt)
+    fire = Fire(sim, dt_start=10 * dt, dt_max=contact_time(spec.model) / 10)
+    fire.run(max_iter=10**6, force_tol=1e-12)
+    d = sim.diagnostics()
+    th = run.thermo
+    fl, fr = float(th["f_hold_left[1]"][-1]), float(th["f_hold_right[1]"][-1])
+    F_lmp, F_ref = (fl - fr) / 2, float((d.f_left[0] - d.f_right[0]) / 2)
+    return {
+        "t_final": t_final,
+        "F_lammps": F_lmp,
+        "F_fire": F_ref,
+        "relative_diff": abs(F_lmp - F_ref) / abs(F_ref),
+        "F_left_lammps": fl,
+        "F_right_lammps": fr,
+        "kinetic_lammps": float(th["KinEng"][-1]),
+        "fire_residual": float(d.residual[0]),
+        "loop_time": run.loop_time,
+    }
+
+
+# ------------------------------------------------------------------ timing
+def time_strip(
+    steps: int = 200000, repeats: int = 3, dt: float = 1e-3, lmp: str | None = None, spec=None
+) -> dict:
+    """Best of ``repeats`` LAMMPS runs of the 15-grain strip: steps/s from the log's Loop time."""
+    spec = spec or strip_spec()
+    wd = OUT / "strip_timing"
+    write_inputs(wd, spec, dt, steps, dump=False)
+    runs = [run_lammps(wd, lmp) for _ in range(repeats)]
+    best = max(runs, key=lambda r: r.steps_per_s)
+    return {
+        "steps": steps,
+        "loop_time": best.loop_time,
+        "steps_per_s": best.steps_per_s,
+        "cpu_percent": best.cpu_percent,
+        "steps_per_cpu_s": max(r.steps_per_s / (r.cpu_percent / 100) for r in runs),
+        "all_steps_per_s": [r.steps_per_s for r in runs],
+        "breakdown": best.breakdown,
+        "neighbor_builds": best.neighbor_builds,
+    }
+
+
+def time_strip_parallel(
+    copies: int = 2, steps: int = 200000, dt: float = 1e-3, lmp: str | None = None
+) -> dict:
+    """``copies`` independent LAMMPS processes at once (one strip each): their summed steps/s."""
+    lmp = lmp or find_lmp()
+    spec = strip_spec()
+    dirs = []
+    for k in range(copies):
+        wd = OUT / f"strip_parallel_{k}"
+        write_inputs(wd, spec, dt, steps, dump=False)
+        dirs.append(wd)
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    t0 = time.perf_counter()
+    procs = [
+        subprocess.Popen(
+            [lmp, "-in", "in.lammps", "-log", "log.lammps", "-screen", "none", "-nocite"],
+            cwd=wd,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            env=env,
+        )
+        for wd in dirs
+    ]
+    for p in procs:
+        p.wait()
+    wall = time.perf_counter() - t0
+    runs = [parse_log(wd, (wd / "log.lammps").read_text()) for wd in dirs]
+    return {
+        "copies": copies,
+        "steps_per_s_each": [r.steps_per_s for r in runs],
+        "sum_steps_per_s": float(sum(r.steps_per_s for r in runs)),
+        "wall_s": wall,
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="small checks and a short timing")
+    args = ap.parse_args(argv)
+    lmp = find_lmp()
+    if lmp is None:
+        print("lammps_peer: no LAMMPS binary (lmp) on the PATH; skipped (apt-get install -y lammps)")
+        return 0
+    import taigran
+
+    taigran.backend.ensure()
+    print(f"LAMMPS {lammps_version(lmp)} at {lmp}")
+    c = check_collision(phases=2 if args.quick else 8)
+    print(
+        f"collision: e LAMMPS {c['e_lammps_mean']:.10f}, taigran verlet {c['e_taigran_verlet_mean']:.10f}, "
+        f"analytic {c['e_analytic']:.10f}; max |LAMMPS - taigran| per phase "
+        f"{c['max_abs_diff_lammps_taigran']:.2e}"
+    )
+    s = check_strip(steps=2000 if args.quick else 20000)
+    print(
+        f"strip after {s['steps']} steps: max |dx| {s['max_position_diff']:.2e}, max |dv| "
+        f"{s['max_velocity_diff']:.2e}, F_left LAMMPS/taigran {s['F_left_end'][0]:.12g} / "
+        f"{s['F_left_end'][1]:.12g}"
+    )
+    t = time_strip(steps=20000 if args.quick else 200000, repeats=1 if args.quick else 3)
+    print(f"LAMMPS 15-grain strip: {t['steps_per_s']:.4g} steps/s (Loop time {t['loop_time']:.4g} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

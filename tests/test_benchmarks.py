@@ -1,0 +1,101 @@
+"""The benchmark scripts run (``--quick``), so that they cannot rot; a few of their numbers are physics.
+
+Each script runs in its own process (the accuracy script starts float64 and float32 workers of its own),
+all started together, writes into a temporary folder (lammps_peer.py into benchmarks/out/, ignored by
+git), and must exit 0. No timing is asserted: the machine is shared.
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = ROOT / "benchmarks"
+
+
+LMP = any(shutil.which(n) for n in ("lmp", "lmp_serial", "lmp_stable", "lmp_mpi"))
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Start every script at once (they are mostly single-threaded); each test waits for its own."""
+    env = dict(os.environ)
+    env.setdefault("TAIGRAN_CACHE_DIR", str(ROOT / ".ticache"))
+    jobs = {
+        "accuracy": ["accuracy.py"],
+        "throughput": ["throughput.py", "--no-lammps"],
+        "stability": ["stability.py"],
+    }
+    if LMP:
+        jobs["lammps"] = ["lammps_peer.py"]
+    started = {}
+    for name, (script, *args) in jobs.items():
+        out = tmp_path_factory.mktemp(name)
+        extra = [] if name == "lammps" else ["--out", str(out)]
+        proc = subprocess.Popen(
+            [sys.executable, str(BENCH / script), "--quick", *args, *extra],
+            cwd=ROOT,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        started[name] = (proc, out)
+    yield started
+    for proc, _ in started.values():
+        if proc.poll() is None:
+            proc.kill()
+
+
+def finished(runs, name: str, timeout: float = 600) -> tuple[str, Path]:
+    proc, out = runs[name]
+    stdout, stderr = proc.communicate(timeout=timeout)
+    assert proc.returncode == 0, f"{name} failed:\n{stdout[-3000:]}\n{stderr[-3000:]}"
+    return stdout, out
+
+
+def test_accuracy_quick(runs):
+    _, tmp_path = finished(runs, "accuracy")
+    data = json.loads((tmp_path / "accuracy.json").read_text())
+    rows = data["rows"]
+    assert (tmp_path / "accuracy.csv").exists() and (tmp_path / "accuracy.png").exists()
+    # Verlet is second order on the smooth orbit: halving dt divides the error by ~4
+    o = data["info"]["orders"]["orbit:error:verlet:f64"]["local"][0]
+    assert 1.7 < o < 2.3
+    # f64 and f32 both ran
+    assert {r["precision"] for r in rows} == {"f64", "f32"}
+    # the strain problem has its tight FIRE reference
+    assert data["info"]["strain_reference"]["residual_max"] < 1e-11
+
+
+def test_throughput_quick(runs):
+    _, tmp_path = finished(runs, "throughput")
+    res = json.loads((tmp_path / "throughput.json").read_text())
+    assert [r["B"] for r in res["batches"]] == [1, 16]
+    for r in res["batches"]:
+        assert r["gear5"]["system_steps_per_s"] > 0 and r["numpy_gear5"]["system_steps_per_s"] > 0
+    assert (tmp_path / "throughput.md").read_text().startswith("### 15-grain strip")
+
+
+def test_stability_quick(runs):
+    _, tmp_path = finished(runs, "stability")
+    res = json.loads((tmp_path / "stability.json").read_text())
+    assert res["non_finite_unflagged"] == 0
+    # Verlet's linear bound is omega h = 2
+    assert abs(res["theory"]["verlet"]["hard_bound_undamped_1e-6"] - 2.0) < 1e-3
+    classes = {c["class"] for c in res["cases"]}
+    assert "stable" in classes and classes <= {"stable", "silently wrong", "diverged"}
+
+
+@pytest.mark.skipif(not LMP, reason="LAMMPS (lmp) is not on the PATH: apt-get install -y lammps")
+def test_lammps_peer_quick(runs):
+    out, _ = finished(runs, "lammps")
+    assert "collision: e LAMMPS" in out
+    # LAMMPS's Verlet and taigran's agree per phase to round-off
+    diff = float(out.split("per phase")[1].split()[0])
+    assert diff < 1e-12
