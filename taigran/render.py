@@ -50,6 +50,11 @@ MAX_GIF_FRAMES = 500
 GIF_FRAME_MS = 80
 FRAME_NAME = "frame_{:05d}.png"
 CHAR_WIDTH = 0.45  # width of a character of ti.GUI's font, in units of the font size (measured: 0.38-0.44)
+# ti.GUI (Taichi 1.7) rasterises text into a heap buffer starting at row int(ascent*s) - ceil(yMax*s); for
+# Go-Regular (ascent 1935, yMax 1604 of 2367 units) that row is -1 near s = 6 and s = 4.5-4.9, and the glyph
+# is written before the buffer: heap corruption, later an abort. From s >= 7.16 the row is >= 0 for every
+# ASCII glyph (tests/test_render.py checks this against the font file). Hence no text below MIN_FONT.
+MIN_FONT = 7.5
 
 
 # ------------------------------------------------------------ world -> pixel
@@ -264,13 +269,22 @@ def draw_frame(
     if info:
         # ti.GUI wraps text at the frame's edge: shrink the font, then cut, so the line stays one line.
         font = min(lay["font"], (w - 2 * m) / (CHAR_WIDTH * len(info)))
-        if font < 6:
-            font = 6.0
+        if font < MIN_FONT:
+            font = MIN_FONT
             info = info[: max(1, int((w - 2 * m) / (CHAR_WIDTH * font)) - 3)] + "..."
-        gui.text(info, (m / w, 1.0 - 0.2 * lay["font"] / h), font_size=font, color=TEXT)
+        draw_text(gui, info, (m / w, 1.0 - 0.2 * lay["font"] / h), font, TEXT)
     if legend:
         _legend(gui, (w, h), lay, bonds is not None)
     return view
+
+
+def draw_text(gui, text: str, pos: tuple[float, float], font: float, color: int) -> None:
+    """``gui.text`` kept inside what ti.GUI's rasteriser handles: ASCII only, font >= MIN_FONT."""
+    if font < MIN_FONT:
+        raise ValueError(f"font size {font} is below {MIN_FONT}: ti.GUI would write outside its text buffer")
+    # ti.GUI passes each byte as a (signed) code point: keep to ASCII.
+    ascii_text = text.encode("ascii", "replace").decode("ascii")
+    gui.text(ascii_text, pos, font_size=float(font), color=color)
 
 
 def _legend(gui, size, lay, bonds: bool) -> None:
@@ -282,7 +296,7 @@ def _legend(gui, size, lay, bonds: bool) -> None:
     # Width of the legend in units of the font size; shrink to fit, or leave it out on a tiny frame.
     units = sum((1.1 if kind == "disc" else 2.0) + CHAR_WIDTH * len(label) + 1 for _, label, kind in entries)
     font = min(font, (w - 2 * m) / units)
-    if font < 5:
+    if font < MIN_FONT:
         return
     row = h - 0.5 * lay["bottom"] - 1  # centre row of the band, from the top
     x = float(m)
@@ -299,7 +313,7 @@ def _legend(gui, size, lay, bonds: bool) -> None:
         else:
             gui.line((x / w, 1 - row / h), ((x + 1.6 * font) / w, 1 - row / h), radius=2, color=color)
             x += 1.6 * font + 0.4 * font
-        gui.text(label, (x / w, 1 - (row - 0.62 * font) / h), font_size=font, color=TEXT)
+        draw_text(gui, label, (x / w, 1 - (row - 0.62 * font) / h), font, TEXT)
         x += CHAR_WIDTH * font * len(label) + font
 
 

@@ -5,7 +5,15 @@ from pathlib import Path
 
 os.environ.setdefault("TAIGRAN_CACHE_DIR", str(Path(__file__).resolve().parent.parent / ".ticache"))
 
+from hypothesis import settings  # noqa: E402
+
 import taigran  # noqa: E402
+
+# CI draws the same examples every run (a red CI must be reproducible); HYPOTHESIS_PROFILE=explore
+# draws new ones each run, to look for inputs the fixed set misses.
+settings.register_profile("ci", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 taigran.backend.init(arch="cpu", precision="f64")
 

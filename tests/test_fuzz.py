@@ -578,7 +578,8 @@ def bad_bitstring(draw):
 
     how = draw(st.sampled_from(["length", "chars", "end", "grouping"]))
     if how == "length":
-        m = draw(st.integers(0, n + 6).filter(lambda m: m != n))
+        # From one bit: an empty assembly.config is the documented "every grain adhesive".
+        m = draw(st.integers(1, n + 6).filter(lambda m: m != n))
         text = any_grouping([draw(st.sampled_from("01")) for _ in range(m)])
     elif how == "chars":
         bits[draw(st.integers(0, n - 1))] = draw(NOT_A_BIT)

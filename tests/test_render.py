@@ -10,6 +10,7 @@ import subprocess
 
 import numpy as np
 import pytest
+import taichi
 from PIL import Image
 
 import taigran
@@ -86,6 +87,53 @@ def test_info_text_is_drawn_headless(tmp_path):
     inked_a = np.count_nonzero(np.any(_read(a)[:band] != _rgb(render.BACKGROUND), axis=-1))
     inked_b = np.count_nonzero(np.any(_read(b)[:band] != _rgb(render.BACKGROUND), axis=-1))
     assert inked_b == 0 and inked_a > 200
+
+
+def _first_glyph_row(font_size: float) -> int:
+    """The lowest row ti.GUI's text rasteriser writes for any ASCII glyph (stb_truetype's formula)."""
+    from fontTools.ttLib import TTFont  # matplotlib's dependency
+
+    font = TTFont(os.path.join(os.path.dirname(taichi.__file__), "assets", "Go-Regular.ttf"))
+    hhea, glyf, cmap = font["hhea"], font["glyf"], font.getBestCmap()
+    y_max = max(getattr(glyf[cmap[c]], "yMax", 0) for c in range(32, 127))
+    scale = np.float32(font_size) / np.float32(hhea.ascent - hhea.descent)  # stbtt_ScaleForPixelHeight
+    return int(np.float32(hhea.ascent) * scale) + int(np.floor(-np.float32(y_max) * scale))
+
+
+def test_no_font_size_we_draw_makes_ti_gui_write_before_its_text_buffer():
+    # Font sizes near 6 put a glyph's first row at -1: Taichi then writes before its heap buffer (CI abort).
+    assert _first_glyph_row(6.0) < 0, "the check no longer sees the hazard it guards against"
+    for size in np.linspace(render.MIN_FONT, 40, 400):
+        assert _first_glyph_row(size) >= 0, size
+
+
+class _RecordingGui:
+    """Stands in for ti.GUI and records the font size of every text call."""
+
+    def __init__(self, res):
+        self.res, self.fonts, self.texts = res, [], []
+
+    def text(self, content, pos, font_size, color):
+        self.fonts.append(font_size)
+        self.texts.append(content)
+
+    def clear(self, *a, **k):
+        pass
+
+    circles = lines = line = clear
+
+
+@pytest.mark.parametrize("size", [(48, 32), (120, 80), (240, 160), (333, 101), (800, 450), (1920, 400)])
+@pytest.mark.parametrize("info_length", [0, 10, 90, 400])
+def test_draw_frame_keeps_text_at_safe_font_sizes_and_ascii(size, info_length):
+    lat, types, ends = _strip()
+    gui = _RecordingGui(size)
+    info = ("residual = 1.2e-07 (settled) \u03b5 " * 20)[:info_length]
+    render.draw_frame(gui, lat.positions, 1.0, types, ends, info, bonds=(np.array([0]), np.array([1]), np.ones(1)))
+    assert all(f >= render.MIN_FONT for f in gui.fonts), gui.fonts
+    assert all(t.isascii() for t in gui.texts)
+    if info_length:
+        assert gui.texts and len(gui.texts[0]) <= max(info_length, 4)
 
 
 @pytest.mark.parametrize(
