@@ -199,7 +199,7 @@ def worker(precision: str, quick: bool, out_path: Path, problems: tuple[str, ...
         for dt in orbit_dts:
             steps = int(round(T / dt))
             t0 = time.perf_counter()
-            sim = Simulation([spec], dt=dt, scheme=scheme)
+            sim = Simulation([spec], dt=dt, scheme=scheme, dt_check="off")  # never in contact
             sim.advance(0)
             setup = time.perf_counter() - t0
             t0 = time.perf_counter()
@@ -226,7 +226,7 @@ def worker(precision: str, quick: bool, out_path: Path, problems: tuple[str, ...
         ref_dts = [dt for dt in orbit_dts if T / (dt / 16) <= RICHARDSON_MAX_STEPS]
         for scheme in SCHEMES:
             fine = [dt / 16 for dt in ref_dts]
-            sim = Simulation([spec] * len(fine), dt=fine, scheme=scheme)
+            sim = Simulation([spec] * len(fine), dt=fine, scheme=scheme, dt_check="off")
             sim.set_step_cap([int(round(T / f)) for f in fine])
             while sim.running.any():
                 sim.advance(10**6)

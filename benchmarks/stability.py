@@ -246,7 +246,7 @@ def run_map(
                 specs.append(spec)
                 dts.append(wh / omega)
     t0 = time.perf_counter()
-    sim = Simulation(specs, dt=dts, scheme=scheme, energy_guard=guard)
+    sim = Simulation(specs, dt=dts, scheme=scheme, energy_guard=guard, dt_check="off")  # the map probes past it
     d0 = sim.diagnostics()
     e0 = d0.energy
     e_dyn = np.array([dynamic_energy(s) for s in specs])

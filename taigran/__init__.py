@@ -14,6 +14,7 @@ from .model import Model, collision_analytic  # noqa: E402
 from .observers import Attached, Progress, ProgressBar  # noqa: E402
 from .runner import RunRecord, run_scene, write_outputs  # noqa: E402
 from .simulation import SettleCriteria, Simulation, SystemSpec  # noqa: E402
+from .timestep import TimeStepWarning, advise  # noqa: E402
 
 # The large-N engine (cell list, grains in parallel) loads on first use: `import taigran` stays cheap.
 
@@ -27,6 +28,8 @@ def __getattr__(name):
 
 
 __all__ = [
+    "TimeStepWarning",
+    "advise",
     "Attached",
     "InputError",
     "Lattice",

@@ -50,10 +50,14 @@ class BackendSection:
 class IntegratorSection:
     scheme: str = "gear5"
     dt: float = 1e-3
+    # "refuse": stop before the run when dt is above the scheme's measured stability limit (warn above
+    # the advised step); "warn": only warn; "off": neither (stress tests). See taigran.timestep.
+    dt_check: str = "refuse"
 
     def validate(self, src):
         _choice(self, "scheme", ("gear5", "verlet"), src)
         _positive(self, "dt", src)
+        _choice(self, "dt_check", ("refuse", "warn", "off"), src)
 
 
 @dataclass
@@ -99,6 +103,7 @@ class StrainProtocol:
     start: str = "affine"  # affine | move_end
     t_final: float = 2000.0  # cap on the settle time (md) / fixed time (paper)
     t_paper: float = 50.0
+    paper_dt: float = 1e-3  # the paper's step: the paper mode runs t = 0..t_paper at this dt, whatever integrator.dt
     force_tol: float = 1e-7
     kinetic_tol: float = 1e-14
     check_every: int = 100
@@ -117,7 +122,7 @@ class StrainProtocol:
         _choice(self, "settle", ("md", "fire", "paper"), src)
         _choice(self, "ends", ("hold_x", "clamp"), src)
         _choice(self, "start", ("affine", "move_end"), src)
-        for name in ("t_final", "t_paper", "force_tol", "kinetic_tol"):
+        for name in ("t_final", "t_paper", "paper_dt", "force_tol", "kinetic_tol"):
             _positive(self, name, src)
         _at_least(self, "check_every", 1, src)
         _at_least(self, "chunk_steps", 1, src)
@@ -289,15 +294,24 @@ def _validate_across_sections(scene: Scene) -> None:
     from .lattice import Lattice, parse_config
 
     p, dt, src = scene.protocol, scene.integrator.dt, scene.source
-    for name in ("t_final", "t_paper"):
-        if hasattr(p, name) and getattr(p, name) / dt > MAX_STEPS:
+    for name, step_name in (("t_final", "integrator.dt"), ("t_paper", "protocol.paper_dt")):
+        step = getattr(p, "paper_dt", dt) if name == "t_paper" else dt
+        if hasattr(p, name) and getattr(p, name) / step > MAX_STEPS:
             raise InputError(
-                "integrator.dt",
-                dt,
+                step_name,
+                step,
                 f"a step that needs at most {MAX_STEPS:.3g} steps over protocol.{name} = "
                 f"{getattr(p, name):g} (lower protocol.{name} or raise dt)",
                 src,
             )
+    from . import timestep
+
+    # Before any work; the engine checks again (API users) and is the one that warns.
+    m = scene.model
+    scheme, mode = scene.integrator.scheme, scene.integrator.dt_check
+    timestep.check([(dt, m.k_r, m.mass)], scheme, mode, source=src, warn=False)
+    if hasattr(p, "paper_dt"):
+        timestep.check([(p.paper_dt, m.k_r, m.mass)], scheme, mode, "protocol.paper_dt", src, warn=False)
     if p.kind == "collide":
         from .model import collision_analytic
 

@@ -31,7 +31,7 @@ from collections.abc import Sequence
 import numpy as np
 import taichi as ti
 
-from . import backend
+from . import backend, timestep
 from .cells import NeighbourList
 from .errors import InputError, SimulationDiverged
 from .forces import binding_energy, binding_force, contact_energy, contact_force
@@ -131,6 +131,7 @@ class LargeSimulation:
         overlap_limit: float = 0.5,
         energy_guard: float | None = 0.05,
         unroll: int = DEFAULT_UNROLL,
+        dt_check: str = "refuse",
     ):
         backend.ensure()
         if isinstance(systems, SystemSpec):
@@ -150,6 +151,9 @@ class LargeSimulation:
             raise InputError("skin", skin, "a finite number >= 0 (in units of D)")
         if not isinstance(unroll, int) or isinstance(unroll, bool) or not 1 <= unroll <= 64:
             raise InputError("unroll", unroll, "an integer from 1 to 64 (steps per kernel launch)")
+        self.dt_advice = timestep.check(
+            ((d, sp.model.k_r, sp.model.mass) for d, sp in zip(dts, systems, strict=True)), scheme, dt_check
+        )
         self.systems = list(systems)
         self.scheme = scheme
         self.integrator = SCHEMES[scheme]

@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from . import analysis, interrupts
+from . import analysis, interrupts, timestep
 from .config import CollideProtocol, ReproduceProtocol, Scene, StrainProtocol
 from .errors import InputError, SimulationDiverged
 from .lattice import Lattice, concentration, enumerate_configs, format_config, parse_config
@@ -124,7 +124,7 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
     for g in gaps:
         x = np.array([[-(D + g) / 2, 0.0], [(D + g) / 2, 0.0]])
         specs.append(SystemSpec(x, np.array([A, A]), model, velocities=np.array([[v / 2, 0.0], [-v / 2, 0.0]])))
-    sim = Simulation(specs, dt=dt, scheme=scene.integrator.scheme)
+    sim = Simulation(specs, dt=dt, scheme=scene.integrator.scheme, dt_check=scene.integrator.dt_check)
     t_end = gaps.max() / v + 1.5 * exact.contact_time + 0.05 * D / v
     steps = int(math.ceil(t_end / dt))
     start = time.perf_counter()
@@ -205,6 +205,8 @@ class StrainResult:
     grain_steps_per_s: float = 0.0
     bytes_per_grain: float | None = None
     truncation: dict | None = None  # what a binding cutoff leaves out (None: every pair binds)
+    dt: float = 0.0  # the step the settle mode ran at
+    omega_dt: float = 0.0  # dt against the contact's time scale (taigran.timestep)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -274,13 +276,24 @@ def random_config(scene: Scene) -> str:
     return format_config(types, lattice)
 
 
-def make_engine(scene: Scene, specs: list[SystemSpec]):
+def make_engine(scene: Scene, specs: list[SystemSpec], dt: float | None = None):
     """The small engine (systems in parallel) or, with a cutoff and many grains, the large one."""
     from .large import LargeSimulation, use_large
 
+    i = scene.integrator
+    dt = i.dt if dt is None else dt
     if use_large(specs[0].n, scene.model.cutoff):
-        return LargeSimulation(specs, dt=scene.integrator.dt, scheme=scene.integrator.scheme)
-    return Simulation(specs, dt=scene.integrator.dt, scheme=scene.integrator.scheme)
+        return LargeSimulation(specs, dt=dt, scheme=i.scheme, dt_check=i.dt_check)
+    return Simulation(specs, dt=dt, scheme=i.scheme, dt_check=i.dt_check)
+
+
+def _omega_dt(scene: Scene, dt: float) -> float:
+    return timestep.advise(dt, scene.model.k_r, scene.model.mass, scene.integrator.scheme).omega_dt
+
+
+def mode_dt(scene: Scene, mode: str) -> float:
+    """The step a settle mode runs at: the paper's (protocol.paper_dt) in paper mode, else integrator.dt."""
+    return scene.protocol.paper_dt if mode == "paper" else scene.integrator.dt
 
 
 def strain_systems(scene: Scene, variants: list[Variant] | None = None) -> tuple[Lattice, list[SystemSpec]]:
@@ -348,8 +361,8 @@ def settle_and_measure(
     the measurement of the systems already finished (the others as null).
     """
     proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
-    dt = scene.integrator.dt
-    sim = make_engine(scene, specs)
+    dt = mode_dt(scene, mode)
+    sim = make_engine(scene, specs, dt)
     if resume is not None and mode != "fire":
         sim.restore(resume)
     try:
@@ -369,7 +382,7 @@ def settle_and_measure(
 
 def _settle(scene: Scene, sim: Simulation, specs, mode: str, observers) -> Measured:
     proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
-    dt = scene.integrator.dt
+    dt = mode_dt(scene, mode)
     criteria = SettleCriteria(proto.force_tol, proto.kinetic_tol, proto.check_every)
     fire = None
     if proto.steps > 0:  # throughput: a fixed number of steps, no settle checks
@@ -385,7 +398,7 @@ def _settle(scene: Scene, sim: Simulation, specs, mode: str, observers) -> Measu
 
         t_c = min(contact_time(s.model) for s in specs)
         minimiser = LargeFire if isinstance(sim, LargeSimulation) else Fire
-        fire = minimiser(sim, dt_start=dt * 10, dt_max=t_c / 10)
+        fire = minimiser(sim, dt_start=min(dt * 10, t_c / 10), dt_max=t_c / 10)
         fire.run(
             max_iter=int(math.ceil(proto.t_final / dt)),
             force_tol=proto.force_tol,
@@ -523,6 +536,8 @@ def _strain_result(scene: Scene, lattice: Lattice, specs, m: Measured, start: fl
         grain_steps_per_s=m.grain_steps_per_s,
         bytes_per_grain=m.bytes_per_grain,
         truncation=_truncation(scene, lattice),
+        dt=mode_dt(scene, proto.settle),
+        omega_dt=_omega_dt(scene, mode_dt(scene, proto.settle)),
     )
     result.error = m.error
     return result

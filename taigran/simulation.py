@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import taichi as ti
 
-from . import backend
+from . import backend, small, timestep
 from .errors import InputError, SimulationDiverged
 from .forces import binding_energy, contact_energy, grain_force, system_forces
 from .integrators import SCHEMES, gear5
@@ -92,6 +92,8 @@ class Simulation:
         scheme: str = "gear5",
         overlap_limit: float = 0.5,
         energy_guard: float | None = 0.05,
+        registers: bool | None = None,
+        dt_check: str = "refuse",
     ):
         backend.ensure()
         if not systems:
@@ -104,6 +106,10 @@ class Simulation:
         dts = np.broadcast_to(np.asarray(dt, dtype=float), (len(systems),)).copy()
         if not np.all(np.isfinite(dts)) or np.any(dts <= 0):
             raise InputError("integrator.dt", dt, "a finite time step > 0")
+        # Refuses a step above the scheme's measured stability limit, warns above the advised one.
+        self.dt_advice = timestep.check(
+            ((d, sp.model.k_r, sp.model.mass) for d, sp in zip(dts, systems, strict=True)), scheme, dt_check
+        )
         self.systems = list(systems)
         self.scheme = scheme
         self.integrator = SCHEMES[scheme]
@@ -113,6 +119,11 @@ class Simulation:
         self.binding = any(s.model.has_binding for s in systems)
         self.dashpot = any(s.model.has_dashpot for s in systems)
         self.st = State(self.B, self.N)
+        # Small systems step with the whole system in registers (taigran.small), bit-identical to
+        # the general loop and ~3x faster for the 15-grain strip; ``registers=False`` forces the general one.
+        self.registers = self.N <= small.MAX_GRAINS if registers is None else bool(registers)
+        if self.registers and self.N > small.MAX_GRAINS:
+            raise InputError("registers", registers, f"systems of at most {small.MAX_GRAINS} grains")
         self._stride = _stride(self.B)
         # Indices of the systems still running: the parallel loop covers only these, so
         # threads stay evenly loaded as systems settle at different times.
@@ -398,7 +409,7 @@ class Simulation:
         if running.size == 0:
             return
         self._active.from_numpy(np.pad(running, (0, self.B - running.size)))
-        self._advance(
+        args = (
             running.size,
             _stride(running.size),
             int(n_steps),
@@ -407,6 +418,19 @@ class Simulation:
             s.force_tol,
             s.kinetic_tol,
         )
+        if self.registers:
+            small.advance_small(
+                self.st,
+                self._active,
+                *args,
+                self.overlap_limit,
+                self.N,
+                self.integrator is gear5,
+                self.binding,
+                self.dashpot,
+            )
+        else:
+            self._advance(*args)
         if self.energy_guard is not None:
             self._guard_energy()
         if raise_on_diverge:

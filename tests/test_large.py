@@ -197,7 +197,7 @@ def test_cutoff_cuts_binding_and_divergence_is_per_system():
         ),  # fmt: skip
         SystemSpec(np.array([[0.0, 0.0], [0.4, 0.0]]), np.array([A, A]), soft),  # overlap 0.6
     ]
-    sim = LargeSimulation(specs, dt=[1e-3, 1e-3, 0.5, 1e-3], cutoff=[2.5, 2.0, 2.5, 2.5])
+    sim = LargeSimulation(specs, dt=[1e-3, 1e-3, 0.5, 1e-3], cutoff=[2.5, 2.0, 2.5, 2.5], dt_check="off")
     f = sim.forces()
     np.testing.assert_allclose(f[0], [[1e-2 / 2.4**2, 0.0], [-1e-2 / 2.4**2, 0.0]], rtol=1e-14)
     assert np.all(f[1] == 0)

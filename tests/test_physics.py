@@ -176,7 +176,8 @@ def _orbit_error(scheme, dts, T=3.0):
     v = np.array([[0.0, -0.55], [0.0, 0.55]])  # bound, eccentric, never touching (closest ~1.26 D)
 
     def final(dt):
-        sim = Simulation([SystemSpec(x, np.array([A, A]), model, velocities=v)], dt=dt, scheme=scheme)
+        # The grains never touch: no contact for the time-step advisor to protect.
+        sim = Simulation([SystemSpec(x, np.array([A, A]), model, velocities=v)], dt=dt, scheme=scheme, dt_check="off")
         sim.advance(int(round(T / dt)))
         return sim.positions()[0]
 
@@ -205,7 +206,7 @@ def test_gear_start_up_matters():
     model = Model(k1=1.0, k2=0.0, k_v=0.0)
     x = np.array([[-0.75, 0.0], [0.75, 0.0]])
     v = np.array([[0.0, -0.55], [0.0, 0.55]])
-    sim = Simulation([SystemSpec(x, np.array([A, A]), model, velocities=v)], dt=0.05)
+    sim = Simulation([SystemSpec(x, np.array([A, A]), model, velocities=v)], dt=0.05, dt_check="off")
     r = sim.derivatives()
     assert np.abs(r[3]).max() > 0 and np.abs(r[5]).max() > 0
 

@@ -20,8 +20,10 @@ def _strict_json(path):
 
 def test_unstable_time_step_exits_3_with_the_engine_message_and_writes_no_nan(tmp_path):
     out = tmp_path / "unstable"
-    p = _cli("strain", "--quiet", "--out", str(out), "--set", "integrator.dt=0.5", "protocol.t_final=200")
-    assert p.returncode == 3
+    # dt_check = "warn": past the advisor (which refuses this step, tested below) to the engine's own catch.
+    p = _cli("strain", "--quiet", "--out", str(out), "--set", "integrator.dt=0.5", "integrator.dt_check=warn",
+             "protocol.t_final=200")  # fmt: skip
+    assert p.returncode == 3 and "taigran: warning: dt = 0.5" in p.stderr
     assert "diverged" in p.stderr and "contact time" in p.stderr and "Traceback" not in p.stderr
     data = _strict_json(out / "results.json")  # no NaN / Infinity tokens
     assert data["status"] == ["diverged"] * 6 and data["F"] == [None] * 6 and data["Y1"] is None
@@ -42,7 +44,11 @@ def test_out_refuses_to_overwrite_results_unless_forced(tmp_path):
 
 def test_api_raises_after_writing_what_finished(tmp_path):
     try:
-        taigran.run_scene("strain", {"integrator.dt": 0.5, "protocol.t_final": 200.0}, out=tmp_path / "r")
+        taigran.run_scene(
+            "strain",
+            {"integrator.dt": 0.5, "integrator.dt_check": "off", "protocol.t_final": 200.0},
+            out=tmp_path / "r",
+        )
     except taigran.SimulationDiverged as exc:
         assert exc.system == 0 and exc.dt == 0.5
     else:

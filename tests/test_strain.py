@@ -120,7 +120,7 @@ def test_move_end_start_and_clamped_ends_are_options():
 
 def test_unstable_time_step_stops_with_the_engine_error():
     with pytest.raises(SimulationDiverged) as err:
-        run({"integrator.dt": 0.5, "protocol.t_final": 200.0})
+        run({"integrator.dt": 0.5, "integrator.dt_check": "off", "protocol.t_final": 200.0})
     msg = str(err.value)
     assert "contact time" in msg and "dt = 0.5" in msg
 

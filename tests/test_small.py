@@ -1,0 +1,120 @@
+"""The register-resident step loop for small systems agrees bit for bit with the general loop."""
+
+import numpy as np
+import pytest
+
+from taigran import small
+from taigran.errors import InputError
+from taigran.lattice import Lattice
+from taigran.model import A, E, I, Model
+from taigran.simulation import SettleCriteria, Simulation, SystemSpec
+from taigran.state import CLAMP, DIVERGED, HOLD_X, LEFT_END, NONFINITE, NOT_END, OVERLAP, RIGHT_END, SETTLED
+
+
+def _cluster(n, seed, model, spread=None):
+    rng = np.random.default_rng(seed)
+    spread = spread or 0.8 * np.sqrt(n)
+    pts = []
+    while len(pts) < n:
+        p = rng.uniform(-spread, spread, 2)
+        if all(np.linalg.norm(p - q) > 0.92 for q in pts):
+            pts.append(p)
+    types = rng.integers(0, 3, n).astype(np.int32)
+    hold = rng.choice([0, 0, 0, HOLD_X, CLAMP], n).astype(np.int32)
+    return SystemSpec(np.array(pts), types, model, velocities=rng.normal(0, 0.05, (n, 2)), hold=hold)
+
+
+def _strip(strain, config_types=None):
+    lat = Lattice(6, 3)
+    x = lat.positions.copy()
+    x[:, 0] *= 1 + strain
+    types = np.where(lat.left | lat.right, E, A).astype(np.int32)
+    if config_types is not None:
+        types[lat.interior[config_types]] = I
+    return SystemSpec(
+        x,
+        types,
+        Model(),
+        hold=np.where(lat.left | lat.right, HOLD_X, 0).astype(np.int32),
+        end=np.where(lat.left, LEFT_END, np.where(lat.right, RIGHT_END, NOT_END)).astype(np.int32),
+    )
+
+
+def _both(specs, **kw):
+    return [Simulation(specs, registers=r, **kw) for r in (False, True)]
+
+
+def _same(sims):
+    general, fast = sims
+    assert not general.registers and fast.registers
+    np.testing.assert_array_equal(general.derivatives(), fast.derivatives())
+    for name in ("steps", "status", "settle_step", "fail_step", "fail_grain", "fail_reason"):
+        np.testing.assert_array_equal(getattr(general.st, name).to_numpy(), getattr(fast.st, name).to_numpy(), name)
+
+
+@pytest.mark.parametrize(
+    "scheme, model",
+    [
+        ("gear5", Model()),
+        ("verlet", Model()),
+        ("gear5", Model(k_v=0.0)),
+        ("verlet", Model(k1=0.0, k2=0.0)),
+        ("gear5", Model(k1=2e-2, k2=1e-3, k_EE=0.0, b=(1, 2, 1), cutoff=2.5)),
+    ],
+    ids=["paper-gear5", "paper-verlet", "no-dashpot-gear5", "contact-only-verlet", "cutoff-and-b-gear5"],
+)
+def test_register_loop_is_bit_identical_to_the_general_loop(scheme, model):
+    specs = [_cluster(14, seed, model) for seed in range(3)]
+    sims = _both(specs, dt=2e-3, scheme=scheme)
+    for s in sims:
+        s.advance(1500)
+    _same(sims)
+
+
+@pytest.mark.parametrize("n", [2, small.MAX_GRAINS])
+def test_register_loop_at_the_size_limits(n):
+    sims = _both([_cluster(n, 7, Model())], dt=1e-3)
+    for s in sims:
+        s.advance(400)
+    _same(sims)
+
+
+def test_settling_is_detected_at_the_same_step():
+    specs = [_strip(-3e-4), _strip(-2e-4)]
+    sims = _both(specs, dt=1e-2)
+    for s in sims:
+        s.set_step_cap(40_000)
+        for _ in range(4):
+            s.advance(10_000, SettleCriteria(force_tol=1e-6, kinetic_tol=1e-12, check_every=50))
+    status = sims[1].st.status.to_numpy()
+    assert np.all(status == SETTLED), status
+    _same(sims)
+
+
+def _cage(x, y, speed=0.0):
+    """A free grain at (x, y) inside a ring of six clamped ones."""
+    ring = [[0.97 * np.cos(a), 0.97 * np.sin(a)] for a in np.arange(6) * np.pi / 3]
+    pts = np.array([[x, y], *ring])
+    vel = np.zeros((7, 2))
+    vel[0, 0] = speed
+    hold = np.array([0] + [CLAMP] * 6, np.int32)
+    return SystemSpec(pts, np.full(7, A, np.int32), Model(), velocities=vel, hold=hold)
+
+
+def test_divergence_is_caught_at_the_same_step_and_grain():
+    # A grain thrown at the ring lands deep inside a neighbour in one step (overlap), one put on top
+    # of a ring grain has no contact normal (non-finite); the third system runs on.
+    specs = [_cage(0.0, 0.0, speed=8.0), _cage(0.97, 0.0), _cage(0.02, 0.01)]
+    sims = _both(specs, dt=[0.1, 0.1, 1e-3], energy_guard=None, dt_check="off")
+    for s in sims:
+        s.advance(300, SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=1), raise_on_diverge=False)
+    np.testing.assert_array_equal(sims[1].st.status.to_numpy(), [DIVERGED, DIVERGED, 0])
+    np.testing.assert_array_equal(sims[1].st.fail_reason.to_numpy()[:2], [OVERLAP, NONFINITE])
+    _same(sims)
+
+
+def test_larger_systems_use_the_general_loop_and_cannot_be_forced_into_registers():
+    spec = _cluster(small.MAX_GRAINS + 1, 3, Model())
+    assert not Simulation([spec]).registers
+    with pytest.raises(InputError):
+        Simulation([spec], registers=True)
