@@ -47,6 +47,8 @@ DTS_ORBIT_EXTRA = [1e-1, 5e-2, 2e-2]
 DTS_STRAIN_FULL = [1e-2, 5e-3, 2e-3, 1e-3, 5e-4]
 DTS_STRAIN_F32 = [1e-2, 5e-3, 2e-3]  # f32 never meets the 1e-7 residual: every run goes to the cap
 SCHEMES = ("gear5", "verlet")
+# (a) also runs the event-aware step: Verlet split at each contact switch (integrator.events).
+COLLIDE_SCHEMES = (*SCHEMES, "verlet-events")
 PROBLEMS = ("collide", "orbit", "strain")
 PHASES = 64
 ORBIT_T = 10.0
@@ -117,7 +119,7 @@ def worker(precision: str, quick: bool, out_path: Path, problems: tuple[str, ...
     phases = 2 if quick else PHASES
     exact = collision_analytic(model.k_r, model.k_v, model.mass, model.mass)
     # quick: Gear-5 only, in float64 only
-    schemes = SCHEMES if not quick else (("gear5",) if precision == "f64" else ())
+    schemes = COLLIDE_SCHEMES if not quick else (("gear5", "verlet-events") if precision == "f64" else ())
     for scheme in schemes if "collide" in problems else ():
         for dt in dts:
             D, v = model.diameter, pr.speed
@@ -133,7 +135,8 @@ def worker(precision: str, quick: bool, out_path: Path, problems: tuple[str, ...
             ]
             steps = int(math.ceil((gaps.max() / v + 1.5 * exact.contact_time + 0.05 * D / v) / dt))
             t0 = time.perf_counter()
-            sim = Simulation(specs, dt=dt, scheme=scheme)
+            events = scheme == "verlet-events"
+            sim = Simulation(specs, dt=dt, scheme="verlet" if events else scheme, events=events)
             sim.advance(0)  # compile / load the step kernel before the clock starts
             setup = time.perf_counter() - t0
             t0 = time.perf_counter()
@@ -175,7 +178,12 @@ def worker(precision: str, quick: bool, out_path: Path, problems: tuple[str, ...
                 # the same numbers as the collide scene itself
                 rec = taigran.run_scene(
                     "collide",
-                    {"integrator.scheme": scheme, "integrator.dt": dt, "backend.precision": precision},
+                    {
+                        "integrator.scheme": "verlet" if events else scheme,
+                        "integrator.events": events,
+                        "integrator.dt": dt,
+                        "backend.precision": precision,
+                    },
                     write=False,
                 )
                 extra.setdefault("collide_scene_check", {})[f"{scheme}:{precision}"] = {
@@ -362,7 +370,7 @@ def finish(results: list[dict], quick: bool) -> tuple[list[dict], dict]:
         ("orbit", "error"),
         ("strain", "error"),
     ):
-        for scheme in SCHEMES:
+        for scheme in COLLIDE_SCHEMES if problem == "collide" else SCHEMES:
             for prec in ("f64", "f32"):
                 pts = sorted(
                     [
@@ -532,6 +540,8 @@ def plot(rows: list[dict], front: dict, path: Path) -> None:
         ("verlet", "f64"): ("s", "C1"),
         ("gear5", "f32"): ("o", "C2"),
         ("verlet", "f32"): ("s", "C3"),
+        ("verlet-events", "f64"): ("^", "C4"),
+        ("verlet-events", "f32"): ("^", "C5"),
     }
     titles = {
         "collide": "(a) collision: |e error| (phase-averaged)",

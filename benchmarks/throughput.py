@@ -208,10 +208,14 @@ def lammps_section(quick: bool, keep: dict, target_s: float, rounds: int, log) -
         out["settled_check"] = lammps_peer.check_settled(2500.0, lmp=lmp)
     steps = 20000 if quick else 300000
     # LAMMPS and taigran B = 1 alternately, so that load from others hits both alike
-    lam_runs, tai, tai_cpu = [], {"gear5": [], "verlet": []}, {"gear5": [], "verlet": []}
+    # taigran B = 1 with the register-resident loop (the default for N <= 20) and with the general one
+    sims = {k: keep[(k, 1)] for k in ("gear5", "verlet")}
+    for k in ("gear5", "verlet"):
+        sims[f"{k}_general"], _ = make_sim(keep[(k, 1)].systems, scheme=k, registers=False)
+    lam_runs, tai, tai_cpu = [], {k: [] for k in sims}, {k: [] for k in sims}
     for _ in range(1 if quick else rounds + 2):
         lam_runs.append(lammps_peer.time_strip(steps=steps, repeats=1, lmp=lmp))
-        r = interleaved({k: sim_runner(keep[(k, 1)]) for k in tai}, target_s, 1)
+        r = interleaved({k: sim_runner(sim) for k, sim in sims.items()}, target_s, 1)
         for k in tai:
             tai[k].append(r[k]["system_steps_per_s"])
             tai_cpu[k].append(r[k]["system_steps_per_cpu_s"])
@@ -229,6 +233,8 @@ def lammps_section(quick: bool, keep: dict, target_s: float, rounds: int, log) -
     lam = best["steps_per_s"]
     out["ratio_B1_gear5"] = out["taigran_B1"]["gear5"] / lam
     out["ratio_B1_verlet"] = out["taigran_B1"]["verlet"] / lam
+    out["ratio_B1_gear5_general"] = out["taigran_B1"]["gear5_general"] / lam
+    out["ratio_B1_verlet_general"] = out["taigran_B1"]["verlet_general"] / lam
     c, s = out["collision"], out["strip_check"]
     log(
         f"LAMMPS {out['version']}: collision e {c['e_lammps_mean']:.10f} (taigran verlet "
@@ -244,7 +250,8 @@ def lammps_section(quick: bool, keep: dict, target_s: float, rounds: int, log) -
         )
     log(
         f"LAMMPS {lam:.4g} steps/s; taigran B=1 gear5 {out['ratio_B1_gear5']:.2f}x, verlet "
-        f"{out['ratio_B1_verlet']:.2f}x"
+        f"{out['ratio_B1_verlet']:.2f}x (general loop: gear5 {out['ratio_B1_gear5_general']:.2f}x, verlet "
+        f"{out['ratio_B1_verlet_general']:.2f}x)"
     )
     return out
 

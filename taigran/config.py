@@ -53,11 +53,15 @@ class IntegratorSection:
     # "refuse": stop before the run when dt is above the scheme's measured stability limit (warn above
     # the advised step); "warn": only warn; "off": neither (stress tests). See taigran.timestep.
     dt_check: str = "refuse"
+    # true: split a Verlet step where a contact switches on or off (taigran.small); small systems only.
+    events: bool = False
 
     def validate(self, src):
         _choice(self, "scheme", ("gear5", "verlet"), src)
         _positive(self, "dt", src)
         _choice(self, "dt_check", ("refuse", "warn", "off"), src)
+        if self.events and self.scheme != "verlet":
+            raise InputError("integrator.events", self.events, "false unless integrator.scheme = \"verlet\"", src)
 
 
 @dataclass

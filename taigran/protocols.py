@@ -124,7 +124,8 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
     for g in gaps:
         x = np.array([[-(D + g) / 2, 0.0], [(D + g) / 2, 0.0]])
         specs.append(SystemSpec(x, np.array([A, A]), model, velocities=np.array([[v / 2, 0.0], [-v / 2, 0.0]])))
-    sim = Simulation(specs, dt=dt, scheme=scene.integrator.scheme, dt_check=scene.integrator.dt_check)
+    i = scene.integrator
+    sim = Simulation(specs, dt=dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events)
     t_end = gaps.max() / v + 1.5 * exact.contact_time + 0.05 * D / v
     steps = int(math.ceil(t_end / dt))
     start = time.perf_counter()
@@ -283,8 +284,10 @@ def make_engine(scene: Scene, specs: list[SystemSpec], dt: float | None = None):
     i = scene.integrator
     dt = i.dt if dt is None else dt
     if use_large(specs[0].n, scene.model.cutoff):
+        if i.events:
+            raise InputError("integrator.events", True, f"false for {specs[0].n} grains (small systems only)")
         return LargeSimulation(specs, dt=dt, scheme=i.scheme, dt_check=i.dt_check)
-    return Simulation(specs, dt=dt, scheme=i.scheme, dt_check=i.dt_check)
+    return Simulation(specs, dt=dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events)
 
 
 def _omega_dt(scene: Scene, dt: float) -> float:

@@ -94,6 +94,7 @@ class Simulation:
         energy_guard: float | None = 0.05,
         registers: bool | None = None,
         dt_check: str = "refuse",
+        events: bool = False,
     ):
         backend.ensure()
         if not systems:
@@ -124,6 +125,15 @@ class Simulation:
         self.registers = self.N <= small.MAX_GRAINS if registers is None else bool(registers)
         if self.registers and self.N > small.MAX_GRAINS:
             raise InputError("registers", registers, f"systems of at most {small.MAX_GRAINS} grains")
+        # The event-aware contact step (taigran.small): Verlet split at each contact switch.
+        self.events = bool(events)
+        if self.events and (scheme != "verlet" or not self.registers):
+            raise InputError(
+                "integrator.events",
+                events,
+                f"false here: the event-aware step needs scheme = verlet and at most {small.MAX_GRAINS} grains "
+                "(a Gear-5 step across the switch would also need its higher derivatives restarted: not built)",
+            )
         self._stride = _stride(self.B)
         # Indices of the systems still running: the parallel loop covers only these, so
         # threads stay evenly loaded as systems settle at different times.
@@ -428,6 +438,7 @@ class Simulation:
                 self.integrator is gear5,
                 self.binding,
                 self.dashpot,
+                self.events,
             )
         else:
             self._advance(*args)

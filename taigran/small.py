@@ -26,18 +26,94 @@ MAX_GRAINS = 20
 
 
 @ti.func
-def _pair(rx0, ry0, rx1, ry1, i, j, reach, kbb, rc, k_r, k_v, inv_dt, binding: ti.template(), dashpot: ti.template()):
-    """Force on grain i from grain j: ``forces.pair_force`` on local vectors."""
+def _pair(rx0, ry0, rx1, ry1, i, j, reach, kbb, rc, k_r, k_v, inv_dt, forced, binding: ti.template(),
+          dashpot: ti.template()):  # fmt: skip
+    """Force on grain i from grain j: ``forces.pair_force`` on local vectors.
+
+    ``forced`` -1: in contact when the discs overlap; 0 / 1: out of / in contact whatever the
+    overlap (the two sides of a contact switch, for the event-aware step).
+    """
     rij = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]])
     dist = rij.norm()
     f = ti.zero(rij)
-    if dist < reach:
+    if forced < 0:
+        if dist < reach:
+            vij = ti.Vector([rx1[i] - rx1[j], ry1[i] - ry1[j]]) * inv_dt
+            f += contact_force(rij, vij, dist, reach, k_r, k_v, dashpot)
+    elif forced == 1:  # at the switch itself the overlap is ~0: the spring is ~0, the dashpot is not
         vij = ti.Vector([rx1[i] - rx1[j], ry1[i] - ry1[j]]) * inv_dt
-        f += contact_force(rij, vij, dist, reach, k_r, k_v, dashpot)
+        n = rij / dist
+        mag = k_r * (reach - dist)
+        if ti.static(dashpot):
+            mag -= k_v * vij.dot(n)
+        f += mag * n
     if ti.static(binding):
         if kbb != 0 and dist < rc:
             f += binding_force(rij, dist, kbb)
     return f
+
+
+@ti.func
+def _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, ie, je, forced, N: ti.template(),
+            binding: ti.template(), dashpot: ti.template(), events: ti.template()):  # fmt: skip
+    """Every grain's force: each pair once, the reaction by Newton's third law.
+
+    Half the work of a gather and the same sums in the same order (see the module
+    docstring). Pair (ie, je) takes contact state ``forced`` (-1: by overlap).
+    """
+    fx = ti.Vector.zero(float, N)
+    fy = ti.Vector.zero(float, N)
+    for i in range(N):
+        ti_ = gt[i]
+        di = diam[i]
+        for j in range(i + 1, N):
+            reach = 0.5 * (di + diam[j])
+            pf = -1
+            if ti.static(events):
+                if i == ie and j == je:
+                    pf = forced
+            f = _pair(rx0, ry0, rx1, ry1, i, j, reach, kbb[ti_, gt[j]], rc, k_r, k_v, inv_dt, pf, binding, dashpot)
+            fx[i] += f.x
+            fy[i] += f.y
+            fx[j] -= f.x
+            fy[j] -= f.y
+    return fx, fy
+
+
+@ti.func
+def _first_switch(sx, sy, svx, svy, sax, say, rx0, ry0, diam, N: ti.template()):
+    """The earliest pair whose contact state differs between the step's start and its end.
+
+    Along the step the grains move as x(tau) = x + r1 tau + r2 tau^2 (tau = 0..1, Verlet's
+    drift); bisection finds where the pair's distance crosses the contact distance.
+    Returns (tau, i, j, state after), i = -1 when no contact switches.
+    """
+    theta = 2.0
+    ie = -1
+    je = -1
+    after = 0
+    for i in range(N):
+        for j in range(i + 1, N):
+            reach = 0.5 * (diam[i] + diam[j])
+            was = ti.Vector([sx[i] - sx[j], sy[i] - sy[j]]).norm() < reach
+            now = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm() < reach
+            if was != now:
+                lo, hi = 0.0, 1.0
+                for _ in range(60):
+                    mid = 0.5 * (lo + hi)
+                    px = (sx[i] + (svx[i] + sax[i] * mid) * mid) - (sx[j] + (svx[j] + sax[j] * mid) * mid)
+                    py = (sy[i] + (svy[i] + say[i] * mid) * mid) - (sy[j] + (svy[j] + say[j] * mid) * mid)
+                    if (ti.sqrt(px * px + py * py) < reach) == was:
+                        lo = mid
+                    else:
+                        hi = mid
+                tau = 0.5 * (lo + hi)
+                if tau < theta:
+                    theta = tau
+                    ie = i
+                    je = j
+                    after = ti.cast(now, ti.i32)
+    return theta, ie, je, after
 
 
 @ti.kernel
@@ -56,6 +132,7 @@ def advance_small(
     gear: ti.template(),
     binding: ti.template(),
     dashpot: ti.template(),
+    events: ti.template(),
 ):
     for t in range(n_active * stride):
         if t % stride != 0:
@@ -102,6 +179,7 @@ def advance_small(
                 status = CAPPED
                 break
             # ---- predict
+            sx, sy, svx, svy, sax, say = rx0, ry0, rx1, ry1, rx2, ry2  # the step's start (events only)
             if ti.static(gear):
                 rx0 = rx0 + rx1 + rx2 + rx3 + rx4 + rx5
                 ry0 = ry0 + ry1 + ry2 + ry3 + ry4 + ry5
@@ -118,21 +196,37 @@ def advance_small(
                 ry0 += ry1 + ry2
                 rx1 += rx2
                 ry1 += ry2
-            # ---- forces, gathered in grain order
-            # Each pair once, the reaction by Newton's third law: half the work of a gather, and the
-            # same sums in the same order (see the module docstring).
-            fx.fill(0.0)
-            fy.fill(0.0)
-            for i in range(N):
-                ti_ = gt[i]
-                di = diam[i]
-                for j in range(i + 1, N):
-                    reach = 0.5 * (di + diam[j])
-                    f = _pair(rx0, ry0, rx1, ry1, i, j, reach, kbb[ti_, gt[j]], rc, k_r, k_v, inv_dt, binding, dashpot)
-                    fx[i] += f.x
-                    fy[i] += f.y
-                    fx[j] -= f.x
-                    fy[j] -= f.y
+            tail = 1.0  # the fraction of the step left after a contact switch
+            pvx, pvy = rx1, ry1  # the velocity (times dt) the dashpot sees
+            if ti.static(events):
+                # Event-aware Verlet: when a contact switches inside the step, go to the switch,
+                # finish that part with the force's limit from before it and start the rest with the
+                # limit from after it; and let the dashpot see the velocity at the force's own time,
+                # v(t + dt) ~ v(t + dt/2) + a(t) dt / 2, not the half-step one (an O(dt) lag).
+                pvx, pvy = rx1 + sax, ry1 + say
+                th, ie, je, after = _first_switch(sx, sy, svx, svy, sax, say, rx0, ry0, diam, N)
+                if ie >= 0:
+                    ex = sx + (svx + sax * th) * th
+                    ey = sy + (svy + say * th) * th
+                    vmx = svx + sax * th  # v dt at the sub-step's midpoint
+                    vmy = svy + say * th
+                    flx, fly = _forces(ex, ey, vmx + sax * th, vmy + say * th, gt, diam, kbb, rc, k_r, k_v, inv_dt,
+                                       ie, je, 1 - after, N, binding, dashpot, events)  # fmt: skip
+                    vex = vmx + half_dt2 / mass * flx * freex * th
+                    vey = vmy + half_dt2 / mass * fly * freey * th
+                    frx, fry = _forces(ex, ey, vex, vey, gt, diam, kbb, rc, k_r, k_v, inv_dt, ie, je, after,
+                                       N, binding, dashpot, events)  # fmt: skip
+                    tail = 1.0 - th
+                    arx = half_dt2 / mass * frx * freex * tail
+                    ary = half_dt2 / mass * fry * freey * tail
+                    rx0 = ex + (vex + arx) * tail
+                    ry0 = ey + (vey + ary) * tail
+                    rx1 = vex + arx
+                    ry1 = vey + ary
+                    pvx, pvy = rx1 + arx, ry1 + ary
+            # ---- forces
+            fx, fy = _forces(rx0, ry0, pvx, pvy, gt, diam, kbb, rc, k_r, k_v, inv_dt, -1, -1, -1, N, binding, dashpot,
+                             events)  # fmt: skip
             # ---- correct
             if ti.static(gear):
                 dx = (half_dt2 / mass * fx - rx2) * freex
@@ -154,8 +248,12 @@ def advance_small(
                 ay = half_dt2 / mass * fy * freey
                 rx2 = ax
                 ry2 = ay
-                rx1 += ax
-                ry1 += ay
+                if ti.static(events):
+                    rx1 += ax * tail
+                    ry1 += ay * tail
+                else:
+                    rx1 += ax
+                    ry1 += ay
             bad = -1
             for i in range(N):
                 if ti.math.isnan(rx0[i]) or ti.math.isnan(ry0[i]) or ti.math.isinf(rx0[i]) or ti.math.isinf(ry0[i]):

@@ -69,6 +69,10 @@ def test_accuracy_quick(runs):
     assert 1.7 < o < 2.3
     # f64 and f32 both ran
     assert {r["precision"] for r in rows} == {"f64", "f32"}
+    # the event-aware step beats fixed Gear-5 steps on the collision's worst onset phase at every dt
+    worst = {(r["scheme"], r["dt"]): r["error_worst_phase"] for r in rows if r["problem"] == "collide"}
+    for dt in {d for _, d in worst}:
+        assert worst[("verlet-events", dt)] < 0.5 * worst[("gear5", dt)], dt
     # the strain problem has its tight FIRE reference
     assert data["info"]["strain_reference"]["residual_max"] < 1e-11
 
