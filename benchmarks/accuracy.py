@@ -51,9 +51,12 @@ SCHEMES = ("gear5", "verlet")
 COLLIDE_SCHEMES = (*SCHEMES, "verlet-events")
 PROBLEMS = ("collide", "orbit", "strain")
 PHASES = 64
-ORBIT_T = 10.0
+# Long enough that the integration, not the ~0.5 ms per advance() call, is the run time being compared
+# (a two-grain step costs ~30 ns); the orbit's dt grid stops at ORBIT_DT_MIN for the same reason.
+ORBIT_T = 1000.0
+ORBIT_DT_MIN = 1e-4
 ORBIT_T_QUICK = 1.0
-RICHARDSON_MAX_STEPS = 2_000_000
+RICHARDSON_MAX_STEPS = 20_000_000
 
 
 # ------------------------------------------------------------------ exact orbit
@@ -201,13 +204,14 @@ def worker(precision: str, quick: bool, out_path: Path, problems: tuple[str, ...
     v0 = np.array([[0.0, -0.55], [0.0, 0.55]])
     spec = SystemSpec(x0, np.array([A, A]), model, velocities=v0)
     exact = orbit_exact(T)
-    orbit_dts = dts if quick else DTS_ORBIT_EXTRA + dts
+    orbit_dts = dts if quick else DTS_ORBIT_EXTRA + [dt for dt in dts if dt >= ORBIT_DT_MIN]
     orbit_schemes = SCHEMES if not (quick and precision == "f32") else ("gear5",)
     for scheme in orbit_schemes if "orbit" in problems else ():
         for dt in orbit_dts:
             steps = int(round(T / dt))
             t0 = time.perf_counter()
-            sim = Simulation([spec], dt=dt, scheme=scheme, dt_check="off")  # never in contact
+            # never in contact (no dt check); no energy guard: its per-call diagnostics are not integration
+            sim = Simulation([spec], dt=dt, scheme=scheme, dt_check="off", energy_guard=None)
             sim.advance(0)
             setup = time.perf_counter() - t0
             t0 = time.perf_counter()
