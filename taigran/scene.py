@@ -20,11 +20,16 @@ examples:
   python -m taigran.scene strain --set assembly.config="000 10 100 10 000 00"
   python -m taigran.scene strain --set protocol.strains=[0,5e-5,1e-4] protocol.settle=fire
   python -m taigran.scene collide --set integrator.scheme=verlet integrator.dt=1e-4
+  python -m taigran.scene collide --set integrator.scheme=verlet integrator.events=true
 
 Any scene field can be overridden by its dotted name (section.field=value); the
 value is read as TOML (numbers, strings, lists, true/false) and a bare word as
 a string. Outputs go to --out DIR (default: a new folder under runs/):
 results.json always; f_of_l.csv and f_of_l.png for the strain protocol.
+
+integrator.dt is checked against the contact's time scale (omega = sqrt(2 k_r / m)):
+above the scheme's measured stability limit the run is refused (exit 2), above
+omega dt = 0.1 it warns; integrator.dt_check = "warn" or "off" changes that.
 """
 
 

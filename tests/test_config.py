@@ -12,10 +12,13 @@ from taigran.errors import InputError
 
 def test_scenes_load_with_their_defaults():
     s = load_scene("strain")
-    assert s.protocol.kind == "strain" and s.model.k_r == 50.0 and s.integrator.dt == 1e-3
+    assert s.protocol.kind == "strain" and s.model.k_r == 50.0
+    # MD settling at omega dt = 0.1; the paper mode at the paper's step
+    assert s.integrator.dt == 1e-2 and s.protocol.paper_dt == 1e-3 and s.integrator.dt_check == "refuse"
     assert 0.0 in s.protocol.strains
     c = load_scene("collide")
     assert c.protocol.kind == "collide" and c.model.k1 == 0.0
+    assert c.integrator.dt == 1e-3 and c.integrator.events is False
 
 
 def test_overrides_take_toml_values_and_bare_words():
