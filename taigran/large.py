@@ -38,16 +38,13 @@ from .forces import binding_energy, binding_force, contact_energy, contact_force
 from .integrators import SCHEMES, gear5
 from .minimize import ALPHA0, F_ALPHA, F_DEC, F_INC, N_MIN
 from .model import Model, contact_time
-from .simulation import Diagnostics, SettleCriteria, SystemSpec
+from .simulation import Diagnostics, SettleCriteria, SystemSpec, pack_systems
 from .state import (
     CAPPED,
-    CLAMP,
     DIVERGED,
     ENERGY,
-    HOLD_X,
     LEFT_END,
     NONFINITE,
-    NOT_END,
     OVERLAP,
     RIGHT_END,
     RUNNING,
@@ -210,29 +207,8 @@ class LargeSimulation:
         return np.array([validate_cutoff(c, "cutoff") for c in values])
 
     def _load(self) -> None:
-        B, N = self.B, self.N
-        pos = np.zeros((State.ORDER, B, N, 2))
-        types = np.zeros((B, N), np.int32)
-        mass = np.zeros((B, N))
-        diam = np.zeros((B, N))
-        free = np.ones((B, N, 2))
-        end = np.zeros((B, N), np.int32)
-        kbb = np.zeros((B, 3, 3))
-        for b, s in enumerate(self.systems):
-            m = s.model
-            pos[0, b] = s.positions
-            if s.velocities is not None:
-                pos[1, b] = np.asarray(s.velocities) * self.dts[b]
-            types[b] = s.types
-            mass[b] = m.mass
-            diam[b] = m.diameter
-            hold = np.zeros(N, np.int32) if s.hold is None else np.asarray(s.hold)
-            free[b, hold == HOLD_X, 0] = 0.0
-            free[b, hold == CLAMP, :] = 0.0
-            end[b] = NOT_END if s.end is None else s.end
-            bb = np.asarray(m.b, dtype=float)
-            kbb[b] = m.k_table() * np.outer(bb, bb)
-        pos[1] *= free
+        B = self.B
+        pos, types, mass, diam, free, end, kbb = pack_systems(self.systems, self.dts)
         real = _np_real()
         greal = np.stack([mass, diam, free[..., 0], free[..., 1]], axis=-1)
         gint = np.stack([types, end], axis=-1).astype(np.int32)

@@ -7,6 +7,7 @@ has settled, hit its step cap or diverged stops costing work.
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import taichi as ti
@@ -50,6 +51,46 @@ class SystemSpec:
     @property
     def n(self) -> int:
         return len(self.positions)
+
+
+class PackedSystems(NamedTuple):
+    """A batch of SystemSpecs as arrays: what both engines load into their fields."""
+
+    pos: np.ndarray  # (State.ORDER, B, N, 2): r_0 = positions, r_1 = velocities * dt (held coordinates 0)
+    types: np.ndarray  # (B, N) int32
+    mass: np.ndarray  # (B, N)
+    diam: np.ndarray  # (B, N)
+    free: np.ndarray  # (B, N, 2): 1 where a coordinate may move
+    end: np.ndarray  # (B, N) int32: NOT_END, LEFT_END or RIGHT_END
+    kbb: np.ndarray  # (B, 3, 3): k_ij b_i b_j by type pair
+
+
+def pack_systems(systems: Sequence[SystemSpec], dts: np.ndarray) -> PackedSystems:
+    """Arrays of a batch of systems of equal grain count, each with its own dt."""
+    B, N = len(systems), systems[0].n
+    pos = np.zeros((State.ORDER, B, N, 2))
+    types = np.zeros((B, N), np.int32)
+    mass = np.zeros((B, N))
+    diam = np.zeros((B, N))
+    free = np.ones((B, N, 2))
+    end = np.zeros((B, N), np.int32)
+    kbb = np.zeros((B, 3, 3))
+    for b, s in enumerate(systems):
+        m = s.model
+        pos[0, b] = s.positions
+        if s.velocities is not None:
+            pos[1, b] = np.asarray(s.velocities) * dts[b]
+        types[b] = s.types
+        mass[b] = m.mass
+        diam[b] = m.diameter
+        hold = np.zeros(N, np.int32) if s.hold is None else np.asarray(s.hold)
+        free[b, hold == HOLD_X, 0] = 0.0
+        free[b, hold == CLAMP, :] = 0.0
+        end[b] = NOT_END if s.end is None else s.end
+        bb = np.asarray(m.b, dtype=float)
+        kbb[b] = m.k_table() * np.outer(bb, bb)
+    pos[1] *= free
+    return PackedSystems(pos, types, mass, diam, free, end, kbb)
 
 
 @dataclass(frozen=True)
@@ -150,29 +191,8 @@ class Simulation:
 
     # ------------------------------------------------------------------ set-up
     def _load(self) -> None:
-        B, N = self.B, self.N
-        pos = np.zeros((State.ORDER, B, N, 2))
-        types = np.zeros((B, N), np.int32)
-        mass = np.zeros((B, N))
-        diam = np.zeros((B, N))
-        free = np.ones((B, N, 2))
-        end = np.zeros((B, N), np.int32)
-        kbb = np.zeros((B, 3, 3))
-        for b, s in enumerate(self.systems):
-            m = s.model
-            pos[0, b] = s.positions
-            if s.velocities is not None:
-                pos[1, b] = np.asarray(s.velocities) * self.dts[b]
-            types[b] = s.types
-            mass[b] = m.mass
-            diam[b] = m.diameter
-            hold = np.zeros(N, np.int32) if s.hold is None else np.asarray(s.hold)
-            free[b, hold == HOLD_X, 0] = 0.0
-            free[b, hold == CLAMP, :] = 0.0
-            end[b] = NOT_END if s.end is None else s.end
-            bb = np.asarray(m.b, dtype=float)
-            kbb[b] = m.k_table() * np.outer(bb, bb)
-        pos[1] *= free
+        B = self.B
+        pos, types, mass, diam, free, end, kbb = pack_systems(self.systems, self.dts)
         st = self.st
         st.r.from_numpy(pos.astype(_np_real()))
         st.gtype.from_numpy(types)
