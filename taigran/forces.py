@@ -16,14 +16,23 @@ def contact_force(rij, vij, dist, reach, k_r, k_v, dashpot: ti.template()):
     (MODEL.md, open choice 7).
     """
     f = ti.zero(rij)
-    xi = reach - dist
-    if xi > 0:
-        n = rij / dist
-        mag = k_r * xi
-        if ti.static(dashpot):
-            mag -= k_v * vij.dot(n)  # k_v dxi/dt with dxi/dt = -(v_i - v_j).n
-        f = mag * n
+    if reach - dist > 0:
+        f = engaged_contact_force(rij, vij, dist, reach, k_r, k_v, dashpot)
     return f
+
+
+@ti.func
+def engaged_contact_force(rij, vij, dist, reach, k_r, k_v, dashpot: ti.template()):
+    """The spring-dashpot force of a contact taken as engaged, whatever the overlap.
+
+    ``contact_force`` without its overlap test: the event-aware step (taigran.small) needs
+    the force's limit from inside the contact at the switch itself, where the overlap is ~0.
+    """
+    n = rij / dist
+    mag = k_r * (reach - dist)
+    if ti.static(dashpot):
+        mag -= k_v * vij.dot(n)  # k_v dxi/dt with dxi/dt = -(v_i - v_j).n
+    return mag * n
 
 
 @ti.func

@@ -539,8 +539,8 @@ def _strain_result(scene: Scene, lattice: Lattice, specs, m: Measured, start: fl
         grain_steps_per_s=m.grain_steps_per_s,
         bytes_per_grain=m.bytes_per_grain,
         truncation=_truncation(scene, lattice),
-        dt=mode_dt(scene, proto.settle),
-        omega_dt=_omega_dt(scene, mode_dt(scene, proto.settle)),
+        dt=(dt := mode_dt(scene, proto.settle)),
+        omega_dt=_omega_dt(scene, dt),
     )
     result.error = m.error
     return result

@@ -162,7 +162,7 @@ class Simulation:
         self.dashpot = any(s.model.has_dashpot for s in systems)
         self.st = State(self.B, self.N)
         # Small systems step with the whole system in registers (taigran.small), bit-identical to
-        # the general loop and ~3x faster for the 15-grain strip; ``registers=False`` forces the general one.
+        # the general loop and ~2x faster for the 15-grain strip; ``registers=False`` forces the general one.
         self.registers = self.N <= small.MAX_GRAINS if registers is None else bool(registers)
         if self.registers and self.N > small.MAX_GRAINS:
             raise InputError("registers", registers, f"systems of at most {small.MAX_GRAINS} grains")

@@ -16,7 +16,7 @@ k = j+1..N-1. ``tests/test_small.py`` checks the identity.
 
 import taichi as ti
 
-from .forces import binding_force, contact_force
+from .forces import binding_force, contact_force, engaged_contact_force
 from .integrators.gear5 import C_VELOCITY
 from .state import CAPPED, DIVERGED, NONFINITE, OVERLAP, RUNNING, SETTLED
 
@@ -42,11 +42,7 @@ def _pair(rx0, ry0, rx1, ry1, i, j, reach, kbb, rc, k_r, k_v, inv_dt, forced, bi
             f += contact_force(rij, vij, dist, reach, k_r, k_v, dashpot)
     elif forced == 1:  # at the switch itself the overlap is ~0: the spring is ~0, the dashpot is not
         vij = ti.Vector([rx1[i] - rx1[j], ry1[i] - ry1[j]]) * inv_dt
-        n = rij / dist
-        mag = k_r * (reach - dist)
-        if ti.static(dashpot):
-            mag -= k_v * vij.dot(n)
-        f += mag * n
+        f += engaged_contact_force(rij, vij, dist, reach, k_r, k_v, dashpot)
     if ti.static(binding):
         if kbb != 0 and dist < rc:
             f += binding_force(rij, dist, kbb)

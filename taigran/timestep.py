@@ -10,8 +10,9 @@ one (Verlet: 0.37 against 0.93 for a pair, theory 2).
 
 * above the scheme's limit the engine refuses the step (the run would blow up,
   or worse, drift without a NaN);
-* above WARN_OMEGA_DT (a contact resolved by fewer than ~31 steps, where the
-  restitution error is already ~4 % for Gear-5 and Verlet alike) it warns.
+* above WARN_OMEGA_DT (a contact resolved by fewer than ~31 steps; at omega dt = 0.1
+  a single collision's restitution error is already 6e-3, 0.7 % of e, for fixed
+  Gear-5 and Verlet steps alike: benchmarks/RESULTS.md, problem (a)) it warns.
 """
 
 from __future__ import annotations
@@ -94,11 +95,11 @@ def check(cases: Iterable[tuple[float, float, float]], scheme: str, mode: str = 
             seen[key] = advise(*key, scheme)
     if mode == "off" or not seen:
         return list(seen.values())
-    worst = max(seen.values(), key=lambda a: a.omega_dt)
+    (worst_dt, _, _), worst = max(seen.items(), key=lambda item: item[1].omega_dt)
     if worst.level == "refuse" and mode == "refuse":
         raise InputError(
             field,
-            min(k[0] for k, a in seen.items() if a is worst),
+            worst_dt,
             f"a step the scheme can take: {worst.message} (integrator.dt_check = \"warn\" runs it anyway)",
             source,
         )
