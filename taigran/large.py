@@ -36,7 +36,7 @@ from .cells import NeighbourList
 from .errors import InputError, SimulationDiverged
 from .forces import binding_energy, binding_force, contact_energy, contact_force
 from .integrators import SCHEMES, gear5
-from .minimize import ALPHA0, F_ALPHA, F_DEC, F_INC, N_MIN
+from .minimize import ALPHA0, F_ALPHA, F_DEC, F_INC, N_MIN, FireStepping
 from .model import Model, contact_time
 from .simulation import Diagnostics, SettleCriteria, SystemSpec, pack_systems
 from .state import (
@@ -716,6 +716,11 @@ class LargeSimulation:
     def running(self) -> np.ndarray:
         return self._sys()[:, SYS["status"]] == RUNNING
 
+    @property
+    def steps(self) -> np.ndarray:
+        """Steps taken by each system."""
+        return self._sys()[:, SYS["steps"]]
+
     def diagnostics(self) -> Diagnostics:
         self._ensure_list(predicted=False)
         self._diagnose(self.nl.nbr)
@@ -802,7 +807,7 @@ class LargeSimulation:
 
 
 @ti.data_oriented
-class LargeFire:
+class LargeFire(FireStepping):
     """FIRE energy minimisation (Bitzek et al. 2006) of a LargeSimulation's systems, in place.
 
     ``minimize.Fire``'s algorithm and constants (per system: the power test, velocity mixing,
@@ -813,8 +818,9 @@ class LargeFire:
     """
 
     def __init__(self, sim: LargeSimulation, dt_start: float, dt_max: float, max_move: float = 0.01,
-                 unroll: int = 4):  # fmt: skip
+                 unroll: int = 4, force_tol: float | None = None):  # fmt: skip
         self.sim = sim
+        self.force_tol = force_tol
         st = sim.st
         B, nb = sim.B, sim.nblk
         self.unroll = int(unroll)
@@ -956,27 +962,20 @@ class LargeFire:
             )
         return f
 
-    def run(self, max_iter: int, force_tol: float, chunk: int = 20000, on_chunk=None) -> None:
-        """Iterate until every system's residual force is below ``force_tol`` or ``max_iter``."""
+    def _iterations(self, n_iter: int) -> None:
         sim = self.sim
         sim._ensure_list(predicted=False)
-        done_since_chunk = 0
-        while True:
-            state = self._state()
-            left = max_iter - int(state[:, 0].max())
-            if left <= 0 or state[:, 1].all():
-                break
+        left = n_iter
+        while left > 0:
             n = min(self.unroll, left)
-            flags = int(self._iterate(sim.nl.nbr, n, force_tol))
-            done_since_chunk += n
+            flags = int(self._iterate(sim.nl.nbr, n, self.force_tol))
+            left -= n
             if flags & _REBUILD:
                 sim._set_ref()
                 sim.nl.build()
                 sim.rebuilds += 1
-            if on_chunk is not None and done_since_chunk >= chunk:
-                done_since_chunk = 0
-                on_chunk(self)
-        sim.reset_motion()
+            if self._state()[:, 1].all():
+                break
 
     @property
     def converged(self) -> np.ndarray:

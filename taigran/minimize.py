@@ -19,12 +19,65 @@ ALPHA0 = 0.1
 F_ALPHA = 0.99
 
 
+class FireStepping:
+    """A FIRE minimiser seen as the driver sees an MD engine: ``set_step_cap``, ``advance``,
+    ``running``, ``steps``, ``checkpoint``; an iteration counts as a step. ``finish()`` zeroes the
+    fictitious velocities and restarts the engine's integrator at the minimised positions."""
+
+    _cap = 2**62
+    force_tol: float | None = None
+
+    def set_step_cap(self, max_steps: int) -> None:
+        self._cap = int(max_steps)
+
+    @property
+    def B(self) -> int:
+        return self.sim.B
+
+    @property
+    def steps(self) -> np.ndarray:
+        return self.iterations
+
+    @property
+    def running(self) -> np.ndarray:
+        return ~self.converged & (self.iterations < self._cap)
+
+    def advance(self, n_steps: int, settle=None, raise_on_diverge: bool = True) -> None:
+        """Up to ``n_steps`` more iterations of every system not yet converged (``settle`` is unused:
+        FIRE stops at its own ``force_tol``)."""
+        if self.force_tol is None:
+            raise ValueError("FIRE needs force_tol (given to the constructor or to run())")
+        left = min(int(n_steps), self._cap - int(self.iterations.max()))
+        if left > 0 and self.running.any():
+            self._iterations(left)
+
+    def checkpoint(self) -> None:
+        """FIRE keeps no resumable state: an interrupted minimisation is simply run again."""
+        return None
+
+    def finish(self) -> None:
+        self.sim.reset_motion()
+
+    def run(self, max_iter: int, force_tol: float, chunk: int = 20000, on_chunk=None) -> None:
+        """Iterate until every system's residual force is below ``force_tol`` or ``max_iter``."""
+        self.force_tol = float(force_tol)
+        self.set_step_cap(max_iter)
+        while self.running.any():
+            self.advance(chunk)
+            if on_chunk is not None:
+                on_chunk(self)
+        self.finish()
+
+
 @ti.data_oriented
-class Fire:
+class Fire(FireStepping):
     """Minimise every system of ``sim`` in place; held coordinates stay held."""
 
-    def __init__(self, sim: Simulation, dt_start: float, dt_max: float, max_move: float = 0.01):
+    def __init__(
+        self, sim: Simulation, dt_start: float, dt_max: float, max_move: float = 0.01, force_tol: float | None = None
+    ):
         self.sim = sim
+        self.force_tol = force_tol
         st = sim.st
         self.v = ti.Vector.field(2, st.real, shape=(st.B, st.N))
         self.fdt = ti.field(st.real, shape=st.B)
@@ -89,16 +142,8 @@ class Fire:
                     self.iters[b] += 1
                 k += 1
 
-    def run(self, max_iter: int, force_tol: float, chunk: int = 20000, on_chunk=None) -> None:
-        """Iterate until every system's residual force is below ``force_tol`` or ``max_iter``."""
-        while True:
-            left = max_iter - int(self.iters.to_numpy().max())
-            if left <= 0 or self.done.to_numpy().all():
-                break
-            self._iterate(self.sim._stride, min(chunk, left), force_tol)
-            if on_chunk is not None:
-                on_chunk(self)
-        self.sim.reset_motion()
+    def _iterations(self, n: int) -> None:
+        self._iterate(self.sim._stride, n, self.force_tol)
 
     @property
     def converged(self) -> np.ndarray:

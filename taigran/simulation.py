@@ -511,6 +511,11 @@ class Simulation:
     def running(self) -> np.ndarray:
         return self.st.status.to_numpy() == RUNNING
 
+    @property
+    def steps(self) -> np.ndarray:
+        """Steps taken by each system."""
+        return self.st.steps.to_numpy()
+
     def diagnostics(self) -> Diagnostics:
         self._diagnose(self._stride)
         st = self.st
