@@ -8,29 +8,25 @@ __version__ = "0.1.0"
 from . import backend  # noqa: E402  (sets Taichi's environment before anything imports it)
 from .analysis import ModulusFit, fit_modulus  # noqa: E402
 from .config import Scene, load_scene, scene_names  # noqa: E402
+from .engine import Fire, LargeSimulation, SettleCriteria, Simulation, SystemSpec, make_engine  # noqa: E402  # noqa: E402
 from .errors import InputError, SimulationDiverged, TaigranError  # noqa: E402
 from .lattice import Lattice, concentration, enumerate_configs, format_config, parse_config  # noqa: E402
 from .model import Model, collision_analytic  # noqa: E402
 from .observers import Attached, Progress, ProgressBar  # noqa: E402
+from .physics.timestep import TimeStepWarning, advise  # noqa: E402
+from .physics.truncation import truncation_report  # noqa: E402
 from .runner import RunRecord, run_scene, write_outputs  # noqa: E402
-from .simulation import SettleCriteria, Simulation, SystemSpec  # noqa: E402
-from .timestep import TimeStepWarning, advise  # noqa: E402
 
-# The large-N engine (cell list, grains in parallel) loads on first use: `import taigran` stays cheap.
-
-
-def __getattr__(name):
-    if name in ("LargeSimulation", "LargeFire", "truncation_report"):
-        from . import large
-
-        return getattr(large, name)
-    raise AttributeError(name)
+LargeFire = Fire  # one FIRE for every engine layout
 
 
 __all__ = [
     "TimeStepWarning",
     "advise",
     "Attached",
+    "Fire",
+    "LargeFire",
+    "LargeSimulation",
     "InputError",
     "Lattice",
     "Model",
@@ -51,8 +47,10 @@ __all__ = [
     "fit_modulus",
     "format_config",
     "load_scene",
+    "make_engine",
     "parse_config",
     "run_scene",
     "scene_names",
+    "truncation_report",
     "write_outputs",
 ]

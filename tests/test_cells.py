@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from taigran.cells import MARGIN, NeighbourList, grid_shape
+from taigran.engine.cells import MARGIN, NeighbourList, grid_shape
 from taigran.large import LargeSimulation
 from taigran.model import A, E, I, Model
 from taigran.simulation import SystemSpec
@@ -98,7 +98,7 @@ def set_state(sim, x, v):
     r = sim.derivatives()
     r[0, 0] = x
     r[1, 0] = v * sim.dts[0]
-    sim._put_r(r)
+    sim.st.put_r(r)
 
 
 def brute_pairs(x, radius):

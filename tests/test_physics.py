@@ -7,9 +7,9 @@ import pytest
 import taichi as ti
 
 import taigran
-from taigran.forces import binding_force, contact_force
 from taigran.integrators import gear5
 from taigran.model import A, E, I, Model, collision_analytic, k_table
+from taigran.physics.pair import binding_force, contact_force
 from taigran.simulation import HOLD_X, Simulation, SystemSpec
 
 

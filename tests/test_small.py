@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from taigran import small
+from taigran.engine import registers as small
 from taigran.errors import InputError
 from taigran.lattice import Lattice
 from taigran.model import A, E, I, Model

@@ -33,8 +33,8 @@ import math
 import numpy as np
 import taichi as ti
 
-from . import backend
-from .errors import InputError
+from .. import backend
+from ..errors import InputError
 
 MARGIN = 1e-6  # cells are (1 + MARGIN) (radius + skin) wide at least: rounding never loses a pair
 SLACK = 1.3  # the neighbour array is allocated this much larger than needed

@@ -1,0 +1,311 @@
+"""What every engine layout shares: validation, the dt check, loading, start-up, the energy guard,
+checkpoint/restore, the step cap, divergence reports, accessors and snapshots for observers.
+
+A layout (``batched.Simulation``, ``grains.LargeSimulation``) adds its kernels: ``_compute_forces``
+(forces at the current state into ``st.force``), ``_step`` (advance up to n steps), ``_diagnose``
+(per-system partial sums) and ``_candidate_pairs`` (pairs that may interact, for snapshots).
+"""
+
+from collections.abc import Sequence
+
+import numpy as np
+import taichi as ti
+
+from .. import backend
+from ..errors import InputError, SimulationDiverged
+from ..integrators import SCHEMES, gear5, start_up
+from ..model import contact_time
+from ..physics import timestep
+from ..physics.sums import StateSource, typed_pair_force
+from .state import State
+from .systems import (
+    DIVERGED,
+    ENERGY,
+    NONFINITE,
+    OVERLAP,
+    RUNNING,
+    SETTLED,
+    STATUS_NAMES,
+    SYS,
+    Diagnostics,
+    SettleCriteria,
+    Snapshot,
+    SystemSpec,
+    pack_systems,
+)
+
+# Columns of a layout's per-system partial sums (``_diagnose``), summed or maxed over blocks.
+DIAG_COLUMNS = ("kinetic", "potential", "residual", "f_left", "f_right", "max_overlap")
+_MAXED = {"residual", "max_overlap"}
+
+
+@ti.data_oriented
+class Engine:
+    """B systems of N grains, one integrator, one time step per system (see the module docstring)."""
+
+    layout = ""
+
+    def __init__(
+        self,
+        systems: Sequence[SystemSpec] | SystemSpec,
+        dt: float | Sequence[float],
+        scheme: str,
+        overlap_limit: float,
+        dt_check: str,
+        rc: np.ndarray | None = None,
+    ):
+        backend.ensure()
+        if isinstance(systems, SystemSpec):
+            systems = [systems]
+        if not systems:
+            raise InputError("systems", [], "at least one system")
+        if scheme not in SCHEMES:
+            raise InputError("integrator.scheme", scheme, f"one of {', '.join(SCHEMES)}")
+        n = systems[0].n
+        if any(s.n != n for s in systems):
+            raise InputError("systems", [s.n for s in systems], "systems of equal grain count in one batch")
+        dts = np.broadcast_to(np.asarray(dt, dtype=float), (len(systems),)).copy()
+        if not np.all(np.isfinite(dts)) or np.any(dts <= 0):
+            raise InputError("integrator.dt", dt, "a finite time step > 0")
+        # Refuses a step above the scheme's measured stability limit, warns above the advised one.
+        self.dt_advice = timestep.check(
+            ((d, sp.model.k_r, sp.model.mass) for d, sp in zip(dts, systems, strict=True)), scheme, dt_check
+        )
+        self.systems = list(systems)
+        self.scheme = scheme
+        self.integrator = SCHEMES[scheme]
+        self.B, self.N = len(systems), n
+        self.dts = dts
+        self.overlap_limit = float(overlap_limit)
+        self.binding = any(s.model.has_binding for s in systems)
+        self.dashpot = any(s.model.has_dashpot for s in systems)
+        if rc is None:
+            rc = [np.inf if s.model.cutoff is None else s.model.cutoff * s.model.diameter for s in self.systems]
+        self.rc = np.asarray(rc, dtype=float)
+        self.st = State(self.B, self.N)
+        self._src = StateSource(self.st)
+        self._load()
+
+    def _load(self) -> None:
+        pos, types, mass, diam, free, end, kbb = pack_systems(self.systems, self.dts)
+        real = self.st.np_real()
+        greal = np.stack([mass, diam, free[..., 0], free[..., 1]], axis=-1)
+        gint = np.stack([types, end], axis=-1).astype(np.int32)
+        c0 = [gear5.corrector(s.model.has_dashpot)[0] for s in self.systems]
+        sreal = np.array(
+            [[s.model.k_r, s.model.k_v, self.dts[b], c0[b], self.rc[b]] for b, s in enumerate(self.systems)]
+        )
+        sint = np.zeros((self.B, len(SYS)), np.int64)
+        sint[:, SYS["status"]] = RUNNING
+        sint[:, SYS["max_steps"]] = np.iinfo(np.int64).max
+        sint[:, SYS["settle_step"]] = -1
+        sint[:, SYS["bad"]] = -1
+        self.st.upload(pos.astype(real), greal.astype(real), gint, kbb.astype(real), sreal.astype(real))
+        self.st.set_sys(sint)
+        self._mass = mass
+        self._free = free
+
+    def _start(self, energy_guard: float | None) -> None:
+        """Start the integrator and take the energy the guard compares with; the layout's last step of set-up."""
+        self._initialize()
+        # Nothing does work on a system (held coordinates do not move), so its total energy can
+        # only fall; growth beyond a fraction of its scale means the integration is unstable,
+        # even while every number stays finite.
+        self.energy_guard = energy_guard
+        d = self.diagnostics()
+        self._e0 = d.energy
+        self._escale = np.maximum(np.abs(d.kinetic) + np.abs(d.potential), 1e-300)
+
+    def _accel(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Acceleration of every grain at positions x and velocities v (B, N, 2)."""
+        real = self.st.np_real()
+        v1 = v * self.dts[:, None, None]
+        self.st.put_xv(np.ascontiguousarray(x, dtype=real), np.ascontiguousarray(v1, dtype=real))
+        self._compute_forces()
+        return self.st.force.to_numpy().astype(float) / self._mass[..., None] * self._free
+
+    def _initialize(self) -> None:
+        r = start_up(self.derivatives(), self.dts, self._free, self._accel, self.integrator.ORDER)
+        self.st.put_r(np.ascontiguousarray(r, dtype=self.st.np_real()))
+
+    # ---------------------------------------------------------------- layout hooks
+    def _compute_forces(self) -> None:
+        raise NotImplementedError
+
+    def _step(self, n_steps: int, settle: SettleCriteria | None) -> None:
+        raise NotImplementedError
+
+    def _diagnose(self) -> np.ndarray:
+        """Per-system partial sums, shape (B, blocks, len(DIAG_COLUMNS)); forces left in st.force."""
+        raise NotImplementedError
+
+    def _candidate_pairs(self, system: int) -> np.ndarray:
+        """Index pairs (P, 2), i < j, that include every interacting pair of one system."""
+        i, j = np.triu_indices(self.N, 1)
+        return np.stack([i, j], axis=1)
+
+    # ------------------------------------------------------------------ stepping
+    def advance(self, n_steps: int, settle: SettleCriteria | None = None, raise_on_diverge: bool = True) -> None:
+        """Run up to ``n_steps`` more steps in every running system."""
+        if n_steps <= 0 or not self.running.any():
+            return
+        self._step(int(n_steps), settle)
+        if self.energy_guard is not None:
+            self._guard_energy()
+        if raise_on_diverge:
+            self.raise_if_diverged()
+
+    def set_step_cap(self, max_steps: int | Sequence[int]) -> None:
+        """Each system stops (status ``capped``) after this many steps in all."""
+        sysv = self.st.get_sys()
+        sysv[:, SYS["max_steps"]] = np.broadcast_to(np.asarray(max_steps, dtype=np.int64), (self.B,))
+        self.st.set_sys(sysv)
+
+    def reset_motion(self) -> None:
+        """Zero every velocity and higher derivative, then start the integrator afresh."""
+        r = self.st.r.to_numpy()
+        r[1:] = 0
+        self.st.put_r(r)
+        self._initialize()
+
+    # ------------------------------------------------------------------ guards
+    def _guard_energy(self) -> None:
+        d = self.diagnostics()
+        sysv = self.st.get_sys()
+        grew = (d.energy - self._e0 > self.energy_guard * self._escale) & (sysv[:, SYS["status"]] != DIVERGED)
+        if grew.any():
+            sysv[grew, SYS["status"]] = DIVERGED
+            sysv[grew, SYS["fail_step"]] = d.steps[grew]
+            sysv[grew, SYS["fail_reason"]] = ENERGY
+            sysv[grew, SYS["fail_grain"]] = self._fastest_grain()[grew]
+            self.st.set_sys(sysv)
+            self._growth = (d.energy - self._e0) / self._escale
+
+    def _fastest_grain(self) -> np.ndarray:
+        v = self.velocities()
+        return np.argmax((v * v).sum(axis=-1), axis=1)
+
+    def raise_if_diverged(self) -> None:
+        sysv = self.st.get_sys()
+        bad = np.flatnonzero(sysv[:, SYS["status"]] == DIVERGED)
+        if bad.size:
+            b = int(bad[0])
+            reason = {
+                NONFINITE: "a position became non-finite",
+                OVERLAP: f"an overlap exceeded {self.overlap_limit:g} of the contact distance",
+                ENERGY: "the total energy grew by "
+                + (f"{self._growth[b]:.3g} of its scale" if hasattr(self, "_growth") else "too much")
+                + " although nothing does work on the system",
+            }[int(sysv[b, SYS["fail_reason"]])]
+            raise SimulationDiverged(
+                system=b,
+                step=int(sysv[b, SYS["fail_step"]]),
+                grain=int(sysv[b, SYS["fail_grain"]]),
+                reason=reason,
+                dt=float(self.dts[b]),
+                contact_time=contact_time(self.systems[b].model),
+            )
+
+    # ------------------------------------------------------------ checkpoints
+    _CHECKPOINTED = ("r", "steps", "status", "settle_step", "fail_step", "fail_grain", "fail_reason", "max_steps")
+
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        """The evolving state of every system, enough to continue bit-identically."""
+        return {name: getattr(self.st, name).to_numpy() for name in self._CHECKPOINTED}
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        """Continue from ``checkpoint()`` output of an engine built from the same systems.
+
+        Forces do not depend on when a neighbour list was built, so the continuation is bit-identical.
+        """
+        for name in self._CHECKPOINTED:
+            field_ = getattr(self.st, name)
+            value = np.asarray(state[name])
+            if value.shape != field_.shape and value.shape[: len(field_.shape)] != field_.shape:
+                raise InputError("checkpoint", name, f"the shape of this batch ({field_.shape})")
+            field_.from_numpy(value.astype(field_.to_numpy().dtype))
+
+    # ------------------------------------------------------------------ reading
+    @property
+    def running(self) -> np.ndarray:
+        return self.st.get_sys()[:, SYS["status"]] == RUNNING
+
+    @property
+    def steps(self) -> np.ndarray:
+        """Steps taken by each system."""
+        return self.st.get_sys()[:, SYS["steps"]]
+
+    def diagnostics(self) -> Diagnostics:
+        p = self._diagnose().astype(float)
+        col = {
+            name: (p[..., k].max(axis=1) if name in _MAXED else p[..., k].sum(axis=1))
+            for k, name in enumerate(DIAG_COLUMNS)
+        }
+        sysv = self.st.get_sys()
+        steps, status, settle = sysv[:, SYS["steps"]], sysv[:, SYS["status"]], sysv[:, SYS["settle_step"]]
+        return Diagnostics(
+            time=steps * self.dts,
+            steps=steps,
+            status=[STATUS_NAMES[s] for s in status],
+            settle_time=np.where(status == SETTLED, settle * self.dts, np.nan),
+            **col,
+        )
+
+    def positions(self) -> np.ndarray:
+        return self.st.r.to_numpy()[0].astype(float)
+
+    def velocities(self) -> np.ndarray:
+        return self.st.r.to_numpy()[1].astype(float) / self.dts[:, None, None]
+
+    def derivatives(self) -> np.ndarray:
+        """All scaled derivatives, shape (6, B, N, 2)."""
+        return self.st.r.to_numpy().astype(float)
+
+    def forces(self) -> np.ndarray:
+        """Force on every grain at the current state, shape (B, N, 2)."""
+        self._compute_forces()
+        return self.st.force.to_numpy().astype(float)
+
+    @ti.kernel
+    def _pair_forces(self, b: ti.i32, ij: ti.types.ndarray(), out: ti.types.ndarray()):
+        for p in range(ij.shape[0]):
+            f = typed_pair_force(self.st, self._src, b, ij[p, 0], ij[p, 1], 1.0 / self.st.dt[b], self.st.rc[b],
+                                 ti.static(self.binding), ti.static(self.dashpot))  # fmt: skip
+            out[p, 0] = f.x
+            out[p, 1] = f.y
+
+    def pair_forces(self, system: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """The interacting pairs (P, 2), i < j, of one system and the force on i from j (P, 2), by the
+        engine's own pair law at the current state (pairs whose force is exactly zero are left out)."""
+        if not 0 <= system < self.B:
+            raise InputError("system", system, f"a system index from 0 to {self.B - 1}")
+        ij = np.ascontiguousarray(self._candidate_pairs(system), dtype=np.int32).reshape(-1, 2)
+        out = np.zeros((len(ij), 2), dtype=self.st.np_real())
+        if len(ij):
+            self._pair_forces(system, ij, out)
+        keep = np.any(out != 0, axis=1)
+        return ij[keep].astype(np.int64), out[keep].astype(float)
+
+    def snapshot(self, system: int = 0, pairs: bool = False) -> Snapshot:
+        """One system's state for an observer; with ``pairs`` also its force network."""
+        forces = self.forces()[system]
+        sysv = self.st.get_sys()
+        step = int(sysv[system, SYS["steps"]])
+        spec = self.systems[system]
+        snap = Snapshot(
+            system=system,
+            step=step,
+            time=step * float(self.dts[system]),
+            positions=self.positions()[system],
+            velocities=self.velocities()[system],
+            forces=forces,
+            diameters=np.full(self.N, spec.model.diameter),
+            types=np.asarray(spec.types),
+            end=np.zeros(self.N, np.int32) if spec.end is None else np.asarray(spec.end),
+        )
+        if pairs:
+            ij, f = self.pair_forces(system)
+            x = snap.positions
+            dist = np.linalg.norm(x[ij[:, 0]] - x[ij[:, 1]], axis=1) if len(ij) else np.zeros(0)
+            snap.pairs, snap.pair_force, snap.pair_contact = ij, f, dist < spec.model.diameter
+        return snap

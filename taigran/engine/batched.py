@@ -1,0 +1,181 @@
+"""Systems in parallel: the layout for the paper's strip and for batches of many small systems.
+
+The parallel loop runs over systems; each system's steps, and its grains, are serial inside it.
+A chunk of many steps is one kernel launch, and a system that has settled, hit its step cap or
+diverged stops costing work. Systems of up to ``registers.MAX_GRAINS`` grains step with the whole
+system in registers (:mod:`taigran.engine.registers`); larger ones read and write the fields
+(the loop below). Both are bit-identical (tests/test_small.py).
+"""
+
+from collections.abc import Sequence
+
+import numpy as np
+import taichi as ti
+
+from .. import backend
+from ..errors import InputError
+from ..physics.sums import gather_all
+from . import registers
+from .base import DIAG_COLUMNS, Engine
+from .checks import add_grain_terms, add_pair_terms, add_quiet, fail, judge, not_finite, worse
+from .state import load_derivatives, store_derivatives
+from .systems import CAPPED, NONFINITE, RUNNING, SYS, SettleCriteria, SystemSpec
+
+
+@ti.data_oriented
+class Simulation(Engine):
+    """B systems of N grains, one integrator, one time step per system, the systems in parallel."""
+
+    def __init__(
+        self,
+        systems: Sequence[SystemSpec] | SystemSpec,
+        dt: float | Sequence[float] = 1e-3,
+        scheme: str = "gear5",
+        overlap_limit: float = 0.5,
+        energy_guard: float | None = 0.05,
+        registers: bool | None = None,
+        dt_check: str = "refuse",
+        events: bool = False,
+    ):
+        super().__init__(systems, dt, scheme, overlap_limit, dt_check)
+        # Small systems step with the whole system in registers, bit-identical to the fields loop
+        # and ~2x faster for the 15-grain strip; ``registers=False`` forces the fields loop.
+        limit = _registers_limit()
+        self.registers = self.N <= limit if registers is None else bool(registers)
+        if self.registers and self.N > limit:
+            raise InputError("registers", registers, f"systems of at most {limit} grains")
+        # The event-aware contact step: Verlet split at each contact switch (registers layout only).
+        self.events = bool(events)
+        if self.events and (not self.integrator.EVENTS or not self.registers):
+            raise InputError(
+                "integrator.events",
+                events,
+                f"false here: the event-aware step needs scheme = verlet and at most {limit} grains "
+                "(a Gear-5 step across the switch would also need its higher derivatives restarted: not built)",
+            )
+        self.layout = "registers" if self.registers else "batched"
+        self._stride = _stride(self.B)
+        # Indices of the systems still running: the parallel loop covers only these, so
+        # threads stay evenly loaded as systems settle at different times.
+        self._active = ti.field(ti.i32, shape=self.B)
+        self._part = ti.Vector.field(len(DIAG_COLUMNS), self.st.real, shape=(self.B, 1))
+        self._start(energy_guard)
+
+    # ----------------------------------------------------------------- kernels
+    @ti.kernel
+    def _forces(self):
+        for b, i in ti.ndrange(self.B, self.N):
+            self.st.force[b, i] = gather_all(self.st, self._src, b, i, 1.0 / self.st.dt[b], self.st.rc[b],
+                                             ti.static(self.binding), ti.static(self.dashpot))  # fmt: skip
+
+    def _compute_forces(self) -> None:
+        self._forces()
+
+    @ti.kernel
+    def _advance(self, n_active: ti.i32, stride: ti.i32, n_steps: ti.i64, settle: ti.i32, check_every: ti.i64,
+                 f_tol: float, ke_tol: float):  # fmt: skip
+        st = self.st
+        for t in range(n_active * stride):
+            if t % stride != 0:
+                continue
+            b = self._active[t // stride]
+            # Per-system counters live in registers during the chunk: writing them to
+            # adjacent field slots every step would share cache lines between threads.
+            dt = st.dt[b]
+            inv_dt = 1.0 / dt
+            half_dt2 = 0.5 * dt * dt
+            c0, rc = st.c0[b], st.rc[b]
+            status = st.status[b]
+            steps = st.steps[b]
+            cap = st.max_steps[b]
+            k = ti.i64(0)
+            while k < n_steps and status == RUNNING:
+                if steps >= cap:
+                    status = CAPPED
+                    break
+                for i in range(self.N):
+                    r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, self.integrator.ORDER)
+                    store_derivatives(st, b, i, self.integrator.ORDER, self.integrator.predict(r0, r1, r2, r3, r4, r5))
+                for i in range(self.N):
+                    st.force[b, i] = gather_all(st, self._src, b, i, inv_dt, rc, ti.static(self.binding),
+                                                ti.static(self.dashpot))  # fmt: skip
+                bad = -1
+                for i in range(self.N):
+                    r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, self.integrator.ORDER)
+                    h2m = half_dt2 / st.mass[b, i]
+                    store_derivatives(
+                        st,
+                        b,
+                        i,
+                        self.integrator.ORDER,
+                        self.integrator.correct(r0, r1, r2, r3, r4, r5, h2m, st.force[b, i], st.free[b, i], c0),
+                    )
+                    if not_finite(st.r[0, b, i]):
+                        bad = i
+                steps += 1
+                k += 1
+                if bad >= 0:
+                    status = fail(st, b, steps, bad, NONFINITE)
+                elif steps % check_every == 0:
+                    worst, worst_i = 0.0, -1
+                    res, ke = 0.0, 0.0
+                    for i in range(self.N):
+                        for j in range(i + 1, self.N):
+                            worst, worst_i = worse(worst, worst_i, _relative_overlap(st, b, i, j), i)
+                        res, ke = add_quiet(res, ke, st.force[b, i], st.free[b, i], st.r[1, b, i], inv_dt,
+                                            st.mass[b, i])  # fmt: skip
+                    status = judge(st, b, status, steps, worst, worst_i, self.overlap_limit, settle, res, ke,
+                                   f_tol, ke_tol)  # fmt: skip
+            st.status[b] = status
+            st.steps[b] = steps
+
+    @ti.kernel
+    def _diagnose_k(self, stride: ti.i32):
+        for t in range(self.B * stride):
+            if t % stride != 0:
+                continue
+            b = t // stride
+            inv_dt = 1.0 / self.st.dt[b]
+            rc = self.st.rc[b]
+            ke, pe, res, fl, fr, mo = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            for i in range(self.N):
+                f = gather_all(self.st, self._src, b, i, inv_dt, rc, ti.static(self.binding), ti.static(self.dashpot))
+                self.st.force[b, i] = f
+                ke, res, fl, fr = add_grain_terms(self.st, b, i, f, inv_dt, ke, res, fl, fr)
+                for j in range(i + 1, self.N):
+                    pe, mo = add_pair_terms(self.st, self._src, b, i, j, rc, pe, mo, ti.static(self.binding))
+            self._part[b, 0] = ti.Vector([ke, pe, res, fl, fr, mo])
+
+    def _diagnose(self) -> np.ndarray:
+        self._diagnose_k(self._stride)
+        return self._part.to_numpy()
+
+    # ------------------------------------------------------------------ stepping
+    def _step(self, n_steps: int, settle: SettleCriteria | None) -> None:
+        s = settle or SettleCriteria()
+        running = np.flatnonzero(self.st.get_sys()[:, SYS["status"]] == RUNNING).astype(np.int32)
+        self._active.from_numpy(np.pad(running, (0, self.B - running.size)))
+        args = (running.size, _stride(running.size), int(n_steps), int(settle is not None),
+                max(1, int(s.check_every)), s.force_tol, s.kinetic_tol)  # fmt: skip
+        if self.registers:
+            registers.advance(self.st, self._active, *args, self.overlap_limit, self.N, self.scheme,
+                              self.binding, self.dashpot, self.events)  # fmt: skip
+        else:
+            self._advance(*args)
+
+
+@ti.func
+def _relative_overlap(st: ti.template(), b, i, j):
+    reach = 0.5 * (st.diam[b, i] + st.diam[b, j])
+    return (reach - (st.r[0, b, i] - st.r[0, b, j]).norm()) / reach
+
+
+def _registers_limit() -> int:
+    return registers.MAX_GRAINS
+
+
+def _stride(n_systems: int) -> int:
+    """Taichi's CPU backend hands each thread a block of at least ~512 iterations of the
+    outer loop, so a batch of fewer systems would run on one thread. Spreading the
+    systems over a longer, mostly idle range gives every thread its share."""
+    return max(1, -(-512 * backend.cpu_threads() // n_systems))

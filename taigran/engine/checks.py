@@ -1,0 +1,73 @@
+"""The step-status rules every loop layout applies, as ``ti.func``s: non-finite positions, runaway
+overlap, settling; and the per-grain and per-pair terms of the diagnostics."""
+
+import taichi as ti
+
+from ..physics.pair import add_pair_energy
+from .systems import DIVERGED, LEFT_END, OVERLAP, RIGHT_END, SETTLED
+
+
+@ti.func
+def not_finite(p):
+    return ti.math.isnan(p).any() or ti.math.isinf(p).any()
+
+
+@ti.func
+def worse(worst, worst_i, rel, i):
+    """Keep the larger relative overlap and the first grain that has it."""
+    if rel > worst:
+        worst = rel
+        worst_i = i
+    return worst, worst_i
+
+
+@ti.func
+def add_quiet(res, ke, f, free, r1, inv_dt, m):
+    """Fold one grain into the largest residual force and the kinetic energy (the settle measures)."""
+    v = r1 * inv_dt
+    return ti.max(res, (f * free).norm()), ke + 0.5 * m * v.dot(v)
+
+
+@ti.func
+def fail(st: ti.template(), b, steps, grain, reason):
+    """Record why and where system b diverged; returns the new status."""
+    st.fail_step[b] = steps
+    st.fail_grain[b] = grain
+    st.fail_reason[b] = reason
+    return DIVERGED
+
+
+@ti.func
+def judge(st: ti.template(), b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, f_tol, ke_tol):
+    """The periodic check: diverged on a runaway overlap, else settled when force and motion are quiet."""
+    if worst > overlap_limit:
+        status = fail(st, b, steps, worst_i, OVERLAP)
+    elif settle != 0:
+        if res < f_tol and ke < ke_tol:
+            status = SETTLED
+            st.settle_step[b] = steps
+    return status
+
+
+@ti.func
+def add_grain_terms(st: ti.template(), b, i, f, inv_dt, ke, res, fl, fr):
+    """Fold grain i (force f) into the diagnostics: kinetic energy, residual, end-column x-forces."""
+    v = st.r[1, b, i] * inv_dt
+    ke += 0.5 * st.mass[b, i] * v.dot(v)
+    res = ti.max(res, (f * st.free[b, i]).norm())
+    if st.end[b, i] == LEFT_END:
+        fl += f.x
+    elif st.end[b, i] == RIGHT_END:
+        fr += f.x
+    return ke, res, fl, fr
+
+
+@ti.func
+def add_pair_terms(st: ti.template(), src: ti.template(), b, i, j, rc, pe, mo, binding: ti.template()):
+    """Fold pair (i, j) into the potential energy and the largest overlap."""
+    dist = (src.x(b, i) - src.x(b, j)).norm()
+    reach = 0.5 * (st.diam[b, i] + st.diam[b, j])
+    kbb = 0.0
+    if ti.static(binding):
+        kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
+    return add_pair_energy(pe, dist, reach, kbb, rc, st.k_r[b], binding), ti.max(mo, reach - dist)

@@ -1,0 +1,296 @@
+"""FIRE energy minimisation (Bitzek et al. 2006) of an engine's systems, in place: one algorithm,
+two reduction layouts.
+
+Reaches the static state that MD settling approaches, without the slow decay of the sliding and
+rattling modes that the normal-only dashpot barely damps. Same pair law as MD, without the
+dashpot (the velocities here are fictitious); held coordinates stay held; at most ``max_move``
+per grain per iteration. On a batched engine each system iterates serially in one thread (many
+iterations per launch); on the grains engine every grain is in parallel, each sum is taken per
+block of grains and the blocks in order (deterministic), and the neighbour list is checked
+after every move. Both apply the same rule (``_decide``, ``_velocity``, ``_shrink``), so the
+two layouts give the same bits where they see the same pairs.
+
+For the driver a minimiser is stepped like an MD engine (``FireStepping``): an iteration counts
+as a step.
+"""
+
+import numpy as np
+import taichi as ti
+
+from ..physics.sums import gather_all
+from .grains import BLOCK
+
+# The usual FIRE constants (Bitzek et al.; ASE's defaults).
+N_MIN = 5
+F_INC = 1.1
+F_DEC = 0.5
+ALPHA0 = 0.1
+F_ALPHA = 0.99
+
+
+@ti.func
+def _decide(power, vnorm2, fnorm2, dt, alpha, n_pos, dt_max):
+    """FIRE's rule after the power test: (a, scale, dt, alpha, n_pos); scale < 0 means zero the velocities."""
+    a = 0.0
+    scale = -1.0
+    if power > 0:
+        a = alpha
+        scale = ti.sqrt(vnorm2 / fnorm2)
+        n_pos += 1
+        if n_pos > N_MIN:
+            dt = ti.min(dt * F_INC, dt_max)
+            alpha = alpha * F_ALPHA
+    else:
+        n_pos = 0
+        dt = dt * F_DEC
+        alpha = ALPHA0
+    return a, scale, dt, alpha, n_pos
+
+
+@ti.func
+def _velocity(v, f, a, scale, dt, m):
+    """Mix the velocity towards the force (or zero it), then the Euler kick."""
+    if scale < 0:
+        v = ti.zero(v)
+    else:
+        v = (1 - a) * v + a * scale * f
+    return v + dt / m * f
+
+
+@ti.func
+def _shrink(biggest, max_move):
+    shrink = 1.0
+    if biggest > max_move:
+        shrink = max_move / biggest
+    return shrink
+
+
+class FireStepping:
+    """A FIRE minimiser seen as the driver sees an MD engine: ``set_step_cap``, ``advance``,
+    ``running``, ``steps``, ``checkpoint``; an iteration counts as a step. ``finish()`` zeroes the
+    fictitious velocities and restarts the engine's integrator at the minimised positions."""
+
+    _cap = 2**62
+    force_tol: float | None = None
+
+    def set_step_cap(self, max_steps: int) -> None:
+        self._cap = int(max_steps)
+
+    @property
+    def B(self) -> int:
+        return self.sim.B
+
+    @property
+    def steps(self) -> np.ndarray:
+        return self.iterations
+
+    @property
+    def running(self) -> np.ndarray:
+        return ~self.converged & (self.iterations < self._cap)
+
+    def advance(self, n_steps: int, settle=None, raise_on_diverge: bool = True) -> None:
+        """Up to ``n_steps`` more iterations of every system not yet converged (``settle`` is unused:
+        FIRE stops at its own ``force_tol``)."""
+        if self.force_tol is None:
+            raise ValueError("FIRE needs force_tol (given to the constructor or to run())")
+        left = min(int(n_steps), self._cap - int(self.iterations.max()))
+        if left > 0 and self.running.any():
+            self._iterations(left)
+
+    def checkpoint(self) -> None:
+        """FIRE keeps no resumable state: an interrupted minimisation is simply run again."""
+        return None
+
+    def finish(self) -> None:
+        self.sim.reset_motion()
+
+    def run(self, max_iter: int, force_tol: float, chunk: int = 20000, on_chunk=None) -> None:
+        """Iterate until every system's residual force is below ``force_tol`` or ``max_iter``."""
+        self.force_tol = float(force_tol)
+        self.set_step_cap(max_iter)
+        while self.running.any():
+            self.advance(chunk)
+            if on_chunk is not None:
+                on_chunk(self)
+        self.finish()
+
+
+@ti.data_oriented
+class Fire(FireStepping):
+    """Minimise every system of ``sim`` (any engine) in place; held coordinates stay held."""
+
+    def __init__(self, sim, dt_start: float, dt_max: float, max_move: float = 0.01, force_tol: float | None = None,
+                 unroll: int = 4):  # fmt: skip
+        self.sim = sim
+        self.force_tol = force_tol
+        self.blocks = getattr(sim, "layout", "") == "grains"
+        self.unroll = int(unroll)
+        st = sim.st
+        B = sim.B
+        self.v = ti.Vector.field(2, st.real, shape=(B, sim.N))
+        self.fdt = ti.field(st.real, shape=B)
+        self.alpha = ti.field(st.real, shape=B)
+        self.n_pos = ti.field(ti.i32, shape=B)
+        self.iters = ti.field(ti.i64, shape=B)
+        self.done = ti.field(ti.i32, shape=B)
+        if self.blocks:
+            nb = sim.nblk
+            self.mix = ti.Vector.field(3, st.real, shape=B)  # move (1), mixing alpha, |v|/|F| (-1: zero v)
+            self.shrink = ti.field(st.real, shape=B)
+            self.part = ti.Vector.field(4, st.real, shape=(B, nb))  # residual, power, |F|^2, |v|^2 per block
+        self.dt_max = float(dt_max)
+        self.max_move = float(max_move)
+        self._init(float(dt_start))
+
+    @ti.kernel
+    def _init(self, dt_start: float):
+        for b in range(self.sim.B):
+            self.fdt[b] = dt_start
+            self.alpha[b] = ALPHA0
+            self.n_pos[b] = 0
+            self.iters[b] = 0
+            self.done[b] = 0
+
+    @ti.kernel
+    def _get_state(self, out: ti.types.ndarray()):
+        for b in range(self.sim.B):
+            out[b, 0] = self.iters[b]
+            out[b, 1] = self.done[b]
+
+    def _state(self) -> np.ndarray:
+        out = np.zeros((self.sim.B, 2), np.int64)
+        self._get_state(out)
+        return out
+
+    @property
+    def converged(self) -> np.ndarray:
+        return self._state()[:, 1].astype(bool)
+
+    @property
+    def iterations(self) -> np.ndarray:
+        return self._state()[:, 0]
+
+    def _iterations(self, n: int) -> None:
+        if not self.blocks:
+            self._iterate_serial(self.sim._stride, n, self.force_tol)
+            return
+        sim = self.sim
+        sim._ensure_list(predicted=False)
+        left = n
+        while left > 0:
+            k = min(self.unroll, left)
+            flags = int(self._iterate_blocks(sim.nl.nbr, k, self.force_tol))
+            left -= k
+            if flags & 1:
+                sim.rebuild_list()
+            if self._state()[:, 1].all():
+                break
+
+    # ------------------------------------------------- systems in parallel, serial sums
+    @ti.kernel
+    def _iterate_serial(self, stride: ti.i32, n_iter: ti.i64, f_tol: float):
+        st = self.sim.st
+        src = self.sim._src
+        for t in range(st.B * stride):
+            if t % stride != 0:
+                continue
+            b = t // stride
+            k = ti.i64(0)
+            while k < n_iter and self.done[b] == 0:
+                res, power, fnorm2, vnorm2 = 0.0, 0.0, 0.0, 0.0
+                for i in range(st.N):
+                    f = gather_all(st, src, b, i, 1.0, st.rc[b], ti.static(self.sim.binding), False) * st.free[b, i]
+                    st.force[b, i] = f
+                    res = ti.max(res, f.norm())
+                    power += f.dot(self.v[b, i])
+                    fnorm2 += f.dot(f)
+                    vnorm2 += self.v[b, i].dot(self.v[b, i])
+                if res < f_tol:
+                    self.done[b] = 1
+                else:
+                    a, scale, dt, self.alpha[b], self.n_pos[b] = _decide(
+                        power, vnorm2, fnorm2, self.fdt[b], self.alpha[b], self.n_pos[b], self.dt_max
+                    )
+                    self.fdt[b] = dt
+                    biggest = 0.0
+                    for i in range(st.N):
+                        v = _velocity(self.v[b, i], st.force[b, i], a, scale, dt, st.mass[b, i])
+                        self.v[b, i] = v
+                        biggest = ti.max(biggest, dt * v.norm())
+                    shrink = _shrink(biggest, self.max_move)
+                    for i in range(st.N):
+                        st.r[0, b, i] = st.r[0, b, i] + shrink * dt * self.v[b, i]
+                    self.iters[b] += 1
+                k += 1
+
+    # -------------------------------------------------- grains in parallel, block sums
+    @ti.kernel
+    def _iterate_blocks(self, nbr: ti.template(), n: ti.i32, f_tol: float) -> ti.i32:
+        sim = self.sim
+        st = self.sim.st
+        sim._flags[None] = 0
+        for s in ti.static(range(self.unroll)):
+            sim._go[None] = 0
+            if sim._flags[None] == 0 and s < n:
+                sim._go[None] = 1
+            ti.loop_config(block_dim=sim._block_dim)
+            for t in range(sim.B * sim.nblk):
+                b = t // sim.nblk
+                if sim._go[None] != 0 and self.done[b] == 0:
+                    blk = t - b * sim.nblk
+                    res, power, fnorm2, vnorm2 = 0.0, 0.0, 0.0, 0.0
+                    for i in range(blk * BLOCK, ti.min((blk + 1) * BLOCK, sim.N)):
+                        f = sim.gather(nbr, b, i, 1.0, False) * st.free[b, i]
+                        st.force[b, i] = f
+                        res = ti.max(res, f.norm())
+                        power += f.dot(self.v[b, i])
+                        fnorm2 += f.dot(f)
+                        vnorm2 += self.v[b, i].dot(self.v[b, i])
+                    self.part[b, blk] = ti.Vector([res, power, fnorm2, vnorm2])
+            for b in range(sim.B):
+                self.mix[b] = ti.Vector([0.0, 0.0, 0.0])
+                if sim._go[None] != 0 and self.done[b] == 0:
+                    res, power, fnorm2, vnorm2 = 0.0, 0.0, 0.0, 0.0
+                    for blk in range(sim.nblk):
+                        p = self.part[b, blk]
+                        res = ti.max(res, p[0])
+                        power += p[1]
+                        fnorm2 += p[2]
+                        vnorm2 += p[3]
+                    if res < f_tol:
+                        self.done[b] = 1
+                    else:
+                        a, scale, dt, self.alpha[b], self.n_pos[b] = _decide(
+                            power, vnorm2, fnorm2, self.fdt[b], self.alpha[b], self.n_pos[b], self.dt_max
+                        )
+                        self.fdt[b] = dt
+                        self.mix[b] = ti.Vector([1.0, a, scale])
+            ti.loop_config(block_dim=sim._block_dim)
+            for t in range(sim.B * sim.nblk):
+                b = t // sim.nblk
+                if self.mix[b][0] != 0:
+                    blk = t - b * sim.nblk
+                    biggest = 0.0
+                    for i in range(blk * BLOCK, ti.min((blk + 1) * BLOCK, sim.N)):
+                        v = _velocity(self.v[b, i], st.force[b, i], self.mix[b][1], self.mix[b][2], self.fdt[b],
+                                      st.mass[b, i])  # fmt: skip
+                        self.v[b, i] = v
+                        biggest = ti.max(biggest, self.fdt[b] * v.norm())
+                    self.part[b, blk][0] = biggest
+            for b in range(sim.B):
+                if self.mix[b][0] != 0:
+                    biggest = 0.0
+                    for blk in range(sim.nblk):
+                        biggest = ti.max(biggest, self.part[b, blk][0])
+                    self.shrink[b] = _shrink(biggest, self.max_move)
+                    self.iters[b] += 1
+            for b, i in sim.px:
+                if self.mix[b][0] != 0:
+                    x = st.r[0, b, i] + self.shrink[b] * self.fdt[b] * self.v[b, i]
+                    st.r[0, b, i] = x
+                    sim.px[b, i] = x
+                    sim.flag_if_left_skin(b, i, x)
+        return sim._flags[None]
+
+
+LargeFire = Fire  # the grains layout's FIRE is the same class (kept for existing callers)

@@ -1,0 +1,412 @@
+"""Grains in parallel over a cell-built neighbour list: the layout for assemblies of 10^3 to 10^6 grains.
+
+The batched layout runs each system's grains serially inside one thread and sums all pairs:
+right for the paper's 15-grain strip and for batches of many small systems, quadratic in N.
+``LargeSimulation`` has the same interface (:class:`taigran.engine.base.Engine`):
+
+- the binding is cut at ``cutoff`` (in units of D, at least the contact distance, so contact is
+  always inside it); the pairs within ``cutoff + skin`` come from a ``cells.NeighbourList``,
+  rebuilt only when some grain has moved more than ``skin / 2`` since the last build;
+- every step phase is a loop over all grains of all running systems: one kernel launch runs up to
+  ``unroll`` steps, each as two parallel loops (forces at the predicted state; predict + correct
+  + the next predicted state and the list check), and stops early when the list must be rebuilt
+  or a position became non-finite;
+- forces are gathered (``sums.gather_list``): each grain sums its neighbours in ascending index
+  order, exactly as ``sums.gather_all`` does over all grains, so a run is bit-reproducible and,
+  with every pair inside the cutoff, steps the same numbers as the batched layout;
+- reductions (kinetic energy, residual force, end-column forces, overlaps) are summed per block of
+  grains serially and the blocks in a fixed order: deterministic too.
+
+The truncation (``physics.truncation``): the binding force is cut, not shifted; the reported
+potential energy is the shifted one, which the cut force conserves.
+"""
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import taichi as ti
+
+from .. import backend
+from ..errors import InputError
+from ..physics.sums import StagedSource, gather_list, typed_pair_force
+from ..physics.truncation import validate_cutoff
+from .base import DIAG_COLUMNS, Engine
+from .cells import NeighbourList
+from .checks import add_grain_terms, add_pair_terms, add_quiet, not_finite, worse
+from .state import State, load_derivatives, store_derivatives
+from .systems import CAPPED, DIVERGED, NONFINITE, OVERLAP, RUNNING, SETTLED, SYS, SettleCriteria, SystemSpec
+
+DEFAULT_SKIN = 0.3  # in units of D
+DEFAULT_UNROLL = 4  # steps per kernel launch
+BLOCK = 256  # grains per block of the deterministic reductions
+# From this many grains per system on, LargeSimulation is the engine to use when a cutoff is set.
+# Measured here (benchmarks/large_scaling.py, one system, 1 and 2 threads): the large engine is
+# 1.2x the small one at 100 grains, 2.4-2.7x at 200, 8-9x at 400, 14-16x at 800; below ~100 the
+# small engine's serial all-pairs loop wins (the 15-grain strip: ~2.5 us against ~50 us per step).
+LARGE_N_THRESHOLD = 200
+
+REBUILD, NONFINITE_FLAG = 1, 2  # bits of the step kernels' flags
+
+
+def use_large(n_grains: int, cutoff: float | None) -> bool:
+    """Whether a scene with this many grains per system and this cutoff should run on LargeSimulation."""
+    return cutoff is not None and n_grains >= LARGE_N_THRESHOLD
+
+
+@ti.data_oriented
+class LargeSimulation(Engine):
+    """B systems of N grains (B = 1 is the usual case), the grains in parallel, the binding cut.
+
+    ``cutoff`` (units of D, one per system or one for all) defaults to each model's ``cutoff``
+    attribute; ``skin`` (units of D) is the list's margin.
+    """
+
+    layout = "grains"
+
+    def __init__(
+        self,
+        systems: Sequence[SystemSpec] | SystemSpec,
+        dt: float | Sequence[float] = 1e-3,
+        scheme: str = "gear5",
+        cutoff: float | Sequence[float] | None = None,
+        skin: float = DEFAULT_SKIN,
+        overlap_limit: float = 0.5,
+        energy_guard: float | None = 0.05,
+        unroll: int = DEFAULT_UNROLL,
+        dt_check: str = "refuse",
+    ):
+        systems = [systems] if isinstance(systems, SystemSpec) else list(systems)
+        ok = isinstance(skin, (int, float)) and not isinstance(skin, bool) and math.isfinite(skin)
+        if not ok or skin < 0:
+            raise InputError("skin", skin, "a finite number >= 0 (in units of D)")
+        if not isinstance(unroll, int) or isinstance(unroll, bool) or not 1 <= unroll <= 64:
+            raise InputError("unroll", unroll, "an integer from 1 to 64 (steps per kernel launch)")
+        self.cutoffs = _resolve_cutoffs(systems, cutoff)
+        self.diameters = np.array([s.model.diameter for s in systems], dtype=float)
+        super().__init__(systems, dt, scheme, overlap_limit, dt_check, rc=self.cutoffs * self.diameters)
+        self.skin = float(skin)
+        self.unroll = unroll
+        self.nblk = -(-self.N // BLOCK)
+        # On the CPU each block of grains is one task (a few blocks would otherwise land on one
+        # thread); on a GPU block_dim is threads per block, and 1 would idle the device.
+        self._block_dim = 1 if backend.actual_arch() == "cpu" else 64
+        real = backend.real()
+        B, N, nb = self.B, self.N, self.nblk
+        self.px = ti.Vector.field(2, real, shape=(B, N))  # position where the next force is taken
+        self.pv = ti.Vector.field(2, real, shape=(B, N))  # ... and its scaled velocity (r_1)
+        self.staged = StagedSource(self.px, self.pv)
+        self._flags = ti.field(ti.i32, shape=())
+        self._go = ti.field(ti.i32, shape=())
+        self._done = ti.field(ti.i32, shape=())
+        self._p_real = ti.Vector.field(6, real, shape=(B, nb))  # per-block partial sums and maxima
+        self.nl = NeighbourList(B, N, self.rc, self.skin * self.diameters)
+        self.rebuilds = 0
+        self._stage(False)
+        self._set_ref()
+        self.nl.build()
+        self._start(energy_guard)
+
+    # ----------------------------------------------------------- neighbour list
+    def _ensure_list(self, predicted: bool) -> None:
+        """Stage the positions the next force is taken at; rebuild the list if some grain left its skin."""
+        if self._stage(predicted):
+            self.rebuild_list()
+
+    def rebuild_list(self) -> None:
+        self._set_ref()
+        self.nl.build()
+        self.rebuilds += 1
+
+    @ti.func
+    def _predicted(self, b, i):
+        """Position and scaled velocity after the integrator's predict, with its exact arithmetic."""
+        r0, r1, r2, r3, r4, r5 = load_derivatives(self.st, b, i, self.integrator.ORDER)
+        p = self.integrator.predict(r0, r1, r2, r3, r4, r5)
+        return p[0], p[1]
+
+    @ti.func
+    def _predict_correct(self, b, i, half_dt2):
+        """The integrator's ``predict`` then ``correct`` on grain i (each grain writes only its own slots)."""
+        st = self.st
+        r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, self.integrator.ORDER)
+        r0, r1, r2, r3, r4, r5 = self.integrator.predict(r0, r1, r2, r3, r4, r5)
+        h2m = half_dt2 / st.mass[b, i]
+        r = self.integrator.correct(r0, r1, r2, r3, r4, r5, h2m, st.force[b, i], st.free[b, i], st.c0[b])
+        store_derivatives(st, b, i, self.integrator.ORDER, r)
+
+    @ti.func
+    def flag_if_left_skin(self, b, i, x):
+        d = x - self.nl.ref[b, i]
+        if d.dot(d) > self.nl.half_skin2[b]:
+            ti.atomic_or(self._flags[None], REBUILD)
+
+    @ti.kernel
+    def _stage(self, predicted: ti.template()) -> ti.i32:
+        self._flags[None] = 0
+        for b, i in self.px:
+            x = self.st.r[0, b, i]
+            v = self.st.r[1, b, i]
+            if ti.static(predicted):
+                if self.st.status[b] == RUNNING:
+                    x, v = self._predicted(b, i)
+            self.px[b, i] = x
+            self.pv[b, i] = v
+            self.flag_if_left_skin(b, i, x)
+        return self._flags[None]
+
+    @ti.kernel
+    def _set_ref(self):
+        for b, i in self.px:
+            self.nl.ref[b, i] = self.px[b, i]
+
+    # ----------------------------------------------------------------- kernels
+    @ti.func
+    def gather(self, nbr: ti.template(), b, i, inv_dt, dashpot: ti.template()):
+        """Force on grain i of system b at the staged state, from its neighbour list."""
+        return gather_list(self.st, self.staged, self.nl, nbr, b, i, inv_dt, self.st.rc[b], ti.static(self.binding),
+                           dashpot)  # fmt: skip
+
+    @ti.kernel
+    def _forces(self, nbr: ti.template()):
+        for b, i in self.px:
+            self.st.force[b, i] = self.gather(nbr, b, i, 1.0 / self.st.dt[b], ti.static(self.dashpot))
+
+    def _compute_forces(self) -> None:
+        self._ensure_list(predicted=False)
+        self._forces(self.nl.nbr)
+
+    @ti.kernel
+    def _run(self, nbr: ti.template(), n: ti.i32) -> ti.i32:
+        """Up to ``n`` (<= unroll) steps of every running system; returns 4 * steps done + flags."""
+        self._flags[None] = 0
+        self._done[None] = 0
+        for s in ti.static(range(self.unroll)):
+            self._go[None] = 0
+            if self._flags[None] == 0 and s < n:
+                self._go[None] = 1
+                self._done[None] += 1
+            for g in range(self.B * self.N):
+                b = g // self.N
+                if self._go[None] != 0 and self.st.status[b] == RUNNING:
+                    i = g - b * self.N
+                    self.st.force[b, i] = self.gather(nbr, b, i, 1.0 / self.st.dt[b], ti.static(self.dashpot))
+            for g in range(self.B * self.N):
+                b = g // self.N
+                if self._go[None] != 0 and self.st.status[b] == RUNNING:
+                    i = g - b * self.N
+                    dt = self.st.dt[b]
+                    self._predict_correct(b, i, 0.5 * dt * dt)
+                    if not_finite(self.st.r[0, b, i]):
+                        ti.atomic_max(self.st.bad[b], i)
+                        ti.atomic_or(self._flags[None], NONFINITE_FLAG)
+                    else:
+                        x, v = self._predicted(b, i)
+                        self.px[b, i] = x
+                        self.pv[b, i] = v
+                        self.flag_if_left_skin(b, i, x)
+        return self._done[None] * 4 + self._flags[None]
+
+    @ti.kernel
+    def _check(self, nbr: ti.template()):
+        """Per block: worst overlap (and its grain), largest residual force, kinetic energy."""
+        ti.loop_config(block_dim=self._block_dim)
+        for t in range(self.B * self.nblk):
+            b = t // self.nblk
+            blk = t - b * self.nblk
+            inv_dt = 1.0 / self.st.dt[b]
+            worst, worst_i = 0.0, -1
+            res, ke = 0.0, 0.0
+            for i in range(blk * BLOCK, ti.min((blk + 1) * BLOCK, self.N)):
+                res, ke = add_quiet(res, ke, self.st.force[b, i], self.st.free[b, i], self.st.r[1, b, i], inv_dt,
+                                    self.st.mass[b, i])  # fmt: skip
+                g = b * self.N + i
+                for k in range(self.nl.start[g], self.nl.start[g + 1]):
+                    j = nbr[k]
+                    if j > i:
+                        reach = 0.5 * (self.st.diam[b, i] + self.st.diam[b, j])
+                        rel = (reach - (self.st.r[0, b, i] - self.st.r[0, b, j]).norm()) / reach
+                        worst, worst_i = worse(worst, worst_i, rel, i)
+            self._p_real[b, blk] = ti.Vector([worst, res, ke, ti.cast(worst_i, self.st.real), 0.0, 0.0])
+
+    @ti.kernel
+    def _diagnose_k(self, nbr: ti.template()):
+        """Per block: kinetic and potential energy, residual, end-column forces, largest overlap."""
+        ti.loop_config(block_dim=self._block_dim)
+        for t in range(self.B * self.nblk):
+            b = t // self.nblk
+            blk = t - b * self.nblk
+            inv_dt = 1.0 / self.st.dt[b]
+            rc = self.st.rc[b]
+            ke, pe, res, fl, fr, mo = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            for i in range(blk * BLOCK, ti.min((blk + 1) * BLOCK, self.N)):
+                f = self.gather(nbr, b, i, inv_dt, ti.static(self.dashpot))
+                self.st.force[b, i] = f
+                ke, res, fl, fr = add_grain_terms(self.st, b, i, f, inv_dt, ke, res, fl, fr)
+                g = b * self.N + i
+                for k in range(self.nl.start[g], self.nl.start[g + 1]):
+                    j = nbr[k]
+                    if j > i:
+                        pe, mo = add_pair_terms(self.st, self.staged, b, i, j, rc, pe, mo, ti.static(self.binding))
+            self._p_real[b, blk] = ti.Vector([ke, pe, res, fl, fr, mo])
+
+    def _diagnose(self) -> np.ndarray:
+        self._ensure_list(predicted=False)
+        self._diagnose_k(self.nl.nbr)
+        return self._p_real.to_numpy()
+
+    @ti.kernel
+    def _all_pairs(self, rc_scale: ti.f64):
+        for b, i in self.px:
+            inv_dt = 1.0 / self.st.dt[b]
+            rc = self.st.rc[b] * rc_scale
+            f = ti.zero(self.px[b, i])
+            for j in range(self.N):
+                if j != i:
+                    f += typed_pair_force(self.st, self.staged, b, i, j, inv_dt, rc, ti.static(self.binding),
+                                          ti.static(self.dashpot))  # fmt: skip
+            self.st.force[b, i] = f
+
+    # ------------------------------------------------------------------ stepping
+    def _step(self, n_steps: int, settle: SettleCriteria | None) -> None:
+        """Launches of up to ``unroll`` steps; the checks every ``check_every`` steps between them."""
+        s = settle or SettleCriteria()
+        check_every = max(1, int(s.check_every))
+        sysv = self.st.get_sys()
+        status = sysv[:, SYS["status"]].copy()
+        steps = sysv[:, SYS["steps"]].copy()
+        caps = sysv[:, SYS["max_steps"]]
+        self._ensure_list(predicted=True)
+        left = n_steps
+        while left > 0:
+            run = status == RUNNING
+            hit = run & (steps >= caps)
+            if hit.any():
+                status[hit] = CAPPED
+                sysv[:, SYS["status"]] = status
+                self.st.set_sys(sysv)
+                run &= ~hit
+            if not run.any():
+                break
+            now = int(steps[run].max())
+            n = min(self.unroll, left, check_every - now % check_every, int((caps[run] - steps[run]).min()))
+            out = int(self._run(self.nl.nbr, n))
+            done, flags = out >> 2, out & 3
+            steps[run] += done
+            left -= done
+            changed = False
+            if flags & NONFINITE_FLAG:
+                bad = self.st.get_sys()[:, SYS["bad"]]
+                hit = run & (bad >= 0)
+                status[hit] = DIVERGED
+                sysv[hit, SYS["fail_step"]] = steps[hit]
+                sysv[hit, SYS["fail_grain"]] = bad[hit]
+                sysv[hit, SYS["fail_reason"]] = NONFINITE
+                run &= ~hit
+                changed = True
+            due = run & (steps % check_every == 0)
+            if due.any():
+                self._check(self.nl.nbr)
+                p = self._p_real.to_numpy()
+                for b in np.flatnonzero(due):
+                    worst, worst_i = _first_max(p[b, :, 0], p[b, :, 3])
+                    if worst > self.overlap_limit:
+                        status[b] = DIVERGED
+                        sysv[b, SYS["fail_step"]] = steps[b]
+                        sysv[b, SYS["fail_grain"]] = worst_i
+                        sysv[b, SYS["fail_reason"]] = OVERLAP
+                        changed = True
+                    elif settle is not None:
+                        if float(p[b, :, 1].max()) < s.force_tol and float(p[b, :, 2].sum()) < s.kinetic_tol:
+                            status[b] = SETTLED
+                            sysv[b, SYS["settle_step"]] = steps[b]
+                            changed = True
+            if changed:
+                self._write_sys(sysv, status, steps)
+            if flags & REBUILD and (status == RUNNING).any():
+                self.rebuild_list()
+        self._write_sys(sysv, status, steps)
+
+    def _write_sys(self, sysv: np.ndarray, status: np.ndarray, steps: np.ndarray) -> None:
+        sysv[:, SYS["status"]] = status
+        sysv[:, SYS["steps"]] = steps
+        sysv[:, SYS["bad"]] = self.st.get_sys()[:, SYS["bad"]]
+        self.st.set_sys(sysv)
+
+    # ------------------------------------------------------------------ reading
+    def forces_all_pairs(self, cutoff_scale: float = 1.0) -> np.ndarray:
+        """The same forces summed over every pair (O(N^2); for checks), binding cut at cutoff_scale * rc."""
+        self._stage(False)
+        self._all_pairs(float(cutoff_scale))
+        return self.st.force.to_numpy().astype(float)
+
+    def pairs(self, system: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Index pairs (i < j) of one system's neighbour list: every pair within cutoff + skin at the
+        last build (a superset of the interacting pairs; for drawing bonds without an O(N^2) search)."""
+        self._ensure_list(predicted=False)
+        start = self.nl.start.to_numpy()
+        nbr = self.nl.nbr.to_numpy()[: start[-1]]
+        g0 = system * self.N
+        lo, hi = start[g0], start[g0 + self.N]
+        i = np.repeat(np.arange(self.N), np.diff(start[g0 : g0 + self.N + 1]))
+        j = nbr[lo:hi]
+        keep = j > i
+        return i[keep], j[keep].astype(np.int64)
+
+    def _candidate_pairs(self, system: int) -> np.ndarray:
+        i, j = self.pairs(system)
+        return np.stack([i, j], axis=1)
+
+    @property
+    def n_pairs(self) -> int:
+        """Entries in the current neighbour lists (each pair from both sides)."""
+        return self.nl.n_pairs
+
+    def nbytes(self) -> dict[str, int]:
+        """Bytes held in Taichi fields, by field (the neighbour list's at its current capacity)."""
+        real = 8 if backend.real() == ti.f64 else 4
+        B, N = self.B, self.N
+        grain = {
+            "r": State.ORDER * B * N * 2 * real,
+            "force": B * N * 2 * real,
+            "gtype": B * N * 4,
+            "mass": B * N * real,
+            "diam": B * N * real,
+            "free": B * N * 2 * real,
+            "end": B * N * 4,
+            "px": B * N * 2 * real,
+            "pv": B * N * 2 * real,
+            "partials": B * self.nblk * (len(DIAG_COLUMNS) * real + 4),
+            "per_system": B * (9 * real + 5 * real + 4 * 8 + 5 * 4 + real + 4 + 6 * real),
+        }
+        return {**grain, **{f"cells.{k}": v for k, v in self.nl.nbytes().items()}}
+
+    @property
+    def bytes_per_grain(self) -> float:
+        return sum(self.nbytes().values()) / (self.B * self.N)
+
+
+def _resolve_cutoffs(systems: list[SystemSpec], cutoff) -> np.ndarray:
+    if not systems:
+        raise InputError("systems", [], "at least one system")
+    if cutoff is None:
+        values = [getattr(s.model, "cutoff", None) for s in systems]
+        if any(c is None for c in values):
+            raise InputError(
+                "model.cutoff", None,
+                "a binding cutoff in units of D (>= 1, or inf for every pair) for the large-N engine",
+            )  # fmt: skip
+        return np.array([validate_cutoff(c) for c in values])
+    values = [cutoff] * len(systems) if np.ndim(cutoff) == 0 else list(cutoff)
+    if len(values) != len(systems):
+        raise InputError("cutoff", cutoff, f"one cutoff or one per system ({len(systems)})")
+    return np.array([validate_cutoff(c, "cutoff") for c in values])
+
+
+def _first_max(values: np.ndarray, index: np.ndarray) -> tuple[float, int]:
+    """Largest value over blocks (0 if none is positive) and the grain of the first block holding it."""
+    worst, worst_i = 0.0, -1
+    for v, i in zip(values.tolist(), index.tolist(), strict=True):
+        if v > worst:
+            worst, worst_i = v, int(i)
+    return worst, worst_i

@@ -1,0 +1,209 @@
+"""Systems in parallel, each held in registers: the step loop for small systems (N <= MAX_GRAINS).
+
+The fields loop (:mod:`taigran.engine.batched`) reads and writes every grain's six derivatives in
+global fields on every step. For the paper's 15-grain strip that memory traffic, not the
+arithmetic, is most of a step. Here a chunk loads one system into local vectors (x and y apart,
+one vector per derivative), runs all its steps there, and stores it back once.
+
+The integrator's ``predict`` / ``correct`` and the pair law are the shared ``ti.func``s, applied
+to whole vectors of x (or y) coordinates; forces come from ``sums.pairs_once`` (each pair once,
+the reaction by Newton's third law), bit-identical to the fields loop's gather
+(tests/test_small.py).
+"""
+
+import taichi as ti
+
+from ..integrators import SCHEMES
+from ..physics.pair import BY_OVERLAP
+from ..physics.sums import pairs_once
+from .checks import add_quiet, fail, judge, worse
+from .systems import CAPPED, NONFINITE, RUNNING
+
+# Measured against the fields loop (Gear-5, one system, 2026-12-16): 3.7x faster at N = 8, 1.9x at
+# 15, 1.25x at 20, 1.04x at 24 and 0.8x at 32, where the local vectors no longer stay in registers.
+MAX_GRAINS = 20
+
+
+@ti.func
+def _first_switch(sx, sy, svx, svy, sax, say, rx0, ry0, diam, N: ti.template()):
+    """The earliest pair whose contact state differs between the step's start and its end.
+
+    Along the step the grains move as x(tau) = x + r1 tau + r2 tau^2 (tau = 0..1, Verlet's
+    drift); bisection finds where the pair's distance crosses the contact distance.
+    Returns (tau, i, j, state after), i = -1 when no contact switches.
+    """
+    theta = 2.0
+    ie = -1
+    je = -1
+    after = 0
+    for i in range(N):
+        for j in range(i + 1, N):
+            reach = 0.5 * (diam[i] + diam[j])
+            was = ti.Vector([sx[i] - sx[j], sy[i] - sy[j]]).norm() < reach
+            now = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm() < reach
+            if was != now:
+                lo, hi = 0.0, 1.0
+                for _ in range(60):
+                    mid = 0.5 * (lo + hi)
+                    px = (sx[i] + (svx[i] + sax[i] * mid) * mid) - (sx[j] + (svx[j] + sax[j] * mid) * mid)
+                    py = (sy[i] + (svy[i] + say[i] * mid) * mid) - (sy[j] + (svy[j] + say[j] * mid) * mid)
+                    if (ti.sqrt(px * px + py * py) < reach) == was:
+                        lo = mid
+                    else:
+                        hi = mid
+                tau = 0.5 * (lo + hi)
+                if tau < theta:
+                    theta = tau
+                    ie = i
+                    je = j
+                    after = ti.cast(now, ti.i32)
+    return theta, ie, je, after
+
+
+@ti.func
+def _load(st: ti.template(), b, n, N: ti.template()):
+    """Derivative n of system b's grains as two local vectors, x and y."""
+    x, y = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+    for i in range(N):
+        x[i], y[i] = st.r[n, b, i].x, st.r[n, b, i].y
+    return x, y
+
+
+@ti.kernel
+def advance(
+    st: ti.template(),
+    active: ti.template(),
+    n_active: ti.i32,
+    stride: ti.i32,
+    n_steps: ti.i64,
+    settle: ti.i32,
+    check_every: ti.i64,
+    f_tol: float,
+    ke_tol: float,
+    overlap_limit: float,
+    N: ti.template(),
+    scheme: ti.template(),
+    binding: ti.template(),
+    dashpot: ti.template(),
+    events: ti.template(),
+):
+    gear = ti.static(SCHEMES[scheme].ORDER > 3)
+    for t in range(n_active * stride):
+        if t % stride != 0:
+            continue
+        b = active[t // stride]
+        dt = st.dt[b]
+        inv_dt = 1.0 / dt
+        half_dt2 = 0.5 * dt * dt
+        k_r, k_v, rc, c0 = st.k_r[b], st.k_v[b], st.rc[b], st.c0[b]
+        status = st.status[b]
+        steps = st.steps[b]
+        cap = st.max_steps[b]
+
+        # ---- load: one vector per derivative and coordinate
+        rx0, ry0 = _load(st, b, 0, N)
+        rx1, ry1 = _load(st, b, 1, N)
+        rx2, ry2 = _load(st, b, 2, N)
+        rx3, ry3 = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+        rx4, ry4 = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+        rx5, ry5 = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+        if ti.static(gear):
+            rx3, ry3 = _load(st, b, 3, N)
+            rx4, ry4 = _load(st, b, 4, N)
+            rx5, ry5 = _load(st, b, 5, N)
+        fx, fy = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+        mass, diam = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+        freex, freey = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+        gt = ti.Vector.zero(ti.i32, N)
+        for i in range(N):
+            fx[i], fy[i] = st.force[b, i].x, st.force[b, i].y
+            mass[i], diam[i] = st.mass[b, i], st.diam[b, i]
+            freex[i], freey[i] = st.free[b, i].x, st.free[b, i].y
+            gt[i] = st.gtype[b, i]
+        kbb = ti.Matrix.zero(float, 3, 3)
+        for p, q in ti.static(ti.ndrange(3, 3)):
+            kbb[p, q] = st.kbb[b, p, q]
+        h2m = half_dt2 / mass
+
+        k = ti.i64(0)
+        while k < n_steps and status == RUNNING:
+            if steps >= cap:
+                status = CAPPED
+                break
+            # ---- predict
+            sx, sy, svx, svy, sax, say = rx0, ry0, rx1, ry1, rx2, ry2  # the step's start (events only)
+            rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].predict(rx0, rx1, rx2, rx3, rx4, rx5)
+            ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].predict(ry0, ry1, ry2, ry3, ry4, ry5)
+            tail = 1.0  # the fraction of the step left after a contact switch
+            pvx, pvy = rx1, ry1  # the velocity (times dt) the dashpot sees
+            if ti.static(events):
+                # Event-aware Verlet: when a contact switches inside the step, go to the switch,
+                # finish that part with the force's limit from before it and start the rest with the
+                # limit from after it; and let the dashpot see the velocity at the force's own time,
+                # v(t + dt) ~ v(t + dt/2) + a(t) dt / 2, not the half-step one (an O(dt) lag).
+                pvx, pvy = rx1 + sax, ry1 + say
+                th, ie, je, after = _first_switch(sx, sy, svx, svy, sax, say, rx0, ry0, diam, N)
+                if ie >= 0:
+                    ex = sx + (svx + sax * th) * th
+                    ey = sy + (svy + say * th) * th
+                    vmx = svx + sax * th  # v dt at the sub-step's midpoint
+                    vmy = svy + say * th
+                    flx, fly = pairs_once(ex, ey, vmx + sax * th, vmy + say * th, gt, diam, kbb, rc, k_r, k_v, inv_dt,
+                                          ie, je, 1 - after, N, binding, dashpot, events)  # fmt: skip
+                    vex = vmx + h2m * flx * freex * th
+                    vey = vmy + h2m * fly * freey * th
+                    frx, fry = pairs_once(ex, ey, vex, vey, gt, diam, kbb, rc, k_r, k_v, inv_dt, ie, je, after,
+                                          N, binding, dashpot, events)  # fmt: skip
+                    tail = 1.0 - th
+                    arx = h2m * frx * freex * tail
+                    ary = h2m * fry * freey * tail
+                    rx0 = ex + (vex + arx) * tail
+                    ry0 = ey + (vey + ary) * tail
+                    rx1 = vex + arx
+                    ry1 = vey + ary
+                    pvx, pvy = rx1 + arx, ry1 + ary
+            # ---- forces
+            fx, fy = pairs_once(rx0, ry0, pvx, pvy, gt, diam, kbb, rc, k_r, k_v, inv_dt, -1, -1, BY_OVERLAP, N,
+                                binding, dashpot, events)  # fmt: skip
+            # ---- correct
+            if ti.static(events):  # Verlet's correct, its kick scaled to the part of the step after a switch
+                ax = h2m * fx * freex
+                ay = h2m * fy * freey
+                rx2, ry2 = ax, ay
+                rx1 += ax * tail
+                ry1 += ay * tail
+            else:
+                rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].correct(rx0, rx1, rx2, rx3, rx4, rx5, h2m, fx, freex, c0)
+                ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].correct(ry0, ry1, ry2, ry3, ry4, ry5, h2m, fy, freey, c0)
+            bad = -1
+            for i in range(N):
+                if ti.math.isnan(rx0[i]) or ti.math.isnan(ry0[i]) or ti.math.isinf(rx0[i]) or ti.math.isinf(ry0[i]):
+                    bad = i
+            steps += 1
+            k += 1
+            if bad >= 0:
+                status = fail(st, b, steps, bad, NONFINITE)
+            elif steps % check_every == 0:
+                worst, worst_i = 0.0, -1
+                res, ke = 0.0, 0.0
+                for i in range(N):
+                    for j in range(i + 1, N):
+                        reach = 0.5 * (diam[i] + diam[j])
+                        rel = (reach - ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm()) / reach
+                        worst, worst_i = worse(worst, worst_i, rel, i)
+                    res, ke = add_quiet(res, ke, ti.Vector([fx[i], fy[i]]), ti.Vector([freex[i], freey[i]]),
+                                        ti.Vector([rx1[i], ry1[i]]), inv_dt, mass[i])  # fmt: skip
+                status = judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, f_tol, ke_tol)
+
+        # ---- store
+        for i in range(N):
+            st.r[0, b, i] = ti.Vector([rx0[i], ry0[i]])
+            st.r[1, b, i] = ti.Vector([rx1[i], ry1[i]])
+            st.r[2, b, i] = ti.Vector([rx2[i], ry2[i]])
+            if ti.static(gear):
+                st.r[3, b, i] = ti.Vector([rx3[i], ry3[i]])
+                st.r[4, b, i] = ti.Vector([rx4[i], ry4[i]])
+                st.r[5, b, i] = ti.Vector([rx5[i], ry5[i]])
+            st.force[b, i] = ti.Vector([fx[i], fy[i]])
+        st.status[b] = status
+        st.steps[b] = steps

@@ -1,0 +1,135 @@
+"""Taichi fields of a batch (B independent systems of N grains) and their bulk transfers.
+
+One kernel per direction instead of a ``from_numpy`` / ``to_numpy`` per field: Taichi compiles
+each of those separately, which was half the start-up time of an engine.
+"""
+
+import numpy as np
+import taichi as ti
+
+from .. import backend
+from .systems import ORDER, SYS
+
+
+@ti.data_oriented
+class State:
+    """Everything a kernel needs about a batch, in fields of shape (B, N) or (B,).
+
+    ``r[n, b, i]`` is the n-th scaled derivative dt^n / n! d^n r / dt^n of grain i
+    of system b (Gear uses n = 0..5; Verlet n = 0..2).
+    """
+
+    ORDER = ORDER
+
+    def __init__(self, n_systems: int, n_grains: int):
+        real = backend.real()
+        self.real = real
+        self.B = n_systems
+        self.N = n_grains
+        B, N = n_systems, n_grains
+        self.r = ti.Vector.field(2, real, shape=(self.ORDER, B, N))
+        self.force = ti.Vector.field(2, real, shape=(B, N))
+        self.gtype = ti.field(ti.i32, shape=(B, N))
+        self.mass = ti.field(real, shape=(B, N))
+        self.diam = ti.field(real, shape=(B, N))
+        self.free = ti.Vector.field(2, real, shape=(B, N))  # 1 where a coordinate may move
+        self.end = ti.field(ti.i32, shape=(B, N))
+        self.kbb = ti.field(real, shape=(B, 3, 3))  # k_ij b_i b_j by type pair
+        self.rc = ti.field(real, shape=B)  # binding cutoff distance (inf: every pair)
+        self.k_r = ti.field(real, shape=B)
+        self.k_v = ti.field(real, shape=B)
+        self.dt = ti.field(real, shape=B)
+        self.c0 = ti.field(real, shape=B)  # Gear's c_0: 3/16 with a dashpot, 3/20 without
+        self.max_steps = ti.field(ti.i64, shape=B)
+        self.steps = ti.field(ti.i64, shape=B)
+        self.status = ti.field(ti.i32, shape=B)
+        self.settle_step = ti.field(ti.i64, shape=B)
+        self.fail_step = ti.field(ti.i64, shape=B)
+        self.fail_grain = ti.field(ti.i32, shape=B)
+        self.fail_reason = ti.field(ti.i32, shape=B)
+        self.bad = ti.field(ti.i32, shape=B)  # a grain whose position became non-finite (grains layout)
+
+    def np_real(self):
+        return np.float64 if self.real == ti.f64 else np.float32
+
+    # ------------------------------------------------------------ transfers
+    @ti.kernel
+    def upload(self, r: ti.types.ndarray(), greal: ti.types.ndarray(), gint: ti.types.ndarray(),
+               kbb: ti.types.ndarray(), sreal: ti.types.ndarray()):  # fmt: skip
+        """Derivatives; per grain mass, diameter, free x, free y; type, end; kbb; per system k_r, k_v, dt, c0, rc."""
+        for n, b, i in ti.ndrange(self.ORDER, self.B, self.N):
+            self.r[n, b, i] = ti.Vector([r[n, b, i, 0], r[n, b, i, 1]])
+        for b, i in ti.ndrange(self.B, self.N):
+            self.mass[b, i] = greal[b, i, 0]
+            self.diam[b, i] = greal[b, i, 1]
+            self.free[b, i] = ti.Vector([greal[b, i, 2], greal[b, i, 3]])
+            self.gtype[b, i] = gint[b, i, 0]
+            self.end[b, i] = gint[b, i, 1]
+        for b, p, q in ti.ndrange(self.B, 3, 3):
+            self.kbb[b, p, q] = kbb[b, p, q]
+        for b in range(self.B):
+            self.k_r[b] = sreal[b, 0]
+            self.k_v[b] = sreal[b, 1]
+            self.dt[b] = sreal[b, 2]
+            self.c0[b] = sreal[b, 3]
+            self.rc[b] = sreal[b, 4]
+
+    @ti.kernel
+    def put_r(self, r: ti.types.ndarray()):
+        for n, b, i in ti.ndrange(self.ORDER, self.B, self.N):
+            self.r[n, b, i] = ti.Vector([r[n, b, i, 0], r[n, b, i, 1]])
+
+    @ti.kernel
+    def put_xv(self, x: ti.types.ndarray(), v: ti.types.ndarray()):
+        for b, i in ti.ndrange(self.B, self.N):
+            self.r[0, b, i] = ti.Vector([x[b, i, 0], x[b, i, 1]])
+            self.r[1, b, i] = ti.Vector([v[b, i, 0], v[b, i, 1]])
+
+    @ti.kernel
+    def _get_sys(self, out: ti.types.ndarray()):
+        for b in range(self.B):
+            out[b, 0] = self.status[b]
+            out[b, 1] = self.steps[b]
+            out[b, 2] = self.max_steps[b]
+            out[b, 3] = self.settle_step[b]
+            out[b, 4] = self.fail_step[b]
+            out[b, 5] = self.fail_grain[b]
+            out[b, 6] = self.fail_reason[b]
+            out[b, 7] = self.bad[b]
+
+    @ti.kernel
+    def _put_sys(self, inp: ti.types.ndarray()):
+        for b in range(self.B):
+            self.status[b] = ti.cast(inp[b, 0], ti.i32)
+            self.steps[b] = inp[b, 1]
+            self.max_steps[b] = inp[b, 2]
+            self.settle_step[b] = inp[b, 3]
+            self.fail_step[b] = inp[b, 4]
+            self.fail_grain[b] = ti.cast(inp[b, 5], ti.i32)
+            self.fail_reason[b] = ti.cast(inp[b, 6], ti.i32)
+            self.bad[b] = ti.cast(inp[b, 7], ti.i32)
+
+    def get_sys(self) -> np.ndarray:
+        """Per-system counters and flags, shape (B, len(SYS)), int64, columns named by ``systems.SYS``."""
+        out = np.zeros((self.B, len(SYS)), np.int64)
+        self._get_sys(out)
+        return out
+
+    def set_sys(self, values: np.ndarray) -> None:
+        self._put_sys(np.ascontiguousarray(values, dtype=np.int64))
+
+
+@ti.func
+def load_derivatives(st: ti.template(), b, i, order: ti.template()):
+    """Grain i's scaled derivatives r_0..r_5 (zero beyond the scheme's order, never loaded)."""
+    z = ti.zero(st.r[0, b, i])
+    r3, r4, r5 = z, z, z
+    if ti.static(order > 3):
+        r3, r4, r5 = st.r[3, b, i], st.r[4, b, i], st.r[5, b, i]
+    return st.r[0, b, i], st.r[1, b, i], st.r[2, b, i], r3, r4, r5
+
+
+@ti.func
+def store_derivatives(st: ti.template(), b, i, order: ti.template(), r: ti.template()):
+    for n in ti.static(range(order)):
+        st.r[n, b, i] = r[n]

@@ -1,0 +1,133 @@
+"""What a batch is made of, in plain NumPy: system specs, their packing into arrays, status codes, diagnostics."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from ..model import Model
+
+ORDER = 6  # scaled derivatives stored per grain (Gear-5 uses all, Verlet r_0..r_2)
+# Per-grain constraints.
+FREE, HOLD_X, CLAMP = 0, 1, 2
+# Which end column a grain belongs to.
+NOT_END, LEFT_END, RIGHT_END = 0, 1, 2
+# Per-system run status.
+RUNNING, SETTLED, CAPPED, DIVERGED = 0, 1, 2, 3
+STATUS_NAMES = ("running", "settled", "capped", "diverged")
+# Why a system diverged.
+NONFINITE, OVERLAP, ENERGY = 1, 2, 3
+# Columns of the per-system integer table that moves between Python and the fields in one kernel.
+SYS_COLUMNS = ("status", "steps", "max_steps", "settle_step", "fail_step", "fail_grain", "fail_reason", "bad")
+SYS = {name: k for k, name in enumerate(SYS_COLUMNS)}
+
+
+@dataclass
+class SystemSpec:
+    """One system of a batch: grains, their types and constraints, and the model."""
+
+    positions: np.ndarray
+    types: np.ndarray
+    model: Model
+    velocities: np.ndarray | None = None
+    hold: np.ndarray | None = None  # FREE, HOLD_X or CLAMP per grain
+    end: np.ndarray | None = None  # NOT_END, LEFT_END or RIGHT_END per grain
+    label: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return len(self.positions)
+
+
+class PackedSystems(NamedTuple):
+    """A batch of SystemSpecs as arrays: what every engine loads into its fields."""
+
+    pos: np.ndarray  # (ORDER, B, N, 2): r_0 = positions, r_1 = velocities * dt (held coordinates 0)
+    types: np.ndarray  # (B, N) int32
+    mass: np.ndarray  # (B, N)
+    diam: np.ndarray  # (B, N)
+    free: np.ndarray  # (B, N, 2): 1 where a coordinate may move
+    end: np.ndarray  # (B, N) int32: NOT_END, LEFT_END or RIGHT_END
+    kbb: np.ndarray  # (B, 3, 3): k_ij b_i b_j by type pair
+
+
+def pack_systems(systems: Sequence[SystemSpec], dts: np.ndarray) -> PackedSystems:
+    """Arrays of a batch of systems of equal grain count, each with its own dt."""
+    B, N = len(systems), systems[0].n
+    pos = np.zeros((ORDER, B, N, 2))
+    types = np.zeros((B, N), np.int32)
+    mass = np.zeros((B, N))
+    diam = np.zeros((B, N))
+    free = np.ones((B, N, 2))
+    end = np.zeros((B, N), np.int32)
+    kbb = np.zeros((B, 3, 3))
+    for b, s in enumerate(systems):
+        m = s.model
+        pos[0, b] = s.positions
+        if s.velocities is not None:
+            pos[1, b] = np.asarray(s.velocities) * dts[b]
+        types[b] = s.types
+        mass[b] = m.mass
+        diam[b] = m.diameter
+        hold = np.zeros(N, np.int32) if s.hold is None else np.asarray(s.hold)
+        free[b, hold == HOLD_X, 0] = 0.0
+        free[b, hold == CLAMP, :] = 0.0
+        end[b] = NOT_END if s.end is None else s.end
+        bb = np.asarray(m.b, dtype=float)
+        kbb[b] = m.k_table() * np.outer(bb, bb)
+    pos[1] *= free
+    return PackedSystems(pos, types, mass, diam, free, end, kbb)
+
+
+@dataclass(frozen=True)
+class SettleCriteria:
+    """A system has settled when both its largest residual force and its kinetic energy are below these."""
+
+    force_tol: float = 1e-7
+    kinetic_tol: float = 1e-14
+    check_every: int = 100
+
+
+@dataclass
+class Diagnostics:
+    """Per-system numbers at the current state (arrays of length B)."""
+
+    time: np.ndarray
+    steps: np.ndarray
+    kinetic: np.ndarray
+    potential: np.ndarray
+    residual: np.ndarray
+    f_left: np.ndarray
+    f_right: np.ndarray
+    max_overlap: np.ndarray
+    status: list[str]
+    settle_time: np.ndarray  # NaN where not settled
+
+    @property
+    def energy(self) -> np.ndarray:
+        return self.kinetic + self.potential
+
+
+@dataclass
+class Snapshot:
+    """One system's state for observers (frames, trajectories, force networks), in plain arrays.
+
+    ``pairs`` (P, 2) are the interacting pairs i < j (contact, or binding within the cutoff) and
+    ``pair_force`` (P, 2) the force on i from j, from the engine's own pair law.
+    """
+
+    system: int
+    step: int
+    time: float
+    positions: np.ndarray  # (N, 2)
+    velocities: np.ndarray  # (N, 2)
+    forces: np.ndarray  # (N, 2)
+    diameters: np.ndarray  # (N,)
+    types: np.ndarray  # (N,)
+    end: np.ndarray  # (N,)
+    pairs: np.ndarray | None = None
+    pair_force: np.ndarray | None = None
+    pair_contact: np.ndarray | None = None  # (P,) bool: the pair overlaps

@@ -1,0 +1,109 @@
+"""The maps every loop uses to turn the pair law into forces: gather over all grains, gather over a
+neighbour list, and each pair once with its reaction.
+
+Gathers read positions through a *source* (a small data-oriented view with ``x(b, i)`` and
+``r1(b, i)``), so one function serves the engine's state and the large engine's staged copy.
+Each grain's terms are summed in ascending j, so every map gives the same bits as the others
+where they see the same pairs (tests/test_small.py, tests/test_cells.py).
+"""
+
+import taichi as ti
+
+from .pair import BY_OVERLAP, pair_force
+
+
+@ti.data_oriented
+class StateSource:
+    """Positions r_0 and scaled velocities r_1 of a :class:`taigran.engine.state.State`."""
+
+    def __init__(self, st):
+        self.st = st
+
+    @ti.func
+    def x(self, b, i):
+        return self.st.r[0, b, i]
+
+    @ti.func
+    def r1(self, b, i):
+        return self.st.r[1, b, i]
+
+
+@ti.data_oriented
+class StagedSource:
+    """Positions and scaled velocities staged in fields of shape (B, N) (the large engine's px, pv)."""
+
+    def __init__(self, x, v):
+        self.xf = x
+        self.vf = v
+
+    @ti.func
+    def x(self, b, i):
+        return self.xf[b, i]
+
+    @ti.func
+    def r1(self, b, i):
+        return self.vf[b, i]
+
+
+@ti.func
+def typed_pair_force(st: ti.template(), src: ti.template(), b, i, j, inv_dt, rc, binding: ti.template(),
+                     dashpot: ti.template()):  # fmt: skip
+    """The pair law for grains i, j of system b, with their diameters, types and the system's constants."""
+    reach = 0.5 * (st.diam[b, i] + st.diam[b, j])
+    kbb = 0.0
+    if ti.static(binding):
+        kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
+    return pair_force(src.x(b, i) - src.x(b, j), src.r1(b, i) - src.r1(b, j), reach, kbb, rc, st.k_r[b],
+                      st.k_v[b], inv_dt, BY_OVERLAP, binding, dashpot)  # fmt: skip
+
+
+@ti.func
+def gather_all(st: ti.template(), src: ti.template(), b, i, inv_dt, rc, binding: ti.template(),
+               dashpot: ti.template()):  # fmt: skip
+    """Force on grain i of system b from every other grain, in grain order."""
+    f = ti.zero(src.x(b, i))
+    for j in range(st.N):
+        if j != i:
+            f += typed_pair_force(st, src, b, i, j, inv_dt, rc, binding, dashpot)
+    return f
+
+
+@ti.func
+def gather_list(st: ti.template(), src: ti.template(), nl: ti.template(), nbr: ti.template(), b, i, inv_dt, rc,
+                binding: ti.template(), dashpot: ti.template()):  # fmt: skip
+    """Force on grain i of system b from its neighbour list (ascending j: the same sum as gather_all)."""
+    g = b * st.N + i
+    f = ti.zero(src.x(b, i))
+    for k in range(nl.start[g], nl.start[g + 1]):
+        f += typed_pair_force(st, src, b, i, nbr[k], inv_dt, rc, binding, dashpot)
+    return f
+
+
+@ti.func
+def pairs_once(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, ie, je, contact, N: ti.template(),
+               binding: ti.template(), dashpot: ti.template(), events: ti.template()):  # fmt: skip
+    """Every grain's force from local vectors (x and y apart): each pair once, the reaction by Newton's third law.
+
+    Half the work of a gather and the same sums in the same order: grain j receives its terms
+    k = 0..j-1 as reactions, then k = j+1..N-1 (the pair force is exactly antisymmetric). With
+    ``events``, pair (ie, je) takes the contact state ``contact``; every other pair goes by overlap.
+    """
+    fx = ti.Vector.zero(float, N)
+    fy = ti.Vector.zero(float, N)
+    for i in range(N):
+        ti_ = gt[i]
+        di = diam[i]
+        for j in range(i + 1, N):
+            state = BY_OVERLAP
+            if ti.static(events):
+                if i == ie and j == je:
+                    state = contact
+            rij = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]])
+            dr1 = ti.Vector([rx1[i] - rx1[j], ry1[i] - ry1[j]])
+            reach = 0.5 * (di + diam[j])
+            f = pair_force(rij, dr1, reach, kbb[ti_, gt[j]], rc, k_r, k_v, inv_dt, state, binding, dashpot)
+            fx[i] += f.x
+            fy[i] += f.y
+            fx[j] -= f.x
+            fy[j] -= f.y
+    return fx, fy
