@@ -50,6 +50,10 @@ class Model:
     def has_dashpot(self) -> bool:
         return self.k_v != 0.0
 
+    def pair_params(self) -> tuple[float, ...]:
+        """The parameters of the extension terms ``physics.pair.EXTRA_TERMS`` (none in the paper's model)."""
+        return (0.0, 0.0, 0.0, 0.0)
+
 
 def k_table(k1: float, k2: float, k_ee: float) -> np.ndarray:
     """k_AA = k_AE = k_AI = k_IE = k1, k_II = k2, k_EE as given (MODEL.md, Eq. 7)."""

@@ -93,7 +93,10 @@ class Engine:
         gint = np.stack([types, end], axis=-1).astype(np.int32)
         c0 = [gear5.corrector(s.model.has_dashpot)[0] for s in self.systems]
         sreal = np.array(
-            [[s.model.k_r, s.model.k_v, self.dts[b], c0[b], self.rc[b]] for b, s in enumerate(self.systems)]
+            [
+                [s.model.k_r, s.model.k_v, self.dts[b], c0[b], self.rc[b], *s.model.pair_params()]
+                for b, s in enumerate(self.systems)
+            ]
         )
         sint = np.zeros((self.B, len(SYS)), np.int64)
         sint[:, SYS["status"]] = RUNNING

@@ -70,4 +70,4 @@ def add_pair_terms(st: ti.template(), src: ti.template(), b, i, j, rc, pe, mo, b
     kbb = 0.0
     if ti.static(binding):
         kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
-    return add_pair_energy(pe, dist, reach, kbb, rc, st.k_r[b], binding), ti.max(mo, reach - dist)
+    return add_pair_energy(pe, dist, reach, kbb, rc, st.k_r[b], st.pair_params[b], binding), ti.max(mo, reach - dist)

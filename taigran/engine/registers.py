@@ -96,6 +96,7 @@ def advance(
         inv_dt = 1.0 / dt
         half_dt2 = 0.5 * dt * dt
         k_r, k_v, rc, c0 = st.k_r[b], st.k_v[b], st.rc[b], st.c0[b]
+        params = st.pair_params[b]
         status = st.status[b]
         steps = st.steps[b]
         cap = st.max_steps[b]
@@ -149,10 +150,10 @@ def advance(
                     vmx = svx + sax * th  # v dt at the sub-step's midpoint
                     vmy = svy + say * th
                     flx, fly = pairs_once(ex, ey, vmx + sax * th, vmy + say * th, gt, diam, kbb, rc, k_r, k_v, inv_dt,
-                                          ie, je, 1 - after, N, binding, dashpot, events)  # fmt: skip
+                                          params, ie, je, 1 - after, N, binding, dashpot, events)  # fmt: skip
                     vex = vmx + h2m * flx * freex * th
                     vey = vmy + h2m * fly * freey * th
-                    frx, fry = pairs_once(ex, ey, vex, vey, gt, diam, kbb, rc, k_r, k_v, inv_dt, ie, je, after,
+                    frx, fry = pairs_once(ex, ey, vex, vey, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, ie, je, after,
                                           N, binding, dashpot, events)  # fmt: skip
                     tail = 1.0 - th
                     arx = h2m * frx * freex * tail
@@ -163,7 +164,7 @@ def advance(
                     ry1 = vey + ary
                     pvx, pvy = rx1 + arx, ry1 + ary
             # ---- forces
-            fx, fy = pairs_once(rx0, ry0, pvx, pvy, gt, diam, kbb, rc, k_r, k_v, inv_dt, -1, -1, BY_OVERLAP, N,
+            fx, fy = pairs_once(rx0, ry0, pvx, pvy, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, -1, -1, BY_OVERLAP, N,
                                 binding, dashpot, events)  # fmt: skip
             # ---- correct
             if ti.static(events):  # Verlet's correct, its kick scaled to the part of the step after a switch

@@ -8,6 +8,7 @@ import numpy as np
 import taichi as ti
 
 from .. import backend
+from ..physics.pair import N_PAIR_PARAMS
 from .systems import ORDER, SYS
 
 
@@ -40,6 +41,7 @@ class State:
         self.k_v = ti.field(real, shape=B)
         self.dt = ti.field(real, shape=B)
         self.c0 = ti.field(real, shape=B)  # Gear's c_0: 3/16 with a dashpot, 3/20 without
+        self.pair_params = ti.Vector.field(N_PAIR_PARAMS, real, shape=B)  # Model.pair_params()
         self.max_steps = ti.field(ti.i64, shape=B)
         self.steps = ti.field(ti.i64, shape=B)
         self.status = ti.field(ti.i32, shape=B)
@@ -56,7 +58,8 @@ class State:
     @ti.kernel
     def upload(self, r: ti.types.ndarray(), greal: ti.types.ndarray(), gint: ti.types.ndarray(),
                kbb: ti.types.ndarray(), sreal: ti.types.ndarray()):  # fmt: skip
-        """Derivatives; per grain mass, diameter, free x, free y; type, end; kbb; per system k_r, k_v, dt, c0, rc."""
+        """Derivatives; per grain mass, diameter, free x, free y; type, end; kbb; per system k_r, k_v, dt, c0,
+        rc, then the N_PAIR_PARAMS pair parameters."""
         for n, b, i in ti.ndrange(self.ORDER, self.B, self.N):
             self.r[n, b, i] = ti.Vector([r[n, b, i, 0], r[n, b, i, 1]])
         for b, i in ti.ndrange(self.B, self.N):
@@ -73,6 +76,8 @@ class State:
             self.dt[b] = sreal[b, 2]
             self.c0[b] = sreal[b, 3]
             self.rc[b] = sreal[b, 4]
+            for k in ti.static(range(N_PAIR_PARAMS)):
+                self.pair_params[b][k] = sreal[b, 5 + k]
 
     @ti.kernel
     def put_r(self, r: ti.types.ndarray()):

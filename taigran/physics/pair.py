@@ -13,6 +13,9 @@ the potential shifted by its value at rc, ``binding_energy(rc, kbb)``).
 
 import taichi as ti
 
+# Parameters per system of the extension terms below (Model.pair_params): packed beside k_r and k_v.
+N_PAIR_PARAMS = 4
+
 # The contact state a pair is given: by its overlap (the rule), or forced out of / into contact
 # whatever the overlap (the two sides of a contact switch, for the event-aware step).
 BY_OVERLAP, FORCED_OUT, FORCED_IN = -1, 0, 1
@@ -57,8 +60,19 @@ def binding_energy(dist, kbb):
     return -kbb / dist
 
 
+# Extension terms: pairs (force, energy) of ti.funcs, each force(rij, vij, dist, reach, params) -> the
+# force on i from j, energy(dist, reach, params) -> its pair potential; ``vij = v_i - v_j`` and
+# ``params`` the system's ``Model.pair_params()`` (N_PAIR_PARAMS numbers). A force must be
+# antisymmetric (the force on j from i is minus it): Newton's third law and the register layout's
+# each-pair-once sum assume it. Empty in the paper's model, so nothing is compiled for it. A new
+# term is written here and listed in this tuple, its parameters come from Model.pair_params:
+# those two files are all it touches (docs/ARCHITECTURE.md; tests/test_extension.py does it).
+EXTRA_TERMS: tuple = ()
+
+
 @ti.func
-def pair_force(rij, dr1, reach, kbb, rc, k_r, k_v, inv_dt, contact, binding: ti.template(), dashpot: ti.template()):
+def pair_force(rij, dr1, reach, kbb, rc, k_r, k_v, inv_dt, contact, params, binding: ti.template(),
+               dashpot: ti.template()):  # fmt: skip
     """Force on grain i from grain j: contact while they overlap (or as ``contact`` forces it), binding within rc.
 
     ``binding`` / ``dashpot`` (compile-time) drop the terms no system of a batch has. The force is
@@ -75,11 +89,13 @@ def pair_force(rij, dr1, reach, kbb, rc, k_r, k_v, inv_dt, contact, binding: ti.
     if ti.static(binding):
         if kbb != 0 and dist < rc:
             f += binding_force(rij, dist, kbb)
+    for term in ti.static(EXTRA_TERMS):
+        f += term[0](rij, dr1 * inv_dt, dist, reach, params)
     return f
 
 
 @ti.func
-def add_pair_energy(total, dist, reach, kbb, rc, k_r, binding: ti.template()):
+def add_pair_energy(total, dist, reach, kbb, rc, k_r, params, binding: ti.template()):
     """``total`` plus one pair's potential energy: the contact spring, then the binding shifted to zero
     at rc (so that the cut force conserves it; unchanged without a cutoff). Added term by term, in
     that order, so that every layout's sum has the same bits."""
@@ -87,6 +103,8 @@ def add_pair_energy(total, dist, reach, kbb, rc, k_r, binding: ti.template()):
     if ti.static(binding):
         if kbb != 0 and dist < rc:
             total += binding_energy(dist, kbb) - binding_energy(rc, kbb)
+    for term in ti.static(EXTRA_TERMS):
+        total += term[1](dist, reach, params)
     return total
 
 

@@ -54,7 +54,7 @@ def typed_pair_force(st: ti.template(), src: ti.template(), b, i, j, inv_dt, rc,
     if ti.static(binding):
         kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
     return pair_force(src.x(b, i) - src.x(b, j), src.r1(b, i) - src.r1(b, j), reach, kbb, rc, st.k_r[b],
-                      st.k_v[b], inv_dt, BY_OVERLAP, binding, dashpot)  # fmt: skip
+                      st.k_v[b], inv_dt, BY_OVERLAP, st.pair_params[b], binding, dashpot)  # fmt: skip
 
 
 @ti.func
@@ -80,7 +80,7 @@ def gather_list(st: ti.template(), src: ti.template(), nl: ti.template(), nbr: t
 
 
 @ti.func
-def pairs_once(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, ie, je, contact, N: ti.template(),
+def pairs_once(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, ie, je, contact, N: ti.template(),
                binding: ti.template(), dashpot: ti.template(), events: ti.template()):  # fmt: skip
     """Every grain's force from local vectors (x and y apart): each pair once, the reaction by Newton's third law.
 
@@ -101,7 +101,7 @@ def pairs_once(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, ie, je, 
             rij = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]])
             dr1 = ti.Vector([rx1[i] - rx1[j], ry1[i] - ry1[j]])
             reach = 0.5 * (di + diam[j])
-            f = pair_force(rij, dr1, reach, kbb[ti_, gt[j]], rc, k_r, k_v, inv_dt, state, binding, dashpot)
+            f = pair_force(rij, dr1, reach, kbb[ti_, gt[j]], rc, k_r, k_v, inv_dt, state, params, binding, dashpot)
             fx[i] += f.x
             fy[i] += f.y
             fx[j] -= f.x
