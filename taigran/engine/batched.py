@@ -17,9 +17,9 @@ from ..errors import InputError
 from ..physics.sums import gather_all
 from . import registers
 from .base import DIAG_COLUMNS, Engine
-from .checks import add_grain_terms, add_pair_terms, add_quiet, fail, judge, not_finite, worse
+from .checks import add_grain_terms, add_pair_terms, add_quiet, after_step, judge, not_finite, worse
 from .state import load_derivatives, store_derivatives
-from .systems import CAPPED, NONFINITE, RUNNING, SYS, SettleCriteria, SystemSpec
+from .systems import CAPPED, RUNNING, SYS, SettleCriteria, SystemSpec
 
 
 @ti.data_oriented
@@ -112,11 +112,9 @@ class Simulation(Engine):
                     )
                     if not_finite(st.r[0, b, i]):
                         bad = i
-                steps += 1
                 k += 1
-                if bad >= 0:
-                    status = fail(st, b, steps, bad, NONFINITE)
-                elif steps % check_every == 0:
+                steps, status, due = after_step(st, b, status, steps, bad, check_every)
+                if due:
                     worst, worst_i = 0.0, -1
                     res, ke = 0.0, 0.0
                     for i in range(self.N):

@@ -4,7 +4,7 @@ overlap, settling; and the per-grain and per-pair terms of the diagnostics."""
 import taichi as ti
 
 from ..physics.pair import add_pair_energy
-from .systems import DIVERGED, LEFT_END, OVERLAP, RIGHT_END, SETTLED
+from .systems import DIVERGED, LEFT_END, NONFINITE, OVERLAP, RIGHT_END, SETTLED
 
 
 @ti.func
@@ -35,6 +35,19 @@ def fail(st: ti.template(), b, steps, grain, reason):
     st.fail_grain[b] = grain
     st.fail_reason[b] = reason
     return DIVERGED
+
+
+@ti.func
+def after_step(st: ti.template(), b, status, steps, bad, check_every):
+    """A step is done: (steps + 1, the status, whether the periodic check is due); diverged if grain
+    ``bad`` (>= 0) became non-finite."""
+    steps += 1
+    due = False
+    if bad >= 0:
+        status = fail(st, b, steps, bad, NONFINITE)
+    elif steps % check_every == 0:
+        due = True
+    return steps, status, due
 
 
 @ti.func

@@ -48,6 +48,12 @@ def _decide(power, vnorm2, fnorm2, dt, alpha, n_pos, dt_max):
 
 
 @ti.func
+def _fold(res, power, fnorm2, vnorm2, f, v):
+    """Fold one grain's force and velocity into the residual, the power F.v, |F|^2 and |v|^2."""
+    return ti.max(res, f.norm()), power + f.dot(v), fnorm2 + f.dot(f), vnorm2 + v.dot(v)
+
+
+@ti.func
 def _velocity(v, f, a, scale, dt, m):
     """Mix the velocity towards the force (or zero it), then the Euler kick."""
     if scale < 0:
@@ -186,6 +192,20 @@ class Fire(FireStepping):
             if self._state()[:, 1].all():
                 break
 
+    @ti.func
+    def _rule(self, b, res, power, fnorm2, vnorm2, f_tol):
+        """System b's iteration after its sums: converged, or the mixing (a, scale) with dt, alpha updated."""
+        go = 0
+        a, scale = 0.0, 0.0
+        if res < f_tol:
+            self.done[b] = 1
+        else:
+            go = 1
+            a, scale, self.fdt[b], self.alpha[b], self.n_pos[b] = _decide(
+                power, vnorm2, fnorm2, self.fdt[b], self.alpha[b], self.n_pos[b], self.dt_max
+            )
+        return go, a, scale
+
     # ------------------------------------------------- systems in parallel, serial sums
     @ti.kernel
     def _iterate_serial(self, stride: ti.i32, n_iter: ti.i64, f_tol: float):
@@ -201,17 +221,10 @@ class Fire(FireStepping):
                 for i in range(st.N):
                     f = gather_all(st, src, b, i, 1.0, st.rc[b], ti.static(self.sim.binding), False) * st.free[b, i]
                     st.force[b, i] = f
-                    res = ti.max(res, f.norm())
-                    power += f.dot(self.v[b, i])
-                    fnorm2 += f.dot(f)
-                    vnorm2 += self.v[b, i].dot(self.v[b, i])
-                if res < f_tol:
-                    self.done[b] = 1
-                else:
-                    a, scale, dt, self.alpha[b], self.n_pos[b] = _decide(
-                        power, vnorm2, fnorm2, self.fdt[b], self.alpha[b], self.n_pos[b], self.dt_max
-                    )
-                    self.fdt[b] = dt
+                    res, power, fnorm2, vnorm2 = _fold(res, power, fnorm2, vnorm2, f, self.v[b, i])
+                go, a, scale = self._rule(b, res, power, fnorm2, vnorm2, f_tol)
+                if go:
+                    dt = self.fdt[b]
                     biggest = 0.0
                     for i in range(st.N):
                         v = _velocity(self.v[b, i], st.force[b, i], a, scale, dt, st.mass[b, i])
@@ -242,10 +255,7 @@ class Fire(FireStepping):
                     for i in range(blk * BLOCK, ti.min((blk + 1) * BLOCK, sim.N)):
                         f = sim.gather(nbr, b, i, 1.0, False) * st.free[b, i]
                         st.force[b, i] = f
-                        res = ti.max(res, f.norm())
-                        power += f.dot(self.v[b, i])
-                        fnorm2 += f.dot(f)
-                        vnorm2 += self.v[b, i].dot(self.v[b, i])
+                        res, power, fnorm2, vnorm2 = _fold(res, power, fnorm2, vnorm2, f, self.v[b, i])
                     self.part[b, blk] = ti.Vector([res, power, fnorm2, vnorm2])
             for b in range(sim.B):
                 self.mix[b] = ti.Vector([0.0, 0.0, 0.0])
@@ -257,13 +267,8 @@ class Fire(FireStepping):
                         power += p[1]
                         fnorm2 += p[2]
                         vnorm2 += p[3]
-                    if res < f_tol:
-                        self.done[b] = 1
-                    else:
-                        a, scale, dt, self.alpha[b], self.n_pos[b] = _decide(
-                            power, vnorm2, fnorm2, self.fdt[b], self.alpha[b], self.n_pos[b], self.dt_max
-                        )
-                        self.fdt[b] = dt
+                    go, a, scale = self._rule(b, res, power, fnorm2, vnorm2, f_tol)
+                    if go:
                         self.mix[b] = ti.Vector([1.0, a, scale])
             ti.loop_config(block_dim=sim._block_dim)
             for t in range(sim.B * sim.nblk):

@@ -16,8 +16,8 @@ import taichi as ti
 from ..integrators import SCHEMES
 from ..physics.pair import BY_OVERLAP
 from ..physics.sums import pairs_once
-from .checks import add_quiet, fail, judge, worse
-from .systems import CAPPED, NONFINITE, RUNNING
+from .checks import add_quiet, after_step, judge, not_finite, worse
+from .systems import CAPPED, RUNNING
 
 # Measured against the fields loop (Gear-5, one system, 2026-12-16): 3.7x faster at N = 8, 1.9x at
 # 15, 1.25x at 20, 1.04x at 24 and 0.8x at 32, where the local vectors no longer stay in registers.
@@ -61,11 +61,12 @@ def _first_switch(sx, sy, svx, svy, sax, say, rx0, ry0, diam, N: ti.template()):
 
 
 @ti.func
-def _load(st: ti.template(), b, n, N: ti.template()):
-    """Derivative n of system b's grains as two local vectors, x and y."""
+def _load(st: ti.template(), b, n: ti.template(), N: ti.template(), order: ti.template()):
+    """Derivative n of system b's grains as two local vectors, x and y (zero beyond the scheme's order)."""
     x, y = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
-    for i in range(N):
-        x[i], y[i] = st.r[n, b, i].x, st.r[n, b, i].y
+    if ti.static(n < order):
+        for i in range(N):
+            x[i], y[i] = st.r[n, b, i].x, st.r[n, b, i].y
     return x, y
 
 
@@ -102,16 +103,13 @@ def advance(
         cap = st.max_steps[b]
 
         # ---- load: one vector per derivative and coordinate
-        rx0, ry0 = _load(st, b, 0, N)
-        rx1, ry1 = _load(st, b, 1, N)
-        rx2, ry2 = _load(st, b, 2, N)
-        rx3, ry3 = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
-        rx4, ry4 = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
-        rx5, ry5 = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
-        if ti.static(gear):
-            rx3, ry3 = _load(st, b, 3, N)
-            rx4, ry4 = _load(st, b, 4, N)
-            rx5, ry5 = _load(st, b, 5, N)
+        order = ti.static(SCHEMES[scheme].ORDER)
+        rx0, ry0 = _load(st, b, 0, N, order)
+        rx1, ry1 = _load(st, b, 1, N, order)
+        rx2, ry2 = _load(st, b, 2, N, order)
+        rx3, ry3 = _load(st, b, 3, N, order)
+        rx4, ry4 = _load(st, b, 4, N, order)
+        rx5, ry5 = _load(st, b, 5, N, order)
         fx, fy = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
         mass, diam = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
         freex, freey = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
@@ -178,13 +176,11 @@ def advance(
                 ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].correct(ry0, ry1, ry2, ry3, ry4, ry5, h2m, fy, freey, c0)
             bad = -1
             for i in range(N):
-                if ti.math.isnan(rx0[i]) or ti.math.isnan(ry0[i]) or ti.math.isinf(rx0[i]) or ti.math.isinf(ry0[i]):
+                if not_finite(ti.Vector([rx0[i], ry0[i]])):
                     bad = i
-            steps += 1
             k += 1
-            if bad >= 0:
-                status = fail(st, b, steps, bad, NONFINITE)
-            elif steps % check_every == 0:
+            steps, status, due = after_step(st, b, status, steps, bad, check_every)
+            if due:
                 worst, worst_i = 0.0, -1
                 res, ke = 0.0, 0.0
                 for i in range(N):
