@@ -22,6 +22,7 @@ os.environ.setdefault("TI_LOG_LEVEL", "warn")
 import taichi as ti  # noqa: E402
 
 from .errors import InputError  # noqa: E402
+from .io import versions as _io_versions  # noqa: E402
 
 ARCHES = ("cpu", "cuda", "vulkan")
 PRECISIONS = ("f64", "f32")
@@ -159,13 +160,5 @@ def real():
 
 
 def versions() -> dict:
-    import numpy
-
-    from . import __version__
-
-    return {
-        "taigran": __version__,
-        "taichi": ".".join(str(v) for v in ti.__version__),
-        "numpy": numpy.__version__,
-        "python": sys.version.split()[0],
-    }
+    """The versions every result records; read from the installed metadata (``taigran.io.versions``)."""
+    return _io_versions()

@@ -7,8 +7,30 @@ import io
 import json
 import math
 import os
+import sys
 import tempfile
+from importlib import metadata
 from pathlib import Path
+
+# The distributions whose versions every result records (the installed metadata, not the modules:
+# reading them imports nothing, so this module stays at the bottom of the package's imports).
+VERSIONED = ("taigran", "taichi", "numpy")
+
+
+def versions() -> dict:
+    """Installed versions of taigran, taichi and numpy (``importlib.metadata``), and Python's.
+
+    A distribution that is not installed (taigran run from a source tree on ``PYTHONPATH``
+    without ``pip install``) is recorded as None rather than guessed.
+    """
+    out: dict = {}
+    for dist in VERSIONED:
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = None
+    out["python"] = sys.version.split()[0]
+    return out
 
 
 def _clean(obj):
