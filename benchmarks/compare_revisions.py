@@ -1,0 +1,442 @@
+"""Speed of two git revisions of taigran side by side, in one run on this machine.
+
+A refactor shows "no layout slower by more than 3 %" with one command: each revision's package
+runs in a worker process of its own (``PYTHONPATH`` pointing at that revision's tree), both
+workers build the same workloads from the same code (the worker half of this file, which uses
+only the public API that exists at ``ca3617a`` and after), compile and warm up, and the parent
+then times them in interleaved rounds (base, head, head, base, base, head, ...: the revision
+that goes first alternates), keeping the best wall time of each. Compile time is excluded, and
+both revisions take the same number of steps per timed call (calibrated once, on the base).
+
+Workloads (the paper's 15-grain strip ``000 10 100 10 000 00``, ends held in x, start at strain
+-3e-4, dt = 1e-3, as in ``throughput.py``; blocks as in ``large_scaling.py``: all adhesive, ends
+held, strain -1e-4, binding cut at 2.5 D):
+
+* ``strip gear5 registers`` / ``strip verlet registers``: one strip, ``Simulation`` defaults
+  (the register loop for <= 20 grains);
+* ``strip gear5 fields`` / ``strip verlet fields``: the same with ``registers=False``;
+* ``batch256 gear5``: 256 strips in one Simulation;
+* ``large 1k gear5`` / ``large 10k gear5``: ``LargeSimulation`` on a ~1,000 / ~10,000 grain block;
+* ``fire batch256`` / ``fire large 1k``: ``Fire`` / ``LargeFire`` iterations with force_tol = 0, so
+  every timed call does exactly its iterations (``run`` once to start, then ``advance(n)``: see
+  ``_fire``); the first calls minimise, the later ones iterate at the minimum, the same work
+  sequence for both revisions.
+
+Every worker runs with one CPU thread by default (``--threads``): the two cores are shared, and one
+thread leaves the other to the rest of the machine, which steadies the numbers.
+
+    python benchmarks/compare_revisions.py --base ca3617a                # head = this working tree
+    python benchmarks/compare_revisions.py --base main --head HEAD --out benchmarks/out/compare
+    python benchmarks/compare_revisions.py --base /path/to/checkout      # a tree instead of a revision
+    python benchmarks/compare_revisions.py --base ca3617a --quick        # under a minute: fewer, shorter
+
+A revision is anything ``git rev-parse`` reads (checked out into a temporary worktree, removed at the
+end) or the path of a checkout. ``--out DIR`` writes ``compare_revisions.json`` and ``.md`` there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+TAG = "@@compare "  # prefix of the worker's protocol lines on stdout (anything else there is ignored)
+
+# name -> (unit, in --quick too)
+WORKLOADS = {
+    "strip gear5 registers": ("step", True),
+    "strip verlet registers": ("step", True),
+    "strip gear5 fields": ("step", True),
+    "strip verlet fields": ("step", True),
+    "batch256 gear5": ("step", True),
+    "large 1k gear5": ("step", True),
+    "large 10k gear5": ("step", False),
+    "fire batch256": ("iteration", True),
+    "fire large 1k": ("iteration", True),
+}
+
+
+# ================================================================== worker (runs in each revision)
+def _public(names: tuple[str, ...], modules: tuple[str, ...]):
+    """``names`` from the first of ``modules`` that has them all: the same worker code finds them
+    where ``ca3617a`` keeps them and where a refactor may move them."""
+    import importlib
+
+    for mod in modules:
+        try:
+            m = importlib.import_module(mod)
+        except ImportError:
+            continue
+        if all(hasattr(m, n) for n in names):
+            return [getattr(m, n) for n in names]
+    raise ImportError(f"none of {modules} has {names}")
+
+
+_SPEC_MODULES = ("taigran", "taigran.engine.systems", "taigran.engine", "taigran.simulation", "taigran.state")
+
+
+def _held_ends(lat):
+    import numpy as np
+
+    HOLD_X, NOT_END, LEFT_END, RIGHT_END = _public(("HOLD_X", "NOT_END", "LEFT_END", "RIGHT_END"), _SPEC_MODULES)
+    hold = np.where(lat.left | lat.right, HOLD_X, 0)
+    end = np.where(lat.left, LEFT_END, np.where(lat.right, RIGHT_END, NOT_END))
+    return hold, end
+
+
+def _affine(lat, strain: float):
+    """Lattice positions with the end columns L0 (1 + strain) apart, the left column fixed."""
+    x = lat.positions.copy()
+    x_left = x[lat.left, 0][0]
+    x[:, 0] = x_left + (x[:, 0] - x_left) * (1.0 + strain)
+    return x
+
+
+def _strip():
+    import taigran
+
+    lat = taigran.Lattice()
+    hold, end = _held_ends(lat)
+    types = taigran.parse_config("000 10 100 10 000 00", lat)
+    return taigran.SystemSpec(_affine(lat, -3e-4), types, taigran.Model(), hold=hold, end=end)
+
+
+def _block(n: int):
+    import numpy as np
+
+    import taigran
+
+    h = max(2, round(math.sqrt(n * math.cos(math.pi / 6))))
+    lat = taigran.Lattice(max(2, round(n / (h - 0.5))), h)
+    (A, E) = _public(("A", "E"), ("taigran.model", "taigran"))
+    hold, end = _held_ends(lat)
+    types = np.where(lat.left | lat.right, E, A).astype(np.int32)
+    return taigran.SystemSpec(_affine(lat, -1e-4), types, taigran.Model(), hold=hold, end=end)
+
+
+FIRE_DT_START = 1e-2  # the strain protocol's FIRE at dt = 1e-3: min(10 dt, t_c / 10)
+FIRE_DT_MAX = 0.0314  # t_c / 10 for the paper's model (contact time 0.3145527)
+
+
+def _md(sim):
+    return sim.advance
+
+
+def _fire(fire):
+    """FIRE iterations with no convergence test (force_tol = 0), so each call does exactly n.
+
+    ``run(max_iter, force_tol)`` ends with ``finish()`` (a restart of the engine's integrator,
+    ~0.1 s for 256 strips), which would swamp the iterations; it runs once here, and the timed
+    calls go through the driver's stepping interface (``set_step_cap``, ``advance``), which
+    FIRE has had since ``ca3617a``."""
+    fire.run(8, force_tol=0.0)
+    if not hasattr(fire, "advance"):
+        return lambda n: fire.run(int(fire.iterations.max()) + n, force_tol=0.0)
+    fire.set_step_cap(2**62)
+    return fire.advance
+
+
+def build(name: str):
+    """The workload's timed call ``run(n)`` (n steps or iterations)."""
+    import taigran
+
+    if name.startswith("strip"):
+        _, scheme, loop = name.split()
+        return _md(
+            taigran.Simulation([_strip()], dt=1e-3, scheme=scheme, registers=None if loop == "registers" else False)
+        )
+    if name == "batch256 gear5":
+        return _md(taigran.Simulation([_strip()] * 256, dt=1e-3, scheme="gear5"))
+    if name.startswith("large"):
+        n = {"1k": 1000, "10k": 10000}[name.split()[1]]
+        return _md(taigran.LargeSimulation([_block(n)], dt=1e-3, scheme="gear5", cutoff=2.5, energy_guard=None))
+    if name == "fire batch256":
+        (Fire,) = _public(("Fire",), ("taigran", "taigran.minimize", "taigran.engine.fire", "taigran.engine"))
+        sim = taigran.Simulation([_strip()] * 256, dt=1e-3, scheme="gear5")
+        return _fire(Fire(sim, dt_start=FIRE_DT_START, dt_max=FIRE_DT_MAX))
+    if name == "fire large 1k":
+        sim = taigran.LargeSimulation([_block(1000)], dt=1e-3, scheme="gear5", cutoff=2.5, energy_guard=None)
+        return _fire(taigran.LargeFire(sim, dt_start=FIRE_DT_START, dt_max=FIRE_DT_MAX))
+    raise KeyError(name)
+
+
+def _say(**msg) -> None:
+    sys.__stdout__.write(TAG + json.dumps(msg) + "\n")
+    sys.__stdout__.flush()
+
+
+def timed(run, n: int) -> tuple[float, float]:
+    c0, t0 = time.process_time(), time.perf_counter()
+    run(n)
+    return time.perf_counter() - t0, time.process_time() - c0
+
+
+def worker(names: list[str], threads: int) -> int:
+    """Build and warm every workload, say ready, then answer the parent's commands (one JSON a line)."""
+    sys.stdout = sys.stderr  # nothing but the protocol on the real stdout
+    import taigran
+
+    taigran.backend.init(threads=threads)
+    runs, setup = {}, {}
+    for name in names:
+        t0 = time.perf_counter()
+        runs[name] = build(name)
+        runs[name](4)  # compile (or load) every kernel the timed calls use
+        runs[name](4)
+        setup[name] = time.perf_counter() - t0
+    _say(
+        ready=True,
+        taigran_file=taigran.__file__,
+        versions=taigran.backend.versions(),
+        threads=taigran.backend.cpu_threads(),
+        setup_s=setup,
+    )
+    for line in sys.stdin:
+        cmd = json.loads(line)
+        if cmd["cmd"] == "quit":
+            break
+        run = runs[cmd["name"]]
+        if cmd["cmd"] == "calibrate":
+            n = 4
+            while True:
+                wall, _ = timed(run, n)
+                if wall >= cmd["target_s"] / 4 or n >= 10**7:
+                    break
+                n *= 4
+            _say(n=max(1, int(n * cmd["target_s"] / max(wall, 1e-9))))
+        elif cmd["cmd"] == "time":
+            wall, cpu = timed(run, cmd["n"])
+            _say(wall_s=wall, cpu_s=cpu)
+    taigran.backend.shutdown()
+    return 0
+
+
+# ================================================================== parent (revision-neutral: no taigran import)
+def git(*args, cwd=ROOT) -> str:
+    return subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, check=True).stdout.strip()
+
+
+class Revision:
+    """A tree of the package: a given checkout, or a temporary worktree of a revision."""
+
+    def __init__(self, spec: str | None, label: str, tmp: Path):
+        self.label, self.temporary = label, False
+        if spec is None:
+            self.path, self.spec = ROOT, "working tree"
+        elif (Path(spec) / "taigran" / "__init__.py").is_file():
+            self.path, self.spec = Path(spec).resolve(), spec
+        else:
+            commit = git("rev-parse", "--verify", f"{spec}^{{commit}}")
+            self.path, self.spec, self.temporary = tmp / label, spec, True
+            git("worktree", "add", "--detach", str(self.path), commit)
+        self.commit = git("rev-parse", "--short", "HEAD", cwd=self.path)
+        self.dirty = [ln[3:] for ln in git("status", "--porcelain", "taigran", cwd=self.path).splitlines()]
+
+    def remove(self) -> None:
+        if self.temporary:
+            subprocess.run(["git", "worktree", "remove", "--force", str(self.path)], cwd=ROOT, capture_output=True)
+
+    def describe(self) -> dict:
+        return {"spec": self.spec, "path": str(self.path), "commit": self.commit, "dirty": self.dirty}
+
+
+class Worker:
+    def __init__(self, rev: Revision, names: list[str], threads: int, log_dir: Path):
+        env = dict(os.environ, PYTHONPATH=str(rev.path))
+        env.setdefault("TAIGRAN_CACHE_DIR", str(Path(tempfile.gettempdir()) / "taigran-compare-ticache"))
+        self.rev = rev
+        self.log = log_dir / f"{rev.label}.log"
+        self._err = open(self.log, "w")  # noqa: SIM115 - closed in close()
+        self.proc = subprocess.Popen(
+            [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(names), "--threads", str(threads)],
+            cwd=tempfile.gettempdir(),  # not a tree with a taigran/ in it
+            env=env,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self._err,
+            text=True,
+        )
+        self.info: dict = {}
+
+    def wait_ready(self) -> None:
+        self.info = self.read()
+        want = (self.rev.path / "taigran" / "__init__.py").resolve()
+        if Path(self.info["taigran_file"]).resolve() != want:
+            raise RuntimeError(f"{self.rev.label} worker imported {self.info['taigran_file']}, not {want}")
+
+    def read(self) -> dict:
+        for line in self.proc.stdout:
+            if line.startswith(TAG):
+                return json.loads(line[len(TAG) :])
+        tail = self.log.read_text()[-3000:] if self.log.exists() else ""
+        raise RuntimeError(f"{self.rev.label} worker ({self.rev.spec}) stopped (exit {self.proc.wait()}):\n{tail}")
+
+    def ask(self, **cmd) -> dict:
+        self.proc.stdin.write(json.dumps(cmd) + "\n")
+        self.proc.stdin.flush()
+        return self.read()
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                self.proc.stdin.write('{"cmd": "quit"}\n')
+                self.proc.stdin.close()
+                self.proc.wait(timeout=60)
+            except (OSError, subprocess.TimeoutExpired):
+                self.proc.kill()
+        self._err.close()
+
+
+def compare(workers: dict[str, Worker], names: list[str], rounds: int, target_s: float, log) -> list[dict]:
+    rows = []
+    for name in names:
+        n = workers["base"].ask(cmd="calibrate", name=name, target_s=target_s)["n"]
+        walls = {k: [] for k in workers}
+        cpus = {k: [] for k in workers}
+        for r in range(rounds):
+            for k in ("base", "head") if r % 2 == 0 else ("head", "base"):
+                t = workers[k].ask(cmd="time", name=name, n=n)
+                walls[k].append(t["wall_s"])
+                cpus[k].append(t["cpu_s"])
+        base, head = min(walls["base"]) / n, min(walls["head"]) / n
+        per_round = [h / b for b, h in zip(walls["base"], walls["head"], strict=True)]
+        row = {
+            "workload": name,
+            "unit": WORKLOADS[name][0],
+            "n": n,
+            "base_s": base,
+            "head_s": head,
+            "ratio": head / base,
+            "cpu_ratio": min(cpus["head"]) / max(min(cpus["base"]), 1e-12),
+            "round_ratio_min": min(per_round),
+            "round_ratio_max": max(per_round),
+            "base_walls": walls["base"],
+            "head_walls": walls["head"],
+        }
+        log(
+            f"{name:24s} {n:8d} x {row['unit']:9s} base {base * 1e6:10.3f} us  head {head * 1e6:10.3f} us  "
+            f"head/base {row['ratio']:.4f}"
+        )
+        rows.append(row)
+    return rows
+
+
+def markdown(res: dict) -> str:
+    b, h = res["base"], res["head"]
+    lines = [
+        f"### taigran speed, head against base: {res['date']}, {res['machine']}, {res['threads']} thread(s), "
+        f"best of {res['rounds']} interleaved rounds of ~{res['target_s']:g} s",
+        "",
+        f"base: `{b['spec']}` ({b['commit']}{', dirty' if b['dirty'] else ''}); "
+        f"head: `{h['spec']}` ({h['commit']}{', dirty' if h['dirty'] else ''}); load {res['load_before']:.2f} "
+        f"before, {res['load_after']:.2f} after",
+        "",
+        "| workload | per | base (us) | head (us) | head / base | rounds: head / base, min .. max |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for r in res["rows"]:
+        lines.append(
+            f"| {r['workload']} | {r['unit']} | {r['base_s'] * 1e6:.4g} | {r['head_s'] * 1e6:.4g} | "
+            f"**{r['ratio']:.3f}** | {r['round_ratio_min']:.3f} .. {r['round_ratio_max']:.3f} |"
+        )
+    worst = max(res["rows"], key=lambda r: r["ratio"])
+    lines += ["", f"Slowest relative to base: {worst['workload']}, head/base = {worst['ratio']:.3f}.", ""]
+    return "\n".join(lines)
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--base", required=False, help="revision (git rev-parse) or path of a checkout")
+    ap.add_argument("--head", default=None, help="revision or path (default: this working tree)")
+    ap.add_argument("--quick", action="store_true", help="under a minute: no 10k block, 3 rounds of ~0.05 s")
+    ap.add_argument("--rounds", type=int, default=None, help="interleaved rounds (default 7; quick 3)")
+    ap.add_argument("--target", type=float, default=None, help="seconds per timed call (default 0.4; quick 0.05)")
+    ap.add_argument("--threads", type=int, default=1, help="CPU threads per worker (default 1)")
+    ap.add_argument("--only", nargs="*", help="workloads to run (default all; names as in the table)")
+    ap.add_argument("--out", type=Path, default=None, help="write compare_revisions.json and .md in this folder")
+    ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.worker is not None:
+        return worker(json.loads(args.worker), args.threads)
+    if args.base is None:
+        ap.error("--base is required")
+    names = args.only or [n for n, (_, quick) in WORKLOADS.items() if quick or not args.quick]
+    unknown = [n for n in names if n not in WORKLOADS]
+    if unknown:
+        ap.error(f"unknown workloads {unknown}; known: {list(WORKLOADS)}")
+    rounds = args.rounds or (3 if args.quick else 7)
+    target_s = args.target or (0.05 if args.quick else 0.4)
+
+    def log(msg):
+        print(msg, flush=True)
+
+    t_start = time.perf_counter()
+    load_before = os.getloadavg()[0]
+    tmp = Path(tempfile.mkdtemp(prefix="taigran-compare-"))
+    revs, workers = {}, {}
+    try:
+        revs["base"] = Revision(args.base, "base", tmp)
+        revs["head"] = Revision(args.head, "head", tmp)
+        t0 = time.perf_counter()
+        for k, rev in revs.items():  # both start (compile, warm up) at once; neither is timed yet
+            workers[k] = Worker(rev, names, args.threads, tmp)
+        for k, w in workers.items():
+            w.wait_ready()
+            log(f"{k}: {w.rev.spec} ({w.rev.commit}) at {w.rev.path}: ready after {time.perf_counter() - t0:.1f} s")
+        rows = compare(workers, names, rounds, target_s, log)
+    finally:
+        for w in workers.values():
+            w.close()
+        for rev in revs.values():
+            rev.remove()
+        shutil.rmtree(tmp, ignore_errors=True)
+    res = {
+        "benchmark": "compare_revisions",
+        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "machine": f"{cpu_model()}, {os.cpu_count()} CPUs",
+        "command": " ".join([Path(sys.executable).name, *sys.argv]),
+        "quick": args.quick,
+        "rounds": rounds,
+        "target_s": target_s,
+        "threads": args.threads,
+        "base": {**revs["base"].describe(), "versions": workers["base"].info["versions"],
+                 "setup_s": workers["base"].info["setup_s"]},
+        "head": {**revs["head"].describe(), "versions": workers["head"].info["versions"],
+                 "setup_s": workers["head"].info["setup_s"]},
+        "load_before": load_before,
+        "load_after": os.getloadavg()[0],
+        "wall_s": time.perf_counter() - t_start,
+        "rows": rows,
+    }  # fmt: skip
+    md = markdown(res)
+    print()
+    print(md)
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "compare_revisions.json").write_text(json.dumps(res, indent=1) + "\n")
+        (args.out / "compare_revisions.md").write_text(md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
