@@ -37,6 +37,9 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
+sys.path.insert(0, str(HERE))
+
+from _common import provenance  # noqa: E402
 
 DTS_FULL = [1e-2, 5e-3, 2e-3, 1e-3, 5e-4, 2e-4, 1e-4, 5e-5, 2e-5, 1e-5]
 DTS_QUICK = [1e-2, 5e-3]
@@ -312,30 +315,6 @@ def worker(precision: str, quick: bool, out_path: Path, problems: tuple[str, ...
                 f"{wall:.2f} s"
             )
     out_path.write_text(json.dumps({"rows": rows, "extra": extra}, indent=1))
-
-
-def provenance() -> dict:
-    """The engine's git commit and any uncommitted changes under taigran/ at the time of the run."""
-    import subprocess as sp
-
-    def git(*a):
-        try:
-            return sp.run(
-                ["git", *a],
-                cwd=Path(__file__).resolve().parent.parent,
-                capture_output=True,
-                text=True,
-                timeout=30,
-            ).stdout
-        except (OSError, sp.SubprocessError):
-            return ""
-
-    return {
-        "commit": git("rev-parse", "--short", "HEAD").strip(),
-        "dirty": [ln[3:] for ln in git("status", "--porcelain", "taigran").splitlines()],
-        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
-        "load": list(os.getloadavg()),
-    }
 
 
 # ------------------------------------------------------------------ analysis

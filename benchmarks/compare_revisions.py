@@ -2,8 +2,9 @@
 
 A refactor shows "no layout slower by more than 3 %" with one command: each revision's package
 runs in a worker process of its own (``PYTHONPATH`` pointing at that revision's tree), both
-workers build the same workloads from the same code (the worker half of this file, which uses
-only the public API that exists at ``ca3617a`` and after), compile and warm up, and the parent
+workers build the same workloads from the same code (the worker half of this file and the
+builders of ``_common.py``, from this tree whichever revision runs them; they use only the
+public API that exists at ``ca3617a`` and after), compile and warm up, and the parent
 then times them in interleaved rounds (base, head, head, base, base, head, ...: the revision
 that goes first alternates), keeping the best wall time of each. Compile time is excluded, and
 both revisions take the same number of steps per timed call (calibrated once, on the base).
@@ -38,9 +39,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
-import platform
 import shutil
 import subprocess
 import sys
@@ -50,6 +49,10 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
+sys.path.insert(0, str(HERE))
+
+import _common  # noqa: E402  (imports nothing of taigran until a builder is called)
+
 TAG = "@@compare "  # prefix of the worker's protocol lines on stdout (anything else there is ignored)
 
 # name -> (unit, in --quick too)
@@ -67,61 +70,12 @@ WORKLOADS = {
 
 
 # ================================================================== worker (runs in each revision)
-def _public(names: tuple[str, ...], modules: tuple[str, ...]):
-    """``names`` from the first of ``modules`` that has them all: the same worker code finds them
-    where ``ca3617a`` keeps them and where a refactor may move them."""
-    import importlib
-
-    for mod in modules:
-        try:
-            m = importlib.import_module(mod)
-        except ImportError:
-            continue
-        if all(hasattr(m, n) for n in names):
-            return [getattr(m, n) for n in names]
-    raise ImportError(f"none of {modules} has {names}")
-
-
-_SPEC_MODULES = ("taigran", "taigran.engine.systems", "taigran.engine", "taigran.simulation", "taigran.state")
-
-
-def _held_ends(lat):
-    import numpy as np
-
-    HOLD_X, NOT_END, LEFT_END, RIGHT_END = _public(("HOLD_X", "NOT_END", "LEFT_END", "RIGHT_END"), _SPEC_MODULES)
-    hold = np.where(lat.left | lat.right, HOLD_X, 0)
-    end = np.where(lat.left, LEFT_END, np.where(lat.right, RIGHT_END, NOT_END))
-    return hold, end
-
-
-def _affine(lat, strain: float):
-    """Lattice positions with the end columns L0 (1 + strain) apart, the left column fixed."""
-    x = lat.positions.copy()
-    x_left = x[lat.left, 0][0]
-    x[:, 0] = x_left + (x[:, 0] - x_left) * (1.0 + strain)
-    return x
-
-
 def _strip():
-    import taigran
-
-    lat = taigran.Lattice()
-    hold, end = _held_ends(lat)
-    types = taigran.parse_config("000 10 100 10 000 00", lat)
-    return taigran.SystemSpec(_affine(lat, -3e-4), types, taigran.Model(), hold=hold, end=end)
+    return _common.strip_spec()
 
 
 def _block(n: int):
-    import numpy as np
-
-    import taigran
-
-    h = max(2, round(math.sqrt(n * math.cos(math.pi / 6))))
-    lat = taigran.Lattice(max(2, round(n / (h - 0.5))), h)
-    (A, E) = _public(("A", "E"), ("taigran.model", "taigran"))
-    hold, end = _held_ends(lat)
-    types = np.where(lat.left | lat.right, E, A).astype(np.int32)
-    return taigran.SystemSpec(_affine(lat, -1e-4), types, taigran.Model(), hold=hold, end=end)
+    return _common.block_spec(_common.block_lattice(n))
 
 
 FIRE_DT_START = 1e-2  # the strain protocol's FIRE at dt = 1e-3: min(10 dt, t_c / 10)
@@ -161,7 +115,8 @@ def build(name: str):
         n = {"1k": 1000, "10k": 10000}[name.split()[1]]
         return _md(taigran.LargeSimulation([_block(n)], dt=1e-3, scheme="gear5", cutoff=2.5, energy_guard=None))
     if name == "fire batch256":
-        (Fire,) = _public(("Fire",), ("taigran", "taigran.minimize", "taigran.engine.fire", "taigran.engine"))
+        fire_modules = ("taigran", "taigran.minimize", "taigran.engine.fire", "taigran.engine")
+        (Fire,) = _common.find_names(("Fire",), fire_modules)
         sim = taigran.Simulation([_strip()] * 256, dt=1e-3, scheme="gear5")
         return _fire(Fire(sim, dt_start=FIRE_DT_START, dt_max=FIRE_DT_MAX))
     if name == "fire large 1k":
@@ -223,6 +178,7 @@ def worker(names: list[str], threads: int) -> int:
 
 # ================================================================== parent (revision-neutral: no taigran import)
 def git(*args, cwd=ROOT) -> str:
+    """git's stdout; a failure stops the comparison (a revision that does not resolve, a worktree not made)."""
     return subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, check=True).stdout.strip()
 
 
@@ -354,16 +310,6 @@ def markdown(res: dict) -> str:
     return "\n".join(lines)
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--base", required=False, help="revision (git rev-parse) or path of a checkout")
@@ -412,9 +358,7 @@ def main(argv=None) -> int:
         shutil.rmtree(tmp, ignore_errors=True)
     res = {
         "benchmark": "compare_revisions",
-        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
-        "machine": f"{cpu_model()}, {os.cpu_count()} CPUs",
-        "command": " ".join([Path(sys.executable).name, *sys.argv]),
+        **_common.provenance(versions=False),  # of the tree this script ran from; each side's below
         "quick": args.quick,
         "rounds": rounds,
         "target_s": target_s,

@@ -43,10 +43,12 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from _common import CONFIG, STRAIN, strip_spec  # noqa: E402, F401  (the strip: ends held in x, affine start)
+
 OUT = HERE / "out" / "lammps"
 LMP_NAMES = ("lmp", "lmp_serial", "lmp_stable", "lmp_mpi")
-CONFIG = "000 10 100 10 000 00"  # the paper's example configuration (C = 0.2)
-STRAIN = -3e-4  # on the contact branch of F(L): every contact carries load
 
 
 def find_lmp() -> str | None:
@@ -65,26 +67,6 @@ def lammps_version(lmp: str) -> str:
 
 
 # ------------------------------------------------------------------ systems
-def strip_spec(config: str = CONFIG, strain: float = STRAIN, model=None):
-    """The 15-grain strip as a taigran SystemSpec: ends held in x, affine start at L0 (1 + strain)."""
-    from taigran.lattice import Lattice, parse_config
-    from taigran.model import Model
-    from taigran.protocols import strained_positions
-    from taigran.simulation import HOLD_X, LEFT_END, NOT_END, RIGHT_END, SystemSpec
-
-    lat = Lattice()
-    hold = np.where(lat.left | lat.right, HOLD_X, 0)
-    end = np.where(lat.left, LEFT_END, np.where(lat.right, RIGHT_END, NOT_END))
-    return SystemSpec(
-        strained_positions(lat, strain, "affine"),
-        parse_config(config, lat),
-        model or Model(),
-        hold=hold,
-        end=end,
-        label={"config": config, "strain": strain},
-    )
-
-
 def collision_spec(gap: float, speed: float = 1.0, model=None):
     """Two grains meeting head-on with relative speed ``speed`` from a surface gap ``gap``."""
     from taigran.model import A, Model

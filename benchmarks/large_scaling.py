@@ -22,7 +22,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -32,33 +31,23 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(HERE))
+
+import _common  # noqa: E402
+from _common import block_lattice  # noqa: E402
 
 import taigran  # noqa: E402
 from taigran.lattice import Lattice  # noqa: E402
 from taigran.model import A, E, Model  # noqa: E402
-from taigran.protocols import strained_positions  # noqa: E402
-from taigran.simulation import HOLD_X, LEFT_END, NOT_END, RIGHT_END, Simulation, SystemSpec  # noqa: E402
+from taigran.simulation import Simulation, SystemSpec  # noqa: E402
 
 CUTOFF = 2.5
 STRAIN = -1e-4
 DT = 1e-3
 
 
-def block_lattice(n: int) -> Lattice:
-    """A roughly square hexagonal block of about n grains (columns of h and h - 1 grains)."""
-    h = max(2, round(math.sqrt(n * math.cos(math.pi / 6))))
-    columns = max(2, round(n / (h - 0.5)))
-    return Lattice(columns, h)
-
-
 def block_spec(lat: Lattice, model: Model) -> SystemSpec:
-    ends = lat.left | lat.right
-    types = np.where(ends, E, A).astype(np.int32)
-    return SystemSpec(
-        strained_positions(lat, STRAIN, "affine"), types, model,
-        hold=np.where(ends, HOLD_X, 0),
-        end=np.where(lat.left, LEFT_END, np.where(lat.right, RIGHT_END, NOT_END)),
-    )  # fmt: skip
+    return _common.block_spec(lat, model, STRAIN)
 
 
 def best_time(run, repeats: int) -> float:
@@ -219,16 +208,6 @@ def measured_truncation(sim, lat: Lattice) -> dict:
     }
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def markdown(res: dict) -> str:
     lines = [
         "### Large-N engine: hexagonal blocks, paper model, binding cut at "
@@ -364,7 +343,8 @@ def main(argv=None) -> int:
         "large_n_threshold": LARGE_N_THRESHOLD,
         "truncation": truncation_report(Model(), CUTOFF, size=width),
         "truncation_measured": truncation_measured,
-        "machine": f"{cpu_model()}, {os.cpu_count()} CPUs",
+        "machine": _common.machine(),
+        "provenance": _common.provenance(),
         "threads": taigran.backend.cpu_threads(),
         "repeats": repeats,
         "load_before": round(load_before, 2),

@@ -32,7 +32,6 @@ import argparse
 import csv
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -42,13 +41,14 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+from _common import CONFIG, held_ends, provenance, strip_spec  # noqa: E402
+
 import taigran  # noqa: E402
 from taigran.errors import SimulationDiverged  # noqa: E402
 from taigran.integrators import gear5 as gear5_mod  # noqa: E402
-from taigran.lattice import Lattice, parse_config  # noqa: E402
+from taigran.lattice import Lattice  # noqa: E402
 from taigran.model import A, Model  # noqa: E402
-from taigran.protocols import strained_positions  # noqa: E402
-from taigran.simulation import HOLD_X, LEFT_END, NOT_END, RIGHT_END, Simulation, SystemSpec  # noqa: E402
+from taigran.simulation import HOLD_X, Simulation, SystemSpec  # noqa: E402
 from taigran.state import ENERGY, NONFINITE, OVERLAP  # noqa: E402
 
 REASONS = {NONFINITE: "non-finite", OVERLAP: "overlap", ENERGY: "energy"}
@@ -155,30 +155,6 @@ def strip_omega_max(spec: SystemSpec, k_r: float) -> float:
     return float(math.sqrt(np.linalg.eigvalsh(Kf).max()))
 
 
-def provenance() -> dict:
-    """The engine's git commit and any uncommitted changes under taigran/ at the time of the run."""
-    import subprocess as sp
-
-    def git(*a):
-        try:
-            return sp.run(
-                ["git", *a],
-                cwd=Path(__file__).resolve().parent.parent,
-                capture_output=True,
-                text=True,
-                timeout=30,
-            ).stdout
-        except (OSError, sp.SubprocessError):
-            return ""
-
-    return {
-        "commit": git("rev-parse", "--short", "HEAD").strip(),
-        "dirty": [ln[3:] for ln in git("status", "--porcelain", "taigran").splitlines()],
-        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
-        "load": list(os.getloadavg()),
-    }
-
-
 # ------------------------------------------------------------------ cases
 def pair_case(k_r: float, k_v: float) -> SystemSpec:
     k1 = k_r / 50.0
@@ -195,20 +171,11 @@ def pair_case(k_r: float, k_v: float) -> SystemSpec:
 
 def strip_case(k_r: float, k_v: float, seed: int = 7) -> SystemSpec:
     lat = Lattice()
-    types = parse_config("000 10 100 10 000 00", lat)
-    hold = np.where(lat.left | lat.right, HOLD_X, 0)
-    end = np.where(lat.left, LEFT_END, np.where(lat.right, RIGHT_END, NOT_END))
+    hold, _ = held_ends(lat)
     rng = np.random.default_rng(seed)
     v = rng.normal(0.0, 0.01, (lat.n, 2))
     v[hold == HOLD_X, 0] = 0.0
-    return SystemSpec(
-        strained_positions(lat, -3e-4, "affine"),
-        types,
-        Model(k_r=k_r, k_v=k_v),
-        velocities=v,
-        hold=hold,
-        end=end,
-    )
+    return strip_spec(CONFIG, -3e-4, Model(k_r=k_r, k_v=k_v), lattice=lat, velocities=v)
 
 
 def dynamic_energy(spec: SystemSpec) -> float:

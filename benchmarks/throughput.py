@@ -38,25 +38,18 @@ sys.path.insert(0, str(HERE))
 
 import lammps_peer  # noqa: E402
 import reference_numpy  # noqa: E402
+from _common import CONFIG, STRAIN, provenance, strip_spec  # noqa: E402
 
 import taigran  # noqa: E402
-from taigran.lattice import Lattice, parse_config  # noqa: E402
+from taigran.lattice import Lattice  # noqa: E402
 from taigran.model import Model  # noqa: E402
 from taigran.observers import Attached  # noqa: E402
 from taigran.protocols import drive, strain_systems  # noqa: E402
 from taigran.simulation import (  # noqa: E402
-    HOLD_X,
-    LEFT_END,
-    NOT_END,
-    RIGHT_END,
     RUNNING,
     SettleCriteria,
     Simulation,
-    SystemSpec,
 )
-
-CONFIG = lammps_peer.CONFIG
-STRAIN = lammps_peer.STRAIN
 
 
 # ------------------------------------------------------------------ timing helpers
@@ -130,39 +123,10 @@ def numpy_runner(specs, scheme: str = "gear5"):
 
 
 def strip_specs(B: int, config: str = CONFIG, model: Model | None = None, lattice: Lattice | None = None):
+    """B copies of the strip; on another ``lattice``, every grain adhesive."""
     if lattice is None:
-        return [lammps_peer.strip_spec(config, STRAIN, model)] * B
-    lat = lattice
-    types = parse_config("0" * lat.n, lat)
-    hold = np.where(lat.left | lat.right, HOLD_X, 0)
-    end = np.where(lat.left, LEFT_END, np.where(lat.right, RIGHT_END, NOT_END))
-    x = lat.positions.copy()
-    x[:, 0] *= 1 + STRAIN
-    return [SystemSpec(x, types, model or Model(), hold=hold, end=end)] * B
-
-
-def provenance() -> dict:
-    """The engine's git commit and any uncommitted changes under taigran/ at the time of the run."""
-    import subprocess as sp
-
-    def git(*a):
-        try:
-            return sp.run(
-                ["git", *a],
-                cwd=Path(__file__).resolve().parent.parent,
-                capture_output=True,
-                text=True,
-                timeout=30,
-            ).stdout
-        except (OSError, sp.SubprocessError):
-            return ""
-
-    return {
-        "commit": git("rev-parse", "--short", "HEAD").strip(),
-        "dirty": [ln[3:] for ln in git("status", "--porcelain", "taigran").splitlines()],
-        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
-        "load": list(os.getloadavg()),
-    }
+        return [strip_spec(config, STRAIN, model)] * B
+    return [strip_spec(None, STRAIN, model, lattice=lattice)] * B
 
 
 # ------------------------------------------------------------------ sections
