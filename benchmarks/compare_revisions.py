@@ -41,6 +41,7 @@ import argparse
 import json
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -274,6 +275,7 @@ def compare(workers: dict[str, Worker], names: list[str], rounds: int, target_s:
             "head_s": head,
             "ratio": head / base,
             "cpu_ratio": min(cpus["head"]) / max(min(cpus["base"]), 1e-12),
+            "round_ratio_median": statistics.median(per_round),
             "round_ratio_min": min(per_round),
             "round_ratio_max": max(per_round),
             "base_walls": walls["base"],
@@ -297,13 +299,14 @@ def markdown(res: dict) -> str:
         f"head: `{h['spec']}` ({h['commit']}{', dirty' if h['dirty'] else ''}); load {res['load_before']:.2f} "
         f"before, {res['load_after']:.2f} after",
         "",
-        "| workload | per | base (us) | head (us) | head / base | rounds: head / base, min .. max |",
+        "| workload | per | base (us) | head (us) | head / base (best) | per round: median (min .. max) |",
         "|---|---|---:|---:|---:|---:|",
     ]
     for r in res["rows"]:
         lines.append(
             f"| {r['workload']} | {r['unit']} | {r['base_s'] * 1e6:.4g} | {r['head_s'] * 1e6:.4g} | "
-            f"**{r['ratio']:.3f}** | {r['round_ratio_min']:.3f} .. {r['round_ratio_max']:.3f} |"
+            f"**{r['ratio']:.3f}** | {r['round_ratio_median']:.3f} ({r['round_ratio_min']:.3f} .. "
+            f"{r['round_ratio_max']:.3f}) |"
         )
     worst = max(res["rows"], key=lambda r: r["ratio"])
     lines += ["", f"Slowest relative to base: {worst['workload']}, head/base = {worst['ratio']:.3f}.", ""]

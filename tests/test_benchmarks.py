@@ -6,10 +6,12 @@ git), and must exit 0. No timing is asserted: the machine is shared.
 """
 
 import json
+import math
 import os
 import shutil
 import subprocess
 import sys
+from importlib import metadata
 from pathlib import Path
 
 import pytest
@@ -30,6 +32,8 @@ def runs(tmp_path_factory):
         "accuracy": ["accuracy.py"],
         "throughput": ["throughput.py", "--no-lammps"],
         "stability": ["stability.py"],
+        # base = head = this working tree: the comparison's own machinery, and its noise floor
+        "compare": ["compare_revisions.py", "--base", str(ROOT)],
     }
     if LMP:
         jobs["lammps"] = ["lammps_peer.py"]
@@ -59,6 +63,20 @@ def finished(runs, name: str, timeout: float = 600) -> tuple[str, Path]:
     return stdout, out
 
 
+def installed_versions() -> dict:
+    return {d: metadata.version(d) for d in ("taigran", "taichi", "numpy")}
+
+
+def test_versions_from_metadata(monkeypatch):
+    """backend.versions() reads the installed metadata: it no longer needs the package's __version__."""
+    import taigran
+
+    monkeypatch.delattr(taigran, "__version__")
+    v = taigran.backend.versions()
+    assert {k: v[k] for k in ("taigran", "taichi", "numpy")} == installed_versions()
+    assert v["python"] == sys.version.split()[0]
+
+
 def test_accuracy_quick(runs):
     _, tmp_path = finished(runs, "accuracy")
     data = json.loads((tmp_path / "accuracy.json").read_text())
@@ -84,6 +102,11 @@ def test_throughput_quick(runs):
     for r in res["batches"]:
         assert r["gear5"]["system_steps_per_s"] > 0 and r["numpy_gear5"]["system_steps_per_s"] > 0
     assert (tmp_path / "throughput.md").read_text().startswith("### 15-grain strip")
+    # results record the installed versions, beside the provenance of the run
+    assert res["versions"]["taigran"] == installed_versions()["taigran"]
+    for prov in (res["provenance"], res["provenance_end"]):
+        assert {k: prov["versions"][k] for k in ("taigran", "taichi", "numpy")} == installed_versions()
+        assert prov["cores"] == os.cpu_count() and "throughput.py" in " ".join(prov["command"])
 
 
 def test_stability_quick(runs):
@@ -94,6 +117,33 @@ def test_stability_quick(runs):
     assert abs(res["theory"]["verlet"]["hard_bound_undamped_1e-6"] - 2.0) < 1e-3
     classes = {c["class"] for c in res["cases"]}
     assert "stable" in classes and classes <= {"stable", "silently wrong", "diverged"}
+    assert {k: res["provenance"]["versions"][k] for k in ("taigran", "taichi", "numpy")} == installed_versions()
+
+
+def test_compare_revisions_quick(runs):
+    out, tmp_path = finished(runs, "compare")
+    res = json.loads((tmp_path / "compare_revisions.json").read_text())
+    names = [r["workload"] for r in res["rows"]]
+    assert names == [
+        "strip gear5 registers",
+        "strip verlet registers",
+        "strip gear5 fields",
+        "strip verlet fields",
+        "batch256 gear5",
+        "large 1k gear5",
+        "fire batch256",
+        "fire large 1k",
+    ]
+    for r in res["rows"]:
+        for key in ("base_s", "head_s", "ratio", "round_ratio_median"):
+            assert math.isfinite(r[key]) and r[key] > 0, (r["workload"], key, r[key])
+        assert r["n"] >= 1 and len(r["base_walls"]) == len(r["head_walls"]) == res["rounds"]
+    # both sides ran this tree's package, and say which versions
+    assert res["base"]["path"] == res["head"]["path"] == str(ROOT)
+    assert {k: res["head"]["versions"][k] for k in ("taigran", "taichi", "numpy")} == installed_versions()
+    md = (tmp_path / "compare_revisions.md").read_text()
+    assert md.count("\n| ") == len(names) + 1 and "head / base" in md  # header row + one row a workload
+    assert "head/base" in out
 
 
 @pytest.mark.skipif(not LMP, reason="LAMMPS (lmp) is not on the PATH: apt-get install -y lammps")
