@@ -246,9 +246,7 @@ def worker(precision: str, quick: bool, out_path: Path, problems: tuple[str, ...
             while sim.running.any():
                 sim.advance(10**6)
             xs = sim.positions()
-            extra.setdefault("orbit_richardson", {})[scheme] = {
-                str(dt): xs[k].tolist() for k, dt in enumerate(ref_dts)
-            }
+            extra.setdefault("orbit_richardson", {})[scheme] = {str(dt): xs[k].tolist() for k, dt in enumerate(ref_dts)}
 
     # (c) strain: settled F and Y1 against FIRE
     sdts = DTS_STRAIN_F32 if precision == "f32" else DTS_STRAIN_FULL
@@ -310,10 +308,7 @@ def worker(precision: str, quick: bool, out_path: Path, problems: tuple[str, ...
                     "residual_max": float(d.residual.max()),
                 }
             )
-            log(
-                f"strain {scheme} dt={dt:g}: Y1 {fit.Y1}, {rows[-1]['settled']}/{len(specs)} settled, "
-                f"{wall:.2f} s"
-            )
+            log(f"strain {scheme} dt={dt:g}: Y1 {fit.Y1}, {rows[-1]['settled']}/{len(specs)} settled, {wall:.2f} s")
     out_path.write_text(json.dumps({"rows": rows, "extra": extra}, indent=1))
 
 
@@ -464,9 +459,7 @@ def write_outputs(rows: list[dict], info: dict, out: Path, png: Path | None) -> 
             md.append("| scheme | prec | dt | error | Richardson estimate | wall (s) | steps/s | Pareto |")
             md.append("|---|---|---:|---:|---:|---:|---:|:-:|")
         else:
-            md.append(
-                "| scheme | prec | dt | error F | error Y1 | settled | wall (s) | system-steps/s | Pareto |"
-            )
+            md.append("| scheme | prec | dt | error F | error Y1 | settled | wall (s) | system-steps/s | Pareto |")
             md.append("|---|---|---:|---:|---:|---:|---:|---:|:-:|")
         for k, r in enumerate(rows):
             if r["problem"] != problem:
@@ -488,12 +481,9 @@ def write_outputs(rows: list[dict], info: dict, out: Path, png: Path | None) -> 
                     f"{head} {r['error_Y1']:.2e} | {r['settled']}/{r['systems']} | {r['wall_s']:.3g} | "
                     f"{r['system_steps_per_s']:.3g} | {star} |"
                 )
+    md.append("\n#### Measured orders (least-squares slope of log error on log dt over the asymptotic range)\n")
     md.append(
-        "\n#### Measured orders (least-squares slope of log error on log dt over the asymptotic range)\n"
-    )
-    md.append(
-        "| problem | quantity | scheme | precision | order | dt range of the fit "
-        "| local orders (large to small dt) |"
+        "| problem | quantity | scheme | precision | order | dt range of the fit | local orders (large to small dt) |"
     )
     md.append("|---|---|---|---|---:|---|---|")
     for key, o in info["orders"].items():

@@ -369,9 +369,7 @@ def check_settled(t_final: float = 2500.0, dt: float = 1e-3, lmp: str | None = N
 
 
 # ------------------------------------------------------------------ timing
-def time_strip(
-    steps: int = 200000, repeats: int = 3, dt: float = 1e-3, lmp: str | None = None, spec=None
-) -> dict:
+def time_strip(steps: int = 200000, repeats: int = 3, dt: float = 1e-3, lmp: str | None = None, spec=None) -> dict:
     """Best of ``repeats`` LAMMPS runs of the 15-grain strip: steps/s from the log's Loop time."""
     spec = spec or strip_spec()
     wd = OUT / "strip_timing"
@@ -390,9 +388,7 @@ def time_strip(
     }
 
 
-def time_strip_parallel(
-    copies: int = 2, steps: int = 200000, dt: float = 1e-3, lmp: str | None = None
-) -> dict:
+def time_strip_parallel(copies: int = 2, steps: int = 200000, dt: float = 1e-3, lmp: str | None = None) -> dict:
     """``copies`` independent LAMMPS processes at once (one strip each): their summed steps/s."""
     lmp = lmp or find_lmp()
     spec = strip_spec()

@@ -216,8 +216,7 @@ def markdown(res: dict) -> str:
         f"{res['machine']}; {res['threads']} threads; load average before/after "
         f"{res['load_before']} / {res['load_after']} (shared machine: best of {res['repeats']} repeats)",
         "",
-        "| grains | steps | time per step | grain-steps/s | neighbours/grain | bytes/grain | rebuilds "
-        "| set-up |",
+        "| grains | steps | time per step | grain-steps/s | neighbours/grain | bytes/grain | rebuilds | set-up |",
         "|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in res["large"]:

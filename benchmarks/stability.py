@@ -117,9 +117,7 @@ def hard_bound(scheme: str, zeta: float, tol: float) -> float:
 _WH = np.geomspace(0.01, 4.0, 600)
 
 
-def predicted_boundary(
-    scheme: str, k_r: float, k_v: float, T: float, growth_tol: float, scale: float = 1.0
-) -> float:
+def predicted_boundary(scheme: str, k_r: float, k_v: float, T: float, growth_tol: float, scale: float = 1.0) -> float:
     """omega_pair dt at which the linear theory predicts energy growth rho^(2 n) - 1 > growth_tol by time T.
 
     ``scale`` = omega_mode / omega_pair for a mode faster than the pair's (the strip's fastest).
@@ -189,9 +187,7 @@ def dynamic_energy(spec: SystemSpec) -> float:
     return ke + 0.5 * m.k_r * float((xi * xi).sum())
 
 
-def run_map(
-    problem: str, scheme: str, k_rs, k_vs, whs, T: float, guard, growth_tol: float, log
-) -> list[dict]:
+def run_map(problem: str, scheme: str, k_rs, k_vs, whs, T: float, guard, growth_tol: float, log) -> list[dict]:
     make = pair_case if problem == "pair" else strip_case
     cases, specs, dts = [], [], []
     for k_r in k_rs:
@@ -334,11 +330,7 @@ def plot(all_cases: list[dict], T: float, growth_tol: float, omega_ratio: float,
     for row, problem in enumerate(problems):
         for col, scheme in enumerate(SCHEMES):
             ax = axes[row][col]
-            cs = [
-                c
-                for c in all_cases
-                if c["problem"] == problem and c["scheme"] == scheme and c["guard"] is None
-            ]
+            cs = [c for c in all_cases if c["problem"] == problem and c["scheme"] == scheme and c["guard"] is None]
             for kv_i, k_v in enumerate(k_vs):
                 for cl, (mk, colr) in marks.items():
                     sel = [c for c in cs if label(c) == cl and c["k_v"] == k_v]
@@ -415,9 +407,7 @@ def main(argv=None) -> int:
             "hard_bound_undamped_1e-3": hard_bound(scheme, 0.0, 1e-3),
             "hard_bound_paper_zeta_1e-9": hard_bound(scheme, pair_zeta(50.0, 0.5), 1e-9),
             "predicted": {
-                f"{k_r:g}/{k_v:g}": predicted_boundary(scheme, k_r, k_v, T, args.growth)
-                for k_r in k_rs
-                for k_v in k_vs
+                f"{k_r:g}/{k_v:g}": predicted_boundary(scheme, k_r, k_v, T, args.growth) for k_r in k_rs for k_v in k_vs
             },
         }
         log(
@@ -456,9 +446,7 @@ def main(argv=None) -> int:
                 "diverged_raw": sum(c["class"] == "diverged" for c in raw.values()),
                 "caught_by_guard": sum(grd.get(k, {}).get("status") == "diverged" for k in sw),
                 "stable_raw_flagged_by_guard": sum(
-                    grd.get(k, {}).get("status") == "diverged"
-                    for k, c in raw.items()
-                    if c["class"] == "stable"
+                    grd.get(k, {}).get("status") == "diverged" for k, c in raw.items() if c["class"] == "stable"
                 ),
                 "guard_reasons": {
                     r: sum(c["reason"] == r for c in grd.values() if c["status"] == "diverged")
@@ -551,8 +539,7 @@ def markdown(res: dict) -> str:
         for sub, v in lim.items():
             th = "" if sub == "all" else f"{res['theory'][s]['predicted'].get(sub, float('nan')):.3g}"
             L.append(
-                f"| {p} | {s} | {sub} | {v['last_stable']} | {v['first_unstable']} | {v['first_diverged']} "
-                f"| {th} |"
+                f"| {p} | {s} | {sub} | {v['last_stable']} | {v['first_unstable']} | {v['first_diverged']} | {th} |"
             )
     L.append(
         f"\nClasses (raw engine, energy_guard=None; silently wrong = energy grew by more than "

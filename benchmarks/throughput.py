@@ -140,12 +140,8 @@ def batches(Bs, target_s, rounds, log, keep: dict) -> list[dict]:
         runners = {"gear5": sim_runner(g), "verlet": sim_runner(v), "numpy_gear5": numpy_runner(specs)}
         r = interleaved(runners, target_s, rounds)
         row = {"B": B, **r, "setup_s": {"gear5": g_setup, "verlet": v_setup}}
-        row["ratio_gear5_vs_numpy"] = (
-            r["gear5"]["system_steps_per_s"] / r["numpy_gear5"]["system_steps_per_s"]
-        )
-        row["ratio_verlet_vs_numpy_gear5"] = (
-            r["verlet"]["system_steps_per_s"] / r["numpy_gear5"]["system_steps_per_s"]
-        )
+        row["ratio_gear5_vs_numpy"] = r["gear5"]["system_steps_per_s"] / r["numpy_gear5"]["system_steps_per_s"]
+        row["ratio_verlet_vs_numpy_gear5"] = r["verlet"]["system_steps_per_s"] / r["numpy_gear5"]["system_steps_per_s"]
         row["cpu_ratio_gear5_vs_numpy"] = (
             r["gear5"]["system_steps_per_cpu_s"] / r["numpy_gear5"]["system_steps_per_cpu_s"]
         )
@@ -542,9 +538,7 @@ def markdown(res: dict) -> str:
             )
     if res.get("lattices"):
         L.append("\n### Larger lattices (Gear-5, all pairs, best of interleaved repeats)\n")
-        L.append(
-            "| lattice | N | B | system-steps/s | grain-steps/s | ns per ordered pair per step | vs NumPy |"
-        )
+        L.append("| lattice | N | B | system-steps/s | grain-steps/s | ns per ordered pair per step | vs NumPy |")
         L.append("|---|---:|---:|---:|---:|---:|---:|")
         for r in res["lattices"]:
             L.append(
@@ -564,8 +558,7 @@ def markdown(res: dict) -> str:
         for r in res["profile"]:
             if "pieces_s" in r:
                 L.append(
-                    "\nPieces, timed alone: "
-                    + "; ".join(f"{k} {v * 1e6:.0f} us" for k, v in r["pieces_s"].items())
+                    "\nPieces, timed alone: " + "; ".join(f"{k} {v * 1e6:.0f} us" for k, v in r["pieces_s"].items())
                 )
     if res.get("skips"):
         L.append("\n### Skip what a scene does not need (on = skipped, off = computed)\n")
@@ -589,8 +582,7 @@ def markdown(res: dict) -> str:
                     L.append(f"| {o['observers']} | {o['system_steps_per_s']:.3g} |")
             if r.get("what") == "settle-stop":
                 L.append(
-                    "\nSettle-stop per system: the strain scene's 6-system batch, Gear-5, "
-                    f"cap t = {r['t_cap']:g}:\n"
+                    f"\nSettle-stop per system: the strain scene's 6-system batch, Gear-5, cap t = {r['t_cap']:g}:\n"
                 )
                 L.append("| settle | wall | system-steps run | settled | last settle time |")
                 L.append("|---|---:|---:|---:|---:|")
@@ -609,9 +601,7 @@ def markdown(res: dict) -> str:
         L.append(f"- cold (empty TAIGRAN_CACHE_DIR): **{c['process_wall_s']:.2f} s** ({c['reported']})")
         w = min(s["warm"], key=lambda r: r["process_wall_s"])
         L.append(f"- warm (best of {len(s['warm'])}): **{w['process_wall_s']:.2f} s** ({w['reported']})")
-        L.append(
-            f"- `python -c 'import taigran; taigran.backend.ensure()'` alone: {s['import_only_s']:.2f} s"
-        )
+        L.append(f"- `python -c 'import taigran; taigran.backend.ensure()'` alone: {s['import_only_s']:.2f} s")
     return "\n".join(L) + "\n"
 
 
