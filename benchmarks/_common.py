@@ -15,6 +15,7 @@ independent of this module and of the package on purpose.
 
 from __future__ import annotations
 
+import csv
 import math
 import os
 import platform
@@ -71,6 +72,15 @@ def provenance(versions: bool = True) -> dict:
 
         out["versions"] = installed()
     return out
+
+
+def write_rows_csv(path: str | os.PathLike, cols: list[str], rows: list[dict]) -> None:
+    """One row per dict, the columns ``cols`` (a missing key is an empty cell)."""
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        for r in rows:
+            w.writerow([r.get(c, "") for c in cols])
 
 
 # ------------------------------------------------------------------ systems

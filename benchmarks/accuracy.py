@@ -24,7 +24,6 @@ float32 needs its own Taichi initialisation, so each precision runs in a worker 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import os
@@ -39,7 +38,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
-from _common import provenance  # noqa: E402
+from _common import provenance, write_rows_csv  # noqa: E402
 
 DTS_FULL = [1e-2, 5e-3, 2e-3, 1e-3, 5e-4, 2e-4, 1e-4, 5e-5, 2e-5, 1e-5]
 DTS_QUICK = [1e-2, 5e-3]
@@ -429,11 +428,7 @@ def write_outputs(rows: list[dict], info: dict, out: Path, png: Path | None) -> 
         "systems",
         "settled",
     ]
-    with open(out / "accuracy.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(cols)
-        for r in rows:
-            w.writerow([r.get(c, "") for c in cols])
+    write_rows_csv(out / "accuracy.csv", cols, rows)
     (out / "accuracy.json").write_text(json.dumps({"rows": rows, "info": info}, indent=1, default=str))
     front = {}
     for problem in ("collide", "orbit", "strain"):

@@ -29,7 +29,6 @@ Problems (each a batch of every case, with one dt and one k_r per system):
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import sys
@@ -41,7 +40,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from _common import CONFIG, held_ends, provenance, strip_spec  # noqa: E402
+from _common import CONFIG, held_ends, provenance, strip_spec, write_rows_csv  # noqa: E402
 
 import taigran  # noqa: E402
 from taigran.errors import SimulationDiverged  # noqa: E402
@@ -493,11 +492,7 @@ def main(argv=None) -> int:
         "energy_growth_final",
         "samples",
     ]
-    with open(out / "stability.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(cols)
-        for c in all_cases:
-            w.writerow([c.get(k, "") for k in cols])
+    write_rows_csv(out / "stability.csv", cols, all_cases)
     md = markdown(result)
     (out / "stability.md").write_text(md)
     plot(all_cases, T, args.growth, omega_ratio, out / "stability.png")
