@@ -208,11 +208,11 @@ class Revision:
 
 
 class Worker:
-    def __init__(self, rev: Revision, names: list[str], threads: int, log_dir: Path):
+    def __init__(self, rev: Revision, names: list[str], threads: int, log: Path):
         env = dict(os.environ, PYTHONPATH=str(rev.path))
         env.setdefault("TAIGRAN_CACHE_DIR", str(Path(tempfile.gettempdir()) / "taigran-compare-ticache"))
         self.rev = rev
-        self.log = log_dir / f"{rev.label}.log"
+        self.log = log
         self._err = open(self.log, "w")  # noqa: SIM115 - closed in close()
         self.proc = subprocess.Popen(
             [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(names), "--threads", str(threads)],
@@ -254,15 +254,17 @@ class Worker:
         self._err.close()
 
 
-def compare(workers: dict[str, Worker], names: list[str], rounds: int, target_s: float, log) -> list[dict]:
+def compare(workers: dict[str, list[Worker]], names: list[str], rounds: int, target_s: float, log) -> list[dict]:
+    """Per workload: steps calibrated on the base, then ``rounds`` rounds, each timing both sides once
+    (the first side alternating; with several processes a side, round r runs on process r mod P)."""
     rows = []
     for name in names:
-        n = workers["base"].ask(cmd="calibrate", name=name, target_s=target_s)["n"]
+        n = workers["base"][0].ask(cmd="calibrate", name=name, target_s=target_s)["n"]
         walls = {k: [] for k in workers}
         cpus = {k: [] for k in workers}
         for r in range(rounds):
             for k in ("base", "head") if r % 2 == 0 else ("head", "base"):
-                t = workers[k].ask(cmd="time", name=name, n=n)
+                t = workers[k][r % len(workers[k])].ask(cmd="time", name=name, n=n)
                 walls[k].append(t["wall_s"])
                 cpus[k].append(t["cpu_s"])
         base, head = min(walls["base"]) / n, min(walls["head"]) / n
@@ -278,6 +280,10 @@ def compare(workers: dict[str, Worker], names: list[str], rounds: int, target_s:
             "round_ratio_median": statistics.median(per_round),
             "round_ratio_min": min(per_round),
             "round_ratio_max": max(per_round),
+            # best per process of a side (round r ran on process r mod P): the spread is the layout effect
+            "best_by_process": {
+                k: [min(walls[k][i :: len(ws)]) / n for i in range(min(len(ws), rounds))] for k, ws in workers.items()
+            },
             "base_walls": walls["base"],
             "head_walls": walls["head"],
         }
@@ -293,7 +299,7 @@ def markdown(res: dict) -> str:
     b, h = res["base"], res["head"]
     lines = [
         f"### taigran speed, head against base: {res['date']}, {res['machine']}, {res['threads']} thread(s), "
-        f"best of {res['rounds']} interleaved rounds of ~{res['target_s']:g} s",
+        f"best of {res['rounds']} interleaved rounds of ~{res['target_s']:g} s, {res['processes']} process(es) a side",
         "",
         f"base: `{b['spec']}` ({b['commit']}{', dirty' if b['dirty'] else ''}); "
         f"head: `{h['spec']}` ({h['commit']}{', dirty' if h['dirty'] else ''}); load {res['load_before']:.2f} "
@@ -321,6 +327,13 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=None, help="interleaved rounds (default 7; quick 3)")
     ap.add_argument("--target", type=float, default=None, help="seconds per timed call (default 0.4; quick 0.05)")
     ap.add_argument("--threads", type=int, default=1, help="CPU threads per worker (default 1)")
+    ap.add_argument(
+        "--processes",
+        type=int,
+        default=1,
+        help="worker processes per revision, taking the rounds in turn (default 1): a process's memory layout "
+        "can make it a few %% faster or slower than another running the same code; several average that out",
+    )
     ap.add_argument("--only", nargs="*", help="workloads to run (default all; names as in the table)")
     ap.add_argument("--out", type=Path, default=None, help="write compare_revisions.json and .md in this folder")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
@@ -347,15 +360,18 @@ def main(argv=None) -> int:
         revs["base"] = Revision(args.base, "base", tmp)
         revs["head"] = Revision(args.head, "head", tmp)
         t0 = time.perf_counter()
-        for k, rev in revs.items():  # both start (compile, warm up) at once; neither is timed yet
-            workers[k] = Worker(rev, names, args.threads, tmp)
-        for k, w in workers.items():
-            w.wait_ready()
-            log(f"{k}: {w.rev.spec} ({w.rev.commit}) at {w.rev.path}: ready after {time.perf_counter() - t0:.1f} s")
+        for k, rev in revs.items():  # all start (compile, warm up) at once; none is timed yet
+            workers[k] = [Worker(rev, names, args.threads, tmp / f"{k}{i}.log") for i in range(args.processes)]
+        for k, ws in workers.items():
+            for w in ws:
+                w.wait_ready()
+            rev = revs[k]
+            log(f"{k}: {rev.spec} ({rev.commit}) at {rev.path}: ready after {time.perf_counter() - t0:.1f} s")
         rows = compare(workers, names, rounds, target_s, log)
     finally:
-        for w in workers.values():
-            w.close()
+        for ws in workers.values():
+            for w in ws:
+                w.close()
         for rev in revs.values():
             rev.remove()
         shutil.rmtree(tmp, ignore_errors=True)
@@ -366,10 +382,9 @@ def main(argv=None) -> int:
         "rounds": rounds,
         "target_s": target_s,
         "threads": args.threads,
-        "base": {**revs["base"].describe(), "versions": workers["base"].info["versions"],
-                 "setup_s": workers["base"].info["setup_s"]},
-        "head": {**revs["head"].describe(), "versions": workers["head"].info["versions"],
-                 "setup_s": workers["head"].info["setup_s"]},
+        "processes": args.processes,
+        **{k: {**revs[k].describe(), "versions": workers[k][0].info["versions"],
+               "setup_s": [w.info["setup_s"] for w in workers[k]]} for k in ("base", "head")},
         "load_before": load_before,
         "load_after": os.getloadavg()[0],
         "wall_s": time.perf_counter() - t_start,
