@@ -268,7 +268,9 @@ def compare(workers: dict[str, list[Worker]], names: list[str], rounds: int, tar
                 walls[k].append(t["wall_s"])
                 cpus[k].append(t["cpu_s"])
         base, head = min(walls["base"]) / n, min(walls["head"]) / n
+        base_cpu, head_cpu = min(cpus["base"]) / n, min(cpus["head"]) / n
         per_round = [h / b for b, h in zip(walls["base"], walls["head"], strict=True)]
+        per_round_cpu = [h / max(b, 1e-12) for b, h in zip(cpus["base"], cpus["head"], strict=True)]
         row = {
             "workload": name,
             "unit": WORKLOADS[name][0],
@@ -276,20 +278,29 @@ def compare(workers: dict[str, list[Worker]], names: list[str], rounds: int, tar
             "base_s": base,
             "head_s": head,
             "ratio": head / base,
-            "cpu_ratio": min(cpus["head"]) / max(min(cpus["base"]), 1e-12),
+            # CPU time of the worker process (one thread): what it cost while it ran, without the time
+            # other users' processes took the core; the steadier measure on a shared machine
+            "base_cpu_s": base_cpu,
+            "head_cpu_s": head_cpu,
+            "cpu_ratio": head_cpu / max(base_cpu, 1e-15),
             "round_ratio_median": statistics.median(per_round),
             "round_ratio_min": min(per_round),
             "round_ratio_max": max(per_round),
+            "round_cpu_ratio_median": statistics.median(per_round_cpu),
+            "round_cpu_ratio_min": min(per_round_cpu),
+            "round_cpu_ratio_max": max(per_round_cpu),
             # best per process of a side (round r ran on process r mod P): the spread is the layout effect
             "best_by_process": {
                 k: [min(walls[k][i :: len(ws)]) / n for i in range(min(len(ws), rounds))] for k, ws in workers.items()
             },
             "base_walls": walls["base"],
             "head_walls": walls["head"],
+            "base_cpus": cpus["base"],
+            "head_cpus": cpus["head"],
         }
         log(
             f"{name:24s} {n:8d} x {row['unit']:9s} base {base * 1e6:10.3f} us  head {head * 1e6:10.3f} us  "
-            f"head/base {row['ratio']:.4f}"
+            f"head/base {row['ratio']:.4f} wall, {row['cpu_ratio']:.4f} CPU"
         )
         rows.append(row)
     return rows
@@ -305,17 +316,28 @@ def markdown(res: dict) -> str:
         f"head: `{h['spec']}` ({h['commit']}{', dirty' if h['dirty'] else ''}); load {res['load_before']:.2f} "
         f"before, {res['load_after']:.2f} after",
         "",
-        "| workload | per | base (us) | head (us) | head / base (best) | per round: median (min .. max) |",
-        "|---|---|---:|---:|---:|---:|",
+        "Best of the rounds per side; wall time, and the worker's CPU time (one thread: what the step cost while"
+        " it ran, without the time other users took the core). Per round: head / base of the round's pair.",
+        "",
+        "| workload | per | base (us) | head (us) | head / base, wall | head / base, CPU "
+        "| per round, wall: median (min .. max) | per round, CPU: median (min .. max) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for r in res["rows"]:
         lines.append(
             f"| {r['workload']} | {r['unit']} | {r['base_s'] * 1e6:.4g} | {r['head_s'] * 1e6:.4g} | "
-            f"**{r['ratio']:.3f}** | {r['round_ratio_median']:.3f} ({r['round_ratio_min']:.3f} .. "
-            f"{r['round_ratio_max']:.3f}) |"
+            f"**{r['ratio']:.3f}** | **{r['cpu_ratio']:.3f}** | {r['round_ratio_median']:.3f} "
+            f"({r['round_ratio_min']:.3f} .. {r['round_ratio_max']:.3f}) | {r['round_cpu_ratio_median']:.3f} "
+            f"({r['round_cpu_ratio_min']:.3f} .. {r['round_cpu_ratio_max']:.3f}) |"
         )
     worst = max(res["rows"], key=lambda r: r["ratio"])
-    lines += ["", f"Slowest relative to base: {worst['workload']}, head/base = {worst['ratio']:.3f}.", ""]
+    worst_cpu = max(res["rows"], key=lambda r: r["cpu_ratio"])
+    lines += [
+        "",
+        f"Slowest relative to base: wall {worst['workload']} ({worst['ratio']:.3f}); "
+        f"CPU {worst_cpu['workload']} ({worst_cpu['cpu_ratio']:.3f}).",
+        "",
+    ]
     return "\n".join(lines)
 
 
