@@ -31,6 +31,14 @@ thread leaves the other to the rest of the machine, which steadies the numbers.
     python benchmarks/compare_revisions.py --base /path/to/checkout      # a tree instead of a revision
     python benchmarks/compare_revisions.py --base ca3617a --quick        # under a minute: fewer, shorter
 
+The table gives head / base of the best wall time and of the best CPU time of the worker (one
+thread, so CPU time is what the step cost while it ran, without the time other users' processes
+held the core). ca3617a against itself on this 2-core machine shared with others' test runs
+(load 5-7, 2026-12-16): CPU ratios 0.98-1.02 for the strip, batch and FIRE workloads, up to 1.06 on
+the 1k block with one process a side (1.005 with ``--processes 2 --rounds 10``); wall ratios
+0.88-1.43. Read a 3 % claim from the CPU column, with ``--processes 2`` where a block workload
+is near the line, and rerun the same code against itself to see the noise of the day.
+
 A revision is anything ``git rev-parse`` reads (checked out into a temporary worktree, removed at the
 end) or the path of a checkout. ``--out DIR`` writes ``compare_revisions.json`` and ``.md`` there.
 """
