@@ -24,7 +24,6 @@ float32 needs its own Taichi initialisation, so each precision runs in a worker 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import os
@@ -37,6 +36,9 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
+sys.path.insert(0, str(HERE))
+
+from _common import provenance, write_rows_csv  # noqa: E402
 
 DTS_FULL = [1e-2, 5e-3, 2e-3, 1e-3, 5e-4, 2e-4, 1e-4, 5e-5, 2e-5, 1e-5]
 DTS_QUICK = [1e-2, 5e-3]
@@ -243,9 +245,7 @@ def worker(precision: str, quick: bool, out_path: Path, problems: tuple[str, ...
             while sim.running.any():
                 sim.advance(10**6)
             xs = sim.positions()
-            extra.setdefault("orbit_richardson", {})[scheme] = {
-                str(dt): xs[k].tolist() for k, dt in enumerate(ref_dts)
-            }
+            extra.setdefault("orbit_richardson", {})[scheme] = {str(dt): xs[k].tolist() for k, dt in enumerate(ref_dts)}
 
     # (c) strain: settled F and Y1 against FIRE
     sdts = DTS_STRAIN_F32 if precision == "f32" else DTS_STRAIN_FULL
@@ -307,35 +307,8 @@ def worker(precision: str, quick: bool, out_path: Path, problems: tuple[str, ...
                     "residual_max": float(d.residual.max()),
                 }
             )
-            log(
-                f"strain {scheme} dt={dt:g}: Y1 {fit.Y1}, {rows[-1]['settled']}/{len(specs)} settled, "
-                f"{wall:.2f} s"
-            )
+            log(f"strain {scheme} dt={dt:g}: Y1 {fit.Y1}, {rows[-1]['settled']}/{len(specs)} settled, {wall:.2f} s")
     out_path.write_text(json.dumps({"rows": rows, "extra": extra}, indent=1))
-
-
-def provenance() -> dict:
-    """The engine's git commit and any uncommitted changes under taigran/ at the time of the run."""
-    import subprocess as sp
-
-    def git(*a):
-        try:
-            return sp.run(
-                ["git", *a],
-                cwd=Path(__file__).resolve().parent.parent,
-                capture_output=True,
-                text=True,
-                timeout=30,
-            ).stdout
-        except (OSError, sp.SubprocessError):
-            return ""
-
-    return {
-        "commit": git("rev-parse", "--short", "HEAD").strip(),
-        "dirty": [ln[3:] for ln in git("status", "--porcelain", "taigran").splitlines()],
-        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
-        "load": list(os.getloadavg()),
-    }
 
 
 # ------------------------------------------------------------------ analysis
@@ -455,11 +428,7 @@ def write_outputs(rows: list[dict], info: dict, out: Path, png: Path | None) -> 
         "systems",
         "settled",
     ]
-    with open(out / "accuracy.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(cols)
-        for r in rows:
-            w.writerow([r.get(c, "") for c in cols])
+    write_rows_csv(out / "accuracy.csv", cols, rows)
     (out / "accuracy.json").write_text(json.dumps({"rows": rows, "info": info}, indent=1, default=str))
     front = {}
     for problem in ("collide", "orbit", "strain"):
@@ -485,9 +454,7 @@ def write_outputs(rows: list[dict], info: dict, out: Path, png: Path | None) -> 
             md.append("| scheme | prec | dt | error | Richardson estimate | wall (s) | steps/s | Pareto |")
             md.append("|---|---|---:|---:|---:|---:|---:|:-:|")
         else:
-            md.append(
-                "| scheme | prec | dt | error F | error Y1 | settled | wall (s) | system-steps/s | Pareto |"
-            )
+            md.append("| scheme | prec | dt | error F | error Y1 | settled | wall (s) | system-steps/s | Pareto |")
             md.append("|---|---|---:|---:|---:|---:|---:|---:|:-:|")
         for k, r in enumerate(rows):
             if r["problem"] != problem:
@@ -509,12 +476,9 @@ def write_outputs(rows: list[dict], info: dict, out: Path, png: Path | None) -> 
                     f"{head} {r['error_Y1']:.2e} | {r['settled']}/{r['systems']} | {r['wall_s']:.3g} | "
                     f"{r['system_steps_per_s']:.3g} | {star} |"
                 )
+    md.append("\n#### Measured orders (least-squares slope of log error on log dt over the asymptotic range)\n")
     md.append(
-        "\n#### Measured orders (least-squares slope of log error on log dt over the asymptotic range)\n"
-    )
-    md.append(
-        "| problem | quantity | scheme | precision | order | dt range of the fit "
-        "| local orders (large to small dt) |"
+        "| problem | quantity | scheme | precision | order | dt range of the fit | local orders (large to small dt) |"
     )
     md.append("|---|---|---|---|---:|---|---|")
     for key, o in info["orders"].items():

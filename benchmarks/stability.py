@@ -29,10 +29,8 @@ Problems (each a batch of every case, with one dt and one k_r per system):
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -42,13 +40,14 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+from _common import CONFIG, held_ends, provenance, strip_spec, write_rows_csv  # noqa: E402
+
 import taigran  # noqa: E402
 from taigran.errors import SimulationDiverged  # noqa: E402
 from taigran.integrators import gear5 as gear5_mod  # noqa: E402
-from taigran.lattice import Lattice, parse_config  # noqa: E402
+from taigran.lattice import Lattice  # noqa: E402
 from taigran.model import A, Model  # noqa: E402
-from taigran.protocols import strained_positions  # noqa: E402
-from taigran.simulation import HOLD_X, LEFT_END, NOT_END, RIGHT_END, Simulation, SystemSpec  # noqa: E402
+from taigran.simulation import HOLD_X, Simulation, SystemSpec  # noqa: E402
 from taigran.state import ENERGY, NONFINITE, OVERLAP  # noqa: E402
 
 REASONS = {NONFINITE: "non-finite", OVERLAP: "overlap", ENERGY: "energy"}
@@ -117,9 +116,7 @@ def hard_bound(scheme: str, zeta: float, tol: float) -> float:
 _WH = np.geomspace(0.01, 4.0, 600)
 
 
-def predicted_boundary(
-    scheme: str, k_r: float, k_v: float, T: float, growth_tol: float, scale: float = 1.0
-) -> float:
+def predicted_boundary(scheme: str, k_r: float, k_v: float, T: float, growth_tol: float, scale: float = 1.0) -> float:
     """omega_pair dt at which the linear theory predicts energy growth rho^(2 n) - 1 > growth_tol by time T.
 
     ``scale`` = omega_mode / omega_pair for a mode faster than the pair's (the strip's fastest).
@@ -155,30 +152,6 @@ def strip_omega_max(spec: SystemSpec, k_r: float) -> float:
     return float(math.sqrt(np.linalg.eigvalsh(Kf).max()))
 
 
-def provenance() -> dict:
-    """The engine's git commit and any uncommitted changes under taigran/ at the time of the run."""
-    import subprocess as sp
-
-    def git(*a):
-        try:
-            return sp.run(
-                ["git", *a],
-                cwd=Path(__file__).resolve().parent.parent,
-                capture_output=True,
-                text=True,
-                timeout=30,
-            ).stdout
-        except (OSError, sp.SubprocessError):
-            return ""
-
-    return {
-        "commit": git("rev-parse", "--short", "HEAD").strip(),
-        "dirty": [ln[3:] for ln in git("status", "--porcelain", "taigran").splitlines()],
-        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
-        "load": list(os.getloadavg()),
-    }
-
-
 # ------------------------------------------------------------------ cases
 def pair_case(k_r: float, k_v: float) -> SystemSpec:
     k1 = k_r / 50.0
@@ -195,20 +168,11 @@ def pair_case(k_r: float, k_v: float) -> SystemSpec:
 
 def strip_case(k_r: float, k_v: float, seed: int = 7) -> SystemSpec:
     lat = Lattice()
-    types = parse_config("000 10 100 10 000 00", lat)
-    hold = np.where(lat.left | lat.right, HOLD_X, 0)
-    end = np.where(lat.left, LEFT_END, np.where(lat.right, RIGHT_END, NOT_END))
+    hold, _ = held_ends(lat)
     rng = np.random.default_rng(seed)
     v = rng.normal(0.0, 0.01, (lat.n, 2))
     v[hold == HOLD_X, 0] = 0.0
-    return SystemSpec(
-        strained_positions(lat, -3e-4, "affine"),
-        types,
-        Model(k_r=k_r, k_v=k_v),
-        velocities=v,
-        hold=hold,
-        end=end,
-    )
+    return strip_spec(CONFIG, -3e-4, Model(k_r=k_r, k_v=k_v), lattice=lat, velocities=v)
 
 
 def dynamic_energy(spec: SystemSpec) -> float:
@@ -222,9 +186,7 @@ def dynamic_energy(spec: SystemSpec) -> float:
     return ke + 0.5 * m.k_r * float((xi * xi).sum())
 
 
-def run_map(
-    problem: str, scheme: str, k_rs, k_vs, whs, T: float, guard, growth_tol: float, log
-) -> list[dict]:
+def run_map(problem: str, scheme: str, k_rs, k_vs, whs, T: float, guard, growth_tol: float, log) -> list[dict]:
     make = pair_case if problem == "pair" else strip_case
     cases, specs, dts = [], [], []
     for k_r in k_rs:
@@ -367,11 +329,7 @@ def plot(all_cases: list[dict], T: float, growth_tol: float, omega_ratio: float,
     for row, problem in enumerate(problems):
         for col, scheme in enumerate(SCHEMES):
             ax = axes[row][col]
-            cs = [
-                c
-                for c in all_cases
-                if c["problem"] == problem and c["scheme"] == scheme and c["guard"] is None
-            ]
+            cs = [c for c in all_cases if c["problem"] == problem and c["scheme"] == scheme and c["guard"] is None]
             for kv_i, k_v in enumerate(k_vs):
                 for cl, (mk, colr) in marks.items():
                     sel = [c for c in cs if label(c) == cl and c["k_v"] == k_v]
@@ -448,9 +406,7 @@ def main(argv=None) -> int:
             "hard_bound_undamped_1e-3": hard_bound(scheme, 0.0, 1e-3),
             "hard_bound_paper_zeta_1e-9": hard_bound(scheme, pair_zeta(50.0, 0.5), 1e-9),
             "predicted": {
-                f"{k_r:g}/{k_v:g}": predicted_boundary(scheme, k_r, k_v, T, args.growth)
-                for k_r in k_rs
-                for k_v in k_vs
+                f"{k_r:g}/{k_v:g}": predicted_boundary(scheme, k_r, k_v, T, args.growth) for k_r in k_rs for k_v in k_vs
             },
         }
         log(
@@ -489,9 +445,7 @@ def main(argv=None) -> int:
                 "diverged_raw": sum(c["class"] == "diverged" for c in raw.values()),
                 "caught_by_guard": sum(grd.get(k, {}).get("status") == "diverged" for k in sw),
                 "stable_raw_flagged_by_guard": sum(
-                    grd.get(k, {}).get("status") == "diverged"
-                    for k, c in raw.items()
-                    if c["class"] == "stable"
+                    grd.get(k, {}).get("status") == "diverged" for k, c in raw.items() if c["class"] == "stable"
                 ),
                 "guard_reasons": {
                     r: sum(c["reason"] == r for c in grd.values() if c["status"] == "diverged")
@@ -538,11 +492,7 @@ def main(argv=None) -> int:
         "energy_growth_final",
         "samples",
     ]
-    with open(out / "stability.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(cols)
-        for c in all_cases:
-            w.writerow([c.get(k, "") for k in cols])
+    write_rows_csv(out / "stability.csv", cols, all_cases)
     md = markdown(result)
     (out / "stability.md").write_text(md)
     plot(all_cases, T, args.growth, omega_ratio, out / "stability.png")
@@ -584,8 +534,7 @@ def markdown(res: dict) -> str:
         for sub, v in lim.items():
             th = "" if sub == "all" else f"{res['theory'][s]['predicted'].get(sub, float('nan')):.3g}"
             L.append(
-                f"| {p} | {s} | {sub} | {v['last_stable']} | {v['first_unstable']} | {v['first_diverged']} "
-                f"| {th} |"
+                f"| {p} | {s} | {sub} | {v['last_stable']} | {v['first_unstable']} | {v['first_diverged']} | {th} |"
             )
     L.append(
         f"\nClasses (raw engine, energy_guard=None; silently wrong = energy grew by more than "

@@ -38,25 +38,18 @@ sys.path.insert(0, str(HERE))
 
 import lammps_peer  # noqa: E402
 import reference_numpy  # noqa: E402
+from _common import CONFIG, STRAIN, provenance, strip_spec  # noqa: E402
 
 import taigran  # noqa: E402
-from taigran.lattice import Lattice, parse_config  # noqa: E402
+from taigran.lattice import Lattice  # noqa: E402
 from taigran.model import Model  # noqa: E402
 from taigran.observers import Attached  # noqa: E402
 from taigran.protocols import drive, strain_systems  # noqa: E402
 from taigran.simulation import (  # noqa: E402
-    HOLD_X,
-    LEFT_END,
-    NOT_END,
-    RIGHT_END,
     RUNNING,
     SettleCriteria,
     Simulation,
-    SystemSpec,
 )
-
-CONFIG = lammps_peer.CONFIG
-STRAIN = lammps_peer.STRAIN
 
 
 # ------------------------------------------------------------------ timing helpers
@@ -130,39 +123,10 @@ def numpy_runner(specs, scheme: str = "gear5"):
 
 
 def strip_specs(B: int, config: str = CONFIG, model: Model | None = None, lattice: Lattice | None = None):
+    """B copies of the strip; on another ``lattice``, every grain adhesive."""
     if lattice is None:
-        return [lammps_peer.strip_spec(config, STRAIN, model)] * B
-    lat = lattice
-    types = parse_config("0" * lat.n, lat)
-    hold = np.where(lat.left | lat.right, HOLD_X, 0)
-    end = np.where(lat.left, LEFT_END, np.where(lat.right, RIGHT_END, NOT_END))
-    x = lat.positions.copy()
-    x[:, 0] *= 1 + STRAIN
-    return [SystemSpec(x, types, model or Model(), hold=hold, end=end)] * B
-
-
-def provenance() -> dict:
-    """The engine's git commit and any uncommitted changes under taigran/ at the time of the run."""
-    import subprocess as sp
-
-    def git(*a):
-        try:
-            return sp.run(
-                ["git", *a],
-                cwd=Path(__file__).resolve().parent.parent,
-                capture_output=True,
-                text=True,
-                timeout=30,
-            ).stdout
-        except (OSError, sp.SubprocessError):
-            return ""
-
-    return {
-        "commit": git("rev-parse", "--short", "HEAD").strip(),
-        "dirty": [ln[3:] for ln in git("status", "--porcelain", "taigran").splitlines()],
-        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
-        "load": list(os.getloadavg()),
-    }
+        return [strip_spec(config, STRAIN, model)] * B
+    return [strip_spec(None, STRAIN, model, lattice=lattice)] * B
 
 
 # ------------------------------------------------------------------ sections
@@ -176,12 +140,8 @@ def batches(Bs, target_s, rounds, log, keep: dict) -> list[dict]:
         runners = {"gear5": sim_runner(g), "verlet": sim_runner(v), "numpy_gear5": numpy_runner(specs)}
         r = interleaved(runners, target_s, rounds)
         row = {"B": B, **r, "setup_s": {"gear5": g_setup, "verlet": v_setup}}
-        row["ratio_gear5_vs_numpy"] = (
-            r["gear5"]["system_steps_per_s"] / r["numpy_gear5"]["system_steps_per_s"]
-        )
-        row["ratio_verlet_vs_numpy_gear5"] = (
-            r["verlet"]["system_steps_per_s"] / r["numpy_gear5"]["system_steps_per_s"]
-        )
+        row["ratio_gear5_vs_numpy"] = r["gear5"]["system_steps_per_s"] / r["numpy_gear5"]["system_steps_per_s"]
+        row["ratio_verlet_vs_numpy_gear5"] = r["verlet"]["system_steps_per_s"] / r["numpy_gear5"]["system_steps_per_s"]
         row["cpu_ratio_gear5_vs_numpy"] = (
             r["gear5"]["system_steps_per_cpu_s"] / r["numpy_gear5"]["system_steps_per_cpu_s"]
         )
@@ -578,9 +538,7 @@ def markdown(res: dict) -> str:
             )
     if res.get("lattices"):
         L.append("\n### Larger lattices (Gear-5, all pairs, best of interleaved repeats)\n")
-        L.append(
-            "| lattice | N | B | system-steps/s | grain-steps/s | ns per ordered pair per step | vs NumPy |"
-        )
+        L.append("| lattice | N | B | system-steps/s | grain-steps/s | ns per ordered pair per step | vs NumPy |")
         L.append("|---|---:|---:|---:|---:|---:|---:|")
         for r in res["lattices"]:
             L.append(
@@ -600,8 +558,7 @@ def markdown(res: dict) -> str:
         for r in res["profile"]:
             if "pieces_s" in r:
                 L.append(
-                    "\nPieces, timed alone: "
-                    + "; ".join(f"{k} {v * 1e6:.0f} us" for k, v in r["pieces_s"].items())
+                    "\nPieces, timed alone: " + "; ".join(f"{k} {v * 1e6:.0f} us" for k, v in r["pieces_s"].items())
                 )
     if res.get("skips"):
         L.append("\n### Skip what a scene does not need (on = skipped, off = computed)\n")
@@ -625,8 +582,7 @@ def markdown(res: dict) -> str:
                     L.append(f"| {o['observers']} | {o['system_steps_per_s']:.3g} |")
             if r.get("what") == "settle-stop":
                 L.append(
-                    "\nSettle-stop per system: the strain scene's 6-system batch, Gear-5, "
-                    f"cap t = {r['t_cap']:g}:\n"
+                    f"\nSettle-stop per system: the strain scene's 6-system batch, Gear-5, cap t = {r['t_cap']:g}:\n"
                 )
                 L.append("| settle | wall | system-steps run | settled | last settle time |")
                 L.append("|---|---:|---:|---:|---:|")
@@ -645,9 +601,7 @@ def markdown(res: dict) -> str:
         L.append(f"- cold (empty TAIGRAN_CACHE_DIR): **{c['process_wall_s']:.2f} s** ({c['reported']})")
         w = min(s["warm"], key=lambda r: r["process_wall_s"])
         L.append(f"- warm (best of {len(s['warm'])}): **{w['process_wall_s']:.2f} s** ({w['reported']})")
-        L.append(
-            f"- `python -c 'import taigran; taigran.backend.ensure()'` alone: {s['import_only_s']:.2f} s"
-        )
+        L.append(f"- `python -c 'import taigran; taigran.backend.ensure()'` alone: {s['import_only_s']:.2f} s")
     return "\n".join(L) + "\n"
 
 
