@@ -272,8 +272,9 @@ class Engine:
     @ti.kernel
     def _pair_forces(self, b: ti.i32, ij: ti.types.ndarray(), out: ti.types.ndarray()):
         for p in range(ij.shape[0]):
-            f = typed_pair_force(self.st, self._src, b, ij[p, 0], ij[p, 1], 1.0 / self.st.dt[b], self.st.rc[b],
-                                 ti.static(self.binding), ti.static(self.dashpot))  # fmt: skip
+            st = self.st
+            f = typed_pair_force(st, self._src, b, ij[p, 0], ij[p, 1], 1.0 / st.dt[b], st.rc[b], st.k_r[b], st.k_v[b],
+                                 st.pair_params[b], ti.static(self.binding), ti.static(self.dashpot))  # fmt: skip
             out[p, 0] = f.x
             out[p, 1] = f.y
 

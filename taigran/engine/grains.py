@@ -260,11 +260,13 @@ class LargeSimulation(Engine):
         for b, i in self.px:
             inv_dt = 1.0 / self.st.dt[b]
             rc = self.st.rc[b] * rc_scale
+            st = self.st
+            k_r, k_v, params = st.k_r[b], st.k_v[b], st.pair_params[b]
             f = ti.zero(self.px[b, i])
             for j in range(self.N):
                 if j != i:
-                    f += typed_pair_force(self.st, self.staged, b, i, j, inv_dt, rc, ti.static(self.binding),
-                                          ti.static(self.dashpot))  # fmt: skip
+                    f += typed_pair_force(st, self.staged, b, i, j, inv_dt, rc, k_r, k_v, params,
+                                          ti.static(self.binding), ti.static(self.dashpot))  # fmt: skip
             self.st.force[b, i] = f
 
     # ------------------------------------------------------------------ stepping

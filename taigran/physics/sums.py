@@ -9,6 +9,7 @@ where they see the same pairs (tests/test_small.py, tests/test_cells.py).
 
 import taichi as ti
 
+from . import pair
 from .pair import BY_OVERLAP, pair_force
 
 
@@ -46,25 +47,35 @@ class StagedSource:
 
 
 @ti.func
-def typed_pair_force(st: ti.template(), src: ti.template(), b, i, j, inv_dt, rc, binding: ti.template(),
-                     dashpot: ti.template()):  # fmt: skip
-    """The pair law for grains i, j of system b, with their diameters, types and the system's constants."""
+def typed_pair_force(st: ti.template(), src: ti.template(), b, i, j, inv_dt, rc, k_r, k_v, params,
+                     binding: ti.template(), dashpot: ti.template()):  # fmt: skip
+    """The pair law for grains i, j of system b, with their diameters and types; the system's constants
+    (k_r, k_v, the pair parameters) are loaded by the caller once per grain, not once per pair."""
+    rij = src.x(b, i) - src.x(b, j)
     reach = 0.5 * (st.diam[b, i] + st.diam[b, j])
     kbb = 0.0
     if ti.static(binding):
         kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
-    return pair_force(src.x(b, i) - src.x(b, j), src.r1(b, i) - src.r1(b, j), reach, kbb, rc, st.k_r[b],
-                      st.k_v[b], inv_dt, BY_OVERLAP, st.pair_params[b], binding, dashpot)  # fmt: skip
+    # The velocities are read only where the law uses them (a contact's dashpot, or an extension
+    # term): a gather over a neighbour list would otherwise load a neighbour's velocity per pair.
+    dr1 = ti.zero(rij)
+    if ti.static(len(pair.EXTRA_TERMS) > 0):
+        dr1 = src.r1(b, i) - src.r1(b, j)
+    else:
+        if rij.norm() < reach:
+            dr1 = src.r1(b, i) - src.r1(b, j)
+    return pair_force(rij, dr1, reach, kbb, rc, k_r, k_v, inv_dt, BY_OVERLAP, params, binding, dashpot)
 
 
 @ti.func
 def gather_all(st: ti.template(), src: ti.template(), b, i, inv_dt, rc, binding: ti.template(),
                dashpot: ti.template()):  # fmt: skip
     """Force on grain i of system b from every other grain, in grain order."""
+    k_r, k_v, params = st.k_r[b], st.k_v[b], st.pair_params[b]
     f = ti.zero(src.x(b, i))
     for j in range(st.N):
         if j != i:
-            f += typed_pair_force(st, src, b, i, j, inv_dt, rc, binding, dashpot)
+            f += typed_pair_force(st, src, b, i, j, inv_dt, rc, k_r, k_v, params, binding, dashpot)
     return f
 
 
@@ -73,9 +84,10 @@ def gather_list(st: ti.template(), src: ti.template(), nl: ti.template(), nbr: t
                 binding: ti.template(), dashpot: ti.template()):  # fmt: skip
     """Force on grain i of system b from its neighbour list (ascending j: the same sum as gather_all)."""
     g = b * st.N + i
+    k_r, k_v, params = st.k_r[b], st.k_v[b], st.pair_params[b]
     f = ti.zero(src.x(b, i))
     for k in range(nl.start[g], nl.start[g + 1]):
-        f += typed_pair_force(st, src, b, i, nbr[k], inv_dt, rc, binding, dashpot)
+        f += typed_pair_force(st, src, b, i, nbr[k], inv_dt, rc, k_r, k_v, params, binding, dashpot)
     return f
 
 
