@@ -1,36 +1,22 @@
-"""Frames from state: a live ``ti.GUI`` window or an offscreen PNG sequence.
+"""Pure drawing: plain arrays in, pixels out (a ``ti.GUI`` canvas or a PNG).
 
-Two layers:
-
-* a pure drawing layer (``bounds_of``, ``fit_view``, ``world_to_pixel``,
-  ``pair_forces``, ``info_line``, ``draw_frame``, ``render_png``) that takes plain
-  arrays and needs no simulation;
-* observers (``FrameWriter``, ``LiveWindow``) with the ``observer(sim, progress)``
-  signature of :mod:`taigran.observers`, which read one system of the batch and
-  hand it to the drawing layer.
-
-The renderer reads state and writes pixels, nothing else. Nothing here runs
-unless a flag asks for it. PNGs are written with ``ti.GUI(show_gui=False)``,
-which needs neither a display nor extra packages; only the GIF uses Pillow
-(already required by matplotlib).
+``bounds_of``, ``fit_view``, ``world_to_pixel``, ``pair_forces``, ``info_line``,
+``draw_frame``, ``render_png`` take arrays and need no simulation. The
+observers that read a running batch and hand one system to this layer (the
+PNG frame writer, the live window) are in :mod:`taigran.observers.frames`.
+PNGs are written with ``ti.GUI(show_gui=False)``, which needs neither a display
+nor extra packages.
 """
 
 from __future__ import annotations
 
-import argparse
-import contextlib
 import os
-import re
-import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import taichi as ti
 
-from .errors import InputError
 from .model import A, E, I
-from .observers import Attached
 from .state import LEFT_END, NOT_END, RIGHT_END
 
 # Colours (0xRRGGBB).
@@ -45,10 +31,6 @@ TENSION = 0xD62728
 COMPRESSION = 0x1F2A7A
 
 DEFAULT_SIZE = (800, 450)
-DEFAULT_FRAME_EVERY = 1000
-MAX_GIF_FRAMES = 500
-GIF_FRAME_MS = 80
-FRAME_NAME = "frame_{:05d}.png"
 CHAR_WIDTH = 0.45  # width of a character of ti.GUI's font, in units of the font size (measured: 0.38-0.44)
 # ti.GUI (Taichi 1.7) rasterises text into a heap buffer starting at row int(ascent*s) - ceil(yMax*s); for
 # Go-Regular (ascent 1935, yMax 1604 of 2367 units) that row is -1 near s = 6 and s = 4.5-4.9, and the glyph
@@ -346,345 +328,14 @@ def render_png(
     return used
 
 
-# ----------------------------------------------------------------- observers
-class _SystemFrames:
-    """Reads one system of a running Simulation and turns it into a frame."""
-
-    def __init__(self, size: tuple[int, int], system: int = 0, bonds: bool = False):
-        self.size = (int(size[0]), int(size[1]))
-        self.system = int(system)
-        self.bonds = bool(bonds)
-        self._static = None
-        self._bounds = None
-        self._last_step = None
-
-    def _moved(self, sim) -> bool:
-        """False when system K has taken no step since the last frame (nothing new to draw)."""
-        K = self.system
-        if not 0 <= K < sim.B:
-            raise InputError("--system", K, f"a system index from 0 to {sim.B - 1} (this run has {sim.B})")
-        steps = int(sim.st.steps.to_numpy()[K])
-        if steps == self._last_step:
-            return False
-        self._last_step = steps
-        return True
-
-    def _read(self, sim) -> dict:
-        K = self.system
-        if self._static is None:
-            st = sim.st
-            self._static = {
-                "types": st.gtype.to_numpy()[K],
-                "ends": st.end.to_numpy()[K],
-                "diameters": st.diam.to_numpy()[K].astype(float),
-                "k_r": float(st.k_r.to_numpy()[K]),
-                "kbb": st.kbb.to_numpy()[K].astype(float),
-            }
-        s = self._static
-        pos = sim.positions()[K]
-        d = sim.diagnostics()
-        label = sim.systems[K].label if hasattr(sim, "systems") else {}
-        has_ends = (s["ends"] == LEFT_END).any() and (s["ends"] == RIGHT_END).any()
-        info = info_line(
-            t=float(d.time[K]),
-            L=end_length(pos, s["ends"]),
-            strain=label.get("strain"),
-            F=float(d.f_left[K] - d.f_right[K]) / 2 if has_ends else None,
-            residual=float(d.residual[K]),
-            system=K,
-            n_systems=sim.B,
-            status=d.status[K],
-        )
-        self._bounds = union_bounds(self._bounds, bounds_of(pos, s["diameters"]))
-        bonds = None
-        if self.bonds:
-            bonds = pair_forces(pos, s["diameters"], s["types"], s["k_r"], s["kbb"])
-        return {
-            "positions": pos,
-            "diameters": s["diameters"],
-            "types": s["types"],
-            "ends": s["ends"],
-            "info": info,
-            # The view only grows, so a film does not jitter and nothing ever leaves it.
-            "view": fit_view(self._bounds, self.size),
-            "bonds": bonds,
-        }
-
-
-class FrameWriter(_SystemFrames):
-    """Writes ``DIR/frame_00000.png, frame_00001.png, ...``, one per call; optionally a GIF at the end.
-
-    A call where system K has taken no step since the last frame writes nothing.
-    """
-
-    def __init__(
-        self,
-        directory: str | os.PathLike,
-        size: tuple[int, int] = DEFAULT_SIZE,
-        system: int = 0,
-        bonds: bool = False,
-        gif: bool = False,
-    ):
-        super().__init__(size, system, bonds)
-        self.directory = Path(directory)
-        self.gif = bool(gif)
-        self.paths: list[Path] = []
-        self.gif_path: Path | None = None
-        self._gui = None
-
-    def __call__(self, sim, progress=None) -> None:
-        if not self._moved(sim):
-            return
-        frame = self._read(sim)
-        if self._gui is None:
-            self.directory.mkdir(parents=True, exist_ok=True)
-            self._gui = offscreen_gui(self.size)
-        path = self.directory / FRAME_NAME.format(len(self.paths))
-        render_png(path, gui=self._gui, size=self.size, **frame)
-        self.paths.append(path)
-
-    def finish(self) -> Path | None:
-        """Release the canvas; with ``gif``, assemble ``DIR/movie.gif`` from this run's frames."""
-        if self._gui is not None:
-            self._gui.close()
-            self._gui = None
-        if self.gif and self.paths and self.gif_path is None:
-            self.gif_path = write_gif(self.paths, self.directory / "movie.gif")
-        return self.gif_path
-
-    close = finish
-
-
-class LiveWindow(_SystemFrames):
-    """A ``ti.GUI`` window that follows the run; returns True (stop) on Esc or when the window is closed.
-
-    The window opens in the constructor, so a missing display is reported before
-    any simulation runs.
-    """
-
-    def __init__(
-        self,
-        size: tuple[int, int] = DEFAULT_SIZE,
-        system: int = 0,
-        bonds: bool = False,
-        title: str = "taigran",
-    ):
-        super().__init__(size, system, bonds)
-        self.gui = open_window(self.size, title)
-        self.stopped = False
-        self._frame = None
-
-    def _user_stop(self) -> bool:
-        if self.gui is None:
-            return True
-        for e in self.gui.get_events(ti.GUI.PRESS):
-            if e.key in (ti.GUI.ESCAPE, ti.GUI.EXIT):
-                return True
-        return not self.gui.running
-
-    def __call__(self, sim, progress=None) -> bool:
-        if self.stopped or self._user_stop():
-            self.stopped = True
-            return True
-        if self._moved(sim) or self._frame is None:
-            self._frame = self._read(sim)
-        draw_frame(self.gui, **self._frame)  # show() clears the canvas, so an unchanged frame is redrawn
-        self.gui.show()
-        if self._user_stop():
-            self.stopped = True
-        return self.stopped
-
-    def finish(self) -> None:
-        if self.gui is not None:
-            self.gui.close()
-            self.gui = None
-
-    close = finish
-
-
-def _display_problem() -> str | None:
-    """Why no window can open here, or None when it is worth trying."""
-    if sys.platform.startswith(("win", "darwin")):
-        return None
-    if not os.environ.get("DISPLAY"):
-        return "there is no display (DISPLAY is not set)"
-    return None
-
-
-@contextlib.contextmanager
-def _quiet_stderr():
-    """Silence Taichi's own log line on a failed window (file descriptor 2) while we report it ourselves."""
-    try:
-        sys.stderr.flush()
-        saved = os.dup(2)
-    except (OSError, ValueError):
-        yield
-        return
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 2)
-            yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-
-
-def _no_display(reason: str) -> InputError:
-    return InputError(
-        "--gui",
-        True,
-        f"a live window needs a display and {reason}; write PNG frames headless with --frames DIR",
-    )
-
-
-def open_window(size: tuple[int, int], title: str = "taigran"):
-    """Open a live ``ti.GUI`` window or raise InputError saying there is no display."""
-    problem = _display_problem()
-    if problem:
-        raise _no_display(problem)
-    try:
-        with _quiet_stderr():
-            return ti.GUI(title, res=(int(size[0]), int(size[1])), background_color=BACKGROUND, show_gui=True)
-    except Exception:  # noqa: BLE001 - Taichi raises RuntimeError; any failure means the same here
-        display = os.environ.get("DISPLAY", "")
-        raise _no_display(
-            f"there is no usable display (Taichi cannot open a window on DISPLAY={display!r})"
-        ) from None
-
-
-def write_gif(
-    paths, out: str | os.PathLike, frame_ms: int = GIF_FRAME_MS, max_frames: int = MAX_GIF_FRAMES
-) -> Path:
-    """An animated GIF of PNG frames (evenly thinned to at most ``max_frames``), with Pillow."""
-    from PIL import Image  # matplotlib's dependency; imported only when a GIF is asked for
-
-    paths = list(paths)
-    if len(paths) > max_frames:
-        keep = np.unique(np.linspace(0, len(paths) - 1, max_frames).round().astype(int))
-        paths = [paths[k] for k in keep]
-    frames = []
-    for p in paths:
-        with Image.open(p) as im:
-            frames.append(im.convert("RGB").quantize(colors=64))
-    out = Path(out)
-    frames[0].save(out, save_all=True, append_images=frames[1:], duration=frame_ms, loop=0, optimize=False)
-    return out
-
-
-# ------------------------------------------------------------------ the CLI
-def add_render_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the rendering flags (--gui, --frames, --frame-every, --gif, --system, --size, --bonds)."""
-    g = parser.add_argument_group("rendering (nothing is drawn unless --gui or --frames is given)")
-    g.add_argument(
-        "--gui",
-        action="store_true",
-        help="show a live window (needs a display); Esc or closing it stops the run, "
-        "results so far are still written",
-    )
-    g.add_argument("--frames", metavar="DIR", help="write PNG frames DIR/frame_00000.png, ... (headless)")
-    g.add_argument(
-        "--frame-every",
-        metavar="M",
-        type=int,
-        default=DEFAULT_FRAME_EVERY,
-        help=f"steps between frames (default {DEFAULT_FRAME_EVERY})",
-    )
-    g.add_argument(
-        "--gif", action="store_true", help="also assemble DIR/movie.gif from the frames (needs --frames)"
-    )
-    g.add_argument(
-        "--system", metavar="K", type=int, default=0, help="which system of the batch to draw (default 0)"
-    )
-    g.add_argument(
-        "--size",
-        metavar="WxH",
-        default=f"{DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]}",
-        help=f"frame size in pixels (default {DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]})",
-    )
-    g.add_argument(
-        "--bonds",
-        action="store_true",
-        help="draw neighbour pairs coloured by the pair force (red tension, blue compression)",
-    )
-
-
-def parse_size(value) -> tuple[int, int]:
-    """'800x450' (or a (w, h) pair) to (800, 450); each side from 64 to 8192 pixels."""
-    valid = "WIDTHxHEIGHT in pixels, each from 64 to 8192, e.g. 800x450"
-    if isinstance(value, str):
-        m = re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", value)
-        if not m:
-            raise InputError("--size", value, valid)
-        w, h = int(m.group(1)), int(m.group(2))
-    else:
-        try:
-            w, h = (int(v) for v in value)
-        except (TypeError, ValueError):
-            raise InputError("--size", value, valid) from None
-    if not (64 <= w <= 8192 and 64 <= h <= 8192):
-        raise InputError("--size", value, valid)
-    return w, h
-
-
-def observers_from_args(args) -> list[Attached]:
-    """The observers the rendering flags ask for; an empty list when none do.
-
-    Every flag is checked here, before any simulation: a bad value, or ``--gui``
-    without a usable display, raises InputError (the CLI exits with status 2).
-    """
-    gui = bool(getattr(args, "gui", False))
-    frames = getattr(args, "frames", None)
-    gif = bool(getattr(args, "gif", False))
-    if gif and not frames:
-        raise InputError("--gif", True, "used together with --frames DIR (the GIF is made from the frames)")
-    if not gui and not frames:
-        return []
-    every = getattr(args, "frame_every", DEFAULT_FRAME_EVERY)
-    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
-        raise InputError("--frame-every", every, "a whole number of steps >= 1")
-    system = getattr(args, "system", 0)
-    if isinstance(system, bool) or not isinstance(system, (int, np.integer)) or system < 0:
-        raise InputError("--system", system, "a system index >= 0 (0 is the first system of the batch)")
-    size = parse_size(getattr(args, "size", DEFAULT_SIZE) or DEFAULT_SIZE)
-    bonds = bool(getattr(args, "bonds", False))
-    out: list[Attached] = []
-    if frames:
-        d = Path(frames)
-        if d.exists() and not d.is_dir():
-            raise InputError("--frames", str(frames), "a folder (this path is a file)")
-        out.append(Attached(FrameWriter(d, size, system, bonds, gif), int(every)))
-    if gui:
-        # Opened now, so a missing display stops the run before it starts. After the
-        # frame writer, so the frame of the moment a user stops is still written.
-        out.append(Attached(LiveWindow(size, system, bonds, title=f"taigran - system {system}"), int(every)))
-    return out
-
-
-def finish_observers(observers) -> None:
-    """Close windows and canvases; write DIR/movie.gif where --gif asked. Safe to call more than once."""
-    for a in observers or []:
-        obj = getattr(a, "observer", a)
-        fin = getattr(obj, "finish", None)
-        if callable(fin):
-            fin()
-
-
 __all__ = [
-    "FrameWriter",
-    "LiveWindow",
     "View",
-    "add_render_arguments",
     "bounds_of",
     "draw_frame",
     "end_length",
-    "finish_observers",
     "fit_view",
     "info_line",
-    "observers_from_args",
-    "open_window",
     "pair_forces",
-    "parse_size",
     "render_png",
     "world_to_pixel",
-    "write_gif",
 ]

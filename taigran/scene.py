@@ -12,7 +12,7 @@ import traceback
 import warnings
 
 import taigran
-from taigran.render import add_render_arguments, finish_observers, observers_from_args
+from taigran.observers.frames import add_render_arguments, finish_observers, observers_from_args
 
 EPILOG = """\
 examples:
@@ -96,9 +96,7 @@ def _main(argv: list[str] | None) -> int:
             overrides.append(f"backend.{flag}={getattr(args, flag)!r}".replace("'", '"'))
     try:
         if args.resume and (args.name or overrides):
-            raise taigran.InputError(
-                "--resume", args.resume, "alone: the scene and its overrides come from DIR"
-            )
+            raise taigran.InputError("--resume", args.resume, "alone: the scene and its overrides come from DIR")
         scene = None if args.resume else taigran.load_scene(args.name, overrides)
         observers = [] if args.quiet else [taigran.Attached(taigran.ProgressBar(), 0)]
         render_observers = observers_from_args(args)  # InputError (exit 2) before any simulation

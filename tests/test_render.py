@@ -18,12 +18,13 @@ from taigran import protocols, render
 from taigran.errors import InputError
 from taigran.lattice import Lattice
 from taigran.model import A, E, I
+from taigran.observers import frames as frame_obs
 from taigran.state import LEFT_END, NOT_END, RIGHT_END
 
 
 def _parse(argv):
     p = argparse.ArgumentParser()
-    render.add_render_arguments(p)
+    frame_obs.add_render_arguments(p)
     return p.parse_args(argv)
 
 
@@ -181,22 +182,22 @@ def test_pair_force_sign_and_bond_colours(tmp_path):
 
 # ------------------------------------------------------------------ flags
 def test_no_flags_no_observers():
-    assert render.observers_from_args(_parse([])) == []
-    assert render.observers_from_args(argparse.Namespace()) == []
-    render.finish_observers([])
+    assert frame_obs.observers_from_args(_parse([])) == []
+    assert frame_obs.observers_from_args(argparse.Namespace()) == []
+    frame_obs.finish_observers([])
 
 
 def test_gui_without_a_display_is_an_input_error_that_suggests_frames(monkeypatch):
     monkeypatch.delenv("DISPLAY", raising=False)
     with pytest.raises(InputError) as err:
-        render.observers_from_args(_parse(["--gui"]))
+        frame_obs.observers_from_args(_parse(["--gui"]))
     assert "no display" in str(err.value) and "--frames DIR" in str(err.value)
 
 
 def test_gui_with_an_unusable_display_is_an_input_error(monkeypatch):
     monkeypatch.setenv("DISPLAY", ":4987")
     with pytest.raises(InputError) as err:
-        render.observers_from_args(_parse(["--gui"]))
+        frame_obs.observers_from_args(_parse(["--gui"]))
     assert "display" in str(err.value) and "--frames DIR" in str(err.value)
 
 
@@ -212,7 +213,7 @@ def test_gui_with_an_unusable_display_is_an_input_error(monkeypatch):
 )
 def test_bad_render_flags_are_input_errors(argv, field):
     with pytest.raises(InputError) as err:
-        render.observers_from_args(_parse(argv))
+        frame_obs.observers_from_args(_parse(argv))
     assert err.value.field == field
 
 
@@ -255,11 +256,11 @@ def test_frame_writer_on_a_real_run_writes_numbered_frames_and_a_gif(tmp_path):
             "--gif",
         ]
     )
-    obs = render.observers_from_args(args)
+    obs = frame_obs.observers_from_args(args)
     assert len(obs) == 1 and obs[0].interval == 100
     protocols.drive(sim, 300, observers=obs, chunk=1000)
-    render.finish_observers(obs)
-    render.finish_observers(obs)  # twice is harmless
+    frame_obs.finish_observers(obs)
+    frame_obs.finish_observers(obs)  # twice is harmless
     frames = sorted(out.glob("frame_*.png"))
     assert [p.name for p in frames] == ["frame_00000.png", "frame_00001.png", "frame_00002.png"]
     for p in frames:
@@ -273,7 +274,7 @@ def test_frame_writer_on_a_real_run_writes_numbered_frames_and_a_gif(tmp_path):
 
 def test_system_index_is_checked_against_the_batch(tmp_path):
     sim = _small_sim()
-    obs = render.observers_from_args(_parse(["--frames", str(tmp_path), "--system", "2"]))
+    obs = frame_obs.observers_from_args(_parse(["--frames", str(tmp_path), "--system", "2"]))
     with pytest.raises(InputError) as err:
         protocols.drive(sim, 100, observers=obs, chunk=100)
     assert err.value.field == "--system" and "0 to 1" in str(err.value)
@@ -328,9 +329,9 @@ def xvfb(monkeypatch):
 
 def test_live_window_follows_a_run_and_closing_it_stops_the_run(xvfb):
     sim = _small_sim()
-    obs = render.observers_from_args(_parse(["--gui", "--frame-every", "50", "--size", "320x200"]))
+    obs = frame_obs.observers_from_args(_parse(["--gui", "--frame-every", "50", "--size", "320x200"]))
     window = obs[0].observer
-    assert isinstance(window, render.LiveWindow) and window.gui is not None
+    assert isinstance(window, frame_obs.LiveWindow) and window.gui is not None
     calls = []
 
     def close_after_three(sim, progress):
@@ -343,7 +344,7 @@ def test_live_window_follows_a_run_and_closing_it_stops_the_run(xvfb):
             sim, 10_000, observers=obs + [taigran.Attached(close_after_three, 50)], chunk=50
         )
     finally:
-        render.finish_observers(obs)
+        frame_obs.finish_observers(obs)
     assert finished is False  # the window asked the run to stop
     assert int(sim.st.steps.to_numpy().max()) == 200  # three frames, then the stop at the fourth call
     assert window.gui is None and window.stopped

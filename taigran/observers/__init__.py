@@ -1,0 +1,136 @@
+"""Observers run between chunks of steps (ASE-style ``attach(observer, interval)``).
+
+An observer is any callable ``observer(sim, progress)``; it may return True to
+ask the run to stop early (a closed window, say). ``sim`` is the MD engine, also
+while FIRE moves it, so an observer can read positions in every kind of run.
+Nothing runs when no observer is attached. Frame writers and the live window
+are in :mod:`taigran.observers.frames`.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass
+class Progress:
+    """Where a run stands, handed to every observer."""
+
+    step: int  # steps (FIRE: iterations) taken by the furthest system
+    max_steps: int  # the cap
+    done: int  # systems no longer running
+    total: int  # systems in the batch
+    elapsed: float  # seconds since the run started
+    label: str = ""
+    steps: np.ndarray | None = None  # per system; None where the caller did not give them
+    unit: str = "step"  # "iteration" while FIRE minimises
+
+    def steps_of(self, system: int) -> int:
+        """Steps taken by one system (the furthest system's count when per-system steps are missing)."""
+        return int(self.steps[system]) if self.steps is not None else self.step
+
+
+class Observer(Protocol):
+    def __call__(self, sim, progress: Progress) -> bool | None: ...
+
+
+@dataclass
+class Attached:
+    observer: Callable
+    interval: int = 0  # steps between calls; 0: after every chunk, whatever its length
+
+
+def _is_tty(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):  # no isatty, or a closed stream
+        return False
+
+
+def progress_text(p: Progress) -> str:
+    """The words of a progress report, without the bar."""
+    label = f"{p.label}: " if p.label else ""
+    return f"{label}{p.done}/{p.total} systems done, {p.unit} {p.step:,}, {p.elapsed:.1f} s"
+
+
+class ProgressBar:
+    """Progress on stderr: on a terminal a one-line bar redrawn at most every ``min_seconds``;
+    elsewhere (a pipe, a CI log, a file) plain lines, at most one every ``line_seconds`` and one
+    when the run ends, with no carriage returns.
+
+    ``plain`` forces one form (None: decide by ``stream.isatty()``); ``clock`` is for tests.
+    """
+
+    def __init__(
+        self,
+        stream=None,
+        min_seconds: float = 0.2,
+        width: int = 28,
+        plain: bool | None = None,
+        line_seconds: float = 5.0,
+        clock: Callable[[], float] = time.perf_counter,
+    ):
+        self.stream = stream or sys.stderr
+        self.min_seconds = min_seconds
+        self.width = width
+        self.plain = (not _is_tty(self.stream)) if plain is None else bool(plain)
+        self.line_seconds = line_seconds
+        self.clock = clock
+        self._last = -1.0
+        self._shown = False
+        self._line_last: float | None = None  # plain form: when the last line was written (or the run began)
+
+    def __call__(self, sim, p: Progress) -> None:
+        if self.plain:
+            self._line(p)
+        else:
+            self._bar(p)
+
+    def _line(self, p: Progress) -> None:
+        now = self.clock()
+        final = p.done == p.total
+        if self._line_last is None:
+            self._line_last = now - p.elapsed  # a new run: count from its start
+        if not final and now - self._line_last < self.line_seconds:
+            return
+        self._line_last = None if final else now
+        self.stream.write(progress_text(p) + "\n")
+        self.stream.flush()
+
+    def _bar(self, p: Progress) -> None:
+        now = self.clock()
+        final = p.done == p.total
+        if not final and now - self._last < self.min_seconds:
+            return
+        self._last = now
+        frac = max(p.done / p.total, min(1.0, p.step / max(1, p.max_steps)))
+        filled = int(round(frac * self.width))
+        bar = "#" * filled + "-" * (self.width - filled)
+        label = f"{p.label} " if p.label else ""
+        self.stream.write(f"\r{label}[{bar}] {p.done}/{p.total} systems done, {p.unit} {p.step:,}, {p.elapsed:.1f} s")
+        self._shown = True
+        if final:
+            self.close()
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self._shown:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._shown = False
+
+
+class ProgressLines(ProgressBar):
+    """The plain-line form of :class:`ProgressBar` whatever the stream (CI logs, batch jobs)."""
+
+    def __init__(self, stream=None, line_seconds: float = 5.0, clock: Callable[[], float] = time.perf_counter):
+        super().__init__(stream, plain=True, line_seconds=line_seconds, clock=clock)
+
+
+__all__ = ["Attached", "Observer", "Progress", "ProgressBar", "ProgressLines", "progress_text"]
