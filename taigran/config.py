@@ -61,7 +61,7 @@ class IntegratorSection:
         _positive(self, "dt", src)
         _choice(self, "dt_check", ("refuse", "warn", "off"), src)
         if self.events and self.scheme != "verlet":
-            raise InputError("integrator.events", self.events, "false unless integrator.scheme = \"verlet\"", src)
+            raise InputError("integrator.events", self.events, 'false unless integrator.scheme = "verlet"', src)
 
 
 @dataclass
@@ -85,88 +85,17 @@ class AssemblySection:
 
 
 @dataclass
-class CollideProtocol:
-    kind: str = "collide"
-    speed: float = 1.0  # relative approach speed
-    gap: float = 0.05  # initial surface gap, in units of D
-    phases: int = 8  # contact-onset phases averaged over, one system each
+class ProtocolSection:
+    """The base of every ``[protocol]`` section; each protocol (``taigran.protocols``) declares its
+    own fields, defaults and checks in a subclass, registered under its ``kind``."""
 
-    def validate(self, src):
-        _positive(self, "speed", src)
-        _positive(self, "gap", src)
-        _at_least(self, "phases", 1, src)
-        _at_most(self, "phases", 100_000, src)
+    kind: str = ""
 
+    def validate(self, src) -> None:
+        """Checks of this section's own fields."""
 
-@dataclass
-class StrainProtocol:
-    kind: str = "strain"
-    strains: list[float] = field(default_factory=lambda: [-1e-4, -5e-5, 0.0, 5e-5, 1e-4])
-    settle: str = "md"  # md | fire | paper
-    ends: str = "hold_x"  # hold_x | clamp
-    start: str = "affine"  # affine | move_end
-    t_final: float = 2000.0  # cap on the settle time (md) / fixed time (paper)
-    t_paper: float = 50.0
-    paper_dt: float = 1e-3  # the paper's step: the paper mode runs t = 0..t_paper at this dt, whatever integrator.dt
-    force_tol: float = 1e-7
-    kinetic_tol: float = 1e-14
-    check_every: int = 100
-    chunk_steps: int = 20000
-    steps: int = 0  # > 0: exactly this many steps, no settling (throughput runs)
-
-    def validate(self, src):
-        _at_least(self, "steps", 0, src)
-        if not self.strains:
-            raise InputError("protocol.strains", self.strains, "a non-empty list of strains > -1", src)
-        for s in self.strains:
-            if not math.isfinite(s) or s <= -1:
-                raise InputError("protocol.strains", self.strains, "strains that are finite and > -1", src)
-        if len(set(self.strains)) < 2:
-            raise InputError("protocol.strains", self.strains, "at least two distinct strains to fit a modulus", src)
-        _choice(self, "settle", ("md", "fire", "paper"), src)
-        _choice(self, "ends", ("hold_x", "clamp"), src)
-        _choice(self, "start", ("affine", "move_end"), src)
-        for name in ("t_final", "t_paper", "paper_dt", "force_tol", "kinetic_tol"):
-            _positive(self, name, src)
-        _at_least(self, "check_every", 1, src)
-        _at_least(self, "chunk_steps", 1, src)
-        _at_most(self, "check_every", MAX_I32, src)
-        _at_most(self, "chunk_steps", MAX_I32, src)
-
-
-@dataclass
-class ReproduceProtocol(StrainProtocol):
-    """The paper's tables and figures: many configurations (and k1/k2 ratios), two settle modes."""
-
-    kind: str = "reproduce"
-    strains: list[float] = field(default_factory=lambda: [-4e-4, -2e-4, 0.0])
-    settle: str = "fire"  # how the "settled" mode settles: fire | md
-    configs: list[str] = field(default_factory=list)  # an explicit list (Table 1)
-    series: str = ""  # "fill": interstitials fill grains 3, 4, 5, ... in order (Fig. 6)
-    n_interstitial: list[int] = field(default_factory=list)  # every placement of each count
-    k_ratios: list[float] = field(default_factory=list)  # k1/k2 values, k2 = k1 / ratio; empty: model.k2
-    modes: list[str] = field(default_factory=lambda: ["paper", "settled"])
-    figure: str = "y1_vs_c"  # y1_vs_c | y1_mean_vs_ratio | degeneracy
-
-    def validate(self, src):
-        super().validate(src)
-        _choice(self, "settle", ("md", "fire"), src)
-        _choice(self, "series", ("", "fill"), src)
-        _choice(self, "figure", ("y1_vs_c", "y1_mean_vs_ratio", "degeneracy"), src)
-        if not self.modes or any(m not in ("paper", "settled") for m in self.modes):
-            raise InputError("protocol.modes", self.modes, "a non-empty list of 'paper' and 'settled'", src)
-        if any(r <= 0 for r in self.k_ratios):
-            raise InputError("protocol.k_ratios", self.k_ratios, "ratios k1/k2 > 0", src)
-        if not (self.configs or self.series or self.n_interstitial):
-            raise InputError(
-                "protocol.configs",
-                self.configs,
-                "configurations: configs, series = 'fill' or n_interstitial",
-                src,
-            )
-
-
-PROTOCOLS = {"collide": CollideProtocol, "strain": StrainProtocol, "reproduce": ReproduceProtocol}
+    def validate_scene(self, scene: Scene) -> None:
+        """Checks that need other sections (step counts over dt, bitstrings against the lattice)."""
 
 
 @dataclass
@@ -182,7 +111,7 @@ class Scene:
     model: Model
     integrator: IntegratorSection
     assembly: AssemblySection
-    protocol: CollideProtocol | StrainProtocol | ReproduceProtocol
+    protocol: ProtocolSection
     output: OutputSection
     source: str = ""
 
@@ -284,67 +213,37 @@ def scene_from_dict(data: dict, source: str = "<scene>") -> Scene:
     proto = data.get("protocol", {})
     if not isinstance(proto, dict):
         raise InputError("protocol", proto, "a table", source)
+    kinds = protocol_sections()
     kind = proto.get("kind", "strain")
-    if not isinstance(kind, str) or kind not in PROTOCOLS:
-        raise InputError("protocol.kind", kind, f"one of {', '.join(PROTOCOLS)}", source)
-    built["protocol"] = _build(PROTOCOLS[kind], proto, "protocol", source)
+    if not isinstance(kind, str) or kind not in kinds:
+        raise InputError("protocol.kind", kind, f"one of {', '.join(kinds)}", source)
+    built["protocol"] = _build(kinds[kind], proto, "protocol", source)
     scene = Scene(**built, source=source)
     _validate_across_sections(scene)
     return scene
 
 
-def _validate_across_sections(scene: Scene) -> None:
-    """Checks that need two sections: step counts (times over dt) and bitstrings (against the lattice)."""
-    from .lattice import Lattice, parse_config
+def protocol_sections() -> dict[str, type]:
+    """kind -> section dataclass of every registered protocol.
 
-    p, dt, src = scene.protocol, scene.integrator.dt, scene.source
-    for name, step_name in (("t_final", "integrator.dt"), ("t_paper", "protocol.paper_dt")):
-        step = getattr(p, "paper_dt", dt) if name == "t_paper" else dt
-        if hasattr(p, name) and getattr(p, name) / step > MAX_STEPS:
-            raise InputError(
-                step_name,
-                step,
-                f"a step that needs at most {MAX_STEPS:.3g} steps over protocol.{name} = "
-                f"{getattr(p, name):g} (lower protocol.{name} or raise dt)",
-                src,
-            )
+    The registry lives with the protocols (``taigran.protocols.PROTOCOLS``), which build on this
+    module; it is looked up here, when a scene is read, so neither module imports the other at
+    load time.
+    """
+    from .protocols import PROTOCOLS
+
+    return {kind: spec.section for kind, spec in PROTOCOLS.items()}
+
+
+def _validate_across_sections(scene: Scene) -> None:
+    """Checks that need two sections: the time step here, the protocol's own in its ``validate_scene``."""
     from . import timestep
 
     # Before any work; the engine checks again (API users) and is the one that warns.
     m = scene.model
     scheme, mode = scene.integrator.scheme, scene.integrator.dt_check
-    timestep.check([(dt, m.k_r, m.mass)], scheme, mode, source=src, warn=False)
-    if hasattr(p, "paper_dt"):
-        timestep.check([(p.paper_dt, m.k_r, m.mass)], scheme, mode, "protocol.paper_dt", src, warn=False)
-    if p.kind == "collide":
-        from .model import collision_analytic
-
-        m = scene.model
-        if m.k1 != 0:
-            raise InputError("model.k1", m.k1, "0 for the collide scene: restitution is defined for contact alone", src)
-        if not math.isfinite(collision_analytic(m.k_r, m.k_v, m.mass, m.mass).contact_time):
-            raise InputError("model.k_v", m.k_v, "below critical damping, 2 sqrt(k_r m_eff), for a collision", src)
-        return
-    if p.kind == "strain":
-        lattice = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter)
-        asm = scene.assembly
-        named = [(f"assembly.configs[{k}]", c) for k, c in enumerate(asm.configs)] or [("assembly.config", asm.config)]
-        if asm.concentration is not None or (not asm.configs and not asm.config):
-            named = []
-    elif p.kind == "reproduce":
-        lattice = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter)
-        named = [(f"protocol.configs[{k}]", c) for k, c in enumerate(p.configs)]
-        for n in p.n_interstitial:
-            if not 0 <= n <= lattice.interior.size:
-                raise InputError("protocol.n_interstitial", p.n_interstitial,
-                                 f"counts from 0 to {lattice.interior.size} (the interior grains)", src)  # fmt: skip
-    else:
-        return
-    for field_name, text in named:
-        try:
-            parse_config(text, lattice, field_name)
-        except InputError as exc:
-            raise InputError(exc.field, exc.value, exc.valid, src) from None
+    timestep.check([(scene.integrator.dt, m.k_r, m.mass)], scheme, mode, source=scene.source, warn=False)
+    scene.protocol.validate_scene(scene)
 
 
 def _unknown_msg(key: str, names: list[str], what: str) -> str:

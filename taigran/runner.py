@@ -14,7 +14,7 @@ from . import backend, interrupts, io
 from .config import Scene, load_scene, scene_from_dict
 from .errors import InputError
 from .observers import Attached
-from .protocols import PROTOCOL_RUNNERS
+from .protocols import PROTOCOLS
 
 
 @dataclass
@@ -89,7 +89,7 @@ def run_scene(
     arch = init_backend(scene)
     try:
         with interrupts.deferred():
-            result = PROTOCOL_RUNNERS[scene.protocol.kind](scene, observers, resume=checkpoint)
+            result = PROTOCOLS[scene.protocol.kind].run(scene, observers, resume=checkpoint)
     except interrupts.RunInterrupted as exc:
         if write and "result" in exc.state:
             partial = RunRecord(scene, exc.state["result"], None, time.perf_counter() - start, arch, backend.versions())
@@ -144,33 +144,8 @@ def load_checkpoint(folder: Path) -> tuple[Scene, dict]:
 
 
 def write_outputs(record: RunRecord, out_dir: Path) -> None:
+    """results.json (every number, the scene, versions, timing), then the protocol's own files."""
     out_dir.mkdir(parents=True, exist_ok=True)
     record.out_dir = out_dir
     io.write_json(out_dir / "results.json", record.to_dict())
-    r = record.result
-    if record.scene.protocol.kind == "strain":
-        io.write_csv(
-            out_dir / "f_of_l.csv",
-            {
-                "config": r.system_config,
-                "strain": r.strain,
-                "L": r.L,
-                "F": r.F,
-                "F_left": r.F_left,
-                "F_right": r.F_right,
-                "settled": r.settled,
-                "settle_time": r.settle_time,
-                "residual": r.residual,
-            },
-        )
-        if record.scene.output.plot:
-            from .plots import plot_f_of_l
-
-            plot_f_of_l(r, out_dir / "f_of_l.png")
-    elif record.scene.protocol.kind == "reproduce":
-        keys = [k for k in r.rows[0] if not k.startswith("F")]
-        io.write_csv(out_dir / "rows.csv", {k: [row.get(k) for row in r.rows] for k in keys})
-        if record.scene.output.plot:
-            from .plots import REPRODUCTION_FIGURES
-
-            REPRODUCTION_FIGURES[r.figure](r, out_dir / f"{r.figure}.png")
+    record.result.write(out_dir, record.scene)

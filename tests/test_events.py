@@ -6,7 +6,7 @@ import pytest
 import taigran
 from taigran.errors import InputError
 from taigran.model import A, Model
-from taigran.protocols import collide
+from taigran.protocols.collide import collide
 from taigran.simulation import Simulation, SystemSpec
 
 

@@ -35,7 +35,7 @@ from hypothesis import strategies as st
 import taigran
 import taigran.runner
 import taigran.scene
-from taigran import config
+from taigran import config, protocols
 from taigran.errors import InputError
 from taigran.lattice import Lattice, format_config
 from taigran.model import A, I
@@ -187,7 +187,7 @@ def parses(literal: str) -> bool:
 
 
 BASE = {n: tomllib.loads((config.SCENE_DIR / f"{n}.toml").read_text()) for n in ("strain", "collide")}
-PROTOCOL_CLASS = {"strain": config.StrainProtocol, "collide": config.CollideProtocol}
+PROTOCOL_CLASS = {"strain": protocols.StrainProtocol, "collide": protocols.CollideProtocol}
 
 
 def fields_of(scene: str, section: str) -> list[str]:
@@ -369,8 +369,8 @@ CHOICES = {
     ("strain", "protocol", "settle"): ("md", "fire", "paper"),
     ("strain", "protocol", "ends"): ("hold_x", "clamp"),
     ("strain", "protocol", "start"): ("affine", "move_end"),
-    ("strain", "protocol", "kind"): tuple(config.PROTOCOLS),
-    ("collide", "protocol", "kind"): tuple(config.PROTOCOLS),
+    ("strain", "protocol", "kind"): tuple(protocols.PROTOCOLS),
+    ("collide", "protocol", "kind"): tuple(protocols.PROTOCOLS),
 }
 
 NAME_CHARS = "abcdefghijklmnopqrstuvwxyz0123456789_"

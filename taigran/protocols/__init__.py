@@ -1,0 +1,72 @@
+"""Experiments built on the engine, one module per protocol.
+
+Each protocol module owns its scene section (a :class:`taigran.config.ProtocolSection`
+subclass with its fields and checks), its run, and its result's files
+(``result.write(out_dir, scene)``). ``PROTOCOLS`` maps ``protocol.kind`` to its
+:class:`ProtocolSpec`; the scene loader and the runner look kinds up there and
+nowhere else, so a new protocol is one module and one ``register`` call.
+
+Protocols know nothing of rendering: they take a validated scene and observers,
+drive the engine through :func:`taigran.run.drive` and return plain results.
+"""
+
+from __future__ import annotations
+
+from ..run import drive
+from . import collide, reproduce, strain
+from .base import ProtocolSpec
+from .collide import CollideProtocol, CollideResult
+from .reproduce import ReproduceProtocol, ReproduceResult, fill_series, reproduction_variants
+from .settle import (
+    Measured,
+    Variant,
+    default_variants,
+    fit_variants,
+    make_engine,
+    mode_dt,
+    random_config,
+    settle_and_measure,
+    strain_systems,
+    strained_positions,
+)
+from .strain import StrainProtocol, StrainResult
+
+PROTOCOLS: dict[str, ProtocolSpec] = {}
+
+
+def register(spec: ProtocolSpec) -> ProtocolSpec:
+    """Make ``protocol.kind = spec.kind`` a scene's protocol (a later one of the same kind replaces it)."""
+    PROTOCOLS[spec.kind] = spec
+    return spec
+
+
+for _module in (collide, strain, reproduce):
+    register(_module.PROTOCOL)
+
+__all__ = [
+    "PROTOCOLS",
+    "CollideProtocol",
+    "CollideResult",
+    "Measured",
+    "ProtocolSpec",
+    "ReproduceProtocol",
+    "ReproduceResult",
+    "StrainProtocol",
+    "StrainResult",
+    "Variant",
+    "collide",
+    "default_variants",
+    "drive",
+    "fill_series",
+    "fit_variants",
+    "make_engine",
+    "mode_dt",
+    "random_config",
+    "register",
+    "reproduce",
+    "reproduction_variants",
+    "settle_and_measure",
+    "strain",
+    "strain_systems",
+    "strained_positions",
+]

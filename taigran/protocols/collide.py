@@ -1,0 +1,122 @@
+"""The head-on collision: restitution and contact time against the analytic spring-dashpot values."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..config import ProtocolSection, Scene, _at_least, _at_most, _positive
+from ..errors import InputError
+from ..model import A, Model, collision_analytic
+from ..observers import Attached
+from ..run import drive
+from ..simulation import Simulation, SystemSpec
+from .base import ProtocolSpec
+
+
+@dataclass
+class CollideProtocol(ProtocolSection):
+    kind: str = "collide"
+    speed: float = 1.0  # relative approach speed
+    gap: float = 0.05  # initial surface gap, in units of D
+    phases: int = 8  # contact-onset phases averaged over, one system each
+
+    def validate(self, src):
+        _positive(self, "speed", src)
+        _positive(self, "gap", src)
+        _at_least(self, "phases", 1, src)
+        _at_most(self, "phases", 100_000, src)
+
+    def validate_scene(self, scene: Scene) -> None:
+        m, src = scene.model, scene.source
+        if m.k1 != 0:
+            raise InputError("model.k1", m.k1, "0 for the collide scene: restitution is defined for contact alone", src)
+        if not math.isfinite(collision_analytic(m.k_r, m.k_v, m.mass, m.mass).contact_time):
+            raise InputError("model.k_v", m.k_v, "below critical damping, 2 sqrt(k_r m_eff), for a collision", src)
+
+
+@dataclass
+class CollideResult:
+    restitution: float
+    restitution_analytic: float
+    contact_time: float
+    contact_time_analytic: float
+    restitution_each: list[float]
+    contact_time_each: list[float]
+    scheme: str
+    dt: float
+    phases: int
+    wall_s: float = 0.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def summary(self) -> str:
+        return (
+            f"restitution  e = {self.restitution:.7f}  (analytic {self.restitution_analytic:.7f}, "
+            f"error {self.restitution - self.restitution_analytic:+.2e})\n"
+            f"contact time   = {self.contact_time:.7f}  (analytic {self.contact_time_analytic:.7f}, "
+            f"relative error {self.contact_time / self.contact_time_analytic - 1:+.2e})\n"
+            f"{self.scheme}, dt = {self.dt:g}, averaged over {self.phases} contact-onset phases"
+        )
+
+    def write(self, out_dir: Path, scene: Scene) -> None:
+        """Nothing beside results.json: every number is in it."""
+
+
+def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict | None = None) -> CollideResult:
+    """Two grains meet head-on; measure e and the contact time from the free flight before and after."""
+    proto: CollideProtocol = scene.protocol  # type: ignore[assignment]
+    model: Model = scene.model
+    if model.k1 != 0:
+        raise InputError(
+            "model.k1",
+            model.k1,
+            "0 for the collide scene: restitution is defined for contact alone",
+            scene.source,
+        )
+    dt = scene.integrator.dt
+    exact = collision_analytic(model.k_r, model.k_v, model.mass, model.mass)
+    if not math.isfinite(exact.contact_time):
+        raise InputError("model.k_v", model.k_v, "below critical damping (2 sqrt(k_r m_eff))", scene.source)
+    D, v = model.diameter, proto.speed
+    gaps = proto.gap + np.arange(proto.phases) / proto.phases * v * dt
+    specs = []
+    for g in gaps:
+        x = np.array([[-(D + g) / 2, 0.0], [(D + g) / 2, 0.0]])
+        specs.append(SystemSpec(x, np.array([A, A]), model, velocities=np.array([[v / 2, 0.0], [-v / 2, 0.0]])))
+    i = scene.integrator
+    sim = Simulation(specs, dt=dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events)
+    t_end = gaps.max() / v + 1.5 * exact.contact_time + 0.05 * D / v
+    steps = int(math.ceil(t_end / dt))
+    start = time.perf_counter()
+    drive(sim, steps, None, observers, chunk=steps, label="collide")
+    x, vel = sim.positions(), sim.velocities()
+    T = sim.diagnostics().time
+    sep = x[:, 1, 0] - x[:, 0, 0] - D
+    v_out = vel[:, 1, 0] - vel[:, 0, 0]
+    if np.any(sep <= 0) or np.any(v_out <= 0):
+        raise InputError("protocol", "collide", "a run long enough for the grains to separate", scene.source)
+    e = v_out / v
+    t_on = gaps / v
+    t_off = T - sep / v_out
+    tc = t_off - t_on
+    return CollideResult(
+        restitution=float(e.mean()),
+        restitution_analytic=exact.restitution,
+        contact_time=float(tc.mean()),
+        contact_time_analytic=exact.contact_time,
+        restitution_each=e.tolist(),
+        contact_time_each=tc.tolist(),
+        scheme=scene.integrator.scheme,
+        dt=dt,
+        phases=proto.phases,
+        wall_s=time.perf_counter() - start,
+    )
+
+
+PROTOCOL = ProtocolSpec("collide", CollideProtocol, collide)

@@ -1,0 +1,199 @@
+"""The paper's tables and figures: many configurations (and k1/k2 ratios), in its fixed-time mode and settled."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .. import analysis, interrupts, io
+from ..config import Scene, _choice
+from ..errors import InputError
+from ..lattice import Lattice, concentration, enumerate_configs, format_config, parse_config
+from ..model import A, I
+from ..observers import Attached
+from .base import ProtocolSpec
+from .settle import Variant, fit_variants, settle_and_measure, strain_systems, unsettled_notes
+from .strain import StrainProtocol, check_configs
+
+
+@dataclass
+class ReproduceProtocol(StrainProtocol):
+    """The paper's tables and figures: many configurations (and k1/k2 ratios), two settle modes."""
+
+    kind: str = "reproduce"
+    strains: list[float] = field(default_factory=lambda: [-4e-4, -2e-4, 0.0])
+    settle: str = "fire"  # how the "settled" mode settles: fire | md
+    configs: list[str] = field(default_factory=list)  # an explicit list (Table 1)
+    series: str = ""  # "fill": interstitials fill grains 3, 4, 5, ... in order (Fig. 6)
+    n_interstitial: list[int] = field(default_factory=list)  # every placement of each count
+    k_ratios: list[float] = field(default_factory=list)  # k1/k2 values, k2 = k1 / ratio; empty: model.k2
+    modes: list[str] = field(default_factory=lambda: ["paper", "settled"])
+    figure: str = "y1_vs_c"  # y1_vs_c | y1_mean_vs_ratio | degeneracy
+
+    def validate(self, src):
+        super().validate(src)
+        _choice(self, "settle", ("md", "fire"), src)
+        _choice(self, "series", ("", "fill"), src)
+        _choice(self, "figure", ("y1_vs_c", "y1_mean_vs_ratio", "degeneracy"), src)
+        if not self.modes or any(m not in ("paper", "settled") for m in self.modes):
+            raise InputError("protocol.modes", self.modes, "a non-empty list of 'paper' and 'settled'", src)
+        if any(r <= 0 for r in self.k_ratios):
+            raise InputError("protocol.k_ratios", self.k_ratios, "ratios k1/k2 > 0", src)
+        if not (self.configs or self.series or self.n_interstitial):
+            raise InputError(
+                "protocol.configs",
+                self.configs,
+                "configurations: configs, series = 'fill' or n_interstitial",
+                src,
+            )
+
+    def validate_assembly(self, scene: Scene) -> None:
+        """The counts of interstitials against the interior, and the listed configurations."""
+        lattice = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter)
+        n_max = lattice.interior.size
+        for n in self.n_interstitial:
+            if not 0 <= n <= n_max:
+                valid = f"counts from 0 to {n_max} (the interior grains)"
+                raise InputError("protocol.n_interstitial", self.n_interstitial, valid, scene.source)
+        check_configs(scene, [(f"protocol.configs[{k}]", c) for k, c in enumerate(self.configs)])
+
+
+def fill_series(lattice: Lattice) -> list[str]:
+    """C = 0, 1/N, 2/N, ...: interstitials fill the interior grains in grain order (the paper's Fig. 6)."""
+    out = []
+    types = np.full(lattice.n, A, dtype=np.int32)
+    out.append(format_config(types, lattice))
+    for g in lattice.interior:
+        types[g] = I
+        out.append(format_config(types, lattice))
+    return out
+
+
+def reproduction_variants(scene: Scene) -> list[Variant]:
+    proto: ReproduceProtocol = scene.protocol  # type: ignore[assignment]
+    asm = scene.assembly
+    lattice = Lattice(asm.columns, asm.rows, scene.model.diameter)
+    configs = list(proto.configs)
+    if proto.series == "fill":
+        configs += fill_series(lattice)
+    for n in proto.n_interstitial:
+        configs += enumerate_configs(lattice, n)
+    configs = list(dict.fromkeys(configs))
+    ratios = proto.k_ratios or [None]
+    out = []
+    for r in ratios:
+        model = scene.model if r is None else dataclasses.replace(scene.model, k2=scene.model.k1 / r)
+        ratio = r if r is not None else (model.k1 / model.k2 if model.k2 > 0 else math.inf)
+        out += [Variant(c, model, {"k_ratio": ratio}) for c in configs]
+    return out
+
+
+@dataclass
+class ReproduceResult:
+    """One row per configuration (x k1/k2 ratio), with Y1 settled and in the paper's fixed-time mode."""
+
+    rows: list[dict]
+    figure: str
+    strains: list[float]
+    settle_mode: str
+    L0: float
+    A0: float
+    convention: str = (
+        "F is the tension (F_left - F_right) / 2 on the end columns; Y1 by Eq. 15 with L0 the lattice "
+        "length and A0 = 2.5 D^2"
+    )
+    wall_s: float = 0.0
+    notes: list[str] = field(default_factory=list)
+    complete: bool = True
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def summary(self) -> str:
+        has_ratio = len({r["k_ratio"] for r in self.rows}) > 1
+        head = f"{'k1/k2':>8}  " if has_ratio else ""
+        lines = [f"{head}{'config':<22}{'C':>7}{'Y1 settled':>13}{'Y1 paper':>13}{'settled':>9}{'residual':>11}"]
+        shown = self.rows if len(self.rows) <= 40 else self.rows[:20] + self.rows[-5:]
+        for r in shown:
+            ratio = f"{r['k_ratio']:>8.3g}  " if has_ratio else ""
+            y1 = "-" if r.get("Y1") is None else f"{r['Y1']:.5g}"
+            y1p = "-" if r.get("Y1_paper") is None else f"{r['Y1_paper']:.5g}"
+            ok = {True: "yes", False: "NO", None: "-"}[r.get("settled")]
+            res = "-" if r.get("residual") is None else f"{r['residual']:.1e}"
+            lines.append(f"{ratio}{r['config']:<22}{r['C']:>7.3f}{y1:>13}{y1p:>13}{ok:>9}{res:>11}")
+        if len(shown) < len(self.rows):
+            lines.insert(21, f"... {len(self.rows) - len(shown)} more rows in results.json ...")
+        lines.append(self.convention)
+        lines += self.notes
+        return "\n".join(lines)
+
+    def write(self, out_dir: Path, scene: Scene) -> None:
+        """rows.csv (one row per configuration x ratio, the F lists left to results.json) and the figure."""
+        keys = [k for k in self.rows[0] if not k.startswith("F")]
+        io.write_csv(out_dir / "rows.csv", {k: [row.get(k) for row in self.rows] for k in keys})
+        if scene.output.plot:
+            from ..plots import REPRODUCTION_FIGURES
+
+            REPRODUCTION_FIGURES[self.figure](self, out_dir / f"{self.figure}.png")
+
+
+def reproduce(scene: Scene, observers: list[Attached] | None = None, resume: dict | None = None) -> ReproduceResult:
+    """Every configuration x ratio x strain as one batch per mode: the paper's fixed t = 50 and settled."""
+    proto: ReproduceProtocol = scene.protocol  # type: ignore[assignment]
+    start = time.perf_counter()
+    variants = reproduction_variants(scene)
+    lattice, specs = strain_systems(scene, variants, lambda k: f"protocol.configs[{k}]")
+    A0 = analysis.A0_PER_D2 * scene.model.diameter**2
+    rows = [{"config": v.config, "C": concentration(parse_config(v.config, lattice)), **v.label} for v in variants]
+    notes = []
+    error = None
+    done = 0
+    if resume:  # modes finished before the interruption are not run again
+        done = resume["meta"]["modes_done"]
+        rows, notes = resume["meta"]["rows"], resume["meta"]["notes"]
+    for index, mode in enumerate(proto.modes):
+        if index < done:
+            continue
+        settle = "paper" if mode == "paper" else proto.settle
+        try:
+            m = settle_and_measure(scene, specs, settle, observers, resume=resume.get("sim") if resume else None)
+        except interrupts.RunInterrupted as exc:
+            exc.state["meta"] = {"modes_done": index, "rows": rows, "notes": notes}
+            exc.state["result"] = ReproduceResult(
+                rows, proto.figure, list(proto.strains), proto.settle, lattice.L0, A0, complete=False
+            )
+            raise
+        resume = None
+        fits = fit_variants(lattice, specs, m.F, A0)
+        variant = np.array([s.label["variant"] for s in specs])
+        suffix = "_paper" if mode == "paper" else ""
+        for k, (row, fit) in enumerate(zip(rows, fits, strict=True)):
+            sel = variant == k
+            row["Y1" + suffix] = fit["Y1"]
+            row["slope" + suffix] = fit["slope"]
+            row["r2" + suffix] = fit["r2"]
+            row["settled" + suffix] = bool(m.settled[sel].all())
+            row["residual" + suffix] = float(np.max(m.residual[sel]))
+            row["F" + suffix] = m.F[sel].tolist()
+        notes += unsettled_notes(m, proto, settle)
+        error = error or m.error
+    result = ReproduceResult(
+        rows=rows,
+        figure=proto.figure,
+        strains=list(proto.strains),
+        settle_mode=proto.settle,
+        L0=lattice.L0,
+        A0=A0,
+        wall_s=time.perf_counter() - start,
+        notes=notes,
+    )
+    result.error = error
+    return result
+
+
+PROTOCOL = ProtocolSpec("reproduce", ReproduceProtocol, reproduce)

@@ -1,0 +1,298 @@
+"""What the strain experiments share: strip systems at a list of strains, a settle mode, the end forces.
+
+``strain_systems`` builds one system per configuration x strain; ``settle_and_measure``
+settles a batch in one mode (MD to the tolerances, FIRE, or the paper's fixed time),
+through the driver (``taigran.run.drive``) in every mode, and measures F on the end
+columns; ``fit_variants`` fits Y1 per configuration. The strain and reproduce protocols
+are built from these.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .. import analysis, interrupts, timestep
+from ..config import Scene
+from ..errors import InputError, SimulationDiverged
+from ..lattice import Lattice, concentration, format_config, parse_config
+from ..minimize import Fire
+from ..model import A, I, Model, contact_time
+from ..observers import Attached
+from ..run import drive
+from ..simulation import (
+    CLAMP,
+    HOLD_X,
+    LEFT_END,
+    NOT_END,
+    RIGHT_END,
+    SettleCriteria,
+    Simulation,
+    SystemSpec,
+)
+
+if TYPE_CHECKING:
+    from .strain import StrainProtocol
+
+
+def strained_positions(lattice: Lattice, strain: float, start: str) -> np.ndarray:
+    """Lattice positions with the end columns L0 (1 + s) apart (MODEL.md open choice 3)."""
+    x = lattice.positions.copy()
+    x_left = x[lattice.left, 0][0]
+    if start == "affine":
+        x[:, 0] = x_left + (x[:, 0] - x_left) * (1.0 + strain)
+    else:  # move_end: only the right end column moves
+        x[lattice.right, 0] += strain * lattice.L0
+    return x
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One configuration (and model) of a strain batch; every strain is applied to it."""
+
+    config: str
+    model: Model
+    label: dict = field(default_factory=dict)
+
+
+def default_variants(scene: Scene) -> list[Variant]:
+    asm = scene.assembly
+    if asm.concentration is not None:
+        return [Variant(random_config(scene), scene.model)]
+    if not asm.configs and not asm.config:
+        lattice = Lattice(asm.columns, asm.rows, scene.model.diameter)
+        return [Variant(format_config(np.full(lattice.n, A), lattice), scene.model)]
+    return [Variant(c, scene.model) for c in (asm.configs or [asm.config])]
+
+
+def random_config(scene: Scene) -> str:
+    """Interstitials at round(C x interior) interior grains chosen by the seeded generator."""
+    asm = scene.assembly
+    lattice = Lattice(asm.columns, asm.rows, scene.model.diameter)
+    types = np.full(lattice.n, A, dtype=np.int32)
+    rng = np.random.default_rng(asm.seed)
+    n_i = int(round(asm.concentration * lattice.interior.size))
+    types[rng.choice(lattice.interior, n_i, replace=False)] = I
+    return format_config(types, lattice)
+
+
+def make_engine(scene: Scene, specs: list[SystemSpec], dt: float | None = None):
+    """The small engine (systems in parallel) or, with a cutoff and many grains, the large one."""
+    from ..large import LargeSimulation, use_large
+
+    i = scene.integrator
+    dt = i.dt if dt is None else dt
+    if use_large(specs[0].n, scene.model.cutoff):
+        if i.events:
+            raise InputError("integrator.events", True, f"false for {specs[0].n} grains (small systems only)")
+        return LargeSimulation(specs, dt=dt, scheme=i.scheme, dt_check=i.dt_check)
+    return Simulation(specs, dt=dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events)
+
+
+def omega_dt_of(scene: Scene, dt: float) -> float:
+    return timestep.advise(dt, scene.model.k_r, scene.model.mass, scene.integrator.scheme).omega_dt
+
+
+def mode_dt(scene: Scene, mode: str) -> float:
+    """The step a settle mode runs at: the paper's (protocol.paper_dt) in paper mode, else integrator.dt."""
+    return scene.protocol.paper_dt if mode == "paper" else scene.integrator.dt
+
+
+def strain_systems(
+    scene: Scene, variants: list[Variant] | None = None, config_field: Callable[[int], str] | None = None
+) -> tuple[Lattice, list[SystemSpec]]:
+    """One system per variant x strain, variants outer, in the order given.
+
+    ``config_field(k)`` names the scene field of variant k in an error (default: the
+    assembly's ``config`` or ``configs[k]``).
+    """
+    proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
+    asm = scene.assembly
+    lattice = Lattice(asm.columns, asm.rows, scene.model.diameter)
+    variants = variants if variants is not None else default_variants(scene)
+    ends = lattice.left | lattice.right
+    hold = np.where(ends, CLAMP if proto.ends == "clamp" else HOLD_X, 0)
+    end = np.where(lattice.left, LEFT_END, np.where(lattice.right, RIGHT_END, NOT_END))
+    if config_field is None:
+        config_field = (lambda k: f"assembly.configs[{k}]") if asm.configs else (lambda k: "assembly.config")
+    specs = []
+    for k, var in enumerate(variants):
+        field_name = config_field(k)
+        try:
+            types = parse_config(var.config, lattice, field_name)
+        except InputError as exc:
+            raise InputError(exc.field, exc.value, exc.valid, scene.source) from None
+        for s in proto.strains:
+            specs.append(
+                SystemSpec(
+                    strained_positions(lattice, s, proto.start),
+                    types,
+                    var.model,
+                    hold=hold,
+                    end=end,
+                    label={**var.label, "config": var.config, "strain": float(s), "variant": k},
+                )
+            )
+    return lattice, specs
+
+
+@dataclass
+class Measured:
+    """Per-system end forces and settle status after one settle mode."""
+
+    F: np.ndarray
+    F_left: np.ndarray
+    F_right: np.ndarray
+    settled: np.ndarray
+    settle_time: list
+    settle_steps: np.ndarray
+    residual: np.ndarray
+    kinetic: np.ndarray
+    status: list[str]
+    error: Exception | None = None  # the first divergence, raised once the results are written
+    engine: str = "Simulation"
+    steps: int = 0  # steps taken by the furthest system
+    grain_steps_per_s: float = 0.0  # over the stepping alone, all systems together
+    bytes_per_grain: float | None = None
+
+
+def settle_and_measure(
+    scene: Scene,
+    specs: list[SystemSpec],
+    mode: str,
+    observers: list[Attached] | None = None,
+    resume: dict | None = None,
+) -> Measured:
+    """Run one batch in one settle mode (md, fire or paper) and measure F on the end columns.
+
+    On Ctrl-C / SIGTERM it raises RunInterrupted carrying the batch's checkpoint and
+    the measurement of the systems already finished (the others as null).
+    """
+    proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
+    dt = mode_dt(scene, mode)
+    sim = make_engine(scene, specs, dt)
+    if resume is not None and mode != "fire":
+        sim.restore(resume)
+    try:
+        t0 = time.perf_counter()
+        m = _settle(scene, sim, specs, mode, observers)
+        run_s = time.perf_counter() - t0
+        steps = sim.st.steps.to_numpy()
+        m.engine = type(sim).__name__
+        m.steps = int(steps.max())
+        m.grain_steps_per_s = float(steps.sum() * sim.N / run_s) if run_s > 0 else 0.0
+        m.bytes_per_grain = getattr(sim, "bytes_per_grain", None)
+        return m
+    except interrupts.RunInterrupted as exc:
+        exc.state["partial"] = _measure(sim, proto, mode, dt, None, interrupted=True)
+        raise
+
+
+def _settle(scene: Scene, sim: Simulation, specs, mode: str, observers) -> Measured:
+    proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
+    dt = mode_dt(scene, mode)
+    criteria = SettleCriteria(proto.force_tol, proto.kinetic_tol, proto.check_every)
+    fire = None
+    if proto.steps > 0:  # throughput: a fixed number of steps, no settle checks
+        drive(sim, proto.steps, None, observers, proto.chunk_steps, "strain (fixed steps)", raise_on_diverge=False)
+    elif mode == "paper":
+        steps = int(round(proto.t_paper / dt))
+        drive(sim, steps, None, observers, proto.chunk_steps, "strain (paper, fixed t)", raise_on_diverge=False)
+    elif mode == "md":
+        steps = int(math.ceil(proto.t_final / dt))
+        drive(sim, steps, criteria, observers, proto.chunk_steps, "strain (settling)", raise_on_diverge=False)
+    else:
+        from ..large import LargeFire, LargeSimulation
+
+        t_c = min(contact_time(s.model) for s in specs)
+        minimiser = LargeFire if isinstance(sim, LargeSimulation) else Fire
+        fire = minimiser(sim, dt_start=min(dt * 10, t_c / 10), dt_max=t_c / 10, force_tol=proto.force_tol)
+        # An interrupted FIRE leaves no checkpoint (it takes seconds): a resume runs it again.
+        drive(fire, int(math.ceil(proto.t_final / dt)), None, observers, proto.chunk_steps, "strain (FIRE)")
+        fire.finish()
+    return _measure(sim, proto, mode, dt, fire)
+
+
+def _measure(sim: Simulation, proto, mode: str, dt: float, fire, interrupted: bool = False) -> Measured:
+    d = sim.diagnostics()
+    if mode == "fire":
+        settled = fire.converged if fire is not None else np.zeros(sim.B, bool)
+        settle_steps = fire.iterations if fire is not None else np.zeros(sim.B, np.int64)
+        settle_time = [None] * sim.B
+        d.status = ["settled" if ok else "capped" for ok in settled]
+    else:
+        if mode == "md":
+            settled = np.array([s == "settled" for s in d.status])
+        else:
+            settled = (d.residual < proto.force_tol) & (d.kinetic < proto.kinetic_tol)
+        settle_steps = np.where(settled, d.steps, -1) if mode == "md" else d.steps
+        settle_time = [float(t) if ok else None for t, ok in zip(d.steps * dt, settled, strict=True)]
+    error = None
+    try:
+        sim.raise_if_diverged()
+    except SimulationDiverged as exc:
+        error = exc
+    if interrupted:
+        d.status = ["interrupted" if st in ("running", "capped") or mode == "fire" else st for st in d.status]
+        if mode != "md":  # paper and fire systems are only done when the whole batch is
+            settled = np.zeros(sim.B, bool)
+    bad = np.array([st in ("diverged", "interrupted") for st in d.status])
+    # A diverged system's numbers mean nothing: they are written as null, never as NaN or garbage.
+    nan_if_bad = lambda a: np.where(bad, np.nan, a)  # noqa: E731
+    return Measured(
+        F=nan_if_bad((d.f_left - d.f_right) / 2),
+        F_left=nan_if_bad(d.f_left),
+        F_right=nan_if_bad(d.f_right),
+        settled=settled,
+        settle_time=settle_time,
+        settle_steps=np.asarray(settle_steps),
+        residual=nan_if_bad(d.residual),
+        kinetic=nan_if_bad(d.kinetic),
+        status=d.status,
+        error=error,
+    )
+
+
+def fit_variants(lattice: Lattice, specs: list[SystemSpec], F: np.ndarray, A0: float) -> list[dict]:
+    """One Eq. 15 fit per variant over its strains; diverged systems (F = NaN) drop out."""
+    variant = np.array([s.label["variant"] for s in specs])
+    L = np.array([lattice.L0 * (1 + s.label["strain"]) for s in specs])
+    fits = []
+    for v in dict.fromkeys(variant.tolist()):
+        idx = np.flatnonzero(variant == v)
+        analysis.check_lengths(L[idx])
+        head = {"config": specs[idx[0]].label["config"], "C": concentration(specs[idx[0]].types)}
+        ok = idx[np.isfinite(F[idx])]
+        if np.unique(L[ok]).size < 2:
+            empty = dict.fromkeys(("Y1", "slope", "intercept", "r2"))
+            fits.append({**head, **empty, "L0": lattice.L0, "A0": A0, "n_points": int(ok.size)})
+            continue
+        fits.append({**head, **analysis.fit_modulus(L[ok], F[ok], lattice.L0, A0).to_dict()})
+    return fits
+
+
+def unsettled_notes(m: Measured, proto: StrainProtocol, mode: str) -> list[str]:
+    notes = []
+    n_div = sum(st == "diverged" for st in m.status)
+    if n_div:
+        notes.append(f"{mode}: {n_div} of {len(m.status)} systems DIVERGED: {m.error}")
+    n_bad = int((~m.settled).sum()) - n_div
+    if not n_bad:
+        return notes
+    return notes + [
+        f"{mode}: {n_bad} of {m.settled.size} systems did not meet the settle tolerances "
+        f"(residual < {proto.force_tol:g}, kinetic < {proto.kinetic_tol:g}); their F is not static."
+    ]
+
+
+def truncation_of(scene: Scene, lattice: Lattice) -> dict | None:
+    if scene.model.cutoff is None:
+        return None
+    from ..large import truncation_report
+
+    return truncation_report(scene.model, scene.model.cutoff, size=lattice.L0)

@@ -1,0 +1,262 @@
+"""The strain experiment: F(L) of a strip held at several lengths L = L0 (1 + s), and Y1 by Eq. 15."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from .. import analysis, interrupts, io, timestep
+from ..config import MAX_I32, MAX_STEPS, ProtocolSection, Scene, _at_least, _at_most, _choice, _positive
+from ..errors import InputError
+from ..lattice import Lattice, parse_config
+from ..observers import Attached
+from .base import ProtocolSpec
+from .settle import (
+    Measured,
+    fit_variants,
+    mode_dt,
+    omega_dt_of,
+    settle_and_measure,
+    strain_systems,
+    truncation_of,
+    unsettled_notes,
+)
+
+
+@dataclass
+class StrainProtocol(ProtocolSection):
+    kind: str = "strain"
+    strains: list[float] = field(default_factory=lambda: [-1e-4, -5e-5, 0.0, 5e-5, 1e-4])
+    settle: str = "md"  # md | fire | paper
+    ends: str = "hold_x"  # hold_x | clamp
+    start: str = "affine"  # affine | move_end
+    t_final: float = 2000.0  # cap on the settle time (md) / fixed time (paper)
+    t_paper: float = 50.0
+    paper_dt: float = 1e-3  # the paper's step: the paper mode runs t = 0..t_paper at this dt, whatever integrator.dt
+    force_tol: float = 1e-7
+    kinetic_tol: float = 1e-14
+    check_every: int = 100
+    chunk_steps: int = 20000
+    steps: int = 0  # > 0: exactly this many steps, no settling (throughput runs)
+
+    def validate(self, src):
+        _at_least(self, "steps", 0, src)
+        if not self.strains:
+            raise InputError("protocol.strains", self.strains, "a non-empty list of strains > -1", src)
+        for s in self.strains:
+            if not math.isfinite(s) or s <= -1:
+                raise InputError("protocol.strains", self.strains, "strains that are finite and > -1", src)
+        if len(set(self.strains)) < 2:
+            raise InputError("protocol.strains", self.strains, "at least two distinct strains to fit a modulus", src)
+        _choice(self, "settle", ("md", "fire", "paper"), src)
+        _choice(self, "ends", ("hold_x", "clamp"), src)
+        _choice(self, "start", ("affine", "move_end"), src)
+        for name in ("t_final", "t_paper", "paper_dt", "force_tol", "kinetic_tol"):
+            _positive(self, name, src)
+        _at_least(self, "check_every", 1, src)
+        _at_least(self, "chunk_steps", 1, src)
+        _at_most(self, "check_every", MAX_I32, src)
+        _at_most(self, "chunk_steps", MAX_I32, src)
+
+    def validate_scene(self, scene: Scene) -> None:
+        """Step counts over the time steps, the paper mode's dt, and the bitstrings against the lattice."""
+        dt, src = scene.integrator.dt, scene.source
+        counts = (("t_final", "integrator.dt", dt), ("t_paper", "protocol.paper_dt", self.paper_dt))
+        for name, step_name, step in counts:
+            if getattr(self, name) / step > MAX_STEPS:
+                raise InputError(
+                    step_name,
+                    step,
+                    f"a step that needs at most {MAX_STEPS:.3g} steps over protocol.{name} = "
+                    f"{getattr(self, name):g} (lower protocol.{name} or raise dt)",
+                    src,
+                )
+        m = scene.model
+        timestep.check([(self.paper_dt, m.k_r, m.mass)], scene.integrator.scheme, scene.integrator.dt_check,
+                       "protocol.paper_dt", src, warn=False)  # fmt: skip
+        self.validate_assembly(scene)
+
+    def validate_assembly(self, scene: Scene) -> None:
+        """The configurations the scene names, each a bitstring that fits the lattice."""
+        asm = scene.assembly
+        if asm.concentration is not None or (not asm.configs and not asm.config):
+            return
+        named = [(f"assembly.configs[{k}]", c) for k, c in enumerate(asm.configs)] or [("assembly.config", asm.config)]
+        check_configs(scene, named)
+
+
+def check_configs(scene: Scene, named: list[tuple[str, str]]) -> None:
+    """Each named bitstring parses against the scene's lattice (before any work)."""
+    if not named:
+        return
+    lattice = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter)
+    for field_name, text in named:
+        try:
+            parse_config(text, lattice, field_name)
+        except InputError as exc:
+            raise InputError(exc.field, exc.value, exc.valid, scene.source) from None
+
+
+@dataclass
+class StrainResult:
+    """Per system (one per configuration x strain) and one fit per configuration.
+
+    Top-level ``Y1``, ``slope``, ``intercept``, ``r2``, ``config`` and ``C`` are those
+    of the first configuration; ``fits`` has them all. F is the tension
+    (F_left - F_right) / 2, positive when the strip pulls its end columns inwards.
+    """
+
+    strain: list[float]
+    L: list[float]
+    F: list[float]
+    F_left: list[float]
+    F_right: list[float]
+    settled: list[bool]
+    settle_time: list[float | None]
+    settle_steps: list[int]
+    residual: list[float]
+    kinetic: list[float]
+    system_config: list[str]
+    status: list[str]
+    fits: list[dict]
+    settle_mode: str
+    L0: float
+    A0: float
+    Y1: float | None = None
+    slope: float = float("nan")
+    intercept: float = float("nan")
+    r2: float = float("nan")
+    config: str = ""
+    C: float = float("nan")
+    wall_s: float = 0.0
+    notes: list[str] = field(default_factory=list)
+    complete: bool = True  # False in the partial results of an interrupted run
+    n_grains: int = 0
+    steps: int = 0
+    engine: str = ""
+    grain_steps_per_s: float = 0.0
+    bytes_per_grain: float | None = None
+    truncation: dict | None = None  # what a binding cutoff leaves out (None: every pair binds)
+    dt: float = 0.0  # the step the settle mode ran at
+    omega_dt: float = 0.0  # dt against the contact's time scale (taigran.timestep)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def summary(self) -> str:
+        if len(self.L) > 60:  # a large batch: the fits only
+            return "\n".join(self._fit_lines() + self.notes)
+
+        def num(v, spec):
+            return format(v, spec) if v is not None and v == v else "-"
+
+        lines = [
+            f"{'config':<22}{'strain':>11}{'L':>12}{'F (tension)':>15}{'F_left':>13}{'F_right':>13}"
+            f"{'settled':>9}{'residual':>11}"
+        ]
+        for k in range(len(self.L)):
+            cfg = self.system_config[k]
+            cfg = cfg if len(cfg) <= 21 else cfg[:18] + "..."
+            lines.append(
+                f"{cfg:<22}{self.strain[k]:>11.3g}{self.L[k]:>12.7f}{num(self.F[k], '.7e'):>15}"
+                f"{num(self.F_left[k], '.5e'):>13}{num(self.F_right[k], '.5e'):>13}"
+                f"{'yes' if self.settled[k] else 'NO':>9}{num(self.residual[k], '.2e'):>11}"
+            )
+        return "\n".join(lines + self._fit_lines() + self.notes)
+
+    def write(self, out_dir: Path, scene: Scene) -> None:
+        """f_of_l.csv (one row per system) and, unless output.plot = false, f_of_l.png."""
+        io.write_csv(
+            out_dir / "f_of_l.csv",
+            {
+                "config": self.system_config,
+                "strain": self.strain,
+                "L": self.L,
+                "F": self.F,
+                "F_left": self.F_left,
+                "F_right": self.F_right,
+                "settled": self.settled,
+                "settle_time": self.settle_time,
+                "residual": self.residual,
+            },
+        )
+        if scene.output.plot:
+            from ..plots import plot_f_of_l
+
+            plot_f_of_l(self, out_dir / "f_of_l.png")
+
+    def _fit_lines(self) -> list[str]:
+        lines = []
+        if self.n_grains > 15 and self.steps > 0:
+            lines.append(f"{self.n_grains} grains per system, {self.engine}, {self.steps:,} steps, "
+                         f"{self.grain_steps_per_s:.3g} grain-steps/s")  # fmt: skip
+        for f in self.fits:
+            y1 = "undefined (F constant)" if f["Y1"] is None else f"{f['Y1']:.6g}"
+            cfg = f["config"] if len(f["config"]) <= 40 else f"{f['config'][:37]}..."
+            slope = "-" if f["slope"] is None else f"{f['slope']:.6g}"
+            r2 = "-" if f["r2"] is None else f"{f['r2']:.6f}"
+            lines.append(f"{cfg}  C = {f['C']:.3f}  Y1 = {y1}  dF/dL = {slope}  R^2 = {r2}  [{self.settle_mode}]")
+        return lines
+
+
+def strain(scene: Scene, observers: list[Attached] | None = None, resume: dict | None = None) -> StrainResult:
+    """Set L_k = L0 (1 + s_k), settle every system of the batch, measure F_k, fit Y1 per configuration."""
+    proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
+    start = time.perf_counter()
+    lattice, specs = strain_systems(scene)
+    try:
+        m = settle_and_measure(scene, specs, proto.settle, observers, resume=(resume or {}).get("sim"))
+    except interrupts.RunInterrupted as exc:
+        exc.state["result"] = _strain_result(scene, lattice, specs, exc.state["partial"], start)
+        exc.state["result"].complete = False
+        raise
+    return _strain_result(scene, lattice, specs, m, start)
+
+
+def _strain_result(scene: Scene, lattice: Lattice, specs, m: Measured, start: float) -> StrainResult:
+    proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
+    A0 = analysis.A0_PER_D2 * scene.model.diameter**2
+    fits = fit_variants(lattice, specs, m.F, A0)
+    strains = [s.label["strain"] for s in specs]
+    first = fits[0]
+    result = StrainResult(
+        strain=strains,
+        L=[lattice.L0 * (1 + s) for s in strains],
+        F=m.F.tolist(),
+        F_left=m.F_left.tolist(),
+        F_right=m.F_right.tolist(),
+        settled=m.settled.tolist(),
+        settle_time=m.settle_time,
+        settle_steps=[int(s) for s in m.settle_steps],
+        residual=m.residual.tolist(),
+        kinetic=m.kinetic.tolist(),
+        system_config=[s.label["config"] for s in specs],
+        status=m.status,
+        fits=fits,
+        settle_mode=proto.settle,
+        L0=lattice.L0,
+        A0=A0,
+        Y1=first["Y1"],
+        slope=first["slope"],
+        intercept=first["intercept"],
+        r2=first["r2"],
+        config=first["config"],
+        C=first["C"],
+        wall_s=time.perf_counter() - start,
+        notes=unsettled_notes(m, proto, proto.settle),
+        n_grains=lattice.n,
+        steps=m.steps,
+        engine=m.engine,
+        grain_steps_per_s=m.grain_steps_per_s,
+        bytes_per_grain=m.bytes_per_grain,
+        truncation=truncation_of(scene, lattice),
+        dt=(dt := mode_dt(scene, proto.settle)),
+        omega_dt=omega_dt_of(scene, dt),
+    )
+    result.error = m.error
+    return result
+
+
+PROTOCOL = ProtocolSpec("strain", StrainProtocol, strain)
