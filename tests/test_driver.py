@@ -50,8 +50,10 @@ def test_drive_runs_fire_to_convergence_with_progress_and_observers_see_the_engi
     assert seen[-1][1] == int(fire.iterations.max()) and np.array_equal(seen[-1][4], fire.iterations)
     assert [s for _, s, *_ in seen[:3]] == [20, 40, 60]  # the observer's interval bounds the chunk
     text = out.getvalue()
-    assert "\r" not in text and text.count("\n") == 1  # a short run: the final line only
-    assert text.startswith("test (FIRE): 2/2 systems done, iteration ")
+    lines = text.splitlines()
+    assert "\r" not in text and len(lines) == 2  # a short run: the first chunk's line and the final one
+    assert lines[0].startswith("test (FIRE): 0/2 systems done, iteration 20, ")
+    assert lines[1].startswith("test (FIRE): 2/2 systems done, iteration ")
     # After finish() the engine steps on from the minimised positions.
     assert int(sim.steps.max()) == 0
     drive(sim, 10, chunk=10)
@@ -102,7 +104,7 @@ def _progress(step, done=0, total=4, elapsed=0.0):
     return Progress(step=step, max_steps=1000, done=done, total=total, elapsed=elapsed, label="run")
 
 
-def test_plain_progress_is_one_line_every_five_seconds_and_a_final_one():
+def test_plain_progress_is_a_first_line_then_one_every_five_seconds_and_a_final_one():
     out, clock = io.StringIO(), _Clock()
     bar = ProgressBar(stream=out, clock=clock)
     assert bar.plain  # not a terminal
@@ -113,22 +115,18 @@ def test_plain_progress_is_one_line_every_five_seconds_and_a_final_one():
     bar(None, _progress(125, done=4, elapsed=12.5))
     lines = out.getvalue().splitlines()
     assert "\r" not in out.getvalue()
-    assert [line.split("step ")[1].split(",")[0] for line in lines] == ["50", "100", "125"]
+    assert [line.split("step ")[1].split(",")[0] for line in lines] == ["10", "60", "110", "125"]
     assert lines[-1] == "run: 4/4 systems done, step 125, 12.5 s"
 
 
-def test_plain_progress_counts_from_each_runs_start():
+def test_plain_progress_starts_afresh_with_each_run():
     out, clock = io.StringIO(), _Clock()
     bar = ProgressLines(stream=out, clock=clock)
-    clock.t = 100.0
-    bar(None, _progress(10, elapsed=4.0))  # the run began 4 s ago: not yet
-    clock.t = 101.5
-    bar(None, _progress(20, elapsed=5.5))  # 5.5 s into it
-    clock.t = 102.0
-    bar(None, _progress(30, done=4, elapsed=6.0))
-    clock.t = 103.0
-    bar(None, _progress(5, elapsed=1.0))  # a second run in the same process: counts afresh
-    assert out.getvalue().count("\n") == 2
+    for t, step, done in ((100.0, 10, 0), (101.0, 20, 0), (102.0, 30, 4), (103.0, 5, 0), (104.0, 6, 0)):
+        clock.t = t
+        bar(None, _progress(step, done=done, elapsed=t - 100.0))
+    # The first run: its first call and its end; the second run (same process): its first call.
+    assert [line.split("step ")[1].split(",")[0] for line in out.getvalue().splitlines()] == ["10", "30", "5"]
 
 
 def test_a_terminal_gets_the_bar():

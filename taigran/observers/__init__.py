@@ -61,8 +61,9 @@ def progress_text(p: Progress) -> str:
 
 class ProgressBar:
     """Progress on stderr: on a terminal a one-line bar redrawn at most every ``min_seconds``;
-    elsewhere (a pipe, a CI log, a file) plain lines, at most one every ``line_seconds`` and one
-    when the run ends, with no carriage returns.
+    elsewhere (a pipe, a CI log, a file) plain lines with no carriage returns: one after the
+    first chunk (the run is under way), then at most one every ``line_seconds``, and one when
+    the run ends.
 
     ``plain`` forces one form (None: decide by ``stream.isatty()``); ``clock`` is for tests.
     """
@@ -84,7 +85,7 @@ class ProgressBar:
         self.clock = clock
         self._last = -1.0
         self._shown = False
-        self._line_last: float | None = None  # plain form: when the last line was written (or the run began)
+        self._line_last: float | None = None  # plain form: when the last line was written (None: none yet)
 
     def __call__(self, sim, p: Progress) -> None:
         if self.plain:
@@ -95,9 +96,8 @@ class ProgressBar:
     def _line(self, p: Progress) -> None:
         now = self.clock()
         final = p.done == p.total
-        if self._line_last is None:
-            self._line_last = now - p.elapsed  # a new run: count from its start
-        if not final and now - self._line_last < self.line_seconds:
+        first = self._line_last is None  # a new run: say at once that it is under way
+        if not (first or final) and now - self._line_last < self.line_seconds:
             return
         self._line_last = None if final else now
         self.stream.write(progress_text(p) + "\n")
