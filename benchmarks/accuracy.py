@@ -104,10 +104,9 @@ def worker(precision: str, quick: bool, out_path: Path, problems: tuple[str, ...
     import taigran
 
     taigran.backend.init(precision=precision)
-    from taigran.minimize import Fire
+    from taigran.engine import Fire, SettleCriteria, Simulation, SystemSpec
     from taigran.model import A, Model, collision_analytic, contact_time
     from taigran.protocols import drive, strain_systems
-    from taigran.simulation import SettleCriteria, Simulation, SystemSpec
 
     dts = DTS_QUICK if quick else DTS_FULL
     rows: list[dict] = []

@@ -4,7 +4,7 @@ import argparse
 
 import taigran
 from taigran import render
-from taigran.large import LargeFire
+from taigran.engine import LargeFire
 from taigran.model import contact_time
 from taigran.protocols import make_engine, strain_systems
 

@@ -69,8 +69,8 @@ def lammps_version(lmp: str) -> str:
 # ------------------------------------------------------------------ systems
 def collision_spec(gap: float, speed: float = 1.0, model=None):
     """Two grains meeting head-on with relative speed ``speed`` from a surface gap ``gap``."""
+    from taigran.engine import SystemSpec
     from taigran.model import A, Model
-    from taigran.simulation import SystemSpec
 
     model = model or Model(k1=0.0, k2=0.0)
     D = model.diameter
@@ -115,7 +115,7 @@ def write_inputs(
     dump: bool = True,
 ) -> Path:
     """Write data, table and input files for one taigran SystemSpec; return the input file."""
-    from taigran.simulation import CLAMP, HOLD_X, LEFT_END, RIGHT_END
+    from taigran.engine import CLAMP, HOLD_X, LEFT_END, RIGHT_END
 
     workdir.mkdir(parents=True, exist_ok=True)
     m = spec.model
@@ -279,8 +279,8 @@ def parse_log(workdir: Path, log: str) -> LammpsRun:
 # ------------------------------------------------------------------ checks
 def check_collision(phases: int = 8, dt: float = 1e-3, lmp: str | None = None) -> dict:
     """Two-grain collision at ``phases`` onset phases: LAMMPS against taigran's Verlet and the analytic e."""
+    from taigran.engine import Simulation
     from taigran.model import Model, collision_analytic
-    from taigran.simulation import Simulation
 
     model = Model(k1=0.0, k2=0.0)
     exact = collision_analytic(model.k_r, model.k_v, model.mass, model.mass)
@@ -312,7 +312,7 @@ def check_collision(phases: int = 8, dt: float = 1e-3, lmp: str | None = None) -
 
 def check_strip(steps: int = 20000, dt: float = 1e-3, lmp: str | None = None) -> dict:
     """The strip from the same strained start: LAMMPS against taigran's Verlet after ``steps`` steps."""
-    from taigran.simulation import Simulation
+    from taigran.engine import Simulation
 
     spec = strip_spec()
     wd = OUT / "strip_check"
@@ -339,9 +339,8 @@ def check_strip(steps: int = 20000, dt: float = 1e-3, lmp: str | None = None) ->
 
 def check_settled(t_final: float = 2500.0, dt: float = 1e-3, lmp: str | None = None) -> dict:
     """LAMMPS run to ``t_final`` from the strained start: its end-column F against taigran's FIRE minimum."""
-    from taigran.minimize import Fire
+    from taigran.engine import Fire, Simulation
     from taigran.model import contact_time
-    from taigran.simulation import Simulation
 
     spec = strip_spec()
     steps = int(round(t_final / dt))

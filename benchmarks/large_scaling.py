@@ -1,4 +1,4 @@
-"""Throughput and scaling of the large-N engine (taigran.large) on hexagonal blocks of 10^3 to 10^5 grains.
+"""Throughput and scaling of the large-N engine (taigran.engine.grains) on hexagonal blocks of 10^3 to 10^5 grains.
 
 For each size: a block of the generalised hexagonal lattice (MODEL.md), the paper's model, end
 columns held in x at a strain of -1e-4 (the strain experiment's set-up), binding cut at 2.5 D,
@@ -7,10 +7,10 @@ repeats because the machine is shared. Reported: time per step, grain-steps/s, t
 time per step against N (least squares on log-log; the goal is 1.0 +- 0.1), list rebuilds,
 neighbours per grain, bytes per grain (sum of the Taichi field sizes / N), the set-up time
 (kernel compilation and the Gear start-up), and what the cut leaves out
-(``taigran.large.truncation_report``, with a measured check on the smallest block).
+(``taigran.physics.truncation.truncation_report``, with a measured check on the smallest block).
 
 The full run also times the small engine (``Simulation``, all pairs, one system) against the
-large one on small blocks: the crossover behind ``taigran.large.LARGE_N_THRESHOLD``.
+large one on small blocks: the crossover behind ``taigran.engine.LARGE_N_THRESHOLD``.
 
     python benchmarks/large_scaling.py            # 10^3, 10^4, 10^5 grains (a few minutes)
     python benchmarks/large_scaling.py --quick    # CI: 10^3 and 4x10^3 grains, few steps (seconds)
@@ -37,9 +37,9 @@ import _common  # noqa: E402
 from _common import block_lattice  # noqa: E402
 
 import taigran  # noqa: E402
+from taigran.engine import Simulation, SystemSpec  # noqa: E402
 from taigran.lattice import Lattice  # noqa: E402
 from taigran.model import A, E, Model  # noqa: E402
-from taigran.simulation import Simulation, SystemSpec  # noqa: E402
 
 CUTOFF = 2.5
 STRAIN = -1e-4
@@ -67,7 +67,7 @@ def steps_for(n: int, quick: bool) -> int:
 
 
 def build_large(n: int, scheme: str = "gear5"):
-    from taigran.large import LargeSimulation
+    from taigran.engine import LargeSimulation
 
     lat = block_lattice(n)
     t0 = time.perf_counter()
@@ -280,7 +280,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=HERE / "out" / "large_scaling")
     args = p.parse_args(argv)
     taigran.backend.init(threads=args.threads)
-    from taigran.large import LARGE_N_THRESHOLD, truncation_report
+    from taigran.engine import LARGE_N_THRESHOLD
+    from taigran.physics.truncation import truncation_report
 
     sizes = args.sizes or ([1000, 4000] if args.quick else [1000, 10000, 100000])
     repeats = args.repeats or (2 if args.quick else 5)

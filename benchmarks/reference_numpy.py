@@ -285,7 +285,7 @@ class ReferenceBatch:
 
 # ---------------------------------------------------------------------- builders
 def from_specs(specs, dt=1e-3, scheme: str = "gear5") -> ReferenceBatch:
-    """A ReferenceBatch of the same systems as a list of ``taigran.simulation.SystemSpec``.
+    """A ReferenceBatch of the same systems as a list of ``taigran.engine.SystemSpec``.
 
     Reads the specs' fields only; ``dt`` is a scalar or one per system, as for taigran's Simulation.
     """

@@ -43,12 +43,11 @@ sys.path.insert(0, str(HERE))
 from _common import CONFIG, held_ends, provenance, strip_spec, write_rows_csv  # noqa: E402
 
 import taigran  # noqa: E402
+from taigran.engine import ENERGY, HOLD_X, NONFINITE, OVERLAP, Simulation, SystemSpec  # noqa: E402  # noqa: E402
 from taigran.errors import SimulationDiverged  # noqa: E402
 from taigran.integrators import gear5 as gear5_mod  # noqa: E402
 from taigran.lattice import Lattice  # noqa: E402
 from taigran.model import A, Model  # noqa: E402
-from taigran.simulation import HOLD_X, Simulation, SystemSpec  # noqa: E402
-from taigran.state import ENERGY, NONFINITE, OVERLAP  # noqa: E402
 
 REASONS = {NONFINITE: "non-finite", OVERLAP: "overlap", ENERGY: "energy"}
 SCHEMES = ("gear5", "verlet")

@@ -41,15 +41,15 @@ import reference_numpy  # noqa: E402
 from _common import CONFIG, STRAIN, provenance, strip_spec  # noqa: E402
 
 import taigran  # noqa: E402
-from taigran.lattice import Lattice  # noqa: E402
-from taigran.model import Model  # noqa: E402
-from taigran.observers import Attached  # noqa: E402
-from taigran.protocols import drive, strain_systems  # noqa: E402
-from taigran.simulation import (  # noqa: E402
+from taigran.engine import (  # noqa: E402
     RUNNING,
     SettleCriteria,
     Simulation,
 )
+from taigran.lattice import Lattice  # noqa: E402
+from taigran.model import Model  # noqa: E402
+from taigran.observers import Attached  # noqa: E402
+from taigran.protocols import drive, strain_systems  # noqa: E402
 
 
 # ------------------------------------------------------------------ timing helpers
@@ -417,7 +417,7 @@ def skips(quick: bool, keep: dict, target_s, rounds, log) -> list[dict]:
             "what": "cell list for small N",
             "note": "not measured here: Simulation (the small-N engine used above) has no cell list "
             "(all pairs, always), so there is nothing to switch off in it; the cell-built Verlet list "
-            "lives in the separate large-N engine (taigran.large), and benchmarks/large_scaling.py times "
+            "lives in the separate large-N engine (taigran.engine.grains), and benchmarks/large_scaling.py times "
             "the crossover between the two",
         }
     )

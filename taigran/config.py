@@ -51,9 +51,9 @@ class IntegratorSection:
     scheme: str = "gear5"
     dt: float = 1e-3
     # "refuse": stop before the run when dt is above the scheme's measured stability limit (warn above
-    # the advised step); "warn": only warn; "off": neither (stress tests). See taigran.timestep.
+    # the advised step); "warn": only warn; "off": neither (stress tests). See taigran.physics.timestep.
     dt_check: str = "refuse"
-    # true: split a Verlet step where a contact switches on or off (taigran.small); small systems only.
+    # true: split a Verlet step where a contact switches on or off (taigran.engine.registers); small systems only.
     events: bool = False
 
     def validate(self, src):
@@ -237,7 +237,7 @@ def protocol_sections() -> dict[str, type]:
 
 def _validate_across_sections(scene: Scene) -> None:
     """Checks that need two sections: the time step here, the protocol's own in its ``validate_scene``."""
-    from . import timestep
+    from .physics import timestep
 
     # Before any work; the engine checks again (API users) and is the one that warns.
     m = scene.model

@@ -44,8 +44,7 @@ class SimulationDiverged(TaigranError, RuntimeError):
         hint = (
             "the time step is a large fraction of the contact time; reduce integrator.dt"
             if ratio > 0.02
-            else "dt is small against the contact time, so look at the initial overlaps, "
-            "velocities or binding strength"
+            else "dt is small against the contact time, so look at the initial overlaps, velocities or binding strength"
         )
         super().__init__(
             f"system {system} diverged at step {step} (grain {grain}): {reason}; "

@@ -108,14 +108,10 @@ def parse_config(text: str, lattice: Lattice, field: str = "assembly.config") ->
     if bad:
         raise InputError(field, text, f"only the characters 0, 1 and spaces (found {''.join(bad)!r})")
     if len(bits) != lattice.n:
-        raise InputError(
-            field, text, f"{lattice.n} bits for this lattice (got {len(bits)}), grouped like '{expected}'"
-        )
+        raise InputError(field, text, f"{lattice.n} bits for this lattice (got {len(bits)}), grouped like '{expected}'")
     groups = text.split()
     if len(groups) > 1 and tuple(len(g) for g in groups) != lattice.column_sizes:
-        raise InputError(
-            field, text, f"groups that are the columns, like '{_grouped(bits, lattice.column_sizes)}'"
-        )
+        raise InputError(field, text, f"groups that are the columns, like '{_grouped(bits, lattice.column_sizes)}'")
     flags = np.frombuffer(bits.encode(), dtype=np.uint8) - ord("0")
     ends = lattice.left | lattice.right
     if np.any(flags[ends] == 1):

@@ -85,9 +85,7 @@ def plot_y1_mean_vs_ratio(result, path) -> None:
     ratios = [g[0] for g in groups]
     for key, style, label in (("Y1", "o-", "settled"), ("Y1_paper", "s--", "paper (t = 50)")):
         if key in groups[0][1][0]:
-            ax.plot(
-                ratios, [np.nanmean([_num(r[key]) for r in rows]) for _, rows in groups], style, label=label
-            )
+            ax.plot(ratios, [np.nanmean([_num(r[key]) for r in rows]) for _, rows in groups], style, label=label)
     ax.set_xscale("log")
     ax.set_xlabel("k1 / k2")
     ax.set_ylabel("<Y1> over the C series")

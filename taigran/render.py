@@ -1,6 +1,6 @@
 """Pure drawing: plain arrays in, pixels out (a ``ti.GUI`` canvas or a PNG).
 
-``bounds_of``, ``fit_view``, ``world_to_pixel``, ``pair_forces``, ``info_line``,
+``bounds_of``, ``fit_view``, ``world_to_pixel``, ``bond_lines``, ``info_line``,
 ``draw_frame``, ``render_png`` take arrays and need no simulation. The
 observers that read a running batch and hand one system to this layer (the
 PNG frame writer, the live window) are in :mod:`taigran.observers.frames`.
@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
+from .engine.systems import LEFT_END, NOT_END, RIGHT_END
 from .model import A, E, I
-from .state import LEFT_END, NOT_END, RIGHT_END
 
 # Colours (0xRRGGBB).
 BACKGROUND = 0xFFFFFF
@@ -115,37 +115,27 @@ def _to_gui(px: np.ndarray, view: View) -> np.ndarray:
 
 
 # ------------------------------------------------------------------- physics
-def pair_forces(
-    positions: np.ndarray,
-    diameters: np.ndarray,
-    types: np.ndarray,
-    k_r: float,
-    kbb: np.ndarray | None = None,
-    cutoff: float = 1.2,
+def bond_lines(
+    positions: np.ndarray, diameters: np.ndarray, pairs: np.ndarray, pair_force: np.ndarray, near: float = 1.2
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Neighbour pairs (i < j, centre distance < cutoff x contact distance) and the static pair force.
+    """The bonds to draw: neighbour pairs (centre distance < ``near`` x contact distance) and the
+    normal component of the force between them, ``f > 0`` compression (the pair pushes apart),
+    ``f < 0`` tension (the binding pulls it together).
 
-    ``f > 0`` is compression (the pair pushes apart: contact overlap wins),
-    ``f < 0`` tension (binding pulls the pair together). The force is the
-    contact spring ``k_r max(reach - r, 0)`` minus the binding ``kbb[ti, tj] / r^2``;
-    the dashpot is left out, so the line shows the elastic load. ``kbb`` is the
-    3x3 table ``k_ij b_i b_j`` (``None``: no binding). O(N^2) in NumPy, once per frame.
+    ``pairs`` (P, 2) and ``pair_force`` (P, 2), the force on i from j, come from the engine's own
+    pair law (``Engine.pair_forces`` / ``Engine.snapshot(pairs=True)``), so the lines show what the
+    engine computes, dashpot included.
     """
     p = np.asarray(positions, dtype=float)
     d = np.asarray(diameters, dtype=float)
-    t = np.asarray(types, dtype=int)
-    i, j = np.triu_indices(len(p), k=1)
-    dist = np.linalg.norm(p[i] - p[j], axis=1)
-    reach = 0.5 * (d[i] + d[j])
-    near = dist < cutoff * reach
-    i, j, dist, reach = i[near], j[near], dist[near], reach[near]
-    f = k_r * np.maximum(reach - dist, 0.0)
-    if kbb is not None:
-        table = np.asarray(kbb, dtype=float)
-        ok = (t[i] >= 0) & (t[i] < table.shape[0]) & (t[j] >= 0) & (t[j] < table.shape[1])
-        k = np.zeros_like(dist)
-        k[ok] = table[t[i][ok], t[j][ok]]
-        f = f - k / np.maximum(dist, 1e-300) ** 2
+    ij = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    fv = np.asarray(pair_force, dtype=float).reshape(-1, 2)
+    i, j = ij[:, 0], ij[:, 1]
+    rij = p[i] - p[j]
+    dist = np.linalg.norm(rij, axis=1)
+    keep = dist < near * 0.5 * (d[i] + d[j])
+    i, j, rij, dist, fv = i[keep], j[keep], rij[keep], dist[keep], fv[keep]
+    f = np.einsum("pk,pk->p", fv, rij) / np.maximum(dist, 1e-300)
     return i, j, f
 
 
@@ -335,7 +325,7 @@ __all__ = [
     "end_length",
     "fit_view",
     "info_line",
-    "pair_forces",
+    "bond_lines",
     "render_png",
     "world_to_pixel",
 ]

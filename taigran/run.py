@@ -1,8 +1,8 @@
 """The driver: MD engines and FIRE minimisers alike, in chunks, with observers between chunks.
 
 A *stepper* is anything with the stepping interface of an MD engine
-(:class:`taigran.simulation.Simulation`, :class:`taigran.large.LargeSimulation`) or of a
-FIRE minimiser (:class:`taigran.minimize.FireStepping`): ``B``, ``set_step_cap(n)``,
+(:class:`taigran.engine.Simulation`, :class:`taigran.engine.LargeSimulation`) or of a
+FIRE minimiser (:class:`taigran.engine.FireStepping`): ``B``, ``set_step_cap(n)``,
 ``advance(n, settle, raise_on_diverge)``, ``running``, ``steps`` (MD steps or FIRE
 iterations, per system) and ``checkpoint()``. A FIRE minimiser also has ``sim``, the
 engine it moves; observers always get that engine, so they read positions the same way
@@ -29,7 +29,7 @@ def drive(
 ) -> bool:
     """Advance every system until it stops or reaches ``max_steps``; call observers between chunks.
 
-    ``settle`` (a :class:`taigran.simulation.SettleCriteria`) applies to MD; FIRE stops at its
+    ``settle`` (a :class:`taigran.engine.SettleCriteria`) applies to MD; FIRE stops at its
     own ``force_tol``. On Ctrl-C / SIGTERM (inside :func:`taigran.interrupts.deferred`) it
     raises RunInterrupted with ``{"sim": stepper.checkpoint()}`` (None for FIRE: an
     interrupted minimisation is run again on resume). Returns False when an observer asked

@@ -11,10 +11,9 @@ import math
 import numpy as np
 import pytest
 
+from taigran.engine import LargeSimulation, SystemSpec
 from taigran.engine.cells import MARGIN, NeighbourList, grid_shape
-from taigran.large import LargeSimulation
 from taigran.model import A, E, I, Model
-from taigran.simulation import SystemSpec
 
 N = 400
 CUTOFF = 2.5

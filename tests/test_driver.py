@@ -14,8 +14,8 @@ from PIL import Image
 import taigran
 from taigran import interrupts, protocols, scene
 from taigran.config import ProtocolSection, scene_from_dict
+from taigran.engine import Fire
 from taigran.errors import InputError
-from taigran.minimize import Fire
 from taigran.model import contact_time
 from taigran.observers import Attached, Progress, ProgressBar, ProgressLines
 from taigran.observers.frames import FrameWriter, finish_observers, observers_from_args

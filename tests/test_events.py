@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 import taigran
+from taigran.engine import Simulation, SystemSpec
 from taigran.errors import InputError
 from taigran.model import A, Model
 from taigran.protocols.collide import collide
-from taigran.simulation import Simulation, SystemSpec
 
 
 def _collide(dt, events, phases=16):

@@ -36,10 +36,10 @@ import taigran
 import taigran.runner
 import taigran.scene
 from taigran import config, protocols
+from taigran.engine import Simulation
 from taigran.errors import InputError
 from taigran.lattice import Lattice, format_config
 from taigran.model import A, I
-from taigran.simulation import Simulation
 
 FUZZ = settings(
     max_examples=200,

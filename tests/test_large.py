@@ -14,21 +14,29 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taigran.errors import InputError, SimulationDiverged
-from taigran.large import (
+from taigran.engine import (
+    CAPPED,
+    DIVERGED,
+    HOLD_X,
     LARGE_N_THRESHOLD,
+    LEFT_END,
+    NOT_END,
+    OVERLAP,
+    RIGHT_END,
+    RUNNING,
+    Fire,
     LargeFire,
     LargeSimulation,
-    truncation_report,
+    SettleCriteria,
+    Simulation,
+    SystemSpec,
     use_large,
-    validate_cutoff,
 )
+from taigran.errors import InputError, SimulationDiverged
 from taigran.lattice import Lattice, parse_config
-from taigran.minimize import Fire
 from taigran.model import A, E, I, Model, contact_time
+from taigran.physics.truncation import truncation_report, validate_cutoff
 from taigran.protocols import strained_positions
-from taigran.simulation import HOLD_X, LEFT_END, NOT_END, RIGHT_END, SettleCriteria, Simulation, SystemSpec
-from taigran.state import CAPPED, DIVERGED, OVERLAP, RUNNING
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -276,8 +284,8 @@ def test_same_bits_on_one_and_two_threads(tmp_path):
     script = (
         "import sys, hashlib, numpy as np, taigran\n"
         "taigran.backend.init(threads=int(sys.argv[1]))\n"
-        "from taigran.large import LargeSimulation\n"
-        "from taigran.simulation import SystemSpec\n"
+        "from taigran.engine import LargeSimulation\n"
+        "from taigran.engine import SystemSpec\n"
         "from taigran.lattice import Lattice\n"
         "from taigran.model import Model\n"
         "lat = Lattice(24, 16)\n"

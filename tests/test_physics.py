@@ -7,10 +7,10 @@ import pytest
 import taichi as ti
 
 import taigran
+from taigran.engine import HOLD_X, Simulation, SystemSpec
 from taigran.integrators import gear5
 from taigran.model import A, E, I, Model, collision_analytic, k_table
 from taigran.physics.pair import binding_force, contact_force
-from taigran.simulation import HOLD_X, Simulation, SystemSpec
 
 
 # ------------------------------------------------------------------ pair laws

@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 
 import taigran.backend
+from taigran.engine import CLAMP, FREE, HOLD_X, LEFT_END, NOT_END, RIGHT_END, Simulation, SystemSpec
 from taigran.lattice import Lattice, parse_config
 from taigran.model import A, E, I, Model
-from taigran.simulation import CLAMP, FREE, HOLD_X, LEFT_END, NOT_END, RIGHT_END, Simulation, SystemSpec
 
 TOL = 1e-12
 STEPS = 1000

@@ -15,11 +15,11 @@ from PIL import Image
 
 import taigran
 from taigran import protocols, render
+from taigran.engine import LEFT_END, NOT_END, RIGHT_END
 from taigran.errors import InputError
 from taigran.lattice import Lattice
 from taigran.model import A, E, I
 from taigran.observers import frames as frame_obs
-from taigran.state import LEFT_END, NOT_END, RIGHT_END
 
 
 def _parse(argv):
@@ -162,17 +162,24 @@ def test_world_to_pixel_keeps_every_grain_inside_with_a_margin(columns, height, 
     assert np.isclose(one[1, 0] - one[0, 0], view.scale) and np.isclose(one[0, 1] - one[1, 1], view.scale)
 
 
+def _bonds(positions):
+    """Bond lines of an all-adhesive cluster from the engine's own pair law (no motion: no dashpot)."""
+    x = np.asarray(positions, dtype=float)
+    sim = taigran.Simulation([taigran.SystemSpec(x, np.full(len(x), A), taigran.Model())], dt=1e-3)
+    return render.bond_lines(x, np.ones(len(x)), *sim.pair_forces(0))
+
+
 def test_pair_force_sign_and_bond_colours(tmp_path):
-    kbb = np.full((3, 3), 1e-2)
     # Overlapping pair: contact wins (compression, f > 0). Pair slightly apart: binding (tension, f < 0).
-    i, j, f = render.pair_forces(np.array([[0.0, 0.0], [0.9, 0.0]]), np.ones(2), np.array([A, A]), 50.0, kbb)
+    i, j, f = _bonds([[0.0, 0.0], [0.9, 0.0]])
     assert list(i) == [0] and list(j) == [1] and f[0] > 0
-    _, _, f = render.pair_forces(np.array([[0.0, 0.0], [1.05, 0.0]]), np.ones(2), np.array([A, A]), 50.0, kbb)
-    assert f[0] < 0
-    _, _, f = render.pair_forces(np.array([[0.0, 0.0], [3.0, 0.0]]), np.ones(2), np.array([A, A]), 50.0, kbb)
-    assert f.size == 0  # not neighbours
+    assert np.isclose(f[0], 50.0 * 0.1 - 1e-2 / 0.9**2)  # k_r overlap - k1 / r^2, as the engine computes it
+    _, _, f = _bonds([[0.0, 0.0], [1.05, 0.0]])
+    assert f[0] < 0 and np.isclose(f[0], -1e-2 / 1.05**2)
+    _, _, f = _bonds([[0.0, 0.0], [3.0, 0.0]])
+    assert f.size == 0  # bound (every pair binds), but not a neighbour: not drawn
     pos = np.array([[0.0, 0.0], [0.9, 0.0], [0.0, 3.0], [1.05, 3.0]])
-    bonds = render.pair_forces(pos, np.ones(4), np.full(4, A), 50.0, kbb)
+    bonds = _bonds(pos)
     path = tmp_path / "bonds.png"
     render.render_png(path, pos, np.ones(4), np.full(4, A), None, "", (300, 300), bonds=bonds)
     img = _read(path)

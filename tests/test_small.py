@@ -3,12 +3,24 @@
 import numpy as np
 import pytest
 
+from taigran.engine import (
+    CLAMP,
+    DIVERGED,
+    HOLD_X,
+    LEFT_END,
+    NONFINITE,
+    NOT_END,
+    OVERLAP,
+    RIGHT_END,
+    SETTLED,
+    SettleCriteria,
+    Simulation,
+    SystemSpec,
+)
 from taigran.engine import registers as small
 from taigran.errors import InputError
 from taigran.lattice import Lattice
 from taigran.model import A, E, I, Model
-from taigran.simulation import SettleCriteria, Simulation, SystemSpec
-from taigran.state import CLAMP, DIVERGED, HOLD_X, LEFT_END, NONFINITE, NOT_END, OVERLAP, RIGHT_END, SETTLED
 
 
 def _cluster(n, seed, model, spread=None):

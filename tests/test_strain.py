@@ -10,9 +10,9 @@ import pytest
 
 import taigran
 from taigran.analysis import fit_modulus
+from taigran.engine import CLAMP, FREE, SettleCriteria, Simulation, SystemSpec
 from taigran.errors import InputError, SimulationDiverged
 from taigran.model import A, Model
-from taigran.simulation import CLAMP, FREE, SettleCriteria, Simulation, SystemSpec
 
 FAST = {"protocol.settle": "fire"}
 

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 import taigran
-from taigran import timestep
+from taigran.engine import Simulation, SystemSpec
 from taigran.errors import InputError
 from taigran.model import A, Model
-from taigran.simulation import Simulation, SystemSpec
+from taigran.physics import timestep
 
 
 def _pair(model=None):

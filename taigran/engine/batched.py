@@ -17,9 +17,9 @@ from ..errors import InputError
 from ..physics.sums import gather_all
 from . import registers
 from .base import DIAG_COLUMNS, Engine
-from .checks import add_grain_terms, add_pair_terms, add_quiet, after_step, judge, not_finite, worse
+from .checks import add_grain_terms, add_pair_terms, add_quiet, after_step, cap_status, judge, not_finite, worse
 from .state import load_derivatives, store_derivatives
-from .systems import CAPPED, RUNNING, SYS, SettleCriteria, SystemSpec
+from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
 
 @ti.data_oriented
@@ -88,10 +88,9 @@ class Simulation(Engine):
             status = st.status[b]
             steps = st.steps[b]
             cap = st.max_steps[b]
-            k = ti.i64(0)
-            while k < n_steps and status == RUNNING:
-                if steps >= cap:
-                    status = CAPPED
+            for _ in range(n_steps):
+                status = cap_status(status, steps, cap)
+                if status != RUNNING:
                     break
                 for i in range(self.N):
                     r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, self.integrator.ORDER)
@@ -112,7 +111,6 @@ class Simulation(Engine):
                     )
                     if not_finite(st.r[0, b, i]):
                         bad = i
-                k += 1
                 steps, status, due = after_step(st, b, status, steps, bad, check_every)
                 if due:
                     worst, worst_i = 0.0, -1

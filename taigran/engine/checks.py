@@ -4,7 +4,7 @@ overlap, settling; and the per-grain and per-pair terms of the diagnostics."""
 import taichi as ti
 
 from ..physics.pair import add_pair_energy
-from .systems import DIVERGED, LEFT_END, NONFINITE, OVERLAP, RIGHT_END, SETTLED
+from .systems import CAPPED, DIVERGED, LEFT_END, NONFINITE, OVERLAP, RIGHT_END, RUNNING, SETTLED
 
 
 @ti.func
@@ -35,6 +35,14 @@ def fail(st: ti.template(), b, steps, grain, reason):
     st.fail_grain[b] = grain
     st.fail_reason[b] = reason
     return DIVERGED
+
+
+@ti.func
+def cap_status(status, steps, cap):
+    """``capped`` once a running system has taken its cap of steps (checked before each step)."""
+    if status == RUNNING and steps >= cap:
+        status = CAPPED
+    return status
 
 
 @ti.func

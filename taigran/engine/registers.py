@@ -16,8 +16,8 @@ import taichi as ti
 from ..integrators import SCHEMES
 from ..physics.pair import BY_OVERLAP
 from ..physics.sums import pairs_once
-from .checks import add_quiet, after_step, judge, not_finite, worse
-from .systems import CAPPED, RUNNING
+from .checks import add_quiet, after_step, cap_status, judge, not_finite, worse
+from .systems import RUNNING
 
 # Measured against the fields loop (Gear-5, one system, 2026-12-16): 3.7x faster at N = 8, 1.9x at
 # 15, 1.25x at 20, 1.04x at 24 and 0.8x at 32, where the local vectors no longer stay in registers.
@@ -124,10 +124,9 @@ def advance(
             kbb[p, q] = st.kbb[b, p, q]
         h2m = half_dt2 / mass
 
-        k = ti.i64(0)
-        while k < n_steps and status == RUNNING:
-            if steps >= cap:
-                status = CAPPED
+        for _ in range(n_steps):
+            status = cap_status(status, steps, cap)
+            if status != RUNNING:
                 break
             # ---- predict
             sx, sy, svx, svy, sax, say = rx0, ry0, rx1, ry1, rx2, ry2  # the step's start (events only)
@@ -178,7 +177,6 @@ def advance(
             for i in range(N):
                 if not_finite(ti.Vector([rx0[i], ry0[i]])):
                     bad = i
-            k += 1
             steps, status, due = after_step(st, b, status, steps, bad, check_every)
             if due:
                 worst, worst_i = 0.0, -1

@@ -22,21 +22,21 @@ from pathlib import Path
 import numpy as np
 import taichi as ti
 
+from ..engine.systems import LEFT_END, RIGHT_END
 from ..errors import InputError
 from ..render import (
     BACKGROUND,
     DEFAULT_SIZE,
+    bond_lines,
     bounds_of,
     draw_frame,
     end_length,
     fit_view,
     info_line,
     offscreen_gui,
-    pair_forces,
     render_png,
     union_bounds,
 )
-from ..state import LEFT_END, RIGHT_END
 from . import Attached, Progress
 
 DEFAULT_FRAME_EVERY = 1000
@@ -83,8 +83,6 @@ class _SystemFrames:
                 "types": st.gtype.to_numpy()[K],
                 "ends": st.end.to_numpy()[K],
                 "diameters": st.diam.to_numpy()[K].astype(float),
-                "k_r": float(st.k_r.to_numpy()[K]),
-                "kbb": st.kbb.to_numpy()[K].astype(float),
             }
         s = self._static
         pos = sim.positions()[K]
@@ -104,7 +102,7 @@ class _SystemFrames:
         self._bounds = union_bounds(self._bounds, bounds_of(pos, s["diameters"]))
         bonds = None
         if self.bonds:
-            bonds = pair_forces(pos, s["diameters"], s["types"], s["k_r"], s["kbb"])
+            bonds = bond_lines(pos, s["diameters"], *sim.pair_forces(K))
         return {
             "positions": pos,
             "diameters": s["diameters"],

@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ProtocolSection, Scene, _at_least, _at_most, _positive
+from ..engine import Simulation, SystemSpec
 from ..errors import InputError
 from ..model import A, Model, collision_analytic
 from ..observers import Attached
 from ..run import drive
-from ..simulation import Simulation, SystemSpec
 from .base import ProtocolSpec
 
 

@@ -17,24 +17,25 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .. import analysis, interrupts, timestep
+from .. import analysis, interrupts
 from ..config import Scene
-from ..errors import InputError, SimulationDiverged
-from ..lattice import Lattice, concentration, format_config, parse_config
-from ..minimize import Fire
-from ..model import A, I, Model, contact_time
-from ..observers import Attached
-from ..run import drive
-from ..simulation import (
+from ..engine import (
     CLAMP,
     HOLD_X,
     LEFT_END,
     NOT_END,
     RIGHT_END,
+    Fire,
     SettleCriteria,
     Simulation,
     SystemSpec,
 )
+from ..errors import InputError, SimulationDiverged
+from ..lattice import Lattice, concentration, format_config, parse_config
+from ..model import A, I, Model, contact_time
+from ..observers import Attached
+from ..physics import timestep
+from ..run import drive
 
 if TYPE_CHECKING:
     from .strain import StrainProtocol
@@ -83,7 +84,7 @@ def random_config(scene: Scene) -> str:
 
 def make_engine(scene: Scene, specs: list[SystemSpec], dt: float | None = None):
     """The small engine (systems in parallel) or, with a cutoff and many grains, the large one."""
-    from ..large import LargeSimulation, use_large
+    from ..engine import LargeSimulation, use_large
 
     i = scene.integrator
     dt = i.dt if dt is None else dt
@@ -207,7 +208,7 @@ def _settle(scene: Scene, sim: Simulation, specs, mode: str, observers) -> Measu
         steps = int(math.ceil(proto.t_final / dt))
         drive(sim, steps, criteria, observers, proto.chunk_steps, "strain (settling)", raise_on_diverge=False)
     else:
-        from ..large import LargeFire, LargeSimulation
+        from ..engine import LargeFire, LargeSimulation
 
         t_c = min(contact_time(s.model) for s in specs)
         minimiser = LargeFire if isinstance(sim, LargeSimulation) else Fire
@@ -293,6 +294,6 @@ def unsettled_notes(m: Measured, proto: StrainProtocol, mode: str) -> list[str]:
 def truncation_of(scene: Scene, lattice: Lattice) -> dict | None:
     if scene.model.cutoff is None:
         return None
-    from ..large import truncation_report
+    from ..physics.truncation import truncation_report
 
     return truncation_report(scene.model, scene.model.cutoff, size=lattice.L0)

@@ -7,11 +7,12 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from .. import analysis, interrupts, io, timestep
+from .. import analysis, interrupts, io
 from ..config import MAX_I32, MAX_STEPS, ProtocolSection, Scene, _at_least, _at_most, _choice, _positive
 from ..errors import InputError
 from ..lattice import Lattice, parse_config
 from ..observers import Attached
+from ..physics import timestep
 from .base import ProtocolSpec
 from .settle import (
     Measured,
@@ -140,7 +141,7 @@ class StrainResult:
     bytes_per_grain: float | None = None
     truncation: dict | None = None  # what a binding cutoff leaves out (None: every pair binds)
     dt: float = 0.0  # the step the settle mode ran at
-    omega_dt: float = 0.0  # dt against the contact's time scale (taigran.timestep)
+    omega_dt: float = 0.0  # dt against the contact's time scale (taigran.physics.timestep)
 
     def to_dict(self) -> dict:
         return asdict(self)
