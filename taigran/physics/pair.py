@@ -71,15 +71,15 @@ EXTRA_TERMS: tuple = ()
 
 
 @ti.func
-def pair_force(rij, dr1, reach, kbb, rc, k_r, k_v, inv_dt, contact, params, binding: ti.template(),
+def pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, contact, params, binding: ti.template(),
                dashpot: ti.template()):  # fmt: skip
     """Force on grain i from grain j: contact while they overlap (or as ``contact`` forces it), binding within rc.
 
+    ``dist`` is ``rij.norm()``, taken once by the caller (which may need it to decide what to load).
     ``binding`` / ``dashpot`` (compile-time) drop the terms no system of a batch has. The force is
     exactly antisymmetric in floating point (rji = -rij gives -f), which lets a loop visit each
     pair once and apply the reaction without changing a bit.
     """
-    dist = rij.norm()
     f = ti.zero(rij)
     if contact == BY_OVERLAP:
         if dist < reach:

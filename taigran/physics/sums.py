@@ -58,13 +58,14 @@ def typed_pair_force(st: ti.template(), src: ti.template(), b, i, j, inv_dt, rc,
         kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
     # The velocities are read only where the law uses them (a contact's dashpot, or an extension
     # term): a gather over a neighbour list would otherwise load a neighbour's velocity per pair.
+    dist = rij.norm()
     dr1 = ti.zero(rij)
     if ti.static(len(pair.EXTRA_TERMS) > 0):
         dr1 = src.r1(b, i) - src.r1(b, j)
     else:
-        if rij.norm() < reach:
+        if dist < reach:
             dr1 = src.r1(b, i) - src.r1(b, j)
-    return pair_force(rij, dr1, reach, kbb, rc, k_r, k_v, inv_dt, BY_OVERLAP, params, binding, dashpot)
+    return pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, BY_OVERLAP, params, binding, dashpot)
 
 
 @ti.func
@@ -113,7 +114,8 @@ def pairs_once(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, 
             rij = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]])
             dr1 = ti.Vector([rx1[i] - rx1[j], ry1[i] - ry1[j]])
             reach = 0.5 * (di + diam[j])
-            f = pair_force(rij, dr1, reach, kbb[ti_, gt[j]], rc, k_r, k_v, inv_dt, state, params, binding, dashpot)
+            kb = kbb[ti_, gt[j]]
+            f = pair_force(rij, rij.norm(), dr1, reach, kb, rc, k_r, k_v, inv_dt, state, params, binding, dashpot)
             fx[i] += f.x
             fy[i] += f.y
             fx[j] -= f.x
