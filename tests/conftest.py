@@ -17,20 +17,8 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 taigran.backend.init(arch="cpu", precision="f64")
 
-_exit_status = [0]
 
 
-def pytest_sessionfinish(session, exitstatus):
-    _exit_status[0] = int(exitstatus)
-
-
-def pytest_unconfigure(config):
-    # Taichi's Program.finalize (its exit handler, or ti.reset) segfaulted after a full
-    # session here (all tests passed, exit 139), in the offline-cache dump it does then;
-    # reproduced in a fresh clone, not in smaller sessions. The summary is printed by now:
-    # leave without that teardown and keep pytest's own exit status.
-    import sys
-
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(_exit_status[0])
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto``: one worker per core, at most four (each holds its own Taichi runtime and kernels)."""
+    return max(1, min(4, os.cpu_count() or 1))
