@@ -39,6 +39,7 @@ class BackendConfig:
 
 _active: BackendConfig | None = None
 _actual_arch: str | None = None
+_epoch = 0  # counts Taichi initialisations: fields made in an earlier one are invalid
 
 
 def default_cache_dir() -> Path:
@@ -102,9 +103,17 @@ def init(
             ti.reset()
             _quiet_init(ti.cpu, kwargs)
             actual = "cpu"
+    global _epoch
+    _epoch += 1
     _active = config
     _actual_arch = actual
     return config
+
+
+def epoch() -> int:
+    """Which Taichi initialisation is current (fields from another one must not be used)."""
+    ensure()
+    return _epoch
 
 
 def _quiet_init(arch, kwargs: dict) -> None:

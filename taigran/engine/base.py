@@ -16,8 +16,8 @@ from ..errors import InputError, SimulationDiverged
 from ..integrators import SCHEMES, gear5, start_up
 from ..model import contact_time
 from ..physics import timestep
-from ..physics.sums import StateSource, typed_pair_force
-from .state import State
+from ..physics.sums import typed_pair_force
+from .state import DIAG_COLUMNS, acquire_state
 from .systems import (
     DIVERGED,
     ENERGY,
@@ -34,8 +34,8 @@ from .systems import (
     pack_systems,
 )
 
-# Columns of a layout's per-system partial sums (``_diagnose``), summed or maxed over blocks.
-DIAG_COLUMNS = ("kinetic", "potential", "residual", "f_left", "f_right", "max_overlap")
+# Columns of a layout's per-system partial sums (``_diagnose``, state.DIAG_COLUMNS) are summed
+# over blocks, but for these two, maxed.
 _MAXED = {"residual", "max_overlap"}
 
 
@@ -82,8 +82,8 @@ class Engine:
         if rc is None:
             rc = [np.inf if s.model.cutoff is None else s.model.cutoff * s.model.diameter for s in self.systems]
         self.rc = np.asarray(rc, dtype=float)
-        self.st = State(self.B, self.N)
-        self._src = StateSource(self.st)
+        self.st = acquire_state(self.B, self.N, self)
+        self._src = self.st.src
         self._load()
 
     def _load(self) -> None:
@@ -269,15 +269,6 @@ class Engine:
         self._compute_forces()
         return self.st.force.to_numpy().astype(float)
 
-    @ti.kernel
-    def _pair_forces(self, b: ti.i32, ij: ti.types.ndarray(), out: ti.types.ndarray()):
-        for p in range(ij.shape[0]):
-            st = self.st
-            f = typed_pair_force(st, self._src, b, ij[p, 0], ij[p, 1], 1.0 / st.dt[b], st.rc[b], st.k_r[b], st.k_v[b],
-                                 st.pair_params[b], ti.static(self.binding), ti.static(self.dashpot))  # fmt: skip
-            out[p, 0] = f.x
-            out[p, 1] = f.y
-
     def pair_forces(self, system: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """The interacting pairs (P, 2), i < j, of one system and the force on i from j (P, 2), by the
         engine's own pair law at the current state (pairs whose force is exactly zero are left out)."""
@@ -286,7 +277,7 @@ class Engine:
         ij = np.ascontiguousarray(self._candidate_pairs(system), dtype=np.int32).reshape(-1, 2)
         out = np.zeros((len(ij), 2), dtype=self.st.np_real())
         if len(ij):
-            self._pair_forces(system, ij, out)
+            _pair_forces(self.st, system, ij, out, self.binding, self.dashpot)
         keep = np.any(out != 0, axis=1)
         return ij[keep].astype(np.int64), out[keep].astype(float)
 
@@ -313,3 +304,13 @@ class Engine:
             dist = np.linalg.norm(x[ij[:, 0]] - x[ij[:, 1]], axis=1) if len(ij) else np.zeros(0)
             snap.pairs, snap.pair_force, snap.pair_contact = ij, f, dist < spec.model.diameter
         return snap
+
+
+@ti.kernel
+def _pair_forces(st: ti.template(), b: ti.i32, ij: ti.types.ndarray(), out: ti.types.ndarray(),
+                 binding: ti.template(), dashpot: ti.template()):  # fmt: skip
+    for p in range(ij.shape[0]):
+        f = typed_pair_force(st, st.src, b, ij[p, 0], ij[p, 1], 1.0 / st.dt[b], st.rc[b], st.k_r[b], st.k_v[b],
+                             st.pair_params[b], binding, dashpot)  # fmt: skip
+        out[p, 0] = f.x
+        out[p, 1] = f.y

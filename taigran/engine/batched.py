@@ -14,9 +14,10 @@ import taichi as ti
 
 from .. import backend
 from ..errors import InputError
+from ..integrators import SCHEMES
 from ..physics.sums import gather_all
 from . import registers
-from .base import DIAG_COLUMNS, Engine
+from .base import Engine
 from .checks import add_grain_terms, add_pair_terms, add_quiet, after_step, cap_status, judge, not_finite, worse
 from .state import load_derivatives, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
@@ -55,109 +56,104 @@ class Simulation(Engine):
             )
         self.layout = "registers" if self.registers else "batched"
         self._stride = _stride(self.B)
-        # Indices of the systems still running: the parallel loop covers only these, so
-        # threads stay evenly loaded as systems settle at different times.
-        self._active = ti.field(ti.i32, shape=self.B)
-        self._part = ti.Vector.field(len(DIAG_COLUMNS), self.st.real, shape=(self.B, 1))
         self._start(energy_guard)
 
-    # ----------------------------------------------------------------- kernels
-    @ti.kernel
-    def _forces(self):
-        for b, i in ti.ndrange(self.B, self.N):
-            self.st.force[b, i] = gather_all(self.st, self._src, b, i, 1.0 / self.st.dt[b], self.st.rc[b],
-                                             ti.static(self.binding), ti.static(self.dashpot))  # fmt: skip
-
+    # The kernels are module functions of the State (below), not methods: an engine built on a
+    # State another engine used (state.acquire_state) then runs the kernels compiled for it.
     def _compute_forces(self) -> None:
-        self._forces()
-
-    @ti.kernel
-    def _advance(self, n_active: ti.i32, stride: ti.i32, n_steps: ti.i64, settle: ti.i32, check_every: ti.i64,
-                 f_tol: float, ke_tol: float):  # fmt: skip
-        st = self.st
-        for t in range(n_active * stride):
-            if t % stride != 0:
-                continue
-            b = self._active[t // stride]
-            # Per-system counters live in registers during the chunk: writing them to
-            # adjacent field slots every step would share cache lines between threads.
-            dt = st.dt[b]
-            inv_dt = 1.0 / dt
-            half_dt2 = 0.5 * dt * dt
-            c0, rc = st.c0[b], st.rc[b]
-            status = st.status[b]
-            steps = st.steps[b]
-            cap = st.max_steps[b]
-            for _ in range(n_steps):
-                status = cap_status(status, steps, cap)
-                if status != RUNNING:
-                    break
-                for i in range(self.N):
-                    r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, self.integrator.ORDER)
-                    store_derivatives(st, b, i, self.integrator.ORDER, self.integrator.predict(r0, r1, r2, r3, r4, r5))
-                for i in range(self.N):
-                    st.force[b, i] = gather_all(st, self._src, b, i, inv_dt, rc, ti.static(self.binding),
-                                                ti.static(self.dashpot))  # fmt: skip
-                bad = -1
-                for i in range(self.N):
-                    r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, self.integrator.ORDER)
-                    h2m = half_dt2 / st.mass[b, i]
-                    store_derivatives(
-                        st,
-                        b,
-                        i,
-                        self.integrator.ORDER,
-                        self.integrator.correct(r0, r1, r2, r3, r4, r5, h2m, st.force[b, i], st.free[b, i], c0),
-                    )
-                    if not_finite(st.r[0, b, i]):
-                        bad = i
-                steps, status, due = after_step(st, b, status, steps, bad, check_every)
-                if due:
-                    worst, worst_i = 0.0, -1
-                    res, ke = 0.0, 0.0
-                    for i in range(self.N):
-                        for j in range(i + 1, self.N):
-                            worst, worst_i = worse(worst, worst_i, _relative_overlap(st, b, i, j), i)
-                        res, ke = add_quiet(res, ke, st.force[b, i], st.free[b, i], st.r[1, b, i], inv_dt,
-                                            st.mass[b, i])  # fmt: skip
-                    status = judge(st, b, status, steps, worst, worst_i, self.overlap_limit, settle, res, ke,
-                                   f_tol, ke_tol)  # fmt: skip
-            st.status[b] = status
-            st.steps[b] = steps
-
-    @ti.kernel
-    def _diagnose_k(self, stride: ti.i32):
-        for t in range(self.B * stride):
-            if t % stride != 0:
-                continue
-            b = t // stride
-            inv_dt = 1.0 / self.st.dt[b]
-            rc = self.st.rc[b]
-            ke, pe, res, fl, fr, mo = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-            for i in range(self.N):
-                f = gather_all(self.st, self._src, b, i, inv_dt, rc, ti.static(self.binding), ti.static(self.dashpot))
-                self.st.force[b, i] = f
-                ke, res, fl, fr = add_grain_terms(self.st, b, i, f, inv_dt, ke, res, fl, fr)
-                for j in range(i + 1, self.N):
-                    pe, mo = add_pair_terms(self.st, self._src, b, i, j, rc, pe, mo, ti.static(self.binding))
-            self._part[b, 0] = ti.Vector([ke, pe, res, fl, fr, mo])
+        _forces(self.st, self.binding, self.dashpot)
 
     def _diagnose(self) -> np.ndarray:
-        self._diagnose_k(self._stride)
-        return self._part.to_numpy()
+        _diagnose(self.st, self._stride, self.binding, self.dashpot)
+        return self.st.part.to_numpy()
 
     # ------------------------------------------------------------------ stepping
     def _step(self, n_steps: int, settle: SettleCriteria | None) -> None:
         s = settle or SettleCriteria()
         running = np.flatnonzero(self.st.get_sys()[:, SYS["status"]] == RUNNING).astype(np.int32)
-        self._active.from_numpy(np.pad(running, (0, self.B - running.size)))
+        # Indices of the systems still running: the parallel loop covers only these, so
+        # threads stay evenly loaded as systems settle at different times.
+        self.st.active.from_numpy(np.pad(running, (0, self.B - running.size)))
         args = (running.size, _stride(running.size), int(n_steps), int(settle is not None),
                 max(1, int(s.check_every)), s.force_tol, s.kinetic_tol)  # fmt: skip
         if self.registers:
-            registers.advance(self.st, self._active, *args, self.overlap_limit, self.N, self.scheme,
+            registers.advance(self.st, self.st.active, *args, self.overlap_limit, self.N, self.scheme,
                               self.binding, self.dashpot, self.events)  # fmt: skip
         else:
-            self._advance(*args)
+            _advance(self.st, *args, self.overlap_limit, self.scheme, self.binding, self.dashpot)
+
+
+@ti.kernel
+def _forces(st: ti.template(), binding: ti.template(), dashpot: ti.template()):
+    for b, i in ti.ndrange(st.B, st.N):
+        st.force[b, i] = gather_all(st, st.src, b, i, 1.0 / st.dt[b], st.rc[b], binding, dashpot)
+
+
+@ti.kernel
+def _advance(st: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i64, settle: ti.i32,
+             check_every: ti.i64, f_tol: float, ke_tol: float, overlap_limit: float, scheme: ti.template(),
+             binding: ti.template(), dashpot: ti.template()):  # fmt: skip
+    """The fields loop: up to n_steps steps of every active system, each system serial in one thread."""
+    order = ti.static(SCHEMES[scheme].ORDER)
+    for t in range(n_active * stride):
+        if t % stride != 0:
+            continue
+        b = st.active[t // stride]
+        # Per-system counters live in registers during the chunk: writing them to
+        # adjacent field slots every step would share cache lines between threads.
+        dt = st.dt[b]
+        inv_dt = 1.0 / dt
+        half_dt2 = 0.5 * dt * dt
+        c0, rc = st.c0[b], st.rc[b]
+        status = st.status[b]
+        steps = st.steps[b]
+        cap = st.max_steps[b]
+        for _ in range(n_steps):
+            status = cap_status(status, steps, cap)
+            if status != RUNNING:
+                break
+            for i in range(st.N):
+                r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, order)
+                store_derivatives(st, b, i, order, SCHEMES[scheme].predict(r0, r1, r2, r3, r4, r5))
+            for i in range(st.N):
+                st.force[b, i] = gather_all(st, st.src, b, i, inv_dt, rc, binding, dashpot)
+            bad = -1
+            for i in range(st.N):
+                r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, order)
+                h2m = half_dt2 / st.mass[b, i]
+                r = SCHEMES[scheme].correct(r0, r1, r2, r3, r4, r5, h2m, st.force[b, i], st.free[b, i], c0)
+                store_derivatives(st, b, i, order, r)
+                if not_finite(st.r[0, b, i]):
+                    bad = i
+            steps, status, due = after_step(st, b, status, steps, bad, check_every)
+            if due:
+                worst, worst_i = 0.0, -1
+                res, ke = 0.0, 0.0
+                for i in range(st.N):
+                    for j in range(i + 1, st.N):
+                        worst, worst_i = worse(worst, worst_i, _relative_overlap(st, b, i, j), i)
+                    res, ke = add_quiet(res, ke, st.force[b, i], st.free[b, i], st.r[1, b, i], inv_dt, st.mass[b, i])
+                status = judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, f_tol, ke_tol)
+        st.status[b] = status
+        st.steps[b] = steps
+
+
+@ti.kernel
+def _diagnose(st: ti.template(), stride: ti.i32, binding: ti.template(), dashpot: ti.template()):
+    for t in range(st.B * stride):
+        if t % stride != 0:
+            continue
+        b = t // stride
+        inv_dt = 1.0 / st.dt[b]
+        rc = st.rc[b]
+        ke, pe, res, fl, fr, mo = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        for i in range(st.N):
+            f = gather_all(st, st.src, b, i, inv_dt, rc, binding, dashpot)
+            st.force[b, i] = f
+            ke, res, fl, fr = add_grain_terms(st, b, i, f, inv_dt, ke, res, fl, fr)
+            for j in range(i + 1, st.N):
+                pe, mo = add_pair_terms(st, st.src, b, i, j, rc, pe, mo, binding)
+        st.part[b, 0] = ti.Vector([ke, pe, res, fl, fr, mo])
 
 
 @ti.func

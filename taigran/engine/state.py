@@ -4,12 +4,19 @@ One kernel per direction instead of a ``from_numpy`` / ``to_numpy`` per field: T
 each of those separately, which was half the start-up time of an engine.
 """
 
+import weakref
+
 import numpy as np
 import taichi as ti
 
 from .. import backend
 from ..physics.pair import N_PAIR_PARAMS
+from ..physics.sums import StateSource
 from .systems import ORDER, SYS
+
+DIAG_COLUMNS = ("kinetic", "potential", "residual", "f_left", "f_right", "max_overlap")
+# States of engines that are gone, by shape, for the next engine of that shape (see acquire_state).
+_FREE: dict[tuple, list["State"]] = {}
 
 
 @ti.data_oriented
@@ -50,6 +57,9 @@ class State:
         self.fail_grain = ti.field(ti.i32, shape=B)
         self.fail_reason = ti.field(ti.i32, shape=B)
         self.bad = ti.field(ti.i32, shape=B)  # a grain whose position became non-finite (grains layout)
+        self.active = ti.field(ti.i32, shape=B)  # the systems a batched chunk runs (indices, padded)
+        self.part = ti.Vector.field(len(DIAG_COLUMNS), real, shape=(B, 1))  # per-system diagnostic sums
+        self.src = StateSource(self)  # positions and velocities as the sums read them
 
     def np_real(self):
         return np.float64 if self.real == ti.f64 else np.float32
@@ -68,6 +78,7 @@ class State:
             self.free[b, i] = ti.Vector([greal[b, i, 2], greal[b, i, 3]])
             self.gtype[b, i] = gint[b, i, 0]
             self.end[b, i] = gint[b, i, 1]
+            self.force[b, i] = ti.zero(self.force[b, i])
         for b, p, q in ti.ndrange(self.B, 3, 3):
             self.kbb[b, p, q] = kbb[b, p, q]
         for b in range(self.B):
@@ -122,6 +133,22 @@ class State:
 
     def set_sys(self, values: np.ndarray) -> None:
         self._put_sys(np.ascontiguousarray(values, dtype=np.int64))
+
+
+def acquire_state(n_systems: int, n_grains: int, owner: object) -> State:
+    """A State of this shape for ``owner`` (an engine), reused from an engine that is gone when one is free.
+
+    Kernels take the State as a compile-time argument, so an engine built on a reused State runs
+    the kernels already compiled for it instead of compiling its own: most of a test suite's or a
+    sweep's start-up. Taichi does not free fields, so reuse also keeps memory from growing with
+    every engine made. The State goes back when ``owner`` is garbage collected; the engine loads
+    every field it reads before it reads it.
+    """
+    key = (n_systems, n_grains, backend.real(), backend.epoch())
+    free = _FREE.setdefault(key, [])
+    st = free.pop() if free else State(n_systems, n_grains)
+    weakref.finalize(owner, free.append, st)
+    return st
 
 
 @ti.func
