@@ -18,7 +18,7 @@ from ..integrators import SCHEMES
 from ..physics.sums import gather_all
 from . import registers
 from .base import Engine
-from .checks import add_grain_terms, add_pair_terms, add_quiet, after_step, cap_status, judge, not_finite, worse
+from .checks import add_grain_terms, add_pair_terms, add_quiet, after_step, judge, next_step, not_finite, worse
 from .state import load_derivatives, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
@@ -108,9 +108,10 @@ def _advance(st: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i6
         status = st.status[b]
         steps = st.steps[b]
         cap = st.max_steps[b]
-        for _ in range(n_steps):
-            status = cap_status(status, steps, cap)
-            if status != RUNNING:
+        k, go = ti.i64(0), True
+        while go:
+            status, k, go = next_step(status, steps, cap, k, n_steps)
+            if not go:
                 break
             for i in range(st.N):
                 r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, order)

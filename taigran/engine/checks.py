@@ -38,11 +38,17 @@ def fail(st: ti.template(), b, steps, grain, reason):
 
 
 @ti.func
-def cap_status(status, steps, cap):
-    """``capped`` once a running system has taken its cap of steps (checked before each step)."""
-    if status == RUNNING and steps >= cap:
-        status = CAPPED
-    return status
+def next_step(status, steps, cap, k, n_steps):
+    """Before step k of a chunk of n_steps: (status, k + 1, go); ``capped`` once a running system has
+    taken its cap of steps; ``go`` false when the chunk is done or the system stopped."""
+    go = False
+    if k < n_steps and status == RUNNING:
+        if steps >= cap:
+            status = CAPPED
+        else:
+            go = True
+            k += 1
+    return status, k, go
 
 
 @ti.func

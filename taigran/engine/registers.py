@@ -16,8 +16,7 @@ import taichi as ti
 from ..integrators import SCHEMES
 from ..physics.pair import BY_OVERLAP
 from ..physics.sums import pairs_once
-from .checks import add_quiet, after_step, cap_status, judge, not_finite, worse
-from .systems import RUNNING
+from .checks import add_quiet, after_step, judge, next_step, not_finite, worse
 
 # Measured against the fields loop (Gear-5, one system, 2026-12-16): 3.7x faster at N = 8, 1.9x at
 # 15, 1.25x at 20, 1.04x at 24 and 0.8x at 32, where the local vectors no longer stay in registers.
@@ -124,9 +123,10 @@ def advance(
             kbb[p, q] = st.kbb[b, p, q]
         h2m = half_dt2 / mass
 
-        for _ in range(n_steps):
-            status = cap_status(status, steps, cap)
-            if status != RUNNING:
+        k, go = ti.i64(0), True
+        while go:
+            status, k, go = next_step(status, steps, cap, k, n_steps)
+            if not go:
                 break
             # ---- predict
             sx, sy, svx, svy, sax, say = rx0, ry0, rx1, ry1, rx2, ry2  # the step's start (events only)
