@@ -127,13 +127,15 @@ class LargeSimulation(Engine):
 
     @ti.func
     def _predict_correct(self, b, i, half_dt2):
-        """The integrator's ``predict`` then ``correct`` on grain i (each grain writes only its own slots)."""
+        """The integrator's ``predict`` then ``correct`` on grain i (each grain writes only its own slots);
+        returns the new derivatives, so the next step's prediction needs no reload."""
         st = self.st
         r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, self.integrator.ORDER)
         r0, r1, r2, r3, r4, r5 = self.integrator.predict(r0, r1, r2, r3, r4, r5)
         h2m = half_dt2 / st.mass[b, i]
         r = self.integrator.correct(r0, r1, r2, r3, r4, r5, h2m, st.force[b, i], st.free[b, i], st.c0[b])
         store_derivatives(st, b, i, self.integrator.ORDER, r)
+        return r
 
     @ti.func
     def flag_if_left_skin(self, b, i, x):
@@ -196,15 +198,15 @@ class LargeSimulation(Engine):
                 if self._go[None] != 0 and self.st.status[b] == RUNNING:
                     i = g - b * self.N
                     dt = self.st.dt[b]
-                    self._predict_correct(b, i, 0.5 * dt * dt)
-                    if not_finite(self.st.r[0, b, i]):
+                    r = self._predict_correct(b, i, 0.5 * dt * dt)
+                    if not_finite(r[0]):
                         ti.atomic_max(self.st.bad[b], i)
                         ti.atomic_or(self._flags[None], NONFINITE_FLAG)
                     else:
-                        x, v = self._predicted(b, i)
-                        self.px[b, i] = x
-                        self.pv[b, i] = v
-                        self.flag_if_left_skin(b, i, x)
+                        p = self.integrator.predict(r[0], r[1], r[2], r[3], r[4], r[5])
+                        self.px[b, i] = p[0]
+                        self.pv[b, i] = p[1]
+                        self.flag_if_left_skin(b, i, p[0])
         return self._done[None] * 4 + self._flags[None]
 
     @ti.kernel
