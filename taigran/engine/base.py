@@ -284,15 +284,15 @@ class Engine:
     def snapshot(self, system: int = 0, pairs: bool = False) -> Snapshot:
         """One system's state for an observer; with ``pairs`` also its force network."""
         forces = self.forces()[system]
-        sysv = self.st.get_sys()
-        step = int(sysv[system, SYS["steps"]])
+        r = self.derivatives()[:, system]
+        step = int(self.steps[system])
         spec = self.systems[system]
         snap = Snapshot(
             system=system,
             step=step,
             time=step * float(self.dts[system]),
-            positions=self.positions()[system],
-            velocities=self.velocities()[system],
+            positions=r[0],
+            velocities=r[1] / self.dts[system],
             forces=forces,
             diameters=np.full(self.N, spec.model.diameter),
             types=np.asarray(spec.types),

@@ -16,7 +16,7 @@ from .. import backend
 from ..errors import InputError
 from ..integrators import SCHEMES
 from ..physics.sums import gather_all
-from . import registers
+from . import registers as register_layout  # (``registers`` is also Simulation's argument)
 from .base import Engine
 from .checks import add_grain_terms, add_pair_terms, add_quiet, after_step, judge, next_step, not_finite, worse
 from .state import load_derivatives, store_derivatives
@@ -41,7 +41,7 @@ class Simulation(Engine):
         super().__init__(systems, dt, scheme, overlap_limit, dt_check)
         # Small systems step with the whole system in registers, bit-identical to the fields loop
         # and ~2x faster for the 15-grain strip; ``registers=False`` forces the fields loop.
-        limit = _registers_limit()
+        limit = register_layout.MAX_GRAINS
         self.registers = self.N <= limit if registers is None else bool(registers)
         if self.registers and self.N > limit:
             raise InputError("registers", registers, f"systems of at most {limit} grains")
@@ -77,7 +77,7 @@ class Simulation(Engine):
         args = (running.size, _stride(running.size), int(n_steps), int(settle is not None),
                 max(1, int(s.check_every)), s.force_tol, s.kinetic_tol)  # fmt: skip
         if self.registers:
-            registers.advance(self.st, self.st.active, *args, self.overlap_limit, self.N, self.scheme,
+            register_layout.advance(self.st, self.st.active, *args, self.overlap_limit, self.N, self.scheme,
                               self.binding, self.dashpot, self.events)  # fmt: skip
         else:
             _advance(self.st, *args, self.overlap_limit, self.scheme, self.binding, self.dashpot)
@@ -161,10 +161,6 @@ def _diagnose(st: ti.template(), stride: ti.i32, binding: ti.template(), dashpot
 def _relative_overlap(st: ti.template(), b, i, j):
     reach = 0.5 * (st.diam[b, i] + st.diam[b, j])
     return (reach - (st.r[0, b, i] - st.r[0, b, j]).norm()) / reach
-
-
-def _registers_limit() -> int:
-    return registers.MAX_GRAINS
 
 
 def _stride(n_systems: int) -> int:

@@ -92,15 +92,17 @@ class FireStepping:
 
     @property
     def running(self) -> np.ndarray:
-        return ~self.converged & (self.iterations < self._cap)
+        state = self._state()
+        return (state[:, 1] == 0) & (state[:, 0] < self._cap)
 
     def advance(self, n_steps: int, settle=None, raise_on_diverge: bool = True) -> None:
         """Up to ``n_steps`` more iterations of every system not yet converged (``settle`` is unused:
         FIRE stops at its own ``force_tol``)."""
         if self.force_tol is None:
             raise ValueError("FIRE needs force_tol (given to the constructor or to run())")
-        left = min(int(n_steps), self._cap - int(self.iterations.max()))
-        if left > 0 and self.running.any():
+        state = self._state()
+        left = min(int(n_steps), self._cap - int(state[:, 0].max()))
+        if left > 0 and ((state[:, 1] == 0) & (state[:, 0] < self._cap)).any():
             self._iterations(left)
 
     def checkpoint(self) -> None:

@@ -30,6 +30,7 @@ from ..engine import (
     Simulation,
     SystemSpec,
 )
+from ..engine import make_engine as engine_for
 from ..errors import InputError, SimulationDiverged
 from ..lattice import Lattice, concentration, format_config, parse_config
 from ..model import A, I, Model, contact_time
@@ -83,16 +84,10 @@ def random_config(scene: Scene) -> str:
 
 
 def make_engine(scene: Scene, specs: list[SystemSpec], dt: float | None = None):
-    """The small engine (systems in parallel) or, with a cutoff and many grains, the large one."""
-    from ..engine import LargeSimulation, use_large
-
+    """The engine layout the scene's size and cutoff call for (:func:`taigran.engine.make_engine`)."""
     i = scene.integrator
     dt = i.dt if dt is None else dt
-    if use_large(specs[0].n, scene.model.cutoff):
-        if i.events:
-            raise InputError("integrator.events", True, f"false for {specs[0].n} grains (small systems only)")
-        return LargeSimulation(specs, dt=dt, scheme=i.scheme, dt_check=i.dt_check)
-    return Simulation(specs, dt=dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events)
+    return engine_for(specs, dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events, cutoff=scene.model.cutoff)
 
 
 def omega_dt_of(scene: Scene, dt: float) -> float:
@@ -208,11 +203,8 @@ def _settle(scene: Scene, sim: Simulation, specs, mode: str, observers) -> Measu
         steps = int(math.ceil(proto.t_final / dt))
         drive(sim, steps, criteria, observers, proto.chunk_steps, "strain (settling)", raise_on_diverge=False)
     else:
-        from ..engine import LargeFire, LargeSimulation
-
         t_c = min(contact_time(s.model) for s in specs)
-        minimiser = LargeFire if isinstance(sim, LargeSimulation) else Fire
-        fire = minimiser(sim, dt_start=min(dt * 10, t_c / 10), dt_max=t_c / 10, force_tol=proto.force_tol)
+        fire = Fire(sim, dt_start=min(dt * 10, t_c / 10), dt_max=t_c / 10, force_tol=proto.force_tol)
         # An interrupted FIRE leaves no checkpoint (it takes seconds): a resume runs it again.
         drive(fire, int(math.ceil(proto.t_final / dt)), None, observers, proto.chunk_steps, "strain (FIRE)")
         fire.finish()
