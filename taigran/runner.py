@@ -91,11 +91,19 @@ def run_scene(
         with interrupts.deferred():
             result = PROTOCOLS[scene.protocol.kind].run(scene, observers, resume=checkpoint)
     except interrupts.RunInterrupted as exc:
-        if write and "result" in exc.state:
-            partial = RunRecord(scene, exc.state["result"], None, time.perf_counter() - start, arch, backend.versions())
-            write_outputs(partial, out_dir)
+        # A checkpoint is written whenever the protocol gave one (engine state or protocol meta);
+        # results.json too, partial where the protocol had finished systems, so --resume finds the scene.
+        saved = write and (exc.state.get("sim") is not None or exc.state.get("meta") or "result" in exc.state)
+        if saved:
+            if "result" in exc.state:
+                partial = RunRecord(
+                    scene, exc.state["result"], None, time.perf_counter() - start, arch, backend.versions()
+                )
+                write_outputs(partial, out_dir)
+            else:
+                io.write_json(out_dir / "results.json", {"complete": False, "scene": scene.to_dict()})
             save_checkpoint(out_dir, exc.state)
-        raise Interrupted(out_dir if write and "result" in exc.state else None) from None
+        raise Interrupted(out_dir if saved else None) from None
     wall = time.perf_counter() - start
     record = RunRecord(scene, result, None, wall, arch, backend.versions())
     if write:
