@@ -1,0 +1,70 @@
+"""The cost estimate before a run: its arithmetic, its stages per protocol, and when it warns."""
+
+import math
+import warnings
+
+import pytest
+
+from taigran import estimate
+from taigran.config import load_scene
+
+BIG_ALL_PAIRS = ["assembly.columns=40", "assembly.rows=26", 'assembly.config=""']
+
+
+def test_all_pairs_stage_counts_every_pair_and_every_step():
+    scene = load_scene("strain", BIG_ALL_PAIRS)
+    (stage,) = estimate.stages_of(scene)
+    n = stage.grains
+    assert stage.layout == "fields" and stage.pairs == n * (n - 1) / 2
+    assert stage.systems == len(scene.protocol.strains)
+    assert stage.steps == math.ceil(scene.protocol.t_final / scene.integrator.dt) and stage.bounded
+    # Systems run one per thread: twice the threads halves the time only while systems remain.
+    ns = estimate.NS_PER_PAIR_FIELDS
+    assert stage.seconds(1) == pytest.approx(stage.systems * stage.steps * stage.pairs * ns * 1e-9)
+    assert stage.seconds(stage.systems) == pytest.approx(stage.seconds(1) / stage.systems)
+    assert stage.seconds(1000) == stage.seconds(stage.systems)
+
+
+def test_the_40_by_26_all_pairs_strain_warns_with_what_would_shorten_it():
+    scene = load_scene("strain", BIG_ALL_PAIRS)
+    with pytest.warns(estimate.LongRunWarning) as record:
+        est = estimate.warn_if_long(scene, threads=2)
+    assert est.seconds > 3600  # hours of stepping, as a user found out the hard way
+    text = str(record[0].message)
+    assert "up to" in text and "h of stepping" in text
+    assert "model.cutoff" in text and "settle=fire" in text and "fewer strains" in text
+
+
+@pytest.mark.parametrize("name", ["strain", "collide", "table1", "block"])
+def test_shipped_scenes_do_not_warn(name):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", estimate.LongRunWarning)
+        est = estimate.warn_if_long(load_scene(name), threads=2)
+    assert est is not None and est.stages and est.seconds < estimate.WARN_SECONDS
+
+
+def test_reproduce_has_one_stage_per_mode_and_the_cell_list_is_chosen_like_the_engine():
+    scene = load_scene("table1")
+    stages = estimate.stages_of(scene)
+    assert [s.label for s in stages] == ["reproduce (paper)", "reproduce (FIRE)"]
+    assert stages[0].steps == round(scene.protocol.t_paper / scene.protocol.paper_dt)
+    block = estimate.stages_of(load_scene("block"))[0]
+    from taigran.engine.grains import use_large
+
+    assert (block.layout == "cells") == use_large(block.grains, block.cutoff)
+    # FIRE's typical iterations stay below its cap; the cell list visits ~pi rc^2 / sqrt(3) pairs per grain.
+    assert block.typical_steps < block.steps
+    assert block.pairs == pytest.approx(block.grains * math.pi * 2.5**2 / math.sqrt(3))
+
+
+def test_collide_steps_cover_the_approach():
+    scene = load_scene("collide", ["protocol.gap=10.0"])
+    (stage,) = estimate.stages_of(scene)
+    assert stage.steps * scene.integrator.dt >= 10.0 / scene.protocol.speed
+
+
+def test_formatting():
+    assert estimate.format_seconds(0.2) == "< 1 s"
+    assert estimate.format_seconds(30) == "~30 s"
+    assert estimate.format_seconds(600) == "~10 min"
+    assert estimate.format_seconds(7200) == "~2.0 h"
