@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
+import re
+import sys
+import tempfile
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,6 +39,33 @@ class RunRecord:
         return d
 
 
+def init_backend(scene: Scene) -> str:
+    b = scene.backend
+    backend.init(arch=b.arch, precision=b.precision, threads=b.threads or None)
+    return backend.actual_arch()
+
+
+RESULTS = "results.json"
+CHECKPOINT = "checkpoint.npz"
+MANIFEST = ".taigran-manifest.json"  # every file a run wrote; what --force removes
+LOCK = ".taigran.lock"  # flock'ed while a run writes the folder; holds the pid
+_OURS = (LOCK, MANIFEST)  # never listed in a manifest, never removed as stale
+
+
+class OutputError(InputError):
+    """The output folder could not be written at the end of a run; the results went to ``rescued``.
+
+    An InputError (exit 2 from the CLI): the folder is what was wrong, not the run.
+    """
+
+    def __init__(self, field: str, out_dir: Path, reason: str, rescued: Path | None, record=None):
+        where = f"the results were written to {rescued}/ instead" if rescued else "the results could not be saved"
+        super().__init__(field, str(out_dir), f"a folder the results can be written to ({reason}); {where}")
+        self.out_dir = out_dir
+        self.rescued = rescued
+        self.record = record
+
+
 def default_out_dir(scene: Scene) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     base = Path("runs") / f"{scene.scene.name}-{stamp}"
@@ -44,12 +76,148 @@ def default_out_dir(scene: Scene) -> Path:
     return out
 
 
-def init_backend(scene: Scene) -> str:
-    b = scene.backend
-    backend.init(arch=b.arch, precision=b.precision, threads=b.threads or None)
-    return backend.actual_arch()
+def _reason(exc: OSError) -> str:
+    if exc.strerror:
+        return f"{exc.strerror}: {exc.filename}" if exc.filename else exc.strerror
+    return str(exc) or type(exc).__name__
 
 
+# ------------------------------------------------------------------ the output folder and its lock
+class OutputFolder:
+    """A folder a run writes: made, probed and locked before any work, released after the last write.
+
+    The lock is ``fcntl.flock`` on ``.taigran.lock`` inside the folder; the OS drops it when the
+    process ends however it ends, so a crashed run leaves no stale lock. Folders this run made
+    that hold nothing when it is released (the run failed before writing) are removed again.
+    """
+
+    def __init__(self, path: Path, field: str, created: list[Path], fd: int):
+        self.path, self.field, self.created, self._fd = path, field, created, fd
+
+    @classmethod
+    def acquire(cls, path: Path | None, field: str, scene: Scene | None = None, force: bool = False,
+                existing: bool = False) -> OutputFolder:  # fmt: skip
+        """``path`` None: a new folder under runs/ named after the scene. ``existing``: resume into it."""
+        created: list[Path] = []
+        try:
+            if path is None:
+                path, created = _claim_default(scene)
+            elif not existing:
+                created = _make_dirs(path)
+            fd = _lock(path, field)
+        except OSError as exc:
+            _remove_empty(created)
+            raise InputError(field, str(path), f"a folder taigran can create and write ({_reason(exc)})") from None
+        except BaseException:
+            _remove_empty(created)
+            raise
+        folder = cls(path, field, created, fd)
+        try:
+            _probe(path)
+            if not force and not existing and ((path / RESULTS).exists() or (path / MANIFEST).exists()):
+                raise InputError(
+                    field, str(path), f"a new or empty folder: it already holds {RESULTS} (use --force to overwrite)"
+                )
+        except OSError as exc:
+            folder.release()
+            raise InputError(field, str(path), f"a folder taigran can create and write ({_reason(exc)})") from None
+        except BaseException:
+            folder.release()
+            raise
+        return folder
+
+    def release(self) -> None:
+        """Drop the lock (removing the lock file) and any folder this run made that stayed empty."""
+        if self._fd is None:
+            return
+        try:
+            (self.path / LOCK).unlink(missing_ok=True)  # while held: a waiting run re-checks the inode
+        except OSError:
+            pass
+        os.close(self._fd)
+        self._fd = None
+        _remove_empty(self.created)
+
+
+def _make_dirs(path: Path) -> list[Path]:
+    """mkdir -p; the folders it made, outermost first."""
+    missing, p = [], path
+    while not os.path.lexists(p) and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    path.mkdir(parents=True, exist_ok=True)
+    if not path.is_dir():
+        raise NotADirectoryError(20, "Not a directory", str(path))
+    return missing[::-1]
+
+
+def _claim_default(scene: Scene) -> tuple[Path, list[Path]]:
+    """runs/NAME-DATE-TIME[-k]: made with exist_ok=False, so two runs started together get two folders."""
+    created = _make_dirs(Path("runs"))
+    while True:
+        path = default_out_dir(scene)
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue
+        except BaseException:
+            _remove_empty(created)
+            raise
+        return path, created + [path]
+
+
+def _remove_empty(created: list[Path]) -> None:
+    for d in reversed(created):
+        try:
+            d.rmdir()  # only if empty: never anything a person put there
+        except OSError:
+            return
+
+
+def _lock(folder: Path, field: str) -> int:
+    path = folder / LOCK
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise InputError(
+                field, str(folder), f"a folder no other run is writing: another taigran run (pid {holder}) holds it"
+            ) from None
+        except BaseException:
+            os.close(fd)
+            raise
+        try:  # the run that held it may have removed the lock file just before releasing it
+            st, now = os.fstat(fd), os.stat(path)
+            same = (st.st_dev, st.st_ino) == (now.st_dev, now.st_ino)
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def _probe(folder: Path) -> None:
+    """Write, flush and remove a small file the way the results will be written."""
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".taigran-probe-", suffix=".tmp")
+    try:
+        os.write(fd, b"taigran probe\n")
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+        os.unlink(tmp)
+
+
+# ------------------------------------------------------------------ running a scene
 def run_scene(
     scene: Scene | str | None,
     overrides: dict | list[str] | None = None,
@@ -61,30 +229,41 @@ def run_scene(
 ) -> RunRecord:
     """Load (if given a name), run and, unless ``write=False``, write a scene's outputs.
 
-    A run in which some systems diverged writes the others' results, then raises
-    the first divergence. An existing results folder is only overwritten with ``force``.
+    The output folder is made, probed and locked before any work (an InputError if it cannot be
+    written or another run holds it) and stays locked until the last file is written. A run in
+    which some systems diverged writes the others' results, then raises the first divergence.
+    An existing results folder is only overwritten with ``force``, which first removes the files
+    the previous run's manifest lists. If the folder cannot be written at the end after all, the
+    results go to a fallback folder (``rescue_dirs``) and an OutputError says where.
     """
+    folder = None
     checkpoint = None
     if resume is not None:
         if overrides or scene is not None:
             raise InputError("--resume", str(resume), "alone: the scene and its overrides come from the folder")
-        scene, checkpoint = load_checkpoint(Path(resume))
-        out, force = resume, True
-    elif not isinstance(scene, Scene):
-        scene = load_scene(scene, overrides)
-    out_dir = None
-    if write:
-        out_dir = Path(out) if out else Path(scene.output.dir) if scene.output.dir else default_out_dir(scene)
-        if (out_dir / "results.json").exists() and not force:
-            raise InputError(
-                "--out",
-                str(out_dir),
-                "a new or empty folder: it already holds results.json (use --force to overwrite)",
-            )
-        try:  # a folder that cannot be made should fail now, not after the run
-            out_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise InputError("--out", str(out_dir), f"a folder that can be created ({exc.strerror})") from None
+        path = Path(resume)
+        if not (path / RESULTS).is_file():
+            raise InputError("--resume", str(path), f"a folder written by an interrupted run (no {RESULTS} here)")
+        folder = OutputFolder.acquire(path, "--resume", existing=True)
+        try:
+            scene, checkpoint = load_checkpoint(path)
+        except BaseException:
+            folder.release()
+            raise
+    else:
+        if not isinstance(scene, Scene):
+            scene = load_scene(scene, overrides)
+        if write:
+            path = Path(out) if out else Path(scene.output.dir) if scene.output.dir else None
+            folder = OutputFolder.acquire(path, "--out", scene, force=force)
+    try:
+        return _run(scene, checkpoint, folder, observers)
+    finally:
+        if folder is not None:
+            folder.release()
+
+
+def _run(scene: Scene, checkpoint: dict | None, folder: OutputFolder | None, observers) -> RunRecord:
     start = time.perf_counter()
     arch = init_backend(scene)
     try:
@@ -93,29 +272,33 @@ def run_scene(
     except interrupts.RunInterrupted as exc:
         # A checkpoint is written whenever the protocol gave one (engine state or protocol meta);
         # results.json too, partial where the protocol had finished systems, so --resume finds the scene.
-        saved = write and (exc.state.get("sim") is not None or exc.state.get("meta") or "result" in exc.state)
-        if saved:
-            if "result" in exc.state:
-                partial = RunRecord(
-                    scene, exc.state["result"], None, time.perf_counter() - start, arch, backend.versions()
-                )
+        state = exc.state
+        if folder is None or not (state.get("sim") is not None or state.get("meta") or "result" in state):
+            raise Interrupted(None) from None
+        partial = None
+        if "result" in state:
+            partial = RunRecord(scene, state["result"], None, time.perf_counter() - start, arch, backend.versions())
+
+        def write_partial(out_dir: Path) -> None:
+            if partial is not None:
                 write_outputs(partial, out_dir)
             else:
-                io.write_json(out_dir / "results.json", {"complete": False, "scene": scene.to_dict()})
-            save_checkpoint(out_dir, exc.state)
-        raise Interrupted(out_dir if saved else None) from None
+                io.write_json(out_dir / RESULTS, {"complete": False, "scene": scene.to_dict()})
+            save_checkpoint(out_dir, state, scene)
+
+        where, _ = _write_or_rescue(folder, scene, write_partial, drop_checkpoint=False)
+        raise Interrupted(where) from None
     wall = time.perf_counter() - start
     record = RunRecord(scene, result, None, wall, arch, backend.versions())
-    if write:
-        write_outputs(record, out_dir)
-        (out_dir / CHECKPOINT).unlink(missing_ok=True)
+    if folder is not None:
+        where, reason = _write_or_rescue(folder, scene, lambda d: write_outputs(record, d), drop_checkpoint=True)
+        record.out_dir = where
+        if reason is not None:
+            raise OutputError(folder.field, folder.path, reason, where, record)
     error = getattr(result, "error", None)
     if error is not None:
         raise error  # after the finished systems are written
     return record
-
-
-CHECKPOINT = "checkpoint.npz"
 
 
 class Interrupted(KeyboardInterrupt):
@@ -126,34 +309,253 @@ class Interrupted(KeyboardInterrupt):
         self.out_dir = out_dir
 
 
-def save_checkpoint(out_dir: Path, state: dict) -> None:
-    arrays = {f"sim_{k}": v for k, v in (state.get("sim") or {}).items()}
-    meta = json.dumps(io._clean(state.get("meta") or {}))
-    tmp = out_dir / f".{CHECKPOINT}.tmp.npz"
-    np.savez(tmp, meta=np.array(meta), **arrays)
-    os.replace(tmp, out_dir / CHECKPOINT)
-
-
-def load_checkpoint(folder: Path) -> tuple[Scene, dict]:
-    """The scene a folder's results were made with, and the checkpoint to continue from."""
-    results, ckpt = folder / "results.json", folder / CHECKPOINT
-    if not results.is_file():
-        raise InputError("--resume", str(folder), "a folder written by an interrupted run (no results.json here)")
-    if not ckpt.is_file():
-        raise InputError(
-            "--resume", str(folder), "an interrupted run's folder: this one has no checkpoint (it finished)"
-        )
-    data = json.loads(results.read_text())
-    scene = scene_from_dict(data["scene"], str(results))
-    with np.load(ckpt) as z:
-        sim = {k[4:]: z[k] for k in z.files if k.startswith("sim_")}
-        meta = json.loads(str(z["meta"]))
-    return scene, {"sim": sim or None, "meta": meta}
-
-
 def write_outputs(record: RunRecord, out_dir: Path) -> None:
     """results.json (every number, the scene, versions, timing), then the protocol's own files."""
     out_dir.mkdir(parents=True, exist_ok=True)
     record.out_dir = out_dir
-    io.write_json(out_dir / "results.json", record.to_dict())
+    io.write_json(out_dir / RESULTS, record.to_dict())
     record.result.write(out_dir, record.scene)
+
+
+# ------------------------------------------------------------------ writing, the manifest, the fallback
+def rescue_dirs() -> list[Path]:
+    """Where results go when their folder cannot be written, in order of preference.
+
+    ``$TAIGRAN_RESCUE_DIR``, else ``$XDG_CACHE_HOME/taigran/rescued`` (``~/.cache/...``): a per-user
+    folder that survives a reboot, beside taigran's kernel cache; then the system temp folder,
+    for a home that cannot be written either.
+    """
+    env = os.environ.get("TAIGRAN_RESCUE_DIR")
+    cache = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    first = Path(env) if env else Path(cache) / "taigran" / "rescued"
+    return [first, Path(tempfile.gettempdir()) / "taigran-rescued"]
+
+
+def _write_or_rescue(folder: OutputFolder, scene: Scene, writer, drop_checkpoint: bool) -> tuple[Path, str | None]:
+    """Write into the locked folder; on an OSError, into a new fallback folder: (where, why not there)."""
+    try:
+        _write_with_manifest(folder.path, scene, writer, drop_checkpoint)
+        return folder.path, None
+    except OSError as exc:
+        reason = _reason(exc)
+    print(f"taigran: error: could not write {folder.path}/ ({reason}); saving the results elsewhere", file=sys.stderr)
+    name = re.sub(r"[^\w.-]+", "_", scene.scene.name) or "run"
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    failures = []
+    for base in rescue_dirs():
+        try:
+            base.mkdir(parents=True, exist_ok=True)
+            k, rescue = 1, base / f"{name}-{stamp}"
+            while True:
+                try:
+                    rescue.mkdir()
+                    break
+                except FileExistsError:
+                    k += 1
+                    rescue = base / f"{name}-{stamp}-{k}"
+            _write_with_manifest(rescue, scene, writer, drop_checkpoint=False)
+        except OSError as exc:
+            failures.append(f"{base}: {_reason(exc)}")
+            continue
+        print(f"taigran: the results of this run are in {rescue}/", file=sys.stderr)
+        return rescue, reason
+    raise OutputError(folder.field, folder.path, f"{reason}; fallback folders failed too: {'; '.join(failures)}", None)
+
+
+def _listing(folder: Path) -> dict[str, tuple]:
+    """Every file under ``folder`` (relative POSIX paths) with what changes when it is rewritten."""
+    out = {}
+    for root, dirs, files in os.walk(folder):
+        dirs.sort()
+        for f in files:
+            p = Path(root) / f
+            rel = p.relative_to(folder).as_posix()
+            if rel in _OURS or (f.startswith(".") and f.endswith(".tmp")):
+                continue
+            try:
+                st = p.lstat()
+            except FileNotFoundError:
+                continue
+            out[rel] = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+    return out
+
+
+def _write_with_manifest(out_dir: Path, scene: Scene, writer, drop_checkpoint: bool) -> list[str]:
+    """Remove the previous run's files, run ``writer(out_dir)`` and list what it wrote in the manifest."""
+    previous = _previous_files(out_dir)
+    for rel in previous:
+        if rel != CHECKPOINT:  # kept until this run's results are safely written
+            (out_dir / rel).unlink(missing_ok=True)
+    before = _listing(out_dir)
+    done = False
+    try:
+        writer(out_dir)
+        if drop_checkpoint:
+            (out_dir / CHECKPOINT).unlink(missing_ok=True)
+        done = True
+    finally:
+        try:  # even after a failure: a later --force can then remove what got written
+            after = _listing(out_dir)
+            written = [rel for rel, st in after.items() if before.get(rel) != st]
+            written += [rel for rel in previous if rel in after and rel not in written]  # the kept checkpoint
+            _write_manifest(out_dir, scene, sorted(written))
+        except OSError:
+            if done:
+                raise
+    return written
+
+
+def _write_manifest(out_dir: Path, scene: Scene, files: list[str]) -> None:
+    entries = []
+    for rel in files:
+        p = out_dir / rel
+        entries.append({"path": rel, "bytes": p.stat().st_size, "sha256": io.sha256_file(p)})
+    io.write_json(
+        out_dir / MANIFEST,
+        {
+            "format": "taigran-manifest",
+            "version": 1,
+            "scene": scene.scene.name,
+            "scene_sha256": scene_hash(scene),
+            "pid": os.getpid(),
+            "written": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "files": entries,
+        },
+    )
+
+
+def read_manifest(folder: Path) -> dict | None:
+    """A folder's manifest: {relative path: entry}; None if it has none or it cannot be read."""
+    try:
+        data = json.loads((folder / MANIFEST).read_text())
+        entries = {e["path"]: e for e in data["files"]}
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError, TypeError, KeyError) as exc:
+        warnings.warn(f"{folder / MANIFEST} cannot be read ({exc}); ignoring it", stacklevel=2)
+        return None
+    return {rel: e for rel, e in entries.items() if _inside(rel)}
+
+
+def _inside(rel) -> bool:
+    """A relative path within the folder: a manifest never makes --force touch anything outside it."""
+    if not isinstance(rel, str) or not rel:
+        return False
+    p = Path(rel)
+    return not p.is_absolute() and ".." not in p.parts and rel not in _OURS
+
+
+def _previous_files(folder: Path) -> list[str]:
+    """The files an earlier run wrote here: its manifest's list, of those that are still plain files.
+
+    A folder with results.json but no manifest was written by a taigran older than manifests:
+    only the files the runner itself always writes (results.json, checkpoint.npz) are known to
+    be its; the others are left in place, named in a warning.
+    """
+    listed = read_manifest(folder)
+    if listed is None:
+        if not (folder / RESULTS).exists():
+            return []
+        listed = {RESULTS: {}, CHECKPOINT: {}}
+        others = sorted(set(_listing(folder)) - set(listed))
+        if others:
+            warnings.warn(
+                f"{folder} has {RESULTS} but no {MANIFEST} (an older taigran wrote it): replacing {RESULTS}, "
+                f"leaving {', '.join(others[:10])}{' ...' if len(others) > 10 else ''} (delete them if stale)",
+                stacklevel=2,
+            )
+    return [rel for rel in listed if (folder / rel).is_file() and not (folder / rel).is_symlink()]
+
+
+# ------------------------------------------------------------------ checkpoints
+def scene_hash(scene: Scene) -> str:
+    """sha256 of the canonical JSON of ``scene.to_dict()``."""
+    return io.sha256_text(io.canonical_json(scene.to_dict()))
+
+
+def save_checkpoint(out_dir: Path, state: dict, scene: Scene | None = None) -> None:
+    """checkpoint.npz: the engine state (``sim_*`` arrays), the protocol's meta, the scene and its hash."""
+    arrays = {f"sim_{k}": v for k, v in (state.get("sim") or {}).items()}
+    extra = {}
+    if scene is not None:
+        text = io.canonical_json(scene.to_dict())
+        extra = {"scene": np.array(text), "scene_sha256": np.array(io.sha256_text(text))}
+    meta = json.dumps(io._clean(state.get("meta") or {}))
+    with io.atomic_open(out_dir / CHECKPOINT, "wb") as fh:
+        np.savez(fh, meta=np.array(meta), **extra, **arrays)
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def scene_differences(a: dict, b: dict) -> list[str]:
+    """The dotted keys whose values differ between two scene dicts."""
+    fa, fb = _flat(a), _flat(b)
+    missing = object()
+    return sorted(k for k in set(fa) | set(fb) if fa.get(k, missing) != fb.get(k, missing))
+
+
+def load_checkpoint(folder: Path) -> tuple[Scene, dict]:
+    """The scene a folder's results were made with, and the checkpoint to continue from.
+
+    Refused (InputError, naming the file): a results.json or checkpoint.npz that cannot be read
+    whole, a checkpoint that differs from what the manifest says was written, and a scene in
+    results.json that differs from the checkpoint's (the dotted keys are listed).
+    """
+    folder = Path(folder)
+    results, ckpt = folder / RESULTS, folder / CHECKPOINT
+    if not results.is_file():
+        raise InputError("--resume", str(folder), f"a folder written by an interrupted run (no {RESULTS} here)")
+    if not ckpt.is_file():
+        raise InputError(
+            "--resume", str(folder), "an interrupted run's folder: this one has no checkpoint (it finished)"
+        )
+    try:
+        data = json.loads(results.read_text())
+        if not isinstance(data, dict) or not isinstance(data.get("scene"), dict):
+            raise ValueError("no scene in it")
+    except (OSError, ValueError) as exc:
+        raise InputError(
+            "--resume", str(results), f"the results of an interrupted run, readable whole ({exc}): it is damaged"
+        ) from None
+    listed = (read_manifest(folder) or {}).get(CHECKPOINT, {})
+    if listed.get("sha256") and io.sha256_file(ckpt) != listed["sha256"]:
+        raise InputError(
+            "--resume", str(ckpt), f"the checkpoint the run wrote: its sha256 differs from {MANIFEST}'s (damaged?)"
+        )
+    try:
+        with np.load(ckpt, allow_pickle=False) as z:
+            sim = {k[4:]: np.array(z[k]) for k in z.files if k.startswith("sim_")}
+            meta = json.loads(str(z["meta"]))
+            stored = str(z["scene"]) if "scene" in z.files else None
+            stored_hash = str(z["scene_sha256"]) if "scene_sha256" in z.files else None
+    except Exception as exc:  # noqa: BLE001 - zip, npy and JSON each fail in their own way on a damaged file
+        raise InputError(
+            "--resume",
+            str(ckpt),
+            f"a checkpoint readable whole ({type(exc).__name__}: {exc}): it is truncated or damaged",
+        ) from None
+    scene = scene_from_dict(data["scene"], str(results))
+    if stored is None:  # a checkpoint from before scenes were stored in them
+        warnings.warn(f"{ckpt} does not record its scene; resuming with the scene in {results}", stacklevel=2)
+        return scene, {"sim": sim or None, "meta": meta}
+    if io.sha256_text(stored) != stored_hash:
+        raise InputError("--resume", str(ckpt), "a checkpoint whose scene matches its hash: it is damaged")
+    ck_scene = scene_from_dict(json.loads(stored), str(ckpt))
+    canon = lambda sc: json.loads(io.canonical_json(sc.to_dict()))  # noqa: E731
+    diff = scene_differences(canon(scene), canon(ck_scene))
+    if diff:
+        shown = ", ".join(diff[:12]) + (f" and {len(diff) - 12} more" if len(diff) > 12 else "")
+        raise InputError(
+            "--resume",
+            str(folder),
+            f"a folder whose {RESULTS} has the scene its {CHECKPOINT} was made with; they differ at {shown}",
+        )
+    return ck_scene, {"sim": sim or None, "meta": meta}
