@@ -1,0 +1,362 @@
+"""Output folders (issue 18): refused before any work when unwritable, locked while a run writes them,
+cleaned by --force from the previous run's manifest, checked on --resume, readable by others, and
+never losing the results when the last write fails."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import taigran
+from taigran import interrupts, io, protocols, runner, scene
+from taigran.config import ProtocolSection, load_scene, scene_from_dict
+from taigran.errors import InputError
+
+REPO = Path(__file__).resolve().parent.parent
+COLLIDE = ("collide", "--quiet", "--set", "protocol.phases=1")
+
+
+def _cli(*args, timeout=300):
+    env = dict(os.environ, TAIGRAN_CACHE_DIR=str(REPO / ".ticache"), TI_SKIP_VERSION_CHECK="ON")
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
+    return subprocess.run(
+        [sys.executable, "-m", "taigran.scene", *args], capture_output=True, text=True, env=env, timeout=timeout
+    )
+
+
+# ------------------------------------------------------------------ a protocol that costs nothing
+@dataclass
+class FakeSection(ProtocolSection):
+    kind: str = "fake"
+    files: str = ""  # the names of the files its result writes beside results.json, comma-separated
+    fail: str = ""  # "input": an InputError from inside the run; "interrupt": interrupted with a checkpoint
+
+
+@dataclass
+class FakeResult:
+    files: list
+
+    def to_dict(self):
+        return asdict(self)
+
+    def summary(self):
+        return "fake"
+
+    def write(self, out_dir, sc):
+        for name in self.files:
+            io.write_csv(out_dir / name, {"x": [1.0, 2.0]})
+
+
+def _run_fake(sc, observers=None, resume=None):
+    if sc.protocol.fail == "input":
+        raise InputError("protocol.fail", "input", "found late, inside the run")
+    if sc.protocol.fail == "interrupt":
+        raise interrupts.RunInterrupted({"sim": {"r": np.arange(6.0)}, "meta": {"done": 1}})
+    return FakeResult([f for f in sc.protocol.files.split(",") if f])
+
+
+@pytest.fixture
+def fake(monkeypatch, tmp_path):
+    monkeypatch.setitem(protocols.PROTOCOLS, "fake", protocols.ProtocolSpec("fake", FakeSection, _run_fake))
+    monkeypatch.setenv("TAIGRAN_RESCUE_DIR", str(tmp_path / "rescued"))
+
+    def make(files=(), fail=""):
+        return scene_from_dict(
+            {"scene": {"name": "f"}, "protocol": {"kind": "fake", "files": ",".join(files), "fail": fail}}
+        )
+
+    return make
+
+
+def _manifest(folder):
+    return sorted(e["path"] for e in json.loads((folder / runner.MANIFEST).read_text())["files"])
+
+
+# ------------------------------------------------------------------ preflight
+@pytest.mark.parametrize("out", ["/proc/x", "/proc/self", "/proc/1", "/proc/x/y"])
+def test_an_unwritable_out_is_refused_before_the_backend_or_the_protocol(out, monkeypatch):
+    def no_work(*args, **kwargs):
+        raise AssertionError("the run started")
+
+    monkeypatch.setattr(runner, "init_backend", no_work)
+    section = protocols.PROTOCOLS["collide"].section
+    monkeypatch.setitem(protocols.PROTOCOLS, "collide", protocols.ProtocolSpec("collide", section, no_work))
+    with pytest.raises(InputError) as err:
+        runner.run_scene(load_scene("collide"), out=out)
+    assert err.value.field == "--out" and err.value.value == out
+    assert "No such file or directory" in str(err.value)  # the OS's reason
+
+
+def test_the_cli_refuses_an_unwritable_out_with_exit_2_at_once():
+    t0 = time.perf_counter()
+    p = _cli(*COLLIDE, "--out", "/proc/self")
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.startswith("taigran: error: --out = '/proc/self'") and "internal error" not in p.stderr
+    assert "Traceback" not in p.stderr and time.perf_counter() - t0 < 60  # no compile, no run
+
+
+def test_a_folder_made_for_a_run_that_failed_on_input_is_removed(tmp_path, fake):
+    with pytest.raises(InputError, match="found late"):
+        runner.run_scene(fake(fail="input"), out=tmp_path / "new" / "deeper")
+    assert list(tmp_path.iterdir()) == []  # both folders it made; tmp_path (not its own) is kept
+    keep = tmp_path / "mine"
+    keep.mkdir()
+    with pytest.raises(InputError):
+        runner.run_scene(fake(fail="input"), out=keep)
+    assert keep.is_dir() and list(keep.iterdir()) == []  # existed before: left alone
+
+
+def test_a_late_input_error_in_a_real_protocol_leaves_no_folder(tmp_path):
+    with pytest.raises(InputError, match="model.k1"):  # collide checks k1 inside its run
+        taigran.run_scene("collide", {"model.k1": 1.0, "protocol.phases": 1}, out=tmp_path / "x")
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_default_folder_is_not_left_behind_either(tmp_path, fake, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(InputError):
+        runner.run_scene(fake(fail="input"))
+    assert not (tmp_path / "runs").exists()
+    record = runner.run_scene(fake())
+    assert record.out_dir.parent == Path("runs") and (record.out_dir / "results.json").is_file()
+
+
+# ------------------------------------------------------------------ the lock
+def test_a_second_run_into_a_locked_folder_is_refused_with_the_holders_pid(tmp_path):
+    out = tmp_path / "shared"
+    held = runner.OutputFolder.acquire(out, "--out", load_scene("collide"))
+    try:
+        p = _cli(*COLLIDE, "--out", str(out))
+        assert p.returncode == 2, p.stderr
+        assert f"another taigran run (pid {os.getpid()}) holds it" in p.stderr and str(out) in p.stderr
+        with pytest.raises(InputError, match="another taigran run"):
+            runner.OutputFolder.acquire(out, "--out", load_scene("collide"), force=True)
+        assert not (out / "results.json").exists()
+    finally:
+        held.release()
+    assert not out.exists()  # it made the folder and wrote nothing: released, it is gone
+    p = _cli(*COLLIDE, "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    assert sorted(os.listdir(out)) == [runner.MANIFEST, "results.json"]  # no lock file left
+    for name in os.listdir(out):  # readable by others: what open() gives under umask 022
+        assert (out / name).stat().st_mode & 0o777 == 0o644
+
+
+def test_the_lock_is_held_through_resume(tmp_path, fake):
+    out = tmp_path / "r"
+    with pytest.raises(runner.Interrupted):
+        runner.run_scene(fake(fail="interrupt"), out=out)
+    held = runner.OutputFolder.acquire(out, "--resume", existing=True)
+    try:
+        with pytest.raises(InputError, match="another taigran run"):
+            runner.run_scene(None, resume=out)
+    finally:
+        held.release()
+
+
+# ------------------------------------------------------------------ manifest and --force
+def test_force_removes_the_previous_runs_files_and_nothing_else(tmp_path, fake):
+    out = tmp_path / "o"
+    runner.run_scene(fake(files=["stale.csv", "both.csv"]), out=out)
+    assert _manifest(out) == ["both.csv", "results.json", "stale.csv"]
+    entry = json.loads((out / runner.MANIFEST).read_text())["files"][0]
+    assert entry["sha256"] == io.sha256_file(out / entry["path"]) and entry["bytes"] > 0
+    (out / "notes.txt").write_text("mine\n")
+    (out / "sub").mkdir()
+    (out / "sub" / "data.csv").write_text("mine too\n")
+    with pytest.raises(InputError, match="--force"):
+        runner.run_scene(fake(files=["both.csv"]), out=out)
+    runner.run_scene(fake(files=["both.csv"]), out=out, force=True)
+    assert not (out / "stale.csv").exists()
+    assert (out / "notes.txt").read_text() == "mine\n" and (out / "sub" / "data.csv").exists()
+    assert _manifest(out) == ["both.csv", "results.json"]
+
+
+def test_a_manifest_never_sends_force_outside_the_folder(tmp_path, fake):
+    out, outside = tmp_path / "o", tmp_path / "outside.txt"
+    outside.write_text("keep\n")
+    runner.run_scene(fake(), out=out)
+    data = json.loads((out / runner.MANIFEST).read_text())
+    data["files"] += [{"path": "../outside.txt"}, {"path": str(outside)}]
+    (out / runner.MANIFEST).write_text(json.dumps(data))
+    runner.run_scene(fake(), out=out, force=True)
+    assert outside.read_text() == "keep\n"
+
+
+def test_force_on_a_folder_from_before_manifests_replaces_results_and_names_the_rest(tmp_path, fake):
+    out = tmp_path / "old"
+    out.mkdir()
+    (out / "results.json").write_text("{}\n")
+    (out / "f_of_l.csv").write_text("old\n")
+    with pytest.warns(UserWarning, match=r"no \.taigran-manifest\.json.*f_of_l\.csv"):
+        runner.run_scene(fake(), out=out, force=True)
+    assert (out / "f_of_l.csv").read_text() == "old\n"  # not known to be ours: kept, and named
+    assert json.loads((out / "results.json").read_text())["scene"]["scene"]["name"] == "f"
+    assert _manifest(out) == ["results.json"]
+
+
+# ------------------------------------------------------------------ file modes
+@pytest.mark.parametrize(("umask", "mode"), [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])
+def test_outputs_get_the_mode_open_would_give(tmp_path, fake, umask, mode):
+    old = os.umask(umask)
+    try:
+        with pytest.raises(runner.Interrupted):  # results.json, checkpoint.npz and the manifest
+            runner.run_scene(fake(fail="interrupt"), out=tmp_path / "i")
+        runner.run_scene(fake(files=["a.csv"]), out=tmp_path / "c")  # io.write_csv
+    finally:
+        os.umask(old)
+    names = ["i/results.json", "i/checkpoint.npz", f"i/{runner.MANIFEST}", "c/a.csv", "c/results.json"]
+    assert {n: (tmp_path / n).stat().st_mode & 0o777 for n in names} == dict.fromkeys(names, mode)
+
+
+# ------------------------------------------------------------------ the fallback folder
+def test_a_failing_final_write_puts_the_results_in_the_fallback_folder(tmp_path, fake, monkeypatch, capsys):
+    out = tmp_path / "o"
+    real = FakeResult.write
+
+    def full_disk(self, out_dir, sc):
+        if out_dir == out:
+            raise OSError(errno.ENOSPC, "No space left on device", str(out_dir / "a.csv"))
+        real(self, out_dir, sc)
+
+    monkeypatch.setattr(FakeResult, "write", full_disk)
+    with pytest.raises(runner.OutputError) as err:
+        runner.run_scene(fake(files=["a.csv"]), out=out)
+    rescued = err.value.rescued
+    assert rescued.parent == tmp_path / "rescued" and rescued.name.startswith("f-")
+    assert sorted(os.listdir(rescued)) == [runner.MANIFEST, "a.csv", "results.json"]
+    assert isinstance(err.value, InputError)  # exit 2 from the CLI, not "internal error"
+    assert str(rescued) in str(err.value) and "No space left on device" in str(err.value)
+    assert str(rescued) in capsys.readouterr().err
+    assert err.value.record.out_dir == rescued
+    assert _manifest(out) == ["results.json"]  # what did get written there is listed, for --force
+
+
+def test_the_cli_names_the_fallback_folder_and_exits_2(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("TAIGRAN_RESCUE_DIR", str(tmp_path / "rescued"))
+    out = tmp_path / "o"
+    real, broken = io.write_json, {out}
+
+    def fail(path, data):
+        if broken & set(Path(path).parents):
+            raise OSError(errno.EIO, "Input/output error", str(path))
+        real(path, data)
+
+    monkeypatch.setattr(io, "write_json", fail)
+    assert scene.main([*COLLIDE, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    (rescued,) = (tmp_path / "rescued").iterdir()
+    assert f"the results of this run are in {rescued}/" in err and "internal error" not in err
+    assert json.loads((rescued / "results.json").read_text())["phases"] == 1
+
+    broken |= {rescued.parent, tmp_path / "o2"}  # and when the fallback cannot be written either: said, still exit 2
+    monkeypatch.setattr(runner, "rescue_dirs", lambda: [rescued.parent])
+    assert scene.main([*COLLIDE, "--out", str(tmp_path / "o2")]) == 2
+    err = capsys.readouterr().err
+    assert "fallback folders failed too" in err and "internal error" not in err
+
+
+def test_an_interrupt_whose_checkpoint_cannot_be_written_resumes_from_the_fallback(tmp_path, fake, monkeypatch):
+    out = tmp_path / "o"
+    real = runner.save_checkpoint
+
+    def fail_there(out_dir, state, sc=None):
+        if out_dir == out:
+            raise OSError(errno.EROFS, "Read-only file system", str(out_dir))
+        real(out_dir, state, sc)
+
+    monkeypatch.setattr(runner, "save_checkpoint", fail_there)
+    with pytest.raises(runner.Interrupted) as exc:
+        runner.run_scene(fake(fail="interrupt"), out=out)
+    rescued = exc.value.out_dir
+    assert rescued.parent == tmp_path / "rescued" and (rescued / "checkpoint.npz").is_file()
+    sc, ckpt = runner.load_checkpoint(rescued)
+    assert sc.protocol.fail == "interrupt" and ckpt["meta"] == {"done": 1}
+    assert np.array_equal(ckpt["sim"]["r"], np.arange(6.0))
+
+
+# ------------------------------------------------------------------ checkpoints on --resume
+@pytest.fixture
+def interrupted(tmp_path, fake):
+    out = tmp_path / "ck"
+    with pytest.raises(runner.Interrupted):
+        runner.run_scene(fake(fail="interrupt"), out=out)
+    return out
+
+
+def test_a_checkpoint_carries_its_scene_and_the_scene_hash(interrupted):
+    with np.load(interrupted / "checkpoint.npz") as z:
+        stored = str(z["scene"])
+        assert str(z["scene_sha256"]) == io.sha256_text(stored)
+    sc, ckpt = runner.load_checkpoint(interrupted)
+    assert json.loads(stored) == json.loads(io.canonical_json(sc.to_dict()))
+    assert runner.scene_hash(sc) == json.loads((interrupted / runner.MANIFEST).read_text())["scene_sha256"]
+    assert _manifest(interrupted) == ["checkpoint.npz", "results.json"]
+
+
+def test_a_truncated_checkpoint_is_refused_naming_it(interrupted):
+    ck = interrupted / "checkpoint.npz"
+    (interrupted / runner.MANIFEST).unlink()  # no hash to compare with: the zip itself must tell
+    ck.write_bytes(ck.read_bytes()[: ck.stat().st_size // 2])
+    with pytest.raises(InputError) as err:
+        runner.run_scene(None, resume=interrupted)
+    assert err.value.value == str(ck) and "truncated or damaged" in str(err.value)
+
+
+@pytest.mark.parametrize("manifest", [True, False])
+def test_a_bit_flipped_checkpoint_is_refused_naming_it(interrupted, manifest):
+    ck = interrupted / "checkpoint.npz"
+    if not manifest:
+        (interrupted / runner.MANIFEST).unlink()
+    data = bytearray(ck.read_bytes())
+    at = data.index(np.arange(6.0).tobytes())  # inside the stored array (the zip's CRC covers it)
+    data[at + 9] ^= 0x10
+    ck.write_bytes(bytes(data))
+    with pytest.raises(InputError) as err:
+        runner.load_checkpoint(interrupted)
+    assert err.value.value == str(ck)
+    assert ("sha256 differs" if manifest else "damaged") in str(err.value)
+
+
+def test_a_truncated_results_json_is_refused_naming_it(interrupted):
+    res = interrupted / "results.json"
+    res.write_text(res.read_text()[:40])
+    with pytest.raises(InputError) as err:
+        runner.run_scene(None, resume=interrupted)
+    assert err.value.value == str(res) and "damaged" in str(err.value)
+
+
+def test_a_scene_edited_in_results_json_is_refused_with_the_keys_that_differ(interrupted):
+    res = interrupted / "results.json"
+    data = json.loads(res.read_text())
+    data["scene"]["model"]["k_r"] = 2 * data["scene"]["model"]["k_r"]
+    data["scene"]["integrator"]["dt"] = data["scene"]["integrator"]["dt"] / 2
+    res.write_text(json.dumps(data))
+    with pytest.raises(InputError) as err:
+        runner.run_scene(None, resume=interrupted)
+    assert "they differ at integrator.dt, model.k_r" in str(err.value)
+    assert (interrupted / "checkpoint.npz").exists()  # refused: nothing touched
+
+
+def test_a_real_interrupted_strain_run_resumes_through_the_checks(tmp_path, monkeypatch):
+    overrides = ["protocol.settle=paper", "protocol.t_paper=40", "protocol.chunk_steps=200",
+                 "protocol.strains=[0,1e-4]", 'assembly.configs=["000 10 100 10 000 00"]']  # fmt: skip
+    out = tmp_path / "s"
+    monkeypatch.setattr(interrupts, "requested", lambda: True)
+    with pytest.raises(runner.Interrupted):
+        taigran.run_scene("strain", overrides, out=out)
+    assert "checkpoint.npz" in _manifest(out)
+    monkeypatch.undo()
+    record = taigran.run_scene(None, resume=out)
+    assert record.out_dir == out and not (out / "checkpoint.npz").exists()
+    assert _manifest(out) == ["f_of_l.csv", "f_of_l.png", "results.json"]
+    assert json.loads((out / "results.json").read_text())["complete"] is True
