@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import fcntl
 import json
 import os
 import re
@@ -14,6 +13,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+try:
+    import fcntl
+except ImportError:  # Windows: no flock; runs there are not locked
+    fcntl = None
 
 from . import backend, interrupts, io
 from .config import Scene, load_scene, scene_from_dict
@@ -107,7 +111,8 @@ class OutputFolder:
             fd = _lock(path, field)
         except OSError as exc:
             _remove_empty(created)
-            raise InputError(field, str(path), f"a folder taigran can create and write ({_reason(exc)})") from None
+            shown = str(path or "runs")
+            raise InputError(field, shown, f"a folder taigran can create and write ({_reason(exc)})") from None
         except BaseException:
             _remove_empty(created)
             raise
@@ -179,7 +184,8 @@ def _lock(folder: Path, field: str) -> int:
     while True:
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            if fcntl is not None:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
             os.close(fd)
@@ -338,7 +344,9 @@ def _write_or_rescue(folder: OutputFolder, scene: Scene, writer, drop_checkpoint
         return folder.path, None
     except OSError as exc:
         reason = _reason(exc)
-    print(f"taigran: error: could not write {folder.path}/ ({reason}); saving the results elsewhere", file=sys.stderr)
+    print(
+        f"taigran: could not write {folder.path}/ ({reason}); writing the results to a fallback folder", file=sys.stderr
+    )
     name = re.sub(r"[^\w.-]+", "_", scene.scene.name) or "run"
     stamp = time.strftime("%Y%m%d-%H%M%S")
     failures = []
@@ -363,26 +371,26 @@ def _write_or_rescue(folder: OutputFolder, scene: Scene, writer, drop_checkpoint
 
 
 def _listing(folder: Path) -> dict[str, tuple]:
-    """Every file under ``folder`` (relative POSIX paths) with what changes when it is rewritten."""
+    """The files in ``folder`` (not its subfolders: a run writes none, and --out may be a big tree)
+    with what changes when one is rewritten."""
     out = {}
-    for root, dirs, files in os.walk(folder):
-        dirs.sort()
-        for f in files:
-            p = Path(root) / f
-            rel = p.relative_to(folder).as_posix()
-            if rel in _OURS or (f.startswith(".") and f.endswith(".tmp")):
+    with os.scandir(folder) as entries:
+        for e in entries:
+            if e.name in _OURS or (e.name.startswith(".") and e.name.endswith(".tmp")):
                 continue
             try:
-                st = p.lstat()
+                if not e.is_file(follow_symlinks=False):
+                    continue
+                st = e.stat(follow_symlinks=False)
             except FileNotFoundError:
                 continue
-            out[rel] = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+            out[e.name] = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
     return out
 
 
 def _write_with_manifest(out_dir: Path, scene: Scene, writer, drop_checkpoint: bool) -> list[str]:
     """Remove the previous run's files, run ``writer(out_dir)`` and list what it wrote in the manifest."""
-    previous = _previous_files(out_dir)
+    previous, unknown = _previous_files(out_dir)
     for rel in previous:
         if rel != CHECKPOINT:  # kept until this run's results are safely written
             (out_dir / rel).unlink(missing_ok=True)
@@ -402,6 +410,13 @@ def _write_with_manifest(out_dir: Path, scene: Scene, writer, drop_checkpoint: b
         except OSError:
             if done:
                 raise
+    left = [rel for rel in unknown if rel not in written]
+    if left:
+        warnings.warn(
+            f"{out_dir} had {RESULTS} but no {MANIFEST} (an older taigran wrote it): {RESULTS} was replaced, "
+            f"{', '.join(left[:10])}{' ...' if len(left) > 10 else ''} left in place (delete them if stale)",
+            stacklevel=3,
+        )
     return written
 
 
@@ -445,26 +460,21 @@ def _inside(rel) -> bool:
     return not p.is_absolute() and ".." not in p.parts and rel not in _OURS
 
 
-def _previous_files(folder: Path) -> list[str]:
-    """The files an earlier run wrote here: its manifest's list, of those that are still plain files.
+def _previous_files(folder: Path) -> tuple[list[str], list[str]]:
+    """The files an earlier run wrote here (its manifest's list, those still plain files), and the
+    files that may be an earlier run's but are not known to be.
 
     A folder with results.json but no manifest was written by a taigran older than manifests:
     only the files the runner itself always writes (results.json, checkpoint.npz) are known to
-    be its; the others are left in place, named in a warning.
+    be its; the others are left in place, and named in a warning unless this run rewrites them.
     """
-    listed = read_manifest(folder)
+    listed, unknown = read_manifest(folder), []
     if listed is None:
         if not (folder / RESULTS).exists():
-            return []
+            return [], []
         listed = {RESULTS: {}, CHECKPOINT: {}}
-        others = sorted(set(_listing(folder)) - set(listed))
-        if others:
-            warnings.warn(
-                f"{folder} has {RESULTS} but no {MANIFEST} (an older taigran wrote it): replacing {RESULTS}, "
-                f"leaving {', '.join(others[:10])}{' ...' if len(others) > 10 else ''} (delete them if stale)",
-                stacklevel=2,
-            )
-    return [rel for rel in listed if (folder / rel).is_file() and not (folder / rel).is_symlink()]
+        unknown = sorted(set(_listing(folder)) - set(listed))
+    return [rel for rel in listed if (folder / rel).is_file() and not (folder / rel).is_symlink()], unknown
 
 
 # ------------------------------------------------------------------ checkpoints

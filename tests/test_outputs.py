@@ -151,6 +151,14 @@ def test_a_second_run_into_a_locked_folder_is_refused_with_the_holders_pid(tmp_p
         assert (out / name).stat().st_mode & 0o777 == 0o644
 
 
+def test_a_lock_file_left_by_a_killed_run_does_not_block(tmp_path, fake):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / runner.LOCK).write_text("999999\n")  # its process is gone: the OS dropped its flock
+    assert runner.run_scene(fake(), out=out).out_dir == out
+    assert not (out / runner.LOCK).exists()
+
+
 def test_the_lock_is_held_through_resume(tmp_path, fake):
     out = tmp_path / "r"
     with pytest.raises(runner.Interrupted):
