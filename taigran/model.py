@@ -65,32 +65,54 @@ def k_table(k1: float, k2: float, k_ee: float) -> np.ndarray:
     return t
 
 
-def _check_nonneg(name: str, value: object, positive: bool = False) -> None:
+# The range of the divisors k_r, m and D (the couplings k1, k2, k_EE, k_v: from 0 to its top). Units are the
+# user's (the scenes use D = m = 1), but within this range every derived quantity stays finite in
+# float64: D^2 (the area A0), k b_i b_j / r^2 at contact, k_r D^2, omega = sqrt(2 k_r / m), the
+# contact time, the sums over 5e7 grains, even with every number at its extreme at once.
+MAGNITUDE = (1e-9, 1e9)
+MAX_B = 10**6
+MAX_CUTOFF = 1e6  # units of D
+
+
+def _check_number(name: str, value: object, positive: bool = False) -> None:
+    """A finite number from 0 to MAGNITUDE's top; when ``positive`` (a divisor: k_r, m, D), within MAGNITUDE.
+
+    A tiny coupling (k1, k2, k_EE, k_v) only makes its force tiny, so those may be as small as they like.
+    """
+    low, high = MAGNITUDE
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
     if ok:
-        ok = value > 0 if positive else value >= 0
+        ok = (low <= value <= high) if positive else (0 <= value <= high)
     if not ok:
-        raise InputError(f"model.{name}", value, "a finite number " + ("> 0" if positive else ">= 0"))
+        span = f"> 0, from {low:g} to {high:g}" if positive else f">= 0, at most {high:g}"
+        raise InputError(
+            f"model.{name}",
+            value,
+            f"a finite number {span} (the scenes' units have D = m = 1; beyond this range "
+            "derived quantities such as D^2, k/r^2 or sqrt(k_r/m) are not representable)",
+        )
 
 
 def validate_model(m: Model) -> None:
     for name in ("k1", "k2", "k_v"):
-        _check_nonneg(name, getattr(m, name))
+        _check_number(name, getattr(m, name))
     for name in ("k_r", "mass", "diameter"):
-        _check_nonneg(name, getattr(m, name), positive=True)
+        _check_number(name, getattr(m, name), positive=True)
     if m.k_EE is not None:
-        _check_nonneg("k_EE", m.k_EE)
+        _check_number("k_EE", m.k_EE)
     if m.cutoff is not None:
         c = m.cutoff
-        if not isinstance(c, (int, float)) or isinstance(c, bool) or not c >= 1.0:
-            raise InputError("model.cutoff", c, "a number >= 1 (units of D: at least the contact distance)")
+        if not isinstance(c, (int, float)) or isinstance(c, bool) or not 1.0 <= c <= MAX_CUTOFF:
+            raise InputError(
+                "model.cutoff", c, f"a number from 1 to {MAX_CUTOFF:g} (units of D: at least the contact distance)"
+            )
     b = m.b
     if (
         not isinstance(b, (tuple, list))
         or len(b) != 3
-        or not all(isinstance(x, int) and not isinstance(x, bool) and x >= 1 for x in b)
+        or not all(isinstance(x, int) and not isinstance(x, bool) and 1 <= x <= MAX_B for x in b)
     ):
-        raise InputError("model.b", b, "three positive integers [b_A, b_E, b_I]")
+        raise InputError("model.b", b, f"three positive integers [b_A, b_E, b_I], each at most {MAX_B:,}")
 
 
 @dataclass(frozen=True)
