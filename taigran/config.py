@@ -11,17 +11,18 @@ from __future__ import annotations
 import copy
 import dataclasses
 import difflib
+import importlib.resources
 import math
 import tomllib
 import types
 import typing
 from dataclasses import dataclass, field
+from importlib.resources.abc import Traversable
 from pathlib import Path
 
 from .errors import InputError
 from .model import Model
 
-SCENE_DIR = Path(__file__).resolve().parent.parent / "scenes"
 MAX_GRAINS = 50_000_000
 MAX_I32 = 2**31 - 1
 MAX_STEPS = 2**62
@@ -74,6 +75,7 @@ class AssemblySection:
     seed: int = 0  # of the random placement
 
     def validate(self, src):
+        _at_least(self, "seed", 0, src)  # NumPy's generator refuses a negative seed
         if self.concentration is not None and not 0 <= self.concentration <= 1:
             raise InputError("assembly.concentration", self.concentration, "a fraction from 0 to 1", src)
         _at_least(self, "columns", 2, src)
@@ -96,6 +98,14 @@ class ProtocolSection:
 
     def validate_scene(self, scene: Scene) -> None:
         """Checks that need other sections (step counts over dt, bitstrings against the lattice)."""
+
+    def batch_shape(self, scene: Scene) -> tuple[int, int] | None:
+        """(systems in the batch, grains per system) of this protocol's run, computed without running
+        it, or None when unknown. A protocol may override it; the built-in kinds are counted by
+        ``BATCH_SHAPES`` below. The loader checks the engine options against it (``integrator.events``
+        needs a small system) and the command line the system to draw (``--system``)."""
+        count = BATCH_SHAPES.get(self.kind)
+        return count(scene) if count is not None else None
 
 
 @dataclass
@@ -132,24 +142,72 @@ SECTIONS = {
 
 
 # ------------------------------------------------------------------ loading
-def resolve_scene_path(name: str) -> Path:
-    """A scene name (a file in the scenes folder) or a path to a TOML file."""
-    p = Path(name)
-    if p.suffix == ".toml" or p.exists():
-        if not p.is_file():
-            raise InputError("scene", name, "an existing .toml file or a scene name: " + ", ".join(scene_names()))
-        return p
-    candidate = SCENE_DIR / f"{name}.toml"
-    if candidate.is_file():
-        return candidate
-    names = scene_names()
-    near = difflib.get_close_matches(name, names, n=1)
-    hint = f" (did you mean '{near[0]}'?)" if near else ""
-    raise InputError("scene", name, f"one of {', '.join(names)} or a path to a .toml file{hint}")
+def scene_dir() -> Traversable:
+    """The folder of the shipped scenes.
+
+    In a source checkout (run from the tree, or ``pip install -e .``) it is the repository's
+    ``scenes/`` beside the package; installed from a wheel, the same files are the package data of
+    ``taigran.scenes`` (pyproject.toml maps that package to ``scenes/``), read through
+    importlib.resources. The checkout is looked at first so that a tree on PYTHONPATH reads its
+    own scenes even where another checkout of taigran is installed.
+    """
+    root = Path(__file__).resolve().parent.parent
+    if (root / "pyproject.toml").is_file() and (root / "scenes").is_dir():
+        return root / "scenes"
+    try:
+        return importlib.resources.files("taigran.scenes")
+    except ModuleNotFoundError:  # an install without its package data: say so where a scene is asked for
+        return root / "scenes"
+
+
+def scene_files() -> dict[str, Traversable]:
+    """name -> file of every shipped scene, sorted by name."""
+    folder = scene_dir()
+    try:
+        entries = list(folder.iterdir())
+    except (FileNotFoundError, NotADirectoryError):
+        return {}
+    found = {e.name[: -len(".toml")]: e for e in entries if e.name.endswith(".toml") and e.is_file()}
+    return dict(sorted(found.items()))
 
 
 def scene_names() -> list[str]:
-    return sorted(p.stem for p in SCENE_DIR.glob("*.toml"))
+    return list(scene_files())
+
+
+def scene_descriptions() -> dict[str, str]:
+    """name -> the ``[scene] description`` of every shipped scene (a note when a file cannot be read)."""
+    out = {}
+    for name, f in scene_files().items():
+        try:
+            info = tomllib.loads(f.read_text(encoding="utf-8")).get("scene", {})
+            out[name] = str(info.get("description", "")) if isinstance(info, dict) else ""
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            out[name] = f"(unreadable: {exc})"
+    return out
+
+
+def resolve_scene_path(name: str) -> Traversable:
+    """A scene name (a file in the scenes folder) or a path to a TOML file."""
+    p = Path(name)
+    names = scene_names()
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise InputError("scene", name, "an existing .toml file or a scene name: " + ", ".join(names))
+        return p
+    files = scene_files()
+    if name in files:
+        return files[name]
+    if not names:
+        raise InputError(
+            "scene",
+            name,
+            f"a path to a .toml file: no scenes were found in {scene_dir()} (this installation of taigran "
+            "lacks its package data taigran/scenes/*.toml; reinstall it)",
+        )
+    near = difflib.get_close_matches(name, names, n=1)
+    hint = f" (did you mean '{near[0]}'?)" if near else ""
+    raise InputError("scene", name, f"one of {', '.join(names)} or a path to a .toml file{hint}")
 
 
 def parse_override(text: str) -> tuple[str, object]:
@@ -169,6 +227,11 @@ def parse_override(text: str) -> tuple[str, object]:
 
 
 def apply_overrides(data: dict, overrides: dict[str, object] | list[str] | None) -> dict:
+    """The scene's data with the overrides applied.
+
+    A table merges into what it overrides: ``model={k_r=60}`` changes model.k_r and keeps every
+    other key of the scene's [model] (nested tables merge the same way); any other value replaces.
+    """
     data = copy.deepcopy(data)
     if not overrides:
         return data
@@ -181,8 +244,17 @@ def apply_overrides(data: dict, overrides: dict[str, object] | list[str] | None)
             if not isinstance(nxt, dict):
                 raise InputError(f"--set {key}", value, f"'{part}' is a value, not a section")
             node = nxt
-        node[parts[-1]] = value
+        _merge(node, parts[-1], copy.deepcopy(value))
     return data
+
+
+def _merge(node: dict, key: str, value: object) -> None:
+    old = node.get(key)
+    if isinstance(value, dict) and isinstance(old, dict):
+        for k, v in value.items():
+            _merge(old, k, v)
+    else:
+        node[key] = value
 
 
 def load_scene(name: str, overrides: dict[str, object] | list[str] | None = None) -> Scene:
@@ -196,25 +268,54 @@ def load_scene(name: str, overrides: dict[str, object] | list[str] | None = None
         raise InputError("scene file", str(path), f"UTF-8 text ({exc.reason} at byte {exc.start})", str(path)) from None
     except OSError as exc:
         raise InputError("scene file", str(path), f"a readable file ({exc.strerror})", str(path)) from None
+    empty = not data
     data = apply_overrides(data, overrides)
+    if empty and "protocol" not in data:
+        raise InputError(
+            "scene file",
+            str(path),
+            f"a scene, with at least a [protocol] section and its kind (one of {', '.join(protocol_sections())}): "
+            f"this file is empty (the shipped scenes, in {scene_dir()}, are examples)",
+            str(path),
+        )
     scene = scene_from_dict(data, str(path))
     if not scene.scene.name or scene.scene.name == "scene":
-        scene.scene.name = path.stem
+        scene.scene.name = Path(path.name).stem
     return scene
 
 
 def scene_from_dict(data: dict, source: str = "<scene>") -> Scene:
-    unknown = set(data) - set(SECTIONS) - {"protocol"}
-    for key in sorted(unknown):
-        raise InputError(key, data[key], _unknown_msg(key, list(SECTIONS) + ["protocol"], "a section"), source)
+    """Validate a scene's data. ``[protocol]`` with its ``kind`` is required: it says which experiment
+    the file is (every other section has the paper's defaults), so an empty or mistyped file is
+    refused instead of running a default experiment."""
+    known = list(SECTIONS) + ["protocol"]
+    for key in sorted(set(data) - set(known)):
+        value = data[key]
+        owners = [n for n, cls in SECTIONS.items() if key in {f.name for f in dataclasses.fields(cls)}]
+        if not isinstance(value, dict) and owners:  # a field at the top of the file, outside any [section]
+            valid = (f"a field under its section's header: it is a field of [{owners[0]}] (fields belong in "
+                     f"one of the sections {', '.join(known)})")  # fmt: skip
+            raise InputError(key, value, valid, source)
+        raise InputError(key, value, _unknown_msg(key, known, "a section"), source)
+    kinds = protocol_sections()
+    proto = data.get("protocol")
+    if proto is None:
+        present = ", ".join(f"[{k}]" for k in data) or "no sections"
+        raise InputError(
+            "protocol",
+            "missing",
+            f"a [protocol] section with kind = one of {', '.join(kinds)} (this scene has {present}); "
+            "it names the experiment to run",
+            source,
+        )
+    if not isinstance(proto, dict):
+        raise InputError("protocol", proto, "a table", source)
+    if "kind" not in proto:
+        raise InputError("protocol.kind", "missing", f"one of {', '.join(kinds)}: the experiment to run", source)
     built = {}
     for name, cls in SECTIONS.items():
         built[name] = _build(cls, data.get(name, {}), name, source)
-    proto = data.get("protocol", {})
-    if not isinstance(proto, dict):
-        raise InputError("protocol", proto, "a table", source)
-    kinds = protocol_sections()
-    kind = proto.get("kind", "strain")
+    kind = proto["kind"]
     if not isinstance(kind, str) or kind not in kinds:
         raise InputError("protocol.kind", kind, f"one of {', '.join(kinds)}", source)
     built["protocol"] = _build(kinds[kind], proto, "protocol", source)
@@ -244,6 +345,56 @@ def _validate_across_sections(scene: Scene) -> None:
     scheme, mode = scene.integrator.scheme, scene.integrator.dt_check
     timestep.check([(scene.integrator.dt, m.k_r, m.mass)], scheme, mode, source=scene.source, warn=False)
     scene.protocol.validate_scene(scene)
+    _check_events(scene)
+
+
+def _check_events(scene: Scene) -> None:
+    """``integrator.events`` runs only in the register layout (small systems, no cell list): refuse it
+    here, before any work, where the scene's systems would run on another layout."""
+    if not scene.integrator.events:
+        return
+    shape = scene.protocol.batch_shape(scene)
+    if shape is None:
+        return  # unknown size: the engine refuses it when it is built
+    from .engine import registers
+    from .engine.grains import use_large
+
+    n, cutoff = shape[1], scene.model.cutoff
+    limit = registers.MAX_GRAINS
+    if use_large(n, cutoff):
+        why = (f"the scene's systems of {n:,} grains with model.cutoff = {cutoff:g} run on the grains layout "
+               "(cell list), which has no event-aware step")  # fmt: skip
+    elif n > limit:
+        why = f"the scene's systems have {n:,} grains; the event-aware step holds a system in registers"
+    else:
+        return
+    raise InputError("integrator.events", True, f"false here: {why} (systems of at most {limit} grains)", scene.source)
+
+
+def _strain_shape(scene: Scene) -> tuple[int, int]:
+    from .lattice import Lattice
+    from .protocols.settle import default_variants
+
+    n = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter).n
+    return len(default_variants(scene)) * len(scene.protocol.strains), n
+
+
+def _reproduce_shape(scene: Scene) -> tuple[int, int]:
+    from .lattice import Lattice
+    from .protocols.reproduce import reproduction_variants
+
+    n = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter).n
+    return len(reproduction_variants(scene)) * len(scene.protocol.strains), n
+
+
+# The batch of each built-in protocol (ProtocolSection.batch_shape), as its run builds it: strain
+# and reproduce one system per configuration (x k1/k2 ratio) x strain (protocols.settle.strain_systems),
+# collide one two-grain system per contact-onset phase.
+BATCH_SHAPES = {
+    "strain": _strain_shape,
+    "reproduce": _reproduce_shape,
+    "collide": lambda scene: (scene.protocol.phases, 2),
+}
 
 
 def _unknown_msg(key: str, names: list[str], what: str) -> str:
@@ -352,6 +503,12 @@ def _at_least(obj, name, low, src):
     value = getattr(obj, name)
     if value < low:
         raise InputError(f"{_section_of(obj)}.{name}", value, f"a number >= {low}", src)
+
+
+def __getattr__(name: str):
+    if name == "SCENE_DIR":  # the former constant: where the scenes are, now found when asked
+        return scene_dir()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _section_of(obj) -> str:

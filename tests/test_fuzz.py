@@ -186,7 +186,7 @@ def parses(literal: str) -> bool:
     return True
 
 
-BASE = {n: tomllib.loads((config.SCENE_DIR / f"{n}.toml").read_text()) for n in ("strain", "collide")}
+BASE = {n: tomllib.loads(config.scene_files()[n].read_text(encoding="utf-8")) for n in ("strain", "collide")}
 PROTOCOL_CLASS = {"strain": protocols.StrainProtocol, "collide": protocols.CollideProtocol}
 
 
