@@ -7,6 +7,7 @@ diverged, 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import traceback
 import warnings
@@ -21,10 +22,13 @@ examples:
   python -m taigran.scene strain --set protocol.strains=[0,5e-5,1e-4] protocol.settle=fire
   python -m taigran.scene collide --set integrator.scheme=verlet integrator.dt=1e-4
   python -m taigran.scene collide --set integrator.scheme=verlet integrator.events=true
+  python -m taigran.scene --set 'model={k_r=60, k_v=0.2}' block
 
 Any scene field can be overridden by its dotted name (section.field=value); the
 value is read as TOML (numbers, strings, lists, true/false) and a bare word as
-a string. Outputs go to --out DIR (default: a new folder under runs/):
+a string. A table merges into the section it names: model={k_r=60} changes
+model.k_r and keeps the scene's other model fields. NAME may come before or
+after the options. Outputs go to --out DIR (default: a new folder under runs/):
 results.json always; f_of_l.csv and f_of_l.png for the strain protocol.
 
 integrator.dt is checked against the contact's time scale (omega = sqrt(2 k_r / m)):
@@ -36,7 +40,7 @@ omega dt = 0.1 it warns; integrator.dt_check = "warn" or "off" changes that.
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m taigran.scene",
-        description="Run a taigran scene. NAME is a scene in scenes/ ("
+        description="Run a taigran scene. NAME is a shipped scene ("
         + ", ".join(taigran.scene_names())
         + ") or a path to a .toml file.",
         epilog=EPILOG,
@@ -63,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="continue an interrupted run from DIR's checkpoint (Ctrl-C or SIGTERM write one); NAME not needed",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--list", action="store_true", help="list the scenes and exit")
+    p.add_argument("--list", action="store_true", help="list the shipped scenes with their descriptions and exit")
     p.add_argument("--debug", action="store_true", help="show Python tracebacks")
     add_render_arguments(p)
     return p
@@ -76,18 +80,23 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
 def main(argv: list[str] | None = None) -> int:
     with warnings.catch_warnings():
         warnings.simplefilter("default", taigran.TimeStepWarning)
+        warnings.simplefilter("default", ThreadsWarning)
         warnings.showwarning = _one_line_warning
         return _main(argv)
 
 
 def _main(argv: list[str] | None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     if args.list:
-        for name in taigran.scene_names():
-            print(name)
+        descriptions = taigran.config.scene_descriptions()
+        width = max((len(n) for n in descriptions), default=0)
+        for name, text in descriptions.items():
+            print(f"{name:<{width}}  {text}".rstrip())
         return 0
+    _name_after_set(args)
     if not args.name and not args.resume:
-        build_parser().print_usage(sys.stderr)
+        parser.print_usage(sys.stderr)
         print("error: NAME is required (see --list)", file=sys.stderr)
         return 2
     overrides = list(args.overrides)
@@ -98,8 +107,12 @@ def _main(argv: list[str] | None) -> int:
         if args.resume and (args.name or overrides):
             raise taigran.InputError("--resume", args.resume, "alone: the scene and its overrides come from DIR")
         scene = None if args.resume else taigran.load_scene(args.name, overrides)
+        if scene is not None:
+            _warn_threads(scene.backend.threads)
         observers = [] if args.quiet else [taigran.Attached(taigran.ProgressBar(), 0)]
-        render_observers = observers_from_args(args)  # InputError (exit 2) before any simulation
+        shape = scene.protocol.batch_shape(scene) if scene is not None and (args.frames or args.gui) else None
+        # InputError (exit 2) before any simulation; --system against the batch where its size is known
+        render_observers = observers_from_args(args, systems=shape[0] if shape else None)
         try:
             record = taigran.run_scene(
                 scene,
@@ -141,6 +154,55 @@ def _main(argv: list[str] | None) -> int:
     print(record.result.summary())
     print(f"wall time {record.wall_s:.2f} s on {record.arch}; results in {record.out_dir}/")
     return 0
+
+
+def _name_after_set(args) -> None:
+    """``--set k=v NAME``: --set takes every word after it, NAME too; give NAME back.
+
+    With NAME missing, the one word among the overrides without '=' is NAME when it is the last
+    word or a scene that exists; any other word stays an override (and is reported as one).
+    """
+    if args.name or args.resume:
+        return
+    words = [k for k, o in enumerate(args.overrides) if "=" not in o]
+    if len(words) != 1:
+        return
+    k = words[0]
+    word = args.overrides[k]
+    if k == len(args.overrides) - 1 or _is_scene(word):
+        args.name = word
+        del args.overrides[k]
+
+
+def _is_scene(word: str) -> bool:
+    try:
+        taigran.config.resolve_scene_path(word)
+    except taigran.InputError:
+        return False
+    return True
+
+
+def cpu_count() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def _warn_threads(threads: int) -> None:
+    cores = cpu_count()
+    if threads > cores:
+        warnings.warn(
+            f"{threads} threads asked for on {cores} core{'s' if cores != 1 else ''}: the threads share the "
+            f"cores and the run is slower, not faster (0, the default, uses all {cores})",
+            ThreadsWarning,
+            stacklevel=2,
+        )
+
+
+class ThreadsWarning(UserWarning):
+    """More CPU threads asked for than the machine has cores."""
 
 
 def _main_and_release() -> int:

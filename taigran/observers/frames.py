@@ -328,11 +328,14 @@ def parse_size(value) -> tuple[int, int]:
     return w, h
 
 
-def observers_from_args(args) -> list[Attached]:
+def observers_from_args(args, systems: int | None = None) -> list[Attached]:
     """The observers the rendering flags ask for; an empty list when none do.
 
     Every flag is checked here, before any simulation: a bad value, or ``--gui``
     without a usable display, raises InputError (the CLI exits with status 2).
+    ``systems``, the batch size where it is known before the run
+    (``ProtocolSection.batch_shape``), bounds ``--system``; where it is not, the
+    first frame checks it.
     """
     gui = bool(getattr(args, "gui", False))
     frames = getattr(args, "frames", None)
@@ -347,6 +350,8 @@ def observers_from_args(args) -> list[Attached]:
     system = getattr(args, "system", 0)
     if isinstance(system, bool) or not isinstance(system, (int, np.integer)) or system < 0:
         raise InputError("--system", system, "a system index >= 0 (0 is the first system of the batch)")
+    if systems is not None and system >= systems:
+        raise InputError("--system", system, f"a system index from 0 to {systems - 1} (this run has {systems})")
     size = parse_size(getattr(args, "size", DEFAULT_SIZE) or DEFAULT_SIZE)
     bonds = bool(getattr(args, "bonds", False))
     out: list[Attached] = []
