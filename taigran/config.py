@@ -156,8 +156,8 @@ def scene_dir() -> Traversable:
         return root / "scenes"
     try:
         return importlib.resources.files("taigran.scenes")
-    except ModuleNotFoundError:  # an install without its package data: say so where a scene is asked for
-        return root / "scenes"
+    except ModuleNotFoundError:  # an install without its package data: where they should be, for the messages
+        return Path(__file__).resolve().parent / "scenes"
 
 
 def scene_files() -> dict[str, Traversable]:
@@ -289,7 +289,7 @@ def scene_from_dict(data: dict, source: str = "<scene>") -> Scene:
     the file is (every other section has the paper's defaults), so an empty or mistyped file is
     refused instead of running a default experiment."""
     known = list(SECTIONS) + ["protocol"]
-    for key in sorted(set(data) - set(known)):
+    for key in [k for k in data if k not in known]:  # in file order: the first one a reader meets
         value = data[key]
         owners = [n for n, cls in SECTIONS.items() if key in {f.name for f in dataclasses.fields(cls)}]
         if not isinstance(value, dict) and owners:  # a field at the top of the file, outside any [section]

@@ -90,6 +90,10 @@ def _main(argv: list[str] | None) -> int:
     args = parser.parse_args(argv)
     if args.list:
         descriptions = taigran.config.scene_descriptions()
+        if not descriptions:
+            print(f"taigran: error: no scenes found in {taigran.config.scene_dir()} (this installation lacks "
+                  "its package data taigran/scenes/*.toml; reinstall it)", file=sys.stderr)  # fmt: skip
+            return 1
         width = max((len(n) for n in descriptions), default=0)
         for name, text in descriptions.items():
             print(f"{name:<{width}}  {text}".rstrip())
