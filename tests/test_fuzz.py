@@ -225,9 +225,7 @@ def deliver(draw, work: Path, scene: str, path: tuple[str, ...], literal: str) -
 # ------------------------------------------------------------- value strategies
 IDENT = st.from_regex(r"[a-z][a-z0-9_]{0,8}", fullmatch=True)
 TEXT = st.text(st.characters(max_codepoint=0xFFFF, exclude_categories=("Cs", "Cc")), max_size=12)
-STRING = TEXT.map(json.dumps) | st.sampled_from(["1", "1e-3", "0.5", "-2", "nan", "inf", "true", ""]).map(
-    json.dumps
-)
+STRING = TEXT.map(json.dumps) | st.sampled_from(["1", "1e-3", "0.5", "-2", "nan", "inf", "true", ""]).map(json.dumps)
 BOOL = st.sampled_from(["true", "false"])
 INT = st.integers(-(10**6), 10**6).map(str)
 FINITE = st.floats(allow_nan=False, allow_infinity=False).map(tval)
@@ -356,9 +354,7 @@ def three_with_one_bad(draw, bad):
 
 BAD_B = (
     st.just("[]")
-    | st.lists(GOOD_B, min_size=1, max_size=6)
-    .filter(lambda b: len(b) != 3)
-    .map(lambda b: "[" + ",".join(b) + "]")
+    | st.lists(GOOD_B, min_size=1, max_size=6).filter(lambda b: len(b) != 3).map(lambda b: "[" + ",".join(b) + "]")
     | three_with_one_bad(st.integers(max_value=0).map(str))
     | three_with_one_bad(NON_INTEGER | BOOL | STRING | TABLE | ANY_ARRAY)
 )
@@ -792,9 +788,7 @@ def test_bug_subnormal_reads_as_zero_after_taichi_init():
 @pytest.mark.parametrize("strains", ["[0]", "[1e-4, 1e-4]"])
 def test_bug_one_distinct_strain_is_refused_after_the_run(guard, strains):
     # The guard turns "refused after simulating" into a failure; the fix is a check in validation.
-    assert_rejected(
-        guard, "strain", [f"protocol.strains={strains}"], "protocol.strains", also=("two distinct",)
-    )
+    assert_rejected(guard, "strain", [f"protocol.strains={strains}"], "protocol.strains", also=("two distinct",))
 
 
 def test_bug_bitstring_not_checked_by_load_scene():
