@@ -19,7 +19,7 @@ try:
 except ImportError:  # Windows: no flock; runs there are not locked
     fcntl = None
 
-from . import backend, interrupts, io
+from . import backend, estimate, interrupts, io
 from .config import Scene, load_scene, scene_from_dict
 from .errors import InputError
 from .observers import Attached
@@ -271,6 +271,7 @@ def run_scene(
 
 def _run(scene: Scene, checkpoint: dict | None, folder: OutputFolder | None, observers) -> RunRecord:
     start = time.perf_counter()
+    estimate.warn_if_long(scene)  # one line before a long run starts, with what would shorten it
     arch = init_backend(scene)
     try:
         with interrupts.deferred():

@@ -68,3 +68,27 @@ def test_formatting():
     assert estimate.format_seconds(30) == "~30 s"
     assert estimate.format_seconds(600) == "~10 min"
     assert estimate.format_seconds(7200) == "~2.0 h"
+
+
+def test_the_cli_says_so_before_any_work(tmp_path):
+    """The warning comes before Taichi starts: the run is stopped as soon as it is seen."""
+    import os
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "TI_SKIP_VERSION_CHECK": "ON", "TAIGRAN_CACHE_DIR": str(root / ".ticache")}
+    cmd = [sys.executable, "-m", "taigran.scene", "strain", "--set", *BIG_ALL_PAIRS, "--out", str(tmp_path / "o")]
+    start = time.perf_counter()
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env, cwd=root)
+    try:
+        line = proc.stderr.readline()
+        seen = time.perf_counter() - start
+    finally:
+        proc.kill()
+        proc.wait()
+    assert line.startswith("taigran: warning: this run is estimated at up to"), line
+    assert "model.cutoff=2.5" in line
+    assert seen < 30  # before the run's first chunk (hours at this size) could have finished
