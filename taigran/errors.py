@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 
 class TaigranError(Exception):
     """Base class of every error taigran raises deliberately."""
@@ -23,7 +25,13 @@ class InputError(TaigranError, ValueError):
 
 
 class SimulationDiverged(TaigranError, RuntimeError):
-    """The state of a system became non-finite or its overlaps ran away."""
+    """The state of a system became non-finite, its overlaps ran away or its energy grew.
+
+    ``step`` is where it was first seen: exact for a non-finite position (tested after every step),
+    the first periodic check that saw it for the other rules (``check_every`` steps apart).
+    ``k_r``, ``k_v`` and ``mass`` (the system's model) let the hint name the contact's time scale when
+    the contact is overdamped and has no contact time (``contact_time`` = inf).
+    """
 
     def __init__(
         self,
@@ -33,6 +41,10 @@ class SimulationDiverged(TaigranError, RuntimeError):
         reason: str,
         dt: float,
         contact_time: float,
+        check_every: int | None = None,
+        k_r: float | None = None,
+        k_v: float | None = None,
+        mass: float | None = None,
     ):
         self.system = system
         self.step = step
@@ -40,14 +52,43 @@ class SimulationDiverged(TaigranError, RuntimeError):
         self.reason = reason
         self.dt = dt
         self.contact_time = contact_time
-        ratio = dt / contact_time if contact_time > 0 else float("inf")
-        hint = (
-            "the time step is a large fraction of the contact time; reduce integrator.dt"
-            if ratio > 0.02
-            else "dt is small against the contact time, so look at the initial overlaps, velocities or binding strength"
-        )
+        self.check_every = check_every
+        when = f"at step {step}" if not check_every else f"first seen at step {step}, checked every {check_every} steps"
+        who = f", grain {grain}" if grain >= 0 else ""
         super().__init__(
-            f"system {system} diverged at step {step} (grain {grain}): {reason}; "
-            f"dt = {dt:g} is {ratio:.3g} of the contact time pi/omega = {contact_time:.6g} "
-            f"({hint})"
+            f"system {system} diverged ({when}{who}): {reason}; {time_scale_hint(dt, contact_time, k_r, k_v, mass)}"
         )
+
+
+def time_scale_hint(dt: float, contact_time: float, k_r=None, k_v=None, mass=None) -> str:
+    """dt against the contact's time scale, and what to look at.
+
+    Underdamped (the usual case): the contact time pi / omega. Overdamped (k_v at or above critical
+    damping sqrt(2 k_r m) for two grains of mass m): no oscillation, so no pi / omega; the scale a
+    step must resolve is the faster of the two relaxation times, 1 / (gamma + sqrt(gamma^2 - omega0^2))
+    (about m_eff / k_v when strongly overdamped), with m_eff = m / 2, omega0^2 = k_r / m_eff and
+    gamma = k_v / (2 m_eff). The advice switches at the same ratio in both: dt = 0.02 of pi / omega,
+    omega dt = 0.063, and rate x dt = 0.063.
+    """
+    coarse = "the time step is a large fraction of the contact's time scale; reduce integrator.dt"
+    fine = (
+        "dt is small against the contact's time scale, so look at the initial overlaps, velocities or binding strength"
+    )
+    if math.isfinite(contact_time) and contact_time > 0:
+        ratio = dt / contact_time
+        hint = coarse if ratio > 0.02 else fine
+        return f"dt = {dt:g} is {ratio:.3g} of the contact time pi/omega = {contact_time:.6g} ({hint})"
+    if None in (k_r, k_v, mass) or not k_r > 0 or not mass > 0:
+        return f"dt = {dt:g}; the contact has no finite contact time (overdamped) ({fine})"
+    m_eff = mass / 2.0
+    omega0 = math.sqrt(k_r / m_eff)
+    gamma = k_v / (2.0 * m_eff)
+    fast = 1.0 / (gamma + math.sqrt(max(gamma * gamma - omega0 * omega0, 0.0)))
+    ratio = dt / fast
+    hint = coarse if ratio > 0.02 * math.pi else fine
+    return (
+        f"the contact is overdamped (k_v = {k_v:g} >= critical damping sqrt(2 k_r m) = "
+        f"{math.sqrt(2 * k_r * mass):.4g}), "
+        f"so it has no contact time pi/omega; dt = {dt:g} is {ratio:.3g} of its fastest relaxation time "
+        f"1/(gamma + sqrt(gamma^2 - omega0^2)) = {fast:.4g} (m_eff/k_v = {m_eff / k_v:.4g}) ({hint})"
+    )

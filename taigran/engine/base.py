@@ -1,5 +1,5 @@
-"""What every engine layout shares: validation, the dt check, loading, start-up, the energy guard,
-checkpoint/restore, the step cap, divergence reports, accessors and snapshots for observers.
+"""What every engine layout shares: validation, the dt check, loading, start-up, the energy checks'
+references, checkpoint/restore, the step cap, divergence reports, accessors and snapshots for observers.
 
 A layout (``batched.Simulation``, ``grains.LargeSimulation``) adds its kernels: ``_compute_forces``
 (forces at the current state into ``st.force``), ``_step`` (advance up to n steps), ``_diagnose``
@@ -21,6 +21,7 @@ from .state import DIAG_COLUMNS, acquire_state
 from .systems import (
     DIVERGED,
     ENERGY,
+    ENERGY_RISE,
     NONFINITE,
     OVERLAP,
     RUNNING,
@@ -31,6 +32,7 @@ from .systems import (
     SettleCriteria,
     Snapshot,
     SystemSpec,
+    default_energy_rise,
     pack_systems,
 )
 
@@ -109,15 +111,33 @@ class Engine:
         self._free = free
 
     def _start(self, energy_guard: float | None) -> None:
-        """Start the integrator and take the energy the guard compares with; the layout's last step of set-up."""
+        """Start the integrator and take the energy the checks compare with; the layout's last step of set-up."""
         self._initialize()
         # Nothing does work on a system (held coordinates do not move), so its total energy can
         # only fall; growth beyond a fraction of its scale means the integration is unstable,
-        # even while every number stays finite.
+        # even while every number stays finite. The checks run in the step kernels, at the periodic
+        # check (engine.checks.judge), so they see it at a step that does not depend on the chunks.
+        if energy_guard is not None and not (np.isfinite(energy_guard) and energy_guard >= 0):
+            raise InputError("energy_guard", energy_guard, "None (off) or a finite number >= 0")
         self.energy_guard = energy_guard
+        self.check_every = SettleCriteria().check_every  # of the last advance(): the divergence reports name it
         d = self.diagnostics()
         self._e0 = d.energy
         self._escale = np.maximum(np.abs(d.kinetic) + np.abs(d.potential), 1e-300)
+        self.st.set_energy(np.stack([self._e0, self._escale, self._e0, np.zeros(self.B)], axis=1))
+
+    def _check_every(self, settle: SettleCriteria) -> int:
+        """The periodic check's interval for this chunk (remembered for the divergence report)."""
+        self.check_every = max(1, int(settle.check_every))
+        return self.check_every
+
+    def _energy_tols(self, settle: SettleCriteria) -> tuple[float, float]:
+        """The kernels' (guard, rise) tolerances, negative where off."""
+        guard = -1.0 if self.energy_guard is None else float(self.energy_guard)
+        rise = settle.energy_rise
+        if rise is None:
+            rise = default_energy_rise(float(np.finfo(self.st.np_real()).eps))
+        return guard, (float(rise) if np.isfinite(rise) and rise >= 0 else -1.0)
 
     def _accel(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Acceleration of every grain at positions x and velocities v (B, N, 2)."""
@@ -152,9 +172,10 @@ class Engine:
         """Run up to ``n_steps`` more steps in every running system."""
         if n_steps <= 0 or not self.running.any():
             return
+        if settle is not None and settle.energy_rise is not None and not settle.energy_rise >= 0:
+            raise InputError("SettleCriteria.energy_rise", settle.energy_rise, "None (the default), >= 0 or inf (off)")
         self._step(int(n_steps), settle)
-        if self.energy_guard is not None:
-            self._guard_energy()
+        self._name_energy_grains()
         if raise_on_diverge:
             self.raise_if_diverged()
 
@@ -170,19 +191,19 @@ class Engine:
         r[1:] = 0
         self.st.put_r(r)
         self._initialize()
+        # A new start for the settle check: its lowest energy is the energy now (the guard keeps E0).
+        energy = self.st.get_energy()
+        energy[:, 2] = self.diagnostics().energy
+        self.st.set_energy(energy)
 
     # ------------------------------------------------------------------ guards
-    def _guard_energy(self) -> None:
-        d = self.diagnostics()
+    def _name_energy_grains(self) -> None:
+        """The energy checks name no grain in the kernels: name the fastest (a diverged system stays put)."""
         sysv = self.st.get_sys()
-        grew = (d.energy - self._e0 > self.energy_guard * self._escale) & (sysv[:, SYS["status"]] != DIVERGED)
-        if grew.any():
-            sysv[grew, SYS["status"]] = DIVERGED
-            sysv[grew, SYS["fail_step"]] = d.steps[grew]
-            sysv[grew, SYS["fail_reason"]] = ENERGY
-            sysv[grew, SYS["fail_grain"]] = self._fastest_grain()[grew]
+        unnamed = (sysv[:, SYS["status"]] == DIVERGED) & (sysv[:, SYS["fail_grain"]] < 0)
+        if unnamed.any():
+            sysv[unnamed, SYS["fail_grain"]] = self._fastest_grain()[unnamed]
             self.st.set_sys(sysv)
-            self._growth = (d.energy - self._e0) / self._escale
 
     def _fastest_grain(self) -> np.ndarray:
         v = self.velocities()
@@ -193,24 +214,34 @@ class Engine:
         bad = np.flatnonzero(sysv[:, SYS["status"]] == DIVERGED)
         if bad.size:
             b = int(bad[0])
+            why = int(sysv[b, SYS["fail_reason"]])
+            e0, escale, e_min, e_fail = self.st.get_energy()[b]
             reason = {
                 NONFINITE: "a position became non-finite",
                 OVERLAP: f"an overlap exceeded {self.overlap_limit:g} of the contact distance",
-                ENERGY: "the total energy grew by "
-                + (f"{self._growth[b]:.3g} of its scale" if hasattr(self, "_growth") else "too much")
-                + " although nothing does work on the system",
-            }[int(sysv[b, SYS["fail_reason"]])]
+                ENERGY: f"the total energy grew by {(e_fail - e0) / escale:.3g} of its scale |KE| + |PE| "
+                f"(above the energy guard {self.energy_guard:g}) although nothing does work on the system",
+                ENERGY_RISE: f"while settling, the total energy rose by {(e_fail - e_min) / escale:.3g} of its "
+                "scale |KE| + |PE| above its lowest value, although a settling system only loses energy: "
+                "the step is beyond the integrator's stability (numbers stay finite, the system never settles)",
+            }[why]
+            m = self.systems[b].model
             raise SimulationDiverged(
                 system=b,
                 step=int(sysv[b, SYS["fail_step"]]),
                 grain=int(sysv[b, SYS["fail_grain"]]),
                 reason=reason,
                 dt=float(self.dts[b]),
-                contact_time=contact_time(self.systems[b].model),
+                contact_time=contact_time(m),
+                check_every=None if why == NONFINITE else self.check_every,
+                k_r=m.k_r,
+                k_v=m.k_v,
+                mass=m.mass,
             )
 
     # ------------------------------------------------------------ checkpoints
-    _CHECKPOINTED = ("r", "steps", "status", "settle_step", "fail_step", "fail_grain", "fail_reason", "max_steps")
+    _CHECKPOINTED = ("r", "steps", "status", "settle_step", "fail_step", "fail_grain", "fail_reason", "max_steps",
+                     "e_min", "e_fail")  # fmt: skip
 
     def checkpoint(self) -> dict[str, np.ndarray]:
         """The evolving state of every system, enough to continue bit-identically."""
@@ -222,6 +253,8 @@ class Engine:
         Forces do not depend on when a neighbour list was built, so the continuation is bit-identical.
         """
         for name in self._CHECKPOINTED:
+            if name not in state and name in ("e_min", "e_fail"):
+                continue  # a checkpoint from before the energy checks: they start afresh
             field_ = getattr(self.st, name)
             value = np.asarray(state[name])
             if value.shape != field_.shape and value.shape[: len(field_.shape)] != field_.shape:

@@ -18,7 +18,7 @@ from ..integrators import SCHEMES
 from ..physics.sums import gather_all
 from . import registers as register_layout  # (``registers`` is also Simulation's argument)
 from .base import Engine
-from .checks import add_grain_terms, add_pair_terms, add_quiet, after_step, judge, next_step, not_finite, worse
+from .checks import add_grain_terms, add_pair_check, add_pair_terms, add_quiet, after_step, judge, next_step, not_finite
 from .state import load_derivatives, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
@@ -75,7 +75,7 @@ class Simulation(Engine):
         # threads stay evenly loaded as systems settle at different times.
         self.st.active.from_numpy(np.pad(running, (0, self.B - running.size)))
         args = (running.size, _stride(running.size), int(n_steps), int(settle is not None),
-                max(1, int(s.check_every)), s.force_tol, s.kinetic_tol)  # fmt: skip
+                self._check_every(s), s.force_tol, s.kinetic_tol, *self._energy_tols(s))  # fmt: skip
         if self.registers:
             register_layout.advance(self.st, self.st.active, *args, self.overlap_limit, self.N, self.scheme,
                               self.binding, self.dashpot, self.events)  # fmt: skip
@@ -91,8 +91,8 @@ def _forces(st: ti.template(), binding: ti.template(), dashpot: ti.template()):
 
 @ti.kernel
 def _advance(st: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i64, settle: ti.i32,
-             check_every: ti.i64, f_tol: float, ke_tol: float, overlap_limit: float, scheme: ti.template(),
-             binding: ti.template(), dashpot: ti.template()):  # fmt: skip
+             check_every: ti.i64, f_tol: float, ke_tol: float, guard: float, rise: float, overlap_limit: float,
+             scheme: ti.template(), binding: ti.template(), dashpot: ti.template()):  # fmt: skip
     """The fields loop: up to n_steps steps of every active system, each system serial in one thread."""
     order = ti.static(SCHEMES[scheme].ORDER)
     for t in range(n_active * stride):
@@ -129,12 +129,19 @@ def _advance(st: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i6
             steps, status, due = after_step(st, b, status, steps, bad, check_every)
             if due:
                 worst, worst_i = 0.0, -1
-                res, ke = 0.0, 0.0
+                res, ke, pe = 0.0, 0.0, 0.0
                 for i in range(st.N):
                     for j in range(i + 1, st.N):
-                        worst, worst_i = worse(worst, worst_i, _relative_overlap(st, b, i, j), i)
+                        reach = 0.5 * (st.diam[b, i] + st.diam[b, j])
+                        kbb = 0.0
+                        if ti.static(binding):
+                            kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
+                        dist = (st.r[0, b, i] - st.r[0, b, j]).norm()
+                        pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, st.k_r[b],
+                                                            st.pair_params[b], binding)  # fmt: skip
                     res, ke = add_quiet(res, ke, st.force[b, i], st.free[b, i], st.r[1, b, i], inv_dt, st.mass[b, i])
-                status = judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, f_tol, ke_tol)
+                status = judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol,
+                               guard, rise)  # fmt: skip
         st.status[b] = status
         st.steps[b] = steps
 
@@ -155,12 +162,6 @@ def _diagnose(st: ti.template(), stride: ti.i32, binding: ti.template(), dashpot
             for j in range(i + 1, st.N):
                 pe, mo = add_pair_terms(st, st.src, b, i, j, rc, pe, mo, binding)
         st.part[b, 0] = ti.Vector([ke, pe, res, fl, fr, mo])
-
-
-@ti.func
-def _relative_overlap(st: ti.template(), b, i, j):
-    reach = 0.5 * (st.diam[b, i] + st.diam[b, j])
-    return (reach - (st.r[0, b, i] - st.r[0, b, j]).norm()) / reach
 
 
 def _stride(n_systems: int) -> int:

@@ -1,10 +1,25 @@
 """The step-status rules every loop layout applies, as ``ti.func``s: non-finite positions, runaway
-overlap, settling; and the per-grain and per-pair terms of the diagnostics."""
+overlap, the energy checks, settling; and the per-grain and per-pair terms of the diagnostics.
+
+Every rule but the non-finite one (tested after each step) runs at the periodic check, every
+``check_every`` steps counted from the system's start, so what a run reports (and the step it names)
+does not depend on how its steps are split into ``advance(n)`` chunks."""
 
 import taichi as ti
 
 from ..physics.pair import add_pair_energy
-from .systems import CAPPED, DIVERGED, LEFT_END, NONFINITE, OVERLAP, RIGHT_END, RUNNING, SETTLED
+from .systems import (
+    CAPPED,
+    DIVERGED,
+    ENERGY,
+    ENERGY_RISE,
+    LEFT_END,
+    NONFINITE,
+    OVERLAP,
+    RIGHT_END,
+    RUNNING,
+    SETTLED,
+)
 
 
 @ti.func
@@ -65,14 +80,34 @@ def after_step(st: ti.template(), b, status, steps, bad, check_every):
 
 
 @ti.func
-def judge(st: ti.template(), b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, f_tol, ke_tol):
-    """The periodic check: diverged on a runaway overlap, else settled when force and motion are quiet."""
+def add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, k_r, params, binding: ti.template()):
+    """Fold pair (i, j) at distance ``dist`` into the potential energy and the worst relative overlap."""
+    worst, worst_i = worse(worst, worst_i, (reach - dist) / reach, i)
+    return add_pair_energy(pe, dist, reach, kbb, rc, k_r, params, binding), worst, worst_i
+
+
+@ti.func
+def judge(st: ti.template(), b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol,
+          guard, rise):  # fmt: skip
+    """The periodic check, in this order: diverged on a runaway overlap; on a total energy ke + pe above
+    the start's by more than ``guard`` of its scale (nothing does work on a system); while settling, on
+    an energy above the lowest seen at a check by more than ``rise`` of the scale (a settle only loses
+    energy); else settled when force and motion are quiet. A negative ``guard`` or ``rise`` is off.
+    Energy failures name no grain (-1; the engine names the fastest one)."""
+    e = ke + pe
     if worst > overlap_limit:
         status = fail(st, b, steps, worst_i, OVERLAP)
+    elif guard >= 0 and e - st.e0[b] > guard * st.escale[b]:
+        status = fail(st, b, steps, -1, ENERGY)
+        st.e_fail[b] = e
+    elif settle != 0 and rise >= 0 and e - st.e_min[b] > rise * st.escale[b]:
+        status = fail(st, b, steps, -1, ENERGY_RISE)
+        st.e_fail[b] = e
     elif settle != 0:
         if res < f_tol and ke < ke_tol:
             status = SETTLED
             st.settle_step[b] = steps
+    st.e_min[b] = ti.min(st.e_min[b], e)
     return status
 
 

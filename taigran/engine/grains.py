@@ -33,9 +33,21 @@ from ..physics.sums import StagedSource, gather_list, typed_pair_force
 from ..physics.truncation import validate_cutoff
 from .base import DIAG_COLUMNS, Engine
 from .cells import NeighbourList
-from .checks import add_grain_terms, add_pair_terms, add_quiet, not_finite, worse
+from .checks import add_grain_terms, add_pair_check, add_pair_terms, add_quiet, not_finite
 from .state import State, load_derivatives, store_derivatives
-from .systems import CAPPED, DIVERGED, NONFINITE, OVERLAP, RUNNING, SETTLED, SYS, SettleCriteria, SystemSpec
+from .systems import (
+    CAPPED,
+    DIVERGED,
+    ENERGY,
+    ENERGY_RISE,
+    NONFINITE,
+    OVERLAP,
+    RUNNING,
+    SETTLED,
+    SYS,
+    SettleCriteria,
+    SystemSpec,
+)
 
 DEFAULT_SKIN = 0.3  # in units of D
 DEFAULT_UNROLL = 4  # steps per kernel launch
@@ -211,14 +223,15 @@ class LargeSimulation(Engine):
 
     @ti.kernel
     def _check(self, nbr: ti.template()):
-        """Per block: worst overlap (and its grain), largest residual force, kinetic energy."""
+        """Per block: worst overlap (and its grain), largest residual force, kinetic and potential energy."""
         ti.loop_config(block_dim=self._block_dim)
         for t in range(self.B * self.nblk):
             b = t // self.nblk
             blk = t - b * self.nblk
             inv_dt = 1.0 / self.st.dt[b]
+            rc, k_r, params = self.st.rc[b], self.st.k_r[b], self.st.pair_params[b]
             worst, worst_i = 0.0, -1
-            res, ke = 0.0, 0.0
+            res, ke, pe = 0.0, 0.0, 0.0
             for i in range(blk * BLOCK, ti.min((blk + 1) * BLOCK, self.N)):
                 res, ke = add_quiet(res, ke, self.st.force[b, i], self.st.free[b, i], self.st.r[1, b, i], inv_dt,
                                     self.st.mass[b, i])  # fmt: skip
@@ -227,9 +240,13 @@ class LargeSimulation(Engine):
                     j = nbr[k]
                     if j > i:
                         reach = 0.5 * (self.st.diam[b, i] + self.st.diam[b, j])
-                        rel = (reach - (self.st.r[0, b, i] - self.st.r[0, b, j]).norm()) / reach
-                        worst, worst_i = worse(worst, worst_i, rel, i)
-            self._p_real[b, blk] = ti.Vector([worst, res, ke, ti.cast(worst_i, self.st.real), 0.0, 0.0])
+                        kbb = 0.0
+                        if ti.static(self.binding):
+                            kbb = self.st.kbb[b, self.st.gtype[b, i], self.st.gtype[b, j]]
+                        dist = (self.st.r[0, b, i] - self.st.r[0, b, j]).norm()
+                        pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, k_r, params,
+                                                            ti.static(self.binding))  # fmt: skip
+            self._p_real[b, blk] = ti.Vector([worst, res, ke, ti.cast(worst_i, self.st.real), pe, 0.0])
 
     @ti.kernel
     def _diagnose_k(self, nbr: ti.template()):
@@ -275,7 +292,8 @@ class LargeSimulation(Engine):
     def _step(self, n_steps: int, settle: SettleCriteria | None) -> None:
         """Launches of up to ``unroll`` steps; the checks every ``check_every`` steps between them."""
         s = settle or SettleCriteria()
-        check_every = max(1, int(s.check_every))
+        check_every = self._check_every(s)
+        guard, rise = self._energy_tols(s)
         sysv = self.st.get_sys()
         status = sysv[:, SYS["status"]].copy()
         steps = sysv[:, SYS["steps"]].copy()
@@ -312,19 +330,34 @@ class LargeSimulation(Engine):
             if due.any():
                 self._check(self.nl.nbr)
                 p = self._p_real.to_numpy()
+                # The energy checks of engine.checks.judge, in the same order, on the blocks' sums.
+                real = self.st.np_real()
+                energy = self.st.get_energy().astype(real)
+                e_now = (p[:, :, 2].astype(float).sum(axis=1) + p[:, :, 4].astype(float).sum(axis=1)).astype(real)
                 for b in np.flatnonzero(due):
                     worst, worst_i = _first_max(p[b, :, 0], p[b, :, 3])
+                    e0, escale, e_min = energy[b, 0], energy[b, 1], energy[b, 2]
+                    reason = 0
                     if worst > self.overlap_limit:
+                        reason = OVERLAP
+                    elif guard >= 0 and e_now[b] - e0 > real(guard) * escale:
+                        reason, worst_i = ENERGY, -1
+                    elif settle is not None and rise >= 0 and e_now[b] - e_min > real(rise) * escale:
+                        reason, worst_i = ENERGY_RISE, -1
+                    if reason:
                         status[b] = DIVERGED
                         sysv[b, SYS["fail_step"]] = steps[b]
                         sysv[b, SYS["fail_grain"]] = worst_i
-                        sysv[b, SYS["fail_reason"]] = OVERLAP
+                        sysv[b, SYS["fail_reason"]] = reason
+                        energy[b, 3] = e_now[b]
                         changed = True
                     elif settle is not None:
                         if float(p[b, :, 1].max()) < s.force_tol and float(p[b, :, 2].sum()) < s.kinetic_tol:
                             status[b] = SETTLED
                             sysv[b, SYS["settle_step"]] = steps[b]
                             changed = True
+                    energy[b, 2] = min(e_min, e_now[b])
+                self.st.set_energy(energy)
             if changed:
                 self._write_sys(sysv, status, steps)
             if flags & REBUILD and (status == RUNNING).any():

@@ -16,7 +16,7 @@ import taichi as ti
 from ..integrators import SCHEMES
 from ..physics.pair import BY_OVERLAP
 from ..physics.sums import pairs_once
-from .checks import add_quiet, after_step, judge, next_step, not_finite, worse
+from .checks import add_pair_check, add_quiet, after_step, judge, next_step, not_finite
 
 # Measured against the fields loop (Gear-5, one system, 2026-12-16): 3.7x faster at N = 8, 1.9x at
 # 15, 1.25x at 20, 1.04x at 24 and 0.8x at 32, where the local vectors no longer stay in registers.
@@ -80,6 +80,8 @@ def advance(
     check_every: ti.i64,
     f_tol: float,
     ke_tol: float,
+    guard: float,
+    rise: float,
     overlap_limit: float,
     N: ti.template(),
     scheme: ti.template(),
@@ -180,15 +182,20 @@ def advance(
             steps, status, due = after_step(st, b, status, steps, bad, check_every)
             if due:
                 worst, worst_i = 0.0, -1
-                res, ke = 0.0, 0.0
+                res, ke, pe = 0.0, 0.0, 0.0
                 for i in range(N):
                     for j in range(i + 1, N):
                         reach = 0.5 * (diam[i] + diam[j])
-                        rel = (reach - ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm()) / reach
-                        worst, worst_i = worse(worst, worst_i, rel, i)
+                        kbb_ij = 0.0
+                        if ti.static(binding):
+                            kbb_ij = kbb[gt[i], gt[j]]
+                        dist = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm()
+                        pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb_ij, rc, k_r, params,
+                                                            binding)  # fmt: skip
                     res, ke = add_quiet(res, ke, ti.Vector([fx[i], fy[i]]), ti.Vector([freex[i], freey[i]]),
                                         ti.Vector([rx1[i], ry1[i]]), inv_dt, mass[i])  # fmt: skip
-                status = judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, f_tol, ke_tol)
+                status = judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol,
+                               guard, rise)  # fmt: skip
 
         # ---- store
         for i in range(N):

@@ -57,6 +57,12 @@ class State:
         self.fail_grain = ti.field(ti.i32, shape=B)
         self.fail_reason = ti.field(ti.i32, shape=B)
         self.bad = ti.field(ti.i32, shape=B)  # a grain whose position became non-finite (grains layout)
+        # The energy checks (engine.checks.judge): the total energy at the start and its scale
+        # |KE| + |PE|, the lowest total energy seen at a check, the energy at the check that failed.
+        self.e0 = ti.field(real, shape=B)
+        self.escale = ti.field(real, shape=B)
+        self.e_min = ti.field(real, shape=B)
+        self.e_fail = ti.field(real, shape=B)
         self.active = ti.field(ti.i32, shape=B)  # the systems a batched chunk runs (indices, padded)
         self.part = ti.Vector.field(len(DIAG_COLUMNS), real, shape=(B, 1))  # per-system diagnostic sums
         self.src = StateSource(self)  # positions and velocities as the sums read them
@@ -124,6 +130,31 @@ class State:
             self.fail_grain[b] = ti.cast(inp[b, 5], ti.i32)
             self.fail_reason[b] = ti.cast(inp[b, 6], ti.i32)
             self.bad[b] = ti.cast(inp[b, 7], ti.i32)
+
+    @ti.kernel
+    def _get_energy(self, out: ti.types.ndarray()):
+        for b in range(self.B):
+            out[b, 0] = self.e0[b]
+            out[b, 1] = self.escale[b]
+            out[b, 2] = self.e_min[b]
+            out[b, 3] = self.e_fail[b]
+
+    @ti.kernel
+    def _put_energy(self, inp: ti.types.ndarray()):
+        for b in range(self.B):
+            self.e0[b] = inp[b, 0]
+            self.escale[b] = inp[b, 1]
+            self.e_min[b] = inp[b, 2]
+            self.e_fail[b] = inp[b, 3]
+
+    def get_energy(self) -> np.ndarray:
+        """Per system: the start's energy, its scale, the lowest energy at a check, the failing check's (B, 4)."""
+        out = np.zeros((self.B, 4), np.float64)
+        self._get_energy(out)
+        return out
+
+    def set_energy(self, values: np.ndarray) -> None:
+        self._put_energy(np.ascontiguousarray(values, dtype=np.float64))
 
     def get_sys(self) -> np.ndarray:
         """Per-system counters and flags, shape (B, len(SYS)), int64, columns named by ``systems.SYS``."""

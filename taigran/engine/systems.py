@@ -18,8 +18,9 @@ NOT_END, LEFT_END, RIGHT_END = 0, 1, 2
 # Per-system run status.
 RUNNING, SETTLED, CAPPED, DIVERGED = 0, 1, 2, 3
 STATUS_NAMES = ("running", "settled", "capped", "diverged")
-# Why a system diverged.
-NONFINITE, OVERLAP, ENERGY = 1, 2, 3
+# Why a system diverged: a non-finite position, a runaway overlap, the total energy above its start
+# (the energy guard), the energy above its lowest value while settling.
+NONFINITE, OVERLAP, ENERGY, ENERGY_RISE = 1, 2, 3, 4
 # Columns of the per-system integer table that moves between Python and the fields in one kernel.
 SYS_COLUMNS = ("status", "steps", "max_steps", "settle_step", "fail_step", "fail_grain", "fail_reason", "bad")
 SYS = {name: k for k, name in enumerate(SYS_COLUMNS)}
@@ -84,11 +85,33 @@ def pack_systems(systems: Sequence[SystemSpec], dts: np.ndarray) -> PackedSystem
 
 @dataclass(frozen=True)
 class SettleCriteria:
-    """A system has settled when both its largest residual force and its kinetic energy are below these."""
+    """A system has settled when both its largest residual force and its kinetic energy are below these.
+
+    While settling, nothing does work on a system, so its total energy can only fall: at each check
+    (every ``check_every`` steps) a system whose energy has risen above the lowest value seen at a
+    check by more than ``energy_rise`` of its energy scale (|KE| + |PE| at the start) has diverged.
+    A step beyond the integrator's stability limit shows this way even when the instability saturates
+    into a bounded oscillation that no position, overlap or energy-growth check sees (Gear-5 on the
+    strip at omega dt = 0.5). ``None`` is :func:`default_energy_rise` of the precision; ``inf`` turns
+    the check off (a settle that starts with fast collisions, whose integration error can raise the
+    energy for a few steps).
+    """
 
     force_tol: float = 1e-7
     kinetic_tol: float = 1e-14
     check_every: int = 100
+    energy_rise: float | None = None
+
+
+def default_energy_rise(eps: float) -> float:
+    """The settle check's tolerance: 1000 x the machine epsilon of the engine's reals.
+
+    Measured on the strain scene (6 systems, t = 1500, checks every 100 steps): a healthy settle's
+    energy rises above its lowest value only by round-off, 2e-15 of the scale in f64 at every dt up
+    to omega dt = 0.3 and 1.1e-6 in f32; Gear-5 at omega dt = 0.5 (dt = 0.05) rises by 5.6e-3 to
+    8.8e-3 (f64 and f32 alike). 1000 eps is 2.2e-13 (f64) and 1.2e-4 (f32).
+    """
+    return 1000.0 * eps
 
 
 @dataclass
