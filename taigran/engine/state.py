@@ -149,12 +149,12 @@ class State:
 
     def get_energy(self) -> np.ndarray:
         """Per system: the start's energy, its scale, the lowest energy at a check, the failing check's (B, 4)."""
-        out = np.zeros((self.B, 4), np.float64)
+        out = np.zeros((self.B, 4), self.np_real())
         self._get_energy(out)
-        return out
+        return out.astype(np.float64)
 
     def set_energy(self, values: np.ndarray) -> None:
-        self._put_energy(np.ascontiguousarray(values, dtype=np.float64))
+        self._put_energy(np.ascontiguousarray(values, dtype=self.np_real()))
 
     def get_sys(self) -> np.ndarray:
         """Per-system counters and flags, shape (B, len(SYS)), int64, columns named by ``systems.SYS``."""

@@ -25,6 +25,21 @@ from .settle import (
     unsettled_notes,
 )
 
+# The settle tolerances' defaults (also those of scenes/strain.toml) and what float32 can meet.
+# Measured on the strain scene in f32 (6 strains, dt = 1e-2, checks every 100 steps, t = 3000):
+# round-off keeps the largest residual force at 3e-6 to 5e-5 (median per system; single checks dip
+# to 1e-6) and the kinetic energy at 4e-11 to 5e-10, so 1e-7 / 1e-14 are never met and the run goes
+# to the step cap. 1e-5 / 1e-9 settled every system of four configurations (000 00 000 00 000 00,
+# 000 10 100 10 000 00, 000 11 111 11 000 00, 000 10 011 10 000 00) by t = 760 (f64: 309), Y1
+# within 1e-4 of f64's for the first; 3e-6 left one system of six unsettled at the cap, 1e-6 five,
+# and a kinetic tolerance of 3e-11 all six. FIRE in f32 stalls higher: at force_tol = 1e-5 one system
+# of six stopped at a residual of 1.2e-5 after 500000 iterations; 3e-5 converged every system of
+# three configurations (Y1 41.476, 42.349, 33.940 against MD's 41.467, 42.353, 33.959 at 1e-5).
+F64_TOLS = {"force_tol": 1e-7, "kinetic_tol": 1e-14}
+F32_TOLS = {"force_tol": 1e-5, "kinetic_tol": 1e-9}
+F32_FIRE_FORCE_TOL = 3e-5
+F32_FLOORS = {"force_tol": "3e-6 to 5e-5 (FIRE: stalls at up to 1.2e-5)", "kinetic_tol": "4e-11 to 5e-10"}
+
 
 @dataclass
 class StrainProtocol(ProtocolSection):
@@ -77,7 +92,54 @@ class StrainProtocol(ProtocolSection):
         m = scene.model
         timestep.check([(self.paper_dt, m.k_r, m.mass)], scene.integrator.scheme, scene.integrator.dt_check,
                        "protocol.paper_dt", src, warn=False)  # fmt: skip
+        self.fit_tolerances_to_precision(scene)
         self.validate_assembly(scene)
+
+    def fit_tolerances_to_precision(self, scene: Scene) -> None:
+        """Settle tolerances float32 can meet: the defaults raised to F32_TOLS (FIRE: F32_FIRE_FORCE_TOL),
+        other values below them refused.
+
+        A tolerance equal to its default (F64_TOLS, the scene file's too) is raised, and the run says so
+        (``settle_tolerances`` and a note in results.json; the scene written there has the raised value).
+        One set to anything else below F32_TOLS is refused: it would never be met.
+        """
+        self._raised = {}
+        if scene.backend.precision != "f32" or self.steps > 0:
+            return
+        for name, least in F32_TOLS.items():
+            if name == "force_tol" and self.settle == "fire":
+                least = F32_FIRE_FORCE_TOL
+            value = getattr(self, name)
+            if value >= least:
+                continue
+            if value == F64_TOLS[name]:
+                setattr(self, name, least)
+                self._raised[name] = value
+                continue
+            raise InputError(
+                f"protocol.{name}",
+                value,
+                f"a tolerance >= {least:g} with backend.precision = f32: float32 round-off keeps "
+                f"{'the largest residual force' if name == 'force_tol' else 'the kinetic energy'} of a settled "
+                f"strip at {F32_FLOORS[name]} (measured on the strain scene), so a smaller one is never met "
+                f"and the run would end at the step cap; {least:g} is the smallest that settles reliably "
+                "(or use backend.precision = f64)",
+                scene.source,
+            )
+
+    def settle_tolerances(self, precision: str) -> dict:
+        """The tolerances the run settles to, and why, for results.json."""
+        out = {"force_tol": self.force_tol, "kinetic_tol": self.kinetic_tol, "precision": precision}
+        raised = getattr(self, "_raised", {})
+        if raised:
+            was = ", ".join(f"{k} {v:g}" for k, v in raised.items())
+            now = ", ".join(f"{k} {getattr(self, k):g}" for k in raised)
+            out["note"] = (
+                f"f32: the default settle tolerances ({was}) were raised to {now}, the smallest float32 meets: "
+                f"its round-off keeps the residual force at {F32_FLOORS['force_tol']} and the kinetic energy at "
+                f"{F32_FLOORS['kinetic_tol']} on the strain scene"
+            )
+        return out
 
     def validate_assembly(self, scene: Scene) -> None:
         """The configurations the scene names, each a bitstring that fits the lattice."""
@@ -142,6 +204,7 @@ class StrainResult:
     truncation: dict | None = None  # what a binding cutoff leaves out (None: every pair binds)
     dt: float = 0.0  # the step the settle mode ran at
     omega_dt: float = 0.0  # dt against the contact's time scale (taigran.physics.timestep)
+    settle_tolerances: dict = field(default_factory=dict)  # force_tol, kinetic_tol, precision (and a note if raised)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -255,7 +318,10 @@ def _strain_result(scene: Scene, lattice: Lattice, specs, m: Measured, start: fl
         truncation=truncation_of(scene, lattice),
         dt=(dt := mode_dt(scene, proto.settle)),
         omega_dt=omega_dt_of(scene, dt),
+        settle_tolerances=proto.settle_tolerances(scene.backend.precision),
     )
+    if "note" in result.settle_tolerances:
+        result.notes.append(result.settle_tolerances["note"])
     result.error = m.error
     return result
 
