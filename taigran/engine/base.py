@@ -216,15 +216,22 @@ class Engine:
             b = int(bad[0])
             why = int(sysv[b, SYS["fail_reason"]])
             e0, escale, e_min, e_fail = self.st.get_energy()[b]
-            reason = {
-                NONFINITE: "a position became non-finite",
-                OVERLAP: f"an overlap exceeded {self.overlap_limit:g} of the contact distance",
-                ENERGY: f"the total energy grew by {(e_fail - e0) / escale:.3g} of its scale |KE| + |PE| "
-                f"(above the energy guard {self.energy_guard:g}) although nothing does work on the system",
-                ENERGY_RISE: f"while settling, the total energy rose by {(e_fail - e_min) / escale:.3g} of its "
-                "scale |KE| + |PE| above its lowest value, although a settling system only loses energy: "
-                "the step is beyond the integrator's stability (numbers stay finite, the system never settles)",
-            }[why]
+            if why == NONFINITE:
+                reason = "a position became non-finite"
+            elif why == OVERLAP:
+                reason = f"an overlap exceeded {self.overlap_limit:g} of the contact distance"
+            elif why == ENERGY:
+                reason = (
+                    f"the total energy grew by {(e_fail - e0) / escale:.3g} of its scale |KE| + |PE| "
+                    f"(energy guard {self.energy_guard:g}) although nothing does work on the system"
+                )
+            else:  # ENERGY_RISE
+                assert why == ENERGY_RISE, why
+                reason = (
+                    f"while settling, the total energy rose by {(e_fail - e_min) / escale:.3g} of its scale "
+                    "|KE| + |PE| above its lowest value, although a settling system only loses energy: the step "
+                    "is beyond the integrator's stability (numbers stay finite, the system never settles)"
+                )
             m = self.systems[b].model
             raise SimulationDiverged(
                 system=b,

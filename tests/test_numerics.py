@@ -1,0 +1,155 @@
+"""Numerics a user meets first: float32 settle tolerances, a step past the stability limit caught
+instead of a silent wrong answer, divergences reported where they were first seen, and hints that
+stay true for an overdamped contact."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import taigran
+from taigran.config import load_scene
+from taigran.engine import DIVERGED, Simulation, SystemSpec
+from taigran.engine.systems import ENERGY, ENERGY_RISE, SYS
+from taigran.errors import InputError, SimulationDiverged
+from taigran.model import A, Model
+from taigran.protocols.strain import F32_TOLS
+
+STRAINS = "protocol.strains=[-3e-4,-1e-4,0]"
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "taigran.scene", *args], capture_output=True, text=True)
+
+
+# ------------------------------------------------------------------ float32 settling
+def test_f32_settles_to_the_raised_default_tolerances_and_says_so(tmp_path):
+    out = tmp_path / "f32"
+    p = _cli("strain", "--quiet", "--precision", "f32", "--out", str(out), "--set", STRAINS)
+    assert p.returncode == 0, p.stderr
+    data = json.loads((out / "results.json").read_text())
+    tol = data["settle_tolerances"]
+    assert (tol["force_tol"], tol["kinetic_tol"], tol["precision"]) == (1e-5, 1e-9, "f32")
+    assert data["settled"] == [True] * 3 and data["status"] == ["settled"] * 3
+    assert max(data["residual"]) < 1e-5 and max(data["kinetic"]) < 1e-9
+    assert data["scene"]["protocol"]["force_tol"] == 1e-5  # the scene written is the one that ran
+    assert any("raised" in n for n in data["notes"]) and "raised" in p.stdout
+
+
+def test_f32_refuses_a_tolerance_it_cannot_meet_and_names_the_smallest_that_works():
+    with pytest.raises(InputError) as err:
+        load_scene("strain", {"backend.precision": "f32", "protocol.force_tol": 1e-6})
+    msg = str(err.value)
+    assert err.value.field == "protocol.force_tol" and "never met" in msg and f"{F32_TOLS['force_tol']:g}" in msg
+    with pytest.raises(InputError, match="kinetic_tol"):
+        load_scene("strain", {"backend.precision": "f32", "protocol.kinetic_tol": 1e-12})
+    # f64 keeps its defaults; f32 keeps what it can meet
+    assert load_scene("strain", {}).protocol.force_tol == 1e-7
+    assert load_scene("strain", {"backend.precision": "f32", "protocol.force_tol": 2e-5}).protocol.force_tol == 2e-5
+    assert load_scene("strain", {"backend.precision": "f32", "protocol.settle": "fire"}).protocol.force_tol == 3e-5
+
+
+# ------------------------------------------------------------------ a step past the stability limit
+def test_dt_past_the_limit_is_caught_while_settling_at_the_first_check():
+    # omega dt = 0.5, twice Gear-5's limit: the instability saturates in a bounded oscillation (no NaN,
+    # overlaps < 1 %, energy +0.3 %), which only the settle energy check sees.
+    over = {"integrator.dt": 0.05, "integrator.dt_check": "off", "protocol.t_final": 50.0}
+    with pytest.raises(SimulationDiverged) as err:
+        taigran.run_scene("strain", over, write=False)
+    exc = err.value
+    assert exc.system == 0 and exc.step == 100 and exc.check_every == 100
+    assert "first seen at step 100, checked every 100 steps" in str(exc) and "energy rose" in str(exc)
+
+
+def test_dt_past_the_limit_exits_3_with_nulls(tmp_path):
+    out = tmp_path / "dt05"
+    p = _cli("strain", "--quiet", "--out", str(out), "--set", "integrator.dt=0.05", "integrator.dt_check=off",
+             "protocol.t_final=50", STRAINS)  # fmt: skip
+    assert p.returncode == 3 and "diverged" in p.stderr and "Traceback" not in p.stderr
+    data = json.loads((out / "results.json").read_text())
+    assert data["status"] == ["diverged"] * 3 and data["F"] == [None] * 3 and data["Y1"] is None
+
+
+def test_a_healthy_settle_never_trips_the_energy_checks():
+    scene = load_scene("strain", {"protocol.strains": [-5e-4, -1e-4, 0.0], "integrator.dt": 0.025})
+    rec = taigran.run_scene(scene, write=False)
+    assert rec.result.status == ["settled"] * 3
+
+
+# ------------------------------------------------------------------ the step a divergence names
+def _unstable_pair():
+    """Two grains bound in contact (k_v = 0) at omega dt = 0.7, above Gear-5's limit: the energy grows."""
+    spec = SystemSpec(np.array([[0.0, 0.0], [0.97, 0.0]]), np.array([A, A]), Model(k1=1.0, k2=0.0, k_v=0.0))
+    return spec, 0.07
+
+
+def _first_check_above(guard, every=100, limit=5000):
+    """The onset by hand: a raw engine stepped one check interval at a time, its energy read each time."""
+    spec, dt = _unstable_pair()
+    sim = Simulation([spec], dt=dt, dt_check="off", energy_guard=None)
+    e0, scale = sim.diagnostics().energy[0], abs(sim.diagnostics().kinetic[0]) + abs(sim.diagnostics().potential[0])
+    for n in range(every, limit + 1, every):
+        sim.advance(every)
+        if sim.diagnostics().energy[0] - e0 > guard * scale:
+            return n
+    raise AssertionError("no onset")
+
+
+@pytest.mark.parametrize("chunks", [[5000], [37] * 140, [250] * 20, [999, 1, 4000]])
+def test_the_energy_guard_names_the_check_that_first_saw_it_whatever_the_chunks(chunks):
+    onset = _first_check_above(0.05)
+    assert 100 < onset < 5000 and onset % 100 == 0
+    spec, dt = _unstable_pair()
+    sim = Simulation([spec], dt=dt, dt_check="off", energy_guard=0.05)
+    with pytest.raises(SimulationDiverged) as err:
+        for n in chunks:
+            sim.advance(n)
+    assert err.value.step == onset and int(sim.steps[0]) == onset  # the system stopped there
+    assert sim.st.fail_reason.to_numpy()[0] == ENERGY
+    assert f"first seen at step {onset}, checked every 100 steps" in str(err.value)
+
+
+def test_the_settle_check_names_the_same_steps_in_one_chunk_or_many():
+    scene = load_scene("strain", {"integrator.dt": 0.05, "integrator.dt_check": "off"})
+    from taigran.protocols.settle import make_engine, strain_systems
+
+    _, specs = strain_systems(scene)
+    crit = taigran.SettleCriteria(check_every=30)
+    fails = []
+    for chunks in ([3000], [7] * 430):
+        sim = make_engine(scene, specs)
+        for n in chunks:
+            sim.advance(n, crit, raise_on_diverge=False)
+        sysv = sim.st.get_sys()
+        assert np.all(sysv[:, SYS["status"]] == DIVERGED) and np.all(sysv[:, SYS["fail_reason"]] == ENERGY_RISE)
+        fails.append(sysv[:, SYS["fail_step"]].tolist())
+    assert fails[0] == fails[1] and all(s % 30 == 0 for s in fails[0])
+
+
+# ------------------------------------------------------------------ hints
+def test_an_overdamped_contact_gets_its_relaxation_time_not_pi_over_omega_inf():
+    exc = SimulationDiverged(0, 5, 1, "an overlap exceeded 0.5", dt=0.01, contact_time=math.inf, k_r=50.0,
+                             k_v=100.0, mass=1.0)  # fmt: skip
+    msg = str(exc)
+    assert "inf" not in msg and "overdamped" in msg and "no contact time" in msg
+    # m_eff = 0.5, omega0 = 10, gamma = 100: the fast relaxation time 1 / (gamma + sqrt(gamma^2 - omega0^2))
+    assert f"{1 / (100 + math.sqrt(100**2 - 10**2)):.4g}" in msg and "m_eff/k_v = 0.005" in msg
+    assert "dt = 0.01 is 1.99 of" in msg and "reduce integrator.dt" in msg
+    under = str(SimulationDiverged(0, 5, 1, "x", dt=1e-3, contact_time=0.314553, k_r=50.0, k_v=0.5, mass=1.0))
+    assert "contact time pi/omega = 0.314553" in under and "overdamped" not in under
+
+
+def test_an_engine_divergence_with_an_overdamped_model_says_so():
+    ring = [[0.97 * np.cos(a), 0.97 * np.sin(a)] for a in np.arange(6) * np.pi / 3]
+    vel = np.zeros((7, 2))
+    vel[0, 0] = 8.0  # thrown at the ring: deep inside a neighbour within a step
+    spec = SystemSpec(np.array([[0.0, 0.0], *ring]), np.full(7, A, np.int32), Model(k_v=100.0), velocities=vel,
+                      hold=np.array([0] + [2] * 6, np.int32))  # fmt: skip
+    sim = Simulation([spec], dt=0.1, dt_check="off", energy_guard=None)
+    with pytest.raises(SimulationDiverged) as err:
+        sim.advance(300, taigran.SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=1))
+    assert sim.st.status.to_numpy()[0] == DIVERGED and err.value.step == 1  # the dashpot's k_v dt / m = 10
+    assert "overdamped" in str(err.value) and "= inf" not in str(err.value)
