@@ -16,6 +16,7 @@ from taigran.engine import DIVERGED, Simulation, SystemSpec
 from taigran.engine.systems import ENERGY, ENERGY_RISE, SYS
 from taigran.errors import InputError, SimulationDiverged
 from taigran.model import A, Model
+from taigran.physics.timestep import TimeStepWarning
 from taigran.protocols.strain import F32_TOLS
 
 STRAINS = "protocol.strains=[-3e-4,-1e-4,0]"
@@ -75,7 +76,8 @@ def test_dt_past_the_limit_exits_3_with_nulls(tmp_path):
 
 def test_a_healthy_settle_never_trips_the_energy_checks():
     scene = load_scene("strain", {"protocol.strains": [-5e-4, -1e-4, 0.0], "integrator.dt": 0.025})
-    rec = taigran.run_scene(scene, write=False)
+    with pytest.warns(TimeStepWarning):  # omega dt = 0.25: coarse but below Gear-5's limit, 0.26
+        rec = taigran.run_scene(scene, write=False)
     assert rec.result.status == ["settled"] * 3
 
 
