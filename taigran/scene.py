@@ -29,7 +29,15 @@ value is read as TOML (numbers, strings, lists, true/false) and a bare word as
 a string. A table merges into the section it names: model={k_r=60} changes
 model.k_r and keeps the scene's other model fields. NAME may come before or
 after the options. Outputs go to --out DIR (default: a new folder under runs/):
-results.json always; f_of_l.csv and f_of_l.png for the strain protocol.
+results.json always; f_of_l.csv and f_of_l.png for the strain protocol. The folder
+is checked and locked before any work (a second run into it is refused); the files
+a run wrote are listed in DIR/.taigran-manifest.json, which --force removes first.
+If the folder cannot be written at the end, the results go to
+~/.cache/taigran/rescued/ (or $TAIGRAN_RESCUE_DIR) and the message says where.
+
+Ctrl-C or SIGTERM stops a run within about a second: finished results and a
+checkpoint are written (exit 130); --resume DIR continues it. A run estimated at
+more than a minute of stepping says so first, with what would shorten it.
 
 integrator.dt is checked against the contact's time scale (omega = sqrt(2 k_r / m)):
 above the scheme's measured stability limit the run is refused (exit 2), above
@@ -60,7 +68,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arch", choices=["cpu", "cuda", "vulkan"], help="same as --set backend.arch=...")
     p.add_argument("--precision", choices=["f64", "f32"], help="same as --set backend.precision=...")
     p.add_argument("--threads", type=int, metavar="N", help="CPU threads (default: all cores)")
-    p.add_argument("--force", action="store_true", help="overwrite an existing results folder")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an earlier run's outputs in --out (only the files its manifest lists)",
+    )
     p.add_argument(
         "--resume",
         metavar="DIR",
