@@ -51,9 +51,11 @@ def test_drive_runs_fire_to_convergence_with_progress_and_observers_see_the_engi
     assert [s for _, s, *_ in seen[:3]] == [20, 40, 60]  # the observer's interval bounds the chunk
     text = out.getvalue()
     lines = text.splitlines()
-    assert "\r" not in text and len(lines) == 2  # a short run: the first chunk's line and the final one
-    assert lines[0].startswith("test (FIRE): 0/2 systems done, iteration 20, ")
-    assert lines[1].startswith("test (FIRE): 2/2 systems done, iteration ")
+    # A short run: the stage starting (before its first chunk), its stepping under way, the end.
+    assert "\r" not in text and len(lines) == 3
+    assert lines[0] == "test (FIRE): compiling kernels (2 systems)..."
+    assert lines[1].startswith("test (FIRE): 0/2 systems done, iteration 1, ")  # the short first chunk
+    assert lines[2].startswith("test (FIRE): 2/2 systems done, iteration ")
     # After finish() the engine steps on from the minimised positions.
     assert int(sim.steps.max()) == 0
     drive(sim, 10, chunk=10)
@@ -82,13 +84,35 @@ def test_an_observer_stops_a_fire_run():
     assert calls == [25, 50] and int(fire.iterations.max()) == 50 and fire.running.any()
 
 
-def test_an_interrupt_during_fire_raises_with_no_checkpoint(monkeypatch):
-    _, fire = _fire()
+def test_an_interrupted_fire_leaves_a_checkpoint_that_continues_bit_for_bit(monkeypatch):
+    sim_a, fire_a = _fire()
+    drive(fire_a, 100_000)
+    fire_a.finish()
+    sim_b, fire_b = _fire()
+    calls = []
+    monkeypatch.setattr(interrupts, "requested", lambda: len(calls) > 0)
+    with pytest.raises(interrupts.RunInterrupted) as exc:  # the stop comes after the chunk in flight
+        drive(fire_b, 100_000, observers=[Attached(lambda s, p: calls.append(p.step), 30)])
+    assert calls == [30] and int(fire_b.iterations.max()) == 60
+    state = exc.value.state["sim"]
+    assert {"r", "steps", "fire_v", "fire_fdt", "fire_alpha", "fire_n_pos", "fire_iters", "fire_done"} <= set(state)
+    monkeypatch.setattr(interrupts, "requested", lambda: False)
+    sim_c, fire_c = _fire()
+    fire_c.restore(state)
+    assert np.array_equal(fire_c.iterations, fire_b.iterations)
+    drive(fire_c, 100_000)
+    fire_c.finish()
+    assert np.array_equal(fire_a.iterations, fire_c.iterations)
+    assert np.array_equal(sim_a.positions(), sim_c.positions())
+    assert np.array_equal(sim_a.derivatives(), sim_c.derivatives())
+
+
+def test_a_signal_during_set_up_stops_before_the_first_chunk(monkeypatch):
+    sim, fire = _fire()
     monkeypatch.setattr(interrupts, "requested", lambda: True)
     with pytest.raises(interrupts.RunInterrupted) as exc:
-        drive(fire, 100_000, chunk=10)
-    assert exc.value.state == {"sim": None}  # FIRE is rerun on resume
-    assert int(fire.iterations.max()) == 10
+        drive(fire, 100_000)
+    assert int(fire.iterations.max()) == 0 and exc.value.state["sim"]["fire_iters"].tolist() == [0, 0]
 
 
 # ------------------------------------------------------------------ progress off a terminal
@@ -160,7 +184,7 @@ def test_table1_with_frames_writes_pngs_of_the_fire_settle(tmp_path):
         record = taigran.run_scene("table1", overrides, out=tmp_path / "out", observers=obs + [watch])
     finally:
         finish_observers(obs)
-    assert set(labels) == {"strain (FIRE)"}
+    assert set(labels) == {"table1 settled mode, FIRE (1 of 1, 1 variants)"}  # the stage, in words
     written = sorted(frames.glob("frame_*.png"))
     assert len(written) >= 3  # a FIRE settle of a few hundred iterations, a frame every 50
     imgs = [np.asarray(Image.open(p).convert("RGB")) for p in written]

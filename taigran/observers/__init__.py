@@ -30,6 +30,16 @@ class Progress:
     label: str = ""
     steps: np.ndarray | None = None  # per system; None where the caller did not give them
     unit: str = "step"  # "iteration" while FIRE minimises
+    phase: str = "running"  # "compiling": the stage starts (kernels compile before its first steps)
+    rate: float | None = None  # steps (iterations) per second of the furthest system, once measured
+    early: bool = False  # the run may stop before max_steps (settling, FIRE): the time left is a bound
+
+    @property
+    def remaining(self) -> float | None:
+        """Seconds until max_steps at the measured rate (None before it is measured or once done)."""
+        if self.rate is None or self.rate <= 0 or self.done >= self.total:
+            return None
+        return max(0, self.max_steps - self.step) / self.rate
 
     def steps_of(self, system: int) -> int:
         """Steps taken by one system (the furthest system's count when per-system steps are missing)."""
@@ -53,17 +63,39 @@ def _is_tty(stream) -> bool:
         return False
 
 
+def duration_text(seconds: float) -> str:
+    """12 s, 3 min 5 s, 2 h 10 min, 3 d 4 h."""
+    s = int(round(seconds))
+    if s < 60:
+        return f"{s} s"
+    if s < 3600:
+        return f"{s // 60} min {s % 60} s"
+    if s < 86400:
+        return f"{s // 3600} h {s % 3600 // 60} min"
+    return f"{s // 86400} d {s % 86400 // 3600} h"
+
+
+def _left_text(p: Progress) -> str:
+    left = p.remaining
+    if left is None:
+        return ""
+    return f", {'up to' if p.early else 'about'} {duration_text(left)} left"
+
+
 def progress_text(p: Progress) -> str:
     """The words of a progress report, without the bar."""
     label = f"{p.label}: " if p.label else ""
-    return f"{label}{p.done}/{p.total} systems done, {p.unit} {p.step:,}, {p.elapsed:.1f} s"
+    if p.phase == "compiling":
+        return f"{label}compiling kernels ({p.total} systems)..."
+    return f"{label}{p.done}/{p.total} systems done, {p.unit} {p.step:,}, {p.elapsed:.1f} s{_left_text(p)}"
 
 
 class ProgressBar:
     """Progress on stderr: on a terminal a one-line bar redrawn at most every ``min_seconds``;
-    elsewhere (a pipe, a CI log, a file) plain lines with no carriage returns: one after the
-    first chunk (the run is under way), then at most one every ``line_seconds``, and one when
-    the run ends.
+    elsewhere (a pipe, a CI log, a file) plain lines with no carriage returns: one at once when
+    a stage starts (its kernels compiling), one when its stepping is under way, then at most one
+    every ``line_seconds``, and one when the run ends. Once the step rate is measured the
+    report says how long is left (``up to`` where settling or FIRE may stop sooner).
 
     ``plain`` forces one form (None: decide by ``stream.isatty()``); ``clock`` is for tests.
     """
@@ -86,6 +118,8 @@ class ProgressBar:
         self._last = -1.0
         self._shown = False
         self._line_last: float | None = None  # plain form: when the last line was written (None: none yet)
+        self._phase: tuple | None = None  # (label, phase) of the last call: a change is reported at once
+        self._width_shown = 0
 
     def __call__(self, sim, p: Progress) -> None:
         if self.plain:
@@ -93,11 +127,20 @@ class ProgressBar:
         else:
             self._bar(p)
 
+    def _new_phase(self, p: Progress) -> bool:
+        key = (p.label, p.phase)
+        new = key != self._phase
+        self._phase = key
+        return new
+
     def _line(self, p: Progress) -> None:
         now = self.clock()
-        final = p.done == p.total
+        final = p.done == p.total and p.phase != "compiling"
+        new = self._new_phase(p)
         first = self._line_last is None  # a new run: say at once that it is under way
-        if not (first or final) and now - self._line_last < self.line_seconds:
+        if p.phase == "compiling" and not new:
+            return  # said already
+        if not (first or final or new) and now - self._line_last < self.line_seconds:
             return
         self._line_last = None if final else now
         self.stream.write(progress_text(p) + "\n")
@@ -105,15 +148,23 @@ class ProgressBar:
 
     def _bar(self, p: Progress) -> None:
         now = self.clock()
-        final = p.done == p.total
-        if not final and now - self._last < self.min_seconds:
+        final = p.done == p.total and p.phase != "compiling"
+        new = self._new_phase(p)
+        if not (final or new) and now - self._last < self.min_seconds:
             return
         self._last = now
-        frac = max(p.done / p.total, min(1.0, p.step / max(1, p.max_steps)))
-        filled = int(round(frac * self.width))
-        bar = "#" * filled + "-" * (self.width - filled)
         label = f"{p.label} " if p.label else ""
-        self.stream.write(f"\r{label}[{bar}] {p.done}/{p.total} systems done, {p.unit} {p.step:,}, {p.elapsed:.1f} s")
+        if p.phase == "compiling":
+            text = progress_text(p)
+        else:
+            frac = max(p.done / p.total, min(1.0, p.step / max(1, p.max_steps)))
+            filled = int(round(frac * self.width))
+            bar = "#" * filled + "-" * (self.width - filled)
+            text = f"{label}[{bar}] {p.done}/{p.total} systems done, {p.unit} {p.step:,}, {p.elapsed:.1f} s"
+            text += _left_text(p)
+        pad = " " * max(0, self._width_shown - len(text))  # wipe what a longer report left
+        self._width_shown = len(text)
+        self.stream.write(f"\r{text}{pad}")
         self._shown = True
         if final:
             self.close()
@@ -124,6 +175,7 @@ class ProgressBar:
             self.stream.write("\n")
             self.stream.flush()
             self._shown = False
+            self._width_shown = 0
 
 
 class ProgressLines(ProgressBar):
@@ -133,4 +185,4 @@ class ProgressLines(ProgressBar):
         super().__init__(stream, plain=True, line_seconds=line_seconds, clock=clock)
 
 
-__all__ = ["Attached", "Observer", "Progress", "ProgressBar", "ProgressLines", "progress_text"]
+__all__ = ["Attached", "Observer", "Progress", "ProgressBar", "ProgressLines", "duration_text", "progress_text"]
