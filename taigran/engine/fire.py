@@ -11,12 +11,15 @@ after every move. Both apply the same rule (``_decide``, ``_velocity``, ``_shrin
 two layouts give the same bits where they see the same pairs.
 
 For the driver a minimiser is stepped like an MD engine (``FireStepping``): an iteration counts
-as a step.
+as a step. ``checkpoint()`` holds each system's FIRE state (fictitious velocities, dt, alpha, the
+count of positive-power iterations, iterations, converged flags) with the engine's own, and
+``restore`` continues from it bit-identically.
 """
 
 import numpy as np
 import taichi as ti
 
+from ..errors import InputError
 from ..physics.sums import gather_all
 from .grains import BLOCK
 
@@ -105,9 +108,13 @@ class FireStepping:
         if left > 0 and ((state[:, 1] == 0) & (state[:, 0] < self._cap)).any():
             self._iterations(left)
 
-    def checkpoint(self) -> None:
-        """FIRE keeps no resumable state: an interrupted minimisation is simply run again."""
-        return None
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        """The engine's checkpoint and, under ``fire_`` names, the minimiser's per-system state."""
+        raise NotImplementedError
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        """Continue from ``checkpoint()`` output of a minimiser built on the same systems."""
+        raise NotImplementedError
 
     def finish(self) -> None:
         self.sim.reset_motion()
@@ -158,6 +165,25 @@ class Fire(FireStepping):
             self.n_pos[b] = 0
             self.iters[b] = 0
             self.done[b] = 0
+
+    # The evolving FIRE state: everything else (mix, shrink, part) is rebuilt within an iteration.
+    _FIRE_FIELDS = ("v", "fdt", "alpha", "n_pos", "iters", "done")
+
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        return {**self.sim.checkpoint(), **{f"fire_{k}": getattr(self, k).to_numpy() for k in self._FIRE_FIELDS}}
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        missing = [f"fire_{k}" for k in self._FIRE_FIELDS if f"fire_{k}" not in state]
+        if missing:
+            raise InputError("checkpoint", ", ".join(missing), "a checkpoint written during a FIRE settle")
+        for k in self._FIRE_FIELDS:
+            field_ = getattr(self, k)
+            now = field_.to_numpy()
+            value = np.asarray(state[f"fire_{k}"])
+            if value.shape != now.shape:
+                raise InputError("checkpoint", f"fire_{k}", f"the shape of this batch ({now.shape})")
+            field_.from_numpy(value.astype(now.dtype))
+        self.sim.restore(state)
 
     @ti.kernel
     def _get_state(self, out: ti.types.ndarray()):

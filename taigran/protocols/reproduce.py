@@ -160,8 +160,12 @@ def reproduce(scene: Scene, observers: list[Attached] | None = None, resume: dic
         if index < done:
             continue
         settle = "paper" if mode == "paper" else proto.settle
+        how = {"paper": f"t = 0..{proto.t_paper:g}", "fire": "FIRE", "md": "MD"}[settle]
+        label = f"{scene.scene.name} {mode} mode, {how} ({index + 1} of {len(proto.modes)}, {len(variants)} variants)"
         try:
-            m = settle_and_measure(scene, specs, settle, observers, resume=resume.get("sim") if resume else None)
+            m = settle_and_measure(
+                scene, specs, settle, observers, resume=resume.get("sim") if resume else None, label=label
+            )
         except interrupts.RunInterrupted as exc:
             exc.state["meta"] = {"modes_done": index, "rows": rows, "notes": notes}
             exc.state["result"] = ReproduceResult(

@@ -36,7 +36,7 @@ from ..lattice import Lattice, concentration, format_config, parse_config
 from ..model import A, I, Model, contact_time
 from ..observers import Attached
 from ..physics import timestep
-from ..run import drive
+from ..run import announce, drive
 
 if TYPE_CHECKING:
     from .strain import StrainProtocol
@@ -163,20 +163,26 @@ def settle_and_measure(
     mode: str,
     observers: list[Attached] | None = None,
     resume: dict | None = None,
+    label: str | None = None,
 ) -> Measured:
     """Run one batch in one settle mode (md, fire or paper) and measure F on the end columns.
 
-    On Ctrl-C / SIGTERM it raises RunInterrupted carrying the batch's checkpoint and
-    the measurement of the systems already finished (the others as null).
+    ``resume`` is a checkpoint of the same batch in the same mode (the engine's, and in
+    fire mode the minimiser's too); ``label`` names the stage in progress reports. On
+    Ctrl-C / SIGTERM it raises RunInterrupted carrying the batch's checkpoint and the
+    measurement of the systems already finished (the others as null).
     """
     proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
     dt = mode_dt(scene, mode)
+    if observers:  # say at once that a stage starts: building the engine compiles kernels too
+        announce(observers, label or LABELS[mode if proto.steps <= 0 else "steps"], len(specs),
+                 "iteration" if mode == "fire" and proto.steps <= 0 else "step")  # fmt: skip
     sim = make_engine(scene, specs, dt)
-    if resume is not None and mode != "fire":
+    if resume is not None and (mode != "fire" or proto.steps > 0):
         sim.restore(resume)
     try:
         t0 = time.perf_counter()
-        m = _settle(scene, sim, specs, mode, observers)
+        m = _settle(scene, sim, specs, mode, observers, resume, label)
         run_s = time.perf_counter() - t0
         steps = sim.st.steps.to_numpy()
         m.engine = type(sim).__name__
@@ -189,24 +195,34 @@ def settle_and_measure(
         raise
 
 
-def _settle(scene: Scene, sim: Simulation, specs, mode: str, observers) -> Measured:
+# What progress reports call each settle mode's stage (``steps``: a fixed number of steps, any mode).
+LABELS = {
+    "steps": "strain (fixed steps)",
+    "paper": "strain (paper, fixed t)",
+    "md": "strain (settling)",
+    "fire": "strain (FIRE)",
+}
+
+
+def _settle(scene: Scene, sim: Simulation, specs, mode: str, observers, resume=None, label=None) -> Measured:
     proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
     dt = mode_dt(scene, mode)
     criteria = SettleCriteria(proto.force_tol, proto.kinetic_tol, proto.check_every)
     fire = None
     if proto.steps > 0:  # throughput: a fixed number of steps, no settle checks
-        drive(sim, proto.steps, None, observers, proto.chunk_steps, "strain (fixed steps)", raise_on_diverge=False)
+        drive(sim, proto.steps, None, observers, proto.chunk_steps, label or LABELS["steps"], raise_on_diverge=False)
     elif mode == "paper":
         steps = int(round(proto.t_paper / dt))
-        drive(sim, steps, None, observers, proto.chunk_steps, "strain (paper, fixed t)", raise_on_diverge=False)
+        drive(sim, steps, None, observers, proto.chunk_steps, label or LABELS["paper"], raise_on_diverge=False)
     elif mode == "md":
         steps = int(math.ceil(proto.t_final / dt))
-        drive(sim, steps, criteria, observers, proto.chunk_steps, "strain (settling)", raise_on_diverge=False)
+        drive(sim, steps, criteria, observers, proto.chunk_steps, label or LABELS["md"], raise_on_diverge=False)
     else:
         t_c = min(contact_time(s.model) for s in specs)
         fire = Fire(sim, dt_start=min(dt * 10, t_c / 10), dt_max=t_c / 10, force_tol=proto.force_tol)
-        # An interrupted FIRE leaves no checkpoint (it takes seconds): a resume runs it again.
-        drive(fire, int(math.ceil(proto.t_final / dt)), None, observers, proto.chunk_steps, "strain (FIRE)")
+        if resume is not None:  # the minimiser's state and the engine's, where the interruption left them
+            fire.restore(resume)
+        drive(fire, int(math.ceil(proto.t_final / dt)), None, observers, proto.chunk_steps, label or LABELS["fire"])
         fire.finish()
     return _measure(sim, proto, mode, dt, fire)
 
