@@ -9,12 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import ProtocolSection, Scene, _at_least, _at_most, _positive
+from ..config import MAX_STEPS, ProtocolSection, Scene, _at_least, _at_most, _positive
 from ..engine import Simulation, SystemSpec
 from ..errors import InputError
 from ..model import A, Model, collision_analytic
 from ..observers import Attached
-from ..run import drive
+from ..run import announce, drive
 from .base import ProtocolSpec
 
 
@@ -24,10 +24,12 @@ class CollideProtocol(ProtocolSection):
     speed: float = 1.0  # relative approach speed
     gap: float = 0.05  # initial surface gap, in units of D
     phases: int = 8  # contact-onset phases averaged over, one system each
+    t_final: float = 1000.0  # the longest run allowed: the grains must meet and separate within it
 
     def validate(self, src):
         _positive(self, "speed", src)
         _positive(self, "gap", src)
+        _positive(self, "t_final", src)
         _at_least(self, "phases", 1, src)
         _at_most(self, "phases", 100_000, src)
 
@@ -35,8 +37,27 @@ class CollideProtocol(ProtocolSection):
         m, src = scene.model, scene.source
         if m.k1 != 0:
             raise InputError("model.k1", m.k1, "0 for the collide scene: restitution is defined for contact alone", src)
-        if not math.isfinite(collision_analytic(m.k_r, m.k_v, m.mass, m.mass).contact_time):
+        t_c = collision_analytic(m.k_r, m.k_v, m.mass, m.mass).contact_time
+        if not math.isfinite(t_c):
             raise InputError("model.k_v", m.k_v, "below critical damping, 2 sqrt(k_r m_eff), for a collision", src)
+        # Refused before any work: a gap the grains take ages to close would run unbounded.
+        needed = self.gap / self.speed + 1.5 * t_c
+        if not needed <= self.t_final:
+            raise InputError(
+                "protocol.gap",
+                self.gap,
+                f"a gap the grains close and part again within protocol.t_final = {self.t_final:g}: at "
+                f"protocol.speed = {self.speed:g} they meet at t = {self.gap / self.speed:.4g} and separate "
+                f"at t = {needed:.4g} (raise protocol.t_final or speed, or lower the gap)",
+                src,
+            )
+        if self.t_final / scene.integrator.dt > MAX_STEPS:
+            raise InputError(
+                "integrator.dt",
+                scene.integrator.dt,
+                f"a step that needs at most {MAX_STEPS:.3g} steps over protocol.t_final = {self.t_final:g}",
+                src,
+            )
 
 
 @dataclass
@@ -90,11 +111,14 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
         x = np.array([[-(D + g) / 2, 0.0], [(D + g) / 2, 0.0]])
         specs.append(SystemSpec(x, np.array([A, A]), model, velocities=np.array([[v / 2, 0.0], [-v / 2, 0.0]])))
     i = scene.integrator
+    announce(observers, "collide", len(specs))
     sim = Simulation(specs, dt=dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events)
+    if resume and resume.get("sim") is not None:  # an interrupted collision, where it stopped
+        sim.restore(resume["sim"])
     t_end = gaps.max() / v + 1.5 * exact.contact_time + 0.05 * D / v
     steps = int(math.ceil(t_end / dt))
     start = time.perf_counter()
-    drive(sim, steps, None, observers, chunk=steps, label="collide")
+    drive(sim, steps, None, observers, label="collide")
     x, vel = sim.positions(), sim.velocities()
     T = sim.diagnostics().time
     sep = x[:, 1, 0] - x[:, 0, 0] - D
