@@ -39,12 +39,12 @@ class ChunkSizer:
     ``clock`` is for tests. Call ``next()`` for a size, run the chunk, then ``done(steps)``.
     """
 
-    def __init__(self, maximum: int, target: float = TARGET_SECONDS, first: int = FIRST_CHUNK,
-                 growth: float = GROWTH, clock: Callable[[], float] = time.perf_counter):  # fmt: skip
+    def __init__(self, maximum: int, target: float | None = None, first: int = FIRST_CHUNK,
+                 growth: float = GROWTH, clock: Callable[[], float] | None = None):  # fmt: skip
         self.maximum = max(1, int(maximum))
-        self.target = float(target)
+        self.target = float(TARGET_SECONDS if target is None else target)
         self.growth = float(growth)
-        self.clock = clock
+        self.clock = clock or time.perf_counter
         self.size = max(1, min(int(first), self.maximum))
         self.chunks = 0
         self.rate: float | None = None  # steps per second over the chunks after the first
@@ -67,7 +67,7 @@ class ChunkSizer:
         self._measured_steps += steps
         self._measured_s += seconds
         self.rate = self._measured_steps / self._measured_s
-        aim = int(self.target * steps / seconds)  # this chunk's own rate: follows a change at once
+        aim = round(self.target * steps / seconds)  # this chunk's own rate: follows a change at once
         self.size = max(1, min(self.maximum, aim, int(planned * self.growth)))
 
 
@@ -88,13 +88,13 @@ def drive(
     chunk: int = DEFAULT_CHUNK,
     label: str = "",
     raise_on_diverge: bool = True,
-    target_seconds: float = TARGET_SECONDS,
+    target_seconds: float | None = None,
 ) -> bool:
     """Advance every system until it stops or reaches ``max_steps``; call observers between chunks.
 
     ``settle`` (a :class:`taigran.engine.SettleCriteria`) applies to MD; FIRE stops at its
     own ``force_tol``. ``chunk`` is the most steps one chunk may take; chunks aim at
-    ``target_seconds`` of wall time each and end on every multiple of each observer's
+    ``target_seconds`` of wall time each (default ``TARGET_SECONDS``) and end on every multiple of each observer's
     interval. Interval-0 observers (progress) are called once before the first chunk with
     ``phase = "compiling"``, then after every chunk. On Ctrl-C / SIGTERM (inside
     :func:`taigran.interrupts.deferred`) it raises RunInterrupted with
@@ -107,7 +107,8 @@ def drive(
     unit = "iteration" if engine is not stepper else "step"
     early = settle is not None or engine is not stepper  # settling and FIRE may stop before max_steps
     stepper.set_step_cap(max_steps)
-    sizer = ChunkSizer(min([chunk] + [a.interval for a in observers if a.interval > 0]), target=target_seconds)
+    maximum = min([chunk] + [a.interval for a in observers if a.interval > 0])
+    sizer = ChunkSizer(maximum, TARGET_SECONDS if target_seconds is None else target_seconds)
     start = time.perf_counter()
 
     def progress(phase: str) -> Progress:

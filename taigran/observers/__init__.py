@@ -5,6 +5,10 @@ ask the run to stop early (a closed window, say). ``sim`` is the MD engine, also
 while FIRE moves it, so an observer can read positions in every kind of run.
 Nothing runs when no observer is attached. Frame writers and the live window
 are in :mod:`taigran.observers.frames`.
+
+An observer attached with interval 0 (progress) is also called when a stage starts,
+before its kernels compile, with ``progress.phase == "compiling"`` (and ``sim`` None
+where the engine is not built yet); observers with an interval are not.
 """
 
 from __future__ import annotations
