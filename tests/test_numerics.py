@@ -40,6 +40,17 @@ def test_f32_settles_to_the_raised_default_tolerances_and_says_so(tmp_path):
     assert any("raised" in n for n in data["notes"]) and "raised" in p.stdout
 
 
+def test_reproduce_records_the_raised_f32_tolerances_too(tmp_path):
+    out = tmp_path / "t1"
+    p = _cli("table1", "--quiet", "--precision", "f32", "--out", str(out), "--set",
+             'protocol.configs=["000 00 000 00 000 00"]', "protocol.t_paper=1")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    data = json.loads((out / "results.json").read_text())
+    assert data["settle_tolerances"]["force_tol"] == 3e-5 and data["settle_tolerances"]["precision"] == "f32"
+    assert any("raised" in n for n in data["notes"])
+    assert data["rows"][0]["settled"]  # FIRE meets the raised tolerance
+
+
 def test_f32_refuses_a_tolerance_it_cannot_meet_and_names_the_smallest_that_works():
     with pytest.raises(InputError) as err:
         load_scene("strain", {"backend.precision": "f32", "protocol.force_tol": 1e-6})

@@ -110,6 +110,7 @@ class ReproduceResult:
     wall_s: float = 0.0
     notes: list[str] = field(default_factory=list)
     complete: bool = True
+    settle_tolerances: dict = field(default_factory=dict)  # force_tol, kinetic_tol, precision (a note if raised)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -195,7 +196,10 @@ def reproduce(scene: Scene, observers: list[Attached] | None = None, resume: dic
         A0=A0,
         wall_s=time.perf_counter() - start,
         notes=notes,
+        settle_tolerances=proto.settle_tolerances(scene.backend.precision),
     )
+    if "note" in result.settle_tolerances:
+        result.notes.append(result.settle_tolerances["note"])
     result.error = error
     return result
 
