@@ -87,8 +87,9 @@ def init(
         # not depend on how LLVM reassociates; measured no slower on the 15-grain strip.
         fast_math=False,
     )
-    if threads is not None:
-        kwargs["cpu_max_num_threads"] = threads
+    # Taichi's own default counts every core of the machine, also those this process may not run on
+    # (taskset, a cgroup, a batch slot): default to the cores it may use.
+    kwargs["cpu_max_num_threads"] = threads if threads is not None else available_cores()
     actual = arch
     if arch == "cpu":
         _quiet_init(ti.cpu, kwargs)
@@ -156,10 +157,18 @@ def actual_arch() -> str:
     return _actual_arch or "cpu"
 
 
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity), else the machine's."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
 def cpu_threads() -> int:
     """Threads the CPU backend runs parallel loops on."""
     cfg = ensure()
-    return cfg.threads or os.cpu_count() or 1
+    return cfg.threads or available_cores()
 
 
 def real():

@@ -10,12 +10,12 @@ rate once the run is under way. Compilation is not included.
 from __future__ import annotations
 
 import math
-import os
 import warnings
 from dataclasses import dataclass, field
 
+from . import backend
 from .config import Scene
-from .engine.grains import LARGE_N_THRESHOLD
+from .engine.grains import LARGE_N_THRESHOLD, use_large
 from .engine.registers import MAX_GRAINS as REGISTER_GRAINS
 
 # ns per pair-step on one thread, by layout (measured, see the module docstring).
@@ -48,7 +48,7 @@ class Stage:
 
     @property
     def layout(self) -> str:
-        if self.cutoff is not None and self.grains >= LARGE_N_THRESHOLD:
+        if use_large(self.grains, self.cutoff):
             return "cells"
         return "registers" if self.grains <= REGISTER_GRAINS else "fields"
 
@@ -125,13 +125,9 @@ def stages_of(scene: Scene) -> list[Stage]:
     proto = scene.protocol
     cutoff = scene.model.cutoff
     if kind == "collide":
-        from .model import collision_analytic
+        from .protocols.collide import run_time
 
-        m = scene.model
-        t_c = collision_analytic(m.k_r, m.k_v, m.mass, m.mass).contact_time
-        t_end = (proto.gap + 0.05 * m.diameter) / proto.speed + 1.5 * (t_c if math.isfinite(t_c) else 0)
-        steps = math.ceil(t_end / scene.integrator.dt)
-        return [Stage("collide", proto.phases, 2, steps, None)]
+        return [Stage("collide", proto.phases, 2, math.ceil(run_time(scene) / scene.integrator.dt), None)]
     if kind not in ("strain", "reproduce"):
         return []
     from .protocols.settle import strain_systems
@@ -163,7 +159,7 @@ def stages_of(scene: Scene) -> list[Stage]:
 
 def estimate(scene: Scene, threads: int | None = None) -> Estimate:
     """The expected stepping time of a scene, with hints to shorten it."""
-    threads = threads or scene.backend.threads or os.cpu_count() or 1
+    threads = threads or scene.backend.threads or backend.available_cores()
     stages = stages_of(scene)
     est = Estimate(stages, threads)
     if stages:

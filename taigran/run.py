@@ -72,12 +72,14 @@ class ChunkSizer:
 
 
 def announce(observers: list[Attached] | None, label: str, systems: int, unit: str = "step") -> None:
-    """Tell the progress observers (interval 0) that a stage starts, before its engine is built:
-    building one compiles its first kernels, which can take a while on a fresh kernel cache."""
+    """Tell the observers that have an ``announce(progress)`` method (the progress bar) that a stage
+    starts, before its engine is built: building one compiles its first kernels, which can take a
+    while on a fresh kernel cache. Plain callables are not called here: they always get an engine."""
     p = Progress(step=0, max_steps=0, done=0, total=systems, elapsed=0.0, label=label, unit=unit, phase="compiling")
     for a in observers or []:
-        if a.interval == 0:
-            a.observer(None, p)
+        hook = getattr(a.observer, "announce", None)
+        if callable(hook):
+            hook(p)
 
 
 def drive(

@@ -7,7 +7,6 @@ diverged, 130 interrupted.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import traceback
 import warnings
@@ -198,16 +197,8 @@ def _is_scene(word: str) -> bool:
     return True
 
 
-def cpu_count() -> int:
-    """The cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
-
-
 def _warn_threads(threads: int) -> None:
-    cores = cpu_count()
+    cores = taigran.backend.available_cores()
     if threads > cores:
         warnings.warn(
             f"{threads} threads asked for on {cores} core{'s' if cores != 1 else ''}: the threads share the "

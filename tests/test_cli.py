@@ -16,7 +16,7 @@ import pytest
 
 import taigran
 from taigran import config
-from taigran.scene import cpu_count
+from taigran.backend import available_cores as cpu_count
 
 ROOT = Path(__file__).resolve().parent.parent
 

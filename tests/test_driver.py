@@ -257,3 +257,18 @@ def test_every_registered_protocol_has_its_section_run_and_writer():
     with pytest.raises(InputError) as err:
         scene_from_dict({"protocol": {"kind": "nope"}})
     assert "collide, strain, reproduce" in str(err.value)
+
+
+def test_plain_observers_always_get_an_engine_and_the_bar_hears_of_each_stage(tmp_path):
+    """Only an observer with announce() is told of a stage before its engine exists."""
+    seen, stages = [], io.StringIO()
+
+    def plain(sim, p):
+        seen.append((sim is not None, p.phase))
+
+    bar = ProgressLines(stages)
+    taigran.run_scene("collide", {"protocol.phases": 2}, observers=[Attached(plain, 0), Attached(bar, 0)],
+                      write=False)  # fmt: skip
+    assert seen and all(has_engine for has_engine, _ in seen)
+    assert seen[0][1] == "compiling"  # the call before the first chunk, with the engine built
+    assert stages.getvalue().startswith("collide: compiling kernels (2 systems)...")

@@ -6,9 +6,10 @@ while FIRE moves it, so an observer can read positions in every kind of run.
 Nothing runs when no observer is attached. Frame writers and the live window
 are in :mod:`taigran.observers.frames`.
 
-An observer attached with interval 0 (progress) is also called when a stage starts,
-before its kernels compile, with ``progress.phase == "compiling"`` (and ``sim`` None
-where the engine is not built yet); observers with an interval are not.
+An observer attached with interval 0 (progress) is also called once before a stage's first
+chunk, with ``progress.phase == "compiling"``; observers with an interval are not. An observer
+with an ``announce(progress)`` method (the progress bar) is also told when a stage starts,
+before its engine is built (``taigran.run.announce``).
 """
 
 from __future__ import annotations
@@ -130,6 +131,10 @@ class ProgressBar:
             self._line(p)
         else:
             self._bar(p)
+
+    def announce(self, p: Progress) -> None:
+        """A stage starts (its engine is not built yet): say so at once."""
+        self(None, p)
 
     def _new_phase(self, p: Progress) -> bool:
         key = (p.label, p.phase)

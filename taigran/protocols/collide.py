@@ -41,7 +41,7 @@ class CollideProtocol(ProtocolSection):
         if not math.isfinite(t_c):
             raise InputError("model.k_v", m.k_v, "below critical damping, 2 sqrt(k_r m_eff), for a collision", src)
         # Refused before any work: a gap the grains take ages to close would run unbounded.
-        needed = self.gap / self.speed + 1.5 * t_c
+        needed = run_time(scene)
         if not needed <= self.t_final:
             raise InputError(
                 "protocol.gap",
@@ -58,6 +58,21 @@ class CollideProtocol(ProtocolSection):
                 f"a step that needs at most {MAX_STEPS:.3g} steps over protocol.t_final = {self.t_final:g}",
                 src,
             )
+
+
+def onset_gaps(scene: Scene) -> np.ndarray:
+    """The initial surface gap of each system: the contact onsets fall a fraction of a step apart."""
+    proto: CollideProtocol = scene.protocol  # type: ignore[assignment]
+    return proto.gap + np.arange(proto.phases) / proto.phases * proto.speed * scene.integrator.dt
+
+
+def run_time(scene: Scene) -> float:
+    """How long the collide run lasts: the last system meets, stays in contact 1.5 contact times
+    (it lasts one), then separates by 0.05 D."""
+    proto: CollideProtocol = scene.protocol  # type: ignore[assignment]
+    m = scene.model
+    t_c = collision_analytic(m.k_r, m.k_v, m.mass, m.mass).contact_time
+    return float(onset_gaps(scene).max() / proto.speed + 1.5 * t_c + 0.05 * m.diameter / proto.speed)
 
 
 @dataclass
@@ -105,7 +120,7 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
     if not math.isfinite(exact.contact_time):
         raise InputError("model.k_v", model.k_v, "below critical damping (2 sqrt(k_r m_eff))", scene.source)
     D, v = model.diameter, proto.speed
-    gaps = proto.gap + np.arange(proto.phases) / proto.phases * v * dt
+    gaps = onset_gaps(scene)
     specs = []
     for g in gaps:
         x = np.array([[-(D + g) / 2, 0.0], [(D + g) / 2, 0.0]])
@@ -115,8 +130,7 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
     sim = Simulation(specs, dt=dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events)
     if resume and resume.get("sim") is not None:  # an interrupted collision, where it stopped
         sim.restore(resume["sim"])
-    t_end = gaps.max() / v + 1.5 * exact.contact_time + 0.05 * D / v
-    steps = int(math.ceil(t_end / dt))
+    steps = int(math.ceil(run_time(scene) / dt))
     start = time.perf_counter()
     drive(sim, steps, None, observers, label="collide")
     x, vel = sim.positions(), sim.velocities()
