@@ -19,10 +19,10 @@ from .engine.grains import LARGE_N_THRESHOLD, use_large
 from .engine.registers import MAX_GRAINS as REGISTER_GRAINS
 
 # ns per pair-step on one thread, by layout (measured, see the module docstring).
-NS_PER_PAIR_REGISTERS = 5.3  # systems of up to 20 grains, the whole system in registers
-NS_PER_PAIR_FIELDS = 7.0  # larger systems, all pairs, one system per thread
-NS_PER_GRAIN_CELLS = 90.0  # the cell-list layout at cutoff 2.5 D (scales with cutoff^2)
-US_PER_STEP_CELLS = 0.9e3  # its fixed cost per step (neighbour-list checks, launches)
+NS_PER_PAIR_REGISTERS = 5.7  # systems of up to 20 grains, the whole system in registers
+NS_PER_PAIR_FIELDS = 6.5  # larger systems, all pairs, one system per thread
+NS_PER_GRAIN_CELLS = 114.0  # the cell-list layout at cutoff 2.5 D (scales with cutoff^2)
+US_PER_STEP_CELLS = 16.0  # its fixed cost per step (neighbour-list checks, launches)
 # Above this many seconds of stepping the runner says so before it starts (and how to shorten it).
 WARN_SECONDS = 60.0
 # FIRE's iterations to the default tolerance grow with the strip's length: ~25 per column
