@@ -18,7 +18,6 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 taigran.backend.init(arch="cpu", precision="f64")
 
 
-
 def pytest_xdist_auto_num_workers(config):
     """``-n auto``: one worker per core, at most four (each holds its own Taichi runtime and kernels)."""
     return max(1, min(4, os.cpu_count() or 1))

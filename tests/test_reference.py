@@ -54,9 +54,7 @@ def _backend():
 
 
 # ---------------------------------------------------------------------- systems
-def strip_spec(
-    config="000 10 100 10 000 00", strain=1.001, model=None, hold=HOLD_X, lattice=None, velocities=None
-):
+def strip_spec(config="000 10 100 10 000 00", strain=1.001, model=None, hold=HOLD_X, lattice=None, velocities=None):
     lat = lattice or Lattice()
     ends = lat.left | lat.right
     return SystemSpec(
@@ -84,11 +82,7 @@ def cluster_spec(seed=7, n=12):
     rng = np.random.default_rng(seed)
     rows, cols = 3, 4
     spacing = 0.985
-    pts = [
-        ((c + 0.5 * (r % 2)) * spacing, r * spacing * np.sqrt(3) / 2)
-        for r in range(rows)
-        for c in range(cols)
-    ]
+    pts = [((c + 0.5 * (r % 2)) * spacing, r * spacing * np.sqrt(3) / 2) for r in range(rows) for c in range(cols)]
     pos = np.array(pts[:n]) + rng.uniform(-0.006, 0.006, (n, 2))
     return SystemSpec(
         positions=pos,
@@ -144,9 +138,7 @@ def compare(specs, scheme, dt=1e-3):
         e_scale = np.abs(want.kinetic) + np.abs(want.potential)
         for name in ("kinetic", "potential"):
             rel = np.abs(getattr(got, name) - getattr(want, name)) / e_scale
-            assert np.all(rel <= TOL), (
-                f"{name} differs by {rel.max():.3g} of |KE| + |PE| after {ref.steps} steps"
-            )
+            assert np.all(rel <= TOL), f"{name} differs by {rel.max():.3g} of |KE| + |PE| after {ref.steps} steps"
             worst[name] = max(worst[name], rel.max())
         for name, key in (("f_left", "f_end"), ("f_right", "f_end"), ("residual", "residual")):
             diff = np.abs(getattr(got, name) - getattr(want, name))

@@ -79,9 +79,7 @@ def test_info_text_is_drawn_headless(tmp_path):
     lat, types, ends = _strip()
     a, b = tmp_path / "text.png", tmp_path / "none.png"
     info = render.info_line(1.5, lat.L0, 1e-4, 2.5e-6, 3e-9, 0, 6, "settled")
-    assert all(
-        s in info for s in ("t = 1.5", "L = ", "strain = 0.0001", "F = 2.5000e-06", "residual = 3.00e-09")
-    )
+    assert all(s in info for s in ("t = 1.5", "L = ", "strain = 0.0001", "F = 2.5000e-06", "residual = 3.00e-09"))
     render.render_png(a, lat.positions, 1.0, types, ends, info, (400, 240))
     render.render_png(b, lat.positions, 1.0, types, ends, "", (400, 240))
     band = render.layout((400, 240))["top"]
@@ -150,9 +148,7 @@ def test_world_to_pixel_keeps_every_grain_inside_with_a_margin(columns, height, 
     r = 0.5 * view.scale
     w, h = size
     assert np.all(px[:, 0] - r >= m - 1e-9) and np.all(px[:, 0] + r <= w - m + 1e-9)
-    assert np.all(px[:, 1] - r >= lay["top"] + m - 1e-9) and np.all(
-        px[:, 1] + r <= h - lay["bottom"] - m + 1e-9
-    )
+    assert np.all(px[:, 1] - r >= lay["top"] + m - 1e-9) and np.all(px[:, 1] + r <= h - lay["bottom"] - m + 1e-9)
     # ... and uses the room: the assembly fills the box in one direction.
     used_w = px[:, 0].max() - px[:, 0].min() + 2 * r
     used_h = px[:, 1].max() - px[:, 1].min() + 2 * r
@@ -347,9 +343,7 @@ def test_live_window_follows_a_run_and_closing_it_stops_the_run(xvfb):
             window.gui.running = False  # what the window manager's close button does
 
     try:
-        finished = protocols.drive(
-            sim, 10_000, observers=obs + [taigran.Attached(close_after_three, 50)], chunk=50
-        )
+        finished = protocols.drive(sim, 10_000, observers=obs + [taigran.Attached(close_after_three, 50)], chunk=50)
     finally:
         frame_obs.finish_observers(obs)
     assert finished is False  # the window asked the run to stop

@@ -82,9 +82,7 @@ def test_settle_detection_on_a_damped_pair_with_a_known_answer():
     # One grain bound to a clamped one: it settles where the spring balances the binding,
     # k_r (D - r) = k1 / r^2, and the detector must report it settled there.
     model = Model(k1=1e-2)
-    spec = SystemSpec(
-        np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([A, A]), model, hold=np.array([CLAMP, FREE])
-    )
+    spec = SystemSpec(np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([A, A]), model, hold=np.array([CLAMP, FREE]))
     sim = Simulation([spec], dt=1e-3)
     sim.set_step_cap(2_000_000)
     sim.advance(2_000_000, SettleCriteria(force_tol=1e-10, kinetic_tol=1e-20))
