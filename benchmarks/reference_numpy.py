@@ -371,9 +371,7 @@ def strip_batch(batch: int, scheme: str = "gear5", dt: float = 1e-3) -> Referenc
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(
-        description="Time the NumPy reference on B copies of the 15-grain strip."
-    )
+    parser = argparse.ArgumentParser(description="Time the NumPy reference on B copies of the 15-grain strip.")
     parser.add_argument("--batch", type=int, default=16, help="number of systems B (default 16)")
     parser.add_argument("--steps", type=int, default=1000, help="steps to time (default 1000)")
     parser.add_argument("--scheme", choices=SCHEMES, default="gear5")
