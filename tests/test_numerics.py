@@ -166,3 +166,46 @@ def test_an_engine_divergence_with_an_overdamped_model_says_so():
         sim.advance(300, taigran.SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=1))
     assert sim.st.status.to_numpy()[0] == DIVERGED and err.value.step == 1  # the dashpot's k_v dt / m = 10
     assert "overdamped" in str(err.value) and "= inf" not in str(err.value)
+
+
+# ------------------------------------------------------------------ the last steps are checked too
+def _clamped_overlap(engine):
+    """Two grains clamped 40 % inside each other (overlap limit 0.5 of the contact distance: 0.3)."""
+    spec = SystemSpec(np.array([[0.0, 0.0], [0.6, 0.0]]), np.array([A, A]), Model(cutoff=2.0),
+                      hold=np.array([2, 2], np.int32))  # fmt: skip
+    return engine([spec], dt=1e-2, overlap_limit=0.3)
+
+
+ENGINES = {
+    "registers": lambda s, **kw: Simulation(s, registers=True, **kw),
+    "fields": lambda s, **kw: Simulation(s, registers=False, **kw),
+    "grains": lambda s, **kw: taigran.LargeSimulation(s, **kw),
+}
+
+
+@pytest.mark.parametrize("layout", list(ENGINES))
+@pytest.mark.parametrize("cap, chunks", [(50, [50]), (50, [7] * 10), (250, [1000]), (250, [120, 3, 500])])
+def test_a_run_that_stops_at_its_cap_is_checked_at_its_last_step(layout, cap, chunks):
+    # 50 steps never reach the check every 100; 250 leaves 50 steps after the last one: both end at a check.
+    sim = _clamped_overlap(ENGINES[layout])
+    sim.set_step_cap(cap)
+    for n in chunks:
+        sim.advance(n, raise_on_diverge=False)
+    sysv = sim.st.get_sys()
+    assert sysv[0, SYS["status"]] == DIVERGED and sysv[0, SYS["fail_step"]] == (cap if cap < 100 else 100)
+    # with the check at 100 out of the way (it sees the overlap first), the cap's is the one that names it
+    sim = _clamped_overlap(ENGINES[layout])
+    sim.set_step_cap(cap)
+    for n in chunks:
+        sim.advance(n, taigran.SettleCriteria(check_every=1000), raise_on_diverge=False)
+    sysv = sim.st.get_sys()
+    assert sysv[0, SYS["status"]] == DIVERGED and sysv[0, SYS["fail_step"]] == cap
+
+
+def test_protocol_steps_below_check_every_are_checked_at_the_end():
+    # omega dt = 1, four times Gear-5's limit: within 50 steps the energy grows past the guard (0.05 of
+    # its scale) while every number stays finite; only the check at the last step sees it.
+    over = {"protocol.steps": 50, "protocol.strains": [-5e-4, 0.0], "integrator.dt": 0.1, "integrator.dt_check": "off"}
+    with pytest.raises(SimulationDiverged) as err:
+        taigran.run_scene("strain", over, write=False)
+    assert err.value.step == 50 and "energy grew" in str(err.value)

@@ -180,7 +180,8 @@ class Engine:
             self.raise_if_diverged()
 
     def set_step_cap(self, max_steps: int | Sequence[int]) -> None:
-        """Each system stops (status ``capped``) after this many steps in all."""
+        """Each system stops (status ``capped``) after this many steps in all; the checks run at that step
+        too, whatever the interval (engine.checks)."""
         sysv = self.st.get_sys()
         sysv[:, SYS["max_steps"]] = np.broadcast_to(np.asarray(max_steps, dtype=np.int64), (self.B,))
         self.st.set_sys(sysv)

@@ -126,7 +126,7 @@ def _advance(st: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i6
                 store_derivatives(st, b, i, order, r)
                 if not_finite(st.r[0, b, i]):
                     bad = i
-            steps, status, due = after_step(st, b, status, steps, bad, check_every)
+            steps, status, due = after_step(st, b, status, steps, bad, check_every, cap)
             if due:
                 worst, worst_i = 0.0, -1
                 res, ke, pe = 0.0, 0.0, 0.0

@@ -2,8 +2,10 @@
 overlap, the energy checks, settling; and the per-grain and per-pair terms of the diagnostics.
 
 Every rule but the non-finite one (tested after each step) runs at the periodic check, every
-``check_every`` steps counted from the system's start, so what a run reports (and the step it names)
-does not depend on how its steps are split into ``advance(n)`` chunks."""
+``check_every`` steps counted from the system's start, and once more at the step a system reaches its
+step cap (``Engine.set_step_cap``), so a run shorter than ``check_every`` and the steps after its last
+multiple are checked too. Both are step numbers, so what a run reports (and the step it names) does
+not depend on how its steps are split into ``advance(n)`` chunks."""
 
 import taichi as ti
 
@@ -67,14 +69,14 @@ def next_step(status, steps, cap, k, n_steps):
 
 
 @ti.func
-def after_step(st: ti.template(), b, status, steps, bad, check_every):
-    """A step is done: (steps + 1, the status, whether the periodic check is due); diverged if grain
-    ``bad`` (>= 0) became non-finite."""
+def after_step(st: ti.template(), b, status, steps, bad, check_every, cap):
+    """A step is done: (steps + 1, the status, whether the check is due: every ``check_every`` steps and
+    at the step cap, the system's last); diverged if grain ``bad`` (>= 0) became non-finite."""
     steps += 1
     due = False
     if bad >= 0:
         status = fail(st, b, steps, bad, NONFINITE)
-    elif steps % check_every == 0:
+    elif steps % check_every == 0 or steps == cap:
         due = True
     return steps, status, due
 

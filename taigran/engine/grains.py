@@ -290,7 +290,8 @@ class LargeSimulation(Engine):
 
     # ------------------------------------------------------------------ stepping
     def _step(self, n_steps: int, settle: SettleCriteria | None) -> None:
-        """Launches of up to ``unroll`` steps; the checks every ``check_every`` steps between them."""
+        """Launches of up to ``unroll`` steps; the checks every ``check_every`` steps and at the step cap
+        between them (a launch ends at each)."""
         s = settle or SettleCriteria()
         check_every = self._check_every(s)
         guard, rise = self._energy_tols(s)
@@ -326,7 +327,7 @@ class LargeSimulation(Engine):
                 sysv[hit, SYS["fail_reason"]] = NONFINITE
                 run &= ~hit
                 changed = True
-            due = run & (steps % check_every == 0)
+            due = run & ((steps % check_every == 0) | (steps == caps))  # and at the cap: the last step
             if due.any():
                 self._check(self.nl.nbr)
                 p = self._p_real.to_numpy()

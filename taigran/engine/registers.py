@@ -179,7 +179,7 @@ def advance(
             for i in range(N):
                 if not_finite(ti.Vector([rx0[i], ry0[i]])):
                     bad = i
-            steps, status, due = after_step(st, b, status, steps, bad, check_every)
+            steps, status, due = after_step(st, b, status, steps, bad, check_every, cap)
             if due:
                 worst, worst_i = 0.0, -1
                 res, ke, pe = 0.0, 0.0, 0.0
