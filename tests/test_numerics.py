@@ -209,3 +209,25 @@ def test_protocol_steps_below_check_every_are_checked_at_the_end():
     with pytest.raises(SimulationDiverged) as err:
         taigran.run_scene("strain", over, write=False)
     assert err.value.step == 50 and "energy grew" in str(err.value)
+
+
+# ------------------------------------------------------------------ the settle energy check from a scene
+def test_the_settle_energy_check_is_set_from_the_scene_named_in_its_message_and_recorded():
+    over = {
+        "integrator.dt": 0.05,
+        "integrator.dt_check": "off",
+        "protocol.t_final": 50.0,
+        "protocol.strains": [-1e-4, 0.0],
+    }
+    with pytest.raises(SimulationDiverged) as err:  # the default: 1000 eps
+        taigran.run_scene("strain", over, write=False)
+    assert "protocol.energy_rise" in str(err.value) and "allowed: 2.22e-13" in str(err.value)
+    # Gear-5 at omega dt = 0.5 rises by 5.6e-3 to 8.8e-3 of the scale: a looser check, or none, lets it run on
+    for rise in (0.05, "off"):
+        rec = taigran.run_scene("strain", {**over, "protocol.energy_rise": rise}, write=False)
+        assert rec.result.status == ["capped"] * 2
+        assert rec.scene.to_dict()["protocol"]["energy_rise"] == rise  # results.json's scene
+    assert load_scene("strain", {}).protocol.energy_rise is None
+    for bad in (-1.0, "on", True):
+        with pytest.raises(InputError, match="energy_rise"):
+            load_scene("strain", {"protocol.energy_rise": bad})

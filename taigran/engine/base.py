@@ -121,6 +121,7 @@ class Engine:
             raise InputError("energy_guard", energy_guard, "None (off) or a finite number >= 0")
         self.energy_guard = energy_guard
         self.check_every = SettleCriteria().check_every  # of the last advance(): the divergence reports name it
+        self.energy_rise = default_energy_rise(float(np.finfo(self.st.np_real()).eps))  # ditto
         d = self.diagnostics()
         self._e0 = d.energy
         self._escale = np.maximum(np.abs(d.kinetic) + np.abs(d.potential), 1e-300)
@@ -137,6 +138,7 @@ class Engine:
         rise = settle.energy_rise
         if rise is None:
             rise = default_energy_rise(float(np.finfo(self.st.np_real()).eps))
+        self.energy_rise = float(rise)  # of the last advance(): the divergence report names it
         return guard, (float(rise) if np.isfinite(rise) and rise >= 0 else -1.0)
 
     def _accel(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -230,8 +232,11 @@ class Engine:
                 assert why == ENERGY_RISE, why
                 reason = (
                     f"while settling, the total energy rose by {(e_fail - e_min) / escale:.3g} of its scale "
-                    "|KE| + |PE| above its lowest value, although a settling system only loses energy: the step "
-                    "is beyond the integrator's stability (numbers stay finite, the system never settles)"
+                    f"|KE| + |PE| above its lowest value (allowed: {self.energy_rise:.3g}), although a settling "
+                    "system only loses energy: the step is beyond the integrator's stability (numbers stay "
+                    "finite, the system never settles). If the settle starts with fast collisions whose "
+                    "integration error raises the energy for a while, set protocol.energy_rise = a larger "
+                    'fraction to loosen this check, or "off" to drop it (SettleCriteria.energy_rise; inf is off)'
                 )
             m = self.systems[b].model
             raise SimulationDiverged(

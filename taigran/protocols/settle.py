@@ -207,7 +207,7 @@ LABELS = {
 def _settle(scene: Scene, sim: Simulation, specs, mode: str, observers, resume=None, label=None) -> Measured:
     proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
     dt = mode_dt(scene, mode)
-    criteria = SettleCriteria(proto.force_tol, proto.kinetic_tol, proto.check_every)
+    criteria = SettleCriteria(proto.force_tol, proto.kinetic_tol, proto.check_every, proto.settle_energy_rise())
     fire = None
     if proto.steps > 0:  # throughput: a fixed number of steps, no settle checks
         drive(sim, proto.steps, None, observers, proto.chunk_steps, label or LABELS["steps"], raise_on_diverge=False)

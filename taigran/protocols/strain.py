@@ -56,6 +56,10 @@ class StrainProtocol(ProtocolSection):
     check_every: int = 100
     chunk_steps: int = 20000
     steps: int = 0  # > 0: exactly this many steps, no settling (throughput runs)
+    # The MD settle's energy check (engine.SettleCriteria.energy_rise): a system whose energy rises above
+    # its lowest by more than this fraction of its scale has diverged. Unset: 1000 machine epsilons of
+    # the precision; a number >= 0; "off" drops the check.
+    energy_rise: float | str | None = None
 
     def validate(self, src):
         _at_least(self, "steps", 0, src)
@@ -75,6 +79,19 @@ class StrainProtocol(ProtocolSection):
         _at_least(self, "chunk_steps", 1, src)
         _at_most(self, "check_every", MAX_I32, src)
         _at_most(self, "chunk_steps", MAX_I32, src)
+        rise = self.energy_rise
+        if not (rise is None or rise == "off" or (isinstance(rise, float) and rise >= 0)):
+            raise InputError(
+                "protocol.energy_rise",
+                rise,
+                "unset (1000 machine epsilons of the precision), a number >= 0 (a fraction of the energy scale) "
+                'or "off"',
+                src,
+            )
+
+    def settle_energy_rise(self) -> float | None:
+        """``energy_rise`` as SettleCriteria takes it: None (the default), a number, inf (off)."""
+        return math.inf if self.energy_rise == "off" else self.energy_rise
 
     def validate_scene(self, scene: Scene) -> None:
         """Step counts over the time steps, the paper mode's dt, and the bitstrings against the lattice."""
