@@ -428,6 +428,8 @@ def _type_name(tp) -> str:
         return " or ".join(_type_name(a) for a in typing.get_args(tp))
     if origin is list:
         return f"a list of {_type_name(typing.get_args(tp)[0])}"
+    if origin is dict:
+        return f"a table of {_type_name(typing.get_args(tp)[1])}"
     return {
         float: "a number",
         int: "an integer",
@@ -456,6 +458,11 @@ def _coerce(value, tp, name: str, source: str):
         if not isinstance(value, list):
             raise InputError(name, value, _type_name(tp), source)
         return [_coerce(v, inner, name, source) for v in value]
+    if origin is dict:  # a table of named values (protocol.tolerances_raised_from)
+        key_tp, value_tp = typing.get_args(tp)
+        if not isinstance(value, dict):
+            raise InputError(name, value, _type_name(tp), source)
+        return {_coerce(k, key_tp, name, source): _coerce(v, value_tp, f"{name}.{k}", source) for k, v in value.items()}
     if origin is tuple:
         inner = typing.get_args(tp)[0]
         if not isinstance(value, (list, tuple)):

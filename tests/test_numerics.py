@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 import taigran
-from taigran.config import load_scene
+from taigran.config import load_scene, scene_from_dict
 from taigran.engine import DIVERGED, Simulation, SystemSpec
 from taigran.engine.systems import ENERGY, ENERGY_RISE, SYS
 from taigran.errors import InputError, SimulationDiverged
 from taigran.model import A, Model
 from taigran.physics.timestep import TimeStepWarning
-from taigran.protocols.strain import F32_TOLS
+from taigran.protocols.strain import F32_TOLS, F64_TOLS
 
 STRAINS = "protocol.strains=[-3e-4,-1e-4,0]"
 
@@ -231,3 +231,34 @@ def test_the_settle_energy_check_is_set_from_the_scene_named_in_its_message_and_
     for bad in (-1.0, "on", True):
         with pytest.raises(InputError, match="energy_rise"):
             load_scene("strain", {"protocol.energy_rise": bad})
+
+
+# ------------------------------------------------------------------ the f32 raise survives results.json
+def _through_results_json(scene):
+    """The scene as a resumed run reads it: written into results.json, read back."""
+    return scene_from_dict(json.loads(json.dumps(taigran.io._clean(scene.to_dict()), allow_nan=False)))
+
+
+@pytest.mark.parametrize("settle", ["md", "fire"])
+def test_the_f32_raise_and_its_note_survive_the_scene_round_trip(settle):
+    scene = load_scene("strain", {"backend.precision": "f32", "protocol.settle": settle})
+    tol = scene.protocol.settle_tolerances("f32")
+    assert scene.protocol.tolerances_raised_from == F64_TOLS and "raised" in tol["note"]
+    again = _through_results_json(scene).protocol
+    assert again.settle_tolerances("f32") == tol and again.tolerances_raised_from == F64_TOLS
+    # the floor the note names is the settle mode's own
+    assert ("FIRE" in tol["note"]) == (settle == "fire") and ("3e-6 to 5e-5" in tol["note"]) == (settle == "md")
+
+
+def test_the_f32_raise_is_undone_under_f64_and_dropped_once_changed():
+    data = _through_results_json(load_scene("strain", {"backend.precision": "f32"})).to_dict()
+    data["backend"]["precision"] = "f64"
+    p = scene_from_dict(data).protocol  # f64 meets what was asked for
+    assert (p.force_tol, p.kinetic_tol, p.tolerances_raised_from) == (1e-7, 1e-14, {})
+    assert "note" not in p.settle_tolerances("f64")
+    data["backend"]["precision"] = "f32"
+    data["protocol"]["force_tol"] = 2e-5  # set since: no longer the raise's
+    p = scene_from_dict(data).protocol
+    assert p.tolerances_raised_from == {"kinetic_tol": 1e-14} and "force_tol" not in p.settle_tolerances("f32")["note"]
+    with pytest.raises(InputError, match="tolerances_raised_from"):
+        load_scene("strain", {"protocol.tolerances_raised_from": {"dt": 1e-3}})

@@ -38,7 +38,17 @@ from .settle import (
 F64_TOLS = {"force_tol": 1e-7, "kinetic_tol": 1e-14}
 F32_TOLS = {"force_tol": 1e-5, "kinetic_tol": 1e-9}
 F32_FIRE_FORCE_TOL = 3e-5
-F32_FLOORS = {"force_tol": "3e-6 to 5e-5 (FIRE: stalls at up to 1.2e-5)", "kinetic_tol": "4e-11 to 5e-10"}
+# What float32 leaves, by settle mode ("md" also for the paper mode; FIRE does not use kinetic_tol).
+F32_FLOORS = {
+    "md": {
+        "force_tol": "the largest residual force of a settled strip at 3e-6 to 5e-5",
+        "kinetic_tol": "the kinetic energy at 4e-11 to 5e-10",
+    },
+    "fire": {
+        "force_tol": "the residual force FIRE reaches at up to 1.2e-5 (it stalls there)",
+        "kinetic_tol": "the kinetic energy at 4e-11 to 5e-10",
+    },
+}
 
 
 @dataclass
@@ -60,6 +70,10 @@ class StrainProtocol(ProtocolSection):
     # its lowest by more than this fraction of its scale has diverged. Unset: 1000 machine epsilons of
     # the precision; a number >= 0; "off" drops the check.
     energy_rise: float | str | None = None
+    # Written by the loader, not by hand: the tolerances that backend.precision = "f32" raised, and
+    # from what (e.g. {force_tol = 1e-7, kinetic_tol = 1e-14}). It travels with the scene into
+    # results.json, so a resumed run (whose scene comes from there) still says that they were raised.
+    tolerances_raised_from: dict[str, float] = field(default_factory=dict)
 
     def validate(self, src):
         _at_least(self, "steps", 0, src)
@@ -79,6 +93,14 @@ class StrainProtocol(ProtocolSection):
         _at_least(self, "chunk_steps", 1, src)
         _at_most(self, "check_every", MAX_I32, src)
         _at_most(self, "chunk_steps", MAX_I32, src)
+        for name, value in self.tolerances_raised_from.items():
+            if name not in F64_TOLS or not value > 0:
+                raise InputError(
+                    f"protocol.tolerances_raised_from.{name}",
+                    value,
+                    f"a tolerance > 0 under one of the names {', '.join(F64_TOLS)} (the loader writes this table)",
+                    src,
+                )
         rise = self.energy_rise
         if not (rise is None or rise == "off" or (isinstance(rise, float) and rise >= 0)):
             raise InputError(
@@ -112,49 +134,64 @@ class StrainProtocol(ProtocolSection):
         self.fit_tolerances_to_precision(scene)
         self.validate_assembly(scene)
 
+    def _f32_least(self, name: str) -> float:
+        """The smallest tolerance float32 meets in this settle mode."""
+        return F32_FIRE_FORCE_TOL if name == "force_tol" and self.settle == "fire" else F32_TOLS[name]
+
+    def _floor_mode(self) -> str:
+        return "fire" if self.settle == "fire" else "md"
+
     def fit_tolerances_to_precision(self, scene: Scene) -> None:
         """Settle tolerances float32 can meet: the defaults raised to F32_TOLS (FIRE: F32_FIRE_FORCE_TOL),
         other values below them refused.
 
-        A tolerance equal to its default (F64_TOLS, the scene file's too) is raised, and the run says so
-        (``settle_tolerances`` and a note in results.json; the scene written there has the raised value).
-        One set to anything else below F32_TOLS is refused: it would never be met.
+        A tolerance equal to its default (F64_TOLS, the scene file's too) is raised, and the raise is
+        written in ``tolerances_raised_from`` (so in the scene results.json holds, with the raised value):
+        ``settle_tolerances`` and a note in results.json say so, in a resumed run too. An entry whose
+        tolerance is still the raised one goes back to the value it was raised from under f64 (which meets
+        it); one whose tolerance was changed since is dropped. A tolerance set to anything else below
+        F32_TOLS is refused: it would never be met.
         """
-        self._raised = {}
-        if scene.backend.precision != "f32" or self.steps > 0:
-            return
-        for name, least in F32_TOLS.items():
-            if name == "force_tol" and self.settle == "fire":
-                least = F32_FIRE_FORCE_TOL
+        f32 = scene.backend.precision == "f32"
+        raised = dict(self.tolerances_raised_from)
+        for name, default in F64_TOLS.items():
+            least = self._f32_least(name)
             value = getattr(self, name)
-            if value >= least:
+            if name in raised:
+                if value == least and f32:
+                    continue
+                if value == least:  # f64 meets the tolerance the raise came from
+                    setattr(self, name, raised.pop(name))
+                    continue
+                del raised[name]  # set to something else since: the record no longer describes it
+            if not f32 or self.steps > 0 or value >= least:
                 continue
-            if value == F64_TOLS[name]:
+            if value == default:
                 setattr(self, name, least)
-                self._raised[name] = value
+                raised[name] = value
                 continue
             raise InputError(
                 f"protocol.{name}",
                 value,
                 f"a tolerance >= {least:g} with backend.precision = f32: float32 round-off keeps "
-                f"{'the largest residual force' if name == 'force_tol' else 'the kinetic energy'} of a settled "
-                f"strip at {F32_FLOORS[name]} (measured on the strain scene), so a smaller one is never met "
-                f"and the run would end at the step cap; {least:g} is the smallest that settles reliably "
+                f"{F32_FLOORS[self._floor_mode()][name]} (measured on the strain scene), so a smaller one is never "
+                f"met and the run would end at the step cap; {least:g} is the smallest that settles reliably "
                 "(or use backend.precision = f64)",
                 scene.source,
             )
+        self.tolerances_raised_from = raised
 
     def settle_tolerances(self, precision: str) -> dict:
         """The tolerances the run settles to, and why, for results.json."""
         out = {"force_tol": self.force_tol, "kinetic_tol": self.kinetic_tol, "precision": precision}
-        raised = getattr(self, "_raised", {})
+        raised = self.tolerances_raised_from
         if raised:
             was = ", ".join(f"{k} {v:g}" for k, v in raised.items())
             now = ", ".join(f"{k} {getattr(self, k):g}" for k in raised)
+            floors = " and ".join(F32_FLOORS[self._floor_mode()][k] for k in raised)
             out["note"] = (
                 f"f32: the default settle tolerances ({was}) were raised to {now}, the smallest float32 meets: "
-                f"its round-off keeps the residual force at {F32_FLOORS['force_tol']} and the kinetic energy at "
-                f"{F32_FLOORS['kinetic_tol']} on the strain scene"
+                f"its round-off keeps {floors} on the strain scene"
             )
         return out
 
