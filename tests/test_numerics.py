@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 import taigran
-from taigran.config import load_scene
+from taigran.config import load_scene, scene_from_dict
 from taigran.engine import DIVERGED, Simulation, SystemSpec
 from taigran.engine.systems import ENERGY, ENERGY_RISE, SYS
 from taigran.errors import InputError, SimulationDiverged
 from taigran.model import A, Model
 from taigran.physics.timestep import TimeStepWarning
-from taigran.protocols.strain import F32_TOLS
+from taigran.protocols.strain import F32_TOLS, F64_TOLS
 
 STRAINS = "protocol.strains=[-3e-4,-1e-4,0]"
 
@@ -166,3 +166,99 @@ def test_an_engine_divergence_with_an_overdamped_model_says_so():
         sim.advance(300, taigran.SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=1))
     assert sim.st.status.to_numpy()[0] == DIVERGED and err.value.step == 1  # the dashpot's k_v dt / m = 10
     assert "overdamped" in str(err.value) and "= inf" not in str(err.value)
+
+
+# ------------------------------------------------------------------ the last steps are checked too
+def _clamped_overlap(engine):
+    """Two grains clamped 40 % inside each other (overlap limit 0.5 of the contact distance: 0.3)."""
+    spec = SystemSpec(np.array([[0.0, 0.0], [0.6, 0.0]]), np.array([A, A]), Model(cutoff=2.0),
+                      hold=np.array([2, 2], np.int32))  # fmt: skip
+    return engine([spec], dt=1e-2, overlap_limit=0.3)
+
+
+ENGINES = {
+    "registers": lambda s, **kw: Simulation(s, registers=True, **kw),
+    "fields": lambda s, **kw: Simulation(s, registers=False, **kw),
+    "grains": lambda s, **kw: taigran.LargeSimulation(s, **kw),
+}
+
+
+@pytest.mark.parametrize("layout", list(ENGINES))
+@pytest.mark.parametrize("cap, chunks", [(50, [50]), (50, [7] * 10), (250, [1000]), (250, [120, 3, 500])])
+def test_a_run_that_stops_at_its_cap_is_checked_at_its_last_step(layout, cap, chunks):
+    # 50 steps never reach the check every 100; 250 leaves 50 steps after the last one: both end at a check.
+    sim = _clamped_overlap(ENGINES[layout])
+    sim.set_step_cap(cap)
+    for n in chunks:
+        sim.advance(n, raise_on_diverge=False)
+    sysv = sim.st.get_sys()
+    assert sysv[0, SYS["status"]] == DIVERGED and sysv[0, SYS["fail_step"]] == (cap if cap < 100 else 100)
+    # with the check at 100 out of the way (it sees the overlap first), the cap's is the one that names it
+    sim = _clamped_overlap(ENGINES[layout])
+    sim.set_step_cap(cap)
+    for n in chunks:
+        sim.advance(n, taigran.SettleCriteria(check_every=1000), raise_on_diverge=False)
+    sysv = sim.st.get_sys()
+    assert sysv[0, SYS["status"]] == DIVERGED and sysv[0, SYS["fail_step"]] == cap
+
+
+def test_protocol_steps_below_check_every_are_checked_at_the_end():
+    # omega dt = 1, four times Gear-5's limit: within 50 steps the energy grows past the guard (0.05 of
+    # its scale) while every number stays finite; only the check at the last step sees it.
+    over = {"protocol.steps": 50, "protocol.strains": [-5e-4, 0.0], "integrator.dt": 0.1, "integrator.dt_check": "off"}
+    with pytest.raises(SimulationDiverged) as err:
+        taigran.run_scene("strain", over, write=False)
+    assert err.value.step == 50 and "energy grew" in str(err.value)
+
+
+# ------------------------------------------------------------------ the settle energy check from a scene
+def test_the_settle_energy_check_is_set_from_the_scene_named_in_its_message_and_recorded():
+    over = {
+        "integrator.dt": 0.05,
+        "integrator.dt_check": "off",
+        "protocol.t_final": 50.0,
+        "protocol.strains": [-1e-4, 0.0],
+    }
+    with pytest.raises(SimulationDiverged) as err:  # the default: 1000 eps
+        taigran.run_scene("strain", over, write=False)
+    assert "protocol.energy_rise" in str(err.value) and "allowed: 2.22e-13" in str(err.value)
+    # Gear-5 at omega dt = 0.5 rises by 5.6e-3 to 8.8e-3 of the scale: a looser check, or none, lets it run on
+    for rise in (0.05, "off"):
+        rec = taigran.run_scene("strain", {**over, "protocol.energy_rise": rise}, write=False)
+        assert rec.result.status == ["capped"] * 2
+        assert rec.scene.to_dict()["protocol"]["energy_rise"] == rise  # results.json's scene
+    assert load_scene("strain", {}).protocol.energy_rise is None
+    for bad in (-1.0, "on", True):
+        with pytest.raises(InputError, match="energy_rise"):
+            load_scene("strain", {"protocol.energy_rise": bad})
+
+
+# ------------------------------------------------------------------ the f32 raise survives results.json
+def _through_results_json(scene):
+    """The scene as a resumed run reads it: written into results.json, read back."""
+    return scene_from_dict(json.loads(json.dumps(taigran.io._clean(scene.to_dict()), allow_nan=False)))
+
+
+@pytest.mark.parametrize("settle", ["md", "fire"])
+def test_the_f32_raise_and_its_note_survive_the_scene_round_trip(settle):
+    scene = load_scene("strain", {"backend.precision": "f32", "protocol.settle": settle})
+    tol = scene.protocol.settle_tolerances("f32")
+    assert scene.protocol.tolerances_raised_from == F64_TOLS and "raised" in tol["note"]
+    again = _through_results_json(scene).protocol
+    assert again.settle_tolerances("f32") == tol and again.tolerances_raised_from == F64_TOLS
+    # the floor the note names is the settle mode's own
+    assert ("FIRE" in tol["note"]) == (settle == "fire") and ("3e-6 to 5e-5" in tol["note"]) == (settle == "md")
+
+
+def test_the_f32_raise_is_undone_under_f64_and_dropped_once_changed():
+    data = _through_results_json(load_scene("strain", {"backend.precision": "f32"})).to_dict()
+    data["backend"]["precision"] = "f64"
+    p = scene_from_dict(data).protocol  # f64 meets what was asked for
+    assert (p.force_tol, p.kinetic_tol, p.tolerances_raised_from) == (1e-7, 1e-14, {})
+    assert "note" not in p.settle_tolerances("f64")
+    data["backend"]["precision"] = "f32"
+    data["protocol"]["force_tol"] = 2e-5  # set since: no longer the raise's
+    p = scene_from_dict(data).protocol
+    assert p.tolerances_raised_from == {"kinetic_tol": 1e-14} and "force_tol" not in p.settle_tolerances("f32")["note"]
+    with pytest.raises(InputError, match="tolerances_raised_from"):
+        load_scene("strain", {"protocol.tolerances_raised_from": {"dt": 1e-3}})
