@@ -260,3 +260,27 @@ def test_reproduce_interrupted_in_its_second_mode_resumes_from_its_meta_and_the_
     assert all("settled" in lab for lab, _, _ in labels)  # the paper mode was not run again
     taigran.run_scene("table1", overrides, out=tmp_path / "whole")
     assert _physics(tmp_path / "cut") == _physics(tmp_path / "whole")
+
+
+# ------------------------------------------------------------------ deferrals nest
+def test_an_inner_deferral_keeps_a_stop_an_outer_one_received():
+    """The runner defers from claiming the output folder to letting it go; the protocol's deferral
+    inside must neither lose a stop requested before it nor clear it when it ends."""
+    from taigran import interrupts
+
+    before = signal.getsignal(signal.SIGTERM)
+    with interrupts.deferred():
+        os.kill(os.getpid(), signal.SIGTERM)
+        for _ in range(100):  # the Python-level handler runs at the next bytecode boundary
+            if interrupts.requested():
+                break
+            time.sleep(0.001)
+        assert interrupts.requested()
+        with interrupts.deferred():
+            assert interrupts.requested()
+        assert interrupts.requested()
+        assert signal.getsignal(signal.SIGTERM) is not before
+    assert not interrupts.requested() and signal.getsignal(signal.SIGTERM) is before
+    assert interrupts.defer() and interrupts.defer()
+    assert interrupts.undefer() is False and interrupts.undefer() is False
+    assert signal.getsignal(signal.SIGTERM) is before
