@@ -73,7 +73,10 @@ def atomic_open(path: str | os.PathLike, mode: str = "w"):
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        os.fchmod(fd, file_mode())
+        if hasattr(os, "fchmod"):
+            os.fchmod(fd, file_mode())
+        else:  # Windows has no fchmod
+            os.chmod(tmp, file_mode())
         with os.fdopen(fd, mode) as fh:
             yield fh
             fh.flush()
