@@ -36,6 +36,8 @@ class RunRecord:
     wall_s: float
     arch: str
     versions: dict
+    wall_s_before: float = 0.0  # of ``wall_s``: the time the run had taken before it was resumed
+    stopped: bool = False  # a stop was requested while the finished results were written (they are whole)
 
     def to_dict(self) -> dict:
         d = self.result.to_dict()
@@ -93,16 +95,23 @@ class OutputFolder:
     The lock is ``fcntl.flock`` on ``.taigran.lock`` inside the folder; the OS drops it when the
     process ends however it ends, so a crashed run leaves no stale lock. Folders this run made
     that hold nothing when it is released (the run failed before writing) are removed again.
+
+    From ``acquire`` to ``release`` Ctrl-C and SIGTERM are deferred (``interrupts.defer``): they
+    only request a stop, which the protocol's driver turns into a checkpoint at its next chunk
+    boundary, and which never cuts the final write (results, checkpoint, manifest) short.
+    ``release`` says whether one was requested.
     """
 
-    def __init__(self, path: Path, field: str, created: list[Path], fd: int):
+    def __init__(self, path: Path, field: str, created: list[Path], fd: int, deferred: bool = False):
         self.path, self.field, self.created, self._fd = path, field, created, fd
+        self._deferred = deferred
 
     @classmethod
     def acquire(cls, path: Path | None, field: str, scene: Scene | None = None, force: bool = False,
                 existing: bool = False) -> OutputFolder:  # fmt: skip
         """``path`` None: a new folder under runs/ named after the scene. ``existing``: resume into it."""
         created: list[Path] = []
+        deferred = interrupts.defer()  # a signal from here on cannot leave a half-made folder or a lock file
         try:
             if path is None:
                 path, created = _claim_default(scene)
@@ -111,18 +120,21 @@ class OutputFolder:
             fd = _lock(path, field)
         except OSError as exc:
             _remove_empty(created)
+            if deferred:
+                interrupts.undefer()
             shown = str(path or "runs")
             raise InputError(field, shown, f"a folder taigran can create and write ({_reason(exc)})") from None
         except BaseException:
             _remove_empty(created)
+            if deferred:
+                interrupts.undefer()
             raise
-        folder = cls(path, field, created, fd)
+        folder = cls(path, field, created, fd, deferred)
         try:
             _probe(path)
-            if not force and not existing and ((path / RESULTS).exists() or (path / MANIFEST).exists()):
-                raise InputError(
-                    field, str(path), f"a new or empty folder: it already holds {RESULTS} (use --force to overwrite)"
-                )
+            held = None if force or existing else _earlier_run(path)
+            if held is not None:
+                raise InputError(field, str(path), f"a new or empty folder: {held}")
         except OSError as exc:
             folder.release()
             raise InputError(field, str(path), f"a folder taigran can create and write ({_reason(exc)})") from None
@@ -131,17 +143,54 @@ class OutputFolder:
             raise
         return folder
 
-    def release(self) -> None:
-        """Drop the lock (removing the lock file) and any folder this run made that stayed empty."""
+    def release(self) -> bool:
+        """Drop the lock (removing the lock file) and any folder this run made that stayed empty;
+        end the deferral of signals. Whether a stop was requested while the folder was held."""
         if self._fd is None:
-            return
+            return False
         try:
             (self.path / LOCK).unlink(missing_ok=True)  # while held: a waiting run re-checks the inode
+            pending = False
         except OSError:
-            pass
+            pending = True  # Windows: an open file cannot be removed; try again once it is closed
         os.close(self._fd)
         self._fd = None
+        if pending:
+            try:
+                (self.path / LOCK).unlink(missing_ok=True)
+            except OSError:
+                pass
         _remove_empty(self.created)
+        if self._deferred:
+            self._deferred = False
+            return interrupts.undefer()
+        return False
+
+
+def _earlier_run(path: Path) -> str | None:
+    """What an earlier run left in ``path`` that a new run would overwrite, in words; None if nothing."""
+    if (path / CHECKPOINT).exists():
+        return (
+            f"it holds an interrupted run's {CHECKPOINT} (continue that run with --resume {path}; --force discards it)"
+        )
+    if (path / RESULTS).exists():
+        try:
+            complete = json.loads((path / RESULTS).read_text()).get("complete", True) is not False
+        except (OSError, ValueError, AttributeError):
+            complete = True  # unreadable: still a results.json this run would replace
+        if not complete:
+            return (
+                f"it holds the partial {RESULTS} of an interrupted run, with no checkpoint to resume from "
+                "(use --force to overwrite)"
+            )
+        return f"it already holds {RESULTS} (use --force to overwrite)"
+    if (path / MANIFEST).exists():
+        left = sorted(rel for rel in (read_manifest(path) or {}) if (path / rel).is_file())
+        if left:
+            shown = ", ".join(left[:5]) + (f" and {len(left) - 5} more" if len(left) > 5 else "")
+            return f"it holds files an earlier run wrote ({shown}, listed in {MANIFEST}; use --force to overwrite)"
+        return f"it holds {MANIFEST} of an earlier run whose files are gone (use --force to reuse it)"
+    return None
 
 
 def _make_dirs(path: Path) -> list[Path]:
@@ -182,12 +231,13 @@ def _remove_empty(created: list[Path]) -> None:
 def _lock(folder: Path, field: str) -> int:
     path = folder / LOCK
     while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
         try:
             if fcntl is not None:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            os.lseek(fd, 0, os.SEEK_SET)  # not os.pread: Windows has none
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
             os.close(fd)
             raise InputError(
                 field, str(folder), f"a folder no other run is writing: another taigran run (pid {holder}) holds it"
@@ -205,7 +255,8 @@ def _lock(folder: Path, field: str) -> int:
         os.close(fd)
     try:
         os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        os.lseek(fd, 0, os.SEEK_SET)
+        os.write(fd, f"{os.getpid()}\n".encode())
     except BaseException:
         os.close(fd)
         raise
@@ -241,6 +292,13 @@ def run_scene(
     An existing results folder is only overwritten with ``force``, which first removes the files
     the previous run's manifest lists. If the folder cannot be written at the end after all, the
     results go to a fallback folder (``rescue_dirs``) and an OutputError says where.
+
+    Ctrl-C and SIGTERM are deferred while the folder is held (see ``OutputFolder``): during the
+    protocol they stop it at the next chunk boundary, and ``Interrupted`` is raised once its
+    checkpoint and partial results are written. A stop requested while a finished run's results
+    are being written lets the write finish: the run is returned as usual (the CLI exits 0), with
+    ``record.stopped`` set and a note on stderr that the results are complete. ``wall_s`` of a
+    resumed run is the whole run's, the interrupted part's (``wall_s_before``) included.
     """
     folder = None
     checkpoint = None
@@ -248,7 +306,7 @@ def run_scene(
         if overrides or scene is not None:
             raise InputError("--resume", str(resume), "alone: the scene and its overrides come from the folder")
         path = Path(resume)
-        if not (path / RESULTS).is_file():
+        if not (path / RESULTS).is_file() and not (path / CHECKPOINT).is_file():
             raise InputError("--resume", str(path), f"a folder written by an interrupted run (no {RESULTS} here)")
         folder = OutputFolder.acquire(path, "--resume", existing=True)
         try:
@@ -263,14 +321,26 @@ def run_scene(
             path = Path(out) if out else Path(scene.output.dir) if scene.output.dir else None
             folder = OutputFolder.acquire(path, "--out", scene, force=force)
     try:
-        return _run(scene, checkpoint, folder, observers)
-    finally:
+        record = _run(scene, checkpoint, folder, observers)
+    except BaseException:
         if folder is not None:
             folder.release()
+        raise
+    if folder is not None and folder.release():
+        record.stopped = True
+        print(
+            f"taigran: stop requested while the results were being written; they are complete in {record.out_dir}/",
+            file=sys.stderr,
+        )
+    return record
 
 
 def _run(scene: Scene, checkpoint: dict | None, folder: OutputFolder | None, observers) -> RunRecord:
     start = time.perf_counter()
+    before = 0.0  # the wall time of the run this one resumes
+    if checkpoint is not None:
+        checkpoint = dict(checkpoint)
+        before = float(checkpoint.pop("wall_s_before", 0.0) or 0.0)
     estimate.warn_if_long(scene)  # one line before a long run starts, with what would shorten it
     arch = init_backend(scene)
     try:
@@ -282,21 +352,23 @@ def _run(scene: Scene, checkpoint: dict | None, folder: OutputFolder | None, obs
         state = exc.state
         if folder is None or not (state.get("sim") is not None or state.get("meta") or "result" in state):
             raise Interrupted(None) from None
-        partial = None
+        partial, elapsed = None, time.perf_counter() - start
         if "result" in state:
-            partial = RunRecord(scene, state["result"], None, time.perf_counter() - start, arch, backend.versions())
+            partial = RunRecord(scene, state["result"], None, before + elapsed, arch, backend.versions(), before)
 
         def write_partial(out_dir: Path) -> None:
+            # The checkpoint first: it holds the scene too, so a folder a killed write left with only
+            # the checkpoint still resumes.
+            save_checkpoint(out_dir, {**state, "wall_s_before": before + elapsed}, scene)
             if partial is not None:
                 write_outputs(partial, out_dir)
             else:
                 io.write_json(out_dir / RESULTS, {"complete": False, "scene": scene.to_dict()})
-            save_checkpoint(out_dir, state, scene)
 
         where, _ = _write_or_rescue(folder, scene, write_partial, drop_checkpoint=False)
         raise Interrupted(where) from None
-    wall = time.perf_counter() - start
-    record = RunRecord(scene, result, None, wall, arch, backend.versions())
+    wall = before + time.perf_counter() - start
+    record = RunRecord(scene, result, None, wall, arch, backend.versions(), before)
     if folder is not None:
         where, reason = _write_or_rescue(folder, scene, lambda d: write_outputs(record, d), drop_checkpoint=True)
         record.out_dir = where
@@ -407,15 +479,19 @@ def _write_with_manifest(out_dir: Path, scene: Scene, writer, drop_checkpoint: b
             after = _listing(out_dir)
             written = [rel for rel, st in after.items() if before.get(rel) != st]
             written += [rel for rel in previous if rel in after and rel not in written]  # the kept checkpoint
-            _write_manifest(out_dir, scene, sorted(written))
+            if written:
+                _write_manifest(out_dir, scene, sorted(written))
+            else:  # nothing of this run's or an earlier one's is left to list
+                (out_dir / MANIFEST).unlink(missing_ok=True)
         except OSError:
             if done:
                 raise
     left = [rel for rel in unknown if rel not in written]
     if left:
         warnings.warn(
-            f"{out_dir} had {RESULTS} but no {MANIFEST} (an older taigran wrote it): {RESULTS} was replaced, "
-            f"{', '.join(left[:10])}{' ...' if len(left) > 10 else ''} left in place (delete them if stale)",
+            f"{out_dir} had no {MANIFEST}: {RESULTS} was replaced; "
+            f"{', '.join(left[:10])}{' ...' if len(left) > 10 else ''} (files not listed in any manifest) "
+            "left in place (delete them if stale)",
             stacklevel=3,
         )
     return written
@@ -454,24 +530,26 @@ def read_manifest(folder: Path) -> dict | None:
 
 
 def _inside(rel) -> bool:
-    """A relative path within the folder: a manifest never makes --force touch anything outside it."""
-    if not isinstance(rel, str) or not rel:
+    """A plain name of a file directly in the folder (a run writes no subfolders): a manifest never
+    makes --force touch anything elsewhere. Symlinks are refused where the files are looked at."""
+    if not isinstance(rel, str) or not rel or rel in (".", "..") or rel in _OURS:
         return False
-    p = Path(rel)
-    return not p.is_absolute() and ".." not in p.parts and rel not in _OURS
+    # "/" and "\\" on every system (a manifest may come from another); ":" is a drive on Windows
+    return not any(c in rel for c in ("/", "\\", ":", "\0")) and not os.path.isabs(rel)
 
 
 def _previous_files(folder: Path) -> tuple[list[str], list[str]]:
     """The files an earlier run wrote here (its manifest's list, those still plain files), and the
     files that may be an earlier run's but are not known to be.
 
-    A folder with results.json but no manifest was written by a taigran older than manifests:
-    only the files the runner itself always writes (results.json, checkpoint.npz) are known to
-    be its; the others are left in place, and named in a warning unless this run rewrites them.
+    A folder with results.json or checkpoint.npz but no manifest (a taigran older than manifests
+    wrote it, or a run was killed before writing its manifest): only the files the runner itself
+    always writes are known to be a run's; the others are left in place, and named in a warning
+    unless this run rewrites them.
     """
     listed, unknown = read_manifest(folder), []
     if listed is None:
-        if not (folder / RESULTS).exists():
+        if not (folder / RESULTS).exists() and not (folder / CHECKPOINT).exists():
             return [], []
         listed = {RESULTS: {}, CHECKPOINT: {}}
         unknown = sorted(set(_listing(folder)) - set(listed))
@@ -485,12 +563,15 @@ def scene_hash(scene: Scene) -> str:
 
 
 def save_checkpoint(out_dir: Path, state: dict, scene: Scene | None = None) -> None:
-    """checkpoint.npz: the engine state (``sim_*`` arrays), the protocol's meta, the scene and its hash."""
+    """checkpoint.npz: the engine state (``sim_*`` arrays), the protocol's meta, the scene and its hash,
+    and (``state["wall_s_before"]``) the wall time the run had taken."""
     arrays = {f"sim_{k}": v for k, v in (state.get("sim") or {}).items()}
     extra = {}
+    if state.get("wall_s_before") is not None:
+        extra["wall_s_before"] = np.array(float(state["wall_s_before"]))
     if scene is not None:
         text = io.canonical_json(scene.to_dict())
-        extra = {"scene": np.array(text), "scene_sha256": np.array(io.sha256_text(text))}
+        extra.update(scene=np.array(text), scene_sha256=np.array(io.sha256_text(text)))
     meta = json.dumps(io._clean(state.get("meta") or {}))
     with io.atomic_open(out_dir / CHECKPOINT, "wb") as fh:
         np.savez(fh, meta=np.array(meta), **extra, **arrays)
@@ -518,24 +599,28 @@ def load_checkpoint(folder: Path) -> tuple[Scene, dict]:
 
     Refused (InputError, naming the file): a results.json or checkpoint.npz that cannot be read
     whole, a checkpoint that differs from what the manifest says was written, and a scene in
-    results.json that differs from the checkpoint's (the dotted keys are listed).
+    results.json that differs from the checkpoint's (the dotted keys are listed). A folder with
+    the checkpoint but no results.json (a run killed while writing them: the checkpoint is
+    written first) resumes with the checkpoint's scene.
     """
     folder = Path(folder)
     results, ckpt = folder / RESULTS, folder / CHECKPOINT
-    if not results.is_file():
+    if not results.is_file() and not ckpt.is_file():
         raise InputError("--resume", str(folder), f"a folder written by an interrupted run (no {RESULTS} here)")
     if not ckpt.is_file():
         raise InputError(
             "--resume", str(folder), "an interrupted run's folder: this one has no checkpoint (it finished)"
         )
-    try:
-        data = json.loads(results.read_text())
-        if not isinstance(data, dict) or not isinstance(data.get("scene"), dict):
-            raise ValueError("no scene in it")
-    except (OSError, ValueError) as exc:
-        raise InputError(
-            "--resume", str(results), f"the results of an interrupted run, readable whole ({exc}): it is damaged"
-        ) from None
+    data = None
+    if results.is_file():
+        try:
+            data = json.loads(results.read_text())
+            if not isinstance(data, dict) or not isinstance(data.get("scene"), dict):
+                raise ValueError("no scene in it")
+        except (OSError, ValueError) as exc:
+            raise InputError(
+                "--resume", str(results), f"the results of an interrupted run, readable whole ({exc}): it is damaged"
+            ) from None
     listed = (read_manifest(folder) or {}).get(CHECKPOINT, {})
     if listed.get("sha256") and io.sha256_file(ckpt) != listed["sha256"]:
         raise InputError(
@@ -547,19 +632,28 @@ def load_checkpoint(folder: Path) -> tuple[Scene, dict]:
             meta = json.loads(str(z["meta"]))
             stored = str(z["scene"]) if "scene" in z.files else None
             stored_hash = str(z["scene_sha256"]) if "scene_sha256" in z.files else None
+            before = float(z["wall_s_before"]) if "wall_s_before" in z.files else 0.0
     except Exception as exc:  # noqa: BLE001 - zip, npy and JSON each fail in their own way on a damaged file
         raise InputError(
             "--resume",
             str(ckpt),
             f"a checkpoint readable whole ({type(exc).__name__}: {exc}): it is truncated or damaged",
         ) from None
-    scene = scene_from_dict(data["scene"], str(results))
+    checkpoint = {"sim": sim or None, "meta": meta, "wall_s_before": before}
     if stored is None:  # a checkpoint from before scenes were stored in them
+        if data is None:
+            raise InputError(
+                "--resume", str(folder), f"a folder written by an interrupted run (no {RESULTS} here, and "
+                f"{CHECKPOINT} does not record its scene)"
+            )  # fmt: skip
         warnings.warn(f"{ckpt} does not record its scene; resuming with the scene in {results}", stacklevel=2)
-        return scene, {"sim": sim or None, "meta": meta}
+        return scene_from_dict(data["scene"], str(results)), checkpoint
     if io.sha256_text(stored) != stored_hash:
         raise InputError("--resume", str(ckpt), "a checkpoint whose scene matches its hash: it is damaged")
     ck_scene = scene_from_dict(json.loads(stored), str(ckpt))
+    if data is None:
+        return ck_scene, checkpoint
+    scene = scene_from_dict(data["scene"], str(results))
     canon = lambda sc: json.loads(io.canonical_json(sc.to_dict()))  # noqa: E731
     diff = scene_differences(canon(scene), canon(ck_scene))
     if diff:
@@ -569,4 +663,4 @@ def load_checkpoint(folder: Path) -> tuple[Scene, dict]:
             str(folder),
             f"a folder whose {RESULTS} has the scene its {CHECKPOINT} was made with; they differ at {shown}",
         )
-    return ck_scene, {"sim": sim or None, "meta": meta}
+    return ck_scene, checkpoint

@@ -7,11 +7,13 @@ from __future__ import annotations
 import errno
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -59,7 +61,7 @@ class FakeResult:
 def _run_fake(sc, observers=None, resume=None):
     if sc.protocol.fail == "input":
         raise InputError("protocol.fail", "input", "found late, inside the run")
-    if sc.protocol.fail == "interrupt":
+    if sc.protocol.fail == "interrupt" and resume is None:  # resumed, it finishes
         raise interrupts.RunInterrupted({"sim": {"r": np.arange(6.0)}, "meta": {"done": 1}})
     return FakeResult([f for f in sc.protocol.files.split(",") if f])
 
@@ -368,3 +370,268 @@ def test_a_real_interrupted_strain_run_resumes_through_the_checks(tmp_path, monk
     assert record.out_dir == out and not (out / "checkpoint.npz").exists()
     assert _manifest(out) == ["f_of_l.csv", "f_of_l.png", "results.json"]
     assert json.loads((out / "results.json").read_text())["complete"] is True
+
+
+# ------------------------------------------------------------------ a stop while the folder is held
+# A run in a subprocess, through the CLI: the collide protocol replaced by one that costs nothing, and
+# either the backend start or the result's write() slowed down, printing READY just before it waits.
+SLOW = r"""
+import sys, time
+from taigran import interrupts, io, protocols, runner, scene
+
+out, phase = sys.argv[1], sys.argv[2]
+
+
+def wait_here(where):
+    if phase == where:
+        print("READY", flush=True)
+        time.sleep(1.5)
+
+
+class Slow:
+    def to_dict(self):
+        return {"x": 1}
+
+    def summary(self):
+        return "slow"
+
+    def write(self, out_dir, sc):
+        io.write_csv(out_dir / "a.csv", {"x": [1.0]})
+        wait_here("write")
+        io.write_csv(out_dir / "b.csv", {"x": [2.0]})
+
+
+def run(sc, observers=None, resume=None):
+    if interrupts.requested():  # what the driver does before its first chunk
+        raise interrupts.RunInterrupted({"meta": {"done": 0}})
+    return Slow()
+
+
+def init(sc):
+    wait_here("start")
+    return "cpu"
+
+
+runner.init_backend = init
+spec = protocols.PROTOCOLS["collide"]
+protocols.PROTOCOLS["collide"] = protocols.ProtocolSpec("collide", spec.section, run)
+sys.exit(scene.main(["collide", "--quiet", "--set", "protocol.phases=1", "--out", out]))
+"""
+
+
+def _signal_when_ready(out: Path, phase: str, sig) -> tuple[int, str]:
+    env = dict(os.environ, TAIGRAN_CACHE_DIR=str(REPO / ".ticache"), TI_SKIP_VERSION_CHECK="ON")
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
+    cmd = [sys.executable, "-c", SLOW, str(out), phase]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        ready = proc.stdout.readline()
+        assert ready.strip() == "READY", ready + proc.stderr.read()
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc.returncode, err
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_stop_during_the_final_write_lets_it_finish_and_says_the_results_are_complete(tmp_path, sig):
+    out = tmp_path / "o"
+    rc, err = _signal_when_ready(out, "write", sig)
+    assert rc == 0, err  # the run finished: exit 0, with a note
+    assert f"stop requested while the results were being written; they are complete in {out}/" in err
+    assert sorted(os.listdir(out)) == sorted([runner.MANIFEST, "a.csv", "b.csv", "results.json"])  # no lock
+    assert _manifest(out) == ["a.csv", "b.csv", "results.json"]
+    assert json.loads((out / "results.json").read_text())["x"] == 1
+
+
+def test_a_sigterm_during_the_backend_start_leaves_a_resumable_folder_not_a_lock_file(tmp_path):
+    out = tmp_path / "o"
+    rc, err = _signal_when_ready(out, "start", signal.SIGTERM)
+    assert rc == 130, err
+    assert f"--resume {out}" in err
+    assert sorted(os.listdir(out)) == sorted([runner.MANIFEST, "checkpoint.npz", "results.json"])
+
+
+def test_a_second_ctrl_c_while_an_interrupted_run_saves_keeps_the_checkpoint(tmp_path, fake, monkeypatch):
+    class SecondCtrlC(Exception):
+        pass
+
+    def outer(signum, frame):  # what Ctrl-C would do outside the deferral, seen as itself
+        raise SecondCtrlC
+
+    out, order = tmp_path / "o", []
+    real_save, real_json = runner.save_checkpoint, io.write_json
+
+    def save(out_dir, state, sc=None):
+        os.kill(os.getpid(), signal.SIGINT)  # the second Ctrl-C, as the state starts to be saved
+        time.sleep(0.01)
+        real_save(out_dir, state, sc)
+        order.append("checkpoint")
+
+    def write_json(path, data):
+        if Path(path).name == "results.json":
+            order.append("results")
+        real_json(path, data)
+
+    monkeypatch.setattr(runner, "save_checkpoint", save)
+    monkeypatch.setattr(io, "write_json", write_json)
+    old = signal.signal(signal.SIGINT, outer)
+    try:
+        with pytest.raises(runner.Interrupted) as exc:
+            runner.run_scene(fake(fail="interrupt"), out=out)
+        assert signal.getsignal(signal.SIGINT) is outer  # given back after the run
+    finally:
+        signal.signal(signal.SIGINT, old)
+    assert exc.value.out_dir == out
+    assert order == ["checkpoint", "results"]  # the checkpoint first: it holds the scene as well
+    assert _manifest(out) == ["checkpoint.npz", "results.json"]
+    assert runner.load_checkpoint(out)[1]["meta"] == {"done": 1}
+
+
+def test_a_folder_holding_only_a_checkpoint_resumes_with_its_scene(interrupted):
+    (interrupted / "results.json").unlink()  # a run killed between the checkpoint and the results
+    record = runner.run_scene(None, resume=interrupted)
+    assert record.scene.protocol.fail == "interrupt" and record.out_dir == interrupted
+    assert _manifest(interrupted) == ["results.json"]
+
+
+# ------------------------------------------------------------------ what a refusal says is there
+def _refusal(out, fake) -> str:
+    with pytest.raises(InputError) as err:
+        runner.run_scene(fake(), out=out)
+    text = str(err.value)
+    assert f"already holds {runner.RESULTS}" not in text, text
+    return text
+
+
+def test_a_folder_an_interrupted_run_wrote_is_refused_pointing_at_resume(interrupted, fake):
+    text = _refusal(interrupted, fake)
+    assert f"checkpoint.npz (continue that run with --resume {interrupted}; --force discards it)" in text
+    (interrupted / "results.json").unlink()
+    (interrupted / runner.MANIFEST).unlink()
+    assert f"--resume {interrupted}" in _refusal(interrupted, fake)  # the checkpoint alone too
+
+
+def test_a_folder_with_partial_results_and_no_checkpoint_says_so(interrupted, fake):
+    (interrupted / "checkpoint.npz").unlink()
+    assert "the partial results.json of an interrupted run, with no checkpoint" in _refusal(interrupted, fake)
+
+
+def test_a_folder_holding_only_a_manifest_says_so(tmp_path, fake):
+    out = tmp_path / "o"
+    runner.run_scene(fake(files=["a.csv"]), out=out)
+    (out / "results.json").unlink()
+    assert "holds files an earlier run wrote (a.csv, listed in" in _refusal(out, fake)
+    (out / "a.csv").unlink()
+    assert f"holds {runner.MANIFEST} of an earlier run whose files are gone" in _refusal(out, fake)
+    runner.run_scene(fake(), out=out, force=True)
+    assert _manifest(out) == ["results.json"]
+
+
+def test_a_write_that_wrote_nothing_leaves_no_empty_manifest(tmp_path, fake, monkeypatch):
+    out, real = tmp_path / "o", io.write_json
+
+    def fail(path, data):
+        if Path(path) == out / "results.json":
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        real(path, data)
+
+    monkeypatch.setattr(io, "write_json", fail)
+    with pytest.raises(runner.OutputError) as err:
+        runner.run_scene(fake(), out=out)
+    assert (err.value.rescued / "results.json").is_file()
+    assert not out.exists()  # made by the run, left empty: removed, no manifest of nothing in it
+
+
+def test_force_on_a_folder_a_killed_run_left_without_a_manifest_does_not_guess_who_wrote_it(tmp_path, fake):
+    out = tmp_path / "k"
+    out.mkdir()
+    (out / "checkpoint.npz").write_bytes(b"not read")
+    (out / "extra.csv").write_text("?\n")
+    with pytest.warns(UserWarning) as seen:
+        runner.run_scene(fake(), out=out, force=True)
+    (text,) = [str(w.message) for w in seen if "extra.csv" in str(w.message)]
+    assert "files not listed in any manifest" in text and "older taigran" not in text
+    assert not (out / "checkpoint.npz").exists() and (out / "extra.csv").exists()
+
+
+# ------------------------------------------------------------------ manifests name plain files only
+def test_force_removes_only_plain_files_directly_in_the_folder(tmp_path, fake):
+    out, outside = tmp_path / "o", tmp_path / "outside.csv"
+    outside.write_text("keep\n")
+    runner.run_scene(fake(), out=out)
+    (out / "sub").mkdir()
+    (out / "sub" / "data.csv").write_text("mine\n")
+    (out / "link.csv").symlink_to(outside)
+    (out / "back\\slash.csv").write_text("mine\n")
+    data = json.loads((out / runner.MANIFEST).read_text())
+    data["files"] += [{"path": p} for p in ("sub/data.csv", "sub/../sub/data.csv", "link.csv", "back\\slash.csv")]
+    (out / runner.MANIFEST).write_text(json.dumps(data))
+    runner.run_scene(fake(), out=out, force=True)
+    assert (out / "sub" / "data.csv").exists() and (out / "back\\slash.csv").exists()
+    assert (out / "link.csv").is_symlink() and outside.read_text() == "keep\n"
+
+
+# ------------------------------------------------------------------ without the POSIX-only calls
+def test_runs_work_without_the_posix_only_os_calls(tmp_path, fake, monkeypatch):
+    """Windows has no O_CLOEXEC, pread, pwrite or fchmod (and no fcntl, so no lock)."""
+    for name in ("O_CLOEXEC", "pread", "pwrite", "fchmod"):
+        monkeypatch.delattr(os, name, raising=False)
+    out = tmp_path / "o"
+    held = runner.OutputFolder.acquire(out, "--out", fake())
+    try:
+        assert (out / runner.LOCK).read_text() == f"{os.getpid()}\n"
+        with pytest.raises(InputError, match=f"pid {os.getpid()}"):
+            runner.OutputFolder.acquire(out, "--out", fake(), force=True)
+    finally:
+        held.release()
+    monkeypatch.setattr(runner, "fcntl", None)
+    record = runner.run_scene(fake(files=["a.csv"]), out=out)
+    assert sorted(os.listdir(record.out_dir)) == [runner.MANIFEST, "a.csv", "results.json"]
+    assert (out / "a.csv").stat().st_mode & 0o777 == io.file_mode()
+
+
+# ------------------------------------------------------------------ the fallback folders
+def test_the_fallback_folders_come_in_order_and_the_one_used_is_named(tmp_path, fake, monkeypatch, capsys):
+    monkeypatch.delenv("TAIGRAN_RESCUE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    first, second = runner.rescue_dirs()
+    assert first == tmp_path / "cache" / "taigran" / "rescued" and second.name == "taigran-rescued"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert runner.rescue_dirs()[0] == tmp_path / "home" / ".cache" / "taigran" / "rescued"
+    monkeypatch.setenv("TAIGRAN_RESCUE_DIR", str(tmp_path / "mine"))
+    assert runner.rescue_dirs()[0] == tmp_path / "mine"
+
+    out, real = tmp_path / "o", io.write_json
+    (tmp_path / "file").write_text("")  # a fallback that cannot be made: the next one is used
+
+    def fail(path, data):
+        if Path(path).parent == out:
+            raise OSError(errno.EIO, "Input/output error", str(path))
+        real(path, data)
+
+    monkeypatch.setattr(io, "write_json", fail)
+    monkeypatch.setattr(runner, "rescue_dirs", lambda: [tmp_path / "file" / "x", tmp_path / "second"])
+    with pytest.raises(runner.OutputError) as err:
+        runner.run_scene(fake(), out=out)
+    (used,) = (tmp_path / "second").iterdir()
+    assert err.value.rescued == used and f"{used}/" in str(err.value)
+    assert f"the results of this run are in {used}/" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ wall time across a resume
+def test_a_resumed_run_records_the_whole_runs_wall_time(tmp_path, fake, monkeypatch):
+    ticks = iter([0.0, 5.0, 100.0, 102.0])  # 5 s before the stop, 2 s after the resume
+    monkeypatch.setattr(runner, "time", SimpleNamespace(perf_counter=lambda: next(ticks), strftime=time.strftime))
+    out = tmp_path / "w"
+    with pytest.raises(runner.Interrupted):
+        runner.run_scene(fake(fail="interrupt"), out=out)
+    with np.load(out / "checkpoint.npz") as z:
+        assert float(z["wall_s_before"]) == 5.0
+    record = runner.run_scene(None, resume=out)
+    assert (record.wall_s, record.wall_s_before) == (7.0, 5.0)
+    assert json.loads((out / "results.json").read_text())["wall_s"] == 7.0
