@@ -37,7 +37,6 @@ class RunRecord:
     arch: str
     versions: dict
     wall_s_before: float = 0.0  # of ``wall_s``: the time the run had taken before it was resumed
-    stopped: bool = False  # a stop was requested while the finished results were written (they are whole)
 
     def to_dict(self) -> dict:
         d = self.result.to_dict()
@@ -296,9 +295,10 @@ def run_scene(
     Ctrl-C and SIGTERM are deferred while the folder is held (see ``OutputFolder``): during the
     protocol they stop it at the next chunk boundary, and ``Interrupted`` is raised once its
     checkpoint and partial results are written. A stop requested while a finished run's results
-    are being written lets the write finish: the run is returned as usual (the CLI exits 0), with
-    ``record.stopped`` set and a note on stderr that the results are complete. ``wall_s`` of a
-    resumed run is the whole run's, the interrupted part's (``wall_s_before``) included.
+    are being written lets the write finish, then is honoured: a note on stderr says the results
+    are complete and where, and ``StoppedAfterWriting`` (a KeyboardInterrupt: the CLI exits 130, a
+    loop over runs stops) carries the finished record. ``wall_s`` of a resumed run is the whole
+    run's, the interrupted part's (``wall_s_before``) included.
     """
     folder = None
     checkpoint = None
@@ -327,11 +327,12 @@ def run_scene(
             folder.release()
         raise
     if folder is not None and folder.release():
-        record.stopped = True
         print(
-            f"taigran: stop requested while the results were being written; they are complete in {record.out_dir}/",
+            f"taigran: stop requested while the results were being written; they are complete in {record.out_dir}/ "
+            "(nothing to resume)",
             file=sys.stderr,
         )
+        raise StoppedAfterWriting(record)
     return record
 
 
@@ -386,6 +387,15 @@ class Interrupted(KeyboardInterrupt):
     def __init__(self, out_dir: Path | None):
         super().__init__("interrupted")
         self.out_dir = out_dir
+
+
+class StoppedAfterWriting(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM came while a finished run's results were being written; the write was
+    finished first. ``record`` is the whole run; its ``out_dir`` holds complete results."""
+
+    def __init__(self, record: RunRecord):
+        super().__init__("interrupted")
+        self.record = record
 
 
 def write_outputs(record: RunRecord, out_dir: Path) -> None:

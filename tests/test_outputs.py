@@ -437,11 +437,12 @@ def _signal_when_ready(out: Path, phase: str, sig) -> tuple[int, str]:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_a_stop_during_the_final_write_lets_it_finish_and_says_the_results_are_complete(tmp_path, sig):
+def test_a_stop_during_the_final_write_lets_it_finish_then_exits_130_saying_the_results_are_whole(tmp_path, sig):
     out = tmp_path / "o"
     rc, err = _signal_when_ready(out, "write", sig)
-    assert rc == 0, err  # the run finished: exit 0, with a note
+    assert rc == 130, err  # the stop is honoured once the results are whole, and says so
     assert f"stop requested while the results were being written; they are complete in {out}/" in err
+    assert "checkpoint" not in err and "--resume" not in err
     assert sorted(os.listdir(out)) == sorted([runner.MANIFEST, "a.csv", "b.csv", "results.json"])  # no lock
     assert _manifest(out) == ["a.csv", "b.csv", "results.json"]
     assert json.loads((out / "results.json").read_text())["x"] == 1
@@ -635,3 +636,18 @@ def test_a_resumed_run_records_the_whole_runs_wall_time(tmp_path, fake, monkeypa
     record = runner.run_scene(None, resume=out)
     assert (record.wall_s, record.wall_s_before) == (7.0, 5.0)
     assert json.loads((out / "results.json").read_text())["wall_s"] == 7.0
+
+
+def test_a_stop_during_the_final_write_raises_with_the_finished_record_in_process(tmp_path, fake, monkeypatch):
+    out, real = tmp_path / "o", FakeResult.write
+
+    def write(self, out_dir, sc):
+        real(self, out_dir, sc)
+        interrupts._handler(signal.SIGINT, None)  # Ctrl-C, as the deferral's handler sees it
+
+    monkeypatch.setattr(FakeResult, "write", write)
+    with pytest.raises(runner.StoppedAfterWriting) as exc:
+        runner.run_scene(fake(files=["a.csv"]), out=out)
+    assert exc.value.record.out_dir == out and isinstance(exc.value, KeyboardInterrupt)
+    assert _manifest(out) == ["a.csv", "results.json"] and not (out / runner.LOCK).exists()
+    assert not interrupts.requested()  # cleared with the deferral
