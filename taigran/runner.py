@@ -328,7 +328,7 @@ def run_scene(
         raise
     if folder is not None and folder.release():
         print(
-            f"taigran: stop requested while the results were being written; they are complete in {record.out_dir}/ "
+            f"taigran: a stop was requested as the run finished; its results were written whole to {record.out_dir}/ "
             "(nothing to resume)",
             file=sys.stderr,
         )

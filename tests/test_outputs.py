@@ -441,7 +441,7 @@ def test_a_stop_during_the_final_write_lets_it_finish_then_exits_130_saying_the_
     out = tmp_path / "o"
     rc, err = _signal_when_ready(out, "write", sig)
     assert rc == 130, err  # the stop is honoured once the results are whole, and says so
-    assert f"stop requested while the results were being written; they are complete in {out}/" in err
+    assert f"a stop was requested as the run finished; its results were written whole to {out}/" in err
     assert "checkpoint" not in err and "--resume" not in err
     assert sorted(os.listdir(out)) == sorted([runner.MANIFEST, "a.csv", "b.csv", "results.json"])  # no lock
     assert _manifest(out) == ["a.csv", "b.csv", "results.json"]
