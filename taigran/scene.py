@@ -154,7 +154,10 @@ def _main(argv: list[str] | None) -> int:
         return 3
     except KeyboardInterrupt as exc:
         out_dir = getattr(exc, "out_dir", None)
-        if out_dir is not None:
+        finished = getattr(exc, "record", None)
+        if finished is not None:  # the stop came as the results were written: they are whole (the runner said so)
+            print(finished.result.summary())
+        elif out_dir is not None:
             print(f"\ntaigran: interrupted; finished systems and a checkpoint are in {out_dir}/ "
                   f"(continue with: python -m taigran.scene --resume {out_dir})", file=sys.stderr)  # fmt: skip
         else:
@@ -167,7 +170,9 @@ def _main(argv: list[str] | None) -> int:
               "and please report it", file=sys.stderr)  # fmt: skip
         return 1
     print(record.result.summary())
-    print(f"wall time {record.wall_s:.2f} s on {record.arch}; results in {record.out_dir}/")
+    before = getattr(record, "wall_s_before", 0.0) or 0.0
+    resumed = f" ({before:.2f} s of it before the resume)" if before else ""
+    print(f"wall time {record.wall_s:.2f} s{resumed} on {record.arch}; results in {record.out_dir}/")
     return 0
 
 
