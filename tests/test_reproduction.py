@@ -79,3 +79,29 @@ def test_report_writes_the_document(tmp_path):
     for words in ("Table 1", "Figure 6", "Figure 7", "Degeneracy", "k_EE = k1", "Rank correlation"):
         assert words in text
     assert (tmp_path / "docs" / "reproduction" / "table1_y1_vs_c.png").exists()
+
+
+def test_the_k1_reading_of_the_ratio_holds_k2_and_at_1000_is_the_papers_model_bit_for_bit():
+    one = {**QUICK, "protocol.configs": ["000 10 100 10 000 00"]}
+    paper = taigran.run_scene("table1", one, write=False).result
+    read_k1 = taigran.run_scene(
+        "table1", {**one, "protocol.k_ratios": [1000.0], "protocol.ratio_reading": "k1"}, write=False
+    ).result
+    assert read_k1.ratio_reading == "k1" and paper.ratio_reading == "k2"
+    (a,), (b,) = paper.rows, read_k1.rows
+    assert (b["k1"], b["k2"]) == (a["k1"], a["k2"]) == (1e-2, 1e-5)
+    for key in ("Y1", "Y1_paper", "F", "F_paper", "residual", "residual_paper"):
+        assert a[key] == b[key], key  # the same model, so the same bits
+
+
+def test_the_two_readings_of_the_ratio_set_different_models():
+    scene = taigran.load_scene("sweep_k", {"protocol.k_ratios": [10.0], "protocol.ratio_reading": "k1"})
+    from taigran.protocols.reproduce import reproduction_variants
+
+    (k1,) = {v.model.k1 for v in reproduction_variants(scene)}
+    (k2,) = {v.model.k2 for v in reproduction_variants(scene)}
+    assert (k1, k2) == (10 * scene.model.k2, scene.model.k2)
+    scene = taigran.load_scene("sweep_k", {"protocol.k_ratios": [10.0]})
+    assert {(v.model.k1, v.model.k2) for v in reproduction_variants(scene)} == {(scene.model.k1, scene.model.k1 / 10)}
+    with pytest.raises(taigran.InputError, match="ratio_reading"):
+        taigran.load_scene("sweep_k", {"protocol.ratio_reading": "k3"})

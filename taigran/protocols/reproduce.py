@@ -31,7 +31,10 @@ class ReproduceProtocol(StrainProtocol):
     configs: list[str] = field(default_factory=list)  # an explicit list (Table 1)
     series: str = ""  # "fill": interstitials fill grains 3, 4, 5, ... in order (Fig. 6)
     n_interstitial: list[int] = field(default_factory=list)  # every placement of each count
-    k_ratios: list[float] = field(default_factory=list)  # k1/k2 values, k2 = k1 / ratio; empty: model.k2
+    k_ratios: list[float] = field(default_factory=list)  # k1/k2 values (see ratio_reading); empty: the model's
+    # How a ratio sets the model (Fig. 7 does not say): "k2" holds k1 and sets k2 = k1 / ratio;
+    # "k1" holds k2 and sets k1 = ratio x k2 (with k2 = 1e-5, ratio 1000 is then the paper's parameter set).
+    ratio_reading: str = "k2"
     modes: list[str] = field(default_factory=lambda: ["paper", "settled"])
     figure: str = "y1_vs_c"  # y1_vs_c | y1_mean_vs_ratio | degeneracy
 
@@ -40,6 +43,7 @@ class ReproduceProtocol(StrainProtocol):
         _choice(self, "settle", ("md", "fire"), src)
         _choice(self, "series", ("", "fill"), src)
         _choice(self, "figure", ("y1_vs_c", "y1_mean_vs_ratio", "degeneracy"), src)
+        _choice(self, "ratio_reading", ("k2", "k1"), src)
         if not self.modes or any(m not in ("paper", "settled") for m in self.modes):
             raise InputError("protocol.modes", self.modes, "a non-empty list of 'paper' and 'settled'", src)
         if any(r <= 0 for r in self.k_ratios):
@@ -87,9 +91,14 @@ def reproduction_variants(scene: Scene) -> list[Variant]:
     ratios = proto.k_ratios or [None]
     out = []
     for r in ratios:
-        model = scene.model if r is None else dataclasses.replace(scene.model, k2=scene.model.k1 / r)
+        if r is None:
+            model = scene.model
+        elif proto.ratio_reading == "k1":
+            model = dataclasses.replace(scene.model, k1=r * scene.model.k2)
+        else:
+            model = dataclasses.replace(scene.model, k2=scene.model.k1 / r)
         ratio = r if r is not None else (model.k1 / model.k2 if model.k2 > 0 else math.inf)
-        out += [Variant(c, model, {"k_ratio": ratio}) for c in configs]
+        out += [Variant(c, model, {"k_ratio": ratio, "k1": model.k1, "k2": model.k2}) for c in configs]
     return out
 
 
@@ -111,6 +120,7 @@ class ReproduceResult:
     notes: list[str] = field(default_factory=list)
     complete: bool = True
     settle_tolerances: dict = field(default_factory=dict)  # force_tol, kinetic_tol, precision (a note if raised)
+    ratio_reading: str = "k2"  # how protocol.k_ratios set the model: "k2" = k1 / ratio or "k1" = ratio x k2
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -197,6 +207,7 @@ def reproduce(scene: Scene, observers: list[Attached] | None = None, resume: dic
         wall_s=time.perf_counter() - start,
         notes=notes,
         settle_tolerances=proto.settle_tolerances(scene.backend.precision),
+        ratio_reading=proto.ratio_reading,
     )
     if "note" in result.settle_tolerances:
         result.notes.append(result.settle_tolerances["note"])
