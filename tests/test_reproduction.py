@@ -76,7 +76,8 @@ def test_report_writes_the_document(tmp_path):
                  "protocol.n_interstitial=[1]"]  # fmt: skip
     assert main(["--out", str(tmp_path / "docs"), "--runs", str(tmp_path / "runs"), "--set", *overrides]) == 0
     text = (tmp_path / "docs" / "REPRODUCTION.md").read_text()
-    for words in ("Table 1", "Figure 6", "Figure 7", "Degeneracy", "k_EE = k1", "Rank correlation"):
+    for words in ("Table 1", "Figure 6", "Figure 7", "Degeneracy", "k_EE = k1", "Rank correlation",
+                  "Y1 paper (published)", "rms log10(ours / paper)", "reading k1 settled"):  # fmt: skip
         assert words in text
     assert (tmp_path / "docs" / "reproduction" / "table1_y1_vs_c.png").exists()
 
@@ -105,3 +106,20 @@ def test_the_two_readings_of_the_ratio_set_different_models():
     assert {(v.model.k1, v.model.k2) for v in reproduction_variants(scene)} == {(scene.model.k1, scene.model.k1 / 10)}
     with pytest.raises(taigran.InputError, match="ratio_reading"):
         taigran.load_scene("sweep_k", {"protocol.ratio_reading": "k3"})
+
+
+def test_the_distance_to_table1_is_computed_from_the_rows():
+    from taigran.paper import TABLE1_Y1
+    from taigran.report import distance_to_paper
+
+    same = [{"config": c, "Y": y} for c, y in TABLE1_Y1.items()]
+    d = distance_to_paper(same, "Y")
+    assert d["rms_log10"] == 0 and d["rank_correlation"] == pytest.approx(1) and d["rows"] == 6
+    scaled = [{"config": c, "Y": 1000 * y} for c, y in TABLE1_Y1.items()]
+    assert distance_to_paper(scaled, "Y")["rms_log10"] == pytest.approx(3)
+    assert distance_to_paper(scaled, "Y")["median_ratio"] == pytest.approx(1000)
+    flipped = [
+        {"config": c, "Y": -y if k == 0 else (None if k == 1 else y)} for k, (c, y) in enumerate(TABLE1_Y1.items())
+    ]
+    d = distance_to_paper(flipped, "Y")
+    assert (d["not_positive"], d["undefined"], d["rms_log10"]) == (1, 1, 0)
