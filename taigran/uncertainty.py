@@ -99,12 +99,12 @@ class ModulusInterval:
     interval_68: tuple[float, float]
     interval_95: tuple[float, float]
     slope: float  # least-squares dF/dL (= fit_modulus's slope)
-    slope_se: float  # propagated from the F errors (times the Birge ratio where ``note`` says so)
+    slope_se: float  # propagated from the F errors (or from the scatter, where ``note`` says so)
     determined: bool
     reason: str | None  # why Y1 is None
     chi2: float  # of the points about the line; ~ n_points - 2 when it fits within the errors
     p_value: float | None  # P(chi2 this large | a line within the errors); None with 2 points
-    note: str | None  # the line misses the points: errors scaled
+    note: str | None  # the line misses the points: the error from their scatter
     n_points: int
     L0: float
     A0: float
@@ -173,9 +173,10 @@ def fit_with_interval(L, F, sigma, L0: float, A0: float, level: float = 0.95,
     ``level`` (0.68 or 0.95) picks the interval that decides: one that includes zero makes the
     fit undetermined (Y1 None). Where the points miss the line by more than their errors
     (chi^2 with n - 2 degrees of freedom beyond its ``misfit_p`` tail; None: never) F(L) is not
-    linear within the noise (a kink in the window, a drift); the errors are then scaled by
-    sqrt(chi^2 / dof) (the Birge ratio) and ``note`` says so. Where the line is right, that
-    scaling (1% of fits) lifts the 68% interval's coverage to ~0.72 (0.68 with ``misfit_p=None``).
+    linear within the noise (a kink in the window, a drift); the slope error is then the larger of
+    the propagated one and the ordinary least-squares one from the points' scatter (equal sigma:
+    the Birge ratio) and ``note`` says so. Where the line is right, that (1% of fits) lifts the
+    68% interval's coverage a little above 0.68 (exactly 0.68 with ``misfit_p=None``).
     """
     if level not in (0.68, 0.95):
         raise InputError("level", level, "0.68 or 0.95")
@@ -187,12 +188,15 @@ def fit_with_interval(L, F, sigma, L0: float, A0: float, level: float = 0.95,
     p = chi2_sf(chi2, dof) if dof > 0 and se > 0 else None
     note = None
     if p is not None and misfit_p is not None and p < misfit_p:
-        birge = math.sqrt(chi2 / dof)
+        dL = L - L.mean()
+        resid = F - F.mean() - b * dL
+        se_scatter = math.sqrt(float(np.sum(resid * resid)) / (dof * float(np.sum(dL * dL))))
         note = (
             f"the points miss the line by more than their errors (chi2 = {chi2:.3g} on {dof} dof, "
-            f"p = {p:.2g}): F(L) is not linear within the noise; errors scaled by {birge:.3g}"
+            f"p = {p:.2g}): F(L) is not linear within the noise; the slope error is the larger of the "
+            f"propagated one ({se:.3g}) and the one from the points' scatter ({se_scatter:.3g})"
         )
-        se *= birge
+        se = max(se, se_scatter)
     scale = L0 / A0
     iv68 = (scale * (b - Z68 * se), scale * (b + Z68 * se))
     iv95 = (scale * (b - Z95 * se), scale * (b + Z95 * se))

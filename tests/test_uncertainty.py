@@ -89,7 +89,7 @@ def test_a_line_that_misses_its_points_widens_the_interval_and_says_so():
     assert fit.note is not None and "not linear" in fit.note and plain.note is None
     assert fit.p_value < 0.01
     assert fit.slope == plain.slope == analysis.fit_modulus(L, F, L0, A0).slope
-    assert fit.slope_se == pytest.approx(plain.slope_se * np.sqrt(fit.chi2))
+    assert fit.slope_se == pytest.approx(plain.slope_se * np.sqrt(fit.chi2))  # equal sigma: the Birge ratio
 
 
 def test_a_noisy_flat_force_is_undetermined_not_a_huge_modulus():
