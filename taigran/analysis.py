@@ -58,3 +58,60 @@ def fit_modulus(L, F, L0: float, A0: float) -> ModulusFit:
     # F does not vary with L: no finite modulus follows from Eq. 15.
     Y1 = (L0 / A0) * syy / sxy if sxy != 0 else None
     return ModulusFit(Y1=Y1, slope=slope, intercept=intercept, r2=r2, L0=L0, A0=A0, n_points=int(L.size))
+
+
+def count_contacts(positions, diameter: float, slack: float = 0.0) -> int:
+    """Pairs of grains closer than ``diameter (1 + slack)``: the discs that overlap (or touch, with slack).
+
+    ``positions`` is one system's (N, 2) array of monodisperse discs. With ``slack = 0`` this is the
+    number of contacts that carry a contact force (overlap > 0); the lattice's nearest neighbours are
+    exactly D apart, so ``count_contacts(lattice.positions, D, 1e-9)`` counts the lattice's bonds.
+    """
+    x = np.asarray(positions, dtype=float)
+    d = np.linalg.norm(x[:, None, :] - x[None, :, :], axis=-1)
+    i, j = np.triu_indices(len(x), k=1)
+    return int(np.count_nonzero(d[i, j] < diameter * (1.0 + slack)))
+
+
+def window_regime(L, F, contacts, n_bonds: int, kink_tol: float) -> dict:
+    """Whether a strain window stays in one regime of F(L), or crosses a kink.
+
+    Two signs of a regime change across the window, either one flags it:
+    (a) the number of contacts changes between the window's settled states;
+    (b) the slope dF/dL between consecutive lengths (sorted by L) changes by more than ``kink_tol``
+    relative: |d_{k+1} - d_k| / max(|d_k|, |d_{k+1}|).
+    A window in one regime is "contact" when every lattice bond (``n_bonds``) is in contact,
+    "gap" when some bond has opened. ``contacts`` may be None (not counted): then only (b) applies
+    and the regime is "one regime" when it passes.
+    """
+    L = np.asarray(L, dtype=float)
+    F = np.asarray(F, dtype=float)
+    order = np.argsort(L, kind="stable")
+    L, F = L[order], F[order]
+    out: dict = {}
+    slopes = np.diff(F) / np.diff(L) if L.size > 1 else np.zeros(0)
+    slopes = slopes[np.isfinite(slopes)]
+    changes = [abs(b - a) / max(abs(a), abs(b), 1e-300) for a, b in zip(slopes[:-1], slopes[1:], strict=True)]
+    change = max(changes, default=0.0)
+    out["slopes"] = slopes.tolist()
+    out["slope_change"] = change
+    reasons = []
+    if contacts is not None:
+        c = [int(x) for x in np.asarray(contacts)[order]]
+        out["contacts"] = c
+        out["lattice_bonds"] = int(n_bonds)
+        if min(c) != max(c):
+            reasons.append(f"contacts {c[0]} -> {c[-1]}" if c[0] != c[-1] else f"contacts {min(c)}..{max(c)}")
+    if change > kink_tol:
+        k = int(np.argmax(changes))
+        reasons.append(
+            f"slope dF/dL {slopes[k]:.4g} -> {slopes[k + 1]:.4g}, change {change:.2g} > kink_tol {kink_tol:g}"
+        )
+    out["crosses_kink"] = bool(reasons)
+    if reasons:
+        out["regime"] = "crosses a kink (" + "; ".join(reasons) + ")"
+    elif contacts is None:
+        out["regime"] = "one regime"
+    else:
+        out["regime"] = "contact" if min(out["contacts"]) >= n_bonds else "gap"
+    return out

@@ -100,12 +100,19 @@ def mode_dt(scene: Scene, mode: str) -> float:
 
 
 def strain_systems(
-    scene: Scene, variants: list[Variant] | None = None, config_field: Callable[[int], str] | None = None
+    scene: Scene,
+    variants: list[Variant] | None = None,
+    config_field: Callable[[int], str] | None = None,
+    rest: np.ndarray | None = None,
 ) -> tuple[Lattice, list[SystemSpec]]:
     """One system per variant x strain, variants outer, in the order given.
 
     ``config_field(k)`` names the scene field of variant k in an error (default: the
-    assembly's ``config`` or ``configs[k]``).
+    assembly's ``config`` or ``configs[k]``). ``rest`` (protocol.strain_origin = "rest"): the rest
+    length L*_k of each variant (:mod:`taigran.protocols.rest`); variant k's systems are then set at
+    L = L*_k (1 + e) for each listed strain e (label ``strain`` = e, ``L`` = that length,
+    ``lattice_strain`` = L / L0 - 1, the strain ``strained_positions`` applies). Without it,
+    L = L0 (1 + s) as always.
     """
     proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
     asm = scene.assembly
@@ -124,14 +131,20 @@ def strain_systems(
         except InputError as exc:
             raise InputError(exc.field, exc.value, exc.valid, scene.source) from None
         for s in proto.strains:
+            label = {**var.label, "config": var.config, "strain": float(s), "variant": k}
+            s_lattice = s
+            if rest is not None:
+                length = float(rest[k]) * (1.0 + s)
+                s_lattice = length / lattice.L0 - 1.0
+                label.update(L=length, lattice_strain=s_lattice, L_star=float(rest[k]))
             specs.append(
                 SystemSpec(
-                    strained_positions(lattice, s, proto.start),
+                    strained_positions(lattice, s_lattice, proto.start),
                     types,
                     var.model,
                     hold=hold,
                     end=end,
-                    label={**var.label, "config": var.config, "strain": float(s), "variant": k},
+                    label=label,
                 )
             )
     return lattice, specs
@@ -155,6 +168,12 @@ class Measured:
     steps: int = 0  # steps taken by the furthest system
     grain_steps_per_s: float = 0.0  # over the stepping alone, all systems together
     bytes_per_grain: float | None = None
+    positions: np.ndarray | None = None  # (B, N, 2) settled positions (None above CONTACT_COUNT_MAX_N grains)
+    contacts: np.ndarray | None = None  # (B,) pairs in contact (distance < D) in each settled state
+
+
+# Contacts are counted in NumPy from all pairs: up to this many grains per system.
+CONTACT_COUNT_MAX_N = 2000
 
 
 def settle_and_measure(
@@ -250,6 +269,12 @@ def _measure(sim: Simulation, proto, mode: str, dt: float, fire, interrupted: bo
         d.status = ["interrupted" if st in ("running", "capped") or mode == "fire" else st for st in d.status]
         if mode != "md":  # paper and fire systems are only done when the whole batch is
             settled = np.zeros(sim.B, bool)
+    positions = contacts = None
+    if sim.N <= CONTACT_COUNT_MAX_N:
+        positions = sim.positions()
+        contacts = np.array(
+            [analysis.count_contacts(positions[b], sim.systems[b].model.diameter) for b in range(sim.B)]
+        )
     bad = np.array([st in ("diverged", "interrupted") for st in d.status])
     # A diverged system's numbers mean nothing: they are written as null, never as NaN or garbage.
     nan_if_bad = lambda a: np.where(bad, np.nan, a)  # noqa: E731
@@ -264,13 +289,39 @@ def _measure(sim: Simulation, proto, mode: str, dt: float, fire, interrupted: bo
         kinetic=nan_if_bad(d.kinetic),
         status=d.status,
         error=error,
+        positions=positions,
+        contacts=contacts,
     )
 
 
-def fit_variants(lattice: Lattice, specs: list[SystemSpec], F: np.ndarray, A0: float) -> list[dict]:
-    """One Eq. 15 fit per variant over its strains; diverged systems (F = NaN) drop out."""
+def system_lengths(lattice: Lattice, specs: list[SystemSpec]) -> np.ndarray:
+    """The end columns' x distance L each system is held at: L0 (1 + s), or the label's ``L`` (rest origin)."""
+    return np.array([s.label["L"] if "L" in s.label else lattice.L0 * (1 + s.label["strain"]) for s in specs])
+
+
+def fit_variants(
+    lattice: Lattice,
+    specs: list[SystemSpec],
+    F: np.ndarray,
+    A0: float,
+    F_right: np.ndarray | None = None,
+    contacts: np.ndarray | None = None,
+    kink_tol: float | None = None,
+) -> list[dict]:
+    """One Eq. 15 fit per variant over its strains; diverged systems (F = NaN) drop out.
+
+    F is the tension (F_left - F_right) / 2. With ``F_right`` each fit also holds ``Y1_right``,
+    ``slope_right``, ``r2_right``: Eq. 15 with F = F_right, the x-force the rest of the strip exerts
+    on the right end column (negative under tension, so at equilibrium, F_left = -F_right, Y1_right =
+    -Y1: positive where the tension falls as L grows, as on the gap branch beyond the kink). With
+    ``kink_tol`` each fit says whether its window stays in one regime (``regime``, ``crosses_kink``,
+    ``contacts``, ``slopes``: :func:`taigran.analysis.window_regime`). A variant set at lengths from
+    its rest length holds ``L_star`` and ``strain_origin``.
+    """
     variant = np.array([s.label["variant"] for s in specs])
-    L = np.array([lattice.L0 * (1 + s.label["strain"]) for s in specs])
+    L = system_lengths(lattice, specs)
+    counted = kink_tol is not None and contacts is not None
+    n_bonds = analysis.count_contacts(lattice.positions, lattice.diameter, 1e-9) if counted else 0
     fits = []
     for v in dict.fromkeys(variant.tolist()):
         idx = np.flatnonzero(variant == v)
@@ -281,7 +332,16 @@ def fit_variants(lattice: Lattice, specs: list[SystemSpec], F: np.ndarray, A0: f
             empty = dict.fromkeys(("Y1", "slope", "intercept", "r2"))
             fits.append({**head, **empty, "L0": lattice.L0, "A0": A0, "n_points": int(ok.size)})
             continue
-        fits.append({**head, **analysis.fit_modulus(L[ok], F[ok], lattice.L0, A0).to_dict()})
+        fit = {**head, **analysis.fit_modulus(L[ok], F[ok], lattice.L0, A0).to_dict()}
+        if F_right is not None and np.all(np.isfinite(F_right[ok])):
+            right = analysis.fit_modulus(L[ok], F_right[ok], lattice.L0, A0)
+            fit.update(Y1_right=right.Y1, slope_right=right.slope, r2_right=right.r2)
+        if "L_star" in specs[idx[0]].label:
+            fit.update(strain_origin="rest", L_star=specs[idx[0]].label["L_star"])
+        if kink_tol is not None:
+            c = None if contacts is None else contacts[ok]
+            fit.update(analysis.window_regime(L[ok], F[ok], c, n_bonds, kink_tol))
+        fits.append(fit)
     return fits
 
 

@@ -7,6 +7,8 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from .. import analysis, interrupts, io
 from ..config import MAX_I32, MAX_STEPS, ProtocolSection, Scene, _at_least, _at_most, _choice, _positive
 from ..errors import InputError
@@ -21,6 +23,7 @@ from .settle import (
     omega_dt_of,
     settle_and_measure,
     strain_systems,
+    system_lengths,
     truncation_of,
     unsettled_notes,
 )
@@ -74,9 +77,25 @@ class StrainProtocol(ProtocolSection):
     # from what (e.g. {force_tol = 1e-7, kinetic_tol = 1e-14}). It travels with the scene into
     # results.json, so a resumed run (whose scene comes from there) still says that they were raised.
     tolerances_raised_from: dict[str, float] = field(default_factory=dict)
+    # What the strains are relative to: "lattice" (L = L0 (1 + s), L0 the touching lattice) or "rest"
+    # (L = L*_v (1 + e), L*_v each variant's own rest length: the end columns' x distance when the strip
+    # settles with nothing held, taigran.protocols.rest). With "rest" the same list is the same relative
+    # strain from each system's own unloaded state; results.json records L* per fit.
+    strain_origin: str = "lattice"
+    # A fit's window crosses a kink when the contact count changes across it or the slope dF/dL between
+    # consecutive lengths changes by more than this fraction (taigran.analysis.window_regime).
+    kink_tol: float = 0.1
+    # How strain_origin = "rest" finds L*: "free" (the free-ended FIRE settle; its end columns may settle
+    # with their grains at slightly different x, so a held strip at L* keeps a small F, ~1e-5 of L0 in
+    # strain on the 15-grain strip) or "root" (that refined to the root of the held strip's F(L)).
+    rest_method: str = "free"
 
     def validate(self, src):
         _at_least(self, "steps", 0, src)
+        _choice(self, "strain_origin", ("lattice", "rest"), src)
+        _choice(self, "rest_method", ("free", "root"), src)
+        if not (isinstance(self.kink_tol, (int, float)) and math.isfinite(self.kink_tol) and self.kink_tol > 0):
+            raise InputError("protocol.kink_tol", self.kink_tol, "a relative slope change > 0", src)
         if not self.strains:
             raise InputError("protocol.strains", self.strains, "a non-empty list of strains > -1", src)
         for s in self.strains:
@@ -259,6 +278,15 @@ class StrainResult:
     dt: float = 0.0  # the step the settle mode ran at
     omega_dt: float = 0.0  # dt against the contact's time scale (taigran.physics.timestep)
     settle_tolerances: dict = field(default_factory=dict)  # force_tol, kinetic_tol, precision (and a note if raised)
+    # "lattice": strain = L / L0 - 1; "rest": strain = L / L*_v - 1, L* per fit (fits[k]["L_star"]).
+    strain_origin: str = "lattice"
+    conventions: str = (
+        "F is the tension (F_left - F_right) / 2, positive when the strip pulls its end columns inwards; Y1 is "
+        "Eq. 15 on it (positive where the tension grows with L). Y1_right is Eq. 15 on F_right alone, the "
+        "x-force the rest of the strip exerts on the right end column (negative under tension): at "
+        "equilibrium F_right = -F, so Y1_right = -Y1, positive where the tension falls as L grows (the gap "
+        "branch beyond the kink)."
+    )
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -315,33 +343,80 @@ class StrainResult:
             cfg = f["config"] if len(f["config"]) <= 40 else f"{f['config'][:37]}..."
             slope = "-" if f["slope"] is None else f"{f['slope']:.6g}"
             r2 = "-" if f["r2"] is None else f"{f['r2']:.6f}"
-            lines.append(f"{cfg}  C = {f['C']:.3f}  Y1 = {y1}  dF/dL = {slope}  R^2 = {r2}  [{self.settle_mode}]")
+            line = f"{cfg}  C = {f['C']:.3f}  Y1 = {y1}  dF/dL = {slope}  R^2 = {r2}  [{self.settle_mode}]"
+            if f.get("Y1_right") is not None:
+                line += f"  Y1 (F_right) = {f['Y1_right']:.6g}"
+            if "L_star" in f:
+                line += f"  L* = {f['L_star']:.9g} (L*/L0 - 1 = {f['L_star_relative']:.4g})"
+            if "regime" in f:
+                line += f"  regime: {f['regime']}"
+            lines.append(line)
         return lines
 
 
 def strain(scene: Scene, observers: list[Attached] | None = None, resume: dict | None = None) -> StrainResult:
-    """Set L_k = L0 (1 + s_k), settle every system of the batch, measure F_k, fit Y1 per configuration."""
+    """Set L_k = L0 (1 + s_k) (or L*_v (1 + e_k), strain_origin = "rest"), settle every system of the batch,
+    measure F_k, fit Y1 per configuration."""
     proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
     start = time.perf_counter()
-    lattice, specs = strain_systems(scene)
+    resume = resume or {}
+    meta = resume.get("meta") or {}
+    rest = None
+    if proto.strain_origin == "rest":
+        rest, resume = _rest_stage(scene, observers, resume, meta)
+    lattice, specs = strain_systems(scene, rest=None if rest is None else rest.L_star)
     try:
-        m = settle_and_measure(scene, specs, proto.settle, observers, resume=(resume or {}).get("sim"))
+        m = settle_and_measure(scene, specs, proto.settle, observers, resume=resume.get("sim"))
     except interrupts.RunInterrupted as exc:
-        exc.state["result"] = _strain_result(scene, lattice, specs, exc.state["partial"], start)
+        if rest is not None:
+            exc.state["meta"] = {"stage": "strain", "rest": asdict(rest)}
+        exc.state["result"] = _strain_result(scene, lattice, specs, exc.state["partial"], start, rest)
         exc.state["result"].complete = False
         raise
-    return _strain_result(scene, lattice, specs, m, start)
+    return _strain_result(scene, lattice, specs, m, start, rest)
 
 
-def _strain_result(scene: Scene, lattice: Lattice, specs, m: Measured, start: float) -> StrainResult:
+def _rest_stage(scene: Scene, observers, resume: dict, meta: dict):
+    """Each variant's rest length (taigran.protocols.rest), unless a resumed run measured it already.
+
+    Returns the rest lengths (a RestLengths whose L_star is what strain_systems takes) and what is left
+    of ``resume`` for the strain stage.
+    """
+    from .rest import RestLengths, rest_state
+
+    if meta.get("stage") == "strain":
+        r = meta["rest"]
+        return RestLengths(**{k: (np.asarray(v) if isinstance(v, list) else v) for k, v in r.items()}), resume
+    try:
+        rest = rest_state(scene, None, observers)
+    except interrupts.RunInterrupted as exc:  # the rest stage takes seconds: a resume runs it again
+        exc.state["sim"] = None
+        exc.state["meta"] = {"stage": "rest"}
+        raise
+    return rest, {}
+
+
+def _strain_result(scene: Scene, lattice: Lattice, specs, m: Measured, start: float, rest=None) -> StrainResult:
     proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
     A0 = analysis.A0_PER_D2 * scene.model.diameter**2
-    fits = fit_variants(lattice, specs, m.F, A0)
+    fits = fit_variants(lattice, specs, m.F, A0, F_right=m.F_right, contacts=m.contacts, kink_tol=proto.kink_tol)
+    if rest is not None:
+        for k, fit in enumerate(fits):
+            fit.update(
+                L_star_relative=float(rest.relative[k]),
+                rest_converged=bool(rest.converged[k]),
+                rest_residual=float(rest.residual[k]),
+                rest_contacts=None if rest.contacts is None else int(rest.contacts[k]),
+                rest_end_spread=float(rest.end_spread[k]),
+                rest_method=rest.method,
+                **({} if rest.L_free is None else {"L_free": float(rest.L_free[k])}),
+            )
     strains = [s.label["strain"] for s in specs]
     first = fits[0]
     result = StrainResult(
         strain=strains,
-        L=[lattice.L0 * (1 + s) for s in strains],
+        L=system_lengths(lattice, specs).tolist(),
+        strain_origin=proto.strain_origin,
         F=m.F.tolist(),
         F_left=m.F_left.tolist(),
         F_right=m.F_right.tolist(),
@@ -376,8 +451,23 @@ def _strain_result(scene: Scene, lattice: Lattice, specs, m: Measured, start: fl
     )
     if "note" in result.settle_tolerances:
         result.notes.append(result.settle_tolerances["note"])
+    result.notes += kink_notes(fits)
+    if rest is not None and not rest.converged.all():
+        result.notes.append(
+            f"rest length: {int((~rest.converged).sum())} of {rest.converged.size} free-ended settles did not meet "
+            f"force_tol {proto.force_tol:g}; their L* is approximate"
+        )
     result.error = m.error
     return result
+
+
+def kink_notes(fits: list[dict]) -> list[str]:
+    """A note per fit whose strain window crosses a regime change of F(L): its Y1 mixes two slopes."""
+    return [
+        f"{f['config']}: the strain window {f['regime']}; its Y1 mixes two branches of F(L)"
+        for f in fits
+        if f.get("crosses_kink")
+    ]
 
 
 PROTOCOL = ProtocolSpec("strain", StrainProtocol, strain)
