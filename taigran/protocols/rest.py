@@ -134,6 +134,13 @@ class RootResult:
     contacts_pair: np.ndarray | None  # (V, 2)
     rounds: int
 
+    @property
+    def one_branch(self) -> np.ndarray:
+        """(V,) the last pair's two states have the same contacts (else the secant root mixes two branches)."""
+        if self.contacts_pair is None:
+            return np.ones(len(self.L_root), bool)
+        return self.contacts_pair[:, 0] == self.contacts_pair[:, 1]
+
 
 def held_tension(scene: Scene, variants: list[Variant], lengths: np.ndarray) -> tuple[np.ndarray, Measured]:
     """The settled tension (and the measurement) of each variant held at each of its lengths (V, K).
@@ -168,7 +175,8 @@ def rest_length_by_root(
     Starts from ``guess`` (default: :func:`rest_lengths`) and the pair guess (1 -/+ step); each round
     settles both lengths of every variant in one batch and moves to the secant root, with the next pair
     at the root (1 -/+ step / 10^round). F is linear in L on the contact branch, so a pair on that
-    branch gives the root to the settle tolerance; a pair whose contact counts differ is refused.
+    branch gives the root to the settle tolerance; ``RootResult.one_branch`` says whether the last pair's
+    contact counts agree (a root on a kink is not a rest length of one branch).
     """
     variants = variants if variants is not None else default_variants(scene)
     lattice = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter)
@@ -179,8 +187,5 @@ def rest_length_by_root(
         pair = centre[:, None] * np.array([1.0 - h, 1.0 + h])[None, :]
         F, m = held_tension(scene, variants, pair)
         contacts = None if m.contacts is None else m.contacts.reshape(pair.shape)
-        if contacts is not None and np.any(contacts[:, 0] != contacts[:, 1]):
-            bad = np.flatnonzero(contacts[:, 0] != contacts[:, 1])
-            raise InputError("rest_length_by_root", bad.tolist(), "a pair of lengths on one branch of F(L)")
         centre = pair[:, 0] - F[:, 0] * (pair[:, 1] - pair[:, 0]) / (F[:, 1] - F[:, 0])
     return RootResult(centre, lattice.L0, pair, F, contacts, rounds)
