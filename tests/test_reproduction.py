@@ -123,3 +123,17 @@ def test_the_distance_to_table1_is_computed_from_the_rows():
     ]
     d = distance_to_paper(flipped, "Y")
     assert (d["not_positive"], d["undefined"], d["rms_log10"]) == (1, 1, 0)
+
+
+def test_rows_say_whether_the_window_crosses_a_kink_and_carry_the_right_end_reading():
+    configs = {"protocol.configs": ["000 00 000 00 000 00"], "protocol.t_paper": 0.5}
+    lattice_window = taigran.run_scene("table1", configs, write=False).result
+    (row,) = lattice_window.rows
+    assert row["crosses_kink"] and row["regime"].startswith("crosses a kink")  # the default window does
+    assert any("crosses a kink" in n for n in lattice_window.notes)
+    assert row["Y1_right"] == pytest.approx(-row["Y1"], rel=1e-3)  # settled: F_right = -F
+    rest = {**configs, "protocol.strain_origin": "rest", "protocol.strains": [-1e-4, 0.0, 1e-4, 2e-4]}
+    (row,) = taigran.run_scene("table1", rest, write=False).result.rows
+    assert row["regime"] == "contact" and not row["crosses_kink"]
+    assert -7e-4 < row["L_star_relative"] < -5e-4  # the binding pulls the strip ~6e-4 short of the lattice
+    assert row["Y1"] == pytest.approx(43.5, rel=0.01)  # the contact branch, the same for these rows

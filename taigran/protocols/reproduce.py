@@ -18,7 +18,7 @@ from ..model import A, I
 from ..observers import Attached
 from .base import ProtocolSpec
 from .settle import Variant, fit_variants, settle_and_measure, strain_systems, unsettled_notes
-from .strain import StrainProtocol, check_configs
+from .strain import StrainProtocol, check_configs, kink_notes
 
 
 @dataclass
@@ -153,20 +153,41 @@ class ReproduceResult:
             REPRODUCTION_FIGURES[self.figure](self, out_dir / f"{self.figure}.png")
 
 
+def _rest_lengths(scene: Scene, variants, observers, meta: dict) -> np.ndarray:
+    """L* per variant (taigran.protocols.rest), or the ones a resumed run had measured."""
+    if "L_star" in meta:
+        return np.asarray(meta["L_star"], dtype=float)
+    from .rest import rest_state
+
+    try:
+        return rest_state(scene, variants, observers).L_star
+    except interrupts.RunInterrupted as exc:  # the rest stage takes seconds: a resume runs it again
+        exc.state["sim"] = None
+        exc.state["meta"] = {"stage": "rest"}
+        raise
+
+
 def reproduce(scene: Scene, observers: list[Attached] | None = None, resume: dict | None = None) -> ReproduceResult:
     """Every configuration x ratio x strain as one batch per mode: the paper's fixed t = 50 and settled."""
     proto: ReproduceProtocol = scene.protocol  # type: ignore[assignment]
     start = time.perf_counter()
     variants = reproduction_variants(scene)
-    lattice, specs = strain_systems(scene, variants, lambda k: f"protocol.configs[{k}]")
+    meta = (resume or {}).get("meta") or {}
+    L_star = None
+    if proto.strain_origin == "rest":  # each variant's own rest length, measured once before the modes
+        L_star = _rest_lengths(scene, variants, observers, meta)
+    lattice, specs = strain_systems(scene, variants, lambda k: f"protocol.configs[{k}]", rest=L_star)
     A0 = analysis.A0_PER_D2 * scene.model.diameter**2
     rows = [{"config": v.config, "C": concentration(parse_config(v.config, lattice)), **v.label} for v in variants]
+    if L_star is not None:
+        for row, L in zip(rows, L_star, strict=True):
+            row["L_star"], row["L_star_relative"] = float(L), float(L / lattice.L0 - 1)
     notes = []
     error = None
     done = 0
-    if resume:  # modes finished before the interruption are not run again
-        done = resume["meta"]["modes_done"]
-        rows, notes = resume["meta"]["rows"], resume["meta"]["notes"]
+    if "modes_done" in meta:  # modes finished before the interruption are not run again
+        done = meta["modes_done"]
+        rows, notes = meta["rows"], meta["notes"]
     for index, mode in enumerate(proto.modes):
         if index < done:
             continue
@@ -179,12 +200,14 @@ def reproduce(scene: Scene, observers: list[Attached] | None = None, resume: dic
             )
         except interrupts.RunInterrupted as exc:
             exc.state["meta"] = {"modes_done": index, "rows": rows, "notes": notes}
+            if L_star is not None:
+                exc.state["meta"]["L_star"] = [float(x) for x in L_star]
             exc.state["result"] = ReproduceResult(
                 rows, proto.figure, list(proto.strains), proto.settle, lattice.L0, A0, complete=False
             )
             raise
         resume = None
-        fits = fit_variants(lattice, specs, m.F, A0)
+        fits = fit_variants(lattice, specs, m.F, A0, F_right=m.F_right, contacts=m.contacts, kink_tol=proto.kink_tol)
         variant = np.array([s.label["variant"] for s in specs])
         suffix = "_paper" if mode == "paper" else ""
         for k, (row, fit) in enumerate(zip(rows, fits, strict=True)):
@@ -195,7 +218,12 @@ def reproduce(scene: Scene, observers: list[Attached] | None = None, resume: dic
             row["settled" + suffix] = bool(m.settled[sel].all())
             row["residual" + suffix] = float(np.max(m.residual[sel]))
             row["F" + suffix] = m.F[sel].tolist()
+            # Whether the window stays in one regime of F(L), and Eq. 15 on the right end's force alone.
+            row["regime" + suffix] = fit.get("regime")
+            row["crosses_kink" + suffix] = fit.get("crosses_kink")
+            row["Y1_right" + suffix] = fit.get("Y1_right")
         notes += unsettled_notes(m, proto, settle)
+        notes += [f"{mode}: {n}" for n in kink_notes(fits)]
         error = error or m.error
     result = ReproduceResult(
         rows=rows,
