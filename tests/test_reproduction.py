@@ -137,3 +137,22 @@ def test_rows_say_whether_the_window_crosses_a_kink_and_carry_the_right_end_read
     assert row["regime"] == "contact" and not row["crosses_kink"]
     assert -7e-4 < row["L_star_relative"] < -5e-4  # the binding pulls the strip ~6e-4 short of the lattice
     assert row["Y1"] == pytest.approx(43.5, rel=0.01)  # the contact branch, the same for these rows
+
+
+def test_branches_fit_each_window_of_one_batch_as_a_run_of_that_window_alone():
+    base = {"protocol.configs": ["000 00 000 00 000 00", "000 10 100 10 000 00"], "protocol.t_paper": 0.5,
+            "protocol.strain_origin": "rest"}  # fmt: skip
+    contact, tension = [-1e-4, -5e-5, 0.0, 5e-5], [1e-3, 1.2e-3, 1.4e-3]
+    both = taigran.run_scene("table1", {**base, "protocol.branches": {"contact": contact, "tension": tension}},
+                             write=False).result  # fmt: skip
+    assert len(both.rows[0]["F"]) == 7  # one batch at the union of the windows
+    for name, window in (("contact", contact), ("tension", tension)):
+        alone = taigran.run_scene("table1", {**base, "protocol.strains": window}, write=False).result
+        for a, b in zip(alone.rows, both.rows, strict=True):
+            for key in ("Y1", "Y1_paper", "Y1_right", "regime", "regime_paper"):
+                assert b[f"{key}_{name}"] == a[key], (name, key)
+    row = both.rows[0]
+    assert row["Y1"] == row["Y1_contact"] and row["regime_contact"] == "contact" and row["regime_tension"] == "gap"
+    assert row["Y1_right_tension"] > 0  # beyond the kink the right end's force falls off with L
+    with pytest.raises(taigran.InputError, match="branches.gap"):
+        taigran.load_scene("table1", {"protocol.branches": {"gap": [1e-3]}})

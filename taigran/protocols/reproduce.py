@@ -35,6 +35,11 @@ class ReproduceProtocol(StrainProtocol):
     # How a ratio sets the model (Fig. 7 does not say): "k2" holds k1 and sets k2 = k1 / ratio;
     # "k1" holds k2 and sets k1 = ratio x k2 (with k2 = 1e-5, ratio 1000 is then the paper's parameter set).
     ratio_reading: str = "k2"
+    # Named strain windows fitted separately (e.g. {contact = [...], tension = [...]}): the systems run
+    # at the union of their strains in one batch, which replaces ``strains``; each row then holds every
+    # fitted key once per window (Y1_contact, Y1_paper_tension, ...), the plain keys being the first
+    # window's. Empty: one window, ``strains``.
+    branches: dict[str, list[float]] = field(default_factory=dict)
     modes: list[str] = field(default_factory=lambda: ["paper", "settled"])
     figure: str = "y1_vs_c"  # y1_vs_c | y1_mean_vs_ratio | degeneracy
 
@@ -44,6 +49,13 @@ class ReproduceProtocol(StrainProtocol):
         _choice(self, "series", ("", "fill"), src)
         _choice(self, "figure", ("y1_vs_c", "y1_mean_vs_ratio", "degeneracy"), src)
         _choice(self, "ratio_reading", ("k2", "k1"), src)
+        for name, window in self.branches.items():
+            if not name.isidentifier():
+                raise InputError(f"protocol.branches.{name}", window, "a window named by a plain word", src)
+            if len(set(window)) < 2 or any(not math.isfinite(e) or e <= -1 for e in window):
+                raise InputError(f"protocol.branches.{name}", window, "at least two distinct finite strains > -1", src)
+        if self.branches:  # the batch runs at every strain of every window
+            self.strains = sorted({float(e) for w in self.branches.values() for e in w})
         if not self.modes or any(m not in ("paper", "settled") for m in self.modes):
             raise InputError("protocol.modes", self.modes, "a non-empty list of 'paper' and 'settled'", src)
         if any(r <= 0 for r in self.k_ratios):
@@ -207,23 +219,32 @@ def reproduce(scene: Scene, observers: list[Attached] | None = None, resume: dic
             )
             raise
         resume = None
-        fits = fit_variants(lattice, specs, m.F, A0, F_right=m.F_right, contacts=m.contacts, kink_tol=proto.kink_tol)
         variant = np.array([s.label["variant"] for s in specs])
         suffix = "_paper" if mode == "paper" else ""
-        for k, (row, fit) in enumerate(zip(rows, fits, strict=True)):
+        for k, row in enumerate(rows):
             sel = variant == k
-            row["Y1" + suffix] = fit["Y1"]
-            row["slope" + suffix] = fit["slope"]
-            row["r2" + suffix] = fit["r2"]
             row["settled" + suffix] = bool(m.settled[sel].all())
             row["residual" + suffix] = float(np.max(m.residual[sel]))
             row["F" + suffix] = m.F[sel].tolist()
-            # Whether the window stays in one regime of F(L), and Eq. 15 on the right end's force alone.
-            row["regime" + suffix] = fit.get("regime")
-            row["crosses_kink" + suffix] = fit.get("crosses_kink")
-            row["Y1_right" + suffix] = fit.get("Y1_right")
+        windows = proto.branches or {"": proto.strains}
+        for w, (name, window) in enumerate(windows.items()):
+            idx = np.flatnonzero(np.isin([s.label["strain"] for s in specs], window))
+            fits = fit_variants(lattice, [specs[i] for i in idx], m.F[idx], A0, F_right=m.F_right[idx],
+                                contacts=None if m.contacts is None else m.contacts[idx],
+                                kink_tol=proto.kink_tol)  # fmt: skip
+            # The plain keys hold the first (or only) window; each named window has its own too.
+            for key_suffix in [suffix] * (w == 0) + ([f"{suffix}_{name}"] if name else []):
+                for row, fit in zip(rows, fits, strict=True):
+                    row["Y1" + key_suffix] = fit["Y1"]
+                    row["slope" + key_suffix] = fit["slope"]
+                    row["r2" + key_suffix] = fit["r2"]
+                    # Whether the window stays in one regime of F(L), and Eq. 15 on the right end's force.
+                    row["regime" + key_suffix] = fit.get("regime")
+                    row["crosses_kink" + key_suffix] = fit.get("crosses_kink")
+                    row["Y1_right" + key_suffix] = fit.get("Y1_right")
+            label = f"{mode}" + (f", window {name}" if name else "")
+            notes += [f"{label}: {n}" for n in kink_notes(fits)]
         notes += unsettled_notes(m, proto, settle)
-        notes += [f"{mode}: {n}" for n in kink_notes(fits)]
         error = error or m.error
     result = ReproduceResult(
         rows=rows,
