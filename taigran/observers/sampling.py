@@ -9,9 +9,14 @@ observer's interval, and a sample is taken only where a system's own step count 
 multiple, so the samples are the same whatever the chunk sizes. A system that stopped (diverged)
 is not sampled again; its series just ends.
 
-Cost: the driver caps every chunk at ``interval`` steps for the whole run (not only the
-window), and each sample is one force evaluation: at interval 100 on the paper mode's 50 000
-steps that is 500 chunk launches and 100 samples, a small fraction of the stepping.
+Cost: the driver caps each chunk at the smallest interval attached at its start and ends a
+chunk on every multiple of an attached interval. ``attached(step)`` therefore hands the driver the
+window's ``start`` as the interval while the run is before it (one chunk boundary, at ``start``),
+and the sampler lowers its Attached's interval to ``interval`` once the furthest system reaches
+``start`` (the driver reads ``Attached.interval`` afresh before every chunk): the chunks before the
+window are as long as without the sampler, those in it at most ``interval``. Each sample is one
+force evaluation of the batch. A sampler carried across an interruption (``to_arrays`` into the
+engine checkpoint, ``restore``) must be attached with the step the run resumes from.
 """
 
 from __future__ import annotations
@@ -46,9 +51,14 @@ class EndForceSampler:
         self._steps: list[list[int]] = []
         self._left: list[list[float]] = []
         self._right: list[list[float]] = []
+        self._attached: Attached | None = None
 
-    def attached(self) -> Attached:
-        return Attached(self, self.interval)
+    def attached(self, step: int = 0) -> Attached:
+        """What to give the driver, for a run whose furthest system is at ``step`` (see the module
+        docstring): interval ``start`` before the window, ``interval`` in it."""
+        before = int(step) < self.start
+        self._attached = Attached(self, self.start if before else self.interval)
+        return self._attached
 
     def _grow(self, B: int) -> None:
         while len(self._steps) < B:
@@ -59,6 +69,8 @@ class EndForceSampler:
     def __call__(self, sim, progress: Progress) -> None:
         steps = np.asarray(progress.steps if progress.steps is not None else sim.steps, dtype=np.int64)
         self._grow(steps.size)
+        if self._attached is not None and steps.size and steps.max() >= self.start:
+            self._attached.interval = self.interval  # in the window: a chunk boundary at every sample
         last = np.array([s[-1] if s else -1 for s in self._steps])
         due = (steps % self.interval == 0) & (steps >= self.start) & (steps > last)
         if not due.any():
@@ -71,6 +83,37 @@ class EndForceSampler:
             self._left[b].append(float(d.f_left[b]))
             self._right[b].append(float(d.f_right[b]))
         return None
+
+    # ---------------------------------------------------------------- checkpoint
+    def to_arrays(self, prefix: str = "sampler_") -> dict[str, np.ndarray]:
+        """The samples as arrays for a checkpoint (rows padded with -1 / NaN), exact in float64."""
+        K = max((len(s) for s in self._steps), default=0)
+        steps = np.full((self.B, K), -1, dtype=np.int64)
+        left = np.full((self.B, K), np.nan)
+        right = np.full((self.B, K), np.nan)
+        for b in range(self.B):
+            n = len(self._steps[b])
+            steps[b, :n], left[b, :n], right[b, :n] = self._steps[b], self._left[b], self._right[b]
+        window = np.array([self.interval, self.start, self.max_steps], dtype=np.int64)
+        return {f"{prefix}window": window, f"{prefix}steps": steps, f"{prefix}f_left": left,
+                f"{prefix}f_right": right}  # fmt: skip
+
+    def restore(self, state: dict, prefix: str = "sampler_") -> bool:
+        """Take the samples ``to_arrays`` wrote (False, nothing changed, where ``state`` has none). A
+        checkpoint from another window (interval, start, max_steps) is refused."""
+        if f"{prefix}window" not in state:
+            return False
+        window = [int(v) for v in np.asarray(state[f"{prefix}window"])]
+        if window != [self.interval, self.start, self.max_steps]:
+            raise ValueError(f"the checkpoint's sampling window {window} is not this run's "
+                             f"{[self.interval, self.start, self.max_steps]}")  # fmt: skip
+        steps = np.asarray(state[f"{prefix}steps"], dtype=np.int64)
+        left, right = np.asarray(state[f"{prefix}f_left"]), np.asarray(state[f"{prefix}f_right"])
+        keep = steps >= 0
+        self._steps = [[int(v) for v in steps[b, keep[b]]] for b in range(steps.shape[0])]
+        self._left = [[float(v) for v in left[b, keep[b]]] for b in range(steps.shape[0])]
+        self._right = [[float(v) for v in right[b, keep[b]]] for b in range(steps.shape[0])]
+        return True
 
     # ---------------------------------------------------------------- results
     @property
