@@ -35,6 +35,7 @@ from ..errors import InputError, SimulationDiverged
 from ..lattice import Lattice, concentration, format_config, parse_config
 from ..model import A, I, Model, contact_time
 from ..observers import Attached
+from ..observers.sampling import EndForceSampler
 from ..physics import timestep
 from ..run import announce, drive
 
@@ -170,10 +171,23 @@ class Measured:
     bytes_per_grain: float | None = None
     positions: np.ndarray | None = None  # (B, N, 2) settled positions (None above CONTACT_COUNT_MAX_N grains)
     contacts: np.ndarray | None = None  # (B,) pairs in contact (distance < D) in each settled state
+    # Paper mode only (else None): F over the last PAPER_SAMPLE_FRACTION of the run, one sample every
+    # PAPER_SAMPLE_INTERVAL steps (taigran.observers.sampling). F_mean is its time average, F_se that
+    # average's batch-means error, F_std the spread of one sample (the error of the final F); F_samples
+    # how many samples the batch means used. NaN (0 samples) where diverged or too few samples.
+    F_mean: np.ndarray | None = None
+    F_se: np.ndarray | None = None
+    F_std: np.ndarray | None = None
+    F_samples: np.ndarray | None = None
+    F_batch_corr: np.ndarray | None = None  # lag-1 correlation of the batch averages (NaN: unknown)
 
 
 # Contacts are counted in NumPy from all pairs: up to this many grains per system.
 CONTACT_COUNT_MAX_N = 2000
+# The paper mode's F series: a sample every this many steps over the last this fraction of the run
+# (at paper_dt = 1e-3 and t_paper = 50: t = 40..50, 101 samples; 10 batches of 10).
+PAPER_SAMPLE_INTERVAL = 100
+PAPER_SAMPLE_FRACTION = 0.2
 
 
 def settle_and_measure(
@@ -232,7 +246,19 @@ def _settle(scene: Scene, sim: Simulation, specs, mode: str, observers, resume=N
         drive(sim, proto.steps, None, observers, proto.chunk_steps, label or LABELS["steps"], raise_on_diverge=False)
     elif mode == "paper":
         steps = int(round(proto.t_paper / dt))
-        drive(sim, steps, None, observers, proto.chunk_steps, label or LABELS["paper"], raise_on_diverge=False)
+        sampler = EndForceSampler(steps, PAPER_SAMPLE_INTERVAL, PAPER_SAMPLE_FRACTION)
+        if resume is not None:  # the samples taken before the interruption (they travel in the engine's checkpoint)
+            sampler.restore(resume)
+        watch = [*(observers or []), sampler.attached(int(sim.steps.max()))]
+        try:
+            drive(sim, steps, None, watch, proto.chunk_steps, label or LABELS["paper"], raise_on_diverge=False)
+        except interrupts.RunInterrupted as exc:
+            if exc.state.get("sim") is not None:
+                exc.state["sim"].update(sampler.to_arrays())
+            raise
+        m = _measure(sim, proto, mode, dt, None)
+        _add_series(m, sampler)
+        return m
     elif mode == "md":
         steps = int(math.ceil(proto.t_final / dt))
         drive(sim, steps, criteria, observers, proto.chunk_steps, label or LABELS["md"], raise_on_diverge=False)
@@ -244,6 +270,17 @@ def _settle(scene: Scene, sim: Simulation, specs, mode: str, observers, resume=N
         drive(fire, int(math.ceil(proto.t_final / dt)), None, observers, proto.chunk_steps, label or LABELS["fire"])
         fire.finish()
     return _measure(sim, proto, mode, dt, fire)
+
+
+def _add_series(m: Measured, sampler: EndForceSampler) -> None:
+    """The paper mode's F series statistics into ``m`` (NaN where the system's F is null or too few samples)."""
+    stats = sampler.stats()
+    B = m.F.size
+    stats = [stats[b] if b < len(stats) and np.isfinite(m.F[b]) else None for b in range(B)]
+    get = lambda name: np.array([np.nan if st is None else getattr(st, name) for st in stats], float)  # noqa: E731
+    m.F_mean, m.F_se, m.F_std = get("mean"), get("se"), get("std")
+    m.F_samples = np.array([0 if st is None else st.n for st in stats], np.int64)
+    m.F_batch_corr = np.array([np.nan if st is None or st.batch_corr is None else st.batch_corr for st in stats])
 
 
 def _measure(sim: Simulation, proto, mode: str, dt: float, fire, interrupted: bool = False) -> Measured:
@@ -292,6 +329,31 @@ def _measure(sim: Simulation, proto, mode: str, dt: float, fire, interrupted: bo
         positions=positions,
         contacts=contacts,
     )
+
+
+def paper_intervals(lattice: Lattice, specs: list[SystemSpec], m: Measured, A0: float) -> list[dict]:
+    """Per variant (as :func:`fit_variants` orders them): Eq. 15 with a 95% interval on Y1 in the paper mode.
+
+    ``Y1_interval``: :func:`taigran.uncertainty.fit_with_interval` on the time-averaged F (``F_mean``)
+    with its batch-means error; ``Y1_final_interval``: on the final F (what ``Y1`` is) with the spread of
+    one sample (``F_std``) as its error. ``determined`` is the first's: False when its 95% interval of
+    (L0/A0) dF/dL includes zero. All three None where fewer than two lengths have a series.
+    """
+    from ..uncertainty import fit_with_interval
+
+    variant = np.array([s.label["variant"] for s in specs])
+    L = system_lengths(lattice, specs)
+    out = []
+    for v in dict.fromkeys(variant.tolist()):
+        idx = np.flatnonzero(variant == v)
+        ok = idx[np.isfinite(m.F_mean[idx]) & np.isfinite(m.F_se[idx]) & np.isfinite(m.F[idx])]
+        if np.unique(L[ok]).size < 2:
+            out.append({"Y1_interval": None, "Y1_final_interval": None, "determined": None})
+            continue
+        mean = fit_with_interval(L[ok], m.F_mean[ok], m.F_se[ok], lattice.L0, A0)
+        final = fit_with_interval(L[ok], m.F[ok], m.F_std[ok], lattice.L0, A0)
+        out.append({"Y1_interval": mean.to_dict(), "Y1_final_interval": final.to_dict(), "determined": mean.determined})
+    return out
 
 
 def system_lengths(lattice: Lattice, specs: list[SystemSpec]) -> np.ndarray:

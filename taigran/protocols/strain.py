@@ -17,10 +17,12 @@ from ..observers import Attached
 from ..physics import timestep
 from .base import ProtocolSpec
 from .settle import (
+    PAPER_SAMPLE_FRACTION,
     Measured,
     fit_variants,
     mode_dt,
     omega_dt_of,
+    paper_intervals,
     settle_and_measure,
     strain_systems,
     system_lengths,
@@ -340,6 +342,11 @@ class StrainResult:
                          f"{self.grain_steps_per_s:.3g} grain-steps/s")  # fmt: skip
         for f in self.fits:
             y1 = "undefined (F constant)" if f["Y1"] is None else f"{f['Y1']:.6g}"
+            iv = f.get("Y1_interval")
+            if iv is not None and not f["determined"]:
+                y1 = "undetermined [{:.4g}, {:.4g}]".format(*iv["interval_95"])
+            elif iv is not None:
+                y1 += " (time-averaged F: {:.6g}, 95% [{:.4g}, {:.4g}])".format(iv["Y1"], *iv["interval_95"])
             cfg = f["config"] if len(f["config"]) <= 40 else f"{f['config'][:37]}..."
             slope = "-" if f["slope"] is None else f"{f['slope']:.6g}"
             r2 = "-" if f["r2"] is None else f"{f['r2']:.6f}"
@@ -400,6 +407,9 @@ def _strain_result(scene: Scene, lattice: Lattice, specs, m: Measured, start: fl
     proto: StrainProtocol = scene.protocol  # type: ignore[assignment]
     A0 = analysis.A0_PER_D2 * scene.model.diameter**2
     fits = fit_variants(lattice, specs, m.F, A0, F_right=m.F_right, contacts=m.contacts, kink_tol=proto.kink_tol)
+    if m.F_mean is not None:  # the paper mode: Y1 with its interval, from F's time series
+        for fit, extra in zip(fits, paper_intervals(lattice, specs, m, A0), strict=True):
+            fit.update(extra)
     if rest is not None:
         for k, fit in enumerate(fits):
             fit.update(
@@ -452,6 +462,7 @@ def _strain_result(scene: Scene, lattice: Lattice, specs, m: Measured, start: fl
     if "note" in result.settle_tolerances:
         result.notes.append(result.settle_tolerances["note"])
     result.notes += kink_notes(fits)
+    result.notes += undetermined_notes(fits)
     if rest is not None and not rest.converged.all():
         result.notes.append(
             f"rest length: {int((~rest.converged).sum())} of {rest.converged.size} free-ended settles did not meet "
@@ -459,6 +470,22 @@ def _strain_result(scene: Scene, lattice: Lattice, specs, m: Measured, start: fl
         )
     result.error = m.error
     return result
+
+
+def undetermined_notes(fits: list[dict]) -> list[str]:
+    """A note per paper-mode fit whose 95% interval of Y1 includes zero: its Eq. 15 Y1 is noise."""
+    notes = []
+    for f in fits:
+        if f.get("determined") is False:
+            iv = f["Y1_interval"]
+            lo, hi = iv["interval_95"]
+            y1 = "undefined" if f["Y1"] is None else f"{f['Y1']:.4g}"
+            notes.append(
+                f"{f['config']}: Y1 undetermined in the paper mode: {iv['reason']} (time-averaged F over the "
+                f"last {PAPER_SAMPLE_FRACTION:.0%} of the run, batch-means errors; 95% interval [{lo:.4g}, {hi:.4g}]); "
+                f"Eq. 15 on the final F (Y1 = {y1}) regresses L on noise"
+            )
+    return notes
 
 
 def kink_notes(fits: list[dict]) -> list[str]:
