@@ -160,3 +160,55 @@ def test_cli_writes_results_csv_and_plot(tmp_path):
     assert rows[0].startswith("config,strain,L,F") and len(rows) == 4
     assert (out / "f_of_l.png").stat().st_size > 5000
     assert "Y1" in p.stdout
+
+
+# ---------------------------------------------------------------- the paper mode's interval
+PAPER = ["protocol.settle=paper", "output.plot=false"]
+
+
+def test_paper_mode_on_the_tension_branch_is_undetermined_not_a_huge_modulus():
+    # Beyond the kink F never settles in t = 0..50: Eq. 15 on the final F is noise.
+    r = run([*PAPER, "protocol.strains=[2e-4,4e-4,6e-4]"])
+    f = r.fits[0]
+    assert f["determined"] is False and f["Y1_interval"]["Y1"] is None
+    lo, hi = f["Y1_interval"]["interval_95"]
+    assert lo < 0 < hi
+    assert f["Y1"] is not None  # Eq. 15 on the final F is still reported, as before
+    assert f"undetermined [{lo:.4g}, {hi:.4g}]" in r.summary()
+    assert any("Y1 undetermined in the paper mode" in n for n in r.notes)
+
+
+def test_paper_mode_on_the_contact_branch_gives_an_interval_holding_the_final_f_modulus():
+    r = run([*PAPER, "protocol.strains=[-4e-4,-3e-4,-2e-4]"])
+    f = r.fits[0]
+    assert f["determined"] is True
+    iv, final = f["Y1_interval"], f["Y1_final_interval"]
+    lo, hi = iv["interval_95"]
+    assert lo <= f["Y1"] <= hi and 0 < lo
+    assert final["Y1"] == f["Y1"]  # Eq. 15 on the final F is the Y1 key
+    assert hi - lo < 0.01 * f["Y1"]
+    assert iv["n_points"] == 3 and not any("undetermined" in n for n in r.notes)
+
+
+@pytest.mark.parametrize("stop_at", [20, 45_000])  # before the sampled window (t = 40..50), inside it
+def test_a_resumed_paper_run_gives_the_same_intervals(tmp_path, monkeypatch, stop_at):
+    from taigran import interrupts, runner
+    from taigran.observers import Attached
+
+    overrides = [*PAPER, "protocol.strains=[2e-4,-3e-4,-2e-4]"]
+    seen = []
+    watch = Attached(lambda s, p: seen.append((p.phase, p.step)), 0)
+    stop = lambda: any(ph == "running" and step >= stop_at for ph, step in seen)  # noqa: E731
+    monkeypatch.setattr(interrupts, "requested", stop)
+    with pytest.raises(runner.Interrupted):
+        taigran.run_scene("strain", overrides, out=tmp_path / "cut", observers=[watch])
+    cut_at = max(step for _, step in seen)
+    assert stop_at <= cut_at < 50_000
+    monkeypatch.setattr(interrupts, "requested", lambda: False)
+    resumed = taigran.run_scene(None, resume=tmp_path / "cut").result
+    whole = taigran.run_scene("strain", overrides, write=False).result
+    for a, b in zip(resumed.fits, whole.fits, strict=True):
+        assert a["Y1_interval"] == b["Y1_interval"] and a["Y1_final_interval"] == b["Y1_final_interval"]
+    assert resumed.F == whole.F
+    saved = json.loads((tmp_path / "cut" / "results.json").read_text())
+    assert saved["fits"][0]["Y1_interval"]["interval_95"] == list(whole.fits[0]["Y1_interval"]["interval_95"])

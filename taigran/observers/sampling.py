@@ -66,8 +66,9 @@ class EndForceSampler:
             self._left.append([])
             self._right.append([])
 
-    def __call__(self, sim, progress: Progress) -> None:
-        steps = np.asarray(progress.steps if progress.steps is not None else sim.steps, dtype=np.int64)
+    def __call__(self, sim, progress: Progress | None = None) -> None:
+        given = None if progress is None else progress.steps
+        steps = np.asarray(given if given is not None else sim.steps, dtype=np.int64)
         self._grow(steps.size)
         if self._attached is not None and steps.size and steps.max() >= self.start:
             self._attached.interval = self.interval  # in the window: a chunk boundary at every sample
@@ -85,6 +86,8 @@ class EndForceSampler:
         return None
 
     # ---------------------------------------------------------------- checkpoint
+    # The driver raises RunInterrupted after a chunk but before its observers: call the sampler once
+    # more (``sampler(sim)``) before ``to_arrays``, or a sample due at the checkpoint's step is lost.
     def to_arrays(self, prefix: str = "sampler_") -> dict[str, np.ndarray]:
         """The samples as arrays for a checkpoint (rows padded with -1 / NaN), exact in float64."""
         K = max((len(s) for s in self._steps), default=0)

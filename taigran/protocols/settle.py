@@ -253,7 +253,8 @@ def _settle(scene: Scene, sim: Simulation, specs, mode: str, observers, resume=N
         try:
             drive(sim, steps, None, watch, proto.chunk_steps, label or LABELS["paper"], raise_on_diverge=False)
         except interrupts.RunInterrupted as exc:
-            if exc.state.get("sim") is not None:
+            if exc.state.get("sim") is not None:  # the driver stops before its observers: a sample may be due
+                sampler(sim)
                 exc.state["sim"].update(sampler.to_arrays())
             raise
         m = _measure(sim, proto, mode, dt, None)
