@@ -8,6 +8,7 @@ import pytest
 
 from taigran import analysis
 from taigran.config import load_scene
+from taigran.observers import Attached
 from taigran.observers.sampling import EndForceSampler, window_start
 from taigran.protocols import settle
 from taigran.run import drive
@@ -183,3 +184,18 @@ def test_sampler_records_at_exact_steps_whatever_the_chunking():
     stats = ref.stats(5)
     assert all(s is not None and s.n == 5 for s in stats)
     assert json.dumps(ref.to_dict())
+
+
+def test_sampler_caps_chunks_only_inside_its_window():
+    # Before the window (steps 800..1000) the chunks are as long as without the sampler; inside it
+    # every chunk ends on a multiple of the interval, and the window's start is a boundary.
+    scene, specs = _strip()
+    sim = settle.make_engine(scene, specs, scene.protocol.paper_dt)
+    sampler = EndForceSampler(1000, interval=50, fraction=0.2)
+    ends = []
+    drive(sim, 1000, None, [sampler.attached(), Attached(lambda s, p: ends.append(p.step), 0)],
+          raise_on_diverge=False)  # fmt: skip
+    ends = ends[1:]  # the first call is before the first chunk
+    steps = np.diff([0, *ends])
+    assert 800 in ends and steps[np.array(ends) <= 800].max() > 50
+    assert all(e % 50 == 0 for e in ends if e > 800) and sampler.steps(0)[0] == 800
