@@ -140,7 +140,7 @@ def test_rows_say_whether_the_window_crosses_a_kink_and_carry_the_right_end_read
 
 
 def test_branches_fit_each_window_of_one_batch_as_a_run_of_that_window_alone():
-    base = {"protocol.configs": ["000 00 000 00 000 00", "000 10 100 10 000 00"], "protocol.t_paper": 0.5,
+    base = {"protocol.configs": ["000 00 000 00 000 00", "000 10 100 10 000 00"], "protocol.t_paper": 5.0,
             "protocol.strain_origin": "rest"}  # fmt: skip
     contact, tension = [-1e-4, -5e-5, 0.0, 5e-5], [1e-3, 1.2e-3, 1.4e-3]
     both = taigran.run_scene("table1", {**base, "protocol.branches": {"contact": contact, "tension": tension}},
@@ -154,5 +154,9 @@ def test_branches_fit_each_window_of_one_batch_as_a_run_of_that_window_alone():
     row = both.rows[0]
     assert row["Y1"] == row["Y1_contact"] and row["regime_contact"] == "contact" and row["regime_tension"] == "gap"
     assert row["Y1_right_tension"] > 0  # beyond the kink the right end's force falls off with L
+    for name in ("contact", "tension"):  # the paper mode's Y1 carries its 95% interval and a verdict
+        lo, hi = row[f"Y1_interval_paper_{name}"]
+        assert lo <= hi and isinstance(row[f"determined_paper_{name}"], bool)
+        assert row[f"determined_paper_{name}"] == (not lo <= 0 <= hi)
     with pytest.raises(taigran.InputError, match="branches.gap"):
         taigran.load_scene("table1", {"protocol.branches": {"gap": [1e-3]}})

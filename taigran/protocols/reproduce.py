@@ -17,7 +17,7 @@ from ..lattice import Lattice, concentration, enumerate_configs, format_config, 
 from ..model import A, I
 from ..observers import Attached
 from .base import ProtocolSpec
-from .settle import Variant, fit_variants, settle_and_measure, strain_systems, unsettled_notes
+from .settle import Variant, fit_variants, paper_intervals, settle_and_measure, strain_systems, unsettled_notes
 from .strain import StrainProtocol, check_configs, kink_notes
 
 
@@ -229,9 +229,16 @@ def reproduce(scene: Scene, observers: list[Attached] | None = None, resume: dic
         windows = proto.branches or {"": proto.strains}
         for w, (name, window) in enumerate(windows.items()):
             idx = np.flatnonzero(np.isin([s.label["strain"] for s in specs], window))
-            fits = fit_variants(lattice, [specs[i] for i in idx], m.F[idx], A0, F_right=m.F_right[idx],
+            sub = [specs[i] for i in idx]
+            fits = fit_variants(lattice, sub, m.F[idx], A0, F_right=m.F_right[idx],
                                 contacts=None if m.contacts is None else m.contacts[idx],
                                 kink_tol=proto.kink_tol)  # fmt: skip
+            if mode == "paper" and m.F_mean is not None:  # F never settles at t = 50: Y1 with its interval
+                part = dataclasses.replace(m, F=m.F[idx], F_mean=m.F_mean[idx], F_se=m.F_se[idx], F_std=m.F_std[idx])
+                for fit, iv in zip(fits, paper_intervals(lattice, sub, part, A0), strict=True):
+                    interval = iv["Y1_interval"]
+                    fit["interval"] = None if interval is None else interval["interval_95"]
+                    fit["determined"] = iv["determined"]
             # The plain keys hold the first (or only) window; each named window has its own too.
             for key_suffix in [suffix] * (w == 0) + ([f"{suffix}_{name}"] if name else []):
                 for row, fit in zip(rows, fits, strict=True):
@@ -242,6 +249,9 @@ def reproduce(scene: Scene, observers: list[Attached] | None = None, resume: dic
                     row["regime" + key_suffix] = fit.get("regime")
                     row["crosses_kink" + key_suffix] = fit.get("crosses_kink")
                     row["Y1_right" + key_suffix] = fit.get("Y1_right")
+                    if "determined" in fit:  # the paper mode: Y1's 95% interval (time-averaged F) and its verdict
+                        row["Y1_interval" + key_suffix] = fit["interval"]
+                        row["determined" + key_suffix] = fit["determined"]
             label = f"{mode}" + (f", window {name}" if name else "")
             notes += [f"{label}: {n}" for n in kink_notes(fits)]
         notes += unsettled_notes(m, proto, settle)
