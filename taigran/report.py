@@ -18,50 +18,30 @@ import taigran
 from taigran.io import atomic_write_text
 from taigran.paper import TABLE1_Y1
 
-# (report key, scene, the overrides that make it): Fig. 7 in both readings of its ratio.
+# Two strain windows, relative to each system's own rest length L* (protocol.strain_origin = "rest"):
+# "contact" around L*, where the touching grains carry the load, and "tension" past the strain at which
+# the contacts open (~+6e-4 for the paper's k1 = 1e-2), where only the binding holds the strip.
+WINDOWS = {"contact": [-1e-4, -5e-5, 0.0, 5e-5], "tension": [1e-3, 1.2e-3, 1.4e-3]}
+WINDOW_OVERRIDES = [
+    "protocol.strain_origin=rest",
+    "protocol.branches={" + ",".join(f"{k}=[{','.join(repr(e) for e in v)}]" for k, v in WINDOWS.items()) + "}",
+]
+# (report key, scene, the overrides that make it): Figs. 6 and 7 in both readings of their ratio.
 RUNS = (
     ("table1", "table1", []),
     ("sweep_c", "sweep_c", []),
+    ("sweep_c_k1", "sweep_c", ["protocol.ratio_reading=k1"]),
     ("sweep_k", "sweep_k", []),
     ("sweep_k_k1", "sweep_k", ["protocol.ratio_reading=k1"]),
     ("degeneracy", "degeneracy", []),
 )
 SCENES = tuple(key for key, _, _ in RUNS)
+# How Y1 is read: which force goes into Eq. 15, per row key stem.
+F_READINGS = {"tension": "Y1", "right end": "Y1_right"}
 
 
 def _fmt(v, spec=".4g") -> str:
     return "-" if v is None else format(v, spec)
-
-
-def _table(rows, with_ratio=False) -> list[str]:
-    head = "| k1/k2 " if with_ratio else ""
-    sep = "|---" if with_ratio else ""
-    out = [
-        f"{head}| configuration | C | Y1 settled | settled (max residual) | Y1 paper (t = 50) "
-        "| max residual at t = 50 |",
-        f"{sep}|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        ratio = f"| {r['k_ratio']:g} " if with_ratio else ""
-        out.append(
-            f"{ratio}| `{r['config']}` | {r['C']:.3f} | {_fmt(r.get('Y1'))} | "
-            f"{'yes' if r.get('settled') else 'NO'} ({_fmt(r.get('residual'), '.1e')}) | "
-            f"{_fmt(r.get('Y1_paper'))} | {_fmt(r.get('residual_paper'), '.1e')} |"
-        )
-    return out
-
-
-def _over(ours, published) -> str:
-    return "-" if ours is None or published is None else f"{ours / published:.3g}"
-
-
-def _magnitude_statement(rows, keys) -> str:
-    ratios = [r[k] / TABLE1_Y1[r["config"]] for r in rows for k in keys
-              if r["config"] in TABLE1_Y1 and r.get(k) is not None and r[k] > 0]  # fmt: skip
-    if not ratios:
-        return "No reading gives a positive Y1 to compare."
-    lo, hi = min(ratios), max(ratios)
-    return f"Ours are {lo:.3g} to {hi:.3g} times the published values in these readings."
 
 
 def distance_to_paper(rows, key) -> dict:
@@ -112,19 +92,93 @@ def _by_ratio(rows):
     return dict(sorted(out.items()))
 
 
-def _peak_statement(rows, key) -> str:
-    rows = [r for r in rows if r.get(key) is not None]
-    best = max(rows, key=lambda r: r[key])
+def _key(stem: str, mode: str, window: str) -> str:
+    """The row key of one reading: stem Y1 or Y1_right, mode settled or paper, one window."""
+    return f"{stem}{'_paper' if mode == 'paper' else ''}_{window}"
+
+
+def _reading(rows, stem: str, mode: str, window: str) -> list[dict]:
+    """Rows with one reading's Y1 under "value": None where the fit is undefined and, in the paper
+    mode, where its 95% interval includes zero slope (undetermined: F never settled)."""
+    out = []
+    for r in rows:
+        v = r.get(_key(stem, mode, window))
+        if mode == "paper" and r.get(f"determined_paper_{window}") is False:
+            v = None
+        out.append({**r, "value": v})
+    return out
+
+
+def _y1_cell(r, stem: str, mode: str, window: str) -> str:
+    v = r.get(_key(stem, mode, window))
+    if mode == "paper" and r.get(f"determined_paper_{window}") is False:
+        lo, hi = r.get(f"Y1_interval_paper_{window}") or (None, None)
+        sign = -1 if stem == "Y1_right" else 1  # the right end's reading is the tension's, sign flipped
+        lo, hi = sorted((sign * lo, sign * hi)) if lo is not None else (None, None)
+        return f"undetermined [{_fmt(lo, '.2g')}, {_fmt(hi, '.2g')}]"
+    return _fmt(v)
+
+
+def _regime_short(r, mode: str, window: str) -> str:
+    g = r.get(f"regime{'_paper' if mode == 'paper' else ''}_{window}") or "-"
+    return "kink" if g.startswith("crosses") else g
+
+
+def _mean(values) -> float | None:
+    vals = [v for v in values if v is not None and np.isfinite(v)]
+    return float(np.mean(vals)) if vals else None
+
+
+def _window_table1(rows, window: str) -> list[str]:
+    out = [
+        "| configuration | C | L*/L0 - 1 | Y1 paper (published) | settled: Y1 tension | Y1 right end | regime "
+        "| t = 50: Y1 tension | Y1 right end | regime |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        out.append(
+            f"| `{r['config']}` | {r['C']:.3f} | {_fmt(r.get('L_star_relative'), '.3g')} | "
+            f"{_fmt(TABLE1_Y1.get(r['config']))} | {_y1_cell(r, 'Y1', 'settled', window)} | "
+            f"{_y1_cell(r, 'Y1_right', 'settled', window)} | {_regime_short(r, 'settled', window)} | "
+            f"{_y1_cell(r, 'Y1', 'paper', window)} | {_y1_cell(r, 'Y1_right', 'paper', window)} | "
+            f"{_regime_short(r, 'paper', window)} |"
+        )
+    return out
+
+
+def _peak(rows) -> str:
+    rows = [r for r in rows if r["value"] is not None]
+    if len(rows) < 3:
+        return "too few defined values to say"
+    best = max(rows, key=lambda r: r["value"])
     cs = sorted({r["C"] for r in rows})
-    inner = cs[0] < best["C"] < cs[-1]
-    where = "an intermediate" if inner else "an end-point"
-    return f"maximum Y1 = {best[key]:.4g} at C = {best['C']:.3f} (`{best['config']}`): {where} concentration"
+    where = "intermediate" if cs[0] < best["C"] < cs[-1] else "end-point"
+    return f"max {best['value']:.4g} at C = {best['C']:.3f} ({where})"
+
+
+def _inner_peak(rows) -> bool | None:
+    rows = [r for r in rows if r["value"] is not None]
+    if len(rows) < 3:
+        return None
+    best = max(rows, key=lambda r: r["value"])
+    cs = [r["C"] for r in rows]
+    return min(cs) < best["C"] < max(cs)
+
+
+def _compared(d: dict) -> int:
+    """Rows of a distance_to_paper result where ours is positive (the log ratio is defined)."""
+    return d["rows"] - d["not_positive"] - d["undefined"]
+
+
+def _verdict(ok: bool | None) -> str:
+    return {True: "agrees", False: "does not agree", None: "cannot say"}[ok]
 
 
 def build_report(records: dict, out_dir: Path, figures: Path, command: str) -> str:
     date = time.strftime("%Y-%m-%d")
     v = taigran.backend.versions()
     total = sum(r.wall_s for r in records.values())
+    t1 = records["table1"].result
     L = [
         "# Reproducing Viridi, Widayani and Khotimah: Table 1, Figures 4, 6 and 7, and the degeneracy map",
         "",
@@ -132,197 +186,140 @@ def build_report(records: dict, out_dir: Path, figures: Path, command: str) -> s
         f"taigran {v['taigran']}, Taichi {v['taichi']}, NumPy {v['numpy']}. "
         f"The {len(records)} runs took {total:.1f} s together ("
         + ", ".join(f"{k} {r.wall_s:.1f} s" for k, r in records.items())
-        + "). Nothing here is tuned towards the paper's numbers.",
+        + "). Nothing here is tuned towards the paper's numbers; every statement below is computed from "
+        "the tables beside it.",
         "",
         "## How each number is made",
         "",
-        "- Each scene runs every configuration (x k1/k2 ratio) x strain as one batch, once per mode:",
-        "  **paper**: exactly t = 0..50 at dt = 1e-3 from the lattice (50,000 Gear-5 steps), as published;",
-        "  **settled**: FIRE minimisation with the same forces until the largest residual force on a free",
-        "  grain is below 1e-7 (the MD-settled state, reached far sooner; the test suite checks both agree).",
-        "  The residual is reported beside every Y1; at t = 50 no system meets the tolerance.",
-        f"- Strains s = {records['table1'].result.strains}: three lengths L = L0 (1 + s) on the contact",
-        "  branch of F(L), s = 0 included (`scenes/strain.toml` explains the regimes).",
-        "- F is the tension (F_left - F_right) / 2, F_left and F_right being the x-forces that all other",
-        "  grains exert on the left and right end columns; Y1 is Eq. 15, (L0 / A0) sum (F - <F>)^2 /",
-        "  sum (F - <F>)(L - <L>), L0 = 4.330127 D (the lattice length), A0 = 2.5 D^2. With this",
-        "  convention a stiff response gives a positive Y1.",
-        "- C is always computed from the configuration (Eq. 13, end grains counted as A). The paper's",
-        "  Table 1 lists `000 10 011 10 000 00` under C = 0.2; it has four interstitials, C = 0.267.",
+        "- **Strains from each system's own rest length.** The binding pulls every strip shorter than the",
+        "  touching lattice, by an amount that depends on its configuration and grows with k1 (the L*/L0 - 1",
+        "  column). A window fixed relative to the lattice therefore lands on different regimes of F(L) for",
+        "  different systems. Here each configuration (x ratio) is first settled with nothing held (FIRE) and",
+        "  L* is its end columns' x distance; the strip is then held at L = L* (1 + e).",
+        f"- **Two windows**, each fitted separately from one batch: **contact** e = {WINDOWS['contact']} "
+        "(around L*, the touching grains carry the load) and",
+        f"  **tension** e = {WINDOWS['tension']} (past the opening of the contacts, ~+6e-4 at k1 = 1e-2:",
+        "  only the binding holds the strip). Every fit says whether its window stays in one regime",
+        "  (`contact`, `gap`, or `kink` when the contact count or the slope changes across it).",
+        "- **Two modes**: **t = 50**, the paper's fixed t = 0..50 at dt = 1e-3 (50,000 Gear-5 steps from the",
+        "  lattice), with F averaged over t = 40..50 and Y1 given with a 95% interval: a fit whose interval",
+        "  includes zero slope is *undetermined* (F never settled), never a large number; **settled**: FIRE",
+        "  to a largest residual force of 1e-7.",
+        "- **Two readings of F**: the **tension** (F_left - F_right) / 2 on the end columns (positive when",
+        "  the strip pulls them inwards; a stiff response gives a positive Y1) and the **right end** alone,",
+        "  F_right, the x-force the rest of the strip exerts on the right end column (negative under",
+        "  tension). At settlement F_right = -F, so its Y1 is the tension's with the sign flipped: positive",
+        "  only where the tension falls as L grows, as on the gap branch.",
+        "- **Two readings of the ratio k1/k2** (Figs. 6 and 7): **k2** = k1 / ratio (k1 = 1e-2 held) and",
+        "  **k1** = ratio x k2 (k2 = 1e-5 held; ratio 1000 is the paper's parameter set).",
+        "- Y1 is Eq. 15, (L0 / A0) sum (F - <F>)^2 / sum (F - <F>)(L - <L>), L0 = 4.330127 D (the lattice",
+        "  length), A0 = 2.5 D^2. C is computed from the configuration (Eq. 13, end grains counted as A);",
+        "  the paper prints C = 0.2 for `000 10 011 10 000 00`, which has four interstitials (0.267).",
+        "- Other interpretation choices (docs/MODEL.md): every pair binds (no cutoff); end columns held in",
+        "  x, free in y; affine start; E-E binding k_EE = k1; a dissipative dashpot; the corrected factor",
+        "  dt^2 / (2 m) in Eq. 12; an attractive binding.",
         "",
-        "Interpretation choices (MODEL.md, 'Open choices'), all at taigran's defaults:",
-        "1. binding range: all pairs (no cutoff);",
-        "2. ends: end columns fixed in x at the prescribed L, free in y;",
-        "3. setting L: affine start (every x scaled from the lattice);",
-        "4. settling: see the two modes above;",
-        "5. F: the tension on the end columns, both ends reported (they agree at settlement);",
-        "6. E-E binding: k_EE = k1 (E treated like A);",
-        "7. the dashpot is dissipative (the printed sign would feed energy in);",
-        "plus the corrected factor dt^2 / (2 m) in Eq. 12 and the attractive sign of the binding (Eq. 3",
-        "as printed repels).",
+        "## Table 1 and Figure 4: Y1 against C, beside the paper's values",
         "",
     ]
-    t1 = records["table1"].result
-    L += ["## Table 1 and Figure 4: Y1 against C", "", *_table(t1.rows), ""]
+    readings = {}
+    for w in WINDOWS:
+        L += [f"### Window {w}", "", *_window_table1(t1.rows, w), ""]
+        for mode, mode_name in (("settled", "settled"), ("paper", "t = 50")):
+            for f_name, stem in F_READINGS.items():
+                readings[f"{w} window, {mode_name}, F = {f_name}"] = (
+                    [{**r, "_v": r["value"]} for r in _reading(t1.rows, stem, mode, w)],
+                    "_v",
+                )
+    L += [f"![Y1 against C for Table 1 (contact window)]({figures.name}/table1_y1_vs_c.png)", ""]
     L += [
-        "The paper's own values beside ours (Table 1, in its order; nothing here is fitted to them):",
+        "Distance of each reading to Table 1 (rms of log10(ours / paper) over the rows where ours is",
+        "positive; rank correlation over the rows where ours is defined, +1 = the paper's order of the",
+        "six configurations; undetermined and undefined values count as undefined):",
         "",
-        "| configuration | C | Y1 paper (published) | Y1 settled (ours) | ours / paper | Y1 at t = 50 (ours) "
-        "| ours / paper |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for r in t1.rows:
-        pub = TABLE1_Y1.get(r["config"])
-        L.append(
-            f"| `{r['config']}` | {r['C']:.3f} | {_fmt(pub)} | {_fmt(r.get('Y1'))} | {_over(r.get('Y1'), pub)} | "
-            f"{_fmt(r.get('Y1_paper'))} | {_over(r.get('Y1_paper'), pub)} |"
-        )
-    L += [
-        "",
-        "Distance of each reading to Table 1 (computed from the rows above; rank correlation +1: the "
-        "same order of the six configurations as the paper's):",
-        "",
-        *_distance_rows(
-            {
-                "settled, F = tension, lattice-relative strains": (t1.rows, "Y1"),
-                "t = 50 (paper mode), F = tension, lattice-relative strains": (t1.rows, "Y1_paper"),
-            }
-        ),
-        "",
-        _magnitude_statement(t1.rows, ("Y1", "Y1_paper"))
-        + " Readings not built yet: strains from each system's rest length, the tension branch beyond"
-        " the opening of the contacts, and the force on the right end column alone.",
+        *_distance_rows(readings),
         "",
     ]
-    L += [f"![Y1 against C for Table 1]({figures.name}/table1_y1_vs_c.png)", ""]
-    L += [
-        f"- Settled: {_peak_statement(t1.rows, 'Y1')}.",
-        f"- Paper mode: {_peak_statement(t1.rows, 'Y1_paper')}.",
-        "",
-    ]
+    best = min(
+        ((k, distance_to_paper(rows, key)) for k, (rows, key) in readings.items()),
+        key=lambda kv: (kv[1]["rms_log10"] is None, kv[1]["rms_log10"] or 0.0),
+    )
+    if best[1]["rms_log10"] is not None:
+        L += [
+            f"The closest reading is *{best[0]}*: rms log10 distance {best[1]['rms_log10']:.2f} (a typical "
+            f"factor {10 ** best[1]['rms_log10']:.3g}), median ours / paper {best[1]['median_ratio']:.3g}, rank "
+            f"correlation {_fmt(best[1]['rank_correlation'], '+.2f')}, over {_compared(best[1])} of the six rows.",
+            "",
+        ]
 
-    sc = records["sweep_c"].result
+    claims = []
+    for w in WINDOWS:
+        for f_name, stem in F_READINGS.items():
+            for mode, mode_name in (("settled", "settled"), ("paper", "t = 50")):
+                rows = _reading(t1.rows, stem, mode, w)
+                claims.append(("maximum of Y1 at an intermediate C (Table 1)", w, f_name, mode_name, "-",
+                               _verdict(_inner_peak(rows)), _peak(rows)))  # fmt: skip
+
     L += ["## Figure 6: Y1 against C for k1/k2 = 10, 100, 1000", ""]
-    L += [f"![Y1 against C per ratio]({figures.name}/sweep_c_y1_vs_c.png)", ""]
-    for ratio, rows in _by_ratio(sc.rows).items():
-        L.append(f"- k1/k2 = {ratio:g}: settled {_peak_statement(rows, 'Y1')}; paper mode "
-                 f"{_peak_statement(rows, 'Y1_paper')}.")  # fmt: skip
-    L += [
-        "",
-        "<details><summary>All rows</summary>",
-        "",
-        *_table(sc.rows, with_ratio=True),
-        "",
-        "</details>",
-        "",
-    ]
+    L += [f"![Y1 against C per ratio (contact window)]({figures.name}/sweep_c_y1_vs_c.png)", ""]
+    L += ["| ratio reading | window | F | k1/k2 | settled | t = 50 |", "|---|---|---|---|---|---|"]
+    for key, reading in (("sweep_c", "k2"), ("sweep_c_k1", "k1")):
+        for w in WINDOWS:
+            for f_name, stem in F_READINGS.items():
+                for ratio, rows in _by_ratio(records[key].result.rows).items():
+                    s_rows, p_rows = _reading(rows, stem, "settled", w), _reading(rows, stem, "paper", w)
+                    L.append(f"| {reading} | {w} | {f_name} | {ratio:g} | {_peak(s_rows)} | {_peak(p_rows)} |")
+    L.append("")
 
-    L += ["## Figure 7: <Y1> over the C series against k1/k2, in both readings of the ratio", ""]
-    L += [
-        "The paper does not say which constant its ratio moves. Reading **k2**: k1 = 1e-2 held, "
-        "k2 = k1 / ratio (only the I-I pairs change). Reading **k1**: k2 = 1e-5 held, k1 = ratio x k2 "
-        "(every pair but I-I changes; ratio 1000 is the paper's parameter set).",
-        "",
-        f"![mean Y1 against k1/k2]({figures.name}/sweep_k_y1_mean_vs_ratio.png)",
-        "",
-        "| k1/k2 | <Y1> settled, reading k2 | <Y1> t = 50, reading k2 | <Y1> settled, reading k1 "
-        "| <Y1> t = 50, reading k1 |",
-        "|---|---|---|---|---|",
-    ]
-    fig7 = {}
-    for key in ("sweep_k", "sweep_k_k1"):
+    L += ["## Figure 7: <Y1> over the C series against k1/k2", ""]
+    L += [f"![mean Y1 against k1/k2 (contact window)]({figures.name}/sweep_k_y1_mean_vs_ratio.png)", ""]
+    L += ["| ratio reading | window | F | " + " | ".join(f"{r:g}" for r in _by_ratio(records["sweep_k"].result.rows))
+          + " | rank correlation |", "|---" * (4 + len(_by_ratio(records["sweep_k"].result.rows))) + "|"]  # fmt: skip
+    for key, reading in (("sweep_k", "k2"), ("sweep_k_k1", "k1")):
         groups = _by_ratio(records[key].result.rows)
-        fig7[key] = (
-            list(groups),
-            [float(np.mean([r["Y1"] for r in g])) for g in groups.values()],
-            [float(np.mean([r["Y1_paper"] for r in g])) for g in groups.values()],
-        )
-    ratios, mean_s, mean_p = fig7["sweep_k"]
-    ratios_k1, mean_s1, mean_p1 = fig7["sweep_k_k1"]
-    L += [
-        f"| {r:g} | {a:.4g} | {b:.4g} | {c:.4g} | {d:.4g} |"
-        for r, a, b, c, d in zip(ratios, mean_s, mean_p, mean_s1, mean_p1, strict=True)
-    ]
-    rho_s, rho_p = _trend(ratios, mean_s), _trend(ratios, mean_p)
-    rho_s1, rho_p1 = _trend(ratios_k1, mean_s1), _trend(ratios_k1, mean_p1)
-    L += [
-        "",
-        f"Rank correlation of <Y1> with k1/k2: reading k2 settled {rho_s:+.2f}, paper mode {rho_p:+.2f}; "
-        f"reading k1 settled {rho_s1:+.2f}, paper mode {rho_p1:+.2f} "
-        f"(+1: increases throughout, -1: decreases throughout).",
-        "",
-    ]
+        for w in WINDOWS:
+            for f_name, stem in F_READINGS.items():
+                means = [_mean(r["value"] for r in _reading(g, stem, "settled", w)) for g in groups.values()]
+                ok = [(x, m) for x, m in zip(groups, means, strict=True) if m is not None]
+                rho = _trend([x for x, _ in ok], [m for _, m in ok]) if len(ok) > 2 else None
+                L.append(f"| {reading} | {w} | {f_name} | " + " | ".join(_fmt(m) for m in means)
+                         + f" | {_fmt(rho, '+.2f')} |")  # fmt: skip
+                claims.append(("<Y1> rises with k1/k2 (Fig. 7)", w, f_name, "settled", reading,
+                               _verdict(None if rho is None else rho > 0.5),
+                               f"rank correlation {_fmt(rho, '+.2f')}"))  # fmt: skip
+    L += ["", "(settled; the means are over the configurations whose fit is defined)", ""]
 
     dg = records["degeneracy"].result
-    Y = np.array([r["Y1"] for r in dg.rows], dtype=float)
-    Yp = np.array([r["Y1_paper"] for r in dg.rows], dtype=float)
-    lo, hi = int(np.argmin(Y)), int(np.argmax(Y))
-    L += [
-        "## Degeneracy: every placement at fixed C (proposed by the paper, not done there)",
-        "",
-        f"{len(dg.rows)} configurations at C = "
-        + ", ".join(sorted({f"{r['C']:.3f}" for r in dg.rows}))
-        + f". Settled Y1 ranges from {Y.min():.4g} (`{dg.rows[lo]['config']}`) to {Y.max():.4g} "
-        f"(`{dg.rows[hi]['config']}`), median {np.median(Y):.4g}, spread (max - min) / median "
-        f"{(Y.max() - Y.min()) / np.median(Y):.1%}; paper mode {Yp.min():.4g} to {Yp.max():.4g}. "
-        f"Distinct settled values (to 4 digits): {len(np.unique(np.round(Y, 4)))}.",
-        "",
-        f"![degeneracy]({figures.name}/degeneracy_degeneracy.png)",
-        "",
-    ]
+    L += ["## Degeneracy: every placement at fixed C (proposed by the paper, not done there)", ""]
+    L += [f"{len(dg.rows)} configurations at C = " + ", ".join(sorted({f"{r['C']:.3f}" for r in dg.rows})) + ".", ""]
+    L += ["| window | F | min | median | max | distinct (4 digits) | windows crossing a kink |", "|---" * 7 + "|"]
+    for w in WINDOWS:
+        kinks = sum(1 for r in dg.rows if (r.get(f"regime_{w}") or "").startswith("crosses"))
+        for f_name, stem in F_READINGS.items():
+            Y = np.array([r["value"] for r in _reading(dg.rows, stem, "settled", w) if r["value"] is not None])
+            if not Y.size:
+                continue
+            distinct = len(np.unique(np.round(Y, 4)))
+            L.append(f"| {w} | {f_name} | {Y.min():.4g} | {np.median(Y):.4g} | {Y.max():.4g} | {distinct} | "
+                     f"{kinks} of {len(dg.rows)} |")  # fmt: skip
+            claims.append(("degeneracy: placements at one C differ (settled)", w, f_name, "settled", "-",
+                           _verdict(distinct > 1), f"{distinct} distinct values"))  # fmt: skip
+    L += ["", f"![degeneracy (contact window)]({figures.name}/degeneracy_degeneracy.png)", ""]
 
-    table_claim = "agrees" if _is_inner_peak(t1.rows, "Y1") else "does not agree"
-    k_claim = "agrees" if rho_s > 0.5 else "does not agree"
-    k1_claim = "agrees" if rho_s1 > 0.5 else "does not agree"
     L += [
-        "## Against the paper's qualitative claims",
+        "## The paper's claims, judged per window and reading",
         "",
-        f"- *A maximum of Y1 at an intermediate concentration* (Fig. 4): for Table 1 taigran {table_claim}"
-        f" (settled: {_peak_statement(t1.rows, 'Y1')}; lowest: {_low_statement(t1.rows, 'Y1')}).",
-        f"- *<Y1> increases with k1/k2* (Fig. 7): taigran {k_claim}. Here <Y1> "
-        + ("rises" if rho_s > 0.5 else "falls" if rho_s < -0.5 else "changes non-monotonically")
-        + f" from {mean_s[0]:.4g} at k1/k2 = {ratios[0]:g} to {mean_s[-1]:.4g} at {ratios[-1]:g}"
-        f" (settled; largest {max(mean_s):.4g} at k1/k2 = {ratios[int(np.argmax(mean_s))]:g})."
-        " Only the I-I pairs change with k1/k2 in this reading: every other pair keeps k1."
-        f" In the other reading (k2 held, k1 = ratio x k2) taigran {k1_claim}: <Y1> "
-        + ("rises" if rho_s1 > 0.5 else "falls" if rho_s1 < -0.5 else "changes non-monotonically")
-        + f" from {mean_s1[0]:.4g} to {mean_s1[-1]:.4g} (settled; rank correlation {rho_s1:+.2f}; the"
-        f" fits' R^2 go down to {_min_r2(records['sweep_k_k1'].result.rows):.3g} in this reading against"
-        f" {_min_r2(records['sweep_k'].result.rows):.3g} in the other: a window fixed relative to the lattice"
-        " lands on different regimes of F(L) as k1 moves the rest length).",
-        "- *Degeneracy*: "
-        + (
-            "confirmed; configurations at the same C give different Y1, as the paper says."
-            if len(np.unique(np.round(Y, 4))) > 1
-            else "not seen: every placement at this C gives the same Y1."
-        ),
-        "- How much is unsettled dynamics: the paper-mode Y1 differs from the settled one by up to "
-        f"{_max_rel(t1.rows):.1%} (Table 1), {_max_rel(sc.rows):.1%} (Fig. 6 series) and "
-        f"{_max_rel(dg.rows):.1%} (degeneracy set): at t = 50 the strip still rattles.",
+        "| claim | window | F | mode | ratio reading | taigran | from |",
+        "|---|---|---|---|---|---|---|",
+        *[f"| {c} | {w} | {f} | {m} | {r} | {v} | {why} |" for c, w, f, m, r, v, why in claims],
+        "",
         "- One interstitial alone changes nothing: I differs from A only in its binding to other I, so",
         "  `000 10 000 00 000 00` gives exactly the all-adhesive Y1.",
+        "- The figures show the contact window (settled solid, t = 50 dashed); every other number is in the",
+        "  tables above and in each run's results.json under runs/reproduction/.",
         "",
     ]
     return "\n".join(L) + "\n"
-
-
-def _min_r2(rows) -> float:
-    return min((r["r2"] for r in rows if r.get("r2") is not None), default=float("nan"))
-
-
-def _low_statement(rows, key) -> str:
-    worst = min(rows, key=lambda r: r[key])
-    return f"Y1 = {worst[key]:.4g} at C = {worst['C']:.3f} (`{worst['config']}`)"
-
-
-def _is_inner_peak(rows, key) -> bool:
-    best = max(rows, key=lambda r: r[key])
-    cs = [r["C"] for r in rows]
-    return min(cs) < best["C"] < max(cs)
-
-
-def _max_rel(rows) -> float:
-    return max(abs(r["Y1_paper"] - r["Y1"]) / abs(r["Y1"]) for r in rows)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -339,7 +336,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for key, name, extra in RUNS:
             print(f"running {key} ...", file=sys.stderr)
-            records[key] = taigran.run_scene(name, [*extra, *args.overrides], out=Path(args.runs) / key, force=True)
+            overrides = [*WINDOW_OVERRIDES, *extra, *args.overrides]
+            records[key] = taigran.run_scene(name, overrides, out=Path(args.runs) / key, force=True)
             fig = records[key].result.figure
             shutil.copy(Path(args.runs) / key / f"{fig}.png", figures / f"{key}_{fig}.png")
     except taigran.InputError as exc:

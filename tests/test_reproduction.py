@@ -76,8 +76,9 @@ def test_report_writes_the_document(tmp_path):
                  "protocol.n_interstitial=[1]"]  # fmt: skip
     assert main(["--out", str(tmp_path / "docs"), "--runs", str(tmp_path / "runs"), "--set", *overrides]) == 0
     text = (tmp_path / "docs" / "REPRODUCTION.md").read_text()
-    for words in ("Table 1", "Figure 6", "Figure 7", "Degeneracy", "k_EE = k1", "Rank correlation",
-                  "Y1 paper (published)", "rms log10(ours / paper)", "reading k1 settled"):  # fmt: skip
+    for words in ("Table 1", "Figure 6", "Figure 7", "Degeneracy", "k_EE = k1", "rank correlation",
+                  "Y1 paper (published)", "rms log10(ours / paper)", "### Window contact", "### Window tension",
+                  "| k1 | tension | right end |", "judged per window and reading"):  # fmt: skip
         assert words in text
     assert (tmp_path / "docs" / "reproduction" / "table1_y1_vs_c.png").exists()
 
@@ -160,3 +161,22 @@ def test_branches_fit_each_window_of_one_batch_as_a_run_of_that_window_alone():
         assert row[f"determined_paper_{name}"] == (not lo <= 0 <= hi)
     with pytest.raises(taigran.InputError, match="branches.gap"):
         taigran.load_scene("table1", {"protocol.branches": {"gap": [1e-3]}})
+
+
+def test_the_report_reads_an_undetermined_paper_fit_as_undefined_and_judges_peaks_from_the_values():
+    from taigran.report import _inner_peak, _reading, _y1_cell
+
+    rows = [
+        {"config": "a", "C": 0.0, "Y1_paper_contact": 1.0, "determined_paper_contact": True},
+        {"config": "b", "C": 0.2, "Y1_paper_contact": -268.9, "determined_paper_contact": False,
+         "Y1_interval_paper_contact": [-3.0, 2.0]},
+        {"config": "c", "C": 0.4, "Y1_paper_contact": 2.0, "determined_paper_contact": True},
+        {"config": "d", "C": 0.6, "Y1_paper_contact": 0.5, "determined_paper_contact": True},
+    ]  # fmt: skip
+    values = [r["value"] for r in _reading(rows, "Y1", "paper", "contact")]
+    assert values == [1.0, None, 2.0, 0.5]  # the noise-made -268.9 is not a number to compare
+    assert _y1_cell(rows[1], "Y1", "paper", "contact") == "undetermined [-3, 2]"
+    assert _y1_cell(rows[1], "Y1_right", "paper", "contact") == "undetermined [-2, 3]"
+    assert _inner_peak(_reading(rows, "Y1", "paper", "contact")) is True  # max 2.0 at C = 0.4
+    rows[2]["Y1_paper_contact"] = 0.1
+    assert _inner_peak(_reading(rows, "Y1", "paper", "contact")) is False  # max 1.0 at C = 0
