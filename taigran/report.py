@@ -116,7 +116,10 @@ def _y1_cell(r, stem: str, mode: str, window: str) -> str:
         sign = -1 if stem == "Y1_right" else 1  # the right end's reading is the tension's, sign flipped
         lo, hi = sorted((sign * lo, sign * hi)) if lo is not None else (None, None)
         return f"undetermined [{_fmt(lo, '.2g')}, {_fmt(hi, '.2g')}]"
-    return _fmt(v)
+    published = TABLE1_Y1.get(r["config"])
+    if v is None or published is None:
+        return _fmt(v)
+    return f"{v:.4g} ({v / published:.2g} x paper)"
 
 
 def _regime_short(r, mode: str, window: str) -> str:
