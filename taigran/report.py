@@ -346,6 +346,13 @@ def main(argv: list[str] | None = None) -> int:
     except taigran.InputError as exc:
         print(f"taigran: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as exc:  # Ctrl-C / SIGTERM: the run in progress left its checkpoint
+        where = getattr(exc, "out_dir", None)
+        done = ", ".join(records) or "none"
+        resume = f"; continue the run in progress with python -m taigran.scene --resume {where}" if where else ""
+        print(f"\ntaigran: report interrupted; finished runs: {done}; REPRODUCTION.md not written{resume}",
+              file=sys.stderr)  # fmt: skip
+        return 130
     command = "python -m taigran.report" + (" --set " + " ".join(args.overrides) if args.overrides else "")
     text = build_report(records, out, figures, command)
     atomic_write_text(out / "REPRODUCTION.md", text)

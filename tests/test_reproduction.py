@@ -180,3 +180,16 @@ def test_the_report_reads_an_undetermined_paper_fit_as_undefined_and_judges_peak
     assert _inner_peak(_reading(rows, "Y1", "paper", "contact")) is True  # max 2.0 at C = 0.4
     rows[2]["Y1_paper_contact"] = 0.1
     assert _inner_peak(_reading(rows, "Y1", "paper", "contact")) is False  # max 1.0 at C = 0
+
+
+def test_an_interrupted_report_says_what_finished_and_exits_130(tmp_path, monkeypatch, capsys):
+    from taigran import report, runner
+
+    def stop(*args, **kwargs):
+        raise runner.Interrupted(tmp_path / "runs" / "table1")
+
+    monkeypatch.setattr(report.taigran, "run_scene", stop)
+    assert report.main(["--out", str(tmp_path / "docs"), "--runs", str(tmp_path / "runs")]) == 130
+    err = capsys.readouterr().err
+    assert "report interrupted; finished runs: none" in err and "--resume" in err
+    assert not (tmp_path / "docs" / "REPRODUCTION.md").exists()
