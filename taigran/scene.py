@@ -30,12 +30,14 @@ model.k_r and keeps the scene's other model fields. NAME may come before or
 after the options. Outputs go to --out DIR (default: a new folder under runs/):
 results.json always; f_of_l.csv and f_of_l.png for the strain protocol. The folder
 is checked and locked before any work (a second run into it is refused); the files
-a run wrote are listed in DIR/.taigran-manifest.json, which --force removes first.
-If the folder cannot be written at the end, the results go to
-~/.cache/taigran/rescued/ (or $TAIGRAN_RESCUE_DIR) and the message says where.
+a run wrote are listed in DIR/.taigran-manifest.json, and --force removes those
+files (only those) before the new run writes. If the folder cannot be written at
+the end, the results go to $TAIGRAN_RESCUE_DIR, else ~/.cache/taigran/rescued/,
+else the system temp folder, and the message says where.
 
-Ctrl-C or SIGTERM stops a run within about a second: finished results and a
-checkpoint are written (exit 130); --resume DIR continues it. A run estimated at
+Ctrl-C or SIGTERM stops a run within about a second once it is stepping (a first
+compile can take a few seconds more): finished results and a checkpoint are
+written (exit 130); --resume DIR continues it. A run estimated at
 more than a minute of stepping says so first, with what would shorten it.
 
 integrator.dt is checked against the contact's time scale (omega = sqrt(2 k_r / m)):
