@@ -1,7 +1,8 @@
 """Pure drawing: plain arrays in, pixels out (a ``ti.GUI`` canvas or a PNG).
 
-``bounds_of``, ``fit_view``, ``world_to_pixel``, ``bond_lines``, ``info_line``,
-``draw_frame``, ``render_png`` take arrays and need no simulation. The
+``bounds_of``, ``fit_view``, ``world_to_pixel``, ``bond_lines``, ``grain_loads``,
+``magnified``, ``colormap``, ``info_line``, ``draw_frame``, ``render_png`` take arrays and need
+no simulation. The
 observers that read a running batch and hand one system to this layer (the
 PNG frame writer, the live window) are in :mod:`taigran.observers.frames`.
 PNGs are written with ``ti.GUI(show_gui=False)``, which needs neither a display
@@ -37,6 +38,24 @@ CHAR_WIDTH = 0.45  # width of a character of ti.GUI's font, in units of the font
 # is written before the buffer: heap corruption, later an abort. From s >= 7.16 the row is >= 0 for every
 # ASCII glyph (tests/test_render.py checks this against the font file). Hence no text below MIN_FONT.
 MIN_FONT = 7.5
+
+# A viridis-like colour map (dark blue, low -> yellow, high): matplotlib's viridis at nine stops,
+# interpolated linearly in RGB; enough for a grain's fill, and no import of matplotlib per frame.
+COLORMAP_STOPS = np.array(
+    [
+        (0x44, 0x01, 0x54),
+        (0x48, 0x28, 0x78),
+        (0x3E, 0x4A, 0x89),
+        (0x31, 0x68, 0x8E),
+        (0x26, 0x82, 0x8E),
+        (0x1F, 0x9E, 0x89),
+        (0x35, 0xB7, 0x79),
+        (0x6D, 0xCD, 0x59),
+        (0xFD, 0xE7, 0x25),
+    ],
+    dtype=float,
+)
+COLOR_BAR_STEPS = 24  # segments of the colour bar in the legend
 
 
 # ------------------------------------------------------------ world -> pixel
@@ -139,6 +158,58 @@ def bond_lines(
     return i, j, f
 
 
+def grain_loads(n: int, pairs: np.ndarray, pair_force: np.ndarray) -> np.ndarray:
+    """The load each grain carries: the sum over its pairs of |f_ij|, contact and binding together.
+
+    Not the net force |sum_j f_ij|, which is ~0 on every grain of a settled packing whatever it
+    carries; the sum of magnitudes is what a loaded force chain has and an unloaded grain lacks.
+    """
+    ij = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    mag = np.linalg.norm(np.asarray(pair_force, dtype=float).reshape(-1, 2), axis=1)
+    out = np.zeros(int(n))
+    np.add.at(out, ij[:, 0], mag)
+    np.add.at(out, ij[:, 1], mag)
+    return out
+
+
+def magnified(positions: np.ndarray, reference: np.ndarray, factor: float) -> np.ndarray:
+    """Where a grain is drawn: ``reference + factor * (positions - reference)``, as an FEM viewer
+    warps a mesh by its displacement. ``factor == 1`` returns ``positions`` themselves (bit for bit)."""
+    p = np.asarray(positions, dtype=float)
+    if factor == 1:
+        return p
+    ref = np.asarray(reference, dtype=float).reshape(p.shape)
+    return ref + float(factor) * (p - ref)
+
+
+def colormap(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Colours (0xRRGGBB, uint32) of ``values`` on the viridis-like map, ``lo`` dark, ``hi`` yellow.
+
+    Values outside [lo, hi] take the end colours; NaN takes UNKNOWN_COLOR; with ``hi <= lo`` every
+    value gets the low colour.
+    """
+    v = np.asarray(values, dtype=float).reshape(-1)
+    span = hi - lo
+    t = np.zeros_like(v) if not span > 0 else np.clip((v - lo) / span, 0.0, 1.0)
+    t = np.nan_to_num(t, nan=0.0)
+    x = t * (len(COLORMAP_STOPS) - 1)
+    k = np.minimum(np.floor(x).astype(int), len(COLORMAP_STOPS) - 2)
+    f = (x - k)[:, None]
+    rgb = np.rint((1 - f) * COLORMAP_STOPS[k] + f * COLORMAP_STOPS[k + 1]).astype(np.uint32)
+    out = (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
+    return np.where(np.isnan(v), np.uint32(UNKNOWN_COLOR), out).astype(np.uint32)
+
+
+@dataclass(frozen=True)
+class ColorScale:
+    """Grains filled by a value (displacement, load) instead of by type; the legend shows a colour bar."""
+
+    values: np.ndarray  # (N,)
+    lo: float
+    hi: float
+    label: str  # e.g. "|u|"
+
+
 def end_length(positions: np.ndarray, ends: np.ndarray) -> float | None:
     """L: the x-distance between the mean left-end and mean right-end grain; None without end columns."""
     p = np.asarray(positions, dtype=float)
@@ -158,9 +229,15 @@ def info_line(
     system: int | None = None,
     n_systems: int | None = None,
     status: str | None = None,
+    magnify: float | None = None,
 ) -> str:
-    """The frame's text line; quantities that are None are left out."""
-    parts = [f"t = {t:.6g}"]
+    """The frame's text line; quantities that are None are left out.
+
+    ``magnify`` (the displacement magnification, when the grains are drawn warped) comes first,
+    so a frame too narrow for the whole line still says it is not to scale.
+    """
+    parts = [] if magnify is None else [f"x {magnify:g} displacement"]
+    parts.append(f"t = {t:.6g}")
     if L is not None:
         parts.append(f"L = {L:.7g}")
     if strain is not None:
@@ -186,6 +263,7 @@ def draw_frame(
     view: View | None = None,
     bonds: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     legend: bool = True,
+    scale: ColorScale | None = None,
 ) -> View:
     """Draw one system on a ``ti.GUI`` canvas (not shown yet) and return the map used.
 
@@ -193,6 +271,8 @@ def draw_frame(
     and their columns a thin vertical line. ``bonds = (i, j, f)`` draws a line per
     pair, red for tension (f < 0), dark blue for compression, width growing with
     |f| relative to the largest. ``view`` defaults to one fitted to these grains.
+    ``scale`` fills the grains by a value on the colour map instead, and the legend
+    shows its colour bar and range in place of the types.
     """
     p = np.asarray(positions, dtype=float).reshape(-1, 2)
     n = len(p)
@@ -220,7 +300,10 @@ def draw_frame(
             a, b = _to_gui(ends_px, view)
             gui.line(a, b, radius=max(1.0, 0.04 * float(r.mean())), color=END_LINE)
 
-    colors = np.array([TYPE_COLORS.get(int(t), UNKNOWN_COLOR) for t in types], dtype=np.uint32)
+    if scale is None:
+        colors = np.array([TYPE_COLORS.get(int(t), UNKNOWN_COLOR) for t in types], dtype=np.uint32)
+    else:
+        colors = colormap(np.asarray(scale.values, dtype=float).reshape(n), scale.lo, scale.hi)
     marked = ends != NOT_END
     if n:
         ring = np.where(marked & (r >= 3.0), np.maximum(1.0, 0.1 * r), 0.0)
@@ -246,7 +329,7 @@ def draw_frame(
             info = info[: max(1, int((w - 2 * m) / (CHAR_WIDTH * font)) - 3)] + "..."
         draw_text(gui, info, (m / w, 1.0 - 0.2 * lay["font"] / h), font, TEXT)
     if legend:
-        _legend(gui, (w, h), lay, bonds is not None)
+        _legend(gui, (w, h), lay, bonds is not None, scale)
     return view
 
 
@@ -259,14 +342,20 @@ def draw_text(gui, text: str, pos: tuple[float, float], font: float, color: int)
     gui.text(ascii_text, pos, font_size=float(font), color=color)
 
 
-def _legend(gui, size, lay, bonds: bool) -> None:
+def _legend(gui, size, lay, bonds: bool, scale: ColorScale | None = None) -> None:
     w, h = size
     font, m = lay["font"], lay["margin"]
-    entries = [(TYPE_COLORS[t], TYPE_LABELS[t], "disc") for t in (A, E, I)]
+    if scale is None:
+        entries = [(TYPE_COLORS[t], TYPE_LABELS[t], "disc") for t in (A, E, I)]
+    else:  # label and low end, the bar, the high end
+        entries = [(None, f"{scale.label} {scale.lo:.3g}", "bar"), (None, f"{scale.hi:.3g}", "text")]
     if bonds:
         entries += [(TENSION, "tension", "line"), (COMPRESSION, "compression", "line")]
+    widths = {"disc": 1.1, "line": 2.0, "bar": 0.0, "text": 0.0}
+    bar = 6.0  # the colour bar's length in units of the font size
     # Width of the legend in units of the font size; shrink to fit, or leave it out on a tiny frame.
-    units = sum((1.1 if kind == "disc" else 2.0) + CHAR_WIDTH * len(label) + 1 for _, label, kind in entries)
+    units = sum(widths[kind] + CHAR_WIDTH * len(label) + 1 for _, label, kind in entries)
+    units += (bar + 0.4) if scale is not None else 0.0
     font = min(font, (w - 2 * m) / units)
     if font < MIN_FONT:
         return
@@ -282,11 +371,22 @@ def _legend(gui, size, lay, bonds: bool) -> None:
             else:
                 gui.circles(c, radius=rr, color=color)
             x += 2 * rr + 0.4 * font
-        else:
+        elif kind == "line":
             gui.line((x / w, 1 - row / h), ((x + 1.6 * font) / w, 1 - row / h), radius=2, color=color)
             x += 1.6 * font + 0.4 * font
         draw_text(gui, label, (x / w, 1 - (row - 0.62 * font) / h), font, TEXT)
         x += CHAR_WIDTH * font * len(label) + font
+        if kind == "bar":
+            edges = x + bar * font * np.linspace(0.0, 1.0, COLOR_BAR_STEPS + 1)
+            mid = np.linspace(0.0, 1.0, COLOR_BAR_STEPS)
+            y = np.full(COLOR_BAR_STEPS, 1 - row / h)
+            gui.lines(
+                np.stack([edges[:-1] / w, y], axis=1),
+                np.stack([edges[1:] / w, y], axis=1),
+                radius=max(1.0, 0.3 * font),
+                color=colormap(mid, 0.0, 1.0),
+            )
+            x += (bar + 0.4) * font
 
 
 def offscreen_gui(size: tuple[int, int], title: str = "taigran"):
@@ -305,12 +405,13 @@ def render_png(
     view: View | None = None,
     bonds: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     gui=None,
+    scale: ColorScale | None = None,
 ) -> View:
     """Draw one frame and write it as a PNG of ``size`` = (width, height) pixels, headless."""
     own = gui is None
     gui = gui or offscreen_gui(size)
     try:
-        used = draw_frame(gui, positions, diameters, types, ends, info, view=view, bonds=bonds)
+        used = draw_frame(gui, positions, diameters, types, ends, info, view=view, bonds=bonds, scale=scale)
         gui.show(str(path))
     finally:
         if own:
@@ -319,8 +420,12 @@ def render_png(
 
 
 __all__ = [
+    "ColorScale",
     "View",
     "bounds_of",
+    "colormap",
+    "grain_loads",
+    "magnified",
     "draw_frame",
     "end_length",
     "fit_view",

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import re
 import sys
@@ -24,15 +25,19 @@ import taichi as ti
 
 from ..engine.systems import LEFT_END, RIGHT_END
 from ..errors import InputError
+from ..lattice import Lattice
 from ..render import (
     BACKGROUND,
     DEFAULT_SIZE,
+    ColorScale,
     bond_lines,
     bounds_of,
     draw_frame,
     end_length,
     fit_view,
+    grain_loads,
     info_line,
+    magnified,
     offscreen_gui,
     render_png,
     union_bounds,
@@ -43,17 +48,76 @@ DEFAULT_FRAME_EVERY = 1000
 MAX_GIF_FRAMES = 500
 GIF_FRAME_MS = 80
 FRAME_NAME = "frame_{:05d}.png"
+COLOR_BY = ("type", "displacement", "force")
+COLOR_LABELS = {"displacement": "|u|", "force": "sum|f_ij|"}
+
+
+def reference_positions(sim, system: int, first: np.ndarray) -> np.ndarray:
+    """The positions displacements are measured from, for the whole film.
+
+    The unstrained lattice where system K's SystemSpec is a (strained) hexagonal strip: the
+    lattice of its rows, columns and diameter with the same left column and rows, so the imposed
+    end displacement shows as well as the response. Otherwise the spec's initial positions;
+    without specs (a bare engine), ``first``, the positions at the first frame drawn.
+    """
+    spec = sim.systems[system] if hasattr(sim, "systems") else None
+    if spec is None:
+        return np.array(first, dtype=float)
+    initial = np.asarray(spec.positions, dtype=float)
+    lattice = _unstrained_lattice(spec, initial)
+    return initial.copy() if lattice is None else lattice
+
+
+def _unstrained_lattice(spec, positions: np.ndarray) -> np.ndarray | None:
+    """The touching lattice that ``positions`` are a stretch of, or None where they are not one."""
+    if spec.end is None or getattr(spec, "model", None) is None:
+        return None
+    end = np.asarray(spec.end)
+    height = int(np.count_nonzero(end == LEFT_END))
+    n, columns, count = len(positions), 0, 0
+    while height >= 2 and count < n:
+        count += height - columns % 2
+        columns += 1
+    if height < 2 or columns < 2 or count != n:
+        return None
+    lat = Lattice(columns, height, float(spec.model.diameter))
+    if not (np.array_equal(end == LEFT_END, lat.left) and np.array_equal(end == RIGHT_END, lat.right)):
+        return None
+    ref = lat.positions + (positions[lat.left] - lat.positions[lat.left]).mean(axis=0)
+    tol = 0.43 * lat.diameter  # half a column spacing
+    # A strip of the same rows and columns, stretched or not: each grain near its row and near its
+    # column's mean x, the columns in order. A packing that is not one falls back to its own start.
+    col_x = np.array([positions[lat.column == p, 0].mean() for p in range(columns)])
+    if not (
+        np.all(np.abs(ref[:, 1] - positions[:, 1]) < tol)
+        and np.all(np.abs(positions[:, 0] - col_x[lat.column]) < tol)
+        and np.all(np.diff(col_x) > 0)
+    ):
+        return None
+    return ref
 
 
 class _SystemFrames:
     """Reads one system of a running Simulation and turns it into a frame."""
 
-    def __init__(self, size: tuple[int, int], system: int = 0, bonds: bool = False):
+    def __init__(
+        self,
+        size: tuple[int, int],
+        system: int = 0,
+        bonds: bool = False,
+        magnify: float = 1.0,
+        color_by: str = "type",
+    ):
         self.size = (int(size[0]), int(size[1]))
         self.system = int(system)
         self.bonds = bool(bonds)
+        self.magnify = parse_magnify(magnify)
+        self.color_by = parse_color_by(color_by)
+        self.reference: np.ndarray | None = None  # displacements are measured from here
+        self.view = None  # the map of the last frame
         self._static = None
         self._bounds = None
+        self._top = 0.0  # the colour range's top only grows, as the view does
         self._last_step = None
 
     def _moved(self, sim, progress: Progress | None = None) -> bool:
@@ -98,13 +162,26 @@ class _SystemFrames:
             system=K,
             n_systems=sim.B,
             status=_status(d.status[K], progress, K),
+            magnify=None if self.magnify == 1 else self.magnify,
         )
-        self._bounds = union_bounds(self._bounds, bounds_of(pos, s["diameters"]))
-        bonds = None
+        if self.reference is None:
+            self.reference = reference_positions(sim, K, pos)
+        shown = magnified(pos, self.reference, self.magnify)
+        self._bounds = union_bounds(self._bounds, bounds_of(shown, s["diameters"]))
+        bonds = scale = pairs = None
+        if self.bonds or self.color_by == "force":
+            pairs = sim.pair_forces(K)
         if self.bonds:
-            bonds = bond_lines(pos, s["diameters"], *sim.pair_forces(K))
+            bonds = bond_lines(pos, s["diameters"], *pairs)
+        if self.color_by != "type":
+            if self.color_by == "displacement":
+                values = np.linalg.norm(pos - self.reference, axis=1)
+            else:
+                values = grain_loads(len(pos), *pairs)
+            self._top = max(self._top, float(np.nanmax(values)) if len(values) else 0.0)
+            scale = ColorScale(values, 0.0, self._top, COLOR_LABELS[self.color_by])
         return {
-            "positions": pos,
+            "positions": shown,
             "diameters": s["diameters"],
             "types": s["types"],
             "ends": s["ends"],
@@ -112,6 +189,7 @@ class _SystemFrames:
             # The view only grows, so a film does not jitter and nothing ever leaves it.
             "view": fit_view(self._bounds, self.size),
             "bonds": bonds,
+            "scale": scale,
         }
 
 
@@ -135,8 +213,10 @@ class FrameWriter(_SystemFrames):
         system: int = 0,
         bonds: bool = False,
         gif: bool = False,
+        magnify: float = 1.0,
+        color_by: str = "type",
     ):
-        super().__init__(size, system, bonds)
+        super().__init__(size, system, bonds, magnify, color_by)
         self.directory = Path(directory)
         self.gif = bool(gif)
         self.paths: list[Path] = []
@@ -151,7 +231,7 @@ class FrameWriter(_SystemFrames):
             self.directory.mkdir(parents=True, exist_ok=True)
             self._gui = offscreen_gui(self.size)
         path = self.directory / FRAME_NAME.format(len(self.paths))
-        render_png(path, gui=self._gui, size=self.size, **frame)
+        self.view = render_png(path, gui=self._gui, size=self.size, **frame)
         self.paths.append(path)
 
     def finish(self) -> Path | None:
@@ -179,8 +259,10 @@ class LiveWindow(_SystemFrames):
         system: int = 0,
         bonds: bool = False,
         title: str = "taigran",
+        magnify: float = 1.0,
+        color_by: str = "type",
     ):
-        super().__init__(size, system, bonds)
+        super().__init__(size, system, bonds, magnify, color_by)
         self.gui = open_window(self.size, title)
         self.stopped = False
         self._frame = None
@@ -199,7 +281,7 @@ class LiveWindow(_SystemFrames):
             return True
         if self._moved(sim, progress) or self._frame is None:
             self._frame = self._read(sim, progress)
-        draw_frame(self.gui, **self._frame)  # show() clears the canvas, so an unchanged frame is redrawn
+        self.view = draw_frame(self.gui, **self._frame)  # show() clears the canvas, so an unchanged frame is redrawn
         self.gui.show()
         if self._user_stop():
             self.stopped = True
@@ -280,7 +362,8 @@ def write_gif(paths, out: str | os.PathLike, frame_ms: int = GIF_FRAME_MS, max_f
 
 # ------------------------------------------------------------------ the CLI
 def add_render_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the rendering flags (--gui, --frames, --frame-every, --gif, --system, --size, --bonds)."""
+    """Add the rendering flags (--gui, --frames, --frame-every, --gif, --system, --size, --bonds,
+    --magnify, --color-by)."""
     g = parser.add_argument_group("rendering (nothing is drawn unless --gui or --frames is given)")
     g.add_argument(
         "--gui",
@@ -308,6 +391,41 @@ def add_render_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="draw neighbour pairs coloured by the pair force (red tension, blue compression)",
     )
+    g.add_argument(
+        "--magnify",
+        metavar="M",
+        default=1.0,
+        help="draw each grain at its reference (unstrained lattice) position plus M times its displacement, "
+        "so strains of 1e-4..1e-2 show; grains keep their true size (a number >= 1, default 1: to scale)",
+    )
+    g.add_argument(
+        "--color-by",
+        metavar="WHAT",
+        default="type",
+        help="fill grains by 'type' (default), 'displacement' |u| from the reference, or 'force': "
+        "the load a grain carries, the sum of |f_ij| over its contact and binding pairs; with a colour bar",
+    )
+
+
+def parse_magnify(value) -> float:
+    """--magnify: a finite number >= 1 (1 draws to scale)."""
+    valid = "a finite number >= 1 (the factor displacements are drawn at; 1 draws to scale)"
+    if isinstance(value, bool):
+        raise InputError("--magnify", value, valid)
+    try:
+        m = float(value)
+    except (TypeError, ValueError):
+        raise InputError("--magnify", value, valid) from None
+    if not (math.isfinite(m) and m >= 1):
+        raise InputError("--magnify", value, valid)
+    return m
+
+
+def parse_color_by(value) -> str:
+    """--color-by: one of COLOR_BY."""
+    if not isinstance(value, str) or value.strip().lower() not in COLOR_BY:
+        raise InputError("--color-by", value, "one of " + ", ".join(COLOR_BY))
+    return value.strip().lower()
 
 
 def parse_size(value) -> tuple[int, int]:
@@ -342,6 +460,9 @@ def observers_from_args(args, systems: int | None = None) -> list[Attached]:
     gif = bool(getattr(args, "gif", False))
     if gif and not frames:
         raise InputError("--gif", True, "used together with --frames DIR (the GIF is made from the frames)")
+    # Checked whether or not anything is drawn, so a bad value never waits for a run to surface.
+    magnify = parse_magnify(getattr(args, "magnify", 1.0))
+    color_by = parse_color_by(getattr(args, "color_by", "type"))
     if not gui and not frames:
         return []
     every = getattr(args, "frame_every", DEFAULT_FRAME_EVERY)
@@ -359,11 +480,12 @@ def observers_from_args(args, systems: int | None = None) -> list[Attached]:
         d = Path(frames)
         if d.exists() and not d.is_dir():
             raise InputError("--frames", str(frames), "a folder (this path is a file)")
-        out.append(Attached(FrameWriter(d, size, system, bonds, gif), int(every)))
+        out.append(Attached(FrameWriter(d, size, system, bonds, gif, magnify, color_by), int(every)))
     if gui:
         # Opened now, so a missing display stops the run before it starts. After the
         # frame writer, so the frame of the moment a user stops is still written.
-        out.append(Attached(LiveWindow(size, system, bonds, title=f"taigran - system {system}"), int(every)))
+        window = LiveWindow(size, system, bonds, f"taigran - system {system}", magnify, color_by)
+        out.append(Attached(window, int(every)))
     return out
 
 
@@ -383,6 +505,9 @@ __all__ = [
     "finish_observers",
     "observers_from_args",
     "open_window",
+    "parse_color_by",
+    "parse_magnify",
     "parse_size",
+    "reference_positions",
     "write_gif",
 ]
