@@ -355,7 +355,7 @@ def _legend(gui, size, lay, bonds: bool, scale: ColorScale | None = None) -> Non
     bar = 6.0  # the colour bar's length in units of the font size
     # Width of the legend in units of the font size; shrink to fit, or leave it out on a tiny frame.
     units = sum(widths[kind] + CHAR_WIDTH * len(label) + 1 for _, label, kind in entries)
-    units += (bar + 0.4) if scale is not None else 0.0
+    units += (bar + 0.6) if scale is not None else 0.0
     font = min(font, (w - 2 * m) / units)
     if font < MIN_FONT:
         return
@@ -377,16 +377,17 @@ def _legend(gui, size, lay, bonds: bool, scale: ColorScale | None = None) -> Non
         draw_text(gui, label, (x / w, 1 - (row - 0.62 * font) / h), font, TEXT)
         x += CHAR_WIDTH * font * len(label) + font
         if kind == "bar":
-            edges = x + bar * font * np.linspace(0.0, 1.0, COLOR_BAR_STEPS + 1)
+            cap = 0.3 * font  # the round ends of the bar's line stay clear of the text on both sides
+            edges = x + cap + (bar * font - 2 * cap) * np.linspace(0.0, 1.0, COLOR_BAR_STEPS + 1)
             mid = np.linspace(0.0, 1.0, COLOR_BAR_STEPS)
             y = np.full(COLOR_BAR_STEPS, 1 - row / h)
             gui.lines(
                 np.stack([edges[:-1] / w, y], axis=1),
                 np.stack([edges[1:] / w, y], axis=1),
-                radius=max(1.0, 0.3 * font),
+                radius=max(1.0, cap),
                 color=colormap(mid, 0.0, 1.0),
             )
-            x += (bar + 0.4) * font
+            x += (bar + 0.6) * font
 
 
 def offscreen_gui(size: tuple[int, int], title: str = "taigran"):

@@ -126,13 +126,16 @@ class _RecordingGui:
 @pytest.mark.parametrize("info_length", [0, 10, 90, 400])
 def test_draw_frame_keeps_text_at_safe_font_sizes_and_ascii(size, info_length):
     lat, types, ends = _strip()
-    gui = _RecordingGui(size)
     info = ("residual = 1.2e-07 (settled) \u03b5 " * 20)[:info_length]
-    render.draw_frame(gui, lat.positions, 1.0, types, ends, info, bonds=(np.array([0]), np.array([1]), np.ones(1)))
-    assert all(f >= render.MIN_FONT for f in gui.fonts), gui.fonts
-    assert all(t.isascii() for t in gui.texts)
-    if info_length:
-        assert gui.texts and len(gui.texts[0]) <= max(info_length, 4)
+    bonds = (np.array([0]), np.array([1]), np.ones(1))
+    # By type, and with a colour bar in the legend (--color-by).
+    for scale in (None, render.ColorScale(np.linspace(0, 1e-3, lat.n), 0.0, 1e-3, "sum|f_ij|")):
+        gui = _RecordingGui(size)
+        render.draw_frame(gui, lat.positions, 1.0, types, ends, info, bonds=bonds, scale=scale)
+        assert all(f >= render.MIN_FONT for f in gui.fonts), gui.fonts
+        assert all(t.isascii() for t in gui.texts)
+        if info_length:
+            assert gui.texts and len(gui.texts[0]) <= max(info_length, 4)
 
 
 @pytest.mark.parametrize(
@@ -349,3 +352,137 @@ def test_live_window_follows_a_run_and_closing_it_stops_the_run(xvfb):
     assert finished is False  # the window asked the run to stop
     assert int(sim.st.steps.to_numpy().max()) == 200  # three frames, then the stop at the fourth call
     assert window.gui is None and window.stopped
+
+
+# ------------------------------------------- magnified displacement, colour by value
+def _frame(sim, tmp_path, name, *flags, system=1, size="400x200"):
+    """One frame of ``sim`` through the flags, as the CLI builds it: (image, writer)."""
+    obs = frame_obs.observers_from_args(
+        _parse(["--frames", str(tmp_path / name), "--size", size, "--system", str(system), *flags])
+    )
+    writer = obs[0].observer
+    writer(sim)
+    frame_obs.finish_observers(obs)
+    return _read(writer.paths[0]), writer
+
+
+def test_magnify_1_and_color_by_type_give_the_same_pixels_as_no_flags(tmp_path):
+    sim = _small_sim()
+    plain, _ = _frame(sim, tmp_path, "plain", "--bonds")
+    one, w = _frame(sim, tmp_path, "one", "--bonds", "--magnify", "1", "--color-by", "type")
+    assert w.magnify == 1.0 and w.color_by == "type"
+    assert np.array_equal(plain, one)
+
+
+def test_the_reference_of_a_strained_strip_is_its_unstrained_lattice():
+    sim = _small_sim()
+    lat = Lattice(6, 3)  # the strip of "000 10 100 10 000 00"
+    for k in (0, 1):
+        ref = frame_obs.reference_positions(sim, k, sim.positions()[k])
+        assert np.allclose(ref, lat.positions)
+    # Not a strip (no end columns): the spec's own start.
+    x = np.array([[0.0, 0.0], [0.9, 0.0], [4.0, 4.0]])
+    free = taigran.Simulation([taigran.SystemSpec(x, np.full(3, A), taigran.Model())], dt=1e-3)
+    assert np.array_equal(frame_obs.reference_positions(free, 0, x + 1), x)
+
+
+def _ring_columns(img, size):
+    """Mean pixel column of the end rings left and right of the frame's middle, inside the drawing box."""
+    lay = render.layout(size)
+    box = img[lay["top"] + lay["margin"] : size[1] - lay["bottom"] - lay["margin"]]
+    rows, cols = np.nonzero(np.all(box == _rgb(render.END_RING), axis=-1))
+    mid = size[0] / 2
+    return cols[cols < mid].mean() + 0.5, cols[cols > mid].mean() + 0.5
+
+
+def test_magnify_100_draws_the_end_column_100_times_its_displacement_away(tmp_path):
+    sim = _small_sim()  # system 1: strain 0.01, the right end column held 0.01 L0 out
+    size = (400, 200)
+    runs = {}
+    for m in (1, 100):
+        img, w = _frame(sim, tmp_path, f"m{m}", "--magnify", str(m))
+        left, right = (((c - w.view.x0) / w.view.scale) for c in _ring_columns(img, size))
+        runs[m] = (left, right, w)
+    ref, pos = runs[1][2].reference, sim.positions()[1]
+    ends = sim.systems[1].end
+    u = (pos[ends == RIGHT_END, 0] - ref[ends == RIGHT_END, 0]).mean()  # the left end stays put
+    assert np.isclose(u, 0.01 * Lattice(6, 3).L0)
+    span = {m: r - l for m, (l, r, _) in runs.items()}  # end to end, world units, read off the pixels
+    assert np.isclose(span[1], Lattice(6, 3).L0 + u, rtol=0.02)
+    assert np.isclose(span[100] - span[1], 99 * u, rtol=0.03), (span, u)
+    # In pixels of the magnified frame's own scale: the end column is ~99 u x scale further out.
+    w100 = runs[100][2]
+    assert (span[100] - span[1]) * w100.view.scale > 0.97 * 99 * u * w100.view.scale
+    # The view fits the magnified strip: it is still whole inside the frame.
+    shown = render.magnified(pos, ref, 100.0)
+    px = render.world_to_pixel(shown, w100.view)
+    assert px[:, 0].min() > 0 and px[:, 0].max() < size[0]
+
+
+def test_the_text_line_states_the_magnification(tmp_path):
+    sim = _small_sim()
+    frame = frame_obs._SystemFrames((400, 200), 1, magnify=100)._read(sim)
+    assert frame["info"].startswith("x 100 displacement")
+    assert "displacement" not in frame_obs._SystemFrames((400, 200), 1)._read(sim)["info"]
+    assert "x 2.5 displacement" in render.info_line(0.0, magnify=2.5)
+
+
+@pytest.mark.parametrize("value", ["0.5", "nan", "inf", "-3", "abc", "0"])
+def test_bad_magnify_is_refused_with_exit_2_before_any_work(value, tmp_path, monkeypatch, capsys):
+    from taigran import scene
+
+    with pytest.raises(InputError) as err:
+        frame_obs.observers_from_args(_parse(["--frames", str(tmp_path / "f"), "--magnify", value]))
+    assert err.value.field == "--magnify"
+    monkeypatch.setattr(taigran, "run_scene", lambda *a, **k: pytest.fail("the simulation started"))
+    out = tmp_path / "frames"
+    assert scene.main(["strain", "--frames", str(out), "--magnify", value]) == 2
+    err = capsys.readouterr().err
+    assert "--magnify" in err and ">= 1" in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_bad_color_by_is_an_input_error():
+    with pytest.raises(InputError) as err:
+        frame_obs.observers_from_args(_parse(["--frames", "x", "--color-by", "speed"]))
+    assert err.value.field == "--color-by" and "displacement" in str(err.value)
+
+
+def _pixel(img, point, view):
+    col, row = render.world_to_pixel(np.asarray(point, dtype=float), view)[0]
+    return tuple(int(v) for v in img[int(row), int(col)])
+
+
+def test_color_by_displacement_tells_a_displaced_grain_from_an_undisplaced_one(tmp_path):
+    sim = _small_sim()
+    img, w = _frame(sim, tmp_path, "disp", "--color-by", "displacement")
+    pos, ends = sim.positions()[1], sim.systems[1].end
+    left, right = np.flatnonzero(ends == LEFT_END)[0], np.flatnonzero(ends == RIGHT_END)[0]
+    still, moved = _pixel(img, pos[left], w.view), _pixel(img, pos[right], w.view)
+    assert still == _rgb(int(render.colormap([0.0], 0.0, 1.0)[0]))  # the left end has not moved: the low end
+    assert moved == _rgb(int(render.colormap([1.0], 0.0, 1.0)[0]))  # the right end moved most: the top
+    # The colour bar is drawn in the legend band, with its top colour.
+    band = img[200 - render.layout((400, 200))["bottom"] :]
+    assert np.any(np.all(band == moved, axis=-1))
+
+
+def test_color_by_force_tells_a_loaded_grain_from_an_unloaded_one(tmp_path):
+    # Grains 0 and 1 overlap (contact); grain 2 is beyond the binding cutoff: it carries nothing.
+    x = np.array([[0.0, 0.0], [0.9, 0.0], [4.0, 0.0]])
+    sim = taigran.Simulation([taigran.SystemSpec(x, np.full(3, A), taigran.Model(cutoff=2.0))], dt=1e-3)
+    loads = render.grain_loads(3, *sim.pair_forces(0))
+    assert loads[0] > 0 and loads[1] > 0 and loads[2] == 0
+    img, w = _frame(sim, tmp_path, "force", "--color-by", "force", system=0, size="300x160")
+    loaded, free = _pixel(img, x[0], w.view), _pixel(img, x[2], w.view)
+    assert loaded != free
+    assert free == _rgb(int(render.colormap([0.0], 0.0, 1.0)[0]))
+    assert loaded == _rgb(int(render.colormap([1.0], 0.0, 1.0)[0]))
+
+
+def test_colormap_runs_dark_to_yellow_and_marks_nan():
+    c = render.colormap([0.0, 0.5, 1.0, 2.0, np.nan], 0.0, 1.0)
+    assert c[0] == 0x440154 and c[2] == 0xFDE725 and c[3] == c[2] and c[4] == render.UNKNOWN_COLOR
+    assert np.all(render.colormap([3.0, 4.0], 1.0, 1.0) == 0x440154)  # an empty range: all low
+    x = np.random.default_rng(0).random((4, 2))
+    assert render.magnified(x, x + 1, 1.0) is x  # M = 1: the positions themselves, bit for bit
+    assert np.allclose(render.magnified(x, x - 0.01, 10.0), x - 0.01 + 0.1)
