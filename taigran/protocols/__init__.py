@@ -13,9 +13,10 @@ drive the engine through :func:`taigran.run.drive` and return plain results.
 from __future__ import annotations
 
 from ..run import drive
-from . import collide, reproduce, strain
+from . import collide, pull, reproduce, strain
 from .base import ProtocolSpec
 from .collide import CollideProtocol, CollideResult
+from .pull import PullProtocol, PullResult, pull_systems
 from .reproduce import ReproduceProtocol, ReproduceResult, fill_series, reproduction_variants
 from .settle import (
     Measured,
@@ -40,7 +41,7 @@ def register(spec: ProtocolSpec) -> ProtocolSpec:
     return spec
 
 
-for _module in (collide, strain, reproduce):
+for _module in (collide, strain, reproduce, pull):
     register(_module.PROTOCOL)
 
 __all__ = [
@@ -49,6 +50,8 @@ __all__ = [
     "CollideResult",
     "Measured",
     "ProtocolSpec",
+    "PullProtocol",
+    "PullResult",
     "ReproduceProtocol",
     "ReproduceResult",
     "StrainProtocol",
@@ -61,6 +64,8 @@ __all__ = [
     "fit_variants",
     "make_engine",
     "mode_dt",
+    "pull",
+    "pull_systems",
     "random_config",
     "register",
     "reproduce",

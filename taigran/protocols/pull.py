@@ -1,0 +1,496 @@
+"""The pull experiment: a quasi-static tension test of the strip, from its rest length past the peak force.
+
+Every configuration of the batch (``assembly.configs``, or ``config``, or the all-A strip) is one
+system of one engine. Each system starts from its rest length (``protocol.origin = "rest"``: the
+free-ended FIRE settle of :mod:`taigran.protocols.rest`, each end column then put at its mean x) or
+from the touching lattice (``"lattice"``). Then, per increment, from the previous *settled* state
+(never from an affine lattice: once contacts open the history matters):
+
+- the length goes from L_start (1 + s) to L_start (1 + s + h): with ``protocol.move = "affine"`` (the
+  default) every x is scaled about the left end column by the ratio of the new length to the old (the
+  right end column moves by exactly the increment, the interior follows affinely, which starts FIRE
+  close to the elastic answer); with ``"end"`` only the right end column moves;
+- FIRE settles it to ``protocol.force_tol`` with the end columns held in x (``protocol.ends``);
+- F = (F_left - F_right) / 2 is measured, the tension, and the contacts (pairs closer than D).
+
+All systems advance together (one FIRE run per increment, each system at its own strain and
+increment). Where F falls (before the first peak: any fall; after it: a fall by more than
+``protocol.drop_tol`` of the F_max so far) and the increment is above ``protocol.peak_tol / 2``, the
+step is rejected and the increment halved. Before the peak the system goes back to the accepted state
+*before* the last one (a copy of its positions is kept: the peak lies anywhere between it and the
+trial, the last point may already be past it); after the peak, to the last one (a drop lies between
+it and the trial). So the peak strain is bracketed to 2 x peak_tol / 2 = ``peak_tol`` (and every sharp
+drop to peak_tol / 2); after a resolved fall the increment returns to ``protocol.increment``.
+
+Per system: Y1 by Eq. 15 on the first ``protocol.fit_points`` points (the initial slope), F_max and its
+strain, the separation strain -- the first accepted strain where the contact graph (pairs of grains
+closer than D, their contact distance) no longer connects the left end column to the right one: the
+strip has come apart along a line of opened contacts -- and the work to the peak, the trapezoid area
+under F(L) from the start to the peak.
+
+What failure means depends on the binding's range. With every pair bound (``model.cutoff`` unset)
+the 1/r^2 attraction across an opened gap never vanishes, so F never reaches zero: failure is the
+separation (results.json ``failure``: "separated at strain s (contact graph split); F there x% of
+F_max"). With a cutoff the attraction ends at the cutoff and F can fall to zero: failure is then
+also the strain where F first falls below ``protocol.zero_tol`` of F_max ("F fell to zero at s").
+
+A system stops at ``protocol.max_strain``, ``protocol.after_separation`` accepted increments after its
+separation, or when its F has fallen to zero; the run stops after ``protocol.max_increments`` FIRE
+rounds. Each round is driven by :func:`taigran.run.drive` (Ctrl-C stops it at a chunk boundary); an
+interrupted pull writes its accepted states and resumes from them (the round in flight is redone).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .. import analysis, interrupts, io
+from ..config import MAX_I32, ProtocolSection, Scene, _at_least, _choice, _positive
+from ..engine import CLAMP, HOLD_X, LEFT_END, NOT_END, RIGHT_END, Fire, SystemSpec
+from ..errors import InputError
+from ..lattice import Lattice, concentration, parse_config
+from ..model import contact_time
+from ..observers import Attached
+from ..run import announce, drive
+from .base import ProtocolSpec
+from .settle import default_variants, make_engine, settle_and_measure
+from .strain import F32_FIRE_FORCE_TOL, StrainProtocol, check_configs
+
+
+@dataclass
+class PullProtocol(ProtocolSection):
+    kind: str = "pull"
+    origin: str = "rest"  # rest: from each system's rest length | lattice: from the touching lattice L0
+    increment: float = 1e-4  # strain step, of the start length
+    peak_tol: float = 1e-5  # the peak strain (and each sharp drop) resolved to this
+    drop_tol: float = 0.05  # after the peak, a fall of F by more than this fraction of F_max is refined
+    zero_tol: float = 1e-6  # F below this fraction of F_max (after the peak): it fell to zero
+    max_strain: float = 0.05
+    max_increments: int = 2000  # FIRE rounds in all (accepted and rejected)
+    after_separation: int = 5  # accepted increments a system takes past its separation
+    fit_points: int = 4  # points of the initial slope Y1 is fitted on
+    move: str = "affine"  # affine: scale every x by the increment | end: move the right end column only
+    ends: str = "hold_x"  # hold_x | clamp
+    force_tol: float = 1e-7
+    t_final: float = 5000.0  # cap per FIRE settle: t_final / integrator.dt iterations
+    chunk_steps: int = 20000
+
+    def validate(self, src):
+        _choice(self, "origin", ("rest", "lattice"), src)
+        _choice(self, "move", ("affine", "end"), src)
+        _choice(self, "ends", ("hold_x", "clamp"), src)
+        for name in ("increment", "peak_tol", "drop_tol", "zero_tol", "max_strain", "force_tol", "t_final"):
+            _positive(self, name, src)
+        if self.peak_tol > self.increment:
+            raise InputError(
+                "protocol.peak_tol", self.peak_tol, f"at most protocol.increment ({self.increment:g})", src
+            )
+        for name, least in (("max_increments", 1), ("after_separation", 0), ("fit_points", 2), ("chunk_steps", 1)):
+            _at_least(self, name, least, src)
+            if getattr(self, name) > MAX_I32:
+                raise InputError(f"protocol.{name}", getattr(self, name), f"at most {MAX_I32}", src)
+
+    def validate_scene(self, scene: Scene) -> None:
+        if scene.backend.precision == "f32" and self.force_tol < F32_FIRE_FORCE_TOL:
+            raise InputError(
+                "protocol.force_tol",
+                self.force_tol,
+                f">= {F32_FIRE_FORCE_TOL:g} with backend.precision = f32 (FIRE stalls above float32's round-off)",
+                scene.source,
+            )
+        asm = scene.assembly
+        if asm.concentration is None and (asm.configs or asm.config):
+            named = [(f"assembly.configs[{k}]", c) for k, c in enumerate(asm.configs)] or [
+                ("assembly.config", asm.config)
+            ]
+            check_configs(scene, named)
+
+    def as_strain(self) -> StrainProtocol:
+        """The settle fields as the strain protocol has them (the rest stage and settle_and_measure read those)."""
+        return StrainProtocol(settle="fire", ends=self.ends, force_tol=self.force_tol, t_final=self.t_final,
+                              chunk_steps=self.chunk_steps, strains=[0.0, 1.0])  # fmt: skip
+
+
+@dataclass
+class PullCurve:
+    """Every accepted point of one system, in order of strain."""
+
+    strain: list[float] = field(default_factory=list)
+    L: list[float] = field(default_factory=list)
+    F: list[float] = field(default_factory=list)
+    contacts: list[int] = field(default_factory=list)
+    connected: list[bool] = field(default_factory=list)
+    converged: list[bool] = field(default_factory=list)
+
+
+def contact_graph_connects(x: np.ndarray, diam: np.ndarray, left: np.ndarray, right: np.ndarray) -> bool:
+    """Whether the pairs closer than their contact distance (d_i + d_j) / 2 join a left-end grain to a right-end one."""
+    d = np.linalg.norm(x[:, None, :] - x[None, :, :], axis=-1)
+    touch = d < (diam[:, None] + diam[None, :]) / 2
+    np.fill_diagonal(touch, False)
+    seen = left.copy()
+    frontier = left.copy()
+    while frontier.any():
+        new = touch[frontier].any(axis=0) & ~seen
+        seen |= new
+        frontier = new
+    return bool((seen & right).any())
+
+
+def _contacts(x: np.ndarray, diam: np.ndarray) -> int:
+    d = np.linalg.norm(x[:, None, :] - x[None, :, :], axis=-1)
+    i, j = np.triu_indices(len(x), k=1)
+    return int(np.count_nonzero(d[i, j] < (diam[i] + diam[j]) / 2))
+
+
+def _stretch(x: np.ndarray, left: np.ndarray, right: np.ndarray, L_old: float, L_new: float, move: str) -> np.ndarray:
+    """x with the end columns L_new apart instead of L_old (affine about the left column, or the right column only)."""
+    x = x.copy()
+    x_left = x[left, 0].mean()
+    if move == "affine":
+        x[:, 0] = x_left + (x[:, 0] - x_left) * (L_new / L_old)
+    else:
+        x[right, 0] += L_new - L_old
+    return x
+
+
+def _length(x: np.ndarray, left: np.ndarray, right: np.ndarray) -> float:
+    return float(x[right, 0].mean() - x[left, 0].mean())
+
+
+def pull_systems(
+    scene: Scene,
+    specs: list[SystemSpec],
+    observers: list[Attached] | None = None,
+    resume: dict | None = None,
+) -> tuple[list[PullCurve], list[float], int]:
+    """Pull every system of ``specs`` from its given positions (its start length L_start: the end
+    columns' x distance there, ``end`` marking the columns, ``hold`` holding them) as the module
+    docstring says, with scene.protocol a PullProtocol and the engine from scene.integrator and
+    scene.model.cutoff. Returns each system's curve, its L_start and the FIRE rounds run.
+
+    ``resume``: {"meta": the loop's state, "sim": {"pull_x": the accepted positions}} of an interrupted
+    pull of the same systems. On Ctrl-C it raises RunInterrupted with that state.
+    """
+    proto: PullProtocol = scene.protocol  # type: ignore[assignment]
+    B = len(specs)
+    lefts = [np.asarray(s.end) == LEFT_END for s in specs]
+    rights = [np.asarray(s.end) == RIGHT_END for s in specs]
+    diams = [np.full(s.n, s.model.diameter, float) for s in specs]
+    x_acc = np.array([np.asarray(s.positions, float) for s in specs])
+    L_start = [_length(x_acc[b], lefts[b], rights[b]) for b in range(B)]
+    x_prev: list[np.ndarray | None] = [None] * B  # the accepted state before the last one
+    curves = [PullCurve() for _ in range(B)]
+    s = np.zeros(B)  # accepted strain
+    h = np.full(B, proto.increment)
+    active = np.ones(B, bool)
+    peaked = np.zeros(B, bool)
+    after = np.zeros(B, np.int64)  # accepted increments since the separation
+    rounds = 0
+    started = False  # the first round settles the start state itself (h = 0)
+    meta = (resume or {}).get("meta") or {}
+    if meta.get("stage") == "pull":
+        x_acc = np.asarray(resume["sim"]["pull_x"], float)
+        prev = resume["sim"].get("pull_x_prev")
+        has = meta.get("has_prev") or [False] * B
+        x_prev = [np.asarray(prev[b], float) if prev is not None and has[b] else None for b in range(B)]
+        curves = [PullCurve(**c) for c in meta["curves"]]
+        s, h = np.array(meta["s"], float), np.array(meta["h"], float)
+        active, peaked = np.array(meta["active"], bool), np.array(meta["peaked"], bool)
+        after, rounds, started = np.array(meta["after"], np.int64), int(meta["rounds"]), True
+    dt = scene.integrator.dt
+    sim = make_engine(scene, specs, dt)
+    t_c = min(contact_time(sp.model) for sp in specs)
+    fire = Fire(sim, dt_start=min(dt * 10, t_c / 10), dt_max=t_c / 10, force_tol=proto.force_tol)
+    cap = int(math.ceil(proto.t_final / dt))
+
+    def state() -> dict:
+        meta = {"stage": "pull", "curves": [asdict(c) for c in curves], "s": s.tolist(), "h": h.tolist()}
+        meta.update(active=active.tolist(), peaked=peaked.tolist(), after=after.tolist(), rounds=rounds)
+        meta["has_prev"] = [p is not None for p in x_prev]
+        prev = np.array([x_acc[b] if p is None else p for b, p in enumerate(x_prev)])
+        return {"sim": {"pull_x": x_acc.copy(), "pull_x_prev": prev}, "meta": meta}
+
+    if observers:
+        announce(observers, f"pull (FIRE per increment, {B} systems)", B, "iteration")
+    while active.any() and rounds < proto.max_increments:
+        trial = x_acc.copy()
+        step = np.where(active & started, h, 0.0)
+        for b in np.flatnonzero(step > 0):
+            L_old = L_start[b] * (1 + s[b])
+            trial[b] = _stretch(x_acc[b], lefts[b], rights[b], L_old, L_start[b] * (1 + s[b] + step[b]), proto.move)
+        r = sim.st.r.to_numpy()
+        r[0] = trial
+        r[1:] = 0
+        sim.st.put_r(r)
+        if hasattr(sim, "rebuild_list"):
+            sim.rebuild_list()
+        sim.reset_motion()
+        fire.v.fill(0)
+        fire._init(min(dt * 10, t_c / 10))
+        try:
+            drive(fire, cap, None, observers, proto.chunk_steps, f"pull (round {rounds + 1}, FIRE)")
+        except interrupts.RunInterrupted as exc:
+            exc.state.update(state())
+            raise
+        fire.finish()
+        rounds += 1
+        d = sim.diagnostics()
+        F = (d.f_left - d.f_right) / 2
+        x_new = sim.positions()
+        ok = fire.converged
+        for b in np.flatnonzero(active):
+            s_new = s[b] + step[b]
+            F_max = max(curves[b].F) if curves[b].F else -math.inf
+            if curves[b].F and step[b] > 0 and h[b] > proto.peak_tol / 2 * (1 + 1e-9):
+                F_last = curves[b].F[-1]
+                falls = F[b] < F_last if not peaked[b] else F_last - F[b] > proto.drop_tol * F_max
+                if falls and not peaked[b] and len(curves[b].F) > 1 and x_prev[b] is not None:
+                    # The peak lies between the point before the last and this trial: go back to the point
+                    # before the last (the last may be past the peak already) and step from there, halved.
+                    c = curves[b]
+                    for name in ("strain", "L", "F", "contacts", "connected", "converged"):
+                        getattr(c, name).pop()
+                    after[b] = c.connected.count(False)
+                    x_acc[b], x_prev[b], s[b] = x_prev[b], None, c.strain[-1]
+                    h[b] /= 2
+                    continue
+                if falls:  # back to the accepted state, a shorter step
+                    h[b] /= 2
+                    continue
+            if curves[b].F and step[b] > 0 and F[b] < curves[b].F[-1]:
+                peaked[b] = True  # a resolved fall: the next steps start from the full increment again
+                h[b] = proto.increment
+            x_prev[b] = x_acc[b].copy()
+            x_acc[b] = x_new[b]
+            s[b] = s_new
+            c = curves[b]
+            c.strain.append(float(s_new))
+            c.L.append(_length(x_new[b], lefts[b], rights[b]))
+            c.F.append(float(F[b]))
+            c.contacts.append(_contacts(x_new[b], diams[b]))
+            c.connected.append(contact_graph_connects(x_new[b], diams[b], lefts[b], rights[b]))
+            c.converged.append(bool(ok[b]))
+            if not c.connected[-1]:
+                after[b] += 1
+            F_max = max(F_max, float(F[b]))
+            zero = peaked[b] and F_max > 0 and F[b] < proto.zero_tol * F_max
+            if s_new >= proto.max_strain * (1 - 1e-12) or after[b] > proto.after_separation or zero:
+                active[b] = False
+            elif s_new + h[b] > proto.max_strain:
+                h[b] = proto.max_strain - s_new
+        started = True
+    return curves, L_start, rounds
+
+
+def start_systems(scene: Scene, observers=None) -> tuple[Lattice, list[SystemSpec]]:
+    """One held system per configuration at its start state: the lattice, or its free-ended rest state."""
+    proto: PullProtocol = scene.protocol  # type: ignore[assignment]
+    asm = scene.assembly
+    lattice = Lattice(asm.columns, asm.rows, scene.model.diameter)
+    variants = default_variants(scene)
+    ends = lattice.left | lattice.right
+    hold = np.where(ends, CLAMP if proto.ends == "clamp" else HOLD_X, 0)
+    end = np.where(lattice.left, LEFT_END, np.where(lattice.right, RIGHT_END, NOT_END))
+    specs = []
+    for k, var in enumerate(variants):
+        types = parse_config(var.config, lattice, f"assembly.configs[{k}]")
+        label = {"config": var.config, "variant": k, "C": concentration(types)}
+        specs.append(SystemSpec(lattice.positions.copy(), types, var.model, hold=hold, end=end, label=label))
+    if proto.origin == "rest":
+        from .rest import free_end_systems
+
+        as_strain = dataclasses.replace(scene, protocol=proto.as_strain())
+        _, free = free_end_systems(as_strain, variants)
+        m = settle_and_measure(as_strain, free, "fire", observers, label=f"rest state (FIRE, free ends, {len(free)})")
+        for spec, x in zip(specs, m.positions, strict=True):
+            x = x.copy()
+            x[lattice.left, 0] = x[lattice.left, 0].mean()  # a held column shares one x
+            x[lattice.right, 0] = x[lattice.right, 0].mean()
+            spec.positions = x
+    return lattice, specs
+
+
+def summarise(curve: PullCurve, L_start: float, L0: float, A0: float, fit_points: int, cutoff) -> dict:
+    """One system's numbers: Y1 (initial), F_max and its strain, separation, work to the peak, failure."""
+    F = np.array(curve.F)
+    L = np.array(curve.L)
+    strain = np.array(curve.strain)
+    out: dict = {"L_start": L_start, "points": int(F.size)}
+    if F.size == 0:
+        return out
+    n = min(fit_points, F.size)
+    k = int(np.argmax(F))
+    fit = analysis.fit_modulus(L[:n], F[:n], L0, A0) if n >= 2 and np.unique(L[:n]).size >= 2 else None
+    out.update(
+        Y1=None if fit is None else fit.Y1,
+        Y1_points=n,
+        F_max=float(F[k]),
+        strain_at_F_max=float(strain[k]),
+        L_at_F_max=float(L[k]),
+        peak_resolved_to=float(strain[k + 1] - strain[k]) if k + 1 < F.size else None,
+        work_to_peak=float(np.trapezoid(F[: k + 1], L[: k + 1])) if k > 0 else 0.0,
+        all_converged=bool(all(curve.converged)),
+    )
+    split = [j for j, c in enumerate(curve.connected) if not c]
+    out["separation_strain"] = float(strain[split[0]]) if split else None
+    zero = [j for j in range(k, F.size) if F[j] <= 0]
+    out["zero_strain"] = float(strain[zero[0]]) if zero else None
+    if split:
+        j = split[0]
+        text = f"separated at strain {strain[j]:.6g} (contact graph split); F there {100 * F[j] / F[k]:.3g}% of F_max"
+    else:
+        text = f"no separation up to strain {strain[-1]:.6g}; F there {100 * F[-1] / F[k]:.3g}% of F_max"
+    if cutoff is None:
+        text += "; every pair binds (no cutoff), so F never reaches zero"
+    elif zero:
+        text += f"; F fell to zero at {strain[zero[0]]:.6g} (binding cut at {cutoff:g} D)"
+    else:
+        text += f"; F did not reach zero (binding cut at {cutoff:g} D)"
+    out["failure"] = text
+    return out
+
+
+@dataclass
+class PullResult:
+    """Per configuration: its F(L) curve (``curves``) and its numbers (``systems``)."""
+
+    systems: list[dict]
+    curves: list[dict]
+    origin: str
+    move: str
+    L0: float
+    A0: float
+    increment: float
+    peak_tol: float
+    cutoff: float | None
+    rounds: int = 0
+    wall_s: float = 0.0
+    complete: bool = True
+    notes: list[str] = field(default_factory=list)
+    conventions: str = (
+        "strain = L / L_start - 1, L the end columns' x distance, L_start each system's start length (its rest "
+        "length, origin = rest, or L0); F = (F_left - F_right) / 2, the tension; Y1 = Eq. 15 on the first "
+        "Y1_points points; work_to_peak = trapezoid area under F(L) from the start to the peak; separation: the "
+        "first strain where the contacts (pairs closer than D) no longer join the left end column to the right."
+    )
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def summary(self) -> str:
+        def num(v, spec):
+            return "-" if v is None else format(v, spec)
+
+        lines = [f"{'config':<24}{'Y1':>10}{'F_max':>12}{'s(F_max)':>12}{'s(split)':>12}{'work':>12}{'points':>8}"]
+        for sy in self.systems:
+            cfg = sy["config"] if len(sy["config"]) <= 23 else sy["config"][:20] + "..."
+            lines.append(
+                f"{cfg:<24}{num(sy.get('Y1'), '.5g'):>10}{num(sy.get('F_max'), '.6g'):>12}"
+                f"{num(sy.get('strain_at_F_max'), '.4g'):>12}{num(sy.get('separation_strain'), '.4g'):>12}"
+                f"{num(sy.get('work_to_peak'), '.4g'):>12}{sy['points']:>8}"
+            )
+        lines += [f"{sy['config']}: {sy['failure']}" for sy in self.systems if "failure" in sy]
+        return "\n".join(lines + self.notes)
+
+    def write(self, out_dir: Path, scene: Scene) -> None:
+        """pull.csv (every accepted point) and, unless output.plot = false, pull.png."""
+        cols: dict[str, list] = {"system": [], "config": [], "strain": [], "L": [], "F": [], "contacts": [],
+                                 "connected": [], "converged": []}  # fmt: skip
+        for b, (sy, c) in enumerate(zip(self.systems, self.curves, strict=True)):
+            for j in range(len(c["F"])):
+                cols["system"].append(b)
+                cols["config"].append(sy["config"])
+                for name in ("strain", "L", "F", "contacts", "connected", "converged"):
+                    cols[name].append(c[name][j])
+        io.write_csv(out_dir / "pull.csv", cols)
+        if scene.output.plot:
+            plot_pull(self, out_dir / "pull.png")
+
+
+def plot_pull(result: PullResult, path) -> None:
+    """F against strain per configuration, the peak (star) and the separation (dashed line) marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=120)
+    for b, (sy, c) in enumerate(zip(result.systems, result.curves, strict=True)):
+        if not c["F"]:
+            continue
+        color = f"C{b % 10}"
+        ax.plot(c["strain"], c["F"], ".-", color=color, ms=3, lw=0.8, label=f"{sy['config'][:24]}  C={sy['C']:.3f}")
+        ax.plot([sy["strain_at_F_max"]], [sy["F_max"]], "*", color=color, ms=10)
+        if sy.get("separation_strain") is not None:
+            ax.axvline(sy["separation_strain"], color=color, ls="--", lw=0.8)
+    ax.set_xlabel("strain L / L_start - 1")
+    ax.set_ylabel("F (tension on the end columns)")
+    ax.set_title("pull: F against strain (star: peak; dashed: separation)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def pull(scene: Scene, observers: list[Attached] | None = None, resume: dict | None = None) -> PullResult:
+    """Pull every configuration from its start state past its peak force (module docstring)."""
+    start = time.perf_counter()
+    resume = resume or {}
+    meta = resume.get("meta") or {}
+    try:
+        lattice, specs = start_systems(scene, None if meta.get("stage") == "pull" else observers)
+    except interrupts.RunInterrupted as exc:  # the rest stage takes seconds: a resume runs it again
+        exc.state["sim"] = None
+        exc.state["meta"] = {"stage": "rest"}
+        raise
+    if meta.get("stage") == "pull":  # the start positions come from the checkpoint
+        for spec, x in zip(specs, np.asarray(resume["sim"]["pull_x"]), strict=True):
+            spec.positions = x.copy()
+    try:
+        curves, L_start, rounds = pull_systems(scene, specs, observers, resume if meta.get("stage") == "pull" else None)
+    except interrupts.RunInterrupted as exc:
+        curves = [PullCurve(**c) for c in exc.state["meta"]["curves"]]
+        L_start = [float(c.L[0]) if c.L else math.nan for c in curves]
+        exc.state["result"] = _result(scene, lattice, specs, curves, L_start, start, exc.state["meta"]["rounds"])
+        exc.state["result"].complete = False
+        raise
+    return _result(scene, lattice, specs, curves, L_start, start, rounds)
+
+
+def _result(scene, lattice, specs, curves, L_start, start, rounds: int) -> PullResult:
+    proto: PullProtocol = scene.protocol  # type: ignore[assignment]
+    A0 = analysis.A0_PER_D2 * scene.model.diameter**2
+    systems = []
+    for spec, c, L_s in zip(specs, curves, L_start, strict=True):
+        sy = {"config": spec.label["config"], "C": spec.label["C"]}
+        sy.update(summarise(c, L_s, lattice.L0, A0, proto.fit_points, scene.model.cutoff))
+        systems.append(sy)
+    notes = [
+        f"{sy['config']}: some FIRE settles did not meet force_tol"
+        for sy in systems
+        if not sy.get("all_converged", True)
+    ]
+    return PullResult(
+        systems=systems,
+        curves=[asdict(c) for c in curves],
+        origin=proto.origin,
+        move=proto.move,
+        L0=lattice.L0,
+        A0=A0,
+        increment=proto.increment,
+        peak_tol=proto.peak_tol,
+        cutoff=scene.model.cutoff,
+        rounds=int(rounds),
+        wall_s=time.perf_counter() - start,
+        notes=notes,
+    )
+
+
+PROTOCOL = ProtocolSpec("pull", PullProtocol, pull)
