@@ -128,6 +128,16 @@ def stages_of(scene: Scene) -> list[Stage]:
         from .protocols.collide import run_time
 
         return [Stage("collide", proto.phases, 2, math.ceil(run_time(scene) / scene.integrator.dt), None)]
+    if kind == "pull":  # one FIRE settle per increment, one system per configuration (protocols.pull)
+        from .config import BATCH_SHAPES
+
+        b, n = BATCH_SHAPES["pull"](scene)
+        rounds = math.ceil(proto.max_strain / proto.increment) + 4 * math.ceil(
+            math.log2(proto.increment / proto.peak_tol)
+        )
+        rounds = min(rounds, proto.max_increments)
+        per = min(math.ceil(proto.t_final / scene.integrator.dt), FIRE_ITERATIONS_PER_COLUMN * scene.assembly.columns)
+        return [Stage("pull (FIRE per increment)", b, n, rounds * per, cutoff, True, rounds * per)]
     if kind not in ("strain", "reproduce"):
         return []
     from .protocols.settle import strain_systems
