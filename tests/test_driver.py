@@ -249,14 +249,14 @@ def test_the_runner_writes_what_a_registered_protocol_writes(tmp_path, monkeypat
 
 
 def test_every_registered_protocol_has_its_section_run_and_writer():
-    assert set(protocols.PROTOCOLS) == {"collide", "strain", "reproduce"}
+    assert set(protocols.PROTOCOLS) == {"collide", "strain", "reproduce", "pull"}
     for kind, spec in protocols.PROTOCOLS.items():
         assert spec.kind == kind and spec.section().kind == kind and callable(spec.run)
-    for cls in (protocols.CollideResult, protocols.StrainResult, protocols.ReproduceResult):
+    for cls in (protocols.CollideResult, protocols.StrainResult, protocols.ReproduceResult, protocols.PullResult):
         assert callable(cls.write)
     with pytest.raises(InputError) as err:
         scene_from_dict({"protocol": {"kind": "nope"}})
-    assert "collide, strain, reproduce" in str(err.value)
+    assert "collide, strain, reproduce, pull" in str(err.value)
 
 
 def test_plain_observers_always_get_an_engine_and_the_bar_hears_of_each_stage(tmp_path):
