@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import json
+import re
+import signal
+import subprocess
+import sys
+import threading
 
 import numpy as np
 import pytest
@@ -110,3 +116,56 @@ def test_pull_scene_writes_its_files(tmp_path):
     d = res.to_dict()
     assert {"F_max", "strain_at_F_max", "separation_strain", "work_to_peak", "Y1", "failure"} <= set(d["systems"][0])
     assert "config" in res.summary()
+
+
+# A strip that peaks and separates within ~15 rounds, then runs on: ~60 FIRE rounds of a fraction of a second.
+RESUME_ARGS = [
+    "pull", "--set", 'assembly.configs=["000 00 000 00 000 00"]', "protocol.after_separation=40", "output.plot=false",
+]  # fmt: skip
+ROUND = re.compile(r"pull \(round (\d+), FIRE\)")
+
+
+def test_pull_interrupted_mid_run_resumes_to_the_uninterrupted_bits(tmp_path):
+    """SIGINT once the CLI is some rounds into the pull (the peak's refinement, with its kept state
+    before the last): exit 130 with a checkpoint; --resume ends with every number of an uninterrupted
+    run (per system: F_max, its strain, the separation, the work, the whole curve; the rounds too)."""
+    from test_interrupts import ENV, REPO, _cli, _physics
+
+    cut = tmp_path / "cut"
+    cmd = [sys.executable, "-m", "taigran.scene", *RESUME_ARGS, "--out", str(cut)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=REPO)
+    lines, far = [], threading.Event()
+
+    def read():
+        for line in proc.stderr:
+            lines.append(line)
+            m = ROUND.search(line)
+            if m and int(m.group(1)) >= 10:
+                far.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        assert far.wait(180), f"the pull never reached round 10: {''.join(lines)}"
+        assert proc.poll() is None, f"the run ended before the signal: {''.join(lines)}"
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    reader.join(10)
+    text = "".join(lines)
+    assert rc == 130, f"exit {rc}: {text}"
+    assert (cut / "checkpoint.npz").is_file() and "--resume" in text
+    partial = json.loads((cut / "results.json").read_text())
+    assert partial["complete"] is False and 0 < partial["systems"][0]["points"]
+    resumed = _cli("--quiet", "--resume", str(cut))
+    assert resumed.returncode == 0, resumed.stderr
+    assert not (cut / "checkpoint.npz").exists()
+    whole = _cli("--quiet", *RESUME_ARGS, "--out", str(tmp_path / "whole"))
+    assert whole.returncode == 0, whole.stderr
+    a, b = _physics(cut), _physics(tmp_path / "whole")
+    assert a["complete"] and b["systems"][0]["separation_strain"] is not None
+    assert a["systems"] == b["systems"] and a["curves"] == b["curves"]
+    assert a == b

@@ -204,6 +204,7 @@ def pull_systems(
         s, h = np.array(meta["s"], float), np.array(meta["h"], float)
         active, peaked = np.array(meta["active"], bool), np.array(meta["peaked"], bool)
         after, rounds, started = np.array(meta["after"], np.int64), int(meta["rounds"]), True
+        L_start = [float(v) for v in meta["L_start"]]  # not the checkpoint's lengths: those are stretched
     dt = scene.integrator.dt
     sim = make_engine(scene, specs, dt)
     t_c = min(contact_time(sp.model) for sp in specs)
@@ -212,6 +213,7 @@ def pull_systems(
 
     def state() -> dict:
         meta = {"stage": "pull", "curves": [asdict(c) for c in curves], "s": s.tolist(), "h": h.tolist()}
+        meta["L_start"] = list(L_start)
         meta.update(active=active.tolist(), peaked=peaked.tolist(), after=after.tolist(), rounds=rounds)
         meta["has_prev"] = [p is not None for p in x_prev]
         prev = np.array([x_acc[b] if p is None else p for b, p in enumerate(x_prev)])
@@ -457,7 +459,7 @@ def pull(scene: Scene, observers: list[Attached] | None = None, resume: dict | N
         curves, L_start, rounds = pull_systems(scene, specs, observers, resume if meta.get("stage") == "pull" else None)
     except interrupts.RunInterrupted as exc:
         curves = [PullCurve(**c) for c in exc.state["meta"]["curves"]]
-        L_start = [float(c.L[0]) if c.L else math.nan for c in curves]
+        L_start = exc.state["meta"]["L_start"]
         exc.state["result"] = _result(scene, lattice, specs, curves, L_start, start, exc.state["meta"]["rounds"])
         exc.state["result"].complete = False
         raise
