@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import threading
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -169,3 +170,29 @@ def test_pull_interrupted_mid_run_resumes_to_the_uninterrupted_bits(tmp_path):
     assert a["complete"] and b["systems"][0]["separation_strain"] is not None
     assert a["systems"] == b["systems"] and a["curves"] == b["curves"]
     assert a == b
+
+
+def _sy(strain, F, contacts, rest=None):
+    from taigran.protocols.pull import PullCurve, _flags
+
+    n = len(F)
+    c = PullCurve(strain, [4.33 * (1 + s) for s in strain], F, contacts, [True] * n, [True] * n)
+    sy = {"config": "cfg", **summarise(c, 4.33, 4.33, 2.5, 2, None)}
+    spec = SimpleNamespace(label={} if rest is None else {"rest": rest})
+    return sy, _flags(spec, sy)
+
+
+def test_flags_mark_a_folded_rest_state_a_late_peak_and_a_start_past_its_peak():
+    """The default scene's suspects: 000 10 111 11 111 00 rests folded (L*/L0 - 1 = -0.19, end columns
+    0.35 and 0.17 D spread in x); 000 10 101 11 100 00 opens a contact at 5e-4 and peaks at 0.017."""
+    sy, notes = _sy([0, 1e-4, 2e-4], [0.0, 1.0, 2.0], [29, 29, 28], {"L_rel": -6e-4, "end_x_spread": [1e-3, 0]})
+    assert sy["flags"] == [] and not notes and sy["rest_state"].startswith("intact")
+    assert sy["first_opening_strain"] == 2e-4 and sy["openings_to_peak"] == 1
+    sy, notes = _sy([0, 1e-4, 2e-4], [0.0, 1.0, 2.0], [29, 29, 29], {"L_rel": -0.19, "end_x_spread": [0.35, 0.17]})
+    assert sy["flags"] == ["folded_rest_state"] and sy["rest_state"].startswith("folded (L*/L0 - 1 = -0.19")
+    assert "rearranged strip" in notes[0] and sy["first_opening_strain"] is None
+    sy, notes = _sy([0, 5e-4, 1e-2, 1.7e-2, 2e-2], [0.0, 5.0, 5.1, 5.4, 5.3], [28, 27, 26, 26, 25])
+    assert sy["flags"] == ["late_peak"] and "rest_state" not in sy and sy["openings_to_peak"] == 2
+    assert "contacts began to open at strain 0.0005" in notes[0]
+    sy, notes = _sy([0, 1e-4], [3.0, 2.0], [25, 25])
+    assert sy["flags"] == ["peak_at_start"] and "past its peak" in notes[0]

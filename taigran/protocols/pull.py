@@ -313,6 +313,9 @@ def start_systems(scene: Scene, observers=None) -> tuple[Lattice, list[SystemSpe
         m = settle_and_measure(as_strain, free, "fire", observers, label=f"rest state (FIRE, free ends, {len(free)})")
         for spec, x in zip(specs, m.positions, strict=True):
             x = x.copy()
+            L_rest = x[lattice.right, 0].mean() - x[lattice.left, 0].mean()
+            spread = [float(np.ptp(x[lattice.left, 0])), float(np.ptp(x[lattice.right, 0]))]
+            spec.label["rest"] = {"L_rel": float(L_rest / lattice.L0 - 1), "end_x_spread": spread}
             x[lattice.left, 0] = x[lattice.left, 0].mean()  # a held column shares one x
             x[lattice.right, 0] = x[lattice.right, 0].mean()
             spec.positions = x
@@ -340,6 +343,10 @@ def summarise(curve: PullCurve, L_start: float, L0: float, A0: float, fit_points
         work_to_peak=float(np.trapezoid(F[: k + 1], L[: k + 1])) if k > 0 else 0.0,
         all_converged=bool(all(curve.converged)),
     )
+    opens = [j for j in range(1, F.size) if curve.contacts[j] < curve.contacts[j - 1]]
+    out["first_opening_strain"] = float(strain[opens[0]]) if opens else None
+    out["F_at_first_opening"] = float(F[opens[0]]) if opens else None
+    out["openings_to_peak"] = sum(j <= k for j in opens)
     split = [j for j, c in enumerate(curve.connected) if not c]
     out["separation_strain"] = float(strain[split[0]]) if split else None
     zero = [j for j in range(k, F.size) if F[j] <= 0]
@@ -466,6 +473,44 @@ def pull(scene: Scene, observers: list[Attached] | None = None, resume: dict | N
     return _result(scene, lattice, specs, curves, L_start, start, rounds)
 
 
+# A rest state this far from the lattice is not the lattice's strip: it folded or sheared as it settled.
+FOLDED_L_REL = 0.01  # |L*/L0 - 1|; an intact strip's is ~6e-4
+FOLDED_SPREAD = 0.05  # the x spread of an end column, in D (intact: ~1e-3), before pull puts it at its mean
+LATE_PEAK = 2.0  # the peak strain over the first opening's: intact strips 1.0-1.3
+
+
+def _flags(spec: SystemSpec, sy: dict) -> list[str]:
+    """Set sy["rest_state"] (origin = rest) and sy["flags"]; the notes that explain the flags."""
+    cfg, notes, flags = sy["config"], [], []
+    rest = spec.label.get("rest")
+    if rest is not None:
+        L_rel, (left, right) = rest["L_rel"], rest["end_x_spread"]
+        folded = abs(L_rel) > FOLDED_L_REL or max(left, right) > FOLDED_SPREAD
+        sy["rest_state"] = (
+            f"{'folded' if folded else 'intact'} (L*/L0 - 1 = {L_rel:.2g}; "
+            f"end columns' x spread {left:.2g}, {right:.2g} D)"
+        )
+        if folded:
+            flags.append("folded_rest_state")
+            notes.append(
+                f"{cfg}: its free-ended rest state is {sy['rest_state']}: the pull starts from a rearranged strip "
+                "(its end columns put at their mean x), not the lattice's, so Y1 and the peak are of that strip"
+            )
+    if sy.get("points", 0) > 1 and sy["strain_at_F_max"] == 0.0:
+        flags.append("peak_at_start")
+        notes.append(f"{cfg}: F is largest at the start state (F = {sy['F_max']:.4g}): it starts past its peak")
+    s_open, s_peak = sy.get("first_opening_strain"), sy.get("strain_at_F_max")
+    if s_open is not None and s_peak is not None and s_peak > LATE_PEAK * s_open:
+        flags.append("late_peak")
+        notes.append(
+            f"{cfg}: a late peak: contacts began to open at strain {s_open:.4g} (F there "
+            f"{100 * sy['F_at_first_opening'] / sy['F_max']:.3g}% of F_max), the peak came at {s_peak:.4g} after "
+            f"{sy['openings_to_peak']} openings: the strip rearranged (its end columns free in y) before it"
+        )
+    sy["flags"] = flags
+    return notes
+
+
 def _result(scene, lattice, specs, curves, L_start, start, rounds: int) -> PullResult:
     proto: PullProtocol = scene.protocol  # type: ignore[assignment]
     A0 = analysis.A0_PER_D2 * scene.model.diameter**2
@@ -479,6 +524,8 @@ def _result(scene, lattice, specs, curves, L_start, start, rounds: int) -> PullR
         for sy in systems
         if not sy.get("all_converged", True)
     ]
+    for spec, sy in zip(specs, systems, strict=True):
+        notes += _flags(spec, sy)
     return PullResult(
         systems=systems,
         curves=[asdict(c) for c in curves],
