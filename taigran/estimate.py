@@ -30,6 +30,11 @@ WARN_SECONDS = 60.0
 FIRE_ITERATIONS_PER_COLUMN = 25
 
 
+def fire_iterations(scene: Scene) -> int:
+    """FIRE's expected iterations to the default tolerance for this scene's strip length."""
+    return FIRE_ITERATIONS_PER_COLUMN * scene.assembly.columns
+
+
 class LongRunWarning(UserWarning):
     """The estimated stepping time is above :data:`WARN_SECONDS`."""
 
@@ -136,7 +141,7 @@ def stages_of(scene: Scene) -> list[Stage]:
             math.log2(proto.increment / proto.peak_tol)
         )
         rounds = min(rounds, proto.max_increments)
-        per = min(math.ceil(proto.t_final / scene.integrator.dt), FIRE_ITERATIONS_PER_COLUMN * scene.assembly.columns)
+        per = min(math.ceil(proto.t_final / scene.integrator.dt), fire_iterations(scene))
         return [Stage("pull (FIRE per increment)", b, n, rounds * per, cutoff, True, rounds * per)]
     if kind not in ("strain", "reproduce"):
         return []
@@ -162,7 +167,7 @@ def stages_of(scene: Scene) -> list[Stage]:
             stages.append(Stage(f"{kind} (MD settle)", len(specs), n, math.ceil(proto.t_final / dt), cutoff, True))
         else:
             cap = math.ceil(proto.t_final / dt)
-            typical = min(cap, FIRE_ITERATIONS_PER_COLUMN * scene.assembly.columns)
+            typical = min(cap, fire_iterations(scene))
             stages.append(Stage(f"{kind} (FIRE)", len(specs), n, cap, cutoff, True, typical))
     return stages
 
@@ -187,7 +192,7 @@ def _hints(scene: Scene, est: Estimate) -> list[str]:
             f"{format_seconds(cut.seconds(est.threads))} (it changes the physics: see results.json 'truncation')"
         )
     if big.bounded and big.typical_steps is None and big.grains > REGISTER_GRAINS:
-        typical = FIRE_ITERATIONS_PER_COLUMN * scene.assembly.columns
+        typical = fire_iterations(scene)
         fire = Stage(big.label, big.systems, big.grains, big.steps, big.cutoff, True, min(big.steps, typical))
         hints.append(
             f"protocol.settle=fire (typically ~{fire.typical_steps:,} iterations: "

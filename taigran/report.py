@@ -97,13 +97,18 @@ def _key(stem: str, mode: str, window: str) -> str:
     return f"{stem}{'_paper' if mode == 'paper' else ''}_{window}"
 
 
+def _undetermined(r: dict, mode: str, window: str) -> bool:
+    """A paper-mode fit whose 95% interval includes zero slope (F never settled)."""
+    return mode == "paper" and r.get(f"determined_paper_{window}") is False
+
+
 def _reading(rows, stem: str, mode: str, window: str) -> list[dict]:
     """Rows with one reading's Y1 under "value": None where the fit is undefined and, in the paper
     mode, where its 95% interval includes zero slope (undetermined: F never settled)."""
     out = []
     for r in rows:
         v = r.get(_key(stem, mode, window))
-        if mode == "paper" and r.get(f"determined_paper_{window}") is False:
+        if _undetermined(r, mode, window):
             v = None
         out.append({**r, "value": v})
     return out
@@ -111,7 +116,7 @@ def _reading(rows, stem: str, mode: str, window: str) -> list[dict]:
 
 def _y1_cell(r, stem: str, mode: str, window: str) -> str:
     v = r.get(_key(stem, mode, window))
-    if mode == "paper" and r.get(f"determined_paper_{window}") is False:
+    if _undetermined(r, mode, window):
         lo, hi = r.get(f"Y1_interval_paper_{window}") or (None, None)
         sign = -1 if stem == "Y1_right" else 1  # the right end's reading is the tension's, sign flipped
         lo, hi = sorted((sign * lo, sign * hi)) if lo is not None else (None, None)

@@ -71,14 +71,17 @@ class OutputError(InputError):
         self.record = record
 
 
-def default_out_dir(scene: Scene) -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    base = Path("runs") / f"{scene.scene.name}-{stamp}"
-    out, k = base, 1
-    while out.exists():
-        k += 1
-        out = Path(f"{base}-{k}")
-    return out
+def make_new_dir(parent: Path, stem: str) -> Path:
+    """parent/stem, or parent/stem-2, -3, ...: made with exist_ok=False, so two runs started together
+    never share one."""
+    k, path = 1, parent / stem
+    while True:
+        try:
+            path.mkdir()
+            return path
+        except FileExistsError:
+            k += 1
+            path = parent / f"{stem}-{k}"
 
 
 def _reason(exc: OSError) -> str:
@@ -207,16 +210,12 @@ def _make_dirs(path: Path) -> list[Path]:
 def _claim_default(scene: Scene) -> tuple[Path, list[Path]]:
     """runs/NAME-DATE-TIME[-k]: made with exist_ok=False, so two runs started together get two folders."""
     created = _make_dirs(Path("runs"))
-    while True:
-        path = default_out_dir(scene)
-        try:
-            path.mkdir()
-        except FileExistsError:
-            continue
-        except BaseException:
-            _remove_empty(created)
-            raise
-        return path, created + [path]
+    try:
+        path = make_new_dir(Path("runs"), f"{scene.scene.name}-{time.strftime('%Y%m%d-%H%M%S')}")
+    except BaseException:
+        _remove_empty(created)
+        raise
+    return path, created + [path]
 
 
 def _remove_empty(created: list[Path]) -> None:
@@ -436,14 +435,7 @@ def _write_or_rescue(folder: OutputFolder, scene: Scene, writer, drop_checkpoint
     for base in rescue_dirs():
         try:
             base.mkdir(parents=True, exist_ok=True)
-            k, rescue = 1, base / f"{name}-{stamp}"
-            while True:
-                try:
-                    rescue.mkdir()
-                    break
-                except FileExistsError:
-                    k += 1
-                    rescue = base / f"{name}-{stamp}-{k}"
+            rescue = make_new_dir(base, f"{name}-{stamp}")
             _write_with_manifest(rescue, scene, writer, drop_checkpoint=False)
         except OSError as exc:
             failures.append(f"{base}: {_reason(exc)}")

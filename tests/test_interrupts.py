@@ -164,23 +164,23 @@ def _cli(*args, timeout=300) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, capture_output=True, text=True, env=ENV, cwd=REPO, timeout=timeout)
 
 
-def _stop_while_stepping(args: list[str], out: Path, sig=signal.SIGINT) -> tuple[float, str]:
-    """Start the CLI, wait until a progress line shows it stepping, send ``sig``; the seconds to exit."""
+def signal_when(args: list[str], out: Path, ready, sig=signal.SIGINT, what: str = "the run stepping"):
+    """Start the CLI, wait until ``ready(stderr line)`` is true, send ``sig``: (exit status, seconds to exit,
+    stderr)."""
     cmd = [sys.executable, "-m", "taigran.scene", *args, "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=REPO)
-    lines, stepping = [], threading.Event()
+    lines, seen = [], threading.Event()
 
     def read():
         for line in proc.stderr:
             lines.append(line)
-            m = STEPPING.search(line)
-            if m and int(m.group(1)) < int(m.group(2)):
-                stepping.set()
+            if ready(line):
+                seen.set()
 
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
     try:
-        assert stepping.wait(180), f"no progress line showed the run stepping: {''.join(lines)}"
+        assert seen.wait(180), f"no progress line showed {what}: {''.join(lines)}"
         assert proc.poll() is None, f"the run ended before the signal: {''.join(lines)}"
         t0 = time.perf_counter()
         proc.send_signal(sig)
@@ -191,7 +191,17 @@ def _stop_while_stepping(args: list[str], out: Path, sig=signal.SIGINT) -> tuple
             proc.kill()
             proc.wait()
     reader.join(10)
-    text = "".join(lines)
+    return rc, latency, "".join(lines)
+
+
+def _stepping(line: str) -> bool:
+    m = STEPPING.search(line)
+    return bool(m) and int(m.group(1)) < int(m.group(2))
+
+
+def _stop_while_stepping(args: list[str], out: Path, sig=signal.SIGINT) -> tuple[float, str]:
+    """Start the CLI, wait until a progress line shows it stepping, send ``sig``; the seconds to exit."""
+    rc, latency, text = signal_when(args, out, _stepping, sig)
     assert rc == 130, f"exit {rc}: {text}"
     assert (out / "checkpoint.npz").is_file() and (out / "results.json").is_file()
     assert "--resume" in text and "compiling kernels" in text.splitlines()[0]

@@ -5,10 +5,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
-import signal
-import subprocess
-import sys
-import threading
 from types import SimpleNamespace
 
 import numpy as np
@@ -130,33 +126,14 @@ def test_pull_interrupted_mid_run_resumes_to_the_uninterrupted_bits(tmp_path):
     """SIGINT once the CLI is some rounds into the pull (the peak's refinement, with its kept state
     before the last): exit 130 with a checkpoint; --resume ends with every number of an uninterrupted
     run (per system: F_max, its strain, the separation, the work, the whole curve; the rounds too)."""
-    from test_interrupts import ENV, REPO, _cli, _physics
+    from test_interrupts import _cli, _physics, signal_when
+
+    def far(line: str) -> bool:
+        m = ROUND.search(line)
+        return bool(m) and int(m.group(1)) >= 10
 
     cut = tmp_path / "cut"
-    cmd = [sys.executable, "-m", "taigran.scene", *RESUME_ARGS, "--out", str(cut)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=REPO)
-    lines, far = [], threading.Event()
-
-    def read():
-        for line in proc.stderr:
-            lines.append(line)
-            m = ROUND.search(line)
-            if m and int(m.group(1)) >= 10:
-                far.set()
-
-    reader = threading.Thread(target=read, daemon=True)
-    reader.start()
-    try:
-        assert far.wait(180), f"the pull never reached round 10: {''.join(lines)}"
-        assert proc.poll() is None, f"the run ended before the signal: {''.join(lines)}"
-        proc.send_signal(signal.SIGINT)
-        rc = proc.wait(60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    reader.join(10)
-    text = "".join(lines)
+    rc, _, text = signal_when(RESUME_ARGS, cut, far, what="the pull at round 10")
     assert rc == 130, f"exit {rc}: {text}"
     assert (cut / "checkpoint.npz").is_file() and "--resume" in text
     partial = json.loads((cut / "results.json").read_text())
