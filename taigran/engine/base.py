@@ -188,6 +188,20 @@ class Engine:
         sysv[:, SYS["max_steps"]] = np.broadcast_to(np.asarray(max_steps, dtype=np.int64), (self.B,))
         self.st.set_sys(sysv)
 
+    def move_held(self, velocity: np.ndarray) -> None:
+        """Give the held coordinates a constant velocity (B, N, 2; free coordinates ignored), then
+        start the integrator afresh. The corrector never touches a held coordinate and its higher
+        derivatives stay 0, so it moves by exactly r_1 = v dt every step: a prescribed end speed.
+        Something then does work on the system: build the engine with ``energy_guard=None``."""
+        if self.energy_guard is not None:
+            raise ValueError("move_held needs an engine built with energy_guard=None (the pull does work)")
+        r = self.derivatives()
+        held = np.broadcast_to(self._free == 0, r[1].shape)
+        v = np.broadcast_to(np.asarray(velocity, float), r[1].shape) * self.dts[:, None, None]
+        r[1] = np.where(held, v, r[1])
+        self.st.put_r(np.ascontiguousarray(r, dtype=self.st.np_real()))
+        self._initialize()
+
     def reset_motion(self) -> None:
         """Zero every velocity and higher derivative, then start the integrator afresh."""
         r = self.st.r.to_numpy()

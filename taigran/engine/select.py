@@ -18,11 +18,13 @@ def make_engine(
     dt_check: str = "refuse",
     events: bool = False,
     cutoff: float | None = None,
+    energy_guard: float | None = 0.05,
 ) -> Engine:
     """Systems in parallel (registers up to 20 grains, fields above) or, with a cutoff and many
-    grains, grains in parallel over the cell list."""
+    grains, grains in parallel over the cell list. ``energy_guard=None`` turns the total-energy
+    guard off, for runs where something does work on the systems (an end moved at a set speed)."""
     if use_large(specs[0].n, cutoff):
         if events:
             raise InputError("integrator.events", True, f"false for {specs[0].n} grains (small systems only)")
-        return LargeSimulation(specs, dt=dt, scheme=scheme, dt_check=dt_check)
-    return Simulation(specs, dt=dt, scheme=scheme, dt_check=dt_check, events=events)
+        return LargeSimulation(specs, dt=dt, scheme=scheme, dt_check=dt_check, energy_guard=energy_guard)
+    return Simulation(specs, dt=dt, scheme=scheme, dt_check=dt_check, events=events, energy_guard=energy_guard)

@@ -84,11 +84,12 @@ def random_config(scene: Scene) -> str:
     return format_config(types, lattice)
 
 
-def make_engine(scene: Scene, specs: list[SystemSpec], dt: float | None = None):
+def make_engine(scene: Scene, specs: list[SystemSpec], dt: float | None = None, energy_guard: float | None = 0.05):
     """The engine layout the scene's size and cutoff call for (:func:`taigran.engine.make_engine`)."""
     i = scene.integrator
     dt = i.dt if dt is None else dt
-    return engine_for(specs, dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events, cutoff=scene.model.cutoff)
+    return engine_for(specs, dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events, cutoff=scene.model.cutoff,
+                      energy_guard=energy_guard)  # fmt: skip
 
 
 def omega_dt_of(scene: Scene, dt: float) -> float:
