@@ -133,10 +133,15 @@ def stages_of(scene: Scene) -> list[Stage]:
         from .protocols.collide import run_time
 
         return [Stage("collide", proto.phases, 2, math.ceil(run_time(scene) / scene.integrator.dt), None)]
-    if kind == "pull":  # one FIRE settle per increment, one system per configuration (protocols.pull)
-        from .config import BATCH_SHAPES
+    if kind == "pull" and proto.method == "dynamic":  # MD, one system per (configuration, speed)
+        b, n = proto.batch_shape(scene)
+        from .lattice import Lattice
 
-        b, n = BATCH_SHAPES["pull"](scene)
+        L0 = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter).L0
+        steps = math.ceil(proto.max_strain * L0 / (min(proto.speeds) * scene.integrator.dt))
+        return [Stage("pull (MD at set end speeds)", b, n, steps, cutoff)]
+    if kind == "pull":  # one FIRE settle per increment, one system per configuration (protocols.pull)
+        b, n = proto.batch_shape(scene)
         rounds = math.ceil(proto.max_strain / proto.increment) + 4 * math.ceil(
             math.log2(proto.increment / proto.peak_tol)
         )

@@ -54,12 +54,13 @@ from .. import analysis, interrupts, io
 from ..config import MAX_I32, ProtocolSection, Scene, _at_least, _choice, _positive
 from ..engine import CLAMP, HOLD_X, LEFT_END, NOT_END, RIGHT_END, Fire, SystemSpec
 from ..errors import InputError
-from ..lattice import Lattice, concentration, parse_config
+from ..lattice import Lattice, concentration, enumerate_configs, parse_config
 from ..model import contact_time
 from ..observers import Attached
+from ..paper import TABLE1_Y1
 from ..run import announce, drive
 from .base import ProtocolSpec
-from .settle import default_variants, make_engine, settle_and_measure
+from .settle import Variant, default_variants, make_engine, settle_and_measure
 from .strain import F32_FIRE_FORCE_TOL, StrainProtocol, check_configs
 
 
@@ -80,21 +81,46 @@ class PullProtocol(ProtocolSection):
     force_tol: float = 1e-7
     t_final: float = 5000.0  # cap per FIRE settle: t_final / integrator.dt iterations
     chunk_steps: int = 20000
+    fit_increment: float | None = None  # the first fit_points - 1 increments (Y1's points); None: increment
+    n_interstitial: list[int] = field(default_factory=list)  # add every placement of each count
+    method: str = "quasistatic"  # quasistatic: FIRE per increment | dynamic: MD, the right end at a set speed
+    speeds: list[float] = field(default_factory=lambda: [1e-4])  # dynamic: end speeds (D per time unit)
+    # Y1 / F_max differences below this (relative) are ties on the Pareto front: force_tol = 1e-7 moves
+    # them by <= 1e-5 against 1e-9 on the strength map (measured), folded strips aside.
+    front_tol: float = 1e-4
 
     def validate(self, src):
+        _choice(self, "method", ("quasistatic", "dynamic"), src)
         _choice(self, "origin", ("rest", "lattice"), src)
         _choice(self, "move", ("affine", "end"), src)
         _choice(self, "ends", ("hold_x", "clamp"), src)
         for name in ("increment", "peak_tol", "drop_tol", "zero_tol", "max_strain", "force_tol", "t_final"):
             _positive(self, name, src)
+        if not 0 <= self.front_tol < 1:
+            raise InputError("protocol.front_tol", self.front_tol, "a fraction from 0 to below 1", src)
         if self.peak_tol > self.increment:
             raise InputError(
                 "protocol.peak_tol", self.peak_tol, f"at most protocol.increment ({self.increment:g})", src
             )
+        if self.fit_increment is not None and not 0 < self.fit_increment <= self.increment:
+            raise InputError(
+                "protocol.fit_increment", self.fit_increment, f"in (0, protocol.increment = {self.increment:g}]", src
+            )
+        if not self.speeds or not all(math.isfinite(v) and v > 0 for v in self.speeds):
+            raise InputError("protocol.speeds", self.speeds, "a non-empty list of end speeds > 0", src)
+        if len(set(self.speeds)) != len(self.speeds):
+            raise InputError("protocol.speeds", self.speeds, "distinct speeds", src)
         for name, least in (("max_increments", 1), ("after_separation", 0), ("fit_points", 2), ("chunk_steps", 1)):
             _at_least(self, name, least, src)
             if getattr(self, name) > MAX_I32:
                 raise InputError(f"protocol.{name}", getattr(self, name), f"at most {MAX_I32}", src)
+
+    def batch_shape(self, scene: Scene) -> tuple[int, int]:
+        """One system per configuration (x speed, dynamic)."""
+        asm = scene.assembly
+        n = Lattice(asm.columns, asm.rows, scene.model.diameter).n
+        per = len(self.speeds) if self.method == "dynamic" else 1
+        return len(pull_configs(scene)) * per, n
 
     def validate_scene(self, scene: Scene) -> None:
         if scene.backend.precision == "f32" and self.force_tol < F32_FIRE_FORCE_TOL:
@@ -110,6 +136,11 @@ class PullProtocol(ProtocolSection):
                 ("assembly.config", asm.config)
             ]
             check_configs(scene, named)
+        interior = Lattice(asm.columns, asm.rows, scene.model.diameter).interior.size
+        for k, count in enumerate(self.n_interstitial):
+            if not 0 <= count <= interior:
+                raise InputError(f"protocol.n_interstitial[{k}]", count, f"from 0 to {interior} (interior grains)",
+                                 scene.source)  # fmt: skip
 
     def as_strain(self) -> StrainProtocol:
         """The settle fields as the strain protocol has them (the rest stage and settle_and_measure read those)."""
@@ -188,7 +219,8 @@ def pull_systems(
     x_prev: list[np.ndarray | None] = [None] * B  # the accepted state before the last one
     curves = [PullCurve() for _ in range(B)]
     s = np.zeros(B)  # accepted strain
-    h = np.full(B, proto.increment)
+    fit_h = proto.increment if proto.fit_increment is None else proto.fit_increment
+    h = np.full(B, fit_h)  # Y1's points first, then protocol.increment
     active = np.ones(B, bool)
     peaked = np.zeros(B, bool)
     after = np.zeros(B, np.int64)  # accepted increments since the separation
@@ -281,6 +313,8 @@ def pull_systems(
             c.converged.append(bool(ok[b]))
             if not c.connected[-1]:
                 after[b] += 1
+            if len(c.F) == proto.fit_points and h[b] == fit_h:
+                h[b] = proto.increment  # Y1's points are in: on at the full increment
             F_max = max(F_max, float(F[b]))
             zero = peaked[b] and F_max > 0 and F[b] < proto.zero_tol * F_max
             if s_new >= proto.max_strain * (1 - 1e-12) or after[b] > proto.after_separation or zero:
@@ -291,12 +325,134 @@ def pull_systems(
     return curves, L_start, rounds
 
 
+class _DynamicSampler:
+    """Records one point of each system's curve every ``every[b]`` of its steps (a multiple of the
+    observer's interval, so every sample falls on a chunk boundary); asks the driver to stop once
+    every system is past max_strain or ``after_separation`` samples past its separation."""
+
+    def __init__(self, every, L_start, lefts, rights, diams, curves, max_strain, after_separation, last=None):
+        self.every, self.L_start, self.curves = every, L_start, curves
+        self.lefts, self.rights, self.diams = lefts, rights, diams
+        self.max_strain, self.after_separation = max_strain, after_separation
+        self.last = np.full(len(curves), -1, np.int64) if last is None else np.asarray(last, np.int64)
+
+    def done(self) -> bool:
+        for c in self.curves:
+            past = c.strain and c.strain[-1] >= self.max_strain * (1 - 1e-12)
+            if not past and c.connected.count(False) <= self.after_separation:
+                return False
+        return True
+
+    def record(self, sim, steps: np.ndarray) -> None:
+        due = (steps % self.every == 0) & (steps > self.last)
+        if not due.any():
+            return
+        d = sim.diagnostics()
+        x = sim.positions()
+        F = (d.f_left - d.f_right) / 2
+        for b in np.flatnonzero(due):
+            c, L = self.curves[b], _length(x[b], self.lefts[b], self.rights[b])
+            c.strain.append(float(L / self.L_start[b] - 1))
+            c.L.append(L)
+            c.F.append(float(F[b]))
+            c.contacts.append(_contacts(x[b], self.diams[b]))
+            c.connected.append(contact_graph_connects(x[b], self.diams[b], self.lefts[b], self.rights[b]))
+            c.converged.append(d.status[b] != "diverged")
+            self.last[b] = steps[b]
+
+    def __call__(self, sim, progress) -> bool:
+        self.record(sim, np.asarray(progress.steps, np.int64))
+        return self.done()
+
+
+def pull_dynamic(
+    scene: Scene,
+    specs: list[SystemSpec],
+    observers: list[Attached] | None = None,
+    resume: dict | None = None,
+) -> tuple[list[PullCurve], list[float], int, list[float]]:
+    """MD with the left end column held and the right one moved at a constant x speed, one system
+    per (configuration, speed) in ``specs`` x protocol.speeds (configuration-major), from the given
+    positions at rest. A point is sampled every protocol.increment of strain (rounded to whole
+    steps), up to protocol.max_strain. Returns the curves, L_start, the steps run and the speeds.
+    The interior starts at rest while the end starts at full speed: the first points carry the
+    wave that start sends down the strip (its transit time is ~L / sqrt(k_r / m))."""
+    proto: PullProtocol = scene.protocol  # type: ignore[assignment]
+    dt = scene.integrator.dt
+    speeds = [v for _ in specs for v in proto.speeds]
+    specs = [dataclasses.replace(sp) for sp in specs for _ in proto.speeds]
+    lefts = [np.asarray(sp.end) == LEFT_END for sp in specs]
+    rights = [np.asarray(sp.end) == RIGHT_END for sp in specs]
+    diams = [np.full(sp.n, sp.model.diameter, float) for sp in specs]
+    L_start = [_length(np.asarray(sp.positions, float), lf, rt) for sp, lf, rt in zip(specs, lefts, rights)]  # noqa: B905
+    # Sample every protocol.increment of strain: each system's interval a multiple of the fastest's.
+    steps_per = [proto.increment * L / (v * dt) for L, v in zip(L_start, speeds, strict=True)]
+    base = max(1, int(round(min(steps_per))))
+    every = np.array([base * max(1, int(round(n / base))) for n in steps_per], np.int64)
+    cap = int(math.ceil(max(proto.max_strain * L / (v * dt) for L, v in zip(L_start, speeds, strict=True))))
+    meta = (resume or {}).get("meta") or {}
+    again = meta.get("stage") == "dynamic"
+    curves = [PullCurve(**c) for c in meta["curves"]] if again else [PullCurve() for _ in specs]
+    sim = make_engine(scene, specs, dt, energy_guard=None)
+    velocity = np.zeros((len(specs), specs[0].n, 2))
+    for b, v in enumerate(speeds):
+        velocity[b, rights[b], 0] = v
+    sim.move_held(velocity)
+    sampler = _DynamicSampler(every, L_start, lefts, rights, diams, curves, proto.max_strain, proto.after_separation,
+                              meta.get("last") if meta.get("stage") == "dynamic" else None)  # fmt: skip
+    if meta.get("stage") == "dynamic":
+        sim.restore(resume["sim"])
+    else:
+        sampler.record(sim, sim.steps)  # the start state, step 0
+
+    def state(exc_state: dict) -> None:
+        exc_state["meta"] = {"stage": "dynamic", "curves": [asdict(c) for c in curves], "last": sampler.last.tolist(),
+                             "L_start": list(L_start), "rounds": int(sim.steps.max())}  # fmt: skip
+
+    if observers:
+        announce(observers, f"pull (MD at {len(proto.speeds)} end speeds, {len(specs)} systems)", len(specs))
+    if not sampler.done():
+        try:
+            drive(sim, cap, None, (observers or []) + [Attached(sampler, base)], proto.chunk_steps,
+                  f"pull (MD, end speeds {', '.join(f'{v:g}' for v in proto.speeds)})")  # fmt: skip
+        except interrupts.RunInterrupted as exc:
+            state(exc.state)
+            raise
+    for c in curves:  # the faster systems ran past max_strain while the slowest got there
+        keep = [j for j, e in enumerate(c.strain) if e <= proto.max_strain * (1 + 1e-9)]
+        for name in ("strain", "L", "F", "contacts", "connected", "converged"):
+            setattr(c, name, [getattr(c, name)[j] for j in keep])
+    return curves, L_start, int(sim.steps.max()), speeds
+
+
+def pull_variants(scene: Scene) -> list[Variant]:
+    """The configurations pulled: assembly's (or the all-A strip when it names none and
+    protocol.n_interstitial is empty), then every placement of each protocol.n_interstitial count
+    that is not already among them, in enumeration order."""
+    proto: PullProtocol = scene.protocol  # type: ignore[assignment]
+    asm = scene.assembly
+    named = asm.configs or asm.config or asm.concentration is not None
+    variants = default_variants(scene) if named or not proto.n_interstitial else []
+    seen = {"".join(v.config.split()) for v in variants}
+    lattice = Lattice(asm.columns, asm.rows, scene.model.diameter)
+    for count in proto.n_interstitial:
+        for config in enumerate_configs(lattice, count):
+            if "".join(config.split()) not in seen:
+                seen.add("".join(config.split()))
+                variants.append(Variant(config, scene.model))
+    return variants
+
+
+def pull_configs(scene: Scene) -> list[str]:
+    return [v.config for v in pull_variants(scene)]
+
+
 def start_systems(scene: Scene, observers=None) -> tuple[Lattice, list[SystemSpec]]:
     """One held system per configuration at its start state: the lattice, or its free-ended rest state."""
     proto: PullProtocol = scene.protocol  # type: ignore[assignment]
     asm = scene.assembly
     lattice = Lattice(asm.columns, asm.rows, scene.model.diameter)
-    variants = default_variants(scene)
+    variants = pull_variants(scene)
     ends = lattice.left | lattice.right
     hold = np.where(ends, CLAMP if proto.ends == "clamp" else HOLD_X, 0)
     end = np.where(lattice.left, LEFT_END, np.where(lattice.right, RIGHT_END, NOT_END))
@@ -372,6 +528,8 @@ class PullResult:
 
     systems: list[dict]
     curves: list[dict]
+    method: str
+    pareto_front: list[str]
     origin: str
     move: str
     L0: float
@@ -397,14 +555,27 @@ class PullResult:
         def num(v, spec):
             return "-" if v is None else format(v, spec)
 
-        lines = [f"{'config':<24}{'Y1':>10}{'F_max':>12}{'s(F_max)':>12}{'s(split)':>12}{'work':>12}{'points':>8}"]
-        for sy in self.systems:
+        many = len(self.systems) > MAX_LISTED
+        shown = [sy for sy in self.systems if sy.get("pareto") or sy["config"] in TABLE1_Y1] if many else self.systems
+        speed = f"{'speed':>9}" if self.method == "dynamic" else ""
+        head = f"{'config':<24}{speed}{'Y1':>10}{'F_max':>12}{'s(F_max)':>12}{'s(split)':>12}{'work':>12}{'points':>8}"
+        lines = [head + ("  front" if len(self.systems) > 1 else "")]
+        for sy in shown:
             cfg = sy["config"] if len(sy["config"]) <= 23 else sy["config"][:20] + "..."
             lines.append(
-                f"{cfg:<24}{num(sy.get('Y1'), '.5g'):>10}{num(sy.get('F_max'), '.6g'):>12}"
+                f"{cfg:<24}{format(sy['speed'], '>9.3g') if speed else ''}{num(sy.get('Y1'), '.5g'):>10}"
+                f"{num(sy.get('F_max'), '.6g'):>12}"
                 f"{num(sy.get('strain_at_F_max'), '.4g'):>12}{num(sy.get('separation_strain'), '.4g'):>12}"
                 f"{num(sy.get('work_to_peak'), '.4g'):>12}{sy['points']:>8}"
+                + ("  *" if sy.get("pareto") and len(self.systems) > 1 else "")
             )
+        if many:
+            lines.append(
+                f"({len(shown)} of {len(self.systems)} systems shown: the paper's Table 1 configurations and the "
+                "Pareto front (*: no other has both a larger Y1 and a larger F_max); every one is in results.json "
+                "and pull.csv)"
+            )
+            return "\n".join(lines + [n for n in self.notes if n.split(":")[0] in {sy["config"] for sy in shown}])
         lines += [f"{sy['config']}: {sy['failure']}" for sy in self.systems if "failure" in sy]
         return "\n".join(lines + self.notes)
 
@@ -412,15 +583,21 @@ class PullResult:
         """pull.csv (every accepted point) and, unless output.plot = false, pull.png."""
         cols: dict[str, list] = {"system": [], "config": [], "strain": [], "L": [], "F": [], "contacts": [],
                                  "connected": [], "converged": []}  # fmt: skip
+        if self.method == "dynamic":
+            cols = {"system": [], "config": [], "speed": [], **{k: [] for k in list(cols)[2:]}}
         for b, (sy, c) in enumerate(zip(self.systems, self.curves, strict=True)):
             for j in range(len(c["F"])):
                 cols["system"].append(b)
                 cols["config"].append(sy["config"])
+                if "speed" in cols:
+                    cols["speed"].append(sy["speed"])
                 for name in ("strain", "L", "F", "contacts", "connected", "converged"):
                     cols[name].append(c[name][j])
         io.write_csv(out_dir / "pull.csv", cols)
         if scene.output.plot:
             plot_pull(self, out_dir / "pull.png")
+            if sum(sy.get("pareto") is not None for sy in self.systems) > 1:
+                plot_strength_map(self, out_dir / "strength_map.png")
 
 
 def plot_pull(result: PullResult, path) -> None:
@@ -431,18 +608,56 @@ def plot_pull(result: PullResult, path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=120)
+    many = len(result.systems) > MAX_LISTED
     for b, (sy, c) in enumerate(zip(result.systems, result.curves, strict=True)):
         if not c["F"]:
             continue
         color = f"C{b % 10}"
-        ax.plot(c["strain"], c["F"], ".-", color=color, ms=3, lw=0.8, label=f"{sy['config'][:24]}  C={sy['C']:.3f}")
+        label = f"{sy['config'][:24]}  C={sy['C']:.3f}" + (f"  v={sy['speed']:.3g}" if "speed" in sy else "")
+        ax.plot(c["strain"], c["F"], ".-" if not many else "-", color=color, ms=3, lw=0.8 if not many else 0.4,
+                label=None if many else label)  # fmt: skip
         ax.plot([sy["strain_at_F_max"]], [sy["F_max"]], "*", color=color, ms=10)
         if sy.get("separation_strain") is not None:
             ax.axvline(sy["separation_strain"], color=color, ls="--", lw=0.8)
     ax.set_xlabel("strain L / L_start - 1")
     ax.set_ylabel("F (tension on the end columns)")
     ax.set_title("pull: F against strain (star: peak; dashed: separation)")
-    ax.legend(fontsize=7)
+    if not many:
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_strength_map(result: PullResult, path) -> None:
+    """Y1 against F_max, one point per system, coloured by C; the Pareto front joined and ringed,
+    the paper's Table 1 configurations labelled."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = [sy for sy in result.systems if sy.get("pareto") is not None]
+    fig, ax = plt.subplots(figsize=(6.4, 4.8), dpi=120)
+    groups = sorted({sy.get("speed") for sy in pts}, key=lambda v: -1 if v is None else v)
+    for g, speed in enumerate(groups):
+        mine = [sy for sy in pts if sy.get("speed") == speed]
+        marker = "os^vD"[g % 5]
+        sc = ax.scatter([sy["F_max"] for sy in mine], [sy["Y1"] for sy in mine], c=[sy["C"] for sy in mine],
+                        cmap="viridis", s=18, marker=marker, vmin=0, vmax=max(sy["C"] for sy in pts) or 1,
+                        label=None if speed is None else f"end speed {speed:g}")  # fmt: skip
+        front = sorted((sy for sy in mine if sy["pareto"]), key=lambda sy: sy["F_max"])
+        ax.plot([sy["F_max"] for sy in front], [sy["Y1"] for sy in front], "-", color="C3", lw=1, zorder=0)
+        ax.scatter([sy["F_max"] for sy in front], [sy["Y1"] for sy in front], s=70, facecolors="none",
+                   edgecolors="C3", lw=1.2, label="Pareto front" if g == 0 else None)  # fmt: skip
+    for sy in pts:
+        if sy["config"] in TABLE1_Y1:
+            ax.annotate(sy["config"], (sy["F_max"], sy["Y1"]), fontsize=6, xytext=(4, 3), textcoords="offset points")
+    fig.colorbar(sc, ax=ax, label="C (interstitial fraction)")
+    ax.set_xlabel("F_max (peak tension)")
+    ax.set_ylabel("Y1 (initial modulus, Eq. 15)")
+    ax.set_title("stiff and strong: Y1 against F_max (ringed: the Pareto front)")
+    ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -462,21 +677,58 @@ def pull(scene: Scene, observers: list[Attached] | None = None, resume: dict | N
     if meta.get("stage") == "pull":  # the start positions come from the checkpoint
         for spec, x in zip(specs, np.asarray(resume["sim"]["pull_x"]), strict=True):
             spec.positions = x.copy()
+    dynamic = scene.protocol.method == "dynamic"
+    per_config, speeds = specs, None
+    if dynamic:  # one system per (configuration, speed), configuration-major as pull_dynamic builds them
+        speeds = [v for _ in per_config for v in scene.protocol.speeds]
+        specs = [sp for sp in per_config for _ in scene.protocol.speeds]
     try:
-        curves, L_start, rounds = pull_systems(scene, specs, observers, resume if meta.get("stage") == "pull" else None)
+        if dynamic:
+            again = resume if meta.get("stage") == "dynamic" else None
+            curves, L_start, rounds, _ = pull_dynamic(scene, per_config, observers, again)
+        else:
+            curves, L_start, rounds = pull_systems(
+                scene, specs, observers, resume if meta.get("stage") == "pull" else None
+            )
     except interrupts.RunInterrupted as exc:
         curves = [PullCurve(**c) for c in exc.state["meta"]["curves"]]
         L_start = exc.state["meta"]["L_start"]
-        exc.state["result"] = _result(scene, lattice, specs, curves, L_start, start, exc.state["meta"]["rounds"])
+        rounds = exc.state["meta"]["rounds"]
+        exc.state["result"] = _result(scene, lattice, specs, curves, L_start, start, rounds, speeds)
         exc.state["result"].complete = False
         raise
-    return _result(scene, lattice, specs, curves, L_start, start, rounds)
+    return _result(scene, lattice, specs, curves, L_start, start, rounds, speeds)
 
+
+MAX_LISTED = 12  # above this many systems the summary and the curves' legend list only the notable ones
 
 # A rest state this far from the lattice is not the lattice's strip: it folded or sheared as it settled.
 FOLDED_L_REL = 0.01  # |L*/L0 - 1|; an intact strip's is ~6e-4
 FOLDED_SPREAD = 0.05  # the x spread of an end column, in D (intact: ~1e-3), before pull puts it at its mean
 LATE_PEAK = 2.0  # the peak strain over the first opening's: intact strips 1.0-1.3
+
+
+def mark_pareto(systems: list[dict], tol: float = 0.0) -> None:
+    """Set each system's ``pareto``: True where no other system is at least as stiff and as strong and
+    clearly more of one (the upper-right front of Y1 against F_max; among the systems of one end speed,
+    dynamic); None without both numbers. Differences within ``tol`` (relative) are ties: a system is
+    dominated only by one that is no more than tol below it on either axis and more than tol above it
+    on one, so the front does not hinge on digits the settles do not resolve."""
+
+    def dominates(o: dict, me: dict) -> bool:
+        (y, f), (oy, of) = (me["Y1"], me["F_max"]), (o["Y1"], o["F_max"])
+        ey, ef = tol * abs(y), tol * abs(f)
+        return oy >= y - ey and of >= f - ef and (oy > y + ey or of > f + ef)
+
+    for sy in systems:
+        if None in (sy.get("Y1"), sy.get("F_max")):
+            sy["pareto"] = None
+            continue
+        sy["pareto"] = not any(
+            o is not sy and o.get("speed") == sy.get("speed") and None not in (o.get("Y1"), o.get("F_max"))
+            and dominates(o, sy)
+            for o in systems
+        )  # fmt: skip
 
 
 def _flags(spec: SystemSpec, sy: dict) -> list[str]:
@@ -511,14 +763,19 @@ def _flags(spec: SystemSpec, sy: dict) -> list[str]:
     return notes
 
 
-def _result(scene, lattice, specs, curves, L_start, start, rounds: int) -> PullResult:
+def _result(scene, lattice, specs, curves, L_start, start, rounds: int, speeds=None) -> PullResult:
     proto: PullProtocol = scene.protocol  # type: ignore[assignment]
     A0 = analysis.A0_PER_D2 * scene.model.diameter**2
     systems = []
-    for spec, c, L_s in zip(specs, curves, L_start, strict=True):
+    for b, (spec, c, L_s) in enumerate(zip(specs, curves, L_start, strict=True)):
         sy = {"config": spec.label["config"], "C": spec.label["C"]}
+        if speeds is not None:
+            sy.update(speed=speeds[b], strain_rate=speeds[b] / L_s)
         sy.update(summarise(c, L_s, lattice.L0, A0, proto.fit_points, scene.model.cutoff))
+        if speeds is not None and "strain_at_F_max" in sy:
+            sy["peak_resolved_to"] = proto.increment  # the sample spacing: no refinement in MD
         systems.append(sy)
+    mark_pareto(systems, proto.front_tol)
     notes = [
         f"{sy['config']}: some FIRE settles did not meet force_tol"
         for sy in systems
@@ -527,6 +784,8 @@ def _result(scene, lattice, specs, curves, L_start, start, rounds: int) -> PullR
     for spec, sy in zip(specs, systems, strict=True):
         notes += _flags(spec, sy)
     return PullResult(
+        method=proto.method,
+        pareto_front=[sy["config"] for sy in systems if sy.get("pareto")],
         systems=systems,
         curves=[asdict(c) for c in curves],
         origin=proto.origin,
