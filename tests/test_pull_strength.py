@@ -144,6 +144,12 @@ def test_a_small_strength_map_writes_its_plot_and_front(tmp_path):
     for sy in front:  # nothing beats a front member clearly on both axes
         assert not any(o["Y1"] > sy["Y1"] * (1 + tol) and o["F_max"] > sy["F_max"] * (1 + tol) for o in res.systems)
     assert "front" in res.summary().splitlines()[0]
+    by = {sy["config"]: sy for sy in res.systems}
+    for cfg, sy in by.items():  # a placement and its up-down mirror image are the same strip
+        cols = cfg.split()
+        mirror = by[" ".join(c[::-1] for c in cols)]
+        assert sy["F_max"] == pytest.approx(mirror["F_max"], rel=1e-6)
+        assert sy["Y1"] == pytest.approx(mirror["Y1"], rel=1e-5)
 
 
 @pytest.mark.parametrize(

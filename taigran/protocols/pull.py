@@ -572,8 +572,8 @@ class PullResult:
         if many:
             lines.append(
                 f"({len(shown)} of {len(self.systems)} systems shown: the paper's Table 1 configurations and the "
-                "Pareto front (*: no other has both a larger Y1 and a larger F_max); every one is in results.json "
-                "and pull.csv)"
+                "Pareto front, *: no other is as stiff and as strong and clearly more of one; every system is in "
+                "results.json and pull.csv)"
             )
             return "\n".join(lines + [n for n in self.notes if n.split(":")[0] in {sy["config"] for sy in shown}])
         lines += [f"{sy['config']}: {sy['failure']}" for sy in self.systems if "failure" in sy]
@@ -650,9 +650,18 @@ def plot_strength_map(result: PullResult, path) -> None:
         ax.plot([sy["F_max"] for sy in front], [sy["Y1"] for sy in front], "-", color="C3", lw=1, zorder=0)
         ax.scatter([sy["F_max"] for sy in front], [sy["Y1"] for sy in front], s=70, facecolors="none",
                    edgecolors="C3", lw=1.2, label="Pareto front" if g == 0 else None)  # fmt: skip
-    for sy in pts:
-        if sy["config"] in TABLE1_Y1:
-            ax.annotate(sy["config"], (sy["F_max"], sy["Y1"]), fontsize=6, xytext=(4, 3), textcoords="offset points")
+    table1 = list(TABLE1_Y1)
+    marked = [sy for sy in pts if sy["config"] in TABLE1_Y1 and sy.get("speed") == groups[0]]
+    if marked:  # the paper's configurations as T1..T6 (Table 1's row order), named in a corner box
+        ax.scatter([sy["F_max"] for sy in marked], [sy["Y1"] for sy in marked], marker="x", color="k", s=30,
+                   lw=1, label="the paper's Table 1 (T1..T6)")  # fmt: skip
+        names = []
+        for sy in marked:
+            tag = f"T{table1.index(sy['config']) + 1}"
+            ax.annotate(tag, (sy["F_max"], sy["Y1"]), fontsize=7, xytext=(-14, -11), textcoords="offset points")
+            names.append(f"{tag} {sy['config']}")
+        ax.text(0.02, 0.45, "\n".join(sorted(names)), transform=ax.transAxes, fontsize=6, family="monospace",
+                va="top")  # fmt: skip
     fig.colorbar(sc, ax=ax, label="C (interstitial fraction)")
     ax.set_xlabel("F_max (peak tension)")
     ax.set_ylabel("Y1 (initial modulus, Eq. 15)")
