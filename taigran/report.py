@@ -197,6 +197,9 @@ def build_report(records: dict, out_dir: Path, figures: Path, command: str) -> s
         + "). Nothing here is tuned towards the paper's numbers; every statement below is computed from "
         "the tables beside it.",
         "",
+        "Beyond the paper: how strong these strips are, pulled past their peak force, and whether a stiff "
+        "placement is also a strong one (the 120 placements at C = 0.2): [STRENGTH.md](STRENGTH.md).",
+        "",
         "## How each number is made",
         "",
         "- **Strains from each system's own rest length.** The binding pulls every strip shorter than the",
