@@ -195,6 +195,19 @@ def _length(x: np.ndarray, left: np.ndarray, right: np.ndarray) -> float:
     return float(x[right, 0].mean() - x[left, 0].mean())
 
 
+class _Compiled(Attached):
+    """An observer of a later FIRE round: its kernels compiled in the first, so the driver's
+    "compiling" report before a round's first chunk is not passed on."""
+
+    def __init__(self, attached: Attached):
+        inner = attached.observer
+
+        def observer(sim, progress):
+            return None if progress.phase == "compiling" else inner(sim, progress)
+
+        super().__init__(observer, attached.interval)
+
+
 def pull_systems(
     scene: Scene,
     specs: list[SystemSpec],
@@ -269,7 +282,8 @@ def pull_systems(
         fire.v.fill(0)
         fire._init(min(dt * 10, t_c / 10))
         try:
-            drive(fire, cap, None, observers, proto.chunk_steps, f"pull (round {rounds + 1}, FIRE)")
+            watching = observers if rounds == 0 else [_Compiled(a) for a in observers or []]
+            drive(fire, cap, None, watching, proto.chunk_steps, f"pull (round {rounds + 1}, FIRE)")
         except interrupts.RunInterrupted as exc:
             exc.state.update(state())
             raise
