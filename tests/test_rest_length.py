@@ -29,6 +29,7 @@ def test_free_rest_length_against_the_root_of_settled_f_of_l(free_and_root):
     assert abs(free.F_left[0]) < 1e-7 and abs(free.F_right[0]) < 1e-7  # nothing holds the free ends
     # The binding pulls the strip ~6e-4 shorter than the lattice (measured -6.232e-4 free, -6.112e-4 root).
     assert -7e-4 < free.relative[0] < -5e-4
+    assert root.converged.all() and root.last_move[0] < 1e-7 * root.L_root[0]
     F = root.F_pair[0]
     assert F[0] < 0 < F[1] and root.contacts_pair[0, 0] == root.contacts_pair[0, 1] == 29  # one branch, bracketed
     # The last pair is L (1 -/+ 1e-7) about the previous round's root: |F| ~ slope x 4e-7 ~ 1e-5 at each,
@@ -106,3 +107,15 @@ def test_window_regime_on_synthetic_lines():
 def test_new_keys_are_validated(key, value):
     with pytest.raises(InputError, match=key):
         load_scene("strain", {f"protocol.{key}": value})
+
+
+def test_a_root_the_secant_did_not_pin_down_is_not_converged():
+    """Equal tensions (a flat F(L)), a last step beyond the pair, or a pair across a kink: not a rest length."""
+    ok = dict(L0=4.33, L_pair=np.array([[0.999, 1.001]]), F_pair=np.array([[-1.0, 1.0]]), rounds=2)
+    good = rest.RootResult(np.array([1.0]), contacts_pair=np.array([[29, 29]]), last_move=np.array([5e-4]), **ok)
+    assert good.converged.tolist() == [True]
+    far = rest.RootResult(np.array([1.0]), contacts_pair=None, last_move=np.array([2e-3]), **ok)
+    kink = rest.RootResult(np.array([1.0]), contacts_pair=np.array([[29, 28]]), last_move=np.array([0.0]), **ok)
+    flat = dict(ok, F_pair=np.array([[1.0, 1.0]]))
+    stalled = rest.RootResult(np.array([np.nan]), contacts_pair=None, last_move=np.array([np.nan]), **flat)
+    assert [r.converged[0] for r in (far, kink, stalled)] == [False, False, False]

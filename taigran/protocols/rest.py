@@ -115,7 +115,10 @@ def rest_state(
     if getattr(scene.protocol, "rest_method", "free") != "root":
         return free
     root = rest_length_by_root(scene, variants, guess=free.L_star, rounds=2)
-    return dataclasses.replace(free, L_star=root.L_root, method="root", L_free=free.L_star)
+    # A root the secant did not pin down (stalled, diverging, or across a kink) is no rest length:
+    # the variant is reported as not converged, with the free settle's L* kept beside it.
+    converged = free.converged & root.converged
+    return dataclasses.replace(free, L_star=root.L_root, method="root", L_free=free.L_star, converged=converged)
 
 
 def rest_lengths(scene: Scene, variants: list[Variant] | None = None) -> np.ndarray:
@@ -133,6 +136,17 @@ class RootResult:
     F_pair: np.ndarray  # (V, 2) the settled tension there
     contacts_pair: np.ndarray | None  # (V, 2)
     rounds: int
+    last_move: np.ndarray | None = None  # (V,) how far the last secant step moved the root
+
+    @property
+    def converged(self) -> np.ndarray:
+        """(V,) a finite root from a pair with distinct tensions on one branch, which the last secant
+        step moved by no more than the pair's half-width (so the pair brackets it to the settle
+        tolerance); False where the search stalled, diverged or crossed a kink."""
+        half = np.abs(self.L_pair[:, 1] - self.L_pair[:, 0]) / 2
+        move = np.zeros_like(half) if self.last_move is None else self.last_move
+        distinct = self.F_pair[:, 1] != self.F_pair[:, 0]
+        return np.isfinite(self.L_root) & distinct & (move <= half) & self.one_branch
 
     @property
     def one_branch(self) -> np.ndarray:
@@ -187,5 +201,8 @@ def rest_length_by_root(
         pair = centre[:, None] * np.array([1.0 - h, 1.0 + h])[None, :]
         F, m = held_tension(scene, variants, pair)
         contacts = None if m.contacts is None else m.contacts.reshape(pair.shape)
-        centre = pair[:, 0] - F[:, 0] * (pair[:, 1] - pair[:, 0]) / (F[:, 1] - F[:, 0])
-    return RootResult(centre, lattice.L0, pair, F, contacts, rounds)
+        before = centre
+        with np.errstate(divide="ignore", invalid="ignore"):  # equal tensions: flagged by RootResult.converged
+            centre = pair[:, 0] - F[:, 0] * (pair[:, 1] - pair[:, 0]) / (F[:, 1] - F[:, 0])
+        move = np.abs(centre - before)
+    return RootResult(centre, lattice.L0, pair, F, contacts, rounds, move)

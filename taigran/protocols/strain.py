@@ -464,10 +464,11 @@ def _strain_result(scene: Scene, lattice: Lattice, specs, m: Measured, start: fl
     result.notes += kink_notes(fits)
     result.notes += undetermined_notes(fits)
     if rest is not None and not rest.converged.all():
-        result.notes.append(
-            f"rest length: {int((~rest.converged).sum())} of {rest.converged.size} free-ended settles did not meet "
-            f"force_tol {proto.force_tol:g}; their L* is approximate"
-        )
+        why = f"free-ended settles did not meet force_tol {proto.force_tol:g}"
+        if rest.method == "root":
+            why = f"rest lengths were not pinned down ({why}, or the secant root of F(L) stalled or crossed a kink)"
+        result.notes.append(f"rest length: {int((~rest.converged).sum())} of {rest.converged.size} {why}; "
+                            "their L* is approximate")  # fmt: skip
     result.error = m.error
     return result
 
