@@ -1,0 +1,555 @@
+"""Trajectories for ParaView and OVITO: an observer that writes one file per frame (``TrajectoryWriter``).
+
+Formats (``--traj-format``):
+
+- ``vtu`` (default): ``DIR/grains_00000.vtu, ...``, VTK XML UnstructuredGrid, one vertex cell per
+  grain at z = 0, binary appended data, point data ``diameter``, ``type`` (0 A, 1 E, 2 I),
+  ``end`` (0 none, 1 left, 2 right), ``velocity``, ``force``, ``system`` and ``grain``; beside it
+  the force network ``DIR/network_00000.vtp`` (VTK XML PolyData), one line per interacting pair
+  whose centres are closer than ``near`` contact distances, with cell data ``normal_force``
+  (> 0 compression, < 0 tension), ``kind`` (0 contact: the pair overlaps; 1 binding),
+  ``force`` (on i from j), ``i``, ``j``, ``system``. ``DIR/grains.pvd`` and ``DIR/network.pvd``
+  index the frames with their times, rewritten after every frame.
+- ``lammps``: ``DIR/grains_00000.lammpstrj``, LAMMPS ``dump custom`` text (OVITO, ASE).
+- ``xyz``: ``DIR/grains_00000.xyz``, extended XYZ (``Lattice=``, ``Properties=``; ASE, OVITO).
+
+In the text formats ``type`` is 1 A, 2 E, 3 I (LAMMPS numbers types from 1). Every value comes
+from the engine (``positions``, ``velocities``, ``forces``, ``pair_forces``: its own pair law,
+through :func:`taigran.render.bond_lines`), at full precision. During FIRE the velocities are
+the engine's (the minimiser's are fictitious and not written).
+
+Frames follow the driver: one every ``--traj-every`` steps (FIRE: iterations) and the final
+state, in MD and FIRE alike, for one system (``--system K``) or the whole batch (``--traj-all``).
+Each file is written under a temporary name and renamed into place, so a run killed at any
+moment leaves every earlier frame, and an index listing exactly those, readable.
+
+The ``.pvd`` times run through the whole run: the simulated time during MD, the iteration count
+during FIRE (which has no physical time), each stage of a protocol starting where the one
+before ended, so ParaView's time slider never goes back. A frame's own time and step are in
+its field data (``time``, ``step``) and the text formats' headers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..render import bond_lines
+from . import Attached, Progress
+
+FORMATS = ("vtu", "lammps", "xyz")
+DEFAULT_TRAJ_EVERY = 1000
+DEFAULT_NEAR = 1.2  # the network's range in contact distances: touching pairs and those just apart
+GRAINS = "grains_{:05d}"
+NETWORK = "network_{:05d}"
+SUFFIX = {"vtu": ".vtu", "lammps": ".lammpstrj", "xyz": ".xyz"}
+CONTACT, BINDING = 0, 1
+VTK_VERTEX, VTK_LINE = 1, 3
+
+
+@dataclass
+class Frame:
+    """What one frame holds: M grains (one system, or the batch's systems one after another)."""
+
+    step: int  # MD steps or FIRE iterations of the furthest system written
+    time: float  # simulated time of that system
+    unit: str  # "step" or "iteration"
+    positions: np.ndarray  # (M, 2)
+    velocities: np.ndarray  # (M, 2)
+    forces: np.ndarray  # (M, 2)
+    diameters: np.ndarray  # (M,)
+    types: np.ndarray  # (M,) taigran's codes 0 A, 1 E, 2 I
+    ends: np.ndarray  # (M,)
+    system: np.ndarray  # (M,)
+    grain: np.ndarray  # (M,) index within its system
+    i: np.ndarray  # (P,) pair ends, indices into the M grains
+    j: np.ndarray
+    normal: np.ndarray  # (P,) normal force, > 0 compression
+    pair_force: np.ndarray  # (P, 2) force on i from j
+    kind: np.ndarray  # (P,) CONTACT or BINDING
+
+
+# ------------------------------------------------------------------ reading the engine
+def read_frame(sim, systems: list[int], progress: Progress | None = None, near: float = DEFAULT_NEAR) -> Frame:
+    """The listed systems of ``sim`` at its current state, from the engine's own accessors."""
+    st = sim.st
+    N = sim.N
+    pos, vel, frc = sim.positions(), sim.velocities(), sim.forces()
+    diam, types, ends = st.diam.to_numpy().astype(float), st.gtype.to_numpy(), st.end.to_numpy()
+    steps = np.asarray(progress.steps if progress is not None and progress.steps is not None else sim.steps)
+    own = np.asarray(sim.steps) * np.asarray(sim.dts)
+    furthest = max(systems, key=lambda b: (int(steps[b]), float(own[b])))
+    # Pair ends become rows of the frame: system systems[k] starts at row k N.
+    pairs = [_network(pos[b], diam[b], sim.pair_forces(b), near, k * N) for k, b in enumerate(systems)]
+    cat = np.concatenate
+    return Frame(
+        step=int(steps[furthest]),
+        time=float(own[furthest]),
+        unit=progress.unit if progress is not None else "step",
+        positions=cat([pos[b] for b in systems]),
+        velocities=cat([vel[b] for b in systems]),
+        forces=cat([frc[b] for b in systems]),
+        diameters=cat([diam[b] for b in systems]),
+        types=cat([types[b] for b in systems]).astype(np.int32),
+        ends=cat([ends[b] for b in systems]).astype(np.int32),
+        system=np.repeat(np.asarray(systems, np.int32), N),
+        grain=np.tile(np.arange(N, dtype=np.int32), len(systems)),
+        i=cat([p["i"] for p in pairs]).astype(np.int64),
+        j=cat([p["j"] for p in pairs]).astype(np.int64),
+        normal=cat([p["normal"] for p in pairs]).astype(float),
+        pair_force=cat([p["pair_force"] for p in pairs]).reshape(-1, 2),
+        kind=cat([p["kind"] for p in pairs]).astype(np.int32),
+    )
+
+
+def _network(pos: np.ndarray, diam: np.ndarray, pairs, near: float, first: int) -> dict:
+    """One system's pairs within ``near`` contact distances: bond_lines on the engine's pair forces."""
+    ij, f = pairs
+    i, j, normal = bond_lines(pos, diam, ij, f, near)
+    # The vector force of each kept pair, looked up by its (i, j) among the engine's pairs (sorted, unique).
+    key = ij[:, 0] * len(pos) + ij[:, 1]
+    order = np.argsort(key, kind="stable")
+    at = order[np.searchsorted(key[order], i * len(pos) + j)] if len(i) else np.zeros(0, np.int64)
+    dist = np.linalg.norm(pos[i] - pos[j], axis=1)
+    kind = np.where(dist < 0.5 * (diam[i] + diam[j]), CONTACT, BINDING)
+    return {"i": i + first, "j": j + first, "normal": normal, "pair_force": f[at].reshape(-1, 2), "kind": kind}
+
+
+# ------------------------------------------------------------------ writing, each file atomically
+def _replace_into(tmp: str | os.PathLike, final: Path) -> Path:
+    """Rename a finished temporary file into place (atomic on one file system)."""
+    os.replace(tmp, final)
+    return final
+
+
+def _xyz3(a: np.ndarray) -> np.ndarray:
+    """(M, 2) vectors as (M, 3) with z = 0, C order: the interleaved layout VTK reads."""
+    out = np.zeros((len(a), 3))
+    out[:, :2] = a
+    return out
+
+
+def _vtk_file(path: Path, kind):
+    """A pyevtk VtkFile at a temporary name beside ``path`` (pyevtk adds the extension)."""
+    from pyevtk.vtk import VtkFile
+
+    return VtkFile(str(path.parent / f".{path.stem}.tmp"), kind)
+
+
+def _append_arrays(w, arrays: list[tuple[str, np.ndarray]]) -> None:
+    """The appended binary blocks, in the order their headers were added.
+
+    pyevtk's own appendData packs 3-vectors value by value in Python (about 1 s per frame of
+    10^5 grains); its low-level ``appendHeader`` writes the block's size and leaves the data to
+    the caller, which writes NumPy's bytes in one call.
+    """
+    for _, a in arrays:
+        a = np.ascontiguousarray(a)
+        w.appendHeader(a.dtype.name, len(a), a.shape[1] if a.ndim == 2 else 1)
+        w.xml.stream.write(a.tobytes())
+
+
+_ELEMENTS = ("Points", "Cells", "Lines")  # the other sections are Point, Cell or Field data
+
+
+def _headers(w, section: str, arrays: list[tuple[str, np.ndarray]]) -> None:
+    """One section's DataArray headers (format appended, offsets counted by pyevtk)."""
+    if section in _ELEMENTS:
+        w.openElement(section)
+    else:
+        w.openData(section)
+    for name, a in arrays:
+        if section == "Field":
+            _field_header(w, name, a)
+        else:
+            w.addHeader(name, a.dtype.name, len(a), a.shape[1] if a.ndim == 2 else 1)
+    if section in _ELEMENTS:
+        w.closeElement(section)
+    else:
+        w.closeData(section)
+
+
+def _field_header(w, name: str, a: np.ndarray) -> None:
+    """pyevtk's addHeader with ``NumberOfTuples``, without which VTK reads a field array as empty."""
+    from pyevtk.vtk import np_to_vtk
+
+    dtype = np_to_vtk[a.dtype.name]
+    w.xml.openElement("DataArray")
+    w.xml.addAttributes(Name=name, NumberOfTuples=len(a), NumberOfComponents=1, type=dtype.name,
+                        format="appended", offset=w.offset)  # fmt: skip
+    w.xml.closeElement()
+    w.offset += len(a) * dtype.size + 8  # the block and its UInt64 size, as addHeader counts
+
+
+def _field_data(frame: Frame) -> list[tuple[str, np.ndarray]]:
+    return [("time", np.array([frame.time])), ("step", np.array([frame.step], np.int64))]
+
+
+def write_vtu(path: Path, frame: Frame) -> Path:
+    """The grains as a VTK XML UnstructuredGrid of vertex cells (binary appended data)."""
+    from pyevtk.vtk import VtkUnstructuredGrid
+
+    M = len(frame.positions)
+    points = [("points", _xyz3(frame.positions))]
+    cells = [
+        ("connectivity", np.arange(M, dtype=np.int64)),
+        ("offsets", np.arange(1, M + 1, dtype=np.int64)),
+        ("types", np.full(M, VTK_VERTEX, np.uint8)),
+    ]
+    point_data = [
+        ("diameter", frame.diameters.astype(float)),
+        ("type", frame.types.astype(np.int32)),
+        ("end", frame.ends.astype(np.int32)),
+        ("velocity", _xyz3(frame.velocities)),
+        ("force", _xyz3(frame.forces)),
+        ("system", frame.system.astype(np.int32)),
+        ("grain", frame.grain.astype(np.int32)),
+    ]
+    field = _field_data(frame)
+    w = _vtk_file(path, VtkUnstructuredGrid)
+    w.openGrid()
+    _headers(w, "Field", field)  # before the piece, where VTK's own writer puts it
+    w.openPiece(npoints=M, ncells=M)
+    _headers(w, "Points", points)
+    _headers(w, "Cells", cells)
+    _headers(w, "Point", point_data)
+    w.closePiece()
+    w.closeGrid()
+    _append_arrays(w, field + points + cells + point_data)
+    w.save()
+    return _replace_into(w.getFileName(), path)
+
+
+def write_vtp(path: Path, frame: Frame) -> Path:
+    """The force network as VTK XML PolyData: the frame's grains as points, one line per pair."""
+    from pyevtk.vtk import VtkPolyData
+
+    M, P = len(frame.positions), len(frame.i)
+    points = [("points", _xyz3(frame.positions))]
+    lines = [
+        ("connectivity", np.column_stack([frame.i, frame.j]).astype(np.int64).ravel()),
+        ("offsets", np.arange(2, 2 * P + 1, 2, dtype=np.int64)),
+    ]
+    cell_data = [
+        ("normal_force", frame.normal.astype(float)),
+        ("kind", frame.kind.astype(np.int32)),
+        ("force", _xyz3(frame.pair_force)),
+        ("i", frame.grain[frame.i].astype(np.int32)),
+        ("j", frame.grain[frame.j].astype(np.int32)),
+        ("system", frame.system[frame.i].astype(np.int32)),
+    ]
+    field = _field_data(frame)
+    w = _vtk_file(path, VtkPolyData)
+    w.openGrid()
+    _headers(w, "Field", field)
+    w.openPiece(npoints=M, nlines=P)
+    _headers(w, "Points", points)
+    _headers(w, "Lines", lines)
+    _headers(w, "Cell", cell_data)
+    w.closePiece()
+    w.closeGrid()
+    _append_arrays(w, field + points + lines + cell_data)
+    w.save()
+    return _replace_into(w.getFileName(), path)
+
+
+def write_pvd(path: Path, entries: list[tuple[float, str]]) -> Path:
+    """A ParaView collection: ``entries`` are (time, file name in the same folder)."""
+    from pyevtk.vtk import VtkGroup
+
+    tmp = path.parent / f".{path.stem}.tmp"
+    g = VtkGroup(str(tmp))
+    for t, name in entries:
+        g.addFile(str(path.parent / name), sim_time=repr(float(t)))
+    g.save()
+    return _replace_into(f"{tmp}.pvd", path)
+
+
+def _box(frame: Frame) -> np.ndarray:
+    """A box around every grain with a radius to spare, z from -r to r: [[lo, hi] x 3]."""
+    r = float(frame.diameters.max()) / 2 if len(frame.diameters) else 0.5
+    lo, hi = frame.positions.min(axis=0) - r, frame.positions.max(axis=0) + r
+    return np.array([[lo[0], hi[0]], [lo[1], hi[1]], [-r, r]])
+
+
+def _ids(frame: Frame) -> np.ndarray:
+    """Particle ids from 1, unique in the frame: system s, grain g of N is s N + g + 1."""
+    n = int(frame.grain.max()) + 1 if len(frame.grain) else 1
+    return frame.system.astype(np.int64) * n + frame.grain + 1
+
+
+def _text_columns(frame: Frame) -> np.ndarray:
+    M = len(frame.positions)
+    zero = np.zeros(M)
+    return np.column_stack(
+        [
+            frame.positions,
+            zero,
+            frame.diameters / 2,
+            frame.velocities,
+            zero,
+            frame.forces,
+            zero,
+        ]
+    )
+
+
+def _write_text(path: Path, header: str, ints: list[np.ndarray], floats: np.ndarray, after: list[np.ndarray]) -> Path:
+    """Rows of integers, floats at full precision (%.17g round-trips a double), integers; atomically."""
+    M = len(floats)
+    row = " ".join(["%d"] * len(ints) + ["%.17g"] * floats.shape[1] + ["%d"] * len(after))
+    table = np.empty((M, len(ints) + floats.shape[1] + len(after)), dtype=object)
+    for k, col in enumerate(ints):
+        table[:, k] = col.astype(np.int64)
+    table[:, len(ints) : len(ints) + floats.shape[1]] = floats
+    for k, col in enumerate(after):
+        table[:, len(ints) + floats.shape[1] + k] = col.astype(np.int64)
+    tmp = path.parent / f".{path.name}.tmp"
+    with open(tmp, "w") as fh:
+        fh.write(header)
+        if M:
+            fh.write(("\n".join([row] * M) % tuple(table.ravel())) + "\n")
+    return _replace_into(tmp, path)
+
+
+def write_lammps(path: Path, frame: Frame) -> Path:
+    """LAMMPS ``dump custom`` text of one frame (OVITO and ASE read it).
+
+    ``vz`` and ``fz`` are written (as 0) beside the brief's 2-D columns because ASE reads
+    velocities and forces only as whole x, y, z triples; ``i_end`` and ``i_system`` are LAMMPS
+    custom integer properties (OVITO shows them by name, ASE keeps them as arrays).
+    """
+    box = _box(frame)
+    header = (
+        f"ITEM: TIMESTEP\n{frame.step}\nITEM: NUMBER OF ATOMS\n{len(frame.positions)}\n"
+        "ITEM: BOX BOUNDS ff ff ff\n"
+        + "".join(f"{float(lo)!r} {float(hi)!r}\n" for lo, hi in box)
+        + "ITEM: ATOMS id type "
+        "x y z radius vx vy vz fx fy fz i_end i_system\n"
+    )
+    return _write_text(path, header, [_ids(frame), frame.types + 1], _text_columns(frame), [frame.ends, frame.system])
+
+
+def write_xyz(path: Path, frame: Frame) -> Path:
+    """Extended XYZ of one frame (ASE and OVITO read it): a box as ``Lattice``/``Origin``, no periodicity."""
+    box = _box(frame)
+    size = box[:, 1] - box[:, 0]
+    lattice = " ".join(repr(float(v)) for v in np.diag(size).ravel())
+    origin = " ".join(repr(float(v)) for v in box[:, 0])
+    props = "id:I:1:type:I:1:pos:R:3:radius:R:1:velo:R:3:forces:R:3:end:I:1:system:I:1"
+    header = (
+        f'{len(frame.positions)}\nLattice="{lattice}" Origin="{origin}" Properties={props} '
+        f'Time={frame.time!r} step={frame.step} unit={frame.unit} pbc="F F F"\n'
+    )
+    cols = _text_columns(frame)
+    return _write_text(path, header, [_ids(frame), frame.types + 1], cols, [frame.ends, frame.system])
+
+
+# ------------------------------------------------------------------ the observer
+class TrajectoryWriter:
+    """Writes a frame of one system (``system=K``) or of every system (``system=None``) per call.
+
+    A call where the written systems have taken no step (or FIRE iteration) since the last frame
+    writes nothing. ``paths`` lists the grain files written, ``times`` their .pvd times.
+    """
+
+    def __init__(self, directory: str | os.PathLike, fmt: str = "vtu", system: int | None = 0,
+                 near: float = DEFAULT_NEAR):  # fmt: skip
+        self.directory = Path(directory)
+        self.fmt = parse_traj_format(fmt)
+        self.system = None if system is None else int(system)
+        self.near = parse_traj_range(near)
+        self.paths: list[Path] = []
+        self.networks: list[Path] = []
+        self.times: list[float] = []
+        self._last = None  # (label, unit, step) of the last frame
+        self._stage = None  # (label, unit) of the last frame's stage
+        self._offset = 0.0  # where this stage's clock starts on the series' clock
+        self._clock = 0.0  # the last frame's own clock (time in MD, iterations in FIRE)
+
+    def _systems(self, sim) -> list[int]:
+        if self.system is None:
+            return list(range(sim.B))
+        if not 0 <= self.system < sim.B:
+            raise InputError("--system", self.system, f"a system index from 0 to {sim.B - 1} (this run has {sim.B})")
+        return [self.system]
+
+    def _moved(self, sim, systems: list[int], progress: Progress | None) -> bool:
+        steps = progress.steps if progress is not None and progress.steps is not None else sim.steps
+        key = (getattr(progress, "label", ""), getattr(progress, "unit", "step"), max(int(steps[b]) for b in systems))
+        if key == self._last:
+            return False
+        self._last = key
+        return True
+
+    def _series_time(self, frame: Frame, label: str) -> float:
+        """This frame's place on the series' clock: the stage's own clock plus where the stage began."""
+        clock = frame.time if frame.unit == "step" else float(frame.step)
+        stage = (label, frame.unit)
+        if self.times and (stage != self._stage or clock < self._clock):
+            self._offset = self.times[-1]  # a new stage (or a clock that went back) starts where the last ended
+        self._stage, self._clock = stage, clock
+        t = self._offset + clock
+        if self.times and t <= self.times[-1]:  # a stage whose first frame is at its own time 0
+            t = math.nextafter(self.times[-1], math.inf)
+        return t
+
+    def __call__(self, sim, progress: Progress | None = None) -> None:
+        systems = self._systems(sim)
+        if not self._moved(sim, systems, progress):
+            return
+        frame = read_frame(sim, systems, progress, self.near)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        k = len(self.paths)
+        t = self._series_time(frame, getattr(progress, "label", ""))
+        path = self.directory / (GRAINS.format(k) + SUFFIX[self.fmt])
+        if self.fmt == "vtu":
+            write_vtu(path, frame)
+            self.networks.append(write_vtp(self.directory / (NETWORK.format(k) + ".vtp"), frame))
+        elif self.fmt == "lammps":
+            write_lammps(path, frame)
+        else:
+            write_xyz(path, frame)
+        self.paths.append(path)
+        self.times.append(t)
+        if self.fmt == "vtu":  # the index lists exactly the frames on disk, whenever the run stops
+            write_pvd(self.directory / "grains.pvd", list(zip(self.times, [p.name for p in self.paths], strict=True)))
+            write_pvd(
+                self.directory / "network.pvd", list(zip(self.times, [p.name for p in self.networks], strict=True))
+            )
+
+    def finish(self) -> None:
+        """Nothing is held open between frames; here for ``finish_observers``."""
+
+    close = finish
+
+
+# ------------------------------------------------------------------ the CLI
+def add_trajectory_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the trajectory flags (--traj, --traj-every, --traj-format, --traj-all, --traj-range)."""
+    g = parser.add_argument_group("trajectories for ParaView and OVITO (nothing is written unless --traj is given)")
+    g.add_argument(
+        "--traj",
+        metavar="DIR",
+        help="write a trajectory into DIR (a new or empty folder): one file per frame, for system --system K "
+        "(default 0) or, with --traj-all, the whole batch",
+    )
+    g.add_argument(
+        "--traj-every",
+        metavar="M",
+        type=int,
+        default=DEFAULT_TRAJ_EVERY,
+        help=f"steps (FIRE: iterations) between frames, plus one of the final state (default {DEFAULT_TRAJ_EVERY})",
+    )
+    g.add_argument(
+        "--traj-format",
+        metavar="FMT",
+        default="vtu",
+        help="vtu (default: VTK .vtu frames with a .vtp force network and .pvd indexes, for ParaView), "
+        "lammps (LAMMPS dump custom text, for OVITO) or xyz (extended XYZ, for ASE and OVITO)",
+    )
+    g.add_argument(
+        "--traj-all",
+        action="store_true",
+        help="write every system of the batch in each frame (point data 'system' tells them apart) "
+        "instead of the one --system K names",
+    )
+    g.add_argument(
+        "--traj-range",
+        metavar="X",
+        default=DEFAULT_NEAR,
+        help="vtu: the force network has the interacting pairs whose centres are closer than X contact "
+        f"distances (default {DEFAULT_NEAR}; inf: every interacting pair)",
+    )
+
+
+def parse_traj_format(value) -> str:
+    """--traj-format: one of FORMATS (any case)."""
+    if not isinstance(value, str) or value.strip().lower() not in FORMATS:
+        raise InputError("--traj-format", value, "one of " + ", ".join(FORMATS))
+    return value.strip().lower()
+
+
+def parse_traj_range(value) -> float:
+    """--traj-range: a number > 0 of contact distances (inf allowed)."""
+    valid = "a number > 0 of contact distances (inf: every interacting pair)"
+    if isinstance(value, bool):
+        raise InputError("--traj-range", value, valid)
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise InputError("--traj-range", value, valid) from None
+    if math.isnan(x) or x <= 0:
+        raise InputError("--traj-range", value, valid)
+    return x
+
+
+def _check_folder(directory: Path) -> None:
+    """Make DIR and write in it now, so an unwritable folder stops the run before it starts;
+    refuse one that holds an earlier trajectory (its frames would mix with this run's)."""
+    from ..runner import _make_dirs, _probe, _reason
+
+    if directory.exists() and not directory.is_dir():
+        raise InputError("--traj", str(directory), "a folder (this path is a file)")
+    try:
+        _make_dirs(directory)
+        _probe(directory)
+    except OSError as exc:
+        raise InputError("--traj", str(directory), f"a folder taigran can create and write ({_reason(exc)})") from None
+    earlier = sorted(p.name for p in directory.iterdir() if p.name.startswith(("grains", "network")))
+    if earlier:
+        raise InputError(
+            "--traj", str(directory), f"a new or empty folder: it holds an earlier trajectory ({earlier[0]})"
+        )
+
+
+def trajectory_from_args(args, systems: int | None = None) -> list[Attached]:
+    """The trajectory observer the flags ask for; an empty list without --traj.
+
+    Every flag is checked here, before any simulation (InputError: the CLI exits with status 2),
+    whether or not --traj is given. ``systems``, the batch size where it is known before the run,
+    bounds ``--system``; where it is not (a resume), the first frame checks it.
+    """
+    directory = getattr(args, "traj", None)
+    every = getattr(args, "traj_every", DEFAULT_TRAJ_EVERY)
+    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
+        raise InputError("--traj-every", every, "a whole number of steps >= 1")
+    fmt = parse_traj_format(getattr(args, "traj_format", "vtu"))
+    near = parse_traj_range(getattr(args, "traj_range", DEFAULT_NEAR))
+    every_system = bool(getattr(args, "traj_all", False))
+    if not directory:
+        if every_system:
+            raise InputError("--traj-all", True, "used together with --traj DIR")
+        return []
+    system = getattr(args, "system", 0)
+    if not every_system:
+        if isinstance(system, bool) or not isinstance(system, (int, np.integer)) or system < 0:
+            raise InputError("--system", system, "a system index >= 0 (0 is the first system of the batch)")
+        if systems is not None and system >= systems:
+            raise InputError("--system", system, f"a system index from 0 to {systems - 1} (this run has {systems})")
+    _check_folder(Path(directory))
+    writer = TrajectoryWriter(directory, fmt, None if every_system else int(system), near)
+    return [Attached(writer, int(every))]
+
+
+__all__ = [
+    "FORMATS",
+    "Frame",
+    "TrajectoryWriter",
+    "add_trajectory_arguments",
+    "parse_traj_format",
+    "parse_traj_range",
+    "read_frame",
+    "trajectory_from_args",
+    "write_lammps",
+    "write_pvd",
+    "write_vtp",
+    "write_vtu",
+    "write_xyz",
+]
