@@ -13,6 +13,7 @@ import warnings
 
 import taigran
 from taigran.observers.frames import add_render_arguments, finish_observers, observers_from_args
+from taigran.observers.trajectory import add_trajectory_arguments, trajectory_from_args
 
 EPILOG = """\
 examples:
@@ -83,6 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--list", action="store_true", help="list the shipped scenes with their descriptions and exit")
     p.add_argument("--debug", action="store_true", help="show Python tracebacks")
     add_render_arguments(p)
+    add_trajectory_arguments(p)
     return p
 
 
@@ -127,9 +129,12 @@ def _main(argv: list[str] | None) -> int:
         if scene is not None:
             _warn_threads(scene.backend.threads)
         observers = [] if args.quiet else [taigran.Attached(taigran.ProgressBar(), 0)]
-        shape = scene.protocol.batch_shape(scene) if scene is not None and (args.frames or args.gui) else None
-        # InputError (exit 2) before any simulation; --system against the batch where its size is known
-        render_observers = observers_from_args(args, systems=shape[0] if shape else None)
+        drawn = args.frames or args.gui or args.traj
+        shape = scene.protocol.batch_shape(scene) if scene is not None and drawn else None
+        # InputError (exit 2) before any simulation; --system against the batch where its size is known.
+        # The trajectory first: its check opens no window (the frames' --gui check may).
+        traj_observers = trajectory_from_args(args, systems=shape[0] if shape else None)
+        render_observers = traj_observers + observers_from_args(args, systems=shape[0] if shape else None)
         try:
             record = taigran.run_scene(
                 scene,
