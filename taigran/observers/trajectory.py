@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -76,14 +77,27 @@ class Frame:
 
 
 # ------------------------------------------------------------------ reading the engine
-def read_frame(sim, systems: list[int], progress: Progress | None = None, near: float = DEFAULT_NEAR) -> Frame:
-    """The listed systems of ``sim`` at its current state, from the engine's own accessors."""
+def grain_constants(sim) -> dict:
+    """What does not change while an engine runs: diameters, types and end flags, (B, N) each."""
     st = sim.st
+    return {"diam": st.diam.to_numpy().astype(float), "types": st.gtype.to_numpy(), "ends": st.end.to_numpy()}
+
+
+def read_frame(sim, systems: list[int], progress: Progress | None = None, near: float = DEFAULT_NEAR,
+               constants: dict | None = None) -> Frame:  # fmt: skip
+    """The listed systems of ``sim`` at its current state, from the engine's own accessors.
+
+    ``constants``: ``grain_constants(sim)`` kept from an earlier frame (each Taichi transfer costs
+    about 0.15 ms, which is most of a small system's frame).
+    """
     N = sim.N
-    pos, vel, frc = sim.positions(), sim.velocities(), sim.forces()
-    diam, types, ends = st.diam.to_numpy().astype(float), st.gtype.to_numpy(), st.end.to_numpy()
-    steps = np.asarray(progress.steps if progress is not None and progress.steps is not None else sim.steps)
-    own = np.asarray(sim.steps) * np.asarray(sim.dts)
+    r = sim.derivatives()  # positions and velocities in one transfer, as positions() / velocities() compute them
+    pos, vel, frc = r[0], r[1] / sim.dts[:, None, None], sim.forces()
+    c = constants if constants is not None else grain_constants(sim)
+    diam, types, ends = c["diam"], c["types"], c["ends"]
+    engine_steps = np.asarray(sim.steps)
+    steps = np.asarray(progress.steps) if progress is not None and progress.steps is not None else engine_steps
+    own = engine_steps * np.asarray(sim.dts)
     furthest = max(systems, key=lambda b: (int(steps[b]), float(own[b])))
     # Pair ends become rows of the frame: system systems[k] starts at row k N.
     pairs = [_network(pos[b], diam[b], sim.pair_forces(b), near, k * N) for k, b in enumerate(systems)]
@@ -372,6 +386,7 @@ class TrajectoryWriter:
         self._stage = None  # (label, unit) of the last frame's stage
         self._offset = 0.0  # where this stage's clock starts on the series' clock
         self._clock = 0.0  # the last frame's own clock (time in MD, iterations in FIRE)
+        self._constants = (None, None)  # (a weak reference to the engine, its grain_constants)
 
     def _systems(self, sim) -> list[int]:
         if self.system is None:
@@ -387,6 +402,14 @@ class TrajectoryWriter:
             return False
         self._last = key
         return True
+
+    def _grain_constants(self, sim) -> dict:
+        """The engine's grain constants, read again only for a new engine (a protocol's next stage)."""
+        ref, constants = self._constants
+        if ref is None or ref() is not sim:
+            constants = grain_constants(sim)
+            self._constants = (weakref.ref(sim), constants)  # weak: an engine a stage has done with can go
+        return constants
 
     def _series_time(self, frame: Frame, label: str) -> float:
         """This frame's place on the series' clock: the stage's own clock plus where the stage began."""
@@ -404,7 +427,7 @@ class TrajectoryWriter:
         systems = self._systems(sim)
         if not self._moved(sim, systems, progress):
             return
-        frame = read_frame(sim, systems, progress, self.near)
+        frame = read_frame(sim, systems, progress, self.near, self._grain_constants(sim))
         self.directory.mkdir(parents=True, exist_ok=True)
         k = len(self.paths)
         t = self._series_time(frame, getattr(progress, "label", ""))
@@ -545,6 +568,7 @@ __all__ = [
     "add_trajectory_arguments",
     "parse_traj_format",
     "parse_traj_range",
+    "grain_constants",
     "read_frame",
     "trajectory_from_args",
     "write_lammps",
