@@ -126,10 +126,12 @@ def _network(pos: np.ndarray, diam: np.ndarray, pairs, near: float, first: int) 
     """One system's pairs within ``near`` contact distances: bond_lines on the engine's pair forces."""
     ij, f = pairs
     i, j, normal = bond_lines(pos, diam, ij, f, near)
-    # The vector force of each kept pair, looked up by its (i, j) among the engine's pairs (sorted, unique).
+    # The vector force of each kept pair, looked up by its (i, j) among the engine's pairs (unique;
+    # the layouts list them in order, which spares the sort: 80 ms of a 10^5-grain frame).
     key = ij[:, 0] * len(pos) + ij[:, 1]
-    order = np.argsort(key, kind="stable")
-    at = order[np.searchsorted(key[order], i * len(pos) + j)] if len(i) else np.zeros(0, np.int64)
+    order = None if np.all(key[1:] > key[:-1]) else np.argsort(key, kind="stable")
+    at = np.searchsorted(key if order is None else key[order], i * len(pos) + j)
+    at = at if order is None else order[at]
     dist = np.linalg.norm(pos[i] - pos[j], axis=1)
     kind = np.where(dist < 0.5 * (diam[i] + diam[j]), CONTACT, BINDING)
     return {"i": i + first, "j": j + first, "normal": normal, "pair_force": f[at].reshape(-1, 2), "kind": kind}
