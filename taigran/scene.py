@@ -134,7 +134,11 @@ def _main(argv: list[str] | None) -> int:
         # InputError (exit 2) before any simulation; --system against the batch where its size is known.
         # The trajectory first: its check opens no window (the frames' --gui check may).
         traj_observers = trajectory_from_args(args, systems=shape[0] if shape else None)
-        render_observers = traj_observers + observers_from_args(args, systems=shape[0] if shape else None)
+        try:
+            render_observers = traj_observers + observers_from_args(args, systems=shape[0] if shape else None)
+        except BaseException:
+            finish_observers(traj_observers)  # removes the trajectory folder its check made
+            raise
         try:
             record = taigran.run_scene(
                 scene,

@@ -403,6 +403,22 @@ def test_cli_refuses_an_unwritable_folder_with_exit_2(tmp_path, monkeypatch, cap
     assert "--traj" in err and "create and write" in err and "Traceback" not in err
 
 
+def test_a_refused_run_leaves_no_trajectory_folder_behind(tmp_path, monkeypatch, capsys):
+    from taigran import scene
+
+    d = tmp_path / "new" / "traj"
+    # refused by the frames' flags, checked after the trajectory's
+    assert scene.main(["strain", "--traj", str(d), "--frames", str(tmp_path / "f"), "--size", "10x10"]) == 2
+    assert not (tmp_path / "new").exists()
+
+    def refuse(*a, **k):
+        raise InputError("--out", "x", "a new or empty folder")
+
+    monkeypatch.setattr(taigran, "run_scene", refuse)  # refused by the runner, after the flags
+    assert scene.main(["strain", "--traj", str(d)]) == 2
+    assert not (tmp_path / "new").exists() and "--out" in capsys.readouterr().err
+
+
 def test_help_names_the_trajectory_flags():
     from taigran import scene
 

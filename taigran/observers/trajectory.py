@@ -389,6 +389,7 @@ class TrajectoryWriter:
         self._offset = 0.0  # where this stage's clock starts on the series' clock
         self._clock = 0.0  # the last frame's own clock (time in MD, iterations in FIRE)
         self._constants = (None, None)  # (a weak reference to the engine, its grain_constants)
+        self.created: list[Path] = []  # folders the CLI's check made for this writer
 
     def _systems(self, sim) -> list[int]:
         if self.system is None:
@@ -450,7 +451,13 @@ class TrajectoryWriter:
             )
 
     def finish(self) -> None:
-        """Nothing is held open between frames; here for ``finish_observers``."""
+        """Nothing is held open between frames. A run that wrote no frame (refused or stopped before
+        its first) leaves no folder behind that the flags' check made for it."""
+        if not self.paths and self.created:
+            from ..runner import _remove_empty
+
+            _remove_empty(self.created)
+            self.created = []
 
     close = finish
 
@@ -515,23 +522,27 @@ def parse_traj_range(value) -> float:
     return x
 
 
-def _check_folder(directory: Path) -> None:
+def _check_folder(directory: Path) -> list[Path]:
     """Make DIR and write in it now, so an unwritable folder stops the run before it starts;
-    refuse one that holds an earlier trajectory (its frames would mix with this run's)."""
-    from ..runner import _make_dirs, _probe, _reason
+    refuse one that holds an earlier trajectory (its frames would mix with this run's).
+    Returns the folders it made, outermost first (``finish`` removes them if still empty)."""
+    from ..runner import _make_dirs, _probe, _reason, _remove_empty
 
     if directory.exists() and not directory.is_dir():
         raise InputError("--traj", str(directory), "a folder (this path is a file)")
+    created: list[Path] = []
     try:
-        _make_dirs(directory)
+        created = _make_dirs(directory)
         _probe(directory)
     except OSError as exc:
+        _remove_empty(created)
         raise InputError("--traj", str(directory), f"a folder taigran can create and write ({_reason(exc)})") from None
     earlier = sorted(p.name for p in directory.iterdir() if p.name.startswith(("grains", "network")))
     if earlier:
         raise InputError(
             "--traj", str(directory), f"a new or empty folder: it holds an earlier trajectory ({earlier[0]})"
         )
+    return created
 
 
 def trajectory_from_args(args, systems: int | None = None) -> list[Attached]:
@@ -558,8 +569,9 @@ def trajectory_from_args(args, systems: int | None = None) -> list[Attached]:
             raise InputError("--system", system, "a system index >= 0 (0 is the first system of the batch)")
         if systems is not None and system >= systems:
             raise InputError("--system", system, f"a system index from 0 to {systems - 1} (this run has {systems})")
-    _check_folder(Path(directory))
+    created = _check_folder(Path(directory))
     writer = TrajectoryWriter(directory, fmt, None if every_system else int(system), near)
+    writer.created = created
     return [Attached(writer, int(every))]
 
 
