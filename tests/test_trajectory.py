@@ -80,7 +80,7 @@ def md(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def fire(tmp_path_factory):
-    """A FIRE minimisation of a strained strip, a vtu frame every 20 iterations."""
+    """A FIRE minimisation of two strained strips, a vtu frame of the first every 20 iterations."""
     root = tmp_path_factory.mktemp("fire")
     sim = _sim(strains=(0.01, 0.02))
     minimiser = taigran.Fire(sim, dt_start=1e-2, dt_max=0.03, force_tol=1e-6)
@@ -280,6 +280,15 @@ def test_fire_frames_follow_the_iterations_and_hold_the_engine_state(fire):
         assert int(np.ravel(m.field_data["step"])[0]) == int(r["steps"][0])
     first, last = (meshio.read(p).points for p in (w.paths[0], w.paths[-1]))
     assert np.abs(first - last).max() > 1e-6  # the minimiser moved the grains between frames
+
+
+def test_writing_during_fire_does_not_change_the_minimisation(fire):
+    sim, minimiser, _, _ = fire
+    alone = _sim(strains=(0.01, 0.02))
+    bare = taigran.Fire(alone, dt_start=1e-2, dt_max=0.03, force_tol=1e-6)
+    protocols.drive(bare, 100_000)
+    np.testing.assert_array_equal(bare.iterations, minimiser.iterations)
+    np.testing.assert_array_equal(alone.positions(), sim.positions())
 
 
 def test_a_new_stage_continues_the_series_clock(tmp_path):
