@@ -9,6 +9,7 @@ writer keeps the engine's own arrays at every frame, so every frame is checked, 
 from __future__ import annotations
 
 import argparse
+import gc
 import struct
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -66,16 +67,29 @@ class Recorder:
         )
 
 
+@pytest.fixture(autouse=True)
+def _release_engines():
+    """Hand each test's engines back at its end: an engine's State (and the kernels compiled for it)
+    is reused only from an engine that is gone (engine.state.acquire_state), and a cold kernel cache
+    compiles them afresh for every State (seconds each)."""
+    yield
+    gc.collect()
+
+
 @pytest.fixture(scope="module")
 def md(tmp_path_factory):
-    """One MD run of two 15-grain strips, written in every format (system 1), and the whole batch as vtu."""
+    """One MD run of two 15-grain strips, written in every format (system 1), and the whole batch as vtu.
+    The engine itself is not kept (see _release_engines): its final derivatives are."""
     root = tmp_path_factory.mktemp("md")
     sim = _sim()
     writers = {fmt: traj.TrajectoryWriter(root / fmt, fmt, system=1) for fmt in traj.FORMATS}
     writers["all"] = traj.TrajectoryWriter(root / "all", "vtu", system=None, near=float("inf"))
     rec = Recorder()
     protocols.drive(sim, STEPS, observers=[Attached(w, EVERY) for w in writers.values()] + [Attached(rec, EVERY)])
-    return sim, writers, rec
+    final = sim.derivatives()
+    del sim
+    gc.collect()
+    return final, writers, rec
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +101,11 @@ def fire(tmp_path_factory):
     w = traj.TrajectoryWriter(root / "vtu", "vtu", system=0)
     rec = Recorder()
     protocols.drive(minimiser, 100_000, observers=[Attached(w, 20), Attached(rec, 20)], label="FIRE")
-    return sim, minimiser, w, rec
+    done = {"iterations": minimiser.iterations.copy(), "converged": minimiser.converged.copy(),
+            "positions": sim.positions()}  # fmt: skip
+    del sim, minimiser
+    gc.collect()
+    return done, w, rec
 
 
 # ------------------------------------------------------------------ independent readers
@@ -189,7 +207,7 @@ def test_the_force_network_has_the_pairs_the_engine_reports(md):
 
 
 def test_every_system_of_the_batch_in_one_frame(md):
-    sim, writers, rec = md
+    _, writers, rec = md
     w, r = writers["all"], rec.frames[-1]
     m = meshio.read(w.paths[-1])
     system = np.asarray(m.point_data["system"]).ravel()
@@ -238,10 +256,10 @@ def test_extended_xyz_read_by_ase_holds_the_engine_state(md):
 
 
 def test_writing_a_trajectory_does_not_change_the_run(md):
-    sim, _, _ = md
+    final, _, _ = md
     alone = _sim()
     protocols.drive(alone, STEPS)
-    np.testing.assert_array_equal(alone.derivatives(), sim.derivatives())
+    np.testing.assert_array_equal(alone.derivatives(), final)
 
 
 def test_vtk_itself_reads_the_frames_and_the_network(md):
@@ -266,9 +284,9 @@ def test_vtk_itself_reads_the_frames_and_the_network(md):
 
 # ------------------------------------------------------------------ FIRE
 def test_fire_frames_follow_the_iterations_and_hold_the_engine_state(fire):
-    sim, minimiser, w, rec = fire
-    iterations = int(minimiser.iterations[0])
-    assert minimiser.converged[0] and iterations > 40
+    done, w, rec = fire
+    iterations = int(done["iterations"][0])
+    assert done["converged"][0] and iterations > 40
     assert len(w.paths) == len(rec.frames) == -(-iterations // 20)
     entries = read_pvd(w.directory / "grains.pvd")
     # FIRE has no physical time: the .pvd's clock is the iteration count (the last frame: the converged state)
@@ -283,12 +301,12 @@ def test_fire_frames_follow_the_iterations_and_hold_the_engine_state(fire):
 
 
 def test_writing_during_fire_does_not_change_the_minimisation(fire):
-    sim, minimiser, _, _ = fire
+    done, _, _ = fire
     alone = _sim(strains=(0.01, 0.02))
     bare = taigran.Fire(alone, dt_start=1e-2, dt_max=0.03, force_tol=1e-6)
     protocols.drive(bare, 100_000)
-    np.testing.assert_array_equal(bare.iterations, minimiser.iterations)
-    np.testing.assert_array_equal(alone.positions(), sim.positions())
+    np.testing.assert_array_equal(bare.iterations, done["iterations"])
+    np.testing.assert_array_equal(alone.positions(), done["positions"])
 
 
 def test_a_new_stage_continues_the_series_clock(tmp_path):
