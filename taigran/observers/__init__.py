@@ -4,7 +4,8 @@ An observer is any callable ``observer(sim, progress)``; it may return True to
 ask the run to stop early (a closed window, say). ``sim`` is the MD engine, also
 while FIRE moves it, so an observer can read positions in every kind of run.
 Nothing runs when no observer is attached. Frame writers and the live window
-are in :mod:`taigran.observers.frames`.
+are in :mod:`taigran.observers.frames`, trajectories for ParaView and OVITO in
+:mod:`taigran.observers.trajectory`.
 
 An observer attached with interval 0 (progress) is also called once before a stage's first
 chunk, with ``progress.phase == "compiling"``; observers with an interval are not. An observer

@@ -14,8 +14,9 @@ Formats (``--traj-format``):
 - ``xyz``: ``DIR/grains_00000.xyz``, extended XYZ (``Lattice=``, ``Properties=``; ASE, OVITO).
 
 In the text formats ``type`` is 1 A, 2 E, 3 I (LAMMPS numbers types from 1). Every value comes
-from the engine (``positions``, ``velocities``, ``forces``, ``pair_forces``: its own pair law,
-through :func:`taigran.render.bond_lines`), at full precision. During FIRE the velocities are
+from the engine (``derivatives``, giving positions and velocities as ``positions()`` and
+``velocities()`` compute them, ``forces``, and ``pair_forces``: its own pair law, through
+:func:`taigran.render.bond_lines`), at full precision. During FIRE the velocities are
 the engine's (the minimiser's are fictitious and not written).
 
 Frames follow the driver: one every ``--traj-every`` steps (FIRE: iterations) and the final
