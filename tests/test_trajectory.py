@@ -495,3 +495,18 @@ def test_cli_collide_and_block_write_trajectories(name, overrides, flags, tmp_pa
         m = meshio.read(d / entries[-1][1])
         net = read_vtk_xml(d / read_pvd(d / "network.pvd")[-1][1])
         assert len(m.points) == 216 and len(net["CellData/kind"]) > 216  # ~3 neighbours a grain
+
+
+def test_the_cost_benchmark_runs():
+    """benchmarks/trajectory_cost.py on the strip alone (the 10^5-grain block is a manual run): it cannot rot."""
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "TI_SKIP_VERSION_CHECK": "ON", "PYTHONPATH": str(root)}
+    p = subprocess.run([sys.executable, str(root / "benchmarks" / "trajectory_cost.py"), "--sizes", "15",
+                        "--repeats", "1"], capture_output=True, text=True, env=env, timeout=120)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    row = [ln for ln in p.stdout.splitlines() if ln.startswith("| 15 |")]
+    assert len(row) == 1 and row[0].count("|") == 8, p.stdout
