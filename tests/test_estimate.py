@@ -92,3 +92,16 @@ def test_the_cli_says_so_before_any_work(tmp_path):
     assert line.startswith("taigran: warning: this run is estimated at up to"), line
     assert "model.cutoff=2.5" in line
     assert seen < 30  # before the run's first chunk (hours at this size) could have finished
+
+
+def test_a_rest_origin_adds_the_free_ended_settle_before_the_batch():
+    """strain_origin = rest (strain, reproduce) and origin = rest (pull) settle each variant first."""
+    plain = estimate.stages_of(load_scene("strain"))
+    rest = estimate.stages_of(load_scene("strain", ['protocol.strain_origin="rest"']))
+    assert rest[1:] == plain and rest[0].label.startswith("rest state") and rest[0].systems == 1
+    assert rest[0].typical_steps == estimate.fire_iterations(load_scene("strain"))
+    pull = estimate.stages_of(load_scene("strength_map"))
+    assert [s.label for s in pull] == ["rest state (FIRE, free ends)", "pull (FIRE per increment)"]
+    assert pull[0].systems == pull[1].systems == 124
+    lattice = estimate.stages_of(load_scene("pull", ['protocol.origin="lattice"']))
+    assert [s.label for s in lattice] == ["pull (FIRE per increment)"]
