@@ -171,7 +171,8 @@ def test_bad_pull_input_is_refused_by_name(override, field):
 
 def test_the_estimate_counts_the_dynamic_pulls_md_steps():
     scene = load_scene("pull_rate")
-    (stage,) = stages_of(scene)
+    rest, stage = stages_of(scene)
+    assert rest.label.startswith("rest state") and rest.systems == 1
     L0 = Lattice(6, 3, 1.0).L0
     assert stage.systems == 3 and stage.steps == int(np.ceil(3e-3 * L0 / (1e-5 * 1e-2)))
 
