@@ -3,6 +3,10 @@
 CPU and float64 by default. ``ti.gpu`` and ``ti.opengl`` crash the process on a
 machine without a GPU, so they are never selected; ``cuda`` and ``vulkan`` are
 tried only when asked for, and fall back to the CPU with a one-line message.
+``auto`` picks CUDA where a working CUDA device is present, else the CPU: without any
+sign of an NVIDIA device (no ``/dev/nvidia*`` node, no CUDA driver library) it is the
+CPU at once; with one, Taichi is first started on CUDA in a child process (a crash
+there cannot take this one down) and CUDA is used only if that succeeded.
 """
 
 from __future__ import annotations
@@ -24,7 +28,8 @@ import taichi as ti  # noqa: E402
 from .errors import InputError  # noqa: E402
 from .io import versions as _io_versions  # noqa: E402
 
-ARCHES = ("cpu", "cuda", "vulkan")
+ARCHES = ("cpu", "cuda", "vulkan", "auto")
+PROBE_SECONDS = 120  # the child that starts Taichi on CUDA; a first start can compile for a while
 PRECISIONS = ("f64", "f32")
 
 
@@ -90,7 +95,7 @@ def init(
     # Taichi's own default counts every core of the machine, also those this process may not run on
     # (taskset, a cgroup, a batch slot): default to the cores it may use.
     kwargs["cpu_max_num_threads"] = threads if threads is not None else available_cores()
-    actual = arch
+    actual = arch = resolve_auto() if arch == "auto" else arch
     if arch == "cpu":
         _quiet_init(ti.cpu, kwargs)
     else:
@@ -109,6 +114,61 @@ def init(
     _active = config
     _actual_arch = actual
     return config
+
+
+_auto: str | None = None  # what "auto" resolved to in this process
+
+
+def cuda_evidence() -> str | None:
+    """A sign that this machine has an NVIDIA device (its device node or the CUDA driver library),
+    or None. No sign means no CUDA device: "auto" then needs no probe."""
+    nodes = sorted(str(p) for p in Path("/dev").glob("nvidia[0-9]*")) if Path("/dev").is_dir() else []
+    if nodes:
+        return nodes[0]
+    import ctypes.util
+
+    return ctypes.util.find_library("cuda")  # e.g. "libcuda.so.1"
+
+
+PROBE_CODE = (
+    "import contextlib, io, os\n"
+    "os.environ.setdefault('TI_SKIP_VERSION_CHECK', 'ON')\n"
+    "import taichi as ti\n"
+    "with contextlib.redirect_stdout(io.StringIO()):\n"
+    "    ti.init(arch=ti.cuda)\n"
+    "print('arch=' + str(ti.lang.impl.current_cfg().arch).split('.')[-1])\n"
+)
+
+
+def probe_cuda(timeout: float = PROBE_SECONDS) -> tuple[bool, str]:
+    """Start Taichi on CUDA in a child process: (whether it ran on CUDA, why not)."""
+    import subprocess
+
+    try:
+        p = subprocess.run([sys.executable, "-c", PROBE_CODE], capture_output=True, text=True, timeout=timeout)
+    except (OSError, subprocess.SubprocessError) as exc:
+        return False, f"the CUDA probe could not run ({exc.__class__.__name__})"
+    if p.returncode == 0 and "arch=cuda" in p.stdout:
+        return True, ""
+    if p.returncode < 0:
+        return False, f"the CUDA probe crashed (signal {-p.returncode})"
+    return False, "Taichi did not start on CUDA" + (f" (exit {p.returncode})" if p.returncode else "")
+
+
+def resolve_auto() -> str:
+    """ "cuda" where a CUDA device works, else "cpu" (with a line on stderr where a device was seen
+    but did not work). Probed once per process."""
+    global _auto
+    if _auto is None:
+        seen = cuda_evidence()
+        if seen is None:
+            _auto = "cpu"
+        else:
+            ok, why = probe_cuda()
+            _auto = "cuda" if ok else "cpu"
+            if not ok:
+                print(f"taigran: arch 'auto': {seen} is present but {why}; running on the CPU", file=sys.stderr)
+    return _auto
 
 
 def epoch() -> int:

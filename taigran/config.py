@@ -41,7 +41,7 @@ class BackendSection:
     threads: int = 0  # 0 = all cores
 
     def validate(self, src):
-        _choice(self, "arch", ("cpu", "cuda", "vulkan"), src)
+        _choice(self, "arch", ("cpu", "cuda", "vulkan", "auto"), src)
         _choice(self, "precision", ("f64", "f32"), src)
         _at_least(self, "threads", 0, src)
         _at_most(self, "threads", 1024, src)

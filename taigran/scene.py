@@ -67,7 +67,11 @@ def build_parser() -> argparse.ArgumentParser:
         dest="overrides",
         help="override scene fields by dotted name, e.g. integrator.dt=1e-4 (repeatable)",
     )
-    p.add_argument("--arch", choices=["cpu", "cuda", "vulkan"], help="same as --set backend.arch=...")
+    p.add_argument(
+        "--arch",
+        choices=["cpu", "cuda", "vulkan", "auto"],
+        help="same as --set backend.arch=... (auto: CUDA where a working CUDA device is found, else the CPU)",
+    )
     p.add_argument("--precision", choices=["f64", "f32"], help="same as --set backend.precision=...")
     p.add_argument("--threads", type=int, metavar="N", help="CPU threads (default: all cores)")
     p.add_argument(
