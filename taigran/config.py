@@ -12,7 +12,9 @@ import copy
 import dataclasses
 import difflib
 import importlib.resources
+import json
 import math
+import re
 import tomllib
 import types
 import typing
@@ -112,6 +114,46 @@ class ProtocolSection:
 class OutputSection:
     dir: str = ""  # empty: a new folder under runs/
     plot: bool = True
+    # A periodic checkpoint, so a run killed without warning (SIGKILL, the OOM killer, a batch
+    # scheduler's limit) loses at most this much: an integer N, every N steps (MD steps or FIRE
+    # iterations of the furthest system, over every stage); a wall interval "90s", "10min", "2h";
+    # or "off". 10 min by default: a run shorter than that never writes one, a longer one pays
+    # well under 1% for it (README, Robustness).
+    checkpoint_every: int | str = "10min"
+
+    def validate(self, src):
+        checkpoint_interval(self.checkpoint_every, src)
+
+
+CHECKPOINT_UNITS = {"s": 1.0, "min": 60.0, "h": 3600.0}
+_INTERVAL = re.compile(r"(\d+(?:\.\d*)?|\.\d+)(?:e[+-]?\d+)?\s*(s|min|h)", re.IGNORECASE)
+_INTERVAL_VALID = 'an integer number of steps >= 1, a wall interval such as "90s", "10min" or "2h", or "off"'
+
+
+def checkpoint_interval(value: int | str, src: str = "") -> tuple[int | None, float | None]:
+    """``output.checkpoint_every`` as (steps, seconds), at most one of them set; (None, None) for "off".
+
+    An InputError (exit 2, before any work) for anything else: zero or negative, a unit not in
+    ``CHECKPOINT_UNITS``, a number that is not one.
+    """
+    field_name = "output.checkpoint_every"
+    if isinstance(value, bool):
+        raise InputError(field_name, value, _INTERVAL_VALID, src)
+    if isinstance(value, int):
+        if value < 1:
+            raise InputError(field_name, value, _INTERVAL_VALID, src)
+        return value, None
+    text = str(value).strip()
+    if text.lower() == "off":
+        return None, None
+    m = _INTERVAL.fullmatch(text)
+    if m is None:
+        raise InputError(field_name, value, _INTERVAL_VALID, src)
+    number = float(text[: m.start(2)].strip())
+    seconds = number * CHECKPOINT_UNITS[m.group(2).lower()]
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise InputError(field_name, value, _INTERVAL_VALID, src)
+    return None, seconds
 
 
 @dataclass
@@ -532,3 +574,58 @@ def _section_of(obj) -> str:
         if isinstance(obj, cls):
             return name
     return "protocol"
+
+
+# ------------------------------------------------------------------ writing a scene as TOML
+# tomllib reads only. A scene holds few value types (str, int, float, bool, lists, tables), so a
+# small writer of our own does, with no dependency; floats go out as repr(), the shortest text
+# float() reads back to the same bits (inf and nan as TOML's own words).
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def scene_toml(data: dict, header: str = "") -> str:
+    """A scene's dict (``Scene.to_dict()``) as TOML text that ``tomllib`` reads back equal.
+
+    Each section a ``[table]``, a nested table inline; None (TOML has no null) is left out, so the
+    loader gives that field its default, which is None wherever a scene holds None.
+    ``header``: comment lines put first.
+    """
+    lines = [f"# {line}".rstrip() for line in header.splitlines()]
+    for name, section in data.items():
+        if not isinstance(section, dict):
+            raise TypeError(f"scene section {name!r} is not a table: {section!r}")
+        lines += ["", f"[{_toml_key(name)}]"] if lines else [f"[{_toml_key(name)}]"]
+        lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in section.items() if v is not None]
+    return "\n".join(lines) + "\n"
+
+
+def _toml_key(key: str) -> str:
+    return key if _BARE_KEY.fullmatch(key) else _toml_string(key)
+
+
+def _toml_string(text: str) -> str:
+    # JSON's escapes are TOML's (\" \\ \b \f \n \r \t \uXXXX); DEL must be escaped in TOML too
+    return json.dumps(text, ensure_ascii=False).replace("\x7f", "\\u007f")
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return _toml_string(value)
+    if isinstance(value, (list, tuple)):
+        if any(v is None for v in value):
+            raise TypeError(f"a list with None cannot be written as TOML: {value!r}")
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        items = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items() if v is not None]
+        return "{" + ", ".join(items) + "}"
+    raise TypeError(f"{type(value).__name__} cannot be written as TOML: {value!r}")
