@@ -7,6 +7,14 @@ Deferrals nest: the runner defers the signals from the moment it claims the outp
 folder until it lets go of it (so a stop never cuts a results file or a checkpoint
 in half), and the protocol's own deferral inside that keeps the flag an earlier
 signal set, so the driver still sees it at its next chunk boundary.
+
+Periodic checkpoints (``output.checkpoint_every``) take the same path: the runner opens a
+``schedule``; when a checkpoint falls due the driver raises :class:`CheckpointDue` (a
+RunInterrupted) at a chunk boundary, each protocol layer adds its state as it does for a
+signal, and the runner saves the checkpoint and resumes from it in-process. A stage that a
+resume runs again from its start (a rest stage, one FIRE round of pull) is marked with
+``redone_on_resume``: a checkpoint falls only before its first chunk, never inside it, so a
+resume never throws away work and an interval shorter than such a stage cannot loop.
 """
 
 from __future__ import annotations
@@ -14,6 +22,8 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
+import time
+from collections.abc import Callable
 
 _requested = False
 _depth = 0  # how many deferrals are open (main thread only)
@@ -26,6 +36,10 @@ class RunInterrupted(Exception):
     def __init__(self, state: dict | None = None):
         super().__init__("interrupted")
         self.state = state or {}
+
+
+class CheckpointDue(RunInterrupted):
+    """Raised by the driver when a periodic checkpoint is due; the runner saves it and goes on."""
 
 
 def requested() -> bool:
@@ -79,3 +93,88 @@ def deferred():
     finally:
         if opened:
             undefer()
+
+
+# ------------------------------------------------------------------ periodic checkpoints
+class Schedule:
+    """When the next periodic checkpoint is due: after ``steps`` steps (counted by the driver, the
+    furthest system's, over every stage) or ``seconds`` of wall time since the last one. ``clock``
+    is for tests."""
+
+    def __init__(self, steps: int | None = None, seconds: float | None = None,
+                 clock: Callable[[], float] = time.monotonic):  # fmt: skip
+        self.steps, self.seconds, self.clock = steps, seconds, clock
+        self.restart()
+
+    def restart(self) -> None:
+        """A checkpoint was just written (or the run started): count from here."""
+        self.counted = 0
+        self.since = self.clock()
+
+    def count(self, steps: int) -> None:
+        self.counted += max(0, int(steps))
+
+    def due(self) -> bool:
+        """Due by the interval, and only after a step since the last one: a resume that took longer
+        than a wall interval must not checkpoint again before any progress (it would loop)."""
+        if self.counted == 0:
+            return False
+        if self.steps is not None:
+            return self.counted >= self.steps
+        return self.seconds is not None and self.clock() - self.since >= self.seconds
+
+    def steps_left(self) -> int | None:
+        """Steps until a step-counted checkpoint is due (at least 1); None for a wall interval."""
+        return None if self.steps is None else max(1, self.steps - self.counted)
+
+
+_schedule: Schedule | None = None
+_regions: list[list[bool]] = []  # the open redone_on_resume stages: whether a chunk has run in each
+
+
+@contextlib.contextmanager
+def schedule(plan: Schedule | None):
+    """Periodic checkpoints by ``plan`` within this block (None: none); the runner opens it."""
+    global _schedule
+    saved, _schedule = _schedule, plan
+    try:
+        yield plan
+    finally:
+        _schedule = saved
+
+
+@contextlib.contextmanager
+def redone_on_resume():
+    """A stage a resume runs again from its start: no periodic checkpoint falls inside it (one that
+    falls due there waits for the next stage), only before its first chunk, where nothing is lost."""
+    _regions.append([False])
+    try:
+        yield
+    finally:
+        _regions.pop()
+
+
+def stepped(steps: int) -> None:
+    """The driver ran a chunk of ``steps`` steps (of the furthest system)."""
+    for region in _regions:
+        region[0] = True
+    if _schedule is not None:
+        _schedule.count(steps)
+
+
+def checkpoint_due(at_start: bool) -> bool:
+    """Whether the driver should raise CheckpointDue here: ``at_start`` before a drive's first chunk
+    (only inside a redone_on_resume stage none of which has run), else after a chunk (only outside
+    such stages)."""
+    if _schedule is None or not _schedule.due():
+        return False
+    if at_start:
+        return bool(_regions) and not any(region[0] for region in _regions)
+    return not _regions
+
+
+def steps_to_checkpoint() -> int | None:
+    """The most steps the next chunk may take so that a step-counted checkpoint falls on time."""
+    if _schedule is None or _regions:
+        return None
+    return _schedule.steps_left()

@@ -101,8 +101,10 @@ def drive(
     ``phase = "compiling"``, then after every chunk. On Ctrl-C / SIGTERM (inside
     :func:`taigran.interrupts.deferred`) it raises RunInterrupted with
     ``{"sim": stepper.checkpoint()}`` at the next chunk boundary (before the first chunk if
-    the signal came while the stage was being set up), finished or not. Returns False when
-    an observer asked to stop early.
+    the signal came while the stage was being set up), finished or not. A periodic checkpoint
+    (:func:`taigran.interrupts.schedule`) raises CheckpointDue, a RunInterrupted, the same way:
+    after a chunk that left systems running, or before the first chunk of a stage marked
+    ``interrupts.redone_on_resume``. Returns False when an observer asked to stop early.
     """
     observers = observers or []
     engine = getattr(stepper, "sim", stepper)  # what observers read: the MD engine, also under FIRE
@@ -132,6 +134,8 @@ def drive(
     p = progress("compiling")
     if interrupts.requested():
         raise interrupts.RunInterrupted({"sim": stepper.checkpoint()})
+    if interrupts.checkpoint_due(at_start=True):
+        raise interrupts.CheckpointDue({"sim": stepper.checkpoint()})
     # An observer with an interval is called each time the furthest system passes a multiple of it.
     last_call = [p.step // a.interval if a.interval > 0 else -1 for a in observers]
     if p.done < p.total:  # say at once that the stage started: compiling its kernels can take a while
@@ -143,14 +147,18 @@ def drive(
         for a in observers:  # end the chunk on the observer's next multiple
             if a.interval > 0:
                 n = min(n, a.interval - p.step % a.interval)
+        n = min(n, interrupts.steps_to_checkpoint() or n)  # a step-counted checkpoint falls on its step
         before = p.step
         stepper.advance(n, settle, raise_on_diverge=raise_on_diverge)
         p = progress("running")
         sizer.done(p.step - before)
+        interrupts.stepped(p.step - before)
         p.rate = sizer.rate
         finished = p.done == p.total
         if interrupts.requested():
             raise interrupts.RunInterrupted({"sim": stepper.checkpoint()})
+        if not finished and interrupts.checkpoint_due(at_start=False):
+            raise interrupts.CheckpointDue({"sim": stepper.checkpoint()})
         for k, a in enumerate(observers):
             due = p.step // a.interval if a.interval > 0 else p.step
             if due != last_call[k] or finished:
