@@ -20,7 +20,7 @@ except ImportError:  # Windows: no flock; runs there are not locked
     fcntl = None
 
 from . import backend, estimate, interrupts, io
-from .config import Scene, load_scene, scene_from_dict
+from .config import Scene, checkpoint_interval, load_scene, scene_from_dict, scene_toml
 from .errors import InputError
 from .observers import Attached
 from .protocols import PROTOCOLS
@@ -37,10 +37,12 @@ class RunRecord:
     arch: str
     versions: dict
     wall_s_before: float = 0.0  # of ``wall_s``: the time the run had taken before it was resumed
+    checkpoints_written: int = 0  # periodic checkpoints (output.checkpoint_every), the resumed parts' too
 
     def to_dict(self) -> dict:
         d = self.result.to_dict()
         d.update(scene=self.scene.to_dict(), versions=self.versions, arch=self.arch, wall_s=self.wall_s)
+        d["checkpoints_written"] = self.checkpoints_written
         return d
 
 
@@ -52,6 +54,7 @@ def init_backend(scene: Scene) -> str:
 
 RESULTS = "results.json"
 CHECKPOINT = "checkpoint.npz"
+SCENE_TOML = "scene.toml"  # the resolved scene: python -m taigran.scene DIR/scene.toml reruns it
 MANIFEST = ".taigran-manifest.json"  # every file a run wrote; what --force removes
 LOCK = ".taigran.lock"  # flock'ed while a run writes the folder; holds the pid
 _OURS = (LOCK, MANIFEST)  # never listed in a manifest, never removed as stale
@@ -338,14 +341,21 @@ def run_scene(
 def _run(scene: Scene, checkpoint: dict | None, folder: OutputFolder | None, observers) -> RunRecord:
     start = time.perf_counter()
     before = 0.0  # the wall time of the run this one resumes
+    periodic = Periodic(folder, scene)
     if checkpoint is not None:
         checkpoint = dict(checkpoint)
         before = float(checkpoint.pop("wall_s_before", 0.0) or 0.0)
+        periodic.written = int(checkpoint.pop("checkpoints_written", 0) or 0)
     estimate.warn_if_long(scene)  # one line before a long run starts, with what would shorten it
     arch = init_backend(scene)
     try:
-        with interrupts.deferred():
-            result = PROTOCOLS[scene.protocol.kind].run(scene, observers, resume=checkpoint)
+        with interrupts.deferred(), interrupts.schedule(periodic.plan):
+            while True:
+                try:
+                    result = PROTOCOLS[scene.protocol.kind].run(scene, observers, resume=checkpoint)
+                    break
+                except interrupts.CheckpointDue as exc:  # saved, then resumed from as --resume would
+                    checkpoint = periodic.save(exc.state, before + time.perf_counter() - start)
     except interrupts.RunInterrupted as exc:
         # A checkpoint is written whenever the protocol gave one (engine state or protocol meta);
         # results.json too, partial where the protocol had finished systems, so --resume finds the scene.
@@ -354,21 +364,23 @@ def _run(scene: Scene, checkpoint: dict | None, folder: OutputFolder | None, obs
             raise Interrupted(None) from None
         partial, elapsed = None, time.perf_counter() - start
         if "result" in state:
-            partial = RunRecord(scene, state["result"], None, before + elapsed, arch, backend.versions(), before)
+            partial = RunRecord(scene, state["result"], None, before + elapsed, arch, backend.versions(), before,
+                                periodic.written)  # fmt: skip
 
         def write_partial(out_dir: Path) -> None:
             # The checkpoint first: it holds the scene too, so a folder a killed write left with only
             # the checkpoint still resumes.
-            save_checkpoint(out_dir, {**state, "wall_s_before": before + elapsed}, scene)
+            save_checkpoint(out_dir, periodic.payload(state, before + elapsed), scene)
             if partial is not None:
                 write_outputs(partial, out_dir)
             else:
                 io.write_json(out_dir / RESULTS, {"complete": False, "scene": scene.to_dict()})
+                write_scene_toml(out_dir, scene)
 
         where, _ = _write_or_rescue(folder, scene, write_partial, drop_checkpoint=False)
         raise Interrupted(where) from None
     wall = before + time.perf_counter() - start
-    record = RunRecord(scene, result, None, wall, arch, backend.versions(), before)
+    record = RunRecord(scene, result, None, wall, arch, backend.versions(), before, periodic.written)
     if folder is not None:
         where, reason = _write_or_rescue(folder, scene, lambda d: write_outputs(record, d), drop_checkpoint=True)
         record.out_dir = where
@@ -378,6 +390,51 @@ def _run(scene: Scene, checkpoint: dict | None, folder: OutputFolder | None, obs
     if error is not None:
         raise error  # after the finished systems are written
     return record
+
+
+class Periodic:
+    """The periodic checkpoints of one run into ``folder`` (``output.checkpoint_every``).
+
+    ``plan`` is the schedule the driver follows (None: no folder, or "off"). ``save`` writes a
+    checkpoint the driver's CheckpointDue carried and returns what the run resumes from: exactly
+    what ``load_checkpoint`` would read back, so the in-process resume is a ``--resume``. The
+    first one of a run also writes scene.toml and the manifest (after removing what an earlier
+    run listed there, as the final write would); the checkpoint is listed without a hash, for it
+    is replaced at every checkpoint after that with no manifest write (the zip's own CRCs and the
+    atomic replace keep it whole). A checkpoint that cannot be written is warned of; the run goes on.
+    """
+
+    def __init__(self, folder: OutputFolder | None, scene: Scene):
+        self.folder, self.scene = folder, scene
+        steps, seconds = checkpoint_interval(scene.output.checkpoint_every, scene.source)
+        wanted = folder is not None and (steps is not None or seconds is not None)
+        self.plan = interrupts.Schedule(steps, seconds) if wanted else None
+        self.written = 0  # periodic checkpoints written, those of the runs this one resumes included
+        self._listed = False  # this run's manifest lists its checkpoint and scene.toml
+
+    def payload(self, state: dict, wall_s: float) -> dict:
+        return {**state, "wall_s_before": wall_s, "checkpoints_written": self.written}
+
+    def save(self, state: dict, wall_s: float) -> dict:
+        self.written += 1
+        payload = self.payload(state, wall_s)
+        try:
+            if self._listed:
+                save_checkpoint(self.folder.path, payload, self.scene)
+            else:
+                _write_with_manifest(self.folder.path, self.scene, lambda d: self._first(d, payload),
+                                     drop_checkpoint=False, unhashed=(CHECKPOINT,))  # fmt: skip
+                self._listed = True
+        except OSError as exc:
+            self.written -= 1
+            print(f"taigran: could not write a periodic checkpoint to {self.folder.path}/ ({_reason(exc)}); "
+                  "the run goes on", file=sys.stderr)  # fmt: skip
+        self.plan.restart()
+        return {**as_read_back(payload), "wall_s_before": wall_s, "checkpoints_written": self.written}
+
+    def _first(self, out_dir: Path, payload: dict) -> None:
+        save_checkpoint(out_dir, payload, self.scene)
+        write_scene_toml(out_dir, self.scene)
 
 
 class Interrupted(KeyboardInterrupt):
@@ -402,7 +459,21 @@ def write_outputs(record: RunRecord, out_dir: Path) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     record.out_dir = out_dir
     io.write_json(out_dir / RESULTS, record.to_dict())
+    write_scene_toml(out_dir, record.scene)
     record.result.write(out_dir, record.scene)
+
+
+def write_scene_toml(out_dir: Path, scene: Scene) -> None:
+    """scene.toml: the resolved scene, every section, defaults and --set overrides included, with
+    output.dir left empty so that rerunning it makes a new folder instead of colliding with this one."""
+    data = scene.to_dict()
+    data["output"] = {**data["output"], "dir": ""}
+    header = (
+        f"The scene of the run in this folder, every default and --set override resolved ({scene.scene.name}).\n"
+        "Rerun it, to the same bits: python -m taigran.scene DIR/scene.toml [--out NEW_DIR]\n"
+        "(output.dir is left empty here: the rerun writes a new folder under runs/, or --out)"
+    )
+    io.atomic_write_text(out_dir / SCENE_TOML, scene_toml(data, header))
 
 
 # ------------------------------------------------------------------ writing, the manifest, the fallback
@@ -463,8 +534,9 @@ def _listing(folder: Path) -> dict[str, tuple]:
     return out
 
 
-def _write_with_manifest(out_dir: Path, scene: Scene, writer, drop_checkpoint: bool) -> list[str]:
-    """Remove the previous run's files, run ``writer(out_dir)`` and list what it wrote in the manifest."""
+def _write_with_manifest(out_dir: Path, scene: Scene, writer, drop_checkpoint: bool, unhashed=()) -> list[str]:
+    """Remove the previous run's files, run ``writer(out_dir)`` and list what it wrote in the manifest
+    (``unhashed``: files listed with no size or hash, for they are rewritten without a manifest write)."""
     previous, unknown = _previous_files(out_dir)
     for rel in previous:
         if rel != CHECKPOINT:  # kept until this run's results are safely written
@@ -482,7 +554,7 @@ def _write_with_manifest(out_dir: Path, scene: Scene, writer, drop_checkpoint: b
             written = [rel for rel, st in after.items() if before.get(rel) != st]
             written += [rel for rel in previous if rel in after and rel not in written]  # the kept checkpoint
             if written:
-                _write_manifest(out_dir, scene, sorted(written))
+                _write_manifest(out_dir, scene, sorted(written), unhashed)
             else:  # nothing of this run's or an earlier one's is left to list
                 (out_dir / MANIFEST).unlink(missing_ok=True)
         except OSError:
@@ -499,10 +571,13 @@ def _write_with_manifest(out_dir: Path, scene: Scene, writer, drop_checkpoint: b
     return written
 
 
-def _write_manifest(out_dir: Path, scene: Scene, files: list[str]) -> None:
+def _write_manifest(out_dir: Path, scene: Scene, files: list[str], unhashed=()) -> None:
     entries = []
     for rel in files:
         p = out_dir / rel
+        if rel in unhashed:  # a periodic checkpoint: replaced without rewriting the manifest
+            entries.append({"path": rel, "rewritten": "periodically"})
+            continue
         entries.append({"path": rel, "bytes": p.stat().st_size, "sha256": io.sha256_file(p)})
     io.write_json(
         out_dir / MANIFEST,
@@ -566,17 +641,44 @@ def scene_hash(scene: Scene) -> str:
 
 def save_checkpoint(out_dir: Path, state: dict, scene: Scene | None = None) -> None:
     """checkpoint.npz: the engine state (``sim_*`` arrays), the protocol's meta, the scene and its hash,
-    and (``state["wall_s_before"]``) the wall time the run had taken."""
+    (``state["wall_s_before"]``) the wall time the run had taken and (``"checkpoints_written"``) the
+    periodic checkpoints it wrote. Atomic (``io.atomic_open``: a temporary file beside it, fsync,
+    os.replace): a run killed while writing it leaves the previous checkpoint whole."""
     arrays = {f"sim_{k}": v for k, v in (state.get("sim") or {}).items()}
     extra = {}
     if state.get("wall_s_before") is not None:
         extra["wall_s_before"] = np.array(float(state["wall_s_before"]))
+    if state.get("checkpoints_written"):
+        extra["checkpoints_written"] = np.array(int(state["checkpoints_written"]))
     if scene is not None:
         text = io.canonical_json(scene.to_dict())
         extra.update(scene=np.array(text), scene_sha256=np.array(io.sha256_text(text)))
-    meta = json.dumps(io._clean(state.get("meta") or {}))
+    meta = _meta_text(state.get("meta"))
     with io.atomic_open(out_dir / CHECKPOINT, "wb") as fh:
         np.savez(fh, meta=np.array(meta), **extra, **arrays)
+
+
+def as_read_back(state: dict) -> dict:
+    """The engine state and meta of ``state`` as ``load_checkpoint`` reads them back from the file
+    ``save_checkpoint`` writes: the arrays as NumPy arrays, the meta through its JSON."""
+    sim = {k: np.array(np.asanyarray(v)) for k, v in (state.get("sim") or {}).items()}
+    return {"sim": sim or None, "meta": json.loads(_meta_text(state.get("meta")))}
+
+
+def _meta_text(meta: dict | None) -> str:
+    """A protocol's meta as the checkpoint's JSON: arrays as lists (io._clean alone would make a
+    one-element array a number and refuse a longer one), non-finite numbers as null."""
+
+    def plain(obj):
+        if isinstance(obj, np.ndarray):
+            return obj.tolist()
+        if isinstance(obj, dict):
+            return {k: plain(v) for k, v in obj.items()}
+        if isinstance(obj, (list, tuple)):
+            return [plain(v) for v in obj]
+        return obj
+
+    return json.dumps(io._clean(plain(meta or {})))
 
 
 def _flat(d: dict, prefix: str = "") -> dict:
@@ -635,13 +737,14 @@ def load_checkpoint(folder: Path) -> tuple[Scene, dict]:
             stored = str(z["scene"]) if "scene" in z.files else None
             stored_hash = str(z["scene_sha256"]) if "scene_sha256" in z.files else None
             before = float(z["wall_s_before"]) if "wall_s_before" in z.files else 0.0
+            written = int(z["checkpoints_written"]) if "checkpoints_written" in z.files else 0
     except Exception as exc:  # noqa: BLE001 - zip, npy and JSON each fail in their own way on a damaged file
         raise InputError(
             "--resume",
             str(ckpt),
             f"a checkpoint readable whole ({type(exc).__name__}: {exc}): it is truncated or damaged",
         ) from None
-    checkpoint = {"sim": sim or None, "meta": meta, "wall_s_before": before}
+    checkpoint = {"sim": sim or None, "meta": meta, "wall_s_before": before, "checkpoints_written": written}
     if stored is None:  # a checkpoint from before scenes were stored in them
         if data is None:
             raise InputError(

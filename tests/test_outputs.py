@@ -148,7 +148,7 @@ def test_a_second_run_into_a_locked_folder_is_refused_with_the_holders_pid(tmp_p
     assert not out.exists()  # it made the folder and wrote nothing: released, it is gone
     p = _cli(*COLLIDE, "--out", str(out))
     assert p.returncode == 0, p.stderr
-    assert sorted(os.listdir(out)) == [runner.MANIFEST, "results.json"]  # no lock file left
+    assert sorted(os.listdir(out)) == [runner.MANIFEST, "results.json", "scene.toml"]  # no lock file left
     for name in os.listdir(out):  # readable by others: what open() gives under umask 022
         assert (out / name).stat().st_mode & 0o777 == 0o644
 
@@ -177,7 +177,7 @@ def test_the_lock_is_held_through_resume(tmp_path, fake):
 def test_force_removes_the_previous_runs_files_and_nothing_else(tmp_path, fake):
     out = tmp_path / "o"
     runner.run_scene(fake(files=["stale.csv", "both.csv"]), out=out)
-    assert _manifest(out) == ["both.csv", "results.json", "stale.csv"]
+    assert _manifest(out) == ["both.csv", "results.json", "scene.toml", "stale.csv"]
     entry = json.loads((out / runner.MANIFEST).read_text())["files"][0]
     assert entry["sha256"] == io.sha256_file(out / entry["path"]) and entry["bytes"] > 0
     (out / "notes.txt").write_text("mine\n")
@@ -188,7 +188,7 @@ def test_force_removes_the_previous_runs_files_and_nothing_else(tmp_path, fake):
     runner.run_scene(fake(files=["both.csv"]), out=out, force=True)
     assert not (out / "stale.csv").exists()
     assert (out / "notes.txt").read_text() == "mine\n" and (out / "sub" / "data.csv").exists()
-    assert _manifest(out) == ["both.csv", "results.json"]
+    assert _manifest(out) == ["both.csv", "results.json", "scene.toml"]
 
 
 def test_a_manifest_never_sends_force_outside_the_folder(tmp_path, fake):
@@ -211,7 +211,7 @@ def test_force_on_a_folder_from_before_manifests_replaces_results_and_names_the_
         runner.run_scene(fake(), out=out, force=True)
     assert (out / "f_of_l.csv").read_text() == "old\n"  # not known to be ours: kept, and named
     assert json.loads((out / "results.json").read_text())["scene"]["scene"]["name"] == "f"
-    assert _manifest(out) == ["results.json"]
+    assert _manifest(out) == ["results.json", "scene.toml"]
 
 
 # ------------------------------------------------------------------ file modes
@@ -243,12 +243,12 @@ def test_a_failing_final_write_puts_the_results_in_the_fallback_folder(tmp_path,
         runner.run_scene(fake(files=["a.csv"]), out=out)
     rescued = err.value.rescued
     assert rescued.parent == tmp_path / "rescued" and rescued.name.startswith("f-")
-    assert sorted(os.listdir(rescued)) == [runner.MANIFEST, "a.csv", "results.json"]
+    assert sorted(os.listdir(rescued)) == [runner.MANIFEST, "a.csv", "results.json", "scene.toml"]
     assert isinstance(err.value, InputError)  # exit 2 from the CLI, not "internal error"
     assert str(rescued) in str(err.value) and "No space left on device" in str(err.value)
     assert str(rescued) in capsys.readouterr().err
     assert err.value.record.out_dir == rescued
-    assert _manifest(out) == ["results.json"]  # what did get written there is listed, for --force
+    assert _manifest(out) == ["results.json", "scene.toml"]  # what did get written there is listed, for --force
 
 
 def test_the_cli_names_the_fallback_folder_and_exits_2(tmp_path, monkeypatch, capsys):
@@ -310,7 +310,7 @@ def test_a_checkpoint_carries_its_scene_and_the_scene_hash(interrupted):
     sc, ckpt = runner.load_checkpoint(interrupted)
     assert json.loads(stored) == json.loads(io.canonical_json(sc.to_dict()))
     assert runner.scene_hash(sc) == json.loads((interrupted / runner.MANIFEST).read_text())["scene_sha256"]
-    assert _manifest(interrupted) == ["checkpoint.npz", "results.json"]
+    assert _manifest(interrupted) == ["checkpoint.npz", "results.json", "scene.toml"]
 
 
 def test_a_truncated_checkpoint_is_refused_naming_it(interrupted):
@@ -368,7 +368,7 @@ def test_a_real_interrupted_strain_run_resumes_through_the_checks(tmp_path, monk
     monkeypatch.undo()
     record = taigran.run_scene(None, resume=out)
     assert record.out_dir == out and not (out / "checkpoint.npz").exists()
-    assert _manifest(out) == ["f_of_l.csv", "f_of_l.png", "results.json"]
+    assert _manifest(out) == ["f_of_l.csv", "f_of_l.png", "results.json", "scene.toml"]
     assert json.loads((out / "results.json").read_text())["complete"] is True
 
 
@@ -443,8 +443,9 @@ def test_a_stop_during_the_final_write_lets_it_finish_then_exits_130_saying_the_
     assert rc == 130, err  # the stop is honoured once the results are whole, and says so
     assert f"a stop was requested as the run finished; its results were written whole to {out}/" in err
     assert "checkpoint" not in err and "--resume" not in err
-    assert sorted(os.listdir(out)) == sorted([runner.MANIFEST, "a.csv", "b.csv", "results.json"])  # no lock
-    assert _manifest(out) == ["a.csv", "b.csv", "results.json"]
+    # no lock file left
+    assert sorted(os.listdir(out)) == sorted([runner.MANIFEST, "a.csv", "b.csv", "results.json", "scene.toml"])
+    assert _manifest(out) == ["a.csv", "b.csv", "results.json", "scene.toml"]
     assert json.loads((out / "results.json").read_text())["x"] == 1
 
 
@@ -453,7 +454,7 @@ def test_a_sigterm_during_the_backend_start_leaves_a_resumable_folder_not_a_lock
     rc, err = _signal_when_ready(out, "start", signal.SIGTERM)
     assert rc == 130, err
     assert f"--resume {out}" in err
-    assert sorted(os.listdir(out)) == sorted([runner.MANIFEST, "checkpoint.npz", "results.json"])
+    assert sorted(os.listdir(out)) == sorted([runner.MANIFEST, "checkpoint.npz", "results.json", "scene.toml"])
 
 
 def test_a_second_ctrl_c_while_an_interrupted_run_saves_keeps_the_checkpoint(tmp_path, fake, monkeypatch):
@@ -488,7 +489,7 @@ def test_a_second_ctrl_c_while_an_interrupted_run_saves_keeps_the_checkpoint(tmp
         signal.signal(signal.SIGINT, old)
     assert exc.value.out_dir == out
     assert order == ["checkpoint", "results"]  # the checkpoint first: it holds the scene as well
-    assert _manifest(out) == ["checkpoint.npz", "results.json"]
+    assert _manifest(out) == ["checkpoint.npz", "results.json", "scene.toml"]
     assert runner.load_checkpoint(out)[1]["meta"] == {"done": 1}
 
 
@@ -496,7 +497,7 @@ def test_a_folder_holding_only_a_checkpoint_resumes_with_its_scene(interrupted):
     (interrupted / "results.json").unlink()  # a run killed between the checkpoint and the results
     record = runner.run_scene(None, resume=interrupted)
     assert record.scene.protocol.fail == "interrupt" and record.out_dir == interrupted
-    assert _manifest(interrupted) == ["results.json"]
+    assert _manifest(interrupted) == ["results.json", "scene.toml"]
 
 
 # ------------------------------------------------------------------ what a refusal says is there
@@ -525,11 +526,12 @@ def test_a_folder_holding_only_a_manifest_says_so(tmp_path, fake):
     out = tmp_path / "o"
     runner.run_scene(fake(files=["a.csv"]), out=out)
     (out / "results.json").unlink()
-    assert "holds files an earlier run wrote (a.csv, listed in" in _refusal(out, fake)
+    assert "holds files an earlier run wrote (a.csv, scene.toml, listed in" in _refusal(out, fake)
     (out / "a.csv").unlink()
+    (out / "scene.toml").unlink()
     assert f"holds {runner.MANIFEST} of an earlier run whose files are gone" in _refusal(out, fake)
     runner.run_scene(fake(), out=out, force=True)
-    assert _manifest(out) == ["results.json"]
+    assert _manifest(out) == ["results.json", "scene.toml"]
 
 
 def test_a_write_that_wrote_nothing_leaves_no_empty_manifest(tmp_path, fake, monkeypatch):
@@ -591,7 +593,7 @@ def test_runs_work_without_the_posix_only_os_calls(tmp_path, fake, monkeypatch):
         held.release()
     monkeypatch.setattr(runner, "fcntl", None)
     record = runner.run_scene(fake(files=["a.csv"]), out=out)
-    assert sorted(os.listdir(record.out_dir)) == [runner.MANIFEST, "a.csv", "results.json"]
+    assert sorted(os.listdir(record.out_dir)) == [runner.MANIFEST, "a.csv", "results.json", "scene.toml"]
     assert (out / "a.csv").stat().st_mode & 0o777 == io.file_mode()
 
 
@@ -649,5 +651,5 @@ def test_a_stop_during_the_final_write_raises_with_the_finished_record_in_proces
     with pytest.raises(runner.StoppedAfterWriting) as exc:
         runner.run_scene(fake(files=["a.csv"]), out=out)
     assert exc.value.record.out_dir == out and isinstance(exc.value, KeyboardInterrupt)
-    assert _manifest(out) == ["a.csv", "results.json"] and not (out / runner.LOCK).exists()
+    assert _manifest(out) == ["a.csv", "results.json", "scene.toml"] and not (out / runner.LOCK).exists()
     assert not interrupts.requested()  # cleared with the deferral
