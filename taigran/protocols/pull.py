@@ -237,7 +237,8 @@ def pull_systems(
         fire.v.fill(0)
         fire._init(min(dt * 10, t_c / 10))
         try:
-            drive(fire, cap, None, observers, proto.chunk_steps, f"pull (round {rounds + 1}, FIRE)")
+            with interrupts.redone_on_resume():  # a resume redoes the round from the accepted state
+                drive(fire, cap, None, observers, proto.chunk_steps, f"pull (round {rounds + 1}, FIRE)")
         except interrupts.RunInterrupted as exc:
             exc.state.update(state())
             raise
@@ -291,8 +292,9 @@ def pull_systems(
     return curves, L_start, rounds
 
 
-def start_systems(scene: Scene, observers=None) -> tuple[Lattice, list[SystemSpec]]:
-    """One held system per configuration at its start state: the lattice, or its free-ended rest state."""
+def start_systems(scene: Scene, observers=None, settle: bool = True) -> tuple[Lattice, list[SystemSpec]]:
+    """One held system per configuration at its start state: the lattice, or its free-ended rest state
+    (``settle=False``: at the lattice, for a resume that has the rest states in its checkpoint)."""
     proto: PullProtocol = scene.protocol  # type: ignore[assignment]
     asm = scene.assembly
     lattice = Lattice(asm.columns, asm.rows, scene.model.diameter)
@@ -305,7 +307,7 @@ def start_systems(scene: Scene, observers=None) -> tuple[Lattice, list[SystemSpe
         types = parse_config(var.config, lattice, f"assembly.configs[{k}]")
         label = {"config": var.config, "variant": k, "C": concentration(types)}
         specs.append(SystemSpec(lattice.positions.copy(), types, var.model, hold=hold, end=end, label=label))
-    if proto.origin == "rest":
+    if proto.origin == "rest" and settle:
         from .rest import free_end_systems
 
         as_strain = dataclasses.replace(scene, protocol=proto.as_strain())
@@ -453,18 +455,25 @@ def pull(scene: Scene, observers: list[Attached] | None = None, resume: dict | N
     start = time.perf_counter()
     resume = resume or {}
     meta = resume.get("meta") or {}
+    resumed = meta.get("stage") == "pull"
+    rest = meta.get("rest_labels")  # each system's rest state, as measured: a resume need not settle it again
     try:
-        lattice, specs = start_systems(scene, None if meta.get("stage") == "pull" else observers)
+        with interrupts.redone_on_resume():
+            lattice, specs = start_systems(scene, None if resumed else observers, settle=not resumed or rest is None)
     except interrupts.RunInterrupted as exc:  # the rest stage takes seconds: a resume runs it again
-        exc.state["sim"] = None
-        exc.state["meta"] = {"stage": "rest"}
+        exc.state["sim"] = resume["sim"] if resumed else None  # stopped while a resume re-ran it: keep the pull
+        exc.state["meta"] = meta if resumed else {"stage": "rest"}
         raise
-    if meta.get("stage") == "pull":  # the start positions come from the checkpoint
+    if resumed:  # the start positions come from the checkpoint
         for spec, x in zip(specs, np.asarray(resume["sim"]["pull_x"]), strict=True):
             spec.positions = x.copy()
+        for spec, label in zip(specs, rest or [None] * len(specs), strict=True):
+            if label is not None:
+                spec.label["rest"] = label
     try:
-        curves, L_start, rounds = pull_systems(scene, specs, observers, resume if meta.get("stage") == "pull" else None)
+        curves, L_start, rounds = pull_systems(scene, specs, observers, resume if resumed else None)
     except interrupts.RunInterrupted as exc:
+        exc.state["meta"]["rest_labels"] = [spec.label.get("rest") for spec in specs]
         curves = [PullCurve(**c) for c in exc.state["meta"]["curves"]]
         L_start = exc.state["meta"]["L_start"]
         exc.state["result"] = _result(scene, lattice, specs, curves, L_start, start, exc.state["meta"]["rounds"])

@@ -172,7 +172,8 @@ def _rest_lengths(scene: Scene, variants, observers, meta: dict) -> np.ndarray:
     from .rest import rest_state
 
     try:
-        return rest_state(scene, variants, observers).L_star
+        with interrupts.redone_on_resume():
+            return rest_state(scene, variants, observers).L_star
     except interrupts.RunInterrupted as exc:  # the rest stage takes seconds: a resume runs it again
         exc.state["sim"] = None
         exc.state["meta"] = {"stage": "rest"}

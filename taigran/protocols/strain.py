@@ -395,7 +395,8 @@ def _rest_stage(scene: Scene, observers, resume: dict, meta: dict):
         r = meta["rest"]
         return RestLengths(**{k: (np.asarray(v) if isinstance(v, list) else v) for k, v in r.items()}), resume
     try:
-        rest = rest_state(scene, None, observers)
+        with interrupts.redone_on_resume():
+            rest = rest_state(scene, None, observers)
     except interrupts.RunInterrupted as exc:  # the rest stage takes seconds: a resume runs it again
         exc.state["sim"] = None
         exc.state["meta"] = {"stage": "rest"}
