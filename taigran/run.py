@@ -103,8 +103,8 @@ def drive(
     ``{"sim": stepper.checkpoint()}`` at the next chunk boundary (before the first chunk if
     the signal came while the stage was being set up), finished or not. A periodic checkpoint
     (:func:`taigran.interrupts.schedule`) raises CheckpointDue, a RunInterrupted, the same way:
-    after a chunk that left systems running, or before the first chunk of a stage marked
-    ``interrupts.redone_on_resume``. Returns False when an observer asked to stop early.
+    after a chunk that left systems running (and after its observers), or before the first
+    chunk of a stage marked ``interrupts.redone_on_resume``. Returns False when an observer asked to stop early.
     """
     observers = observers or []
     engine = getattr(stepper, "sim", stepper)  # what observers read: the MD engine, also under FIRE
@@ -157,8 +157,6 @@ def drive(
         finished = p.done == p.total
         if interrupts.requested():
             raise interrupts.RunInterrupted({"sim": stepper.checkpoint()})
-        if not finished and interrupts.checkpoint_due(at_start=False):
-            raise interrupts.CheckpointDue({"sim": stepper.checkpoint()})
         for k, a in enumerate(observers):
             due = p.step // a.interval if a.interval > 0 else p.step
             if due != last_call[k] or finished:
@@ -167,6 +165,9 @@ def drive(
                     return False
         if finished:
             return True
+        # after the observers, unlike a stop: the resume calls none at this step (a frame would be lost)
+        if interrupts.checkpoint_due(at_start=False):
+            raise interrupts.CheckpointDue({"sim": stepper.checkpoint()})
 
 
 __all__ = ["DEFAULT_CHUNK", "TARGET_SECONDS", "ChunkSizer", "announce", "drive"]
