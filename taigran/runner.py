@@ -433,8 +433,8 @@ class Periodic:
         return {**as_read_back(payload), "wall_s_before": wall_s, "checkpoints_written": self.written}
 
     def _first(self, out_dir: Path, payload: dict) -> None:
+        write_scene_toml(out_dir, self.scene)  # first: a folder with a checkpoint always has its scene.toml
         save_checkpoint(out_dir, payload, self.scene)
-        write_scene_toml(out_dir, self.scene)
 
 
 class Interrupted(KeyboardInterrupt):
@@ -621,14 +621,14 @@ def _previous_files(folder: Path) -> tuple[list[str], list[str]]:
 
     A folder with results.json or checkpoint.npz but no manifest (a taigran older than manifests
     wrote it, or a run was killed before writing its manifest): only the files the runner itself
-    always writes are known to be a run's; the others are left in place, and named in a warning
-    unless this run rewrites them.
+    always writes (those two and scene.toml) are known to be a run's; the others are left in
+    place, and named in a warning unless this run rewrites them.
     """
     listed, unknown = read_manifest(folder), []
     if listed is None:
         if not (folder / RESULTS).exists() and not (folder / CHECKPOINT).exists():
             return [], []
-        listed = {RESULTS: {}, CHECKPOINT: {}}
+        listed = {RESULTS: {}, CHECKPOINT: {}, SCENE_TOML: {}}
         unknown = sorted(set(_listing(folder)) - set(listed))
     return [rel for rel in listed if (folder / rel).is_file() and not (folder / rel).is_symlink()], unknown
 
