@@ -25,6 +25,7 @@ from test_interrupts import ENV, REPO, TIMING, FakeClock, FakeStepper
 import taigran
 from taigran import config, interrupts, io, runner
 from taigran.errors import InputError
+from taigran.observers import Attached
 from taigran.run import drive
 
 DESCRIBES = TIMING | {"checkpoints_written"}
@@ -73,6 +74,16 @@ def test_periodic_checkpoints_change_no_number(tmp_path, case):
     assert _physics(tmp_path / "on") == _physics(tmp_path / "off")
     assert not (tmp_path / "on" / runner.CHECKPOINT).exists()  # removed once the run completed
     assert "scene.toml" in {e["path"] for e in json.loads((tmp_path / "on" / runner.MANIFEST).read_text())["files"]}
+
+
+def test_observers_see_every_step_they_would_without_checkpoints(tmp_path):
+    """A checkpoint falls after the chunk's observers, and the resume calls none at that step again:
+    a frame writer sees the same steps, none lost, none twice."""
+    seen = {"on": [], "off": []}
+    for key, every in (("on", "output.checkpoint_every=1500"), ("off", "output.checkpoint_every=off")):
+        watch = Attached(lambda sim, p, key=key: seen[key].append(p.step), 500)
+        taigran.run_scene("collide", ["protocol.gap=20", every], out=tmp_path / key, observers=[watch])
+    assert len(seen["on"]) > 10 and seen["on"] == seen["off"]
 
 
 def test_a_checkpoint_falls_only_outside_a_stage_a_resume_redoes_or_at_its_start():
@@ -149,7 +160,8 @@ def test_a_checkpoint_write_cut_short_by_sigkill_leaves_the_previous_one_whole(t
     proc = subprocess.Popen([sys.executable, "-c", _CUT_SHORT, str(tmp_path)], env=ENV, cwd=REPO)
     try:
         deadline = time.monotonic() + 60
-        while not any(p.name.endswith(".tmp") and p.stat().st_size > 0 for p in tmp_path.iterdir()):
+        first_done = lambda: (tmp_path / runner.CHECKPOINT).exists()  # noqa: E731 - the first one's temp file is gone
+        while not (first_done() and any(p.name.endswith(".tmp") and p.stat().st_size > 0 for p in tmp_path.iterdir())):
             assert proc.poll() is None and time.monotonic() < deadline, "the second write never started"
             time.sleep(0.005)
         os.kill(proc.pid, signal.SIGKILL)
