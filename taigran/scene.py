@@ -37,7 +37,10 @@ else the system temp folder, and the message says where.
 
 Ctrl-C or SIGTERM stops a run within about a second once it is stepping (a first
 compile can take a few seconds more): finished results and a checkpoint are
-written (exit 130); --resume DIR continues it. A run estimated at
+written (exit 130); --resume DIR continues it. A run also writes a checkpoint every
+output.checkpoint_every (default "10min"; N for every N steps, "off" for none), so a
+run killed without warning resumes from the last one. DIR/scene.toml is the run's
+resolved scene: python -m taigran.scene DIR/scene.toml reruns it. A run estimated at
 more than a minute of stepping says so first, with what would shorten it.
 
 integrator.dt is checked against the contact's time scale (omega = sqrt(2 k_r / m)):
@@ -77,7 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--resume",
         metavar="DIR",
-        help="continue an interrupted run from DIR's checkpoint (Ctrl-C or SIGTERM write one); NAME not needed",
+        help="continue an interrupted or killed run from DIR's checkpoint (Ctrl-C, SIGTERM and "
+        "output.checkpoint_every write one); NAME not needed",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list the shipped scenes with their descriptions and exit")
