@@ -283,7 +283,8 @@ def pull_systems(
         fire._init(min(dt * 10, t_c / 10))
         try:
             watching = observers if rounds == 0 else [_Compiled(a) for a in observers or []]
-            drive(fire, cap, None, watching, proto.chunk_steps, f"pull (round {rounds + 1}, FIRE)")
+            with interrupts.redone_on_resume():  # a resume redoes the round from the accepted state
+                drive(fire, cap, None, watching, proto.chunk_steps, f"pull (round {rounds + 1}, FIRE)")
         except interrupts.RunInterrupted as exc:
             exc.state.update(state())
             raise
@@ -398,14 +399,16 @@ def pull_dynamic(
     lefts = [np.asarray(sp.end) == LEFT_END for sp in specs]
     rights = [np.asarray(sp.end) == RIGHT_END for sp in specs]
     diams = [np.full(sp.n, sp.model.diameter, float) for sp in specs]
+    meta = (resume or {}).get("meta") or {}
+    again = meta.get("stage") == "dynamic"
     L_start = [_length(np.asarray(sp.positions, float), lf, rt) for sp, lf, rt in zip(specs, lefts, rights)]  # noqa: B905
+    if again:  # the run's own start lengths (a resume that skips the rest settle builds from the lattice)
+        L_start = [float(v) for v in meta["L_start"]]
     # Sample every protocol.increment of strain: each system's interval a multiple of the fastest's.
     steps_per = [proto.increment * L / (v * dt) for L, v in zip(L_start, speeds, strict=True)]
     base = max(1, int(round(min(steps_per))))
     every = np.array([base * max(1, int(round(n / base))) for n in steps_per], np.int64)
     cap = int(math.ceil(max(proto.max_strain * L / (v * dt) for L, v in zip(L_start, speeds, strict=True))))
-    meta = (resume or {}).get("meta") or {}
-    again = meta.get("stage") == "dynamic"
     curves = [PullCurve(**c) for c in meta["curves"]] if again else [PullCurve() for _ in specs]
     sim = make_engine(scene, specs, dt, energy_guard=None)
     velocity = np.zeros((len(specs), specs[0].n, 2))
@@ -461,8 +464,9 @@ def pull_configs(scene: Scene) -> list[str]:
     return [v.config for v in pull_variants(scene)]
 
 
-def start_systems(scene: Scene, observers=None) -> tuple[Lattice, list[SystemSpec]]:
-    """One held system per configuration at its start state: the lattice, or its free-ended rest state."""
+def start_systems(scene: Scene, observers=None, settle: bool = True) -> tuple[Lattice, list[SystemSpec]]:
+    """One held system per configuration at its start state: the lattice, or its free-ended rest state
+    (``settle=False``: at the lattice, for a resume that has the rest states in its checkpoint)."""
     proto: PullProtocol = scene.protocol  # type: ignore[assignment]
     asm = scene.assembly
     lattice = Lattice(asm.columns, asm.rows, scene.model.diameter)
@@ -475,7 +479,7 @@ def start_systems(scene: Scene, observers=None) -> tuple[Lattice, list[SystemSpe
         types = parse_config(var.config, lattice, f"assembly.configs[{k}]")
         label = {"config": var.config, "variant": k, "C": concentration(types)}
         specs.append(SystemSpec(lattice.positions.copy(), types, var.model, hold=hold, end=end, label=label))
-    if proto.origin == "rest":
+    if proto.origin == "rest" and settle:
         from .rest import free_end_systems
 
         as_strain = dataclasses.replace(scene, protocol=proto.as_strain())
@@ -691,15 +695,22 @@ def pull(scene: Scene, observers: list[Attached] | None = None, resume: dict | N
     start = time.perf_counter()
     resume = resume or {}
     meta = resume.get("meta") or {}
+    resumed = meta.get("stage") in ("pull", "dynamic")
+    rest = meta.get("rest_labels")  # each system's rest state, as measured: a resume need not settle it again
     try:
-        lattice, specs = start_systems(scene, None if meta.get("stage") == "pull" else observers)
+        with interrupts.redone_on_resume():
+            lattice, specs = start_systems(scene, None if resumed else observers, settle=not resumed or rest is None)
     except interrupts.RunInterrupted as exc:  # the rest stage takes seconds: a resume runs it again
-        exc.state["sim"] = None
-        exc.state["meta"] = {"stage": "rest"}
+        exc.state["sim"] = resume["sim"] if resumed else None  # stopped while a resume re-ran it: keep the pull
+        exc.state["meta"] = meta if resumed else {"stage": "rest"}
         raise
     if meta.get("stage") == "pull":  # the start positions come from the checkpoint
         for spec, x in zip(specs, np.asarray(resume["sim"]["pull_x"]), strict=True):
             spec.positions = x.copy()
+    if resumed:
+        for spec, label in zip(specs, rest or [None] * len(specs), strict=True):
+            if label is not None:
+                spec.label["rest"] = label
     dynamic = scene.protocol.method == "dynamic"
     per_config, speeds = specs, None
     if dynamic:  # one system per (configuration, speed), configuration-major as pull_dynamic builds them
@@ -714,6 +725,7 @@ def pull(scene: Scene, observers: list[Attached] | None = None, resume: dict | N
                 scene, specs, observers, resume if meta.get("stage") == "pull" else None
             )
     except interrupts.RunInterrupted as exc:
+        exc.state["meta"]["rest_labels"] = [spec.label.get("rest") for spec in per_config]
         curves = [PullCurve(**c) for c in exc.state["meta"]["curves"]]
         L_start = exc.state["meta"]["L_start"]
         rounds = exc.state["meta"]["rounds"]
