@@ -1,0 +1,127 @@
+"""Command line: ``python -m taigran.sweep SCENE --grid key=[v1,v2,...] [options]``.
+
+Exit status: 0 every point complete, 1 some point failed (its task failed every try), 2 bad input
+(a one-line message before any work), 130 interrupted (rerun the same command to finish).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+import warnings
+
+from ..backend import available_cores, shutdown
+from ..errors import InputError
+from ..scene import _one_line_warning
+from .driver import run_sweep
+from .points import SweepSpec, find_sweep_file, is_sweep_file, parse_grid, read_sweep_file
+from .table import format_summary
+
+EPILOG = """\
+examples:
+  python -m taigran.sweep collide --grid model.k_r=[40,50,60] --grid model.k_v=[0.2,0.5]
+  python -m taigran.sweep strain --grid model.k1=[1e-2,2e-2] --set protocol.settle=fire --workers 2
+  python -m taigran.sweep table1 --split --workers 0            # each configuration its own point, here
+  python -m taigran.sweep placements_25 --limit 512   # a shipped sweep file (sweeps/); its first 512 points
+  python -m taigran.sweep strain --grid model.k_r=[40,60] --scheduler tcp://host:8786
+
+Each point's results go to ROOT/<id>/, <id> a hash of its resolved scene; a point whose folder
+holds a complete results.json is skipped, so rerunning a stopped sweep runs only the rest.
+ROOT/sweep.csv has one row per point, rewritten as tasks finish; ROOT/summary.csv has Y1 per C.
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m taigran.sweep", description="Run a taigran scene over grids of values.",
+                                epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p.add_argument("scene", metavar="SCENE", help="a shipped scene, a scene file or a sweep file (.toml with [sweep])")
+    p.add_argument("--grid", metavar="KEY=[V,...]", action="append", default=[],
+                   help="a field and its values (a TOML list); repeat it: the points are the product")  # fmt: skip
+    p.add_argument("--set", metavar="KEY=VALUE", nargs="+", action="extend", default=[], dest="overrides",
+                   help="override a field for every point (as in python -m taigran.scene)")  # fmt: skip
+    p.add_argument("--split", action="store_true",
+                   help="each configuration (x k1/k2 ratio) the scene enumerates is its own point")  # fmt: skip
+    p.add_argument("--batch", type=int, metavar="N", help="points per task (default: ~4 tasks per worker, <= 256)")
+    p.add_argument("--out", metavar="ROOT", help="the sweep's folder (default: runs/sweep-SCENE)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="LocalCluster worker processes (default: the cores here); 0: run in this process")  # fmt: skip
+    p.add_argument("--scheduler", metavar="ADDR", help="a running Dask scheduler (tcp://host:8786)")
+    p.add_argument("--scheduler-file", metavar="F", help="a running Dask scheduler's scheduler file")
+    p.add_argument("--timeout", type=float, default=10.0, metavar="S", help="seconds to reach the scheduler (10)")
+    p.add_argument("--limit", type=int, metavar="N", help="only the first N points (to time a slice)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--debug", action="store_true", help="show Python tracebacks")
+    return p
+
+
+def spec_from_args(args) -> SweepSpec:
+    """The sweep file's spec (if SCENE is one) with the command line's grids and overrides on top."""
+    name = find_sweep_file(args.scene)
+    spec = read_sweep_file(name) if is_sweep_file(name) else SweepSpec(scene=name)
+    for text in args.grid:
+        key, values = parse_grid(text)
+        spec.grid[key] = values
+    from ..config import parse_override
+
+    for text in args.overrides:
+        key, value = parse_override(text)
+        spec.set[key] = value
+    spec.split = spec.split or args.split
+    if args.batch is not None:
+        if args.batch < 1:
+            raise InputError("--batch", args.batch, "a number of points >= 1")
+        spec.batch = args.batch
+    return spec
+
+
+def check_options(args) -> None:
+    if args.workers is not None and args.workers < 0:
+        raise InputError("--workers", args.workers, "0 (in this process) or a number of worker processes")
+    if args.scheduler and args.scheduler_file:
+        raise InputError("--scheduler", args.scheduler, "given alone: not with --scheduler-file")
+    if (args.scheduler or args.scheduler_file) and args.workers:
+        raise InputError("--workers", args.workers, "unset with --scheduler: the cluster has its own workers")
+    if args.limit is not None and args.limit < 1:
+        raise InputError("--limit", args.limit, "a number of points >= 1")
+
+
+def main(argv: list[str] | None = None) -> int:
+    with warnings.catch_warnings():
+        warnings.showwarning = _one_line_warning
+        return _main(argv)
+
+
+def _main(argv: list[str] | None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        check_options(args)
+        spec = spec_from_args(args)
+        workers = available_cores() if args.workers is None else args.workers
+        outcome = run_sweep(spec, args.out, workers, args.scheduler, args.scheduler_file, args.timeout,
+                            quiet=args.quiet, limit=args.limit)  # fmt: skip
+    except InputError as exc:
+        if args.debug:
+            traceback.print_exc()
+        print(f"taigran: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\ntaigran: sweep interrupted; the points that finished are kept: rerun the same command to run "
+              "only the rest", file=sys.stderr)  # fmt: skip
+        return 130
+    if outcome.summary:
+        print(format_summary(outcome.summary))
+    failed = len(outcome.failed)
+    print(f"{outcome.points:,} points: {outcome.ran - 0:,} run now, {outcome.skipped:,} complete already"
+          f"{f', {failed:,} FAILED' if failed else ''}; {outcome.wall_s:.1f} s; "
+          f"{outcome.root}/sweep.csv")  # fmt: skip
+    for pid, why in list(outcome.failed.items())[:5]:
+        print(f"  failed: {pid}: {why}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def main_and_release() -> int:
+    try:
+        return main()
+    finally:
+        shutdown()

@@ -1,0 +1,143 @@
+"""A sweep end to end: points, the folder ROOT, what is done already, tasks, sweep.csv, progress."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from .. import io
+from ..errors import InputError
+from . import backends, table
+from .points import Point, SweepSpec, build_points
+from .tasks import batch_size, make_tasks, read_complete
+
+TABLE = "sweep.csv"
+SUMMARY = "summary.csv"
+DEFINITION = "sweep.json"
+
+
+@dataclass
+class SweepOutcome:
+    """What a sweep did: points in all, already complete, run now, failed (id -> why)."""
+
+    root: Path
+    points: int
+    skipped: int
+    ran: int
+    failed: dict[str, str] = field(default_factory=dict)
+    wall_s: float = 0.0
+    summary: list[dict] = field(default_factory=list)
+
+
+class Progress:
+    """One line per finished task on stderr: points done of all, tasks, elapsed, time left."""
+
+    def __init__(self, total: int, skipped: int, tasks: int, quiet: bool):
+        self.total, self.done, self.tasks, self.finished = total, skipped, tasks, 0
+        self.skipped, self.quiet, self.start = skipped, quiet, time.perf_counter()
+
+    def advance(self, points: int) -> None:
+        self.done += points
+        self.finished += 1
+        if self.quiet:
+            return
+        elapsed = time.perf_counter() - self.start
+        ran = self.done - self.skipped
+        left = (self.total - self.done) * elapsed / ran if ran else 0.0
+        print(f"sweep: {self.done:,}/{self.total:,} points ({self.finished}/{self.tasks} tasks), {elapsed:.0f} s"
+              f"{f', ~{left:.0f} s left' if self.done < self.total else ''}", file=sys.stderr, flush=True)  # fmt: skip
+
+
+def say(text: str, quiet: bool) -> None:
+    if not quiet:
+        print(f"sweep: {text}", file=sys.stderr, flush=True)
+
+
+def sweep_folder(spec: SweepSpec, root: str | Path | None, points: list[Point]) -> Path:
+    """ROOT, made, with sweep.json (the spec and every point's id and parameters) written in it."""
+    path = Path(root or spec.out or f"runs/sweep-{Path(spec.scene).stem}")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        definition = {"spec": {k: v for k, v in asdict(spec).items() if k != "base"},
+                      "points": [{"id": p.id, "params": p.params} for p in points]}  # fmt: skip
+        io.atomic_write_text(path / DEFINITION, json.dumps(io._clean(definition), indent=1) + "\n")
+    except OSError as exc:
+        raise InputError("--out", str(path), f"a folder the sweep can write ({exc.strerror or exc})") from None
+    return path
+
+
+def run_sweep(
+    spec: SweepSpec,
+    root: str | Path | None = None,
+    workers: int = 2,
+    scheduler: str | None = None,
+    scheduler_file: str | None = None,
+    timeout: float = 10.0,
+    quiet: bool = False,
+    limit: int | None = None,
+) -> SweepOutcome:
+    """Run the points not complete yet; on Dask (``workers`` > 0 or a scheduler) or in this process.
+
+    ``limit``: only the first ``limit`` points (a slice, to time a long sweep). Points whose folder
+    holds a complete results.json are skipped; sweep.csv is rewritten (atomically) as tasks finish.
+    """
+    start = time.perf_counter()
+    points = build_points(spec)  # every point validated: an InputError here is before any work
+    if not points:
+        raise InputError("--grid", spec.grid, "a grid with at least one point")
+    points = points[:limit] if limit is not None else points
+    distributed = bool(workers > 0 or scheduler or scheduler_file)
+    with contextlib.ExitStack() as stack:
+        client = None
+        if distributed:  # reached (or started) before anything is written: an unreachable one is exit 2
+            n_workers = 0 if scheduler or scheduler_file else workers
+            client = stack.enter_context(backends.dask_client(n_workers, scheduler, scheduler_file, timeout))
+        path = sweep_folder(spec, root, points)
+        outcome = _run_points(spec, points, path, client, max(workers, 1), quiet)
+    outcome.wall_s = time.perf_counter() - start
+    return outcome
+
+
+def _run_points(spec: SweepSpec, points: list[Point], path: Path, client, workers: int, quiet: bool) -> SweepOutcome:
+    """Skip the complete points, run the others in tasks (on ``client``, or here), write sweep.csv."""
+    rows: dict[str, dict] = {}
+    for p in points:
+        done = read_complete(path / p.id, p.id)
+        if done is not None:
+            rows[p.id] = table.row(p, "done", done)
+    todo = [p for p in points if p.id not in rows]
+    if client is not None:
+        workers = max(len(client.scheduler_info()["workers"]), 1)
+    tasks = make_tasks(todo, spec.batch or batch_size(len(todo), workers))
+    outcome = SweepOutcome(path, len(points), len(rows), 0)
+    by_id = {p.id: p for p in points}
+    progress = Progress(len(points), len(rows), len(tasks), quiet)
+
+    def on_done(task, results, error) -> None:
+        if error is not None:
+            for p in task.points:
+                outcome.failed[p.id] = f"{type(error).__name__}: {error}"
+            say(f"task {task.key} failed after its retries ({type(error).__name__}: {error})", quiet)
+        for r in results or []:
+            rows[r["id"]] = table.row(by_id[r["id"]], r["status"], r["results"])
+            outcome.ran += 1
+        table.write_table(path / TABLE, points, rows)
+        progress.advance(len(task.points))
+
+    table.write_table(path / TABLE, points, rows)
+    say(f"{len(points):,} points in {path}/, {len(rows):,} complete already; {len(todo):,} to run in "
+        f"{len(tasks)} tasks", quiet)  # fmt: skip
+    if tasks and client is not None:
+        pids = backends.worker_pids(client)
+        say(f"{len(pids)} Dask workers (pids {', '.join(str(v) for v in pids.values())})", quiet)
+        backends.run_dask(client, tasks, str(path), on_done)
+    elif tasks:
+        backends.run_serial(tasks, str(path), on_done)
+    outcome.summary = table.summary_per_c(points, rows)
+    if outcome.summary:
+        table.write_summary(path / SUMMARY, outcome.summary)
+    return outcome

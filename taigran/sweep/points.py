@@ -1,0 +1,245 @@
+"""Sweep points: a base scene, the Cartesian product of its grids, each point resolved and named.
+
+A point is one scene run. Its id is a hash of its resolved scene (``point_id``), so a point is the
+same point whatever the order of the grids or of their values, and a rerun finds its folder.
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib.resources
+import itertools
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .. import io
+from ..config import Scene, apply_overrides, load_scene, parse_override, scene_from_dict, scene_names
+from ..errors import InputError
+
+# Fields of the resolved scene left out of a point's id: they do not change the physics. output.dir
+# and output.plot say where and what is written; backend.threads changes the speed but not the bits
+# (tests/test_determinism.py); scene.name and scene.description are labels.
+EXCLUDED = ("output", "backend.threads", "scene.name", "scene.description")
+ID_CHARS = 16  # of the sha256's 64 hex digits: 64 bits, far from a collision among millions of points
+
+# What a split point sets so that its scene names exactly one configuration (and one k1/k2 ratio),
+# per protocol kind: the fields that enumerate configurations are emptied.
+SPLIT_KINDS = ("strain", "reproduce", "pull")
+
+
+@dataclass(frozen=True)
+class Point:
+    """One run of the sweep: its id, the values that make it (for sweep.csv) and its resolved scene."""
+
+    id: str
+    params: dict
+    scene: dict = field(repr=False)
+
+
+@dataclass
+class SweepSpec:
+    """What a sweep runs: a base scene (a name, a path, or a sweep file's own sections), its grids,
+    the overrides every point shares, and whether the scene's own enumeration is split into points."""
+
+    scene: str
+    grid: dict[str, list] = field(default_factory=dict)
+    set: dict[str, object] = field(default_factory=dict)
+    split: bool = False
+    batch: int = 0  # points per task; 0: chosen from the point and worker counts
+    out: str | None = None
+    base: dict | None = None  # a sweep file's inline scene (its sections other than [sweep])
+    source: str = ""
+
+
+# ------------------------------------------------------------------ reading the sweep's input
+def parse_grid(text: str) -> tuple[str, list]:
+    """``key=[v1,v2,...]`` (a TOML list; a single value is a grid of one)."""
+    key, value = parse_override(text.replace("--grid ", "", 1))
+    values = value if isinstance(value, list) else [value]
+    check_grid(key, values)
+    return key, values
+
+
+def check_grid(key: str, values) -> None:
+    if not isinstance(values, list) or not values:
+        raise InputError(f"--grid {key}", values, "a non-empty list of values, e.g. --grid model.k_r=[40,50,60]")
+
+
+def flatten(table: dict, prefix: str = "") -> dict:
+    """A TOML table as dotted keys: {model = {k1 = [..]}} -> {"model.k1": [..]}."""
+    out = {}
+    for k, v in table.items():
+        if isinstance(v, dict):
+            out.update(flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def sweep_dir() -> Path:
+    """The shipped sweep files: the checkout's sweeps/ folder, else the installed ``taigran.sweeps``."""
+    root = Path(__file__).resolve().parents[2]
+    if (root / "pyproject.toml").is_file() and (root / "sweeps").is_dir():
+        return root / "sweeps"
+    try:
+        return Path(str(importlib.resources.files("taigran.sweeps")))
+    except ModuleNotFoundError:
+        return root / "sweeps"
+
+
+def find_sweep_file(name: str) -> str:
+    """``name`` itself, or the shipped sweep file of that name (``placements_25``) when no such file
+    or scene exists."""
+    shipped = sweep_dir() / f"{name}.toml"
+    if Path(name).exists() or name in scene_names() or not shipped.is_file():
+        return name
+    return str(shipped)
+
+
+def is_sweep_file(name: str) -> bool:
+    """A .toml file with a [sweep] table (a scene file has none)."""
+    p = Path(name)
+    if p.suffix != ".toml" or not p.is_file():
+        return False
+    try:
+        return isinstance(tomllib.loads(p.read_text(encoding="utf-8")).get("sweep"), dict)
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False
+
+
+SWEEP_KEYS = ("scene", "grid", "set", "split", "batch", "out")
+
+
+def read_sweep_file(path: str) -> SweepSpec:
+    """A sweep file: [sweep] with scene (optional), split, batch, out, and [sweep.grid], [sweep.set]
+    as dotted keys; every other section is the base scene itself when ``scene`` is not given."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError("sweep file", str(p), f"valid TOML ({exc})") from None
+    sweep = data.pop("sweep")
+    for key in sweep:
+        if key not in SWEEP_KEYS:
+            raise InputError(f"sweep.{key}", sweep[key], f"one of the [sweep] keys {', '.join(SWEEP_KEYS)}", str(p))
+    grid = flatten(sweep.get("grid", {}))
+    for key, values in grid.items():
+        check_grid(key, values)
+    spec = SweepSpec(
+        scene=str(sweep.get("scene", "")),
+        grid=grid,
+        set=flatten(sweep.get("set", {})),
+        split=bool(sweep.get("split", False)),
+        batch=int(sweep.get("batch", 0)),
+        out=sweep.get("out"),
+        source=str(p),
+    )
+    if spec.scene:
+        near = p.parent / spec.scene  # a path is read relative to the sweep file
+        if near.suffix == ".toml" and near.is_file():
+            spec.scene = str(near)
+        if data:
+            raise InputError("sweep.scene", spec.scene, "unset when the file holds the scene's sections itself", str(p))
+    else:
+        spec.base, spec.scene = data, str(p)
+    return spec
+
+
+# ------------------------------------------------------------------ resolving points
+def resolve(spec: SweepSpec, values: dict) -> Scene:
+    """The base scene with the shared overrides and a point's grid values, validated.
+
+    Points write no plots unless ``output.plot`` is set: thousands of PNGs cost more than the runs.
+    """
+    overrides = {"output.plot": False, **spec.set, **values}
+    try:
+        if spec.base is None:
+            return load_scene(spec.scene, overrides)
+        scene = scene_from_dict(apply_overrides(spec.base, overrides), spec.source)
+    except InputError as exc:
+        name = next((k for k in values if exc.field in (k, f"--set {k}")), None)
+        if name is None:
+            raise
+        raise InputError(f"--grid {name}", exc.value, exc.valid, exc.source) from None
+    if not scene.scene.name or scene.scene.name == "scene":
+        scene.scene.name = Path(spec.source).stem
+    return scene
+
+
+def physics_dict(scene: dict) -> dict:
+    """The scene dict without the EXCLUDED fields."""
+    d = copy.deepcopy(scene)
+    for dotted in EXCLUDED:
+        *path, last = dotted.split(".")
+        node = d
+        for part in path:
+            node = node.get(part, {})
+        node.pop(last, None)
+    return d
+
+
+def point_id(scene: dict) -> str:
+    """sha256 of the canonical JSON (sorted keys, floats by repr) of the scene's physics."""
+    return io.sha256_text(io.canonical_json(physics_dict(scene)))[:ID_CHARS]
+
+
+def make_point(scene: dict, params: dict) -> Point:
+    return Point(point_id(scene), params, scene)
+
+
+def build_points(spec: SweepSpec) -> list[Point]:
+    """Every point of the sweep, validated, in grid order; a point met twice is kept once."""
+    clash = sorted(set(spec.grid) & set(spec.set))
+    if clash:
+        raise InputError(f"--grid {clash[0]}", spec.grid[clash[0]], "a key not also given by --set")
+    points: dict[str, Point] = {}
+    keys = list(spec.grid)
+    for combo in itertools.product(*(spec.grid[k] for k in keys)):
+        values = dict(zip(keys, combo, strict=True))
+        scene = resolve(spec, values)
+        for p in split_points(scene, values) if spec.split else [make_point(scene.to_dict(), values)]:
+            points.setdefault(p.id, p)
+    return list(points.values())
+
+
+# ------------------------------------------------------------------ the scenes' own enumerations
+def split_points(scene: Scene, params: dict) -> list[Point]:
+    """One point per configuration (x k1/k2 ratio) the scene enumerates; the scene itself where it
+    enumerates nothing (collide, a random placement)."""
+    kind = scene.protocol.kind
+    if kind not in SPLIT_KINDS or (kind != "reproduce" and scene.assembly.concentration is not None):
+        return [make_point(scene.to_dict(), params)]
+    base = scene.to_dict()
+    out = []
+    for config, ratio in _variants(scene):
+        d = copy.deepcopy(base)
+        extra = {"config": config}
+        if kind == "reproduce":
+            d["protocol"].update(configs=[config], series="", n_interstitial=[])
+            if ratio is not None:
+                d["protocol"]["k_ratios"] = [ratio]
+                extra["k_ratio"] = ratio
+        else:  # one configuration, always in assembly.config, so equal scenes hash equal
+            d["assembly"].update(config=config, configs=[])
+            if kind == "pull":
+                d["protocol"]["n_interstitial"] = []
+        out.append(make_point(d, {**params, **extra}))
+    return out
+
+
+def _variants(scene: Scene) -> list[tuple[str, float | None]]:
+    """(configuration, k1/k2 ratio or None) of every system group the scene's protocol would run."""
+    kind = scene.protocol.kind
+    if kind == "reproduce":
+        from ..protocols.reproduce import reproduction_variants
+
+        ratios = scene.protocol.k_ratios
+        return [(v.config, v.label["k_ratio"] if ratios else None) for v in reproduction_variants(scene)]
+    if kind == "pull":
+        from ..protocols.pull import pull_variants
+
+        return [(v.config, None) for v in pull_variants(scene)]
+    from ..protocols.settle import default_variants
+
+    return [(v.config, None) for v in default_variants(scene)]
