@@ -57,9 +57,12 @@ def say(text: str, quiet: bool) -> None:
         print(f"sweep: {text}", file=sys.stderr, flush=True)
 
 
-def sweep_folder(spec: SweepSpec, root: str | Path | None, points: list[Point]) -> Path:
+def folder_of(spec: SweepSpec, root: str | Path | None) -> Path:
+    return Path(root or spec.out or f"runs/sweep-{Path(spec.scene).stem}")
+
+
+def write_definition(path: Path, spec: SweepSpec, points: list[Point]) -> None:
     """ROOT, made, with sweep.json (the spec and every point's id and parameters) written in it."""
-    path = Path(root or spec.out or f"runs/sweep-{Path(spec.scene).stem}")
     try:
         path.mkdir(parents=True, exist_ok=True)
         definition = {"spec": {k: v for k, v in asdict(spec).items() if k != "base"},
@@ -67,7 +70,16 @@ def sweep_folder(spec: SweepSpec, root: str | Path | None, points: list[Point]) 
         io.atomic_write_text(path / DEFINITION, json.dumps(io._clean(definition), indent=1) + "\n")
     except OSError as exc:
         raise InputError("--out", str(path), f"a folder the sweep can write ({exc.strerror or exc})") from None
-    return path
+
+
+def complete_rows(points: list[Point], path: Path) -> dict[str, dict]:
+    """id -> sweep.csv row of every point whose folder already holds complete results."""
+    rows = {}
+    for p in points:
+        done = read_complete(path / p.id, p.id)
+        if done is not None:
+            rows[p.id] = table.row(p, "done", done)
+    return rows
 
 
 def run_sweep(
@@ -90,25 +102,24 @@ def run_sweep(
     if not points:
         raise InputError("--grid", spec.grid, "a grid with at least one point")
     points = points[:limit] if limit is not None else points
-    distributed = bool(workers > 0 or scheduler or scheduler_file)
+    path = folder_of(spec, root)
+    rows = complete_rows(points, path)
+    distributed = bool(workers > 0 or scheduler or scheduler_file) and len(rows) < len(points)
     with contextlib.ExitStack() as stack:
         client = None
         if distributed:  # reached (or started) before anything is written: an unreachable one is exit 2
             n_workers = 0 if scheduler or scheduler_file else workers
             client = stack.enter_context(backends.dask_client(n_workers, scheduler, scheduler_file, timeout))
-        path = sweep_folder(spec, root, points)
-        outcome = _run_points(spec, points, path, client, max(workers, 1), quiet)
+        write_definition(path, spec, points)
+        outcome = _run_points(spec, points, path, rows, client, max(workers, 1), quiet)
     outcome.wall_s = time.perf_counter() - start
     return outcome
 
 
-def _run_points(spec: SweepSpec, points: list[Point], path: Path, client, workers: int, quiet: bool) -> SweepOutcome:
-    """Skip the complete points, run the others in tasks (on ``client``, or here), write sweep.csv."""
-    rows: dict[str, dict] = {}
-    for p in points:
-        done = read_complete(path / p.id, p.id)
-        if done is not None:
-            rows[p.id] = table.row(p, "done", done)
+def _run_points(
+    spec: SweepSpec, points: list[Point], path: Path, rows: dict[str, dict], client, workers: int, quiet: bool
+) -> SweepOutcome:
+    """Run the points without a row (complete ones have one) in tasks, on ``client`` or here; write sweep.csv."""
     todo = [p for p in points if p.id not in rows]
     if client is not None:
         workers = max(len(client.scheduler_info()["workers"]), 1)
