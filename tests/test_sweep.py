@@ -200,3 +200,30 @@ def test_a_killed_worker_costs_only_a_retry(cluster, tmp_path):
     assert all(0 <= k <= n for k in seen_rows)
     rerun = run_sweep(spec, tmp_path, scheduler=cluster.scheduler_address, workers=0, quiet=True)
     assert rerun.ran == 0 and rerun.skipped == n
+
+
+def test_an_interrupted_sweep_reruns_only_the_rest(tmp_path):
+    """Ctrl-C (SIGINT) stops a serial sweep with exit 130; the same command again runs only the
+    points that had not finished."""
+    import subprocess
+
+    root = tmp_path / "sweep"
+    grid = "model.k_r=[" + ",".join(str(40 + k) for k in range(16)) + "]"
+    cmd = [sys.executable, "-m", "taigran.sweep", "collide", "--grid", grid, "--workers", "0", "--batch", "1",
+           "--quiet", "--out", str(root)]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None:
+        if root.is_dir() and sum(read_complete(p) is not None for p in root.iterdir() if p.is_dir()) >= 2:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "rerun the same command" in err
+    done = sum(read_complete(p, p.name) is not None for p in root.iterdir() if p.is_dir())
+    assert 2 <= done < 16
+    spec = SweepSpec("collide", grid={"model.k_r": [40 + k for k in range(16)]}, batch=1)
+    rest = run_sweep(spec, root, workers=0, quiet=True)
+    assert rest.skipped == done and rest.ran == 16 - done and len(table_rows(root)) == 16

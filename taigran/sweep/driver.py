@@ -145,7 +145,8 @@ def _run_points(
     if tasks and client is not None:
         pids = backends.worker_pids(client)
         say(f"{len(pids)} Dask workers (pids {', '.join(str(v) for v in pids.values())})", quiet)
-        backends.run_dask(client, tasks, str(path), on_done)
+        # absolute: a worker's working folder may not be this one (on a cluster ROOT must be shared)
+        backends.run_dask(client, tasks, str(path.resolve()), on_done)
     elif tasks:
         backends.run_serial(tasks, str(path), on_done)
     outcome.summary = table.summary_per_c(points, rows)
