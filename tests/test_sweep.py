@@ -139,6 +139,19 @@ def test_complete_points_are_skipped(serial, tmp_path):
     assert numbers(copy, ids[:2]) == numbers(root, ids[:2])
 
 
+def test_a_diverged_point_is_complete_and_says_so(tmp_path):
+    """A batch in which a system diverges is rerun point by point: each point's folder gets the run's
+    results (null numbers), its row says "diverged", and the command exits 3 as a scene run does."""
+    sets = {"assembly.configs": CONFIGS[:2], "protocol.settle": "md", "integrator.dt": 0.6,
+            "integrator.dt_check": "off", "protocol.t_final": 100.0, "protocol.strains": [-5e-4, -3e-4]}  # fmt: skip
+    outcome = run_sweep(SweepSpec("strain", set=sets, split=True, batch=2), tmp_path, workers=0, quiet=True)
+    assert len(outcome.diverged) == 2 and not outcome.failed
+    assert [r["status"] for r in table_rows(tmp_path)] == ["diverged", "diverged"]
+    args = ["strain", "--split", "--workers", "0", "--quiet", "--out", str(tmp_path), "--set"]
+    args += [f"{k}={json.dumps(v)}" for k, v in sets.items()]
+    assert cli.main(args) == 3  # every point complete already: nothing runs, the status stays
+
+
 # ------------------------------------------------------------------ Dask
 @pytest.fixture(scope="module")
 def cluster():

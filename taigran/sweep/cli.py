@@ -1,7 +1,8 @@
 """Command line: ``python -m taigran.sweep SCENE --grid key=[v1,v2,...] [options]``.
 
 Exit status: 0 every point complete, 1 some point failed (its task failed every try), 2 bad input
-(a one-line message before any work), 130 interrupted (rerun the same command to finish).
+(a one-line message before any work), 3 some point's simulation diverged (complete, its numbers
+null, as python -m taigran.scene), 130 interrupted (rerun the same command to finish).
 """
 
 from __future__ import annotations
@@ -111,13 +112,16 @@ def _main(argv: list[str] | None) -> int:
         return 130
     if outcome.summary:
         print(format_summary(outcome.summary))
-    failed = len(outcome.failed)
-    print(f"{outcome.points:,} points: {outcome.ran - 0:,} run now, {outcome.skipped:,} complete already"
-          f"{f', {failed:,} FAILED' if failed else ''}; {outcome.wall_s:.1f} s; "
-          f"{outcome.root}/sweep.csv")  # fmt: skip
+    failed, diverged = len(outcome.failed), len(outcome.diverged)
+    print(f"{outcome.points:,} points: {outcome.ran:,} run now, {outcome.skipped:,} complete already"
+          f"{f', {failed:,} FAILED' if failed else ''}{f', {diverged:,} diverged' if diverged else ''}; "
+          f"{outcome.wall_s:.1f} s; {outcome.root}/sweep.csv")  # fmt: skip
     for pid, why in list(outcome.failed.items())[:5]:
         print(f"  failed: {pid}: {why}", file=sys.stderr)
-    return 1 if failed else 0
+    if diverged:
+        shown = ", ".join(outcome.diverged[:5]) + (" ..." if diverged > 5 else "")
+        print(f"taigran: {diverged} point(s) diverged (status 'diverged' in sweep.csv): {shown}", file=sys.stderr)
+    return 1 if failed else 3 if diverged else 0
 
 
 def main_and_release() -> int:

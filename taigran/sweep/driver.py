@@ -13,7 +13,7 @@ from .. import io
 from ..errors import InputError
 from . import backends, table
 from .points import Point, SweepSpec, build_points
-from .tasks import batch_size, make_tasks, read_complete
+from .tasks import batch_size, make_tasks, read_complete, status_of
 
 TABLE = "sweep.csv"
 SUMMARY = "summary.csv"
@@ -29,6 +29,7 @@ class SweepOutcome:
     skipped: int
     ran: int
     failed: dict[str, str] = field(default_factory=dict)
+    diverged: list[str] = field(default_factory=list)  # points with a diverged system (complete, numbers null)
     wall_s: float = 0.0
     summary: list[dict] = field(default_factory=list)
 
@@ -78,7 +79,7 @@ def complete_rows(points: list[Point], path: Path) -> dict[str, dict]:
     for p in points:
         done = read_complete(path / p.id, p.id)
         if done is not None:
-            rows[p.id] = table.row(p, "done", done)
+            rows[p.id] = table.row(p, status_of(done), done)
     return rows
 
 
@@ -149,6 +150,7 @@ def _run_points(
         backends.run_dask(client, tasks, str(path.resolve()), on_done)
     elif tasks:
         backends.run_serial(tasks, str(path), on_done)
+    outcome.diverged = [p.id for p in points if rows.get(p.id, {}).get("status") == "diverged"]
     outcome.summary = table.summary_per_c(points, rows)
     if outcome.summary:
         table.write_summary(path / SUMMARY, outcome.summary)

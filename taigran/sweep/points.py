@@ -55,7 +55,10 @@ class SweepSpec:
 # ------------------------------------------------------------------ reading the sweep's input
 def parse_grid(text: str) -> tuple[str, list]:
     """``key=[v1,v2,...]`` (a TOML list; a single value is a grid of one)."""
-    key, value = parse_override(text.replace("--grid ", "", 1))
+    try:
+        key, value = parse_override(text)
+    except InputError as exc:
+        raise InputError("--grid", text, exc.valid.replace("integrator.dt=1e-4", "model.k_r=[40,50]")) from None
     values = value if isinstance(value, list) else [value]
     check_grid(key, values)
     return key, values

@@ -87,7 +87,9 @@ def make_tasks(points: list[Point], batch: int) -> list[Task]:
         for start in range(0, len(group), batch):
             chunk = tuple(group[start : start + batch])
             merged = key.startswith("merge:") and len(chunk) > 1
-            tasks.append(Task(f"taigran-{chunk[0].id}-{len(chunk)}", chunk, merged))
+            # named by all its points: a scheduler shared by several sweeps never mixes two tasks up
+            name = io.sha256_text(" ".join(p.id for p in chunk))[:16]
+            tasks.append(Task(f"taigran-{name}-{len(chunk)}", chunk, merged))
     return tasks
 
 
@@ -106,6 +108,14 @@ def read_complete(folder: Path, point_id: str | None = None) -> dict | None:
         if id_of(data["scene"]) != point_id:
             return None
     return data
+
+
+def status_of(results: dict) -> str:
+    """ "diverged" when a system of the point diverged (its numbers are null), else "done"."""
+    systems = results.get("status")
+    if isinstance(systems, list) and "diverged" in systems:
+        return "diverged"
+    return "diverged" if any("DIVERGED" in str(n) for n in results.get("notes") or []) else "done"
 
 
 @contextlib.contextmanager
@@ -137,7 +147,7 @@ def run_task(task: Task, root: str, threads: int | None = None) -> list[dict]:
     for p in task.points:
         done = read_complete(root_dir / p.id, p.id)
         if done is not None:
-            out.append({"id": p.id, "status": "done", "results": done})
+            out.append({"id": p.id, "status": status_of(done), "results": done})
         else:
             todo.append(p)
     if task.merged and len(todo) > 1:
@@ -159,7 +169,7 @@ def run_alone(point: Point, root: Path, threads: int | None) -> dict:
     with point_lock(folder):
         done = read_complete(folder, point.id)  # the other writer may have finished it
     if done is not None:
-        return {"id": point.id, "status": "done", "results": done}
+        return {"id": point.id, "status": status_of(done), "results": done}
     try:
         run_scene(scene_of(point, threads), out=folder, observers=[], force=True)
     except SimulationDiverged:
@@ -173,7 +183,7 @@ def run_alone(point: Point, root: Path, threads: int | None) -> dict:
         results = read_complete(folder, point.id)
         if results is None:
             raise
-        return {"id": point.id, "status": "done", "results": results}
+        return {"id": point.id, "status": status_of(results), "results": results}
     return {"id": point.id, "status": "done", "results": json.loads((folder / RESULTS).read_text())}
 
 
