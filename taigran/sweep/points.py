@@ -80,24 +80,25 @@ def flatten(table: dict, prefix: str = "") -> dict:
     return out
 
 
-def sweep_dir() -> Path:
-    """The shipped sweep files: the checkout's sweeps/ folder, else the installed ``taigran.sweeps``."""
+def shipped_sweep(name: str):
+    """The shipped sweep file ``name``.toml: in the checkout's sweeps/ folder, else the installed
+    package data ``taigran.sweeps`` (a namespace package: joined, not turned into one folder)."""
     root = Path(__file__).resolve().parents[2]
     if (root / "pyproject.toml").is_file() and (root / "sweeps").is_dir():
-        return root / "sweeps"
+        return root / "sweeps" / f"{name}.toml"
     try:
-        return Path(str(importlib.resources.files("taigran.sweeps")))
+        return importlib.resources.files("taigran.sweeps").joinpath(f"{name}.toml")
     except ModuleNotFoundError:
-        return root / "sweeps"
+        return root / "sweeps" / f"{name}.toml"
 
 
 def find_sweep_file(name: str) -> str:
     """``name`` itself, or the shipped sweep file of that name (``placements_25``) when no such file
     or scene exists."""
-    shipped = sweep_dir() / f"{name}.toml"
-    if Path(name).exists() or name in scene_names() or not shipped.is_file():
+    if Path(name).exists() or name in scene_names() or "/" in name or name.endswith(".toml"):
         return name
-    return str(shipped)
+    shipped = shipped_sweep(name)
+    return str(shipped) if shipped.is_file() else name
 
 
 def is_sweep_file(name: str) -> bool:
