@@ -229,7 +229,18 @@ def split_points(scene: Scene, params: dict) -> list[Point]:
             if kind == "pull":
                 d["protocol"]["n_interstitial"] = []
         out.append(make_point(d, {**params, **extra}))
-    return out
+    return out if _stable(out[0]) else [revalidated(p) for p in out]
+
+
+def _stable(point: Point) -> bool:
+    """Whether validating a split point's scene leaves it as built (so the results a run writes hash
+    to the point's id). Split points are built without validation (0.7 ms each, 10 s for 15,504);
+    one is checked, and if it changed they are all validated."""
+    return point_id(scene_from_dict(point.scene, "sweep point").to_dict()) == point.id
+
+
+def revalidated(point: Point) -> Point:
+    return make_point(scene_from_dict(point.scene, "sweep point").to_dict(), point.params)
 
 
 def _variants(scene: Scene) -> list[tuple[str, float | None]]:
