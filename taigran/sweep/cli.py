@@ -36,7 +36,7 @@ ROOT/sweep.csv has one row per point, rewritten as tasks finish; ROOT/summary.cs
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m taigran.sweep", description="Run a taigran scene over grids of values.",
                                 epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    p.add_argument("scene", metavar="SCENE", help="a shipped scene, a scene file or a sweep file (.toml with [sweep])")
+    p.add_argument("scene", metavar="SCENE", nargs="?", help="a shipped scene or sweep, a scene file or a sweep file")
     p.add_argument("--grid", metavar="KEY=[V,...]", action="append", default=[],
                    help="a field and its values (a TOML list); repeat it: the points are the product")  # fmt: skip
     p.add_argument("--set", metavar="KEY=VALUE", nargs="+", action="extend", default=[], dest="overrides",
@@ -94,7 +94,13 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _scene_after_set(args)
+    if not args.scene:
+        parser.print_usage(sys.stderr)
+        print("error: SCENE is required", file=sys.stderr)
+        return 2
     try:
         check_options(args)
         spec = spec_from_args(args)
@@ -122,6 +128,13 @@ def _main(argv: list[str] | None) -> int:
         shown = ", ".join(outcome.diverged[:5]) + (" ..." if diverged > 5 else "")
         print(f"taigran: {diverged} point(s) diverged (status 'diverged' in sweep.csv): {shown}", file=sys.stderr)
     return 1 if failed else 3 if diverged else 0
+
+
+def _scene_after_set(args) -> None:
+    """``--set k=v SCENE``: --set takes every word after it; the one word without '=' is SCENE."""
+    words = [k for k, o in enumerate(args.overrides) if "=" not in o]
+    if not args.scene and len(words) == 1:
+        args.scene = args.overrides.pop(words[0])
 
 
 def main_and_release() -> int:

@@ -29,8 +29,8 @@ from ..config import Scene, scene_from_dict
 from ..errors import InputError, SimulationDiverged
 from ..runner import RESULTS, RunRecord, run_scene
 from .points import Point, physics_dict
+from .points import point_id as id_of
 
-MERGEABLE = ("strain", "reproduce")  # protocols that run a list of configurations as one batch
 LOCK = ".taigran.lock"  # the runner's lock file: a sweep's writer and a run exclude each other
 MAX_BATCH = 256  # points per task at most: a task's batch stays a few seconds to minutes
 
@@ -102,11 +102,8 @@ def read_complete(folder: Path, point_id: str | None = None) -> dict | None:
         return None
     if not isinstance(data, dict) or data.get("complete", True) is False or not isinstance(data.get("scene"), dict):
         return None
-    if point_id is not None:
-        from .points import point_id as id_of
-
-        if id_of(data["scene"]) != point_id:
-            return None
+    if point_id is not None and id_of(data["scene"]) != point_id:
+        return None
     return data
 
 
@@ -120,12 +117,27 @@ def status_of(results: dict) -> str:
 
 @contextlib.contextmanager
 def point_lock(folder: Path):
-    """Hold the point folder's lock (waiting for another writer to finish first)."""
+    """Hold the point folder's lock (waiting for another writer to finish first).
+
+    The runner's lock file: a run (run_scene) and a sweep's writer exclude each other. The runner
+    removes the file as it lets go, so a lock taken on a file that is no longer the folder's is
+    taken again on the new one (as the runner does).
+    """
     folder.mkdir(parents=True, exist_ok=True)
-    fd = os.open(folder / LOCK, os.O_RDWR | os.O_CREAT, 0o666)
+    path = folder / LOCK
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        if fcntl is None:
+            break
+        fcntl.flock(fd, fcntl.LOCK_EX)  # blocking: the other writer is finishing this very point
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(path))
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
     try:
-        if fcntl is not None:
-            fcntl.flock(fd, fcntl.LOCK_EX)  # blocking: the other writer is finishing this very point
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
         yield
