@@ -92,6 +92,16 @@ def test_bad_input_exits_2_before_any_work(tmp_path, capsys, args, says):
     assert not root.exists()
 
 
+def test_bad_sweep_file_exits_2(tmp_path, capsys):
+    f = tmp_path / "s.toml"
+    f.write_text('[sweep]\nscene = "collide"\ngrids = {model.k_r = [40]}\n')  # a misspelt [sweep] key
+    assert cli.main([str(f), "--workers", "0", "--out", str(tmp_path / "out")]) == 2
+    assert "sweep.grids" in capsys.readouterr().err and not (tmp_path / "out").exists()
+    f.write_text('[sweep]\nscene = "collide"\n[sweep.grid]\nmodel.k_r = []\n')
+    assert cli.main([str(f), "--workers", "0", "--out", str(tmp_path / "out")]) == 2
+    assert "non-empty list" in capsys.readouterr().err
+
+
 def test_missing_dask_says_how_to_install_it(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed now fails
     root = tmp_path / "sweep"
