@@ -140,7 +140,8 @@ def wheel(tmp_path_factory) -> Path:
         shutil.copy(ROOT / name, src / name)
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
     shutil.copytree(ROOT / "taigran", src / "taigran", ignore=ignore)
-    shutil.copytree(ROOT / "scenes", src / "scenes", ignore=ignore)
+    for data in ("scenes", "sweeps"):  # the package-data folders pyproject.toml maps into taigran
+        shutil.copytree(ROOT / data, src / data, ignore=ignore)
     cmd = [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(work / "dist"), str(src)]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     if p.returncode != 0:
@@ -155,8 +156,9 @@ def wheel(tmp_path_factory) -> Path:
 
 def test_the_wheel_carries_every_scene_and_every_package(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
-    for f in sorted((ROOT / "scenes").glob("*.toml")):
-        assert f"taigran/scenes/{f.name}" in names, f"{f.name} is not in {wheel.name}"
+    for data in ("scenes", "sweeps"):
+        for f in sorted((ROOT / data).glob("*.toml")):
+            assert f"taigran/{data}/{f.name}" in names, f"{f.name} is not in {wheel.name}"
     for init in sorted((ROOT / "taigran").rglob("__init__.py")):
         rel = init.relative_to(ROOT).as_posix()
         assert rel in names, f"{rel}: a package missing from pyproject.toml's [tool.setuptools] packages"
