@@ -1,0 +1,77 @@
+"""The GPU code path on Vulkan, run on Mesa's software driver (lavapipe; .ci/run installs it).
+
+Each case runs the CLI in a child process (switching Taichi's arch in this process would invalidate
+every other test's fields) on ``--arch vulkan`` and on the CPU, and compares. Where the Vulkan path
+does not give the CPU's bits, the test asserts the tolerance measured here (2026-12-16).
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+LAVAPIPE = sorted(Path("/usr/share/vulkan/icd.d").glob("lvp_icd.*.json")) if Path("/usr/share/vulkan").is_dir() else []
+
+
+def _run(tmp: Path, name: str, arch: str, *sets: str) -> dict:
+    out = tmp / f"{name}-{arch}"
+    args = [name, "--quiet", "--arch", arch, "--out", str(out), "--set", "output.plot=false", *sets]
+    p = subprocess.run([sys.executable, "-m", "taigran.scene", *args], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    res = json.loads((out / "results.json").read_text())
+    if arch == "vulkan" and res["arch"] != "vulkan":
+        pytest.skip(f"no Vulkan device here ({p.stderr.strip()[:200]}); .ci/run installs mesa-vulkan-drivers")
+    return res
+
+
+def _numbers(d, path=""):
+    """Every number of a result, by its path (the run's timing, versions and arch left out)."""
+    if isinstance(d, dict):
+        out = {}
+        for k, v in d.items():
+            if k not in ("wall_s", "arch", "scene", "versions", "timing", "settle_time"):
+                out.update(_numbers(v, f"{path}.{k}"))
+        return out
+    if isinstance(d, list):
+        out = {}
+        for i, v in enumerate(d):
+            out.update(_numbers(v, f"{path}[{i}]"))
+        return out
+    return {path: d} if isinstance(d, (int, float)) and not isinstance(d, bool) else {}
+
+
+pytestmark = pytest.mark.skipif(not LAVAPIPE, reason="no lavapipe (mesa-vulkan-drivers); .ci/run installs it")
+
+
+def test_the_two_grain_collision_on_vulkan_has_the_cpus_bits(tmp_path):
+    """Contact law and Gear-5 alone (no binding): every number equal, e = 0.8545131250683355 on both."""
+    gpu, cpu = _run(tmp_path, "collide", "vulkan"), _run(tmp_path, "collide", "cpu")
+    a, b = _numbers(gpu), _numbers(cpu)
+    assert a.keys() == b.keys() and len(a) > 10
+    assert a == b
+
+
+def test_the_strain_scene_by_fire_on_vulkan_matches_the_cpu_to_round_off(tmp_path):
+    """With the binding's divide and sqrt, Vulkan's float64 differs from the CPU's in the last bits:
+    F within 1e-15 (relative; measured 1.4e-16), Y1 within 1e-14 (measured 2e-16)."""
+    sets = ("protocol.settle=fire",)
+    gpu, cpu = _run(tmp_path, "strain", "vulkan", *sets), _run(tmp_path, "strain", "cpu", *sets)
+    np.testing.assert_allclose(gpu["F"], cpu["F"], rtol=1e-15, atol=0)
+    assert gpu["fits"][0]["Y1"] == pytest.approx(cpu["fits"][0]["Y1"], rel=1e-14)
+    assert gpu["settled"] == cpu["settled"]
+
+
+# Measured 2026-12-16: one advance(n) of the register loop on lavapipe stops after 465 steps of the 6
+# strips whatever n (the step counters say 465), and a run in chunks of 500 or more steps drifts from
+# the CPU's (1.7e-5 in x by step 1,500) while chunks of up to 300 agree to 5e-18; the settle then trips
+# the energy-rise check at step 1,500 (energy 2e-8 above its lowest, 2e-13 allowed). Issue 15.
+MD_ON_LAVAPIPE = "known: long register-loop launches on lavapipe end early and drift from the CPU (issue 15)"
+
+
+@pytest.mark.xfail(strict=True, reason=MD_ON_LAVAPIPE)
+def test_the_strain_scene_by_md_on_vulkan_settles_as_on_the_cpu(tmp_path):
+    gpu, cpu = _run(tmp_path, "strain", "vulkan"), _run(tmp_path, "strain", "cpu")
+    np.testing.assert_allclose(gpu["F"], cpu["F"], rtol=1e-12)
