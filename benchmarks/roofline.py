@@ -12,8 +12,8 @@
 3. **Each benchmark** (the 15-grain strip alone on the register loop, on the fields loop, a batch
    of 256 strips on every core, a 10,000-grain block on the cell list): its measured rate, its
    GFLOP/s and divider rate, and the fraction of the bound
-   ``t_min = max(flops / peak_flops, (sqrts + divides) / peak_divider)`` per core that it reaches
-   (the adds and multiplies run on other ports than the divider, so at best they overlap).
+   ``t_min = max(flops / peak_flops, sqrts / sqrt_rate + divides / divide_rate)`` per core that it
+   reaches (the adds and multiplies run on other ports than the divider, so at best they overlap).
 
     python benchmarks/roofline.py            # about a minute; writes benchmarks/out/roofline/
     python benchmarks/roofline.py --quick    # seconds
@@ -230,17 +230,23 @@ def benchmarks(quick: bool, threads: int, log) -> list[dict]:
 
 def row(label: str, layout: str, B: int, N: int, rate: float, cost: StepCost, cores: int) -> dict:
     return {"label": label, "layout": layout, "B": B, "N": N, "cores": cores, "system_steps_per_s": rate * B,
-            "flops_per_step": cost.flops, "divider_per_step": cost.divider,
-            "gflops": rate * B * cost.flops / 1e9, "divider_gops": rate * B * cost.divider / 1e9}  # fmt: skip
+            "flops_per_step": cost.flops, "sqrts_per_step": cost.sqrts, "divides_per_step": cost.divides,
+            "divider_per_step": cost.divider, "gflops": rate * B * cost.flops / 1e9,
+            "divider_gops": rate * B * cost.divider / 1e9}  # fmt: skip
 
 
-def bound_fraction(r: dict, flops_peak: float, divider_peak: float) -> dict:
-    """The rate's share of the per-core bound t_min = max(flops / flops_peak, divider / divider_peak)."""
+def bound_fraction(r: dict, peak: dict) -> dict:
+    """The rate's share of the per-core bound t_min = max(t_flops, t_divider): t_flops = flops / the
+    multiply-add peak, t_divider = sqrts / the sqrt rate + divides / the divide rate (one unit)."""
     per_core = r["system_steps_per_s"] / r["cores"]
-    t_min = max(r["flops_per_step"] / (flops_peak * 1e9), r["divider_per_step"] / (divider_peak * 1e9))
-    return {"bound_steps_per_s_per_core": 1 / t_min, "fraction_of_bound": per_core * t_min,
-            "limited_by": "divider" if r["divider_per_step"] / divider_peak > r["flops_per_step"] / flops_peak
-            else "adds/multiplies"}  # fmt: skip
+    t_flops = r["flops_per_step"] / (peak["flops"] * 1e9)
+    t_div = r["sqrts_per_step"] / (peak["sqrt"] * 1e9) + r["divides_per_step"] / (peak["divide"] * 1e9)
+    t_min = max(t_flops, t_div)
+    return {
+        "bound_steps_per_s_per_core": 1 / t_min,
+        "fraction_of_bound": per_core * t_min,
+        "limited_by": "divider" if t_div > t_flops else "adds/multiplies",
+    }
 
 
 def markdown(res: dict) -> str:
@@ -258,8 +264,9 @@ def markdown(res: dict) -> str:
         f"| sqrt | {exact['sqrt_gops']:.2f} G/s | {fast['sqrt_gops']:.2f} G/s |",
         f"| divide | {exact['divide_gops']:.2f} G/s | {fast['divide_gops']:.2f} G/s |",
         "",
-        f"The bound below uses {res['flops_peak']:.1f} GFLOP/s (the better multiply + add without FMA) and "
-        f"{res['divider_peak']:.2f} G/s for the divider (the slower of sqrt and divide), per core.",
+        f"The bound below uses, per core, {res['flops_peak']:.1f} GFLOP/s for the adds and multiplies (the "
+        "better of the two codings as the engine compiles them) and the sqrt and divide rates of the first "
+        "column, which share one unit: t_min = max(flops / peak, sqrts / sqrt rate + divides / divide rate).",
         "",
         "| benchmark | cores | system-steps/s | flops / step | sqrt+div / step | GFLOP/s | divider G/s | "
         "bound (steps/s/core) | of the bound | limited by |",
@@ -293,10 +300,12 @@ def main(argv=None) -> int:
     backend.ensure()  # the engine's own settings: cpu, float64, fast_math off, every core it may use
     threads = backend.cpu_threads()
     rows = benchmarks(args.quick, threads, log)
-    flops_peak = max(peak["exact"]["madd_elements_gflops"], peak["exact"]["madd_lanes_gflops"])
-    divider_peak = min(peak["exact"]["sqrt_gops"], peak["exact"]["divide_gops"])
+    exact = peak["exact"]
+    used = {"flops": max(exact["madd_elements_gflops"], exact["madd_lanes_gflops"]), "sqrt": exact["sqrt_gops"],
+            "divide": exact["divide_gops"]}  # fmt: skip
+    flops_peak, divider_peak = used["flops"], used["sqrt"]
     for r in rows:
-        r.update(bound_fraction(r, flops_peak, divider_peak))
+        r.update(bound_fraction(r, used))
     counts = dict(pairs_once=PAIRS_ONCE, gather=GATHER, contact_once=CONTACT_ONCE, contact_gather=CONTACT_GATHER)
     res = {"provenance": provenance(), "peak": peak, "flops_peak": flops_peak, "divider_peak": divider_peak,
            "rows": rows, "counts": {k: asdict(v) for k, v in counts.items()}, "grain_flops": GRAIN_FLOPS}  # fmt: skip
