@@ -69,6 +69,17 @@ class Simulation(Engine):
 
     # ------------------------------------------------------------------ stepping
     def _step(self, n_steps: int, settle: SettleCriteria | None) -> None:
+        # On Vulkan a launch takes at most vulkan_launch_steps(N) steps (see there); elsewhere one launch.
+        per_launch = vulkan_launch_steps(self.N) if backend.actual_arch() == "vulkan" else n_steps
+        done = 0
+        while done < n_steps:
+            n = min(per_launch, n_steps - done)
+            self._launch(n, settle)
+            done += n
+            if done < n_steps and not (self.st.get_sys()[:, SYS["status"]] == RUNNING).any():
+                break  # every system stopped: no more launches
+
+    def _launch(self, n_steps: int, settle: SettleCriteria | None) -> None:
         s = settle or SettleCriteria()
         running = np.flatnonzero(self.st.get_sys()[:, SYS["status"]] == RUNNING).astype(np.int32)
         # Indices of the systems still running: the parallel loop covers only these, so
@@ -81,6 +92,20 @@ class Simulation(Engine):
                               self.binding, self.dashpot, self.events)  # fmt: skip
         else:
             _advance(self.st, *args, self.overlap_limit, self.scheme, self.binding, self.dashpot)
+
+
+# Mesa's software Vulkan driver (lavapipe) ends a shader's loops after 65,535 iterations in all,
+# silently: measured 2026-12-16, one launch of the register loop stopped after 465 steps of the
+# 15-grain strip (141 loop iterations a step) and 1,326 of 8 grains, its last step's force sum cut
+# short, so a run drifted from the CPU's by 1e-5 in x. Launches of at most half that budget keep every
+# loop whole; on a real GPU they cost a launch per ~150 steps of the strip, a few microseconds each.
+LAVAPIPE_LOOP_BUDGET = 32768
+
+
+def vulkan_launch_steps(n_grains: int) -> int:
+    """Steps per Vulkan launch for systems of n_grains: the loop iterations of a step (pairs, grains and
+    checks, at most ~N^2 + 4 N) within LAVAPIPE_LOOP_BUDGET."""
+    return max(1, LAVAPIPE_LOOP_BUDGET // (n_grains * n_grains + 4 * n_grains))
 
 
 @ti.kernel

@@ -35,13 +35,19 @@ class State:
         self.B = n_systems
         self.N = n_grains
         B, N = n_systems, n_grains
+        # Declared by element size, 8-byte fields before 4-byte ones: Taichi packs a batch's fields
+        # into one buffer in this order, and its Vulkan backend addresses an 8-byte field that follows
+        # an odd number of 4-byte elements at the wrong place (measured on lavapipe, 2026-12-16: with
+        # B = 1 an i64 field after an i32 one aliased it). The CPU backend aligns them either way.
+        self.max_steps = ti.field(ti.i64, shape=B)
+        self.steps = ti.field(ti.i64, shape=B)
+        self.settle_step = ti.field(ti.i64, shape=B)
+        self.fail_step = ti.field(ti.i64, shape=B)
         self.r = ti.Vector.field(2, real, shape=(self.ORDER, B, N))
         self.force = ti.Vector.field(2, real, shape=(B, N))
-        self.gtype = ti.field(ti.i32, shape=(B, N))
         self.mass = ti.field(real, shape=(B, N))
         self.diam = ti.field(real, shape=(B, N))
         self.free = ti.Vector.field(2, real, shape=(B, N))  # 1 where a coordinate may move
-        self.end = ti.field(ti.i32, shape=(B, N))
         self.kbb = ti.field(real, shape=(B, 3, 3))  # k_ij b_i b_j by type pair
         self.rc = ti.field(real, shape=B)  # binding cutoff distance (inf: every pair)
         self.k_r = ti.field(real, shape=B)
@@ -49,22 +55,20 @@ class State:
         self.dt = ti.field(real, shape=B)
         self.c0 = ti.field(real, shape=B)  # Gear's c_0: 3/16 with a dashpot, 3/20 without
         self.pair_params = ti.Vector.field(N_PAIR_PARAMS, real, shape=B)  # Model.pair_params()
-        self.max_steps = ti.field(ti.i64, shape=B)
-        self.steps = ti.field(ti.i64, shape=B)
-        self.status = ti.field(ti.i32, shape=B)
-        self.settle_step = ti.field(ti.i64, shape=B)
-        self.fail_step = ti.field(ti.i64, shape=B)
-        self.fail_grain = ti.field(ti.i32, shape=B)
-        self.fail_reason = ti.field(ti.i32, shape=B)
-        self.bad = ti.field(ti.i32, shape=B)  # a grain whose position became non-finite (grains layout)
         # The energy checks (engine.checks.judge): the total energy at the start and its scale
         # |KE| + |PE|, the lowest total energy seen at a check, the energy at the check that failed.
         self.e0 = ti.field(real, shape=B)
         self.escale = ti.field(real, shape=B)
         self.e_min = ti.field(real, shape=B)
         self.e_fail = ti.field(real, shape=B)
-        self.active = ti.field(ti.i32, shape=B)  # the systems a batched chunk runs (indices, padded)
         self.part = ti.Vector.field(len(DIAG_COLUMNS), real, shape=(B, 1))  # per-system diagnostic sums
+        self.gtype = ti.field(ti.i32, shape=(B, N))
+        self.end = ti.field(ti.i32, shape=(B, N))
+        self.status = ti.field(ti.i32, shape=B)
+        self.fail_grain = ti.field(ti.i32, shape=B)
+        self.fail_reason = ti.field(ti.i32, shape=B)
+        self.bad = ti.field(ti.i32, shape=B)  # a grain whose position became non-finite (grains layout)
+        self.active = ti.field(ti.i32, shape=B)  # the systems a batched chunk runs (indices, padded)
         self.src = StateSource(self)  # positions and velocities as the sums read them
 
     def np_real(self):
