@@ -1,4 +1,4 @@
-"""Tests run on the CPU backend in float64; Taichi's kernel cache goes to a project-local folder."""
+"""Tests run on the CPU backend in float64 (or $TAIGRAN_TEST_ARCH); the kernel cache is project-local."""
 
 import os
 from pathlib import Path
@@ -15,7 +15,8 @@ settings.register_profile("ci", derandomize=True)
 settings.register_profile("explore", derandomize=False)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
-taigran.backend.init(arch="cpu", precision="f64")
+# TAIGRAN_TEST_ARCH=vulkan runs the suite's physics on Vulkan (tests/test_vulkan.py does, for a subset).
+taigran.backend.init(arch=os.environ.get("TAIGRAN_TEST_ARCH", "cpu"), precision="f64")
 
 
 def pytest_xdist_auto_num_workers(config):

@@ -91,3 +91,27 @@ def test_a_long_vulkan_advance_takes_every_step_it_was_asked_for():
     if arch != "vulkan":
         pytest.skip("no Vulkan device here")
     assert int(steps) == 2000
+
+
+ONE_SMALL_SYSTEM = (
+    "known (2026-12-16): with one 2-grain system, a kernel writing the per-system energies (set_energy) "
+    "overwrites the second grain's type on lavapipe: Taichi's Vulkan layout of small fields; issue 15"
+)
+
+
+@pytest.mark.xfail(strict=True, reason=ONE_SMALL_SYSTEM)
+def test_one_small_system_on_vulkan_keeps_its_grain_types():
+    """tests/test_physics.py::test_zero_k_pair_feels_no_binding under TAIGRAN_TEST_ARCH=vulkan: two
+    interstitials (k_II = 0) must feel no binding; on lavapipe the second one reads as adhesive."""
+    code = (
+        "import numpy as np, taigran; from taigran import backend; backend.init(arch='vulkan')\\n"
+        "from taigran.engine import Simulation, SystemSpec; from taigran.model import Model, I\\n"
+        "x = np.array([[0.0, 0.0], [2.0, 0.0]])\\n"
+        "sim = Simulation([SystemSpec(x, np.array([I, I], np.int32), Model(k2=0.0))], dt=1e-3)\\n"
+        "print(backend.actual_arch(), sim.st.gtype.to_numpy().tolist(), float(np.abs(sim.forces()).max()))\\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    if not p.stdout.startswith("vulkan"):
+        pytest.skip("no Vulkan device here")
+    assert "[[2, 2]]" in p.stdout and p.stdout.split()[-1] == "0.0", p.stdout
