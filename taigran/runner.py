@@ -87,7 +87,8 @@ def make_new_dir(parent: Path, stem: str) -> Path:
             path = parent / f"{stem}-{k}"
 
 
-def _reason(exc: OSError) -> str:
+def os_error_reason(exc: OSError) -> str:
+    """An OSError as one short phrase for a message: its strerror and file name."""
     if exc.strerror:
         return f"{exc.strerror}: {exc.filename}" if exc.filename else exc.strerror
     return str(exc) or type(exc).__name__
@@ -121,28 +122,29 @@ class OutputFolder:
             if path is None:
                 path, created = _claim_default(scene)
             elif not existing:
-                created = _make_dirs(path)
+                created = make_dirs(path)
             fd = _lock(path, field)
         except OSError as exc:
-            _remove_empty(created)
+            remove_empty_dirs(created)
             if deferred:
                 interrupts.undefer()
             shown = str(path or "runs")
-            raise InputError(field, shown, f"a folder taigran can create and write ({_reason(exc)})") from None
+            raise InputError(field, shown, f"a folder taigran can create and write ({os_error_reason(exc)})") from None
         except BaseException:
-            _remove_empty(created)
+            remove_empty_dirs(created)
             if deferred:
                 interrupts.undefer()
             raise
         folder = cls(path, field, created, fd, deferred)
         try:
-            _probe(path)
+            probe_writable(path)
             held = None if force or existing else _earlier_run(path)
             if held is not None:
                 raise InputError(field, str(path), f"a new or empty folder: {held}")
         except OSError as exc:
             folder.release()
-            raise InputError(field, str(path), f"a folder taigran can create and write ({_reason(exc)})") from None
+            why = os_error_reason(exc)
+            raise InputError(field, str(path), f"a folder taigran can create and write ({why})") from None
         except BaseException:
             folder.release()
             raise
@@ -165,7 +167,7 @@ class OutputFolder:
                 (self.path / LOCK).unlink(missing_ok=True)
             except OSError:
                 pass
-        _remove_empty(self.created)
+        remove_empty_dirs(self.created)
         if self._deferred:
             self._deferred = False
             return interrupts.undefer()
@@ -198,7 +200,7 @@ def _earlier_run(path: Path) -> str | None:
     return None
 
 
-def _make_dirs(path: Path) -> list[Path]:
+def make_dirs(path: Path) -> list[Path]:
     """mkdir -p; the folders it made, outermost first."""
     missing, p = [], path
     while not os.path.lexists(p) and p != p.parent:
@@ -212,16 +214,17 @@ def _make_dirs(path: Path) -> list[Path]:
 
 def _claim_default(scene: Scene) -> tuple[Path, list[Path]]:
     """runs/NAME-DATE-TIME[-k]: made with exist_ok=False, so two runs started together get two folders."""
-    created = _make_dirs(Path("runs"))
+    created = make_dirs(Path("runs"))
     try:
         path = make_new_dir(Path("runs"), f"{scene.scene.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     except BaseException:
-        _remove_empty(created)
+        remove_empty_dirs(created)
         raise
     return path, created + [path]
 
 
-def _remove_empty(created: list[Path]) -> None:
+def remove_empty_dirs(created: list[Path]) -> None:
+    """Remove the folders make_dirs made, innermost first, where they are still empty."""
     for d in reversed(created):
         try:
             d.rmdir()  # only if empty: never anything a person put there
@@ -264,7 +267,7 @@ def _lock(folder: Path, field: str) -> int:
     return fd
 
 
-def _probe(folder: Path) -> None:
+def probe_writable(folder: Path) -> None:
     """Write, flush and remove a small file the way the results will be written."""
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=".taigran-probe-", suffix=".tmp")
     try:
@@ -427,7 +430,7 @@ class Periodic:
                 self._listed = True
         except OSError as exc:
             self.written -= 1
-            print(f"taigran: could not write a periodic checkpoint to {self.folder.path}/ ({_reason(exc)}); "
+            print(f"taigran: could not write a periodic checkpoint to {self.folder.path}/ ({os_error_reason(exc)}); "
                   "the run goes on", file=sys.stderr)  # fmt: skip
         self.plan.restart()
         return {**as_read_back(payload), "wall_s_before": wall_s, "checkpoints_written": self.written}
@@ -496,7 +499,7 @@ def _write_or_rescue(folder: OutputFolder, scene: Scene, writer, drop_checkpoint
         _write_with_manifest(folder.path, scene, writer, drop_checkpoint)
         return folder.path, None
     except OSError as exc:
-        reason = _reason(exc)
+        reason = os_error_reason(exc)
     print(
         f"taigran: could not write {folder.path}/ ({reason}); writing the results to a fallback folder", file=sys.stderr
     )
@@ -509,7 +512,7 @@ def _write_or_rescue(folder: OutputFolder, scene: Scene, writer, drop_checkpoint
             rescue = make_new_dir(base, f"{name}-{stamp}")
             _write_with_manifest(rescue, scene, writer, drop_checkpoint=False)
         except OSError as exc:
-            failures.append(f"{base}: {_reason(exc)}")
+            failures.append(f"{base}: {os_error_reason(exc)}")
             continue
         print(f"taigran: the results of this run are in {rescue}/", file=sys.stderr)
         return rescue, reason

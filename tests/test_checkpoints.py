@@ -52,8 +52,10 @@ CASES = {
         ['assembly.configs=["000 10 100 10 000 00"]', "protocol.max_strain=0.004", "output.checkpoint_every=2000"],
     ),
     # the dynamic pull: MD with the end at a set speed, resumed mid-run with its sampler's curves
-    "pull_dynamic": ("pull_rate", ["protocol.speeds=[1e-4, 3e-5]", "protocol.max_strain=2e-3",
-                                   "output.checkpoint_every=5000"]),  # fmt: skip
+    "pull_dynamic": (
+        "pull_rate",
+        ["protocol.speeds=[1e-4, 3e-5]", "protocol.max_strain=2e-3", "output.checkpoint_every=5000"],
+    ),  # fmt: skip
 }
 
 

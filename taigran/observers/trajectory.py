@@ -463,9 +463,9 @@ class TrajectoryWriter:
         """Nothing is held open between frames. A run that wrote no frame (refused or stopped before
         its first) leaves no folder behind that the flags' check made for it."""
         if not self.paths and self.created:
-            from ..runner import _remove_empty
+            from ..runner import remove_empty_dirs
 
-            _remove_empty(self.created)
+            remove_empty_dirs(self.created)
             self.created = []
 
     close = finish
@@ -535,17 +535,18 @@ def _check_folder(directory: Path) -> list[Path]:
     """Make DIR and write in it now, so an unwritable folder stops the run before it starts;
     refuse one that holds an earlier trajectory (its frames would mix with this run's).
     Returns the folders it made, outermost first (``finish`` removes them if still empty)."""
-    from ..runner import _make_dirs, _probe, _reason, _remove_empty
+    from ..runner import make_dirs, os_error_reason, probe_writable, remove_empty_dirs
 
     if directory.exists() and not directory.is_dir():
         raise InputError("--traj", str(directory), "a folder (this path is a file)")
     created: list[Path] = []
     try:
-        created = _make_dirs(directory)
-        _probe(directory)
+        created = make_dirs(directory)
+        probe_writable(directory)
     except OSError as exc:
-        _remove_empty(created)
-        raise InputError("--traj", str(directory), f"a folder taigran can create and write ({_reason(exc)})") from None
+        remove_empty_dirs(created)
+        why = os_error_reason(exc)
+        raise InputError("--traj", str(directory), f"a folder taigran can create and write ({why})") from None
     earlier = sorted(p.name for p in directory.iterdir() if p.name.startswith(("grains", "network")))
     if earlier:
         raise InputError(
