@@ -16,9 +16,12 @@ count of positive-power iterations, iterations, converged flags) with the engine
 ``restore`` continues from it bit-identically.
 """
 
+import weakref
+
 import numpy as np
 import taichi as ti
 
+from .. import backend
 from ..errors import InputError
 from ..physics.sums import gather_all
 from .grains import BLOCK
@@ -72,6 +75,102 @@ def _shrink(biggest, max_move):
     if biggest > max_move:
         shrink = max_move / biggest
     return shrink
+
+
+@ti.data_oriented
+class FireFields:
+    """The evolving FIRE state of a batch: fictitious velocities, dt, alpha, the count of positive-power
+    iterations, iterations, converged flags. Pooled by shape (``acquire_fire_fields``) as the engine's
+    State is: the serial kernels below take both as compile-time arguments, so a Fire built on reused
+    fields and a reused State runs kernels already compiled (a Fire used to compile its own, ~0.25 s)."""
+
+    def __init__(self, n_systems: int, n_grains: int):
+        real = backend.real()
+        B, N = n_systems, n_grains
+        self.B, self.N = B, N
+        # 8-byte fields first (see engine.state.State: Taichi's Vulkan field layout)
+        self.v = ti.Vector.field(2, real, shape=(B, N))
+        self.fdt = ti.field(real, shape=B)
+        self.alpha = ti.field(real, shape=B)
+        self.iters = ti.field(ti.i64, shape=B)
+        self.n_pos = ti.field(ti.i32, shape=B)
+        self.done = ti.field(ti.i32, shape=B)
+
+
+_FREE_FIRE: dict[tuple, list[FireFields]] = {}
+
+
+def acquire_fire_fields(n_systems: int, n_grains: int, owner: object) -> FireFields:
+    """FireFields of this shape for ``owner`` (a Fire), reused from one that is gone when one is free."""
+    key = (n_systems, n_grains, backend.real(), backend.epoch())
+    free = _FREE_FIRE.setdefault(key, [])
+    fs = free.pop() if free else FireFields(n_systems, n_grains)
+    weakref.finalize(owner, free.append, fs)
+    return fs
+
+
+@ti.kernel
+def _fire_init(fs: ti.template(), dt_start: float):
+    for b, i in ti.ndrange(fs.B, fs.N):  # pooled fields hold the last minimisation's velocities
+        fs.v[b, i] = ti.zero(fs.v[b, i])
+    for b in range(fs.B):
+        fs.fdt[b] = dt_start
+        fs.alpha[b] = ALPHA0
+        fs.n_pos[b] = 0
+        fs.iters[b] = 0
+        fs.done[b] = 0
+
+
+@ti.kernel
+def _fire_state(fs: ti.template(), out: ti.types.ndarray()):
+    for b in range(fs.B):
+        out[b, 0] = fs.iters[b]
+        out[b, 1] = fs.done[b]
+
+
+@ti.func
+def _rule(fs: ti.template(), b, res, power, fnorm2, vnorm2, f_tol, dt_max):
+    """System b's iteration after its sums: converged, or the mixing (a, scale) with dt, alpha updated."""
+    go = 0
+    a, scale = 0.0, 0.0
+    if res < f_tol:
+        fs.done[b] = 1
+    else:
+        go = 1
+        a, scale, fs.fdt[b], fs.alpha[b], fs.n_pos[b] = _decide(
+            power, vnorm2, fnorm2, fs.fdt[b], fs.alpha[b], fs.n_pos[b], dt_max
+        )
+    return go, a, scale
+
+
+@ti.kernel
+def _fire_serial(fs: ti.template(), st: ti.template(), stride: ti.i32, n_iter: ti.i64, f_tol: float, dt_max: float,
+                 max_move: float, binding: ti.template()):  # fmt: skip
+    """Systems in parallel, serial sums: up to n_iter iterations of every system not yet converged."""
+    for t in range(st.B * stride):
+        if t % stride != 0:
+            continue
+        b = t // stride
+        k = ti.i64(0)
+        while k < n_iter and fs.done[b] == 0:
+            res, power, fnorm2, vnorm2 = 0.0, 0.0, 0.0, 0.0
+            for i in range(st.N):
+                f = gather_all(st, st.src, b, i, 1.0, st.rc[b], binding, False) * st.free[b, i]
+                st.force[b, i] = f
+                res, power, fnorm2, vnorm2 = _fold(res, power, fnorm2, vnorm2, f, fs.v[b, i])
+            go, a, scale = _rule(fs, b, res, power, fnorm2, vnorm2, f_tol, dt_max)
+            if go:
+                dt = fs.fdt[b]
+                biggest = 0.0
+                for i in range(st.N):
+                    v = _velocity(fs.v[b, i], st.force[b, i], a, scale, dt, st.mass[b, i])
+                    fs.v[b, i] = v
+                    biggest = ti.max(biggest, dt * v.norm())
+                shrink = _shrink(biggest, max_move)
+                for i in range(st.N):
+                    st.r[0, b, i] = st.r[0, b, i] + shrink * dt * fs.v[b, i]
+                fs.iters[b] += 1
+            k += 1
 
 
 class FireStepping:
@@ -142,12 +241,9 @@ class Fire(FireStepping):
         self.unroll = int(unroll)
         st = sim.st
         B = sim.B
-        self.v = ti.Vector.field(2, st.real, shape=(B, sim.N))
-        self.fdt = ti.field(st.real, shape=B)
-        self.alpha = ti.field(st.real, shape=B)
-        self.n_pos = ti.field(ti.i32, shape=B)
-        self.iters = ti.field(ti.i64, shape=B)
-        self.done = ti.field(ti.i32, shape=B)
+        self.fs = acquire_fire_fields(B, sim.N, self)
+        self.v, self.fdt, self.alpha = self.fs.v, self.fs.fdt, self.fs.alpha
+        self.n_pos, self.iters, self.done = self.fs.n_pos, self.fs.iters, self.fs.done
         if self.blocks:
             nb = sim.nblk
             self.mix = ti.Vector.field(3, st.real, shape=B)  # move (1), mixing alpha, |v|/|F| (-1: zero v)
@@ -157,14 +253,8 @@ class Fire(FireStepping):
         self.max_move = float(max_move)
         self._init(float(dt_start))
 
-    @ti.kernel
-    def _init(self, dt_start: float):
-        for b in range(self.sim.B):
-            self.fdt[b] = dt_start
-            self.alpha[b] = ALPHA0
-            self.n_pos[b] = 0
-            self.iters[b] = 0
-            self.done[b] = 0
+    def _init(self, dt_start: float) -> None:
+        _fire_init(self.fs, float(dt_start))
 
     # The evolving FIRE state: everything else (mix, shrink, part) is rebuilt within an iteration.
     _FIRE_FIELDS = ("v", "fdt", "alpha", "n_pos", "iters", "done")
@@ -185,15 +275,9 @@ class Fire(FireStepping):
             field_.from_numpy(value.astype(now.dtype))
         self.sim.restore(state)
 
-    @ti.kernel
-    def _get_state(self, out: ti.types.ndarray()):
-        for b in range(self.sim.B):
-            out[b, 0] = self.iters[b]
-            out[b, 1] = self.done[b]
-
     def _state(self) -> np.ndarray:
         out = np.zeros((self.sim.B, 2), np.int64)
-        self._get_state(out)
+        _fire_state(self.fs, out)
         return out
 
     @property
@@ -206,7 +290,8 @@ class Fire(FireStepping):
 
     def _iterations(self, n: int) -> None:
         if not self.blocks:
-            self._iterate_serial(self.sim._stride, n, self.force_tol)
+            sim = self.sim
+            _fire_serial(self.fs, sim.st, sim._stride, n, self.force_tol, self.dt_max, self.max_move, sim.binding)
             return
         sim = self.sim
         sim._ensure_list(predicted=False)
@@ -219,50 +304,6 @@ class Fire(FireStepping):
                 sim.rebuild_list()
             if self._state()[:, 1].all():
                 break
-
-    @ti.func
-    def _rule(self, b, res, power, fnorm2, vnorm2, f_tol):
-        """System b's iteration after its sums: converged, or the mixing (a, scale) with dt, alpha updated."""
-        go = 0
-        a, scale = 0.0, 0.0
-        if res < f_tol:
-            self.done[b] = 1
-        else:
-            go = 1
-            a, scale, self.fdt[b], self.alpha[b], self.n_pos[b] = _decide(
-                power, vnorm2, fnorm2, self.fdt[b], self.alpha[b], self.n_pos[b], self.dt_max
-            )
-        return go, a, scale
-
-    # ------------------------------------------------- systems in parallel, serial sums
-    @ti.kernel
-    def _iterate_serial(self, stride: ti.i32, n_iter: ti.i64, f_tol: float):
-        st = self.sim.st
-        src = self.sim._src
-        for t in range(st.B * stride):
-            if t % stride != 0:
-                continue
-            b = t // stride
-            k = ti.i64(0)
-            while k < n_iter and self.done[b] == 0:
-                res, power, fnorm2, vnorm2 = 0.0, 0.0, 0.0, 0.0
-                for i in range(st.N):
-                    f = gather_all(st, src, b, i, 1.0, st.rc[b], ti.static(self.sim.binding), False) * st.free[b, i]
-                    st.force[b, i] = f
-                    res, power, fnorm2, vnorm2 = _fold(res, power, fnorm2, vnorm2, f, self.v[b, i])
-                go, a, scale = self._rule(b, res, power, fnorm2, vnorm2, f_tol)
-                if go:
-                    dt = self.fdt[b]
-                    biggest = 0.0
-                    for i in range(st.N):
-                        v = _velocity(self.v[b, i], st.force[b, i], a, scale, dt, st.mass[b, i])
-                        self.v[b, i] = v
-                        biggest = ti.max(biggest, dt * v.norm())
-                    shrink = _shrink(biggest, self.max_move)
-                    for i in range(st.N):
-                        st.r[0, b, i] = st.r[0, b, i] + shrink * dt * self.v[b, i]
-                    self.iters[b] += 1
-                k += 1
 
     # -------------------------------------------------- grains in parallel, block sums
     @ti.kernel
@@ -295,7 +336,7 @@ class Fire(FireStepping):
                         power += p[1]
                         fnorm2 += p[2]
                         vnorm2 += p[3]
-                    go, a, scale = self._rule(b, res, power, fnorm2, vnorm2, f_tol)
+                    go, a, scale = _rule(self.fs, b, res, power, fnorm2, vnorm2, f_tol, self.dt_max)
                     if go:
                         self.mix[b] = ti.Vector([1.0, a, scale])
             ti.loop_config(block_dim=sim._block_dim)
