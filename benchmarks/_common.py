@@ -74,6 +74,16 @@ def provenance(versions: bool = True) -> dict:
     return out
 
 
+def best_of(fn, repeats: int) -> float:
+    """Smallest wall time of ``repeats`` calls of ``fn`` (the machine is shared: the best is the cost)."""
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
 def write_rows_csv(path: str | os.PathLike, cols: list[str], rows: list[dict]) -> None:
     """One row per dict, the columns ``cols`` (a missing key is an empty cell)."""
     with open(path, "w", newline="") as f:

@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(HERE))
 
 import _common  # noqa: E402
-from _common import block_lattice  # noqa: E402
+from _common import best_of, block_lattice  # noqa: E402
 
 import taigran  # noqa: E402
 from taigran.engine import Simulation, SystemSpec  # noqa: E402
@@ -48,15 +48,6 @@ DT = 1e-3
 
 def block_spec(lat: Lattice, model: Model) -> SystemSpec:
     return _common.block_spec(lat, model, STRAIN)
-
-
-def best_time(run, repeats: int) -> float:
-    best = math.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        run()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def steps_for(n: int, quick: bool) -> int:
@@ -179,7 +170,7 @@ def time_small(n: int, repeats: int) -> dict:
     sim = Simulation([block_spec(lat, Model())], dt=DT, energy_guard=None)
     sim.advance(5)
     steps = max(20, int(2e6 / lat.n**2))
-    wall = best_time(lambda: sim.advance(steps), repeats)
+    wall = best_of(lambda: sim.advance(steps), repeats)
     return {"engine": "small", "n_grains": lat.n, "steps": steps, "wall_s": wall, "s_per_step": wall / steps,
             "grain_steps_per_s": lat.n * steps / wall}  # fmt: skip
 

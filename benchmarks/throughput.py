@@ -38,7 +38,7 @@ sys.path.insert(0, str(HERE))
 
 import lammps_peer  # noqa: E402
 import reference_numpy  # noqa: E402
-from _common import CONFIG, STRAIN, provenance, strip_spec  # noqa: E402
+from _common import CONFIG, STRAIN, best_of, provenance, strip_spec  # noqa: E402
 
 import taigran  # noqa: E402
 from taigran.engine import (  # noqa: E402
@@ -53,16 +53,6 @@ from taigran.protocols import drive, strain_systems  # noqa: E402
 
 
 # ------------------------------------------------------------------ timing helpers
-def best_of(fn, repeats: int) -> float:
-    """Smallest wall time of ``repeats`` calls of ``fn``."""
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
 def calibrated_steps(run, target_s: float, start: int, cap: int) -> int:
     """Steps per timed call so that one call takes about ``target_s``."""
     t0 = time.perf_counter()

@@ -16,11 +16,9 @@ as the writer keeps them) beside it.
 from __future__ import annotations
 
 import argparse
-import math
 import shutil
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -30,6 +28,7 @@ sys.path.insert(0, str(HERE))
 
 import _common  # noqa: E402
 import numpy as np  # noqa: E402
+from _common import best_of  # noqa: E402
 
 import taigran  # noqa: E402
 from taigran.engine import LargeSimulation, Simulation  # noqa: E402
@@ -52,15 +51,6 @@ def build(n: int):
     return sim
 
 
-def best(run, repeats: int) -> float:
-    out = math.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        run()
-        out = min(out, time.perf_counter() - t0)
-    return out
-
-
 def frame_cost(sim, fmt: str, repeats: int, folder: Path) -> dict:
     """Best seconds of one frame (read + write) and the bytes one frame leaves on disk."""
     writer = TrajectoryWriter(folder / fmt, fmt, system=0)
@@ -71,7 +61,7 @@ def frame_cost(sim, fmt: str, repeats: int, folder: Path) -> dict:
         writer(sim, Progress(step=count[0], max_steps=0, done=0, total=1, elapsed=0.0, steps=[count[0]]))
 
     one()  # first call: compiles the pair-force kernel and imports pyevtk
-    seconds = best(one, repeats)
+    seconds = best_of(one, repeats)
     k = len(writer.paths) - 1
     files = [writer.paths[k]] + ([writer.networks[k]] + [writer.directory / "grains.pvd"] if fmt == "vtu" else [])
     files += [writer.directory / "network.pvd"] if fmt == "vtu" else []
@@ -134,10 +124,10 @@ def main() -> None:
     try:
         for n in sizes:
             sim = build(n)
-            step_ms = 1e3 * best(lambda s=sim: s.advance(1), repeats) if n > 15 else 1e3 * best(
+            step_ms = 1e3 * best_of(lambda s=sim: s.advance(1), repeats) if n > 15 else 1e3 * best_of(
                 lambda s=sim: s.advance(1000), repeats) / 1000  # fmt: skip
             constants = grain_constants(sim)  # as the writer keeps them between frames
-            read_ms = 1e3 * best(lambda s=sim, c=constants: read_frame(s, [0], constants=c), repeats)
+            read_ms = 1e3 * best_of(lambda s=sim, c=constants: read_frame(s, [0], constants=c), repeats)
             rows = {f: frame_cost(sim, f, repeats, folder / str(n)) for f in FORMATS}
             cells = " | ".join(f"{r['ms']:.3g}, {r['MB']:.3g}" for r in rows.values())
             print(f"| {sim.N:,} | {rows['vtu']['pairs']:,} | {step_ms:.3g} | {read_ms:.3g} | {cells} |", flush=True)

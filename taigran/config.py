@@ -429,22 +429,13 @@ def _reproduce_shape(scene: Scene) -> tuple[int, int]:
     return len(reproduction_variants(scene)) * len(scene.protocol.strains), n
 
 
-def _pull_shape(scene: Scene) -> tuple[int, int]:
-    from .lattice import Lattice
-    from .protocols.settle import default_variants
-
-    n = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter).n
-    return len(default_variants(scene)), n  # one system per configuration (protocols.pull)
-
-
 # The batch of each built-in protocol (ProtocolSection.batch_shape), as its run builds it: strain
 # and reproduce one system per configuration (x k1/k2 ratio) x strain (protocols.settle.strain_systems),
-# collide one two-grain system per contact-onset phase.
+# collide one two-grain system per contact-onset phase. pull counts its own (PullProtocol.batch_shape).
 BATCH_SHAPES = {
     "strain": _strain_shape,
     "reproduce": _reproduce_shape,
     "collide": lambda scene: (scene.protocol.phases, 2),
-    "pull": _pull_shape,
 }
 
 

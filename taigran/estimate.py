@@ -133,16 +133,12 @@ def stages_of(scene: Scene) -> list[Stage]:
 
         return [Stage("collide", proto.phases, 2, math.ceil(run_time(scene) / scene.integrator.dt), None)]
     if kind == "pull":
-        return _rest_stage(scene, len(_pull_variants(scene)), proto.origin == "rest") + _pull_stages(scene)
+        from .protocols.pull import pull_variants
+
+        return _rest_stage(scene, len(pull_variants(scene)), proto.origin == "rest") + _pull_stages(scene)
     if kind not in ("strain", "reproduce"):
         return []
     return _strain_stages(scene)
-
-
-def _pull_variants(scene: Scene) -> list:
-    from .protocols.pull import pull_variants
-
-    return pull_variants(scene)
 
 
 def _rest_stage(scene: Scene, variants: int, wanted: bool) -> list[Stage]:

@@ -94,6 +94,17 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
         fh.write(text)
 
 
+def flatten(table: dict, prefix: str = "") -> dict:
+    """A nested table as dotted keys: {"model": {"k1": 1}} -> {"model.k1": 1}."""
+    out = {}
+    for k, v in table.items():
+        if isinstance(v, dict):
+            out.update(flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 def canonical_json(data) -> str:
     """One text for equal data: sorted keys, no spaces, non-finite numbers as null (what hashes are of)."""
     return json.dumps(_clean(data), sort_keys=True, separators=(",", ":"), allow_nan=False)

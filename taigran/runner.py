@@ -232,20 +232,28 @@ def remove_empty_dirs(created: list[Path]) -> None:
             return
 
 
-def _lock(folder: Path, field: str) -> int:
-    path = folder / LOCK
+class LockHeld(Exception):
+    """Another process holds the lock file; ``holder`` is the pid it wrote there."""
+
+    def __init__(self, holder: str):
+        super().__init__(holder)
+        self.holder = holder
+
+
+def open_lock(path: Path, wait: bool = False) -> int:
+    """Open ``path``, take its exclusive flock and write this pid in it; the open fd (closing it lets
+    go). With ``wait`` a held lock is waited for, else LockHeld names its holder. A lock taken on a
+    file its holder removed while letting go (as a run does) is taken again on the new file."""
     while True:
         fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
         try:
             if fcntl is not None:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
         except BlockingIOError:
             os.lseek(fd, 0, os.SEEK_SET)  # not os.pread: Windows has none
             holder = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
             os.close(fd)
-            raise InputError(
-                field, str(folder), f"a folder no other run is writing: another taigran run (pid {holder}) holds it"
-            ) from None
+            raise LockHeld(holder) from None
         except BaseException:
             os.close(fd)
             raise
@@ -265,6 +273,15 @@ def _lock(folder: Path, field: str) -> int:
         os.close(fd)
         raise
     return fd
+
+
+def _lock(folder: Path, field: str) -> int:
+    try:
+        return open_lock(folder / LOCK)
+    except LockHeld as held:
+        raise InputError(
+            field, str(folder), f"a folder no other run is writing: another taigran run (pid {held.holder}) holds it"
+        ) from None
 
 
 def probe_writable(folder: Path) -> None:
@@ -684,19 +701,9 @@ def _meta_text(meta: dict | None) -> str:
     return json.dumps(io._clean(plain(meta or {})))
 
 
-def _flat(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def scene_differences(a: dict, b: dict) -> list[str]:
     """The dotted keys whose values differ between two scene dicts."""
-    fa, fb = _flat(a), _flat(b)
+    fa, fb = io.flatten(a), io.flatten(b)
     missing = object()
     return sorted(k for k in set(fa) | set(fb) if fa.get(k, missing) != fb.get(k, missing))
 

@@ -52,4 +52,4 @@ def test_the_cli_with_arch_auto_runs_and_records_what_ran(tmp_path):
     assert p.returncode == 0, p.stderr
     res = json.loads((out / "results.json").read_text())
     assert res["scene"]["backend"]["arch"] == "auto"
-    assert res["arch"] == ("cpu" if backend.cuda_evidence() is None else res["arch"])
+    assert res["arch"] in (("cpu",) if backend.cuda_evidence() is None else ("cpu", "cuda"))

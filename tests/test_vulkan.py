@@ -75,22 +75,29 @@ def test_the_strain_scene_by_md_on_vulkan_settles_as_on_the_cpu(tmp_path):
     np.testing.assert_allclose(gpu["F"], cpu["F"], rtol=1e-10, atol=0)
 
 
+def _on_vulkan(code: str) -> str:
+    """Run ``code`` (Python, with ``taigran`` and ``backend`` imported and Taichi started on Vulkan)
+    in a child process; its stdout, which the code starts with the arch that ran. Skips without a
+    Vulkan device."""
+    head = "import numpy as np, taigran\nfrom taigran import backend\nbackend.init(arch='vulkan')\n"
+    p = subprocess.run([sys.executable, "-c", head + code], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    if not p.stdout.startswith("vulkan"):
+        pytest.skip("no Vulkan device here")
+    return p.stdout
+
+
 def test_a_long_vulkan_advance_takes_every_step_it_was_asked_for():
     """lavapipe ends a shader's loops after 65,535 iterations in all: one launch of 2,000 strip steps
     used to stop after 465 (the step counters said so) with its last force sum cut short."""
-    code = (
-        "import taigran; from taigran import backend; backend.init(arch='vulkan')\n"
+    out = _on_vulkan(
         "from taigran.protocols import strain_systems\n"
         "_, specs = strain_systems(taigran.load_scene('strain'))\n"
-        "sim = taigran.Simulation(specs[:1], dt=1e-2); sim.advance(2000)\n"
-        "print(backend.actual_arch(), int(sim.steps[0]), sim.st.get_sys()[0].tolist())\n"
+        "sim = taigran.Simulation(specs[:1], dt=1e-2)\n"
+        "sim.advance(2000)\n"
+        "print(backend.actual_arch(), int(sim.steps[0]))\n"
     )
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0, p.stderr
-    arch, steps, *_ = p.stdout.split()
-    if arch != "vulkan":
-        pytest.skip("no Vulkan device here")
-    assert int(steps) == 2000
+    assert int(out.split()[1]) == 2000
 
 
 ONE_SMALL_SYSTEM = (
@@ -99,19 +106,15 @@ ONE_SMALL_SYSTEM = (
 )
 
 
-@pytest.mark.xfail(strict=True, reason=ONE_SMALL_SYSTEM)
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=ONE_SMALL_SYSTEM)
 def test_one_small_system_on_vulkan_keeps_its_grain_types():
     """tests/test_physics.py::test_zero_k_pair_feels_no_binding under TAIGRAN_TEST_ARCH=vulkan: two
     interstitials (k_II = 0) must feel no binding; on lavapipe the second one reads as adhesive."""
-    code = (
-        "import numpy as np, taigran; from taigran import backend; backend.init(arch='vulkan')\\n"
-        "from taigran.engine import Simulation, SystemSpec; from taigran.model import Model, I\\n"
-        "x = np.array([[0.0, 0.0], [2.0, 0.0]])\\n"
-        "sim = Simulation([SystemSpec(x, np.array([I, I], np.int32), Model(k2=0.0))], dt=1e-3)\\n"
-        "print(backend.actual_arch(), sim.st.gtype.to_numpy().tolist(), float(np.abs(sim.forces()).max()))\\n"
+    out = _on_vulkan(
+        "from taigran.engine import Simulation, SystemSpec\n"
+        "from taigran.model import Model, I\n"
+        "x = np.array([[0.0, 0.0], [2.0, 0.0]])\n"
+        "sim = Simulation([SystemSpec(x, np.array([I, I], np.int32), Model(k2=0.0))], dt=1e-3)\n"
+        "print(backend.actual_arch(), sim.st.gtype.to_numpy().tolist(), float(np.abs(sim.forces()).max()))\n"
     )
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0, p.stderr
-    if not p.stdout.startswith("vulkan"):
-        pytest.skip("no Vulkan device here")
-    assert "[[2, 2]]" in p.stdout and p.stdout.split()[-1] == "0.0", p.stdout
+    assert "[[2, 2]]" in out and out.split()[-1] == "0.0", out

@@ -98,7 +98,7 @@ class Simulation(Engine):
 # silently: measured 2026-12-16, one launch of the register loop stopped after 465 steps of the
 # 15-grain strip (141 loop iterations a step) and 1,326 of 8 grains, its last step's force sum cut
 # short, so a run drifted from the CPU's by 1e-5 in x. Launches of at most half that budget keep every
-# loop whole; on a real GPU they cost a launch per ~150 steps of the strip, a few microseconds each.
+# loop whole: a launch every 114 steps of the strip (vulkan_launch_steps(15)), on a real GPU too.
 LAVAPIPE_LOOP_BUDGET = 32768
 
 

@@ -16,8 +16,6 @@ count of positive-power iterations, iterations, converged flags) with the engine
 ``restore`` continues from it bit-identically.
 """
 
-import weakref
-
 import numpy as np
 import taichi as ti
 
@@ -25,6 +23,7 @@ from .. import backend
 from ..errors import InputError
 from ..physics.sums import gather_all
 from .grains import BLOCK
+from .state import pooled
 
 # The usual FIRE constants (Bitzek et al.; ASE's defaults).
 N_MIN = 5
@@ -97,16 +96,9 @@ class FireFields:
         self.done = ti.field(ti.i32, shape=B)
 
 
-_FREE_FIRE: dict[tuple, list[FireFields]] = {}
-
-
 def acquire_fire_fields(n_systems: int, n_grains: int, owner: object) -> FireFields:
     """FireFields of this shape for ``owner`` (a Fire), reused from one that is gone when one is free."""
-    key = (n_systems, n_grains, backend.real(), backend.epoch())
-    free = _FREE_FIRE.setdefault(key, [])
-    fs = free.pop() if free else FireFields(n_systems, n_grains)
-    weakref.finalize(owner, free.append, fs)
-    return fs
+    return pooled(FireFields, n_systems, n_grains, owner)
 
 
 @ti.kernel

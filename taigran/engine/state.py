@@ -16,7 +16,7 @@ from .systems import ORDER, SYS
 
 DIAG_COLUMNS = ("kinetic", "potential", "residual", "f_left", "f_right", "max_overlap")
 # States of engines that are gone, by shape, for the next engine of that shape (see acquire_state).
-_FREE: dict[tuple, list["State"]] = {}
+_FREE: dict[tuple, list] = {}
 
 
 @ti.data_oriented
@@ -179,11 +179,18 @@ def acquire_state(n_systems: int, n_grains: int, owner: object) -> State:
     every engine made. The State goes back when ``owner`` is garbage collected; the engine loads
     every field it reads before it reads it.
     """
-    key = (n_systems, n_grains, backend.real(), backend.epoch())
+    return pooled(State, n_systems, n_grains, owner)
+
+
+def pooled(make, n_systems: int, n_grains: int, owner: object):
+    """``make(n_systems, n_grains)`` (a class of fields), or one of them left by an owner that is gone;
+    it goes back to the pool when ``owner`` is garbage collected. Keyed by the precision and the
+    Taichi initialisation too: fields of an earlier one are invalid."""
+    key = (make, n_systems, n_grains, backend.real(), backend.epoch())
     free = _FREE.setdefault(key, [])
-    st = free.pop() if free else State(n_systems, n_grains)
-    weakref.finalize(owner, free.append, st)
-    return st
+    obj = free.pop() if free else make(n_systems, n_grains)
+    weakref.finalize(owner, free.append, obj)
+    return obj
 
 
 @ti.func

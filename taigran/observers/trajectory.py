@@ -228,19 +228,8 @@ def write_vtu(path: Path, frame: Frame) -> Path:
         ("system", frame.system.astype(np.int32)),
         ("grain", frame.grain.astype(np.int32)),
     ]
-    field = _field_data(frame)
-    w = _vtk_file(path, VtkUnstructuredGrid)
-    w.openGrid()
-    _headers(w, "Field", field)  # before the piece, where VTK's own writer puts it
-    w.openPiece(npoints=M, ncells=M)
-    _headers(w, "Points", points)
-    _headers(w, "Cells", cells)
-    _headers(w, "Point", point_data)
-    w.closePiece()
-    w.closeGrid()
-    _append_arrays(w, field + points + cells + point_data)
-    w.save()
-    return _replace_into(w.getFileName(), path)
+    sections = [("Points", points), ("Cells", cells), ("Point", point_data)]
+    return _write_vtk_xml(path, VtkUnstructuredGrid, frame, dict(npoints=M, ncells=M), sections)
 
 
 def write_vtp(path: Path, frame: Frame) -> Path:
@@ -261,17 +250,23 @@ def write_vtp(path: Path, frame: Frame) -> Path:
         ("j", frame.grain[frame.j].astype(np.int32)),
         ("system", frame.system[frame.i].astype(np.int32)),
     ]
+    sections = [("Points", points), ("Lines", lines), ("Cell", cell_data)]
+    return _write_vtk_xml(path, VtkPolyData, frame, dict(npoints=M, nlines=P), sections)
+
+
+def _write_vtk_xml(path: Path, kind, frame: Frame, piece: dict, sections: list[tuple[str, list]]) -> Path:
+    """One VTK XML file of ``kind``: the frame's field data, one piece of ``sections`` (header name,
+    named arrays), every array in the binary appended block; written aside, then moved into place."""
     field = _field_data(frame)
-    w = _vtk_file(path, VtkPolyData)
+    w = _vtk_file(path, kind)
     w.openGrid()
-    _headers(w, "Field", field)
-    w.openPiece(npoints=M, nlines=P)
-    _headers(w, "Points", points)
-    _headers(w, "Lines", lines)
-    _headers(w, "Cell", cell_data)
+    _headers(w, "Field", field)  # before the piece, where VTK's own writer puts it
+    w.openPiece(**piece)
+    for name, arrays in sections:
+        _headers(w, name, arrays)
     w.closePiece()
     w.closeGrid()
-    _append_arrays(w, field + points + lines + cell_data)
+    _append_arrays(w, field + [a for _, arrays in sections for a in arrays])
     w.save()
     return _replace_into(w.getFileName(), path)
 

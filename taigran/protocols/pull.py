@@ -401,7 +401,9 @@ def pull_dynamic(
     diams = [np.full(sp.n, sp.model.diameter, float) for sp in specs]
     meta = (resume or {}).get("meta") or {}
     again = meta.get("stage") == "dynamic"
-    L_start = [_length(np.asarray(sp.positions, float), lf, rt) for sp, lf, rt in zip(specs, lefts, rights)]  # noqa: B905
+    L_start = [
+        _length(np.asarray(sp.positions, float), lf, rt) for sp, lf, rt in zip(specs, lefts, rights, strict=True)
+    ]
     if again:  # the run's own start lengths (a resume that skips the rest settle builds from the lattice)
         L_start = [float(v) for v in meta["L_start"]]
     # Sample every protocol.increment of strain: each system's interval a multiple of the fastest's.

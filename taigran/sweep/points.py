@@ -69,17 +69,6 @@ def check_grid(key: str, values) -> None:
         raise InputError(f"--grid {key}", values, "a non-empty list of values, e.g. --grid model.k_r=[40,50,60]")
 
 
-def flatten(table: dict, prefix: str = "") -> dict:
-    """A TOML table as dotted keys: {model = {k1 = [..]}} -> {"model.k1": [..]}."""
-    out = {}
-    for k, v in table.items():
-        if isinstance(v, dict):
-            out.update(flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def shipped_sweep(name: str):
     """The shipped sweep file ``name``.toml: in the checkout's sweeps/ folder, else the installed
     package data ``taigran.sweeps`` (a namespace package: joined, not turned into one folder)."""
@@ -127,13 +116,13 @@ def read_sweep_file(path: str) -> SweepSpec:
     for key in sweep:
         if key not in SWEEP_KEYS:
             raise InputError(f"sweep.{key}", sweep[key], f"one of the [sweep] keys {', '.join(SWEEP_KEYS)}", str(p))
-    grid = flatten(sweep.get("grid", {}))
+    grid = io.flatten(sweep.get("grid", {}))
     for key, values in grid.items():
         check_grid(key, values)
     spec = SweepSpec(
         scene=str(sweep.get("scene", "")),
         grid=grid,
-        set=flatten(sweep.get("set", {})),
+        set=io.flatten(sweep.get("set", {})),
         split=bool(sweep.get("split", False)),
         batch=int(sweep.get("batch", 0)),
         out=sweep.get("out"),

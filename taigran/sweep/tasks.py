@@ -19,19 +19,13 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-try:
-    import fcntl
-except ImportError:  # Windows: no flock; point folders are not locked there
-    fcntl = None
-
 from .. import io
 from ..config import Scene, scene_from_dict
 from ..errors import InputError, SimulationDiverged
-from ..runner import RESULTS, RunRecord, run_scene
+from ..runner import LOCK, RESULTS, RunRecord, open_lock, run_scene
 from .points import Point, physics_dict
 from .points import point_id as id_of
 
-LOCK = ".taigran.lock"  # the runner's lock file: a sweep's writer and a run exclude each other
 MAX_BATCH = 256  # points per task at most: a task's batch stays a few seconds to minutes
 
 
@@ -124,22 +118,8 @@ def point_lock(folder: Path):
     taken again on the new one (as the runner does).
     """
     folder.mkdir(parents=True, exist_ok=True)
-    path = folder / LOCK
-    while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
-        if fcntl is None:
-            break
-        fcntl.flock(fd, fcntl.LOCK_EX)  # blocking: the other writer is finishing this very point
-        try:
-            same = os.path.samestat(os.fstat(fd), os.stat(path))
-        except FileNotFoundError:
-            same = False
-        if same:
-            break
-        os.close(fd)
+    fd = open_lock(folder / LOCK, wait=True)  # blocking: the other writer is finishing this very point
     try:
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
         yield
     finally:
         os.close(fd)
