@@ -7,6 +7,7 @@ system in registers (:mod:`taigran.engine.registers`); larger ones read and writ
 (the loop below). Both are bit-identical (tests/test_small.py).
 """
 
+import importlib
 from collections.abc import Sequence
 
 import numpy as np
@@ -37,6 +38,7 @@ class Simulation(Engine):
         registers: bool | None = None,
         dt_check: str = "refuse",
         events: bool = False,
+        kernel: str | None = None,
     ):
         super().__init__(systems, dt, scheme, overlap_limit, dt_check)
         # Small systems step with the whole system in registers, bit-identical to the fields loop
@@ -55,6 +57,12 @@ class Simulation(Engine):
                 "(a Gear-5 step across the switch would also need its higher derivatives restarted: not built)",
             )
         self.layout = "registers" if self.registers else "batched"
+        # The step kernel of the register layout: ``registers`` (one system per thread) or another
+        # module of this package with the same ``advance`` (see ``_kernel_module``).
+        self.kernel = "registers" if kernel is None else str(kernel)
+        if self.kernel != "registers" and not self.registers:
+            raise InputError("kernel", kernel, f"'registers' for systems of more than {limit} grains")
+        self._kernel = _kernel_module(self.kernel)
         self._stride = _stride(self.B)
         self._start(energy_guard)
 
@@ -85,11 +93,12 @@ class Simulation(Engine):
         # Indices of the systems still running: the parallel loop covers only these, so
         # threads stay evenly loaded as systems settle at different times.
         self.st.active.from_numpy(np.pad(running, (0, self.B - running.size)))
-        args = (running.size, _stride(running.size), int(n_steps), int(settle is not None),
+        stride = getattr(self._kernel, "stride", _stride)(running.size)
+        args = (running.size, stride, int(n_steps), int(settle is not None),
                 self._check_every(s), s.force_tol, s.kinetic_tol, *self._energy_tols(s))  # fmt: skip
         if self.registers:
-            register_layout.advance(self.st, self.st.active, *args, self.overlap_limit, self.N, self.scheme,
-                              self.binding, self.dashpot, self.events)  # fmt: skip
+            self._kernel.advance(self.st, self.st.active, *args, self.overlap_limit, self.N, self.scheme,
+                                 self.binding, self.dashpot, self.events)  # fmt: skip
         else:
             _advance(self.st, *args, self.overlap_limit, self.scheme, self.binding, self.dashpot)
 
@@ -106,6 +115,17 @@ def vulkan_launch_steps(n_grains: int) -> int:
     """Steps per Vulkan launch for systems of n_grains: the loop iterations of a step (pairs, grains and
     checks, at most ~N^2 + 4 N) within LAVAPIPE_LOOP_BUDGET."""
     return max(1, LAVAPIPE_LOOP_BUDGET // (n_grains * n_grains + 4 * n_grains))
+
+
+# Step kernels of the register layout, by name: each module has ``advance`` with the signature of
+# ``registers.advance`` and may have ``stride(n_active)`` (the parallel loop's spread, default ``_stride``).
+KERNELS = ("registers", "lanes", "pairs")
+
+
+def _kernel_module(name: str):
+    if name not in KERNELS:
+        raise InputError("kernel", name, f"one of {', '.join(KERNELS)}")
+    return importlib.import_module(f"{__package__}.{name}")
 
 
 @ti.kernel
