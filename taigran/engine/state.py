@@ -19,6 +19,50 @@ DIAG_COLUMNS = ("kinetic", "potential", "residual", "f_left", "f_right", "max_ov
 _FREE: dict[tuple, list] = {}
 
 
+class FieldSet:
+    """Fields declared together, then made at once (``build``).
+
+    On the CPU each is ``ti.field(dtype, shape=...)`` in the order declared, as always. On the GPU
+    arches each element size (4 or 8 bytes) gets its own SNode tree: Taichi's SPIR-V backends (Vulkan)
+    pack a tree's fields by size with no alignment padding and address an 8-byte element at a byte
+    offset of 4 mod 8 one slot too low, so it silently shares 4 bytes with its neighbour (Taichi
+    issue 8803). Measured on lavapipe, 2026-12-17: with B = 1 (or any odd B) a State of one tree had
+    ``status`` aliasing Gear's ``c0`` and ``gtype`` the energy check's ``e_fail``. In a tree of one
+    element size every offset is a multiple of that size.
+    """
+
+    def __init__(self):
+        self.specs: list[tuple[str, object, tuple, int | None]] = []
+
+    def add(self, name: str, dtype, shape, n: int | None = None) -> None:
+        """A field ``name`` of ``dtype`` and ``shape``; with ``n``, of n-vectors."""
+        self.specs.append((name, dtype, (shape,) if isinstance(shape, int) else tuple(shape), n))
+
+    @staticmethod
+    def _make(dtype, n, shape=None):
+        return ti.field(dtype, shape=shape) if n is None else ti.Vector.field(n, dtype, shape=shape)
+
+    def build(self, obj) -> list:
+        """Set each field as an attribute of ``obj``; the SNode trees made (none on the CPU)."""
+        if backend.actual_arch() == "cpu":
+            for name, dtype, shape, n in self.specs:
+                setattr(obj, name, self._make(dtype, n, shape))
+            return []
+        trees = []
+        for size in sorted({_ELEMENT_BYTES[dtype] for _, dtype, _, _ in self.specs}, reverse=True):
+            fb = ti.FieldsBuilder()
+            for name, dtype, shape, n in self.specs:
+                if _ELEMENT_BYTES[dtype] == size:
+                    f = self._make(dtype, n)
+                    fb.dense(ti.axes(*range(len(shape))), shape).place(f)
+                    setattr(obj, name, f)
+            trees.append(fb.finalize())
+        return trees
+
+
+_ELEMENT_BYTES = {ti.f64: 8, ti.i64: 8, ti.f32: 4, ti.i32: 4}
+
+
 @ti.data_oriented
 class State:
     """Everything a kernel needs about a batch, in fields of shape (B, N) or (B,).
@@ -35,40 +79,39 @@ class State:
         self.B = n_systems
         self.N = n_grains
         B, N = n_systems, n_grains
-        # Declared by element size, 8-byte fields before 4-byte ones: Taichi packs a batch's fields
-        # into one buffer in this order, and its Vulkan backend addresses an 8-byte field that follows
-        # an odd number of 4-byte elements at the wrong place (measured on lavapipe, 2026-12-16: with
-        # B = 1 an i64 field after an i32 one aliased it). The CPU backend aligns them either way.
-        self.max_steps = ti.field(ti.i64, shape=B)
-        self.steps = ti.field(ti.i64, shape=B)
-        self.settle_step = ti.field(ti.i64, shape=B)
-        self.fail_step = ti.field(ti.i64, shape=B)
-        self.r = ti.Vector.field(2, real, shape=(self.ORDER, B, N))
-        self.force = ti.Vector.field(2, real, shape=(B, N))
-        self.mass = ti.field(real, shape=(B, N))
-        self.diam = ti.field(real, shape=(B, N))
-        self.free = ti.Vector.field(2, real, shape=(B, N))  # 1 where a coordinate may move
-        self.kbb = ti.field(real, shape=(B, 3, 3))  # k_ij b_i b_j by type pair
-        self.rc = ti.field(real, shape=B)  # binding cutoff distance (inf: every pair)
-        self.k_r = ti.field(real, shape=B)
-        self.k_v = ti.field(real, shape=B)
-        self.dt = ti.field(real, shape=B)
-        self.c0 = ti.field(real, shape=B)  # Gear's c_0: 3/16 with a dashpot, 3/20 without
-        self.pair_params = ti.Vector.field(N_PAIR_PARAMS, real, shape=B)  # Model.pair_params()
+        # 8-byte fields first: the CPU backend's layout as it always was (FieldSet: the GPU's trees).
+        fs = FieldSet()
+        fs.add("max_steps", ti.i64, B)
+        fs.add("steps", ti.i64, B)
+        fs.add("settle_step", ti.i64, B)
+        fs.add("fail_step", ti.i64, B)
+        fs.add("r", real, (self.ORDER, B, N), 2)
+        fs.add("force", real, (B, N), 2)
+        fs.add("mass", real, (B, N))
+        fs.add("diam", real, (B, N))
+        fs.add("free", real, (B, N), 2)  # 1 where a coordinate may move
+        fs.add("kbb", real, (B, 3, 3))  # k_ij b_i b_j by type pair
+        fs.add("rc", real, B)  # binding cutoff distance (inf: every pair)
+        fs.add("k_r", real, B)
+        fs.add("k_v", real, B)
+        fs.add("dt", real, B)
+        fs.add("c0", real, B)  # Gear's c_0: 3/16 with a dashpot, 3/20 without
+        fs.add("pair_params", real, B, N_PAIR_PARAMS)  # Model.pair_params()
         # The energy checks (engine.checks.judge): the total energy at the start and its scale
         # |KE| + |PE|, the lowest total energy seen at a check, the energy at the check that failed.
-        self.e0 = ti.field(real, shape=B)
-        self.escale = ti.field(real, shape=B)
-        self.e_min = ti.field(real, shape=B)
-        self.e_fail = ti.field(real, shape=B)
-        self.part = ti.Vector.field(len(DIAG_COLUMNS), real, shape=(B, 1))  # per-system diagnostic sums
-        self.gtype = ti.field(ti.i32, shape=(B, N))
-        self.end = ti.field(ti.i32, shape=(B, N))
-        self.status = ti.field(ti.i32, shape=B)
-        self.fail_grain = ti.field(ti.i32, shape=B)
-        self.fail_reason = ti.field(ti.i32, shape=B)
-        self.bad = ti.field(ti.i32, shape=B)  # a grain whose position became non-finite (grains layout)
-        self.active = ti.field(ti.i32, shape=B)  # the systems a batched chunk runs (indices, padded)
+        fs.add("e0", real, B)
+        fs.add("escale", real, B)
+        fs.add("e_min", real, B)
+        fs.add("e_fail", real, B)
+        fs.add("part", real, (B, 1), len(DIAG_COLUMNS))  # per-system diagnostic sums
+        fs.add("gtype", ti.i32, (B, N))
+        fs.add("end", ti.i32, (B, N))
+        fs.add("status", ti.i32, B)
+        fs.add("fail_grain", ti.i32, B)
+        fs.add("fail_reason", ti.i32, B)
+        fs.add("bad", ti.i32, B)  # a grain whose position became non-finite (grains layout)
+        fs.add("active", ti.i32, B)  # the systems a batched chunk runs (indices, padded)
+        self._trees = fs.build(self)
         self.src = StateSource(self)  # positions and velocities as the sums read them
 
     def np_real(self):
