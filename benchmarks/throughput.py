@@ -46,6 +46,8 @@ from taigran.engine import (  # noqa: E402
     SettleCriteria,
     Simulation,
 )
+from taigran.engine.select import DEVICE_ARCHES  # noqa: E402
+from taigran.engine.threads import ThreadSimulation  # noqa: E402
 from taigran.lattice import Lattice  # noqa: E402
 from taigran.model import Model  # noqa: E402
 from taigran.observers import Attached  # noqa: E402
@@ -62,8 +64,13 @@ def calibrated_steps(run, target_s: float, start: int, cap: int) -> int:
 
 
 def make_sim(specs, scheme: str = "gear5", **kw) -> tuple[Simulation, float]:
+    """The strip engine (and its build + first launch time): on a GPU arch (--arch) the layout
+    make_engine picks there, the threads layout, unless ``kw`` asks for a particular loop."""
     t0 = time.perf_counter()
-    sim = Simulation(specs, dt=1e-3, scheme=scheme, **kw)
+    if not kw and taigran.backend.actual_arch() in DEVICE_ARCHES:
+        sim = ThreadSimulation(specs, dt=1e-3, scheme=scheme)
+    else:
+        sim = Simulation(specs, dt=1e-3, scheme=scheme, **kw)
     sim.advance(10)  # first launch: compile or load the kernel
     return sim, time.perf_counter() - t0
 
@@ -414,15 +421,15 @@ def skips(quick: bool, keep: dict, target_s, rounds, log) -> list[dict]:
     return rows
 
 
-def scene_wall(log) -> dict:
-    """Process wall time of ``python -m taigran.scene strain --quiet``: empty cache, then warm."""
+def scene_wall(log, arch: str = "cpu") -> dict:
+    """Process wall time of ``python -m taigran.scene strain --quiet --arch ARCH``: empty cache, then warm."""
     out = {}
     with tempfile.TemporaryDirectory(prefix="taigran-cache-") as cache, tempfile.TemporaryDirectory() as runs:
         env = dict(os.environ, TAIGRAN_CACHE_DIR=cache, TI_SKIP_VERSION_CHECK="ON")
         for k, label in enumerate(("cold", "warm", "warm", "warm")):
             t0 = time.perf_counter()
             p = subprocess.run(
-                [sys.executable, "-m", "taigran.scene", "strain", "--quiet", "--out", f"{runs}/{k}"],
+                [sys.executable, "-m", "taigran.scene", "strain", "--quiet", "--arch", arch, "--out", f"{runs}/{k}"],
                 cwd=ROOT,
                 env=env,
                 capture_output=True,
@@ -646,10 +653,13 @@ def main(argv=None) -> int:
         "from the previous throughput.json in --out",
     )
     ap.add_argument("--batch-sizes", default="", help="comma-separated B for the batches section")
+    ap.add_argument("--arch", default="cpu", choices=taigran.backend.ARCHES,
+                    help="Taichi arch of every taigran timing (default cpu; cuda on a GPU machine: small "
+                    "systems then run the threads layout, as make_engine picks there)")  # fmt: skip
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    taigran.backend.ensure()
+    taigran.backend.init(arch=args.arch)
 
     def log(msg):
         print(msg, flush=True)
@@ -674,6 +684,7 @@ def main(argv=None) -> int:
         date=time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         cores=os.cpu_count(),
         versions=taigran.backend.versions(),
+        arch=taigran.backend.actual_arch(),  # what ran, after any fallback to the CPU
     )
     if args.only:
         res.setdefault("reruns", []).append({"sections": sorted(sections), "date": res["date"]})
@@ -699,7 +710,7 @@ def main(argv=None) -> int:
     if "lattices" in sections:
         res["lattices"] = lattices(target, rounds, log)
     if "scene" in sections:
-        res["scene"] = scene_wall(log)
+        res["scene"] = scene_wall(log, taigran.backend.actual_arch())
     res["provenance_end"] = provenance()
     (out / "throughput.json").write_text(json.dumps(res, indent=1, default=str))
     md = markdown(res)
