@@ -49,7 +49,9 @@ def export_revision(rev: str, dest: Path) -> Path:
 
 def run_scene(tree: Path, cache: Path, out: Path, sets: list[str]) -> dict:
     """One run of the strain scene on Vulkan from ``tree`` with kernel cache ``cache``."""
-    env = dict(os.environ, PYTHONPATH=str(tree), TAIGRAN_CACHE_DIR=str(cache), TI_SKIP_VERSION_CHECK="ON")
+    # Mesa keeps its own cache of compiled shaders: with it in the same folder, a cold run compiles all.
+    env = dict(os.environ, PYTHONPATH=str(tree), TAIGRAN_CACHE_DIR=str(cache), TI_SKIP_VERSION_CHECK="ON",
+               MESA_SHADER_CACHE_DIR=str(cache / "mesa"))  # fmt: skip
     cmd = [sys.executable, "-m", "taigran.scene", "strain", "--quiet", "--arch", "vulkan", "--force",
            "--out", str(out), "--set", "output.plot=false", *sets]  # fmt: skip
     t0 = time.perf_counter()
@@ -136,7 +138,8 @@ print(json.dumps(out))
 def engine_rates(batches: list[int], pers: list[int], steps: int, rounds: int) -> dict:
     env = dict(os.environ, PYTHONPATH=str(ROOT), TI_SKIP_VERSION_CHECK="ON")
     with tempfile.TemporaryDirectory() as cache:
-        env["TAIGRAN_CACHE_DIR"] = cache  # cold: the first launch includes the compile
+        env["TAIGRAN_CACHE_DIR"] = cache  # cold: the first launch includes the compile (Taichi's and Mesa's)
+        env["MESA_SHADER_CACHE_DIR"] = cache
         p = subprocess.run([sys.executable, "-c", ENGINE_CODE, json.dumps([batches, pers, steps, rounds])],
                            env=env, capture_output=True, text=True, timeout=3600)  # fmt: skip
     if p.returncode != 0:

@@ -21,6 +21,7 @@ from taigran.engine import (
     make_engine,
     select,
 )
+from taigran.engine.threads import MAX_GRAINS as THREADS_MAX
 from taigran.engine.threads import ThreadSimulation
 from taigran.errors import InputError
 from taigran.lattice import Lattice
@@ -158,3 +159,11 @@ def test_make_engine_gives_small_systems_the_threads_layout_on_a_gpu_arch_only(m
         assert make_engine(specs, dt=1e-3).layout == "threads"
         # The event-aware step exists only in registers: it stays there.
         assert make_engine(specs, dt=1e-3, scheme="verlet", events=True).layout == "registers"
+
+
+def test_systems_beyond_the_threads_layouts_size_keep_the_fields_loop(monkeypatch):
+    big = [_cluster(THREADS_MAX + 1, 2, Model())]
+    with pytest.raises(InputError):
+        ThreadSimulation(big)
+    monkeypatch.setattr(select.backend, "actual_arch", lambda: "cuda")
+    assert make_engine(big, dt=1e-3).layout == "batched"

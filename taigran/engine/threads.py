@@ -4,11 +4,11 @@ The CPU layouts run one system per thread (:mod:`taigran.engine.batched`), which
 batch of six 15-grain strips with six threads. Here every phase of a step is its own parallel loop
 over (system, grain): predict every grain, gather every grain's force (``sums.gather_all``, ascending
 j, the fields loop's sum), correct every grain, then the per-system bookkeeping over systems (step
-count, status, the periodic checks of :mod:`taigran.engine.checks`, serial in each system as there). Consecutive top-level loops of a
-Taichi kernel run as separate tasks in order, so each phase sees the previous one complete: a
-grid-wide barrier on a GPU. A launch runs ``STEPS_PER_LAUNCH`` steps, unrolled at compile time (few,
-so the kernel compiles quickly); the per-system status, step count and the steps taken in this
-``advance`` stay in fields between the phases and launches.
+count, status, the periodic checks of :mod:`taigran.engine.checks`, serial in each system as there).
+Consecutive top-level loops of a Taichi kernel run as separate tasks in order, so each phase sees the
+previous one complete: a grid-wide barrier on a GPU. A launch runs ``STEPS_PER_LAUNCH`` steps,
+unrolled at compile time (few, so the kernel compiles quickly); the per-system status, step count and
+the steps taken in this ``advance`` stay in fields between the phases and launches.
 
 Each grain's arithmetic is the fields loop's, in the same order, and the checks run serially per
 system as there: on the CPU this layout gives the fields loop's bits (tests/test_threads.py).
@@ -22,14 +22,21 @@ import taichi as ti
 from ..errors import InputError
 from ..integrators import SCHEMES
 from ..physics.sums import gather_all
-from .batched import Simulation
+from .batched import LAVAPIPE_LOOP_BUDGET, Simulation
 from .checks import add_pair_check, add_quiet, after_step, judge, next_step, not_finite
 from .state import load_derivatives, pooled, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
-# Steps per launch, unrolled: each is four parallel loops (tasks).
-# Measured on lavapipe (2026-12-17, benchmarks/vulkan_layouts.py): see STEPS_PER_LAUNCH's note there.
+# Steps per launch, unrolled: each is four parallel loops (tasks). Measured on lavapipe (2026-12-17,
+# benchmarks/vulkan_layouts.py, the strain scene's 6 strips): 1, 2, 4, 8 steps a launch ran 3052,
+# 3201, 3918, 3448 steps/s and compiled in 0.7, 1.7, 4.3, 13.6 s; with 64 or 256 strips all four
+# within 10 % of each other. 4: the fastest for the scene's batch at a compile of seconds.
 STEPS_PER_LAUNCH = 4
+# The largest system this layout takes: its periodic check is serial in one thread, N (N + 1) / 2
+# loop iterations, which must stay within lavapipe's loop budget (batched.LAVAPIPE_LOOP_BUDGET).
+MAX_GRAINS = 255
+assert MAX_GRAINS * (MAX_GRAINS + 1) // 2 <= LAVAPIPE_LOOP_BUDGET
+
 # How many launches go by between looks at whether any system still runs (each look waits for the
 # device); the launches in between cost little once every system has stopped.
 LAUNCHES_PER_LOOK = 16
@@ -40,7 +47,6 @@ class ThreadFields:
     """Per-system step state the phases of a launch hand on to each other."""
 
     def __init__(self, n_systems: int, n_grains: int):
-        # 8-byte fields before 4-byte ones (see State: Taichi's Vulkan layout).
         self.k = ti.field(ti.i64, shape=n_systems)  # steps taken in this advance()
         self.B, self.N = n_systems, n_grains
 
@@ -61,6 +67,9 @@ class ThreadSimulation(Simulation):
     ):
         if int(steps_per_launch) < 1:
             raise InputError("steps_per_launch", steps_per_launch, "a whole number >= 1")
+        n = (systems if isinstance(systems, SystemSpec) else systems[0]).n
+        if n > MAX_GRAINS:
+            raise InputError("systems", n, f"systems of at most {MAX_GRAINS} grains in the threads layout")
         self.steps_per_launch = int(steps_per_launch)
         super().__init__(systems, dt, scheme, overlap_limit, energy_guard, registers=False, dt_check=dt_check)
         self.layout = "threads"
