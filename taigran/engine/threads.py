@@ -29,8 +29,9 @@ from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
 # Steps per launch, unrolled: each is four parallel loops (tasks). Measured on lavapipe (2026-12-17,
 # benchmarks/vulkan_layouts.py, the strain scene's 6 strips): 1, 2, 4, 8 steps a launch ran 3052,
-# 3201, 3918, 3448 steps/s and compiled in 0.7, 1.7, 4.3, 13.6 s; with 64 or 256 strips all four
-# within 10 % of each other. 4: the fastest for the scene's batch at a compile of seconds.
+# 3201, 3918, 3448 steps/s and compiled in 0.7, 1.7, 4.3, 13.6 s (a second run, the machine busier:
+# 2483, 2498, 2825, 2762); with 64 or 256 strips all four within 15 % of each other. 4: the fastest
+# for the scene's batch at a compile of seconds.
 STEPS_PER_LAUNCH = 4
 # The largest system this layout takes: its periodic check is serial in one thread, N (N + 1) / 2
 # loop iterations, which must stay within lavapipe's loop budget (batched.LAVAPIPE_LOOP_BUDGET).
