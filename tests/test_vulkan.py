@@ -83,8 +83,9 @@ def test_the_strain_scene_by_fire_on_vulkan_matches_the_cpu_to_round_off(tmp_pat
 def test_the_strain_scene_by_md_on_vulkan_settles_as_on_the_cpu(tmp_path):
     """The threads layout on Vulkan (engine.threads; make_engine picks it there, the register loop
     stays the CPU's): 3,000 MD steps (capped by t_final) end where the CPU's do, F to 1e-10. (The whole
-    scene, settled after 9,000-30,900 steps: the same settle steps as the CPU, in 8 s on lavapipe with
-    the threads layout against 27 s with the register loop, 2026-12-17: benchmarks/vulkan_layouts.py.)"""
+    scene, settled after 9,000-30,900 steps: the same settle steps as the CPU, 2.7-3.2x faster on
+    lavapipe than main's register loop, 9.1-13.1 s against 29.1-35.2 s warm, 2026-12-17:
+    benchmarks/vulkan_layouts.py.)"""
     sets = ("protocol.strains=[-3e-4,-2e-4]", "protocol.t_final=30")
     gpu, cpu = _run(tmp_path, "strain", "vulkan", *sets), _run(tmp_path, "strain", "cpu", *sets)
     assert (gpu["engine"], cpu["engine"]) == ("ThreadSimulation", "Simulation")
