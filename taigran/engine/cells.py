@@ -14,6 +14,10 @@ build does, in Taichi:
    ``radius + skin``: a count pass, a serial prefix sum (CSR offsets), a fill pass, and
    each grain's list sorted by grain index.
 
+5. for the half sweep (``taigran.engine.grains``): where each grain's list passes its own index
+   (``mid``), and whether all its neighbours lie in its own range of grain indices (``inner``):
+   the grains of a system are cut into ``ranges`` contiguous index ranges, one serial sweep each.
+
 Step 4's sort makes the list unique: it does not depend on the grid, on the order the
 atomics ran in, or on when the list was built. A force gathered over it in list order is
 the all-pairs sum over ascending j with the pairs beyond the cut left out, so it is
@@ -24,7 +28,7 @@ position: any pair closer than ``radius`` then was closer than ``radius + skin``
 build. The engine checks that every step and rebuilds when it fails.
 
 Memory: per grain the reference position (2 reals), cell index, sorted slot, neighbour
-count and CSR offset (4 int32), the neighbour entries themselves (int32, about
+count, CSR offset, half-list offset and range flag (6 int32), the neighbour entries themselves (int32, about
 pi (radius + skin)^2 times the number density, with 30 % slack), and two int32 per cell.
 """
 
@@ -51,7 +55,7 @@ class NeighbourList:
     within the system, ascending) for ``k`` in ``start[b * N + i] .. start[b * N + i + 1] - 1``.
     """
 
-    def __init__(self, n_systems: int, n_grains: int, radius, skin):
+    def __init__(self, n_systems: int, n_grains: int, radius, skin, ranges: int = 1):
         backend.ensure()
         real = backend.real()
         self.real = real
@@ -67,6 +71,7 @@ class NeighbourList:
             raise InputError("skin", skin.tolist(), "a finite skin >= 0")
         self.radius = radius
         self.skin = skin
+        self.ranges = max(1, min(int(ranges), N))  # index ranges per system for the half sweep
         self.list_radius = radius + skin
         self.cell_width = self.list_radius * (1.0 + MARGIN)
         self.ncap = N + EXTRA_CELLS
@@ -88,6 +93,8 @@ class NeighbourList:
         self.cell_sorted = ti.field(ti.i32, shape=B * N)  # global grain ids, grouped by cell
         self.count = ti.field(ti.i32, shape=B * N)  # neighbours of each grain
         self.start = ti.field(ti.i32, shape=B * N + 1)  # CSR offsets into nbr
+        self.mid = ti.field(ti.i32, shape=B * N)  # first entry of each grain's list above its own index
+        self.inner = ti.field(ti.i32, shape=B * N)  # 1: every neighbour is in the grain's own range
         self.capacity = 0
         self.nbr = None  # ti.field(ti.i32) of self.capacity entries, reallocated when it must grow
         self._tree = None
@@ -123,6 +130,7 @@ class NeighbourList:
         if self.nbr is None or total > self.capacity:
             self._allocate(max(int(total * SLACK) + 64, 1024))
         self._fill(self.nbr)
+        self._mark(self.nbr)
         self.builds += 1
         self.grids = grids
 
@@ -255,6 +263,28 @@ class NeighbourList:
                     p -= 1
                 nbr[p + 1] = key
 
+    @ti.func
+    def range_of(self, r):
+        """Grain indices lo .. hi - 1 of range r (of ``ranges``) of a system."""
+        return r * self.N // self.ranges, (r + 1) * self.N // self.ranges
+
+    @ti.kernel
+    def _mark(self, nbr: ti.template()):
+        for t in range(self.B * self.ranges):
+            b = t // self.ranges
+            lo, hi = self.range_of(t - b * self.ranges)
+            for i in range(lo, hi):
+                g = b * self.N + i
+                m, inside = self.start[g], 1
+                for k in range(self.start[g], self.start[g + 1]):
+                    j = nbr[k]
+                    if j < i:
+                        m = k + 1  # the list is ascending: m ends just past the last j < i
+                    if j < lo or j >= hi:
+                        inside = 0
+                self.mid[g] = m
+                self.inner[g] = inside
+
     # ----------------------------------------------------------------- access
     def lists(self) -> list[list[np.ndarray]]:
         """Every grain's neighbours as numpy arrays: ``lists()[b][i]`` (for tests and inspection)."""
@@ -281,6 +311,8 @@ class NeighbourList:
             "cell_sorted": B * N * 4,
             "count": B * N * 4,
             "start": (B * N + 1) * 4,
+            "mid": B * N * 4,
+            "inner": B * N * 4,
             "cell_count": nc * 4,
             "cell_start": (nc + 1) * 4,
             "nbr": self.capacity * 4,

@@ -14,6 +14,14 @@ right for the paper's 15-grain strip and for batches of many small systems, quad
 - forces are gathered (``sums.gather_list``): each grain sums its neighbours in ascending index
   order, exactly as ``sums.gather_all`` does over all grains, so a run is bit-reproducible and,
   with every pair inside the cutoff, steps the same numbers as the batched layout;
+- on the CPU the step takes each pair once (``pair_loop="half"``, the default there): a system's
+  grains are cut into ``ranges`` contiguous index ranges, each swept serially in ascending index;
+  grain i adds its terms from j > i and pushes the reaction (the pair law is exactly
+  antisymmetric) onto j, which thus receives its terms from i < j in ascending i before its own
+  turn: the gather's sum, term for term. A grain with a neighbour in another range sums its whole
+  list itself, as the gather does, and nobody pushes onto it; so the bits depend neither on the
+  ranges nor on the threads, and the divider (a sqrt and a division or three per pair) works
+  half as much. On a GPU a serial sweep would idle the device: the gather stays;
 - reductions (kinetic energy, residual force, end-column forces, overlaps) are summed per block of
   grains serially and the blocks in a fixed order: deterministic too.
 
@@ -59,6 +67,7 @@ BLOCK = 256  # grains per block of the deterministic reductions
 LARGE_N_THRESHOLD = 200
 
 REBUILD, NONFINITE_FLAG = 1, 2  # bits of the step kernels' flags
+PAIR_LOOPS = ("auto", "gather", "half")
 
 
 def use_large(n_grains: int, cutoff: float | None) -> bool:
@@ -71,7 +80,9 @@ class LargeSimulation(Engine):
     """B systems of N grains (B = 1 is the usual case), the grains in parallel, the binding cut.
 
     ``cutoff`` (units of D, one per system or one for all) defaults to each model's ``cutoff``
-    attribute; ``skin`` (units of D) is the list's margin.
+    attribute; ``skin`` (units of D) is the list's margin. ``pair_loop``: "half" (each pair once,
+    the CPU's default), "gather" (each pair from both sides, the GPU's), the same bits either way;
+    ``ranges``: index ranges per system of the half sweep (default: one per CPU thread).
     """
 
     layout = "grains"
@@ -87,6 +98,8 @@ class LargeSimulation(Engine):
         energy_guard: float | None = 0.05,
         unroll: int = DEFAULT_UNROLL,
         dt_check: str = "refuse",
+        pair_loop: str = "auto",
+        ranges: int | None = None,
     ):
         systems = [systems] if isinstance(systems, SystemSpec) else list(systems)
         ok = isinstance(skin, (int, float)) and not isinstance(skin, bool) and math.isfinite(skin)
@@ -94,6 +107,10 @@ class LargeSimulation(Engine):
             raise InputError("skin", skin, "a finite number >= 0 (in units of D)")
         if not isinstance(unroll, int) or isinstance(unroll, bool) or not 1 <= unroll <= 64:
             raise InputError("unroll", unroll, "an integer from 1 to 64 (steps per kernel launch)")
+        if pair_loop not in PAIR_LOOPS:
+            raise InputError("pair_loop", pair_loop, f"one of {PAIR_LOOPS}")
+        if ranges is not None and (not isinstance(ranges, int) or isinstance(ranges, bool) or ranges < 1):
+            raise InputError("ranges", ranges, "an integer >= 1 (index ranges per system of the half sweep)")
         self.cutoffs = _resolve_cutoffs(systems, cutoff)
         self.diameters = np.array([s.model.diameter for s in systems], dtype=float)
         super().__init__(systems, dt, scheme, overlap_limit, dt_check, rc=self.cutoffs * self.diameters)
@@ -102,17 +119,27 @@ class LargeSimulation(Engine):
         self.nblk = -(-self.N // BLOCK)
         # On the CPU each block of grains is one task (a few blocks would otherwise land on one
         # thread); on a GPU block_dim is threads per block, and 1 would idle the device.
-        self._block_dim = 1 if backend.actual_arch() == "cpu" else 64
+        on_cpu = backend.actual_arch() == "cpu"
+        self._block_dim = 1 if on_cpu else 64
+        self.pair_loop = ("half" if on_cpu else "gather") if pair_loop == "auto" else pair_loop
+        # One range per thread: each sweep is one task; more ranges only add boundary grains.
+        n_ranges = ranges or (backend.cpu_threads() if on_cpu else 1)
         real = backend.real()
         B, N, nb = self.B, self.N, self.nblk
         self.px = ti.Vector.field(2, real, shape=(B, N))  # position where the next force is taken
         self.pv = ti.Vector.field(2, real, shape=(B, N))  # ... and its scaled velocity (r_1)
         self.staged = StagedSource(self.px, self.pv)
+        # The half sweep: the reactions pushed onto each grain, and the predicted state of the next
+        # step (the step kernel reads px / pv and writes qx / qv, then the other way round).
+        self.acc = ti.Vector.field(2, real, shape=(B, N))
+        self.qx = ti.Vector.field(2, real, shape=(B, N))
+        self.qv = ti.Vector.field(2, real, shape=(B, N))
+        self.staged_q = StagedSource(self.qx, self.qv)
         self._flags = ti.field(ti.i32, shape=())
         self._go = ti.field(ti.i32, shape=())
         self._done = ti.field(ti.i32, shape=())
         self._p_real = ti.Vector.field(6, real, shape=(B, nb))  # per-block partial sums and maxima
-        self.nl = NeighbourList(B, N, self.rc, self.skin * self.diameters)
+        self.nl = NeighbourList(B, N, self.rc, self.skin * self.diameters, ranges=n_ranges)
         self.rebuilds = 0
         self._stage(False)
         self._set_ref()
@@ -181,14 +208,84 @@ class LargeSimulation(Engine):
         return gather_list(self.st, self.staged, self.nl, nbr, b, i, inv_dt, self.st.rc[b], ti.static(self.binding),
                            dashpot)  # fmt: skip
 
+    @ti.func
+    def sweep(self, nbr: ti.template(), b, r, src: ti.template(), step: ti.template(), dst_x: ti.template(),
+              dst_v: ti.template()):  # fmt: skip
+        """Forces on the grains of range r of system b at the state in ``src``, each pair once where both
+        grains are inner (see the module docstring): the gather's sums, term for term. With ``step``,
+        each grain's predict + correct follows as soon as its force is complete, and its next predicted
+        state goes to ``dst_x`` / ``dst_v`` (``src`` is read by other ranges meanwhile)."""
+        st, nl, N = self.st, self.nl, self.N
+        lo, hi = nl.range_of(r)
+        for i in range(lo, hi):
+            self.acc[b, i] = ti.zero(self.acc[b, i])
+        dt = st.dt[b]
+        inv_dt = 1.0 / dt
+        rc, k_r, k_v, params = st.rc[b], st.k_r[b], st.k_v[b], st.pair_params[b]
+        for i in range(lo, hi):
+            g = b * N + i
+            # the reactions of every j < i, pushed in ascending j (nothing is pushed onto a boundary grain)
+            f = self.acc[b, i]
+            k0 = nl.mid[g] if nl.inner[g] != 0 else nl.start[g]
+            for k in range(k0, nl.start[g + 1]):
+                j = nbr[k]
+                t = typed_pair_force(st, src, b, i, j, inv_dt, rc, k_r, k_v, params, ti.static(self.binding),
+                                     ti.static(self.dashpot))  # fmt: skip
+                f += t
+                if j > i and nl.inner[b * N + j] != 0:
+                    # a plain load and store: ``-=`` on a field compiles to an atomic (a CAS loop on the CPU)
+                    self.acc[b, j] = self.acc[b, j] - t  # exactly j's term from i: the law is antisymmetric
+            st.force[b, i] = f
+            if ti.static(step):
+                self._advance_grain(b, i, dt, src, dst_x, dst_v)
+
+    @ti.func
+    def _advance_grain(self, b, i, dt, src: ti.template(), dst_x: ti.template(), dst_v: ti.template()):
+        """Predict + correct grain i, then stage its next predicted state (the old one where non-finite)."""
+        r = self._predict_correct(b, i, 0.5 * dt * dt)
+        if not_finite(r[0]):
+            ti.atomic_max(self.st.bad[b], i)
+            ti.atomic_or(self._flags[None], NONFINITE_FLAG)
+            dst_x[b, i] = src.x(b, i)
+            dst_v[b, i] = src.r1(b, i)
+        else:
+            p = self.integrator.predict(r[0], r[1], r[2], r[3], r[4], r[5])
+            dst_x[b, i] = p[0]
+            dst_v[b, i] = p[1]
+            self.flag_if_left_skin(b, i, p[0])
+
     @ti.kernel
     def _forces(self, nbr: ti.template()):
-        for b, i in self.px:
-            self.st.force[b, i] = self.gather(nbr, b, i, 1.0 / self.st.dt[b], ti.static(self.dashpot))
+        if ti.static(self.pair_loop == "half"):
+            R = self.nl.ranges
+            ti.loop_config(block_dim=1)
+            for t in range(self.B * R):
+                b = t // R
+                self.sweep(nbr, b, t - b * R, self.staged, False, self.qx, self.qv)
+        else:
+            for b, i in self.px:
+                self.st.force[b, i] = self.gather(nbr, b, i, 1.0 / self.st.dt[b], ti.static(self.dashpot))
 
     def _compute_forces(self) -> None:
         self._ensure_list(predicted=False)
         self._forces(self.nl.nbr)
+
+    @ti.func
+    def _step_half(self, nbr: ti.template(), src: ti.template(), dst_x: ti.template(), dst_v: ti.template()):
+        """One step of every running system by the half sweep, one range a task (a diverged or settled
+        system's staged state is carried over to dst unchanged)."""
+        R = self.nl.ranges
+        ti.loop_config(block_dim=1)
+        for t in range(self.B * R):
+            b = t // R
+            if self._go[None] != 0:
+                if self.st.status[b] == RUNNING:
+                    self.sweep(nbr, b, t - b * R, src, True, dst_x, dst_v)
+                else:
+                    lo, hi = self.nl.range_of(t - b * R)
+                    for i in range(lo, hi):
+                        dst_x[b, i] = src.x(b, i)
+                        dst_v[b, i] = src.r1(b, i)
 
     @ti.kernel
     def _run(self, nbr: ti.template(), n: ti.i32) -> ti.i32:
@@ -200,25 +297,28 @@ class LargeSimulation(Engine):
             if self._flags[None] == 0 and s < n:
                 self._go[None] = 1
                 self._done[None] += 1
-            for g in range(self.B * self.N):
-                b = g // self.N
-                if self._go[None] != 0 and self.st.status[b] == RUNNING:
-                    i = g - b * self.N
-                    self.st.force[b, i] = self.gather(nbr, b, i, 1.0 / self.st.dt[b], ti.static(self.dashpot))
-            for g in range(self.B * self.N):
-                b = g // self.N
-                if self._go[None] != 0 and self.st.status[b] == RUNNING:
-                    i = g - b * self.N
-                    dt = self.st.dt[b]
-                    r = self._predict_correct(b, i, 0.5 * dt * dt)
-                    if not_finite(r[0]):
-                        ti.atomic_max(self.st.bad[b], i)
-                        ti.atomic_or(self._flags[None], NONFINITE_FLAG)
-                    else:
-                        p = self.integrator.predict(r[0], r[1], r[2], r[3], r[4], r[5])
-                        self.px[b, i] = p[0]
-                        self.pv[b, i] = p[1]
-                        self.flag_if_left_skin(b, i, p[0])
+            if ti.static(self.pair_loop == "half"):
+                # one loop a step: forces and the integrator, px -> qx on even steps, qx -> px on odd
+                if ti.static(s % 2 == 0):
+                    self._step_half(nbr, self.staged, self.qx, self.qv)
+                else:
+                    self._step_half(nbr, self.staged_q, self.px, self.pv)
+            else:
+                for g in range(self.B * self.N):
+                    b = g // self.N
+                    if self._go[None] != 0 and self.st.status[b] == RUNNING:
+                        i = g - b * self.N
+                        self.st.force[b, i] = self.gather(nbr, b, i, 1.0 / self.st.dt[b], ti.static(self.dashpot))
+                for g in range(self.B * self.N):
+                    b = g // self.N
+                    if self._go[None] != 0 and self.st.status[b] == RUNNING:
+                        i = g - b * self.N
+                        self._advance_grain(b, i, self.st.dt[b], self.staged, self.px, self.pv)
+        if ti.static(self.pair_loop == "half"):
+            for b, i in self.px:  # an odd number of steps left the staged state in qx / qv
+                if self._done[None] % 2 == 1:
+                    self.px[b, i] = self.qx[b, i]
+                    self.pv[b, i] = self.qv[b, i]
         return self._done[None] * 4 + self._flags[None]
 
     @ti.kernel
@@ -414,6 +514,9 @@ class LargeSimulation(Engine):
             "end": B * N * 4,
             "px": B * N * 2 * real,
             "pv": B * N * 2 * real,
+            "acc": B * N * 2 * real,
+            "qx": B * N * 2 * real,
+            "qv": B * N * 2 * real,
             "partials": B * self.nblk * (len(DIAG_COLUMNS) * real + 4),
             "per_system": B * (9 * real + 5 * real + 4 * 8 + 5 * 4 + real + 4 + 6 * real),
         }
