@@ -164,6 +164,34 @@ def lammps_block(lat: Lattice, steps: int, workdir: Path, lmp: str, skin: float 
             "neighbor_builds": int(builds.group(1)) if builds else -1}  # fmt: skip
 
 
+def side_by_side(gear, lat: Lattice, lmp: str, out: Path, quick: bool, repeats: int) -> dict:
+    """taigran Gear-5, taigran Verlet and LAMMPS (Verlet) on one block, interleaved: each round times
+    each once, the best of ``repeats`` rounds is each one's cost; ratios are LAMMPS time / taigran time
+    (above 1: taigran is faster), per core when taigran runs on one thread."""
+    verlet, _, _ = build_large(lat.n, "verlet")
+    steps = steps_for(lat.n, quick)
+    best = {"gear5": math.inf, "verlet": math.inf, "lammps": math.inf}
+    lam = None
+    for _ in range(repeats):
+        for name, sim in (("gear5", gear), ("verlet", verlet)):
+            t0 = time.perf_counter()
+            sim.advance(steps)
+            best[name] = min(best[name], (time.perf_counter() - t0) / steps)
+        run = lammps_block(lat, steps, out / f"lammps_{lat.n}", lmp)
+        if run["s_per_step"] < best["lammps"]:
+            best["lammps"], lam = run["s_per_step"], run
+    threads = taigran.backend.cpu_threads()
+    row = dict(lam, repeats=repeats, taigran_threads=threads, taigran_gear5_s_per_step=best["gear5"],
+               taigran_verlet_s_per_step=best["verlet"], ratio_taigran_gear5_vs_lammps=best["lammps"] / best["gear5"],
+               ratio_taigran_verlet_vs_lammps=best["lammps"] / best["verlet"],
+               pair_loop=getattr(gear, "pair_loop", "gather"))  # fmt: skip
+    g, v = row["ratio_taigran_gear5_vs_lammps"], row["ratio_taigran_verlet_vs_lammps"]
+    print(f"N = {lat.n:7d}: LAMMPS {best['lammps'] * 1e3:8.3f} ms/step (Verlet, 1 core); taigran on {threads} "
+          f"thread(s): Gear-5 {best['gear5'] * 1e3:8.3f} ms ({g:.2f}x LAMMPS), "
+          f"Verlet {best['verlet'] * 1e3:8.3f} ms ({v:.2f}x)", flush=True)  # fmt: skip
+    return row
+
+
 def time_small(n: int, repeats: int) -> dict:
     """The small engine (all pairs, one system) on the same block."""
     lat = block_lattice(n)
@@ -231,12 +259,15 @@ def markdown(res: dict) -> str:
                 f"{s['s_per_step'] / g['s_per_step']:.2f}x |"
             )
     if res.get("lammps"):
-        lines += ["", "| grains | LAMMPS per step (Verlet, 1 core) | taigran Verlet per step "
-                  "| taigran / LAMMPS speed |", "|---:|---:|---:|---:|"]  # fmt: skip
+        lines += ["", "Side by side, interleaved (best of each over the same rounds; ratio = LAMMPS time / taigran "
+                  "time, above 1: taigran faster):", "",
+                  "| grains | LAMMPS (Verlet, 1 core) | taigran Gear-5 | Gear-5 / LAMMPS speed "
+                  "| taigran Verlet | Verlet / LAMMPS speed |", "|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
         for r in res["lammps"]:
-            ratio = r["ratio_taigran_verlet_vs_lammps"]
             lines.append(f"| {r['n_grains']} | {r['s_per_step'] * 1e3:.3f} ms | "
-                         f"{r['taigran_verlet_s_per_step'] * 1e3:.3f} ms | {ratio:.2f}x |")  # fmt: skip
+                         f"{r['taigran_gear5_s_per_step'] * 1e3:.3f} ms | {r['ratio_taigran_gear5_vs_lammps']:.2f}x | "
+                         f"{r['taigran_verlet_s_per_step'] * 1e3:.3f} ms | "
+                         f"{r['ratio_taigran_verlet_vs_lammps']:.2f}x |")  # fmt: skip
     t = res["truncation"]
     lines += [
         "",
@@ -267,7 +298,12 @@ def main(argv=None) -> int:
     p.add_argument("--sizes", type=int, nargs="*", help="grain counts (default 1e3 1e4 1e5; quick: 1e3 4e3)")
     p.add_argument("--repeats", type=int, default=None)
     p.add_argument("--threads", type=int, default=None)
-    p.add_argument("--lammps", action="store_true", help="also time LAMMPS (lmp, serial) on the same blocks")
+    p.add_argument(
+        "--lammps",
+        action="store_true",
+        help="also time LAMMPS (lmp, serial) on the same blocks, interleaved with taigran Gear-5 and Verlet",
+    )
+    p.add_argument("--no-crossover", action="store_true", help="skip the small-against-large engine timings")
     p.add_argument("--out", type=Path, default=HERE / "out" / "large_scaling")
     args = p.parse_args(argv)
     taigran.backend.init(threads=args.threads)
@@ -286,7 +322,6 @@ def main(argv=None) -> int:
               f"rebuilds {row['rebuilds']}  (set-up {row['setup_s']:.1f} s)", flush=True)  # fmt: skip
         if truncation_measured is None and lat.n <= 5000:
             truncation_measured = measured_truncation(sim, lat)
-    del built
     lammps = None
     if args.lammps:
         import shutil
@@ -295,21 +330,10 @@ def main(argv=None) -> int:
         if lmp is None:
             print("LAMMPS: no lmp on the PATH; skipped")
         else:
-            v_rows, v_built = time_sizes(sizes, args.quick, repeats, scheme="verlet")
-            del v_built
-            lammps = []
-            for v in v_rows:
-                lat = block_lattice(v["n_grains"])
-                lam = lammps_block(lat, max(20, v["steps"] // 2), args.out / f"lammps_{lat.n}", lmp)
-                lam["taigran_verlet_s_per_step"] = v["s_per_step"]
-                lam["ratio_taigran_verlet_vs_lammps"] = lam["s_per_step"] / v["s_per_step"]
-                lammps.append(lam)
-                threads = taigran.backend.cpu_threads()
-                print(f"N = {lat.n:7d}: LAMMPS {lam['s_per_step'] * 1e3:9.3f} ms/step (Verlet, 1 core), "
-                      f"taigran verlet {v['s_per_step'] * 1e3:9.3f} ms/step on {threads} thread(s): "
-                      f"{lam['ratio_taigran_verlet_vs_lammps']:.2f}x", flush=True)  # fmt: skip
+            lammps = [side_by_side(sim, lat, lmp, args.out, args.quick, repeats) for sim, lat, _ in built]
+    del built
     crossover = []
-    if not args.quick:
+    if not (args.quick or args.no_crossover):
         small = [time_small(n, repeats) for n in (100, 200, 400, 800)]
         big, built = time_sizes([s["n_grains"] for s in small], False, repeats)
         del built

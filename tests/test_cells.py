@@ -241,3 +241,70 @@ def test_neighbour_list_rejects_bad_sizes():
         NeighbourList(1, 10, 0.0, 0.1)
     with pytest.raises(ValueError, match="skin >= 0"):
         NeighbourList(1, 10, 2.0, -0.1)
+
+
+# ------------------------------------------------- each pair once: the half sweep
+def test_neighbour_list_marks_half_offsets_and_inner_grains():
+    rng = np.random.default_rng(8)
+    n, ranges = 300, 3
+    x = np.stack([random_box(rng, 20.0, 20.0, n=n), random_box(rng, 60.0, 5.0, n=n)])
+    x[1] = x[1][np.argsort(x[1][:, 0])]  # system 1 in x order: most grains' neighbours are in their range
+    nl = NeighbourList(2, n, 2.5, 0.3, ranges=ranges)
+    nl.ref.from_numpy(x)
+    nl.build()
+    start, mid, inner = nl.start.to_numpy(), nl.mid.to_numpy(), nl.inner.to_numpy()
+    bounds = [r * n // ranges for r in range(ranges + 1)]
+    for b in range(2):
+        for i, nbrs in enumerate(brute_pairs(x[b], 2.8)):
+            g = b * n + i
+            assert mid[g] - start[g] == np.count_nonzero(nbrs < i)
+            r = np.searchsorted(bounds, i, side="right") - 1
+            assert inner[g] == int(np.all((nbrs >= bounds[r]) & (nbrs < bounds[r + 1])))
+    inner_share = inner.reshape(2, n).mean(axis=1)
+    assert inner_share[0] < 0.2 and inner_share[1] > 0.6  # both paths are exercised
+
+
+def block_with_order(rng, shuffle: bool):
+    from taigran.lattice import Lattice
+
+    lat = Lattice(30, 14)
+    x = lat.positions * 0.998 + rng.normal(0, 3e-3, (lat.n, 2))
+    types = rng.choice([A, E, I], size=lat.n).astype(np.int32)
+    order = rng.permutation(lat.n) if shuffle else np.arange(lat.n)
+    return SystemSpec(x[order], types[order], MODEL, velocities=rng.normal(0, 0.05, (lat.n, 2))[order])
+
+
+@pytest.mark.parametrize("scheme", ["gear5", "verlet"])
+def test_half_sweep_steps_the_gathers_bits_whatever_the_ranges_and_the_order(scheme):
+    """Lattice order (mostly inner grains) and shuffled (mostly boundary grains), two systems, 1, 2 and 5
+    ranges, an odd unroll (the staged state ends in the second buffer), a rebuild on the way."""
+    rng = np.random.default_rng(21)
+    specs = [block_with_order(rng, False), block_with_order(rng, True)]
+    kw = dict(scheme=scheme, cutoff=CUTOFF, skin=0.05, unroll=3, energy_guard=None)
+    ref = LargeSimulation(specs, pair_loop="gather", **kw)
+    sims = [LargeSimulation(specs, pair_loop="half", ranges=r, **kw) for r in (1, 2, 5)]
+    f0 = ref.forces()
+    for sim in sims:
+        assert sim.pair_loop == "half" and sim.nl.ranges in (1, 2, 5)
+        np.testing.assert_array_equal(sim.forces(), f0)
+    for sim in (ref, *sims):
+        sim.advance(301)
+    assert ref.rebuilds >= 1
+    for sim in sims:
+        assert sim.rebuilds == ref.rebuilds
+        np.testing.assert_array_equal(sim.derivatives(), ref.derivatives())
+        np.testing.assert_array_equal(sim.forces(), ref.forces())
+        np.testing.assert_array_equal(sim.px.to_numpy(), ref.px.to_numpy())
+        d, e = sim.diagnostics(), ref.diagnostics()
+        np.testing.assert_array_equal(d.potential, e.potential)
+        np.testing.assert_array_equal(d.kinetic, e.kinetic)
+    np.testing.assert_array_equal(ref.forces(), ref.forces_all_pairs())
+
+
+def test_half_sweep_options_are_validated():
+    spec = SystemSpec(np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([A, A]), MODEL)
+    with pytest.raises(ValueError, match="pair_loop"):
+        LargeSimulation([spec], cutoff=CUTOFF, pair_loop="pairs")
+    with pytest.raises(ValueError, match="ranges"):
+        LargeSimulation([spec], cutoff=CUTOFF, ranges=0)
+    assert LargeSimulation([spec], cutoff=CUTOFF, ranges=7).nl.ranges == 2  # at most one range a grain

@@ -223,6 +223,32 @@ def test_cutoff_cuts_binding_and_divergence_is_per_system():
     assert not sim.running.any()
 
 
+def test_divergence_in_a_batch_leaves_the_half_sweep_on_the_gathers_bits():
+    """One system diverges (non-finite), one overlaps too far, two run on: the half sweep carries the
+    stopped systems' staged state over and steps the others exactly as the gather does."""
+    soft = Model(k_r=0.5, k_v=0.05)
+    rng = np.random.default_rng(4)
+    lat = Lattice(8, 5)
+    base = strip_like(lat, block_types(lat, 0.3, rng), -2e-4, rng)
+    specs = [
+        base,
+        SystemSpec(base.positions * 0.99, base.types, soft, velocities=base.velocities * 30),  # overlaps
+        SystemSpec(base.positions, base.types, Model(), velocities=base.velocities * 1e3),  # runs away
+        strip_like(lat, block_types(lat, 0.3, rng), 1e-4, rng),
+    ]
+    dts = [1e-3, 1e-3, 0.5, 1e-3]
+    out = []
+    for loop in ("gather", "half"):
+        sim = LargeSimulation(specs, dt=dts, cutoff=2.5, dt_check="off", pair_loop=loop, ranges=2, unroll=3)
+        sim.advance(401, raise_on_diverge=False)
+        out.append((sim.st.status.to_numpy(), sim.st.steps.to_numpy(), sim.derivatives()))
+    (s0, n0, r0), (s1, n1, r1) = out
+    assert s0[0] == s0[3] == RUNNING and DIVERGED in s0[1:3]
+    np.testing.assert_array_equal(s1, s0)
+    np.testing.assert_array_equal(n1, n0)
+    np.testing.assert_array_equal(r1[:, [0, 3]], r0[:, [0, 3]])
+
+
 def test_cutoff_and_options_are_validated():
     assert validate_cutoff(1) == 1.0 and validate_cutoff(math.inf) == math.inf
     for bad in (0.99, 0.0, -1.0, math.nan, True, "2.5", None):

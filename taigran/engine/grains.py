@@ -37,6 +37,7 @@ import taichi as ti
 
 from .. import backend
 from ..errors import InputError
+from ..physics import pair
 from ..physics.sums import StagedSource, gather_list, typed_pair_force
 from ..physics.truncation import validate_cutoff
 from .base import DIAG_COLUMNS, Engine
@@ -135,6 +136,10 @@ class LargeSimulation(Engine):
         self.qx = ti.Vector.field(2, real, shape=(B, N))
         self.qv = ti.Vector.field(2, real, shape=(B, N))
         self.staged_q = StagedSource(self.qx, self.qv)
+        # Squared distance from which a pair neither touches nor binds, with a margin far above rounding
+        # (f32 included): beyond it the sweep skips the pair (inf: never).
+        self.skip2 = ti.field(real, shape=B)
+        self.skip2.from_numpy((np.maximum(self.rc, self.diameters) ** 2 * (1 + 1e-5)).astype(self.st.np_real()))
         self._flags = ti.field(ti.i32, shape=())
         self._go = ti.field(ti.i32, shape=())
         self._done = ti.field(ti.i32, shape=())
@@ -214,30 +219,58 @@ class LargeSimulation(Engine):
         """Forces on the grains of range r of system b at the state in ``src``, each pair once where both
         grains are inner (see the module docstring): the gather's sums, term for term. With ``step``,
         each grain's predict + correct follows as soon as its force is complete, and its next predicted
-        state goes to ``dst_x`` / ``dst_v`` (``src`` is read by other ranges meanwhile)."""
+        state goes to ``dst_x`` / ``dst_v`` (``src`` is read by other ranges meanwhile).
+
+        ``acc`` is zero between sweeps: a grain's pushes all land before its turn, and its turn reads
+        and clears them (a boundary grain's, pushed by inner neighbours that do not look, are dropped)."""
         st, nl, N = self.st, self.nl, self.N
         lo, hi = nl.range_of(r)
-        for i in range(lo, hi):
-            self.acc[b, i] = ti.zero(self.acc[b, i])
         dt = st.dt[b]
-        inv_dt = 1.0 / dt
-        rc, k_r, k_v, params = st.rc[b], st.k_r[b], st.k_v[b], st.pair_params[b]
+        # the system's constants, loaded once (after a store to acc the compiler would reload them per pair)
+        c = (1.0 / dt, self.skip2[b], st.rc[b], st.k_r[b], st.k_v[b], st.pair_params[b])
         for i in range(lo, hi):
             g = b * N + i
-            # the reactions of every j < i, pushed in ascending j (nothing is pushed onto a boundary grain)
-            f = self.acc[b, i]
-            k0 = nl.mid[g] if nl.inner[g] != 0 else nl.start[g]
-            for k in range(k0, nl.start[g + 1]):
-                j = nbr[k]
-                t = typed_pair_force(st, src, b, i, j, inv_dt, rc, k_r, k_v, params, ti.static(self.binding),
-                                     ti.static(self.dashpot))  # fmt: skip
-                f += t
-                if j > i and nl.inner[b * N + j] != 0:
-                    # a plain load and store: ``-=`` on a field compiles to an atomic (a CAS loop on the CPU)
-                    self.acc[b, j] = self.acc[b, j] - t  # exactly j's term from i: the law is antisymmetric
+            xi = src.x(b, i)
+            f = ti.zero(xi)
+            if nl.inner[g] != 0:
+                # every neighbour in this range: the reactions of every j < i came in ascending j
+                f = self.acc[b, i]
+                self.acc[b, i] = ti.zero(xi)
+                for k in range(nl.mid[g], nl.start[g + 1]):
+                    j = nbr[k]
+                    far, t = self._pair(src, b, i, xi, j, c)
+                    if not far:
+                        f += t
+                        # a plain load and store: ``-=`` on a field compiles to an atomic (a CAS loop here)
+                        self.acc[b, j] = self.acc[b, j] - t  # exactly j's term from i: the law is antisymmetric
+            else:
+                self.acc[b, i] = ti.zero(xi)
+                for k in range(nl.start[g], nl.start[g + 1]):
+                    j = nbr[k]
+                    far, t = self._pair(src, b, i, xi, j, c)
+                    if not far:
+                        f += t
+                        if j > i and nl.inner[b * N + j] != 0:  # an inner j is in this range
+                            self.acc[b, j] = self.acc[b, j] - t
             st.force[b, i] = f
             if ti.static(step):
                 self._advance_grain(b, i, dt, src, dst_x, dst_v)
+
+    @ti.func
+    def _pair(self, src: ti.template(), b, i, xi, j, c: ti.template()):
+        """Whether the pair is beyond both the cut and contact, else the force on i from j."""
+        st = self.st
+        d = xi - src.x(b, j)
+        # Beyond both the force is exactly zero, and adding it changes nothing (a sum from +0 is never -0):
+        # the sqrt is skipped. The margin (skip2) is far above rounding; NaN fails the test: computed.
+        far = False
+        if ti.static(len(pair.EXTRA_TERMS) == 0):
+            far = d.dot(d) >= c[1]
+        t = ti.zero(xi)
+        if not far:
+            t = typed_pair_force(st, src, b, i, j, c[0], c[2], c[3], c[4], c[5], ti.static(self.binding),
+                                 ti.static(self.dashpot))  # fmt: skip
+        return far, t
 
     @ti.func
     def _advance_grain(self, b, i, dt, src: ti.template(), dst_x: ti.template(), dst_v: ti.template()):
