@@ -38,6 +38,7 @@ import taichi as ti
 from .. import backend
 from ..errors import InputError
 from ..physics import pair
+from ..physics.pair import BY_OVERLAP, pair_force
 from ..physics.sums import StagedSource, gather_list, typed_pair_force
 from ..physics.truncation import validate_cutoff
 from .base import DIAG_COLUMNS, Engine
@@ -231,6 +232,7 @@ class LargeSimulation(Engine):
         for i in range(lo, hi):
             g = b * N + i
             xi = src.x(b, i)
+            gi = (src.r1(b, i), st.diam[b, i], st.gtype[b, i])
             f = ti.zero(xi)
             if nl.inner[g] != 0:
                 # every neighbour in this range: the reactions of every j < i came in ascending j
@@ -238,7 +240,7 @@ class LargeSimulation(Engine):
                 self.acc[b, i] = ti.zero(xi)
                 for k in range(nl.mid[g], nl.start[g + 1]):
                     j = nbr[k]
-                    far, t = self._pair(src, b, i, xi, j, c)
+                    far, t = self._pair(src, b, i, xi, j, c, gi)
                     if not far:
                         f += t
                         # a plain load and store: ``-=`` on a field compiles to an atomic (a CAS loop here)
@@ -247,7 +249,7 @@ class LargeSimulation(Engine):
                 self.acc[b, i] = ti.zero(xi)
                 for k in range(nl.start[g], nl.start[g + 1]):
                     j = nbr[k]
-                    far, t = self._pair(src, b, i, xi, j, c)
+                    far, t = self._pair(src, b, i, xi, j, c, gi)
                     if not far:
                         f += t
                         if j > i and nl.inner[b * N + j] != 0:  # an inner j is in this range
@@ -257,17 +259,30 @@ class LargeSimulation(Engine):
                 self._advance_grain(b, i, dt, src, dst_x, dst_v)
 
     @ti.func
-    def _pair(self, src: ti.template(), b, i, xi, j, c: ti.template()):
-        """Whether the pair is beyond both the cut and contact, else the force on i from j."""
+    def _pair(self, src: ti.template(), b, i, xi, j, c: ti.template(), gi: ti.template()):
+        """Whether the pair is beyond both the cut and contact, else the force on i from j: the arithmetic of
+        ``sums.typed_pair_force`` with grain i's position, velocity, diameter and type (``gi``) loaded once
+        per grain (after a store to acc the compiler would reload them per pair)."""
         st = self.st
-        d = xi - src.x(b, j)
-        # Beyond both the force is exactly zero, and adding it changes nothing (a sum from +0 is never -0):
-        # the sqrt is skipped. The margin (skip2) is far above rounding; NaN fails the test: computed.
+        rij = xi - src.x(b, j)
         far = False
-        if ti.static(len(pair.EXTRA_TERMS) == 0):
-            far = d.dot(d) >= c[1]
         t = ti.zero(xi)
-        if not far:
+        if ti.static(len(pair.EXTRA_TERMS) == 0):
+            # Beyond both the force is exactly zero, and adding it changes nothing (a sum from +0 is never
+            # -0): the sqrt is skipped. The margin (skip2) is far above rounding; NaN fails the test: computed.
+            far = rij.dot(rij) >= c[1]
+            if not far:
+                reach = 0.5 * (gi[1] + st.diam[b, j])
+                kbb = 0.0
+                if ti.static(self.binding):
+                    kbb = st.kbb[b, gi[2], st.gtype[b, j]]
+                dist = rij.norm()
+                dr1 = ti.zero(rij)
+                if dist < reach:
+                    dr1 = gi[0] - src.r1(b, j)
+                t = pair_force(rij, dist, dr1, reach, kbb, c[2], c[3], c[4], c[0], BY_OVERLAP, c[5],
+                               ti.static(self.binding), ti.static(self.dashpot))  # fmt: skip
+        else:
             t = typed_pair_force(st, src, b, i, j, c[0], c[2], c[3], c[4], c[5], ti.static(self.binding),
                                  ti.static(self.dashpot))  # fmt: skip
         return far, t
