@@ -9,11 +9,17 @@ neighbours per grain, bytes per grain (sum of the Taichi field sizes / N), the s
 (kernel compilation and the Gear start-up), and what the cut leaves out
 (``taigran.physics.truncation.truncation_report``, with a measured check on the smallest block).
 
+With ``--lammps`` the same blocks run in LAMMPS (Debian's ``lmp``, serial: granular hooke + tabulated
+binding, velocity Verlet) interleaved with taigran's Gear-5 and Verlet: each round times each of the
+three once, the best of the rounds is each one's cost, and the ratios LAMMPS / taigran are per core
+with ``--threads 1``.
+
 The full run also times the small engine (``Simulation``, all pairs, one system) against the
 large one on small blocks: the crossover behind ``taigran.engine.LARGE_N_THRESHOLD``.
 
     python benchmarks/large_scaling.py            # 10^3, 10^4, 10^5 grains (a few minutes)
     python benchmarks/large_scaling.py --quick    # CI: 10^3 and 4x10^3 grains, few steps (seconds)
+    python benchmarks/large_scaling.py --sizes 100000 --threads 1 --lammps   # against LAMMPS, per core
 
 Writes ``results.json`` and ``results.md`` to ``benchmarks/out/large_scaling/`` (or ``--out``).
 """
