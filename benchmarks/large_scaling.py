@@ -304,6 +304,7 @@ def main(argv=None) -> int:
     p.add_argument("--sizes", type=int, nargs="*", help="grain counts (default 1e3 1e4 1e5; quick: 1e3 4e3)")
     p.add_argument("--repeats", type=int, default=None)
     p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--arch", choices=taigran.backend.ARCHES, default="cpu", help="Taichi backend (default cpu)")
     p.add_argument(
         "--lammps",
         action="store_true",
@@ -312,7 +313,7 @@ def main(argv=None) -> int:
     p.add_argument("--no-crossover", action="store_true", help="skip the small-against-large engine timings")
     p.add_argument("--out", type=Path, default=HERE / "out" / "large_scaling")
     args = p.parse_args(argv)
-    taigran.backend.init(threads=args.threads)
+    taigran.backend.init(arch=args.arch, threads=args.threads)
     from taigran.engine import LARGE_N_THRESHOLD
     from taigran.physics.truncation import truncation_report
 
