@@ -1,0 +1,241 @@
+"""One system per thread, its pairs in vector lanes: the step loop for one strip (``Simulation(kernel="pairs")``).
+
+The register loop (:mod:`taigran.engine.registers`) visits each pair once, one pair at a time:
+about 45 instructions a pair, and a scalar sqrt and divide that the divider serves one at a time.
+Here the system's vectors are padded to ``N + PAD`` lanes with far-away dummy grains, and each row
+i of the pair triangle (partners j > i) runs in chunks of ``LANES`` partners, written lane by lane
+(``ti.static``) so that LLVM packs a chunk into one 256-bit vector: distances, the binding force and
+the force without contact, branch-free (``ti.select``). A second, scalar pass over the row adds the
+contact force where the grains touch (a branch: its two divides are spent only on the ~20 of 105
+pairs in contact; computed branch-free for every pair they cost more than the lanes gain, see
+below) and sums grain i's row in ascending j; a third, vector pass takes the reactions off the
+partners. Every grain's force is summed in ``sums.pairs_once``'s order, so the bits equal the
+register loop's (tests/test_pairs_kernel.py).
+
+Not here: the event-aware step (``events``): use ``kernel="registers"``.
+"""
+
+import taichi as ti
+
+from ..integrators import SCHEMES
+from ..physics.pair import EXTRA_TERMS, binding_force, engaged_contact_force
+from .checks import add_pair_check, add_quiet, after_step, judge, next_step, not_finite
+
+LANES = 4  # float64 lanes of a 256-bit vector: the width LLVM packs to on this CPU backend
+PAD = LANES - 1  # dummy lanes after the last grain: a row's last chunk may reach N - 1 + PAD
+SKIN = 0.1  # of the smallest diameter: a pair farther apart than its contact distance plus this is not a candidate
+FAR = 1.0e6  # dummy grains sit FAR apart from each other and from the system (their forces are discarded)
+
+
+@ti.func
+def _load(st: ti.template(), b, n: ti.template(), NP: ti.template(), N: ti.template(), order: ti.template()):
+    """Derivative n of system b's grains as two padded local vectors (dummy lanes: zero, or FAR apart in r_0)."""
+    x, y = ti.Vector.zero(float, NP), ti.Vector.zero(float, NP)
+    if ti.static(n < order):
+        for i in range(N):
+            x[i], y[i] = st.r[n, b, i].x, st.r[n, b, i].y
+    if ti.static(n == 0):
+        for k in ti.static(range(N, NP)):
+            x[k] = FAR * (k - N + 1)
+            y[k] = -FAR
+    return x, y
+
+
+@ti.func
+def _candidates(rx0, ry0, diam, skin, cand: ti.template(), rs: ti.template(), N: ti.template()):
+    """The pairs (i, j > i) closer than their contact distance plus ``skin``, row by row: ``cand[rs[i]:rs[i + 1]]``."""
+    m = 0
+    for i in range(N):
+        rs[i] = m
+        for j in range(i + 1, N):
+            if ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm() < 0.5 * (diam[i] + diam[j]) + skin:
+                cand[m] = j
+                m += 1
+    rs[N] = m
+
+
+@ti.func
+def _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_x: ti.template(), fr_y: ti.template(),
+            br_x: ti.template(), br_y: ti.template(), dist_r: ti.template(), cand: ti.template(), rs: ti.template(),
+            N: ti.template(), NP: ti.template(), binding: ti.template(), dashpot: ti.template()):  # fmt: skip
+    """Every grain's force from padded local vectors; the same bits as ``sums.pairs_once``.
+
+    ``fr_*``, ``br_*``, ``dist_r`` are row buffers (``NP`` lanes, ``ti.template()``: written in place).
+    """
+    fx = ti.Vector.zero(float, NP)
+    fy = ti.Vector.zero(float, NP)
+    for i in range(N):
+        xi, yi, vxi, vyi, di, ti_ = rx0[i], ry0[i], rx1[i], ry1[i], diam[i], gt[i]
+        k0, k1, k2 = kbb[ti_, 0], kbb[ti_, 1], kbb[ti_, 2]
+        # 1. lanes over j: the force as if the pair did not touch (pair_force's zero, then the binding)
+        for jj in range((N - 1 - i + PAD) // LANES * LANES):
+            if True:
+                j = i + 1 + jj
+                rij = ti.Vector([xi - rx0[j], yi - ry0[j]])
+                dist = rij.norm()
+                z = ti.zero(rij)  # pair_force's start: rij * 0 (its zeros keep the signs of rij)
+                f = z
+                if ti.static(binding):
+                    g = gt[j]
+                    kb = ti.select(g == 0, k0, ti.select(g == 1, k1, k2))  # kbb[gt[i], gt[j]]
+                    bf = binding_force(rij, dist, kb)
+                    bind = (kb != 0) & (dist < rc)
+                    f = ti.Vector([ti.select(bind, z.x + bf.x, z.x), ti.select(bind, z.y + bf.y, z.y)])
+                    br_x[j], br_y[j] = bf.x, bf.y
+                fr_x[j], fr_y[j] = f.x, f.y
+                dist_r[j] = dist
+        # 2. scalar, ascending j: the contacts (z + contact, then + binding, as pair_force adds them)
+        # and grain i's own sum
+        for m in range(rs[i], rs[i + 1]):
+            j = cand[m]
+            dist = dist_r[j]
+            reach = 0.5 * (di + diam[j])
+            if dist < reach:  # (then also reach - dist > 0: contact_force's own test)
+                rij = ti.Vector([xi - rx0[j], yi - ry0[j]])
+                dr1 = ti.Vector([vxi - rx1[j], vyi - ry1[j]])
+                f = ti.zero(rij)
+                f += engaged_contact_force(rij, dr1 * inv_dt, dist, reach, k_r, k_v, dashpot)
+                if ti.static(binding):
+                    kb = kbb[ti_, gt[j]]
+                    if kb != 0 and dist < rc:
+                        f += ti.Vector([br_x[j], br_y[j]])
+                fr_x[j], fr_y[j] = f.x, f.y
+        ax, ay = fx[i], fy[i]
+        for j in range(i + 1, N):
+            if ti.static(len(EXTRA_TERMS) > 0):
+                dist = dist_r[j]
+                reach = 0.5 * (di + diam[j])
+                rij = ti.Vector([xi - rx0[j], yi - ry0[j]])
+                dr1 = ti.Vector([vxi - rx1[j], vyi - ry1[j]])
+                f = ti.Vector([fr_x[j], fr_y[j]])
+                for term in ti.static(EXTRA_TERMS):
+                    f += term[0](rij, dr1 * inv_dt, dist, reach, params)
+                fr_x[j], fr_y[j] = f.x, f.y
+            ax += fr_x[j]
+            ay += fr_y[j]
+            fx[j] -= fr_x[j]
+            fy[j] -= fr_y[j]
+        fx[i], fy[i] = ax, ay
+    return fx, fy
+
+
+@ti.kernel
+def advance(
+    st: ti.template(),
+    active: ti.template(),
+    n_active: ti.i32,
+    stride: ti.i32,
+    n_steps: ti.i64,
+    settle: ti.i32,
+    check_every: ti.i64,
+    f_tol: float,
+    ke_tol: float,
+    guard: float,
+    rise: float,
+    overlap_limit: float,
+    N: ti.template(),
+    scheme: ti.template(),
+    binding: ti.template(),
+    dashpot: ti.template(),
+    events: ti.template(),
+):
+    """``registers.advance`` with the pair forces in vector lanes (same arguments, same bits; no ``events``)."""
+    ti.static_assert(not events, "kernel 'pairs' has no event-aware step: use kernel 'registers'")
+    gear = ti.static(SCHEMES[scheme].ORDER > 3)
+    NP = ti.static(N + PAD)
+    for t in range(n_active * stride):
+        if t % stride != 0:
+            continue
+        b = active[t // stride]
+        dt = st.dt[b]
+        inv_dt = 1.0 / dt
+        half_dt2 = 0.5 * dt * dt
+        k_r, k_v, rc, c0 = st.k_r[b], st.k_v[b], st.rc[b], st.c0[b]
+        params = st.pair_params[b]
+        status = st.status[b]
+        steps = st.steps[b]
+        cap = st.max_steps[b]
+
+        # ---- load, padded: the dummy lanes hold still (free = 0) and their forces are never read
+        order = ti.static(SCHEMES[scheme].ORDER)
+        rx0, ry0 = _load(st, b, 0, NP, N, order)
+        rx1, ry1 = _load(st, b, 1, NP, N, order)
+        rx2, ry2 = _load(st, b, 2, NP, N, order)
+        rx3, ry3 = _load(st, b, 3, NP, N, order)
+        rx4, ry4 = _load(st, b, 4, NP, N, order)
+        rx5, ry5 = _load(st, b, 5, NP, N, order)
+        fx, fy = ti.Vector.zero(float, NP), ti.Vector.zero(float, NP)
+        mass, diam = ti.Vector([1.0] * NP), ti.Vector([1.0] * NP)
+        freex, freey = ti.Vector.zero(float, NP), ti.Vector.zero(float, NP)
+        gt = ti.Vector.zero(ti.i32, NP)
+        for i in range(N):
+            fx[i], fy[i] = st.force[b, i].x, st.force[b, i].y
+            mass[i], diam[i] = st.mass[b, i], st.diam[b, i]
+            freex[i], freey[i] = st.free[b, i].x, st.free[b, i].y
+            gt[i] = st.gtype[b, i]
+        kbb = ti.Matrix.zero(float, 3, 3)
+        for p, q in ti.static(ti.ndrange(3, 3)):
+            kbb[p, q] = st.kbb[b, p, q]
+        h2m = half_dt2 / mass
+        fr_x, fr_y = ti.Vector.zero(float, NP), ti.Vector.zero(float, NP)
+        br_x, br_y, dist_r = ti.Vector.zero(float, NP), ti.Vector.zero(float, NP), ti.Vector.zero(float, NP)
+
+        cand = ti.Vector.zero(ti.i32, N * (N - 1) // 2)
+        rs = ti.Vector.zero(ti.i32, N + 1)
+        xb, yb = rx0, ry0
+        dmin = diam[0]
+        for i in range(N):
+            dmin = ti.min(dmin, diam[i])
+        skin = SKIN * dmin
+        thr = (0.45 * skin) ** 2
+        built = False
+
+        k, go = ti.i64(0), True
+        while go:
+            status, k, go = next_step(status, steps, cap, k, n_steps)
+            if not go:
+                break
+            rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].predict(rx0, rx1, rx2, rx3, rx4, rx5)
+            ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].predict(ry0, ry1, ry2, ry3, ry4, ry5)
+            d2 = ((rx0 - xb) ** 2 + (ry0 - yb) ** 2).sum()
+            if not (built and d2 < thr):
+                built = True
+                xb, yb = rx0, ry0
+                _candidates(rx0, ry0, diam, skin, cand, rs, N)
+            fx, fy = _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_x, fr_y, br_x, br_y,
+                             dist_r, cand, rs, N, NP, binding, dashpot)  # fmt: skip
+            rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].correct(rx0, rx1, rx2, rx3, rx4, rx5, h2m, fx, freex, c0)
+            ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].correct(ry0, ry1, ry2, ry3, ry4, ry5, h2m, fy, freey, c0)
+            bad = -1
+            for i in range(N):
+                if not_finite(ti.Vector([rx0[i], ry0[i]])):
+                    bad = i
+            steps, status, due = after_step(st, b, status, steps, bad, check_every, cap)
+            if due:
+                worst, worst_i = 0.0, -1
+                res, ke, pe = 0.0, 0.0, 0.0
+                for i in range(N):
+                    for j in range(i + 1, N):
+                        reach = 0.5 * (diam[i] + diam[j])
+                        kbb_ij = 0.0
+                        if ti.static(binding):
+                            kbb_ij = kbb[gt[i], gt[j]]
+                        dist = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm()
+                        pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb_ij, rc, k_r, params,
+                                                            binding)  # fmt: skip
+                    res, ke = add_quiet(res, ke, ti.Vector([fx[i], fy[i]]), ti.Vector([freex[i], freey[i]]),
+                                        ti.Vector([rx1[i], ry1[i]]), inv_dt, mass[i])  # fmt: skip
+                status = judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol,
+                               guard, rise)  # fmt: skip
+
+        for i in range(N):
+            st.r[0, b, i] = ti.Vector([rx0[i], ry0[i]])
+            st.r[1, b, i] = ti.Vector([rx1[i], ry1[i]])
+            st.r[2, b, i] = ti.Vector([rx2[i], ry2[i]])
+            if ti.static(gear):
+                st.r[3, b, i] = ti.Vector([rx3[i], ry3[i]])
+                st.r[4, b, i] = ti.Vector([rx4[i], ry4[i]])
+                st.r[5, b, i] = ti.Vector([rx5[i], ry5[i]])
+            st.force[b, i] = ti.Vector([fx[i], fy[i]])
+        st.status[b] = status
+        st.steps[b] = steps
