@@ -207,9 +207,12 @@ def advance(
             rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].correct(rx0, rx1, rx2, rx3, rx4, rx5, h2m, fx, freex, c0)
             ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].correct(ry0, ry1, ry2, ry3, ry4, ry5, h2m, fy, freey, c0)
             bad = -1
-            for i in range(N):
-                if not_finite(ti.Vector([rx0[i], ry0[i]])):
-                    bad = i
+            # x * 0 is NaN exactly where x is not finite: one vector sum tells whether to look for the grain
+            probe = (rx0 * 0.0 + ry0 * 0.0).sum()
+            if probe != probe:
+                for i in range(N):
+                    if not_finite(ti.Vector([rx0[i], ry0[i]])):
+                        bad = i
             steps, status, due = after_step(st, b, status, steps, bad, check_every, cap)
             if due:
                 worst, worst_i = 0.0, -1
