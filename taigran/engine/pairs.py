@@ -208,8 +208,8 @@ def advance(
             ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].correct(ry0, ry1, ry2, ry3, ry4, ry5, h2m, fy, freey, c0)
             bad = -1
             # x * 0 is NaN exactly where x is not finite: one vector sum tells whether to look for the grain
-            probe = (rx0 * 0.0 + ry0 * 0.0).sum()
-            if probe != probe:
+            # (isnan, not probe != probe: Taichi's simplifier folds a comparison of a value with itself)
+            if ti.math.isnan((rx0 * 0.0 + ry0 * 0.0).sum()):
                 for i in range(N):
                     if not_finite(ti.Vector([rx0[i], ry0[i]])):
                         bad = i

@@ -1,0 +1,157 @@
+"""The pairs-in-lanes step kernel (``Simulation(kernel="pairs")``) agrees bit for bit with the register loop."""
+
+import numpy as np
+import pytest
+
+from taigran.engine import (
+    CLAMP,
+    DIVERGED,
+    HOLD_X,
+    LEFT_END,
+    NONFINITE,
+    NOT_END,
+    OVERLAP,
+    RIGHT_END,
+    SETTLED,
+    SettleCriteria,
+    Simulation,
+    SystemSpec,
+)
+from taigran.engine import pairs as pairs_kernel
+from taigran.lattice import Lattice
+from taigran.model import A, E, I, Model
+
+
+# ---- the systems of tests/test_small.py
+def _cluster(n, seed, model, spread=None, speed=0.05):
+    rng = np.random.default_rng(seed)
+    spread = spread or 0.8 * np.sqrt(n)
+    pts = []
+    while len(pts) < n:
+        p = rng.uniform(-spread, spread, 2)
+        if all(np.linalg.norm(p - q) > 0.92 for q in pts):
+            pts.append(p)
+    types = rng.integers(0, 3, n).astype(np.int32)
+    hold = rng.choice([0, 0, 0, HOLD_X, CLAMP], n).astype(np.int32)
+    return SystemSpec(np.array(pts), types, model, velocities=rng.normal(0, speed, (n, 2)), hold=hold)
+
+
+def _strip(strain, config_types=None):
+    lat = Lattice(6, 3)
+    x = lat.positions.copy()
+    x[:, 0] *= 1 + strain
+    types = np.where(lat.left | lat.right, E, A).astype(np.int32)
+    if config_types is not None:
+        types[lat.interior[config_types]] = I
+    return SystemSpec(
+        x,
+        types,
+        Model(),
+        hold=np.where(lat.left | lat.right, HOLD_X, 0).astype(np.int32),
+        end=np.where(lat.left, LEFT_END, np.where(lat.right, RIGHT_END, NOT_END)).astype(np.int32),
+    )
+
+
+def _both(specs, **kw):
+    return [Simulation(specs, kernel=k, **kw) for k in ("registers", "pairs")]
+
+
+def _same(sims):
+    ref, fast = sims
+    assert ref.kernel == "registers" and fast.kernel == "pairs"
+    np.testing.assert_array_equal(ref.derivatives(), fast.derivatives())
+    np.testing.assert_array_equal(ref.st.force.to_numpy(), fast.st.force.to_numpy())
+    for name in ("steps", "status", "settle_step", "fail_step", "fail_grain", "fail_reason"):
+        np.testing.assert_array_equal(getattr(ref.st, name).to_numpy(), getattr(fast.st, name).to_numpy(), name)
+
+
+MODELS = [
+    ("gear5", Model()),
+    ("verlet", Model()),
+    ("gear5", Model(k_v=0.0)),
+    ("verlet", Model(k1=0.0, k2=0.0)),
+    ("gear5", Model(k1=2e-2, k2=1e-3, k_EE=0.0, b=(1, 2, 1), cutoff=2.5)),
+]
+MODEL_IDS = ["paper-gear5", "paper-verlet", "no-dashpot-gear5", "contact-only-verlet", "cutoff-and-b-gear5"]
+
+
+@pytest.mark.parametrize("scheme, model", MODELS, ids=MODEL_IDS)
+def test_pairs_kernel_is_bit_identical_on_small_batches(scheme, model):
+    # 15 grains, three systems with held coordinates, advanced in two launches (the candidate list is
+    # rebuilt at each launch's start)
+    specs = [_cluster(15, seed, model) for seed in range(3)]
+    sims = _both(specs, dt=2e-3, scheme=scheme)
+    for s in sims:
+        s.advance(700)
+        s.advance(800)
+    _same(sims)
+
+
+@pytest.mark.parametrize("n", [8, 20])
+@pytest.mark.parametrize("scheme, model", [MODELS[0], MODELS[3]], ids=[MODEL_IDS[0], MODEL_IDS[3]])
+def test_pairs_kernel_is_bit_identical_at_other_sizes(n, scheme, model):
+    # N = 8: rows shorter than a chunk of lanes; N = 20: the register layout's largest systems
+    sims = _both([_cluster(n, 11 + n, model), _cluster(n, 12 + n, model)], dt=2e-3, scheme=scheme)
+    for s in sims:
+        s.advance(1200)
+    _same(sims)
+
+
+@pytest.mark.parametrize("scheme", ["gear5", "verlet"])
+def test_pairs_kernel_on_the_single_strip(scheme):
+    sims = _both([_strip(-3e-4, [0, 3])], dt=1e-3, scheme=scheme)
+    for s in sims:
+        s.advance(3000)
+    _same(sims)
+    assert np.all(sims[1].st.status.to_numpy() == 0)
+
+
+def test_grains_flying_through_many_contacts_keep_the_bits():
+    # Fast grains in a loose cluster: contacts open and close all the time and every grain travels
+    # many skins, so the candidate list is rebuilt inside the launch again and again.
+    specs = [_cluster(12, seed, Model(), spread=3.0, speed=0.6) for seed in (5, 6)]
+    sims = _both(specs, dt=2e-3, scheme="verlet", energy_guard=None, dt_check="off")
+    start = sims[1].derivatives()[0].copy()
+    for s in sims:
+        s.advance(3000)
+    _same(sims)
+    moved = np.linalg.norm(sims[1].derivatives()[0] - start, axis=-1).max()
+    assert moved > 20 * pairs_kernel.SKIN, moved
+
+
+def test_settling_is_detected_at_the_same_step():
+    sims = _both([_strip(-3e-4), _strip(-2e-4)], dt=1e-2)
+    for s in sims:
+        s.set_step_cap(40_000)
+        for _ in range(4):
+            s.advance(10_000, SettleCriteria(force_tol=1e-6, kinetic_tol=1e-12, check_every=50))
+    assert np.all(sims[1].st.status.to_numpy() == SETTLED)
+    _same(sims)
+
+
+def _cage(x, y, speed=0.0):
+    """A free grain at (x, y) inside a ring of six clamped ones."""
+    ring = [[0.97 * np.cos(a), 0.97 * np.sin(a)] for a in np.arange(6) * np.pi / 3]
+    pts = np.array([[x, y], *ring])
+    vel = np.zeros((7, 2))
+    vel[0, 0] = speed
+    hold = np.array([0] + [CLAMP] * 6, np.int32)
+    return SystemSpec(pts, np.full(7, A, np.int32), Model(), velocities=vel, hold=hold)
+
+
+def test_divergence_is_caught_at_the_same_step_and_grain():
+    # A runaway overlap, a non-finite position (no contact normal: the vector probe must fire) and a
+    # system that runs on.
+    specs = [_cage(0.0, 0.0, speed=8.0), _cage(0.97, 0.0), _cage(0.02, 0.01)]
+    sims = _both(specs, dt=[0.1, 0.1, 1e-3], energy_guard=None, dt_check="off")
+    for s in sims:
+        s.advance(300, SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=1), raise_on_diverge=False)
+    np.testing.assert_array_equal(sims[1].st.status.to_numpy(), [DIVERGED, DIVERGED, 0])
+    np.testing.assert_array_equal(sims[1].st.fail_reason.to_numpy()[:2], [OVERLAP, NONFINITE])
+    _same(sims)
+
+
+def test_the_event_aware_step_is_refused():
+    sim = Simulation([_strip(-3e-4)], dt=1e-3, scheme="verlet", events=True, kernel="pairs")
+    with pytest.raises(Exception, match="event-aware"):
+        sim.advance(10)
