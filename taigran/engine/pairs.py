@@ -20,25 +20,12 @@ import taichi as ti
 from ..integrators import SCHEMES
 from ..physics.pair import EXTRA_TERMS, binding_force, engaged_contact_force
 from .checks import add_pair_check, add_quiet, after_step, judge, next_step, not_finite
+from .registers import _load
 
 LANES = 4  # float64 lanes of a 256-bit vector: the width LLVM packs to on this CPU backend
 PAD = LANES - 1  # dummy lanes after the last grain: a row's last chunk may reach N - 1 + PAD
 SKIN = 0.1  # of the smallest diameter: a pair farther apart than its contact distance plus this is not a candidate
 FAR = 1.0e6  # dummy grains sit FAR apart from each other and from the system (their forces are discarded)
-
-
-@ti.func
-def _load(st: ti.template(), b, n: ti.template(), NP: ti.template(), N: ti.template(), order: ti.template()):
-    """Derivative n of system b's grains as two padded local vectors (dummy lanes: zero, or FAR apart in r_0)."""
-    x, y = ti.Vector.zero(float, NP), ti.Vector.zero(float, NP)
-    if ti.static(n < order):
-        for i in range(N):
-            x[i], y[i] = st.r[n, b, i].x, st.r[n, b, i].y
-    if ti.static(n == 0):
-        for k in ti.static(range(N, NP)):
-            x[k] = FAR * (k - N + 1)
-            y[k] = -FAR
-    return x, y
 
 
 @ti.func
@@ -62,8 +49,8 @@ def _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_
 
     ``fr_*``, ``br_*``, ``dist_r`` are row buffers (``NP`` lanes, ``ti.template()``: written in place).
     """
-    fx = ti.Vector.zero(float, NP)
-    fy = ti.Vector.zero(float, NP)
+    fx = ti.Vector.zero(float, N)
+    fy = ti.Vector.zero(float, N)
     for i in range(N):
         xi, yi, vxi, vyi, di, ti_ = rx0[i], ry0[i], rx1[i], ry1[i], diam[i], gt[i]
         k0, k1, k2 = kbb[ti_, 0], kbb[ti_, 1], kbb[ti_, 2]
@@ -158,16 +145,16 @@ def advance(
 
         # ---- load, padded: the dummy lanes hold still (free = 0) and their forces are never read
         order = ti.static(SCHEMES[scheme].ORDER)
-        rx0, ry0 = _load(st, b, 0, NP, N, order)
-        rx1, ry1 = _load(st, b, 1, NP, N, order)
-        rx2, ry2 = _load(st, b, 2, NP, N, order)
-        rx3, ry3 = _load(st, b, 3, NP, N, order)
-        rx4, ry4 = _load(st, b, 4, NP, N, order)
-        rx5, ry5 = _load(st, b, 5, NP, N, order)
-        fx, fy = ti.Vector.zero(float, NP), ti.Vector.zero(float, NP)
-        mass, diam = ti.Vector([1.0] * NP), ti.Vector([1.0] * NP)
-        freex, freey = ti.Vector.zero(float, NP), ti.Vector.zero(float, NP)
-        gt = ti.Vector.zero(ti.i32, NP)
+        rx0, ry0 = _load(st, b, 0, N, order)
+        rx1, ry1 = _load(st, b, 1, N, order)
+        rx2, ry2 = _load(st, b, 2, N, order)
+        rx3, ry3 = _load(st, b, 3, N, order)
+        rx4, ry4 = _load(st, b, 4, N, order)
+        rx5, ry5 = _load(st, b, 5, N, order)
+        fx, fy = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+        mass, diam = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+        freex, freey = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+        gt = ti.Vector.zero(ti.i32, NP)  # padded (type 0): the lanes read it
         for i in range(N):
             fx[i], fy[i] = st.force[b, i].x, st.force[b, i].y
             mass[i], diam[i] = st.mass[b, i], st.diam[b, i]
@@ -202,7 +189,10 @@ def advance(
                 built = True
                 xb, yb = rx0, ry0
                 _candidates(rx0, ry0, diam, skin, cand, rs, N)
-            fx, fy = _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_x, fr_y, br_x, br_y,
+            # positions padded with the dummy grains, for the lanes (the derivatives themselves stay N long)
+            px = ti.Vector([rx0[k] for k in ti.static(range(N))] + [FAR * (k + 1) for k in ti.static(range(PAD))])
+            py = ti.Vector([ry0[k] for k in ti.static(range(N))] + [-FAR for k in ti.static(range(PAD))])
+            fx, fy = _forces(px, py, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_x, fr_y, br_x, br_y,
                              dist_r, cand, rs, N, NP, binding, dashpot)  # fmt: skip
             rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].correct(rx0, rx1, rx2, rx3, rx4, rx5, h2m, fx, freex, c0)
             ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].correct(ry0, ry1, ry2, ry3, ry4, ry5, h2m, fy, freey, c0)
