@@ -1,16 +1,30 @@
 """One system per thread, its pairs in vector lanes: the step loop for one strip (``Simulation(kernel="pairs")``).
 
-The register loop (:mod:`taigran.engine.registers`) visits each pair once, one pair at a time:
-about 45 instructions a pair, and a scalar sqrt and divide that the divider serves one at a time.
-Here the system's vectors are padded to ``N + PAD`` lanes with far-away dummy grains, and each row
-i of the pair triangle (partners j > i) runs in chunks of ``LANES`` partners, written lane by lane
-(``ti.static``) so that LLVM packs a chunk into one 256-bit vector: distances, the binding force and
-the force without contact, branch-free (``ti.select``). A second, scalar pass over the row adds the
-contact force where the grains touch (a branch: its two divides are spent only on the ~20 of 105
-pairs in contact; computed branch-free for every pair they cost more than the lanes gain, see
-below) and sums grain i's row in ascending j; a third, vector pass takes the reactions off the
-partners. Every grain's force is summed in ``sums.pairs_once``'s order, so the bits equal the
-register loop's (tests/test_pairs_kernel.py).
+The register loop (:mod:`taigran.engine.registers`) visits each pair once, one at a time: a scalar
+sqrt and divide per pair, ~45 instructions, and a contact branch the predictor misses. Here each
+row i of the pair triangle (partners j > i) is computed in three passes:
+
+1. lanes over j: distance, binding force and the force as if the pair did not touch, branch-free
+   (``ti.select``), as a plain loop whose trip count is a multiple of ``LANES`` (the positions are
+   padded with ``PAD`` far-away dummy grains), which LLVM packs into 256-bit vectors with no scalar
+   remainder: the sqrt and the divide of four pairs at once;
+2. the row's contact candidates (a list rebuilt whenever a grain has moved ``0.45 SKIN`` since it was
+   built, so it holds every pair that can touch): where the pair touches, the contact force and then
+   the binding, as ``pair_force`` adds them. Its two divides are spent only there (~20 of the strip's
+   105 pairs); the branch is taken for nearly every candidate, so it is predicted;
+3. grain i's sum in ascending j and the reactions onto its partners.
+
+Every grain's force is thus summed in ``sums.pairs_once``'s order from the same pair forces, so the
+bits equal the register loop's (tests/test_pairs_kernel.py). The finiteness test after a step is one
+vector probe (``x * 0`` is NaN exactly where x is not finite); the grain is looked for only when it fires.
+
+Measured on one strip, one core (2026-12-17, benchmarks/single_strip.py; Xeon with AVX-512, 2.6 GHz):
+1.3x the register loop with Gear-5 and Verlet. Tried and dropped, side by side in one process:
+the contact computed branch-free for every pair (0.86x the register loop: 3 divides a pair instead
+of ~1.4), lanes with the contact test as a branch inside the row (1.0x: the branch is missed),
+all rows' pair forces in one table before any sum (1.24x like the row buffers, but a 12 s compile),
+row i + 1's lanes interleaved with row i's sums (LLVM then vectorized the wrong loops: 0.8x).
+Cold compile of one kernel: ~4 s (registers: ~2 s).
 
 Not here: the event-aware step (``events``): use ``kernel="registers"``.
 """
@@ -45,7 +59,8 @@ def _candidates(rx0, ry0, diam, skin, cand: ti.template(), rs: ti.template(), N:
 def _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_x: ti.template(), fr_y: ti.template(),
             br_x: ti.template(), br_y: ti.template(), dist_r: ti.template(), cand: ti.template(), rs: ti.template(),
             N: ti.template(), NP: ti.template(), binding: ti.template(), dashpot: ti.template()):  # fmt: skip
-    """Every grain's force from padded local vectors; the same bits as ``sums.pairs_once``.
+    """Every grain's force (N lanes) from the padded positions ``rx0``, ``ry0`` (``NP`` lanes) and the velocities;
+    the same bits as ``sums.pairs_once``.
 
     ``fr_*``, ``br_*``, ``dist_r`` are row buffers (``NP`` lanes, ``ti.template()``: written in place).
     """
@@ -143,7 +158,7 @@ def advance(
         steps = st.steps[b]
         cap = st.max_steps[b]
 
-        # ---- load, padded: the dummy lanes hold still (free = 0) and their forces are never read
+        # ---- load: one vector per derivative and coordinate
         order = ti.static(SCHEMES[scheme].ORDER)
         rx0, ry0 = _load(st, b, 0, N, order)
         rx1, ry1 = _load(st, b, 1, N, order)
@@ -184,14 +199,17 @@ def advance(
                 break
             rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].predict(rx0, rx1, rx2, rx3, rx4, rx5)
             ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].predict(ry0, ry1, ry2, ry3, ry4, ry5)
+            # The candidates stay complete while every grain is within 0.45 skin of where the list was built
+            # (a pair then moved closer by less than 0.9 skin): the summed squares bound each grain's, and a
+            # NaN among them rebuilds too.
             d2 = ((rx0 - xb) ** 2 + (ry0 - yb) ** 2).sum()
             if not (built and d2 < thr):
                 built = True
                 xb, yb = rx0, ry0
                 _candidates(rx0, ry0, diam, skin, cand, rs, N)
             # positions padded with the dummy grains, for the lanes (the derivatives themselves stay N long)
-            px = ti.Vector([rx0[k] for k in ti.static(range(N))] + [FAR * (k + 1) for k in ti.static(range(PAD))])
-            py = ti.Vector([ry0[k] for k in ti.static(range(N))] + [-FAR for k in ti.static(range(PAD))])
+            px = ti.Vector([rx0[q] for q in ti.static(range(N))] + [FAR * (q + 1) for q in ti.static(range(PAD))])
+            py = ti.Vector([ry0[q] for q in ti.static(range(N))] + [-FAR for q in ti.static(range(PAD))])
             fx, fy = _forces(px, py, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_x, fr_y, br_x, br_y,
                              dist_r, cand, rs, N, NP, binding, dashpot)  # fmt: skip
             rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].correct(rx0, rx1, rx2, rx3, rx4, rx5, h2m, fx, freex, c0)
