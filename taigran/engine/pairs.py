@@ -19,12 +19,14 @@ bits equal the register loop's (tests/test_pairs_kernel.py). The finiteness test
 vector probe (``x * 0`` is NaN exactly where x is not finite); the grain is looked for only when it fires.
 
 Measured on one strip, one core (2026-12-17, benchmarks/single_strip.py; Xeon with AVX-512, 2.6 GHz):
-1.3x the register loop with Gear-5 and Verlet. Tried and dropped, side by side in one process:
+Gear-5 2.45e6-2.48e6 steps/s, 1.37-1.39x the register loop; Verlet 1.34-1.38x. Of a step, in a perf
+profile: the lanes 43 %, the contacts 20 % (their divides queue behind the lanes'), the sums 12 %,
+predict, correct and the checks the rest. Tried and dropped, side by side in one process:
 the contact computed branch-free for every pair (0.86x the register loop: 3 divides a pair instead
 of ~1.4), lanes with the contact test as a branch inside the row (1.0x: the branch is missed),
 all rows' pair forces in one table before any sum (1.24x like the row buffers, but a 12 s compile),
 row i + 1's lanes interleaved with row i's sums (LLVM then vectorized the wrong loops: 0.8x).
-Cold compile of one kernel: ~4 s (registers: ~2 s).
+Cold compile of one kernel: 3-6 s (registers: 2-4 s), measured on a fresh cache on the loaded machine.
 
 Not here: the event-aware step (``events``): use ``kernel="registers"``.
 """
