@@ -19,9 +19,10 @@ bits equal the register loop's (tests/test_pairs_kernel.py). The finiteness test
 vector probe (``x * 0`` is NaN exactly where x is not finite); the grain is looked for only when it fires.
 
 Measured on one strip, one core (2026-12-17, benchmarks/single_strip.py; Xeon with AVX-512, 2.6 GHz):
-Gear-5 2.45e6-2.48e6 steps/s, 1.37-1.39x the register loop; Verlet 1.34-1.38x. Of a step, in a perf
-profile: the lanes 43 %, the contacts 20 % (their divides queue behind the lanes'), the sums 12 %,
-predict, correct and the checks the rest. Tried and dropped, side by side in one process:
+Gear-5 2.45e6-2.48e6 steps/s, 1.37-1.39x the register loop; Verlet 1.34-1.38x. Of a step, in a
+profile (perf, cpu-clock): the lanes 34 %, the contacts 25 % (waiting on their divide, which queues
+behind the lanes'), the sums 17 %, predict, correct and the checks the rest. Tried and dropped, side
+by side in one process:
 the contact computed branch-free for every pair (0.86x the register loop: 3 divides a pair instead
 of ~1.4), lanes with the contact test as a branch inside the row (1.0x: the branch is missed),
 all rows' pair forces in one table before any sum (1.24x like the row buffers, but a 12 s compile),
