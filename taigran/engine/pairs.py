@@ -1,7 +1,8 @@
 """One system per thread, its pairs in vector lanes: the step loop for one strip (``Simulation(kernel="pairs")``).
 
 The register loop (:mod:`taigran.engine.registers`) visits each pair once, one at a time: a scalar
-sqrt and divide per pair, ~45 instructions, and a contact branch the predictor misses. Here each
+sqrt and divide per pair, ~45 instructions, and a contact branch in every pair (taking it out of
+the row loop, into a candidate list, gained 23 %: its misses, inferred; this VM has no counters). Here each
 row i of the pair triangle (partners j > i) is computed in three passes:
 
 1. lanes over j: distance, binding force and the force as if the pair did not touch, branch-free
@@ -26,7 +27,8 @@ by side in one process:
 the contact computed branch-free for every pair (0.86x the register loop: 3 divides a pair instead
 of ~1.4), lanes with the contact test as a branch inside the row (1.0x: the branch is missed),
 all rows' pair forces in one table before any sum (1.24x like the row buffers, but a 12 s compile),
-row i + 1's lanes interleaved with row i's sums (LLVM then vectorized the wrong loops: 0.8x).
+row i + 1's lanes interleaved with row i's sums (LLVM then vectorized the wrong loops: 0.8x), rows
+i and i + 1 in one stream of lanes (112 lane slots a step instead of 128: 1.0x, a 10 s compile).
 Cold compile of one kernel: 3-6 s (registers: 2-4 s), measured on a fresh cache on the loaded machine.
 
 Not here: the event-aware step (``events``): use ``kernel="registers"``.
