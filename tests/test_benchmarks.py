@@ -34,6 +34,7 @@ def runs(tmp_path_factory):
         "stability": ["stability.py"],
         # base = head = this working tree: the comparison's own machinery, and its noise floor
         "compare": ["compare_revisions.py", "--base", str(ROOT)],
+        "single_strip": ["single_strip.py", "--no-lammps"],
     }
     if LMP:
         jobs["lammps"] = ["lammps_peer.py"]
@@ -118,6 +119,16 @@ def test_stability_quick(runs):
     classes = {c["class"] for c in res["cases"]}
     assert "stable" in classes and classes <= {"stable", "silently wrong", "diverged"}
     assert {k: res["provenance"]["versions"][k] for k in ("taigran", "taichi", "numpy")} == installed_versions()
+
+
+def test_single_strip_quick(runs):
+    _, tmp_path = finished(runs, "single_strip")
+    res = json.loads((tmp_path / "single_strip.json").read_text())
+    # both kernels ran the same steps to the same bits (the script asserts it before writing)
+    assert res["bit_identical"] is True
+    assert set(res["steps_per_s"]) == {f"{s}/{k}" for s in ("gear5", "verlet") for k in ("registers", "pairs")}
+    assert all(v > 0 for v in res["steps_per_s"].values())
+    assert all(v > 0 for v in res["cold_compile_s"].values())
 
 
 def test_compare_revisions_quick(runs):
