@@ -1,0 +1,334 @@
+"""Systems in SIMD lanes: each thread steps LANES systems of a batch at once, one system per lane.
+
+The register loop (:mod:`taigran.engine.registers`) gives a thread one system; its step is a chain
+of dependent scalar operations (each grain's force summed pair after pair, a branch per contact),
+so the core waits on latencies. Here a thread holds LANES systems of equal grain count side by
+side: every local array is indexed ``[grain * LANES + lane]``, and each operation of the scalar
+step is applied to the LANES lanes of a grain at once, as a ``ti.Vector(LANES)``, which LLVM packs
+into SIMD instructions. The lanes are independent chains for the out-of-order core.
+
+Each lane does the operations of the register loop in the same order, so every system's bits are
+those of the scalar layout (tests/test_lanes.py): the integrator's ``predict`` / ``correct`` and the
+check rules (``checks.next_step``, ``after_step``, ``judge``) are the shared ``ti.func``s; the pair
+law is written out here lane-wise because the scalar one branches (``dist < reach``) and branches do
+not pack: both sides are computed and ``ti.select`` keeps the taken one, whose bits are the branch's.
+
+A lane whose system stopped (settled, capped, diverged) or that pads the last group (n_active not a
+multiple of LANES) computes along but keeps its state: every store is selected by the lane's
+``go`` mask, and a padding lane is never written back. The event-aware step (``events``) is not
+built here: :func:`advance` refuses it.
+"""
+
+import taichi as ti
+
+from ..errors import InputError
+from ..integrators import SCHEMES
+from ..physics import pair
+from .checks import add_pair_check, add_quiet, after_step, judge, next_step
+
+# f64 lanes of the machine's widest SIMD register (AVX-512: 8); the same for every machine so that a
+# kernel compiles the same everywhere (a narrower machine splits each lane vector in two).
+LANES = 8
+# A padding lane's status: anything but RUNNING stops it at its first next_step.
+_PADDING = -1
+
+
+def stride(n_active: int) -> int:
+    """The parallel loop's spread for n_active systems in groups of LANES (see ``batched._stride``:
+    Taichi's CPU backend gives a thread blocks of ~512 iterations of the outer loop)."""
+    from .. import backend
+
+    groups = -(-n_active // LANES)
+    return max(1, -(-512 * backend.cpu_threads() // max(groups, 1)))
+
+
+def advance(st, active, n_active, stride, n_steps, settle, check_every, f_tol, ke_tol, guard, rise, overlap_limit, N,
+            scheme, binding, dashpot, events):  # fmt: skip
+    """Up to n_steps steps of the systems ``active[0:n_active]``, LANES a thread; the arguments of
+    ``registers.advance``. ``events`` (the event-aware Verlet step) is not built for lanes."""
+    if events:
+        raise InputError("kernel", "lanes", "'registers' with integrator.events (the lanes kernel has no event step)")
+    cfg = ti.lang.impl.current_cfg()
+    was = cfg.cfg_optimization
+    cfg.cfg_optimization = False
+    try:
+        _advance(st, active, n_active, stride, n_steps, settle, check_every, f_tol, ke_tol, guard, rise,
+                 overlap_limit, N, scheme, binding, dashpot)  # fmt: skip
+    finally:
+        cfg.cfg_optimization = was
+
+
+@ti.kernel
+def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i64,
+             settle: ti.i32, check_every: ti.i64, f_tol: float, ke_tol: float, guard: float, rise: float,
+             overlap_limit: float, N: ti.template(), scheme: ti.template(), binding: ti.template(),
+             dashpot: ti.template()):  # fmt: skip
+    L = ti.static(LANES)
+    NL = ti.static(N * LANES)
+    gear = ti.static(SCHEMES[scheme].ORDER > 3)
+    n_groups = (n_active + L - 1) // L
+    for t in range(n_groups * stride):
+        if t % stride != 0:
+            continue
+        g = t // stride
+        # ---- the group's systems: lane l runs active[g L + l]; a padding lane reads the group's first
+        used = ti.Vector.zero(ti.i32, L)
+        bs = ti.Vector.zero(ti.i32, L)
+        dt, inv_dt, half_dt2 = ti.Vector.zero(float, L), ti.Vector.zero(float, L), ti.Vector.zero(float, L)
+        k_r, k_v, rc, c0 = (
+            ti.Vector.zero(float, L),
+            ti.Vector.zero(float, L),
+            ti.Vector.zero(float, L),
+            ti.Vector.zero(float, L),
+        )
+        status = ti.Vector.zero(ti.i32, L)
+        steps = ti.Vector.zero(ti.i64, L)
+        cap = ti.Vector.zero(ti.i64, L)
+        for lane in range(L):
+            s = g * L + lane
+            b = active[g * L]
+            status[lane] = _PADDING
+            if s < n_active:
+                b = active[s]
+                used[lane] = 1
+                status[lane] = st.status[b]
+            bs[lane] = b
+            dt[lane] = st.dt[b]
+            inv_dt[lane] = 1.0 / dt[lane]
+            half_dt2[lane] = 0.5 * dt[lane] * dt[lane]
+            k_r[lane], k_v[lane], rc[lane], c0[lane] = st.k_r[b], st.k_v[b], st.rc[b], st.c0[b]
+            steps[lane] = st.steps[b]
+            cap[lane] = st.max_steps[b]
+
+        # ---- load: one array per derivative and coordinate, [grain * LANES + lane]
+        r0x, r0y = ti.Vector.zero(float, NL), ti.Vector.zero(float, NL)
+        r1x, r1y = ti.Vector.zero(float, NL), ti.Vector.zero(float, NL)
+        r2x, r2y = ti.Vector.zero(float, NL), ti.Vector.zero(float, NL)
+        r3x, r3y = ti.Vector.zero(float, NL), ti.Vector.zero(float, NL)
+        r4x, r4y = ti.Vector.zero(float, NL), ti.Vector.zero(float, NL)
+        r5x, r5y = ti.Vector.zero(float, NL), ti.Vector.zero(float, NL)
+        fx, fy = ti.Vector.zero(float, NL), ti.Vector.zero(float, NL)  # the last step's force, kept per lane
+        nfx, nfy = ti.Vector.zero(float, NL), ti.Vector.zero(float, NL)  # this step's force sums
+        mass, diam = ti.Vector.zero(float, NL), ti.Vector.zero(float, NL)
+        freex, freey = ti.Vector.zero(float, NL), ti.Vector.zero(float, NL)
+        h2m = ti.Vector.zero(float, NL)
+        gt = ti.Vector.zero(ti.i32, NL)
+        for i in range(N):
+            for lane in range(L):
+                b = bs[lane]
+                q = i * L + lane
+                r0x[q], r0y[q] = st.r[0, b, i].x, st.r[0, b, i].y
+                r1x[q], r1y[q] = st.r[1, b, i].x, st.r[1, b, i].y
+                r2x[q], r2y[q] = st.r[2, b, i].x, st.r[2, b, i].y
+                if ti.static(gear):
+                    r3x[q], r3y[q] = st.r[3, b, i].x, st.r[3, b, i].y
+                    r4x[q], r4y[q] = st.r[4, b, i].x, st.r[4, b, i].y
+                    r5x[q], r5y[q] = st.r[5, b, i].x, st.r[5, b, i].y
+                fx[q], fy[q] = st.force[b, i].x, st.force[b, i].y
+                mass[q], diam[q] = st.mass[b, i], st.diam[b, i]
+                freex[q], freey[q] = st.free[b, i].x, st.free[b, i].y
+                gt[q] = st.gtype[b, i]
+                h2m[q] = half_dt2[lane] / mass[q]
+        # k_ij b_i b_j of every pair, in the pair loop's order (a lane's types differ from another's)
+        kbp = ti.Vector.zero(float, ti.static(N * N * LANES if binding else LANES))
+        if ti.static(binding):
+            for i in range(N):
+                for j in range(i + 1, N):
+                    for lane in range(L):
+                        kbp[(i * N + j) * L + lane] = st.kbb[bs[lane], gt[i * L + lane], gt[j * L + lane]]
+
+        k = ti.i64(0)
+        while True:
+            go = ti.Vector.zero(ti.i32, L)
+            any_go = 0
+            for lane in range(L):
+                s_, k_, go_ = next_step(status[lane], steps[lane], cap[lane], k, n_steps)
+                status[lane] = s_
+                if go_:
+                    go[lane] = 1
+                    any_go = 1
+            if any_go == 0:
+                break
+            k += 1
+            # ---- predict (a lane that does not step keeps its state)
+            for i in range(N):
+                for lane in range(L):
+                    q = i * L + lane
+                    on = go[lane] != 0
+                    a0, a1, a2, a3, a4, a5 = SCHEMES[scheme].predict(r0x[q], r1x[q], r2x[q], r3x[q], r4x[q], r5x[q])
+                    r0x[q], r1x[q], r2x[q] = (
+                        ti.select(on, a0, r0x[q]),
+                        ti.select(on, a1, r1x[q]),
+                        ti.select(on, a2, r2x[q]),
+                    )
+                    if ti.static(gear):
+                        r3x[q], r4x[q], r5x[q] = (
+                            ti.select(on, a3, r3x[q]),
+                            ti.select(on, a4, r4x[q]),
+                            ti.select(on, a5, r5x[q]),
+                        )
+                    a0, a1, a2, a3, a4, a5 = SCHEMES[scheme].predict(r0y[q], r1y[q], r2y[q], r3y[q], r4y[q], r5y[q])
+                    r0y[q], r1y[q], r2y[q] = (
+                        ti.select(on, a0, r0y[q]),
+                        ti.select(on, a1, r1y[q]),
+                        ti.select(on, a2, r2y[q]),
+                    )
+                    if ti.static(gear):
+                        r3y[q], r4y[q], r5y[q] = (
+                            ti.select(on, a3, r3y[q]),
+                            ti.select(on, a4, r4y[q]),
+                            ti.select(on, a5, r5y[q]),
+                        )
+                    nfx[q] = 0.0
+                    nfy[q] = 0.0
+            # ---- forces: sums.pairs_once lane by lane, each pair once with its reaction, the same order.
+            # Grain i's sums stay in accx / accy during its row of pairs, apart from nfx / nfy, so that
+            # LLVM sees the lanes' stores as independent and packs the lane loops. A pair's contact
+            # (two divides) and binding (one) are computed only where some lane has them: the lanes
+            # of a batch of similar systems mostly agree, and the divider is what bounds a step.
+            accx, accy = ti.Vector.zero(float, L), ti.Vector.zero(float, L)
+            px, py, pd = ti.Vector.zero(float, L), ti.Vector.zero(float, L), ti.Vector.zero(float, L)
+            fcx, fcy = ti.Vector.zero(float, L), ti.Vector.zero(float, L)
+            for i in range(N):
+                for lane in range(L):
+                    accx[lane], accy[lane] = nfx[i * L + lane], nfy[i * L + lane]
+                for j in range(i + 1, N):
+                    touching, binds = 0, 0
+                    for lane in range(L):
+                        qi, qj = i * L + lane, j * L + lane
+                        rx = r0x[qi] - r0x[qj]
+                        ry = r0y[qi] - r0y[qj]
+                        dist = ti.sqrt(rx * rx + ry * ry + 0.0)  # Vector.norm(): sqrt(sum of squares + eps 0)
+                        px[lane], py[lane], pd[lane] = rx, ry, dist
+                        fcx[lane], fcy[lane] = 0.0, 0.0
+                        touching |= ti.cast(dist < 0.5 * (diam[qi] + diam[qj]), ti.i32)
+                        if ti.static(binding):
+                            binds |= ti.cast((kbp[(i * N + j) * L + lane] != 0) & (dist < rc[lane]), ti.i32)
+                    if touching:  # pair.pair_force, BY_OVERLAP: the contact where dist < reach
+                        for lane in range(L):
+                            qi, qj = i * L + lane, j * L + lane
+                            rx, ry, dist = px[lane], py[lane], pd[lane]
+                            reach = 0.5 * (diam[qi] + diam[qj])
+                            nx, ny = rx / dist, ry / dist
+                            mag = k_r[lane] * (reach - dist)
+                            if ti.static(dashpot):
+                                vijx = (r1x[qi] - r1x[qj]) * inv_dt[lane]
+                                vijy = (r1y[qi] - r1y[qj]) * inv_dt[lane]
+                                mag -= k_v[lane] * (vijx * nx + vijy * ny)
+                            touch = dist < reach
+                            fcx[lane] = 0.0 + ti.select(touch, mag * nx, 0.0)
+                            fcy[lane] = 0.0 + ti.select(touch, mag * ny, 0.0)
+                    if ti.static(binding):
+                        if binds:
+                            for lane in range(L):
+                                rx, ry, dist = px[lane], py[lane], pd[lane]
+                                kb = kbp[(i * N + j) * L + lane]
+                                bound = (kb != 0) & (dist < rc[lane])
+                                sb = -kb / (dist * dist * dist)
+                                fcx[lane] = ti.select(bound, fcx[lane] + sb * rx, fcx[lane])
+                                fcy[lane] = ti.select(bound, fcy[lane] + sb * ry, fcy[lane])
+                    for lane in range(L):
+                        qi, qj = i * L + lane, j * L + lane
+                        f_x, f_y = fcx[lane], fcy[lane]
+                        for term in ti.static(pair.EXTRA_TERMS):
+                            dr1 = ti.Vector([r1x[qi] - r1x[qj], r1y[qi] - r1y[qj]])
+                            e = term[0](ti.Vector([px[lane], py[lane]]), dr1 * inv_dt[lane], pd[lane],
+                                        0.5 * (diam[qi] + diam[qj]), st.pair_params[bs[lane]])  # fmt: skip
+                            f_x += e.x
+                            f_y += e.y
+                        accx[lane] += f_x
+                        accy[lane] += f_y
+                        nfx[qj] -= f_x
+                        nfy[qj] -= f_y
+                for lane in range(L):
+                    nfx[i * L + lane], nfy[i * L + lane] = accx[lane], accy[lane]
+            # ---- correct, and the non-finite check (the last bad grain, as the scalar loop finds it)
+            bad = ti.Vector([-1] * L)
+            for i in range(N):
+                for lane in range(L):
+                    q = i * L + lane
+                    on = go[lane] != 0
+                    a0, a1, a2, a3, a4, a5 = SCHEMES[scheme].correct(
+                        r0x[q], r1x[q], r2x[q], r3x[q], r4x[q], r5x[q], h2m[q], nfx[q], freex[q], c0[lane]
+                    )
+                    b0, b1, b2, b3, b4, b5 = SCHEMES[scheme].correct(
+                        r0y[q], r1y[q], r2y[q], r3y[q], r4y[q], r5y[q], h2m[q], nfy[q], freey[q], c0[lane]
+                    )
+                    r0x[q], r1x[q], r2x[q] = (
+                        ti.select(on, a0, r0x[q]),
+                        ti.select(on, a1, r1x[q]),
+                        ti.select(on, a2, r2x[q]),
+                    )
+                    r0y[q], r1y[q], r2y[q] = (
+                        ti.select(on, b0, r0y[q]),
+                        ti.select(on, b1, r1y[q]),
+                        ti.select(on, b2, r2y[q]),
+                    )
+                    if ti.static(gear):
+                        r3x[q], r4x[q], r5x[q] = (
+                            ti.select(on, a3, r3x[q]),
+                            ti.select(on, a4, r4x[q]),
+                            ti.select(on, a5, r5x[q]),
+                        )
+                        r3y[q], r4y[q], r5y[q] = (
+                            ti.select(on, b3, r3y[q]),
+                            ti.select(on, b4, r4y[q]),
+                            ti.select(on, b5, r5y[q]),
+                        )
+                    fx[q] = ti.select(on, nfx[q], fx[q])
+                    fy[q] = ti.select(on, nfy[q], fy[q])
+                    nf = ti.math.isnan(a0) | ti.math.isinf(a0) | ti.math.isnan(b0) | ti.math.isinf(b0)
+                    bad[lane] = ti.select(nf, i, bad[lane])
+            any_due = 0
+            due = ti.Vector.zero(ti.i32, L)
+            for lane in range(L):
+                if go[lane]:
+                    steps[lane], status[lane], due_ = after_step(st, bs[lane], status[lane], steps[lane], bad[lane],
+                                                                 check_every, cap[lane])  # fmt: skip
+                    if due_:
+                        due[lane] = 1
+                        any_due = 1
+            if any_due:
+                # ---- the periodic check, lane by lane (checks.add_pair_check, add_quiet), judged per lane
+                worst = ti.Vector.zero(float, L)
+                worst_i = ti.Vector([-1] * L)
+                res, ke, pe = ti.Vector.zero(float, L), ti.Vector.zero(float, L), ti.Vector.zero(float, L)
+                for i in range(N):
+                    for j in range(i + 1, N):
+                        for lane in range(L):
+                            qi, qj = i * L + lane, j * L + lane
+                            reach = 0.5 * (diam[qi] + diam[qj])
+                            kb = 0.0
+                            if ti.static(binding):
+                                kb = kbp[(i * N + j) * L + lane]
+                            dist = ti.Vector([r0x[qi] - r0x[qj], r0y[qi] - r0y[qj]]).norm()
+                            pe[lane], worst[lane], worst_i[lane] = add_pair_check(
+                                pe[lane], worst[lane], worst_i[lane], dist, reach, i, kb, rc[lane], k_r[lane],
+                                st.pair_params[bs[lane]], binding)  # fmt: skip
+                    for lane in range(L):
+                        q = i * L + lane
+                        res[lane], ke[lane] = add_quiet(res[lane], ke[lane], ti.Vector([fx[q], fy[q]]),
+                                                        ti.Vector([freex[q], freey[q]]), ti.Vector([r1x[q], r1y[q]]),
+                                                        inv_dt[lane], mass[q])  # fmt: skip
+                for lane in range(L):
+                    if due[lane]:
+                        status[lane] = judge(st, bs[lane], status[lane], steps[lane], worst[lane], worst_i[lane],
+                                             overlap_limit, settle, res[lane], ke[lane], pe[lane], f_tol, ke_tol,
+                                             guard, rise)  # fmt: skip
+
+        # ---- store the group's systems (not the padding lanes)
+        for lane in range(L):
+            if used[lane]:
+                b = bs[lane]
+                for i in range(N):
+                    q = i * L + lane
+                    st.r[0, b, i] = ti.Vector([r0x[q], r0y[q]])
+                    st.r[1, b, i] = ti.Vector([r1x[q], r1y[q]])
+                    st.r[2, b, i] = ti.Vector([r2x[q], r2y[q]])
+                    if ti.static(gear):
+                        st.r[3, b, i] = ti.Vector([r3x[q], r3y[q]])
+                        st.r[4, b, i] = ti.Vector([r4x[q], r4y[q]])
+                        st.r[5, b, i] = ti.Vector([r5x[q], r5y[q]])
+                    st.force[b, i] = ti.Vector([fx[q], fy[q]])
+                st.status[b] = status[lane]
+                st.steps[b] = steps[lane]
