@@ -200,7 +200,8 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                         ry = r0y[qi] - r0y[qj]
                         dist = ti.sqrt(rx * rx + ry * ry + 0.0)  # Vector.norm(): sqrt(sum of squares + eps 0)
                         px[lane], py[lane], pd[lane] = rx, ry, dist
-                        fcx[lane], fcy[lane] = 0.0, 0.0
+                        # pair_force starts from ti.zero(rij), which is rij * 0: a NaN stays a NaN
+                        fcx[lane], fcy[lane] = rx * 0.0, ry * 0.0
                         touching |= ti.cast(dist < 0.5 * (diam[qi] + diam[qj]), ti.i32)
                         if ti.static(binding):
                             binds |= ti.cast((kbp[(i * N + j) * L + lane] != 0) & (dist < rc[lane]), ti.i32)
@@ -216,8 +217,8 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                                 vijy = (r1y[qi] - r1y[qj]) * inv_dt[lane]
                                 mag -= k_v[lane] * (vijx * nx + vijy * ny)
                             touch = dist < reach
-                            fcx[lane] = 0.0 + ti.select(touch, mag * nx, 0.0)
-                            fcy[lane] = 0.0 + ti.select(touch, mag * ny, 0.0)
+                            fcx[lane] = ti.select(touch, fcx[lane] + mag * nx, fcx[lane])
+                            fcy[lane] = ti.select(touch, fcy[lane] + mag * ny, fcy[lane])
                     if ti.static(binding):
                         if binds:
                             for lane in range(L):

@@ -1,0 +1,181 @@
+"""The SIMD-lanes kernel (8 systems a thread) gives every system the register loop's bits and counters."""
+
+import numpy as np
+import pytest
+
+from taigran.engine import (
+    CAPPED,
+    CLAMP,
+    DIVERGED,
+    HOLD_X,
+    LEFT_END,
+    NONFINITE,
+    NOT_END,
+    OVERLAP,
+    RIGHT_END,
+    RUNNING,
+    SETTLED,
+    SettleCriteria,
+    Simulation,
+    SystemSpec,
+    lanes,
+)
+from taigran.errors import InputError
+from taigran.lattice import Lattice
+from taigran.model import A, E, I, Model
+
+COUNTERS = ("steps", "status", "max_steps", "settle_step", "fail_step", "fail_grain", "fail_reason", "e_min", "e_fail")
+
+
+def _cluster(n, seed, model, spread=None):
+    rng = np.random.default_rng(seed)
+    spread = spread or 0.8 * np.sqrt(n)
+    pts = []
+    while len(pts) < n:
+        p = rng.uniform(-spread, spread, 2)
+        if all(np.linalg.norm(p - q) > 0.92 for q in pts):
+            pts.append(p)
+    types = rng.integers(0, 3, n).astype(np.int32)
+    hold = rng.choice([0, 0, 0, HOLD_X, CLAMP], n).astype(np.int32)
+    return SystemSpec(np.array(pts), types, model, velocities=rng.normal(0, 0.05, (n, 2)), hold=hold)
+
+
+def _strip(strain, config_types=None, model=None):
+    lat = Lattice(6, 3)
+    x = lat.positions.copy()
+    x[:, 0] *= 1 + strain
+    types = np.where(lat.left | lat.right, E, A).astype(np.int32)
+    if config_types is not None:
+        types[lat.interior[config_types]] = I
+    return SystemSpec(
+        x,
+        types,
+        model or Model(),
+        hold=np.where(lat.left | lat.right, HOLD_X, 0).astype(np.int32),
+        end=np.where(lat.left, LEFT_END, np.where(lat.right, RIGHT_END, NOT_END)).astype(np.int32),
+    )
+
+
+def _strips(n):
+    """n different strips: strains on both branches and configurations of the interior."""
+    rng = np.random.default_rng(n)
+    return [_strip(rng.uniform(-4e-4, 2e-4), rng.random(10) < 0.3) for _ in range(n)]
+
+
+def _pair(specs, **kw):
+    return [Simulation(specs, kernel=k, **kw) for k in ("registers", "lanes")]
+
+
+def _same_bits(a, b):
+    """Equal values, and equal bits (signed zeros too) wherever they are numbers: a NaN's sign and payload
+    are left open by IEEE 754 and by LLVM, which commutes the operands of an add."""
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+    num = ~np.isnan(a)
+    np.testing.assert_array_equal(a[num].view(np.int64), b[num].view(np.int64))
+
+
+def _same(sims):
+    scalar, lane = sims
+    assert scalar.kernel == "registers" and lane.kernel == "lanes"
+    _same_bits(scalar.derivatives(), lane.derivatives())
+    _same_bits(scalar.st.force.to_numpy(), lane.st.force.to_numpy())
+    for name in COUNTERS:
+        np.testing.assert_array_equal(getattr(scalar.st, name).to_numpy(), getattr(lane.st, name).to_numpy(), name)
+
+
+def _advance(sims, *args, **kw):
+    for s in sims:
+        s.advance(*args, **kw)
+
+
+@pytest.mark.parametrize(
+    "scheme, model",
+    [
+        ("gear5", Model()),
+        ("verlet", Model()),
+        ("gear5", Model(k_v=0.0)),
+        ("verlet", Model(k1=0.0, k2=0.0)),
+        ("gear5", Model(k1=2e-2, k2=1e-3, k_EE=0.0, b=(1, 2, 1), cutoff=2.5)),
+        ("verlet", Model(k1=2e-2, k2=1e-3, k_EE=0.0, b=(1, 2, 1), cutoff=2.5)),
+    ],
+    ids=["paper-gear5", "paper-verlet", "no-dashpot-gear5", "contact-only-verlet", "cutoff-and-b-gear5",
+         "cutoff-and-b-verlet"],
+)  # fmt: skip
+def test_lanes_are_bit_identical_to_the_register_loop(scheme, model):
+    # 13 systems: a full group of 8 and one of 5 with 3 padding lanes; held grains, a dt per system
+    specs = [_cluster(14, seed, model) for seed in range(13)]
+    sims = _pair(specs, dt=[2e-3 * (1 - 0.03 * b) for b in range(13)], scheme=scheme)
+    _advance(sims, 700)
+    _advance(sims, 800)  # a second launch starts from the stored state
+    _same(sims)
+
+
+@pytest.mark.parametrize("scheme", ["gear5", "verlet"])
+@pytest.mark.parametrize("n", [1, 8, 256])
+def test_batches_of_strips_are_bit_identical(scheme, n):
+    sims = _pair(_strips(n), dt=1e-3, scheme=scheme)
+    _advance(sims, 600)
+    assert (sims[1].st.status.to_numpy() == RUNNING).all()
+    _same(sims)
+
+
+def test_systems_settle_at_their_own_steps_and_stay_put():
+    # strips at two step sizes and on both branches settle hundreds of steps apart; a lane whose
+    # system settled keeps its state while the rest of its group runs on
+    specs = [_strip(e) for e in np.linspace(-3.5e-4, -1.5e-4, 11)]
+    dt = [1e-2 if b % 2 else 8e-3 for b in range(11)]
+    sims = _pair(specs, dt=dt)
+    for s in sims:
+        s.set_step_cap(60_000)
+        for _ in range(6):
+            s.advance(10_000, SettleCriteria(force_tol=1e-6, kinetic_tol=1e-12, check_every=50))
+    status = sims[1].st.status.to_numpy()
+    settle_step = sims[1].st.settle_step.to_numpy()
+    assert (status == SETTLED).all(), status
+    assert len(np.unique(settle_step)) > 3, settle_step
+    _same(sims)
+
+
+def test_step_caps_stop_each_system_at_its_own_step():
+    specs = _strips(10)
+    sims = _pair(specs, dt=1e-3)
+    caps = [100 + 37 * b for b in range(10)]
+    for s in sims:
+        s.set_step_cap(caps)
+        s.advance(300, SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=40))
+    np.testing.assert_array_equal(sims[1].st.status.to_numpy(), [CAPPED] * 6 + [RUNNING] * 4)
+    _same(sims)
+
+
+def _cage(x, y, speed=0.0):
+    """A free grain at (x, y) inside a ring of six clamped ones."""
+    ring = [[0.97 * np.cos(a), 0.97 * np.sin(a)] for a in np.arange(6) * np.pi / 3]
+    pts = np.array([[x, y], *ring])
+    vel = np.zeros((7, 2))
+    vel[0, 0] = speed
+    hold = np.array([0] + [CLAMP] * 6, np.int32)
+    return SystemSpec(pts, np.full(7, A, np.int32), Model(), velocities=vel, hold=hold)
+
+
+def test_divergence_is_caught_at_the_same_step_and_grain_and_spares_the_other_lanes():
+    # a grain thrown at the ring lands deep inside a neighbour (overlap), one put on top of a ring
+    # grain has no contact normal (non-finite); the other systems of the group run on
+    specs = [_cage(0.0, 0.0, speed=8.0), _cage(0.97, 0.0), _cage(0.02, 0.01)] * 3
+    dt = [0.1, 0.1, 1e-3] * 3
+    sims = _pair(specs, dt=dt, energy_guard=None, dt_check="off")
+    _advance(sims, 300, SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=1), raise_on_diverge=False)
+    np.testing.assert_array_equal(sims[1].st.status.to_numpy(), [DIVERGED, DIVERGED, RUNNING] * 3)
+    np.testing.assert_array_equal(sims[1].st.fail_reason.to_numpy()[:2], [OVERLAP, NONFINITE])
+    _same(sims)
+
+
+def test_the_event_step_is_refused():
+    sim = Simulation(_strips(2), dt=1e-3, scheme="verlet", events=True, kernel="lanes")
+    with pytest.raises(InputError, match="lanes"):
+        sim.advance(1)
+
+
+def test_the_parallel_loop_spreads_groups_of_lanes():
+    assert lanes.LANES == 8
+    assert lanes.stride(8) >= lanes.stride(64) >= lanes.stride(4096) >= 1
