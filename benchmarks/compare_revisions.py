@@ -17,6 +17,10 @@ held, strain -1e-4, binding cut at 2.5 D):
   (the register loop for <= 20 grains);
 * ``strip gear5 fields`` / ``strip verlet fields``: the same with ``registers=False``;
 * ``batch256 gear5``: 256 strips in one Simulation;
+* ``batch256 gear5 lanes``: the same with ``kernel="lanes"`` (8 systems a thread in SIMD lanes) where
+  the revision has that kernel, its default layout where it does not (``Simulation`` without a
+  ``kernel`` argument, or without that kernel): the row then times the lanes kernel against an older
+  revision's own batch loop. The worker reports which one ran (``kernels`` in the JSON);
 * ``large 1k gear5`` / ``large 10k gear5``: ``LargeSimulation`` on a ~1,000 / ~10,000 grain block;
 * ``fire batch256`` / ``fire large 1k``: ``Fire`` / ``LargeFire`` iterations with force_tol = 0, so
   every timed call does exactly its iterations (``run`` once to start, then ``advance(n)``: see
@@ -71,6 +75,7 @@ WORKLOADS = {
     "strip gear5 fields": ("step", True),
     "strip verlet fields": ("step", True),
     "batch256 gear5": ("step", True),
+    "batch256 gear5 lanes": ("step", True),
     "large 1k gear5": ("step", True),
     "large 10k gear5": ("step", False),
     "fire batch256": ("iteration", True),
@@ -109,9 +114,24 @@ def _fire(fire):
     return fire.advance
 
 
+KERNEL_USED: dict[str, str] = {}  # workload -> the batch kernel it runs ("default" where the revision has no choice)
+
+
+def _lanes_batch(taigran, specs):
+    """A Simulation with the lanes kernel where the revision has it, else the revision's default."""
+    try:
+        sim = taigran.Simulation(specs, dt=1e-3, scheme="gear5", kernel="lanes")
+        sim.advance(1)  # a revision that names the kernel but lacks its module fails here
+    except (TypeError, ImportError, ModuleNotFoundError, taigran.InputError):
+        return taigran.Simulation(specs, dt=1e-3, scheme="gear5"), "default"
+    return sim, "lanes"
+
+
 def build(name: str):
     """The workload's timed call ``run(n)`` (n steps or iterations)."""
     import taigran
+
+    KERNEL_USED[name] = "default"
 
     if name.startswith("strip"):
         _, scheme, loop = name.split()
@@ -120,6 +140,9 @@ def build(name: str):
         )
     if name == "batch256 gear5":
         return _md(taigran.Simulation([_strip()] * 256, dt=1e-3, scheme="gear5"))
+    if name == "batch256 gear5 lanes":
+        sim, KERNEL_USED[name] = _lanes_batch(taigran, [_strip()] * 256)
+        return _md(sim)
     if name.startswith("large"):
         n = {"1k": 1000, "10k": 10000}[name.split()[1]]
         return _md(taigran.LargeSimulation([_block(n)], dt=1e-3, scheme="gear5", cutoff=2.5, energy_guard=None))
@@ -164,6 +187,7 @@ def worker(names: list[str], threads: int) -> int:
         versions=taigran.backend.versions(),
         threads=taigran.backend.cpu_threads(),
         setup_s=setup,
+        kernels=KERNEL_USED,
     )
     for line in sys.stdin:
         cmd = json.loads(line)
@@ -338,6 +362,10 @@ def markdown(res: dict) -> str:
             f"({r['round_ratio_min']:.3f} .. {r['round_ratio_max']:.3f}) | {r['round_cpu_ratio_median']:.3f} "
             f"({r['round_cpu_ratio_min']:.3f} .. {r['round_cpu_ratio_max']:.3f}) |"
         )
+    for side in ("base", "head"):
+        ran = {w: k for w, k in res[side].get("kernels", {}).items() if k != "default"}
+        if ran:
+            lines += ["", f"{side} ran " + ", ".join(f"`{w}` with kernel={k}" for w, k in ran.items()) + "."]
     worst = max(res["rows"], key=lambda r: r["ratio"])
     worst_cpu = max(res["rows"], key=lambda r: r["cpu_ratio"])
     lines += [
@@ -414,7 +442,8 @@ def main(argv=None) -> int:
         "threads": args.threads,
         "processes": args.processes,
         **{k: {**revs[k].describe(), "versions": workers[k][0].info["versions"],
-               "setup_s": [w.info["setup_s"] for w in workers[k]]} for k in ("base", "head")},
+               "setup_s": [w.info["setup_s"] for w in workers[k]],
+               "kernels": workers[k][0].info.get("kernels", {})} for k in ("base", "head")},
         "load_before": load_before,
         "load_after": os.getloadavg()[0],
         "wall_s": time.perf_counter() - t_start,
