@@ -58,6 +58,49 @@ def advance(st, active, n_active, stride, n_steps, settle, check_every, f_tol, k
         cfg.cfg_optimization = was
 
 
+@ti.func
+def _pair_lanes(st: ti.template(), i, j, N: ti.template(), bs: ti.template(), px: ti.template(), py: ti.template(),
+                pd: ti.template(), kbp: ti.template(), rc: ti.template(), k_r: ti.template(), k_v: ti.template(),
+                r1x: ti.template(), r1y: ti.template(), diam: ti.template(), inv_dt: ti.template(),
+                accx: ti.template(), accy: ti.template(), nfx: ti.template(), nfy: ti.template(),
+                contact: ti.template(), bind: ti.template(), dashpot: ti.template()):  # fmt: skip
+    """Pair (i, j) in every lane (``pair.pair_force`` with BY_OVERLAP, lane-wise): the contact where
+    dist < reach (``contact``: some lane has one), the binding where kbb != 0 and dist < rc (``bind``:
+    some lane has one), any extension term; into grain i's sums (acc) and, as the reaction, grain j's
+    (nf). Both sides of each choice are computed and ``ti.select`` keeps the taken one."""
+    for lane in range(LANES):
+        qi, qj = i * LANES + lane, j * LANES + lane
+        rx, ry, dist = px[lane], py[lane], pd[lane]
+        f_x, f_y = rx * 0.0, ry * 0.0  # pair_force starts from ti.zero(rij), which is rij * 0: a NaN stays
+        if ti.static(contact):
+            reach = 0.5 * (diam[qi] + diam[qj])
+            nx, ny = rx / dist, ry / dist
+            mag = k_r[lane] * (reach - dist)
+            if ti.static(dashpot):
+                vijx = (r1x[qi] - r1x[qj]) * inv_dt[lane]
+                vijy = (r1y[qi] - r1y[qj]) * inv_dt[lane]
+                mag -= k_v[lane] * (vijx * nx + vijy * ny)
+            touch = dist < reach
+            f_x = ti.select(touch, f_x + mag * nx, f_x)
+            f_y = ti.select(touch, f_y + mag * ny, f_y)
+        if ti.static(bind):
+            kb = kbp[(i * N + j) * LANES + lane]
+            bound = (kb != 0) & (dist < rc[lane])
+            sb = -kb / (dist * dist * dist)
+            f_x = ti.select(bound, f_x + sb * rx, f_x)
+            f_y = ti.select(bound, f_y + sb * ry, f_y)
+        for term in ti.static(pair.EXTRA_TERMS):
+            dr1 = ti.Vector([r1x[qi] - r1x[qj], r1y[qi] - r1y[qj]])
+            e = term[0](ti.Vector([rx, ry]), dr1 * inv_dt[lane], dist, 0.5 * (diam[qi] + diam[qj]),
+                        st.pair_params[bs[lane]])  # fmt: skip
+            f_x += e.x
+            f_y += e.y
+        accx[lane] += f_x
+        accy[lane] += f_y
+        nfx[qj] -= f_x
+        nfy[qj] -= f_y
+
+
 @ti.kernel
 def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i64,
              settle: ti.i32, check_every: ti.i64, f_tol: float, ke_tol: float, guard: float, rise: float,
@@ -188,7 +231,6 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
             # of a batch of similar systems mostly agree, and the divider is what bounds a step.
             accx, accy = ti.Vector.zero(float, L), ti.Vector.zero(float, L)
             px, py, pd = ti.Vector.zero(float, L), ti.Vector.zero(float, L), ti.Vector.zero(float, L)
-            fcx, fcy = ti.Vector.zero(float, L), ti.Vector.zero(float, L)
             for i in range(N):
                 for lane in range(L):
                     accx[lane], accy[lane] = nfx[i * L + lane], nfy[i * L + lane]
@@ -200,47 +242,23 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                         ry = r0y[qi] - r0y[qj]
                         dist = ti.sqrt(rx * rx + ry * ry + 0.0)  # Vector.norm(): sqrt(sum of squares + eps 0)
                         px[lane], py[lane], pd[lane] = rx, ry, dist
-                        # pair_force starts from ti.zero(rij), which is rij * 0: a NaN stays a NaN
-                        fcx[lane], fcy[lane] = rx * 0.0, ry * 0.0
                         touching |= ti.cast(dist < 0.5 * (diam[qi] + diam[qj]), ti.i32)
                         if ti.static(binding):
                             binds |= ti.cast((kbp[(i * N + j) * L + lane] != 0) & (dist < rc[lane]), ti.i32)
-                    if touching:  # pair.pair_force, BY_OVERLAP: the contact where dist < reach
-                        for lane in range(L):
-                            qi, qj = i * L + lane, j * L + lane
-                            rx, ry, dist = px[lane], py[lane], pd[lane]
-                            reach = 0.5 * (diam[qi] + diam[qj])
-                            nx, ny = rx / dist, ry / dist
-                            mag = k_r[lane] * (reach - dist)
-                            if ti.static(dashpot):
-                                vijx = (r1x[qi] - r1x[qj]) * inv_dt[lane]
-                                vijy = (r1y[qi] - r1y[qj]) * inv_dt[lane]
-                                mag -= k_v[lane] * (vijx * nx + vijy * ny)
-                            touch = dist < reach
-                            fcx[lane] = ti.select(touch, fcx[lane] + mag * nx, fcx[lane])
-                            fcy[lane] = ti.select(touch, fcy[lane] + mag * ny, fcy[lane])
-                    if ti.static(binding):
+                    if touching:
                         if binds:
-                            for lane in range(L):
-                                rx, ry, dist = px[lane], py[lane], pd[lane]
-                                kb = kbp[(i * N + j) * L + lane]
-                                bound = (kb != 0) & (dist < rc[lane])
-                                sb = -kb / (dist * dist * dist)
-                                fcx[lane] = ti.select(bound, fcx[lane] + sb * rx, fcx[lane])
-                                fcy[lane] = ti.select(bound, fcy[lane] + sb * ry, fcy[lane])
-                    for lane in range(L):
-                        qi, qj = i * L + lane, j * L + lane
-                        f_x, f_y = fcx[lane], fcy[lane]
-                        for term in ti.static(pair.EXTRA_TERMS):
-                            dr1 = ti.Vector([r1x[qi] - r1x[qj], r1y[qi] - r1y[qj]])
-                            e = term[0](ti.Vector([px[lane], py[lane]]), dr1 * inv_dt[lane], pd[lane],
-                                        0.5 * (diam[qi] + diam[qj]), st.pair_params[bs[lane]])  # fmt: skip
-                            f_x += e.x
-                            f_y += e.y
-                        accx[lane] += f_x
-                        accy[lane] += f_y
-                        nfx[qj] -= f_x
-                        nfy[qj] -= f_y
+                            _pair_lanes(st, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
+                                        accy, nfx, nfy, True, binding, dashpot)  # fmt: skip
+                        else:
+                            _pair_lanes(st, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
+                                        accy, nfx, nfy, True, False, dashpot)  # fmt: skip
+                    else:
+                        if binds:
+                            _pair_lanes(st, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
+                                        accy, nfx, nfy, False, binding, dashpot)  # fmt: skip
+                        else:
+                            _pair_lanes(st, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
+                                        accy, nfx, nfy, False, False, dashpot)  # fmt: skip
                 for lane in range(L):
                     nfx[i * L + lane], nfy[i * L + lane] = accx[lane], accy[lane]
             # ---- correct, and the non-finite check (the last bad grain, as the scalar loop finds it)
