@@ -1,5 +1,10 @@
 """The SIMD-lanes kernel (8 systems a thread) gives every system the register loop's bits and counters."""
 
+import os
+import subprocess
+import sys
+import textwrap
+
 import numpy as np
 import pytest
 
@@ -179,3 +184,67 @@ def test_the_event_step_is_refused():
 def test_the_parallel_loop_spreads_groups_of_lanes():
     assert lanes.LANES == 8
     assert lanes.stride(8) >= lanes.stride(64) >= lanes.stride(4096) >= 1
+
+
+EXTENSION = textwrap.dedent(
+    """
+    import sys
+    import numpy as np
+    import taichi as ti
+    import taigran
+    from dataclasses import dataclass
+    from taigran.engine import SettleCriteria
+    from taigran.physics import pair
+
+    @ti.func
+    def soft_force(rij, vij, dist, reach, params):
+        f = ti.zero(rij)
+        if dist < params[1]:
+            f = params[0] * (params[1] - dist) ** 2 / dist * rij
+        return f
+
+    @ti.func
+    def soft_energy(dist, reach, params):
+        e = 0.0
+        if dist < params[1]:
+            e = params[0] * (params[1] - dist) ** 3 / 3
+        return e
+
+    pair.EXTRA_TERMS = ((soft_force, soft_energy),)
+
+    @dataclass(frozen=True)
+    class SoftModel(taigran.Model):
+        soft: float = 3.0
+
+        def pair_params(self):
+            return (self.soft, 1.5, 0.0, 0.0)
+
+    taigran.backend.init(arch="cpu", precision="f64")
+    rng = np.random.default_rng(5)
+    x = np.array([[0.0, 0.0], [1.25, 0.0], [2.45, 0.1], [0.6, 1.3]])
+    specs = [taigran.SystemSpec(x + rng.normal(0, 0.02, x.shape), np.zeros(4, np.int32),
+                                SoftModel(k1=0.0, k2=0.0, k_v=0.0, cutoff=2.5, soft=1.0 + 0.5 * b)) for b in range(9)]
+    sims = [taigran.Simulation(specs, dt=1e-2, kernel=k) for k in ("registers", "lanes")]
+    for s in sims:
+        s.advance(1500, SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=100, energy_rise=float("inf")))
+    a, b = (s.derivatives() for s in sims)
+    same = np.array_equal(a.view(np.int64), b.view(np.int64))
+    same = same and all(np.array_equal(getattr(sims[0].st, n).to_numpy(), getattr(sims[1].st, n).to_numpy())
+                        for n in ("steps", "status", "e_min"))
+    moved = float(np.abs(a[0] - np.stack([sp.positions for sp in specs])).max())
+    print("RESULT", int(same), moved)
+    """
+)
+
+
+def test_an_extension_term_runs_in_the_lanes_too(tmp_path):
+    # the documented extension (physics.pair.EXTRA_TERMS; tests/test_extension.py), in a child process
+    # with its own kernel cache: each lane calls the term's own (branching) code
+    env = {**os.environ, "TAIGRAN_CACHE_DIR": str(tmp_path / "ticache")}
+    script = tmp_path / "soft_term_lanes.py"  # Taichi reads a ti.func's source from its file
+    script.write_text(EXTENSION)
+    p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    _, same, moved = p.stdout.strip().splitlines()[-1].split()
+    assert same == "1"
+    assert float(moved) > 1e-3  # the soft term pushes the grains apart: the term is really there
