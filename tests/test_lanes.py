@@ -181,9 +181,20 @@ def test_the_event_step_is_refused():
         sim.advance(1)
 
 
-def test_the_parallel_loop_spreads_groups_of_lanes():
-    assert lanes.LANES == 8
-    assert lanes.stride(8) >= lanes.stride(64) >= lanes.stride(4096) >= 1
+def test_small_batches_take_narrow_groups():
+    assert (lanes.LANES, lanes.NARROW) == (8, 4)
+    # a batch that would leave a thread idle, or mostly padding, runs 4 lanes a thread
+    assert [lanes.lanes_for(b, 2) for b in (1, 4, 5, 8, 9, 256)] == [4, 4, 4, 4, 8, 8]
+    assert [lanes.lanes_for(b, 1) for b in (1, 4, 5, 8)] == [4, 4, 8, 8]
+    assert lanes.spread(8, 4) >= lanes.spread(64, 8) >= lanes.spread(4096, 8) >= 1
+
+
+@pytest.mark.parametrize("n", [3, 6])
+def test_narrow_groups_are_bit_identical(n):
+    assert lanes.lanes_for(n, 2) == lanes.NARROW
+    sims = _pair(_strips(n), dt=[1e-3 * (1 + 0.1 * b) for b in range(n)], scheme="verlet")
+    _advance(sims, 500)
+    _same(sims)
 
 
 EXTENSION = textwrap.dedent(

@@ -3,15 +3,21 @@
 The register loop (:mod:`taigran.engine.registers`) gives a thread one system; its step is a chain
 of dependent scalar operations (each grain's force summed pair after pair, a branch per contact),
 so the core waits on latencies. Here a thread holds LANES systems of equal grain count side by
-side: every local array is indexed ``[grain * LANES + lane]``, and each operation of the scalar
-step is applied to the LANES lanes of a grain at once, as a ``ti.Vector(LANES)``, which LLVM packs
-into SIMD instructions. The lanes are independent chains for the out-of-order core.
+side: every local array is indexed ``[grain * LANES + lane]``, and every operation of the scalar
+step sits in a short loop over the lanes (``for lane in range(LANES)``, a runtime loop of constant
+trip count) that LLVM's loop vectorizer packs into SIMD instructions (4 f64 a ymm register: LLVM
+prefers 256-bit vectors on this Xeon). Writing the lanes as ``ti.Vector(LANES)`` arithmetic
+instead unrolls everything in Taichi's IR: 75 s to compile. The lanes are independent chains for
+the out-of-order core, and a divide or square root packs 4 to an instruction.
 
 Each lane does the operations of the register loop in the same order, so every system's bits are
 those of the scalar layout (tests/test_lanes.py): the integrator's ``predict`` / ``correct`` and the
-check rules (``checks.next_step``, ``after_step``, ``judge``) are the shared ``ti.func``s; the pair
-law is written out here lane-wise because the scalar one branches (``dist < reach``) and branches do
-not pack: both sides are computed and ``ti.select`` keeps the taken one, whose bits are the branch's.
+check rules (``checks.next_step``, ``after_step``, ``judge``, ``add_pair_check``, ``add_quiet``) are
+the shared ``ti.func``s; the pair law is written out here lane-wise because the scalar one branches
+(``dist < reach``) and a branch does not pack: both sides are computed and ``ti.select`` keeps the
+taken one, whose bits are the branch's. Only a NaN's sign may differ (IEEE 754 leaves it open).
+Where no lane of a pair has a contact (or a binding) its divides are skipped, as the scalar loop
+skips them: the divider is what bounds a step (benchmarks/RESULTS.md, section 6).
 
 A lane whose system stopped (settled, capped, diverged) or that pads the last group (n_active not a
 multiple of LANES) computes along but keeps its state: every store is selected by the lane's
@@ -29,47 +35,72 @@ from .checks import add_pair_check, add_quiet, after_step, judge, next_step
 # f64 lanes of the machine's widest SIMD register (AVX-512: 8); the same for every machine so that a
 # kernel compiles the same everywhere (a narrower machine splits each lane vector in two).
 LANES = 8
+# The lane count for small batches: one ymm register's worth (LLVM packs 4 f64 an instruction here).
+NARROW = 4
 # A padding lane's status: anything but RUNNING stops it at its first next_step.
 _PADDING = -1
 
 
-def stride(n_active: int) -> int:
-    """The parallel loop's spread for n_active systems in groups of LANES (see ``batched._stride``:
+def lanes_for(n_systems: int, threads: int) -> int:
+    """Lanes a thread for a batch of n_systems: LANES, or NARROW where a batch of LANES-lane groups
+    would leave a thread idle or most lanes padding (a group costs its lanes' work, used or not)."""
+    return NARROW if n_systems <= NARROW or -(-n_systems // LANES) < threads else LANES
+
+
+def _lanes(st) -> int:
+    from .. import backend
+
+    return lanes_for(st.B, backend.cpu_threads())
+
+
+def spread(n_active: int, lanes: int) -> int:
+    """The parallel loop's spread for n_active systems in groups of ``lanes`` (see ``batched._stride``:
     Taichi's CPU backend gives a thread blocks of ~512 iterations of the outer loop)."""
     from .. import backend
 
-    groups = -(-n_active // LANES)
+    groups = -(-n_active // lanes)
     return max(1, -(-512 * backend.cpu_threads() // max(groups, 1)))
+
+
+def stride(n_active: int) -> int:
+    """``spread`` for LANES lanes (batched's hook; :func:`advance` spreads by its own lane count)."""
+    return spread(n_active, LANES)
 
 
 def advance(st, active, n_active, stride, n_steps, settle, check_every, f_tol, ke_tol, guard, rise, overlap_limit, N,
             scheme, binding, dashpot, events):  # fmt: skip
-    """Up to n_steps steps of the systems ``active[0:n_active]``, LANES a thread; the arguments of
-    ``registers.advance``. ``events`` (the event-aware Verlet step) is not built for lanes."""
+    """Up to n_steps steps of the systems ``active[0:n_active]``, in groups of ``lanes_for(B)`` lanes a
+    thread; the arguments of ``registers.advance`` (``stride`` is recomputed for the lane count).
+    ``events`` (the event-aware Verlet step) is not built for lanes."""
     if events:
         raise InputError("kernel", "lanes", "'registers' with integrator.events (the lanes kernel has no event step)")
+    lanes = _lanes(st)  # by the batch, not n_active: a batch whose systems settle compiles no second kernel
+    # Taichi's CFG pass (store-to-load forwarding over every local array element, quadratic in them)
+    # took 25 of the 28 s this kernel needs to compile with it; without it 3 s, and the same run time:
+    # LLVM does that forwarding itself. The setting is read when a kernel compiles (at its first call
+    # with new template arguments), so it is off for this kernel alone.
     cfg = ti.lang.impl.current_cfg()
     was = cfg.cfg_optimization
     cfg.cfg_optimization = False
     try:
-        _advance(st, active, n_active, stride, n_steps, settle, check_every, f_tol, ke_tol, guard, rise,
-                 overlap_limit, N, scheme, binding, dashpot)  # fmt: skip
+        _advance(st, active, n_active, spread(n_active, lanes), n_steps, settle, check_every, f_tol,
+                 ke_tol, guard, rise, overlap_limit, N, scheme, binding, dashpot, lanes)  # fmt: skip
     finally:
         cfg.cfg_optimization = was
 
 
 @ti.func
-def _pair_lanes(st: ti.template(), i, j, N: ti.template(), bs: ti.template(), px: ti.template(), py: ti.template(),
-                pd: ti.template(), kbp: ti.template(), rc: ti.template(), k_r: ti.template(), k_v: ti.template(),
-                r1x: ti.template(), r1y: ti.template(), diam: ti.template(), inv_dt: ti.template(),
-                accx: ti.template(), accy: ti.template(), nfx: ti.template(), nfy: ti.template(),
-                contact: ti.template(), bind: ti.template(), dashpot: ti.template()):  # fmt: skip
+def _pair_lanes(st: ti.template(), L: ti.template(), i, j, N: ti.template(), bs: ti.template(), px: ti.template(),
+                py: ti.template(), pd: ti.template(), kbp: ti.template(), rc: ti.template(), k_r: ti.template(),
+                k_v: ti.template(), r1x: ti.template(), r1y: ti.template(), diam: ti.template(),
+                inv_dt: ti.template(), accx: ti.template(), accy: ti.template(), nfx: ti.template(),
+                nfy: ti.template(), contact: ti.template(), bind: ti.template(), dashpot: ti.template()):  # fmt: skip
     """Pair (i, j) in every lane (``pair.pair_force`` with BY_OVERLAP, lane-wise): the contact where
     dist < reach (``contact``: some lane has one), the binding where kbb != 0 and dist < rc (``bind``:
     some lane has one), any extension term; into grain i's sums (acc) and, as the reaction, grain j's
     (nf). Both sides of each choice are computed and ``ti.select`` keeps the taken one."""
-    for lane in range(LANES):
-        qi, qj = i * LANES + lane, j * LANES + lane
+    for lane in range(L):
+        qi, qj = i * L + lane, j * L + lane
         rx, ry, dist = px[lane], py[lane], pd[lane]
         f_x, f_y = rx * 0.0, ry * 0.0  # pair_force starts from ti.zero(rij), which is rij * 0: a NaN stays
         if ti.static(contact):
@@ -84,7 +115,7 @@ def _pair_lanes(st: ti.template(), i, j, N: ti.template(), bs: ti.template(), px
             f_x = ti.select(touch, f_x + mag * nx, f_x)
             f_y = ti.select(touch, f_y + mag * ny, f_y)
         if ti.static(bind):
-            kb = kbp[(i * N + j) * LANES + lane]
+            kb = kbp[(i * N + j) * L + lane]
             bound = (kb != 0) & (dist < rc[lane])
             sb = -kb / (dist * dist * dist)
             f_x = ti.select(bound, f_x + sb * rx, f_x)
@@ -105,9 +136,9 @@ def _pair_lanes(st: ti.template(), i, j, N: ti.template(), bs: ti.template(), px
 def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i64,
              settle: ti.i32, check_every: ti.i64, f_tol: float, ke_tol: float, guard: float, rise: float,
              overlap_limit: float, N: ti.template(), scheme: ti.template(), binding: ti.template(),
-             dashpot: ti.template()):  # fmt: skip
-    L = ti.static(LANES)
-    NL = ti.static(N * LANES)
+             dashpot: ti.template(), lanes: ti.template()):  # fmt: skip
+    L = ti.static(lanes)
+    NL = ti.static(N * lanes)
     gear = ti.static(SCHEMES[scheme].ORDER > 3)
     n_groups = (n_active + L - 1) // L
     for t in range(n_groups * stride):
@@ -173,7 +204,7 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                 gt[q] = st.gtype[b, i]
                 h2m[q] = half_dt2[lane] / mass[q]
         # k_ij b_i b_j of every pair, in the pair loop's order (a lane's types differ from another's)
-        kbp = ti.Vector.zero(float, ti.static(N * N * LANES if binding else LANES))
+        kbp = ti.Vector.zero(float, ti.static(N * N * lanes if binding else lanes))
         if ti.static(binding):
             for i in range(N):
                 for j in range(i + 1, N):
@@ -247,17 +278,17 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                             binds |= ti.cast((kbp[(i * N + j) * L + lane] != 0) & (dist < rc[lane]), ti.i32)
                     if touching:
                         if binds:
-                            _pair_lanes(st, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
+                            _pair_lanes(st, L, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
                                         accy, nfx, nfy, True, binding, dashpot)  # fmt: skip
                         else:
-                            _pair_lanes(st, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
+                            _pair_lanes(st, L, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
                                         accy, nfx, nfy, True, False, dashpot)  # fmt: skip
                     else:
                         if binds:
-                            _pair_lanes(st, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
+                            _pair_lanes(st, L, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
                                         accy, nfx, nfy, False, binding, dashpot)  # fmt: skip
                         else:
-                            _pair_lanes(st, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
+                            _pair_lanes(st, L, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
                                         accy, nfx, nfy, False, False, dashpot)  # fmt: skip
                 for lane in range(L):
                     nfx[i * L + lane], nfy[i * L + lane] = accx[lane], accy[lane]
