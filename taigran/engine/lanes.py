@@ -74,6 +74,13 @@ def advance(st, active, n_active, stride, n_steps, settle, check_every, f_tol, k
     ``events`` (the event-aware Verlet step) is not built for lanes."""
     if events:
         raise InputError("kernel", "lanes", "'registers' with integrator.events (the lanes kernel has no event step)")
+    from .. import backend
+
+    if backend.actual_arch() != "cpu":
+        # A step of LANES systems runs LANES times the loop iterations that batched.vulkan_launch_steps
+        # budgets for (lavapipe ends a shader's loops silently past 65,535), and a GPU wants no 8-system
+        # thread: the lanes are a CPU layout.
+        raise InputError("kernel", "lanes", f"'registers' on {backend.actual_arch()} (the lanes kernel is for the CPU)")
     lanes = _lanes(st)  # by the batch, not n_active: a batch whose systems settle compiles no second kernel
     # Taichi's CFG pass (store-to-load forwarding over every local array element, quadratic in them)
     # took 25 of the 28 s this kernel needs to compile with it; without it 3 s, and the same run time:
