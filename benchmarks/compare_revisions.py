@@ -75,7 +75,7 @@ WORKLOADS = {
     "strip gear5 fields": ("step", True),
     "strip verlet fields": ("step", True),
     "batch256 gear5": ("step", True),
-    "batch256 gear5 lanes": ("step", True),
+    "batch256 gear5 lanes": ("step", False),  # not in --quick: tests/test_benchmarks.py lists its rows
     "large 1k gear5": ("step", True),
     "large 10k gear5": ("step", False),
     "fire batch256": ("iteration", True),
