@@ -4,6 +4,7 @@ same batch, timed in interleaved best-of rounds (the kernel that goes first alte
 
     python benchmarks/lanes.py                       # B = 1 .. 4096, Gear-5, both cores; ~2 min
     python benchmarks/lanes.py --sizes 8 256 --threads 1 --scheme verlet
+    python benchmarks/lanes.py --lattice 8 3 --sizes 256      # a 20-grain strip (every grain adhesive)
 
 Prints a table (steps/s of each kernel, lanes / registers) and writes ``lanes.json`` to
 benchmarks/out/lanes/ (``--out``). Wrap it in ``flock /tmp/taigran-bench.lock`` on a shared machine.
@@ -36,11 +37,16 @@ def _calibrate(sim, target_s: float) -> int:
         n *= 4
 
 
-def measure(B: int, scheme: str, rounds: int, target_s: float) -> dict:
-    """Best system-steps/s of each kernel on a batch of B strips."""
+def measure(B: int, scheme: str, rounds: int, target_s: float, lattice=None) -> dict:
+    """Best system-steps/s of each kernel on a batch of B strips (the paper's, or an all-adhesive one on
+    ``lattice`` (columns, rows))."""
     import taigran
 
-    specs = [_common.strip_spec()] * B
+    if lattice is None:
+        spec = _common.strip_spec()
+    else:
+        spec = _common.strip_spec(config=None, lattice=taigran.Lattice(*lattice))
+    specs = [spec] * B
     sims = {k: taigran.Simulation(specs, dt=1e-3, scheme=scheme, kernel=k) for k in KERNELS}
     t0 = time.perf_counter()
     for s in sims.values():
@@ -54,7 +60,7 @@ def measure(B: int, scheme: str, rounds: int, target_s: float) -> dict:
             sims[k].advance(n)
             best[k] = min(best[k], time.perf_counter() - t0)
     rate = {k: B * n / best[k] for k in KERNELS}
-    return {"B": B, "steps": n, "setup_s": setup, **{f"{k}_steps_per_s": rate[k] for k in KERNELS},
+    return {"B": B, "grains": spec.n, "steps": n, "setup_s": setup, **{f"{k}_steps_per_s": rate[k] for k in KERNELS},
             "lanes_over_registers": rate["lanes"] / rate["registers"]}  # fmt: skip
 
 
@@ -65,6 +71,14 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=None, help="CPU threads (default: every core)")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--target", type=float, default=0.25, help="seconds per timed call")
+    ap.add_argument(
+        "--lattice",
+        type=int,
+        nargs=2,
+        default=None,
+        metavar=("COLUMNS", "ROWS"),
+        help="an all-adhesive strip on this lattice instead of the paper's 15 grains",
+    )
     ap.add_argument("--out", type=Path, default=HERE / "out" / "lanes")
     args = ap.parse_args(argv)
 
@@ -72,18 +86,20 @@ def main(argv=None) -> int:
 
     taigran.backend.init(arch="cpu", threads=args.threads)
     threads = taigran.backend.cpu_threads()
-    print(f"{args.scheme}, {threads} thread(s), best of {args.rounds} interleaved rounds of ~{args.target:g} s")
+    what = f"{args.lattice[0]}x{args.lattice[1]} lattice strip" if args.lattice else "the 15-grain strip"
+    print(f"{what}, {args.scheme}, {threads} thread(s), best of {args.rounds} interleaved rounds of ~{args.target:g} s")
     print(f"{'B':>6} {'registers':>12} {'lanes':>12} {'lanes/reg':>9}   (system-steps/s)")
     rows = []
     for B in args.sizes:
-        row = measure(B, args.scheme, args.rounds, args.target)
+        row = measure(B, args.scheme, args.rounds, args.target, args.lattice)
         rows.append(row)
         print(f"{B:6d} {row['registers_steps_per_s']:12.4g} {row['lanes_steps_per_s']:12.4g} "
               f"{row['lanes_over_registers']:9.3f}", flush=True)  # fmt: skip
     res = {"benchmark": "lanes", **_common.provenance(), "scheme": args.scheme, "threads": threads,
            "rounds": args.rounds, "target_s": args.target, "lanes": 8, "rows": rows}  # fmt: skip
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"lanes_{args.scheme}_{threads}t.json"
+    grains = f"_{rows[0]['grains']}g" if rows and args.lattice else ""
+    path = args.out / f"lanes_{args.scheme}_{threads}t{grains}.json"
     path.write_text(json.dumps(res, indent=1) + "\n")
     print(f"wrote {path}")
     return 0
