@@ -20,6 +20,7 @@ from ..physics.sums import gather_all
 from . import registers as register_layout  # (``registers`` is also Simulation's argument)
 from .base import Engine
 from .checks import add_grain_terms, add_pair_check, add_pair_terms, add_quiet, after_step, judge, next_step, not_finite
+from .lanes import NARROW
 from .state import load_derivatives, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
@@ -57,11 +58,15 @@ class Simulation(Engine):
                 "(a Gear-5 step across the switch would also need its higher derivatives restarted: not built)",
             )
         self.layout = "registers" if self.registers else "batched"
-        # The step kernel of the register layout: ``registers`` (one system per thread) or another
-        # module of this package with the same ``advance`` (see ``_kernel_module``).
-        self.kernel = "registers" if kernel is None else str(kernel)
-        if self.kernel != "registers" and not self.registers:
-            raise InputError("kernel", kernel, f"'registers' for systems of more than {limit} grains")
+        # The step kernel of the register layout (all give the same bits): ``registers`` (one system
+        # per thread), ``pairs`` (one system per thread, its pairs in vector lanes) or ``lanes``
+        # (8 systems per thread in vector lanes); ``None`` picks the fastest (``auto_kernel``).
+        if kernel is not None and not self.registers:
+            raise InputError("kernel", kernel, f"left out for systems of more than {limit} grains")
+        self.kernel = auto_kernel(self.B, self.events) if kernel is None and self.registers else kernel or "registers"
+        if self.kernel != "registers" and (self.events or backend.actual_arch() != "cpu"):
+            why = "integrator.events" if self.events else f"backend.arch = {backend.actual_arch()}"
+            raise InputError("kernel", kernel, f"'registers' with {why} (the {self.kernel} kernel is a CPU kernel)")
         self._kernel = _kernel_module(self.kernel)
         self._stride = _stride(self.B)
         self._start(energy_guard)
@@ -120,6 +125,16 @@ def vulkan_launch_steps(n_grains: int) -> int:
 # Step kernels of the register layout, by name: each module has ``advance`` with the signature of
 # ``registers.advance`` and may have ``stride(n_active)`` (the parallel loop's spread, default ``_stride``).
 KERNELS = ("registers", "lanes", "pairs")
+
+
+def auto_kernel(n_systems: int, events: bool = False) -> str:
+    """The fastest register-layout kernel for a batch on this arch, as measured (2 cores, 2026-12-17,
+    benchmarks/lanes.py and single_strip.py): lanes from ``lanes.NARROW`` systems a thread on (1.2x the
+    register loop at B = 8 on two threads, 1.3x at B = 4 on one, 2.0-2.8x from B = 16), below that pairs
+    (1.37x the register loop on one strip); on a GPU arch, or with the event-aware step, the register loop."""
+    if events or backend.actual_arch() != "cpu":
+        return "registers"
+    return "lanes" if n_systems >= NARROW * backend.cpu_threads() else "pairs"
 
 
 def _kernel_module(name: str):

@@ -274,6 +274,7 @@ class StrainResult:
     n_grains: int = 0
     steps: int = 0
     engine: str = ""
+    layout: str = ""  # settle.layout_of: the loop layout and kernel that ran
     grain_steps_per_s: float = 0.0
     bytes_per_grain: float | None = None
     truncation: dict | None = None  # what a binding cutoff leaves out (None: every pair binds)
@@ -453,6 +454,7 @@ def _strain_result(scene: Scene, lattice: Lattice, specs, m: Measured, start: fl
         n_grains=lattice.n,
         steps=m.steps,
         engine=m.engine,
+        layout=m.layout,
         grain_steps_per_s=m.grain_steps_per_s,
         bytes_per_grain=m.bytes_per_grain,
         truncation=truncation_of(scene, lattice),
