@@ -176,9 +176,10 @@ def test_divergence_is_caught_at_the_same_step_and_grain_and_spares_the_other_la
 
 
 def test_the_event_step_is_refused():
-    sim = Simulation(_strips(2), dt=1e-3, scheme="verlet", events=True, kernel="lanes")
-    with pytest.raises(InputError, match="lanes"):
-        sim.advance(1)
+    with pytest.raises(InputError, match="lanes kernel is a CPU kernel"):
+        Simulation(_strips(2), dt=1e-3, scheme="verlet", events=True, kernel="lanes")
+    # left to choose, a batch with the event step gets the register loop, which has it
+    assert Simulation(_strips(16), dt=1e-3, scheme="verlet", events=True).kernel == "registers"
 
 
 def test_small_batches_take_narrow_groups():

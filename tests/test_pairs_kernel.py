@@ -18,6 +18,7 @@ from taigran.engine import (
     SystemSpec,
 )
 from taigran.engine import pairs as pairs_kernel
+from taigran.errors import InputError
 from taigran.lattice import Lattice
 from taigran.model import A, E, I, Model
 
@@ -152,6 +153,5 @@ def test_divergence_is_caught_at_the_same_step_and_grain():
 
 
 def test_the_event_aware_step_is_refused():
-    sim = Simulation([_strip(-3e-4)], dt=1e-3, scheme="verlet", events=True, kernel="pairs")
-    with pytest.raises(Exception, match="event-aware"):
-        sim.advance(10)
+    with pytest.raises(InputError, match="integrator.events"):
+        Simulation([_strip(-3e-4)], dt=1e-3, scheme="verlet", events=True, kernel="pairs")
