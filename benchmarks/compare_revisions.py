@@ -135,11 +135,13 @@ def build(name: str):
 
     if name.startswith("strip"):
         _, scheme, loop = name.split()
-        return _md(
-            taigran.Simulation([_strip()], dt=1e-3, scheme=scheme, registers=None if loop == "registers" else False)
-        )
+        sim = taigran.Simulation([_strip()], dt=1e-3, scheme=scheme, registers=None if loop == "registers" else False)
+        KERNEL_USED[name] = getattr(sim, "kernel", "") or "default"  # the layout's own choice (pairs since 2026-12-17)
+        return _md(sim)
     if name == "batch256 gear5":
-        return _md(taigran.Simulation([_strip()] * 256, dt=1e-3, scheme="gear5"))
+        sim = taigran.Simulation([_strip()] * 256, dt=1e-3, scheme="gear5")
+        KERNEL_USED[name] = getattr(sim, "kernel", "") or "default"
+        return _md(sim)
     if name == "batch256 gear5 lanes":
         sim, KERNEL_USED[name] = _lanes_batch(taigran, [_strip()] * 256)
         return _md(sim)

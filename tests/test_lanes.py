@@ -8,6 +8,7 @@ import textwrap
 import numpy as np
 import pytest
 
+from taigran import backend
 from taigran.engine import (
     CAPPED,
     CLAMP,
@@ -25,9 +26,11 @@ from taigran.engine import (
     SystemSpec,
     lanes,
 )
+from taigran.engine.batched import auto_kernel
 from taigran.errors import InputError
 from taigran.lattice import Lattice
 from taigran.model import A, E, I, Model
+from taigran.protocols.settle import layout_of
 
 COUNTERS = ("steps", "status", "max_steps", "settle_step", "fail_step", "fail_grain", "fail_reason", "e_min", "e_fail")
 
@@ -260,3 +263,18 @@ def test_an_extension_term_runs_in_the_lanes_too(tmp_path):
     _, same, moved = p.stdout.strip().splitlines()[-1].split()
     assert same == "1"
     assert float(moved) > 1e-3  # the soft term pushes the grains apart: the term is really there
+
+
+def test_a_batch_gets_the_kernel_measured_fastest_for_its_size():
+    """lanes from lanes.NARROW systems a thread, pairs below, the register loop with the event step;
+    results name the layout and kernel that ran."""
+    t = backend.cpu_threads()
+    assert auto_kernel(1) == "pairs" and auto_kernel(lanes.NARROW * t - 1) == "pairs"
+    assert auto_kernel(lanes.NARROW * t) == "lanes" and auto_kernel(4096) == "lanes"
+    assert auto_kernel(4096, events=True) == "registers"
+    one, many = Simulation(_strips(1), dt=1e-3), Simulation(_strips(lanes.NARROW * t), dt=1e-3)
+    assert (layout_of(one), layout_of(many)) == ("registers/pairs", "registers/lanes")
+    fields = Simulation(_strips(1), dt=1e-3, registers=False)
+    assert layout_of(fields) == "batched" and fields.kernel == ""
+    with pytest.raises(InputError, match="kernel"):
+        Simulation(_strips(1), dt=1e-3, registers=False, kernel="lanes")

@@ -63,11 +63,11 @@ class Simulation(Engine):
         # (8 systems per thread in vector lanes); ``None`` picks the fastest (``auto_kernel``).
         if kernel is not None and not self.registers:
             raise InputError("kernel", kernel, f"left out for systems of more than {limit} grains")
-        self.kernel = auto_kernel(self.B, self.events) if kernel is None and self.registers else kernel or "registers"
-        if self.kernel != "registers" and (self.events or backend.actual_arch() != "cpu"):
+        self.kernel = (kernel or auto_kernel(self.B, self.events)) if self.registers else ""  # "": the fields loop
+        if self.kernel not in ("registers", "") and (self.events or backend.actual_arch() != "cpu"):
             why = "integrator.events" if self.events else f"backend.arch = {backend.actual_arch()}"
             raise InputError("kernel", kernel, f"'registers' with {why} (the {self.kernel} kernel is a CPU kernel)")
-        self._kernel = _kernel_module(self.kernel)
+        self._kernel = _kernel_module(self.kernel or "registers")
         self._stride = _stride(self.B)
         self._start(energy_guard)
 
