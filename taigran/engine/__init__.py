@@ -1,10 +1,12 @@
-"""The engine: system specs, the base engine, its three loop layouts, FIRE and the choice between them.
+"""The engine: system specs, the base engine, its four loop layouts, FIRE and the choice between them.
 
 - ``batched.Simulation``: systems in parallel, grains serial in each, over fields;
-  with ``registers`` (automatic up to 20 grains) the whole system stays in registers;
+  with ``registers`` (automatic up to 20 grains) the whole system stays in registers, stepped by
+  one of three kernels with the same bits (``registers``, ``pairs``, ``lanes``: ``batched.auto_kernel``);
 - ``grains.LargeSimulation``: the grains in parallel over a cell-built neighbour list;
-- ``fire.Fire``: FIRE minimisation of either, with serial or block reductions;
-- ``select.make_engine``: the choice a scene's size and cutoff imply.
+- ``threads.ThreadSimulation``: on a GPU arch, one thread per (system, grain) in each step phase;
+- ``fire.Fire``: FIRE minimisation of any of them, with serial or block reductions;
+- ``select.make_engine``: the choice a scene's size, cutoff and arch imply.
 """
 
 from .base import Engine
