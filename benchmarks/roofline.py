@@ -7,15 +7,20 @@
    ``fast_math=True`` (FMA); and the throughput of ``sqrt`` and of a divide, which share the
    divider and do not pack (measured: no lane gain).
 2. **Operations per step**, counted from the code (``COUNTS`` below: the pair law
-   ``physics/pair.py``, the maps ``physics/sums.py``, the integrators), with the state's own
-   number of contacts and pairs.
-3. **Each benchmark** (the 15-grain strip alone on the register loop, on the fields loop, a batch
-   of 256 strips on every core, a 10,000-grain block on the cell list): its measured rate, its
-   GFLOP/s and divider rate, and the fraction of the bound
+   ``physics/pair.py``, the maps ``physics/sums.py``, the step kernels, the integrators). Contacts,
+   bindings and the pairs inside the half sweep's skip distance are counted from the state (the
+   strips: averaged over 8 states ~100 steps apart after the timing; the block: its neighbour list
+   and state after the timing); lane slots and padding as the kernel runs them.
+3. **Each benchmark**, its kernel named (``Simulation``'s own choice follows the batch size): the
+   15-grain strip alone on the register loop (``kernel="registers"``), on the vector-lane pair
+   rows (``"pairs"``) and on the fields loop; a batch of 256 strips on every core on the register
+   loop and on systems in lanes (``"lanes"``); a 10,000-grain block on the grains layout (cell
+   list, rc 2.5), by the half sweep (``pair_loop="half"``) and by the gather: its measured rate,
+   its GFLOP/s and divider rate, and the fraction of the bound
    ``t_min = max(flops / peak_flops, sqrts / sqrt_rate + divides / divide_rate)`` per core that it
    reaches (the adds and multiplies run on other ports than the divider, so at best they overlap).
 
-    python benchmarks/roofline.py            # about a minute; writes benchmarks/out/roofline/
+    python benchmarks/roofline.py            # about two minutes; writes benchmarks/out/roofline/
     python benchmarks/roofline.py --quick    # seconds
 """
 
@@ -122,29 +127,61 @@ def measure_peak(fast: bool, quick: bool) -> dict:
 # ------------------------------------------------------------------ 2. operations per step
 @dataclass(frozen=True)
 class PairCost:
-    """Float64 operations of one visit of the pair law (``flops``: adds, subtracts, multiplies)."""
+    """Float64 operations of one item of a step (``flops``: adds, subtracts, multiplies)."""
 
     flops: int
     sqrts: int
     divides: int
 
 
-# Counted from the code (2026-12-16):
-# - a pair visit, each pair once (sums.pairs_once): rij and dr1 (4 subtracts), reach (add, multiply),
-#   |rij| (2 multiplies, 1 add, 1 sqrt), the binding -kbb / r^3 rij (2 multiplies for r^3, 1 divide,
-#   2 multiplies, 2 adds into f), the reaction onto both grains (4 adds/subtracts): 19 flops, 1 sqrt,
-#   1 divide;
-# - a gather visit (sums.gather_all / gather_list; every pair twice): rij (2), reach (2), |rij| (3 +
-#   sqrt), the binding (6 + divide) and f += (in the 6): 13 flops, 1 sqrt, 1 divide;
-# - a pair in contact adds: dr1 * inv_dt (2), n = rij / dist (2 divides), k_r (reach - dist) (2), the
-#   dashpot's v.n (3), k_v (1), the subtraction (1), mag * n (2), f += (2): 13 flops, 2 divides
-#   (15 in a gather, which loads dr1 only in contact: 2 subtracts more);
-# - per grain and step, Gear-5 (integrators/gear5.py): predict 25 flops per coordinate, correct 15
-#   (h2m f - r2, times free, six multiply-adds): 80 per grain; Verlet: 3 + 3 per coordinate, 12.
-PAIRS_ONCE = PairCost(19, 1, 1)
-GATHER = PairCost(13, 1, 1)
-CONTACT_ONCE = PairCost(13, 0, 2)
-CONTACT_GATHER = PairCost(15, 0, 2)
+# Counted from the code (2026-12-17), every add, subtract and multiply the source writes: also
+# ``ti.zero(v)`` (it is ``v * 0``) and ``norm()``'s ``+ 0.0`` (neither may be folded in IEEE
+# arithmetic, and fast_math is off), not a negation or a comparison. "Binds" means kbb != 0 and
+# dist < rc, "contact" dist < reach, both measured from the state as each code path tests them.
+COUNTS = {
+    # registers (sums.pairs_once + pair.pair_force), each pair once: rij and dr1 (4), reach (2), |rij|
+    # (2 multiplies, 2 adds, sqrt), f = zero (2), f into grain i and its reaction onto j (4)
+    "registers_pair": PairCost(16, 1, 0),
+    # a pair that binds (pair.binding_force): r^3 (2), / (1 divide), * rij (2), f += (2)
+    "bind": PairCost(6, 0, 1),
+    # registers contact (pair.contact_force): reach - dist (1), zero (2), dr1 * inv_dt (2), n = rij / dist
+    # (2 divides), k_r (reach - dist) (2), k_v v.n (3 + 1), mag -= (1), mag * n (2), f += (2)
+    "registers_contact": PairCost(16, 0, 2),
+    # fields loop (sums.gather_all -> typed_pair_force), every pair twice: rij (2), reach (2), |rij| (4 +
+    # sqrt), dr1 = zero (2), f = zero (2), the gather's f += (2); the binding as above
+    "gather_visit": PairCost(14, 1, 0),
+    # a gather's contact: dr1 loaded only then (2 subtracts), then as the registers' contact
+    "gather_contact": PairCost(18, 0, 2),
+    # lanes (lanes.py), per lane and pair: rij (2), sqrt(x x + y y + 0.0) (4 + sqrt), the touch test's reach
+    # (2), f = r * 0 (2), into acc and the reaction into nf (4). A group of lanes computes a pair's contact
+    # (or binding) in every lane when one lane needs it: for a batch of equal strips, exactly each strip's
+    "lanes_pair": PairCost(14, 1, 0),
+    # lanes contact in every lane: reach (2), n (2 divides), k_r (reach - dist) (2), vij (2 + 2), k_v v.n
+    # (3 + 1 + 1), f + mag * n (4); the binding (lanes: sb = -kb / r^3, f + sb r) costs as "bind"
+    "lanes_contact": PairCost(17, 0, 2),
+    # pairs (pairs.py), per lane slot (128 for the strip: rows padded to 4 lanes with dummy grains): rij
+    # (2), |rij| (4 + sqrt), z = rij * 0 (2), the binding computed in every slot (4 + 1 divide), z + bf (2)
+    "pairs_slot": PairCost(14, 1, 1),
+    # a contact candidate (skin-checked list, pairs.SKIN): reach (2)
+    "pairs_candidate": PairCost(2, 0, 0),
+    # a candidate in contact: rij, dr1 (4), zero (2), dr1 * inv_dt (2), n (2 divides), k_r (reach - dist)
+    # (2), k_v v.n (5), mag * n (2), f += (2); its binding (the slot's force) adds 2 more where it binds
+    "pairs_contact": PairCost(19, 0, 2),
+    "pairs_contact_bind": PairCost(2, 0, 0),
+    # each real pair's sums: grain i's (2) and the reaction onto j (2)
+    "pairs_sum": PairCost(4, 0, 0),
+    # per grain and step, the list's skin check (2 subtracts, 2 multiplies, 1 add, 1 into the sum) and the
+    # finiteness probe (x * 0 + y * 0, 1 into the sum)
+    "pairs_grain": PairCost(10, 0, 0),
+    # grains, half sweep (grains.py): each listed pair once from an inner grain, every listed pair from a
+    # boundary grain (one with a neighbour in another range); each visit's skip test rij (2), rij.rij (3)
+    "half_visit": PairCost(5, 0, 0),
+    # a visit within max(rc, D) (skip2): reach (2), |rij| (4 + sqrt), dr1 = zero (2), f = zero (2), f += t
+    # (2), acc[j] -= t (2; counted for every such visit); contact and binding as a gather's
+    "half_near": PairCost(14, 1, 0),
+}
+# per grain and step, Gear-5 (integrators/gear5.py): predict 25 flops per coordinate, correct 15
+# (h2m f - r2, times free, six multiply-adds): 80 per grain; Verlet: 3 + 3 per coordinate, 12.
 GRAIN_FLOPS = {"gear5": 80, "verlet": 12}
 
 
@@ -159,20 +196,68 @@ class StepCost:
         return self.sqrts + self.divides
 
 
-def step_cost(layout: str, grains: int, pairs: int, contacts: int, scheme: str = "gear5") -> StepCost:
-    """One step of one system: ``pairs`` the pairs the force loop visits (each once), ``contacts``
-    those in contact; a gather visits each twice."""
-    visit, touch, times = (PAIRS_ONCE, CONTACT_ONCE, 1) if layout == "registers" else (GATHER, CONTACT_GATHER, 2)
-    return StepCost(
-        flops=GRAIN_FLOPS[scheme] * grains + times * (pairs * visit.flops + contacts * touch.flops),
-        sqrts=times * pairs * visit.sqrts,
-        divides=times * (pairs * visit.divides + contacts * touch.divides),
-    )
+def cost_of(grains: int, items: dict[str, float], scheme: str = "gear5") -> StepCost:
+    """One step of one system: ``items`` maps a ``COUNTS`` name to how many times a step does it."""
+    c = StepCost(GRAIN_FLOPS[scheme] * grains, 0.0, 0.0)
+    for name, n in items.items():
+        k = COUNTS[name]
+        c.flops += n * k.flops
+        c.sqrts += n * k.sqrts
+        c.divides += n * k.divides
+    return c
 
 
-def contacts_of(x: np.ndarray, diam: float, pairs: np.ndarray) -> int:
-    d = np.linalg.norm(x[pairs[:, 0]] - x[pairs[:, 1]], axis=1)
-    return int(np.count_nonzero(d < diam))
+def pair_census(sim, pairs: np.ndarray, system: int = 0, skin: float = 0.0) -> dict[str, int]:
+    """Of ``pairs`` (i < j) of one system at its current state: how many are within max(rc, D)
+    (``near``, the half sweep's skip2), bind, touch, touch and bind, and lie within reach + skin."""
+    x = sim.positions()[system]
+    diam = sim.st.diam.to_numpy()[system]
+    gt = sim.st.gtype.to_numpy()[system]
+    kbb = sim.st.kbb.to_numpy()[system]
+    rc = float(sim.st.rc.to_numpy()[system])
+    i, j = pairs[:, 0], pairs[:, 1]
+    d = np.linalg.norm(x[i] - x[j], axis=1)
+    reach = 0.5 * (diam[i] + diam[j])
+    binds = (kbb[gt[i], gt[j]] != 0) & (d < rc)
+    touch = d < reach
+    near = d * d < max(rc, float(diam.max())) ** 2 * (1 + 1e-5)
+    return {"pairs": len(pairs), "near": int(near.sum()), "binds": int(binds.sum()), "contacts": int(touch.sum()),
+            "contacts_bind": int((touch & binds).sum()), "candidates": int((d < reach + skin).sum())}  # fmt: skip
+
+
+def mean_census(sim, pairs: np.ndarray, skin: float, samples: int = 8, gap: int = 97) -> dict[str, float]:
+    """``pair_census`` averaged over ``samples`` states ``gap`` steps apart (the strip oscillates: its
+    contacts come and go)."""
+    seen = []
+    for _ in range(samples):
+        sim.advance(gap)
+        seen.append(pair_census(sim, pairs, skin=skin))
+    return {k: float(np.mean([c[k] for c in seen])) for k in seen[0]}
+
+
+def lane_slots(n: int, lanes: int, pad: int) -> int:
+    """pairs.py's lane slots a step: row i runs (N - 1 - i + PAD) // LANES * LANES of them."""
+    return sum((n - 1 - i + pad) // lanes * lanes for i in range(n))
+
+
+def half_sweep_visits(sim, system: int = 0) -> np.ndarray:
+    """The (i, j) pairs the half sweep visits in one step: an inner grain its list above itself, a
+    boundary grain its whole list (grains.LargeSimulation.sweep)."""
+    nl = sim.nl
+    N = sim.N
+    start = nl.start.to_numpy()
+    mid = nl.mid.to_numpy()
+    inner = nl.inner.to_numpy()
+    nbr = nl.nbr.to_numpy()
+    g0 = system * N
+    rows, cols = [], []
+    for i in range(N):
+        g = g0 + i
+        lo = mid[g] if inner[g] else start[g]
+        js = nbr[lo : start[g + 1]]
+        rows.append(np.full(len(js), i))
+        cols.append(js)
+    return np.stack([np.concatenate(rows), np.concatenate(cols)], axis=1).astype(np.int64)
 
 
 # ------------------------------------------------------------------ 3. benchmarks
@@ -195,6 +280,40 @@ def timed_rate(sim, target_s: float, rounds: int) -> float:
     return n / best
 
 
+def small_cost(kernel: str, sim) -> tuple[StepCost, dict]:
+    """A step of one of the small engine's systems on ``kernel`` ("" the fields loop), from system 0's state."""
+    from taigran.engine import pairs as pk
+
+    N = sim.N
+    ij = np.stack(np.triu_indices(N, 1), axis=1)
+    c = mean_census(sim, ij, skin=pk.SKIN * float(sim.st.diam.to_numpy()[0].min()))
+    P, Pb, C = c["pairs"], c["binds"], c["contacts"]
+    if kernel == "registers":
+        items = {"registers_pair": P, "bind": Pb, "registers_contact": C}
+    elif kernel == "lanes":
+        items = {"lanes_pair": P, "bind": Pb, "lanes_contact": C}
+    elif kernel == "pairs":
+        items = {"pairs_slot": lane_slots(N, pk.LANES, pk.PAD), "pairs_candidate": c["candidates"],
+                 "pairs_contact": C, "pairs_contact_bind": c["contacts_bind"], "pairs_sum": P,
+                 "pairs_grain": N}  # fmt: skip
+    else:  # the fields loop: every pair from both sides
+        items = {"gather_visit": 2 * P, "bind": 2 * Pb, "gather_contact": 2 * C}
+    return cost_of(N, items), items
+
+
+def block_cost(sim) -> tuple[StepCost, dict]:
+    """A step of the large engine's system 0 on its pair loop, from its neighbour list and state."""
+    sim._ensure_list(predicted=False)
+    if sim.pair_loop == "gather":
+        half = sim._candidate_pairs(0)  # each listed pair once (i < j); the gather visits it from both sides
+        c = pair_census(sim, half)
+        items = {"gather_visit": 2 * c["pairs"], "bind": 2 * c["binds"], "gather_contact": 2 * c["contacts"]}
+    else:
+        c = pair_census(sim, half_sweep_visits(sim))
+        items = {"half_visit": c["pairs"], "half_near": c["near"], "bind": c["binds"], "gather_contact": c["contacts"]}
+    return cost_of(sim.N, items), items
+
+
 def benchmarks(quick: bool, threads: int, log) -> list[dict]:
     import taigran
     from taigran.engine import LargeSimulation, Simulation
@@ -203,36 +322,41 @@ def benchmarks(quick: bool, threads: int, log) -> list[dict]:
     rows = []
     strip = strip_spec(strain=STRAIN)
     lat = taigran.Lattice()
-    pairs = np.stack(np.triu_indices(lat.n, 1), axis=1)
-    c = contacts_of(strip.positions, 1.0, pairs)
-    cases = [("strip, register loop", "registers", [strip], {}), ("strip, fields loop", "fields", [strip],
-             {"registers": False}), ("256 strips, register loop", "registers", [strip] * 256, {})]  # fmt: skip
-    for label, layout, specs, kw in cases:
+    # every kernel named: Simulation's own choice (batched.auto_kernel) follows the batch size
+    cases = [("strip, registers", "registers", [strip], {"kernel": "registers"}),
+             ("strip, pairs", "pairs", [strip], {"kernel": "pairs"}),
+             ("strip, fields loop", "", [strip], {"registers": False}),
+             ("256 strips, registers", "registers", [strip] * 256, {"kernel": "registers"}),
+             ("256 strips, lanes", "lanes", [strip] * 256, {"kernel": "lanes"})]  # fmt: skip
+    for label, kernel, specs, kw in cases:
         sim = Simulation(specs, dt=1e-3, **kw)
+        assert sim.kernel == kernel, (sim.kernel, kernel)
         sim.advance(10)
         rate = timed_rate(sim, target, rounds)
-        cost = step_cost(layout, lat.n, len(pairs), c)
-        rows.append(row(label, layout, len(specs), lat.n, rate, cost, threads if len(specs) > 1 else 1))
+        cost, items = small_cost(kernel, sim)
+        layout = kernel or "fields"
+        rows.append(row(label, layout, len(specs), lat.n, rate, cost, threads if len(specs) > 1 else 1, items))
         log(f"{label}: {rate * len(specs):.3g} system-steps/s")
     n_block = 2000 if quick else 10_000
     blat = block_lattice(n_block)
     block = block_spec(blat)
-    sim = LargeSimulation([block], dt=1e-3, cutoff=2.5)
-    sim.advance(5)
-    rate = timed_rate(sim, target, rounds)
-    cand = sim._candidate_pairs(0)
-    c = contacts_of(block.positions, 1.0, cand)
-    cost = step_cost("cells", blat.n, len(cand), c)
-    rows.append(row(f"{blat.n:,}-grain block, cell list (rc 2.5)", "cells", 1, blat.n, rate, cost, threads))
-    log(f"block: {rate:.3g} steps/s")
+    for loop in ("half", "gather"):
+        sim = LargeSimulation([block], dt=1e-3, cutoff=2.5, pair_loop=loop)
+        sim.advance(5)
+        rate = timed_rate(sim, target, rounds)
+        cost, items = block_cost(sim)
+        label = f"{blat.n:,}-grain block, grains {loop} (rc 2.5)"
+        rows.append(row(label, f"grains/{loop}", 1, blat.n, rate, cost, threads, items))
+        log(f"{label}: {rate:.3g} steps/s")
     return rows
 
 
-def row(label: str, layout: str, B: int, N: int, rate: float, cost: StepCost, cores: int) -> dict:
+def row(label: str, layout: str, B: int, N: int, rate: float, cost: StepCost, cores: int,
+        items: dict[str, float]) -> dict:  # fmt: skip
     return {"label": label, "layout": layout, "B": B, "N": N, "cores": cores, "system_steps_per_s": rate * B,
             "flops_per_step": cost.flops, "sqrts_per_step": cost.sqrts, "divides_per_step": cost.divides,
             "divider_per_step": cost.divider, "gflops": rate * B * cost.flops / 1e9,
-            "divider_gops": rate * B * cost.divider / 1e9}  # fmt: skip
+            "divider_gops": rate * B * cost.divider / 1e9, "items_per_step": items}  # fmt: skip
 
 
 def bound_fraction(r: dict, peak: dict) -> dict:
@@ -278,6 +402,17 @@ def markdown(res: dict) -> str:
             f"{r['divider_per_step']:,.0f} | {r['gflops']:.2f} | {r['divider_gops']:.3f} | "
             f"{r['bound_steps_per_s_per_core']:.3g} | {100 * r['fraction_of_bound']:.0f} % | {r['limited_by']} |"
         )
+    lines += [
+        "",
+        "Per step and system, what the counts above multiply (`COUNTS` in the script; 80 flops a grain for "
+        "Gear-5 besides):",
+        "",
+        "| benchmark | items per step |",
+        "|---|---|",
+    ]
+    for r in res["rows"]:
+        its = ", ".join(f"{k} {v:,.0f}" if v == int(v) else f"{k} {v:,.1f}" for k, v in r["items_per_step"].items())
+        lines.append(f"| {r['label']} | {its} |")
     return "\n".join(lines)
 
 
@@ -306,9 +441,8 @@ def main(argv=None) -> int:
     flops_peak, divider_peak = used["flops"], used["sqrt"]
     for r in rows:
         r.update(bound_fraction(r, used))
-    counts = dict(pairs_once=PAIRS_ONCE, gather=GATHER, contact_once=CONTACT_ONCE, contact_gather=CONTACT_GATHER)
     res = {"provenance": provenance(), "peak": peak, "flops_peak": flops_peak, "divider_peak": divider_peak,
-           "rows": rows, "counts": {k: asdict(v) for k, v in counts.items()}, "grain_flops": GRAIN_FLOPS}  # fmt: skip
+           "rows": rows, "counts": {k: asdict(v) for k, v in COUNTS.items()}, "grain_flops": GRAIN_FLOPS}  # fmt: skip
     (out / "roofline.json").write_text(json.dumps(res, indent=1))
     text = markdown(res)
     (out / "roofline.md").write_text(text + "\n")
