@@ -17,6 +17,10 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 # TAIGRAN_TEST_ARCH=vulkan runs the suite's physics on Vulkan (tests/test_vulkan.py does, for a subset).
 taigran.backend.init(arch=os.environ.get("TAIGRAN_TEST_ARCH", "cpu"), precision="f64")
+if os.environ.get("TAIGRAN_TEST_ARCH", "cpu") != taigran.backend.actual_arch():
+    # backend.init falls back to the CPU with a message: a suite asked for Vulkan must not pass on the CPU
+    raise RuntimeError(f"TAIGRAN_TEST_ARCH={os.environ['TAIGRAN_TEST_ARCH']} but Taichi runs on "
+                       f"{taigran.backend.actual_arch()}")  # fmt: skip
 
 
 def pytest_xdist_auto_num_workers(config):
