@@ -7,61 +7,28 @@ import textwrap
 
 import numpy as np
 import pytest
+from small_systems import cage as _cage
+from small_systems import cluster as _cluster
+from small_systems import strip as _strip
 
 from taigran import backend
 from taigran.engine import (
     CAPPED,
-    CLAMP,
     DIVERGED,
-    HOLD_X,
-    LEFT_END,
     NONFINITE,
-    NOT_END,
     OVERLAP,
-    RIGHT_END,
     RUNNING,
     SETTLED,
     SettleCriteria,
     Simulation,
-    SystemSpec,
     lanes,
 )
 from taigran.engine.batched import auto_kernel
 from taigran.errors import InputError
-from taigran.lattice import Lattice
-from taigran.model import A, E, I, Model
+from taigran.model import Model
 from taigran.protocols.settle import layout_of
 
 COUNTERS = ("steps", "status", "max_steps", "settle_step", "fail_step", "fail_grain", "fail_reason", "e_min", "e_fail")
-
-
-def _cluster(n, seed, model, spread=None):
-    rng = np.random.default_rng(seed)
-    spread = spread or 0.8 * np.sqrt(n)
-    pts = []
-    while len(pts) < n:
-        p = rng.uniform(-spread, spread, 2)
-        if all(np.linalg.norm(p - q) > 0.92 for q in pts):
-            pts.append(p)
-    types = rng.integers(0, 3, n).astype(np.int32)
-    hold = rng.choice([0, 0, 0, HOLD_X, CLAMP], n).astype(np.int32)
-    return SystemSpec(np.array(pts), types, model, velocities=rng.normal(0, 0.05, (n, 2)), hold=hold)
-
-
-def _strip(strain, config_types=None, model=None):
-    lat = Lattice(6, 3)
-    x = lat.positions.copy()
-    x[:, 0] *= 1 + strain
-    types = np.where(lat.left | lat.right, E, A).astype(np.int32)
-    if config_types is not None:
-        types[lat.interior[config_types]] = I
-    return SystemSpec(
-        x,
-        types,
-        model or Model(),
-        hold=np.where(lat.left | lat.right, HOLD_X, 0).astype(np.int32),
-        end=np.where(lat.left, LEFT_END, np.where(lat.right, RIGHT_END, NOT_END)).astype(np.int32),
-    )
 
 
 def _strips(n):
@@ -154,16 +121,6 @@ def test_step_caps_stop_each_system_at_its_own_step():
         s.advance(300, SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=40))
     np.testing.assert_array_equal(sims[1].st.status.to_numpy(), [CAPPED] * 6 + [RUNNING] * 4)
     _same(sims)
-
-
-def _cage(x, y, speed=0.0):
-    """A free grain at (x, y) inside a ring of six clamped ones."""
-    ring = [[0.97 * np.cos(a), 0.97 * np.sin(a)] for a in np.arange(6) * np.pi / 3]
-    pts = np.array([[x, y], *ring])
-    vel = np.zeros((7, 2))
-    vel[0, 0] = speed
-    hold = np.array([0] + [CLAMP] * 6, np.int32)
-    return SystemSpec(pts, np.full(7, A, np.int32), Model(), velocities=vel, hold=hold)
 
 
 def test_divergence_is_caught_at_the_same_step_and_grain_and_spares_the_other_lanes():

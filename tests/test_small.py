@@ -2,54 +2,21 @@
 
 import numpy as np
 import pytest
+from small_systems import cage as _cage
+from small_systems import cluster as _cluster
+from small_systems import strip as _strip
 
 from taigran.engine import (
-    CLAMP,
     DIVERGED,
-    HOLD_X,
-    LEFT_END,
     NONFINITE,
-    NOT_END,
     OVERLAP,
-    RIGHT_END,
     SETTLED,
     SettleCriteria,
     Simulation,
-    SystemSpec,
 )
 from taigran.engine import registers as small
 from taigran.errors import InputError
-from taigran.lattice import Lattice
-from taigran.model import A, E, I, Model
-
-
-def _cluster(n, seed, model, spread=None):
-    rng = np.random.default_rng(seed)
-    spread = spread or 0.8 * np.sqrt(n)
-    pts = []
-    while len(pts) < n:
-        p = rng.uniform(-spread, spread, 2)
-        if all(np.linalg.norm(p - q) > 0.92 for q in pts):
-            pts.append(p)
-    types = rng.integers(0, 3, n).astype(np.int32)
-    hold = rng.choice([0, 0, 0, HOLD_X, CLAMP], n).astype(np.int32)
-    return SystemSpec(np.array(pts), types, model, velocities=rng.normal(0, 0.05, (n, 2)), hold=hold)
-
-
-def _strip(strain, config_types=None):
-    lat = Lattice(6, 3)
-    x = lat.positions.copy()
-    x[:, 0] *= 1 + strain
-    types = np.where(lat.left | lat.right, E, A).astype(np.int32)
-    if config_types is not None:
-        types[lat.interior[config_types]] = I
-    return SystemSpec(
-        x,
-        types,
-        Model(),
-        hold=np.where(lat.left | lat.right, HOLD_X, 0).astype(np.int32),
-        end=np.where(lat.left, LEFT_END, np.where(lat.right, RIGHT_END, NOT_END)).astype(np.int32),
-    )
+from taigran.model import Model
 
 
 def _both(specs, **kw):
@@ -101,16 +68,6 @@ def test_settling_is_detected_at_the_same_step():
     status = sims[1].st.status.to_numpy()
     assert np.all(status == SETTLED), status
     _same(sims)
-
-
-def _cage(x, y, speed=0.0):
-    """A free grain at (x, y) inside a ring of six clamped ones."""
-    ring = [[0.97 * np.cos(a), 0.97 * np.sin(a)] for a in np.arange(6) * np.pi / 3]
-    pts = np.array([[x, y], *ring])
-    vel = np.zeros((7, 2))
-    vel[0, 0] = speed
-    hold = np.array([0] + [CLAMP] * 6, np.int32)
-    return SystemSpec(pts, np.full(7, A, np.int32), Model(), velocities=vel, hold=hold)
 
 
 def test_divergence_is_caught_at_the_same_step_and_grain():

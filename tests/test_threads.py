@@ -3,59 +3,27 @@ fields loop's bits, run here on the CPU arch; tests/test_vulkan.py runs it on la
 
 import numpy as np
 import pytest
+from small_systems import cage as _cage
+from small_systems import cluster as _cluster
+from small_systems import strip as _strip
 
 from taigran.engine import (
     CAPPED,
-    CLAMP,
     DIVERGED,
-    HOLD_X,
-    LEFT_END,
     NONFINITE,
-    NOT_END,
     OVERLAP,
-    RIGHT_END,
     SETTLED,
     SettleCriteria,
     Simulation,
-    SystemSpec,
     make_engine,
     select,
 )
 from taigran.engine.threads import MAX_GRAINS as THREADS_MAX
 from taigran.engine.threads import ThreadSimulation
 from taigran.errors import InputError
-from taigran.lattice import Lattice
-from taigran.model import A, E, I, Model
+from taigran.model import Model
 
 FIELDS = ("steps", "status", "settle_step", "fail_step", "fail_grain", "fail_reason", "max_steps", "e_min", "e_fail")
-
-
-def _cluster(n, seed, model):
-    rng = np.random.default_rng(seed)
-    spread = 0.8 * np.sqrt(n)
-    pts = []
-    while len(pts) < n:
-        p = rng.uniform(-spread, spread, 2)
-        if all(np.linalg.norm(p - q) > 0.92 for q in pts):
-            pts.append(p)
-    types = rng.integers(0, 3, n).astype(np.int32)
-    hold = rng.choice([0, 0, 0, HOLD_X, CLAMP], n).astype(np.int32)
-    return SystemSpec(np.array(pts), types, model, velocities=rng.normal(0, 0.05, (n, 2)), hold=hold)
-
-
-def _strip(strain, interstitials=()):
-    lat = Lattice(6, 3)
-    x = lat.positions.copy()
-    x[:, 0] *= 1 + strain
-    types = np.where(lat.left | lat.right, E, A).astype(np.int32)
-    types[lat.interior[list(interstitials)]] = I
-    return SystemSpec(
-        x,
-        types,
-        Model(),
-        hold=np.where(lat.left | lat.right, HOLD_X, 0).astype(np.int32),
-        end=np.where(lat.left, LEFT_END, np.where(lat.right, RIGHT_END, NOT_END)).astype(np.int32),
-    )
 
 
 def _pair(specs, **kw):
@@ -106,7 +74,7 @@ def test_the_steps_per_launch_do_not_change_the_bits():
 def test_settling_and_the_step_cap_come_at_the_fields_loops_steps():
     # Two strips settle at different steps; the third is capped at a step that is no multiple of the
     # check interval nor of the steps per launch (the check runs there too).
-    specs = [_strip(-3e-4), _strip(-2e-4), _strip(-1e-4, interstitials=[2])]
+    specs = [_strip(-3e-4), _strip(-2e-4), _strip(-1e-4, [2])]
     sims = _pair(specs, dt=1e-2)
     for s in sims:
         s.set_step_cap([40_000, 40_000, 5_003])
@@ -117,15 +85,6 @@ def test_settling_and_the_step_cap_come_at_the_fields_loops_steps():
     assert sims[1].steps[2] == 5_003
     assert len(set(sims[1].st.settle_step.to_numpy()[:2])) == 2  # settled at different steps
     _same(*sims)
-
-
-def _cage(x, y, speed=0.0):
-    """A free grain at (x, y) inside a ring of six clamped ones."""
-    ring = [[0.97 * np.cos(a), 0.97 * np.sin(a)] for a in np.arange(6) * np.pi / 3]
-    vel = np.zeros((7, 2))
-    vel[0, 0] = speed
-    hold = np.array([0] + [CLAMP] * 6, np.int32)
-    return SystemSpec(np.array([[x, y], *ring]), np.full(7, A, np.int32), Model(), velocities=vel, hold=hold)
 
 
 def test_divergence_is_caught_at_the_fields_loops_step_and_grain():
