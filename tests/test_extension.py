@@ -64,6 +64,12 @@ SCRIPT = textwrap.dedent(
         "registers": taigran.Simulation([spec], dt=1e-2, registers=True),
         "grains": taigran.LargeSimulation([spec], dt=1e-2),
     }
+    from taigran.engine import pairs as pairs_kernel
+
+    for way in ("chunked", "listed"):  # the pairs kernel's two ways with its contacts
+        pairs_kernel.fills_chunks = lambda x, d, way=way: way == "chunked"
+        engines[f"pairs-{way}"] = taigran.Simulation([spec], dt=1e-2, kernel="pairs")
+        assert engines[f"pairs-{way}"].kernel_statics == (way == "chunked",)
     out = {"expected": expected(x).tolist()}
     for name, sim in engines.items():
         f0 = sim.forces()[0]
@@ -88,7 +94,7 @@ def test_extra_pair_term_runs_in_every_layout(tmp_path):
     assert p.returncode == 0, p.stderr[-3000:]
     out = json.loads(p.stdout.strip().splitlines()[-1])
     want = out["expected"]
-    for name in ("batched", "registers", "grains"):
+    for name in ("batched", "registers", "grains", "pairs-chunked", "pairs-listed"):
         r = out[name]
         got = r["force"]
         assert max(abs(a - b) for fa, fb in zip(got, want, strict=True) for a, b in zip(fa, fb, strict=True)) < 1e-14
@@ -98,4 +104,5 @@ def test_extra_pair_term_runs_in_every_layout(tmp_path):
         assert abs(r["energy"]) > 1e-3  # the term is really there
     # every layout steps the same bits
     assert out["batched"]["x"] == out["registers"]["x"] == out["grains"]["x"]
+    assert out["pairs-chunked"]["x"] == out["pairs-listed"]["x"] == out["batched"]["x"]
     assert out["fire"]["converged"] and out["fire"]["residual"] < 1e-10

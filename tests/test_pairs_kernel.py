@@ -1,4 +1,5 @@
-"""The pairs-in-lanes step kernel (``Simulation(kernel="pairs")``) agrees bit for bit with the register loop."""
+"""The pairs-in-lanes step kernel (``Simulation(kernel="pairs")``) agrees bit for bit with the register loop,
+both ways it uses its contact candidates (chunked, listed) and on both kinds of system (a lattice, clusters)."""
 
 import numpy as np
 import pytest
@@ -22,6 +23,13 @@ from taigran.model import Model
 # ---- the systems of tests/test_small.py
 def _both(specs, **kw):
     return [Simulation(specs, kernel=k, **kw) for k in ("registers", "pairs")]
+
+
+@pytest.fixture(params=["chunked", "listed"])
+def way(request, monkeypatch):
+    """Force the pairs kernel's way with its contacts, whatever the systems' order suggests."""
+    monkeypatch.setattr(pairs_kernel, "fills_chunks", lambda x, d: request.param == "chunked")
+    return request.param
 
 
 def _same(sims):
@@ -53,6 +61,19 @@ def test_pairs_kernel_is_bit_identical_on_small_batches(scheme, model):
         s.advance(700)
         s.advance(800)
     _same(sims)
+    assert sims[1].kernel_statics == (False,)  # random clusters: the listed way
+
+
+@pytest.mark.parametrize("scheme, model", [MODELS[0], MODELS[4]], ids=[MODEL_IDS[0], MODEL_IDS[4]])
+def test_the_chunked_way_is_bit_identical_on_clusters(scheme, model, monkeypatch):
+    # The order does not suit it (a row's candidates spread over its chunks): slower, the same bits.
+    monkeypatch.setattr(pairs_kernel, "fills_chunks", lambda x, d: True)
+    sims = _both([_cluster(15, seed, model) for seed in range(3)], dt=2e-3, scheme=scheme)
+    for s in sims:
+        s.advance(700)
+        s.advance(800)
+    assert sims[1].kernel_statics == (True,)
+    _same(sims)
 
 
 @pytest.mark.parametrize("n", [8, 20])
@@ -65,16 +86,46 @@ def test_pairs_kernel_is_bit_identical_at_other_sizes(n, scheme, model):
     _same(sims)
 
 
+@pytest.mark.parametrize("n", [8, 20])
+def test_the_chunked_way_at_other_sizes(n, monkeypatch):
+    # N = 8: fewer partners than one aligned reaction chunk; N = 20: row buffers longer than the padding
+    monkeypatch.setattr(pairs_kernel, "fills_chunks", lambda x, d: True)
+    sims = _both([_cluster(n, 11 + n, Model()), _cluster(n, 12 + n, Model())], dt=2e-3)
+    for s in sims:
+        s.advance(1200)
+    _same(sims)
+
+
 @pytest.mark.parametrize("scheme", ["gear5", "verlet"])
 def test_pairs_kernel_on_the_single_strip(scheme):
     sims = _both([_strip(-3e-4, [0, 3])], dt=1e-3, scheme=scheme)
+    assert sims[1].kernel_statics == (True,)  # the paper's strip in lattice order: the chunked way
     for s in sims:
         s.advance(3000)
     _same(sims)
     assert np.all(sims[1].st.status.to_numpy() == 0)
 
 
-def test_grains_flying_through_many_contacts_keep_the_bits():
+def test_the_listed_way_on_the_strip(monkeypatch):
+    monkeypatch.setattr(pairs_kernel, "fills_chunks", lambda x, d: False)
+    sims = _both([_strip(-3e-4, [0, 3]), _strip(2e-4)], dt=1e-3)
+    for s in sims:
+        s.advance(3000)
+    assert sims[1].kernel_statics == (False,)
+    _same(sims)
+
+
+def test_which_systems_fill_their_chunks():
+    lattice = _strip(0.0)
+    assert pairs_kernel.fills_chunks(lattice.positions, np.ones(lattice.n))
+    # the same grains, the even ones first: a grain's neighbours now sit about half the strip away
+    shuffled = lattice.positions[np.r_[0 : lattice.n : 2, 1 : lattice.n : 2]]
+    assert not pairs_kernel.fills_chunks(shuffled, np.ones(lattice.n))
+    apart = np.column_stack([np.arange(6) * 3.0, np.zeros(6)])  # no contacts at all: nothing to cost
+    assert pairs_kernel.fills_chunks(apart, np.ones(6))
+
+
+def test_grains_flying_through_many_contacts_keep_the_bits(way):
     # Fast grains in a loose cluster: contacts open and close all the time and every grain travels
     # many skins, so the candidate list is rebuilt inside the launch again and again.
     specs = [_cluster(12, seed, Model(), spread=3.0, speed=0.6) for seed in (5, 6)]
@@ -87,7 +138,7 @@ def test_grains_flying_through_many_contacts_keep_the_bits():
     assert moved > 20 * pairs_kernel.SKIN, moved
 
 
-def test_settling_is_detected_at_the_same_step():
+def test_settling_is_detected_at_the_same_step(way):
     sims = _both([_strip(-3e-4), _strip(-2e-4)], dt=1e-2)
     for s in sims:
         s.set_step_cap(40_000)
@@ -97,7 +148,7 @@ def test_settling_is_detected_at_the_same_step():
     _same(sims)
 
 
-def test_divergence_is_caught_at_the_same_step_and_grain():
+def test_divergence_is_caught_at_the_same_step_and_grain(way):
     # A runaway overlap, a non-finite position (no contact normal: the vector probe must fire) and a
     # system that runs on.
     specs = [_cage(0.0, 0.0, speed=8.0), _cage(0.97, 0.0), _cage(0.02, 0.01)]

@@ -69,6 +69,9 @@ class Simulation(Engine):
             raise InputError("kernel", kernel, f"'registers' with {why} (the {self.kernel} kernel is a CPU kernel)")
         self._kernel = _kernel_module(self.kernel or "registers")
         self._stride = _stride(self.B)
+        # Compile-time choices a kernel makes from the systems themselves (pairs: chunked or listed contacts).
+        statics = getattr(self._kernel, "statics", None) if self.registers else None
+        self.kernel_statics: tuple = statics(self) if statics else ()
         self._start(energy_guard)
 
     # The kernels are module functions of the State (below), not methods: an engine built on a
@@ -103,7 +106,7 @@ class Simulation(Engine):
                 self._check_every(s), s.force_tol, s.kinetic_tol, *self._energy_tols(s))  # fmt: skip
         if self.registers:
             self._kernel.advance(self.st, self.st.active, *args, self.overlap_limit, self.N, self.scheme,
-                                 self.binding, self.dashpot, self.events)  # fmt: skip
+                                 self.binding, self.dashpot, self.events, *self.kernel_statics)  # fmt: skip
         else:
             _advance(self.st, *args, self.overlap_limit, self.scheme, self.binding, self.dashpot)
 

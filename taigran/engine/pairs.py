@@ -3,37 +3,51 @@
 The register loop (:mod:`taigran.engine.registers`) visits each pair once, one at a time: a scalar
 sqrt and divide per pair, ~45 instructions, and a contact branch in every pair (taking it out of
 the row loop, into a candidate list, gained 23 %: its misses, inferred; this VM has no counters). Here each
-row i of the pair triangle (partners j > i) is computed in three passes:
+row i of the pair triangle (partners j > i) runs in vector lanes over j, as a plain loop whose trip
+count is a multiple of ``LANES`` (the positions are padded with ``PAD`` far-away dummy grains), which
+LLVM packs into 256-bit vectors: the sqrt and the divides of four pairs at once, branch-free
+(``ti.select``). Contacts come from a candidate list: every pair closer than its contact distance
+plus ``SKIN``, rebuilt whenever a grain has moved ``0.45 SKIN`` since it was built, so it holds every
+pair that can touch. The list is used in one of two ways, chosen once per engine from the systems'
+starting positions (:func:`statics`):
 
-1. lanes over j: distance, binding force and the force as if the pair did not touch, branch-free
-   (``ti.select``), as a plain loop whose trip count is a multiple of ``LANES`` (the positions are
-   padded with ``PAD`` far-away dummy grains), which LLVM packs into 256-bit vectors with no scalar
-   remainder: the sqrt and the divide of four pairs at once;
-2. the row's contact candidates (a list rebuilt whenever a grain has moved ``0.45 SKIN`` since it was
-   built, so it holds every pair that can touch): where the pair touches, the contact force and then
-   the binding, as ``pair_force`` adds them. Its two divides are spent only there (~20 of the strip's
-   105 pairs); the branch is taken for nearly every candidate, so it is predicted;
-3. grain i's sum in ascending j and the reactions onto its partners.
+* chunked (a lattice in its usual order, like the paper's strip, where a row's candidates are its
+  first few partners): the row's leading chunks of lanes, up to its last candidate, compute contact
+  and binding for every lane; the rest, binding only. Grain i's own sum then runs in ascending j and
+  its reactions onto its partners in aligned lanes (aligned so that each vector load meets one
+  earlier vector store: a load across two stores cannot be forwarded and stalls);
+* listed (any other order, e.g. a random cluster): the lanes compute the binding and the distances,
+  then the row's candidates, one by one, where the pair touches: the contact force and then the
+  binding, its two divides spent only there; then the sums, scalar.
 
-Every grain's force is thus summed in ``sums.pairs_once``'s order from the same pair forces, so the
-bits equal the register loop's (tests/test_pairs_kernel.py). The finiteness test after a step is one
-vector probe (``x * 0`` is NaN exactly where x is not finite); the grain is looked for only when it fires.
+Both sum every grain's force in ``sums.pairs_once``'s order from the same pair forces, so the bits
+equal the register loop's (tests/test_pairs_kernel.py, each way on both kinds of system). The
+finiteness test after a step is one vector probe (``x * 0`` is NaN exactly where x is not finite);
+the grain is looked for only when it fires.
 
 Measured on one strip, one core (2026-12-17, benchmarks/single_strip.py; Xeon with AVX-512, 2.6 GHz):
-Gear-5 2.45e6-2.48e6 steps/s, 1.37-1.39x the register loop; Verlet 1.34-1.38x. Of a step, in a
-profile (perf, cpu-clock): the lanes 34 %, the contacts 25 % (waiting on their divide, which queues
-behind the lanes'), the sums 17 %, predict, correct and the checks the rest. Tried and dropped, side
-by side in one process:
+see benchmarks/RESULTS.md section 7. Chunked against listed, side by side in one process (the same
+machine, loaded): one strip 1.07-1.10x (Gear-5), 1.13x (Verlet); a random 15-grain cluster forced to
+chunked 0.88x (its rows' candidates are spread, so nearly every lane pays three divides), hence the
+choice. Profile of the listed way (perf, cpu-clock): the lanes 34 %, the contacts 25 % (waiting on
+their divide, which queues behind the lanes'), the sums 17 %, predict, correct and the checks the
+rest. Tried and dropped, side by side in one process:
 the contact computed branch-free for every pair (0.86x the register loop: 3 divides a pair instead
 of ~1.4), lanes with the contact test as a branch inside the row (1.0x: the branch is missed),
-all rows' pair forces in one table before any sum (1.24x like the row buffers, but a 12 s compile),
+all rows' pair forces in one table before any sum (1.24x like the row buffers, but a 12 s compile;
+tried again with the aligned reactions: 0.80x the listed way, 13-15 s: Taichi's large local arrays),
 row i + 1's lanes interleaved with row i's sums (LLVM then vectorized the wrong loops: 0.8x), rows
-i and i + 1 in one stream of lanes (112 lane slots a step instead of 128: 1.0x, a 10 s compile).
+i and i + 1 in one stream of lanes (112 lane slots a step instead of 128: 1.0x, a 10 s compile);
+the reactions in lanes with the listed way (0.90x: unaligned, so loads across stores), a branch-free
+compaction of the touching candidates (0.82x), both ways in one kernel chosen at each rebuild (the
+same speeds, less 6 % on clusters, and 7.4 s cold compile instead of 4.4 s), the rows unrolled
+(1.02x, 16 s), the state padded to 16 grains (0.96x).
 Cold compile of one kernel: 3-6 s (registers: 2-4 s), measured on a fresh cache on the loaded machine.
 
 Not here: the event-aware step (``events``): use ``kernel="registers"``.
 """
 
+import numpy as np
 import taichi as ti
 
 from ..integrators import SCHEMES
@@ -126,6 +140,95 @@ def _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_
     return fx, fy
 
 
+@ti.func
+def _row_chunks(rx0, ry0, diam, skin, ca: ti.template(), N: ti.template()):
+    """``ca[i]``: how many leading chunks of ``LANES`` partners of row i hold every pair closer than contact + skin."""
+    for i in range(N):
+        last = 0
+        for j in range(i + 1, N):
+            if ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm() < 0.5 * (diam[i] + diam[j]) + skin:
+                last = j - i
+        ca[i] = (last + LANES - 1) // LANES
+
+
+@ti.func
+def _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x: ti.template(),
+                    fr_y: ti.template(), ca: ti.template(), N: ti.template(), NP: ti.template(), binding: ti.template(),
+                    dashpot: ti.template()):  # fmt: skip
+    """``_forces`` with each row's contacts in the lanes of its ``ca[i]`` leading chunks and the reactions in
+    aligned lanes (``fr_*``: row buffers of at least max(NP, RW) lanes); the same bits."""
+    # LLVM runs the reaction loop two vectors at a time: whole multiples of 2 LANES leave no scalar remainder
+    # (measured 1.04x the step against multiples of LANES)
+    RW = ti.static((N + 2 * LANES - 1) // (2 * LANES) * (2 * LANES))
+    rfx = ti.Vector.zero(float, RW)
+    rfy = ti.Vector.zero(float, RW)
+    fx = ti.Vector.zero(float, N)
+    fy = ti.Vector.zero(float, N)
+    for i in range(N):
+        xi, yi, vxi, vyi, di, ti_ = px[i], py[i], pvx[i], pvy[i], dp[i], gt[i]
+        k0, k1, k2 = kbb[ti_, 0], kbb[ti_, 1], kbb[ti_, 2]
+        na = ca[i] * LANES
+        # A. the leading chunks, where the candidates are: contact and binding, branch-free (every lane pays the
+        # contact's two divides; a lane that does not touch discards it)
+        for jj in range(na):
+            if True:
+                j = i + 1 + jj
+                rij = ti.Vector([xi - px[j], yi - py[j]])
+                dist = rij.norm()
+                z = ti.zero(rij)
+                reach = 0.5 * (di + dp[j])
+                dr1 = ti.Vector([vxi - pvx[j], vyi - pvy[j]])
+                c = engaged_contact_force(rij, dr1 * inv_dt, dist, reach, k_r, k_v, dashpot)
+                touch = dist < reach
+                f = ti.Vector([ti.select(touch, z.x + c.x, z.x), ti.select(touch, z.y + c.y, z.y)])
+                if ti.static(binding):
+                    g = gt[j]
+                    kb = ti.select(g == 0, k0, ti.select(g == 1, k1, k2))
+                    bf = binding_force(rij, dist, kb)
+                    bind = (kb != 0) & (dist < rc)
+                    f = ti.Vector([ti.select(bind, f.x + bf.x, f.x), ti.select(bind, f.y + bf.y, f.y)])
+                fr_x[j], fr_y[j] = f.x, f.y
+        # B. the rest: binding only
+        for jj in range(na, (N - 1 - i + PAD) // LANES * LANES):
+            if True:
+                j = i + 1 + jj
+                rij = ti.Vector([xi - px[j], yi - py[j]])
+                dist = rij.norm()
+                z = ti.zero(rij)
+                f = z
+                if ti.static(binding):
+                    g = gt[j]
+                    kb = ti.select(g == 0, k0, ti.select(g == 1, k1, k2))
+                    bf = binding_force(rij, dist, kb)
+                    bind = (kb != 0) & (dist < rc)
+                    f = ti.Vector([ti.select(bind, z.x + bf.x, z.x), ti.select(bind, z.y + bf.y, z.y)])
+                fr_x[j], fr_y[j] = f.x, f.y
+        if ti.static(len(EXTRA_TERMS) > 0):
+            for j in range(i + 1, N):
+                rij = ti.Vector([xi - px[j], yi - py[j]])
+                dist = rij.norm()
+                reach = 0.5 * (di + dp[j])
+                dr1 = ti.Vector([vxi - pvx[j], vyi - pvy[j]])
+                f = ti.Vector([fr_x[j], fr_y[j]])
+                for term in ti.static(EXTRA_TERMS):
+                    f += term[0](rij, dr1 * inv_dt, dist, reach, params)
+                fr_x[j], fr_y[j] = f.x, f.y
+        # grain i's own terms, ascending j, from the reactions of the rows before
+        ax, ay = rfx[i], rfy[i]
+        for j in range(i + 1, N):
+            ax += fr_x[j]
+            ay += fr_y[j]
+        fx[i], fy[i] = ax, ay
+        # the reactions in aligned lanes (x - (+0.0) is x: the lanes at j <= i subtract nothing)
+        c0 = (i + 1) // (2 * LANES) * (2 * LANES)
+        for cc in range(RW - c0):
+            q = c0 + cc
+            keep = q > i
+            rfx[q] -= ti.select(keep, fr_x[q], 0.0)
+            rfy[q] -= ti.select(keep, fr_y[q], 0.0)
+    return fx, fy
+
+
 @ti.kernel
 def advance(
     st: ti.template(),
@@ -145,8 +248,10 @@ def advance(
     binding: ti.template(),
     dashpot: ti.template(),
     events: ti.template(),
+    chunked: ti.template(),
 ):
-    """``registers.advance`` with the pair forces in vector lanes (same arguments, same bits; no ``events``)."""
+    """``registers.advance`` with the pair forces in vector lanes (its arguments and ``statics``; the same bits;
+    no ``events``)."""
     ti.static_assert(not events, "kernel 'pairs' has no event-aware step: use kernel 'registers'")
     gear = ti.static(SCHEMES[scheme].ORDER > 3)
     NP = ti.static(N + PAD)
@@ -184,7 +289,10 @@ def advance(
         for p, q in ti.static(ti.ndrange(3, 3)):
             kbb[p, q] = st.kbb[b, p, q]
         h2m = half_dt2 / mass
-        fr_x, fr_y = ti.Vector.zero(float, NP), ti.Vector.zero(float, NP)
+        NB = ti.static(max(NP, (N + 2 * LANES - 1) // (2 * LANES) * (2 * LANES)))  # the chunked way's reactions
+        fr_x, fr_y = ti.Vector.zero(float, NB), ti.Vector.zero(float, NB)
+        ca = ti.Vector.zero(ti.i32, N)
+        dp = ti.Vector([diam[q] for q in ti.static(range(N))] + [1.0 for q in ti.static(range(PAD))])
         br_x, br_y, dist_r = ti.Vector.zero(float, NP), ti.Vector.zero(float, NP), ti.Vector.zero(float, NP)
 
         cand = ti.Vector.zero(ti.i32, N * (N - 1) // 2)
@@ -211,12 +319,21 @@ def advance(
             if not (built and d2 < thr):
                 built = True
                 xb, yb = rx0, ry0
-                _candidates(rx0, ry0, diam, skin, cand, rs, N)
+                if ti.static(chunked):
+                    _row_chunks(rx0, ry0, diam, skin, ca, N)
+                else:
+                    _candidates(rx0, ry0, diam, skin, cand, rs, N)
             # positions padded with the dummy grains, for the lanes (the derivatives themselves stay N long)
             px = ti.Vector([rx0[q] for q in ti.static(range(N))] + [FAR * (q + 1) for q in ti.static(range(PAD))])
             py = ti.Vector([ry0[q] for q in ti.static(range(N))] + [-FAR for q in ti.static(range(PAD))])
-            fx, fy = _forces(px, py, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_x, fr_y, br_x, br_y,
-                             dist_r, cand, rs, N, NP, binding, dashpot)  # fmt: skip
+            if ti.static(chunked):
+                pvx = ti.Vector([rx1[q] for q in ti.static(range(N))] + [0.0 for q in ti.static(range(PAD))])
+                pvy = ti.Vector([ry1[q] for q in ti.static(range(N))] + [0.0 for q in ti.static(range(PAD))])
+                fx, fy = _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x, fr_y, ca, N,
+                                         NP, binding, dashpot)  # fmt: skip
+            else:
+                fx, fy = _forces(px, py, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_x, fr_y, br_x, br_y,
+                                 dist_r, cand, rs, N, NP, binding, dashpot)  # fmt: skip
             rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].correct(rx0, rx1, rx2, rx3, rx4, rx5, h2m, fx, freex, c0)
             ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].correct(ry0, ry1, ry2, ry3, ry4, ry5, h2m, fy, freey, c0)
             bad = -1
@@ -255,3 +372,27 @@ def advance(
             st.force[b, i] = ti.Vector([fx[i], fy[i]])
         st.status[b] = status
         st.steps[b] = steps
+
+
+def fills_chunks(positions: np.ndarray, diameters: np.ndarray) -> bool:
+    """Whether every row of the pair triangle has its contact candidates (closer than contact + ``SKIN``
+    of the smallest diameter) within no more leading chunks of ``LANES`` partners than it has candidates:
+    the test for the chunked way (a lattice in its usual order passes, a random cluster does not)."""
+    x = np.asarray(positions, dtype=float)
+    d = np.asarray(diameters, dtype=float)
+    n = len(x)
+    near = np.linalg.norm(x[:, None] - x[None], axis=-1) < 0.5 * (d[:, None] + d[None]) + SKIN * d.min()
+    for i in range(n - 1):
+        offsets = np.flatnonzero(near[i, i + 1 :]) + 1
+        if offsets.size and -(-offsets[-1] // LANES) > offsets.size:
+            return False
+    return True
+
+
+def statics(sim) -> tuple:
+    """The compile-time arguments ``advance`` takes after ``events``: (chunked,), chunked when every system of
+    ``sim`` passes :func:`fills_chunks` at its present positions. Either way gives the same bits; the choice
+    is kept for the engine's life (a system that later rearranges runs on, correctly, perhaps slower)."""
+    x = sim.st.r.to_numpy()[0]
+    diam = sim.st.diam.to_numpy()
+    return (all(fills_chunks(x[b], diam[b]) for b in range(sim.B)),)
