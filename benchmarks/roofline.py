@@ -173,6 +173,14 @@ COUNTS = {
     # per grain and step, the list's skin check (2 subtracts, 2 multiplies, 1 add, 1 into the sum) and the
     # finiteness probe (x * 0 + y * 0, 1 into the sum)
     "pairs_grain": PairCost(10, 0, 0),
+    # pairs' chunked way (a lattice in order: the strip), per lane of a row's leading chunks, whether it
+    # touches or not: reach (2), dr1 (2), dr1 * inv_dt (2), n (2 divides), k_r (reach - dist) (2), k_v v.n
+    # (5), mag * n (2), z + contact (2); the binding and z + bf as in "pairs_slot"
+    "pairs_chunk_contact": PairCost(17, 0, 2),
+    # the chunked way's sums: grain i's own terms (2 adds a real pair), the reactions in aligned lanes (2
+    # subtracts a lane, counted as the kernel runs them)
+    "pairs_own": PairCost(2, 0, 0),
+    "pairs_reaction_lane": PairCost(2, 0, 0),
     # grains, half sweep (grains.py): each listed pair once from an inner grain, every listed pair from a
     # boundary grain (one with a neighbour in another range); each visit's skip test rij (2), rij.rij (3)
     "half_visit": PairCost(5, 0, 0),
@@ -240,6 +248,27 @@ def lane_slots(n: int, lanes: int, pad: int) -> int:
     return sum((n - 1 - i + pad) // lanes * lanes for i in range(n))
 
 
+def chunk_lanes(sim, lanes: int, skin: float, system: int = 0) -> int:
+    """The chunked way's contact lanes a step at the present state: each row's leading chunks, up to its last
+    candidate (closer than contact + skin), as pairs._row_chunks counts them."""
+    x = sim.positions()[system]
+    diam = sim.st.diam.to_numpy()[system]
+    n = len(x)
+    near = np.linalg.norm(x[:, None] - x[None], axis=-1) < 0.5 * (diam[:, None] + diam[None]) + skin
+    total = 0
+    for i in range(n - 1):
+        offsets = np.flatnonzero(near[i, i + 1 :]) + 1
+        total += -(-int(offsets[-1]) // lanes) * lanes if offsets.size else 0
+    return total
+
+
+def reaction_lanes(n: int, lanes: int) -> int:
+    """The chunked way's aligned reaction lanes a step: row i from (i + 1) rounded down to 2 LANES up to N rounded
+    up to 2 LANES."""
+    width = -(-n // (2 * lanes)) * 2 * lanes
+    return sum(width - (i + 1) // (2 * lanes) * 2 * lanes for i in range(n))
+
+
 def half_sweep_visits(sim, system: int = 0) -> np.ndarray:
     """The (i, j) pairs the half sweep visits in one step: an inner grain its list above itself, a
     boundary grain its whole list (grains.LargeSimulation.sweep)."""
@@ -292,6 +321,10 @@ def small_cost(kernel: str, sim) -> tuple[StepCost, dict]:
         items = {"registers_pair": P, "bind": Pb, "registers_contact": C}
     elif kernel == "lanes":
         items = {"lanes_pair": P, "bind": Pb, "lanes_contact": C}
+    elif kernel == "pairs" and sim.kernel_statics[0]:  # the chunked way
+        skin = pk.SKIN * float(sim.st.diam.to_numpy()[0].min())
+        items = {"pairs_slot": lane_slots(N, pk.LANES, pk.PAD), "pairs_chunk_contact": chunk_lanes(sim, pk.LANES, skin),
+                 "pairs_own": P, "pairs_reaction_lane": reaction_lanes(N, pk.LANES), "pairs_grain": N}  # fmt: skip
     elif kernel == "pairs":
         items = {"pairs_slot": lane_slots(N, pk.LANES, pk.PAD), "pairs_candidate": c["candidates"],
                  "pairs_contact": C, "pairs_contact_bind": c["contacts_bind"], "pairs_sum": P,
@@ -324,7 +357,7 @@ def benchmarks(quick: bool, threads: int, log) -> list[dict]:
     lat = taigran.Lattice()
     # every kernel named: Simulation's own choice (batched.auto_kernel) follows the batch size
     cases = [("strip, registers", "registers", [strip], {"kernel": "registers"}),
-             ("strip, pairs", "pairs", [strip], {"kernel": "pairs"}),
+             ("strip, pairs (chunked)", "pairs", [strip], {"kernel": "pairs"}),
              ("strip, fields loop", "", [strip], {"registers": False}),
              ("256 strips, registers", "registers", [strip] * 256, {"kernel": "registers"}),
              ("256 strips, lanes", "lanes", [strip] * 256, {"kernel": "lanes"})]  # fmt: skip
