@@ -41,7 +41,12 @@ i and i + 1 in one stream of lanes (112 lane slots a step instead of 128: 1.0x, 
 the reactions in lanes with the listed way (0.90x: unaligned, so loads across stores), a branch-free
 compaction of the touching candidates (0.82x), both ways in one kernel chosen at each rebuild (the
 same speeds, less 6 % on clusters, and 7.4 s cold compile instead of 4.4 s), the rows unrolled
-(1.02x, 16 s), the state padded to 16 grains (0.96x).
+(1.02x, 16 s), the state padded to 16 grains (0.96x). On the chunked way: the own sum added chunk by
+chunk inside explicit lane loops (0.95x), each grain corrected and predicted as soon as its row is
+done, to overlap the integrator with the divides (0.65x: the state then lives in memory), the sums
+a row behind the lanes in a second buffer (0.94x), exact trip counts with a scalar remainder instead
+of dummy lanes (0.94x), tree reductions for the skin check and the probe (1.0x), x and y in one
+vector of 2N for the integrator (1.0x).
 Cold compile of one kernel: 3-6 s (registers: 2-4 s), measured on a fresh cache on the loaded machine.
 
 Not here: the event-aware step (``events``): use ``kernel="registers"``.
