@@ -129,6 +129,7 @@ def test_single_strip_quick(runs):
     assert set(res["steps_per_s"]) == {f"{s}/{k}" for s in ("gear5", "verlet") for k in ("registers", "pairs")}
     assert all(v > 0 for v in res["steps_per_s"].values())
     assert all(v > 0 for v in res["cold_compile_s"].values())
+    assert res["pairs_way"] == "chunked"  # the strip in lattice order
 
 
 def test_compare_revisions_quick(runs):
