@@ -177,6 +177,26 @@ def epoch() -> int:
     return _epoch
 
 
+@contextlib.contextmanager
+def without_cfg_pass():
+    """Kernels first compiled inside this block skip Taichi's CFG pass (``cfg_optimization``).
+
+    Taichi reads the setting when a kernel compiles (its first call with new template arguments), so a
+    call site can turn it off for one kernel. Measured 2026-12-17 (benchmarks/single_strip.py, one
+    core, interleaved runs): the register loop's and the pairs kernel's cold compiles 3-4x shorter
+    (2.2 -> 0.7 s, 4.0 -> 0.9 s for Gear-5), their run time the same within 2 %, the same bits; the
+    large-N engine (engine.grains) ran 1-7 % slower without it (benchmarks/large_scaling.py), so the
+    pass stays on everywhere else.
+    """
+    cfg = ti.lang.impl.current_cfg()
+    was = cfg.cfg_optimization
+    cfg.cfg_optimization = False
+    try:
+        yield
+    finally:
+        cfg.cfg_optimization = was
+
+
 def _quiet_init(arch, kwargs: dict) -> None:
     # ti.init prints "[Taichi] Starting on arch=..." to stdout, which would pollute piped output.
     with contextlib.redirect_stdout(io.StringIO()):

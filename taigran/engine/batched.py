@@ -102,8 +102,11 @@ class Simulation(Engine):
         args = (running.size, stride, int(n_steps), int(settle is not None),
                 self._check_every(s), s.force_tol, s.kinetic_tol, *self._energy_tols(s))  # fmt: skip
         if self.registers:
-            self._kernel.advance(self.st, self.st.active, *args, self.overlap_limit, self.N, self.scheme,
-                                 self.binding, self.dashpot, self.events)  # fmt: skip
+            # The register-layout kernels compile without Taichi's CFG pass: 3-4x faster, the same run
+            # time and bits (backend.without_cfg_pass; engine.lanes turns it off for itself too).
+            with backend.without_cfg_pass():
+                self._kernel.advance(self.st, self.st.active, *args, self.overlap_limit, self.N, self.scheme,
+                                     self.binding, self.dashpot, self.events)  # fmt: skip
         else:
             _advance(self.st, *args, self.overlap_limit, self.scheme, self.binding, self.dashpot)
 
