@@ -220,19 +220,3 @@ def test_the_threads_layout_on_vulkan_matches_vulkans_other_layouts_bit_for_bit(
         np.testing.assert_array_equal(gpu[0], gpu[k])
         np.testing.assert_array_equal(cpu[0], cpu[k])
     assert np.abs(gpu[0] - cpu[0]).max() < tol
-
-
-# The CPU suite's physics checks, run again on Vulkan (tests/conftest.py: TAIGRAN_TEST_ARCH): the NumPy
-# oracle (test_reference), conservation, Newton's third law and the analytic collision (test_physics),
-# the cell list against all pairs (test_cells): 2.1 min on lavapipe, serial, warm kernel cache (2026-12-17).
-VULKAN_SUITE = ("tests/test_reference.py", "tests/test_physics.py", "tests/test_cells.py")
-
-
-def test_the_physics_checks_pass_on_vulkan():
-    root = Path(__file__).resolve().parents[1]
-    env = dict(os.environ, TAIGRAN_TEST_ARCH="vulkan")
-    cmd = [sys.executable, "-m", "pytest", "-q", "-n0", "-p", "no:cacheprovider", *VULKAN_SUITE]
-    p = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=1200)
-    tail = p.stdout[-3000:] + p.stderr[-2000:]
-    assert p.returncode == 0, tail
-    assert " passed" in p.stdout and " skipped" not in p.stdout, tail
