@@ -26,3 +26,29 @@ if os.environ.get("TAIGRAN_TEST_ARCH", "cpu") != taigran.backend.actual_arch():
 def pytest_xdist_auto_num_workers(config):
     """``-n auto``: one worker per core, at most four (each holds its own Taichi runtime and kernels)."""
     return max(1, min(4, os.cpu_count() or 1))
+
+
+# The longest files first (cold kernel cache, 2026-12-17, two workers): ``--dist loadfile`` keeps a file
+# on one worker, so a long file handed out last runs alone at the end while the other worker idles.
+# pyproject's ``--no-loadscope-reorder`` makes xdist hand files out in this order (its default is by
+# number of tests). Files not named keep their alphabetical order, after these; tests within a file
+# keep theirs.
+SLOWEST_FIRST = (
+    "test_vulkan_physics.py",
+    "test_benchmarks.py",
+    "test_vulkan.py",
+    "test_robust.py",
+    "test_numerics.py",
+    "test_interrupts.py",
+    "test_large.py",
+    "test_reproduction.py",
+    "test_lanes.py",
+    "test_pairs_kernel.py",
+    "test_cells.py",
+    "test_threads.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: k for k, name in enumerate(SLOWEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
