@@ -80,6 +80,16 @@ def _candidates(rx0, ry0, diam, skin, cand: ti.template(), rs: ti.template(), N:
 
 
 @ti.func
+def _lane_binding(f, rij, dist, g, k0, k1, k2, rc):
+    """``f`` plus the binding where the pair binds, branch-free (``pair_force``'s order), and the binding itself;
+    ``g`` is the partner's type, ``k0..k2`` the row of ``kbb`` of grain i's."""
+    kb = ti.select(g == 0, k0, ti.select(g == 1, k1, k2))  # kbb[gt[i], gt[j]]
+    bf = binding_force(rij, dist, kb)
+    bind = (kb != 0) & (dist < rc)
+    return ti.Vector([ti.select(bind, f.x + bf.x, f.x), ti.select(bind, f.y + bf.y, f.y)]), bf
+
+
+@ti.func
 def _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_x: ti.template(), fr_y: ti.template(),
             br_x: ti.template(), br_y: ti.template(), dist_r: ti.template(), cand: ti.template(), rs: ti.template(),
             N: ti.template(), NP: ti.template(), binding: ti.template(), dashpot: ti.template()):  # fmt: skip
@@ -102,11 +112,7 @@ def _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_
                 z = ti.zero(rij)  # pair_force's start: rij * 0 (its zeros keep the signs of rij)
                 f = z
                 if ti.static(binding):
-                    g = gt[j]
-                    kb = ti.select(g == 0, k0, ti.select(g == 1, k1, k2))  # kbb[gt[i], gt[j]]
-                    bf = binding_force(rij, dist, kb)
-                    bind = (kb != 0) & (dist < rc)
-                    f = ti.Vector([ti.select(bind, z.x + bf.x, z.x), ti.select(bind, z.y + bf.y, z.y)])
+                    f, bf = _lane_binding(z, rij, dist, gt[j], k0, k1, k2, rc)
                     br_x[j], br_y[j] = bf.x, bf.y
                 fr_x[j], fr_y[j] = f.x, f.y
                 dist_r[j] = dist
@@ -187,11 +193,7 @@ def _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params,
                 touch = dist < reach
                 f = ti.Vector([ti.select(touch, z.x + c.x, z.x), ti.select(touch, z.y + c.y, z.y)])
                 if ti.static(binding):
-                    g = gt[j]
-                    kb = ti.select(g == 0, k0, ti.select(g == 1, k1, k2))
-                    bf = binding_force(rij, dist, kb)
-                    bind = (kb != 0) & (dist < rc)
-                    f = ti.Vector([ti.select(bind, f.x + bf.x, f.x), ti.select(bind, f.y + bf.y, f.y)])
+                    f, _ = _lane_binding(f, rij, dist, gt[j], k0, k1, k2, rc)
                 fr_x[j], fr_y[j] = f.x, f.y
         # B. the rest: binding only
         for jj in range(na, (N - 1 - i + PAD) // LANES * LANES):
@@ -202,11 +204,7 @@ def _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params,
                 z = ti.zero(rij)
                 f = z
                 if ti.static(binding):
-                    g = gt[j]
-                    kb = ti.select(g == 0, k0, ti.select(g == 1, k1, k2))
-                    bf = binding_force(rij, dist, kb)
-                    bind = (kb != 0) & (dist < rc)
-                    f = ti.Vector([ti.select(bind, z.x + bf.x, z.x), ti.select(bind, z.y + bf.y, z.y)])
+                    f, _ = _lane_binding(z, rij, dist, gt[j], k0, k1, k2, rc)
                 fr_x[j], fr_y[j] = f.x, f.y
         if ti.static(len(EXTRA_TERMS) > 0):
             for j in range(i + 1, N):
