@@ -248,18 +248,12 @@ def lane_slots(n: int, lanes: int, pad: int) -> int:
     return sum((n - 1 - i + pad) // lanes * lanes for i in range(n))
 
 
-def chunk_lanes(sim, lanes: int, skin: float, system: int = 0) -> int:
-    """The chunked way's contact lanes a step at the present state: each row's leading chunks, up to its last
-    candidate (closer than contact + skin), as pairs._row_chunks counts them."""
-    x = sim.positions()[system]
-    diam = sim.st.diam.to_numpy()[system]
-    n = len(x)
-    near = np.linalg.norm(x[:, None] - x[None], axis=-1) < 0.5 * (diam[:, None] + diam[None]) + skin
-    total = 0
-    for i in range(n - 1):
-        offsets = np.flatnonzero(near[i, i + 1 :]) + 1
-        total += -(-int(offsets[-1]) // lanes) * lanes if offsets.size else 0
-    return total
+def chunk_lanes(sim, system: int = 0) -> int:
+    """The chunked way's contact lanes a step at the present state: each row's leading chunks (pairs.row_chunks)."""
+    from taigran.engine import pairs as pk
+
+    chunks, _ = pk.row_chunks(sim.positions()[system], sim.st.diam.to_numpy()[system])
+    return int(chunks.sum()) * pk.LANES
 
 
 def reaction_lanes(n: int, lanes: int) -> int:
@@ -322,8 +316,7 @@ def small_cost(kernel: str, sim) -> tuple[StepCost, dict]:
     elif kernel == "lanes":
         items = {"lanes_pair": P, "bind": Pb, "lanes_contact": C}
     elif kernel == "pairs" and sim.kernel_statics[0]:  # the chunked way
-        skin = pk.SKIN * float(sim.st.diam.to_numpy()[0].min())
-        items = {"pairs_slot": lane_slots(N, pk.LANES, pk.PAD), "pairs_chunk_contact": chunk_lanes(sim, pk.LANES, skin),
+        items = {"pairs_slot": lane_slots(N, pk.LANES, pk.PAD), "pairs_chunk_contact": chunk_lanes(sim),
                  "pairs_own": P, "pairs_reaction_lane": reaction_lanes(N, pk.LANES), "pairs_grain": N}  # fmt: skip
     elif kernel == "pairs":
         items = {"pairs_slot": lane_slots(N, pk.LANES, pk.PAD), "pairs_candidate": c["candidates"],

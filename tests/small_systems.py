@@ -1,6 +1,8 @@
-"""Small systems the layout and kernel tests share: random clusters, the paper's strip, a caged grain."""
+"""Small systems the layout and kernel tests share: random clusters, the paper's strip, a caged grain; and the
+schemes and models they run (``cases``)."""
 
 import numpy as np
+import pytest
 
 from taigran.engine import CLAMP, HOLD_X, LEFT_END, NOT_END, RIGHT_END, SystemSpec
 from taigran.lattice import Lattice
@@ -46,3 +48,23 @@ def cage(x, y, speed=0.0):
     vel[0, 0] = speed
     hold = np.array([0] + [CLAMP] * 6, np.int32)
     return SystemSpec(pts, np.full(7, A, np.int32), Model(), velocities=vel, hold=hold)
+
+
+_CUTOFF_AND_B = Model(k1=2e-2, k2=1e-3, k_EE=0.0, b=(1, 2, 1), cutoff=2.5)
+# (scheme, model) by name: the paper's, no dashpot, contact only, a binding cutoff with per-type b
+CASES = {
+    "paper-gear5": ("gear5", Model()),
+    "paper-verlet": ("verlet", Model()),
+    "no-dashpot-gear5": ("gear5", Model(k_v=0.0)),
+    "contact-only-verlet": ("verlet", Model(k1=0.0, k2=0.0)),
+    "cutoff-and-b-gear5": ("gear5", _CUTOFF_AND_B),
+    "cutoff-and-b-verlet": ("verlet", _CUTOFF_AND_B),
+}
+
+# the cases every step kernel's bit-identity test runs
+EVERY = ("paper-gear5", "paper-verlet", "no-dashpot-gear5", "contact-only-verlet", "cutoff-and-b-gear5")
+
+
+def cases(*names: str) -> list:
+    """pytest parameters for ``"scheme, model"``: the named ``CASES``, their names as ids."""
+    return [pytest.param(*CASES[n], id=n) for n in names]

@@ -1,7 +1,7 @@
 """A new pair-force term, plugged in the documented way (``physics.pair.EXTRA_TERMS`` and
 ``Model.pair_params``), runs in every loop layout and in FIRE.
 
-The term is a test-only soft repulsion, U = k (R - r)^3 / 3 between grains closer than R = 1.5 D. It runs in a
+The term is a test-only soft repulsion (tests/soft_term.py), U = k (R - r)^3 / 3 within R = 1.5 D. It runs in a
 child process with its own kernel cache, so no kernel compiled here with the term leaks into
 the other tests (or they into it).
 """
@@ -12,37 +12,17 @@ import subprocess
 import sys
 import textwrap
 
+from soft_term import child_env
+
 SCRIPT = textwrap.dedent(
     """
     import json, sys
     import numpy as np
-    import taichi as ti
     import taigran
-    from dataclasses import dataclass
-    from taigran.physics import pair
+    import soft_term
+    from soft_term import RANGE, SOFT as K, SoftModel
 
-    K, RANGE = 3.0, 1.5
-
-    @ti.func
-    def soft_force(rij, vij, dist, reach, params):
-        f = ti.zero(rij)
-        if dist < params[1]:
-            f = params[0] * (params[1] - dist) ** 2 / dist * rij
-        return f
-
-    @ti.func
-    def soft_energy(dist, reach, params):
-        e = 0.0
-        if dist < params[1]:
-            e = params[0] * (params[1] - dist) ** 3 / 3
-        return e
-
-    pair.EXTRA_TERMS = ((soft_force, soft_energy),)
-
-    @dataclass(frozen=True)
-    class SoftModel(taigran.Model):
-        def pair_params(self):
-            return (K, RANGE, 0.0, 0.0)
+    soft_term.install()
 
     taigran.backend.init(arch="cpu", precision="f64")
     model = SoftModel(k1=0.0, k2=0.0, k_v=0.0, cutoff=2.5)
@@ -87,8 +67,8 @@ SCRIPT = textwrap.dedent(
 
 
 def test_extra_pair_term_runs_in_every_layout(tmp_path):
-    env = {**os.environ, "TAIGRAN_CACHE_DIR": str(tmp_path / "ticache")}
-    script = tmp_path / "soft_term.py"  # Taichi reads a ti.func's source from its file
+    env = child_env({**os.environ, "TAIGRAN_CACHE_DIR": str(tmp_path / "ticache")})
+    script = tmp_path / "extension_child.py"  # not soft_term.py: the child imports that one
     script.write_text(SCRIPT)
     p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]

@@ -7,9 +7,11 @@ import textwrap
 
 import numpy as np
 import pytest
+from small_systems import EVERY, cases
 from small_systems import cage as _cage
 from small_systems import cluster as _cluster
 from small_systems import strip as _strip
+from soft_term import child_env
 
 from taigran import backend
 from taigran.engine import (
@@ -25,7 +27,6 @@ from taigran.engine import (
 )
 from taigran.engine.batched import auto_kernel
 from taigran.errors import InputError
-from taigran.model import Model
 from taigran.protocols.settle import layout_of
 
 COUNTERS = ("steps", "status", "max_steps", "settle_step", "fail_step", "fail_grain", "fail_reason", "e_min", "e_fail")
@@ -64,19 +65,7 @@ def _advance(sims, *args, **kw):
         s.advance(*args, **kw)
 
 
-@pytest.mark.parametrize(
-    "scheme, model",
-    [
-        ("gear5", Model()),
-        ("verlet", Model()),
-        ("gear5", Model(k_v=0.0)),
-        ("verlet", Model(k1=0.0, k2=0.0)),
-        ("gear5", Model(k1=2e-2, k2=1e-3, k_EE=0.0, b=(1, 2, 1), cutoff=2.5)),
-        ("verlet", Model(k1=2e-2, k2=1e-3, k_EE=0.0, b=(1, 2, 1), cutoff=2.5)),
-    ],
-    ids=["paper-gear5", "paper-verlet", "no-dashpot-gear5", "contact-only-verlet", "cutoff-and-b-gear5",
-         "cutoff-and-b-verlet"],
-)  # fmt: skip
+@pytest.mark.parametrize("scheme, model", cases(*EVERY, "cutoff-and-b-verlet"))
 def test_lanes_are_bit_identical_to_the_register_loop(scheme, model):
     # 13 systems: a full group of 8 and one of 5 with 3 padding lanes; held grains, a dt per system
     specs = [_cluster(14, seed, model) for seed in range(13)]
@@ -162,34 +151,12 @@ EXTENSION = textwrap.dedent(
     """
     import sys
     import numpy as np
-    import taichi as ti
     import taigran
-    from dataclasses import dataclass
     from taigran.engine import SettleCriteria
-    from taigran.physics import pair
+    import soft_term
+    from soft_term import SoftModel
 
-    @ti.func
-    def soft_force(rij, vij, dist, reach, params):
-        f = ti.zero(rij)
-        if dist < params[1]:
-            f = params[0] * (params[1] - dist) ** 2 / dist * rij
-        return f
-
-    @ti.func
-    def soft_energy(dist, reach, params):
-        e = 0.0
-        if dist < params[1]:
-            e = params[0] * (params[1] - dist) ** 3 / 3
-        return e
-
-    pair.EXTRA_TERMS = ((soft_force, soft_energy),)
-
-    @dataclass(frozen=True)
-    class SoftModel(taigran.Model):
-        soft: float = 3.0
-
-        def pair_params(self):
-            return (self.soft, 1.5, 0.0, 0.0)
+    soft_term.install()
 
     taigran.backend.init(arch="cpu", precision="f64")
     rng = np.random.default_rng(5)
@@ -212,8 +179,8 @@ EXTENSION = textwrap.dedent(
 def test_an_extension_term_runs_in_the_lanes_too(tmp_path):
     # the documented extension (physics.pair.EXTRA_TERMS; tests/test_extension.py), in a child process
     # with its own kernel cache: each lane calls the term's own (branching) code
-    env = {**os.environ, "TAIGRAN_CACHE_DIR": str(tmp_path / "ticache")}
-    script = tmp_path / "soft_term_lanes.py"  # Taichi reads a ti.func's source from its file
+    env = child_env({**os.environ, "TAIGRAN_CACHE_DIR": str(tmp_path / "ticache")})
+    script = tmp_path / "soft_term_lanes.py"
     script.write_text(EXTENSION)
     p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]

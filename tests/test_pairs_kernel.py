@@ -3,6 +3,7 @@ both ways it uses its contact candidates (chunked, listed) and on both kinds of 
 
 import numpy as np
 import pytest
+from small_systems import EVERY, cases
 from small_systems import cage as _cage
 from small_systems import cluster as _cluster
 from small_systems import strip as _strip
@@ -41,17 +42,7 @@ def _same(sims):
         np.testing.assert_array_equal(getattr(ref.st, name).to_numpy(), getattr(fast.st, name).to_numpy(), name)
 
 
-MODELS = [
-    ("gear5", Model()),
-    ("verlet", Model()),
-    ("gear5", Model(k_v=0.0)),
-    ("verlet", Model(k1=0.0, k2=0.0)),
-    ("gear5", Model(k1=2e-2, k2=1e-3, k_EE=0.0, b=(1, 2, 1), cutoff=2.5)),
-]
-MODEL_IDS = ["paper-gear5", "paper-verlet", "no-dashpot-gear5", "contact-only-verlet", "cutoff-and-b-gear5"]
-
-
-@pytest.mark.parametrize("scheme, model", MODELS, ids=MODEL_IDS)
+@pytest.mark.parametrize("scheme, model", cases(*EVERY))
 def test_pairs_kernel_is_bit_identical_on_small_batches(scheme, model):
     # 15 grains, three systems with held coordinates, advanced in two launches (the candidate list is
     # rebuilt at each launch's start)
@@ -64,7 +55,7 @@ def test_pairs_kernel_is_bit_identical_on_small_batches(scheme, model):
     assert sims[1].kernel_statics == (False,)  # random clusters: the listed way
 
 
-@pytest.mark.parametrize("scheme, model", [MODELS[0], MODELS[4]], ids=[MODEL_IDS[0], MODEL_IDS[4]])
+@pytest.mark.parametrize("scheme, model", cases("paper-gear5", "cutoff-and-b-gear5"))
 def test_the_chunked_way_is_bit_identical_on_clusters(scheme, model, monkeypatch):
     # The order does not suit it (a row's candidates spread over its chunks): slower, the same bits.
     monkeypatch.setattr(pairs_kernel, "fills_chunks", lambda x, d: True)
@@ -77,7 +68,7 @@ def test_the_chunked_way_is_bit_identical_on_clusters(scheme, model, monkeypatch
 
 
 @pytest.mark.parametrize("n", [8, 20])
-@pytest.mark.parametrize("scheme, model", [MODELS[0], MODELS[3]], ids=[MODEL_IDS[0], MODEL_IDS[3]])
+@pytest.mark.parametrize("scheme, model", cases("paper-gear5", "contact-only-verlet"))
 def test_pairs_kernel_is_bit_identical_at_other_sizes(n, scheme, model):
     # N = 8: rows shorter than a chunk of lanes; N = 20: the register layout's largest systems
     sims = _both([_cluster(n, 11 + n, model), _cluster(n, 12 + n, model)], dt=2e-3, scheme=scheme)

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from small_systems import EVERY, cases
 from small_systems import cage as _cage
 from small_systems import cluster as _cluster
 from small_systems import strip as _strip
@@ -31,17 +32,7 @@ def _same(sims):
         np.testing.assert_array_equal(getattr(general.st, name).to_numpy(), getattr(fast.st, name).to_numpy(), name)
 
 
-@pytest.mark.parametrize(
-    "scheme, model",
-    [
-        ("gear5", Model()),
-        ("verlet", Model()),
-        ("gear5", Model(k_v=0.0)),
-        ("verlet", Model(k1=0.0, k2=0.0)),
-        ("gear5", Model(k1=2e-2, k2=1e-3, k_EE=0.0, b=(1, 2, 1), cutoff=2.5)),
-    ],
-    ids=["paper-gear5", "paper-verlet", "no-dashpot-gear5", "contact-only-verlet", "cutoff-and-b-gear5"],
-)
+@pytest.mark.parametrize("scheme, model", cases(*EVERY))
 def test_register_loop_is_bit_identical_to_the_general_loop(scheme, model):
     specs = [_cluster(14, seed, model) for seed in range(3)]
     sims = _both(specs, dt=2e-3, scheme=scheme)

@@ -4,6 +4,7 @@ fields loop's bits, run here on the CPU arch; tests/test_vulkan.py runs it on la
 import numpy as np
 import pytest
 from small_systems import cage as _cage
+from small_systems import cases
 from small_systems import cluster as _cluster
 from small_systems import strip as _strip
 
@@ -42,14 +43,7 @@ def _same(fields, threads):
 
 
 @pytest.mark.parametrize(
-    "scheme, model",
-    [
-        ("gear5", Model()),
-        ("verlet", Model()),
-        ("gear5", Model(k_v=0.0)),
-        ("gear5", Model(k1=2e-2, k2=1e-3, k_EE=0.0, b=(1, 2, 1), cutoff=2.5)),
-    ],
-    ids=["paper-gear5", "paper-verlet", "no-dashpot-gear5", "cutoff-and-b-gear5"],
+    "scheme, model", cases("paper-gear5", "paper-verlet", "no-dashpot-gear5", "cutoff-and-b-gear5")
 )
 def test_threads_layout_is_bit_identical_to_the_fields_loop(scheme, model):
     # Chunks that are no multiple of the steps per launch: the last launch of each runs part-empty.

@@ -19,7 +19,7 @@ from ..integrators import SCHEMES
 from ..physics.sums import gather_all
 from . import registers as register_layout  # (``registers`` is also Simulation's argument)
 from .base import Engine
-from .checks import add_grain_terms, add_pair_check, add_pair_terms, add_quiet, after_step, judge, next_step, not_finite
+from .checks import add_grain_terms, add_pair_terms, after_step, check_fields, next_step, not_finite
 from .lanes import NARROW
 from .state import load_derivatives, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
@@ -194,20 +194,7 @@ def _advance(st: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i6
                     bad = i
             steps, status, due = after_step(st, b, status, steps, bad, check_every, cap)
             if due:
-                worst, worst_i = 0.0, -1
-                res, ke, pe = 0.0, 0.0, 0.0
-                for i in range(st.N):
-                    for j in range(i + 1, st.N):
-                        reach = 0.5 * (st.diam[b, i] + st.diam[b, j])
-                        kbb = 0.0
-                        if ti.static(binding):
-                            kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
-                        dist = (st.r[0, b, i] - st.r[0, b, j]).norm()
-                        pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, st.k_r[b],
-                                                            st.pair_params[b], binding)  # fmt: skip
-                    res, ke = add_quiet(res, ke, st.force[b, i], st.free[b, i], st.r[1, b, i], inv_dt, st.mass[b, i])
-                status = judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol,
-                               guard, rise)  # fmt: skip
+                status = check_fields(st, b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise, binding)
         st.status[b] = status
         st.steps[b] = steps
 

@@ -114,6 +114,27 @@ def judge(st: ti.template(), b, status, steps, worst, worst_i, overlap_limit, se
 
 
 @ti.func
+def check_fields(st: ti.template(), b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise,
+                 binding: ti.template()):  # fmt: skip
+    """The periodic check of system b from the State's fields (the fields loop and the GPU threads layout):
+    every pair's energy and overlap, every grain's residual and kinetic energy, then ``judge``."""
+    inv_dt, rc = 1.0 / st.dt[b], st.rc[b]
+    worst, worst_i = 0.0, -1
+    res, ke, pe = 0.0, 0.0, 0.0
+    for i in range(st.N):
+        for j in range(i + 1, st.N):
+            reach = 0.5 * (st.diam[b, i] + st.diam[b, j])
+            kbb = 0.0
+            if ti.static(binding):
+                kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
+            dist = (st.r[0, b, i] - st.r[0, b, j]).norm()
+            pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, st.k_r[b],
+                                                st.pair_params[b], binding)  # fmt: skip
+        res, ke = add_quiet(res, ke, st.force[b, i], st.free[b, i], st.r[1, b, i], inv_dt, st.mass[b, i])
+    return judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol, guard, rise)
+
+
+@ti.func
 def add_grain_terms(st: ti.template(), b, i, f, inv_dt, ke, res, fl, fr):
     """Fold grain i (force f) into the diagnostics: kinetic energy, residual, end-column x-forces."""
     v = st.r[1, b, i] * inv_dt

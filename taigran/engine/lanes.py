@@ -97,6 +97,15 @@ def advance(st, active, n_active, stride, n_steps, settle, check_every, f_tol, k
 
 
 @ti.func
+def _keep_unless(on, q, a0, a1, a2, a3, a4, a5, r0: ti.template(), r1: ti.template(), r2: ti.template(),
+                 r3: ti.template(), r4: ti.template(), r5: ti.template(), gear: ti.template()):  # fmt: skip
+    """``r_n[q] = a_n`` where the lane steps (``on``); a lane that does not step keeps its state (r3..r5: Gear only)."""
+    r0[q], r1[q], r2[q] = ti.select(on, a0, r0[q]), ti.select(on, a1, r1[q]), ti.select(on, a2, r2[q])
+    if ti.static(gear):
+        r3[q], r4[q], r5[q] = ti.select(on, a3, r3[q]), ti.select(on, a4, r4[q]), ti.select(on, a5, r5[q])
+
+
+@ti.func
 def _pair_lanes(st: ti.template(), L: ti.template(), i, j, N: ti.template(), bs: ti.template(), px: ti.template(),
                 py: ti.template(), pd: ti.template(), kbp: ti.template(), rc: ti.template(), k_r: ti.template(),
                 k_v: ti.template(), r1x: ti.template(), r1y: ti.template(), diam: ti.template(),
@@ -237,29 +246,9 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                     q = i * L + lane
                     on = go[lane] != 0
                     a0, a1, a2, a3, a4, a5 = SCHEMES[scheme].predict(r0x[q], r1x[q], r2x[q], r3x[q], r4x[q], r5x[q])
-                    r0x[q], r1x[q], r2x[q] = (
-                        ti.select(on, a0, r0x[q]),
-                        ti.select(on, a1, r1x[q]),
-                        ti.select(on, a2, r2x[q]),
-                    )
-                    if ti.static(gear):
-                        r3x[q], r4x[q], r5x[q] = (
-                            ti.select(on, a3, r3x[q]),
-                            ti.select(on, a4, r4x[q]),
-                            ti.select(on, a5, r5x[q]),
-                        )
+                    _keep_unless(on, q, a0, a1, a2, a3, a4, a5, r0x, r1x, r2x, r3x, r4x, r5x, gear)
                     a0, a1, a2, a3, a4, a5 = SCHEMES[scheme].predict(r0y[q], r1y[q], r2y[q], r3y[q], r4y[q], r5y[q])
-                    r0y[q], r1y[q], r2y[q] = (
-                        ti.select(on, a0, r0y[q]),
-                        ti.select(on, a1, r1y[q]),
-                        ti.select(on, a2, r2y[q]),
-                    )
-                    if ti.static(gear):
-                        r3y[q], r4y[q], r5y[q] = (
-                            ti.select(on, a3, r3y[q]),
-                            ti.select(on, a4, r4y[q]),
-                            ti.select(on, a5, r5y[q]),
-                        )
+                    _keep_unless(on, q, a0, a1, a2, a3, a4, a5, r0y, r1y, r2y, r3y, r4y, r5y, gear)
                     nfx[q] = 0.0
                     nfy[q] = 0.0
             # ---- forces: sums.pairs_once lane by lane, each pair once with its reaction, the same order.
@@ -311,27 +300,8 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                     b0, b1, b2, b3, b4, b5 = SCHEMES[scheme].correct(
                         r0y[q], r1y[q], r2y[q], r3y[q], r4y[q], r5y[q], h2m[q], nfy[q], freey[q], c0[lane]
                     )
-                    r0x[q], r1x[q], r2x[q] = (
-                        ti.select(on, a0, r0x[q]),
-                        ti.select(on, a1, r1x[q]),
-                        ti.select(on, a2, r2x[q]),
-                    )
-                    r0y[q], r1y[q], r2y[q] = (
-                        ti.select(on, b0, r0y[q]),
-                        ti.select(on, b1, r1y[q]),
-                        ti.select(on, b2, r2y[q]),
-                    )
-                    if ti.static(gear):
-                        r3x[q], r4x[q], r5x[q] = (
-                            ti.select(on, a3, r3x[q]),
-                            ti.select(on, a4, r4x[q]),
-                            ti.select(on, a5, r5x[q]),
-                        )
-                        r3y[q], r4y[q], r5y[q] = (
-                            ti.select(on, b3, r3y[q]),
-                            ti.select(on, b4, r4y[q]),
-                            ti.select(on, b5, r5y[q]),
-                        )
+                    _keep_unless(on, q, a0, a1, a2, a3, a4, a5, r0x, r1x, r2x, r3x, r4x, r5x, gear)
+                    _keep_unless(on, q, b0, b1, b2, b3, b4, b5, r0y, r1y, r2y, r3y, r4y, r5y, gear)
                     fx[q] = ti.select(on, nfx[q], fx[q])
                     fy[q] = ti.select(on, nfy[q], fy[q])
                     nf = ti.math.isnan(a0) | ti.math.isinf(a0) | ti.math.isnan(b0) | ti.math.isinf(b0)

@@ -377,19 +377,24 @@ def advance(
         st.steps[b] = steps
 
 
-def fills_chunks(positions: np.ndarray, diameters: np.ndarray) -> bool:
-    """Whether every row of the pair triangle has its contact candidates (closer than contact + ``SKIN``
-    of the smallest diameter) within no more leading chunks of ``LANES`` partners than it has candidates:
-    the test for the chunked way (a lattice in its usual order passes, a random cluster does not)."""
+def row_chunks(positions: np.ndarray, diameters: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row i of the pair triangle: the leading chunks of ``LANES`` partners that hold its contact candidates
+    (closer than contact + ``SKIN`` of the smallest diameter), as ``_row_chunks`` counts them, and how many
+    candidates it has."""
     x = np.asarray(positions, dtype=float)
     d = np.asarray(diameters, dtype=float)
-    n = len(x)
     near = np.linalg.norm(x[:, None] - x[None], axis=-1) < 0.5 * (d[:, None] + d[None]) + SKIN * d.min()
-    for i in range(n - 1):
-        offsets = np.flatnonzero(near[i, i + 1 :]) + 1
-        if offsets.size and -(-offsets[-1] // LANES) > offsets.size:
-            return False
-    return True
+    near = np.triu(near, 1)
+    offsets = np.arange(len(x))[None, :] - np.arange(len(x))[:, None]
+    last = np.where(near, offsets, 0).max(axis=1, initial=0)
+    return -(-last // LANES), near.sum(axis=1)
+
+
+def fills_chunks(positions: np.ndarray, diameters: np.ndarray) -> bool:
+    """Whether every row's candidates lie within no more leading chunks than it has candidates (``row_chunks``):
+    the test for the chunked way (a lattice in its usual order passes, a random cluster does not)."""
+    chunks, candidates = row_chunks(positions, diameters)
+    return bool((chunks <= candidates).all())
 
 
 def statics(sim) -> tuple:

@@ -23,7 +23,7 @@ from ..errors import InputError
 from ..integrators import SCHEMES
 from ..physics.sums import gather_all
 from .batched import LAVAPIPE_LOOP_BUDGET, Simulation
-from .checks import add_pair_check, add_quiet, after_step, judge, next_step, not_finite
+from .checks import after_step, check_fields, next_step, not_finite
 from .state import load_derivatives, pooled, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
@@ -148,22 +148,7 @@ def _finish_step(st: ti.template(), tf: ti.template(), b, n_steps, check_every, 
     if go:
         steps, status, due = after_step(st, b, status, steps, st.bad[b], check_every, cap)
         st.bad[b] = -1  # as the fields loop leaves it
-    inv_dt = 1.0 / st.dt[b]
-    rc = st.rc[b]
     if due:
-        worst, worst_i = 0.0, -1
-        res, ke, pe = 0.0, 0.0, 0.0
-        for i in range(st.N):
-            for j in range(i + 1, st.N):
-                reach = 0.5 * (st.diam[b, i] + st.diam[b, j])
-                kbb = 0.0
-                if ti.static(binding):
-                    kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
-                dist = (st.r[0, b, i] - st.r[0, b, j]).norm()
-                pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, st.k_r[b],
-                                                    st.pair_params[b], binding)  # fmt: skip
-            res, ke = add_quiet(res, ke, st.force[b, i], st.free[b, i], st.r[1, b, i], inv_dt, st.mass[b, i])
-        status = judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol,
-                       guard, rise)  # fmt: skip
+        status = check_fields(st, b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise, binding)
     st.status[b] = status
     st.steps[b] = steps
