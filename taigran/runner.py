@@ -8,6 +8,7 @@ import re
 import sys
 import tempfile
 import time
+import tomllib
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -722,9 +723,7 @@ def load_checkpoint(folder: Path) -> tuple[Scene, dict]:
     if not results.is_file() and not ckpt.is_file():
         raise InputError("--resume", str(folder), f"a folder written by an interrupted run (no {RESULTS} here)")
     if not ckpt.is_file():
-        raise InputError(
-            "--resume", str(folder), "an interrupted run's folder: this one has no checkpoint (it finished)"
-        )
+        raise InputError("--resume", str(folder), _no_checkpoint(folder))
     data = None
     if results.is_file():
         try:
@@ -766,16 +765,70 @@ def load_checkpoint(folder: Path) -> tuple[Scene, dict]:
     if io.sha256_text(stored) != stored_hash:
         raise InputError("--resume", str(ckpt), "a checkpoint whose scene matches its hash: it is damaged")
     ck_scene = scene_from_dict(json.loads(stored), str(ckpt))
+    _check_scene_toml(folder, ck_scene)
     if data is None:
         return ck_scene, checkpoint
     scene = scene_from_dict(data["scene"], str(results))
-    canon = lambda sc: json.loads(io.canonical_json(sc.to_dict()))  # noqa: E731
-    diff = scene_differences(canon(scene), canon(ck_scene))
+    diff = scene_differences(_canonical(scene), _canonical(ck_scene))
     if diff:
-        shown = ", ".join(diff[:12]) + (f" and {len(diff) - 12} more" if len(diff) > 12 else "")
         raise InputError(
             "--resume",
             str(folder),
-            f"a folder whose {RESULTS} has the scene its {CHECKPOINT} was made with; they differ at {shown}",
+            f"a folder whose {RESULTS} has the scene its {CHECKPOINT} was made with; they differ at {_keys(diff)}",
         )
     return ck_scene, checkpoint
+
+
+def _canonical(scene: Scene) -> dict:
+    return json.loads(io.canonical_json(scene.to_dict()))
+
+
+def _keys(diff: list[str]) -> str:
+    return ", ".join(diff[:12]) + (f" and {len(diff) - 12} more" if len(diff) > 12 else "")
+
+
+def _no_checkpoint(folder: Path) -> str:
+    """Why a folder without checkpoint.npz cannot be resumed, as results.json tells it."""
+    rerun = f"python -m taigran.scene {folder / SCENE_TOML} --out NEW_DIR" if (folder / SCENE_TOML).is_file() else None
+    try:
+        data = json.loads((folder / RESULTS).read_text())
+        complete = data.get("complete", True) is not False
+    except (OSError, ValueError, AttributeError) as exc:
+        why = f"its {RESULTS} cannot be read ({exc}) and it has no {CHECKPOINT} to resume from"
+        return f"a folder written by an interrupted run: {why}" + (f"; rerun the scene without --resume: {rerun}"
+                                                                    if rerun else "")  # fmt: skip
+    if complete:
+        return "an interrupted run's folder: this one has no checkpoint (it finished)"
+    # results.json says the run was stopped, but the state to go on from is gone: say so, not "it finished"
+    how = f"{rerun} (or --out {folder} --force to replace this folder)" if rerun else "with a new --out or --force"
+    return (
+        f"a folder an interrupted run can be resumed from: its {RESULTS} says the run did not finish "
+        f"(complete: false), but its {CHECKPOINT} is missing, so it cannot be resumed; rerun the scene "
+        f"without --resume: {how}"
+    )
+
+
+def _check_scene_toml(folder: Path, ck_scene: Scene) -> None:
+    """Refuse a resume whose scene.toml was edited after the run wrote it: a resume continues the scene
+    the checkpoint was made with, so the edit would be silently reverted (scene.toml rewritten)."""
+    path = folder / SCENE_TOML
+    if not path.is_file():
+        return  # a run killed before writing it, or removed by hand: the resume writes it again
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise InputError(
+            "--resume", str(path), f"the scene the interrupted run wrote, readable ({exc}): it was edited or damaged"
+        ) from None
+    edited = _canonical(scene_from_dict(data, str(path)))
+    wrote = _canonical(ck_scene)
+    for d in (edited, wrote):  # written empty on purpose (a rerun of the file makes a new folder)
+        d.get("output", {}).pop("dir", None)
+    diff = scene_differences(edited, wrote)
+    if diff:
+        raise InputError(
+            "--resume",
+            str(path),
+            f"the scene its run was started with ({CHECKPOINT}'s); it was edited at {_keys(diff)}: a resume continues "
+            "the run as it was started (to run the edited scene, run the file without --resume, with a new --out)",
+        )

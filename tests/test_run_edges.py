@@ -1,0 +1,118 @@
+"""Rough edges of a scene run's outputs, resume and progress (issue 25): an optional file (a plot) that
+cannot be written is a warning, not lost results; one fallback folder, none left empty; an edited
+scene.toml or a deleted checkpoint refused on --resume, saying what is true; progress that goes on
+through periodic checkpoints and holds its pipe rate through many short stages."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from test_interrupts import FakeClock, FakeStepper
+
+from taigran import interrupts, io, protocols, run, runner, scene
+from taigran.config import ProtocolSection, scene_from_dict
+from taigran.errors import InputError
+from taigran.run import announce, drive
+
+REPO = Path(__file__).resolve().parent.parent
+ENV = {
+    **os.environ,
+    "TAIGRAN_CACHE_DIR": os.environ.get("TAIGRAN_CACHE_DIR", str(REPO / ".ticache")),
+    "TI_SKIP_VERSION_CHECK": "ON",
+    "PYTHONPATH": os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])]),
+}
+SECONDS = re.compile(r", ([\d.]+) s")
+
+
+# ------------------------------------------------------------------ a protocol that steps a counter
+@dataclass
+class CountSection(ProtocolSection):
+    kind: str = "count"
+    steps: int = 3000  # steps of the one stage
+    stop: bool = False  # interrupted (with a checkpoint) unless resumed
+
+
+@dataclass
+class CountResult:
+    steps: int
+
+    def to_dict(self):
+        return asdict(self)
+
+    def summary(self):
+        return f"{self.steps} steps"
+
+    def write(self, out_dir, sc):
+        io.write_csv(out_dir / "count.csv", {"steps": [self.steps]})
+
+
+CLOCK = FakeClock()  # the fake time of the counting runs: every step costs 2 ms of it
+
+
+def _run_count(sc, observers=None, resume=None):
+    if sc.protocol.stop and resume is None:
+        raise interrupts.RunInterrupted({"sim": {"n": np.zeros(2, np.int64)}, "meta": {"stage": 1}})
+    stepper = FakeStepper(CLOCK, B=2)
+    if resume is not None:
+        stepper.n = np.asarray(resume["sim"]["n"], dtype=np.int64).copy()
+    announce(observers, "count", stepper.B)
+    drive(stepper, sc.protocol.steps, observers=observers, label="count")
+    return CountResult(int(stepper.n.max()))
+
+
+@pytest.fixture
+def count(monkeypatch, tmp_path):
+    """A scene of the counting protocol; the driver's time is the fake clock."""
+    monkeypatch.setitem(protocols.PROTOCOLS, "count", protocols.ProtocolSpec("count", CountSection, _run_count))
+    monkeypatch.setenv("TAIGRAN_RESCUE_DIR", str(tmp_path / "rescued"))
+    monkeypatch.setattr(run, "time", SimpleNamespace(perf_counter=CLOCK))
+
+    def make(**protocol):
+        return scene_from_dict({"scene": {"name": "c"}, "protocol": {"kind": "count", **protocol}})
+
+    return make
+
+
+@pytest.fixture
+def interrupted(tmp_path, count):
+    out = tmp_path / "ck"
+    with pytest.raises(runner.Interrupted):
+        runner.run_scene(count(stop=True), out=out)
+    assert (out / runner.CHECKPOINT).is_file() and (out / runner.SCENE_TOML).is_file()
+    return out
+
+
+# ------------------------------------------------------------------ --resume says what is true
+def test_a_fresh_scene_toml_resumes_and_an_edited_one_is_refused_naming_it_and_the_fields(interrupted, capsys):
+    toml = interrupted / runner.SCENE_TOML
+    text = toml.read_text()
+    toml.write_text(text.replace("steps = 3000", "steps = 5000").replace('name = "c"', 'name = "d"'))
+    assert scene.main(["--resume", str(interrupted)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "Traceback" not in err
+    assert str(toml) in err and "edited at protocol.steps, scene.name" in err
+    assert (interrupted / runner.CHECKPOINT).is_file() and toml.read_text() != text  # nothing reverted
+    toml.write_text(text.replace("[protocol]", "# a comment is no edit\n[protocol]"))  # the same scene
+    record = runner.run_scene(None, resume=interrupted)
+    assert record.result.steps == 3000 and not (interrupted / runner.CHECKPOINT).exists()
+
+
+def test_a_resume_whose_checkpoint_was_deleted_says_so_not_that_it_finished(interrupted, capsys):
+    (interrupted / runner.CHECKPOINT).unlink()
+    assert json.loads((interrupted / runner.RESULTS).read_text())["complete"] is False
+    assert scene.main(["--resume", str(interrupted)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "finished" not in err
+    assert "checkpoint.npz is missing, so it cannot be resumed" in err
+    assert f"without --resume: python -m taigran.scene {interrupted / 'scene.toml'} --out NEW_DIR" in err
+    done = interrupted.parent / "done"  # a run that did finish still says so
+    runner.run_scene(scene_from_dict({"scene": {"name": "c"}, "protocol": {"kind": "count", "steps": 10}}), out=done)
+    with pytest.raises(InputError, match=r"has no checkpoint \(it finished\)"):
+        runner.run_scene(None, resume=done)
