@@ -67,7 +67,8 @@ def atomic_open(path: str | os.PathLike, mode: str = "w"):
 
     The file is written beside its target under a temporary name, flushed to disk and renamed,
     so a reader never sees half a file; it gets the mode ``open()`` would give (see ``file_mode``),
-    not mkstemp's private 0600.
+    not mkstemp's private 0600. An OSError that names no file (a write past ``ulimit -f``: "File too
+    large", a full disk) is given ``path`` as its file name, so a message can say which file failed.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -82,9 +83,11 @@ def atomic_open(path: str | os.PathLike, mode: str = "w"):
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.filename is None:
+            exc.filename = str(path)
         raise
 
 

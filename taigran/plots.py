@@ -1,12 +1,48 @@
-"""Figures from results (matplotlib, no display needed)."""
+"""Figures from results (matplotlib, no display needed).
+
+A figure is an optional output: every number it shows is in results.json and the protocol's CSV.
+``save_figure`` writes one atomically and turns a failed write into a warning naming the file, so
+a plot that cannot be written (a full disk, ``ulimit -f``) never makes a run's whole results lost.
+"""
 
 from __future__ import annotations
+
+import warnings
+from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from . import io  # noqa: E402
+
+
+class FigureNotWritten(UserWarning):
+    """A figure could not be written; the run's data (results.json, its CSV files) stands."""
+
+
+def save_figure(fig, path) -> bool:
+    """Write ``fig`` to ``path`` (atomically: a failed write leaves no partial file) and close it.
+
+    False, with a FigureNotWritten warning naming the file and why, when the file cannot be written.
+    """
+    path = Path(path)
+    try:
+        with io.atomic_open(path, "wb") as fh:
+            fig.savefig(fh, format=path.suffix.lstrip(".") or "png")
+        return True
+    except OSError as exc:
+        why = exc.strerror or str(exc) or type(exc).__name__
+        warnings.warn(
+            f"could not write the plot {path} ({why}); the run's data stands (results.json and the CSV files)",
+            FigureNotWritten,
+            stacklevel=2,
+        )
+        return False
+    finally:
+        plt.close(fig)
 
 
 def plot_f_of_l(result, path) -> None:
@@ -40,8 +76,7 @@ def plot_f_of_l(result, path) -> None:
     ax.ticklabel_format(useOffset=False)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def _rows_by_ratio(rows):
@@ -74,8 +109,7 @@ def plot_y1_vs_c(result, path) -> None:
     ax.set_title("Y1 against interstitial concentration")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_y1_mean_vs_ratio(result, path) -> None:
@@ -92,8 +126,7 @@ def plot_y1_mean_vs_ratio(result, path) -> None:
     ax.set_title("Mean Y1 against the binding ratio")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_degeneracy(result, path) -> None:
@@ -126,8 +159,7 @@ def plot_degeneracy(result, path) -> None:
     ax.set_title("Degeneracy: every placement of the interstitials")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def _num(v) -> float:

@@ -512,7 +512,13 @@ def rescue_dirs() -> list[Path]:
 
 
 def _write_or_rescue(folder: OutputFolder, scene: Scene, writer, drop_checkpoint: bool) -> tuple[Path, str | None]:
-    """Write into the locked folder; on an OSError, into a new fallback folder: (where, why not there)."""
+    """Write into the locked folder; on an OSError, into a new fallback folder: (where, why not there).
+
+    One fallback write at most: the first of ``rescue_dirs`` in which a new folder can be made gets
+    it (one that cannot be made is no attempt; the next is tried). A write that fails there too
+    is not tried again elsewhere (a limit such as ``ulimit -f`` fails the same way everywhere, and
+    every copy would be one more partial one); a fallback folder it left empty is removed.
+    """
     try:
         _write_with_manifest(folder.path, scene, writer, drop_checkpoint)
         return folder.path, None
@@ -525,13 +531,21 @@ def _write_or_rescue(folder: OutputFolder, scene: Scene, writer, drop_checkpoint
     stamp = time.strftime("%Y%m%d-%H%M%S")
     failures = []
     for base in rescue_dirs():
+        made: list[Path] = []
         try:
-            base.mkdir(parents=True, exist_ok=True)
+            made = make_dirs(base)
             rescue = make_new_dir(base, f"{name}-{stamp}")
-            _write_with_manifest(rescue, scene, writer, drop_checkpoint=False)
         except OSError as exc:
+            remove_empty_dirs(made)
             failures.append(f"{base}: {os_error_reason(exc)}")
             continue
+        try:
+            _write_with_manifest(rescue, scene, writer, drop_checkpoint=False)
+        except OSError as exc:
+            remove_empty_dirs([*made, rescue])  # only where nothing got written
+            kept = f" (what it wrote is left in {rescue}/)" if rescue.exists() else ""
+            failures.append(f"{base}: {os_error_reason(exc)}{kept}")
+            break
         print(f"taigran: the results of this run are in {rescue}/", file=sys.stderr)
         return rescue, reason
     raise OutputError(folder.field, folder.path, f"{reason}; fallback folders failed too: {'; '.join(failures)}", None)

@@ -8,6 +8,9 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
+import subprocess
+import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from types import SimpleNamespace
@@ -116,3 +119,48 @@ def test_a_resume_whose_checkpoint_was_deleted_says_so_not_that_it_finished(inte
     runner.run_scene(scene_from_dict({"scene": {"name": "c"}, "protocol": {"kind": "count", "steps": 10}}), out=done)
     with pytest.raises(InputError, match=r"has no checkpoint \(it finished\)"):
         runner.run_scene(None, resume=done)
+
+
+# ------------------------------------------------------------------ a file-size limit (ulimit -f) at the end
+def _limited(tmp_path: Path, blocks: int, *args: str) -> subprocess.CompletedProcess:
+    """``python -m taigran.scene ARGS`` under bash's ``ulimit -f BLOCKS`` (1024-byte blocks). Python ignores
+    SIGXFSZ, so a write past the limit is an OSError (EFBIG, "File too large"), not a killed process. The
+    kernel cache is a copy: Taichi's own writes past the limit would leave truncated files in the real one."""
+    cache = tmp_path / "ticache"
+    shared = Path(ENV["TAIGRAN_CACHE_DIR"])
+    if shared.is_dir():
+        shutil.copytree(shared, cache, ignore=shutil.ignore_patterns("*.tmp", "*.lock"))
+    env = dict(ENV, TAIGRAN_CACHE_DIR=str(cache), TAIGRAN_RESCUE_DIR=str(tmp_path / "rescued"),
+               TMPDIR=str(tmp_path / "tmp"))  # fmt: skip
+    (tmp_path / "tmp").mkdir()
+    cmd = ["bash", "-c", f'ulimit -f {blocks} && exec "$@"', "bash", sys.executable, "-m", "taigran.scene", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+
+
+def test_a_plot_past_the_file_size_limit_is_a_warning_and_the_run_stands(tmp_path):
+    out = tmp_path / "out"
+    proc = _limited(tmp_path, 20, "strain", "--quiet", "--out", str(out), "--set", "protocol.strains=[-1e-4,0.0]",
+                     "protocol.strain_origin=lattice")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert f"could not write the plot {out}/f_of_l.png (File too large)" in proc.stderr
+    assert "fallback" not in proc.stderr and "could not be saved" not in proc.stderr
+    results = json.loads((out / "results.json").read_text())
+    assert results["complete"] is True and len(results["F"]) == 2
+    assert len((out / "f_of_l.csv").read_text().splitlines()) == 3  # the header and both strains
+    assert sorted(os.listdir(out)) == [runner.MANIFEST, "f_of_l.csv", "results.json", "scene.toml"]  # no partial png
+    listed = {e["path"] for e in json.loads((out / runner.MANIFEST).read_text())["files"]}
+    assert listed == {"f_of_l.csv", "results.json", "scene.toml"}
+    assert not (tmp_path / "rescued").exists() and not (tmp_path / "tmp" / "taigran-rescued").exists()
+
+
+def test_results_past_the_file_size_limit_get_one_fallback_and_leave_no_empty_folder(tmp_path):
+    out = tmp_path / "out"
+    proc = _limited(tmp_path, 1, "collide", "--quiet", "--out", str(out), "--set", "protocol.phases=1")
+    assert proc.returncode == 2, proc.stderr
+    (error,) = [line for line in proc.stderr.splitlines() if line.startswith("taigran: error:")]
+    assert "File too large" in error and "the results could not be saved" in error
+    assert f"{tmp_path / 'rescued'}: File too large" in error and "taigran-rescued" not in error  # one fallback
+    assert "Traceback" not in proc.stderr
+    # Nothing could be written anywhere: no folder is left, the run's own or a fallback's.
+    assert not out.exists() and not (tmp_path / "rescued").exists()
+    assert not (tmp_path / "tmp" / "taigran-rescued").exists()
