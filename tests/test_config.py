@@ -168,7 +168,7 @@ def test_events_on_a_large_system_are_refused_at_load():
 
 
 def test_batch_shapes_are_counted_from_the_scene():
-    assert load_scene("strain").protocol.batch_shape(load_scene("strain")) == (6, 15)
+    assert load_scene("strain").protocol.batch_shape(load_scene("strain")) == (4, 15)
     s = load_scene("block")
     assert s.protocol.batch_shape(s) == (3, 1020)
     c = load_scene("collide", ["protocol.phases=5"])

@@ -54,7 +54,7 @@ def test_constant_force_has_no_modulus():
 def test_sign_convention_tension_positive():
     # The lattice spacing is D; the binding pulls the rest length ~6e-4 shorter, so a
     # strip held at L0 is stretched (tension, F > 0) and one held at L0 (1 - 1e-3) is compressed.
-    r = run({**FAST, "protocol.strains": [-1e-3, 0.0]})
+    r = run({**FAST, "protocol.strain_origin": "lattice", "protocol.strains": [-1e-3, 0.0]})
     assert r.F[0] < 0 < r.F[1]
     assert r.F_left[1] > 0 > r.F_right[1]  # the strip pulls both end columns inwards
 
@@ -163,7 +163,7 @@ def test_cli_writes_results_csv_and_plot(tmp_path):
 
 
 # ---------------------------------------------------------------- the paper mode's interval
-PAPER = ["protocol.settle=paper", "output.plot=false"]
+PAPER = ["protocol.settle=paper", "output.plot=false", "protocol.strain_origin=lattice"]
 
 
 def test_paper_mode_on_the_tension_branch_is_undetermined_not_a_huge_modulus():

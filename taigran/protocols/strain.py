@@ -56,6 +56,19 @@ F32_FLOORS = {
 }
 
 
+# Strain windows by name (protocol.window): what the strains are relative to, and the strains. Measured on
+# the all-adhesive strip (2026-12-14, FIRE): the binding pulls the rest length L* to L0 (1 - 6.2e-4); from
+# L* the contacts carry the load up to e ~ +6e-4, where a gap opens next to an end column.
+# "contact": around each strip's own L*, on the contact branch (one slope: scenes/strain.toml's default);
+# "tension": past the opening, where only the binding holds the strip (taigran.report's second window);
+# "lattice": the paper's reading, strains from the touching lattice L0, whose s = 0 lies on the kink.
+WINDOWS: dict[str, tuple[str, list[float]]] = {
+    "contact": ("rest", [-1e-4, -5e-5, 0.0, 5e-5]),
+    "tension": ("rest", [1e-3, 1.2e-3, 1.4e-3]),
+    "lattice": ("lattice", [-5e-4, -4e-4, -3e-4, -2e-4, -1e-4, 0.0]),
+}
+
+
 @dataclass
 class StrainProtocol(ProtocolSection):
     kind: str = "strain"
@@ -91,8 +104,15 @@ class StrainProtocol(ProtocolSection):
     # with their grains at slightly different x, so a held strip at L* keeps a small F, ~1e-5 of L0 in
     # strain on the 15-grain strip) or "root" (that refined to the root of the held strip's F(L)).
     rest_method: str = "free"
+    # A named window (WINDOWS: contact, tension, lattice) sets strain_origin and strains, in place of theirs;
+    # empty: strain_origin and strains as given.
+    window: str = ""
 
     def validate(self, src):
+        if self.window:
+            _choice(self, "window", tuple(WINDOWS), src)
+            origin, strains = WINDOWS[self.window]
+            self.strain_origin, self.strains = origin, list(strains)
         _at_least(self, "steps", 0, src)
         _choice(self, "strain_origin", ("lattice", "rest"), src)
         _choice(self, "rest_method", ("free", "root"), src)
@@ -296,7 +316,7 @@ class StrainResult:
 
     def summary(self) -> str:
         if len(self.L) > 60:  # a large batch: the fits only
-            return "\n".join(self._fit_lines() + self.notes)
+            return "\n".join(self._fit_lines() + self.notes + [self.measured()])
 
         def num(v, spec):
             return format(v, spec) if v is not None and v == v else "-"
@@ -313,7 +333,23 @@ class StrainResult:
                 f"{num(self.F_left[k], '.5e'):>13}{num(self.F_right[k], '.5e'):>13}"
                 f"{'yes' if self.settled[k] else 'NO':>9}{num(self.residual[k], '.2e'):>11}"
             )
-        return "\n".join(lines + self._fit_lines() + self.notes)
+        return "\n".join(lines + self._fit_lines() + self.notes + [self.measured()])
+
+    def measured(self) -> str:
+        """One line: what the run measured, from what lengths, relative to what."""
+        strains = sorted(set(self.strain))
+        span = f"{strains[0]:g} .. {strains[-1]:g}" if len(strains) > 1 else f"{strains[0]:g}"
+        origin = ("each strip's own rest length L* (protocol.strain_origin = rest)" if self.strain_origin == "rest"
+                  else f"the touching lattice L0 = {self.L0:.7g} (protocol.strain_origin = lattice)")  # fmt: skip
+        if len(self.fits) == 1:
+            f = self.fits[0]
+            if f["Y1"] is None:
+                return f"measured: no Y1 (F does not change over the {len(strains)} strains {span} from {origin})"
+            regime = f.get("regime", "not checked")
+            return (f"measured: Y1 = {f['Y1']:.6g} (Eq. 15) from F at {f['n_points']} settled lengths, strains "
+                    f"{span} from {origin}; regime: {regime}")  # fmt: skip
+        return (f"measured: Y1 (Eq. 15) of {len(self.fits)} configurations (above), each from F at {len(strains)} "
+                f"lengths, strains {span} from {origin}")  # fmt: skip
 
     def write(self, out_dir: Path, scene: Scene) -> None:
         """f_of_l.csv (one row per system) and, unless output.plot = false, f_of_l.png."""
