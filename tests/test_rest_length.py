@@ -86,7 +86,8 @@ def test_gap_window_and_the_f_right_reading():
 
 
 def test_lattice_origin_fits_also_carry_the_regime_and_f_right():
-    r = run({"protocol.strain_origin": "lattice", "protocol.strains": [-3e-4, -2e-4, -1e-4]})  # inside the contact branch of the lattice strains
+    # inside the contact branch of the lattice strains
+    r = run({"protocol.strain_origin": "lattice", "protocol.strains": [-3e-4, -2e-4, -1e-4]})
     fit = r.fits[0]
     assert "L_star" not in fit and r.strain_origin == "lattice"
     assert fit["regime"] == "contact" and fit["Y1"] > 0 > fit["Y1_right"]
