@@ -1,4 +1,4 @@
-"""``python -m taigran.report``: run the reproduction scenes and write docs/REPRODUCTION.md.
+"""``python -m taigran.report``: run the reproduction scenes and write REPRODUCTION.md from them.
 
 Every number in the report comes from the runs it makes; the statements about
 the paper's claims are computed from those numbers, not written in advance.
@@ -7,6 +7,8 @@ the paper's claims are computed from those numbers, not written in advance.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import shutil
 import sys
 import time
@@ -15,8 +17,11 @@ from pathlib import Path
 import numpy as np
 
 import taigran
+from taigran import io, runner
+from taigran.config import scene_from_dict
 from taigran.io import atomic_write_text
 from taigran.paper import TABLE1_Y1
+from taigran.protocols.reproduce import ReproduceResult
 
 # Two strain windows, relative to each system's own rest length L* (protocol.strain_origin = "rest"):
 # "contact" around L*, where the touching grains carry the load, and "tension" past the strain at which
@@ -182,7 +187,11 @@ def _verdict(ok: bool | None) -> str:
     return {True: "agrees", False: "does not agree", None: "cannot say"}[ok]
 
 
-def build_report(records: dict, out_dir: Path, figures: Path, command: str) -> str:
+def build_report(records: dict, out_dir: Path, figures: Path, command: str,
+                 runs: Path = Path("runs/reproduction")) -> str:  # fmt: skip
+    """The report's text from the six runs' records; ``figures`` is named relative to ``out_dir``."""
+    # docs/STRENGTH.md sits beside the tracked report; a report written elsewhere names it instead
+    strength = "[STRENGTH.md](STRENGTH.md)" if (out_dir / "STRENGTH.md").exists() else "docs/STRENGTH.md"
     date = time.strftime("%Y-%m-%d")
     v = taigran.backend.versions()
     total = sum(r.wall_s for r in records.values())
@@ -198,7 +207,7 @@ def build_report(records: dict, out_dir: Path, figures: Path, command: str) -> s
         "the tables beside it.",
         "",
         "Beyond the paper: how strong these strips are, pulled past their peak force, and whether a stiff "
-        "placement is also a strong one (the 120 placements at C = 0.2): [STRENGTH.md](STRENGTH.md).",
+        f"placement is also a strong one (the 120 placements at C = 0.2): {strength}.",
         "",
         "## How each number is made",
         "",
@@ -327,44 +336,186 @@ def build_report(records: dict, out_dir: Path, figures: Path, command: str) -> s
         "- One interstitial alone changes nothing: I differs from A only in its binding to other I, so",
         "  `000 10 000 00 000 00` gives exactly the all-adhesive Y1.",
         "- The figures show the contact window (settled solid, t = 50 dashed); every other number is in the",
-        "  tables above and in each run's results.json under runs/reproduction/.",
+        f"  tables above and in each run's results.json under {runs.as_posix()}/.",
         "",
     ]
     return "\n".join(L) + "\n"
 
 
+EPILOG = """\
+Where it writes:
+  --runs DIR (default runs/reproduction): each scene's full outputs, in DIR/KEY/ for the keys
+      table1, sweep_c, sweep_c_k1, sweep_k, sweep_k_k1, degeneracy.
+  --out DIR (default: the --runs folder): REPRODUCTION.md and its figures (DIR/reproduction/*.png).
+      The tracked docs/REPRODUCTION.md is written only when asked: --out docs. An earlier
+      REPRODUCTION.md in DIR is replaced, and the last line says so.
+
+Rerunning after Ctrl-C: a run whose folder holds complete results of the same scene (the same
+overrides) is reused, not run again; the run that was interrupted continues from its checkpoint
+(as python -m taigran.scene --resume DIR would); a folder holding another scene's run is run
+again. --rerun runs every scene again from the start.
+
+Exit status: 0 written, 2 bad input, 3 a simulation diverged, 130 interrupted.
+"""
+FIGURES = "reproduction"  # the figures' folder inside --out (docs/reproduction/ for the tracked report)
+
+
+def _differences(scene, stored: dict) -> list[str]:
+    """The dotted keys where a stored scene dict differs from ``scene`` (canonical forms, as --resume
+    compares them); ["scene"] where the stored one cannot be read as a scene at all."""
+    try:
+        other = scene_from_dict(stored, "results.json")
+    except taigran.InputError:
+        return ["scene"]
+    canon = lambda sc: json.loads(io.canonical_json(sc.to_dict()))  # noqa: E731
+    return runner.scene_differences(canon(scene), canon(other))
+
+
+def _shown(keys: list[str]) -> str:
+    return ", ".join(keys[:5]) + (f" and {len(keys) - 5} more" if len(keys) > 5 else "")
+
+
+def _finished(folder: Path, scene) -> tuple[taigran.RunRecord | None, str]:
+    """The record of a finished run of ``scene`` in ``folder`` (None if there is none to reuse), and
+    why not in words ("" when there is simply nothing there). Finished: results.json whole, not
+    marked incomplete, of the same scene, and the figure the report copies is beside it."""
+    try:
+        data = json.loads((folder / runner.RESULTS).read_text())
+    except FileNotFoundError:
+        return None, ""
+    except (OSError, ValueError) as exc:
+        return None, f"its {runner.RESULTS} cannot be read ({exc})"
+    if not isinstance(data, dict) or not isinstance(data.get("scene"), dict):
+        return None, f"its {runner.RESULTS} holds no scene"
+    if data.get("complete", True) is False:
+        return None, "its run did not finish"
+    diff = _differences(scene, data["scene"])
+    if diff:
+        return None, f"it holds a run of another scene (it differs at {_shown(diff)})"
+    known = {f.name for f in dataclasses.fields(ReproduceResult)}
+    try:
+        result = ReproduceResult(**{k: v for k, v in data.items() if k in known})
+    except TypeError as exc:
+        return None, f"its {runner.RESULTS} is not a reproduction run's ({exc})"
+    if not (folder / f"{result.figure}.png").is_file():
+        return None, f"its figure {result.figure}.png is missing"
+    record = taigran.RunRecord(scene, result, folder, float(data.get("wall_s") or 0.0), str(data.get("arch", "")),
+                               data.get("versions") or {})  # fmt: skip
+    return record, ""
+
+
+def _resumable(folder: Path, scene) -> tuple[bool, str]:
+    """Whether ``folder`` holds an interrupted run of ``scene`` to resume (its checkpoint), and why
+    not in words. A checkpoint that cannot be read is an InputError (exit 2) naming it."""
+    if not (folder / runner.CHECKPOINT).is_file():
+        return False, ""
+    try:
+        stored, _ = runner.load_checkpoint(folder)
+    except taigran.InputError as exc:
+        raise taigran.InputError(
+            "--runs", str(folder), f"a folder whose interrupted run can be resumed ({exc.valid}); --rerun starts it "
+            "again"
+        ) from None  # fmt: skip
+    diff = _differences(scene, stored.to_dict())
+    if diff:
+        return False, f"its interrupted run is of another scene (it differs at {_shown(diff)})"
+    return True, ""
+
+
+def _diverged(record: taigran.RunRecord) -> str | None:
+    """The note of a finished run in which a system diverged, if any (its numbers are null)."""
+    return next((n for n in record.result.notes if "DIVERGED" in str(n)), None)
+
+
+def run_one(key: str, name: str, overrides: list[str], folder: Path, rerun: bool = False) -> tuple:
+    """One of the report's runs into ``folder``: (its RunRecord, "reused", "resumed" or "run").
+
+    Without ``rerun`` a finished run of the same scene is reused and an interrupted one resumed
+    from its checkpoint (``taigran.run_scene(resume=folder)``); anything else in the folder is
+    replaced (``force``: the files its manifest lists)."""
+    scene = taigran.load_scene(name, overrides)
+    why = ""
+    if not rerun:
+        record, why = _finished(folder, scene)
+        if record is not None:
+            print(f"{key}: reusing the finished run in {folder}/", file=sys.stderr)
+            return record, "reused"
+        resumable, why_not = _resumable(folder, scene)
+        if resumable:
+            print(f"{key}: resuming the interrupted run in {folder}/ from its checkpoint", file=sys.stderr)
+            return taigran.run_scene(None, resume=folder), "resumed"
+        why = why_not or why
+    print(f"{key}: running{f' again ({folder}/: {why})' if why else ''} ...", file=sys.stderr)
+    return taigran.run_scene(scene, out=folder, force=True), "run"
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m taigran.report", description=__doc__)
-    p.add_argument("--out", default="docs", help="folder for REPRODUCTION.md and its figures (default docs)")
-    p.add_argument("--runs", default="runs/reproduction", help="folder for each scene's full outputs")
-    p.add_argument("--set", nargs="+", action="extend", default=[], dest="overrides",
+    p = argparse.ArgumentParser(prog="python -m taigran.report", description=__doc__, epilog=EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p.add_argument("--runs", default="runs/reproduction", metavar="DIR",
+                   help="folder for each scene's full outputs (default runs/reproduction)")  # fmt: skip
+    p.add_argument("--out", metavar="DIR",
+                   help="folder for REPRODUCTION.md and its figures (default: the --runs folder; --out docs "
+                        "rewrites the tracked docs/REPRODUCTION.md)")  # fmt: skip
+    p.add_argument("--rerun", action="store_true",
+                   help="run every scene again from the start instead of reusing finished runs and resuming an "
+                        "interrupted one")  # fmt: skip
+    p.add_argument("--set", nargs="+", action="extend", default=[], dest="overrides", metavar="KEY=VALUE",
                    help="overrides applied to every scene (e.g. protocol.strains=[-2e-4,0])")  # fmt: skip
     args = p.parse_args(argv)
-    out = Path(args.out)
-    figures = out / "reproduction"
-    figures.mkdir(parents=True, exist_ok=True)
-    records = {}
+    runs = Path(args.runs)
+    out = Path(args.out) if args.out else runs
+    figures = out / FIGURES
+    records, how = {}, {}
     try:
         for key, name, extra in RUNS:
-            print(f"running {key} ...", file=sys.stderr)
             overrides = [*WINDOW_OVERRIDES, *extra, *args.overrides]
-            records[key] = taigran.run_scene(name, overrides, out=Path(args.runs) / key, force=True)
-            fig = records[key].result.figure
-            shutil.copy(Path(args.runs) / key / f"{fig}.png", figures / f"{key}_{fig}.png")
+            records[key], how[key] = run_one(key, name, overrides, runs / key, args.rerun)
+            note = _diverged(records[key])
+            if note is not None:
+                print(f"taigran: the simulation diverged in {key} ({runs / key}/): {note}; the report needs every "
+                      "run whole (--rerun after changing the overrides)", file=sys.stderr)  # fmt: skip
+                return 3
+        figures.mkdir(parents=True, exist_ok=True)
+        for key, record in records.items():
+            fig = record.result.figure
+            shutil.copy(runs / key / f"{fig}.png", figures / f"{key}_{fig}.png")
     except taigran.InputError as exc:
         print(f"taigran: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt as exc:  # Ctrl-C / SIGTERM: the run in progress left its checkpoint
-        where = getattr(exc, "out_dir", None)
-        done = ", ".join(records) or "none"
-        resume = f"; continue the run in progress with python -m taigran.scene --resume {where}" if where else ""
-        print(f"\ntaigran: report interrupted; finished runs: {done}; REPRODUCTION.md not written{resume}",
+    except taigran.SimulationDiverged as exc:
+        print(f"taigran: the simulation diverged in {key} ({runs / key}/): {exc}", file=sys.stderr)
+        return 3
+    except OSError as exc:
+        print(f"taigran: error: the report's figures cannot be written to {figures}/ ({runner.os_error_reason(exc)})",
               file=sys.stderr)  # fmt: skip
+        return 2
+    except KeyboardInterrupt as exc:  # Ctrl-C / SIGTERM: the run in progress left its checkpoint
+        finished = getattr(exc, "record", None)  # the stop came as a run's results were written whole
+        done = ", ".join([*records, *([key] if finished is not None else [])]) or "none"
+        where = getattr(exc, "out_dir", None)
+        resume = (f"; {where}/ resumes from its checkpoint (as python -m taigran.scene --resume {where} would)"
+                  if where else "")  # fmt: skip
+        print(f"\ntaigran: report interrupted; finished runs: {done}; REPRODUCTION.md not written; rerun the same "
+              f"command to go on (the finished runs are reused){resume}", file=sys.stderr)  # fmt: skip
         return 130
-    command = "python -m taigran.report" + (" --set " + " ".join(args.overrides) if args.overrides else "")
-    text = build_report(records, out, figures, command)
-    atomic_write_text(out / "REPRODUCTION.md", text)
-    print(f"wrote {out / 'REPRODUCTION.md'} ({sum(r.wall_s for r in records.values()):.1f} s of runs)")
+    command = " ".join(
+        ["python -m taigran.report"]
+        + ([f"--runs {args.runs}"] if args.runs != p.get_default("runs") else [])
+        + ([f"--out {args.out}"] if args.out else [])
+        + (["--set", *args.overrides] if args.overrides else [])
+    )
+    target = out / "REPRODUCTION.md"
+    existed = target.exists()
+    text = build_report(records, out, figures, command, runs)
+    try:
+        atomic_write_text(target, text)
+    except OSError as exc:
+        print(f"taigran: error: {target} cannot be written ({runner.os_error_reason(exc)})", file=sys.stderr)
+        return 2
+    counts = ", ".join(f"{sum(1 for h in how.values() if h == w)} {w}" for w in ("reused", "resumed", "run"))
+    print(f"runs: {counts} ({sum(r.wall_s for r in records.values()):.1f} s of runs) in {runs}/")
+    print(f"wrote {target}{' (replacing the earlier one)' if existed else ''} and {len(records)} figures in {figures}/")
     return 0
 
 
