@@ -1,14 +1,15 @@
 """Trajectories: every format read back by an independent reader finds the engine's state.
 
-meshio reads the .vtu frames, ASE the LAMMPS dump and the extended XYZ; the .vtp force network and
-the .pvd indexes are read here with the standard library's XML parser (meshio has no PolyData
-reader), and by VTK itself where the ``vtk`` package is installed. A recorder attached beside the
+meshio reads the .vtu frames and force networks, ASE the LAMMPS dump and the extended XYZ; the
+.vtu files and the .pvd indexes are read here with the standard library's XML parser too, and by
+VTK itself where the ``vtk`` package is installed. A recorder attached beside the
 writer keeps the engine's own arrays at every frame, so every frame is checked, not only the last.
 """
 
 from __future__ import annotations
 
 import argparse
+import base64
 import gc
 import struct
 import xml.etree.ElementTree as ET
@@ -110,21 +111,20 @@ def fire(tmp_path_factory):
 
 # ------------------------------------------------------------------ independent readers
 def read_vtk_xml(path: Path) -> dict:
-    """A VTK XML file with raw appended data (UInt64 block sizes), by the VTK file format's rules:
-    {section/name: array}, vectors as (n, components)."""
-    raw = path.read_bytes()
-    start = raw.index(b"<AppendedData")
-    head = raw[:start].decode() + "</VTKFile>"
-    data = raw[raw.index(b"_", start) + 1 :]
-    root = ET.fromstring(head)
+    """A VTK XML file with inline binary data, by the standard library's XML parser and the VTK file
+    format's rules (base64 of a UInt64 byte count, then the bytes): {section/name: array}, vectors
+    as (n, components)."""
+    root = ET.parse(path).getroot()
     assert root.get("header_type") == "UInt64" and root.get("byte_order") == "LittleEndian"
     dtypes = {"Float64": "<f8", "Int32": "<i4", "Int64": "<i8", "UInt8": "u1"}
     out = {}
     for parent in root.iter():
         for arr in parent.findall("DataArray"):
-            offset = int(arr.get("offset"))
-            (size,) = struct.unpack("<Q", data[offset : offset + 8])
-            a = np.frombuffer(data[offset + 8 : offset + 8 + size], dtype=dtypes[arr.get("type")])
+            assert arr.get("format") == "binary"
+            data = base64.b64decode(arr.text)
+            (size,) = struct.unpack("<Q", data[:8])
+            assert len(data) == 8 + size
+            a = np.frombuffer(data[8:], dtype=dtypes[arr.get("type")])
             comps = int(arr.get("NumberOfComponents", "1"))
             out[f"{parent.tag}/{arr.get('Name')}"] = a.reshape(-1, comps) if comps > 1 else a
     out["piece"] = root.find(".//Piece").attrib
@@ -192,9 +192,14 @@ def test_the_force_network_has_the_pairs_the_engine_reports(md):
         ij, f = r["pairs"][K]
         dist = np.linalg.norm(x[ij[:, 0]] - x[ij[:, 1]], axis=1)
         near = dist < traj.DEFAULT_NEAR * 0.5 * (D[ij[:, 0]] + D[ij[:, 1]])
-        lines = net["Lines/connectivity"].reshape(-1, 2)
-        assert int(net["piece"]["NumberOfLines"]) == len(lines) == near.sum() > 0
+        lines = net["Cells/connectivity"].reshape(-1, 2)
+        assert int(net["piece"]["NumberOfCells"]) == len(lines) == near.sum() > 0
         np.testing.assert_array_equal(lines, ij[near])
+        np.testing.assert_array_equal(net["Cells/types"], traj.VTK_LINE)
+        m = meshio.read(path)  # meshio reads the network too: one line cell per pair, the same numbers
+        assert [c.type for c in m.cells] == ["line"]
+        np.testing.assert_array_equal(m.cells[0].data, ij[near])
+        np.testing.assert_allclose(m.cell_data["force"][0][:, :2], f[near], rtol=0, atol=TOL)
         np.testing.assert_array_equal(net["CellData/i"], ij[near, 0])
         np.testing.assert_array_equal(net["CellData/j"], ij[near, 1])
         np.testing.assert_allclose(net["Points/points"][:, :2], x, rtol=0, atol=TOL)
@@ -216,7 +221,7 @@ def test_every_system_of_the_batch_in_one_frame(md):
     net = read_vtk_xml(w.networks[-1])
     every = sum(len(p[0]) for p in r["pairs"])  # near = inf: every interacting pair of both systems
     assert len(net["CellData/normal_force"]) == every
-    lines = net["Lines/connectivity"].reshape(-1, 2)
+    lines = net["Cells/connectivity"].reshape(-1, 2)
     np.testing.assert_array_equal(lines, np.concatenate([p[0] + 15 * b for b, p in enumerate(r["pairs"])]))
     np.testing.assert_array_equal(net["CellData/system"], np.repeat([0, 1], [len(p[0]) for p in r["pairs"]]))
 
@@ -275,11 +280,12 @@ def test_vtk_itself_reads_the_frames_and_the_network(md):
     assert grid.GetNumberOfCells() == 15 and grid.GetCellType(0) == vtk.VTK_VERTEX
     np.testing.assert_allclose(vtk_to_numpy(grid.GetPoints().GetData())[:, :2], r["x"][1], rtol=0, atol=TOL)
     assert vtk_to_numpy(grid.GetFieldData().GetArray("time"))[0] == pytest.approx(r["time"][1], abs=TOL)
-    reader = vtk.vtkXMLPolyDataReader()
+    reader = vtk.vtkXMLUnstructuredGridReader()
     reader.SetFileName(str(w.networks[-1]))
     reader.Update()
-    poly = reader.GetOutput()
-    assert poly.GetNumberOfLines() == len(read_vtk_xml(w.networks[-1])["CellData/kind"]) > 0
+    net = reader.GetOutput()
+    assert net.GetNumberOfCells() == len(read_vtk_xml(w.networks[-1])["CellData/kind"]) > 0
+    assert net.GetCellType(0) == vtk.VTK_LINE
 
 
 # ------------------------------------------------------------------ FIRE
@@ -324,7 +330,7 @@ def test_a_new_stage_continues_the_series_clock(tmp_path):
 def test_a_run_stopped_while_writing_leaves_the_earlier_frames_and_their_index(tmp_path, monkeypatch):
     sim = _sim()
     w = traj.TrajectoryWriter(tmp_path, "vtu", system=0)
-    real = traj.write_vtp
+    real = traj.write_network
     calls = []
 
     def dies_on_the_third(path, frame):
@@ -333,14 +339,14 @@ def test_a_run_stopped_while_writing_leaves_the_earlier_frames_and_their_index(t
             raise KeyboardInterrupt  # as a kill would: in the middle of the frame's files
         return real(path, frame)
 
-    monkeypatch.setattr(traj, "write_vtp", dies_on_the_third)
+    monkeypatch.setattr(traj, "write_network", dies_on_the_third)
     with pytest.raises(KeyboardInterrupt):
         protocols.drive(sim, STEPS, observers=[Attached(w, EVERY)])
     entries = read_pvd(tmp_path / "grains.pvd")
     assert [f for _, f in entries] == ["grains_00000.vtu", "grains_00001.vtu"]
     for _, f in entries:
         assert len(meshio.read(tmp_path / f).points) == 15
-    assert [f for _, f in read_pvd(tmp_path / "network.pvd")] == ["network_00000.vtp", "network_00001.vtp"]
+    assert [f for _, f in read_pvd(tmp_path / "network.pvd")] == ["network_00000.vtu", "network_00001.vtu"]
 
 
 # ------------------------------------------------------------------ the command line
@@ -467,7 +473,7 @@ def test_cli_strain_run_with_fire_settle_writes_a_trajectory(fmt, tmp_path, caps
     assert len(frames) >= 2 and (out / "results.json").exists()
     if fmt == "vtu":
         assert [f for _, f in read_pvd(d / "grains.pvd")] == [p.name for p in frames]
-        assert len(sorted(d.glob("network_*.vtp"))) == len(frames)
+        assert len(sorted(d.glob("network_*.vtu"))) == len(frames)
     last = ase_io.read(frames[-1], format="extxyz") if fmt == "xyz" else meshio.read(frames[-1])
     assert len(last.positions if fmt == "xyz" else last.points) == 15
 

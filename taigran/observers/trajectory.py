@@ -3,13 +3,15 @@
 Formats (``--traj-format``):
 
 - ``vtu`` (default): ``DIR/grains_00000.vtu, ...``, VTK XML UnstructuredGrid, one vertex cell per
-  grain at z = 0, binary appended data, point data ``diameter``, ``type`` (0 A, 1 E, 2 I),
-  ``end`` (0 none, 1 left, 2 right), ``velocity``, ``force``, ``system`` and ``grain``; beside it
-  the force network ``DIR/network_00000.vtp`` (VTK XML PolyData), one line per interacting pair
-  whose centres are closer than ``near`` contact distances, with cell data ``normal_force``
-  (> 0 compression, < 0 tension), ``kind`` (0 contact: the pair overlaps; 1 binding),
-  ``force`` (on i from j), ``i``, ``j``, ``system``. ``DIR/grains.pvd`` and ``DIR/network.pvd``
-  index the frames with their times, rewritten after every frame.
+  grain at z = 0, point data ``diameter``, ``type`` (0 A, 1 E, 2 I), ``end`` (0 none, 1 left,
+  2 right), ``velocity``, ``force``, ``system`` and ``grain``; beside it the force network
+  ``DIR/network_00000.vtu`` (VTK XML UnstructuredGrid too, the same points), one line cell per
+  interacting pair whose centres are closer than ``near`` contact distances, with cell data
+  ``normal_force`` (> 0 compression, < 0 tension), ``kind`` (0 contact: the pair overlaps;
+  1 binding), ``force`` (on i from j), ``i``, ``j``, ``system``. ``DIR/grains.pvd`` and
+  ``DIR/network.pvd`` index the frames with their times, rewritten after every frame. The arrays
+  are inline base64 binary (VTK's ``format="binary"``), so VTK and ParaView, meshio, and a plain
+  XML parser all read every file; the network is not PolyData (.vtp) because meshio reads none.
 - ``lammps``: ``DIR/grains_00000.lammpstrj``, LAMMPS ``dump custom`` text (OVITO, ASE).
 - ``xyz``: ``DIR/grains_00000.xyz``, extended XYZ (``Lattice=``, ``Properties=``; ASE, OVITO).
 
@@ -33,6 +35,7 @@ its field data (``time``, ``step``) and the text formats' headers.
 from __future__ import annotations
 
 import argparse
+import base64
 import math
 import os
 import weakref
@@ -152,68 +155,38 @@ def _xyz3(a: np.ndarray) -> np.ndarray:
     return out
 
 
-def _vtk_file(path: Path, kind):
-    """A pyevtk VtkFile at a temporary name beside ``path`` (pyevtk adds the extension)."""
-    from pyevtk.vtk import VtkFile
-
-    return VtkFile(str(path.parent / f".{path.stem}.tmp"), kind)
-
-
-def _append_arrays(w, arrays: list[tuple[str, np.ndarray]]) -> None:
-    """The appended binary blocks, in the order their headers were added.
-
-    pyevtk's own appendData packs 3-vectors value by value in Python (about 1 s per frame of
-    10^5 grains); its low-level ``appendHeader`` writes the block's size and leaves the data to
-    the caller, which writes NumPy's bytes in one call.
-    """
-    for _, a in arrays:
-        a = np.ascontiguousarray(a)
-        w.appendHeader(a.dtype.name, len(a), a.shape[1] if a.ndim == 2 else 1)
-        w.xml.stream.write(a.tobytes())
+# The VTK XML files carry their arrays inline, format="binary": each DataArray's text is the base64
+# of one stream, a UInt64 byte count (header_type) then the array's little-endian bytes, as VTK's own
+# writer lays out uncompressed data. VTK and ParaView read it, and so do meshio and any XML parser
+# (raw appended data, the other binary layout, is not well-formed XML: neither could read it).
+# base64 costs 4/3 of the raw bytes.
+_VTK_TYPES = {"float64": "Float64", "int32": "Int32", "int64": "Int64", "uint8": "UInt8"}
 
 
-_ELEMENTS = ("Points", "Cells", "Lines")  # the other sections are Point, Cell or Field data
-
-
-def _headers(w, section: str, arrays: list[tuple[str, np.ndarray]]) -> None:
-    """One section's DataArray headers (format appended, offsets counted by pyevtk)."""
-    if section in _ELEMENTS:
-        w.openElement(section)
-    else:
-        w.openData(section)
-    for name, a in arrays:
-        if section == "Field":
-            _field_header(w, name, a)
-        else:
-            w.addHeader(name, a.dtype.name, len(a), a.shape[1] if a.ndim == 2 else 1)
-    if section in _ELEMENTS:
-        w.closeElement(section)
-    else:
-        w.closeData(section)
-
-
-def _field_header(w, name: str, a: np.ndarray) -> None:
-    """pyevtk's addHeader with ``NumberOfTuples``, without which VTK reads a field array as empty."""
-    from pyevtk.vtk import np_to_vtk
-
-    dtype = np_to_vtk[a.dtype.name]
-    w.xml.openElement("DataArray")
-    w.xml.addAttributes(Name=name, NumberOfTuples=len(a), NumberOfComponents=1, type=dtype.name,
-                        format="appended", offset=w.offset)  # fmt: skip
-    w.xml.closeElement()
-    w.offset += len(a) * dtype.size + 8  # the block and its UInt64 size, as addHeader counts
+def _data_array(fh, name: str, a: np.ndarray, tuples: bool = False) -> None:
+    """One DataArray element with its data inline (``tuples``: with ``NumberOfTuples``, without which
+    VTK reads a field-data array as empty)."""
+    a = np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<"))
+    comps = a.shape[1] if a.ndim == 2 else 1
+    n = f' NumberOfTuples="{len(a)}"' if tuples else ""
+    fh.write(f'<DataArray type="{_VTK_TYPES[a.dtype.name]}" Name="{name}" NumberOfComponents="{comps}"{n} '
+             'format="binary">')  # fmt: skip
+    raw = a.tobytes()
+    fh.write(base64.b64encode(np.array(len(raw), "<u8").tobytes() + raw).decode("ascii"))
+    fh.write("</DataArray>\n")
 
 
 def _field_data(frame: Frame) -> list[tuple[str, np.ndarray]]:
     return [("time", np.array([frame.time])), ("step", np.array([frame.step], np.int64))]
 
 
-def write_vtu(path: Path, frame: Frame) -> Path:
-    """The grains as a VTK XML UnstructuredGrid of vertex cells (binary appended data)."""
-    from pyevtk.vtk import VtkUnstructuredGrid
+def _points(frame: Frame) -> list[tuple[str, np.ndarray]]:
+    return [("points", _xyz3(frame.positions))]
 
+
+def write_vtu(path: Path, frame: Frame) -> Path:
+    """The grains as a VTK XML UnstructuredGrid of vertex cells (inline base64 binary data)."""
     M = len(frame.positions)
-    points = [("points", _xyz3(frame.positions))]
     cells = [
         ("connectivity", np.arange(M, dtype=np.int64)),
         ("offsets", np.arange(1, M + 1, dtype=np.int64)),
@@ -228,19 +201,19 @@ def write_vtu(path: Path, frame: Frame) -> Path:
         ("system", frame.system.astype(np.int32)),
         ("grain", frame.grain.astype(np.int32)),
     ]
-    sections = [("Points", points), ("Cells", cells), ("Point", point_data)]
-    return _write_vtk_xml(path, VtkUnstructuredGrid, frame, dict(npoints=M, ncells=M), sections)
+    sections = [("Points", _points(frame)), ("Cells", cells), ("PointData", point_data)]
+    return _write_vtk_xml(path, frame, M, sections)
 
 
-def write_vtp(path: Path, frame: Frame) -> Path:
-    """The force network as VTK XML PolyData: the frame's grains as points, one line per pair."""
-    from pyevtk.vtk import VtkPolyData
-
-    M, P = len(frame.positions), len(frame.i)
-    points = [("points", _xyz3(frame.positions))]
-    lines = [
+def write_network(path: Path, frame: Frame) -> Path:
+    """The force network as a VTK XML UnstructuredGrid: the frame's grains as points, one line cell
+    per pair. An UnstructuredGrid rather than PolyData (.vtp): meshio reads no PolyData at all, and
+    VTK, ParaView and meshio all read this (ParaView's Tube filter wants Extract Surface first)."""
+    P = len(frame.i)
+    cells = [
         ("connectivity", np.column_stack([frame.i, frame.j]).astype(np.int64).ravel()),
         ("offsets", np.arange(2, 2 * P + 1, 2, dtype=np.int64)),
+        ("types", np.full(P, VTK_LINE, np.uint8)),
     ]
     cell_data = [
         ("normal_force", frame.normal.astype(float)),
@@ -250,25 +223,27 @@ def write_vtp(path: Path, frame: Frame) -> Path:
         ("j", frame.grain[frame.j].astype(np.int32)),
         ("system", frame.system[frame.i].astype(np.int32)),
     ]
-    sections = [("Points", points), ("Lines", lines), ("Cell", cell_data)]
-    return _write_vtk_xml(path, VtkPolyData, frame, dict(npoints=M, nlines=P), sections)
+    sections = [("Points", _points(frame)), ("Cells", cells), ("CellData", cell_data)]
+    return _write_vtk_xml(path, frame, P, sections)
 
 
-def _write_vtk_xml(path: Path, kind, frame: Frame, piece: dict, sections: list[tuple[str, list]]) -> Path:
-    """One VTK XML file of ``kind``: the frame's field data, one piece of ``sections`` (header name,
-    named arrays), every array in the binary appended block; written aside, then moved into place."""
-    field = _field_data(frame)
-    w = _vtk_file(path, kind)
-    w.openGrid()
-    _headers(w, "Field", field)  # before the piece, where VTK's own writer puts it
-    w.openPiece(**piece)
-    for name, arrays in sections:
-        _headers(w, name, arrays)
-    w.closePiece()
-    w.closeGrid()
-    _append_arrays(w, field + [a for _, arrays in sections for a in arrays])
-    w.save()
-    return _replace_into(w.getFileName(), path)
+def _write_vtk_xml(path: Path, frame: Frame, ncells: int, sections: list[tuple[str, list]]) -> Path:
+    """One VTK XML UnstructuredGrid: the frame's field data, then one piece of ``sections`` (element
+    name, named arrays), every array inline; written aside, then moved into place."""
+    tmp = path.parent / f".{path.stem}.tmp"
+    with open(tmp, "w", encoding="ascii", newline="\n") as fh:
+        fh.write('<?xml version="1.0"?>\n<VTKFile type="UnstructuredGrid" version="1.0" byte_order="LittleEndian" '
+                 'header_type="UInt64">\n<UnstructuredGrid>\n<FieldData>\n')  # fmt: skip
+        for name, a in _field_data(frame):  # before the piece, where VTK's own writer puts it
+            _data_array(fh, name, a, tuples=True)
+        fh.write(f'</FieldData>\n<Piece NumberOfPoints="{len(frame.positions)}" NumberOfCells="{ncells}">\n')
+        for element, arrays in sections:
+            fh.write(f"<{element}>\n")
+            for name, a in arrays:
+                _data_array(fh, name, a)
+            fh.write(f"</{element}>\n")
+        fh.write("</Piece>\n</UnstructuredGrid>\n</VTKFile>\n")
+    return _replace_into(tmp, path)
 
 
 def write_pvd(path: Path, entries: list[tuple[float, str]]) -> Path:
@@ -441,7 +416,7 @@ class TrajectoryWriter:
         path = self.directory / (GRAINS.format(k) + SUFFIX[self.fmt])
         if self.fmt == "vtu":
             write_vtu(path, frame)
-            self.networks.append(write_vtp(self.directory / (NETWORK.format(k) + ".vtp"), frame))
+            self.networks.append(write_network(self.directory / (NETWORK.format(k) + ".vtu"), frame))
         elif self.fmt == "lammps":
             write_lammps(path, frame)
         else:
@@ -487,7 +462,7 @@ def add_trajectory_arguments(parser: argparse.ArgumentParser) -> None:
         "--traj-format",
         metavar="FMT",
         default="vtu",
-        help="vtu (default: VTK .vtu frames with a .vtp force network and .pvd indexes, for ParaView), "
+        help="vtu (default: VTK .vtu frames and force network with .pvd indexes, for ParaView, VTK and meshio), "
         "lammps (LAMMPS dump custom text, for OVITO) or xyz (extended XYZ, for ASE and OVITO)",
     )
     g.add_argument(
@@ -591,8 +566,8 @@ __all__ = [
     "read_frame",
     "trajectory_from_args",
     "write_lammps",
+    "write_network",
     "write_pvd",
-    "write_vtp",
     "write_vtu",
     "write_xyz",
 ]
