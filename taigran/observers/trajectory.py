@@ -164,16 +164,15 @@ _VTK_TYPES = {"float64": "Float64", "int32": "Int32", "int64": "Int64", "uint8":
 
 
 def _data_array(fh, name: str, a: np.ndarray, tuples: bool = False) -> None:
-    """One DataArray element with its data inline (``tuples``: with ``NumberOfTuples``, without which
-    VTK reads a field-data array as empty)."""
+    """One DataArray element with its data inline, into a file open in binary mode (``tuples``: with
+    ``NumberOfTuples``, without which VTK reads a field-data array as empty)."""
     a = np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<"))
     comps = a.shape[1] if a.ndim == 2 else 1
     n = f' NumberOfTuples="{len(a)}"' if tuples else ""
     fh.write(f'<DataArray type="{_VTK_TYPES[a.dtype.name]}" Name="{name}" NumberOfComponents="{comps}"{n} '
-             'format="binary">')  # fmt: skip
-    raw = a.tobytes()
-    fh.write(base64.b64encode(np.array(len(raw), "<u8").tobytes() + raw).decode("ascii"))
-    fh.write("</DataArray>\n")
+             'format="binary">'.encode())  # fmt: skip
+    fh.write(base64.b64encode(np.array(a.nbytes, "<u8").tobytes() + a.tobytes()))  # bytes: no str round trip
+    fh.write(b"</DataArray>\n")
 
 
 def _field_data(frame: Frame) -> list[tuple[str, np.ndarray]]:
@@ -231,18 +230,18 @@ def _write_vtk_xml(path: Path, frame: Frame, ncells: int, sections: list[tuple[s
     """One VTK XML UnstructuredGrid: the frame's field data, then one piece of ``sections`` (element
     name, named arrays), every array inline; written aside, then moved into place."""
     tmp = path.parent / f".{path.stem}.tmp"
-    with open(tmp, "w", encoding="ascii", newline="\n") as fh:
-        fh.write('<?xml version="1.0"?>\n<VTKFile type="UnstructuredGrid" version="1.0" byte_order="LittleEndian" '
-                 'header_type="UInt64">\n<UnstructuredGrid>\n<FieldData>\n')  # fmt: skip
+    with open(tmp, "wb") as fh:
+        fh.write(b'<?xml version="1.0"?>\n<VTKFile type="UnstructuredGrid" version="1.0" byte_order="LittleEndian" '
+                 b'header_type="UInt64">\n<UnstructuredGrid>\n<FieldData>\n')  # fmt: skip
         for name, a in _field_data(frame):  # before the piece, where VTK's own writer puts it
             _data_array(fh, name, a, tuples=True)
-        fh.write(f'</FieldData>\n<Piece NumberOfPoints="{len(frame.positions)}" NumberOfCells="{ncells}">\n')
+        fh.write(f'</FieldData>\n<Piece NumberOfPoints="{len(frame.positions)}" NumberOfCells="{ncells}">\n'.encode())
         for element, arrays in sections:
-            fh.write(f"<{element}>\n")
+            fh.write(f"<{element}>\n".encode())
             for name, a in arrays:
                 _data_array(fh, name, a)
-            fh.write(f"</{element}>\n")
-        fh.write("</Piece>\n</UnstructuredGrid>\n</VTKFile>\n")
+            fh.write(f"</{element}>\n".encode())
+        fh.write(b"</Piece>\n</UnstructuredGrid>\n</VTKFile>\n")
     return _replace_into(tmp, path)
 
 
