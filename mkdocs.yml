@@ -60,5 +60,6 @@ nav:
   - Speed: speed.md
   - Robustness: robustness.md
   - Checks and accuracy: checks.md
+  - Reproducibility: reproducibility.md
   - Architecture: ARCHITECTURE.md
   - Python API: api.md
