@@ -1,7 +1,5 @@
 site_name: taigran
 site_description: 2-D granular molecular dynamics in Taichi
-repo_url: https://github.com/taigran/taigran
-edit_uri: ""
 docs_dir: docs
 # docs/hooks.py adds the generated pages (scenes.md, cli.md) from docs/gen_pages.py.
 hooks:
