@@ -298,7 +298,11 @@ def _options_table(parser) -> str:
         if action.metavar or action.nargs != 0:
             flags += f" {action.metavar or action.dest.upper()}"
         choices = f" (one of {', '.join(map(str, action.choices))})" if action.choices else ""
-        rows.append(f"| `{flags}` | {_cell((action.help or '') % vars(action))}{choices} |")
+        try:
+            text = (action.help or "") % vars(action)  # argparse's own %(default)s and the like
+        except (KeyError, TypeError, ValueError):
+            text = action.help or ""
+        rows.append(f"| `{flags}` | {_cell(text)}{choices} |")
     return "\n".join(rows)
 
 
