@@ -19,6 +19,7 @@ the chunks).
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 
@@ -71,11 +72,34 @@ class ChunkSizer:
         self.size = max(1, min(self.maximum, aim, int(planned * self.growth)))
 
 
+_origins: list[float] = []  # the open run clocks (``run_clock``), innermost last
+
+
+@contextlib.contextmanager
+def run_clock(before: float = 0.0):
+    """Within this block the progress every drive reports counts the seconds since the block opened,
+    plus ``before`` (the time a resumed run had taken), instead of since that drive began: a run of
+    many stages or short drives (pull's FIRE rounds), or one resumed in-process from a periodic
+    checkpoint, reports the time it has really taken. The runner opens one around a run."""
+    _origins.append(time.perf_counter() - float(before))
+    try:
+        yield
+    finally:
+        _origins.pop()
+
+
+def _elapsed_since(start: float | None = None) -> float:
+    """Seconds since the open run clock's start, else since ``start`` (0 without either)."""
+    origin = _origins[-1] if _origins else start
+    return 0.0 if origin is None else time.perf_counter() - origin
+
+
 def announce(observers: list[Attached] | None, label: str, systems: int, unit: str = "step") -> None:
     """Tell the observers that have an ``announce(progress)`` method (the progress bar) that a stage
     starts, before its engine is built: building one compiles its first kernels, which can take a
     while on a fresh kernel cache. Plain callables are not called here: they always get an engine."""
-    p = Progress(step=0, max_steps=0, done=0, total=systems, elapsed=0.0, label=label, unit=unit, phase="compiling")
+    p = Progress(step=0, max_steps=0, done=0, total=systems, elapsed=_elapsed_since(), label=label, unit=unit,
+                 phase="compiling")  # fmt: skip
     for a in observers or []:
         hook = getattr(a.observer, "announce", None)
         if callable(hook):
@@ -122,7 +146,7 @@ def drive(
             max_steps=int(max_steps),
             done=int((~stepper.running).sum()),
             total=stepper.B,
-            elapsed=time.perf_counter() - start,
+            elapsed=_elapsed_since(start),  # since the run started where a run clock is open
             label=label,
             steps=steps,
             unit=unit,
@@ -170,4 +194,4 @@ def drive(
             raise interrupts.CheckpointDue({"sim": stepper.checkpoint()})
 
 
-__all__ = ["DEFAULT_CHUNK", "TARGET_SECONDS", "ChunkSizer", "announce", "drive"]
+__all__ = ["DEFAULT_CHUNK", "TARGET_SECONDS", "ChunkSizer", "announce", "drive", "run_clock"]

@@ -25,6 +25,7 @@ from .config import Scene, checkpoint_interval, load_scene, scene_from_dict, sce
 from .errors import InputError
 from .observers import Attached
 from .protocols import PROTOCOLS
+from .run import run_clock
 
 
 @dataclass
@@ -370,13 +371,17 @@ def _run(scene: Scene, checkpoint: dict | None, folder: OutputFolder | None, obs
     estimate.warn_if_long(scene)  # one line before a long run starts, with what would shorten it
     arch = init_backend(scene)
     try:
-        with interrupts.deferred(), interrupts.schedule(periodic.plan):
-            while True:
-                try:
-                    result = PROTOCOLS[scene.protocol.kind].run(scene, observers, resume=checkpoint)
-                    break
-                except interrupts.CheckpointDue as exc:  # saved, then resumed from as --resume would
-                    checkpoint = periodic.save(exc.state, before + time.perf_counter() - start)
+        # One run clock through the in-process resumes: the progress goes on from where it was.
+        with interrupts.deferred(), interrupts.schedule(periodic.plan), run_clock(before):
+            try:
+                while True:
+                    try:
+                        result = PROTOCOLS[scene.protocol.kind].run(scene, observers, resume=checkpoint)
+                        break
+                    except interrupts.CheckpointDue as exc:  # saved, then resumed from as --resume would
+                        checkpoint = periodic.save(exc.state, before + time.perf_counter() - start)
+            finally:
+                _run_ended(observers)
     except interrupts.RunInterrupted as exc:
         # A checkpoint is written whenever the protocol gave one (engine state or protocol meta);
         # results.json too, partial where the protocol had finished systems, so --resume finds the scene.
@@ -411,6 +416,15 @@ def _run(scene: Scene, checkpoint: dict | None, folder: OutputFolder | None, obs
     if error is not None:
         raise error  # after the finished systems are written
     return record
+
+
+def _run_ended(observers: list[Attached] | None) -> None:
+    """Tell the observers that have a ``run_ended()`` method (the progress bar) that the run's stepping
+    is over, before its outputs are written: the bar writes its last report if it held it back."""
+    for a in observers or []:
+        hook = getattr(a.observer, "run_ended", None)
+        if callable(hook):
+            hook()
 
 
 class Periodic:

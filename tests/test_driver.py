@@ -148,6 +148,8 @@ def test_plain_progress_starts_afresh_with_each_run():
     bar = ProgressLines(stream=out, clock=clock)
     for t, step, done in ((100.0, 10, 0), (101.0, 20, 0), (102.0, 30, 4), (103.0, 5, 0), (104.0, 6, 0)):
         clock.t = t
+        if step == 5:  # the runner says when a run ends (a stage's end within a run, such as a pull round, is not)
+            bar.run_ended()
         bar(None, _progress(step, done=done, elapsed=t - 100.0))
     # The first run: its first call and its end; the second run (same process): its first call.
     assert [line.split("step ")[1].split(",")[0] for line in out.getvalue().splitlines()] == ["10", "30", "5"]

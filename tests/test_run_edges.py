@@ -5,6 +5,7 @@ through periodic checkpoints and holds its pipe rate through many short stages."
 
 from __future__ import annotations
 
+import io as textio
 import json
 import os
 import re
@@ -19,9 +20,11 @@ import numpy as np
 import pytest
 from test_interrupts import FakeClock, FakeStepper
 
+import taigran
 from taigran import interrupts, io, protocols, run, runner, scene
 from taigran.config import ProtocolSection, scene_from_dict
 from taigran.errors import InputError
+from taigran.observers import Attached, ProgressLines
 from taigran.run import announce, drive
 
 REPO = Path(__file__).resolve().parent.parent
@@ -31,7 +34,7 @@ ENV = {
     "TI_SKIP_VERSION_CHECK": "ON",
     "PYTHONPATH": os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])]),
 }
-SECONDS = re.compile(r", ([\d.]+) s")
+SECONDS = re.compile(r", (\d+\.\d) s(?:,|$)")
 
 
 # ------------------------------------------------------------------ a protocol that steps a counter
@@ -77,8 +80,9 @@ def count(monkeypatch, tmp_path):
     monkeypatch.setenv("TAIGRAN_RESCUE_DIR", str(tmp_path / "rescued"))
     monkeypatch.setattr(run, "time", SimpleNamespace(perf_counter=CLOCK))
 
-    def make(**protocol):
-        return scene_from_dict({"scene": {"name": "c"}, "protocol": {"kind": "count", **protocol}})
+    def make(output=None, **protocol):
+        data = {"scene": {"name": "c"}, "protocol": {"kind": "count", **protocol}, "output": output or {}}
+        return scene_from_dict(data)
 
     return make
 
@@ -164,3 +168,66 @@ def test_results_past_the_file_size_limit_get_one_fallback_and_leave_no_empty_fo
     # Nothing could be written anywhere: no folder is left, the run's own or a fallback's.
     assert not out.exists() and not (tmp_path / "rescued").exists()
     assert not (tmp_path / "tmp" / "taigran-rescued").exists()
+
+
+# ------------------------------------------------------------------ progress through checkpoints and many stages
+def _seconds(lines: list[str]) -> list[float]:
+    return [float(m.group(1)) for m in map(SECONDS.search, lines) if m]
+
+
+def test_progress_goes_on_through_periodic_checkpoints(tmp_path, count):
+    out = textio.StringIO()
+    bar = ProgressLines(out, clock=CLOCK)
+    start = CLOCK.t
+    sc = count(steps=3000, output={"checkpoint_every": 500})
+    record = runner.run_scene(sc, out=tmp_path / "o", observers=[Attached(bar, 0)])
+    assert record.checkpoints_written >= 4  # the run was resumed in-process that often
+    lines = out.getvalue().splitlines()
+    assert sum("compiling kernels" in line for line in lines) == 1, lines  # its kernels compiled once
+    shown = _seconds(lines)
+    assert shown == sorted(shown) and shown[-1] == pytest.approx(CLOCK.t - start, abs=0.01)  # never back to 0
+    assert lines[-1].startswith("count: 2/2 systems done, step 3,000, ")
+    assert len(lines) <= 2 + (CLOCK.t - start) / 5 + 1  # the stage's start, one every 5 s, its end
+
+
+def test_progress_in_a_pipe_holds_its_rate_through_hundreds_of_short_drives(monkeypatch):
+    """Pull's FIRE rounds: one short drive each, its own label, the kernels compiled in the first."""
+    from taigran.protocols.pull import _Compiled
+
+    monkeypatch.setattr(run, "time", SimpleNamespace(perf_counter=CLOCK))
+    out = textio.StringIO()
+    bar = ProgressLines(out, clock=CLOCK)
+    observers = [Attached(bar, 0)]
+    start = CLOCK.t
+    with run.run_clock():
+        announce(observers, "pull (FIRE per increment, 2 systems)", 2, "iteration")
+        for k in range(400):
+            watching = observers if k == 0 else [_Compiled(a) for a in observers]
+            drive(FakeStepper(CLOCK, B=2, cost=0.002), 50, observers=watching, label=f"pull (round {k + 1}, FIRE)")
+    bar.run_ended()
+    took = CLOCK.t - start
+    assert took > 30  # 400 rounds of 0.1 s
+    lines = out.getvalue().splitlines()
+    # The stage's start (compiling, twice: the announcement and the first round), its first stepping line, the
+    # first round's end; then one line every 5 s; the last report, at the run's end.
+    assert 4 + took / 5 - 1 <= len(lines) <= 4 + took / 5 + 1, lines
+    shown = _seconds(lines)
+    assert shown == sorted(shown) and shown[-1] == pytest.approx(took, abs=0.01)  # the run's time, not 0.0
+    steady = shown[2:-1]  # after the first round's end, before the last report: the rate
+    assert all(b - a >= 5 - 1e-9 for a, b in zip(steady, steady[1:], strict=False)), shown
+    assert lines[-1].startswith("pull (round 400, FIRE): 2/2 systems done, step 50, ")
+
+
+def test_a_terminal_bar_shows_a_stage_compiling_once_per_run_and_afresh_in_the_next():
+    class Tty(textio.StringIO):
+        def isatty(self):
+            return True
+
+    out = Tty()
+    bar = taigran.ProgressBar(stream=out)
+    observers = [Attached(bar, 0)]
+    for _ in range(2):
+        announce(observers, "count", 2)
+        announce(observers, "count", 2)  # a resumed stage, or the driver's own call before its first chunk
+        bar.run_ended()
+    assert out.getvalue().count("compiling kernels") == 2 and out.getvalue().endswith("\n")

@@ -98,10 +98,16 @@ def progress_text(p: Progress) -> str:
 
 class ProgressBar:
     """Progress on stderr: on a terminal a one-line bar redrawn at most every ``min_seconds``;
-    elsewhere (a pipe, a CI log, a file) plain lines with no carriage returns: one at once when
-    a stage starts (its kernels compiling), one when its stepping is under way, then at most one
-    every ``line_seconds``, and one when the run ends. Once the step rate is measured the
-    report says how long is left (``up to`` where settling or FIRE may stop sooner).
+    elsewhere (a pipe, a CI log, a file) plain lines with no carriage returns, at most one every
+    ``line_seconds`` beside a run's start and end, however many stages or short drives it has (the
+    FIRE rounds of pull: hundreds). The exceptions, a few per run: the first report; for each stage
+    whose kernels compile, its "compiling" line, its first stepping line and its end (every system
+    done); and, at the end of the run (``run_ended``, which the runner calls), the last report if it
+    was held back. Once the step rate is measured the report says how long is left (``up to`` where
+    settling or FIRE may stop sooner).
+
+    A stage's "compiling" report is shown once in a run: a run resumed in-process from a periodic
+    checkpoint starts its stage again with its kernels compiled, and its progress just goes on.
 
     ``plain`` forces one form (None: decide by ``stream.isatty()``); ``clock`` is for tests.
     """
@@ -123,11 +129,22 @@ class ProgressBar:
         self.clock = clock
         self._last = -1.0
         self._shown = False
-        self._line_last: float | None = None  # plain form: when the last line was written (None: none yet)
-        self._phase: tuple | None = None  # (label, phase) of the last call: a change is reported at once
+        self._phase: tuple | None = None  # (label, phase) of the last call: a change is redrawn at once
         self._width_shown = 0
+        self._start_run()
+
+    def _start_run(self) -> None:
+        self._compiled: set[str] = set()  # the labels whose "compiling" report this run has shown
+        self._line_last: float | None = None  # plain form: when the last line was written (None: none yet)
+        self._pending: Progress | None = None  # plain form: the last report held back by the rate
+        self._under_way: str | None = None  # plain form: the stage just compiled; its first stepping line is due
+        self._stage_ended = False  # plain form: the current stage's end was said
 
     def __call__(self, sim, p: Progress) -> None:
+        if p.phase == "compiling":
+            if p.label in self._compiled:
+                return  # said already in this run (kernels compiled: a resumed stage, the driver's own call)
+            self._compiled.add(p.label)
         if self.plain:
             self._line(p)
         else:
@@ -137,6 +154,15 @@ class ProgressBar:
         """A stage starts (its engine is not built yet): say so at once."""
         self(None, p)
 
+    def run_ended(self) -> None:
+        """The run is over (finished, stopped or failed): write the last report if the rate held it back
+        (plain form) or end the bar's line, and start afresh for the next run."""
+        if self.plain and self._pending is not None:
+            self._write_line(self._pending, self.clock())
+        self.close()
+        self._start_run()
+        self._phase = None
+
     def _new_phase(self, p: Progress) -> bool:
         key = (p.label, p.phase)
         new = key != self._phase
@@ -145,14 +171,27 @@ class ProgressBar:
 
     def _line(self, p: Progress) -> None:
         now = self.clock()
-        final = p.done == p.total and p.phase != "compiling"
-        new = self._new_phase(p)
-        first = self._line_last is None  # a new run: say at once that it is under way
-        if p.phase == "compiling" and not new:
-            return  # said already
-        if not (first or final or new) and now - self._line_last < self.line_seconds:
+        if p.phase == "compiling":  # a stage starts: the previous one's held-back end first
+            if self._pending is not None and self._pending.done == self._pending.total:
+                self._write_line(self._pending, now)
+            self._under_way, self._stage_ended = p.label, False
+            self._write_line(p, now)
             return
-        self._line_last = None if final else now
+        final = p.done == p.total
+        under_way = p.label == self._under_way
+        stage_end = final and not self._stage_ended
+        due = self._line_last is None or now - self._line_last >= self.line_seconds
+        self._under_way = None
+        if stage_end:
+            self._stage_ended = True
+        if not (due or under_way or stage_end):
+            self._pending = p
+            return
+        self._write_line(p, now)
+
+    def _write_line(self, p: Progress, now: float) -> None:
+        self._line_last = now
+        self._pending = None
         self.stream.write(progress_text(p) + "\n")
         self.stream.flush()
 
