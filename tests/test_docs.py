@@ -337,3 +337,10 @@ def test_the_site_config_lists_every_page_and_the_docs_extra_installs_its_builde
     extra = tomllib.loads(_text("pyproject.toml"))["project"]["optional-dependencies"]["docs"]
     names = {re.split(r"[<>=!~ ]", d)[0] for d in extra}
     assert {"mkdocs", "mkdocs-material", "mkdocstrings[python]"} <= names
+
+
+def test_the_readmes_links_resolve():
+    """mkdocs checks the site's links; the README is outside it, so its links are checked here."""
+    links = re.findall(r"\]\(([^)\s]+)\)", README.read_text())
+    local = [link.split("#")[0] for link in links if not re.match(r"\w+://", link)]
+    assert local and [link for link in local if not (ROOT / link).exists()] == []
