@@ -10,7 +10,8 @@ are in :mod:`taigran.observers.frames`, trajectories for ParaView and OVITO in
 An observer attached with interval 0 (progress) is also called once before a stage's first
 chunk, with ``progress.phase == "compiling"``; observers with an interval are not. An observer
 with an ``announce(progress)`` method (the progress bar) is also told when a stage starts,
-before its engine is built (``taigran.run.announce``).
+before its engine is built (``taigran.run.announce``), and one with a ``run_ended()`` method when
+the run's stepping is over, however it ended, before its outputs are written (``taigran.runner``).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ class Progress:
     max_steps: int  # the cap
     done: int  # systems no longer running
     total: int  # systems in the batch
-    elapsed: float  # seconds since the run started
+    elapsed: float  # seconds since the run started (run.run_clock; without one, since the drive started)
     label: str = ""
     steps: np.ndarray | None = None  # per system; None where the caller did not give them
     unit: str = "step"  # "iteration" while FIRE minimises
