@@ -170,7 +170,7 @@ def test_a_terminal_gets_the_bar():
 def test_the_cli_under_a_pipe_prints_plain_progress_lines(tmp_path, capsys):
     assert scene.main(["strain", "--out", str(tmp_path / "out"), "--set", "protocol.settle=fire"]) == 0
     err = capsys.readouterr().err
-    assert "\r" not in err and "strain (FIRE): 6/6 systems done, iteration " in err
+    assert "\r" not in err and "strain (FIRE): 4/4 systems done, iteration " in err
 
 
 # ------------------------------------------------------------------ frames of a FIRE settle

@@ -645,8 +645,9 @@ def plot_pull(result: PullResult, path) -> None:
     if not many:
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    from ..plots import save_figure
+
+    save_figure(fig, path)
 
 
 def plot_strength_map(result: PullResult, path) -> None:
@@ -688,8 +689,9 @@ def plot_strength_map(result: PullResult, path) -> None:
     ax.set_title("stiff and strong: Y1 against F_max (ringed: the Pareto front)")
     ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    from ..plots import save_figure
+
+    save_figure(fig, path)
 
 
 def pull(scene: Scene, observers: list[Attached] | None = None, resume: dict | None = None) -> PullResult:
