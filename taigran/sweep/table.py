@@ -54,7 +54,10 @@ def write_table(path: Path, points: list[Point], rows: dict[str, dict]) -> None:
 
 
 def summary_per_c(points: list[Point], rows: dict[str, dict]) -> list[dict]:
-    """Y1 per concentration C (and per value of every other parameter): count, mean, spread, range."""
+    """Y1 per concentration C (and per value of every other parameter): count, mean, spread, range.
+
+    Y1_std is the sample standard deviation, None (an empty cell in summary.csv) for a group of one.
+    """
     groups: dict[tuple, list[float]] = {}
     for p in points:
         r = rows.get(p.id, {})
@@ -65,7 +68,8 @@ def summary_per_c(points: list[Point], rows: dict[str, dict]) -> list[dict]:
     out = []
     for key, ys in groups.items():
         mean = sum(ys) / len(ys)
-        std = math.sqrt(sum((y - mean) ** 2 for y in ys) / (len(ys) - 1)) if len(ys) > 1 else 0.0
+        # a group of one has no spread: no std (an empty cell), not a std of 0
+        std = math.sqrt(sum((y - mean) ** 2 for y in ys) / (len(ys) - 1)) if len(ys) > 1 else None
         out.append({**dict(key), "n": len(ys), "Y1_mean": mean, "Y1_std": std, "Y1_min": min(ys), "Y1_max": max(ys)})
     return sorted(out, key=lambda s: tuple(str(v) for v in s.values()))
 
@@ -81,6 +85,9 @@ def format_summary(stats: list[dict]) -> str:
     lines = []
     for s in stats:
         label = ", ".join(f"{k} = {v}" for k, v in s.items() if k not in ("n", "Y1_mean", "Y1_std", "Y1_min", "Y1_max"))
+        if s["n"] == 1:
+            lines.append(f"{label}: Y1 = {s['Y1_mean']:.6g} (1 point, no spread)")
+            continue
         lines.append(f"{label}: Y1 = {s['Y1_mean']:.6g} +- {s['Y1_std']:.3g} (std, {s['n']:,} points), "
                      f"from {s['Y1_min']:.6g} to {s['Y1_max']:.6g}")  # fmt: skip
     return "\n".join(lines)
