@@ -19,10 +19,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .. import io
+from .. import backend, io
 from ..config import Scene, scene_from_dict
 from ..errors import InputError, SimulationDiverged
-from ..runner import LOCK, RESULTS, RunRecord, open_lock, run_scene
+from ..runner import LOCK, RESULTS, RunRecord, open_lock, run_scene, write_scene_toml
 from .points import Point, physics_dict
 from .points import point_id as id_of
 
@@ -162,11 +162,12 @@ def run_alone(point: Point, root: Path, threads: int | None) -> dict:
         done = read_complete(folder, point.id)  # the other writer may have finished it
     if done is not None:
         return {"id": point.id, "status": status_of(done), "results": done}
+    scene = scene_of(point, threads)
     try:
-        run_scene(scene_of(point, threads), out=folder, observers=[], force=True)
-    except SimulationDiverged:
-        results = read_complete(folder, point.id)
-        return {"id": point.id, "status": "diverged", "results": results or {}}
+        run_scene(scene, out=folder, observers=[], force=True)
+    except SimulationDiverged as exc:
+        results = read_complete(folder, point.id) or write_diverged(folder, point, scene, exc)
+        return {"id": point.id, "status": "diverged", "results": results}
     except InputError as exc:
         if "another taigran run" not in str(exc):
             raise
@@ -177,6 +178,24 @@ def run_alone(point: Point, root: Path, threads: int | None) -> dict:
             raise
         return {"id": point.id, "status": status_of(results), "results": results}
     return {"id": point.id, "status": "done", "results": json.loads((folder / RESULTS).read_text())}
+
+
+def write_diverged(folder: Path, point: Point, scene: Scene, exc: SimulationDiverged) -> dict:
+    """results.json of a point whose run diverged before it had any result to write (collide, pull).
+
+    A diverged point is a finished point: its outcome is deterministic, so it is written complete
+    (status "diverged", the divergence in its notes) and a rerun of the sweep does not run it again.
+    """
+    with point_lock(folder):
+        done = read_complete(folder, point.id)
+        if done is not None:  # another try of this task wrote it meanwhile: keep that one
+            return done
+        data = {"complete": True, "status": ["diverged"], "diverged": str(exc), "notes": [f"DIVERGED: {exc}"],
+                "scene": scene.to_dict(), "versions": backend.versions(),
+                "sweep": {"id": point.id, "params": point.params}}  # fmt: skip
+        write_scene_toml(folder, scene)
+        io.write_json(folder / RESULTS, data)  # last: what marks the point complete
+        return json.loads(json.dumps(io._clean(data)))
 
 
 def run_merged(points: list[Point], root: Path, threads: int | None, key: str) -> list[dict]:
@@ -251,6 +270,37 @@ def _notes_for(notes: list[str], config: str, batch: set[str]) -> list[str]:
 
 
 # ------------------------------------------------------------------ Taichi's kernel cache on a worker
+WORKER_CACHE = "TAIGRAN_WORKER_CACHE"
+
+
+def worker_cache_base() -> str:
+    """``$TAIGRAN_WORKER_CACHE``, else a folder of this user in the system temp folder."""
+    return os.environ.get(WORKER_CACHE) or os.path.join(tempfile.gettempdir(), f"taigran-{_user()}")
+
+
+def check_worker_cache(name: str | None = None) -> str:
+    """The workers' kernel cache folder (``name``: one worker's), made and probed; an InputError
+    naming $TAIGRAN_WORKER_CACHE if it cannot be (under a regular file, not writable).
+
+    Called here before a LocalCluster starts (its workers inherit this environment), so a bad
+    value is one line and exit 2, not a failure of every task on every worker.
+    """
+    folder = os.path.join(worker_cache_base(), "ticache", *([name] if name else []))
+    try:
+        os.makedirs(folder, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".taigran-probe-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        shown = os.environ.get(WORKER_CACHE) or f"(unset: the default {worker_cache_base()})"
+        raise InputError(
+            f"${WORKER_CACHE}",
+            shown,
+            f"a folder the workers can write their kernel cache in ({folder}: {exc.strerror or exc})",
+        ) from None
+    return folder
+
+
 def use_worker_cache() -> None:
     """On a Dask worker: Taichi's offline kernel cache in a folder of this worker on local disk.
 
@@ -258,6 +308,8 @@ def use_worker_cache() -> None:
     per worker name: a shared home (NFS on a cluster) is slow for many small files, and two
     processes never write one cache. Set before Taichi starts in this process (backend.init reads
     ``$TAIGRAN_CACHE_DIR`` then); a worker restarted under the same name finds its kernels again.
+    A folder it cannot write is an InputError naming the variable (a worker of another machine
+    has its own environment: the sweep checked only this one's).
     """
     try:
         from distributed import get_worker
@@ -265,9 +317,8 @@ def use_worker_cache() -> None:
         worker = get_worker()
     except (ImportError, ValueError):
         return  # not on a Dask worker: the user's cache
-    base = os.environ.get("TAIGRAN_WORKER_CACHE") or os.path.join(tempfile.gettempdir(), f"taigran-{_user()}")
     name = re.sub(r"[^\w.-]+", "_", str(worker.name)) or "worker"
-    os.environ["TAIGRAN_CACHE_DIR"] = os.path.join(base, "ticache", name)
+    os.environ["TAIGRAN_CACHE_DIR"] = check_worker_cache(name)
 
 
 def _user() -> str:
