@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import importlib.resources
 import itertools
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,19 +55,31 @@ class SweepSpec:
 
 # ------------------------------------------------------------------ reading the sweep's input
 def parse_grid(text: str) -> tuple[str, list]:
-    """``key=[v1,v2,...]`` (a TOML list; a single value is a grid of one)."""
+    """``key=[v1,v2,...]`` (a TOML list); a single value is an axis of one point (as in a sweep file)."""
     try:
         key, value = parse_override(text)
     except InputError as exc:
         raise InputError("--grid", text, exc.valid.replace("integrator.dt=1e-4", "model.k_r=[40,50]")) from None
+    return key, grid_values(f"--grid {key}", value)
+
+
+def grid_values(field: str, value) -> list:
+    """A grid's values: a list as it is, a single value as an axis of one point; [] is refused.
+
+    The one rule of the command line's --grid and a sweep file's [sweep.grid] (``field`` names it).
+    """
     values = value if isinstance(value, list) else [value]
-    check_grid(key, values)
-    return key, values
+    if not values:
+        raise InputError(field, value, "a non-empty list of values, e.g. --grid model.k_r=[40,50,60]")
+    return values
 
 
-def check_grid(key: str, values) -> None:
-    if not isinstance(values, list) or not values:
-        raise InputError(f"--grid {key}", values, "a non-empty list of values, e.g. --grid model.k_r=[40,50,60]")
+def add_grid(grid: dict[str, list], key: str, values: list, field: str, twice: str, source: str | None = None) -> None:
+    """``grid[key] = values``; a key given twice is an InputError (which of its values were meant?)."""
+    if key in grid:
+        why = f"a key given once ({twice} gives {key} twice: {grid[key]} and {values})"
+        raise InputError(field, values, why, source)
+    grid[key] = values
 
 
 def shipped_sweep(name: str):
@@ -96,9 +109,13 @@ def is_sweep_file(name: str) -> bool:
     if p.suffix != ".toml" or not p.is_file():
         return False
     try:
-        return isinstance(tomllib.loads(p.read_text(encoding="utf-8")).get("sweep"), dict)
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
         return False
+    try:
+        return isinstance(tomllib.loads(text).get("sweep"), dict)
+    except tomllib.TOMLDecodeError:  # broken, yet a [sweep] table: read_sweep_file says where, as a sweep file
+        return re.search(r"^\s*\[\s*sweep\s*[\].]", text, re.MULTILINE) is not None
 
 
 SWEEP_KEYS = ("scene", "grid", "set", "split", "batch", "out")
@@ -108,17 +125,18 @@ def read_sweep_file(path: str) -> SweepSpec:
     """A sweep file: [sweep] with scene (optional), split, batch, out, and [sweep.grid], [sweep.set]
     as dotted keys; every other section is the base scene itself when ``scene`` is not given."""
     p = Path(path)
+    text = p.read_text(encoding="utf-8")
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise InputError("sweep file", str(p), f"valid TOML ({exc})") from None
+        raise InputError("sweep file", str(p), f"valid TOML ({exc}{_line_of(text, exc)})") from None
     sweep = data.pop("sweep")
     for key in sweep:
         if key not in SWEEP_KEYS:
             raise InputError(f"sweep.{key}", sweep[key], f"one of the [sweep] keys {', '.join(SWEEP_KEYS)}", str(p))
-    grid = io.flatten(sweep.get("grid", {}))
-    for key, values in grid.items():
-        check_grid(key, values)
+    grid: dict[str, list] = {}
+    for key, value in _dotted_items(sweep.get("grid", {})):
+        add_grid(grid, key, grid_values(f"sweep.grid.{key}", value), f"sweep.grid.{key}", "[sweep.grid]", str(p))
     spec = SweepSpec(
         scene=str(sweep.get("scene", "")),
         grid=grid,
@@ -137,6 +155,30 @@ def read_sweep_file(path: str) -> SweepSpec:
     else:
         spec.base, spec.scene = data, str(p)
     return spec
+
+
+def _dotted_items(table: dict, prefix: str = "") -> list[tuple[str, object]]:
+    """A nested table's (dotted key, value) pairs, a key met twice kept twice: TOML keeps ``"a.b"``
+    (quoted) and ``a.b`` (dotted) apart, but both name the field a.b."""
+    out = []
+    for k, v in table.items():
+        if isinstance(v, dict):
+            out += _dotted_items(v, f"{prefix}{k}.")
+        else:
+            out.append((f"{prefix}{k}", v))
+    return out
+
+
+def _line_of(text: str, exc: tomllib.TOMLDecodeError) -> str:
+    """``: <the line>`` where the TOML error is (a key given twice names it), else nothing."""
+    line = getattr(exc, "lineno", None)  # Python >= 3.14; before, only the message says it
+    if line is None:
+        found = re.search(r"at line (\d+)", str(exc))
+        line = int(found.group(1)) if found else None
+    lines = text.splitlines()
+    if line is None or not 1 <= line <= len(lines):
+        return ""
+    return f": {lines[line - 1].strip()[:120]!r}"
 
 
 # ------------------------------------------------------------------ resolving points
