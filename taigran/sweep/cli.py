@@ -2,7 +2,8 @@
 
 Exit status: 0 every point complete, 1 some point failed (its task failed every try), 2 bad input
 (a one-line message before any work), 3 some point's simulation diverged (complete, its numbers
-null, as python -m taigran.scene), 130 interrupted (rerun the same command to finish).
+null, as python -m taigran.scene; a rerun does not run it again), 130 interrupted by Ctrl-C or
+SIGTERM (the workers stopped, the finished points kept: rerun the same command to finish).
 """
 
 from __future__ import annotations
@@ -15,8 +16,8 @@ import warnings
 from ..backend import available_cores, shutdown
 from ..errors import InputError
 from ..scene import _one_line_warning
-from .driver import run_sweep
-from .points import SweepSpec, find_sweep_file, is_sweep_file, parse_grid, read_sweep_file
+from .driver import SweepInterrupted, run_sweep
+from .points import SweepSpec, add_grid, find_sweep_file, is_sweep_file, parse_grid, read_sweep_file
 from .table import format_summary
 
 EPILOG = """\
@@ -28,8 +29,11 @@ examples:
   python -m taigran.sweep strain --grid model.k_r=[40,60] --scheduler tcp://host:8786
 
 Each point's results go to ROOT/<id>/, <id> a hash of its resolved scene; a point whose folder
-holds a complete results.json is skipped, so rerunning a stopped sweep runs only the rest.
+holds a complete results.json is skipped (a diverged point too: that it diverged is its result),
+so rerunning a stopped sweep runs only the rest. Ctrl-C or SIGTERM stops the sweep and its
+workers, keeps the finished points and exits 130: rerun the same command to finish.
 ROOT/sweep.csv has one row per point, rewritten as tasks finish; ROOT/summary.csv has Y1 per C.
+Exit status: 0 done, 1 some point failed, 2 bad input, 3 some point diverged, 130 interrupted.
 """
 
 
@@ -38,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
                                 epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     p.add_argument("scene", metavar="SCENE", nargs="?", help="a shipped scene or sweep, a scene file or a sweep file")
     p.add_argument("--grid", metavar="KEY=[V,...]", action="append", default=[],
-                   help="a field and its values (a TOML list); repeat it: the points are the product")  # fmt: skip
+                   help="a field and its values (a TOML list, or one value: an axis of one point); repeat it, "
+                        "each key once: the points are the product")  # fmt: skip
     p.add_argument("--set", metavar="KEY=VALUE", nargs="+", action="extend", default=[], dest="overrides",
                    help="override a field for every point (as in python -m taigran.scene)")  # fmt: skip
     p.add_argument("--split", action="store_true",
@@ -60,9 +65,11 @@ def spec_from_args(args) -> SweepSpec:
     """The sweep file's spec (if SCENE is one) with the command line's grids and overrides on top."""
     name = find_sweep_file(args.scene)
     spec = read_sweep_file(name) if is_sweep_file(name) else SweepSpec(scene=name)
+    given: dict[str, list] = {}
     for text in args.grid:
         key, values = parse_grid(text)
-        spec.grid[key] = values
+        add_grid(given, key, values, f"--grid {key}", "the command line")
+    spec.grid.update(given)  # on top of a sweep file's grid: a --grid replaces the file's axis of that key
     from ..config import parse_override
 
     for text in args.overrides:
@@ -112,9 +119,12 @@ def _main(argv: list[str] | None) -> int:
             traceback.print_exc()
         print(f"taigran: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("\ntaigran: sweep interrupted; the points that finished are kept: rerun the same command to run "
-              "only the rest", file=sys.stderr)  # fmt: skip
+    except SweepInterrupted as exc:  # Ctrl-C or SIGTERM: the workers stopped, the finished points kept
+        print(f"\ntaigran: interrupted: {exc.complete:,} of {exc.points:,} points complete in {exc.root}/; "
+              "rerun the same command to finish", file=sys.stderr)  # fmt: skip
+        return 130
+    except KeyboardInterrupt:  # before the sweep owned the signals (reading the scene, say): nothing ran
+        print("\ntaigran: interrupted before any point ran; rerun the same command to finish", file=sys.stderr)
         return 130
     if outcome.summary:
         print(format_summary(outcome.summary))

@@ -9,11 +9,11 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from .. import io
+from .. import interrupts, io
 from ..errors import InputError
 from . import backends, table
 from .points import Point, SweepSpec, build_points
-from .tasks import batch_size, make_tasks, read_complete, status_of
+from .tasks import batch_size, check_worker_cache, make_tasks, read_complete, status_of
 
 TABLE = "sweep.csv"
 SUMMARY = "summary.csv"
@@ -32,6 +32,15 @@ class SweepOutcome:
     diverged: list[str] = field(default_factory=list)  # points with a diverged system (complete, numbers null)
     wall_s: float = 0.0
     summary: list[dict] = field(default_factory=list)
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM stopped the sweep: ``complete`` of its ``points`` are complete in ``root``
+    (their folders and sweep.csv rows kept); the same sweep again runs only the rest."""
+
+    def __init__(self, root: Path, complete: int, points: int):
+        super().__init__("interrupted")
+        self.root, self.complete, self.points = root, complete, points
 
 
 class Progress:
@@ -99,26 +108,70 @@ def run_sweep(
     holds a complete results.json are skipped; sweep.csv is rewritten (atomically) as tasks finish.
     """
     start = time.perf_counter()
-    points = build_points(spec)  # every point validated: an InputError here is before any work
-    if not points:
-        raise InputError("--grid", spec.grid, "a grid with at least one point")
-    points = points[:limit] if limit is not None else points
-    path = folder_of(spec, root)
-    rows = complete_rows(points, path)
-    distributed = bool(workers > 0 or scheduler or scheduler_file) and len(rows) < len(points)
-    with contextlib.ExitStack() as stack:
-        client = None
-        if distributed:  # reached (or started) before anything is written: an unreachable one is exit 2
-            n_workers = 0 if scheduler or scheduler_file else workers
-            client = stack.enter_context(backends.dask_client(n_workers, scheduler, scheduler_file, timeout))
-        write_definition(path, spec, points)
-        outcome = _run_points(spec, points, path, rows, client, max(workers, 1), quiet)
+    # This process owns Ctrl-C and SIGTERM for the whole sweep (also where it was started with SIGINT
+    # ignored, as a background job of a script is): they only request a stop, looked for between
+    # steps and while waiting for tasks; then the workers are stopped and what finished is kept.
+    with interrupts.deferred():
+        points = build_points(spec)  # every point validated: an InputError here is before any work
+        if not points:
+            raise InputError("--grid", spec.grid, "a grid with at least one point")
+        points = points[:limit] if limit is not None else points
+        path = folder_of(spec, root)
+        rows = complete_rows(points, path)
+        distributed = bool(workers > 0 or scheduler or scheduler_file) and len(rows) < len(points)
+        local = distributed and not (scheduler or scheduler_file)
+        if local:
+            check_worker_cache()  # a folder the workers cannot use: exit 2 before any of them starts
+        try:
+            with contextlib.ExitStack() as stack:  # closed (the workers stopped) within the deferral
+                client = None
+                if interrupts.requested():
+                    raise backends.Stopped
+                if distributed:  # reached (or started) before anything is written: an unreachable one is exit 2
+                    n_workers = workers if local else 0
+                    try:
+                        client = stack.enter_context(backends.dask_client(n_workers, scheduler, scheduler_file,
+                                                                          timeout))  # fmt: skip
+                    except Exception:
+                        if interrupts.requested():  # a worker the signal reached as it started: the stop's doing
+                            raise backends.Stopped from None
+                        raise
+                if interrupts.requested():  # a stop while the cluster started
+                    raise backends.Stopped
+                write_definition(path, spec, points)
+                outcome = _run_points(spec, points, path, rows, client, max(workers, 1), quiet, interrupts.requested)
+        except KeyboardInterrupt:  # Stopped, or the runner's Interrupted of a point run here
+            raise SweepInterrupted(path, kept_after_stop(points, path, rows), len(points)) from None
     outcome.wall_s = time.perf_counter() - start
     return outcome
 
 
+def kept_after_stop(points: list[Point], path: Path, rows: dict[str, dict]) -> int:
+    """How many points are complete after a stop; sweep.csv rewritten with them.
+
+    ``rows`` has the tasks collected before the stop; the folders of the others are read too: a
+    task cut short (or not collected yet) may have finished some of its points.
+    """
+    for p in points:
+        if p.id not in rows:
+            done = read_complete(path / p.id, p.id)
+            if done is not None:
+                rows[p.id] = table.row(p, status_of(done), done)
+    if rows and path.is_dir():
+        with contextlib.suppress(OSError):  # the count is what matters here; a rerun writes the table again
+            table.write_table(path / TABLE, points, rows)
+    return len(rows)
+
+
 def _run_points(
-    spec: SweepSpec, points: list[Point], path: Path, rows: dict[str, dict], client, workers: int, quiet: bool
+    spec: SweepSpec,
+    points: list[Point],
+    path: Path,
+    rows: dict[str, dict],
+    client,
+    workers: int,
+    quiet: bool,
+    stop: backends.Stop,
 ) -> SweepOutcome:
     """Run the points without a row (complete ones have one) in tasks, on ``client`` or here; write sweep.csv."""
     todo = [p for p in points if p.id not in rows]
@@ -147,9 +200,9 @@ def _run_points(
         pids = backends.worker_pids(client)
         say(f"{len(pids)} Dask workers (pids {', '.join(str(v) for v in pids.values())})", quiet)
         # absolute: a worker's working folder may not be this one (on a cluster ROOT must be shared)
-        backends.run_dask(client, tasks, str(path.resolve()), on_done)
+        backends.run_dask(client, tasks, str(path.resolve()), on_done, stop=stop)
     elif tasks:
-        backends.run_serial(tasks, str(path), on_done)
+        backends.run_serial(tasks, str(path), on_done, stop)
     outcome.diverged = [p.id for p in points if rows.get(p.id, {}).get("status") == "diverged"]
     outcome.summary = table.summary_per_c(points, rows)
     if outcome.summary:
