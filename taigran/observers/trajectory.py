@@ -372,9 +372,9 @@ class TrajectoryWriter:
     def _systems(self, sim) -> list[int]:
         if self.system is None:
             return list(range(sim.B))
-        if not 0 <= self.system < sim.B:
-            raise InputError("--system", self.system, f"a system index from 0 to {sim.B - 1} (this run has {sim.B})")
-        return [self.system]
+        # A stage with fewer systems than the run's main batch (the strain scene's rest-length settle has one
+        # per configuration) is not drawn: --system is checked against the main batch before the run.
+        return [self.system] if 0 <= self.system < sim.B else []
 
     def _moved(self, sim, systems: list[int], progress: Progress | None) -> bool:
         steps = progress.steps if progress is not None and progress.steps is not None else sim.steps
@@ -406,7 +406,7 @@ class TrajectoryWriter:
 
     def __call__(self, sim, progress: Progress | None = None) -> None:
         systems = self._systems(sim)
-        if not self._moved(sim, systems, progress):
+        if not systems or not self._moved(sim, systems, progress):
             return
         frame = read_frame(sim, systems, progress, self.near, self._grain_constants(sim))
         self.directory.mkdir(parents=True, exist_ok=True)
