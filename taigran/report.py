@@ -22,11 +22,12 @@ from taigran.config import scene_from_dict
 from taigran.io import atomic_write_text
 from taigran.paper import TABLE1_Y1
 from taigran.protocols.reproduce import ReproduceResult
+from taigran.protocols.strain import WINDOWS as STRAIN_WINDOWS
 
-# Two strain windows, relative to each system's own rest length L* (protocol.strain_origin = "rest"):
-# "contact" around L*, where the touching grains carry the load, and "tension" past the strain at which
-# the contacts open (~+6e-4 for the paper's k1 = 1e-2), where only the binding holds the strip.
-WINDOWS = {"contact": [-1e-4, -5e-5, 0.0, 5e-5], "tension": [1e-3, 1.2e-3, 1.4e-3]}
+# Two of the strain protocol's named windows, relative to each system's own rest length L*
+# (protocol.strain_origin = "rest"): "contact" around L*, where the touching grains carry the load, and
+# "tension" past the strain at which the contacts open, where only the binding holds the strip.
+WINDOWS = {name: STRAIN_WINDOWS[name][1] for name in ("contact", "tension")}
 WINDOW_OVERRIDES = [
     "protocol.strain_origin=rest",
     "protocol.branches={" + ",".join(f"{k}=[{','.join(repr(e) for e in v)}]" for k, v in WINDOWS.items()) + "}",
@@ -449,7 +450,8 @@ def run_one(key: str, name: str, overrides: list[str], folder: Path, rerun: bool
     return taigran.run_scene(scene, out=folder, force=True), "run"
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``python -m taigran.report`` (the docs' CLI page is generated from it)."""
     p = argparse.ArgumentParser(prog="python -m taigran.report", description=__doc__, epilog=EPILOG,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     p.add_argument("--runs", default="runs/reproduction", metavar="DIR",
@@ -462,6 +464,11 @@ def main(argv: list[str] | None = None) -> int:
                         "interrupted one")  # fmt: skip
     p.add_argument("--set", nargs="+", action="extend", default=[], dest="overrides", metavar="KEY=VALUE",
                    help="overrides applied to every scene (e.g. protocol.strains=[-2e-4,0])")  # fmt: skip
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
     args = p.parse_args(argv)
     runs = Path(args.runs)
     out = Path(args.out) if args.out else runs

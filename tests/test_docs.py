@@ -219,9 +219,7 @@ def test_every_command_shown_is_accepted(where, words):
     if words[1:3] == ["-m", "taigran.report"]:
         from taigran import report
 
-        with pytest.raises(SystemExit) as exit_:
-            report.main([*args, "--help"])  # parses args first: an unknown option exits 2
-        assert exit_.value.code == 0
+        report.build_parser().parse_args(args)  # an unknown option exits 2
         return
     if words[0] == "python" and words[1].startswith("benchmarks/"):
         script = ROOT / words[1]
