@@ -105,11 +105,11 @@ def quiet_dask(client) -> int:
     level = log.level
     log.setLevel(logging.CRITICAL)
     with contextlib.suppress(Exception):  # a worker that cannot be reached is stopped all the same
-        client.run(_quiet_here)  # on each worker's event loop: runs while its thread is in a task
+        client.run(_quiet_here, wait=False)  # on each worker's event loop, even mid-task; not waited for
     return level
 
 
-def _quiet_here() -> None:
+async def _quiet_here() -> None:  # a coroutine: client.run does not wait for it (wait=False)
     logging.getLogger("distributed").setLevel(logging.CRITICAL)
 
 

@@ -9,10 +9,12 @@ SIGTERM (the workers stopped, the finished points kept: rerun the same command t
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import traceback
 import warnings
 
+from .. import interrupts
 from ..backend import available_cores, shutdown
 from ..errors import InputError
 from ..scene import _one_line_warning
@@ -148,7 +150,17 @@ def _scene_after_set(args) -> None:
 
 
 def main_and_release() -> int:
+    """The command: Ctrl-C and SIGTERM only request a stop from its start (the sweep stops at its next
+    check) to its end; after a stop, more of them are ignored while the process exits (a third
+    Ctrl-C must not turn exit 130 into a KeyboardInterrupt at shutdown)."""
+    code = 1
     try:
-        return main()
+        with interrupts.deferred():
+            code = main()
     finally:
+        if code == 130:
+            for name in ("SIGINT", "SIGTERM"):
+                if hasattr(signal, name):
+                    signal.signal(getattr(signal, name), signal.SIG_IGN)
         shutdown()
+    return code
