@@ -6,13 +6,14 @@ splitting a batch), ``backends`` (serial, Dask), ``table`` (sweep.csv, the summa
 ``driver`` (the whole sweep), ``cli``.
 """
 
-from .driver import SweepOutcome, run_sweep
+from .driver import SweepInterrupted, SweepOutcome, run_sweep
 from .points import EXCLUDED, Point, SweepSpec, build_points, point_id, read_sweep_file
 from .tasks import Task, make_tasks, run_task
 
 __all__ = [
     "EXCLUDED",
     "Point",
+    "SweepInterrupted",
     "SweepOutcome",
     "SweepSpec",
     "Task",

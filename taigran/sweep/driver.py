@@ -105,7 +105,10 @@ def run_sweep(
     """Run the points not complete yet; on Dask (``workers`` > 0 or a scheduler) or in this process.
 
     ``limit``: only the first ``limit`` points (a slice, to time a long sweep). Points whose folder
-    holds a complete results.json are skipped; sweep.csv is rewritten (atomically) as tasks finish.
+    holds a complete results.json are skipped (a diverged point's too); sweep.csv is rewritten
+    (atomically) as tasks finish. Ctrl-C or SIGTERM (in the main thread) stops it: the tasks are
+    cancelled, the workers stopped, and SweepInterrupted (a KeyboardInterrupt) says how many points
+    are complete.
     """
     start = time.perf_counter()
     # This process owns Ctrl-C and SIGTERM for the whole sweep (also where it was started with SIGINT
