@@ -6,11 +6,13 @@
 
 Each frame is one call of the observer (``TrajectoryWriter``) as the driver makes it: reading the
 engine (positions, velocities, forces, the force network from ``Engine.pair_forces``) and writing
-the files (vtu: the .vtu, the .vtp network and both .pvd indexes). One MD step is timed on the same
+the files (vtu: the grains' .vtu, the .vtu network and both .pvd indexes). One MD step is timed on the same
 engine for scale (the strip: 1000 steps in one call; the block: one step per call, as a chunk
 boundary costs): a frame every M steps adds (frame ms) / (M x step ms) to the run. The best of
 ``--repeats`` frames is reported, and the read alone (``read_frame``, the grain constants kept
-as the writer keeps them) beside it.
+as the writer keeps them) beside it. The vtu figures in benchmarks/RESULTS.md were measured with raw
+appended data (and a .vtp network), before 2026-12-23; the inline base64 written now is about 4/3 of
+that size.
 """
 
 from __future__ import annotations

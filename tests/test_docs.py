@@ -104,21 +104,37 @@ def test_the_requirements_listed_are_pyprojects_dependencies():
 # Behaviours other code owns, stated in the docs: the sentence, and the test that proves it. The
 # sentence must be on the page, and the test it names must exist (test_every_test_the_docs_name_exists).
 CLAIMS = {
-    "d: Ctrl-C stops a sweep with workers: exit 130, rerun to finish": (
+    "d: Ctrl-C or SIGTERM stops a sweep with workers: exit 130, the line, rerun to finish": (
         "docs/sweeps.md",
-        "Ctrl-C stops a sweep, with or without Dask workers: the workers are stopped, the finished points "
-        "are kept, and the command exits 130 with a line saying to rerun the same command to finish",
-        "tests/test_sweep.py::test_an_interrupted_sweep_reruns_only_the_rest",
+        "Ctrl-C or SIGTERM stops a sweep, with or without Dask workers: the workers are stopped, the finished "
+        "points are kept, and the command exits 130 with the line `taigran: interrupted: N of M points complete "
+        "in ROOT/; rerun the same command to finish`",
+        "tests/test_sweep_edges.py::test_ctrl_c_stops_a_sweep_with_workers_and_a_rerun_finishes_it",
     ),
-    "e: a rerun does not run a diverged point again": (
+    "e: a rerun does not run a diverged point again, in every protocol": (
         "docs/sweeps.md",
-        "the command exits 3, and a rerun does not run a diverged point again",
-        "tests/test_sweep.py::test_a_diverged_point_is_complete_and_says_so",
+        "A point whose simulation diverged is complete, in every protocol (also one that diverges before it has "
+        "any result, as collide and pull can): its numbers are null, its row's status is `diverged`, the command "
+        "exits 3, and a rerun does not run a diverged point again",
+        "tests/test_sweep_edges.py::test_a_diverged_point_is_not_run_again",
     ),
-    "f: in a pipe, one progress line at most every 5 s": (
+    "f: in a pipe, one progress line at most every 5 s, however many stages": (
         "docs/robustness.md",
-        "in a pipe or a log, plain lines, at most one every 5 s",
-        "tests/test_driver.py::test_plain_progress_is_a_first_line_then_one_every_five_seconds_and_a_final_one",
+        "in a pipe or a log, plain lines, at most one every 5 s, besides each compiled stage's start, its first "
+        "stepping line and its end, and the run's last line, however many stages a run has",
+        "tests/test_run_edges.py::test_progress_in_a_pipe_holds_its_rate_through_hundreds_of_short_drives",
+    ),
+    "g: a plot that cannot be written is a warning, the run stands": (
+        "docs/robustness.md",
+        "A plot that cannot be written (a full disk, `ulimit -f`) is a warning naming the file: the run exits 0 "
+        "and its data stands",
+        "tests/test_run_edges.py::test_a_plot_past_the_file_size_limit_is_a_warning_and_the_run_stands",
+    ),
+    "h: an edited scene.toml is refused on --resume": (
+        "docs/robustness.md",
+        "and so is a scene edited in `results.json` or in `scene.toml`, with one line naming the file and the "
+        "fields edited",
+        "tests/test_run_edges.py::test_a_fresh_scene_toml_resumes_and_an_edited_one_is_refused_naming_it_and_the_fields",
     ),
 }
 
@@ -244,7 +260,10 @@ def test_every_command_shown_is_accepted(where, words):
     for flag in ("arch", "precision", "threads"):
         if getattr(ns, flag) is not None:
             overrides.append(f"backend.{flag}={getattr(ns, flag)!r}".replace("'", '"'))
-    taigran.load_scene(ns.name, overrides)
+    scene = taigran.load_scene(ns.name, overrides)
+    if (ns.frames or ns.gui or ns.traj) and ns.system:  # the run refuses a --system beyond its batch (exit 2)
+        systems = scene.protocol.batch_shape(scene)[0]
+        assert ns.system < systems, f"{where}: --system {ns.system}, but this run has {systems} systems"
 
 
 def test_the_commands_shown_are_found():
