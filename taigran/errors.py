@@ -3,6 +3,15 @@
 from __future__ import annotations
 
 import math
+import re
+
+# An error is one line a person reads: a value or an explanation longer than these is shown with its
+# middle cut out ("..." as one character, an ellipsis), so a 40,000-column bitstring cannot make it 350 KB.
+# Generous enough for any path a message names (a word of its own), and every list of known names.
+MAX_VALUE_CHARS = 240  # the value's repr
+MAX_VALID_CHARS = 900  # what would be valid
+MAX_WORD_CHARS = 240  # one word (no spaces) of what would be valid: an example bitstring, a path
+ELLIPSIS = "\u2026"
 
 
 class TaigranError(Exception):
@@ -21,7 +30,29 @@ class InputError(TaigranError, ValueError):
         self.valid = valid
         self.source = source
         where = f"{source}: " if source else ""
-        super().__init__(f"{where}{field} = {value!r} is not valid: {valid}")
+        # The attributes keep the whole texts (callers re-raise with them); the message is shortened.
+        shown = shorten(repr(value), MAX_VALUE_CHARS)
+        why = shorten(_shorten_words(str(valid), MAX_WORD_CHARS), MAX_VALID_CHARS)
+        super().__init__(f"{where}{field} = {shown} is not valid: {why}")
+
+
+def shorten(text: str, limit: int) -> str:
+    """``text`` itself, or its start and end with an ellipsis between: ``limit`` characters in all.
+
+    The end is kept too (a quote that closes, a hint such as "did you mean ...?" that comes last).
+    """
+    if len(text) <= limit:
+        return text
+    tail = max(1, limit // 4)
+    head = max(1, limit - tail - 1)
+    return text[:head] + ELLIPSIS + text[-tail:]
+
+
+def _shorten_words(text: str, limit: int) -> str:
+    """Every run of non-space characters longer than ``limit`` shortened (:func:`shorten`)."""
+    if len(text) <= limit:
+        return text
+    return re.sub(r"\S{" + str(limit + 1) + ",}", lambda m: shorten(m.group(0), limit), text)
 
 
 class SimulationDiverged(TaigranError, RuntimeError):
