@@ -30,10 +30,24 @@ MAX_I32 = 2**31 - 1
 MAX_STEPS = 2**62
 
 
+MAX_NAME_CHARS = 200  # a folder name (runs/NAME-DATE-TIME) must fit the file system's 255 bytes
+
+
 @dataclass
 class SceneInfo:
     name: str = "scene"
     description: str = ""
+
+    def validate(self, src):
+        # The name is the run's folder under runs/ (runs/NAME-DATE-TIME): one folder name, never a path,
+        # so a run cannot write outside runs/ and a bad name is blamed on itself, not on --out.
+        name = self.name
+        valid = (f"a folder name: not empty, no '/' or '\\', not '.' or '..', at most {MAX_NAME_CHARS} bytes "
+                 "(it names the run's folder under runs/)")  # fmt: skip
+        if not name.strip() or name.strip() in (".", "..") or any(c in name for c in "/\\\0"):
+            raise InputError("scene.name", name, valid, src)
+        if len(name.encode("utf-8", "surrogatepass")) > MAX_NAME_CHARS:
+            raise InputError("scene.name", name, valid, src)
 
 
 @dataclass
@@ -413,12 +427,19 @@ def _check_events(scene: Scene) -> None:
     raise InputError("integrator.events", True, f"false here: {why} (systems of at most {limit} grains)", scene.source)
 
 
+def variant_count(assembly: AssemblySection) -> int:
+    """How many configurations ``protocols.settle.default_variants`` makes, counted without making them
+    (each is a bitstring as long as the lattice: 40 MB for a 40,000 x 1,000 lattice)."""
+    if assembly.concentration is not None or not (assembly.configs or assembly.config):
+        return 1
+    return len(assembly.configs or [assembly.config])
+
+
 def _strain_shape(scene: Scene) -> tuple[int, int]:
     from .lattice import Lattice
-    from .protocols.settle import default_variants
 
     n = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter).n
-    return len(default_variants(scene)) * len(scene.protocol.strains), n
+    return variant_count(scene.assembly) * len(scene.protocol.strains), n
 
 
 def _reproduce_shape(scene: Scene) -> tuple[int, int]:
