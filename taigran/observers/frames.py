@@ -394,16 +394,18 @@ def add_render_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--magnify",
         metavar="M",
-        default=1.0,
+        default=None,  # None: not given (1); given without --frames or --gui it is refused, not ignored
         help="draw each grain at its reference (unstrained lattice) position plus M times its displacement, "
-        "so strains of 1e-4..1e-2 show; grains keep their true size (a number >= 1, default 1: to scale)",
+        "so strains of 1e-4..1e-2 show; grains keep their true size (a number >= 1, default 1: to scale; "
+        "with --frames or --gui)",
     )
     g.add_argument(
         "--color-by",
         metavar="WHAT",
-        default="type",
+        default=None,  # None: not given ("type")
         help="fill grains by 'type' (default), 'displacement' |u| from the reference, or 'force': "
-        "the load a grain carries, the sum of |f_ij| over its contact and binding pairs; with a colour bar",
+        "the load a grain carries, the sum of |f_ij| over its contact and binding pairs; with a colour bar "
+        "(with --frames or --gui)",
     )
 
 
@@ -460,10 +462,14 @@ def observers_from_args(args, systems: int | None = None) -> list[Attached]:
     gif = bool(getattr(args, "gif", False))
     if gif and not frames:
         raise InputError("--gif", True, "used together with --frames DIR (the GIF is made from the frames)")
+    given = {flag: getattr(args, attr, None) for flag, attr in (("--magnify", "magnify"), ("--color-by", "color_by"))}
     # Checked whether or not anything is drawn, so a bad value never waits for a run to surface.
-    magnify = parse_magnify(getattr(args, "magnify", 1.0))
-    color_by = parse_color_by(getattr(args, "color_by", "type"))
+    magnify = parse_magnify(1.0 if given["--magnify"] is None else given["--magnify"])
+    color_by = parse_color_by("type" if given["--color-by"] is None else given["--color-by"])
     if not gui and not frames:
+        for flag, value in given.items():  # a drawing flag with nothing to draw: refused like --gif, not ignored
+            if value is not None:
+                raise InputError(flag, value, "used together with --frames DIR or --gui (it changes how they draw)")
         return []
     every = getattr(args, "frame_every", DEFAULT_FRAME_EVERY)
     if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
