@@ -15,8 +15,15 @@ import contextlib
 import io
 import os
 import sys
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+
+from . import interrupts
+
+# The command line's Ctrl-C counts from its first instant: this module is the package's first import,
+# and importing Taichi and NumPy takes about half a second (nothing is done for a library import).
+interrupts.hold_early_if_cli()
 
 # Must be set before taichi is imported: no network check, no banner on stdout.
 os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
@@ -56,6 +63,33 @@ def default_cache_dir() -> Path:
     return Path(base) / "taigran" / "ticache"
 
 
+def prepare_cache_dir(cache_dir: str | os.PathLike | None = None) -> Path:
+    """The kernel cache folder, made and probed for writing; an InputError (exit 2) naming where it
+    came from (``cache_dir``, ``$TAIGRAN_CACHE_DIR``, ``$XDG_CACHE_HOME`` or the home folder) if it
+    cannot be used, rather than a failure inside Taichi (an "internal error")."""
+    if cache_dir:
+        where, cache = "cache_dir", Path(cache_dir)
+    else:
+        cache = default_cache_dir()
+        if os.environ.get("TAIGRAN_CACHE_DIR"):
+            where = "TAIGRAN_CACHE_DIR"
+        elif os.environ.get("XDG_CACHE_HOME"):
+            where = "XDG_CACHE_HOME (the kernel cache goes to $XDG_CACHE_HOME/taigran/ticache; set TAIGRAN_CACHE_DIR)"
+        else:
+            where = "the kernel cache folder (set TAIGRAN_CACHE_DIR to another)"
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=cache, prefix=".taigran-probe-", suffix=".tmp")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        why = f"{exc.strerror}: {exc.filename}" if exc.strerror and exc.filename else exc.strerror or str(exc)
+        raise InputError(
+            where, str(cache), f"a folder taigran can create and write for its kernel cache ({why})"
+        ) from None
+    return cache
+
+
 def init(
     arch: str = "cpu",
     precision: str = "f64",
@@ -78,10 +112,9 @@ def init(
     config = BackendConfig(arch, precision, threads, str(cache_dir) if cache_dir else None, debug)
     if _active == config:
         return config
+    cache = prepare_cache_dir(cache_dir)  # before the reset: a refused folder leaves Taichi as it was
     if _active is not None:
         ti.reset()
-    cache = Path(cache_dir) if cache_dir else default_cache_dir()
-    cache.mkdir(parents=True, exist_ok=True)
     kwargs = dict(
         default_fp=ti.f64 if precision == "f64" else ti.f32,
         default_ip=ti.i32,

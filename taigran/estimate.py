@@ -10,13 +10,15 @@ rate once the run is under way. Compilation is not included.
 from __future__ import annotations
 
 import math
+import os
 import warnings
 from dataclasses import dataclass, field
 
 from . import backend
-from .config import Scene
+from .config import Scene, checkpoint_interval
 from .engine.grains import LARGE_N_THRESHOLD, use_large
 from .engine.registers import MAX_GRAINS as REGISTER_GRAINS
+from .errors import InputError
 
 # ns per pair-step on one thread, by layout (measured, see the module docstring).
 NS_PER_PAIR_REGISTERS = 5.7  # systems of up to 20 grains, the whole system in registers
@@ -28,6 +30,24 @@ WARN_SECONDS = 60.0
 # FIRE's iterations to the default tolerance grow with the strip's length: ~25 per column
 # (measured: 6 columns ~140, 40 columns ~430; doubled for safety), never above the cap.
 FIRE_ITERATIONS_PER_COLUMN = 25
+
+
+# What one periodic checkpoint (output.checkpoint_every) costs, by the layout of the stage it falls in:
+# the run stops at a chunk boundary, saves its state and builds its engine again from it (the in-process
+# resume). Measured 2026-12-23 on the 2-core development machine (shared, so +- 30 %): a run with a
+# checkpoint every 200 steps against the same run with "off", the difference over the checkpoints written:
+# strain, 15 grains, protocol.steps = 4000: 0.25 s each (20); 285 grains (columns = 30, rows = 10):
+# 0.86 s (20); block (1,040 grains, cell list), protocol.steps = 2000: 8.9 s (10).
+CHECKPOINT_SECONDS = {"registers": 0.25, "fields": 0.85, "cells": 9.0}
+# Checkpoints costing more than this share of the stepping between two of them are warned of.
+CHECKPOINT_SHARE = 0.1
+# Memory a run holds per grain of its batch (systems x grains) and before any grain (Python, Taichi,
+# NumPy). Measured 2026-12-23: the peak RSS of strain runs on the cell list (model.cutoff = 2.5, two
+# strains, protocol.steps = 1): 336 MB for 2 x 99,900 grains, 877 MB for 2 x 399,900, so
+# (877 - 336) MB / 600,000 = 0.90 kB a grain and ~150 MB before. The all-pairs layouts keep no
+# neighbour list (not measured at that size: one all-pairs step of 10^5 grains takes minutes).
+BYTES_PER_GRAIN = 900
+BASE_BYTES = 150e6
 
 
 def fire_iterations(scene: Scene) -> int:
@@ -237,15 +257,179 @@ def _hints(scene: Scene, est: Estimate) -> list[str]:
     return hints
 
 
-def warn_if_long(scene: Scene, threshold: float = WARN_SECONDS, threads: int | None = None) -> Estimate | None:
-    """Warn (:class:`LongRunWarning`) with :meth:`Estimate.line` when the estimate is above ``threshold``."""
+def warn_if_long(scene: Scene, threshold: float = WARN_SECONDS, threads: int | None = None,
+                 checkpoints: bool = True) -> Estimate | None:  # fmt: skip
+    """Warn (:class:`LongRunWarning`) with :meth:`Estimate.line` when the estimate is above ``threshold``,
+    and (:class:`CheckpointCostWarning`, with ``checkpoints``: the run writes a folder) when
+    ``output.checkpoint_every`` is so short that the checkpoints would cost more than
+    :data:`CHECKPOINT_SHARE` of the stepping between them."""
     try:
         est = estimate(scene, threads)
     except Exception:  # noqa: BLE001 - an estimate must never stop a run; the run reports its own errors
         return None
     if est.stages and est.seconds > threshold:
         warnings.warn(LongRunWarning(est.line()), stacklevel=2)
+    text = checkpoint_cost_line(scene, est) if checkpoints and est.stages else None
+    if text:
+        warnings.warn(CheckpointCostWarning(text), stacklevel=2)
     return est
 
 
-__all__ = ["Estimate", "LongRunWarning", "Stage", "WARN_SECONDS", "estimate", "stages_of", "warn_if_long"]
+class CheckpointCostWarning(UserWarning):
+    """``output.checkpoint_every`` is shorter than a checkpoint's own cost allows."""
+
+
+def checkpoint_cost_line(scene: Scene, est: Estimate) -> str | None:
+    """One line when the periodic checkpoints would cost more than :data:`CHECKPOINT_SHARE` of the
+    stepping between two of them (in the stage with the most stepping), with the shortest interval
+    that keeps them below it; None when they cost less, or none would fall."""
+    steps, seconds = checkpoint_interval(scene.output.checkpoint_every, scene.source)
+    if steps is None and seconds is None:
+        return None
+    big = max(est.stages, key=lambda s: s.seconds(est.threads))
+    cost = CHECKPOINT_SECONDS[big.layout]
+    per_step = big.seconds(est.threads, steps=1)
+    if steps is not None:
+        if steps >= sum(s.steps for s in est.stages) or per_step <= 0:
+            return None  # the run ends before the first one
+        between = steps * per_step
+        given = f"{steps:,} steps"
+        at_least = _round_up(cost / (CHECKPOINT_SHARE * per_step))
+        instead = f'every {at_least:,} steps or more, or a wall interval such as the default "10min"'
+    else:
+        between, given = seconds, f'"{scene.output.checkpoint_every}"'
+        instead = f'every {format_interval(cost / CHECKPOINT_SHARE)} or more (the default is "10min")'
+    if cost <= CHECKPOINT_SHARE * between:
+        return None
+    times = cost / between
+    shown = f"{times:,.0f}" if times >= 10 else f"{times:.2g}"
+    return (
+        f"output.checkpoint_every = {given} is shorter than a checkpoint's cost allows: each costs ~{cost:g} s "
+        f"(the state saved, the engine built again), {shown} times the ~{_short_seconds(between)} of stepping "
+        f"between two; checkpoint {instead}"
+    )
+
+
+def _round_up(x: float) -> int:
+    """``x`` rounded up to two significant digits (a number to type)."""
+    if x <= 1:
+        return 1
+    unit = 10 ** max(0, math.floor(math.log10(x)) - 1)
+    return int(math.ceil(x / unit) * unit)
+
+
+def _short_seconds(s: float) -> str:
+    if s < 1e-3:
+        return f"{s * 1e6:.3g} us"
+    if s < 1:
+        return f"{s * 1e3:.3g} ms"
+    return format_seconds(s).lstrip("~")
+
+
+def format_interval(s: float) -> str:
+    """A wall interval as output.checkpoint_every reads it: "3s", "2min", "1h" (rounded up)."""
+    if s <= 90:
+        return f'"{math.ceil(s)}s"'
+    if s <= 5400:
+        return f'"{math.ceil(s / 60)}min"'
+    return f'"{math.ceil(s / 3600)}h"'
+
+
+# ------------------------------------------------------------------ memory
+def available_memory() -> tuple[float, str] | None:
+    """Bytes this process may still use, and where that figure comes from: the least of the memory
+    available now (MemAvailable in /proc/meminfo, else the free physical pages) and what a cgroup v2
+    or v1 limit leaves; None where none of them can be read."""
+    found: list[tuple[float, str]] = []
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    found.append((float(line.split()[1]) * 1024, "MemAvailable in /proc/meminfo"))
+                    break
+    except (OSError, ValueError, IndexError):
+        pass
+    if not found:
+        try:
+            free = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+            if free > 0:
+                found.append((float(free), "the free physical memory"))
+        except (AttributeError, ValueError, OSError):
+            pass
+    for limit, usage in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+                         ("/sys/fs/cgroup/memory/memory.limit_in_bytes",
+                          "/sys/fs/cgroup/memory/memory.usage_in_bytes")):  # fmt: skip
+        try:
+            with open(limit) as fh:
+                text = fh.read().strip()
+            if text == "max" or int(text) >= 2**60:  # no limit
+                continue
+            with open(usage) as fh:
+                found.append((float(int(text) - int(fh.read().strip())), f"the memory limit of this cgroup ({limit})"))
+        except (OSError, ValueError):
+            continue
+    return min(found) if found else None
+
+
+def memory_needed(scene: Scene) -> tuple[int, int, float] | None:
+    """(systems, grains per system, bytes) of the scene's batch by :data:`BYTES_PER_GRAIN`, counted
+    without building it; None where its size is not known before the run."""
+    try:
+        shape = scene.protocol.batch_shape(scene)
+    except InputError:
+        raise
+    except Exception:  # noqa: BLE001 - a count that fails here is the run's to report
+        return None
+    if shape is None:
+        return None
+    systems, grains = shape
+    return systems, grains, BASE_BYTES + systems * grains * BYTES_PER_GRAIN
+
+
+def check_memory(scene: Scene, available: tuple[float, str] | None = None) -> None:
+    """Refuse (InputError, exit 2), before any work, a batch this machine's memory cannot hold, with
+    the estimate and the limit; ``available`` (bytes, where from) is for tests (default:
+    :func:`available_memory`). Nothing is refused where the memory cannot be read."""
+    need = memory_needed(scene)
+    available = available if available is not None else available_memory()
+    if need is None or available is None:
+        return
+    systems, grains, needed = need
+    limit, where = available
+    if needed <= limit:
+        return
+    asm = scene.assembly
+    what = f"{systems:,} system{'s' if systems != 1 else ''} x {grains:,} grains"
+    raise InputError(
+        "assembly.columns x assembly.rows",
+        (asm.columns, asm.rows),
+        f"a lattice this machine's memory can hold: {what} need ~{format_bytes(needed)} (~{BYTES_PER_GRAIN} bytes "
+        f"a grain), and {format_bytes(limit)} is available ({where}); fewer grains or fewer systems "
+        "(each strain or configuration is one)",
+        scene.source,
+    )
+
+
+def format_bytes(n: float) -> str:
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{n / 1e3:.3g} kB"
+
+
+__all__ = [
+    "BYTES_PER_GRAIN",
+    "CHECKPOINT_SECONDS",
+    "CheckpointCostWarning",
+    "Estimate",
+    "LongRunWarning",
+    "Stage",
+    "WARN_SECONDS",
+    "available_memory",
+    "check_memory",
+    "checkpoint_cost_line",
+    "estimate",
+    "memory_needed",
+    "stages_of",
+    "warn_if_long",
+]

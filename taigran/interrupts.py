@@ -20,7 +20,9 @@ resume never throws away work and an interval shorter than such a stage cannot l
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -82,6 +84,64 @@ def undefer() -> bool:
         _saved = {}
         _requested = False
     return was
+
+
+# ------------------------------------------------------------------ the command line's start-up
+_early: dict = {}  # the handlers hold_early replaced, while it holds
+_early_stop = False  # a SIGINT or SIGTERM came while it held
+
+
+def _early_handler(signum, frame) -> None:
+    global _early_stop
+    _early_stop = True
+
+
+def started_as_cli(orig_argv: list[str] | None = None) -> bool:
+    """Whether this process is the scene command line: ``python [options] -m taigran.scene ...`` or the
+    ``taigran`` script. Read from ``sys.orig_argv``, which is complete while the package is still being
+    imported (``sys.argv[0]`` is "-m" then)."""
+    argv = list(getattr(sys, "orig_argv", []) if orig_argv is None else orig_argv)
+    k = 1
+    while k < len(argv):
+        word = argv[k]
+        if word == "-m":
+            return k + 1 < len(argv) and argv[k + 1] == "taigran.scene"
+        if word.startswith("-m"):
+            return word[2:] == "taigran.scene"
+        if word in ("-X", "-W", "--check-hash-based-pycs"):  # an option with its value as the next word
+            k += 2
+            continue
+        if word.startswith("-c") or word == "-":
+            return False  # python -c CODE, or a script on stdin
+        if not word.startswith("-"):  # the script: the console script is named taigran
+            return os.path.splitext(os.path.basename(word))[0] in ("taigran", "taigran-script")
+        k += 1
+    return False
+
+
+def hold_early_if_cli() -> bool:
+    """At the command line's start (before its imports of Taichi and NumPy, which take about half a
+    second): SIGINT and SIGTERM only request a stop until :func:`release_early`, so a Ctrl-C then is
+    neither lost nor a traceback from inside an import. Does nothing in any other process (a library
+    import keeps Python's own Ctrl-C) or off the main thread. Whether it now holds."""
+    if _early or not started_as_cli() or threading.current_thread() is not threading.main_thread():
+        return bool(_early)
+    _early.update({s: signal.signal(s, _early_handler) for s in (signal.SIGINT, signal.SIGTERM)})
+    return True
+
+
+def release_early() -> bool:
+    """Put back the handlers :func:`hold_early_if_cli` replaced; whether a stop came while it held (the
+    command line then stops at once: exit 130). Nothing held: False."""
+    global _early_stop
+    if not _early:
+        return False
+    for s, h in _early.items():
+        signal.signal(s, h)
+    _early.clear()
+    # Read after the handlers are back: a signal before that set the flag, one after raises as usual.
+    stop, _early_stop = _early_stop, False
+    return stop
 
 
 @contextlib.contextmanager

@@ -7,11 +7,15 @@ diverged, 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import traceback
 import warnings
 
+# The first import of the package (taigran.backend) holds SIGINT and SIGTERM for the command line
+# while Taichi and NumPy load (taigran.interrupts.hold_early_if_cli); main() acts on a stop that came.
 import taigran
+from taigran import estimate, interrupts
 from taigran.observers.frames import add_render_arguments, finish_observers, observers_from_args
 from taigran.observers.trajectory import add_trajectory_arguments, trajectory_from_args
 
@@ -38,11 +42,15 @@ else the system temp folder, and the message says where.
 
 Ctrl-C or SIGTERM stops a run within about a second once it is stepping (a first
 compile can take a few seconds more): finished results and a checkpoint are
-written (exit 130); --resume DIR continues it. A run also writes a checkpoint every
+written (exit 130); --resume DIR continues it. One before that (while it starts)
+stops it at once, with nothing written (exit 130). A run also writes a checkpoint every
 output.checkpoint_every (default "10min"; N for every N steps, "off" for none), so a
 run killed without warning resumes from the last one. DIR/scene.toml is the run's
 resolved scene: python -m taigran.scene DIR/scene.toml reruns it. A run estimated at
-more than a minute of stepping says so first, with what would shorten it.
+more than a minute of stepping says so first, with what would shorten it, and so
+does a checkpoint interval shorter than a checkpoint's own cost allows. A batch this
+machine's memory cannot hold is refused before any work (exit 2), with the estimate.
+scene.name names the run's folder under runs/: a folder name, not a path.
 
 integrator.dt is checked against the contact's time scale (omega = sqrt(2 k_r / m)):
 above the scheme's measured stability limit the run is refused (exit 2), above
@@ -100,12 +108,30 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     print(f"taigran: warning: {message}", file=sys.stderr)
 
 
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE: what a shell shows for a program whose reader went away
+
+
 def main(argv: list[str] | None = None) -> int:
-    with warnings.catch_warnings():
-        warnings.simplefilter("default", taigran.TimeStepWarning)
-        warnings.simplefilter("default", ThreadsWarning)
-        warnings.showwarning = _one_line_warning
-        return _main(argv)
+    try:
+        if interrupts.release_early():  # Ctrl-C or SIGTERM while the package was being imported
+            raise KeyboardInterrupt
+        with warnings.catch_warnings():
+            warnings.simplefilter("default", taigran.TimeStepWarning)
+            warnings.simplefilter("default", ThreadsWarning)
+            warnings.showwarning = _one_line_warning
+            code = _main(argv)
+        sys.stdout.flush()  # here, not at exit: a reader that went away is then handled below
+        return code
+    except KeyboardInterrupt:  # before or after a run (the run's own stop is reported in _main)
+        print("\ntaigran: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        # stdout's reader went away (taigran --list | head -3): stop quietly. Python would flush stdout
+        # again at exit and fail again, so stdout now writes to /dev/null.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return EXIT_BROKEN_PIPE
 
 
 def _main(argv: list[str] | None) -> int:
@@ -135,6 +161,7 @@ def _main(argv: list[str] | None) -> int:
             raise taigran.InputError("--resume", args.resume, "alone: the scene and its overrides come from DIR")
         scene = None if args.resume else taigran.load_scene(args.name, overrides)
         if scene is not None:
+            estimate.check_memory(scene)  # before any work: a batch the memory cannot hold dies late otherwise
             _warn_threads(scene.backend.threads)
         observers = [] if args.quiet else [taigran.Attached(taigran.ProgressBar(), 0)]
         drawn = args.frames or args.gui or args.traj
