@@ -88,7 +88,7 @@ def test_a_huge_diameter_is_refused_with_a_message(tmp_path):
     assert len(err.strip().splitlines()) == 1
 
 
-@pytest.mark.parametrize("scene, batch", [("strain", 6), ("block", 3), ("collide", 8)])
+@pytest.mark.parametrize("scene, batch", [("strain", 4), ("block", 3), ("collide", 8)])
 def test_system_past_the_batch_is_refused_before_work(scene, batch, tmp_path):
     err, wall = refused(
         scene, "--frames", str(tmp_path / "f"), "--system", str(batch),

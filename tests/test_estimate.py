@@ -8,7 +8,7 @@ import pytest
 from taigran import estimate
 from taigran.config import load_scene
 
-BIG_ALL_PAIRS = ["assembly.columns=40", "assembly.rows=26", 'assembly.config=""']
+BIG_ALL_PAIRS = ["assembly.columns=40", "assembly.rows=26", 'assembly.config=""', "protocol.window=lattice"]
 
 
 def test_all_pairs_stage_counts_every_pair_and_every_step():
@@ -96,8 +96,8 @@ def test_the_cli_says_so_before_any_work(tmp_path):
 
 def test_a_rest_origin_adds_the_free_ended_settle_before_the_batch():
     """strain_origin = rest (strain, reproduce) and origin = rest (pull) settle each variant first."""
-    plain = estimate.stages_of(load_scene("strain"))
-    rest = estimate.stages_of(load_scene("strain", ['protocol.strain_origin="rest"']))
+    plain = estimate.stages_of(load_scene("strain", ['protocol.strain_origin="lattice"']))
+    rest = estimate.stages_of(load_scene("strain"))  # the scene's default origin
     assert rest[1:] == plain and rest[0].label.startswith("rest state") and rest[0].systems == 1
     assert rest[0].typical_steps == estimate.fire_iterations(load_scene("strain"))
     pull = estimate.stages_of(load_scene("strength_map"))

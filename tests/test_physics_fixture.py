@@ -59,6 +59,12 @@ def differences(stored, now, tolerance: dict | None, path: str = "", key: str = 
     return [f"{path}: {now!r} != {stored!r}"]
 
 
+def stored_on_this_machine() -> dict | None:
+    """The fixture stored on this machine (its numbers are this machine's bits), or None."""
+    here = maker.machine_signature()
+    return next((f for f in STORED.values() if f.get("_stored_on", {}).get("signature") == here), None)
+
+
 @functools.cache
 def numbers_now(name: str) -> dict:
     return json.loads(json.dumps(maker._clean_numbers(name, maker.SCENES[name])))
