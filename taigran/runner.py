@@ -341,6 +341,7 @@ def run_scene(
     else:
         if not isinstance(scene, Scene):
             scene = load_scene(scene, overrides)
+        estimate.check_memory(scene)  # before the folder: a batch the memory cannot hold dies late otherwise
         if write:
             path = Path(out) if out else Path(scene.output.dir) if scene.output.dir else None
             folder = OutputFolder.acquire(path, "--out", scene, force=force)
@@ -368,7 +369,8 @@ def _run(scene: Scene, checkpoint: dict | None, folder: OutputFolder | None, obs
         checkpoint = dict(checkpoint)
         before = float(checkpoint.pop("wall_s_before", 0.0) or 0.0)
         periodic.written = int(checkpoint.pop("checkpoints_written", 0) or 0)
-    estimate.warn_if_long(scene)  # one line before a long run starts, with what would shorten it
+    # One line before a long run starts, with what would shorten it; checkpoints only where a folder is written.
+    estimate.warn_if_long(scene, checkpoints=folder is not None)
     arch = init_backend(scene)
     try:
         # One run clock through the in-process resumes: the progress goes on from where it was.

@@ -231,3 +231,13 @@ def test_a_terminal_bar_shows_a_stage_compiling_once_per_run_and_afresh_in_the_n
         announce(observers, "count", 2)  # a resumed stage, or the driver's own call before its first chunk
         bar.run_ended()
     assert out.getvalue().count("compiling kernels") == 2 and out.getvalue().endswith("\n")
+
+
+def test_the_api_refuses_a_batch_the_memory_cannot_hold_before_any_work(monkeypatch, tmp_path):
+    """run_scene itself checks the memory (the CLI, sweeps' workers and --resume all go through it)."""
+    from taigran import estimate
+
+    monkeypatch.setattr(estimate, "available_memory", lambda: (1e6, "a test's limit"))
+    with pytest.raises(taigran.InputError, match="a test's limit"):
+        taigran.run_scene("strain", out=tmp_path / "run")
+    assert not (tmp_path / "run").exists()

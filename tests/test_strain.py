@@ -212,3 +212,10 @@ def test_a_resumed_paper_run_gives_the_same_intervals(tmp_path, monkeypatch, sto
     assert resumed.F == whole.F
     saved = json.loads((tmp_path / "cut" / "results.json").read_text())
     assert saved["fits"][0]["Y1_interval"]["interval_95"] == list(whole.fits[0]["Y1_interval"]["interval_95"])
+
+
+def test_a_rest_origin_on_a_strip_too_large_to_measure_is_refused_before_work():
+    with pytest.raises(InputError, match="at most 2000 grains to measure its rest length"):
+        taigran.load_scene("strain", ["assembly.columns=200", "assembly.rows=20", 'assembly.config=""'])
+    taigran.load_scene("strain", ["assembly.columns=200", "assembly.rows=20", 'assembly.config=""',
+                                  "protocol.window=lattice"])  # fmt: skip

@@ -17,6 +17,7 @@ from ..observers import Attached
 from ..physics import timestep
 from .base import ProtocolSpec
 from .settle import (
+    CONTACT_COUNT_MAX_N,
     PAPER_SAMPLE_FRACTION,
     Measured,
     fit_variants,
@@ -174,6 +175,15 @@ class StrainProtocol(ProtocolSection):
                        "protocol.paper_dt", src, warn=False)  # fmt: skip
         self.fit_tolerances_to_precision(scene)
         self.validate_assembly(scene)
+        grains = scene.assembly.columns * scene.assembly.rows
+        if self.strain_origin == "rest" and grains > CONTACT_COUNT_MAX_N:  # refused now, not after the settle
+            raise InputError(
+                "protocol.strain_origin",
+                "rest",
+                f"a strip of at most {CONTACT_COUNT_MAX_N} grains to measure its rest length (this one has {grains}); "
+                'or protocol.strain_origin = "lattice" (or protocol.window = "lattice")',
+                src,
+            )
 
     def _f32_least(self, name: str) -> float:
         """The smallest tolerance float32 meets in this settle mode."""
