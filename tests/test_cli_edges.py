@@ -295,3 +295,21 @@ def test_help_still_runs_and_names_the_flags(capsys):
     assert done.value.code == 0
     text = capsys.readouterr().out
     assert "--magnify" in text and "--color-by" in text and "--list" in text
+
+
+def test_frames_and_a_trajectory_of_a_system_past_the_rest_stage_draw_the_strain_stage(tmp_path, capsys):
+    """The default strain scene settles one free-ended strip first (its rest length), then its four strains:
+    --system 3 exists only in the second stage, which is what the frames and the trajectory hold."""
+    out, frames, traj = tmp_path / "run", tmp_path / "frames", tmp_path / "traj"
+    rc = scene.main(["strain", "--quiet", "--out", str(out), "--system", "3", "--frames", str(frames),
+                     "--frame-every", "2000", "--traj", str(traj), "--traj-every", "2000", "--traj-format", "xyz",
+                     "--set", "output.plot=false"])  # fmt: skip
+    assert rc == 0, capsys.readouterr().err
+    pngs, xyz = sorted(frames.glob("frame_*.png")), sorted(traj.glob("*.xyz"))
+    assert pngs and xyz
+    # Every frame is system 3's strip, held at its length L[3] (end columns fixed in x): the box is L + D wide.
+    import json
+
+    L3 = json.loads((out / "results.json").read_text())["L"][3]
+    widths = [float(f.read_text().splitlines()[1].split('Lattice="')[1].split()[0]) for f in xyz]
+    assert all(abs(w - (L3 + 1.0)) < 1e-9 for w in widths), (L3, widths)

@@ -129,7 +129,9 @@ class _SystemFrames:
         """
         K = self.system
         if not 0 <= K < sim.B:
-            raise InputError("--system", K, f"a system index from 0 to {sim.B - 1} (this run has {sim.B})")
+            # A stage with fewer systems than the run's main batch (the strain scene's rest-length settle has one
+            # per configuration) is not drawn: --system is checked against the main batch before the run.
+            return False
         if progress is not None:
             key = (progress.label, progress.unit, progress.steps_of(K))
         else:
@@ -279,10 +281,11 @@ class LiveWindow(_SystemFrames):
         if self.stopped or self._user_stop():
             self.stopped = True
             return True
-        if self._moved(sim, progress) or self._frame is None:
+        if self._moved(sim, progress) or (self._frame is None and 0 <= self.system < sim.B):
             self._frame = self._read(sim, progress)
-        self.view = draw_frame(self.gui, **self._frame)  # show() clears the canvas, so an unchanged frame is redrawn
-        self.gui.show()
+        if self._frame is not None:  # show() clears the canvas, so an unchanged frame is redrawn
+            self.view = draw_frame(self.gui, **self._frame)
+            self.gui.show()
         if self._user_stop():
             self.stopped = True
         return self.stopped
