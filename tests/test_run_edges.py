@@ -18,7 +18,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from test_interrupts import FakeClock, FakeStepper
+from test_interrupts import ENV, FakeClock, FakeStepper
 
 import taigran
 from taigran import interrupts, io, protocols, run, runner, scene
@@ -27,13 +27,6 @@ from taigran.errors import InputError
 from taigran.observers import Attached, ProgressLines
 from taigran.run import announce, drive
 
-REPO = Path(__file__).resolve().parent.parent
-ENV = {
-    **os.environ,
-    "TAIGRAN_CACHE_DIR": os.environ.get("TAIGRAN_CACHE_DIR", str(REPO / ".ticache")),
-    "TI_SKIP_VERSION_CHECK": "ON",
-    "PYTHONPATH": os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])]),
-}
 SECONDS = re.compile(r", (\d+\.\d) s(?:,|$)")
 
 
