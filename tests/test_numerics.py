@@ -205,7 +205,13 @@ def test_a_run_that_stops_at_its_cap_is_checked_at_its_last_step(layout, cap, ch
 def test_protocol_steps_below_check_every_are_checked_at_the_end():
     # omega dt = 1, four times Gear-5's limit: within 50 steps the energy grows past the guard (0.05 of
     # its scale) while every number stays finite; only the check at the last step sees it.
-    over = {"protocol.steps": 50, "protocol.strains": [-5e-4, 0.0], "integrator.dt": 0.1, "integrator.dt_check": "off"}
+    over = {
+        "protocol.steps": 50,
+        "protocol.strains": [-5e-4, 0.0],
+        "integrator.dt": 0.1,
+        "integrator.dt_check": "off",
+        "protocol.strain_origin": "lattice",
+    }
     with pytest.raises(SimulationDiverged) as err:
         taigran.run_scene("strain", over, write=False)
     assert err.value.step == 50 and "energy grew" in str(err.value)

@@ -22,7 +22,7 @@ def test_unstable_time_step_exits_3_with_the_engine_message_and_writes_no_nan(tm
     out = tmp_path / "unstable"
     # dt_check = "warn": past the advisor (which refuses this step, tested below) to the engine's own catch.
     p = _cli("strain", "--quiet", "--out", str(out), "--set", "integrator.dt=0.5", "integrator.dt_check=warn",
-             "protocol.t_final=200")  # fmt: skip
+             "protocol.t_final=200", "protocol.window=lattice")  # fmt: skip
     assert p.returncode == 3 and "taigran: warning: dt = 0.5" in p.stderr
     assert "diverged" in p.stderr and "contact time" in p.stderr and "Traceback" not in p.stderr
     data = _strict_json(out / "results.json")  # no NaN / Infinity tokens

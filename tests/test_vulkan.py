@@ -107,7 +107,7 @@ def test_the_strain_scene_in_f32_on_vulkan_settles_to_the_cpus_f_within_its_roun
     steps as f32 round-off does, so the systems settle at other steps (7,900-18,400 against
     8,000-73,800) and F differs by at most 1.5e-4 of itself (measured 2026-12-17; asserted 5e-4), Y1 by
     3.8e-5 (asserted 2e-4): the size of f32's own settle error (the raised tolerances, 1e-5 / 1e-9)."""
-    sets = ("backend.precision=f32",)
+    sets = ("backend.precision=f32", "protocol.window=lattice")  # the six lattice strains it was measured on
     gpu, cpu = _run(tmp_path, "strain", "vulkan", *sets), _run(tmp_path, "strain", "cpu", *sets)
     assert gpu["engine"] == "ThreadSimulation" and all(gpu["settled"]) and all(cpu["settled"])
     assert gpu["settle_tolerances"] == cpu["settle_tolerances"]
