@@ -4,6 +4,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 import taigran
 
 
@@ -31,10 +33,17 @@ def test_unstable_time_step_exits_3_with_the_engine_message_and_writes_no_nan(tm
     assert "nan" not in csv and "inf" not in csv
 
 
-def test_out_refuses_to_overwrite_results_unless_forced(tmp_path):
-    out = tmp_path / "run"
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """A finished collide folder, run once for the tests that need one (each run is a child's start)."""
+    out = tmp_path_factory.mktemp("robust") / "run"
     args = ("collide", "--quiet", "--out", str(out), "--set", "protocol.phases=1")
     assert _cli(*args).returncode == 0
+    return out, args
+
+
+def test_out_refuses_to_overwrite_results_unless_forced(finished):
+    out, args = finished
     before = (out / "results.json").read_text()
     p = _cli(*args)
     assert p.returncode == 2 and "--force" in p.stderr and "Traceback" not in p.stderr
@@ -64,9 +73,10 @@ def test_a_killed_sweep_resumes_to_the_same_results(tmp_path):
 
     overrides = [
         "protocol.settle=paper",
-        "protocol.t_paper=400",
+        "protocol.t_paper=150",
         "protocol.chunk_steps=2000",
         "protocol.strains=[-2e-4,0]",
+        "protocol.strain_origin=lattice",  # the rest-length stage is not what this is about
         'assembly.configs=["000 00 000 00 000 00","000 10 100 10 000 00"]',
     ]
     out = tmp_path / "killed"
@@ -93,8 +103,6 @@ def test_a_killed_sweep_resumes_to_the_same_results(tmp_path):
     assert resumed["F"] == whole.F and resumed["F_left"] == whole.F_left and resumed["residual"] == whole.residual
 
 
-def test_resume_of_a_finished_folder_says_so(tmp_path):
-    out = tmp_path / "done"
-    assert _cli("collide", "--quiet", "--out", str(out), "--set", "protocol.phases=1").returncode == 0
-    p = _cli("--resume", str(out))
+def test_resume_of_a_finished_folder_says_so(finished):
+    p = _cli("--resume", str(finished[0]))
     assert p.returncode == 2 and "no checkpoint" in p.stderr
