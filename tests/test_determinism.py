@@ -21,16 +21,19 @@ STRAINS = [-5e-4, -4e-4, -3e-4, -2e-4, -1e-4, 0.0]  # the scene's defaults, pinn
 PER_SYSTEM = ["L", "F", "F_left", "F_right", "residual", "kinetic", "settled", "settle_steps", "settle_time"]
 PER_FIT = ["config", "C", "Y1", "slope", "intercept", "r2"]
 
-# Short runs of each settle mode, each a batch of 3 configurations x 6 strains.
+# Short runs of each settle mode, each a batch of 3 configurations x 6 strains. The paper and md modes
+# strain from the lattice (no rest-length stage: fewer kernels to compile in each process); the FIRE
+# mode keeps the default rest-length FIRE stage, so that stage is under the same bit contract.
 MODES = {
     # the brief's case: the paper's fixed-time MD, here t = 0..5 (5000 Gear-5 steps)
-    "paper": ["protocol.settle=paper", "protocol.t_paper=5"],
+    "paper": ["protocol.settle=paper", "protocol.t_paper=5", "protocol.strain_origin=lattice"],
     # MD settling with loose tolerances and a low cap: some systems settle (and stop), some do not
     "md": [
         "protocol.settle=md",
         "protocol.force_tol=1e-4",
         "protocol.kinetic_tol=1e-8",
         "protocol.t_final=30",
+        "protocol.strain_origin=lattice",
     ],
     # FIRE: per-system adaptive steps, stopped at the force tolerance
     "fire": ["protocol.settle=fire", "protocol.t_final=20"],
