@@ -115,9 +115,9 @@ def test_pull_scene_writes_its_files(tmp_path):
     assert "config" in res.summary()
 
 
-# A strip that peaks and separates within ~15 rounds, then runs on: ~60 FIRE rounds of a fraction of a second.
+# A strip that peaks and separates within ~15 rounds, then runs on: ~30 FIRE rounds of a fraction of a second.
 RESUME_ARGS = [
-    "pull", "--set", 'assembly.configs=["000 00 000 00 000 00"]', "protocol.after_separation=40", "output.plot=false",
+    "pull", "--set", 'assembly.configs=["000 00 000 00 000 00"]', "protocol.after_separation=10", "output.plot=false",
 ]  # fmt: skip
 ROUND = re.compile(r"pull \(round (\d+), FIRE\)")
 
@@ -132,6 +132,9 @@ def test_pull_interrupted_mid_run_resumes_to_the_uninterrupted_bits(tmp_path):
         m = ROUND.search(line)
         return bool(m) and int(m.group(1)) >= 10
 
+    # The uninterrupted run first: its exit writes the kernel cache the signalled run then starts from.
+    whole = _cli("--quiet", *RESUME_ARGS, "--out", str(tmp_path / "whole"))
+    assert whole.returncode == 0, whole.stderr
     cut = tmp_path / "cut"
     rc, _, text = signal_when(RESUME_ARGS, cut, far, what="the pull at round 10")
     assert rc == 130, f"exit {rc}: {text}"
@@ -141,8 +144,6 @@ def test_pull_interrupted_mid_run_resumes_to_the_uninterrupted_bits(tmp_path):
     resumed = _cli("--quiet", "--resume", str(cut))
     assert resumed.returncode == 0, resumed.stderr
     assert not (cut / "checkpoint.npz").exists()
-    whole = _cli("--quiet", *RESUME_ARGS, "--out", str(tmp_path / "whole"))
-    assert whole.returncode == 0, whole.stderr
     a, b = _physics(cut), _physics(tmp_path / "whole")
     assert a["complete"] and b["systems"][0]["separation_strain"] is not None
     assert a["systems"] == b["systems"] and a["curves"] == b["curves"]

@@ -178,7 +178,7 @@ def test_the_estimate_counts_the_dynamic_pulls_md_steps():
 
 
 DYNAMIC_ARGS = [
-    "pull_rate", "--set", "protocol.speeds=[1e-6]", "protocol.max_strain=0.01", "protocol.after_separation=100000",
+    "pull_rate", "--set", "protocol.speeds=[1e-6]", "protocol.max_strain=0.002", "protocol.after_separation=100000",
     "output.plot=false",
 ]  # fmt: skip
 STEP = re.compile(r"pull \(MD, end speeds [^)]*\): .*step (\d+)")
@@ -190,15 +190,16 @@ def test_a_dynamic_pull_interrupted_mid_run_resumes_to_the_uninterrupted_bits(tm
     def stepping(line: str) -> bool:  # the first chunk's line (plain lines come every 5 s after it)
         return bool(STEP.search(line)) and "0/1 systems done" in line
 
+    # The uninterrupted run first: its exit writes the kernel cache the signalled run then starts from.
+    whole = _cli("--quiet", *DYNAMIC_ARGS, "--out", str(tmp_path / "whole"))
+    assert whole.returncode == 0, whole.stderr
     cut = tmp_path / "cut"
     rc, _, text = signal_when(DYNAMIC_ARGS, cut, stepping, what="the dynamic pull stepping")
     assert rc == 130, f"exit {rc}: {text}"
     partial = json.loads((cut / "results.json").read_text())
-    assert partial["complete"] is False and 1 <= partial["systems"][0]["points"] < 99
+    assert partial["complete"] is False and 1 <= partial["systems"][0]["points"] < 19
     resumed = _cli("--quiet", "--resume", str(cut))
     assert resumed.returncode == 0, resumed.stderr
-    whole = _cli("--quiet", *DYNAMIC_ARGS, "--out", str(tmp_path / "whole"))
-    assert whole.returncode == 0, whole.stderr
     a, b = _physics(cut), _physics(tmp_path / "whole")
-    assert a["complete"] and len(a["curves"][0]["F"]) >= 99
+    assert a["complete"] and len(a["curves"][0]["F"]) >= 19
     assert a == b
