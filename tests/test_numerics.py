@@ -20,6 +20,8 @@ from taigran.physics.timestep import TimeStepWarning
 from taigran.protocols.strain import F32_TOLS, F64_TOLS
 
 STRAINS = "protocol.strains=[-3e-4,-1e-4,0]"
+# From the lattice: the rest-length FIRE stage is not what these runs are about (fewer kernels to compile).
+LATTICE = "protocol.strain_origin=lattice"
 
 
 def _cli(*args):
@@ -29,7 +31,7 @@ def _cli(*args):
 # ------------------------------------------------------------------ float32 settling
 def test_f32_settles_to_the_raised_default_tolerances_and_says_so(tmp_path):
     out = tmp_path / "f32"
-    p = _cli("strain", "--quiet", "--precision", "f32", "--out", str(out), "--set", STRAINS)
+    p = _cli("strain", "--quiet", "--precision", "f32", "--out", str(out), "--set", STRAINS, LATTICE)
     assert p.returncode == 0, p.stderr
     data = json.loads((out / "results.json").read_text())
     tol = data["settle_tolerances"]
@@ -68,7 +70,12 @@ def test_f32_refuses_a_tolerance_it_cannot_meet_and_names_the_smallest_that_work
 def test_dt_past_the_limit_is_caught_while_settling_at_the_first_check():
     # omega dt = 0.5, twice Gear-5's limit: the instability saturates in a bounded oscillation (no NaN,
     # overlaps < 1 %, energy +0.3 %), which only the settle energy check sees.
-    over = {"integrator.dt": 0.05, "integrator.dt_check": "off", "protocol.t_final": 50.0}
+    over = {
+        "integrator.dt": 0.05,
+        "integrator.dt_check": "off",
+        "protocol.t_final": 50.0,
+        "protocol.strain_origin": "lattice",
+    }
     with pytest.raises(SimulationDiverged) as err:
         taigran.run_scene("strain", over, write=False)
     exc = err.value
@@ -79,14 +86,16 @@ def test_dt_past_the_limit_is_caught_while_settling_at_the_first_check():
 def test_dt_past_the_limit_exits_3_with_nulls(tmp_path):
     out = tmp_path / "dt05"
     p = _cli("strain", "--quiet", "--out", str(out), "--set", "integrator.dt=0.05", "integrator.dt_check=off",
-             "protocol.t_final=50", STRAINS)  # fmt: skip
+             "protocol.t_final=50", STRAINS, LATTICE)  # fmt: skip
     assert p.returncode == 3 and "diverged" in p.stderr and "Traceback" not in p.stderr
     data = json.loads((out / "results.json").read_text())
     assert data["status"] == ["diverged"] * 3 and data["F"] == [None] * 3 and data["Y1"] is None
 
 
 def test_a_healthy_settle_never_trips_the_energy_checks():
-    scene = load_scene("strain", {"protocol.strains": [-5e-4, -1e-4, 0.0], "integrator.dt": 0.025})
+    scene = load_scene(
+        "strain", {"protocol.strains": [-5e-4, -1e-4, 0.0], "integrator.dt": 0.025, "protocol.strain_origin": "lattice"}
+    )
     with pytest.warns(TimeStepWarning):  # omega dt = 0.25: coarse but below Gear-5's limit, 0.26
         rec = taigran.run_scene(scene, write=False)
     assert rec.result.status == ["settled"] * 3
@@ -111,18 +120,21 @@ def _first_check_above(guard, every=100, limit=5000):
     raise AssertionError("no onset")
 
 
-@pytest.mark.parametrize("chunks", [[5000], [37] * 140, [250] * 20, [999, 1, 4000]])
-def test_the_energy_guard_names_the_check_that_first_saw_it_whatever_the_chunks(chunks):
+def test_the_energy_guard_names_the_check_that_first_saw_it_whatever_the_chunks():
     onset = _first_check_above(0.05)
     assert 100 < onset < 5000 and onset % 100 == 0
     spec, dt = _unstable_pair()
+    # One engine (each build compiles its kernels), put back to its start before each way of chunking.
     sim = Simulation([spec], dt=dt, dt_check="off", energy_guard=0.05)
-    with pytest.raises(SimulationDiverged) as err:
-        for n in chunks:
-            sim.advance(n)
-    assert err.value.step == onset and int(sim.steps[0]) == onset  # the system stopped there
-    assert sim.st.fail_reason.to_numpy()[0] == ENERGY
-    assert f"first seen at step {onset}, checked every 100 steps" in str(err.value)
+    start = sim.checkpoint()
+    for chunks in ([5000], [37] * 140, [250] * 20, [999, 1, 4000]):
+        sim.restore(start)
+        with pytest.raises(SimulationDiverged) as err:
+            for n in chunks:
+                sim.advance(n)
+        assert err.value.step == onset and int(sim.steps[0]) == onset, chunks  # the system stopped there
+        assert sim.st.fail_reason.to_numpy()[0] == ENERGY
+        assert f"first seen at step {onset}, checked every 100 steps" in str(err.value)
 
 
 def test_the_settle_check_names_the_same_steps_in_one_chunk_or_many():
@@ -184,22 +196,21 @@ ENGINES = {
 
 
 @pytest.mark.parametrize("layout", list(ENGINES))
-@pytest.mark.parametrize("cap, chunks", [(50, [50]), (50, [7] * 10), (250, [1000]), (250, [120, 3, 500])])
-def test_a_run_that_stops_at_its_cap_is_checked_at_its_last_step(layout, cap, chunks):
+def test_a_run_that_stops_at_its_cap_is_checked_at_its_last_step(layout):
     # 50 steps never reach the check every 100; 250 leaves 50 steps after the last one: both end at a check.
+    # One engine per layout (each build compiles its kernels), put back to its start before every run.
     sim = _clamped_overlap(ENGINES[layout])
-    sim.set_step_cap(cap)
-    for n in chunks:
-        sim.advance(n, raise_on_diverge=False)
-    sysv = sim.st.get_sys()
-    assert sysv[0, SYS["status"]] == DIVERGED and sysv[0, SYS["fail_step"]] == (cap if cap < 100 else 100)
-    # with the check at 100 out of the way (it sees the overlap first), the cap's is the one that names it
-    sim = _clamped_overlap(ENGINES[layout])
-    sim.set_step_cap(cap)
-    for n in chunks:
-        sim.advance(n, taigran.SettleCriteria(check_every=1000), raise_on_diverge=False)
-    sysv = sim.st.get_sys()
-    assert sysv[0, SYS["status"]] == DIVERGED and sysv[0, SYS["fail_step"]] == cap
+    start = sim.checkpoint()
+    for cap, chunks in [(50, [50]), (50, [7] * 10), (250, [1000]), (250, [120, 3, 500])]:
+        # with the check at 100 out of the way (it sees the overlap first), the cap's is the one that names it
+        for crit, first in ((None, cap if cap < 100 else 100), (taigran.SettleCriteria(check_every=1000), cap)):
+            sim.restore(start)
+            sim.set_step_cap(cap)
+            for n in chunks:
+                sim.advance(n, crit, raise_on_diverge=False)
+            sysv = sim.st.get_sys()
+            assert sysv[0, SYS["status"]] == DIVERGED and sysv[0, SYS["fail_step"]] == first, (cap, chunks, crit)
+            assert sysv[0, SYS["steps"]] == first  # the system stopped there
 
 
 def test_protocol_steps_below_check_every_are_checked_at_the_end():
@@ -224,6 +235,7 @@ def test_the_settle_energy_check_is_set_from_the_scene_named_in_its_message_and_
         "integrator.dt_check": "off",
         "protocol.t_final": 50.0,
         "protocol.strains": [-1e-4, 0.0],
+        "protocol.strain_origin": "lattice",
     }
     with pytest.raises(SimulationDiverged) as err:  # the default: 1000 eps
         taigran.run_scene("strain", over, write=False)
