@@ -29,13 +29,17 @@ from taigran.observers import Attached
 from taigran.run import drive
 
 DESCRIBES = TIMING | {"checkpoints_written"}
-# Two grains 5,000 D apart: 5 million steps of 8 systems, about a second of stepping.
-LONG_COLLIDE = ["protocol.gap=5000", "protocol.t_final=6000"]
+# Two grains 2,000 D apart: 2 million steps of 8 systems, under a second of stepping (4 checkpoints at 500,000).
+LONG_COLLIDE = ["protocol.gap=2000", "protocol.t_final=2500"]
 CASES = {
     # MD, the whole run one drive
     "collide": ("collide", ["protocol.gap=20", "output.checkpoint_every=2000"]),
-    # MD with settle checks every check_every steps of each system's own count
-    "strain_md": ("strain", ["protocol.strains=[-2e-4,0.0]", "output.checkpoint_every=3000"]),
+    # MD with settle checks every check_every steps of each system's own count (from the lattice: the rest
+    # stage is strain_rest_fire's)
+    "strain_md": (
+        "strain",
+        ["protocol.strains=[-2e-4,0.0]", "protocol.strain_origin=lattice", "output.checkpoint_every=3000"],
+    ),
     # the rest stage (redone on resume: no checkpoint inside it), then FIRE resumed mid-run
     "strain_rest_fire": (
         "strain",
