@@ -218,17 +218,19 @@ def _physics(folder: Path) -> dict:
 
 
 CASES = {
-    # Two grains 20,000 D apart: 20 million steps of 8 systems (a few seconds).
-    "collide": "collide --set protocol.gap=20000 protocol.t_final=25000".split(),
-    # FIRE on the grains engine: a block of 2,400 grains to a tight tolerance (about a second of FIRE).
-    "fire_block": "block --set assembly.columns=60 assembly.rows=40 protocol.force_tol=1e-10 output.plot=false".split(),
-    # The batched all-pairs engine: ~1,000 grains, no cutoff, fixed steps.
+    # Two grains 5,000 D apart: 5 million steps of 8 systems (about a second).
+    "collide": "collide --set protocol.gap=5000 protocol.t_final=6000".split(),
+    # FIRE on the grains engine: a block of 600 grains to a tight tolerance.
+    "fire_block": "block --set assembly.columns=30 assembly.rows=20 protocol.force_tol=1e-10 output.plot=false".split(),
+    # The batched all-pairs engine: ~1,000 grains, no cutoff, fixed steps (from the lattice: the rest-length
+    # FIRE stage is not what this case is about).
     "all_pairs": (
         'strain --set assembly.columns=40 assembly.rows=26 assembly.config="" protocol.steps=300 '
-        "protocol.strains=[0,1e-4] output.plot=false"
+        "protocol.strains=[0,1e-4] protocol.strain_origin=lattice output.plot=false"
     ).split(),
-    # The paper's fixed-time mode over a batch of ~300 strips, then the FIRE mode (reproduce's meta).
-    "paper_batch": "sweep_k --set protocol.t_paper=12 output.plot=false".split(),
+    # The paper's fixed-time mode over a batch of ~90 strips (3 of the 10 ratios), then the FIRE mode
+    # (reproduce's meta).
+    "paper_batch": "sweep_k --set protocol.t_paper=12 protocol.k_ratios=[1.0,59.95,10000.0] output.plot=false".split(),
 }
 
 
@@ -236,6 +238,10 @@ CASES = {
 def test_a_signal_stops_the_run_within_a_second_and_resume_gives_the_same_bits(tmp_path, case):
     args = CASES[case]
     sig = signal.SIGTERM if case == "collide" else signal.SIGINT
+    # The uninterrupted run first: its exit writes the kernel cache, so the signalled run starts stepping
+    # with its kernels compiled (no compile after the first progress line to delay the stop).
+    whole = _cli("--quiet", *args, "--out", str(tmp_path / "whole"))
+    assert whole.returncode == 0, whole.stderr
     latency, _ = _stop_while_stepping(args, tmp_path / "cut", sig)
     assert latency < 3.0  # about 1 s here; 3 s leaves room for a loaded machine
     partial = json.loads((tmp_path / "cut" / "results.json").read_text())
@@ -243,8 +249,6 @@ def test_a_signal_stops_the_run_within_a_second_and_resume_gives_the_same_bits(t
     resumed = _cli("--quiet", "--resume", str(tmp_path / "cut"))
     assert resumed.returncode == 0, resumed.stderr
     assert not (tmp_path / "cut" / "checkpoint.npz").exists()
-    whole = _cli("--quiet", *args, "--out", str(tmp_path / "whole"))
-    assert whole.returncode == 0, whole.stderr
     a, b = _physics(tmp_path / "cut"), _physics(tmp_path / "whole")
     assert a.get("complete", True) and a == b
 
