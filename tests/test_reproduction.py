@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -11,6 +12,32 @@ from taigran.lattice import Lattice
 from taigran.protocols import fill_series
 
 QUICK = {"protocol.t_paper": 0.5, "protocol.strains": [-4e-4, 0.0]}
+# The report's runs, small: every scene at t = 5 (the paper mode's F series long enough for its interval), one
+# k1/k2 ratio (1000: the paper's model in both readings), the ten single-interstitial placements (degeneracy;
+# they join table1's and the sweeps' configurations too, as --set applies to every scene).
+REPORT_SET = {"protocol.t_paper": 5.0, "protocol.k_ratios": [1000.0], "protocol.n_interstitial": [1]}
+
+
+@pytest.fixture(scope="module")
+def table1(tmp_path_factory):
+    """Table 1 in the lattice window at t = 0.5, written out: several tests read it (one compile of its batch)."""
+    out = tmp_path_factory.mktemp("table1")
+    return taigran.run_scene("table1", {"protocol.t_paper": 0.5}, out=out), out
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    """``python -m taigran.report`` at REPORT_SET, run once: (its exit code, the document folder, the runs folder)."""
+    from taigran.report import main
+
+    tmp = tmp_path_factory.mktemp("report")
+    overrides = [f"{k}={json.dumps(v)}" for k, v in REPORT_SET.items()]
+    code = main(["--out", str(tmp / "docs"), "--runs", str(tmp / "runs"), "--set", *overrides])
+    return code, tmp / "docs", tmp / "runs"
+
+
+def report_rows(report, key: str) -> list[dict]:
+    return json.loads((report[2] / key / "results.json").read_text())["rows"]
 
 
 def test_fill_series_is_the_papers_figure6_series():
@@ -24,8 +51,8 @@ def test_fill_series_is_the_papers_figure6_series():
     np.testing.assert_allclose(Cs, np.arange(11) / 15)
 
 
-def test_table1_rows_carry_both_modes(tmp_path):
-    rec = taigran.run_scene("table1", QUICK, out=tmp_path)
+def test_table1_rows_carry_both_modes(table1):
+    rec, tmp_path = table1
     data = json.loads((tmp_path / "results.json").read_text())
     rows = data["rows"]
     assert [r["config"] for r in rows] == rec.scene.protocol.configs and len(rows) == 6
@@ -69,31 +96,39 @@ def test_reproduce_needs_configurations():
         taigran.load_scene("table1", {"protocol.configs": []})
 
 
-def test_report_writes_the_document(tmp_path):
-    from taigran.report import main
-
-    overrides = ["protocol.t_paper=0.2", "protocol.strains=[-4e-4,0]", "protocol.k_ratios=[10,100]",
-                 "protocol.n_interstitial=[1]"]  # fmt: skip
-    assert main(["--out", str(tmp_path / "docs"), "--runs", str(tmp_path / "runs"), "--set", *overrides]) == 0
-    text = (tmp_path / "docs" / "REPRODUCTION.md").read_text()
+def test_report_writes_the_document(report):
+    code, docs, runs = report
+    assert code == 0
+    text = (docs / "REPRODUCTION.md").read_text()
     for words in ("Table 1", "Figure 6", "Figure 7", "Degeneracy", "k_EE = k1", "rank correlation",
                   "Y1 paper (published)", "rms log10(ours / paper)", "### Window contact", "### Window tension",
                   "| k1 | tension | right end |", "judged per window and reading"):  # fmt: skip
         assert words in text
-    assert (tmp_path / "docs" / "reproduction" / "table1_y1_vs_c.png").exists()
+    figures = re.findall(r"\]\((reproduction/[^)]+\.png)\)", text)
+    assert len(figures) == 4 and "reproduction/table1_y1_vs_c.png" in figures
+    assert all((docs / f).exists() for f in figures)
+    # the numbers are the runs': each Table 1 row in each window's table, its C, L* and settled Y1
+    rows = report_rows(report, "table1")
+    assert len(rows) == 6 + 10  # the paper's six and the ten placements of one interstitial
+    lines = text.splitlines()
+    for w in ("contact", "tension"):
+        table = lines[lines.index(f"### Window {w}") + 2 :][: len(rows) + 2]
+        for r, line in zip(rows, table[2:], strict=True):
+            assert line.startswith(f"| `{r['config']}` | {r['C']:.3f} | {r['L_star_relative']:.3g} | "), line
+            assert f"| {r[f'Y1_{w}']:.4g}" in line
+    assert "10 configurations at C = 0.067." in text
 
 
-def test_the_k1_reading_of_the_ratio_holds_k2_and_at_1000_is_the_papers_model_bit_for_bit():
-    one = {**QUICK, "protocol.configs": ["000 10 100 10 000 00"]}
-    paper = taigran.run_scene("table1", one, write=False).result
+def test_the_k1_reading_of_the_ratio_holds_k2_and_at_1000_is_the_papers_model_bit_for_bit(table1):
+    paper = table1[0].result
     read_k1 = taigran.run_scene(
-        "table1", {**one, "protocol.k_ratios": [1000.0], "protocol.ratio_reading": "k1"}, write=False
+        "table1", {"protocol.t_paper": 0.5, "protocol.k_ratios": [1000.0], "protocol.ratio_reading": "k1"}, write=False
     ).result
     assert read_k1.ratio_reading == "k1" and paper.ratio_reading == "k2"
-    (a,), (b,) = paper.rows, read_k1.rows
-    assert (b["k1"], b["k2"]) == (a["k1"], a["k2"]) == (1e-2, 1e-5)
-    for key in ("Y1", "Y1_paper", "F", "F_paper", "residual", "residual_paper"):
-        assert a[key] == b[key], key  # the same model, so the same bits
+    for a, b in zip(paper.rows, read_k1.rows, strict=True):
+        assert (b["k1"], b["k2"]) == (a["k1"], a["k2"]) == (1e-2, 1e-5)
+        for key in ("Y1", "Y1_paper", "F", "F_paper", "residual", "residual_paper"):
+            assert a[key] == b[key], key  # the same model, so the same bits
 
 
 def test_the_two_readings_of_the_ratio_set_different_models():
@@ -126,33 +161,33 @@ def test_the_distance_to_table1_is_computed_from_the_rows():
     assert (d["not_positive"], d["undefined"], d["rms_log10"]) == (1, 1, 0)
 
 
-def test_rows_say_whether_the_window_crosses_a_kink_and_carry_the_right_end_reading():
-    configs = {"protocol.configs": ["000 00 000 00 000 00"], "protocol.t_paper": 0.5}
-    lattice_window = taigran.run_scene("table1", configs, write=False).result
-    (row,) = lattice_window.rows
+def test_rows_say_whether_the_window_crosses_a_kink_and_carry_the_right_end_reading(table1, report):
+    lattice_window = table1[0].result
+    row = lattice_window.rows[0]
+    assert row["config"] == "000 00 000 00 000 00"
     assert row["crosses_kink"] and row["regime"].startswith("crosses a kink")  # the default window does
     assert any("crosses a kink" in n for n in lattice_window.notes)
     assert row["Y1_right"] == pytest.approx(-row["Y1"], rel=1e-3)  # settled: F_right = -F
-    rest = {**configs, "protocol.strain_origin": "rest", "protocol.strains": [-1e-4, 0.0, 1e-4, 2e-4]}
-    (row,) = taigran.run_scene("table1", rest, write=False).result.rows
+    # the report's contact window, relative to the rest length: its first window, so the plain keys
+    row = report_rows(report, "table1")[0]
+    assert row["config"] == "000 00 000 00 000 00"
     assert row["regime"] == "contact" and not row["crosses_kink"]
     assert -7e-4 < row["L_star_relative"] < -5e-4  # the binding pulls the strip ~6e-4 short of the lattice
-    assert row["Y1"] == pytest.approx(43.5, rel=0.01)  # the contact branch, the same for these rows
+    assert row["Y1"] == pytest.approx(43.5, rel=0.01)  # the contact branch
 
 
-def test_branches_fit_each_window_of_one_batch_as_a_run_of_that_window_alone():
-    base = {"protocol.configs": ["000 00 000 00 000 00", "000 10 100 10 000 00"], "protocol.t_paper": 5.0,
-            "protocol.strain_origin": "rest"}  # fmt: skip
-    contact, tension = [-1e-4, -5e-5, 0.0, 5e-5], [1e-3, 1.2e-3, 1.4e-3]
-    both = taigran.run_scene("table1", {**base, "protocol.branches": {"contact": contact, "tension": tension}},
-                             write=False).result  # fmt: skip
-    assert len(both.rows[0]["F"]) == 7  # one batch at the union of the windows
-    for name, window in (("contact", contact), ("tension", tension)):
+def test_branches_fit_each_window_of_one_batch_as_a_run_of_that_window_alone(report):
+    from taigran.report import WINDOWS
+
+    both = report_rows(report, "table1")  # the report's table1: both windows, one batch
+    assert len(both[0]["F"]) == 7  # one batch at the union of the windows
+    base = {**REPORT_SET, "protocol.strain_origin": "rest"}
+    for name, window in WINDOWS.items():
         alone = taigran.run_scene("table1", {**base, "protocol.strains": window}, write=False).result
-        for a, b in zip(alone.rows, both.rows, strict=True):
+        for a, b in zip(alone.rows, both, strict=True):
             for key in ("Y1", "Y1_paper", "Y1_right", "regime", "regime_paper"):
                 assert b[f"{key}_{name}"] == a[key], (name, key)
-    row = both.rows[0]
+    row = both[0]
     assert row["Y1"] == row["Y1_contact"] and row["regime_contact"] == "contact" and row["regime_tension"] == "gap"
     assert row["Y1_right_tension"] > 0  # beyond the kink the right end's force falls off with L
     for name in ("contact", "tension"):  # the paper mode's Y1 carries its 95% interval and a verdict
