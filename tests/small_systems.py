@@ -1,5 +1,12 @@
 """Small systems the layout and kernel tests share: random clusters, the paper's strip, a caged grain; and the
-schemes and models they run (``cases``)."""
+schemes and models they run (``cases``); and ``apart``, which runs engines one after another on one pooled State.
+
+Kernels take an engine's State as a compile-time argument (engine.state.acquire_state), so every live engine of a
+shape compiles every kernel again, and so does every new shape (B, N): the kernels are most of these tests' time.
+The tests therefore run the engines they compare one at a time (``apart``) and keep to few shapes.
+"""
+
+import gc
 
 import numpy as np
 import pytest
@@ -23,9 +30,10 @@ def cluster(n, seed, model, spread=None, speed=0.05):
     return SystemSpec(np.array(pts), types, model, velocities=rng.normal(0, speed, (n, 2)), hold=hold)
 
 
-def strip(strain, config_types=None, model=None):
-    """The paper's 15-grain strip at ``strain``, its ends held in x; interstitials at ``config_types``."""
-    lat = Lattice(6, 3)
+def strip(strain, config_types=None, model=None, columns=6):
+    """The paper's 15-grain strip at ``strain``, its ends held in x; interstitials at ``config_types``. With
+    ``columns`` = 8, a longer strip of 20 grains (the register loop's largest systems)."""
+    lat = Lattice(columns, 3)
     x = lat.positions.copy()
     x[:, 0] *= 1 + strain
     types = np.where(lat.left | lat.right, E, A).astype(np.int32)
@@ -40,14 +48,43 @@ def strip(strain, config_types=None, model=None):
     )
 
 
-def cage(x, y, speed=0.0):
-    """A free grain at (x, y) inside a ring of six clamped ones."""
+def cage(x, y, speed=0.0, n=7):
+    """A free grain at (x, y) inside a ring of six clamped ones; with ``n`` > 7, clamped grains in a row 40 D
+    away make up n grains (a batch of the other tests' shape: no new kernels)."""
     ring = [[0.97 * np.cos(a), 0.97 * np.sin(a)] for a in np.arange(6) * np.pi / 3]
-    pts = np.array([[x, y], *ring])
-    vel = np.zeros((7, 2))
+    far = [[40.0 + 1.5 * k, 0.0] for k in range(n - 7)]
+    pts = np.array([[x, y], *ring, *far])
+    vel = np.zeros((n, 2))
     vel[0, 0] = speed
-    hold = np.array([0] + [CLAMP] * 6, np.int32)
-    return SystemSpec(pts, np.full(7, A, np.int32), Model(), velocities=vel, hold=hold)
+    hold = np.array([0] + [CLAMP] * (n - 1), np.int32)
+    return SystemSpec(pts, np.full(n, A, np.int32), Model(), velocities=vel, hold=hold)
+
+
+def record(sim) -> dict:
+    """What the bit-identity tests compare of an engine: its derivatives, last forces, per-system counters
+    (``state.SYS_COLUMNS``: status, steps, caps, settle and fail steps, grains, reasons) and energy checks
+    (start, scale, lowest, failing), read in bulk (one compiled kernel each, not one per field)."""
+    return {
+        "layout": sim.layout,
+        "kernel": getattr(sim, "kernel", ""),
+        "kernel_statics": getattr(sim, "kernel_statics", ()),
+        "derivatives": sim.derivatives(),
+        "force": sim.st.force.to_numpy(),
+        "sys": sim.st.get_sys(),
+        "energy": sim.st.get_energy(),
+    }
+
+
+def apart(makers, run=None) -> list:
+    """``run(engine)`` (default: ``record``) for each engine ``makers`` build, one at a time: each engine is freed
+    before the next is built, so engines of one shape share one pooled State and the kernels compiled for it."""
+    out = []
+    for make in makers:
+        sim = make()
+        out.append((run or record)(sim))
+        del sim
+        gc.collect()  # the engine's State goes back to the pool (weakref.finalize) before the next engine
+    return out
 
 
 _CUTOFF_AND_B = Model(k1=2e-2, k2=1e-3, k_EE=0.0, b=(1, 2, 1), cutoff=2.5)

@@ -1,9 +1,12 @@
 """A new pair-force term, plugged in the documented way (``physics.pair.EXTRA_TERMS`` and
-``Model.pair_params``), runs in every loop layout and in FIRE.
+``Model.pair_params``), runs in every loop layout and kernel (fields, registers, lanes, pairs both ways, the
+large-N grains) and in FIRE.
 
 The term is a test-only soft repulsion (tests/soft_term.py), U = k (R - r)^3 / 3 within R = 1.5 D. It runs in a
 child process with its own kernel cache, so no kernel compiled here with the term leaks into
-the other tests (or they into it).
+the other tests (or they into it). The child builds the engines one at a time on one batch (9 systems, each its
+own k: every lane of the lanes kernel calls the term's own branching code with its own parameters), so the
+small-system engines share one State and the kernels compiled for it.
 """
 
 import json
@@ -12,58 +15,77 @@ import subprocess
 import sys
 import textwrap
 
+import numpy as np
 from soft_term import child_env
 
 SCRIPT = textwrap.dedent(
     """
-    import json, sys
+    import gc, json, sys
     import numpy as np
     import taigran
     import soft_term
-    from soft_term import RANGE, SOFT as K, SoftModel
+    from soft_term import RANGE, SOFT, SoftModel
+    from taigran.engine import SettleCriteria
 
     soft_term.install()
 
     taigran.backend.init(arch="cpu", precision="f64")
-    model = SoftModel(k1=0.0, k2=0.0, k_v=0.0, cutoff=2.5)
-    x = np.array([[0.0, 0.0], [1.25, 0.0], [2.45, 0.1], [0.6, 1.3]])
-    spec = taigran.SystemSpec(x, np.zeros(4, np.int32), model)
+    rng = np.random.default_rng(5)
+    x0 = np.array([[0.0, 0.0], [1.25, 0.0], [2.45, 0.1], [0.6, 1.3]])
+    soft = [SOFT * (1.0 + 0.25 * b) for b in range(9)]
+    specs = [taigran.SystemSpec(x0 + rng.normal(0, 0.02, x0.shape), np.zeros(4, np.int32),
+                                SoftModel(k1=0.0, k2=0.0, k_v=0.0, cutoff=2.5, soft=k)) for k in soft]
 
-    def expected(x):
+    def expected(x, k):
         f = np.zeros_like(x)
         for i in range(len(x)):
             for j in range(len(x)):
                 d = x[i] - x[j]
                 r = np.linalg.norm(d)
                 if i != j and r < RANGE:
-                    f[i] += K * (RANGE - r) ** 2 / r * d
+                    f[i] += k * (RANGE - r) ** 2 / r * d
         return f
 
-    engines = {
-        "batched": taigran.Simulation([spec], dt=1e-2, registers=False),
-        "registers": taigran.Simulation([spec], dt=1e-2, registers=True),
-        "grains": taigran.LargeSimulation([spec], dt=1e-2),
-    }
     from taigran.engine import pairs as pairs_kernel
 
-    for way in ("chunked", "listed"):  # the pairs kernel's two ways with its contacts
-        pairs_kernel.fills_chunks = lambda x, d, way=way: way == "chunked"
-        engines[f"pairs-{way}"] = taigran.Simulation([spec], dt=1e-2, kernel="pairs")
-        assert engines[f"pairs-{way}"].kernel_statics == (way == "chunked",)
-    out = {"expected": expected(x).tolist()}
-    for name, sim in engines.items():
-        f0 = sim.forces()[0]
-        e0 = sim.diagnostics().energy[0]
-        sim.advance(2000)
+    def pairs(way):
+        pairs_kernel.fills_chunks = lambda x, d, way=way: way == "chunked"  # the pairs kernel's two ways
+        sim = taigran.Simulation(specs, dt=1e-2, kernel="pairs")
+        assert sim.kernel_statics == (way == "chunked",)
+        return sim
+
+    makers = {
+        "batched": lambda: taigran.Simulation(specs, dt=1e-2, registers=False),
+        "registers": lambda: taigran.Simulation(specs, dt=1e-2, kernel="registers"),
+        "lanes": lambda: taigran.Simulation(specs, dt=1e-2, kernel="lanes"),
+        "grains": lambda: taigran.LargeSimulation(specs, dt=1e-2),
+        "pairs-chunked": lambda: pairs("chunked"),
+        "pairs-listed": lambda: pairs("listed"),
+    }
+    # the energy checks run too (every 100 steps; no rise stops a system): the term's energy in every kernel
+    crit = SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=100, energy_rise=float("inf"))
+    out = {"expected": [expected(s.positions, k).tolist() for s, k in zip(specs, soft)],
+           "x0": [s.positions.tolist() for s in specs]}
+    for name, make in makers.items():
+        sim = make()
+        f0 = sim.forces()
+        e0 = sim.diagnostics().energy
+        sim.advance(2000, crit)
         d = sim.diagnostics()
-        out[name] = {"force": f0.tolist(), "x": sim.positions()[0].tolist(), "energy_drift": float(d.energy[0] - e0),
-                     "energy": float(e0), "status": d.status[0]}
-    fire = taigran.Fire(taigran.Simulation([spec], dt=1e-2), dt_start=1e-2, dt_max=0.05, force_tol=1e-10)
+        out[name] = {"force": f0.tolist(), "r": sim.derivatives().tolist(), "energy_drift": (d.energy - e0).tolist(),
+                     "energy": e0.tolist(), "status": list(d.status), "steps": sim.steps.tolist()}
+        if name in ("registers", "lanes"):
+            out[name]["sys"] = sim.st.get_sys().tolist()
+            out[name]["e_min"] = sim.st.get_energy()[:, 2].tolist()
+        del sim
+        gc.collect()  # the State goes back to the pool for the next engine
+    fire = taigran.Fire(taigran.Simulation(specs, dt=1e-2), dt_start=1e-2, dt_max=0.05, force_tol=1e-10)
     fire.run(max_iter=100000, force_tol=1e-10)
-    out["fire"] = {"converged": bool(fire.converged[0]), "residual": float(fire.sim.diagnostics().residual[0])}
+    out["fire"] = {"converged": fire.converged.tolist(), "residual": fire.sim.diagnostics().residual.tolist()}
     print(json.dumps(out))
     """
 )
+LAYOUTS = ("batched", "registers", "lanes", "grains", "pairs-chunked", "pairs-listed")
 
 
 def test_extra_pair_term_runs_in_every_layout(tmp_path):
@@ -74,15 +96,20 @@ def test_extra_pair_term_runs_in_every_layout(tmp_path):
     assert p.returncode == 0, p.stderr[-3000:]
     out = json.loads(p.stdout.strip().splitlines()[-1])
     want = out["expected"]
-    for name in ("batched", "registers", "grains", "pairs-chunked", "pairs-listed"):
+    for name in LAYOUTS:
         r = out[name]
         got = r["force"]
-        assert max(abs(a - b) for fa, fb in zip(got, want, strict=True) for a, b in zip(fa, fb, strict=True)) < 1e-14
-        assert r["status"] == "running"
-        # the engine reports the term's energy, and the dynamics conserve it (Gear-5, 2000 steps)
-        assert abs(r["energy_drift"]) < 1e-7 * abs(r["energy"])
-        assert abs(r["energy"]) > 1e-3  # the term is really there
-    # every layout steps the same bits
-    assert out["batched"]["x"] == out["registers"]["x"] == out["grains"]["x"]
-    assert out["pairs-chunked"]["x"] == out["pairs-listed"]["x"] == out["batched"]["x"]
-    assert out["fire"]["converged"] and out["fire"]["residual"] < 1e-10
+        for fb, wb in zip(got, want, strict=True):  # each system with its own k
+            assert max(abs(a - b) for fa, fw in zip(fb, wb, strict=True) for a, b in zip(fa, fw, strict=True)) < 1e-14
+        assert r["status"] == ["running"] * 9 and r["steps"] == [2000] * 9
+        for drift, energy in zip(r["energy_drift"], r["energy"], strict=True):
+            # the engine reports the term's energy, and the dynamics conserve it (Gear-5, 2000 steps)
+            assert abs(drift) < 1e-7 * abs(energy)
+            assert abs(energy) > 1e-3  # the term is really there
+    # every layout and kernel steps the same bits, and the lanes keep the register loop's counters and energy checks
+    for name in LAYOUTS[1:]:
+        assert out[name]["r"] == out["batched"]["r"], name
+    assert out["lanes"]["sys"] == out["registers"]["sys"] and out["lanes"]["e_min"] == out["registers"]["e_min"]
+    moved = np.abs(np.array(out["batched"]["r"][0]) - np.array(out["x0"])).max()
+    assert moved > 1e-3  # the soft term pushes the grains apart
+    assert all(out["fire"]["converged"]) and max(out["fire"]["residual"]) < 1e-10
