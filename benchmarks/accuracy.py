@@ -18,7 +18,8 @@ Wall time is that of the integration (``Simulation.advance`` / ``drive``), measu
 float32 needs its own Taichi initialisation, so each precision runs in a worker subprocess.
 
     python benchmarks/accuracy.py                   # full run, a few minutes; benchmarks/out/accuracy/
-    python benchmarks/accuracy.py --quick           # two dt values, seconds (CI)
+    python benchmarks/accuracy.py --quick           # a few short runs, seconds (CI): one simulation each
+                                                    # of what the tests read (see DTS_QUICK)
 """
 
 from __future__ import annotations
@@ -42,6 +43,11 @@ from _common import provenance, write_rows_csv  # noqa: E402
 
 DTS_FULL = [1e-2, 5e-3, 2e-3, 1e-3, 5e-4, 2e-4, 1e-4, 5e-5, 2e-5, 1e-5]
 DTS_QUICK = [1e-2, 5e-3]
+# --quick builds one Simulation per run (each compiles its kernels, seconds apiece), so it runs only
+# what exercises each problem's code: the collision at one dt (Gear-5 against the event-aware step),
+# the orbit with Verlet at both quick dt in float64 (its measured order) and Gear-5 at one in float32,
+# the strain problem in float64.
+COLLIDE_DTS_QUICK = DTS_QUICK[:1]
 # (b) is smooth and slow (omega ~ 0.9): Gear-5 reaches round-off near dt = 5e-3, so its order needs
 # larger steps as well.
 DTS_ORBIT_EXTRA = [1e-1, 5e-2, 2e-2]
@@ -122,10 +128,10 @@ def worker(precision: str, quick: bool, out_path: Path, problems: tuple[str, ...
     # (~5e-5 at dt = 1e-3), so the table averages 64 (the scene's 8 are every 8th of them).
     phases = 2 if quick else PHASES
     exact = collision_analytic(model.k_r, model.k_v, model.mass, model.mass)
-    # quick: Gear-5 only, in float64 only
+    # quick: Gear-5 and the event-aware step, in float64 only
     schemes = COLLIDE_SCHEMES if not quick else (("gear5", "verlet-events") if precision == "f64" else ())
     for scheme in schemes if "collide" in problems else ():
-        for dt in dts:
+        for dt in COLLIDE_DTS_QUICK if quick else dts:
             D, v = model.diameter, pr.speed
             gaps = pr.gap + np.arange(phases) / phases * v * dt
             specs = [
@@ -206,7 +212,10 @@ def worker(precision: str, quick: bool, out_path: Path, problems: tuple[str, ...
     spec = SystemSpec(x0, np.array([A, A]), model, velocities=v0)
     exact = orbit_exact(T)
     orbit_dts = dts if quick else DTS_ORBIT_EXTRA + [dt for dt in dts if dt >= ORBIT_DT_MIN]
-    orbit_schemes = SCHEMES if not (quick and precision == "f32") else ("gear5",)
+    orbit_schemes = SCHEMES
+    if quick:  # float64: Verlet at both dt (its order); float32: Gear-5 at one dt (the precision runs)
+        orbit_schemes = ("verlet",) if precision == "f64" else ("gear5",)
+        orbit_dts = orbit_dts if precision == "f64" else orbit_dts[:1]
     for scheme in orbit_schemes if "orbit" in problems else ():
         for dt in orbit_dts:
             steps = int(round(T / dt))
@@ -219,6 +228,8 @@ def worker(precision: str, quick: bool, out_path: Path, problems: tuple[str, ...
             sim.advance(steps)
             wall = time.perf_counter() - t0
             x = sim.positions()[0]
+            if quick:  # the next dt's engine takes this one's fields and the kernels compiled for them
+                del sim  # (engine.state.acquire_state); a full run keeps timing each engine's own set-up
             rows.append(
                 {
                     "problem": "orbit",
@@ -545,7 +556,7 @@ def plot(rows: list[dict], front: dict, path: Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="Run time against error for Gear-5 and Verlet, f64 and f32.")
-    ap.add_argument("--quick", action="store_true", help="two dt values, short problems (seconds, for CI)")
+    ap.add_argument("--quick", action="store_true", help="a few short runs (seconds, for CI; see DTS_QUICK)")
     ap.add_argument("--out", default=str(HERE / "out" / "accuracy"))
     ap.add_argument("--png", default=None, help="also write the plot here (e.g. benchmarks/accuracy.png)")
     ap.add_argument("--precisions", default="f64,f32")

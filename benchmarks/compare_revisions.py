@@ -33,7 +33,7 @@ thread leaves the other to the rest of the machine, which steadies the numbers.
     python benchmarks/compare_revisions.py --base ca3617a                # head = this working tree
     python benchmarks/compare_revisions.py --base main --head HEAD --out benchmarks/out/compare
     python benchmarks/compare_revisions.py --base /path/to/checkout      # a tree instead of a revision
-    python benchmarks/compare_revisions.py --base ca3617a --quick        # under a minute: fewer, shorter
+    python benchmarks/compare_revisions.py --base ca3617a --quick        # seconds: fewer, shorter
 
 The table gives head / base of the best wall time and of the best CPU time of the worker (one
 thread, so CPU time is what the step cost while it ran, without the time other users' processes
@@ -68,15 +68,17 @@ import _common  # noqa: E402  (imports nothing of taigran until a builder is cal
 
 TAG = "@@compare "  # prefix of the worker's protocol lines on stdout (anything else there is ignored)
 
-# name -> (unit, in --quick too)
+# name -> (unit, in --quick too). --quick runs each of the worker's paths once: the strip's MD, a batch and a
+# block through their FIREs (each workload compiles in each worker, seconds apiece; the batch and block MD
+# workloads build the same systems; tests/test_benchmarks.py lists the rows it expects).
 WORKLOADS = {
     "strip gear5 registers": ("step", True),
-    "strip verlet registers": ("step", True),
-    "strip gear5 fields": ("step", True),
-    "strip verlet fields": ("step", True),
-    "batch256 gear5": ("step", True),
-    "batch256 gear5 lanes": ("step", False),  # not in --quick: tests/test_benchmarks.py lists its rows
-    "large 1k gear5": ("step", True),
+    "strip verlet registers": ("step", False),
+    "strip gear5 fields": ("step", False),
+    "strip verlet fields": ("step", False),
+    "batch256 gear5": ("step", False),
+    "batch256 gear5 lanes": ("step", False),
+    "large 1k gear5": ("step", False),
     "large 10k gear5": ("step", False),
     "fire batch256": ("iteration", True),
     "fire large 1k": ("iteration", True),
@@ -383,7 +385,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--base", required=False, help="revision (git rev-parse) or path of a checkout")
     ap.add_argument("--head", default=None, help="revision or path (default: this working tree)")
-    ap.add_argument("--quick", action="store_true", help="under a minute: no 10k block, 3 rounds of ~0.05 s")
+    ap.add_argument("--quick", action="store_true", help="seconds: three workloads, 3 rounds of ~0.05 s")
     ap.add_argument("--rounds", type=int, default=None, help="interleaved rounds (default 7; quick 3)")
     ap.add_argument("--target", type=float, default=None, help="seconds per timed call (default 0.4; quick 0.05)")
     ap.add_argument("--threads", type=int, default=1, help="CPU threads per worker (default 1)")

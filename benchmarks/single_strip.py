@@ -9,7 +9,7 @@ kernel's first launch is timed on a fresh kernel cache (its cold compile); after
 kernels of a scheme, having taken the same steps, are checked bit for bit.
 
     python benchmarks/single_strip.py             # about a minute and a half
-    python benchmarks/single_strip.py --quick     # seconds
+    python benchmarks/single_strip.py --quick     # seconds: Gear-5 only, 2 short rounds
     python benchmarks/single_strip.py --rounds 9 --target 0.5
 
 Writes benchmarks/out/single_strip/single_strip.json (rates, ratios, cold compiles, provenance).
@@ -65,7 +65,8 @@ def lammps_round(workdir: Path, lmp: str) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="2 rounds of ~0.05 s (a smoke run, not a measurement)")
+    ap.add_argument("--quick", action="store_true",
+                    help="Gear-5 only, 2 rounds of ~0.05 s (a smoke run, not a measurement)")  # fmt: skip
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--target", type=float, default=0.4, help="seconds per timed call of each competitor")
     ap.add_argument("--lammps-steps", type=int, default=200000)
@@ -73,6 +74,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args(argv)
     rounds, target, lam_steps = (2, 0.05, 20000) if args.quick else (args.rounds, args.target, args.lammps_steps)
+    # quick: one scheme, so two cold compiles instead of four (each kernel pair's bit check still runs)
+    schemes = SCHEMES[:1] if args.quick else SCHEMES
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -81,7 +84,7 @@ def main(argv=None) -> int:
     taigran.backend.init(threads=1, cache_dir=cache.name)
     res: dict = {"provenance": provenance(), "dt": DT, "rounds": rounds, "target_s": target, "cold_compile_s": {}}
     sims, steps = {}, {}
-    for scheme in SCHEMES:
+    for scheme in schemes:
         for kernel in KERNELS:
             label = f"{scheme}/{kernel}"
             sims[label], res["cold_compile_s"][label] = make(scheme, kernel)
@@ -114,7 +117,7 @@ def main(argv=None) -> int:
         line = ", ".join(f"{k} {steps[k] / best[k]:.3g}" for k in sims)
         print(f"round {r + 1}/{rounds}: {line}" + (f", LAMMPS {lam[-1]['steps_per_s']:.3g}" if lmp else ""), flush=True)
 
-    for scheme in SCHEMES:  # the same steps taken: the same bits
+    for scheme in schemes:  # the same steps taken: the same bits
         a, b = (sims[f"{scheme}/{k}"].derivatives() for k in KERNELS)
         np.testing.assert_array_equal(a, b)
     res["bit_identical"] = True
@@ -123,7 +126,7 @@ def main(argv=None) -> int:
     res["steps_per_s"] = {k: steps[k] / best[k] for k in sims}
     res["cpu_per_wall_of_best"] = cpu_share
     res["pairs_over_registers"] = {s: res["steps_per_s"][f"{s}/pairs"] / res["steps_per_s"][f"{s}/registers"]
-                                   for s in SCHEMES}  # fmt: skip
+                                   for s in schemes}  # fmt: skip
     if lam:
         top = max(x["steps_per_s"] for x in lam)
         res["lammps"] = {"steps_per_s": top, "all_steps_per_s": [x["steps_per_s"] for x in lam],
@@ -138,7 +141,7 @@ def main(argv=None) -> int:
         print(f"  {k:18s} {v:.4g} steps/s{ratio}  (cold compile {res['cold_compile_s'][k]:.1f} s)")
     if lam:
         print(f"  {'LAMMPS':18s} {res['lammps']['steps_per_s']:.4g} steps/s ({res['lammps_version']})")
-    for s in SCHEMES:
+    for s in schemes:
         print(f"  pairs / registers, {s}: {res['pairs_over_registers'][s]:.3f}")
     print(f"  pairs kernel's way with the contacts: {res['pairs_way']}")
     cache.cleanup()

@@ -16,7 +16,7 @@ shared, so absolute numbers drift; ratios measured in one run are what to compar
 6. the process wall time of ``python -m taigran.scene strain --quiet``, cold and warm kernel cache.
 
     python benchmarks/throughput.py            # full run (several minutes), writes benchmarks/out/throughput/
-    python benchmarks/throughput.py --quick    # seconds: B = 1, 16, few steps (CI)
+    python benchmarks/throughput.py --quick    # seconds: B = 1, few steps (CI)
 """
 
 from __future__ import annotations
@@ -384,6 +384,9 @@ def skips(quick: bool, keep: dict, target_s, rounds, log) -> list[dict]:
     ]
     if quick:
         variants = variants[:1]
+        # the settle-stop engine then takes the observers' fields and the kernels compiled for them
+        # (engine.state.acquire_state); a full run times each variant's own first compile, as before
+        del sim
     else:
         variants.insert(1, ("SettleCriteria(0, 0): never met, check cost only", SettleCriteria(0.0, 0.0)))
     settle_rows = []
@@ -641,7 +644,7 @@ SECTIONS = ("batches", "lammps", "profile", "skips", "lattices", "scene")
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="taigran throughput against NumPy and LAMMPS; skips on and off.")
-    ap.add_argument("--quick", action="store_true", help="B = 1, 16, short timings (seconds, for CI)")
+    ap.add_argument("--quick", action="store_true", help="B = 1, short timings (seconds, for CI)")
     ap.add_argument("--out", default=str(HERE / "out" / "throughput"), help="output folder")
     ap.add_argument("--no-scene", action="store_true", help="skip the cold/warm scene process timing")
     ap.add_argument("--no-lammps", action="store_true", help="skip LAMMPS even when lmp is on the PATH")
@@ -665,7 +668,8 @@ def main(argv=None) -> int:
         print(msg, flush=True)
 
     quick = args.quick
-    Bs = [1, 16] if quick else [1, 4, 16, 64, 256, 1024, 4096]
+    # quick: one batch size (each engine built compiles its kernels, seconds apiece)
+    Bs = [1] if quick else [1, 4, 16, 64, 256, 1024, 4096]
     if args.batch_sizes:
         Bs = [int(b) for b in args.batch_sizes.split(",")]
     target, rounds = (0.03, 1) if quick else (0.5, 3)

@@ -88,7 +88,7 @@ def test_accuracy_quick(runs):
     assert 1.7 < o < 2.3
     # f64 and f32 both ran
     assert {r["precision"] for r in rows} == {"f64", "f32"}
-    # the event-aware step beats fixed Gear-5 steps on the collision's worst onset phase at every dt
+    # the event-aware step beats fixed Gear-5 steps on the collision's worst onset phase (--quick: at dt = 1e-2)
     worst = {(r["scheme"], r["dt"]): r["error_worst_phase"] for r in rows if r["problem"] == "collide"}
     for dt in {d for _, d in worst}:
         assert worst[("verlet-events", dt)] < 0.5 * worst[("gear5", dt)], dt
@@ -99,7 +99,7 @@ def test_accuracy_quick(runs):
 def test_throughput_quick(runs):
     _, tmp_path = finished(runs, "throughput")
     res = json.loads((tmp_path / "throughput.json").read_text())
-    assert [r["B"] for r in res["batches"]] == [1, 16]
+    assert [r["B"] for r in res["batches"]] == [1]  # --quick: one batch size, both schemes and the oracle
     for r in res["batches"]:
         assert r["gear5"]["system_steps_per_s"] > 0 and r["numpy_gear5"]["system_steps_per_s"] > 0
     assert (tmp_path / "throughput.md").read_text().startswith("### 15-grain strip")
@@ -124,9 +124,10 @@ def test_stability_quick(runs):
 def test_single_strip_quick(runs):
     _, tmp_path = finished(runs, "single_strip")
     res = json.loads((tmp_path / "single_strip.json").read_text())
-    # both kernels ran the same steps to the same bits (the script asserts it before writing)
+    # both kernels ran the same steps to the same bits (the script asserts it before writing); --quick runs
+    # Gear-5 only (Verlet's registers/pairs bits: tests/test_pairs_kernel.py, every scheme and model case)
     assert res["bit_identical"] is True
-    assert set(res["steps_per_s"]) == {f"{s}/{k}" for s in ("gear5", "verlet") for k in ("registers", "pairs")}
+    assert set(res["steps_per_s"]) == {"gear5/registers", "gear5/pairs"}
     assert all(v > 0 for v in res["steps_per_s"].values())
     assert all(v > 0 for v in res["cold_compile_s"].values())
     assert res["pairs_way"] == "chunked"  # the strip in lattice order
@@ -136,16 +137,8 @@ def test_compare_revisions_quick(runs):
     out, tmp_path = finished(runs, "compare")
     res = json.loads((tmp_path / "compare_revisions.json").read_text())
     names = [r["workload"] for r in res["rows"]]
-    assert names == [
-        "strip gear5 registers",
-        "strip verlet registers",
-        "strip gear5 fields",
-        "strip verlet fields",
-        "batch256 gear5",
-        "large 1k gear5",
-        "fire batch256",
-        "fire large 1k",
-    ]
+    # --quick: the strip's MD, a batch's and a block's FIRE (the other workloads are these builders again)
+    assert names == ["strip gear5 registers", "fire batch256", "fire large 1k"]
     for r in res["rows"]:
         for key in ("base_s", "head_s", "ratio", "round_ratio_median"):
             assert math.isfinite(r[key]) and r[key] > 0, (r["workload"], key, r[key])
