@@ -1,10 +1,13 @@
 """The GPU layout for small systems (one thread per system and grain, engine.threads) gives the CPU
-fields loop's bits, run here on the CPU arch; tests/test_vulkan.py runs it on lavapipe."""
+fields loop's bits, run here on the CPU arch; tests/test_vulkan.py runs it on lavapipe.
+
+Every batch is 3 systems of 15 grains and the engines compared run one at a time (small_systems.apart), so they
+share one State and the kernels compiled for it."""
 
 import numpy as np
 import pytest
+from small_systems import apart, cases, record
 from small_systems import cage as _cage
-from small_systems import cases
 from small_systems import cluster as _cluster
 from small_systems import strip as _strip
 
@@ -19,48 +22,58 @@ from taigran.engine import (
     make_engine,
     select,
 )
+from taigran.engine.systems import SYS
 from taigran.engine.threads import MAX_GRAINS as THREADS_MAX
-from taigran.engine.threads import ThreadSimulation
+from taigran.engine.threads import STEPS_PER_LAUNCH, ThreadSimulation
 from taigran.errors import InputError
 from taigran.model import Model
 
-FIELDS = ("steps", "status", "settle_step", "fail_step", "fail_grain", "fail_reason", "max_steps", "e_min", "e_fail")
+N = 15  # every batch here: 3 systems of 15 grains, one State for all the engines (small_systems.apart)
 
 
-def _pair(specs, **kw):
-    """The fields loop and the threads layout on the same systems."""
-    per = kw.pop("steps_per_launch", None)
-    extra = {} if per is None else {"steps_per_launch": per}
-    return Simulation(specs, registers=False, **kw), ThreadSimulation(specs, **kw, **extra)
+def _pair(specs, run, **kw):
+    """The fields loop's and the threads layout's record (small_systems.record) after ``run(engine)``."""
+    makers = [lambda: Simulation(specs, registers=False, **kw), lambda: ThreadSimulation(specs, **kw)]
+    return apart(makers, lambda s: (run(s), record(s) | {"forces": s.forces()})[1])
 
 
 def _same(fields, threads):
-    assert fields.layout == "batched" and threads.layout == "threads"
-    np.testing.assert_array_equal(fields.derivatives(), threads.derivatives())
-    np.testing.assert_array_equal(fields.forces(), threads.forces())
-    for name in FIELDS:
-        np.testing.assert_array_equal(getattr(fields.st, name).to_numpy(), getattr(threads.st, name).to_numpy(), name)
+    assert fields["layout"] == "batched" and threads["layout"] == "threads"
+    np.testing.assert_array_equal(fields["derivatives"], threads["derivatives"])
+    np.testing.assert_array_equal(fields["forces"], threads["forces"])
+    # steps, status, caps, settle and fail steps, grains, reasons; the energy checks' start, scale, lowest, failing
+    np.testing.assert_array_equal(fields["sys"], threads["sys"])
+    np.testing.assert_array_equal(fields["energy"], threads["energy"])
 
 
-@pytest.mark.parametrize(
-    "scheme, model", cases("paper-gear5", "paper-verlet", "no-dashpot-gear5", "cutoff-and-b-gear5")
-)
+def _status(rec):
+    return rec["sys"][:, SYS["status"]]
+
+
+# One case per scheme (each a kernel of its own, unrolled STEPS_PER_LAUNCH times: seconds to compile), per-type b and a
+# cutoff; the model's compile-time branches (no dashpot, no binding) share the pair law with the fields loop, whose
+# bits the register loop matches in them (tests/test_small.py).
+@pytest.mark.parametrize("scheme, model", cases("paper-gear5", "paper-verlet", "cutoff-and-b-gear5"))
 def test_threads_layout_is_bit_identical_to_the_fields_loop(scheme, model):
     # Chunks that are no multiple of the steps per launch: the last launch of each runs part-empty.
-    sims = _pair([_cluster(14, seed, model) for seed in range(3)], dt=2e-3, scheme=scheme)
-    for s in sims:
+    def run(s):
         for n in (701, 1, 798):
             s.advance(n)
-    assert sims[1].steps.tolist() == [1500] * 3
-    _same(*sims)
+
+    recs = _pair([_cluster(N, seed, model) for seed in range(3)], run, dt=2e-3, scheme=scheme)
+    assert recs[1]["sys"][:, SYS["steps"]].tolist() == [1500] * 3
+    _same(*recs)
 
 
 def test_the_steps_per_launch_do_not_change_the_bits():
-    specs = [_cluster(9, seed, Model()) for seed in (4, 5)]
-    a, b = (ThreadSimulation(specs, dt=2e-3, steps_per_launch=k) for k in (1, 3))
-    for s in (a, b):
-        s.advance(400)
-    np.testing.assert_array_equal(a.derivatives(), b.derivatives())
+    # one step a launch against the default (STEPS_PER_LAUNCH), 401 steps: its last launch part-empty
+    specs = [_cluster(N, seed, Model()) for seed in (4, 5, 6)]
+    a, b = apart(
+        [lambda k=k: ThreadSimulation(specs, dt=2e-3, steps_per_launch=k) for k in (1, STEPS_PER_LAUNCH)],
+        lambda s: (s.advance(401), s.steps_per_launch, s.derivatives())[1:],
+    )
+    assert (a[0], b[0]) == (1, STEPS_PER_LAUNCH) and 401 % STEPS_PER_LAUNCH
+    np.testing.assert_array_equal(a[1], b[1])
     with pytest.raises(InputError):
         ThreadSimulation(specs, steps_per_launch=0)
 
@@ -69,43 +82,52 @@ def test_settling_and_the_step_cap_come_at_the_fields_loops_steps():
     # Two strips settle at different steps; the third is capped at a step that is no multiple of the
     # check interval nor of the steps per launch (the check runs there too).
     specs = [_strip(-3e-4), _strip(-2e-4), _strip(-1e-4, [2])]
-    sims = _pair(specs, dt=1e-2)
-    for s in sims:
+
+    def run(s):
         s.set_step_cap([40_000, 40_000, 5_003])
         for _ in range(4):
             s.advance(10_000, SettleCriteria(force_tol=1e-6, kinetic_tol=1e-12, check_every=50))
-    status = sims[1].st.status.to_numpy()
-    np.testing.assert_array_equal(status, [SETTLED, SETTLED, CAPPED])
-    assert sims[1].steps[2] == 5_003
-    assert len(set(sims[1].st.settle_step.to_numpy()[:2])) == 2  # settled at different steps
-    _same(*sims)
+
+    recs = _pair(specs, run, dt=1e-2)
+    np.testing.assert_array_equal(_status(recs[1]), [SETTLED, SETTLED, CAPPED])
+    assert recs[1]["sys"][2, SYS["steps"]] == 5_003
+    assert len(set(recs[1]["sys"][:2, SYS["settle_step"]])) == 2  # settled at different steps
+    _same(*recs)
 
 
 def test_divergence_is_caught_at_the_fields_loops_step_and_grain():
     # Overlap (a grain thrown at the ring), non-finite (a grain on top of a ring grain), one runs on.
-    specs = [_cage(0.0, 0.0, speed=8.0), _cage(0.97, 0.0), _cage(0.02, 0.01)]
-    sims = _pair(specs, dt=[0.1, 0.1, 1e-3], energy_guard=None, dt_check="off")
-    for s in sims:
-        s.advance(300, SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=1), raise_on_diverge=False)
-    np.testing.assert_array_equal(sims[1].st.status.to_numpy(), [DIVERGED, DIVERGED, 0])
-    np.testing.assert_array_equal(sims[1].st.fail_reason.to_numpy()[:2], [OVERLAP, NONFINITE])
-    _same(*sims)
+    specs = [_cage(0.0, 0.0, speed=8.0, n=N), _cage(0.97, 0.0, n=N), _cage(0.02, 0.01, n=N)]
+    crit = SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=1)
+    recs = _pair(specs, lambda s: s.advance(300, crit, raise_on_diverge=False), dt=[0.1, 0.1, 1e-3],
+                 energy_guard=None, dt_check="off")  # fmt: skip
+    np.testing.assert_array_equal(_status(recs[1]), [DIVERGED, DIVERGED, 0])
+    np.testing.assert_array_equal(recs[1]["sys"][:2, SYS["fail_reason"]], [OVERLAP, NONFINITE])
+    _same(*recs)
 
 
 def test_a_restored_checkpoint_continues_bit_identically():
-    specs = [_cluster(6, 11, Model())]
-    a = ThreadSimulation(specs, dt=2e-3)
-    a.advance(300)
-    saved = a.checkpoint()
-    a.advance(300)
-    b = ThreadSimulation(specs, dt=2e-3)
-    b.restore(saved)
-    b.advance(300)
-    np.testing.assert_array_equal(a.derivatives(), b.derivatives())
+    specs = [_cluster(N, seed, Model()) for seed in (11, 12, 13)]
+    saved = {}
+
+    def first(a):
+        a.advance(300)
+        saved.update(a.checkpoint())
+        a.advance(300)
+        return a.derivatives()
+
+    def restored(b):
+        b.restore(saved)
+        b.advance(300)
+        return b.derivatives()
+
+    end, again = apart([lambda: ThreadSimulation(specs, dt=2e-3)] * 2, lambda s: first(s) if not saved else restored(s))
+    assert not np.array_equal(saved["r"], end)  # the continuation moved the grains
+    np.testing.assert_array_equal(end, again)
 
 
 def test_make_engine_gives_small_systems_the_threads_layout_on_a_gpu_arch_only(monkeypatch):
-    specs = [_cluster(5, 1, Model())]
+    specs = [_cluster(N, seed, Model()) for seed in range(3)]
     assert make_engine(specs, dt=1e-3).layout == "registers"  # the CPU: unchanged
     for arch in ("cuda", "vulkan"):
         monkeypatch.setattr(select.backend, "actual_arch", lambda a=arch: a)
