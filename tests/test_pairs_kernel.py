@@ -1,9 +1,13 @@
 """The pairs-in-lanes step kernel (``Simulation(kernel="pairs")``) agrees bit for bit with the register loop,
-both ways it uses its contact candidates (chunked, listed) and on both kinds of system (a lattice, clusters)."""
+both ways it uses its contact candidates (chunked, listed) and on both kinds of system (a lattice, clusters).
+
+The engines compared run one at a time (small_systems.apart) on batches of one shape, 3 systems of 20 grains (the
+register layout's largest: row buffers longer than the padding), so they share one State and its kernels; the
+size 8 has a test (and a shape) of its own."""
 
 import numpy as np
 import pytest
-from small_systems import EVERY, cases
+from small_systems import apart, cases, record
 from small_systems import cage as _cage
 from small_systems import cluster as _cluster
 from small_systems import strip as _strip
@@ -17,13 +21,17 @@ from taigran.engine import (
     Simulation,
 )
 from taigran.engine import pairs as pairs_kernel
+from taigran.engine.systems import SYS
 from taigran.errors import InputError
 from taigran.model import Model
 
+N = 20  # the batches here: 3 systems of 20 grains, the register layout's largest (and the size 8 of its own test)
 
-# ---- the systems of tests/test_small.py
-def _both(specs, **kw):
-    return [Simulation(specs, kernel=k, **kw) for k in ("registers", "pairs")]
+
+def _both(specs, run, **kw):
+    """The register loop's and the pairs kernel's record (small_systems.record) after ``run(engine)``, one at a time."""
+    makers = [lambda k=k: Simulation(specs, kernel=k, **kw) for k in ("registers", "pairs")]
+    return apart(makers, lambda s: (run(s), record(s))[1])
 
 
 @pytest.fixture(params=["chunked", "listed"])
@@ -33,77 +41,79 @@ def way(request, monkeypatch):
     return request.param
 
 
-def _same(sims):
-    ref, fast = sims
-    assert ref.kernel == "registers" and fast.kernel == "pairs"
-    np.testing.assert_array_equal(ref.derivatives(), fast.derivatives())
-    np.testing.assert_array_equal(ref.st.force.to_numpy(), fast.st.force.to_numpy())
-    for name in ("steps", "status", "settle_step", "fail_step", "fail_grain", "fail_reason"):
-        np.testing.assert_array_equal(getattr(ref.st, name).to_numpy(), getattr(fast.st, name).to_numpy(), name)
+def _same(recs):
+    ref, fast = recs
+    assert ref["kernel"] == "registers" and fast["kernel"] == "pairs"
+    np.testing.assert_array_equal(ref["derivatives"], fast["derivatives"])
+    np.testing.assert_array_equal(ref["force"], fast["force"])
+    np.testing.assert_array_equal(ref["sys"], fast["sys"])  # steps, status, settle and fail step, grain, reason
 
 
-@pytest.mark.parametrize("scheme, model", cases(*EVERY))
+def _two_launches(s):
+    s.advance(700)
+    s.advance(800)
+
+
+def _status(rec):
+    return rec["sys"][:, SYS["status"]]
+
+
+# Each compile-time branch of the step (scheme, binding, dashpot) in the listed way; Verlet with the paper's model
+# in both ways below (grains flying through contacts), Gear-5 with it in both ways (here, settling, divergence).
+@pytest.mark.parametrize(
+    "scheme, model", cases("paper-gear5", "no-dashpot-gear5", "contact-only-verlet", "cutoff-and-b-gear5")
+)
 def test_pairs_kernel_is_bit_identical_on_small_batches(scheme, model):
-    # 15 grains, three systems with held coordinates, advanced in two launches (the candidate list is
-    # rebuilt at each launch's start)
-    specs = [_cluster(15, seed, model) for seed in range(3)]
-    sims = _both(specs, dt=2e-3, scheme=scheme)
-    for s in sims:
-        s.advance(700)
-        s.advance(800)
-    _same(sims)
-    assert sims[1].kernel_statics == (False,)  # random clusters: the listed way
+    # three systems with held coordinates, advanced in two launches (the candidate list is rebuilt at each
+    # launch's start)
+    recs = _both([_cluster(N, seed, model) for seed in range(3)], _two_launches, dt=2e-3, scheme=scheme)
+    _same(recs)
+    assert recs[1]["kernel_statics"] == (False,)  # random clusters: the listed way
 
 
 @pytest.mark.parametrize("scheme, model", cases("paper-gear5", "cutoff-and-b-gear5"))
 def test_the_chunked_way_is_bit_identical_on_clusters(scheme, model, monkeypatch):
     # The order does not suit it (a row's candidates spread over its chunks): slower, the same bits.
     monkeypatch.setattr(pairs_kernel, "fills_chunks", lambda x, d: True)
-    sims = _both([_cluster(15, seed, model) for seed in range(3)], dt=2e-3, scheme=scheme)
-    for s in sims:
-        s.advance(700)
-        s.advance(800)
-    assert sims[1].kernel_statics == (True,)
-    _same(sims)
+    recs = _both([_cluster(N, seed, model) for seed in range(3)], _two_launches, dt=2e-3, scheme=scheme)
+    assert recs[1]["kernel_statics"] == (True,)
+    _same(recs)
 
 
-@pytest.mark.parametrize("n", [8, 20])
-@pytest.mark.parametrize("scheme, model", cases("paper-gear5", "contact-only-verlet"))
-def test_pairs_kernel_is_bit_identical_at_other_sizes(n, scheme, model):
-    # N = 8: rows shorter than a chunk of lanes; N = 20: the register layout's largest systems
-    sims = _both([_cluster(n, 11 + n, model), _cluster(n, 12 + n, model)], dt=2e-3, scheme=scheme)
-    for s in sims:
-        s.advance(1200)
-    _same(sims)
+def test_both_ways_at_a_small_size(monkeypatch):
+    # N = 8: rows shorter than a chunk of lanes, fewer partners than one aligned reaction chunk (the register
+    # layout's largest systems, N = 20, are every other test's). Both ways on one shape in turn.
+    n = 8
+    specs = [_cluster(n, 11 + n, Model()), _cluster(n, 12 + n, Model())]
+    makers = [lambda: Simulation(specs, kernel="registers", dt=2e-3)]
+    for chunked in (True, False):
 
+        def make(chunked=chunked):
+            monkeypatch.setattr(pairs_kernel, "fills_chunks", lambda x, d: chunked)
+            return Simulation(specs, kernel="pairs", dt=2e-3)
 
-@pytest.mark.parametrize("n", [8, 20])
-def test_the_chunked_way_at_other_sizes(n, monkeypatch):
-    # N = 8: fewer partners than one aligned reaction chunk; N = 20: row buffers longer than the padding
-    monkeypatch.setattr(pairs_kernel, "fills_chunks", lambda x, d: True)
-    sims = _both([_cluster(n, 11 + n, Model()), _cluster(n, 12 + n, Model())], dt=2e-3)
-    for s in sims:
-        s.advance(1200)
-    _same(sims)
+        makers.append(make)
+    ref, chunked, listed = apart(makers, lambda s: (s.advance(1200), record(s))[1])
+    assert (chunked["kernel_statics"], listed["kernel_statics"]) == ((True,), (False,))
+    _same((ref, chunked))
+    _same((ref, listed))
 
 
 @pytest.mark.parametrize("scheme", ["gear5", "verlet"])
-def test_pairs_kernel_on_the_single_strip(scheme):
-    sims = _both([_strip(-3e-4, [0, 3])], dt=1e-3, scheme=scheme)
-    assert sims[1].kernel_statics == (True,)  # the paper's strip in lattice order: the chunked way
-    for s in sims:
-        s.advance(3000)
-    _same(sims)
-    assert np.all(sims[1].st.status.to_numpy() == 0)
+def test_pairs_kernel_on_strips(scheme):
+    specs = [_strip(-3e-4, [0, 3], columns=8), _strip(2e-4, columns=8), _strip(-1e-4, columns=8)]
+    recs = _both(specs, lambda s: s.advance(3000), dt=1e-3, scheme=scheme)
+    assert recs[1]["kernel_statics"] == (True,)  # strips in lattice order: the chunked way
+    _same(recs)
+    assert np.all(_status(recs[1]) == 0)
 
 
-def test_the_listed_way_on_the_strip(monkeypatch):
+def test_the_listed_way_on_strips(monkeypatch):
     monkeypatch.setattr(pairs_kernel, "fills_chunks", lambda x, d: False)
-    sims = _both([_strip(-3e-4, [0, 3]), _strip(2e-4)], dt=1e-3)
-    for s in sims:
-        s.advance(3000)
-    assert sims[1].kernel_statics == (False,)
-    _same(sims)
+    specs = [_strip(-3e-4, [0, 3], columns=8), _strip(2e-4, columns=8), _strip(-1e-4, columns=8)]
+    recs = _both(specs, lambda s: s.advance(3000), dt=1e-3)
+    assert recs[1]["kernel_statics"] == (False,)
+    _same(recs)
 
 
 def test_which_systems_fill_their_chunks():
@@ -119,36 +129,35 @@ def test_which_systems_fill_their_chunks():
 def test_grains_flying_through_many_contacts_keep_the_bits(way):
     # Fast grains in a loose cluster: contacts open and close all the time and every grain travels
     # many skins, so the candidate list is rebuilt inside the launch again and again.
-    specs = [_cluster(12, seed, Model(), spread=3.0, speed=0.6) for seed in (5, 6)]
-    sims = _both(specs, dt=2e-3, scheme="verlet", energy_guard=None, dt_check="off")
-    start = sims[1].derivatives()[0].copy()
-    for s in sims:
-        s.advance(3000)
-    _same(sims)
-    moved = np.linalg.norm(sims[1].derivatives()[0] - start, axis=-1).max()
+    specs = [_cluster(N, seed, Model(), spread=3.9, speed=0.6) for seed in (5, 6, 7)]
+    start = np.stack([s.positions for s in specs])
+    recs = _both(specs, lambda s: s.advance(3000), dt=2e-3, scheme="verlet", energy_guard=None, dt_check="off")
+    _same(recs)
+    moved = np.linalg.norm(recs[1]["derivatives"][0] - start, axis=-1).max()
     assert moved > 20 * pairs_kernel.SKIN, moved
 
 
 def test_settling_is_detected_at_the_same_step(way):
-    sims = _both([_strip(-3e-4), _strip(-2e-4)], dt=1e-2)
-    for s in sims:
+    def run(s):
         s.set_step_cap(40_000)
         for _ in range(4):
             s.advance(10_000, SettleCriteria(force_tol=1e-6, kinetic_tol=1e-12, check_every=50))
-    assert np.all(sims[1].st.status.to_numpy() == SETTLED)
-    _same(sims)
+
+    recs = _both([_strip(-3e-4, columns=8), _strip(-2e-4, columns=8), _strip(-2.5e-4, columns=8)], run, dt=1e-2)
+    assert np.all(_status(recs[1]) == SETTLED)
+    _same(recs)
 
 
 def test_divergence_is_caught_at_the_same_step_and_grain(way):
     # A runaway overlap, a non-finite position (no contact normal: the vector probe must fire) and a
     # system that runs on.
-    specs = [_cage(0.0, 0.0, speed=8.0), _cage(0.97, 0.0), _cage(0.02, 0.01)]
-    sims = _both(specs, dt=[0.1, 0.1, 1e-3], energy_guard=None, dt_check="off")
-    for s in sims:
-        s.advance(300, SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=1), raise_on_diverge=False)
-    np.testing.assert_array_equal(sims[1].st.status.to_numpy(), [DIVERGED, DIVERGED, 0])
-    np.testing.assert_array_equal(sims[1].st.fail_reason.to_numpy()[:2], [OVERLAP, NONFINITE])
-    _same(sims)
+    specs = [_cage(0.0, 0.0, speed=8.0, n=N), _cage(0.97, 0.0, n=N), _cage(0.02, 0.01, n=N)]
+    crit = SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=1)
+    recs = _both(specs, lambda s: s.advance(300, crit, raise_on_diverge=False), dt=[0.1, 0.1, 1e-3],
+                 energy_guard=None, dt_check="off")  # fmt: skip
+    np.testing.assert_array_equal(_status(recs[1]), [DIVERGED, DIVERGED, 0])
+    np.testing.assert_array_equal(recs[1]["sys"][:2, SYS["fail_reason"]], [OVERLAP, NONFINITE])
+    _same(recs)
 
 
 def test_the_event_aware_step_is_refused():
