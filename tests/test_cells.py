@@ -185,43 +185,54 @@ def test_forces_do_not_depend_on_the_skin(engine):
 
 
 # ------------------------------------------------------------ the list on its own
-def test_neighbour_list_matches_brute_force_in_a_batch():
+# One list of five systems (a list compiles its kernels once per instance): two random boxes of their own radius
+# and skin, a system whose last grains are flung far apart, one with a non-finite position, and one in x order
+# for the half sweep's marks (3 index ranges).
+LIST_N, LIST_RANGES = 300, 3
+LIST_RADIUS, LIST_SKIN = [2.5, 1.5, 2.5, 2.0, 2.5], [0.3, 0.0, 0.3, 0.2, 0.3]
+
+
+@pytest.fixture(scope="module")
+def batch_list():
     rng = np.random.default_rng(3)
-    boxes = [(20.0, 20.0), (45.0, 6.0)]
-    nl = NeighbourList(2, 300, [2.5, 1.5], [0.3, 0.0])
-    x = np.stack([random_box(rng, *b, n=300) for b in boxes])
+    x = np.stack([random_box(rng, 20.0, 20.0, n=LIST_N), random_box(rng, 45.0, 6.0, n=LIST_N)])
+    far = np.vstack([random_box(rng, 10.0, 10.0, n=LIST_N - 10), rng.uniform(-1e5, 1e5, (10, 2))])
+    nan = random_box(rng, 10.0, 10.0, n=LIST_N)
+    nan[7] = np.nan
+    ordered = random_box(rng, 60.0, 5.0, n=LIST_N)
+    ordered = ordered[np.argsort(ordered[:, 0])]  # in x order: most grains' neighbours are in their range
+    x = np.concatenate([x, far[None], nan[None], ordered[None]])
+    nl = NeighbourList(5, LIST_N, LIST_RADIUS, LIST_SKIN, ranges=LIST_RANGES)
     nl.ref.from_numpy(x)
     nl.build()
+    return nl, x
+
+
+def test_neighbour_list_matches_brute_force_in_a_batch(batch_list):
+    nl, x = batch_list
     lists = nl.lists()
-    for b, radius in enumerate((2.8, 1.5)):
-        for got, want in zip(lists[b], brute_pairs(x[b], radius), strict=True):
+    for b in (0, 1, 4):
+        for got, want in zip(lists[b], brute_pairs(x[b], LIST_RADIUS[b] + LIST_SKIN[b]), strict=True):
             assert np.array_equal(got, want)
     assert nl.n_pairs == sum(len(a) for sys in lists for a in sys)
 
 
-def test_far_flung_system_gets_wider_cells_not_a_wrong_list():
-    rng = np.random.default_rng(4)
-    nl = NeighbourList(1, 60, 2.5, 0.3)
-    x = np.vstack([random_box(rng, 10.0, 10.0, n=50), rng.uniform(-1e5, 1e5, (10, 2))])
-    nl.ref.from_numpy(x[None])
-    nl.build()
-    shape = nl.grids[0]["shape"]
-    assert shape[0] * shape[1] <= 60 + 16
-    for got, want in zip(nl.lists()[0], brute_pairs(x, 2.8), strict=True):
+def test_far_flung_system_gets_wider_cells_not_a_wrong_list(batch_list):
+    nl, x = batch_list
+    shape = nl.grids[2]["shape"]
+    assert shape[0] * shape[1] <= LIST_N + 16
+    for got, want in zip(nl.lists()[2], brute_pairs(x[2], 2.8), strict=True):
         assert np.array_equal(got, want)
 
 
-def test_non_finite_system_has_no_neighbours_and_leaves_the_others_alone():
-    rng = np.random.default_rng(5)
-    x = np.stack([random_box(rng, 10.0, 10.0, n=40), random_box(rng, 10.0, 10.0, n=40)])
-    x[1, 7] = np.nan
-    nl = NeighbourList(2, 40, 2.0, 0.2)
-    nl.ref.from_numpy(x)
-    nl.build()
+def test_non_finite_system_has_no_neighbours_and_leaves_the_others_alone(batch_list):
+    nl, x = batch_list
     lists = nl.lists()
-    assert not nl.grids[1]["listed"] and all(len(a) == 0 for a in lists[1])
-    for got, want in zip(lists[0], brute_pairs(x[0], 2.2), strict=True):
-        assert np.array_equal(got, want)
+    assert not nl.grids[3]["listed"] and all(len(a) == 0 for a in lists[3])
+    assert all(nl.grids[b]["listed"] for b in (0, 1, 2, 4))
+    for b in (0, 2):  # the systems before and after it: their lists are whole
+        for got, want in zip(lists[b], brute_pairs(x[b], LIST_RADIUS[b] + LIST_SKIN[b]), strict=True):
+            assert np.array_equal(got, want)
 
 
 def test_grid_shape_cells_at_least_as_wide_as_asked():
@@ -244,24 +255,19 @@ def test_neighbour_list_rejects_bad_sizes():
 
 
 # ------------------------------------------------- each pair once: the half sweep
-def test_neighbour_list_marks_half_offsets_and_inner_grains():
-    rng = np.random.default_rng(8)
-    n, ranges = 300, 3
-    x = np.stack([random_box(rng, 20.0, 20.0, n=n), random_box(rng, 60.0, 5.0, n=n)])
-    x[1] = x[1][np.argsort(x[1][:, 0])]  # system 1 in x order: most grains' neighbours are in their range
-    nl = NeighbourList(2, n, 2.5, 0.3, ranges=ranges)
-    nl.ref.from_numpy(x)
-    nl.build()
+def test_neighbour_list_marks_half_offsets_and_inner_grains(batch_list):
+    nl, x = batch_list
+    n, ranges = LIST_N, LIST_RANGES
     start, mid, inner = nl.start.to_numpy(), nl.mid.to_numpy(), nl.inner.to_numpy()
     bounds = [r * n // ranges for r in range(ranges + 1)]
-    for b in range(2):
-        for i, nbrs in enumerate(brute_pairs(x[b], 2.8)):
+    for b in (0, 4):  # random order, x order
+        for i, nbrs in enumerate(brute_pairs(x[b], LIST_RADIUS[b] + LIST_SKIN[b])):
             g = b * n + i
             assert mid[g] - start[g] == np.count_nonzero(nbrs < i)
             r = np.searchsorted(bounds, i, side="right") - 1
             assert inner[g] == int(np.all((nbrs >= bounds[r]) & (nbrs < bounds[r + 1])))
-    inner_share = inner.reshape(2, n).mean(axis=1)
-    assert inner_share[0] < 0.2 and inner_share[1] > 0.6  # both paths are exercised
+    inner_share = inner.reshape(5, n).mean(axis=1)
+    assert inner_share[0] < 0.2 and inner_share[4] > 0.6  # both paths are exercised
 
 
 def block_with_order(rng, shuffle: bool):
@@ -274,18 +280,19 @@ def block_with_order(rng, shuffle: bool):
     return SystemSpec(x[order], types[order], MODEL, velocities=rng.normal(0, 0.05, (lat.n, 2))[order])
 
 
-@pytest.mark.parametrize("scheme", ["gear5", "verlet"])
-def test_half_sweep_steps_the_gathers_bits_whatever_the_ranges_and_the_order(scheme):
-    """Lattice order (mostly inner grains) and shuffled (mostly boundary grains), two systems, 1, 2 and 5
-    ranges, an odd unroll (the staged state ends in the second buffer), a rebuild on the way."""
+@pytest.mark.parametrize("scheme, ranges", [("gear5", 5), ("verlet", 2)])
+def test_half_sweep_steps_the_gathers_bits_whatever_the_ranges_and_the_order(scheme, ranges):
+    """Lattice order (mostly inner grains) and shuffled (mostly boundary grains), two systems, 5 and 2 ranges
+    (one count a scheme: each engine compiles its own kernels), an odd unroll (one step a launch: the staged state
+    ends in the second buffer), a rebuild on the way."""
     rng = np.random.default_rng(21)
     specs = [block_with_order(rng, False), block_with_order(rng, True)]
-    kw = dict(scheme=scheme, cutoff=CUTOFF, skin=0.05, unroll=3, energy_guard=None)
+    kw = dict(scheme=scheme, cutoff=CUTOFF, skin=0.05, unroll=1, energy_guard=None)
     ref = LargeSimulation(specs, pair_loop="gather", **kw)
-    sims = [LargeSimulation(specs, pair_loop="half", ranges=r, **kw) for r in (1, 2, 5)]
+    sims = [LargeSimulation(specs, pair_loop="half", ranges=ranges, **kw)]
     f0 = ref.forces()
     for sim in sims:
-        assert sim.pair_loop == "half" and sim.nl.ranges in (1, 2, 5)
+        assert sim.pair_loop == "half" and sim.nl.ranges == ranges
         np.testing.assert_array_equal(sim.forces(), f0)
     for sim in (ref, *sims):
         sim.advance(301)
@@ -307,4 +314,5 @@ def test_half_sweep_options_are_validated():
         LargeSimulation([spec], cutoff=CUTOFF, pair_loop="pairs")
     with pytest.raises(ValueError, match="ranges"):
         LargeSimulation([spec], cutoff=CUTOFF, ranges=0)
-    assert LargeSimulation([spec], cutoff=CUTOFF, ranges=7).nl.ranges == 2  # at most one range a grain
+    # at most one range a grain: the list the engine builds with its ranges (the half sweep test above) clamps them
+    assert NeighbourList(1, 2, CUTOFF, 0.3, ranges=7).ranges == 2
