@@ -33,7 +33,7 @@ from taigran.engine import (
     use_large,
 )
 from taigran.errors import InputError, SimulationDiverged
-from taigran.lattice import Lattice, parse_config
+from taigran.lattice import Lattice
 from taigran.model import A, E, I, Model, contact_time
 from taigran.physics.truncation import truncation_report, validate_cutoff
 from taigran.protocols import strained_positions
@@ -72,14 +72,18 @@ def shifted_binding(x, types, model, rc):
 
 
 # ------------------------------------------------------- against the small engine
-@pytest.mark.parametrize("scheme", ["gear5", "verlet"])
-def test_trajectories_match_small_engine_with_every_pair_inside_the_cutoff(scheme):
-    rng = np.random.default_rng(1)
+def _strips36(rng=None):
+    rng = rng or np.random.default_rng(1)
     lat = Lattice(8, 5)  # 36 grains, 6 in each end column
-    specs = [strip_like(lat, block_types(lat, 0.3, rng), s, rng) for s in (-3e-4, 1e-4)]
-    cutoffs = [50.0, math.inf]  # 50 D exceeds the system; inf keeps every pair by definition
-    small = Simulation(specs, scheme=scheme)
-    large = LargeSimulation(specs, scheme=scheme, cutoff=cutoffs)
+    return [strip_like(lat, block_types(lat, 0.3, rng), s, rng) for s in (-3e-4, 1e-4)]
+
+
+CUTOFFS = [50.0, math.inf]  # 50 D exceeds the system; inf keeps every pair by definition
+# Two steps a launch (the default is 4): half the step kernel to compile, the same bits (the unroll test below).
+UNROLL = 2
+
+
+def _check_trajectories(specs, small, large):
     assert np.array_equal(small.derivatives(), large.derivatives())  # the same Gear start-up
     small.advance(1000)
     large.advance(1000)
@@ -91,38 +95,65 @@ def test_trajectories_match_small_engine_with_every_pair_inside_the_cutoff(schem
     for name in ("kinetic", "residual", "f_left", "f_right", "max_overlap"):
         np.testing.assert_allclose(getattr(dl, name), getattr(ds, name), rtol=1e-12, atol=1e-15)
     x = large.positions()
-    shift = [shifted_binding(x[k], specs[k].types, specs[k].model, cutoffs[k]) for k in range(2)]
+    shift = [shifted_binding(x[k], specs[k].types, specs[k].model, CUTOFFS[k]) for k in range(2)]
     assert shift[0] > 0 and shift[1] == 0
     np.testing.assert_allclose(dl.potential, ds.potential + shift, rtol=1e-12)
     assert dl.status == ds.status == ["running", "running"]
     np.testing.assert_array_equal(dl.steps, [1000, 1000])
 
 
-def test_md_settling_stops_where_the_small_engine_stops():
-    lat = Lattice(6, 3)
-    types = parse_config("000 00 000 00 000 00", lat)
-    specs = [strip_like(lat, types, s) for s in (-5e-4, -4e-4)]  # settle near t = 16 and 19
+# First in the file: its engines are gone before the fixture below builds a small engine of the same shape,
+# which then reuses their State (engine.state.acquire_state) and its kernels.
+def test_verlet_trajectories_match_small_engine_with_every_pair_inside_the_cutoff():
+    specs = _strips36()
+    small = Simulation(specs, scheme="verlet")
+    _check_trajectories(specs, small, LargeSimulation(specs, scheme="verlet", cutoff=CUTOFFS, unroll=UNROLL))
+
+
+@pytest.fixture(scope="module")
+def engines():
+    """The small engine and the large one (Gear-5, every pair inside the cutoff) on two 36-grain strips, and their
+    start (``checkpoint``): the tests below each restore it, so one large engine (seconds of kernels) serves all."""
+    rng = np.random.default_rng(1)
+    lat = Lattice(8, 5)
+    # at rest, on the compressed branch: they settle and FIRE finds their minima; dt = 5e-3 (1e-3 is the default) for
+    # fewer steps to settle
+    specs = [strip_like(lat, block_types(lat, 0.3, rng), s) for s in (-5e-4, -4e-4)]
+    small, large = Simulation(specs, dt=5e-3), LargeSimulation(specs, dt=5e-3, cutoff=CUTOFFS, unroll=UNROLL)
+    return specs, small, large, small.checkpoint(), large.checkpoint()
+
+
+def _restored(engines):
+    specs, small, large, c_small, c_large = engines
+    small.restore(c_small)
+    large.restore(c_large)
+    return specs, small, large
+
+
+def test_trajectories_match_small_engine_with_every_pair_inside_the_cutoff(engines):
+    _check_trajectories(*_restored(engines))
+
+
+def test_md_settling_stops_where_the_small_engine_stops(engines):
+    specs, *sims = _restored(engines)
     crit = SettleCriteria(force_tol=1e-4, kinetic_tol=1e-8, check_every=100)
     out = []
-    for sim in (Simulation(specs), LargeSimulation(specs, cutoff=100.0)):
+    for sim in sims:
         sim.set_step_cap(200_000)
         while sim.running.any():
             sim.advance(20_000, crit)
         out.append(sim.diagnostics())
     small, large = out
     assert small.status == large.status == ["settled", "settled"]
+    assert small.settle_time[0] != small.settle_time[1], small.settle_time
     np.testing.assert_array_equal(large.settle_time, small.settle_time)
     np.testing.assert_allclose(large.f_left, small.f_left, rtol=1e-9)
 
 
-def test_fire_matches_small_engine_fire():
-    lat = Lattice(6, 3)
-    types = parse_config("000 10 100 10 000 00", lat)
-    specs = [strip_like(lat, types, s) for s in (-3e-4, 0.0)]
+def test_fire_matches_small_engine_fire(engines):
+    specs, small, large = _restored(engines)
     dt, tc = 1e-3, contact_time(Model())
-    small = Simulation(specs)
     Fire(small, dt_start=10 * dt, dt_max=tc / 10).run(max_iter=50_000, force_tol=1e-11)
-    large = LargeSimulation(specs, cutoff=math.inf)
     fire = LargeFire(large, dt_start=10 * dt, dt_max=tc / 10)
     fire.run(max_iter=50_000, force_tol=1e-11)
     assert fire.converged.all() and np.all(fire.iterations < 50_000)
@@ -205,7 +236,7 @@ def test_cutoff_cuts_binding_and_divergence_is_per_system():
         ),  # fmt: skip
         SystemSpec(np.array([[0.0, 0.0], [0.4, 0.0]]), np.array([A, A]), soft),  # overlap 0.6
     ]
-    sim = LargeSimulation(specs, dt=[1e-3, 1e-3, 0.5, 1e-3], cutoff=[2.5, 2.0, 2.5, 2.5], dt_check="off")
+    sim = LargeSimulation(specs, dt=[1e-3, 1e-3, 0.5, 1e-3], cutoff=[2.5, 2.0, 2.5, 2.5], dt_check="off", unroll=UNROLL)
     f = sim.forces()
     np.testing.assert_allclose(f[0], [[1e-2 / 2.4**2, 0.0], [-1e-2 / 2.4**2, 0.0]], rtol=1e-14)
     assert np.all(f[1] == 0)
@@ -317,7 +348,7 @@ def test_same_bits_on_one_and_two_threads(tmp_path):
         "lat = Lattice(24, 16)\n"
         "rng = np.random.default_rng(2)\n"
         "x = lat.positions * 0.999 + rng.normal(0, 2e-3, (lat.n, 2))\n"
-        "sim = LargeSimulation([SystemSpec(x, np.zeros(lat.n, np.int32), Model())], cutoff=2.5)\n"
+        "sim = LargeSimulation([SystemSpec(x, np.zeros(lat.n, np.int32), Model())], cutoff=2.5, unroll=2)\n"
         "sim.advance(300)\n"
         "d = sim.diagnostics()\n"
         "h = hashlib.sha256(sim.derivatives().tobytes() + d.potential.tobytes() + d.kinetic.tobytes())\n"
