@@ -82,6 +82,10 @@ def apart(makers, run=None) -> list:
     for make in makers:
         sim = make()
         out.append((run or record)(sim))
+        # Scrub what the kernels write (forces, energy checks) before the State goes to the next engine: a kernel
+        # that failed to write them would otherwise show the previous engine's values, and compare equal.
+        sim.st.force.fill(np.nan)
+        sim.st.set_energy(np.full((sim.B, 4), np.nan))
         del sim
         gc.collect()  # the engine's State goes back to the pool (weakref.finalize) before the next engine
     return out
