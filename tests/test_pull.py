@@ -115,9 +115,10 @@ def test_pull_scene_writes_its_files(tmp_path):
     assert "config" in res.summary()
 
 
-# A strip that peaks and separates within ~15 rounds, then runs on: ~30 FIRE rounds of a fraction of a second.
+# A strip that peaks and separates within ~15 rounds, then runs on: ~60 FIRE rounds of a fraction of a second,
+# long enough that a pipe's progress line (one every 5 s) names a round past 10 before the run ends.
 RESUME_ARGS = [
-    "pull", "--set", 'assembly.configs=["000 00 000 00 000 00"]', "protocol.after_separation=10", "output.plot=false",
+    "pull", "--set", 'assembly.configs=["000 00 000 00 000 00"]', "protocol.after_separation=40", "output.plot=false",
 ]  # fmt: skip
 ROUND = re.compile(r"pull \(round (\d+), FIRE\)")
 

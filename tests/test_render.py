@@ -279,11 +279,15 @@ def test_frame_writer_on_a_real_run_writes_numbered_frames_and_a_gif(tmp_path):
 
 
 def test_system_index_is_checked_against_the_batch(tmp_path):
+    """--system is checked against the run's batch before any work; a stage with fewer systems (the strain
+    scene's rest-length settle) is not drawn rather than failing the run."""
+    with pytest.raises(InputError) as err:
+        frame_obs.observers_from_args(_parse(["--frames", str(tmp_path), "--system", "2"]), systems=2)
+    assert err.value.field == "--system" and "0 to 1" in str(err.value)
     sim = _small_sim()
     obs = frame_obs.observers_from_args(_parse(["--frames", str(tmp_path), "--system", "2"]))
-    with pytest.raises(InputError) as err:
-        protocols.drive(sim, 100, observers=obs, chunk=100)
-    assert err.value.field == "--system" and "0 to 1" in str(err.value)
+    protocols.drive(sim, 100, observers=obs, chunk=100)
+    assert not list(tmp_path.glob("frame_*.png"))
 
 
 # ------------------------------------------------------------ live window
