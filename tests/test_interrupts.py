@@ -132,14 +132,16 @@ def test_the_time_left_reads_about_or_up_to():
 
 # ------------------------------------------------------------------ chunking never changes the bits
 def test_tiny_chunks_give_the_stored_bits(monkeypatch):
-    """The fixture scenes were stored with one launch per 20,000 steps; chunks of a millisecond
+    """The fixture scenes were stored with one launch per 20,000 steps; chunks of a few milliseconds
     (one to a few hundred steps) give every number again, bit for bit: settle checks, FIRE, the grains
-    loop. Against this machine's stored fixture, or (a machine without one) the default chunks run here."""
+    loop. Against this machine's stored fixture, or (a machine without one) the default chunks run here.
+    At 1 ms the strip's per-launch overhead outgrows the target and the settle runs a step a launch
+    (36 s against 0.4 s at 3 ms, 2026-12-23), which tests nothing more."""
     from test_physics_fixture import differences, maker, numbers_now, stored_on_this_machine
 
     names = ("strain", "block", "block_md", "collide_events")
     stored = stored_on_this_machine() or {name: numbers_now(name) for name in names}
-    monkeypatch.setattr(run, "TARGET_SECONDS", 1e-3)
+    monkeypatch.setattr(run, "TARGET_SECONDS", 3e-3)
     for name in names:
         now = json.loads(json.dumps(maker._clean_numbers(name, maker.SCENES[name])))
         diffs = differences(stored[name], now, None)
