@@ -294,7 +294,7 @@ def test_the_readme_lists_every_scene_with_its_own_description():
     assert all(n == f for n, f, _ in rows)
 
 
-def test_the_suite_time_line_is_there_for_the_lead_to_fill():
+def test_the_readme_says_how_long_the_suite_takes():
     text = README.read_text()
     assert "<!-- suite time:" in text
     assert re.search(r"The tests take about \d+ minutes on 2 cores \(\d+:\d\d, ", text)
