@@ -297,7 +297,7 @@ def test_the_readme_lists_every_scene_with_its_own_description():
 def test_the_readme_says_how_long_the_suite_takes():
     text = README.read_text()
     assert "<!-- suite time:" in text
-    assert re.search(r"The tests take about \d+ minutes on 2 cores \(\d+:\d\d, ", text)
+    assert re.search(r"The tests take about \d+ minutes on 2 cores \(\d+:\d\d in a fresh clone, ", text)
 
 
 # ------------------------------------------------------------------ the site
