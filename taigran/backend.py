@@ -15,7 +15,6 @@ import contextlib
 import io
 import os
 import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,6 +32,7 @@ os.environ.setdefault("TI_LOG_LEVEL", "warn")
 import taichi as ti  # noqa: E402
 
 from .errors import InputError  # noqa: E402
+from .io import make_writable_dir  # noqa: E402
 from .io import versions as _io_versions  # noqa: E402
 
 ARCHES = ("cpu", "cuda", "vulkan", "auto")
@@ -78,10 +78,7 @@ def prepare_cache_dir(cache_dir: str | os.PathLike | None = None) -> Path:
         else:
             where = "the kernel cache folder (set TAIGRAN_CACHE_DIR to another)"
     try:
-        cache.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(dir=cache, prefix=".taigran-probe-", suffix=".tmp")
-        os.close(fd)
-        os.unlink(probe)
+        make_writable_dir(cache)
     except OSError as exc:
         why = f"{exc.strerror}: {exc.filename}" if exc.strerror and exc.filename else exc.strerror or str(exc)
         raise InputError(

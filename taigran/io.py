@@ -61,6 +61,23 @@ def file_mode() -> int:
     return 0o666 & ~mask
 
 
+def probe_writable(folder: str | os.PathLike) -> None:
+    """Write, flush and remove a small file the way the results will be written (an OSError if it cannot)."""
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".taigran-probe-", suffix=".tmp")
+    try:
+        os.write(fd, b"taigran probe\n")
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+        os.unlink(tmp)
+
+
+def make_writable_dir(folder: str | os.PathLike) -> None:
+    """Make ``folder`` (and its parents) and probe it for writing; an OSError if either fails."""
+    os.makedirs(folder, exist_ok=True)
+    probe_writable(folder)
+
+
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike, mode: str = "w"):
     """A file object for ``path`` that replaces it only when the block ends without an error.

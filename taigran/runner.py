@@ -23,6 +23,7 @@ except ImportError:  # Windows: no flock; runs there are not locked
 from . import backend, estimate, interrupts, io
 from .config import Scene, checkpoint_interval, load_scene, scene_from_dict, scene_toml
 from .errors import InputError
+from .io import probe_writable
 from .observers import Attached
 from .protocols import PROTOCOLS
 from .run import run_clock
@@ -284,17 +285,6 @@ def _lock(folder: Path, field: str) -> int:
         raise InputError(
             field, str(folder), f"a folder no other run is writing: another taigran run (pid {held.holder}) holds it"
         ) from None
-
-
-def probe_writable(folder: Path) -> None:
-    """Write, flush and remove a small file the way the results will be written."""
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".taigran-probe-", suffix=".tmp")
-    try:
-        os.write(fd, b"taigran probe\n")
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-        os.unlink(tmp)
 
 
 # ------------------------------------------------------------------ running a scene

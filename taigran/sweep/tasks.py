@@ -287,10 +287,7 @@ def check_worker_cache(name: str | None = None) -> str:
     """
     folder = os.path.join(worker_cache_base(), "ticache", *([name] if name else []))
     try:
-        os.makedirs(folder, exist_ok=True)
-        fd, probe = tempfile.mkstemp(dir=folder, prefix=".taigran-probe-")
-        os.close(fd)
-        os.unlink(probe)
+        io.make_writable_dir(folder)
     except OSError as exc:
         shown = os.environ.get(WORKER_CACHE) or f"(unset: the default {worker_cache_base()})"
         raise InputError(
