@@ -60,6 +60,12 @@ def cage(x, y, speed=0.0, n=7):
     return SystemSpec(pts, np.full(n, A, np.int32), Model(), velocities=vel, hold=hold)
 
 
+def diverging_cages(n=7) -> tuple[list[SystemSpec], list[float]]:
+    """Three cages and their steps for the divergence tests: a runaway overlap (a grain thrown at the ring), a
+    non-finite position (a grain on top of a ring grain: no contact normal) and one that runs on."""
+    return [cage(0.0, 0.0, speed=8.0, n=n), cage(0.97, 0.0, n=n), cage(0.02, 0.01, n=n)], [0.1, 0.1, 1e-3]
+
+
 def record(sim) -> dict:
     """What the bit-identity tests compare of an engine: its derivatives, last forces, per-system counters
     (``state.SYS_COLUMNS``: status, steps, caps, settle and fail steps, grains, reasons) and energy checks

@@ -7,8 +7,7 @@ size 8 has a test (and a shape) of its own."""
 
 import numpy as np
 import pytest
-from small_systems import apart, cases, record
-from small_systems import cage as _cage
+from small_systems import apart, cases, diverging_cages, record
 from small_systems import cluster as _cluster
 from small_systems import strip as _strip
 
@@ -151,9 +150,9 @@ def test_settling_is_detected_at_the_same_step(way):
 def test_divergence_is_caught_at_the_same_step_and_grain(way):
     # A runaway overlap, a non-finite position (no contact normal: the vector probe must fire) and a
     # system that runs on.
-    specs = [_cage(0.0, 0.0, speed=8.0, n=N), _cage(0.97, 0.0, n=N), _cage(0.02, 0.01, n=N)]
+    specs, dt = diverging_cages(n=N)
     crit = SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=1)
-    recs = _both(specs, lambda s: s.advance(300, crit, raise_on_diverge=False), dt=[0.1, 0.1, 1e-3],
+    recs = _both(specs, lambda s: s.advance(300, crit, raise_on_diverge=False), dt=dt,
                  energy_guard=None, dt_check="off")  # fmt: skip
     np.testing.assert_array_equal(_status(recs[1]), [DIVERGED, DIVERGED, 0])
     np.testing.assert_array_equal(recs[1]["sys"][:2, SYS["fail_reason"]], [OVERLAP, NONFINITE])

@@ -6,8 +6,7 @@ share one State and the kernels compiled for it."""
 
 import numpy as np
 import pytest
-from small_systems import apart, cases, record
-from small_systems import cage as _cage
+from small_systems import apart, cases, diverging_cages, record
 from small_systems import cluster as _cluster
 from small_systems import strip as _strip
 
@@ -97,9 +96,9 @@ def test_settling_and_the_step_cap_come_at_the_fields_loops_steps():
 
 def test_divergence_is_caught_at_the_fields_loops_step_and_grain():
     # Overlap (a grain thrown at the ring), non-finite (a grain on top of a ring grain), one runs on.
-    specs = [_cage(0.0, 0.0, speed=8.0, n=N), _cage(0.97, 0.0, n=N), _cage(0.02, 0.01, n=N)]
+    specs, dt = diverging_cages(n=N)
     crit = SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=1)
-    recs = _pair(specs, lambda s: s.advance(300, crit, raise_on_diverge=False), dt=[0.1, 0.1, 1e-3],
+    recs = _pair(specs, lambda s: s.advance(300, crit, raise_on_diverge=False), dt=dt,
                  energy_guard=None, dt_check="off")  # fmt: skip
     np.testing.assert_array_equal(_status(recs[1]), [DIVERGED, DIVERGED, 0])
     np.testing.assert_array_equal(recs[1]["sys"][:2, SYS["fail_reason"]], [OVERLAP, NONFINITE])
