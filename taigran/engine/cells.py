@@ -39,10 +39,57 @@ import taichi as ti
 
 from .. import backend
 from ..errors import InputError
+from .state import pooled
 
 MARGIN = 1e-6  # cells are (1 + MARGIN) (radius + skin) wide at least: rounding never loses a pair
 SLACK = 1.3  # the neighbour array is allocated this much larger than needed
 EXTRA_CELLS = 16  # cells per system: at most N + EXTRA_CELLS
+
+
+class ListFields:
+    """A NeighbourList's fields for B systems of N grains; the neighbour array grows as lists need."""
+
+    FIELDS = ("ref", "list_r2", "half_skin2", "lo", "hi", "bad", "origin", "inv_w", "shape", "listed", "cell_of",
+              "cell_count", "cell_start", "cell_sorted", "count", "start", "mid", "inner")  # fmt: skip
+
+    def __init__(self, n_systems: int, n_grains: int):
+        real = backend.real()
+        B, N = n_systems, n_grains
+        n_cells = B * (N + EXTRA_CELLS)
+        self.ref = ti.Vector.field(2, real, shape=(B, N))  # positions the list was built at
+        self.list_r2 = ti.field(real, shape=B)  # (radius + skin)^2
+        self.half_skin2 = ti.field(real, shape=B)  # (skin / 2)^2: a grain may move this far (squared)
+        self.lo = ti.Vector.field(2, real, shape=B)  # bounding box of the reference positions
+        self.hi = ti.Vector.field(2, real, shape=B)
+        self.bad = ti.field(ti.i32, shape=B)  # grains with a non-finite reference position
+        self.origin = ti.Vector.field(2, real, shape=B)  # grid: lower corner, cells per length, shape
+        self.inv_w = ti.Vector.field(2, real, shape=B)
+        self.shape = ti.Vector.field(2, ti.i32, shape=B)
+        self.listed = ti.field(ti.i32, shape=B)  # 0: no neighbours at all (non-finite positions)
+        self.cell_of = ti.field(ti.i32, shape=B * N)  # global cell index of each grain
+        self.cell_count = ti.field(ti.i32, shape=n_cells)
+        self.cell_start = ti.field(ti.i32, shape=n_cells + 1)
+        self.cell_sorted = ti.field(ti.i32, shape=B * N)  # global grain ids, grouped by cell
+        self.count = ti.field(ti.i32, shape=B * N)  # neighbours of each grain
+        self.start = ti.field(ti.i32, shape=B * N + 1)  # CSR offsets into nbr
+        self.mid = ti.field(ti.i32, shape=B * N)  # first entry of each grain's list above its own index
+        self.inner = ti.field(ti.i32, shape=B * N)  # 1: every neighbour is in the grain's own range
+        self.nbr = None  # ti.field(ti.i32) of self.length entries, reallocated when it must grow
+        self.length = 0
+        self._tree = None
+
+    def hold(self, capacity: int) -> None:
+        """Make ``nbr`` at least ``capacity`` long (a new array, for which the kernels compile again, only when
+        it must grow)."""
+        if capacity <= self.length:
+            return
+        if self._tree is not None:
+            self._tree.destroy()
+        fb = ti.FieldsBuilder()
+        nbr = ti.field(ti.i32)
+        fb.dense(ti.i, capacity).place(nbr)
+        self._tree = fb.finalize()
+        self.nbr, self.length = nbr, capacity
 
 
 @ti.data_oriented
@@ -75,29 +122,15 @@ class NeighbourList:
         self.list_radius = radius + skin
         self.cell_width = self.list_radius * (1.0 + MARGIN)
         self.ncap = N + EXTRA_CELLS
-        n_cells = B * self.ncap
 
-        self.ref = ti.Vector.field(2, real, shape=(B, N))  # positions the list was built at
-        self.list_r2 = ti.field(real, shape=B)  # (radius + skin)^2
-        self.half_skin2 = ti.field(real, shape=B)  # (skin / 2)^2: a grain may move this far (squared)
-        self.lo = ti.Vector.field(2, real, shape=B)  # bounding box of the reference positions
-        self.hi = ti.Vector.field(2, real, shape=B)
-        self.bad = ti.field(ti.i32, shape=B)  # grains with a non-finite reference position
-        self.origin = ti.Vector.field(2, real, shape=B)  # grid: lower corner, cells per length, shape
-        self.inv_w = ti.Vector.field(2, real, shape=B)
-        self.shape = ti.Vector.field(2, ti.i32, shape=B)
-        self.listed = ti.field(ti.i32, shape=B)  # 0: no neighbours at all (non-finite positions)
-        self.cell_of = ti.field(ti.i32, shape=B * N)  # global cell index of each grain
-        self.cell_count = ti.field(ti.i32, shape=n_cells)
-        self.cell_start = ti.field(ti.i32, shape=n_cells + 1)
-        self.cell_sorted = ti.field(ti.i32, shape=B * N)  # global grain ids, grouped by cell
-        self.count = ti.field(ti.i32, shape=B * N)  # neighbours of each grain
-        self.start = ti.field(ti.i32, shape=B * N + 1)  # CSR offsets into nbr
-        self.mid = ti.field(ti.i32, shape=B * N)  # first entry of each grain's list above its own index
-        self.inner = ti.field(ti.i32, shape=B * N)  # 1: every neighbour is in the grain's own range
+        # Fields pooled by shape (engine.state.pooled): a list of a shape made before runs the kernels
+        # compiled for it.
+        self._fields = pooled(ListFields, B, N, self)
+        for name in ListFields.FIELDS:
+            setattr(self, name, getattr(self._fields, name))
+        # Entries this list needs (as a list made fresh would allocate them: what nbytes reports); the
+        # pooled array may be longer, left by an earlier list of this shape.
         self.capacity = 0
-        self.nbr = None  # ti.field(ti.i32) of self.capacity entries, reallocated when it must grow
-        self._tree = None
         self.builds = 0
         self.grids: list[dict] = []
 
@@ -127,7 +160,7 @@ class NeighbourList:
         self._put_grid(real.astype(_np_real()), ints)
         self._sort_by_cell()
         total = int(self._count_neighbours())
-        if self.nbr is None or total > self.capacity:
+        if self.capacity == 0 or total > self.capacity:
             self._allocate(max(int(total * SLACK) + 64, 1024))
         self._fill(self.nbr)
         self._mark(self.nbr)
@@ -137,14 +170,13 @@ class NeighbourList:
     def _allocate(self, capacity: int) -> None:
         if capacity >= 2**31 - 1:
             raise InputError("cutoff", self.radius.tolist(), "a cutoff whose neighbour list fits int32")
-        if self._tree is not None:
-            self._tree.destroy()
-        fb = ti.FieldsBuilder()
-        nbr = ti.field(ti.i32)
-        fb.dense(ti.i, capacity).place(nbr)
-        self._tree = fb.finalize()
-        self.nbr = nbr
         self.capacity = capacity
+        self._fields.hold(capacity)
+
+    @property
+    def nbr(self):
+        """The neighbour entries (a ``ti.field(ti.i32)`` of at least ``capacity``; None before a build)."""
+        return self._fields.nbr
 
     @ti.kernel
     def _bounds(self, out: ti.types.ndarray()):

@@ -96,6 +96,17 @@ class FireFields:
         self.done = ti.field(ti.i32, shape=B)
 
 
+class BlockFireFields:
+    """What one iteration of the grains layout's FIRE hands from one loop to the next (written before read)."""
+
+    def __init__(self, n_systems: int, n_grains: int):
+        real = backend.real()
+        B, nb = n_systems, -(-n_grains // BLOCK)
+        self.mix = ti.Vector.field(3, real, shape=B)  # move (1), mixing alpha, |v|/|F| (-1: zero v)
+        self.shrink = ti.field(real, shape=B)
+        self.part = ti.Vector.field(4, real, shape=(B, nb))  # residual, power, |F|^2, |v|^2 per block
+
+
 def acquire_fire_fields(n_systems: int, n_grains: int, owner: object) -> FireFields:
     """FireFields of this shape for ``owner`` (a Fire), reused from one that is gone when one is free."""
     return pooled(FireFields, n_systems, n_grains, owner)
@@ -231,16 +242,13 @@ class Fire(FireStepping):
         self.force_tol = force_tol
         self.blocks = getattr(sim, "layout", "") == "grains"
         self.unroll = int(unroll)
-        st = sim.st
         B = sim.B
         self.fs = acquire_fire_fields(B, sim.N, self)
         self.v, self.fdt, self.alpha = self.fs.v, self.fs.fdt, self.fs.alpha
         self.n_pos, self.iters, self.done = self.fs.n_pos, self.fs.iters, self.fs.done
         if self.blocks:
-            nb = sim.nblk
-            self.mix = ti.Vector.field(3, st.real, shape=B)  # move (1), mixing alpha, |v|/|F| (-1: zero v)
-            self.shrink = ti.field(st.real, shape=B)
-            self.part = ti.Vector.field(4, st.real, shape=(B, nb))  # residual, power, |F|^2, |v|^2 per block
+            bf = pooled(BlockFireFields, B, sim.N, self)
+            self.mix, self.shrink, self.part = bf.mix, bf.shrink, bf.part
         self.dt_max = float(dt_max)
         self.max_move = float(max_move)
         self._init(float(dt_start))

@@ -44,7 +44,7 @@ from ..physics.truncation import validate_cutoff
 from .base import DIAG_COLUMNS, Engine
 from .cells import NeighbourList
 from .checks import add_grain_terms, add_pair_check, add_pair_terms, add_quiet, not_finite
-from .state import State, load_derivatives, store_derivatives
+from .state import State, load_derivatives, pooled, store_derivatives
 from .systems import (
     CAPPED,
     DIVERGED,
@@ -75,6 +75,30 @@ PAIR_LOOPS = ("auto", "gather", "half")
 def use_large(n_grains: int, cutoff: float | None) -> bool:
     """Whether a scene with this many grains per system and this cutoff should run on LargeSimulation."""
     return cutoff is not None and n_grains >= LARGE_N_THRESHOLD
+
+
+class GrainFields:
+    """The grains layout's own fields for B systems of N grains (besides the State and the list)."""
+
+    FIELDS = ("px", "pv", "acc", "qx", "qv", "skip2", "_flags", "_go", "_done", "_p_real")
+
+    def __init__(self, n_systems: int, n_grains: int):
+        real = backend.real()
+        B, N, nb = n_systems, n_grains, -(-n_grains // BLOCK)
+        self.px = ti.Vector.field(2, real, shape=(B, N))  # position where the next force is taken
+        self.pv = ti.Vector.field(2, real, shape=(B, N))  # ... and its scaled velocity (r_1)
+        # The half sweep: the reactions pushed onto each grain, and the predicted state of the next
+        # step (the step kernel reads px / pv and writes qx / qv, then the other way round).
+        self.acc = ti.Vector.field(2, real, shape=(B, N))
+        self.qx = ti.Vector.field(2, real, shape=(B, N))
+        self.qv = ti.Vector.field(2, real, shape=(B, N))
+        # Squared distance from which a pair neither touches nor binds, with a margin far above rounding
+        # (f32 included): beyond it the sweep skips the pair (inf: never).
+        self.skip2 = ti.field(real, shape=B)
+        self._flags = ti.field(ti.i32, shape=())
+        self._go = ti.field(ti.i32, shape=())
+        self._done = ti.field(ti.i32, shape=())
+        self._p_real = ti.Vector.field(6, real, shape=(B, nb))  # per-block partial sums and maxima
 
 
 @ti.data_oriented
@@ -126,26 +150,16 @@ class LargeSimulation(Engine):
         self.pair_loop = ("half" if on_cpu else "gather") if pair_loop == "auto" else pair_loop
         # One range per thread: each sweep is one task; more ranges only add boundary grains.
         n_ranges = ranges or (backend.cpu_threads() if on_cpu else 1)
-        real = backend.real()
-        B, N, nb = self.B, self.N, self.nblk
-        self.px = ti.Vector.field(2, real, shape=(B, N))  # position where the next force is taken
-        self.pv = ti.Vector.field(2, real, shape=(B, N))  # ... and its scaled velocity (r_1)
+        # Fields pooled by shape (state.pooled): an engine of a shape made before, in this process, runs
+        # the kernels compiled for it, as the small engines do with their State.
+        gf = pooled(GrainFields, self.B, self.N, self)
+        for name in GrainFields.FIELDS:
+            setattr(self, name, getattr(gf, name))
         self.staged = StagedSource(self.px, self.pv)
-        # The half sweep: the reactions pushed onto each grain, and the predicted state of the next
-        # step (the step kernel reads px / pv and writes qx / qv, then the other way round).
-        self.acc = ti.Vector.field(2, real, shape=(B, N))
-        self.qx = ti.Vector.field(2, real, shape=(B, N))
-        self.qv = ti.Vector.field(2, real, shape=(B, N))
         self.staged_q = StagedSource(self.qx, self.qv)
-        # Squared distance from which a pair neither touches nor binds, with a margin far above rounding
-        # (f32 included): beyond it the sweep skips the pair (inf: never).
-        self.skip2 = ti.field(real, shape=B)
+        self.acc.fill(0)  # the half sweep's invariant (zero between sweeps), whoever held the fields before
         self.skip2.from_numpy((np.maximum(self.rc, self.diameters) ** 2 * (1 + 1e-5)).astype(self.st.np_real()))
-        self._flags = ti.field(ti.i32, shape=())
-        self._go = ti.field(ti.i32, shape=())
-        self._done = ti.field(ti.i32, shape=())
-        self._p_real = ti.Vector.field(6, real, shape=(B, nb))  # per-block partial sums and maxima
-        self.nl = NeighbourList(B, N, self.rc, self.skin * self.diameters, ranges=n_ranges)
+        self.nl = NeighbourList(self.B, self.N, self.rc, self.skin * self.diameters, ranges=n_ranges)
         self.rebuilds = 0
         self._stage(False)
         self._set_ref()

@@ -4,6 +4,7 @@ One kernel per direction instead of a ``from_numpy`` / ``to_numpy`` per field: T
 each of those separately, which was half the start-up time of an engine.
 """
 
+import gc
 import weakref
 
 import numpy as np
@@ -17,6 +18,7 @@ from .systems import ORDER, SYS
 DIAG_COLUMNS = ("kinetic", "potential", "residual", "f_left", "f_right", "max_overlap")
 # States of engines that are gone, by shape, for the next engine of that shape (see acquire_state).
 _FREE: dict[tuple, list] = {}
+_MADE: dict[tuple, int] = {}  # how many were made, by key
 
 
 class FieldSet:
@@ -228,10 +230,20 @@ def acquire_state(n_systems: int, n_grains: int, owner: object) -> State:
 def pooled(make, n_systems: int, n_grains: int, owner: object):
     """``make(n_systems, n_grains)`` (a class of fields), or one of them left by an owner that is gone;
     it goes back to the pool when ``owner`` is garbage collected. Keyed by the precision and the
-    Taichi initialisation too: fields of an earlier one are invalid."""
+    Taichi initialisation too: fields of an earlier one are invalid.
+
+    Where one of this key was made and none is free, its owner may be gone but not yet collected (an
+    engine in a reference cycle): one collection then, before making another (which would compile
+    every kernel that takes it again)."""
     key = (make, n_systems, n_grains, backend.real(), backend.epoch())
     free = _FREE.setdefault(key, [])
-    obj = free.pop() if free else make(n_systems, n_grains)
+    if not free and _MADE.get(key, 0):
+        gc.collect()
+    if free:
+        obj = free.pop()
+    else:
+        obj = make(n_systems, n_grains)
+        _MADE[key] = _MADE.get(key, 0) + 1
     weakref.finalize(owner, free.append, obj)
     return obj
 

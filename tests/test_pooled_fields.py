@@ -1,0 +1,49 @@
+"""Grains engines of one shape made one after another share their fields (``engine.state.pooled``), and so the
+kernels compiled for them: what a run computes, and what it reports about its memory, does not depend on which
+engine held the fields before."""
+
+import gc
+
+import numpy as np
+from test_large import block_types, strip_like
+
+from taigran.engine import Fire, LargeSimulation
+from taigran.lattice import Lattice
+from taigran.model import Model, contact_time
+
+LAT = Lattice(8, 5)  # 36 grains, 6 in each end column
+
+
+def _specs(strain, seed):
+    rng = np.random.default_rng(seed)
+    return [strip_like(LAT, block_types(LAT, 0.3, rng), s, rng) for s in (strain, strain + 2e-4)]
+
+
+def _run(specs, cutoff=2.5):
+    """MD steps (the half sweep, list rebuilds), then FIRE on the grains layout: every pooled field in use."""
+    sim = LargeSimulation(specs, dt=2e-3, cutoff=cutoff, skin=0.02, unroll=2)
+    sim.advance(400)
+    Fire(sim, dt_start=1e-2, dt_max=contact_time(Model()) / 10).run(max_iter=300, force_tol=1e-12)
+    d = sim.diagnostics()
+    numbers = [sim.derivatives(), sim.forces(), d.kinetic, d.potential, d.residual, d.f_left, d.f_right]
+    held = (sim.st, sim.px, sim.acc, sim.nl.ref, sim.nl.nbr)
+    return numbers, sim.nbytes(), sim.rebuilds, held
+
+
+def test_a_grains_engine_on_pooled_fields_computes_what_one_on_fresh_fields_computes():
+    first, first_bytes, first_rebuilds, first_held = _run(_specs(-3e-4, 1))
+    gc.collect()
+    # A hotter batch of the same shape in between, with a longer cutoff: a longer neighbour array, other values in
+    # every field.
+    _, dense_bytes, _, dense_held = _run(_specs(-0.05, 2), cutoff=5.0)
+    assert all(a is b for a, b in zip(dense_held[:4], first_held[:4], strict=True)), "the fields were not reused"
+    assert dense_bytes["cells.nbr"] > first_bytes["cells.nbr"]
+    gc.collect()
+    again, again_bytes, again_rebuilds, again_held = _run(_specs(-3e-4, 1))
+    assert again_held[0] is first_held[0] and again_held[1] is first_held[1]
+    assert again_held[4] is dense_held[4], "the longer neighbour array stays with the pooled list"
+    assert first_rebuilds > 0 and again_rebuilds == first_rebuilds
+    for a, b in zip(first, again, strict=True):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+    # the memory a run reports is what a list made fresh allocates, not what the pool happens to hold
+    assert again_bytes == first_bytes
