@@ -84,7 +84,9 @@ def on_borders(rng, cell_width):
 CONFIGS = {"jammed": jammed, "dilute": dilute}
 
 
-@pytest.fixture(scope="module", params=[0.0, 0.3], ids=["skin0", "skin0.3"])
+# The wider skin first: its longer list's arrays, pooled, then hold the other's (a list that outgrows them allocates
+# new ones, and every kernel that takes them compiles again).
+@pytest.fixture(scope="module", params=[0.3, 0.0], ids=["skin0.3", "skin0"])
 def engine(request):
     rng = np.random.default_rng(7)
     types = rng.choice([A, E, I], size=N).astype(np.int32)
@@ -288,24 +290,27 @@ def test_half_sweep_steps_the_gathers_bits_whatever_the_ranges_and_the_order(sch
     rng = np.random.default_rng(21)
     specs = [block_with_order(rng, False), block_with_order(rng, True)]
     kw = dict(scheme=scheme, cutoff=CUTOFF, skin=0.05, unroll=1, energy_guard=None)
-    ref = LargeSimulation(specs, pair_loop="gather", **kw)
-    sims = [LargeSimulation(specs, pair_loop="half", ranges=ranges, **kw)]
-    f0 = ref.forces()
-    for sim in sims:
-        assert sim.pair_loop == "half" and sim.nl.ranges == ranges
-        np.testing.assert_array_equal(sim.forces(), f0)
-    for sim in (ref, *sims):
+
+    def run(sim):
+        """What the two engines must agree on: the forces at the start, then after 301 steps."""
+        f0 = sim.forces()
         sim.advance(301)
-    assert ref.rebuilds >= 1
-    for sim in sims:
-        assert sim.rebuilds == ref.rebuilds
-        np.testing.assert_array_equal(sim.derivatives(), ref.derivatives())
-        np.testing.assert_array_equal(sim.forces(), ref.forces())
-        np.testing.assert_array_equal(sim.px.to_numpy(), ref.px.to_numpy())
-        d, e = sim.diagnostics(), ref.diagnostics()
-        np.testing.assert_array_equal(d.potential, e.potential)
-        np.testing.assert_array_equal(d.kinetic, e.kinetic)
+        d = sim.diagnostics()
+        return dict(f0=f0, rebuilds=sim.rebuilds, r=sim.derivatives(), f=sim.forces(), px=sim.px.to_numpy(),
+                    potential=d.potential, kinetic=d.kinetic)  # fmt: skip
+
+    # One engine after the other: the second reuses the first's fields (and the kernels that do not depend on the
+    # pair loop) from the pool.
+    ref = LargeSimulation(specs, pair_loop="gather", **kw)
+    want = run(ref)
+    assert want["rebuilds"] >= 1
     np.testing.assert_array_equal(ref.forces(), ref.forces_all_pairs())
+    del ref
+    sim = LargeSimulation(specs, pair_loop="half", ranges=ranges, **kw)
+    assert sim.pair_loop == "half" and sim.nl.ranges == ranges
+    got = run(sim)
+    for key, value in want.items():
+        np.testing.assert_array_equal(got[key], value, err_msg=key)
 
 
 def test_half_sweep_options_are_validated():
