@@ -110,6 +110,40 @@ def test_verlet_trajectories_match_small_engine_with_every_pair_inside_the_cutof
     _check_trajectories(specs, small, LargeSimulation(specs, scheme="verlet", cutoff=CUTOFFS, unroll=UNROLL))
 
 
+# ---------------------------------------------- rebuilds, skins, unroll, checkpoints
+# Before the fixture below (which then holds this shape's fields): its engines, one after another, reuse the fields
+# the test above left and its kernels but the step's (the second engine's step is then the fixture's).
+def test_rebuild_schedule_does_not_change_the_trajectory():
+    """Two gases of 36 grains moving ~1 D per 1000 steps: skins of 0.1 and 1.0 D rebuild at different times,
+    unroll 1 and 2 launch differently, and the trajectory is the same bits (forces do not depend on the list)."""
+    rng = np.random.default_rng(9)
+    n = 36
+    grid = np.stack(np.meshgrid(np.arange(6), np.arange(6)), axis=-1).reshape(-1, 2) * 3.0
+    specs = [SystemSpec(grid + rng.uniform(-0.7, 0.7, (n, 2)),  # no initial overlaps
+                        rng.choice([A, E, I], n).astype(np.int32), Model(k1=0.05),
+                        velocities=rng.normal(0, 1.0, (n, 2))) for _ in range(2)]  # fmt: skip
+    # the wider skin first: its longer list's arrays, pooled, then hold the other's
+    out = []
+    for skin, unroll in ((1.0, UNROLL), (0.1, 1)):
+        sim = LargeSimulation(specs, cutoff=3.0, skin=skin, unroll=unroll)
+        if skin == 0.1:  # stopped at 500 steps and checkpointed, on to 1500, then back to 500 and on again
+            sim.advance(500)
+            saved = sim.checkpoint()
+            sim.advance(1000)
+        else:
+            sim.advance(1500)
+        out.append((sim.rebuilds, sim.derivatives()))
+        assert np.array_equal(sim.forces(), sim.forces_all_pairs())
+        if skin == 0.1:
+            sim.restore(saved)
+            sim.advance(1000)
+            assert np.array_equal(sim.derivatives(), out[1][1])
+        del sim  # its fields go back to the pool: the next engine of this shape runs the kernels compiled for them
+    (rb, b), (ra, a) = out
+    assert ra > 2 * rb and rb >= 1, (ra, rb)
+    assert np.array_equal(a, b)
+
+
 @pytest.fixture(scope="module")
 def engines():
     """The small engine and the large one (Gear-5, every pair inside the cutoff) on two 36-grain strips, and their
@@ -222,38 +256,6 @@ def test_block_cell_forces_equal_all_pairs_with_the_cutoff(block):
 
 
 # ------------------------------------------------------ cutoff, divergence, caps
-def test_cutoff_cuts_binding_and_divergence_is_per_system():
-    soft = Model(k_r=0.5, k_v=0.05)
-    pair = np.array([[0.0, 0.0], [2.4, 0.0]])
-    specs = [
-        SystemSpec(pair, np.array([A, A]), Model()),  # binds: 2.4 < 2.5
-        SystemSpec(pair, np.array([A, A]), Model()),  # cut: 2.4 > 2.0
-        SystemSpec(
-            np.array([[-0.75, 0.0], [0.75, 0.0]]),
-            np.array([A, A]),
-            Model(k1=0.0),
-            velocities=np.array([[1.0, 0.0], [-1.0, 0.0]]),
-        ),  # fmt: skip
-        SystemSpec(np.array([[0.0, 0.0], [0.4, 0.0]]), np.array([A, A]), soft),  # overlap 0.6
-    ]
-    sim = LargeSimulation(specs, dt=[1e-3, 1e-3, 0.5, 1e-3], cutoff=[2.5, 2.0, 2.5, 2.5], dt_check="off", unroll=UNROLL)
-    f = sim.forces()
-    np.testing.assert_allclose(f[0], [[1e-2 / 2.4**2, 0.0], [-1e-2 / 2.4**2, 0.0]], rtol=1e-14)
-    assert np.all(f[1] == 0)
-    with pytest.raises(SimulationDiverged) as err:
-        sim.advance(300)
-    assert err.value.system == 2 and err.value.dt == 0.5
-    status = sim.st.status.to_numpy()
-    assert status.tolist() == [RUNNING, RUNNING, DIVERGED, DIVERGED]
-    assert sim.st.fail_reason[3] == OVERLAP and sim.st.fail_step[3] == 100
-    sim.advance(200, raise_on_diverge=False)  # the healthy systems go on, the diverged ones stay put
-    np.testing.assert_array_equal(sim.st.steps.to_numpy(), [500, 500, int(sim.st.fail_step[2]), 100])
-    sim.set_step_cap(600)
-    sim.advance(1000, raise_on_diverge=False)
-    assert sim.st.status.to_numpy().tolist() == [CAPPED, CAPPED, DIVERGED, DIVERGED]
-    assert not sim.running.any()
-
-
 def test_divergence_in_a_batch_leaves_the_half_sweep_on_the_gathers_bits():
     """One system diverges (non-finite), one overlaps too far, two run on: the half sweep carries the
     stopped systems' staged state over and steps the others exactly as the gather does."""
@@ -269,15 +271,56 @@ def test_divergence_in_a_batch_leaves_the_half_sweep_on_the_gathers_bits():
     ]
     dts = [1e-3, 1e-3, 0.5, 1e-3]
     out = []
-    for loop in ("gather", "half"):
-        sim = LargeSimulation(specs, dt=dts, cutoff=2.5, dt_check="off", pair_loop=loop, ranges=2, unroll=3)
-        sim.advance(401, raise_on_diverge=False)
+    for loop in ("gather", "half"):  # the half sweep with the choices of the test below
+        sim = LargeSimulation(specs, dt=dts, cutoff=2.5, dt_check="off", pair_loop=loop, ranges=2, unroll=UNROLL)
+        sim.advance(401, raise_on_diverge=False)  # 401: the last launch is one step (odd: the second buffer)
         out.append((sim.st.status.to_numpy(), sim.st.steps.to_numpy(), sim.derivatives()))
+        del sim  # its fields go back to the pool for the next engine of this shape
     (s0, n0, r0), (s1, n1, r1) = out
     assert s0[0] == s0[3] == RUNNING and DIVERGED in s0[1:3]
     np.testing.assert_array_equal(s1, s0)
     np.testing.assert_array_equal(n1, n0)
     np.testing.assert_array_equal(r1[:, [0, 3]], r0[:, [0, 3]])
+
+
+def _padded(x, types, model, velocities=None, n=36):
+    """A few grains and, to make up 36 (the shape of the divergence test above: its fields and kernels), grains at
+    rest 5 D apart, far from them: beyond every cutoff, so they add exact zeros and never move."""
+    far = np.stack([40.0 + 5.0 * np.arange(n - len(x)), np.full(n - len(x), 40.0)], axis=-1)
+    v = None if velocities is None else np.vstack([velocities, np.zeros_like(far)])
+    return SystemSpec(np.vstack([x, far]), np.concatenate([types, np.full(len(far), A)]).astype(np.int32), model,
+                      velocities=v)  # fmt: skip
+
+
+def test_cutoff_cuts_binding_and_divergence_is_per_system():
+    soft = Model(k_r=0.5, k_v=0.05)
+    pair = np.array([[0.0, 0.0], [2.4, 0.0]])
+    specs = [
+        _padded(pair, [A, A], Model()),  # binds: 2.4 < 2.5
+        _padded(pair, [A, A], Model()),  # cut: 2.4 > 2.0
+        _padded(
+            np.array([[-0.75, 0.0], [0.75, 0.0]]), [A, A], Model(k1=0.0), velocities=np.array([[1.0, 0.0], [-1.0, 0.0]])
+        ),
+        _padded(np.array([[0.0, 0.0], [0.4, 0.0]]), [A, A], soft),  # overlap 0.6
+    ]
+    sim = LargeSimulation(specs, dt=[1e-3, 1e-3, 0.5, 1e-3], cutoff=[2.5, 2.0, 2.5, 2.5], dt_check="off", unroll=UNROLL)
+    f = sim.forces()
+    np.testing.assert_allclose(f[0, :2], [[1e-2 / 2.4**2, 0.0], [-1e-2 / 2.4**2, 0.0]], rtol=1e-14)
+    assert np.all(f[0, 2:] == 0) and np.all(f[1] == 0)
+    with pytest.raises(SimulationDiverged) as err:
+        sim.advance(300)
+    assert err.value.system == 2 and err.value.dt == 0.5
+    status = sim.st.status.to_numpy()
+    assert status.tolist() == [RUNNING, RUNNING, DIVERGED, DIVERGED]
+    assert sim.st.fail_reason[3] == OVERLAP and sim.st.fail_step[3] == 100
+    sim.advance(200, raise_on_diverge=False)  # the healthy systems go on, the diverged ones stay put
+    np.testing.assert_array_equal(sim.st.steps.to_numpy(), [500, 500, int(sim.st.fail_step[2]), 100])
+    sim.set_step_cap(600)
+    sim.advance(1000, raise_on_diverge=False)
+    assert sim.st.status.to_numpy().tolist() == [CAPPED, CAPPED, DIVERGED, DIVERGED]
+    assert not sim.running.any()
+    x = sim.positions()
+    np.testing.assert_array_equal(x[[0, 1, 3], 2:], np.stack([s.positions[2:] for s in specs])[[0, 1, 3]])
 
 
 def test_cutoff_and_options_are_validated():
@@ -310,31 +353,6 @@ def test_truncation_report_states_the_cut_tail():
     # b = 2 for E grains: E-E pairs bind 4 k1
     assert truncation_report(Model(b=(1, 2, 1)), 5.0)["kbb_max"] == pytest.approx(4e-2)
     assert truncation_report(Model(), math.inf)["tail_force_at_cutoff"] == 0.0
-
-
-# ---------------------------------------------- rebuilds, skins, unroll, checkpoints
-def test_rebuild_schedule_does_not_change_the_trajectory():
-    """A gas moving ~1 D per 1000 steps: skins of 0.1 and 1.0 D rebuild at different times, unroll 1
-    and 4 launch differently, and the trajectory is the same bits (forces do not depend on the list)."""
-    rng = np.random.default_rng(9)
-    n = 200
-    grid = np.stack(np.meshgrid(np.arange(20), np.arange(10)), axis=-1).reshape(-1, 2) * 3.0
-    x = grid + rng.uniform(-0.7, 0.7, (n, 2))  # no initial overlaps
-    spec = SystemSpec(x, rng.choice([A, E, I], n).astype(np.int32), Model(k1=0.05),
-                      velocities=rng.normal(0, 1.0, (n, 2)))  # fmt: skip
-    a = LargeSimulation([spec], cutoff=3.0, skin=0.1, unroll=1)
-    b = LargeSimulation([spec], cutoff=3.0, skin=1.0, unroll=4)
-    a.advance(500)
-    saved = a.checkpoint()
-    for sim in (a, b):
-        sim.advance(1500 - int(sim.st.steps[0]))
-    assert a.rebuilds > 2 * b.rebuilds and b.rebuilds >= 1
-    assert np.array_equal(a.derivatives(), b.derivatives())
-    assert np.array_equal(a.forces(), a.forces_all_pairs())
-    end = a.derivatives()
-    a.restore(saved)
-    a.advance(1000)
-    assert np.array_equal(a.derivatives(), end)
 
 
 def test_same_bits_on_one_and_two_threads(tmp_path):
