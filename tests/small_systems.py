@@ -75,7 +75,7 @@ def record(sim) -> dict:
         "kernel": getattr(sim, "kernel", ""),
         "kernel_statics": getattr(sim, "kernel_statics", ()),
         "derivatives": sim.derivatives(),
-        "force": sim.st.force.to_numpy(),
+        "force": sim.st.get_force(),
         "sys": sim.st.get_sys(),
         "energy": sim.st.get_energy(),
     }

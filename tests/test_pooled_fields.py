@@ -47,3 +47,39 @@ def test_a_grains_engine_on_pooled_fields_computes_what_one_on_fresh_fields_comp
         assert np.array_equal(np.asarray(a), np.asarray(b))
     # the memory a run reports is what a list made fresh allocates, not what the pool happens to hold
     assert again_bytes == first_bytes
+
+
+def _instances(kernels) -> int:
+    return sum(len(k._primal.compiled_kernels) for k in kernels)
+
+
+def test_reading_and_restoring_an_engine_compiles_two_transfer_kernels_and_no_per_field_one():
+    """Every transfer between NumPy and a State (load, checkpoint, restore, positions, forces, diagnostics) goes
+    through State._put and State._get: a new shape compiles those two, not a to_numpy / from_numpy per field."""
+    from taichi import _kernels
+
+    from taigran.engine import Simulation
+    from taigran.engine.state import State
+
+    per_field = [_kernels.tensor_to_ext_arr, _kernels.matrix_to_ext_arr, _kernels.ext_arr_to_tensor,
+                 _kernels.ext_arr_to_matrix]  # fmt: skip
+    fields_before, state_before = _instances(per_field), _instances([State._put, State._get])
+    lat = Lattice(4, 3)  # 11 grains, in batches of 3: a shape no other test makes
+    rng = np.random.default_rng(5)
+    specs = [strip_like(lat, block_types(lat, 0.3, rng), s, rng) for s in (-1e-4, 0.0, 1e-4)]
+    sim = Simulation(specs, kernel="registers")
+    start = sim.checkpoint()
+    sim.advance(50)
+    moved = (sim.positions(), sim.velocities(), sim.derivatives(), sim.forces(), sim.diagnostics().kinetic)
+    sim.restore(start)
+    sim.advance(50)
+    again = (sim.positions(), sim.velocities(), sim.derivatives(), sim.forces(), sim.diagnostics().kinetic)
+    for a, b in zip(moved, again, strict=True):
+        assert np.array_equal(a, b)
+    assert {k: v.dtype for k, v in start.items()} == {
+        "r": np.float64, "steps": np.int64, "status": np.int32, "settle_step": np.int64, "fail_step": np.int64,
+        "fail_grain": np.int32, "fail_reason": np.int32, "max_steps": np.int64, "e_min": np.float64,
+        "e_fail": np.float64,
+    }  # fmt: skip
+    assert _instances(per_field) == fields_before, "a per-field transfer kernel compiled"
+    assert _instances([State._put, State._get]) - state_before <= 2  # none where a pooled State of this shape ran

@@ -17,7 +17,7 @@ from ..integrators import SCHEMES, gear5, start_up
 from ..model import contact_time
 from ..physics import timestep
 from ..physics.sums import typed_pair_force
-from .state import DIAG_COLUMNS, acquire_state
+from .state import DIAG_COLUMNS, State, acquire_state
 from .systems import (
     DIVERGED,
     ENERGY,
@@ -147,7 +147,7 @@ class Engine:
         v1 = v * self.dts[:, None, None]
         self.st.put_xv(np.ascontiguousarray(x, dtype=real), np.ascontiguousarray(v1, dtype=real))
         self._compute_forces()
-        return self.st.force.to_numpy().astype(float) / self._mass[..., None] * self._free
+        return self.st.get_force().astype(float) / self._mass[..., None] * self._free
 
     def _initialize(self) -> None:
         r = start_up(self.derivatives(), self.dts, self._free, self._accel, self.integrator.ORDER)
@@ -204,7 +204,7 @@ class Engine:
 
     def reset_motion(self) -> None:
         """Zero every velocity and higher derivative, then start the integrator afresh."""
-        r = self.st.r.to_numpy()
+        r = self.st.get_r()
         r[1:] = 0
         self.st.put_r(r)
         self._initialize()
@@ -267,26 +267,18 @@ class Engine:
             )
 
     # ------------------------------------------------------------ checkpoints
-    _CHECKPOINTED = ("r", "steps", "status", "settle_step", "fail_step", "fail_grain", "fail_reason", "max_steps",
-                     "e_min", "e_fail")  # fmt: skip
+    _CHECKPOINTED = State.CHECKPOINTED
 
     def checkpoint(self) -> dict[str, np.ndarray]:
         """The evolving state of every system, enough to continue bit-identically."""
-        return {name: getattr(self.st, name).to_numpy() for name in self._CHECKPOINTED}
+        return self.st.checkpoint()
 
     def restore(self, state: dict[str, np.ndarray]) -> None:
         """Continue from ``checkpoint()`` output of an engine built from the same systems.
 
         Forces do not depend on when a neighbour list was built, so the continuation is bit-identical.
         """
-        for name in self._CHECKPOINTED:
-            if name not in state and name in ("e_min", "e_fail"):
-                continue  # a checkpoint from before the energy checks: they start afresh
-            field_ = getattr(self.st, name)
-            value = np.asarray(state[name])
-            if value.shape != field_.shape and value.shape[: len(field_.shape)] != field_.shape:
-                raise InputError("checkpoint", name, f"the shape of this batch ({field_.shape})")
-            field_.from_numpy(value.astype(field_.to_numpy().dtype))
+        self.st.restore(state)
 
     # ------------------------------------------------------------------ reading
     @property
@@ -315,19 +307,19 @@ class Engine:
         )
 
     def positions(self) -> np.ndarray:
-        return self.st.r.to_numpy()[0].astype(float)
+        return self.st.get_r()[0].astype(float)
 
     def velocities(self) -> np.ndarray:
-        return self.st.r.to_numpy()[1].astype(float) / self.dts[:, None, None]
+        return self.st.get_r()[1].astype(float) / self.dts[:, None, None]
 
     def derivatives(self) -> np.ndarray:
         """All scaled derivatives, shape (6, B, N, 2)."""
-        return self.st.r.to_numpy().astype(float)
+        return self.st.get_r().astype(float)
 
     def forces(self) -> np.ndarray:
         """Force on every grain at the current state, shape (B, N, 2)."""
         self._compute_forces()
-        return self.st.force.to_numpy().astype(float)
+        return self.st.get_force().astype(float)
 
     def pair_forces(self, system: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """The interacting pairs (P, 2), i < j, of one system and the force on i from j (P, 2), by the

@@ -81,7 +81,7 @@ class Simulation(Engine):
 
     def _diagnose(self) -> np.ndarray:
         _diagnose(self.st, self._stride, self.binding, self.dashpot)
-        return self.st.part.to_numpy()
+        return self.st.get_part()
 
     # ------------------------------------------------------------------ stepping
     def _step(self, n_steps: int, settle: SettleCriteria | None) -> None:
@@ -100,7 +100,7 @@ class Simulation(Engine):
         running = np.flatnonzero(self.st.get_sys()[:, SYS["status"]] == RUNNING).astype(np.int32)
         # Indices of the systems still running: the parallel loop covers only these, so
         # threads stay evenly loaded as systems settle at different times.
-        self.st.active.from_numpy(np.pad(running, (0, self.B - running.size)))
+        self.st.put_active(running)
         stride = getattr(self._kernel, "stride", _stride)(running.size)
         args = (running.size, stride, int(n_steps), int(settle is not None),
                 self._check_every(s), s.force_tol, s.kinetic_tol, *self._energy_tols(s))  # fmt: skip

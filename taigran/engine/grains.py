@@ -538,7 +538,7 @@ class LargeSimulation(Engine):
         """The same forces summed over every pair (O(N^2); for checks), binding cut at cutoff_scale * rc."""
         self._stage(False)
         self._all_pairs(float(cutoff_scale))
-        return self.st.force.to_numpy().astype(float)
+        return self.st.get_force().astype(float)
 
     def pairs(self, system: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Index pairs (i < j) of one system's neighbour list: every pair within cutoff + skin at the

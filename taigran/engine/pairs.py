@@ -401,6 +401,6 @@ def statics(sim) -> tuple:
     """The compile-time arguments ``advance`` takes after ``events``: (chunked,), chunked when every system of
     ``sim`` passes :func:`fills_chunks` at its present positions. Either way gives the same bits; the choice
     is kept for the engine's life (a system that later rearranges runs on, correctly, perhaps slower)."""
-    x = sim.st.r.to_numpy()[0]
-    diam = sim.st.diam.to_numpy()
+    x = sim.st.get_r()[0]
+    diam = sim.st.get_grains()["diam"]
     return (all(fills_chunks(x[b], diam[b]) for b in range(sim.B)),)

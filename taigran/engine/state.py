@@ -11,6 +11,7 @@ import numpy as np
 import taichi as ti
 
 from .. import backend
+from ..errors import InputError
 from ..physics.pair import N_PAIR_PARAMS
 from ..physics.sums import StateSource
 from .systems import ORDER, SYS
@@ -120,23 +121,27 @@ class State:
         return np.float64 if self.real == ti.f64 else np.float32
 
     # ------------------------------------------------------------ transfers
+    # Two kernels carry everything between NumPy and the fields, each part behind a runtime row count (0: not
+    # this time), so a State's transfers compile twice in all instead of once per part and per field's
+    # ``to_numpy`` / ``from_numpy`` (about 20 kernels: most of an engine's cold start, 2026-12-23). Every
+    # loop stays a top-level (parallel) loop; a part not asked for gets a one-element stand-in array.
     @ti.kernel
-    def upload(self, r: ti.types.ndarray(), greal: ti.types.ndarray(), gint: ti.types.ndarray(),
-               kbb: ti.types.ndarray(), sreal: ti.types.ndarray()):  # fmt: skip
-        """Derivatives; per grain mass, diameter, free x, free y; type, end; kbb; per system k_r, k_v, dt, c0,
-        rc, then the N_PAIR_PARAMS pair parameters."""
-        for n, b, i in ti.ndrange(self.ORDER, self.B, self.N):
-            self.r[n, b, i] = ti.Vector([r[n, b, i, 0], r[n, b, i, 1]])
-        for b, i in ti.ndrange(self.B, self.N):
+    def _put(self, r_lo: ti.i32, r_hi: ti.i32, r: ti.types.ndarray(), grains: ti.i32, greal: ti.types.ndarray(),
+             gint: ti.types.ndarray(), kbb: ti.types.ndarray(), sreal: ti.types.ndarray(), sys: ti.i32,
+             sysv: ti.types.ndarray(), energy: ti.i32, ev: ti.types.ndarray(), n_active: ti.i32,
+             active: ti.types.ndarray()):  # fmt: skip
+        for n, b, i in ti.ndrange(r_hi - r_lo, self.B, self.N):
+            self.r[r_lo + n, b, i] = ti.Vector([r[n, b, i, 0], r[n, b, i, 1]])
+        for b, i in ti.ndrange(grains, self.N):
             self.mass[b, i] = greal[b, i, 0]
             self.diam[b, i] = greal[b, i, 1]
             self.free[b, i] = ti.Vector([greal[b, i, 2], greal[b, i, 3]])
             self.gtype[b, i] = gint[b, i, 0]
             self.end[b, i] = gint[b, i, 1]
             self.force[b, i] = ti.zero(self.force[b, i])
-        for b, p, q in ti.ndrange(self.B, 3, 3):
+        for b, p, q in ti.ndrange(grains, 3, 3):
             self.kbb[b, p, q] = kbb[b, p, q]
-        for b in range(self.B):
+        for b in range(grains):
             self.k_r[b] = sreal[b, 0]
             self.k_v[b] = sreal[b, 1]
             self.dt[b] = sreal[b, 2]
@@ -144,75 +149,183 @@ class State:
             self.rc[b] = sreal[b, 4]
             for k in ti.static(range(N_PAIR_PARAMS)):
                 self.pair_params[b][k] = sreal[b, 5 + k]
+        for b in range(sys):
+            self.status[b] = ti.cast(sysv[b, 0], ti.i32)
+            self.steps[b] = sysv[b, 1]
+            self.max_steps[b] = sysv[b, 2]
+            self.settle_step[b] = sysv[b, 3]
+            self.fail_step[b] = sysv[b, 4]
+            self.fail_grain[b] = ti.cast(sysv[b, 5], ti.i32)
+            self.fail_reason[b] = ti.cast(sysv[b, 6], ti.i32)
+            self.bad[b] = ti.cast(sysv[b, 7], ti.i32)
+        for b in range(energy):
+            self.e0[b] = ev[b, 0]
+            self.escale[b] = ev[b, 1]
+            self.e_min[b] = ev[b, 2]
+            self.e_fail[b] = ev[b, 3]
+        for b in range(n_active):
+            self.active[b] = active[b]
 
     @ti.kernel
-    def put_r(self, r: ti.types.ndarray()):
-        for n, b, i in ti.ndrange(self.ORDER, self.B, self.N):
-            self.r[n, b, i] = ti.Vector([r[n, b, i, 0], r[n, b, i, 1]])
+    def _get(self, r_hi: ti.i32, r: ti.types.ndarray(), force: ti.i32, fout: ti.types.ndarray(), part: ti.i32,
+             pout: ti.types.ndarray(), grains: ti.i32, greal: ti.types.ndarray(), gint: ti.types.ndarray(), sys: ti.i32,
+             sysv: ti.types.ndarray(), energy: ti.i32, ev: ti.types.ndarray()):  # fmt: skip
+        for n, b, i in ti.ndrange(r_hi, self.B, self.N):
+            for d in ti.static(range(2)):
+                r[n, b, i, d] = self.r[n, b, i][d]
+        for b, i in ti.ndrange(force, self.N):
+            for d in ti.static(range(2)):
+                fout[b, i, d] = self.force[b, i][d]
+        for b in range(part):
+            for k in ti.static(range(len(DIAG_COLUMNS))):
+                pout[b, 0, k] = self.part[b, 0][k]
+        for b, i in ti.ndrange(grains, self.N):
+            greal[b, i, 0] = self.mass[b, i]
+            greal[b, i, 1] = self.diam[b, i]
+            gint[b, i, 0] = self.gtype[b, i]
+            gint[b, i, 1] = self.end[b, i]
+        for b in range(sys):
+            sysv[b, 0] = self.status[b]
+            sysv[b, 1] = self.steps[b]
+            sysv[b, 2] = self.max_steps[b]
+            sysv[b, 3] = self.settle_step[b]
+            sysv[b, 4] = self.fail_step[b]
+            sysv[b, 5] = self.fail_grain[b]
+            sysv[b, 6] = self.fail_reason[b]
+            sysv[b, 7] = self.bad[b]
+        for b in range(energy):
+            ev[b, 0] = self.e0[b]
+            ev[b, 1] = self.escale[b]
+            ev[b, 2] = self.e_min[b]
+            ev[b, 3] = self.e_fail[b]
 
-    @ti.kernel
-    def put_xv(self, x: ti.types.ndarray(), v: ti.types.ndarray()):
-        for b, i in ti.ndrange(self.B, self.N):
-            self.r[0, b, i] = ti.Vector([x[b, i, 0], x[b, i, 1]])
-            self.r[1, b, i] = ti.Vector([v[b, i, 0], v[b, i, 1]])
+    def _stand_ins(self) -> dict:
+        """One-element arrays of each transfer argument's dimensions and type, for the parts not moved."""
+        real = self.np_real()
+        return {"r": _one(4, real), "greal": _one(3, real), "gint": _one(3, np.int32), "kbb": _one(3, real),
+                "sreal": _one(2, real), "sys": _one(2, np.int64), "energy": _one(2, real), "active": _one(1, np.int32),
+                "force": _one(3, real), "part": _one(3, real)}  # fmt: skip
 
-    @ti.kernel
-    def _get_sys(self, out: ti.types.ndarray()):
-        for b in range(self.B):
-            out[b, 0] = self.status[b]
-            out[b, 1] = self.steps[b]
-            out[b, 2] = self.max_steps[b]
-            out[b, 3] = self.settle_step[b]
-            out[b, 4] = self.fail_step[b]
-            out[b, 5] = self.fail_grain[b]
-            out[b, 6] = self.fail_reason[b]
-            out[b, 7] = self.bad[b]
+    def _put_parts(self, r=None, r_lo: int = 0, grains=None, sys=None, energy=None, active=None) -> None:
+        z = self._stand_ins()
+        greal, gint, kbb, sreal = grains if grains is not None else (z["greal"], z["gint"], z["kbb"], z["sreal"])
+        r_arr = z["r"] if r is None else r
+        self._put(r_lo, r_lo + (0 if r is None else r.shape[0]), r_arr, 0 if grains is None else self.B, greal, gint,
+                  kbb, sreal, 0 if sys is None else self.B, z["sys"] if sys is None else sys,
+                  0 if energy is None else self.B, z["energy"] if energy is None else energy,
+                  0 if active is None else active.shape[0], z["active"] if active is None else active)  # fmt: skip
 
-    @ti.kernel
-    def _put_sys(self, inp: ti.types.ndarray()):
-        for b in range(self.B):
-            self.status[b] = ti.cast(inp[b, 0], ti.i32)
-            self.steps[b] = inp[b, 1]
-            self.max_steps[b] = inp[b, 2]
-            self.settle_step[b] = inp[b, 3]
-            self.fail_step[b] = inp[b, 4]
-            self.fail_grain[b] = ti.cast(inp[b, 5], ti.i32)
-            self.fail_reason[b] = ti.cast(inp[b, 6], ti.i32)
-            self.bad[b] = ti.cast(inp[b, 7], ti.i32)
+    def upload(self, r: np.ndarray, greal: np.ndarray, gint: np.ndarray, kbb: np.ndarray, sreal: np.ndarray) -> None:
+        """Derivatives; per grain mass, diameter, free x, free y; type, end; kbb; per system k_r, k_v, dt, c0,
+        rc, then the N_PAIR_PARAMS pair parameters. Forces are zeroed."""
+        real = self.np_real()
+        arrays = [np.ascontiguousarray(a, dtype=real) for a in (greal, kbb, sreal)]
+        grains = (arrays[0], np.ascontiguousarray(gint, dtype=np.int32), arrays[1], arrays[2])
+        self._put_parts(r=np.ascontiguousarray(r, dtype=real), grains=grains)
 
-    @ti.kernel
-    def _get_energy(self, out: ti.types.ndarray()):
-        for b in range(self.B):
-            out[b, 0] = self.e0[b]
-            out[b, 1] = self.escale[b]
-            out[b, 2] = self.e_min[b]
-            out[b, 3] = self.e_fail[b]
+    def put_r(self, r: np.ndarray) -> None:
+        """Every scaled derivative, shape (ORDER, B, N, 2)."""
+        self._put_parts(r=np.ascontiguousarray(r, dtype=self.np_real()))
 
-    @ti.kernel
-    def _put_energy(self, inp: ti.types.ndarray()):
-        for b in range(self.B):
-            self.e0[b] = inp[b, 0]
-            self.escale[b] = inp[b, 1]
-            self.e_min[b] = inp[b, 2]
-            self.e_fail[b] = inp[b, 3]
+    def put_xv(self, x: np.ndarray, v: np.ndarray) -> None:
+        """Positions and scaled velocities (r_0, r_1), each (B, N, 2)."""
+        self._put_parts(r=np.ascontiguousarray(np.stack([x, v]), dtype=self.np_real()))
+
+    def put_active(self, running: np.ndarray) -> None:
+        """The systems a batched chunk runs: their indices, padded to B (``active``)."""
+        self._put_parts(active=np.ascontiguousarray(np.pad(running, (0, self.B - running.size)), dtype=np.int32))
+
+    def _get_parts(self, r: bool = False, force: bool = False, part: bool = False, grains: bool = False,
+                   sys: bool = False, energy: bool = False) -> dict:  # fmt: skip
+        real, z, B, N = self.np_real(), self._stand_ins(), self.B, self.N
+        out = {
+            "r": np.zeros((self.ORDER, B, N, 2), real) if r else z["r"],
+            "force": np.zeros((B, N, 2), real) if force else z["force"],
+            "part": np.zeros((B, 1, len(DIAG_COLUMNS)), real) if part else z["part"],
+            "greal": np.zeros((B, N, 2), real) if grains else z["greal"],
+            "gint": np.zeros((B, N, 2), np.int32) if grains else z["gint"],
+            "sys": np.zeros((B, len(SYS)), np.int64) if sys else z["sys"],
+            "energy": np.zeros((B, 4), real) if energy else z["energy"],
+        }
+        self._get(self.ORDER if r else 0, out["r"], B if force else 0, out["force"], B if part else 0, out["part"],
+                  B if grains else 0, out["greal"], out["gint"], B if sys else 0, out["sys"], B if energy else 0,
+                  out["energy"])  # fmt: skip
+        return out
+
+    def get_r(self) -> np.ndarray:
+        """Every scaled derivative, shape (ORDER, B, N, 2), in the fields' precision."""
+        return self._get_parts(r=True)["r"]
+
+    def get_force(self) -> np.ndarray:
+        """The force on each grain, (B, N, 2), in the fields' precision."""
+        return self._get_parts(force=True)["force"]
+
+    def get_part(self) -> np.ndarray:
+        """The per-system diagnostic sums, (B, 1, len(DIAG_COLUMNS)), in the fields' precision."""
+        return self._get_parts(part=True)["part"]
+
+    def get_grains(self) -> dict[str, np.ndarray]:
+        """Per grain: mass and diameter (the fields' precision), type and end (int32), each (B, N)."""
+        g = self._get_parts(grains=True)
+        return {"mass": g["greal"][..., 0], "diam": g["greal"][..., 1], "gtype": g["gint"][..., 0],
+                "end": g["gint"][..., 1]}  # fmt: skip
 
     def get_energy(self) -> np.ndarray:
         """Per system: the start's energy, its scale, the lowest energy at a check, the failing check's (B, 4)."""
-        out = np.zeros((self.B, 4), self.np_real())
-        self._get_energy(out)
-        return out.astype(np.float64)
+        return self._get_parts(energy=True)["energy"].astype(np.float64)
 
     def set_energy(self, values: np.ndarray) -> None:
-        self._put_energy(np.ascontiguousarray(values, dtype=self.np_real()))
+        self._put_parts(energy=np.ascontiguousarray(values, dtype=self.np_real()))
 
     def get_sys(self) -> np.ndarray:
         """Per-system counters and flags, shape (B, len(SYS)), int64, columns named by ``systems.SYS``."""
-        out = np.zeros((self.B, len(SYS)), np.int64)
-        self._get_sys(out)
-        return out
+        return self._get_parts(sys=True)["sys"]
 
     def set_sys(self, values: np.ndarray) -> None:
-        self._put_sys(np.ascontiguousarray(values, dtype=np.int64))
+        self._put_parts(sys=np.ascontiguousarray(values, dtype=np.int64))
+
+    # The evolving state a checkpoint holds (engine.base): names and dtypes as the fields' own to_numpy gives them.
+    CHECKPOINTED = ("r", "steps", "status", "settle_step", "fail_step", "fail_grain", "fail_reason", "max_steps",
+                    "e_min", "e_fail")  # fmt: skip
+    _SYS_INT32 = ("status", "fail_grain", "fail_reason")
+    _ENERGY = {"e_min": 2, "e_fail": 3}
+
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        got = self._get_parts(r=True, sys=True, energy=True)
+        out = {"r": got["r"]}
+        for name in self.CHECKPOINTED[1:]:
+            if name in self._ENERGY:
+                out[name] = got["energy"][:, self._ENERGY[name]].copy()
+            else:
+                out[name] = got["sys"][:, SYS[name]].astype(np.int32 if name in self._SYS_INT32 else np.int64)
+        return out
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        """Put back what ``checkpoint`` took (a checkpoint from before the energy checks has no e_min, e_fail:
+        those start afresh); the rest of the State stays."""
+        shapes = {"r": (self.ORDER, self.B, self.N)}
+        values = {}
+        for name in self.CHECKPOINTED:
+            if name not in state and name in self._ENERGY:
+                continue
+            value = np.asarray(state[name])
+            want = shapes.get(name, (self.B,))
+            if value.shape != want and value.shape[: len(want)] != want:
+                raise InputError("checkpoint", name, f"the shape of this batch ({want})")
+            values[name] = value
+        now = self._get_parts(sys=True, energy=True)
+        sysv, energy = now["sys"], now["energy"]
+        for name, value in values.items():
+            if name in self._ENERGY:
+                energy[:, self._ENERGY[name]] = value.astype(self.np_real())
+            elif name != "r":
+                kind = np.int32 if name in self._SYS_INT32 else np.int64
+                sysv[:, SYS[name]] = value.astype(kind)
+        self._put_parts(r=np.ascontiguousarray(values["r"], dtype=self.np_real()), sys=sysv, energy=energy)
+
+
+def _one(ndim: int, dtype) -> np.ndarray:
+    return np.zeros((1,) * ndim, dtype)
 
 
 def acquire_state(n_systems: int, n_grains: int, owner: object) -> State:

@@ -79,7 +79,7 @@ class ThreadSimulation(Simulation):
     def _step(self, n_steps: int, settle: SettleCriteria | None) -> None:
         s = settle or SettleCriteria()
         running = np.flatnonzero(self.st.get_sys()[:, SYS["status"]] == RUNNING).astype(np.int32)
-        self.st.active.from_numpy(np.pad(running, (0, self.B - running.size)))
+        self.st.put_active(running)
         self.tf.k.fill(0)
         args = (running.size, int(n_steps), int(settle is not None), self._check_every(s), s.force_tol,
                 s.kinetic_tol, *self._energy_tols(s), self.overlap_limit)  # fmt: skip

@@ -135,7 +135,7 @@ class _SystemFrames:
         if progress is not None:
             key = (progress.label, progress.unit, progress.steps_of(K))
         else:
-            key = ("", "step", int(sim.st.steps.to_numpy()[K]))
+            key = ("", "step", int(sim.steps[K]))
         if key == self._last_step:
             return False
         self._last_step = key
@@ -144,12 +144,8 @@ class _SystemFrames:
     def _read(self, sim, progress: Progress | None = None) -> dict:
         K = self.system
         if self._static is None:
-            st = sim.st
-            self._static = {
-                "types": st.gtype.to_numpy()[K],
-                "ends": st.end.to_numpy()[K],
-                "diameters": st.diam.to_numpy()[K].astype(float),
-            }
+            g = sim.st.get_grains()
+            self._static = {"types": g["gtype"][K], "ends": g["end"][K], "diameters": g["diam"][K].astype(float)}
         s = self._static
         pos = sim.positions()[K]
         d = sim.diagnostics()

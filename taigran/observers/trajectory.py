@@ -83,8 +83,8 @@ class Frame:
 # ------------------------------------------------------------------ reading the engine
 def grain_constants(sim) -> dict:
     """What does not change while an engine runs: diameters, types and end flags, (B, N) each."""
-    st = sim.st
-    return {"diam": st.diam.to_numpy().astype(float), "types": st.gtype.to_numpy(), "ends": st.end.to_numpy()}
+    g = sim.st.get_grains()
+    return {"diam": g["diam"].astype(float), "types": g["gtype"], "ends": g["end"]}
 
 
 def read_frame(sim, systems: list[int], progress: Progress | None = None, near: float = DEFAULT_NEAR,

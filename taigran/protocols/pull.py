@@ -272,7 +272,7 @@ def pull_systems(
         for b in np.flatnonzero(step > 0):
             L_old = L_start[b] * (1 + s[b])
             trial[b] = _stretch(x_acc[b], lefts[b], rights[b], L_old, L_start[b] * (1 + s[b] + step[b]), proto.move)
-        r = sim.st.r.to_numpy()
+        r = sim.st.get_r()
         r[0] = trial
         r[1:] = 0
         sim.st.put_r(r)

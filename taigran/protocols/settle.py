@@ -224,7 +224,7 @@ def settle_and_measure(
         t0 = time.perf_counter()
         m = _settle(scene, sim, specs, mode, observers, resume, label)
         run_s = time.perf_counter() - t0
-        steps = sim.st.steps.to_numpy()
+        steps = sim.steps
         m.engine = type(sim).__name__
         m.layout = layout_of(sim)
         m.steps = int(steps.max())
