@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+import taigran
 from taigran.config import load_scene
 from taigran.engine import HOLD_X, LEFT_END, NOT_END, RIGHT_END, SystemSpec
 from taigran.model import A, E, Model
@@ -133,9 +134,9 @@ def test_pull_interrupted_mid_run_resumes_to_the_uninterrupted_bits(tmp_path):
         m = ROUND.search(line)
         return bool(m) and int(m.group(1)) >= 10
 
-    # The uninterrupted run first: its exit writes the kernel cache the signalled run then starts from.
-    whole = _cli("--quiet", *RESUME_ARGS, "--out", str(tmp_path / "whole"))
-    assert whole.returncode == 0, whole.stderr
+    # The uninterrupted run in this process (a child's start and compiles saved: the strip's kernels are
+    # compiled here already); its results.json is the CLI's. The signal and the resume need real CLIs.
+    taigran.run_scene(RESUME_ARGS[0], RESUME_ARGS[2:], out=tmp_path / "whole")
     cut = tmp_path / "cut"
     rc, _, text = signal_when(RESUME_ARGS, cut, far, what="the pull at round 10")
     assert rc == 130, f"exit {rc}: {text}"
