@@ -10,6 +10,7 @@ import re
 import numpy as np
 import pytest
 
+import taigran
 from taigran.config import load_scene
 from taigran.engine import HOLD_X, LEFT_END, NOT_END, RIGHT_END, Simulation, SystemSpec
 from taigran.errors import InputError
@@ -190,9 +191,9 @@ def test_a_dynamic_pull_interrupted_mid_run_resumes_to_the_uninterrupted_bits(tm
     def stepping(line: str) -> bool:  # the first chunk's line (plain lines come every 5 s after it)
         return bool(STEP.search(line)) and "0/1 systems done" in line
 
-    # The uninterrupted run first: its exit writes the kernel cache the signalled run then starts from.
-    whole = _cli("--quiet", *DYNAMIC_ARGS, "--out", str(tmp_path / "whole"))
-    assert whole.returncode == 0, whole.stderr
+    # The uninterrupted run in this process (a child's start and compiles saved: the one-strip MD kernels
+    # are compiled here already); its results.json is the CLI's. The signal and the resume need real CLIs.
+    taigran.run_scene(DYNAMIC_ARGS[0], DYNAMIC_ARGS[2:], out=tmp_path / "whole")
     cut = tmp_path / "cut"
     rc, _, text = signal_when(DYNAMIC_ARGS, cut, stepping, what="the dynamic pull stepping")
     assert rc == 130, f"exit {rc}: {text}"
