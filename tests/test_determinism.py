@@ -1,9 +1,12 @@
 """Bit-identical results: the same strain batch run twice, and on 1 and on 2 CPU threads.
 
-Taichi fixes its thread count at ``ti.init``, so every run is its own process
-(``python -m taigran.scene strain --threads N``). The per-system numbers in
-results.json are compared bit for bit (``float.hex``, so even -0.0 against 0.0
-would count as a difference), not approximately.
+Taichi fixes its thread count at ``ti.init``, so every thread count is its own process: each
+process runs the three settle modes one after another, each through the CLI's own entry
+(``taigran.scene.main(["strain", "--threads", N, ...])``, as ``python -m taigran.scene`` calls it).
+Three processes (2 threads, 2 threads again, 1 thread) serve the three modes' tests, and the later
+two load the first one's kernels from the kernel cache. The per-system numbers in results.json are
+compared bit for bit (``float.hex``, so even -0.0 against 0.0 would count as a difference), not
+approximately.
 """
 
 from __future__ import annotations
@@ -40,17 +43,42 @@ MODES = {
 }
 
 
-def run_strain(out: Path, threads: int, sets: list[str]) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "taigran.scene", "strain", "--quiet", "--threads", str(threads),
-           "--out", str(out), "--set", *sets, "output.plot=false",
-           "assembly.configs=" + json.dumps(CONFIGS), "protocol.strains=" + json.dumps(STRAINS)]  # fmt: skip
-    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def strain_argv(out: Path, threads: int, mode: str) -> list[str]:
+    return ["strain", "--quiet", "--threads", str(threads), "--out", str(out / mode), "--set", *MODES[mode],
+            "output.plot=false", "assembly.configs=" + json.dumps(CONFIGS),
+            "protocol.strains=" + json.dumps(STRAINS)]  # fmt: skip
 
 
-def finish(p: subprocess.Popen, out: Path) -> dict:
-    stdout, stderr = p.communicate(timeout=300)
-    assert p.returncode == 0, f"exit {p.returncode}\n{stdout}\n{stderr}"
-    return json.loads((out / "results.json").read_text())
+# One process, several CLI runs: each argv through taigran.scene.main, the exit codes printed last.
+RUN_ALL = """
+import json, sys
+from taigran import backend, scene
+try:
+    codes = [scene.main(argv) for argv in json.loads(sys.argv[1])]
+finally:
+    backend.shutdown()
+print(json.dumps(codes))
+sys.exit(max(codes))
+"""
+
+
+def run_modes(out: Path, threads: int) -> dict:
+    """Every mode's strain batch on ``threads`` threads in one process: {mode: results.json}."""
+    argvs = [strain_argv(out, threads, mode) for mode in MODES]
+    p = subprocess.run([sys.executable, "-c", RUN_ALL, json.dumps(argvs)], cwd=ROOT, capture_output=True, text=True,
+                       timeout=600)  # fmt: skip
+    assert p.returncode == 0, f"exit {p.returncode}\n{p.stdout}\n{p.stderr}"
+    assert json.loads(p.stdout.splitlines()[-1]) == [0] * len(MODES)
+    return {mode: json.loads((out / mode / "results.json").read_text()) for mode in MODES}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict:
+    """{run: {mode: results.json}}: two runs on 2 threads and one on 1, one after another (concurrent
+    processes contend for the kernel cache's lock)."""
+    root = tmp_path_factory.mktemp("determinism")
+    plan = [("two_a", 2), ("two_b", 2), ("one", 1)]
+    return {name: run_modes(root / name, threads) for name, threads in plan}
 
 
 def bits(x):
@@ -63,15 +91,13 @@ def bits(x):
 
 
 @pytest.mark.parametrize("mode", list(MODES))
-def test_strain_batch_is_bit_identical_across_runs_and_thread_counts(tmp_path, mode):
-    sets = MODES[mode]
-    # One after another (concurrent processes contend for the kernel cache's lock). Every mode
-    # compares 1 thread against 2; the paper mode also runs the 2-thread batch a second time.
-    plan = [("two_a", 2), ("two_b", 2), ("one", 1)] if mode == "paper" else [("two_a", 2), ("one", 1)]
-    runs = {name: finish(run_strain(tmp_path / name, t, sets), tmp_path / name) for name, t in plan}
-    a, one = runs["two_a"], runs["one"]
+def test_strain_batch_is_bit_identical_across_runs_and_thread_counts(runs, mode):
+    # Every mode compares 1 thread against 2 and the 2-thread batch run a second time.
+    a, one, two_b = runs["two_a"][mode], runs["one"][mode], runs["two_b"][mode]
 
     assert a["scene"]["backend"]["threads"] == 2 and one["scene"]["backend"]["threads"] == 1
+    assert two_b["scene"]["backend"]["threads"] == 2
+    assert a["scene"]["protocol"]["settle"] == mode
     n = len(CONFIGS) * len(STRAINS)
     assert len(a["F"]) == n and len(a["fits"]) == len(CONFIGS)
     assert a["system_config"] == [c for c in CONFIGS for _ in STRAINS]
@@ -80,10 +106,7 @@ def test_strain_batch_is_bit_identical_across_runs_and_thread_counts(tmp_path, m
     if mode == "md":
         assert 0 < sum(a["settled"]) < n, "want some settled and some capped systems"
 
-    others = [(one, "1 thread against 2 threads")]
-    if "two_b" in runs:
-        others.append((runs["two_b"], "run twice on 2 threads"))
-    for other, label in others:
+    for other, label in [(one, "1 thread against 2 threads"), (two_b, "run twice on 2 threads")]:
         for key in PER_SYSTEM:
             assert bits(other[key]) == bits(a[key]), f"{key} differs: {label}"
         for fa, fo in zip(a["fits"], other["fits"], strict=True):
