@@ -32,13 +32,14 @@ DESCRIBES = TIMING | {"checkpoints_written"}
 # Two grains 2,000 D apart: 2 million steps of 8 systems, under a second of stepping (4 checkpoints at 500,000).
 LONG_COLLIDE = ["protocol.gap=2000", "protocol.t_final=2500"]
 CASES = {
-    # MD, the whole run one drive
-    "collide": ("collide", ["protocol.gap=20", "output.checkpoint_every=2000"]),
+    # MD, the whole run one drive. Each case gets 2 to 4 checkpoints: each costs a save and an engine
+    # built again, and a second one is all that resuming from a resumed run needs.
+    "collide": ("collide", ["protocol.gap=20", "output.checkpoint_every=6000"]),
     # MD with settle checks every check_every steps of each system's own count (from the lattice: the rest
     # stage is strain_rest_fire's)
     "strain_md": (
         "strain",
-        ["protocol.strains=[-2e-4,0.0]", "protocol.strain_origin=lattice", "output.checkpoint_every=3000"],
+        ["protocol.strains=[-2e-4,0.0]", "protocol.strain_origin=lattice", "output.checkpoint_every=9000"],
     ),
     # the rest stage (redone on resume: no checkpoint inside it), then FIRE resumed mid-run
     "strain_rest_fire": (
@@ -89,10 +90,13 @@ def test_observers_see_every_step_they_would_without_checkpoints(tmp_path):
     """A checkpoint falls after the chunk's observers, and the resume calls none at that step again:
     a frame writer sees the same steps, none lost, none twice."""
     seen = {"on": [], "off": []}
-    for key, every in (("on", "output.checkpoint_every=1500"), ("off", "output.checkpoint_every=off")):
+    for key, every in (("on", "output.checkpoint_every=4500"), ("off", "output.checkpoint_every=off")):
         watch = Attached(lambda sim, p, key=key: seen[key].append(p.step), 500)
-        taigran.run_scene("collide", ["protocol.gap=20", every], out=tmp_path / key, observers=[watch])
+        record = taigran.run_scene("collide", ["protocol.gap=20", every], out=tmp_path / key, observers=[watch])
+        if key == "on":
+            written = record.checkpoints_written
     assert len(seen["on"]) > 10 and seen["on"] == seen["off"]
+    assert written >= 2  # a checkpoint on an observer's step (4,500 = 9 x 500)
 
 
 def test_a_checkpoint_falls_only_outside_a_stage_a_resume_redoes_or_at_its_start():
@@ -121,6 +125,12 @@ def test_a_checkpoint_falls_only_outside_a_stage_a_resume_redoes_or_at_its_start
 
 # ------------------------------------------------------------------ killed without warning
 def test_a_run_killed_by_sigkill_resumes_from_its_last_checkpoint_to_the_same_bits(tmp_path):
+    # The uninterrupted run first, in a child: its exit writes the kernel cache, which the killed run and
+    # the resumed one (each a process of its own) then load instead of compiling again.
+    whole = subprocess.run([sys.executable, "-m", "taigran.scene", "collide", "--quiet", "--set", *LONG_COLLIDE,
+                            "output.checkpoint_every=off", "output.plot=false", "--out", str(tmp_path / "whole")],
+                           capture_output=True, text=True, env=ENV, cwd=REPO, timeout=300)  # fmt: skip
+    assert whole.returncode == 0, whole.stderr
     out = tmp_path / "killed"
     sets = [*LONG_COLLIDE, "output.checkpoint_every=500000", "output.plot=false"]
     cmd = [sys.executable, "-m", "taigran.scene", "collide", "--quiet", "--set", *sets, "--out", str(out)]
@@ -145,7 +155,6 @@ def test_a_run_killed_by_sigkill_resumes_from_its_last_checkpoint_to_the_same_bi
     assert resumed.returncode == 0, resumed.stderr
     assert not (out / runner.CHECKPOINT).exists()
     assert json.loads((out / "results.json").read_text())["checkpoints_written"] > state["checkpoints_written"]
-    _run("collide", [*LONG_COLLIDE, "output.checkpoint_every=off"], tmp_path / "whole")
     assert _physics(out) == _physics(tmp_path / "whole")
 
 
