@@ -20,6 +20,9 @@ from taigran.physics.timestep import TimeStepWarning
 from taigran.protocols.strain import F32_TOLS, F64_TOLS
 
 STRAINS = "protocol.strains=[-3e-4,-1e-4,0]"
+# The in-process strain runs: two strains each, so they share one batch shape (2 systems x 15 grains) and
+# with it the kernels compiled for it (each new shape compiles the whole set again).
+TWO = [-5e-4, 0.0]
 # From the lattice: the rest-length FIRE stage is not what these runs are about (fewer kernels to compile).
 LATTICE = "protocol.strain_origin=lattice"
 
@@ -74,6 +77,7 @@ def test_dt_past_the_limit_is_caught_while_settling_at_the_first_check():
         "integrator.dt": 0.05,
         "integrator.dt_check": "off",
         "protocol.t_final": 50.0,
+        "protocol.strains": TWO,
         "protocol.strain_origin": "lattice",
     }
     with pytest.raises(SimulationDiverged) as err:
@@ -84,21 +88,21 @@ def test_dt_past_the_limit_is_caught_while_settling_at_the_first_check():
 
 
 def test_dt_past_the_limit_exits_3_with_nulls(tmp_path):
+    # In f32, as the first child's strain run: this child finds most of its kernels in the cache that one
+    # wrote (the same scene, fields made in the same order); the exit is the same in f64 (tests/test_robust.py).
     out = tmp_path / "dt05"
-    p = _cli("strain", "--quiet", "--out", str(out), "--set", "integrator.dt=0.05", "integrator.dt_check=off",
-             "protocol.t_final=50", STRAINS, LATTICE)  # fmt: skip
+    p = _cli("strain", "--quiet", "--precision", "f32", "--out", str(out), "--set", "integrator.dt=0.05",
+             "integrator.dt_check=off", "protocol.t_final=50", STRAINS, LATTICE)  # fmt: skip
     assert p.returncode == 3 and "diverged" in p.stderr and "Traceback" not in p.stderr
     data = json.loads((out / "results.json").read_text())
     assert data["status"] == ["diverged"] * 3 and data["F"] == [None] * 3 and data["Y1"] is None
 
 
 def test_a_healthy_settle_never_trips_the_energy_checks():
-    scene = load_scene(
-        "strain", {"protocol.strains": [-5e-4, -1e-4, 0.0], "integrator.dt": 0.025, "protocol.strain_origin": "lattice"}
-    )
+    scene = load_scene("strain", {"protocol.strains": TWO, "integrator.dt": 0.025, "protocol.strain_origin": "lattice"})
     with pytest.warns(TimeStepWarning):  # omega dt = 0.25: coarse but below Gear-5's limit, 0.26
         rec = taigran.run_scene(scene, write=False)
-    assert rec.result.status == ["settled"] * 3
+    assert rec.result.status == ["settled"] * 2
 
 
 # ------------------------------------------------------------------ the step a divergence names
@@ -138,7 +142,7 @@ def test_the_energy_guard_names_the_check_that_first_saw_it_whatever_the_chunks(
 
 
 def test_the_settle_check_names_the_same_steps_in_one_chunk_or_many():
-    scene = load_scene("strain", {"integrator.dt": 0.05, "integrator.dt_check": "off"})
+    scene = load_scene("strain", {"integrator.dt": 0.05, "integrator.dt_check": "off", "protocol.strains": TWO})
     from taigran.protocols.settle import make_engine, strain_systems
 
     _, specs = strain_systems(scene)
@@ -151,7 +155,8 @@ def test_the_settle_check_names_the_same_steps_in_one_chunk_or_many():
         sysv = sim.st.get_sys()
         assert np.all(sysv[:, SYS["status"]] == DIVERGED) and np.all(sysv[:, SYS["fail_reason"]] == ENERGY_RISE)
         fails.append(sysv[:, SYS["fail_step"]].tolist())
-    assert fails[0] == fails[1] and all(s % 30 == 0 for s in fails[0])
+        del sim  # its fields go back to the pool: the next engine runs the kernels compiled for them
+    assert len(fails[0]) == 2 and fails[0] == fails[1] and all(s % 30 == 0 for s in fails[0])
 
 
 # ------------------------------------------------------------------ hints
@@ -168,11 +173,11 @@ def test_an_overdamped_contact_gets_its_relaxation_time_not_pi_over_omega_inf():
 
 
 def test_an_engine_divergence_with_an_overdamped_model_says_so():
-    ring = [[0.97 * np.cos(a), 0.97 * np.sin(a)] for a in np.arange(6) * np.pi / 3]
-    vel = np.zeros((7, 2))
-    vel[0, 0] = 8.0  # thrown at the ring: deep inside a neighbour within a step
-    spec = SystemSpec(np.array([[0.0, 0.0], *ring]), np.full(7, A, np.int32), Model(k_v=100.0), velocities=vel,
-                      hold=np.array([0] + [2] * 6, np.int32))  # fmt: skip
+    # One grain thrown at a clamped one: deep inside it within a step. Two grains, as the clamped pair
+    # below (the same shape and model choices, binding and dashpot on: the kernels compiled once for both).
+    vel = np.array([[8.0, 0.0], [0.0, 0.0]])
+    spec = SystemSpec(np.array([[0.0, 0.0], [0.97, 0.0]]), np.array([A, A]), Model(k_v=100.0), velocities=vel,
+                      hold=np.array([0, 2], np.int32))  # fmt: skip
     sim = Simulation([spec], dt=0.1, dt_check="off", energy_guard=None)
     with pytest.raises(SimulationDiverged) as err:
         sim.advance(300, taigran.SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=1))
@@ -218,7 +223,7 @@ def test_protocol_steps_below_check_every_are_checked_at_the_end():
     # its scale) while every number stays finite; only the check at the last step sees it.
     over = {
         "protocol.steps": 50,
-        "protocol.strains": [-5e-4, 0.0],
+        "protocol.strains": TWO,
         "integrator.dt": 0.1,
         "integrator.dt_check": "off",
         "protocol.strain_origin": "lattice",
@@ -234,12 +239,14 @@ def test_the_settle_energy_check_is_set_from_the_scene_named_in_its_message_and_
         "integrator.dt": 0.05,
         "integrator.dt_check": "off",
         "protocol.t_final": 50.0,
-        "protocol.strains": [-1e-4, 0.0],
+        "protocol.strains": TWO,
         "protocol.strain_origin": "lattice",
     }
     with pytest.raises(SimulationDiverged) as err:  # the default: 1000 eps
         taigran.run_scene("strain", over, write=False)
-    assert "protocol.energy_rise" in str(err.value) and "allowed: 2.22e-13" in str(err.value)
+    msg = str(err.value)
+    del err  # its traceback holds the engine: its fields go back to the pool for the runs below (no recompile)
+    assert "protocol.energy_rise" in msg and "allowed: 2.22e-13" in msg
     # Gear-5 at omega dt = 0.5 rises by 5.6e-3 to 8.8e-3 of the scale: a looser check, or none, lets it run on
     for rise in (0.05, "off"):
         rec = taigran.run_scene("strain", {**over, "protocol.energy_rise": rise}, write=False)
