@@ -20,15 +20,25 @@ def _strict_json(path):
     return json.loads(path.read_text(), parse_constant=refuse)
 
 
+# Every strain run of this file is one batch shape: 2 configurations x 2 strains from the lattice (15 grains,
+# no rest-length stage), so the in-process runs share their kernels and each child after the first starts
+# from the kernel cache the one before wrote at its exit.
+STRIPS = [
+    "protocol.strains=[-2e-4,0]",
+    "protocol.strain_origin=lattice",
+    'assembly.configs=["000 00 000 00 000 00","000 10 100 10 000 00"]',
+]
+
+
 def test_unstable_time_step_exits_3_with_the_engine_message_and_writes_no_nan(tmp_path):
     out = tmp_path / "unstable"
     # dt_check = "warn": past the advisor (which refuses this step, tested below) to the engine's own catch.
     p = _cli("strain", "--quiet", "--out", str(out), "--set", "integrator.dt=0.5", "integrator.dt_check=warn",
-             "protocol.t_final=200", "protocol.window=lattice")  # fmt: skip
+             "protocol.t_final=200", *STRIPS)  # fmt: skip
     assert p.returncode == 3 and "taigran: warning: dt = 0.5" in p.stderr
     assert "diverged" in p.stderr and "contact time" in p.stderr and "Traceback" not in p.stderr
     data = _strict_json(out / "results.json")  # no NaN / Infinity tokens
-    assert data["status"] == ["diverged"] * 6 and data["F"] == [None] * 6 and data["Y1"] is None
+    assert data["status"] == ["diverged"] * 4 and data["F"] == [None] * 4 and data["Y1"] is None
     csv = (out / "f_of_l.csv").read_text().lower()
     assert "nan" not in csv and "inf" not in csv
 
@@ -55,7 +65,7 @@ def test_api_raises_after_writing_what_finished(tmp_path):
     try:
         taigran.run_scene(
             "strain",
-            {"integrator.dt": 0.5, "integrator.dt_check": "off", "protocol.t_final": 200.0},
+            ["integrator.dt=0.5", "integrator.dt_check=off", "protocol.t_final=200.0", *STRIPS],
             out=tmp_path / "r",
         )
     except taigran.SimulationDiverged as exc:
@@ -75,9 +85,7 @@ def test_a_killed_sweep_resumes_to_the_same_results(tmp_path):
         "protocol.settle=paper",
         "protocol.t_paper=150",
         "protocol.chunk_steps=2000",
-        "protocol.strains=[-2e-4,0]",
-        "protocol.strain_origin=lattice",  # the rest-length stage is not what this is about
-        'assembly.configs=["000 00 000 00 000 00","000 10 100 10 000 00"]',
+        *STRIPS,  # from the lattice: the rest-length stage is not what this is about
     ]
     out = tmp_path / "killed"
     proc = subprocess.Popen(
