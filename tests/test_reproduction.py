@@ -12,17 +12,28 @@ from taigran.lattice import Lattice
 from taigran.protocols import fill_series
 
 QUICK = {"protocol.t_paper": 0.5, "protocol.strains": [-4e-4, 0.0]}
+PAPER_SIX = taigran.load_scene("table1").protocol.configs
 # The report's runs, small: every scene at t = 5 (the paper mode's F series long enough for its interval), one
-# k1/k2 ratio (1000: the paper's model in both readings), the ten single-interstitial placements (degeneracy;
-# they join table1's and the sweeps' configurations too, as --set applies to every scene).
-REPORT_SET = {"protocol.t_paper": 5.0, "protocol.k_ratios": [1000.0], "protocol.n_interstitial": [1]}
+# k1/k2 ratio (1000: the paper's model in both readings), and in every scene the same 16 configurations (--set
+# applies to every scene): Table 1's six and the ten single-interstitial placements (degeneracy), no fill
+# series. One batch shape for all six runs (16 x 7 strains, 16 for the rest stage) instead of three of each.
+REPORT_SET = {
+    "protocol.t_paper": 5.0,
+    "protocol.k_ratios": [1000.0],
+    "protocol.configs": PAPER_SIX,
+    "protocol.series": "",
+    "protocol.n_interstitial": [1],
+}
+# Table 1 in the lattice window at t = 0.5, with the same ten placements: 16 configurations x 3 strains, the
+# batch shape of the report's contact window run alone (test_branches_...), so the two share their kernels.
+TABLE1_SET = {"protocol.t_paper": 0.5, "protocol.n_interstitial": [1]}
 
 
 @pytest.fixture(scope="module")
 def table1(tmp_path_factory):
-    """Table 1 in the lattice window at t = 0.5, written out: several tests read it (one compile of its batch)."""
+    """Table 1 (and the ten placements) in the lattice window at t = 0.5, written out: several tests read it."""
     out = tmp_path_factory.mktemp("table1")
-    return taigran.run_scene("table1", {"protocol.t_paper": 0.5}, out=out), out
+    return taigran.run_scene("table1", TABLE1_SET, out=out), out
 
 
 @pytest.fixture(scope="module")
@@ -55,14 +66,16 @@ def test_table1_rows_carry_both_modes(table1):
     rec, tmp_path = table1
     data = json.loads((tmp_path / "results.json").read_text())
     rows = data["rows"]
-    assert [r["config"] for r in rows] == rec.scene.protocol.configs and len(rows) == 6
+    # the listed configurations first, in their order, then the placements of n_interstitial
+    assert rec.scene.protocol.configs == PAPER_SIX and len(rows) == 6 + 10
+    assert [r["config"] for r in rows[:6]] == PAPER_SIX and len({r["config"] for r in rows}) == 16
     # C from the configuration: the paper's C = 0.2 label for 000 10 011 10 000 00 is 4/15
-    assert [round(r["C"], 4) for r in rows] == [0.0, 0.2, 0.2667, 0.2, 0.4, 0.6]
+    assert [round(r["C"], 4) for r in rows] == [0.0, 0.2, 0.2667, 0.2, 0.4, 0.6] + [0.0667] * 10
     for r in rows:
         assert math.isfinite(r["Y1"]) and math.isfinite(r["Y1_paper"])
         assert r["settled"] is True and r["settled_paper"] is False  # t = 0.5 is far from settled
     assert (tmp_path / "y1_vs_c.png").stat().st_size > 5000
-    assert (tmp_path / "rows.csv").read_text().count("\n") == 7
+    assert (tmp_path / "rows.csv").read_text().count("\n") == 17
 
 
 def test_sweep_c_has_one_series_per_ratio():
@@ -82,12 +95,17 @@ def test_sweep_k_spans_four_decades():
     assert len(ratios) >= 10 and min(ratios) == 1.0 and max(ratios) == 1e4
 
 
-def test_degeneracy_enumerates_every_placement():
-    r = taigran.run_scene(
-        "degeneracy", {**QUICK, "protocol.n_interstitial": [1], "protocol.modes": ["settled"]}, write=False
-    ).result
-    assert len(r.rows) == 10 and len({row["config"] for row in r.rows}) == 10
-    assert all(row["C"] == pytest.approx(1 / 15) for row in r.rows)
+def test_degeneracy_enumerates_every_placement(report):
+    from taigran.protocols.reproduce import reproduction_variants
+
+    scene = taigran.load_scene("degeneracy", {"protocol.n_interstitial": [1]})
+    placements = [v.config for v in reproduction_variants(scene)]
+    assert len(placements) == 10 and len(set(placements)) == 10
+    # the report's degeneracy run (the degeneracy scene, n_interstitial = [1] and Table 1's six added): a row
+    # for each placement, each at C = 1/15, after the six listed configurations
+    rows = report_rows(report, "degeneracy")
+    assert [r["config"] for r in rows] == PAPER_SIX + placements
+    assert all(row["C"] == pytest.approx(1 / 15) for row in rows[6:])
     assert taigran.load_scene("degeneracy").protocol.n_interstitial == [3]  # 120 configurations at C = 0.2
 
 
@@ -116,13 +134,13 @@ def test_report_writes_the_document(report):
         for r, line in zip(rows, table[2:], strict=True):
             assert line.startswith(f"| `{r['config']}` | {r['C']:.3f} | {r['L_star_relative']:.3g} | "), line
             assert f"| {r[f'Y1_{w}']:.4g}" in line
-    assert "10 configurations at C = 0.067." in text
+    assert "16 configurations at C = 0.000, 0.067, 0.200, 0.267, 0.400, 0.600." in text
 
 
 def test_the_k1_reading_of_the_ratio_holds_k2_and_at_1000_is_the_papers_model_bit_for_bit(table1):
     paper = table1[0].result
     read_k1 = taigran.run_scene(
-        "table1", {"protocol.t_paper": 0.5, "protocol.k_ratios": [1000.0], "protocol.ratio_reading": "k1"}, write=False
+        "table1", {**TABLE1_SET, "protocol.k_ratios": [1000.0], "protocol.ratio_reading": "k1"}, write=False
     ).result
     assert read_k1.ratio_reading == "k1" and paper.ratio_reading == "k2"
     for a, b in zip(paper.rows, read_k1.rows, strict=True):
