@@ -53,7 +53,7 @@ def _instances(kernels) -> int:
     return sum(len(k._primal.compiled_kernels) for k in kernels)
 
 
-def test_reading_and_restoring_an_engine_compiles_two_transfer_kernels_and_no_per_field_one():
+def test_reading_and_restoring_an_engine_and_its_fire_compile_no_per_field_transfer_kernel():
     """Every transfer between NumPy and a State (load, checkpoint, restore, positions, forces, diagnostics) goes
     through State._put and State._get: a new shape compiles those two, not a to_numpy / from_numpy per field."""
     from taichi import _kernels
@@ -80,6 +80,19 @@ def test_reading_and_restoring_an_engine_compiles_two_transfer_kernels_and_no_pe
         "r": np.float64, "steps": np.int64, "status": np.int32, "settle_step": np.int64, "fail_step": np.int64,
         "fail_grain": np.int32, "fail_reason": np.int32, "max_steps": np.int64, "e_min": np.float64,
         "e_fail": np.float64,
+    }  # fmt: skip
+    # FIRE's own state goes the same way: its checkpoint continues to the same bits
+    fire = Fire(sim, dt_start=1e-2, dt_max=contact_time(Model()) / 10, force_tol=1e-30)
+    fire.advance(30)
+    saved = fire.checkpoint()
+    fire.advance(30)
+    after = (sim.positions(), fire.iterations)
+    fire.restore(saved)
+    fire.advance(30)
+    assert np.array_equal(sim.positions(), after[0]) and np.array_equal(fire.iterations, after[1])
+    assert {k: v.dtype for k, v in saved.items() if k.startswith("fire_")} == {
+        "fire_v": np.float64, "fire_fdt": np.float64, "fire_alpha": np.float64, "fire_n_pos": np.int32,
+        "fire_iters": np.int64, "fire_done": np.int32,
     }  # fmt: skip
     assert _instances(per_field) == fields_before, "a per-field transfer kernel compiled"
     assert _instances([State._put, State._get]) - state_before <= 2  # none where a pooled State of this shape ran

@@ -86,7 +86,7 @@ class FireFields:
     def __init__(self, n_systems: int, n_grains: int):
         real = backend.real()
         B, N = n_systems, n_grains
-        self.B, self.N = B, N
+        self.B, self.N, self.real = B, N, real
         # 8-byte fields first (see engine.state.State: Taichi's Vulkan field layout)
         self.v = ti.Vector.field(2, real, shape=(B, N))
         self.fdt = ti.field(real, shape=B)
@@ -124,11 +124,41 @@ def _fire_init(fs: ti.template(), dt_start: float):
         fs.done[b] = 0
 
 
+# The FIRE state's transfers: one kernel each way (a to_numpy / from_numpy per field would compile one kernel
+# per field and shape); the velocities behind a runtime row count, 0 where only the counters are read.
 @ti.kernel
-def _fire_state(fs: ti.template(), out: ti.types.ndarray()):
+def _fire_get(fs: ti.template(), v_rows: ti.i32, v: ti.types.ndarray(), reals: ti.types.ndarray(),
+              ints: ti.types.ndarray()):  # fmt: skip
+    for b, i in ti.ndrange(v_rows, fs.N):
+        for d in ti.static(range(2)):
+            v[b, i, d] = fs.v[b, i][d]
     for b in range(fs.B):
-        out[b, 0] = fs.iters[b]
-        out[b, 1] = fs.done[b]
+        reals[b, 0] = fs.fdt[b]
+        reals[b, 1] = fs.alpha[b]
+        ints[b, 0] = fs.iters[b]
+        ints[b, 1] = fs.done[b]
+        ints[b, 2] = fs.n_pos[b]
+
+
+@ti.kernel
+def _fire_put(fs: ti.template(), v: ti.types.ndarray(), reals: ti.types.ndarray(), ints: ti.types.ndarray()):
+    for b, i in ti.ndrange(fs.B, fs.N):
+        fs.v[b, i] = ti.Vector([v[b, i, 0], v[b, i, 1]])
+    for b in range(fs.B):
+        fs.fdt[b] = reals[b, 0]
+        fs.alpha[b] = reals[b, 1]
+        fs.iters[b] = ints[b, 0]
+        fs.done[b] = ti.cast(ints[b, 1], ti.i32)
+        fs.n_pos[b] = ti.cast(ints[b, 2], ti.i32)
+
+
+def _fire_read(fs: FireFields, velocities: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(v (B, N, 2) or a stand-in, [fdt, alpha] (B, 2), [iters, done, n_pos] (B, 3) int64)."""
+    real = np.float64 if fs.real == ti.f64 else np.float32
+    v = np.zeros((fs.B, fs.N, 2) if velocities else (1, 1, 1), real)
+    reals, ints = np.zeros((fs.B, 2), real), np.zeros((fs.B, 3), np.int64)
+    _fire_get(fs, fs.B if velocities else 0, v, reals, ints)
+    return v, reals, ints
 
 
 @ti.func
@@ -256,29 +286,43 @@ class Fire(FireStepping):
     def _init(self, dt_start: float) -> None:
         _fire_init(self.fs, float(dt_start))
 
-    # The evolving FIRE state: everything else (mix, shrink, part) is rebuilt within an iteration.
-    _FIRE_FIELDS = ("v", "fdt", "alpha", "n_pos", "iters", "done")
+    # The evolving FIRE state (everything else, mix, shrink, part, is rebuilt within an iteration): checkpoint
+    # names, and where each is in _fire_read's arrays.
+    _FIRE_FIELDS = {"v": ("v", None), "fdt": ("reals", 0), "alpha": ("reals", 1), "n_pos": ("ints", 2),
+                    "iters": ("ints", 0), "done": ("ints", 1)}  # fmt: skip
+    _FIRE_INT32 = ("n_pos", "done")
 
     def checkpoint(self) -> dict[str, np.ndarray]:
-        return {**self.sim.checkpoint(), **{f"fire_{k}": getattr(self, k).to_numpy() for k in self._FIRE_FIELDS}}
+        v, reals, ints = _fire_read(self.fs, velocities=True)
+        parts = {"v": v, "reals": reals, "ints": ints}
+        out = {}
+        for k, (part, col) in self._FIRE_FIELDS.items():
+            value = parts[part] if col is None else parts[part][:, col].copy()
+            out[f"fire_{k}"] = value.astype(np.int32) if k in self._FIRE_INT32 else value
+        return {**self.sim.checkpoint(), **out}
 
     def restore(self, state: dict[str, np.ndarray]) -> None:
         missing = [f"fire_{k}" for k in self._FIRE_FIELDS if f"fire_{k}" not in state]
         if missing:
             raise InputError("checkpoint", ", ".join(missing), "a checkpoint written during a FIRE settle")
-        for k in self._FIRE_FIELDS:
-            field_ = getattr(self, k)
-            now = field_.to_numpy()
+        v, reals, ints = _fire_read(self.fs, velocities=True)
+        parts = {"v": v, "reals": reals, "ints": ints}
+        for k, (part, col) in self._FIRE_FIELDS.items():
             value = np.asarray(state[f"fire_{k}"])
-            if value.shape != now.shape:
-                raise InputError("checkpoint", f"fire_{k}", f"the shape of this batch ({now.shape})")
-            field_.from_numpy(value.astype(now.dtype))
+            want = parts[part].shape if col is None else (self.sim.B,)
+            if value.shape != want:
+                raise InputError("checkpoint", f"fire_{k}", f"the shape of this batch ({want})")
+            if col is None:
+                parts[part][...] = value.astype(parts[part].dtype)
+            else:
+                kind = np.int32 if k in self._FIRE_INT32 else parts[part].dtype
+                parts[part][:, col] = value.astype(kind)
+        _fire_put(self.fs, v, reals, ints)
         self.sim.restore(state)
 
     def _state(self) -> np.ndarray:
-        out = np.zeros((self.sim.B, 2), np.int64)
-        _fire_state(self.fs, out)
-        return out
+        """Per system: iterations, converged (int64, (B, 2))."""
+        return _fire_read(self.fs, velocities=False)[2][:, :2].copy()
 
     @property
     def converged(self) -> np.ndarray:
