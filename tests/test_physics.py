@@ -64,26 +64,29 @@ def test_k_table_is_symmetric_and_selective():
     assert Model(k_EE=0.0).k_table()[E, E] == 0.0
 
 
+# The two-grain systems here are one shape (1 system of 2 grains) and, but for Verlet's orbit, one set of compile-time
+# choices (Gear-5, binding on, no dashpot): the pair tests' grains never touch, so their models leave the dashpot out.
 def _pair_sim(types, distance, model):
     x = np.array([[0.0, 0.0], [distance, 0.0]])
     return Simulation([SystemSpec(x, np.array(types), model)], dt=1e-3)
 
 
 def test_zero_k_pair_feels_no_binding():
-    model = Model(k1=1e-2, k2=0.0)
+    model = Model(k1=1e-2, k2=0.0, k_v=0.0)
     assert np.all(_pair_sim([I, I], 2.0, model).forces() == 0.0)  # k_II = 0
     f = _pair_sim([A, I], 2.0, model).forces()[0]
     np.testing.assert_allclose(f, [[1e-2 / 4, 0.0], [-1e-2 / 4, 0.0]], rtol=1e-14)
 
 
 def test_b_multiplies_binding():
-    model = Model(k1=1e-2, b=(2, 1, 3))
+    model = Model(k1=1e-2, b=(2, 1, 3), k_v=0.0)
     f = _pair_sim([A, I], 2.0, model).forces()[0]
     np.testing.assert_allclose(f[0], [6 * 1e-2 / 4, 0.0], rtol=1e-14)
 
 
 # --------------------------------------------------------- many-grain systems
-def _random_cluster(n=14, seed=1, k_v=0.5, k1=1e-2, spread=2.6):
+# 15 grains, the paper's strip's size: the clusters alone and the strip alone (the batching test) are one shape.
+def _random_cluster(n=15, seed=1, k_v=0.5, k1=1e-2, spread=2.6):
     rng = np.random.default_rng(seed)
     pts = []
     while len(pts) < n:
@@ -159,13 +162,16 @@ def test_pascal_matrix_and_gear_coefficients():
 
 def test_gear_predictor_is_the_pascal_matrix():
     rng = np.random.default_rng(3)
-    spec = SystemSpec(np.array([[0.0, 0.0]]), np.array([A]), Model(k1=0.0, k2=0.0))
+    # Two I grains 100 D apart with k_II = 0 (the orbits' model and shape): neither feels a force
+    model = Model(k1=1.0, k2=0.0, k_v=0.0)
+    spec = SystemSpec(np.array([[0.0, 0.0], [100.0, 0.0]]), np.array([I, I]), model)
     sim = Simulation([spec], dt=1e-3, energy_guard=None)  # the random state below has energy from nowhere
-    r = rng.normal(size=(6, 1, 1, 2))
+    r = rng.normal(size=(6, 1, 2, 2))
+    r[0, 0, 1, 0] += 100.0  # the grains stay apart
     sim.st.r.from_numpy(r)
-    sim.advance(1)  # a lone grain feels no force: the corrector moves r_n by -c_n r_2^p
+    sim.advance(1)  # a grain that feels no force: the corrector moves r_n by -c_n r_2^p
     pred = np.einsum("nm,mbid->nbid", gear5.pascal_matrix(), r)
-    c = np.array(gear5.corrector(True))  # the model has the paper's dashpot
+    c = np.array(gear5.corrector(False))  # the model has no dashpot
     expect = pred - c[:, None, None, None] * pred[2]
     np.testing.assert_allclose(sim.derivatives(), expect, rtol=1e-13, atol=1e-14)
 
@@ -247,17 +253,21 @@ def test_system_in_a_batch_gives_the_same_bits_as_alone():
 
 
 def test_results_are_bit_identical_across_runs():
-    a = Simulation([_random_cluster()], dt=1e-3)
-    b = Simulation([_random_cluster()], dt=1e-3)
-    a.advance(3000)
-    b.advance(3000)
-    assert np.array_equal(a.derivatives(), b.derivatives())
+    # one engine after the other (a second one alive at once would compile every kernel again for its State)
+    runs = []
+    for _ in range(2):
+        sim = Simulation([_random_cluster()], dt=1e-3)
+        sim.advance(3000)
+        runs.append(sim.derivatives())
+        del sim
+    assert np.array_equal(runs[0], runs[1])
 
 
 def test_time_step_is_per_system():
     spec = _random_cluster()
-    sim = Simulation([spec, spec], dt=[1e-3, 2e-3])
+    # four systems: the batching test's shape
+    sim = Simulation([spec] * 4, dt=[1e-3, 2e-3, 5e-4, 1e-3])
     sim.advance(100)
     d = sim.diagnostics()
-    assert d.time.tolist() == pytest.approx([0.1, 0.2])
+    assert d.time.tolist() == pytest.approx([0.1, 0.2, 0.05, 0.1])
     assert math.isclose(sim.dts[1], 2e-3)
