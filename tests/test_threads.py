@@ -140,4 +140,9 @@ def test_systems_beyond_the_threads_layouts_size_keep_the_fields_loop(monkeypatc
     with pytest.raises(InputError):
         ThreadSimulation(big)
     monkeypatch.setattr(select.backend, "actual_arch", lambda: "cuda")
-    assert make_engine(big, dt=1e-3).layout == "batched"
+    # make_engine hands them to Simulation, which runs systems of more than registers.MAX_GRAINS grains in the
+    # fields loop (tests/test_small.py); not built here: a 1 x 256 shape's kernels of its own, seconds to compile
+    built = []
+    monkeypatch.setattr(select, "Simulation", lambda specs, **kw: built.append((len(specs), specs[0].n)) or "fields")
+    assert make_engine(big, dt=1e-3) == "fields"
+    assert built == [(1, THREADS_MAX + 1)]
