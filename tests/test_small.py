@@ -86,8 +86,12 @@ def test_divergence_is_caught_at_the_same_step_and_grain():
     _same(recs)
 
 
-def test_larger_systems_use_the_general_loop_and_cannot_be_forced_into_registers():
+def test_larger_systems_use_the_general_loop_and_cannot_be_forced_into_registers(monkeypatch):
     spec = _cluster(small.MAX_GRAINS + 1, 3, Model())
-    assert not Simulation([spec]).registers
+    # the layout is chosen before the set-up's kernels run: skip them (a 1 x 21 shape's kernels, seconds to compile)
+    monkeypatch.setattr(Simulation, "_start", lambda self, energy_guard: None)
+    sim = Simulation([spec])
+    assert not sim.registers and sim.layout == "batched" and sim.kernel == ""
+    del sim
     with pytest.raises(InputError):
         Simulation([spec], registers=True)
