@@ -136,10 +136,12 @@ def test_divergence_is_caught_at_the_same_step_and_grain_and_spares_the_other_la
     _same(recs)
 
 
-def test_the_event_step_is_refused():
+def test_the_event_step_is_refused(monkeypatch):
     with pytest.raises(InputError, match="lanes kernel is a CPU kernel"):
         Simulation(_strips(2), dt=1e-3, scheme="verlet", events=True, kernel="lanes")
-    # left to choose, a batch with the event step gets the register loop, which has it
+    # left to choose, a batch with the event step gets the register loop, which has it (the kernel is chosen
+    # before the set-up's kernels run: skipped, they would compile for the event step's choices)
+    monkeypatch.setattr(Simulation, "_start", lambda self, energy_guard: None)
     assert Simulation(_strips(WIDE), dt=1e-3, scheme="verlet", events=True).kernel == "registers"
 
 
@@ -151,9 +153,12 @@ def test_small_batches_take_narrow_groups():
     assert lanes.spread(8, 4) >= lanes.spread(64, 8) >= lanes.spread(4096, 8) >= 1
 
 
-def test_a_batch_gets_the_kernel_measured_fastest_for_its_size():
+def test_a_batch_gets_the_kernel_measured_fastest_for_its_size(monkeypatch):
     """lanes from lanes.NARROW systems a thread, pairs below, the register loop with the event step;
     results name the layout and kernel that ran."""
+    # the layout and kernel are chosen before the set-up's kernels run: skipped (the pairs and fields set-up
+    # would compile for the narrow shape)
+    monkeypatch.setattr(Simulation, "_start", lambda self, energy_guard: None)
     t = backend.cpu_threads()
     assert auto_kernel(1) == "pairs" and auto_kernel(lanes.NARROW * t - 1) == "pairs"
     assert auto_kernel(lanes.NARROW * t) == "lanes" and auto_kernel(4096) == "lanes"
