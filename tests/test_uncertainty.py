@@ -1,6 +1,7 @@
 """Issue 12: time averages with a batch-means error, Eq. 15 with an interval, and the end-force sampler."""
 
 import dataclasses
+import gc
 import json
 
 import numpy as np
@@ -151,36 +152,40 @@ def _strip():
     return scene, specs
 
 
-def _sampled(max_steps: int, **drive_kw):
+def _sampled(max_steps: int, sample: bool = True, **drive_kw):
+    """The run's final positions and end force (F = (f_left - f_right) / 2), and its sampler. The engine
+    is dropped before returning: the next engine of this shape then takes its fields and compiled kernels
+    (engine.state.acquire_state) instead of compiling its own (seconds on a cold cache)."""
     scene, specs = _strip()
     sim = settle.make_engine(scene, specs, scene.protocol.paper_dt)
-    sampler = EndForceSampler(max_steps, interval=50, fraction=0.2)
-    drive(sim, max_steps, None, [sampler.attached()], raise_on_diverge=False, **drive_kw)
-    return sim, sampler
+    sampler = EndForceSampler(max_steps, interval=50, fraction=0.2) if sample else None
+    drive(sim, max_steps, None, [sampler.attached()] if sample else None, raise_on_diverge=False, **drive_kw)
+    d = sim.diagnostics()
+    final = sim.positions(), (d.f_left - d.f_right) / 2
+    del sim, d
+    gc.collect()
+    return final, sampler
 
 
 def test_sampler_records_at_exact_steps_whatever_the_chunking():
     max_steps = 1000
-    ref_sim, ref = _sampled(max_steps)
+    (ref_x, ref_F), ref = _sampled(max_steps)
     expected = np.arange(800, 1001, 50)
     assert ref.B == 2
     for b in range(2):
         np.testing.assert_array_equal(ref.steps(b), expected)
         assert np.all(np.isfinite(ref.F(b)))
     # the last sample is the final state's F, as settle._measure computes it
-    d = ref_sim.diagnostics()
-    np.testing.assert_array_equal([ref.F(b)[-1] for b in range(2)], (d.f_left - d.f_right) / 2)
+    np.testing.assert_array_equal([ref.F(b)[-1] for b in range(2)], ref_F)
     for kw in ({"chunk": 7}, {"target_seconds": 1e-5}, {"chunk": 333}):
         _, other = _sampled(max_steps, **kw)
         for b in range(2):
             np.testing.assert_array_equal(other.steps(b), ref.steps(b))
             np.testing.assert_array_equal(other.f_left(b), ref.f_left(b))
             np.testing.assert_array_equal(other.f_right(b), ref.f_right(b))
-    # sampling does not perturb the run
-    scene, specs = _strip()
-    bare = settle.make_engine(scene, specs, scene.protocol.paper_dt)
-    drive(bare, max_steps, None, None, raise_on_diverge=False)
-    np.testing.assert_array_equal(bare.positions(), ref_sim.positions())
+    # sampling does not perturb the run: the same 1000 steps with no observer
+    (bare_x, _), _ = _sampled(max_steps, sample=False)
+    np.testing.assert_array_equal(bare_x, ref_x)
     stats = ref.stats(5)
     assert all(s is not None and s.n == 5 for s in stats)
     assert json.dumps(ref.to_dict())
