@@ -161,4 +161,5 @@ def test_divergence_is_caught_at_the_same_step_and_grain(way):
 
 def test_the_event_aware_step_is_refused():
     with pytest.raises(InputError, match="integrator.events"):
-        Simulation([_strip(-3e-4)], dt=1e-3, scheme="verlet", events=True, kernel="pairs")
+        # the other tests' shape (3 systems of 20 grains): no transfer kernels of its own before the refusal
+        Simulation([_strip(-3e-4, columns=8)] * 3, dt=1e-3, scheme="verlet", events=True, kernel="pairs")
