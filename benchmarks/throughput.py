@@ -301,6 +301,11 @@ def skips(quick: bool, keep: dict, target_s, rounds, log) -> list[dict]:
     if quick:
         cases = cases[:1]
     for B in (1,) if quick else (1, 256):
+        if quick:
+            # the dashpot case's "off" engine has the kept Gear-5 engine's shape and compile-time choices:
+            # it takes that engine's fields and kernels once it is gone (engine.state.acquire_state), and
+            # stands in for it in the energy-guard toggle below; a full run keeps it, as before
+            keep.pop(("gear5", B), None)
         for label, on_model, off_model, cfg, note in cases:
             on, _ = make_sim(strip_specs(B, cfg, on_model))
             off, _ = make_sim(strip_specs(B, cfg, off_model))
@@ -319,7 +324,10 @@ def skips(quick: bool, keep: dict, target_s, rounds, log) -> list[dict]:
                 f"system-steps/s  -> x{row['speedup']:.2f}"
             )
         # the energy guard, toggled on one simulation
-        sim = keep[("gear5", B)] if ("gear5", B) in keep else make_sim(strip_specs(B))[0]
+        if quick:
+            sim = off
+        else:
+            sim = keep[("gear5", B)] if ("gear5", B) in keep else make_sim(strip_specs(B))[0]
 
         def guarded(n, sim=sim, guard=0.05):
             sim.energy_guard = guard
@@ -347,6 +355,10 @@ def skips(quick: bool, keep: dict, target_s, rounds, log) -> list[dict]:
     # observers: drive() over the strain scene's 6-system batch (fixed steps, no settling)
     scene = taigran.load_scene("strain")
     _, specs = strain_systems(scene)
+    if quick:
+        # one system of the batch: the shape and kernels of the B = 1 strip engines above, once they are gone
+        specs = specs[:1]
+        del on, off, sim, r, guarded, unguarded
     sim, _ = make_sim(specs)
     steps = 5000 if quick else 100000
     intervals = (None, 1000, 100) if quick else (None, 10000, 1000, 100, 10)
