@@ -283,6 +283,8 @@ def worker(precision: str, quick: bool, out_path: Path, problems: tuple[str, ...
             "wall_s": time.perf_counter() - t0,
         }
         log(f"strain FIRE reference: Y1 {fit.Y1:.10g}, residual {d.residual.max():.1e}")
+        if quick:  # the Gear-5 run below takes this engine's fields and kernels once it is gone
+            del fire, sim  # (engine.state.acquire_state); a full run keeps timing each engine's own set-up
     t_cap = 20.0 if quick else (2000.0 if precision == "f32" else proto.t_final)
     crit = SettleCriteria(proto.force_tol, proto.kinetic_tol, proto.check_every)
     for scheme in SCHEMES if "strain" in problems else ():
