@@ -138,7 +138,7 @@ def test_divergence_is_caught_at_the_same_step_and_grain_and_spares_the_other_la
 
 def test_the_event_step_is_refused(monkeypatch):
     with pytest.raises(InputError, match="lanes kernel is a CPU kernel"):
-        Simulation(_strips(2), dt=1e-3, scheme="verlet", events=True, kernel="lanes")
+        Simulation(_strips(WIDE), dt=1e-3, scheme="verlet", events=True, kernel="lanes")  # the wide shape
     # left to choose, a batch with the event step gets the register loop, which has it (the kernel is chosen
     # before the set-up's kernels run: skipped, they would compile for the event step's choices)
     monkeypatch.setattr(Simulation, "_start", lambda self, energy_guard: None)
