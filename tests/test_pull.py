@@ -39,7 +39,7 @@ def _row(x, types, model):
 def test_pair_force_follows_the_pair_law():
     """Two held grains: the tension at each sampled separation is k b b / r^2 - k_r (D - r) inside contact."""
     model = Model(k_r=K_R)
-    scene = _scene(model, increment=2e-3, peak_tol=1e-4, max_strain=0.05, after_separation=100)
+    scene = _scene(model, increment=5e-3, peak_tol=1e-4, max_strain=0.05, after_separation=100)  # 3 points in, 8 past
     (curve,), (L_start,), _ = pull_systems(scene, [_row([0.0, 0.99], [A, A], model)])
     r = np.array(curve.L)
     assert L_start == pytest.approx(0.99)
