@@ -121,83 +121,88 @@ class State:
         return np.float64 if self.real == ti.f64 else np.float32
 
     # ------------------------------------------------------------ transfers
-    # Two kernels carry everything between NumPy and the fields, each part behind a runtime row count (0: not
-    # this time), so a State's transfers compile twice in all instead of once per part and per field's
-    # ``to_numpy`` / ``from_numpy`` (about 20 kernels: most of an engine's cold start, 2026-12-23). Every
-    # loop stays a top-level (parallel) loop; a part not asked for gets a one-element stand-in array.
+    # Two kernels carry everything between NumPy and the fields, each part behind a runtime switch, so a
+    # State's transfers compile twice in all instead of once per part and per field's ``to_numpy`` /
+    # ``from_numpy`` (about 20 kernels: most of an engine's cold start). Each is one parallel loop over grains
+    # and one over systems: Taichi compiles every top-level loop as a task of its own, at a cost of its own.
+    # A part not asked for gets a one-element stand-in array.
     @ti.kernel
     def _put(self, r_lo: ti.i32, r_hi: ti.i32, r: ti.types.ndarray(), grains: ti.i32, greal: ti.types.ndarray(),
              gint: ti.types.ndarray(), kbb: ti.types.ndarray(), sreal: ti.types.ndarray(), sys: ti.i32,
              sysv: ti.types.ndarray(), energy: ti.i32, ev: ti.types.ndarray(), n_active: ti.i32,
              active: ti.types.ndarray()):  # fmt: skip
-        for n, b, i in ti.ndrange(r_hi - r_lo, self.B, self.N):
-            self.r[r_lo + n, b, i] = ti.Vector([r[n, b, i, 0], r[n, b, i, 1]])
-        for b, i in ti.ndrange(grains, self.N):
-            self.mass[b, i] = greal[b, i, 0]
-            self.diam[b, i] = greal[b, i, 1]
-            self.free[b, i] = ti.Vector([greal[b, i, 2], greal[b, i, 3]])
-            self.gtype[b, i] = gint[b, i, 0]
-            self.end[b, i] = gint[b, i, 1]
-            self.force[b, i] = ti.zero(self.force[b, i])
-        for b, p, q in ti.ndrange(grains, 3, 3):
-            self.kbb[b, p, q] = kbb[b, p, q]
-        for b in range(grains):
-            self.k_r[b] = sreal[b, 0]
-            self.k_v[b] = sreal[b, 1]
-            self.dt[b] = sreal[b, 2]
-            self.c0[b] = sreal[b, 3]
-            self.rc[b] = sreal[b, 4]
-            for k in ti.static(range(N_PAIR_PARAMS)):
-                self.pair_params[b][k] = sreal[b, 5 + k]
-        for b in range(sys):
-            self.status[b] = ti.cast(sysv[b, 0], ti.i32)
-            self.steps[b] = sysv[b, 1]
-            self.max_steps[b] = sysv[b, 2]
-            self.settle_step[b] = sysv[b, 3]
-            self.fail_step[b] = sysv[b, 4]
-            self.fail_grain[b] = ti.cast(sysv[b, 5], ti.i32)
-            self.fail_reason[b] = ti.cast(sysv[b, 6], ti.i32)
-            self.bad[b] = ti.cast(sysv[b, 7], ti.i32)
-        for b in range(energy):
-            self.e0[b] = ev[b, 0]
-            self.escale[b] = ev[b, 1]
-            self.e_min[b] = ev[b, 2]
-            self.e_fail[b] = ev[b, 3]
-        for b in range(n_active):
-            self.active[b] = active[b]
+        for b, i in ti.ndrange(self.B, self.N):
+            for n in range(r_lo, r_hi):
+                self.r[n, b, i] = ti.Vector([r[n - r_lo, b, i, 0], r[n - r_lo, b, i, 1]])
+            if grains != 0:
+                self.mass[b, i] = greal[b, i, 0]
+                self.diam[b, i] = greal[b, i, 1]
+                self.free[b, i] = ti.Vector([greal[b, i, 2], greal[b, i, 3]])
+                self.gtype[b, i] = gint[b, i, 0]
+                self.end[b, i] = gint[b, i, 1]
+                self.force[b, i] = ti.zero(self.force[b, i])
+        for b in range(self.B):
+            if grains != 0:
+                for p, q in ti.static(ti.ndrange(3, 3)):
+                    self.kbb[b, p, q] = kbb[b, p, q]
+                self.k_r[b] = sreal[b, 0]
+                self.k_v[b] = sreal[b, 1]
+                self.dt[b] = sreal[b, 2]
+                self.c0[b] = sreal[b, 3]
+                self.rc[b] = sreal[b, 4]
+                for k in ti.static(range(N_PAIR_PARAMS)):
+                    self.pair_params[b][k] = sreal[b, 5 + k]
+            if sys != 0:
+                self.status[b] = ti.cast(sysv[b, 0], ti.i32)
+                self.steps[b] = sysv[b, 1]
+                self.max_steps[b] = sysv[b, 2]
+                self.settle_step[b] = sysv[b, 3]
+                self.fail_step[b] = sysv[b, 4]
+                self.fail_grain[b] = ti.cast(sysv[b, 5], ti.i32)
+                self.fail_reason[b] = ti.cast(sysv[b, 6], ti.i32)
+                self.bad[b] = ti.cast(sysv[b, 7], ti.i32)
+            if energy != 0:
+                self.e0[b] = ev[b, 0]
+                self.escale[b] = ev[b, 1]
+                self.e_min[b] = ev[b, 2]
+                self.e_fail[b] = ev[b, 3]
+            if b < n_active:
+                self.active[b] = active[b]
 
     @ti.kernel
     def _get(self, r_hi: ti.i32, r: ti.types.ndarray(), force: ti.i32, fout: ti.types.ndarray(), part: ti.i32,
              pout: ti.types.ndarray(), grains: ti.i32, greal: ti.types.ndarray(), gint: ti.types.ndarray(), sys: ti.i32,
              sysv: ti.types.ndarray(), energy: ti.i32, ev: ti.types.ndarray()):  # fmt: skip
-        for n, b, i in ti.ndrange(r_hi, self.B, self.N):
-            for d in ti.static(range(2)):
-                r[n, b, i, d] = self.r[n, b, i][d]
-        for b, i in ti.ndrange(force, self.N):
-            for d in ti.static(range(2)):
-                fout[b, i, d] = self.force[b, i][d]
-        for b in range(part):
-            for k in ti.static(range(len(DIAG_COLUMNS))):
-                pout[b, 0, k] = self.part[b, 0][k]
-        for b, i in ti.ndrange(grains, self.N):
-            greal[b, i, 0] = self.mass[b, i]
-            greal[b, i, 1] = self.diam[b, i]
-            gint[b, i, 0] = self.gtype[b, i]
-            gint[b, i, 1] = self.end[b, i]
-        for b in range(sys):
-            sysv[b, 0] = self.status[b]
-            sysv[b, 1] = self.steps[b]
-            sysv[b, 2] = self.max_steps[b]
-            sysv[b, 3] = self.settle_step[b]
-            sysv[b, 4] = self.fail_step[b]
-            sysv[b, 5] = self.fail_grain[b]
-            sysv[b, 6] = self.fail_reason[b]
-            sysv[b, 7] = self.bad[b]
-        for b in range(energy):
-            ev[b, 0] = self.e0[b]
-            ev[b, 1] = self.escale[b]
-            ev[b, 2] = self.e_min[b]
-            ev[b, 3] = self.e_fail[b]
+        for b, i in ti.ndrange(self.B, self.N):
+            for n in range(r_hi):
+                for d in ti.static(range(2)):
+                    r[n, b, i, d] = self.r[n, b, i][d]
+            if force != 0:
+                for d in ti.static(range(2)):
+                    fout[b, i, d] = self.force[b, i][d]
+            if grains != 0:
+                greal[b, i, 0] = self.mass[b, i]
+                greal[b, i, 1] = self.diam[b, i]
+                gint[b, i, 0] = self.gtype[b, i]
+                gint[b, i, 1] = self.end[b, i]
+        for b in range(self.B):
+            if part != 0:
+                for k in ti.static(range(len(DIAG_COLUMNS))):
+                    pout[b, 0, k] = self.part[b, 0][k]
+            if sys != 0:
+                sysv[b, 0] = self.status[b]
+                sysv[b, 1] = self.steps[b]
+                sysv[b, 2] = self.max_steps[b]
+                sysv[b, 3] = self.settle_step[b]
+                sysv[b, 4] = self.fail_step[b]
+                sysv[b, 5] = self.fail_grain[b]
+                sysv[b, 6] = self.fail_reason[b]
+                sysv[b, 7] = self.bad[b]
+            if energy != 0:
+                ev[b, 0] = self.e0[b]
+                ev[b, 1] = self.escale[b]
+                ev[b, 2] = self.e_min[b]
+                ev[b, 3] = self.e_fail[b]
 
     def _stand_ins(self) -> dict:
         """One-element arrays of each transfer argument's dimensions and type, for the parts not moved."""
