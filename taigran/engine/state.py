@@ -127,11 +127,11 @@ class State:
     # and one over systems: Taichi compiles every top-level loop as a task of its own, at a cost of its own.
     # A part not asked for gets a one-element stand-in array.
     @ti.kernel
-    def _put(self, r_lo: ti.i32, r_hi: ti.i32, r: ti.types.ndarray(), grains: ti.i32, greal: ti.types.ndarray(),
-             gint: ti.types.ndarray(), kbb: ti.types.ndarray(), sreal: ti.types.ndarray(), sys: ti.i32,
-             sysv: ti.types.ndarray(), energy: ti.i32, ev: ti.types.ndarray(), n_active: ti.i32,
+    def _put(self, grain_rows: ti.i32, r_lo: ti.i32, r_hi: ti.i32, r: ti.types.ndarray(), grains: ti.i32,
+             greal: ti.types.ndarray(), gint: ti.types.ndarray(), kbb: ti.types.ndarray(), sreal: ti.types.ndarray(),
+             sys: ti.i32, sysv: ti.types.ndarray(), energy: ti.i32, ev: ti.types.ndarray(), n_active: ti.i32,
              active: ti.types.ndarray()):  # fmt: skip
-        for b, i in ti.ndrange(self.B, self.N):
+        for b, i in ti.ndrange(grain_rows, self.N):  # grain_rows 0: no per-grain part, no pass over the grains
             for n in range(r_lo, r_hi):
                 self.r[n, b, i] = ti.Vector([r[n - r_lo, b, i, 0], r[n - r_lo, b, i, 1]])
             if grains != 0:
@@ -170,10 +170,11 @@ class State:
                 self.active[b] = active[b]
 
     @ti.kernel
-    def _get(self, r_hi: ti.i32, r: ti.types.ndarray(), force: ti.i32, fout: ti.types.ndarray(), part: ti.i32,
-             pout: ti.types.ndarray(), grains: ti.i32, greal: ti.types.ndarray(), gint: ti.types.ndarray(), sys: ti.i32,
-             sysv: ti.types.ndarray(), energy: ti.i32, ev: ti.types.ndarray()):  # fmt: skip
-        for b, i in ti.ndrange(self.B, self.N):
+    def _get(self, grain_rows: ti.i32, r_hi: ti.i32, r: ti.types.ndarray(), force: ti.i32, fout: ti.types.ndarray(),
+             part: ti.i32, pout: ti.types.ndarray(), grains: ti.i32, greal: ti.types.ndarray(),
+             gint: ti.types.ndarray(), sys: ti.i32, sysv: ti.types.ndarray(), energy: ti.i32,
+             ev: ti.types.ndarray()):  # fmt: skip
+        for b, i in ti.ndrange(grain_rows, self.N):
             for n in range(r_hi):
                 for d in ti.static(range(2)):
                     r[n, b, i, d] = self.r[n, b, i][d]
@@ -215,8 +216,9 @@ class State:
         z = self._stand_ins()
         greal, gint, kbb, sreal = grains if grains is not None else (z["greal"], z["gint"], z["kbb"], z["sreal"])
         r_arr = z["r"] if r is None else r
-        self._put(r_lo, r_lo + (0 if r is None else r.shape[0]), r_arr, 0 if grains is None else self.B, greal, gint,
-                  kbb, sreal, 0 if sys is None else self.B, z["sys"] if sys is None else sys,
+        per_grain = self.B if (r is not None or grains is not None) else 0
+        self._put(per_grain, r_lo, r_lo + (0 if r is None else r.shape[0]), r_arr, 0 if grains is None else self.B,
+                  greal, gint, kbb, sreal, 0 if sys is None else self.B, z["sys"] if sys is None else sys,
                   0 if energy is None else self.B, z["energy"] if energy is None else energy,
                   0 if active is None else active.shape[0], z["active"] if active is None else active)  # fmt: skip
 
@@ -252,9 +254,9 @@ class State:
             "sys": np.zeros((B, len(SYS)), np.int64) if sys else z["sys"],
             "energy": np.zeros((B, 4), real) if energy else z["energy"],
         }
-        self._get(self.ORDER if r else 0, out["r"], B if force else 0, out["force"], B if part else 0, out["part"],
-                  B if grains else 0, out["greal"], out["gint"], B if sys else 0, out["sys"], B if energy else 0,
-                  out["energy"])  # fmt: skip
+        self._get(B if (r or force or grains) else 0, self.ORDER if r else 0, out["r"], B if force else 0,
+                  out["force"], B if part else 0, out["part"], B if grains else 0, out["greal"], out["gint"],
+                  B if sys else 0, out["sys"], B if energy else 0, out["energy"])  # fmt: skip
         return out
 
     def get_r(self) -> np.ndarray:
