@@ -17,7 +17,7 @@ from ..integrators import SCHEMES, gear5, start_up
 from ..model import contact_time
 from ..physics import timestep
 from ..physics.sums import typed_pair_force
-from .state import DIAG_COLUMNS, State, acquire_state
+from .state import DIAG_COLUMNS, acquire_state
 from .systems import (
     DIVERGED,
     ENERGY,
@@ -267,8 +267,6 @@ class Engine:
             )
 
     # ------------------------------------------------------------ checkpoints
-    _CHECKPOINTED = State.CHECKPOINTED
-
     def checkpoint(self) -> dict[str, np.ndarray]:
         """The evolving state of every system, enough to continue bit-identically."""
         return self.st.checkpoint()

@@ -116,6 +116,7 @@ class State:
         fs.add("active", ti.i32, B)  # the systems a batched chunk runs (indices, padded)
         self._trees = fs.build(self)
         self.src = StateSource(self)  # positions and velocities as the sums read them
+        self._z = None  # the transfers' stand-in arrays (_stand_ins)
 
     def np_real(self):
         return np.float64 if self.real == ti.f64 else np.float32
@@ -206,11 +207,14 @@ class State:
                 ev[b, 3] = self.e_fail[b]
 
     def _stand_ins(self) -> dict:
-        """One-element arrays of each transfer argument's dimensions and type, for the parts not moved."""
-        real = self.np_real()
-        return {"r": _one(4, real), "greal": _one(3, real), "gint": _one(3, np.int32), "kbb": _one(3, real),
-                "sreal": _one(2, real), "sys": _one(2, np.int64), "energy": _one(2, real), "active": _one(1, np.int32),
-                "force": _one(3, real), "part": _one(3, real)}  # fmt: skip
+        """One-element arrays of each transfer argument's dimensions and type, for the parts not moved (made once:
+        the counters are read at every chunk)."""
+        if self._z is None:
+            real = self.np_real()
+            self._z = {"r": _one(4, real), "greal": _one(3, real), "gint": _one(3, np.int32), "kbb": _one(3, real),
+                       "sreal": _one(2, real), "sys": _one(2, np.int64), "energy": _one(2, real),
+                       "active": _one(1, np.int32), "force": _one(3, real), "part": _one(3, real)}  # fmt: skip
+        return self._z
 
     def _put_parts(self, r=None, r_lo: int = 0, grains=None, sys=None, energy=None, active=None) -> None:
         z = self._stand_ins()
