@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
+import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -118,10 +119,11 @@ def test_pull_scene_writes_its_files(tmp_path):
 
 # A strip that peaks and separates within ~15 rounds, then runs on: ~60 FIRE rounds of a fraction of a second,
 # long enough that a pipe's progress line (one every 5 s) names a round past 10 before the run ends.
+# About 320 rounds (a few seconds): the signal lands some rounds in, well before the end, on a loaded machine too.
 RESUME_ARGS = [
-    "pull", "--set", 'assembly.configs=["000 00 000 00 000 00"]', "protocol.after_separation=40", "output.plot=false",
+    "pull", "--set", 'assembly.configs=["000 00 000 00 000 00"]', "protocol.after_separation=300", "output.plot=false",
 ]  # fmt: skip
-ROUND = re.compile(r"pull \(round (\d+), FIRE\)")
+FIRST_ROUND_DONE = re.compile(r"pull \(round 1, FIRE\): 1/1 systems done")
 
 
 def test_pull_interrupted_mid_run_resumes_to_the_uninterrupted_bits(tmp_path):
@@ -131,18 +133,22 @@ def test_pull_interrupted_mid_run_resumes_to_the_uninterrupted_bits(tmp_path):
     from test_interrupts import _cli, _physics, signal_when
 
     def far(line: str) -> bool:
-        m = ROUND.search(line)
-        return bool(m) and int(m.group(1)) >= 10
+        # A pipe shows a round's progress only for the first round and every 5 s: the first round's end,
+        # then some rounds more (about 100 a second here).
+        if FIRST_ROUND_DONE.search(line):
+            time.sleep(0.25)
+            return True
+        return False
 
     # The uninterrupted run in this process (a child's start and compiles saved: the strip's kernels are
     # compiled here already); its results.json is the CLI's. The signal and the resume need real CLIs.
     taigran.run_scene(RESUME_ARGS[0], RESUME_ARGS[2:], out=tmp_path / "whole")
     cut = tmp_path / "cut"
-    rc, _, text = signal_when(RESUME_ARGS, cut, far, what="the pull at round 10")
+    rc, _, text = signal_when(RESUME_ARGS, cut, far, what="the pull's first round done")
     assert rc == 130, f"exit {rc}: {text}"
     assert (cut / "checkpoint.npz").is_file() and "--resume" in text
     partial = json.loads((cut / "results.json").read_text())
-    assert partial["complete"] is False and 0 < partial["systems"][0]["points"]
+    assert partial["complete"] is False and 1 < partial["systems"][0]["points"]
     resumed = _cli("--quiet", "--resume", str(cut))
     assert resumed.returncode == 0, resumed.stderr
     assert not (cut / "checkpoint.npz").exists()

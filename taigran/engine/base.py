@@ -150,8 +150,14 @@ class Engine:
         return self.st.get_force().astype(float) / self._mass[..., None] * self._free
 
     def _initialize(self) -> None:
-        r = start_up(self.derivatives(), self.dts, self._free, self._accel, self.integrator.ORDER)
+        r = start_up(self.st.get_r().astype(float), self.dts, self._free, self._accel, self.integrator.ORDER)
         self.st.put_r(np.ascontiguousarray(r, dtype=self.st.np_real()))
+        self._start_due = False
+
+    def _start_if_due(self) -> None:
+        """Start the integrator that ``reset_motion`` left to start: before an MD step or a read of r_2..r_5."""
+        if getattr(self, "_start_due", False):
+            self._initialize()
 
     # ---------------------------------------------------------------- layout hooks
     def _compute_forces(self) -> None:
@@ -176,6 +182,7 @@ class Engine:
             return
         if settle is not None and settle.energy_rise is not None and not settle.energy_rise >= 0:
             raise InputError("SettleCriteria.energy_rise", settle.energy_rise, "None (the default), >= 0 or inf (off)")
+        self._start_if_due()
         self._step(int(n_steps), settle)
         self._name_energy_grains()
         if raise_on_diverge:
@@ -195,7 +202,7 @@ class Engine:
         Something then does work on the system: build the engine with ``energy_guard=None``."""
         if self.energy_guard is not None:
             raise ValueError("move_held needs an engine built with energy_guard=None (the pull does work)")
-        r = self.derivatives()
+        r = self.st.get_r().astype(float)  # r_2..r_5 as they are: the start below sets them from r_0, r_1
         held = np.broadcast_to(self._free == 0, r[1].shape)
         v = np.broadcast_to(np.asarray(velocity, float), r[1].shape) * self.dts[:, None, None]
         r[1] = np.where(held, v, r[1])
@@ -203,11 +210,18 @@ class Engine:
         self._initialize()
 
     def reset_motion(self) -> None:
-        """Zero every velocity and higher derivative, then start the integrator afresh."""
+        """Zero every velocity and higher derivative; the integrator starts afresh at the next MD step.
+
+        The start (Gear's r_2..r_5 from the forces along a short probe of the trajectory, about 130 force
+        evaluations) waits until an MD step, ``derivatives()`` or ``checkpoint()`` needs it: a FIRE
+        minimisation moves only r_0 and ends in another reset, so a protocol of FIRE runs alone (the
+        pull's rounds) never pays for it. With every velocity zero the start changes only r_2..r_5, so
+        starting late gives the bits starting at once gives.
+        """
         r = self.st.get_r()
         r[1:] = 0
         self.st.put_r(r)
-        self._initialize()
+        self._start_due = True
         # A new start for the settle check: its lowest energy is the energy now (the guard keeps E0).
         energy = self.st.get_energy()
         energy[:, 2] = self.diagnostics().energy
@@ -269,6 +283,7 @@ class Engine:
     # ------------------------------------------------------------ checkpoints
     def checkpoint(self) -> dict[str, np.ndarray]:
         """The evolving state of every system, enough to continue bit-identically."""
+        self._start_if_due()
         return self.st.checkpoint()
 
     def restore(self, state: dict[str, np.ndarray]) -> None:
@@ -277,6 +292,7 @@ class Engine:
         Forces do not depend on when a neighbour list was built, so the continuation is bit-identical.
         """
         self.st.restore(state)
+        self._start_due = False  # the checkpoint's r_2..r_5 are the started integrator's
 
     # ------------------------------------------------------------------ reading
     @property
@@ -312,6 +328,7 @@ class Engine:
 
     def derivatives(self) -> np.ndarray:
         """All scaled derivatives, shape (6, B, N, 2)."""
+        self._start_if_due()
         return self.st.get_r().astype(float)
 
     def forces(self) -> np.ndarray:

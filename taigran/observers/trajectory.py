@@ -95,7 +95,9 @@ def read_frame(sim, systems: list[int], progress: Progress | None = None, near: 
     about 0.15 ms, which is most of a small system's frame).
     """
     N = sim.N
-    r = sim.derivatives()  # positions and velocities in one transfer, as positions() / velocities() compute them
+    # Positions and velocities in one transfer, as positions() / velocities() compute them (not derivatives():
+    # it would start an integrator a FIRE run has left to start, for r_2..r_5 a frame does not show).
+    r = sim.st.get_r().astype(float)
     pos, vel, frc = r[0], r[1] / sim.dts[:, None, None], sim.forces()
     c = constants if constants is not None else grain_constants(sim)
     diam, types, ends = c["diam"], c["types"], c["ends"]
