@@ -109,10 +109,16 @@ class Engine:
         self.st.set_sys(sint)
         self._mass = mass
         self._free = free
+        self._moving = bool(np.any(pos[1] != 0))
 
     def _start(self, energy_guard: float | None) -> None:
         """Start the integrator and take the energy the checks compare with; the layout's last step of set-up."""
-        self._initialize()
+        # At rest, the start waits for the first MD step as after reset_motion (a FIRE run first needs none);
+        # a moving start at once: it rounds r_1 through v = r_1 / dt, and the energy below sees that r_1.
+        if self._moving:
+            self._initialize()
+        else:
+            self._start_due = True
         # Nothing does work on a system (held coordinates do not move), so its total energy can
         # only fall; growth beyond a fraction of its scale means the integration is unstable,
         # even while every number stays finite. The checks run in the step kernels, at the periodic
