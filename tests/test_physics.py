@@ -168,7 +168,7 @@ def test_gear_predictor_is_the_pascal_matrix():
     sim = Simulation([spec], dt=1e-3, energy_guard=None)  # the random state below has energy from nowhere
     r = rng.normal(size=(6, 1, 2, 2))
     r[0, 0, 1, 0] += 100.0  # the grains stay apart
-    sim.st.r.from_numpy(r)
+    sim.set_derivatives(r)
     sim.advance(1)  # a grain that feels no force: the corrector moves r_n by -c_n r_2^p
     pred = np.einsum("nm,mbid->nbid", gear5.pascal_matrix(), r)
     c = np.array(gear5.corrector(False))  # the model has no dashpot

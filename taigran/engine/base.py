@@ -337,6 +337,12 @@ class Engine:
         self._start_if_due()
         return self.st.get_r().astype(float)
 
+    def set_derivatives(self, r: np.ndarray) -> None:
+        """Replace every scaled derivative (shape as ``derivatives()``); the integrator continues from them
+        (a start still due is dropped)."""
+        self.st.put_r(np.ascontiguousarray(r, dtype=self.st.np_real()))
+        self._start_due = False
+
     def forces(self) -> np.ndarray:
         """Force on every grain at the current state, shape (B, N, 2)."""
         self._compute_forces()
