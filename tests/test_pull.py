@@ -10,6 +10,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from small_systems import strip
 
 import taigran
 from taigran.config import load_scene
@@ -17,6 +18,7 @@ from taigran.engine import HOLD_X, LEFT_END, NOT_END, RIGHT_END, SystemSpec
 from taigran.model import A, E, Model
 from taigran.protocols import PROTOCOLS
 from taigran.protocols.pull import contact_graph_connects, pull_systems, summarise
+from taigran.protocols.settle import make_engine
 
 D = 1.0
 K_R = 50.0
@@ -117,9 +119,8 @@ def test_pull_scene_writes_its_files(tmp_path):
     assert "config" in res.summary()
 
 
-# A strip that peaks and separates within ~15 rounds, then runs on: ~60 FIRE rounds of a fraction of a second,
-# long enough that a pipe's progress line (one every 5 s) names a round past 10 before the run ends.
-# About 320 rounds (a few seconds): the signal lands some rounds in, well before the end, on a loaded machine too.
+# A strip that peaks and separates within ~15 rounds, then runs on: about 320 FIRE rounds of ~10 ms (a few
+# seconds), so a signal 0.25 s after the first round lands some rounds in, well before the end, when loaded too.
 RESUME_ARGS = [
     "pull", "--set", 'assembly.configs=["000 00 000 00 000 00"]', "protocol.after_separation=300", "output.plot=false",
 ]  # fmt: skip
@@ -156,6 +157,31 @@ def test_pull_interrupted_mid_run_resumes_to_the_uninterrupted_bits(tmp_path):
     assert a["complete"] and b["systems"][0]["separation_strain"] is not None
     assert a["systems"] == b["systems"] and a["curves"] == b["curves"]
     assert a == b
+
+
+def test_a_pull_of_fire_rounds_never_starts_the_integrator(monkeypatch):
+    """Gear's start (~130 force evaluations) is for MD steps: a FIRE round moves only positions and ends in a
+    reset, so the pull's rounds (and the rest state's FIRE before them) start nothing; an MD step after a
+    reset starts it once, to the bits of a start made at once."""
+    from taigran.engine.base import Engine
+
+    starts = []
+    start = Engine._initialize
+    monkeypatch.setattr(Engine, "_initialize", lambda self: (starts.append(1), start(self))[1])
+    scene = _scene(max_strain=1e-3, after_separation=1, origin="lattice")
+    res = PROTOCOLS["pull"].run(scene)
+    assert res.to_dict()["systems"][0]["points"] > 1 and starts == []
+    monkeypatch.setattr(Engine, "_initialize", start)
+
+    def stepped(start_at_once: bool) -> np.ndarray:
+        sim = make_engine(scene, [strip(1e-3)], scene.integrator.dt)  # the pull's engine: no new kernels
+        sim.reset_motion()
+        if start_at_once:
+            sim.derivatives()
+        sim.advance(200)
+        return sim.derivatives()
+
+    np.testing.assert_array_equal(stepped(False), stepped(True))
 
 
 def _sy(strain, F, contacts, rest=None):
