@@ -28,7 +28,7 @@ def pytest_xdist_auto_num_workers(config):
     return max(1, min(4, os.cpu_count() or 1))
 
 
-# The longest files first (cold kernel cache, fresh clone, 2026-12-23 19:42 UTC, two workers, AMD EPYC): ``--dist
+# The longest files first (cold kernel cache, fresh clone, 2026-12-23 21:20 UTC, two workers, AMD EPYC): ``--dist
 # loadfile`` keeps a file on one worker, so a long file handed out last runs alone at the end while the other
 # worker idles. pyproject's ``--no-loadscope-reorder`` makes xdist hand files out in this order (its default is by
 # number of tests). Files not named keep their alphabetical order, after these; tests within a file keep theirs.
@@ -36,24 +36,25 @@ def pytest_xdist_auto_num_workers(config):
 SLOWEST_FIRST = (
     "test_interrupts.py",
     "test_vulkan.py",
-    "test_large.py",
-    "test_pull.py",
-    "test_vulkan_physics.py",
-    "test_benchmarks.py",
     "test_reproduction.py",
-    "test_pull_strength.py",
-    "test_pairs_kernel.py",
-    "test_checkpoints.py",
-    "test_lanes.py",
-    "test_determinism.py",
-    "test_numerics.py",
-    "test_block.py",
-    "test_sweep.py",
-    "test_robust.py",
-    "test_small.py",
-    "test_docs.py",
-    "test_strain.py",
+    "test_large.py",
+    "test_benchmarks.py",
+    "test_vulkan_physics.py",
     "test_physics_fixture.py",
+    "test_pairs_kernel.py",
+    "test_small.py",
+    "test_lanes.py",
+    "test_numerics.py",
+    "test_robust.py",
+    "test_pull_strength.py",
+    "test_determinism.py",
+    "test_pull.py",
+    "test_block.py",
+    "test_checkpoints.py",
+    "test_sweep.py",
+    "test_docs.py",
+    "test_pooled_fields.py",
+    "test_strain.py",
 )
 
 
