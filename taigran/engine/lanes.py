@@ -119,26 +119,23 @@ def _pair_lanes(st: ti.template(), L: ti.template(), i, j, N: ti.template(), bs:
         qi, qj = i * L + lane, j * L + lane
         rx, ry, dist = px[lane], py[lane], pd[lane]
         f_x, f_y = rx * 0.0, ry * 0.0  # pair_force starts from ti.zero(rij), which is rij * 0: a NaN stays
+        rij = ti.Vector([rx, ry])
         if ti.static(contact):
             reach = 0.5 * (diam[qi] + diam[qj])
-            nx, ny = rx / dist, ry / dist
-            mag = k_r[lane] * (reach - dist)
-            if ti.static(dashpot):
-                vijx = (r1x[qi] - r1x[qj]) * inv_dt[lane]
-                vijy = (r1y[qi] - r1y[qj]) * inv_dt[lane]
-                mag -= k_v[lane] * (vijx * nx + vijy * ny)
+            vij = ti.Vector([r1x[qi] - r1x[qj], r1y[qi] - r1y[qj]]) * inv_dt[lane]
+            fc = pair.engaged_contact_force(rij, vij, dist, reach, k_r[lane], k_v[lane], dashpot)
             touch = dist < reach
-            f_x = ti.select(touch, f_x + mag * nx, f_x)
-            f_y = ti.select(touch, f_y + mag * ny, f_y)
+            f_x = ti.select(touch, f_x + fc.x, f_x)
+            f_y = ti.select(touch, f_y + fc.y, f_y)
         if ti.static(bind):
             kb = kbp[(i * N + j) * L + lane]
             bound = (kb != 0) & (dist < rc[lane])
-            sb = -kb / (dist * dist * dist)
-            f_x = ti.select(bound, f_x + sb * rx, f_x)
-            f_y = ti.select(bound, f_y + sb * ry, f_y)
+            fb = pair.binding_force(rij, dist, kb)
+            f_x = ti.select(bound, f_x + fb.x, f_x)
+            f_y = ti.select(bound, f_y + fb.y, f_y)
         for term in ti.static(pair.EXTRA_TERMS):
             dr1 = ti.Vector([r1x[qi] - r1x[qj], r1y[qi] - r1y[qj]])
-            e = term[0](ti.Vector([rx, ry]), dr1 * inv_dt[lane], dist, 0.5 * (diam[qi] + diam[qj]),
+            e = term[0](rij, dr1 * inv_dt[lane], dist, 0.5 * (diam[qi] + diam[qj]),
                         st.pair_params[bs[lane]])  # fmt: skip
             f_x += e.x
             f_y += e.y
