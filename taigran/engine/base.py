@@ -110,6 +110,7 @@ class Engine:
         self._mass = mass
         self._free = free
         self._moving = bool(np.any(pos[1] != 0))
+        self._start_due = False  # reset_motion (or a build at rest) leaves the integrator's start to the next step
 
     def _start(self, energy_guard: float | None) -> None:
         """Start the integrator and take the energy the checks compare with; the layout's last step of set-up."""
@@ -155,14 +156,16 @@ class Engine:
         self._compute_forces()
         return self.st.get_force().astype(float) / self._mass[..., None] * self._free
 
-    def _initialize(self) -> None:
-        r = start_up(self.st.get_r().astype(float), self.dts, self._free, self._accel, self.integrator.ORDER)
+    def _initialize(self, r: np.ndarray | None = None) -> None:
+        """Start the integrator now, from r_0 and r_1 of ``r`` (default: the State's)."""
+        r = self.st.get_r().astype(float) if r is None else r
+        r = start_up(r, self.dts, self._free, self._accel, self.integrator.ORDER)
         self.st.put_r(np.ascontiguousarray(r, dtype=self.st.np_real()))
         self._start_due = False
 
     def _start_if_due(self) -> None:
         """Start the integrator that ``reset_motion`` left to start: before an MD step or a read of r_2..r_5."""
-        if getattr(self, "_start_due", False):
+        if self._start_due:
             self._initialize()
 
     # ---------------------------------------------------------------- layout hooks
@@ -212,8 +215,7 @@ class Engine:
         held = np.broadcast_to(self._free == 0, r[1].shape)
         v = np.broadcast_to(np.asarray(velocity, float), r[1].shape) * self.dts[:, None, None]
         r[1] = np.where(held, v, r[1])
-        self.st.put_r(np.ascontiguousarray(r, dtype=self.st.np_real()))
-        self._initialize()
+        self._initialize(r.astype(self.st.np_real()).astype(float))  # r_1 in the fields' precision, as stored
 
     def reset_motion(self) -> None:
         """Zero every velocity and higher derivative; the integrator starts afresh at the next MD step.

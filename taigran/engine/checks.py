@@ -9,7 +9,7 @@ not depend on how its steps are split into ``advance(n)`` chunks."""
 
 import taichi as ti
 
-from ..physics.pair import add_pair_energy
+from ..physics.pair import add_pair_energy, relative_overlap
 from .systems import (
     CAPPED,
     DIVERGED,
@@ -84,7 +84,7 @@ def after_step(st: ti.template(), b, status, steps, bad, check_every, cap):
 @ti.func
 def add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, k_r, params, binding: ti.template()):
     """Fold pair (i, j) at distance ``dist`` into the potential energy and the worst relative overlap."""
-    worst, worst_i = worse(worst, worst_i, (reach - dist) / reach, i)
+    worst, worst_i = worse(worst, worst_i, relative_overlap(dist, reach), i)
     return add_pair_energy(pe, dist, reach, kbb, rc, k_r, params, binding), worst, worst_i
 
 

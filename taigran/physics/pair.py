@@ -109,6 +109,6 @@ def add_pair_energy(total, dist, reach, kbb, rc, k_r, params, binding: ti.templa
 
 
 @ti.func
-def relative_overlap(rij, reach):
+def relative_overlap(dist, reach):
     """Overlap relative to the contact distance (negative while apart): the runaway-overlap guard's measure."""
-    return (reach - rij.norm()) / reach
+    return (reach - dist) / reach
