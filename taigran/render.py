@@ -19,6 +19,7 @@ import taichi as ti
 
 from .engine.systems import LEFT_END, NOT_END, RIGHT_END
 from .model import A, E, I
+from .physics.pair import contact_distance, touching
 
 # Colours (0xRRGGBB).
 BACKGROUND = 0xFFFFFF
@@ -152,7 +153,7 @@ def bond_lines(
     i, j = ij[:, 0], ij[:, 1]
     rij = p[i] - p[j]
     dist = np.linalg.norm(rij, axis=1)
-    keep = dist < near * 0.5 * (d[i] + d[j])
+    keep = touching(dist, near * contact_distance(d[i], d[j]))
     i, j, rij, dist, fv = i[keep], j[keep], rij[keep], dist[keep], fv[keep]
     f = np.einsum("pk,pk->p", fv, rij) / np.maximum(dist, 1e-300)
     return i, j, f

@@ -16,6 +16,7 @@ from ..errors import InputError, SimulationDiverged
 from ..integrators import SCHEMES, gear5, start_up
 from ..model import contact_time
 from ..physics import timestep
+from ..physics.pair import contact_distance, touching
 from ..physics.sums import typed_pair_force
 from .state import DIAG_COLUMNS, acquire_state
 from .systems import (
@@ -383,7 +384,8 @@ class Engine:
             ij, f = self.pair_forces(system)
             x = snap.positions
             dist = np.linalg.norm(x[ij[:, 0]] - x[ij[:, 1]], axis=1) if len(ij) else np.zeros(0)
-            snap.pairs, snap.pair_force, snap.pair_contact = ij, f, dist < spec.model.diameter
+            reach = contact_distance(snap.diameters[ij[:, 0]], snap.diameters[ij[:, 1]])
+            snap.pairs, snap.pair_force, snap.pair_contact = ij, f, touching(dist, reach)
         return snap
 
 

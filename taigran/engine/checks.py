@@ -9,7 +9,7 @@ not depend on how its steps are split into ``advance(n)`` chunks."""
 
 import taichi as ti
 
-from ..physics.pair import add_pair_energy, relative_overlap
+from ..physics.pair import add_pair_energy, contact_distance, overlap, relative_overlap
 from .systems import (
     CAPPED,
     DIVERGED,
@@ -123,7 +123,7 @@ def check_fields(st: ti.template(), b, status, steps, overlap_limit, settle, f_t
     res, ke, pe = 0.0, 0.0, 0.0
     for i in range(st.N):
         for j in range(i + 1, st.N):
-            reach = 0.5 * (st.diam[b, i] + st.diam[b, j])
+            reach = contact_distance(st.diam[b, i], st.diam[b, j])
             kbb = 0.0
             if ti.static(binding):
                 kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
@@ -151,8 +151,9 @@ def add_grain_terms(st: ti.template(), b, i, f, inv_dt, ke, res, fl, fr):
 def add_pair_terms(st: ti.template(), src: ti.template(), b, i, j, rc, pe, mo, binding: ti.template()):
     """Fold pair (i, j) into the potential energy and the largest overlap."""
     dist = (src.x(b, i) - src.x(b, j)).norm()
-    reach = 0.5 * (st.diam[b, i] + st.diam[b, j])
+    reach = contact_distance(st.diam[b, i], st.diam[b, j])
     kbb = 0.0
     if ti.static(binding):
         kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
-    return add_pair_energy(pe, dist, reach, kbb, rc, st.k_r[b], st.pair_params[b], binding), ti.max(mo, reach - dist)
+    pe = add_pair_energy(pe, dist, reach, kbb, rc, st.k_r[b], st.pair_params[b], binding)
+    return pe, ti.max(mo, overlap(dist, reach))

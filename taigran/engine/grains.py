@@ -158,7 +158,7 @@ class LargeSimulation(Engine):
         self.staged = StagedSource(self.px, self.pv)
         self.staged_q = StagedSource(self.qx, self.qv)
         self.acc.fill(0)  # the half sweep's invariant (zero between sweeps), whoever held the fields before
-        self.skip2.from_numpy((np.maximum(self.rc, self.diameters) ** 2 * (1 + 1e-5)).astype(self.st.np_real()))
+        self.skip2.from_numpy((pair.pair_range(self.rc, self.diameters) ** 2 * (1 + 1e-5)).astype(self.st.np_real()))
         self.nl = NeighbourList(self.B, self.N, self.rc, self.skin * self.diameters, ranges=n_ranges)
         self.rebuilds = 0
         self._stage(False)
@@ -286,13 +286,13 @@ class LargeSimulation(Engine):
             # -0): the sqrt is skipped. The margin (skip2) is far above rounding; NaN fails the test: computed.
             far = rij.dot(rij) >= c[1]
             if not far:
-                reach = 0.5 * (gi[1] + st.diam[b, j])
+                reach = pair.contact_distance(gi[1], st.diam[b, j])
                 kbb = 0.0
                 if ti.static(self.binding):
                     kbb = st.kbb[b, gi[2], st.gtype[b, j]]
                 dist = rij.norm()
                 dr1 = ti.zero(rij)
-                if dist < reach:
+                if pair.reads_velocity(dist, reach):
                     dr1 = gi[0] - src.r1(b, j)
                 t = pair_force(rij, dist, dr1, reach, kbb, c[2], c[3], c[4], c[0], BY_OVERLAP, c[5],
                                ti.static(self.binding), ti.static(self.dashpot))  # fmt: skip

@@ -121,21 +121,21 @@ def _pair_lanes(st: ti.template(), L: ti.template(), i, j, N: ti.template(), bs:
         f_x, f_y = rx * 0.0, ry * 0.0  # pair_force starts from ti.zero(rij), which is rij * 0: a NaN stays
         rij = ti.Vector([rx, ry])
         if ti.static(contact):
-            reach = 0.5 * (diam[qi] + diam[qj])
+            reach = pair.contact_distance(diam[qi], diam[qj])
             vij = ti.Vector([r1x[qi] - r1x[qj], r1y[qi] - r1y[qj]]) * inv_dt[lane]
             fc = pair.engaged_contact_force(rij, vij, dist, reach, k_r[lane], k_v[lane], dashpot)
-            touch = dist < reach
+            touch = pair.touching(dist, reach)
             f_x = ti.select(touch, f_x + fc.x, f_x)
             f_y = ti.select(touch, f_y + fc.y, f_y)
         if ti.static(bind):
             kb = kbp[(i * N + j) * L + lane]
-            bound = (kb != 0) & (dist < rc[lane])
+            bound = pair.binds(kb, dist, rc[lane])
             fb = pair.binding_force(rij, dist, kb)
             f_x = ti.select(bound, f_x + fb.x, f_x)
             f_y = ti.select(bound, f_y + fb.y, f_y)
         for term in ti.static(pair.EXTRA_TERMS):
             dr1 = ti.Vector([r1x[qi] - r1x[qj], r1y[qi] - r1y[qj]])
-            e = term[0](rij, dr1 * inv_dt[lane], dist, 0.5 * (diam[qi] + diam[qj]),
+            e = term[0](rij, dr1 * inv_dt[lane], dist, pair.contact_distance(diam[qi], diam[qj]),
                         st.pair_params[bs[lane]])  # fmt: skip
             f_x += e.x
             f_y += e.y
@@ -266,9 +266,9 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                         ry = r0y[qi] - r0y[qj]
                         dist = ti.sqrt(rx * rx + ry * ry + 0.0)  # Vector.norm(): sqrt(sum of squares + eps 0)
                         px[lane], py[lane], pd[lane] = rx, ry, dist
-                        touching |= ti.cast(dist < 0.5 * (diam[qi] + diam[qj]), ti.i32)
+                        touching |= ti.cast(pair.touching(dist, pair.contact_distance(diam[qi], diam[qj])), ti.i32)
                         if ti.static(binding):
-                            binds |= ti.cast((kbp[(i * N + j) * L + lane] != 0) & (dist < rc[lane]), ti.i32)
+                            binds |= ti.cast(pair.binds(kbp[(i * N + j) * L + lane], dist, rc[lane]), ti.i32)
                     if touching:
                         if binds:
                             _pair_lanes(st, L, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
@@ -321,7 +321,7 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                     for j in range(i + 1, N):
                         for lane in range(L):
                             qi, qj = i * L + lane, j * L + lane
-                            reach = 0.5 * (diam[qi] + diam[qj])
+                            reach = pair.contact_distance(diam[qi], diam[qj])
                             kb = 0.0
                             if ti.static(binding):
                                 kb = kbp[(i * N + j) * L + lane]

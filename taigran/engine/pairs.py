@@ -56,7 +56,7 @@ import numpy as np
 import taichi as ti
 
 from ..integrators import SCHEMES
-from ..physics.pair import EXTRA_TERMS, binding_force, engaged_contact_force
+from ..physics.pair import EXTRA_TERMS, binding_force, binds, contact_distance, engaged_contact_force, touching
 from .checks import add_pair_check, add_quiet, after_step, judge, next_step, not_finite
 from .registers import _load
 
@@ -73,7 +73,8 @@ def _candidates(rx0, ry0, diam, skin, cand: ti.template(), rs: ti.template(), N:
     for i in range(N):
         rs[i] = m
         for j in range(i + 1, N):
-            if ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm() < 0.5 * (diam[i] + diam[j]) + skin:
+            dist = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm()
+            if touching(dist, contact_distance(diam[i], diam[j]) + skin):
                 cand[m] = j
                 m += 1
     rs[N] = m
@@ -85,7 +86,7 @@ def _lane_binding(f, rij, dist, g, k0, k1, k2, rc):
     ``g`` is the partner's type, ``k0..k2`` the row of ``kbb`` of grain i's."""
     kb = ti.select(g == 0, k0, ti.select(g == 1, k1, k2))  # kbb[gt[i], gt[j]]
     bf = binding_force(rij, dist, kb)
-    bind = (kb != 0) & (dist < rc)
+    bind = binds(kb, dist, rc)
     return ti.Vector([ti.select(bind, f.x + bf.x, f.x), ti.select(bind, f.y + bf.y, f.y)]), bf
 
 
@@ -121,22 +122,22 @@ def _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_
         for m in range(rs[i], rs[i + 1]):
             j = cand[m]
             dist = dist_r[j]
-            reach = 0.5 * (di + diam[j])
-            if dist < reach:  # (then also reach - dist > 0: contact_force's own test)
+            reach = contact_distance(di, diam[j])
+            if touching(dist, reach):
                 rij = ti.Vector([xi - rx0[j], yi - ry0[j]])
                 dr1 = ti.Vector([vxi - rx1[j], vyi - ry1[j]])
                 f = ti.zero(rij)
                 f += engaged_contact_force(rij, dr1 * inv_dt, dist, reach, k_r, k_v, dashpot)
                 if ti.static(binding):
                     kb = kbb[ti_, gt[j]]
-                    if kb != 0 and dist < rc:
+                    if binds(kb, dist, rc):
                         f += ti.Vector([br_x[j], br_y[j]])
                 fr_x[j], fr_y[j] = f.x, f.y
         ax, ay = fx[i], fy[i]
         for j in range(i + 1, N):
             if ti.static(len(EXTRA_TERMS) > 0):
                 dist = dist_r[j]
-                reach = 0.5 * (di + diam[j])
+                reach = contact_distance(di, diam[j])
                 rij = ti.Vector([xi - rx0[j], yi - ry0[j]])
                 dr1 = ti.Vector([vxi - rx1[j], vyi - ry1[j]])
                 f = ti.Vector([fr_x[j], fr_y[j]])
@@ -157,7 +158,8 @@ def _row_chunks(rx0, ry0, diam, skin, ca: ti.template(), N: ti.template()):
     for i in range(N):
         last = 0
         for j in range(i + 1, N):
-            if ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm() < 0.5 * (diam[i] + diam[j]) + skin:
+            dist = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm()
+            if touching(dist, contact_distance(diam[i], diam[j]) + skin):
                 last = j - i
         ca[i] = (last + LANES - 1) // LANES
 
@@ -187,10 +189,10 @@ def _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params,
                 rij = ti.Vector([xi - px[j], yi - py[j]])
                 dist = rij.norm()
                 z = ti.zero(rij)
-                reach = 0.5 * (di + dp[j])
+                reach = contact_distance(di, dp[j])
                 dr1 = ti.Vector([vxi - pvx[j], vyi - pvy[j]])
                 c = engaged_contact_force(rij, dr1 * inv_dt, dist, reach, k_r, k_v, dashpot)
-                touch = dist < reach
+                touch = touching(dist, reach)
                 f = ti.Vector([ti.select(touch, z.x + c.x, z.x), ti.select(touch, z.y + c.y, z.y)])
                 if ti.static(binding):
                     f, _ = _lane_binding(f, rij, dist, gt[j], k0, k1, k2, rc)
@@ -210,7 +212,7 @@ def _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params,
             for j in range(i + 1, N):
                 rij = ti.Vector([xi - px[j], yi - py[j]])
                 dist = rij.norm()
-                reach = 0.5 * (di + dp[j])
+                reach = contact_distance(di, dp[j])
                 dr1 = ti.Vector([vxi - pvx[j], vyi - pvy[j]])
                 f = ti.Vector([fr_x[j], fr_y[j]])
                 for term in ti.static(EXTRA_TERMS):
@@ -352,7 +354,7 @@ def advance(
                 res, ke, pe = 0.0, 0.0, 0.0
                 for i in range(N):
                     for j in range(i + 1, N):
-                        reach = 0.5 * (diam[i] + diam[j])
+                        reach = contact_distance(diam[i], diam[j])
                         kbb_ij = 0.0
                         if ti.static(binding):
                             kbb_ij = kbb[gt[i], gt[j]]
@@ -383,7 +385,8 @@ def row_chunks(positions: np.ndarray, diameters: np.ndarray) -> tuple[np.ndarray
     candidates it has."""
     x = np.asarray(positions, dtype=float)
     d = np.asarray(diameters, dtype=float)
-    near = np.linalg.norm(x[:, None] - x[None], axis=-1) < 0.5 * (d[:, None] + d[None]) + SKIN * d.min()
+    dist = np.linalg.norm(x[:, None] - x[None], axis=-1)
+    near = touching(dist, contact_distance(d[:, None], d[None]) + SKIN * d.min())
     near = np.triu(near, 1)
     offsets = np.arange(len(x))[None, :] - np.arange(len(x))[:, None]
     last = np.where(near, offsets, 0).max(axis=1, initial=0)

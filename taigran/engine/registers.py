@@ -14,7 +14,7 @@ the reaction by Newton's third law), bit-identical to the fields loop's gather
 import taichi as ti
 
 from ..integrators import SCHEMES
-from ..physics.pair import BY_OVERLAP
+from ..physics.pair import BY_OVERLAP, contact_distance, touching
 from ..physics.sums import pairs_once
 from .checks import add_pair_check, add_quiet, after_step, judge, next_step, not_finite
 
@@ -37,16 +37,16 @@ def _first_switch(sx, sy, svx, svy, sax, say, rx0, ry0, diam, N: ti.template()):
     after = 0
     for i in range(N):
         for j in range(i + 1, N):
-            reach = 0.5 * (diam[i] + diam[j])
-            was = ti.Vector([sx[i] - sx[j], sy[i] - sy[j]]).norm() < reach
-            now = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm() < reach
+            reach = contact_distance(diam[i], diam[j])
+            was = touching(ti.Vector([sx[i] - sx[j], sy[i] - sy[j]]).norm(), reach)
+            now = touching(ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm(), reach)
             if was != now:
                 lo, hi = 0.0, 1.0
                 for _ in range(60):
                     mid = 0.5 * (lo + hi)
                     px = (sx[i] + (svx[i] + sax[i] * mid) * mid) - (sx[j] + (svx[j] + sax[j] * mid) * mid)
                     py = (sy[i] + (svy[i] + say[i] * mid) * mid) - (sy[j] + (svy[j] + say[j] * mid) * mid)
-                    if (ti.sqrt(px * px + py * py) < reach) == was:
+                    if touching(ti.sqrt(px * px + py * py), reach) == was:
                         lo = mid
                     else:
                         hi = mid
@@ -185,7 +185,7 @@ def advance(
                 res, ke, pe = 0.0, 0.0, 0.0
                 for i in range(N):
                     for j in range(i + 1, N):
-                        reach = 0.5 * (diam[i] + diam[j])
+                        reach = contact_distance(diam[i], diam[j])
                         kbb_ij = 0.0
                         if ti.static(binding):
                             kbb_ij = kbb[gt[i], gt[j]]

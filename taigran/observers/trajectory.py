@@ -45,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..physics.pair import contact_distance, touching
 from ..render import bond_lines
 from . import Attached, Progress
 
@@ -139,7 +140,7 @@ def _network(pos: np.ndarray, diam: np.ndarray, pairs, near: float, first: int) 
     at = np.searchsorted(key if order is None else key[order], i * len(pos) + j)
     at = at if order is None else order[at]
     dist = np.linalg.norm(pos[i] - pos[j], axis=1)
-    kind = np.where(dist < 0.5 * (diam[i] + diam[j]), CONTACT, BINDING)
+    kind = np.where(touching(dist, contact_distance(diam[i], diam[j])), CONTACT, BINDING)
     return {"i": i + first, "j": j + first, "normal": normal, "pair_force": f[at].reshape(-1, 2), "kind": kind}
 
 

@@ -11,6 +11,7 @@ types, ``rc`` the binding cutoff distance (inf: every pair binds; the force is c
 the potential shifted by its value at rc, ``binding_energy(rc, kbb)``).
 """
 
+import numpy as np
 import taichi as ti
 
 # Parameters per system of the extension terms below (Model.pair_params): packed beside k_r and k_v.
@@ -19,6 +20,43 @@ N_PAIR_PARAMS = 4
 # The contact state a pair is given: by its overlap (the rule), or forced out of / into contact
 # whatever the overlap (the two sides of a contact switch, for the event-aware step).
 BY_OVERLAP, FORCED_OUT, FORCED_IN = -1, 0, 1
+
+
+# The ranges of the laws, written once: every loop (and the NumPy outputs: the force network's contact or
+# binding label, the renderer's near pairs) asks these instead of comparing distances itself. ``ti.pyfunc``:
+# the same function inlined in a kernel and called on NumPy arrays in Python.
+@ti.pyfunc
+def contact_distance(d_i, d_j):
+    """The centre distance at which two grains of diameters d_i and d_j touch (their ``reach``)."""
+    return 0.5 * (d_i + d_j)
+
+
+@ti.pyfunc
+def touching(dist, reach):
+    """Whether a pair is in contact: the contact force is exactly zero at and beyond ``reach``."""
+    return dist < reach
+
+
+@ti.pyfunc
+def binds(kbb, dist, rc):
+    """Whether a pair binds: its types bind (kbb != 0) and it is inside the cutoff rc."""
+    return (kbb != 0) & (dist < rc)
+
+
+def pair_range(rc, d_max):
+    """The centre distance beyond which the contact and binding forces of grains of at most diameter ``d_max``
+    are exactly zero (NumPy: per system): the larger of their contact distance and the binding cutoff rc."""
+    return np.maximum(rc, contact_distance(d_max, d_max))
+
+
+@ti.func
+def reads_velocity(dist, reach):
+    """Whether the pair force depends on the velocities: the dashpot acts in contact only; an extension term
+    may read them at any distance. A loop loads a partner's velocity only where this holds."""
+    out = True
+    if ti.static(len(EXTRA_TERMS) == 0):
+        out = touching(dist, reach)
+    return out
 
 
 @ti.func
@@ -38,7 +76,7 @@ def engaged_contact_force(rij, vij, dist, reach, k_r, k_v, dashpot: ti.template(
 def contact_force(rij, vij, dist, reach, k_r, k_v, dashpot: ti.template()):
     """Linear spring-dashpot on i from j while the grains overlap, zero otherwise."""
     f = ti.zero(rij)
-    if reach - dist > 0:
+    if touching(dist, reach):
         f = engaged_contact_force(rij, vij, dist, reach, k_r, k_v, dashpot)
     return f
 
@@ -82,12 +120,12 @@ def pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, contact, params
     """
     f = ti.zero(rij)
     if contact == BY_OVERLAP:
-        if dist < reach:
+        if touching(dist, reach):
             f += contact_force(rij, dr1 * inv_dt, dist, reach, k_r, k_v, dashpot)
     elif contact == FORCED_IN:  # at the switch itself the overlap is ~0: the spring is ~0, the dashpot is not
         f += engaged_contact_force(rij, dr1 * inv_dt, dist, reach, k_r, k_v, dashpot)
     if ti.static(binding):
-        if kbb != 0 and dist < rc:
+        if binds(kbb, dist, rc):
             f += binding_force(rij, dist, kbb)
     for term in ti.static(EXTRA_TERMS):
         f += term[0](rij, dr1 * inv_dt, dist, reach, params)
@@ -101,14 +139,20 @@ def add_pair_energy(total, dist, reach, kbb, rc, k_r, params, binding: ti.templa
     that order, so that every layout's sum has the same bits."""
     total += contact_energy(dist, reach, k_r)
     if ti.static(binding):
-        if kbb != 0 and dist < rc:
+        if binds(kbb, dist, rc):
             total += binding_energy(dist, kbb) - binding_energy(rc, kbb)
     for term in ti.static(EXTRA_TERMS):
         total += term[1](dist, reach, params)
     return total
 
 
+@ti.pyfunc
+def overlap(dist, reach):
+    """How far a pair's centres are inside its contact distance (negative while apart)."""
+    return reach - dist
+
+
 @ti.func
 def relative_overlap(dist, reach):
     """Overlap relative to the contact distance (negative while apart): the runaway-overlap guard's measure."""
-    return (reach - dist) / reach
+    return overlap(dist, reach) / reach

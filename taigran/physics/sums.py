@@ -9,8 +9,7 @@ where they see the same pairs (tests/test_small.py, tests/test_cells.py).
 
 import taichi as ti
 
-from . import pair
-from .pair import BY_OVERLAP, pair_force
+from .pair import BY_OVERLAP, contact_distance, pair_force, reads_velocity
 
 
 @ti.data_oriented
@@ -52,19 +51,16 @@ def typed_pair_force(st: ti.template(), src: ti.template(), b, i, j, inv_dt, rc,
     """The pair law for grains i, j of system b, with their diameters and types; the system's constants
     (k_r, k_v, the pair parameters) are loaded by the caller once per grain, not once per pair."""
     rij = src.x(b, i) - src.x(b, j)
-    reach = 0.5 * (st.diam[b, i] + st.diam[b, j])
+    reach = contact_distance(st.diam[b, i], st.diam[b, j])
     kbb = 0.0
     if ti.static(binding):
         kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
-    # The velocities are read only where the law uses them (a contact's dashpot, or an extension
-    # term): a gather over a neighbour list would otherwise load a neighbour's velocity per pair.
+    # The velocities are read only where the law uses them: a gather over a neighbour list would
+    # otherwise load a neighbour's velocity per pair.
     dist = rij.norm()
     dr1 = ti.zero(rij)
-    if ti.static(len(pair.EXTRA_TERMS) > 0):
+    if reads_velocity(dist, reach):
         dr1 = src.r1(b, i) - src.r1(b, j)
-    else:
-        if dist < reach:
-            dr1 = src.r1(b, i) - src.r1(b, j)
     return pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, BY_OVERLAP, params, binding, dashpot)
 
 
@@ -113,7 +109,7 @@ def pairs_once(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, 
                     state = contact
             rij = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]])
             dr1 = ti.Vector([rx1[i] - rx1[j], ry1[i] - ry1[j]])
-            reach = 0.5 * (di + diam[j])
+            reach = contact_distance(di, diam[j])
             kb = kbb[ti_, gt[j]]
             f = pair_force(rij, rij.norm(), dr1, reach, kb, rc, k_r, k_v, inv_dt, state, params, binding, dashpot)
             fx[i] += f.x
