@@ -12,6 +12,7 @@ from .errors import InputError
 # Grain types; the integer codes index the k_ij table and the per-type b.
 A, E, I = 0, 1, 2
 TYPE_NAMES = ("A", "E", "I")
+N_TYPES = len(TYPE_NAMES)  # the size of the k_ij table and of b; every loop and array reads it here
 
 
 @dataclass(frozen=True)
@@ -39,7 +40,7 @@ class Model:
         return self.k1 if self.k_EE is None else self.k_EE
 
     def k_table(self) -> np.ndarray:
-        """The symmetric 3x3 table k_ij indexed by type (A, E, I)."""
+        """The symmetric N_TYPES x N_TYPES table k_ij indexed by type (A, E, I)."""
         return k_table(self.k1, self.k2, self.k_ee)
 
     @property
@@ -57,7 +58,7 @@ class Model:
 
 def k_table(k1: float, k2: float, k_ee: float) -> np.ndarray:
     """k_AA = k_AE = k_AI = k_IE = k1, k_II = k2, k_EE as given (MODEL.md, Eq. 7)."""
-    t = np.zeros((3, 3))
+    t = np.zeros((N_TYPES, N_TYPES))
     for i, j in ((A, A), (A, E), (A, I), (I, E)):
         t[i, j] = t[j, i] = k1
     t[I, I] = k2
@@ -109,10 +110,11 @@ def validate_model(m: Model) -> None:
     b = m.b
     if (
         not isinstance(b, (tuple, list))
-        or len(b) != 3
+        or len(b) != N_TYPES
         or not all(isinstance(x, int) and not isinstance(x, bool) and 1 <= x <= MAX_B for x in b)
     ):
-        raise InputError("model.b", b, f"three positive integers [b_A, b_E, b_I], each at most {MAX_B:,}")
+        names = ", ".join(f"b_{t}" for t in TYPE_NAMES)
+        raise InputError("model.b", b, f"{N_TYPES} positive integers [{names}], each at most {MAX_B:,}")
 
 
 @dataclass(frozen=True)

@@ -8,8 +8,9 @@ import taichi as ti
 
 import taigran
 from taigran.engine import HOLD_X, Simulation, SystemSpec
+from taigran.errors import InputError
 from taigran.integrators import gear5
-from taigran.model import A, E, I, Model, collision_analytic, k_table
+from taigran.model import N_TYPES, A, E, I, Model, collision_analytic, k_table
 from taigran.physics.pair import binding_force, contact_force
 
 
@@ -271,3 +272,13 @@ def test_time_step_is_per_system():
     d = sim.diagnostics()
     assert d.time.tolist() == pytest.approx([0.1, 0.2, 0.05, 0.1])
     assert math.isclose(sim.dts[1], 2e-3)
+
+
+def test_a_grain_type_past_the_k_table_is_refused_before_work():
+    """A type code is an index into the k_ij table: one past it would read memory beyond it in a kernel."""
+    x = np.array([[0.0, 0.0], [2.0, 0.0]])
+    for bad in (N_TYPES, -1):
+        why = r"types = \[0, -?\d\] is not valid: 2 grain types of system 0, each 0\.\.2 \(A, E, I\)"
+        with pytest.raises(InputError, match=why):
+            Simulation([SystemSpec(x, np.array([A, bad], np.int32), Model())], dt=1e-3)
+    assert k_table(1.0, 2.0, 3.0).shape == (N_TYPES, N_TYPES)

@@ -135,6 +135,27 @@ def check_fields(st: ti.template(), b, status, steps, overlap_limit, settle, f_t
 
 
 @ti.func
+def check_locals(st: ti.template(), b, status, steps, rx0, ry0, rx1, ry1, fx, fy, freex, freey, mass, diam, gt, kbb,
+                 rc, k_r, params, inv_dt, overlap_limit, settle, f_tol, ke_tol, guard, rise, N: ti.template(),
+                 binding: ti.template()):  # fmt: skip
+    """The periodic check of system b held in local vectors, x and y apart (the register loop and the pairs
+    kernel): the same sums in the same order as ``check_fields``, then ``judge``."""
+    worst, worst_i = 0.0, -1
+    res, ke, pe = 0.0, 0.0, 0.0
+    for i in range(N):
+        for j in range(i + 1, N):
+            reach = contact_distance(diam[i], diam[j])
+            kbb_ij = 0.0
+            if ti.static(binding):
+                kbb_ij = kbb[gt[i], gt[j]]
+            dist = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm()
+            pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb_ij, rc, k_r, params, binding)
+        res, ke = add_quiet(res, ke, ti.Vector([fx[i], fy[i]]), ti.Vector([freex[i], freey[i]]),
+                            ti.Vector([rx1[i], ry1[i]]), inv_dt, mass[i])  # fmt: skip
+    return judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol, guard, rise)
+
+
+@ti.func
 def add_grain_terms(st: ti.template(), b, i, f, inv_dt, ke, res, fl, fr):
     """Fold grain i (force f) into the diagnostics: kinetic energy, residual, end-column x-forces."""
     v = st.r[1, b, i] * inv_dt

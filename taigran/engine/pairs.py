@@ -56,8 +56,9 @@ import numpy as np
 import taichi as ti
 
 from ..integrators import SCHEMES
+from ..model import N_TYPES
 from ..physics.pair import EXTRA_TERMS, binding_force, binds, contact_distance, engaged_contact_force, touching
-from .checks import add_pair_check, add_quiet, after_step, judge, next_step, not_finite
+from .checks import after_step, check_locals, next_step, not_finite
 from .registers import _load
 
 LANES = 4  # float64 lanes of a 256-bit vector: the width LLVM packs to on this CPU backend
@@ -81,10 +82,12 @@ def _candidates(rx0, ry0, diam, skin, cand: ti.template(), rs: ti.template(), N:
 
 
 @ti.func
-def _lane_binding(f, rij, dist, g, k0, k1, k2, rc):
+def _lane_binding(f, rij, dist, g, krow, rc):
     """``f`` plus the binding where the pair binds, branch-free (``pair_force``'s order), and the binding itself;
-    ``g`` is the partner's type, ``k0..k2`` the row of ``kbb`` of grain i's."""
-    kb = ti.select(g == 0, k0, ti.select(g == 1, k1, k2))  # kbb[gt[i], gt[j]]
+    ``g`` is the partner's type, ``krow`` the row of ``kbb`` of grain i's type."""
+    kb = krow[N_TYPES - 1]  # kbb[gt[i], gt[j]]: select(g == 0, k_0, select(g == 1, k_1, ...))
+    for t in ti.static(range(N_TYPES - 2, -1, -1)):
+        kb = ti.select(g == t, krow[t], kb)
     bf = binding_force(rij, dist, kb)
     bind = binds(kb, dist, rc)
     return ti.Vector([ti.select(bind, f.x + bf.x, f.x), ti.select(bind, f.y + bf.y, f.y)]), bf
@@ -103,7 +106,7 @@ def _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_
     fy = ti.Vector.zero(float, N)
     for i in range(N):
         xi, yi, vxi, vyi, di, ti_ = rx0[i], ry0[i], rx1[i], ry1[i], diam[i], gt[i]
-        k0, k1, k2 = kbb[ti_, 0], kbb[ti_, 1], kbb[ti_, 2]
+        krow = ti.Vector([kbb[ti_, t] for t in ti.static(range(N_TYPES))])
         # 1. lanes over j: the force as if the pair did not touch (pair_force's zero, then the binding)
         for jj in range((N - 1 - i + PAD) // LANES * LANES):
             if True:
@@ -113,7 +116,7 @@ def _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_
                 z = ti.zero(rij)  # pair_force's start: rij * 0 (its zeros keep the signs of rij)
                 f = z
                 if ti.static(binding):
-                    f, bf = _lane_binding(z, rij, dist, gt[j], k0, k1, k2, rc)
+                    f, bf = _lane_binding(z, rij, dist, gt[j], krow, rc)
                     br_x[j], br_y[j] = bf.x, bf.y
                 fr_x[j], fr_y[j] = f.x, f.y
                 dist_r[j] = dist
@@ -179,7 +182,7 @@ def _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params,
     fy = ti.Vector.zero(float, N)
     for i in range(N):
         xi, yi, vxi, vyi, di, ti_ = px[i], py[i], pvx[i], pvy[i], dp[i], gt[i]
-        k0, k1, k2 = kbb[ti_, 0], kbb[ti_, 1], kbb[ti_, 2]
+        krow = ti.Vector([kbb[ti_, t] for t in ti.static(range(N_TYPES))])
         na = ca[i] * LANES
         # A. the leading chunks, where the candidates are: contact and binding, branch-free (every lane pays the
         # contact's two divides; a lane that does not touch discards it)
@@ -195,7 +198,7 @@ def _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params,
                 touch = touching(dist, reach)
                 f = ti.Vector([ti.select(touch, z.x + c.x, z.x), ti.select(touch, z.y + c.y, z.y)])
                 if ti.static(binding):
-                    f, _ = _lane_binding(f, rij, dist, gt[j], k0, k1, k2, rc)
+                    f, _ = _lane_binding(f, rij, dist, gt[j], krow, rc)
                 fr_x[j], fr_y[j] = f.x, f.y
         # B. the rest: binding only
         for jj in range(na, (N - 1 - i + PAD) // LANES * LANES):
@@ -206,7 +209,7 @@ def _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params,
                 z = ti.zero(rij)
                 f = z
                 if ti.static(binding):
-                    f, _ = _lane_binding(z, rij, dist, gt[j], k0, k1, k2, rc)
+                    f, _ = _lane_binding(z, rij, dist, gt[j], krow, rc)
                 fr_x[j], fr_y[j] = f.x, f.y
         if ti.static(len(EXTRA_TERMS) > 0):
             for j in range(i + 1, N):
@@ -290,8 +293,8 @@ def advance(
             mass[i], diam[i] = st.mass[b, i], st.diam[b, i]
             freex[i], freey[i] = st.free[b, i].x, st.free[b, i].y
             gt[i] = st.gtype[b, i]
-        kbb = ti.Matrix.zero(float, 3, 3)
-        for p, q in ti.static(ti.ndrange(3, 3)):
+        kbb = ti.Matrix.zero(float, N_TYPES, N_TYPES)
+        for p, q in ti.static(ti.ndrange(N_TYPES, N_TYPES)):
             kbb[p, q] = st.kbb[b, p, q]
         h2m = half_dt2 / mass
         NB = ti.static(max(NP, (N + 2 * LANES - 1) // (2 * LANES) * (2 * LANES)))  # the chunked way's reactions
@@ -350,21 +353,9 @@ def advance(
                         bad = i
             steps, status, due = after_step(st, b, status, steps, bad, check_every, cap)
             if due:
-                worst, worst_i = 0.0, -1
-                res, ke, pe = 0.0, 0.0, 0.0
-                for i in range(N):
-                    for j in range(i + 1, N):
-                        reach = contact_distance(diam[i], diam[j])
-                        kbb_ij = 0.0
-                        if ti.static(binding):
-                            kbb_ij = kbb[gt[i], gt[j]]
-                        dist = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm()
-                        pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb_ij, rc, k_r, params,
-                                                            binding)  # fmt: skip
-                    res, ke = add_quiet(res, ke, ti.Vector([fx[i], fy[i]]), ti.Vector([freex[i], freey[i]]),
-                                        ti.Vector([rx1[i], ry1[i]]), inv_dt, mass[i])  # fmt: skip
-                status = judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol,
-                               guard, rise)  # fmt: skip
+                status = check_locals(st, b, status, steps, rx0, ry0, rx1, ry1, fx, fy, freex, freey, mass, diam, gt,
+                                      kbb, rc, k_r, params, inv_dt, overlap_limit, settle, f_tol, ke_tol, guard, rise,
+                                      N, binding)  # fmt: skip
 
         for i in range(N):
             st.r[0, b, i] = ti.Vector([rx0[i], ry0[i]])

@@ -14,9 +14,10 @@ the reaction by Newton's third law), bit-identical to the fields loop's gather
 import taichi as ti
 
 from ..integrators import SCHEMES
+from ..model import N_TYPES
 from ..physics.pair import BY_OVERLAP, contact_distance, touching
 from ..physics.sums import pairs_once
-from .checks import add_pair_check, add_quiet, after_step, judge, next_step, not_finite
+from .checks import after_step, check_locals, next_step, not_finite
 
 # Measured against the fields loop (Gear-5, one system, 2026-12-16): 3.7x faster at N = 8, 1.9x at
 # 15, 1.25x at 20, 1.04x at 24 and 0.8x at 32, where the local vectors no longer stay in registers.
@@ -120,8 +121,8 @@ def advance(
             mass[i], diam[i] = st.mass[b, i], st.diam[b, i]
             freex[i], freey[i] = st.free[b, i].x, st.free[b, i].y
             gt[i] = st.gtype[b, i]
-        kbb = ti.Matrix.zero(float, 3, 3)
-        for p, q in ti.static(ti.ndrange(3, 3)):
+        kbb = ti.Matrix.zero(float, N_TYPES, N_TYPES)
+        for p, q in ti.static(ti.ndrange(N_TYPES, N_TYPES)):
             kbb[p, q] = st.kbb[b, p, q]
         h2m = half_dt2 / mass
 
@@ -181,21 +182,9 @@ def advance(
                     bad = i
             steps, status, due = after_step(st, b, status, steps, bad, check_every, cap)
             if due:
-                worst, worst_i = 0.0, -1
-                res, ke, pe = 0.0, 0.0, 0.0
-                for i in range(N):
-                    for j in range(i + 1, N):
-                        reach = contact_distance(diam[i], diam[j])
-                        kbb_ij = 0.0
-                        if ti.static(binding):
-                            kbb_ij = kbb[gt[i], gt[j]]
-                        dist = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm()
-                        pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb_ij, rc, k_r, params,
-                                                            binding)  # fmt: skip
-                    res, ke = add_quiet(res, ke, ti.Vector([fx[i], fy[i]]), ti.Vector([freex[i], freey[i]]),
-                                        ti.Vector([rx1[i], ry1[i]]), inv_dt, mass[i])  # fmt: skip
-                status = judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol,
-                               guard, rise)  # fmt: skip
+                status = check_locals(st, b, status, steps, rx0, ry0, rx1, ry1, fx, fy, freex, freey, mass, diam, gt,
+                                      kbb, rc, k_r, params, inv_dt, overlap_limit, settle, f_tol, ke_tol, guard, rise,
+                                      N, binding)  # fmt: skip
 
         # ---- store
         for i in range(N):

@@ -12,6 +12,7 @@ import taichi as ti
 
 from .. import backend
 from ..errors import InputError
+from ..model import N_TYPES
 from ..physics.pair import N_PAIR_PARAMS
 from ..physics.sums import StateSource
 from .systems import ORDER, SYS
@@ -93,7 +94,7 @@ class State:
         fs.add("mass", real, (B, N))
         fs.add("diam", real, (B, N))
         fs.add("free", real, (B, N), 2)  # 1 where a coordinate may move
-        fs.add("kbb", real, (B, 3, 3))  # k_ij b_i b_j by type pair
+        fs.add("kbb", real, (B, N_TYPES, N_TYPES))  # k_ij b_i b_j by type pair
         fs.add("rc", real, B)  # binding cutoff distance (inf: every pair)
         fs.add("k_r", real, B)
         fs.add("k_v", real, B)
@@ -144,7 +145,7 @@ class State:
                 self.force[b, i] = ti.zero(self.force[b, i])
         for b in range(self.B):
             if grains != 0:
-                for p, q in ti.static(ti.ndrange(3, 3)):
+                for p, q in ti.static(ti.ndrange(N_TYPES, N_TYPES)):
                     self.kbb[b, p, q] = kbb[b, p, q]
                 self.k_r[b] = sreal[b, 0]
                 self.k_v[b] = sreal[b, 1]

@@ -8,7 +8,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..model import Model
+from ..errors import InputError
+from ..model import N_TYPES, TYPE_NAMES, Model
 
 ORDER = 6  # scaled derivatives stored per grain (Gear-5 uses all, Verlet r_0..r_2)
 # Per-grain constraints.
@@ -52,7 +53,7 @@ class PackedSystems(NamedTuple):
     diam: np.ndarray  # (B, N)
     free: np.ndarray  # (B, N, 2): 1 where a coordinate may move
     end: np.ndarray  # (B, N) int32: NOT_END, LEFT_END or RIGHT_END
-    kbb: np.ndarray  # (B, 3, 3): k_ij b_i b_j by type pair
+    kbb: np.ndarray  # (B, N_TYPES, N_TYPES): k_ij b_i b_j by type pair
 
 
 def pack_systems(systems: Sequence[SystemSpec], dts: np.ndarray) -> PackedSystems:
@@ -64,13 +65,19 @@ def pack_systems(systems: Sequence[SystemSpec], dts: np.ndarray) -> PackedSystem
     diam = np.zeros((B, N))
     free = np.ones((B, N, 2))
     end = np.zeros((B, N), np.int32)
-    kbb = np.zeros((B, 3, 3))
+    kbb = np.zeros((B, N_TYPES, N_TYPES))
     for b, s in enumerate(systems):
         m = s.model
         pos[0, b] = s.positions
         if s.velocities is not None:
             pos[1, b] = np.asarray(s.velocities) * dts[b]
-        types[b] = s.types
+        t = np.asarray(s.types)
+        if t.shape != (N,) or np.any((t < 0) | (t >= N_TYPES)):
+            # a code past the k_ij table would index memory beyond it in a kernel: a silent wrong force
+            names = ", ".join(TYPE_NAMES)
+            shown = t.tolist() if t.size < 20 else f"{t.size} codes"
+            raise InputError("types", shown, f"{N} grain types of system {b}, each 0..{N_TYPES - 1} ({names})")
+        types[b] = t
         mass[b] = m.mass
         diam[b] = m.diameter
         hold = np.zeros(N, np.int32) if s.hold is None else np.asarray(s.hold)
