@@ -31,6 +31,9 @@ class Model:
     mass: float = 1.0
     diameter: float = 1.0
     cutoff: float | None = None  # binding range in units of D; None: every pair (the paper)
+    normal: str = "linear"  # the normal elastic law, by name: "linear" (the paper's spring, F = k_r xi)
+    # the normal damping law, by name: "constant" (the paper's dashpot, k_v dxi/dt; k_v = 0 compiles none)
+    damping: str = "constant"
 
     def __post_init__(self) -> None:
         validate_model(self)
@@ -95,6 +98,13 @@ def _check_number(name: str, value: object, positive: bool = False) -> None:
 
 
 def validate_model(m: Model) -> None:
+    from .physics.contact.damping import DAMPING_LAWS
+    from .physics.contact.normal import NORMAL_LAWS
+
+    for field, laws in (("normal", NORMAL_LAWS), ("damping", DAMPING_LAWS)):
+        if getattr(m, field) not in laws:
+            choices = "; ".join(f"{name!r} ({law.summary})" for name, law in laws.items())
+            raise InputError(f"model.{field}", getattr(m, field), f"one of {choices}")
     for name in ("k1", "k2", "k_v"):
         _check_number(name, getattr(m, name))
     for name in ("k_r", "mass", "diameter"):

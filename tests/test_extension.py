@@ -1,6 +1,6 @@
 """A new pair-force term, plugged in the documented way (``physics.pair.EXTRA_TERMS`` and
-``Model.pair_params``), runs in every loop layout and kernel (fields, registers, lanes, pairs both ways, the
-large-N grains) and in FIRE.
+``Model.pair_params``), and a new normal contact law (``physics.contact.normal.NORMAL_LAWS``, named by the model),
+run in every loop layout and kernel (fields, registers, lanes, pairs both ways, the large-N grains) and in FIRE.
 
 The term is a test-only soft repulsion (tests/soft_term.py), U = k (R - r)^3 / 3 within R = 1.5 D. It runs in a
 child process with its own kernel cache, so no kernel compiled here with the term leaks into
@@ -24,26 +24,33 @@ SCRIPT = textwrap.dedent(
     import numpy as np
     import taigran
     import soft_term
-    from soft_term import RANGE, SOFT, SoftModel
+    from soft_term import CUBIC, RANGE, SOFT, SoftModel
     from taigran.engine import SettleCriteria
 
     soft_term.install()
 
     taigran.backend.init(arch="cpu", precision="f64")
     rng = np.random.default_rng(5)
-    x0 = np.array([[0.0, 0.0], [1.25, 0.0], [2.45, 0.1], [0.6, 1.3]])
+    # grains 0 and 1 overlap by ~0.05: the contact runs the test's normal law, F = k_r xi^3
+    x0 = np.array([[0.0, 0.0], [0.95, 0.0], [2.45, 0.1], [0.6, 1.3]])
     soft = [SOFT * (1.0 + 0.25 * b) for b in range(9)]
+    K_R = 50.0
     specs = [taigran.SystemSpec(x0 + rng.normal(0, 0.02, x0.shape), np.zeros(4, np.int32),
-                                SoftModel(k1=0.0, k2=0.0, k_v=0.0, cutoff=2.5, soft=k)) for k in soft]
+                                SoftModel(k1=0.0, k2=0.0, k_v=0.0, k_r=K_R, cutoff=2.5, soft=k, normal=CUBIC))
+             for k in soft]
 
     def expected(x, k):
-        f = np.zeros_like(x)
+        f, touching = np.zeros_like(x), 0
         for i in range(len(x)):
             for j in range(len(x)):
                 d = x[i] - x[j]
                 r = np.linalg.norm(d)
                 if i != j and r < RANGE:
                     f[i] += k * (RANGE - r) ** 2 / r * d
+                if i != j and r < 1.0:
+                    f[i] += K_R * (1.0 - r) ** 3 * d / r
+                    touching += 1
+        assert touching, "no pair in contact: the normal law would go untested"
         return f
 
     from taigran.engine import pairs as pairs_kernel
@@ -88,7 +95,7 @@ SCRIPT = textwrap.dedent(
 LAYOUTS = ("batched", "registers", "lanes", "grains", "pairs-chunked", "pairs-listed")
 
 
-def test_extra_pair_term_runs_in_every_layout(tmp_path):
+def test_extra_pair_term_and_normal_law_run_in_every_layout(tmp_path):
     env = child_env({**os.environ, "TAIGRAN_CACHE_DIR": str(tmp_path / "ticache")})
     script = tmp_path / "extension_child.py"  # not soft_term.py: the child imports that one
     script.write_text(SCRIPT)
@@ -103,8 +110,10 @@ def test_extra_pair_term_runs_in_every_layout(tmp_path):
             assert max(abs(a - b) for fa, fw in zip(fb, wb, strict=True) for a, b in zip(fa, fw, strict=True)) < 1e-14
         assert r["status"] == ["running"] * 9 and r["steps"] == [2000] * 9
         for drift, energy in zip(r["energy_drift"], r["energy"], strict=True):
-            # the engine reports the term's energy, and the dynamics conserve it (Gear-5, 2000 steps)
-            assert abs(drift) < 1e-7 * abs(energy)
+            # the engine reports the term's and the law's energies, and the dynamics conserve them (Gear-5, 2000
+            # steps; the contact opens on the way, where F''' jumps and Gear-5 loses an order: 1e-6, not 1e-7;
+            # the paper's linear energy in place of the law's would be off by ~0.06)
+            assert abs(drift) < 1e-6 * abs(energy)
             assert abs(energy) > 1e-3  # the term is really there
     # every layout and kernel steps the same bits, and the lanes keep the register loop's counters and energy checks
     for name in LAYOUTS[1:]:

@@ -11,15 +11,18 @@ from taigran.engine import HOLD_X, Simulation, SystemSpec
 from taigran.errors import InputError
 from taigran.integrators import gear5
 from taigran.model import N_TYPES, A, E, I, Model, collision_analytic, k_table
+from taigran.physics.law import PairLaw
 from taigran.physics.pair import binding_force, contact_force
 
-
 # ------------------------------------------------------------------ pair laws
+PAPER_LAW = PairLaw()  # linear spring, constant dashpot, binding
+
+
 @ti.kernel
 def _contact(
     rij: ti.types.vector(2, ti.f64), vij: ti.types.vector(2, ti.f64), reach: ti.f64, k_r: ti.f64, k_v: ti.f64
 ) -> ti.types.vector(2, ti.f64):
-    return contact_force(rij, vij, rij.norm(), reach, k_r, k_v, True)
+    return contact_force(rij, vij, rij.norm(), reach, k_r, k_v, PAPER_LAW)
 
 
 @ti.kernel

@@ -16,6 +16,7 @@ from ..errors import InputError, SimulationDiverged
 from ..integrators import SCHEMES, gear5, start_up
 from ..model import contact_time
 from ..physics import timestep
+from ..physics.law import law_for
 from ..physics.pair import contact_distance, touching
 from ..physics.sums import typed_pair_force
 from .state import DIAG_COLUMNS, acquire_state
@@ -80,8 +81,8 @@ class Engine:
         self.B, self.N = len(systems), n
         self.dts = dts
         self.overlap_limit = float(overlap_limit)
-        self.binding = any(s.model.has_binding for s in systems)
-        self.dashpot = any(s.model.has_dashpot for s in systems)
+        # The one pair law the batch compiles (its terms no system has left out): physics.law.
+        self.law = law_for([s.model for s in systems])
         if rc is None:
             rc = [np.inf if s.model.cutoff is None else s.model.cutoff * s.model.diameter for s in self.systems]
         self.rc = np.asarray(rc, dtype=float)
@@ -359,7 +360,7 @@ class Engine:
         ij = np.ascontiguousarray(self._candidate_pairs(system), dtype=np.int32).reshape(-1, 2)
         out = np.zeros((len(ij), 2), dtype=self.st.np_real())
         if len(ij):
-            _pair_forces(self.st, system, ij, out, self.binding, self.dashpot)
+            _pair_forces(self.st, system, ij, out, self.law)
         keep = np.any(out != 0, axis=1)
         return ij[keep].astype(np.int64), out[keep].astype(float)
 
@@ -391,9 +392,9 @@ class Engine:
 
 @ti.kernel
 def _pair_forces(st: ti.template(), b: ti.i32, ij: ti.types.ndarray(), out: ti.types.ndarray(),
-                 binding: ti.template(), dashpot: ti.template()):  # fmt: skip
+                 law: ti.template()):  # fmt: skip
     for p in range(ij.shape[0]):
         f = typed_pair_force(st, st.src, b, ij[p, 0], ij[p, 1], 1.0 / st.dt[b], st.rc[b], st.k_r[b], st.k_v[b],
-                             st.pair_params[b], binding, dashpot)  # fmt: skip
+                             st.pair_params[b], law)  # fmt: skip
         out[p, 0] = f.x
         out[p, 1] = f.y

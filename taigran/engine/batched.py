@@ -77,10 +77,10 @@ class Simulation(Engine):
     # The kernels are module functions of the State (below), not methods: an engine built on a
     # State another engine used (state.acquire_state) then runs the kernels compiled for it.
     def _compute_forces(self) -> None:
-        _forces(self.st, self.binding, self.dashpot)
+        _forces(self.st, self.law)
 
     def _diagnose(self) -> np.ndarray:
-        _diagnose(self.st, self._stride, self.binding, self.dashpot)
+        _diagnose(self.st, self._stride, self.law)
         return self.st.get_part()
 
     # ------------------------------------------------------------------ stepping
@@ -109,9 +109,9 @@ class Simulation(Engine):
             # time and bits (backend.without_cfg_pass; engine.lanes turns it off for itself too).
             with backend.without_cfg_pass():
                 self._kernel.advance(self.st, self.st.active, *args, self.overlap_limit, self.N, self.scheme,
-                                     self.binding, self.dashpot, self.events, *self.kernel_statics)  # fmt: skip
+                                     self.law, self.events, *self.kernel_statics)  # fmt: skip
         else:
-            _advance(self.st, *args, self.overlap_limit, self.scheme, self.binding, self.dashpot)
+            _advance(self.st, *args, self.overlap_limit, self.scheme, self.law)
 
 
 # Mesa's software Vulkan driver (lavapipe) ends a shader's loops after 65,535 iterations in all,
@@ -150,15 +150,15 @@ def _kernel_module(name: str):
 
 
 @ti.kernel
-def _forces(st: ti.template(), binding: ti.template(), dashpot: ti.template()):
+def _forces(st: ti.template(), law: ti.template()):
     for b, i in ti.ndrange(st.B, st.N):
-        st.force[b, i] = gather_all(st, st.src, b, i, 1.0 / st.dt[b], st.rc[b], binding, dashpot)
+        st.force[b, i] = gather_all(st, st.src, b, i, 1.0 / st.dt[b], st.rc[b], law)
 
 
 @ti.kernel
 def _advance(st: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i64, settle: ti.i32,
              check_every: ti.i64, f_tol: float, ke_tol: float, guard: float, rise: float, overlap_limit: float,
-             scheme: ti.template(), binding: ti.template(), dashpot: ti.template()):  # fmt: skip
+             scheme: ti.template(), law: ti.template()):  # fmt: skip
     """The fields loop: up to n_steps steps of every active system, each system serial in one thread."""
     order = ti.static(SCHEMES[scheme].ORDER)
     for t in range(n_active * stride):
@@ -183,7 +183,7 @@ def _advance(st: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i6
                 r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, order)
                 store_derivatives(st, b, i, order, SCHEMES[scheme].predict(r0, r1, r2, r3, r4, r5))
             for i in range(st.N):
-                st.force[b, i] = gather_all(st, st.src, b, i, inv_dt, rc, binding, dashpot)
+                st.force[b, i] = gather_all(st, st.src, b, i, inv_dt, rc, law)
             bad = -1
             for i in range(st.N):
                 r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, order)
@@ -194,13 +194,13 @@ def _advance(st: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i6
                     bad = i
             steps, status, due = after_step(st, b, status, steps, bad, check_every, cap)
             if due:
-                status = check_fields(st, b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise, binding)
+                status = check_fields(st, b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise, law)
         st.status[b] = status
         st.steps[b] = steps
 
 
 @ti.kernel
-def _diagnose(st: ti.template(), stride: ti.i32, binding: ti.template(), dashpot: ti.template()):
+def _diagnose(st: ti.template(), stride: ti.i32, law: ti.template()):
     for t in range(st.B * stride):
         if t % stride != 0:
             continue
@@ -209,11 +209,11 @@ def _diagnose(st: ti.template(), stride: ti.i32, binding: ti.template(), dashpot
         rc = st.rc[b]
         ke, pe, res, fl, fr, mo = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         for i in range(st.N):
-            f = gather_all(st, st.src, b, i, inv_dt, rc, binding, dashpot)
+            f = gather_all(st, st.src, b, i, inv_dt, rc, law)
             st.force[b, i] = f
             ke, res, fl, fr = add_grain_terms(st, b, i, f, inv_dt, ke, res, fl, fr)
             for j in range(i + 1, st.N):
-                pe, mo = add_pair_terms(st, st.src, b, i, j, rc, pe, mo, binding)
+                pe, mo = add_pair_terms(st, st.src, b, i, j, rc, pe, mo, law)
         st.part[b, 0] = ti.Vector([ke, pe, res, fl, fr, mo])
 
 

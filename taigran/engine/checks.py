@@ -82,10 +82,10 @@ def after_step(st: ti.template(), b, status, steps, bad, check_every, cap):
 
 
 @ti.func
-def add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, k_r, params, binding: ti.template()):
+def add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, k_r, params, law: ti.template()):
     """Fold pair (i, j) at distance ``dist`` into the potential energy and the worst relative overlap."""
     worst, worst_i = worse(worst, worst_i, relative_overlap(dist, reach), i)
-    return add_pair_energy(pe, dist, reach, kbb, rc, k_r, params, binding), worst, worst_i
+    return add_pair_energy(pe, dist, reach, kbb, rc, k_r, params, law), worst, worst_i
 
 
 @ti.func
@@ -115,7 +115,7 @@ def judge(st: ti.template(), b, status, steps, worst, worst_i, overlap_limit, se
 
 @ti.func
 def check_fields(st: ti.template(), b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise,
-                 binding: ti.template()):  # fmt: skip
+                 law: ti.template()):  # fmt: skip
     """The periodic check of system b from the State's fields (the fields loop and the GPU threads layout):
     every pair's energy and overlap, every grain's residual and kinetic energy, then ``judge``."""
     inv_dt, rc = 1.0 / st.dt[b], st.rc[b]
@@ -125,11 +125,11 @@ def check_fields(st: ti.template(), b, status, steps, overlap_limit, settle, f_t
         for j in range(i + 1, st.N):
             reach = contact_distance(st.diam[b, i], st.diam[b, j])
             kbb = 0.0
-            if ti.static(binding):
+            if ti.static(law.binding):
                 kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
             dist = (st.r[0, b, i] - st.r[0, b, j]).norm()
             pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, st.k_r[b],
-                                                st.pair_params[b], binding)  # fmt: skip
+                                                st.pair_params[b], law)  # fmt: skip
         res, ke = add_quiet(res, ke, st.force[b, i], st.free[b, i], st.r[1, b, i], inv_dt, st.mass[b, i])
     return judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol, guard, rise)
 
@@ -137,7 +137,7 @@ def check_fields(st: ti.template(), b, status, steps, overlap_limit, settle, f_t
 @ti.func
 def check_locals(st: ti.template(), b, status, steps, rx0, ry0, rx1, ry1, fx, fy, freex, freey, mass, diam, gt, kbb,
                  rc, k_r, params, inv_dt, overlap_limit, settle, f_tol, ke_tol, guard, rise, N: ti.template(),
-                 binding: ti.template()):  # fmt: skip
+                 law: ti.template()):  # fmt: skip
     """The periodic check of system b held in local vectors, x and y apart (the register loop and the pairs
     kernel): the same sums in the same order as ``check_fields``, then ``judge``."""
     worst, worst_i = 0.0, -1
@@ -146,10 +146,10 @@ def check_locals(st: ti.template(), b, status, steps, rx0, ry0, rx1, ry1, fx, fy
         for j in range(i + 1, N):
             reach = contact_distance(diam[i], diam[j])
             kbb_ij = 0.0
-            if ti.static(binding):
+            if ti.static(law.binding):
                 kbb_ij = kbb[gt[i], gt[j]]
             dist = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm()
-            pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb_ij, rc, k_r, params, binding)
+            pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb_ij, rc, k_r, params, law)
         res, ke = add_quiet(res, ke, ti.Vector([fx[i], fy[i]]), ti.Vector([freex[i], freey[i]]),
                             ti.Vector([rx1[i], ry1[i]]), inv_dt, mass[i])  # fmt: skip
     return judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol, guard, rise)
@@ -169,12 +169,12 @@ def add_grain_terms(st: ti.template(), b, i, f, inv_dt, ke, res, fl, fr):
 
 
 @ti.func
-def add_pair_terms(st: ti.template(), src: ti.template(), b, i, j, rc, pe, mo, binding: ti.template()):
+def add_pair_terms(st: ti.template(), src: ti.template(), b, i, j, rc, pe, mo, law: ti.template()):
     """Fold pair (i, j) into the potential energy and the largest overlap."""
     dist = (src.x(b, i) - src.x(b, j)).norm()
     reach = contact_distance(st.diam[b, i], st.diam[b, j])
     kbb = 0.0
-    if ti.static(binding):
+    if ti.static(law.binding):
         kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
-    pe = add_pair_energy(pe, dist, reach, kbb, rc, st.k_r[b], st.pair_params[b], binding)
+    pe = add_pair_energy(pe, dist, reach, kbb, rc, st.k_r[b], st.pair_params[b], law)
     return pe, ti.max(mo, overlap(dist, reach))

@@ -178,7 +178,7 @@ def _rule(fs: ti.template(), b, res, power, fnorm2, vnorm2, f_tol, dt_max):
 
 @ti.kernel
 def _fire_serial(fs: ti.template(), st: ti.template(), stride: ti.i32, n_iter: ti.i64, f_tol: float, dt_max: float,
-                 max_move: float, binding: ti.template()):  # fmt: skip
+                 max_move: float, law: ti.template()):  # fmt: skip
     """Systems in parallel, serial sums: up to n_iter iterations of every system not yet converged."""
     for t in range(st.B * stride):
         if t % stride != 0:
@@ -188,7 +188,7 @@ def _fire_serial(fs: ti.template(), st: ti.template(), stride: ti.i32, n_iter: t
         while k < n_iter and fs.done[b] == 0:
             res, power, fnorm2, vnorm2 = 0.0, 0.0, 0.0, 0.0
             for i in range(st.N):
-                f = gather_all(st, st.src, b, i, 1.0, st.rc[b], binding, False) * st.free[b, i]
+                f = gather_all(st, st.src, b, i, 1.0, st.rc[b], law) * st.free[b, i]
                 st.force[b, i] = f
                 res, power, fnorm2, vnorm2 = _fold(res, power, fnorm2, vnorm2, f, fs.v[b, i])
             go, a, scale = _rule(fs, b, res, power, fnorm2, vnorm2, f_tol, dt_max)
@@ -269,6 +269,7 @@ class Fire(FireStepping):
     def __init__(self, sim, dt_start: float, dt_max: float, max_move: float = 0.01, force_tol: float | None = None,
                  unroll: int = 4):  # fmt: skip
         self.sim = sim
+        self.law = sim.law.without_damping()  # the pair law without its dashpot: the velocities are fictitious
         self.force_tol = force_tol
         self.blocks = getattr(sim, "layout", "") == "grains"
         self.unroll = int(unroll)
@@ -335,7 +336,7 @@ class Fire(FireStepping):
     def _iterations(self, n: int) -> None:
         if not self.blocks:
             sim = self.sim
-            _fire_serial(self.fs, sim.st, sim._stride, n, self.force_tol, self.dt_max, self.max_move, sim.binding)
+            _fire_serial(self.fs, sim.st, sim._stride, n, self.force_tol, self.dt_max, self.max_move, self.law)
             return
         sim = self.sim
         sim._ensure_list(predicted=False)
@@ -366,7 +367,7 @@ class Fire(FireStepping):
                     blk = t - b * sim.nblk
                     res, power, fnorm2, vnorm2 = 0.0, 0.0, 0.0, 0.0
                     for i in range(blk * BLOCK, ti.min((blk + 1) * BLOCK, sim.N)):
-                        f = sim.gather(nbr, b, i, 1.0, False) * st.free[b, i]
+                        f = sim.gather(nbr, b, i, 1.0, self.law) * st.free[b, i]
                         st.force[b, i] = f
                         res, power, fnorm2, vnorm2 = _fold(res, power, fnorm2, vnorm2, f, self.v[b, i])
                     self.part[b, blk] = ti.Vector([res, power, fnorm2, vnorm2])

@@ -223,10 +223,9 @@ class LargeSimulation(Engine):
 
     # ----------------------------------------------------------------- kernels
     @ti.func
-    def gather(self, nbr: ti.template(), b, i, inv_dt, dashpot: ti.template()):
+    def gather(self, nbr: ti.template(), b, i, inv_dt, law: ti.template()):
         """Force on grain i of system b at the staged state, from its neighbour list."""
-        return gather_list(self.st, self.staged, self.nl, nbr, b, i, inv_dt, self.st.rc[b], ti.static(self.binding),
-                           dashpot)  # fmt: skip
+        return gather_list(self.st, self.staged, self.nl, nbr, b, i, inv_dt, self.st.rc[b], law)
 
     @ti.func
     def sweep(self, nbr: ti.template(), b, r, src: ti.template(), step: ti.template(), dst_x: ti.template(),
@@ -288,17 +287,16 @@ class LargeSimulation(Engine):
             if not far:
                 reach = pair.contact_distance(gi[1], st.diam[b, j])
                 kbb = 0.0
-                if ti.static(self.binding):
+                if ti.static(self.law.binding):
                     kbb = st.kbb[b, gi[2], st.gtype[b, j]]
                 dist = rij.norm()
                 dr1 = ti.zero(rij)
                 if pair.reads_velocity(dist, reach):
                     dr1 = gi[0] - src.r1(b, j)
                 t = pair_force(rij, dist, dr1, reach, kbb, c[2], c[3], c[4], c[0], BY_OVERLAP, c[5],
-                               ti.static(self.binding), ti.static(self.dashpot))  # fmt: skip
+                               self.law)  # fmt: skip
         else:
-            t = typed_pair_force(st, src, b, i, j, c[0], c[2], c[3], c[4], c[5], ti.static(self.binding),
-                                 ti.static(self.dashpot))  # fmt: skip
+            t = typed_pair_force(st, src, b, i, j, c[0], c[2], c[3], c[4], c[5], self.law)  # fmt: skip
         return far, t
 
     @ti.func
@@ -326,7 +324,7 @@ class LargeSimulation(Engine):
                 self.sweep(nbr, b, t - b * R, self.staged, False, self.qx, self.qv)
         else:
             for b, i in self.px:
-                self.st.force[b, i] = self.gather(nbr, b, i, 1.0 / self.st.dt[b], ti.static(self.dashpot))
+                self.st.force[b, i] = self.gather(nbr, b, i, 1.0 / self.st.dt[b], self.law)
 
     def _compute_forces(self) -> None:
         self._ensure_list(predicted=False)
@@ -370,7 +368,7 @@ class LargeSimulation(Engine):
                     b = g // self.N
                     if self._go[None] != 0 and self.st.status[b] == RUNNING:
                         i = g - b * self.N
-                        self.st.force[b, i] = self.gather(nbr, b, i, 1.0 / self.st.dt[b], ti.static(self.dashpot))
+                        self.st.force[b, i] = self.gather(nbr, b, i, 1.0 / self.st.dt[b], self.law)
                 for g in range(self.B * self.N):
                     b = g // self.N
                     if self._go[None] != 0 and self.st.status[b] == RUNNING:
@@ -403,11 +401,11 @@ class LargeSimulation(Engine):
                     if j > i:
                         reach = 0.5 * (self.st.diam[b, i] + self.st.diam[b, j])
                         kbb = 0.0
-                        if ti.static(self.binding):
+                        if ti.static(self.law.binding):
                             kbb = self.st.kbb[b, self.st.gtype[b, i], self.st.gtype[b, j]]
                         dist = (self.st.r[0, b, i] - self.st.r[0, b, j]).norm()
                         pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, k_r, params,
-                                                            ti.static(self.binding))  # fmt: skip
+                                                            self.law)  # fmt: skip
             self._p_real[b, blk] = ti.Vector([worst, res, ke, ti.cast(worst_i, self.st.real), pe, 0.0])
 
     @ti.kernel
@@ -421,14 +419,14 @@ class LargeSimulation(Engine):
             rc = self.st.rc[b]
             ke, pe, res, fl, fr, mo = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             for i in range(blk * BLOCK, ti.min((blk + 1) * BLOCK, self.N)):
-                f = self.gather(nbr, b, i, inv_dt, ti.static(self.dashpot))
+                f = self.gather(nbr, b, i, inv_dt, self.law)
                 self.st.force[b, i] = f
                 ke, res, fl, fr = add_grain_terms(self.st, b, i, f, inv_dt, ke, res, fl, fr)
                 g = b * self.N + i
                 for k in range(self.nl.start[g], self.nl.start[g + 1]):
                     j = nbr[k]
                     if j > i:
-                        pe, mo = add_pair_terms(self.st, self.staged, b, i, j, rc, pe, mo, ti.static(self.binding))
+                        pe, mo = add_pair_terms(self.st, self.staged, b, i, j, rc, pe, mo, self.law)
             self._p_real[b, blk] = ti.Vector([ke, pe, res, fl, fr, mo])
 
     def _diagnose(self) -> np.ndarray:
@@ -447,7 +445,7 @@ class LargeSimulation(Engine):
             for j in range(self.N):
                 if j != i:
                     f += typed_pair_force(st, self.staged, b, i, j, inv_dt, rc, k_r, k_v, params,
-                                          ti.static(self.binding), ti.static(self.dashpot))  # fmt: skip
+                                          self.law)  # fmt: skip
             self.st.force[b, i] = f
 
     # ------------------------------------------------------------------ stepping

@@ -68,7 +68,7 @@ def stride(n_active: int) -> int:
 
 
 def advance(st, active, n_active, stride, n_steps, settle, check_every, f_tol, ke_tol, guard, rise, overlap_limit, N,
-            scheme, binding, dashpot, events):  # fmt: skip
+            scheme, law, events):  # fmt: skip
     """Up to n_steps steps of the systems ``active[0:n_active]``, in groups of ``lanes_for(B)`` lanes a
     thread; the arguments of ``registers.advance`` (``stride`` is recomputed for the lane count).
     ``events`` (the event-aware Verlet step) is not built for lanes."""
@@ -91,7 +91,7 @@ def advance(st, active, n_active, stride, n_steps, settle, check_every, f_tol, k
     cfg.cfg_optimization = False
     try:
         _advance(st, active, n_active, spread(n_active, lanes), n_steps, settle, check_every, f_tol,
-                 ke_tol, guard, rise, overlap_limit, N, scheme, binding, dashpot, lanes)  # fmt: skip
+                 ke_tol, guard, rise, overlap_limit, N, scheme, law, lanes)  # fmt: skip
     finally:
         cfg.cfg_optimization = was
 
@@ -110,7 +110,7 @@ def _pair_lanes(st: ti.template(), L: ti.template(), i, j, N: ti.template(), bs:
                 py: ti.template(), pd: ti.template(), kbp: ti.template(), rc: ti.template(), k_r: ti.template(),
                 k_v: ti.template(), r1x: ti.template(), r1y: ti.template(), diam: ti.template(),
                 inv_dt: ti.template(), accx: ti.template(), accy: ti.template(), nfx: ti.template(),
-                nfy: ti.template(), contact: ti.template(), bind: ti.template(), dashpot: ti.template()):  # fmt: skip
+                nfy: ti.template(), contact: ti.template(), bind: ti.template(), law: ti.template()):  # fmt: skip
     """Pair (i, j) in every lane (``pair.pair_force`` with BY_OVERLAP, lane-wise): the contact where
     dist < reach (``contact``: some lane has one), the binding where kbb != 0 and dist < rc (``bind``:
     some lane has one), any extension term; into grain i's sums (acc) and, as the reaction, grain j's
@@ -123,7 +123,7 @@ def _pair_lanes(st: ti.template(), L: ti.template(), i, j, N: ti.template(), bs:
         if ti.static(contact):
             reach = pair.contact_distance(diam[qi], diam[qj])
             vij = ti.Vector([r1x[qi] - r1x[qj], r1y[qi] - r1y[qj]]) * inv_dt[lane]
-            fc = pair.engaged_contact_force(rij, vij, dist, reach, k_r[lane], k_v[lane], dashpot)
+            fc = pair.engaged_contact_force(rij, vij, dist, reach, k_r[lane], k_v[lane], law)
             touch = pair.touching(dist, reach)
             f_x = ti.select(touch, f_x + fc.x, f_x)
             f_y = ti.select(touch, f_y + fc.y, f_y)
@@ -148,8 +148,8 @@ def _pair_lanes(st: ti.template(), L: ti.template(), i, j, N: ti.template(), bs:
 @ti.kernel
 def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i64,
              settle: ti.i32, check_every: ti.i64, f_tol: float, ke_tol: float, guard: float, rise: float,
-             overlap_limit: float, N: ti.template(), scheme: ti.template(), binding: ti.template(),
-             dashpot: ti.template(), lanes: ti.template()):  # fmt: skip
+             overlap_limit: float, N: ti.template(), scheme: ti.template(), law: ti.template(),
+             lanes: ti.template()):  # fmt: skip
     L = ti.static(lanes)
     NL = ti.static(N * lanes)
     gear = ti.static(SCHEMES[scheme].ORDER > 3)
@@ -217,8 +217,8 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                 gt[q] = st.gtype[b, i]
                 h2m[q] = half_dt2[lane] / mass[q]
         # k_ij b_i b_j of every pair, in the pair loop's order (a lane's types differ from another's)
-        kbp = ti.Vector.zero(float, ti.static(N * N * lanes if binding else lanes))
-        if ti.static(binding):
+        kbp = ti.Vector.zero(float, ti.static(N * N * lanes if law.binding else lanes))
+        if ti.static(law.binding):
             for i in range(N):
                 for j in range(i + 1, N):
                     for lane in range(L):
@@ -267,22 +267,22 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                         dist = ti.sqrt(rx * rx + ry * ry + 0.0)  # Vector.norm(): sqrt(sum of squares + eps 0)
                         px[lane], py[lane], pd[lane] = rx, ry, dist
                         touching |= ti.cast(pair.touching(dist, pair.contact_distance(diam[qi], diam[qj])), ti.i32)
-                        if ti.static(binding):
+                        if ti.static(law.binding):
                             binds |= ti.cast(pair.binds(kbp[(i * N + j) * L + lane], dist, rc[lane]), ti.i32)
                     if touching:
                         if binds:
                             _pair_lanes(st, L, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
-                                        accy, nfx, nfy, True, binding, dashpot)  # fmt: skip
+                                        accy, nfx, nfy, True, ti.static(law.binding), law)  # fmt: skip
                         else:
                             _pair_lanes(st, L, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
-                                        accy, nfx, nfy, True, False, dashpot)  # fmt: skip
+                                        accy, nfx, nfy, True, False, law)  # fmt: skip
                     else:
                         if binds:
                             _pair_lanes(st, L, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
-                                        accy, nfx, nfy, False, binding, dashpot)  # fmt: skip
+                                        accy, nfx, nfy, False, ti.static(law.binding), law)  # fmt: skip
                         else:
                             _pair_lanes(st, L, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
-                                        accy, nfx, nfy, False, False, dashpot)  # fmt: skip
+                                        accy, nfx, nfy, False, False, law)  # fmt: skip
                 for lane in range(L):
                     nfx[i * L + lane], nfy[i * L + lane] = accx[lane], accy[lane]
             # ---- correct, and the non-finite check (the last bad grain, as the scalar loop finds it)
@@ -323,12 +323,12 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                             qi, qj = i * L + lane, j * L + lane
                             reach = pair.contact_distance(diam[qi], diam[qj])
                             kb = 0.0
-                            if ti.static(binding):
+                            if ti.static(law.binding):
                                 kb = kbp[(i * N + j) * L + lane]
                             dist = ti.Vector([r0x[qi] - r0x[qj], r0y[qi] - r0y[qj]]).norm()
                             pe[lane], worst[lane], worst_i[lane] = add_pair_check(
                                 pe[lane], worst[lane], worst_i[lane], dist, reach, i, kb, rc[lane], k_r[lane],
-                                st.pair_params[bs[lane]], binding)  # fmt: skip
+                                st.pair_params[bs[lane]], law)  # fmt: skip
                     for lane in range(L):
                         q = i * L + lane
                         res[lane], ke[lane] = add_quiet(res[lane], ke[lane], ti.Vector([fx[q], fy[q]]),

@@ -96,7 +96,7 @@ def _lane_binding(f, rij, dist, g, krow, rc):
 @ti.func
 def _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_x: ti.template(), fr_y: ti.template(),
             br_x: ti.template(), br_y: ti.template(), dist_r: ti.template(), cand: ti.template(), rs: ti.template(),
-            N: ti.template(), NP: ti.template(), binding: ti.template(), dashpot: ti.template()):  # fmt: skip
+            N: ti.template(), NP: ti.template(), law: ti.template()):  # fmt: skip
     """Every grain's force (N lanes) from the padded positions ``rx0``, ``ry0`` (``NP`` lanes) and the velocities;
     the same bits as ``sums.pairs_once``.
 
@@ -115,7 +115,7 @@ def _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_
                 dist = rij.norm()
                 z = ti.zero(rij)  # pair_force's start: rij * 0 (its zeros keep the signs of rij)
                 f = z
-                if ti.static(binding):
+                if ti.static(law.binding):
                     f, bf = _lane_binding(z, rij, dist, gt[j], krow, rc)
                     br_x[j], br_y[j] = bf.x, bf.y
                 fr_x[j], fr_y[j] = f.x, f.y
@@ -130,8 +130,8 @@ def _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_
                 rij = ti.Vector([xi - rx0[j], yi - ry0[j]])
                 dr1 = ti.Vector([vxi - rx1[j], vyi - ry1[j]])
                 f = ti.zero(rij)
-                f += engaged_contact_force(rij, dr1 * inv_dt, dist, reach, k_r, k_v, dashpot)
-                if ti.static(binding):
+                f += engaged_contact_force(rij, dr1 * inv_dt, dist, reach, k_r, k_v, law)
+                if ti.static(law.binding):
                     kb = kbb[ti_, gt[j]]
                     if binds(kb, dist, rc):
                         f += ti.Vector([br_x[j], br_y[j]])
@@ -169,8 +169,8 @@ def _row_chunks(rx0, ry0, diam, skin, ca: ti.template(), N: ti.template()):
 
 @ti.func
 def _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x: ti.template(),
-                    fr_y: ti.template(), ca: ti.template(), N: ti.template(), NP: ti.template(), binding: ti.template(),
-                    dashpot: ti.template()):  # fmt: skip
+                    fr_y: ti.template(), ca: ti.template(), N: ti.template(), NP: ti.template(),
+                    law: ti.template()):  # fmt: skip
     """``_forces`` with each row's contacts in the lanes of its ``ca[i]`` leading chunks and the reactions in
     aligned lanes (``fr_*``: row buffers of at least max(NP, RW) lanes); the same bits."""
     # LLVM runs the reaction loop two vectors at a time: whole multiples of 2 LANES leave no scalar remainder
@@ -194,10 +194,10 @@ def _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params,
                 z = ti.zero(rij)
                 reach = contact_distance(di, dp[j])
                 dr1 = ti.Vector([vxi - pvx[j], vyi - pvy[j]])
-                c = engaged_contact_force(rij, dr1 * inv_dt, dist, reach, k_r, k_v, dashpot)
+                c = engaged_contact_force(rij, dr1 * inv_dt, dist, reach, k_r, k_v, law)
                 touch = touching(dist, reach)
                 f = ti.Vector([ti.select(touch, z.x + c.x, z.x), ti.select(touch, z.y + c.y, z.y)])
-                if ti.static(binding):
+                if ti.static(law.binding):
                     f, _ = _lane_binding(f, rij, dist, gt[j], krow, rc)
                 fr_x[j], fr_y[j] = f.x, f.y
         # B. the rest: binding only
@@ -208,7 +208,7 @@ def _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params,
                 dist = rij.norm()
                 z = ti.zero(rij)
                 f = z
-                if ti.static(binding):
+                if ti.static(law.binding):
                     f, _ = _lane_binding(z, rij, dist, gt[j], krow, rc)
                 fr_x[j], fr_y[j] = f.x, f.y
         if ti.static(len(EXTRA_TERMS) > 0):
@@ -253,8 +253,7 @@ def advance(
     overlap_limit: float,
     N: ti.template(),
     scheme: ti.template(),
-    binding: ti.template(),
-    dashpot: ti.template(),
+    law: ti.template(),
     events: ti.template(),
     chunked: ti.template(),
 ):
@@ -338,10 +337,10 @@ def advance(
                 pvx = ti.Vector([rx1[q] for q in ti.static(range(N))] + [0.0 for q in ti.static(range(PAD))])
                 pvy = ti.Vector([ry1[q] for q in ti.static(range(N))] + [0.0 for q in ti.static(range(PAD))])
                 fx, fy = _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x, fr_y, ca, N,
-                                         NP, binding, dashpot)  # fmt: skip
+                                         NP, law)  # fmt: skip
             else:
                 fx, fy = _forces(px, py, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_x, fr_y, br_x, br_y,
-                                 dist_r, cand, rs, N, NP, binding, dashpot)  # fmt: skip
+                                 dist_r, cand, rs, N, NP, law)  # fmt: skip
             rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].correct(rx0, rx1, rx2, rx3, rx4, rx5, h2m, fx, freex, c0)
             ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].correct(ry0, ry1, ry2, ry3, ry4, ry5, h2m, fy, freey, c0)
             bad = -1
@@ -355,7 +354,7 @@ def advance(
             if due:
                 status = check_locals(st, b, status, steps, rx0, ry0, rx1, ry1, fx, fy, freex, freey, mass, diam, gt,
                                       kbb, rc, k_r, params, inv_dt, overlap_limit, settle, f_tol, ke_tol, guard, rise,
-                                      N, binding)  # fmt: skip
+                                      N, law)  # fmt: skip
 
         for i in range(N):
             st.r[0, b, i] = ti.Vector([rx0[i], ry0[i]])

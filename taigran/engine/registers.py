@@ -86,8 +86,7 @@ def advance(
     overlap_limit: float,
     N: ti.template(),
     scheme: ti.template(),
-    binding: ti.template(),
-    dashpot: ti.template(),
+    law: ti.template(),
     events: ti.template(),
 ):
     gear = ti.static(SCHEMES[scheme].ORDER > 3)
@@ -150,11 +149,11 @@ def advance(
                     vmx = svx + sax * th  # v dt at the sub-step's midpoint
                     vmy = svy + say * th
                     flx, fly = pairs_once(ex, ey, vmx + sax * th, vmy + say * th, gt, diam, kbb, rc, k_r, k_v, inv_dt,
-                                          params, ie, je, 1 - after, N, binding, dashpot, events)  # fmt: skip
+                                          params, ie, je, 1 - after, N, law, events)  # fmt: skip
                     vex = vmx + h2m * flx * freex * th
                     vey = vmy + h2m * fly * freey * th
                     frx, fry = pairs_once(ex, ey, vex, vey, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, ie, je, after,
-                                          N, binding, dashpot, events)  # fmt: skip
+                                          N, law, events)  # fmt: skip
                     tail = 1.0 - th
                     arx = h2m * frx * freex * tail
                     ary = h2m * fry * freey * tail
@@ -165,7 +164,7 @@ def advance(
                     pvx, pvy = rx1 + arx, ry1 + ary
             # ---- forces
             fx, fy = pairs_once(rx0, ry0, pvx, pvy, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, -1, -1, BY_OVERLAP, N,
-                                binding, dashpot, events)  # fmt: skip
+                                law, events)  # fmt: skip
             # ---- correct
             if ti.static(events):  # Verlet's correct, its kick scaled to the part of the step after a switch
                 ax = h2m * fx * freex
@@ -184,7 +183,7 @@ def advance(
             if due:
                 status = check_locals(st, b, status, steps, rx0, ry0, rx1, ry1, fx, fy, freex, freey, mass, diam, gt,
                                       kbb, rc, k_r, params, inv_dt, overlap_limit, settle, f_tol, ke_tol, guard, rise,
-                                      N, binding)  # fmt: skip
+                                      N, law)  # fmt: skip
 
         # ---- store
         for i in range(N):

@@ -86,7 +86,7 @@ class ThreadSimulation(Simulation):
         per = self.steps_per_launch
         launches = -(-int(n_steps) // per)
         for n in range(launches):
-            _advance(self.st, self.tf, *args, per, self.scheme, self.binding, self.dashpot)
+            _advance(self.st, self.tf, *args, per, self.scheme, self.law)
             if (n + 1) % LAUNCHES_PER_LOOK == 0 and n + 1 < launches and not self.running.any():
                 break  # every system stopped: no more launches
 
@@ -94,8 +94,7 @@ class ThreadSimulation(Simulation):
 @ti.kernel
 def _advance(st: ti.template(), tf: ti.template(), n_active: ti.i32, n_steps: ti.i64, settle: ti.i32,
              check_every: ti.i64, f_tol: float, ke_tol: float, guard: float, rise: float, overlap_limit: float,
-             per_launch: ti.template(), scheme: ti.template(), binding: ti.template(),
-             dashpot: ti.template()):  # fmt: skip
+             per_launch: ti.template(), scheme: ti.template(), law: ti.template()):  # fmt: skip
     """``per_launch`` steps of every active system that still runs and has steps left of n_steps."""
     order = ti.static(SCHEMES[scheme].ORDER)
     for _ in ti.static(range(per_launch)):
@@ -113,7 +112,7 @@ def _advance(st: ti.template(), tf: ti.template(), n_active: ti.i32, n_steps: ti
         for t, i in ti.ndrange(st.B, st.N):
             b = st.active[t]
             if t < n_active and _goes(st, tf, b, n_steps):
-                st.force[b, i] = gather_all(st, st.src, b, i, 1.0 / st.dt[b], st.rc[b], binding, dashpot)
+                st.force[b, i] = gather_all(st, st.src, b, i, 1.0 / st.dt[b], st.rc[b], law)
         for t, i in ti.ndrange(st.B, st.N):
             b = st.active[t]
             if t < n_active and _goes(st, tf, b, n_steps):
@@ -127,7 +126,7 @@ def _advance(st: ti.template(), tf: ti.template(), n_active: ti.i32, n_steps: ti
         for t in range(st.B):
             if t < n_active:
                 _finish_step(st, tf, st.active[t], n_steps, check_every, settle, f_tol, ke_tol, guard, rise,
-                             overlap_limit, binding)  # fmt: skip
+                             overlap_limit, law)  # fmt: skip
 
 
 @ti.func
@@ -138,7 +137,7 @@ def _goes(st: ti.template(), tf: ti.template(), b, n_steps):
 
 @ti.func
 def _finish_step(st: ti.template(), tf: ti.template(), b, n_steps, check_every, settle, f_tol, ke_tol, guard,
-                 rise, overlap_limit, binding: ti.template()):  # fmt: skip
+                 rise, overlap_limit, law: ti.template()):  # fmt: skip
     """The step's bookkeeping for system b, serially as the fields loop does it: ``capped`` once it has
     reached its cap; if it took the step, count it and run the periodic check when due."""
     steps, cap = st.steps[b], st.max_steps[b]
@@ -149,6 +148,6 @@ def _finish_step(st: ti.template(), tf: ti.template(), b, n_steps, check_every, 
         steps, status, due = after_step(st, b, status, steps, st.bad[b], check_every, cap)
         st.bad[b] = -1  # as the fields loop leaves it
     if due:
-        status = check_fields(st, b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise, binding)
+        status = check_fields(st, b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise, law)
     st.status[b] = status
     st.steps[b] = steps

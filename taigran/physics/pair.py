@@ -1,4 +1,5 @@
-"""The one pair law, on plain vectors: contact (spring-dashpot), binding (k_ij b_i b_j / r^2), energies.
+"""The one pair law, on plain vectors: contact (the normal law and its damping, composed in
+:mod:`taigran.physics.law`), binding (k_ij b_i b_j / r^2), energies.
 
 Every loop layout (systems in parallel with fields or in registers, grains in parallel over a
 neighbour list), FIRE and the observers' force network call :func:`pair_force`; a ``ti.func``
@@ -13,6 +14,8 @@ the potential shifted by its value at rc, ``binding_energy(rc, kbb)``).
 
 import numpy as np
 import taichi as ti
+
+from .law import damping_force, normal_energy, normal_force
 
 # Parameters per system of the extension terms below (Model.pair_params): packed beside k_r and k_v.
 N_PAIR_PARAMS = 4
@@ -60,31 +63,32 @@ def reads_velocity(dist, reach):
 
 
 @ti.func
-def engaged_contact_force(rij, vij, dist, reach, k_r, k_v, dashpot: ti.template()):
-    """The spring-dashpot force on i from j of a contact taken as engaged, whatever the overlap (Eqs. 1-2).
-
-    ``vij = v_i - v_j``. The dashpot opposes the normal relative velocity (MODEL.md, open choice 7).
+def engaged_contact_force(rij, vij, dist, reach, k_r, k_v, law: ti.template()):
+    """The contact force on i from j of a contact taken as engaged, whatever the overlap: the law's normal
+    elastic term (stiffness k_r) and its damping (coefficient k_v) along n = rij / |rij| (Eqs. 1-2 for the
+    paper's law). ``vij = v_i - v_j``; the overlap grows at dxi/dt = -(v_i - v_j).n (MODEL.md, open choice 7).
     """
     n = rij / dist
-    mag = k_r * (reach - dist)
-    if ti.static(dashpot):
-        mag -= k_v * vij.dot(n)  # k_v dxi/dt with dxi/dt = -(v_i - v_j).n
+    xi = overlap(dist, reach)
+    mag = normal_force(xi, k_r, law)
+    if ti.static(law.damped):
+        mag += damping_force(xi, -vij.dot(n), k_v, law)
     return mag * n
 
 
 @ti.func
-def contact_force(rij, vij, dist, reach, k_r, k_v, dashpot: ti.template()):
-    """Linear spring-dashpot on i from j while the grains overlap, zero otherwise."""
+def contact_force(rij, vij, dist, reach, k_r, k_v, law: ti.template()):
+    """The contact force on i from j while the grains overlap, zero otherwise."""
     f = ti.zero(rij)
     if touching(dist, reach):
-        f = engaged_contact_force(rij, vij, dist, reach, k_r, k_v, dashpot)
+        f = engaged_contact_force(rij, vij, dist, reach, k_r, k_v, law)
     return f
 
 
 @ti.func
-def contact_energy(dist, reach, k_r):
-    xi = ti.max(reach - dist, 0.0)
-    return 0.5 * k_r * xi * xi
+def contact_energy(dist, reach, k_r, law: ti.template()):
+    """The energy stored in a contact by the law's normal elastic term (zero while apart)."""
+    return normal_energy(ti.max(overlap(dist, reach), 0.0), k_r, law)
 
 
 @ti.func
@@ -109,22 +113,23 @@ EXTRA_TERMS: tuple = ()
 
 
 @ti.func
-def pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, contact, params, binding: ti.template(),
-               dashpot: ti.template()):  # fmt: skip
+def pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, contact, params, law: ti.template()):  # fmt: skip
     """Force on grain i from grain j: contact while they overlap (or as ``contact`` forces it), binding within rc.
 
     ``dist`` is ``rij.norm()``, taken once by the caller (which may need it to decide what to load).
-    ``binding`` / ``dashpot`` (compile-time) drop the terms no system of a batch has. The force is
+    ``law`` (compile-time, :class:`taigran.physics.law.PairLaw`) names the normal and damping laws and
+    drops the terms no system of a batch has (no dashpot where every k_v is 0, no binding where every k is
+    0). The force is
     exactly antisymmetric in floating point (rji = -rij gives -f), which lets a loop visit each
     pair once and apply the reaction without changing a bit.
     """
     f = ti.zero(rij)
     if contact == BY_OVERLAP:
         if touching(dist, reach):
-            f += contact_force(rij, dr1 * inv_dt, dist, reach, k_r, k_v, dashpot)
+            f += contact_force(rij, dr1 * inv_dt, dist, reach, k_r, k_v, law)
     elif contact == FORCED_IN:  # at the switch itself the overlap is ~0: the spring is ~0, the dashpot is not
-        f += engaged_contact_force(rij, dr1 * inv_dt, dist, reach, k_r, k_v, dashpot)
-    if ti.static(binding):
+        f += engaged_contact_force(rij, dr1 * inv_dt, dist, reach, k_r, k_v, law)
+    if ti.static(law.binding):
         if binds(kbb, dist, rc):
             f += binding_force(rij, dist, kbb)
     for term in ti.static(EXTRA_TERMS):
@@ -133,12 +138,12 @@ def pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, contact, params
 
 
 @ti.func
-def add_pair_energy(total, dist, reach, kbb, rc, k_r, params, binding: ti.template()):
+def add_pair_energy(total, dist, reach, kbb, rc, k_r, params, law: ti.template()):
     """``total`` plus one pair's potential energy: the contact spring, then the binding shifted to zero
     at rc (so that the cut force conserves it; unchanged without a cutoff). Added term by term, in
     that order, so that every layout's sum has the same bits."""
-    total += contact_energy(dist, reach, k_r)
-    if ti.static(binding):
+    total += contact_energy(dist, reach, k_r, law)
+    if ti.static(law.binding):
         if binds(kbb, dist, rc):
             total += binding_energy(dist, kbb) - binding_energy(rc, kbb)
     for term in ti.static(EXTRA_TERMS):

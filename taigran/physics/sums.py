@@ -47,13 +47,13 @@ class StagedSource:
 
 @ti.func
 def typed_pair_force(st: ti.template(), src: ti.template(), b, i, j, inv_dt, rc, k_r, k_v, params,
-                     binding: ti.template(), dashpot: ti.template()):  # fmt: skip
+                     law: ti.template()):  # fmt: skip
     """The pair law for grains i, j of system b, with their diameters and types; the system's constants
     (k_r, k_v, the pair parameters) are loaded by the caller once per grain, not once per pair."""
     rij = src.x(b, i) - src.x(b, j)
     reach = contact_distance(st.diam[b, i], st.diam[b, j])
     kbb = 0.0
-    if ti.static(binding):
+    if ti.static(law.binding):
         kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
     # The velocities are read only where the law uses them: a gather over a neighbour list would
     # otherwise load a neighbour's velocity per pair.
@@ -61,36 +61,35 @@ def typed_pair_force(st: ti.template(), src: ti.template(), b, i, j, inv_dt, rc,
     dr1 = ti.zero(rij)
     if reads_velocity(dist, reach):
         dr1 = src.r1(b, i) - src.r1(b, j)
-    return pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, BY_OVERLAP, params, binding, dashpot)
+    return pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, BY_OVERLAP, params, law)
 
 
 @ti.func
-def gather_all(st: ti.template(), src: ti.template(), b, i, inv_dt, rc, binding: ti.template(),
-               dashpot: ti.template()):  # fmt: skip
+def gather_all(st: ti.template(), src: ti.template(), b, i, inv_dt, rc, law: ti.template()):  # fmt: skip
     """Force on grain i of system b from every other grain, in grain order."""
     k_r, k_v, params = st.k_r[b], st.k_v[b], st.pair_params[b]
     f = ti.zero(src.x(b, i))
     for j in range(st.N):
         if j != i:
-            f += typed_pair_force(st, src, b, i, j, inv_dt, rc, k_r, k_v, params, binding, dashpot)
+            f += typed_pair_force(st, src, b, i, j, inv_dt, rc, k_r, k_v, params, law)
     return f
 
 
 @ti.func
 def gather_list(st: ti.template(), src: ti.template(), nl: ti.template(), nbr: ti.template(), b, i, inv_dt, rc,
-                binding: ti.template(), dashpot: ti.template()):  # fmt: skip
+                law: ti.template()):  # fmt: skip
     """Force on grain i of system b from its neighbour list (ascending j: the same sum as gather_all)."""
     g = b * st.N + i
     k_r, k_v, params = st.k_r[b], st.k_v[b], st.pair_params[b]
     f = ti.zero(src.x(b, i))
     for k in range(nl.start[g], nl.start[g + 1]):
-        f += typed_pair_force(st, src, b, i, nbr[k], inv_dt, rc, k_r, k_v, params, binding, dashpot)
+        f += typed_pair_force(st, src, b, i, nbr[k], inv_dt, rc, k_r, k_v, params, law)
     return f
 
 
 @ti.func
 def pairs_once(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, ie, je, contact, N: ti.template(),
-               binding: ti.template(), dashpot: ti.template(), events: ti.template()):  # fmt: skip
+               law: ti.template(), events: ti.template()):  # fmt: skip
     """Every grain's force from local vectors (x and y apart): each pair once, the reaction by Newton's third law.
 
     Half the work of a gather and the same sums in the same order: grain j receives its terms
@@ -111,7 +110,7 @@ def pairs_once(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, 
             dr1 = ti.Vector([rx1[i] - rx1[j], ry1[i] - ry1[j]])
             reach = contact_distance(di, diam[j])
             kb = kbb[ti_, gt[j]]
-            f = pair_force(rij, rij.norm(), dr1, reach, kb, rc, k_r, k_v, inv_dt, state, params, binding, dashpot)
+            f = pair_force(rij, rij.norm(), dr1, reach, kb, rc, k_r, k_v, inv_dt, state, params, law)
             fx[i] += f.x
             fy[i] += f.y
             fx[j] -= f.x

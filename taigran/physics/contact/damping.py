@@ -1,0 +1,28 @@
+"""Normal damping laws: the force magnitude opposing the normal approach, as a function of the overlap ``xi``,
+the rate of overlap ``xi_dot = -(v_i - v_j) . n`` and the law's coefficient ``c`` (the State's ``k_v``).
+"none" compiles no damping term at all."""
+
+from dataclasses import dataclass
+
+import taichi as ti
+
+
+@ti.func
+def constant_force(xi, xi_dot, c):
+    """The paper's dashpot (Eq. 2): k_v dxi/dt, whatever the overlap (MODEL.md, open choice 7)."""
+    return c * xi_dot
+
+
+@dataclass(frozen=True)
+class DampingLaw:
+    """A normal damping law, ``force(xi, xi_dot, c)`` (a dissipative force stores no energy)."""
+
+    name: str
+    force: object
+    summary: str
+
+
+DAMPING_LAWS = {
+    "constant": DampingLaw("constant", constant_force, "the paper's dashpot, F = k_v dxi/dt (Eq. 2)"),
+}
+NO_DAMPING = "none"
