@@ -81,13 +81,18 @@ def _candidates(rx0, ry0, diam, skin, cand: ti.template(), rs: ti.template(), N:
     rs[N] = m
 
 
+# _lane_binding's select chain is written for the model's three types: a fourth must extend it, and says so here.
+if N_TYPES != 3:
+    raise ImportError(f"engine.pairs._lane_binding picks k_ij among 3 grain types, the model has {N_TYPES}")
+
+
 @ti.func
-def _lane_binding(f, rij, dist, g, krow, rc):
+def _lane_binding(f, rij, dist, g, k0, k1, k2, rc):
     """``f`` plus the binding where the pair binds, branch-free (``pair_force``'s order), and the binding itself;
-    ``g`` is the partner's type, ``krow`` the row of ``kbb`` of grain i's type."""
-    kb = krow[N_TYPES - 1]  # kbb[gt[i], gt[j]]: select(g == 0, k_0, select(g == 1, k_1, ...))
-    for t in ti.static(range(N_TYPES - 2, -1, -1)):
-        kb = ti.select(g == t, krow[t], kb)
+    ``g`` is the partner's type, ``k0..k2`` the row of ``kbb`` of grain i's."""
+    # One select expression over the three types, written out: the same chain built in a static
+    # loop (a row vector, kb reassigned) cost the pairs kernel 6-15 % on one strip (Verlet, side by side).
+    kb = ti.select(g == 0, k0, ti.select(g == 1, k1, k2))  # kbb[gt[i], gt[j]]
     bf = binding_force(rij, dist, kb)
     bind = binds(kb, dist, rc)
     return ti.Vector([ti.select(bind, f.x + bf.x, f.x), ti.select(bind, f.y + bf.y, f.y)]), bf
@@ -106,7 +111,7 @@ def _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_
     fy = ti.Vector.zero(float, N)
     for i in range(N):
         xi, yi, vxi, vyi, di, ti_ = rx0[i], ry0[i], rx1[i], ry1[i], diam[i], gt[i]
-        krow = ti.Vector([kbb[ti_, t] for t in ti.static(range(N_TYPES))])
+        k0, k1, k2 = kbb[ti_, 0], kbb[ti_, 1], kbb[ti_, 2]
         # 1. lanes over j: the force as if the pair did not touch (pair_force's zero, then the binding)
         for jj in range((N - 1 - i + PAD) // LANES * LANES):
             if True:
@@ -116,7 +121,7 @@ def _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_
                 z = ti.zero(rij)  # pair_force's start: rij * 0 (its zeros keep the signs of rij)
                 f = z
                 if ti.static(law.binding):
-                    f, bf = _lane_binding(z, rij, dist, gt[j], krow, rc)
+                    f, bf = _lane_binding(z, rij, dist, gt[j], k0, k1, k2, rc)
                     br_x[j], br_y[j] = bf.x, bf.y
                 fr_x[j], fr_y[j] = f.x, f.y
                 dist_r[j] = dist
@@ -182,7 +187,7 @@ def _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params,
     fy = ti.Vector.zero(float, N)
     for i in range(N):
         xi, yi, vxi, vyi, di, ti_ = px[i], py[i], pvx[i], pvy[i], dp[i], gt[i]
-        krow = ti.Vector([kbb[ti_, t] for t in ti.static(range(N_TYPES))])
+        k0, k1, k2 = kbb[ti_, 0], kbb[ti_, 1], kbb[ti_, 2]
         na = ca[i] * LANES
         # A. the leading chunks, where the candidates are: contact and binding, branch-free (every lane pays the
         # contact's two divides; a lane that does not touch discards it)
@@ -198,7 +203,7 @@ def _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params,
                 touch = touching(dist, reach)
                 f = ti.Vector([ti.select(touch, z.x + c.x, z.x), ti.select(touch, z.y + c.y, z.y)])
                 if ti.static(law.binding):
-                    f, _ = _lane_binding(f, rij, dist, gt[j], krow, rc)
+                    f, _ = _lane_binding(f, rij, dist, gt[j], k0, k1, k2, rc)
                 fr_x[j], fr_y[j] = f.x, f.y
         # B. the rest: binding only
         for jj in range(na, (N - 1 - i + PAD) // LANES * LANES):
@@ -209,7 +214,7 @@ def _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params,
                 z = ti.zero(rij)
                 f = z
                 if ti.static(law.binding):
-                    f, _ = _lane_binding(z, rij, dist, gt[j], krow, rc)
+                    f, _ = _lane_binding(z, rij, dist, gt[j], k0, k1, k2, rc)
                 fr_x[j], fr_y[j] = f.x, f.y
         if ti.static(len(EXTRA_TERMS) > 0):
             for j in range(i + 1, N):
