@@ -124,7 +124,7 @@ def validate_model(m: Model) -> None:
         or not all(isinstance(x, int) and not isinstance(x, bool) and 1 <= x <= MAX_B for x in b)
     ):
         names = ", ".join(f"b_{t}" for t in TYPE_NAMES)
-        raise InputError("model.b", b, f"{N_TYPES} positive integers [{names}], each at most {MAX_B:,}")
+        raise InputError("model.b", b, f"positive integers, one per grain type [{names}], each at most {MAX_B:,}")
 
 
 @dataclass(frozen=True)

@@ -683,7 +683,7 @@ def test_malformed_set_items_are_refused(guard, case):
         (["model.mass=-1"], "model.mass", "> 0"),
         (["model.k1=-inf"], "model.k1", "finite"),
         (["model.b=[1,0,1]"], "model.b", "positive integers"),
-        (["model.b=[1,1]"], "model.b", "three"),
+        (["model.b=[1,1]"], "model.b", "one per grain type [b_A, b_E, b_I]"),
         (["assembly.columns=2.5"], "assembly.columns", "an integer"),
         (["protocol.strains=[]"], "protocol.strains", "non-empty"),
         (["protocol.strains=[-1]"], "protocol.strains", "> -1"),
