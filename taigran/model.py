@@ -8,6 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
+from .physics.contact.damping import DAMPING_LAWS
+from .physics.contact.normal import NORMAL_LAWS
 
 # Grain types; the integer codes index the k_ij table and the per-type b.
 A, E, I = 0, 1, 2
@@ -98,9 +100,6 @@ def _check_number(name: str, value: object, positive: bool = False) -> None:
 
 
 def validate_model(m: Model) -> None:
-    from .physics.contact.damping import DAMPING_LAWS
-    from .physics.contact.normal import NORMAL_LAWS
-
     for field, laws in (("normal", NORMAL_LAWS), ("damping", DAMPING_LAWS)):
         if getattr(m, field) not in laws:
             choices = "; ".join(f"{name!r} ({law.summary})" for name, law in laws.items())

@@ -399,7 +399,7 @@ class LargeSimulation(Engine):
                 for k in range(self.nl.start[g], self.nl.start[g + 1]):
                     j = nbr[k]
                     if j > i:
-                        reach = 0.5 * (self.st.diam[b, i] + self.st.diam[b, j])
+                        reach = pair.contact_distance(self.st.diam[b, i], self.st.diam[b, j])
                         kbb = 0.0
                         if ti.static(self.law.binding):
                             kbb = self.st.kbb[b, self.st.gtype[b, i], self.st.gtype[b, j]]

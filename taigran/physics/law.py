@@ -27,9 +27,6 @@ class PairLaw:
         """The same law without its dissipative term (FIRE: its velocities are fictitious)."""
         return replace(self, damping=NO_DAMPING)
 
-    def without_binding(self) -> "PairLaw":
-        return replace(self, binding=False)
-
     @property
     def damped(self) -> bool:
         return self.damping != NO_DAMPING

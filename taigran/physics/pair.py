@@ -119,9 +119,8 @@ def pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, contact, params
     ``dist`` is ``rij.norm()``, taken once by the caller (which may need it to decide what to load).
     ``law`` (compile-time, :class:`taigran.physics.law.PairLaw`) names the normal and damping laws and
     drops the terms no system of a batch has (no dashpot where every k_v is 0, no binding where every k is
-    0). The force is
-    exactly antisymmetric in floating point (rji = -rij gives -f), which lets a loop visit each
-    pair once and apply the reaction without changing a bit.
+    0). The force is exactly antisymmetric in floating point (rji = -rij gives -f), which lets a loop
+    visit each pair once and apply the reaction without changing a bit.
     """
     f = ti.zero(rij)
     if contact == BY_OVERLAP:
