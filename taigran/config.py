@@ -399,7 +399,7 @@ def _validate_across_sections(scene: Scene) -> None:
     # Before any work; the engine checks again (API users) and is the one that warns.
     m = scene.model
     scheme, mode = scene.integrator.scheme, scene.integrator.dt_check
-    timestep.check([(scene.integrator.dt, m.k_r, m.mass)], scheme, mode, source=scene.source, warn=False)
+    timestep.check([timestep.case(scene.integrator.dt, m)], scheme, mode, source=scene.source, warn=False)
     scene.protocol.validate_scene(scene)
     _check_events(scene)
 

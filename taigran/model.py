@@ -9,7 +9,7 @@ import numpy as np
 
 from .errors import InputError
 from .physics.contact.damping import DAMPING_LAWS
-from .physics.contact.normal import NORMAL_LAWS
+from .physics.contact.normal import NORMAL_LAWS, CollisionAnalytic, linear_collision
 
 # Grain types; the integer codes index the k_ij table and the per-type b.
 A, E, I = 0, 1, 2
@@ -55,6 +55,28 @@ class Model:
     @property
     def has_dashpot(self) -> bool:
         return self.k_v != 0.0
+
+    @property
+    def normal_stiffness(self) -> float:
+        """The stiffness k the kernels give the normal law (k_r for the paper's spring)."""
+        return NORMAL_LAWS[self.normal].stiffness(self)
+
+    def time_scale(self) -> tuple[float, float, str]:
+        """The linear spring and dashpot (k, c) the contact amounts to where it is stiffest within its law's
+        range (the law's reference overlap), and a phrase naming k: the scales a time step must resolve."""
+        law = NORMAL_LAWS[self.normal]
+        xi = law.reference_overlap * self.diameter
+        k = law.tangent(xi, self.normal_stiffness)
+        c = DAMPING_LAWS[self.damping].dashpot(self.k_v, xi)
+        if law.reference_overlap == 0.0:
+            return k, c, f"k_r = {k:g}"
+        return k, c, f"k = {k:.4g} (the {self.normal} contact's dF/dxi at an overlap of {law.reference_overlap:g} D)"
+
+    def head_on(self, speed: float) -> CollisionAnalytic | None:
+        """Two of the model's grains meeting head-on at relative speed ``speed``, from the law's closed form
+        (None where it has none)."""
+        c = self.k_v if self.has_dashpot else 0.0
+        return NORMAL_LAWS[self.normal].head_on(self.normal_stiffness, self.damping, c, self.mass / 2.0, speed)
 
     def pair_params(self) -> tuple[float, ...]:
         """The parameters of the extension terms ``physics.pair.EXTRA_TERMS`` (none in the paper's model)."""
@@ -104,6 +126,11 @@ def validate_model(m: Model) -> None:
         if getattr(m, field) not in laws:
             choices = "; ".join(f"{name!r} ({law.summary})" for name, law in laws.items())
             raise InputError(f"model.{field}", getattr(m, field), f"one of {choices}")
+    # A field only some normal law reads is refused with any other: it would be silently ignored.
+    for name, law in NORMAL_LAWS.items():
+        for field in law.fields:
+            if name != m.normal and getattr(m, field, None) is not None:
+                raise InputError(f"model.{field}", getattr(m, field), f'unset unless model.normal = "{name}"')
     for name in ("k1", "k2", "k_v"):
         _check_number(name, getattr(m, name))
     for name in ("k_r", "mass", "diameter"):
@@ -126,29 +153,14 @@ def validate_model(m: Model) -> None:
         raise InputError("model.b", b, f"positive integers, one per grain type [{names}], each at most {MAX_B:,}")
 
 
-@dataclass(frozen=True)
-class CollisionAnalytic:
-    """Head-on collision of two grains under the linear spring-dashpot."""
-
-    omega0: float
-    gamma: float
-    omega: float
-    contact_time: float
-    restitution: float
-
-
 def collision_analytic(k_r: float, k_v: float, m1: float, m2: float) -> CollisionAnalytic:
-    """e = exp(-gamma pi / omega), contact time pi / omega (MODEL.md)."""
-    m_eff = m1 * m2 / (m1 + m2)
-    omega0 = math.sqrt(k_r / m_eff)
-    gamma = k_v / (2.0 * m_eff)
-    if gamma >= omega0:
-        return CollisionAnalytic(omega0, gamma, 0.0, math.inf, 0.0)
-    omega = math.sqrt(omega0**2 - gamma**2)
-    t_c = math.pi / omega
-    return CollisionAnalytic(omega0, gamma, omega, t_c, math.exp(-gamma * t_c))
+    """Head-on collision of two grains under the linear spring-dashpot: e = exp(-gamma pi / omega), contact
+    time pi / omega (MODEL.md)."""
+    return linear_collision(k_r, k_v, m1, m2)
 
 
 def contact_time(model: Model) -> float:
-    """Contact time of two grains of the model's mass: the time scale dt must resolve."""
-    return collision_analytic(model.k_r, model.k_v, model.mass, model.mass).contact_time
+    """Contact time of two grains of the model's mass under the linear spring-dashpot the contact amounts to
+    at its stiffest (``Model.time_scale``): the time scale dt must resolve."""
+    k, c, _ = model.time_scale()
+    return collision_analytic(k, c, model.mass, model.mass).contact_time

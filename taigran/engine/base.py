@@ -73,7 +73,7 @@ class Engine:
             raise InputError("integrator.dt", dt, "a finite time step > 0")
         # Refuses a step above the scheme's measured stability limit, warns above the advised one.
         self.dt_advice = timestep.check(
-            ((d, sp.model.k_r, sp.model.mass) for d, sp in zip(dts, systems, strict=True)), scheme, dt_check
+            (timestep.case(d, sp.model) for d, sp in zip(dts, systems, strict=True)), scheme, dt_check
         )
         self.systems = list(systems)
         self.scheme = scheme
@@ -98,7 +98,7 @@ class Engine:
         c0 = [gear5.corrector(s.model.has_dashpot)[0] for s in self.systems]
         sreal = np.array(
             [
-                [s.model.k_r, s.model.k_v, self.dts[b], c0[b], self.rc[b], *s.model.pair_params()]
+                [s.model.normal_stiffness, s.model.k_v, self.dts[b], c0[b], self.rc[b], *s.model.pair_params()]
                 for b, s in enumerate(self.systems)
             ]
         )
@@ -277,6 +277,7 @@ class Engine:
                     'fraction to loosen this check, or "off" to drop it (SettleCriteria.energy_rise; inf is off)'
                 )
             m = self.systems[b].model
+            k, c, _ = m.time_scale()
             raise SimulationDiverged(
                 system=b,
                 step=int(sysv[b, SYS["fail_step"]]),
@@ -285,8 +286,8 @@ class Engine:
                 dt=float(self.dts[b]),
                 contact_time=contact_time(m),
                 check_every=None if why == NONFINITE else self.check_every,
-                k_r=m.k_r,
-                k_v=m.k_v,
+                k_r=k,
+                k_v=c,
                 mass=m.mass,
             )
 

@@ -49,8 +49,16 @@ class Advice:
     safe_dt: float  # the largest dt at which no warning is given
 
 
-def advise(dt: float, k_r: float, mass: float, scheme: str) -> Advice:
-    """How dt compares with the contact's time scale for this scheme."""
+def case(dt: float, model) -> tuple[float, float, float, str]:
+    """The case ``check`` judges for a step dt and a :class:`taigran.Model`: its contact's stiffness at the
+    law's reference overlap (``Model.time_scale``; k_r for the paper's spring), its mass, and k's name."""
+    k, _, label = model.time_scale()
+    return (float(dt), k, float(model.mass), label)
+
+
+def advise(dt: float, k_r: float, mass: float, scheme: str, label: str | None = None) -> Advice:
+    """How dt compares with the contact's time scale for this scheme; ``k_r`` the contact's stiffness,
+    ``label`` the phrase naming it (``case``; default "k_r = ...")."""
     omega = contact_omega(k_r, mass)
     if omega == 0.0:
         return Advice(0.0, "ok", "no contact stiffness: nothing to resolve", math.inf)
@@ -58,9 +66,11 @@ def advise(dt: float, k_r: float, mass: float, scheme: str) -> Advice:
     limit = STABLE_OMEGA_DT[scheme]
     safe_dt = WARN_OMEGA_DT / omega
     steps = math.pi / wdt
+    symbol = "k_r" if label is None or label.startswith("k_r =") else "k"
+    label = f"k_r = {k_r:g}" if label is None else label
     where = (
-        f"dt = {dt:g} with k_r = {k_r:g}, m = {mass:g} gives omega dt = {wdt:.3g} "
-        f"(omega = sqrt(2 k_r / m) = {omega:.4g}; a contact lasts ~{steps:.3g} steps)"
+        f"dt = {dt:g} with {label}, m = {mass:g} gives omega dt = {wdt:.3g} "
+        f"(omega = sqrt(2 {symbol} / m) = {omega:.4g}; a contact lasts ~{steps:.3g} steps)"
     )
     if wdt > limit:
         return Advice(
@@ -81,23 +91,25 @@ def advise(dt: float, k_r: float, mass: float, scheme: str) -> Advice:
     return Advice(wdt, "ok", where, safe_dt)
 
 
-def check(cases: Iterable[tuple[float, float, float]], scheme: str, mode: str = "refuse", field: str = "integrator.dt",
+def check(cases: Iterable[tuple], scheme: str, mode: str = "refuse", field: str = "integrator.dt",
           source: str | None = None, warn: bool = True) -> list[Advice]:  # fmt: skip
-    """Advise on every (dt, k_r, mass); refuse (InputError) or warn (TimeStepWarning) by ``mode``.
+    """Advise on every (dt, k_r, mass) or ``case`` (dt, k, mass, label); refuse (InputError) or warn
+    (TimeStepWarning) by ``mode``.
 
     ``mode``: "refuse" stops above the stability limit and warns above the advised one;
     "warn" only warns, whatever the step; "off" says nothing (stress tests, the stability map).
     """
     if mode not in CHECKS:
         raise InputError("integrator.dt_check", mode, f"one of {', '.join(CHECKS)}", source)
-    seen: dict[tuple[float, float, float], Advice] = {}
-    for case in cases:
-        key = tuple(float(v) for v in case)
+    seen: dict[tuple, Advice] = {}
+    for one in cases:
+        key = (*(float(v) for v in one[:3]), *one[3:])
         if key not in seen:
-            seen[key] = advise(*key, scheme)
+            seen[key] = advise(*key[:3], scheme, *key[3:])
     if mode == "off" or not seen:
         return list(seen.values())
-    (worst_dt, _, _), worst = max(seen.items(), key=lambda item: item[1].omega_dt)
+    worst_key, worst = max(seen.items(), key=lambda item: item[1].omega_dt)
+    worst_dt = worst_key[0]
     if worst.level == "refuse" and mode == "refuse":
         raise InputError(
             field,

@@ -11,6 +11,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..model import Model
+from .contact.normal import NORMAL_LAWS
 
 
 def validate_cutoff(cutoff, field: str = "model.cutoff") -> float:
@@ -28,9 +29,10 @@ def truncation_report(model: Model, cutoff: float, size: float | None = None) ->
 
     - ``tail_force_at_cutoff``: the largest pair's binding force k_ij b_i b_j / rc^2 where the
       cut drops it (the force jumps by this much at rc);
-    - ``contact_force_typical``: k_r times a typical overlap, the overlap that balances one
-      such bond at contact, k b b / (k_r D^2) (MODEL.md: at rest the binding compresses the
-      contacts by about k1 / k_r); so the contact force is k b b / D^2;
+    - ``contact_force_typical``: the contact force that balances one such bond at contact,
+      k b b / D^2, and ``typical_overlap`` the overlap at which the normal law pushes with it
+      (k b b / (k_r D^2) for the paper's spring; MODEL.md: at rest the binding compresses the
+      contacts by about k1 / k_r);
     - ``tail_over_contact``: their ratio, (D / rc)^2;
     - ``energy_shift_per_pair``: k b b / rc, the constant by which the reported (shifted)
       pair potential differs from the uncut one;
@@ -47,8 +49,8 @@ def truncation_report(model: Model, cutoff: float, size: float | None = None) ->
     bb = np.asarray(model.b, dtype=float)
     kbb = float((model.k_table() * np.outer(bb, bb)).max())
     tail = kbb / rc**2 if math.isfinite(rc) else 0.0
-    overlap = kbb / (model.k_r * D**2)
-    contact = model.k_r * overlap
+    contact = kbb / D**2
+    overlap = NORMAL_LAWS[model.normal].overlap_at(contact, model.normal_stiffness)
     out = {
         "cutoff": rc_units,
         "rc": rc,

@@ -1,10 +1,11 @@
-"""The head-on collision: restitution and contact time against the analytic spring-dashpot values."""
+"""The head-on collision: restitution and contact time against the contact law's closed form (the linear
+spring-dashpot's; Hertz's without damping), where it has one."""
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -12,8 +13,9 @@ import numpy as np
 from ..config import MAX_STEPS, ProtocolSection, Scene, _at_least, _at_most, _positive
 from ..engine import Simulation, SystemSpec
 from ..errors import InputError
-from ..model import A, Model, collision_analytic
+from ..model import A, Model, contact_time
 from ..observers import Attached
+from ..physics.contact.normal import CollisionAnalytic
 from ..run import announce, drive
 from .base import ProtocolSpec
 
@@ -37,7 +39,7 @@ class CollideProtocol(ProtocolSection):
         m, src = scene.model, scene.source
         if m.k1 != 0:
             raise InputError("model.k1", m.k1, "0 for the collide scene: restitution is defined for contact alone", src)
-        t_c = collision_analytic(m.k_r, m.k_v, m.mass, m.mass).contact_time
+        _, t_c = expected(m, self.speed)
         if not math.isfinite(t_c):
             raise InputError("model.k_v", m.k_v, "below critical damping, 2 sqrt(k_r m_eff), for a collision", src)
         # Refused before any work: a gap the grains take ages to close would run unbounded.
@@ -66,21 +68,31 @@ def onset_gaps(scene: Scene) -> np.ndarray:
     return proto.gap + np.arange(proto.phases) / proto.phases * proto.speed * scene.integrator.dt
 
 
+def expected(model: Model, speed: float) -> tuple[CollisionAnalytic | None, float]:
+    """The collision's closed form where the contact law has one (``Model.head_on``), and the contact time
+    the run allows for: the closed form's, else the undamped law's, else the contact's time scale."""
+    exact = model.head_on(speed)
+    if exact is not None:
+        return exact, exact.contact_time
+    undamped = replace(model, k_v=0.0).head_on(speed)
+    return None, undamped.contact_time if undamped is not None else contact_time(model)
+
+
 def run_time(scene: Scene) -> float:
     """How long the collide run lasts: the last system meets, stays in contact 1.5 contact times
     (it lasts one), then separates by 0.05 D."""
     proto: CollideProtocol = scene.protocol  # type: ignore[assignment]
     m = scene.model
-    t_c = collision_analytic(m.k_r, m.k_v, m.mass, m.mass).contact_time
+    _, t_c = expected(m, proto.speed)
     return float(onset_gaps(scene).max() / proto.speed + 1.5 * t_c + 0.05 * m.diameter / proto.speed)
 
 
 @dataclass
 class CollideResult:
     restitution: float
-    restitution_analytic: float
+    restitution_analytic: float | None  # None: the contact law has no closed form for it
     contact_time: float
-    contact_time_analytic: float
+    contact_time_analytic: float | None
     restitution_each: list[float]
     contact_time_each: list[float]
     scheme: str
@@ -92,11 +104,13 @@ class CollideResult:
         return asdict(self)
 
     def summary(self) -> str:
+        none = "no closed form for this contact law"
+        e, t = self.restitution_analytic, self.contact_time_analytic
+        e_vs = none if e is None else f"analytic {e:.7f}, error {self.restitution - e:+.2e}"
+        t_vs = none if t is None else f"analytic {t:.7f}, relative error {self.contact_time / t - 1:+.2e}"
         return (
-            f"restitution  e = {self.restitution:.7f}  (analytic {self.restitution_analytic:.7f}, "
-            f"error {self.restitution - self.restitution_analytic:+.2e})\n"
-            f"contact time   = {self.contact_time:.7f}  (analytic {self.contact_time_analytic:.7f}, "
-            f"relative error {self.contact_time / self.contact_time_analytic - 1:+.2e})\n"
+            f"restitution  e = {self.restitution:.7f}  ({e_vs})\n"
+            f"contact time   = {self.contact_time:.7f}  ({t_vs})\n"
             f"{self.scheme}, dt = {self.dt:g}, averaged over {self.phases} contact-onset phases"
         )
 
@@ -116,8 +130,8 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
             scene.source,
         )
     dt = scene.integrator.dt
-    exact = collision_analytic(model.k_r, model.k_v, model.mass, model.mass)
-    if not math.isfinite(exact.contact_time):
+    exact, t_c = expected(model, proto.speed)
+    if not math.isfinite(t_c):
         raise InputError("model.k_v", model.k_v, "below critical damping (2 sqrt(k_r m_eff))", scene.source)
     D, v = model.diameter, proto.speed
     gaps = onset_gaps(scene)
@@ -145,9 +159,9 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
     tc = t_off - t_on
     return CollideResult(
         restitution=float(e.mean()),
-        restitution_analytic=exact.restitution,
+        restitution_analytic=None if exact is None else exact.restitution,
         contact_time=float(tc.mean()),
-        contact_time_analytic=exact.contact_time,
+        contact_time_analytic=None if exact is None else exact.contact_time,
         restitution_each=e.tolist(),
         contact_time_each=tc.tolist(),
         scheme=scene.integrator.scheme,

@@ -98,7 +98,7 @@ def make_engine(scene: Scene, specs: list[SystemSpec], dt: float | None = None, 
 
 
 def omega_dt_of(scene: Scene, dt: float) -> float:
-    return timestep.advise(dt, scene.model.k_r, scene.model.mass, scene.integrator.scheme).omega_dt
+    return timestep.advise(*timestep.case(dt, scene.model)[:3], scene.integrator.scheme).omega_dt
 
 
 def mode_dt(scene: Scene, mode: str) -> float:

@@ -171,7 +171,7 @@ class StrainProtocol(ProtocolSection):
                     src,
                 )
         m = scene.model
-        timestep.check([(self.paper_dt, m.k_r, m.mass)], scene.integrator.scheme, scene.integrator.dt_check,
+        timestep.check([timestep.case(self.paper_dt, m)], scene.integrator.scheme, scene.integrator.dt_check,
                        "protocol.paper_dt", src, warn=False)  # fmt: skip
         self.fit_tolerances_to_precision(scene)
         self.validate_assembly(scene)

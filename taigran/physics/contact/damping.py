@@ -2,6 +2,7 @@
 the rate of overlap ``xi_dot = -(v_i - v_j) . n`` and the law's coefficient ``c`` (the State's ``k_v``).
 "none" compiles no damping term at all."""
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import taichi as ti
@@ -15,11 +16,14 @@ def constant_force(xi, xi_dot, c):
 
 @dataclass(frozen=True)
 class DampingLaw:
-    """A normal damping law, ``force(xi, xi_dot, c)`` (a dissipative force stores no energy)."""
+    """A normal damping law, ``force(xi, xi_dot, c)`` (a dissipative force stores no energy), and for the host
+    ``dashpot(c, xi)``: the linear dashpot coefficient it amounts to at overlap xi (default: ``c``), the time
+    step's damping scale."""
 
     name: str
     force: object
     summary: str
+    dashpot: Callable[[float, float], float] = lambda c, xi: c
 
 
 DAMPING_LAWS = {
