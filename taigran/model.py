@@ -33,7 +33,9 @@ class Model:
     mass: float = 1.0
     diameter: float = 1.0
     cutoff: float | None = None  # binding range in units of D; None: every pair (the paper)
-    normal: str = "linear"  # the normal elastic law, by name: "linear" (the paper's spring, F = k_r xi)
+    normal: str = "linear"  # the normal elastic law, by name: "linear" (the paper's spring, F = k_r xi) or "hertz"
+    youngs_modulus: float | None = None  # Hertz: the grains' E (with poisson_ratio); unset: F = k_r xi^(3/2)
+    poisson_ratio: float | None = None  # Hertz: the grains' nu, from -1 to 0.5 (with youngs_modulus)
     # the normal damping law, by name: "constant" (the paper's dashpot, k_v dxi/dt; k_v = 0 compiles none)
     damping: str = "constant"
 
@@ -137,6 +139,14 @@ def validate_model(m: Model) -> None:
         _check_number(name, getattr(m, name), positive=True)
     if m.k_EE is not None:
         _check_number("k_EE", m.k_EE)
+    if m.youngs_modulus is not None or m.poisson_ratio is not None:
+        if m.youngs_modulus is None or m.poisson_ratio is None:
+            given, missing = ("youngs_modulus", "poisson_ratio")[:: 1 if m.poisson_ratio is None else -1]
+            raise InputError(f"model.{missing}", None, f"set together with model.{given}")
+        _check_number("youngs_modulus", m.youngs_modulus, positive=True)
+        nu = m.poisson_ratio
+        if not isinstance(nu, (int, float)) or isinstance(nu, bool) or not -1.0 < nu <= 0.5:
+            raise InputError("model.poisson_ratio", nu, "a number above -1, at most 0.5")
     if m.cutoff is not None:
         c = m.cutoff
         if not isinstance(c, (int, float)) or isinstance(c, bool) or not 1.0 <= c <= MAX_CUTOFF:

@@ -57,6 +57,39 @@ def _linear_head_on(k: float, damping: str, c: float, m_eff: float, speed: float
     return None
 
 
+@ti.func
+def hertz_force(xi, k):
+    """Hertz: k xi^(3/2), with k = (4/3) E* sqrt(R*) (``hertz_stiffness``); the root of the overlap clamped at
+    0, so that a pair at the contact distance (xi ~ -1e-17) gives exactly 0, not NaN."""
+    return k * xi * ti.sqrt(ti.max(xi, 0.0))
+
+
+@ti.func
+def hertz_energy(xi, k):
+    return 0.4 * k * xi * xi * ti.sqrt(ti.max(xi, 0.0))
+
+
+# The Hertz contact time over xi_max / v: 2 * integral_0^1 (1 - x^(5/2))^(-1/2) dx = (4/5) B(2/5, 1/2).
+HERTZ_CONTACT_FACTOR = 0.8 * math.gamma(0.4) * math.sqrt(math.pi) / math.gamma(0.9)
+
+
+def hertz_stiffness(model) -> float:
+    """k = (4/3) E* sqrt(R*) for two equal grains of the model's diameter D: R* = D / 4 and
+    E* = E / (2 (1 - nu^2)) (LAMMPS ``hertz/material``); ``k_r`` itself where ``youngs_modulus`` is unset."""
+    if model.youngs_modulus is None:
+        return model.k_r
+    e_star = model.youngs_modulus / (2.0 * (1.0 - model.poisson_ratio**2))
+    return 4.0 / 3.0 * e_star * math.sqrt(model.diameter / 4.0)
+
+
+def _hertz_head_on(k: float, damping: str, c: float, m_eff: float, speed: float) -> CollisionAnalytic | None:
+    """Undamped: e = 1, contact time 2.9433 xi_max / v with xi_max = (5 m_eff v^2 / (4 k))^(2/5)."""
+    if c != 0.0:
+        return None
+    xi_max = (5.0 * m_eff * speed**2 / (4.0 * k)) ** 0.4
+    return CollisionAnalytic(math.nan, 0.0, math.nan, HERTZ_CONTACT_FACTOR * xi_max / speed, 1.0)
+
+
 @dataclass(frozen=True)
 class NormalLaw:
     """A normal elastic law: ``force(xi, k)`` and ``energy(xi, k)``, exactly zero at xi = 0 (the contact's range
@@ -86,5 +119,17 @@ class NormalLaw:
 NORMAL_LAWS = {
     "linear": NormalLaw(
         "linear", linear_force, linear_energy, "the paper's linear spring, F = k_r xi (Eq. 1)", head_on=_linear_head_on
+    ),
+    "hertz": NormalLaw(
+        "hertz",
+        hertz_force,
+        hertz_energy,
+        "Hertz, F = (4/3) E* sqrt(R*) xi^(3/2) from youngs_modulus and poisson_ratio, or F = k_r xi^(3/2)",
+        stiffness=hertz_stiffness,
+        tangent=lambda xi, k: 1.5 * k * math.sqrt(xi),
+        reference_overlap=0.1,  # Hertz's small-strain theory holds to about a tenth of D: its stiffest
+        overlap_at=lambda force, k: (force / k) ** (2.0 / 3.0),
+        head_on=_hertz_head_on,
+        fields=("youngs_modulus", "poisson_ratio"),
     ),
 }
