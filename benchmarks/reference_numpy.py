@@ -2,11 +2,12 @@
 
 This is the reference that tests and benchmarks compare taigran against. It restates the model of
 ``docs/MODEL.md`` (normal spring-dashpot contact, selective ``1/r^2`` binding that attracts, held
-coordinates) and both of taigran's integrators (Gear fifth-order predictor-corrector on scaled
-derivatives, with taigran's RK4 start-up, and velocity Verlet in the same storage) in the most
-direct vectorised form: every pair of every system at once, as ``(B, N, N)`` arrays. It is written
-for clarity, not speed, and its physics imports nothing from taigran, so that agreement between the
-two is evidence about both. Only :func:`from_specs` touches taigran, to read its ``SystemSpec``.
+coordinates; and the Hertz contact and viscoelastic dashpot of ``docs/contacts.md``) and both of
+taigran's integrators (Gear fifth-order predictor-corrector on scaled derivatives, with taigran's
+RK4 start-up, and velocity Verlet in the same storage) in the most direct vectorised form: every
+pair of every system at once, as ``(B, N, N)`` arrays. It is written for clarity, not speed, and its
+physics imports nothing from taigran, so that agreement between the two is evidence about both.
+Only :func:`from_specs` touches taigran, to read its ``SystemSpec``.
 
 Shapes: ``B`` systems of ``N`` grains; positions and velocities ``(B, N, 2)``; per-grain arrays
 ``(B, N)``; per-system parameters scalars or ``(B,)``.
@@ -117,7 +118,11 @@ class ReferenceBatch:
         k_v,
         dt,
         scheme: str = "gear5",
+        normal: str = "linear",
+        damping: str = "constant",
     ):
+        """``k_r`` is the normal law's stiffness: F = k_r xi ("linear") or k_r xi^(3/2) ("hertz"); ``k_v`` the
+        dashpot's: k_v dxi/dt ("constant") or k_v sqrt(xi) dxi/dt ("viscoelastic")."""
         if scheme not in SCHEMES:
             raise ValueError(f"scheme: one of {SCHEMES}, got {scheme!r}")
         x0 = np.array(positions, dtype=float)
@@ -125,6 +130,9 @@ class ReferenceBatch:
             raise ValueError(f"positions: expected shape (B, N, 2), got {x0.shape}")
         B, N, _ = x0.shape
         self.B, self.N, self.scheme = B, N, scheme
+        if normal not in ("linear", "hertz") or damping not in ("constant", "viscoelastic"):
+            raise ValueError(f"normal / damping: linear or hertz / constant or viscoelastic, got {normal} / {damping}")
+        self.hertz, self.viscoelastic = normal == "hertz", damping == "viscoelastic"
         v0 = np.zeros_like(x0) if velocities is None else np.broadcast_to(velocities, x0.shape).astype(float)
         self.types = np.broadcast_to(np.asarray(types, dtype=np.int64), (B, N)).copy()
         self.mass = _per_grain(masses, B, N, "masses")
@@ -178,7 +186,10 @@ class ReferenceBatch:
         touching = self.offdiag & (dist < reach)
         xi = reach - dist
         vn = np.sum(vij * n, axis=-1)
-        contact = np.where(touching, self.k_r[:, None, None] * xi - self.k_v[:, None, None] * vn, 0.0)
+        root = np.sqrt(np.maximum(xi, 0.0))
+        spring = xi * root if self.hertz else xi
+        dashpot = root * vn if self.viscoelastic else vn
+        contact = np.where(touching, self.k_r[:, None, None] * spring - self.k_v[:, None, None] * dashpot, 0.0)
         binding = np.where(self.kbb != 0.0, -self.kbb / dist**3, 0.0)
         pair = contact[..., None] * n + binding[..., None] * rij
         return pair.sum(axis=2)
@@ -273,7 +284,9 @@ class ReferenceBatch:
         _, dist, reach = self._pairs(x)
         upper = np.triu(np.ones((self.N, self.N), dtype=bool), k=1)[None]
         xi = np.where(upper, reach - dist, -np.inf)
-        contact = np.where(xi > 0, 0.5 * self.k_r[:, None, None] * np.maximum(xi, 0.0) ** 2, 0.0)
+        xi0 = np.maximum(xi, 0.0)
+        stored = 0.4 * xi0**2.5 if self.hertz else 0.5 * xi0**2
+        contact = np.where(xi > 0, self.k_r[:, None, None] * stored, 0.0)
         binding = np.where(upper & (self.kbb != 0.0), -self.kbb / dist, 0.0)
         potential = np.sum(contact + binding, axis=(1, 2))
         residual = np.max(np.sqrt(np.sum((f * self.free) ** 2, axis=-1)), axis=1)
@@ -302,6 +315,17 @@ def from_specs(specs, dt=1e-3, scheme: str = "gear5") -> ReferenceBatch:
     def grains(value, default, dtype):
         return np.full(N, default, dtype) if value is None else np.asarray(value, dtype)
 
+    def stiffness(m) -> float:
+        """k_r, or Hertz's (4/3) E* sqrt(R*) with E* = E / (2 (1 - nu^2)) and R* = D / 4 (equal grains)."""
+        if getattr(m, "normal", "linear") == "hertz" and m.youngs_modulus is not None:
+            return 4.0 / 3.0 * m.youngs_modulus / (2.0 * (1.0 - m.poisson_ratio**2)) * math.sqrt(m.diameter / 4.0)
+        return m.k_r
+
+    laws = {(getattr(s.model, "normal", "linear"), getattr(s.model, "damping", "constant")) for s in specs}
+    if len(laws) != 1:
+        raise ValueError(f"specs: one normal and one damping law for the batch, got {sorted(laws)}")
+    (normal, damping) = laws.pop()
+
     return ReferenceBatch(
         positions=np.stack([np.asarray(s.positions, float) for s in specs]),
         velocities=np.stack(
@@ -316,10 +340,12 @@ def from_specs(specs, dt=1e-3, scheme: str = "gear5") -> ReferenceBatch:
         k2=[s.model.k2 for s in specs],
         k_ee=[s.model.k1 if s.model.k_EE is None else s.model.k_EE for s in specs],
         b=np.array([s.model.b for s in specs], dtype=float),
-        k_r=[s.model.k_r for s in specs],
+        k_r=[stiffness(s.model) for s in specs],
         k_v=[s.model.k_v for s in specs],
         dt=dt,
         scheme=scheme,
+        normal=normal,
+        damping=damping,
     )
 
 

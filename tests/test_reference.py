@@ -13,6 +13,7 @@ the units that make sense for each quantity:
 
 import importlib.util
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -208,6 +209,26 @@ def test_mixed_batch(scheme):
     specs = batch_specs()
     _, _, worst = compare(specs, scheme, dt=np.array([1e-3, 7e-4, 1.3e-3, 1e-3]))
     report(f"batch {scheme}", worst)
+
+
+HERTZ = Model(k1=0.0, k2=0.0, normal="hertz", youngs_modulus=1e4, poisson_ratio=0.3, damping="viscoelastic", k_v=1.0)
+
+
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_hertz_collision_and_cluster(scheme):
+    """Hertz contacts with the viscoelastic dashpot (docs/contacts.md): a collision through a whole contact (a
+    stiffer contact than the paper's, so at dt = 2e-4; 1000 steps hold its 0.092) and a compressed cluster with
+    binding."""
+    spec = collision_spec()
+    _, ref, worst = compare([SystemSpec(spec.positions, spec.types, HERTZ, velocities=spec.velocities)], scheme, 2e-4)
+    report(f"hertz collision {scheme}", worst)
+    v = ref.velocities[0, :, 0]
+    assert 0.9 < (v[1] - v[0]) / (2 * 0.4771) < 0.999  # the grains met and parted, with some loss
+    spec = cluster_spec()
+    dense = SystemSpec(spec.positions, spec.types, replace(HERTZ, k1=1e-2, k2=1e-5), velocities=spec.velocities)
+    assert ref_np.from_specs([dense], 2e-4, scheme).diagnostics().max_overlap[0] > 0.01  # it starts compressed
+    _, _, worst = compare([dense], scheme, 2e-4)
+    report(f"hertz cluster {scheme}", worst)
 
 
 def test_oracle_k_table_and_mask():
