@@ -47,6 +47,7 @@ nav:
   - Home: index.md
   - Quick start: quickstart.md
   - The model: MODEL.md
+  - Contact laws: contacts.md
   - Scenes: scenes.md
   - Command line: cli.md
   - Experiments:
