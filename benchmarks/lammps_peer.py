@@ -11,6 +11,13 @@ The mapping of taigran's model onto LAMMPS (version 29 Sep 2021 in Debian 12):
   taigran's dashpot is ``k_v`` times the normal relative velocity. The two-grain collision below
   checks it (the same restitution as taigran's Verlet to round-off, and the analytic e = 0.854468 to
   the scheme's first-order error).
+* Hertz contacts (``normal = "hertz"``, docs/contacts.md): ``hertz/material E damp nu`` with taigran's
+  ``youngs_modulus`` and ``poisson_ratio`` (LAMMPS: F = (4/3) E* a delta, a = sqrt(R* delta),
+  E* = E / (2 (1 - nu^2)) for one material, R* = r_i r_j / (r_i + r_j) = D / 4: taigran's k xi^(3/2) with
+  k = (4/3) E* sqrt(R*)); with ``k_r`` as k itself, ``hertz k_r / sqrt(R*) damp``. The viscoelastic
+  dashpot (taigran: k_v sqrt(xi) dxi/dt) is ``damping viscoelastic`` (eta_n = damp a m_eff), so
+  ``damp = k_v / (m_eff sqrt(R*))``; the constant dashpot with Hertz is ``damping velocity``, damp = k_v.
+  ``check_hertz_collision`` compares e and the contact time at three impact speeds.
 * Binding ``k_ij b_i b_j / r^2`` (attractive, all pairs): ``pair_style table linear N`` overlaid on
   the contact (``hybrid/overlay``), one table per LAMMPS type pair (types A, E, I are LAMMPS types
   1, 2, 3) with E = -k/r and F = -k/r^2, cut off beyond every pair of the assembly. Pairs whose k is
@@ -104,6 +111,20 @@ def _table_section(f, name: str, k: float, r_lo: float, r_hi: float, n: int) -> 
     f.write("\n")
 
 
+def granular_coeffs(m) -> str:
+    """LAMMPS ``pair_coeff`` words of ``pair_style granular`` for taigran's contact law (the module's mapping)."""
+    r_eff, m_eff = m.diameter / 4.0, m.mass / 2.0
+    damping = {"constant": ("velocity", m.k_v), "viscoelastic": ("viscoelastic", m.k_v / (m_eff * math.sqrt(r_eff)))}
+    style, damp = damping[m.damping]
+    if m.normal == "linear":
+        normal = f"hooke {m.k_r:.17g} {damp:.17g}"
+    elif m.youngs_modulus is not None:
+        normal = f"hertz/material {m.youngs_modulus:.17g} {damp:.17g} {m.poisson_ratio:.17g}"
+    else:
+        normal = f"hertz {m.normal_stiffness / math.sqrt(r_eff):.17g} {damp:.17g}"
+    return f"{normal} tangential linear_nohistory 0.0 0.0 damping {style}"
+
+
 def write_inputs(
     workdir: Path,
     spec,
@@ -156,7 +177,7 @@ def write_inputs(
         "read_data system.data",
         f"set group all mass {m.mass:.17g}",
     ]
-    gran = f"hooke {m.k_r:.17g} {m.k_v:.17g} tangential linear_nohistory 0.0 0.0 damping velocity"
+    gran = granular_coeffs(m)
     if pairs:
         r_lo = 0.3 * m.diameter
         with open(workdir / "binding.table", "w") as f:
@@ -310,6 +331,51 @@ def check_collision(phases: int = 8, dt: float = 1e-3, lmp: str | None = None) -
     }
 
 
+def check_hertz_collision(speeds=(0.1, 1.0, 3.0), dampings=(0.0, 1.0), phases: int = 8, lmp: str | None = None,
+                          lmp_dt: float = 1e-5) -> dict:  # fmt: skip
+    """The ``collide_hertz`` scene at each impact speed, undamped and with the viscoelastic dashpot (k_v in
+    ``dampings``): e and the contact time of taigran's Gear-5 at the scene's dt and of its Verlet at ``lmp_dt``
+    against LAMMPS's ``hertz/material`` at ``lmp_dt`` (velocity Verlet), on the same contact-onset phases.
+    LAMMPS's are measured as taigran's are: from the free flight after the contact (e = v_out / v,
+    t_c = T - gap / v - separation / v_out)."""
+    import taigran
+    from taigran.protocols.collide import collide, onset_gaps, run_time
+
+    rows = []
+    for k_v in dampings:
+        for speed in speeds:
+            over = [f"protocol.speed={speed}", f"protocol.phases={phases}", f"model.k_v={k_v}"]
+            if k_v:
+                over.append("model.damping=viscoelastic")
+            scene = taigran.load_scene("collide_hertz", over)
+            gear = collide(scene)
+            fine = taigran.load_scene("collide_hertz", [*over, "integrator.scheme=verlet", f"integrator.dt={lmp_dt}"])
+            verlet = collide(fine)
+            gaps, steps = onset_gaps(fine), int(math.ceil(run_time(fine) / lmp_dt))
+            e_l, t_l = [], []
+            for k, g in enumerate(gaps):
+                wd = OUT / f"hertz_{k_v:g}_{speed:g}_{k}"
+                write_inputs(wd, collision_spec(g, speed, fine.model), lmp_dt, steps)
+                run = run_lammps(wd, lmp)
+                v_out = run.velocities[1, 0] - run.velocities[0, 0]
+                sep = run.positions[1, 0] - run.positions[0, 0] - fine.model.diameter
+                e_l.append(v_out / speed)
+                t_l.append(steps * lmp_dt - g / speed - sep / v_out)
+            e_l, t_l = np.array(e_l), np.array(t_l)
+            rows.append({
+                "k_v": k_v, "speed": speed, "e_lammps": float(e_l.mean()), "t_c_lammps": float(t_l.mean()),
+                "e_gear5": gear.restitution, "t_c_gear5": gear.contact_time, "gear5_dt": scene.integrator.dt,
+                "e_verlet": verlet.restitution, "t_c_verlet": verlet.contact_time,
+                "e_analytic": gear.restitution_analytic, "t_c_analytic": gear.contact_time_analytic,
+                "gear5_vs_lammps_e": abs(gear.restitution - e_l.mean()),
+                "gear5_vs_lammps_t_c": abs(gear.contact_time / t_l.mean() - 1),
+                "verlet_vs_lammps_e_each": float(np.abs(np.array(verlet.restitution_each) - e_l).max()),
+                "verlet_vs_lammps_t_c_each": float(np.abs(np.array(verlet.contact_time_each) / t_l - 1).max()),
+                "lammps_coeffs": granular_coeffs(fine.model),
+            })  # fmt: skip
+    return {"lmp_dt": lmp_dt, "phases": phases, "rows": rows}
+
+
 def check_strip(steps: int = 20000, dt: float = 1e-3, lmp: str | None = None) -> dict:
     """The strip from the same strained start: LAMMPS against taigran's Verlet after ``steps`` steps."""
     from taigran.engine import Simulation
@@ -438,6 +504,19 @@ def main(argv=None) -> int:
         f"analytic {c['e_analytic']:.10f}; max |LAMMPS - taigran| per phase "
         f"{c['max_abs_diff_lammps_taigran']:.2e}"
     )
+    h = check_hertz_collision(phases=2 if args.quick else 8, lmp_dt=1e-4 if args.quick else 1e-5)
+    print(f"hertz collision (collide_hertz; LAMMPS and taigran Verlet at dt = {h['lmp_dt']:g}, taigran Gear-5 at "
+          f"dt = {h['rows'][0]['gear5_dt']:g}, {h['phases']} phases):")  # fmt: skip
+    for r in h["rows"]:
+        print(
+            f"  k_v {r['k_v']:g} speed {r['speed']:g}: e LAMMPS {r['e_lammps']:.8f} gear5 {r['e_gear5']:.8f} "
+            f"(diff {r['gear5_vs_lammps_e']:.1e}); t_c LAMMPS {r['t_c_lammps']:.8f} gear5 {r['t_c_gear5']:.8f} "
+            f"(rel diff {r['gear5_vs_lammps_t_c']:.1e}); verlet vs LAMMPS per phase: "
+            f"e {r['verlet_vs_lammps_e_each']:.1e}, t_c {r['verlet_vs_lammps_t_c_each']:.1e}"
+        )
+    worst = max(max(r["gear5_vs_lammps_e"], r["gear5_vs_lammps_t_c"]) for r in h["rows"])
+    same = max(max(r["verlet_vs_lammps_e_each"], r["verlet_vs_lammps_t_c_each"]) for r in h["rows"])
+    print(f"hertz collision: worst gear5 - LAMMPS {worst:.2e}; worst verlet - LAMMPS per phase {same:.2e}")
     s = check_strip(steps=2000 if args.quick else 20000)
     print(
         f"strip after {s['steps']} steps: max |dx| {s['max_position_diff']:.2e}, max |dv| "
