@@ -62,6 +62,14 @@ def _collide(arch, precision, out):
     return _scene(arch, precision, out, "collide")
 
 
+def _hertz(arch, precision, out):
+    """Hertz contacts with the viscoelastic dashpot (docs/contacts.md): the collision at speed 1, and the strain
+    experiment's six lattice strips settled by FIRE."""
+    collide = _scene(arch, precision, out / "collide", "collide_hertz", "model.damping=viscoelastic", "model.k_v=1.0")
+    strain = _scene(arch, precision, out / "strain", "strain_hertz", LATTICE, "protocol.settle=fire")
+    return {"collide": collide, "strain": strain}
+
+
 def _fire(arch, precision, out):
     return _scene(arch, precision, out, "strain", LATTICE, "protocol.settle=fire")
 
@@ -141,6 +149,7 @@ F64, F32 = ("vulkan-f64", "cpu-f64"), ("vulkan-f32", "cpu-f32")
 CASES = {
     "collide": (_collide, F64 + F32),
     "fire": (_fire, F64),
+    "hertz": (_hertz, F64),
     "md": (_md, F64),
     "strain": (_strain, F32),
     "layouts": (_layouts, F64 + F32),
@@ -230,6 +239,19 @@ def test_the_strain_scene_by_fire_on_vulkan_matches_the_cpu_to_round_off(runs):
     np.testing.assert_allclose(gpu["F"], cpu["F"], rtol=1e-15, atol=0)
     assert gpu["fits"][0]["Y1"] == pytest.approx(cpu["fits"][0]["Y1"], rel=1e-14)
     assert gpu["settled"] == cpu["settled"]
+
+
+def test_hertz_contacts_on_vulkan_match_the_cpu(runs):
+    """The Hertz law's sqrt and the viscoelastic dashpot: the contact-only collision with the CPU's bits, the
+    strain experiment by FIRE (binding too) to round-off, as the paper's law is above."""
+    gpu, cpu = _case(runs, "vulkan-f64", "hertz"), _case(runs, "cpu-f64", "hertz")
+    a, b = _numbers(gpu["collide"]), _numbers(cpu["collide"])
+    assert a.keys() == b.keys() and len(a) > 10
+    assert a == b
+    assert gpu["collide"]["restitution"] < 0.999  # the dashpot acted
+    np.testing.assert_allclose(gpu["strain"]["F"], cpu["strain"]["F"], rtol=1e-14, atol=0)
+    assert gpu["strain"]["fits"][0]["Y1"] == pytest.approx(cpu["strain"]["fits"][0]["Y1"], rel=1e-13)
+    assert gpu["strain"]["settled"] == cpu["strain"]["settled"] and all(cpu["strain"]["settled"])
 
 
 def test_the_strain_scene_by_md_on_vulkan_settles_as_on_the_cpu(runs):
