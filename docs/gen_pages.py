@@ -20,7 +20,7 @@ import tokenize
 import typing
 
 GENERATED = {"scenes.md": "scenes_page", "cli.md": "cli_page"}
-VALIDATOR_HELPERS = {"_choice", "_at_least", "_at_most", "_positive"}
+VALIDATOR_HELPERS = {"choice", "at_least", "at_most", "positive"}  # taigran.validators
 
 
 # ------------------------------------------------------------------ source reading
@@ -73,8 +73,8 @@ def _literal(node: ast.AST, namespace: dict) -> object:
 
 
 def validator_rules(functions, namespace: dict) -> dict[str, list[str]]:
-    """Field name -> what its validators accept, read from their source: the ``_choice`` / ``_at_least``
-    / ``_at_most`` / ``_positive`` calls (also inside a loop over field names) and every
+    """Field name -> what its validators accept, read from their source: the ``choice`` / ``at_least``
+    / ``at_most`` / ``positive`` calls (also inside a loop over field names) and every
     ``InputError("section.field", value, "what is valid")`` whose message needs no local value."""
     rules: dict[str, list[str]] = {}
 
@@ -97,15 +97,15 @@ def validator_rules(functions, namespace: dict) -> dict[str, list[str]]:
             if fname in VALIDATOR_HELPERS and len(node.args) >= 3:
                 arg = node.args[1]
                 names = [arg.value] if isinstance(arg, ast.Constant) else loops.get(getattr(arg, "id", ""), [])
-                bound = _literal(node.args[2], namespace) if fname != "_positive" else None
+                bound = _literal(node.args[2], namespace) if fname != "positive" else None
                 for name in names:
-                    if fname == "_choice" and isinstance(bound, tuple):
+                    if fname == "choice" and isinstance(bound, tuple):
                         add(name, "one of " + ", ".join(f"`{o!r}`" for o in bound))
-                    elif fname == "_at_least" and bound is not None:
+                    elif fname == "at_least" and bound is not None:
                         add(name, f">= {bound:,}" if isinstance(bound, int) else f">= {bound}")
-                    elif fname == "_at_most" and bound is not None:
+                    elif fname == "at_most" and bound is not None:
                         add(name, f"<= {bound:,}" if isinstance(bound, int) else f"<= {bound}")
-                    elif fname == "_positive":
+                    elif fname == "positive":
                         add(name, "> 0")
             elif fname == "InputError" and len(node.args) >= 3 and isinstance(node.args[0], ast.Constant):
                 where = str(node.args[0].value)

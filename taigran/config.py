@@ -21,9 +21,12 @@ import typing
 from dataclasses import dataclass, field
 from importlib.resources.abc import Traversable
 from pathlib import Path
+from typing import ClassVar
 
 from .errors import InputError
 from .model import Model
+from .registry import PROTOCOLS
+from .validators import at_least, at_most, choice, positive
 
 MAX_GRAINS = 50_000_000
 MAX_I32 = 2**31 - 1
@@ -35,6 +38,7 @@ MAX_NAME_CHARS = 200  # a folder name (runs/NAME-DATE-TIME) must fit the file sy
 
 @dataclass
 class SceneInfo:
+    SECTION: ClassVar[str] = "scene"
     name: str = "scene"
     description: str = ""
 
@@ -52,19 +56,21 @@ class SceneInfo:
 
 @dataclass
 class BackendSection:
+    SECTION: ClassVar[str] = "backend"
     arch: str = "cpu"
     precision: str = "f64"
     threads: int = 0  # 0 = all cores
 
     def validate(self, src):
-        _choice(self, "arch", ("cpu", "cuda", "vulkan", "auto"), src)
-        _choice(self, "precision", ("f64", "f32"), src)
-        _at_least(self, "threads", 0, src)
-        _at_most(self, "threads", 1024, src)
+        choice(self, "arch", ("cpu", "cuda", "vulkan", "auto"), src)
+        choice(self, "precision", ("f64", "f32"), src)
+        at_least(self, "threads", 0, src)
+        at_most(self, "threads", 1024, src)
 
 
 @dataclass
 class IntegratorSection:
+    SECTION: ClassVar[str] = "integrator"
     scheme: str = "gear5"
     dt: float = 1e-3
     # "refuse": stop before the run when dt is above the scheme's measured stability limit (warn above
@@ -74,15 +80,16 @@ class IntegratorSection:
     events: bool = False
 
     def validate(self, src):
-        _choice(self, "scheme", ("gear5", "verlet"), src)
-        _positive(self, "dt", src)
-        _choice(self, "dt_check", ("refuse", "warn", "off"), src)
+        choice(self, "scheme", ("gear5", "verlet"), src)
+        positive(self, "dt", src)
+        choice(self, "dt_check", ("refuse", "warn", "off"), src)
         if self.events and self.scheme != "verlet":
             raise InputError("integrator.events", self.events, 'false unless integrator.scheme = "verlet"', src)
 
 
 @dataclass
 class AssemblySection:
+    SECTION: ClassVar[str] = "assembly"
     columns: int = 6
     rows: int = 3
     config: str = ""  # empty: every grain adhesive
@@ -91,11 +98,11 @@ class AssemblySection:
     seed: int = 0  # of the random placement
 
     def validate(self, src):
-        _at_least(self, "seed", 0, src)  # NumPy's generator refuses a negative seed
+        at_least(self, "seed", 0, src)  # NumPy's generator refuses a negative seed
         if self.concentration is not None and not 0 <= self.concentration <= 1:
             raise InputError("assembly.concentration", self.concentration, "a fraction from 0 to 1", src)
-        _at_least(self, "columns", 2, src)
-        _at_least(self, "rows", 2, src)
+        at_least(self, "columns", 2, src)
+        at_least(self, "rows", 2, src)
         if self.columns * self.rows > MAX_GRAINS:
             raise InputError(
                 "assembly.columns x assembly.rows", (self.columns, self.rows), f"at most {MAX_GRAINS:,} grains", src
@@ -105,7 +112,9 @@ class AssemblySection:
 @dataclass
 class ProtocolSection:
     """The base of every ``[protocol]`` section; each protocol (``taigran.protocols``) declares its
-    own fields, defaults and checks in a subclass, registered under its ``kind``."""
+    own fields, defaults and checks in a subclass, registered under its ``kind``, and answers what the
+    loader, the estimate and the sweep ask of it (the methods below; each default says "nothing
+    known"), so that none of them branches on the kind."""
 
     kind: str = ""
 
@@ -117,15 +126,36 @@ class ProtocolSection:
 
     def batch_shape(self, scene: Scene) -> tuple[int, int] | None:
         """(systems in the batch, grains per system) of this protocol's run, computed without running
-        it, or None when unknown. A protocol may override it; the built-in kinds are counted by
-        ``BATCH_SHAPES`` below. The loader checks the engine options against it (``integrator.events``
+        it, or None when unknown. The loader checks the engine options against it (``integrator.events``
         needs a small system) and the command line the system to draw (``--system``)."""
-        count = BATCH_SHAPES.get(self.kind)
-        return count(scene) if count is not None else None
+        return None
+
+    def stages(self, scene: Scene) -> list:
+        """The batches the run will step (``taigran.estimate.Stage``), counted without building an engine:
+        what the estimate times. Empty when unknown."""
+        return []
+
+    def sweep_points(self, scene: Scene) -> list[tuple[dict, dict]] | None:
+        """The scene cut into one scene (a ``Scene.to_dict()``) per configuration it enumerates, each with
+        the parameters that name it (``{"config": ...}``): a sweep's points. None where it enumerates
+        nothing (the scene is one point)."""
+        return None
+
+    @staticmethod
+    def batch_config(scene: dict) -> str | None:
+        """The one configuration a sweep point's scene (a dict) names, where points that differ only in it
+        may run as one engine batch (``with_configs``); None: the point runs alone."""
+        return None
+
+    @staticmethod
+    def with_configs(scene: dict, configs: list[str]) -> None:
+        """Write ``configs`` into a point's scene (a dict) as one batch of them (see ``batch_config``)."""
+        scene["assembly"].update(config="", configs=configs)
 
 
 @dataclass
 class OutputSection:
+    SECTION: ClassVar[str] = "output"
     dir: str = ""  # empty: a new folder under runs/
     plot: bool = True
     # A periodic checkpoint, so a run killed without warning (SIGKILL, the OOM killer, a batch
@@ -381,14 +411,8 @@ def scene_from_dict(data: dict, source: str = "<scene>") -> Scene:
 
 
 def protocol_sections() -> dict[str, type]:
-    """kind -> section dataclass of every registered protocol.
-
-    The registry lives with the protocols (``taigran.protocols.PROTOCOLS``), which build on this
-    module; it is looked up here, when a scene is read, so neither module imports the other at
-    load time.
-    """
-    from .protocols import PROTOCOLS
-
+    """kind -> section dataclass of every registered protocol (``taigran.registry``, which
+    ``taigran.protocols`` fills as it is imported)."""
     return {kind: spec.section for kind, spec in PROTOCOLS.items()}
 
 
@@ -425,39 +449,6 @@ def _check_events(scene: Scene) -> None:
     else:
         return
     raise InputError("integrator.events", True, f"false here: {why} (systems of at most {limit} grains)", scene.source)
-
-
-def variant_count(assembly: AssemblySection) -> int:
-    """How many configurations ``protocols.settle.default_variants`` makes, counted without making them
-    (each is a bitstring as long as the lattice: 40 MB for a 40,000 x 1,000 lattice)."""
-    if assembly.concentration is not None or not (assembly.configs or assembly.config):
-        return 1
-    return len(assembly.configs or [assembly.config])
-
-
-def _strain_shape(scene: Scene) -> tuple[int, int]:
-    from .lattice import Lattice
-
-    n = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter).n
-    return variant_count(scene.assembly) * len(scene.protocol.strains), n
-
-
-def _reproduce_shape(scene: Scene) -> tuple[int, int]:
-    from .lattice import Lattice
-    from .protocols.reproduce import reproduction_variants
-
-    n = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter).n
-    return len(reproduction_variants(scene)) * len(scene.protocol.strains), n
-
-
-# The batch of each built-in protocol (ProtocolSection.batch_shape), as its run builds it: strain
-# and reproduce one system per configuration (x k1/k2 ratio) x strain (protocols.settle.strain_systems),
-# collide one two-grain system per contact-onset phase. pull counts its own (PullProtocol.batch_shape).
-BATCH_SHAPES = {
-    "strain": _strain_shape,
-    "reproduce": _reproduce_shape,
-    "collide": lambda scene: (scene.protocol.phases, 2),
-}
 
 
 def _unknown_msg(key: str, names: list[str], what: str) -> str:
@@ -550,42 +541,10 @@ def _coerce(value, tp, name: str, source: str):
     raise InputError(name, value, _type_name(tp), source)
 
 
-def _choice(obj, name, options, src):
-    value = getattr(obj, name)
-    if value not in options:
-        section = _section_of(obj)
-        raise InputError(f"{section}.{name}", value, "one of " + ", ".join(repr(o) for o in options), src)
-
-
-def _at_most(obj, name, high, src):
-    value = getattr(obj, name)
-    if value > high:
-        raise InputError(f"{_section_of(obj)}.{name}", value, f"a number <= {high:,}", src)
-
-
-def _positive(obj, name, src):
-    value = getattr(obj, name)
-    if not value > 0:
-        raise InputError(f"{_section_of(obj)}.{name}", value, "a number > 0", src)
-
-
-def _at_least(obj, name, low, src):
-    value = getattr(obj, name)
-    if value < low:
-        raise InputError(f"{_section_of(obj)}.{name}", value, f"a number >= {low}", src)
-
-
 def __getattr__(name: str):
     if name == "SCENE_DIR":  # the former constant: where the scenes are, now found when asked
         return scene_dir()
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def _section_of(obj) -> str:
-    for name, cls in SECTIONS.items():
-        if isinstance(obj, cls):
-            return name
-    return "protocol"
 
 
 # ------------------------------------------------------------------ writing a scene as TOML

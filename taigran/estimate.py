@@ -145,23 +145,12 @@ def format_seconds(s: float) -> str:
 
 
 def stages_of(scene: Scene) -> list[Stage]:
-    """The batches a scene's protocol will step, without building an engine."""
-    kind = scene.protocol.kind
-    proto = scene.protocol
-    if kind == "collide":
-        from .protocols.collide import run_time
-
-        return [Stage("collide", proto.phases, 2, math.ceil(run_time(scene) / scene.integrator.dt), None)]
-    if kind == "pull":
-        from .protocols.pull import pull_variants
-
-        return _rest_stage(scene, len(pull_variants(scene)), proto.origin == "rest") + _pull_stages(scene)
-    if kind not in ("strain", "reproduce"):
-        return []
-    return _strain_stages(scene)
+    """The batches a scene's protocol will step, without building an engine: the protocol's own count
+    (``ProtocolSection.stages``)."""
+    return scene.protocol.stages(scene)
 
 
-def _rest_stage(scene: Scene, variants: int, wanted: bool) -> list[Stage]:
+def rest_stage(scene: Scene, variants: int, wanted: bool) -> list[Stage]:
     """The free-ended FIRE settle that measures each variant's rest state first (strain_origin or
     origin = "rest"): one system per variant, FIRE's expected iterations."""
     if not wanted or variants == 0:
@@ -173,54 +162,6 @@ def _rest_stage(scene: Scene, variants: int, wanted: bool) -> list[Stage]:
     cap = math.ceil(getattr(scene.protocol, "t_final", 5000.0) / scene.integrator.dt)
     typical = min(cap, fire_iterations(scene))
     return [Stage("rest state (FIRE, free ends)", variants, n, cap, scene.model.cutoff, True, typical)]
-
-
-def _pull_stages(scene: Scene) -> list[Stage]:
-    proto = scene.protocol
-    cutoff = scene.model.cutoff
-    if proto.method == "dynamic":  # MD, one system per (configuration, speed)
-        b, n = proto.batch_shape(scene)
-        from .lattice import Lattice
-
-        L0 = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter).L0
-        steps = math.ceil(proto.max_strain * L0 / (min(proto.speeds) * scene.integrator.dt))
-        return [Stage("pull (MD at set end speeds)", b, n, steps, cutoff)]
-    # one FIRE settle per increment, one system per configuration (protocols.pull)
-    b, n = proto.batch_shape(scene)
-    rounds = math.ceil(proto.max_strain / proto.increment) + 4 * math.ceil(math.log2(proto.increment / proto.peak_tol))
-    rounds = min(rounds, proto.max_increments)
-    per = min(math.ceil(proto.t_final / scene.integrator.dt), fire_iterations(scene))
-    return [Stage("pull (FIRE per increment)", b, n, rounds * per, cutoff, True, rounds * per)]
-
-
-def _strain_stages(scene: Scene) -> list[Stage]:
-    kind, proto, cutoff = scene.protocol.kind, scene.protocol, scene.model.cutoff
-    from .protocols.settle import default_variants, strain_systems
-
-    if kind == "strain":
-        _, specs = strain_systems(scene)
-        modes = [proto.settle]
-    else:
-        from .protocols.reproduce import reproduction_variants
-
-        _, specs = strain_systems(scene, reproduction_variants(scene), lambda k: f"protocol.configs[{k}]")
-        modes = ["paper" if m == "paper" else proto.settle for m in proto.modes]
-    n = specs[0].n
-    variants = len(reproduction_variants(scene)) if kind == "reproduce" else len(default_variants(scene))
-    stages = _rest_stage(scene, variants, getattr(proto, "strain_origin", "lattice") == "rest")
-    for mode in modes:
-        dt = proto.paper_dt if mode == "paper" else scene.integrator.dt
-        if getattr(proto, "steps", 0) > 0:
-            stages.append(Stage(f"{kind} (fixed steps)", len(specs), n, proto.steps, cutoff))
-        elif mode == "paper":
-            stages.append(Stage(f"{kind} (paper)", len(specs), n, math.ceil(proto.t_paper / dt), cutoff))
-        elif mode == "md":
-            stages.append(Stage(f"{kind} (MD settle)", len(specs), n, math.ceil(proto.t_final / dt), cutoff, True))
-        else:
-            cap = math.ceil(proto.t_final / dt)
-            typical = min(cap, fire_iterations(scene))
-            stages.append(Stage(f"{kind} (FIRE)", len(specs), n, cap, cutoff, True, typical))
-    return stages
 
 
 def estimate(scene: Scene, threads: int | None = None) -> Estimate:

@@ -265,3 +265,57 @@ def test_sweep_help_says_what_it_does(capsys):
     assert "one value: an axis of one point" in text and "each key once" in text
     assert "a diverged point too" in text
     assert "Ctrl-C" in text and "130" in text
+
+
+# ------------------------------------------------------------------ a protocol's own answers
+def test_a_new_protocol_tells_the_estimate_and_the_sweep_what_they_ask(monkeypatch):
+    """The loader, the estimate and the sweep ask the protocol's section (batch_shape, stages, sweep_points,
+    batch_config, with_configs) and hold no branch on its kind: a protocol registered here is split, grouped,
+    merged and estimated by its own answers."""
+    import copy
+    from dataclasses import dataclass, field
+
+    from taigran import estimate, protocols
+    from taigran.config import ProtocolSection, scene_from_dict
+    from taigran.sweep import points as sweep_points
+    from taigran.sweep import tasks
+
+    @dataclass
+    class Pairs(ProtocolSection):
+        kind: str = "pairs_of_configs"
+        names: list[str] = field(default_factory=lambda: ["a", "b"])
+
+        def batch_shape(self, scene):
+            return len(self.names), 2
+
+        def stages(self, scene):
+            return [estimate.Stage("pairs", len(self.names), 2, 1000, None)]
+
+        def sweep_points(self, scene):
+            base = scene.to_dict()
+            out = []
+            for name in self.names:
+                d = copy.deepcopy(base)
+                d["protocol"]["names"] = [name]
+                out.append((d, {"config": name}))
+            return out
+
+        @staticmethod
+        def batch_config(scene):
+            return scene["protocol"]["names"][0] if len(scene["protocol"]["names"]) == 1 else None
+
+        @staticmethod
+        def with_configs(scene, configs):
+            scene["protocol"]["names"] = configs
+
+    monkeypatch.setitem(
+        protocols.PROTOCOLS, "pairs_of_configs", protocols.ProtocolSpec("pairs_of_configs", Pairs, None)
+    )
+    scene = scene_from_dict({"scene": {"name": "p"}, "protocol": {"kind": "pairs_of_configs"}})
+    assert [(s.label, s.systems) for s in estimate.stages_of(scene)] == [("pairs", 2)]
+    split = sweep_points.split_points(scene, {"model.k_r": 40.0})
+    assert [p.params for p in split] == [{"model.k_r": 40.0, "config": "a"}, {"model.k_r": 40.0, "config": "b"}]
+    assert [tasks.config_of(p.scene) for p in split] == ["a", "b"]
+    assert len({tasks.shape_key(p.scene) for p in split}) == 1  # one batch for both
+    merged = tasks.merged_scene(split[0], ["a", "b"], None)
+    assert merged.protocol.names == ["a", "b"] and merged.protocol.batch_shape(merged) == (2, 2)

@@ -3,8 +3,10 @@
 Each protocol module owns its scene section (a :class:`taigran.config.ProtocolSection`
 subclass with its fields and checks), its run, and its result's files
 (``result.write(out_dir, scene)``). ``PROTOCOLS`` maps ``protocol.kind`` to its
-:class:`ProtocolSpec`; the scene loader and the runner look kinds up there and
-nowhere else, so a new protocol is one module and one ``register`` call.
+:class:`ProtocolSpec` (the dict lives in :mod:`taigran.registry`, which the scene loader reads); the
+loader, the runner, the estimate and the sweep look kinds up there and nowhere else, and ask the
+protocol's section what they need (its batch shape, stages, sweep points), so a new protocol is one
+module and one ``register`` call.
 
 Protocols know nothing of rendering: they take a validated scene and observers,
 drive the engine through :func:`taigran.run.drive` and return plain results.
@@ -12,6 +14,7 @@ drive the engine through :func:`taigran.run.drive` and return plain results.
 
 from __future__ import annotations
 
+from ..registry import PROTOCOLS, register
 from ..run import drive
 from . import collide, pull, reproduce, strain
 from .base import ProtocolSpec
@@ -31,15 +34,6 @@ from .settle import (
     strained_positions,
 )
 from .strain import StrainProtocol, StrainResult
-
-PROTOCOLS: dict[str, ProtocolSpec] = {}
-
-
-def register(spec: ProtocolSpec) -> ProtocolSpec:
-    """Make ``protocol.kind = spec.kind`` a scene's protocol (a later one of the same kind replaces it)."""
-    PROTOCOLS[spec.kind] = spec
-    return spec
-
 
 for _module in (collide, strain, reproduce, pull):
     register(_module.PROTOCOL)

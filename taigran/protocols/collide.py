@@ -10,13 +10,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import MAX_STEPS, ProtocolSection, Scene, _at_least, _at_most, _positive
+from ..config import MAX_STEPS, ProtocolSection, Scene
 from ..engine import Simulation, SystemSpec
 from ..errors import InputError
 from ..model import A, Model, contact_time
 from ..observers import Attached
 from ..physics.contact.normal import CollisionAnalytic
 from ..run import announce, drive
+from ..validators import at_least, at_most, positive
 from .base import ProtocolSpec
 
 
@@ -29,11 +30,20 @@ class CollideProtocol(ProtocolSection):
     t_final: float = 1000.0  # the longest run allowed: the grains must meet and separate within it
 
     def validate(self, src):
-        _positive(self, "speed", src)
-        _positive(self, "gap", src)
-        _positive(self, "t_final", src)
-        _at_least(self, "phases", 1, src)
-        _at_most(self, "phases", 100_000, src)
+        positive(self, "speed", src)
+        positive(self, "gap", src)
+        positive(self, "t_final", src)
+        at_least(self, "phases", 1, src)
+        at_most(self, "phases", 100_000, src)
+
+    def batch_shape(self, scene: Scene) -> tuple[int, int]:
+        """One two-grain system per contact-onset phase."""
+        return self.phases, 2
+
+    def stages(self, scene: Scene) -> list:
+        from ..estimate import Stage
+
+        return [Stage("collide", self.phases, 2, math.ceil(run_time(scene) / scene.integrator.dt), None)]
 
     def validate_scene(self, scene: Scene) -> None:
         m, src = scene.model, scene.source

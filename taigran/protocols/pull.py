@@ -42,6 +42,7 @@ interrupted pull writes its accepted states and resumes from them (the round in 
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import time
@@ -51,7 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import analysis, interrupts, io
-from ..config import MAX_I32, ProtocolSection, Scene, _at_least, _choice, _positive
+from ..config import MAX_I32, ProtocolSection, Scene
 from ..engine import CLAMP, HOLD_X, LEFT_END, NOT_END, RIGHT_END, Fire, SystemSpec
 from ..errors import InputError
 from ..lattice import Lattice, concentration, enumerate_configs, parse_config
@@ -59,9 +60,17 @@ from ..model import contact_time
 from ..observers import Attached
 from ..paper import TABLE1_Y1
 from ..run import announce, drive
+from ..validators import at_least, choice, positive
 from .base import ProtocolSpec
 from .settle import Variant, default_variants, make_engine, settle_and_measure
 from .strain import F32_FIRE_FORCE_TOL, StrainProtocol, check_configs
+
+
+def _with_config(d: dict, config: str) -> tuple[dict, dict]:
+    """A pull scene's dict naming one configuration (always in assembly.config, so equal scenes hash equal)."""
+    d["assembly"].update(config=config, configs=[])
+    d["protocol"]["n_interstitial"] = []
+    return d, {"config": config}
 
 
 @dataclass
@@ -90,12 +99,12 @@ class PullProtocol(ProtocolSection):
     front_tol: float = 1e-4
 
     def validate(self, src):
-        _choice(self, "method", ("quasistatic", "dynamic"), src)
-        _choice(self, "origin", ("rest", "lattice"), src)
-        _choice(self, "move", ("affine", "end"), src)
-        _choice(self, "ends", ("hold_x", "clamp"), src)
+        choice(self, "method", ("quasistatic", "dynamic"), src)
+        choice(self, "origin", ("rest", "lattice"), src)
+        choice(self, "move", ("affine", "end"), src)
+        choice(self, "ends", ("hold_x", "clamp"), src)
         for name in ("increment", "peak_tol", "drop_tol", "zero_tol", "max_strain", "force_tol", "t_final"):
-            _positive(self, name, src)
+            positive(self, name, src)
         if not 0 <= self.front_tol < 1:
             raise InputError("protocol.front_tol", self.front_tol, "a fraction from 0 to below 1", src)
         if self.peak_tol > self.increment:
@@ -111,7 +120,7 @@ class PullProtocol(ProtocolSection):
         if len(set(self.speeds)) != len(self.speeds):
             raise InputError("protocol.speeds", self.speeds, "distinct speeds", src)
         for name, least in (("max_increments", 1), ("after_separation", 0), ("fit_points", 2), ("chunk_steps", 1)):
-            _at_least(self, name, least, src)
+            at_least(self, name, least, src)
             if getattr(self, name) > MAX_I32:
                 raise InputError(f"protocol.{name}", getattr(self, name), f"at most {MAX_I32}", src)
 
@@ -121,6 +130,30 @@ class PullProtocol(ProtocolSection):
         n = Lattice(asm.columns, asm.rows, scene.model.diameter).n
         per = len(self.speeds) if self.method == "dynamic" else 1
         return len(pull_configs(scene)) * per, n
+
+    def stages(self, scene: Scene) -> list:
+        """The rest stage (origin = "rest"), then MD at the set speeds or one FIRE settle per increment."""
+        from ..estimate import Stage, fire_iterations, rest_stage
+
+        stages = rest_stage(scene, len(pull_variants(scene)), self.origin == "rest")
+        b, n = self.batch_shape(scene)
+        dt, cutoff = scene.integrator.dt, scene.model.cutoff
+        if self.method == "dynamic":  # MD, one system per (configuration, speed)
+            L0 = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter).L0
+            steps = math.ceil(self.max_strain * L0 / (min(self.speeds) * dt))
+            return [*stages, Stage("pull (MD at set end speeds)", b, n, steps, cutoff)]
+        # one FIRE settle per increment, one system per configuration
+        rounds = math.ceil(self.max_strain / self.increment) + 4 * math.ceil(math.log2(self.increment / self.peak_tol))
+        rounds = min(rounds, self.max_increments)
+        per = min(math.ceil(self.t_final / dt), fire_iterations(scene))
+        return [*stages, Stage("pull (FIRE per increment)", b, n, rounds * per, cutoff, True, rounds * per)]
+
+    def sweep_points(self, scene: Scene) -> list[tuple[dict, dict]] | None:
+        """One point per configuration (n_interstitial's placements among them); a random placement is one."""
+        if scene.assembly.concentration is not None:
+            return None
+        base = scene.to_dict()
+        return [_with_config(copy.deepcopy(base), v.config) for v in pull_variants(scene)]
 
     def validate_scene(self, scene: Scene) -> None:
         if scene.backend.precision == "f32" and self.force_tol < F32_FIRE_FORCE_TOL:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import time
@@ -11,13 +12,22 @@ from pathlib import Path
 import numpy as np
 
 from .. import analysis, interrupts, io
-from ..config import Scene, _choice
+from ..config import Scene
 from ..errors import InputError
 from ..lattice import Lattice, concentration, enumerate_configs, format_config, parse_config
 from ..model import A, I
 from ..observers import Attached
+from ..validators import choice
 from .base import ProtocolSpec
-from .settle import Variant, fit_variants, paper_intervals, settle_and_measure, strain_systems, unsettled_notes
+from .settle import (
+    Variant,
+    fit_variants,
+    paper_intervals,
+    settle_and_measure,
+    settle_stages,
+    strain_systems,
+    unsettled_notes,
+)
 from .strain import StrainProtocol, check_configs, kink_notes
 
 
@@ -45,10 +55,10 @@ class ReproduceProtocol(StrainProtocol):
 
     def validate(self, src):
         super().validate(src)
-        _choice(self, "settle", ("md", "fire"), src)
-        _choice(self, "series", ("", "fill"), src)
-        _choice(self, "figure", ("y1_vs_c", "y1_mean_vs_ratio", "degeneracy"), src)
-        _choice(self, "ratio_reading", ("k2", "k1"), src)
+        choice(self, "settle", ("md", "fire"), src)
+        choice(self, "series", ("", "fill"), src)
+        choice(self, "figure", ("y1_vs_c", "y1_mean_vs_ratio", "degeneracy"), src)
+        choice(self, "ratio_reading", ("k2", "k1"), src)
         for name, window in self.branches.items():
             if not name.isidentifier():
                 raise InputError(f"protocol.branches.{name}", window, "a window named by a plain word", src)
@@ -67,6 +77,42 @@ class ReproduceProtocol(StrainProtocol):
                 "configurations: configs, series = 'fill' or n_interstitial",
                 src,
             )
+
+    def batch_shape(self, scene: Scene) -> tuple[int, int]:
+        """One system per configuration x k1/k2 ratio x strain."""
+        n = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter).n
+        return len(reproduction_variants(scene)) * len(self.strains), n
+
+    def stages(self, scene: Scene) -> list:
+        variants = reproduction_variants(scene)
+        _, specs = strain_systems(scene, variants, lambda k: f"protocol.configs[{k}]")
+        modes = ["paper" if m == "paper" else self.settle for m in self.modes]
+        return settle_stages(scene, self.kind, len(specs), specs[0].n, modes, len(variants))
+
+    def sweep_points(self, scene: Scene) -> list[tuple[dict, dict]] | None:
+        """One point per configuration x k1/k2 ratio, each in protocol.configs (and k_ratios)."""
+        base = scene.to_dict()
+        out = []
+        for v in reproduction_variants(scene):
+            d = copy.deepcopy(base)
+            d["protocol"].update(configs=[v.config], series="", n_interstitial=[])
+            extra = {"config": v.config}
+            if self.k_ratios:
+                d["protocol"]["k_ratios"] = [v.label["k_ratio"]]
+                extra["k_ratio"] = v.label["k_ratio"]
+            out.append((d, extra))
+        return out
+
+    @staticmethod
+    def batch_config(scene: dict) -> str | None:
+        proto = scene["protocol"]
+        if proto["series"] or proto["n_interstitial"] or len(proto["k_ratios"]) > 1 or len(proto["configs"]) != 1:
+            return None
+        return proto["configs"][0]
+
+    @staticmethod
+    def with_configs(scene: dict, configs: list[str]) -> None:
+        scene["protocol"]["configs"] = configs
 
     def validate_assembly(self, scene: Scene) -> None:
         """The counts of interstitials against the interior, and the listed configurations."""

@@ -63,6 +63,36 @@ class Variant:
     label: dict = field(default_factory=dict)
 
 
+def variant_count(assembly) -> int:
+    """How many configurations ``default_variants`` makes, counted without making them (each is a
+    bitstring as long as the lattice: 40 MB for a 40,000 x 1,000 lattice)."""
+    if assembly.concentration is not None or not (assembly.configs or assembly.config):
+        return 1
+    return len(assembly.configs or [assembly.config])
+
+
+def settle_stages(scene: Scene, kind: str, systems: int, grains: int, modes: list[str], variants: int) -> list:
+    """The estimate's stages (``taigran.estimate.Stage``) of a batch of ``systems`` strips settled in each
+    of ``modes`` (md, fire, paper) in turn, after the rest stage where the strain origin is the rest length."""
+    from ..estimate import Stage, fire_iterations, rest_stage
+
+    proto, cutoff = scene.protocol, scene.model.cutoff
+    stages = rest_stage(scene, variants, getattr(proto, "strain_origin", "lattice") == "rest")
+    for mode in modes:
+        dt = proto.paper_dt if mode == "paper" else scene.integrator.dt
+        if getattr(proto, "steps", 0) > 0:
+            stages.append(Stage(f"{kind} (fixed steps)", systems, grains, proto.steps, cutoff))
+        elif mode == "paper":
+            stages.append(Stage(f"{kind} (paper)", systems, grains, math.ceil(proto.t_paper / dt), cutoff))
+        elif mode == "md":
+            stages.append(Stage(f"{kind} (MD settle)", systems, grains, math.ceil(proto.t_final / dt), cutoff, True))
+        else:
+            cap = math.ceil(proto.t_final / dt)
+            typical = min(cap, fire_iterations(scene))
+            stages.append(Stage(f"{kind} (FIRE)", systems, grains, cap, cutoff, True, typical))
+    return stages
+
+
 def default_variants(scene: Scene) -> list[Variant]:
     asm = scene.assembly
     if asm.concentration is not None:

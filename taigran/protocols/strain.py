@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -10,25 +11,29 @@ from pathlib import Path
 import numpy as np
 
 from .. import analysis, interrupts, io
-from ..config import MAX_I32, MAX_STEPS, ProtocolSection, Scene, _at_least, _at_most, _choice, _positive
+from ..config import MAX_I32, MAX_STEPS, ProtocolSection, Scene
 from ..errors import InputError
 from ..lattice import Lattice, parse_config
 from ..observers import Attached
 from ..physics import timestep
+from ..validators import at_least, at_most, choice, positive
 from .base import ProtocolSpec
 from .settle import (
     CONTACT_COUNT_MAX_N,
     PAPER_SAMPLE_FRACTION,
     Measured,
+    default_variants,
     fit_variants,
     mode_dt,
     omega_dt_of,
     paper_intervals,
     settle_and_measure,
+    settle_stages,
     strain_systems,
     system_lengths,
     truncation_of,
     unsettled_notes,
+    variant_count,
 )
 
 # The settle tolerances' defaults (also those of scenes/strain.toml) and what float32 can meet.
@@ -111,12 +116,12 @@ class StrainProtocol(ProtocolSection):
 
     def validate(self, src):
         if self.window:
-            _choice(self, "window", tuple(WINDOWS), src)
+            choice(self, "window", tuple(WINDOWS), src)
             origin, strains = WINDOWS[self.window]
             self.strain_origin, self.strains = origin, list(strains)
-        _at_least(self, "steps", 0, src)
-        _choice(self, "strain_origin", ("lattice", "rest"), src)
-        _choice(self, "rest_method", ("free", "root"), src)
+        at_least(self, "steps", 0, src)
+        choice(self, "strain_origin", ("lattice", "rest"), src)
+        choice(self, "rest_method", ("free", "root"), src)
         if not (isinstance(self.kink_tol, (int, float)) and math.isfinite(self.kink_tol) and self.kink_tol > 0):
             raise InputError("protocol.kink_tol", self.kink_tol, "a relative slope change > 0", src)
         if not self.strains:
@@ -126,15 +131,15 @@ class StrainProtocol(ProtocolSection):
                 raise InputError("protocol.strains", self.strains, "strains that are finite and > -1", src)
         if len(set(self.strains)) < 2:
             raise InputError("protocol.strains", self.strains, "at least two distinct strains to fit a modulus", src)
-        _choice(self, "settle", ("md", "fire", "paper"), src)
-        _choice(self, "ends", ("hold_x", "clamp"), src)
-        _choice(self, "start", ("affine", "move_end"), src)
+        choice(self, "settle", ("md", "fire", "paper"), src)
+        choice(self, "ends", ("hold_x", "clamp"), src)
+        choice(self, "start", ("affine", "move_end"), src)
         for name in ("t_final", "t_paper", "paper_dt", "force_tol", "kinetic_tol"):
-            _positive(self, name, src)
-        _at_least(self, "check_every", 1, src)
-        _at_least(self, "chunk_steps", 1, src)
-        _at_most(self, "check_every", MAX_I32, src)
-        _at_most(self, "chunk_steps", MAX_I32, src)
+            positive(self, name, src)
+        at_least(self, "check_every", 1, src)
+        at_least(self, "chunk_steps", 1, src)
+        at_most(self, "check_every", MAX_I32, src)
+        at_most(self, "chunk_steps", MAX_I32, src)
         for name, value in self.tolerances_raised_from.items():
             if name not in F64_TOLS or not value > 0:
                 raise InputError(
@@ -156,6 +161,37 @@ class StrainProtocol(ProtocolSection):
     def settle_energy_rise(self) -> float | None:
         """``energy_rise`` as SettleCriteria takes it: None (the default), a number, inf (off)."""
         return math.inf if self.energy_rise == "off" else self.energy_rise
+
+    def batch_shape(self, scene: Scene) -> tuple[int, int]:
+        """One system per configuration x strain (settle.strain_systems)."""
+        n = Lattice(scene.assembly.columns, scene.assembly.rows, scene.model.diameter).n
+        return variant_count(scene.assembly) * len(self.strains), n
+
+    def stages(self, scene: Scene) -> list:
+        _, specs = strain_systems(scene)
+        return settle_stages(scene, self.kind, len(specs), specs[0].n, [self.settle], len(default_variants(scene)))
+
+    def sweep_points(self, scene: Scene) -> list[tuple[dict, dict]] | None:
+        """One point per configuration (always in assembly.config, so equal scenes hash equal); a random
+        placement (assembly.concentration) is one point."""
+        if scene.assembly.concentration is not None:
+            return None
+        base = scene.to_dict()
+        out = []
+        for v in default_variants(scene):
+            d = copy.deepcopy(base)
+            d["assembly"].update(config=v.config, configs=[])
+            out.append((d, {"config": v.config}))
+        return out
+
+    @staticmethod
+    def batch_config(scene: dict) -> str | None:
+        """Points of one named configuration each share a batch; a random placement runs alone."""
+        asm = scene["assembly"]
+        if asm["concentration"] is not None:
+            return None
+        named = asm["configs"] or ([asm["config"]] if asm["config"] else [])
+        return named[0] if len(named) == 1 else None
 
     def validate_scene(self, scene: Scene) -> None:
         """Step counts over the time steps, the paper mode's dt, and the bitstrings against the lattice."""

@@ -26,7 +26,6 @@ ID_CHARS = 16  # of the sha256's 64 hex digits: 64 bits, far from a collision am
 
 # What a split point sets so that its scene names exactly one configuration (and one k1/k2 ratio),
 # per protocol kind: the fields that enumerate configurations are emptied.
-SPLIT_KINDS = ("strain", "reproduce", "pull")
 
 
 @dataclass(frozen=True)
@@ -240,26 +239,12 @@ def build_points(spec: SweepSpec) -> list[Point]:
 
 # ------------------------------------------------------------------ the scenes' own enumerations
 def split_points(scene: Scene, params: dict) -> list[Point]:
-    """One point per configuration (x k1/k2 ratio) the scene enumerates; the scene itself where it
-    enumerates nothing (collide, a random placement)."""
-    kind = scene.protocol.kind
-    if kind not in SPLIT_KINDS or (kind != "reproduce" and scene.assembly.concentration is not None):
+    """One point per configuration (x k1/k2 ratio) the scene enumerates (the protocol's
+    ``sweep_points``); the scene itself where it enumerates nothing (collide, a random placement)."""
+    parts = scene.protocol.sweep_points(scene)
+    if not parts:
         return [make_point(scene.to_dict(), params)]
-    base = scene.to_dict()
-    out = []
-    for config, ratio in _variants(scene):
-        d = copy.deepcopy(base)
-        extra = {"config": config}
-        if kind == "reproduce":
-            d["protocol"].update(configs=[config], series="", n_interstitial=[])
-            if ratio is not None:
-                d["protocol"]["k_ratios"] = [ratio]
-                extra["k_ratio"] = ratio
-        else:  # one configuration, always in assembly.config, so equal scenes hash equal
-            d["assembly"].update(config=config, configs=[])
-            if kind == "pull":
-                d["protocol"]["n_interstitial"] = []
-        out.append(make_point(d, {**params, **extra}))
+    out = [make_point(d, {**params, **extra}) for d, extra in parts]
     return out if _stable(out[0]) else [revalidated(p) for p in out]
 
 
@@ -272,20 +257,3 @@ def _stable(point: Point) -> bool:
 
 def revalidated(point: Point) -> Point:
     return make_point(scene_from_dict(point.scene, "sweep point").to_dict(), point.params)
-
-
-def _variants(scene: Scene) -> list[tuple[str, float | None]]:
-    """(configuration, k1/k2 ratio or None) of every system group the scene's protocol would run."""
-    kind = scene.protocol.kind
-    if kind == "reproduce":
-        from ..protocols.reproduce import reproduction_variants
-
-        ratios = scene.protocol.k_ratios
-        return [(v.config, v.label["k_ratio"] if ratios else None) for v in reproduction_variants(scene)]
-    if kind == "pull":
-        from ..protocols.pull import pull_variants
-
-        return [(v.config, None) for v in pull_variants(scene)]
-    from ..protocols.settle import default_variants
-
-    return [(v.config, None) for v in default_variants(scene)]

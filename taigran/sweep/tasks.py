@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .. import backend, io
-from ..config import Scene, scene_from_dict
+from ..config import Scene, protocol_sections, scene_from_dict
 from ..errors import InputError, SimulationDiverged
 from ..runner import LOCK, RESULTS, RunRecord, open_lock, run_scene, write_scene_toml
 from .points import Point, physics_dict
@@ -40,18 +40,8 @@ class Task:
 
 # ------------------------------------------------------------------ grouping
 def config_of(scene: dict) -> str | None:
-    """The one configuration a mergeable point's scene names, else None."""
-    kind, asm, proto = scene["protocol"]["kind"], scene["assembly"], scene["protocol"]
-    if kind == "strain":
-        if asm["concentration"] is not None:
-            return None
-        named = asm["configs"] or ([asm["config"]] if asm["config"] else [])
-        return named[0] if len(named) == 1 else None
-    if kind == "reproduce":
-        if proto["series"] or proto["n_interstitial"] or len(proto["k_ratios"]) > 1 or len(proto["configs"]) != 1:
-            return None
-        return proto["configs"][0]
-    return None
+    """The one configuration a mergeable point's scene names (its protocol's ``batch_config``), else None."""
+    return protocol_sections()[scene["protocol"]["kind"]].batch_config(scene)
 
 
 def shape_key(scene: dict) -> str:
@@ -59,8 +49,7 @@ def shape_key(scene: dict) -> str:
     (mergeable points), or their kind and lattice (points run one after another)."""
     if config_of(scene) is not None:
         d = physics_dict(scene)
-        d["assembly"].update(config="", configs=[])
-        d["protocol"].pop("configs", None)
+        protocol_sections()[d["protocol"]["kind"]].with_configs(d, [])  # the configuration left out
         return "merge:" + io.canonical_json(d)
     asm = scene["assembly"]
     return f"serial:{scene['protocol']['kind']}:{asm['columns']}x{asm['rows']}"
@@ -219,10 +208,7 @@ def merged_scene(point: Point, configs: list[str], threads: int | None) -> Scene
     d = json.loads(json.dumps(point.scene))
     if threads is not None:
         d["backend"]["threads"] = threads
-    if d["protocol"]["kind"] == "reproduce":
-        d["protocol"]["configs"] = configs
-    else:
-        d["assembly"].update(config="", configs=configs)
+    protocol_sections()[d["protocol"]["kind"]].with_configs(d, configs)
     return scene_from_dict(d, f"sweep batch of {len(configs)} points")
 
 
