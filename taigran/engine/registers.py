@@ -13,7 +13,7 @@ the reaction by Newton's third law), bit-identical to the fields loop's gather
 
 import taichi as ti
 
-from ..integrators import SCHEMES
+from ..integrators import SCHEMES, verlet
 from ..model import N_TYPES
 from ..physics.pair import BY_OVERLAP, contact_distance, touching
 from ..physics.sums import pairs_once
@@ -144,34 +144,27 @@ def advance(
                 pvx, pvy = rx1 + sax, ry1 + say
                 th, ie, je, after = _first_switch(sx, sy, svx, svy, sax, say, rx0, ry0, diam, N)
                 if ie >= 0:
-                    ex = sx + (svx + sax * th) * th
-                    ey = sy + (svy + say * th) * th
-                    vmx = svx + sax * th  # v dt at the sub-step's midpoint
-                    vmy = svy + say * th
+                    ex, vmx = verlet.to_switch(sx, svx, sax, th)  # vm: v dt at the sub-step's midpoint
+                    ey, vmy = verlet.to_switch(sy, svy, say, th)
                     flx, fly = pairs_once(ex, ey, vmx + sax * th, vmy + say * th, gt, diam, kbb, rc, k_r, k_v, inv_dt,
                                           params, ie, je, 1 - after, N, law, events)  # fmt: skip
-                    vex = vmx + h2m * flx * freex * th
-                    vey = vmy + h2m * fly * freey * th
+                    vex = verlet.kick(vmx, h2m, flx, freex, th)
+                    vey = verlet.kick(vmy, h2m, fly, freey, th)
                     frx, fry = pairs_once(ex, ey, vex, vey, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, ie, je, after,
                                           N, law, events)  # fmt: skip
                     tail = 1.0 - th
-                    arx = h2m * frx * freex * tail
-                    ary = h2m * fry * freey * tail
-                    rx0 = ex + (vex + arx) * tail
-                    ry0 = ey + (vey + ary) * tail
-                    rx1 = vex + arx
-                    ry1 = vey + ary
+                    rx0, rx1, arx = verlet.from_switch(ex, vex, h2m, frx, freex, tail)
+                    ry0, ry1, ary = verlet.from_switch(ey, vey, h2m, fry, freey, tail)
                     pvx, pvy = rx1 + arx, ry1 + ary
             # ---- forces
             fx, fy = pairs_once(rx0, ry0, pvx, pvy, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, -1, -1, BY_OVERLAP, N,
                                 law, events)  # fmt: skip
             # ---- correct
-            if ti.static(events):  # Verlet's correct, its kick scaled to the part of the step after a switch
-                ax = h2m * fx * freex
-                ay = h2m * fy * freey
-                rx2, ry2 = ax, ay
-                rx1 += ax * tail
-                ry1 += ay * tail
+            if ti.static(events):  # its kick scaled to the part of the step after a switch
+                rx0, rx1, rx2, rx3, rx4, rx5 = verlet.correct_after_switch(rx0, rx1, rx2, rx3, rx4, rx5, h2m, fx, freex,
+                                                                           tail)  # fmt: skip
+                ry0, ry1, ry2, ry3, ry4, ry5 = verlet.correct_after_switch(ry0, ry1, ry2, ry3, ry4, ry5, h2m, fy, freey,
+                                                                           tail)  # fmt: skip
             else:
                 rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].correct(rx0, rx1, rx2, rx3, rx4, rx5, h2m, fx, freex, c0)
                 ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].correct(ry0, ry1, ry2, ry3, ry4, ry5, h2m, fy, freey, c0)
