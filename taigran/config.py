@@ -437,14 +437,15 @@ def _check_events(scene: Scene) -> None:
     if shape is None:
         return  # unknown size: the engine refuses it when it is built
     from .engine import registers
-    from .engine.grains import use_large
+    from .engine.plan import plan
 
     n, cutoff = shape[1], scene.model.cutoff
     limit = registers.MAX_GRAINS
-    if use_large(n, cutoff):
+    layout = plan(shape[0], n, cutoff, events=True, arch="cpu").layout  # the engine's rule (engine.plan)
+    if layout == "grains":
         why = (f"the scene's systems of {n:,} grains with model.cutoff = {cutoff:g} run on the grains layout "
                "(cell list), which has no event-aware step")  # fmt: skip
-    elif n > limit:
+    elif layout != "registers":
         why = f"the scene's systems have {n:,} grains; the event-aware step holds a system in registers"
     else:
         return

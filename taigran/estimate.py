@@ -16,8 +16,7 @@ from dataclasses import dataclass, field
 
 from . import backend
 from .config import Scene, checkpoint_interval
-from .engine.grains import LARGE_N_THRESHOLD, use_large
-from .engine.registers import MAX_GRAINS as REGISTER_GRAINS
+from .engine.plan import LARGE_N_THRESHOLD, plan
 from .errors import InputError
 
 # ns per pair-step on one thread, by layout (measured, see the module docstring).
@@ -38,7 +37,7 @@ FIRE_ITERATIONS_PER_COLUMN = 25
 # checkpoint every 200 steps against the same run with "off", the difference over the checkpoints written:
 # strain, 15 grains, protocol.steps = 4000: 0.25 s each (20); 285 grains (columns = 30, rows = 10):
 # 0.86 s (20); block (1,040 grains, cell list), protocol.steps = 2000: 8.9 s (10).
-CHECKPOINT_SECONDS = {"registers": 0.25, "fields": 0.85, "cells": 9.0}
+CHECKPOINT_SECONDS = {"registers": 0.25, "batched": 0.85, "grains": 9.0}
 # Checkpoints costing more than this share of the stepping between two of them are warned of.
 CHECKPOINT_SHARE = 0.1
 # Memory a run holds per grain of its batch (systems x grains) and before any grain (Python, Taichi,
@@ -73,21 +72,20 @@ class Stage:
 
     @property
     def layout(self) -> str:
-        if use_large(self.grains, self.cutoff):
-            return "cells"
-        return "registers" if self.grains <= REGISTER_GRAINS else "fields"
+        """The layout the engine plan gives this batch on the CPU (the arch these rates were measured on)."""
+        return plan(self.systems, self.grains, self.cutoff, arch="cpu", threads=1).layout
 
     @property
     def pairs(self) -> float:
         """Pairs per system the force loop visits."""
-        if self.layout == "cells":
+        if self.layout == "grains":
             # Neighbours within the cutoff on a hexagonal lattice (sqrt(3)/2 D^2 per grain), each pair once.
             return self.grains * math.pi * self.cutoff**2 / math.sqrt(3)
         return self.grains * (self.grains - 1) / 2
 
     def seconds(self, threads: int, steps: int | None = None) -> float:
         steps = self.expected_steps if steps is None else steps
-        if self.layout == "cells":  # grains in parallel
+        if self.layout == "grains":  # grains in parallel
             per_step = US_PER_STEP_CELLS * 1e-6 + self.grains * NS_PER_GRAIN_CELLS * 1e-9 * (
                 self.cutoff / 2.5
             ) ** 2 / max(1, threads)
@@ -122,7 +120,7 @@ class Estimate:
         what = (
             f"{big.systems:,} system{'s' if big.systems != 1 else ''} x {big.grains:,} grains x "
             f"{up_to}{big.expected_steps:,} {'iterations' if big.typical_steps is not None else 'steps'}"
-            f" ({'cell list' if big.layout == 'cells' else 'all pairs'})"
+            f" ({'cell list' if big.layout == 'grains' else 'all pairs'})"
         )
         more = f" in {len(self.stages)} stages, the largest {what}" if len(self.stages) > 1 else f": {what}"
         text = f"this run is estimated at {up_to}{format_seconds(self.seconds)} of stepping on {self.threads} "
@@ -177,13 +175,13 @@ def estimate(scene: Scene, threads: int | None = None) -> Estimate:
 def _hints(scene: Scene, est: Estimate) -> list[str]:
     hints = []
     big = max(est.stages, key=lambda s: s.seconds(est.threads))
-    if big.layout != "cells" and big.grains >= LARGE_N_THRESHOLD:
+    if big.layout != "grains" and big.grains >= LARGE_N_THRESHOLD:
         cut = Stage(big.label, big.systems, big.grains, big.steps, 2.5, big.bounded, big.typical_steps)
         hints.append(
             f"a cutoff (--set model.cutoff=2.5) moves the {big.grains:,} grains to the cell list: "
             f"{format_seconds(cut.seconds(est.threads))} (it changes the physics: see results.json 'truncation')"
         )
-    if big.bounded and big.typical_steps is None and big.grains > REGISTER_GRAINS:
+    if big.bounded and big.typical_steps is None and big.layout != "registers":
         typical = fire_iterations(scene)
         fire = Stage(big.label, big.systems, big.grains, big.steps, big.cutoff, True, min(big.steps, typical))
         hints.append(

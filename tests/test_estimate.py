@@ -15,7 +15,7 @@ def test_all_pairs_stage_counts_every_pair_and_every_step():
     scene = load_scene("strain", BIG_ALL_PAIRS)
     (stage,) = estimate.stages_of(scene)
     n = stage.grains
-    assert stage.layout == "fields" and stage.pairs == n * (n - 1) / 2
+    assert stage.layout == "batched" and stage.pairs == n * (n - 1) / 2
     assert stage.systems == len(scene.protocol.strains)
     assert stage.steps == math.ceil(scene.protocol.t_final / scene.integrator.dt) and stage.bounded
     # Systems run one per thread: twice the threads halves the time only while systems remain.
@@ -51,7 +51,7 @@ def test_reproduce_has_one_stage_per_mode_and_the_cell_list_is_chosen_like_the_e
     block = estimate.stages_of(load_scene("block"))[0]
     from taigran.engine.grains import use_large
 
-    assert (block.layout == "cells") == use_large(block.grains, block.cutoff)
+    assert (block.layout == "grains") == use_large(block.grains, block.cutoff)
     # FIRE's typical iterations stay below its cap; the cell list visits ~pi rc^2 / sqrt(3) pairs per grain.
     assert block.typical_steps < block.steps
     assert block.pairs == pytest.approx(block.grains * math.pi * 2.5**2 / math.sqrt(3))

@@ -10,6 +10,7 @@ from small_systems import apart, cases, diverging_cages, record
 from small_systems import cluster as _cluster
 from small_systems import strip as _strip
 
+from taigran import backend
 from taigran.engine import (
     CAPPED,
     DIVERGED,
@@ -129,7 +130,7 @@ def test_make_engine_gives_small_systems_the_threads_layout_on_a_gpu_arch_only(m
     specs = [_cluster(N, seed, Model()) for seed in range(3)]
     assert make_engine(specs, dt=1e-3).layout == "registers"  # the CPU: unchanged
     for arch in ("cuda", "vulkan"):
-        monkeypatch.setattr(select.backend, "actual_arch", lambda a=arch: a)
+        monkeypatch.setattr(backend, "actual_arch", lambda a=arch: a)
         assert make_engine(specs, dt=1e-3).layout == "threads"
         # The event-aware step exists only in registers: it stays there.
         assert make_engine(specs, dt=1e-3, scheme="verlet", events=True).layout == "registers"
@@ -139,7 +140,7 @@ def test_systems_beyond_the_threads_layouts_size_keep_the_fields_loop(monkeypatc
     big = [_cluster(THREADS_MAX + 1, 2, Model())]
     with pytest.raises(InputError):
         ThreadSimulation(big)
-    monkeypatch.setattr(select.backend, "actual_arch", lambda: "cuda")
+    monkeypatch.setattr(backend, "actual_arch", lambda: "cuda")
     # make_engine hands them to Simulation, which runs systems of more than registers.MAX_GRAINS grains in the
     # fields loop (tests/test_small.py); not built here: a 1 x 256 shape's kernels of its own, seconds to compile
     built = []

@@ -12,7 +12,8 @@
 from .base import Engine
 from .batched import Simulation
 from .fire import Fire, FireStepping, LargeFire
-from .grains import LARGE_N_THRESHOLD, LargeSimulation, use_large
+from .grains import LargeSimulation
+from .plan import LARGE_N_THRESHOLD, Plan, plan, use_large
 from .select import make_engine
 from .systems import (
     CAPPED,
@@ -60,6 +61,8 @@ __all__ = [
     "FireStepping",
     "LargeFire",
     "LargeSimulation",
+    "Plan",
+    "plan",
     "SettleCriteria",
     "Simulation",
     "Snapshot",

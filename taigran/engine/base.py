@@ -19,6 +19,7 @@ from ..physics import timestep
 from ..physics.law import law_for
 from ..physics.pair import contact_distance, touching
 from ..physics.sums import typed_pair_force
+from .plan import Plan
 from .state import DIAG_COLUMNS, acquire_state
 from .systems import (
     DIVERGED,
@@ -48,6 +49,12 @@ class Engine:
     """B systems of N grains, one integrator, one time step per system (see the module docstring)."""
 
     layout = ""
+
+    @property
+    def plan(self) -> Plan:
+        """What this engine runs (``engine.plan.Plan``): its layout, the register layout's kernel and the
+        grains layout's pair loop; results.json's ``layout`` is its label."""
+        return Plan(self.layout, getattr(self, "kernel", ""), getattr(self, "pair_loop", ""))
 
     def __init__(
         self,

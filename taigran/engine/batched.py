@@ -20,7 +20,7 @@ from ..physics.sums import gather_all
 from . import registers as register_layout  # (``registers`` is also Simulation's argument)
 from .base import Engine
 from .checks import add_grain_terms, add_pair_terms, after_step, check_fields, next_step, not_finite
-from .lanes import NARROW
+from .plan import register_kernel
 from .state import load_derivatives, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
@@ -134,13 +134,8 @@ KERNELS = ("registers", "lanes", "pairs")
 
 
 def auto_kernel(n_systems: int, events: bool = False) -> str:
-    """The fastest register-layout kernel for a batch on this arch, as measured (2 cores, 2026-12-17,
-    benchmarks/lanes.py and single_strip.py): lanes from ``lanes.NARROW`` systems a thread on (1.2x the
-    register loop at B = 8 on two threads, 1.3x at B = 4 on one, 2.0-2.8x from B = 16), below that pairs
-    (1.37x the register loop on one strip); on a GPU arch, or with the event-aware step, the register loop."""
-    if events or backend.actual_arch() != "cpu":
-        return "registers"
-    return "lanes" if n_systems >= NARROW * backend.cpu_threads() else "pairs"
+    """The register layout's kernel the plan gives this batch (``plan.register_kernel``)."""
+    return register_kernel(n_systems, events)
 
 
 def _kernel_module(name: str):

@@ -44,6 +44,7 @@ from ..physics.truncation import validate_cutoff
 from .base import DIAG_COLUMNS, Engine
 from .cells import NeighbourList
 from .checks import add_grain_terms, add_pair_check, add_pair_terms, add_quiet, not_finite
+from .plan import LARGE_N_THRESHOLD, grains_pair_loop, use_large  # noqa: F401  (use_large: re-exported)
 from .state import State, load_derivatives, pooled, store_derivatives
 from .systems import (
     CAPPED,
@@ -62,19 +63,8 @@ from .systems import (
 DEFAULT_SKIN = 0.3  # in units of D
 DEFAULT_UNROLL = 4  # steps per kernel launch
 BLOCK = 256  # grains per block of the deterministic reductions
-# From this many grains per system on, LargeSimulation is the engine to use when a cutoff is set.
-# Measured here (benchmarks/large_scaling.py, one system, 1 and 2 threads): the large engine is
-# 1.2x the small one at 100 grains, 2.4-2.7x at 200, 8-9x at 400, 14-16x at 800; below ~100 the
-# small engine's serial all-pairs loop wins (the 15-grain strip: ~2.5 us against ~50 us per step).
-LARGE_N_THRESHOLD = 200
-
 REBUILD, NONFINITE_FLAG = 1, 2  # bits of the step kernels' flags
 PAIR_LOOPS = ("auto", "gather", "half")
-
-
-def use_large(n_grains: int, cutoff: float | None) -> bool:
-    """Whether a scene with this many grains per system and this cutoff should run on LargeSimulation."""
-    return cutoff is not None and n_grains >= LARGE_N_THRESHOLD
 
 
 class GrainFields:
@@ -147,7 +137,7 @@ class LargeSimulation(Engine):
         # thread); on a GPU block_dim is threads per block, and 1 would idle the device.
         on_cpu = backend.actual_arch() == "cpu"
         self._block_dim = 1 if on_cpu else 64
-        self.pair_loop = ("half" if on_cpu else "gather") if pair_loop == "auto" else pair_loop
+        self.pair_loop = grains_pair_loop() if pair_loop == "auto" else pair_loop
         # One range per thread: each sweep is one task; more ranges only add boundary grains.
         n_ranges = ranges or (backend.cpu_threads() if on_cpu else 1)
         # Fields pooled by shape (state.pooled): an engine of a shape made before, in this process, runs

@@ -1,21 +1,16 @@
-"""Which engine layout runs a batch."""
+"""The engine a batch gets: the layout ``engine.plan`` names, built."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
-from .. import backend
 from ..errors import InputError
 from .base import Engine
 from .batched import Simulation
-from .grains import LargeSimulation, use_large
+from .grains import LargeSimulation
+from .plan import DEVICE_ARCHES, plan  # noqa: F401  (DEVICE_ARCHES: re-exported)
 from .systems import SystemSpec
-from .threads import MAX_GRAINS as THREADS_MAX_GRAINS
 from .threads import ThreadSimulation
-
-# Arches whose threads are many and individually slow (a GPU; Vulkan also on lavapipe): small systems
-# there run a thread per (system, grain) (engine.threads), not a thread per system.
-DEVICE_ARCHES = ("cuda", "vulkan")
 
 
 def make_engine(
@@ -33,10 +28,11 @@ def make_engine(
     event-aware step stays in registers).
     ``energy_guard=None`` turns the total-energy guard off, for runs where something does work on the
     systems (an end moved at a set speed)."""
-    if use_large(specs[0].n, cutoff):
+    layout = plan(len(specs), specs[0].n, cutoff, events).layout  # the one rule (engine.plan)
+    if layout == "grains":
         if events:
             raise InputError("integrator.events", True, f"false for {specs[0].n} grains (small systems only)")
         return LargeSimulation(specs, dt=dt, scheme=scheme, dt_check=dt_check, energy_guard=energy_guard)
-    if backend.actual_arch() in DEVICE_ARCHES and not events and specs[0].n <= THREADS_MAX_GRAINS:
+    if layout == "threads":
         return ThreadSimulation(specs, dt=dt, scheme=scheme, dt_check=dt_check, energy_guard=energy_guard)
     return Simulation(specs, dt=dt, scheme=scheme, dt_check=dt_check, events=events, energy_guard=energy_guard)

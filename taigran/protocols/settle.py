@@ -115,8 +115,9 @@ def random_config(scene: Scene) -> str:
 
 
 def layout_of(sim) -> str:
-    """Which loop ran: ``registers/lanes`` (layout/kernel), ``batched``, ``grains``, ``threads``."""
-    return f"{sim.layout}/{sim.kernel}" if sim.layout == "registers" else sim.layout
+    """Which loop ran: ``registers/lanes`` (layout/kernel), ``batched``, ``grains``, ``threads`` (the engine's
+    ``plan``)."""
+    return sim.plan.label
 
 
 def make_engine(scene: Scene, specs: list[SystemSpec], dt: float | None = None, energy_guard: float | None = 0.05):

@@ -1,0 +1,92 @@
+"""What runs a batch: the layout, its step kernel and its pair loop, decided in one place.
+
+``plan`` is the one rule. The engine factory (``select.make_engine``) builds what it says, the register
+layout takes its kernel from it and the grains layout its pair loop, the scene loader checks the
+event-aware step against it and the estimate times it; every engine reports its own as ``engine.plan``
+(results.json's ``layout``). The pairs kernel's way (chunked or listed contacts) is not here: it is read
+from the systems' positions when the engine is built (``pairs.statics``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .. import backend
+from .lanes import NARROW
+from .registers import MAX_GRAINS as REGISTER_GRAINS
+
+# Arches whose threads are many and individually slow (a GPU; Vulkan also on lavapipe): small systems
+# there run a thread per (system, grain) (engine.threads), not a thread per system.
+DEVICE_ARCHES = ("cuda", "vulkan")
+LAYOUTS = ("grains", "threads", "registers", "batched")
+# From this many grains per system on, the grains layout runs a batch whose binding has a cutoff. Measured
+# here (benchmarks/large_scaling.py, one system, 1 and 2 threads): it is 1.2x the small engine at 100
+# grains, 2.4-2.7x at 200, 8-9x at 400, 14-16x at 800; below ~100 the small engine's serial all-pairs loop
+# wins (the 15-grain strip: ~2.5 us against ~50 us per step).
+LARGE_N_THRESHOLD = 200
+
+
+def use_large(n_grains: int, cutoff: float | None) -> bool:
+    """Whether systems of this many grains with this cutoff run on the grains layout."""
+    return cutoff is not None and n_grains >= LARGE_N_THRESHOLD
+
+
+def grains_pair_loop(arch: str | None = None) -> str:
+    """The grains layout's pair loop: on the CPU each pair once ("half"), on a GPU the gather (the half
+    sweep's reactions would need atomics there)."""
+    return "half" if (arch or backend.actual_arch()) == "cpu" else "gather"
+
+
+@dataclass(frozen=True)
+class Plan:
+    """``layout``: "grains" (grains in parallel over a cell list), "threads" (a GPU thread per system and
+    grain), "registers" (a system in one thread's registers) or "batched" (the fields loop); ``kernel``: the
+    register layout's step kernel ("registers", "pairs", "lanes"; "" elsewhere); ``pair_loop``: the grains
+    layout's ("half": each pair once; "gather"; "" elsewhere)."""
+
+    layout: str
+    kernel: str = ""
+    pair_loop: str = ""
+
+    @property
+    def label(self) -> str:
+        """How results.json names it: the layout, with the register layout's kernel."""
+        return f"{self.layout}/{self.kernel}" if self.kernel else self.layout
+
+
+def register_kernel(n_systems: int, events: bool = False, arch: str | None = None, threads: int | None = None) -> str:
+    """The fastest register-layout kernel for a batch, as measured (2 cores, 2026-12-17,
+    benchmarks/lanes.py and single_strip.py): lanes from ``lanes.NARROW`` systems a thread on (1.2x the
+    register loop at B = 8 on two threads, 1.3x at B = 4 on one, 2.0-2.8x from B = 16), below that pairs
+    (1.37x the register loop on one strip); on a GPU arch, or with the event-aware step, the register loop."""
+    arch = arch or backend.actual_arch()
+    if events or arch != "cpu":
+        return "registers"
+    threads = threads or backend.cpu_threads()
+    return "lanes" if n_systems >= NARROW * threads else "pairs"
+
+
+def plan(n_systems: int, n_grains: int, cutoff: float | None = None, events: bool = False,
+         arch: str | None = None, threads: int | None = None) -> Plan:  # fmt: skip
+    """The layout, kernel and pair loop for ``n_systems`` systems of ``n_grains`` grains with a binding
+    ``cutoff`` (units of D; None: every pair) on ``arch`` (default: the running backend's):
+
+    - a cutoff and at least ``grains.LARGE_N_THRESHOLD`` grains: the grains layout (on the CPU each pair
+      once, on a GPU the gather);
+    - on a GPU, systems of at most ``threads.MAX_GRAINS`` grains without the event-aware step: threads;
+    - at most ``registers.MAX_GRAINS`` grains: the register layout with ``register_kernel``'s kernel;
+    - else the fields loop.
+
+    With ``events`` (the event-aware step) a plan other than the register layout's cannot run it: the
+    engine and the scene loader refuse it with that reason.
+    """
+    from .threads import MAX_GRAINS as THREADS_MAX_GRAINS  # (threads builds on batched, which asks this module)
+
+    arch = arch or backend.actual_arch()
+    if use_large(n_grains, cutoff):
+        return Plan("grains", pair_loop=grains_pair_loop(arch))
+    if arch in DEVICE_ARCHES and not events and n_grains <= THREADS_MAX_GRAINS:
+        return Plan("threads")
+    if n_grains <= REGISTER_GRAINS:
+        return Plan("registers", kernel=register_kernel(n_systems, events, arch, threads))
+    return Plan("batched")
