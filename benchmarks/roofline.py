@@ -348,7 +348,7 @@ def benchmarks(quick: bool, threads: int, log) -> list[dict]:
     rows = []
     strip = strip_spec(strain=STRAIN)
     lat = taigran.Lattice()
-    # every kernel named: Simulation's own choice (batched.auto_kernel) follows the batch size
+    # every kernel named: Simulation's own choice (plan.register_kernel) follows the batch size
     cases = [("strip, registers", "registers", [strip], {"kernel": "registers"}),
              ("strip, pairs (chunked)", "pairs", [strip], {"kernel": "pairs"}),
              ("strip, fields loop", "", [strip], {"registers": False}),

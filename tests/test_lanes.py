@@ -25,7 +25,7 @@ from taigran.engine import (
     Simulation,
     lanes,
 )
-from taigran.engine.batched import auto_kernel
+from taigran.engine.plan import register_kernel
 from taigran.engine.systems import SYS
 from taigran.errors import InputError
 from taigran.protocols.settle import layout_of
@@ -160,9 +160,9 @@ def test_a_batch_gets_the_kernel_measured_fastest_for_its_size(monkeypatch):
     # would compile for the narrow shape)
     monkeypatch.setattr(Simulation, "_start", lambda self, energy_guard: None)
     t = backend.cpu_threads()
-    assert auto_kernel(1) == "pairs" and auto_kernel(lanes.NARROW * t - 1) == "pairs"
-    assert auto_kernel(lanes.NARROW * t) == "lanes" and auto_kernel(4096) == "lanes"
-    assert auto_kernel(4096, events=True) == "registers"
+    assert register_kernel(1) == "pairs" and register_kernel(lanes.NARROW * t - 1) == "pairs"
+    assert register_kernel(lanes.NARROW * t) == "lanes" and register_kernel(4096) == "lanes"
+    assert register_kernel(4096, events=True) == "registers"
     # the batches of the tests above (a batch of 6 is below lanes.NARROW systems a thread with 2 threads or more)
     few, many = (NARROW_B, WIDE) if t == 2 else (1, lanes.NARROW * t)
     one, many = apart(

@@ -2,7 +2,7 @@
 
 - ``batched.Simulation``: systems in parallel, grains serial in each, over fields;
   with ``registers`` (automatic up to 20 grains) the whole system stays in registers, stepped by
-  one of three kernels with the same bits (``registers``, ``pairs``, ``lanes``: ``batched.auto_kernel``);
+  one of three kernels with the same bits (``registers``, ``pairs``, ``lanes``: ``plan.register_kernel``);
 - ``grains.LargeSimulation``: the grains in parallel over a cell-built neighbour list;
 - ``threads.ThreadSimulation``: on a GPU arch, one thread per (system, grain) in each step phase;
 - ``fire.Fire``: FIRE minimisation of any of them, with serial or block reductions;

@@ -60,10 +60,10 @@ class Simulation(Engine):
         self.layout = "registers" if self.registers else "batched"
         # The step kernel of the register layout (all give the same bits): ``registers`` (one system
         # per thread), ``pairs`` (one system per thread, its pairs in vector lanes) or ``lanes``
-        # (8 systems per thread in vector lanes); ``None`` picks the fastest (``auto_kernel``).
+        # (8 systems per thread in vector lanes); ``None`` picks the fastest (``plan.register_kernel``).
         if kernel is not None and not self.registers:
             raise InputError("kernel", kernel, f"left out for systems of more than {limit} grains")
-        self.kernel = (kernel or auto_kernel(self.B, self.events)) if self.registers else ""  # "": the fields loop
+        self.kernel = (kernel or register_kernel(self.B, self.events)) if self.registers else ""  # "": the fields loop
         if self.kernel not in ("registers", "") and (self.events or backend.actual_arch() != "cpu"):
             why = "integrator.events" if self.events else f"backend.arch = {backend.actual_arch()}"
             raise InputError("kernel", kernel, f"'registers' with {why} (the {self.kernel} kernel is a CPU kernel)")
@@ -131,11 +131,6 @@ def vulkan_launch_steps(n_grains: int) -> int:
 # Step kernels of the register layout, by name: each module has ``advance`` with the signature of
 # ``registers.advance`` and may have ``stride(n_active)`` (the parallel loop's spread, default ``_stride``).
 KERNELS = ("registers", "lanes", "pairs")
-
-
-def auto_kernel(n_systems: int, events: bool = False) -> str:
-    """The register layout's kernel the plan gives this batch (``plan.register_kernel``)."""
-    return register_kernel(n_systems, events)
 
 
 def _kernel_module(name: str):
