@@ -162,22 +162,14 @@ COUNTS = {
     # pairs (pairs.py), per lane slot (128 for the strip: rows padded to 4 lanes with dummy grains): rij
     # (2), |rij| (4 + sqrt), z = rij * 0 (2), the binding computed in every slot (4 + 1 divide), z + bf (2)
     "pairs_slot": PairCost(14, 1, 1),
-    # a contact candidate (skin-checked list, pairs.SKIN): reach (2)
-    "pairs_candidate": PairCost(2, 0, 0),
-    # a candidate in contact: rij, dr1 (4), zero (2), dr1 * inv_dt (2), n (2 divides), k_r (reach - dist)
-    # (2), k_v v.n (5), mag * n (2), f += (2); its binding (the slot's force) adds 2 more where it binds
-    "pairs_contact": PairCost(19, 0, 2),
-    "pairs_contact_bind": PairCost(2, 0, 0),
-    # each real pair's sums: grain i's (2) and the reaction onto j (2)
-    "pairs_sum": PairCost(4, 0, 0),
     # per grain and step, the list's skin check (2 subtracts, 2 multiplies, 1 add, 1 into the sum) and the
     # finiteness probe (x * 0 + y * 0, 1 into the sum)
     "pairs_grain": PairCost(10, 0, 0),
-    # pairs' chunked way (a lattice in order: the strip), per lane of a row's leading chunks, whether it
+    # pairs, per lane of a row's leading chunks (all a strip in lattice order needs), whether it
     # touches or not: reach (2), dr1 (2), dr1 * inv_dt (2), n (2 divides), k_r (reach - dist) (2), k_v v.n
     # (5), mag * n (2), z + contact (2); the binding and z + bf as in "pairs_slot"
     "pairs_chunk_contact": PairCost(17, 0, 2),
-    # the chunked way's sums: grain i's own terms (2 adds a real pair), the reactions in aligned lanes (2
+    # pairs' sums: grain i's own terms (2 adds a real pair), the reactions in aligned lanes (2
     # subtracts a lane, counted as the kernel runs them)
     "pairs_own": PairCost(2, 0, 0),
     "pairs_reaction_lane": PairCost(2, 0, 0),
@@ -315,13 +307,9 @@ def small_cost(kernel: str, sim) -> tuple[StepCost, dict]:
         items = {"registers_pair": P, "bind": Pb, "registers_contact": C}
     elif kernel == "lanes":
         items = {"lanes_pair": P, "bind": Pb, "lanes_contact": C}
-    elif kernel == "pairs" and sim.kernel_statics[0]:  # the chunked way
+    elif kernel == "pairs":  # contacts in each row's leading chunks
         items = {"pairs_slot": lane_slots(N, pk.LANES, pk.PAD), "pairs_chunk_contact": chunk_lanes(sim),
                  "pairs_own": P, "pairs_reaction_lane": reaction_lanes(N, pk.LANES), "pairs_grain": N}  # fmt: skip
-    elif kernel == "pairs":
-        items = {"pairs_slot": lane_slots(N, pk.LANES, pk.PAD), "pairs_candidate": c["candidates"],
-                 "pairs_contact": C, "pairs_contact_bind": c["contacts_bind"], "pairs_sum": P,
-                 "pairs_grain": N}  # fmt: skip
     else:  # the fields loop: every pair from both sides
         items = {"gather_visit": 2 * P, "bind": 2 * Pb, "gather_contact": 2 * C}
     return cost_of(N, items), items

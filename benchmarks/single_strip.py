@@ -122,7 +122,6 @@ def main(argv=None) -> int:
         np.testing.assert_array_equal(a, b)
     res["bit_identical"] = True
     # the pairs kernel's way with its contact candidates (pairs.statics): chunked for the strip in lattice order
-    res["pairs_way"] = "chunked" if sims["gear5/pairs"].kernel_statics[0] else "listed"
     res["steps_per_s"] = {k: steps[k] / best[k] for k in sims}
     res["cpu_per_wall_of_best"] = cpu_share
     res["pairs_over_registers"] = {s: res["steps_per_s"][f"{s}/pairs"] / res["steps_per_s"][f"{s}/registers"]
@@ -143,7 +142,6 @@ def main(argv=None) -> int:
         print(f"  {'LAMMPS':18s} {res['lammps']['steps_per_s']:.4g} steps/s ({res['lammps_version']})")
     for s in schemes:
         print(f"  pairs / registers, {s}: {res['pairs_over_registers'][s]:.3f}")
-    print(f"  pairs kernel's way with the contacts: {res['pairs_way']}")
     cache.cleanup()
     return 0
 

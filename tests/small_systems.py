@@ -73,7 +73,6 @@ def record(sim) -> dict:
     return {
         "layout": sim.layout,
         "kernel": getattr(sim, "kernel", ""),
-        "kernel_statics": getattr(sim, "kernel_statics", ()),
         "derivatives": sim.derivatives(),
         "force": sim.st.get_force(),
         "sys": sim.st.get_sys(),

@@ -130,7 +130,6 @@ def test_single_strip_quick(runs):
     assert set(res["steps_per_s"]) == {"gear5/registers", "gear5/pairs"}
     assert all(v > 0 for v in res["steps_per_s"].values())
     assert all(v > 0 for v in res["cold_compile_s"].values())
-    assert res["pairs_way"] == "chunked"  # the strip in lattice order
 
 
 def test_compare_revisions_quick(runs):

@@ -1,6 +1,6 @@
 """A new pair-force term, plugged in the documented way (``physics.pair.EXTRA_TERMS`` and
 ``Model.pair_params``), and a new normal contact law (``physics.contact.normal.NORMAL_LAWS``, named by the model),
-run in every loop layout and kernel (fields, registers, lanes, pairs both ways, the large-N grains) and in FIRE.
+run in every loop layout and kernel (fields, registers, lanes, pairs, the large-N grains) and in FIRE.
 
 The term is a test-only soft repulsion (tests/soft_term.py), U = k (R - r)^3 / 3 within R = 1.5 D. It runs in a
 child process with its own kernel cache, so no kernel compiled here with the term leaks into
@@ -53,21 +53,12 @@ SCRIPT = textwrap.dedent(
         assert touching, "no pair in contact: the normal law would go untested"
         return f
 
-    from taigran.engine import pairs as pairs_kernel
-
-    def pairs(way):
-        pairs_kernel.fills_chunks = lambda x, d, way=way: way == "chunked"  # the pairs kernel's two ways
-        sim = taigran.Simulation(specs, dt=1e-2, kernel="pairs")
-        assert sim.kernel_statics == (way == "chunked",)
-        return sim
-
     makers = {
         "batched": lambda: taigran.Simulation(specs, dt=1e-2, registers=False),
         "registers": lambda: taigran.Simulation(specs, dt=1e-2, kernel="registers"),
         "lanes": lambda: taigran.Simulation(specs, dt=1e-2, kernel="lanes"),
         "grains": lambda: taigran.LargeSimulation(specs, dt=1e-2),
-        "pairs-chunked": lambda: pairs("chunked"),
-        "pairs-listed": lambda: pairs("listed"),
+        "pairs": lambda: taigran.Simulation(specs, dt=1e-2, kernel="pairs"),
     }
     # the energy checks run too (every 100 steps; no rise stops a system): the term's energy in every kernel
     crit = SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=100, energy_rise=float("inf"))
@@ -92,7 +83,7 @@ SCRIPT = textwrap.dedent(
     print(json.dumps(out))
     """
 )
-LAYOUTS = ("batched", "registers", "lanes", "grains", "pairs-chunked", "pairs-listed")
+LAYOUTS = ("batched", "registers", "lanes", "grains", "pairs")
 
 
 def test_extra_pair_term_and_normal_law_run_in_every_layout(tmp_path):

@@ -14,7 +14,6 @@ from small_systems import cluster as _cluster
 
 import taigran
 from taigran.engine import Fire, LargeSimulation, SettleCriteria, Simulation
-from taigran.engine import pairs as pairs_kernel
 from taigran.engine.systems import SYS
 from taigran.engine.threads import ThreadSimulation
 from taigran.errors import InputError
@@ -73,13 +72,11 @@ def _specs(model=HERTZ):
 
 def _maker(name, specs, **kw):
     def make():
-        if name.startswith("pairs"):
-            pairs_kernel.fills_chunks = lambda x, d, chunked=name == "pairs-chunked": chunked
-            return Simulation(specs, kernel="pairs", **kw)
         return {
             "batched": lambda: Simulation(specs, registers=False, **kw),
             "registers": lambda: Simulation(specs, kernel="registers", **kw),
             "lanes": lambda: Simulation(specs, kernel="lanes", **kw),
+            "pairs": lambda: Simulation(specs, kernel="pairs", **kw),
             "threads": lambda: ThreadSimulation(specs, **kw),
             "grains": lambda: LargeSimulation(specs, unroll=2, **kw),
         }[name]()
@@ -87,11 +84,10 @@ def _maker(name, specs, **kw):
     return make
 
 
-LAYOUTS = ("batched", "registers", "lanes", "threads", "grains", "pairs-chunked", "pairs-listed")
+LAYOUTS = ("batched", "registers", "lanes", "threads", "grains", "pairs")
 
 
-def test_every_layout_gives_the_hertz_force_and_the_same_bits(monkeypatch):
-    monkeypatch.setattr(pairs_kernel, "fills_chunks", pairs_kernel.fills_chunks)  # restored after the test
+def test_every_layout_gives_the_hertz_force_and_the_same_bits():
     specs = _specs()
     crit = SettleCriteria(force_tol=0.0, kinetic_tol=0.0, check_every=100, energy_rise=math.inf)
 
@@ -118,8 +114,7 @@ def test_every_layout_gives_the_hertz_force_and_the_same_bits(monkeypatch):
         np.testing.assert_array_equal(r["sys"][:, COUNTERS], ref["sys"][:, COUNTERS], err_msg=name)
         # the viscoelastic dashpot takes energy out where grains touch; the others keep theirs to Gear-5's error
         assert np.all(r["e1"] <= r["e0"] + 1e-6 * np.abs(r["e0"]).max()) and (r["e0"] - r["e1"]).max() > 0.1, name
-    assert recs["lanes"]["kernel"] == "lanes" and recs["pairs-chunked"]["kernel_statics"] == (True,)
-    assert recs["pairs-listed"]["kernel_statics"] == (False,)
+    assert recs["lanes"]["kernel"] == "lanes" and recs["pairs"]["kernel"] == "pairs"
     np.testing.assert_array_equal(recs["lanes"]["energy"], ref["energy"])  # the energy checks' own numbers
 
 

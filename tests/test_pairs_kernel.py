@@ -1,5 +1,5 @@
-"""The pairs-in-lanes step kernel (``Simulation(kernel="pairs")``) agrees bit for bit with the register loop,
-both ways it uses its contact candidates (chunked, listed) and on both kinds of system (a lattice, clusters).
+"""The pairs-in-lanes step kernel (``Simulation(kernel="pairs")``) agrees bit for bit with the register loop on
+both kinds of system (a lattice in its order, and clusters, whose contact candidates spread over whole rows).
 
 The engines compared run one at a time (small_systems.apart) on batches of one shape, 3 systems of 20 grains (the
 register layout's largest: row buffers longer than the padding), so they share one State and its kernels; the
@@ -33,13 +33,6 @@ def _both(specs, run, **kw):
     return apart(makers, lambda s: (run(s), record(s))[1])
 
 
-@pytest.fixture(params=["chunked", "listed"])
-def way(request, monkeypatch):
-    """Force the pairs kernel's way with its contacts, whatever the systems' order suggests."""
-    monkeypatch.setattr(pairs_kernel, "fills_chunks", lambda x, d: request.param == "chunked")
-    return request.param
-
-
 def _same(recs):
     ref, fast = recs
     assert ref["kernel"] == "registers" and fast["kernel"] == "pairs"
@@ -57,75 +50,36 @@ def _status(rec):
     return rec["sys"][:, SYS["status"]]
 
 
-# Each compile-time branch of the step (scheme, binding, dashpot) in the listed way; Verlet with the paper's model
-# in both ways below (grains flying through contacts), Gear-5 with it in both ways (here, settling, divergence).
+# Each compile-time branch of the step (scheme, binding, dashpot) on random clusters; Verlet with the paper's model
+# below (grains flying through contacts), Gear-5 with it here and in settling and divergence.
 @pytest.mark.parametrize(
     "scheme, model", cases("paper-gear5", "no-dashpot-gear5", "contact-only-verlet", "cutoff-and-b-gear5")
 )
 def test_pairs_kernel_is_bit_identical_on_small_batches(scheme, model):
-    # three systems with held coordinates, advanced in two launches (the candidate list is rebuilt at each
-    # launch's start)
+    # three systems with held coordinates, advanced in two launches (the candidate chunks are counted again at
+    # each launch's start)
     recs = _both([_cluster(N, seed, model) for seed in range(3)], _two_launches, dt=2e-3, scheme=scheme)
     _same(recs)
-    assert recs[1]["kernel_statics"] == (False,)  # random clusters: the listed way
 
 
-@pytest.mark.parametrize("scheme, model", cases("paper-gear5", "cutoff-and-b-gear5"))
-def test_the_chunked_way_is_bit_identical_on_clusters(scheme, model, monkeypatch):
-    # The order does not suit it (a row's candidates spread over its chunks): slower, the same bits.
-    monkeypatch.setattr(pairs_kernel, "fills_chunks", lambda x, d: True)
-    recs = _both([_cluster(N, seed, model) for seed in range(3)], _two_launches, dt=2e-3, scheme=scheme)
-    assert recs[1]["kernel_statics"] == (True,)
-    _same(recs)
-
-
-def test_both_ways_at_a_small_size(monkeypatch):
+def test_a_small_size(monkeypatch):
     # N = 8: rows shorter than a chunk of lanes, fewer partners than one aligned reaction chunk (the register
-    # layout's largest systems, N = 20, are every other test's). Both ways on one shape in turn.
+    # layout's largest systems, N = 20, are every other test's).
     n = 8
     specs = [_cluster(n, 11 + n, Model()), _cluster(n, 12 + n, Model())]
-    makers = [lambda: Simulation(specs, kernel="registers", dt=2e-3)]
-    for chunked in (True, False):
-
-        def make(chunked=chunked):
-            monkeypatch.setattr(pairs_kernel, "fills_chunks", lambda x, d: chunked)
-            return Simulation(specs, kernel="pairs", dt=2e-3)
-
-        makers.append(make)
-    ref, chunked, listed = apart(makers, lambda s: (s.advance(1200), record(s))[1])
-    assert (chunked["kernel_statics"], listed["kernel_statics"]) == ((True,), (False,))
-    _same((ref, chunked))
-    _same((ref, listed))
+    makers = [lambda k=k: Simulation(specs, kernel=k, dt=2e-3) for k in ("registers", "pairs")]
+    _same(apart(makers, lambda s: (s.advance(1200), record(s))[1]))
 
 
 @pytest.mark.parametrize("scheme", ["gear5", "verlet"])
 def test_pairs_kernel_on_strips(scheme):
     specs = [_strip(-3e-4, [0, 3], columns=8), _strip(2e-4, columns=8), _strip(-1e-4, columns=8)]
     recs = _both(specs, lambda s: s.advance(3000), dt=1e-3, scheme=scheme)
-    assert recs[1]["kernel_statics"] == (True,)  # strips in lattice order: the chunked way
     _same(recs)
     assert np.all(_status(recs[1]) == 0)
 
 
-def test_the_listed_way_on_strips(monkeypatch):
-    monkeypatch.setattr(pairs_kernel, "fills_chunks", lambda x, d: False)
-    specs = [_strip(-3e-4, [0, 3], columns=8), _strip(2e-4, columns=8), _strip(-1e-4, columns=8)]
-    recs = _both(specs, lambda s: s.advance(3000), dt=1e-3)
-    assert recs[1]["kernel_statics"] == (False,)
-    _same(recs)
-
-
-def test_which_systems_fill_their_chunks():
-    lattice = _strip(0.0)
-    assert pairs_kernel.fills_chunks(lattice.positions, np.ones(lattice.n))
-    # the same grains, the even ones first: a grain's neighbours now sit about half the strip away
-    shuffled = lattice.positions[np.r_[0 : lattice.n : 2, 1 : lattice.n : 2]]
-    assert not pairs_kernel.fills_chunks(shuffled, np.ones(lattice.n))
-    apart = np.column_stack([np.arange(6) * 3.0, np.zeros(6)])  # no contacts at all: nothing to cost
-    assert pairs_kernel.fills_chunks(apart, np.ones(6))
-
-
-def test_grains_flying_through_many_contacts_keep_the_bits(way):
+def test_grains_flying_through_many_contacts_keep_the_bits():
     # Fast grains in a loose cluster: contacts open and close all the time and every grain travels
     # many skins, so the candidate list is rebuilt inside the launch again and again.
     specs = [_cluster(N, seed, Model(), spread=3.9, speed=0.6) for seed in (5, 6, 7)]
@@ -136,7 +90,7 @@ def test_grains_flying_through_many_contacts_keep_the_bits(way):
     assert moved > 20 * pairs_kernel.SKIN, moved
 
 
-def test_settling_is_detected_at_the_same_step(way):
+def test_settling_is_detected_at_the_same_step():
     def run(s):
         s.set_step_cap(40_000)
         for _ in range(4):
@@ -147,7 +101,7 @@ def test_settling_is_detected_at_the_same_step(way):
     _same(recs)
 
 
-def test_divergence_is_caught_at_the_same_step_and_grain(way):
+def test_divergence_is_caught_at_the_same_step_and_grain():
     # A runaway overlap, a non-finite position (no contact normal: the vector probe must fire) and a
     # system that runs on.
     specs, dt = diverging_cages(n=N)

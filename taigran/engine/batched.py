@@ -69,9 +69,6 @@ class Simulation(Engine):
             raise InputError("kernel", kernel, f"'registers' with {why} (the {self.kernel} kernel is a CPU kernel)")
         self._kernel = _kernel_module(self.kernel or "registers")
         self._stride = _stride(self.B)
-        # Compile-time choices a kernel makes from the systems themselves (pairs: chunked or listed contacts).
-        statics = getattr(self._kernel, "statics", None) if self.registers else None
-        self.kernel_statics: tuple = statics(self) if statics else ()
         self._start(energy_guard)
 
     # The kernels are module functions of the State (below), not methods: an engine built on a
@@ -109,7 +106,7 @@ class Simulation(Engine):
             # time and bits (backend.without_cfg_pass; engine.lanes turns it off for itself too).
             with backend.without_cfg_pass():
                 self._kernel.advance(self.st, self.st.active, *args, self.overlap_limit, self.N, self.scheme,
-                                     self.law, self.events, *self.kernel_statics)  # fmt: skip
+                                     self.law, self.events)  # fmt: skip
         else:
             _advance(self.st, *args, self.overlap_limit, self.scheme, self.law)
 

@@ -8,45 +8,34 @@ count is a multiple of ``LANES`` (the positions are padded with ``PAD`` far-away
 LLVM packs into 256-bit vectors: the sqrt and the divides of four pairs at once, branch-free
 (``ti.select``). Contacts come from a candidate list: every pair closer than its contact distance
 plus ``SKIN``, rebuilt whenever a grain has moved ``0.45 SKIN`` since it was built, so it holds every
-pair that can touch. The list is used in one of two ways, chosen once per engine from the systems'
-starting positions (:func:`statics`):
+pair that can touch. Each row's leading chunks of lanes, up to its last candidate, compute contact
+and binding for every lane; the rest, binding only. Grain i's own sum then runs in ascending j and its
+reactions onto its partners in aligned lanes (aligned so that each vector load meets one earlier vector
+store: a load across two stores cannot be forwarded and stalls). A lattice in its usual order, like the
+paper's strip, has its candidates among a row's first few partners; a random cluster's spread over whole
+rows, where nearly every lane pays the contact's divides.
 
-* chunked (a lattice in its usual order, like the paper's strip, where a row's candidates are its
-  first few partners): the row's leading chunks of lanes, up to its last candidate, compute contact
-  and binding for every lane; the rest, binding only. Grain i's own sum then runs in ascending j and
-  its reactions onto its partners in aligned lanes (aligned so that each vector load meets one
-  earlier vector store: a load across two stores cannot be forwarded and stalls);
-* listed (any other order, e.g. a random cluster): the lanes compute the binding and the distances,
-  then the row's candidates, one by one, where the pair touches: the contact force and then the
-  binding, its two divides spent only there; then the sums, scalar.
+It sums every grain's force in ``sums.pairs_once``'s order from the same pair forces, so the bits equal
+the register loop's (tests/test_pairs_kernel.py, on strips and on random clusters). The finiteness test
+after a step is one vector probe (``x * 0`` is NaN exactly where x is not finite); the grain is looked
+for only when it fires.
 
-Both sum every grain's force in ``sums.pairs_once``'s order from the same pair forces, so the bits
-equal the register loop's (tests/test_pairs_kernel.py, each way on both kinds of system). The
-finiteness test after a step is one vector probe (``x * 0`` is NaN exactly where x is not finite);
-the grain is looked for only when it fires.
-
-Measured on one strip, one core (2026-12-17, benchmarks/single_strip.py; Xeon with AVX-512, 2.6 GHz):
-see benchmarks/RESULTS.md section 7. Chunked against listed, side by side in one process (the same
-machine, loaded): one strip 1.07-1.10x (Gear-5), 1.13x (Verlet); a random 15-grain cluster forced to
-chunked 0.88x (its rows' candidates are spread, so nearly every lane pays three divides), hence the
-choice. Profile of the listed way (perf, cpu-clock): the lanes 34 %, the contacts 25 % (waiting on
-their divide, which queues behind the lanes'), the sums 17 %, predict, correct and the checks the
-rest. Tried and dropped, side by side in one process:
-the contact computed branch-free for every pair (0.86x the register loop: 3 divides a pair instead
-of ~1.4), lanes with the contact test as a branch inside the row (1.0x: the branch is missed),
-all rows' pair forces in one table before any sum (1.24x like the row buffers, but a 12 s compile;
-tried again with the aligned reactions: 0.80x the listed way, 13-15 s: Taichi's large local arrays),
-row i + 1's lanes interleaved with row i's sums (LLVM then vectorized the wrong loops: 0.8x), rows
-i and i + 1 in one stream of lanes (112 lane slots a step instead of 128: 1.0x, a 10 s compile);
-the reactions in lanes with the listed way (0.90x: unaligned, so loads across stores), a branch-free
-compaction of the touching candidates (0.82x), both ways in one kernel chosen at each rebuild (the
-same speeds, less 6 % on clusters, and 7.4 s cold compile instead of 4.4 s), the rows unrolled
-(1.02x, 16 s), the state padded to 16 grains (0.96x). On the chunked way: the own sum added chunk by
-chunk inside explicit lane loops (0.95x), each grain corrected and predicted as soon as its row is
-done, to overlap the integrator with the divides (0.65x: the state then lives in memory), the sums
-a row behind the lanes in a second buffer (0.94x), exact trip counts with a scalar remainder instead
-of dummy lanes (0.94x), tree reductions for the skin check and the probe (1.0x), x and y in one
-vector of 2N for the integrator (1.0x).
+Measured on one strip, one core: benchmarks/RESULTS.md sections 7 and 12. A second way of using the
+candidates, "listed" (the row's candidates one by one, their divides spent only where a pair touches,
+then the sums scalar), ran alongside until 2026-12-24 for systems not in lattice order. Side by side in
+one process (one thread, AMD EPYC, best of 9), it was 0.84x / 0.80x this way on the strip (Gear-5 /
+Verlet) and 1.05x / 0.93x on a random 15-grain cluster. It won no named workload by the 10 % a loop must
+earn, and was folded into this one. Tried and dropped, side by side in one process: the contact computed
+branch-free for every pair (0.86x the register loop: 3 divides a pair instead of ~1.4), lanes with the
+contact test as a branch inside the row (1.0x: the branch is missed), all rows' pair forces in one table
+before any sum (0.80x, 13-15 s compile: Taichi's large local arrays), row i + 1's lanes interleaved with
+row i's sums (LLVM then vectorized the wrong loops: 0.8x), rows i and i + 1 in one stream of lanes (1.0x,
+a 10 s compile), a branch-free compaction of the touching candidates (0.82x), the rows unrolled (1.02x,
+16 s), the state padded to 16 grains (0.96x), the own sum added chunk by chunk inside explicit lane loops
+(0.95x), each grain corrected and predicted as soon as its row is done, to overlap the integrator with
+the divides (0.65x: the state then lives in memory), the sums a row behind the lanes in a second buffer
+(0.94x), exact trip counts with a scalar remainder instead of dummy lanes (0.94x), tree reductions for
+the skin check and the probe (1.0x), x and y in one vector of 2N for the integrator (1.0x).
 Cold compile of one kernel: 3-6 s (registers: 2-4 s), measured on a fresh cache on the loaded machine.
 
 Not here: the event-aware step (``events``): use ``kernel="registers"``.
@@ -67,20 +56,6 @@ SKIN = 0.1  # of the smallest diameter: a pair farther apart than its contact di
 FAR = 1.0e6  # dummy grains sit FAR apart from each other and from the system (their forces are discarded)
 
 
-@ti.func
-def _candidates(rx0, ry0, diam, skin, cand: ti.template(), rs: ti.template(), N: ti.template()):
-    """The pairs (i, j > i) closer than their contact distance plus ``skin``, row by row: ``cand[rs[i]:rs[i + 1]]``."""
-    m = 0
-    for i in range(N):
-        rs[i] = m
-        for j in range(i + 1, N):
-            dist = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm()
-            if touching(dist, contact_distance(diam[i], diam[j]) + skin):
-                cand[m] = j
-                m += 1
-    rs[N] = m
-
-
 # _lane_binding's select chain is written for the model's three types: a fourth must extend it, and says so here.
 if N_TYPES != 3:
     raise ImportError(f"engine.pairs._lane_binding picks k_ij among 3 grain types, the model has {N_TYPES}")
@@ -99,68 +74,6 @@ def _lane_binding(f, rij, dist, g, k0, k1, k2, rc):
 
 
 @ti.func
-def _forces(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_x: ti.template(), fr_y: ti.template(),
-            br_x: ti.template(), br_y: ti.template(), dist_r: ti.template(), cand: ti.template(), rs: ti.template(),
-            N: ti.template(), NP: ti.template(), law: ti.template()):  # fmt: skip
-    """Every grain's force (N lanes) from the padded positions ``rx0``, ``ry0`` (``NP`` lanes) and the velocities;
-    the same bits as ``sums.pairs_once``.
-
-    ``fr_*``, ``br_*``, ``dist_r`` are row buffers (``NP`` lanes, ``ti.template()``: written in place).
-    """
-    fx = ti.Vector.zero(float, N)
-    fy = ti.Vector.zero(float, N)
-    for i in range(N):
-        xi, yi, vxi, vyi, di, ti_ = rx0[i], ry0[i], rx1[i], ry1[i], diam[i], gt[i]
-        k0, k1, k2 = kbb[ti_, 0], kbb[ti_, 1], kbb[ti_, 2]
-        # 1. lanes over j: the force as if the pair did not touch (pair_force's zero, then the binding)
-        for jj in range((N - 1 - i + PAD) // LANES * LANES):
-            if True:
-                j = i + 1 + jj
-                rij = ti.Vector([xi - rx0[j], yi - ry0[j]])
-                dist = rij.norm()
-                z = ti.zero(rij)  # pair_force's start: rij * 0 (its zeros keep the signs of rij)
-                f = z
-                if ti.static(law.binding):
-                    f, bf = _lane_binding(z, rij, dist, gt[j], k0, k1, k2, rc)
-                    br_x[j], br_y[j] = bf.x, bf.y
-                fr_x[j], fr_y[j] = f.x, f.y
-                dist_r[j] = dist
-        # 2. scalar, ascending j: the contacts (z + contact, then + binding, as pair_force adds them)
-        # and grain i's own sum
-        for m in range(rs[i], rs[i + 1]):
-            j = cand[m]
-            dist = dist_r[j]
-            reach = contact_distance(di, diam[j])
-            if touching(dist, reach):
-                rij = ti.Vector([xi - rx0[j], yi - ry0[j]])
-                dr1 = ti.Vector([vxi - rx1[j], vyi - ry1[j]])
-                f = ti.zero(rij)
-                f += engaged_contact_force(rij, dr1 * inv_dt, dist, reach, k_r, k_v, law)
-                if ti.static(law.binding):
-                    kb = kbb[ti_, gt[j]]
-                    if binds(kb, dist, rc):
-                        f += ti.Vector([br_x[j], br_y[j]])
-                fr_x[j], fr_y[j] = f.x, f.y
-        ax, ay = fx[i], fy[i]
-        for j in range(i + 1, N):
-            if ti.static(len(EXTRA_TERMS) > 0):
-                dist = dist_r[j]
-                reach = contact_distance(di, diam[j])
-                rij = ti.Vector([xi - rx0[j], yi - ry0[j]])
-                dr1 = ti.Vector([vxi - rx1[j], vyi - ry1[j]])
-                f = ti.Vector([fr_x[j], fr_y[j]])
-                for term in ti.static(EXTRA_TERMS):
-                    f += term[0](rij, dr1 * inv_dt, dist, reach, params)
-                fr_x[j], fr_y[j] = f.x, f.y
-            ax += fr_x[j]
-            ay += fr_y[j]
-            fx[j] -= fr_x[j]
-            fy[j] -= fr_y[j]
-        fx[i], fy[i] = ax, ay
-    return fx, fy
-
-
-@ti.func
 def _row_chunks(rx0, ry0, diam, skin, ca: ti.template(), N: ti.template()):
     """``ca[i]``: how many leading chunks of ``LANES`` partners of row i hold every pair closer than contact + skin."""
     for i in range(N):
@@ -173,11 +86,12 @@ def _row_chunks(rx0, ry0, diam, skin, ca: ti.template(), N: ti.template()):
 
 
 @ti.func
-def _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x: ti.template(),
+def _forces(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x: ti.template(),
                     fr_y: ti.template(), ca: ti.template(), N: ti.template(), NP: ti.template(),
                     law: ti.template()):  # fmt: skip
-    """``_forces`` with each row's contacts in the lanes of its ``ca[i]`` leading chunks and the reactions in
-    aligned lanes (``fr_*``: row buffers of at least max(NP, RW) lanes); the same bits."""
+    """Every grain's force (N lanes) from the padded positions and velocities (``NP`` lanes), each row's contacts
+    in the lanes of its ``ca[i]`` leading chunks and the reactions in aligned lanes (``fr_*``: row buffers of at
+    least max(NP, RW) lanes, ``ti.template()``: written in place); the same bits as ``sums.pairs_once``."""
     # LLVM runs the reaction loop two vectors at a time: whole multiples of 2 LANES leave no scalar remainder
     # (measured 1.04x the step against multiples of LANES)
     RW = ti.static((N + 2 * LANES - 1) // (2 * LANES) * (2 * LANES))
@@ -260,10 +174,8 @@ def advance(
     scheme: ti.template(),
     law: ti.template(),
     events: ti.template(),
-    chunked: ti.template(),
 ):
-    """``registers.advance`` with the pair forces in vector lanes (its arguments and ``statics``; the same bits;
-    no ``events``)."""
+    """``registers.advance`` with the pair forces in vector lanes (its arguments; the same bits; no ``events``)."""
     ti.static_assert(not events, "kernel 'pairs' has no event-aware step: use kernel 'registers'")
     gear = ti.static(SCHEMES[scheme].ORDER > 3)
     NP = ti.static(N + PAD)
@@ -301,14 +213,10 @@ def advance(
         for p, q in ti.static(ti.ndrange(N_TYPES, N_TYPES)):
             kbb[p, q] = st.kbb[b, p, q]
         h2m = half_dt2 / mass
-        NB = ti.static(max(NP, (N + 2 * LANES - 1) // (2 * LANES) * (2 * LANES)))  # the chunked way's reactions
+        NB = ti.static(max(NP, (N + 2 * LANES - 1) // (2 * LANES) * (2 * LANES)))  # the aligned reactions
         fr_x, fr_y = ti.Vector.zero(float, NB), ti.Vector.zero(float, NB)
         ca = ti.Vector.zero(ti.i32, N)
         dp = ti.Vector([diam[q] for q in ti.static(range(N))] + [1.0 for q in ti.static(range(PAD))])
-        br_x, br_y, dist_r = ti.Vector.zero(float, NP), ti.Vector.zero(float, NP), ti.Vector.zero(float, NP)
-
-        cand = ti.Vector.zero(ti.i32, N * (N - 1) // 2)
-        rs = ti.Vector.zero(ti.i32, N + 1)
         xb, yb = rx0, ry0
         dmin = diam[0]
         for i in range(N):
@@ -331,21 +239,14 @@ def advance(
             if not (built and d2 < thr):
                 built = True
                 xb, yb = rx0, ry0
-                if ti.static(chunked):
-                    _row_chunks(rx0, ry0, diam, skin, ca, N)
-                else:
-                    _candidates(rx0, ry0, diam, skin, cand, rs, N)
+                _row_chunks(rx0, ry0, diam, skin, ca, N)
             # positions padded with the dummy grains, for the lanes (the derivatives themselves stay N long)
             px = ti.Vector([rx0[q] for q in ti.static(range(N))] + [FAR * (q + 1) for q in ti.static(range(PAD))])
             py = ti.Vector([ry0[q] for q in ti.static(range(N))] + [-FAR for q in ti.static(range(PAD))])
-            if ti.static(chunked):
-                pvx = ti.Vector([rx1[q] for q in ti.static(range(N))] + [0.0 for q in ti.static(range(PAD))])
-                pvy = ti.Vector([ry1[q] for q in ti.static(range(N))] + [0.0 for q in ti.static(range(PAD))])
-                fx, fy = _forces_chunked(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x, fr_y, ca, N,
-                                         NP, law)  # fmt: skip
-            else:
-                fx, fy = _forces(px, py, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, fr_x, fr_y, br_x, br_y,
-                                 dist_r, cand, rs, N, NP, law)  # fmt: skip
+            pvx = ti.Vector([rx1[q] for q in ti.static(range(N))] + [0.0 for q in ti.static(range(PAD))])
+            pvy = ti.Vector([ry1[q] for q in ti.static(range(N))] + [0.0 for q in ti.static(range(PAD))])
+            fx, fy = _forces(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x, fr_y, ca, N,
+                                     NP, law)  # fmt: skip
             rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].correct(rx0, rx1, rx2, rx3, rx4, rx5, h2m, fx, freex, c0)
             ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].correct(ry0, ry1, ry2, ry3, ry4, ry5, h2m, fy, freey, c0)
             bad = -1
@@ -386,19 +287,3 @@ def row_chunks(positions: np.ndarray, diameters: np.ndarray) -> tuple[np.ndarray
     offsets = np.arange(len(x))[None, :] - np.arange(len(x))[:, None]
     last = np.where(near, offsets, 0).max(axis=1, initial=0)
     return -(-last // LANES), near.sum(axis=1)
-
-
-def fills_chunks(positions: np.ndarray, diameters: np.ndarray) -> bool:
-    """Whether every row's candidates lie within no more leading chunks than it has candidates (``row_chunks``):
-    the test for the chunked way (a lattice in its usual order passes, a random cluster does not)."""
-    chunks, candidates = row_chunks(positions, diameters)
-    return bool((chunks <= candidates).all())
-
-
-def statics(sim) -> tuple:
-    """The compile-time arguments ``advance`` takes after ``events``: (chunked,), chunked when every system of
-    ``sim`` passes :func:`fills_chunks` at its present positions. Either way gives the same bits; the choice
-    is kept for the engine's life (a system that later rearranges runs on, correctly, perhaps slower)."""
-    x = sim.st.get_r()[0]
-    diam = sim.st.get_grains()["diam"]
-    return (all(fills_chunks(x[b], diam[b]) for b in range(sim.B)),)

@@ -3,8 +3,7 @@
 ``plan`` is the one rule. The engine factory (``select.make_engine``) builds what it says, the register
 layout takes its kernel from it and the grains layout its pair loop, the scene loader checks the
 event-aware step against it and the estimate times it; every engine reports its own as ``engine.plan``
-(results.json's ``layout``). The pairs kernel's way (chunked or listed contacts) is not here: it is read
-from the systems' positions when the engine is built (``pairs.statics``).
+(results.json's ``layout``).
 """
 
 from __future__ import annotations
