@@ -18,6 +18,10 @@ from .registers import MAX_GRAINS as REGISTER_GRAINS
 # there run a thread per (system, grain) (engine.threads), not a thread per system.
 DEVICE_ARCHES = ("cuda", "vulkan")
 LAYOUTS = ("grains", "threads", "registers", "batched")
+# The largest system the threads layout takes: its periodic check is serial in one thread, N (N + 1) / 2
+# loop iterations, which must stay within lavapipe's loop budget (threads.py asserts it against
+# batched.LAVAPIPE_LOOP_BUDGET).
+THREADS_MAX_GRAINS = 255
 # From this many grains per system on, the grains layout runs a batch whose binding has a cutoff. Measured
 # here (benchmarks/large_scaling.py, one system, 1 and 2 threads): it is 1.2x the small engine at 100
 # grains, 2.4-2.7x at 200, 8-9x at 400, 14-16x at 800; below ~100 the small engine's serial all-pairs loop
@@ -72,15 +76,13 @@ def plan(n_systems: int, n_grains: int, cutoff: float | None = None, events: boo
 
     - a cutoff and at least ``grains.LARGE_N_THRESHOLD`` grains: the grains layout (on the CPU each pair
       once, on a GPU the gather);
-    - on a GPU, systems of at most ``threads.MAX_GRAINS`` grains without the event-aware step: threads;
+    - on a GPU, systems of at most ``THREADS_MAX_GRAINS`` grains without the event-aware step: threads;
     - at most ``registers.MAX_GRAINS`` grains: the register layout with ``register_kernel``'s kernel;
     - else the fields loop.
 
     With ``events`` (the event-aware step) a plan other than the register layout's cannot run it: the
     engine and the scene loader refuse it with that reason.
     """
-    from .threads import MAX_GRAINS as THREADS_MAX_GRAINS  # (threads builds on batched, which asks this module)
-
     arch = arch or backend.actual_arch()
     if use_large(n_grains, cutoff):
         return Plan("grains", pair_loop=grains_pair_loop(arch))

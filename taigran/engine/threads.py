@@ -24,6 +24,7 @@ from ..integrators import SCHEMES
 from ..physics.sums import gather_all
 from .batched import LAVAPIPE_LOOP_BUDGET, Simulation
 from .checks import after_step, check_fields, next_step, not_finite
+from .plan import THREADS_MAX_GRAINS
 from .state import load_derivatives, pooled, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
@@ -33,9 +34,9 @@ from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 # 2483, 2498, 2825, 2762); with 64 or 256 strips all four within 15 % of each other. 4: the fastest
 # for the scene's batch at a compile of seconds.
 STEPS_PER_LAUNCH = 4
-# The largest system this layout takes: its periodic check is serial in one thread, N (N + 1) / 2
-# loop iterations, which must stay within lavapipe's loop budget (batched.LAVAPIPE_LOOP_BUDGET).
-MAX_GRAINS = 255
+# The largest system this layout takes (plan.THREADS_MAX_GRAINS): its serial periodic check must fit
+# lavapipe's loop budget.
+MAX_GRAINS = THREADS_MAX_GRAINS
 assert MAX_GRAINS * (MAX_GRAINS + 1) // 2 <= LAVAPIPE_LOOP_BUDGET
 
 # How many launches go by between looks at whether any system still runs (each look waits for the
