@@ -319,3 +319,15 @@ def test_a_new_protocol_tells_the_estimate_and_the_sweep_what_they_ask(monkeypat
     assert len({tasks.shape_key(p.scene) for p in split}) == 1  # one batch for both
     merged = tasks.merged_scene(split[0], ["a", "b"], None)
     assert merged.protocol.names == ["a", "b"] and merged.protocol.batch_shape(merged) == (2, 2)
+
+
+def test_a_merged_reproduce_batch_splits_into_each_configurations_rows():
+    from taigran.protocols.reproduce import ReproduceResult
+    from taigran.sweep import tasks
+
+    a, b = "000 10 000 00 000 00", "000 01 000 00 000 00"
+    rows = [{"config": c, "Y1": y} for c, y in ((a, 1.0), (b, 2.0), (a, 3.0))]
+    notes = [f"{a}: its window crosses a kink", "FIRE stalled twice"]
+    part = tasks.split_result(ReproduceResult(rows, "y1_vs_c", [], "fire", 4.33, 2.5, notes=notes), a, {a, b})
+    assert [r["Y1"] for r in part.rows] == [1.0, 3.0]
+    assert part.notes == [notes[0], "(of the batch of 2 configurations this point ran in) FIRE stalled twice"]

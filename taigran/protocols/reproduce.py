@@ -180,6 +180,11 @@ class ReproduceResult:
     settle_tolerances: dict = field(default_factory=dict)  # force_tol, kinetic_tol, precision (a note if raised)
     ratio_reading: str = "k2"  # how protocol.k_ratios set the model: "k2" = k1 / ratio or "k1" = ratio x k2
 
+    def part_for(self, config: str, notes: list[str]) -> ReproduceResult:
+        """The rows of one configuration of the batch (x k1/k2 ratio), with ``notes`` (a sweep's merged batch split
+        into its points)."""
+        return dataclasses.replace(self, rows=[r for r in self.rows if r["config"] == config], notes=notes)
+
     def to_dict(self) -> dict:
         return asdict(self)
 

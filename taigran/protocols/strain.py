@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -356,6 +357,20 @@ class StrainResult:
         "equilibrium F_right = -F, so Y1_right = -Y1, positive where the tension falls as L grows (the gap "
         "branch beyond the kink)."
     )
+
+    def part_for(self, config: str, notes: list[str]) -> StrainResult:
+        """The systems and the fit of one configuration of the batch, with ``notes`` (a sweep's merged batch
+        split into its points)."""
+        systems = [k for k, c in enumerate(self.system_config) if c == config]
+        n = len(self.system_config)
+        changes = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name not in ("fits", "notes") and isinstance(value, list) and len(value) == n:
+                changes[f.name] = [value[k] for k in systems]  # the per-system lists
+        fit = next(f for f in self.fits if f["config"] == config)
+        changes.update({k: fit[k] for k in ("Y1", "slope", "intercept", "r2", "config", "C")})
+        return dataclasses.replace(self, fits=[fit], notes=notes, **changes)
 
     def to_dict(self) -> dict:
         return asdict(self)

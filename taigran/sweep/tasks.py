@@ -9,7 +9,6 @@ after another in the same worker process, which reuses Taichi and its compiled k
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import math
 import os
@@ -227,21 +226,9 @@ def write_point(folder: Path, record: RunRecord, provenance: dict) -> dict:
 
 # ------------------------------------------------------------------ one configuration out of a batch
 def split_result(result, config: str, batch: set[str]):
-    """The part of a strain or reproduce result that belongs to one configuration of the batch."""
-    notes = _notes_for(result.notes, config, batch)
-    if hasattr(result, "rows"):  # reproduce: one row per configuration (x ratio)
-        rows = [r for r in result.rows if r["config"] == config]
-        return dataclasses.replace(result, rows=rows, notes=notes)
-    systems = [k for k, c in enumerate(result.system_config) if c == config]
-    n = len(result.system_config)
-    changes = {}
-    for f in dataclasses.fields(result):
-        value = getattr(result, f.name)
-        if f.name not in ("fits", "notes") and isinstance(value, list) and len(value) == n:
-            changes[f.name] = [value[k] for k in systems]  # the per-system lists
-    fit = next(f for f in result.fits if f["config"] == config)
-    changes.update({k: fit[k] for k in ("Y1", "slope", "intercept", "r2", "config", "C")})
-    return dataclasses.replace(result, fits=[fit], notes=notes, **changes)
+    """The part of a merged batch's result that belongs to one configuration (the result's own ``part_for``),
+    with the notes about it and those about the whole batch."""
+    return result.part_for(config, _notes_for(result.notes, config, batch))
 
 
 def _notes_for(notes: list[str], config: str, batch: set[str]) -> list[str]:
