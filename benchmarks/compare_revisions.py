@@ -21,7 +21,8 @@ held, strain -1e-4, binding cut at 2.5 D):
   the revision has that kernel, its default layout where it does not (``Simulation`` without a
   ``kernel`` argument, or without that kernel): the row then times the lanes kernel against an older
   revision's own batch loop. The worker reports which one ran (``kernels`` in the JSON);
-* ``large 1k gear5`` / ``large 10k gear5``: ``LargeSimulation`` on a ~1,000 / ~10,000 grain block;
+* ``large 1k gear5`` / ``large 10k gear5`` / ``large 100k gear5`` / ``large 100k verlet``: ``LargeSimulation`` on a
+  ~1,000 / ~10,000 / ~100,000 grain block;
 * ``fire batch256`` / ``fire large 1k``: ``Fire`` / ``LargeFire`` iterations with force_tol = 0, so
   every timed call does exactly its iterations (``run`` once to start, then ``advance(n)``: see
   ``_fire``); the first calls minimise, the later ones iterate at the minimum, the same work
@@ -80,6 +81,8 @@ WORKLOADS = {
     "batch256 gear5 lanes": ("step", False),
     "large 1k gear5": ("step", False),
     "large 10k gear5": ("step", False),
+    "large 100k gear5": ("step", False),
+    "large 100k verlet": ("step", False),
     "fire batch256": ("iteration", True),
     "fire large 1k": ("iteration", True),
 }
@@ -148,8 +151,9 @@ def build(name: str):
         sim, KERNEL_USED[name] = _lanes_batch(taigran, [_strip()] * 256)
         return _md(sim)
     if name.startswith("large"):
-        n = {"1k": 1000, "10k": 10000}[name.split()[1]]
-        return _md(taigran.LargeSimulation([_block(n)], dt=1e-3, scheme="gear5", cutoff=2.5, energy_guard=None))
+        _, size, scheme = name.split()
+        n = {"1k": 1000, "10k": 10000, "100k": 100000}[size]
+        return _md(taigran.LargeSimulation([_block(n)], dt=1e-3, scheme=scheme, cutoff=2.5, energy_guard=None))
     if name == "fire batch256":
         fire_modules = ("taigran", "taigran.minimize", "taigran.engine.fire", "taigran.engine")
         (Fire,) = _common.find_names(("Fire",), fire_modules)
