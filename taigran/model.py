@@ -77,8 +77,7 @@ class Model:
     def head_on(self, speed: float) -> CollisionAnalytic | None:
         """Two of the model's grains meeting head-on at relative speed ``speed``, from the law's closed form
         (None where it has none)."""
-        c = self.k_v if self.has_dashpot else 0.0
-        return NORMAL_LAWS[self.normal].head_on(self.normal_stiffness, self.damping, c, self.mass / 2.0, speed)
+        return NORMAL_LAWS[self.normal].head_on(self.normal_stiffness, self.damping, self.k_v, self.mass / 2.0, speed)
 
     def pair_params(self) -> tuple[float, ...]:
         """The parameters of the extension terms ``physics.pair.EXTRA_TERMS`` (none in the paper's model)."""

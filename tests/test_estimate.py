@@ -49,7 +49,7 @@ def test_reproduce_has_one_stage_per_mode_and_the_cell_list_is_chosen_like_the_e
     assert [s.label for s in stages] == ["reproduce (paper)", "reproduce (FIRE)"]
     assert stages[0].steps == round(scene.protocol.t_paper / scene.protocol.paper_dt)
     block = estimate.stages_of(load_scene("block"))[0]
-    from taigran.engine.grains import use_large
+    from taigran.engine.plan import use_large
 
     assert (block.layout == "grains") == use_large(block.grains, block.cutoff)
     # FIRE's typical iterations stay below its cap; the cell list visits ~pi rc^2 / sqrt(3) pairs per grain.

@@ -32,7 +32,7 @@ COUNTERS = [SYS["status"], SYS["steps"]]
 def test_the_hertz_stiffness_follows_from_the_youngs_modulus():
     assert HERTZ.normal_stiffness == pytest.approx(K_HERTZ, rel=1e-15)
     assert Model(normal="hertz", k_r=123.0).normal_stiffness == 123.0  # no modulus: k_r is k itself
-    # 2.9432 of the Hertz contact time over xi_max / v (Johnson 1985, Contact Mechanics, 11.2)
+    # 2.9432 of the Hertz contact time over xi_max / v: 2 * integral_0^1 (1 - x^(5/2))^(-1/2) dx
     assert HERTZ_CONTACT_FACTOR == pytest.approx(2.94327518432, rel=1e-11)
 
 
@@ -139,8 +139,9 @@ def test_undamped_hertz_reports_and_conserves_its_energy():
     want = [numpy_potential(s.positions, s.types, model) for s in specs]
     np.testing.assert_allclose(e0.potential, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
     sim.advance(4000)
-    # Gear-5 loses orders at a Hertz contact's onset (F'' ~ xi^(-1/2)): the drift halves with dt, 8.8e-6 of the
-    # largest energy (3.09) here; the paper's spring energy in place of Hertz's would be off by ~10
+    # Gear-5 loses orders at a Hertz contact's onset (F'' ~ xi^(-1/2)): the drift falls with dt, 8.8e-6 here
+    # (2.9e-6 of the largest energy, 3.09); the paper's spring energy in place of Hertz's, 0.5 k xi^2 against
+    # 0.4 k xi^(5/2), would be ~4x a contact's energy at xi = 0.08
     scale = np.abs(e0.energy).max()
     assert np.abs(sim.diagnostics().energy - e0.energy).max() < 1e-5 * scale
 

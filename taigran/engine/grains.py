@@ -44,7 +44,7 @@ from ..physics.truncation import validate_cutoff
 from .base import DIAG_COLUMNS, Engine
 from .cells import NeighbourList
 from .checks import add_grain_terms, add_pair_check, add_pair_terms, add_quiet, not_finite
-from .plan import LARGE_N_THRESHOLD, grains_pair_loop, use_large  # noqa: F401  (use_large: re-exported)
+from .plan import grains_pair_loop
 from .state import State, load_derivatives, pooled, store_derivatives
 from .systems import (
     CAPPED,

@@ -17,7 +17,6 @@ from .registers import MAX_GRAINS as REGISTER_GRAINS
 # Arches whose threads are many and individually slow (a GPU; Vulkan also on lavapipe): small systems
 # there run a thread per (system, grain) (engine.threads), not a thread per system.
 DEVICE_ARCHES = ("cuda", "vulkan")
-LAYOUTS = ("grains", "threads", "registers", "batched")
 # The largest system the threads layout takes: its periodic check is serial in one thread, N (N + 1) / 2
 # loop iterations, which must stay within lavapipe's loop budget (threads.py asserts it against
 # batched.LAVAPIPE_LOOP_BUDGET).
@@ -74,7 +73,7 @@ def plan(n_systems: int, n_grains: int, cutoff: float | None = None, events: boo
     """The layout, kernel and pair loop for ``n_systems`` systems of ``n_grains`` grains with a binding
     ``cutoff`` (units of D; None: every pair) on ``arch`` (default: the running backend's):
 
-    - a cutoff and at least ``grains.LARGE_N_THRESHOLD`` grains: the grains layout (on the CPU each pair
+    - a cutoff and at least ``LARGE_N_THRESHOLD`` grains: the grains layout (on the CPU each pair
       once, on a GPU the gather);
     - on a GPU, systems of at most ``THREADS_MAX_GRAINS`` grains without the event-aware step: threads;
     - at most ``registers.MAX_GRAINS`` grains: the register layout with ``register_kernel``'s kernel;

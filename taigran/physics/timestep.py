@@ -66,8 +66,8 @@ def advise(dt: float, k_r: float, mass: float, scheme: str, label: str | None = 
     limit = STABLE_OMEGA_DT[scheme]
     safe_dt = WARN_OMEGA_DT / omega
     steps = math.pi / wdt
-    symbol = "k_r" if label is None or label.startswith("k_r =") else "k"
     label = f"k_r = {k_r:g}" if label is None else label
+    symbol = label.split(" = ")[0]  # the stiffness's own name: "k_r" for the paper's spring, "k" for others
     where = (
         f"dt = {dt:g} with {label}, m = {mass:g} gives omega dt = {wdt:.3g} "
         f"(omega = sqrt(2 {symbol} / m) = {omega:.4g}; a contact lasts ~{steps:.3g} steps)"
@@ -93,8 +93,7 @@ def advise(dt: float, k_r: float, mass: float, scheme: str, label: str | None = 
 
 def check(cases: Iterable[tuple], scheme: str, mode: str = "refuse", field: str = "integrator.dt",
           source: str | None = None, warn: bool = True) -> list[Advice]:  # fmt: skip
-    """Advise on every (dt, k_r, mass) or ``case`` (dt, k, mass, label); refuse (InputError) or warn
-    (TimeStepWarning) by ``mode``.
+    """Advise on every ``case`` (dt, k, mass, label); refuse (InputError) or warn (TimeStepWarning) by ``mode``.
 
     ``mode``: "refuse" stops above the stability limit and warns above the advised one;
     "warn" only warns, whatever the step; "off" says nothing (stress tests, the stability map).
@@ -102,10 +101,10 @@ def check(cases: Iterable[tuple], scheme: str, mode: str = "refuse", field: str 
     if mode not in CHECKS:
         raise InputError("integrator.dt_check", mode, f"one of {', '.join(CHECKS)}", source)
     seen: dict[tuple, Advice] = {}
-    for one in cases:
-        key = (*(float(v) for v in one[:3]), *one[3:])
+    for dt, k, mass, label in cases:
+        key = (float(dt), float(k), float(mass), label)
         if key not in seen:
-            seen[key] = advise(*key[:3], scheme, *key[3:])
+            seen[key] = advise(*key[:3], scheme, label)
     if mode == "off" or not seen:
         return list(seen.values())
     worst_key, worst = max(seen.items(), key=lambda item: item[1].omega_dt)

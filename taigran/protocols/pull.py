@@ -42,7 +42,6 @@ interrupted pull writes its accepted states and resumes from them (the round in 
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
 import time
@@ -62,15 +61,8 @@ from ..paper import TABLE1_Y1
 from ..run import announce, drive
 from ..validators import at_least, choice, positive
 from .base import ProtocolSpec
-from .settle import Variant, default_variants, make_engine, settle_and_measure
+from .settle import Variant, default_variants, make_engine, one_config_points, settle_and_measure
 from .strain import F32_FIRE_FORCE_TOL, StrainProtocol, check_configs
-
-
-def _with_config(d: dict, config: str) -> tuple[dict, dict]:
-    """A pull scene's dict naming one configuration (always in assembly.config, so equal scenes hash equal)."""
-    d["assembly"].update(config=config, configs=[])
-    d["protocol"]["n_interstitial"] = []
-    return d, {"config": config}
 
 
 @dataclass
@@ -152,8 +144,10 @@ class PullProtocol(ProtocolSection):
         """One point per configuration (n_interstitial's placements among them); a random placement is one."""
         if scene.assembly.concentration is not None:
             return None
-        base = scene.to_dict()
-        return [_with_config(copy.deepcopy(base), v.config) for v in pull_variants(scene)]
+        points = one_config_points(scene.to_dict(), [v.config for v in pull_variants(scene)])
+        for d, _ in points:
+            d["protocol"]["n_interstitial"] = []  # the placements are the points now
+        return points
 
     def validate_scene(self, scene: Scene) -> None:
         if scene.backend.precision == "f32" and self.force_tol < F32_FIRE_FORCE_TOL:

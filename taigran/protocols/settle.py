@@ -9,6 +9,7 @@ are built from these.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections.abc import Callable
@@ -91,6 +92,17 @@ def settle_stages(scene: Scene, kind: str, systems: int, grains: int, modes: lis
             typical = min(cap, fire_iterations(scene))
             stages.append(Stage(f"{kind} (FIRE)", systems, grains, cap, cutoff, True, typical))
     return stages
+
+
+def one_config_points(base: dict, configs: list[str]) -> list[tuple[dict, dict]]:
+    """A sweep's points of a scene (``base``, a ``Scene.to_dict()``) that names its configurations in the
+    assembly: one per configuration, always in assembly.config, so that equal scenes hash equal."""
+    out = []
+    for config in configs:
+        d = copy.deepcopy(base)
+        d["assembly"].update(config=config, configs=[])
+        out.append((d, {"config": config}))
+    return out
 
 
 def default_variants(scene: Scene) -> list[Variant]:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
 import time
@@ -27,6 +26,7 @@ from .settle import (
     fit_variants,
     mode_dt,
     omega_dt_of,
+    one_config_points,
     paper_intervals,
     settle_and_measure,
     settle_stages,
@@ -177,13 +177,7 @@ class StrainProtocol(ProtocolSection):
         placement (assembly.concentration) is one point."""
         if scene.assembly.concentration is not None:
             return None
-        base = scene.to_dict()
-        out = []
-        for v in default_variants(scene):
-            d = copy.deepcopy(base)
-            d["assembly"].update(config=v.config, configs=[])
-            out.append((d, {"config": v.config}))
-        return out
+        return one_config_points(scene.to_dict(), [v.config for v in default_variants(scene)])
 
     @staticmethod
     def batch_config(scene: dict) -> str | None:

@@ -52,8 +52,8 @@ def linear_energy(xi, k):
 
 
 def _linear_head_on(k: float, damping: str, c: float, m_eff: float, speed: float) -> CollisionAnalytic | None:
-    if damping in ("constant", "none") or c == 0.0:
-        return linear_collision(k, c if damping == "constant" else 0.0, 2.0 * m_eff, 2.0 * m_eff)
+    if damping == "constant" or c == 0.0:  # the closed form is the constant dashpot's (c = 0: none)
+        return linear_collision(k, c, 2.0 * m_eff, 2.0 * m_eff)
     return None
 
 
