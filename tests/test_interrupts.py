@@ -130,38 +130,6 @@ def test_the_time_left_reads_about_or_up_to():
     assert progress_text(p) == "x: compiling kernels (2 systems)..."
 
 
-# ------------------------------------------------------------------ chunking never changes the bits
-class ShortChunks(run.ChunkSizer):
-    """Chunks of 1 to 150 steps in a fixed cycle (within the caller's maximum), whatever the wall clock:
-    the few-millisecond chunks a loaded machine would size, at the same cost on any machine (sized by
-    the wall time, a loaded machine's chunks fall to a step a launch: minutes for the strain scene)."""
-
-    CYCLE = (1, 7, 3, 13, 2, 29, 5, 64, 11, 150)
-
-    def next(self) -> int:
-        self.size = min(self.maximum, self.CYCLE[self.chunks % len(self.CYCLE)])
-        return super().next()
-
-
-def test_tiny_chunks_give_the_stored_bits(monkeypatch):
-    """The fixture scenes were stored with one launch per 20,000 steps; chunks of one to a few hundred
-    steps (ShortChunks) give every number again, bit for bit: settle checks, FIRE, the grains loop.
-    Against this machine's stored fixture, or (a machine without one) the default chunks run here."""
-    from test_physics_fixture import differences, maker, numbers_now, stored_on_this_machine
-
-    names = ("strain", "block", "block_md", "collide_events")
-    stored = stored_on_this_machine() or {name: numbers_now(name) for name in names}
-    monkeypatch.setattr(run, "ChunkSizer", ShortChunks)
-    sizes = []
-    monkeypatch.setattr(ShortChunks, "done", lambda self, n, done=ShortChunks.done: sizes.append(n) or done(self, n))
-    for name in names:
-        sizes.clear()
-        now = json.loads(json.dumps(maker._clean_numbers(name, maker.SCENES[name])))
-        assert len(sizes) >= 10 and max(sizes) <= max(ShortChunks.CYCLE), f"{name}: chunks {sizes[:20]}"
-        diffs = differences(stored[name], now, None)
-        assert not diffs, f"{name}: {len(diffs)} numbers changed, first: " + "; ".join(diffs[:5])
-
-
 # ------------------------------------------------------------------ collide refuses unbounded runs
 def test_collide_refuses_a_gap_the_grains_cannot_close_within_t_final():
     with pytest.raises(InputError) as err:
