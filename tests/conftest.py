@@ -5,6 +5,7 @@ from pathlib import Path
 
 os.environ.setdefault("TAIGRAN_CACHE_DIR", str(Path(__file__).resolve().parent.parent / ".ticache"))
 
+import pytest  # noqa: E402
 from hypothesis import settings  # noqa: E402
 
 import taigran  # noqa: E402
@@ -28,36 +29,60 @@ def pytest_xdist_auto_num_workers(config):
     return max(1, min(4, os.cpu_count() or 1))
 
 
-# The longest files first (cold kernel cache, fresh clone, 2026-12-23 21:20 UTC, two workers, AMD EPYC): ``--dist
-# loadfile`` keeps a file on one worker, so a long file handed out last runs alone at the end while the other
-# worker idles. pyproject's ``--no-loadscope-reorder`` makes xdist hand files out in this order (its default is by
-# number of tests). Files not named keep their alphabetical order, after these; tests within a file keep theirs.
-# The two Vulkan files go early: their children compile on lavapipe, the slowest part of the suite per kernel.
+# Files whose tests build engines of the same shapes and layouts run on one worker, so that their kernels
+# compile once: a State's kernels are compiled for its fields (engine.state.acquire_state), and a worker reuses
+# the States of engines that are gone. Measured cold, each set in one process against its files one process
+# each (2026-12-24, AMD EPYC, 2 cores): the grains layout's files 129 s CPU against 164 s, the small systems'
+# layouts 157 s against 187 s (of which ~3 s a process is pytest's own start).
+SHARED_KERNELS = {
+    "small-layouts": ("test_small.py", "test_lanes.py", "test_pairs_kernel.py", "test_threads.py", "test_hertz.py",
+                      "test_reference.py"),
+    "grains-layout": ("test_large.py", "test_pooled_fields.py", "test_cells.py", "test_block.py"),
+}  # fmt: skip
+GROUP_OF = {file: group for group, files in SHARED_KERNELS.items() for file in files}
+
+# The longest units (a file, or a set above) first (cold kernel cache, fresh clone, 2026-12-24, two workers, AMD
+# EPYC): pyproject's ``--dist loadgroup`` keeps a unit on one worker, so a long one handed out last runs alone at
+# the end while the other worker idles. pyproject's ``--no-loadscope-reorder`` makes xdist hand units out in this
+# order (its default is by number of tests). Units not named keep their alphabetical order, after these; tests
+# within a file keep theirs. The two Vulkan files go early: their children compile on lavapipe, the slowest part
+# of the suite per kernel.
 SLOWEST_FIRST = (
-    "test_interrupts.py",
+    "small-layouts",
+    "grains-layout",
     "test_vulkan.py",
-    "test_reproduction.py",
-    "test_large.py",
+    "test_interrupts.py",
     "test_benchmarks.py",
-    "test_vulkan_physics.py",
     "test_physics_fixture.py",
-    "test_pairs_kernel.py",
-    "test_small.py",
-    "test_lanes.py",
+    "test_reproduction.py",
+    "test_vulkan_physics.py",
     "test_numerics.py",
-    "test_robust.py",
-    "test_pull_strength.py",
-    "test_determinism.py",
-    "test_pull.py",
-    "test_block.py",
-    "test_checkpoints.py",
-    "test_sweep.py",
     "test_docs.py",
-    "test_pooled_fields.py",
+    "test_determinism.py",
+    "test_robust.py",
+    "test_sweep.py",
+    "test_pull_strength.py",
+    "test_trajectory.py",
+    "test_checkpoints.py",
     "test_strain.py",
+    "test_pull.py",
+    "test_cli.py",
 )
 
 
 def pytest_collection_modifyitems(config, items):
+    """Each test in its unit (``xdist_group``: its set of SHARED_KERNELS, or its file), the units in
+    SLOWEST_FIRST's order, each unit's files one after another (module fixtures set up once)."""
     rank = {name: k for k, name in enumerate(SLOWEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+    first = {}
+    for k, item in enumerate(items):
+        unit = GROUP_OF.get(item.path.name, item.path.name)
+        item.add_marker(pytest.mark.xdist_group(unit))
+        first.setdefault(unit, k)
+        first.setdefault(item.path.name, k)
+
+    def order(item):
+        unit = GROUP_OF.get(item.path.name, item.path.name)
+        return rank.get(unit, len(rank)), first[unit], first[item.path.name]
+
+    items.sort(key=order)

@@ -1,7 +1,7 @@
 """The CPU suite's physics checks, run again on Vulkan in a child pytest (lavapipe; see tests/test_vulkan.py).
 
-A file of its own: ``--dist loadfile`` keeps a file on one worker, and this one test (a minute cold) would
-otherwise run after test_vulkan.py's other cases on the same worker, at the end of the suite.
+A file of its own: ``--dist loadgroup`` keeps a file on one worker (tests/conftest.py), and this one test (a
+minute cold) would otherwise run after test_vulkan.py's other cases on the same worker, at the end of the suite.
 """
 
 import os
