@@ -32,8 +32,13 @@ COUNTERS = [SYS["status"], SYS["steps"]]
 def test_the_hertz_stiffness_follows_from_the_youngs_modulus():
     assert HERTZ.normal_stiffness == pytest.approx(K_HERTZ, rel=1e-15)
     assert Model(normal="hertz", k_r=123.0).normal_stiffness == 123.0  # no modulus: k_r is k itself
-    # 2.9432 of the Hertz contact time over xi_max / v: 2 * integral_0^1 (1 - x^(5/2))^(-1/2) dx
-    assert HERTZ_CONTACT_FACTOR == pytest.approx(2.94327518432, rel=1e-11)
+    # The Hertz contact time over xi_max / v is 2 * integral_0^1 (1 - x^(5/2))^(-1/2) dx (energy conservation:
+    # dxi/dt = v sqrt(1 - (xi / xi_max)^(5/2))); by quadrature (x = 1 - t^2 takes the end's singularity away)
+    # against the closed form the code uses, (4/5) B(2/5, 1/2).
+    t, w = np.polynomial.legendre.leggauss(60)
+    t, w = (t + 1) / 2, w / 2
+    quadrature = 2 * np.sum(w * 2 * t / np.sqrt(1 - (1 - t * t) ** 2.5))
+    assert HERTZ_CONTACT_FACTOR == pytest.approx(quadrature, rel=1e-12)
 
 
 @pytest.mark.parametrize(
