@@ -56,18 +56,22 @@ SKIN = 0.1  # of the smallest diameter: a pair farther apart than its contact di
 FAR = 1.0e6  # dummy grains sit FAR apart from each other and from the system (their forces are discarded)
 
 
-# _lane_binding's select chain is written for the model's three types: a fourth must extend it, and says so here.
-if N_TYPES != 3:
-    raise ImportError(f"engine.pairs._lane_binding picks k_ij among 3 grain types, the model has {N_TYPES}")
+@ti.func
+def _pick(g, row: ti.template(), t: ti.template()):
+    """``row[g]`` for a type g: one nested select over the types t.. (``row``: a local vector, indexed statically)."""
+    if ti.static(t == N_TYPES - 1):
+        return row[t]
+    else:
+        return ti.select(g == t, row[t], _pick(g, row, t + 1))
 
 
 @ti.func
-def _lane_binding(f, rij, dist, g, k0, k1, k2, rc):
+def _lane_binding(f, rij, dist, g, krow: ti.template(), rc):
     """``f`` plus the binding where the pair binds, branch-free (``pair_force``'s order), and the binding itself;
-    ``g`` is the partner's type, ``k0..k2`` the row of ``kbb`` of grain i's."""
-    # One select expression over the three types, written out: the same chain built in a static
-    # loop (a row vector, kb reassigned) cost the pairs kernel 6-15 % on one strip (Verlet, side by side).
-    kb = ti.select(g == 0, k0, ti.select(g == 1, k1, k2))  # kbb[gt[i], gt[j]]
+    ``g`` is the partner's type, ``krow`` the row of ``kbb`` of grain i's type."""
+    # One select expression over the types, nested by recursion (no variable reassigned): the same chain
+    # built by reassigning kb in a static loop cost the pairs kernel 6-15 % on one strip (Verlet, side by side).
+    kb = _pick(g, krow, 0)  # kbb[gt[i], gt[j]]
     bf = binding_force(rij, dist, kb)
     bind = binds(kb, dist, rc)
     return ti.Vector([ti.select(bind, f.x + bf.x, f.x), ti.select(bind, f.y + bf.y, f.y)]), bf
@@ -101,7 +105,7 @@ def _forces(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x: t
     fy = ti.Vector.zero(float, N)
     for i in range(N):
         xi, yi, vxi, vyi, di, ti_ = px[i], py[i], pvx[i], pvy[i], dp[i], gt[i]
-        k0, k1, k2 = kbb[ti_, 0], kbb[ti_, 1], kbb[ti_, 2]
+        krow = ti.Vector([kbb[ti_, q] for q in ti.static(range(N_TYPES))])
         na = ca[i] * LANES
         # A. the leading chunks, where the candidates are: contact and binding, branch-free (every lane pays the
         # contact's two divides; a lane that does not touch discards it)
@@ -117,7 +121,7 @@ def _forces(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x: t
                 touch = touching(dist, reach)
                 f = ti.Vector([ti.select(touch, z.x + c.x, z.x), ti.select(touch, z.y + c.y, z.y)])
                 if ti.static(law.binding):
-                    f, _ = _lane_binding(f, rij, dist, gt[j], k0, k1, k2, rc)
+                    f, _ = _lane_binding(f, rij, dist, gt[j], krow, rc)
                 fr_x[j], fr_y[j] = f.x, f.y
         # B. the rest: binding only
         for jj in range(na, (N - 1 - i + PAD) // LANES * LANES):
@@ -128,7 +132,7 @@ def _forces(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x: t
                 z = ti.zero(rij)
                 f = z
                 if ti.static(law.binding):
-                    f, _ = _lane_binding(z, rij, dist, gt[j], k0, k1, k2, rc)
+                    f, _ = _lane_binding(z, rij, dist, gt[j], krow, rc)
                 fr_x[j], fr_y[j] = f.x, f.y
         if ti.static(len(EXTRA_TERMS) > 0):
             for j in range(i + 1, N):
