@@ -46,7 +46,7 @@ from taigran.engine import (  # noqa: E402
     SettleCriteria,
     Simulation,
 )
-from taigran.engine.select import DEVICE_ARCHES  # noqa: E402
+from taigran.engine.plan import DEVICE_ARCHES  # noqa: E402
 from taigran.engine.threads import ThreadSimulation  # noqa: E402
 from taigran.lattice import Lattice  # noqa: E402
 from taigran.model import Model  # noqa: E402

@@ -250,7 +250,7 @@ def advance(
             pvx = ti.Vector([rx1[q] for q in ti.static(range(N))] + [0.0 for q in ti.static(range(PAD))])
             pvy = ti.Vector([ry1[q] for q in ti.static(range(N))] + [0.0 for q in ti.static(range(PAD))])
             fx, fy = _forces(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x, fr_y, ca, N,
-                                     NP, law)  # fmt: skip
+                             NP, law)  # fmt: skip
             rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].correct(rx0, rx1, rx2, rx3, rx4, rx5, h2m, fx, freex, c0)
             ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].correct(ry0, ry1, ry2, ry3, ry4, ry5, h2m, fy, freey, c0)
             bad = -1

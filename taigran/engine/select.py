@@ -8,7 +8,7 @@ from ..errors import InputError
 from .base import Engine
 from .batched import Simulation
 from .grains import LargeSimulation
-from .plan import DEVICE_ARCHES, plan  # noqa: F401  (DEVICE_ARCHES: re-exported)
+from .plan import plan
 from .systems import SystemSpec
 from .threads import ThreadSimulation
 
@@ -23,8 +23,8 @@ def make_engine(
     energy_guard: float | None = 0.05,
 ) -> Engine:
     """Systems in parallel (registers up to 20 grains, fields above) or, with a cutoff and many
-    grains, grains in parallel over the cell list. On a GPU (``DEVICE_ARCHES``) systems of up to
-    ``threads.MAX_GRAINS`` grains run with their grains in parallel too (``ThreadSimulation``; the
+    grains, grains in parallel over the cell list. On a GPU (``plan.DEVICE_ARCHES``) systems of up to
+    ``plan.THREADS_MAX_GRAINS`` grains run with their grains in parallel too (``ThreadSimulation``; the
     event-aware step stays in registers).
     ``energy_guard=None`` turns the total-energy guard off, for runs where something does work on the
     systems (an end moved at a set speed)."""
