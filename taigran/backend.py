@@ -31,6 +31,9 @@ os.environ.setdefault("TI_LOG_LEVEL", "warn")
 
 import taichi as ti  # noqa: E402
 
+from . import taichi_patches  # noqa: E402
+
+taichi_patches.apply()  # the front end's memos: every kernel compiles to the same code, sooner
 from .errors import InputError  # noqa: E402
 from .io import make_writable_dir  # noqa: E402
 from .io import versions as _io_versions  # noqa: E402
