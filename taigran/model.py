@@ -27,7 +27,7 @@ class Model:
     k1: float = 1e-2
     k2: float = 1e-5
     k_EE: float | None = None
-    b: tuple[int, ...] = (1, 1, 1)
+    b: tuple[int, ...] = (1,) * N_TYPES  # b_i, one per grain type
     k_r: float = 50.0
     k_v: float = 0.5
     mass: float = 1.0

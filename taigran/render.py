@@ -347,7 +347,7 @@ def _legend(gui, size, lay, bonds: bool, scale: ColorScale | None = None) -> Non
     w, h = size
     font, m = lay["font"], lay["margin"]
     if scale is None:
-        entries = [(TYPE_COLORS[t], TYPE_LABELS[t], "disc") for t in (A, E, I)]
+        entries = [(TYPE_COLORS.get(t, UNKNOWN_COLOR), label, "disc") for t, label in TYPE_LABELS.items()]
     else:  # label and low end, the bar, the high end
         entries = [(None, f"{scale.label} {scale.lo:.3g}", "bar"), (None, f"{scale.hi:.3g}", "text")]
     if bonds:
