@@ -64,11 +64,11 @@ def steps_for(n: int, quick: bool) -> int:
 
 
 def build_large(n: int, scheme: str = "gear5"):
-    from taigran.engine import LargeSimulation
+    from taigran.engine import GrainsEngine
 
     lat = block_lattice(n)
     t0 = time.perf_counter()
-    sim = LargeSimulation([block_spec(lat, Model())], dt=DT, scheme=scheme, cutoff=CUTOFF, energy_guard=None)
+    sim = GrainsEngine([block_spec(lat, Model())], dt=DT, scheme=scheme, cutoff=CUTOFF, energy_guard=None)
     sim.advance(8)  # compile the step kernel
     return sim, lat, time.perf_counter() - t0
 

@@ -257,7 +257,7 @@ def reaction_lanes(n: int, lanes: int) -> int:
 
 def half_sweep_visits(sim, system: int = 0) -> np.ndarray:
     """The (i, j) pairs the half sweep visits in one step: an inner grain its list above itself, a
-    boundary grain its whole list (grains.LargeSimulation.sweep)."""
+    boundary grain its whole list (grains.GrainsEngine.sweep)."""
     nl = sim.nl
     N = sim.N
     start = nl.start.to_numpy()
@@ -330,7 +330,7 @@ def block_cost(sim) -> tuple[StepCost, dict]:
 
 def benchmarks(quick: bool, threads: int, log) -> list[dict]:
     import taigran
-    from taigran.engine import LargeSimulation, Simulation
+    from taigran.engine import GrainsEngine, Simulation
 
     target, rounds = (0.05, 2) if quick else (0.5, 5)
     rows = []
@@ -355,7 +355,7 @@ def benchmarks(quick: bool, threads: int, log) -> list[dict]:
     blat = block_lattice(n_block)
     block = block_spec(blat)
     for loop in ("half", "gather"):
-        sim = LargeSimulation([block], dt=1e-3, cutoff=2.5, pair_loop=loop)
+        sim = GrainsEngine([block], dt=1e-3, cutoff=2.5, pair_loop=loop)
         sim.advance(5)
         rate = timed_rate(sim, target, rounds)
         cost, items = block_cost(sim)

@@ -47,7 +47,7 @@ from taigran.engine import (  # noqa: E402
     Simulation,
 )
 from taigran.engine.plan import DEVICE_ARCHES  # noqa: E402
-from taigran.engine.threads import ThreadSimulation  # noqa: E402
+from taigran.engine.threads import ThreadsEngine  # noqa: E402
 from taigran.lattice import Lattice  # noqa: E402
 from taigran.model import Model  # noqa: E402
 from taigran.observers import Attached  # noqa: E402
@@ -68,7 +68,7 @@ def make_sim(specs, scheme: str = "gear5", **kw) -> tuple[Simulation, float]:
     make_engine picks there, the threads layout, unless ``kw`` asks for a particular loop."""
     t0 = time.perf_counter()
     if not kw and taigran.backend.actual_arch() in DEVICE_ARCHES:
-        sim = ThreadSimulation(specs, dt=1e-3, scheme=scheme)
+        sim = ThreadsEngine(specs, dt=1e-3, scheme=scheme)
     else:
         sim = Simulation(specs, dt=1e-3, scheme=scheme, **kw)
     sim.advance(10)  # first launch: compile or load the kernel

@@ -33,7 +33,7 @@ import numpy as np  # noqa: E402
 from _common import best_of  # noqa: E402
 
 import taigran  # noqa: E402
-from taigran.engine import LargeSimulation, Simulation  # noqa: E402
+from taigran.engine import GrainsEngine, Simulation  # noqa: E402
 from taigran.model import Model  # noqa: E402
 from taigran.observers import Progress  # noqa: E402
 from taigran.observers.trajectory import FORMATS, TrajectoryWriter, grain_constants, read_frame  # noqa: E402
@@ -48,7 +48,7 @@ def build(n: int):
         sim = Simulation([_common.strip_spec()], dt=DT)
     else:
         lat = _common.block_lattice(n)
-        sim = LargeSimulation([_common.block_spec(lat, Model())], dt=DT, cutoff=CUTOFF, energy_guard=None)
+        sim = GrainsEngine([_common.block_spec(lat, Model())], dt=DT, cutoff=CUTOFF, energy_guard=None)
     sim.advance(8)  # compile the step kernel; the state moves off the lattice
     return sim
 

@@ -100,7 +100,7 @@ import taigran
 from taigran import backend
 backend.init(arch="vulkan")
 from taigran.engine import Simulation
-from taigran.engine.threads import ThreadSimulation
+from taigran.engine.threads import ThreadsEngine
 from taigran.protocols import strain_systems
 batches, pers, steps, rounds = json.loads(sys.argv[1])
 _, six = strain_systems(taigran.load_scene("strain"))
@@ -109,7 +109,7 @@ for B in batches:
     specs = [six[b % len(six)] for b in range(B)]
     variants = {"registers": lambda: Simulation(specs, dt=1e-2)}
     for per in pers:
-        variants[f"threads/{per}"] = lambda per=per: ThreadSimulation(specs, dt=1e-2, steps_per_launch=per)
+        variants[f"threads/{per}"] = lambda per=per: ThreadsEngine(specs, dt=1e-2, steps_per_launch=per)
     sims, first = {}, {}
     for name, make in variants.items():
         t0 = time.perf_counter()

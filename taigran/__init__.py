@@ -8,7 +8,17 @@ __version__ = "0.1.0"
 from . import backend  # noqa: E402  (sets Taichi's environment before anything imports it)
 from .analysis import ModulusFit, fit_modulus  # noqa: E402
 from .config import Scene, load_scene, scene_names  # noqa: E402
-from .engine import Fire, LargeSimulation, SettleCriteria, Simulation, SystemSpec, make_engine  # noqa: E402  # noqa: E402
+from .engine import (  # noqa: E402
+    BatchedEngine,
+    Fire,
+    GrainsEngine,
+    LargeSimulation,
+    SettleCriteria,
+    Simulation,
+    SystemSpec,
+    ThreadsEngine,
+    make_engine,
+)
 from .errors import InputError, SimulationDiverged, TaigranError  # noqa: E402
 from .lattice import Lattice, concentration, enumerate_configs, format_config, parse_config  # noqa: E402
 from .model import Model, collision_analytic  # noqa: E402
@@ -26,7 +36,10 @@ __all__ = [
     "Attached",
     "Fire",
     "LargeFire",
+    "GrainsEngine",
     "LargeSimulation",
+    "BatchedEngine",
+    "ThreadsEngine",
     "InputError",
     "Lattice",
     "Model",

@@ -1,7 +1,7 @@
 """The driver: MD engines and FIRE minimisers alike, in chunks, with observers between chunks.
 
 A *stepper* is anything with the stepping interface of an MD engine
-(:class:`taigran.engine.Simulation`, :class:`taigran.engine.LargeSimulation`) or of a
+(:class:`taigran.engine.Simulation`, :class:`taigran.engine.GrainsEngine`) or of a
 FIRE minimiser (:class:`taigran.engine.FireStepping`): ``B``, ``set_step_cap(n)``,
 ``advance(n, settle, raise_on_diverge)``, ``running``, ``steps`` (MD steps or FIRE
 iterations, per system) and ``checkpoint()``. A FIRE minimiser also has ``sim``, the

@@ -17,7 +17,7 @@ BLOCK = {"assembly.columns": 16, "assembly.rows": 14, "protocol.strains": [-3e-4
 def test_block_scene_runs_on_the_large_engine_and_states_the_truncation(tmp_path):
     rec = taigran.run_scene("block", BLOCK, out=tmp_path)
     r = rec.result
-    assert r.engine == "LargeSimulation" and r.n_grains == Lattice(16, 14).n >= 200
+    assert r.engine == "GrainsEngine" and r.n_grains == Lattice(16, 14).n >= 200
     assert all(r.settled) and r.Y1 is not None and r.Y1 > 0
     np.testing.assert_allclose(r.F_left, -np.array(r.F_right), atol=1e-5)
     data = json.loads((tmp_path / "results.json").read_text())

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from taigran.engine import LargeSimulation, SystemSpec
+from taigran.engine import GrainsEngine, SystemSpec
 from taigran.engine.cells import MARGIN, NeighbourList, grid_shape
 from taigran.model import A, E, I, Model
 
@@ -91,7 +91,7 @@ def engine(request):
     rng = np.random.default_rng(7)
     types = rng.choice([A, E, I], size=N).astype(np.int32)
     spec = SystemSpec(jammed(rng), types, MODEL, velocities=rng.normal(0, 0.1, (N, 2)))
-    sim = LargeSimulation([spec], scheme="verlet", cutoff=CUTOFF, skin=request.param, energy_guard=None)
+    sim = GrainsEngine([spec], scheme="verlet", cutoff=CUTOFF, skin=request.param, energy_guard=None)
     return sim, types
 
 
@@ -301,12 +301,12 @@ def test_half_sweep_steps_the_gathers_bits_whatever_the_ranges_and_the_order(sch
 
     # One engine after the other: the second reuses the first's fields (and the kernels that do not depend on the
     # pair loop) from the pool.
-    ref = LargeSimulation(specs, pair_loop="gather", **kw)
+    ref = GrainsEngine(specs, pair_loop="gather", **kw)
     want = run(ref)
     assert want["rebuilds"] >= 1
     np.testing.assert_array_equal(ref.forces(), ref.forces_all_pairs())
     del ref
-    sim = LargeSimulation(specs, pair_loop="half", ranges=ranges, **kw)
+    sim = GrainsEngine(specs, pair_loop="half", ranges=ranges, **kw)
     assert sim.pair_loop == "half" and sim.nl.ranges == ranges
     got = run(sim)
     for key, value in want.items():
@@ -316,8 +316,8 @@ def test_half_sweep_steps_the_gathers_bits_whatever_the_ranges_and_the_order(sch
 def test_half_sweep_options_are_validated():
     spec = SystemSpec(np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([A, A]), MODEL)
     with pytest.raises(ValueError, match="pair_loop"):
-        LargeSimulation([spec], cutoff=CUTOFF, pair_loop="pairs")
+        GrainsEngine([spec], cutoff=CUTOFF, pair_loop="pairs")
     with pytest.raises(ValueError, match="ranges"):
-        LargeSimulation([spec], cutoff=CUTOFF, ranges=0)
+        GrainsEngine([spec], cutoff=CUTOFF, ranges=0)
     # at most one range a grain: the list the engine builds with its ranges (the half sweep test above) clamps them
     assert NeighbourList(1, 2, CUTOFF, 0.3, ranges=7).ranges == 2

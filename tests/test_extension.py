@@ -57,7 +57,7 @@ SCRIPT = textwrap.dedent(
         "batched": lambda: taigran.Simulation(specs, dt=1e-2, registers=False),
         "registers": lambda: taigran.Simulation(specs, dt=1e-2, kernel="registers"),
         "lanes": lambda: taigran.Simulation(specs, dt=1e-2, kernel="lanes"),
-        "grains": lambda: taigran.LargeSimulation(specs, dt=1e-2),
+        "grains": lambda: taigran.GrainsEngine(specs, dt=1e-2),
         "pairs": lambda: taigran.Simulation(specs, dt=1e-2, kernel="pairs"),
     }
     # the energy checks run too (every 100 steps; no rise stops a system): the term's energy in every kernel

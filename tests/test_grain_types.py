@@ -55,7 +55,7 @@ CHILD = textwrap.dedent(
         "registers": lambda: taigran.Simulation(specs, dt=1e-2, kernel="registers"),
         "lanes": lambda: taigran.Simulation(specs, dt=1e-2, kernel="lanes"),
         "pairs": lambda: taigran.Simulation(specs, dt=1e-2, kernel="pairs"),
-        "grains": lambda: taigran.LargeSimulation(specs, dt=1e-2),
+        "grains": lambda: taigran.GrainsEngine(specs, dt=1e-2),
     }
     out = {"x0": [s.positions.tolist() for s in specs], "k_table": model(1.0).k_table().tolist()}
     for name, make in makers.items():

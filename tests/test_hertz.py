@@ -13,9 +13,9 @@ from small_systems import apart, record
 from small_systems import cluster as _cluster
 
 import taigran
-from taigran.engine import Fire, LargeSimulation, SettleCriteria, Simulation
+from taigran.engine import Fire, GrainsEngine, SettleCriteria, Simulation
 from taigran.engine.systems import SYS
-from taigran.engine.threads import ThreadSimulation
+from taigran.engine.threads import ThreadsEngine
 from taigran.errors import InputError
 from taigran.model import Model
 from taigran.physics.contact.normal import HERTZ_CONTACT_FACTOR
@@ -82,8 +82,8 @@ def _maker(name, specs, **kw):
             "registers": lambda: Simulation(specs, kernel="registers", **kw),
             "lanes": lambda: Simulation(specs, kernel="lanes", **kw),
             "pairs": lambda: Simulation(specs, kernel="pairs", **kw),
-            "threads": lambda: ThreadSimulation(specs, **kw),
-            "grains": lambda: LargeSimulation(specs, unroll=2, **kw),
+            "threads": lambda: ThreadsEngine(specs, **kw),
+            "grains": lambda: GrainsEngine(specs, unroll=2, **kw),
         }[name]()
 
     return make

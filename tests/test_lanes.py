@@ -28,7 +28,6 @@ from taigran.engine import (
 from taigran.engine.plan import register_kernel
 from taigran.engine.systems import SYS
 from taigran.errors import InputError
-from taigran.protocols.settle import layout_of
 
 WIDE, NARROW_B = 13, 6  # the two batch sizes (see the module docstring)
 
@@ -166,10 +165,10 @@ def test_a_batch_gets_the_kernel_measured_fastest_for_its_size(monkeypatch):
     # the batches of the tests above (a batch of 6 is below lanes.NARROW systems a thread with 2 threads or more)
     few, many = (NARROW_B, WIDE) if t == 2 else (1, lanes.NARROW * t)
     one, many = apart(
-        [lambda: Simulation(_strips(few), dt=1e-3), lambda: Simulation(_strips(many), dt=1e-3)], layout_of
+        [lambda: Simulation(_strips(few), dt=1e-3), lambda: Simulation(_strips(many), dt=1e-3)], lambda s: s.plan.label
     )
     assert (one, many) == ("registers/pairs", "registers/lanes")
-    (fields,) = apart([lambda: Simulation(_strips(few), dt=1e-3, registers=False)], lambda s: (layout_of(s), s.kernel))
+    (fields,) = apart([lambda: Simulation(_strips(few), dt=1e-3, registers=False)], lambda s: (s.plan.label, s.kernel))
     assert fields == ("batched", "")
     with pytest.raises(InputError, match="kernel"):
         Simulation(_strips(1), dt=1e-3, registers=False, kernel="lanes")

@@ -1,6 +1,6 @@
 """The large-N engine against the small one, and on its own: trajectories, settling, divergence, FIRE.
 
-With every pair inside the cutoff LargeSimulation does Simulation's arithmetic in the same
+With every pair inside the cutoff GrainsEngine does Simulation's arithmetic in the same
 order, so the two engines step the same numbers (asserted to 1e-10 and, as designed, bit for
 bit). A hexagonal block of ~10^3 grains, strained and settled, has F_left = -F_right.
 """
@@ -25,8 +25,8 @@ from taigran.engine import (
     RIGHT_END,
     RUNNING,
     Fire,
+    GrainsEngine,
     LargeFire,
-    LargeSimulation,
     SettleCriteria,
     Simulation,
     SystemSpec,
@@ -107,7 +107,7 @@ def _check_trajectories(specs, small, large):
 def test_verlet_trajectories_match_small_engine_with_every_pair_inside_the_cutoff():
     specs = _strips36()
     small = Simulation(specs, scheme="verlet")
-    _check_trajectories(specs, small, LargeSimulation(specs, scheme="verlet", cutoff=CUTOFFS, unroll=UNROLL))
+    _check_trajectories(specs, small, GrainsEngine(specs, scheme="verlet", cutoff=CUTOFFS, unroll=UNROLL))
 
 
 # ---------------------------------------------- rebuilds, skins, unroll, checkpoints
@@ -125,7 +125,7 @@ def test_rebuild_schedule_does_not_change_the_trajectory():
     # the wider skin first: its longer list's arrays, pooled, then hold the other's
     out = []
     for skin, unroll in ((1.0, UNROLL), (0.1, 1)):
-        sim = LargeSimulation(specs, cutoff=3.0, skin=skin, unroll=unroll)
+        sim = GrainsEngine(specs, cutoff=3.0, skin=skin, unroll=unroll)
         if skin == 0.1:  # stopped at 500 steps and checkpointed, on to 1500, then back to 500 and on again
             sim.advance(500)
             saved = sim.checkpoint()
@@ -153,7 +153,7 @@ def engines():
     # at rest, on the compressed branch: they settle and FIRE finds their minima; dt = 5e-3 (1e-3 is the default) for
     # fewer steps to settle
     specs = [strip_like(lat, block_types(lat, 0.3, rng), s) for s in (-5e-4, -4e-4)]
-    small, large = Simulation(specs, dt=5e-3), LargeSimulation(specs, dt=5e-3, cutoff=CUTOFFS, unroll=UNROLL)
+    small, large = Simulation(specs, dt=5e-3), GrainsEngine(specs, dt=5e-3, cutoff=CUTOFFS, unroll=UNROLL)
     return specs, small, large, small.checkpoint(), large.checkpoint()
 
 
@@ -204,7 +204,7 @@ def block():
     lat = Lattice(40, 26)  # 1020 grains
     types = block_types(lat, 0.2, rng)
     specs = [strip_like(lat, types, s) for s in (-3e-4, -1e-4)]
-    sim = LargeSimulation(specs, cutoff=2.5)
+    sim = GrainsEngine(specs, cutoff=2.5)
     fire = LargeFire(sim, dt_start=1e-2, dt_max=contact_time(Model()) / 10)
     fire.run(max_iter=20_000, force_tol=1e-9)
     return lat, sim, fire
@@ -272,7 +272,7 @@ def test_divergence_in_a_batch_leaves_the_half_sweep_on_the_gathers_bits():
     dts = [1e-3, 1e-3, 0.5, 1e-3]
     out = []
     for loop in ("gather", "half"):  # the half sweep with the choices of the test below
-        sim = LargeSimulation(specs, dt=dts, cutoff=2.5, dt_check="off", pair_loop=loop, ranges=2, unroll=UNROLL)
+        sim = GrainsEngine(specs, dt=dts, cutoff=2.5, dt_check="off", pair_loop=loop, ranges=2, unroll=UNROLL)
         sim.advance(401, raise_on_diverge=False)  # 401: the last launch is one step (odd: the second buffer)
         out.append((sim.st.status.to_numpy(), sim.st.steps.to_numpy(), sim.derivatives()))
         del sim  # its fields go back to the pool for the next engine of this shape
@@ -303,7 +303,7 @@ def test_cutoff_cuts_binding_and_divergence_is_per_system():
         ),
         _padded(np.array([[0.0, 0.0], [0.4, 0.0]]), [A, A], soft),  # overlap 0.6
     ]
-    sim = LargeSimulation(specs, dt=[1e-3, 1e-3, 0.5, 1e-3], cutoff=[2.5, 2.0, 2.5, 2.5], dt_check="off", unroll=UNROLL)
+    sim = GrainsEngine(specs, dt=[1e-3, 1e-3, 0.5, 1e-3], cutoff=[2.5, 2.0, 2.5, 2.5], dt_check="off", unroll=UNROLL)
     f = sim.forces()
     np.testing.assert_allclose(f[0, :2], [[1e-2 / 2.4**2, 0.0], [-1e-2 / 2.4**2, 0.0]], rtol=1e-14)
     assert np.all(f[0, 2:] == 0) and np.all(f[1] == 0)
@@ -330,13 +330,13 @@ def test_cutoff_and_options_are_validated():
             validate_cutoff(bad)
     spec = SystemSpec(np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([A, A]), Model())
     with pytest.raises(InputError, match="model.cutoff"):
-        LargeSimulation([spec])  # the model has no cutoff and none is given
+        GrainsEngine([spec])  # the model has no cutoff and none is given
     with pytest.raises(InputError, match="one per system"):
-        LargeSimulation([spec], cutoff=[2.5, 2.5])
+        GrainsEngine([spec], cutoff=[2.5, 2.5])
     with pytest.raises(InputError, match="skin"):
-        LargeSimulation([spec], cutoff=2.5, skin=-0.1)
+        GrainsEngine([spec], cutoff=2.5, skin=-0.1)
     with pytest.raises(InputError, match="unroll"):
-        LargeSimulation([spec], cutoff=2.5, unroll=0)
+        GrainsEngine([spec], cutoff=2.5, unroll=0)
     assert use_large(LARGE_N_THRESHOLD, 2.5) and not use_large(LARGE_N_THRESHOLD - 1, 2.5)
     assert not use_large(10**6, None)
 
@@ -359,14 +359,14 @@ def test_same_bits_on_one_and_two_threads(tmp_path):
     script = (
         "import sys, hashlib, numpy as np, taigran\n"
         "taigran.backend.init(threads=int(sys.argv[1]))\n"
-        "from taigran.engine import LargeSimulation\n"
+        "from taigran.engine import GrainsEngine\n"
         "from taigran.engine import SystemSpec\n"
         "from taigran.lattice import Lattice\n"
         "from taigran.model import Model\n"
         "lat = Lattice(24, 16)\n"
         "rng = np.random.default_rng(2)\n"
         "x = lat.positions * 0.999 + rng.normal(0, 2e-3, (lat.n, 2))\n"
-        "sim = LargeSimulation([SystemSpec(x, np.zeros(lat.n, np.int32), Model())], cutoff=2.5, unroll=2)\n"
+        "sim = GrainsEngine([SystemSpec(x, np.zeros(lat.n, np.int32), Model())], cutoff=2.5, unroll=2)\n"
         "sim.advance(300)\n"
         "d = sim.diagnostics()\n"
         "h = hashlib.sha256(sim.derivatives().tobytes() + d.potential.tobytes() + d.kinetic.tobytes())\n"

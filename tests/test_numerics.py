@@ -196,7 +196,7 @@ def _clamped_overlap(engine):
 ENGINES = {
     "registers": lambda s, **kw: Simulation(s, registers=True, **kw),
     "fields": lambda s, **kw: Simulation(s, registers=False, **kw),
-    "grains": lambda s, **kw: taigran.LargeSimulation(s, **kw),
+    "grains": lambda s, **kw: taigran.GrainsEngine(s, **kw),
 }
 
 

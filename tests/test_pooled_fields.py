@@ -7,7 +7,7 @@ import gc
 import numpy as np
 from test_large import block_types, strip_like
 
-from taigran.engine import Fire, LargeSimulation
+from taigran.engine import Fire, GrainsEngine
 from taigran.lattice import Lattice
 from taigran.model import Model, contact_time
 
@@ -21,7 +21,7 @@ def _specs(strain, seed):
 
 def _run(specs, cutoff=2.5):
     """MD steps (the half sweep, list rebuilds), then FIRE on the grains layout: every pooled field in use."""
-    sim = LargeSimulation(specs, dt=2e-3, cutoff=cutoff, skin=0.02, unroll=2)
+    sim = GrainsEngine(specs, dt=2e-3, cutoff=cutoff, skin=0.02, unroll=2)
     sim.advance(400)
     Fire(sim, dt_start=1e-2, dt_max=contact_time(Model()) / 10).run(max_iter=300, force_tol=1e-12)
     d = sim.diagnostics()

@@ -24,7 +24,7 @@ from taigran.engine import (
 )
 from taigran.engine.systems import SYS
 from taigran.engine.threads import MAX_GRAINS as THREADS_MAX
-from taigran.engine.threads import STEPS_PER_LAUNCH, ThreadSimulation
+from taigran.engine.threads import STEPS_PER_LAUNCH, ThreadsEngine
 from taigran.errors import InputError
 from taigran.model import Model
 
@@ -33,7 +33,7 @@ N = 15  # every batch here: 3 systems of 15 grains, one State for all the engine
 
 def _pair(specs, run, **kw):
     """The fields loop's and the threads layout's record (small_systems.record) after ``run(engine)``."""
-    makers = [lambda: Simulation(specs, registers=False, **kw), lambda: ThreadSimulation(specs, **kw)]
+    makers = [lambda: Simulation(specs, registers=False, **kw), lambda: ThreadsEngine(specs, **kw)]
     return apart(makers, lambda s: (run(s), record(s) | {"forces": s.forces()})[1])
 
 
@@ -69,13 +69,13 @@ def test_the_steps_per_launch_do_not_change_the_bits():
     # one step a launch against the default (STEPS_PER_LAUNCH), 401 steps: its last launch part-empty
     specs = [_cluster(N, seed, Model()) for seed in (4, 5, 6)]
     a, b = apart(
-        [lambda k=k: ThreadSimulation(specs, dt=2e-3, steps_per_launch=k) for k in (1, STEPS_PER_LAUNCH)],
+        [lambda k=k: ThreadsEngine(specs, dt=2e-3, steps_per_launch=k) for k in (1, STEPS_PER_LAUNCH)],
         lambda s: (s.advance(401), s.steps_per_launch, s.derivatives())[1:],
     )
     assert (a[0], b[0]) == (1, STEPS_PER_LAUNCH) and 401 % STEPS_PER_LAUNCH
     np.testing.assert_array_equal(a[1], b[1])
     with pytest.raises(InputError):
-        ThreadSimulation(specs, steps_per_launch=0)
+        ThreadsEngine(specs, steps_per_launch=0)
 
 
 def test_settling_and_the_step_cap_come_at_the_fields_loops_steps():
@@ -121,7 +121,7 @@ def test_a_restored_checkpoint_continues_bit_identically():
         b.advance(300)
         return b.derivatives()
 
-    end, again = apart([lambda: ThreadSimulation(specs, dt=2e-3)] * 2, lambda s: first(s) if not saved else restored(s))
+    end, again = apart([lambda: ThreadsEngine(specs, dt=2e-3)] * 2, lambda s: first(s) if not saved else restored(s))
     assert not np.array_equal(saved["r"], end)  # the continuation moved the grains
     np.testing.assert_array_equal(end, again)
 
@@ -139,7 +139,7 @@ def test_make_engine_gives_small_systems_the_threads_layout_on_a_gpu_arch_only(m
 def test_systems_beyond_the_threads_layouts_size_keep_the_fields_loop(monkeypatch):
     big = [_cluster(THREADS_MAX + 1, 2, Model())]
     with pytest.raises(InputError):
-        ThreadSimulation(big)
+        ThreadsEngine(big)
     monkeypatch.setattr(backend, "actual_arch", lambda: "cuda")
     # make_engine hands them to Simulation, which runs systems of more than registers.MAX_GRAINS grains in the
     # fields loop (tests/test_small.py); not built here: a 1 x 256 shape's kernels of its own, seconds to compile

@@ -87,14 +87,14 @@ def _layouts(arch, precision, out):
     holds the CPU's layouts to each other); their derivatives to layouts.npy."""
     import taigran
     from taigran.engine import Simulation
-    from taigran.engine.threads import ThreadSimulation
+    from taigran.engine.threads import ThreadsEngine
     from taigran.protocols import strain_systems
 
     _, specs = strain_systems(taigran.load_scene("strain", [LATTICE]))
     if arch == "cpu":
         sims = [Simulation(specs, dt=1e-2)]
     else:
-        sims = [ThreadSimulation(specs, dt=1e-2), Simulation(specs, dt=1e-2, registers=False)]
+        sims = [ThreadsEngine(specs, dt=1e-2), Simulation(specs, dt=1e-2, registers=False)]
         sims.append(Simulation(specs, dt=1e-2))
     for s in sims:
         s.advance(STEPS)
@@ -261,7 +261,7 @@ def test_the_strain_scene_by_md_on_vulkan_settles_as_on_the_cpu(runs):
     lavapipe than main's register loop, 9.1-13.1 s against 29.1-35.2 s warm, 2026-12-17:
     benchmarks/vulkan_layouts.py.)"""
     gpu, cpu = _case(runs, "vulkan-f64", "md"), _case(runs, "cpu-f64", "md")
-    assert (gpu["engine"], cpu["engine"]) == ("ThreadSimulation", "Simulation")
+    assert (gpu["engine"], cpu["engine"]) == ("ThreadsEngine", "Simulation")
     assert gpu["settle_steps"] == cpu["settle_steps"]
     np.testing.assert_allclose(gpu["F"], cpu["F"], rtol=1e-10, atol=0)
 
@@ -272,7 +272,7 @@ def test_the_strain_scene_in_f32_on_vulkan_settles_to_the_cpus_f_within_its_roun
     8,000-73,800) and F differs by at most 1.5e-4 of itself (measured 2026-12-17; asserted 5e-4), Y1 by
     3.8e-5 (asserted 2e-4): the size of f32's own settle error (the raised tolerances, 1e-5 / 1e-9)."""
     gpu, cpu = _case(runs, "vulkan-f32", "strain"), _case(runs, "cpu-f32", "strain")
-    assert gpu["engine"] == "ThreadSimulation" and all(gpu["settled"]) and all(cpu["settled"])
+    assert gpu["engine"] == "ThreadsEngine" and all(gpu["settled"]) and all(cpu["settled"])
     assert gpu["settle_tolerances"] == cpu["settle_tolerances"]
     np.testing.assert_allclose(gpu["F"], cpu["F"], rtol=5e-4, atol=0)
     assert gpu["fits"][0]["Y1"] == pytest.approx(cpu["fits"][0]["Y1"], rel=2e-4)

@@ -25,7 +25,7 @@ pytestmark = pytest.mark.skipif(
 # (2026-12-23). The rest stay CPU-only: the verlet twins; the oracle's strips, batch and collision
 # (tests/test_vulkan.py holds the held-end strips' layouts and the collision to the CPU's numbers on
 # Vulkan); energy drift (an integrator property, not the backend's); the half sweep (a CPU pair loop:
-# LargeSimulation gathers on Vulkan).
+# GrainsEngine gathers on Vulkan).
 VULKAN_SUITE = (
     "tests/test_reference.py::test_dense_cluster[gear5]",
     "tests/test_physics.py::test_newtons_third_law_net_force_zero",

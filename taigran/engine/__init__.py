@@ -3,16 +3,16 @@
 - ``batched.Simulation``: systems in parallel, grains serial in each, over fields;
   with ``registers`` (automatic up to 20 grains) the whole system stays in registers, stepped by
   one of three kernels with the same bits (``registers``, ``pairs``, ``lanes``: ``plan.register_kernel``);
-- ``grains.LargeSimulation``: the grains in parallel over a cell-built neighbour list;
-- ``threads.ThreadSimulation``: on a GPU arch, one thread per (system, grain) in each step phase;
+- ``grains.GrainsEngine``: the grains in parallel over a cell-built neighbour list;
+- ``threads.ThreadsEngine``: on a GPU arch, one thread per (system, grain) in each step phase;
 - ``fire.Fire``: FIRE minimisation of any of them, with serial or block reductions;
 - ``select.make_engine``: the choice a scene's size, cutoff and arch imply.
 """
 
 from .base import Engine
-from .batched import Simulation
+from .batched import BatchedEngine, Simulation
 from .fire import Fire, FireStepping, LargeFire
-from .grains import LargeSimulation
+from .grains import GrainsEngine, LargeSimulation
 from .plan import LARGE_N_THRESHOLD, Plan, plan, use_large
 from .select import make_engine
 from .systems import (
@@ -37,6 +37,7 @@ from .systems import (
     SystemSpec,
     pack_systems,
 )
+from .threads import ThreadsEngine
 
 __all__ = [
     "CAPPED",
@@ -60,7 +61,10 @@ __all__ = [
     "Fire",
     "FireStepping",
     "LargeFire",
+    "GrainsEngine",
     "LargeSimulation",
+    "BatchedEngine",
+    "ThreadsEngine",
     "Plan",
     "plan",
     "SettleCriteria",

@@ -1,7 +1,7 @@
 """What every engine layout shares: validation, the dt check, loading, start-up, the energy checks'
 references, checkpoint/restore, the step cap, divergence reports, accessors and snapshots for observers.
 
-A layout (``batched.Simulation``, ``grains.LargeSimulation``) adds its kernels: ``_compute_forces``
+A layout (``batched.Simulation``, ``grains.GrainsEngine``) adds its kernels: ``_compute_forces``
 (forces at the current state into ``st.force``), ``_step`` (advance up to n steps), ``_diagnose``
 (per-system partial sums) and ``_candidate_pairs`` (pairs that may interact, for snapshots).
 """

@@ -26,7 +26,7 @@ from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
 
 @ti.data_oriented
-class Simulation(Engine):
+class BatchedEngine(Engine):
     """B systems of N grains, one integrator, one time step per system, the systems in parallel."""
 
     def __init__(
@@ -209,3 +209,6 @@ def _stride(n_systems: int) -> int:
     outer loop, so a batch of fewer systems would run on one thread. Spreading the
     systems over a longer, mostly idle range gives every thread its share."""
     return max(1, -(-512 * backend.cpu_threads() // n_systems))
+
+
+Simulation = BatchedEngine  # the public front door's name for the batched layout (taigran.Simulation)

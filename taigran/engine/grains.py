@@ -2,7 +2,7 @@
 
 The batched layout runs each system's grains serially inside one thread and sums all pairs:
 right for the paper's 15-grain strip and for batches of many small systems, quadratic in N.
-``LargeSimulation`` has the same interface (:class:`taigran.engine.base.Engine`):
+``GrainsEngine`` has the same interface (:class:`taigran.engine.base.Engine`):
 
 - the binding is cut at ``cutoff`` (in units of D, at least the contact distance, so contact is
   always inside it); the pairs within ``cutoff + skin`` come from a ``cells.NeighbourList``,
@@ -92,7 +92,7 @@ class GrainFields:
 
 
 @ti.data_oriented
-class LargeSimulation(Engine):
+class GrainsEngine(Engine):
     """B systems of N grains (B = 1 is the usual case), the grains in parallel, the binding cut.
 
     ``cutoff`` (units of D, one per system or one for all) defaults to each model's ``cutoff``
@@ -601,3 +601,6 @@ def _first_max(values: np.ndarray, index: np.ndarray) -> tuple[float, int]:
         if v > worst:
             worst, worst_i = v, int(i)
     return worst, worst_i
+
+
+LargeSimulation = GrainsEngine  # the layout's older name, kept for existing callers

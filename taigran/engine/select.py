@@ -6,11 +6,11 @@ from collections.abc import Sequence
 
 from ..errors import InputError
 from .base import Engine
-from .batched import Simulation
-from .grains import LargeSimulation
+from .batched import BatchedEngine
+from .grains import GrainsEngine
 from .plan import plan
 from .systems import SystemSpec
-from .threads import ThreadSimulation
+from .threads import ThreadsEngine
 
 
 def make_engine(
@@ -24,7 +24,7 @@ def make_engine(
 ) -> Engine:
     """Systems in parallel (registers up to 20 grains, fields above) or, with a cutoff and many
     grains, grains in parallel over the cell list. On a GPU (``plan.DEVICE_ARCHES``) systems of up to
-    ``plan.THREADS_MAX_GRAINS`` grains run with their grains in parallel too (``ThreadSimulation``; the
+    ``plan.THREADS_MAX_GRAINS`` grains run with their grains in parallel too (``ThreadsEngine``; the
     event-aware step stays in registers).
     ``energy_guard=None`` turns the total-energy guard off, for runs where something does work on the
     systems (an end moved at a set speed)."""
@@ -32,7 +32,7 @@ def make_engine(
     if layout == "grains":
         if events:
             raise InputError("integrator.events", True, f"false for {specs[0].n} grains (small systems only)")
-        return LargeSimulation(specs, dt=dt, scheme=scheme, dt_check=dt_check, energy_guard=energy_guard)
+        return GrainsEngine(specs, dt=dt, scheme=scheme, dt_check=dt_check, energy_guard=energy_guard)
     if layout == "threads":
-        return ThreadSimulation(specs, dt=dt, scheme=scheme, dt_check=dt_check, energy_guard=energy_guard)
-    return Simulation(specs, dt=dt, scheme=scheme, dt_check=dt_check, events=events, energy_guard=energy_guard)
+        return ThreadsEngine(specs, dt=dt, scheme=scheme, dt_check=dt_check, energy_guard=energy_guard)
+    return BatchedEngine(specs, dt=dt, scheme=scheme, dt_check=dt_check, events=events, energy_guard=energy_guard)

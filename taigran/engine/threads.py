@@ -22,7 +22,7 @@ import taichi as ti
 from ..errors import InputError
 from ..integrators import SCHEMES
 from ..physics.sums import gather_all
-from .batched import LAVAPIPE_LOOP_BUDGET, Simulation
+from .batched import LAVAPIPE_LOOP_BUDGET, BatchedEngine
 from .checks import after_step, check_fields, next_step, not_finite
 from .plan import THREADS_MAX_GRAINS
 from .state import load_derivatives, pooled, store_derivatives
@@ -54,7 +54,7 @@ class ThreadFields:
 
 
 @ti.data_oriented
-class ThreadSimulation(Simulation):
+class ThreadsEngine(BatchedEngine):
     """B systems of N grains, one thread per (system, grain) in each phase of a step."""
 
     def __init__(
@@ -152,3 +152,6 @@ def _finish_step(st: ti.template(), tf: ti.template(), b, n_steps, check_every, 
         status = check_fields(st, b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise, law)
     st.status[b] = status
     st.steps[b] = steps
+
+
+ThreadSimulation = ThreadsEngine  # the layout's older name, kept for existing callers

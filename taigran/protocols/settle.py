@@ -126,12 +126,6 @@ def random_config(scene: Scene) -> str:
     return format_config(types, lattice)
 
 
-def layout_of(sim) -> str:
-    """Which loop ran: ``registers/lanes`` (layout/kernel), ``batched``, ``grains``, ``threads`` (the engine's
-    ``plan``)."""
-    return sim.plan.label
-
-
 def make_engine(scene: Scene, specs: list[SystemSpec], dt: float | None = None, energy_guard: float | None = 0.05):
     """The engine layout the scene's size and cutoff call for (:func:`taigran.engine.make_engine`)."""
     i = scene.integrator
@@ -214,7 +208,7 @@ class Measured:
     kinetic: np.ndarray
     status: list[str]
     error: Exception | None = None  # the first divergence, raised once the results are written
-    engine: str = "Simulation"
+    engine: str = "BatchedEngine"
     layout: str = ""  # the engine's loop layout, and for the register layout its step kernel
     steps: int = 0  # steps taken by the furthest system
     grain_steps_per_s: float = 0.0  # over the stepping alone, all systems together
@@ -269,7 +263,7 @@ def settle_and_measure(
         run_s = time.perf_counter() - t0
         steps = sim.steps
         m.engine = type(sim).__name__
-        m.layout = layout_of(sim)
+        m.layout = sim.plan.label
         m.steps = int(steps.max())
         m.grain_steps_per_s = float(steps.sum() * sim.N / run_s) if run_s > 0 else 0.0
         m.bytes_per_grain = getattr(sim, "bytes_per_grain", None)

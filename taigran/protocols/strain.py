@@ -335,7 +335,7 @@ class StrainResult:
     n_grains: int = 0
     steps: int = 0
     engine: str = ""
-    layout: str = ""  # settle.layout_of: the loop layout and kernel that ran
+    layout: str = ""  # the engine's plan.label: the loop layout and kernel that ran
     grain_steps_per_s: float = 0.0
     bytes_per_grain: float | None = None
     truncation: dict | None = None  # what a binding cutoff leaves out (None: every pair binds)
