@@ -141,9 +141,9 @@ def test_systems_beyond_the_threads_layouts_size_keep_the_fields_loop(monkeypatc
     with pytest.raises(InputError):
         ThreadsEngine(big)
     monkeypatch.setattr(backend, "actual_arch", lambda: "cuda")
-    # make_engine hands them to Simulation, which runs systems of more than registers.MAX_GRAINS grains in the
+    # make_engine hands them to BatchedEngine, which runs systems of more than registers.MAX_GRAINS grains in the
     # fields loop (tests/test_small.py); not built here: a 1 x 256 shape's kernels of its own, seconds to compile
     built = []
-    monkeypatch.setattr(select, "Simulation", lambda specs, **kw: built.append((len(specs), specs[0].n)) or "fields")
+    monkeypatch.setattr(select, "BatchedEngine", lambda specs, **kw: built.append((len(specs), specs[0].n)) or "fields")
     assert make_engine(big, dt=1e-3) == "fields"
     assert built == [(1, THREADS_MAX + 1)]

@@ -261,7 +261,7 @@ def test_the_strain_scene_by_md_on_vulkan_settles_as_on_the_cpu(runs):
     lavapipe than main's register loop, 9.1-13.1 s against 29.1-35.2 s warm, 2026-12-17:
     benchmarks/vulkan_layouts.py.)"""
     gpu, cpu = _case(runs, "vulkan-f64", "md"), _case(runs, "cpu-f64", "md")
-    assert (gpu["engine"], cpu["engine"]) == ("ThreadsEngine", "Simulation")
+    assert (gpu["engine"], cpu["engine"]) == ("ThreadsEngine", "BatchedEngine")
     assert gpu["settle_steps"] == cpu["settle_steps"]
     np.testing.assert_allclose(gpu["F"], cpu["F"], rtol=1e-10, atol=0)
 
