@@ -16,6 +16,7 @@ held, strain -1e-4, binding cut at 2.5 D):
 * ``strip gear5 registers`` / ``strip verlet registers``: one strip, ``Simulation`` defaults
   (the register loop for <= 20 grains);
 * ``strip gear5 fields`` / ``strip verlet fields``: the same with ``registers=False``;
+* ``strip verlet events``: the same with ``events=True``, which only the ``registers`` kernel steps;
 * ``batch256 gear5``: 256 strips in one Simulation;
 * ``batch256 gear5 lanes``: the same with ``kernel="lanes"`` (8 systems a thread in SIMD lanes) where
   the revision has that kernel, its default layout where it does not (``Simulation`` without a
@@ -77,6 +78,7 @@ WORKLOADS = {
     "strip verlet registers": ("step", False),
     "strip gear5 fields": ("step", False),
     "strip verlet fields": ("step", False),
+    "strip verlet events": ("step", False),
     "batch256 gear5": ("step", False),
     "batch256 gear5 lanes": ("step", False),
     "large 1k gear5": ("step", False),
@@ -138,6 +140,10 @@ def build(name: str):
 
     KERNEL_USED[name] = "default"
 
+    if name == "strip verlet events":
+        sim = taigran.Simulation([_strip()], dt=1e-3, scheme="verlet", events=True)
+        KERNEL_USED[name] = getattr(sim, "kernel", "") or "default"
+        return _md(sim)
     if name.startswith("strip"):
         _, scheme, loop = name.split()
         sim = taigran.Simulation([_strip()], dt=1e-3, scheme=scheme, registers=None if loop == "registers" else False)

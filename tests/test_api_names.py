@@ -2,7 +2,7 @@
 
 import taigran
 from taigran.engine import select
-from taigran.engine.threads import ThreadSimulation, ThreadsEngine
+from taigran.engine.threads import ThreadsEngine, ThreadSimulation
 
 
 def test_each_layout_has_its_engine_class_and_the_old_names_still_work():

@@ -48,7 +48,7 @@ from ..integrators import SCHEMES
 from ..model import N_TYPES
 from ..physics.pair import EXTRA_TERMS, binding_force, binds, contact_distance, engaged_contact_force, touching
 from .checks import after_step, check_locals, next_step, not_finite
-from .registers import _load
+from .registers import load_system, store_system
 
 LANES = 4  # float64 lanes of a 256-bit vector: the width LLVM packs to on this CPU backend
 PAD = LANES - 1  # dummy lanes after the last grain: a row's last chunk may reach N - 1 + PAD
@@ -181,41 +181,17 @@ def advance(
 ):
     """``registers.advance`` with the pair forces in vector lanes (its arguments; the same bits; no ``events``)."""
     ti.static_assert(not events, "kernel 'pairs' has no event-aware step: use kernel 'registers'")
-    gear = ti.static(SCHEMES[scheme].ORDER > 3)
+    order = ti.static(SCHEMES[scheme].ORDER)
     NP = ti.static(N + PAD)
     for t in range(n_active * stride):
         if t % stride != 0:
             continue
         b = active[t // stride]
-        dt = st.dt[b]
-        inv_dt = 1.0 / dt
-        half_dt2 = 0.5 * dt * dt
-        k_r, k_v, rc, c0 = st.k_r[b], st.k_v[b], st.rc[b], st.c0[b]
-        params = st.pair_params[b]
-        status = st.status[b]
-        steps = st.steps[b]
-        cap = st.max_steps[b]
-
-        # ---- load: one vector per derivative and coordinate
-        order = ti.static(SCHEMES[scheme].ORDER)
-        rx0, ry0 = _load(st, b, 0, N, order)
-        rx1, ry1 = _load(st, b, 1, N, order)
-        rx2, ry2 = _load(st, b, 2, N, order)
-        rx3, ry3 = _load(st, b, 3, N, order)
-        rx4, ry4 = _load(st, b, 4, N, order)
-        rx5, ry5 = _load(st, b, 5, N, order)
-        fx, fy = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
-        mass, diam = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
-        freex, freey = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
-        gt = ti.Vector.zero(ti.i32, NP)  # padded (type 0): the lanes read it
-        for i in range(N):
-            fx[i], fy[i] = st.force[b, i].x, st.force[b, i].y
-            mass[i], diam[i] = st.mass[b, i], st.diam[b, i]
-            freex[i], freey[i] = st.free[b, i].x, st.free[b, i].y
-            gt[i] = st.gtype[b, i]
-        kbb = ti.Matrix.zero(float, N_TYPES, N_TYPES)
-        for p, q in ti.static(ti.ndrange(N_TYPES, N_TYPES)):
-            kbb[p, q] = st.kbb[b, p, q]
+        # ---- load: one vector per derivative and coordinate; the types padded (type 0): the lanes read them
+        numbers, r, grains, kbb = load_system(st, b, N, order, NP)
+        dt, inv_dt, half_dt2, k_r, k_v, rc, c0, params, status, steps, cap = numbers
+        rx0, ry0, rx1, ry1, rx2, ry2, rx3, ry3, rx4, ry4, rx5, ry5 = r
+        fx, fy, mass, diam, freex, freey, gt = grains
         h2m = half_dt2 / mass
         NB = ti.static(max(NP, (N + 2 * LANES - 1) // (2 * LANES) * (2 * LANES)))  # the aligned reactions
         fr_x, fr_y = ti.Vector.zero(float, NB), ti.Vector.zero(float, NB)
@@ -266,17 +242,8 @@ def advance(
                                       kbb, rc, k_r, params, inv_dt, overlap_limit, settle, f_tol, ke_tol, guard, rise,
                                       N, law)  # fmt: skip
 
-        for i in range(N):
-            st.r[0, b, i] = ti.Vector([rx0[i], ry0[i]])
-            st.r[1, b, i] = ti.Vector([rx1[i], ry1[i]])
-            st.r[2, b, i] = ti.Vector([rx2[i], ry2[i]])
-            if ti.static(gear):
-                st.r[3, b, i] = ti.Vector([rx3[i], ry3[i]])
-                st.r[4, b, i] = ti.Vector([rx4[i], ry4[i]])
-                st.r[5, b, i] = ti.Vector([rx5[i], ry5[i]])
-            st.force[b, i] = ti.Vector([fx[i], fy[i]])
-        st.status[b] = status
-        st.steps[b] = steps
+        store_system(st, b, (rx0, ry0, rx1, ry1, rx2, ry2, rx3, ry3, rx4, ry4, rx5, ry5), fx, fy, status, steps, N,
+                     order)  # fmt: skip
 
 
 def row_chunks(positions: np.ndarray, diameters: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

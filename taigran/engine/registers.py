@@ -70,6 +70,50 @@ def _load(st: ti.template(), b, n: ti.template(), N: ti.template(), order: ti.te
     return x, y
 
 
+@ti.func
+def load_system(st: ti.template(), b, N: ti.template(), order: ti.template(), NG: ti.template()):
+    """System b as the register kernels hold it: its per-system numbers (dt, 1/dt, dt^2/2, k_r, k_v, rc, c0, the
+    pair parameters, status, steps, the step cap), then local vectors of its derivatives (x and y apart), forces,
+    masses, diameters, free coordinates, types (NG long: past N type 0, for a kernel whose lanes read past the
+    last grain) and its k_ij b_i b_j table."""
+    dt = st.dt[b]
+    numbers = (dt, 1.0 / dt, 0.5 * dt * dt, st.k_r[b], st.k_v[b], st.rc[b], st.c0[b], st.pair_params[b], st.status[b],
+               st.steps[b], st.max_steps[b])  # fmt: skip
+    rx0, ry0 = _load(st, b, 0, N, order)
+    rx1, ry1 = _load(st, b, 1, N, order)
+    rx2, ry2 = _load(st, b, 2, N, order)
+    rx3, ry3 = _load(st, b, 3, N, order)
+    rx4, ry4 = _load(st, b, 4, N, order)
+    rx5, ry5 = _load(st, b, 5, N, order)
+    fx, fy = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+    mass, diam = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+    freex, freey = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+    gt = ti.Vector.zero(ti.i32, NG)
+    for i in range(N):
+        fx[i], fy[i] = st.force[b, i].x, st.force[b, i].y
+        mass[i], diam[i] = st.mass[b, i], st.diam[b, i]
+        freex[i], freey[i] = st.free[b, i].x, st.free[b, i].y
+        gt[i] = st.gtype[b, i]
+    kbb = ti.Matrix.zero(float, N_TYPES, N_TYPES)
+    for p, q in ti.static(ti.ndrange(N_TYPES, N_TYPES)):
+        kbb[p, q] = st.kbb[b, p, q]
+    r = (rx0, ry0, rx1, ry1, rx2, ry2, rx3, ry3, rx4, ry4, rx5, ry5)
+    return numbers, r, (fx, fy, mass, diam, freex, freey, gt), kbb
+
+
+@ti.func
+def store_system(st: ti.template(), b, r: ti.template(), fx: ti.template(), fy: ti.template(), status, steps,
+                 N: ti.template(), order: ti.template()):  # fmt: skip
+    """Write back what ``load_system`` loaded and the steps changed: the derivatives (``r``: x and y of each, as
+    loaded), the forces, status and steps."""
+    for i in range(N):
+        for n in ti.static(range(order)):
+            st.r[n, b, i] = ti.Vector([r[2 * n][i], r[2 * n + 1][i]])
+        st.force[b, i] = ti.Vector([fx[i], fy[i]])
+    st.status[b] = status
+    st.steps[b] = steps
+
+
 @ti.kernel
 def advance(
     st: ti.template(),
@@ -89,40 +133,16 @@ def advance(
     law: ti.template(),
     events: ti.template(),
 ):
-    gear = ti.static(SCHEMES[scheme].ORDER > 3)
+    order = ti.static(SCHEMES[scheme].ORDER)
     for t in range(n_active * stride):
         if t % stride != 0:
             continue
         b = active[t // stride]
-        dt = st.dt[b]
-        inv_dt = 1.0 / dt
-        half_dt2 = 0.5 * dt * dt
-        k_r, k_v, rc, c0 = st.k_r[b], st.k_v[b], st.rc[b], st.c0[b]
-        params = st.pair_params[b]
-        status = st.status[b]
-        steps = st.steps[b]
-        cap = st.max_steps[b]
-
         # ---- load: one vector per derivative and coordinate
-        order = ti.static(SCHEMES[scheme].ORDER)
-        rx0, ry0 = _load(st, b, 0, N, order)
-        rx1, ry1 = _load(st, b, 1, N, order)
-        rx2, ry2 = _load(st, b, 2, N, order)
-        rx3, ry3 = _load(st, b, 3, N, order)
-        rx4, ry4 = _load(st, b, 4, N, order)
-        rx5, ry5 = _load(st, b, 5, N, order)
-        fx, fy = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
-        mass, diam = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
-        freex, freey = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
-        gt = ti.Vector.zero(ti.i32, N)
-        for i in range(N):
-            fx[i], fy[i] = st.force[b, i].x, st.force[b, i].y
-            mass[i], diam[i] = st.mass[b, i], st.diam[b, i]
-            freex[i], freey[i] = st.free[b, i].x, st.free[b, i].y
-            gt[i] = st.gtype[b, i]
-        kbb = ti.Matrix.zero(float, N_TYPES, N_TYPES)
-        for p, q in ti.static(ti.ndrange(N_TYPES, N_TYPES)):
-            kbb[p, q] = st.kbb[b, p, q]
+        numbers, r, grains, kbb = load_system(st, b, N, order, N)
+        dt, inv_dt, half_dt2, k_r, k_v, rc, c0, params, status, steps, cap = numbers
+        rx0, ry0, rx1, ry1, rx2, ry2, rx3, ry3, rx4, ry4, rx5, ry5 = r
+        fx, fy, mass, diam, freex, freey, gt = grains
         h2m = half_dt2 / mass
 
         k, go = ti.i64(0), True
@@ -179,14 +199,5 @@ def advance(
                                       N, law)  # fmt: skip
 
         # ---- store
-        for i in range(N):
-            st.r[0, b, i] = ti.Vector([rx0[i], ry0[i]])
-            st.r[1, b, i] = ti.Vector([rx1[i], ry1[i]])
-            st.r[2, b, i] = ti.Vector([rx2[i], ry2[i]])
-            if ti.static(gear):
-                st.r[3, b, i] = ti.Vector([rx3[i], ry3[i]])
-                st.r[4, b, i] = ti.Vector([rx4[i], ry4[i]])
-                st.r[5, b, i] = ti.Vector([rx5[i], ry5[i]])
-            st.force[b, i] = ti.Vector([fx[i], fy[i]])
-        st.status[b] = status
-        st.steps[b] = steps
+        store_system(st, b, (rx0, ry0, rx1, ry1, rx2, ry2, rx3, ry3, rx4, ry4, rx5, ry5), fx, fy, status, steps, N,
+                     order)  # fmt: skip
