@@ -1,4 +1,5 @@
-"""One system per thread, its pairs in vector lanes: the step loop for one strip (``Simulation(kernel="pairs")``).
+"""One system per thread, its pairs in vector lanes: the register layout's step for one strip
+(``Simulation(kernel="pairs")``: ``registers.step`` with ``way="pairs"``, which calls the ti.funcs here).
 
 The register loop (:mod:`taigran.engine.registers`) visits each pair once, one at a time: a scalar
 sqrt and divide per pair, ~45 instructions, and a contact branch in every pair (taking it out of
@@ -44,11 +45,9 @@ Not here: the event-aware step (``events``): use ``kernel="registers"``.
 import numpy as np
 import taichi as ti
 
-from ..integrators import SCHEMES
 from ..model import N_TYPES
-from ..physics.pair import EXTRA_TERMS, binding_force, binds, contact_distance, engaged_contact_force, touching
-from .checks import after_step, check_locals, next_step, not_finite
-from .registers import load_system, store_system
+from ..physics import pair
+from ..physics.pair import binding_force, binds, contact_distance, engaged_contact_force, touching
 
 LANES = 4  # float64 lanes of a 256-bit vector: the width LLVM packs to on this CPU backend
 PAD = LANES - 1  # dummy lanes after the last grain: a row's last chunk may reach N - 1 + PAD
@@ -78,7 +77,7 @@ def _lane_binding(f, rij, dist, g, krow: ti.template(), rc):
 
 
 @ti.func
-def _row_chunks(rx0, ry0, diam, skin, ca: ti.template(), N: ti.template()):
+def row_chunks_of(rx0, ry0, diam, skin, ca: ti.template(), N: ti.template()):
     """``ca[i]``: how many leading chunks of ``LANES`` partners of row i hold every pair closer than contact + skin."""
     for i in range(N):
         last = 0
@@ -90,8 +89,8 @@ def _row_chunks(rx0, ry0, diam, skin, ca: ti.template(), N: ti.template()):
 
 
 @ti.func
-def _forces(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x: ti.template(),
-                    fr_y: ti.template(), ca: ti.template(), N: ti.template(), NP: ti.template(),
+def lane_forces(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x: ti.template(),
+                fr_y: ti.template(), ca: ti.template(), N: ti.template(), NP: ti.template(),
                     law: ti.template()):  # fmt: skip
     """Every grain's force (N lanes) from the padded positions and velocities (``NP`` lanes), each row's contacts
     in the lanes of its ``ca[i]`` leading chunks and the reactions in aligned lanes (``fr_*``: row buffers of at
@@ -134,14 +133,14 @@ def _forces(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x: t
                 if ti.static(law.binding):
                     f, _ = _lane_binding(z, rij, dist, gt[j], krow, rc)
                 fr_x[j], fr_y[j] = f.x, f.y
-        if ti.static(len(EXTRA_TERMS) > 0):
+        if ti.static(len(pair.EXTRA_TERMS) > 0):  # read at compile time, as every loop reads it
             for j in range(i + 1, N):
                 rij = ti.Vector([xi - px[j], yi - py[j]])
                 dist = rij.norm()
                 reach = contact_distance(di, dp[j])
                 dr1 = ti.Vector([vxi - pvx[j], vyi - pvy[j]])
                 f = ti.Vector([fr_x[j], fr_y[j]])
-                for term in ti.static(EXTRA_TERMS):
+                for term in ti.static(pair.EXTRA_TERMS):
                     f += term[0](rij, dr1 * inv_dt, dist, reach, params)
                 fr_x[j], fr_y[j] = f.x, f.y
         # grain i's own terms, ascending j, from the reactions of the rows before
@@ -160,95 +159,44 @@ def _forces(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x: t
     return fx, fy
 
 
-@ti.kernel
-def advance(
-    st: ti.template(),
-    active: ti.template(),
-    n_active: ti.i32,
-    stride: ti.i32,
-    n_steps: ti.i64,
-    settle: ti.i32,
-    check_every: ti.i64,
-    f_tol: float,
-    ke_tol: float,
-    guard: float,
-    rise: float,
-    overlap_limit: float,
-    N: ti.template(),
-    scheme: ti.template(),
-    law: ti.template(),
-    events: ti.template(),
-):
-    """``registers.advance`` with the pair forces in vector lanes (its arguments; the same bits; no ``events``)."""
-    ti.static_assert(not events, "kernel 'pairs' has no event-aware step: use kernel 'registers'")
-    order = ti.static(SCHEMES[scheme].ORDER)
-    NP = ti.static(N + PAD)
-    for t in range(n_active * stride):
-        if t % stride != 0:
-            continue
-        b = active[t // stride]
-        # ---- load: one vector per derivative and coordinate; the types padded (type 0): the lanes read them
-        numbers, r, grains, kbb = load_system(st, b, N, order, NP)
-        dt, inv_dt, half_dt2, k_r, k_v, rc, c0, params, status, steps, cap = numbers
-        rx0, ry0, rx1, ry1, rx2, ry2, rx3, ry3, rx4, ry4, rx5, ry5 = r
-        fx, fy, mass, diam, freex, freey, gt = grains
-        h2m = half_dt2 / mass
+@ti.func
+def candidate_lists(diam, N: ti.template(), NP: ti.template(), on: ti.template()):
+    """What the lanes keep between steps: the reactions' aligned buffers, each row's chunk count, the padded
+    diameters, the skin and the squared drift that rebuilds the candidates; one-element stand-ins when not ``on``."""
+    if ti.static(on):
         NB = ti.static(max(NP, (N + 2 * LANES - 1) // (2 * LANES) * (2 * LANES)))  # the aligned reactions
-        fr_x, fr_y = ti.Vector.zero(float, NB), ti.Vector.zero(float, NB)
-        ca = ti.Vector.zero(ti.i32, N)
         dp = ti.Vector([diam[q] for q in ti.static(range(N))] + [1.0 for q in ti.static(range(PAD))])
-        xb, yb = rx0, ry0
         dmin = diam[0]
         for i in range(N):
             dmin = ti.min(dmin, diam[i])
         skin = SKIN * dmin
-        thr = (0.45 * skin) ** 2
-        built = False
+        return (ti.Vector.zero(float, NB), ti.Vector.zero(float, NB), ti.Vector.zero(ti.i32, N), dp, skin,
+                (0.45 * skin) ** 2)  # fmt: skip
+    else:
+        return (ti.Vector.zero(float, 1), ti.Vector.zero(float, 1), ti.Vector.zero(ti.i32, 1),
+                ti.Vector.zero(float, 1), 0.0, 0.0)  # fmt: skip
 
-        k, go = ti.i64(0), True
-        while go:
-            status, k, go = next_step(status, steps, cap, k, n_steps)
-            if not go:
-                break
-            rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].predict(rx0, rx1, rx2, rx3, rx4, rx5)
-            ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].predict(ry0, ry1, ry2, ry3, ry4, ry5)
-            # The candidates stay complete while every grain is within 0.45 skin of where the list was built
-            # (a pair then moved closer by less than 0.9 skin): the summed squares bound each grain's, and a
-            # NaN among them rebuilds too.
-            d2 = ((rx0 - xb) ** 2 + (ry0 - yb) ** 2).sum()
-            if not (built and d2 < thr):
-                built = True
-                xb, yb = rx0, ry0
-                _row_chunks(rx0, ry0, diam, skin, ca, N)
-            # positions padded with the dummy grains, for the lanes (the derivatives themselves stay N long)
-            px = ti.Vector([rx0[q] for q in ti.static(range(N))] + [FAR * (q + 1) for q in ti.static(range(PAD))])
-            py = ti.Vector([ry0[q] for q in ti.static(range(N))] + [-FAR for q in ti.static(range(PAD))])
-            pvx = ti.Vector([rx1[q] for q in ti.static(range(N))] + [0.0 for q in ti.static(range(PAD))])
-            pvy = ti.Vector([ry1[q] for q in ti.static(range(N))] + [0.0 for q in ti.static(range(PAD))])
-            fx, fy = _forces(px, py, pvx, pvy, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x, fr_y, ca, N,
-                             NP, law)  # fmt: skip
-            rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].correct(rx0, rx1, rx2, rx3, rx4, rx5, h2m, fx, freex, c0)
-            ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].correct(ry0, ry1, ry2, ry3, ry4, ry5, h2m, fy, freey, c0)
-            bad = -1
-            # x * 0 is NaN exactly where x is not finite: one vector sum tells whether to look for the grain
-            # (isnan, not probe != probe: Taichi's simplifier folds a comparison of a value with itself)
-            if ti.math.isnan((rx0 * 0.0 + ry0 * 0.0).sum()):
-                for i in range(N):
-                    if not_finite(ti.Vector([rx0[i], ry0[i]])):
-                        bad = i
-            steps, status, due = after_step(st, b, status, steps, bad, check_every, cap)
-            if due:
-                status = check_locals(st, b, status, steps, rx0, ry0, rx1, ry1, fx, fy, freex, freey, mass, diam, gt,
-                                      kbb, rc, k_r, params, inv_dt, overlap_limit, settle, f_tol, ke_tol, guard, rise,
-                                      N, law)  # fmt: skip
 
-        store_system(st, b, (rx0, ry0, rx1, ry1, rx2, ry2, rx3, ry3, rx4, ry4, rx5, ry5), fx, fy, status, steps, N,
-                     order)  # fmt: skip
+@ti.func
+def padded(rx0, ry0, rx1, ry1, N: ti.template()):
+    """Positions and velocities padded with the dummy grains, for the lanes (the derivatives stay N long)."""
+    px = ti.Vector([rx0[q] for q in ti.static(range(N))] + [FAR * (q + 1) for q in ti.static(range(PAD))])
+    py = ti.Vector([ry0[q] for q in ti.static(range(N))] + [-FAR for q in ti.static(range(PAD))])
+    pvx = ti.Vector([rx1[q] for q in ti.static(range(N))] + [0.0 for q in ti.static(range(PAD))])
+    pvy = ti.Vector([ry1[q] for q in ti.static(range(N))] + [0.0 for q in ti.static(range(PAD))])
+    return px, py, pvx, pvy
+
+
+def advance(*args) -> None:
+    """The ``pairs`` kernel: ``registers.step``'s arguments but ``way`` (the same bits; no ``events``)."""
+    from .registers import step  # registers imports this module's lanes
+
+    step(*args, "pairs")
 
 
 def row_chunks(positions: np.ndarray, diameters: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per row i of the pair triangle: the leading chunks of ``LANES`` partners that hold its contact candidates
-    (closer than contact + ``SKIN`` of the smallest diameter), as ``_row_chunks`` counts them, and how many
+    (closer than contact + ``SKIN`` of the smallest diameter), as ``row_chunks_of`` counts them, and how many
     candidates it has."""
     x = np.asarray(positions, dtype=float)
     d = np.asarray(diameters, dtype=float)

@@ -17,6 +17,7 @@ from ..integrators import SCHEMES, verlet
 from ..model import N_TYPES
 from ..physics.pair import BY_OVERLAP, contact_distance, touching
 from ..physics.sums import pairs_once
+from . import pairs
 from .checks import after_step, check_locals, next_step, not_finite
 
 # Measured against the fields loop (Gear-5, one system, 2026-12-16): 3.7x faster at N = 8, 1.9x at
@@ -115,7 +116,7 @@ def store_system(st: ti.template(), b, r: ti.template(), fx: ti.template(), fy: 
 
 
 @ti.kernel
-def advance(
+def step(
     st: ti.template(),
     active: ti.template(),
     n_active: ti.i32,
@@ -132,18 +133,30 @@ def advance(
     scheme: ti.template(),
     law: ti.template(),
     events: ti.template(),
+    way: ti.template(),
 ):
+    """The register layout's step, one system a thread. ``way`` "registers": each pair once, one at a time, and
+    the event-aware Verlet step; "pairs": each row of pairs in vector lanes over its skin-checked contact
+    candidates (engine/pairs.py). The same bits either way (tests/test_pairs_kernel.py)."""
+    lanes = ti.static(way == "pairs")
+    ti.static_assert(lanes or way == "registers", "way: 'registers' or 'pairs'")
+    ti.static_assert(not (lanes and events), "kernel 'pairs' has no event-aware step: use kernel 'registers'")
     order = ti.static(SCHEMES[scheme].ORDER)
+    NP = ti.static(N + pairs.PAD if lanes else N)  # the pairs way's lanes read the types past the last grain
     for t in range(n_active * stride):
         if t % stride != 0:
             continue
         b = active[t // stride]
         # ---- load: one vector per derivative and coordinate
-        numbers, r, grains, kbb = load_system(st, b, N, order, N)
+        numbers, r, grains, kbb = load_system(st, b, N, order, NP)
         dt, inv_dt, half_dt2, k_r, k_v, rc, c0, params, status, steps, cap = numbers
         rx0, ry0, rx1, ry1, rx2, ry2, rx3, ry3, rx4, ry4, rx5, ry5 = r
         fx, fy, mass, diam, freex, freey, gt = grains
         h2m = half_dt2 / mass
+        # the pairs way's candidate lists and lanes (one-element stand-ins in the registers way)
+        fr_x, fr_y, ca, dp, skin, thr = pairs.candidate_lists(diam, N, NP, lanes)
+        xb, yb = rx0, ry0
+        built = False
 
         k, go = ti.i64(0), True
         while go:
@@ -177,8 +190,21 @@ def advance(
                     ry0, ry1, ary = verlet.from_switch(ey, vey, h2m, fry, freey, tail)
                     pvx, pvy = rx1 + arx, ry1 + ary
             # ---- forces
-            fx, fy = pairs_once(rx0, ry0, pvx, pvy, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, -1, -1, BY_OVERLAP, N,
-                                law, events)  # fmt: skip
+            if ti.static(lanes):
+                # The candidates stay complete while every grain is within 0.45 skin of where the list was built
+                # (a pair then moved closer by less than 0.9 skin): the summed squares bound each grain's, and a
+                # NaN among them rebuilds too.
+                d2 = ((rx0 - xb) ** 2 + (ry0 - yb) ** 2).sum()
+                if not (built and d2 < thr):
+                    built = True
+                    xb, yb = rx0, ry0
+                    pairs.row_chunks_of(rx0, ry0, diam, skin, ca, N)
+                px, py, plx, ply = pairs.padded(rx0, ry0, rx1, ry1, N)
+                fx, fy = pairs.lane_forces(px, py, plx, ply, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x, fr_y, ca,
+                                           N, NP, law)  # fmt: skip
+            else:
+                fx, fy = pairs_once(rx0, ry0, pvx, pvy, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, -1, -1, BY_OVERLAP,
+                                    N, law, events)  # fmt: skip
             # ---- correct
             if ti.static(events):  # its kick scaled to the part of the step after a switch
                 rx0, rx1, rx2, rx3, rx4, rx5 = verlet.correct_after_switch(rx0, rx1, rx2, rx3, rx4, rx5, h2m, fx, freex,
@@ -189,9 +215,17 @@ def advance(
                 rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].correct(rx0, rx1, rx2, rx3, rx4, rx5, h2m, fx, freex, c0)
                 ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].correct(ry0, ry1, ry2, ry3, ry4, ry5, h2m, fy, freey, c0)
             bad = -1
-            for i in range(N):
-                if not_finite(ti.Vector([rx0[i], ry0[i]])):
-                    bad = i
+            if ti.static(lanes):
+                # x * 0 is NaN exactly where x is not finite: one vector sum tells whether to look for the grain
+                # (isnan, not probe != probe: Taichi's simplifier folds a comparison of a value with itself)
+                if ti.math.isnan((rx0 * 0.0 + ry0 * 0.0).sum()):
+                    for i in range(N):
+                        if not_finite(ti.Vector([rx0[i], ry0[i]])):
+                            bad = i
+            else:
+                for i in range(N):
+                    if not_finite(ti.Vector([rx0[i], ry0[i]])):
+                        bad = i
             steps, status, due = after_step(st, b, status, steps, bad, check_every, cap)
             if due:
                 status = check_locals(st, b, status, steps, rx0, ry0, rx1, ry1, fx, fy, freex, freey, mass, diam, gt,
@@ -201,3 +235,8 @@ def advance(
         # ---- store
         store_system(st, b, (rx0, ry0, rx1, ry1, rx2, ry2, rx3, ry3, rx4, ry4, rx5, ry5), fx, fy, status, steps, N,
                      order)  # fmt: skip
+
+
+def advance(*args) -> None:
+    """The ``registers`` kernel: :func:`step`'s arguments but ``way``."""
+    step(*args, "registers")
