@@ -72,47 +72,12 @@ def _load(st: ti.template(), b, n: ti.template(), N: ti.template(), order: ti.te
 
 
 @ti.func
-def load_system(st: ti.template(), b, N: ti.template(), order: ti.template(), NG: ti.template()):
-    """System b as the register kernels hold it: its per-system numbers (dt, 1/dt, dt^2/2, k_r, k_v, rc, c0, the
-    pair parameters, status, steps, the step cap), then local vectors of its derivatives (x and y apart), forces,
-    masses, diameters, free coordinates, types (NG long: past N type 0, for a kernel whose lanes read past the
-    last grain) and its k_ij b_i b_j table."""
-    dt = st.dt[b]
-    numbers = (dt, 1.0 / dt, 0.5 * dt * dt, st.k_r[b], st.k_v[b], st.rc[b], st.c0[b], st.pair_params[b], st.status[b],
-               st.steps[b], st.max_steps[b])  # fmt: skip
-    rx0, ry0 = _load(st, b, 0, N, order)
-    rx1, ry1 = _load(st, b, 1, N, order)
-    rx2, ry2 = _load(st, b, 2, N, order)
-    rx3, ry3 = _load(st, b, 3, N, order)
-    rx4, ry4 = _load(st, b, 4, N, order)
-    rx5, ry5 = _load(st, b, 5, N, order)
-    fx, fy = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
-    mass, diam = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
-    freex, freey = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
-    gt = ti.Vector.zero(ti.i32, NG)
-    for i in range(N):
-        fx[i], fy[i] = st.force[b, i].x, st.force[b, i].y
-        mass[i], diam[i] = st.mass[b, i], st.diam[b, i]
-        freex[i], freey[i] = st.free[b, i].x, st.free[b, i].y
-        gt[i] = st.gtype[b, i]
-    kbb = ti.Matrix.zero(float, N_TYPES, N_TYPES)
-    for p, q in ti.static(ti.ndrange(N_TYPES, N_TYPES)):
-        kbb[p, q] = st.kbb[b, p, q]
-    r = (rx0, ry0, rx1, ry1, rx2, ry2, rx3, ry3, rx4, ry4, rx5, ry5)
-    return numbers, r, (fx, fy, mass, diam, freex, freey, gt), kbb
-
-
-@ti.func
-def store_system(st: ti.template(), b, r: ti.template(), fx: ti.template(), fy: ti.template(), status, steps,
-                 N: ti.template(), order: ti.template()):  # fmt: skip
-    """Write back what ``load_system`` loaded and the steps changed: the derivatives (``r``: x and y of each, as
-    loaded), the forces, status and steps."""
-    for i in range(N):
-        for n in ti.static(range(order)):
-            st.r[n, b, i] = ti.Vector([r[2 * n][i], r[2 * n + 1][i]])
-        st.force[b, i] = ti.Vector([fx[i], fy[i]])
-    st.status[b] = status
-    st.steps[b] = steps
+def _step_start(rx0, ry0, rx1, ry1, rx2, ry2, events: ti.template()):
+    """The step's start, which the event-aware step goes back to (a stand-in without events: nothing copied)."""
+    if ti.static(events):
+        return rx0, ry0, rx1, ry1, rx2, ry2
+    else:
+        return 0
 
 
 @ti.kernel
@@ -147,11 +112,35 @@ def step(
         if t % stride != 0:
             continue
         b = active[t // stride]
-        # ---- load: one vector per derivative and coordinate
-        numbers, r, grains, kbb = load_system(st, b, N, order, NP)
-        dt, inv_dt, half_dt2, k_r, k_v, rc, c0, params, status, steps, cap = numbers
-        rx0, ry0, rx1, ry1, rx2, ry2, rx3, ry3, rx4, ry4, rx5, ry5 = r
-        fx, fy, mass, diam, freex, freey, gt = grains
+        dt = st.dt[b]
+        inv_dt = 1.0 / dt
+        half_dt2 = 0.5 * dt * dt
+        k_r, k_v, rc, c0 = st.k_r[b], st.k_v[b], st.rc[b], st.c0[b]
+        params = st.pair_params[b]
+        status = st.status[b]
+        steps = st.steps[b]
+        cap = st.max_steps[b]
+
+        # ---- load: one vector per derivative and coordinate (written out here: a ti.func handing back this many
+        # vectors cost the pairs way 5 %, benchmarks/RESULTS.md section 13)
+        rx0, ry0 = _load(st, b, 0, N, order)
+        rx1, ry1 = _load(st, b, 1, N, order)
+        rx2, ry2 = _load(st, b, 2, N, order)
+        rx3, ry3 = _load(st, b, 3, N, order)
+        rx4, ry4 = _load(st, b, 4, N, order)
+        rx5, ry5 = _load(st, b, 5, N, order)
+        fx, fy = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+        mass, diam = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+        freex, freey = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+        gt = ti.Vector.zero(ti.i32, NP)
+        for i in range(N):
+            fx[i], fy[i] = st.force[b, i].x, st.force[b, i].y
+            mass[i], diam[i] = st.mass[b, i], st.diam[b, i]
+            freex[i], freey[i] = st.free[b, i].x, st.free[b, i].y
+            gt[i] = st.gtype[b, i]
+        kbb = ti.Matrix.zero(float, N_TYPES, N_TYPES)
+        for p, q in ti.static(ti.ndrange(N_TYPES, N_TYPES)):
+            kbb[p, q] = st.kbb[b, p, q]
         h2m = half_dt2 / mass
         # the pairs way's candidate lists and lanes (one-element stand-ins in the registers way)
         fr_x, fr_y, ca, dp, skin, thr = pairs.candidate_lists(diam, N, NP, lanes)
@@ -164,31 +153,10 @@ def step(
             if not go:
                 break
             # ---- predict
-            sx, sy, svx, svy, sax, say = rx0, ry0, rx1, ry1, rx2, ry2  # the step's start (events only)
+            start = _step_start(rx0, ry0, rx1, ry1, rx2, ry2, events)
             rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].predict(rx0, rx1, rx2, rx3, rx4, rx5)
             ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].predict(ry0, ry1, ry2, ry3, ry4, ry5)
             tail = 1.0  # the fraction of the step left after a contact switch
-            pvx, pvy = rx1, ry1  # the velocity (times dt) the dashpot sees
-            if ti.static(events):
-                # Event-aware Verlet: when a contact switches inside the step, go to the switch,
-                # finish that part with the force's limit from before it and start the rest with the
-                # limit from after it; and let the dashpot see the velocity at the force's own time,
-                # v(t + dt) ~ v(t + dt/2) + a(t) dt / 2, not the half-step one (an O(dt) lag).
-                pvx, pvy = rx1 + sax, ry1 + say
-                th, ie, je, after = _first_switch(sx, sy, svx, svy, sax, say, rx0, ry0, diam, N)
-                if ie >= 0:
-                    ex, vmx = verlet.to_switch(sx, svx, sax, th)  # vm: v dt at the sub-step's midpoint
-                    ey, vmy = verlet.to_switch(sy, svy, say, th)
-                    flx, fly = pairs_once(ex, ey, vmx + sax * th, vmy + say * th, gt, diam, kbb, rc, k_r, k_v, inv_dt,
-                                          params, ie, je, 1 - after, N, law, events)  # fmt: skip
-                    vex = verlet.kick(vmx, h2m, flx, freex, th)
-                    vey = verlet.kick(vmy, h2m, fly, freey, th)
-                    frx, fry = pairs_once(ex, ey, vex, vey, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, ie, je, after,
-                                          N, law, events)  # fmt: skip
-                    tail = 1.0 - th
-                    rx0, rx1, arx = verlet.from_switch(ex, vex, h2m, frx, freex, tail)
-                    ry0, ry1, ary = verlet.from_switch(ey, vey, h2m, fry, freey, tail)
-                    pvx, pvy = rx1 + arx, ry1 + ary
             # ---- forces
             if ti.static(lanes):
                 # The candidates stay complete while every grain is within 0.45 skin of where the list was built
@@ -203,6 +171,28 @@ def step(
                 fx, fy = pairs.lane_forces(px, py, plx, ply, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x, fr_y, ca,
                                            N, NP, law)  # fmt: skip
             else:
+                pvx, pvy = rx1, ry1  # the velocity (times dt) the dashpot sees
+                if ti.static(events):
+                    sx, sy, svx, svy, sax, say = start
+                    # Event-aware Verlet: when a contact switches inside the step, go to the switch,
+                    # finish that part with the force's limit from before it and start the rest with the
+                    # limit from after it; and let the dashpot see the velocity at the force's own time,
+                    # v(t + dt) ~ v(t + dt/2) + a(t) dt / 2, not the half-step one (an O(dt) lag).
+                    pvx, pvy = rx1 + sax, ry1 + say
+                    th, ie, je, after = _first_switch(sx, sy, svx, svy, sax, say, rx0, ry0, diam, N)
+                    if ie >= 0:
+                        ex, vmx = verlet.to_switch(sx, svx, sax, th)  # vm: v dt at the sub-step's midpoint
+                        ey, vmy = verlet.to_switch(sy, svy, say, th)
+                        flx, fly = pairs_once(ex, ey, vmx + sax * th, vmy + say * th, gt, diam, kbb, rc, k_r, k_v,
+                                              inv_dt, params, ie, je, 1 - after, N, law, events)  # fmt: skip
+                        vex = verlet.kick(vmx, h2m, flx, freex, th)
+                        vey = verlet.kick(vmy, h2m, fly, freey, th)
+                        frx, fry = pairs_once(ex, ey, vex, vey, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, ie, je,
+                                              after, N, law, events)  # fmt: skip
+                        tail = 1.0 - th
+                        rx0, rx1, arx = verlet.from_switch(ex, vex, h2m, frx, freex, tail)
+                        ry0, ry1, ary = verlet.from_switch(ey, vey, h2m, fry, freey, tail)
+                        pvx, pvy = rx1 + arx, ry1 + ary
                 fx, fy = pairs_once(rx0, ry0, pvx, pvy, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, -1, -1, BY_OVERLAP,
                                     N, law, events)  # fmt: skip
             # ---- correct
@@ -233,8 +223,17 @@ def step(
                                       N, law)  # fmt: skip
 
         # ---- store
-        store_system(st, b, (rx0, ry0, rx1, ry1, rx2, ry2, rx3, ry3, rx4, ry4, rx5, ry5), fx, fy, status, steps, N,
-                     order)  # fmt: skip
+        for i in range(N):
+            st.r[0, b, i] = ti.Vector([rx0[i], ry0[i]])
+            st.r[1, b, i] = ti.Vector([rx1[i], ry1[i]])
+            st.r[2, b, i] = ti.Vector([rx2[i], ry2[i]])
+            if ti.static(order > 3):
+                st.r[3, b, i] = ti.Vector([rx3[i], ry3[i]])
+                st.r[4, b, i] = ti.Vector([rx4[i], ry4[i]])
+                st.r[5, b, i] = ti.Vector([rx5[i], ry5[i]])
+            st.force[b, i] = ti.Vector([fx[i], fy[i]])
+        st.status[b] = status
+        st.steps[b] = steps
 
 
 def advance(*args) -> None:
