@@ -177,16 +177,6 @@ def candidate_lists(diam, N: ti.template(), NP: ti.template(), on: ti.template()
                 ti.Vector.zero(float, 1), 0.0, 0.0)  # fmt: skip
 
 
-@ti.func
-def padded(rx0, ry0, rx1, ry1, N: ti.template()):
-    """Positions and velocities padded with the dummy grains, for the lanes (the derivatives stay N long)."""
-    px = ti.Vector([rx0[q] for q in ti.static(range(N))] + [FAR * (q + 1) for q in ti.static(range(PAD))])
-    py = ti.Vector([ry0[q] for q in ti.static(range(N))] + [-FAR for q in ti.static(range(PAD))])
-    pvx = ti.Vector([rx1[q] for q in ti.static(range(N))] + [0.0 for q in ti.static(range(PAD))])
-    pvy = ti.Vector([ry1[q] for q in ti.static(range(N))] + [0.0 for q in ti.static(range(PAD))])
-    return px, py, pvx, pvy
-
-
 def advance(*args) -> None:
     """The ``pairs`` kernel: ``registers.step``'s arguments but ``way`` (the same bits; no ``events``)."""
     from .registers import step  # registers imports this module's lanes

@@ -122,7 +122,7 @@ def step(
         cap = st.max_steps[b]
 
         # ---- load: one vector per derivative and coordinate (written out here: a ti.func handing back this many
-        # vectors cost the pairs way 5 %, benchmarks/RESULTS.md section 13)
+        # vectors cost the pairs way 5 %, benchmarks/RESULTS.md section 14)
         rx0, ry0 = _load(st, b, 0, N, order)
         rx1, ry1 = _load(st, b, 1, N, order)
         rx2, ry2 = _load(st, b, 2, N, order)
@@ -167,7 +167,13 @@ def step(
                     built = True
                     xb, yb = rx0, ry0
                     pairs.row_chunks_of(rx0, ry0, diam, skin, ca, N)
-                px, py, plx, ply = pairs.padded(rx0, ry0, rx1, ry1, N)
+                # positions and velocities padded with the dummy grains, for the lanes (written here: vectors handed
+                # back by a ti.func every step cost the step loop)
+                P = ti.static(range(pairs.PAD))
+                px = ti.Vector([rx0[q] for q in ti.static(range(N))] + [pairs.FAR * (q + 1) for q in P])
+                py = ti.Vector([ry0[q] for q in ti.static(range(N))] + [-pairs.FAR for q in P])
+                plx = ti.Vector([rx1[q] for q in ti.static(range(N))] + [0.0 for q in P])
+                ply = ti.Vector([ry1[q] for q in ti.static(range(N))] + [0.0 for q in P])
                 fx, fy = pairs.lane_forces(px, py, plx, ply, gt, dp, kbb, rc, k_r, k_v, inv_dt, params, fr_x, fr_y, ca,
                                            N, NP, law)  # fmt: skip
             else:
