@@ -284,6 +284,19 @@ def cpu_threads() -> int:
     return cfg.threads or available_cores()
 
 
+# Taichi's CPU backend hands each thread a chunk of at least this many iterations of a kernel's outer loop (its
+# make_cpu_multithreaded_range_for pass; ``ti.loop_config(block_dim=...)`` does not change it): a loop over
+# fewer tasks than this times the threads runs on fewer threads, a loop of 2 tasks on one.
+CPU_MIN_CHUNK = 512
+
+
+def spread(n_tasks: int) -> int:
+    """The stride that gives every CPU thread its share of ``n_tasks`` tasks of a kernel's outer loop: the loop
+    runs ``n_tasks * spread(n_tasks)`` iterations and works on those where ``t % spread == 0`` (task
+    ``t // spread``)."""
+    return max(1, -(-CPU_MIN_CHUNK * cpu_threads() // max(n_tasks, 1)))
+
+
 def real():
     """The Taichi float type of the active precision."""
     cfg = ensure()

@@ -356,10 +356,12 @@ def test_truncation_report_states_the_cut_tail():
 
 
 def test_same_bits_on_one_and_two_threads(tmp_path):
+    """MD and FIRE on the grains layout, one thread against two (whose loops really run on both: tests/
+    test_parallel_loops.py)."""
     script = (
         "import sys, hashlib, numpy as np, taigran\n"
         "taigran.backend.init(threads=int(sys.argv[1]))\n"
-        "from taigran.engine import GrainsEngine\n"
+        "from taigran.engine import GrainsEngine, LargeFire\n"
         "from taigran.engine import SystemSpec\n"
         "from taigran.lattice import Lattice\n"
         "from taigran.model import Model\n"
@@ -370,6 +372,9 @@ def test_same_bits_on_one_and_two_threads(tmp_path):
         "sim.advance(300)\n"
         "d = sim.diagnostics()\n"
         "h = hashlib.sha256(sim.derivatives().tobytes() + d.potential.tobytes() + d.kinetic.tobytes())\n"
+        "fire = LargeFire(sim, dt_start=1e-2, dt_max=0.3)\n"
+        "fire.run(max_iter=400, force_tol=1e-14)\n"
+        "h.update(sim.derivatives().tobytes() + fire.iterations.tobytes())\n"
         "print(h.hexdigest())\n"
         "taigran.backend.shutdown()\n"
     )

@@ -205,10 +205,8 @@ def _diagnose(st: ti.template(), stride: ti.i32, law: ti.template()):
 
 
 def _stride(n_systems: int) -> int:
-    """Taichi's CPU backend hands each thread a block of at least ~512 iterations of the
-    outer loop, so a batch of fewer systems would run on one thread. Spreading the
-    systems over a longer, mostly idle range gives every thread its share."""
-    return max(1, -(-512 * backend.cpu_threads() // n_systems))
+    """A thread per system's share of the outer loop (``backend.spread``)."""
+    return backend.spread(n_systems)
 
 
 Simulation = BatchedEngine  # the public front door's name for the batched layout (taigran.Simulation)

@@ -119,6 +119,7 @@ class NeighbourList:
         self.radius = radius
         self.skin = skin
         self.ranges = max(1, min(int(ranges), N))  # index ranges per system for the half sweep
+        self._spread = backend.spread(B * self.ranges) if backend.actual_arch() == "cpu" else 1
         self.list_radius = radius + skin
         self.cell_width = self.list_radius * (1.0 + MARGIN)
         self.ncap = N + EXTRA_CELLS
@@ -184,15 +185,29 @@ class NeighbourList:
             self.lo[b] = ti.Vector([ti.math.inf, ti.math.inf], self.real)
             self.hi[b] = ti.Vector([-ti.math.inf, -ti.math.inf], self.real)
             self.bad[b] = 0
-        for b, i in self.ref:
-            p = self.ref[b, i]
-            if ti.math.isnan(p).any() or ti.math.isinf(p).any():
-                self.bad[b] += 1
-            else:
-                ti.atomic_min(self.lo[b][0], p[0])
-                ti.atomic_min(self.lo[b][1], p[1])
-                ti.atomic_max(self.hi[b][0], p[0])
-                ti.atomic_max(self.hi[b][1], p[1])
+        # one task a range, each range's box and count of bad grains summed serially and then merged: atomics on
+        # the same four numbers from every grain made the threads contend (5x slower on two threads than on one)
+        S = ti.static(self._spread)
+        for u in range(self.B * self.ranges * S):
+            if u % S != 0:
+                continue
+            t = u // S
+            b = t // self.ranges
+            lo, hi = self.range_of(t - b * self.ranges)
+            box_lo = ti.Vector([ti.math.inf, ti.math.inf], self.real)
+            box_hi = ti.Vector([-ti.math.inf, -ti.math.inf], self.real)
+            n_bad = 0
+            for i in range(lo, hi):
+                p = self.ref[b, i]
+                if ti.math.isnan(p).any() or ti.math.isinf(p).any():
+                    n_bad += 1
+                else:
+                    box_lo = ti.min(box_lo, p)
+                    box_hi = ti.max(box_hi, p)
+            ti.atomic_add(self.bad[b], n_bad)
+            for d in ti.static(range(2)):
+                ti.atomic_min(self.lo[b][d], box_lo[d])
+                ti.atomic_max(self.hi[b][d], box_hi[d])
         for b in range(self.B):
             out[b, 0] = self.lo[b][0]
             out[b, 1] = self.lo[b][1]
@@ -302,7 +317,11 @@ class NeighbourList:
 
     @ti.kernel
     def _mark(self, nbr: ti.template()):
-        for t in range(self.B * self.ranges):
+        S = ti.static(self._spread)  # a thread a range (backend.spread)
+        for u in range(self.B * self.ranges * S):
+            if u % S != 0:
+                continue
+            t = u // S
             b = t // self.ranges
             lo, hi = self.range_of(t - b * self.ranges)
             for i in range(lo, hi):

@@ -355,13 +355,17 @@ class Fire(FireStepping):
     def _iterate_blocks(self, nbr: ti.template(), n: ti.i32, f_tol: float) -> ti.i32:
         sim = self.sim
         st = self.sim.st
+        S = ti.static(sim._spread_blocks)  # every CPU thread its share of the blocks (backend.spread)
         sim._flags[None] = 0
         for s in ti.static(range(self.unroll)):
             sim._go[None] = 0
             if sim._flags[None] == 0 and s < n:
                 sim._go[None] = 1
             ti.loop_config(block_dim=sim._block_dim)
-            for t in range(sim.B * sim.nblk):
+            for u in range(sim.B * sim.nblk * S):
+                if u % S != 0:
+                    continue
+                t = u // S
                 b = t // sim.nblk
                 if sim._go[None] != 0 and self.done[b] == 0:
                     blk = t - b * sim.nblk
@@ -385,7 +389,10 @@ class Fire(FireStepping):
                     if go:
                         self.mix[b] = ti.Vector([1.0, a, scale])
             ti.loop_config(block_dim=sim._block_dim)
-            for t in range(sim.B * sim.nblk):
+            for u in range(sim.B * sim.nblk * S):
+                if u % S != 0:
+                    continue
+                t = u // S
                 b = t // sim.nblk
                 if self.mix[b][0] != 0:
                     blk = t - b * sim.nblk

@@ -133,8 +133,7 @@ class GrainsEngine(Engine):
         self.skin = float(skin)
         self.unroll = unroll
         self.nblk = -(-self.N // BLOCK)
-        # On the CPU each block of grains is one task (a few blocks would otherwise land on one
-        # thread); on a GPU block_dim is threads per block, and 1 would idle the device.
+        # On a GPU block_dim is threads per block (the CPU backend chunks loops its own way: ``spread`` below).
         on_cpu = backend.actual_arch() == "cpu"
         self._block_dim = 1 if on_cpu else 64
         self.pair_loop = grains_pair_loop() if pair_loop == "auto" else pair_loop
@@ -150,6 +149,10 @@ class GrainsEngine(Engine):
         self.acc.fill(0)  # the half sweep's invariant (zero between sweeps), whoever held the fields before
         self.skip2.from_numpy((pair.pair_range(self.rc, self.diameters) ** 2 * (1 + 1e-5)).astype(self.st.np_real()))
         self.nl = NeighbourList(self.B, self.N, self.rc, self.skin * self.diameters, ranges=n_ranges)
+        # The strides that give every CPU thread its share of the loops over ranges and over blocks
+        # (backend.spread: a loop of fewer than 512 iterations a thread runs on fewer threads).
+        self._spread_ranges = backend.spread(self.B * self.nl.ranges) if on_cpu else 1
+        self._spread_blocks = backend.spread(self.B * self.nblk) if on_cpu else 1
         self.rebuilds = 0
         self._stage(False)
         self._set_ref()
@@ -307,9 +310,11 @@ class GrainsEngine(Engine):
     @ti.kernel
     def _forces(self, nbr: ti.template()):
         if ti.static(self.pair_loop == "half"):
-            R = self.nl.ranges
-            ti.loop_config(block_dim=1)
-            for t in range(self.B * R):
+            R, S = self.nl.ranges, ti.static(self._spread_ranges)
+            for u in range(self.B * R * S):
+                if u % S != 0:
+                    continue
+                t = u // S
                 b = t // R
                 self.sweep(nbr, b, t - b * R, self.staged, False, self.qx, self.qv)
         else:
@@ -324,9 +329,11 @@ class GrainsEngine(Engine):
     def _step_half(self, nbr: ti.template(), src: ti.template(), dst_x: ti.template(), dst_v: ti.template()):
         """One step of every running system by the half sweep, one range a task (a diverged or settled
         system's staged state is carried over to dst unchanged)."""
-        R = self.nl.ranges
-        ti.loop_config(block_dim=1)
-        for t in range(self.B * R):
+        R, S = self.nl.ranges, ti.static(self._spread_ranges)
+        for u in range(self.B * R * S):
+            if u % S != 0:
+                continue
+            t = u // S
             b = t // R
             if self._go[None] != 0:
                 if self.st.status[b] == RUNNING:
@@ -375,7 +382,11 @@ class GrainsEngine(Engine):
     def _check(self, nbr: ti.template()):
         """Per block: worst overlap (and its grain), largest residual force, kinetic and potential energy."""
         ti.loop_config(block_dim=self._block_dim)
-        for t in range(self.B * self.nblk):
+        S = ti.static(self._spread_blocks)
+        for u in range(self.B * self.nblk * S):
+            if u % S != 0:
+                continue
+            t = u // S
             b = t // self.nblk
             blk = t - b * self.nblk
             inv_dt = 1.0 / self.st.dt[b]
@@ -402,7 +413,11 @@ class GrainsEngine(Engine):
     def _diagnose_k(self, nbr: ti.template()):
         """Per block: kinetic and potential energy, residual, end-column forces, largest overlap."""
         ti.loop_config(block_dim=self._block_dim)
-        for t in range(self.B * self.nblk):
+        S = ti.static(self._spread_blocks)
+        for u in range(self.B * self.nblk * S):
+            if u % S != 0:
+                continue
+            t = u // S
             b = t // self.nblk
             blk = t - b * self.nblk
             inv_dt = 1.0 / self.st.dt[b]

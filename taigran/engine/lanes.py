@@ -54,12 +54,10 @@ def _lanes(st) -> int:
 
 
 def spread(n_active: int, lanes: int) -> int:
-    """The parallel loop's spread for n_active systems in groups of ``lanes`` (see ``batched._stride``:
-    Taichi's CPU backend gives a thread blocks of ~512 iterations of the outer loop)."""
+    """The parallel loop's spread for n_active systems in groups of ``lanes`` (``backend.spread``)."""
     from .. import backend
 
-    groups = -(-n_active // lanes)
-    return max(1, -(-512 * backend.cpu_threads() // max(groups, 1)))
+    return backend.spread(-(-n_active // lanes))
 
 
 def stride(n_active: int) -> int:
