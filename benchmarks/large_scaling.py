@@ -117,9 +117,10 @@ def time_sizes(sizes, quick: bool, repeats: int, scheme: str = "gear5") -> tuple
 
 
 # ------------------------------------------------------------------ LAMMPS
-def lammps_block(lat: Lattice, steps: int, workdir: Path, lmp: str, skin: float = 0.3) -> dict:
-    """The same block in LAMMPS (serial): granular hooke contact + tabulated k/r^2 binding cut at CUTOFF,
-    velocity Verlet (compare with taigran's verlet), end columns held in x; steps/s from the Loop time."""
+def lammps_block(lat: Lattice, steps: int, workdir: Path, lmp: str, skin: float = 0.3, launcher=()) -> dict:
+    """The same block in LAMMPS (serial, or under ``launcher``: ``mpirun -np R ...``): granular hooke contact +
+    tabulated k/r^2 binding cut at CUTOFF, velocity Verlet (compare with taigran's verlet), end columns held in
+    x; steps/s from the Loop time, and the memory LAMMPS reports (MB: per rank avg x ranks)."""
     import subprocess
 
     spec = block_spec(lat, Model())
@@ -157,16 +158,18 @@ def lammps_block(lat: Lattice, steps: int, workdir: Path, lmp: str, skin: float 
               "thermo_style custom step pe ke", f"thermo {steps}", f"run {steps}"]  # fmt: skip
     (workdir / "in.lammps").write_text("\n".join(lines) + "\n")
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    cmd = [lmp, "-in", "in.lammps", "-log", "log.lammps", "-screen", "none", "-nocite"]
+    cmd = [*launcher, lmp, "-in", "in.lammps", "-log", "log.lammps", "-screen", "none", "-nocite"]
     subprocess.run(cmd, cwd=workdir, check=True, capture_output=True, env=env, timeout=1800)
     log = (workdir / "log.lammps").read_text()
     import re
 
-    loop = re.search(r"Loop time of ([0-9.eE+-]+) on \d+ procs for (\d+) steps", log)
+    loop = re.search(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps", log)
     builds = re.search(r"Neighbor list builds = (\d+)", log)
-    wall = float(loop.group(1))
+    memory = re.search(r"Per MPI rank memory allocation \(min/avg/max\) = \S+ \| (\S+) \| \S+ Mbytes", log)
+    wall, procs = float(loop.group(1)), int(loop.group(2))
     return {"n_grains": lat.n, "steps": steps, "loop_time_s": wall, "s_per_step": wall / steps,
-            "grain_steps_per_s": lat.n * steps / wall,
+            "grain_steps_per_s": lat.n * steps / wall, "ranks": procs,
+            "memory_mb": float(memory.group(1)) * procs if memory else math.nan,
             "neighbor_builds": int(builds.group(1)) if builds else -1}  # fmt: skip
 
 

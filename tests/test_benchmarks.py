@@ -35,6 +35,8 @@ def runs(tmp_path_factory):
         # base = head = this working tree: the comparison's own machinery, and its noise floor
         "compare": ["compare_revisions.py", "--base", str(ROOT)],
         "single_strip": ["single_strip.py", "--no-lammps"],
+        # its workers on 1 and on every core, and LAMMPS on as many MPI ranks where lmp is there
+        "thread_scaling": ["thread_scaling.py"],
     }
     if LMP:
         jobs["lammps"] = ["lammps_peer.py"]
@@ -130,6 +132,21 @@ def test_single_strip_quick(runs):
     assert set(res["steps_per_s"]) == {"gear5/registers", "gear5/pairs"}
     assert all(v > 0 for v in res["steps_per_s"].values())
     assert all(v > 0 for v in res["cold_compile_s"].values())
+
+
+def test_thread_scaling_quick(runs):
+    _, tmp_path = finished(runs, "thread_scaling")
+    res = json.loads((tmp_path / "results.json").read_text())
+    cores = [str(c) for c in res["cores"]]
+    assert cores[0] == "1" and len(cores) == (1 if os.cpu_count() == 1 else 2)
+    (row,) = res["rows"]
+    assert set(row["taigran_s_per_step"]) == set(cores) and all(v > 0 for v in row["taigran_s_per_step"].values())
+    assert set(row["taigran_status"].values()) == {"running"}
+    assert row["taigran_speedup"]["1"] == 1.0
+    assert 200 < row["taigran_bytes_per_grain"] < 1000
+    if LMP and shutil.which("mpirun"):
+        assert all(v > 0 for v in row["lammps_s_per_step"].values())
+        assert all(0 < v < math.inf for v in row["lammps_bytes_per_grain"].values())  # its memory line was read
 
 
 def test_compare_revisions_quick(runs):
