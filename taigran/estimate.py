@@ -343,10 +343,16 @@ def check_memory(scene: Scene, available: tuple[float, str] | None = None) -> No
         "assembly.columns x assembly.rows",
         (asm.columns, asm.rows),
         f"a lattice this machine's memory can hold: {what} need ~{format_bytes(needed)} (~{BYTES_PER_GRAIN} bytes "
-        f"a grain), and {format_bytes(limit)} is available ({where}); fewer grains or fewer systems "
-        "(each strain or configuration is one)",
+        f"a grain), and {format_bytes(limit)} is available ({where}), enough for ~{largest_batch(limit):,} grains "
+        "in all; fewer grains or fewer systems (each strain or configuration is one)",
         scene.source,
     )
+
+
+def largest_batch(available: float) -> int:
+    """The most grains (systems x grains per system) a run can hold in ``available`` bytes, by the same
+    count as :func:`memory_needed`."""
+    return max(0, int((available - BASE_BYTES) // BYTES_PER_GRAIN))
 
 
 def format_bytes(n: float) -> str:
@@ -368,6 +374,7 @@ __all__ = [
     "check_memory",
     "checkpoint_cost_line",
     "estimate",
+    "largest_batch",
     "memory_needed",
     "stages_of",
     "warn_if_long",

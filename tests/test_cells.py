@@ -261,8 +261,13 @@ def test_neighbour_list_marks_half_offsets_and_inner_grains(batch_list):
     nl, x = batch_list
     n, ranges = LIST_N, LIST_RANGES
     start, mid, inner = nl.start.to_numpy(), nl.mid.to_numpy(), nl.inner.to_numpy()
-    bounds = [r * n // ranges for r in range(ranges + 1)]
     for b in (0, 4):  # random order, x order
+        bounds = nl.bounds.to_numpy()[b, : ranges + 1]
+        # contiguous ranges from 0 to n, each holding about 1 / ranges of the system's entries
+        assert bounds[0] == 0 and bounds[-1] == n and np.all(np.diff(bounds) >= 0)
+        entries = start[b * n + bounds] - start[b * n]
+        per_grain = np.diff(start[b * n : (b + 1) * n + 1])
+        assert np.all(np.abs(entries - entries[-1] * np.arange(ranges + 1) / ranges) <= per_grain.max())
         for i, nbrs in enumerate(brute_pairs(x[b], LIST_RADIUS[b] + LIST_SKIN[b])):
             g = b * n + i
             assert mid[g] - start[g] == np.count_nonzero(nbrs < i)

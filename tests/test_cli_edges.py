@@ -186,6 +186,10 @@ def test_a_lattice_the_memory_cannot_hold_is_refused_with_the_estimate_and_the_l
     text = str(err.value)
     assert "assembly.columns x assembly.rows" in text and "(40000, 1000)" in text
     assert "108 GB" in text and "8 GB is available" in text and "MemAvailable" in text
+    fit = estimate.largest_batch(8e9)
+    assert f"enough for ~{fit:,} grains" in text
+    per, base = estimate.BYTES_PER_GRAIN, estimate.BASE_BYTES
+    assert base + fit * per <= 8e9 < base + (fit + 1) * per
     estimate.check_memory(s, available=(needed * 1.01, "test"))  # what fits is not refused
     estimate.check_memory(load_scene("block"))  # the shipped scene fits this machine
     kind, where = estimate.available_memory()

@@ -36,7 +36,7 @@ ENV = {
 }
 STEPPING = re.compile(r"(\d+)/(\d+) systems done, (step|iteration) [\d,]+")
 # What describes a run rather than computes it.
-TIMING = {"wall_s", "versions", "arch", "grain_steps_per_s", "bytes_per_grain", "scene"}
+TIMING = {"wall_s", "versions", "arch", "grain_steps_per_s", "bytes_per_grain", "memory_per_grain", "scene"}
 
 
 # ------------------------------------------------------------------ the chunk sizing

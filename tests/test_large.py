@@ -32,6 +32,7 @@ from taigran.engine import (
     SystemSpec,
     use_large,
 )
+from taigran.engine.state import State
 from taigran.errors import InputError, SimulationDiverged
 from taigran.lattice import Lattice
 from taigran.model import A, E, I, Model, contact_time
@@ -239,6 +240,12 @@ def test_block_memory_per_grain(block):
     assert 200 < per_grain < 600
     assert per_grain * 10**6 < 2**30  # a 10^6-grain block: under 1 GiB of fields
     assert sum(sim.nbytes().values()) == pytest.approx(per_grain * sim.B * sim.N)
+    parts = sim.memory_per_grain()
+    assert sum(parts.values()) == pytest.approx(per_grain)
+    assert parts["state"] >= State.ORDER * 2 * 8  # the six derivatives at least
+    assert parts["neighbour_list"] > 4 * sim.n_pairs / (sim.B * sim.N)  # an int32 an entry, with its slack
+    assert 0 < parts["cell_list"] < parts["neighbour_list"]
+    assert 5 * 2 * 8 <= parts["step"] < 5 * 2 * 8 + 1  # px, pv, acc, qx, qv; the blocks' partial sums
     assert 20 < sim.n_pairs / (sim.B * sim.N) < 40  # about pi (2.5 + 0.3)^2 x 2/sqrt(3) neighbours
     i, j = sim.pairs(1)
     ref = sim.nl.ref.to_numpy()[1]  # the positions the list was built at
@@ -269,10 +276,19 @@ def test_divergence_in_a_batch_leaves_the_half_sweep_on_the_gathers_bits():
         SystemSpec(base.positions, base.types, Model(), velocities=base.velocities * 1e3),  # runs away
         strip_like(lat, block_types(lat, 0.3, rng), 1e-4, rng),
     ]
+    # the last one's right half spread out: fewer neighbours there, so its two ranges split by list entries
+    # are not its two halves of grains
+    x = specs[3].positions.copy()
+    mid = np.median(x[:, 0])
+    x[:, 0] += 1.5 * np.maximum(x[:, 0] - mid, 0.0)
+    specs[3] = SystemSpec(x, specs[3].types, specs[3].model, velocities=specs[3].velocities)
     dts = [1e-3, 1e-3, 0.5, 1e-3]
     out = []
     for loop in ("gather", "half"):  # the half sweep with the choices of the test below
         sim = GrainsEngine(specs, dt=dts, cutoff=2.5, dt_check="off", pair_loop=loop, ranges=2, unroll=UNROLL)
+        bounds, start = sim.nl.bounds.to_numpy()[3, :3], sim.nl.start.to_numpy()[3 * sim.N : 4 * sim.N + 1]
+        assert bounds[0] == 0 and bounds[1] < sim.N // 2 and bounds[2] == sim.N  # the dense half is cut
+        assert abs(2 * (start[bounds[1]] - start[0]) - (start[-1] - start[0])) <= 2 * np.diff(start).max()
         sim.advance(401, raise_on_diverge=False)  # 401: the last launch is one step (odd: the second buffer)
         out.append((sim.st.status.to_numpy(), sim.st.steps.to_numpy(), sim.derivatives()))
         del sim  # its fields go back to the pool for the next engine of this shape

@@ -25,8 +25,8 @@ CONFIGS = ["000 00 000 00 000 00", "000 10 100 10 000 00", "000 10 011 10 000 00
 STRAIN = {"protocol.settle": "fire", "protocol.strains": [-5e-4, -3e-4], "assembly.configs": CONFIGS}
 # What differs between two runs of one point that are not its numbers: timing, the batch it ran in.
 # "layout" too: the step kernel follows the thread count (a worker runs one), with the same bits
-NOT_NUMBERS = ("wall_s", "steps", "grain_steps_per_s", "bytes_per_grain", "engine", "layout", "sweep", "versions",
-               "notes")  # fmt: skip
+NOT_NUMBERS = ("wall_s", "steps", "grain_steps_per_s", "bytes_per_grain", "memory_per_grain", "engine", "layout",
+               "sweep", "versions", "notes")  # fmt: skip
 
 
 def strain_spec(batch: int) -> SweepSpec:

@@ -16,7 +16,9 @@ build does, in Taichi:
 
 5. for the half sweep (``taigran.engine.grains``): where each grain's list passes its own index
    (``mid``), and whether all its neighbours lie in its own range of grain indices (``inner``):
-   the grains of a system are cut into ``ranges`` contiguous index ranges, one serial sweep each.
+   the grains of a system are cut into ``ranges`` contiguous index ranges of about equal numbers of list
+   entries (a sweep's cost; not of grains, which differ in neighbours where the density does), one serial
+   sweep each.
 
 Step 4's sort makes the list unique: it does not depend on the grid, on the order the
 atomics ran in, or on when the list was built. A force gathered over it in list order is
@@ -44,13 +46,14 @@ from .state import pooled
 MARGIN = 1e-6  # cells are (1 + MARGIN) (radius + skin) wide at least: rounding never loses a pair
 SLACK = 1.3  # the neighbour array is allocated this much larger than needed
 EXTRA_CELLS = 16  # cells per system: at most N + EXTRA_CELLS
+MAX_RANGES = 1024  # index ranges per system of the half sweep (one a thread)
 
 
 class ListFields:
     """A NeighbourList's fields for B systems of N grains; the neighbour array grows as lists need."""
 
     FIELDS = ("ref", "list_r2", "half_skin2", "lo", "hi", "bad", "origin", "inv_w", "shape", "listed", "cell_of",
-              "cell_count", "cell_start", "cell_sorted", "count", "start", "mid", "inner")  # fmt: skip
+              "cell_count", "cell_start", "cell_sorted", "count", "start", "mid", "inner", "bounds")  # fmt: skip
 
     def __init__(self, n_systems: int, n_grains: int):
         real = backend.real()
@@ -74,6 +77,7 @@ class ListFields:
         self.start = ti.field(ti.i32, shape=B * N + 1)  # CSR offsets into nbr
         self.mid = ti.field(ti.i32, shape=B * N)  # first entry of each grain's list above its own index
         self.inner = ti.field(ti.i32, shape=B * N)  # 1: every neighbour is in the grain's own range
+        self.bounds = ti.field(ti.i32, shape=(B, MAX_RANGES + 1))  # range r of system b: bounds[b, r] .. [b, r + 1]
         self.nbr = None  # ti.field(ti.i32) of self.length entries, reallocated when it must grow
         self.length = 0
         self._tree = None
@@ -118,7 +122,7 @@ class NeighbourList:
             raise InputError("skin", skin.tolist(), "a finite skin >= 0")
         self.radius = radius
         self.skin = skin
-        self.ranges = max(1, min(int(ranges), N))  # index ranges per system for the half sweep
+        self.ranges = max(1, min(int(ranges), N, MAX_RANGES))  # index ranges per system for the half sweep
         self._spread = backend.spread(B * self.ranges) if backend.actual_arch() == "cpu" else 1
         self.list_radius = radius + skin
         self.cell_width = self.list_radius * (1.0 + MARGIN)
@@ -134,6 +138,7 @@ class NeighbourList:
         self.capacity = 0
         self.builds = 0
         self.grids: list[dict] = []
+        self._split_evenly()  # until the first build counts the pairs
 
     # ------------------------------------------------------------------ build
     def build(self) -> None:
@@ -193,7 +198,7 @@ class NeighbourList:
                 continue
             t = u // S
             b = t // self.ranges
-            lo, hi = self.range_of(t - b * self.ranges)
+            lo, hi = self.range_of(b, t - b * self.ranges)
             box_lo = ti.Vector([ti.math.inf, ti.math.inf], self.real)
             box_hi = ti.Vector([-ti.math.inf, -ti.math.inf], self.real)
             n_bad = 0
@@ -311,19 +316,47 @@ class NeighbourList:
                 nbr[p + 1] = key
 
     @ti.func
-    def range_of(self, r):
-        """Grain indices lo .. hi - 1 of range r (of ``ranges``) of a system."""
-        return r * self.N // self.ranges, (r + 1) * self.N // self.ranges
+    def range_of(self, b, r):
+        """Grain indices lo .. hi - 1 of range r (of ``ranges``) of system b: contiguous ranges holding about as
+        many list entries each (a range's sweep costs about its entries), set at each build."""
+        return self.bounds[b, r], self.bounds[b, r + 1]
+
+    @ti.kernel
+    def _split_evenly(self):
+        for b in range(self.B):
+            for r in range(self.ranges + 1):
+                self.bounds[b, r] = r * self.N // self.ranges
+
+    @ti.func
+    def _split_by_entries(self):
+        """Range bounds where each system's running count of list entries crosses r / ranges of its total
+        (serial: B x ranges bisections of ``start``)."""
+        for b in range(self.B):
+            g0 = b * self.N
+            total = ti.cast(self.start[g0 + self.N] - self.start[g0], ti.i64)
+            self.bounds[b, 0] = 0
+            for r in range(1, self.ranges):
+                want = total * r // self.ranges  # the first grain whose entries start at or past this
+                lo, hi = self.bounds[b, r - 1], self.N
+                while lo < hi:
+                    mid = (lo + hi) // 2
+                    if ti.cast(self.start[g0 + mid] - self.start[g0], ti.i64) < want:
+                        lo = mid + 1
+                    else:
+                        hi = mid
+                self.bounds[b, r] = lo
+            self.bounds[b, self.ranges] = self.N
 
     @ti.kernel
     def _mark(self, nbr: ti.template()):
+        self._split_by_entries()
         S = ti.static(self._spread)  # a thread a range (backend.spread)
         for u in range(self.B * self.ranges * S):
             if u % S != 0:
                 continue
             t = u // S
             b = t // self.ranges
-            lo, hi = self.range_of(t - b * self.ranges)
+            lo, hi = self.range_of(b, t - b * self.ranges)
             for i in range(lo, hi):
                 g = b * self.N + i
                 m, inside = self.start[g], 1
@@ -364,6 +397,7 @@ class NeighbourList:
             "start": (B * N + 1) * 4,
             "mid": B * N * 4,
             "inner": B * N * 4,
+            "bounds": B * (MAX_RANGES + 1) * 4,
             "cell_count": nc * 4,
             "cell_start": (nc + 1) * 4,
             "nbr": self.capacity * 4,

@@ -15,7 +15,8 @@ right for the paper's 15-grain strip and for batches of many small systems, quad
   order, exactly as ``sums.gather_all`` does over all grains, so a run is bit-reproducible and,
   with every pair inside the cutoff, steps the same numbers as the batched layout;
 - on the CPU the step takes each pair once (``pair_loop="half"``, the default there): a system's
-  grains are cut into ``ranges`` contiguous index ranges, each swept serially in ascending index;
+  grains are cut into ``ranges`` contiguous index ranges of about equal numbers of list entries, each swept
+  serially in ascending index;
   grain i adds its terms from j > i and pushes the reaction (the pair law is exactly
   antisymmetric) onto j, which thus receives its terms from i < j in ascending i before its own
   turn: the gather's sum, term for term. A grain with a neighbour in another range sums its whole
@@ -65,6 +66,14 @@ DEFAULT_UNROLL = 4  # steps per kernel launch
 BLOCK = 256  # grains per block of the deterministic reductions
 REBUILD, NONFINITE_FLAG = 1, 2  # bits of the step kernels' flags
 PAIR_LOOPS = ("auto", "gather", "half")
+# The part of memory_per_grain each of nbytes' fields belongs to (the rest: "state")
+MEMORY_PART = {
+    **dict.fromkeys(("px", "pv", "acc", "qx", "qv", "partials"), "step"),
+    **dict.fromkeys(("cells.nbr", "cells.start", "cells.mid", "cells.inner", "cells.count", "cells.ref",
+                     "cells.bounds"), "neighbour_list"),
+    **dict.fromkeys(("cells.cell_of", "cells.cell_sorted", "cells.cell_count", "cells.cell_start",
+                     "cells.per_system"), "cell_list"),
+}  # fmt: skip
 
 
 class GrainFields:
@@ -231,7 +240,7 @@ class GrainsEngine(Engine):
         ``acc`` is zero between sweeps: a grain's pushes all land before its turn, and its turn reads
         and clears them (a boundary grain's, pushed by inner neighbours that do not look, are dropped)."""
         st, nl, N = self.st, self.nl, self.N
-        lo, hi = nl.range_of(r)
+        lo, hi = nl.range_of(b, r)
         dt = st.dt[b]
         # the system's constants, loaded once (after a store to acc the compiler would reload them per pair)
         c = (1.0 / dt, self.skip2[b], st.rc[b], st.k_r[b], st.k_v[b], st.pair_params[b])
@@ -339,7 +348,7 @@ class GrainsEngine(Engine):
                 if self.st.status[b] == RUNNING:
                     self.sweep(nbr, b, t - b * R, src, True, dst_x, dst_v)
                 else:
-                    lo, hi = self.nl.range_of(t - b * R)
+                    lo, hi = self.nl.range_of(b, t - b * R)
                     for i in range(lo, hi):
                         dst_x[b, i] = src.x(b, i)
                         dst_v[b, i] = src.r1(b, i)
@@ -590,6 +599,15 @@ class GrainsEngine(Engine):
     @property
     def bytes_per_grain(self) -> float:
         return sum(self.nbytes().values()) / (self.B * self.N)
+
+    def memory_per_grain(self) -> dict[str, float]:
+        """Bytes per grain of the batch by part: the State (every layout's), this layout's step buffers, the
+        neighbour list (its entries at their capacity, its offsets, the build positions) and the cell list;
+        they add up to :attr:`bytes_per_grain`."""
+        parts = dict.fromkeys(("state", "step", "neighbour_list", "cell_list"), 0.0)
+        for name, n in self.nbytes().items():
+            parts[MEMORY_PART.get(name, "state")] += n / (self.B * self.N)
+        return parts
 
 
 def _resolve_cutoffs(systems: list[SystemSpec], cutoff) -> np.ndarray:

@@ -213,6 +213,7 @@ class Measured:
     steps: int = 0  # steps taken by the furthest system
     grain_steps_per_s: float = 0.0  # over the stepping alone, all systems together
     bytes_per_grain: float | None = None
+    memory_per_grain: dict | None = None  # the grains layout's bytes per grain by part (engine.memory_per_grain)
     positions: np.ndarray | None = None  # (B, N, 2) settled positions (None above CONTACT_COUNT_MAX_N grains)
     contacts: np.ndarray | None = None  # (B,) pairs in contact (distance < D) in each settled state
     # Paper mode only (else None): F over the last PAPER_SAMPLE_FRACTION of the run, one sample every
@@ -267,6 +268,7 @@ def settle_and_measure(
         m.steps = int(steps.max())
         m.grain_steps_per_s = float(steps.sum() * sim.N / run_s) if run_s > 0 else 0.0
         m.bytes_per_grain = getattr(sim, "bytes_per_grain", None)
+        m.memory_per_grain = sim.memory_per_grain() if hasattr(sim, "memory_per_grain") else None
         return m
     except interrupts.RunInterrupted as exc:
         exc.state["partial"] = _measure(sim, proto, mode, dt, None, interrupted=True)

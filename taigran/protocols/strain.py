@@ -338,6 +338,7 @@ class StrainResult:
     layout: str = ""  # the engine's plan.label: the loop layout and kernel that ran
     grain_steps_per_s: float = 0.0
     bytes_per_grain: float | None = None
+    memory_per_grain: dict | None = None  # bytes per grain by part: state, step, neighbour_list, cell_list
     truncation: dict | None = None  # what a binding cutoff leaves out (None: every pair binds)
     dt: float = 0.0  # the step the settle mode ran at
     omega_dt: float = 0.0  # dt against the contact's time scale (taigran.physics.timestep)
@@ -548,6 +549,7 @@ def _strain_result(scene: Scene, lattice: Lattice, specs, m: Measured, start: fl
         layout=m.layout,
         grain_steps_per_s=m.grain_steps_per_s,
         bytes_per_grain=m.bytes_per_grain,
+        memory_per_grain=m.memory_per_grain,
         truncation=truncation_of(scene, lattice),
         dt=(dt := mode_dt(scene, proto.settle)),
         omega_dt=omega_dt_of(scene, dt),

@@ -10,8 +10,8 @@ from .points import Point
 
 # Not headline numbers: timing and bookkeeping (they differ between a batch and a run alone, or
 # between runs), long texts and lists (results.json has them).
-SKIP = {"wall_s", "steps", "grain_steps_per_s", "bytes_per_grain", "engine", "arch", "complete", "rounds",
-        "conventions", "convention", "L0", "A0", "figure", "n_points"}  # fmt: skip
+SKIP = {"wall_s", "steps", "grain_steps_per_s", "bytes_per_grain", "memory_per_grain", "engine", "arch", "complete",
+        "rounds", "conventions", "convention", "L0", "A0", "figure", "n_points"}  # fmt: skip
 PER_CONFIG = ("rows", "fits", "systems")  # a protocol's per-configuration records (one per split point)
 
 
