@@ -293,8 +293,9 @@ CPU_MIN_CHUNK = 512
 def spread(n_tasks: int) -> int:
     """The stride that gives every CPU thread its share of ``n_tasks`` tasks of a kernel's outer loop: the loop
     runs ``n_tasks * spread(n_tasks)`` iterations and works on those where ``t % spread == 0`` (task
-    ``t // spread``)."""
-    return max(1, -(-CPU_MIN_CHUNK * cpu_threads() // max(n_tasks, 1)))
+    ``t // spread``). 1 on one thread: the whole loop is its chunk anyway."""
+    threads = cpu_threads()
+    return 1 if threads == 1 else max(1, -(-CPU_MIN_CHUNK * threads // max(n_tasks, 1)))
 
 
 def real():
