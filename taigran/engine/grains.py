@@ -380,12 +380,15 @@ class GrainsEngine(Engine):
                     if self._go[None] != 0 and self.st.status[b] == RUNNING:
                         i = g - b * self.N
                         self._advance_grain(b, i, self.st.dt[b], self.staged, self.px, self.pv)
-        if ti.static(self.pair_loop == "half"):
-            for b, i in self.px:  # an odd number of steps left the staged state in qx / qv
-                if self._done[None] % 2 == 1:
-                    self.px[b, i] = self.qx[b, i]
-                    self.pv[b, i] = self.qv[b, i]
         return self._done[None] * 4 + self._flags[None]
+
+    @ti.kernel
+    def _take_q(self):
+        """After an odd number of half-sweep steps the staged state is in qx / qv: move it to px / pv (a loop of
+        its own, launched only then: inside ``_run`` it woke every thread at every launch)."""
+        for b, i in self.px:
+            self.px[b, i] = self.qx[b, i]
+            self.pv[b, i] = self.qv[b, i]
 
     @ti.kernel
     def _check(self, nbr: ti.template()):
@@ -489,6 +492,8 @@ class GrainsEngine(Engine):
             n = min(self.unroll, left, check_every - now % check_every, int((caps[run] - steps[run]).min()))
             out = int(self._run(self.nl.nbr, n))
             done, flags = out >> 2, out & 3
+            if self.pair_loop == "half" and done % 2 == 1:
+                self._take_q()
             steps[run] += done
             left -= done
             changed = False
