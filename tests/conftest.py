@@ -17,7 +17,21 @@ settings.register_profile("explore", derandomize=False)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 # TAIGRAN_TEST_ARCH=vulkan runs the suite's physics on Vulkan (tests/test_vulkan.py does, for a subset).
-taigran.backend.init(arch=os.environ.get("TAIGRAN_TEST_ARCH", "cpu"), precision="f64")
+
+
+def _threads() -> int | None:
+    """Taichi's CPU threads in this test process: $TAIGRAN_TEST_THREADS, else under xdist the cores shared out
+    among the workers (each worker a thread on two cores: with a pool of every core in each worker, a parallel
+    loop waits for threads the other worker's work holds, and small systems' steps are all waiting), else every
+    core. Thread counts themselves are tested in child processes that set them (tests/test_large.py,
+    tests/test_parallel_loops.py)."""
+    if os.environ.get("TAIGRAN_TEST_THREADS"):
+        return int(os.environ["TAIGRAN_TEST_THREADS"])
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0"))
+    return max(1, taigran.backend.available_cores() // workers) if workers > 1 else None
+
+
+taigran.backend.init(arch=os.environ.get("TAIGRAN_TEST_ARCH", "cpu"), precision="f64", threads=_threads())
 if os.environ.get("TAIGRAN_TEST_ARCH", "cpu") != taigran.backend.actual_arch():
     # backend.init falls back to the CPU with a message: a suite asked for Vulkan must not pass on the CPU
     raise RuntimeError(f"TAIGRAN_TEST_ARCH={os.environ['TAIGRAN_TEST_ARCH']} but Taichi runs on "

@@ -7,18 +7,17 @@ grains layout's loops were not: two threads stepped 1e5 grains no faster than on
 """
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
-import taichi as ti
 
 from taigran import backend
 from taigran.engine import GrainsEngine, SystemSpec
+from taigran.engine.cells import NeighbourList
 from taigran.lattice import Lattice
 from taigran.model import Model
-
-needs_two = pytest.mark.skipif(backend.cpu_threads() < 2 or backend.actual_arch() != "cpu",
-                               reason="one CPU thread (or not the CPU backend): nothing to spread over")  # fmt: skip
 
 
 def chunks(n_iterations: int, threads: int) -> list[range]:
@@ -28,13 +27,16 @@ def chunks(n_iterations: int, threads: int) -> list[range]:
     return [range(t * size, min((t + 1) * size, n_iterations)) for t in range(threads)]
 
 
-_seen = None
-
+MEET = """
+import sys, numpy as np, taichi as ti, taigran
+from taigran import backend
+backend.init(threads=2)
+seen = ti.field(ti.i32, shape=4)
 
 @ti.kernel
-def _meet(seen: ti.template(), stride: ti.i32, spins: ti.i64):
-    """Two tasks that each raise a flag and wait (up to ``spins`` polls) for the other's: only tasks that run
-    at the same time both see the other's; one thread running both sees it in the second only."""
+def meet(stride: ti.i32, spins: ti.i64):
+    # two tasks that each raise a flag and wait (up to ``spins`` polls) for the other's: only tasks that run at
+    # the same time both see the other's; one thread running both sees it in the second only
     for u in range(2 * stride):
         if u % stride != 0:
             continue
@@ -45,20 +47,25 @@ def _meet(seen: ti.template(), stride: ti.i32, spins: ti.i64):
             k += 1
         seen[2 + t] = ti.atomic_add(seen[1 - t], 0)
 
-
-def _both_saw(stride: int) -> bool:
-    global _seen
-    if _seen is None:
-        _seen = ti.field(ti.i32, shape=4)
-    _seen.fill(0)
-    _meet(_seen, stride, 100_000_000)  # ~2 s of polling at most: far above any thread's wake-up (~1 ms)
-    return bool(np.all(_seen.to_numpy()[2:] == 1))
+for stride in (backend.spread(2), 1):
+    seen.fill(0)
+    meet(stride, 100_000_000)  # ~2 s of polling at most: far above any thread's wake-up (~1 ms)
+    print(int(np.all(seen.to_numpy()[2:] == 1)))
+"""
 
 
-@needs_two
-def test_a_spread_loop_runs_its_tasks_at_once_and_an_unspread_one_does_not():
-    assert _both_saw(backend.spread(2))
-    assert not _both_saw(1)  # the rule the spread answers: two iterations, one chunk, one thread
+@pytest.mark.skipif(backend.available_cores() < 2 or backend.actual_arch() != "cpu",
+                    reason="one core (or not the CPU backend): nothing to spread over")  # fmt: skip
+def test_a_spread_loop_runs_its_tasks_at_once_and_an_unspread_one_does_not(tmp_path):
+    """In a child on two threads (the suite's own processes may run on one: tests/conftest.py); from a file,
+    where Taichi reads a kernel's source."""
+    script = tmp_path / "meet.py"
+    script.write_text(MEET)
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    spread, unspread = out.stdout.split()[-2:]
+    assert spread == "1"  # both tasks at once
+    assert unspread == "0"  # the rule the spread answers: two iterations, one chunk, one thread
 
 
 @pytest.mark.parametrize("threads", [1, 2, 3, 4, 8, 16, 64])
@@ -73,11 +80,18 @@ def test_spread_gives_each_thread_an_even_share_of_the_tasks(threads, monkeypatc
         assert max(working) <= math.ceil(n_tasks / threads) + 1, (n_tasks, shares)  # the busiest near the mean
 
 
-@needs_two
-def test_the_grains_layout_gives_every_thread_its_ranges_and_blocks():
+@pytest.mark.skipif(backend.actual_arch() != "cpu", reason="the CPU backend's loops")
+@pytest.mark.parametrize("threads", [2, 3])
+def test_the_grains_layout_gives_every_thread_its_ranges_and_blocks(threads, monkeypatch):
+    """The engine's loops as it would make them on ``threads`` threads (the kernels are not run)."""
+    monkeypatch.setattr(backend, "cpu_threads", lambda: threads)
+    monkeypatch.setattr(GrainsEngine, "_start", lambda self, energy_guard: None)
+    monkeypatch.setattr(GrainsEngine, "_stage", lambda self, predicted: 0)
+    monkeypatch.setattr(GrainsEngine, "_set_ref", lambda self: None)
+    monkeypatch.setattr(NeighbourList, "build", lambda self: None)
     lat = Lattice(40, 26)  # 1,020 grains: 4 blocks of 256
     sim = GrainsEngine([SystemSpec(lat.positions, np.zeros(lat.n, np.int32), Model())], cutoff=2.5)
-    threads = backend.cpu_threads()
+    assert sim.nl.ranges == threads
     for tasks, s in ((sim.B * sim.nl.ranges, sim._spread_ranges), (sim.B * sim.nblk, sim._spread_blocks)):
         shares = [sum(1 for u in c if u % s == 0) for c in chunks(tasks * s, threads)]
         assert sum(x > 0 for x in shares) == min(tasks, threads), shares
