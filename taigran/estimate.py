@@ -41,11 +41,12 @@ CHECKPOINT_SECONDS = {"registers": 0.25, "batched": 0.85, "grains": 9.0}
 # Checkpoints costing more than this share of the stepping between two of them are warned of.
 CHECKPOINT_SHARE = 0.1
 # Memory a run holds per grain of its batch (systems x grains) and before any grain (Python, Taichi,
-# NumPy). Measured 2026-12-23: the peak RSS of strain runs on the cell list (model.cutoff = 2.5, two
-# strains, protocol.steps = 1): 336 MB for 2 x 99,900 grains, 877 MB for 2 x 399,900, so
-# (877 - 336) MB / 600,000 = 0.90 kB a grain and ~150 MB before. The all-pairs layouts keep no
+# NumPy). Measured 2026-12-24 10:40 UTC: the peak RSS of block strain runs on the cell list (two strains,
+# protocol.settle = "md", protocol.steps = 1): 350 MB for 2 x 100,101 grains, 1,256-1,271 MB for
+# 2 x 499,800, so 1.13 kB a grain and ~125 MB before (2026-12-23 it was 0.90 kB, from 2 x 99,900 and
+# 2 x 399,900 grains: too few at a million). Rounded up to leave a margin. The all-pairs layouts keep no
 # neighbour list (not measured at that size: one all-pairs step of 10^5 grains takes minutes).
-BYTES_PER_GRAIN = 900
+BYTES_PER_GRAIN = 1150
 BASE_BYTES = 150e6
 
 

@@ -185,7 +185,8 @@ def test_a_lattice_the_memory_cannot_hold_is_refused_with_the_estimate_and_the_l
         estimate.check_memory(s, available=(8e9, "MemAvailable in /proc/meminfo"))
     text = str(err.value)
     assert "assembly.columns x assembly.rows" in text and "(40000, 1000)" in text
-    assert "108 GB" in text and "8 GB is available" in text and "MemAvailable" in text
+    assert estimate.format_bytes(needed) in text and "8 GB is available" in text and "MemAvailable" in text
+    assert needed > 100e9
     fit = estimate.largest_batch(8e9)
     assert f"enough for ~{fit:,} grains" in text
     per, base = estimate.BYTES_PER_GRAIN, estimate.BASE_BYTES
