@@ -92,6 +92,6 @@ def test_the_grains_layout_gives_every_thread_its_ranges_and_blocks(threads, mon
     lat = Lattice(40, 26)  # 1,020 grains: 4 blocks of 256
     sim = GrainsEngine([SystemSpec(lat.positions, np.zeros(lat.n, np.int32), Model())], cutoff=2.5)
     assert sim.nl.ranges == threads
-    for tasks, s in ((sim.B * sim.nl.ranges, sim._spread_ranges), (sim.B * sim.nblk, sim._spread_blocks)):
+    for tasks, s in ((sim.B * sim.nl.ranges, sim.nl.spread), (sim.B * sim.nblk, sim._spread_blocks)):
         shares = [sum(1 for u in c if u % s == 0) for c in chunks(tasks * s, threads)]
         assert sum(x > 0 for x in shares) == min(tasks, threads), shares

@@ -123,7 +123,8 @@ class NeighbourList:
         self.radius = radius
         self.skin = skin
         self.ranges = max(1, min(int(ranges), N, MAX_RANGES))  # index ranges per system for the half sweep
-        self._spread = backend.spread(B * self.ranges) if backend.actual_arch() == "cpu" else 1
+        # the stride of every loop over the ranges (backend.spread: a thread a range; the grains layout's too)
+        self.spread = backend.spread(B * self.ranges) if backend.actual_arch() == "cpu" else 1
         self.list_radius = radius + skin
         self.cell_width = self.list_radius * (1.0 + MARGIN)
         self.ncap = N + EXTRA_CELLS
@@ -192,13 +193,11 @@ class NeighbourList:
             self.bad[b] = 0
         # one task a range, each range's box and count of bad grains summed serially and then merged: atomics on
         # the same four numbers from every grain made the threads contend (5x slower on two threads than on one)
-        S = ti.static(self._spread)
+        S = ti.static(self.spread)
         for u in range(self.B * self.ranges * S):
             if u % S != 0:
                 continue
-            t = u // S
-            b = t // self.ranges
-            lo, hi = self.range_of(b, t - b * self.ranges)
+            b, lo, hi = self.task_range(u // S)
             box_lo = ti.Vector([ti.math.inf, ti.math.inf], self.real)
             box_hi = ti.Vector([-ti.math.inf, -ti.math.inf], self.real)
             n_bad = 0
@@ -321,6 +320,13 @@ class NeighbourList:
         many list entries each (a range's sweep costs about its entries), set at each build."""
         return self.bounds[b, r], self.bounds[b, r + 1]
 
+    @ti.func
+    def task_range(self, t):
+        """Task t of a loop over every system's ranges (B x ``ranges`` tasks): its system and grains lo .. hi - 1."""
+        b = t // self.ranges
+        lo, hi = self.range_of(b, t - b * self.ranges)
+        return b, lo, hi
+
     @ti.kernel
     def _split_evenly(self):
         for b in range(self.B):
@@ -350,13 +356,11 @@ class NeighbourList:
     @ti.kernel
     def _mark(self, nbr: ti.template()):
         self._split_by_entries()
-        S = ti.static(self._spread)  # a thread a range (backend.spread)
+        S = ti.static(self.spread)
         for u in range(self.B * self.ranges * S):
             if u % S != 0:
                 continue
-            t = u // S
-            b = t // self.ranges
-            lo, hi = self.range_of(b, t - b * self.ranges)
+            b, lo, hi = self.task_range(u // S)
             for i in range(lo, hi):
                 g = b * self.N + i
                 m, inside = self.start[g], 1

@@ -158,9 +158,8 @@ class GrainsEngine(Engine):
         self.acc.fill(0)  # the half sweep's invariant (zero between sweeps), whoever held the fields before
         self.skip2.from_numpy((pair.pair_range(self.rc, self.diameters) ** 2 * (1 + 1e-5)).astype(self.st.np_real()))
         self.nl = NeighbourList(self.B, self.N, self.rc, self.skin * self.diameters, ranges=n_ranges)
-        # The strides that give every CPU thread its share of the loops over ranges and over blocks
-        # (backend.spread: a loop of fewer than 512 iterations a thread runs on fewer threads).
-        self._spread_ranges = backend.spread(self.B * self.nl.ranges) if on_cpu else 1
+        # The stride that gives every CPU thread its share of the loops over blocks (backend.spread: a loop of
+        # fewer than 512 iterations a thread runs on fewer threads); the loops over ranges take the list's.
         self._spread_blocks = backend.spread(self.B * self.nblk) if on_cpu else 1
         self.rebuilds = 0
         self._stage(False)
@@ -319,7 +318,7 @@ class GrainsEngine(Engine):
     @ti.kernel
     def _forces(self, nbr: ti.template()):
         if ti.static(self.pair_loop == "half"):
-            R, S = self.nl.ranges, ti.static(self._spread_ranges)
+            R, S = self.nl.ranges, ti.static(self.nl.spread)
             for u in range(self.B * R * S):
                 if u % S != 0:
                     continue
@@ -338,7 +337,7 @@ class GrainsEngine(Engine):
     def _step_half(self, nbr: ti.template(), src: ti.template(), dst_x: ti.template(), dst_v: ti.template()):
         """One step of every running system by the half sweep, one range a task (a diverged or settled
         system's staged state is carried over to dst unchanged)."""
-        R, S = self.nl.ranges, ti.static(self._spread_ranges)
+        R, S = self.nl.ranges, ti.static(self.nl.spread)
         for u in range(self.B * R * S):
             if u % S != 0:
                 continue
