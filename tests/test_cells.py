@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from taigran.engine import GrainsEngine, SystemSpec
-from taigran.engine.cells import MARGIN, NeighbourList, grid_shape
+from taigran.engine.cells import GROWTH, MARGIN, SLACK, NeighbourList, grid_shape
 from taigran.model import A, E, I, Model
 
 N = 400
@@ -275,6 +275,24 @@ def test_neighbour_list_marks_half_offsets_and_inner_grains(batch_list):
             assert inner[g] == int(np.all((nbrs >= bounds[r]) & (nbrs < bounds[r + 1])))
     inner_share = inner.reshape(5, n).mean(axis=1)
     assert inner_share[0] < 0.2 and inner_share[4] > 0.6  # both paths are exercised
+
+
+def test_the_list_holds_a_tenth_over_its_first_build_and_grows_by_growth_when_outgrown(batch_list):
+    """The memory per grain counts the first build's entries and SLACK (10 %); a later build with more entries
+    than that gets a new array GROWTH times its need, and the list it builds is still whole. (The last test of
+    the module's list: it leaves the list built on squeezed systems.)"""
+    nl, x = batch_list
+    assert SLACK <= 1.1 < GROWTH
+    first = nl.capacity
+    assert first == max(int(nl.n_pairs * SLACK) + 64, 1024) and first < 1.2 * nl.n_pairs
+    squeezed = x * 0.8  # 1 / 0.64 the entries per grain: past the first array
+    nl.ref.from_numpy(squeezed)
+    nl.build()
+    assert nl.n_pairs > first and nl.capacity == int(nl.n_pairs * GROWTH) + 64
+    lists = nl.lists()
+    for b in (0, 1, 4):
+        for got, want in zip(lists[b], brute_pairs(squeezed[b], LIST_RADIUS[b] + LIST_SKIN[b]), strict=True):
+            assert np.array_equal(got, want)
 
 
 def block_with_order(rng, shuffle: bool):

@@ -31,7 +31,8 @@ build. The engine checks that every step and rebuilds when it fails.
 
 Memory: per grain the reference position (2 reals), cell index, sorted slot, neighbour
 count, CSR offset, half-list offset and range flag (6 int32), the neighbour entries themselves (int32, about
-pi (radius + skin)^2 times the number density, with 30 % slack), and two int32 per cell.
+pi (radius + skin)^2 times the number density, with 10 % slack at the first build and 30 % when a later
+build outgrows it), and two int32 per cell.
 """
 
 import math
@@ -44,7 +45,11 @@ from ..errors import InputError
 from .state import pooled
 
 MARGIN = 1e-6  # cells are (1 + MARGIN) (radius + skin) wide at least: rounding never loses a pair
-SLACK = 1.3  # the neighbour array is allocated this much larger than needed
+# The neighbour array is allocated this much larger than the first build needs, and GROWTH times what a later
+# build needs when it outgrows the array (a new array: the kernels that read it compile again, seconds). A settle
+# or a small strain changes the entries by a few per cent; a list that must grow once is in a run that compacts.
+SLACK = 1.1
+GROWTH = 1.3
 EXTRA_CELLS = 16  # cells per system: at most N + EXTRA_CELLS
 MAX_RANGES = 1024  # index ranges per system of the half sweep (one a thread)
 
@@ -168,7 +173,7 @@ class NeighbourList:
         self._sort_by_cell()
         total = int(self._count_neighbours())
         if self.capacity == 0 or total > self.capacity:
-            self._allocate(max(int(total * SLACK) + 64, 1024))
+            self._allocate(max(int(total * (SLACK if self.capacity == 0 else GROWTH)) + 64, 1024))
         self._fill(self.nbr)
         self._mark(self.nbr)
         self.builds += 1
