@@ -21,7 +21,7 @@ from . import registers as register_layout  # (``registers`` is also Simulation'
 from .base import Engine
 from .checks import add_grain_terms, add_pair_terms, after_step, check_fields, next_step, not_finite
 from .plan import register_kernel
-from .state import load_derivatives, store_derivatives
+from .state import free_axes, load_derivatives, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
 
@@ -175,7 +175,7 @@ def _advance(st: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i6
             for i in range(st.N):
                 r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, order)
                 h2m = half_dt2 / st.mass[b, i]
-                r = SCHEMES[scheme].correct(r0, r1, r2, r3, r4, r5, h2m, st.force[b, i], st.free[b, i], c0)
+                r = SCHEMES[scheme].correct(r0, r1, r2, r3, r4, r5, h2m, st.force[b, i], free_axes(st, b, i), c0)
                 store_derivatives(st, b, i, order, r)
                 if not_finite(st.r[0, b, i]):
                     bad = i

@@ -10,6 +10,7 @@ not depend on how its steps are split into ``advance(n)`` chunks."""
 import taichi as ti
 
 from ..physics.pair import add_pair_energy, contact_distance, overlap, relative_overlap
+from .state import free_axes
 from .systems import (
     CAPPED,
     DIVERGED,
@@ -130,7 +131,7 @@ def check_fields(st: ti.template(), b, status, steps, overlap_limit, settle, f_t
             dist = (st.r[0, b, i] - st.r[0, b, j]).norm()
             pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, st.k_r[b],
                                                 st.pair_params[b], law)  # fmt: skip
-        res, ke = add_quiet(res, ke, st.force[b, i], st.free[b, i], st.r[1, b, i], inv_dt, st.mass[b, i])
+        res, ke = add_quiet(res, ke, st.force[b, i], free_axes(st, b, i), st.r[1, b, i], inv_dt, st.mass[b, i])
     return judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol, guard, rise)
 
 
@@ -164,7 +165,7 @@ def add_grain_terms(st: ti.template(), b, i, f, inv_dt, ke, res, fl, fr):
     """Fold grain i (force f) into the diagnostics: kinetic energy, residual, end-column x-forces."""
     v = st.r[1, b, i] * inv_dt
     ke += 0.5 * st.mass[b, i] * v.dot(v)
-    res = ti.max(res, (f * st.free[b, i]).norm())
+    res = ti.max(res, (f * free_axes(st, b, i)).norm())
     if st.end[b, i] == LEFT_END:
         fl += f.x
     elif st.end[b, i] == RIGHT_END:

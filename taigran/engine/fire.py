@@ -23,7 +23,7 @@ from .. import backend
 from ..errors import InputError
 from ..physics.sums import gather_all
 from .grains import BLOCK
-from .state import pooled
+from .state import free_axes, pooled
 
 # The usual FIRE constants (Bitzek et al.; ASE's defaults).
 N_MIN = 5
@@ -188,7 +188,7 @@ def _fire_serial(fs: ti.template(), st: ti.template(), stride: ti.i32, n_iter: t
         while k < n_iter and fs.done[b] == 0:
             res, power, fnorm2, vnorm2 = 0.0, 0.0, 0.0, 0.0
             for i in range(st.N):
-                f = gather_all(st, st.src, b, i, 1.0, st.rc[b], law) * st.free[b, i]
+                f = gather_all(st, st.src, b, i, 1.0, st.rc[b], law) * free_axes(st, b, i)
                 st.force[b, i] = f
                 res, power, fnorm2, vnorm2 = _fold(res, power, fnorm2, vnorm2, f, fs.v[b, i])
             go, a, scale = _rule(fs, b, res, power, fnorm2, vnorm2, f_tol, dt_max)
@@ -371,7 +371,7 @@ class Fire(FireStepping):
                     blk = t - b * sim.nblk
                     res, power, fnorm2, vnorm2 = 0.0, 0.0, 0.0, 0.0
                     for i in range(blk * BLOCK, ti.min((blk + 1) * BLOCK, sim.N)):
-                        f = sim.gather(nbr, b, i, 1.0, self.law) * st.free[b, i]
+                        f = sim.gather(nbr, b, i, 1.0, self.law) * free_axes(st, b, i)
                         st.force[b, i] = f
                         res, power, fnorm2, vnorm2 = _fold(res, power, fnorm2, vnorm2, f, self.v[b, i])
                     self.part[b, blk] = ti.Vector([res, power, fnorm2, vnorm2])

@@ -46,7 +46,7 @@ from .base import DIAG_COLUMNS, Engine
 from .cells import NeighbourList
 from .checks import add_grain_terms, add_pair_check, add_pair_terms, add_quiet, not_finite
 from .plan import grains_pair_loop
-from .state import State, load_derivatives, pooled, store_derivatives
+from .state import State, free_axes, load_derivatives, pooled, store_derivatives
 from .systems import (
     CAPPED,
     DIVERGED,
@@ -193,7 +193,7 @@ class GrainsEngine(Engine):
         r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, self.integrator.ORDER)
         r0, r1, r2, r3, r4, r5 = self.integrator.predict(r0, r1, r2, r3, r4, r5)
         h2m = half_dt2 / st.mass[b, i]
-        r = self.integrator.correct(r0, r1, r2, r3, r4, r5, h2m, st.force[b, i], st.free[b, i], st.c0[b])
+        r = self.integrator.correct(r0, r1, r2, r3, r4, r5, h2m, st.force[b, i], free_axes(st, b, i), st.c0[b])
         store_derivatives(st, b, i, self.integrator.ORDER, r)
         return r
 
@@ -405,7 +405,7 @@ class GrainsEngine(Engine):
             worst, worst_i = 0.0, -1
             res, ke, pe = 0.0, 0.0, 0.0
             for i in range(blk * BLOCK, ti.min((blk + 1) * BLOCK, self.N)):
-                res, ke = add_quiet(res, ke, self.st.force[b, i], self.st.free[b, i], self.st.r[1, b, i], inv_dt,
+                res, ke = add_quiet(res, ke, self.st.force[b, i], free_axes(self.st, b, i), self.st.r[1, b, i], inv_dt,
                                     self.st.mass[b, i])  # fmt: skip
                 g = b * self.N + i
                 for k in range(self.nl.start[g], self.nl.start[g + 1]):

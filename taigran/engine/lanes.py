@@ -31,6 +31,7 @@ from ..errors import InputError
 from ..integrators import SCHEMES
 from ..physics import pair
 from .checks import add_pair_check, add_quiet, after_step, judge, next_step
+from .state import free_axes
 
 # f64 lanes of the machine's widest SIMD register (AVX-512: 8); the same for every machine so that a
 # kernel compiles the same everywhere (a narrower machine splits each lane vector in two).
@@ -211,7 +212,8 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                     r5x[q], r5y[q] = st.r[5, b, i].x, st.r[5, b, i].y
                 fx[q], fy[q] = st.force[b, i].x, st.force[b, i].y
                 mass[q], diam[q] = st.mass[b, i], st.diam[b, i]
-                freex[q], freey[q] = st.free[b, i].x, st.free[b, i].y
+                movable = free_axes(st, b, i)
+                freex[q], freey[q] = movable.x, movable.y
                 gt[q] = st.gtype[b, i]
                 h2m[q] = half_dt2[lane] / mass[q]
         # k_ij b_i b_j of every pair, in the pair loop's order (a lane's types differ from another's)

@@ -19,6 +19,7 @@ from ..physics.pair import BY_OVERLAP, contact_distance, touching
 from ..physics.sums import pairs_once
 from . import pairs
 from .checks import after_step, check_locals, next_step, not_finite
+from .state import free_axes
 
 # Measured against the fields loop (Gear-5, one system, 2026-12-16): 3.7x faster at N = 8, 1.9x at
 # 15, 1.25x at 20, 1.04x at 24 and 0.8x at 32, where the local vectors no longer stay in registers.
@@ -136,7 +137,8 @@ def step(
         for i in range(N):
             fx[i], fy[i] = st.force[b, i].x, st.force[b, i].y
             mass[i], diam[i] = st.mass[b, i], st.diam[b, i]
-            freex[i], freey[i] = st.free[b, i].x, st.free[b, i].y
+            movable = free_axes(st, b, i)
+            freex[i], freey[i] = movable.x, movable.y
             gt[i] = st.gtype[b, i]
         kbb = ti.Matrix.zero(float, N_TYPES, N_TYPES)
         for p, q in ti.static(ti.ndrange(N_TYPES, N_TYPES)):

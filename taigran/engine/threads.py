@@ -25,7 +25,7 @@ from ..physics.sums import gather_all
 from .batched import LAVAPIPE_LOOP_BUDGET, BatchedEngine
 from .checks import after_step, check_fields, next_step, not_finite
 from .plan import THREADS_MAX_GRAINS
-from .state import load_derivatives, pooled, store_derivatives
+from .state import free_axes, load_derivatives, pooled, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
 # Steps per launch, unrolled: each is four parallel loops (tasks). Measured on lavapipe (2026-12-17,
@@ -120,7 +120,7 @@ def _advance(st: ti.template(), tf: ti.template(), n_active: ti.i32, n_steps: ti
                 dt = st.dt[b]
                 r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, order)
                 h2m = 0.5 * dt * dt / st.mass[b, i]
-                r = SCHEMES[scheme].correct(r0, r1, r2, r3, r4, r5, h2m, st.force[b, i], st.free[b, i], st.c0[b])
+                r = SCHEMES[scheme].correct(r0, r1, r2, r3, r4, r5, h2m, st.force[b, i], free_axes(st, b, i), st.c0[b])
                 store_derivatives(st, b, i, order, r)
                 if not_finite(st.r[0, b, i]):
                     ti.atomic_max(st.bad[b], i)  # the last non-finite grain, as the serial loop names it
