@@ -234,12 +234,24 @@ def test_strained_block_settles_with_balanced_end_forces(block):
     np.testing.assert_allclose(d2.f_left, d.f_left, rtol=1e-6)
 
 
+def _field_bytes(field) -> int:
+    import taichi as ti
+
+    size = {ti.f64: 8, ti.i64: 8, ti.f32: 4, ti.i32: 4}[field.dtype]
+    return int(np.prod(field.shape)) * getattr(field, "n", 1) * size
+
+
 def test_block_memory_per_grain(block):
     lat, sim, fire = block
     per_grain = sim.bytes_per_grain
     assert 200 < per_grain < 600
     assert per_grain * 10**6 < 2**30  # a 10^6-grain block: under 1 GiB of fields
     assert sum(sim.nbytes().values()) == pytest.approx(per_grain * sim.B * sim.N)
+    held = sim.nbytes()
+    for name in ("r", "force", "gtype", "mass", "diam", "free", "end"):  # the figures are the fields' own sizes
+        assert held[name] == _field_bytes(getattr(sim.st, name)), name
+    for name in ("px", "pv", "acc", "qx", "qv"):
+        assert held[name] == _field_bytes(getattr(sim, name)), name
     parts = sim.memory_per_grain()
     assert sum(parts.values()) == pytest.approx(per_grain)
     assert parts["state"] >= State.ORDER * 2 * 8  # the six derivatives at least
