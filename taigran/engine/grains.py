@@ -588,7 +588,7 @@ class GrainsEngine(Engine):
             "gtype": B * N * 4,
             "mass": B * N * real,
             "diam": B * N * real,
-            "free": B * N * 4,
+            "free": B * N * 2 * 4,
             "end": B * N * 4,
             "px": B * N * 2 * real,
             "pv": B * N * 2 * real,

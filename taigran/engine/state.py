@@ -69,10 +69,9 @@ _ELEMENT_BYTES = {ti.f64: 8, ti.i64: 8, ti.f32: 4, ti.i32: 4}
 
 @ti.func
 def free_axes(st: ti.template(), b, i):
-    """1 along each axis grain i of system b may move, 0 along a held one: the multiplier of its force (the
-    State keeps the two as bits of one int32, 4 bytes a grain instead of two reals' 16)."""
-    m = st.free[b, i]
-    return ti.Vector([ti.cast(m & 1, float), ti.cast((m >> 1) & 1, float)])
+    """1 along each axis grain i of system b may move, 0 along a held one: the multiplier of its force. Kept in
+    float32 (8 bytes a grain instead of two reals' 16): 0 and 1 are exact in either."""
+    return ti.cast(st.free[b, i], float)
 
 
 @ti.data_oriented
@@ -117,7 +116,7 @@ class State:
         fs.add("part", real, (B, 1), len(DIAG_COLUMNS))  # per-system diagnostic sums
         fs.add("gtype", ti.i32, (B, N))
         fs.add("end", ti.i32, (B, N))
-        fs.add("free", ti.i32, (B, N))  # bit 0 (1): x may move, bit 1 (2): y may move (free_axes)
+        fs.add("free", ti.f32, (B, N), 2)  # 1 where a coordinate may move, 0 where held (free_axes)
         fs.add("status", ti.i32, B)
         fs.add("fail_grain", ti.i32, B)
         fs.add("fail_reason", ti.i32, B)
@@ -147,7 +146,7 @@ class State:
             if grains != 0:
                 self.mass[b, i] = greal[b, i, 0]
                 self.diam[b, i] = greal[b, i, 1]
-                self.free[b, i] = ti.cast(greal[b, i, 2] != 0, ti.i32) | (ti.cast(greal[b, i, 3] != 0, ti.i32) << 1)
+                self.free[b, i] = ti.cast(ti.Vector([greal[b, i, 2], greal[b, i, 3]]), ti.f32)
                 self.gtype[b, i] = gint[b, i, 0]
                 self.end[b, i] = gint[b, i, 1]
                 self.force[b, i] = ti.zero(self.force[b, i])
