@@ -239,6 +239,43 @@ def test_collision_matches_analytic_restitution_and_contact_time(scheme):
         assert 1e-5 < rel_tc < 1e-3  # Verlet's contact time is visibly worse
 
 
+def test_head_on_the_velocities_after_are_along_the_line_and_there_is_no_tangential_restitution():
+    r = taigran.run_scene("collide", {"protocol.phases": 16}, write=False).result
+    assert r.angle == 0.0 and r.restitution_tangential is None
+    (v0x, v0y), (v1x, v1y) = r.v_after
+    assert v0y == v1y == 0.0 and v0x == -v1x and v1x - v0x == pytest.approx(r.restitution, rel=1e-12)
+    assert r.v_after_contact_frame == [[v0x, 0.0], [v1x, 0.0]]
+
+
+def _oblique(angle: float, **over):
+    sets = {"protocol.angle": angle, "protocol.phases": 16, "model.k_v": 0.0, **over}
+    return taigran.run_scene("collide", sets, write=False).result
+
+
+@pytest.mark.parametrize("angle", [5.0, 30.0, 80.0])
+def test_an_oblique_collision_without_friction_keeps_momentum_and_energy_and_tends_to_the_hard_disc_limit(angle):
+    """No friction, no dashpot: the pair force is central and elastic, so momentum stays zero (the law's exact
+    antisymmetry: to the bit) and the relative speed stays 1 (to the scheme's error). The line of centres turns
+    while the grains touch, by about the tangential speed times the contact time over D, so the first-touch
+    frame's restitutions miss the rigid discs' e_n = 1, e_t = -1 by an amount that falls as 1 / sqrt(k_r): a
+    contact 1000 times stiffer misses by ~32 times less (measured 21-36 here, 2026-12-24)."""
+    miss = []
+    for over in ({}, {"model.k_r": 5e4, "integrator.dt": 1e-4}):
+        r = _oblique(angle, **over)
+        v0, v1 = np.array(r.v_after)
+        assert np.array_equal(v0, -v1)
+        assert np.linalg.norm(v1 - v0) == pytest.approx(1.0, abs=1e-6)
+        miss.append(abs(r.restitution - 1.0) + abs(r.restitution_tangential + 1.0))
+    soft, stiff = miss
+    assert soft > 0.3 and stiff < soft / 15
+
+
+@pytest.mark.parametrize("angle", [-5, 90, 120])
+def test_an_angle_outside_0_to_90_degrees_is_refused(angle):
+    with pytest.raises(InputError, match="protocol.angle"):
+        taigran.load_scene("collide", [f"protocol.angle={angle}"])
+
+
 # -------------------------------------------------------------------- batching
 def test_system_in_a_batch_gives_the_same_bits_as_alone():
     lat = taigran.Lattice()

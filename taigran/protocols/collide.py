@@ -1,5 +1,6 @@
-"""The head-on collision: restitution and contact time against the contact law's closed form (the linear
-spring-dashpot's; Hertz's without damping), where it has one."""
+"""Two grains collide: head-on, the restitution and contact time against the contact law's closed form (the
+linear spring-dashpot's; Hertz's without damping), where it has one; at an angle (``protocol.angle``), the
+velocities after in the lab frame and in the frame of the first touch."""
 
 from __future__ import annotations
 
@@ -28,8 +29,11 @@ class CollideProtocol(ProtocolSection):
     gap: float = 0.05  # initial surface gap, in units of D
     phases: int = 8  # contact-onset phases averaged over, one system each
     t_final: float = 1000.0  # the longest run allowed: the grains must meet and separate within it
+    angle: float = 0.0  # degrees between the relative velocity and the line of centres at first touch
 
     def validate(self, src):
+        if not 0.0 <= self.angle < 90.0:
+            raise InputError("protocol.angle", self.angle, "degrees from 0 (head-on) to below 90 (a graze)", src)
         positive(self, "speed", src)
         positive(self, "gap", src)
         positive(self, "t_final", src)
@@ -88,13 +92,41 @@ def expected(model: Model, speed: float) -> tuple[CollisionAnalytic | None, floa
     return None, undamped.contact_time if undamped is not None else contact_time(model)
 
 
+def normal_speed(proto: CollideProtocol) -> float:
+    """The approach speed along the line of centres at first touch: the speed, cos(angle) of it."""
+    return proto.speed * math.cos(math.radians(proto.angle))
+
+
 def run_time(scene: Scene) -> float:
     """How long the collide run lasts: the last system meets, stays in contact 1.5 contact times
-    (it lasts one), then separates by 0.05 D."""
+    (it lasts one at the normal approach speed), then separates by 0.05 D at that speed."""
     proto: CollideProtocol = scene.protocol  # type: ignore[assignment]
     m = scene.model
-    _, t_c = expected(m, proto.speed)
-    return float(onset_gaps(scene).max() / proto.speed + 1.5 * t_c + 0.05 * m.diameter / proto.speed)
+    v_n = normal_speed(proto)
+    _, t_c = expected(m, v_n)
+    return float(onset_gaps(scene).max() / proto.speed + 1.5 * t_c + 0.05 * m.diameter / v_n)
+
+
+def first_touch_frame(angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """The unit normal (from grain 0 to grain 1) and tangent at first touch: grain 1 approaches from +x along
+    -x, offset by D sin(angle) in y."""
+    a = math.radians(angle_deg)
+    return np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
+
+
+def collision_specs(scene: Scene) -> list[SystemSpec]:
+    """One two-grain system per onset phase: grain 0 moving +x and grain 1 -x at half the speed each, grain 1
+    offset by D sin(angle) in y, so that after ``gap / speed`` they touch with the line of centres at ``angle``
+    to their relative velocity (head-on: on the x axis, ``gap`` apart)."""
+    proto: CollideProtocol = scene.protocol  # type: ignore[assignment]
+    model: Model = scene.model
+    D, v = model.diameter, proto.speed
+    n, _ = first_touch_frame(proto.angle)
+    specs = []
+    for g in onset_gaps(scene):
+        x = np.array([[-(D * n[0] + g) / 2, 0.0 - D * n[1] / 2], [(D * n[0] + g) / 2, D * n[1] / 2]])
+        specs.append(SystemSpec(x, np.array([A, A]), model, velocities=np.array([[v / 2, 0.0], [-v / 2, 0.0]])))
+    return specs
 
 
 @dataclass
@@ -108,6 +140,15 @@ class CollideResult:
     scheme: str
     dt: float
     phases: int
+    angle: float = 0.0
+    # The velocities after, averaged over the phases: each grain's [vx, vy] in the lab frame, and its
+    # [normal, tangential] components in the frame of the first touch (normal from grain 0 to grain 1).
+    v_after: list[list[float]] | None = None
+    v_after_contact_frame: list[list[float]] | None = None
+    # The contact points' relative tangential velocity after over before, with a minus sign (the grains do
+    # not turn: their centres'); None head-on, where it is 0 / 0.
+    restitution_tangential: float | None = None
+    restitution_tangential_each: list[float] | None = None
     wall_s: float = 0.0
 
     def to_dict(self) -> dict:
@@ -118,6 +159,19 @@ class CollideResult:
         e, t = self.restitution_analytic, self.contact_time_analytic
         e_vs = none if e is None else f"analytic {e:.7f}, error {self.restitution - e:+.2e}"
         t_vs = none if t is None else f"analytic {t:.7f}, relative error {self.contact_time / t - 1:+.2e}"
+        if self.angle:
+            (n0, t0), (n1, t1) = self.v_after_contact_frame
+            (x0, y0), (x1, y1) = self.v_after
+            return (
+                f"at {self.angle:g} degrees: normal restitution e_n = {self.restitution:.7f}, tangential e_t = "
+                f"{self.restitution_tangential:.7f} (first-touch frame; the line of centres turns while the grains "
+                f"touch)\n"
+                f"velocities after, lab frame (x, y): grain 0 ({x0:.7f}, {y0:.7f}), grain 1 ({x1:.7f}, {y1:.7f})\n"
+                f"velocities after, first-touch frame (normal, tangential): grain 0 ({n0:.7f}, {t0:.7f}), grain 1 "
+                f"({n1:.7f}, {t1:.7f})\n"
+                f"contact time   = {self.contact_time:.7f}\n"
+                f"{self.scheme}, dt = {self.dt:g}, averaged over {self.phases} contact-onset phases"
+            )
         return (
             f"restitution  e = {self.restitution:.7f}  ({e_vs})\n"
             f"contact time   = {self.contact_time:.7f}  ({t_vs})\n"
@@ -140,15 +194,12 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
             scene.source,
         )
     dt = scene.integrator.dt
-    exact, t_c = expected(model, proto.speed)
+    exact, t_c = expected(model, normal_speed(proto))
     if not math.isfinite(t_c):
         raise InputError("model.k_v", model.k_v, "below critical damping (2 sqrt(k_r m_eff))", scene.source)
     D, v = model.diameter, proto.speed
     gaps = onset_gaps(scene)
-    specs = []
-    for g in gaps:
-        x = np.array([[-(D + g) / 2, 0.0], [(D + g) / 2, 0.0]])
-        specs.append(SystemSpec(x, np.array([A, A]), model, velocities=np.array([[v / 2, 0.0], [-v / 2, 0.0]])))
+    specs = collision_specs(scene)
     i = scene.integrator
     announce(observers, "collide", len(specs))
     sim = Simulation(specs, dt=dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events)
@@ -159,24 +210,40 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
     drive(sim, steps, None, observers, label="collide")
     x, vel = sim.positions(), sim.velocities()
     T = sim.diagnostics().time
-    sep = x[:, 1, 0] - x[:, 0, 0] - D
-    v_out = vel[:, 1, 0] - vel[:, 0, 0]
-    if np.any(sep <= 0) or np.any(v_out <= 0):
+    r = x[:, 1] - x[:, 0]  # from grain 0 to grain 1, after
+    u = vel[:, 1] - vel[:, 0]  # grain 1's velocity relative to grain 0's, after
+    dist = np.linalg.norm(r, axis=1)
+    if np.any(dist <= D) or np.any((r * u).sum(axis=1) <= 0):
         raise InputError("protocol", "collide", "a run long enough for the grains to separate", scene.source)
-    e = v_out / v
+    n, t = first_touch_frame(proto.angle)
     t_on = gaps / v
-    t_off = T - sep / v_out
+    if proto.angle == 0.0:  # head-on: along x
+        sep, v_out = r[:, 0] - D, u[:, 0]
+        e = v_out / v
+        t_off = T - sep / v_out
+        e_t = None
+    else:  # apart, each pair moves on a straight line: back along it to where the centres were D apart
+        e = (u @ n) / normal_speed(proto)
+        uu, ru = (u * u).sum(axis=1), (r * u).sum(axis=1)
+        t_off = T + (-ru + np.sqrt(ru * ru - uu * (dist * dist - D * D))) / uu  # the later root: the parting
+        e_t = -(u @ t) / (v * math.sin(math.radians(proto.angle)))
     tc = t_off - t_on
+    frame = np.stack([vel @ n, vel @ t], axis=-1)  # (phases, grain, [normal, tangential])
     return CollideResult(
         restitution=float(e.mean()),
-        restitution_analytic=None if exact is None else exact.restitution,
+        restitution_analytic=None if exact is None or proto.angle else exact.restitution,
         contact_time=float(tc.mean()),
-        contact_time_analytic=None if exact is None else exact.contact_time,
+        contact_time_analytic=None if exact is None or proto.angle else exact.contact_time,
         restitution_each=e.tolist(),
         contact_time_each=tc.tolist(),
         scheme=scene.integrator.scheme,
         dt=dt,
         phases=proto.phases,
+        angle=proto.angle,
+        v_after=vel.mean(axis=0).tolist(),
+        v_after_contact_frame=frame.mean(axis=0).tolist(),
+        restitution_tangential=None if e_t is None else float(e_t.mean()),
+        restitution_tangential_each=None if e_t is None else e_t.tolist(),
         wall_s=time.perf_counter() - start,
     )
 
