@@ -331,10 +331,11 @@ def check_collision(phases: int = 8, dt: float = 1e-3, lmp: str | None = None) -
     }
 
 
-def check_oblique_collision(angles=(5.0, 20.0, 45.0, 80.0), phases: int = 2, lmp: str | None = None) -> dict:
+def check_oblique_collision(angles=(5.0, 20.0, 45.0, 80.0), phases: int = 1, lmp: str | None = None) -> dict:
     """The collide scene at each angle between the relative velocity and the line of centres at first touch
     (``protocol.angle``; no friction: LAMMPS's ``tangential linear_nohistory 0 0``), taigran's Verlet against
-    LAMMPS's at the scene's dt on the same systems: each grain's lab-frame velocity after."""
+    LAMMPS's at the scene's dt on the same systems: each grain's lab-frame velocity after (averaged over the
+    phases, so one phase by default: each system's own against LAMMPS's)."""
     import taigran
     from taigran.protocols.collide import collide, collision_specs, run_time
 

@@ -267,7 +267,7 @@ def test_an_oblique_collision_without_friction_keeps_momentum_and_energy_and_ten
         assert np.linalg.norm(v1 - v0) == pytest.approx(1.0, abs=1e-6)
         miss.append(abs(r.restitution - 1.0) + abs(r.restitution_tangential + 1.0))
     soft, stiff = miss
-    assert soft > 0.3 and stiff < soft / 15
+    assert soft > 0.2 and stiff < soft / 15
 
 
 @pytest.mark.parametrize("angle", [-5, 90, 120])

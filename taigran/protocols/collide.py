@@ -26,7 +26,7 @@ from .base import ProtocolSpec
 class CollideProtocol(ProtocolSection):
     kind: str = "collide"
     speed: float = 1.0  # relative approach speed
-    gap: float = 0.05  # initial surface gap, in units of D
+    gap: float = 0.05  # distance closed before first touch, in units of D (head-on: the initial surface gap)
     phases: int = 8  # contact-onset phases averaged over, one system each
     t_final: float = 1000.0  # the longest run allowed: the grains must meet and separate within it
     angle: float = 0.0  # degrees between the relative velocity and the line of centres at first touch
@@ -64,7 +64,8 @@ class CollideProtocol(ProtocolSection):
                 self.gap,
                 f"a gap the grains close and part again within protocol.t_final = {self.t_final:g}: at "
                 f"protocol.speed = {self.speed:g} they meet at t = {self.gap / self.speed:.4g} and separate "
-                f"at t = {needed:.4g} (raise protocol.t_final or speed, or lower the gap)",
+                f"at t = {needed:.4g} (raise protocol.t_final or speed, or lower the gap"
+                + (", or the angle: a graze lasts as 1 / cos(angle))" if self.angle else ")"),
                 src,
             )
         if self.t_final / scene.integrator.dt > MAX_STEPS:
@@ -225,7 +226,8 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
     else:  # apart, each pair moves on a straight line: back along it to where the centres were D apart
         e = (u @ n) / normal_speed(proto)
         uu, ru = (u * u).sum(axis=1), (r * u).sum(axis=1)
-        t_off = T + (-ru + np.sqrt(ru * ru - uu * (dist * dist - D * D))) / uu  # the later root: the parting
+        c = dist * dist - D * D
+        t_off = T - c / (ru + np.sqrt(ru * ru - uu * c))  # the later root, the parting (no cancellation)
         e_t = -(u @ t) / (v * math.sin(math.radians(proto.angle)))
     tc = t_off - t_on
     frame = np.stack([vel @ n, vel @ t], axis=-1)  # (phases, grain, [normal, tangential])
