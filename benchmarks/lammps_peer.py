@@ -351,11 +351,11 @@ def check_oblique_collision(angles=(5.0, 20.0, 45.0, 80.0), phases: int = 1, lmp
             wd = OUT / f"oblique_{angle:g}_{k}"
             write_inputs(wd, spec, dt, steps)
             v_l.append(run_lammps(wd, lmp).velocities[:, :2])
-        v_l = np.array(v_l)
-        rows.append({"angle": angle, "e_n": ours.restitution, "e_t": ours.restitution_tangential,
-                     "v_after_taigran": ours.v_after, "v_after_lammps": v_l.mean(axis=0).tolist(),
-                     "max_abs_diff": float(np.abs(v_l.mean(axis=0) - np.array(ours.v_after)).max())})  # fmt: skip
-    return {"dt": rows and dt, "phases": phases, "rows": rows}
+        v_l = np.mean(v_l, axis=0)
+        rows.append({"angle": angle, "dt": dt, "e_n": ours.restitution, "e_t": ours.restitution_tangential,
+                     "v_after_taigran": ours.v_after, "v_after_lammps": v_l.tolist(),
+                     "max_abs_diff": float(np.abs(v_l - np.array(ours.v_after)).max())})  # fmt: skip
+    return {"phases": phases, "rows": rows}
 
 
 def check_hertz_collision(speeds=(0.1, 1.0, 3.0), dampings=(0.0, 1.0), phases: int = 8, lmp: str | None = None,
@@ -535,8 +535,8 @@ def main(argv=None) -> int:
     for r in o["rows"]:
         print(f"  at {r['angle']:g} degrees: e_n {r['e_n']:.8f}, e_t {r['e_t']:.8f}; v_after taigran verlet "
               f"{r['v_after_taigran'][1]}, LAMMPS {r['v_after_lammps'][1]} (grain 1)")  # fmt: skip
-    print(f"oblique collision (no friction, {o['phases']} phases, dt = {o['dt']:g}): max |v_after LAMMPS - taigran| "
-          f"{max(r['max_abs_diff'] for r in o['rows']):.2e}")  # fmt: skip
+    print(f"oblique collision (no friction, {o['phases']} phases, dt = {o['rows'][0]['dt']:g}): "
+          f"max |v_after LAMMPS - taigran| {max(r['max_abs_diff'] for r in o['rows']):.2e}")  # fmt: skip
     h = check_hertz_collision(phases=2 if args.quick else 8, lmp_dt=1e-4 if args.quick else 1e-5)
     print(f"hertz collision (collide_hertz; LAMMPS and taigran Verlet at dt = {h['lmp_dt']:g}, taigran Gear-5 at "
           f"dt = {h['rows'][0]['gear5_dt']:g}, {h['phases']} phases):")  # fmt: skip

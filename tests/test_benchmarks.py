@@ -174,7 +174,7 @@ def test_lammps_peer_quick(runs):
     # LAMMPS's Verlet and taigran's agree per phase to round-off
     diff = float(out.split("per phase")[1].split()[0])
     assert diff < 1e-12
-    # at an angle, no friction: the lab-frame velocities after, per phase's systems averaged, to round-off
+    # at an angle, no friction: each system's lab-frame velocities after (one phase), to round-off
     oblique = float(out.split("max |v_after LAMMPS - taigran|")[1].split()[0])
     assert oblique < 1e-12
     # Hertz (hertz/material, viscoelastic): the same bits' worth per phase at one dt, Gear-5 at its own within 1e-4

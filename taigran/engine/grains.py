@@ -42,11 +42,11 @@ from ..physics import pair
 from ..physics.pair import BY_OVERLAP, pair_force
 from ..physics.sums import StagedSource, gather_list, typed_pair_force
 from ..physics.truncation import validate_cutoff
-from .base import DIAG_COLUMNS, Engine
+from .base import Engine
 from .cells import NeighbourList
 from .checks import add_grain_terms, add_pair_check, add_pair_terms, add_quiet, not_finite
 from .plan import grains_pair_loop
-from .state import State, free_axes, load_derivatives, pooled, store_derivatives
+from .state import field_bytes, free_axes, load_derivatives, pooled, store_derivatives
 from .systems import (
     CAPPED,
     DIVERGED,
@@ -66,14 +66,6 @@ DEFAULT_UNROLL = 4  # steps per kernel launch
 BLOCK = 256  # grains per block of the deterministic reductions
 REBUILD, NONFINITE_FLAG = 1, 2  # bits of the step kernels' flags
 PAIR_LOOPS = ("auto", "gather", "half")
-# The part of memory_per_grain each of nbytes' fields belongs to (the rest: "state")
-MEMORY_PART = {
-    **dict.fromkeys(("px", "pv", "acc", "qx", "qv", "partials"), "step"),
-    **dict.fromkeys(("cells.nbr", "cells.start", "cells.mid", "cells.inner", "cells.count", "cells.ref",
-                     "cells.bounds"), "neighbour_list"),
-    **dict.fromkeys(("cells.cell_of", "cells.cell_sorted", "cells.cell_count", "cells.cell_start",
-                     "cells.per_system"), "cell_list"),
-}  # fmt: skip
 
 
 class GrainFields:
@@ -98,6 +90,16 @@ class GrainFields:
         self._go = ti.field(ti.i32, shape=())
         self._done = ti.field(ti.i32, shape=())
         self._p_real = ti.Vector.field(6, real, shape=(B, nb))  # per-block partial sums and maxima
+
+
+# The part of memory_per_grain each of nbytes' fields belongs to (the rest: "state")
+MEMORY_PART = {
+    **dict.fromkeys(GrainFields.FIELDS, "step"),
+    **dict.fromkeys(("cells.nbr", "cells.start", "cells.mid", "cells.inner", "cells.count", "cells.ref",
+                     "cells.bounds"), "neighbour_list"),
+    **dict.fromkeys(("cells.cell_of", "cells.cell_sorted", "cells.cell_count", "cells.cell_start",
+                     "cells.per_system"), "cell_list"),
+}  # fmt: skip
 
 
 @ti.data_oriented
@@ -579,26 +581,10 @@ class GrainsEngine(Engine):
         return self.nl.n_pairs
 
     def nbytes(self) -> dict[str, int]:
-        """Bytes held in Taichi fields, by field (the neighbour list's at its current capacity)."""
-        real = 8 if backend.real() == ti.f64 else 4
-        B, N = self.B, self.N
-        grain = {
-            "r": State.ORDER * B * N * 2 * real,
-            "force": B * N * 2 * real,
-            "gtype": B * N * 4,
-            "mass": B * N * real,
-            "diam": B * N * real,
-            "free": B * N * 2 * 4,
-            "end": B * N * 4,
-            "px": B * N * 2 * real,
-            "pv": B * N * 2 * real,
-            "acc": B * N * 2 * real,
-            "qx": B * N * 2 * real,
-            "qv": B * N * 2 * real,
-            "partials": B * self.nblk * (len(DIAG_COLUMNS) * real + 4),
-            "per_system": B * (9 * real + 5 * real + 4 * 8 + 5 * 4 + real + 4 + 6 * real),
-        }
-        return {**grain, **{f"cells.{k}": v for k, v in self.nl.nbytes().items()}}
+        """Bytes held in Taichi fields, by field: the State's, the layout's own and the neighbour list's (at its
+        current capacity)."""
+        own = {name: field_bytes(getattr(self, name)) for name in GrainFields.FIELDS}
+        return {**self.st.nbytes(), **own, **{f"cells.{k}": v for k, v in self.nl.nbytes().items()}}
 
     @property
     def bytes_per_grain(self) -> float:

@@ -67,6 +67,11 @@ class FieldSet:
 _ELEMENT_BYTES = {ti.f64: 8, ti.i64: 8, ti.f32: 4, ti.i32: 4}
 
 
+def field_bytes(field) -> int:
+    """Bytes a Taichi field holds: its cells times its elements (a vector's n, a matrix's n x m) times their size."""
+    return int(np.prod(field.shape)) * getattr(field, "n", 1) * getattr(field, "m", 1) * _ELEMENT_BYTES[field.dtype]
+
+
 @ti.func
 def free_axes(st: ti.template(), b, i):
     """1 along each axis grain i of system b may move, 0 along a held one: the multiplier of its force. Kept in
@@ -123,8 +128,13 @@ class State:
         fs.add("bad", ti.i32, B)  # a grain whose position became non-finite (grains layout)
         fs.add("active", ti.i32, B)  # the systems a batched chunk runs (indices, padded)
         self._trees = fs.build(self)
+        self._field_names = [name for name, *_ in fs.specs]
         self.src = StateSource(self)  # positions and velocities as the sums read them
         self._z = None  # the transfers' stand-in arrays (_stand_ins)
+
+    def nbytes(self) -> dict[str, int]:
+        """Bytes held in each of the State's fields, by name."""
+        return {name: field_bytes(getattr(self, name)) for name in self._field_names}
 
     def np_real(self):
         return np.float64 if self.real == ti.f64 else np.float32

@@ -217,19 +217,15 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
     if np.any(dist <= D) or np.any((r * u).sum(axis=1) <= 0):
         raise InputError("protocol", "collide", "a run long enough for the grains to separate", scene.source)
     n, t = first_touch_frame(proto.angle)
-    t_on = gaps / v
-    if proto.angle == 0.0:  # head-on: along x
-        sep, v_out = r[:, 0] - D, u[:, 0]
-        e = v_out / v
-        t_off = T - sep / v_out
-        e_t = None
+    e = (u @ n) / normal_speed(proto)  # head-on: (v_1 - v_0)_x / speed, exactly
+    e_t = -(u @ t) / (v * math.sin(math.radians(proto.angle))) if proto.angle else None
+    if proto.angle == 0.0:  # head-on, along x: the separation over the speed (the stored fixtures' bits)
+        t_off = T - (r[:, 0] - D) / u[:, 0]
     else:  # apart, each pair moves on a straight line: back along it to where the centres were D apart
-        e = (u @ n) / normal_speed(proto)
         uu, ru = (u * u).sum(axis=1), (r * u).sum(axis=1)
         c = dist * dist - D * D
         t_off = T - c / (ru + np.sqrt(ru * ru - uu * c))  # the later root, the parting (no cancellation)
-        e_t = -(u @ t) / (v * math.sin(math.radians(proto.angle)))
-    tc = t_off - t_on
+    tc = t_off - gaps / v
     frame = np.stack([vel @ n, vel @ t], axis=-1)  # (phases, grain, [normal, tangential])
     return CollideResult(
         restitution=float(e.mean()),
