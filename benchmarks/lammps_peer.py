@@ -98,6 +98,7 @@ class LammpsRun:
     breakdown: dict = field(default_factory=dict)  # section -> seconds (Pair, Neigh, Comm, Modify, ...)
     cpu_percent: float = float("nan")  # the log's "% CPU use" over the loop
     log: str = ""
+    omega: np.ndarray = field(default_factory=lambda: np.zeros(0))  # each grain's angular velocity (z)
 
     @property
     def steps_per_s(self) -> float:
@@ -122,7 +123,15 @@ def granular_coeffs(m) -> str:
         normal = f"hertz/material {m.youngs_modulus:.17g} {damp:.17g} {m.poisson_ratio:.17g}"
     else:
         normal = f"hertz {m.normal_stiffness / math.sqrt(r_eff):.17g} {damp:.17g}"
-    return f"{normal} tangential linear_nohistory 0.0 0.0 damping {style}"
+    if m.tangential == "linear_history":
+        # LAMMPS's tangential dashpot is x_gamma times the normal one's coefficient (damping velocity: k_v)
+        if m.gamma_t and not (m.damping == "constant" and m.k_v > 0):
+            raise ValueError("gamma_t > 0 needs the constant dashpot, k_v > 0: LAMMPS's x_gamma,t = gamma_t / k_v")
+        x_gamma = (m.gamma_t or 0.0) / m.k_v if m.gamma_t else 0.0
+        tangential = f"linear_history {m.k_t:.17g} {x_gamma:.17g} {m.mu:.17g}"
+    else:
+        tangential = "linear_nohistory 0.0 0.0"
+    return f"{normal} tangential {tangential} damping {style}"
 
 
 def write_inputs(
@@ -194,7 +203,8 @@ def write_inputs(
     lines += [
         f"neighbor {m.diameter:.6g} bin",
         "neigh_modify delay 0 every 1 check yes",
-        "fix integrate all nve/sphere disc",
+        # the moment of inertia: a disc's m d^2 / 8 (taigran's default) or, with model.inertia = "sphere", m d^2 / 10
+        "fix integrate all nve/sphere" + ("" if m.inertia == "sphere" else " disc"),
     ]
     thermo = ["step", "pe", "ke"]
     for name, flag in (("left", LEFT_END), ("right", RIGHT_END)):
@@ -222,7 +232,7 @@ def write_inputs(
         f"run {int(steps)}",
     ]
     if dump:
-        lines.append("write_dump all custom final.dump id x y vx vy modify format float %.17g sort id")
+        lines.append("write_dump all custom final.dump id x y vx vy omegaz modify format float %.17g sort id")
     path = workdir / "in.lammps"
     path.write_text("\n".join(lines) + "\n")
     return path
@@ -284,7 +294,9 @@ def parse_log(workdir: Path, log: str) -> LammpsRun:
         data = np.loadtxt(dump, skiprows=9, ndmin=2)
         data = data[np.argsort(data[:, 0])]
         pos, vel = data[:, 1:3], data[:, 3:5]
+        omega = data[:, 5] if data.shape[1] > 5 else np.zeros(len(data))
     return LammpsRun(
+        omega=omega if dump.exists() else np.zeros(0),
         steps=steps,
         loop_time=loop_time,
         positions=pos,
@@ -356,6 +368,39 @@ def check_oblique_collision(angles=(5.0, 20.0, 45.0, 80.0), phases: int = 1, lmp
                      "v_after_taigran": ours.v_after, "v_after_lammps": v_l.tolist(),
                      "max_abs_diff": float(np.abs(v_l - np.array(ours.v_after)).max())})  # fmt: skip
     return {"phases": phases, "rows": rows}
+
+
+def check_frictional_collision(angles=(5.0, 20.0, 45.0, 60.0, 80.0), mus=(0.3, 0.0), k_t: float = 20.0,
+                               inertia: str = "sphere", variant: str = "lammps",
+                               lmp: str | None = None) -> dict:  # fmt: skip
+    """The collide scene with friction (``model.tangential = "linear_history"``, k_t, no tangential dashpot, each
+    mu of ``mus``) at each angle, taigran's Verlet against LAMMPS's ``tangential linear_history`` on the same
+    system (one phase): each grain's lab-frame velocity and angular velocity after. ``variant`` is taigran's
+    ``model.friction_variant``: "lammps" is LAMMPS's own; "conserving" differs by O(overlap / d)."""
+    import taigran
+    from taigran.protocols.collide import collide, collision_specs, run_time
+
+    rows = []
+    for mu in mus:
+        for angle in angles:
+            scene = taigran.load_scene("collide", [
+                f"protocol.angle={angle}", "protocol.phases=1", "integrator.scheme=verlet",
+                "model.tangential=linear_history", f"model.k_t={k_t}", f"model.mu={mu}",
+                f"model.inertia={inertia}", f"model.friction_variant={variant}"])  # fmt: skip
+            ours = collide(scene)
+            dt = scene.integrator.dt
+            (spec,) = collision_specs(scene)
+            wd = OUT / f"friction_{mu:g}_{angle:g}"
+            write_inputs(wd, spec, dt, int(math.ceil(run_time(scene) / dt)))
+            run = run_lammps(wd, lmp)
+            v, w = np.array(ours.v_after), np.array(ours.omega_after)
+            rows.append({"mu": mu, "angle": angle, "dt": dt, "e_n": ours.restitution,
+                         "e_t": ours.restitution_tangential, "v_after_taigran": ours.v_after,
+                         "v_after_lammps": run.velocities.tolist(), "omega_after_taigran": ours.omega_after,
+                         "omega_after_lammps": run.omega.tolist(),
+                         "max_abs_diff_v": float(np.abs(run.velocities - v).max()),
+                         "max_abs_diff_omega": float(np.abs(run.omega - w).max())})  # fmt: skip
+    return {"k_t": k_t, "inertia": inertia, "variant": variant, "rows": rows}
 
 
 def check_hertz_collision(speeds=(0.1, 1.0, 3.0), dampings=(0.0, 1.0), phases: int = 8, lmp: str | None = None,
@@ -537,6 +582,15 @@ def main(argv=None) -> int:
               f"{r['v_after_taigran'][1]}, LAMMPS {r['v_after_lammps'][1]} (grain 1)")  # fmt: skip
     print(f"oblique collision (no friction, {o['phases']} phases, dt = {o['rows'][0]['dt']:g}): "
           f"max |v_after LAMMPS - taigran| {max(r['max_abs_diff'] for r in o['rows']):.2e}")  # fmt: skip
+    worst = {}
+    for variant in ("lammps", "conserving"):
+        fr = check_frictional_collision(angles=(5.0, 45.0, 80.0) if args.quick else (5.0, 20.0, 45.0, 60.0, 80.0),
+                                        mus=(0.3,) if args.quick else (0.3, 0.0), variant=variant)  # fmt: skip
+        worst[variant] = [max(r[k] for r in fr["rows"]) for k in ("max_abs_diff_v", "max_abs_diff_omega")]
+    print(f"frictional collision (linear_history k_t = {fr['k_t']:g}, inertia {fr['inertia']}, Verlet, one phase): "
+          f"friction_variant lammps: max |v_after LAMMPS - taigran| {worst['lammps'][0]:.2e}, |omega_after| "
+          f"{worst['lammps'][1]:.2e}; conserving (its spin lever at the contact point): {worst['conserving'][0]:.2e}, "
+          f"{worst['conserving'][1]:.2e}")  # fmt: skip
     h = check_hertz_collision(phases=2 if args.quick else 8, lmp_dt=1e-4 if args.quick else 1e-5)
     print(f"hertz collision (collide_hertz; LAMMPS and taigran Verlet at dt = {h['lmp_dt']:g}, taigran Gear-5 at "
           f"dt = {h['rows'][0]['gear5_dt']:g}, {h['phases']} phases):")  # fmt: skip

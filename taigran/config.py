@@ -117,6 +117,9 @@ class ProtocolSection:
     known"), so that none of them branches on the kind."""
 
     kind: str = ""
+    # Whether the protocol runs a model with a tangential law (friction and rotation): it reads the grains'
+    # turning where it reports, and its engines are ones that have rotation (engine.base.Engine.ROTATES).
+    FRICTION: typing.ClassVar[bool] = False
 
     def validate(self, src) -> None:
         """Checks of this section's own fields."""
@@ -424,6 +427,14 @@ def _validate_across_sections(scene: Scene) -> None:
     m = scene.model
     scheme, mode = scene.integrator.scheme, scene.integrator.dt_check
     timestep.check([timestep.case(scene.integrator.dt, m)], scheme, mode, source=scene.source, warn=False)
+    if m.rotates and not scene.protocol.FRICTION:
+        able = ", ".join(kind for kind, section in protocol_sections().items() if section.FRICTION)
+        raise InputError("model.tangential", m.tangential,
+                         f'"none" for the {scene.protocol.kind} protocol: friction and rotation run in the {able} '
+                         "protocol so far", scene.source)  # fmt: skip
+    if m.rotates and scene.integrator.events:
+        raise InputError("integrator.events", True, "false with a tangential law (model.tangential): the "
+                         "event-aware step has no rotation", scene.source)  # fmt: skip
     scene.protocol.validate_scene(scene)
     _check_events(scene)
 

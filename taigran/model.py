@@ -10,6 +10,13 @@ import numpy as np
 from .errors import InputError
 from .physics.contact.damping import DAMPING_LAWS
 from .physics.contact.normal import NORMAL_LAWS, CollisionAnalytic, linear_collision
+from .physics.contact.tangential import (
+    DEFAULT_INERTIA,
+    FRICTION_VARIANTS,
+    INERTIA,
+    NO_TANGENTIAL,
+    TANGENTIAL_LAWS,
+)
 
 # Grain types; the integer codes index the k_ij table and the per-type b.
 A, E, I = 0, 1, 2
@@ -38,6 +45,14 @@ class Model:
     poisson_ratio: float | None = None  # Hertz: the grains' nu, from -1 to 0.5 (with youngs_modulus)
     # the normal damping law, by name: "constant" (the paper's dashpot, k_v dxi/dt; k_v = 0 compiles none)
     damping: str = "constant"
+    # the tangential law, by name: "none" (the paper: no friction, the grains do not turn) or "linear_history"
+    tangential: str = NO_TANGENTIAL
+    k_t: float | None = None  # linear_history: the tangential spring's stiffness
+    gamma_t: float | None = None  # linear_history: the tangential dashpot (unset: 0)
+    mu: float | None = None  # linear_history: the Coulomb friction coefficient
+    inertia: str | None = None  # with a tangential law: "disc" (m d^2 / 8, unset) or "sphere" (m d^2 / 10)
+    # with a tangential law: "conserving" (unset) or "lammps" (LAMMPS's spin velocity; contact.tangential.spin_levers)
+    friction_variant: str | None = None
 
     def __post_init__(self) -> None:
         validate_model(self)
@@ -59,6 +74,26 @@ class Model:
         return self.k_v != 0.0
 
     @property
+    def rotates(self) -> bool:
+        """Whether the grains turn: a tangential law gives them torques."""
+        return self.tangential != NO_TANGENTIAL
+
+    @property
+    def inertia_factor(self) -> float:
+        """The moment of inertia over m d^2 (``model.inertia``; a disc's 1/8 where unset)."""
+        return INERTIA[self.inertia or DEFAULT_INERTIA]
+
+    def tangential_stiffness(self) -> float:
+        """The spring k of a pair of the model's grains, of mass m each, that the tangential contact amounts to
+        as a time step sees it: a contact-point spring k_t acts on the effective mass 1 / (2 / m + 2 (d/2)^2 / I)
+        (translation and rotation of both grains), so it oscillates as a normal spring of 3 k_t (disc) or
+        3.5 k_t (sphere) on the normal's m / 2. Zero without a tangential law."""
+        if not self.rotates:
+            return 0.0
+        k_t = TANGENTIAL_LAWS[self.tangential].stiffness(self)
+        return k_t * (1.0 + 1.0 / (4.0 * self.inertia_factor))
+
+    @property
     def normal_stiffness(self) -> float:
         """The stiffness k the kernels give the normal law (k_r for the paper's spring)."""
         return NORMAL_LAWS[self.normal].stiffness(self)
@@ -70,6 +105,9 @@ class Model:
         xi = law.reference_overlap * self.diameter
         k = law.tangent(xi, self.normal_stiffness)
         c = DAMPING_LAWS[self.damping].dashpot(self.k_v, xi)
+        k_t = self.tangential_stiffness()
+        if k_t > k:
+            return k_t, c, f"k = {k_t:.4g} (the tangential spring k_t = {self.k_t:g} on the contact points, turning)"
         if law.reference_overlap == 0.0:
             return k, c, f"k_r = {k:g}"
         return k, c, f"k = {k:.4g} (the {self.normal} contact's dF/dxi at an overlap of {law.reference_overlap:g} D)"
@@ -132,6 +170,7 @@ def validate_model(m: Model) -> None:
         for field in law.fields:
             if name != m.normal and getattr(m, field, None) is not None:
                 raise InputError(f"model.{field}", getattr(m, field), f'unset unless model.normal = "{name}"')
+    _validate_tangential(m)
     for name in ("k1", "k2", "k_v"):
         _check_number(name, getattr(m, name))
     for name in ("k_r", "mass", "diameter"):
@@ -160,6 +199,33 @@ def validate_model(m: Model) -> None:
     ):
         names = ", ".join(f"b_{t}" for t in TYPE_NAMES)
         raise InputError("model.b", b, f"positive integers, one per grain type [{names}], each at most {MAX_B:,}")
+
+
+def _validate_tangential(m: Model) -> None:
+    """The tangential law's name, the fields it needs, and none of its fields without it."""
+    if m.tangential != NO_TANGENTIAL and m.tangential not in TANGENTIAL_LAWS:
+        choices = "; ".join(f"{name!r} ({law.summary})" for name, law in TANGENTIAL_LAWS.items())
+        raise InputError("model.tangential", m.tangential, f"'{NO_TANGENTIAL}' (the paper: no friction) or {choices}")
+    law = TANGENTIAL_LAWS.get(m.tangential)
+    for name in ("k_t", "gamma_t", "mu", "inertia", "friction_variant"):
+        if getattr(m, name) is not None and (law is None or name not in law.fields):
+            why = "a rotating grain's" if name == "inertia" else "the tangential law's"
+            raise InputError(f"model.{name}", getattr(m, name),
+                             f"unset unless model.tangential is set ({why} field; now '{m.tangential}')")  # fmt: skip
+    if law is None:
+        return
+    for name in law.required:
+        if getattr(m, name) is None:
+            raise InputError(f"model.{name}", None, f'set with model.tangential = "{m.tangential}"')
+    _check_number("k_t", m.k_t, positive=True)
+    _check_number("mu", m.mu)
+    if m.gamma_t is not None:
+        _check_number("gamma_t", m.gamma_t)
+    if m.friction_variant is not None and m.friction_variant not in FRICTION_VARIANTS:
+        choices = "; ".join(f"{name!r} ({what})" for name, what in FRICTION_VARIANTS.items())
+        raise InputError("model.friction_variant", m.friction_variant, f"one of {choices}")
+    if m.inertia is not None and m.inertia not in INERTIA:
+        raise InputError("model.inertia", m.inertia, "'disc' (m d^2 / 8) or 'sphere' (m d^2 / 10, LAMMPS's default)")
 
 
 def collision_analytic(k_r: float, k_v: float, m1: float, m2: float) -> CollisionAnalytic:

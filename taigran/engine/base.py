@@ -49,6 +49,8 @@ class Engine:
     """B systems of N grains, one integrator, one time step per system (see the module docstring)."""
 
     layout = ""
+    # Whether the layout's loops carry rotation and each contact's tangential displacement (a tangential law).
+    ROTATES = False
 
     @property
     def plan(self) -> Plan:
@@ -90,6 +92,7 @@ class Engine:
         self.overlap_limit = float(overlap_limit)
         # The one pair law the batch compiles (its terms no system has left out): physics.law.
         self.law = law_for([s.model for s in systems])
+        self._refuse_rotation(type(self).__name__)
         if rc is None:
             rc = [np.inf if s.model.cutoff is None else s.model.cutoff * s.model.diameter for s in self.systems]
         self.rc = np.asarray(rc, dtype=float)
@@ -97,12 +100,21 @@ class Engine:
         self._src = self.st.src
         self._load()
 
+    def _refuse_rotation(self, layout: str) -> None:
+        """A tangential law where this layout has no rotation: one line, before any work."""
+        if self.law.rotating and not self.ROTATES:
+            raise InputError("model.tangential", self.law.tangential,
+                             f'"none" in the {layout} layout: friction and rotation run in the fields layout (systems '
+                             "in parallel, each serial: taigran.Simulation with registers=False) so far")  # fmt: skip
+
     def _load(self) -> None:
         pos, types, mass, diam, free, end, kbb = pack_systems(self.systems, self.dts)
         real = self.st.np_real()
         greal = np.stack([mass, diam, free[..., 0], free[..., 1]], axis=-1)
         gint = np.stack([types, end], axis=-1).astype(np.int32)
-        c0 = [gear5.corrector(s.model.has_dashpot)[0] for s in self.systems]
+        # Gear's c_0 for a velocity-dependent force: a dashpot, or a tangential law (its displacement grows with
+        # the contact points' velocity)
+        c0 = [gear5.corrector(s.model.has_dashpot or s.model.rotates)[0] for s in self.systems]
         sreal = np.array(
             [
                 [s.model.normal_stiffness, s.model.k_v, self.dts[b], c0[b], self.rc[b], *s.model.pair_params()]

@@ -16,11 +16,12 @@ import taichi as ti
 from .. import backend
 from ..errors import InputError
 from ..integrators import SCHEMES
-from ..physics.sums import gather_all
+from ..physics.sums import gather_all, gather_turning
 from . import registers as register_layout  # (``registers`` is also Simulation's argument)
 from .base import Engine
-from .checks import add_grain_terms, add_pair_terms, after_step, check_fields, next_step, not_finite
+from .checks import add_grain_terms, add_pair_terms, add_turning_terms, after_step, check_fields, next_step, not_finite
 from .plan import register_kernel
+from .rotation import NO_ROTATION, acquire_rotation, load_angle, store_angle
 from .state import free_axes, load_derivatives, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
@@ -28,6 +29,8 @@ from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 @ti.data_oriented
 class BatchedEngine(Engine):
     """B systems of N grains, one integrator, one time step per system, the systems in parallel."""
+
+    ROTATES = True  # the fields loop (not the register layout's kernels: refused below)
 
     def __init__(
         self,
@@ -45,9 +48,15 @@ class BatchedEngine(Engine):
         # Small systems step with the whole system in registers, bit-identical to the fields loop
         # and ~2x faster for the 15-grain strip; ``registers=False`` forces the fields loop.
         limit = register_layout.MAX_GRAINS
-        self.registers = self.N <= limit if registers is None else bool(registers)
+        rotating = self.law.rotating
+        self.registers = self.N <= limit and not rotating if registers is None else bool(registers)
         if self.registers and self.N > limit:
             raise InputError("registers", registers, f"systems of at most {limit} grains")
+        if rotating and (self.registers or kernel is not None or backend.actual_arch() != "cpu"):
+            what, value = ("backend.arch", backend.actual_arch()) if not self.registers and kernel is None else (
+                ("kernel", kernel) if kernel is not None else ("registers", registers))  # fmt: skip
+            raise InputError(what, value, "left out with a tangential law (model.tangential): friction and rotation "
+                             "run in the fields loop on the CPU so far")  # fmt: skip
         # The event-aware contact step: Verlet split at each contact switch (registers layout only).
         self.events = bool(events)
         if self.events and (not self.integrator.EVENTS or not self.registers):
@@ -69,16 +78,64 @@ class BatchedEngine(Engine):
             raise InputError("kernel", kernel, f"'registers' with {why} (the {self.kernel} kernel is a CPU kernel)")
         self._kernel = _kernel_module(self.kernel or "registers")
         self._stride = _stride(self.B)
+        self.rot = NO_ROTATION
+        if rotating:
+            self.rot = acquire_rotation(self.B, self.N, self)
+            inertia = np.array([[s.model.inertia_factor * s.model.mass * s.model.diameter**2] * self.N
+                                for s in self.systems])  # fmt: skip
+            constants = np.array([[s.model.k_t, s.model.gamma_t or 0.0, s.model.mu] for s in self.systems])
+            self.rot.load(inertia, constants, self.st.np_real())
         self._start(energy_guard)
 
     # The kernels are module functions of the State (below), not methods: an engine built on a
     # State another engine used (state.acquire_state) then runs the kernels compiled for it.
     def _compute_forces(self) -> None:
-        _forces(self.st, self.law)
+        _forces(self.st, self.rot, self.law)
 
     def _diagnose(self) -> np.ndarray:
-        _diagnose(self.st, self._stride, self.law)
+        _diagnose(self.st, self.rot, self._stride, self.law)
         return self.st.get_part()
+
+    # ------------------------------------------------------------------ turning (a tangential law)
+    def _initialize(self, r: np.ndarray | None = None) -> None:
+        """Start the integrator (``Engine._initialize``); where grains turn, their angles too: theta_2 from the
+        torque now, theta_3..theta_5 zero (the angles' start is not probed as the positions' is)."""
+        super()._initialize(r)
+        if self.law.rotating:
+            self._compute_forces()
+            theta = self.rot.theta.to_numpy()
+            half_dt2 = 0.5 * self.dts[:, None] ** 2
+            theta[2] = half_dt2 * self.rot.torque.to_numpy() / self.rot.inertia.to_numpy()
+            theta[3:] = 0.0
+            self.rot.theta.from_numpy(np.ascontiguousarray(theta, self.st.np_real()))
+
+    def reset_motion(self) -> None:
+        if self.law.rotating:  # the angular rates too; the angles and the contacts' displacements stay
+            theta = self.rot.theta.to_numpy()
+            theta[1:] = 0.0
+            self.rot.theta.from_numpy(theta)
+        super().reset_motion()
+
+    def angles(self) -> np.ndarray:
+        """Each grain's angle, counter-clockwise from its start (B, N): zero where nothing turns."""
+        return self.rot.theta.to_numpy()[0].astype(float) if self.law.rotating else np.zeros((self.B, self.N))
+
+    def angular_velocities(self) -> np.ndarray:
+        """Each grain's angular velocity, counter-clockwise (B, N): zero where nothing turns."""
+        if not self.law.rotating:
+            return np.zeros((self.B, self.N))
+        return self.rot.theta.to_numpy()[1].astype(float) / self.dts[:, None]
+
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        out = super().checkpoint()
+        if self.law.rotating:
+            out.update({f"rotation_{k}": v for k, v in self.rot.checkpoint().items()})
+        return out
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        super().restore(state)
+        if self.law.rotating:
+            self.rot.restore({k: state[f"rotation_{k}"] for k in self.rot.CHECKPOINTED}, self.st.np_real())
 
     # ------------------------------------------------------------------ stepping
     def _step(self, n_steps: int, settle: SettleCriteria | None) -> None:
@@ -108,7 +165,7 @@ class BatchedEngine(Engine):
                 self._kernel.advance(self.st, self.st.active, *args, self.overlap_limit, self.N, self.scheme,
                                      self.law, self.events)  # fmt: skip
         else:
-            _advance(self.st, *args, self.overlap_limit, self.scheme, self.law)
+            _advance(self.st, self.rot, *args, self.overlap_limit, self.scheme, self.law)
 
 
 # Mesa's software Vulkan driver (lavapipe) ends a shader's loops after 65,535 iterations in all,
@@ -137,13 +194,17 @@ def _kernel_module(name: str):
 
 
 @ti.kernel
-def _forces(st: ti.template(), law: ti.template()):
+def _forces(st: ti.template(), rot: ti.template(), law: ti.template()):
     for b, i in ti.ndrange(st.B, st.N):
-        st.force[b, i] = gather_all(st, st.src, b, i, 1.0 / st.dt[b], st.rc[b], law)
+        if ti.static(law.rotating):  # the stored tangential displacements read, not grown (no step taken)
+            st.force[b, i], rot.torque[b, i] = gather_turning(st, rot, st.src, b, i, 1.0 / st.dt[b], st.rc[b], law,
+                                                              False)  # fmt: skip
+        else:
+            st.force[b, i] = gather_all(st, st.src, b, i, 1.0 / st.dt[b], st.rc[b], law)
 
 
 @ti.kernel
-def _advance(st: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i64, settle: ti.i32,
+def _advance(st: ti.template(), rot: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i64, settle: ti.i32,
              check_every: ti.i64, f_tol: float, ke_tol: float, guard: float, rise: float, overlap_limit: float,
              scheme: ti.template(), law: ti.template()):  # fmt: skip
     """The fields loop: up to n_steps steps of every active system, each system serial in one thread."""
@@ -169,8 +230,14 @@ def _advance(st: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i6
             for i in range(st.N):
                 r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, order)
                 store_derivatives(st, b, i, order, SCHEMES[scheme].predict(r0, r1, r2, r3, r4, r5))
+                if ti.static(law.rotating):
+                    a0, a1, a2, a3, a4, a5 = load_angle(rot, b, i, order)
+                    store_angle(rot, b, i, order, SCHEMES[scheme].predict(a0, a1, a2, a3, a4, a5))
             for i in range(st.N):
-                st.force[b, i] = gather_all(st, st.src, b, i, inv_dt, rc, law)
+                if ti.static(law.rotating):
+                    st.force[b, i], rot.torque[b, i] = gather_turning(st, rot, st.src, b, i, inv_dt, rc, law, True)
+                else:
+                    st.force[b, i] = gather_all(st, st.src, b, i, inv_dt, rc, law)
             bad = -1
             for i in range(st.N):
                 r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, order)
@@ -179,15 +246,21 @@ def _advance(st: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i6
                 store_derivatives(st, b, i, order, r)
                 if not_finite(st.r[0, b, i]):
                     bad = i
+                if ti.static(law.rotating):  # every grain turns freely (held grains too: not yet a scene field)
+                    a0, a1, a2, a3, a4, a5 = load_angle(rot, b, i, order)
+                    h2i = half_dt2 / rot.inertia[b, i]
+                    store_angle(rot, b, i, order, SCHEMES[scheme].correct(a0, a1, a2, a3, a4, a5, h2i,
+                                                                          rot.torque[b, i], 1.0, c0))  # fmt: skip
             steps, status, due = after_step(st, b, status, steps, bad, check_every, cap)
             if due:
-                status = check_fields(st, b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise, law)
+                status = check_fields(st, b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise, law,
+                                      rot)  # fmt: skip
         st.status[b] = status
         st.steps[b] = steps
 
 
 @ti.kernel
-def _diagnose(st: ti.template(), stride: ti.i32, law: ti.template()):
+def _diagnose(st: ti.template(), rot: ti.template(), stride: ti.i32, law: ti.template()):
     for t in range(st.B * stride):
         if t % stride != 0:
             continue
@@ -196,9 +269,15 @@ def _diagnose(st: ti.template(), stride: ti.i32, law: ti.template()):
         rc = st.rc[b]
         ke, pe, res, fl, fr, mo = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         for i in range(st.N):
-            f = gather_all(st, st.src, b, i, inv_dt, rc, law)
+            f = ti.zero(st.force[b, i])
+            if ti.static(law.rotating):
+                f, rot.torque[b, i] = gather_turning(st, rot, st.src, b, i, inv_dt, rc, law, False)
+            else:
+                f = gather_all(st, st.src, b, i, inv_dt, rc, law)
             st.force[b, i] = f
             ke, res, fl, fr = add_grain_terms(st, b, i, f, inv_dt, ke, res, fl, fr)
+            if ti.static(law.rotating):
+                ke, pe = add_turning_terms(st, rot, b, i, inv_dt, ke, pe, law)
             for j in range(i + 1, st.N):
                 pe, mo = add_pair_terms(st, st.src, b, i, j, rc, pe, mo, law)
         st.part[b, 0] = ti.Vector([ke, pe, res, fl, fr, mo])

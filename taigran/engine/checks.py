@@ -9,7 +9,7 @@ not depend on how its steps are split into ``advance(n)`` chunks."""
 
 import taichi as ti
 
-from ..physics.pair import add_pair_energy, contact_distance, overlap, relative_overlap
+from ..physics.pair import add_pair_energy, add_turning_energy, contact_distance, overlap, relative_overlap
 from .state import free_axes
 from .systems import (
     CAPPED,
@@ -116,9 +116,10 @@ def judge(st: ti.template(), b, status, steps, worst, worst_i, overlap_limit, se
 
 @ti.func
 def check_fields(st: ti.template(), b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise,
-                 law: ti.template()):  # fmt: skip
+                 law: ti.template(), rot: ti.template()):  # fmt: skip
     """The periodic check of system b from the State's fields (the fields loop and the GPU threads layout):
-    every pair's energy and overlap, every grain's residual and kinetic energy, then ``judge``."""
+    every pair's energy and overlap, every grain's residual and kinetic energy (with ``rot``, an
+    ``engine.rotation.RotationState`` where the law turns the grains, their turning too), then ``judge``."""
     inv_dt, rc = 1.0 / st.dt[b], st.rc[b]
     worst, worst_i = 0.0, -1
     res, ke, pe = 0.0, 0.0, 0.0
@@ -132,6 +133,8 @@ def check_fields(st: ti.template(), b, status, steps, overlap_limit, settle, f_t
             pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, st.k_r[b],
                                                 st.pair_params[b], law)  # fmt: skip
         res, ke = add_quiet(res, ke, st.force[b, i], free_axes(st, b, i), st.r[1, b, i], inv_dt, st.mass[b, i])
+        if ti.static(law.rotating):
+            ke, pe = add_turning_terms(st, rot, b, i, inv_dt, ke, pe, law)
     return judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol, guard, rise)
 
 
@@ -171,6 +174,17 @@ def add_grain_terms(st: ti.template(), b, i, f, inv_dt, ke, res, fl, fr):
     elif st.end[b, i] == RIGHT_END:
         fr += f.x
     return ke, res, fl, fr
+
+
+@ti.func
+def add_turning_terms(st: ti.template(), rot: ti.template(), b, i, inv_dt, ke, pe, law: ti.template()):
+    """Fold grain i's turning into the energies: its rotational kinetic energy, and the tangential springs of its
+    contacts with the grains after it (each pair once)."""
+    w = rot.theta[1, b, i] * inv_dt
+    ke += 0.5 * rot.inertia[b, i] * w * w
+    for j in range(i + 1, st.N):
+        pe = add_turning_energy(pe, rot.xi_t[b, i, j], rot.k_t[b], law)
+    return ke, pe
 
 
 @ti.func

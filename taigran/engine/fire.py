@@ -269,6 +269,12 @@ class Fire(FireStepping):
     def __init__(self, sim, dt_start: float, dt_max: float, max_move: float = 0.01, force_tol: float | None = None,
                  unroll: int = 4):  # fmt: skip
         self.sim = sim
+        if sim.law.rotating:
+            raise InputError(
+                "model.tangential",
+                sim.law.tangential,
+                '"none" for FIRE: it does not move the angles yet (a frictional system settles by MD)',
+            )
         self.law = sim.law.without_damping()  # the pair law without its dashpot: the velocities are fictitious
         self.force_tol = force_tol
         self.blocks = getattr(sim, "layout", "") == "grains"

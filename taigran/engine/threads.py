@@ -25,6 +25,7 @@ from ..physics.sums import gather_all
 from .batched import LAVAPIPE_LOOP_BUDGET, BatchedEngine
 from .checks import after_step, check_fields, next_step, not_finite
 from .plan import THREADS_MAX_GRAINS
+from .rotation import NO_ROTATION
 from .state import free_axes, load_derivatives, pooled, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
@@ -56,6 +57,8 @@ class ThreadFields:
 @ti.data_oriented
 class ThreadsEngine(BatchedEngine):
     """B systems of N grains, one thread per (system, grain) in each phase of a step."""
+
+    ROTATES = False
 
     def __init__(
         self,
@@ -149,7 +152,8 @@ def _finish_step(st: ti.template(), tf: ti.template(), b, n_steps, check_every, 
         steps, status, due = after_step(st, b, status, steps, st.bad[b], check_every, cap)
         st.bad[b] = -1  # as the fields loop leaves it
     if due:
-        status = check_fields(st, b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise, law)
+        status = check_fields(st, b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise, law,
+                              NO_ROTATION)  # fmt: skip
     st.status[b] = status
     st.steps[b] = steps
 

@@ -15,6 +15,7 @@ import taichi as ti
 from ..errors import InputError
 from .contact.damping import DAMPING_LAWS, NO_DAMPING
 from .contact.normal import NORMAL_LAWS
+from .contact.tangential import DEFAULT_FRICTION_VARIANT, NO_TANGENTIAL, TANGENTIAL_LAWS
 
 
 @dataclass(frozen=True)
@@ -22,6 +23,8 @@ class PairLaw:
     normal: str = "linear"
     damping: str = "constant"  # or NO_DAMPING
     binding: bool = True
+    tangential: str = NO_TANGENTIAL  # a tangential law (friction): the grains turn
+    friction_variant: str = DEFAULT_FRICTION_VARIANT  # contact.tangential.spin_levers
 
     def without_damping(self) -> "PairLaw":
         """The same law without its dissipative term (FIRE: its velocities are fictitious)."""
@@ -31,17 +34,27 @@ class PairLaw:
     def damped(self) -> bool:
         return self.damping != NO_DAMPING
 
+    @property
+    def rotating(self) -> bool:
+        """Whether the kernels carry the grains' angles, torques and each contact's tangential displacement."""
+        return self.tangential != NO_TANGENTIAL
+
 
 def law_for(models: Sequence) -> PairLaw:
     """The one law a batch of systems compiles: binding where any system binds, damping where any has a
     non-zero damping coefficient. The systems of a batch share their normal and damping laws."""
     normals = {m.normal for m in models}
     dampings = {m.damping for m in models}
-    if len(normals) > 1 or len(dampings) > 1:
-        raise InputError("model.normal / model.damping", f"{sorted(normals)} / {sorted(dampings)}",
-                         "one normal law and one damping law for every system of a batch")  # fmt: skip
+    tangentials = {(m.tangential, m.friction_variant or DEFAULT_FRICTION_VARIANT) for m in models}
+    if len(normals) > 1 or len(dampings) > 1 or len(tangentials) > 1:
+        raise InputError("model.normal / model.damping / model.tangential",
+                         f"{sorted(normals)} / {sorted(dampings)} / {sorted(tangentials)}",
+                         "one normal, one damping and one tangential law (and variant) for every system of a "
+                         "batch")  # fmt: skip
+    tangential, variant = tangentials.pop()
     damping = dampings.pop() if any(m.has_dashpot for m in models) else NO_DAMPING
-    return PairLaw(normal=normals.pop(), damping=damping, binding=any(m.has_binding for m in models))
+    return PairLaw(normal=normals.pop(), damping=damping, binding=any(m.has_binding for m in models),
+                   tangential=tangential, friction_variant=variant)  # fmt: skip
 
 
 @ti.func
@@ -57,3 +70,13 @@ def normal_energy(xi, k, law: ti.template()):
 @ti.func
 def damping_force(xi, xi_dot, c, law: ti.template()):
     return ti.static(DAMPING_LAWS[law.damping].force)(xi, xi_dot, c)
+
+
+@ti.func
+def tangential_force(xi_t, vt, n, k_t, gamma_t, limit, dt, update: ti.template(), law: ti.template()):
+    return ti.static(TANGENTIAL_LAWS[law.tangential].force)(xi_t, vt, n, k_t, gamma_t, limit, dt, update)
+
+
+@ti.func
+def tangential_energy(xi_t, k_t, law: ti.template()):
+    return ti.static(TANGENTIAL_LAWS[law.tangential].energy)(xi_t, k_t)

@@ -15,7 +15,8 @@ the potential shifted by its value at rc, ``binding_energy(rc, kbb)``).
 import numpy as np
 import taichi as ti
 
-from .law import damping_force, normal_energy, normal_force
+from .contact.tangential import contact_point_velocity, contact_torque, spin_levers
+from .law import damping_force, normal_energy, normal_force, tangential_energy, tangential_force
 
 # Parameters per system of the extension terms below (Model.pair_params): packed beside k_r and k_v.
 N_PAIR_PARAMS = 4
@@ -68,12 +69,20 @@ def engaged_contact_force(rij, vij, dist, reach, k_r, k_v, law: ti.template()):
     elastic term (stiffness k_r) and its damping (coefficient k_v) along n = rij / |rij| (Eqs. 1-2 for the
     paper's law). ``vij = v_i - v_j``; the overlap grows at dxi/dt = -(v_i - v_j).n (MODEL.md, open choice 7).
     """
+    n, mag = normal_contact(rij, vij, dist, reach, k_r, k_v, law)
+    return mag * n
+
+
+@ti.func
+def normal_contact(rij, vij, dist, reach, k_r, k_v, law: ti.template()):
+    """The contact's normal n = rij / |rij| and the magnitude of its normal force on i along n (the elastic term
+    and its damping; negative where the dashpot pulls): ``engaged_contact_force`` and the friction's limit."""
     n = rij / dist
     xi = overlap(dist, reach)
     mag = normal_force(xi, k_r, law)
     if ti.static(law.damped):
         mag += damping_force(xi, -vij.dot(n), k_v, law)
-    return mag * n
+    return n, mag
 
 
 @ti.func
@@ -134,6 +143,43 @@ def pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, contact, params
     for term in ti.static(EXTRA_TERMS):
         f += term[0](rij, dr1 * inv_dt, dist, reach, params)
     return f
+
+
+@ti.func
+def turning_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, kbb, rc, k_r, k_v, k_t, gamma_t, mu, dt, inv_dt,
+                       params, law: ti.template(), update: ti.template()):  # fmt: skip
+    """``pair_force`` with the tangential law (``law.tangential``): the force on i from j, the torque on i, and
+    the pair's tangential displacement after this evaluation (zero while apart: a contact that breaks forgets it).
+
+    ``d_i``, ``d_j`` are the diameters, ``w_i``, ``w_j`` the angular velocities, ``xi_t`` the pair's stored
+    displacement as i sees it; the normal force, dashpot included, sets the Coulomb limit mu |F_n| (LAMMPS's Fncrit
+    for hooke). The contact points' spin velocity takes each grain's lever arm by ``law.friction_variant``
+    (``contact.tangential.spin_levers``).
+    Exactly antisymmetric like ``pair_force`` (j's displacement and force are minus i's, its torque the same
+    with its own lever arm), so a gather that stores each grain's row of displacements keeps every pair's two
+    copies equal and opposite. ``update`` (compile-time): the step's evaluation, which grows the displacement.
+    """
+    f = ti.zero(rij)
+    torque = 0.0
+    after = ti.zero(rij)
+    if touching(dist, reach):
+        vij = dr1 * inv_dt
+        n, mag = normal_contact(rij, vij, dist, reach, k_r, k_v, law)
+        xi = overlap(dist, reach)
+        lever_i, lever_j = spin_levers(d_i, d_j, xi, law.friction_variant)
+        vt = contact_point_velocity(vij, n, lever_i * w_i + lever_j * w_j)
+        fs, after = tangential_force(xi_t, vt, n, k_t, gamma_t, mu * ti.abs(mag), dt, update, law)
+        f = mag * n + fs
+        torque = contact_torque(fs, n, 0.5 * d_i, xi)
+    # the binding and the extension terms (FORCED_OUT: the contact term, above, left out)
+    f += pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, FORCED_OUT, params, law)
+    return f, torque, after
+
+
+@ti.func
+def add_turning_energy(total, xi_t, k_t, law: ti.template()):
+    """``total`` plus the energy the tangential law stores in one contact's displacement ``xi_t``."""
+    return total + tangential_energy(xi_t, k_t, law)
 
 
 @ti.func

@@ -9,7 +9,7 @@ where they see the same pairs (tests/test_small.py, tests/test_cells.py).
 
 import taichi as ti
 
-from .pair import BY_OVERLAP, contact_distance, pair_force, reads_velocity
+from .pair import BY_OVERLAP, contact_distance, pair_force, reads_velocity, turning_pair_force
 
 
 @ti.data_oriented
@@ -73,6 +73,35 @@ def gather_all(st: ti.template(), src: ti.template(), b, i, inv_dt, rc, law: ti.
         if j != i:
             f += typed_pair_force(st, src, b, i, j, inv_dt, rc, k_r, k_v, params, law)
     return f
+
+
+@ti.func
+def gather_turning(st: ti.template(), rot: ti.template(), src: ti.template(), b, i, inv_dt, rc, law: ti.template(),
+                   update: ti.template()):  # fmt: skip
+    """Force and torque on grain i of system b from every other grain, in grain order, with the tangential law
+    (``engine.rotation``: the angles and each pair's tangential displacement). ``update``: the step's one
+    evaluation, which stores grain i's row of displacements (only i's: the gather stays race-free)."""
+    k_r, k_v, params = st.k_r[b], st.k_v[b], st.pair_params[b]
+    k_t, gamma_t, mu, dt = rot.k_t[b], rot.gamma_t[b], rot.mu[b], st.dt[b]
+    d_i = st.diam[b, i]
+    w_i = rot.theta[1, b, i] * inv_dt
+    f = ti.zero(src.x(b, i))
+    torque = 0.0
+    for j in range(st.N):
+        if j != i:
+            rij = src.x(b, i) - src.x(b, j)
+            d_j = st.diam[b, j]
+            kbb = 0.0
+            if ti.static(law.binding):
+                kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
+            fp, tp, xi_t = turning_pair_force(rij, rij.norm(), src.r1(b, i) - src.r1(b, j), contact_distance(d_i, d_j),
+                                              d_i, d_j, w_i, rot.theta[1, b, j] * inv_dt, rot.xi_t[b, i, j], kbb, rc,
+                                              k_r, k_v, k_t, gamma_t, mu, dt, inv_dt, params, law, update)  # fmt: skip
+            if ti.static(update):
+                rot.xi_t[b, i, j] = xi_t
+            f += fp
+            torque += tp
+    return f, torque
 
 
 @ti.func

@@ -30,6 +30,7 @@ class CollideProtocol(ProtocolSection):
     phases: int = 8  # contact-onset phases averaged over, one system each
     t_final: float = 1000.0  # the longest run allowed: the grains must meet and separate within it
     angle: float = 0.0  # degrees between the relative velocity and the line of centres at first touch
+    FRICTION = True  # a tangential law turns the grains: the run reports their angular velocities after
 
     def validate(self, src):
         if not 0.0 <= self.angle < 90.0:
@@ -146,10 +147,12 @@ class CollideResult:
     # [normal, tangential] components in the frame of the first touch (normal from grain 0 to grain 1).
     v_after: list[list[float]] | None = None
     v_after_contact_frame: list[list[float]] | None = None
-    # The contact points' relative tangential velocity after over before, with a minus sign (the grains do
-    # not turn: their centres'); None head-on, where it is 0 / 0.
+    # The contact points' relative tangential velocity after over before, with a minus sign (their centres'
+    # where the grains do not turn); None head-on, where it is 0 / 0.
     restitution_tangential: float | None = None
     restitution_tangential_each: list[float] | None = None
+    # Each grain's angular velocity after (counter-clockwise), averaged over the phases: zero without friction.
+    omega_after: list[float] | None = None
     wall_s: float = 0.0
 
     def to_dict(self) -> dict:
@@ -170,7 +173,12 @@ class CollideResult:
                 f"velocities after, lab frame (x, y): grain 0 ({x0:.7f}, {y0:.7f}), grain 1 ({x1:.7f}, {y1:.7f})\n"
                 f"velocities after, first-touch frame (normal, tangential): grain 0 ({n0:.7f}, {t0:.7f}), grain 1 "
                 f"({n1:.7f}, {t1:.7f})\n"
-                f"contact time   = {self.contact_time:.7f}\n"
+                + (
+                    f"angular velocities after: grain 0 {self.omega_after[0]:.7f}, grain 1 {self.omega_after[1]:.7f}\n"
+                    if any(self.omega_after or ())
+                    else ""
+                )
+                + f"contact time   = {self.contact_time:.7f}\n"
                 f"{self.scheme}, dt = {self.dt:g}, averaged over {self.phases} contact-onset phases"
             )
         return (
@@ -216,9 +224,12 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
     dist = np.linalg.norm(r, axis=1)
     if np.any(dist <= D) or np.any((r * u).sum(axis=1) <= 0):
         raise InputError("protocol", "collide", "a run long enough for the grains to separate", scene.source)
+    omega = sim.angular_velocities()
     n, t = first_touch_frame(proto.angle)
     e = (u @ n) / normal_speed(proto)  # head-on: (v_1 - v_0)_x / speed, exactly
-    e_t = -(u @ t) / (v * math.sin(math.radians(proto.angle))) if proto.angle else None
+    # grain 1's contact point relative to grain 0's, along t: (v_1 - v_0).t - (R_0 omega_0 + R_1 omega_1)
+    u_t = u @ t - 0.5 * D * (omega[:, 0] + omega[:, 1]) if model.rotates else u @ t
+    e_t = -u_t / (v * math.sin(math.radians(proto.angle))) if proto.angle else None
     if proto.angle == 0.0:  # head-on, along x: the separation over the speed (the stored fixtures' bits)
         t_off = T - (r[:, 0] - D) / u[:, 0]
     else:  # apart, each pair moves on a straight line: back along it to where the centres were D apart
@@ -242,6 +253,7 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
         v_after_contact_frame=frame.mean(axis=0).tolist(),
         restitution_tangential=None if e_t is None else float(e_t.mean()),
         restitution_tangential_each=None if e_t is None else e_t.tolist(),
+        omega_after=omega.mean(axis=0).tolist(),
         wall_s=time.perf_counter() - start,
     )
 

@@ -1,0 +1,89 @@
+"""The turning grains of a batch with a tangential law: each grain's angle (its scaled derivatives, as the
+positions' in ``State.r``), torque and moment of inertia, each ordered pair's tangential displacement, and the
+law's constants per system. Made only where a batch's law has a tangential term (``PairLaw.rotating``): the
+paper's model carries none of it, in memory or in its kernels.
+
+The displacement of pair (i, j) is kept in row i as i sees it and in row j as j sees it, exactly minus each
+other (``physics.pair.turning_pair_force``): a gather that updates only its own grain's row is then race-free
+and every layout's sums stay in grain order. Dense (N x N a system): the small systems of the fields layout.
+"""
+
+import numpy as np
+import taichi as ti
+
+from .. import backend
+from .state import FieldSet, field_bytes, pooled
+from .systems import ORDER
+
+
+@ti.data_oriented
+class NoRotation:
+    """The stand-in the kernels get where nothing turns: no fields, never read (``ti.static(law.rotating)``)."""
+
+
+NO_ROTATION = NoRotation()
+
+
+@ti.data_oriented
+class RotationState:
+    """The turning part of B systems of N grains (see the module docstring). ``theta[n, b, i]`` is the n-th
+    scaled derivative dt^n / n! d^n theta / dt^n of grain i's angle (counter-clockwise, radians)."""
+
+    def __init__(self, n_systems: int, n_grains: int):
+        real = backend.real()
+        B, N = n_systems, n_grains
+        self.B, self.N = B, N
+        fs = FieldSet()
+        fs.add("theta", real, (ORDER, B, N))
+        fs.add("torque", real, (B, N))
+        fs.add("inertia", real, (B, N))
+        fs.add("xi_t", real, (B, N, N), 2)  # the tangential displacement of pair (i, j) as i sees it
+        fs.add("k_t", real, B)
+        fs.add("gamma_t", real, B)
+        fs.add("mu", real, B)
+        self._trees = fs.build(self)
+        self._field_names = [name for name, *_ in fs.specs]
+
+    def nbytes(self) -> dict[str, int]:
+        return {name: field_bytes(getattr(self, name)) for name in self._field_names}
+
+    def load(self, inertia: np.ndarray, constants: np.ndarray, real) -> None:
+        """Every grain at angle 0, at rest, no contact remembered; ``inertia`` (B, N), ``constants`` (B, 3): k_t,
+        gamma_t, mu."""
+        self.theta.from_numpy(np.zeros((ORDER, self.B, self.N), real))
+        self.torque.from_numpy(np.zeros((self.B, self.N), real))
+        self.xi_t.from_numpy(np.zeros((self.B, self.N, self.N, 2), real))
+        self.inertia.from_numpy(np.ascontiguousarray(inertia, real))
+        for k, name in enumerate(("k_t", "gamma_t", "mu")):
+            getattr(self, name).from_numpy(np.ascontiguousarray(constants[:, k], real))
+
+    # The evolving state a checkpoint holds, beside the State's.
+    CHECKPOINTED = ("theta", "xi_t")
+
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        return {name: getattr(self, name).to_numpy() for name in self.CHECKPOINTED}
+
+    def restore(self, state: dict[str, np.ndarray], real) -> None:
+        for name in self.CHECKPOINTED:
+            getattr(self, name).from_numpy(np.ascontiguousarray(state[name], real))
+
+
+def acquire_rotation(n_systems: int, n_grains: int, owner) -> RotationState:
+    """A RotationState of this shape, reused from an engine that is gone where one is free (as the State is:
+    new fields after a kernel has run make Taichi compile the kernels that take them again)."""
+    return pooled(RotationState, n_systems, n_grains, owner)
+
+
+@ti.func
+def load_angle(rot: ti.template(), b, i, order: ti.template()):
+    """Grain i's scaled angle derivatives theta_0..theta_5 (zero beyond the scheme's order, never loaded)."""
+    a3, a4, a5 = 0.0, 0.0, 0.0
+    if ti.static(order > 3):
+        a3, a4, a5 = rot.theta[3, b, i], rot.theta[4, b, i], rot.theta[5, b, i]
+    return rot.theta[0, b, i], rot.theta[1, b, i], rot.theta[2, b, i], a3, a4, a5
+
+
+@ti.func
+def store_angle(rot: ti.template(), b, i, order: ti.template(), a: ti.template()):
+    for n in ti.static(range(order)):
+        rot.theta[n, b, i] = a[n]

@@ -1,0 +1,126 @@
+"""Tangential contact laws (friction) and the rotation they drive: the contact points' relative velocity, the
+tangential force with its stored displacement, and the torque it exerts. "none" (the paper) compiles none of it:
+the grains then do not turn.
+
+``linear_history`` is LAMMPS's ``pair_style granular ... tangential linear_history k_t x_gamma mu`` as its
+2021 release computes it (Debian's ``lmp``; the Cundall-Strack spring with a Coulomb slider): the stored
+tangential displacement is turned into the contact's tangent plane each step, keeping its length (Luding 2008,
+Eq. 17), grows by the contact points' relative tangential velocity times dt, gives F_t = -k_t xi_t - gamma_t v_t,
+and is cut back to the length that gives mu |F_n| where |F_t| exceeds that (F_n the whole normal force, dashpot
+included, as LAMMPS's Fncrit for hooke). The torque's lever arm is each grain's radius less half the overlap; the
+contact points' spin velocity takes the same lever by default, or LAMMPS's radius (``spin_levers``).
+"""
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import taichi as ti
+
+NO_TANGENTIAL = "none"
+# LAMMPS's test for a stored displacement out of the tangent plane worth turning back into it.
+FRAME_EPSILON = 1e-10
+
+
+@ti.func
+def contact_point_velocity(vij, n, spin):
+    """The tangential velocity of i's contact point relative to j's: ``vij = v_i - v_j``, ``n`` from j to i,
+    ``spin = R_i omega_i + R_j omega_j`` (omega counter-clockwise). Exactly antisymmetric in i, j."""
+    vt = vij - vij.dot(n) * n
+    return ti.Vector([vt.x + n.y * spin, vt.y - n.x * spin])
+
+
+@ti.func
+def linear_history_force(xi_t, vt, n, k_t, gamma_t, limit, dt, update: ti.template()):
+    """The tangential force on i and the pair's stored displacement after this evaluation (LAMMPS
+    ``linear_history``, see the module docstring); ``limit = mu |F_n|``. ``update`` (compile-time): the step's
+    one evaluation, which turns and grows the displacement; otherwise it is read as stored (LAMMPS's set-up
+    evaluation: a force for a diagnostic or the integrator's start)."""
+    if ti.static(update):
+        out_of_plane = xi_t.dot(n)
+        if ti.abs(out_of_plane) * k_t > FRAME_EPSILON * limit:
+            length = xi_t.norm()
+            xi_t = xi_t - out_of_plane * n
+            projected = xi_t.norm()
+            scale = 0.0
+            if projected > 0.0:
+                scale = length / projected
+            xi_t = xi_t * scale
+        xi_t = xi_t + vt * dt
+    fs = -k_t * xi_t - gamma_t * vt
+    mag = fs.norm()
+    if mag > limit:
+        if xi_t.norm() != 0.0:
+            xi_t = -1.0 / k_t * (limit * fs / mag + gamma_t * vt)
+            fs = fs * (limit / mag)
+        else:
+            fs = ti.zero(fs)
+    return fs, xi_t
+
+
+@ti.func
+def spin_levers(d_i, d_j, xi, variant: ti.template()):
+    """Each grain's lever arm in the contact points' spin velocity, R_i omega_i + R_j omega_j with R each lever
+    (``model.friction_variant``): "conserving", the contact point's distance from each centre, d / 2 - xi / 2, the
+    torque's own lever arm, so that the torques' power is the tangential force's (a sticking undamped contact
+    conserves energy); "lammps", the radius d / 2, as LAMMPS's 2021 ``pair granular`` (its torque still at
+    d / 2 - xi / 2: the energy then drifts by O(xi / d) while a contact sticks)."""
+    lever_i, lever_j = 0.5 * d_i, 0.5 * d_j
+    if ti.static(variant == "conserving"):
+        lever_i, lever_j = 0.5 * d_i - 0.5 * xi, 0.5 * d_j - 0.5 * xi
+    else:
+        ti.static_assert(variant == "lammps", "friction_variant: 'conserving' or 'lammps'")
+    return lever_i, lever_j
+
+
+@ti.func
+def linear_history_energy(xi_t, k_t):
+    """The energy stored in the tangential spring: k_t |xi_t|^2 / 2."""
+    return 0.5 * k_t * xi_t.dot(xi_t)
+
+
+@ti.func
+def contact_torque(fs, n, radius, xi):
+    """The torque (z, counter-clockwise) of the tangential force ``fs`` on a grain of ``radius`` whose contact
+    point is ``radius - xi / 2`` from its centre along -n. The same for either grain of the pair: n and fs both
+    change sign."""
+    return -(radius - 0.5 * xi) * (n.x * fs.y - n.y * fs.x)
+
+
+@dataclass(frozen=True)
+class TangentialLaw:
+    """A tangential law: ``force(xi_t, vt, n, k_t, gamma_t, limit, dt, update)`` and ``energy(xi_t, k_t)``,
+    the energy its stored displacement holds; the model fields it needs
+    set (``required``) and may take (``fields``); its stiffness as the time step sees it (``stiffness(model)``,
+    a spring of the normal law's form between the two grains' contact points)."""
+
+    name: str
+    force: object
+    energy: object
+    summary: str
+    required: tuple[str, ...] = ()
+    fields: tuple[str, ...] = ()
+    stiffness: Callable[[object], float] = lambda model: 0.0
+
+
+TANGENTIAL_LAWS = {
+    "linear_history": TangentialLaw(
+        "linear_history",
+        linear_history_force,
+        linear_history_energy,
+        "a tangential spring k_t and dashpot gamma_t with a Coulomb limit mu |F_n| (LAMMPS linear_history)",
+        required=("k_t", "mu"),
+        fields=("k_t", "gamma_t", "mu", "inertia", "friction_variant"),
+        stiffness=lambda model: model.k_t,
+    ),
+}
+
+# The moment of inertia per m d^2 of each shape ``model.inertia`` names: a disc (a 2-D grain), a sphere (LAMMPS's
+# default for granular runs, also in 2-D).
+INERTIA = {"disc": 1.0 / 8.0, "sphere": 1.0 / 10.0}
+DEFAULT_INERTIA = "disc"
+# How the contact's spin velocity and torque are taken (``spin_levers``): taigran's energy-conserving form, or LAMMPS's.
+FRICTION_VARIANTS = {
+    "conserving": "the contact points' spin velocity and the torque both at the contact point, d / 2 - xi / 2",
+    "lammps": "LAMMPS 2021 pair granular: the spin velocity at the radius d / 2, the torque at d / 2 - xi / 2",
+}
+DEFAULT_FRICTION_VARIANT = "conserving"

@@ -1,0 +1,188 @@
+"""Friction and rotation (``model.tangential = "linear_history"``) in the collide scene: the conservation laws
+the frictional contact must keep, the rigid discs' sliding limit, the scheme's order in dt, the same bits across
+chunks and checkpoints, and the refusals. LAMMPS's ``linear_history`` on the same inputs is in
+benchmarks/lammps_peer.py (tests/test_benchmarks.py runs it where ``lmp`` is)."""
+
+import gc
+import math
+
+import numpy as np
+import pytest
+
+import taigran
+from taigran import Model, Simulation
+from taigran.errors import InputError
+from taigran.protocols.collide import collision_specs, run_time
+
+FRICTION = {"model.tangential": "linear_history", "model.k_t": 20.0, "model.mu": 0.3}
+
+
+def _scene(angle: float, **over):
+    sets = {"protocol.angle": angle, "protocol.phases": 1, "integrator.scheme": "verlet", **FRICTION, **over}
+    return taigran.load_scene("collide", [f"{k}={v}" for k, v in sets.items()])
+
+
+def _engine(scene) -> Simulation:
+    i = scene.integrator
+    return Simulation(collision_specs(scene), dt=i.dt, scheme=i.scheme)
+
+
+def _angular_momentum(sim: Simulation) -> float:
+    """About the origin: each grain's m x ^ v and its spin I omega."""
+    x, v, w = sim.positions()[0], sim.velocities()[0], sim.angular_velocities()[0]
+    m = sim.systems[0].model
+    inertia = m.inertia_factor * m.mass * m.diameter**2
+    return float(np.sum(m.mass * (x[:, 0] * v[:, 1] - x[:, 1] * v[:, 0]) + inertia * w))
+
+
+@pytest.mark.parametrize("scheme", ["verlet", "gear5"])
+def test_a_frictional_collision_keeps_momentum_to_the_bit_and_angular_momentum_to_round_off(scheme):
+    """The tangential force is exactly antisymmetric and both grains get the same torque, so the symmetric pair
+    stays mirrored to the bit; the torques and the pair's moment cancel (the lever arms meet at the contact
+    point), so the angular momentum about any point holds to round-off (measured 2026-12-24 about the origin:
+    3e-16 with Verlet, 3e-14 with Gear-5)."""
+    scene = _scene(30.0, **{"integrator.scheme": scheme})
+    sim = _engine(scene)
+    before = _angular_momentum(sim)
+    sim.advance(math.ceil(run_time(scene) / scene.integrator.dt))
+    v, w = sim.velocities()[0], sim.angular_velocities()[0]
+    assert np.array_equal(v[0], -v[1]) and w[0] == w[1] and w[0] > 0.1  # it turned: the friction acted
+    assert abs(_angular_momentum(sim) - before) < 1e-13
+
+
+def test_friction_with_mu_zero_is_the_frictionless_contact():
+    """mu = 0 truncates every tangential force to zero: the run is the frictionless one, to round-off (not to
+    the bit: the frictionless scene runs in the register layout, the frictional one in the fields loop)."""
+    sets = {"protocol.angle": 30.0, "protocol.phases": 2}
+    plain = taigran.run_scene("collide", sets, write=False).result
+    slip = taigran.run_scene("collide", {**sets, **FRICTION, "model.mu": 0.0}, write=False).result
+    assert slip.omega_after == [0.0, 0.0] and plain.omega_after == [0.0, 0.0]
+    assert np.abs(np.array(slip.v_after) - np.array(plain.v_after)).max() < 1e-13
+
+
+def test_a_contact_sliding_throughout_gives_the_rigid_discs_coulomb_impulse():
+    """At a grazing 80 degrees with mu = 0.1 the contact slides throughout (Chung & Ooi 2011, test 6's sliding
+    branch): the tangential impulse is mu times the normal one. Read from the run: the tangential impulse from
+    the spin (J_t = I omega / R), the whole impulse from grain 1's change of momentum, the normal one the rest.
+    The lever arm is R less half the overlap and the line of centres turns while the grains touch, so a soft
+    contact misses mu a little and a stiff one less (measured 2026-12-24: 7e-3 at k_r = 50, 4e-4 at 5e4)."""
+    miss = []
+    for k_r, dt in ((50.0, 1e-3), (5e4, 1e-4)):
+        over = {"model.k_r": k_r, "model.k_t": 0.4 * k_r, "model.mu": 0.1, "model.k_v": 0.0, "integrator.dt": dt}
+        r = taigran.run_scene("collide", {"protocol.angle": 80.0, "protocol.phases": 1, **FRICTION, **over},
+                              write=False).result  # fmt: skip
+        impulse = np.linalg.norm(np.array(r.v_after[1]) - [-0.5, 0.0])  # m = 1; grain 1 came in at -1/2 along x
+        impulse_t = r.omega_after[0] / 8.0 / 0.5  # I omega / R, I = m d^2 / 8
+        assert r.omega_after[0] == r.omega_after[1] > 0
+        miss.append(abs(impulse_t / math.sqrt(impulse**2 - impulse_t**2) / 0.1 - 1.0))
+    soft, stiff = miss
+    assert soft < 2e-2 and stiff < 2e-3 and stiff < soft / 5
+
+
+def _contact_energy_error(dt: float, variant: str = "conserving") -> float:
+    """The largest |E - E_0| while two sticking, undamped grains touch: kinetic (translation and rotation) and
+    stored (the normal and the tangential springs)."""
+    over = {"model.k_v": 0.0, "model.mu": 1e3, "integrator.dt": dt, "model.friction_variant": variant}
+    sim = _engine(_scene(30.0, **over))
+    e0 = sim.diagnostics().energy[0]
+    worst, every = 0.0, round(0.01 / dt)
+    for _ in range(25):  # to t = 0.25, inside the contact (it starts at t = 0.05 and lasts ~0.3)
+        sim.advance(every)
+        worst = max(worst, abs(sim.diagnostics().energy[0] - e0))
+    del sim
+    gc.collect()  # the next engine of this shape reuses the State (and its kernels)
+    return worst
+
+
+def test_a_sticking_undamped_contact_conserves_energy_to_first_order_and_lammps_lever_does_not():
+    """No dashpot and mu large enough never to slide: nothing dissipates while the grains touch, so the total
+    energy, the rotation and the tangential spring included, is conserved up to the scheme's error. That error is
+    first order in dt, not Verlet's second: the contact opens inside a step, and the displacement's first
+    increment counts the whole step (as LAMMPS's does). Halving dt halves it (measured 2026-12-24: 2.34 and 2.19
+    from dt = 1e-3 down to 2.5e-4). LAMMPS's variant takes the spin velocity at the radius but the torque at the
+    contact point, so its energy drifts by O(overlap / d) whatever dt (2.9e-3 at all three steps: 160x more).
+    (Across the break the energy is not conserved: the spring's energy when the contact opens goes with it.)"""
+    coarse, fine = _contact_energy_error(1e-3), _contact_energy_error(5e-4)
+    assert 1e-8 < fine < coarse < 1e-4
+    assert 1.8 < coarse / fine < 3.0
+    lammps_coarse, lammps_fine = _contact_energy_error(1e-3, "lammps"), _contact_energy_error(5e-4, "lammps")
+    assert lammps_fine > 50 * coarse and lammps_coarse / lammps_fine == pytest.approx(1.0, abs=0.05)
+
+
+def test_a_frictional_run_gives_the_same_bits_in_chunks_and_across_a_checkpoint():
+    """The contact's tangential displacement is part of the state: a run in chunks, or resumed from a checkpoint
+    in a new engine, takes the same steps to the bit."""
+    scene = _scene(45.0)
+    steps = math.ceil(run_time(scene) / scene.integrator.dt)
+    sim = _engine(scene)
+    sim.advance(steps)
+    whole = sim.checkpoint()
+    del sim
+    gc.collect()
+    sim = _engine(scene)
+    for _ in range(4):
+        sim.advance(steps // 4)
+    sim.advance(steps - 4 * (steps // 4))
+    assert all(np.array_equal(whole[k], v) for k, v in sim.checkpoint().items())
+    del sim
+    gc.collect()
+    sim = _engine(scene)
+    sim.advance(steps // 3)
+    half = sim.checkpoint()
+    assert np.any(half["rotation_xi_t"] != 0)  # mid-contact: the displacement is carried
+    del sim
+    gc.collect()
+    sim = _engine(scene)
+    sim.restore(half)
+    sim.advance(steps - steps // 3)
+    assert all(np.array_equal(whole[k], v) for k, v in sim.checkpoint().items())
+
+
+@pytest.mark.parametrize(
+    ("sets", "field"),
+    [
+        ({"model.k_t": 20}, r"model\.k_t.*unset unless model\.tangential"),
+        ({"model.inertia": "sphere"}, r"model\.inertia.*unset unless model\.tangential"),
+        ({**FRICTION, "model.tangential": "coulomb"}, r"model\.tangential.*linear_history"),
+        ({"model.tangential": "linear_history", "model.mu": 0.3}, r"model\.k_t.*set with model\.tangential"),
+        ({**FRICTION, "model.mu": -0.1}, r"model\.mu"),
+        ({**FRICTION, "model.k_t": 0}, r"model\.k_t"),
+        ({**FRICTION, "model.inertia": "cube"}, r"model\.inertia.*disc"),
+        ({**FRICTION, "model.friction_variant": "x"}, r"model\.friction_variant.*conserving.*lammps"),
+        ({"model.friction_variant": "lammps"}, r"model\.friction_variant.*unset unless"),
+        ({**FRICTION, "integrator.scheme": "verlet", "integrator.events": True}, r"integrator\.events"),
+    ],
+)
+def test_bad_friction_fields_are_refused_with_one_line(sets, field):
+    with pytest.raises(InputError, match=field) as err:
+        taigran.load_scene("collide", [f"{k}={v}" for k, v in sets.items()])
+    assert "\n" not in str(err.value)
+
+
+def test_friction_outside_the_collide_protocol_is_refused_before_work():
+    with pytest.raises(InputError, match=r'model\.tangential.*"none" for the strain protocol.*collide'):
+        taigran.load_scene("strain", [f"{k}={v}" for k, v in FRICTION.items()])
+
+
+def test_layouts_without_rotation_refuse_a_tangential_law():
+    from taigran.engine import GrainsEngine
+
+    specs = collision_specs(_scene(30.0))
+    with pytest.raises(InputError, match="registers"):
+        Simulation(specs, dt=1e-3, registers=True)
+    with pytest.raises(InputError, match=r"model\.tangential.*fields layout"):
+        GrainsEngine(specs, dt=1e-3, cutoff=2.5)
+    with pytest.raises(InputError, match=r"model\.tangential.*FIRE"):
+        taigran.engine.Fire(Simulation(specs, dt=1e-3), dt_start=1e-3, dt_max=1e-2, force_tol=1e-6)
+
+
+def test_the_time_step_advisor_knows_the_tangential_spring_and_the_inertia():
+    """A contact-point spring k_t on two turning discs oscillates as a normal spring of 3 k_t (sphere: 3.5 k_t):
+    a stiff k_t sets the step."""
+    disc = Model(k1=0.0, k2=0.0, tangential="linear_history", k_t=1000.0, mu=0.3)
+    sphere = Model(k1=0.0, k2=0.0, tangential="linear_history", k_t=1000.0, mu=0.3, inertia="sphere")
+    assert disc.time_scale()[0] == pytest.approx(3000.0) and sphere.time_scale()[0] == pytest.approx(3500.0)
+    assert Model(k1=0.0, k2=0.0, tangential="linear_history", k_t=1.0, mu=0.3).time_scale()[0] == 50.0  # k_r's
+    with pytest.raises(InputError, match="tangential spring k_t = 1000"):
+        taigran.load_scene("collide", [*(f"{k}={v}" for k, v in FRICTION.items()), "model.k_t=1000",
+                                       "integrator.dt=5e-3"])  # fmt: skip
