@@ -246,7 +246,7 @@ def scenes_page() -> str:
     cfg_ns = vars(config)
     for section, cls in config.SECTIONS.items():
         if cls is model.Model:
-            validators, ns = [model.validate_model, model._check_number], vars(model)
+            validators, ns = [model.validate_model, model._validate_tangential, model._check_number], vars(model)
         else:
             validators, ns = _validators(cls), cfg_ns
         doc = _own_doc(cls)
