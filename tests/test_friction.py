@@ -40,7 +40,7 @@ def test_a_frictional_collision_keeps_momentum_to_the_bit_and_angular_momentum_t
     """The tangential force is exactly antisymmetric and both grains get the same torque, so the symmetric pair
     stays mirrored to the bit; the torques and the pair's moment cancel (the lever arms meet at the contact
     point), so the angular momentum about any point holds to round-off (measured 2026-12-24 about the origin:
-    3e-16 with Verlet, 3e-14 with Gear-5)."""
+    3e-17 with Verlet, 3e-14 with Gear-5)."""
     scene = _scene(30.0, **{"integrator.scheme": scheme})
     sim = _engine(scene)
     before = _angular_momentum(sim)
@@ -94,19 +94,18 @@ def _contact_energy_error(dt: float, variant: str = "conserving") -> float:
     return worst
 
 
-def test_a_sticking_undamped_contact_conserves_energy_to_first_order_and_lammps_lever_does_not():
+def test_a_sticking_undamped_contact_conserves_energy_to_verlets_order_and_lammps_lever_does_not():
     """No dashpot and mu large enough never to slide: nothing dissipates while the grains touch, so the total
-    energy, the rotation and the tangential spring included, is conserved up to the scheme's error. That error is
-    first order in dt, not Verlet's second: the contact opens inside a step, and the displacement's first
-    increment counts the whole step (as LAMMPS's does). Halving dt halves it (measured 2026-12-24: 2.34 and 2.19
-    from dt = 1e-3 down to 2.5e-4). LAMMPS's variant takes the spin velocity at the radius but the torque at the
-    contact point, so its energy drifts by O(overlap / d) whatever dt (2.9e-3 at all three steps: 160x more).
+    energy, the rotation and the tangential spring included, is conserved up to the scheme's error, and the
+    default variant's is Verlet's second order: halving dt quarters it (measured 2026-12-24: 3.9999 twice, from
+    dt = 1e-3 down to 2.5e-4). LAMMPS's variant takes the spin velocity at the radius but the torque at the
+    contact point, so its energy drifts by O(overlap / d) whatever dt (2.9e-3 at all three steps: 540x more).
     (Across the break the energy is not conserved: the spring's energy when the contact opens goes with it.)"""
     coarse, fine = _contact_energy_error(1e-3), _contact_energy_error(5e-4)
     assert 1e-8 < fine < coarse < 1e-4
-    assert 1.8 < coarse / fine < 3.0
+    assert 3.5 < coarse / fine < 4.5
     lammps_coarse, lammps_fine = _contact_energy_error(1e-3, "lammps"), _contact_energy_error(5e-4, "lammps")
-    assert lammps_fine > 50 * coarse and lammps_coarse / lammps_fine == pytest.approx(1.0, abs=0.05)
+    assert lammps_fine > 100 * coarse and lammps_coarse / lammps_fine == pytest.approx(1.0, abs=0.05)
 
 
 def test_a_frictional_run_gives_the_same_bits_in_chunks_and_across_a_checkpoint():

@@ -166,8 +166,13 @@ def turning_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, kbb, rc,
         vij = dr1 * inv_dt
         n, mag = normal_contact(rij, vij, dist, reach, k_r, k_v, law)
         xi = overlap(dist, reach)
-        lever_i, lever_j = spin_levers(d_i, d_j, xi, law.friction_variant)
-        vt = contact_point_velocity(vij, n, lever_i * w_i + lever_j * w_j)
+        n_v, xi_v = n, xi  # where the contact points' velocity is taken (spin_levers): the step's end,
+        if ti.static(law.friction_variant == "conserving"):  # or its middle, where Verlet's velocity belongs
+            mid = rij - 0.5 * dr1
+            n_v = mid / mid.norm()
+            xi_v = overlap(mid.norm(), reach)
+        lever_i, lever_j = spin_levers(d_i, d_j, xi_v, law.friction_variant)
+        vt = contact_point_velocity(vij, n_v, lever_i * w_i + lever_j * w_j)
         fs, after = tangential_force(xi_t, vt, n, k_t, gamma_t, mu * ti.abs(mag), dt, update, law)
         f = mag * n + fs
         torque = contact_torque(fs, n, 0.5 * d_i, xi)

@@ -8,7 +8,8 @@ tangential displacement is turned into the contact's tangent plane each step, ke
 Eq. 17), grows by the contact points' relative tangential velocity times dt, gives F_t = -k_t xi_t - gamma_t v_t,
 and is cut back to the length that gives mu |F_n| where |F_t| exceeds that (F_n the whole normal force, dashpot
 included, as LAMMPS's Fncrit for hooke). The torque's lever arm is each grain's radius less half the overlap; the
-contact points' spin velocity takes the same lever by default, or LAMMPS's radius (``spin_levers``).
+contact points' velocity is taken with the same lever at the step's middle by default, or as LAMMPS does
+(``spin_levers``).
 """
 
 from collections.abc import Callable
@@ -60,10 +61,13 @@ def linear_history_force(xi_t, vt, n, k_t, gamma_t, limit, dt, update: ti.templa
 @ti.func
 def spin_levers(d_i, d_j, xi, variant: ti.template()):
     """Each grain's lever arm in the contact points' spin velocity, R_i omega_i + R_j omega_j with R each lever
-    (``model.friction_variant``): "conserving", the contact point's distance from each centre, d / 2 - xi / 2, the
-    torque's own lever arm, so that the torques' power is the tangential force's (a sticking undamped contact
-    conserves energy); "lammps", the radius d / 2, as LAMMPS's 2021 ``pair granular`` (its torque still at
-    d / 2 - xi / 2: the energy then drifts by O(xi / d) while a contact sticks)."""
+    (``model.friction_variant``). "conserving": the contact point's distance from each centre, d / 2 - xi / 2,
+    the torque's own lever arm, so that the torques' power is the tangential force's; and the velocity taken at
+    the middle of the step (the caller: normal and overlap at x_i - x_j - (v_i - v_j) dt / 2), where Verlet's
+    half-step velocity belongs, so that the displacement grows by the midpoint rule. A sticking, undamped
+    contact then conserves energy to Verlet's second order in dt. "lammps": the radius d / 2 and the step's end,
+    as LAMMPS's 2021 ``pair granular`` (its torque still at d / 2 - xi / 2: the energy then drifts by O(xi / d)
+    while a contact sticks, whatever dt)."""
     lever_i, lever_j = 0.5 * d_i, 0.5 * d_j
     if ti.static(variant == "conserving"):
         lever_i, lever_j = 0.5 * d_i - 0.5 * xi, 0.5 * d_j - 0.5 * xi
@@ -120,7 +124,9 @@ INERTIA = {"disc": 1.0 / 8.0, "sphere": 1.0 / 10.0}
 DEFAULT_INERTIA = "disc"
 # How the contact's spin velocity and torque are taken (``spin_levers``): taigran's energy-conserving form, or LAMMPS's.
 FRICTION_VARIANTS = {
-    "conserving": "the contact points' spin velocity and the torque both at the contact point, d / 2 - xi / 2",
-    "lammps": "LAMMPS 2021 pair granular: the spin velocity at the radius d / 2, the torque at d / 2 - xi / 2",
+    "conserving": "the spin velocity's and the torque's lever both at the contact point, the contact points' velocity "
+    "at the step's middle: energy conserved to second order while a contact sticks",
+    "lammps": "LAMMPS 2021 pair granular: the velocity at the step's end, its spin at the radius d / 2, the torque "
+    "at d / 2 - xi / 2",
 }
 DEFAULT_FRICTION_VARIANT = "conserving"
