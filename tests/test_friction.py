@@ -4,7 +4,11 @@ chunks and checkpoints, and the refusals. LAMMPS's ``linear_history`` on the sam
 benchmarks/lammps_peer.py (tests/test_benchmarks.py runs it where ``lmp`` is)."""
 
 import gc
+import importlib.util
+import json
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -185,3 +189,26 @@ def test_the_time_step_advisor_knows_the_tangential_spring_and_the_inertia():
     with pytest.raises(InputError, match="tangential spring k_t = 1000"):
         taigran.load_scene("collide", [*(f"{k}={v}" for k, v in FRICTION.items()), "model.k_t=1000",
                                        "integrator.dt=5e-3"])  # fmt: skip
+
+
+def test_the_oblique_impact_benchmark_follows_the_rigid_discs_where_they_slide(tmp_path, monkeypatch):
+    """benchmarks/oblique_impact.py --quick, in this process (its figure is docs/oblique_impact.png): Chung & Ooi's
+    normalised tangential rebound and spin against the incidence. Where rigid discs slide throughout, the stiff
+    contact follows their line (measured 2026-12-24: within 0.021 in psi_out, 0.0022 in the spin, over psi_in up
+    to 8.5) and the soft one less closely; below it the compliant contact sticks and sends the contact points
+    back (psi_out < 0, Maw et al. 1976), never faster than they came."""
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "oblique_impact.py"
+    monkeypatch.setattr(sys, "path", list(sys.path))  # the script puts benchmarks/ first on it
+    spec = importlib.util.spec_from_file_location("oblique_impact", script)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench.main(["--quick", "--out", str(tmp_path)]) == 0
+    res = json.loads((tmp_path / "oblique_impact.json").read_text())
+    miss, spin = res["sliding_branch_miss"], res["sliding_branch_spin_miss"]
+    assert miss["stiff"] < 0.05 and spin["stiff"] < 0.005 and miss["soft"] > miss["stiff"]
+    stiff = res["rows"]["stiff"]
+    assert sum(r["rigid_psi_out"] > 0.5 for r in stiff) >= 2  # the sliding branch was sampled
+    for r in stiff:
+        if r["psi_in"] < 1.0:
+            assert -1.01 * r["psi_in"] < r["psi_out"] < 0
+    assert (tmp_path / "oblique_impact.png").stat().st_size > 10_000

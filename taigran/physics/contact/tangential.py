@@ -130,3 +130,22 @@ FRICTION_VARIANTS = {
     "at d / 2 - xi / 2",
 }
 DEFAULT_FRICTION_VARIANT = "conserving"
+
+
+def rigid_oblique_rebound(psi_in: float, inertia_factor: float) -> float:
+    """Two equal rigid discs (or spheres) in an oblique impact with Coulomb friction (Chung & Ooi 2011, tests 6-7;
+    Maw, Barber & Fawcett 1976): the contact points' relative tangential velocity after, from the one before,
+    both over mu (1 + e_n) v_n (``psi_in``, ``psi_out``). A tangential impulse J changes that velocity by
+    J (1 + 1 / kappa) / m_eff, kappa = I / (m R^2) (= 4 x ``Model.inertia_factor``: 1/2 a disc, 2/5 a sphere),
+    and mu J_n = mu (1 + e_n) v_n m_eff at most: the contact slides throughout where psi_in > 1 + 1 / kappa and
+    leaves with psi_in - (1 + 1 / kappa); below that it ends rolling, psi_out = 0, where the rigid theory stops
+    (a compliant contact's tangential spring turns the velocity back, psi_out < 0: Maw et al.)."""
+    limit = 1.0 + 1.0 / (4.0 * inertia_factor)
+    return psi_in - limit if psi_in > limit else 0.0
+
+
+def rigid_oblique_spin(psi_in: float, inertia_factor: float) -> float:
+    """Each disc's angular velocity after, times R over mu (1 + e_n) v_n, in the same impact: the tangential
+    impulse over mu J_n (1 sliding, psi_in / (1 + 1 / kappa) rolling) times m_eff R^2 / I = 1 / (2 kappa)."""
+    kappa = 4.0 * inertia_factor
+    return min(1.0, psi_in / (1.0 + 1.0 / kappa)) / (2.0 * kappa)
