@@ -212,3 +212,36 @@ def test_the_oblique_impact_benchmark_follows_the_rigid_discs_where_they_slide(t
         if r["psi_in"] < 1.0:
             assert -1.01 * r["psi_in"] < r["psi_out"] < 0
     assert (tmp_path / "oblique_impact.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("fmt", ["vtu", "lammps", "xyz"])
+def test_trajectories_carry_each_grains_angle_and_angular_velocity(fmt, tmp_path, capsys):
+    """With friction every format gets the angle and the angular velocity (vtu point data ``angle`` and
+    ``angular_velocity``, LAMMPS ``omegax omegay omegaz d_angle`` as OVITO names them, extended XYZ ``omega`` and
+    ``angle``), at full precision: the last frame's are the run's own; without friction the files are as before."""
+    from taigran import scene
+
+    sets = ["protocol.angle=30", "protocol.phases=1", *(f"{k}={v}" for k, v in FRICTION.items())]
+    d = tmp_path / "traj"
+    argv = ["collide", "--set", *sets, "--out", str(tmp_path / "out"), "--quiet", "--traj", str(d),
+            "--traj-format", fmt, "--traj-every", "200"]  # fmt: skip
+    assert scene.main(argv) == 0, capsys.readouterr().err
+    omega_after = json.loads((tmp_path / "out" / "results.json").read_text())["omega_after"]
+    last = sorted(d.glob("grains_*"))[-1]
+    if fmt == "vtu":
+        import meshio
+
+        data = meshio.read(last).point_data
+        omega, angle = data["angular_velocity"][:, 2], data["angle"]
+    elif fmt == "xyz":
+        import ase.io
+
+        atoms = ase.io.read(last)
+        omega, angle = atoms.arrays["omega"][:, 2], atoms.arrays["angle"]
+    else:
+        lines = last.read_text().splitlines()
+        names = lines[8].split()[2:]
+        table = np.array([[float(x) for x in row.split()] for row in lines[9:]])
+        assert names[names.index("omegax") : names.index("omegax") + 4] == ["omegax", "omegay", "omegaz", "d_angle"]
+        omega, angle = table[:, names.index("omegaz")], table[:, names.index("d_angle")]
+    assert omega.tolist() == omega_after and np.all(angle > 0)  # both turned counter-clockwise

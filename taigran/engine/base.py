@@ -356,6 +356,14 @@ class Engine:
     def velocities(self) -> np.ndarray:
         return self.st.get_r()[1].astype(float) / self.dts[:, None, None]
 
+    def angles(self) -> np.ndarray:
+        """Each grain's angle, counter-clockwise from its start (B, N): zero where nothing turns."""
+        return np.zeros((self.B, self.N))
+
+    def angular_velocities(self) -> np.ndarray:
+        """Each grain's angular velocity, counter-clockwise (B, N): zero where nothing turns."""
+        return np.zeros((self.B, self.N))
+
     def derivatives(self) -> np.ndarray:
         """All scaled derivatives, shape (6, B, N, 2)."""
         self._start_if_due()

@@ -117,13 +117,13 @@ class BatchedEngine(Engine):
         super().reset_motion()
 
     def angles(self) -> np.ndarray:
-        """Each grain's angle, counter-clockwise from its start (B, N): zero where nothing turns."""
-        return self.rot.theta.to_numpy()[0].astype(float) if self.law.rotating else np.zeros((self.B, self.N))
+        if not self.law.rotating:
+            return super().angles()
+        return self.rot.theta.to_numpy()[0].astype(float)
 
     def angular_velocities(self) -> np.ndarray:
-        """Each grain's angular velocity, counter-clockwise (B, N): zero where nothing turns."""
         if not self.law.rotating:
-            return np.zeros((self.B, self.N))
+            return super().angular_velocities()
         return self.rot.theta.to_numpy()[1].astype(float) / self.dts[:, None]
 
     def checkpoint(self) -> dict[str, np.ndarray]:

@@ -79,6 +79,10 @@ class Frame:
     normal: np.ndarray  # (P,) normal force, > 0 compression
     pair_force: np.ndarray  # (P, 2) force on i from j
     kind: np.ndarray  # (P,) CONTACT or BINDING
+    # Where the grains turn (a tangential law): each one's angle (counter-clockwise from its start) and angular
+    # velocity, written as point data / columns; None where they do not, and the files are as without friction.
+    angles: np.ndarray | None = None  # (M,)
+    omega: np.ndarray | None = None  # (M,)
 
 
 # ------------------------------------------------------------------ reading the engine
@@ -126,7 +130,19 @@ def read_frame(sim, systems: list[int], progress: Progress | None = None, near: 
         normal=cat([p["normal"] for p in pairs]).astype(float),
         pair_force=cat([p["pair_force"] for p in pairs]).reshape(-1, 2),
         kind=cat([p["kind"] for p in pairs]).astype(np.int32),
+        **_turning(sim, systems),
     )
+
+
+def _turning(sim, systems: list[int]) -> dict:
+    """The frame's angles and angular velocities where the engine's grains turn, else nothing."""
+    if not getattr(sim, "law", None) or not sim.law.rotating:
+        return {}
+    angles, omega = sim.angles(), sim.angular_velocities()
+    return {
+        "angles": np.concatenate([angles[b] for b in systems]),
+        "omega": np.concatenate([omega[b] for b in systems]),
+    }
 
 
 def _network(pos: np.ndarray, diam: np.ndarray, pairs, near: float, first: int) -> dict:
@@ -203,6 +219,8 @@ def write_vtu(path: Path, frame: Frame) -> Path:
         ("system", frame.system.astype(np.int32)),
         ("grain", frame.grain.astype(np.int32)),
     ]
+    if frame.omega is not None:
+        point_data += [("angle", frame.angles.astype(float)), ("angular_velocity", _xyz3_z(frame.omega))]
     sections = [("Points", _points(frame)), ("Cells", cells), ("PointData", point_data)]
     return _write_vtk_xml(path, frame, M, sections)
 
@@ -281,9 +299,17 @@ def _ids(frame: Frame) -> np.ndarray:
     return frame.system.astype(np.int64) * n + frame.grain + 1
 
 
+def _xyz3_z(a: np.ndarray) -> np.ndarray:
+    """A z component (an angular velocity in the plane) as x, y, z triples."""
+    out = np.zeros((len(a), 3))
+    out[:, 2] = a
+    return out
+
+
 def _text_columns(frame: Frame) -> np.ndarray:
     M = len(frame.positions)
     zero = np.zeros(M)
+    turning = [] if frame.omega is None else [_xyz3_z(frame.omega), frame.angles]
     return np.column_stack(
         [
             frame.positions,
@@ -293,6 +319,7 @@ def _text_columns(frame: Frame) -> np.ndarray:
             zero,
             frame.forces,
             zero,
+            *turning,
         ]
     )
 
@@ -328,7 +355,9 @@ def write_lammps(path: Path, frame: Frame) -> Path:
         "ITEM: BOX BOUNDS ff ff ff\n"
         + "".join(f"{float(lo)!r} {float(hi)!r}\n" for lo, hi in box)
         + "ITEM: ATOMS id type "
-        "x y z radius vx vy vz fx fy fz i_end i_system\n"
+        "x y z radius vx vy vz fx fy fz"
+        + (" omegax omegay omegaz d_angle" if frame.omega is not None else "")
+        + " i_end i_system\n"
     )
     return _write_text(path, header, [_ids(frame), frame.types + 1], _text_columns(frame), [frame.ends, frame.system])
 
@@ -339,7 +368,8 @@ def write_xyz(path: Path, frame: Frame) -> Path:
     size = box[:, 1] - box[:, 0]
     lattice = " ".join(repr(float(v)) for v in np.diag(size).ravel())
     origin = " ".join(repr(float(v)) for v in box[:, 0])
-    props = "id:I:1:type:I:1:pos:R:3:radius:R:1:velo:R:3:forces:R:3:end:I:1:system:I:1"
+    turning = ":omega:R:3:angle:R:1" if frame.omega is not None else ""
+    props = f"id:I:1:type:I:1:pos:R:3:radius:R:1:velo:R:3:forces:R:3{turning}:end:I:1:system:I:1"
     header = (
         f'{len(frame.positions)}\nLattice="{lattice}" Origin="{origin}" Properties={props} '
         f'Time={frame.time!r} step={frame.step} unit={frame.unit} pbc="F F F"\n'
