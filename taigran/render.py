@@ -31,6 +31,7 @@ END_RING = 0x202020
 END_LINE = 0xB8B8B8
 TENSION = 0xD62728
 COMPRESSION = 0x1F2A7A
+ORIENTATION = 0x202020  # a turning grain's radius line
 
 DEFAULT_SIZE = (800, 450)
 CHAR_WIDTH = 0.45  # width of a character of ti.GUI's font, in units of the font size (measured: 0.38-0.44)
@@ -265,6 +266,7 @@ def draw_frame(
     bonds: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     legend: bool = True,
     scale: ColorScale | None = None,
+    angles: np.ndarray | None = None,
 ) -> View:
     """Draw one system on a ``ti.GUI`` canvas (not shown yet) and return the map used.
 
@@ -273,7 +275,8 @@ def draw_frame(
     pair, red for tension (f < 0), dark blue for compression, width growing with
     |f| relative to the largest. ``view`` defaults to one fitted to these grains.
     ``scale`` fills the grains by a value on the colour map instead, and the legend
-    shows its colour bar and range in place of the types.
+    shows its colour bar and range in place of the types. ``angles`` (radians, counter-clockwise;
+    where the grains turn) draws each grain's orientation as a radius line.
     """
     p = np.asarray(positions, dtype=float).reshape(-1, 2)
     n = len(p)
@@ -312,6 +315,11 @@ def draw_frame(
             sel = ring > 0
             gui.circles(uv[sel], radius=r[sel], color=END_RING)
         gui.circles(uv, radius=r - ring, color=colors)
+
+    if angles is not None and n:
+        a = np.asarray(angles, dtype=float).reshape(n)
+        rim = p + 0.5 * d[:, None] * np.stack([np.cos(a), np.sin(a)], axis=1)
+        gui.lines(uv, _to_gui(world_to_pixel(rim, view), view), radius=np.maximum(0.6, 0.04 * r), color=ORIENTATION)
 
     if bonds is not None and len(bonds[0]):
         i, j, f = (np.asarray(x) for x in bonds)
@@ -408,12 +416,14 @@ def render_png(
     bonds: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     gui=None,
     scale: ColorScale | None = None,
+    angles: np.ndarray | None = None,
 ) -> View:
     """Draw one frame and write it as a PNG of ``size`` = (width, height) pixels, headless."""
     own = gui is None
     gui = gui or offscreen_gui(size)
     try:
-        used = draw_frame(gui, positions, diameters, types, ends, info, view=view, bonds=bonds, scale=scale)
+        used = draw_frame(gui, positions, diameters, types, ends, info, view=view, bonds=bonds, scale=scale,
+                          angles=angles)  # fmt: skip
         gui.show(str(path))
     finally:
         if own:

@@ -245,3 +245,30 @@ def test_trajectories_carry_each_grains_angle_and_angular_velocity(fmt, tmp_path
         assert names[names.index("omegax") : names.index("omegax") + 4] == ["omegax", "omegay", "omegaz", "d_angle"]
         omega, angle = table[:, names.index("omegaz")], table[:, names.index("d_angle")]
     assert omega.tolist() == omega_after and np.all(angle > 0)  # both turned counter-clockwise
+
+
+def test_frames_draw_each_turning_grains_orientation_and_colour_it_by_omega(tmp_path, capsys):
+    """A turning grain gets a radius line at its angle; ``--color-by omega`` fills it on a scale symmetric about
+    zero (both grains of a symmetric oblique collision spin alike: the top colour)."""
+    from PIL import Image
+
+    from taigran import render, scene
+
+    x = np.array([[0.0, 0.0], [2.0, 0.0]])
+    view = render.fit_view(render.bounds_of(x, 1.0), (300, 160))
+    for angles, name in (([math.pi / 2, 0.0], "up"), (None, "none")):
+        render.render_png(tmp_path / f"{name}.png", x, 1.0, [0, 0], size=(300, 160), view=view, angles=angles)
+    up, none = (np.asarray(Image.open(tmp_path / f"{n}.png").convert("RGB")) for n in ("up", "none"))
+    col, row = render.world_to_pixel(np.array([[0.0, 0.3]]), view)[0]  # on grain 0's line, pointing up
+    line, fill = tuple(up[int(row), int(col)]), tuple(none[int(row), int(col)])
+    assert line == tuple(render.ORIENTATION.to_bytes(3, "big")) and line != fill
+    col, row = render.world_to_pixel(np.array([[2.0, 0.3]]), view)[0]  # grain 1's line points along x: not here
+    assert tuple(up[int(row), int(col)]) == fill
+
+    sets = ["protocol.angle=30", "protocol.phases=1", *(f"{k}={v}" for k, v in FRICTION.items())]
+    argv = ["collide", "--set", *sets, "--out", str(tmp_path / "out"), "--quiet", "--frames", str(tmp_path / "f"),
+            "--frame-every", "150", "--color-by", "omega"]  # fmt: skip
+    assert scene.main(argv) == 0, capsys.readouterr().err
+    last = np.asarray(Image.open(sorted((tmp_path / "f").glob("frame_*.png"))[-1]).convert("RGB"))
+    top = tuple(int(render.colormap([1.0], 0.0, 1.0)[0]).to_bytes(3, "big"))
+    assert np.any(np.all(last == top, axis=-1))

@@ -48,8 +48,8 @@ DEFAULT_FRAME_EVERY = 1000
 MAX_GIF_FRAMES = 500
 GIF_FRAME_MS = 80
 FRAME_NAME = "frame_{:05d}.png"
-COLOR_BY = ("type", "displacement", "force")
-COLOR_LABELS = {"displacement": "|u|", "force": "sum|f_ij|"}
+COLOR_BY = ("type", "displacement", "force", "omega")
+COLOR_LABELS = {"displacement": "|u|", "force": "sum|f_ij|", "omega": "omega"}
 
 
 def reference_positions(sim, system: int, first: np.ndarray) -> np.ndarray:
@@ -171,13 +171,17 @@ class _SystemFrames:
             pairs = sim.pair_forces(K)
         if self.bonds:
             bonds = bond_lines(pos, s["diameters"], *pairs)
+        turning = getattr(getattr(sim, "law", None), "rotating", False)
         if self.color_by != "type":
             if self.color_by == "displacement":
                 values = np.linalg.norm(pos - self.reference, axis=1)
+            elif self.color_by == "omega":  # zero where nothing turns; the scale symmetric about 0
+                values = sim.angular_velocities()[K]
             else:
                 values = grain_loads(len(pos), *pairs)
-            self._top = max(self._top, float(np.nanmax(values)) if len(values) else 0.0)
-            scale = ColorScale(values, 0.0, self._top, COLOR_LABELS[self.color_by])
+            self._top = max(self._top, float(np.nanmax(np.abs(values))) if len(values) else 0.0)
+            lo = -self._top if self.color_by == "omega" else 0.0
+            scale = ColorScale(values, lo, self._top, COLOR_LABELS[self.color_by])
         return {
             "positions": shown,
             "diameters": s["diameters"],
@@ -188,6 +192,7 @@ class _SystemFrames:
             "view": fit_view(self._bounds, self.size),
             "bonds": bonds,
             "scale": scale,
+            "angles": sim.angles()[K] if turning else None,  # each turning grain's radius line
         }
 
 
@@ -402,9 +407,9 @@ def add_render_arguments(parser: argparse.ArgumentParser) -> None:
         "--color-by",
         metavar="WHAT",
         default=None,  # None: not given ("type")
-        help="fill grains by 'type' (default), 'displacement' |u| from the reference, or 'force': "
-        "the load a grain carries, the sum of |f_ij| over its contact and binding pairs; with a colour bar "
-        "(with --frames or --gui)",
+        help="fill grains by 'type' (default), 'displacement' |u| from the reference, 'force': "
+        "the load a grain carries, the sum of |f_ij| over its contact and binding pairs, or 'omega': the "
+        "angular velocity (with friction; zero without); with a colour bar (with --frames or --gui)",
     )
 
 
