@@ -131,7 +131,10 @@ def granular_coeffs(m) -> str:
         tangential = f"linear_history {m.k_t:.17g} {x_gamma:.17g} {m.mu:.17g}"
     else:
         tangential = "linear_nohistory 0.0 0.0"
-    return f"{normal} tangential {tangential} damping {style}"
+    rolling = ""
+    if m.rolling == "sds":
+        rolling = f" rolling sds {m.k_roll:.17g} {m.gamma_roll or 0.0:.17g} {m.mu_roll:.17g}"
+    return f"{normal} tangential {tangential}{rolling} damping {style}"
 
 
 def write_inputs(
@@ -152,6 +155,7 @@ def write_inputs(
     x = np.asarray(spec.positions, float)
     n = len(x)
     v = np.zeros_like(x) if spec.velocities is None else np.asarray(spec.velocities, float)
+    w = np.zeros(n) if spec.angular_velocities is None else np.broadcast_to(np.asarray(spec.angular_velocities), (n,))
     hold = np.zeros(n, int) if spec.hold is None else np.asarray(spec.hold)
     end = np.zeros(n, int) if spec.end is None else np.asarray(spec.end)
     v = v.copy()
@@ -170,7 +174,7 @@ def write_inputs(
             f.write(f"{i + 1} {types[i] + 1} {m.diameter:.17g} 1.0 {x[i, 0]:.17g} {x[i, 1]:.17g} 0.0\n")
         f.write("\nVelocities\n\n")
         for i in range(n):
-            f.write(f"{i + 1} {v[i, 0]:.17g} {v[i, 1]:.17g} 0.0 0.0 0.0 0.0\n")
+            f.write(f"{i + 1} {v[i, 0]:.17g} {v[i, 1]:.17g} 0.0 0.0 0.0 {w[i]:.17g}\n")
     kbb = m.k_table() * np.outer(np.asarray(m.b, float), np.asarray(m.b, float))
     pairs = [(a, b) for a in range(3) for b in range(a, 3) if kbb[a, b] != 0.0]
     present = set(types.tolist())
@@ -403,6 +407,42 @@ def check_frictional_collision(angles=(5.0, 20.0, 45.0, 60.0, 80.0), mus=(0.3, 0
     return {"k_t": k_t, "inertia": inertia, "variant": variant, "rows": rows}
 
 
+def check_rolling_collision(angles=(10.0, 40.0, 70.0), spin: float = 3.0, k_roll: float = 10.0,
+                            mu_roll: float = 0.1, inertia: str = "sphere", lmp: str | None = None) -> dict:  # fmt: skip
+    """Rolling resistance (``model.rolling = "sds"``, LAMMPS's ``rolling sds k_roll 0 mu_roll``) beside the
+    tangential ``linear_history`` (k_t = 20, mu = 0.3): the collide scene's pair, grain 1 spinning at ``spin`` at
+    the start (a relative spin for the rolling spring to resist), taigran's Verlet with ``friction_variant =
+    "lammps"`` against LAMMPS, one phase: each grain's velocity and angular velocity after."""
+    import dataclasses
+
+    import taigran
+    from taigran.protocols.collide import collision_specs, run_time
+
+    rows = []
+    for angle in angles:
+        scene = taigran.load_scene("collide", [
+            f"protocol.angle={angle}", "protocol.phases=1", "integrator.scheme=verlet",
+            "model.tangential=linear_history", "model.k_t=20", "model.mu=0.3", f"model.inertia={inertia}",
+            "model.friction_variant=lammps", "model.rolling=sds", f"model.k_roll={k_roll}",
+            f"model.mu_roll={mu_roll}"])  # fmt: skip
+        (spec,) = collision_specs(scene)
+        spec = dataclasses.replace(spec, angular_velocities=np.array([0.0, spin]))
+        dt = scene.integrator.dt
+        steps = int(math.ceil(run_time(scene) / dt))
+        sim = taigran.Simulation([spec], dt=dt, scheme="verlet")
+        sim.advance(steps)
+        v, w = sim.velocities()[0], sim.angular_velocities()[0]
+        wd = OUT / f"rolling_{angle:g}"
+        write_inputs(wd, spec, dt, steps)
+        run = run_lammps(wd, lmp)
+        rows.append({"angle": angle, "omega_after_taigran": w.tolist(), "omega_after_lammps": run.omega.tolist(),
+                     "v_after_taigran": v.tolist(), "v_after_lammps": run.velocities.tolist(),
+                     "max_abs_diff_v": float(np.abs(run.velocities - v).max()),
+                     "max_abs_diff_omega": float(np.abs(run.omega - w).max())})  # fmt: skip
+        del sim
+    return {"spin": spin, "k_roll": k_roll, "mu_roll": mu_roll, "rows": rows}
+
+
 def check_hertz_collision(speeds=(0.1, 1.0, 3.0), dampings=(0.0, 1.0), phases: int = 8, lmp: str | None = None,
                           lmp_dt: float = 1e-5) -> dict:  # fmt: skip
     """The ``collide_hertz`` scene at each impact speed, undamped and with the viscoelastic dashpot (k_v in
@@ -591,6 +631,10 @@ def main(argv=None) -> int:
           f"friction_variant lammps: max |v_after LAMMPS - taigran| {worst['lammps'][0]:.2e}, |omega_after| "
           f"{worst['lammps'][1]:.2e}; conserving (its spin lever at the contact point): {worst['conserving'][0]:.2e}, "
           f"{worst['conserving'][1]:.2e}")  # fmt: skip
+    ro = check_rolling_collision()
+    print(f"rolling resistance (rolling sds k_roll = {ro['k_roll']:g}, mu_roll = {ro['mu_roll']:g}, grain 1 spinning "
+          f"at {ro['spin']:g}): max |v_after LAMMPS - taigran| {max(r['max_abs_diff_v'] for r in ro['rows']):.2e}, "
+          f"|omega_after| {max(r['max_abs_diff_omega'] for r in ro['rows']):.2e}")  # fmt: skip
     h = check_hertz_collision(phases=2 if args.quick else 8, lmp_dt=1e-4 if args.quick else 1e-5)
     print(f"hertz collision (collide_hertz; LAMMPS and taigran Verlet at dt = {h['lmp_dt']:g}, taigran Gear-5 at "
           f"dt = {h['rows'][0]['gear5_dt']:g}, {h['phases']} phases):")  # fmt: skip

@@ -14,7 +14,10 @@ from .physics.contact.tangential import (
     DEFAULT_INERTIA,
     FRICTION_VARIANTS,
     INERTIA,
+    NO_ROLLING,
     NO_TANGENTIAL,
+    ROLLING_FIELDS,
+    ROLLING_LAWS,
     TANGENTIAL_LAWS,
 )
 
@@ -53,6 +56,11 @@ class Model:
     inertia: str | None = None  # with a tangential law: "disc" (m d^2 / 8, unset) or "sphere" (m d^2 / 10)
     # with a tangential law: "conserving" (unset) or "lammps" (LAMMPS's spin velocity; contact.tangential.spin_levers)
     friction_variant: str | None = None
+    # rolling resistance, with a tangential law: "none" or "sds" (a spring-dashpot-slider on the rolling displacement)
+    rolling: str = NO_ROLLING
+    k_roll: float | None = None  # sds: the rolling spring's stiffness
+    gamma_roll: float | None = None  # sds: the rolling dashpot (unset: 0)
+    mu_roll: float | None = None  # sds: the rolling slider's limit, mu_roll |F_n|
 
     def __post_init__(self) -> None:
         validate_model(self)
@@ -91,7 +99,12 @@ class Model:
         if not self.rotates:
             return 0.0
         k_t = TANGENTIAL_LAWS[self.tangential].stiffness(self)
-        return k_t * (1.0 + 1.0 / (4.0 * self.inertia_factor))
+        k = k_t * (1.0 + 1.0 / (4.0 * self.inertia_factor))
+        if self.rolling != NO_ROLLING:
+            # the rolling spring k_roll R*^2 on the two spins: omega^2 = k_roll / (8 f m), a normal spring of
+            # k_roll / (16 f) (f the inertia factor: k_roll / 2 for discs)
+            k = max(k, self.k_roll / (16.0 * self.inertia_factor))
+        return k
 
     @property
     def normal_stiffness(self) -> float:
@@ -107,7 +120,10 @@ class Model:
         c = DAMPING_LAWS[self.damping].dashpot(self.k_v, xi)
         k_t = self.tangential_stiffness()
         if k_t > k:
-            return k_t, c, f"k = {k_t:.4g} (the tangential spring k_t = {self.k_t:g} on the contact points, turning)"
+            rolls = self.rolling != NO_ROLLING and k_t == self.k_roll / (16.0 * self.inertia_factor)
+            what = f"rolling spring k_roll = {self.k_roll:g} on the spins" if rolls else (
+                f"tangential spring k_t = {self.k_t:g} on the contact points, turning")  # fmt: skip
+            return k_t, c, f"k = {k_t:.4g} (the {what})"
         if law.reference_overlap == 0.0:
             return k, c, f"k_r = {k:g}"
         return k, c, f"k = {k:.4g} (the {self.normal} contact's dF/dxi at an overlap of {law.reference_overlap:g} D)"
@@ -171,6 +187,7 @@ def validate_model(m: Model) -> None:
             if name != m.normal and getattr(m, field, None) is not None:
                 raise InputError(f"model.{field}", getattr(m, field), f'unset unless model.normal = "{name}"')
     _validate_tangential(m)
+    _validate_rolling(m)
     for name in ("k1", "k2", "k_v"):
         _check_number(name, getattr(m, name))
     for name in ("k_r", "mass", "diameter"):
@@ -226,6 +243,28 @@ def _validate_tangential(m: Model) -> None:
         raise InputError("model.friction_variant", m.friction_variant, f"one of {choices}")
     if m.inertia is not None and m.inertia not in INERTIA:
         raise InputError("model.inertia", m.inertia, "'disc' (m d^2 / 8) or 'sphere' (m d^2 / 10, LAMMPS's default)")
+
+
+def _validate_rolling(m: Model) -> None:
+    """The rolling law's name, its fields, and none of them without it (it needs a tangential law: rotation)."""
+    if m.rolling != NO_ROLLING and m.rolling not in ROLLING_LAWS:
+        choices = "; ".join(f"{name!r} ({what})" for name, what in ROLLING_LAWS.items())
+        raise InputError("model.rolling", m.rolling, f"'{NO_ROLLING}' or {choices}")
+    for name in ROLLING_FIELDS:
+        if getattr(m, name) is not None and m.rolling == NO_ROLLING:
+            raise InputError(f"model.{name}", getattr(m, name), 'unset unless model.rolling = "sds"')
+    if m.rolling == NO_ROLLING:
+        return
+    if not m.rotates:
+        raise InputError("model.rolling", m.rolling, '"none" without a tangential law (model.tangential): rolling '
+                         "resistance acts on turning grains")  # fmt: skip
+    for name in ("k_roll", "mu_roll"):
+        if getattr(m, name) is None:
+            raise InputError(f"model.{name}", None, f'set with model.rolling = "{m.rolling}"')
+    _check_number("k_roll", m.k_roll, positive=True)
+    _check_number("mu_roll", m.mu_roll)
+    if m.gamma_roll is not None:
+        _check_number("gamma_roll", m.gamma_roll)
 
 
 def collision_analytic(k_r: float, k_v: float, m1: float, m2: float) -> CollisionAnalytic:

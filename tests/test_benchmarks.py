@@ -184,6 +184,9 @@ def test_lammps_peer_quick(runs):
                 [1].replace("|omega_after|", "").split()[:2])  # fmt: skip
     v_c, w_c = (float(x.rstrip(",")) for x in friction.split("contact point): ")[1].split()[:2])
     assert v_l < 1e-12 and w_l < 1e-12 and 1e-4 < max(v_c, w_c) < 0.1
+    rolling = out.split("rolling resistance")[1].splitlines()[0].split("max |v_after LAMMPS - taigran|")[1]
+    v_r, w_r = (float(x.rstrip(",")) for x in rolling.replace("|omega_after|", "").split()[:2])
+    assert v_r < 1e-12 and w_r < 1e-12
     # Hertz (hertz/material, viscoelastic): the same bits' worth per phase at one dt, Gear-5 at its own within 1e-4
     hertz = out.split("hertz collision: worst gear5 - LAMMPS")[1].splitlines()[0].split()
     assert float(hertz[0].rstrip(";")) < 1e-4 and float(hertz[-1]) < 1e-12

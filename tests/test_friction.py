@@ -3,6 +3,7 @@ the frictional contact must keep, the rigid discs' sliding limit, the scheme's o
 chunks and checkpoints, and the refusals. LAMMPS's ``linear_history`` on the same inputs is in
 benchmarks/lammps_peer.py (tests/test_benchmarks.py runs it where ``lmp`` is)."""
 
+import dataclasses
 import gc
 import importlib.util
 import json
@@ -153,6 +154,10 @@ def test_a_frictional_run_gives_the_same_bits_in_chunks_and_across_a_checkpoint(
         ({**FRICTION, "model.inertia": "cube"}, r"model\.inertia.*disc"),
         ({**FRICTION, "model.friction_variant": "x"}, r"model\.friction_variant.*conserving.*lammps"),
         ({"model.friction_variant": "lammps"}, r"model\.friction_variant.*unset unless"),
+        ({"model.rolling": "sds", "model.k_roll": 10, "model.mu_roll": 0.1}, r"model\.rolling.*tangential law"),
+        ({**FRICTION, "model.k_roll": 10}, r"model\.k_roll.*unset unless model\.rolling"),
+        ({**FRICTION, "model.rolling": "sds", "model.k_roll": 10}, r"model\.mu_roll.*set with model\.rolling"),
+        ({**FRICTION, "model.rolling": "spring"}, r"model\.rolling.*sds"),
         ({**FRICTION, "integrator.scheme": "verlet", "integrator.events": True}, r"integrator\.events"),
     ],
 )
@@ -186,6 +191,9 @@ def test_the_time_step_advisor_knows_the_tangential_spring_and_the_inertia():
     sphere = Model(k1=0.0, k2=0.0, tangential="linear_history", k_t=1000.0, mu=0.3, inertia="sphere")
     assert disc.time_scale()[0] == pytest.approx(3000.0) and sphere.time_scale()[0] == pytest.approx(3500.0)
     assert Model(k1=0.0, k2=0.0, tangential="linear_history", k_t=1.0, mu=0.3).time_scale()[0] == 50.0  # k_r's
+    rolling = Model(k1=0.0, k2=0.0, tangential="linear_history", k_t=1.0, mu=0.3, rolling="sds", k_roll=1e4,
+                    mu_roll=0.1)  # fmt: skip
+    assert rolling.time_scale()[0] == pytest.approx(5000.0) and "rolling spring" in rolling.time_scale()[2]
     with pytest.raises(InputError, match="tangential spring k_t = 1000"):
         taigran.load_scene("collide", [*(f"{k}={v}" for k, v in FRICTION.items()), "model.k_t=1000",
                                        "integrator.dt=5e-3"])  # fmt: skip
@@ -272,3 +280,50 @@ def test_frames_draw_each_turning_grains_orientation_and_colour_it_by_omega(tmp_
     last = np.asarray(Image.open(sorted((tmp_path / "f").glob("frame_*.png"))[-1]).convert("RGB"))
     top = tuple(int(render.colormap([1.0], 0.0, 1.0)[0]).to_bytes(3, "big"))
     assert np.any(np.all(last == top, axis=-1))
+
+
+def _spinning_pair(dt: float, **over) -> Simulation:
+    """The collide scene's pair at 40 degrees, grain 1 spinning at 3 to start: a relative spin to resist."""
+    scene = _scene(40.0, **{"integrator.dt": dt, "model.rolling": "sds", "model.k_roll": 10.0,
+                            "model.mu_roll": 0.1, **over})  # fmt: skip
+    (spec,) = collision_specs(scene)
+    return Simulation([dataclasses.replace(spec, angular_velocities=np.array([0.0, 3.0]))], dt=dt, scheme="verlet")
+
+
+def test_rolling_resistance_resists_relative_spin_and_keeps_energy_and_angular_momentum():
+    """``model.rolling = "sds"`` (a spring-dashpot-slider on the rolling displacement, LAMMPS's ``rolling sds``;
+    benchmarks/lammps_peer.py finds LAMMPS's spins after to 4e-15): the spin grain 1 brings is resisted (its
+    partner spun up less against it: measured 2026-12-24 -0.58 with rolling against -0.70 without), the angular
+    momentum holds to round-off (the rolling torques are equal and opposite), and with nothing to dissipate
+    (sticking, undamped) the energy, the rolling spring's included, to Verlet's second order (3.9999)."""
+    sim = _spinning_pair(1e-3)
+    before = _angular_momentum(sim)
+    sim.advance(math.ceil(run_time(_scene(40.0)) / 1e-3))
+    rolled = sim.angular_velocities()[0]
+    assert abs(_angular_momentum(sim) - before) < 1e-13
+    del sim
+    gc.collect()
+    sim = Simulation([dataclasses.replace(collision_specs(_scene(40.0))[0], angular_velocities=np.array([0.0, 3.0]))],
+                     dt=1e-3, scheme="verlet")  # fmt: skip
+    sim.advance(math.ceil(run_time(_scene(40.0)) / 1e-3))
+    free = sim.angular_velocities()[0]
+    del sim
+    gc.collect()
+    assert free[0] < rolled[0] < 0 and rolled[1] < free[1]  # less spin handed across, and kept
+    errors = []
+    for dt in (1e-3, 5e-4):
+        sim = _spinning_pair(dt, **{"model.k_v": 0.0, "model.mu": 1e3, "model.mu_roll": 1e3})
+        e0, worst, every = sim.diagnostics().energy[0], 0.0, round(0.01 / dt)
+        for _ in range(25):
+            sim.advance(every)
+            worst = max(worst, abs(sim.diagnostics().energy[0] - e0))
+        errors.append(worst)
+        del sim
+        gc.collect()
+    assert 1e-8 < errors[1] < errors[0] < 1e-4 and 3.5 < errors[0] / errors[1] < 4.5
+
+
+def test_initial_spins_without_a_tangential_law_are_refused():
+    spec = dataclasses.replace(collision_specs(taigran.load_scene("collide"))[0], angular_velocities=np.ones(2))
+    with pytest.raises(InputError, match="angular_velocities.*tangential law"):
+        Simulation([spec], dt=1e-3)

@@ -93,6 +93,9 @@ class Engine:
         # The one pair law the batch compiles (its terms no system has left out): physics.law.
         self.law = law_for([s.model for s in systems])
         self._refuse_rotation(type(self).__name__)
+        if not self.law.rotating and any(s.angular_velocities is not None for s in systems):
+            raise InputError("SystemSpec.angular_velocities", "given",
+                             "unset without a tangential law (model.tangential): the grains do not turn")  # fmt: skip
         if rc is None:
             rc = [np.inf if s.model.cutoff is None else s.model.cutoff * s.model.diameter for s in self.systems]
         self.rc = np.asarray(rc, dtype=float)

@@ -21,7 +21,7 @@ from . import registers as register_layout  # (``registers`` is also Simulation'
 from .base import Engine
 from .checks import add_grain_terms, add_pair_terms, add_turning_terms, after_step, check_fields, next_step, not_finite
 from .plan import register_kernel
-from .rotation import NO_ROTATION, acquire_rotation, load_angle, store_angle
+from .rotation import NO_ROTATION, acquire_rotation, constants_of, load_angle, store_angle
 from .state import free_axes, load_derivatives, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
@@ -83,8 +83,12 @@ class BatchedEngine(Engine):
             self.rot = acquire_rotation(self.B, self.N, self)
             inertia = np.array([[s.model.inertia_factor * s.model.mass * s.model.diameter**2] * self.N
                                 for s in self.systems])  # fmt: skip
-            constants = np.array([[s.model.k_t, s.model.gamma_t or 0.0, s.model.mu] for s in self.systems])
-            self.rot.load(inertia, constants, self.st.np_real())
+            constants = np.array([constants_of(s.model) for s in self.systems])
+            spin = np.array([np.zeros(self.N) if s.angular_velocities is None else
+                             np.broadcast_to(np.asarray(s.angular_velocities, float), (self.N,))
+                             for s in self.systems]) * self.dts[:, None]  # fmt: skip
+            self.rot.load(inertia, constants, spin, self.st.np_real())
+            self._moving = self._moving or bool(np.any(spin != 0))
         self._start(energy_guard)
 
     # The kernels are module functions of the State (below), not methods: an engine built on a

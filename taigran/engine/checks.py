@@ -183,7 +183,7 @@ def add_turning_terms(st: ti.template(), rot: ti.template(), b, i, inv_dt, ke, p
     w = rot.theta[1, b, i] * inv_dt
     ke += 0.5 * rot.inertia[b, i] * w * w
     for j in range(i + 1, st.N):
-        pe = add_turning_energy(pe, rot.xi_t[b, i, j], rot.k_t[b], law)
+        pe = add_turning_energy(pe, rot.xi_t[b, i, j], rot.xi_r[b, i, j], rot.tc[b], law)
     return ke, pe
 
 

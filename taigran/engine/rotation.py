@@ -15,6 +15,14 @@ from .. import backend
 from .state import FieldSet, field_bytes, pooled
 from .systems import ORDER
 
+# The constants per system of the tangential and rolling laws, in the order the kernels read them (``tc``).
+CONSTANTS = ("k_t", "gamma_t", "mu", "k_roll", "gamma_roll", "mu_roll")
+
+
+def constants_of(model) -> list[float]:
+    """A model's CONSTANTS, unset ones 0 (a law that is off reads none of them)."""
+    return [getattr(model, name) or 0.0 for name in CONSTANTS]
+
 
 @ti.data_oriented
 class NoRotation:
@@ -38,27 +46,28 @@ class RotationState:
         fs.add("torque", real, (B, N))
         fs.add("inertia", real, (B, N))
         fs.add("xi_t", real, (B, N, N), 2)  # the tangential displacement of pair (i, j) as i sees it
-        fs.add("k_t", real, B)
-        fs.add("gamma_t", real, B)
-        fs.add("mu", real, B)
+        fs.add("xi_r", real, (B, N, N), 2)  # ... and its rolling displacement (with rolling resistance)
+        fs.add("tc", real, B, len(CONSTANTS))  # the laws' constants (CONSTANTS)
         self._trees = fs.build(self)
         self._field_names = [name for name, *_ in fs.specs]
 
     def nbytes(self) -> dict[str, int]:
         return {name: field_bytes(getattr(self, name)) for name in self._field_names}
 
-    def load(self, inertia: np.ndarray, constants: np.ndarray, real) -> None:
-        """Every grain at angle 0, at rest, no contact remembered; ``inertia`` (B, N), ``constants`` (B, 3): k_t,
-        gamma_t, mu."""
-        self.theta.from_numpy(np.zeros((ORDER, self.B, self.N), real))
+    def load(self, inertia: np.ndarray, constants: np.ndarray, spin: np.ndarray, real) -> None:
+        """Every grain at angle 0, no contact remembered; ``inertia`` (B, N), ``constants`` (B, len(CONSTANTS)),
+        ``spin`` (B, N): each grain's angular velocity times dt, theta_1."""
+        theta = np.zeros((ORDER, self.B, self.N), real)
+        theta[1] = spin
+        self.theta.from_numpy(theta)
         self.torque.from_numpy(np.zeros((self.B, self.N), real))
         self.xi_t.from_numpy(np.zeros((self.B, self.N, self.N, 2), real))
+        self.xi_r.from_numpy(np.zeros((self.B, self.N, self.N, 2), real))
         self.inertia.from_numpy(np.ascontiguousarray(inertia, real))
-        for k, name in enumerate(("k_t", "gamma_t", "mu")):
-            getattr(self, name).from_numpy(np.ascontiguousarray(constants[:, k], real))
+        self.tc.from_numpy(np.ascontiguousarray(constants, real))
 
     # The evolving state a checkpoint holds, beside the State's.
-    CHECKPOINTED = ("theta", "xi_t")
+    CHECKPOINTED = ("theta", "xi_t", "xi_r")
 
     def checkpoint(self) -> dict[str, np.ndarray]:
         return {name: getattr(self, name).to_numpy() for name in self.CHECKPOINTED}

@@ -38,6 +38,8 @@ class SystemSpec:
     hold: np.ndarray | None = None  # FREE, HOLD_X or CLAMP per grain
     end: np.ndarray | None = None  # NOT_END, LEFT_END or RIGHT_END per grain
     label: dict = field(default_factory=dict)
+    # Each grain's angular velocity at the start (counter-clockwise); only with a tangential law (the grains turn)
+    angular_velocities: np.ndarray | None = None
 
     @property
     def n(self) -> int:

@@ -15,7 +15,7 @@ import taichi as ti
 from ..errors import InputError
 from .contact.damping import DAMPING_LAWS, NO_DAMPING
 from .contact.normal import NORMAL_LAWS
-from .contact.tangential import DEFAULT_FRICTION_VARIANT, NO_TANGENTIAL, TANGENTIAL_LAWS
+from .contact.tangential import DEFAULT_FRICTION_VARIANT, NO_ROLLING, NO_TANGENTIAL, TANGENTIAL_LAWS
 
 
 @dataclass(frozen=True)
@@ -25,6 +25,7 @@ class PairLaw:
     binding: bool = True
     tangential: str = NO_TANGENTIAL  # a tangential law (friction): the grains turn
     friction_variant: str = DEFAULT_FRICTION_VARIANT  # contact.tangential.spin_levers
+    rolling: str = NO_ROLLING  # rolling resistance ("sds"), with a tangential law
 
     def without_damping(self) -> "PairLaw":
         """The same law without its dissipative term (FIRE: its velocities are fictitious)."""
@@ -45,16 +46,16 @@ def law_for(models: Sequence) -> PairLaw:
     non-zero damping coefficient. The systems of a batch share their normal and damping laws."""
     normals = {m.normal for m in models}
     dampings = {m.damping for m in models}
-    tangentials = {(m.tangential, m.friction_variant or DEFAULT_FRICTION_VARIANT) for m in models}
+    tangentials = {(m.tangential, m.friction_variant or DEFAULT_FRICTION_VARIANT, m.rolling) for m in models}
     if len(normals) > 1 or len(dampings) > 1 or len(tangentials) > 1:
         raise InputError("model.normal / model.damping / model.tangential",
                          f"{sorted(normals)} / {sorted(dampings)} / {sorted(tangentials)}",
                          "one normal, one damping and one tangential law (and variant) for every system of a "
                          "batch")  # fmt: skip
-    tangential, variant = tangentials.pop()
+    tangential, variant, rolling = tangentials.pop()
     damping = dampings.pop() if any(m.has_dashpot for m in models) else NO_DAMPING
     return PairLaw(normal=normals.pop(), damping=damping, binding=any(m.has_binding for m in models),
-                   tangential=tangential, friction_variant=variant)  # fmt: skip
+                   tangential=tangential, friction_variant=variant, rolling=rolling)  # fmt: skip
 
 
 @ti.func

@@ -15,7 +15,16 @@ the potential shifted by its value at rc, ``binding_energy(rc, kbb)``).
 import numpy as np
 import taichi as ti
 
-from .contact.tangential import contact_point_velocity, contact_torque, spin_levers
+from .contact.tangential import (
+    NO_ROLLING,
+    contact_point_velocity,
+    contact_torque,
+    rolling_energy,
+    rolling_torque,
+    rolling_velocity,
+    spin_levers,
+    stored_slider,
+)
 from .law import damping_force, normal_energy, normal_force, tangential_energy, tangential_force
 
 # Parameters per system of the extension terms below (Model.pair_params): packed beside k_r and k_v.
@@ -146,22 +155,26 @@ def pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, contact, params
 
 
 @ti.func
-def turning_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, kbb, rc, k_r, k_v, k_t, gamma_t, mu, dt, inv_dt,
-                       params, law: ti.template(), update: ti.template()):  # fmt: skip
-    """``pair_force`` with the tangential law (``law.tangential``): the force on i from j, the torque on i, and
-    the pair's tangential displacement after this evaluation (zero while apart: a contact that breaks forgets it).
+def turning_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r, kbb, rc, k_r, k_v, tc, dt, inv_dt, params,
+                       law: ti.template(), update: ti.template()):  # fmt: skip
+    """``pair_force`` with the tangential law (``law.tangential``) and the rolling resistance (``law.rolling``):
+    the force on i from j, the torque on i, and the pair's tangential and rolling displacements after this
+    evaluation (zero while apart: a contact that breaks forgets them).
 
-    ``d_i``, ``d_j`` are the diameters, ``w_i``, ``w_j`` the angular velocities, ``xi_t`` the pair's stored
-    displacement as i sees it; the normal force, dashpot included, sets the Coulomb limit mu |F_n| (LAMMPS's Fncrit
-    for hooke). The contact points' spin velocity takes each grain's lever arm by ``law.friction_variant``
-    (``contact.tangential.spin_levers``).
-    Exactly antisymmetric like ``pair_force`` (j's displacement and force are minus i's, its torque the same
-    with its own lever arm), so a gather that stores each grain's row of displacements keeps every pair's two
-    copies equal and opposite. ``update`` (compile-time): the step's evaluation, which grows the displacement.
+    ``d_i``, ``d_j`` are the diameters, ``w_i``, ``w_j`` the angular velocities, ``xi_t``, ``xi_r`` the pair's
+    stored displacements as i sees them, ``tc`` the laws' constants (k_t, gamma_t, mu, k_roll, gamma_roll,
+    mu_roll); the normal force, dashpot included, sets the Coulomb limits mu |F_n| and mu_roll |F_n| (LAMMPS's
+    Fncrit for hooke). The contact points' velocity takes each grain's lever arm, and its place in the step, by
+    ``law.friction_variant`` (``contact.tangential.spin_levers``).
+    Exactly antisymmetric like ``pair_force`` (j's tangential displacement and force are minus i's, its torque
+    the same with its own lever arm; the rolling displacement is the same from both sides, its torque opposite),
+    so a gather that stores each grain's row of displacements keeps every pair's two copies consistent.
+    ``update`` (compile-time): the step's evaluation, which grows the displacements.
     """
     f = ti.zero(rij)
     torque = 0.0
-    after = ti.zero(rij)
+    after_t = ti.zero(rij)
+    after_r = ti.zero(rij)
     if touching(dist, reach):
         vij = dr1 * inv_dt
         n, mag = normal_contact(rij, vij, dist, reach, k_r, k_v, law)
@@ -173,18 +186,27 @@ def turning_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, kbb, rc,
             xi_v = overlap(mid.norm(), reach)
         lever_i, lever_j = spin_levers(d_i, d_j, xi_v, law.friction_variant)
         vt = contact_point_velocity(vij, n_v, lever_i * w_i + lever_j * w_j)
-        fs, after = tangential_force(xi_t, vt, n, k_t, gamma_t, mu * ti.abs(mag), dt, update, law)
+        fs, after_t = tangential_force(xi_t, vt, n, tc[0], tc[1], tc[2] * ti.abs(mag), dt, update, law)
         f = mag * n + fs
         torque = contact_torque(fs, n, 0.5 * d_i, xi)
+        if ti.static(law.rolling != NO_ROLLING):
+            r_eff = 0.25 * d_i * d_j / (0.5 * (d_i + d_j))
+            vr = rolling_velocity(n_v, r_eff, w_i - w_j)
+            fr, after_r = stored_slider(xi_r, vr, n, tc[3], tc[4], tc[5] * ti.abs(mag), dt, update)
+            torque += rolling_torque(fr, n, r_eff)
     # the binding and the extension terms (FORCED_OUT: the contact term, above, left out)
     f += pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, FORCED_OUT, params, law)
-    return f, torque, after
+    return f, torque, after_t, after_r
 
 
 @ti.func
-def add_turning_energy(total, xi_t, k_t, law: ti.template()):
-    """``total`` plus the energy the tangential law stores in one contact's displacement ``xi_t``."""
-    return total + tangential_energy(xi_t, k_t, law)
+def add_turning_energy(total, xi_t, xi_r, tc, law: ti.template()):
+    """``total`` plus the energy the tangential law and the rolling spring store in one contact's displacements
+    (``tc`` the laws' constants, as ``turning_pair_force`` takes them)."""
+    total += tangential_energy(xi_t, tc[0], law)
+    if ti.static(law.rolling != NO_ROLLING):
+        total += rolling_energy(xi_r, tc[3])
+    return total
 
 
 @ti.func

@@ -82,7 +82,7 @@ def gather_turning(st: ti.template(), rot: ti.template(), src: ti.template(), b,
     (``engine.rotation``: the angles and each pair's tangential displacement). ``update``: the step's one
     evaluation, which stores grain i's row of displacements (only i's: the gather stays race-free)."""
     k_r, k_v, params = st.k_r[b], st.k_v[b], st.pair_params[b]
-    k_t, gamma_t, mu, dt = rot.k_t[b], rot.gamma_t[b], rot.mu[b], st.dt[b]
+    tc, dt = rot.tc[b], st.dt[b]
     d_i = st.diam[b, i]
     w_i = rot.theta[1, b, i] * inv_dt
     f = ti.zero(src.x(b, i))
@@ -94,11 +94,14 @@ def gather_turning(st: ti.template(), rot: ti.template(), src: ti.template(), b,
             kbb = 0.0
             if ti.static(law.binding):
                 kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
-            fp, tp, xi_t = turning_pair_force(rij, rij.norm(), src.r1(b, i) - src.r1(b, j), contact_distance(d_i, d_j),
-                                              d_i, d_j, w_i, rot.theta[1, b, j] * inv_dt, rot.xi_t[b, i, j], kbb, rc,
-                                              k_r, k_v, k_t, gamma_t, mu, dt, inv_dt, params, law, update)  # fmt: skip
+            fp, tp, xi_t, xi_r = turning_pair_force(rij, rij.norm(), src.r1(b, i) - src.r1(b, j),
+                                                    contact_distance(d_i, d_j), d_i, d_j, w_i,
+                                                    rot.theta[1, b, j] * inv_dt, rot.xi_t[b, i, j], rot.xi_r[b, i, j],
+                                                    kbb, rc, k_r, k_v, tc, dt, inv_dt, params, law, update)  # fmt: skip
             if ti.static(update):
                 rot.xi_t[b, i, j] = xi_t
+                if ti.static(law.rolling != "none"):
+                    rot.xi_r[b, i, j] = xi_r
             f += fp
             torque += tp
     return f, torque

@@ -36,26 +36,7 @@ def linear_history_force(xi_t, vt, n, k_t, gamma_t, limit, dt, update: ti.templa
     ``linear_history``, see the module docstring); ``limit = mu |F_n|``. ``update`` (compile-time): the step's
     one evaluation, which turns and grows the displacement; otherwise it is read as stored (LAMMPS's set-up
     evaluation: a force for a diagnostic or the integrator's start)."""
-    if ti.static(update):
-        out_of_plane = xi_t.dot(n)
-        if ti.abs(out_of_plane) * k_t > FRAME_EPSILON * limit:
-            length = xi_t.norm()
-            xi_t = xi_t - out_of_plane * n
-            projected = xi_t.norm()
-            scale = 0.0
-            if projected > 0.0:
-                scale = length / projected
-            xi_t = xi_t * scale
-        xi_t = xi_t + vt * dt
-    fs = -k_t * xi_t - gamma_t * vt
-    mag = fs.norm()
-    if mag > limit:
-        if xi_t.norm() != 0.0:
-            xi_t = -1.0 / k_t * (limit * fs / mag + gamma_t * vt)
-            fs = fs * (limit / mag)
-        else:
-            fs = ti.zero(fs)
-    return fs, xi_t
+    return stored_slider(xi_t, vt, n, k_t, gamma_t, limit, dt, update)
 
 
 @ti.func
@@ -77,9 +58,56 @@ def spin_levers(d_i, d_j, xi, variant: ti.template()):
 
 
 @ti.func
+def stored_slider(xi, rate, n, k, gamma, limit, dt, update: ti.template()):
+    """A spring-dashpot-slider on a stored displacement in the contact's tangent plane, as LAMMPS writes both
+    its ``linear_history`` and its ``rolling sds``: turned into the plane keeping its length (Luding 2008,
+    Eq. 17), grown by ``rate`` dt (with ``update``), F = -k xi - gamma rate, and cut back to the length giving
+    ``limit`` where |F| exceeds it. Returns the force and the displacement after."""
+    if ti.static(update):
+        out_of_plane = xi.dot(n)
+        if ti.abs(out_of_plane) * k > FRAME_EPSILON * limit:
+            length = xi.norm()
+            xi = xi - out_of_plane * n
+            projected = xi.norm()
+            scale = 0.0
+            if projected > 0.0:
+                scale = length / projected
+            xi = xi * scale
+        xi = xi + rate * dt
+    fs = -k * xi - gamma * rate
+    mag = fs.norm()
+    if mag > limit:
+        if xi.norm() != 0.0:
+            xi = -1.0 / k * (limit * fs / mag + gamma * rate)
+            fs = fs * (limit / mag)
+        else:
+            fs = ti.zero(fs)
+    return fs, xi
+
+
+@ti.func
+def rolling_velocity(n, r_eff, w_rel):
+    """The relative rolling velocity R* (omega_i - omega_j) z x n (Wang et al. 2015, Eq. 31, as LAMMPS): the same
+    from either grain (n and the relative spin both change sign)."""
+    return r_eff * w_rel * ti.Vector([-n.y, n.x])
+
+
+@ti.func
+def rolling_torque(fr, n, r_eff):
+    """The rolling resistance's torque on i, R* n x F_r (j gets minus it: from j's side n changes sign)."""
+    return r_eff * (n.x * fr.y - n.y * fr.x)
+
+
+@ti.func
 def linear_history_energy(xi_t, k_t):
     """The energy stored in the tangential spring: k_t |xi_t|^2 / 2."""
     return 0.5 * k_t * xi_t.dot(xi_t)
+
+
+@ti.func
+def rolling_energy(xi_r, k_roll):
+    """The energy stored in the rolling spring: k_roll |xi_r|^2 / 2."""
+    return 0.5 * k_roll * xi_r.dot(xi_r)
 
 
 @ti.func
@@ -117,6 +145,14 @@ TANGENTIAL_LAWS = {
         stiffness=lambda model: model.k_t,
     ),
 }
+
+NO_ROLLING = "none"
+# Rolling resistance laws: the rolling displacement's spring-dashpot-slider (k_roll, gamma_roll, mu_roll |F_n|).
+ROLLING_LAWS = {
+    "sds": "a spring k_roll, dashpot gamma_roll and slider mu_roll |F_n| on the rolling displacement "
+    "(LAMMPS rolling sds)",
+}
+ROLLING_FIELDS = ("k_roll", "gamma_roll", "mu_roll")
 
 # The moment of inertia per m d^2 of each shape ``model.inertia`` names: a disc (a 2-D grain), a sphere (LAMMPS's
 # default for granular runs, also in 2-D).
