@@ -327,3 +327,55 @@ def test_initial_spins_without_a_tangential_law_are_refused():
     spec = dataclasses.replace(collision_specs(taigran.load_scene("collide"))[0], angular_velocities=np.ones(2))
     with pytest.raises(InputError, match="angular_velocities.*tangential law"):
         Simulation([spec], dt=1e-3)
+
+
+def _cluster(**friction):
+    """36 grains of a squeezed lattice, random velocities, the binding cut at 2.5 D: contacts form and break."""
+    lat = taigran.Lattice(8, 5)
+    rng = np.random.default_rng(3)
+    model = Model(cutoff=2.5, tangential="linear_history", k_t=20.0, mu=0.3, **friction)
+    return taigran.SystemSpec(lat.positions * 0.995, np.zeros(lat.n, int), model,
+                              velocities=rng.normal(0.0, 0.3, (lat.n, 2)))  # fmt: skip
+
+
+def test_the_grains_layout_with_friction_gives_the_fields_loops_bits_across_rebuilds_and_checkpoints():
+    """The grains layout keeps each grain's contacts in slots by partner (engine.rotation.ContactSlots), so its
+    neighbour-list rebuilds leave them alone; its gather sums the same pairs in the same order as the fields
+    loop, so the runs are the same to the bit, with rolling resistance too; a checkpoint taken mid-run and
+    restored in a new engine continues to the same bits."""
+    from taigran.engine import GrainsEngine
+
+    spec = _cluster(rolling="sds", k_roll=5.0, mu_roll=0.05)
+    fields = Simulation([spec], dt=1e-3, scheme="verlet")
+    fields.advance(2000)
+    want = fields.checkpoint()
+    assert fields.layout == "batched"
+    del fields
+    gc.collect()
+    grains = GrainsEngine([spec], dt=1e-3, scheme="verlet")
+    grains.advance(900)
+    half = grains.checkpoint()
+    grains.advance(1100)
+    assert grains.rebuilds >= 4 and grains.pair_loop == "gather"
+    got = grains.checkpoint()
+    assert np.array_equal(got["r"], want["r"]) and np.array_equal(got["rotation_theta"], want["rotation_theta"])
+    del grains
+    gc.collect()
+    again = GrainsEngine([spec], dt=1e-3, scheme="verlet")
+    again.restore(half)
+    again.advance(1100)
+    assert all(np.array_equal(again.checkpoint()[k], v) for k, v in got.items())
+
+
+def test_the_grains_layout_refuses_more_contacts_than_its_slots_and_the_half_sweep_with_friction():
+    from taigran.engine import GrainsEngine
+
+    ring = [[0.85 * math.cos(2 * math.pi * k / 9), 0.85 * math.sin(2 * math.pi * k / 9)] for k in range(9)]
+    x = np.array([[0.0, 0.0], *ring])  # nine grains pressed onto one: a slot too few
+    spec = taigran.SystemSpec(x, np.zeros(10, int), Model(k1=0.0, k2=0.0, cutoff=1.0, tangential="linear_history",
+                                                          k_t=20.0, mu=0.3))  # fmt: skip
+    engine = GrainsEngine([spec], dt=1e-3, scheme="verlet", energy_guard=None, overlap_limit=0.9)
+    with pytest.raises(InputError, match=r"at most 8 contacts a grain.*grain 0 of system 0"):
+        engine.advance(1)
+    with pytest.raises(InputError, match="pair_loop"):
+        GrainsEngine([spec], dt=1e-3, pair_loop="half")

@@ -188,6 +188,18 @@ def add_turning_terms(st: ti.template(), rot: ti.template(), b, i, inv_dt, ke, p
 
 
 @ti.func
+def add_slot_terms(rot: ti.template(), b, i, inv_dt, ke, pe, law: ti.template()):
+    """``add_turning_terms`` for the grains layout's contact slots (``engine.rotation.ContactSlots``): grain i's
+    rotational kinetic energy, and the springs of its contacts with grains after it (each pair once)."""
+    w = rot.theta[1, b, i] * inv_dt
+    ke += 0.5 * rot.inertia[b, i] * w * w
+    for s in ti.static(range(rot.K)):
+        if rot.slot_j[b, i, s] > i:
+            pe = add_turning_energy(pe, rot.slot_t[b, i, s], rot.slot_r[b, i, s], rot.tc[b], law)
+    return ke, pe
+
+
+@ti.func
 def add_pair_terms(st: ti.template(), src: ti.template(), b, i, j, rc, pe, mo, law: ti.template()):
     """Fold pair (i, j) into the potential energy and the largest overlap."""
     dist = (src.x(b, i) - src.x(b, j)).norm()

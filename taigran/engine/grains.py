@@ -40,12 +40,13 @@ from .. import backend
 from ..errors import InputError
 from ..physics import pair
 from ..physics.pair import BY_OVERLAP, pair_force
-from ..physics.sums import StagedSource, gather_list, typed_pair_force
+from ..physics.sums import StagedSource, gather_list, gather_list_turning, typed_pair_force
 from ..physics.truncation import validate_cutoff
 from .base import Engine
 from .cells import NeighbourList
-from .checks import add_grain_terms, add_pair_check, add_pair_terms, add_quiet, not_finite
+from .checks import add_grain_terms, add_pair_check, add_pair_terms, add_quiet, add_slot_terms, not_finite
 from .plan import grains_pair_loop
+from .rotation import NO_ROTATION, acquire_slots, constants_of, load_angle, store_angle
 from .state import field_bytes, free_axes, load_derivatives, pooled, store_derivatives
 from .systems import (
     CAPPED,
@@ -113,6 +114,7 @@ class GrainsEngine(Engine):
     """
 
     layout = "grains"
+    ROTATES = True  # with the gather (pair_loop "gather"): each grain keeps its own contacts' slots
 
     def __init__(
         self,
@@ -148,6 +150,16 @@ class GrainsEngine(Engine):
         on_cpu = backend.actual_arch() == "cpu"
         self._block_dim = 1 if on_cpu else 64
         self.pair_loop = grains_pair_loop() if pair_loop == "auto" else pair_loop
+        if self.law.rotating:
+            # Friction: each grain sums its own pairs and rewrites its own contacts' slots (the half sweep would
+            # leave one grain of each pair with stale slots), on the CPU so far.
+            if pair_loop == "half" or not on_cpu:
+                what, value = (
+                    ("pair_loop", pair_loop) if pair_loop == "half" else ("backend.arch", backend.actual_arch())
+                )
+                raise InputError(what, value, "left out with a tangential law (model.tangential): friction in the "
+                                 'grains layout runs the "gather" pair loop on the CPU so far')  # fmt: skip
+            self.pair_loop = "gather"
         # One range per thread: each sweep is one task; more ranges only add boundary grains.
         n_ranges = ranges or (backend.cpu_threads() if on_cpu else 1)
         # Fields pooled by shape (state.pooled): an engine of a shape made before, in this process, runs
@@ -157,6 +169,16 @@ class GrainsEngine(Engine):
             setattr(self, name, getattr(gf, name))
         self.staged = StagedSource(self.px, self.pv)
         self.staged_q = StagedSource(self.qx, self.qv)
+        self.rot = NO_ROTATION
+        if self.law.rotating:
+            self.rot = acquire_slots(self.B, self.N, self)
+            inertia = np.array([[s.model.inertia_factor * s.model.mass * s.model.diameter**2] * self.N
+                                for s in self.systems])  # fmt: skip
+            spin = np.array([np.zeros(self.N) if s.angular_velocities is None else
+                             np.broadcast_to(np.asarray(s.angular_velocities, float), (self.N,))
+                             for s in self.systems]) * self.dts[:, None]  # fmt: skip
+            self.rot.load(inertia, np.array([constants_of(s.model) for s in self.systems]), spin, self.st.np_real())
+            self._moving = self._moving or bool(np.any(spin != 0))
         self.acc.fill(0)  # the half sweep's invariant (zero between sweeps), whoever held the fields before
         self.skip2.from_numpy((pair.pair_range(self.rc, self.diameters) ** 2 * (1 + 1e-5)).astype(self.st.np_real()))
         self.nl = NeighbourList(self.B, self.N, self.rc, self.skin * self.diameters, ranges=n_ranges)
@@ -205,6 +227,12 @@ class GrainsEngine(Engine):
         if d.dot(d) > self.nl.half_skin2[b]:
             ti.atomic_or(self._flags[None], REBUILD)
 
+    @ti.func
+    def _predicted_spin(self, b, i):
+        """The angle's scaled derivatives after the integrator's predict."""
+        a0, a1, a2, a3, a4, a5 = load_angle(self.rot, b, i, self.integrator.ORDER)
+        return self.integrator.predict(a0, a1, a2, a3, a4, a5)
+
     @ti.kernel
     def _stage(self, predicted: ti.template()) -> ti.i32:
         self._flags[None] = 0
@@ -216,6 +244,12 @@ class GrainsEngine(Engine):
                     x, v = self._predicted(b, i)
             self.px[b, i] = x
             self.pv[b, i] = v
+            if ti.static(self.law.rotating):
+                w = self.rot.theta[1, b, i]
+                if ti.static(predicted):
+                    if self.st.status[b] == RUNNING:
+                        w = self._predicted_spin(b, i)[1]
+                self.rot.spin[b, i] = w
             self.flag_if_left_skin(b, i, x)
         return self._flags[None]
 
@@ -229,6 +263,19 @@ class GrainsEngine(Engine):
     def gather(self, nbr: ti.template(), b, i, inv_dt, law: ti.template()):
         """Force on grain i of system b at the staged state, from its neighbour list."""
         return gather_list(self.st, self.staged, self.nl, nbr, b, i, inv_dt, self.st.rc[b], law)
+
+    @ti.func
+    def gather_into(self, nbr: ti.template(), b, i, inv_dt, update: ti.template()):
+        """``gather`` into ``st.force`` (and, where grains turn, the torque into ``rot.torque``, the contacts'
+        slots rewritten with ``update``: the step's evaluation); returns the force."""
+        f = ti.zero(self.px[b, i])
+        if ti.static(self.law.rotating):
+            f, self.rot.torque[b, i] = gather_list_turning(self.st, self.rot, self.staged, self.nl, nbr, b, i, inv_dt,
+                                                           self.st.rc[b], self.law, update)  # fmt: skip
+        else:
+            f = self.gather(nbr, b, i, inv_dt, self.law)
+        self.st.force[b, i] = f
+        return f
 
     @ti.func
     def sweep(self, nbr: ti.template(), b, r, src: ti.template(), step: ti.template(), dst_x: ti.template(),
@@ -316,6 +363,12 @@ class GrainsEngine(Engine):
             dst_x[b, i] = p[0]
             dst_v[b, i] = p[1]
             self.flag_if_left_skin(b, i, p[0])
+        if ti.static(self.law.rotating):  # every grain turns freely (held grains too: not yet a scene field)
+            p0, p1, p2, p3, p4, p5 = self._predicted_spin(b, i)
+            h2i = 0.5 * dt * dt / self.rot.inertia[b, i]
+            c = self.integrator.correct(p0, p1, p2, p3, p4, p5, h2i, self.rot.torque[b, i], 1.0, self.st.c0[b])
+            store_angle(self.rot, b, i, self.integrator.ORDER, c)
+            self.rot.spin[b, i] = self.integrator.predict(c[0], c[1], c[2], c[3], c[4], c[5])[1]
 
     @ti.kernel
     def _forces(self, nbr: ti.template()):
@@ -329,7 +382,7 @@ class GrainsEngine(Engine):
                 self.sweep(nbr, b, t - b * R, self.staged, False, self.qx, self.qv)
         else:
             for b, i in self.px:
-                self.st.force[b, i] = self.gather(nbr, b, i, 1.0 / self.st.dt[b], self.law)
+                self.gather_into(nbr, b, i, 1.0 / self.st.dt[b], False)
 
     def _compute_forces(self) -> None:
         self._ensure_list(predicted=False)
@@ -375,7 +428,7 @@ class GrainsEngine(Engine):
                     b = g // self.N
                     if self._go[None] != 0 and self.st.status[b] == RUNNING:
                         i = g - b * self.N
-                        self.st.force[b, i] = self.gather(nbr, b, i, 1.0 / self.st.dt[b], self.law)
+                        self.gather_into(nbr, b, i, 1.0 / self.st.dt[b], True)
                 for g in range(self.B * self.N):
                     b = g // self.N
                     if self._go[None] != 0 and self.st.status[b] == RUNNING:
@@ -409,6 +462,8 @@ class GrainsEngine(Engine):
             for i in range(blk * BLOCK, ti.min((blk + 1) * BLOCK, self.N)):
                 res, ke = add_quiet(res, ke, self.st.force[b, i], free_axes(self.st, b, i), self.st.r[1, b, i], inv_dt,
                                     self.st.mass[b, i])  # fmt: skip
+                if ti.static(self.law.rotating):
+                    ke, pe = add_slot_terms(self.rot, b, i, inv_dt, ke, pe, self.law)
                 g = b * self.N + i
                 for k in range(self.nl.start[g], self.nl.start[g + 1]):
                     j = nbr[k]
@@ -437,9 +492,10 @@ class GrainsEngine(Engine):
             rc = self.st.rc[b]
             ke, pe, res, fl, fr, mo = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             for i in range(blk * BLOCK, ti.min((blk + 1) * BLOCK, self.N)):
-                f = self.gather(nbr, b, i, inv_dt, self.law)
-                self.st.force[b, i] = f
+                f = self.gather_into(nbr, b, i, inv_dt, False)
                 ke, res, fl, fr = add_grain_terms(self.st, b, i, f, inv_dt, ke, res, fl, fr)
+                if ti.static(self.law.rotating):
+                    ke, pe = add_slot_terms(self.rot, b, i, inv_dt, ke, pe, self.law)
                 g = b * self.N + i
                 for k in range(self.nl.start[g], self.nl.start[g + 1]):
                     j = nbr[k]
@@ -541,6 +597,7 @@ class GrainsEngine(Engine):
                 self.st.set_energy(energy)
             if changed:
                 self._write_sys(sysv, status, steps)
+            self._raise_if_overflowed()
             if flags & REBUILD and (status == RUNNING).any():
                 self.rebuild_list()
         self._write_sys(sysv, status, steps)
@@ -550,6 +607,44 @@ class GrainsEngine(Engine):
         sysv[:, SYS["steps"]] = steps
         sysv[:, SYS["bad"]] = self.st.get_sys()[:, SYS["bad"]]
         self.st.set_sys(sysv)
+
+    def _raise_if_overflowed(self) -> None:
+        if self.law.rotating and self.rot.overflow[None] > 0:
+            g = int(self.rot.overflow[None]) - 1
+            raise InputError("model.tangential", self.law.tangential,
+                             f"at most {self.rot.K} contacts a grain in the grains layout: grain {g % self.N} of "
+                             f"system {g // self.N} touched more at once")  # fmt: skip
+
+    def angles(self) -> np.ndarray:
+        if not self.law.rotating:
+            return super().angles()
+        return self.rot.theta.to_numpy()[0].astype(float)
+
+    def angular_velocities(self) -> np.ndarray:
+        if not self.law.rotating:
+            return super().angular_velocities()
+        return self.rot.theta.to_numpy()[1].astype(float) / self.dts[:, None]
+
+    def _initialize(self, r: np.ndarray | None = None) -> None:
+        """``Engine._initialize``; where grains turn, the angles too (``BatchedEngine._initialize``'s rule)."""
+        super()._initialize(r)
+        if self.law.rotating:
+            self._compute_forces()
+            theta = self.rot.theta.to_numpy()
+            theta[2] = 0.5 * self.dts[:, None] ** 2 * self.rot.torque.to_numpy() / self.rot.inertia.to_numpy()
+            theta[3:] = 0.0
+            self.rot.theta.from_numpy(np.ascontiguousarray(theta, self.st.np_real()))
+
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        out = super().checkpoint()
+        if self.law.rotating:
+            out.update({f"rotation_{k}": v for k, v in self.rot.checkpoint().items()})
+        return out
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        super().restore(state)
+        if self.law.rotating:
+            self.rot.restore({k: state[f"rotation_{k}"] for k in self.rot.CHECKPOINTED}, self.st.np_real())
 
     # ------------------------------------------------------------------ reading
     def forces_all_pairs(self, cutoff_scale: float = 1.0) -> np.ndarray:
@@ -584,7 +679,8 @@ class GrainsEngine(Engine):
         """Bytes held in Taichi fields, by field: the State's, the layout's own and the neighbour list's (at its
         current capacity)."""
         own = {name: field_bytes(getattr(self, name)) for name in GrainFields.FIELDS}
-        return {**self.st.nbytes(), **own, **{f"cells.{k}": v for k, v in self.nl.nbytes().items()}}
+        turning = {f"rotation.{k}": v for k, v in self.rot.nbytes().items()} if self.law.rotating else {}
+        return {**self.st.nbytes(), **own, **{f"cells.{k}": v for k, v in self.nl.nbytes().items()}, **turning}
 
     @property
     def bytes_per_grain(self) -> float:

@@ -96,3 +96,65 @@ def load_angle(rot: ti.template(), b, i, order: ti.template()):
 def store_angle(rot: ti.template(), b, i, order: ti.template(), a: ti.template()):
     for n in ti.static(range(order)):
         rot.theta[n, b, i] = a[n]
+
+
+# Contacts a grain may keep at once in the grains layout (its slots): 6 for equal discs in a hexagonal packing.
+MAX_CONTACTS = 8
+
+
+@ti.data_oriented
+class ContactSlots:
+    """The turning part of B systems of N grains in the grains layout: the angles, torques and inertia as
+    ``RotationState``'s, the staged angular velocity the forces read (``spin``, as ``px``/``pv`` stage the
+    positions), and each grain's contacts in MAX_CONTACTS slots (the partner's index, -1 where empty, and the
+    pair's tangential and rolling displacements as this grain sees them), kept by partner, not by the
+    neighbour list: a list rebuild leaves them as they are. Each grain rewrites only its own slots."""
+
+    K = MAX_CONTACTS
+
+    def __init__(self, n_systems: int, n_grains: int):
+        real = backend.real()
+        B, N, K = n_systems, n_grains, MAX_CONTACTS
+        self.B, self.N = B, N
+        fs = FieldSet()
+        fs.add("theta", real, (ORDER, B, N))
+        fs.add("torque", real, (B, N))
+        fs.add("inertia", real, (B, N))
+        fs.add("spin", real, (B, N))
+        fs.add("slot_t", real, (B, N, K), 2)
+        fs.add("slot_r", real, (B, N, K), 2)
+        fs.add("tc", real, B, len(CONSTANTS))
+        fs.add("slot_j", ti.i32, (B, N, K))
+        fs.add("overflow", ti.i32, ())  # 1 + the first grain (b N + i) with more contacts than slots, else 0
+        self._trees = fs.build(self)
+        self._field_names = [name for name, *_ in fs.specs]
+
+    def nbytes(self) -> dict[str, int]:
+        return {name: field_bytes(getattr(self, name)) for name in self._field_names}
+
+    def load(self, inertia: np.ndarray, constants: np.ndarray, spin: np.ndarray, real) -> None:
+        theta = np.zeros((ORDER, self.B, self.N), real)
+        theta[1] = spin
+        self.theta.from_numpy(theta)
+        self.torque.from_numpy(np.zeros((self.B, self.N), real))
+        self.spin.from_numpy(np.zeros((self.B, self.N), real))
+        self.inertia.from_numpy(np.ascontiguousarray(inertia, real))
+        self.tc.from_numpy(np.ascontiguousarray(constants, real))
+        self.slot_j.fill(-1)
+        self.slot_t.fill(0)
+        self.slot_r.fill(0)
+        self.overflow[None] = 0
+
+    CHECKPOINTED = ("theta", "slot_j", "slot_t", "slot_r")
+
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        return {name: getattr(self, name).to_numpy() for name in self.CHECKPOINTED}
+
+    def restore(self, state: dict[str, np.ndarray], real) -> None:
+        for name in self.CHECKPOINTED:
+            value = np.asarray(state[name])
+            getattr(self, name).from_numpy(np.ascontiguousarray(value, np.int32 if name == "slot_j" else real))
+
+
+def acquire_slots(n_systems: int, n_grains: int, owner) -> ContactSlots:
+    return pooled(ContactSlots, n_systems, n_grains, owner)

@@ -9,7 +9,7 @@ where they see the same pairs (tests/test_small.py, tests/test_cells.py).
 
 import taichi as ti
 
-from .pair import BY_OVERLAP, contact_distance, pair_force, reads_velocity, turning_pair_force
+from .pair import BY_OVERLAP, contact_distance, pair_force, reads_velocity, touching, turning_pair_force
 
 
 @ti.data_oriented
@@ -104,6 +104,58 @@ def gather_turning(st: ti.template(), rot: ti.template(), src: ti.template(), b,
                     rot.xi_r[b, i, j] = xi_r
             f += fp
             torque += tp
+    return f, torque
+
+
+@ti.func
+def gather_list_turning(st: ti.template(), rot: ti.template(), src: ti.template(), nl: ti.template(),
+                        nbr: ti.template(), b, i, inv_dt, rc, law: ti.template(), update: ti.template()):  # fmt: skip
+    """``gather_turning`` over grain i's neighbour list (ascending j: the same sums), the contacts' displacements
+    in grain i's slots (``engine.rotation.ContactSlots``, keyed by partner) and the angular velocities staged in
+    ``rot.spin``. With ``update`` the slots are rewritten with this step's contacts in list order; a grain with
+    more contacts than slots sets ``rot.overflow``."""
+    g = b * st.N + i
+    k_r, k_v, params = st.k_r[b], st.k_v[b], st.pair_params[b]
+    tc, dt = rot.tc[b], st.dt[b]
+    d_i = st.diam[b, i]
+    w_i = rot.spin[b, i] * inv_dt
+    old_j = ti.Vector([rot.slot_j[b, i, s] for s in ti.static(range(rot.K))])
+    old_t = ti.Matrix([[rot.slot_t[b, i, s][c] for c in ti.static(range(2))] for s in ti.static(range(rot.K))])
+    old_r = ti.Matrix([[rot.slot_r[b, i, s][c] for c in ti.static(range(2))] for s in ti.static(range(rot.K))])
+    f = ti.zero(src.x(b, i))
+    torque = 0.0
+    count = 0
+    for k in range(nl.start[g], nl.start[g + 1]):
+        j = nbr[k]
+        rij = src.x(b, i) - src.x(b, j)
+        d_j = st.diam[b, j]
+        reach = contact_distance(d_i, d_j)
+        dist = rij.norm()
+        kbb = 0.0
+        if ti.static(law.binding):
+            kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
+        xi_t, xi_r = ti.zero(rij), ti.zero(rij)
+        for s in ti.static(range(rot.K)):
+            if old_j[s] == j:
+                xi_t = ti.Vector([old_t[s, 0], old_t[s, 1]])
+                xi_r = ti.Vector([old_r[s, 0], old_r[s, 1]])
+        fp, tp, xi_t, xi_r = turning_pair_force(rij, dist, src.r1(b, i) - src.r1(b, j), reach, d_i, d_j, w_i,
+                                                rot.spin[b, j] * inv_dt, xi_t, xi_r, kbb, rc, k_r, k_v, tc, dt, inv_dt,
+                                                params, law, update)  # fmt: skip
+        if ti.static(update):
+            if touching(dist, reach):
+                if count < rot.K:
+                    rot.slot_j[b, i, count] = j
+                    rot.slot_t[b, i, count] = xi_t
+                    rot.slot_r[b, i, count] = xi_r
+                else:
+                    ti.atomic_max(rot.overflow[None], g + 1)
+                count += 1
+        f += fp
+        torque += tp
+    if ti.static(update):
+        for s in range(count, rot.K):
+            rot.slot_j[b, i, s] = -1
     return f, torque
 
 
