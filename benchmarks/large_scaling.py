@@ -117,13 +117,15 @@ def time_sizes(sizes, quick: bool, repeats: int, scheme: str = "gear5") -> tuple
 
 
 # ------------------------------------------------------------------ LAMMPS
-def lammps_block(lat: Lattice, steps: int, workdir: Path, lmp: str, skin: float = 0.3, launcher=()) -> dict:
+def lammps_block(lat: Lattice, steps: int, workdir: Path, lmp: str, skin: float = 0.3, launcher=(),
+                 model: Model | None = None) -> dict:  # fmt: skip
     """The same block in LAMMPS (serial, or under ``launcher``: ``mpirun -np R ...``): granular hooke contact +
     tabulated k/r^2 binding cut at CUTOFF, velocity Verlet (compare with taigran's verlet), end columns held in
-    x; steps/s from the Loop time, and the memory LAMMPS reports (MB: per rank avg x ranks)."""
+    x; steps/s from the Loop time, and the memory LAMMPS reports (MB: per rank avg x ranks). ``model``: another
+    contact (a tangential law: LAMMPS's ``linear_history``, ``lammps_peer.granular_coeffs``)."""
     import subprocess
 
-    spec = block_spec(lat, Model())
+    spec = block_spec(lat, model or Model())
     m = spec.model
     x = spec.positions
     workdir.mkdir(parents=True, exist_ok=True)
@@ -144,6 +146,10 @@ def lammps_block(lat: Lattice, steps: int, workdir: Path, lmp: str, skin: float 
                 f.write(f"{k + 1} {rr:.17g} {-kbb[a, b] / rr:.17g} {-kbb[a, b] / rr**2:.17g}\n")
             f.write("\n")
     gran = f"hooke {m.k_r:.17g} {m.k_v:.17g} tangential linear_nohistory 0.0 0.0 damping velocity"
+    if m.rotates:
+        import lammps_peer
+
+        gran = lammps_peer.granular_coeffs(m)
     lines = ["units lj", "atom_modify map array", "dimension 2", "atom_style sphere", "boundary f f p",
              "comm_modify vel yes", "read_data system.data", f"set group all mass {m.mass:.17g}",
              "pair_style hybrid/overlay granular table linear 100000",

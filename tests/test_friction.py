@@ -173,13 +173,13 @@ def test_friction_outside_the_collide_protocol_is_refused_before_work():
 
 
 def test_layouts_without_rotation_refuse_a_tangential_law():
-    from taigran.engine import GrainsEngine
+    from taigran.engine.threads import ThreadsEngine
 
     specs = collision_specs(_scene(30.0))
     with pytest.raises(InputError, match="registers"):
         Simulation(specs, dt=1e-3, registers=True)
-    with pytest.raises(InputError, match=r"model\.tangential.*fields layout"):
-        GrainsEngine(specs, dt=1e-3, cutoff=2.5)
+    with pytest.raises(InputError, match=r"model\.tangential.*ThreadsEngine"):
+        ThreadsEngine(specs, dt=1e-3)
     with pytest.raises(InputError, match=r"model\.tangential.*FIRE"):
         taigran.engine.Fire(Simulation(specs, dt=1e-3), dt_start=1e-3, dt_max=1e-2, force_tol=1e-6)
 
@@ -340,9 +340,10 @@ def _cluster(**friction):
 
 def test_the_grains_layout_with_friction_gives_the_fields_loops_bits_across_rebuilds_and_checkpoints():
     """The grains layout keeps each grain's contacts in slots by partner (engine.rotation.ContactSlots), so its
-    neighbour-list rebuilds leave them alone; its gather sums the same pairs in the same order as the fields
-    loop, so the runs are the same to the bit, with rolling resistance too; a checkpoint taken mid-run and
-    restored in a new engine continues to the same bits."""
+    neighbour-list rebuilds leave them alone; its normal and binding forces are the fields loop's sums (by the half
+    sweep or the gather) and each grain adds its contacts' tangential terms in grain order as the fields loop does,
+    so the runs are the same to the bit, with rolling resistance too; a checkpoint taken mid-run and restored in a
+    new engine continues to the same bits."""
     from taigran.engine import GrainsEngine
 
     spec = _cluster(rolling="sds", k_roll=5.0, mu_roll=0.05)
@@ -352,22 +353,23 @@ def test_the_grains_layout_with_friction_gives_the_fields_loops_bits_across_rebu
     assert fields.layout == "batched"
     del fields
     gc.collect()
-    grains = GrainsEngine([spec], dt=1e-3, scheme="verlet")
-    grains.advance(900)
-    half = grains.checkpoint()
-    grains.advance(1100)
-    assert grains.rebuilds >= 4 and grains.pair_loop == "gather"
-    got = grains.checkpoint()
-    assert np.array_equal(got["r"], want["r"]) and np.array_equal(got["rotation_theta"], want["rotation_theta"])
-    del grains
-    gc.collect()
+    for pair_loop in ("half", "gather"):  # each pair once (two index ranges here), or from both sides
+        grains = GrainsEngine([spec], dt=1e-3, scheme="verlet", pair_loop=pair_loop, ranges=2)
+        grains.advance(900)
+        half = grains.checkpoint()
+        grains.advance(1100)
+        assert grains.rebuilds >= 4 and grains.pair_loop == pair_loop
+        got = grains.checkpoint()
+        assert np.array_equal(got["r"], want["r"]) and np.array_equal(got["rotation_theta"], want["rotation_theta"])
+        del grains
+        gc.collect()
     again = GrainsEngine([spec], dt=1e-3, scheme="verlet")
     again.restore(half)
     again.advance(1100)
     assert all(np.array_equal(again.checkpoint()[k], v) for k, v in got.items())
 
 
-def test_the_grains_layout_refuses_more_contacts_than_its_slots_and_the_half_sweep_with_friction():
+def test_the_grains_layout_refuses_more_contacts_than_its_slots():
     from taigran.engine import GrainsEngine
 
     ring = [[0.85 * math.cos(2 * math.pi * k / 9), 0.85 * math.sin(2 * math.pi * k / 9)] for k in range(9)]
@@ -377,5 +379,17 @@ def test_the_grains_layout_refuses_more_contacts_than_its_slots_and_the_half_swe
     engine = GrainsEngine([spec], dt=1e-3, scheme="verlet", energy_guard=None, overlap_limit=0.9)
     with pytest.raises(InputError, match=r"at most 8 contacts a grain.*grain 0 of system 0"):
         engine.advance(1)
-    with pytest.raises(InputError, match="pair_loop"):
-        GrainsEngine([spec], dt=1e-3, pair_loop="half")
+
+
+def test_the_friction_cost_benchmark_runs_quick(tmp_path, monkeypatch):
+    """benchmarks/friction_cost.py --quick in this process: a 1e3-grain block with and without friction in the
+    grains layout, both stepped and timed (the figures themselves are in benchmarks/RESULTS.md, section 16)."""
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "friction_cost.py"
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    spec = importlib.util.spec_from_file_location("friction_cost", script)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench.main(["--quick", "--out", str(tmp_path)]) == 0
+    (row,) = json.loads((tmp_path / "friction_cost.json").read_text())["rows"]
+    assert row["n_grains"] > 900 and row["friction_over_frictionless"] > 1.0
+    assert row["bytes_per_grain"]["friction"] > row["bytes_per_grain"]["frictionless"]

@@ -107,8 +107,8 @@ class Engine:
         """A tangential law where this layout has no rotation: one line, before any work."""
         if self.law.rotating and not self.ROTATES:
             raise InputError("model.tangential", self.law.tangential,
-                             f'"none" in the {layout} layout: friction and rotation run in the fields layout (systems '
-                             "in parallel, each serial: taigran.Simulation with registers=False) so far")  # fmt: skip
+                             f'"none" in the {layout} layout: friction and rotation run in the fields loop '
+                             "(taigran.Simulation) and the grains layout (GrainsEngine) on the CPU so far")  # fmt: skip
 
     def _load(self) -> None:
         pos, types, mass, diam, free, end, kbb = pack_systems(self.systems, self.dts)

@@ -40,7 +40,7 @@ from .. import backend
 from ..errors import InputError
 from ..physics import pair
 from ..physics.pair import BY_OVERLAP, pair_force
-from ..physics.sums import StagedSource, gather_list, gather_list_turning, typed_pair_force
+from ..physics.sums import StagedSource, gather_list, tangential_list, typed_pair_force
 from ..physics.truncation import validate_cutoff
 from .base import Engine
 from .cells import NeighbourList
@@ -150,16 +150,9 @@ class GrainsEngine(Engine):
         on_cpu = backend.actual_arch() == "cpu"
         self._block_dim = 1 if on_cpu else 64
         self.pair_loop = grains_pair_loop() if pair_loop == "auto" else pair_loop
-        if self.law.rotating:
-            # Friction: each grain sums its own pairs and rewrites its own contacts' slots (the half sweep would
-            # leave one grain of each pair with stale slots), on the CPU so far.
-            if pair_loop == "half" or not on_cpu:
-                what, value = (
-                    ("pair_loop", pair_loop) if pair_loop == "half" else ("backend.arch", backend.actual_arch())
-                )
-                raise InputError(what, value, "left out with a tangential law (model.tangential): friction in the "
-                                 'grains layout runs the "gather" pair loop on the CPU so far')  # fmt: skip
-            self.pair_loop = "gather"
+        if self.law.rotating and not on_cpu:
+            raise InputError("backend.arch", backend.actual_arch(), "cpu with a tangential law (model.tangential): "
+                             "friction in the grains layout runs on the CPU so far")  # fmt: skip
         # One range per thread: each sweep is one task; more ranges only add boundary grains.
         n_ranges = ranges or (backend.cpu_threads() if on_cpu else 1)
         # Fields pooled by shape (state.pooled): an engine of a shape made before, in this process, runs
@@ -268,14 +261,26 @@ class GrainsEngine(Engine):
     def gather_into(self, nbr: ti.template(), b, i, inv_dt, update: ti.template()):
         """``gather`` into ``st.force`` (and, where grains turn, the torque into ``rot.torque``, the contacts'
         slots rewritten with ``update``: the step's evaluation); returns the force."""
-        f = ti.zero(self.px[b, i])
+        f = self.gather(nbr, b, i, inv_dt, self.law)
         if ti.static(self.law.rotating):
-            f, self.rot.torque[b, i] = gather_list_turning(self.st, self.rot, self.staged, self.nl, nbr, b, i, inv_dt,
-                                                           self.st.rc[b], self.law, update)  # fmt: skip
-        else:
-            f = self.gather(nbr, b, i, inv_dt, self.law)
+            ft, self.rot.torque[b, i] = tangential_list(self.st, self.rot, self.staged, self.nl, nbr, b, i, inv_dt,
+                                                        self.law, update)  # fmt: skip
+            f = f + ft
         self.st.force[b, i] = f
         return f
+
+    @ti.func
+    def add_tangential(self, nbr: ti.template(), src: ti.template(), update: ti.template()):
+        """After the half sweep (normal and binding forces, each pair once): the tangential terms and torque of
+        every grain (with ``update``, the step's: of every running system's), each from its own contacts' slots (a
+        loop of its own: it reads the partners' staged spins, which the step's advance then overwrites)."""
+        for g in range(self.B * self.N):
+            b = g // self.N
+            if not update or (self._go[None] != 0 and self.st.status[b] == RUNNING):
+                i = g - b * self.N
+                ft, self.rot.torque[b, i] = tangential_list(self.st, self.rot, src, self.nl, nbr, b, i,
+                                                            1.0 / self.st.dt[b], self.law, update)  # fmt: skip
+                self.st.force[b, i] = self.st.force[b, i] + ft
 
     @ti.func
     def sweep(self, nbr: ti.template(), b, r, src: ti.template(), step: ti.template(), dst_x: ti.template(),
@@ -380,6 +385,8 @@ class GrainsEngine(Engine):
                 t = u // S
                 b = t // R
                 self.sweep(nbr, b, t - b * R, self.staged, False, self.qx, self.qv)
+            if ti.static(self.law.rotating):
+                self.add_tangential(nbr, self.staged, False)
         else:
             for b, i in self.px:
                 self.gather_into(nbr, b, i, 1.0 / self.st.dt[b], False)
@@ -400,12 +407,20 @@ class GrainsEngine(Engine):
             b = t // R
             if self._go[None] != 0:
                 if self.st.status[b] == RUNNING:
-                    self.sweep(nbr, b, t - b * R, src, True, dst_x, dst_v)
+                    # with rotation the advance waits for the tangential loop below (it reads the staged spins)
+                    self.sweep(nbr, b, t - b * R, src, not self.law.rotating, dst_x, dst_v)
                 else:
                     lo, hi = self.nl.range_of(b, t - b * R)
                     for i in range(lo, hi):
                         dst_x[b, i] = src.x(b, i)
                         dst_v[b, i] = src.r1(b, i)
+        if ti.static(self.law.rotating):
+            self.add_tangential(nbr, src, True)
+            for g in range(self.B * self.N):
+                b = g // self.N
+                if self._go[None] != 0 and self.st.status[b] == RUNNING:
+                    i = g - b * self.N
+                    self._advance_grain(b, i, self.st.dt[b], src, dst_x, dst_v)
 
     @ti.kernel
     def _run(self, nbr: ti.template(), n: ti.i32) -> ti.i32:

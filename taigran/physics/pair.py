@@ -155,11 +155,12 @@ def pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, contact, params
 
 
 @ti.func
-def turning_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r, kbb, rc, k_r, k_v, tc, dt, inv_dt, params,
-                       law: ti.template(), update: ti.template()):  # fmt: skip
-    """``pair_force`` with the tangential law (``law.tangential``) and the rolling resistance (``law.rolling``):
-    the force on i from j, the torque on i, and the pair's tangential and rolling displacements after this
-    evaluation (zero while apart: a contact that breaks forgets them).
+def tangential_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r, k_r, k_v, tc, dt, inv_dt,
+                          law: ti.template(), update: ti.template()):  # fmt: skip
+    """What the tangential law (``law.tangential``) and the rolling resistance (``law.rolling``) add to a contact
+    that ``pair_force`` has pushed along its normal: the tangential force on i from j, the torque on i, and the
+    pair's tangential and rolling displacements after this evaluation. For touching pairs only (the caller
+    asks ``touching``); a pair apart has none of them, and a contact that breaks forgets its displacements.
 
     ``d_i``, ``d_j`` are the diameters, ``w_i``, ``w_j`` the angular velocities, ``xi_t``, ``xi_r`` the pair's
     stored displacements as i sees them, ``tc`` the laws' constants (k_t, gamma_t, mu, k_roll, gamma_roll,
@@ -168,35 +169,28 @@ def turning_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r, kb
     ``law.friction_variant`` (``contact.tangential.spin_levers``).
     Exactly antisymmetric like ``pair_force`` (j's tangential displacement and force are minus i's, its torque
     the same with its own lever arm; the rolling displacement is the same from both sides, its torque opposite),
-    so a gather that stores each grain's row of displacements keeps every pair's two copies consistent.
+    so a gather that stores each grain's own copies keeps every pair's two consistent.
     ``update`` (compile-time): the step's evaluation, which grows the displacements.
     """
-    f = ti.zero(rij)
-    torque = 0.0
-    after_t = ti.zero(rij)
+    vij = dr1 * inv_dt
+    n, mag = normal_contact(rij, vij, dist, reach, k_r, k_v, law)
+    xi = overlap(dist, reach)
+    n_v, xi_v = n, xi  # where the contact points' velocity is taken (spin_levers): the step's end,
+    if ti.static(law.friction_variant == "conserving"):  # or its middle, where Verlet's velocity belongs
+        mid = rij - 0.5 * dr1
+        n_v = mid / mid.norm()
+        xi_v = overlap(mid.norm(), reach)
+    lever_i, lever_j = spin_levers(d_i, d_j, xi_v, law.friction_variant)
+    vt = contact_point_velocity(vij, n_v, lever_i * w_i + lever_j * w_j)
+    fs, after_t = tangential_force(xi_t, vt, n, tc[0], tc[1], tc[2] * ti.abs(mag), dt, update, law)
+    torque = contact_torque(fs, n, 0.5 * d_i, xi)
     after_r = ti.zero(rij)
-    if touching(dist, reach):
-        vij = dr1 * inv_dt
-        n, mag = normal_contact(rij, vij, dist, reach, k_r, k_v, law)
-        xi = overlap(dist, reach)
-        n_v, xi_v = n, xi  # where the contact points' velocity is taken (spin_levers): the step's end,
-        if ti.static(law.friction_variant == "conserving"):  # or its middle, where Verlet's velocity belongs
-            mid = rij - 0.5 * dr1
-            n_v = mid / mid.norm()
-            xi_v = overlap(mid.norm(), reach)
-        lever_i, lever_j = spin_levers(d_i, d_j, xi_v, law.friction_variant)
-        vt = contact_point_velocity(vij, n_v, lever_i * w_i + lever_j * w_j)
-        fs, after_t = tangential_force(xi_t, vt, n, tc[0], tc[1], tc[2] * ti.abs(mag), dt, update, law)
-        f = mag * n + fs
-        torque = contact_torque(fs, n, 0.5 * d_i, xi)
-        if ti.static(law.rolling != NO_ROLLING):
-            r_eff = 0.25 * d_i * d_j / (0.5 * (d_i + d_j))
-            vr = rolling_velocity(n_v, r_eff, w_i - w_j)
-            fr, after_r = stored_slider(xi_r, vr, n, tc[3], tc[4], tc[5] * ti.abs(mag), dt, update)
-            torque += rolling_torque(fr, n, r_eff)
-    # the binding and the extension terms (FORCED_OUT: the contact term, above, left out)
-    f += pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, FORCED_OUT, params, law)
-    return f, torque, after_t, after_r
+    if ti.static(law.rolling != NO_ROLLING):
+        r_eff = 0.25 * d_i * d_j / (0.5 * (d_i + d_j))
+        vr = rolling_velocity(n_v, r_eff, w_i - w_j)
+        fr, after_r = stored_slider(xi_r, vr, n, tc[3], tc[4], tc[5] * ti.abs(mag), dt, update)
+        torque += rolling_torque(fr, n, r_eff)
+    return fs, torque, after_t, after_r
 
 
 @ti.func

@@ -9,7 +9,7 @@ where they see the same pairs (tests/test_small.py, tests/test_cells.py).
 
 import taichi as ti
 
-from .pair import BY_OVERLAP, contact_distance, pair_force, reads_velocity, touching, turning_pair_force
+from .pair import BY_OVERLAP, contact_distance, pair_force, reads_velocity, tangential_pair_force, touching
 
 
 @ti.data_oriented
@@ -78,51 +78,52 @@ def gather_all(st: ti.template(), src: ti.template(), b, i, inv_dt, rc, law: ti.
 @ti.func
 def gather_turning(st: ti.template(), rot: ti.template(), src: ti.template(), b, i, inv_dt, rc, law: ti.template(),
                    update: ti.template()):  # fmt: skip
-    """Force and torque on grain i of system b from every other grain, in grain order, with the tangential law
-    (``engine.rotation``: the angles and each pair's tangential displacement). ``update``: the step's one
-    evaluation, which stores grain i's row of displacements (only i's: the gather stays race-free)."""
-    k_r, k_v, params = st.k_r[b], st.k_v[b], st.pair_params[b]
-    tc, dt = rot.tc[b], st.dt[b]
+    """Force and torque on grain i of system b with the tangential law (``engine.rotation``: the angles and each
+    pair's tangential displacement): ``gather_all``'s force, then the tangential terms of i's contacts in grain
+    order, added as one sum (as every layout adds them). ``update``: the step's one evaluation, which stores
+    grain i's row of displacements (only i's: the gather stays race-free)."""
+    f = gather_all(st, src, b, i, inv_dt, rc, law)
+    k_r, k_v, tc, dt = st.k_r[b], st.k_v[b], rot.tc[b], st.dt[b]
     d_i = st.diam[b, i]
     w_i = rot.theta[1, b, i] * inv_dt
-    f = ti.zero(src.x(b, i))
+    ft = ti.zero(f)
     torque = 0.0
     for j in range(st.N):
         if j != i:
             rij = src.x(b, i) - src.x(b, j)
             d_j = st.diam[b, j]
-            kbb = 0.0
-            if ti.static(law.binding):
-                kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
-            fp, tp, xi_t, xi_r = turning_pair_force(rij, rij.norm(), src.r1(b, i) - src.r1(b, j),
-                                                    contact_distance(d_i, d_j), d_i, d_j, w_i,
-                                                    rot.theta[1, b, j] * inv_dt, rot.xi_t[b, i, j], rot.xi_r[b, i, j],
-                                                    kbb, rc, k_r, k_v, tc, dt, inv_dt, params, law, update)  # fmt: skip
+            reach = contact_distance(d_i, d_j)
+            dist = rij.norm()
+            xi_t, xi_r = ti.zero(rij), ti.zero(rij)  # a pair apart keeps nothing
+            if touching(dist, reach):
+                fs, tq, xi_t, xi_r = tangential_pair_force(rij, dist, src.r1(b, i) - src.r1(b, j), reach, d_i, d_j,
+                                                           w_i, rot.theta[1, b, j] * inv_dt, rot.xi_t[b, i, j],
+                                                           rot.xi_r[b, i, j], k_r, k_v, tc, dt, inv_dt, law,
+                                                           update)  # fmt: skip
+                ft += fs
+                torque += tq
             if ti.static(update):
                 rot.xi_t[b, i, j] = xi_t
                 if ti.static(law.rolling != "none"):
                     rot.xi_r[b, i, j] = xi_r
-            f += fp
-            torque += tp
-    return f, torque
+    return f + ft, torque
 
 
 @ti.func
-def gather_list_turning(st: ti.template(), rot: ti.template(), src: ti.template(), nl: ti.template(),
-                        nbr: ti.template(), b, i, inv_dt, rc, law: ti.template(), update: ti.template()):  # fmt: skip
-    """``gather_turning`` over grain i's neighbour list (ascending j: the same sums), the contacts' displacements
-    in grain i's slots (``engine.rotation.ContactSlots``, keyed by partner) and the angular velocities staged in
-    ``rot.spin``. With ``update`` the slots are rewritten with this step's contacts in list order; a grain with
-    more contacts than slots sets ``rot.overflow``."""
+def tangential_list(st: ti.template(), rot: ti.template(), src: ti.template(), nl: ti.template(), nbr: ti.template(),
+                    b, i, inv_dt, law: ti.template(), update: ti.template()):  # fmt: skip
+    """The tangential terms of grain i's contacts over its neighbour list (ascending j: the sum ``gather_turning``
+    adds) and its torque, the contacts' displacements in grain i's slots (``engine.rotation.ContactSlots``, keyed
+    by partner) and the angular velocities staged in ``rot.spin``. With ``update`` the slots are rewritten with
+    this step's contacts in list order; a grain with more contacts than slots sets ``rot.overflow``."""
     g = b * st.N + i
-    k_r, k_v, params = st.k_r[b], st.k_v[b], st.pair_params[b]
-    tc, dt = rot.tc[b], st.dt[b]
+    k_r, k_v, tc, dt = st.k_r[b], st.k_v[b], rot.tc[b], st.dt[b]
     d_i = st.diam[b, i]
     w_i = rot.spin[b, i] * inv_dt
     old_j = ti.Vector([rot.slot_j[b, i, s] for s in ti.static(range(rot.K))])
     old_t = ti.Matrix([[rot.slot_t[b, i, s][c] for c in ti.static(range(2))] for s in ti.static(range(rot.K))])
     old_r = ti.Matrix([[rot.slot_r[b, i, s][c] for c in ti.static(range(2))] for s in ti.static(range(rot.K))])
-    f = ti.zero(src.x(b, i))
+    ft = ti.zero(src.x(b, i))
     torque = 0.0
     count = 0
     for k in range(nl.start[g], nl.start[g + 1]):
@@ -130,20 +131,21 @@ def gather_list_turning(st: ti.template(), rot: ti.template(), src: ti.template(
         rij = src.x(b, i) - src.x(b, j)
         d_j = st.diam[b, j]
         reach = contact_distance(d_i, d_j)
-        dist = rij.norm()
-        kbb = 0.0
-        if ti.static(law.binding):
-            kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
-        xi_t, xi_r = ti.zero(rij), ti.zero(rij)
-        for s in ti.static(range(rot.K)):
-            if old_j[s] == j:
-                xi_t = ti.Vector([old_t[s, 0], old_t[s, 1]])
-                xi_r = ti.Vector([old_r[s, 0], old_r[s, 1]])
-        fp, tp, xi_t, xi_r = turning_pair_force(rij, dist, src.r1(b, i) - src.r1(b, j), reach, d_i, d_j, w_i,
-                                                rot.spin[b, j] * inv_dt, xi_t, xi_r, kbb, rc, k_r, k_v, tc, dt, inv_dt,
-                                                params, law, update)  # fmt: skip
-        if ti.static(update):
-            if touching(dist, reach):
+        # most listed pairs are apart (the list reaches the binding's cut): the square, far from rounding, tells
+        # them without the root
+        dist = reach + reach
+        if rij.dot(rij) < reach * reach * (1.0 + 1e-6):
+            dist = rij.norm()
+        if touching(dist, reach):
+            xi_t, xi_r = ti.zero(rij), ti.zero(rij)
+            for s in ti.static(range(rot.K)):
+                if old_j[s] == j:
+                    xi_t = ti.Vector([old_t[s, 0], old_t[s, 1]])
+                    xi_r = ti.Vector([old_r[s, 0], old_r[s, 1]])
+            fs, tq, xi_t, xi_r = tangential_pair_force(rij, dist, src.r1(b, i) - src.r1(b, j), reach, d_i, d_j, w_i,
+                                                       rot.spin[b, j] * inv_dt, xi_t, xi_r, k_r, k_v, tc, dt, inv_dt,
+                                                       law, update)  # fmt: skip
+            if ti.static(update):
                 if count < rot.K:
                     rot.slot_j[b, i, count] = j
                     rot.slot_t[b, i, count] = xi_t
@@ -151,12 +153,12 @@ def gather_list_turning(st: ti.template(), rot: ti.template(), src: ti.template(
                 else:
                     ti.atomic_max(rot.overflow[None], g + 1)
                 count += 1
-        f += fp
-        torque += tp
+            ft += fs
+            torque += tq
     if ti.static(update):
         for s in range(count, rot.K):
             rot.slot_j[b, i, s] = -1
-    return f, torque
+    return ft, torque
 
 
 @ti.func
