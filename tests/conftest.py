@@ -67,6 +67,7 @@ SLOWEST_FIRST = (
     "test_vulkan.py",
     "test_interrupts.py",
     "test_benchmarks.py",
+    "test_friction.py",
     "test_physics_fixture.py",
     "test_reproduction.py",
     "test_vulkan_physics.py",

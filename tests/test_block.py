@@ -63,3 +63,18 @@ def test_large_scaling_benchmark_runs_quick(tmp_path, monkeypatch, capsys):
     assert all(r["grain_steps_per_s"] > 0 and r["status"] == "running" for r in res["large"])
     assert res["exponent"] is not None and res["truncation_measured"] is not None
     assert (tmp_path / "results.md").read_text() in capsys.readouterr().out
+
+
+def test_the_friction_cost_benchmark_runs_quick(tmp_path, monkeypatch):
+    """benchmarks/friction_cost.py --quick in this process: a 1e3-grain block with and without friction in the
+    grains layout, both stepped and timed (the figures themselves are in benchmarks/RESULTS.md, section 16). Here,
+    beside large_scaling's quick run: its frictionless block is the same engine, whose kernels it reuses."""
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "friction_cost.py"
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    spec = importlib.util.spec_from_file_location("friction_cost", script)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench.main(["--quick", "--out", str(tmp_path)]) == 0
+    (row,) = json.loads((tmp_path / "friction_cost.json").read_text())["rows"]
+    assert row["n_grains"] > 900 and row["friction_over_frictionless"] > 1.0
+    assert row["bytes_per_grain"]["friction"] > row["bytes_per_grain"]["frictionless"]

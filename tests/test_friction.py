@@ -370,26 +370,15 @@ def test_the_grains_layout_with_friction_gives_the_fields_loops_bits_across_rebu
 
 
 def test_the_grains_layout_refuses_more_contacts_than_its_slots():
+    """Nine grains pressed onto one, the rest of the cluster far off: a slot too few. (The cluster's own model
+    and size: the engine runs the kernels the test above compiled.)"""
     from taigran.engine import GrainsEngine
 
-    ring = [[0.85 * math.cos(2 * math.pi * k / 9), 0.85 * math.sin(2 * math.pi * k / 9)] for k in range(9)]
-    x = np.array([[0.0, 0.0], *ring])  # nine grains pressed onto one: a slot too few
-    spec = taigran.SystemSpec(x, np.zeros(10, int), Model(k1=0.0, k2=0.0, cutoff=1.0, tangential="linear_history",
-                                                          k_t=20.0, mu=0.3))  # fmt: skip
-    engine = GrainsEngine([spec], dt=1e-3, scheme="verlet", energy_guard=None, overlap_limit=0.9)
+    spec = _cluster(rolling="sds", k_roll=5.0, mu_roll=0.05)
+    x = np.array(spec.positions) + 100.0
+    x[0] = 0.0
+    x[1:10] = [[0.85 * math.cos(2 * math.pi * k / 9), 0.85 * math.sin(2 * math.pi * k / 9)] for k in range(9)]
+    engine = GrainsEngine([dataclasses.replace(spec, positions=x, velocities=None)], dt=1e-3, scheme="verlet",
+                          energy_guard=None, overlap_limit=0.9)  # fmt: skip
     with pytest.raises(InputError, match=r"at most 8 contacts a grain.*grain 0 of system 0"):
         engine.advance(1)
-
-
-def test_the_friction_cost_benchmark_runs_quick(tmp_path, monkeypatch):
-    """benchmarks/friction_cost.py --quick in this process: a 1e3-grain block with and without friction in the
-    grains layout, both stepped and timed (the figures themselves are in benchmarks/RESULTS.md, section 16)."""
-    script = Path(__file__).resolve().parent.parent / "benchmarks" / "friction_cost.py"
-    monkeypatch.setattr(sys, "path", list(sys.path))
-    spec = importlib.util.spec_from_file_location("friction_cost", script)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    assert bench.main(["--quick", "--out", str(tmp_path)]) == 0
-    (row,) = json.loads((tmp_path / "friction_cost.json").read_text())["rows"]
-    assert row["n_grains"] > 900 and row["friction_over_frictionless"] > 1.0
-    assert row["bytes_per_grain"]["friction"] > row["bytes_per_grain"]["frictionless"]
