@@ -76,6 +76,7 @@ class SimulationDiverged(TaigranError, RuntimeError):
         k_r: float | None = None,
         k_v: float | None = None,
         mass: float | None = None,
+        scale: str | None = None,
     ):
         self.system = system
         self.step = step
@@ -87,11 +88,12 @@ class SimulationDiverged(TaigranError, RuntimeError):
         when = f"at step {step}" if not check_every else f"first seen at step {step}, checked every {check_every} steps"
         who = f", grain {grain}" if grain >= 0 else ""
         super().__init__(
-            f"system {system} diverged ({when}{who}): {reason}; {time_scale_hint(dt, contact_time, k_r, k_v, mass)}"
+            f"system {system} diverged ({when}{who}): {reason}; "
+            f"{time_scale_hint(dt, contact_time, k_r, k_v, mass, scale)}"
         )
 
 
-def time_scale_hint(dt: float, contact_time: float, k_r=None, k_v=None, mass=None) -> str:
+def time_scale_hint(dt: float, contact_time: float, k_r=None, k_v=None, mass=None, scale: str | None = None) -> str:
     """dt against the contact's time scale, and what to look at.
 
     Underdamped (the usual case): the contact time pi / omega. Overdamped (k_v at or above critical
@@ -99,7 +101,8 @@ def time_scale_hint(dt: float, contact_time: float, k_r=None, k_v=None, mass=Non
     step must resolve is the faster of the two relaxation times, 1 / (gamma + sqrt(gamma^2 - omega0^2))
     (about m_eff / k_v when strongly overdamped), with m_eff = m / 2, omega0^2 = k_r / m_eff and
     gamma = k_v / (2 m_eff). The advice switches at the same ratio in both: dt = 0.02 of pi / omega,
-    omega dt = 0.063, and rate x dt = 0.063.
+    omega dt = 0.063, and rate x dt = 0.063. ``scale``: what sets the time scale where it is not the normal
+    spring k_r (``Model.time_scale``'s phrase: the tangential or the rolling spring, a Hertz contact's tangent).
     """
     coarse = "the time step is a large fraction of the contact's time scale; reduce integrator.dt"
     fine = (
@@ -108,7 +111,8 @@ def time_scale_hint(dt: float, contact_time: float, k_r=None, k_v=None, mass=Non
     if math.isfinite(contact_time) and contact_time > 0:
         ratio = dt / contact_time
         hint = coarse if ratio > 0.02 else fine
-        return f"dt = {dt:g} is {ratio:.3g} of the contact time pi/omega = {contact_time:.6g} ({hint})"
+        of = "" if scale is None or scale.startswith("k_r") else f", omega from {scale}"
+        return f"dt = {dt:g} is {ratio:.3g} of the contact time pi/omega = {contact_time:.6g}{of} ({hint})"
     if None in (k_r, k_v, mass) or not k_r > 0 or not mass > 0:
         return f"dt = {dt:g}; the contact has no finite contact time (overdamped) ({fine})"
     m_eff = mass / 2.0

@@ -382,3 +382,15 @@ def test_the_grains_layout_refuses_more_contacts_than_its_slots():
                           energy_guard=None, overlap_limit=0.9)  # fmt: skip
     with pytest.raises(InputError, match=r"at most 8 contacts a grain.*grain 0 of system 0"):
         engine.advance(1)
+
+
+def test_a_frictional_run_that_blows_up_stops_with_exit_3_naming_the_tangential_spring(tmp_path, capsys):
+    """A tangential spring far too stiff for dt, the advisor switched off: the run diverges (exit 3), and the
+    message measures dt against the contact time the tangential spring sets, and says so."""
+    from taigran import scene
+
+    sets = ["protocol.angle=30", "protocol.phases=1", "model.tangential=linear_history", "model.k_t=1e6",
+            "model.mu=1e6", "integrator.dt_check=off"]  # fmt: skip
+    assert scene.main(["collide", "--set", *sets, "--out", str(tmp_path / "out"), "--quiet"]) == 3
+    err = capsys.readouterr().err
+    assert "diverged" in err and "omega from k = 3e+06 (the tangential spring k_t = 1e+06" in err

@@ -299,7 +299,7 @@ class Engine:
                     'fraction to loosen this check, or "off" to drop it (SettleCriteria.energy_rise; inf is off)'
                 )
             m = self.systems[b].model
-            k, c, _ = m.time_scale()
+            k, c, scale = m.time_scale()
             raise SimulationDiverged(
                 system=b,
                 step=int(sysv[b, SYS["fail_step"]]),
@@ -311,6 +311,7 @@ class Engine:
                 k_r=k,
                 k_v=c,
                 mass=m.mass,
+                scale=scale,
             )
 
     # ------------------------------------------------------------ checkpoints
