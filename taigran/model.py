@@ -231,13 +231,7 @@ def _validate_tangential(m: Model) -> None:
                              f"unset unless model.tangential is set ({why} field; now '{m.tangential}')")  # fmt: skip
     if law is None:
         return
-    for name in law.required:
-        if getattr(m, name) is None:
-            raise InputError(f"model.{name}", None, f'set with model.tangential = "{m.tangential}"')
-    _check_number("k_t", m.k_t, positive=True)
-    _check_number("mu", m.mu)
-    if m.gamma_t is not None:
-        _check_number("gamma_t", m.gamma_t)
+    _check_slider(m, "tangential", "k_t", "mu", "gamma_t")
     if m.friction_variant is not None and m.friction_variant not in FRICTION_VARIANTS:
         choices = "; ".join(f"{name!r} ({what})" for name, what in FRICTION_VARIANTS.items())
         raise InputError("model.friction_variant", m.friction_variant, f"one of {choices}")
@@ -258,13 +252,19 @@ def _validate_rolling(m: Model) -> None:
     if not m.rotates:
         raise InputError("model.rolling", m.rolling, '"none" without a tangential law (model.tangential): rolling '
                          "resistance acts on turning grains")  # fmt: skip
-    for name in ("k_roll", "mu_roll"):
+    _check_slider(m, "rolling", "k_roll", "mu_roll", "gamma_roll")
+
+
+def _check_slider(m: Model, selector: str, stiffness: str, limit: str, dashpot: str) -> None:
+    """A spring-dashpot-slider's fields (the tangential law's, the rolling resistance's): its stiffness (> 0) and
+    its slider's coefficient (>= 0) set, its dashpot (>= 0) where given."""
+    for name in (stiffness, limit):
         if getattr(m, name) is None:
-            raise InputError(f"model.{name}", None, f'set with model.rolling = "{m.rolling}"')
-    _check_number("k_roll", m.k_roll, positive=True)
-    _check_number("mu_roll", m.mu_roll)
-    if m.gamma_roll is not None:
-        _check_number("gamma_roll", m.gamma_roll)
+            raise InputError(f"model.{name}", None, f'set with model.{selector} = "{getattr(m, selector)}"')
+    _check_number(stiffness, getattr(m, stiffness), positive=True)
+    _check_number(limit, getattr(m, limit))
+    if getattr(m, dashpot) is not None:
+        _check_number(dashpot, getattr(m, dashpot))
 
 
 def collision_analytic(k_r: float, k_v: float, m1: float, m2: float) -> CollisionAnalytic:

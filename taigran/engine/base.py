@@ -20,6 +20,7 @@ from ..physics.law import law_for
 from ..physics.pair import contact_distance, touching
 from ..physics.sums import typed_pair_force
 from .plan import Plan
+from .rotation import NO_ROTATION, constants_of
 from .state import DIAG_COLUMNS, acquire_state
 from .systems import (
     DIVERGED,
@@ -51,6 +52,9 @@ class Engine:
     layout = ""
     # Whether the layout's loops carry rotation and each contact's tangential displacement (a tangential law).
     ROTATES = False
+    # Where grains turn, the layout's turning fields (engine.rotation: angles theta[n, b, i], torque, inertia,
+    # checkpoint / restore of their evolving part); the stand-in elsewhere.
+    rot = NO_ROTATION
 
     @property
     def plan(self) -> Plan:
@@ -109,6 +113,18 @@ class Engine:
             raise InputError("model.tangential", self.law.tangential,
                              f'"none" in the {layout} layout: friction and rotation run in the fields loop '
                              "(taigran.Simulation) and the grains layout (GrainsEngine) on the CPU so far")  # fmt: skip
+
+    def _load_rotation(self, rot) -> None:
+        """Take ``rot`` (the layout's turning fields, engine.rotation) and load it: each grain's moment of inertia
+        (``Model.inertia_factor`` m d^2), the laws' constants, the starting spins, no contact remembered."""
+        self.rot = rot
+        inertia = np.array([[s.model.inertia_factor * s.model.mass * s.model.diameter**2] * self.N
+                            for s in self.systems])  # fmt: skip
+        spin = np.array([np.zeros(self.N) if s.angular_velocities is None else
+                         np.broadcast_to(np.asarray(s.angular_velocities, float), (self.N,))
+                         for s in self.systems]) * self.dts[:, None]  # fmt: skip
+        rot.load(inertia, np.array([constants_of(s.model) for s in self.systems]), spin, self.st.np_real())
+        self._moving = self._moving or bool(np.any(spin != 0))
 
     def _load(self) -> None:
         pos, types, mass, diam, free, end, kbb = pack_systems(self.systems, self.dts)
@@ -181,11 +197,19 @@ class Engine:
         return self.st.get_force().astype(float) / self._mass[..., None] * self._free
 
     def _initialize(self, r: np.ndarray | None = None) -> None:
-        """Start the integrator now, from r_0 and r_1 of ``r`` (default: the State's)."""
+        """Start the integrator now, from r_0 and r_1 of ``r`` (default: the State's); where grains turn, their
+        angles too: theta_2 from the torque now, theta_3..theta_5 zero (the angles' start is not probed as the
+        positions' is)."""
         r = self.st.get_r().astype(float) if r is None else r
         r = start_up(r, self.dts, self._free, self._accel, self.integrator.ORDER)
         self.st.put_r(np.ascontiguousarray(r, dtype=self.st.np_real()))
         self._start_due = False
+        if self.law.rotating:
+            self._compute_forces()
+            theta = self.rot.theta.to_numpy()
+            theta[2] = 0.5 * self.dts[:, None] ** 2 * self.rot.torque.to_numpy() / self.rot.inertia.to_numpy()
+            theta[3:] = 0.0
+            self.rot.theta.from_numpy(np.ascontiguousarray(theta, self.st.np_real()))
 
     def _start_if_due(self) -> None:
         """Start the integrator that ``reset_motion`` left to start: before an MD step or a read of r_2..r_5."""
@@ -253,6 +277,10 @@ class Engine:
         r = self.st.get_r()
         r[1:] = 0
         self.st.put_r(r)
+        if self.law.rotating:  # the angular rates too; the angles and the contacts' displacements stay
+            theta = self.rot.theta.to_numpy()
+            theta[1:] = 0.0
+            self.rot.theta.from_numpy(theta)
         self._start_due = True
         # A new start for the settle check: its lowest energy is the energy now (the guard keeps E0).
         energy = self.st.get_energy()
@@ -316,9 +344,13 @@ class Engine:
 
     # ------------------------------------------------------------ checkpoints
     def checkpoint(self) -> dict[str, np.ndarray]:
-        """The evolving state of every system, enough to continue bit-identically."""
+        """The evolving state of every system, enough to continue bit-identically (where grains turn, their
+        angles and their contacts' displacements too, as ``rotation_*``)."""
         self._start_if_due()
-        return self.st.checkpoint()
+        out = self.st.checkpoint()
+        if self.law.rotating:
+            out.update({f"rotation_{k}": v for k, v in self.rot.checkpoint().items()})
+        return out
 
     def restore(self, state: dict[str, np.ndarray]) -> None:
         """Continue from ``checkpoint()`` output of an engine built from the same systems.
@@ -326,6 +358,8 @@ class Engine:
         Forces do not depend on when a neighbour list was built, so the continuation is bit-identical.
         """
         self.st.restore(state)
+        if self.law.rotating:
+            self.rot.restore({k: state[f"rotation_{k}"] for k in self.rot.CHECKPOINTED}, self.st.np_real())
         self._start_due = False  # the checkpoint's r_2..r_5 are the started integrator's
 
     # ------------------------------------------------------------------ reading
@@ -362,11 +396,15 @@ class Engine:
 
     def angles(self) -> np.ndarray:
         """Each grain's angle, counter-clockwise from its start (B, N): zero where nothing turns."""
-        return np.zeros((self.B, self.N))
+        if not self.law.rotating:
+            return np.zeros((self.B, self.N))
+        return self.rot.theta.to_numpy()[0].astype(float)
 
     def angular_velocities(self) -> np.ndarray:
         """Each grain's angular velocity, counter-clockwise (B, N): zero where nothing turns."""
-        return np.zeros((self.B, self.N))
+        if not self.law.rotating:
+            return np.zeros((self.B, self.N))
+        return self.rot.theta.to_numpy()[1].astype(float) / self.dts[:, None]
 
     def derivatives(self) -> np.ndarray:
         """All scaled derivatives, shape (6, B, N, 2)."""

@@ -21,7 +21,7 @@ from . import registers as register_layout  # (``registers`` is also Simulation'
 from .base import Engine
 from .checks import add_grain_terms, add_pair_terms, add_turning_terms, after_step, check_fields, next_step, not_finite
 from .plan import register_kernel
-from .rotation import NO_ROTATION, acquire_rotation, constants_of, load_angle, store_angle
+from .rotation import NO_ROTATION, acquire_rotation, load_angle, store_angle
 from .state import free_axes, load_derivatives, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
@@ -80,15 +80,7 @@ class BatchedEngine(Engine):
         self._stride = _stride(self.B)
         self.rot = NO_ROTATION
         if rotating:
-            self.rot = acquire_rotation(self.B, self.N, self)
-            inertia = np.array([[s.model.inertia_factor * s.model.mass * s.model.diameter**2] * self.N
-                                for s in self.systems])  # fmt: skip
-            constants = np.array([constants_of(s.model) for s in self.systems])
-            spin = np.array([np.zeros(self.N) if s.angular_velocities is None else
-                             np.broadcast_to(np.asarray(s.angular_velocities, float), (self.N,))
-                             for s in self.systems]) * self.dts[:, None]  # fmt: skip
-            self.rot.load(inertia, constants, spin, self.st.np_real())
-            self._moving = self._moving or bool(np.any(spin != 0))
+            self._load_rotation(acquire_rotation(self.B, self.N, self))
         self._start(energy_guard)
 
     # The kernels are module functions of the State (below), not methods: an engine built on a
@@ -99,47 +91,6 @@ class BatchedEngine(Engine):
     def _diagnose(self) -> np.ndarray:
         _diagnose(self.st, self.rot, self._stride, self.law)
         return self.st.get_part()
-
-    # ------------------------------------------------------------------ turning (a tangential law)
-    def _initialize(self, r: np.ndarray | None = None) -> None:
-        """Start the integrator (``Engine._initialize``); where grains turn, their angles too: theta_2 from the
-        torque now, theta_3..theta_5 zero (the angles' start is not probed as the positions' is)."""
-        super()._initialize(r)
-        if self.law.rotating:
-            self._compute_forces()
-            theta = self.rot.theta.to_numpy()
-            half_dt2 = 0.5 * self.dts[:, None] ** 2
-            theta[2] = half_dt2 * self.rot.torque.to_numpy() / self.rot.inertia.to_numpy()
-            theta[3:] = 0.0
-            self.rot.theta.from_numpy(np.ascontiguousarray(theta, self.st.np_real()))
-
-    def reset_motion(self) -> None:
-        if self.law.rotating:  # the angular rates too; the angles and the contacts' displacements stay
-            theta = self.rot.theta.to_numpy()
-            theta[1:] = 0.0
-            self.rot.theta.from_numpy(theta)
-        super().reset_motion()
-
-    def angles(self) -> np.ndarray:
-        if not self.law.rotating:
-            return super().angles()
-        return self.rot.theta.to_numpy()[0].astype(float)
-
-    def angular_velocities(self) -> np.ndarray:
-        if not self.law.rotating:
-            return super().angular_velocities()
-        return self.rot.theta.to_numpy()[1].astype(float) / self.dts[:, None]
-
-    def checkpoint(self) -> dict[str, np.ndarray]:
-        out = super().checkpoint()
-        if self.law.rotating:
-            out.update({f"rotation_{k}": v for k, v in self.rot.checkpoint().items()})
-        return out
-
-    def restore(self, state: dict[str, np.ndarray]) -> None:
-        super().restore(state)
-        if self.law.rotating:
-            self.rot.restore({k: state[f"rotation_{k}"] for k in self.rot.CHECKPOINTED}, self.st.np_real())
 
     # ------------------------------------------------------------------ stepping
     def _step(self, n_steps: int, settle: SettleCriteria | None) -> None:

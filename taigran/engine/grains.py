@@ -46,7 +46,7 @@ from .base import Engine
 from .cells import NeighbourList
 from .checks import add_grain_terms, add_pair_check, add_pair_terms, add_quiet, add_slot_terms, not_finite
 from .plan import grains_pair_loop
-from .rotation import NO_ROTATION, acquire_slots, constants_of, load_angle, store_angle
+from .rotation import NO_ROTATION, acquire_slots, load_angle, store_angle
 from .state import field_bytes, free_axes, load_derivatives, pooled, store_derivatives
 from .systems import (
     CAPPED,
@@ -164,14 +164,7 @@ class GrainsEngine(Engine):
         self.staged_q = StagedSource(self.qx, self.qv)
         self.rot = NO_ROTATION
         if self.law.rotating:
-            self.rot = acquire_slots(self.B, self.N, self)
-            inertia = np.array([[s.model.inertia_factor * s.model.mass * s.model.diameter**2] * self.N
-                                for s in self.systems])  # fmt: skip
-            spin = np.array([np.zeros(self.N) if s.angular_velocities is None else
-                             np.broadcast_to(np.asarray(s.angular_velocities, float), (self.N,))
-                             for s in self.systems]) * self.dts[:, None]  # fmt: skip
-            self.rot.load(inertia, np.array([constants_of(s.model) for s in self.systems]), spin, self.st.np_real())
-            self._moving = self._moving or bool(np.any(spin != 0))
+            self._load_rotation(acquire_slots(self.B, self.N, self))
         self.acc.fill(0)  # the half sweep's invariant (zero between sweeps), whoever held the fields before
         self.skip2.from_numpy((pair.pair_range(self.rc, self.diameters) ** 2 * (1 + 1e-5)).astype(self.st.np_real()))
         self.nl = NeighbourList(self.B, self.N, self.rc, self.skin * self.diameters, ranges=n_ranges)
@@ -629,37 +622,6 @@ class GrainsEngine(Engine):
             raise InputError("model.tangential", self.law.tangential,
                              f"at most {self.rot.K} contacts a grain in the grains layout: grain {g % self.N} of "
                              f"system {g // self.N} touched more at once")  # fmt: skip
-
-    def angles(self) -> np.ndarray:
-        if not self.law.rotating:
-            return super().angles()
-        return self.rot.theta.to_numpy()[0].astype(float)
-
-    def angular_velocities(self) -> np.ndarray:
-        if not self.law.rotating:
-            return super().angular_velocities()
-        return self.rot.theta.to_numpy()[1].astype(float) / self.dts[:, None]
-
-    def _initialize(self, r: np.ndarray | None = None) -> None:
-        """``Engine._initialize``; where grains turn, the angles too (``BatchedEngine._initialize``'s rule)."""
-        super()._initialize(r)
-        if self.law.rotating:
-            self._compute_forces()
-            theta = self.rot.theta.to_numpy()
-            theta[2] = 0.5 * self.dts[:, None] ** 2 * self.rot.torque.to_numpy() / self.rot.inertia.to_numpy()
-            theta[3:] = 0.0
-            self.rot.theta.from_numpy(np.ascontiguousarray(theta, self.st.np_real()))
-
-    def checkpoint(self) -> dict[str, np.ndarray]:
-        out = super().checkpoint()
-        if self.law.rotating:
-            out.update({f"rotation_{k}": v for k, v in self.rot.checkpoint().items()})
-        return out
-
-    def restore(self, state: dict[str, np.ndarray]) -> None:
-        super().restore(state)
-        if self.law.rotating:
-            self.rot.restore({k: state[f"rotation_{k}"] for k in self.rot.CHECKPOINTED}, self.st.np_real())
 
     # ------------------------------------------------------------------ reading
     def forces_all_pairs(self, cutoff_scale: float = 1.0) -> np.ndarray:

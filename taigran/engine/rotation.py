@@ -12,7 +12,7 @@ import numpy as np
 import taichi as ti
 
 from .. import backend
-from .state import FieldSet, field_bytes, pooled
+from .state import FieldSet, field_bytes, load_scaled, pooled, store_scaled
 from .systems import ORDER
 
 # The constants per system of the tangential and rolling laws, in the order the kernels read them (``tc``).
@@ -85,17 +85,13 @@ def acquire_rotation(n_systems: int, n_grains: int, owner) -> RotationState:
 
 @ti.func
 def load_angle(rot: ti.template(), b, i, order: ti.template()):
-    """Grain i's scaled angle derivatives theta_0..theta_5 (zero beyond the scheme's order, never loaded)."""
-    a3, a4, a5 = 0.0, 0.0, 0.0
-    if ti.static(order > 3):
-        a3, a4, a5 = rot.theta[3, b, i], rot.theta[4, b, i], rot.theta[5, b, i]
-    return rot.theta[0, b, i], rot.theta[1, b, i], rot.theta[2, b, i], a3, a4, a5
+    """Grain i's scaled angle derivatives theta_0..theta_5 (``state.load_scaled``)."""
+    return load_scaled(rot.theta, b, i, order)
 
 
 @ti.func
 def store_angle(rot: ti.template(), b, i, order: ti.template(), a: ti.template()):
-    for n in ti.static(range(order)):
-        rot.theta[n, b, i] = a[n]
+    store_scaled(rot.theta, b, i, order, a)
 
 
 # Contacts a grain may keep at once in the grains layout (its slots): 6 for equal discs in a hexagonal packing.

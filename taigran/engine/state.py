@@ -391,16 +391,28 @@ def pooled(make, n_systems: int, n_grains: int, owner: object):
 
 
 @ti.func
-def load_derivatives(st: ti.template(), b, i, order: ti.template()):
-    """Grain i's scaled derivatives r_0..r_5 (zero beyond the scheme's order, never loaded)."""
-    z = ti.zero(st.r[0, b, i])
+def load_scaled(r: ti.template(), b, i, order: ti.template()):
+    """Grain i's scaled derivatives r[0..5, b, i] of a field of them (the positions' ``State.r``, the angles'
+    ``theta``): zero beyond the scheme's order, never loaded."""
+    z = ti.zero(r[0, b, i])
     r3, r4, r5 = z, z, z
     if ti.static(order > 3):
-        r3, r4, r5 = st.r[3, b, i], st.r[4, b, i], st.r[5, b, i]
-    return st.r[0, b, i], st.r[1, b, i], st.r[2, b, i], r3, r4, r5
+        r3, r4, r5 = r[3, b, i], r[4, b, i], r[5, b, i]
+    return r[0, b, i], r[1, b, i], r[2, b, i], r3, r4, r5
+
+
+@ti.func
+def store_scaled(r: ti.template(), b, i, order: ti.template(), values: ti.template()):
+    for n in ti.static(range(order)):
+        r[n, b, i] = values[n]
+
+
+@ti.func
+def load_derivatives(st: ti.template(), b, i, order: ti.template()):
+    """Grain i's scaled position derivatives r_0..r_5 (``load_scaled`` of ``State.r``)."""
+    return load_scaled(st.r, b, i, order)
 
 
 @ti.func
 def store_derivatives(st: ti.template(), b, i, order: ti.template(), r: ti.template()):
-    for n in ti.static(range(order)):
-        st.r[n, b, i] = r[n]
+    store_scaled(st.r, b, i, order, r)

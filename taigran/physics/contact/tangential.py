@@ -121,15 +121,14 @@ def contact_torque(fs, n, radius, xi):
 @dataclass(frozen=True)
 class TangentialLaw:
     """A tangential law: ``force(xi_t, vt, n, k_t, gamma_t, limit, dt, update)`` and ``energy(xi_t, k_t)``,
-    the energy its stored displacement holds; the model fields it needs
-    set (``required``) and may take (``fields``); its stiffness as the time step sees it (``stiffness(model)``,
+    the energy its stored displacement holds; the model fields it may take (``fields``; model.py checks them);
+    its stiffness as the time step sees it (``stiffness(model)``,
     a spring of the normal law's form between the two grains' contact points)."""
 
     name: str
     force: object
     energy: object
     summary: str
-    required: tuple[str, ...] = ()
     fields: tuple[str, ...] = ()
     stiffness: Callable[[object], float] = lambda model: 0.0
 
@@ -140,7 +139,6 @@ TANGENTIAL_LAWS = {
         linear_history_force,
         linear_history_energy,
         "a tangential spring k_t and dashpot gamma_t with a Coulomb limit mu |F_n| (LAMMPS linear_history)",
-        required=("k_t", "mu"),
         fields=("k_t", "gamma_t", "mu", "inertia", "friction_variant"),
         stiffness=lambda model: model.k_t,
     ),
