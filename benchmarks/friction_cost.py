@@ -2,10 +2,11 @@
 hexagonal block, end columns held, binding cut at 2.5 D, affine start at a strain of -1e-4) with and without
 ``tangential = "linear_history"`` (k_t = 20, mu = 0.3), side by side in one run on one core.
 
-taigran runs Gear-5 (the paper's integrator), one thread: frictionless with its default pair loop (the half
-sweep), frictional with the gather and the contact slots. LAMMPS (Debian's ``lmp``, serial) runs velocity Verlet
-with ``pair granular hooke ... tangential linear_history 20 0 0.3`` and the same tabulated binding. Each round
-times every competitor once, interleaved; each one's cost is its best round.
+taigran runs Gear-5 (the paper's integrator), one thread, its default pair loop (the half sweep) both ways; with
+friction each grain then adds its contacts' tangential terms from its slots in a pass of its own. LAMMPS
+(Debian's ``lmp``, serial) runs velocity Verlet with ``pair granular hooke ... tangential linear_history 20 0
+0.3`` and the same tabulated binding. Each round times every competitor once, interleaved; each one's cost is
+its best round.
 
     python benchmarks/friction_cost.py                 # 1e4 and 1e5 grains, 3 rounds (~2 minutes)
     python benchmarks/friction_cost.py --quick         # seconds: 1e3 grains, one round, no LAMMPS

@@ -246,7 +246,14 @@ def scenes_page() -> str:
     cfg_ns = vars(config)
     for section, cls in config.SECTIONS.items():
         if cls is model.Model:
-            validators, ns = [model.validate_model, model._validate_tangential, model._check_number], vars(model)
+            validators = [
+                model.validate_model,
+                model._validate_tangential,
+                model._validate_rolling,
+                model._check_slider,
+                model._check_number,
+            ]
+            ns = vars(model)
         else:
             validators, ns = _validators(cls), cfg_ns
         doc = _own_doc(cls)

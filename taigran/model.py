@@ -19,6 +19,8 @@ from .physics.contact.tangential import (
     ROLLING_FIELDS,
     ROLLING_LAWS,
     TANGENTIAL_LAWS,
+    rolling_spring,
+    turning_spring,
 )
 
 # Grain types; the integer codes index the k_ij table and the per-type b.
@@ -92,18 +94,14 @@ class Model:
         return INERTIA[self.inertia or DEFAULT_INERTIA]
 
     def tangential_stiffness(self) -> float:
-        """The spring k of a pair of the model's grains, of mass m each, that the tangential contact amounts to
-        as a time step sees it: a contact-point spring k_t acts on the effective mass 1 / (2 / m + 2 (d/2)^2 / I)
-        (translation and rotation of both grains), so it oscillates as a normal spring of 3 k_t (disc) or
-        3.5 k_t (sphere) on the normal's m / 2. Zero without a tangential law."""
+        """The spring k of a pair of the model's grains that the tangential contact and the rolling resistance
+        amount to as a time step sees them (``contact.tangential.turning_spring``, ``rolling_spring``: 3 k_t and
+        k_roll / 2 for discs), the stiffer of the two. Zero without a tangential law."""
         if not self.rotates:
             return 0.0
-        k_t = TANGENTIAL_LAWS[self.tangential].stiffness(self)
-        k = k_t * (1.0 + 1.0 / (4.0 * self.inertia_factor))
+        k = turning_spring(TANGENTIAL_LAWS[self.tangential].stiffness(self), self.inertia_factor)
         if self.rolling != NO_ROLLING:
-            # the rolling spring k_roll R*^2 on the two spins: omega^2 = k_roll / (8 f m), a normal spring of
-            # k_roll / (16 f) (f the inertia factor: k_roll / 2 for discs)
-            k = max(k, self.k_roll / (16.0 * self.inertia_factor))
+            k = max(k, rolling_spring(self.k_roll, self.inertia_factor))
         return k
 
     @property
@@ -120,7 +118,7 @@ class Model:
         c = DAMPING_LAWS[self.damping].dashpot(self.k_v, xi)
         k_t = self.tangential_stiffness()
         if k_t > k:
-            rolls = self.rolling != NO_ROLLING and k_t == self.k_roll / (16.0 * self.inertia_factor)
+            rolls = self.rolling != NO_ROLLING and k_t == rolling_spring(self.k_roll, self.inertia_factor)
             what = f"rolling spring k_roll = {self.k_roll:g} on the spins" if rolls else (
                 f"tangential spring k_t = {self.k_t:g} on the contact points, turning")  # fmt: skip
             return k_t, c, f"k = {k_t:.4g} (the {what})"
@@ -242,7 +240,7 @@ def _validate_tangential(m: Model) -> None:
 def _validate_rolling(m: Model) -> None:
     """The rolling law's name, its fields, and none of them without it (it needs a tangential law: rotation)."""
     if m.rolling != NO_ROLLING and m.rolling not in ROLLING_LAWS:
-        choices = "; ".join(f"{name!r} ({what})" for name, what in ROLLING_LAWS.items())
+        choices = "; ".join(f"{name!r} ({law.summary})" for name, law in ROLLING_LAWS.items())
         raise InputError("model.rolling", m.rolling, f"'{NO_ROLLING}' or {choices}")
     for name in ROLLING_FIELDS:
         if getattr(m, name) is not None and m.rolling == NO_ROLLING:

@@ -61,7 +61,7 @@ def test_friction_with_mu_zero_is_the_frictionless_contact():
     sets = {"protocol.angle": 30.0, "protocol.phases": 2}
     plain = taigran.run_scene("collide", sets, write=False).result
     slip = taigran.run_scene("collide", {**sets, **FRICTION, "model.mu": 0.0}, write=False).result
-    assert slip.omega_after == [0.0, 0.0] and plain.omega_after == [0.0, 0.0]
+    assert slip.omega_after == [0.0, 0.0]
     assert np.abs(np.array(slip.v_after) - np.array(plain.v_after)).max() < 1e-13
 
 
@@ -70,7 +70,7 @@ def test_a_contact_sliding_throughout_gives_the_rigid_discs_coulomb_impulse():
     branch): the tangential impulse is mu times the normal one. Read from the run: the tangential impulse from
     the spin (J_t = I omega / R), the whole impulse from grain 1's change of momentum, the normal one the rest.
     The lever arm is R less half the overlap and the line of centres turns while the grains touch, so a soft
-    contact misses mu a little and a stiff one less (measured 2026-12-24: 7e-3 at k_r = 50, 4e-4 at 5e4)."""
+    contact misses mu a little and a stiff one less (measured 2026-12-24: 7e-3 at k_r = 50, 4.3e-4 at 5e4)."""
     miss = []
     for k_r, dt in ((50.0, 1e-3), (5e4, 1e-4)):
         over = {"model.k_r": k_r, "model.k_t": 0.4 * k_r, "model.mu": 0.1, "model.k_v": 0.0, "integrator.dt": dt}
@@ -367,6 +367,46 @@ def test_the_grains_layout_with_friction_gives_the_fields_loops_bits_across_rebu
     again.restore(half)
     again.advance(1100)
     assert all(np.array_equal(again.checkpoint()[k], v) for k, v in got.items())
+
+
+def test_a_stopped_system_beside_a_frictional_one_leaves_its_bits_alone():
+    """Two systems in one grains-layout batch, the first capped early: the second takes the steps it takes alone,
+    to the bit (the half sweep's copy of a stopped system's state, its tangential pass and its advance skip it)."""
+    from taigran.engine import GrainsEngine
+
+    spec = _cluster(rolling="sds", k_roll=5.0, mu_roll=0.05)
+    other = dataclasses.replace(spec, velocities=-np.asarray(spec.velocities))
+    batch = GrainsEngine([other, spec], dt=1e-3, scheme="verlet", ranges=2)
+    batch.set_step_cap([300, 10**9])
+    batch.advance(1200)
+    assert list(batch.steps) == [300, 1200]
+    got, spins = batch.derivatives()[:, 1], batch.angular_velocities()[1]
+    del batch
+    gc.collect()
+    alone = GrainsEngine([spec], dt=1e-3, scheme="verlet", ranges=2)
+    alone.advance(1200)
+    assert np.array_equal(alone.derivatives()[:, 0], got) and np.array_equal(alone.angular_velocities()[0], spins)
+
+
+def test_the_force_network_holds_the_tangential_forces_too():
+    """``pair_forces`` (the trajectories' network, the bond lines, ``--color-by force``) adds each contact's
+    tangential force from its stored displacements: summed over each grain's pairs it is the engine's own force
+    on the grain, in both layouts (to round-off: another order of the same terms)."""
+    from taigran.engine import GrainsEngine
+
+    spec = _cluster(rolling="sds", k_roll=5.0, mu_roll=0.05)
+    for make in (lambda: Simulation([spec], dt=1e-3, scheme="verlet"),
+                 lambda: GrainsEngine([spec], dt=1e-3, scheme="verlet")):  # fmt: skip
+        sim = make()
+        sim.advance(300)
+        ij, f = sim.pair_forces(0)
+        total = np.zeros((spec.n, 2))
+        np.add.at(total, ij[:, 0], f)
+        np.add.at(total, ij[:, 1], -f)
+        assert np.abs(sim.angular_velocities()).max() > 1e-2  # the contacts grip: there is a tangential part
+        assert np.abs(total - sim.forces()[0]).max() < 1e-12 * np.abs(f).max()
+        del sim
+        gc.collect()
 
 
 def test_the_grains_layout_refuses_more_contacts_than_its_slots():

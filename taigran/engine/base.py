@@ -18,7 +18,7 @@ from ..model import contact_time
 from ..physics import timestep
 from ..physics.law import law_for
 from ..physics.pair import contact_distance, touching
-from ..physics.sums import typed_pair_force
+from ..physics.sums import stored_tangential_force, typed_pair_force
 from .plan import Plan
 from .rotation import NO_ROTATION, constants_of
 from .state import DIAG_COLUMNS, acquire_state
@@ -359,6 +359,14 @@ class Engine:
         """
         self.st.restore(state)
         if self.law.rotating:
+            missing = [k for k in self.rot.CHECKPOINTED if f"rotation_{k}" not in state]
+            if missing:
+                why = "the fields loop and the grains layout keep their contacts apart"
+                raise InputError(
+                    "checkpoint",
+                    f"rotation_{missing[0]}",
+                    f"a checkpoint of a {self.layout} engine with the same tangential law ({why})",
+                )
             self.rot.restore({k: state[f"rotation_{k}"] for k in self.rot.CHECKPOINTED}, self.st.np_real())
         self._start_due = False  # the checkpoint's r_2..r_5 are the started integrator's
 
@@ -430,7 +438,7 @@ class Engine:
         ij = np.ascontiguousarray(self._candidate_pairs(system), dtype=np.int32).reshape(-1, 2)
         out = np.zeros((len(ij), 2), dtype=self.st.np_real())
         if len(ij):
-            _pair_forces(self.st, system, ij, out, self.law)
+            _pair_forces(self.st, self.rot, system, ij, out, self.law)
         keep = np.any(out != 0, axis=1)
         return ij[keep].astype(np.int64), out[keep].astype(float)
 
@@ -461,10 +469,13 @@ class Engine:
 
 
 @ti.kernel
-def _pair_forces(st: ti.template(), b: ti.i32, ij: ti.types.ndarray(), out: ti.types.ndarray(),
+def _pair_forces(st: ti.template(), rot: ti.template(), b: ti.i32, ij: ti.types.ndarray(), out: ti.types.ndarray(),
                  law: ti.template()):  # fmt: skip
     for p in range(ij.shape[0]):
-        f = typed_pair_force(st, st.src, b, ij[p, 0], ij[p, 1], 1.0 / st.dt[b], st.rc[b], st.k_r[b], st.k_v[b],
-                             st.pair_params[b], law)  # fmt: skip
+        i, j = ij[p, 0], ij[p, 1]
+        inv_dt = 1.0 / st.dt[b]
+        f = typed_pair_force(st, st.src, b, i, j, inv_dt, st.rc[b], st.k_r[b], st.k_v[b], st.pair_params[b], law)
+        if ti.static(law.rotating):  # a contact's tangential force too, from its stored displacements (not grown)
+            f += stored_tangential_force(st, rot, b, i, j, inv_dt, law)
         out[p, 0] = f.x
         out[p, 1] = f.y

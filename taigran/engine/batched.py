@@ -21,7 +21,7 @@ from . import registers as register_layout  # (``registers`` is also Simulation'
 from .base import Engine
 from .checks import add_grain_terms, add_pair_terms, add_turning_terms, after_step, check_fields, next_step, not_finite
 from .plan import register_kernel
-from .rotation import NO_ROTATION, acquire_rotation, load_angle, store_angle
+from .rotation import acquire_rotation, load_angle, store_angle
 from .state import free_axes, load_derivatives, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
@@ -55,7 +55,8 @@ class BatchedEngine(Engine):
         if rotating and (self.registers or kernel is not None or backend.actual_arch() != "cpu"):
             what, value = ("backend.arch", backend.actual_arch()) if not self.registers and kernel is None else (
                 ("kernel", kernel) if kernel is not None else ("registers", registers))  # fmt: skip
-            raise InputError(what, value, "left out with a tangential law (model.tangential): friction and rotation "
+            valid = "cpu" if what == "backend.arch" else "left out"
+            raise InputError(what, value, f"{valid} with a tangential law (model.tangential): friction and rotation "
                              "run in the fields loop on the CPU so far")  # fmt: skip
         # The event-aware contact step: Verlet split at each contact switch (registers layout only).
         self.events = bool(events)
@@ -78,7 +79,6 @@ class BatchedEngine(Engine):
             raise InputError("kernel", kernel, f"'registers' with {why} (the {self.kernel} kernel is a CPU kernel)")
         self._kernel = _kernel_module(self.kernel or "registers")
         self._stride = _stride(self.B)
-        self.rot = NO_ROTATION
         if rotating:
             self._load_rotation(acquire_rotation(self.B, self.N, self))
         self._start(energy_guard)

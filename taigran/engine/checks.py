@@ -9,6 +9,7 @@ not depend on how its steps are split into ``advance(n)`` chunks."""
 
 import taichi as ti
 
+from ..physics.contact.tangential import rotational_energy
 from ..physics.pair import add_pair_energy, add_turning_energy, contact_distance, overlap, relative_overlap
 from .state import free_axes
 from .systems import (
@@ -180,8 +181,7 @@ def add_grain_terms(st: ti.template(), b, i, f, inv_dt, ke, res, fl, fr):
 def add_turning_terms(st: ti.template(), rot: ti.template(), b, i, inv_dt, ke, pe, law: ti.template()):
     """Fold grain i's turning into the energies: its rotational kinetic energy, and the tangential springs of its
     contacts with the grains after it (each pair once)."""
-    w = rot.theta[1, b, i] * inv_dt
-    ke += 0.5 * rot.inertia[b, i] * w * w
+    ke += rotational_energy(rot.inertia[b, i], rot.theta[1, b, i] * inv_dt)
     for j in range(i + 1, st.N):
         pe = add_turning_energy(pe, rot.xi_t[b, i, j], rot.xi_r[b, i, j], rot.tc[b], law)
     return ke, pe
@@ -191,8 +191,7 @@ def add_turning_terms(st: ti.template(), rot: ti.template(), b, i, inv_dt, ke, p
 def add_slot_terms(rot: ti.template(), b, i, inv_dt, ke, pe, law: ti.template()):
     """``add_turning_terms`` for the grains layout's contact slots (``engine.rotation.ContactSlots``): grain i's
     rotational kinetic energy, and the springs of its contacts with grains after it (each pair once)."""
-    w = rot.theta[1, b, i] * inv_dt
-    ke += 0.5 * rot.inertia[b, i] * w * w
+    ke += rotational_energy(rot.inertia[b, i], rot.theta[1, b, i] * inv_dt)
     for s in ti.static(range(rot.K)):
         if rot.slot_j[b, i, s] > i:
             pe = add_turning_energy(pe, rot.slot_t[b, i, s], rot.slot_r[b, i, s], rot.tc[b], law)

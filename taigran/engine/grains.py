@@ -46,7 +46,7 @@ from .base import Engine
 from .cells import NeighbourList
 from .checks import add_grain_terms, add_pair_check, add_pair_terms, add_quiet, add_slot_terms, not_finite
 from .plan import grains_pair_loop
-from .rotation import NO_ROTATION, acquire_slots, load_angle, store_angle
+from .rotation import acquire_slots, load_angle, store_angle
 from .state import field_bytes, free_axes, load_derivatives, pooled, store_derivatives
 from .systems import (
     CAPPED,
@@ -114,7 +114,7 @@ class GrainsEngine(Engine):
     """
 
     layout = "grains"
-    ROTATES = True  # with the gather (pair_loop "gather"): each grain keeps its own contacts' slots
+    ROTATES = True  # each grain keeps its own contacts' slots (engine.rotation.ContactSlots), either pair loop
 
     def __init__(
         self,
@@ -162,7 +162,6 @@ class GrainsEngine(Engine):
             setattr(self, name, getattr(gf, name))
         self.staged = StagedSource(self.px, self.pv)
         self.staged_q = StagedSource(self.qx, self.qv)
-        self.rot = NO_ROTATION
         if self.law.rotating:
             self._load_rotation(acquire_slots(self.B, self.N, self))
         self.acc.fill(0)  # the half sweep's invariant (zero between sweeps), whoever held the fields before
@@ -626,6 +625,13 @@ class GrainsEngine(Engine):
     # ------------------------------------------------------------------ reading
     def forces_all_pairs(self, cutoff_scale: float = 1.0) -> np.ndarray:
         """The same forces summed over every pair (O(N^2); for checks), binding cut at cutoff_scale * rc."""
+        if self.law.rotating:
+            raise InputError(
+                "model.tangential",
+                self.law.tangential,
+                '"none" for forces_all_pairs: it sums the '
+                "normal and binding forces only (the tangential ones are in the contacts' slots)",
+            )
         self._stage(False)
         self._all_pairs(float(cutoff_scale))
         return self.st.get_force().astype(float)

@@ -66,6 +66,11 @@ class RotationState:
         self.inertia.from_numpy(np.ascontiguousarray(inertia, real))
         self.tc.from_numpy(np.ascontiguousarray(constants, real))
 
+    @ti.func
+    def stored(self, b, i, j):
+        """Pair (i, j)'s tangential and rolling displacements as i sees them."""
+        return self.xi_t[b, i, j], self.xi_r[b, i, j]
+
     # The evolving state a checkpoint holds, beside the State's.
     CHECKPOINTED = ("theta", "xi_t", "xi_r")
 
@@ -121,7 +126,7 @@ class ContactSlots:
         fs.add("slot_r", real, (B, N, K), 2)
         fs.add("tc", real, B, len(CONSTANTS))
         fs.add("slot_j", ti.i32, (B, N, K))
-        fs.add("overflow", ti.i32, ())  # 1 + the first grain (b N + i) with more contacts than slots, else 0
+        fs.add("overflow", ti.i32, ())  # 1 + the highest grain index (b N + i) with more contacts than slots, else 0
         self._trees = fs.build(self)
         self._field_names = [name for name, *_ in fs.specs]
 
@@ -140,6 +145,15 @@ class ContactSlots:
         self.slot_t.fill(0)
         self.slot_r.fill(0)
         self.overflow[None] = 0
+
+    @ti.func
+    def stored(self, b, i, j):
+        """Pair (i, j)'s tangential and rolling displacements as i sees them (zero where not in i's slots)."""
+        xi_t, xi_r = ti.Vector.zero(float, 2), ti.Vector.zero(float, 2)
+        for s in ti.static(range(MAX_CONTACTS)):
+            if self.slot_j[b, i, s] == j:
+                xi_t, xi_r = self.slot_t[b, i, s], self.slot_r[b, i, s]
+        return xi_t, xi_r
 
     CHECKPOINTED = ("theta", "slot_j", "slot_t", "slot_r")
 

@@ -17,13 +17,12 @@ import taichi as ti
 
 from .contact.tangential import (
     NO_ROLLING,
+    ROLLING_LAWS,
     contact_point_velocity,
     contact_torque,
-    rolling_energy,
     rolling_torque,
     rolling_velocity,
     spin_levers,
-    stored_slider,
 )
 from .law import damping_force, normal_energy, normal_force, tangential_energy, tangential_force
 
@@ -188,7 +187,9 @@ def tangential_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r,
     if ti.static(law.rolling != NO_ROLLING):
         r_eff = 0.25 * d_i * d_j / (0.5 * (d_i + d_j))
         vr = rolling_velocity(n_v, r_eff, w_i - w_j)
-        fr, after_r = stored_slider(xi_r, vr, n, tc[3], tc[4], tc[5] * ti.abs(mag), dt, update)
+        fr, after_r = ti.static(ROLLING_LAWS[law.rolling].force)(
+            xi_r, vr, n, tc[3], tc[4], tc[5] * ti.abs(mag), dt, update
+        )
         torque += rolling_torque(fr, n, r_eff)
     return fs, torque, after_t, after_r
 
@@ -199,7 +200,7 @@ def add_turning_energy(total, xi_t, xi_r, tc, law: ti.template()):
     (``tc`` the laws' constants, as ``turning_pair_force`` takes them)."""
     total += tangential_energy(xi_t, tc[0], law)
     if ti.static(law.rolling != NO_ROLLING):
-        total += rolling_energy(xi_r, tc[3])
+        total += ti.static(ROLLING_LAWS[law.rolling].energy)(xi_r, tc[3])
     return total
 
 

@@ -9,6 +9,7 @@ where they see the same pairs (tests/test_small.py, tests/test_cells.py).
 
 import taichi as ti
 
+from .contact.tangential import NO_ROLLING
 from .pair import BY_OVERLAP, contact_distance, pair_force, reads_velocity, tangential_pair_force, touching
 
 
@@ -104,9 +105,27 @@ def gather_turning(st: ti.template(), rot: ti.template(), src: ti.template(), b,
                 torque += tq
             if ti.static(update):
                 rot.xi_t[b, i, j] = xi_t
-                if ti.static(law.rolling != "none"):
+                if ti.static(law.rolling != NO_ROLLING):
                     rot.xi_r[b, i, j] = xi_r
     return f + ft, torque
+
+
+@ti.func
+def stored_tangential_force(st: ti.template(), rot: ti.template(), b, i, j, inv_dt, law: ti.template()):
+    """The tangential force on i from j at the State's positions and the grains' angular velocities, from the
+    pair's displacements as stored (``rot.stored(b, i, j)``: the fields loop's dense rows or the grains layout's
+    slots), not grown: the force network's tangential part (zero while apart)."""
+    rij = st.r[0, b, i] - st.r[0, b, j]
+    reach = contact_distance(st.diam[b, i], st.diam[b, j])
+    dist = rij.norm()
+    fs = ti.zero(rij)
+    if touching(dist, reach):
+        xi_t, xi_r = rot.stored(b, i, j)
+        fs, _, _, _ = tangential_pair_force(rij, dist, st.r[1, b, i] - st.r[1, b, j], reach, st.diam[b, i],
+                                            st.diam[b, j], rot.theta[1, b, i] * inv_dt, rot.theta[1, b, j] * inv_dt,
+                                            xi_t, xi_r, st.k_r[b], st.k_v[b], rot.tc[b], st.dt[b], inv_dt, law,
+                                            False)  # fmt: skip
+    return fs
 
 
 @ti.func

@@ -145,12 +145,48 @@ TANGENTIAL_LAWS = {
 }
 
 NO_ROLLING = "none"
-# Rolling resistance laws: the rolling displacement's spring-dashpot-slider (k_roll, gamma_roll, mu_roll |F_n|).
+
+
+@dataclass(frozen=True)
+class RollingLaw:
+    """A rolling resistance law: ``force(xi_r, rate, n, k, gamma, limit, dt, update)`` on the rolling displacement
+    (as ``stored_slider``) and ``energy(xi_r, k)``."""
+
+    name: str
+    force: object
+    energy: object
+    summary: str
+
+
 ROLLING_LAWS = {
-    "sds": "a spring k_roll, dashpot gamma_roll and slider mu_roll |F_n| on the rolling displacement "
-    "(LAMMPS rolling sds)",
+    "sds": RollingLaw(
+        "sds",
+        stored_slider,
+        rolling_energy,
+        "a spring k_roll, dashpot gamma_roll and slider mu_roll |F_n| on the rolling displacement (LAMMPS rolling sds)",
+    ),  # fmt: skip
 }
 ROLLING_FIELDS = ("k_roll", "gamma_roll", "mu_roll")
+
+
+def turning_spring(k_t: float, inertia_factor: float) -> float:
+    """The normal spring (on two grains' m / 2) that a contact-point spring k_t on two turning grains of mass m
+    oscillates like: their tangential effective mass is 1 / (2 / m + 2 (d/2)^2 / I), so 3 k_t for discs
+    (``inertia_factor`` f = I / (m d^2) = 1/8), 3.5 k_t for spheres."""
+    return k_t * (1.0 + 1.0 / (4.0 * inertia_factor))
+
+
+def rolling_spring(k_roll: float, inertia_factor: float) -> float:
+    """The same for the rolling spring k_roll R*^2 on the two spins: omega^2 = k_roll / (8 f m), a normal spring of
+    k_roll / (16 f) (k_roll / 2 for discs)."""
+    return k_roll / (16.0 * inertia_factor)
+
+
+@ti.func
+def rotational_energy(inertia, w):
+    """A turning grain's kinetic energy, I omega^2 / 2."""
+    return 0.5 * inertia * w * w
+
 
 # The moment of inertia per m d^2 of each shape ``model.inertia`` names: a disc (a 2-D grain), a sphere (LAMMPS's
 # default for granular runs, also in 2-D).
