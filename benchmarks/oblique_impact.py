@@ -47,11 +47,10 @@ def impact(angle: float, k_r: float, k_t: float, dt: float) -> dict:
     scene = taigran.load_scene("collide", [f"{k}={v}" for k, v in sets.items()])
     r = taigran.run_scene(scene, write=False).result
     radius = 0.5 * scene.model.diameter
-    (n0, t0), (n1, t1) = r.v_after_contact_frame
     a = math.radians(angle)
     v_n = math.cos(a)  # approach speed 1: normal and tangential parts at first touch
     scale = MU * (1.0 + r.restitution) * v_n
-    v_t_after = (t1 - t0) - radius * (r.omega_after[0] + r.omega_after[1])  # grain 1's contact point against 0's
+    v_t_after = -r.restitution_tangential * math.sin(a)  # the contact points' relative v_t after (collide's e_t)
     kappa_factor = scene.model.inertia_factor
     psi_in = math.sin(a) / scale
     return {"angle": angle, "e_n": r.restitution, "psi_in": psi_in, "psi_out": v_t_after / scale,

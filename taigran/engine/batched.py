@@ -21,7 +21,7 @@ from . import registers as register_layout  # (``registers`` is also Simulation'
 from .base import Engine
 from .checks import add_grain_terms, add_pair_terms, add_turning_terms, after_step, check_fields, next_step, not_finite
 from .plan import register_kernel
-from .rotation import acquire_rotation, load_angle, store_angle
+from .rotation import acquire_rotation, correct_angle, load_angle, store_angle
 from .state import free_axes, load_derivatives, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
@@ -201,11 +201,9 @@ def _advance(st: ti.template(), rot: ti.template(), n_active: ti.i32, stride: ti
                 store_derivatives(st, b, i, order, r)
                 if not_finite(st.r[0, b, i]):
                     bad = i
-                if ti.static(law.rotating):  # every grain turns freely (held grains too: not yet a scene field)
-                    a0, a1, a2, a3, a4, a5 = load_angle(rot, b, i, order)
-                    h2i = half_dt2 / rot.inertia[b, i]
-                    store_angle(rot, b, i, order, SCHEMES[scheme].correct(a0, a1, a2, a3, a4, a5, h2i,
-                                                                          rot.torque[b, i], 1.0, c0))  # fmt: skip
+                if ti.static(law.rotating):
+                    store_angle(rot, b, i, order, correct_angle(scheme, rot, b, i, load_angle(rot, b, i, order),
+                                                                half_dt2, c0))  # fmt: skip
             steps, status, due = after_step(st, b, status, steps, bad, check_every, cap)
             if due:
                 status = check_fields(st, b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise, law,

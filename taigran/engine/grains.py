@@ -46,7 +46,7 @@ from .base import Engine
 from .cells import NeighbourList
 from .checks import add_grain_terms, add_pair_check, add_pair_terms, add_quiet, add_slot_terms, not_finite
 from .plan import grains_pair_loop
-from .rotation import acquire_slots, load_angle, store_angle
+from .rotation import acquire_slots, correct_angle, load_angle, store_angle
 from .state import field_bytes, free_axes, load_derivatives, pooled, store_derivatives
 from .systems import (
     CAPPED,
@@ -360,10 +360,8 @@ class GrainsEngine(Engine):
             dst_x[b, i] = p[0]
             dst_v[b, i] = p[1]
             self.flag_if_left_skin(b, i, p[0])
-        if ti.static(self.law.rotating):  # every grain turns freely (held grains too: not yet a scene field)
-            p0, p1, p2, p3, p4, p5 = self._predicted_spin(b, i)
-            h2i = 0.5 * dt * dt / self.rot.inertia[b, i]
-            c = self.integrator.correct(p0, p1, p2, p3, p4, p5, h2i, self.rot.torque[b, i], 1.0, self.st.c0[b])
+        if ti.static(self.law.rotating):
+            c = correct_angle(self.scheme, self.rot, b, i, self._predicted_spin(b, i), 0.5 * dt * dt, self.st.c0[b])
             store_angle(self.rot, b, i, self.integrator.ORDER, c)
             self.rot.spin[b, i] = self.integrator.predict(c[0], c[1], c[2], c[3], c[4], c[5])[1]
 

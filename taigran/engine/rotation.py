@@ -3,15 +3,17 @@ positions' in ``State.r``), torque and moment of inertia, each ordered pair's ta
 law's constants per system. Made only where a batch's law has a tangential term (``PairLaw.rotating``): the
 paper's model carries none of it, in memory or in its kernels.
 
-The displacement of pair (i, j) is kept in row i as i sees it and in row j as j sees it, exactly minus each
-other (``physics.pair.turning_pair_force``): a gather that updates only its own grain's row is then race-free
-and every layout's sums stay in grain order. Dense (N x N a system): the small systems of the fields layout.
+The displacement of pair (i, j) is kept by i as i sees it and by j as j sees it, exactly minus each other
+(``physics.pair.tangential_pair_force``): a gather that updates only its own grain's copies is then race-free
+and every layout's sums stay in grain order. ``RotationState`` keeps them dense (N x N a system: the small
+systems of the fields loop), ``ContactSlots`` in a few slots a grain (the grains layout).
 """
 
 import numpy as np
 import taichi as ti
 
 from .. import backend
+from ..integrators import SCHEMES
 from .state import FieldSet, field_bytes, load_scaled, pooled, store_scaled
 from .systems import ORDER
 
@@ -32,24 +34,28 @@ class NoRotation:
 NO_ROTATION = NoRotation()
 
 
-@ti.data_oriented
-class RotationState:
-    """The turning part of B systems of N grains (see the module docstring). ``theta[n, b, i]`` is the n-th
-    scaled derivative dt^n / n! d^n theta / dt^n of grain i's angle (counter-clockwise, radians)."""
+class TurningFields:
+    """What both kinds of turning fields share: ``theta[n, b, i]``, the n-th scaled derivative dt^n / n!
+    d^n theta / dt^n of grain i's angle (counter-clockwise, radians), the torque, the moment of inertia, the
+    laws' constants ``tc`` (CONSTANTS), and the byte count, loading and checkpoint of the fields a subclass
+    declares (``_declare``, then ``CHECKPOINTED`` among them)."""
+
+    CHECKPOINTED: tuple[str, ...] = ()
 
     def __init__(self, n_systems: int, n_grains: int):
         real = backend.real()
-        B, N = n_systems, n_grains
-        self.B, self.N = B, N
+        self.B, self.N = n_systems, n_grains
         fs = FieldSet()
-        fs.add("theta", real, (ORDER, B, N))
-        fs.add("torque", real, (B, N))
-        fs.add("inertia", real, (B, N))
-        fs.add("xi_t", real, (B, N, N), 2)  # the tangential displacement of pair (i, j) as i sees it
-        fs.add("xi_r", real, (B, N, N), 2)  # ... and its rolling displacement (with rolling resistance)
-        fs.add("tc", real, B, len(CONSTANTS))  # the laws' constants (CONSTANTS)
+        fs.add("theta", real, (ORDER, n_systems, n_grains))
+        fs.add("torque", real, (n_systems, n_grains))
+        fs.add("inertia", real, (n_systems, n_grains))
+        fs.add("tc", real, n_systems, len(CONSTANTS))
+        self._declare(fs, real)
         self._trees = fs.build(self)
         self._field_names = [name for name, *_ in fs.specs]
+
+    def _declare(self, fs: FieldSet, real) -> None:
+        """The subclass's own fields."""
 
     def nbytes(self) -> dict[str, int]:
         return {name: field_bytes(getattr(self, name)) for name in self._field_names}
@@ -60,26 +66,43 @@ class RotationState:
         theta = np.zeros((ORDER, self.B, self.N), real)
         theta[1] = spin
         self.theta.from_numpy(theta)
-        self.torque.from_numpy(np.zeros((self.B, self.N), real))
-        self.xi_t.from_numpy(np.zeros((self.B, self.N, self.N, 2), real))
-        self.xi_r.from_numpy(np.zeros((self.B, self.N, self.N, 2), real))
+        self.torque.fill(0)
         self.inertia.from_numpy(np.ascontiguousarray(inertia, real))
         self.tc.from_numpy(np.ascontiguousarray(constants, real))
+        self._forget_contacts()
 
-    @ti.func
-    def stored(self, b, i, j):
-        """Pair (i, j)'s tangential and rolling displacements as i sees them."""
-        return self.xi_t[b, i, j], self.xi_r[b, i, j]
-
-    # The evolving state a checkpoint holds, beside the State's.
-    CHECKPOINTED = ("theta", "xi_t", "xi_r")
+    def _forget_contacts(self) -> None:
+        """No contact remembered (the subclass's fields)."""
 
     def checkpoint(self) -> dict[str, np.ndarray]:
         return {name: getattr(self, name).to_numpy() for name in self.CHECKPOINTED}
 
     def restore(self, state: dict[str, np.ndarray], real) -> None:
         for name in self.CHECKPOINTED:
-            getattr(self, name).from_numpy(np.ascontiguousarray(state[name], real))
+            dtype = np.int32 if getattr(self, name).dtype == ti.i32 else real
+            getattr(self, name).from_numpy(np.ascontiguousarray(state[name], dtype))
+
+
+@ti.data_oriented
+class RotationState(TurningFields):
+    """The turning part of B systems of N grains in the fields loop: each ordered pair's tangential and rolling
+    displacements, dense (see the module docstring)."""
+
+    CHECKPOINTED = ("theta", "xi_t", "xi_r")
+
+    def _declare(self, fs: FieldSet, real) -> None:
+        B, N = self.B, self.N
+        fs.add("xi_t", real, (B, N, N), 2)  # the tangential displacement of pair (i, j) as i sees it
+        fs.add("xi_r", real, (B, N, N), 2)  # ... and its rolling displacement (with rolling resistance)
+
+    def _forget_contacts(self) -> None:
+        self.xi_t.fill(0)
+        self.xi_r.fill(0)
+
+    @ti.func
+    def stored(self, b, i, j):
+        """Pair (i, j)'s tangential and rolling displacements as i sees them."""
+        return self.xi_t[b, i, j], self.xi_r[b, i, j]
 
 
 def acquire_rotation(n_systems: int, n_grains: int, owner) -> RotationState:
@@ -99,48 +122,39 @@ def store_angle(rot: ti.template(), b, i, order: ti.template(), a: ti.template()
     store_scaled(rot.theta, b, i, order, a)
 
 
+@ti.func
+def correct_angle(scheme: ti.template(), rot: ti.template(), b, i, a: ti.template(), half_dt2, c0):
+    """The scheme's correct on grain i's predicted angle derivatives ``a`` with its torque, I in place of m.
+    Every grain turns freely (held grains too: not yet a scene field)."""
+    return SCHEMES[scheme].correct(a[0], a[1], a[2], a[3], a[4], a[5], half_dt2 / rot.inertia[b, i], rot.torque[b, i],
+                                   1.0, c0)  # fmt: skip
+
+
 # Contacts a grain may keep at once in the grains layout (its slots): 6 for equal discs in a hexagonal packing.
 MAX_CONTACTS = 8
 
 
 @ti.data_oriented
-class ContactSlots:
-    """The turning part of B systems of N grains in the grains layout: the angles, torques and inertia as
-    ``RotationState``'s, the staged angular velocity the forces read (``spin``, as ``px``/``pv`` stage the
-    positions), and each grain's contacts in MAX_CONTACTS slots (the partner's index, -1 where empty, and the
-    pair's tangential and rolling displacements as this grain sees them), kept by partner, not by the
-    neighbour list: a list rebuild leaves them as they are. Each grain rewrites only its own slots."""
+class ContactSlots(TurningFields):
+    """The turning part of B systems of N grains in the grains layout: the staged angular velocity the forces read
+    (``spin``, as ``px``/``pv`` stage the positions), and each grain's contacts in MAX_CONTACTS slots (the
+    partner's index, -1 where empty, and the pair's tangential and rolling displacements as this grain sees
+    them), kept by partner, not by the neighbour list: a list rebuild leaves them as they are. Each grain
+    rewrites only its own slots."""
 
     K = MAX_CONTACTS
+    CHECKPOINTED = ("theta", "slot_j", "slot_t", "slot_r")
 
-    def __init__(self, n_systems: int, n_grains: int):
-        real = backend.real()
-        B, N, K = n_systems, n_grains, MAX_CONTACTS
-        self.B, self.N = B, N
-        fs = FieldSet()
-        fs.add("theta", real, (ORDER, B, N))
-        fs.add("torque", real, (B, N))
-        fs.add("inertia", real, (B, N))
+    def _declare(self, fs: FieldSet, real) -> None:
+        B, N, K = self.B, self.N, MAX_CONTACTS
         fs.add("spin", real, (B, N))
         fs.add("slot_t", real, (B, N, K), 2)
         fs.add("slot_r", real, (B, N, K), 2)
-        fs.add("tc", real, B, len(CONSTANTS))
         fs.add("slot_j", ti.i32, (B, N, K))
         fs.add("overflow", ti.i32, ())  # 1 + the highest grain index (b N + i) with more contacts than slots, else 0
-        self._trees = fs.build(self)
-        self._field_names = [name for name, *_ in fs.specs]
 
-    def nbytes(self) -> dict[str, int]:
-        return {name: field_bytes(getattr(self, name)) for name in self._field_names}
-
-    def load(self, inertia: np.ndarray, constants: np.ndarray, spin: np.ndarray, real) -> None:
-        theta = np.zeros((ORDER, self.B, self.N), real)
-        theta[1] = spin
-        self.theta.from_numpy(theta)
-        self.torque.from_numpy(np.zeros((self.B, self.N), real))
-        self.spin.from_numpy(np.zeros((self.B, self.N), real))
-        self.inertia.from_numpy(np.ascontiguousarray(inertia, real))
-        self.tc.from_numpy(np.ascontiguousarray(constants, real))
+    def _forget_contacts(self) -> None:
+        self.spin.fill(0)
         self.slot_j.fill(-1)
         self.slot_t.fill(0)
         self.slot_r.fill(0)
@@ -154,16 +168,6 @@ class ContactSlots:
             if self.slot_j[b, i, s] == j:
                 xi_t, xi_r = self.slot_t[b, i, s], self.slot_r[b, i, s]
         return xi_t, xi_r
-
-    CHECKPOINTED = ("theta", "slot_j", "slot_t", "slot_r")
-
-    def checkpoint(self) -> dict[str, np.ndarray]:
-        return {name: getattr(self, name).to_numpy() for name in self.CHECKPOINTED}
-
-    def restore(self, state: dict[str, np.ndarray], real) -> None:
-        for name in self.CHECKPOINTED:
-            value = np.asarray(state[name])
-            getattr(self, name).from_numpy(np.ascontiguousarray(value, np.int32 if name == "slot_j" else real))
 
 
 def acquire_slots(n_systems: int, n_grains: int, owner) -> ContactSlots:

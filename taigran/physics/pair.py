@@ -197,7 +197,7 @@ def tangential_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r,
 @ti.func
 def add_turning_energy(total, xi_t, xi_r, tc, law: ti.template()):
     """``total`` plus the energy the tangential law and the rolling spring store in one contact's displacements
-    (``tc`` the laws' constants, as ``turning_pair_force`` takes them)."""
+    (``tc`` the laws' constants, as ``tangential_pair_force`` takes them)."""
     total += tangential_energy(xi_t, tc[0], law)
     if ti.static(law.rolling != NO_ROLLING):
         total += ti.static(ROLLING_LAWS[law.rolling].energy)(xi_r, tc[3])

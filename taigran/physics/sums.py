@@ -150,11 +150,7 @@ def tangential_list(st: ti.template(), rot: ti.template(), src: ti.template(), n
         rij = src.x(b, i) - src.x(b, j)
         d_j = st.diam[b, j]
         reach = contact_distance(d_i, d_j)
-        # most listed pairs are apart (the list reaches the binding's cut): the square, far from rounding, tells
-        # them without the root
-        dist = reach + reach
-        if rij.dot(rij) < reach * reach * (1.0 + 1e-6):
-            dist = rij.norm()
+        dist = rij.norm()
         if touching(dist, reach):
             xi_t, xi_r = ti.zero(rij), ti.zero(rij)
             for s in ti.static(range(rot.K)):

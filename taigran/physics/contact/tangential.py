@@ -31,15 +31,6 @@ def contact_point_velocity(vij, n, spin):
 
 
 @ti.func
-def linear_history_force(xi_t, vt, n, k_t, gamma_t, limit, dt, update: ti.template()):
-    """The tangential force on i and the pair's stored displacement after this evaluation (LAMMPS
-    ``linear_history``, see the module docstring); ``limit = mu |F_n|``. ``update`` (compile-time): the step's
-    one evaluation, which turns and grows the displacement; otherwise it is read as stored (LAMMPS's set-up
-    evaluation: a force for a diagnostic or the integrator's start)."""
-    return stored_slider(xi_t, vt, n, k_t, gamma_t, limit, dt, update)
-
-
-@ti.func
 def spin_levers(d_i, d_j, xi, variant: ti.template()):
     """Each grain's lever arm in the contact points' spin velocity, R_i omega_i + R_j omega_j with R each lever
     (``model.friction_variant``). "conserving": the contact point's distance from each centre, d / 2 - xi / 2,
@@ -61,8 +52,10 @@ def spin_levers(d_i, d_j, xi, variant: ti.template()):
 def stored_slider(xi, rate, n, k, gamma, limit, dt, update: ti.template()):
     """A spring-dashpot-slider on a stored displacement in the contact's tangent plane, as LAMMPS writes both
     its ``linear_history`` and its ``rolling sds``: turned into the plane keeping its length (Luding 2008,
-    Eq. 17), grown by ``rate`` dt (with ``update``), F = -k xi - gamma rate, and cut back to the length giving
-    ``limit`` where |F| exceeds it. Returns the force and the displacement after."""
+    Eq. 17), grown by ``rate`` dt, F = -k xi - gamma rate, and cut back to the length giving ``limit`` where |F|
+    exceeds it. Returns the force and the displacement after. ``update`` (compile-time): the step's one
+    evaluation, which turns and grows the displacement; otherwise it is read as stored (LAMMPS's set-up
+    evaluation: a force for a diagnostic or the integrator's start)."""
     if ti.static(update):
         out_of_plane = xi.dot(n)
         if ti.abs(out_of_plane) * k > FRAME_EPSILON * limit:
@@ -136,7 +129,7 @@ class TangentialLaw:
 TANGENTIAL_LAWS = {
     "linear_history": TangentialLaw(
         "linear_history",
-        linear_history_force,
+        stored_slider,  # with rate = the contact points' tangential velocity, limit = mu |F_n|
         linear_history_energy,
         "a tangential spring k_t and dashpot gamma_t with a Coulomb limit mu |F_n| (LAMMPS linear_history)",
         fields=("k_t", "gamma_t", "mu", "inertia", "friction_variant"),
