@@ -338,15 +338,24 @@ def _cluster(**friction):
                               velocities=rng.normal(0.0, 0.3, (lat.n, 2)))  # fmt: skip
 
 
+def _pair_of_clusters():
+    """The cluster beside its mirror (velocities reversed): the two-system batch the grains-layout tests share, so
+    that their kernels compile once."""
+    spec = _cluster(rolling="sds", k_roll=5.0, mu_roll=0.05)
+    return spec, dataclasses.replace(spec, velocities=-np.asarray(spec.velocities))
+
+
 def test_the_grains_layout_with_friction_gives_the_fields_loops_bits_across_rebuilds_and_checkpoints():
     """The grains layout keeps each grain's contacts in slots by partner (engine.rotation.ContactSlots), so its
     neighbour-list rebuilds leave them alone; its normal and binding forces are the fields loop's sums (by the half
     sweep or the gather) and each grain adds its contacts' tangential terms in grain order as the fields loop does,
-    so the runs are the same to the bit, with rolling resistance too; a checkpoint taken mid-run and restored in a
-    new engine continues to the same bits."""
+    so the runs are the same to the bit, with rolling resistance too. The cluster runs beside a system capped
+    early: it takes the steps it takes alone, to the bit (the half sweep's copy of a stopped system's state, its
+    tangential pass and its advance skip the stopped one). A checkpoint taken mid-run and restored in a new engine
+    continues to the same bits."""
     from taigran.engine import GrainsEngine
 
-    spec = _cluster(rolling="sds", k_roll=5.0, mu_roll=0.05)
+    spec, other = _pair_of_clusters()
     fields = Simulation([spec], dt=1e-3, scheme="verlet")
     fields.advance(2000)
     want = fields.checkpoint()
@@ -354,38 +363,21 @@ def test_the_grains_layout_with_friction_gives_the_fields_loops_bits_across_rebu
     del fields
     gc.collect()
     for pair_loop in ("half", "gather"):  # each pair once (two index ranges here), or from both sides
-        grains = GrainsEngine([spec], dt=1e-3, scheme="verlet", pair_loop=pair_loop, ranges=2)
+        grains = GrainsEngine([other, spec], dt=1e-3, scheme="verlet", pair_loop=pair_loop, ranges=2)
+        grains.set_step_cap([300, 10**9])
         grains.advance(900)
         half = grains.checkpoint()
         grains.advance(1100)
-        assert grains.rebuilds >= 4 and grains.pair_loop == pair_loop
+        assert grains.rebuilds >= 4 and grains.pair_loop == pair_loop and list(grains.steps) == [300, 2000]
         got = grains.checkpoint()
-        assert np.array_equal(got["r"], want["r"]) and np.array_equal(got["rotation_theta"], want["rotation_theta"])
+        for key in ("r", "rotation_theta"):
+            assert np.array_equal(got[key][:, 1], want[key][:, 0]), key
         del grains
         gc.collect()
-    again = GrainsEngine([spec], dt=1e-3, scheme="verlet")
+    again = GrainsEngine([other, spec], dt=1e-3, scheme="verlet", ranges=2)
     again.restore(half)
     again.advance(1100)
     assert all(np.array_equal(again.checkpoint()[k], v) for k, v in got.items())
-
-
-def test_a_stopped_system_beside_a_frictional_one_leaves_its_bits_alone():
-    """Two systems in one grains-layout batch, the first capped early: the second takes the steps it takes alone,
-    to the bit (the half sweep's copy of a stopped system's state, its tangential pass and its advance skip it)."""
-    from taigran.engine import GrainsEngine
-
-    spec = _cluster(rolling="sds", k_roll=5.0, mu_roll=0.05)
-    other = dataclasses.replace(spec, velocities=-np.asarray(spec.velocities))
-    batch = GrainsEngine([other, spec], dt=1e-3, scheme="verlet", ranges=2)
-    batch.set_step_cap([300, 10**9])
-    batch.advance(1200)
-    assert list(batch.steps) == [300, 1200]
-    got, spins = batch.derivatives()[:, 1], batch.angular_velocities()[1]
-    del batch
-    gc.collect()
-    alone = GrainsEngine([spec], dt=1e-3, scheme="verlet", ranges=2)
-    alone.advance(1200)
-    assert np.array_equal(alone.derivatives()[:, 0], got) and np.array_equal(alone.angular_velocities()[0], spins)
 
 
 def test_the_force_network_holds_the_tangential_forces_too():
@@ -394,32 +386,34 @@ def test_the_force_network_holds_the_tangential_forces_too():
     on the grain, in both layouts (to round-off: another order of the same terms)."""
     from taigran.engine import GrainsEngine
 
-    spec = _cluster(rolling="sds", k_roll=5.0, mu_roll=0.05)
-    for make in (lambda: Simulation([spec], dt=1e-3, scheme="verlet"),
-                 lambda: GrainsEngine([spec], dt=1e-3, scheme="verlet")):  # fmt: skip
+    specs = _pair_of_clusters()
+    for make in (lambda: Simulation(specs, dt=1e-3, scheme="verlet"),
+                 lambda: GrainsEngine(specs, dt=1e-3, scheme="verlet", ranges=2)):  # fmt: skip
         sim = make()
         sim.advance(300)
-        ij, f = sim.pair_forces(0)
-        total = np.zeros((spec.n, 2))
-        np.add.at(total, ij[:, 0], f)
-        np.add.at(total, ij[:, 1], -f)
-        assert np.abs(sim.angular_velocities()).max() > 1e-2  # the contacts grip: there is a tangential part
-        assert np.abs(total - sim.forces()[0]).max() < 1e-12 * np.abs(f).max()
+        for b in range(2):
+            ij, f = sim.pair_forces(b)
+            total = np.zeros((specs[b].n, 2))
+            np.add.at(total, ij[:, 0], f)
+            np.add.at(total, ij[:, 1], -f)
+            assert np.abs(sim.angular_velocities()[b]).max() > 1e-2  # the contacts grip: a tangential part
+            assert np.abs(total - sim.forces()[b]).max() < 1e-12 * np.abs(f).max()
         del sim
         gc.collect()
 
 
 def test_the_grains_layout_refuses_more_contacts_than_its_slots():
-    """Nine grains pressed onto one, the rest of the cluster far off: a slot too few. (The cluster's own model
-    and size: the engine runs the kernels the test above compiled.)"""
+    """Nine grains pressed onto one, the rest of the cluster far off: a slot too few. (The clusters' own model
+    and batch: the engine runs the kernels the tests above compiled.)"""
     from taigran.engine import GrainsEngine
 
-    spec = _cluster(rolling="sds", k_roll=5.0, mu_roll=0.05)
+    spec, other = _pair_of_clusters()
     x = np.array(spec.positions) + 100.0
     x[0] = 0.0
     x[1:10] = [[0.85 * math.cos(2 * math.pi * k / 9), 0.85 * math.sin(2 * math.pi * k / 9)] for k in range(9)]
-    engine = GrainsEngine([dataclasses.replace(spec, positions=x, velocities=None)], dt=1e-3, scheme="verlet",
-                          energy_guard=None, overlap_limit=0.9)  # fmt: skip
+    crowded = dataclasses.replace(spec, positions=x, velocities=None)
+    engine = GrainsEngine([crowded, other], dt=1e-3, scheme="verlet", ranges=2, energy_guard=None,
+                          overlap_limit=0.9)  # fmt: skip
     with pytest.raises(InputError, match=r"at most 8 contacts a grain.*grain 0 of system 0"):
         engine.advance(1)
 

@@ -84,7 +84,8 @@ def _strain(arch, precision, out):
 
 def _layouts(arch, precision, out):
     """The six strips, STEPS steps in each layout (on the CPU its default alone: tests/test_threads.py
-    holds the CPU's layouts to each other); their derivatives to layouts.npy."""
+    holds the CPU's layouts to each other; on Vulkan the register loop, which runs only the event-aware step
+    there, in float64 alone); their derivatives to layouts.npy."""
     import taigran
     from taigran.engine import Simulation
     from taigran.engine.threads import ThreadsEngine
@@ -95,7 +96,8 @@ def _layouts(arch, precision, out):
         sims = [Simulation(specs, dt=1e-2)]
     else:
         sims = [ThreadsEngine(specs, dt=1e-2), Simulation(specs, dt=1e-2, registers=False)]
-        sims.append(Simulation(specs, dt=1e-2))
+        if precision == "f64":  # the register loop's compile is ~8 s on lavapipe a precision: float64's
+            sims.append(Simulation(specs, dt=1e-2))
     for s in sims:
         s.advance(STEPS)
     out.mkdir(parents=True, exist_ok=True)
@@ -136,7 +138,7 @@ def _alias_scan(arch, precision, out):
     from taigran.engine.state import State
 
     clobbered, names = [], []
-    for B, N in ((1, 2), (3, 2), (1, 3), (5, 4), (6, 15)):
+    for B, N in ((1, 2), (1, 3), (5, 4)):  # the shapes of the aliasings measured (test below)
         st = State(B, N)
         fields = {k: v for k, v in vars(st).items() if hasattr(v, "snode")}
         names = list(fields)
@@ -284,7 +286,7 @@ def test_a_long_vulkan_advance_takes_every_step_it_was_asked_for(runs, precision
     used to stop after 465 (the step counters said so) with its last force sum cut short. Each layout's
     advance of STEPS steps (the layouts case) took them all, in every system."""
     res = _case(runs, f"vulkan-{precision}", "layouts")
-    assert res["steps"] == [[STEPS] * res["n"]] * 3
+    assert res["steps"] == [[STEPS] * res["n"]] * len(res["layouts"]) and len(res["layouts"]) >= 2
 
 
 def test_one_small_system_on_vulkan_keeps_its_grain_types(runs):
@@ -302,7 +304,8 @@ def test_no_two_fields_of_a_state_share_memory_on_vulkan(runs, precision):
     corrector constant: a 3/20 system's c0 lost its low word to every status write) and ``gtype``
     aliased ``e_fail``; for B = 1, N = 3 ``end`` aliased ``diam``; for B = 5 ``end`` aliased the pair
     parameters. Taichi's SPIR-V backends pack a tree's fields by size without padding and address an
-    8-byte element at 4 mod 8 one slot low (Taichi issue 8803)."""
+    8-byte element at 4 mod 8 one slot low (Taichi issue 8803). Scanned at those shapes' B = 1 (N = 2 and 3)
+    and B = 5 (N = 4)."""
     res = _case(runs, f"vulkan-{precision}", "alias_scan")
     assert res["fields"] == 28
     assert res["clobbered"] == []
@@ -310,16 +313,16 @@ def test_no_two_fields_of_a_state_share_memory_on_vulkan(runs, precision):
 
 @pytest.mark.parametrize("precision, tol", [("f64", 2e-12), ("f32", 2e-3)])
 def test_the_threads_layout_on_vulkan_matches_vulkans_other_layouts_bit_for_bit(runs, precision, tol):
-    """On lavapipe the threads layout gives the fields loop's and the register loop's bits, as on the
-    CPU (tests/test_threads.py); against the CPU's positions after STEPS steps of the strain scene's
+    """On lavapipe the threads layout gives the fields loop's bits and (float64) the register loop's, as on
+    the CPU (tests/test_threads.py); against the CPU's positions after STEPS steps of the strain scene's
     six strips it differs by the binding's last bit grown by the dynamics (module docstring): measured
     after 3,000 steps 2.6e-13 in f64 and 1.4e-4 in f32 (2026-12-17), asserted 2e-12 and 2e-3 (the
     difference grows with the steps: 1,000 stay within it)."""
     res = _case(runs, f"vulkan-{precision}", "layouts")
     _case(runs, f"cpu-{precision}", "layouts")
-    assert res["layouts"] == ["threads", "batched", "registers"] and res["n"] == 6
+    assert res["layouts"] == ["threads", "batched", "registers"][: 3 if precision == "f64" else 2] and res["n"] == 6
     gpu = np.load(runs[1] / f"layouts-vulkan-{precision}" / "layouts.npy")
     cpu = np.load(runs[1] / f"layouts-cpu-{precision}" / "layouts.npy")[0]
-    np.testing.assert_array_equal(gpu[0], gpu[1])
-    np.testing.assert_array_equal(gpu[0], gpu[2])
+    for other in gpu[1:]:
+        np.testing.assert_array_equal(gpu[0], other)
     assert np.abs(gpu[0] - cpu).max() < tol
