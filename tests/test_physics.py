@@ -109,7 +109,9 @@ def test_newtons_third_law_net_force_zero():
 
 
 def test_momentum_is_conserved():
-    spec = _random_cluster()
+    # 12 grains, the size of tests/test_reference.py's dense cluster: on Vulkan (tests/test_vulkan_physics.py)
+    # the register loop compiled for that cluster steps this one too (~7 s of lavapipe compile less)
+    spec = _random_cluster(n=12)
     sim = Simulation([spec], dt=1e-3)
     p0 = (spec.model.mass * spec.velocities).sum(axis=0)
     sim.advance(5000)
