@@ -211,16 +211,22 @@ def epoch() -> int:
 
 
 @contextlib.contextmanager
-def without_cfg_pass():
-    """Kernels first compiled inside this block skip Taichi's CFG pass (``cfg_optimization``).
+def without_cfg_pass(skip: bool = True):
+    """Kernels first compiled inside this block skip Taichi's CFG pass (``cfg_optimization``); with
+    ``skip`` False the block changes nothing (a call site that skips it for some kernels only).
 
     Taichi reads the setting when a kernel compiles (its first call with new template arguments), so a
-    call site can turn it off for one kernel. Measured 2026-12-17 (benchmarks/single_strip.py, one
-    core, interleaved runs): the register loop's and the pairs kernel's cold compiles 3-4x shorter
-    (2.2 -> 0.7 s, 4.0 -> 0.9 s for Gear-5), their run time the same within 2 %, the same bits; the
-    large-N engine (engine.grains) ran 1-7 % slower without it (benchmarks/large_scaling.py), so the
-    pass stays on everywhere else.
+    call site can turn it off for one kernel. Off, the store-to-load forwarding it does over every local
+    and array element (quadratic in them) is left to LLVM, which makes the same code. Measured, the same
+    bits and run time, cold compiles 3-9x shorter: the register loop and the pairs kernel (2.2 -> 0.7 s,
+    4.0 -> 0.9 s for Gear-5, 2026-12-17), the lanes kernel (28 -> 3 s), the grains layout's frictional step
+    (benchmarks/RESULTS.md, section 17). The frictionless grains layout ran 1-7 % slower without it
+    (benchmarks/large_scaling.py), and Taichi's LLVM codegen fails an assertion on the frictional
+    ``pair_forces`` kernel without it, so the pass stays on everywhere else.
     """
+    if not skip:
+        yield
+        return
     cfg = ti.lang.impl.current_cfg()
     was = cfg.cfg_optimization
     cfg.cfg_optimization = False

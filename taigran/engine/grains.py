@@ -529,6 +529,12 @@ class GrainsEngine(Engine):
 
     # ------------------------------------------------------------------ stepping
     def _step(self, n_steps: int, settle: SettleCriteria | None) -> None:
+        # With friction, the step's kernels compile 2.5x faster without Taichi's CFG pass, and run as fast
+        # (backend.without_cfg_pass); without friction they run slower without it.
+        with backend.without_cfg_pass(self.law.rotating):
+            self._launches(n_steps, settle)
+
+    def _launches(self, n_steps: int, settle: SettleCriteria | None) -> None:
         """Launches of up to ``unroll`` steps; the checks every ``check_every`` steps and at the step cap
         between them (a launch ends at each)."""
         s = settle or SettleCriteria()

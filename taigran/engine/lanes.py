@@ -81,18 +81,10 @@ def advance(st, active, n_active, stride, n_steps, settle, check_every, f_tol, k
         # thread: the lanes are a CPU layout.
         raise InputError("kernel", "lanes", f"'registers' on {backend.actual_arch()} (the lanes kernel is for the CPU)")
     lanes = _lanes(st)  # by the batch, not n_active: a batch whose systems settle compiles no second kernel
-    # Taichi's CFG pass (store-to-load forwarding over every local array element, quadratic in them)
-    # took 25 of the 28 s this kernel needs to compile with it; without it 3 s, and the same run time:
-    # LLVM does that forwarding itself. The setting is read when a kernel compiles (at its first call
-    # with new template arguments), so it is off for this kernel alone.
-    cfg = ti.lang.impl.current_cfg()
-    was = cfg.cfg_optimization
-    cfg.cfg_optimization = False
-    try:
+    # Taichi's CFG pass took 25 of the 28 s this kernel needs to compile with it (backend.without_cfg_pass)
+    with backend.without_cfg_pass():
         _advance(st, active, n_active, spread(n_active, lanes), n_steps, settle, check_every, f_tol,
                  ke_tol, guard, rise, overlap_limit, N, scheme, law, lanes)  # fmt: skip
-    finally:
-        cfg.cfg_optimization = was
 
 
 @ti.func
