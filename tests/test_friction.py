@@ -428,3 +428,19 @@ def test_a_frictional_run_that_blows_up_stops_with_exit_3_naming_the_tangential_
     assert scene.main(["collide", "--set", *sets, "--out", str(tmp_path / "out"), "--quiet"]) == 3
     err = capsys.readouterr().err
     assert "diverged" in err and "omega from k = 3e+06 (the tangential spring k_t = 1e+06" in err
+
+
+def test_a_fields_loop_batch_whose_pair_displacements_cannot_fit_is_refused_before_work(monkeypatch):
+    """The fields loop keeps each ordered pair's tangential and rolling displacements (N^2 a system): a batch
+    past the memory available is refused with one line and the figures, before any field is made."""
+    from taigran import estimate
+    from taigran.engine.rotation import check_dense_memory, dense_bytes
+
+    assert dense_bytes(2, 100) == 2 * 100 * 100 * 4 * 8  # float64: two 2-vectors a pair
+    with pytest.raises(InputError, match=r"fields loop can hold.*2 x 100\^2 pairs, ~640 kB, and 100 kB is available"):
+        check_dense_memory(2, 100, available=(1e5, "a test"))
+    check_dense_memory(2, 100, available=(1e6, "a test"))  # it fits: nothing said
+    spec = _cluster()
+    monkeypatch.setattr(estimate, "available_memory", lambda: (1e4, "a test"))
+    with pytest.raises(InputError, match=r"model\.tangential.*1 x \d+\^2 pairs.*taigran\.GrainsEngine"):
+        Simulation([spec], dt=1e-3, scheme="verlet")
