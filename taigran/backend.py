@@ -218,11 +218,11 @@ def without_cfg_pass(skip: bool = True):
     Taichi reads the setting when a kernel compiles (its first call with new template arguments), so a
     call site can turn it off for one kernel. Off, the store-to-load forwarding it does over every local
     and array element (quadratic in them) is left to LLVM, which makes the same code. Measured, the same
-    bits and run time, cold compiles 3-9x shorter: the register loop and the pairs kernel (2.2 -> 0.7 s,
+    bits and run time, cold compiles 2.5-9x shorter: the register loop and the pairs kernel (2.2 -> 0.7 s,
     4.0 -> 0.9 s for Gear-5, 2026-12-17), the lanes kernel (28 -> 3 s), the grains layout's frictional step
-    (benchmarks/RESULTS.md, section 17). The frictionless grains layout ran 1-7 % slower without it
-    (benchmarks/large_scaling.py), and Taichi's LLVM codegen fails an assertion on the frictional
-    ``pair_forces`` kernel without it, so the pass stays on everywhere else.
+    and checks (9.9 -> 4.0 s; benchmarks/RESULTS.md, section 17). The frictionless grains layout ran 1-20 %
+    slower without it in some measurements, level in others (RESULTS 17), and Taichi's LLVM codegen fails
+    an assertion on the frictional ``pair_forces`` kernel without it, so the pass stays on everywhere else.
     """
     if not skip:
         yield

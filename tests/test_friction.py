@@ -374,7 +374,7 @@ def test_the_grains_layout_with_friction_gives_the_fields_loops_bits_across_rebu
             assert np.array_equal(got[key][:, 1], want[key][:, 0]), key
         del grains
         gc.collect()
-    again = GrainsEngine([other, spec], dt=1e-3, scheme="verlet", ranges=2)
+    again = GrainsEngine([other, spec], dt=1e-3, scheme="verlet")  # its own index ranges: the bits do not care
     again.restore(half)
     again.advance(1100)
     assert all(np.array_equal(again.checkpoint()[k], v) for k, v in got.items())
@@ -432,15 +432,26 @@ def test_a_frictional_run_that_blows_up_stops_with_exit_3_naming_the_tangential_
 
 def test_a_fields_loop_batch_whose_pair_displacements_cannot_fit_is_refused_before_work(monkeypatch):
     """The fields loop keeps each ordered pair's tangential and rolling displacements (N^2 a system): a batch
-    past the memory available is refused with one line and the figures, before any field is made."""
+    past the memory available is refused with one line and the figures, before its State is made; the fields of
+    an engine that is gone, which the next engine of their shape reuses, are not counted twice."""
     from taigran import estimate
     from taigran.engine.rotation import check_dense_memory, dense_bytes
 
     assert dense_bytes(2, 100) == 2 * 100 * 100 * 4 * 8  # float64: two 2-vectors a pair
     with pytest.raises(InputError, match=r"fields loop can hold.*2 x 100\^2 pairs, ~640 kB, and 100 kB is available"):
-        check_dense_memory(2, 100, available=(1e5, "a test"))
-    check_dense_memory(2, 100, available=(1e6, "a test"))  # it fits: nothing said
-    spec = _cluster()
-    monkeypatch.setattr(estimate, "available_memory", lambda: (1e4, "a test"))
-    with pytest.raises(InputError, match=r"model\.tangential.*1 x \d+\^2 pairs.*taigran\.GrainsEngine"):
-        Simulation([spec], dt=1e-3, scheme="verlet")
+        check_dense_memory(2, 100, "linear_history", available=(1e5, "a test"))
+    check_dense_memory(2, 100, "linear_history", available=(1e6, "a test"))  # it fits: nothing said
+    specs = [_cluster()] * 3  # a batch shape no other test here makes
+
+    def tiny():
+        return 1e4, "a test"
+
+    monkeypatch.setattr(estimate, "available_memory", tiny)
+    with pytest.raises(InputError, match=r"model\.tangential = 'linear_history'.*3 x \d+\^2 pairs.*GrainsEngine"):
+        Simulation(specs, dt=1e-3, scheme="verlet")
+    monkeypatch.undo()
+    sim = Simulation(specs, dt=1e-3, scheme="verlet")
+    del sim
+    gc.collect()
+    monkeypatch.setattr(estimate, "available_memory", tiny)
+    Simulation(specs, dt=1e-3, scheme="verlet")  # the gone engine's fields, reused: no new memory

@@ -138,7 +138,7 @@ def _alias_scan(arch, precision, out):
     from taigran.engine.state import State
 
     clobbered, names = [], []
-    for B, N in ((1, 2), (1, 3), (5, 4)):  # the shapes of the aliasings measured (test below)
+    for B, N in ((1, 2), (3, 2), (1, 3), (5, 4)):  # the shapes of the aliasings measured (test below)
         st = State(B, N)
         fields = {k: v for k, v in vars(st).items() if hasattr(v, "snode")}
         names = list(fields)
@@ -304,8 +304,8 @@ def test_no_two_fields_of_a_state_share_memory_on_vulkan(runs, precision):
     corrector constant: a 3/20 system's c0 lost its low word to every status write) and ``gtype``
     aliased ``e_fail``; for B = 1, N = 3 ``end`` aliased ``diam``; for B = 5 ``end`` aliased the pair
     parameters. Taichi's SPIR-V backends pack a tree's fields by size without padding and address an
-    8-byte element at 4 mod 8 one slot low (Taichi issue 8803). Scanned at those shapes' B = 1 (N = 2 and 3)
-    and B = 5 (N = 4)."""
+    8-byte element at 4 mod 8 one slot low (Taichi issue 8803). Scanned at those shapes (B = 1 and 3 with
+    N = 2, B = 1 with N = 3, B = 5 with N = 4)."""
     res = _case(runs, f"vulkan-{precision}", "alias_scan")
     assert res["fields"] == 28
     assert res["clobbered"] == []

@@ -108,7 +108,8 @@ class Engine:
         self._load()
 
     def _refuse_rotation(self, layout: str) -> None:
-        """A tangential law where this layout has no rotation: one line, before any work."""
+        """A tangential law this layout cannot run (no rotation here; a layout adds its own limits): one line,
+        before the State is made."""
         if self.law.rotating and not self.ROTATES:
             raise InputError("model.tangential", self.law.tangential,
                              f'"none" in the {layout} layout: friction and rotation run in the fields loop '

@@ -21,7 +21,7 @@ from . import registers as register_layout  # (``registers`` is also Simulation'
 from .base import Engine
 from .checks import add_grain_terms, add_pair_terms, add_turning_terms, after_step, check_fields, next_step, not_finite
 from .plan import register_kernel
-from .rotation import acquire_rotation, correct_angle, load_angle, store_angle
+from .rotation import acquire_rotation, check_dense_memory, correct_angle, load_angle, store_angle
 from .state import free_axes, load_derivatives, store_derivatives
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
@@ -82,6 +82,11 @@ class BatchedEngine(Engine):
         if rotating:
             self._load_rotation(acquire_rotation(self.B, self.N, self))
         self._start(energy_guard)
+
+    def _refuse_rotation(self, layout: str) -> None:
+        super()._refuse_rotation(layout)
+        if self.law.rotating:  # (Engine asks before it makes the State: no field made for a batch refused)
+            check_dense_memory(self.B, self.N, self.law.tangential)
 
     # The kernels are module functions of the State (below), not methods: an engine built on a
     # State another engine used (state.acquire_state) then runs the kernels compiled for it.

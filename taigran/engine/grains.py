@@ -529,12 +529,6 @@ class GrainsEngine(Engine):
 
     # ------------------------------------------------------------------ stepping
     def _step(self, n_steps: int, settle: SettleCriteria | None) -> None:
-        # With friction, the step's kernels compile 2.5x faster without Taichi's CFG pass, and run as fast
-        # (backend.without_cfg_pass); without friction they run slower without it.
-        with backend.without_cfg_pass(self.law.rotating):
-            self._launches(n_steps, settle)
-
-    def _launches(self, n_steps: int, settle: SettleCriteria | None) -> None:
         """Launches of up to ``unroll`` steps; the checks every ``check_every`` steps and at the step cap
         between them (a launch ends at each)."""
         s = settle or SettleCriteria()
@@ -558,7 +552,10 @@ class GrainsEngine(Engine):
                 break
             now = int(steps[run].max())
             n = min(self.unroll, left, check_every - now % check_every, int((caps[run] - steps[run]).min()))
-            out = int(self._run(self.nl.nbr, n))
+            # With friction the step and its checks compile 2.5x faster without Taichi's CFG pass, and run as
+            # fast (backend.without_cfg_pass); without friction they run slower without it.
+            with backend.without_cfg_pass(self.law.rotating):
+                out = int(self._run(self.nl.nbr, n))
             done, flags = out >> 2, out & 3
             if self.pair_loop == "half" and done % 2 == 1:
                 self._take_q()
@@ -576,7 +573,8 @@ class GrainsEngine(Engine):
                 changed = True
             due = run & ((steps % check_every == 0) | (steps == caps))  # and at the cap: the last step
             if due.any():
-                self._check(self.nl.nbr)
+                with backend.without_cfg_pass(self.law.rotating):
+                    self._check(self.nl.nbr)
                 p = self._p_real.to_numpy()
                 # The energy checks of engine.checks.judge, in the same order, on the blocks' sums.
                 real = self.st.np_real()

@@ -15,7 +15,7 @@ import taichi as ti
 from .. import backend
 from ..errors import InputError
 from ..integrators import SCHEMES
-from .state import FieldSet, field_bytes, load_scaled, pooled, store_scaled
+from .state import FieldSet, field_bytes, has_free, load_scaled, pooled, store_scaled
 from .systems import ORDER
 
 # The constants per system of the tangential and rolling laws, in the order the kernels read them (``tc``).
@@ -108,9 +108,7 @@ class RotationState(TurningFields):
 
 def acquire_rotation(n_systems: int, n_grains: int, owner) -> RotationState:
     """A RotationState of this shape, reused from an engine that is gone where one is free (as the State is:
-    new fields after a kernel has run make Taichi compile the kernels that take them again). A shape whose
-    dense displacements this machine's memory cannot hold is refused first (:func:`check_dense_memory`)."""
-    check_dense_memory(n_systems, n_grains)
+    new fields after a kernel has run make Taichi compile the kernels that take them again)."""
     return pooled(RotationState, n_systems, n_grains, owner)
 
 
@@ -119,19 +117,24 @@ def dense_bytes(n_systems: int, n_grains: int) -> int:
     return n_systems * n_grains * n_grains * 4 * (8 if backend.ensure().precision == "f64" else 4)
 
 
-def check_dense_memory(n_systems: int, n_grains: int, available: tuple[float, str] | None = None) -> None:
-    """Refuse (InputError) before any field is made a fields-loop batch with friction whose dense per-pair
-    displacements (N^2 a system) need more than the memory available; ``available`` (bytes, where from) is
-    for tests (default: estimate.available_memory). Nothing is refused where the memory cannot be read."""
+def check_dense_memory(n_systems: int, n_grains: int, tangential: str,
+                       available: tuple[float, str] | None = None) -> None:  # fmt: skip
+    """Refuse (InputError) a fields-loop batch with friction whose dense per-pair displacements (N^2 a system)
+    need more than the memory available; the engine asks before it makes its State (the State's own ~1 kB a
+    grain is the estimate's to count). ``available`` (bytes, where from) is for tests (default:
+    estimate.available_memory). Nothing is refused where the memory cannot be read, nor where fields of this
+    shape left by an engine that is gone will be reused (their memory is held already)."""
     from ..estimate import available_memory, format_bytes  # (estimate imports the engine package)
 
+    if has_free(RotationState, n_systems, n_grains):
+        return
     available = available if available is not None else available_memory()
     need = dense_bytes(n_systems, n_grains)
     if available is None or need <= available[0]:
         return
     raise InputError(
         "model.tangential",
-        "linear_history",
+        tangential,
         f"a batch the fields loop can hold: it keeps each ordered pair's tangential and rolling displacements, "
         f"{n_systems:,} x {n_grains:,}^2 pairs, ~{format_bytes(need)}, and {format_bytes(available[0])} is "
         f"available ({available[1]}); fewer grains, or the grains layout (a binding cutoff, 8 contact slots a "

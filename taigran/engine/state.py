@@ -390,6 +390,11 @@ def pooled(make, n_systems: int, n_grains: int, owner: object):
     return obj
 
 
+def has_free(make, n_systems: int, n_grains: int) -> bool:
+    """Whether :func:`pooled` has fields of this key left by an owner that is gone (collected already)."""
+    return bool(_FREE.get((make, n_systems, n_grains, backend.real(), backend.epoch())))
+
+
 @ti.func
 def load_scaled(r: ti.template(), b, i, order: ti.template()):
     """Grain i's scaled derivatives r[0..5, b, i] of a field of them (the positions' ``State.r``, the angles'
