@@ -21,8 +21,8 @@ from . import registers as register_layout  # (``registers`` is also Simulation'
 from .base import Engine
 from .checks import add_grain_terms, add_pair_terms, add_turning_terms, after_step, check_fields, next_step, not_finite
 from .plan import register_kernel
-from .rotation import acquire_rotation, check_dense_memory, correct_angle, load_angle, store_angle
-from .state import free_axes, load_derivatives, store_derivatives
+from .rotation import acquire_rotation, check_dense_memory, correct_angle
+from .state import free_axes, load_derivatives, load_scaled, store_derivatives, store_scaled
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
 
@@ -191,8 +191,8 @@ def _advance(st: ti.template(), rot: ti.template(), n_active: ti.i32, stride: ti
                 r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, order)
                 store_derivatives(st, b, i, order, SCHEMES[scheme].predict(r0, r1, r2, r3, r4, r5))
                 if ti.static(law.rotating):
-                    a0, a1, a2, a3, a4, a5 = load_angle(rot, b, i, order)
-                    store_angle(rot, b, i, order, SCHEMES[scheme].predict(a0, a1, a2, a3, a4, a5))
+                    a0, a1, a2, a3, a4, a5 = load_scaled(rot.theta, b, i, order)
+                    store_scaled(rot.theta, b, i, order, SCHEMES[scheme].predict(a0, a1, a2, a3, a4, a5))
             for i in range(st.N):
                 if ti.static(law.rotating):
                     st.force[b, i], rot.torque[b, i] = gather_turning(st, rot, st.src, b, i, inv_dt, rc, law, True)
@@ -207,8 +207,8 @@ def _advance(st: ti.template(), rot: ti.template(), n_active: ti.i32, stride: ti
                 if not_finite(st.r[0, b, i]):
                     bad = i
                 if ti.static(law.rotating):
-                    store_angle(rot, b, i, order, correct_angle(scheme, rot, b, i, load_angle(rot, b, i, order),
-                                                                half_dt2, c0))  # fmt: skip
+                    a = correct_angle(scheme, rot, b, i, load_scaled(rot.theta, b, i, order), half_dt2, c0)
+                    store_scaled(rot.theta, b, i, order, a)
             steps, status, due = after_step(st, b, status, steps, bad, check_every, cap)
             if due:
                 status = check_fields(st, b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise, law,

@@ -46,8 +46,8 @@ from .base import Engine
 from .cells import NeighbourList
 from .checks import add_grain_terms, add_pair_check, add_pair_terms, add_quiet, add_slot_terms, not_finite
 from .plan import grains_pair_loop
-from .rotation import acquire_slots, correct_angle, load_angle, store_angle
-from .state import field_bytes, free_axes, load_derivatives, pooled, store_derivatives
+from .rotation import acquire_slots, correct_angle
+from .state import field_bytes, free_axes, load_derivatives, load_scaled, pooled, store_derivatives, store_scaled
 from .systems import (
     CAPPED,
     DIVERGED,
@@ -215,7 +215,7 @@ class GrainsEngine(Engine):
     @ti.func
     def _predicted_spin(self, b, i):
         """The angle's scaled derivatives after the integrator's predict."""
-        a0, a1, a2, a3, a4, a5 = load_angle(self.rot, b, i, self.integrator.ORDER)
+        a0, a1, a2, a3, a4, a5 = load_scaled(self.rot.theta, b, i, self.integrator.ORDER)
         return self.integrator.predict(a0, a1, a2, a3, a4, a5)
 
     @ti.kernel
@@ -362,7 +362,7 @@ class GrainsEngine(Engine):
             self.flag_if_left_skin(b, i, p[0])
         if ti.static(self.law.rotating):
             c = correct_angle(self.scheme, self.rot, b, i, self._predicted_spin(b, i), 0.5 * dt * dt, self.st.c0[b])
-            store_angle(self.rot, b, i, self.integrator.ORDER, c)
+            store_scaled(self.rot.theta, b, i, self.integrator.ORDER, c)
             self.rot.spin[b, i] = self.integrator.predict(c[0], c[1], c[2], c[3], c[4], c[5])[1]
 
     @ti.kernel

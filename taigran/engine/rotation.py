@@ -15,7 +15,7 @@ import taichi as ti
 from .. import backend
 from ..errors import InputError
 from ..integrators import SCHEMES
-from .state import FieldSet, field_bytes, has_free, load_scaled, pooled, store_scaled
+from .state import FieldSet, field_bytes, has_free, pooled
 from .systems import ORDER
 
 # The constants per system of the tangential and rolling laws, in the order the kernels read them (``tc``).
@@ -140,17 +140,6 @@ def check_dense_memory(n_systems: int, n_grains: int, tangential: str,
         f"available ({available[1]}); fewer grains, or the grains layout (a binding cutoff, 8 contact slots a "
         "grain: taigran.GrainsEngine)",
     )
-
-
-@ti.func
-def load_angle(rot: ti.template(), b, i, order: ti.template()):
-    """Grain i's scaled angle derivatives theta_0..theta_5 (``state.load_scaled``)."""
-    return load_scaled(rot.theta, b, i, order)
-
-
-@ti.func
-def store_angle(rot: ti.template(), b, i, order: ti.template(), a: ti.template()):
-    store_scaled(rot.theta, b, i, order, a)
 
 
 @ti.func
