@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -87,6 +87,15 @@ class Model:
     def rotates(self) -> bool:
         """Whether the grains turn: a tangential law gives them torques."""
         return self.tangential != NO_TANGENTIAL
+
+    def frictionless(self) -> Model:
+        """This model without its tangential law and rolling resistance (itself where it has none): its static
+        equilibria with no stored tangential displacement are the frictional model's too."""
+        if not self.rotates:
+            return self
+        return replace(self, tangential=NO_TANGENTIAL, k_t=None, gamma_t=None, mu=None, inertia=None,
+                       friction_variant=None, rolling=NO_ROLLING, k_roll=None, gamma_roll=None,
+                       mu_roll=None)  # fmt: skip
 
     @property
     def inertia_factor(self) -> float:

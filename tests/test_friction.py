@@ -167,9 +167,28 @@ def test_bad_friction_fields_are_refused_with_one_line(sets, field):
     assert "\n" not in str(err.value)
 
 
-def test_friction_outside_the_collide_protocol_is_refused_before_work():
-    with pytest.raises(InputError, match=r'model\.tangential.*"none" for the strain protocol.*collide'):
-        taigran.load_scene("strain", [f"{k}={v}" for k, v in FRICTION.items()])
+def test_friction_outside_the_protocols_that_run_it_is_refused_before_work():
+    with pytest.raises(InputError, match=r'model\.tangential.*"none" for the pull protocol.*collide, strain'):
+        taigran.load_scene("pull", [f"{k}={v}" for k, v in FRICTION.items()])
+    with pytest.raises(InputError, match=r'"none" for the reproduce protocol'):  # the paper's tables: its model
+        taigran.load_scene("table1", [f"{k}={v}" for k, v in FRICTION.items()])
+
+
+def test_the_residual_counts_each_grains_torque_as_the_force_at_its_rim():
+    """Settled means neither pushed nor turned: the residual (the settle check's and the diagnostics') is the larger
+    of each grain's free force and its torque over its radius. Two clamped grains in contact, one spinning: no free
+    force, but the tangential spring the spin stretches turns both."""
+    from taigran.engine import CLAMP
+
+    model = Model(tangential="linear_history", k_t=20.0, mu=0.3)
+    spec = taigran.SystemSpec(np.array([[0.0, 0.0], [0.999, 0.0]]), np.zeros(2, int), model,
+                              hold=np.full(2, CLAMP), angular_velocities=np.array([0.0, 3.0]))  # fmt: skip
+    sim = Simulation([spec], dt=1e-3, scheme="verlet")
+    sim.advance(20)
+    residual = sim.diagnostics().residual[0]  # (which evaluates the torques at the state it reports)
+    torque = sim.rot.torque.to_numpy()[0]
+    assert np.abs(torque).min() > 1e-3 and np.array_equal(sim.positions()[0], spec.positions)
+    assert residual == np.abs(torque).max() / 0.5
 
 
 def test_layouts_without_rotation_refuse_a_tangential_law():
@@ -378,6 +397,10 @@ def test_the_grains_layout_with_friction_gives_the_fields_loops_bits_across_rebu
     again.restore(half)
     again.advance(1100)
     assert all(np.array_equal(again.checkpoint()[k], v) for k, v in got.items())
+    # the residual: each grain's force or its torque over its radius, whichever is larger (checks.add_torque)
+    residual = again.diagnostics().residual[1]  # (which evaluates the forces and torques at the state it reports)
+    force, torque = np.linalg.norm(again.forces()[1], axis=1), np.abs(again.rot.torque.to_numpy()[1])
+    assert residual == max(force.max(), (torque / 0.5).max())
 
 
 def test_the_force_network_holds_the_tangential_forces_too():

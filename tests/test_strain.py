@@ -116,6 +116,34 @@ def test_move_end_start_and_clamped_ends_are_options():
     assert a.F[0] < a.F[1] and b.F[0] < b.F[1]
 
 
+# ---------------------------------------------------------------- friction
+FRICTION = {"model.tangential": "linear_history", "model.k_t": 20.0, "model.mu": 0.3}
+
+
+def test_friction_with_mu_zero_settles_the_strip_to_the_frictionless_bits():
+    """mu = 0 truncates the tangential spring to nothing: no tangential force, no torque, no angle moves. The
+    frictional run (another layout, the fields loop; the torques in the settle check; the rest stage settled
+    without the tangential law) then gives the paper model's numbers to the bit."""
+    plain = run({"protocol.strains": [-1e-4, 0.0]})
+    zero = run({**FRICTION, "model.mu": 0.0, "protocol.strains": [-1e-4, 0.0]})
+    assert plain.layout != zero.layout and all(zero.settled)
+    assert zero.F == plain.F and zero.settle_steps == plain.settle_steps
+
+
+def test_a_frictional_strip_settles_by_md_and_its_tangential_springs_stiffen_it():
+    """With friction (k_t = 20, mu = 0.3) the strip settles by MD from each strained start, its grains neither
+    pushed nor turned (the residual counts the torques), at the default energy check (systems.ROTATING_ENERGY_RISE:
+    the stored springs' first-order update may gain energy; the frictionless 2.2e-13 stopped these at 1.2e-11). The
+    tangential springs stored on the way add stiffness: Y1 45.82 against 43.48 (measured 2026-12-24). FIRE, which
+    does not move the angles, is refused."""
+    strains = [-1e-4, -5e-5, 0.0]
+    res, plain = run({**FRICTION, "protocol.strains": strains}), run({"protocol.strains": strains})
+    assert all(res.settled) and max(res.residual) < 1e-7
+    assert res.fits[0]["Y1"] > 1.03 * plain.fits[0]["Y1"]
+    with pytest.raises(InputError, match="FIRE does not move the angles"):
+        taigran.load_scene("strain", [f"{k}={v}" for k, v in {**FRICTION, "protocol.settle": "fire"}.items()])
+
+
 def test_unstable_time_step_stops_with_the_engine_error():
     with pytest.raises(SimulationDiverged) as err:
         run({"integrator.dt": 0.5, "integrator.dt_check": "off", "protocol.t_final": 200.0})

@@ -169,7 +169,7 @@ class Engine:
             raise InputError("energy_guard", energy_guard, "None (off) or a finite number >= 0")
         self.energy_guard = energy_guard
         self.check_every = SettleCriteria().check_every  # of the last advance(): the divergence reports name it
-        self.energy_rise = default_energy_rise(float(np.finfo(self.st.np_real()).eps))  # ditto
+        self.energy_rise = default_energy_rise(float(np.finfo(self.st.np_real()).eps), self.law.rotating)  # ditto
         d = self.diagnostics()
         self._e0 = d.energy
         self._escale = np.maximum(np.abs(d.kinetic) + np.abs(d.potential), 1e-300)
@@ -185,7 +185,7 @@ class Engine:
         guard = -1.0 if self.energy_guard is None else float(self.energy_guard)
         rise = settle.energy_rise
         if rise is None:
-            rise = default_energy_rise(float(np.finfo(self.st.np_real()).eps))
+            rise = default_energy_rise(float(np.finfo(self.st.np_real()).eps), self.law.rotating)
         self.energy_rise = float(rise)  # of the last advance(): the divergence report names it
         return guard, (float(rise) if np.isfinite(rise) and rise >= 0 else -1.0)
 

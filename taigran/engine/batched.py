@@ -235,7 +235,7 @@ def _diagnose(st: ti.template(), rot: ti.template(), stride: ti.i32, law: ti.tem
             st.force[b, i] = f
             ke, res, fl, fr = add_grain_terms(st, b, i, f, inv_dt, ke, res, fl, fr)
             if ti.static(law.rotating):
-                ke, pe = add_turning_terms(st, rot, b, i, inv_dt, ke, pe, law)
+                ke, pe, res = add_turning_terms(st, rot, b, i, inv_dt, ke, pe, res, law)
             for j in range(i + 1, st.N):
                 pe, mo = add_pair_terms(st, st.src, b, i, j, rc, pe, mo, law)
         st.part[b, 0] = ti.Vector([ke, pe, res, fl, fr, mo])

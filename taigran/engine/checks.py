@@ -135,7 +135,7 @@ def check_fields(st: ti.template(), b, status, steps, overlap_limit, settle, f_t
                                                 st.pair_params[b], law)  # fmt: skip
         res, ke = add_quiet(res, ke, st.force[b, i], free_axes(st, b, i), st.r[1, b, i], inv_dt, st.mass[b, i])
         if ti.static(law.rotating):
-            ke, pe = add_turning_terms(st, rot, b, i, inv_dt, ke, pe, law)
+            ke, pe, res = add_turning_terms(st, rot, b, i, inv_dt, ke, pe, res, law)
     return judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol, guard, rise)
 
 
@@ -178,24 +178,31 @@ def add_grain_terms(st: ti.template(), b, i, f, inv_dt, ke, res, fl, fr):
 
 
 @ti.func
-def add_turning_terms(st: ti.template(), rot: ti.template(), b, i, inv_dt, ke, pe, law: ti.template()):
-    """Fold grain i's turning into the energies: its rotational kinetic energy, and the tangential springs of its
-    contacts with the grains after it (each pair once)."""
-    ke += rotational_energy(rot.inertia[b, i], rot.theta[1, b, i] * inv_dt)
-    for j in range(i + 1, st.N):
-        pe = add_turning_energy(pe, rot.xi_t[b, i, j], rot.xi_r[b, i, j], rot.tc[b], law)
-    return ke, pe
+def add_torque(res, torque, diam):
+    """Fold a grain's torque into the largest residual as the force at its rim that balances it, |tau| / (d / 2):
+    a settled grain is neither pushed nor turned."""
+    return ti.max(res, ti.abs(torque) / (0.5 * diam))
 
 
 @ti.func
-def add_slot_terms(rot: ti.template(), b, i, inv_dt, ke, pe, law: ti.template()):
+def add_turning_terms(st: ti.template(), rot: ti.template(), b, i, inv_dt, ke, pe, res, law: ti.template()):
+    """Fold grain i's turning into the energies and the residual: its rotational kinetic energy, the tangential
+    springs of its contacts with the grains after it (each pair once), its torque (``add_torque``)."""
+    ke += rotational_energy(rot.inertia[b, i], rot.theta[1, b, i] * inv_dt)
+    for j in range(i + 1, st.N):
+        pe = add_turning_energy(pe, rot.xi_t[b, i, j], rot.xi_r[b, i, j], rot.tc[b], law)
+    return ke, pe, add_torque(res, rot.torque[b, i], st.diam[b, i])
+
+
+@ti.func
+def add_slot_terms(st: ti.template(), rot: ti.template(), b, i, inv_dt, ke, pe, res, law: ti.template()):
     """``add_turning_terms`` for the grains layout's contact slots (``engine.rotation.ContactSlots``): grain i's
-    rotational kinetic energy, and the springs of its contacts with grains after it (each pair once)."""
+    rotational kinetic energy, the springs of its contacts with grains after it (each pair once), its torque."""
     ke += rotational_energy(rot.inertia[b, i], rot.theta[1, b, i] * inv_dt)
     for s in ti.static(range(rot.K)):
         if rot.slot_j[b, i, s] > i:
             pe = add_turning_energy(pe, rot.slot_t[b, i, s], rot.slot_r[b, i, s], rot.tc[b], law)
-    return ke, pe
+    return ke, pe, add_torque(res, rot.torque[b, i], st.diam[b, i])
 
 
 @ti.func

@@ -468,7 +468,7 @@ class GrainsEngine(Engine):
                 res, ke = add_quiet(res, ke, self.st.force[b, i], free_axes(self.st, b, i), self.st.r[1, b, i], inv_dt,
                                     self.st.mass[b, i])  # fmt: skip
                 if ti.static(self.law.rotating):
-                    ke, pe = add_slot_terms(self.rot, b, i, inv_dt, ke, pe, self.law)
+                    ke, pe, res = add_slot_terms(self.st, self.rot, b, i, inv_dt, ke, pe, res, self.law)
                 g = b * self.N + i
                 for k in range(self.nl.start[g], self.nl.start[g + 1]):
                     j = nbr[k]
@@ -500,7 +500,7 @@ class GrainsEngine(Engine):
                 f = self.gather_into(nbr, b, i, inv_dt, False)
                 ke, res, fl, fr = add_grain_terms(self.st, b, i, f, inv_dt, ke, res, fl, fr)
                 if ti.static(self.law.rotating):
-                    ke, pe = add_slot_terms(self.rot, b, i, inv_dt, ke, pe, self.law)
+                    ke, pe, res = add_slot_terms(self.st, self.rot, b, i, inv_dt, ke, pe, res, self.law)
                 g = b * self.N + i
                 for k in range(self.nl.start[g], self.nl.start[g + 1]):
                     j = nbr[k]

@@ -112,15 +112,22 @@ class SettleCriteria:
     energy_rise: float | None = None
 
 
-def default_energy_rise(eps: float) -> float:
-    """The settle check's tolerance: 1000 x the machine epsilon of the engine's reals.
+# The settle check's tolerance where grains turn (a tangential law): the tangential spring's displacement is
+# summed a step at a time (xi += v_t dt, first order), so the spring's energy is not exactly the work its force
+# did and a healthy frictional settle may gain energy at the order k_t v_t^2 dt^2 a step. RESULTS.md section 18.
+ROTATING_ENERGY_RISE = 1e-8
+
+
+def default_energy_rise(eps: float, rotating: bool = False) -> float:
+    """The settle check's tolerance: 1000 x the machine epsilon of the engine's reals; at least
+    ``ROTATING_ENERGY_RISE`` where the grains turn.
 
     Measured on the strain scene (6 systems, t = 1500, checks every 100 steps): a healthy settle's
     energy rises above its lowest value only by round-off, 2e-15 of the scale in f64 at every dt up
     to omega dt = 0.3 and 1.1e-6 in f32; Gear-5 at omega dt = 0.5 (dt = 0.05) rises by 5.6e-3 to
     8.8e-3 (f64 and f32 alike). 1000 eps is 2.2e-13 (f64) and 1.2e-4 (f32).
     """
-    return 1000.0 * eps
+    return max(1000.0 * eps, ROTATING_ENERGY_RISE) if rotating else 1000.0 * eps
 
 
 @dataclass

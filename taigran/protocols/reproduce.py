@@ -6,6 +6,7 @@ import copy
 import dataclasses
 import math
 import time
+import typing
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -36,6 +37,7 @@ class ReproduceProtocol(StrainProtocol):
     """The paper's tables and figures: many configurations (and k1/k2 ratios), two settle modes."""
 
     kind: str = "reproduce"
+    FRICTION: typing.ClassVar[bool] = False  # the paper's tables: its frictionless model
     strains: list[float] = field(default_factory=lambda: [-4e-4, -2e-4, 0.0])
     settle: str = "fire"  # how the "settled" mode settles: fire | md
     configs: list[str] = field(default_factory=list)  # an explicit list (Table 1)

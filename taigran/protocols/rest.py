@@ -17,6 +17,10 @@ measures L* two ways, each batched (every variant in one engine batch):
 The two differ only by what holding does to an end column: held, its grains share one x and only
 their total x-force vanishes at the root; free, each grain's own force vanishes and the grains of
 a column may settle at slightly different x (``RestLengths.end_spread`` says by how much).
+
+With a tangential law (friction) both settle the model without it (``Model.frictionless``): FIRE does
+not move the angles, and a frictionless static state, every grain at rest with no tangential
+displacement stored, is a static state of the frictional strip too (no tangential force, no torque).
 """
 
 from __future__ import annotations
@@ -74,7 +78,8 @@ def free_end_systems(scene: Scene, variants: list[Variant] | None = None) -> tup
             raise InputError(exc.field, exc.value, exc.valid, scene.source) from None
         hold = np.full(lattice.n, FREE)
         label = {**var.label, "config": var.config, "variant": k, "strain": 0.0}
-        specs.append(SystemSpec(lattice.positions.copy(), types, var.model, hold=hold, end=end, label=label))
+        specs.append(SystemSpec(lattice.positions.copy(), types, var.model.frictionless(), hold=hold, end=end,
+                                label=label))  # fmt: skip
     return lattice, specs
 
 
@@ -169,7 +174,8 @@ def held_tension(scene: Scene, variants: list[Variant], lengths: np.ndarray) -> 
     specs = []
     for v in range(V):
         sub = dataclasses.replace(proto, strains=(lengths[v] - 1.0).tolist())
-        _, sp = strain_systems(dataclasses.replace(scene, protocol=sub), [variants[v]], rest=np.ones(1))
+        var = dataclasses.replace(variants[v], model=variants[v].model.frictionless())
+        _, sp = strain_systems(dataclasses.replace(scene, protocol=sub), [var], rest=np.ones(1))
         for s in sp:
             s.label["variant"] = v
         specs += sp

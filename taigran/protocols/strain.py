@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import typing
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -79,6 +80,9 @@ WINDOWS: dict[str, tuple[str, list[float]]] = {
 @dataclass
 class StrainProtocol(ProtocolSection):
     kind: str = "strain"
+    # A tangential law settles by MD or the paper's fixed time (FIRE does not move the angles); the rest stage
+    # settles the model without it (protocols.rest).
+    FRICTION: typing.ClassVar[bool] = True
     strains: list[float] = field(default_factory=lambda: [-1e-4, -5e-5, 0.0, 5e-5, 1e-4])
     settle: str = "md"  # md | fire | paper
     ends: str = "hold_x"  # hold_x | clamp
@@ -204,6 +208,9 @@ class StrainProtocol(ProtocolSection):
         m = scene.model
         timestep.check([timestep.case(self.paper_dt, m)], scene.integrator.scheme, scene.integrator.dt_check,
                        "protocol.paper_dt", src, warn=False)  # fmt: skip
+        if m.rotates and self.settle == "fire":
+            raise InputError("protocol.settle", "fire", '"md" or "paper" with a tangential law (model.tangential): '
+                             "FIRE does not move the angles", src)  # fmt: skip
         self.fit_tolerances_to_precision(scene)
         self.validate_assembly(scene)
         grains = scene.assembly.columns * scene.assembly.rows
