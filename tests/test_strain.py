@@ -144,6 +144,26 @@ def test_a_frictional_strip_settles_by_md_and_its_tangential_springs_stiffen_it(
         taigran.load_scene("strain", [f"{k}={v}" for k, v in {**FRICTION, "protocol.settle": "fire"}.items()])
 
 
+def test_an_interrupted_frictional_settle_resumes_to_the_uninterrupted_bits(tmp_path, monkeypatch):
+    """The checkpoint carries the turning: the angles' derivatives and each contact's stored displacements."""
+    from taigran import interrupts, runner
+    from taigran.observers import Attached
+
+    overrides = {**FRICTION, "protocol.strains": [-1e-4, 0.0], "output.plot": False}
+    seen = []
+    watch = Attached(lambda s, p: seen.append((p.phase, p.step)), 0)
+    monkeypatch.setattr(interrupts, "requested", lambda: any(ph == "running" and n >= 2000 for ph, n in seen))
+    with pytest.raises(runner.Interrupted):
+        taigran.run_scene("strain", overrides, out=tmp_path / "cut", observers=[watch])
+    with np.load(tmp_path / "cut" / "checkpoint.npz") as z:
+        assert any("rotation" in k for k in z.files)
+    monkeypatch.setattr(interrupts, "requested", lambda: False)
+    resumed = taigran.run_scene(None, resume=tmp_path / "cut").result
+    whole = run(overrides)
+    assert 2000 <= max(n for _, n in seen) < min(whole.settle_steps)
+    assert resumed.F == whole.F and resumed.settle_steps == whole.settle_steps and all(whole.settled)
+
+
 def test_unstable_time_step_stops_with_the_engine_error():
     with pytest.raises(SimulationDiverged) as err:
         run({"integrator.dt": 0.5, "integrator.dt_check": "off", "protocol.t_final": 200.0})
