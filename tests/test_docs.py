@@ -330,7 +330,8 @@ def test_the_scenes_page_has_every_scene_every_section_and_every_field():
 
 def test_the_scenes_page_reads_the_valid_values_from_the_validators():
     page = _gen_pages().scenes_page()
-    assert "| `settle` | a string | `\"md\"` | one of `'md'`, `'fire'`, `'paper'`; \"md\" or \"paper\" with a tangential" in page
+    settle = "| `settle` | a string | `\"md\"` | one of `'md'`, `'fire'`, `'paper'`; \"md\" or \"paper\" with a"
+    assert settle in page
     assert "| `arch` | a string | `\"cpu\"` | one of `'cpu'`, `'cuda'`, `'vulkan'`, `'auto'` |" in page
 
 

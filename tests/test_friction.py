@@ -189,6 +189,25 @@ def test_the_residual_counts_each_grains_torque_as_the_force_at_its_rim():
     torque = sim.rot.torque.to_numpy()[0]
     assert np.abs(torque).min() > 1e-3 and np.array_equal(sim.positions()[0], spec.positions)
     assert residual == np.abs(torque).max() / 0.5
+    # Held angles (SystemSpec.hold_angle): the spin given is dropped, the torque turns nothing and, balanced by
+    # what holds it, counts in no residual (the same kernels: which angles turn is data).
+    del sim
+    gc.collect()
+    held = Simulation([dataclasses.replace(spec, hold_angle=np.array([True, False]))], dt=1e-3, scheme="verlet")
+    held.advance(20)
+    residual, torque, theta = held.diagnostics().residual[0], held.rot.torque.to_numpy()[0], held.rot.theta.to_numpy()
+    assert np.abs(torque).min() > 1e-3 and residual == abs(torque[1]) / 0.5
+    assert not theta[:, 0, 0].any() and theta[0, 0, 1] != 0  # grain 0 held, grain 1 turning
+    del held
+    gc.collect()
+    spun = Simulation([dataclasses.replace(spec, hold_angle=np.array([False, True]))], dt=1e-3, scheme="verlet")
+    spun.advance(20)  # the spin given to a held grain is dropped: nothing turns, nothing is stretched
+    assert spun.diagnostics().residual[0] == 0.0 and not spun.rot.theta.to_numpy().any()
+    with pytest.raises(InputError, match="SystemSpec.hold_angle.*2 booleans"):
+        Simulation([dataclasses.replace(spec, hold_angle=np.array([1, 0]))], dt=1e-3)
+    with pytest.raises(InputError, match="SystemSpec.hold_angle.*without a tangential law"):
+        Simulation([dataclasses.replace(spec, model=Model(), angular_velocities=None,
+                                        hold_angle=np.array([True, False]))], dt=1e-3)  # fmt: skip
 
 
 def test_layouts_without_rotation_refuse_a_tangential_law():
@@ -357,11 +376,17 @@ def _cluster(**friction):
                               velocities=rng.normal(0.0, 0.3, (lat.n, 2)))  # fmt: skip
 
 
+HELD_ANGLES = slice(0, 5)  # the grains of the first cluster whose angles are held (SystemSpec.hold_angle)
+
+
 def _pair_of_clusters():
-    """The cluster beside its mirror (velocities reversed): the two-system batch the grains-layout tests share, so
-    that their kernels compile once."""
+    """The cluster, its first grains' angles held, beside its mirror (velocities reversed): the two-system batch the
+    grains-layout tests share, so that their kernels compile once."""
     spec = _cluster(rolling="sds", k_roll=5.0, mu_roll=0.05)
-    return spec, dataclasses.replace(spec, velocities=-np.asarray(spec.velocities))
+    held = np.zeros(spec.n, bool)
+    held[HELD_ANGLES] = True
+    mirror = dataclasses.replace(spec, velocities=-np.asarray(spec.velocities))
+    return dataclasses.replace(spec, hold_angle=held), mirror
 
 
 def test_the_grains_layout_with_friction_gives_the_fields_loops_bits_across_rebuilds_and_checkpoints():
@@ -391,6 +416,8 @@ def test_the_grains_layout_with_friction_gives_the_fields_loops_bits_across_rebu
         got = grains.checkpoint()
         for key in ("r", "rotation_theta"):
             assert np.array_equal(got[key][:, 1], want[key][:, 0]), key
+        held = got["rotation_theta"][:, 1]
+        assert not held[:, HELD_ANGLES].any() and np.abs(held[1, HELD_ANGLES.stop :]).max() > 0
         del grains
         gc.collect()
     again = GrainsEngine([other, spec], dt=1e-3, scheme="verlet")  # its own index ranges: the bits do not care

@@ -144,6 +144,21 @@ def test_a_frictional_strip_settles_by_md_and_its_tangential_springs_stiffen_it(
         taigran.load_scene("strain", [f"{k}={v}" for k, v in {**FRICTION, "protocol.settle": "fire"}.items()])
 
 
+def test_the_end_columns_angles_can_be_held(monkeypatch):
+    """``protocol.end_angles = "held"``: the end columns' grains do not turn (SystemSpec.hold_angle; the engine's
+    tests hold it); refused without a tangential law, where nothing turns."""
+    from taigran.protocols import settle
+
+    made = []
+    monkeypatch.setattr(settle, "SystemSpec", lambda *a, **k: made.append(k.get("hold_angle")) or SystemSpec(*a, **k))
+    held = run({**FRICTION, "protocol.strains": [-1e-4, 0.0], "protocol.end_angles": "held"})
+    assert all(held.settled) and len(made) >= 2
+    lattice = taigran.Lattice(6, 3)
+    assert all(np.array_equal(h, lattice.left | lattice.right) for h in made)
+    with pytest.raises(InputError, match=r'protocol\.end_angles.*"free" without a tangential law'):
+        taigran.load_scene("strain", ["protocol.end_angles=held"])
+
+
 def test_an_interrupted_frictional_settle_resumes_to_the_uninterrupted_bits(tmp_path, monkeypatch):
     """The checkpoint carries the turning: the angles' derivatives and each contact's stored displacements."""
     from taigran import interrupts, runner

@@ -45,6 +45,15 @@ from .systems import (
 _MAXED = {"residual", "max_overlap"}
 
 
+def _turns(hold_angle, n_grains: int, b: int) -> np.ndarray:
+    """1 where a grain's angle may change, 0 where ``SystemSpec.hold_angle`` holds it."""
+    held = np.asarray(hold_angle)
+    if held.shape != (n_grains,) or held.dtype != bool:
+        raise InputError("SystemSpec.hold_angle", f"shape {held.shape}, {held.dtype}",
+                         f"{n_grains} booleans (system {b}): True where the grain's angle is held")  # fmt: skip
+    return np.where(held, 0.0, 1.0)
+
+
 @ti.data_oriented
 class Engine:
     """B systems of N grains, one integrator, one time step per system (see the module docstring)."""
@@ -97,9 +106,10 @@ class Engine:
         # The one pair law the batch compiles (its terms no system has left out): physics.law.
         self.law = law_for([s.model for s in systems])
         self._refuse_rotation(type(self).__name__)
-        if not self.law.rotating and any(s.angular_velocities is not None for s in systems):
-            raise InputError("SystemSpec.angular_velocities", "given",
-                             "unset without a tangential law (model.tangential): the grains do not turn")  # fmt: skip
+        for name in ("angular_velocities", "hold_angle"):
+            if not self.law.rotating and any(getattr(s, name) is not None for s in systems):
+                why = "unset without a tangential law (model.tangential): the grains do not turn"
+                raise InputError(f"SystemSpec.{name}", "given", why)
         if rc is None:
             rc = [np.inf if s.model.cutoff is None else s.model.cutoff * s.model.diameter for s in self.systems]
         self.rc = np.asarray(rc, dtype=float)
@@ -117,14 +127,18 @@ class Engine:
 
     def _load_rotation(self, rot) -> None:
         """Take ``rot`` (the layout's turning fields, engine.rotation) and load it: each grain's moment of inertia
-        (``Model.inertia_factor`` m d^2), the laws' constants, the starting spins, no contact remembered."""
+        (``Model.inertia_factor`` m d^2), whether its angle may change (``SystemSpec.hold_angle``), the laws'
+        constants, the starting spins (none where the angle is held), no contact remembered."""
         self.rot = rot
         inertia = np.array([[s.model.inertia_factor * s.model.mass * s.model.diameter**2] * self.N
                             for s in self.systems])  # fmt: skip
+        self._turns = np.array([np.ones(self.N) if s.hold_angle is None else _turns(s.hold_angle, self.N, b)
+                                for b, s in enumerate(self.systems)])  # fmt: skip
         spin = np.array([np.zeros(self.N) if s.angular_velocities is None else
                          np.broadcast_to(np.asarray(s.angular_velocities, float), (self.N,))
-                         for s in self.systems]) * self.dts[:, None]  # fmt: skip
-        rot.load(inertia, np.array([constants_of(s.model) for s in self.systems]), spin, self.st.np_real())
+                         for s in self.systems]) * self.dts[:, None] * self._turns  # fmt: skip
+        rot.load(inertia, self._turns, np.array([constants_of(s.model) for s in self.systems]), spin,
+                 self.st.np_real())  # fmt: skip
         self._moving = self._moving or bool(np.any(spin != 0))
 
     def _load(self) -> None:
@@ -209,6 +223,7 @@ class Engine:
             self._compute_forces()
             theta = self.rot.theta.to_numpy()
             theta[2] = 0.5 * self.dts[:, None] ** 2 * self.rot.torque.to_numpy() / self.rot.inertia.to_numpy()
+            theta[2] *= self._turns
             theta[3:] = 0.0
             self.rot.theta.from_numpy(np.ascontiguousarray(theta, self.st.np_real()))
 

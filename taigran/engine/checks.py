@@ -180,7 +180,7 @@ def add_grain_terms(st: ti.template(), b, i, f, inv_dt, ke, res, fl, fr):
 @ti.func
 def add_torque(res, torque, diam):
     """Fold a grain's torque into the largest residual as the force at its rim that balances it, |tau| / (d / 2):
-    a settled grain is neither pushed nor turned."""
+    a settled grain is neither pushed nor turned (the callers pass 0 for a held angle, as a held axis's force)."""
     return ti.max(res, ti.abs(torque) / (0.5 * diam))
 
 
@@ -191,7 +191,7 @@ def add_turning_terms(st: ti.template(), rot: ti.template(), b, i, inv_dt, ke, p
     ke += rotational_energy(rot.inertia[b, i], rot.theta[1, b, i] * inv_dt)
     for j in range(i + 1, st.N):
         pe = add_turning_energy(pe, rot.xi_t[b, i, j], rot.xi_r[b, i, j], rot.tc[b], law)
-    return ke, pe, add_torque(res, rot.torque[b, i], st.diam[b, i])
+    return ke, pe, add_torque(res, rot.torque[b, i] * rot.turns[b, i], st.diam[b, i])
 
 
 @ti.func
@@ -202,7 +202,7 @@ def add_slot_terms(st: ti.template(), rot: ti.template(), b, i, inv_dt, ke, pe, 
     for s in ti.static(range(rot.K)):
         if rot.slot_j[b, i, s] > i:
             pe = add_turning_energy(pe, rot.slot_t[b, i, s], rot.slot_r[b, i, s], rot.tc[b], law)
-    return ke, pe, add_torque(res, rot.torque[b, i], st.diam[b, i])
+    return ke, pe, add_torque(res, rot.torque[b, i] * rot.turns[b, i], st.diam[b, i])
 
 
 @ti.func

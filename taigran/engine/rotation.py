@@ -50,6 +50,7 @@ class TurningFields:
         fs.add("theta", real, (ORDER, n_systems, n_grains))
         fs.add("torque", real, (n_systems, n_grains))
         fs.add("inertia", real, (n_systems, n_grains))
+        fs.add("turns", real, (n_systems, n_grains))  # 1 where the grain's angle may change, 0 where it is held
         fs.add("tc", real, n_systems, len(CONSTANTS))
         self._declare(fs, real)
         self._trees = fs.build(self)
@@ -61,14 +62,15 @@ class TurningFields:
     def nbytes(self) -> dict[str, int]:
         return {name: field_bytes(getattr(self, name)) for name in self._field_names}
 
-    def load(self, inertia: np.ndarray, constants: np.ndarray, spin: np.ndarray, real) -> None:
-        """Every grain at angle 0, no contact remembered; ``inertia`` (B, N), ``constants`` (B, len(CONSTANTS)),
-        ``spin`` (B, N): each grain's angular velocity times dt, theta_1."""
+    def load(self, inertia: np.ndarray, turns: np.ndarray, constants: np.ndarray, spin: np.ndarray, real) -> None:
+        """Every grain at angle 0, no contact remembered; ``inertia`` and ``turns`` (B, N), ``constants`` (B,
+        len(CONSTANTS)), ``spin`` (B, N): each grain's angular velocity times dt, theta_1."""
         theta = np.zeros((ORDER, self.B, self.N), real)
         theta[1] = spin
         self.theta.from_numpy(theta)
         self.torque.fill(0)
         self.inertia.from_numpy(np.ascontiguousarray(inertia, real))
+        self.turns.from_numpy(np.ascontiguousarray(turns, real))
         self.tc.from_numpy(np.ascontiguousarray(constants, real))
         self._forget_contacts()
 
@@ -144,10 +146,10 @@ def check_dense_memory(n_systems: int, n_grains: int, tangential: str,
 
 @ti.func
 def correct_angle(scheme: ti.template(), rot: ti.template(), b, i, a: ti.template(), half_dt2, c0):
-    """The scheme's correct on grain i's predicted angle derivatives ``a`` with its torque, I in place of m.
-    Every grain turns freely (held grains too: not yet a scene field)."""
+    """The scheme's correct on grain i's predicted angle derivatives ``a`` with its torque, I in place of m, and
+    ``turns`` in place of the free axes (a held angle keeps its start: no spin, nothing corrected)."""
     return SCHEMES[scheme].correct(a[0], a[1], a[2], a[3], a[4], a[5], half_dt2 / rot.inertia[b, i], rot.torque[b, i],
-                                   1.0, c0)  # fmt: skip
+                                   rot.turns[b, i], c0)  # fmt: skip
 
 
 # Contacts a grain may keep at once in the grains layout (its slots): 6 for equal discs in a hexagonal packing.

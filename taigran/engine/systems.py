@@ -40,6 +40,8 @@ class SystemSpec:
     label: dict = field(default_factory=dict)
     # Each grain's angular velocity at the start (counter-clockwise); only with a tangential law (the grains turn)
     angular_velocities: np.ndarray | None = None
+    # True where a grain's angle is held (it does not turn, whatever its torque); only with a tangential law
+    hold_angle: np.ndarray | None = None
 
     @property
     def n(self) -> int:

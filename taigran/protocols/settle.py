@@ -189,6 +189,7 @@ def strain_systems(
                     hold=hold,
                     end=end,
                     label=label,
+                    hold_angle=ends if var.model.rotates and getattr(proto, "end_angles", "free") == "held" else None,
                 )
             )
     return lattice, specs

@@ -86,6 +86,7 @@ class StrainProtocol(ProtocolSection):
     strains: list[float] = field(default_factory=lambda: [-1e-4, -5e-5, 0.0, 5e-5, 1e-4])
     settle: str = "md"  # md | fire | paper
     ends: str = "hold_x"  # hold_x | clamp
+    end_angles: str = "free"  # free | held: whether the end columns' grains turn (with a tangential law)
     start: str = "affine"  # affine | move_end
     t_final: float = 2000.0  # cap on the settle time (md) / fixed time (paper)
     t_paper: float = 50.0
@@ -97,7 +98,8 @@ class StrainProtocol(ProtocolSection):
     steps: int = 0  # > 0: exactly this many steps, no settling (throughput runs)
     # The MD settle's energy check (engine.SettleCriteria.energy_rise): a system whose energy rises above
     # its lowest by more than this fraction of its scale has diverged. Unset: 1000 machine epsilons of
-    # the precision; a number >= 0; "off" drops the check.
+    # the precision (at least 1e-8 with a tangential law: engine.systems.ROTATING_ENERGY_RISE); a number >= 0;
+    # "off" drops the check.
     energy_rise: float | str | None = None
     # Written by the loader, not by hand: the tolerances that backend.precision = "f32" raised, and
     # from what (e.g. {force_tol = 1e-7, kinetic_tol = 1e-14}). It travels with the scene into
@@ -138,6 +140,7 @@ class StrainProtocol(ProtocolSection):
             raise InputError("protocol.strains", self.strains, "at least two distinct strains to fit a modulus", src)
         choice(self, "settle", ("md", "fire", "paper"), src)
         choice(self, "ends", ("hold_x", "clamp"), src)
+        choice(self, "end_angles", ("free", "held"), src)
         choice(self, "start", ("affine", "move_end"), src)
         for name in ("t_final", "t_paper", "paper_dt", "force_tol", "kinetic_tol"):
             positive(self, name, src)
@@ -208,6 +211,9 @@ class StrainProtocol(ProtocolSection):
         m = scene.model
         timestep.check([timestep.case(self.paper_dt, m)], scene.integrator.scheme, scene.integrator.dt_check,
                        "protocol.paper_dt", src, warn=False)  # fmt: skip
+        if self.end_angles == "held" and not m.rotates:
+            raise InputError("protocol.end_angles", "held", '"free" without a tangential law (model.tangential): '
+                             "the grains do not turn", src)  # fmt: skip
         if m.rotates and self.settle == "fire":
             raise InputError("protocol.settle", "fire", '"md" or "paper" with a tangential law (model.tangential): '
                              "FIRE does not move the angles", src)  # fmt: skip
