@@ -211,15 +211,38 @@ def test_the_residual_counts_each_grains_torque_as_the_force_at_its_rim():
 
 
 def test_layouts_without_rotation_refuse_a_tangential_law():
-    from taigran.engine.threads import ThreadsEngine
-
     specs = collision_specs(_scene(30.0))
     with pytest.raises(InputError, match="registers"):
         Simulation(specs, dt=1e-3, registers=True)
-    with pytest.raises(InputError, match=r"model\.tangential.*ThreadsEngine"):
-        ThreadsEngine(specs, dt=1e-3)
     with pytest.raises(InputError, match=r"model\.tangential.*FIRE"):
         taigran.engine.Fire(Simulation(specs, dt=1e-3), dt_start=1e-3, dt_max=1e-2, force_tol=1e-6)
+
+
+def test_the_threads_layout_turns_the_grains_to_the_fields_loops_bits():
+    """The GPU's layout (engine.threads: every phase of a step a parallel loop over the grains) turns the grains as
+    the fields loop does, phase by phase, each grain writing only its own row of the pairs' displacements: on the
+    CPU it gives the fields loop's bits, with rolling resistance and held angles, in chunks."""
+    from taigran.engine.threads import ThreadsEngine
+
+    lat = taigran.Lattice(4, 3)
+    held = np.zeros(lat.n, bool)
+    held[:2] = True
+    model = Model(tangential="linear_history", k_t=20.0, mu=0.3, gamma_t=0.1, rolling="sds", k_roll=5.0,
+                  mu_roll=0.05)  # fmt: skip
+    specs = [taigran.SystemSpec(lat.positions * 0.99, np.zeros(lat.n, int), model, hold_angle=held,
+                                velocities=np.random.default_rng(seed).normal(0.0, 0.3, (lat.n, 2)))
+             for seed in (1, 2)]  # fmt: skip
+    got = {}
+    for make in (lambda: Simulation(specs, dt=1e-3), lambda: ThreadsEngine(specs, dt=1e-3, steps_per_launch=2)):
+        sim = make()
+        sim.advance(700)
+        sim.advance(800)
+        got[sim.layout] = sim.checkpoint()
+        del sim
+        gc.collect()
+    for key in ("r", "rotation_theta", "rotation_xi_t", "rotation_xi_r"):
+        assert np.array_equal(got["threads"][key], got["batched"][key]), key
+    assert np.abs(got["threads"]["rotation_xi_t"]).max() > 0 and not got["threads"]["rotation_theta"][:, :, :2].any()
 
 
 def test_the_time_step_advisor_knows_the_tangential_spring_and_the_inertia():

@@ -70,6 +70,16 @@ def _hertz(arch, precision, out):
     return {"collide": collide, "strain": strain}
 
 
+# The collide scene's pair at 30 degrees with friction and rolling resistance (docs/contacts.md): the threads layout's
+# turning on Vulkan, the fields loop's on the CPU.
+FRICTION = ("protocol.angle=30", "model.tangential=linear_history", "model.k_t=20", "model.mu=0.3",
+            "model.rolling=sds", "model.k_roll=5", "model.mu_roll=0.1")  # fmt: skip
+
+
+def _friction(arch, precision, out):
+    return _scene(arch, precision, out, "collide", *FRICTION)
+
+
 def _fire(arch, precision, out):
     return _scene(arch, precision, out, "strain", LATTICE, "protocol.settle=fire")
 
@@ -150,6 +160,7 @@ def _alias_scan(arch, precision, out):
 F64, F32 = ("vulkan-f64", "cpu-f64"), ("vulkan-f32", "cpu-f32")
 CASES = {
     "collide": (_collide, F64 + F32),
+    "friction": (_friction, F64),
     "fire": (_fire, F64),
     "hertz": (_hertz, F64),
     "md": (_md, F64),
@@ -232,6 +243,16 @@ def test_the_two_grain_collision_on_vulkan_has_the_cpus_bits(runs, precision):
     a, b = _numbers(gpu), _numbers(cpu)
     assert a.keys() == b.keys() and len(a) > 10
     assert a == b
+
+
+def test_friction_and_rolling_resistance_on_vulkan_have_the_cpus_bits(runs):
+    """The frictional collision on lavapipe (the threads layout, which turns the grains as the fields loop does):
+    every number of the oblique impact with friction and rolling resistance equal on lavapipe and the CPU, the
+    spins after included (measured 2026-12-24: 41 numbers, omega after 0.7199655226761592 on both)."""
+    gpu, cpu = _case(runs, "vulkan-f64", "friction"), _case(runs, "cpu-f64", "friction")
+    a, b = _numbers(gpu), _numbers(cpu)
+    assert a.keys() == b.keys() and len(a) > 30 and any("omega_after" in k for k in a)
+    assert a == b and gpu["omega_after"][0] != 0
 
 
 def test_the_strain_scene_by_fire_on_vulkan_matches_the_cpu_to_round_off(runs):

@@ -31,6 +31,7 @@ class BatchedEngine(Engine):
     """B systems of N grains, one integrator, one time step per system, the systems in parallel."""
 
     ROTATES = True  # the fields loop (not the register layout's kernels: refused below)
+    ROTATES_OFF_CPU = False  # the fields loop turns grains on the CPU only (the threads layout is the GPU's)
 
     def __init__(
         self,
@@ -52,12 +53,13 @@ class BatchedEngine(Engine):
         self.registers = self.N <= limit and not rotating if registers is None else bool(registers)
         if self.registers and self.N > limit:
             raise InputError("registers", registers, f"systems of at most {limit} grains")
-        if rotating and (self.registers or kernel is not None or backend.actual_arch() != "cpu"):
+        off_cpu = backend.actual_arch() != "cpu" and not self.ROTATES_OFF_CPU
+        if rotating and (self.registers or kernel is not None or off_cpu):
             what, value = ("backend.arch", backend.actual_arch()) if not self.registers and kernel is None else (
                 ("kernel", kernel) if kernel is not None else ("registers", registers))  # fmt: skip
             valid = "cpu" if what == "backend.arch" else "left out"
             raise InputError(what, value, f"{valid} with a tangential law (model.tangential): friction and rotation "
-                             "run in the fields loop on the CPU so far")  # fmt: skip
+                             "run in the fields loop on the CPU and the threads layout (the GPU's) so far")  # fmt: skip
         # The event-aware contact step: Verlet split at each contact switch (registers layout only).
         self.events = bool(events)
         if self.events and (not self.integrator.EVENTS or not self.registers):

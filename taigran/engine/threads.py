@@ -21,12 +21,12 @@ import taichi as ti
 
 from ..errors import InputError
 from ..integrators import SCHEMES
-from ..physics.sums import gather_all
+from ..physics.sums import gather_all, gather_turning
 from .batched import LAVAPIPE_LOOP_BUDGET, BatchedEngine
 from .checks import after_step, check_fields, next_step, not_finite
 from .plan import THREADS_MAX_GRAINS
-from .rotation import NO_ROTATION
-from .state import free_axes, load_derivatives, pooled, store_derivatives
+from .rotation import correct_angle
+from .state import free_axes, load_derivatives, load_scaled, pooled, store_derivatives, store_scaled
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 
 # Steps per launch, unrolled: each is four parallel loops (tasks). Measured on lavapipe (2026-12-17,
@@ -58,7 +58,8 @@ class ThreadFields:
 class ThreadsEngine(BatchedEngine):
     """B systems of N grains, one thread per (system, grain) in each phase of a step."""
 
-    ROTATES = False
+    ROTATES = True
+    ROTATES_OFF_CPU = True  # its turning is the fields loop's, phase by phase (the module docstring)
 
     def __init__(
         self,
@@ -90,15 +91,15 @@ class ThreadsEngine(BatchedEngine):
         per = self.steps_per_launch
         launches = -(-int(n_steps) // per)
         for n in range(launches):
-            _advance(self.st, self.tf, *args, per, self.scheme, self.law)
+            _advance(self.st, self.tf, self.rot, *args, per, self.scheme, self.law)
             if (n + 1) % LAUNCHES_PER_LOOK == 0 and n + 1 < launches and not self.running.any():
                 break  # every system stopped: no more launches
 
 
 @ti.kernel
-def _advance(st: ti.template(), tf: ti.template(), n_active: ti.i32, n_steps: ti.i64, settle: ti.i32,
-             check_every: ti.i64, f_tol: float, ke_tol: float, guard: float, rise: float, overlap_limit: float,
-             per_launch: ti.template(), scheme: ti.template(), law: ti.template()):  # fmt: skip
+def _advance(st: ti.template(), tf: ti.template(), rot: ti.template(), n_active: ti.i32, n_steps: ti.i64,
+             settle: ti.i32, check_every: ti.i64, f_tol: float, ke_tol: float, guard: float, rise: float,
+             overlap_limit: float, per_launch: ti.template(), scheme: ti.template(), law: ti.template()):  # fmt: skip
     """``per_launch`` steps of every active system that still runs and has steps left of n_steps."""
     order = ti.static(SCHEMES[scheme].ORDER)
     for _ in ti.static(range(per_launch)):
@@ -113,10 +114,17 @@ def _advance(st: ti.template(), tf: ti.template(), n_active: ti.i32, n_steps: ti
             if t < n_active and _goes(st, tf, b, n_steps):
                 r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, order)
                 store_derivatives(st, b, i, order, SCHEMES[scheme].predict(r0, r1, r2, r3, r4, r5))
+                if ti.static(law.rotating):
+                    a0, a1, a2, a3, a4, a5 = load_scaled(rot.theta, b, i, order)
+                    store_scaled(rot.theta, b, i, order, SCHEMES[scheme].predict(a0, a1, a2, a3, a4, a5))
         for t, i in ti.ndrange(st.B, st.N):
             b = st.active[t]
             if t < n_active and _goes(st, tf, b, n_steps):
-                st.force[b, i] = gather_all(st, st.src, b, i, 1.0 / st.dt[b], st.rc[b], law)
+                if ti.static(law.rotating):  # grain i's row of pair displacements only: the gather stays race-free
+                    st.force[b, i], rot.torque[b, i] = gather_turning(st, rot, st.src, b, i, 1.0 / st.dt[b],
+                                                                      st.rc[b], law, True)  # fmt: skip
+                else:
+                    st.force[b, i] = gather_all(st, st.src, b, i, 1.0 / st.dt[b], st.rc[b], law)
         for t, i in ti.ndrange(st.B, st.N):
             b = st.active[t]
             if t < n_active and _goes(st, tf, b, n_steps):
@@ -127,9 +135,12 @@ def _advance(st: ti.template(), tf: ti.template(), n_active: ti.i32, n_steps: ti
                 store_derivatives(st, b, i, order, r)
                 if not_finite(st.r[0, b, i]):
                     ti.atomic_max(st.bad[b], i)  # the last non-finite grain, as the serial loop names it
+                if ti.static(law.rotating):
+                    a = correct_angle(scheme, rot, b, i, load_scaled(rot.theta, b, i, order), 0.5 * dt * dt, st.c0[b])
+                    store_scaled(rot.theta, b, i, order, a)
         for t in range(st.B):
             if t < n_active:
-                _finish_step(st, tf, st.active[t], n_steps, check_every, settle, f_tol, ke_tol, guard, rise,
+                _finish_step(st, tf, rot, st.active[t], n_steps, check_every, settle, f_tol, ke_tol, guard, rise,
                              overlap_limit, law)  # fmt: skip
 
 
@@ -140,8 +151,8 @@ def _goes(st: ti.template(), tf: ti.template(), b, n_steps):
 
 
 @ti.func
-def _finish_step(st: ti.template(), tf: ti.template(), b, n_steps, check_every, settle, f_tol, ke_tol, guard,
-                 rise, overlap_limit, law: ti.template()):  # fmt: skip
+def _finish_step(st: ti.template(), tf: ti.template(), rot: ti.template(), b, n_steps, check_every, settle, f_tol,
+                 ke_tol, guard, rise, overlap_limit, law: ti.template()):  # fmt: skip
     """The step's bookkeeping for system b, serially as the fields loop does it: ``capped`` once it has
     reached its cap; if it took the step, count it and run the periodic check when due."""
     steps, cap = st.steps[b], st.max_steps[b]
@@ -153,7 +164,7 @@ def _finish_step(st: ti.template(), tf: ti.template(), b, n_steps, check_every, 
         st.bad[b] = -1  # as the fields loop leaves it
     if due:
         status = check_fields(st, b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise, law,
-                              NO_ROTATION)  # fmt: skip
+                              rot)  # fmt: skip
     st.status[b] = status
     st.steps[b] = steps
 

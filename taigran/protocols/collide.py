@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import MAX_STEPS, ProtocolSection, Scene
-from ..engine import Simulation, SystemSpec
+from ..engine import SystemSpec, make_engine
 from ..errors import InputError
 from ..model import A, Model, contact_time
 from ..observers import Attached
@@ -211,7 +211,8 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
     specs = collision_specs(scene)
     i = scene.integrator
     announce(observers, "collide", len(specs))
-    sim = Simulation(specs, dt=dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events)
+    # the layout engine.plan names (on a GPU the threads layout, which turns grains there too)
+    sim = make_engine(specs, dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events)
     if resume and resume.get("sim") is not None:  # an interrupted collision, where it stopped
         sim.restore(resume["sim"])
     steps = int(math.ceil(run_time(scene) / dt))
