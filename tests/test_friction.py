@@ -22,9 +22,12 @@ from taigran.protocols.collide import collision_specs, run_time
 FRICTION = {"model.tangential": "linear_history", "model.k_t": 20.0, "model.mu": 0.3}
 
 
+def _sets(angle: float, **over) -> dict:
+    return {"protocol.angle": angle, "protocol.phases": 1, "integrator.scheme": "verlet", **FRICTION, **over}
+
+
 def _scene(angle: float, **over):
-    sets = {"protocol.angle": angle, "protocol.phases": 1, "integrator.scheme": "verlet", **FRICTION, **over}
-    return taigran.load_scene("collide", [f"{k}={v}" for k, v in sets.items()])
+    return taigran.load_scene("collide", [f"{k}={v}" for k, v in _sets(angle, **over).items()])
 
 
 def _engine(scene) -> Simulation:
@@ -82,6 +85,23 @@ def test_a_contact_sliding_throughout_gives_the_rigid_discs_coulomb_impulse():
         miss.append(abs(impulse_t / math.sqrt(impulse**2 - impulse_t**2) / 0.1 - 1.0))
     soft, stiff = miss
     assert soft < 2e-2 and stiff < 2e-3 and stiff < soft / 5
+
+
+def test_the_collide_scene_says_whether_the_contact_slid_throughout():
+    """Each step's evaluation records whether a contact touched and whether it stuck (below its Coulomb limit). On
+    the stiff contact of Chung and Ooi's test 6 (k_r = 5e4, k_t = 2e4, undamped) the rigid discs' answer: they
+    slide throughout above psi_in = tan(angle) / (mu (1 + e)) = 3, so at 80 degrees (9.5) every step is at the
+    limit and at 20 degrees (0.61) the contact sticks. The soft contact's spring starts from nothing and sticks at
+    its onset even at 80 degrees. Without friction nothing is recorded."""
+    stiff = {"integrator.dt": 1e-4, "model.k_r": 5e4, "model.k_v": 0.0, "model.k_t": 2e4}
+    slid = {angle: taigran.run_scene("collide", [f"{k}={v}" for k, v in {**_sets(angle), **stiff}.items()],
+                                     write=False).result for angle in (20.0, 80.0)}  # fmt: skip
+    assert slid[80.0].slid_throughout is True and slid[20.0].slid_throughout is False
+    assert "the contact slid throughout" in slid[80.0].summary()
+    soft = taigran.run_scene("collide", [f"{k}={v}" for k, v in _sets(80.0).items()], write=False).result
+    assert soft.slid_throughout_each == [False] and "stuck for part of the time in 1 of 1" in soft.summary()
+    plain = taigran.run_scene("collide", ["protocol.angle=80", "protocol.phases=1"], write=False).result
+    assert plain.slid_throughout is None and plain.slid_throughout_each is None
 
 
 def _contact_energy_error(dt: float, variant: str = "conserving") -> float:

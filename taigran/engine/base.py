@@ -383,7 +383,8 @@ class Engine:
                     f"rotation_{missing[0]}",
                     f"a checkpoint of a {self.layout} engine with the same tangential law ({why})",
                 )
-            self.rot.restore({k: state[f"rotation_{k}"] for k in self.rot.CHECKPOINTED}, self.st.np_real())
+            kept = [k for k in state if k.startswith("rotation_")]
+            self.rot.restore({k.removeprefix("rotation_"): state[k] for k in kept}, self.st.np_real())
         self._start_due = False  # the checkpoint's r_2..r_5 are the started integrator's
 
     # ------------------------------------------------------------------ reading
@@ -417,6 +418,11 @@ class Engine:
 
     def velocities(self) -> np.ndarray:
         return self.st.get_r()[1].astype(float) / self.dts[:, None, None]
+
+    def sliding(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Per system, over the steps taken: whether a contact touched, and whether every contact slid throughout
+        (its tangential force at the Coulomb limit at every step); None where nothing turns."""
+        return self.rot.sliding() if self.law.rotating else None
 
     def angles(self) -> np.ndarray:
         """Each grain's angle, counter-clockwise from its start (B, N): zero where nothing turns."""

@@ -18,6 +18,9 @@ from ..integrators import SCHEMES
 from .state import FieldSet, field_bytes, has_free, pooled
 from .systems import ORDER
 
+# The per-system records of the contacts' sliding (TurningFields.record_contact), checkpointed beside the state.
+RECORDS = ("touched", "stuck")
+
 # The constants per system of the tangential and rolling laws, in the order the kernels read them (``tc``).
 CONSTANTS = ("k_t", "gamma_t", "mu", "k_roll", "gamma_roll", "mu_roll")
 
@@ -52,6 +55,10 @@ class TurningFields:
         fs.add("inertia", real, (n_systems, n_grains))
         fs.add("turns", real, (n_systems, n_grains))  # 1 where the grain's angle may change, 0 where it is held
         fs.add("tc", real, n_systems, len(CONSTANTS))
+        # Per system, set by the steps' evaluations: a contact was touching (``touched``), one stuck (its tangential
+        # force below the Coulomb limit, ``stuck``): every contact slid throughout where touched and not stuck.
+        fs.add("touched", ti.i32, n_systems)
+        fs.add("stuck", ti.i32, n_systems)
         self._declare(fs, real)
         self._trees = fs.build(self)
         self._field_names = [name for name, *_ in fs.specs]
@@ -72,18 +79,35 @@ class TurningFields:
         self.inertia.from_numpy(np.ascontiguousarray(inertia, real))
         self.turns.from_numpy(np.ascontiguousarray(turns, real))
         self.tc.from_numpy(np.ascontiguousarray(constants, real))
+        self.touched.fill(0)
+        self.stuck.fill(0)
         self._forget_contacts()
 
     def _forget_contacts(self) -> None:
         """No contact remembered (the subclass's fields)."""
 
+    @ti.func
+    def record_contact(self, b, slides):
+        """A step's evaluation of a touching contact of system b: ``touched``, and ``stuck`` unless it slides.
+        (Every writer stores the same 1: the parallel layouts' gathers stay race-free in effect.)"""
+        self.touched[b] = 1
+        if not slides:
+            self.stuck[b] = 1
+
+    def sliding(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per system: whether a contact touched during a step, and whether every one slid throughout."""
+        touched, stuck = self.touched.to_numpy() != 0, self.stuck.to_numpy() != 0
+        return touched, touched & ~stuck
+
     def checkpoint(self) -> dict[str, np.ndarray]:
-        return {name: getattr(self, name).to_numpy() for name in self.CHECKPOINTED}
+        return {name: getattr(self, name).to_numpy() for name in (*self.CHECKPOINTED, *RECORDS)}
 
     def restore(self, state: dict[str, np.ndarray], real) -> None:
         for name in self.CHECKPOINTED:
             dtype = np.int32 if getattr(self, name).dtype == ti.i32 else real
             getattr(self, name).from_numpy(np.ascontiguousarray(state[name], dtype))
+        for name in RECORDS:  # (absent from a checkpoint written before they were kept: nothing recorded)
+            getattr(self, name).from_numpy(np.asarray(state.get(name, np.zeros(self.B)), np.int32))
 
 
 @ti.data_oriented

@@ -18,6 +18,7 @@ import taichi as ti
 from .contact.tangential import (
     NO_ROLLING,
     ROLLING_LAWS,
+    at_limit,
     contact_point_velocity,
     contact_torque,
     rolling_torque,
@@ -157,8 +158,9 @@ def pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, contact, params
 def tangential_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r, k_r, k_v, tc, dt, inv_dt,
                           law: ti.template(), update: ti.template()):  # fmt: skip
     """What the tangential law (``law.tangential``) and the rolling resistance (``law.rolling``) add to a contact
-    that ``pair_force`` has pushed along its normal: the tangential force on i from j, the torque on i, and the
-    pair's tangential and rolling displacements after this evaluation. For touching pairs only (the caller
+    that ``pair_force`` has pushed along its normal: the tangential force on i from j, the torque on i, the
+    pair's tangential and rolling displacements after this evaluation, and whether the contact slides (its
+    tangential force at the Coulomb limit, ``contact.tangential.at_limit``). For touching pairs only (the caller
     asks ``touching``); a pair apart has none of them, and a contact that breaks forgets its displacements.
 
     ``d_i``, ``d_j`` are the diameters, ``w_i``, ``w_j`` the angular velocities, ``xi_t``, ``xi_r`` the pair's
@@ -181,7 +183,8 @@ def tangential_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r,
         xi_v = overlap(mid.norm(), reach)
     lever_i, lever_j = spin_levers(d_i, d_j, xi_v, law.friction_variant)
     vt = contact_point_velocity(vij, n_v, lever_i * w_i + lever_j * w_j)
-    fs, after_t = tangential_force(xi_t, vt, n, tc[0], tc[1], tc[2] * ti.abs(mag), dt, update, law)
+    limit = tc[2] * ti.abs(mag)
+    fs, after_t = tangential_force(xi_t, vt, n, tc[0], tc[1], limit, dt, update, law)
     torque = contact_torque(fs, n, 0.5 * d_i, xi)
     after_r = ti.zero(rij)
     if ti.static(law.rolling != NO_ROLLING):
@@ -191,7 +194,7 @@ def tangential_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r,
             xi_r, vr, n, tc[3], tc[4], tc[5] * ti.abs(mag), dt, update
         )
         torque += rolling_torque(fr, n, r_eff)
-    return fs, torque, after_t, after_r
+    return fs, torque, after_t, after_r, at_limit(fs, limit)
 
 
 @ti.func

@@ -153,10 +153,21 @@ class CollideResult:
     restitution_tangential_each: list[float] | None = None
     # Each grain's angular velocity after (counter-clockwise), averaged over the phases: zero without friction.
     omega_after: list[float] | None = None
+    # With friction: whether the contact slid throughout, its tangential force at the Coulomb limit at every step
+    # it touched (engine.Engine.sliding), in every phase and in each; None without friction.
+    slid_throughout: bool | None = None
+    slid_throughout_each: list[bool] | None = None
     wall_s: float = 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def _sliding_line(self) -> str:
+        slid = sum(self.slid_throughout_each)
+        if slid == len(self.slid_throughout_each):
+            return "the contact slid throughout (its tangential force at the Coulomb limit at every step)\n"
+        stuck = len(self.slid_throughout_each) - slid
+        return f"the contact stuck for part of the time in {stuck} of {self.phases} phases\n"
 
     def summary(self) -> str:
         none = "no closed form for this contact law"
@@ -178,6 +189,7 @@ class CollideResult:
                     if any(self.omega_after or ())
                     else ""
                 )
+                + (self._sliding_line() if self.slid_throughout_each is not None else "")
                 + f"contact time   = {self.contact_time:.7f}\n"
                 f"{self.scheme}, dt = {self.dt:g}, averaged over {self.phases} contact-onset phases"
             )
@@ -226,6 +238,7 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
     if np.any(dist <= D) or np.any((r * u).sum(axis=1) <= 0):
         raise InputError("protocol", "collide", "a run long enough for the grains to separate", scene.source)
     omega = sim.angular_velocities()
+    sliding = sim.sliding()  # (touched, slid throughout) per phase; None without friction
     n, t = first_touch_frame(proto.angle)
     e = (u @ n) / normal_speed(proto)  # head-on: (v_1 - v_0)_x / speed, exactly
     # grain 1's contact point relative to grain 0's, along t: (v_1 - v_0).t - (R_0 omega_0 + R_1 omega_1)
@@ -255,6 +268,8 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
         restitution_tangential=None if e_t is None else float(e_t.mean()),
         restitution_tangential_each=None if e_t is None else e_t.tolist(),
         omega_after=omega.mean(axis=0).tolist(),
+        slid_throughout=None if sliding is None else bool(sliding[1].all()),
+        slid_throughout_each=None if sliding is None else sliding[1].tolist(),
         wall_s=time.perf_counter() - start,
     )
 

@@ -78,6 +78,17 @@ def stored_slider(xi, rate, n, k, gamma, limit, dt, update: ti.template()):
     return fs, xi
 
 
+# How close to its Coulomb limit a tangential force counts as at it: the slider cuts the force to the limit by a
+# scaling that may leave it an ulp or two short.
+AT_LIMIT = 1e-12
+
+
+@ti.func
+def at_limit(fs, limit):
+    """Whether the slider's force ``fs`` is at its limit: the contact slides (with mu = 0 it always does)."""
+    return fs.norm() >= limit * (1.0 - AT_LIMIT)
+
+
 @ti.func
 def rolling_velocity(n, r_eff, w_rel):
     """The relative rolling velocity R* (omega_i - omega_j) z x n (Wang et al. 2015, Eq. 31, as LAMMPS): the same
