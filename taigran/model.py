@@ -93,9 +93,8 @@ class Model:
         equilibria with no stored tangential displacement are the frictional model's too."""
         if not self.rotates:
             return self
-        return replace(self, tangential=NO_TANGENTIAL, k_t=None, gamma_t=None, mu=None, inertia=None,
-                       friction_variant=None, rolling=NO_ROLLING, k_roll=None, gamma_roll=None,
-                       mu_roll=None)  # fmt: skip
+        turning = {name for law in TANGENTIAL_LAWS.values() for name in law.fields} | set(ROLLING_FIELDS)
+        return replace(self, tangential=NO_TANGENTIAL, rolling=NO_ROLLING, **dict.fromkeys(turning))
 
     @property
     def inertia_factor(self) -> float:

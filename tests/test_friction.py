@@ -218,11 +218,8 @@ def test_the_residual_counts_each_grains_torque_as_the_force_at_its_rim():
     residual, torque, theta = held.diagnostics().residual[0], held.rot.torque.to_numpy()[0], held.rot.theta.to_numpy()
     assert np.abs(torque).min() > 1e-3 and residual == abs(torque[1]) / 0.5
     assert not theta[:, 0, 0].any() and theta[0, 0, 1] != 0  # grain 0 held, grain 1 turning
-    del held
-    gc.collect()
-    spun = Simulation([dataclasses.replace(spec, hold_angle=np.array([False, True]))], dt=1e-3, scheme="verlet")
-    spun.advance(20)  # the spin given to a held grain is dropped: nothing turns, nothing is stretched
-    assert spun.diagnostics().residual[0] == 0.0 and not spun.rot.theta.to_numpy().any()
+    with pytest.raises(InputError, match=r"SystemSpec\.angular_velocities.*0 where SystemSpec\.hold_angle holds"):
+        Simulation([dataclasses.replace(spec, hold_angle=np.array([False, True]))], dt=1e-3)
     with pytest.raises(InputError, match="SystemSpec.hold_angle.*2 booleans"):
         Simulation([dataclasses.replace(spec, hold_angle=np.array([1, 0]))], dt=1e-3)
     with pytest.raises(InputError, match="SystemSpec.hold_angle.*without a tangential law"):
@@ -263,6 +260,9 @@ def test_the_threads_layout_turns_the_grains_to_the_fields_loops_bits():
     for key in ("r", "rotation_theta", "rotation_xi_t", "rotation_xi_r"):
         assert np.array_equal(got["threads"][key], got["batched"][key]), key
     assert np.abs(got["threads"]["rotation_xi_t"]).max() > 0 and not got["threads"]["rotation_theta"][:, :, :2].any()
+    big = taigran.Lattice(20, 10)  # 195 grains: a frictional periodic check past lavapipe's loop budget
+    with pytest.raises(InputError, match="at most 181 grains in the threads layout with a tangential law"):
+        ThreadsEngine([taigran.SystemSpec(big.positions, np.zeros(big.n, int), model)], dt=1e-3)
 
 
 def test_the_time_step_advisor_knows_the_tangential_spring_and_the_inertia():

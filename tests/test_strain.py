@@ -149,10 +149,12 @@ def test_the_end_columns_angles_can_be_held(monkeypatch):
     tests hold it); refused without a tangential law, where nothing turns."""
     from taigran.protocols import settle
 
+    turning = run({**FRICTION, "protocol.strains": [-1e-4, 0.0]})
     made = []
     monkeypatch.setattr(settle, "SystemSpec", lambda *a, **k: made.append(k.get("hold_angle")) or SystemSpec(*a, **k))
     held = run({**FRICTION, "protocol.strains": [-1e-4, 0.0], "protocol.end_angles": "held"})
     assert all(held.settled) and len(made) >= 2
+    assert held.fits[0]["Y1"] > 1.02 * turning.fits[0]["Y1"]  # end columns that cannot roll stiffen the strip
     lattice = taigran.Lattice(6, 3)
     assert all(np.array_equal(h, lattice.left | lattice.right) for h in made)
     with pytest.raises(InputError, match=r'protocol\.end_angles.*"free" without a tangential law'):

@@ -45,13 +45,23 @@ from .systems import (
 _MAXED = {"residual", "max_overlap"}
 
 
-def _turns(hold_angle, n_grains: int, b: int) -> np.ndarray:
-    """1 where a grain's angle may change, 0 where ``SystemSpec.hold_angle`` holds it."""
-    held = np.asarray(hold_angle)
-    if held.shape != (n_grains,) or held.dtype != bool:
+def _check_turning(s: SystemSpec, b: int) -> None:
+    """System b's starting spins and held angles: only with a tangential law; ``hold_angle`` one boolean a grain;
+    no spin given to a held angle (before any field is made)."""
+    for name in ("angular_velocities", "hold_angle"):
+        if getattr(s, name) is not None and not s.model.rotates:
+            why = f"unset without a tangential law (model.tangential): system {b}'s grains do not turn"
+            raise InputError(f"SystemSpec.{name}", "given", why)
+    if s.hold_angle is None:
+        return
+    held = np.asarray(s.hold_angle)
+    if held.shape != (s.n,) or held.dtype != bool:
         raise InputError("SystemSpec.hold_angle", f"shape {held.shape}, {held.dtype}",
-                         f"{n_grains} booleans (system {b}): True where the grain's angle is held")  # fmt: skip
-    return np.where(held, 0.0, 1.0)
+                         f"{s.n} booleans (system {b}): True where the grain's angle is held")  # fmt: skip
+    if s.angular_velocities is not None and np.any(np.broadcast_to(np.asarray(s.angular_velocities, float),
+                                                                    (s.n,))[held] != 0):  # fmt: skip
+        raise InputError("SystemSpec.angular_velocities", "a spin on a held angle",
+                         f"0 where SystemSpec.hold_angle holds the angle (system {b})")  # fmt: skip
 
 
 @ti.data_oriented
@@ -106,10 +116,8 @@ class Engine:
         # The one pair law the batch compiles (its terms no system has left out): physics.law.
         self.law = law_for([s.model for s in systems])
         self._refuse_rotation(type(self).__name__)
-        for name in ("angular_velocities", "hold_angle"):
-            if not self.law.rotating and any(getattr(s, name) is not None for s in systems):
-                why = "unset without a tangential law (model.tangential): the grains do not turn"
-                raise InputError(f"SystemSpec.{name}", "given", why)
+        for b, s in enumerate(systems):
+            _check_turning(s, b)
         if rc is None:
             rc = [np.inf if s.model.cutoff is None else s.model.cutoff * s.model.diameter for s in self.systems]
         self.rc = np.asarray(rc, dtype=float)
@@ -123,20 +131,20 @@ class Engine:
         if self.law.rotating and not self.ROTATES:
             raise InputError("model.tangential", self.law.tangential,
                              f'"none" in the {layout} layout: friction and rotation run in the fields loop '
-                             "(taigran.Simulation) and the grains layout (GrainsEngine) on the CPU so far")  # fmt: skip
+                             "(taigran.Simulation), the threads and the grains layout (GrainsEngine)")  # fmt: skip
 
     def _load_rotation(self, rot) -> None:
         """Take ``rot`` (the layout's turning fields, engine.rotation) and load it: each grain's moment of inertia
         (``Model.inertia_factor`` m d^2), whether its angle may change (``SystemSpec.hold_angle``), the laws'
-        constants, the starting spins (none where the angle is held), no contact remembered."""
+        constants, the starting spins, no contact remembered."""
         self.rot = rot
         inertia = np.array([[s.model.inertia_factor * s.model.mass * s.model.diameter**2] * self.N
                             for s in self.systems])  # fmt: skip
-        self._turns = np.array([np.ones(self.N) if s.hold_angle is None else _turns(s.hold_angle, self.N, b)
-                                for b, s in enumerate(self.systems)])  # fmt: skip
+        self._turns = np.array([np.ones(self.N) if s.hold_angle is None else np.where(s.hold_angle, 0.0, 1.0)
+                                for s in self.systems])  # fmt: skip
         spin = np.array([np.zeros(self.N) if s.angular_velocities is None else
                          np.broadcast_to(np.asarray(s.angular_velocities, float), (self.N,))
-                         for s in self.systems]) * self.dts[:, None] * self._turns  # fmt: skip
+                         for s in self.systems]) * self.dts[:, None]  # fmt: skip
         rot.load(inertia, self._turns, np.array([constants_of(s.model) for s in self.systems]), spin,
                  self.st.np_real())  # fmt: skip
         self._moving = self._moving or bool(np.any(spin != 0))

@@ -93,9 +93,7 @@ class BatchedEngine(Engine):
     # The kernels are module functions of the State (below), not methods: an engine built on a
     # State another engine used (state.acquire_state) then runs the kernels compiled for it.
     def _compute_forces(self) -> None:
-        # The diagnostics' kernel writes every grain's force (and torque) by the same gather: one kernel fewer to
-        # compile for each engine (its start-up and forces() are all that ask), for the energies' small extra sum.
-        _diagnose(self.st, self.rot, self._stride, self.law)
+        _forces(self.st, self.rot, self.law)
 
     def _diagnose(self) -> np.ndarray:
         _diagnose(self.st, self.rot, self._stride, self.law)
@@ -155,6 +153,16 @@ def _kernel_module(name: str):
     if name not in KERNELS:
         raise InputError("kernel", name, f"one of {', '.join(KERNELS)}")
     return importlib.import_module(f"{__package__}.{name}")
+
+
+@ti.kernel
+def _forces(st: ti.template(), rot: ti.template(), law: ti.template()):
+    for b, i in ti.ndrange(st.B, st.N):
+        if ti.static(law.rotating):  # the stored tangential displacements read, not grown (no step taken)
+            st.force[b, i], rot.torque[b, i] = gather_turning(st, rot, st.src, b, i, 1.0 / st.dt[b], st.rc[b], law,
+                                                              False)  # fmt: skip
+        else:
+            st.force[b, i] = gather_all(st, st.src, b, i, 1.0 / st.dt[b], st.rc[b], law)
 
 
 @ti.kernel

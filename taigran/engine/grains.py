@@ -365,12 +365,25 @@ class GrainsEngine(Engine):
             store_scaled(self.rot.theta, b, i, self.integrator.ORDER, c)
             self.rot.spin[b, i] = self.integrator.predict(c[0], c[1], c[2], c[3], c[4], c[5])[1]
 
+    @ti.kernel
+    def _forces(self, nbr: ti.template()):
+        if ti.static(self.pair_loop == "half"):
+            R, S = self.nl.ranges, ti.static(self.nl.spread)
+            for u in range(self.B * R * S):
+                if u % S != 0:
+                    continue
+                t = u // S
+                b = t // R
+                self.sweep(nbr, b, t - b * R, self.staged, False, self.qx, self.qv)
+            if ti.static(self.law.rotating):
+                self.add_tangential(nbr, self.staged, False)
+        else:
+            for b, i in self.px:
+                self.gather_into(nbr, b, i, 1.0 / self.st.dt[b], False)
+
     def _compute_forces(self) -> None:
-        # The diagnostics' kernel writes every grain's force (and torque) by the gather, which the half sweep's
-        # sums equal term for term: one kernel fewer to compile for each engine (its start-up and forces() are all
-        # that ask), for the energies' extra sum.
         self._ensure_list(predicted=False)
-        self._diagnose_k(self.nl.nbr)
+        self._forces(self.nl.nbr)
 
     @ti.func
     def _step_half(self, nbr: ti.template(), src: ti.template(), dst_x: ti.template(), dst_v: ti.template()):

@@ -163,8 +163,8 @@ def check_dense_memory(n_systems: int, n_grains: int, tangential: str,
         tangential,
         f"a batch the fields loop can hold: it keeps each ordered pair's tangential and rolling displacements, "
         f"{n_systems:,} x {n_grains:,}^2 pairs, ~{format_bytes(need)}, and {format_bytes(available[0])} is "
-        f"available ({available[1]}); fewer grains, or the grains layout (a binding cutoff, 8 contact slots a "
-        "grain: taigran.GrainsEngine)",
+        f"available ({available[1]}); fewer grains, or the grains layout on the CPU (a binding cutoff, 8 contact "
+        "slots a grain: taigran.GrainsEngine)",
     )
 
 

@@ -12,8 +12,14 @@ the steps taken in this ``advance`` stay in fields between the phases and launch
 
 Each grain's arithmetic is the fields loop's, in the same order, and the checks run serially per
 system as there: on the CPU this layout gives the fields loop's bits (tests/test_threads.py).
+
+With a tangential law the grains turn as in the fields loop, phase by phase: the angles are predicted and
+corrected beside the positions, and the gather (``sums.gather_turning``) writes only its grain's row of the
+pairs' displacements, which keeps the phase race-free (tests/test_friction.py holds it to the fields loop's bits,
+tests/test_vulkan.py runs it on lavapipe).
 """
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -39,6 +45,9 @@ STEPS_PER_LAUNCH = 4
 # lavapipe's loop budget.
 MAX_GRAINS = THREADS_MAX_GRAINS
 assert MAX_GRAINS * (MAX_GRAINS + 1) // 2 <= LAVAPIPE_LOOP_BUDGET
+# With a tangential law the check also sums every contact's spring energy, N (N - 1) / 2 more iterations: N^2 in
+# all must fit the same budget.
+MAX_TURNING_GRAINS = math.isqrt(LAVAPIPE_LOOP_BUDGET)
 
 # How many launches go by between looks at whether any system still runs (each look waits for the
 # device); the launches in between cost little once every system has stopped.
@@ -76,6 +85,11 @@ class ThreadsEngine(BatchedEngine):
         n = (systems if isinstance(systems, SystemSpec) else systems[0]).n
         if n > MAX_GRAINS:
             raise InputError("systems", n, f"systems of at most {MAX_GRAINS} grains in the threads layout")
+        specs = [systems] if isinstance(systems, SystemSpec) else systems
+        if n > MAX_TURNING_GRAINS and any(s.model.rotates for s in specs):
+            raise InputError("systems", n, f"systems of at most {MAX_TURNING_GRAINS} grains in the threads layout with "
+                             "a tangential law (model.tangential): its periodic check, serial in a system, must fit "
+                             "lavapipe's loop budget")  # fmt: skip
         self.steps_per_launch = int(steps_per_launch)
         super().__init__(systems, dt, scheme, overlap_limit, energy_guard, registers=False, dt_check=dt_check)
         self.layout = "threads"
