@@ -182,7 +182,8 @@ def _hints(scene: Scene, est: Estimate) -> list[str]:
             f"a cutoff (--set model.cutoff=2.5) moves the {big.grains:,} grains to the cell list: "
             f"{format_seconds(cut.seconds(est.threads))} (it changes the physics: see results.json 'truncation')"
         )
-    if big.bounded and big.typical_steps is None and big.layout != "registers":
+    # (FIRE does not move the angles: a frictional settle runs by MD, protocols.strain)
+    if big.bounded and big.typical_steps is None and big.layout != "registers" and not scene.model.rotates:
         typical = fire_iterations(scene)
         fire = Stage(big.label, big.systems, big.grains, big.steps, big.cutoff, True, min(big.steps, typical))
         hints.append(

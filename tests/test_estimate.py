@@ -33,6 +33,11 @@ def test_the_40_by_26_all_pairs_strain_warns_with_what_would_shorten_it():
     text = str(record[0].message)
     assert "up to" in text and ("h of stepping" in text or "min of stepping" in text)
     assert "model.cutoff" in text and "settle=fire" in text and "fewer strains" in text
+    # with friction FIRE is refused (it does not move the angles): the hints do not send a user there
+    friction = ["model.tangential=linear_history", "model.k_t=20", "model.mu=0.3"]
+    with pytest.warns(estimate.LongRunWarning) as record:
+        estimate.warn_if_long(load_scene("strain", [*BIG_ALL_PAIRS, *friction]), threads=2)
+    assert "settle=fire" not in str(record[0].message) and "fewer strains" in str(record[0].message)
 
 
 @pytest.mark.parametrize("name", ["strain", "collide", "table1", "block"])
