@@ -6,6 +6,7 @@ A layout (``batched.Simulation``, ``grains.GrainsEngine``) adds its kernels: ``_
 (per-system partial sums) and ``_candidate_pairs`` (pairs that may interact, for snapshots).
 """
 
+import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
@@ -427,10 +428,17 @@ class Engine:
     def velocities(self) -> np.ndarray:
         return self.st.get_r()[1].astype(float) / self.dts[:, None, None]
 
+    def record_sliding(self) -> None:
+        """From the next step on, record whether the contacts slid (``sliding``); before the first ``advance``,
+        whose kernels then compile with the record (where nothing turns, nothing is recorded)."""
+        if self.law.rotating:
+            self.law = dataclasses.replace(self.law, sliding_record=True)
+
     def sliding(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """Per system, over the steps taken: whether a contact touched, and whether every contact slid throughout
-        (its tangential force at the Coulomb limit at every step); None where nothing turns."""
-        return self.rot.sliding() if self.law.rotating else None
+        """Per system, over the steps taken since ``record_sliding``: whether a contact touched, and whether every
+        contact slid throughout (its tangential force at the Coulomb limit at every step); None where nothing turns
+        or nothing was recorded."""
+        return self.rot.sliding() if self.law.sliding_record else None
 
     def angles(self) -> np.ndarray:
         """Each grain's angle, counter-clockwise from its start (B, N): zero where nothing turns."""

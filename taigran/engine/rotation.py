@@ -89,9 +89,12 @@ class TurningFields:
     @ti.func
     def record_contact(self, b, slides):
         """A step's evaluation of a touching contact of system b: ``touched``, and ``stuck`` unless it slides.
-        (Every writer stores the same 1: the parallel layouts' gathers stay race-free in effect.)"""
-        self.touched[b] = 1
-        if not slides:
+        Every writer stores the same 1, so the parallel layouts' gathers stay race-free in effect; each stores only
+        while the flag is still 0, so the threads of a parallel step do not take the flag's cache line from each
+        other at every contact."""
+        if self.touched[b] == 0:
+            self.touched[b] = 1
+        if not slides and self.stuck[b] == 0:
             self.stuck[b] = 1
 
     def sliding(self) -> tuple[np.ndarray, np.ndarray]:

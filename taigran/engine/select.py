@@ -21,18 +21,25 @@ def make_engine(
     events: bool = False,
     cutoff: float | None = None,
     energy_guard: float | None = 0.05,
+    record_sliding: bool = False,
 ) -> Engine:
     """Systems in parallel (registers up to 20 grains, fields above) or, with a cutoff and many
     grains, grains in parallel over the cell list. On a GPU (``plan.DEVICE_ARCHES``) systems of up to
     ``plan.THREADS_MAX_GRAINS`` grains run with their grains in parallel too (``ThreadsEngine``; the
     event-aware step stays in registers).
     ``energy_guard=None`` turns the total-energy guard off, for runs where something does work on the
-    systems (an end moved at a set speed)."""
+    systems (an end moved at a set speed). ``record_sliding``: the engine records whether the contacts slid
+    (``Engine.record_sliding``)."""
     layout = plan(len(specs), specs[0].n, cutoff, events).layout  # the one rule (engine.plan)
     if layout == "grains":
         if events:
             raise InputError("integrator.events", True, f"false for {specs[0].n} grains (small systems only)")
-        return GrainsEngine(specs, dt=dt, scheme=scheme, dt_check=dt_check, energy_guard=energy_guard)
-    if layout == "threads":
-        return ThreadsEngine(specs, dt=dt, scheme=scheme, dt_check=dt_check, energy_guard=energy_guard)
-    return BatchedEngine(specs, dt=dt, scheme=scheme, dt_check=dt_check, events=events, energy_guard=energy_guard)
+        engine = GrainsEngine(specs, dt=dt, scheme=scheme, dt_check=dt_check, energy_guard=energy_guard)
+    elif layout == "threads":
+        engine = ThreadsEngine(specs, dt=dt, scheme=scheme, dt_check=dt_check, energy_guard=energy_guard)
+    else:
+        engine = BatchedEngine(specs, dt=dt, scheme=scheme, dt_check=dt_check, events=events,
+                               energy_guard=energy_guard)  # fmt: skip
+    if record_sliding:
+        engine.record_sliding()
+    return engine

@@ -26,6 +26,9 @@ class PairLaw:
     tangential: str = NO_TANGENTIAL  # a tangential law (friction): the grains turn
     friction_variant: str = DEFAULT_FRICTION_VARIANT  # contact.tangential.spin_levers
     rolling: str = NO_ROLLING  # rolling resistance ("sds"), with a tangential law
+    # Whether the steps record if the contacts slid (engine.Engine.record_sliding): compiled in only where asked,
+    # as the per-contact stores cost the frictional step a few per cent (RESULTS 18)
+    sliding_record: bool = False
 
     def without_damping(self) -> "PairLaw":
         """The same law without its dissipative term (FIRE: its velocities are fictitious)."""

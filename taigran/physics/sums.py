@@ -103,7 +103,7 @@ def gather_turning(st: ti.template(), rot: ti.template(), src: ti.template(), b,
                                                                    dt, inv_dt, law, update)  # fmt: skip
                 ft += fs
                 torque += tq
-                if ti.static(update):
+                if ti.static(update and law.sliding_record):
                     rot.record_contact(b, slides)
             if ti.static(update):
                 rot.xi_t[b, i, j] = xi_t
@@ -162,8 +162,9 @@ def tangential_list(st: ti.template(), rot: ti.template(), src: ti.template(), n
             fs, tq, xi_t, xi_r, slides = tangential_pair_force(rij, dist, src.r1(b, i) - src.r1(b, j), reach, d_i,
                                                                d_j, w_i, rot.spin[b, j] * inv_dt, xi_t, xi_r, k_r, k_v,
                                                                tc, dt, inv_dt, law, update)  # fmt: skip
-            if ti.static(update):
+            if ti.static(update and law.sliding_record):
                 rot.record_contact(b, slides)
+            if ti.static(update):
                 if count < rot.K:
                     rot.slot_j[b, i, count] = j
                     rot.slot_t[b, i, count] = xi_t

@@ -224,7 +224,7 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
     i = scene.integrator
     announce(observers, "collide", len(specs))
     # the layout engine.plan names (on a GPU the threads layout, which turns grains there too)
-    sim = make_engine(specs, dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events)
+    sim = make_engine(specs, dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events, record_sliding=True)
     if resume and resume.get("sim") is not None:  # an interrupted collision, where it stopped
         sim.restore(resume["sim"])
     steps = int(math.ceil(run_time(scene) / dt))
