@@ -102,6 +102,10 @@ def test_the_collide_scene_says_whether_the_contact_slid_throughout():
     assert soft.slid_throughout_each == [False] and "stuck for part of the time in 1 of 1" in soft.summary()
     plain = taigran.run_scene("collide", ["protocol.angle=80", "protocol.phases=1"], write=False).result
     assert plain.slid_throughout is None and plain.slid_throughout_each is None
+    sim = Simulation(collision_specs(_scene(80.0)), dt=1e-3)
+    sim.advance(1)
+    with pytest.raises(InputError, match="record_sliding.*before the engine's first step"):
+        sim.record_sliding()
 
 
 def _contact_energy_error(dt: float, variant: str = "conserving") -> float:
@@ -261,7 +265,7 @@ def test_the_threads_layout_turns_the_grains_to_the_fields_loops_bits():
         assert np.array_equal(got["threads"][key], got["batched"][key]), key
     assert np.abs(got["threads"]["rotation_xi_t"]).max() > 0 and not got["threads"]["rotation_theta"][:, :, :2].any()
     big = taigran.Lattice(20, 10)  # 195 grains: a frictional periodic check past lavapipe's loop budget
-    with pytest.raises(InputError, match="at most 181 grains in the threads layout with a tangential law"):
+    with pytest.raises(InputError, match="at most 147 grains in the threads layout with a tangential law"):
         ThreadsEngine([taigran.SystemSpec(big.positions, np.zeros(big.n, int), model)], dt=1e-3)
 
 

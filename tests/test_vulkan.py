@@ -253,6 +253,7 @@ def test_friction_and_rolling_resistance_on_vulkan_have_the_cpus_bits(runs):
     a, b = _numbers(gpu), _numbers(cpu)
     assert a.keys() == b.keys() and len(a) > 30 and any("omega_after" in k for k in a)
     assert a == b and gpu["omega_after"][0] != 0
+    assert gpu["slid_throughout_each"] == cpu["slid_throughout_each"] == [False] * 8  # (booleans: not in _numbers)
 
 
 def test_the_strain_scene_by_fire_on_vulkan_matches_the_cpu_to_round_off(runs):

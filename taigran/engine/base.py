@@ -429,15 +429,18 @@ class Engine:
         return self.st.get_r()[1].astype(float) / self.dts[:, None, None]
 
     def record_sliding(self) -> None:
-        """From the next step on, record whether the contacts slid (``sliding``); before the first ``advance``,
-        whose kernels then compile with the record (where nothing turns, nothing is recorded)."""
+        """Record whether the contacts slid (``sliding``): before the first step, whose kernels then compile with
+        the record (a layout's step kernel, once compiled, keeps the law it was compiled with). Where nothing
+        turns, nothing is recorded."""
+        if np.any(self.steps > 0):
+            raise InputError("record_sliding", "after a step", "called before the engine's first step")
         if self.law.rotating:
             self.law = dataclasses.replace(self.law, sliding_record=True)
 
     def sliding(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """Per system, over the steps taken since ``record_sliding``: whether a contact touched, and whether every
-        contact slid throughout (its tangential force at the Coulomb limit at every step); None where nothing turns
-        or nothing was recorded."""
+        """Per system, over its steps: whether a contact touched, and whether every contact slid throughout (its
+        tangential force at the Coulomb limit at every step); None unless ``record_sliding`` was asked for and
+        the grains turn."""
         return self.rot.sliding() if self.law.sliding_record else None
 
     def angles(self) -> np.ndarray:

@@ -45,9 +45,11 @@ STEPS_PER_LAUNCH = 4
 # lavapipe's loop budget.
 MAX_GRAINS = THREADS_MAX_GRAINS
 assert MAX_GRAINS * (MAX_GRAINS + 1) // 2 <= LAVAPIPE_LOOP_BUDGET
-# With a tangential law the check also sums every contact's spring energy, N (N - 1) / 2 more iterations: N^2 in
-# all must fit the same budget.
-MAX_TURNING_GRAINS = math.isqrt(LAVAPIPE_LOOP_BUDGET)
+# With a tangential law the periodic check also sums every contact's spring energy (N^2 iterations in all), and
+# the diagnostics, one thread a system, about 3 N^2 (the gather's two passes a grain, the pair and the spring
+# energies): within lavapipe's whole 65,535 (batched.LAVAPIPE_LOOP_BUDGET is half of it), 147 grains.
+MAX_TURNING_GRAINS = math.isqrt((2 * LAVAPIPE_LOOP_BUDGET - 1) // 3)
+assert MAX_TURNING_GRAINS**2 <= LAVAPIPE_LOOP_BUDGET
 
 # How many launches go by between looks at whether any system still runs (each look waits for the
 # device); the launches in between cost little once every system has stopped.
@@ -88,8 +90,8 @@ class ThreadsEngine(BatchedEngine):
         specs = [systems] if isinstance(systems, SystemSpec) else systems
         if n > MAX_TURNING_GRAINS and any(s.model.rotates for s in specs):
             raise InputError("systems", n, f"systems of at most {MAX_TURNING_GRAINS} grains in the threads layout with "
-                             "a tangential law (model.tangential): its periodic check, serial in a system, must fit "
-                             "lavapipe's loop budget")  # fmt: skip
+                             "a tangential law (model.tangential): its checks and diagnostics, serial in a system, "
+                             "must fit lavapipe's loop budget")  # fmt: skip
         self.steps_per_launch = int(steps_per_launch)
         super().__init__(systems, dt, scheme, overlap_limit, energy_guard, registers=False, dt_check=dt_check)
         self.layout = "threads"

@@ -156,18 +156,19 @@ class CollideResult:
     # With friction: whether the contact slid throughout, its tangential force at the Coulomb limit at every step
     # it touched (engine.Engine.sliding), in every phase and in each; None without friction.
     slid_throughout: bool | None = None
-    slid_throughout_each: list[bool] | None = None
+    slid_throughout_each: list[bool | None] | None = None  # None for a phase whose grains never touched
     wall_s: float = 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     def _sliding_line(self) -> str:
-        slid = sum(self.slid_throughout_each)
-        if slid == len(self.slid_throughout_each):
+        each = self.slid_throughout_each
+        if all(each):
             return "the contact slid throughout (its tangential force at the Coulomb limit at every step)\n"
-        stuck = len(self.slid_throughout_each) - slid
-        return f"the contact stuck for part of the time in {stuck} of {self.phases} phases\n"
+        stuck = sum(1 for s in each if s is False)
+        apart = f"; no contact in {each.count(None)}" if None in each else ""
+        return f"the contact stuck for part of the time in {stuck} of {self.phases} phases{apart}\n"
 
     def summary(self) -> str:
         none = "no closed form for this contact law"
@@ -268,10 +269,15 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
         restitution_tangential=None if e_t is None else float(e_t.mean()),
         restitution_tangential_each=None if e_t is None else e_t.tolist(),
         omega_after=omega.mean(axis=0).tolist(),
-        slid_throughout=None if sliding is None else bool(sliding[1].all()),
-        slid_throughout_each=None if sliding is None else sliding[1].tolist(),
+        slid_throughout=None if sliding is None else bool(sliding[0].all() and sliding[1].all()),
+        slid_throughout_each=None if sliding is None else _each_slid(*sliding),
         wall_s=time.perf_counter() - start,
     )
+
+
+def _each_slid(touched: np.ndarray, slid: np.ndarray) -> list[bool | None]:
+    """Per phase: whether its contact slid throughout, None where its grains never touched."""
+    return [bool(s) if t else None for t, s in zip(touched, slid, strict=True)]
 
 
 PROTOCOL = ProtocolSpec("collide", CollideProtocol, collide)

@@ -15,6 +15,7 @@ contact points' velocity is taken with the same lever at the step's middle by de
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
 import taichi as ti
 
 NO_TANGENTIAL = "none"
@@ -78,15 +79,20 @@ def stored_slider(xi, rate, n, k, gamma, limit, dt, update: ti.template()):
     return fs, xi
 
 
-# How close to its Coulomb limit a tangential force counts as at it: the slider cuts the force to the limit by a
-# scaling that may leave it an ulp or two short.
-AT_LIMIT = 1e-12
+# How close to its Coulomb limit a tangential force counts as at it, in machine epsilons of the reals: the slider
+# cuts the force to the limit by a scaling that may leave it an ulp or two short (in float32 too).
+AT_LIMIT_EPS = 64
 
 
 @ti.func
 def at_limit(fs, limit):
     """Whether the slider's force ``fs`` is at its limit: the contact slides (with mu = 0 it always does)."""
-    return fs.norm() >= limit * (1.0 - AT_LIMIT)
+    return fs.norm() >= limit * (1.0 - ti.static(AT_LIMIT_EPS * _epsilon()))
+
+
+def _epsilon() -> float:
+    """The machine epsilon of the reals the kernels compile with (taigran.backend's precision)."""
+    return float(np.finfo(np.float32 if ti.lang.impl.get_runtime().default_fp == ti.f32 else np.float64).eps)
 
 
 @ti.func
