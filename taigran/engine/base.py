@@ -141,12 +141,12 @@ class Engine:
         self.rot = rot
         inertia = np.array([[s.model.inertia_factor * s.model.mass * s.model.diameter**2] * self.N
                             for s in self.systems])  # fmt: skip
-        self._turns = np.array([np.ones(self.N) if s.hold_angle is None else np.where(s.hold_angle, 0.0, 1.0)
-                                for s in self.systems])  # fmt: skip
+        turns = np.array([np.ones(self.N) if s.hold_angle is None else np.where(s.hold_angle, 0.0, 1.0)
+                          for s in self.systems])  # fmt: skip
         spin = np.array([np.zeros(self.N) if s.angular_velocities is None else
                          np.broadcast_to(np.asarray(s.angular_velocities, float), (self.N,))
                          for s in self.systems]) * self.dts[:, None]  # fmt: skip
-        rot.load(inertia, self._turns, np.array([constants_of(s.model) for s in self.systems]), spin,
+        rot.load(inertia, turns, np.array([constants_of(s.model) for s in self.systems]), spin,
                  self.st.np_real())  # fmt: skip
         self._moving = self._moving or bool(np.any(spin != 0))
 
@@ -232,7 +232,7 @@ class Engine:
             self._compute_forces()
             theta = self.rot.theta.to_numpy()
             theta[2] = 0.5 * self.dts[:, None] ** 2 * self.rot.torque.to_numpy() / self.rot.inertia.to_numpy()
-            theta[2] *= self._turns
+            theta[2] *= self.rot.turns.to_numpy()
             theta[3:] = 0.0
             self.rot.theta.from_numpy(np.ascontiguousarray(theta, self.st.np_real()))
 

@@ -15,7 +15,7 @@ import taichi as ti
 from .. import backend
 from ..errors import InputError
 from ..integrators import SCHEMES
-from .state import FieldSet, field_bytes, has_free, pooled
+from .state import FieldSet, element_bytes, field_bytes, has_free, pooled
 from .systems import ORDER
 
 # The per-system records of the contacts' sliding (TurningFields.record_contact), checkpointed beside the state.
@@ -143,7 +143,7 @@ def acquire_rotation(n_systems: int, n_grains: int, owner) -> RotationState:
 
 def dense_bytes(n_systems: int, n_grains: int) -> int:
     """The bytes of a RotationState's displacements: two 2-vectors for each ordered pair, in the real type."""
-    return n_systems * n_grains * n_grains * 4 * (8 if backend.ensure().precision == "f64" else 4)
+    return n_systems * n_grains * n_grains * 4 * element_bytes(backend.real())
 
 
 def check_dense_memory(n_systems: int, n_grains: int, tangential: str,

@@ -67,9 +67,14 @@ class FieldSet:
 _ELEMENT_BYTES = {ti.f64: 8, ti.i64: 8, ti.f32: 4, ti.i32: 4}
 
 
+def element_bytes(dtype) -> int:
+    """Bytes of one element of a Taichi scalar type (f64, i64, f32, i32)."""
+    return _ELEMENT_BYTES[dtype]
+
+
 def field_bytes(field) -> int:
     """Bytes a Taichi field holds: its cells times its elements (a vector's n, a matrix's n x m) times their size."""
-    return int(np.prod(field.shape)) * getattr(field, "n", 1) * getattr(field, "m", 1) * _ELEMENT_BYTES[field.dtype]
+    return int(np.prod(field.shape)) * getattr(field, "n", 1) * getattr(field, "m", 1) * element_bytes(field.dtype)
 
 
 @ti.func

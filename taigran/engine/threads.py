@@ -84,10 +84,10 @@ class ThreadsEngine(BatchedEngine):
     ):
         if int(steps_per_launch) < 1:
             raise InputError("steps_per_launch", steps_per_launch, "a whole number >= 1")
-        n = (systems if isinstance(systems, SystemSpec) else systems[0]).n
+        specs = [systems] if isinstance(systems, SystemSpec) else systems
+        n = specs[0].n
         if n > MAX_GRAINS:
             raise InputError("systems", n, f"systems of at most {MAX_GRAINS} grains in the threads layout")
-        specs = [systems] if isinstance(systems, SystemSpec) else systems
         if n > MAX_TURNING_GRAINS and any(s.model.rotates for s in specs):
             raise InputError("systems", n, f"systems of at most {MAX_TURNING_GRAINS} grains in the threads layout with "
                              "a tangential law (model.tangential): its checks and diagnostics, serial in a system, "

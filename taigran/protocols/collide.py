@@ -269,7 +269,7 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
         restitution_tangential=None if e_t is None else float(e_t.mean()),
         restitution_tangential_each=None if e_t is None else e_t.tolist(),
         omega_after=omega.mean(axis=0).tolist(),
-        slid_throughout=None if sliding is None else bool(sliding[0].all() and sliding[1].all()),
+        slid_throughout=None if sliding is None else bool(sliding[1].all()),  # (slid implies touched)
         slid_throughout_each=None if sliding is None else _each_slid(*sliding),
         wall_s=time.perf_counter() - start,
     )
