@@ -477,6 +477,27 @@ def test_the_grains_layout_with_friction_gives_the_fields_loops_bits_across_rebu
     assert residual == max(force.max(), (torque / 0.5).max())
 
 
+def test_the_half_sweep_takes_each_contact_once_to_the_fields_loops_bits_with_gear5_and_no_rolling():
+    """The half sweep evaluates each contact once, from the lower grain's slot, and pushes the partner's force,
+    torque and next slot (``tangential_pair_force`` gives j's torque as j's own evaluation would): the fields
+    loop's bits with Gear-5's six angle derivatives and the tangential law alone, over three index ranges
+    (boundary grains then evaluate their contacts themselves)."""
+    from taigran.engine import GrainsEngine
+
+    spec = _cluster()
+    fields = Simulation([spec], dt=1e-3, scheme="gear5")
+    fields.advance(600)
+    want = fields.checkpoint()
+    del fields
+    gc.collect()
+    grains = GrainsEngine([spec], dt=1e-3, scheme="gear5", pair_loop="half", ranges=3)
+    grains.advance(600)
+    got = grains.checkpoint()
+    assert grains.rebuilds >= 1 and np.abs(got["rotation_theta"][1]).max() > 1e-4  # omega dt: the grains turn
+    for key in ("r", "rotation_theta"):
+        assert np.array_equal(got[key], want[key]), key
+
+
 def test_the_force_network_holds_the_tangential_forces_too():
     """``pair_forces`` (the trajectories' network, the bond lines, ``--color-by force``) adds each contact's
     tangential force from its stored displacements: summed over each grain's pairs it is the engine's own force

@@ -39,14 +39,15 @@ import taichi as ti
 from .. import backend
 from ..errors import InputError
 from ..physics import pair
-from ..physics.pair import BY_OVERLAP, pair_force
+from ..physics.contact.tangential import NO_ROLLING
+from ..physics.pair import BY_OVERLAP, pair_force, tangential_pair_force, touching
 from ..physics.sums import StagedSource, gather_list, tangential_list, typed_pair_force
 from ..physics.truncation import validate_cutoff
 from .base import Engine
 from .cells import NeighbourList
 from .checks import add_grain_terms, add_pair_check, add_pair_terms, add_quiet, add_slot_terms, not_finite
 from .plan import grains_pair_loop
-from .rotation import acquire_slots, correct_angle
+from .rotation import CONSTANTS, MAX_CONTACTS, NO_ROTATION, acquire_slots, correct_angle
 from .state import field_bytes, free_axes, load_derivatives, load_scaled, pooled, store_derivatives, store_scaled
 from .systems import (
     CAPPED,
@@ -162,8 +163,12 @@ class GrainsEngine(Engine):
             setattr(self, name, getattr(gf, name))
         self.staged = StagedSource(self.px, self.pv)
         self.staged_q = StagedSource(self.qx, self.qv)
+        # The turning fields the kernels take (their stand-in where nothing turns): this step's, the next step's.
+        self.turning, self.turning_after = NO_ROTATION, NO_ROTATION
         if self.law.rotating:
             self._load_rotation(acquire_slots(self.B, self.N, self))
+            self.turning, self.turning_after = self.rot.now, self.rot.after
+            self.rot.clear_pushes()
         self.acc.fill(0)  # the half sweep's invariant (zero between sweeps), whoever held the fields before
         self.skip2.from_numpy((pair.pair_range(self.rc, self.diameters) ** 2 * (1 + 1e-5)).astype(self.st.np_real()))
         self.nl = NeighbourList(self.B, self.N, self.rc, self.skin * self.diameters, ranges=n_ranges)
@@ -262,93 +267,172 @@ class GrainsEngine(Engine):
         return f
 
     @ti.func
-    def add_tangential(self, nbr: ti.template(), src: ti.template(), update: ti.template()):
-        """After the half sweep (normal and binding forces, each pair once): the tangential terms and torque of
-        every grain (with ``update``, the step's: of every running system's), each from its own contacts' slots (a
-        loop of its own: it reads the partners' staged spins, which the step's advance then overwrites)."""
+    def add_tangential(self, nbr: ti.template(), src: ti.template()):
+        """After the half sweep's forces (normal and binding, each pair once) outside a step: every grain's
+        tangential terms and torque from its own contacts' slots as they are (a step's sweep takes them itself)."""
         for g in range(self.B * self.N):
             b = g // self.N
-            if not update or (self._go[None] != 0 and self.st.status[b] == RUNNING):
-                i = g - b * self.N
-                ft, self.rot.torque[b, i] = tangential_list(self.st, self.rot, src, self.nl, nbr, b, i,
-                                                            1.0 / self.st.dt[b], self.law, update)  # fmt: skip
-                self.st.force[b, i] = self.st.force[b, i] + ft
+            i = g - b * self.N
+            ft, self.rot.torque[b, i] = tangential_list(self.st, self.rot, src, self.nl, nbr, b, i,
+                                                        1.0 / self.st.dt[b], self.law, False)  # fmt: skip
+            self.st.force[b, i] = self.st.force[b, i] + ft
 
     @ti.func
     def sweep(self, nbr: ti.template(), b, r, src: ti.template(), step: ti.template(), dst_x: ti.template(),
-              dst_v: ti.template()):  # fmt: skip
+              dst_v: ti.template(), now: ti.template(), after: ti.template()):  # fmt: skip
         """Forces on the grains of range r of system b at the state in ``src``, each pair once where both
         grains are inner (see the module docstring): the gather's sums, term for term. With ``step``,
         each grain's predict + correct follows as soon as its force is complete, and its next predicted
-        state goes to ``dst_x`` / ``dst_v`` (``src`` is read by other ranges meanwhile).
+        state goes to ``dst_x`` / ``dst_v`` (``src`` is read by other ranges meanwhile); where grains turn, the
+        contacts' tangential terms come in the same sweep, each contact once too, from the slots and spins in
+        ``now``, the next ones going to ``after`` (``engine.rotation.ContactSlots``; without ``step`` the caller
+        adds them).
 
         ``acc`` is zero between sweeps: a grain's pushes all land before its turn, and its turn reads
-        and clears them (a boundary grain's, pushed by inner neighbours that do not look, are dropped)."""
+        and clears them (a boundary grain's, pushed by inner neighbours that do not look, are dropped). So are the
+        turning pushes (``acc_t``, ``acc_tq``, ``pushed``), and the next slots they fill."""
         st, nl, N = self.st, self.nl, self.N
         lo, hi = nl.range_of(b, r)
         dt = st.dt[b]
         # the system's constants, loaded once (after a store to acc the compiler would reload them per pair)
         c = (1.0 / dt, self.skip2[b], st.rc[b], st.k_r[b], st.k_v[b], st.pair_params[b])
+        turn = ti.static(step and self.law.rotating)
+        K = ti.static(MAX_CONTACTS)
+        tc = ti.Vector.zero(float, ti.static(len(CONSTANTS)))
+        if ti.static(turn):
+            tc = self.rot.tc[b]
         for i in range(lo, hi):
             g = b * N + i
             xi = src.x(b, i)
             gi = (src.r1(b, i), st.diam[b, i], st.gtype[b, i])
             f = ti.zero(xi)
+            # grain i's turning part: its spin, its tangential force, torque and next slots so far, and where the
+            # search of its slots (ascending partners, as the list) resumes
+            w_i, ft, tq, count, at = 0.0, ti.zero(xi), 0.0, 0, 0
+            if ti.static(turn):
+                w_i = now.spin[b, i] * c[0]
             if nl.inner[g] != 0:
                 # every neighbour in this range: the reactions of every j < i came in ascending j
                 f = self.acc[b, i]
                 self.acc[b, i] = ti.zero(xi)
+                if ti.static(turn):
+                    ft, tq, count = self.rot.acc_t[b, i], self.rot.acc_tq[b, i], self.rot.pushed[b, i]
+                    self._clear_pushes(b, i)
                 for k in range(nl.mid[g], nl.start[g + 1]):
                     j = nbr[k]
-                    far, t = self._pair(src, b, i, xi, j, c, gi)
+                    far, t, rij, dist, dr1, reach = self._pair(src, b, i, xi, j, c, gi)
                     if not far:
                         f += t
                         # a plain load and store: ``-=`` on a field compiles to an atomic (a CAS loop here)
                         self.acc[b, j] = self.acc[b, j] - t  # exactly j's term from i: the law is antisymmetric
+                        if ti.static(turn):
+                            if touching(dist, reach):
+                                ft, tq, count, at = self._turn_pair(b, i, j, rij, dist, dr1, reach, gi[1], w_i, c, tc,
+                                                                    ft, tq, count, at, True, now, after)  # fmt: skip
             else:
                 self.acc[b, i] = ti.zero(xi)
+                if ti.static(turn):
+                    self._clear_pushes(b, i)
                 for k in range(nl.start[g], nl.start[g + 1]):
                     j = nbr[k]
-                    far, t = self._pair(src, b, i, xi, j, c, gi)
+                    far, t, rij, dist, dr1, reach = self._pair(src, b, i, xi, j, c, gi)
                     if not far:
                         f += t
-                        if j > i and nl.inner[b * N + j] != 0:  # an inner j is in this range
+                        push = j > i and nl.inner[b * N + j] != 0  # an inner j is in this range
+                        if push:
                             self.acc[b, j] = self.acc[b, j] - t
+                        if ti.static(turn):
+                            if touching(dist, reach):
+                                ft, tq, count, at = self._turn_pair(b, i, j, rij, dist, dr1, reach, gi[1], w_i, c, tc,
+                                                                    ft, tq, count, at, push, now, after)  # fmt: skip
+            if ti.static(turn):
+                f = f + ft  # as the gather adds them: the normal and binding sum, then the tangential one
+                self.rot.torque[b, i] = tq
+                for s in range(count, K):
+                    after.j[b, i, s] = -1
             st.force[b, i] = f
             if ti.static(step):
-                self._advance_grain(b, i, dt, src, dst_x, dst_v)
+                self._advance_grain(b, i, dt, src, dst_x, dst_v, after)
+
+    @ti.func
+    def _clear_pushes(self, b, i):
+        """What the grains before i pushed is read (inner i) or dropped (boundary i): zero for the next sweep."""
+        self.rot.acc_t[b, i] = ti.zero(self.rot.acc_t[b, i])
+        self.rot.acc_tq[b, i] = 0.0
+        self.rot.pushed[b, i] = 0
+
+    @ti.func
+    def _turn_pair(self, b, i, j, rij, dist, dr1, reach, d_i, w_i, c: ti.template(), tc, ft, tq, count, at, push,
+                   now: ti.template(), after: ti.template()):  # fmt: skip
+        """Touching contact (i, j)'s tangential terms from i's slot, added to i's ``ft``, ``tq`` and its next slot
+        ``count``; with ``push``, j's copies of them pushed onto j, exactly what j's own evaluation gives
+        (``tangential_pair_force``). ``at``: the slot the search resumes at (contacts come in ascending j)."""
+        rot = self.rot
+        xi_t, xi_r = ti.zero(rij), ti.zero(rij)
+        while at < rot.K:  # the slots hold their partners ascending, the empty ones (-1) last
+            if now.j[b, i, at] < 0 or now.j[b, i, at] >= j:
+                break
+            at += 1
+        if at < rot.K:
+            if now.j[b, i, at] == j:
+                xi_t = now.t[b, i, at]
+                if ti.static(self.law.rolling != NO_ROLLING):
+                    xi_r = now.r[b, i, at]
+        fs, tq_i, tq_j, xi_t, xi_r, slides = tangential_pair_force(
+            rij, dist, dr1, reach, d_i, self.st.diam[b, j], w_i, now.spin[b, j] * c[0], xi_t, xi_r, c[3], c[4], tc,
+            self.st.dt[b], c[0], self.law, True)  # fmt: skip
+        if ti.static(self.law.sliding_record):
+            rot.record_contact(b, slides)
+        count = self._fill_slot(after, b, i, count, j, xi_t, xi_r)
+        if push:
+            rot.acc_t[b, j] = rot.acc_t[b, j] - fs
+            rot.acc_tq[b, j] = rot.acc_tq[b, j] + tq_j
+            rot.pushed[b, j] = self._fill_slot(after, b, j, rot.pushed[b, j], i, -xi_t, xi_r)
+        return ft + fs, tq + tq_i, count, at
+
+    @ti.func
+    def _fill_slot(self, after: ti.template(), b, i, count, j, xi_t, xi_r):
+        """Grain i's next slot ``count`` holds contact j (a grain with more contacts than slots sets overflow)."""
+        if count < self.rot.K:
+            after.j[b, i, count] = j
+            after.t[b, i, count] = xi_t
+            if ti.static(self.law.rolling != NO_ROLLING):
+                after.r[b, i, count] = xi_r
+        else:
+            ti.atomic_max(self.rot.overflow[None], b * self.N + i + 1)
+        return count + 1
 
     @ti.func
     def _pair(self, src: ti.template(), b, i, xi, j, c: ti.template(), gi: ti.template()):
-        """Whether the pair is beyond both the cut and contact, else the force on i from j: the arithmetic of
+        """Whether the pair is beyond both the cut and contact, else the force on i from j (and the pair's
+        rij, distance, scaled velocity difference where read, and contact distance): the arithmetic of
         ``sums.typed_pair_force`` with grain i's position, velocity, diameter and type (``gi``) loaded once
         per grain (after a store to acc the compiler would reload them per pair)."""
         st = self.st
         rij = xi - src.x(b, j)
         far = False
-        t = ti.zero(xi)
+        t, dr1 = ti.zero(xi), ti.zero(xi)
+        dist, reach = 0.0, 0.0
         if ti.static(len(pair.EXTRA_TERMS) == 0):
             # Beyond both the force is exactly zero, and adding it changes nothing (a sum from +0 is never
             # -0): the sqrt is skipped. The margin (skip2) is far above rounding; NaN fails the test: computed.
             far = rij.dot(rij) >= c[1]
-            if not far:
-                reach = pair.contact_distance(gi[1], st.diam[b, j])
-                kbb = 0.0
-                if ti.static(self.law.binding):
-                    kbb = st.kbb[b, gi[2], st.gtype[b, j]]
-                dist = rij.norm()
-                dr1 = ti.zero(rij)
-                if pair.reads_velocity(dist, reach):
-                    dr1 = gi[0] - src.r1(b, j)
-                t = pair_force(rij, dist, dr1, reach, kbb, c[2], c[3], c[4], c[0], BY_OVERLAP, c[5],
-                               self.law)  # fmt: skip
-        else:
-            t = typed_pair_force(st, src, b, i, j, c[0], c[2], c[3], c[4], c[5], self.law)  # fmt: skip
-        return far, t
+        if not far:
+            reach = pair.contact_distance(gi[1], st.diam[b, j])
+            kbb = 0.0
+            if ti.static(self.law.binding):
+                kbb = st.kbb[b, gi[2], st.gtype[b, j]]
+            dist = rij.norm()
+            if pair.reads_velocity(dist, reach):
+                dr1 = gi[0] - src.r1(b, j)
+            t = pair_force(rij, dist, dr1, reach, kbb, c[2], c[3], c[4], c[0], BY_OVERLAP, c[5], self.law)
+        return far, t, rij, dist, dr1, reach
 
     @ti.func
-    def _advance_grain(self, b, i, dt, src: ti.template(), dst_x: ti.template(), dst_v: ti.template()):
-        """Predict + correct grain i, then stage its next predicted state (the old one where non-finite)."""
+    def _advance_grain(self, b, i, dt, src: ti.template(), dst_x: ti.template(), dst_v: ti.template(),
+                       dst_turn: ti.template()):  # fmt: skip
+        """Predict + correct grain i, then stage its next predicted state (the old one where non-finite), its spin
+        into ``dst_turn`` (a ``SlotBuffer``) where grains turn."""
         r = self._predict_correct(b, i, 0.5 * dt * dt)
         if not_finite(r[0]):
             ti.atomic_max(self.st.bad[b], i)
@@ -363,7 +447,7 @@ class GrainsEngine(Engine):
         if ti.static(self.law.rotating):
             c = correct_angle(self.scheme, self.rot, b, i, self._predicted_spin(b, i), 0.5 * dt * dt, self.st.c0[b])
             store_scaled(self.rot.theta, b, i, self.integrator.ORDER, c)
-            self.rot.spin[b, i] = self.integrator.predict(c[0], c[1], c[2], c[3], c[4], c[5])[1]
+            dst_turn.spin[b, i] = self.integrator.predict(c[0], c[1], c[2], c[3], c[4], c[5])[1]
 
     @ti.kernel
     def _forces(self, nbr: ti.template()):
@@ -374,9 +458,9 @@ class GrainsEngine(Engine):
                     continue
                 t = u // S
                 b = t // R
-                self.sweep(nbr, b, t - b * R, self.staged, False, self.qx, self.qv)
+                self.sweep(nbr, b, t - b * R, self.staged, False, self.qx, self.qv, self.turning, self.turning)
             if ti.static(self.law.rotating):
-                self.add_tangential(nbr, self.staged, False)
+                self.add_tangential(nbr, self.staged)
         else:
             for b, i in self.px:
                 self.gather_into(nbr, b, i, 1.0 / self.st.dt[b], False)
@@ -386,9 +470,10 @@ class GrainsEngine(Engine):
         self._forces(self.nl.nbr)
 
     @ti.func
-    def _step_half(self, nbr: ti.template(), src: ti.template(), dst_x: ti.template(), dst_v: ti.template()):
+    def _step_half(self, nbr: ti.template(), src: ti.template(), dst_x: ti.template(), dst_v: ti.template(),
+                   now: ti.template(), after: ti.template()):  # fmt: skip
         """One step of every running system by the half sweep, one range a task (a diverged or settled
-        system's staged state is carried over to dst unchanged)."""
+        system's staged state, and its grains' spins and slots, are carried over to dst unchanged)."""
         R, S = self.nl.ranges, ti.static(self.nl.spread)
         for u in range(self.B * R * S):
             if u % S != 0:
@@ -397,20 +482,14 @@ class GrainsEngine(Engine):
             b = t // R
             if self._go[None] != 0:
                 if self.st.status[b] == RUNNING:
-                    # with rotation the advance waits for the tangential loop below (it reads the staged spins)
-                    self.sweep(nbr, b, t - b * R, src, not self.law.rotating, dst_x, dst_v)
+                    self.sweep(nbr, b, t - b * R, src, True, dst_x, dst_v, now, after)
                 else:
                     lo, hi = self.nl.range_of(b, t - b * R)
                     for i in range(lo, hi):
                         dst_x[b, i] = src.x(b, i)
                         dst_v[b, i] = src.r1(b, i)
-        if ti.static(self.law.rotating):
-            self.add_tangential(nbr, src, True)
-            for g in range(self.B * self.N):
-                b = g // self.N
-                if self._go[None] != 0 and self.st.status[b] == RUNNING:
-                    i = g - b * self.N
-                    self._advance_grain(b, i, self.st.dt[b], src, dst_x, dst_v)
+                        if ti.static(self.law.rotating):
+                            _copy_turning(now, after, b, i)
 
     @ti.kernel
     def _run(self, nbr: ti.template(), n: ti.i32) -> ti.i32:
@@ -425,9 +504,9 @@ class GrainsEngine(Engine):
             if ti.static(self.pair_loop == "half"):
                 # one loop a step: forces and the integrator, px -> qx on even steps, qx -> px on odd
                 if ti.static(s % 2 == 0):
-                    self._step_half(nbr, self.staged, self.qx, self.qv)
+                    self._step_half(nbr, self.staged, self.qx, self.qv, self.turning, self.turning_after)
                 else:
-                    self._step_half(nbr, self.staged_q, self.px, self.pv)
+                    self._step_half(nbr, self.staged_q, self.px, self.pv, self.turning_after, self.turning)
             else:
                 for g in range(self.B * self.N):
                     b = g // self.N
@@ -438,16 +517,19 @@ class GrainsEngine(Engine):
                     b = g // self.N
                     if self._go[None] != 0 and self.st.status[b] == RUNNING:
                         i = g - b * self.N
-                        self._advance_grain(b, i, self.st.dt[b], self.staged, self.px, self.pv)
+                        self._advance_grain(b, i, self.st.dt[b], self.staged, self.px, self.pv, self.turning)
         return self._done[None] * 4 + self._flags[None]
 
     @ti.kernel
     def _take_q(self):
-        """After an odd number of half-sweep steps the staged state is in qx / qv: move it to px / pv (a loop of
+        """After an odd number of half-sweep steps the staged state is in qx / qv (and the turning grains' spins and
+        slots in ``rot.after``): move it to px / pv (``rot.now``) (a loop of
         its own, launched only then: inside ``_run`` it woke every thread at every launch)."""
         for b, i in self.px:
             self.px[b, i] = self.qx[b, i]
             self.pv[b, i] = self.qv[b, i]
+            if ti.static(self.law.rotating):
+                _copy_turning(self.rot.after, self.rot.now, b, i)
 
     @ti.kernel
     def _check(self, nbr: ti.template()):
@@ -679,6 +761,16 @@ class GrainsEngine(Engine):
         for name, n in self.nbytes().items():
             parts[MEMORY_PART.get(name, "state")] += n / (self.B * self.N)
         return parts
+
+
+@ti.func
+def _copy_turning(src: ti.template(), dst: ti.template(), b, i):
+    """Grain i's staged spin and contact slots from one ``SlotBuffer`` to the other."""
+    dst.spin[b, i] = src.spin[b, i]
+    for s in ti.static(range(MAX_CONTACTS)):
+        dst.j[b, i, s] = src.j[b, i, s]
+        dst.t[b, i, s] = src.t[b, i, s]
+        dst.r[b, i, s] = src.r[b, i, s]
 
 
 def _resolve_cutoffs(systems: list[SystemSpec], cutoff) -> np.ndarray:

@@ -184,30 +184,70 @@ MAX_CONTACTS = 8
 
 
 @ti.data_oriented
+class SlotBuffer:
+    """One step's staged angular velocities (``spin``) and contact slots (``j``: the partner, -1 where empty;
+    ``t``, ``r``: the tangential and rolling displacements as the slot's grain sees them), fields (B, N[, K])."""
+
+    def __init__(self, spin, j, t, r):
+        self.spin, self.j, self.t, self.r = spin, j, t, r
+
+
+@ti.data_oriented
 class ContactSlots(TurningFields):
     """The turning part of B systems of N grains in the grains layout: the staged angular velocity the forces read
     (``spin``, as ``px``/``pv`` stage the positions), and each grain's contacts in MAX_CONTACTS slots (the
     partner's index, -1 where empty, and the pair's tangential and rolling displacements as this grain sees
-    them), kept by partner, not by the neighbour list: a list rebuild leaves them as they are. Each grain
-    rewrites only its own slots."""
+    them), kept by partner, not by the neighbour list: a list rebuild leaves them as they are.
+
+    ``now`` holds them between steps. The half sweep (each pair once) writes the next step's into ``after`` (and
+    back, step by step, as it does the staged positions): grain i evaluates each contact with a later grain j
+    once, from its own slot, and pushes j's copy of the slots into j's next ones (``pushed[b, j]`` of them so far)
+    and its tangential force and torque into ``acc_t``, ``acc_tq``, as the normal force into ``acc``. The
+    gather rewrites each grain's own slots in place."""
 
     K = MAX_CONTACTS
     CHECKPOINTED = ("theta", "slot_j", "slot_t", "slot_r")
 
+    def __init__(self, n_systems: int, n_grains: int):
+        super().__init__(n_systems, n_grains)
+        self.now = SlotBuffer(self.spin, self.slot_j, self.slot_t, self.slot_r)
+        self.after = SlotBuffer(self.after_spin, self.after_slot_j, self.after_slot_t, self.after_slot_r)
+
     def _declare(self, fs: FieldSet, real) -> None:
         B, N, K = self.B, self.N, MAX_CONTACTS
-        fs.add("spin", real, (B, N))
-        fs.add("slot_t", real, (B, N, K), 2)
-        fs.add("slot_r", real, (B, N, K), 2)
-        fs.add("slot_j", ti.i32, (B, N, K))
+        for prefix in ("", "after_"):
+            fs.add(prefix + "spin", real, (B, N))
+            fs.add(prefix + "slot_t", real, (B, N, K), 2)
+            fs.add(prefix + "slot_r", real, (B, N, K), 2)
+            fs.add(prefix + "slot_j", ti.i32, (B, N, K))
+        fs.add("acc_t", real, (B, N), 2)  # the half sweep's pushes (zero between sweeps)
+        fs.add("acc_tq", real, (B, N))
+        fs.add("pushed", ti.i32, (B, N))
         fs.add("overflow", ti.i32, ())  # 1 + the highest grain index (b N + i) with more contacts than slots, else 0
 
     def _forget_contacts(self) -> None:
-        self.spin.fill(0)
+        for name in ("spin", "slot_t", "slot_r", "acc_t", "acc_tq", "pushed"):
+            getattr(self, name).fill(0)
+            if hasattr(self, "after_" + name):
+                getattr(self, "after_" + name).fill(0)
         self.slot_j.fill(-1)
-        self.slot_t.fill(0)
-        self.slot_r.fill(0)
+        self.after_slot_j.fill(-1)
         self.overflow[None] = 0
+
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        """The TurningFields' checkpoint, an empty slot's displacements zero: what a slot held before it emptied
+        is never read, and differs between the pair loops (which rewrite the slots in place or step by step)."""
+        state = super().checkpoint()
+        empty = state["slot_j"] < 0
+        for name in ("slot_t", "slot_r"):
+            state[name] = np.where(empty[..., None], 0, state[name]).astype(state[name].dtype)
+        return state
+
+    def clear_pushes(self) -> None:
+        """The half sweep's invariant (nothing pushed between sweeps), whoever held these fields before."""
+        self.acc_t.fill(0)
+        self.acc_tq.fill(0)
+        self.pushed.fill(0)
 
     @ti.func
     def stored(self, b, i, j):

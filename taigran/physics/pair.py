@@ -158,8 +158,9 @@ def pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, contact, params
 def tangential_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r, k_r, k_v, tc, dt, inv_dt,
                           law: ti.template(), update: ti.template()):  # fmt: skip
     """What the tangential law (``law.tangential``) and the rolling resistance (``law.rolling``) add to a contact
-    that ``pair_force`` has pushed along its normal: the tangential force on i from j, the torque on i, the
-    pair's tangential and rolling displacements after this evaluation, and whether the contact slides (its
+    that ``pair_force`` has pushed along its normal: the tangential force on i from j, the torques on i and on j
+    (j's to the bit what j's own evaluation gives: a loop that takes each pair once pushes it), the pair's
+    tangential and rolling displacements after this evaluation as i sees them, and whether the contact slides (its
     tangential force at the Coulomb limit, ``contact.tangential.at_limit``). For touching pairs only (the caller
     asks ``touching``); a pair apart has none of them, and a contact that breaks forgets its displacements.
 
@@ -186,6 +187,7 @@ def tangential_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r,
     limit = tc[2] * ti.abs(mag)
     fs, after_t = tangential_force(xi_t, vt, n, tc[0], tc[1], limit, dt, update, law)
     torque = contact_torque(fs, n, 0.5 * d_i, xi)
+    torque_j = contact_torque(fs, n, 0.5 * d_j, xi)  # j's own evaluation: -fs and -n, the same cross product
     after_r = ti.zero(rij)
     if ti.static(law.rolling != NO_ROLLING):
         r_eff = 0.25 * d_i * d_j / (0.5 * (d_i + d_j))
@@ -193,8 +195,10 @@ def tangential_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r,
         fr, after_r = ti.static(ROLLING_LAWS[law.rolling].force)(
             xi_r, vr, n, tc[3], tc[4], tc[5] * ti.abs(mag), dt, update
         )
-        torque += rolling_torque(fr, n, r_eff)
-    return fs, torque, after_t, after_r, at_limit(fs, limit)
+        rolled = rolling_torque(fr, n, r_eff)
+        torque += rolled
+        torque_j -= rolled
+    return fs, torque, torque_j, after_t, after_r, at_limit(fs, limit)
 
 
 @ti.func

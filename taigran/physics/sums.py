@@ -97,7 +97,7 @@ def gather_turning(st: ti.template(), rot: ti.template(), src: ti.template(), b,
             dist = rij.norm()
             xi_t, xi_r = ti.zero(rij), ti.zero(rij)  # a pair apart keeps nothing
             if touching(dist, reach):
-                fs, tq, xi_t, xi_r, slides = tangential_pair_force(rij, dist, src.r1(b, i) - src.r1(b, j), reach,
+                fs, tq, _, xi_t, xi_r, slides = tangential_pair_force(rij, dist, src.r1(b, i) - src.r1(b, j), reach,
                                                                    d_i, d_j, w_i, rot.theta[1, b, j] * inv_dt,
                                                                    rot.xi_t[b, i, j], rot.xi_r[b, i, j], k_r, k_v, tc,
                                                                    dt, inv_dt, law, update)  # fmt: skip
@@ -123,7 +123,7 @@ def stored_tangential_force(st: ti.template(), rot: ti.template(), b, i, j, inv_
     fs = ti.zero(rij)
     if touching(dist, reach):
         xi_t, xi_r = rot.stored(b, i, j)
-        fs, _, _, _, _ = tangential_pair_force(rij, dist, st.r[1, b, i] - st.r[1, b, j], reach, st.diam[b, i],
+        fs, _, _, _, _, _ = tangential_pair_force(rij, dist, st.r[1, b, i] - st.r[1, b, j], reach, st.diam[b, i],
                                             st.diam[b, j], rot.theta[1, b, i] * inv_dt, rot.theta[1, b, j] * inv_dt,
                                             xi_t, xi_r, st.k_r[b], st.k_v[b], rot.tc[b], st.dt[b], inv_dt, law,
                                             False)  # fmt: skip
@@ -159,7 +159,7 @@ def tangential_list(st: ti.template(), rot: ti.template(), src: ti.template(), n
                 if old_j[s] == j:
                     xi_t = ti.Vector([old_t[s, 0], old_t[s, 1]])
                     xi_r = ti.Vector([old_r[s, 0], old_r[s, 1]])
-            fs, tq, xi_t, xi_r, slides = tangential_pair_force(rij, dist, src.r1(b, i) - src.r1(b, j), reach, d_i,
+            fs, tq, _, xi_t, xi_r, slides = tangential_pair_force(rij, dist, src.r1(b, i) - src.r1(b, j), reach, d_i,
                                                                d_j, w_i, rot.spin[b, j] * inv_dt, xi_t, xi_r, k_r, k_v,
                                                                tc, dt, inv_dt, law, update)  # fmt: skip
             if ti.static(update and law.sliding_record):
