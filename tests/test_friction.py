@@ -520,9 +520,10 @@ def test_the_force_network_holds_the_tangential_forces_too():
         gc.collect()
 
 
-def test_the_grains_layout_refuses_more_contacts_than_its_slots():
-    """Nine grains pressed onto one, the rest of the cluster far off: a slot too few. (The clusters' own model
-    and batch: the engine runs the kernels the tests above compiled.)"""
+@pytest.mark.parametrize("pair_loop", ["half", "gather"])
+def test_the_grains_layout_refuses_more_contacts_than_its_slots(pair_loop):
+    """Nine grains pressed onto one, the rest of the cluster far off: a slot too few, in either pair loop. (The
+    clusters' own model and batch: the engine runs the kernels the tests above compiled.)"""
     from taigran.engine import GrainsEngine
 
     spec, other = _pair_of_clusters()
@@ -531,7 +532,7 @@ def test_the_grains_layout_refuses_more_contacts_than_its_slots():
     x[1:10] = [[0.85 * math.cos(2 * math.pi * k / 9), 0.85 * math.sin(2 * math.pi * k / 9)] for k in range(9)]
     crowded = dataclasses.replace(spec, positions=x, velocities=None)
     engine = GrainsEngine([crowded, other], dt=1e-3, scheme="verlet", ranges=2, energy_guard=None,
-                          overlap_limit=0.9)  # fmt: skip
+                          overlap_limit=0.9, pair_loop=pair_loop)  # fmt: skip
     with pytest.raises(InputError, match=r"at most 8 contacts a grain.*grain 0 of system 0"):
         engine.advance(1)
 

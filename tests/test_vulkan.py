@@ -80,6 +80,24 @@ def _friction(arch, precision, out):
     return _scene(arch, precision, out, "collide", *FRICTION)
 
 
+def _grains_friction(arch, precision, out):
+    """The grains layout with friction, rolling resistance and held angles (tests/test_friction.py's two clusters,
+    one capped early): the gather, a GPU's pair loop, on both (tests/test_friction.py holds the CPU's gather to its
+    half sweep and the fields loop), 600 steps across list rebuilds."""
+    import test_friction
+
+    from taigran.engine import GrainsEngine
+
+    spec, other = test_friction._pair_of_clusters()
+    engine = GrainsEngine([other, spec], dt=1e-3, scheme="verlet", pair_loop="gather")
+    engine.set_step_cap([300, 10**9])
+    engine.advance(600)
+    ck = engine.checkpoint()
+    return {"pair_loop": engine.pair_loop, "rebuilds": engine.rebuilds, "steps": engine.steps.tolist(),
+            "x": ck["r"][0].tolist(), "theta": ck["rotation_theta"][0].tolist(),
+            "omega_dt": ck["rotation_theta"][1].tolist(), "slot_j": ck["rotation_slot_j"].tolist()}  # fmt: skip
+
+
 def _fire(arch, precision, out):
     return _scene(arch, precision, out, "strain", LATTICE, "protocol.settle=fire")
 
@@ -162,6 +180,7 @@ CASES = {
     "collide": (_collide, F64 + F32),
     "friction": (_friction, F64),
     "fire": (_fire, F64),
+    "grains_friction": (_grains_friction, F64),
     "hertz": (_hertz, F64),
     "md": (_md, F64),
     "strain": (_strain, F32),
@@ -254,6 +273,21 @@ def test_friction_and_rolling_resistance_on_vulkan_have_the_cpus_bits(runs):
     assert a.keys() == b.keys() and len(a) > 30 and any("omega_after" in k for k in a)
     assert a == b and gpu["omega_after"][0] != 0
     assert gpu["slid_throughout_each"] == cpu["slid_throughout_each"] == [False] * 8  # (booleans: not in _numbers)
+
+
+def test_the_grains_layout_turns_the_grains_on_vulkan_as_on_the_cpu(runs):
+    """The grains layout's frictional gather on lavapipe against the CPU's: every contact in the same slot,
+    positions and angles within round-off (the binding's lavapipe rewrite leaves an ulp here and there in the
+    acceleration terms: measured 2026-12-25, positions and spins equal after 20 steps, angles within 2e-16
+    relative). Before, a slot-overflow check inside the slot write's else branch made lavapipe drop every slot
+    past a grain's second: the energy guard stopped the run at step 100."""
+    gpu, cpu = _case(runs, "vulkan-f64", "grains_friction"), _case(runs, "cpu-f64", "grains_friction")
+    assert gpu["pair_loop"] == cpu["pair_loop"] == "gather"
+    assert gpu["steps"] == cpu["steps"] == [300, 600] and gpu["rebuilds"] >= 1
+    assert gpu["slot_j"] == cpu["slot_j"] and max(max(max(s) for s in g) for g in gpu["slot_j"]) > 0
+    for key, tol in (("x", 1e-13), ("theta", 1e-12), ("omega_dt", 1e-15)):
+        a, b = np.array(gpu[key]), np.array(cpu[key])
+        assert np.abs(a - b).max() <= tol * max(np.abs(b).max(), 1.0), key
 
 
 def test_the_strain_scene_by_fire_on_vulkan_matches_the_cpu_to_round_off(runs):

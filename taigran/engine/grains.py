@@ -151,9 +151,6 @@ class GrainsEngine(Engine):
         on_cpu = backend.actual_arch() == "cpu"
         self._block_dim = 1 if on_cpu else 64
         self.pair_loop = grains_pair_loop() if pair_loop == "auto" else pair_loop
-        if self.law.rotating and not on_cpu:
-            raise InputError("backend.arch", backend.actual_arch(), "cpu with a tangential law (model.tangential): "
-                             "friction in the grains layout runs on the CPU so far")  # fmt: skip
         # One range per thread: each sweep is one task; more ranges only add boundary grains.
         n_ranges = ranges or (backend.cpu_threads() if on_cpu else 1)
         # Fields pooled by shape (state.pooled): an engine of a shape made before, in this process, runs

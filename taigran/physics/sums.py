@@ -169,14 +169,16 @@ def tangential_list(st: ti.template(), rot: ti.template(), src: ti.template(), n
                     rot.slot_j[b, i, count] = j
                     rot.slot_t[b, i, count] = xi_t
                     rot.slot_r[b, i, count] = xi_r
-                else:
-                    ti.atomic_max(rot.overflow[None], g + 1)
                 count += 1
             ft += fs
             torque += tq
     if ti.static(update):
         for s in range(count, rot.K):
             rot.slot_j[b, i, s] = -1
+        # (after the loop: Taichi's SPIR-V code for lavapipe lost every slot write past the second where this
+        # atomic sat in the write's else branch, 2026-12-25)
+        if count > rot.K:
+            ti.atomic_max(rot.overflow[None], g + 1)
     return ft, torque
 
 
