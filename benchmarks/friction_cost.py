@@ -3,7 +3,7 @@ hexagonal block, end columns held, binding cut at 2.5 D, affine start at a strai
 ``tangential = "linear_history"`` (k_t = 20, mu = 0.3), side by side in one run on one core.
 
 taigran runs Gear-5 (the paper's integrator), one thread, its default pair loop (the half sweep) both ways; with
-friction the same sweep takes each contact's tangential terms once, from the lower grain's slot. LAMMPS
+friction the same sweep takes each contact's tangential terms once (on one thread), from the lower grain's slot. LAMMPS
 (Debian's ``lmp``, serial) runs velocity Verlet with ``pair granular hooke ... tangential linear_history 20 0
 0.3`` and the same tabulated binding. Each round times every competitor once, interleaved; each one's cost is
 its best round.

@@ -438,12 +438,12 @@ def _pair_of_clusters():
 
 def test_the_grains_layout_with_friction_gives_the_fields_loops_bits_across_rebuilds_and_checkpoints():
     """The grains layout keeps each grain's contacts in slots by partner (engine.rotation.ContactSlots), so its
-    neighbour-list rebuilds leave them alone; its normal and binding forces are the fields loop's sums (by the half
-    sweep or the gather) and each grain adds its contacts' tangential terms in grain order as the fields loop does,
-    so the runs are the same to the bit, with rolling resistance too. The cluster runs beside a system capped
-    early: it takes the steps it takes alone, to the bit (the half sweep's copy of a stopped system's state, its
-    tangential pass and its advance skip the stopped one). A checkpoint taken mid-run and restored in a new engine
-    continues to the same bits."""
+    neighbour-list rebuilds leave them alone; its forces, torques and slots are the fields loop's sums in grain
+    order (by the half sweep, each contact once where both grains are inner and from both sides on a range's
+    boundary, or by the gather), so the runs are the same to the bit, with rolling resistance too. The cluster
+    runs beside a system capped early: it takes the steps it takes alone, to the bit (the half sweep carries a
+    stopped system's state, spins and slots over unchanged). A checkpoint taken mid-run and restored in a new
+    engine continues to the same bits."""
     from taigran.engine import GrainsEngine
 
     spec, other = _pair_of_clusters()
@@ -480,8 +480,8 @@ def test_the_grains_layout_with_friction_gives_the_fields_loops_bits_across_rebu
 def test_the_half_sweep_takes_each_contact_once_to_the_fields_loops_bits_with_gear5_and_no_rolling():
     """The half sweep evaluates each contact once, from the lower grain's slot, and pushes the partner's force,
     torque and next slot (``tangential_pair_force`` gives j's torque as j's own evaluation would): the fields
-    loop's bits with Gear-5's six angle derivatives and the tangential law alone, over three index ranges
-    (boundary grains then evaluate their contacts themselves)."""
+    loop's bits with Gear-5's six angle derivatives and the tangential law alone, in one index range, where every
+    grain is inner and every contact is pushed (the test above, in two ranges, has boundary grains too)."""
     from taigran.engine import GrainsEngine
 
     spec = _cluster()
@@ -490,9 +490,10 @@ def test_the_half_sweep_takes_each_contact_once_to_the_fields_loops_bits_with_ge
     want = fields.checkpoint()
     del fields
     gc.collect()
-    grains = GrainsEngine([spec], dt=1e-3, scheme="gear5", pair_loop="half", ranges=3)
+    grains = GrainsEngine([spec], dt=1e-3, scheme="gear5", pair_loop="half", ranges=1)
     grains.advance(600)
     got = grains.checkpoint()
+    assert grains.nl.inner.to_numpy()[: spec.n].all()  # one range: every grain inner, each contact pushed
     assert grains.rebuilds >= 1 and np.abs(got["rotation_theta"][1]).max() > 1e-4  # omega dt: the grains turn
     for key in ("r", "rotation_theta"):
         assert np.array_equal(got[key], want[key]), key

@@ -20,7 +20,7 @@ right for the paper's 15-grain strip and for batches of many small systems, quad
   grain i adds its terms from j > i and pushes the reaction (the pair law is exactly
   antisymmetric) onto j, which thus receives its terms from i < j in ascending i before its own
   turn: the gather's sum, term for term. A grain with a neighbour in another range sums its whole
-  list itself, as the gather does, and nobody pushes onto it; so the bits depend neither on the
+  list itself, as the gather does, and drops what inner grains pushed onto it; so the bits depend neither on the
   ranges nor on the threads, and the divider (a sqrt and a division or three per pair) works
   half as much. On a GPU a serial sweep would idle the device: the gather stays;
 - reductions (kinetic energy, residual force, end-column forces, overlaps) are summed per block of
@@ -347,6 +347,8 @@ class GrainsEngine(Engine):
                 self.rot.torque[b, i] = tq
                 for s in range(count, K):
                     after.j[b, i, s] = -1
+                if count > K:  # more contacts than slots (after the writes: see sums.tangential_list)
+                    ti.atomic_max(self.rot.overflow[None], g + 1)
             st.force[b, i] = f
             if ti.static(step):
                 self._advance_grain(b, i, dt, src, dst_x, dst_v, after)
@@ -389,14 +391,12 @@ class GrainsEngine(Engine):
 
     @ti.func
     def _fill_slot(self, after: ti.template(), b, i, count, j, xi_t, xi_r):
-        """Grain i's next slot ``count`` holds contact j (a grain with more contacts than slots sets overflow)."""
+        """Grain i's next slot ``count`` holds contact j, where it has one (the grain's turn flags an overflow)."""
         if count < self.rot.K:
             after.j[b, i, count] = j
             after.t[b, i, count] = xi_t
             if ti.static(self.law.rolling != NO_ROLLING):
                 after.r[b, i, count] = xi_r
-        else:
-            ti.atomic_max(self.rot.overflow[None], b * self.N + i + 1)
         return count + 1
 
     @ti.func
