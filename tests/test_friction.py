@@ -494,6 +494,7 @@ def test_the_half_sweep_takes_each_contact_once_to_the_fields_loops_bits_with_ge
     grains.advance(600)
     got = grains.checkpoint()
     assert grains.nl.inner.to_numpy()[: spec.n].all()  # one range: every grain inner, each contact pushed
+    assert "rotation.slot_r" not in grains.nbytes() and "rotation.after_slot_r" not in grains.nbytes()  # no rolling
     assert grains.rebuilds >= 1 and np.abs(got["rotation_theta"][1]).max() > 1e-4  # omega dt: the grains turn
     for key in ("r", "rotation_theta"):
         assert np.array_equal(got[key], want[key]), key
@@ -557,7 +558,7 @@ def test_a_fields_loop_batch_whose_pair_displacements_cannot_fit_is_refused_befo
     from taigran import estimate
     from taigran.engine.rotation import check_dense_memory, dense_bytes
 
-    assert dense_bytes(2, 100) == 2 * 100 * 100 * 4 * 8  # float64: two 2-vectors a pair
+    assert dense_bytes(2, 100) == 2 * dense_bytes(2, 100, rolls=False) == 2 * 100 * 100 * 4 * 8  # two 2-vectors a pair
     with pytest.raises(InputError, match=r"fields loop can hold.*2 x 100\^2 pairs, ~640 kB, and 100 kB is available"):
         check_dense_memory(2, 100, "linear_history", available=(1e5, "a test"))
     check_dense_memory(2, 100, "linear_history", available=(1e6, "a test"))  # it fits: nothing said

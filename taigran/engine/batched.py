@@ -16,6 +16,7 @@ import taichi as ti
 from .. import backend
 from ..errors import InputError
 from ..integrators import SCHEMES
+from ..physics.contact.tangential import NO_ROLLING
 from ..physics.sums import gather_all, gather_turning
 from . import registers as register_layout  # (``registers`` is also Simulation's argument)
 from .base import Engine
@@ -82,13 +83,13 @@ class BatchedEngine(Engine):
         self._kernel = _kernel_module(self.kernel or "registers")
         self._stride = _stride(self.B)
         if rotating:
-            self._load_rotation(acquire_rotation(self.B, self.N, self))
+            self._load_rotation(acquire_rotation(self.B, self.N, self, self.law.rolling != NO_ROLLING))
         self._start(energy_guard)
 
     def _refuse_rotation(self, layout: str) -> None:
         super()._refuse_rotation(layout)
         if self.law.rotating:  # (Engine asks before it makes the State: no field made for a batch refused)
-            check_dense_memory(self.B, self.N, self.law.tangential)
+            check_dense_memory(self.B, self.N, self.law.tangential, self.law.rolling != NO_ROLLING)
 
     # The kernels are module functions of the State (below), not methods: an engine built on a
     # State another engine used (state.acquire_state) then runs the kernels compiled for it.

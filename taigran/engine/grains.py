@@ -163,7 +163,7 @@ class GrainsEngine(Engine):
         # The turning fields the kernels take (their stand-in where nothing turns): this step's, the next step's.
         self.turning, self.turning_after = NO_ROTATION, NO_ROTATION
         if self.law.rotating:
-            self._load_rotation(acquire_slots(self.B, self.N, self))
+            self._load_rotation(acquire_slots(self.B, self.N, self, self.law.rolling != NO_ROLLING))
             self.turning, self.turning_after = self.rot.now, self.rot.after
             self.rot.clear_pushes()
         self.acc.fill(0)  # the half sweep's invariant (zero between sweeps), whoever held the fields before
@@ -767,7 +767,8 @@ def _copy_turning(src: ti.template(), dst: ti.template(), b, i):
     for s in ti.static(range(MAX_CONTACTS)):
         dst.j[b, i, s] = src.j[b, i, s]
         dst.t[b, i, s] = src.t[b, i, s]
-        dst.r[b, i, s] = src.r[b, i, s]
+        if ti.static(src.rolls):
+            dst.r[b, i, s] = src.r[b, i, s]
 
 
 def _resolve_cutoffs(systems: list[SystemSpec], cutoff) -> np.ndarray:

@@ -45,6 +45,7 @@ class TurningFields:
     declares (``_declare``, then ``CHECKPOINTED`` among them)."""
 
     CHECKPOINTED: tuple[str, ...] = ()
+    ROLLS = True  # whether the contacts keep a rolling displacement (a subclass without: the law has no rolling)
 
     def __init__(self, n_systems: int, n_grains: int):
         real = backend.real()
@@ -123,30 +124,50 @@ class RotationState(TurningFields):
     def _declare(self, fs: FieldSet, real) -> None:
         B, N = self.B, self.N
         fs.add("xi_t", real, (B, N, N), 2)  # the tangential displacement of pair (i, j) as i sees it
-        fs.add("xi_r", real, (B, N, N), 2)  # ... and its rolling displacement (with rolling resistance)
+        if self.ROLLS:
+            fs.add("xi_r", real, (B, N, N), 2)  # ... and its rolling displacement (with rolling resistance)
 
     def _forget_contacts(self) -> None:
         self.xi_t.fill(0)
-        self.xi_r.fill(0)
+        if self.ROLLS:
+            self.xi_r.fill(0)
+
+    @ti.func
+    def rolled(self, b, i, j):
+        """Pair (i, j)'s rolling displacement (zero where the law does not roll: no field holds it)."""
+        xi_r = ti.zero(self.xi_t[b, i, j])
+        if ti.static(self.ROLLS):
+            xi_r = self.xi_r[b, i, j]
+        return xi_r
 
     @ti.func
     def stored(self, b, i, j):
         """Pair (i, j)'s tangential and rolling displacements as i sees them."""
-        return self.xi_t[b, i, j], self.xi_r[b, i, j]
+        return self.xi_t[b, i, j], self.rolled(b, i, j)
 
 
-def acquire_rotation(n_systems: int, n_grains: int, owner) -> RotationState:
-    """A RotationState of this shape, reused from an engine that is gone where one is free (as the State is:
-    new fields after a kernel has run make Taichi compile the kernels that take them again)."""
-    return pooled(RotationState, n_systems, n_grains, owner)
+@ti.data_oriented
+class RotationStateNoRolling(RotationState):
+    """A RotationState for a law without rolling resistance: no rolling displacements (half the bytes a pair)."""
+
+    CHECKPOINTED = ("theta", "xi_t")
+    ROLLS = False
 
 
-def dense_bytes(n_systems: int, n_grains: int) -> int:
-    """The bytes of a RotationState's displacements: two 2-vectors for each ordered pair, in the real type."""
-    return n_systems * n_grains * n_grains * 4 * element_bytes(backend.real())
+def acquire_rotation(n_systems: int, n_grains: int, owner, rolls: bool = True) -> RotationState:
+    """A RotationState of this shape (without rolling displacements where ``rolls`` is False), reused from an
+    engine that is gone where one is free (as the State is: new fields after a kernel has run make Taichi compile
+    the kernels that take them again)."""
+    return pooled(RotationState if rolls else RotationStateNoRolling, n_systems, n_grains, owner)
 
 
-def check_dense_memory(n_systems: int, n_grains: int, tangential: str,
+def dense_bytes(n_systems: int, n_grains: int, rolls: bool = True) -> int:
+    """The bytes of a RotationState's displacements: a 2-vector for each ordered pair, two with rolling
+    resistance, in the real type."""
+    return n_systems * n_grains * n_grains * (4 if rolls else 2) * element_bytes(backend.real())
+
+
+def check_dense_memory(n_systems: int, n_grains: int, tangential: str, rolls: bool = True,
                        available: tuple[float, str] | None = None) -> None:  # fmt: skip
     """Refuse (InputError) a fields-loop batch with friction whose dense per-pair displacements (N^2 a system)
     need more than the memory available; the engine asks before it makes its State (the State's own ~1 kB a
@@ -155,16 +176,17 @@ def check_dense_memory(n_systems: int, n_grains: int, tangential: str,
     shape left by an engine that is gone will be reused (their memory is held already)."""
     from ..estimate import available_memory, format_bytes  # (estimate imports the engine package)
 
-    if has_free(RotationState, n_systems, n_grains):
+    if has_free(RotationState if rolls else RotationStateNoRolling, n_systems, n_grains):
         return
     available = available if available is not None else available_memory()
-    need = dense_bytes(n_systems, n_grains)
+    need = dense_bytes(n_systems, n_grains, rolls)
     if available is None or need <= available[0]:
         return
     raise InputError(
         "model.tangential",
         tangential,
-        f"a batch the fields loop can hold: it keeps each ordered pair's tangential and rolling displacements, "
+        f"a batch the fields loop can hold: it keeps each ordered pair's tangential "
+        f"{'and rolling displacements' if rolls else 'displacement'}, "
         f"{n_systems:,} x {n_grains:,}^2 pairs, ~{format_bytes(need)}, and {format_bytes(available[0])} is "
         f"available ({available[1]}); fewer grains, or the grains layout on the CPU (a binding cutoff, 8 contact "
         "slots a grain: taigran.GrainsEngine)",
@@ -190,6 +212,7 @@ class SlotBuffer:
 
     def __init__(self, spin, j, t, r):
         self.spin, self.j, self.t, self.r = spin, j, t, r
+        self.rolls = r is not None  # (no rolling displacements where the law has no rolling: ``r`` None)
 
 
 @ti.data_oriented
@@ -210,15 +233,17 @@ class ContactSlots(TurningFields):
 
     def __init__(self, n_systems: int, n_grains: int):
         super().__init__(n_systems, n_grains)
-        self.now = SlotBuffer(self.spin, self.slot_j, self.slot_t, self.slot_r)
-        self.after = SlotBuffer(self.after_spin, self.after_slot_j, self.after_slot_t, self.after_slot_r)
+        rolled = (self.slot_r, self.after_slot_r) if self.ROLLS else (None, None)
+        self.now = SlotBuffer(self.spin, self.slot_j, self.slot_t, rolled[0])
+        self.after = SlotBuffer(self.after_spin, self.after_slot_j, self.after_slot_t, rolled[1])
 
     def _declare(self, fs: FieldSet, real) -> None:
         B, N, K = self.B, self.N, MAX_CONTACTS
         for prefix in ("", "after_"):
             fs.add(prefix + "spin", real, (B, N))
             fs.add(prefix + "slot_t", real, (B, N, K), 2)
-            fs.add(prefix + "slot_r", real, (B, N, K), 2)
+            if self.ROLLS:
+                fs.add(prefix + "slot_r", real, (B, N, K), 2)
             fs.add(prefix + "slot_j", ti.i32, (B, N, K))
         fs.add("acc_t", real, (B, N), 2)  # the half sweep's pushes (zero between sweeps)
         fs.add("acc_tq", real, (B, N))
@@ -227,9 +252,9 @@ class ContactSlots(TurningFields):
 
     def _forget_contacts(self) -> None:
         for name in ("spin", "slot_t", "slot_r", "acc_t", "acc_tq", "pushed"):
-            getattr(self, name).fill(0)
-            if hasattr(self, "after_" + name):
-                getattr(self, "after_" + name).fill(0)
+            for field in (getattr(self, name, None), getattr(self, "after_" + name, None)):
+                if field is not None:
+                    field.fill(0)
         self.slot_j.fill(-1)
         self.after_slot_j.fill(-1)
         self.overflow[None] = 0
@@ -239,7 +264,7 @@ class ContactSlots(TurningFields):
         is never read, and differs between the pair loops (which rewrite the slots in place or step by step)."""
         state = super().checkpoint()
         empty = state["slot_j"] < 0
-        for name in ("slot_t", "slot_r"):
+        for name in ("slot_t", "slot_r")[: 2 if self.ROLLS else 1]:
             state[name] = np.where(empty[..., None], 0, state[name]).astype(state[name].dtype)
         return state
 
@@ -255,9 +280,19 @@ class ContactSlots(TurningFields):
         xi_t, xi_r = ti.Vector.zero(float, 2), ti.Vector.zero(float, 2)
         for s in ti.static(range(MAX_CONTACTS)):
             if self.slot_j[b, i, s] == j:
-                xi_t, xi_r = self.slot_t[b, i, s], self.slot_r[b, i, s]
+                xi_t = self.slot_t[b, i, s]
+                if ti.static(self.ROLLS):
+                    xi_r = self.slot_r[b, i, s]
         return xi_t, xi_r
 
 
-def acquire_slots(n_systems: int, n_grains: int, owner) -> ContactSlots:
-    return pooled(ContactSlots, n_systems, n_grains, owner)
+@ti.data_oriented
+class ContactSlotsNoRolling(ContactSlots):
+    """ContactSlots for a law without rolling resistance: no rolling displacements (256 bytes a grain fewer)."""
+
+    CHECKPOINTED = ("theta", "slot_j", "slot_t")
+    ROLLS = False
+
+
+def acquire_slots(n_systems: int, n_grains: int, owner, rolls: bool = True) -> ContactSlots:
+    return pooled(ContactSlots if rolls else ContactSlotsNoRolling, n_systems, n_grains, owner)

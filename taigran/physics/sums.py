@@ -99,7 +99,7 @@ def gather_turning(st: ti.template(), rot: ti.template(), src: ti.template(), b,
             if touching(dist, reach):
                 fs, tq, _, xi_t, xi_r, slides = tangential_pair_force(rij, dist, src.r1(b, i) - src.r1(b, j), reach,
                                                                    d_i, d_j, w_i, rot.theta[1, b, j] * inv_dt,
-                                                                   rot.xi_t[b, i, j], rot.xi_r[b, i, j], k_r, k_v, tc,
+                                                                   rot.xi_t[b, i, j], rot.rolled(b, i, j), k_r, k_v, tc,
                                                                    dt, inv_dt, law, update)  # fmt: skip
                 ft += fs
                 torque += tq
@@ -143,7 +143,9 @@ def tangential_list(st: ti.template(), rot: ti.template(), src: ti.template(), n
     w_i = rot.spin[b, i] * inv_dt
     old_j = ti.Vector([rot.slot_j[b, i, s] for s in ti.static(range(rot.K))])
     old_t = ti.Matrix([[rot.slot_t[b, i, s][c] for c in ti.static(range(2))] for s in ti.static(range(rot.K))])
-    old_r = ti.Matrix([[rot.slot_r[b, i, s][c] for c in ti.static(range(2))] for s in ti.static(range(rot.K))])
+    old_r = ti.Matrix.zero(float, rot.K, 2)
+    if ti.static(rot.ROLLS):
+        old_r = ti.Matrix([[rot.slot_r[b, i, s][c] for c in ti.static(range(2))] for s in ti.static(range(rot.K))])
     ft = ti.zero(src.x(b, i))
     torque = 0.0
     count = 0
@@ -168,7 +170,8 @@ def tangential_list(st: ti.template(), rot: ti.template(), src: ti.template(), n
                 if count < rot.K:
                     rot.slot_j[b, i, count] = j
                     rot.slot_t[b, i, count] = xi_t
-                    rot.slot_r[b, i, count] = xi_r
+                    if ti.static(rot.ROLLS):
+                        rot.slot_r[b, i, count] = xi_r
                 count += 1
             ft += fs
             torque += tq
