@@ -2,9 +2,10 @@
 
     python benchmarks/estimate_rates.py
 
-Prints ns per pair-step of the register and fields layouts (all pairs) and the cell list's
-fixed cost per step and ns per grain-step at cutoff 2.5 D, with the constants the module
-uses today beside them. One thread, so the figures do not depend on the core count.
+Prints ns per pair-step of the register and fields layouts (all pairs), the cell list's
+fixed cost per step and ns per grain-step at cutoff 2.5 D, and what friction multiplies the fields
+loop's step by, with the constants the module uses today beside them. One thread, so the figures
+do not depend on the core count.
 """
 
 from __future__ import annotations
@@ -32,6 +33,33 @@ def _time_steps(overrides: list[str], steps: int) -> tuple[int, float]:
     return sim.N, best
 
 
+FRICTION = ["model.tangential=linear_history", "model.k_t=20", "model.mu=0.3"]
+
+
+def _friction_factor(overrides: list[str], steps: int) -> tuple[int, float]:
+    """The frictional step's cost over the frictionless one, both in the fields loop (where a frictional strip
+    runs), timed side by side, interleaved, best of five each."""
+    from taigran.config import load_scene
+    from taigran.engine import Simulation
+    from taigran.protocols.settle import strain_systems
+
+    sims = []
+    for extra in ([], FRICTION):
+        scene = load_scene("strain", overrides + extra)
+        _, specs = strain_systems(scene)
+        sim = Simulation(specs[:1], dt=scene.integrator.dt, registers=False)
+        sim.set_step_cap(2**40)
+        sim.advance(4)
+        sims.append(sim)
+    best = [np.inf, np.inf]
+    for _ in range(5):
+        for k, sim in enumerate(sims):
+            t = time.perf_counter()
+            sim.advance(steps)
+            best[k] = min(best[k], (time.perf_counter() - t) / steps)
+    return sims[0].N, best[1] / best[0]
+
+
 def main() -> None:
     from _common import provenance
 
@@ -46,12 +74,17 @@ def main() -> None:
     rows[f"fields ns/pair-step ({n} grains)"] = (s / (n * (n - 1) / 2) * 1e9, estimate.NS_PER_PAIR_FIELDS)
     cells = []
     for cols in (40, 100):
-        over = [f"assembly.columns={cols}", f"assembly.rows={cols}", 'assembly.config=""', "model.cutoff=2.5"]
+        over = [f"assembly.columns={cols}", f"assembly.rows={cols}", 'assembly.config=""', "model.cutoff=2.5",
+                "protocol.window=lattice"]  # (a rest-length strip is at most 2,000 grains)
         cells.append(_time_steps(over, 400))
     (n1, s1), (n2, s2) = cells
     per_grain = (s2 - s1) / (n2 - n1)
     rows["cells ns/grain-step (cutoff 2.5)"] = (per_grain * 1e9, estimate.NS_PER_GRAIN_CELLS)
     rows["cells us/step fixed"] = ((s1 - per_grain * n1) * 1e6, estimate.US_PER_STEP_CELLS)
+    for over, steps in (([], 20_000), (["assembly.columns=20", "assembly.rows=10", 'assembly.config=""'], 1_000)):
+        n, factor = _friction_factor(over, steps)
+        rows[f"friction x, fields loop ({n} grains)"] = (factor, estimate.FRICTION_COST["batched"])
+    # (the cell list's: benchmarks/friction_cost.py, friction_over_frictionless; FRICTION_COST["grains"])
     print(json.dumps(provenance(), indent=1, default=str))
     print(f"{'rate':40s} {'measured':>10s} {'in taigran.estimate':>20s}")
     for k, (measured, used) in rows.items():

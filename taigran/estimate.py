@@ -9,6 +9,7 @@ rate once the run is under way. Compilation is not included.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import warnings
@@ -24,6 +25,12 @@ NS_PER_PAIR_REGISTERS = 5.7  # systems of up to 20 grains, the whole system in r
 NS_PER_PAIR_FIELDS = 6.5  # larger systems, all pairs, one system per thread
 NS_PER_GRAIN_CELLS = 114.0  # the cell-list layout at cutoff 2.5 D (scales with cutoff^2)
 US_PER_STEP_CELLS = 16.0  # its fixed cost per step (neighbour-list checks, launches)
+# What a tangential law (friction) multiplies a step's cost by, by layout: a frictional step against a frictionless
+# one side by side on one core (2026-12-25, AMD EPYC, benchmarks/RESULTS.md 19; benchmarks/estimate_rates.py and
+# friction_cost.py): the fields loop 1.88-2.27x at 15 grains, 1.63-1.70x at 190 grains; the grains layout
+# 2.1-2.6x at 1e4-1e5 grains. About the largest of each. A frictional batch runs in the fields loop where the plan
+# would give the register layout (which has no rotation).
+FRICTION_COST = {"batched": 2.3, "grains": 2.6}
 # Above this many seconds of stepping the runner says so before it starts (and how to shorten it).
 WARN_SECONDS = 60.0
 # FIRE's iterations to the default tolerance grow with the strip's length: ~25 per column
@@ -70,11 +77,13 @@ class Stage:
     cutoff: float | None
     bounded: bool = False  # True: settling may stop early; ``steps`` is the cap
     typical_steps: int | None = None  # FIRE: the expected iterations (below the cap)
+    rotating: bool | None = None  # the grains turn (a tangential law); None: as the scene's model (``estimate``)
 
     @property
     def layout(self) -> str:
         """The layout the engine plan gives this batch on the CPU (the arch these rates were measured on)."""
-        return plan(self.systems, self.grains, self.cutoff, arch="cpu", threads=1).layout
+        layout = plan(self.systems, self.grains, self.cutoff, arch="cpu", threads=1).layout
+        return "batched" if self.rotating and layout == "registers" else layout
 
     @property
     def pairs(self) -> float:
@@ -86,14 +95,15 @@ class Stage:
 
     def seconds(self, threads: int, steps: int | None = None) -> float:
         steps = self.expected_steps if steps is None else steps
+        friction = FRICTION_COST.get(self.layout, 1.0) if self.rotating else 1.0
         if self.layout == "grains":  # grains in parallel
             per_step = US_PER_STEP_CELLS * 1e-6 + self.grains * NS_PER_GRAIN_CELLS * 1e-9 * (
                 self.cutoff / 2.5
             ) ** 2 / max(1, threads)
-            return self.systems * steps * per_step
+            return self.systems * steps * per_step * friction
         ns = NS_PER_PAIR_REGISTERS if self.layout == "registers" else NS_PER_PAIR_FIELDS
         rounds = math.ceil(self.systems / max(1, threads))  # systems in parallel, one per thread
-        return rounds * steps * self.pairs * ns * 1e-9
+        return rounds * steps * self.pairs * ns * 1e-9 * friction
 
     @property
     def expected_steps(self) -> int:
@@ -160,13 +170,15 @@ def rest_stage(scene: Scene, variants: int, wanted: bool) -> list[Stage]:
     n = Lattice(asm.columns, asm.rows, scene.model.diameter).n
     cap = math.ceil(getattr(scene.protocol, "t_final", 5000.0) / scene.integrator.dt)
     typical = min(cap, fire_iterations(scene))
-    return [Stage("rest state (FIRE, free ends)", variants, n, cap, scene.model.cutoff, True, typical)]
+    # (the rest state is the frictionless model's: Model.frictionless)
+    return [Stage("rest state (FIRE, free ends)", variants, n, cap, scene.model.cutoff, True, typical, rotating=False)]
 
 
 def estimate(scene: Scene, threads: int | None = None) -> Estimate:
     """The expected stepping time of a scene, with hints to shorten it."""
     threads = threads or scene.backend.threads or backend.available_cores()
-    stages = stages_of(scene)
+    stages = [s if s.rotating is not None else dataclasses.replace(s, rotating=scene.model.rotates)
+              for s in stages_of(scene)]  # fmt: skip
     est = Estimate(stages, threads)
     if stages:
         est.hints = _hints(scene, est)
@@ -177,7 +189,7 @@ def _hints(scene: Scene, est: Estimate) -> list[str]:
     hints = []
     big = max(est.stages, key=lambda s: s.seconds(est.threads))
     if big.layout != "grains" and big.grains >= LARGE_N_THRESHOLD:
-        cut = Stage(big.label, big.systems, big.grains, big.steps, 2.5, big.bounded, big.typical_steps)
+        cut = dataclasses.replace(big, cutoff=2.5)
         hints.append(
             f"a cutoff (--set model.cutoff=2.5) moves the {big.grains:,} grains to the cell list: "
             f"{format_seconds(cut.seconds(est.threads))} (it changes the physics: see results.json 'truncation')"
@@ -185,7 +197,7 @@ def _hints(scene: Scene, est: Estimate) -> list[str]:
     # (FIRE does not move the angles: a frictional settle runs by MD, protocols.strain)
     if big.bounded and big.typical_steps is None and big.layout != "registers" and not scene.model.rotates:
         typical = fire_iterations(scene)
-        fire = Stage(big.label, big.systems, big.grains, big.steps, big.cutoff, True, min(big.steps, typical))
+        fire = dataclasses.replace(big, bounded=True, typical_steps=min(big.steps, typical))
         hints.append(
             f"protocol.settle=fire (typically ~{fire.typical_steps:,} iterations: "
             f"{format_seconds(fire.seconds(est.threads))})"

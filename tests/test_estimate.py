@@ -9,6 +9,7 @@ from taigran import estimate
 from taigran.config import load_scene
 
 BIG_ALL_PAIRS = ["assembly.columns=40", "assembly.rows=26", 'assembly.config=""', "protocol.window=lattice"]
+FRICTION = ["model.tangential=linear_history", "model.k_t=20", "model.mu=0.3"]
 
 
 def test_all_pairs_stage_counts_every_pair_and_every_step():
@@ -34,10 +35,26 @@ def test_the_40_by_26_all_pairs_strain_warns_with_what_would_shorten_it():
     assert "up to" in text and ("h of stepping" in text or "min of stepping" in text)
     assert "model.cutoff" in text and "settle=fire" in text and "fewer strains" in text
     # with friction FIRE is refused (it does not move the angles): the hints do not send a user there
-    friction = ["model.tangential=linear_history", "model.k_t=20", "model.mu=0.3"]
     with pytest.warns(estimate.LongRunWarning) as record:
-        estimate.warn_if_long(load_scene("strain", [*BIG_ALL_PAIRS, *friction]), threads=2)
+        estimate.warn_if_long(load_scene("strain", [*BIG_ALL_PAIRS, *FRICTION]), threads=2)
     assert "settle=fire" not in str(record[0].message) and "fewer strains" in str(record[0].message)
+
+
+def test_friction_is_estimated_in_the_fields_loop_at_its_measured_cost():
+    """A frictional strip runs in the fields loop (the register layout has no rotation), at FRICTION_COST times
+    its frictionless rate; the rest state before it is settled frictionless, and the cell list costs more too."""
+    plain, rough = (estimate.estimate(load_scene("strain", over), threads=1) for over in ([], FRICTION))
+    (rest0, md0), (rest1, md1) = plain.stages, rough.stages
+    assert rest1 == rest0 and not rest1.rotating and md1.rotating and not md0.rotating
+    assert (md0.layout, md1.layout) == ("registers", "batched")
+    want = md1.systems * md1.steps * md1.pairs * estimate.NS_PER_PAIR_FIELDS * estimate.FRICTION_COST["batched"]
+    assert md1.seconds(1) == pytest.approx(want * 1e-9)
+    md = ["protocol.settle=md"]  # (FIRE does not move the angles)
+    block0, block1 = (
+        estimate.estimate(load_scene("block", over), threads=1).stages[-1] for over in (md, [*md, *FRICTION])
+    )
+    assert block1.layout == block0.layout == "grains"
+    assert block1.seconds(1) == pytest.approx(block0.seconds(1) * estimate.FRICTION_COST["grains"])
 
 
 @pytest.mark.parametrize("name", ["strain", "collide", "table1", "block"])
