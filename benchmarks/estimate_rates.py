@@ -74,8 +74,13 @@ def main() -> None:
     rows[f"fields ns/pair-step ({n} grains)"] = (s / (n * (n - 1) / 2) * 1e9, estimate.NS_PER_PAIR_FIELDS)
     cells = []
     for cols in (40, 100):
-        over = [f"assembly.columns={cols}", f"assembly.rows={cols}", 'assembly.config=""', "model.cutoff=2.5",
-                "protocol.window=lattice"]  # (a rest-length strip is at most 2,000 grains)
+        over = [
+            f"assembly.columns={cols}",
+            f"assembly.rows={cols}",
+            'assembly.config=""',
+            "model.cutoff=2.5",
+            "protocol.window=lattice",
+        ]  # (a rest-length strip is at most 2,000 grains)
         cells.append(_time_steps(over, 400))
     (n1, s1), (n2, s2) = cells
     per_grain = (s2 - s1) / (n2 - n1)

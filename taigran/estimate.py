@@ -77,7 +77,7 @@ class Stage:
     cutoff: float | None
     bounded: bool = False  # True: settling may stop early; ``steps`` is the cap
     typical_steps: int | None = None  # FIRE: the expected iterations (below the cap)
-    rotating: bool | None = None  # the grains turn (a tangential law); None: as the scene's model (``estimate``)
+    rotating: bool | None = None  # the grains turn (a tangential law); None: as the scene's model (``stages_of``)
 
     @property
     def layout(self) -> str:
@@ -155,8 +155,9 @@ def format_seconds(s: float) -> str:
 
 def stages_of(scene: Scene) -> list[Stage]:
     """The batches a scene's protocol will step, without building an engine: the protocol's own count
-    (``ProtocolSection.stages``)."""
-    return scene.protocol.stages(scene)
+    (``ProtocolSection.stages``), each turning as the scene's model does unless the protocol said otherwise."""
+    return [s if s.rotating is not None else dataclasses.replace(s, rotating=scene.model.rotates)
+            for s in scene.protocol.stages(scene)]  # fmt: skip
 
 
 def rest_stage(scene: Scene, variants: int, wanted: bool) -> list[Stage]:
@@ -177,8 +178,7 @@ def rest_stage(scene: Scene, variants: int, wanted: bool) -> list[Stage]:
 def estimate(scene: Scene, threads: int | None = None) -> Estimate:
     """The expected stepping time of a scene, with hints to shorten it."""
     threads = threads or scene.backend.threads or backend.available_cores()
-    stages = [s if s.rotating is not None else dataclasses.replace(s, rotating=scene.model.rotates)
-              for s in stages_of(scene)]  # fmt: skip
+    stages = stages_of(scene)
     est = Estimate(stages, threads)
     if stages:
         est.hints = _hints(scene, est)

@@ -201,10 +201,7 @@ def add_slot_terms(st: ti.template(), rot: ti.template(), b, i, inv_dt, ke, pe, 
     ke += rotational_energy(rot.inertia[b, i], rot.theta[1, b, i] * inv_dt)
     for s in ti.static(range(rot.K)):
         if rot.slot_j[b, i, s] > i:
-            xi_r = ti.zero(rot.slot_t[b, i, s])
-            if ti.static(rot.ROLLS):
-                xi_r = rot.slot_r[b, i, s]
-            pe = add_turning_energy(pe, rot.slot_t[b, i, s], xi_r, rot.tc[b], law)
+            pe = add_turning_energy(pe, rot.slot_t[b, i, s], rot.rolled(b, i, s), rot.tc[b], law)
     return ke, pe, add_torque(res, rot.torque[b, i] * rot.turns[b, i], st.diam[b, i])
 
 

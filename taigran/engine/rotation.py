@@ -275,14 +275,20 @@ class ContactSlots(TurningFields):
         self.pushed.fill(0)
 
     @ti.func
+    def rolled(self, b, i, s):
+        """Slot s of grain i's rolling displacement (zero where the law does not roll: no field holds it)."""
+        xi_r = ti.zero(self.slot_t[b, i, s])
+        if ti.static(self.ROLLS):
+            xi_r = self.slot_r[b, i, s]
+        return xi_r
+
+    @ti.func
     def stored(self, b, i, j):
         """Pair (i, j)'s tangential and rolling displacements as i sees them (zero where not in i's slots)."""
         xi_t, xi_r = ti.Vector.zero(float, 2), ti.Vector.zero(float, 2)
         for s in ti.static(range(MAX_CONTACTS)):
             if self.slot_j[b, i, s] == j:
-                xi_t = self.slot_t[b, i, s]
-                if ti.static(self.ROLLS):
-                    xi_r = self.slot_r[b, i, s]
+                xi_t, xi_r = self.slot_t[b, i, s], self.rolled(b, i, s)
         return xi_t, xi_r
 
 
