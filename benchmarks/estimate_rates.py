@@ -3,8 +3,8 @@
     python benchmarks/estimate_rates.py
 
 Prints ns per pair-step of the register and fields layouts (all pairs), the cell list's
-fixed cost per step and ns per grain-step at cutoff 2.5 D, and what friction multiplies the fields
-loop's step by, with the constants the module uses today beside them. One thread, so the figures
+fixed cost per step and ns per grain-step at cutoff 2.5 D, and what friction multiplies the register
+layout's and the fields loop's step by, with the constants the module uses today beside them. One thread, so the figures
 do not depend on the core count.
 """
 
@@ -36,9 +36,9 @@ def _time_steps(overrides: list[str], steps: int) -> tuple[int, float]:
 FRICTION = ["model.tangential=linear_history", "model.k_t=20", "model.mu=0.3"]
 
 
-def _friction_factor(overrides: list[str], steps: int) -> tuple[int, float]:
-    """The frictional step's cost over the frictionless one, both in the fields loop (where a frictional strip
-    runs), timed side by side, interleaved, best of five each."""
+def _friction_factor(overrides: list[str], steps: int, registers: bool) -> tuple[int, float]:
+    """The frictional step's cost over the frictionless one, both in the register layout (its default kernel for
+    one system) or both in the fields loop, timed side by side, interleaved, best of five each."""
     from taigran.config import load_scene
     from taigran.engine import Simulation
     from taigran.protocols.settle import strain_systems
@@ -47,7 +47,7 @@ def _friction_factor(overrides: list[str], steps: int) -> tuple[int, float]:
     for extra in ([], FRICTION):
         scene = load_scene("strain", overrides + extra)
         _, specs = strain_systems(scene)
-        sim = Simulation(specs[:1], dt=scene.integrator.dt, registers=False)
+        sim = Simulation(specs[:1], dt=scene.integrator.dt, registers=registers)
         sim.set_step_cap(2**40)
         sim.advance(4)
         sims.append(sim)
@@ -86,9 +86,14 @@ def main() -> None:
     per_grain = (s2 - s1) / (n2 - n1)
     rows["cells ns/grain-step (cutoff 2.5)"] = (per_grain * 1e9, estimate.NS_PER_GRAIN_CELLS)
     rows["cells us/step fixed"] = ((s1 - per_grain * n1) * 1e6, estimate.US_PER_STEP_CELLS)
-    for over, steps in (([], 20_000), (["assembly.columns=20", "assembly.rows=10", 'assembly.config=""'], 1_000)):
-        n, factor = _friction_factor(over, steps)
-        rows[f"friction x, fields loop ({n} grains)"] = (factor, estimate.FRICTION_COST["batched"])
+    for over, steps, registers in (
+        ([], 20_000, True),
+        ([], 20_000, False),
+        (["assembly.columns=20", "assembly.rows=10", 'assembly.config=""'], 1_000, False),
+    ):
+        n, factor = _friction_factor(over, steps, registers)
+        layout = "registers" if registers else "batched"
+        rows[f"friction x, {layout} ({n} grains)"] = (factor, estimate.FRICTION_COST[layout])
     # (the cell list's: benchmarks/friction_cost.py, friction_over_frictionless; FRICTION_COST["grains"])
     print(json.dumps(provenance(), indent=1, default=str))
     print(f"{'rate':40s} {'measured':>10s} {'in taigran.estimate':>20s}")

@@ -40,15 +40,20 @@ def test_the_40_by_26_all_pairs_strain_warns_with_what_would_shorten_it():
     assert "settle=fire" not in str(record[0].message) and "fewer strains" in str(record[0].message)
 
 
-def test_friction_is_estimated_in_the_fields_loop_at_its_measured_cost():
-    """A frictional strip runs in the fields loop (the register layout has no rotation), at FRICTION_COST times
-    its frictionless rate; the rest state before it is settled frictionless, and the cell list costs more too."""
+def test_friction_is_estimated_at_its_measured_cost_in_each_layout():
+    """A frictional strip runs in the register layout (its pairs kernel) at FRICTION_COST times the layout's
+    frictionless rate, a larger frictional system in the fields loop at its own factor; the rest state before it
+    is settled frictionless, and the cell list costs more too."""
     plain, rough = (estimate.estimate(load_scene("strain", over), threads=1) for over in ([], FRICTION))
     (rest0, md0), (rest1, md1) = plain.stages, rough.stages
     assert rest1 == rest0 and not rest1.rotating and md1.rotating and not md0.rotating
-    assert (md0.layout, md1.layout) == ("registers", "batched")
-    want = md1.systems * md1.steps * md1.pairs * estimate.NS_PER_PAIR_FIELDS * estimate.FRICTION_COST["batched"]
-    assert md1.seconds(1) == pytest.approx(want * 1e-9)
+    assert md0.layout == md1.layout == "registers"
+    want = md1.systems * md1.steps * md1.pairs * estimate.NS_PER_PAIR_REGISTERS * estimate.FRICTION_COST["registers"]
+    assert md1.seconds(1) == pytest.approx(want * 1e-9) and md1.seconds(1) > md0.seconds(1)
+    wide = ["assembly.columns=20", "assembly.rows=10", 'assembly.config=""']  # 190 grains: the fields loop
+    big = estimate.estimate(load_scene("strain", [*wide, *FRICTION]), threads=1).stages[-1]
+    want = big.systems * big.steps * big.pairs * estimate.NS_PER_PAIR_FIELDS * estimate.FRICTION_COST["batched"]
+    assert big.layout == "batched" and big.seconds(1) == pytest.approx(want * 1e-9)
     md = ["protocol.settle=md"]  # (FIRE does not move the angles)
     block0, block1 = (
         estimate.estimate(load_scene("block", over), threads=1).stages[-1] for over in (md, [*md, *FRICTION])

@@ -16,6 +16,7 @@ import pytest
 
 import taigran
 from taigran import Model, Simulation
+from taigran.engine.systems import SettleCriteria
 from taigran.errors import InputError
 from taigran.protocols.collide import collision_specs, run_time
 
@@ -213,6 +214,12 @@ def test_the_residual_counts_each_grains_torque_as_the_force_at_its_rim():
     torque = sim.rot.torque.to_numpy()[0]
     assert np.abs(torque).min() > 1e-3 and np.array_equal(sim.positions()[0], spec.positions)
     assert residual == np.abs(torque).max() / 0.5
+    # the step kernel's settle check (here the register layout's: checks.check_locals) counts the torque too
+    assert sim.plan.layout == "registers"
+    sim.advance(10, SettleCriteria(force_tol=0.5 * residual, kinetic_tol=10.0, check_every=5))
+    assert sim.running[0] and sim.steps[0] == 30
+    sim.advance(10, SettleCriteria(force_tol=10 * residual, kinetic_tol=10.0, check_every=5))
+    assert not sim.running[0] and sim.diagnostics().status[0] == "settled" and sim.steps[0] == 35
     # Held angles (SystemSpec.hold_angle): the spin given is dropped, the torque turns nothing and, balanced by
     # what holds it, counts in no residual (the same kernels: which angles turn is data).
     del sim
@@ -233,16 +240,25 @@ def test_the_residual_counts_each_grains_torque_as_the_force_at_its_rim():
 
 def test_layouts_without_rotation_refuse_a_tangential_law():
     specs = collision_specs(_scene(30.0))
-    with pytest.raises(InputError, match="registers"):
-        Simulation(specs, dt=1e-3, registers=True)
+    with pytest.raises(InputError, match=r"kernel = 'lanes'.*'registers', 'pairs' or left out with a tangential"):
+        Simulation(specs, dt=1e-3, kernel="lanes")
+    with pytest.raises(InputError, match=r"integrator\.events.*has no rotation"):
+        Simulation(specs, dt=1e-3, scheme="verlet", events=True)
     with pytest.raises(InputError, match=r"model\.tangential.*FIRE"):
         taigran.engine.Fire(Simulation(specs, dt=1e-3), dt_start=1e-3, dt_max=1e-2, force_tol=1e-6)
 
 
-def test_the_threads_layout_turns_the_grains_to_the_fields_loops_bits():
-    """The GPU's layout (engine.threads: every phase of a step a parallel loop over the grains) turns the grains as
-    the fields loop does, phase by phase, each grain writing only its own row of the pairs' displacements: on the
-    CPU it gives the fields loop's bits, with rolling resistance and held angles, in chunks."""
+# The two 12-grain systems below, drifting apart, settle (residual, torques included, below this) at their checks at
+# steps 2100 and 1750.
+SETTLE_FORCE = 0.0245
+
+
+def test_the_register_and_threads_layouts_turn_the_grains_to_the_fields_loops_bits():
+    """The register layout (each pair once, the angles in local vectors: its registers and pairs kernels) and the
+    GPU's layout (engine.threads: every phase of a step a parallel loop over the grains, each grain writing only its
+    own row of the pairs' displacements) turn the grains as the fields loop does: on the CPU they give its bits,
+    with rolling resistance, the tangential dashpot and held angles, in chunks, the periodic checks' energies
+    (``e_min``) and a settle included; a small frictional batch runs in the pairs kernel by default."""
     from taigran.engine.threads import ThreadsEngine
 
     lat = taigran.Lattice(4, 3)
@@ -254,16 +270,25 @@ def test_the_threads_layout_turns_the_grains_to_the_fields_loops_bits():
                                 velocities=np.random.default_rng(seed).normal(0.0, 0.3, (lat.n, 2)))
              for seed in (1, 2)]  # fmt: skip
     got = {}
-    for make in (lambda: Simulation(specs, dt=1e-3), lambda: ThreadsEngine(specs, dt=1e-3, steps_per_launch=2)):
+    for make in (lambda: Simulation(specs, dt=1e-3, registers=False), lambda: Simulation(specs, dt=1e-3),
+                 lambda: Simulation(specs, dt=1e-3, kernel="registers"),
+                 lambda: ThreadsEngine(specs, dt=1e-3, steps_per_launch=2)):  # fmt: skip
         sim = make()
         sim.advance(700)
         sim.advance(800)
-        got[sim.layout] = sim.checkpoint()
+        got[sim.plan.label] = sim.checkpoint()
+        sim.advance(700, SettleCriteria(force_tol=SETTLE_FORCE, kinetic_tol=1.0, check_every=50))
+        got[sim.plan.label + " settled"] = sim.checkpoint()
         del sim
         gc.collect()
-    for key in ("r", "rotation_theta", "rotation_xi_t", "rotation_xi_r"):
-        assert np.array_equal(got["threads"][key], got["batched"][key]), key
+    assert set(got) >= {"batched", "registers/pairs", "registers/registers", "threads"}
+    for label in got:
+        want = got["batched settled" if "settled" in label else "batched"]
+        for key in ("r", "rotation_theta", "rotation_xi_t", "rotation_xi_r", "e_min", "settle_step", "status"):
+            assert np.array_equal(got[label][key], want[key]), (label, key)
     assert np.abs(got["threads"]["rotation_xi_t"]).max() > 0 and not got["threads"]["rotation_theta"][:, :, :2].any()
+    settled = got["batched settled"]["settle_step"]
+    assert 1500 < settled.min() and settled.max() < 2200 and settled[0] != settled[1]  # at checks of their own
     big = taigran.Lattice(20, 10)  # 195 grains: a frictional periodic check past lavapipe's loop budget
     with pytest.raises(InputError, match="at most 147 grains in the threads layout with a tangential law"):
         ThreadsEngine([taigran.SystemSpec(big.positions, np.zeros(big.n, int), model)], dt=1e-3)
@@ -559,7 +584,7 @@ def test_a_fields_loop_batch_whose_pair_displacements_cannot_fit_is_refused_befo
     from taigran.engine.rotation import check_dense_memory, dense_bytes
 
     assert dense_bytes(2, 100) == 2 * dense_bytes(2, 100, rolls=False) == 2 * 100 * 100 * 4 * 8  # two 2-vectors a pair
-    with pytest.raises(InputError, match=r"fields loop can hold.*2 x 100\^2 pairs, ~640 kB, and 100 kB is available"):
+    with pytest.raises(InputError, match=r"dense rows fit.*2 x 100\^2 pairs, ~640 kB, and 100 kB is available"):
         check_dense_memory(2, 100, "linear_history", available=(1e5, "a test"))
     check_dense_memory(2, 100, "linear_history", available=(1e6, "a test"))  # it fits: nothing said
     specs = [_cluster()] * 3  # a batch shape no other test here makes

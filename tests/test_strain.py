@@ -122,11 +122,12 @@ FRICTION = {"model.tangential": "linear_history", "model.k_t": 20.0, "model.mu":
 
 def test_friction_with_mu_zero_settles_the_strip_to_the_frictionless_bits():
     """mu = 0 truncates the tangential spring to nothing: no tangential force, no torque, no angle moves. The
-    frictional run (another layout, the fields loop; the torques in the settle check; the rest stage settled
-    without the tangential law) then gives the paper model's numbers to the bit."""
+    frictional run (the register layout with its tangential terms, angles and torques compiled in; the torques in
+    the settle check; the rest stage settled without the tangential law) then gives the paper model's numbers to
+    the bit."""
     plain = run({"protocol.strains": [-1e-4, 0.0]})
     zero = run({**FRICTION, "model.mu": 0.0, "protocol.strains": [-1e-4, 0.0]})
-    assert plain.layout != zero.layout and all(zero.settled)
+    assert zero.layout == "registers/pairs" and all(zero.settled)
     assert zero.F == plain.F and zero.settle_steps == plain.settle_steps
 
 

@@ -31,8 +31,8 @@ from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 class BatchedEngine(Engine):
     """B systems of N grains, one integrator, one time step per system, the systems in parallel."""
 
-    ROTATES = True  # the fields loop (not the register layout's kernels: refused below)
-    ROTATES_OFF_CPU = False  # the fields loop turns grains on the CPU only (the threads layout is the GPU's)
+    ROTATES = True  # the fields loop and the register layout's registers and pairs kernels (not lanes: refused below)
+    ROTATES_OFF_CPU = False  # these turn grains on the CPU only (the threads layout is the GPU's)
 
     def __init__(
         self,
@@ -51,18 +51,21 @@ class BatchedEngine(Engine):
         # and ~2x faster for the 15-grain strip; ``registers=False`` forces the fields loop.
         limit = register_layout.MAX_GRAINS
         rotating = self.law.rotating
-        self.registers = self.N <= limit and not rotating if registers is None else bool(registers)
+        self.registers = self.N <= limit if registers is None else bool(registers)
         if self.registers and self.N > limit:
             raise InputError("registers", registers, f"systems of at most {limit} grains")
         off_cpu = backend.actual_arch() != "cpu" and not self.ROTATES_OFF_CPU
-        if rotating and (self.registers or kernel is not None or off_cpu):
-            what, value = ("backend.arch", backend.actual_arch()) if not self.registers and kernel is None else (
-                ("kernel", kernel) if kernel is not None else ("registers", registers))  # fmt: skip
-            valid = "cpu" if what == "backend.arch" else "left out"
+        if rotating and (kernel == "lanes" or off_cpu):
+            what, value = ("kernel", kernel) if not off_cpu else ("backend.arch", backend.actual_arch())
+            valid = "'registers', 'pairs' or left out" if what == "kernel" else "cpu"
             raise InputError(what, value, f"{valid} with a tangential law (model.tangential): friction and rotation "
-                             "run in the fields loop on the CPU and the threads layout (the GPU's) so far")  # fmt: skip
+                             "run in the register layout's registers and pairs kernels and the fields loop on the "
+                             "CPU, the threads layout on a GPU (the lanes kernel has no rotation)")  # fmt: skip
         # The event-aware contact step: Verlet split at each contact switch (registers layout only).
         self.events = bool(events)
+        if self.events and rotating:
+            raise InputError("integrator.events", events, "false with a tangential law (model.tangential): the "
+                             "event-aware step has no rotation")  # fmt: skip
         if self.events and (not self.integrator.EVENTS or not self.registers):
             raise InputError(
                 "integrator.events",
@@ -76,7 +79,7 @@ class BatchedEngine(Engine):
         # (8 systems per thread in vector lanes); ``None`` picks the fastest (``plan.register_kernel``).
         if kernel is not None and not self.registers:
             raise InputError("kernel", kernel, f"left out for systems of more than {limit} grains")
-        self.kernel = (kernel or register_kernel(self.B, self.events)) if self.registers else ""  # "": the fields loop
+        self.kernel = (kernel or register_kernel(self.B, self.events, rotating=rotating)) if self.registers else ""
         if self.kernel not in ("registers", "") and (self.events or backend.actual_arch() != "cpu"):
             why = "integrator.events" if self.events else f"backend.arch = {backend.actual_arch()}"
             raise InputError("kernel", kernel, f"'registers' with {why} (the {self.kernel} kernel is a CPU kernel)")
@@ -125,7 +128,7 @@ class BatchedEngine(Engine):
             # The register-layout kernels compile without Taichi's CFG pass: 3-4x faster, the same run
             # time and bits (backend.without_cfg_pass; engine.lanes turns it off for itself too).
             with backend.without_cfg_pass():
-                self._kernel.advance(self.st, self.st.active, *args, self.overlap_limit, self.N, self.scheme,
+                self._kernel.advance(self.st, self.rot, self.st.active, *args, self.overlap_limit, self.N, self.scheme,
                                      self.law, self.events)  # fmt: skip
         else:
             _advance(self.st, self.rot, *args, self.overlap_limit, self.scheme, self.law)

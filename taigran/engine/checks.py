@@ -143,12 +143,15 @@ def check_fields(st: ti.template(), b, status, steps, overlap_limit, settle, f_t
 def check_locals(st: ti.template(), b, status, steps, rx0: ti.template(), ry0: ti.template(), rx1: ti.template(),
                  ry1: ti.template(), fx: ti.template(), fy: ti.template(), freex: ti.template(), freey: ti.template(),
                  mass: ti.template(), diam: ti.template(), gt: ti.template(), kbb: ti.template(), rc, k_r, params,
-                 inv_dt, overlap_limit, settle, f_tol, ke_tol, guard, rise, N: ti.template(),
-                 law: ti.template()):  # fmt: skip
+                 inv_dt, overlap_limit, settle, f_tol, ke_tol, guard, rise, N: ti.template(), law: ti.template(),
+                 rot: ti.template(), a1: ti.template(), inertia: ti.template(), torque: ti.template(),
+                 turns: ti.template(), tc):  # fmt: skip
     """The periodic check of system b held in local vectors, x and y apart (the register loop and the pairs
     kernel): the same sums in the same order as ``check_fields``, then ``judge``. The vectors are
     ``ti.template()``: taken by reference, as a copy of each would cost the step loop ~15 % (the pairs kernel
-    on one strip, Verlet, measured side by side)."""
+    on one strip, Verlet, measured side by side). Where the law turns the grains, ``a1`` (the angles' scaled
+    velocities), ``inertia``, ``torque`` and ``turns`` are the grains' as local vectors, ``rot`` their
+    ``RotationState`` (the contacts' displacements) and ``tc`` the laws' constants (unread otherwise)."""
     worst, worst_i = 0.0, -1
     res, ke, pe = 0.0, 0.0, 0.0
     for i in range(N):
@@ -161,6 +164,9 @@ def check_locals(st: ti.template(), b, status, steps, rx0: ti.template(), ry0: t
             pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb_ij, rc, k_r, params, law)
         res, ke = add_quiet(res, ke, ti.Vector([fx[i], fy[i]]), ti.Vector([freex[i], freey[i]]),
                             ti.Vector([rx1[i], ry1[i]]), inv_dt, mass[i])  # fmt: skip
+        if ti.static(law.rotating):
+            ke, pe, res = fold_turning(rot, b, i, N, inertia[i], a1[i] * inv_dt, torque[i], turns[i], diam[i], tc, ke,
+                                       pe, res, law)  # fmt: skip
     return judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol, guard, rise)
 
 
@@ -185,13 +191,22 @@ def add_torque(res, torque, diam):
 
 
 @ti.func
+def fold_turning(rot: ti.template(), b, i, N: ti.template(), inertia, spin, torque, turns, diam, tc, ke, pe, res,
+                 law: ti.template()):  # fmt: skip
+    """Fold grain i's turning into the energies and the residual: its rotational kinetic energy (``spin`` its
+    angular velocity), the springs of its contacts with the grains after it in ``rot``'s dense rows (each pair
+    once), its torque (``add_torque``; ``turns`` 0 for a held angle)."""
+    ke += rotational_energy(inertia, spin)
+    for j in range(i + 1, N):
+        pe = add_turning_energy(pe, rot.xi_t[b, i, j], rot.rolled(b, i, j), tc, law)
+    return ke, pe, add_torque(res, torque * turns, diam)
+
+
+@ti.func
 def add_turning_terms(st: ti.template(), rot: ti.template(), b, i, inv_dt, ke, pe, res, law: ti.template()):
-    """Fold grain i's turning into the energies and the residual: its rotational kinetic energy, the tangential
-    springs of its contacts with the grains after it (each pair once), its torque (``add_torque``)."""
-    ke += rotational_energy(rot.inertia[b, i], rot.theta[1, b, i] * inv_dt)
-    for j in range(i + 1, st.N):
-        pe = add_turning_energy(pe, rot.xi_t[b, i, j], rot.rolled(b, i, j), rot.tc[b], law)
-    return ke, pe, add_torque(res, rot.torque[b, i] * rot.turns[b, i], st.diam[b, i])
+    """``fold_turning`` for grain i from the fields (``engine.rotation.RotationState``)."""
+    return fold_turning(rot, b, i, st.N, rot.inertia[b, i], rot.theta[1, b, i] * inv_dt, rot.torque[b, i],
+                        rot.turns[b, i], st.diam[b, i], rot.tc[b], ke, pe, res, law)  # fmt: skip
 
 
 @ti.func

@@ -66,11 +66,13 @@ def stride(n_active: int) -> int:
     return spread(n_active, LANES)
 
 
-def advance(st, active, n_active, stride, n_steps, settle, check_every, f_tol, ke_tol, guard, rise, overlap_limit, N,
-            scheme, law, events):  # fmt: skip
+def advance(st, rot, active, n_active, stride, n_steps, settle, check_every, f_tol, ke_tol, guard, rise, overlap_limit,
+            N, scheme, law, events):  # fmt: skip
     """Up to n_steps steps of the systems ``active[0:n_active]``, in groups of ``lanes_for(B)`` lanes a
     thread; the arguments of ``registers.advance`` (``stride`` is recomputed for the lane count).
-    ``events`` (the event-aware Verlet step) is not built for lanes."""
+    ``events`` (the event-aware Verlet step) and a tangential law (``rot``) are not built for lanes."""
+    if law.rotating:
+        raise InputError("kernel", "lanes", "'registers' with a tangential law (the lanes kernel has no rotation)")
     if events:
         raise InputError("kernel", "lanes", "'registers' with integrator.events (the lanes kernel has no event step)")
     from .. import backend

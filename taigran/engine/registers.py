@@ -16,14 +16,16 @@ import taichi as ti
 from ..integrators import SCHEMES, verlet
 from ..model import N_TYPES
 from ..physics.pair import BY_OVERLAP, contact_distance, touching
-from ..physics.sums import pairs_once
+from ..physics.sums import pairs_once, tangential_once
 from . import pairs
 from .checks import after_step, check_locals, next_step, not_finite
+from .rotation import CONSTANTS
 from .state import free_axes
 
 # Measured against the fields loop (Gear-5, one system, 2026-12-16): 3.7x faster at N = 8, 1.9x at
 # 15, 1.25x at 20, 1.04x at 24 and 0.8x at 32, where the local vectors no longer stay in registers.
 MAX_GRAINS = 20
+N_CONSTANTS = len(CONSTANTS)  # the turning laws' constants a system (rotation.CONSTANTS)
 
 
 @ti.func
@@ -73,6 +75,17 @@ def _load(st: ti.template(), b, n: ti.template(), N: ti.template(), order: ti.te
 
 
 @ti.func
+def _load_angle(rot: ti.template(), b, n: ti.template(), N: ti.template(), order: ti.template(),
+                turning: ti.template()):  # fmt: skip
+    """Derivative n of system b's angles as a local vector where the grains turn (a one-element stand-in else)."""
+    a = ti.Vector.zero(float, N if turning else 1)
+    if ti.static(turning and n < order):
+        for i in range(N):
+            a[i] = rot.theta[n, b, i]
+    return a
+
+
+@ti.func
 def _step_start(rx0, ry0, rx1, ry1, rx2, ry2, events: ti.template()):
     """The step's start, which the event-aware step goes back to (a stand-in without events: nothing copied)."""
     if ti.static(events):
@@ -84,6 +97,7 @@ def _step_start(rx0, ry0, rx1, ry1, rx2, ry2, events: ti.template()):
 @ti.kernel
 def step(
     st: ti.template(),
+    rot: ti.template(),
     active: ti.template(),
     n_active: ti.i32,
     stride: ti.i32,
@@ -103,10 +117,15 @@ def step(
 ):
     """The register layout's step, one system a thread. ``way`` "registers": each pair once, one at a time, and
     the event-aware Verlet step; "pairs": each row of pairs in vector lanes over its skin-checked contact
-    candidates (engine/pairs.py). The same bits either way (tests/test_pairs_kernel.py)."""
+    candidates (engine/pairs.py). The same bits either way (tests/test_pairs_kernel.py). Where the law turns the
+    grains (no event-aware step), their angles are local vectors too, ``rot`` (an ``engine.rotation.RotationState``)
+    keeps the contacts' displacements and the tangential terms are summed each pair once, one at a time, in either
+    way (``sums.tangential_once``); else ``rot`` is not read."""
     lanes = ti.static(way == "pairs")
+    turning = ti.static(law.rotating)
     ti.static_assert(lanes or way == "registers", "way: 'registers' or 'pairs'")
     ti.static_assert(not (lanes and events), "kernel 'pairs' has no event-aware step: use kernel 'registers'")
+    ti.static_assert(not (turning and events), "a tangential law: no event-aware step")
     order = ti.static(SCHEMES[scheme].ORDER)
     NP = ti.static(N + pairs.PAD if lanes else N)  # the pairs way's lanes read the types past the last grain
     for t in range(n_active * stride):
@@ -144,6 +163,19 @@ def step(
         for p, q in ti.static(ti.ndrange(N_TYPES, N_TYPES)):
             kbb[p, q] = st.kbb[b, p, q]
         h2m = half_dt2 / mass
+        # the turning grains' angles, inertia, torque and held angles (one-element stand-ins where nothing turns)
+        a0, a1, a2 = _load_angle(rot, b, 0, N, order, turning), _load_angle(rot, b, 1, N, order, turning), \
+            _load_angle(rot, b, 2, N, order, turning)  # fmt: skip
+        a3, a4, a5 = _load_angle(rot, b, 3, N, order, turning), _load_angle(rot, b, 4, N, order, turning), \
+            _load_angle(rot, b, 5, N, order, turning)  # fmt: skip
+        NR = ti.static(N if turning else 1)
+        inertia, tq, turns = ti.Vector.zero(float, NR), ti.Vector.zero(float, NR), ti.Vector.zero(float, NR)
+        tc = ti.Vector.zero(float, N_CONSTANTS if turning else 1)
+        if ti.static(turning):
+            for i in range(N):
+                inertia[i], tq[i], turns[i] = rot.inertia[b, i], rot.torque[b, i], rot.turns[b, i]
+            tc = rot.tc[b]
+        h2i = half_dt2 / inertia
         # the pairs way's candidate lists and lanes (one-element stand-ins in the registers way)
         fr_x, fr_y, ca, dp, skin, thr = pairs.candidate_lists(diam, N, NP, lanes)
         xb, yb = rx0, ry0
@@ -158,6 +190,8 @@ def step(
             start = _step_start(rx0, ry0, rx1, ry1, rx2, ry2, events)
             rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].predict(rx0, rx1, rx2, rx3, rx4, rx5)
             ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].predict(ry0, ry1, ry2, ry3, ry4, ry5)
+            if ti.static(turning):
+                a0, a1, a2, a3, a4, a5 = SCHEMES[scheme].predict(a0, a1, a2, a3, a4, a5)
             tail = 1.0  # the fraction of the step left after a contact switch
             # ---- forces
             if ti.static(lanes):
@@ -203,6 +237,10 @@ def step(
                         pvx, pvy = rx1 + arx, ry1 + ary
                 fx, fy = pairs_once(rx0, ry0, pvx, pvy, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, -1, -1, BY_OVERLAP,
                                     N, law, events)  # fmt: skip
+            if ti.static(turning):  # the tangential terms added as one sum, as the fields loop's gather adds them
+                tx, ty, tq_now = tangential_once(rx0, ry0, rx1, ry1, a1 * inv_dt, diam, rot, b, tc, k_r, k_v, dt,
+                                                 inv_dt, N, law)  # fmt: skip
+                fx, fy, tq = fx + tx, fy + ty, tq_now
             # ---- correct
             if ti.static(events):  # its kick scaled to the part of the step after a switch
                 rx0, rx1, rx2, rx3, rx4, rx5 = verlet.correct_after_switch(rx0, rx1, rx2, rx3, rx4, rx5, h2m, fx, freex,
@@ -212,6 +250,8 @@ def step(
             else:
                 rx0, rx1, rx2, rx3, rx4, rx5 = SCHEMES[scheme].correct(rx0, rx1, rx2, rx3, rx4, rx5, h2m, fx, freex, c0)
                 ry0, ry1, ry2, ry3, ry4, ry5 = SCHEMES[scheme].correct(ry0, ry1, ry2, ry3, ry4, ry5, h2m, fy, freey, c0)
+                if ti.static(turning):  # (rotation.correct_angle's rule: I in place of m, turns as the free axes)
+                    a0, a1, a2, a3, a4, a5 = SCHEMES[scheme].correct(a0, a1, a2, a3, a4, a5, h2i, tq, turns, c0)
             bad = -1
             if ti.static(lanes):
                 # x * 0 is NaN exactly where x is not finite: one vector sum tells whether to look for the grain
@@ -228,7 +268,7 @@ def step(
             if due:
                 status = check_locals(st, b, status, steps, rx0, ry0, rx1, ry1, fx, fy, freex, freey, mass, diam, gt,
                                       kbb, rc, k_r, params, inv_dt, overlap_limit, settle, f_tol, ke_tol, guard, rise,
-                                      N, law)  # fmt: skip
+                                      N, law, rot, a1, inertia, tq, turns, tc)  # fmt: skip
 
         # ---- store
         for i in range(N):
@@ -240,6 +280,11 @@ def step(
                 st.r[4, b, i] = ti.Vector([rx4[i], ry4[i]])
                 st.r[5, b, i] = ti.Vector([rx5[i], ry5[i]])
             st.force[b, i] = ti.Vector([fx[i], fy[i]])
+            if ti.static(turning):
+                rot.torque[b, i] = tq[i]
+                rot.theta[0, b, i], rot.theta[1, b, i], rot.theta[2, b, i] = a0[i], a1[i], a2[i]
+                if ti.static(order > 3):
+                    rot.theta[3, b, i], rot.theta[4, b, i], rot.theta[5, b, i] = a3[i], a4[i], a5[i]
         st.status[b] = status
         st.steps[b] = steps
 

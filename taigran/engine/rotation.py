@@ -6,7 +6,8 @@ paper's model carries none of it, in memory or in its kernels.
 The displacement of pair (i, j) is kept by i as i sees it and by j as j sees it, exactly minus each other
 (``physics.pair.tangential_pair_force``): a gather that updates only its own grain's copies is then race-free
 and every layout's sums stay in grain order. ``RotationState`` keeps them dense (N x N a system: the small
-systems of the fields loop), ``ContactSlots`` in a few slots a grain (the grains layout).
+systems of the register layout and the fields loop, and the threads layout's), ``ContactSlots`` in a few slots a
+grain (the grains layout).
 """
 
 import numpy as np
@@ -116,8 +117,8 @@ class TurningFields:
 
 @ti.data_oriented
 class RotationState(TurningFields):
-    """The turning part of B systems of N grains in the fields loop: each ordered pair's tangential and rolling
-    displacements, dense (see the module docstring)."""
+    """The turning part of B systems of N grains in the register layout, the fields loop and the threads layout: each
+    ordered pair's tangential and rolling displacements, dense (see the module docstring)."""
 
     CHECKPOINTED = ("theta", "xi_t", "xi_r")
 
@@ -185,7 +186,7 @@ def check_dense_memory(n_systems: int, n_grains: int, tangential: str, rolls: bo
     raise InputError(
         "model.tangential",
         tangential,
-        f"a batch the fields loop can hold: it keeps each ordered pair's tangential "
+        f"a batch whose dense rows fit: the small-system layouts keep each ordered pair's tangential "
         f"{'and rolling displacements' if rolls else 'displacement'}, "
         f"{n_systems:,} x {n_grains:,}^2 pairs, ~{format_bytes(need)}, and {format_bytes(available[0])} is "
         f"available ({available[1]}); fewer grains, or the grains layout on the CPU (a binding cutoff, 8 contact "

@@ -198,6 +198,46 @@ def gather_list(st: ti.template(), src: ti.template(), nl: ti.template(), nbr: t
 
 
 @ti.func
+def tangential_once(rx0, ry0, rx1, ry1, spin, diam, rot: ti.template(), b, tc, k_r, k_v, dt, inv_dt, N: ti.template(),
+                    law: ti.template()):  # fmt: skip
+    """The tangential terms of every contact of system b from local vectors (x and y apart; ``spin`` the grains'
+    angular velocities): each pair once, from i's copy of its displacements in ``rot``'s dense rows
+    (``engine.rotation.RotationState``), j's force and torque pushed as ``tangential_pair_force`` gives j's own
+    evaluation; both copies of the pair's displacements rewritten (j's minus i's tangential one, the same rolling
+    one; zero for a pair apart). Each grain receives its terms in ascending partner order, the sum
+    ``gather_turning`` adds, so the register loop has the fields loop's bits. Returns (tx, ty, torque)."""
+    tx, ty, tq = ti.Vector.zero(float, N), ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+    for i in range(N):
+        di = diam[i]
+        for j in range(i + 1, N):
+            rij = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]])
+            reach = contact_distance(di, diam[j])
+            dist = rij.norm()
+            xi_t, xi_r, xj_t = ti.zero(rij), ti.zero(rij), ti.zero(rij)  # a pair apart keeps nothing (+0, as a gather)
+            if touching(dist, reach):
+                dr1 = ti.Vector([rx1[i] - rx1[j], ry1[i] - ry1[j]])
+                fs, tq_i, tq_j, xi_t, xi_r, slides = tangential_pair_force(rij, dist, dr1, reach, di, diam[j], spin[i],
+                                                                           spin[j], rot.xi_t[b, i, j],
+                                                                           rot.rolled(b, i, j), k_r, k_v, tc, dt,
+                                                                           inv_dt, law, True)  # fmt: skip
+                if ti.static(law.sliding_record):
+                    rot.record_contact(b, slides)
+                tx[i] += fs.x
+                ty[i] += fs.y
+                tq[i] += tq_i
+                tx[j] -= fs.x
+                ty[j] -= fs.y
+                tq[j] += tq_j
+                xj_t = -xi_t
+            rot.xi_t[b, i, j] = xi_t
+            rot.xi_t[b, j, i] = xj_t
+            if ti.static(law.rolling != NO_ROLLING):
+                rot.xi_r[b, i, j] = xi_r
+                rot.xi_r[b, j, i] = xi_r
+    return tx, ty, tq
+
+
+@ti.func
 def pairs_once(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, ie, je, contact, N: ti.template(),
                law: ti.template(), events: ti.template()):  # fmt: skip
     """Every grain's force from local vectors (x and y apart): each pair once, the reaction by Newton's third law.
