@@ -30,6 +30,7 @@ OUT = HERE / "out" / "friction_small"
 FRICTION = ["model.tangential=linear_history", "model.k_t=20", "model.mu=0.3"]
 COMPETITORS = {  # name: (frictional, Simulation's keyword arguments)
     "frictionless, default kernel": (False, {}),
+    "friction, lanes": (True, {"kernel": "lanes"}),
     "friction, pairs": (True, {"kernel": "pairs"}),
     "friction, registers": (True, {"kernel": "registers"}),
     "friction, fields loop": (True, {"registers": False}),

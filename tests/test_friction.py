@@ -240,8 +240,6 @@ def test_the_residual_counts_each_grains_torque_as_the_force_at_its_rim():
 
 def test_layouts_without_rotation_refuse_a_tangential_law():
     specs = collision_specs(_scene(30.0))
-    with pytest.raises(InputError, match=r"kernel = 'lanes'.*'registers', 'pairs' or left out with a tangential"):
-        Simulation(specs, dt=1e-3, kernel="lanes")
     with pytest.raises(InputError, match=r"integrator\.events.*has no rotation"):
         Simulation(specs, dt=1e-3, scheme="verlet", events=True)
     with pytest.raises(InputError, match=r"model\.tangential.*FIRE"):
@@ -254,11 +252,12 @@ SETTLE_FORCE = 0.0245
 
 
 def test_the_register_and_threads_layouts_turn_the_grains_to_the_fields_loops_bits():
-    """The register layout (each pair once, the angles in local vectors: its registers and pairs kernels) and the
-    GPU's layout (engine.threads: every phase of a step a parallel loop over the grains, each grain writing only its
-    own row of the pairs' displacements) turn the grains as the fields loop does: on the CPU they give its bits,
-    with rolling resistance, the tangential dashpot and held angles, in chunks, the periodic checks' energies
-    (``e_min``) and a settle included; a small frictional batch runs in the pairs kernel by default."""
+    """The register layout (each contact once, the angles in local arrays: its registers, pairs and lanes kernels,
+    the last with two padding lanes and, once the second system has settled, a stopped one) and the GPU's layout
+    (engine.threads: every phase of a step a parallel loop over the grains, each grain writing only its own row of
+    the pairs' displacements) turn the grains as the fields loop does: on the CPU they give its bits, with rolling
+    resistance, the tangential dashpot and held angles, in chunks, the periodic checks' energies (``e_min``) and a
+    settle included; a small frictional batch runs in the pairs kernel by default."""
     from taigran.engine.threads import ThreadsEngine
 
     lat = taigran.Lattice(4, 3)
@@ -272,6 +271,7 @@ def test_the_register_and_threads_layouts_turn_the_grains_to_the_fields_loops_bi
     got = {}
     for make in (lambda: Simulation(specs, dt=1e-3, registers=False), lambda: Simulation(specs, dt=1e-3),
                  lambda: Simulation(specs, dt=1e-3, kernel="registers"),
+                 lambda: Simulation(specs, dt=1e-3, kernel="lanes"),
                  lambda: ThreadsEngine(specs, dt=1e-3, steps_per_launch=2)):  # fmt: skip
         sim = make()
         sim.advance(700)
@@ -281,7 +281,7 @@ def test_the_register_and_threads_layouts_turn_the_grains_to_the_fields_loops_bi
         got[sim.plan.label + " settled"] = sim.checkpoint()
         del sim
         gc.collect()
-    assert set(got) >= {"batched", "registers/pairs", "registers/registers", "threads"}
+    assert set(got) >= {"batched", "registers/pairs", "registers/registers", "registers/lanes", "threads"}
     for label in got:
         want = got["batched settled" if "settled" in label else "batched"]
         for key in ("r", "rotation_theta", "rotation_xi_t", "rotation_xi_r", "e_min", "settle_step", "status"):

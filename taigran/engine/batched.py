@@ -31,7 +31,7 @@ from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
 class BatchedEngine(Engine):
     """B systems of N grains, one integrator, one time step per system, the systems in parallel."""
 
-    ROTATES = True  # the fields loop and the register layout's registers and pairs kernels (not lanes: refused below)
+    ROTATES = True  # the fields loop and the register layout's three kernels
     ROTATES_OFF_CPU = False  # these turn grains on the CPU only (the threads layout is the GPU's)
 
     def __init__(
@@ -55,12 +55,10 @@ class BatchedEngine(Engine):
         if self.registers and self.N > limit:
             raise InputError("registers", registers, f"systems of at most {limit} grains")
         off_cpu = backend.actual_arch() != "cpu" and not self.ROTATES_OFF_CPU
-        if rotating and (kernel == "lanes" or off_cpu):
-            what, value = ("kernel", kernel) if not off_cpu else ("backend.arch", backend.actual_arch())
-            valid = "'registers', 'pairs' or left out" if what == "kernel" else "cpu"
-            raise InputError(what, value, f"{valid} with a tangential law (model.tangential): friction and rotation "
-                             "run in the register layout's registers and pairs kernels and the fields loop on the "
-                             "CPU, the threads layout on a GPU (the lanes kernel has no rotation)")  # fmt: skip
+        if rotating and off_cpu:
+            raise InputError("backend.arch", backend.actual_arch(), "cpu with a tangential law (model.tangential): "
+                             "friction and rotation run in the register layout and the fields loop on the CPU, the "
+                             "threads layout on a GPU")  # fmt: skip
         # The event-aware contact step: Verlet split at each contact switch (registers layout only).
         self.events = bool(events)
         if self.events and rotating:
@@ -79,7 +77,7 @@ class BatchedEngine(Engine):
         # (8 systems per thread in vector lanes); ``None`` picks the fastest (``plan.register_kernel``).
         if kernel is not None and not self.registers:
             raise InputError("kernel", kernel, f"left out for systems of more than {limit} grains")
-        self.kernel = (kernel or register_kernel(self.B, self.events, rotating=rotating)) if self.registers else ""
+        self.kernel = (kernel or register_kernel(self.B, self.events)) if self.registers else ""  # "": the fields loop
         if self.kernel not in ("registers", "") and (self.events or backend.actual_arch() != "cpu"):
             why = "integrator.events" if self.events else f"backend.arch = {backend.actual_arch()}"
             raise InputError("kernel", kernel, f"'registers' with {why} (the {self.kernel} kernel is a CPU kernel)")

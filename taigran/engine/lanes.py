@@ -21,7 +21,12 @@ skips them: the divider is what bounds a step (benchmarks/RESULTS.md, section 6)
 
 A lane whose system stopped (settled, capped, diverged) or that pads the last group (n_active not a
 multiple of LANES) computes along but keeps its state: every store is selected by the lane's
-``go`` mask, and a padding lane is never written back. The event-aware step (``events``) is not
+``go`` mask, and a padding lane is never written back.
+
+With a tangential law the angles are lane arrays too, and each stepping lane's system takes its contacts'
+tangential terms after the lanes' normal sums, one system at a time (``sums.tangential_once``, the register
+loop's: the law branches per contact, so it does not pack); a lane that does not step writes none of its
+contacts' displacements. The event-aware step (``events``) is not
 built here: :func:`advance` refuses it.
 """
 
@@ -30,7 +35,8 @@ import taichi as ti
 from ..errors import InputError
 from ..integrators import SCHEMES
 from ..physics import pair
-from .checks import add_pair_check, add_quiet, after_step, judge, next_step
+from ..physics.sums import tangential_once
+from .checks import add_pair_check, add_quiet, after_step, fold_turning, judge, next_step
 from .state import free_axes
 
 # f64 lanes of the machine's widest SIMD register (AVX-512: 8); the same for every machine so that a
@@ -70,9 +76,8 @@ def advance(st, rot, active, n_active, stride, n_steps, settle, check_every, f_t
             N, scheme, law, events):  # fmt: skip
     """Up to n_steps steps of the systems ``active[0:n_active]``, in groups of ``lanes_for(B)`` lanes a
     thread; the arguments of ``registers.advance`` (``stride`` is recomputed for the lane count).
-    ``events`` (the event-aware Verlet step) and a tangential law (``rot``) are not built for lanes."""
-    if law.rotating:
-        raise InputError("kernel", "lanes", "'registers' with a tangential law (the lanes kernel has no rotation)")
+    ``events`` (the event-aware Verlet step) is not built for lanes. Where the law turns the grains ``rot`` (an
+    ``engine.rotation.RotationState``) holds their angles and the contacts' displacements."""
     if events:
         raise InputError("kernel", "lanes", "'registers' with integrator.events (the lanes kernel has no event step)")
     from .. import backend
@@ -85,7 +90,7 @@ def advance(st, rot, active, n_active, stride, n_steps, settle, check_every, f_t
     lanes = _lanes(st)  # by the batch, not n_active: a batch whose systems settle compiles no second kernel
     # Taichi's CFG pass took 25 of the 28 s this kernel needs to compile with it (backend.without_cfg_pass)
     with backend.without_cfg_pass():
-        _advance(st, active, n_active, spread(n_active, lanes), n_steps, settle, check_every, f_tol,
+        _advance(st, rot, active, n_active, spread(n_active, lanes), n_steps, settle, check_every, f_tol,
                  ke_tol, guard, rise, overlap_limit, N, scheme, law, lanes)  # fmt: skip
 
 
@@ -139,13 +144,16 @@ def _pair_lanes(st: ti.template(), L: ti.template(), i, j, N: ti.template(), bs:
 
 
 @ti.kernel
-def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i64,
+def _advance(st: ti.template(), rot: ti.template(), active: ti.template(), n_active: ti.i32, stride: ti.i32,
+             n_steps: ti.i64,
              settle: ti.i32, check_every: ti.i64, f_tol: float, ke_tol: float, guard: float, rise: float,
              overlap_limit: float, N: ti.template(), scheme: ti.template(), law: ti.template(),
              lanes: ti.template()):  # fmt: skip
     L = ti.static(lanes)
     NL = ti.static(N * lanes)
     gear = ti.static(SCHEMES[scheme].ORDER > 3)
+    turning = ti.static(law.rotating)
+    NR = ti.static(NL if turning else 1)  # the turning arrays' size (one-element stand-ins where nothing turns)
     n_groups = (n_active + L - 1) // L
     for t in range(n_groups * stride):
         if t % stride != 0:
@@ -193,6 +201,13 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
         freex, freey = ti.Vector.zero(float, NL), ti.Vector.zero(float, NL)
         h2m = ti.Vector.zero(float, NL)
         gt = ti.Vector.zero(ti.i32, NL)
+        # the turning grains: the angles' scaled derivatives, the last step's torque and this step's tangential sums,
+        # the inertia (and dt^2 / 2I) and the held angles (turns: 0)
+        ang0, ang1, ang2 = ti.Vector.zero(float, NR), ti.Vector.zero(float, NR), ti.Vector.zero(float, NR)
+        ang3, ang4, ang5 = ti.Vector.zero(float, NR), ti.Vector.zero(float, NR), ti.Vector.zero(float, NR)
+        tq, tx, ty, tqn = (ti.Vector.zero(float, NR), ti.Vector.zero(float, NR), ti.Vector.zero(float, NR),
+                           ti.Vector.zero(float, NR))  # fmt: skip
+        inertia, h2i, turns = ti.Vector.zero(float, NR), ti.Vector.zero(float, NR), ti.Vector.zero(float, NR)
         for i in range(N):
             for lane in range(L):
                 b = bs[lane]
@@ -210,6 +225,12 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                 freex[q], freey[q] = movable.x, movable.y
                 gt[q] = st.gtype[b, i]
                 h2m[q] = half_dt2[lane] / mass[q]
+                if ti.static(turning):
+                    ang0[q], ang1[q], ang2[q] = rot.theta[0, b, i], rot.theta[1, b, i], rot.theta[2, b, i]
+                    if ti.static(gear):
+                        ang3[q], ang4[q], ang5[q] = rot.theta[3, b, i], rot.theta[4, b, i], rot.theta[5, b, i]
+                    tq[q], inertia[q], turns[q] = rot.torque[b, i], rot.inertia[b, i], rot.turns[b, i]
+                    h2i[q] = half_dt2[lane] / inertia[q]
         # k_ij b_i b_j of every pair, in the pair loop's order (a lane's types differ from another's)
         kbp = ti.Vector.zero(float, ti.static(N * N * lanes if law.binding else lanes))
         if ti.static(law.binding):
@@ -242,6 +263,11 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                     _keep_unless(on, q, a0, a1, a2, a3, a4, a5, r0y, r1y, r2y, r3y, r4y, r5y, gear)
                     nfx[q] = 0.0
                     nfy[q] = 0.0
+                    if ti.static(turning):
+                        c0_, c1_, c2_, c3_, c4_, c5_ = SCHEMES[scheme].predict(ang0[q], ang1[q], ang2[q], ang3[q],
+                                                                               ang4[q], ang5[q])  # fmt: skip
+                        _keep_unless(on, q, c0_, c1_, c2_, c3_, c4_, c5_, ang0, ang1, ang2, ang3, ang4, ang5, gear)
+                        tx[q], ty[q], tqn[q] = 0.0, 0.0, 0.0
             # ---- forces: sums.pairs_once lane by lane, each pair once with its reaction, the same order.
             # Grain i's sums stay in accx / accy during its row of pairs, apart from nfx / nfy, so that
             # LLVM sees the lanes' stores as independent and packs the lane loops. A pair's contact
@@ -279,6 +305,17 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                                         accy, nfx, nfy, False, False, law)  # fmt: skip
                 for lane in range(L):
                     nfx[i * L + lane], nfy[i * L + lane] = accx[lane], accy[lane]
+            if ti.static(turning):
+                # the tangential terms, each stepping lane's system on its own (the law branches, per contact), added
+                # to the normal sums as one sum, as the fields loop's gather adds them
+                for lane in range(L):
+                    if go[lane] != 0:
+                        b = bs[lane]
+                        tangential_once(r0x, r0y, r1x, r1y, ang1, diam, rot, b, rot.tc[b], k_r[lane], k_v[lane],
+                                        dt[lane], inv_dt[lane], tx, ty, tqn, N, L, lane, law)  # fmt: skip
+                for q in range(NL):
+                    nfx[q] = nfx[q] + tx[q]
+                    nfy[q] = nfy[q] + ty[q]
             # ---- correct, and the non-finite check (the last bad grain, as the scalar loop finds it)
             bad = ti.Vector([-1] * L)
             for i in range(N):
@@ -295,6 +332,12 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                     _keep_unless(on, q, b0, b1, b2, b3, b4, b5, r0y, r1y, r2y, r3y, r4y, r5y, gear)
                     fx[q] = ti.select(on, nfx[q], fx[q])
                     fy[q] = ti.select(on, nfy[q], fy[q])
+                    if ti.static(turning):  # (rotation.correct_angle's rule: I in place of m, turns as the free axes)
+                        c0_, c1_, c2_, c3_, c4_, c5_ = SCHEMES[scheme].correct(ang0[q], ang1[q], ang2[q], ang3[q],
+                                                                               ang4[q], ang5[q], h2i[q], tqn[q],
+                                                                               turns[q], c0[lane])  # fmt: skip
+                        _keep_unless(on, q, c0_, c1_, c2_, c3_, c4_, c5_, ang0, ang1, ang2, ang3, ang4, ang5, gear)
+                        tq[q] = ti.select(on, tqn[q], tq[q])
                     nf = ti.math.isnan(a0) | ti.math.isinf(a0) | ti.math.isnan(b0) | ti.math.isinf(b0)
                     bad[lane] = ti.select(nf, i, bad[lane])
             any_due = 0
@@ -328,6 +371,12 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                         res[lane], ke[lane] = add_quiet(res[lane], ke[lane], ti.Vector([fx[q], fy[q]]),
                                                         ti.Vector([freex[q], freey[q]]), ti.Vector([r1x[q], r1y[q]]),
                                                         inv_dt[lane], mass[q])  # fmt: skip
+                        if ti.static(turning):
+                            b = bs[lane]
+                            ke[lane], pe[lane], res[lane] = fold_turning(rot, b, i, N, inertia[q],
+                                                                         ang1[q] * inv_dt[lane], tq[q], turns[q],
+                                                                         diam[q], rot.tc[b], ke[lane], pe[lane],
+                                                                         res[lane], law)  # fmt: skip
                 for lane in range(L):
                     if due[lane]:
                         status[lane] = judge(st, bs[lane], status[lane], steps[lane], worst[lane], worst_i[lane],
@@ -348,5 +397,10 @@ def _advance(st: ti.template(), active: ti.template(), n_active: ti.i32, stride:
                         st.r[4, b, i] = ti.Vector([r4x[q], r4y[q]])
                         st.r[5, b, i] = ti.Vector([r5x[q], r5y[q]])
                     st.force[b, i] = ti.Vector([fx[q], fy[q]])
+                    if ti.static(turning):
+                        rot.torque[b, i] = tq[q]
+                        rot.theta[0, b, i], rot.theta[1, b, i], rot.theta[2, b, i] = ang0[q], ang1[q], ang2[q]
+                        if ti.static(gear):
+                            rot.theta[3, b, i], rot.theta[4, b, i], rot.theta[5, b, i] = ang3[q], ang4[q], ang5[q]
                 st.status[b] = status[lane]
                 st.steps[b] = steps[lane]

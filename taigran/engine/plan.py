@@ -56,23 +56,22 @@ class Plan:
         return f"{self.layout}/{self.kernel}" if self.kernel else self.layout
 
 
-def register_kernel(n_systems: int, events: bool = False, arch: str | None = None, threads: int | None = None,
-                    rotating: bool = False) -> str:  # fmt: skip
+def register_kernel(n_systems: int, events: bool = False, arch: str | None = None, threads: int | None = None) -> str:
     """The fastest register-layout kernel for a batch, as measured (2 cores, 2026-12-17,
     benchmarks/lanes.py and single_strip.py): lanes from ``lanes.NARROW`` systems a thread on (1.2x the
     register loop at B = 8 on two threads, 1.3x at B = 4 on one, 2.0-2.8x from B = 16), below that pairs
     (1.37x the register loop on one strip); on a GPU arch, or with the event-aware step, the register loop.
-    With a tangential law (``rotating``; the lanes kernel has no rotation) pairs, 1.07-1.37x the register loop
-    (benchmarks/RESULTS.md section 20)."""
+    The same with a tangential law (benchmarks/friction_small.py, 2026-12-25: lanes 1.35x pairs at B = 16 on two
+    threads, even at B = 8, slower below; pairs 1.08-1.17x the register loop)."""
     arch = arch or backend.actual_arch()
     if events or arch != "cpu":
         return "registers"
     threads = threads or backend.cpu_threads()
-    return "lanes" if n_systems >= NARROW * threads and not rotating else "pairs"
+    return "lanes" if n_systems >= NARROW * threads else "pairs"
 
 
 def plan(n_systems: int, n_grains: int, cutoff: float | None = None, events: bool = False,
-         arch: str | None = None, threads: int | None = None, rotating: bool = False) -> Plan:  # fmt: skip
+         arch: str | None = None, threads: int | None = None) -> Plan:  # fmt: skip
     """The layout, kernel and pair loop for ``n_systems`` systems of ``n_grains`` grains with a binding
     ``cutoff`` (units of D; None: every pair) on ``arch`` (default: the running backend's):
 
@@ -83,8 +82,7 @@ def plan(n_systems: int, n_grains: int, cutoff: float | None = None, events: boo
     - else the fields loop.
 
     With ``events`` (the event-aware step) a plan other than the register layout's cannot run it: the
-    engine and the scene loader refuse it with that reason. ``rotating``: the law has a tangential term (the
-    register layout's kernel is then one that turns grains).
+    engine and the scene loader refuse it with that reason.
     """
     arch = arch or backend.actual_arch()
     if use_large(n_grains, cutoff):
@@ -92,5 +90,5 @@ def plan(n_systems: int, n_grains: int, cutoff: float | None = None, events: boo
     if arch in DEVICE_ARCHES and not events and n_grains <= THREADS_MAX_GRAINS:
         return Plan("threads")
     if n_grains <= REGISTER_GRAINS:
-        return Plan("registers", kernel=register_kernel(n_systems, events, arch, threads, rotating))
+        return Plan("registers", kernel=register_kernel(n_systems, events, arch, threads))
     return Plan("batched")

@@ -238,9 +238,11 @@ def step(
                 fx, fy = pairs_once(rx0, ry0, pvx, pvy, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, -1, -1, BY_OVERLAP,
                                     N, law, events)  # fmt: skip
             if ti.static(turning):  # the tangential terms added as one sum, as the fields loop's gather adds them
-                tx, ty, tq_now = tangential_once(rx0, ry0, rx1, ry1, a1 * inv_dt, diam, rot, b, tc, k_r, k_v, dt,
-                                                 inv_dt, N, law)  # fmt: skip
-                fx, fy, tq = fx + tx, fy + ty, tq_now
+                tx, ty = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+                tq = ti.Vector.zero(float, N)
+                tangential_once(rx0, ry0, rx1, ry1, a1, diam, rot, b, tc, k_r, k_v, dt, inv_dt, tx, ty, tq, N, 1, 0,
+                                law)  # fmt: skip
+                fx, fy = fx + tx, fy + ty
             # ---- correct
             if ti.static(events):  # its kick scaled to the part of the step after a switch
                 rx0, rx1, rx2, rx3, rx4, rx5 = verlet.correct_after_switch(rx0, rx1, rx2, rx3, rx4, rx5, h2m, fx, freex,

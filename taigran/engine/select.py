@@ -30,7 +30,7 @@ def make_engine(
     ``energy_guard=None`` turns the total-energy guard off, for runs where something does work on the
     systems (an end moved at a set speed). ``record_sliding``: the engine records whether the contacts slid
     (``Engine.record_sliding``)."""
-    layout = plan(len(specs), specs[0].n, cutoff, events, rotating=specs[0].model.rotates).layout  # the one rule
+    layout = plan(len(specs), specs[0].n, cutoff, events).layout  # the one rule (engine.plan)
     if layout == "grains":
         if events:
             raise InputError("integrator.events", True, f"false for {specs[0].n} grains (small systems only)")

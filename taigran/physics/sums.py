@@ -198,43 +198,46 @@ def gather_list(st: ti.template(), src: ti.template(), nl: ti.template(), nbr: t
 
 
 @ti.func
-def tangential_once(rx0, ry0, rx1, ry1, spin, diam, rot: ti.template(), b, tc, k_r, k_v, dt, inv_dt, N: ti.template(),
+def tangential_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), ry1: ti.template(), a1: ti.template(),
+                    diam: ti.template(), rot: ti.template(), b, tc, k_r, k_v, dt, inv_dt, tx: ti.template(),
+                    ty: ti.template(), tq: ti.template(), N: ti.template(), L: ti.template(), lane,
                     law: ti.template()):  # fmt: skip
-    """The tangential terms of every contact of system b from local vectors (x and y apart; ``spin`` the grains'
-    angular velocities): each pair once, from i's copy of its displacements in ``rot``'s dense rows
-    (``engine.rotation.RotationState``), j's force and torque pushed as ``tangential_pair_force`` gives j's own
-    evaluation; both copies of the pair's displacements rewritten (j's minus i's tangential one, the same rolling
-    one; zero for a pair apart). Each grain receives its terms in ascending partner order, the sum
-    ``gather_turning`` adds, so the register loop has the fields loop's bits. Returns (tx, ty, torque)."""
-    tx, ty, tq = ti.Vector.zero(float, N), ti.Vector.zero(float, N), ti.Vector.zero(float, N)
+    """The tangential terms of every contact of system b from local arrays (x and y apart; ``a1`` the angles'
+    scaled velocities), indexed ``[grain * L + lane]``: L systems side by side, b in ``lane`` (L = 1: one system).
+    Each pair once, from i's copy of its displacements in ``rot``'s dense rows (``engine.rotation.RotationState``),
+    j's force and torque pushed as ``tangential_pair_force`` gives j's own evaluation; both copies of the pair's
+    displacements rewritten (j's minus i's tangential one, the same rolling one; zero for a pair apart). Added
+    into ``tx``, ``ty`` and ``tq`` (the torques), which the caller zeroes: each grain receives its terms in
+    ascending partner order, the sum ``gather_turning`` adds, so the register layout has the fields loop's bits."""
     for i in range(N):
-        di = diam[i]
+        qi = i * L + lane
+        di = diam[qi]
         for j in range(i + 1, N):
-            rij = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]])
-            reach = contact_distance(di, diam[j])
+            qj = j * L + lane
+            rij = ti.Vector([rx0[qi] - rx0[qj], ry0[qi] - ry0[qj]])
+            reach = contact_distance(di, diam[qj])
             dist = rij.norm()
             xi_t, xi_r, xj_t = ti.zero(rij), ti.zero(rij), ti.zero(rij)  # a pair apart keeps nothing (+0, as a gather)
             if touching(dist, reach):
-                dr1 = ti.Vector([rx1[i] - rx1[j], ry1[i] - ry1[j]])
-                fs, tq_i, tq_j, xi_t, xi_r, slides = tangential_pair_force(rij, dist, dr1, reach, di, diam[j], spin[i],
-                                                                           spin[j], rot.xi_t[b, i, j],
-                                                                           rot.rolled(b, i, j), k_r, k_v, tc, dt,
-                                                                           inv_dt, law, True)  # fmt: skip
+                dr1 = ti.Vector([rx1[qi] - rx1[qj], ry1[qi] - ry1[qj]])
+                fs, tq_i, tq_j, xi_t, xi_r, slides = tangential_pair_force(rij, dist, dr1, reach, di, diam[qj],
+                                                                           a1[qi] * inv_dt, a1[qj] * inv_dt,
+                                                                           rot.xi_t[b, i, j], rot.rolled(b, i, j), k_r,
+                                                                           k_v, tc, dt, inv_dt, law, True)  # fmt: skip
                 if ti.static(law.sliding_record):
                     rot.record_contact(b, slides)
-                tx[i] += fs.x
-                ty[i] += fs.y
-                tq[i] += tq_i
-                tx[j] -= fs.x
-                ty[j] -= fs.y
-                tq[j] += tq_j
+                tx[qi] += fs.x
+                ty[qi] += fs.y
+                tq[qi] += tq_i
+                tx[qj] -= fs.x
+                ty[qj] -= fs.y
+                tq[qj] += tq_j
                 xj_t = -xi_t
             rot.xi_t[b, i, j] = xi_t
             rot.xi_t[b, j, i] = xj_t
             if ti.static(law.rolling != NO_ROLLING):
                 rot.xi_r[b, i, j] = xi_r
                 rot.xi_r[b, j, i] = xi_r
-    return tx, ty, tq
 
 
 @ti.func
