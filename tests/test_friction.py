@@ -257,7 +257,8 @@ def test_the_register_and_threads_layouts_turn_the_grains_to_the_fields_loops_bi
     (engine.threads: every phase of a step a parallel loop over the grains, each grain writing only its own row of
     the pairs' displacements) turn the grains as the fields loop does: on the CPU they give its bits, with rolling
     resistance, the tangential dashpot and held angles, in chunks, the periodic checks' energies (``e_min``) and a
-    settle included; a small frictional batch runs in the pairs kernel by default."""
+    settle and the record of the contacts' sliding included; a small frictional batch runs in the pairs kernel by
+    default."""
     from taigran.engine.threads import ThreadsEngine
 
     lat = taigran.Lattice(4, 3)
@@ -274,6 +275,7 @@ def test_the_register_and_threads_layouts_turn_the_grains_to_the_fields_loops_bi
                  lambda: Simulation(specs, dt=1e-3, kernel="lanes"),
                  lambda: ThreadsEngine(specs, dt=1e-3, steps_per_launch=2)):  # fmt: skip
         sim = make()
+        sim.record_sliding()
         sim.advance(700)
         sim.advance(800)
         got[sim.plan.label] = sim.checkpoint()
@@ -284,9 +286,11 @@ def test_the_register_and_threads_layouts_turn_the_grains_to_the_fields_loops_bi
     assert set(got) >= {"batched", "registers/pairs", "registers/registers", "registers/lanes", "threads"}
     for label in got:
         want = got["batched settled" if "settled" in label else "batched"]
-        for key in ("r", "rotation_theta", "rotation_xi_t", "rotation_xi_r", "e_min", "settle_step", "status"):
+        for key in ("r", "rotation_theta", "rotation_xi_t", "rotation_xi_r", "e_min", "settle_step", "status",
+                    "rotation_touched", "rotation_stuck"):  # fmt: skip
             assert np.array_equal(got[label][key], want[key]), (label, key)
     assert np.abs(got["threads"]["rotation_xi_t"]).max() > 0 and not got["threads"]["rotation_theta"][:, :, :2].any()
+    assert got["batched"]["rotation_touched"].all() and got["batched"]["rotation_stuck"].all()  # (recorded)
     settled = got["batched settled"]["settle_step"]
     assert 1500 < settled.min() and settled.max() < 2200 and settled[0] != settled[1]  # at checks of their own
     big = taigran.Lattice(20, 10)  # 195 grains: a frictional periodic check past lavapipe's loop budget

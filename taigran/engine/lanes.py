@@ -23,20 +23,23 @@ A lane whose system stopped (settled, capped, diverged) or that pads the last gr
 multiple of LANES) computes along but keeps its state: every store is selected by the lane's
 ``go`` mask, and a padding lane is never written back.
 
-With a tangential law the angles are lane arrays too, and each stepping lane's system takes its contacts'
-tangential terms after the lanes' normal sums, one system at a time (``sums.tangential_once``, the register
-loop's: the law branches per contact, so it does not pack); a lane that does not step writes none of its
-contacts' displacements. The event-aware step (``events``) is not
+With a tangential law the angles are lane arrays too, and each pair's tangential terms are computed in every
+lane where some lane's pair touches (``_tangential_lanes``: the law ``pair.tangential_pair_force`` compiled with
+its choices as selects, ``PairLaw.selects``, so that its lane loop packs), into sums of their own that are added
+to the normal ones as the gather adds them; a lane that does not step writes none of its contacts'
+displacements. The event-aware step (``events``) is not
 built here: :func:`advance` refuses it.
 """
+
+import dataclasses
 
 import taichi as ti
 
 from ..errors import InputError
 from ..integrators import SCHEMES
 from ..physics import pair
-from ..physics.sums import tangential_once
 from .checks import add_pair_check, add_quiet, after_step, fold_turning, judge, next_step
+from .registers import N_CONSTANTS
 from .state import free_axes
 
 # f64 lanes of the machine's widest SIMD register (AVX-512: 8); the same for every machine so that a
@@ -88,6 +91,8 @@ def advance(st, rot, active, n_active, stride, n_steps, settle, check_every, f_t
         # thread: the lanes are a CPU layout.
         raise InputError("kernel", "lanes", f"'registers' on {backend.actual_arch()} (the lanes kernel is for the CPU)")
     lanes = _lanes(st)  # by the batch, not n_active: a batch whose systems settle compiles no second kernel
+    if law.rotating:  # the tangential law as selects: its loop over the lanes packs (PairLaw.selects)
+        law = dataclasses.replace(law, selects=True)
     # Taichi's CFG pass took 25 of the 28 s this kernel needs to compile with it (backend.without_cfg_pass)
     with backend.without_cfg_pass():
         _advance(st, rot, active, n_active, spread(n_active, lanes), n_steps, settle, check_every, f_tol,
@@ -141,6 +146,78 @@ def _pair_lanes(st: ti.template(), L: ti.template(), i, j, N: ti.template(), bs:
         accy[lane] += f_y
         nfx[qj] -= f_x
         nfy[qj] -= f_y
+
+
+@ti.func
+def _tangential_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.template(), go: ti.template(),
+                      px: ti.template(), py: ti.template(), pd: ti.template(), r1x: ti.template(), r1y: ti.template(),
+                      ang1: ti.template(), diam: ti.template(), tcs: ti.template(), k_r: ti.template(),
+                      k_v: ti.template(), dt: ti.template(), inv_dt: ti.template(), atx: ti.template(),
+                      aty: ti.template(), atq: ti.template(), tx: ti.template(), ty: ti.template(),
+                      tqn: ti.template(), law: ti.template()):  # fmt: skip
+    """Pair (i, j)'s tangential terms in every lane (``sums.tangential_once``'s, lane-wise: the law
+    ``pair.tangential_pair_force``, whose choices are selects): into the sums where the lane's system steps and the
+    pair touches, the pair's displacements rewritten there (zero for a pair apart), left alone where the lane does
+    not step: grain i's terms into its row's sums ``atx``, ``aty``, ``atq`` (as ``_pair_lanes``'s acc), j's into
+    ``tx``, ``ty``, ``tqn``. The stored displacements are loaded, and the new ones stored, in loops of their own,
+    so that the law's loop packs."""
+    rolls = ti.static(rot.ROLLS)
+    sx, sy = ti.Vector.zero(float, L), ti.Vector.zero(float, L)
+    sxr, syr = ti.Vector.zero(float, L), ti.Vector.zero(float, L)
+    for lane in range(L):
+        b = bs[lane]
+        sx[lane], sy[lane] = rot.xi_t[b, i, j].x, rot.xi_t[b, i, j].y
+        if ti.static(rolls):
+            sxr[lane], syr[lane] = rot.xi_r[b, i, j].x, rot.xi_r[b, i, j].y
+    on = ti.Vector.zero(ti.i32, L)
+    slid = ti.Vector.zero(ti.i32, L)
+    for lane in range(L):
+        qi, qj = i * L + lane, j * L + lane
+        rij, dist = ti.Vector([px[lane], py[lane]]), pd[lane]
+        reach = pair.contact_distance(diam[qi], diam[qj])
+        dr1 = ti.Vector([r1x[qi] - r1x[qj], r1y[qi] - r1y[qj]])
+        tc = ti.Vector([tcs[c * L + lane] for c in ti.static(range(N_CONSTANTS))])
+        fs, tq_i, tq_j, xi_t, xi_r, slides = pair.tangential_pair_force(
+            rij, dist, dr1, reach, diam[qi], diam[qj], ang1[qi] * inv_dt[lane], ang1[qj] * inv_dt[lane],
+            ti.Vector([sx[lane], sy[lane]]), ti.Vector([sxr[lane], syr[lane]]), k_r[lane], k_v[lane], tc, dt[lane],
+            inv_dt[lane], law, True)  # fmt: skip
+        touch = pair.touching(dist, reach) & (go[lane] != 0)
+        on[lane] = ti.cast(touch, ti.i32)
+        slid[lane] = ti.cast(slides, ti.i32)
+        # (a sum from +0 never holds -0, so adding +0 where the pair is apart keeps tangential_once's bits)
+        atx[lane] += ti.select(touch, fs.x, 0.0)
+        aty[lane] += ti.select(touch, fs.y, 0.0)
+        atq[lane] += ti.select(touch, tq_i, 0.0)
+        tx[qj] -= ti.select(touch, fs.x, 0.0)
+        ty[qj] -= ti.select(touch, fs.y, 0.0)
+        tqn[qj] += ti.select(touch, tq_j, 0.0)
+        sx[lane], sy[lane] = ti.select(touch, xi_t.x, 0.0), ti.select(touch, xi_t.y, 0.0)
+        sxr[lane], syr[lane] = ti.select(touch, xi_r.x, 0.0), ti.select(touch, xi_r.y, 0.0)
+    for lane in range(L):
+        if go[lane] != 0:
+            b = bs[lane]
+            if ti.static(law.sliding_record):
+                if on[lane] != 0:
+                    rot.record_contact(b, slid[lane] != 0)
+            rot.xi_t[b, i, j] = ti.Vector([sx[lane], sy[lane]])
+            rot.xi_t[b, j, i] = ti.Vector([ti.select(on[lane] != 0, -sx[lane], 0.0),
+                                           ti.select(on[lane] != 0, -sy[lane], 0.0)])  # fmt: skip
+            if ti.static(rolls):
+                rot.xi_r[b, i, j] = ti.Vector([sxr[lane], syr[lane]])
+                rot.xi_r[b, j, i] = ti.Vector([sxr[lane], syr[lane]])
+
+
+@ti.func
+def _apart_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.template(), go: ti.template()):
+    """Pair (i, j) apart in every lane: the stepping lanes' systems keep nothing of it (``tangential_once``)."""
+    for lane in range(L):
+        if go[lane] != 0:
+            b = bs[lane]
+            rot.xi_t[b, i, j] = ti.Vector([0.0, 0.0])
+            rot.xi_t[b, j, i] = ti.Vector([0.0, 0.0])
+            if ti.static(rot.ROLLS):
+                rot.xi_r[b, i, j] = ti.Vector([0.0, 0.0])
+                rot.xi_r[b, j, i] = ti.Vector([0.0, 0.0])
 
 
 @ti.kernel
@@ -208,6 +285,11 @@ def _advance(st: ti.template(), rot: ti.template(), active: ti.template(), n_act
         tq, tx, ty, tqn = (ti.Vector.zero(float, NR), ti.Vector.zero(float, NR), ti.Vector.zero(float, NR),
                            ti.Vector.zero(float, NR))  # fmt: skip
         inertia, h2i, turns = ti.Vector.zero(float, NR), ti.Vector.zero(float, NR), ti.Vector.zero(float, NR)
+        tcs = ti.Vector.zero(float, N_CONSTANTS * L if turning else 1)  # the laws' constants, [constant * L + lane]
+        if ti.static(turning):
+            for lane in range(L):
+                for c in ti.static(range(N_CONSTANTS)):
+                    tcs[c * L + lane] = rot.tc[bs[lane]][c]
         for i in range(N):
             for lane in range(L):
                 b = bs[lane]
@@ -274,10 +356,13 @@ def _advance(st: ti.template(), rot: ti.template(), active: ti.template(), n_act
             # (two divides) and binding (one) are computed only where some lane has them: the lanes
             # of a batch of similar systems mostly agree, and the divider is what bounds a step.
             accx, accy = ti.Vector.zero(float, L), ti.Vector.zero(float, L)
+            atx, aty, atq = ti.Vector.zero(float, L), ti.Vector.zero(float, L), ti.Vector.zero(float, L)
             px, py, pd = ti.Vector.zero(float, L), ti.Vector.zero(float, L), ti.Vector.zero(float, L)
             for i in range(N):
                 for lane in range(L):
                     accx[lane], accy[lane] = nfx[i * L + lane], nfy[i * L + lane]
+                    if ti.static(turning):
+                        atx[lane], aty[lane], atq[lane] = tx[i * L + lane], ty[i * L + lane], tqn[i * L + lane]
                 for j in range(i + 1, N):
                     touching, binds = 0, 0
                     for lane in range(L):
@@ -289,6 +374,12 @@ def _advance(st: ti.template(), rot: ti.template(), active: ti.template(), n_act
                         touching |= ti.cast(pair.touching(dist, pair.contact_distance(diam[qi], diam[qj])), ti.i32)
                         if ti.static(law.binding):
                             binds |= ti.cast(pair.binds(kbp[(i * N + j) * L + lane], dist, rc[lane]), ti.i32)
+                    if ti.static(turning):  # (the pair's tangential terms first: they go to sums of their own)
+                        if touching:
+                            _tangential_lanes(rot, L, i, j, bs, go, px, py, pd, r1x, r1y, ang1, diam, tcs, k_r, k_v,
+                                              dt, inv_dt, atx, aty, atq, tx, ty, tqn, law)  # fmt: skip
+                        else:
+                            _apart_lanes(rot, L, i, j, bs, go)
                     if touching:
                         if binds:
                             _pair_lanes(st, L, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,
@@ -305,14 +396,9 @@ def _advance(st: ti.template(), rot: ti.template(), active: ti.template(), n_act
                                         accy, nfx, nfy, False, False, law)  # fmt: skip
                 for lane in range(L):
                     nfx[i * L + lane], nfy[i * L + lane] = accx[lane], accy[lane]
-            if ti.static(turning):
-                # the tangential terms, each stepping lane's system on its own (the law branches, per contact), added
-                # to the normal sums as one sum, as the fields loop's gather adds them
-                for lane in range(L):
-                    if go[lane] != 0:
-                        b = bs[lane]
-                        tangential_once(r0x, r0y, r1x, r1y, ang1, diam, rot, b, rot.tc[b], k_r[lane], k_v[lane],
-                                        dt[lane], inv_dt[lane], tx, ty, tqn, N, L, lane, law)  # fmt: skip
+                    if ti.static(turning):
+                        tx[i * L + lane], ty[i * L + lane], tqn[i * L + lane] = atx[lane], aty[lane], atq[lane]
+            if ti.static(turning):  # the tangential terms added to the normal sums as one sum, as the gather adds them
                 for q in range(NL):
                     nfx[q] = nfx[q] + tx[q]
                     nfy[q] = nfy[q] + ty[q]

@@ -29,6 +29,10 @@ class PairLaw:
     # Whether the steps record if the contacts slid (engine.Engine.record_sliding): compiled in only where asked,
     # as the per-contact stores cost the frictional step a few per cent (RESULTS 18)
     sliding_record: bool = False
+    # Whether the tangential law's choices compile as selects (both sides computed, the taken one kept: the same
+    # bits), so that a loop over SIMD lanes packs it (engine.lanes); elsewhere as branches, which a contact at a
+    # time runs faster (friction_small.py, RESULTS 20)
+    selects: bool = False
 
     def without_damping(self) -> "PairLaw":
         """The same law without its dissipative term (FIRE: its velocities are fictitious)."""
@@ -78,7 +82,7 @@ def damping_force(xi, xi_dot, c, law: ti.template()):
 
 @ti.func
 def tangential_force(xi_t, vt, n, k_t, gamma_t, limit, dt, update: ti.template(), law: ti.template()):
-    return ti.static(TANGENTIAL_LAWS[law.tangential].force)(xi_t, vt, n, k_t, gamma_t, limit, dt, update)
+    return ti.static(TANGENTIAL_LAWS[law.tangential].force)(xi_t, vt, n, k_t, gamma_t, limit, dt, update, law.selects)
 
 
 @ti.func

@@ -193,7 +193,7 @@ def tangential_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r,
         r_eff = 0.25 * d_i * d_j / (0.5 * (d_i + d_j))
         vr = rolling_velocity(n_v, r_eff, w_i - w_j)
         fr, after_r = ti.static(ROLLING_LAWS[law.rolling].force)(
-            xi_r, vr, n, tc[3], tc[4], tc[5] * ti.abs(mag), dt, update
+            xi_r, vr, n, tc[3], tc[4], tc[5] * ti.abs(mag), dt, update, law.selects
         )
         rolled = rolling_torque(fr, n, r_eff)
         torque += rolled

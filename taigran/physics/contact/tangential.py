@@ -50,16 +50,24 @@ def spin_levers(d_i, d_j, xi, variant: ti.template()):
 
 
 @ti.func
-def stored_slider(xi, rate, n, k, gamma, limit, dt, update: ti.template()):
+def stored_slider(xi, rate, n, k, gamma, limit, dt, update: ti.template(), selects: ti.template()):
     """A spring-dashpot-slider on a stored displacement in the contact's tangent plane, as LAMMPS writes both
     its ``linear_history`` and its ``rolling sds``: turned into the plane keeping its length (Luding 2008,
     Eq. 17), grown by ``rate`` dt, F = -k xi - gamma rate, and cut back to the length giving ``limit`` where |F|
     exceeds it. Returns the force and the displacement after. ``update`` (compile-time): the step's one
     evaluation, which turns and grows the displacement; otherwise it is read as stored (LAMMPS's set-up
-    evaluation: a force for a diagnostic or the integrator's start)."""
+    evaluation: a force for a diagnostic or the integrator's start). ``selects`` (compile-time): each choice
+    computes both sides and keeps the taken one, with the branch's bits, so that a loop over SIMD lanes packs it
+    (``engine.lanes``); else branches, which one contact at a time runs faster."""
     if ti.static(update):
         out_of_plane = xi.dot(n)
-        if ti.abs(out_of_plane) * k > FRAME_EPSILON * limit:
+        turn = ti.abs(out_of_plane) * k > FRAME_EPSILON * limit
+        if ti.static(selects):
+            length = xi.norm()
+            turned = xi - out_of_plane * n
+            projected = turned.norm()
+            xi = ti.select(turn, turned * ti.select(projected > 0.0, length / projected, 0.0), xi)
+        elif turn:
             length = xi.norm()
             xi = xi - out_of_plane * n
             projected = xi.norm()
@@ -70,7 +78,11 @@ def stored_slider(xi, rate, n, k, gamma, limit, dt, update: ti.template()):
         xi = xi + rate * dt
     fs = -k * xi - gamma * rate
     mag = fs.norm()
-    if mag > limit:
+    if ti.static(selects):
+        slides, moved = mag > limit, xi.norm() != 0.0
+        xi = ti.select(slides & moved, -1.0 / k * (limit * fs / mag + gamma * rate), xi)
+        fs = ti.select(slides, ti.select(moved, fs * (limit / mag), ti.zero(fs)), fs)
+    elif mag > limit:
         if xi.norm() != 0.0:
             xi = -1.0 / k * (limit * fs / mag + gamma * rate)
             fs = fs * (limit / mag)
@@ -130,7 +142,7 @@ def contact_torque(fs, n, radius, xi):
 
 @dataclass(frozen=True)
 class TangentialLaw:
-    """A tangential law: ``force(xi_t, vt, n, k_t, gamma_t, limit, dt, update)`` and ``energy(xi_t, k_t)``,
+    """A tangential law: ``force(xi_t, vt, n, k_t, gamma_t, limit, dt, update, selects)`` and ``energy(xi_t, k_t)``,
     the energy its stored displacement holds; the model fields it may take (``fields``; model.py checks them);
     its stiffness as the time step sees it (``stiffness(model)``,
     a spring of the normal law's form between the two grains' contact points)."""
@@ -159,8 +171,8 @@ NO_ROLLING = "none"
 
 @dataclass(frozen=True)
 class RollingLaw:
-    """A rolling resistance law: ``force(xi_r, rate, n, k, gamma, limit, dt, update)`` on the rolling displacement
-    (as ``stored_slider``) and ``energy(xi_r, k)``."""
+    """A rolling resistance law: ``force(xi_r, rate, n, k, gamma, limit, dt, update, selects)`` on the rolling
+    displacement (as ``stored_slider``) and ``energy(xi_r, k)``."""
 
     name: str
     force: object
