@@ -385,7 +385,8 @@ def test_truncation_report_states_the_cut_tail():
 
 def test_same_bits_on_one_and_two_threads(tmp_path):
     """MD and FIRE on the grains layout, one thread against two (whose loops really run on both: tests/
-    test_parallel_loops.py)."""
+    test_parallel_loops.py), and MD with friction and rolling resistance: on two threads the half sweep's two index
+    ranges leave boundary grains that evaluate their contacts from both sides, the same bits."""
     script = (
         "import sys, hashlib, numpy as np, taigran\n"
         "taigran.backend.init(threads=int(sys.argv[1]))\n"
@@ -403,6 +404,14 @@ def test_same_bits_on_one_and_two_threads(tmp_path):
         "fire = LargeFire(sim, dt_start=1e-2, dt_max=0.3)\n"
         "fire.run(max_iter=400, force_tol=1e-14)\n"
         "h.update(sim.derivatives().tobytes() + fire.iterations.tobytes())\n"
+        "m = Model(tangential='linear_history', k_t=20.0, mu=0.3, rolling='sds', k_roll=5.0, mu_roll=0.05)\n"
+        "v = rng.normal(0, 0.3, (lat.n, 2))\n"
+        "rough = GrainsEngine([SystemSpec(x, np.zeros(lat.n, np.int32), m, velocities=v)], cutoff=2.5, unroll=2)\n"
+        "rough.advance(300)\n"
+        "c = rough.checkpoint()\n"
+        "assert np.abs(c['rotation_slot_t']).max() > 0 and rough.rebuilds >= 1\n"
+        "for k in ('r', 'rotation_theta', 'rotation_slot_j', 'rotation_slot_t', 'rotation_slot_r'):\n"
+        "    h.update(np.ascontiguousarray(c[k]).tobytes())\n"
         "print(h.hexdigest())\n"
         "taigran.backend.shutdown()\n"
     )
