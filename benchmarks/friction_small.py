@@ -3,9 +3,10 @@ at the scene's dt) in batches of 1, 4 and 16, with and without ``tangential = "l
 mu = 0.3), in every kernel that runs it, side by side in one run.
 
 Competitors: the frictionless batch in its default kernel (``plan.register_kernel``: pairs below 4 systems a thread,
-lanes above), and the frictional batch in the register layout's ``pairs`` kernel (its default), its ``registers``
-kernel and the fields loop (``registers=False``, where a frictional strip ran before the register layout turned
-grains). Each round times every competitor once, interleaved; each one's cost is its best round.
+lanes from there on, with friction too), and the frictional batch in each of the register layout's kernels
+(``lanes``, ``pairs``, ``registers``) and the fields loop (``registers=False``, where a frictional strip ran before
+the register layout turned grains). Each round times every competitor once, interleaved; each one's cost is its
+best round.
 
     python benchmarks/friction_small.py                 # batches of 1, 4 and 16, 5 rounds, the machine's threads
     python benchmarks/friction_small.py --threads 1 --batches 1

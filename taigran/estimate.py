@@ -31,7 +31,7 @@ US_PER_STEP_CELLS = 16.0  # its fixed cost per step (neighbour-list checks, laun
 # against the frictionless one; a batch of 16 in the lanes kernel costs 1.4x the one-system frictionless rate);
 # the fields loop 1.88-2.43x at 15 grains, 1.63-1.71x at 190 grains; the grains layout 2.1-2.6x at 1e4-1e5 grains.
 # About the largest of each.
-FRICTION_COST = {"registers": 2.7, "batched": 2.3, "grains": 2.6}
+FRICTION_COST = {"registers": 2.7, "batched": 2.4, "grains": 2.6}
 # Above this many seconds of stepping the runner says so before it starts (and how to shorten it).
 WARN_SECONDS = 60.0
 # FIRE's iterations to the default tolerance grow with the strip's length: ~25 per column

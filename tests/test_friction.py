@@ -60,8 +60,9 @@ def test_a_frictional_collision_keeps_momentum_to_the_bit_and_angular_momentum_t
 
 
 def test_friction_with_mu_zero_is_the_frictionless_contact():
-    """mu = 0 truncates every tangential force to zero: the run is the frictionless one, to round-off (not to
-    the bit: the frictionless scene runs in the register layout, the frictional one in the fields loop)."""
+    """mu = 0 truncates every tangential force to zero: the run is the frictionless one, to round-off (both run
+    in the register layout's pairs kernel, but compiled apart, with and without the tangential terms: the same
+    bits here on 2026-12-25, which LLVM's fast-math need not keep on every CPU)."""
     sets = {"protocol.angle": 30.0, "protocol.phases": 2}
     plain = taigran.run_scene("collide", sets, write=False).result
     slip = taigran.run_scene("collide", {**sets, **FRICTION, "model.mu": 0.0}, write=False).result
@@ -246,6 +247,19 @@ def test_layouts_without_rotation_refuse_a_tangential_law():
         taigran.engine.Fire(Simulation(specs, dt=1e-3), dt_start=1e-3, dt_max=1e-2, force_tol=1e-6)
 
 
+def _turning_state(sim) -> dict:
+    """What a frictional run leaves: its checkpoint (positions' and angles' derivatives, the contacts'
+    displacements, the checks' energies, settle steps, statuses, sliding records), its forces and torques."""
+    return {**sim.checkpoint(), "force": sim.forces(), "torque": sim.rot.torque.to_numpy()}
+
+
+def _assert_same_bytes(got: dict, want: dict, label: str) -> None:
+    """Every array the same to the byte: the zeros' signs too (np.array_equal takes -0 for +0)."""
+    for key, value in want.items():
+        if isinstance(value, np.ndarray):
+            assert np.ascontiguousarray(got[key]).tobytes() == np.ascontiguousarray(value).tobytes(), (label, key)
+
+
 # The two 12-grain systems below, drifting apart, settle (residual, torques included, below this) at their checks at
 # steps 2100 and 1750.
 SETTLE_FORCE = 0.0245
@@ -278,17 +292,14 @@ def test_the_register_and_threads_layouts_turn_the_grains_to_the_fields_loops_bi
         sim.record_sliding()
         sim.advance(700)
         sim.advance(800)
-        got[sim.plan.label] = sim.checkpoint()
+        got[sim.plan.label] = _turning_state(sim)
         sim.advance(700, SettleCriteria(force_tol=SETTLE_FORCE, kinetic_tol=1.0, check_every=50))
-        got[sim.plan.label + " settled"] = sim.checkpoint()
+        got[sim.plan.label + " settled"] = _turning_state(sim)
         del sim
         gc.collect()
     assert set(got) >= {"batched", "registers/pairs", "registers/registers", "registers/lanes", "threads"}
     for label in got:
-        want = got["batched settled" if "settled" in label else "batched"]
-        for key in ("r", "rotation_theta", "rotation_xi_t", "rotation_xi_r", "e_min", "settle_step", "status",
-                    "rotation_touched", "rotation_stuck"):  # fmt: skip
-            assert np.array_equal(got[label][key], want[key]), (label, key)
+        _assert_same_bytes(got[label], got["batched settled" if "settled" in label else "batched"], label)
     assert np.abs(got["threads"]["rotation_xi_t"]).max() > 0 and not got["threads"]["rotation_theta"][:, :, :2].any()
     assert got["batched"]["rotation_touched"].all() and got["batched"]["rotation_stuck"].all()  # (recorded)
     settled = got["batched settled"]["settle_step"]
@@ -296,6 +307,38 @@ def test_the_register_and_threads_layouts_turn_the_grains_to_the_fields_loops_bi
     big = taigran.Lattice(20, 10)  # 195 grains: a frictional periodic check past lavapipe's loop budget
     with pytest.raises(InputError, match="at most 147 grains in the threads layout with a tangential law"):
         ThreadsEngine([taigran.SystemSpec(big.positions, np.zeros(big.n, int), model)], dt=1e-3)
+
+
+def test_the_lanes_kernel_turns_eight_systems_a_thread_to_the_fields_loops_bits():
+    """Nine frictional systems take the lanes kernel's full 8-lane form and a group with 7 padding lanes (Verlet):
+    the fields loop's bytes, with a system capped early (a stopped lane), one whose contacts all slide throughout
+    (mu = 0: its ``stuck`` record stays 0) and held angles; the pairs kernel's too."""
+    lat = taigran.Lattice(5, 3)
+    held = np.zeros(lat.n, bool)
+    held[:2] = True
+    rough = Model(tangential="linear_history", k_t=20.0, mu=0.05, gamma_t=0.1, rolling="sds", k_roll=5.0,
+                  mu_roll=0.02)  # fmt: skip
+    specs = [taigran.SystemSpec(lat.positions * 0.99, np.zeros(lat.n, int),
+                                dataclasses.replace(rough, mu=0.0) if s == 4 else rough,
+                                hold_angle=held if s % 3 == 0 else None,
+                                velocities=np.random.default_rng(s).normal(0.0, 0.3, (lat.n, 2)))
+             for s in range(9)]  # fmt: skip
+    got = {}
+    for kw in ({"registers": False}, {"kernel": "lanes"}, {"kernel": "pairs"}):
+        sim = Simulation(specs, dt=1e-3, scheme="verlet", **kw)
+        sim.record_sliding()
+        sim.set_step_cap([300] + [10**9] * 8)
+        sim.advance(700)
+        sim.advance(500)
+        got[sim.plan.label] = _turning_state(sim)
+        del sim
+        gc.collect()
+    assert set(got) == {"batched", "registers/lanes", "registers/pairs"}
+    for label, state in got.items():
+        _assert_same_bytes(state, got["batched"], label)
+    want = got["batched"]
+    assert list(want["steps"]) == [300] + [1200] * 8 and want["rotation_touched"].all()
+    assert list(want["rotation_stuck"]) == [1, 1, 1, 1, 0, 1, 1, 1, 1]  # system 4 slid throughout
 
 
 def test_the_time_step_advisor_knows_the_tangential_spring_and_the_inertia():

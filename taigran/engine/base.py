@@ -131,8 +131,9 @@ class Engine:
         before the State is made."""
         if self.law.rotating and not self.ROTATES:
             raise InputError("model.tangential", self.law.tangential,
-                             f'"none" in the {layout} layout: friction and rotation run in the fields loop '
-                             "(taigran.Simulation), the threads and the grains layout (GrainsEngine)")  # fmt: skip
+                             f'"none" in the {layout} layout: friction and rotation run in the register layout and '
+                             "the fields loop (taigran.Simulation), the threads and the grains layout "
+                             "(GrainsEngine)")  # fmt: skip
 
     def _load_rotation(self, rot) -> None:
         """Take ``rot`` (the layout's turning fields, engine.rotation) and load it: each grain's moment of inertia
@@ -386,7 +387,7 @@ class Engine:
         if self.law.rotating:
             missing = [k for k in self.rot.CHECKPOINTED if f"rotation_{k}" not in state]
             if missing:
-                why = "the fields loop and the grains layout keep their contacts apart"
+                why = "the small-system layouts and the grains layout keep their contacts apart"
                 raise InputError(
                     "checkpoint",
                     f"rotation_{missing[0]}",

@@ -38,6 +38,7 @@ import taichi as ti
 from ..errors import InputError
 from ..integrators import SCHEMES
 from ..physics import pair
+from ..physics.contact.tangential import NO_ROLLING
 from .checks import add_pair_check, add_quiet, after_step, fold_turning, judge, next_step
 from .registers import N_CONSTANTS
 from .state import free_axes
@@ -150,18 +151,20 @@ def _pair_lanes(st: ti.template(), L: ti.template(), i, j, N: ti.template(), bs:
 
 @ti.func
 def _tangential_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.template(), go: ti.template(),
-                      px: ti.template(), py: ti.template(), pd: ti.template(), r1x: ti.template(), r1y: ti.template(),
+                      px: ti.template(), py: ti.template(), pd: ti.template(), r0x: ti.template(), r0y: ti.template(),
+                      r1x: ti.template(), r1y: ti.template(),
                       ang1: ti.template(), diam: ti.template(), tcs: ti.template(), k_r: ti.template(),
                       k_v: ti.template(), dt: ti.template(), inv_dt: ti.template(), atx: ti.template(),
                       aty: ti.template(), atq: ti.template(), tx: ti.template(), ty: ti.template(),
                       tqn: ti.template(), law: ti.template()):  # fmt: skip
     """Pair (i, j)'s tangential terms in every lane (``sums.tangential_once``'s, lane-wise: the law
     ``pair.tangential_pair_force``, whose choices are selects): into the sums where the lane's system steps and the
-    pair touches, the pair's displacements rewritten there (zero for a pair apart), left alone where the lane does
+    pair touches, the pair's displacements rewritten there (for a pair apart the zeros each grain's gather writes,
+    ``_apart_zeros``), left alone where the lane does
     not step: grain i's terms into its row's sums ``atx``, ``aty``, ``atq`` (as ``_pair_lanes``'s acc), j's into
     ``tx``, ``ty``, ``tqn``. The stored displacements are loaded, and the new ones stored, in loops of their own,
     so that the law's loop packs."""
-    rolls = ti.static(rot.ROLLS)
+    rolls = ti.static(law.rolling != NO_ROLLING)
     sx, sy = ti.Vector.zero(float, L), ti.Vector.zero(float, L)
     sxr, syr = ti.Vector.zero(float, L), ti.Vector.zero(float, L)
     for lane in range(L):
@@ -191,33 +194,43 @@ def _tangential_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.templat
         tx[qj] -= ti.select(touch, fs.x, 0.0)
         ty[qj] -= ti.select(touch, fs.y, 0.0)
         tqn[qj] += ti.select(touch, tq_j, 0.0)
-        sx[lane], sy[lane] = ti.select(touch, xi_t.x, 0.0), ti.select(touch, xi_t.y, 0.0)
-        sxr[lane], syr[lane] = ti.select(touch, xi_r.x, 0.0), ti.select(touch, xi_r.y, 0.0)
+        sx[lane], sy[lane] = xi_t.x, xi_t.y
+        sxr[lane], syr[lane] = xi_r.x, xi_r.y
     for lane in range(L):
         if go[lane] != 0:
             b = bs[lane]
-            if ti.static(law.sliding_record):
-                if on[lane] != 0:
+            if on[lane] != 0:
+                if ti.static(law.sliding_record):
                     rot.record_contact(b, slid[lane] != 0)
-            rot.xi_t[b, i, j] = ti.Vector([sx[lane], sy[lane]])
-            rot.xi_t[b, j, i] = ti.Vector([ti.select(on[lane] != 0, -sx[lane], 0.0),
-                                           ti.select(on[lane] != 0, -sy[lane], 0.0)])  # fmt: skip
-            if ti.static(rolls):
-                rot.xi_r[b, i, j] = ti.Vector([sxr[lane], syr[lane]])
-                rot.xi_r[b, j, i] = ti.Vector([sxr[lane], syr[lane]])
+                rot.xi_t[b, i, j] = ti.Vector([sx[lane], sy[lane]])
+                rot.xi_t[b, j, i] = -ti.Vector([sx[lane], sy[lane]])
+                if ti.static(rolls):
+                    rot.xi_r[b, i, j] = ti.Vector([sxr[lane], syr[lane]])
+                    rot.xi_r[b, j, i] = ti.Vector([sxr[lane], syr[lane]])
+            else:
+                _apart_zeros(rot, b, i, j, i * L + lane, j * L + lane, r0x, r0y, law)
 
 
 @ti.func
-def _apart_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.template(), go: ti.template()):
-    """Pair (i, j) apart in every lane: the stepping lanes' systems keep nothing of it (``tangential_once``)."""
+def _apart_zeros(rot: ti.template(), b, i, j, qi, qj, r0x: ti.template(), r0y: ti.template(), law: ti.template()):
+    """Pair (i, j) of system b apart: it keeps nothing, the zeros each grain's gather writes (``tangential_once``:
+    ti.zero of the grain's own rij, whose zeros carry its signs)."""
+    rij = ti.Vector([r0x[qi] - r0x[qj], r0y[qi] - r0y[qj]])
+    rji = ti.Vector([r0x[qj] - r0x[qi], r0y[qj] - r0y[qi]])
+    rot.xi_t[b, i, j] = ti.zero(rij)
+    rot.xi_t[b, j, i] = ti.zero(rji)
+    if ti.static(law.rolling != NO_ROLLING):
+        rot.xi_r[b, i, j] = ti.zero(rij)
+        rot.xi_r[b, j, i] = ti.zero(rji)
+
+
+@ti.func
+def _apart_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.template(), go: ti.template(),
+                 r0x: ti.template(), r0y: ti.template(), law: ti.template()):  # fmt: skip
+    """Pair (i, j) apart in every lane: the stepping lanes' systems keep nothing of it (``_apart_zeros``)."""
     for lane in range(L):
         if go[lane] != 0:
-            b = bs[lane]
-            rot.xi_t[b, i, j] = ti.Vector([0.0, 0.0])
-            rot.xi_t[b, j, i] = ti.Vector([0.0, 0.0])
-            if ti.static(rot.ROLLS):
-                rot.xi_r[b, i, j] = ti.Vector([0.0, 0.0])
-                rot.xi_r[b, j, i] = ti.Vector([0.0, 0.0])
+            _apart_zeros(rot, bs[lane], i, j, i * L + lane, j * L + lane, r0x, r0y, law)
 
 
 @ti.kernel
@@ -376,10 +389,10 @@ def _advance(st: ti.template(), rot: ti.template(), active: ti.template(), n_act
                             binds |= ti.cast(pair.binds(kbp[(i * N + j) * L + lane], dist, rc[lane]), ti.i32)
                     if ti.static(turning):  # (the pair's tangential terms first: they go to sums of their own)
                         if touching:
-                            _tangential_lanes(rot, L, i, j, bs, go, px, py, pd, r1x, r1y, ang1, diam, tcs, k_r, k_v,
-                                              dt, inv_dt, atx, aty, atq, tx, ty, tqn, law)  # fmt: skip
+                            _tangential_lanes(rot, L, i, j, bs, go, px, py, pd, r0x, r0y, r1x, r1y, ang1, diam, tcs,
+                                              k_r, k_v, dt, inv_dt, atx, aty, atq, tx, ty, tqn, law)  # fmt: skip
                         else:
-                            _apart_lanes(rot, L, i, j, bs, go)
+                            _apart_lanes(rot, L, i, j, bs, go, r0x, r0y, law)
                     if touching:
                         if binds:
                             _pair_lanes(st, L, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,

@@ -61,8 +61,8 @@ def register_kernel(n_systems: int, events: bool = False, arch: str | None = Non
     benchmarks/lanes.py and single_strip.py): lanes from ``lanes.NARROW`` systems a thread on (1.2x the
     register loop at B = 8 on two threads, 1.3x at B = 4 on one, 2.0-2.8x from B = 16), below that pairs
     (1.37x the register loop on one strip); on a GPU arch, or with the event-aware step, the register loop.
-    The same with a tangential law (benchmarks/friction_small.py, 2026-12-25: lanes 1.35x pairs at B = 16 on two
-    threads, even at B = 8, slower below; pairs 1.08-1.17x the register loop)."""
+    The same with a tangential law (benchmarks/friction_small.py, 2026-12-25, the law in lanes as selects: lanes
+    2.1x pairs at B = 16 on two threads, 1.6x at 8, about even at 4; pairs 1.0-1.26x the register loop)."""
     arch = arch or backend.actual_arch()
     if events or arch != "cpu":
         return "registers"

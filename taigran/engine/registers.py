@@ -170,12 +170,13 @@ def step(
             _load_angle(rot, b, 5, N, order, turning)  # fmt: skip
         NR = ti.static(N if turning else 1)
         inertia, tq, turns = ti.Vector.zero(float, NR), ti.Vector.zero(float, NR), ti.Vector.zero(float, NR)
+        h2i = ti.Vector.zero(float, NR)  # dt^2 / (2 I), as h2m is for the positions
         tc = ti.Vector.zero(float, N_CONSTANTS if turning else 1)
         if ti.static(turning):
             for i in range(N):
                 inertia[i], tq[i], turns[i] = rot.inertia[b, i], rot.torque[b, i], rot.turns[b, i]
+            h2i = half_dt2 / inertia
             tc = rot.tc[b]
-        h2i = half_dt2 / inertia
         # the pairs way's candidate lists and lanes (one-element stand-ins in the registers way)
         fr_x, fr_y, ca, dp, skin, thr = pairs.candidate_lists(diam, N, NP, lanes)
         xb, yb = rx0, ry0

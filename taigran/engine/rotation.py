@@ -170,7 +170,8 @@ def dense_bytes(n_systems: int, n_grains: int, rolls: bool = True) -> int:
 
 def check_dense_memory(n_systems: int, n_grains: int, tangential: str, rolls: bool = True,
                        available: tuple[float, str] | None = None) -> None:  # fmt: skip
-    """Refuse (InputError) a fields-loop batch with friction whose dense per-pair displacements (N^2 a system)
+    """Refuse (InputError) a small-system batch with friction (the register layout, the fields loop, the threads
+    layout: ``RotationState``) whose dense per-pair displacements (N^2 a system)
     need more than the memory available; the engine asks before it makes its State (the State's own ~1 kB a
     grain is the estimate's to count). ``available`` (bytes, where from) is for tests (default:
     estimate.available_memory). Nothing is refused where the memory cannot be read, nor where fields of this
