@@ -239,8 +239,13 @@ def test_the_residual_counts_each_grains_torque_as_the_force_at_its_rim():
                                         hold_angle=np.array([True, False]))], dt=1e-3)  # fmt: skip
 
 
-def test_layouts_without_rotation_refuse_a_tangential_law():
+def test_layouts_without_rotation_refuse_a_tangential_law(monkeypatch):
     specs = collision_specs(_scene(30.0))
+    monkeypatch.setattr(taigran.backend, "actual_arch", lambda: "vulkan")  # a GPU arch: the threads layout's
+    for registers in (None, False):  # the register layout, the fields loop
+        with pytest.raises(InputError, match=r"backend\.arch = 'vulkan'.*cpu with a tangential law.*threads layout"):
+            Simulation(specs, dt=1e-3, registers=registers)
+    monkeypatch.undo()
     with pytest.raises(InputError, match=r"integrator\.events.*has no rotation"):
         Simulation(specs, dt=1e-3, scheme="verlet", events=True)
     with pytest.raises(InputError, match=r"model\.tangential.*FIRE"):
