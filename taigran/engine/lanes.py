@@ -40,7 +40,7 @@ from ..integrators import SCHEMES
 from ..physics import pair
 from ..physics.contact.tangential import NO_ROLLING
 from .checks import add_pair_check, add_quiet, after_step, fold_turning, judge, next_step
-from .registers import N_CONSTANTS
+from .rotation import N_CONSTANTS
 from .state import free_axes
 
 # f64 lanes of the machine's widest SIMD register (AVX-512: 8); the same for every machine so that a
@@ -159,8 +159,8 @@ def _tangential_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.templat
                       tqn: ti.template(), law: ti.template()):  # fmt: skip
     """Pair (i, j)'s tangential terms in every lane (``sums.tangential_once``'s, lane-wise: the law
     ``pair.tangential_pair_force``, whose choices are selects): into the sums where the lane's system steps and the
-    pair touches, the pair's displacements rewritten there (for a pair apart the zeros each grain's gather writes,
-    ``_apart_zeros``), left alone where the lane does
+    pair touches, the pair's displacements rewritten there (``RotationState.keep_pair``, ``forget_pair``), left
+    alone where the lane does
     not step: grain i's terms into its row's sums ``atx``, ``aty``, ``atq`` (as ``_pair_lanes``'s acc), j's into
     ``tx``, ``ty``, ``tqn``. The stored displacements are loaded, and the new ones stored, in loops of their own,
     so that the law's loop packs."""
@@ -202,35 +202,25 @@ def _tangential_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.templat
             if on[lane] != 0:
                 if ti.static(law.sliding_record):
                     rot.record_contact(b, slid[lane] != 0)
-                rot.xi_t[b, i, j] = ti.Vector([sx[lane], sy[lane]])
-                rot.xi_t[b, j, i] = -ti.Vector([sx[lane], sy[lane]])
-                if ti.static(rolls):
-                    rot.xi_r[b, i, j] = ti.Vector([sxr[lane], syr[lane]])
-                    rot.xi_r[b, j, i] = ti.Vector([sxr[lane], syr[lane]])
+                rot.keep_pair(b, i, j, ti.Vector([sx[lane], sy[lane]]), ti.Vector([sxr[lane], syr[lane]]))
             else:
-                _apart_zeros(rot, b, i, j, i * L + lane, j * L + lane, r0x, r0y, law)
+                _forget_lane(rot, b, i, j, i * L + lane, j * L + lane, r0x, r0y)
 
 
 @ti.func
-def _apart_zeros(rot: ti.template(), b, i, j, qi, qj, r0x: ti.template(), r0y: ti.template(), law: ti.template()):
-    """Pair (i, j) of system b apart: it keeps nothing, the zeros each grain's gather writes (``tangential_once``:
-    ti.zero of the grain's own rij, whose zeros carry its signs)."""
-    rij = ti.Vector([r0x[qi] - r0x[qj], r0y[qi] - r0y[qj]])
-    rji = ti.Vector([r0x[qj] - r0x[qi], r0y[qj] - r0y[qi]])
-    rot.xi_t[b, i, j] = ti.zero(rij)
-    rot.xi_t[b, j, i] = ti.zero(rji)
-    if ti.static(law.rolling != NO_ROLLING):
-        rot.xi_r[b, i, j] = ti.zero(rij)
-        rot.xi_r[b, j, i] = ti.zero(rji)
+def _forget_lane(rot: ti.template(), b, i, j, qi, qj, r0x: ti.template(), r0y: ti.template()):
+    """Pair (i, j) of lane system b apart: it keeps nothing (``RotationState.forget_pair``, from each grain's rij)."""
+    rot.forget_pair(b, i, j, ti.Vector([r0x[qi] - r0x[qj], r0y[qi] - r0y[qj]]),
+                    ti.Vector([r0x[qj] - r0x[qi], r0y[qj] - r0y[qi]]))  # fmt: skip
 
 
 @ti.func
 def _apart_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.template(), go: ti.template(),
-                 r0x: ti.template(), r0y: ti.template(), law: ti.template()):  # fmt: skip
-    """Pair (i, j) apart in every lane: the stepping lanes' systems keep nothing of it (``_apart_zeros``)."""
+                 r0x: ti.template(), r0y: ti.template()):  # fmt: skip
+    """Pair (i, j) apart in every lane: the stepping lanes' systems keep nothing of it (``_forget_lane``)."""
     for lane in range(L):
         if go[lane] != 0:
-            _apart_zeros(rot, bs[lane], i, j, i * L + lane, j * L + lane, r0x, r0y, law)
+            _forget_lane(rot, bs[lane], i, j, i * L + lane, j * L + lane, r0x, r0y)
 
 
 @ti.kernel
@@ -392,7 +382,7 @@ def _advance(st: ti.template(), rot: ti.template(), active: ti.template(), n_act
                             _tangential_lanes(rot, L, i, j, bs, go, px, py, pd, r0x, r0y, r1x, r1y, ang1, diam, tcs,
                                               k_r, k_v, dt, inv_dt, atx, aty, atq, tx, ty, tqn, law)  # fmt: skip
                         else:
-                            _apart_lanes(rot, L, i, j, bs, go, r0x, r0y, law)
+                            _apart_lanes(rot, L, i, j, bs, go, r0x, r0y)
                     if touching:
                         if binds:
                             _pair_lanes(st, L, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,

@@ -19,13 +19,12 @@ from ..physics.pair import BY_OVERLAP, contact_distance, touching
 from ..physics.sums import pairs_once, tangential_once
 from . import pairs
 from .checks import after_step, check_locals, next_step, not_finite
-from .rotation import CONSTANTS
+from .rotation import N_CONSTANTS
 from .state import free_axes
 
 # Measured against the fields loop (Gear-5, one system, 2026-12-16): 3.7x faster at N = 8, 1.9x at
 # 15, 1.25x at 20, 1.04x at 24 and 0.8x at 32, where the local vectors no longer stay in registers.
 MAX_GRAINS = 20
-N_CONSTANTS = len(CONSTANTS)  # the turning laws' constants a system (rotation.CONSTANTS)
 
 
 @ti.func

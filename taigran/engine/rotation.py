@@ -24,6 +24,7 @@ RECORDS = ("touched", "stuck")
 
 # The constants per system of the tangential and rolling laws, in the order the kernels read them (``tc``).
 CONSTANTS = ("k_t", "gamma_t", "mu", "k_roll", "gamma_roll", "mu_roll")
+N_CONSTANTS = len(CONSTANTS)
 
 
 def constants_of(model) -> list[float]:
@@ -145,6 +146,26 @@ class RotationState(TurningFields):
     def stored(self, b, i, j):
         """Pair (i, j)'s tangential and rolling displacements as i sees them."""
         return self.xi_t[b, i, j], self.rolled(b, i, j)
+
+    @ti.func
+    def keep_pair(self, b, i, j, xi_t, xi_r):
+        """Touching pair (i, j)'s displacements after a step, as i sees them, into both rows (a loop that takes
+        each pair once): j's tangential one is minus i's, the rolling one the same from both sides."""
+        self.xi_t[b, i, j] = xi_t
+        self.xi_t[b, j, i] = -xi_t
+        if ti.static(self.ROLLS):
+            self.xi_r[b, i, j] = xi_r
+            self.xi_r[b, j, i] = xi_r
+
+    @ti.func
+    def forget_pair(self, b, i, j, rij, rji):
+        """Pair (i, j) apart keeps nothing: in both rows the zeros each grain's own gather writes, ti.zero of its
+        own rij (rij * 0, whose zeros carry rij's signs), so that every layout stores the fields loop's bytes."""
+        self.xi_t[b, i, j] = ti.zero(rij)
+        self.xi_t[b, j, i] = ti.zero(rji)
+        if ti.static(self.ROLLS):
+            self.xi_r[b, i, j] = ti.zero(rij)
+            self.xi_r[b, j, i] = ti.zero(rji)
 
 
 @ti.data_oriented

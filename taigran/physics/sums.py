@@ -217,11 +217,6 @@ def tangential_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), 
             rij = ti.Vector([rx0[qi] - rx0[qj], ry0[qi] - ry0[qj]])
             reach = contact_distance(di, diam[qj])
             dist = rij.norm()
-            # a pair apart keeps nothing: zeros as each grain's gather writes them, ti.zero of its own rij (rij * 0,
-            # whose zeros carry rij's signs), so that the stored bits are the fields loop's to the zeros' signs
-            xi_t, xi_r = ti.zero(rij), ti.zero(rij)
-            rji = ti.Vector([rx0[qj] - rx0[qi], ry0[qj] - ry0[qi]])
-            xj_t, xj_r = ti.zero(rji), ti.zero(rji)
             if touching(dist, reach):
                 dr1 = ti.Vector([rx1[qi] - rx1[qj], ry1[qi] - ry1[qj]])
                 fs, tq_i, tq_j, xi_t, xi_r, slides = tangential_pair_force(rij, dist, dr1, reach, di, diam[qj],
@@ -236,12 +231,9 @@ def tangential_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), 
                 tx[qj] -= fs.x
                 ty[qj] -= fs.y
                 tq[qj] += tq_j
-                xj_t, xj_r = -xi_t, xi_r
-            rot.xi_t[b, i, j] = xi_t
-            rot.xi_t[b, j, i] = xj_t
-            if ti.static(law.rolling != NO_ROLLING):
-                rot.xi_r[b, i, j] = xi_r
-                rot.xi_r[b, j, i] = xj_r
+                rot.keep_pair(b, i, j, xi_t, xi_r)
+            else:  # a pair apart keeps nothing (the zeros each grain's gather writes)
+                rot.forget_pair(b, i, j, rij, ti.Vector([rx0[qj] - rx0[qi], ry0[qj] - ry0[qi]]))
 
 
 @ti.func
