@@ -20,6 +20,8 @@ from ..physics import timestep
 from ..physics.law import law_for
 from ..physics.pair import contact_distance, touching
 from ..physics.sums import stored_tangential_force, typed_pair_force
+from .ledger import COLUMNS as LEDGER_COLUMNS
+from .ledger import NO_LEDGER, Ledger
 from .plan import Plan
 from .rotation import NO_ROTATION, constants_of
 from .state import DIAG_COLUMNS, acquire_state
@@ -75,6 +77,8 @@ class Engine:
     # Where grains turn, the layout's turning fields (engine.rotation: angles theta[n, b, i], torque, inertia,
     # checkpoint / restore of their evolving part); the stand-in elsewhere.
     rot = NO_ROTATION
+    # Where the dissipated work is booked (``record_dissipation``), the engine.ledger.Ledger; the stand-in elsewhere.
+    led = NO_LEDGER
 
     @property
     def plan(self) -> Plan:
@@ -376,6 +380,8 @@ class Engine:
         out = self.st.checkpoint()
         if self.law.rotating:
             out.update({f"rotation_{k}": v for k, v in self.rot.checkpoint().items()})
+        if self.law.ledger:
+            out.update({f"ledger_{k}": v for k, v in self.led.checkpoint().items()})
         return out
 
     def restore(self, state: dict[str, np.ndarray]) -> None:
@@ -395,6 +401,11 @@ class Engine:
                 )
             kept = [k for k in state if k.startswith("rotation_")]
             self.rot.restore({k.removeprefix("rotation_"): state[k] for k in kept}, self.st.np_real())
+        if self.law.ledger:
+            if "ledger_work" not in state:
+                why = "a checkpoint of an engine that booked its dissipated work (record_dissipation)"
+                raise InputError("checkpoint", "no ledger_work", why)
+            self.led.restore({"work": state["ledger_work"]}, self.st.np_real())
         self._start_due = False  # the checkpoint's r_2..r_5 are the started integrator's
 
     # ------------------------------------------------------------------ reading
@@ -443,6 +454,32 @@ class Engine:
         tangential force at the Coulomb limit at every step); None unless ``record_sliding`` was asked for and
         the grains turn."""
         return self.rot.sliding() if self.law.sliding_record else None
+
+    def record_dissipation(self) -> None:
+        """Book the work each system's dissipative terms take from its grains' motion (``dissipated``): before the
+        first step, whose kernels then compile with the ledger (engine.ledger). Not with the event-aware step,
+        whose sub-steps the ledger does not follow."""
+        if np.any(self.steps > 0):
+            raise InputError("record_dissipation", "after a step", "called before the engine's first step")
+        if getattr(self, "events", False):
+            raise InputError("record_dissipation", "with integrator.events",
+                             "a run without the event-aware step (its sub-steps are not booked)")  # fmt: skip
+        if not self.law.ledger:
+            from .state import pooled
+
+            self.led = pooled(Ledger, self.B, self.N, self)
+            self.led.clear()
+            self.law = dataclasses.replace(self.law, ledger=True)
+
+    def dissipated(self) -> dict[str, np.ndarray] | None:
+        """Per system, the work its dissipative terms have taken from the grains' motion since the start, by term
+        (``normal_damping``: the normal dashpots; ``tangential``: the tangential and rolling laws' dashpots and
+        sliders), each (B,); None unless ``record_dissipation`` was asked for. Kinetic plus potential energy plus
+        these is the start's energy, up to the integrator's error (docs/energy.md)."""
+        if not self.law.ledger:
+            return None
+        work = self.led.per_system()
+        return {name: work[:, k] for k, name in enumerate(LEDGER_COLUMNS)}
 
     def angles(self) -> np.ndarray:
         """Each grain's angle, counter-clockwise from its start (B, N): zero where nothing turns."""

@@ -17,7 +17,7 @@ from .. import backend
 from ..errors import InputError
 from ..integrators import SCHEMES
 from ..physics.contact.tangential import NO_ROLLING
-from ..physics.sums import gather_all, gather_turning
+from ..physics.sums import dashpot_row, gather_all, gather_turning
 from . import registers as register_layout  # (``registers`` is also Simulation's argument)
 from .base import Engine
 from .checks import add_grain_terms, add_pair_terms, add_turning_terms, after_step, check_fields, next_step, not_finite
@@ -77,6 +77,7 @@ class BatchedEngine(Engine):
         # (8 systems per thread in vector lanes); ``None`` picks the fastest (``plan.register_kernel``).
         if kernel is not None and not self.registers:
             raise InputError("kernel", kernel, f"left out for systems of more than {limit} grains")
+        self._kernel_given = kernel
         self.kernel = (kernel or register_kernel(self.B, self.events)) if self.registers else ""  # "": the fields loop
         if self.kernel not in ("registers", "") and (self.events or backend.actual_arch() != "cpu"):
             why = "integrator.events" if self.events else f"backend.arch = {backend.actual_arch()}"
@@ -87,6 +88,16 @@ class BatchedEngine(Engine):
             self._load_rotation(acquire_rotation(self.B, self.N, self, self.law.rolling != NO_ROLLING))
         self._start(energy_guard)
 
+    def record_dissipation(self) -> None:
+        """``Engine.record_dissipation``; a batch the lanes kernel would step takes the pairs kernel (the same bits:
+        the lanes kernel books no ledger)."""
+        if self._kernel_given == "lanes":
+            raise InputError("kernel", "lanes", "'pairs' or 'registers' with record_dissipation (the lanes kernel "
+                             "books no ledger)")  # fmt: skip
+        super().record_dissipation()
+        if self.kernel == "lanes":
+            self.kernel, self._kernel = "pairs", _kernel_module("pairs")
+
     def _refuse_rotation(self, layout: str) -> None:
         super()._refuse_rotation(layout)
         if self.law.rotating:  # (Engine asks before it makes the State: no field made for a batch refused)
@@ -95,10 +106,10 @@ class BatchedEngine(Engine):
     # The kernels are module functions of the State (below), not methods: an engine built on a
     # State another engine used (state.acquire_state) then runs the kernels compiled for it.
     def _compute_forces(self) -> None:
-        _forces(self.st, self.rot, self.law)
+        _forces(self.st, self.rot, self.led, self.law)
 
     def _diagnose(self) -> np.ndarray:
-        _diagnose(self.st, self.rot, self._stride, self.law)
+        _diagnose(self.st, self.rot, self.led, self._stride, self.law)
         return self.st.get_part()
 
     # ------------------------------------------------------------------ stepping
@@ -126,10 +137,10 @@ class BatchedEngine(Engine):
             # The register-layout kernels compile without Taichi's CFG pass: 3-4x faster, the same run
             # time and bits (backend.without_cfg_pass; engine.lanes turns it off for itself too).
             with backend.without_cfg_pass():
-                self._kernel.advance(self.st, self.rot, self.st.active, *args, self.overlap_limit, self.N, self.scheme,
-                                     self.law, self.events)  # fmt: skip
+                self._kernel.advance(self.st, self.rot, self.led, self.st.active, *args, self.overlap_limit, self.N,
+                                     self.scheme, self.law, self.events)  # fmt: skip
         else:
-            _advance(self.st, self.rot, *args, self.overlap_limit, self.scheme, self.law)
+            _advance(self.st, self.rot, self.led, *args, self.overlap_limit, self.scheme, self.law)
 
 
 # Mesa's software Vulkan driver (lavapipe) ends a shader's loops after 65,535 iterations in all,
@@ -158,17 +169,18 @@ def _kernel_module(name: str):
 
 
 @ti.kernel
-def _forces(st: ti.template(), rot: ti.template(), law: ti.template()):
+def _forces(st: ti.template(), rot: ti.template(), led: ti.template(), law: ti.template()):
     for b, i in ti.ndrange(st.B, st.N):
         if ti.static(law.rotating):  # the stored tangential displacements read, not grown (no step taken)
-            st.force[b, i], rot.torque[b, i] = gather_turning(st, rot, st.src, b, i, 1.0 / st.dt[b], st.rc[b], law,
-                                                              False)  # fmt: skip
+            st.force[b, i], rot.torque[b, i] = gather_turning(st, rot, led, st.src, b, i, 1.0 / st.dt[b], st.rc[b],
+                                                              law, False)  # fmt: skip
         else:
             st.force[b, i] = gather_all(st, st.src, b, i, 1.0 / st.dt[b], st.rc[b], law)
 
 
 @ti.kernel
-def _advance(st: ti.template(), rot: ti.template(), n_active: ti.i32, stride: ti.i32, n_steps: ti.i64, settle: ti.i32,
+def _advance(st: ti.template(), rot: ti.template(), led: ti.template(), n_active: ti.i32, stride: ti.i32,
+             n_steps: ti.i64, settle: ti.i32,
              check_every: ti.i64, f_tol: float, ke_tol: float, guard: float, rise: float, overlap_limit: float,
              scheme: ti.template(), law: ti.template()):  # fmt: skip
     """The fields loop: up to n_steps steps of every active system, each system serial in one thread."""
@@ -199,9 +211,11 @@ def _advance(st: ti.template(), rot: ti.template(), n_active: ti.i32, stride: ti
                     store_scaled(rot.theta, b, i, order, SCHEMES[scheme].predict(a0, a1, a2, a3, a4, a5))
             for i in range(st.N):
                 if ti.static(law.rotating):
-                    st.force[b, i], rot.torque[b, i] = gather_turning(st, rot, st.src, b, i, inv_dt, rc, law, True)
+                    st.force[b, i], rot.torque[b, i] = gather_turning(st, rot, led, st.src, b, i, inv_dt, rc, law,
+                                                                      True)  # fmt: skip
                 else:
                     st.force[b, i] = gather_all(st, st.src, b, i, inv_dt, rc, law)
+                dashpot_row(st, led, st.src, b, i, inv_dt, law)  # (the ledger's normal term, where it keeps one)
             bad = -1
             for i in range(st.N):
                 r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, order)
@@ -222,7 +236,7 @@ def _advance(st: ti.template(), rot: ti.template(), n_active: ti.i32, stride: ti
 
 
 @ti.kernel
-def _diagnose(st: ti.template(), rot: ti.template(), stride: ti.i32, law: ti.template()):
+def _diagnose(st: ti.template(), rot: ti.template(), led: ti.template(), stride: ti.i32, law: ti.template()):
     for t in range(st.B * stride):
         if t % stride != 0:
             continue
@@ -233,7 +247,7 @@ def _diagnose(st: ti.template(), rot: ti.template(), stride: ti.i32, law: ti.tem
         for i in range(st.N):
             f = ti.zero(st.force[b, i])
             if ti.static(law.rotating):
-                f, rot.torque[b, i] = gather_turning(st, rot, st.src, b, i, inv_dt, rc, law, False)
+                f, rot.torque[b, i] = gather_turning(st, rot, led, st.src, b, i, inv_dt, rc, law, False)
             else:
                 f = gather_all(st, st.src, b, i, inv_dt, rc, law)
             st.force[b, i] = f

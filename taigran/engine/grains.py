@@ -41,7 +41,16 @@ from ..errors import InputError
 from ..physics import pair
 from ..physics.contact.tangential import NO_ROLLING
 from ..physics.pair import BY_OVERLAP, pair_force, tangential_pair_force, touching
-from ..physics.sums import StagedSource, gather_list, tangential_list, typed_pair_force
+from ..physics.sums import (
+    StagedSource,
+    book_broken,
+    book_dashpot,
+    book_turning,
+    dashpot_list,
+    gather_list,
+    tangential_list,
+    typed_pair_force,
+)
 from ..physics.truncation import validate_cutoff
 from .base import Engine
 from .cells import NeighbourList
@@ -256,9 +265,11 @@ class GrainsEngine(Engine):
         """``gather`` into ``st.force`` (and, where grains turn, the torque into ``rot.torque``, the contacts'
         slots rewritten with ``update``: the step's evaluation); returns the force."""
         f = self.gather(nbr, b, i, inv_dt, self.law)
+        if ti.static(update):  # the energy ledger's normal term, where it keeps one
+            dashpot_list(self.st, self.led, self.staged, self.nl, nbr, b, i, inv_dt, self.law)
         if ti.static(self.law.rotating):
-            ft, self.rot.torque[b, i] = tangential_list(self.st, self.rot, self.staged, self.nl, nbr, b, i, inv_dt,
-                                                        self.law, update)  # fmt: skip
+            ft, self.rot.torque[b, i] = tangential_list(self.st, self.rot, self.led, self.staged, self.nl, nbr, b, i,
+                                                        inv_dt, self.law, update)  # fmt: skip
             f = f + ft
         self.st.force[b, i] = f
         return f
@@ -270,7 +281,7 @@ class GrainsEngine(Engine):
         for g in range(self.B * self.N):
             b = g // self.N
             i = g - b * self.N
-            ft, self.rot.torque[b, i] = tangential_list(self.st, self.rot, src, self.nl, nbr, b, i,
+            ft, self.rot.torque[b, i] = tangential_list(self.st, self.rot, self.led, src, self.nl, nbr, b, i,
                                                         1.0 / self.st.dt[b], self.law, False)  # fmt: skip
             self.st.force[b, i] = self.st.force[b, i] + ft
 
@@ -305,7 +316,7 @@ class GrainsEngine(Engine):
             f = ti.zero(xi)
             # grain i's turning part: its spin, its tangential force, torque and next slots so far, and where the
             # search of its slots (ascending partners, as the list) resumes
-            w_i, ft, tq, count, at = 0.0, ti.zero(xi), 0.0, 0, 0
+            w_i, ft, tq, count, at, booked = 0.0, ti.zero(xi), 0.0, 0, 0, i
             if ti.static(turn):
                 w_i = now.spin[b, i] * c[0]
             if nl.inner[g] != 0:
@@ -322,10 +333,13 @@ class GrainsEngine(Engine):
                         f += t
                         # a plain load and store: ``-=`` on a field compiles to an atomic (a CAS loop here)
                         self.acc[b, j] = self.acc[b, j] - t  # exactly j's term from i: the law is antisymmetric
+                        if ti.static(step):  # the energy ledger's normal term (j > i here), where it keeps one
+                            book_dashpot(self.led, b, i, rij, dist, dr1, reach, c[4], dt, c[0], self.law)
                         if ti.static(turn):
                             if touching(dist, reach):
-                                ft, tq, count, at = self._turn_pair(b, i, j, rij, dist, dr1, reach, gi[1], w_i, c, tc,
-                                                                    ft, tq, count, at, True, now, after)  # fmt: skip
+                                ft, tq, count, at, booked = self._turn_pair(b, i, j, rij, dist, dr1, reach, gi[1], w_i,
+                                                                            c, tc, ft, tq, count, at, booked, True,
+                                                                            now, after)  # fmt: skip
             else:
                 self.acc[b, i] = ti.zero(xi)
                 if ti.static(turn):
@@ -338,10 +352,16 @@ class GrainsEngine(Engine):
                         push = j > i and nl.inner[b * N + j] != 0  # an inner j is in this range
                         if push:
                             self.acc[b, j] = self.acc[b, j] - t
+                        if ti.static(step and self.law.ledger):  # booked by the pair's lower grain
+                            if j > i:
+                                book_dashpot(self.led, b, i, rij, dist, dr1, reach, c[4], dt, c[0], self.law)
                         if ti.static(turn):
                             if touching(dist, reach):
-                                ft, tq, count, at = self._turn_pair(b, i, j, rij, dist, dr1, reach, gi[1], w_i, c, tc,
-                                                                    ft, tq, count, at, push, now, after)  # fmt: skip
+                                ft, tq, count, at, booked = self._turn_pair(b, i, j, rij, dist, dr1, reach, gi[1], w_i,
+                                                                            c, tc, ft, tq, count, at, booked, push,
+                                                                            now, after)  # fmt: skip
+            if ti.static(turn and self.law.ledger):  # the contacts after the last touching one that broke
+                self._book_broken(b, i, now, booked, N, tc)
             if ti.static(turn):
                 f = f + ft  # as the gather adds them: the normal and binding sum, then the tangential one
                 self.rot.torque[b, i] = tq
@@ -361,12 +381,17 @@ class GrainsEngine(Engine):
         self.rot.pushed[b, i] = 0
 
     @ti.func
-    def _turn_pair(self, b, i, j, rij, dist, dr1, reach, d_i, w_i, c: ti.template(), tc, ft, tq, count, at, push,
-                   now: ti.template(), after: ti.template()):  # fmt: skip
+    def _turn_pair(self, b, i, j, rij, dist, dr1, reach, d_i, w_i, c: ti.template(), tc, ft, tq, count, at, booked,
+                   push, now: ti.template(), after: ti.template()):  # fmt: skip
         """Touching contact (i, j)'s tangential terms from i's slot, added to i's ``ft``, ``tq`` and its next slot
         ``count``; with ``push``, j's copies of them pushed onto j, exactly what j's own evaluation gives
-        (``tangential_pair_force``). ``at``: the slot the search resumes at (contacts come in ascending j)."""
+        (``tangential_pair_force``). ``at``: the slot the search resumes at (contacts come in ascending j);
+        ``booked``: the energy ledger has booked i's contacts with partners up to this one."""
         rot = self.rot
+        if ti.static(self.law.ledger):
+            if j > i:
+                self._book_broken(b, i, now, booked, j, tc)
+                booked = j
         xi_t, xi_r = ti.zero(rij), ti.zero(rij)
         while at < rot.K:  # the slots hold their partners ascending, the empty ones (-1) last
             if now.j[b, i, at] < 0 or now.j[b, i, at] >= j:
@@ -377,17 +402,32 @@ class GrainsEngine(Engine):
                 xi_t = now.t[b, i, at]
                 if ti.static(self.law.rolling != NO_ROLLING):
                     xi_r = now.r[b, i, at]
-        fs, tq_i, tq_j, xi_t, xi_r, slides = tangential_pair_force(
+        fs, tq_i, tq_j, xi_t, xi_r, slides, lost = tangential_pair_force(
             rij, dist, dr1, reach, d_i, self.st.diam[b, j], w_i, now.spin[b, j] * c[0], xi_t, xi_r, c[3], c[4], tc,
             self.st.dt[b], c[0], self.law, True)  # fmt: skip
         if ti.static(self.law.sliding_record):
             rot.record_contact(b, slides)
+        if ti.static(self.law.ledger):  # booked by the pair's lower grain
+            if j > i:
+                book_turning(self.led, b, i, lost, self.law)
         count = self._fill_slot(after, b, i, count, j, xi_t, xi_r)
         if push:
             rot.acc_t[b, j] = rot.acc_t[b, j] - fs
             rot.acc_tq[b, j] = rot.acc_tq[b, j] + tq_j
             rot.pushed[b, j] = self._fill_slot(after, b, j, rot.pushed[b, j], i, -xi_t, xi_r)
-        return ft + fs, tq + tq_i, count, at
+        return ft + fs, tq + tq_i, count, at, booked
+
+    @ti.func
+    def _book_broken(self, b, i, now: ti.template(), after, before, tc):
+        """``sums.book_broken`` for each of grain i's contacts in ``now`` whose partner lies between ``after`` and
+        ``before``: the last step's contacts no longer touching (the slots hold their partners ascending)."""
+        for s in ti.static(range(MAX_CONTACTS)):
+            partner = now.j[b, i, s]
+            if partner > after and partner < before:
+                xi_r = ti.zero(now.t[b, i, s])
+                if ti.static(self.law.rolling != NO_ROLLING):
+                    xi_r = now.r[b, i, s]
+                book_broken(self.led, b, i, now.t[b, i, s], xi_r, tc, self.law)
 
     @ti.func
     def _fill_slot(self, after: ti.template(), b, i, count, j, xi_t, xi_r):

@@ -76,12 +76,14 @@ def stride(n_active: int) -> int:
     return spread(n_active, LANES)
 
 
-def advance(st, rot, active, n_active, stride, n_steps, settle, check_every, f_tol, ke_tol, guard, rise, overlap_limit,
-            N, scheme, law, events):  # fmt: skip
+def advance(st, rot, led, active, n_active, stride, n_steps, settle, check_every, f_tol, ke_tol, guard, rise,
+            overlap_limit, N, scheme, law, events):  # fmt: skip
     """Up to n_steps steps of the systems ``active[0:n_active]``, in groups of ``lanes_for(B)`` lanes a
     thread; the arguments of ``registers.advance`` (``stride`` is recomputed for the lane count).
     ``events`` (the event-aware Verlet step) is not built for lanes. Where the law turns the grains ``rot`` (an
-    ``engine.rotation.RotationState``) holds their angles and the contacts' displacements."""
+    ``engine.rotation.RotationState``) holds their angles and the contacts' displacements. ``led`` is unread:
+    this kernel books no energy ledger (``BatchedEngine.record_dissipation`` takes the pairs kernel instead)."""
+    assert not law.ledger, "the lanes kernel books no ledger"
     if events:
         raise InputError("kernel", "lanes", "'registers' with integrator.events (the lanes kernel has no event step)")
     from .. import backend
@@ -180,7 +182,7 @@ def _tangential_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.templat
         reach = pair.contact_distance(diam[qi], diam[qj])
         dr1 = ti.Vector([r1x[qi] - r1x[qj], r1y[qi] - r1y[qj]])
         tc = ti.Vector([tcs[c * L + lane] for c in ti.static(range(N_CONSTANTS))])
-        fs, tq_i, tq_j, xi_t, xi_r, slides = pair.tangential_pair_force(
+        fs, tq_i, tq_j, xi_t, xi_r, slides, lost = pair.tangential_pair_force(
             rij, dist, dr1, reach, diam[qi], diam[qj], ang1[qi] * inv_dt[lane], ang1[qj] * inv_dt[lane],
             ti.Vector([sx[lane], sy[lane]]), ti.Vector([sxr[lane], syr[lane]]), k_r[lane], k_v[lane], tc, dt[lane],
             inv_dt[lane], law, True)  # fmt: skip

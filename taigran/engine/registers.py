@@ -16,7 +16,7 @@ import taichi as ti
 from ..integrators import SCHEMES, verlet
 from ..model import N_TYPES
 from ..physics.pair import BY_OVERLAP, contact_distance, touching
-from ..physics.sums import pairs_once, tangential_once
+from ..physics.sums import dashpot_once, pairs_once, tangential_once
 from . import pairs
 from .checks import after_step, check_locals, next_step, not_finite
 from .rotation import N_CONSTANTS
@@ -97,6 +97,7 @@ def _step_start(rx0, ry0, rx1, ry1, rx2, ry2, events: ti.template()):
 def step(
     st: ti.template(),
     rot: ti.template(),
+    led: ti.template(),
     active: ti.template(),
     n_active: ti.i32,
     stride: ti.i32,
@@ -237,11 +238,13 @@ def step(
                         pvx, pvy = rx1 + arx, ry1 + ary
                 fx, fy = pairs_once(rx0, ry0, pvx, pvy, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, -1, -1, BY_OVERLAP,
                                     N, law, events)  # fmt: skip
+            # the energy ledger's normal term, where it keeps one (no event-aware step: pvx is rx1 then)
+            dashpot_once(rx0, ry0, rx1, ry1, diam, led, b, k_v, dt, inv_dt, N, law)
             if ti.static(turning):  # the tangential terms added as one sum, as the fields loop's gather adds them
                 tx, ty = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
                 tq = ti.Vector.zero(float, N)
-                tangential_once(rx0, ry0, rx1, ry1, a1, diam, rot, b, tc, k_r, k_v, dt, inv_dt, tx, ty, tq, N, 1, 0,
-                                law)  # fmt: skip
+                tangential_once(rx0, ry0, rx1, ry1, a1, diam, rot, led, b, tc, k_r, k_v, dt, inv_dt, tx, ty, tq, N, 1,
+                                0, law)  # fmt: skip
                 fx, fy = fx + tx, fy + ty
             # ---- correct
             if ti.static(events):  # its kick scaled to the part of the step after a switch

@@ -27,7 +27,7 @@ import taichi as ti
 
 from ..errors import InputError
 from ..integrators import SCHEMES
-from ..physics.sums import gather_all, gather_turning
+from ..physics.sums import dashpot_row, gather_all, gather_turning
 from .batched import LAVAPIPE_LOOP_BUDGET, BatchedEngine
 from .checks import after_step, check_fields, next_step, not_finite
 from .plan import THREADS_MAX_GRAINS
@@ -107,13 +107,14 @@ class ThreadsEngine(BatchedEngine):
         per = self.steps_per_launch
         launches = -(-int(n_steps) // per)
         for n in range(launches):
-            _advance(self.st, self.tf, self.rot, *args, per, self.scheme, self.law)
+            _advance(self.st, self.tf, self.rot, self.led, *args, per, self.scheme, self.law)
             if (n + 1) % LAUNCHES_PER_LOOK == 0 and n + 1 < launches and not self.running.any():
                 break  # every system stopped: no more launches
 
 
 @ti.kernel
-def _advance(st: ti.template(), tf: ti.template(), rot: ti.template(), n_active: ti.i32, n_steps: ti.i64,
+def _advance(st: ti.template(), tf: ti.template(), rot: ti.template(), led: ti.template(), n_active: ti.i32,
+             n_steps: ti.i64,
              settle: ti.i32, check_every: ti.i64, f_tol: float, ke_tol: float, guard: float, rise: float,
              overlap_limit: float, per_launch: ti.template(), scheme: ti.template(), law: ti.template()):  # fmt: skip
     """``per_launch`` steps of every active system that still runs and has steps left of n_steps."""
@@ -137,10 +138,11 @@ def _advance(st: ti.template(), tf: ti.template(), rot: ti.template(), n_active:
             b = st.active[t]
             if t < n_active and _goes(st, tf, b, n_steps):
                 if ti.static(law.rotating):  # grain i's row of pair displacements only: the gather stays race-free
-                    st.force[b, i], rot.torque[b, i] = gather_turning(st, rot, st.src, b, i, 1.0 / st.dt[b],
+                    st.force[b, i], rot.torque[b, i] = gather_turning(st, rot, led, st.src, b, i, 1.0 / st.dt[b],
                                                                       st.rc[b], law, True)  # fmt: skip
                 else:
                     st.force[b, i] = gather_all(st, st.src, b, i, 1.0 / st.dt[b], st.rc[b], law)
+                dashpot_row(st, led, st.src, b, i, 1.0 / st.dt[b], law)  # (the ledger, where it keeps one)
         for t, i in ti.ndrange(st.B, st.N):
             b = st.active[t]
             if t < n_active and _goes(st, tf, b, n_steps):

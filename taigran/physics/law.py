@@ -33,6 +33,9 @@ class PairLaw:
     # bits), so that a loop over SIMD lanes packs it (engine.lanes); elsewhere as branches, which a contact at a
     # time runs faster (friction_small.py, RESULTS 20)
     selects: bool = False
+    # Whether the steps book the work the dashpots and the tangential law dissipate, per grain
+    # (engine.Engine.record_dissipation, engine.ledger): compiled in only where asked, as sliding_record
+    ledger: bool = False
 
     def without_damping(self) -> "PairLaw":
         """The same law without its dissipative term (FIRE: its velocities are fictitious)."""

@@ -160,8 +160,10 @@ def tangential_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r,
     """What the tangential law (``law.tangential``) and the rolling resistance (``law.rolling``) add to a contact
     that ``pair_force`` has pushed along its normal: the tangential force on i from j, the torques on i and on j
     (j's to the bit what j's own evaluation gives: a loop that takes each pair once pushes it), the pair's
-    tangential and rolling displacements after this evaluation as i sees them, and whether the contact slides (its
-    tangential force at the Coulomb limit, ``contact.tangential.at_limit``). For touching pairs only (the caller
+    tangential and rolling displacements after this evaluation as i sees them, whether the contact slides (its
+    tangential force at the Coulomb limit, ``contact.tangential.at_limit``), and the energy the step's evaluation
+    dissipated in the tangential and rolling dashpots and sliders (the laws' own account: the energy ledger's
+    tangential term, ``engine.ledger``; read only there). For touching pairs only (the caller
     asks ``touching``); a pair apart has none of them, and a contact that breaks forgets its displacements.
 
     ``d_i``, ``d_j`` are the diameters, ``w_i``, ``w_j`` the angular velocities, ``xi_t``, ``xi_r`` the pair's
@@ -185,20 +187,33 @@ def tangential_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r,
     lever_i, lever_j = spin_levers(d_i, d_j, xi_v, law.friction_variant)
     vt = contact_point_velocity(vij, n_v, lever_i * w_i + lever_j * w_j)
     limit = tc[2] * ti.abs(mag)
-    fs, after_t = tangential_force(xi_t, vt, n, tc[0], tc[1], limit, dt, update, law)
+    fs, after_t, lost = tangential_force(xi_t, vt, n, tc[0], tc[1], limit, dt, update, law)
     torque = contact_torque(fs, n, 0.5 * d_i, xi)
     torque_j = contact_torque(fs, n, 0.5 * d_j, xi)  # j's own evaluation: -fs and -n, the same cross product
     after_r = ti.zero(rij)
     if ti.static(law.rolling != NO_ROLLING):
         r_eff = 0.25 * d_i * d_j / (0.5 * (d_i + d_j))
         vr = rolling_velocity(n_v, r_eff, w_i - w_j)
-        fr, after_r = ti.static(ROLLING_LAWS[law.rolling].force)(
+        fr, after_r, lost_r = ti.static(ROLLING_LAWS[law.rolling].force)(
             xi_r, vr, n, tc[3], tc[4], tc[5] * ti.abs(mag), dt, update, law.selects
         )
+        lost += lost_r
         rolled = rolling_torque(fr, n, r_eff)
         torque += rolled
         torque_j -= rolled
-    return fs, torque, torque_j, after_t, after_r, at_limit(fs, limit)
+    return fs, torque, torque_j, after_t, after_r, at_limit(fs, limit), lost
+
+
+@ti.func
+def dashpot_power(rij, dist, dr1, reach, k_v, inv_dt, law: ti.template()):
+    """The power a touching pair's normal damping takes from the grains' motion, F_d dxi/dt (zero without
+    damping): ``normal_contact``'s dashpot term times the rate of overlap, the energy ledger's normal term
+    (``engine.ledger``). For touching pairs only, as ``tangential_pair_force``."""
+    p = 0.0
+    if ti.static(law.damped):
+        xi_dot = -(dr1 * inv_dt).dot(rij / dist)
+        p = damping_force(overlap(dist, reach), xi_dot, k_v, law) * xi_dot
+    return p
 
 
 @ti.func

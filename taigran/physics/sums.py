@@ -10,7 +10,19 @@ where they see the same pairs (tests/test_small.py, tests/test_cells.py).
 import taichi as ti
 
 from .contact.tangential import NO_ROLLING
-from .pair import BY_OVERLAP, contact_distance, pair_force, reads_velocity, tangential_pair_force, touching
+from .pair import (
+    BY_OVERLAP,
+    add_turning_energy,
+    contact_distance,
+    dashpot_power,
+    pair_force,
+    reads_velocity,
+    tangential_pair_force,
+    touching,
+)
+
+# The energy ledger's terms (engine.ledger.COLUMNS): its fields' components.
+LEDGER_NORMAL, LEDGER_TANGENTIAL = 0, 1
 
 
 @ti.data_oriented
@@ -77,12 +89,77 @@ def gather_all(st: ti.template(), src: ti.template(), b, i, inv_dt, rc, law: ti.
 
 
 @ti.func
-def gather_turning(st: ti.template(), rot: ti.template(), src: ti.template(), b, i, inv_dt, rc, law: ti.template(),
-                   update: ti.template()):  # fmt: skip
+def book_dashpot(led: ti.template(), b, i, rij, dist, dr1, reach, k_v, dt, inv_dt, law: ti.template()):
+    """Book pair (i, j)'s normal dashpot work of this step to grain i, where they touch (the energy ledger,
+    ``engine.ledger``: the caller books each pair once, from its lower grain, in ascending j)."""
+    if ti.static(law.ledger and law.damped):
+        if touching(dist, reach):
+            led.book(b, i, LEDGER_NORMAL, dt * dashpot_power(rij, dist, dr1, reach, k_v, inv_dt, law))
+
+
+@ti.func
+def book_turning(led: ti.template(), b, i, lost, law: ti.template()):
+    """Book a touching contact's tangential and rolling dissipation of this step (``tangential_pair_force``'s
+    ``lost``) to grain i, its lower grain."""
+    if ti.static(law.ledger):
+        led.book(b, i, LEDGER_TANGENTIAL, lost)
+
+
+@ti.func
+def book_broken(led: ti.template(), b, i, xi_t, xi_r, tc, law: ti.template()):
+    """Book to grain i (the pair's lower grain) what a contact's springs held when it broke: its displacements
+    are forgotten (as LAMMPS forgets them), so that energy leaves the system with them."""
+    if ti.static(law.ledger):
+        led.book(b, i, LEDGER_TANGENTIAL, add_turning_energy(0.0, xi_t, xi_r, tc, law))
+
+
+@ti.func
+def dashpot_row(st: ti.template(), led: ti.template(), src: ti.template(), b, i, inv_dt, law: ti.template()):
+    """Book the normal dashpot work of grain i's pairs with every grain after it (the dense layouts' gathers)."""
+    if ti.static(law.ledger and law.damped):
+        k_v, dt = st.k_v[b], st.dt[b]
+        for j in range(i + 1, st.N):
+            rij = src.x(b, i) - src.x(b, j)
+            book_dashpot(led, b, i, rij, rij.norm(), src.r1(b, i) - src.r1(b, j),
+                         contact_distance(st.diam[b, i], st.diam[b, j]), k_v, dt, inv_dt, law)  # fmt: skip
+
+
+@ti.func
+def dashpot_list(st: ti.template(), led: ti.template(), src: ti.template(), nl: ti.template(), nbr: ti.template(),
+                 b, i, inv_dt, law: ti.template()):  # fmt: skip
+    """``dashpot_row`` over grain i's neighbour list (ascending j: the same terms in the same order)."""
+    if ti.static(law.ledger and law.damped):
+        g = b * st.N + i
+        k_v, dt = st.k_v[b], st.dt[b]
+        for k in range(nl.start[g], nl.start[g + 1]):
+            j = nbr[k]
+            if j > i:
+                rij = src.x(b, i) - src.x(b, j)
+                book_dashpot(led, b, i, rij, rij.norm(), src.r1(b, i) - src.r1(b, j),
+                             contact_distance(st.diam[b, i], st.diam[b, j]), k_v, dt, inv_dt, law)  # fmt: skip
+
+
+@ti.func
+def dashpot_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), ry1: ti.template(), diam: ti.template(),
+                 led: ti.template(), b, k_v, dt, inv_dt, N: ti.template(), law: ti.template()):  # fmt: skip
+    """``dashpot_row`` of every grain of system b from local vectors (the register layout's velocities the
+    dashpot saw: ``rx1``, ``ry1``)."""
+    if ti.static(law.ledger and law.damped):
+        for i in range(N):
+            for j in range(i + 1, N):
+                rij = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]])
+                book_dashpot(led, b, i, rij, rij.norm(), ti.Vector([rx1[i] - rx1[j], ry1[i] - ry1[j]]),
+                             contact_distance(diam[i], diam[j]), k_v, dt, inv_dt, law)  # fmt: skip
+
+
+@ti.func
+def gather_turning(st: ti.template(), rot: ti.template(), led: ti.template(), src: ti.template(), b, i, inv_dt, rc,
+                   law: ti.template(), update: ti.template()):  # fmt: skip
     """Force and torque on grain i of system b with the tangential law (``engine.rotation``: the angles and each
     pair's tangential displacement): ``gather_all``'s force, then the tangential terms of i's contacts in grain
     order, added as one sum (as every layout adds them). ``update``: the step's one evaluation, which stores
-    grain i's row of displacements (only i's: the gather stays race-free)."""
+    grain i's row of displacements (only i's: the gather stays race-free) and books the ledger's terms of i's
+    pairs with later grains (``led``, where the law keeps one)."""
     f = gather_all(st, src, b, i, inv_dt, rc, law)
     k_r, k_v, tc, dt = st.k_r[b], st.k_v[b], rot.tc[b], st.dt[b]
     d_i = st.diam[b, i]
@@ -97,14 +174,21 @@ def gather_turning(st: ti.template(), rot: ti.template(), src: ti.template(), b,
             dist = rij.norm()
             xi_t, xi_r = ti.zero(rij), ti.zero(rij)  # a pair apart keeps nothing
             if touching(dist, reach):
-                fs, tq, _, xi_t, xi_r, slides = tangential_pair_force(rij, dist, src.r1(b, i) - src.r1(b, j), reach,
-                                                                   d_i, d_j, w_i, rot.theta[1, b, j] * inv_dt,
-                                                                   rot.xi_t[b, i, j], rot.rolled(b, i, j), k_r, k_v, tc,
-                                                                   dt, inv_dt, law, update)  # fmt: skip
+                fs, tq, _, xi_t, xi_r, slides, lost = tangential_pair_force(rij, dist, src.r1(b, i) - src.r1(b, j),
+                                                                         reach, d_i, d_j, w_i,
+                                                                         rot.theta[1, b, j] * inv_dt, rot.xi_t[b, i, j],
+                                                                         rot.rolled(b, i, j), k_r, k_v, tc, dt, inv_dt,
+                                                                         law, update)  # fmt: skip
                 ft += fs
                 torque += tq
                 if ti.static(update and law.sliding_record):
                     rot.record_contact(b, slides)
+                if ti.static(update and law.ledger):
+                    if j > i:
+                        book_turning(led, b, i, lost, law)
+            elif ti.static(update and law.ledger):
+                if j > i:  # (a pair apart since before keeps zeros: booking them adds nothing)
+                    book_broken(led, b, i, rot.xi_t[b, i, j], rot.rolled(b, i, j), tc, law)
             if ti.static(update):
                 rot.xi_t[b, i, j] = xi_t
                 if ti.static(law.rolling != NO_ROLLING):
@@ -123,7 +207,7 @@ def stored_tangential_force(st: ti.template(), rot: ti.template(), b, i, j, inv_
     fs = ti.zero(rij)
     if touching(dist, reach):
         xi_t, xi_r = rot.stored(b, i, j)
-        fs, _, _, _, _, _ = tangential_pair_force(rij, dist, st.r[1, b, i] - st.r[1, b, j], reach, st.diam[b, i],
+        fs, _, _, _, _, _, _ = tangential_pair_force(rij, dist, st.r[1, b, i] - st.r[1, b, j], reach, st.diam[b, i],
                                             st.diam[b, j], rot.theta[1, b, i] * inv_dt, rot.theta[1, b, j] * inv_dt,
                                             xi_t, xi_r, st.k_r[b], st.k_v[b], rot.tc[b], st.dt[b], inv_dt, law,
                                             False)  # fmt: skip
@@ -131,12 +215,13 @@ def stored_tangential_force(st: ti.template(), rot: ti.template(), b, i, j, inv_
 
 
 @ti.func
-def tangential_list(st: ti.template(), rot: ti.template(), src: ti.template(), nl: ti.template(), nbr: ti.template(),
-                    b, i, inv_dt, law: ti.template(), update: ti.template()):  # fmt: skip
+def tangential_list(st: ti.template(), rot: ti.template(), led: ti.template(), src: ti.template(), nl: ti.template(),
+                    nbr: ti.template(), b, i, inv_dt, law: ti.template(), update: ti.template()):  # fmt: skip
     """The tangential terms of grain i's contacts over its neighbour list (ascending j: the sum ``gather_turning``
     adds) and its torque, the contacts' displacements in grain i's slots (``engine.rotation.ContactSlots``, keyed
     by partner) and the angular velocities staged in ``rot.spin``. With ``update`` the slots are rewritten with
-    this step's contacts in list order; a grain with more contacts than slots sets ``rot.overflow``."""
+    this step's contacts in list order (and the ledger's tangential terms of i's contacts with later grains
+    booked, ``led``); a grain with more contacts than slots sets ``rot.overflow``."""
     g = b * st.N + i
     k_r, k_v, tc, dt = st.k_r[b], st.k_v[b], rot.tc[b], st.dt[b]
     d_i = st.diam[b, i]
@@ -149,6 +234,7 @@ def tangential_list(st: ti.template(), rot: ti.template(), src: ti.template(), n
     ft = ti.zero(src.x(b, i))
     torque = 0.0
     count = 0
+    booked = i  # the ledger: contacts with partners up to this one are booked
     for k in range(nl.start[g], nl.start[g + 1]):
         j = nbr[k]
         rij = src.x(b, i) - src.x(b, j)
@@ -156,16 +242,23 @@ def tangential_list(st: ti.template(), rot: ti.template(), src: ti.template(), n
         reach = contact_distance(d_i, d_j)
         dist = rij.norm()
         if touching(dist, reach):
+            if ti.static(update and law.ledger):
+                if j > i:  # the contacts with partners before j that broke, in partner order (the slots')
+                    _book_broken_slots(led, b, i, old_j, old_t, old_r, booked, j, tc, rot.K, law)
+                    booked = j
             xi_t, xi_r = ti.zero(rij), ti.zero(rij)
             for s in ti.static(range(rot.K)):
                 if old_j[s] == j:
                     xi_t = ti.Vector([old_t[s, 0], old_t[s, 1]])
                     xi_r = ti.Vector([old_r[s, 0], old_r[s, 1]])
-            fs, tq, _, xi_t, xi_r, slides = tangential_pair_force(rij, dist, src.r1(b, i) - src.r1(b, j), reach, d_i,
-                                                               d_j, w_i, rot.spin[b, j] * inv_dt, xi_t, xi_r, k_r, k_v,
-                                                               tc, dt, inv_dt, law, update)  # fmt: skip
+            fs, tq, _, xi_t, xi_r, slides, lost = tangential_pair_force(rij, dist, src.r1(b, i) - src.r1(b, j), reach,
+                                                                     d_i, d_j, w_i, rot.spin[b, j] * inv_dt, xi_t, xi_r,
+                                                                     k_r, k_v, tc, dt, inv_dt, law, update)  # fmt: skip
             if ti.static(update and law.sliding_record):
                 rot.record_contact(b, slides)
+            if ti.static(update and law.ledger):
+                if j > i:
+                    book_turning(led, b, i, lost, law)
             if ti.static(update):
                 if count < rot.K:
                     rot.slot_j[b, i, count] = j
@@ -175,6 +268,8 @@ def tangential_list(st: ti.template(), rot: ti.template(), src: ti.template(), n
                 count += 1
             ft += fs
             torque += tq
+    if ti.static(update and law.ledger):
+        _book_broken_slots(led, b, i, old_j, old_t, old_r, booked, st.N, tc, rot.K, law)
     if ti.static(update):
         for s in range(count, rot.K):
             rot.slot_j[b, i, s] = -1
@@ -183,6 +278,17 @@ def tangential_list(st: ti.template(), rot: ti.template(), src: ti.template(), n
         if count > rot.K:
             ti.atomic_max(rot.overflow[None], g + 1)
     return ft, torque
+
+
+@ti.func
+def _book_broken_slots(led: ti.template(), b, i, old_j, old_t, old_r, after, before, tc, K: ti.template(),
+                       law: ti.template()):  # fmt: skip
+    """``book_broken`` for each contact of grain i's slots as they were (``old_j``, ``old_t``, ``old_r``, partners
+    ascending) whose partner lies between ``after`` and ``before``: a contact of the last step no longer touching."""
+    for s in ti.static(range(K)):
+        if old_j[s] > after and old_j[s] < before:
+            book_broken(led, b, i, ti.Vector([old_t[s, 0], old_t[s, 1]]), ti.Vector([old_r[s, 0], old_r[s, 1]]), tc,
+                        law)  # fmt: skip
 
 
 @ti.func
@@ -199,7 +305,8 @@ def gather_list(st: ti.template(), src: ti.template(), nl: ti.template(), nbr: t
 
 @ti.func
 def tangential_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), ry1: ti.template(), a1: ti.template(),
-                    diam: ti.template(), rot: ti.template(), b, tc, k_r, k_v, dt, inv_dt, tx: ti.template(),
+                    diam: ti.template(), rot: ti.template(), led: ti.template(), b, tc, k_r, k_v, dt, inv_dt,
+                    tx: ti.template(),
                     ty: ti.template(), tq: ti.template(), N: ti.template(), L: ti.template(), lane,
                     law: ti.template()):  # fmt: skip
     """The tangential terms of every contact of system b from local arrays (x and y apart; ``a1`` the angles'
@@ -208,7 +315,8 @@ def tangential_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), 
     j's force and torque pushed as ``tangential_pair_force`` gives j's own evaluation; both copies of the pair's
     displacements rewritten (j's minus i's tangential one, the same rolling one; zero for a pair apart). Added
     into ``tx``, ``ty`` and ``tq`` (the torques), which the caller zeroes: each grain receives its terms in
-    ascending partner order, the sum ``gather_turning`` adds, so the register layout has the fields loop's bits."""
+    ascending partner order, the sum ``gather_turning`` adds, so the register layout has the fields loop's bits.
+    Where the law keeps a ledger each contact's tangential term is booked to i (``led``)."""
     for i in range(N):
         qi = i * L + lane
         di = diam[qi]
@@ -219,12 +327,14 @@ def tangential_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), 
             dist = rij.norm()
             if touching(dist, reach):
                 dr1 = ti.Vector([rx1[qi] - rx1[qj], ry1[qi] - ry1[qj]])
-                fs, tq_i, tq_j, xi_t, xi_r, slides = tangential_pair_force(rij, dist, dr1, reach, di, diam[qj],
-                                                                           a1[qi] * inv_dt, a1[qj] * inv_dt,
-                                                                           rot.xi_t[b, i, j], rot.rolled(b, i, j), k_r,
-                                                                           k_v, tc, dt, inv_dt, law, True)  # fmt: skip
+                fs, tq_i, tq_j, xi_t, xi_r, slides, lost = tangential_pair_force(rij, dist, dr1, reach, di, diam[qj],
+                                                                                 a1[qi] * inv_dt, a1[qj] * inv_dt,
+                                                                                 rot.xi_t[b, i, j], rot.rolled(b, i, j),
+                                                                                 k_r, k_v, tc, dt, inv_dt, law,
+                                                                                 True)  # fmt: skip
                 if ti.static(law.sliding_record):
                     rot.record_contact(b, slides)
+                book_turning(led, b, i, lost, law)
                 tx[qi] += fs.x
                 ty[qi] += fs.y
                 tq[qi] += tq_i
@@ -233,6 +343,7 @@ def tangential_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), 
                 tq[qj] += tq_j
                 rot.keep_pair(b, i, j, xi_t, xi_r)
             else:  # a pair apart keeps nothing (the zeros each grain's gather writes)
+                book_broken(led, b, i, rot.xi_t[b, i, j], rot.rolled(b, i, j), tc, law)
                 rot.forget_pair(b, i, j, rij, ti.Vector([rx0[qj] - rx0[qi], ry0[qj] - ry0[qi]]))
 
 

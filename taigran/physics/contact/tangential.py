@@ -54,9 +54,13 @@ def stored_slider(xi, rate, n, k, gamma, limit, dt, update: ti.template(), selec
     """A spring-dashpot-slider on a stored displacement in the contact's tangent plane, as LAMMPS writes both
     its ``linear_history`` and its ``rolling sds``: turned into the plane keeping its length (Luding 2008,
     Eq. 17), grown by ``rate`` dt, F = -k xi - gamma rate, and cut back to the length giving ``limit`` where |F|
-    exceeds it. Returns the force and the displacement after. ``update`` (compile-time): the step's one
-    evaluation, which turns and grows the displacement; otherwise it is read as stored (LAMMPS's set-up
-    evaluation: a force for a diagnostic or the integrator's start). ``selects`` (compile-time): each choice
+    exceeds it. Returns the force, the displacement after, and the energy the step dissipated: the dashpot's
+    gamma |rate|^2 dt (the cut leaves the dashpot's term whole and shortens the spring) and, where the force
+    is cut, the work it did against the rate less what the spring gained, -F.rate dt - k (|xi after|^2 - |xi
+    before|^2) / 2 (the dashpot's and the slider's together: at the limit the cut takes their sum).
+    ``update`` (compile-time): the step's one evaluation, which turns and grows the displacement; otherwise it is
+    read as stored (LAMMPS's set-up evaluation: a force for a diagnostic or the integrator's start; its
+    dissipation means nothing). ``selects`` (compile-time): each choice
     computes both sides and keeps the taken one, with the branch's bits, so that a loop over SIMD lanes packs it
     (``engine.lanes``); else branches, which one contact at a time runs faster."""
     if ti.static(update):
@@ -75,6 +79,8 @@ def stored_slider(xi, rate, n, k, gamma, limit, dt, update: ti.template(), selec
             if projected > 0.0:
                 scale = length / projected
             xi = xi * scale
+    before = xi  # (turned into the plane: the same length, the same energy)
+    if ti.static(update):
         xi = xi + rate * dt
     fs = -k * xi - gamma * rate
     mag = fs.norm()
@@ -88,7 +94,11 @@ def stored_slider(xi, rate, n, k, gamma, limit, dt, update: ti.template(), selec
             fs = fs * (limit / mag)
         else:
             fs = ti.zero(fs)
-    return fs, xi
+    # Dissipated: while the contact sticks, the dashpot's work (the spring keeps the rest, to the integrator's
+    # order); where the force is cut, all the work it did against the rate that the spring did not gain.
+    cut = -fs.dot(rate) * dt - 0.5 * k * (xi.dot(xi) - before.dot(before))
+    lost = ti.select(mag > limit, cut, gamma * rate.dot(rate) * dt)
+    return fs, xi, lost
 
 
 # How close to its Coulomb limit a tangential force counts as at it, in machine epsilons of the reals: the slider
@@ -142,8 +152,9 @@ def contact_torque(fs, n, radius, xi):
 
 @dataclass(frozen=True)
 class TangentialLaw:
-    """A tangential law: ``force(xi_t, vt, n, k_t, gamma_t, limit, dt, update, selects)`` and ``energy(xi_t, k_t)``,
-    the energy its stored displacement holds; the model fields it may take (``fields``; model.py checks them);
+    """A tangential law: ``force(xi_t, vt, n, k_t, gamma_t, limit, dt, update, selects)`` (the force, the
+    displacement after, the energy the step dissipated) and ``energy(xi_t, k_t)``, the energy its stored
+    displacement holds; the model fields it may take (``fields``; model.py checks them);
     its stiffness as the time step sees it (``stiffness(model)``,
     a spring of the normal law's form between the two grains' contact points)."""
 
