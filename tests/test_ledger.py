@@ -182,3 +182,33 @@ def test_what_the_ledger_refuses():
     if batch.kernel == "lanes":  # (on two threads or fewer)
         batch.record_dissipation()
         assert batch.kernel == "pairs"
+
+
+@pytest.mark.parametrize("engine", [Simulation, GrainsEngine])
+def test_the_energy_guard_holds_the_balance_where_the_ledger_is_kept(engine):
+    """Energy put into a system that has dissipated some: its energy stays below the start's, which the plain
+    guard takes as healthy; with the ledger the guard sees the balance grow and stops the run (the small layouts'
+    check in the kernel, the grains layout's on the host)."""
+    spec = _cluster(9, 0, LOSSY, spread=1.6, speed=0.6)
+
+    def run(ledger: bool):
+        sim = engine([spec], dt=1e-3, scheme="verlet")
+        if ledger:
+            sim.record_dissipation()
+        sim.advance(1500)
+        d = sim.diagnostics()
+        e0, escale = sim.st.get_energy()[0, :2]
+        lost = e0 - d.energy[0]
+        assert lost > 0.1 * escale  # (it dissipated well above the guard's 0.05 of the scale)
+        put = 0.05 * escale + 0.5 * lost  # above the guard's share, below what it lost
+        r = sim.derivatives()
+        r[1] *= math.sqrt((d.kinetic[0] + put) / d.kinetic[0])
+        sim.set_derivatives(r)
+        sim.advance(100, raise_on_diverge=False)
+        return sim
+
+    assert run(False).diagnostics().status == ["running"]
+    booking = run(True)
+    assert booking.diagnostics().status == ["diverged"]
+    with pytest.raises(taigran.SimulationDiverged, match="the work dissipated so far grew"):
+        booking.raise_if_diverged()

@@ -230,7 +230,7 @@ def _advance(st: ti.template(), rot: ti.template(), led: ti.template(), n_active
             steps, status, due = after_step(st, b, status, steps, bad, check_every, cap)
             if due:
                 status = check_fields(st, b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise, law,
-                                      rot)  # fmt: skip
+                                      rot, led)  # fmt: skip
         st.status[b] = status
         st.steps[b] = steps
 

@@ -91,19 +91,21 @@ def add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, k_r, params, law
 
 
 @ti.func
-def judge(st: ti.template(), b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol,
-          guard, rise):  # fmt: skip
+def judge(st: ti.template(), b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, booked, f_tol,
+          ke_tol, guard, rise):  # fmt: skip
     """The periodic check, in this order: diverged on a runaway overlap; on a total energy ke + pe above
-    the start's by more than ``guard`` of its scale (nothing does work on a system); while settling, on
+    the start's by more than ``guard`` of its scale (nothing does work on a system; where the engine keeps an
+    energy ledger, ke + pe + ``booked``, the work dissipated so far: the balance, which a dissipative system's
+    energy alone would stay below while it went wrong); while settling, on
     an energy above the lowest seen at a check by more than ``rise`` of the scale (a settle only loses
     energy); else settled when force and motion are quiet. A negative ``guard`` or ``rise`` is off.
     Energy failures name no grain (-1; the engine names the fastest one)."""
     e = ke + pe
     if worst > overlap_limit:
         status = fail(st, b, steps, worst_i, OVERLAP)
-    elif guard >= 0 and e - st.e0[b] > guard * st.escale[b]:
+    elif guard >= 0 and e + booked - st.e0[b] > guard * st.escale[b]:
         status = fail(st, b, steps, -1, ENERGY)
-        st.e_fail[b] = e
+        st.e_fail[b] = e + booked
     elif settle != 0 and rise >= 0 and e - st.e_min[b] > rise * st.escale[b]:
         status = fail(st, b, steps, -1, ENERGY_RISE)
         st.e_fail[b] = e
@@ -117,10 +119,11 @@ def judge(st: ti.template(), b, status, steps, worst, worst_i, overlap_limit, se
 
 @ti.func
 def check_fields(st: ti.template(), b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise,
-                 law: ti.template(), rot: ti.template()):  # fmt: skip
+                 law: ti.template(), rot: ti.template(), led: ti.template()):  # fmt: skip
     """The periodic check of system b from the State's fields (the fields loop and the GPU threads layout):
     every pair's energy and overlap, every grain's residual and kinetic energy (with ``rot``, an
-    ``engine.rotation.RotationState`` where the law turns the grains, their turning too), then ``judge``."""
+    ``engine.rotation.RotationState`` where the law turns the grains, their turning too), then ``judge`` (with
+    the work ``led`` booked, where the law keeps a ledger)."""
     inv_dt, rc = 1.0 / st.dt[b], st.rc[b]
     worst, worst_i = 0.0, -1
     res, ke, pe = 0.0, 0.0, 0.0
@@ -136,7 +139,17 @@ def check_fields(st: ti.template(), b, status, steps, overlap_limit, settle, f_t
         res, ke = add_quiet(res, ke, st.force[b, i], free_axes(st, b, i), st.r[1, b, i], inv_dt, st.mass[b, i])
         if ti.static(law.rotating):
             ke, pe, res = add_turning_terms(st, rot, b, i, inv_dt, ke, pe, res, law)
-    return judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol, guard, rise)
+    return judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, booked_by(led, b, law),
+                 f_tol, ke_tol, guard, rise)  # fmt: skip
+
+
+@ti.func
+def booked_by(led: ti.template(), b, law: ti.template()):
+    """System b's dissipated work booked so far (``engine.ledger``), 0 where the law keeps no ledger."""
+    booked = 0.0
+    if ti.static(law.ledger):
+        booked = led.total(b)
+    return booked
 
 
 @ti.func
@@ -145,13 +158,14 @@ def check_locals(st: ti.template(), b, status, steps, rx0: ti.template(), ry0: t
                  mass: ti.template(), diam: ti.template(), gt: ti.template(), kbb: ti.template(), rc, k_r, params,
                  inv_dt, overlap_limit, settle, f_tol, ke_tol, guard, rise, N: ti.template(), law: ti.template(),
                  rot: ti.template(), a1: ti.template(), inertia: ti.template(), torque: ti.template(),
-                 turns: ti.template(), tc):  # fmt: skip
+                 turns: ti.template(), tc, led: ti.template()):  # fmt: skip
     """The periodic check of system b held in local vectors, x and y apart (the register loop and the pairs
     kernel): the same sums in the same order as ``check_fields``, then ``judge``. The vectors are
     ``ti.template()``: taken by reference, as a copy of each would cost the step loop ~15 % (the pairs kernel
     on one strip, Verlet, measured side by side). Where the law turns the grains, ``a1`` (the angles' scaled
     velocities), ``inertia``, ``torque`` and ``turns`` are the grains' as local vectors, ``rot`` their
-    ``RotationState`` (the contacts' displacements) and ``tc`` the laws' constants (unread otherwise)."""
+    ``RotationState`` (the contacts' displacements) and ``tc`` the laws' constants (unread otherwise); ``led``
+    the energy ledger (read where the law keeps one)."""
     worst, worst_i = 0.0, -1
     res, ke, pe = 0.0, 0.0, 0.0
     for i in range(N):
@@ -167,7 +181,8 @@ def check_locals(st: ti.template(), b, status, steps, rx0: ti.template(), ry0: t
         if ti.static(law.rotating):
             ke, pe, res = fold_turning(rot, b, i, N, inertia[i], a1[i] * inv_dt, torque[i], turns[i], diam[i], tc, ke,
                                        pe, res, law)  # fmt: skip
-    return judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, f_tol, ke_tol, guard, rise)
+    return judge(st, b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, booked_by(led, b, law),
+                 f_tol, ke_tol, guard, rise)  # fmt: skip
 
 
 @ti.func

@@ -699,13 +699,15 @@ class GrainsEngine(Engine):
                 real = self.st.np_real()
                 energy = self.st.get_energy().astype(real)
                 e_now = (p[:, :, 2].astype(float).sum(axis=1) + p[:, :, 4].astype(float).sum(axis=1)).astype(real)
+                # the guard's balance: with the energy ledger, the work dissipated so far too (checks.judge)
+                booked = self.led.totals().astype(real) if self.law.ledger else np.zeros_like(e_now)
                 for b in np.flatnonzero(due):
                     worst, worst_i = _first_max(p[b, :, 0], p[b, :, 3])
                     e0, escale, e_min = energy[b, 0], energy[b, 1], energy[b, 2]
                     reason = 0
                     if worst > self.overlap_limit:
                         reason = OVERLAP
-                    elif guard >= 0 and e_now[b] - e0 > real(guard) * escale:
+                    elif guard >= 0 and e_now[b] + booked[b] - e0 > real(guard) * escale:
                         reason, worst_i = ENERGY, -1
                     elif settle is not None and rise >= 0 and e_now[b] - e_min > real(rise) * escale:
                         reason, worst_i = ENERGY_RISE, -1
@@ -714,7 +716,7 @@ class GrainsEngine(Engine):
                         sysv[b, SYS["fail_step"]] = steps[b]
                         sysv[b, SYS["fail_grain"]] = worst_i
                         sysv[b, SYS["fail_reason"]] = reason
-                        energy[b, 3] = e_now[b]
+                        energy[b, 3] = e_now[b] + (booked[b] if reason == ENERGY else 0)
                         changed = True
                     elif settle is not None:
                         if float(p[b, :, 1].max()) < s.force_tol and float(p[b, :, 2].sum()) < s.kinetic_tol:

@@ -471,8 +471,8 @@ def _advance(st: ti.template(), rot: ti.template(), active: ti.template(), n_act
                 for lane in range(L):
                     if due[lane]:
                         status[lane] = judge(st, bs[lane], status[lane], steps[lane], worst[lane], worst_i[lane],
-                                             overlap_limit, settle, res[lane], ke[lane], pe[lane], f_tol, ke_tol,
-                                             guard, rise)  # fmt: skip
+                                             overlap_limit, settle, res[lane], ke[lane], pe[lane], 0.0, f_tol,
+                                             ke_tol, guard, rise)  # fmt: skip
 
         # ---- store the group's systems (not the padding lanes)
         for lane in range(L):

@@ -62,6 +62,10 @@ class Ledger:
             out += work[:, i]
         return out
 
+    def totals(self) -> np.ndarray:
+        """Each system's dissipated work, every term and grain summed in ``total``'s order (B,)."""
+        return np.cumsum(self.work.to_numpy().reshape(self.B, -1), axis=1)[:, -1]
+
     def checkpoint(self) -> dict[str, np.ndarray]:
         return {"work": self.work.to_numpy()}
 

@@ -273,7 +273,7 @@ def step(
             if due:
                 status = check_locals(st, b, status, steps, rx0, ry0, rx1, ry1, fx, fy, freex, freey, mass, diam, gt,
                                       kbb, rc, k_r, params, inv_dt, overlap_limit, settle, f_tol, ke_tol, guard, rise,
-                                      N, law, rot, a1, inertia, tq, turns, tc)  # fmt: skip
+                                      N, law, rot, a1, inertia, tq, turns, tc, led)  # fmt: skip
 
         # ---- store
         for i in range(N):

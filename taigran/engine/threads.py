@@ -158,8 +158,8 @@ def _advance(st: ti.template(), tf: ti.template(), rot: ti.template(), led: ti.t
                     store_scaled(rot.theta, b, i, order, a)
         for t in range(st.B):
             if t < n_active:
-                _finish_step(st, tf, rot, st.active[t], n_steps, check_every, settle, f_tol, ke_tol, guard, rise,
-                             overlap_limit, law)  # fmt: skip
+                _finish_step(st, tf, rot, led, st.active[t], n_steps, check_every, settle, f_tol, ke_tol, guard,
+                             rise, overlap_limit, law)  # fmt: skip
 
 
 @ti.func
@@ -169,8 +169,8 @@ def _goes(st: ti.template(), tf: ti.template(), b, n_steps):
 
 
 @ti.func
-def _finish_step(st: ti.template(), tf: ti.template(), rot: ti.template(), b, n_steps, check_every, settle, f_tol,
-                 ke_tol, guard, rise, overlap_limit, law: ti.template()):  # fmt: skip
+def _finish_step(st: ti.template(), tf: ti.template(), rot: ti.template(), led: ti.template(), b, n_steps,
+                 check_every, settle, f_tol, ke_tol, guard, rise, overlap_limit, law: ti.template()):  # fmt: skip
     """The step's bookkeeping for system b, serially as the fields loop does it: ``capped`` once it has
     reached its cap; if it took the step, count it and run the periodic check when due."""
     steps, cap = st.steps[b], st.max_steps[b]
@@ -182,7 +182,7 @@ def _finish_step(st: ti.template(), tf: ti.template(), rot: ti.template(), b, n_
         st.bad[b] = -1  # as the fields loop leaves it
     if due:
         status = check_fields(st, b, status, steps, overlap_limit, settle, f_tol, ke_tol, guard, rise, law,
-                              rot)  # fmt: skip
+                              rot, led)  # fmt: skip
     st.status[b] = status
     st.steps[b] = steps
 
