@@ -1,6 +1,7 @@
 """What friction costs small systems: the strain scene's strip (15 grains, its first strain's affine start, Gear-5
 at the scene's dt) in batches of 1, 4 and 16, with and without ``tangential = "linear_history"`` (k_t = 20,
-mu = 0.3), in every kernel that runs it, side by side in one run.
+mu = 0.3), in every kernel that runs it, side by side in one run; and what the energy ledger
+(``Engine.record_dissipation``) adds to the frictionless and the frictional step in the pairs kernel.
 
 Competitors: the frictionless batch in its default kernel (``plan.register_kernel``: pairs below 4 systems a thread,
 lanes from there on, with friction too), and the frictional batch in each of the register layout's kernels
@@ -29,12 +30,15 @@ import _common  # noqa: E402
 
 OUT = HERE / "out" / "friction_small"
 FRICTION = ["model.tangential=linear_history", "model.k_t=20", "model.mu=0.3"]
-COMPETITORS = {  # name: (frictional, Simulation's keyword arguments)
-    "frictionless, default kernel": (False, {}),
-    "friction, lanes": (True, {"kernel": "lanes"}),
-    "friction, pairs": (True, {"kernel": "pairs"}),
-    "friction, registers": (True, {"kernel": "registers"}),
-    "friction, fields loop": (True, {"registers": False}),
+COMPETITORS = {  # name: (frictional, Simulation's keyword arguments, whether it books the energy ledger)
+    "frictionless, default kernel": (False, {}, False),
+    "frictionless, pairs": (False, {"kernel": "pairs"}, False),
+    "frictionless + ledger, pairs": (False, {"kernel": "pairs"}, True),
+    "friction, lanes": (True, {"kernel": "lanes"}, False),
+    "friction, pairs": (True, {"kernel": "pairs"}, False),
+    "friction + ledger, pairs": (True, {"kernel": "pairs"}, True),
+    "friction, registers": (True, {"kernel": "registers"}, False),
+    "friction, fields loop": (True, {"registers": False}, False),
 }
 
 
@@ -44,10 +48,12 @@ def _engines(batch: int) -> dict:
     from taigran.protocols.settle import strain_systems
 
     engines = {}
-    for name, (frictional, kwargs) in COMPETITORS.items():
+    for name, (frictional, kwargs, ledger) in COMPETITORS.items():
         scene = load_scene("strain", FRICTION if frictional else [])
         _, specs = strain_systems(scene)
         sim = Simulation([specs[0]] * batch, dt=scene.integrator.dt, **kwargs)
+        if ledger:
+            sim.record_dissipation()
         sim.set_step_cap(2**40)
         sim.advance(4)  # compile and start
         engines[name] = sim

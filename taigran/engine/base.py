@@ -342,8 +342,9 @@ class Engine:
             elif why == OVERLAP:
                 reason = f"an overlap exceeded {self.overlap_limit:g} of the contact distance"
             elif why == ENERGY:
+                what = "the total energy and the work dissipated so far" if self.law.ledger else "the total energy"
                 reason = (
-                    f"the total energy grew by {(e_fail - e0) / escale:.3g} of its scale |KE| + |PE| "
+                    f"{what} grew by {(e_fail - e0) / escale:.3g} of its scale |KE| + |PE| "
                     f"(energy guard {self.energy_guard:g}) although nothing does work on the system"
                 )
             else:  # ENERGY_RISE
@@ -470,6 +471,11 @@ class Engine:
             self.led = pooled(Ledger, self.B, self.N, self)
             self.led.clear()
             self.law = dataclasses.replace(self.law, ledger=True)
+
+    @property
+    def initial_energy(self) -> np.ndarray:
+        """Each system's total energy at its start (B,): the energy guard's reference and the energy balance's."""
+        return self.st.get_energy()[:, 0].astype(float)
 
     def dissipated(self) -> dict[str, np.ndarray] | None:
         """Per system, the work its dissipative terms have taken from the grains' motion since the start, by term

@@ -22,6 +22,7 @@ def make_engine(
     cutoff: float | None = None,
     energy_guard: float | None = 0.05,
     record_sliding: bool = False,
+    record_dissipation: bool = False,
 ) -> Engine:
     """Systems in parallel (registers up to 20 grains, fields above) or, with a cutoff and many
     grains, grains in parallel over the cell list. On a GPU (``plan.DEVICE_ARCHES``) systems of up to
@@ -29,7 +30,8 @@ def make_engine(
     event-aware step stays in registers).
     ``energy_guard=None`` turns the total-energy guard off, for runs where something does work on the
     systems (an end moved at a set speed). ``record_sliding``: the engine records whether the contacts slid
-    (``Engine.record_sliding``)."""
+    (``Engine.record_sliding``); ``record_dissipation``: it books the work its dissipative terms do
+    (``Engine.record_dissipation``)."""
     layout = plan(len(specs), specs[0].n, cutoff, events).layout  # the one rule (engine.plan)
     if layout == "grains":
         if events:
@@ -42,4 +44,6 @@ def make_engine(
                                energy_guard=energy_guard)  # fmt: skip
     if record_sliding:
         engine.record_sliding()
+    if record_dissipation:
+        engine.record_dissipation()
     return engine

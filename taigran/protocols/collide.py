@@ -157,6 +157,13 @@ class CollideResult:
     # it touched (engine.Engine.sliding), in every phase and in each; None without friction.
     slid_throughout: bool | None = None
     slid_throughout_each: list[bool | None] | None = None  # None for a phase whose grains never touched
+    # The energy, averaged over the phases: the total before the collision and after it, and the work the normal
+    # dashpot and the tangential law dissipated (engine.Engine.dissipated, by term); ``energy_miss`` is after +
+    # dissipated - before, the integrator's error (docs/contacts.md). None with the event-aware step.
+    energy_before: float | None = None
+    energy_after: float | None = None
+    dissipated: dict[str, float] | None = None
+    energy_miss: float | None = None
     wall_s: float = 0.0
 
     def to_dict(self) -> dict:
@@ -169,6 +176,17 @@ class CollideResult:
         stuck = sum(1 for s in each if s is False)
         apart = f"; no contact in {each.count(None)}" if None in each else ""
         return f"the contact stuck for part of the time in {stuck} of {self.phases} phases{apart}\n"
+
+    def _energy_line(self) -> str:
+        if self.dissipated is None:
+            return ""
+        terms = f"{self.dissipated['normal_damping']:.7f} by the normal dashpot"
+        if self.slid_throughout_each is not None:  # (friction)
+            terms += f", {self.dissipated['tangential']:.7f} by the tangential law"
+        return (
+            f"energy {self.energy_before:.7f} before, {self.energy_after:.7f} after; dissipated {terms}; the "
+            f"balance misses by {self.energy_miss:.1e}\n"
+        )
 
     def summary(self) -> str:
         none = "no closed form for this contact law"
@@ -191,13 +209,15 @@ class CollideResult:
                     else ""
                 )
                 + (self._sliding_line() if self.slid_throughout_each is not None else "")
+                + self._energy_line()
                 + f"contact time   = {self.contact_time:.7f}\n"
                 f"{self.scheme}, dt = {self.dt:g}, averaged over {self.phases} contact-onset phases"
             )
         return (
             f"restitution  e = {self.restitution:.7f}  ({e_vs})\n"
             f"contact time   = {self.contact_time:.7f}  ({t_vs})\n"
-            f"{self.scheme}, dt = {self.dt:g}, averaged over {self.phases} contact-onset phases"
+            + self._energy_line()
+            + f"{self.scheme}, dt = {self.dt:g}, averaged over {self.phases} contact-onset phases"
         )
 
     def write(self, out_dir: Path, scene: Scene) -> None:
@@ -225,7 +245,9 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
     i = scene.integrator
     announce(observers, "collide", len(specs))
     # the layout engine.plan names (on a GPU the threads layout, which turns grains there too)
-    sim = make_engine(specs, dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events, record_sliding=True)
+    # (the event-aware step's sub-steps are not booked: no ledger there)
+    sim = make_engine(specs, dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events, record_sliding=True,
+                      record_dissipation=not i.events)  # fmt: skip
     if resume and resume.get("sim") is not None:  # an interrupted collision, where it stopped
         sim.restore(resume["sim"])
     steps = int(math.ceil(run_time(scene) / dt))
@@ -240,6 +262,8 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
         raise InputError("protocol", "collide", "a run long enough for the grains to separate", scene.source)
     omega = sim.angular_velocities()
     sliding = sim.sliding()  # (touched, slid throughout) per phase; None without friction
+    booked = sim.dissipated()  # per term, per phase; None with the event-aware step
+    e_before, e_after = sim.initial_energy, sim.diagnostics().energy
     n, t = first_touch_frame(proto.angle)
     e = (u @ n) / normal_speed(proto)  # head-on: (v_1 - v_0)_x / speed, exactly
     # grain 1's contact point relative to grain 0's, along t: (v_1 - v_0).t - (R_0 omega_0 + R_1 omega_1)
@@ -271,6 +295,10 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
         omega_after=omega.mean(axis=0).tolist(),
         slid_throughout=None if sliding is None else bool(sliding[1].all()),  # (slid implies touched)
         slid_throughout_each=None if sliding is None else _each_slid(*sliding),
+        energy_before=float(e_before.mean()),
+        energy_after=float(e_after.mean()),
+        dissipated=None if booked is None else {k: float(v.mean()) for k, v in booked.items()},
+        energy_miss=None if booked is None else float((e_after + sum(booked.values()) - e_before).mean()),
         wall_s=time.perf_counter() - start,
     )
 
