@@ -170,6 +170,9 @@ def test_what_the_ledger_refuses():
     sim.advance(10)
     with pytest.raises(InputError, match="before the engine's first step"):
         sim.record_dissipation()
+    sim.restore(plain)  # back at step 0, but its step kernels were compiled without the ledger
+    with pytest.raises(InputError, match="before the engine's first step"):
+        sim.record_dissipation()
     booking = Simulation(specs, dt=1e-3)
     booking.record_dissipation()
     with pytest.raises(InputError, match="booked its dissipated work"):
@@ -212,3 +215,30 @@ def test_the_energy_guard_holds_the_balance_where_the_ledger_is_kept(engine):
     assert booking.diagnostics().status == ["diverged"]
     with pytest.raises(taigran.SimulationDiverged, match="the work dissipated so far grew"):
         booking.raise_if_diverged()
+
+
+def test_collide_reports_its_energy_balance():
+    """collide's results carry the energy before and after, the work booked by term and the miss; with the
+    event-aware step, which books none, they say so (null) rather than a wrong balance."""
+    sets = {"protocol.angle": 30.0, "protocol.phases": 2, "integrator.scheme": "verlet", **FRICTION}
+    r = taigran.run_scene("collide", sets, write=False).result
+    assert r.energy_before == pytest.approx(0.25, rel=1e-12)
+    assert r.dissipated["normal_damping"] > 0.04 and r.dissipated["tangential"] > 1e-4
+    assert r.energy_miss == pytest.approx(r.energy_after + sum(r.dissipated.values()) - r.energy_before, abs=1e-15)
+    assert abs(r.energy_miss) < 1e-4
+    assert "the balance misses by" in r.summary()
+    plain = taigran.run_scene("collide", {"integrator.scheme": "verlet", "integrator.events": True}, write=False)
+    assert plain.result.dissipated is None and plain.result.energy_miss is None
+
+
+def test_collide_resumed_from_a_checkpoint_without_the_ledger_reports_no_balance():
+    """An interrupted collide saved before collide booked the ledger resumes, and says it has no balance (null)
+    rather than one counted from the resume."""
+    from taigran.engine import make_engine
+    from taigran.protocols.collide import collide
+
+    scene = taigran.load_scene("collide", ["integrator.scheme=verlet", "protocol.phases=2"])
+    old = make_engine(collision_specs(scene), scene.integrator.dt, scheme="verlet")
+    old.advance(100)
+    r = collide(scene, resume={"sim": old.checkpoint()})
+    assert r.dissipated is None and r.energy_miss is None and r.restitution > 0.8

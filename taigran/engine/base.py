@@ -77,6 +77,7 @@ class Engine:
     # Where grains turn, the layout's turning fields (engine.rotation: angles theta[n, b, i], torque, inertia,
     # checkpoint / restore of their evolving part); the stand-in elsewhere.
     rot = NO_ROTATION
+    _stepped = False  # whether advance has run the step kernels (compiled with the law as it was then)
     # Where the dissipated work is booked (``record_dissipation``), the engine.ledger.Ledger; the stand-in elsewhere.
     led = NO_LEDGER
 
@@ -270,6 +271,7 @@ class Engine:
         if settle is not None and settle.energy_rise is not None and not settle.energy_rise >= 0:
             raise InputError("SettleCriteria.energy_rise", settle.energy_rise, "None (the default), >= 0 or inf (off)")
         self._start_if_due()
+        self._stepped = True  # the step kernels compile now, with the law as it is (record_sliding, ...)
         self._step(int(n_steps), settle)
         self._name_energy_grains()
         if raise_on_diverge:
@@ -443,9 +445,9 @@ class Engine:
 
     def record_sliding(self) -> None:
         """Record whether the contacts slid (``sliding``): before the first step, whose kernels then compile with
-        the record (a layout's step kernel, once compiled, keeps the law it was compiled with). Where nothing
-        turns, nothing is recorded."""
-        if np.any(self.steps > 0):
+        the record (a layout's step kernel, once compiled, keeps the law it was compiled with: a restore to step
+        0 does not undo a step). Where nothing turns, nothing is recorded."""
+        if self._stepped:
             raise InputError("record_sliding", "after a step", "called before the engine's first step")
         if self.law.rotating:
             self.law = dataclasses.replace(self.law, sliding_record=True)
@@ -460,7 +462,7 @@ class Engine:
         """Book the work each system's dissipative terms take from its grains' motion (``dissipated``): before the
         first step, whose kernels then compile with the ledger (engine.ledger). Not with the event-aware step,
         whose sub-steps the ledger does not follow."""
-        if np.any(self.steps > 0):
+        if self._stepped:
             raise InputError("record_dissipation", "after a step", "called before the engine's first step")
         if getattr(self, "events", False):
             raise InputError("record_dissipation", "with integrator.events",
@@ -481,7 +483,7 @@ class Engine:
         """Per system, the work its dissipative terms have taken from the grains' motion since the start, by term
         (``normal_damping``: the normal dashpots; ``tangential``: the tangential and rolling laws' dashpots and
         sliders), each (B,); None unless ``record_dissipation`` was asked for. Kinetic plus potential energy plus
-        these is the start's energy, up to the integrator's error (docs/energy.md)."""
+        these is the start's energy, up to the integrator's error (docs/contacts.md, "The energy ledger")."""
         if not self.law.ledger:
             return None
         work = self.led.per_system()

@@ -786,7 +786,9 @@ class GrainsEngine(Engine):
         current capacity)."""
         own = {name: field_bytes(getattr(self, name)) for name in GrainFields.FIELDS}
         turning = {f"rotation.{k}": v for k, v in self.rot.nbytes().items()} if self.law.rotating else {}
-        return {**self.st.nbytes(), **own, **{f"cells.{k}": v for k, v in self.nl.nbytes().items()}, **turning}
+        ledger = {f"ledger.{k}": v for k, v in self.led.nbytes().items()} if self.law.ledger else {}
+        return {**self.st.nbytes(), **own, **{f"cells.{k}": v for k, v in self.nl.nbytes().items()}, **turning,
+                **ledger}  # fmt: skip
 
     @property
     def bytes_per_grain(self) -> float:

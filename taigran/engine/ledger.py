@@ -1,15 +1,17 @@
 """The energy ledger: the work each system's dissipative terms took from its grains' motion since its start.
 
 Kept per grain, as a running sum of each step's terms (``COLUMNS``): the normal dashpot of each touching pair
-(``physics.pair.dashpot_power`` times dt) and the tangential and rolling laws' dashpots and sliders
-(``physics.pair.turning_dissipation``). Each pair is booked once, by its lower grain i < j, in ascending j, from
-the state the step's one force evaluation sees; every layout books the same terms in that order, so the ledger
-has the same bits in all of them, and summing over the grains (on the host, in grain order) gives each system's.
+(``physics.pair.dashpot_power`` times dt) and the tangential and rolling laws' dashpots and sliders (their own
+account of a step, ``contact.tangential.stored_slider``'s ``lost``, which ``physics.pair.tangential_pair_force``
+returns; and a broken contact's springs, ``physics.sums.book_broken``). Each pair is booked once, by its lower
+grain i < j, in ascending j, from the state the step's one force evaluation sees; every layout books the same
+terms in that order, so the ledger has the same bits in all of them, and summing over the grains (on the host, in
+grain order) gives each system's.
 Made only where asked (``Engine.record_dissipation``): the kernels of a run without it compile none of this.
 
 The balance it closes: kinetic + potential energy + the ledger = the start's energy, up to the integrator's
 error. The ledger takes each step's power at one instant, so that error is of first order in dt where a contact
-switches on or slides (docs/energy.md gives the measured orders).
+switches on inside a step (docs/contacts.md, "The energy ledger", gives the measured misses).
 """
 
 import numpy as np

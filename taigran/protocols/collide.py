@@ -159,7 +159,8 @@ class CollideResult:
     slid_throughout_each: list[bool | None] | None = None  # None for a phase whose grains never touched
     # The energy, averaged over the phases: the total before the collision and after it, and the work the normal
     # dashpot and the tangential law dissipated (engine.Engine.dissipated, by term); ``energy_miss`` is after +
-    # dissipated - before, the integrator's error (docs/contacts.md). None with the event-aware step.
+    # dissipated - before, the integrator's error (docs/contacts.md). The last two are None where nothing was
+    # booked: the event-aware step, or a run resumed from a checkpoint written before collide booked it.
     energy_before: float | None = None
     energy_after: float | None = None
     dissipated: dict[str, float] | None = None
@@ -245,11 +246,14 @@ def collide(scene: Scene, observers: list[Attached] | None = None, resume: dict 
     i = scene.integrator
     announce(observers, "collide", len(specs))
     # the layout engine.plan names (on a GPU the threads layout, which turns grains there too)
-    # (the event-aware step's sub-steps are not booked: no ledger there)
+    # The energy ledger, but with the event-aware step (its sub-steps are not booked) and for a checkpoint that
+    # has none (an interrupted run of a version before the ledger): no balance rather than a wrong one.
+    saved = resume.get("sim") if resume else None
+    ledger = not i.events and (saved is None or "ledger_work" in saved)
     sim = make_engine(specs, dt, scheme=i.scheme, dt_check=i.dt_check, events=i.events, record_sliding=True,
-                      record_dissipation=not i.events)  # fmt: skip
-    if resume and resume.get("sim") is not None:  # an interrupted collision, where it stopped
-        sim.restore(resume["sim"])
+                      record_dissipation=ledger)  # fmt: skip
+    if saved is not None:  # an interrupted collision, where it stopped
+        sim.restore(saved)
     steps = int(math.ceil(run_time(scene) / dt))
     start = time.perf_counter()
     drive(sim, steps, None, observers, label="collide")
