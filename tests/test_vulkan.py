@@ -267,10 +267,12 @@ def test_the_two_grain_collision_on_vulkan_has_the_cpus_bits(runs, precision):
 def test_friction_and_rolling_resistance_on_vulkan_have_the_cpus_bits(runs):
     """The frictional collision on lavapipe (the threads layout, which turns the grains as the fields loop does):
     every number of the oblique impact with friction and rolling resistance equal on lavapipe and the CPU, the
-    spins after included (measured 2026-12-24: 41 numbers, omega after 0.7199655226761592 on both)."""
+    spins after included (measured 2026-12-24: 41 numbers, omega after 0.7199655226761592 on both), and the
+    energy ledger's work by term (engine.ledger; collide books it)."""
     gpu, cpu = _case(runs, "vulkan-f64", "friction"), _case(runs, "cpu-f64", "friction")
     a, b = _numbers(gpu), _numbers(cpu)
     assert a.keys() == b.keys() and len(a) > 30 and any("omega_after" in k for k in a)
+    assert a[".dissipated.tangential"] > 0 and a[".dissipated.normal_damping"] > 0
     assert a == b and gpu["omega_after"][0] != 0
     assert gpu["slid_throughout_each"] == cpu["slid_throughout_each"] == [False] * 8  # (booleans: not in _numbers)
 
