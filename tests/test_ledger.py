@@ -189,30 +189,32 @@ def test_what_the_ledger_refuses():
 
 @pytest.mark.parametrize("engine", [Simulation, GrainsEngine])
 def test_the_energy_guard_holds_the_balance_where_the_ledger_is_kept(engine):
-    """Energy put into a system that has dissipated some: its energy stays below the start's, which the plain
+    """Energy put into systems that have dissipated some: their energy stays below the start's, which the plain
     guard takes as healthy; with the ledger the guard sees the balance grow and stops the run (the small layouts'
-    check in the kernel, the grains layout's on the host)."""
-    spec = _cluster(9, 0, LOSSY, spread=1.6, speed=0.6)
+    check in the kernel, the grains layout's on the host). The batch of the layouts test above, whose kernels it
+    shares."""
+    specs = [_cluster(9, seed, LOSSY, spread=1.6, speed=0.6) for seed in range(3)]
 
     def run(ledger: bool):
-        sim = engine([spec], dt=1e-3, scheme="verlet")
+        sim = engine(specs, dt=1e-3)
         if ledger:
             sim.record_dissipation()
         sim.advance(1500)
         d = sim.diagnostics()
-        e0, escale = sim.st.get_energy()[0, :2]
-        lost = e0 - d.energy[0]
-        assert lost > 0.1 * escale  # (it dissipated well above the guard's 0.05 of the scale)
+        e0, escale = sim.st.get_energy()[:, 0], sim.st.get_energy()[:, 1]
+        lost = e0 - d.energy
+        assert np.all(lost > 0.1 * escale)  # (each dissipated well above the guard's 0.05 of its scale)
         put = 0.05 * escale + 0.5 * lost  # above the guard's share, below what it lost
         r = sim.derivatives()
-        r[1] *= math.sqrt((d.kinetic[0] + put) / d.kinetic[0])
+        r[1] *= np.sqrt((d.kinetic + put) / d.kinetic)[:, None, None]
         sim.set_derivatives(r)
         sim.advance(100, raise_on_diverge=False)
         return sim
 
-    assert run(False).diagnostics().status == ["running"]
+    if engine is Simulation:  # (the grains layout's plain guard is the same rule: its second compile is spared)
+        assert run(False).diagnostics().status == ["running"] * 3
     booking = run(True)
-    assert booking.diagnostics().status == ["diverged"]
+    assert booking.diagnostics().status == ["diverged"] * 3
     with pytest.raises(taigran.SimulationDiverged, match="the work dissipated so far grew"):
         booking.raise_if_diverged()
 

@@ -113,15 +113,26 @@ def book_broken(led: ti.template(), b, i, xi_t, xi_r, tc, law: ti.template()):
         led.book(b, i, LEDGER_TANGENTIAL, add_turning_energy(0.0, xi_t, xi_r, tc, law))
 
 
+# A squared distance below reach^2 times this may touch: only those pairs take a square root in the dashpot rows
+# (far above the rounding of dist = sqrt(d^2); the pair's own touching test, on dist, decides).
+NEAR_MARGIN = 1.0 + 1e-9
+
+
+@ti.func
+def _book_dashpot_near(led: ti.template(), b, i, rij, dr1, reach, k_v, dt, inv_dt, law: ti.template()):
+    """``book_dashpot`` for a pair of the dashpot rows, which skip the square root of pairs far apart."""
+    if rij.dot(rij) < reach * reach * NEAR_MARGIN:
+        book_dashpot(led, b, i, rij, rij.norm(), dr1, reach, k_v, dt, inv_dt, law)
+
+
 @ti.func
 def dashpot_row(st: ti.template(), led: ti.template(), src: ti.template(), b, i, inv_dt, law: ti.template()):
     """Book the normal dashpot work of grain i's pairs with every grain after it (the dense layouts' gathers)."""
     if ti.static(law.ledger and law.damped):
         k_v, dt = st.k_v[b], st.dt[b]
         for j in range(i + 1, st.N):
-            rij = src.x(b, i) - src.x(b, j)
-            book_dashpot(led, b, i, rij, rij.norm(), src.r1(b, i) - src.r1(b, j),
-                         contact_distance(st.diam[b, i], st.diam[b, j]), k_v, dt, inv_dt, law)  # fmt: skip
+            _book_dashpot_near(led, b, i, src.x(b, i) - src.x(b, j), src.r1(b, i) - src.r1(b, j),
+                               contact_distance(st.diam[b, i], st.diam[b, j]), k_v, dt, inv_dt, law)  # fmt: skip
 
 
 @ti.func
@@ -134,9 +145,8 @@ def dashpot_list(st: ti.template(), led: ti.template(), src: ti.template(), nl: 
         for k in range(nl.start[g], nl.start[g + 1]):
             j = nbr[k]
             if j > i:
-                rij = src.x(b, i) - src.x(b, j)
-                book_dashpot(led, b, i, rij, rij.norm(), src.r1(b, i) - src.r1(b, j),
-                             contact_distance(st.diam[b, i], st.diam[b, j]), k_v, dt, inv_dt, law)  # fmt: skip
+                _book_dashpot_near(led, b, i, src.x(b, i) - src.x(b, j), src.r1(b, i) - src.r1(b, j),
+                                   contact_distance(st.diam[b, i], st.diam[b, j]), k_v, dt, inv_dt, law)  # fmt: skip
 
 
 @ti.func
@@ -147,9 +157,9 @@ def dashpot_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), ry1
     if ti.static(law.ledger and law.damped):
         for i in range(N):
             for j in range(i + 1, N):
-                rij = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]])
-                book_dashpot(led, b, i, rij, rij.norm(), ti.Vector([rx1[i] - rx1[j], ry1[i] - ry1[j]]),
-                             contact_distance(diam[i], diam[j]), k_v, dt, inv_dt, law)  # fmt: skip
+                _book_dashpot_near(led, b, i, ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]),
+                                   ti.Vector([rx1[i] - rx1[j], ry1[i] - ry1[j]]), contact_distance(diam[i], diam[j]),
+                                   k_v, dt, inv_dt, law)  # fmt: skip
 
 
 @ti.func
