@@ -110,10 +110,11 @@ def test_the_collide_scene_says_whether_the_contact_slid_throughout():
         sim.record_sliding()
 
 
-def _contact_energy_error(dt: float, variant: str = "conserving") -> float:
+def _contact_energy_error(dt: float, variant: str = "conserving", scheme: str = "verlet") -> float:
     """The largest |E - E_0| while two sticking, undamped grains touch: kinetic (translation and rotation) and
     stored (the normal and the tangential springs)."""
-    over = {"model.k_v": 0.0, "model.mu": 1e3, "integrator.dt": dt, "model.friction_variant": variant}
+    over = {"model.k_v": 0.0, "model.mu": 1e3, "integrator.dt": dt, "model.friction_variant": variant,
+            "integrator.scheme": scheme}  # fmt: skip
     sim = _engine(_scene(30.0, **over))
     e0 = sim.diagnostics().energy[0]
     worst, every = 0.0, round(0.01 / dt)
@@ -137,6 +138,17 @@ def test_a_sticking_undamped_contact_conserves_energy_to_verlets_order_and_lammp
     assert 3.5 < coarse / fine < 4.5
     lammps_coarse, lammps_fine = _contact_energy_error(1e-3, "lammps"), _contact_energy_error(5e-4, "lammps")
     assert lammps_fine > 100 * coarse and lammps_coarse / lammps_fine == pytest.approx(1.0, abs=0.05)
+
+
+def test_under_gear5_the_sticking_contact_conserves_energy_to_second_order_too():
+    """Gear-5 evaluates at its predicted state, whose velocity is the step's end: the tangential law takes the
+    contact points' velocity and the spins at the step's middle instead, from the predicted derivatives
+    (``PairLaw.middle_rate``), so that the displacement grows by the midpoint rule as under Verlet. Measured
+    2026-12-25: 3.8e-6, 9.5e-7, 2.4e-7 at dt = 1e-3, 5e-4, 2.5e-4 (ratios 4.0); the end-point rule it replaced
+    gave 3.3e-4, 1.7e-4, 8.3e-5 (first order)."""
+    coarse, fine = _contact_energy_error(1e-3, scheme="gear5"), _contact_energy_error(5e-4, scheme="gear5")
+    assert 1e-8 < fine < coarse < 1e-5
+    assert 3.5 < coarse / fine < 4.5
 
 
 def test_a_frictional_run_gives_the_same_bits_in_chunks_and_across_a_checkpoint():

@@ -135,7 +135,7 @@ def test_a_frictional_strip_settles_by_md_and_its_tangential_springs_stiffen_it(
     """With friction (k_t = 20, mu = 0.3) the strip settles by MD from each strained start, its grains neither
     pushed nor turned (the residual counts the torques), at the default energy check (systems.ROTATING_ENERGY_RISE:
     the stored springs' first-order update may gain energy; the frictionless 2.2e-13 stopped these at 1.2e-11). The
-    tangential springs stored on the way add stiffness: Y1 45.82 against 43.48 (measured 2026-12-24). FIRE, which
+    tangential springs stored on the way add stiffness: Y1 45.74 against 43.48 (measured 2026-12-25). FIRE, which
     does not move the angles, is refused."""
     strains = [-1e-4, -5e-5, 0.0]
     res, plain = run({**FRICTION, "protocol.strains": strains}), run({"protocol.strains": strains})

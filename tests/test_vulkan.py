@@ -267,7 +267,8 @@ def test_the_two_grain_collision_on_vulkan_has_the_cpus_bits(runs, precision):
 def test_friction_and_rolling_resistance_on_vulkan_have_the_cpus_bits(runs):
     """The frictional collision on lavapipe (the threads layout, which turns the grains as the fields loop does):
     every number of the oblique impact with friction and rolling resistance equal on lavapipe and the CPU, the
-    spins after included (measured 2026-12-24: 41 numbers, omega after 0.7199655226761592 on both), and the
+    spins after included (measured 2026-12-24: 41 numbers, omega after 0.7199655226761592 on both; 0.7229365231484015
+    on the CPU since Gear-5's tangential law takes the step's middle, 2026-12-25), and the
     energy ledger's work by term (engine.ledger; collide books it)."""
     gpu, cpu = _case(runs, "vulkan-f64", "friction"), _case(runs, "cpu-f64", "friction")
     a, b = _numbers(gpu), _numbers(cpu)

@@ -121,6 +121,9 @@ class Engine:
         self.overlap_limit = float(overlap_limit)
         # The one pair law the batch compiles (its terms no system has left out): physics.law.
         self.law = law_for([s.model for s in systems])
+        if self.law.rotating and scheme == "gear5" and self.law.friction_variant == "conserving":
+            # the tangential displacement grows by the midpoint rule under Gear-5 too (PairLaw.middle_rate)
+            self.law = dataclasses.replace(self.law, middle_rate=True)
         self._refuse_rotation(type(self).__name__)
         for b, s in enumerate(systems):
             _check_turning(s, b)

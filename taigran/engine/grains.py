@@ -38,6 +38,7 @@ import taichi as ti
 
 from .. import backend
 from ..errors import InputError
+from ..integrators.gear5 import middle_rate
 from ..physics import pair
 from ..physics.contact.tangential import NO_ROLLING
 from ..physics.pair import BY_OVERLAP, pair_force, tangential_pair_force, touching
@@ -48,6 +49,8 @@ from ..physics.sums import (
     book_turning,
     dashpot_list,
     gather_list,
+    grain_rate,
+    spin_rate,
     tangential_list,
     typed_pair_force,
 )
@@ -224,6 +227,12 @@ class GrainsEngine(Engine):
             ti.atomic_or(self._flags[None], REBUILD)
 
     @ti.func
+    def _predicted_all(self, b, i):
+        """Every scaled derivative of grain i's position after the integrator's predict."""
+        r0, r1, r2, r3, r4, r5 = load_derivatives(self.st, b, i, self.integrator.ORDER)
+        return self.integrator.predict(r0, r1, r2, r3, r4, r5)
+
+    @ti.func
     def _predicted_spin(self, b, i):
         """The angle's scaled derivatives after the integrator's predict."""
         a0, a1, a2, a3, a4, a5 = load_scaled(self.rot.theta, b, i, self.integrator.ORDER)
@@ -242,9 +251,17 @@ class GrainsEngine(Engine):
             self.pv[b, i] = v
             if ti.static(self.law.rotating):
                 w = self.rot.theta[1, b, i]
+                if ti.static(self.law.middle_rate):  # the rates the tangential law takes, at the step's middle
+                    self.rot.rate[b, i] = grain_rate(self.st, b, i, self.law)
+                    w = spin_rate(self.rot, b, i, self.law)
                 if ti.static(predicted):
                     if self.st.status[b] == RUNNING:
-                        w = self._predicted_spin(b, i)[1]
+                        a = self._predicted_spin(b, i)
+                        w = a[1]
+                        if ti.static(self.law.middle_rate):
+                            r = self._predicted_all(b, i)
+                            self.rot.rate[b, i] = middle_rate(r[1], r[2], r[3], r[4], r[5])
+                            w = middle_rate(a[1], a[2], a[3], a[4], a[5])
                 self.rot.spin[b, i] = w
             self.flag_if_left_skin(b, i, x)
         return self._flags[None]
@@ -402,8 +419,11 @@ class GrainsEngine(Engine):
                 xi_t = now.t[b, i, at]
                 if ti.static(self.law.rolling != NO_ROLLING):
                     xi_r = now.r[b, i, at]
+        dv = dr1
+        if ti.static(self.law.middle_rate):
+            dv = now.rate[b, i] - now.rate[b, j]
         fs, tq_i, tq_j, xi_t, xi_r, slides, lost = tangential_pair_force(
-            rij, dist, dr1, reach, d_i, self.st.diam[b, j], w_i, now.spin[b, j] * c[0], xi_t, xi_r, c[3], c[4], tc,
+            rij, dist, dr1, dv, reach, d_i, self.st.diam[b, j], w_i, now.spin[b, j] * c[0], xi_t, xi_r, c[3], c[4], tc,
             self.st.dt[b], c[0], self.law, True)  # fmt: skip
         if ti.static(self.law.sliding_record):
             rot.record_contact(b, slides)
@@ -480,11 +500,17 @@ class GrainsEngine(Engine):
             p = self.integrator.predict(r[0], r[1], r[2], r[3], r[4], r[5])
             dst_x[b, i] = p[0]
             dst_v[b, i] = p[1]
+            if ti.static(self.law.middle_rate):
+                dst_turn.rate[b, i] = middle_rate(p[1], p[2], p[3], p[4], p[5])
             self.flag_if_left_skin(b, i, p[0])
         if ti.static(self.law.rotating):
             c = correct_angle(self.scheme, self.rot, b, i, self._predicted_spin(b, i), 0.5 * dt * dt, self.st.c0[b])
             store_scaled(self.rot.theta, b, i, self.integrator.ORDER, c)
-            dst_turn.spin[b, i] = self.integrator.predict(c[0], c[1], c[2], c[3], c[4], c[5])[1]
+            a = self.integrator.predict(c[0], c[1], c[2], c[3], c[4], c[5])
+            w = a[1]
+            if ti.static(self.law.middle_rate):
+                w = middle_rate(a[1], a[2], a[3], a[4], a[5])
+            dst_turn.spin[b, i] = w
 
     @ti.kernel
     def _forces(self, nbr: ti.template()):
@@ -808,6 +834,7 @@ class GrainsEngine(Engine):
 def _copy_turning(src: ti.template(), dst: ti.template(), b, i):
     """Grain i's staged spin and contact slots from one ``SlotBuffer`` to the other."""
     dst.spin[b, i] = src.spin[b, i]
+    dst.rate[b, i] = src.rate[b, i]
     for s in ti.static(range(MAX_CONTACTS)):
         dst.j[b, i, s] = src.j[b, i, s]
         dst.t[b, i, s] = src.t[b, i, s]

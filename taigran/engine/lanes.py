@@ -37,6 +37,7 @@ import taichi as ti
 
 from ..errors import InputError
 from ..integrators import SCHEMES
+from ..integrators.gear5 import middle_rate
 from ..physics import pair
 from ..physics.contact.tangential import NO_ROLLING
 from .checks import add_pair_check, add_quiet, after_step, fold_turning, judge, next_step
@@ -154,7 +155,7 @@ def _pair_lanes(st: ti.template(), L: ti.template(), i, j, N: ti.template(), bs:
 @ti.func
 def _tangential_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.template(), go: ti.template(),
                       px: ti.template(), py: ti.template(), pd: ti.template(), r0x: ti.template(), r0y: ti.template(),
-                      r1x: ti.template(), r1y: ti.template(),
+                      r1x: ti.template(), r1y: ti.template(), m1x: ti.template(), m1y: ti.template(),
                       ang1: ti.template(), diam: ti.template(), tcs: ti.template(), k_r: ti.template(),
                       k_v: ti.template(), dt: ti.template(), inv_dt: ti.template(), atx: ti.template(),
                       aty: ti.template(), atq: ti.template(), tx: ti.template(), ty: ti.template(),
@@ -181,9 +182,10 @@ def _tangential_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.templat
         rij, dist = ti.Vector([px[lane], py[lane]]), pd[lane]
         reach = pair.contact_distance(diam[qi], diam[qj])
         dr1 = ti.Vector([r1x[qi] - r1x[qj], r1y[qi] - r1y[qj]])
+        dv = ti.Vector([m1x[qi] - m1x[qj], m1y[qi] - m1y[qj]])
         tc = ti.Vector([tcs[c * L + lane] for c in ti.static(range(N_CONSTANTS))])
         fs, tq_i, tq_j, xi_t, xi_r, slides, lost = pair.tangential_pair_force(
-            rij, dist, dr1, reach, diam[qi], diam[qj], ang1[qi] * inv_dt[lane], ang1[qj] * inv_dt[lane],
+            rij, dist, dr1, dv, reach, diam[qi], diam[qj], ang1[qi] * inv_dt[lane], ang1[qj] * inv_dt[lane],
             ti.Vector([sx[lane], sy[lane]]), ti.Vector([sxr[lane], syr[lane]]), k_r[lane], k_v[lane], tc, dt[lane],
             inv_dt[lane], law, True)  # fmt: skip
         touch = pair.touching(dist, reach) & (go[lane] != 0)
@@ -360,6 +362,13 @@ def _advance(st: ti.template(), rot: ti.template(), active: ti.template(), n_act
             # LLVM sees the lanes' stores as independent and packs the lane loops. A pair's contact
             # (two divides) and binding (one) are computed only where some lane has them: the lanes
             # of a batch of similar systems mostly agree, and the divider is what bounds a step.
+            # the rates the tangential law takes: the velocities and spins, or the step's middle (PairLaw.middle_rate)
+            m1x, m1y, angm = r1x, r1y, ang1
+            if ti.static(turning and law.middle_rate):
+                for q in range(NL):
+                    m1x[q] = middle_rate(r1x[q], r2x[q], r3x[q], r4x[q], r5x[q])
+                    m1y[q] = middle_rate(r1y[q], r2y[q], r3y[q], r4y[q], r5y[q])
+                    angm[q] = middle_rate(ang1[q], ang2[q], ang3[q], ang4[q], ang5[q])
             accx, accy = ti.Vector.zero(float, L), ti.Vector.zero(float, L)
             atx, aty, atq = ti.Vector.zero(float, L), ti.Vector.zero(float, L), ti.Vector.zero(float, L)
             px, py, pd = ti.Vector.zero(float, L), ti.Vector.zero(float, L), ti.Vector.zero(float, L)
@@ -381,8 +390,9 @@ def _advance(st: ti.template(), rot: ti.template(), active: ti.template(), n_act
                             binds |= ti.cast(pair.binds(kbp[(i * N + j) * L + lane], dist, rc[lane]), ti.i32)
                     if ti.static(turning):  # (the pair's tangential terms first: they go to sums of their own)
                         if touching:
-                            _tangential_lanes(rot, L, i, j, bs, go, px, py, pd, r0x, r0y, r1x, r1y, ang1, diam, tcs,
-                                              k_r, k_v, dt, inv_dt, atx, aty, atq, tx, ty, tqn, law)  # fmt: skip
+                            _tangential_lanes(rot, L, i, j, bs, go, px, py, pd, r0x, r0y, r1x, r1y, m1x, m1y, angm,
+                                              diam, tcs, k_r, k_v, dt, inv_dt, atx, aty, atq, tx, ty, tqn,
+                                              law)  # fmt: skip
                         else:
                             _apart_lanes(rot, L, i, j, bs, go, r0x, r0y)
                     if touching:

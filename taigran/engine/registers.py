@@ -14,6 +14,7 @@ the reaction by Newton's third law), bit-identical to the fields loop's gather
 import taichi as ti
 
 from ..integrators import SCHEMES, verlet
+from ..integrators.gear5 import middle_rate
 from ..model import N_TYPES
 from ..physics.pair import BY_OVERLAP, contact_distance, touching
 from ..physics.sums import dashpot_once, pairs_once, tangential_once
@@ -243,8 +244,12 @@ def step(
             if ti.static(turning):  # the tangential terms added as one sum, as the fields loop's gather adds them
                 tx, ty = ti.Vector.zero(float, N), ti.Vector.zero(float, N)
                 tq = ti.Vector.zero(float, N)
-                tangential_once(rx0, ry0, rx1, ry1, a1, diam, rot, led, b, tc, k_r, k_v, dt, inv_dt, tx, ty, tq, N, 1,
-                                0, law)  # fmt: skip
+                mx, my, am = rx1, ry1, a1  # the rates the tangential law takes: these, or the step's middle
+                if ti.static(law.middle_rate):
+                    mx, my = middle_rate(rx1, rx2, rx3, rx4, rx5), middle_rate(ry1, ry2, ry3, ry4, ry5)
+                    am = middle_rate(a1, a2, a3, a4, a5)
+                tangential_once(rx0, ry0, rx1, ry1, mx, my, am, diam, rot, led, b, tc, k_r, k_v, dt, inv_dt, tx, ty, tq,
+                                N, 1, 0, law)  # fmt: skip
                 fx, fy = fx + tx, fy + ty
             # ---- correct
             if ti.static(events):  # its kick scaled to the part of the step after a switch

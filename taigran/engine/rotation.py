@@ -231,10 +231,12 @@ MAX_CONTACTS = 8
 @ti.data_oriented
 class SlotBuffer:
     """One step's staged angular velocities (``spin``) and contact slots (``j``: the partner, -1 where empty;
-    ``t``, ``r``: the tangential and rolling displacements as the slot's grain sees them), fields (B, N[, K])."""
+    ``t``, ``r``: the tangential and rolling displacements as the slot's grain sees them), fields (B, N[, K]); and
+    the rates the tangential law takes (``rate``: the scaled velocity, and ``spin`` itself: the step's middle where
+    ``PairLaw.middle_rate``)."""
 
-    def __init__(self, spin, j, t, r):
-        self.spin, self.j, self.t, self.r = spin, j, t, r
+    def __init__(self, spin, j, t, r, rate):
+        self.spin, self.j, self.t, self.r, self.rate = spin, j, t, r, rate
         self.rolls = r is not None  # (no rolling displacements where the law has no rolling: ``r`` None)
 
 
@@ -257,13 +259,14 @@ class ContactSlots(TurningFields):
     def __init__(self, n_systems: int, n_grains: int):
         super().__init__(n_systems, n_grains)
         rolled = (self.slot_r, self.after_slot_r) if self.ROLLS else (None, None)
-        self.now = SlotBuffer(self.spin, self.slot_j, self.slot_t, rolled[0])
-        self.after = SlotBuffer(self.after_spin, self.after_slot_j, self.after_slot_t, rolled[1])
+        self.now = SlotBuffer(self.spin, self.slot_j, self.slot_t, rolled[0], self.rate)
+        self.after = SlotBuffer(self.after_spin, self.after_slot_j, self.after_slot_t, rolled[1], self.after_rate)
 
     def _declare(self, fs: FieldSet, real) -> None:
         B, N, K = self.B, self.N, MAX_CONTACTS
         for prefix in ("", "after_"):
             fs.add(prefix + "spin", real, (B, N))
+            fs.add(prefix + "rate", real, (B, N), 2)  # the scaled velocity the tangential law takes (middle_rate)
             fs.add(prefix + "slot_t", real, (B, N, K), 2)
             if self.ROLLS:
                 fs.add(prefix + "slot_r", real, (B, N, K), 2)
@@ -274,7 +277,7 @@ class ContactSlots(TurningFields):
         fs.add("overflow", ti.i32, ())  # 1 + the highest grain index (b N + i) with more contacts than slots, else 0
 
     def _forget_contacts(self) -> None:
-        for name in ("spin", "slot_t", "slot_r", "acc_t", "acc_tq", "pushed"):
+        for name in ("spin", "rate", "slot_t", "slot_r", "acc_t", "acc_tq", "pushed"):
             for field in (getattr(self, name, None), getattr(self, "after_" + name, None)):
                 if field is not None:
                     field.fill(0)

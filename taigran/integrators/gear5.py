@@ -59,3 +59,11 @@ def correct(r0, r1, r2, r3, r4, r5, h2m, f, free, c0):
         r4 + C_VELOCITY[4] * delta,
         r5 + C_VELOCITY[5] * delta,
     )
+
+
+@ti.func
+def middle_rate(r1, r2, r3, r4, r5):
+    """The scaled velocity dt dr/dt at the step's middle, from the predicted derivatives r_1..r_5 at its end (the
+    Taylor series back half a step): what the tangential law's displacement grows by where the state is Gear's, so
+    that it grows by the midpoint rule, as under Verlet's half-step velocity (``PairLaw.middle_rate``)."""
+    return r1 - r2 + 0.75 * r3 - 0.5 * r4 + 0.3125 * r5

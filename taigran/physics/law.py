@@ -36,6 +36,10 @@ class PairLaw:
     # Whether the steps book the work the dashpots and the tangential law dissipate, per grain
     # (engine.Engine.record_dissipation, engine.ledger): compiled in only where asked, as sliding_record
     ledger: bool = False
+    # Whether the tangential law's rate (the contact points' velocity and the spins) is taken at the step's middle
+    # from Gear-5's predicted derivatives (integrators.gear5.middle_rate), not at its end: the engine sets it for
+    # Gear-5 with the "conserving" variant, whose sticking contact then keeps its energy to second order in dt
+    middle_rate: bool = False
 
     def without_damping(self) -> "PairLaw":
         """The same law without its dissipative term (FIRE: its velocities are fictitious)."""

@@ -155,7 +155,7 @@ def pair_force(rij, dist, dr1, reach, kbb, rc, k_r, k_v, inv_dt, contact, params
 
 
 @ti.func
-def tangential_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r, k_r, k_v, tc, dt, inv_dt,
+def tangential_pair_force(rij, dist, dr1, dv, reach, d_i, d_j, w_i, w_j, xi_t, xi_r, k_r, k_v, tc, dt, inv_dt,
                           law: ti.template(), update: ti.template()):  # fmt: skip
     """What the tangential law (``law.tangential``) and the rolling resistance (``law.rolling``) add to a contact
     that ``pair_force`` has pushed along its normal: the tangential force on i from j, the torques on i and on j
@@ -166,6 +166,9 @@ def tangential_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r,
     tangential term, ``engine.ledger``; read only there). For touching pairs only (the caller
     asks ``touching``); a pair apart has none of them, and a contact that breaks forgets its displacements.
 
+    ``dr1`` is the scaled velocity difference the normal force (and so the Coulomb limit) sees, ``dv`` the one the
+    tangential and rolling rates take (``dr1`` itself, or where ``law.middle_rate`` the step's middle:
+    ``integrators.gear5.middle_rate``, as ``w_i``, ``w_j`` then are).
     ``d_i``, ``d_j`` are the diameters, ``w_i``, ``w_j`` the angular velocities, ``xi_t``, ``xi_r`` the pair's
     stored displacements as i sees them, ``tc`` the laws' constants (k_t, gamma_t, mu, k_roll, gamma_roll,
     mu_roll); the normal force, dashpot included, sets the Coulomb limits mu |F_n| and mu_roll |F_n| (LAMMPS's
@@ -181,11 +184,11 @@ def tangential_pair_force(rij, dist, dr1, reach, d_i, d_j, w_i, w_j, xi_t, xi_r,
     xi = overlap(dist, reach)
     n_v, xi_v = n, xi  # where the contact points' velocity is taken (spin_levers): the step's end,
     if ti.static(law.friction_variant == "conserving"):  # or its middle, where Verlet's velocity belongs
-        mid = rij - 0.5 * dr1
+        mid = rij - 0.5 * dv
         n_v = mid / mid.norm()
         xi_v = overlap(mid.norm(), reach)
     lever_i, lever_j = spin_levers(d_i, d_j, xi_v, law.friction_variant)
-    vt = contact_point_velocity(vij, n_v, lever_i * w_i + lever_j * w_j)
+    vt = contact_point_velocity(dv * inv_dt, n_v, lever_i * w_i + lever_j * w_j)
     limit = tc[2] * ti.abs(mag)
     fs, after_t, lost = tangential_force(xi_t, vt, n, tc[0], tc[1], limit, dt, update, law)
     torque = contact_torque(fs, n, 0.5 * d_i, xi)

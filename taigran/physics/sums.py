@@ -9,6 +9,7 @@ where they see the same pairs (tests/test_small.py, tests/test_cells.py).
 
 import taichi as ti
 
+from ..integrators.gear5 import middle_rate
 from .contact.tangential import NO_ROLLING
 from .pair import (
     BY_OVERLAP,
@@ -163,6 +164,26 @@ def dashpot_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), ry1
 
 
 @ti.func
+def grain_rate(st: ti.template(), b, i, law: ti.template()):
+    """Grain i's scaled velocity as the tangential law takes it: r_1, or where ``law.middle_rate`` the step's
+    middle from the State's derivatives (``integrators.gear5.middle_rate``)."""
+    rate = st.r[1, b, i]
+    if ti.static(law.middle_rate):
+        rate = middle_rate(st.r[1, b, i], st.r[2, b, i], st.r[3, b, i], st.r[4, b, i], st.r[5, b, i])
+    return rate
+
+
+@ti.func
+def spin_rate(rot: ti.template(), b, i, law: ti.template()):
+    """Grain i's scaled angular velocity as the tangential law takes it (``grain_rate``'s rule, on the angles)."""
+    rate = rot.theta[1, b, i]
+    if ti.static(law.middle_rate):
+        rate = middle_rate(rot.theta[1, b, i], rot.theta[2, b, i], rot.theta[3, b, i], rot.theta[4, b, i],
+                           rot.theta[5, b, i])  # fmt: skip
+    return rate
+
+
+@ti.func
 def gather_turning(st: ti.template(), rot: ti.template(), led: ti.template(), src: ti.template(), b, i, inv_dt, rc,
                    law: ti.template(), update: ti.template()):  # fmt: skip
     """Force and torque on grain i of system b with the tangential law (``engine.rotation``: the angles and each
@@ -173,7 +194,7 @@ def gather_turning(st: ti.template(), rot: ti.template(), led: ti.template(), sr
     f = gather_all(st, src, b, i, inv_dt, rc, law)
     k_r, k_v, tc, dt = st.k_r[b], st.k_v[b], rot.tc[b], st.dt[b]
     d_i = st.diam[b, i]
-    w_i = rot.theta[1, b, i] * inv_dt
+    w_i = spin_rate(rot, b, i, law) * inv_dt
     ft = ti.zero(f)
     torque = 0.0
     for j in range(st.N):
@@ -185,10 +206,11 @@ def gather_turning(st: ti.template(), rot: ti.template(), led: ti.template(), sr
             xi_t, xi_r = ti.zero(rij), ti.zero(rij)  # a pair apart keeps nothing
             if touching(dist, reach):
                 fs, tq, _, xi_t, xi_r, slides, lost = tangential_pair_force(rij, dist, src.r1(b, i) - src.r1(b, j),
-                                                                         reach, d_i, d_j, w_i,
-                                                                         rot.theta[1, b, j] * inv_dt, rot.xi_t[b, i, j],
-                                                                         rot.rolled(b, i, j), k_r, k_v, tc, dt, inv_dt,
-                                                                         law, update)  # fmt: skip
+                                                                         grain_rate(st, b, i, law) -
+                                                                         grain_rate(st, b, j, law), reach, d_i, d_j,
+                                                                         w_i, spin_rate(rot, b, j, law) * inv_dt,
+                                                                         rot.xi_t[b, i, j], rot.rolled(b, i, j), k_r,
+                                                                         k_v, tc, dt, inv_dt, law, update)  # fmt: skip
                 ft += fs
                 torque += tq
                 if ti.static(update and law.sliding_record):
@@ -217,10 +239,11 @@ def stored_tangential_force(st: ti.template(), rot: ti.template(), b, i, j, inv_
     fs = ti.zero(rij)
     if touching(dist, reach):
         xi_t, xi_r = rot.stored(b, i, j)
-        fs, _, _, _, _, _, _ = tangential_pair_force(rij, dist, st.r[1, b, i] - st.r[1, b, j], reach, st.diam[b, i],
-                                            st.diam[b, j], rot.theta[1, b, i] * inv_dt, rot.theta[1, b, j] * inv_dt,
-                                            xi_t, xi_r, st.k_r[b], st.k_v[b], rot.tc[b], st.dt[b], inv_dt, law,
-                                            False)  # fmt: skip
+        fs, _, _, _, _, _, _ = tangential_pair_force(rij, dist, st.r[1, b, i] - st.r[1, b, j],
+                                                     grain_rate(st, b, i, law) - grain_rate(st, b, j, law), reach,
+                                                     st.diam[b, i], st.diam[b, j], spin_rate(rot, b, i, law) * inv_dt,
+                                                     spin_rate(rot, b, j, law) * inv_dt, xi_t, xi_r, st.k_r[b],
+                                                     st.k_v[b], rot.tc[b], st.dt[b], inv_dt, law, False)  # fmt: skip
     return fs
 
 
@@ -261,9 +284,13 @@ def tangential_list(st: ti.template(), rot: ti.template(), led: ti.template(), s
                 if old_j[s] == j:
                     xi_t = ti.Vector([old_t[s, 0], old_t[s, 1]])
                     xi_r = ti.Vector([old_r[s, 0], old_r[s, 1]])
-            fs, tq, _, xi_t, xi_r, slides, lost = tangential_pair_force(rij, dist, src.r1(b, i) - src.r1(b, j), reach,
-                                                                     d_i, d_j, w_i, rot.spin[b, j] * inv_dt, xi_t, xi_r,
-                                                                     k_r, k_v, tc, dt, inv_dt, law, update)  # fmt: skip
+            dr1 = src.r1(b, i) - src.r1(b, j)
+            dv = dr1
+            if ti.static(law.middle_rate):
+                dv = rot.rate[b, i] - rot.rate[b, j]
+            fs, tq, _, xi_t, xi_r, slides, lost = tangential_pair_force(rij, dist, dr1, dv, reach, d_i, d_j, w_i,
+                                                                     rot.spin[b, j] * inv_dt, xi_t, xi_r, k_r, k_v, tc,
+                                                                     dt, inv_dt, law, update)  # fmt: skip
             if ti.static(update and law.sliding_record):
                 rot.record_contact(b, slides)
             if ti.static(update and law.ledger):
@@ -314,13 +341,15 @@ def gather_list(st: ti.template(), src: ti.template(), nl: ti.template(), nbr: t
 
 
 @ti.func
-def tangential_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), ry1: ti.template(), a1: ti.template(),
-                    diam: ti.template(), rot: ti.template(), led: ti.template(), b, tc, k_r, k_v, dt, inv_dt,
-                    tx: ti.template(),
+def tangential_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), ry1: ti.template(), mx: ti.template(),
+                    my: ti.template(), a1: ti.template(), diam: ti.template(), rot: ti.template(), led: ti.template(),
+                    b, tc, k_r, k_v, dt, inv_dt, tx: ti.template(),
                     ty: ti.template(), tq: ti.template(), N: ti.template(), L: ti.template(), lane,
                     law: ti.template()):  # fmt: skip
-    """The tangential terms of every contact of system b from local arrays (x and y apart; ``a1`` the angles'
-    scaled velocities), indexed ``[grain * L + lane]``: L systems side by side, b in ``lane`` (L = 1: one system).
+    """The tangential terms of every contact of system b from local arrays (x and y apart; ``mx``, ``my`` and ``a1``
+    the scaled velocities and angular velocities the tangential law takes: ``rx1``, ``ry1`` and the angles' own, or
+    the step's middle, ``grain_rate``), indexed ``[grain * L + lane]``: L systems side by side, b in ``lane``
+    (L = 1: one system).
     Each pair once, from i's copy of its displacements in ``rot``'s dense rows (``engine.rotation.RotationState``),
     j's force and torque pushed as ``tangential_pair_force`` gives j's own evaluation; both copies of the pair's
     displacements rewritten (j's minus i's tangential one, the same rolling one; zero for a pair apart). Added
@@ -337,8 +366,10 @@ def tangential_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), 
             dist = rij.norm()
             if touching(dist, reach):
                 dr1 = ti.Vector([rx1[qi] - rx1[qj], ry1[qi] - ry1[qj]])
-                fs, tq_i, tq_j, xi_t, xi_r, slides, lost = tangential_pair_force(rij, dist, dr1, reach, di, diam[qj],
-                                                                                 a1[qi] * inv_dt, a1[qj] * inv_dt,
+                dv = ti.Vector([mx[qi] - mx[qj], my[qi] - my[qj]])
+                fs, tq_i, tq_j, xi_t, xi_r, slides, lost = tangential_pair_force(rij, dist, dr1, dv, reach, di,
+                                                                                 diam[qj], a1[qi] * inv_dt,
+                                                                                 a1[qj] * inv_dt,
                                                                                  rot.xi_t[b, i, j], rot.rolled(b, i, j),
                                                                                  k_r, k_v, tc, dt, inv_dt, law,
                                                                                  True)  # fmt: skip
