@@ -24,7 +24,7 @@ from .ledger import COLUMNS as LEDGER_COLUMNS
 from .ledger import NO_LEDGER, Ledger
 from .plan import Plan
 from .rotation import NO_ROTATION, constants_of
-from .state import DIAG_COLUMNS, acquire_state
+from .state import DIAG_COLUMNS, acquire_state, pooled
 from .systems import (
     DIVERGED,
     ENERGY,
@@ -471,8 +471,6 @@ class Engine:
             raise InputError("record_dissipation", "with integrator.events",
                              "a run without the event-aware step (its sub-steps are not booked)")  # fmt: skip
         if not self.law.ledger:
-            from .state import pooled
-
             self.led = pooled(Ledger, self.B, self.N, self)
             self.led.clear()
             self.law = dataclasses.replace(self.law, ledger=True)

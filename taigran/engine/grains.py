@@ -49,8 +49,7 @@ from ..physics.sums import (
     book_turning,
     dashpot_list,
     gather_list,
-    grain_rate,
-    spin_rate,
+    scaled_rate,
     tangential_list,
     typed_pair_force,
 )
@@ -204,8 +203,7 @@ class GrainsEngine(Engine):
     @ti.func
     def _predicted(self, b, i):
         """Position and scaled velocity after the integrator's predict, with its exact arithmetic."""
-        r0, r1, r2, r3, r4, r5 = load_derivatives(self.st, b, i, self.integrator.ORDER)
-        p = self.integrator.predict(r0, r1, r2, r3, r4, r5)
+        p = self._predicted_all(b, i)
         return p[0], p[1]
 
     @ti.func
@@ -252,8 +250,8 @@ class GrainsEngine(Engine):
             if ti.static(self.law.rotating):
                 w = self.rot.theta[1, b, i]
                 if ti.static(self.law.middle_rate):  # the rates the tangential law takes, at the step's middle
-                    self.rot.rate[b, i] = grain_rate(self.st, b, i, self.law)
-                    w = spin_rate(self.rot, b, i, self.law)
+                    self.rot.rate[b, i] = scaled_rate(self.st.r, b, i, self.law)
+                    w = scaled_rate(self.rot.theta, b, i, self.law)
                 if ti.static(predicted):
                     if self.st.status[b] == RUNNING:
                         a = self._predicted_spin(b, i)

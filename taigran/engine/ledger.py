@@ -58,11 +58,8 @@ class Ledger:
 
     def per_system(self) -> np.ndarray:
         """Each system's dissipated work by term, (B, len(COLUMNS)): the grains' entries summed in grain order."""
-        work = self.work.to_numpy().astype(float)
-        out = np.zeros((self.B, len(COLUMNS)))
-        for i in range(self.N):
-            out += work[:, i]
-        return out
+        # (cumsum adds in sequence, in grain order, where sum would add pairwise)
+        return np.cumsum(self.work.to_numpy().astype(float), axis=1)[:, -1]
 
     def totals(self) -> np.ndarray:
         """Each system's dissipated work, every term and grain summed in ``total``'s order (B,)."""

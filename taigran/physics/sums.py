@@ -164,22 +164,13 @@ def dashpot_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), ry1
 
 
 @ti.func
-def grain_rate(st: ti.template(), b, i, law: ti.template()):
-    """Grain i's scaled velocity as the tangential law takes it: r_1, or where ``law.middle_rate`` the step's
-    middle from the State's derivatives (``integrators.gear5.middle_rate``)."""
-    rate = st.r[1, b, i]
+def scaled_rate(r: ti.template(), b, i, law: ti.template()):
+    """Grain i's scaled rate as the tangential law takes it, from a field of scaled derivatives ``r[n, b, i]`` (the
+    State's positions ``st.r`` or the angles ``rot.theta``): r_1, or where ``law.middle_rate`` the step's middle
+    (``integrators.gear5.middle_rate``)."""
+    rate = r[1, b, i]
     if ti.static(law.middle_rate):
-        rate = middle_rate(st.r[1, b, i], st.r[2, b, i], st.r[3, b, i], st.r[4, b, i], st.r[5, b, i])
-    return rate
-
-
-@ti.func
-def spin_rate(rot: ti.template(), b, i, law: ti.template()):
-    """Grain i's scaled angular velocity as the tangential law takes it (``grain_rate``'s rule, on the angles)."""
-    rate = rot.theta[1, b, i]
-    if ti.static(law.middle_rate):
-        rate = middle_rate(rot.theta[1, b, i], rot.theta[2, b, i], rot.theta[3, b, i], rot.theta[4, b, i],
-                           rot.theta[5, b, i])  # fmt: skip
+        rate = middle_rate(r[1, b, i], r[2, b, i], r[3, b, i], r[4, b, i], r[5, b, i])
     return rate
 
 
@@ -194,7 +185,7 @@ def gather_turning(st: ti.template(), rot: ti.template(), led: ti.template(), sr
     f = gather_all(st, src, b, i, inv_dt, rc, law)
     k_r, k_v, tc, dt = st.k_r[b], st.k_v[b], rot.tc[b], st.dt[b]
     d_i = st.diam[b, i]
-    w_i = spin_rate(rot, b, i, law) * inv_dt
+    w_i = scaled_rate(rot.theta, b, i, law) * inv_dt
     ft = ti.zero(f)
     torque = 0.0
     for j in range(st.N):
@@ -205,12 +196,10 @@ def gather_turning(st: ti.template(), rot: ti.template(), led: ti.template(), sr
             dist = rij.norm()
             xi_t, xi_r = ti.zero(rij), ti.zero(rij)  # a pair apart keeps nothing
             if touching(dist, reach):
-                fs, tq, _, xi_t, xi_r, slides, lost = tangential_pair_force(rij, dist, src.r1(b, i) - src.r1(b, j),
-                                                                         grain_rate(st, b, i, law) -
-                                                                         grain_rate(st, b, j, law), reach, d_i, d_j,
-                                                                         w_i, spin_rate(rot, b, j, law) * inv_dt,
-                                                                         rot.xi_t[b, i, j], rot.rolled(b, i, j), k_r,
-                                                                         k_v, tc, dt, inv_dt, law, update)  # fmt: skip
+                fs, tq, _, xi_t, xi_r, slides, lost = tangential_pair_force(
+                    rij, dist, src.r1(b, i) - src.r1(b, j), scaled_rate(st.r, b, i, law) - scaled_rate(st.r, b, j, law),
+                    reach, d_i, d_j, w_i, scaled_rate(rot.theta, b, j, law) * inv_dt, rot.xi_t[b, i, j],
+                    rot.rolled(b, i, j), k_r, k_v, tc, dt, inv_dt, law, update)  # fmt: skip
                 ft += fs
                 torque += tq
                 if ti.static(update and law.sliding_record):
@@ -239,11 +228,11 @@ def stored_tangential_force(st: ti.template(), rot: ti.template(), b, i, j, inv_
     fs = ti.zero(rij)
     if touching(dist, reach):
         xi_t, xi_r = rot.stored(b, i, j)
-        fs, _, _, _, _, _, _ = tangential_pair_force(rij, dist, st.r[1, b, i] - st.r[1, b, j],
-                                                     grain_rate(st, b, i, law) - grain_rate(st, b, j, law), reach,
-                                                     st.diam[b, i], st.diam[b, j], spin_rate(rot, b, i, law) * inv_dt,
-                                                     spin_rate(rot, b, j, law) * inv_dt, xi_t, xi_r, st.k_r[b],
-                                                     st.k_v[b], rot.tc[b], st.dt[b], inv_dt, law, False)  # fmt: skip
+        fs, _, _, _, _, _, _ = tangential_pair_force(
+            rij, dist, st.r[1, b, i] - st.r[1, b, j], scaled_rate(st.r, b, i, law) - scaled_rate(st.r, b, j, law),
+            reach, st.diam[b, i], st.diam[b, j], scaled_rate(rot.theta, b, i, law) * inv_dt,
+            scaled_rate(rot.theta, b, j, law) * inv_dt, xi_t, xi_r, st.k_r[b], st.k_v[b], rot.tc[b], st.dt[b], inv_dt,
+            law, False)  # fmt: skip
     return fs
 
 
@@ -348,7 +337,7 @@ def tangential_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), 
                     law: ti.template()):  # fmt: skip
     """The tangential terms of every contact of system b from local arrays (x and y apart; ``mx``, ``my`` and ``a1``
     the scaled velocities and angular velocities the tangential law takes: ``rx1``, ``ry1`` and the angles' own, or
-    the step's middle, ``grain_rate``), indexed ``[grain * L + lane]``: L systems side by side, b in ``lane``
+    the step's middle, ``scaled_rate``), indexed ``[grain * L + lane]``: L systems side by side, b in ``lane``
     (L = 1: one system).
     Each pair once, from i's copy of its displacements in ``rot``'s dense rows (``engine.rotation.RotationState``),
     j's force and torque pushed as ``tangential_pair_force`` gives j's own evaluation; both copies of the pair's
