@@ -647,10 +647,10 @@ def test_a_fields_loop_batch_whose_pair_displacements_cannot_fit_is_refused_befo
     from taigran import estimate
     from taigran.engine.rotation import check_dense_memory, dense_bytes
 
-    assert dense_bytes(2, 100) == 2 * dense_bytes(2, 100, rolls=False) == 2 * 100 * 100 * 4 * 8  # two 2-vectors a pair
-    with pytest.raises(InputError, match=r"dense rows fit.*2 x 100\^2 pairs, ~640 kB, and 100 kB is available"):
+    assert dense_bytes(2, 100) == 2 * dense_bytes(2, 100, rolls=False) == 2 * 100 * 100 * 2 * 8  # two reals a pair
+    with pytest.raises(InputError, match=r"dense rows fit.*2 x 100\^2 pairs, ~320 kB, and 100 kB is available"):
         check_dense_memory(2, 100, "linear_history", available=(1e5, "a test"))
-    check_dense_memory(2, 100, "linear_history", available=(1e6, "a test"))  # it fits: nothing said
+    check_dense_memory(2, 100, "linear_history", available=(4e5, "a test"))  # it fits: nothing said
     specs = [_cluster()] * 3  # a batch shape no other test here makes
 
     def tiny():

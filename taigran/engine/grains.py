@@ -50,6 +50,7 @@ from ..physics.sums import (
     dashpot_list,
     gather_list,
     scaled_rate,
+    sum_start,
     tangential_list,
     typed_pair_force,
 )
@@ -328,16 +329,16 @@ class GrainsEngine(Engine):
             g = b * N + i
             xi = src.x(b, i)
             gi = (src.r1(b, i), st.diam[b, i], st.gtype[b, i])
-            f = ti.zero(xi)
+            f = sum_start(xi)
             # grain i's turning part: its spin, its tangential force, torque and next slots so far, and where the
             # search of its slots (ascending partners, as the list) resumes
-            w_i, ft, tq, count, at, booked = 0.0, ti.zero(xi), 0.0, 0, 0, i
+            w_i, ft, tq, count, at, booked = 0.0, sum_start(xi), 0.0, 0, 0, i
             if ti.static(turn):
                 w_i = now.spin[b, i] * c[0]
             if nl.inner[g] != 0:
                 # every neighbour in this range: the reactions of every j < i came in ascending j
                 f = self.acc[b, i]
-                self.acc[b, i] = ti.zero(xi)
+                self.acc[b, i] = sum_start(xi)
                 if ti.static(turn):
                     ft, tq, count = self.rot.acc_t[b, i], self.rot.acc_tq[b, i], self.rot.pushed[b, i]
                     self._clear_pushes(b, i)
@@ -356,7 +357,7 @@ class GrainsEngine(Engine):
                                                                             c, tc, ft, tq, count, at, booked, True,
                                                                             now, after)  # fmt: skip
             else:
-                self.acc[b, i] = ti.zero(xi)
+                self.acc[b, i] = sum_start(xi)
                 if ti.static(turn):
                     self._clear_pushes(b, i)
                 for k in range(nl.start[g], nl.start[g + 1]):
@@ -391,7 +392,7 @@ class GrainsEngine(Engine):
     @ti.func
     def _clear_pushes(self, b, i):
         """What the grains before i pushed is read (inner i) or dropped (boundary i): zero for the next sweep."""
-        self.rot.acc_t[b, i] = ti.zero(self.rot.acc_t[b, i])
+        self.rot.acc_t[b, i] = sum_start(self.rot.acc_t[b, i])
         self.rot.acc_tq[b, i] = 0.0
         self.rot.pushed[b, i] = 0
 
@@ -407,7 +408,7 @@ class GrainsEngine(Engine):
             if j > i:
                 self._book_broken(b, i, now, booked, j, tc)
                 booked = j
-        xi_t, xi_r = ti.zero(rij), ti.zero(rij)
+        xi_t, xi_r = 0.0, 0.0
         while at < rot.K:  # the slots hold their partners ascending, the empty ones (-1) last
             if now.j[b, i, at] < 0 or now.j[b, i, at] >= j:
                 break
@@ -432,7 +433,8 @@ class GrainsEngine(Engine):
         if push:
             rot.acc_t[b, j] = rot.acc_t[b, j] - fs
             rot.acc_tq[b, j] = rot.acc_tq[b, j] + tq_j
-            rot.pushed[b, j] = self._fill_slot(after, b, j, rot.pushed[b, j], i, -xi_t, xi_r)
+            # (0 - xi_r, not -xi_r: as RotationState.keep_pair)
+            rot.pushed[b, j] = self._fill_slot(after, b, j, rot.pushed[b, j], i, xi_t, 0.0 - xi_r)
         return ft + fs, tq + tq_i, count, at, booked
 
     @ti.func
@@ -442,7 +444,7 @@ class GrainsEngine(Engine):
         for s in ti.static(range(MAX_CONTACTS)):
             partner = now.j[b, i, s]
             if partner > after and partner < before:
-                xi_r = ti.zero(now.t[b, i, s])
+                xi_r = 0.0
                 if ti.static(self.law.rolling != NO_ROLLING):
                     xi_r = now.r[b, i, s]
                 book_broken(self.led, b, i, now.t[b, i, s], xi_r, tc, self.law)
@@ -663,7 +665,7 @@ class GrainsEngine(Engine):
             rc = self.st.rc[b] * rc_scale
             st = self.st
             k_r, k_v, params = st.k_r[b], st.k_v[b], st.pair_params[b]
-            f = ti.zero(self.px[b, i])
+            f = sum_start(self.px[b, i])
             for j in range(self.N):
                 if j != i:
                     f += typed_pair_force(st, self.staged, b, i, j, inv_dt, rc, k_r, k_v, params,

@@ -154,8 +154,8 @@ def _pair_lanes(st: ti.template(), L: ti.template(), i, j, N: ti.template(), bs:
 
 @ti.func
 def _tangential_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.template(), go: ti.template(),
-                      px: ti.template(), py: ti.template(), pd: ti.template(), r0x: ti.template(), r0y: ti.template(),
-                      r1x: ti.template(), r1y: ti.template(), m1x: ti.template(), m1y: ti.template(),
+                      px: ti.template(), py: ti.template(), pd: ti.template(), r1x: ti.template(), r1y: ti.template(),
+                      m1x: ti.template(), m1y: ti.template(),
                       ang1: ti.template(), diam: ti.template(), tcs: ti.template(), k_r: ti.template(),
                       k_v: ti.template(), dt: ti.template(), inv_dt: ti.template(), atx: ti.template(),
                       aty: ti.template(), atq: ti.template(), tx: ti.template(), ty: ti.template(),
@@ -168,13 +168,12 @@ def _tangential_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.templat
     ``tx``, ``ty``, ``tqn``. The stored displacements are loaded, and the new ones stored, in loops of their own,
     so that the law's loop packs."""
     rolls = ti.static(law.rolling != NO_ROLLING)
-    sx, sy = ti.Vector.zero(float, L), ti.Vector.zero(float, L)
-    sxr, syr = ti.Vector.zero(float, L), ti.Vector.zero(float, L)
+    st_, sr_ = ti.Vector.zero(float, L), ti.Vector.zero(float, L)  # the stored displacements, lane-wise
     for lane in range(L):
         b = bs[lane]
-        sx[lane], sy[lane] = rot.xi_t[b, i, j].x, rot.xi_t[b, i, j].y
+        st_[lane] = rot.xi_t[b, i, j]
         if ti.static(rolls):
-            sxr[lane], syr[lane] = rot.xi_r[b, i, j].x, rot.xi_r[b, i, j].y
+            sr_[lane] = rot.xi_r[b, i, j]
     on = ti.Vector.zero(ti.i32, L)
     slid = ti.Vector.zero(ti.i32, L)
     for lane in range(L):
@@ -186,8 +185,7 @@ def _tangential_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.templat
         tc = ti.Vector([tcs[c * L + lane] for c in ti.static(range(N_CONSTANTS))])
         fs, tq_i, tq_j, xi_t, xi_r, slides, lost = pair.tangential_pair_force(
             rij, dist, dr1, dv, reach, diam[qi], diam[qj], ang1[qi] * inv_dt[lane], ang1[qj] * inv_dt[lane],
-            ti.Vector([sx[lane], sy[lane]]), ti.Vector([sxr[lane], syr[lane]]), k_r[lane], k_v[lane], tc, dt[lane],
-            inv_dt[lane], law, True)  # fmt: skip
+            st_[lane], sr_[lane], k_r[lane], k_v[lane], tc, dt[lane], inv_dt[lane], law, True)  # fmt: skip
         touch = pair.touching(dist, reach) & (go[lane] != 0)
         on[lane] = ti.cast(touch, ti.i32)
         slid[lane] = ti.cast(slides, ti.i32)
@@ -198,33 +196,24 @@ def _tangential_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.templat
         tx[qj] -= ti.select(touch, fs.x, 0.0)
         ty[qj] -= ti.select(touch, fs.y, 0.0)
         tqn[qj] += ti.select(touch, tq_j, 0.0)
-        sx[lane], sy[lane] = xi_t.x, xi_t.y
-        sxr[lane], syr[lane] = xi_r.x, xi_r.y
+        st_[lane], sr_[lane] = xi_t, xi_r
     for lane in range(L):
         if go[lane] != 0:
             b = bs[lane]
             if on[lane] != 0:
                 if ti.static(law.sliding_record):
                     rot.record_contact(b, slid[lane] != 0)
-                rot.keep_pair(b, i, j, ti.Vector([sx[lane], sy[lane]]), ti.Vector([sxr[lane], syr[lane]]))
+                rot.keep_pair(b, i, j, st_[lane], sr_[lane])
             else:
-                _forget_lane(rot, b, i, j, i * L + lane, j * L + lane, r0x, r0y)
+                rot.forget_pair(b, i, j)
 
 
 @ti.func
-def _forget_lane(rot: ti.template(), b, i, j, qi, qj, r0x: ti.template(), r0y: ti.template()):
-    """Pair (i, j) of lane system b apart: it keeps nothing (``RotationState.forget_pair``, from each grain's rij)."""
-    rot.forget_pair(b, i, j, ti.Vector([r0x[qi] - r0x[qj], r0y[qi] - r0y[qj]]),
-                    ti.Vector([r0x[qj] - r0x[qi], r0y[qj] - r0y[qi]]))  # fmt: skip
-
-
-@ti.func
-def _apart_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.template(), go: ti.template(),
-                 r0x: ti.template(), r0y: ti.template()):  # fmt: skip
-    """Pair (i, j) apart in every lane: the stepping lanes' systems keep nothing of it (``_forget_lane``)."""
+def _apart_lanes(rot: ti.template(), L: ti.template(), i, j, bs: ti.template(), go: ti.template()):
+    """Pair (i, j) apart in every lane: the stepping lanes' systems keep nothing of it (``forget_pair``)."""
     for lane in range(L):
         if go[lane] != 0:
-            _forget_lane(rot, bs[lane], i, j, i * L + lane, j * L + lane, r0x, r0y)
+            rot.forget_pair(bs[lane], i, j)
 
 
 @ti.kernel
@@ -390,11 +379,11 @@ def _advance(st: ti.template(), rot: ti.template(), active: ti.template(), n_act
                             binds |= ti.cast(pair.binds(kbp[(i * N + j) * L + lane], dist, rc[lane]), ti.i32)
                     if ti.static(turning):  # (the pair's tangential terms first: they go to sums of their own)
                         if touching:
-                            _tangential_lanes(rot, L, i, j, bs, go, px, py, pd, r0x, r0y, r1x, r1y, m1x, m1y, angm,
+                            _tangential_lanes(rot, L, i, j, bs, go, px, py, pd, r1x, r1y, m1x, m1y, angm,
                                               diam, tcs, k_r, k_v, dt, inv_dt, atx, aty, atq, tx, ty, tqn,
                                               law)  # fmt: skip
                         else:
-                            _apart_lanes(rot, L, i, j, bs, go, r0x, r0y)
+                            _apart_lanes(rot, L, i, j, bs, go)
                     if touching:
                         if binds:
                             _pair_lanes(st, L, i, j, N, bs, px, py, pd, kbp, rc, k_r, k_v, r1x, r1y, diam, inv_dt, accx,

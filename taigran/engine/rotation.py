@@ -3,7 +3,8 @@ positions' in ``State.r``), torque and moment of inertia, each ordered pair's ta
 law's constants per system. Made only where a batch's law has a tangential term (``PairLaw.rotating``): the
 paper's model carries none of it, in memory or in its kernels.
 
-The displacement of pair (i, j) is kept by i as i sees it and by j as j sees it, exactly minus each other
+The displacements of pair (i, j) are kept by i as i sees them and by j as j sees them, signed lengths along each
+grain's own tangent: the tangential one the same from both sides, the rolling one exactly minus each other
 (``physics.pair.tangential_pair_force``): a gather that updates only its own grain's copies is then race-free
 and every layout's sums stay in grain order. ``RotationState`` keeps them dense (N x N a system: the small
 systems of the register layout and the fields loop, and the threads layout's), ``ContactSlots`` in a few slots a
@@ -110,6 +111,13 @@ class TurningFields:
 
     def restore(self, state: dict[str, np.ndarray], real) -> None:
         for name in self.CHECKPOINTED:
+            want, got = tuple(getattr(self, name).shape), np.shape(state[name])
+            if got != want:  # (a taigran before 2026-12-25 kept the displacements as 2-vectors: one more axis)
+                raise InputError(
+                    "checkpoint", f"rotation_{name} of shape {got}",
+                    f"shape {want}: a checkpoint of the same systems by this version of taigran (whose contacts "
+                    "keep their displacements as signed lengths along the tangent); rerun from the start",
+                )  # fmt: skip
             dtype = np.int32 if getattr(self, name).dtype == ti.i32 else real
             getattr(self, name).from_numpy(np.ascontiguousarray(state[name], dtype))
         for name in RECORDS:  # (absent from a checkpoint written before they were kept: nothing recorded)
@@ -125,9 +133,9 @@ class RotationState(TurningFields):
 
     def _declare(self, fs: FieldSet, real) -> None:
         B, N = self.B, self.N
-        fs.add("xi_t", real, (B, N, N), 2)  # the tangential displacement of pair (i, j) as i sees it
+        fs.add("xi_t", real, (B, N, N))  # the tangential displacement of pair (i, j) as i sees it
         if self.ROLLS:
-            fs.add("xi_r", real, (B, N, N), 2)  # ... and its rolling displacement (with rolling resistance)
+            fs.add("xi_r", real, (B, N, N))  # ... and its rolling displacement (with rolling resistance)
 
     def _forget_contacts(self) -> None:
         self.xi_t.fill(0)
@@ -137,7 +145,7 @@ class RotationState(TurningFields):
     @ti.func
     def rolled(self, b, i, j):
         """Pair (i, j)'s rolling displacement (zero where the law does not roll: no field holds it)."""
-        xi_r = ti.zero(self.xi_t[b, i, j])
+        xi_r = ti.cast(0.0, self.xi_t.dtype)
         if ti.static(self.ROLLS):
             xi_r = self.xi_r[b, i, j]
         return xi_r
@@ -150,22 +158,22 @@ class RotationState(TurningFields):
     @ti.func
     def keep_pair(self, b, i, j, xi_t, xi_r):
         """Touching pair (i, j)'s displacements after a step, as i sees them, into both rows (a loop that takes
-        each pair once): j's tangential one is minus i's, the rolling one the same from both sides."""
+        each pair once): j's tangential one is i's, its rolling one minus i's (signed lengths along each grain's
+        own tangent)."""
         self.xi_t[b, i, j] = xi_t
-        self.xi_t[b, j, i] = -xi_t
+        self.xi_t[b, j, i] = xi_t
         if ti.static(self.ROLLS):
             self.xi_r[b, i, j] = xi_r
-            self.xi_r[b, j, i] = xi_r
+            self.xi_r[b, j, i] = 0.0 - xi_r  # (not -xi_r: j's own evaluation of a zero gives +0, as 0 - 0 does)
 
     @ti.func
-    def forget_pair(self, b, i, j, rij, rji):
-        """Pair (i, j) apart keeps nothing: in both rows the zeros each grain's own gather writes, ti.zero of its
-        own rij (rij * 0, whose zeros carry rij's signs), so that every layout stores the fields loop's bytes."""
-        self.xi_t[b, i, j] = ti.zero(rij)
-        self.xi_t[b, j, i] = ti.zero(rji)
+    def forget_pair(self, b, i, j):
+        """Pair (i, j) apart keeps nothing: zero in both rows, as each grain's own gather writes."""
+        self.xi_t[b, i, j] = 0.0
+        self.xi_t[b, j, i] = 0.0
         if ti.static(self.ROLLS):
-            self.xi_r[b, i, j] = ti.zero(rij)
-            self.xi_r[b, j, i] = ti.zero(rji)
+            self.xi_r[b, i, j] = 0.0
+            self.xi_r[b, j, i] = 0.0
 
 
 @ti.data_oriented
@@ -184,9 +192,8 @@ def acquire_rotation(n_systems: int, n_grains: int, owner, rolls: bool = True) -
 
 
 def dense_bytes(n_systems: int, n_grains: int, rolls: bool = True) -> int:
-    """The bytes of a RotationState's displacements: a 2-vector for each ordered pair, two with rolling
-    resistance, in the real type."""
-    return n_systems * n_grains * n_grains * (4 if rolls else 2) * element_bytes(backend.real())
+    """The bytes of a RotationState's displacements: a real for each ordered pair, two with rolling resistance."""
+    return n_systems * n_grains * n_grains * (2 if rolls else 1) * element_bytes(backend.real())
 
 
 def check_dense_memory(n_systems: int, n_grains: int, tangential: str, rolls: bool = True,
@@ -267,9 +274,9 @@ class ContactSlots(TurningFields):
         for prefix in ("", "after_"):
             fs.add(prefix + "spin", real, (B, N))
             fs.add(prefix + "rate", real, (B, N), 2)  # the scaled velocity the tangential law takes (middle_rate)
-            fs.add(prefix + "slot_t", real, (B, N, K), 2)
+            fs.add(prefix + "slot_t", real, (B, N, K))
             if self.ROLLS:
-                fs.add(prefix + "slot_r", real, (B, N, K), 2)
+                fs.add(prefix + "slot_r", real, (B, N, K))
             fs.add(prefix + "slot_j", ti.i32, (B, N, K))
         fs.add("acc_t", real, (B, N), 2)  # the half sweep's pushes (zero between sweeps)
         fs.add("acc_tq", real, (B, N))
@@ -291,7 +298,7 @@ class ContactSlots(TurningFields):
         state = super().checkpoint()
         empty = state["slot_j"] < 0
         for name in ("slot_t", "slot_r")[: 2 if self.ROLLS else 1]:
-            state[name] = np.where(empty[..., None], 0, state[name]).astype(state[name].dtype)
+            state[name] = np.where(empty, 0, state[name]).astype(state[name].dtype)
         return state
 
     def clear_pushes(self) -> None:
@@ -303,7 +310,7 @@ class ContactSlots(TurningFields):
     @ti.func
     def rolled(self, b, i, s):
         """Slot s of grain i's rolling displacement (zero where the law does not roll: no field holds it)."""
-        xi_r = ti.zero(self.slot_t[b, i, s])
+        xi_r = ti.cast(0.0, self.slot_t.dtype)
         if ti.static(self.ROLLS):
             xi_r = self.slot_r[b, i, s]
         return xi_r
@@ -311,7 +318,7 @@ class ContactSlots(TurningFields):
     @ti.func
     def stored(self, b, i, j):
         """Pair (i, j)'s tangential and rolling displacements as i sees them (zero where not in i's slots)."""
-        xi_t, xi_r = ti.Vector.zero(float, 2), ti.Vector.zero(float, 2)
+        xi_t, xi_r = 0.0, 0.0
         for s in ti.static(range(MAX_CONTACTS)):
             if self.slot_j[b, i, s] == j:
                 xi_t, xi_r = self.slot_t[b, i, s], self.rolled(b, i, s)
@@ -320,7 +327,7 @@ class ContactSlots(TurningFields):
 
 @ti.data_oriented
 class ContactSlotsNoRolling(ContactSlots):
-    """ContactSlots for a law without rolling resistance: no rolling displacements (256 bytes a grain fewer)."""
+    """ContactSlots for a law without rolling resistance: no rolling displacements (128 bytes a grain fewer)."""
 
     CHECKPOINTED = ("theta", "slot_j", "slot_t")
     ROLLS = False

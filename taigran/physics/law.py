@@ -88,8 +88,8 @@ def damping_force(xi, xi_dot, c, law: ti.template()):
 
 
 @ti.func
-def tangential_force(xi_t, vt, n, k_t, gamma_t, limit, dt, update: ti.template(), law: ti.template()):
-    return ti.static(TANGENTIAL_LAWS[law.tangential].force)(xi_t, vt, n, k_t, gamma_t, limit, dt, update, law.selects)
+def tangential_force(xi_t, vt, k_t, gamma_t, limit, dt, update: ti.template(), law: ti.template()):
+    return ti.static(TANGENTIAL_LAWS[law.tangential].force)(xi_t, vt, k_t, gamma_t, limit, dt, update, law.selects)
 
 
 @ti.func

@@ -24,6 +24,7 @@ from .contact.tangential import (
     rolling_torque,
     rolling_velocity,
     spin_levers,
+    tangent,
 )
 from .law import damping_force, normal_energy, normal_force, tangential_energy, tangential_force
 
@@ -170,41 +171,43 @@ def tangential_pair_force(rij, dist, dr1, dv, reach, d_i, d_j, w_i, w_j, xi_t, x
     tangential and rolling rates take (``dr1`` itself, or where ``law.middle_rate`` the step's middle:
     ``integrators.gear5.middle_rate``, as ``w_i``, ``w_j`` then are).
     ``d_i``, ``d_j`` are the diameters, ``w_i``, ``w_j`` the angular velocities, ``xi_t``, ``xi_r`` the pair's
-    stored displacements as i sees them, ``tc`` the laws' constants (k_t, gamma_t, mu, k_roll, gamma_roll,
-    mu_roll); the normal force, dashpot included, sets the Coulomb limits mu |F_n| and mu_roll |F_n| (LAMMPS's
-    Fncrit for hooke). The contact points' velocity takes each grain's lever arm, and its place in the step, by
-    ``law.friction_variant`` (``contact.tangential.spin_levers``).
-    Exactly antisymmetric like ``pair_force`` (j's tangential displacement and force are minus i's, its torque
-    the same with its own lever arm; the rolling displacement is the same from both sides, its torque opposite),
-    so a gather that stores each grain's own copies keeps every pair's two consistent.
+    stored displacements as i sees them (signed lengths along i's tangent, ``contact.tangential.tangent``), ``tc``
+    the laws' constants (k_t, gamma_t, mu, k_roll, gamma_roll, mu_roll); the normal force, dashpot included, sets
+    the Coulomb limits mu |F_n| and mu_roll |F_n| (LAMMPS's Fncrit for hooke). The contact points' velocity takes
+    each grain's lever arm, and its place in the step, by ``law.friction_variant`` (``contact.tangential.spin_levers``).
+    Exactly antisymmetric like ``pair_force``: j's tangent is minus i's, so j's tangential displacement (a signed
+    length) is i's, its force vector minus i's, its torque the same with its own lever arm; j's rolling
+    displacement is minus i's, its torque opposite. A gather that stores each grain's own copies keeps every
+    pair's two consistent.
     ``update`` (compile-time): the step's evaluation, which grows the displacements.
     """
     vij = dr1 * inv_dt
     n, mag = normal_contact(rij, vij, dist, reach, k_r, k_v, law)
     xi = overlap(dist, reach)
-    n_v, xi_v = n, xi  # where the contact points' velocity is taken (spin_levers): the step's end,
+    t = tangent(n)
+    t_v, xi_v = t, xi  # where the contact points' velocity is taken (spin_levers): the step's end,
     if ti.static(law.friction_variant == "conserving"):  # or its middle, where Verlet's velocity belongs
         mid = rij - 0.5 * dv
-        n_v = mid / mid.norm()
-        xi_v = overlap(mid.norm(), reach)
+        mid_dist = mid.norm()
+        t_v = tangent(mid / mid_dist)
+        xi_v = overlap(mid_dist, reach)
     lever_i, lever_j = spin_levers(d_i, d_j, xi_v, law.friction_variant)
-    vt = contact_point_velocity(dv * inv_dt, n_v, lever_i * w_i + lever_j * w_j)
+    vt = contact_point_velocity(dv * inv_dt, t_v, lever_i * w_i + lever_j * w_j)
     limit = tc[2] * ti.abs(mag)
-    fs, after_t, lost = tangential_force(xi_t, vt, n, tc[0], tc[1], limit, dt, update, law)
-    torque = contact_torque(fs, n, 0.5 * d_i, xi)
-    torque_j = contact_torque(fs, n, 0.5 * d_j, xi)  # j's own evaluation: -fs and -n, the same cross product
-    after_r = ti.zero(rij)
+    ft, after_t, lost = tangential_force(xi_t, vt, tc[0], tc[1], limit, dt, update, law)
+    torque = contact_torque(ft, 0.5 * d_i, xi)
+    torque_j = contact_torque(ft, 0.5 * d_j, xi)  # j's own evaluation: the same signed force, its own lever
+    after_r = 0.0
     if ti.static(law.rolling != NO_ROLLING):
         r_eff = 0.25 * d_i * d_j / (0.5 * (d_i + d_j))
-        vr = rolling_velocity(n_v, r_eff, w_i - w_j)
         fr, after_r, lost_r = ti.static(ROLLING_LAWS[law.rolling].force)(
-            xi_r, vr, n, tc[3], tc[4], tc[5] * ti.abs(mag), dt, update, law.selects
+            xi_r, rolling_velocity(r_eff, w_i - w_j), tc[3], tc[4], tc[5] * ti.abs(mag), dt, update, law.selects
         )
         lost += lost_r
-        rolled = rolling_torque(fr, n, r_eff)
+        rolled = rolling_torque(fr, r_eff)
         torque += rolled
         torque_j -= rolled
-    return fs, torque, torque_j, after_t, after_r, at_limit(fs, limit), lost
+    return ft * t, torque, torque_j, after_t, after_r, at_limit(ft, limit), lost
 
 
 @ti.func

@@ -60,6 +60,14 @@ class StagedSource:
 
 
 @ti.func
+def sum_start(x):
+    """The zero a grain's force sum starts from: +0 in each component, as the register layout's sums start, so that
+    a grain without force has the same zero in every layout (x * 0, ``ti.zero``, carries x's signs), and NaN where x
+    is not finite, so that a non-finite position shows in its force. (abs: Taichi folds x * 0 + 0.0 to x * 0.)"""
+    return ti.abs(ti.zero(x))
+
+
+@ti.func
 def typed_pair_force(st: ti.template(), src: ti.template(), b, i, j, inv_dt, rc, k_r, k_v, params,
                      law: ti.template()):  # fmt: skip
     """The pair law for grains i, j of system b, with their diameters and types; the system's constants
@@ -82,7 +90,7 @@ def typed_pair_force(st: ti.template(), src: ti.template(), b, i, j, inv_dt, rc,
 def gather_all(st: ti.template(), src: ti.template(), b, i, inv_dt, rc, law: ti.template()):  # fmt: skip
     """Force on grain i of system b from every other grain, in grain order."""
     k_r, k_v, params = st.k_r[b], st.k_v[b], st.pair_params[b]
-    f = ti.zero(src.x(b, i))
+    f = sum_start(src.x(b, i))
     for j in range(st.N):
         if j != i:
             f += typed_pair_force(st, src, b, i, j, inv_dt, rc, k_r, k_v, params, law)
@@ -186,7 +194,7 @@ def gather_turning(st: ti.template(), rot: ti.template(), led: ti.template(), sr
     k_r, k_v, tc, dt = st.k_r[b], st.k_v[b], rot.tc[b], st.dt[b]
     d_i = st.diam[b, i]
     w_i = scaled_rate(rot.theta, b, i, law) * inv_dt
-    ft = ti.zero(f)
+    ft = sum_start(f)
     torque = 0.0
     for j in range(st.N):
         if j != i:
@@ -194,7 +202,7 @@ def gather_turning(st: ti.template(), rot: ti.template(), led: ti.template(), sr
             d_j = st.diam[b, j]
             reach = contact_distance(d_i, d_j)
             dist = rij.norm()
-            xi_t, xi_r = ti.zero(rij), ti.zero(rij)  # a pair apart keeps nothing
+            xi_t, xi_r = 0.0, 0.0  # a pair apart keeps nothing
             if touching(dist, reach):
                 fs, tq, _, xi_t, xi_r, slides, lost = tangential_pair_force(
                     rij, dist, src.r1(b, i) - src.r1(b, j), scaled_rate(st.r, b, i, law) - scaled_rate(st.r, b, j, law),
@@ -249,11 +257,11 @@ def tangential_list(st: ti.template(), rot: ti.template(), led: ti.template(), s
     d_i = st.diam[b, i]
     w_i = rot.spin[b, i] * inv_dt
     old_j = ti.Vector([rot.slot_j[b, i, s] for s in ti.static(range(rot.K))])
-    old_t = ti.Matrix([[rot.slot_t[b, i, s][c] for c in ti.static(range(2))] for s in ti.static(range(rot.K))])
-    old_r = ti.Matrix.zero(float, rot.K, 2)
+    old_t = ti.Vector([rot.slot_t[b, i, s] for s in ti.static(range(rot.K))])
+    old_r = ti.Vector.zero(float, rot.K)
     if ti.static(rot.ROLLS):
-        old_r = ti.Matrix([[rot.slot_r[b, i, s][c] for c in ti.static(range(2))] for s in ti.static(range(rot.K))])
-    ft = ti.zero(src.x(b, i))
+        old_r = ti.Vector([rot.slot_r[b, i, s] for s in ti.static(range(rot.K))])
+    ft = sum_start(src.x(b, i))
     torque = 0.0
     count = 0
     booked = i  # the ledger: contacts with partners up to this one are booked
@@ -268,11 +276,10 @@ def tangential_list(st: ti.template(), rot: ti.template(), led: ti.template(), s
                 if j > i:  # the contacts with partners before j that broke, in partner order (the slots')
                     _book_broken_slots(led, b, i, old_j, old_t, old_r, booked, j, tc, rot.K, law)
                     booked = j
-            xi_t, xi_r = ti.zero(rij), ti.zero(rij)
+            xi_t, xi_r = 0.0, 0.0
             for s in ti.static(range(rot.K)):
                 if old_j[s] == j:
-                    xi_t = ti.Vector([old_t[s, 0], old_t[s, 1]])
-                    xi_r = ti.Vector([old_r[s, 0], old_r[s, 1]])
+                    xi_t, xi_r = old_t[s], old_r[s]
             dr1 = src.r1(b, i) - src.r1(b, j)
             dv = dr1
             if ti.static(law.middle_rate):
@@ -313,8 +320,7 @@ def _book_broken_slots(led: ti.template(), b, i, old_j, old_t, old_r, after, bef
     ascending) whose partner lies between ``after`` and ``before``: a contact of the last step no longer touching."""
     for s in ti.static(range(K)):
         if old_j[s] > after and old_j[s] < before:
-            book_broken(led, b, i, ti.Vector([old_t[s, 0], old_t[s, 1]]), ti.Vector([old_r[s, 0], old_r[s, 1]]), tc,
-                        law)  # fmt: skip
+            book_broken(led, b, i, old_t[s], old_r[s], tc, law)
 
 
 @ti.func
@@ -323,7 +329,7 @@ def gather_list(st: ti.template(), src: ti.template(), nl: ti.template(), nbr: t
     """Force on grain i of system b from its neighbour list (ascending j: the same sum as gather_all)."""
     g = b * st.N + i
     k_r, k_v, params = st.k_r[b], st.k_v[b], st.pair_params[b]
-    f = ti.zero(src.x(b, i))
+    f = sum_start(src.x(b, i))
     for k in range(nl.start[g], nl.start[g + 1]):
         f += typed_pair_force(st, src, b, i, nbr[k], inv_dt, rc, k_r, k_v, params, law)
     return f
@@ -341,7 +347,7 @@ def tangential_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), 
     (L = 1: one system).
     Each pair once, from i's copy of its displacements in ``rot``'s dense rows (``engine.rotation.RotationState``),
     j's force and torque pushed as ``tangential_pair_force`` gives j's own evaluation; both copies of the pair's
-    displacements rewritten (j's minus i's tangential one, the same rolling one; zero for a pair apart). Added
+    displacements rewritten (j's tangential one i's, its rolling one minus i's; zero for a pair apart). Added
     into ``tx``, ``ty`` and ``tq`` (the torques), which the caller zeroes: each grain receives its terms in
     ascending partner order, the sum ``gather_turning`` adds, so the register layout has the fields loop's bits.
     Where the law keeps a ledger each contact's tangential term is booked to i (``led``)."""
@@ -374,7 +380,7 @@ def tangential_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), 
                 rot.keep_pair(b, i, j, xi_t, xi_r)
             else:  # a pair apart keeps nothing (the zeros each grain's gather writes)
                 book_broken(led, b, i, rot.xi_t[b, i, j], rot.rolled(b, i, j), tc, law)
-                rot.forget_pair(b, i, j, rij, ti.Vector([rx0[qj] - rx0[qi], ry0[qj] - ry0[qi]]))
+                rot.forget_pair(b, i, j)
 
 
 @ti.func

@@ -2,14 +2,16 @@
 tangential force with its stored displacement, and the torque it exerts. "none" (the paper) compiles none of it:
 the grains then do not turn.
 
-``linear_history`` is LAMMPS's ``pair_style granular ... tangential linear_history k_t x_gamma mu`` as its
-2021 release computes it (Debian's ``lmp``; the Cundall-Strack spring with a Coulomb slider): the stored
-tangential displacement is turned into the contact's tangent plane each step, keeping its length (Luding 2008,
-Eq. 17), grows by the contact points' relative tangential velocity times dt, gives F_t = -k_t xi_t - gamma_t v_t,
-and is cut back to the length that gives mu |F_n| where |F_t| exceeds that (F_n the whole normal force, dashpot
-included, as LAMMPS's Fncrit for hooke). The torque's lever arm is each grain's radius less half the overlap; the
-contact points' velocity is taken with the same lever at the step's middle by default, or as LAMMPS does
-(``spin_levers``).
+``linear_history`` is LAMMPS's ``pair_style granular ... tangential linear_history k_t x_gamma mu`` (Debian's
+``lmp``, its 2021 release; the Cundall-Strack spring with a Coulomb slider): the stored tangential displacement
+grows by the contact points' relative tangential velocity times dt, gives F_t = -k_t xi_t - gamma_t v_t, and is
+cut back to the length that gives mu |F_n| where |F_t| exceeds that (F_n the whole normal force, dashpot
+included, as LAMMPS's Fncrit for hooke). LAMMPS turns the stored vector into the contact's tangent plane each
+step keeping its length (Luding 2008, Eq. 17). In 2-D that plane is the line along t = z x n, so the
+displacement is kept as its signed length along t: turned with the contact frame by construction, its length
+kept exactly, which is LAMMPS's turn and rescale in exact arithmetic, with no square root or division. The
+torque's lever arm is each grain's radius less half the overlap; the contact points' velocity is taken with the
+same lever at the step's middle by default, or as LAMMPS does (``spin_levers``).
 """
 
 from collections.abc import Callable
@@ -19,16 +21,24 @@ import numpy as np
 import taichi as ti
 
 NO_TANGENTIAL = "none"
-# LAMMPS's test for a stored displacement out of the tangent plane worth turning back into it.
-FRAME_EPSILON = 1e-10
 
 
 @ti.func
-def contact_point_velocity(vij, n, spin):
-    """The tangential velocity of i's contact point relative to j's: ``vij = v_i - v_j``, ``n`` from j to i,
-    ``spin = R_i omega_i + R_j omega_j`` (omega counter-clockwise). Exactly antisymmetric in i, j."""
-    vt = vij - vij.dot(n) * n
-    return ti.Vector([vt.x + n.y * spin, vt.y - n.x * spin])
+def tangent(n):
+    """The contact's tangent t = z x n (n from j to i): the direction along which a 2-D contact's tangential
+    displacement, force and velocities are signed lengths. j's tangent is minus i's."""
+    return ti.Vector([-n.y, n.x])
+
+
+@ti.func
+def contact_point_velocity(vij, t, spin):
+    """The tangential velocity of i's contact point relative to j's along ``t`` (``tangent``): ``vij = v_i -
+    v_j``, ``spin = R_i omega_i + R_j omega_j`` (omega counter-clockwise). The same from j's side (vij and t
+    both change sign): a contact's tangential quantities are symmetric in i, j as signed lengths along each
+    grain's own tangent, and their vectors exactly antisymmetric."""
+    # (in this order: lavapipe reassociated vij.dot(t) - spin into it, one ulp from the CPU in 25 % of contacts,
+    # measured 2026-12-25; written so, both backends compute the same sum)
+    return (vij.x * t.x - spin) + vij.y * t.y
 
 
 @ti.func
@@ -50,66 +60,54 @@ def spin_levers(d_i, d_j, xi, variant: ti.template()):
 
 
 @ti.func
-def stored_slider(xi, rate, n, k, gamma, limit, dt, update: ti.template(), selects: ti.template()):
-    """A spring-dashpot-slider on a stored displacement in the contact's tangent plane, as LAMMPS writes both
-    its ``linear_history`` and its ``rolling sds``: turned into the plane keeping its length (Luding 2008,
-    Eq. 17), grown by ``rate`` dt, F = -k xi - gamma rate, and cut back to the length giving ``limit`` where |F|
-    exceeds it. Returns the force, the displacement after, and the energy the step dissipated: the dashpot's
-    gamma |rate|^2 dt (the cut leaves the dashpot's term whole and shortens the spring) and, where the force
-    is cut, the work it did against the rate less what the spring gained, -F.rate dt - k (|xi after|^2 - |xi
-    before|^2) / 2 (the dashpot's and the slider's together: at the limit the cut takes their sum).
-    ``update`` (compile-time): the step's one evaluation, which turns and grows the displacement; otherwise it is
-    read as stored (LAMMPS's set-up evaluation: a force for a diagnostic or the integrator's start; its
-    dissipation means nothing). ``selects`` (compile-time): each choice
-    computes both sides and keeps the taken one, with the branch's bits, so that a loop over SIMD lanes packs it
-    (``engine.lanes``); else branches, which one contact at a time runs faster."""
-    if ti.static(update):
-        out_of_plane = xi.dot(n)
-        turn = ti.abs(out_of_plane) * k > FRAME_EPSILON * limit
-        if ti.static(selects):
-            length = xi.norm()
-            turned = xi - out_of_plane * n
-            projected = turned.norm()
-            xi = ti.select(turn, turned * ti.select(projected > 0.0, length / projected, 0.0), xi)
-        elif turn:
-            length = xi.norm()
-            xi = xi - out_of_plane * n
-            projected = xi.norm()
-            scale = 0.0
-            if projected > 0.0:
-                scale = length / projected
-            xi = xi * scale
-    before = xi  # (turned into the plane: the same length, the same energy)
+def stored_slider(xi, rate, k, gamma, limit, dt, update: ti.template(), selects: ti.template()):
+    """A spring-dashpot-slider on a stored displacement ``xi`` along the contact's tangent (a signed length, as
+    ``rate``), as LAMMPS writes both its ``linear_history`` and its ``rolling sds``: grown by ``rate`` dt,
+    F = -k xi - gamma rate, and cut back to the length giving ``limit`` where |F| exceeds it. Returns the force
+    (along the tangent), the displacement after, and the energy the step dissipated: the dashpot's
+    gamma rate^2 dt (the cut leaves the dashpot's term whole and shortens the spring) and, where the force is
+    cut, the work it did against the rate less what the spring gained, -F rate dt - k (xi_after^2 -
+    xi_before^2) / 2 (the dashpot's and the slider's together: at the limit the cut takes their sum).
+    ``update`` (compile-time): the step's one evaluation, which grows the displacement; otherwise it is read as
+    stored (LAMMPS's set-up evaluation: a force for a diagnostic or the integrator's start; its dissipation means
+    nothing). ``selects`` (compile-time): each choice computes both sides and keeps the taken one, with the
+    branch's bits, so that a loop over SIMD lanes packs it (``engine.lanes``); else branches, which one contact at
+    a time runs faster. A displacement of zero whose dashpot alone passes the limit gives no force (as LAMMPS).
+    The displacement after is never -0 where the one before is not (a cut one is 0 - ...): a loop that stores
+    minus it for the pair's other grain (0 - xi) then stores the bytes that grain's own evaluation gives."""
+    before = xi
     if ti.static(update):
         xi = xi + rate * dt
-    fs = -k * xi - gamma * rate
-    mag = fs.norm()
+    f = -k * xi - gamma * rate
+    slides = ti.abs(f) > limit
+    cut = ti.select(f > 0.0, limit, -limit)  # the force at the limit: exact, no division
     if ti.static(selects):
-        slides, moved = mag > limit, xi.norm() != 0.0
-        xi = ti.select(slides & moved, -1.0 / k * (limit * fs / mag + gamma * rate), xi)
-        fs = ti.select(slides, ti.select(moved, fs * (limit / mag), ti.zero(fs)), fs)
-    elif mag > limit:
-        if xi.norm() != 0.0:
-            xi = -1.0 / k * (limit * fs / mag + gamma * rate)
-            fs = fs * (limit / mag)
+        moved = xi != 0.0
+        xi = ti.select(slides & moved, 0.0 - (cut + gamma * rate) / k, xi)
+        f = ti.select(slides, ti.select(moved, cut, 0.0), f)
+    elif slides:
+        if xi != 0.0:
+            xi = 0.0 - (cut + gamma * rate) / k
+            f = cut
         else:
-            fs = ti.zero(fs)
+            f = 0.0
     # Dissipated: while the contact sticks, the dashpot's work (the spring keeps the rest, to the integrator's
     # order); where the force is cut, all the work it did against the rate that the spring did not gain.
-    cut = -fs.dot(rate) * dt - 0.5 * k * (xi.dot(xi) - before.dot(before))
-    lost = ti.select(mag > limit, cut, gamma * rate.dot(rate) * dt)
-    return fs, xi, lost
+    lost = ti.select(slides, -f * rate * dt - 0.5 * k * (xi * xi - before * before), gamma * rate * rate * dt)
+    return f, xi, lost
 
 
 # How close to its Coulomb limit a tangential force counts as at it, in machine epsilons of the reals: the slider
-# cuts the force to the limit by a scaling that may leave it an ulp or two short (in float32 too).
+# sets a cut force to the limit exactly; the margin keeps a force an ulp or two short of it, where the slider did
+# not cut it, counted as sticking only when it truly is below.
 AT_LIMIT_EPS = 64
 
 
 @ti.func
-def at_limit(fs, limit):
-    """Whether the slider's force ``fs`` is at its limit: the contact slides (with mu = 0 it always does)."""
-    return fs.norm() >= limit * (1.0 - ti.static(AT_LIMIT_EPS * _epsilon()))
+def at_limit(f, limit):
+    """Whether the slider's force ``f`` (a signed length) is at its limit: the contact slides (with mu = 0 it
+    always does)."""
+    return ti.abs(f) >= limit * (1.0 - ti.static(AT_LIMIT_EPS * _epsilon()))
 
 
 def _epsilon() -> float:
@@ -118,45 +116,47 @@ def _epsilon() -> float:
 
 
 @ti.func
-def rolling_velocity(n, r_eff, w_rel):
-    """The relative rolling velocity R* (omega_i - omega_j) z x n (Wang et al. 2015, Eq. 31, as LAMMPS): the same
-    from either grain (n and the relative spin both change sign)."""
-    return r_eff * w_rel * ti.Vector([-n.y, n.x])
+def rolling_velocity(r_eff, w_rel):
+    """The relative rolling velocity R* (omega_i - omega_j) along the tangent (Wang et al. 2015, Eq. 31, as
+    LAMMPS's z x n form): minus itself from j's side (the relative spin changes sign, the tangent too, so the
+    vector is the same from both)."""
+    return r_eff * w_rel
 
 
 @ti.func
-def rolling_torque(fr, n, r_eff):
-    """The rolling resistance's torque on i, R* n x F_r (j gets minus it: from j's side n changes sign)."""
-    return r_eff * (n.x * fr.y - n.y * fr.x)
+def rolling_torque(fr, r_eff):
+    """The rolling resistance's torque on i, R* n x F_r with F_r = fr t (n x t = z): R* fr (j gets minus it)."""
+    return r_eff * fr
 
 
 @ti.func
 def linear_history_energy(xi_t, k_t):
-    """The energy stored in the tangential spring: k_t |xi_t|^2 / 2."""
-    return 0.5 * k_t * xi_t.dot(xi_t)
+    """The energy stored in the tangential spring: k_t xi_t^2 / 2."""
+    return 0.5 * k_t * xi_t * xi_t
 
 
 @ti.func
 def rolling_energy(xi_r, k_roll):
-    """The energy stored in the rolling spring: k_roll |xi_r|^2 / 2."""
-    return 0.5 * k_roll * xi_r.dot(xi_r)
+    """The energy stored in the rolling spring: k_roll xi_r^2 / 2."""
+    return 0.5 * k_roll * xi_r * xi_r
 
 
 @ti.func
-def contact_torque(fs, n, radius, xi):
-    """The torque (z, counter-clockwise) of the tangential force ``fs`` on a grain of ``radius`` whose contact
-    point is ``radius - xi / 2`` from its centre along -n. The same for either grain of the pair: n and fs both
-    change sign."""
-    return -(radius - 0.5 * xi) * (n.x * fs.y - n.y * fs.x)
+def contact_torque(fs, radius, xi):
+    """The torque (z, counter-clockwise) of the tangential force ``fs`` (a signed length along i's tangent, the
+    force fs t) on a grain of ``radius`` whose contact point is ``radius - xi / 2`` from its centre along -n:
+    (-n (radius - xi / 2)) x fs t = -(radius - xi / 2) fs. The same for either grain of the pair (both signed
+    lengths the same from either side)."""
+    return -(radius - 0.5 * xi) * fs
 
 
 @dataclass(frozen=True)
 class TangentialLaw:
-    """A tangential law: ``force(xi_t, vt, n, k_t, gamma_t, limit, dt, update, selects)`` (the force, the
-    displacement after, the energy the step dissipated) and ``energy(xi_t, k_t)``, the energy its stored
-    displacement holds; the model fields it may take (``fields``; model.py checks them);
-    its stiffness as the time step sees it (``stiffness(model)``,
-    a spring of the normal law's form between the two grains' contact points)."""
+    """A tangential law: ``force(xi_t, vt, k_t, gamma_t, limit, dt, update, selects)`` (the force, the
+    displacement after, the energy the step dissipated: signed lengths along the contact's tangent) and
+    ``energy(xi_t, k_t)``, the energy its stored displacement holds; the model fields it may take (``fields``;
+    model.py checks them); its stiffness as the time step sees it (``stiffness(model)``, a spring of the normal
+    law's form between the two grains' contact points)."""
 
     name: str
     force: object
@@ -182,7 +182,7 @@ NO_ROLLING = "none"
 
 @dataclass(frozen=True)
 class RollingLaw:
-    """A rolling resistance law: ``force(xi_r, rate, n, k, gamma, limit, dt, update, selects)`` on the rolling
+    """A rolling resistance law: ``force(xi_r, rate, k, gamma, limit, dt, update, selects)`` on the rolling
     displacement (as ``stored_slider``) and ``energy(xi_r, k)``."""
 
     name: str
