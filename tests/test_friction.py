@@ -180,6 +180,18 @@ def test_a_frictional_run_gives_the_same_bits_in_chunks_and_across_a_checkpoint(
     assert all(np.array_equal(whole[k], v) for k, v in sim.checkpoint().items())
 
 
+def test_a_checkpoint_keeping_the_displacements_as_vectors_is_refused_in_one_line():
+    """Before 2026-12-25 the contacts kept their displacements as 2-vectors (one axis more): such a checkpoint is
+    refused with the shapes named, not read into fields of another shape."""
+    scene = _scene(45.0)
+    sim = _engine(scene)
+    sim.advance(400)
+    old = sim.checkpoint()
+    old["rotation_xi_t"] = np.stack([old["rotation_xi_t"], np.zeros_like(old["rotation_xi_t"])], axis=-1)
+    with pytest.raises(InputError, match=r"rotation_xi_t of shape \(1, 2, 2, 2\).*shape \(1, 2, 2\).*signed lengths"):
+        sim.restore(old)
+
+
 @pytest.mark.parametrize(
     ("sets", "field"),
     [
