@@ -61,6 +61,9 @@ CASES = {
         "pull_rate",
         ["protocol.speeds=[1e-4, 3e-5]", "protocol.max_strain=2e-3", "output.checkpoint_every=5000"],
     ),  # fmt: skip
+    # the rest stage, then MD settles with friction: a checkpoint only between settles, the engine's state (the
+    # contacts' displacements) carried in it
+    "cycle": ("cycle", ["protocol.cycles=1", "protocol.increments=2", "output.checkpoint_every=20000"]),
 }
 
 

@@ -26,6 +26,7 @@ from .plan import Plan
 from .rotation import NO_ROTATION, constants_of
 from .state import DIAG_COLUMNS, acquire_state, pooled
 from .systems import (
+    CAPPED,
     DIVERGED,
     ENERGY,
     ENERGY_RISE,
@@ -321,6 +322,16 @@ class Engine:
         energy = self.st.get_energy()
         energy[:, 2] = self.diagnostics().energy
         self.st.set_energy(energy)
+
+    def rearm(self) -> None:
+        """Every settled or capped system steps again: its status back to running, its settle step unset (a
+        protocol that moves a settled system's held grains and settles it once more: the cycle's increments).
+        A diverged system stays stopped."""
+        sysv = self.st.get_sys()
+        again = np.isin(sysv[:, SYS["status"]], (SETTLED, CAPPED))
+        sysv[again, SYS["status"]] = RUNNING
+        sysv[again, SYS["settle_step"]] = -1
+        self.st.set_sys(sysv)
 
     # ------------------------------------------------------------------ guards
     def _name_energy_grains(self) -> None:

@@ -16,9 +16,10 @@ from __future__ import annotations
 
 from ..registry import PROTOCOLS, register
 from ..run import drive
-from . import collide, pull, reproduce, strain
+from . import collide, cycle, pull, reproduce, strain
 from .base import ProtocolSpec
 from .collide import CollideProtocol, CollideResult
+from .cycle import CycleProtocol, CycleResult
 from .pull import PullProtocol, PullResult, pull_systems
 from .reproduce import ReproduceProtocol, ReproduceResult, fill_series, reproduction_variants
 from .settle import (
@@ -35,13 +36,15 @@ from .settle import (
 )
 from .strain import StrainProtocol, StrainResult
 
-for _module in (collide, strain, reproduce, pull):
+for _module in (collide, strain, reproduce, pull, cycle):
     register(_module.PROTOCOL)
 
 __all__ = [
     "PROTOCOLS",
     "CollideProtocol",
     "CollideResult",
+    "CycleProtocol",
+    "CycleResult",
     "Measured",
     "ProtocolSpec",
     "PullProtocol",

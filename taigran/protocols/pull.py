@@ -478,10 +478,11 @@ def pull_variants(scene: Scene) -> list[Variant]:
     proto: PullProtocol = scene.protocol  # type: ignore[assignment]
     asm = scene.assembly
     named = asm.configs or asm.config or asm.concentration is not None
-    variants = default_variants(scene) if named or not proto.n_interstitial else []
+    counts = getattr(proto, "n_interstitial", [])  # (the pull's field; the cycle starts as the pull does)
+    variants = default_variants(scene) if named or not counts else []
     seen = {"".join(v.config.split()) for v in variants}
     lattice = Lattice(asm.columns, asm.rows, scene.model.diameter)
-    for count in proto.n_interstitial:
+    for count in counts:
         for config in enumerate_configs(lattice, count):
             if "".join(config.split()) not in seen:
                 seen.add("".join(config.split()))

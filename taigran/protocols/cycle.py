@@ -1,0 +1,456 @@
+"""The cycle experiment: the strip strained quasi-statically up and down between two strains, for a number of
+cycles, settled at every increment from the state the last one left (never from the lattice: a contact's
+tangential history carries over).
+
+Every configuration is one system of one engine, started as the pull starts it
+(:func:`taigran.protocols.pull.start_systems`: its free-ended rest length, ``protocol.origin = "rest"``, or the
+touching lattice). The path (``cycle_path``) goes from strain 0 to ``protocol.strain_min``, then per cycle up to
+``protocol.strain_max`` and back down in ``protocol.increments`` equal steps each way. Each step moves the end
+columns as the pull does (``protocol.move``: every x scaled about the left column, or the right column only),
+zeroes every velocity, and settles: by damped MD to the force and kinetic tolerances (``protocol.settle = "md"``,
+the one settle that moves the angles: needed with a tangential law) or by FIRE (``"fire"``, frictionless models).
+F = (F_left - F_right) / 2 is measured at each settled point.
+
+Per cycle (``summarise_cycles``): the loading and unloading moduli (Eq. 15 fitted on each branch, its turning
+point included), the hysteresis, the loop integral of F dL over the cycle (the work the ends did on the strip:
+what it dissipated), that loop over its bounding box (F range times L range), F at the cycle's end less F at its
+start, and the residual strain: the strain from the loading branch's fitted line to the unloading branch's at the
+cycle's starting force (strain control brings L back; the force is what does not come back, and the residual
+strain is where the unloaded strip would rest at it).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import typing
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .. import analysis, interrupts, io
+from ..config import MAX_I32, ProtocolSection, Scene
+from ..engine import LEFT_END, RIGHT_END, Fire, SettleCriteria, SystemSpec
+from ..errors import InputError
+from ..lattice import Lattice
+from ..model import contact_time
+from ..observers import Attached
+from ..run import announce, drive
+from ..validators import at_least, choice, positive
+from .base import ProtocolSpec
+from .pull import _Compiled, _contacts, _length, _stretch, pull_variants, start_systems
+from .settle import make_engine
+from .strain import F32_FIRE_FORCE_TOL, StrainProtocol, check_configs
+
+
+@dataclass
+class CycleProtocol(ProtocolSection):
+    kind: str = "cycle"
+    FRICTION: typing.ClassVar[bool] = True  # with friction it settles by MD, which turns the grains
+    origin: str = "rest"  # rest: from each system's rest length | lattice: from the touching lattice L0
+    strain_min: float = 0.0  # the cycles' lower strain, of the start length
+    strain_max: float = 4e-4  # ... and their upper one
+    cycles: int = 2
+    increments: int = 8  # settled steps a branch (loading or unloading)
+    settle: str = "md"  # md: damped MD (moves the angles) | fire: FIRE (frictionless models)
+    move: str = "affine"  # affine: scale every x | end: move the right end column only
+    ends: str = "hold_x"  # hold_x | clamp
+    force_tol: float = 1e-7
+    kinetic_tol: float = 1e-14  # md: the kinetic energy per grain below which (with force_tol) a system settled
+    check_every: int = 100  # md: steps between settle checks
+    t_final: float = 5000.0  # cap per settle: t_final / integrator.dt steps (iterations)
+    chunk_steps: int = 20000
+
+    def validate(self, src):
+        choice(self, "origin", ("rest", "lattice"), src)
+        choice(self, "settle", ("md", "fire"), src)
+        choice(self, "move", ("affine", "end"), src)
+        choice(self, "ends", ("hold_x", "clamp"), src)
+        for name in ("force_tol", "kinetic_tol", "t_final"):
+            positive(self, name, src)
+        for name in ("strain_min", "strain_max"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and -0.5 < value < 0.5):
+                raise InputError(f"protocol.{name}", value, "a strain between -0.5 and 0.5", src)
+        if not self.strain_min < self.strain_max:
+            raise InputError("protocol.strain_max", self.strain_max,
+                             f"above protocol.strain_min ({self.strain_min:g})", src)  # fmt: skip
+        for name, least in (("cycles", 1), ("increments", 1), ("check_every", 1), ("chunk_steps", 1)):
+            at_least(self, name, least, src)
+            if getattr(self, name) > MAX_I32:
+                raise InputError(f"protocol.{name}", getattr(self, name), f"at most {MAX_I32}", src)
+
+    def batch_shape(self, scene: Scene) -> tuple[int, int]:
+        """One system per configuration."""
+        asm = scene.assembly
+        return len(pull_variants(scene)), Lattice(asm.columns, asm.rows, scene.model.diameter).n
+
+    def stages(self, scene: Scene) -> list:
+        """The rest stage (origin = "rest"), then one settle per point of the path, capped at t_final."""
+        from ..estimate import Stage, fire_iterations, rest_stage
+
+        b, n = self.batch_shape(scene)
+        stages = rest_stage(scene, b, self.origin == "rest")
+        points = len(cycle_path(self))
+        cap = math.ceil(self.t_final / scene.integrator.dt)
+        typical = min(cap, fire_iterations(scene)) if self.settle == "fire" else None
+        label = f"cycle ({self.settle.upper() if self.settle == 'fire' else 'MD'} settle per increment)"
+        return [*stages, Stage(label, b, n, points * cap, scene.model.cutoff, True,
+                               None if typical is None else points * typical)]  # fmt: skip
+
+    def validate_scene(self, scene: Scene) -> None:
+        m = scene.model
+        if self.settle == "fire" and m.rotates:
+            raise InputError("protocol.settle", self.settle,
+                             "md with a tangential law (model.tangential): FIRE does not move the grains' angles",
+                             scene.source)  # fmt: skip
+        if self.settle == "md" and not m.has_dashpot:
+            raise InputError(
+                "protocol.settle",
+                self.settle,
+                "fire without a dashpot (model.k_v = 0): undamped MD never settles",
+                scene.source,
+            )
+        if self.settle == "fire" and scene.backend.precision == "f32" and self.force_tol < F32_FIRE_FORCE_TOL:
+            raise InputError("protocol.force_tol", self.force_tol,
+                             f">= {F32_FIRE_FORCE_TOL:g} with backend.precision = f32 (FIRE stalls above float32's "
+                             "round-off)", scene.source)  # fmt: skip
+        asm = scene.assembly
+        if asm.concentration is None and (asm.configs or asm.config):
+            named = [(f"assembly.configs[{k}]", c) for k, c in enumerate(asm.configs)] or [
+                ("assembly.config", asm.config)
+            ]
+            check_configs(scene, named)
+
+    def as_strain(self) -> StrainProtocol:
+        """The settle fields as the strain protocol has them (the rest stage reads those)."""
+        return StrainProtocol(settle="fire", ends=self.ends, force_tol=self.force_tol, t_final=self.t_final,
+                              chunk_steps=self.chunk_steps, strains=[0.0, 1.0])  # fmt: skip
+
+
+def cycle_path(proto: CycleProtocol) -> list[tuple[float, int, str]]:
+    """The strains the cycle settles at, in order, each with its cycle and branch: ("start", at strain_min: the
+    first point, reached from the start state's strain 0), then per cycle ``increments`` loading points up to
+    strain_max and as many unloading ones back to strain_min (the turning points exact)."""
+    n = proto.increments
+    path = [(float(proto.strain_min), 0, "start")]
+    up = np.linspace(proto.strain_min, proto.strain_max, n + 1)
+    up[-1] = proto.strain_max
+    for c in range(proto.cycles):
+        path += [(float(s), c, "loading") for s in up[1:]]
+        path += [(float(s), c, "unloading") for s in up[::-1][1:]]
+    return path
+
+
+@dataclass
+class CycleCurve:
+    """Every settled point of one system, in the path's order."""
+
+    strain: list[float] = field(default_factory=list)
+    L: list[float] = field(default_factory=list)
+    F: list[float] = field(default_factory=list)
+    contacts: list[int] = field(default_factory=list)
+    converged: list[bool] = field(default_factory=list)
+    cycle: list[int] = field(default_factory=list)
+    branch: list[str] = field(default_factory=list)
+
+
+def cycle_systems(
+    scene: Scene,
+    specs: list[SystemSpec],
+    observers: list[Attached] | None = None,
+    resume: dict | None = None,
+) -> tuple[list[CycleCurve], list[float], int]:
+    """Take every system of ``specs`` (held end columns, ``end`` marking them) along ``cycle_path`` from its
+    given positions, as the module docstring says. Returns each system's curve, its start length L_start and
+    the points settled.
+
+    ``resume``: {"meta": the loop's state, "sim": the accepted positions ``cycle_x`` and, settling by MD, the
+    engine's checkpoint after the last point (``cycle_sim_*``)} of an interrupted cycle of the same systems. On
+    Ctrl-C it raises RunInterrupted with that state; the point in flight is settled again.
+    """
+    proto: CycleProtocol = scene.protocol  # type: ignore[assignment]
+    B = len(specs)
+    lefts = [np.asarray(s.end) == LEFT_END for s in specs]
+    rights = [np.asarray(s.end) == RIGHT_END for s in specs]
+    diams = [np.full(s.n, s.model.diameter, float) for s in specs]
+    x_acc = np.array([np.asarray(s.positions, float) for s in specs])
+    L_start = [_length(x_acc[b], lefts[b], rights[b]) for b in range(B)]
+    path = cycle_path(proto)
+    curves = [CycleCurve() for _ in range(B)]
+    k = 0  # the next point of the path
+    accepted: dict | None = None  # MD: the engine's checkpoint after the last point
+    meta = (resume or {}).get("meta") or {}
+    if meta.get("stage") == "cycle":
+        x_acc = np.asarray(resume["sim"]["cycle_x"], float)
+        curves = [CycleCurve(**c) for c in meta["curves"]]
+        k, L_start = int(meta["k"]), [float(v) for v in meta["L_start"]]
+        kept = {key.removeprefix("cycle_sim_"): v for key, v in resume["sim"].items() if key.startswith("cycle_sim_")}
+        accepted = kept or None
+    dt = scene.integrator.dt
+    sim = make_engine(scene, specs, dt, energy_guard=None)  # (each step puts in energy the guard would count)
+    if accepted is not None:
+        sim.restore(accepted)
+    fire = None
+    t_c = min(contact_time(sp.model) for sp in specs)
+    if proto.settle == "fire":
+        fire = Fire(sim, dt_start=min(dt * 10, t_c / 10), dt_max=t_c / 10, force_tol=proto.force_tol)
+    criteria = SettleCriteria(proto.force_tol, proto.kinetic_tol, proto.check_every, None)
+    cap = int(math.ceil(proto.t_final / dt))
+
+    def state() -> dict:
+        meta = {"stage": "cycle", "k": k, "curves": [asdict(c) for c in curves], "L_start": list(L_start)}
+        sim_state = {"cycle_x": x_acc.copy()}
+        if accepted is not None:
+            sim_state.update({f"cycle_sim_{key}": v for key, v in accepted.items()})
+        return {"sim": sim_state, "meta": meta}
+
+    if observers:
+        announce(observers, f"cycle ({len(path)} settles, {B} systems)", B, "iteration" if fire else "step")
+    first = True
+    while k < len(path):
+        s, cycle, branch = path[k]
+        s_from = path[k - 1][0] if k > 0 else 0.0
+        trial = np.array([
+            _stretch(x_acc[b], lefts[b], rights[b], L_start[b] * (1 + s_from), L_start[b] * (1 + s), proto.move)
+            for b in range(B)
+        ])  # fmt: skip
+        r = sim.st.get_r()
+        r[0] = trial
+        r[1:] = 0
+        sim.st.put_r(r)
+        if hasattr(sim, "rebuild_list"):
+            sim.rebuild_list()
+        sim.reset_motion()
+        label = f"cycle (point {k + 1} of {len(path)}, {branch} {cycle + 1})"
+        watching = observers if first else [_Compiled(a) for a in observers or []]
+        try:
+            with interrupts.redone_on_resume():  # a resume settles the point again from the accepted state
+                if fire is not None:
+                    fire.v.fill(0)
+                    fire._init(min(dt * 10, t_c / 10))
+                    drive(fire, cap, None, watching, proto.chunk_steps, label)
+                else:
+                    sim.rearm()
+                    drive(sim, int(sim.steps.max()) + cap, criteria, watching, proto.chunk_steps, label,
+                          raise_on_diverge=False)  # fmt: skip
+        except interrupts.RunInterrupted as exc:
+            exc.state.update(state())
+            raise
+        first = False
+        if fire is not None:
+            fire.finish()
+            ok = np.asarray(fire.converged, bool)
+        d = sim.diagnostics()
+        if fire is None:
+            ok = np.array([status == "settled" for status in d.status])
+        F = (d.f_left - d.f_right) / 2
+        x_acc = sim.positions()
+        for b, c in enumerate(curves):
+            c.strain.append(s)
+            c.L.append(_length(x_acc[b], lefts[b], rights[b]))
+            c.F.append(float(F[b]))
+            c.contacts.append(_contacts(x_acc[b], diams[b]))
+            c.converged.append(bool(ok[b]))
+            c.cycle.append(cycle)
+            c.branch.append(branch)
+        k += 1
+        if fire is None:
+            accepted = sim.checkpoint()
+    return curves, L_start, k
+
+
+def summarise_cycles(curve: CycleCurve, increments: int, L0: float, A0: float) -> list[dict]:
+    """Each complete cycle's numbers (module docstring); ``curve`` starts at the path's start point."""
+    strain, L, F = (np.asarray(getattr(curve, name), float) for name in ("strain", "L", "F"))
+    n, out = increments, []
+    for c in range(max(0, (len(F) - 1) // (2 * n))):
+        i0 = c * 2 * n
+        load, unload = slice(i0, i0 + n + 1), slice(i0 + n, i0 + 2 * n + 1)
+        loop = slice(i0, i0 + 2 * n + 1)
+        area = float(np.trapezoid(F[loop], L[loop]))
+        box = float(np.ptp(F[loop]) * np.ptp(L[loop]))
+        fits = {name: analysis.fit_modulus(L[part], F[part], L0, A0) for name, part in
+                (("loading", load), ("unloading", unload))}  # fmt: skip
+        lines = [np.polyfit(strain[part], F[part], 1) for part in (load, unload)]  # F = slope s + intercept
+        out.append({
+            "cycle": c,
+            "Y_loading": fits["loading"].Y1,
+            "Y_unloading": fits["unloading"].Y1,
+            "r2_loading": fits["loading"].r2,
+            "r2_unloading": fits["unloading"].r2,
+            "hysteresis": area,
+            "hysteresis_relative": area / box if box > 0 else None,
+            "F_start": float(F[i0]),
+            "F_residual": float(F[i0 + 2 * n] - F[i0]),
+            "residual_strain": _between(lines, F[i0]),
+            "all_converged": bool(all(curve.converged[loop])),
+        })  # fmt: skip
+    return out
+
+
+def _between(lines, F0: float) -> float | None:
+    """The strain from the loading line to the unloading one at force F0 (each F = slope s + intercept), None
+    where either is flat."""
+    (a_up, b_up), (a_down, b_down) = lines
+    if a_up == 0 or a_down == 0:
+        return None
+    return float((F0 - b_down) / a_down - (F0 - b_up) / a_up)
+
+
+@dataclass
+class CycleResult:
+    """Per configuration: its settled points (``curves``) and its cycles' numbers (``systems``)."""
+
+    systems: list[dict]
+    curves: list[dict]
+    origin: str
+    settle: str
+    move: str
+    strain_min: float
+    strain_max: float
+    cycles: int
+    increments: int
+    L0: float
+    A0: float
+    points: int = 0
+    wall_s: float = 0.0
+    complete: bool = True
+    notes: list[str] = field(default_factory=list)
+    conventions: str = (
+        "strain = L / L_start - 1, L the end columns' x distance, L_start each system's start length (its rest "
+        "length, origin = rest, or L0); F = (F_left - F_right) / 2, the tension; Y_loading, Y_unloading = Eq. 15 "
+        "fitted on each branch, its turning point included; hysteresis = the loop integral of F dL over the cycle "
+        "(the trapezoid rule on the settled points: > 0 where the strip dissipated); hysteresis_relative = that "
+        "over the loop's F range times its L range; F_residual = F at the cycle's end less F at its start; "
+        "residual_strain = the strain from the loading branch's fitted line F(s) to the unloading branch's at F_start."
+    )
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def summary(self) -> str:
+        def num(v, spec):
+            return "-" if v is None else format(v, spec)
+
+        lines = [f"{'config':<24}{'cycle':>6}{'Y_load':>10}{'Y_unload':>10}{'hysteresis':>12}{'relative':>10}"
+                 f"{'F_residual':>12}{'res. strain':>12}"]  # fmt: skip
+        for sy in self.systems:
+            cfg = sy["config"] if len(sy["config"]) <= 23 else sy["config"][:20] + "..."
+            for cy in sy["cycles"]:
+                lines.append(
+                    f"{cfg:<24}{cy['cycle'] + 1:>6}{num(cy['Y_loading'], '.5g'):>10}{num(cy['Y_unloading'], '.5g'):>10}"
+                    f"{num(cy['hysteresis'], '.3e'):>12}{num(cy['hysteresis_relative'], '.2e'):>10}"
+                    f"{num(cy['F_residual'], '.2e'):>12}{num(cy['residual_strain'], '.2e'):>12}"
+                )
+        lines.append(f"strain {self.strain_min:g} .. {self.strain_max:g} of each start length, {self.increments} "
+                     f"settled steps a branch ({self.settle}), {self.points} points")  # fmt: skip
+        return "\n".join(lines + self.notes)
+
+    def write(self, out_dir: Path, scene: Scene) -> None:
+        """cycle.csv (every settled point), cycles.csv (each cycle's numbers) and, unless output.plot = false,
+        cycle.png."""
+        names = ("strain", "L", "F", "contacts", "converged", "cycle", "branch")
+        cols: dict[str, list] = {"system": [], "config": [], **{name: [] for name in names}}
+        for b, (sy, c) in enumerate(zip(self.systems, self.curves, strict=True)):
+            for j in range(len(c["F"])):
+                cols["system"].append(b)
+                cols["config"].append(sy["config"])
+                for name in names:
+                    cols[name].append(c[name][j])
+        io.write_csv(out_dir / "cycle.csv", cols)
+        keys = ("cycle", "Y_loading", "Y_unloading", "hysteresis", "hysteresis_relative", "F_start", "F_residual",
+                "residual_strain", "all_converged")  # fmt: skip
+        per: dict[str, list] = {"system": [], "config": [], **{key: [] for key in keys}}
+        for b, sy in enumerate(self.systems):
+            for cy in sy["cycles"]:
+                per["system"].append(b)
+                per["config"].append(sy["config"])
+                for key in keys:
+                    per[key].append(cy[key])
+        io.write_csv(out_dir / "cycles.csv", per)
+        if scene.output.plot:
+            plot_cycle(self, out_dir / "cycle.png")
+
+
+def plot_cycle(result: CycleResult, path) -> None:
+    """F against strain per configuration: loading solid, unloading dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=120)
+    for b, (sy, c) in enumerate(zip(result.systems, result.curves, strict=True)):
+        strain, F, branch = np.asarray(c["strain"]), np.asarray(c["F"]), c["branch"]
+        color = f"C{b % 10}"
+        label = f"{sy['config'][:24]}  C={sy['C']:.3f}"
+        for j in range(1, len(F)):
+            style = "-" if branch[j] == "loading" else "--"
+            ax.plot(strain[j - 1 : j + 1], F[j - 1 : j + 1], style, color=color, lw=0.9, marker=".", ms=3,
+                    label=label if j == 1 else None)  # fmt: skip
+    ax.set_xlabel("strain L / L_start - 1")
+    ax.set_ylabel("F (tension on the end columns)")
+    ax.set_title("cycle: F against strain (solid: loading; dashed: unloading)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    from ..plots import save_figure
+
+    save_figure(fig, path)
+
+
+def _result(scene: Scene, lattice: Lattice, specs, curves, L_start, start: float, points: int) -> CycleResult:
+    proto: CycleProtocol = scene.protocol  # type: ignore[assignment]
+    A0 = analysis.A0_PER_D2 * scene.model.diameter**2
+    systems, notes = [], []
+    for spec, c, L_s in zip(specs, curves, L_start, strict=True):
+        sy = {"config": spec.label["config"], "C": spec.label["C"], "L_start": L_s, "points": len(c.F)}
+        sy["cycles"] = summarise_cycles(c, proto.increments, lattice.L0, A0)
+        sy["all_converged"] = bool(all(c.converged))
+        if "rest" in spec.label:
+            sy["rest"] = spec.label["rest"]
+        if not sy["all_converged"]:
+            notes.append(f"{sy['config']}: some settles did not meet the tolerances within t_final")
+        systems.append(sy)
+    return CycleResult(
+        systems=systems, curves=[asdict(c) for c in curves], origin=proto.origin, settle=proto.settle,
+        move=proto.move, strain_min=proto.strain_min, strain_max=proto.strain_max, cycles=proto.cycles,
+        increments=proto.increments, L0=lattice.L0, A0=A0, points=int(points),
+        wall_s=time.perf_counter() - start, notes=notes,
+    )  # fmt: skip
+
+
+def cycle(scene: Scene, observers: list[Attached] | None = None, resume: dict | None = None) -> CycleResult:
+    """Cycle every configuration from its start state (module docstring)."""
+    start = time.perf_counter()
+    resume = resume or {}
+    meta = resume.get("meta") or {}
+    resumed = meta.get("stage") == "cycle"
+    rest = meta.get("rest_labels")  # each system's rest state, as measured: a resume need not settle it again
+    try:
+        with interrupts.redone_on_resume():
+            lattice, specs = start_systems(scene, None if resumed else observers, settle=not resumed or rest is None)
+    except interrupts.RunInterrupted as exc:  # the rest stage takes seconds: a resume runs it again
+        exc.state["sim"] = resume["sim"] if resumed else None
+        exc.state["meta"] = meta if resumed else {"stage": "rest"}
+        raise
+    if resumed:
+        for spec, x, label in zip(specs, np.asarray(resume["sim"]["cycle_x"]), rest or [None] * len(specs),
+                                  strict=True):  # fmt: skip
+            spec.positions = x.copy()
+            if label is not None:
+                spec.label["rest"] = label
+    try:
+        curves, L_start, points = cycle_systems(scene, specs, observers, resume if resumed else None)
+    except interrupts.RunInterrupted as exc:
+        exc.state["meta"]["rest_labels"] = [spec.label.get("rest") for spec in specs]
+        m = exc.state["meta"]
+        exc.state["result"] = _result(scene, lattice, specs, [CycleCurve(**c) for c in m["curves"]], m["L_start"],
+                                      start, m["k"])  # fmt: skip
+        exc.state["result"].complete = False
+        raise
+    return _result(scene, lattice, specs, curves, L_start, start, points)
+
+
+PROTOCOL = ProtocolSpec("cycle", CycleProtocol, cycle)
