@@ -23,6 +23,8 @@ import contextlib
 import time
 from collections.abc import Callable
 
+import numpy as np
+
 from . import interrupts
 from .observers import Attached, Progress
 
@@ -108,7 +110,7 @@ def announce(observers: list[Attached] | None, label: str, systems: int, unit: s
 
 def drive(
     stepper,
-    max_steps: int,
+    max_steps: int | np.ndarray,
     settle=None,
     observers: list[Attached] | None = None,
     chunk: int = DEFAULT_CHUNK,
@@ -116,7 +118,8 @@ def drive(
     raise_on_diverge: bool = True,
     target_seconds: float | None = None,
 ) -> bool:
-    """Advance every system until it stops or reaches ``max_steps``; call observers between chunks.
+    """Advance every system until it stops or reaches ``max_steps`` (one count, or one a system); call observers
+    between chunks.
 
     ``settle`` (a :class:`taigran.engine.SettleCriteria`) applies to MD; FIRE stops at its
     own ``force_tol``. ``chunk`` is the most steps one chunk may take; chunks aim at
@@ -143,7 +146,7 @@ def drive(
         steps = stepper.steps
         return Progress(
             step=int(steps.max()),
-            max_steps=int(max_steps),
+            max_steps=int(np.max(max_steps)),  # (an array: each system's own cap)
             done=int((~stepper.running).sum()),
             total=stepper.B,
             elapsed=_elapsed_since(start),  # since the run started where a run clock is open

@@ -58,6 +58,16 @@ def test_a_parallelogram_loop_gives_its_area_its_moduli_and_its_residual_strain(
     assert c["all_converged"]
 
 
+def test_a_cycle_with_a_point_lost_to_divergence_has_no_numbers_and_the_others_keep_theirs():
+    n = 2
+    strain = [0.0, 1e-4, 2e-4, 1e-4, 0.0, 1e-4, 2e-4, 1e-4, 0.0]
+    F = [0.0, 1.0, 2.0, 0.9, -0.1, 1.0, float("nan"), float("nan"), float("nan")]
+    curve = CycleCurve(strain=strain, L=[4 * (1 + s) for s in strain], F=F, converged=[True] * 6 + [False] * 3)
+    first, second = summarise_cycles(curve, n, L0=5.0, A0=1.0)
+    assert first["hysteresis"] > 0 and first["all_converged"]
+    assert second["hysteresis"] is None and second["Y_loading"] is None and not second["all_converged"]
+
+
 @pytest.fixture(scope="module")
 def frictional():
     """The scene's frictional strip, two cycles of four steps, and the same with contacts that cannot slide."""
@@ -115,7 +125,9 @@ def test_the_cycle_scene_writes_its_points_its_cycles_and_its_plot(tmp_path):
         (["protocol.cycles=0"], r"protocol\.cycles"),
         (["protocol.increments=0"], r"protocol\.increments"),
         (["protocol.settle=newton"], r"protocol\.settle"),
-        (["model.k_v=0"], r"protocol\.settle = 'md'.*fire without a dashpot"),
+        (["model.k_v=0"], r"protocol\.settle = 'md'.*model\.k_v > 0 with a tangential law"),
+        (["backend.precision=f32"], r"protocol\.force_tol.*3e-05 with backend\.precision = f32"),
+        (["backend.precision=f32", "protocol.force_tol=3e-5"], r"protocol\.kinetic_tol.*1e-09"),
     ],
 )
 def test_bad_cycle_fields_are_refused_with_one_line(sets, field):

@@ -406,6 +406,9 @@ class Engine:
 
         Forces do not depend on when a neighbour list was built, so the continuation is bit-identical.
         """
+        if self.law.rotating:  # (the turning fields' shapes checked before anything is written)
+            kept = {k.removeprefix("rotation_"): v for k, v in state.items() if k.startswith("rotation_")}
+            self.rot.check_shapes(kept)
         self.st.restore(state)
         if self.law.rotating:
             missing = [k for k in self.rot.CHECKPOINTED if f"rotation_{k}" not in state]

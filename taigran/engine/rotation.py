@@ -109,15 +109,25 @@ class TurningFields:
     def checkpoint(self) -> dict[str, np.ndarray]:
         return {name: getattr(self, name).to_numpy() for name in (*self.CHECKPOINTED, *RECORDS)}
 
-    def restore(self, state: dict[str, np.ndarray], real) -> None:
+    def check_shapes(self, state: dict[str, np.ndarray]) -> None:
+        """Refuse (InputError) a checkpoint whose turning fields have other shapes than these (another batch, or
+        a taigran before 2026-12-25, whose contacts kept their displacements as 2-vectors: one axis more)."""
         for name in self.CHECKPOINTED:
+            if name not in state:
+                continue
             want, got = tuple(getattr(self, name).shape), np.shape(state[name])
-            if got != want:  # (a taigran before 2026-12-25 kept the displacements as 2-vectors: one more axis)
+            if got != want:
+                vectors = got == (*want, 2)
                 raise InputError(
                     "checkpoint", f"rotation_{name} of shape {got}",
-                    f"shape {want}: a checkpoint of the same systems by this version of taigran (whose contacts "
-                    "keep their displacements as signed lengths along the tangent); rerun from the start",
+                    f"shape {want}: a checkpoint of the same systems"
+                    + (" by this version of taigran (whose contacts keep their displacements as signed lengths "
+                       "along the tangent); rerun from the start" if vectors else ""),
                 )  # fmt: skip
+
+    def restore(self, state: dict[str, np.ndarray], real) -> None:
+        self.check_shapes(state)
+        for name in self.CHECKPOINTED:
             dtype = np.int32 if getattr(self, name).dtype == ti.i32 else real
             getattr(self, name).from_numpy(np.ascontiguousarray(state[name], dtype))
         for name in RECORDS:  # (absent from a checkpoint written before they were kept: nothing recorded)

@@ -6,8 +6,9 @@ Every configuration is one system of one engine, started as the pull starts it
 (:func:`taigran.protocols.pull.start_systems`: its free-ended rest length, ``protocol.origin = "rest"``, or the
 touching lattice). The path (``cycle_path``) goes from strain 0 to ``protocol.strain_min``, then per cycle up to
 ``protocol.strain_max`` and back down in ``protocol.increments`` equal steps each way. Each step moves the end
-columns as the pull does (``protocol.move``: every x scaled about the left column, or the right column only),
-zeroes every velocity, and settles: by damped MD to the force and kinetic tolerances (``protocol.settle = "md"``,
+columns as the pull does (``protocol.move``: every x scaled about the left column, or the right column only; the
+positions are set, so the jump stores no tangential displacement, the settle after it does), zeroes every
+velocity, and settles: by damped MD to the force and kinetic tolerances (``protocol.settle = "md"``,
 the one settle that moves the angles: needed with a tangential law) or by FIRE (``"fire"``, frictionless models).
 F = (F_left - F_right) / 2 is measured at each settled point.
 
@@ -41,7 +42,7 @@ from ..validators import at_least, choice, positive
 from .base import ProtocolSpec
 from .pull import _Compiled, _contacts, _length, _stretch, pull_variants, start_systems
 from .settle import make_engine
-from .strain import F32_FIRE_FORCE_TOL, StrainProtocol, check_configs
+from .strain import F32_FIRE_FORCE_TOL, F32_TOLS, StrainProtocol, check_configs
 
 
 @dataclass
@@ -106,16 +107,19 @@ class CycleProtocol(ProtocolSection):
                              "md with a tangential law (model.tangential): FIRE does not move the grains' angles",
                              scene.source)  # fmt: skip
         if self.settle == "md" and not m.has_dashpot:
-            raise InputError(
-                "protocol.settle",
-                self.settle,
-                "fire without a dashpot (model.k_v = 0): undamped MD never settles",
-                scene.source,
-            )
-        if self.settle == "fire" and scene.backend.precision == "f32" and self.force_tol < F32_FIRE_FORCE_TOL:
-            raise InputError("protocol.force_tol", self.force_tol,
-                             f">= {F32_FIRE_FORCE_TOL:g} with backend.precision = f32 (FIRE stalls above float32's "
-                             "round-off)", scene.source)  # fmt: skip
+            valid = "fire without a dashpot (model.k_v = 0): undamped MD never settles"
+            if m.rotates:
+                valid = "model.k_v > 0 with a tangential law: undamped MD never settles, and FIRE does not turn grains"
+            raise InputError("protocol.settle", self.settle, valid, scene.source)
+        if scene.backend.precision == "f32":  # (the rest stage settles by FIRE too)
+            if self.force_tol < F32_FIRE_FORCE_TOL:
+                raise InputError("protocol.force_tol", self.force_tol,
+                                 f">= {F32_FIRE_FORCE_TOL:g} with backend.precision = f32 (the settles stall above "
+                                 "float32's round-off)", scene.source)  # fmt: skip
+            if self.settle == "md" and self.kinetic_tol < F32_TOLS["kinetic_tol"]:
+                raise InputError("protocol.kinetic_tol", self.kinetic_tol,
+                                 f">= {F32_TOLS['kinetic_tol']:g} with backend.precision = f32 (float32's round-off "
+                                 "keeps the grains moving below it)", scene.source)  # fmt: skip
         asm = scene.assembly
         if asm.concentration is None and (asm.configs or asm.config):
             named = [(f"assembly.configs[{k}]", c) for k, c in enumerate(asm.configs)] or [
@@ -180,6 +184,7 @@ def cycle_systems(
     path = cycle_path(proto)
     curves = [CycleCurve() for _ in range(B)]
     k = 0  # the next point of the path
+    diverged = np.zeros(B, bool)
     accepted: dict | None = None  # MD: the engine's checkpoint after the last point
     meta = (resume or {}).get("meta") or {}
     if meta.get("stage") == "cycle":
@@ -233,8 +238,9 @@ def cycle_systems(
                     drive(fire, cap, None, watching, proto.chunk_steps, label)
                 else:
                     sim.rearm()
-                    drive(sim, int(sim.steps.max()) + cap, criteria, watching, proto.chunk_steps, label,
-                          raise_on_diverge=False)  # fmt: skip
+                    drive(
+                        sim, sim.steps + cap, criteria, watching, proto.chunk_steps, label, raise_on_diverge=False
+                    )  # fmt: skip (each system's own t_final from its own count)
         except interrupts.RunInterrupted as exc:
             exc.state.update(state())
             raise
@@ -246,7 +252,13 @@ def cycle_systems(
         if fire is None:
             ok = np.array([status == "settled" for status in d.status])
         F = (d.f_left - d.f_right) / 2
-        x_acc = sim.positions()
+        x_new = sim.positions()
+        for b in range(B):  # a diverged system keeps its last settled state; its points after it are NaN
+            diverged[b] |= d.status[b] == "diverged" or not bool(np.isfinite(x_new[b]).all())
+            if diverged[b]:
+                F[b] = np.nan
+            else:
+                x_acc[b] = x_new[b]
         for b, c in enumerate(curves):
             c.strain.append(s)
             c.L.append(_length(x_acc[b], lefts[b], rights[b]))
@@ -269,6 +281,11 @@ def summarise_cycles(curve: CycleCurve, increments: int, L0: float, A0: float) -
         i0 = c * 2 * n
         load, unload = slice(i0, i0 + n + 1), slice(i0 + n, i0 + 2 * n + 1)
         loop = slice(i0, i0 + 2 * n + 1)
+        if not np.isfinite(F[loop]).all():  # a system that diverged: no numbers from its later cycles
+            keys = ("Y_loading", "Y_unloading", "r2_loading", "r2_unloading", "hysteresis", "hysteresis_relative",
+                    "F_start", "F_residual", "residual_strain")  # fmt: skip
+            out.append({"cycle": c, **dict.fromkeys(keys), "all_converged": False})
+            continue
         area = float(np.trapezoid(F[loop], L[loop]))
         box = float(np.ptp(F[loop]) * np.ptp(L[loop]))
         fits = {name: analysis.fit_modulus(L[part], F[part], L0, A0) for name, part in
@@ -410,8 +427,14 @@ def _result(scene: Scene, lattice: Lattice, specs, curves, L_start, start: float
         sy["all_converged"] = bool(all(c.converged))
         if "rest" in spec.label:
             sy["rest"] = spec.label["rest"]
-        if not sy["all_converged"]:
-            notes.append(f"{sy['config']}: some settles did not meet the tolerances within t_final")
+        if not all(np.isfinite(c.F)):
+            first = next(j for j, f in enumerate(c.F) if not np.isfinite(f))
+            notes.append(f"{sy['config']}: diverged at point {first + 1} (strain {c.strain[first]:.4g}): no numbers "
+                         "from that cycle on")  # fmt: skip
+        elif not sy["all_converged"]:
+            late = [j + 1 for j, ok in enumerate(c.converged) if not ok]
+            notes.append(f"{sy['config']}: {len(late)} settles did not meet the tolerances within t_final (points "
+                         f"{', '.join(map(str, late[:8]))}{', ...' if len(late) > 8 else ''})")  # fmt: skip
         systems.append(sy)
     return CycleResult(
         systems=systems, curves=[asdict(c) for c in curves], origin=proto.origin, settle=proto.settle,

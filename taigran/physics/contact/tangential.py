@@ -9,7 +9,8 @@ cut back to the length that gives mu |F_n| where |F_t| exceeds that (F_n the who
 included, as LAMMPS's Fncrit for hooke). LAMMPS turns the stored vector into the contact's tangent plane each
 step keeping its length (Luding 2008, Eq. 17). In 2-D that plane is the line along t = z x n, so the
 displacement is kept as its signed length along t: turned with the contact frame by construction, its length
-kept exactly, which is LAMMPS's turn and rescale in exact arithmetic, with no square root or division. The
+kept exactly, which is LAMMPS's turn and rescale in exact arithmetic (but for the part out of the plane below
+1e-10 of mu |F_n| / k_t, which LAMMPS keeps unturned), with no square root or division. The
 torque's lever arm is each grain's radius less half the overlap; the contact points' velocity is taken with the
 same lever at the step's middle by default, or as LAMMPS does (``spin_levers``).
 """
@@ -98,8 +99,8 @@ def stored_slider(xi, rate, k, gamma, limit, dt, update: ti.template(), selects:
 
 
 # How close to its Coulomb limit a tangential force counts as at it, in machine epsilons of the reals: the slider
-# sets a cut force to the limit exactly; the margin keeps a force an ulp or two short of it, where the slider did
-# not cut it, counted as sticking only when it truly is below.
+# sets a cut force to the limit exactly; a force within this margin below it, which the slider did not cut,
+# counts as sliding too (the record's "slid throughout" does not hinge on the last ulps).
 AT_LIMIT_EPS = 64
 
 
