@@ -40,7 +40,7 @@ from ..observers import Attached
 from ..run import announce, drive
 from ..validators import at_least, choice, positive
 from .base import ProtocolSpec
-from .pull import _Compiled, _contacts, _length, _stretch, pull_variants, start_systems
+from .pull import _Compiled, _contacts, _length, _stretch, dash_or, place, pull_variants, started_systems
 from .settle import make_engine
 from .strain import F32_FIRE_FORCE_TOL, F32_TOLS, StrainProtocol, check_configs
 
@@ -221,13 +221,7 @@ def cycle_systems(
             _stretch(x_acc[b], lefts[b], rights[b], L_start[b] * (1 + s_from), L_start[b] * (1 + s), proto.move)
             for b in range(B)
         ])  # fmt: skip
-        r = sim.st.get_r()
-        r[0] = trial
-        r[1:] = 0
-        sim.st.put_r(r)
-        if hasattr(sim, "rebuild_list"):
-            sim.rebuild_list()
-        sim.reset_motion()
+        place(sim, trial)
         label = f"cycle (point {k + 1} of {len(path)}, {branch} {cycle + 1})"
         watching = observers if first else [_Compiled(a) for a in observers or []]
         try:
@@ -348,9 +342,7 @@ class CycleResult:
         return asdict(self)
 
     def summary(self) -> str:
-        def num(v, spec):
-            return "-" if v is None else format(v, spec)
-
+        num = dash_or
         lines = [f"{'config':<24}{'cycle':>6}{'Y_load':>10}{'Y_unload':>10}{'hysteresis':>12}{'relative':>10}"
                  f"{'F_residual':>12}{'res. strain':>12}"]  # fmt: skip
         for sy in self.systems:
@@ -448,22 +440,10 @@ def cycle(scene: Scene, observers: list[Attached] | None = None, resume: dict | 
     """Cycle every configuration from its start state (module docstring)."""
     start = time.perf_counter()
     resume = resume or {}
-    meta = resume.get("meta") or {}
-    resumed = meta.get("stage") == "cycle"
-    rest = meta.get("rest_labels")  # each system's rest state, as measured: a resume need not settle it again
-    try:
-        with interrupts.redone_on_resume():
-            lattice, specs = start_systems(scene, None if resumed else observers, settle=not resumed or rest is None)
-    except interrupts.RunInterrupted as exc:  # the rest stage takes seconds: a resume runs it again
-        exc.state["sim"] = resume["sim"] if resumed else None
-        exc.state["meta"] = meta if resumed else {"stage": "rest"}
-        raise
-    if resumed:
-        for spec, x, label in zip(specs, np.asarray(resume["sim"]["cycle_x"]), rest or [None] * len(specs),
-                                  strict=True):  # fmt: skip
+    lattice, specs, resumed, _ = started_systems(scene, observers, resume, ("cycle",))
+    if resumed:  # the start positions come from the checkpoint
+        for spec, x in zip(specs, np.asarray(resume["sim"]["cycle_x"]), strict=True):
             spec.positions = x.copy()
-            if label is not None:
-                spec.label["rest"] = label
     try:
         curves, L_start, points = cycle_systems(scene, specs, observers, resume if resumed else None)
     except interrupts.RunInterrupted as exc:

@@ -235,6 +235,45 @@ class _Compiled(Attached):
         super().__init__(observer, attached.interval)
 
 
+def place(sim, x: np.ndarray) -> None:
+    """Every system of ``sim`` at positions ``x`` (B, N, 2) and at rest, its neighbour list rebuilt where it has one
+    and its integrator to start afresh: an increment's state before its settle (the pull's, the cycle's)."""
+    r = sim.st.get_r()
+    r[0] = x
+    r[1:] = 0
+    sim.st.put_r(r)
+    if hasattr(sim, "rebuild_list"):
+        sim.rebuild_list()
+    sim.reset_motion()
+
+
+def started_systems(scene: Scene, observers, resume: dict, stages: tuple[str, ...]):
+    """``start_systems`` for a run or its resume: (lattice, specs, resumed, meta). ``resumed`` where the
+    checkpoint's meta is at one of ``stages`` (past the rest stage): its rest labels (``meta["rest_labels"]``)
+    go back on the specs and the rest stage is not run again where they are there. Ctrl-C in the rest stage
+    raises RunInterrupted with the state a resume needs (the checkpoint resumed from, or the rest stage's)."""
+    meta = resume.get("meta") or {}
+    resumed = meta.get("stage") in stages
+    rest = meta.get("rest_labels")  # each system's rest state, as measured: a resume need not settle it again
+    try:
+        with interrupts.redone_on_resume():
+            lattice, specs = start_systems(scene, None if resumed else observers, settle=not resumed or rest is None)
+    except interrupts.RunInterrupted as exc:  # the rest stage takes seconds: a resume runs it again
+        exc.state["sim"] = resume["sim"] if resumed else None  # stopped while a resume re-ran it: keep the run
+        exc.state["meta"] = meta if resumed else {"stage": "rest"}
+        raise
+    if resumed:
+        for spec, label in zip(specs, rest or [None] * len(specs), strict=True):
+            if label is not None:
+                spec.label["rest"] = label
+    return lattice, specs, resumed, meta
+
+
+def dash_or(value, spec: str) -> str:
+    """A summary table's cell: ``value`` formatted, or "-" where it is None."""
+    return "-" if value is None else format(value, spec)
+
+
 def pull_systems(
     scene: Scene,
     specs: list[SystemSpec],
@@ -299,13 +338,7 @@ def pull_systems(
         for b in np.flatnonzero(step > 0):
             L_old = L_start[b] * (1 + s[b])
             trial[b] = _stretch(x_acc[b], lefts[b], rights[b], L_old, L_start[b] * (1 + s[b] + step[b]), proto.move)
-        r = sim.st.get_r()
-        r[0] = trial
-        r[1:] = 0
-        sim.st.put_r(r)
-        if hasattr(sim, "rebuild_list"):
-            sim.rebuild_list()
-        sim.reset_motion()
+        place(sim, trial)
         fire.v.fill(0)
         fire._init(min(dt * 10, t_c / 10))
         try:
@@ -600,9 +633,7 @@ class PullResult:
         return asdict(self)
 
     def summary(self) -> str:
-        def num(v, spec):
-            return "-" if v is None else format(v, spec)
-
+        num = dash_or
         many = len(self.systems) > MAX_LISTED
         shown = [sy for sy in self.systems if sy.get("pareto") or sy["config"] in TABLE1_Y1] if many else self.systems
         speed = f"{'speed':>9}" if self.method == "dynamic" else ""
@@ -726,23 +757,10 @@ def pull(scene: Scene, observers: list[Attached] | None = None, resume: dict | N
     """Pull every configuration from its start state past its peak force (module docstring)."""
     start = time.perf_counter()
     resume = resume or {}
-    meta = resume.get("meta") or {}
-    resumed = meta.get("stage") in ("pull", "dynamic")
-    rest = meta.get("rest_labels")  # each system's rest state, as measured: a resume need not settle it again
-    try:
-        with interrupts.redone_on_resume():
-            lattice, specs = start_systems(scene, None if resumed else observers, settle=not resumed or rest is None)
-    except interrupts.RunInterrupted as exc:  # the rest stage takes seconds: a resume runs it again
-        exc.state["sim"] = resume["sim"] if resumed else None  # stopped while a resume re-ran it: keep the pull
-        exc.state["meta"] = meta if resumed else {"stage": "rest"}
-        raise
+    lattice, specs, resumed, meta = started_systems(scene, observers, resume, ("pull", "dynamic"))
     if meta.get("stage") == "pull":  # the start positions come from the checkpoint
         for spec, x in zip(specs, np.asarray(resume["sim"]["pull_x"]), strict=True):
             spec.positions = x.copy()
-    if resumed:
-        for spec, label in zip(specs, rest or [None] * len(specs), strict=True):
-            if label is not None:
-                spec.label["rest"] = label
     dynamic = scene.protocol.method == "dynamic"
     per_config, speeds = specs, None
     if dynamic:  # one system per (configuration, speed), configuration-major as pull_dynamic builds them
