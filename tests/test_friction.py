@@ -144,8 +144,8 @@ def test_under_gear5_the_sticking_contact_conserves_energy_to_second_order_too()
     """Gear-5 evaluates at its predicted state, whose velocity is the step's end: the tangential law takes the
     contact points' velocity and the spins at the step's middle instead, from the predicted derivatives
     (``PairLaw.middle_rate``), so that the displacement grows by the midpoint rule as under Verlet. Measured
-    2026-12-25: 3.8e-6, 9.5e-7, 2.4e-7 at dt = 1e-3, 5e-4, 2.5e-4 (ratios 4.0); the end-point rule it replaced
-    gave 3.3e-4, 1.7e-4, 8.3e-5 (first order)."""
+    2026-12-25: 3.6e-6, 9.1e-7, 2.3e-7 at dt = 1e-3, 5e-4, 2.5e-4 (ratios 4.0; 3.8e-6, 9.5e-7, 2.4e-7 with the
+    middle's tangent exact); the end-point rule it replaced gave 3.3e-4, 1.7e-4, 8.3e-5 (first order)."""
     coarse, fine = _contact_energy_error(1e-3, scheme="gear5"), _contact_energy_error(5e-4, scheme="gear5")
     assert 1e-8 < fine < coarse < 1e-5
     assert 3.5 < coarse / fine < 4.5

@@ -185,14 +185,15 @@ def tangential_pair_force(rij, dist, dr1, dv, reach, d_i, d_j, w_i, w_j, xi_t, x
     n, mag = normal_contact(rij, vij, dist, reach, k_r, k_v, law)
     xi = overlap(dist, reach)
     t = tangent(n)
-    t_v, xi_v = t, xi  # where the contact points' velocity is taken (spin_levers): the step's end,
-    if ti.static(law.friction_variant == "conserving"):  # or its middle, where Verlet's velocity belongs
-        mid = rij - 0.5 * dv
-        mid_dist = mid.norm()
-        t_v = tangent(mid / mid_dist)
-        xi_v = overlap(mid_dist, reach)
+    xi_v, turn = xi, 1.0  # where the contact points' velocity is taken (spin_levers): the step's end,
+    if ti.static(law.friction_variant == "conserving"):  # or its middle, where Verlet's velocity belongs:
+        # at x_i - x_j - dv / 2, whose length is dist - along / 2 and whose tangent t dist / |...| to second order
+        # in dt (dv . t_middle = (dv . t) dist / |rij - dv / 2|, exactly): no square root, one division
+        along = dv.dot(n)
+        xi_v = xi + 0.5 * along
+        turn = 1.0 + 0.5 * along / dist
     lever_i, lever_j = spin_levers(d_i, d_j, xi_v, law.friction_variant)
-    vt = contact_point_velocity(dv * inv_dt, t_v, lever_i * w_i + lever_j * w_j)
+    vt = contact_point_velocity(dv * (inv_dt * turn), t, lever_i * w_i + lever_j * w_j)
     limit = tc[2] * ti.abs(mag)
     ft, after_t, lost = tangential_force(xi_t, vt, tc[0], tc[1], limit, dt, update, law)
     torque = contact_torque(ft, 0.5 * d_i, xi)

@@ -47,7 +47,8 @@ def spin_levers(d_i, d_j, xi, variant: ti.template()):
     """Each grain's lever arm in the contact points' spin velocity, R_i omega_i + R_j omega_j with R each lever
     (``model.friction_variant``). "conserving": the contact point's distance from each centre, d / 2 - xi / 2,
     the torque's own lever arm, so that the torques' power is the tangential force's; and the velocity taken at
-    the middle of the step (the caller: normal and overlap at x_i - x_j - (v_i - v_j) dt / 2), where Verlet's
+    the middle of the step (the caller: the tangent and overlap at x_i - x_j - (v_i - v_j) dt / 2, to second order
+    in dt), where Verlet's
     half-step velocity belongs, so that the displacement grows by the midpoint rule. A sticking, undamped
     contact then conserves energy to Verlet's second order in dt. "lammps": the radius d / 2 and the step's end,
     as LAMMPS's 2021 ``pair granular`` (its torque still at d / 2 - xi / 2: the energy then drifts by O(xi / d)
