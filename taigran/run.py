@@ -118,8 +118,8 @@ def drive(
     raise_on_diverge: bool = True,
     target_seconds: float | None = None,
 ) -> bool:
-    """Advance every system until it stops or reaches ``max_steps`` (one count, or one a system); call observers
-    between chunks.
+    """Advance every system until it stops or reaches ``max_steps`` (one count, or one a system: MD engines only,
+    FIRE takes one); call observers between chunks.
 
     ``settle`` (a :class:`taigran.engine.SettleCriteria`) applies to MD; FIRE stops at its
     own ``force_tol``. ``chunk`` is the most steps one chunk may take; chunks aim at

@@ -68,6 +68,26 @@ def test_a_cycle_with_a_point_lost_to_divergence_has_no_numbers_and_the_others_k
     assert second["hysteresis"] is None and second["Y_loading"] is None and not second["all_converged"]
 
 
+def test_a_resume_after_a_divergence_reads_its_null_points_back_as_nan():
+    """A checkpoint's JSON writes a diverged system's NaN points as null: the resume reads them back as NaN, keeps
+    the system diverged and reports its cycle as null with a note, instead of failing on the nulls."""
+    from taigran.protocols.cycle import _result, cycle_systems
+    from taigran.protocols.pull import start_systems
+
+    scene = _scene(cycles=1, increments=1)
+    lattice, specs = start_systems(scene, settle=False)
+    path = cycle_path(scene.protocol)
+    curve = {"strain": [p[0] for p in path], "L": [4.3, None, None], "F": [0.0, None, None], "contacts": [0, 0, 0],
+             "converged": [True, False, False], "cycle": [0, 0, 0], "branch": [p[2] for p in path]}  # fmt: skip
+    meta = {"stage": "cycle", "k": len(path), "curves": [curve], "L_start": [4.3]}
+    resume = {"meta": meta, "sim": {"cycle_x": np.array([sp.positions for sp in specs])}}
+    curves, L_start, k = cycle_systems(scene, specs, resume=resume)
+    assert k == len(path) and np.isnan(curves[0].F[1]) and np.isnan(curves[0].L[2])
+    res = _result(scene, lattice, specs, curves, L_start, 0.0, k)
+    assert res.systems[0]["cycles"][0]["hysteresis"] is None
+    assert res.notes == ["000 00 000 00 000 00: diverged at point 2 (strain 0.0004): no numbers from that cycle on"]
+
+
 @pytest.fixture(scope="module")
 def frictional():
     """The scene's frictional strip, two cycles of four steps, and the same with contacts that cannot slide."""

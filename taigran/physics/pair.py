@@ -187,8 +187,9 @@ def tangential_pair_force(rij, dist, dr1, dv, reach, d_i, d_j, w_i, w_j, xi_t, x
     t = tangent(n)
     xi_v, turn = xi, 1.0  # where the contact points' velocity is taken (spin_levers): the step's end,
     if ti.static(law.friction_variant == "conserving"):  # or its middle, where Verlet's velocity belongs:
-        # at x_i - x_j - dv / 2, whose length is dist - along / 2 and whose tangent t dist / |...| to second order
-        # in dt (dv . t_middle = (dv . t) dist / |rij - dv / 2|, exactly): no square root, one division
+        # at x_i - x_j - dv / 2, whose length is dist - along / 2 to second order in dt; the velocity along its
+        # tangent is (dv . t) dist / |rij - dv / 2| exactly (t itself turns at first order): no square root, one
+        # division
         along = dv.dot(n)
         xi_v = xi + 0.5 * along
         turn = 1.0 + 0.5 * along / dist

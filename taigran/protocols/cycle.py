@@ -184,15 +184,18 @@ def cycle_systems(
     path = cycle_path(proto)
     curves = [CycleCurve() for _ in range(B)]
     k = 0  # the next point of the path
-    diverged = np.zeros(B, bool)
     accepted: dict | None = None  # MD: the engine's checkpoint after the last point
     meta = (resume or {}).get("meta") or {}
     if meta.get("stage") == "cycle":
         x_acc = np.asarray(resume["sim"]["cycle_x"], float)
         curves = [CycleCurve(**c) for c in meta["curves"]]
+        for c in curves:  # (the checkpoint's JSON wrote a diverged system's NaN points as null)
+            c.F = [math.nan if f is None else f for f in c.F]
+            c.L = [math.nan if v is None else v for v in c.L]
         k, L_start = int(meta["k"]), [float(v) for v in meta["L_start"]]
         kept = {key.removeprefix("cycle_sim_"): v for key, v in resume["sim"].items() if key.startswith("cycle_sim_")}
         accepted = kept or None
+    diverged = np.array([not np.isfinite(np.asarray(c.F, float)).all() for c in curves], bool)
     dt = scene.integrator.dt
     sim = make_engine(scene, specs, dt, energy_guard=None)  # (each step puts in energy the guard would count)
     if accepted is not None:
@@ -255,7 +258,7 @@ def cycle_systems(
                 x_acc[b] = x_new[b]
         for b, c in enumerate(curves):
             c.strain.append(s)
-            c.L.append(_length(x_acc[b], lefts[b], rights[b]))
+            c.L.append(math.nan if diverged[b] else _length(x_acc[b], lefts[b], rights[b]))
             c.F.append(float(F[b]))
             c.contacts.append(_contacts(x_acc[b], diams[b]))
             c.converged.append(bool(ok[b]))
@@ -419,8 +422,8 @@ def _result(scene: Scene, lattice: Lattice, specs, curves, L_start, start: float
         sy["all_converged"] = bool(all(c.converged))
         if "rest" in spec.label:
             sy["rest"] = spec.label["rest"]
-        if not all(np.isfinite(c.F)):
-            first = next(j for j, f in enumerate(c.F) if not np.isfinite(f))
+        if not np.isfinite(np.asarray(c.F, float)).all():
+            first = int(np.flatnonzero(~np.isfinite(np.asarray(c.F, float)))[0])
             notes.append(f"{sy['config']}: diverged at point {first + 1} (strain {c.strain[first]:.4g}): no numbers "
                          "from that cycle on")  # fmt: skip
         elif not sy["all_converged"]:
