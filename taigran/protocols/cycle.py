@@ -32,7 +32,7 @@ import numpy as np
 
 from .. import analysis, interrupts, io
 from ..config import MAX_I32, ProtocolSection, Scene
-from ..engine import LEFT_END, RIGHT_END, Fire, SettleCriteria, SystemSpec
+from ..engine import Fire, SettleCriteria, SystemSpec
 from ..errors import InputError
 from ..lattice import Lattice
 from ..model import contact_time
@@ -40,7 +40,7 @@ from ..observers import Attached
 from ..run import announce, drive
 from ..validators import at_least, choice, positive
 from .base import ProtocolSpec
-from .pull import _Compiled, _contacts, _length, _stretch, dash_or, place, pull_variants, started_systems
+from .pull import _Compiled, _contacts, _length, _stretch, dash_or, end_columns, place, pull_variants, started_systems
 from .settle import make_engine
 from .strain import F32_FIRE_FORCE_TOL, F32_TOLS, StrainProtocol, check_configs
 
@@ -96,7 +96,7 @@ class CycleProtocol(ProtocolSection):
         points = len(cycle_path(self))
         cap = math.ceil(self.t_final / scene.integrator.dt)
         typical = min(cap, fire_iterations(scene)) if self.settle == "fire" else None
-        label = f"cycle ({self.settle.upper() if self.settle == 'fire' else 'MD'} settle per increment)"
+        label = f"cycle ({self.settle.upper()} settle per increment)"
         return [*stages, Stage(label, b, n, points * cap, scene.model.cutoff, True,
                                None if typical is None else points * typical)]  # fmt: skip
 
@@ -139,8 +139,7 @@ def cycle_path(proto: CycleProtocol) -> list[tuple[float, int, str]]:
     strain_max and as many unloading ones back to strain_min (the turning points exact)."""
     n = proto.increments
     path = [(float(proto.strain_min), 0, "start")]
-    up = np.linspace(proto.strain_min, proto.strain_max, n + 1)
-    up[-1] = proto.strain_max
+    up = np.linspace(proto.strain_min, proto.strain_max, n + 1)  # (its ends exact: the turning points)
     for c in range(proto.cycles):
         path += [(float(s), c, "loading") for s in up[1:]]
         path += [(float(s), c, "unloading") for s in up[::-1][1:]]
@@ -176,9 +175,7 @@ def cycle_systems(
     """
     proto: CycleProtocol = scene.protocol  # type: ignore[assignment]
     B = len(specs)
-    lefts = [np.asarray(s.end) == LEFT_END for s in specs]
-    rights = [np.asarray(s.end) == RIGHT_END for s in specs]
-    diams = [np.full(s.n, s.model.diameter, float) for s in specs]
+    lefts, rights, diams = end_columns(specs)
     x_acc = np.array([np.asarray(s.positions, float) for s in specs])
     L_start = [_length(x_acc[b], lefts[b], rights[b]) for b in range(B)]
     path = cycle_path(proto)
@@ -273,6 +270,7 @@ def cycle_systems(
 def summarise_cycles(curve: CycleCurve, increments: int, L0: float, A0: float) -> list[dict]:
     """Each complete cycle's numbers (module docstring); ``curve`` starts at the path's start point."""
     strain, L, F = (np.asarray(getattr(curve, name), float) for name in ("strain", "L", "F"))
+    L_start = L[0] / (1 + strain[0])  # (the path's first point: L_start (1 + strain_min))
     n, out = increments, []
     for c in range(max(0, (len(F) - 1) // (2 * n))):
         i0 = c * 2 * n
@@ -287,7 +285,6 @@ def summarise_cycles(curve: CycleCurve, increments: int, L0: float, A0: float) -
         box = float(np.ptp(F[loop]) * np.ptp(L[loop]))
         fits = {name: analysis.fit_modulus(L[part], F[part], L0, A0) for name, part in
                 (("loading", load), ("unloading", unload))}  # fmt: skip
-        lines = [np.polyfit(strain[part], F[part], 1) for part in (load, unload)]  # F = slope s + intercept
         out.append({
             "cycle": c,
             "Y_loading": fits["loading"].Y1,
@@ -298,19 +295,18 @@ def summarise_cycles(curve: CycleCurve, increments: int, L0: float, A0: float) -
             "hysteresis_relative": area / box if box > 0 else None,
             "F_start": float(F[i0]),
             "F_residual": float(F[i0 + 2 * n] - F[i0]),
-            "residual_strain": _between(lines, F[i0]),
+            "residual_strain": _between(fits["loading"], fits["unloading"], F[i0], L_start),
             "all_converged": bool(all(curve.converged[loop])),
         })  # fmt: skip
     return out
 
 
-def _between(lines, F0: float) -> float | None:
-    """The strain from the loading line to the unloading one at force F0 (each F = slope s + intercept), None
+def _between(up: analysis.ModulusFit, down: analysis.ModulusFit, F0: float, L_start: float) -> float | None:
+    """The strain from the loading line to the unloading one at force F0 (the fits' F = slope L + intercept), None
     where either is flat."""
-    (a_up, b_up), (a_down, b_down) = lines
-    if a_up == 0 or a_down == 0:
+    if up.slope == 0 or down.slope == 0:
         return None
-    return float((F0 - b_down) / a_down - (F0 - b_up) / a_up)
+    return float(((F0 - down.intercept) / down.slope - (F0 - up.intercept) / up.slope) / L_start)
 
 
 @dataclass

@@ -218,6 +218,13 @@ def _stretch(x: np.ndarray, left: np.ndarray, right: np.ndarray, L_old: float, L
     return x
 
 
+def end_columns(specs: list[SystemSpec]) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    """Each system's left and right end columns (masks, from ``SystemSpec.end``) and its grains' diameters."""
+    lefts = [np.asarray(sp.end) == LEFT_END for sp in specs]
+    rights = [np.asarray(sp.end) == RIGHT_END for sp in specs]
+    return lefts, rights, [np.full(sp.n, sp.model.diameter, float) for sp in specs]
+
+
 def _length(x: np.ndarray, left: np.ndarray, right: np.ndarray) -> float:
     return float(x[right, 0].mean() - x[left, 0].mean())
 
@@ -290,9 +297,7 @@ def pull_systems(
     """
     proto: PullProtocol = scene.protocol  # type: ignore[assignment]
     B = len(specs)
-    lefts = [np.asarray(s.end) == LEFT_END for s in specs]
-    rights = [np.asarray(s.end) == RIGHT_END for s in specs]
-    diams = [np.full(s.n, s.model.diameter, float) for s in specs]
+    lefts, rights, diams = end_columns(specs)
     x_acc = np.array([np.asarray(s.positions, float) for s in specs])
     L_start = [_length(x_acc[b], lefts[b], rights[b]) for b in range(B)]
     x_prev: list[np.ndarray | None] = [None] * B  # the accepted state before the last one
@@ -456,9 +461,7 @@ def pull_dynamic(
     dt = scene.integrator.dt
     speeds = [v for _ in specs for v in proto.speeds]
     specs = [dataclasses.replace(sp) for sp in specs for _ in proto.speeds]
-    lefts = [np.asarray(sp.end) == LEFT_END for sp in specs]
-    rights = [np.asarray(sp.end) == RIGHT_END for sp in specs]
-    diams = [np.full(sp.n, sp.model.diameter, float) for sp in specs]
+    lefts, rights, diams = end_columns(specs)
     meta = (resume or {}).get("meta") or {}
     again = meta.get("stage") == "dynamic"
     L_start = [
@@ -757,7 +760,7 @@ def pull(scene: Scene, observers: list[Attached] | None = None, resume: dict | N
     """Pull every configuration from its start state past its peak force (module docstring)."""
     start = time.perf_counter()
     resume = resume or {}
-    lattice, specs, resumed, meta = started_systems(scene, observers, resume, ("pull", "dynamic"))
+    lattice, specs, _, meta = started_systems(scene, observers, resume, ("pull", "dynamic"))
     if meta.get("stage") == "pull":  # the start positions come from the checkpoint
         for spec, x in zip(specs, np.asarray(resume["sim"]["pull_x"]), strict=True):
             spec.positions = x.copy()
