@@ -38,6 +38,21 @@ def check_lengths(L) -> None:
         raise InputError("protocol.strains", list(L), "at least two distinct lengths to fit a modulus")
 
 
+def centred_sums(L, F) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """sum dL^2, sum dF dL and sum dF^2 along the last axis, dL = L - <L> and dF = F - <F>."""
+    dL = L - L.mean(axis=-1, keepdims=True)
+    dF = F - F.mean(axis=-1, keepdims=True)
+    return np.sum(dL * dL, axis=-1), np.sum(dF * dL, axis=-1), np.sum(dF * dF, axis=-1)
+
+
+def eq15(L, F, L0: float, A0: float) -> np.ndarray:
+    """Y1 of Eq. 15 along the last axis of ``L`` and ``F`` (any leading shape, no checks): NaN where F does not
+    vary with L (no finite modulus follows)."""
+    _, sxy, syy = centred_sums(np.asarray(L, dtype=float), np.asarray(F, dtype=float))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(sxy != 0, (L0 / A0) * syy / sxy, np.nan)
+
+
 def fit_modulus(L, F, L0: float, A0: float) -> ModulusFit:
     """Fit F(L); refuse fewer than two distinct lengths."""
     L = np.asarray(L, dtype=float)
@@ -47,17 +62,13 @@ def fit_modulus(L, F, L0: float, A0: float) -> ModulusFit:
     if not (np.all(np.isfinite(L)) and np.all(np.isfinite(F))):
         raise InputError("F(L)", "non-finite values", "finite lengths and forces")
     check_lengths(L)
-    dL = L - L.mean()
-    dF = F - F.mean()
-    sxy = float(np.sum(dF * dL))
-    sxx = float(np.sum(dL * dL))
-    syy = float(np.sum(dF * dF))
+    sxx, sxy, syy = (float(v) for v in centred_sums(L, F))
     slope = sxy / sxx
     intercept = float(F.mean() - slope * L.mean())
     r2 = sxy * sxy / (sxx * syy) if syy > 0 else 1.0
-    # F does not vary with L: no finite modulus follows from Eq. 15.
-    Y1 = (L0 / A0) * syy / sxy if sxy != 0 else None
-    return ModulusFit(Y1=Y1, slope=slope, intercept=intercept, r2=r2, L0=L0, A0=A0, n_points=int(L.size))
+    y1 = float(eq15(L, F, L0, A0))
+    return ModulusFit(Y1=None if np.isnan(y1) else y1, slope=slope, intercept=intercept, r2=r2, L0=L0, A0=A0,
+                      n_points=int(L.size))  # fmt: skip
 
 
 def count_contacts(positions, diameter: float, slack: float = 0.0) -> int:

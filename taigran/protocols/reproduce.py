@@ -22,11 +22,13 @@ from ..validators import choice
 from .base import ProtocolSpec
 from .settle import (
     Variant,
+    binding_tension,
     fit_variants,
     paper_intervals,
     settle_and_measure,
     settle_stages,
     strain_systems,
+    system_lengths,
     unsettled_notes,
 )
 from .strain import StrainProtocol, check_configs, kink_notes
@@ -53,6 +55,9 @@ class ReproduceProtocol(StrainProtocol):
     # window's. Empty: one window, ``strains``.
     branches: dict[str, list[float]] = field(default_factory=dict)
     modes: list[str] = field(default_factory=lambda: ["paper", "settled"])
+    # Also measure the end columns' tension from the binding alone at each final state (F_binding in each row:
+    # settle.binding_tension), one more force evaluation per mode.
+    binding_force: bool = False
     figure: str = "y1_vs_c"  # y1_vs_c | y1_mean_vs_ratio | degeneracy
 
     def validate(self, src):
@@ -68,6 +73,8 @@ class ReproduceProtocol(StrainProtocol):
                 raise InputError(f"protocol.branches.{name}", window, "at least two distinct finite strains > -1", src)
         if self.branches:  # the batch runs at every strain of every window
             self.strains = sorted({float(e) for w in self.branches.values() for e in w})
+        if not isinstance(self.binding_force, bool):
+            raise InputError("protocol.binding_force", self.binding_force, "true or false", src)
         if not self.modes or any(m not in ("paper", "settled") for m in self.modes):
             raise InputError("protocol.modes", self.modes, "a non-empty list of 'paper' and 'settled'", src)
         if any(r <= 0 for r in self.k_ratios):
@@ -209,8 +216,8 @@ class ReproduceResult:
         return "\n".join(lines)
 
     def write(self, out_dir: Path, scene: Scene) -> None:
-        """rows.csv (one row per configuration x ratio, the F lists left to results.json) and the figure."""
-        keys = [k for k in self.rows[0] if not k.startswith("F")]
+        """rows.csv (one row per configuration x ratio, the per-system lists left to results.json) and the figure."""
+        keys = [k for k in self.rows[0] if k != "L" and not k.startswith(("F", "settled_each"))]
         io.write_csv(out_dir / "rows.csv", {k: [row.get(k) for row in self.rows] for k in keys})
         if scene.output.plot:
             from ..plots import REPRODUCTION_FIGURES
@@ -275,11 +282,26 @@ def reproduce(scene: Scene, observers: list[Attached] | None = None, resume: dic
         resume = None
         variant = np.array([s.label["variant"] for s in specs])
         suffix = "_paper" if mode == "paper" else ""
+        binding = None
+        if proto.binding_force and m.positions is not None:
+            binding = np.where(np.isfinite(m.F), binding_tension(scene, specs, m.positions), np.nan)
+        lengths = system_lengths(lattice, specs)
         for k, row in enumerate(rows):
             sel = variant == k
             row["settled" + suffix] = bool(m.settled[sel].all())
             row["residual" + suffix] = float(np.max(m.residual[sel]))
+            # Each system's length and end forces, in the order of ``strains``: what any other reading of
+            # F (taigran.readings) is made from.
+            row["L"] = lengths[sel].tolist()
+            row["settled_each" + suffix] = m.settled[sel].tolist()
             row["F" + suffix] = m.F[sel].tolist()
+            row["F_left" + suffix] = m.F_left[sel].tolist()
+            row["F_right" + suffix] = m.F_right[sel].tolist()
+            if m.F_left_mean is not None:
+                row["F_left_mean" + suffix] = m.F_left_mean[sel].tolist()
+                row["F_right_mean" + suffix] = m.F_right_mean[sel].tolist()
+            if binding is not None:
+                row["F_binding" + suffix] = binding[sel].tolist()
         windows = proto.branches or {"": proto.strains}
         for w, (name, window) in enumerate(windows.items()):
             idx = np.flatnonzero(np.isin([s.label["strain"] for s in specs], window))

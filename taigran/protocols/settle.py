@@ -10,6 +10,7 @@ are built from these.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -174,16 +175,20 @@ def strain_systems(
             types = parse_config(var.config, lattice, field_name)
         except InputError as exc:
             raise InputError(exc.field, exc.value, exc.valid, scene.source) from None
-        for s in proto.strains:
+        for j, s in enumerate(proto.strains):
             label = {**var.label, "config": var.config, "strain": float(s), "variant": k}
             s_lattice = s
             if rest is not None:
                 length = float(rest[k]) * (1.0 + s)
                 s_lattice = length / lattice.L0 - 1.0
                 label.update(L=length, lattice_strain=s_lattice, L_star=float(rest[k]))
+            positions = strained_positions(lattice, s_lattice, proto.start)
+            if getattr(proto, "perturb", 0.0) > 0:
+                rng = np.random.default_rng([asm.seed, k, j])
+                positions[hold == 0] += proto.perturb * lattice.diameter * rng.standard_normal(((hold == 0).sum(), 2))
             specs.append(
                 SystemSpec(
-                    strained_positions(lattice, s_lattice, proto.start),
+                    positions,
                     types,
                     var.model,
                     hold=hold,
@@ -226,6 +231,8 @@ class Measured:
     F_std: np.ndarray | None = None
     F_samples: np.ndarray | None = None
     F_batch_corr: np.ndarray | None = None  # lag-1 correlation of the batch averages (NaN: unknown)
+    F_left_mean: np.ndarray | None = None  # the time averages of each end's force over the same samples
+    F_right_mean: np.ndarray | None = None
 
 
 # Contacts are counted in NumPy from all pairs: up to this many grains per system.
@@ -330,6 +337,29 @@ def _add_series(m: Measured, sampler: EndForceSampler) -> None:
     m.F_mean, m.F_se, m.F_std = get("mean"), get("se"), get("std")
     m.F_samples = np.array([0 if st is None else st.n for st in stats], np.int64)
     m.F_batch_corr = np.array([np.nan if st is None or st.batch_corr is None else st.batch_corr for st in stats])
+    side_mean = lambda f: np.array([np.nan if st is None else float(np.mean(f(b))) for b, st in enumerate(stats)])  # noqa: E731
+    m.F_left_mean, m.F_right_mean = side_mean(sampler.f_left), side_mean(sampler.f_right)
+
+
+# How much binding_tension shrinks the grains: far below any gap a settled or strained strip has, so no pair
+# touches, and far above the underflow of D^2.
+BINDING_ONLY_SHRINK = 1e-6
+
+
+def binding_tension(scene: Scene, specs: list[SystemSpec], positions: np.ndarray) -> np.ndarray:
+    """Per system, the end columns' tension (F_left - F_right) / 2 from the binding alone at ``positions``
+    (B, N, 2): the engine's own pair loop over the same grains shrunk by BINDING_ONLY_SHRINK, so that none
+    touch (every contact force is exactly zero) while the binding, k b_i b_j / r^2, is unchanged (a cutoff,
+    in diameters, is scaled up by as much). NaN where a position is not finite."""
+    ok = np.isfinite(positions).all(axis=(1, 2))
+    shrunk = []
+    for spec, pos, good in zip(specs, positions, ok, strict=True):
+        m = spec.model
+        small = dataclasses.replace(m, diameter=m.diameter * BINDING_ONLY_SHRINK,
+                                    cutoff=None if m.cutoff is None else m.cutoff / BINDING_ONLY_SHRINK)  # fmt: skip
+        shrunk.append(dataclasses.replace(spec, positions=pos if good else spec.positions, model=small))
+    d = make_engine(scene, shrunk, energy_guard=None).diagnostics()
+    return np.where(ok, (d.f_left - d.f_right) / 2, np.nan)
 
 
 def _measure(sim: Simulation, proto, mode: str, dt: float, fire, interrupted: bool = False) -> Measured:

@@ -64,6 +64,10 @@ F32_FLOORS = {
 }
 
 
+# The largest start perturbation (protocol.perturb, in diameters): a probe of round-off-sized doubts, not a
+# way to shuffle the lattice (0.1 D moves grains by a tenth of their size, past any reading of "affine").
+MAX_PERTURB = 0.1
+
 # Strain windows by name (protocol.window): what the strains are relative to, and the strains. Measured on
 # the all-adhesive strip (2026-12-14, FIRE): the binding pulls the rest length L* to L0 (1 - 6.2e-4); from
 # L* the contacts carry the load up to e ~ +6e-4, where a gap opens next to an end column.
@@ -88,6 +92,10 @@ class StrainProtocol(ProtocolSection):
     ends: str = "hold_x"  # hold_x | clamp
     end_angles: str = "free"  # free | held: whether the end columns' grains turn (with a tangential law)
     start: str = "affine"  # affine | move_end
+    # A start perturbed by this many diameters: every grain not held moves off its strained lattice site by
+    # perturb x D times a standard normal draw per coordinate (seeded by assembly.seed and the system's place
+    # in the batch). 0: the lattice itself. The reproduction's verdict asks which readings survive 1e-9.
+    perturb: float = 0.0
     t_final: float = 2000.0  # cap on the settle time (md) / fixed time (paper)
     t_paper: float = 50.0
     paper_dt: float = 1e-3  # the paper's step: the paper mode runs t = 0..t_paper at this dt, whatever integrator.dt
@@ -142,6 +150,9 @@ class StrainProtocol(ProtocolSection):
         choice(self, "ends", ("hold_x", "clamp"), src)
         choice(self, "end_angles", ("free", "held"), src)
         choice(self, "start", ("affine", "move_end"), src)
+        if not (isinstance(self.perturb, (int, float)) and 0 <= self.perturb <= MAX_PERTURB):
+            raise InputError("protocol.perturb", self.perturb, f"a displacement from 0 to {MAX_PERTURB:g} diameters",
+                             src)  # fmt: skip
         for name in ("t_final", "t_paper", "paper_dt", "force_tol", "kinetic_tol"):
             positive(self, name, src)
         at_least(self, "check_every", 1, src)
