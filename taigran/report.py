@@ -356,6 +356,12 @@ overrides) is reused, not run again; the run that was interrupted continues from
 (as python -m taigran.scene --resume DIR would); a folder holding another scene's run is run
 again. --rerun runs every scene again from the start.
 
+The verdict (--readings): the space of readings of the paper (taigran.readings: 6,072 readings of 16
+simulations, sweeps/readings.toml, and Figs. 6 and 7 under the best of them) runs as sweeps into
+--runs DIR/readings/ (in this process with --workers 0, else on that many Dask workers), then its
+section of REPRODUCTION.md in --out is written (the rest of the file kept; a plain report keeps
+the section). A rerun after Ctrl-C runs only the points not finished; --rerun runs them all again.
+
 Exit status: 0 written, 2 bad input, 3 a simulation diverged, 130 interrupted.
 """
 FIGURES = "reproduction"  # the figures' folder inside --out (docs/reproduction/ for the tracked report)
@@ -464,12 +470,85 @@ def build_parser() -> argparse.ArgumentParser:
                         "interrupted one")  # fmt: skip
     p.add_argument("--set", nargs="+", action="extend", default=[], dest="overrides", metavar="KEY=VALUE",
                    help="overrides applied to every scene (e.g. protocol.strains=[-2e-4,0])")  # fmt: skip
+    p.add_argument("--readings", action="store_true",
+                   help="run the space of readings; write the verdict section of REPRODUCTION.md instead")  # fmt: skip
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="with --readings: Dask workers (default: the cores here); 0: in this process")  # fmt: skip
     return p
+
+
+def readings_main(args, p: argparse.ArgumentParser) -> int:
+    """``--readings``: run the space (taigran.readings.run_space) and splice its verdict into REPRODUCTION.md."""
+    from . import readings
+    from .backend import available_cores
+    from .sweep.driver import SweepInterrupted
+
+    if args.overrides:
+        print("taigran: error: --set applies to the report's scenes, not to --readings (its space is declared in "
+              "sweeps/readings.toml)", file=sys.stderr)  # fmt: skip
+        return 2
+    if args.workers is not None and args.workers < 0:
+        print(
+            f"taigran: error: --workers = {args.workers}: 0 (in this process) or a number of workers", file=sys.stderr
+        )
+        return 2
+    runs = Path(args.runs)
+    out = Path(args.out) if args.out else runs
+    root = runs / "readings"
+    if args.rerun and root.exists():
+        shutil.rmtree(root)
+    workers = available_cores() if args.workers is None else args.workers
+    try:
+        result = readings.run_space(root, workers)
+        figures = out / FIGURES
+        figures.mkdir(parents=True, exist_ok=True)
+        readings.plot_verdict(result.pop("_values"), result.pop("_table"), figures / readings.FIGURE)
+    except taigran.InputError as exc:
+        print(f"taigran: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as exc:  # SweepInterrupted from a sweep; a bare one between them
+        if not isinstance(exc, SweepInterrupted):
+            print(f"\ntaigran: readings interrupted; the finished points are kept in {root}/: rerun the same "
+                  "command to go on", file=sys.stderr)  # fmt: skip
+            return 130
+        print(f"\ntaigran: readings interrupted: {exc.complete:,} of {exc.points:,} points complete in {exc.root}/; "
+              "rerun the same command to go on", file=sys.stderr)  # fmt: skip
+        return 130
+    except OSError as exc:
+        print(f"taigran: error: the verdict cannot be written to {out}/ ({runner.os_error_reason(exc)})",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    command = " ".join(
+        ["python -m taigran.report --readings"]
+        + ([f"--runs {args.runs}"] if args.runs != p.get_default("runs") else [])
+        + ([f"--out {args.out}"] if args.out else [])
+    )
+    when = f"{time.strftime('%Y-%m-%d')}, {taigran.backend.cpu_threads()} CPU threads, {workers} workers"
+    block = readings.verdict_markdown(result, f"{FIGURES}/{readings.FIGURE}", command, when)
+    target = out / "REPRODUCTION.md"
+    try:
+        existing = target.read_text(encoding="utf-8") if target.exists() else None
+        atomic_write_text(target, readings.splice(existing, block))
+    except OSError as exc:
+        print(f"taigran: error: {target} cannot be written ({runner.os_error_reason(exc)})", file=sys.stderr)
+        return 2
+    best = result["rows"].get("best_magnitude")
+    p_all = result["look_elsewhere"]["all"]["p"]
+    print(f"readings: {result['readings']:,} in {root}/ ({result['wall_s']:.0f} s); closest in magnitude: "
+          f"{'-' if best is None else best['name']}; look-elsewhere p = {p_all:.3g}")  # fmt: skip
+    print(f"wrote the verdict's section of {target} and {figures / readings.FIGURE}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     args = p.parse_args(argv)
+    if args.readings:
+        return readings_main(args, p)
+    if args.workers is not None:
+        print("taigran: error: --workers goes with --readings (the report's own runs are one batch each)",
+              file=sys.stderr)  # fmt: skip
+        return 2
     runs = Path(args.runs)
     out = Path(args.out) if args.out else runs
     figures = out / FIGURES
@@ -515,6 +594,12 @@ def main(argv: list[str] | None = None) -> int:
     target = out / "REPRODUCTION.md"
     existed = target.exists()
     text = build_report(records, out, figures, command, runs)
+    if existed:  # the verdict's section (--readings) is its own run's: kept as it was
+        from .readings import section_of, splice
+
+        kept = section_of(target.read_text(encoding="utf-8"))
+        if kept is not None:
+            text = splice(text, kept)
     try:
         atomic_write_text(target, text)
     except OSError as exc:
