@@ -13,6 +13,7 @@ import copy
 import dataclasses
 import math
 import time
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -175,7 +176,7 @@ def strain_systems(
             types = parse_config(var.config, lattice, field_name)
         except InputError as exc:
             raise InputError(exc.field, exc.value, exc.valid, scene.source) from None
-        for j, s in enumerate(proto.strains):
+        for s in proto.strains:
             label = {**var.label, "config": var.config, "strain": float(s), "variant": k}
             s_lattice = s
             if rest is not None:
@@ -183,8 +184,9 @@ def strain_systems(
                 s_lattice = length / lattice.L0 - 1.0
                 label.update(L=length, lattice_strain=s_lattice, L_star=float(rest[k]))
             positions = strained_positions(lattice, s_lattice, proto.start)
-            if getattr(proto, "perturb", 0.0) > 0:
-                rng = np.random.default_rng([asm.seed, k, j])
+            if getattr(proto, "perturb", 0.0) > 0:  # one draw per (seed, configuration, strain): not per batch slot
+                key = [asm.seed, zlib.crc32(var.config.encode()), int(np.float64(s).view(np.uint64))]
+                rng = np.random.default_rng(key)
                 positions[hold == 0] += proto.perturb * lattice.diameter * rng.standard_normal(((hold == 0).sum(), 2))
             specs.append(
                 SystemSpec(
@@ -231,7 +233,8 @@ class Measured:
     F_std: np.ndarray | None = None
     F_samples: np.ndarray | None = None
     F_batch_corr: np.ndarray | None = None  # lag-1 correlation of the batch averages (NaN: unknown)
-    F_left_mean: np.ndarray | None = None  # the time averages of each end's force over the same samples
+    F_left_mean: np.ndarray | None = None  # the time averages of each end's force over every sample (F_mean's
+    # batch means may leave out the first few)
     F_right_mean: np.ndarray | None = None
 
 
@@ -342,22 +345,32 @@ def _add_series(m: Measured, sampler: EndForceSampler) -> None:
 
 
 # How much binding_tension shrinks the grains: far below any gap a settled or strained strip has, so no pair
-# touches, and far above the underflow of D^2.
+# touches, and far above the underflow of D^2. With a cutoff (in diameters) the shrink is what keeps the cutoff
+# scaled up by as much within its range (model.MAX_CUTOFF).
 BINDING_ONLY_SHRINK = 1e-6
 
 
 def binding_tension(scene: Scene, specs: list[SystemSpec], positions: np.ndarray) -> np.ndarray:
     """Per system, the end columns' tension (F_left - F_right) / 2 from the binding alone at ``positions``
-    (B, N, 2): the engine's own pair loop over the same grains shrunk by BINDING_ONLY_SHRINK, so that none
-    touch (every contact force is exactly zero) while the binding, k b_i b_j / r^2, is unchanged (a cutoff,
-    in diameters, is scaled up by as much). NaN where a position is not finite."""
+    (B, N, 2): the engine's own pair loop over the same grains shrunk so that none touch (every contact force
+    is exactly zero) while the binding, k b_i b_j / r^2, is unchanged (a cutoff, in diameters, is scaled up
+    by as much). NaN where a position is not finite. An InputError where two grains lie closer than the
+    shrunk diameter (none that a strip can settle to)."""
+    from ..model import MAX_CUTOFF
+
     ok = np.isfinite(positions).all(axis=(1, 2))
     shrunk = []
     for spec, pos, good in zip(specs, positions, ok, strict=True):
         m = spec.model
-        small = dataclasses.replace(m, diameter=m.diameter * BINDING_ONLY_SHRINK,
-                                    cutoff=None if m.cutoff is None else m.cutoff / BINDING_ONLY_SHRINK)  # fmt: skip
-        shrunk.append(dataclasses.replace(spec, positions=pos if good else spec.positions, model=small))
+        shrink = BINDING_ONLY_SHRINK if m.cutoff is None else max(BINDING_ONLY_SHRINK, m.cutoff / MAX_CUTOFF)
+        x = pos if good else spec.positions
+        gaps = np.linalg.norm(x[:, None] - x[None, :], axis=-1)[np.triu_indices(len(x), 1)]
+        if gaps.size and gaps.min() <= m.diameter * shrink:
+            raise InputError("protocol.binding_force", True, f"grains farther apart than {m.diameter * shrink:g} "
+                             f"(two lie {gaps.min():.3g} apart: the binding alone cannot be separated)")  # fmt: skip
+        small = dataclasses.replace(m, diameter=m.diameter * shrink,
+                                    cutoff=None if m.cutoff is None else m.cutoff / shrink)  # fmt: skip
+        shrunk.append(dataclasses.replace(spec, positions=x, model=small))
     d = make_engine(scene, shrunk, energy_guard=None).diagnostics()
     return np.where(ok, (d.f_left - d.f_right) / 2, np.nan)
 
