@@ -43,7 +43,7 @@ PERTURBATION = 1e-9  # the perturbed start's displacement, in diameters (protoco
 FORCES = ("tension", "right end", "left end", "both summed", "binding only")
 SAMPLES = ("settled", "t = 50", "mean t = 40..50")
 EQ12 = {1.0: "dt^2/(2m)", 0.5: "dt^2/m"}  # model.mass -> Eq. 12's factor (dt^2/m is dt^2/(2m) at half the mass)
-SIGNIFICANT = 2  # the rounding under which values within ~1% tie (Spearman on rounded values)
+SIGNIFICANT = 2  # the rounding under which values tie (Spearman on rounded values): 1-10 % of a value by its decade
 ORDERINGS = 720  # 6!
 
 
@@ -93,6 +93,7 @@ class Runs:
     rows: dict[tuple, dict[str, dict]] = field(default_factory=dict)
     wall_s: float = 0.0  # the simulations' own time, summed over the points
     cache: dict = field(default_factory=dict, repr=False)  # window_y1 by (key, config, sample, force, size)
+    perturbation: float | None = None  # the perturbed start's protocol.perturb, in diameters (None: no such run)
 
 
 def sim_key(scene: dict) -> tuple:
@@ -118,6 +119,8 @@ def load_runs(root: Path) -> Runs:
         if list(data["strains"]) != runs.strains:
             raise InputError("sweep", str(root), "points that share one list of strains")
         runs.rows[sim_key(data["scene"])] = {r["config"]: r for r in data["rows"]}
+        if float(data["scene"]["protocol"].get("perturb", 0.0)) > 0:
+            runs.perturbation = float(data["scene"]["protocol"]["perturb"])
         runs.wall_s += float(data.get("wall_s") or 0.0)
     if runs is None:
         raise InputError("sweep", str(root), "a sweep with points")
@@ -273,30 +276,42 @@ def other_eq12(reading: Reading) -> str:
 
 
 def evaluate(runs: Runs, C: np.ndarray) -> tuple[list[Reading], np.ndarray, list[dict]]:
-    """Every reading of the space over ``runs``: (readings, their Y1 values (R, 6), one table row each).
-
-    A row holds the reading's choices, its six Y1, :func:`score`, and what the perturbed start and the other
-    Eq. 12 factor do to it: their rank correlation with the paper, whether the ranking is kept (as computed
-    and to SIGNIFICANT figures), and the largest change of a value (|log10| of the ratio)."""
+    """Every reading of the space over ``runs``: (readings, their Y1 values (R, 6), one table row each, as
+    :func:`table_row` makes it from the reading's values and those of its twins)."""
     readings = reading_space(len(runs.strains))
     values = np.array([y1_values(runs, r) for r in readings])
-    table = []
-    for reading, v in zip(readings, values, strict=True):
-        lo, hi = reading.window(runs.strains)
-        row = {**asdict(reading), "e_first": lo, "e_last": hi, "name": reading.name(runs.strains)}
-        row.update({f"Y1_{k}": float(x) for k, x in enumerate(v)})
-        row.update(score(v, C))
-        for twin, w in (("perturbed", y1_values(runs, reading, perturbed=True)),
-                        ("eq12_other", y1_values(runs, reading, eq12=other_eq12(reading)))):  # fmt: skip
-            rho = rank_correlation(w, PAPER) if np.all(np.isfinite(w)) else math.nan
-            row[f"rho_{twin}"] = None if math.isnan(rho) else float(rho)
-            row[f"order_kept_{twin}"] = same_order(v, w)
-            row[f"order_kept_rounded_{twin}"] = same_order(v, w, rounded=True)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                change = np.abs(np.log10(np.abs(w / v)))
-            row[f"change_log10_{twin}"] = float(np.max(change)) if np.all(np.isfinite(change)) else None
-        table.append(row)
+    table = [
+        table_row(
+            reading,
+            runs.strains,
+            v,
+            y1_values(runs, reading, perturbed=True),
+            y1_values(runs, reading, eq12=other_eq12(reading)),
+            C,
+        )  # fmt: skip
+        for reading, v in zip(readings, values, strict=True)
+    ]
     return readings, values, table
+
+
+def table_row(reading: Reading, strains: list[float], v: np.ndarray, perturbed: np.ndarray, other: np.ndarray,
+              C: np.ndarray) -> dict:  # fmt: skip
+    """One reading's row: its choices, its six Y1 ``v``, :func:`score`, and what the perturbed start's values and
+    the other Eq. 12 factor's do to it: their rank correlation with the paper, whether the ranking is kept (as
+    computed and to SIGNIFICANT figures), and the largest change of a value (|log10| of the ratio)."""
+    lo, hi = reading.window(strains)
+    row = {**asdict(reading), "e_first": lo, "e_last": hi, "name": reading.name(strains)}
+    row.update({f"Y1_{k}": float(x) for k, x in enumerate(v)})
+    row.update(score(v, C))
+    for twin, w in (("perturbed", perturbed), ("eq12_other", other)):
+        rho = rank_correlation(w, PAPER) if np.all(np.isfinite(w)) else math.nan
+        row[f"rho_{twin}"] = None if math.isnan(rho) else float(rho)
+        row[f"order_kept_{twin}"] = same_order(v, w)
+        row[f"order_kept_rounded_{twin}"] = same_order(v, w, rounded=True)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            change = np.abs(np.log10(np.abs(w / v)))
+        row[f"change_log10_{twin}"] = float(np.max(change)) if np.all(np.isfinite(change)) else None
+    return row
 
 
 def robust(row: dict) -> bool:
@@ -305,38 +320,53 @@ def robust(row: dict) -> bool:
 
 
 def verdict(readings: list[Reading], values: np.ndarray, table: list[dict]) -> dict:
-    """The verdict's numbers: the best readings in magnitude and in ranking, how many readings the space
-    holds and how many are defined, robust and agree on the maximum, and the look-elsewhere p-values (all
-    defined readings; on rounded values; the robust readings alone)."""
+    """The verdict's numbers. Table 1's values are all positive, so a reading compares with it only where its
+    six are positive too (a negative modulus is no reading of a positive one, and the right end's force, the
+    tension's negative when settled, would otherwise enter every ordering twice, mirrored): the best readings
+    and the headline look-elsewhere test are over those. Best in magnitude: the least rms log10; in ranking:
+    the largest rho to two significant figures (ties broken by rho, then rms), also among the robust
+    readings, and by rho as computed. The look-elsewhere p-values: over the positive readings (as computed,
+    to 2 s.f., the robust ones), and over every defined reading, negative values included."""
     defined = [k for k, r in enumerate(table) if r["rho"] is not None]
-    keep = [k for k in defined if robust(table[k])]
-    by_rms = sorted((k for k in defined if table[k]["rms_log10"] is not None), key=lambda k: table[k]["rms_log10"])
-    by_rho = sorted(defined, key=lambda k: (-table[k]["rho"], table[k]["rms_log10"] or math.inf))
-    by_rho_robust = [k for k in by_rho if k in set(keep)]
-    rounded = [k for k in defined if table[k]["rho_rounded"] is not None]
-    by_rho_rounded = sorted(rounded, key=lambda k: (-table[k]["rho_rounded"], table[k]["rms_log10"] or math.inf))
+    positive = [k for k in defined if table[k]["rms_log10"] is not None]
+    kept = {k for k in positive if robust(table[k])}
+
+    def rms(k: int) -> float:
+        return table[k]["rms_log10"]
+
+    def rounded_first(k: int) -> tuple:
+        r = table[k]
+        return (-(r["rho_rounded"] if r["rho_rounded"] is not None else -math.inf), -r["rho"], rms(k))
+
+    by_rms = sorted(positive, key=rms)
+    by_rounded = sorted(positive, key=rounded_first)
+    by_rho = sorted(positive, key=lambda k: (-table[k]["rho"], rms(k)))
+    empty = np.empty((0, PAPER.size))
+    pick = lambda ks: values[ks] if ks else empty  # noqa: E731
     tests = {
-        "all": look_elsewhere(values[defined]),
-        "rounded": look_elsewhere(values[defined], rounded=True),
-        "robust": look_elsewhere(values[keep]) if keep else look_elsewhere(np.empty((0, PAPER.size))),
+        "positive": look_elsewhere(pick(positive)),
+        "positive_rounded": look_elsewhere(pick(positive), rounded=True),
+        "positive_robust": look_elsewhere(pick(sorted(kept))),
+        "defined": look_elsewhere(pick(defined)),
     }
     for t in tests.values():
         t.pop("best_by_ordering", None)
+    near = [k for k in positive if rms(k) < math.log10(3.0)]
     return {
         "readings": len(table),
         "defined": len(defined),
-        "all_positive": len(by_rms),
-        "robust": len(keep),
-        "max_intermediate": sum(1 for k in defined if table[k]["max_intermediate"]),
-        "rho_one": sum(1 for k in defined if table[k]["rho"] >= 1 - 1e-12),
-        # within a typical factor of 3 of Table 1 (rms log10 < log10 3), and of those how many rank it with rho >= 0.8
-        "within_3": sum(1 for k in by_rms if table[k]["rms_log10"] < math.log10(3.0)),
-        "within_3_ranked": sum(1 for k in by_rms if table[k]["rms_log10"] < math.log10(3.0) and table[k]["rho"] >= 0.8),
+        "all_positive": len(positive),
+        "robust": len(kept),
+        "max_intermediate": sum(1 for k in positive if table[k]["max_intermediate"]),
+        "rho_one": sum(1 for k in positive if table[k]["rho"] >= 1 - 1e-12),
+        "rho_one_rounded": sum(1 for k in positive if (table[k]["rho_rounded"] or 0.0) >= 1 - 1e-12),
+        # within a typical factor of 3 of Table 1 (rms log10 < log10 3); of those, how many rank it with rho >= 0.8
+        "within_3": len(near),
+        "within_3_ranked": sum(1 for k in near if table[k]["rho"] >= 0.8),
         "best_magnitude": by_rms[0] if by_rms else None,
-        "best_ranking": by_rho[0] if by_rho else None,
-        "best_ranking_rounded": by_rho_rounded[0] if by_rho_rounded else None,
-        "best_ranking_robust": by_rho_robust[0] if by_rho_robust else None,
-        "best_magnitude_robust": next((k for k in by_rms if k in set(keep)), None),
+        "best_ranking": by_rounded[0] if by_rounded else None,
+        "best_ranking_robust": next((k for k in by_rounded if k in kept), None),
+        "best_ranking_raw": by_rho[0] if by_rho else None,
         "look_elsewhere": tests,
     }
 
@@ -394,6 +424,7 @@ def figure_claims(root: Path, reading: Reading) -> dict:
             else:
                 fig6[f"{r:g}"] = None
         out[point["params"]["protocol.ratio_reading"]] = {
+            "C": sorted({c for c, _ in by_ratio[ratios[0]]}),
             "ratios": ratios,
             "mean_Y1": means,
             "rho": None if math.isnan(rho) else float(rho),
@@ -405,9 +436,9 @@ def figure_claims(root: Path, reading: Reading) -> dict:
 # ------------------------------------------------------------------ the whole verdict
 ROLES = {
     "best_magnitude": "closest in magnitude (least rms log10)",
-    "best_ranking": "closest in ranking (largest rho)",
-    "best_ranking_rounded": "closest in ranking to 2 significant figures",
+    "best_ranking": "closest in ranking (largest rho to 2 s.f.)",
     "best_ranking_robust": "closest in ranking among the robust readings",
+    "best_ranking_raw": "largest rho as computed",
 }
 
 
@@ -442,8 +473,8 @@ def run_space(root: Path, workers: int, quiet: bool = False, spec: SweepSpec | N
 def _run_space(root: Path, spec: SweepSpec, figures: bool, sweep) -> dict:
     t0 = time.perf_counter()
     outcomes = [sweep(spec, root / "runs")]
-    if outcomes[0].failed or outcomes[0].diverged:
-        raise InputError("readings", str(root), "a sweep whose every point finished (rerun after a failure)")
+    if outcomes[0].failed:  # (a diverged system's numbers are null: its readings are undefined, not refused)
+        raise InputError("readings", str(root / "runs"), "a sweep whose every point finished (a task failed: rerun)")
     runs = load_runs(root / "runs")
     t1 = time.perf_counter()
     readings, values, table = evaluate(runs, concentrations())
@@ -460,11 +491,13 @@ def _run_space(root: Path, spec: SweepSpec, figures: bool, sweep) -> dict:
             folder = root / f"figures-{len(done)}"
             outcomes.append(sweep(figures_spec(reading, runs.strains), folder))
             if outcomes[-1].failed:
-                raise InputError("readings", str(folder), "Figs. 6 and 7's runs all finished (rerun)")
+                raise InputError("readings", str(folder), "Figs. 6 and 7's runs all finished (a task failed: rerun)")
             done[reading] = figure_claims(folder, reading)
         result["figures"][role] = done[reading]
     result.update(
         strains=runs.strains,
+        perturbation=runs.perturbation,
+        diverged_points=sum(len(o.diverged) for o in outcomes),
         simulations=len(runs.rows),
         points_run=sum(o.ran for o in outcomes),
         points_reused=sum(o.skipped for o in outcomes),
@@ -493,23 +526,23 @@ def _yes(v) -> str:
 
 
 def plot_verdict(values: np.ndarray, table: list[dict], path: Path) -> None:
-    """Left: every reading whose six values are positive, rms log10 against rho. Right: the best rho the space
-    reaches for each of the 720 orderings of Table 1's values, the paper's own marked."""
+    """Left: every reading whose six values are positive, rms log10 against rho. Right: the best rho the positive
+    readings reach for each of the 720 orderings of Table 1's values, the paper's own marked."""
     from .plots import plt, save_figure
 
-    defined = [k for k, r in enumerate(table) if r["rho"] is not None]
-    test = look_elsewhere(values[defined])
+    positive = [k for k, r in enumerate(table) if r["rms_log10"] is not None]
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4), dpi=120)
-    pos = [r for r in table if r["rms_log10"] is not None]
-    a.scatter([r["rho"] for r in pos], [r["rms_log10"] for r in pos], s=6, alpha=0.5)
+    a.scatter([table[k]["rho"] for k in positive], [table[k]["rms_log10"] for k in positive], s=6, alpha=0.5)
     a.set_xlabel("rank correlation with Table 1")
     a.set_ylabel("rms log10(ours / paper)")
-    a.set_title(f"{len(pos):,} readings with six positive Y1")
-    b.hist(test["best_by_ordering"], bins=30)
-    b.axvline(test["best"], color="k", ls="--", label=f"the paper's ordering (p = {test['p']:.3g})")
-    b.set_xlabel("best rank correlation over the space")
+    a.set_title(f"{len(positive):,} readings with six positive Y1")
+    if positive:
+        test = look_elsewhere(values[positive])
+        b.hist(test["best_by_ordering"], bins=30)
+        b.axvline(test["best"], color="k", ls="--", label=f"the paper's ordering (p = {test['p']:.3g})")
+        b.legend(loc="upper left", fontsize=8)
+    b.set_xlabel("best rank correlation over the positive readings")
     b.set_ylabel("orderings of Table 1's values")
-    b.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     save_figure(fig, path)
 
@@ -519,6 +552,8 @@ def verdict_markdown(result: dict, figure: str, command: str, when: str) -> str:
     rows = result["rows"]
     le = result["look_elsewhere"]
     n = result["readings"]
+    strains = result["strains"]
+    perturbation = "-" if result.get("perturbation") is None else f"{result['perturbation']:.0e} D".replace("e-0", "e-")
     lines = [
         BEGIN,
         "## The verdict: every reading in a declared space, with a look-elsewhere test",
@@ -526,21 +561,30 @@ def verdict_markdown(result: dict, figure: str, command: str, when: str) -> str:
         f"Generated by `{command}` on {when}: {result['simulations']} simulations (sweeps/readings.toml) and "
         f"the runs of Figs. 6 and 7, {result['points_run']} sweep points run now and {result['points_reused']} "
         f"complete already, in {result['wall_s']:.0f} s, of which the {n:,} readings' analysis took "
-        f"{result['analysis_s']:.1f} s. Every reading's numbers are in readings.csv beside the runs.",
+        f"{result['analysis_s']:.1f} s. Every reading's numbers are in readings.csv beside the runs"
+        + (
+            f"; {result['diverged_points']} points had a diverged system (their readings undefined)."
+            if result.get("diverged_points")
+            else "."
+        ),
         "",
         "**The space.** A reading is one answer to each open question: the strains' origin (the lattice L0 or "
-        "each strip's rest length L*); the window, any 2, 3 or 4 consecutive strains of "
-        f"{len(result['strains'])} from {result['strains'][0]:g} to {result['strains'][-1]:g} (contact, kink, "
-        "small and large gap); the mode (settled by FIRE; the paper's t = 0..50 with F at t = 50, or averaged "
-        "over t = 40..50); the force in Eq. 15 (the tension (F_left - F_right)/2, the right end, the left end, "
-        "both ends summed, the tension of the binding alone); Eq. 12's factor (dt^2/(2m), or dt^2/m as printed, "
-        "in the timed modes); E-E binding (k_EE = k1 or 0). "
+        f"each strip's rest length L*); the window, any {', '.join(map(str, WINDOW_SIZES[:-1]))} or "
+        f"{WINDOW_SIZES[-1]} consecutive strains of the {len(strains)} from {strains[0]:g} to {strains[-1]:g} "
+        "that sweeps/readings.toml lists; the mode (settled by FIRE; the paper's t = 0..50 with F at t = 50, or "
+        "averaged over t = 40..50); the force in Eq. 15 (the tension (F_left - F_right)/2, the right end, the "
+        "left end, both ends summed, the tension of the binding alone); Eq. 12's factor (dt^2/(2m), or dt^2/m "
+        "as printed, in the timed modes); E-E binding (k_EE = k1 or 0). "
         f"That is {n:,} readings, {result['defined']:,} with all six values defined and "
-        f"{result['all_positive']:,} with all six positive.",
+        f"{result['all_positive']:,} with all six positive. Table 1's values are all positive: only those "
+        "readings compare with it (a negative modulus is no reading of a positive one; and settled, the right "
+        "end's force is the tension's negative, which would enter every ordering mirrored).",
         "",
-        "**Robustness.** Each reading is also read off the runs from a start perturbed by 1e-9 D and the runs "
-        "with the other Eq. 12 factor. A reading is *robust* when its ranking of the six rows, to two "
-        f"significant figures, survives the perturbed start: {result['robust']:,} of {result['defined']:,}.",
+        f"**Robustness.** Each reading is also read off the runs from a start perturbed by {perturbation} and the "
+        "runs with the other Eq. 12 factor. A reading is *robust* when its ranking of the six rows, to two "
+        f"significant figures, survives the perturbed start: {result['robust']:,} of the "
+        f"{result['all_positive']:,} positive readings. Rounding to two significant figures ties values that "
+        "differ by less than 1-10 % (by where they fall in their decade).",
         "",
         "| reading | | six Y1 (Table 1's order) | rms log10 (factor) | rho | rho (2 s.f.) | max at "
         "intermediate C | ranking kept, perturbed start (2 s.f.) | rho, other Eq. 12 factor |",
@@ -556,67 +600,78 @@ def verdict_markdown(result: dict, figure: str, command: str, when: str) -> str:
         lines.append(
             f"| {what} | {r['name']} | {y} | {rms} | {_f(r['rho'], '+.2f')} | {_f(r['rho_rounded'], '+.2f')} | "
             f"{_yes(r['max_intermediate'])} | {_yes(r['order_kept_perturbed'])} "
-            f"({_yes(r['order_kept_rounded_perturbed'])}) "
-            f"| {_f(r['rho_eq12_other'], '+.2f')} |"
+            f"({_yes(r['order_kept_rounded_perturbed'])}) | {_f(r['rho_eq12_other'], '+.2f')} |"
         )
     lines += [
         "",
-        f"Of the {result['defined']:,} defined readings, {result['max_intermediate']:,} put the largest Y1 at an "
-        f"intermediate C, as the paper does, and {result['rho_one']:,} rank the six rows exactly as it does.",
+        f"Of the {result['all_positive']:,} positive readings, {result['max_intermediate']:,} put the largest Y1 at "
+        f"an intermediate C, as the paper does; {result['rho_one']:,} rank the six rows exactly as it does "
+        f"({result['rho_one_rounded']:,} to two significant figures).",
         "",
         "**The look-elsewhere test.** For each of the 720 orderings of Table 1's six values, the best rank "
-        "correlation any reading of the space reaches with it; p is the fraction of orderings matched at least "
-        "as well as the paper's own (1/720 = 0.0014 would mean only the paper's).",
+        "correlation any reading reaches with it; p is the fraction of orderings matched at least as well as "
+        "the paper's own (1/720 = 0.0014 where only the paper's is).",
         "",
         "| readings | count | best rho with the paper's ordering | p |",
         "|---|---|---|---|",
     ]
-    for key, what in (("all", "all defined"), ("rounded", "all defined, values to 2 s.f."),
-                      ("robust", "robust only")):  # fmt: skip
+    for key, what in (("positive", "six positive values"), ("positive_rounded", "six positive, to 2 s.f."),
+                      ("positive_robust", "six positive, robust"),
+                      ("defined", "every defined reading, negative values included")):  # fmt: skip
         t = le[key]
         lines.append(f"| {what} | {t['readings']:,} | {_f(t['best'], '+.2f')} | {_f(t['p'], '.3g')} |")
     lines += ["", f"![readings and the look-elsewhere test]({figure})", ""]
-    lines += [
-        "**Figs. 6 and 7 under the best readings.** The fill series (C = 0, 1/15, ..., 10/15) at k1/k2 from 1 "
-        "to 1e4 (both readings of the ratio), run at each reading's own window, origin, mode and factor. Fig. 7 "
-        "claims <Y1> rises with k1/k2 (rho > 0 below); Fig. 6 a maximum at an intermediate C at k1/k2 = 10, "
-        "100, 1000.",
-        "",
-        "| reading | ratio reading | rho of <Y1> with k1/k2 | max at intermediate C (10, 100, 1000) |",
-        "|---|---|---|---|",
-    ]
-    for role, what in ROLES.items():
-        for ratio_reading, f in (result["figures"].get(role) or {}).items():
-            fig6 = ", ".join(_yes(v) for v in f["fig6_max_intermediate"].values())
-            lines.append(f"| {what} | {ratio_reading} | {_f(f['rho'], '+.2f')} | {fig6} |")
-    lines += ["", "### What the numbers say", ""] + [f"- {t}" for t in verdict_sentences(result)]
+    figs = result["figures"]
+    series = next((f for fs in figs.values() for f in fs.values()), None)
+    if series is not None:
+        cs = series["C"]
+        lines += [
+            f"**Figs. 6 and 7 under the best readings.** The fill series (C = {min(cs):.3g} to {max(cs):.3g}, "
+            f"{len(cs)} configurations) at k1/k2 from {min(series['ratios']):g} to {max(series['ratios']):g} (both "
+            "readings of the ratio), run at each reading's own window, origin, mode and factor. Fig. 7 claims "
+            "<Y1> (over the configurations whose Y1 is defined) rises with k1/k2: rho > 0 below; Fig. 6, a "
+            "maximum at an intermediate C at k1/k2 = " + ", ".join(f"{r:g}" for r in FIG6_RATIOS) + " (where every "
+            "Y1 of the series is defined).",
+            "",
+            "| reading | ratio reading | rho of <Y1> with k1/k2 | max at intermediate C ("
+            + ", ".join(f"{r:g}" for r in FIG6_RATIOS)
+            + ") |",
+            "|---|---|---|---|",
+        ]
+        for role, what in ROLES.items():
+            for ratio_reading, f in (figs.get(role) or {}).items():
+                fig6 = ", ".join(_yes(v) for v in f["fig6_max_intermediate"].values())
+                lines.append(f"| {what} | {ratio_reading} | {_f(f['rho'], '+.2f')} | {fig6} |")
+        lines.append("")
+    lines += ["### What the numbers say", ""] + [f"- {t}" for t in verdict_sentences(result)]
     lines += ["", END]
     return "\n".join(lines) + "\n"
 
 
 def verdict_sentences(result: dict) -> list[str]:
     """The verdict in words, each sentence chosen by the numbers it states."""
-    rows, le, out = result["rows"], result["look_elsewhere"], []
+    rows, out = result["rows"], []
+    test = result["look_elsewhere"]["positive"]
+    p = test["p"]
     mag = rows.get("best_magnitude")
     if mag is not None:
-        factor = 10 ** mag["rms_log10"]
         robust_word = "survives" if mag["order_kept_rounded_perturbed"] else "does not survive"
         out.append(
-            f"In magnitude, the closest reading ({mag['name']}) lies within a typical factor of {factor:.2g} of "
-            f"Table 1, with rank correlation {mag['rho']:+.2f}; its ranking {robust_word} the perturbed start."
+            f"In magnitude, the closest reading ({mag['name']}) lies within a typical factor of "
+            f"{10 ** mag['rms_log10']:.2g} of Table 1, with rank correlation {mag['rho']:+.2f} "
+            f"({mag['rho_rounded']:+.2f} to two significant figures); its ranking {robust_word} the perturbed start."
         )
     else:
-        out.append("No reading gives six positive values: none can be compared with Table 1 in magnitude.")
+        out.append("No reading gives six positive values: none can be compared with Table 1.")
     rank = rows.get("best_ranking")
-    p = le["all"]["p"]
     if rank is not None and p is not None:
         chance = ("no better than" if p >= 0.5 else "better than most, but not clearly better than"
                   if p >= 0.05 else "better than")  # fmt: skip
         out.append(
-            f"In ranking, the best reading reaches rho = {rank['rho']:+.2f} ({rank['name']}; "
-            f"{rank['rho_rounded']:+.2f} to two significant figures). The same space matches {p:.1%} of all "
-            f"720 orderings of the six values at least as well (p = {p:.3g}): the paper's ranking is matched "
-            f"{chance} a random reordering of its values."
+            f"In ranking, the best reading reaches rho = {rank['rho_rounded']:+.2f} to two significant figures "
+            f"({rank['name']}). The positive readings match {p:.1%} of the 720 orderings of the six values at "
+            f"least as well as the paper's own (p = {p:.3g}): the paper's ranking is matched {chance} a random "
+            "reordering of its values."
         )
     distinct = {rows[role]["name"]: fs for role, fs in result["figures"].items()}
     fig = [f["rho"] for fs in distinct.values() for f in fs.values()]
@@ -676,6 +731,7 @@ __all__ = [
     "round_significant",
     "same_order",
     "score",
+    "table_row",
     "verdict",
     "y1_values",
 ]

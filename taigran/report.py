@@ -477,6 +477,15 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def keeping_the_verdict(text: str, target: Path) -> str:
+    """The plain report's ``text`` with the verdict's section of the REPRODUCTION.md it replaces (``target``), if
+    that has one: the section is ``--readings``'s own run's."""
+    from .readings import section_of, splice
+
+    kept = section_of(target.read_text(encoding="utf-8")) if target.exists() else None
+    return text if kept is None else splice(text, kept)
+
+
 def readings_main(args, p: argparse.ArgumentParser) -> int:
     """``--readings``: run the space (taigran.readings.run_space) and splice its verdict into REPRODUCTION.md."""
     from . import readings
@@ -533,9 +542,10 @@ def readings_main(args, p: argparse.ArgumentParser) -> int:
         print(f"taigran: error: {target} cannot be written ({runner.os_error_reason(exc)})", file=sys.stderr)
         return 2
     best = result["rows"].get("best_magnitude")
-    p_all = result["look_elsewhere"]["all"]["p"]
+    p_value = result["look_elsewhere"]["positive"]["p"]
+    shown = "-" if p_value is None else f"{p_value:.3g}"
     print(f"readings: {result['readings']:,} in {root}/ ({result['wall_s']:.0f} s); closest in magnitude: "
-          f"{'-' if best is None else best['name']}; look-elsewhere p = {p_all:.3g}")  # fmt: skip
+          f"{'-' if best is None else best['name']}; look-elsewhere p = {shown}")  # fmt: skip
     print(f"wrote the verdict's section of {target} and {figures / readings.FIGURE}")
     return 0
 
@@ -593,13 +603,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     target = out / "REPRODUCTION.md"
     existed = target.exists()
-    text = build_report(records, out, figures, command, runs)
-    if existed:  # the verdict's section (--readings) is its own run's: kept as it was
-        from .readings import section_of, splice
-
-        kept = section_of(target.read_text(encoding="utf-8"))
-        if kept is not None:
-            text = splice(text, kept)
+    text = keeping_the_verdict(build_report(records, out, figures, command, runs), target)
     try:
         atomic_write_text(target, text)
     except OSError as exc:
