@@ -64,6 +64,8 @@ CASES = {
     # the rest stage, then MD settles with friction: a checkpoint only between settles, the engine's state (the
     # contacts' displacements) carried in it
     "cycle": ("cycle", ["protocol.cycles=1", "protocol.increments=2", "output.checkpoint_every=20000"]),
+    # the rest stage, then the hold in MD with friction, resumed mid-run with its sampled F series
+    "relax": ("relax", ["protocol.t_hold=40", "output.checkpoint_every=2500"]),
 }
 
 

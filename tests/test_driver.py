@@ -251,16 +251,16 @@ def test_the_runner_writes_what_a_registered_protocol_writes(tmp_path, monkeypat
 
 
 def test_every_registered_protocol_has_its_section_run_and_writer():
-    assert set(protocols.PROTOCOLS) == {"collide", "strain", "reproduce", "pull", "cycle"}
+    assert set(protocols.PROTOCOLS) == {"collide", "strain", "reproduce", "pull", "cycle", "relax"}
     for kind, spec in protocols.PROTOCOLS.items():
         assert spec.kind == kind and spec.section().kind == kind and callable(spec.run)
     results = (protocols.CollideResult, protocols.StrainResult, protocols.ReproduceResult, protocols.PullResult,
-               protocols.CycleResult)  # fmt: skip
+               protocols.CycleResult, protocols.RelaxResult)  # fmt: skip
     for cls in results:
         assert callable(cls.write)
     with pytest.raises(InputError) as err:
         scene_from_dict({"protocol": {"kind": "nope"}})
-    assert "collide, strain, reproduce, pull, cycle" in str(err.value)
+    assert "collide, strain, reproduce, pull, cycle, relax" in str(err.value)
 
 
 def test_plain_observers_always_get_an_engine_and_the_bar_hears_of_each_stage(tmp_path):

@@ -16,11 +16,12 @@ from __future__ import annotations
 
 from ..registry import PROTOCOLS, register
 from ..run import drive
-from . import collide, cycle, pull, reproduce, strain
+from . import collide, cycle, pull, relax, reproduce, strain
 from .base import ProtocolSpec
 from .collide import CollideProtocol, CollideResult
 from .cycle import CycleProtocol, CycleResult
 from .pull import PullProtocol, PullResult, pull_systems
+from .relax import RelaxProtocol, RelaxResult
 from .reproduce import ReproduceProtocol, ReproduceResult, fill_series, reproduction_variants
 from .settle import (
     Measured,
@@ -36,7 +37,7 @@ from .settle import (
 )
 from .strain import StrainProtocol, StrainResult
 
-for _module in (collide, strain, reproduce, pull, cycle):
+for _module in (collide, strain, reproduce, pull, cycle, relax):
     register(_module.PROTOCOL)
 
 __all__ = [
@@ -49,6 +50,8 @@ __all__ = [
     "ProtocolSpec",
     "PullProtocol",
     "PullResult",
+    "RelaxProtocol",
+    "RelaxResult",
     "ReproduceProtocol",
     "ReproduceResult",
     "StrainProtocol",
