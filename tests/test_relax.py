@@ -36,8 +36,9 @@ def test_one_grain_between_clamped_ends_rings_down_at_the_dashpots_rate():
     scene = _scene(model=FRICTIONLESS, assembly={"columns": 3, "rows": 2, "config": "00 0 00"},
                    integrator={"dt": 1e-3}, protocol=hold)  # fmt: skip
     sy = taigran.run_scene(scene, write=False).result.systems[0]
-    assert sy["tau"] == pytest.approx(2 / 3, rel=0.03)
-    assert sy["tau_r2"] > 0.99 and sy["oscillates"] is True
+    assert sy["tau"] == pytest.approx(2 / 3, rel=0.01)
+    # F - F_end ~ u^2 swings about a positive mean: it need not cross F_end, the fit takes its envelope
+    assert sy["tau_r2"] > 0.99
     assert abs(sy["relaxed"]) > 100 * sy["F_end_spread"]
 
 
@@ -55,8 +56,26 @@ def test_relaxation_fits_a_monotone_creep_and_refuses_a_flat_or_growing_one():
     ring = relaxation(t, 1.0 + 0.3 * np.exp(-t / 4.0) * np.cos(7.0 * t), 1e-2)
     assert ring["tau"] == pytest.approx(4.0, rel=0.02) and ring["oscillates"] is True
     flat = relaxation(t, 1.0 + 0.3 * np.cos(7.0 * t), 1e-2)
-    assert flat["tau"] is None and flat["why"]
+    assert flat["tau"] is None and flat["why"].startswith("no decay")
     assert relaxation(t[:5], np.ones(5), 1e-2)["why"] == "too few finite samples"
+    assert relaxation(t, np.ones_like(t), 1e-2)["why"] == "F does not change during the hold"
+    # noise below the fit's band changes nothing, and its crossings are no oscillation
+    noisy = relaxation(t, 1.0 + 0.3 * np.exp(-t / 4.0) + 1e-11 * np.random.default_rng(0).standard_normal(t.size), 1e-2)
+    assert noisy["tau"] == pytest.approx(4.0, rel=1e-4) and noisy["oscillates"] is False
+
+
+@pytest.mark.parametrize("tau", [20.0, 50.0])
+def test_a_decay_the_hold_is_too_short_for_gets_no_time_constant(tau):
+    """F_end (the last 10 %'s mean) is not the limit of a creep still under way: no confident wrong tau."""
+    t = np.linspace(0.0, 200.0, 2001)
+    fit = relaxation(t, 1.0 + 0.3 * np.exp(-t / tau), 1e-2)
+    assert fit["tau"] is None and "too short" in fit["why"]
+
+
+def test_the_time_constant_does_not_depend_on_the_hold_once_the_hold_spans_its_fit():
+    taus = [taigran.run_scene(_scene(protocol={"t_hold": h}), write=False).result.systems[0]["tau"]
+            for h in (200.0, 300.0)]  # fmt: skip
+    assert taus[0] is not None and taus[0] == pytest.approx(taus[1], rel=1e-4)  # (F_end's window moves a little)
 
 
 def test_the_frictional_strip_writes_its_series_and_its_time_constant(tmp_path):
@@ -65,7 +84,7 @@ def test_the_frictional_strip_writes_its_series_and_its_time_constant(tmp_path):
     data = json.loads((tmp_path / "results.json").read_text())
     sy = data["systems"][0]
     assert sy["F_step"] > 0 and sy["F_end"] > 0 and sy["tau"] is not None and sy["tau"] > 0
-    assert len(data["t"]) == len(data["F"][0]) == 60.0 / 5e-3 / 50 + 1
+    assert len(data["t"]) == len(data["F"][0]) == 60.0 / 5e-3 / 25 + 1
     assert data["t"][0] == 0.0 and data["F"][0][0] == sy["F_step"]
     lines = (tmp_path / "relax.csv").read_text().splitlines()
     assert lines[0].split(",") == ["system", "config", "t", "F"] and len(lines) == len(data["t"]) + 1

@@ -9,13 +9,16 @@ pull moves them, ``protocol.move``) with every velocity zero, and held there whi
 tangential law). F = (F_left - F_right) / 2 is sampled every ``protocol.sample_every`` steps.
 
 The fit (:func:`relaxation`): F_end is the mean of the last END_FRACTION of the samples, F_end_spread their
-standard deviation. The deviation D(t) = F(t) - F_end decays along its upper envelope: the samples where |D|
-is at least its neighbours and no later |D| is larger (the peaks of a ring-down), or, where fewer than three
-such peaks exist, every sample no later one exceeds (a monotone creep). tau is the slowest decay, the one
-that is left once the faster modes have died out: over the envelope points before the final window, from
-``protocol.fit_floor`` of the largest |D| down to F_end's noise (3 F_end_spread, or 1000 ulps of F), log |D|
-is fitted linearly in t: tau = -1 / slope, with r^2. Fewer than three points, a slope >= 0 or r^2 < R2_MIN
-is no time constant: tau is null with the reason.
+standard deviation, F_end's noise three times that (or 1000 ulps of F). The deviation D(t) = F(t) - F_end
+decays along its upper envelope: where D crosses zero more than twice above the noise (a ring-down), the
+samples where |D| is at least its neighbours and no later |D| is larger (its peaks); otherwise (a creep)
+every sample no later one exceeds. tau is the slow decay that is left once the faster modes have died out:
+log |D| on the envelope from ``protocol.fit_floor`` of the largest |D| down FIT_DECADES decades (or to the
+noise), before the final window, fitted linearly in t: tau = -1 / slope, with r^2 and the amplitude at
+t = 0. F still drifting over the final window (a linear trend above three times its scatter and 5 % of the
+fit's lowest |D|), fewer than three points, a slope >= 0, r^2 < R2_MIN, or a decay the fit says is not over
+by the final window (the hold too short for it: F_end would not be its limit) is no time constant: tau is
+null with the reason.
 """
 
 from __future__ import annotations
@@ -43,6 +46,9 @@ from .strain import F32_FIRE_FORCE_TOL, StrainProtocol, check_configs
 
 END_FRACTION = 0.1  # the last part of the hold whose samples' mean is F_end
 R2_MIN = 0.9  # the least r^2 of log |F - F_end| against t that is called a time constant
+# The decades of |F - F_end| the fit spans below protocol.fit_floor of its largest: the slow mode that is left
+# once the faster ones have died out, not whatever much smaller residue a long hold reaches at its noise floor.
+FIT_DECADES = 4
 
 
 @dataclass
@@ -54,7 +60,7 @@ class RelaxProtocol(ProtocolSection):
     move: str = "affine"  # affine: scale every x | end: move the right end column only
     ends: str = "hold_x"  # hold_x | clamp
     t_hold: float = 200.0  # how long the strain is held (MD)
-    sample_every: int = 50  # steps between samples of F (each one force evaluation and a chunk boundary)
+    sample_every: int = 25  # steps between samples of F (each one force evaluation and a chunk boundary)
     fit_floor: float = 1e-2  # the fit starts where |F - F_end| is below this fraction of its largest value
     force_tol: float = 1e-7  # the rest state's FIRE settle (origin = "rest")
     t_final: float = 5000.0  # ... and its cap
@@ -120,8 +126,8 @@ class RelaxProtocol(ProtocolSection):
 def relaxation(t: np.ndarray, F: np.ndarray, fit_floor: float) -> dict:
     """F_end, its spread and the time constant of F(t)'s approach to it (the module docstring)."""
     t, F = np.asarray(t, float), np.asarray(F, float)
-    out = {"F_end": None, "F_end_spread": None, "tau": None, "tau_r2": None, "tau_points": 0, "oscillates": None,
-           "why": None}  # fmt: skip
+    out = {"F_end": None, "F_end_spread": None, "tau": None, "tau_amplitude": None, "tau_r2": None, "tau_points": 0,
+           "oscillates": None, "why": None}  # fmt: skip
     if t.size < 10 or not np.all(np.isfinite(F)):
         out["why"] = "too few finite samples"
         return out
@@ -129,36 +135,61 @@ def relaxation(t: np.ndarray, F: np.ndarray, fit_floor: float) -> dict:
     F_end = float(F[tail].mean())
     spread = float(F[tail].std())
     D = np.abs(F - F_end)
+    # F_end's noise: its spread over the tail, and round-off of F itself
+    roundoff = 1e3 * np.finfo(float).eps * max(abs(F_end), float(np.abs(F).max()))
+    noise = max(3.0 * spread, roundoff)
+    top = float(D.max())
+    # Crossings of F_end count above the noise (below it they are the noise's own), where the tail's spread is
+    # noise at all: a swing that never decays has the swing as its spread.
+    gate = max(roundoff, min(3.0 * spread, 1e-3 * top))
+    signs = np.sign(F - F_end)[~tail & (D > gate)]
+    out.update(F_end=F_end, F_end_spread=spread, oscillates=bool(np.count_nonzero(np.diff(signs) != 0) > 2))
+    # F_end is the limit only where F has stopped drifting: a trend over the tail larger than its scatter says
+    # the hold ended before the decay did.
+    trend = np.polyfit(t[tail], F[tail], 1)
+    drift = abs(float(trend[0])) * float(np.ptp(t[tail]))
+    scatter = float(np.std(F[tail] - np.polyval(trend, t[tail])))
+    low = max(noise, fit_floor * top * 10.0**-FIT_DECADES)  # the fit's lowest |D|: a drift well below it is harmless
+    if drift > 3.0 * scatter and drift > 0.05 * low:
+        out["why"] = (f"F still drifts by {drift:.2g} over the last {END_FRACTION:.0%} of the hold: the hold is too "
+                      "short for its decay (hold it longer)")  # fmt: skip
+        return out
+    if top <= noise:
+        out["why"] = "F does not change during the hold" if spread == 0 else (
+            f"no decay: F still swings by {spread:.2g} about F_end at the end of the hold")  # fmt: skip
+        return out
     later_max = np.maximum.accumulate(D[::-1])[::-1]  # the largest |D| from each sample on
     envelope = D >= later_max
-    interior = np.zeros_like(envelope)
-    interior[1:-1] = (D[1:-1] >= D[:-2]) & (D[1:-1] >= D[2:])
-    peaks = envelope & interior
-    crossings = int(np.count_nonzero(np.diff(np.sign(F - F_end)[~tail]) != 0))
-    out.update(F_end=F_end, F_end_spread=spread, oscillates=bool(crossings > 2))
-    # The slowest decay: below fit_floor of the largest deviation (where the faster modes have died out) down to
-    # F_end's own noise (its spread, and round-off of F itself).
-    noise = max(3.0 * spread, 1e3 * np.finfo(float).eps * max(abs(F_end), float(np.abs(F).max())))
-    band = (D <= fit_floor * float(D.max())) & (D > noise) & ~tail
-    points = (peaks if (peaks & band).sum() >= 3 else envelope) & band
+    if out["oscillates"]:  # a ring-down: its peaks (a monotone creep: every sample of its envelope)
+        interior = np.zeros_like(envelope)
+        interior[1:-1] = (D[1:-1] >= D[:-2]) & (D[1:-1] >= D[2:])
+        envelope &= interior
+    # The slow decay: from fit_floor of the largest deviation (the faster modes gone) over FIT_DECADES decades,
+    # above F_end's noise and before the tail that defines F_end.
+    high = fit_floor * top
+    band = (D <= high) & (D > low) & ~tail
+    points = envelope & band
     out["tau_points"] = int(points.sum())
-    if noise >= fit_floor * float(D.max()):
-        out["why"] = f"no decay: F still swings by {spread:.2g} about F_end at the end of the hold"
+    if noise >= high:
+        out["why"] = f"no decay below {fit_floor:g} of the largest |F - F_end|: F still swings by {spread:.2g}"
         return out
     if points.sum() < 3:
         out["why"] = "fewer than three points of |F - F_end| between the fit's floor and F_end's noise"
         return out
     x, y = t[points], np.log(D[points])
-    fit = np.polyfit(x, y, 1)
-    slope = float(fit[0])
+    slope, intercept = (float(v) for v in np.polyfit(x, y, 1))
     r2 = float(np.corrcoef(x, y)[0, 1] ** 2) if np.ptp(y) > 0 else 0.0
     out["tau_r2"] = r2
     if slope >= 0:
         out["why"] = "|F - F_end| does not decay"
     elif r2 < R2_MIN:
         out["why"] = f"log |F - F_end| is not linear in t (r^2 = {r2:.2f} < {R2_MIN})"
+    elif math.exp(intercept + slope * t[tail][0]) > max(noise, 1e-3 * high):
+        tau = -1.0 / slope
+        out["why"] = (f"the hold is too short for its decay (tau ~ {tau:.3g}: F has not reached its end by the "
+                      f"last {END_FRACTION:.0%} of the hold; hold it longer)")  # fmt: skip
     else:
-        out["tau"] = -1.0 / slope
+        out["tau"], out["tau_amplitude"] = -1.0 / slope, math.exp(intercept)
     return out
 
 
@@ -225,9 +256,8 @@ def plot_relax(result: RelaxResult, path) -> None:
         if sy["F_end"] is not None:
             b.semilogy(t, np.abs(F - sy["F_end"]) + 1e-300, color=color, lw=0.6)
             if sy["tau"] is not None:
-                D0 = float(np.max(np.abs(F - sy["F_end"])))
-                b.semilogy(t, D0 * np.exp(-t / sy["tau"]), "--", color=color, lw=1.0,
-                           label=f"tau = {sy['tau']:.4g}")  # fmt: skip
+                b.semilogy(t, sy["tau_amplitude"] * np.exp(-t / sy["tau"]), "--", color=color, lw=1.0,
+                           label=f"tau = {sy['tau']:.4g} (the fit)")  # fmt: skip
     a.set_xlabel("t")
     a.set_ylabel("F (tension on the end columns)")
     a.set_title(f"relax: strain {result.strain:g} held from t = 0")
@@ -275,14 +305,15 @@ def relax(scene: Scene, observers: list[Attached] | None = None, resume: dict | 
             sampler(sim)
             exc.state["sim"].update(sampler.to_arrays())
         exc.state["meta"] = state_meta
-        exc.state["result"] = _result(scene, lattice, specs, sampler, L_start, start, dt)
+        exc.state["result"] = _result(scene, lattice, specs, sampler, L_start, start, dt, interrupted=True)
         exc.state["result"].complete = False
         raise
     return _result(scene, lattice, specs, sampler, L_start, start, dt, diverged=sim.diagnostics().status)
 
 
 def _result(scene: Scene, lattice: Lattice, specs, sampler: EndForceSampler, L_start, start: float, dt: float,
-            diverged: list[str] | None = None) -> RelaxResult:  # fmt: skip
+            diverged: list[str] | None = None, interrupted: bool = False) -> RelaxResult:  # fmt: skip
+    """The result of the samples taken; ``interrupted``: a hold cut short, whose samples are kept unfitted."""
     proto: RelaxProtocol = scene.protocol  # type: ignore[assignment]
     n = max((len(sampler.steps(b)) for b in range(sampler.B)), default=0)
     steps = next((sampler.steps(b) for b in range(sampler.B) if len(sampler.steps(b)) == n), np.zeros(0, int))
@@ -294,9 +325,11 @@ def _result(scene: Scene, lattice: Lattice, specs, sampler: EndForceSampler, L_s
         full = np.full(n, np.nan)
         full[: F.size] = F
         series.append(full.tolist())
-        fit = relaxation(np.asarray(t), full, proto.fit_floor) if not bad else {
-            "F_end": None, "F_end_spread": None, "tau": None, "tau_r2": None, "tau_points": 0, "oscillates": None,
-            "why": "diverged"}  # fmt: skip
+        if bad or interrupted:
+            fit = dict.fromkeys(relaxation(np.zeros(0), np.zeros(0), proto.fit_floor), None)
+            fit.update(tau_points=0, why="diverged" if bad else "the hold was interrupted: resume it to fit")
+        else:
+            fit = relaxation(np.asarray(t), full, proto.fit_floor)
         F_step = float(F[0]) if F.size else None
         sy = {"config": spec.label["config"], "C": spec.label["C"], "L_start": L_start[b], "F_step": F_step, **fit}
         sy["relaxed"] = None if F_step is None or fit["F_end"] is None else F_step - fit["F_end"]
