@@ -26,12 +26,11 @@ NS_PER_PAIR_FIELDS = 6.5  # larger systems, all pairs, one system per thread
 NS_PER_GRAIN_CELLS = 114.0  # the cell-list layout at cutoff 2.5 D (scales with cutoff^2)
 US_PER_STEP_CELLS = 16.0  # its fixed cost per step (neighbour-list checks, launches)
 # What a tangential law (friction) multiplies a step's cost by, by layout: a frictional step against a frictionless
-# one side by side (2026-12-25, AMD EPYC, benchmarks/RESULTS.md 19-20; benchmarks/estimate_rates.py, friction_cost.py
-# and friction_small.py): the register layout 2.2-2.7x at 15 grains, per system-step (one system in the pairs kernel
-# against the frictionless one; a batch of 16 in the lanes kernel costs 1.4x the one-system frictionless rate);
-# the fields loop 1.88-2.43x at 15 grains, 1.63-1.71x at 190 grains; the grains layout 2.1-2.6x at 1e4-1e5 grains.
-# About the largest of each.
-FRICTION_COST = {"registers": 2.7, "batched": 2.4, "grains": 2.6}
+# one side by side, after the displacements became signed lengths (benchmarks/RESULTS.md 22; AMD EPYC, 2026-12-25,
+# commit 05b98d1): benchmarks/estimate_rates.py twice, the register layout 2.47 and 2.49x at 15 grains (one system
+# in the pairs kernel), the fields loop 1.84 and 2.19x at 15 grains, 1.70 and 1.67x at 190; the grains layout 1.71x
+# at 1e4 and 1.94x at 1e5 grains (benchmarks/friction_cost.py). About the largest of each.
+FRICTION_COST = {"registers": 2.5, "batched": 2.2, "grains": 2.0}
 # Above this many seconds of stepping the runner says so before it starts (and how to shorten it).
 WARN_SECONDS = 60.0
 # FIRE's iterations to the default tolerance grow with the strip's length: ~25 per column
