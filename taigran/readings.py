@@ -39,12 +39,10 @@ SWEEP = "readings"  # the shipped sweep file (sweeps/readings.toml) of the simul
 CONFIGS = tuple(TABLE1_Y1)
 PAPER = np.array([TABLE1_Y1[c] for c in CONFIGS])
 WINDOW_SIZES = (2, 3, 4)  # a window: this many consecutive strains of the sweep's list
-PERTURBATION = 1e-9  # the perturbed start's displacement, in diameters (protocol.perturb)
 FORCES = ("tension", "right end", "left end", "both summed", "binding only")
 SAMPLES = ("settled", "t = 50", "mean t = 40..50")
 EQ12 = {1.0: "dt^2/(2m)", 0.5: "dt^2/m"}  # model.mass -> Eq. 12's factor (dt^2/m is dt^2/(2m) at half the mass)
 SIGNIFICANT = 2  # the rounding under which values tie (Spearman on rounded values): 1-10 % of a value by its decade
-ORDERINGS = 720  # 6!
 
 
 @dataclass(frozen=True)

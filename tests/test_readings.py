@@ -109,7 +109,7 @@ def _small_space() -> object:
         "protocol.strain_origin": ["rest"],
         "model.k_EE": [1e-2],
         "model.mass": [1.0, 0.5],
-        "protocol.perturb": [0.0, readings.PERTURBATION],
+        "protocol.perturb": spec.grid["protocol.perturb"],  # the shipped perturbation, and none
     }
     spec.set = {"protocol.strains": STRAINS}
     return spec
@@ -143,7 +143,7 @@ def test_a_second_run_of_the_space_runs_nothing_again_and_gives_the_same_verdict
     # system of this small space fails to settle, and every force varies with L)
     ran = [r for r in space if (r.origin, r.k_EE) == ("rest", "k1")]
     assert saved["defined"] == len(ran)
-    assert saved["perturbation"] == readings.PERTURBATION
+    assert saved["perturbation"] == max(_small_space().grid["protocol.perturb"]) == 1e-9  # as the docs say
     assert (root / "readings.csv").read_text().count("\n") == first["readings"] + 1
 
 
