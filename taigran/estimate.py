@@ -25,6 +25,11 @@ NS_PER_PAIR_REGISTERS = 5.7  # systems of up to 20 grains, the whole system in r
 NS_PER_PAIR_FIELDS = 6.5  # larger systems, all pairs, one system per thread
 NS_PER_GRAIN_CELLS = 114.0  # the cell-list layout at cutoff 2.5 D (scales with cutoff^2)
 US_PER_STEP_CELLS = 16.0  # its fixed cost per step (neighbour-list checks, launches)
+# What one sample of a batch's end forces costs beyond its force evaluation: a chunk boundary (the driver's reads
+# of the systems' state, ~10 kernel launches) and the diagnostics' copy to NumPy. 4.1 ms, the relax scene (one
+# 15-grain system, t = 200: 1,601 and 401 samples against 21, 8.46 and 3.84 s against 2.27; 2026-12-25 11:03 UTC,
+# AMD EPYC).
+US_PER_SAMPLE = 4000.0
 # What a tangential law (friction) multiplies a step's cost by, by layout: a frictional step against a frictionless
 # one side by side, after the displacements became signed lengths (benchmarks/RESULTS.md 22; AMD EPYC, 2026-12-25,
 # commit 05b98d1): benchmarks/estimate_rates.py twice, the register layout 2.47 and 2.49x at 15 grains (one system
@@ -78,6 +83,7 @@ class Stage:
     bounded: bool = False  # True: settling may stop early; ``steps`` is the cap
     typical_steps: int | None = None  # FIRE: the expected iterations (below the cap)
     rotating: bool | None = None  # the grains turn (a tangential law); None: as the scene's model (``stages_of``)
+    samples: int = 0  # observations of the whole batch between chunks (a sampled F series), each US_PER_SAMPLE more
 
     @property
     def layout(self) -> str:
@@ -93,7 +99,11 @@ class Stage:
         return self.grains * (self.grains - 1) / 2
 
     def seconds(self, threads: int, steps: int | None = None) -> float:
-        steps = self.expected_steps if steps is None else steps
+        stepping = self._stepping(threads, self.expected_steps if steps is None else steps)
+        # a sample: a chunk boundary and a force evaluation of the batch (about one step) with its copy to NumPy
+        return stepping + self.samples * (US_PER_SAMPLE * 1e-6 + self._stepping(threads, 1))
+
+    def _stepping(self, threads: int, steps: int) -> float:
         friction = FRICTION_COST.get(self.layout, 1.0) if self.rotating else 1.0
         if self.layout == "grains":  # grains in parallel
             per_step = US_PER_STEP_CELLS * 1e-6 + self.grains * NS_PER_GRAIN_CELLS * 1e-9 * (

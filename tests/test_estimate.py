@@ -132,3 +132,18 @@ def test_a_rest_origin_adds_the_free_ended_settle_before_the_batch():
     assert pull[0].systems == pull[1].systems == 124
     lattice = estimate.stages_of(load_scene("pull", ['protocol.origin="lattice"']))
     assert [s.label for s in lattice] == ["pull (FIRE per increment)"]
+
+
+def test_a_sampled_hold_is_priced_per_sample_too():
+    """The relax hold samples F every sample_every steps: each sample a chunk boundary and a force evaluation,
+    most of the run's time at the scene's 25 (measured 8.46 s against 2.27 s with 21 samples)."""
+    import taigran
+
+    fine, coarse = (taigran.load_scene("relax", [f"protocol.sample_every={e}"]) for e in (25, 2000))
+    hold = [s for s in fine.protocol.stages(fine) if s.label.startswith("relax")][0]
+    assert hold.samples == 40_000 // 25 + 1
+    one = hold._stepping(1, 1)
+    assert hold.seconds(1) == pytest.approx(
+        hold._stepping(1, hold.steps) + hold.samples * (estimate.US_PER_SAMPLE * 1e-6 + one)
+    )
+    assert estimate.estimate(fine).seconds > 10 * estimate.estimate(coarse).seconds

@@ -92,12 +92,14 @@ class RelaxProtocol(ProtocolSection):
         return len(pull_variants(scene)), Lattice(asm.columns, asm.rows, scene.model.diameter).n
 
     def stages(self, scene: Scene) -> list:
-        """The rest stage (origin = "rest"), then the hold: t_hold / dt MD steps."""
+        """The rest stage (origin = "rest"), then the hold: t_hold / dt MD steps, a sample every sample_every."""
         from ..estimate import Stage, rest_stage
 
         b, n = self.batch_shape(scene)
+        steps = self.steps(scene)
         return [*rest_stage(scene, b, self.origin == "rest"),
-                Stage("relax (MD, strain held)", b, n, self.steps(scene), scene.model.cutoff)]  # fmt: skip
+                Stage("relax (MD, strain held)", b, n, steps, scene.model.cutoff,
+                      samples=steps // self.sample_every + 1)]  # fmt: skip
 
     def validate_scene(self, scene: Scene) -> None:
         steps = self.steps(scene)
