@@ -40,9 +40,21 @@ from ..observers import Attached
 from ..run import announce, drive
 from ..validators import at_least, choice, positive
 from .base import ProtocolSpec
-from .pull import _Compiled, _contacts, _length, _stretch, dash_or, end_columns, place, pull_variants, started_systems
+from .pull import (
+    _Compiled,
+    _contacts,
+    _length,
+    _stretch,
+    check_named_configs,
+    dash_or,
+    end_columns,
+    place,
+    pull_variants,
+    rest_settle,
+    started_systems,
+)
 from .settle import make_engine
-from .strain import F32_FIRE_FORCE_TOL, F32_TOLS, StrainProtocol, check_configs
+from .strain import F32_FIRE_FORCE_TOL, F32_TOLS, StrainProtocol
 
 
 @dataclass
@@ -120,17 +132,11 @@ class CycleProtocol(ProtocolSection):
                 raise InputError("protocol.kinetic_tol", self.kinetic_tol,
                                  f">= {F32_TOLS['kinetic_tol']:g} with backend.precision = f32 (float32's round-off "
                                  "keeps the grains moving below it)", scene.source)  # fmt: skip
-        asm = scene.assembly
-        if asm.concentration is None and (asm.configs or asm.config):
-            named = [(f"assembly.configs[{k}]", c) for k, c in enumerate(asm.configs)] or [
-                ("assembly.config", asm.config)
-            ]
-            check_configs(scene, named)
+        check_named_configs(scene)
 
     def as_strain(self) -> StrainProtocol:
         """The settle fields as the strain protocol has them (the rest stage reads those)."""
-        return StrainProtocol(settle="fire", ends=self.ends, force_tol=self.force_tol, t_final=self.t_final,
-                              chunk_steps=self.chunk_steps, strains=[0.0, 1.0])  # fmt: skip
+        return rest_settle(self)
 
 
 def cycle_path(proto: CycleProtocol) -> list[tuple[float, int, str]]:

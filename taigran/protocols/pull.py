@@ -158,11 +158,7 @@ class PullProtocol(ProtocolSection):
                 scene.source,
             )
         asm = scene.assembly
-        if asm.concentration is None and (asm.configs or asm.config):
-            named = [(f"assembly.configs[{k}]", c) for k, c in enumerate(asm.configs)] or [
-                ("assembly.config", asm.config)
-            ]
-            check_configs(scene, named)
+        check_named_configs(scene)
         interior = Lattice(asm.columns, asm.rows, scene.model.diameter).interior.size
         for k, count in enumerate(self.n_interstitial):
             if not 0 <= count <= interior:
@@ -171,8 +167,23 @@ class PullProtocol(ProtocolSection):
 
     def as_strain(self) -> StrainProtocol:
         """The settle fields as the strain protocol has them (the rest stage and settle_and_measure read those)."""
-        return StrainProtocol(settle="fire", ends=self.ends, force_tol=self.force_tol, t_final=self.t_final,
-                              chunk_steps=self.chunk_steps, strains=[0.0, 1.0])  # fmt: skip
+        return rest_settle(self)
+
+
+def check_named_configs(scene: Scene) -> None:
+    """The assembly's named configurations (``configs`` or ``config``) against its lattice; a random placement
+    (``concentration``) has none to check."""
+    asm = scene.assembly
+    if asm.concentration is None and (asm.configs or asm.config):
+        named = [(f"assembly.configs[{k}]", c) for k, c in enumerate(asm.configs)] or [("assembly.config", asm.config)]
+        check_configs(scene, named)
+
+
+def rest_settle(proto) -> StrainProtocol:
+    """A protocol's rest-stage settle fields (ends, force_tol, t_final, chunk_steps) as the strain protocol has
+    them: what the rest stage and settle_and_measure read (the pull's, the cycle's, the relax's)."""
+    return StrainProtocol(settle="fire", ends=proto.ends, force_tol=proto.force_tol, t_final=proto.t_final,
+                          chunk_steps=proto.chunk_steps, strains=[0.0, 1.0])  # fmt: skip
 
 
 @dataclass

@@ -40,9 +40,18 @@ from ..observers.sampling import EndForceSampler
 from ..run import announce, drive
 from ..validators import at_least, choice, positive
 from .base import ProtocolSpec
-from .pull import _length, _stretch, dash_or, end_columns, pull_variants, started_systems
+from .pull import (
+    _length,
+    _stretch,
+    check_named_configs,
+    dash_or,
+    end_columns,
+    pull_variants,
+    rest_settle,
+    started_systems,
+)
 from .settle import make_engine
-from .strain import F32_FIRE_FORCE_TOL, StrainProtocol, check_configs
+from .strain import F32_FIRE_FORCE_TOL, StrainProtocol
 
 END_FRACTION = 0.1  # the last part of the hold whose samples' mean is F_end
 R2_MIN = 0.9  # the least r^2 of log |F - F_end| against t that is called a time constant
@@ -112,17 +121,11 @@ class RelaxProtocol(ProtocolSection):
             raise InputError("protocol.force_tol", self.force_tol,
                              f">= {F32_FIRE_FORCE_TOL:g} with backend.precision = f32 (the rest state's FIRE stalls "
                              "above float32's round-off)", scene.source)  # fmt: skip
-        asm = scene.assembly
-        if asm.concentration is None and (asm.configs or asm.config):
-            named = [(f"assembly.configs[{k}]", c) for k, c in enumerate(asm.configs)] or [
-                ("assembly.config", asm.config)
-            ]
-            check_configs(scene, named)
+        check_named_configs(scene)
 
     def as_strain(self) -> StrainProtocol:
         """The settle fields as the strain protocol has them (the rest stage reads those)."""
-        return StrainProtocol(settle="fire", ends=self.ends, force_tol=self.force_tol, t_final=self.t_final,
-                              chunk_steps=self.chunk_steps, strains=[0.0, 1.0])  # fmt: skip
+        return rest_settle(self)
 
 
 def relaxation(t: np.ndarray, F: np.ndarray, fit_floor: float) -> dict:
