@@ -406,12 +406,9 @@ class Engine:
 
         Forces do not depend on when a neighbour list was built, so the continuation is bit-identical.
         """
-        if self.law.rotating:  # (the turning fields' shapes checked before anything is written)
+        if self.law.rotating:  # (the turning fields checked before anything is written)
             kept = {k.removeprefix("rotation_"): v for k, v in state.items() if k.startswith("rotation_")}
-            self.rot.check_shapes(kept)
-        self.st.restore(state)
-        if self.law.rotating:
-            missing = [k for k in self.rot.CHECKPOINTED if f"rotation_{k}" not in state]
+            missing = [k for k in self.rot.CHECKPOINTED if k not in kept]
             if missing:
                 why = "the small-system layouts and the grains layout keep their contacts apart"
                 raise InputError(
@@ -419,8 +416,10 @@ class Engine:
                     f"rotation_{missing[0]}",
                     f"a checkpoint of a {self.layout} engine with the same tangential law ({why})",
                 )
-            kept = [k for k in state if k.startswith("rotation_")]
-            self.rot.restore({k.removeprefix("rotation_"): state[k] for k in kept}, self.st.np_real())
+            self.rot.check_shapes(kept)
+        self.st.restore(state)
+        if self.law.rotating:
+            self.rot.restore(kept, self.st.np_real())
         if self.law.ledger:
             if "ledger_work" not in state:
                 why = "a checkpoint of an engine that booked its dissipated work (record_dissipation)"

@@ -126,7 +126,7 @@ class TurningFields:
                 )  # fmt: skip
 
     def restore(self, state: dict[str, np.ndarray], real) -> None:
-        self.check_shapes(state)
+        """The fields from ``checkpoint()``'s arrays (``Engine.restore`` checks their names and shapes first)."""
         for name in self.CHECKPOINTED:
             dtype = np.int32 if getattr(self, name).dtype == ti.i32 else real
             getattr(self, name).from_numpy(np.ascontiguousarray(state[name], dtype))

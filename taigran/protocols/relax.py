@@ -330,9 +330,9 @@ def _result(scene: Scene, lattice: Lattice, specs, sampler: EndForceSampler, L_s
         full = np.full(n, np.nan)
         full[: F.size] = F
         series.append(full.tolist())
-        if bad or interrupted:
-            fit = dict.fromkeys(relaxation(np.zeros(0), np.zeros(0), proto.fit_floor), None)
-            fit.update(tau_points=0, why="diverged" if bad else "the hold was interrupted: resume it to fit")
+        if bad or interrupted:  # (the fit's keys, all null)
+            fit = {**relaxation(np.zeros(0), np.zeros(0), proto.fit_floor),
+                   "why": "diverged" if bad else "the hold was interrupted: resume it to fit"}  # fmt: skip
         else:
             fit = relaxation(np.asarray(t), full, proto.fit_floor)
         F_step = float(F[0]) if F.size else None

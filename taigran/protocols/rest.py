@@ -110,11 +110,6 @@ def settle_free(
     )
 
 
-def perturbed_not(proto) -> dict:
-    """The replacement that takes a protocol's start perturbation away (none where it has no such field)."""
-    return {"perturb": 0.0} if hasattr(proto, "perturb") else {}
-
-
 def rest_state(
     scene: Scene, variants: list[Variant] | None = None, observers=None, resume: dict | None = None
 ) -> RestLengths:
@@ -179,7 +174,7 @@ def held_tension(scene: Scene, variants: list[Variant], lengths: np.ndarray) -> 
     specs = []
     for v in range(V):
         # (the lattice's own rest length: a perturbed start, protocol.perturb, is the held strips' alone)
-        sub = dataclasses.replace(proto, strains=(lengths[v] - 1.0).tolist(), **perturbed_not(proto))
+        sub = dataclasses.replace(proto, strains=(lengths[v] - 1.0).tolist(), perturb=0.0)
         var = dataclasses.replace(variants[v], model=variants[v].model.frictionless())
         _, sp = strain_systems(dataclasses.replace(scene, protocol=sub), [var], rest=np.ones(1))
         for s in sp:
