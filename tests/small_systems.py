@@ -16,8 +16,9 @@ from taigran.lattice import Lattice
 from taigran.model import A, E, I, Model
 
 
-def cluster(n, seed, model, spread=None, speed=0.05):
-    """n grains at random, none closer than 0.92 D, random types, holds and velocities (std ``speed``)."""
+def cluster(n, seed, model, spread=None, speed=0.05, unequal=False):
+    """n grains at random, none closer than 0.92 D, random types, holds and velocities (std ``speed``); with
+    ``unequal``, diameters from 0.9 to 1.1 D and masses as their squares (drawn last: the rest is the same)."""
     rng = np.random.default_rng(seed)
     spread = spread or 0.8 * np.sqrt(n)
     pts = []
@@ -27,7 +28,11 @@ def cluster(n, seed, model, spread=None, speed=0.05):
             pts.append(p)
     types = rng.integers(0, 3, n).astype(np.int32)
     hold = rng.choice([0, 0, 0, HOLD_X, CLAMP], n).astype(np.int32)
-    return SystemSpec(np.array(pts), types, model, velocities=rng.normal(0, speed, (n, 2)), hold=hold)
+    spec = SystemSpec(np.array(pts), types, model, velocities=rng.normal(0, speed, (n, 2)), hold=hold)
+    if unequal:
+        spec.diameters = rng.uniform(0.9, 1.1, n) * model.diameter
+        spec.masses = (spec.diameters / model.diameter) ** 2 * model.mass
+    return spec
 
 
 def strip(strain, config_types=None, model=None, columns=6):

@@ -8,7 +8,7 @@ extension term in the lanes runs in tests/test_extension.py's child (each lane w
 
 import numpy as np
 import pytest
-from small_systems import apart, cases, record
+from small_systems import CASES, apart, cases, record
 from small_systems import cage as _cage
 from small_systems import cluster as _cluster
 from small_systems import strip as _strip
@@ -81,6 +81,15 @@ def test_lanes_are_bit_identical_to_the_register_loop(scheme, model):
         s.advance(800)
 
     _same(_pair(specs, run, dt=[2e-3 * (1 - 0.03 * b) for b in range(WIDE)], scheme=scheme))
+
+
+def test_unequal_grains_take_the_register_loops_bits_in_lanes():
+    """Each grain's own diameter and mass (SystemSpec.diameters, .masses), in the wide groups of the paper's model."""
+    scheme, model = CASES["paper-gear5"]
+    specs = [_cluster(15, seed, model, unequal=True) for seed in range(WIDE)]
+    recs = _pair(specs, lambda s: s.advance(700), dt=2e-3, scheme=scheme)
+    assert (_status(recs[1]) == RUNNING).all()
+    _same(recs)
 
 
 @pytest.mark.parametrize("scheme, model", cases("no-dashpot-gear5", "contact-only-verlet"))

@@ -145,6 +145,31 @@ def test_rebuild_schedule_does_not_change_the_trajectory():
     assert np.array_equal(a, b)
 
 
+def test_unequal_grains_are_listed_to_their_own_contact_distance_and_step_the_small_engines_bits():
+    """Each grain's own diameter and mass (SystemSpec.diameters, .masses). A strip of diameters 0.95 to 1.05 D, and
+    two grains of 1.5 D 1.4 apart in a system whose binding is cut at 1 D: the list reaches past the cutoff to their
+    contact (k_r x 0.1 apart), and both systems step the bits of the small engine, which sums every pair."""
+    rng = np.random.default_rng(3)
+    strip, gas = _strips36(rng)[0], _strips36(rng)[1]
+    strip.diameters = rng.uniform(0.95, 1.05, strip.n)
+    strip.masses = strip.diameters**2
+    gas.positions = np.stack(np.meshgrid(np.arange(6), np.arange(6)), axis=-1).reshape(-1, 2) * 3.0
+    gas.positions[1] = gas.positions[0] + [1.4, 0.0]
+    gas.velocities, gas.hold, gas.end = None, None, None
+    gas.model, gas.diameters = Model(k1=0.0, k2=0.0), np.where(np.arange(gas.n) < 2, 1.5, 1.0)
+    large = GrainsEngine([strip, gas], cutoff=[50.0, 1.0], unroll=UNROLL)
+    f = large.forces()
+    assert np.array_equal(f, large.forces_all_pairs())
+    np.testing.assert_allclose(f[1, :2], [[-50.0 * 0.1, 0.0], [50.0 * 0.1, 0.0]], rtol=1e-12)
+    large.advance(500)
+    got = large.derivatives()
+    del large
+    small = Simulation([strip, gas])
+    small.advance(500)
+    assert np.array_equal(small.derivatives(), got)
+    assert small.diagnostics().status == ["running", "running"]
+
+
 @pytest.fixture(scope="module")
 def engines():
     """The small engine and the large one (Gear-5, every pair inside the cutoff) on two 36-grain strips, and their

@@ -7,7 +7,7 @@ size 8 has a test (and a shape) of its own."""
 
 import numpy as np
 import pytest
-from small_systems import apart, cases, diverging_cages, record
+from small_systems import CASES, apart, cases, diverging_cages, record
 from small_systems import cluster as _cluster
 from small_systems import strip as _strip
 
@@ -59,6 +59,14 @@ def test_pairs_kernel_is_bit_identical_on_small_batches(scheme, model):
     # three systems with held coordinates, advanced in two launches (the candidate chunks are counted again at
     # each launch's start)
     recs = _both([_cluster(N, seed, model) for seed in range(3)], _two_launches, dt=2e-3, scheme=scheme)
+    _same(recs)
+
+
+def test_unequal_grains_keep_the_bits():
+    """Each grain's own diameter and mass (SystemSpec.diameters, .masses), in the paper's model."""
+    scheme, model = CASES["paper-gear5"]
+    recs = _both([_cluster(N, seed, model, unequal=True) for seed in range(3)], _two_launches, dt=2e-3, scheme=scheme)
+    assert (_status(recs[1]) == 0).all()
     _same(recs)
 
 

@@ -324,3 +324,36 @@ def test_a_grain_type_past_the_k_table_is_refused_before_work():
         with pytest.raises(InputError, match=why):
             Simulation([SystemSpec(x, np.array([A, bad], np.int32), Model())], dt=1e-3)
     assert k_table(1.0, 2.0, 3.0).shape == (N_TYPES, N_TYPES)
+
+
+def test_unequal_grains_collide_at_their_own_contact_distance_with_their_own_masses():
+    """Grains of diameters 1 and 2, masses 1 and 4 (SystemSpec.diameters, .masses), 0.1 D apart at relative speed 1
+    without a dashpot: they touch at (1 + 2) / 2 = 1.5, stay in contact pi sqrt(m_eff / k_r) with m_eff = 4/5, and
+    part with the elastic velocities -0.6 and 0.4, so that at t = 1 the centres are 2.4 - t_c apart."""
+    model = Model(k2=0.0, k_v=0.0)  # I-I: no binding; the two-grain shape and choices of the pair tests above
+    spec = SystemSpec(np.array([[0.0, 0.0], [1.6, 0.0]]), np.array([I, I]), model,
+                      velocities=np.array([[1.0, 0.0], [0.0, 0.0]]), diameters=np.array([1.0, 2.0]),
+                      masses=np.array([1.0, 4.0]))  # fmt: skip
+    sim = Simulation([spec], dt=1e-3)
+    sim.advance(1000)
+    x, v = sim.positions()[0], sim.velocities()[0]
+    t_c = collision_analytic(model.k_r, 0.0, 1.0, 4.0).contact_time
+    assert t_c == pytest.approx(math.pi * math.sqrt(0.8 / 50.0), rel=1e-12)
+    # the contact's onset and release fall between steps: Gear-5's error there is second order in dt (4e-6 here,
+    # 7e-7 at dt = 5e-4); equal masses would give t_c = 0.314, a contact at 1 D a gap of 1.4 - t_c
+    assert x[1, 0] - x[0, 0] == pytest.approx(2.4 - t_c, abs=2e-5)
+    np.testing.assert_allclose(v[:, 0], [-0.6, 0.4], atol=2e-5)
+    assert v[0, 0] + 4.0 * v[1, 0] == pytest.approx(1.0, abs=1e-14)  # momentum with the grains' own masses
+
+
+def test_a_bad_diameter_or_mass_is_refused_before_work():
+    x = np.array([[0.0, 0.0], [2.0, 0.0]])
+    for field, bad in (("diameters", [1.0, 0.0]), ("masses", [1.0, float("nan")]), ("diameters", [1.0])):
+        with pytest.raises(InputError, match=rf"{field} = .* is not valid: 2 finite values > 0, one per grain"):
+            Simulation([SystemSpec(x, np.array([A, A]), Model(), **{field: np.array(bad)})], dt=1e-3)
+    light = SystemSpec(x, np.array([A, A]), Model(), masses=np.array([1.0, 1e-4]))  # omega dt = 1 for the light one
+    with pytest.raises(InputError, match=r"integrator.dt = 0.001 is not valid: .* m = 0.0001 gives omega dt = 1"):
+        Simulation([light], dt=1e-3)
+    unequal = SystemSpec(x, np.array([A, A]), Model(normal="hertz"), diameters=np.array([1.0, 1.5]))
+    with pytest.raises(InputError, match=r'model.normal = .?hertz.? is not valid: "linear" for grains of unequal'):
+        Simulation([unequal], dt=1e-3)

@@ -52,6 +52,14 @@ def test_register_loop_is_bit_identical_to_the_general_loop(scheme, model):
     _same(_both(specs, lambda s: s.advance(1500), dt=2e-3, scheme=scheme))
 
 
+def test_unequal_grains_take_the_same_bits_in_the_register_loop():
+    """Each grain's own diameter and mass (SystemSpec.diameters, .masses) reach both loops alike."""
+    specs = [_cluster(N, seed, Model(), unequal=True) for seed in range(3)]
+    recs = _both(specs, lambda s: s.advance(1500), dt=2e-3)
+    _same(recs)
+    assert (recs[1]["sys"][:, SYS["status"]] == 0).all()  # running: none diverged on the larger grains' overlaps
+
+
 def test_register_loop_at_the_size_limits():
     # the largest systems (small.MAX_GRAINS) are every other test's here; the smallest, two grains
     assert N == small.MAX_GRAINS

@@ -112,8 +112,13 @@ class Engine:
             raise InputError("integrator.dt", dt, "a finite time step > 0")
         # Refuses a step above the scheme's measured stability limit, warns above the advised one.
         self.dt_advice = timestep.check(
-            (timestep.case(d, sp.model) for d, sp in zip(dts, systems, strict=True)), scheme, dt_check
-        )
+            (timestep.case(d, sp.model, sp.grain_masses().min()) for d, sp in zip(dts, systems, strict=True)),
+            scheme, dt_check,
+        )  # fmt: skip
+        for b, s in enumerate(systems):
+            if s.unequal and s.model.normal != "linear":  # Hertz's k holds R* = D / 4 (hertz_stiffness)
+                raise InputError("model.normal", s.model.normal, f'"linear" for grains of unequal diameters (system '
+                                 f"{b}): this law's stiffness is set for two grains of model.diameter")  # fmt: skip
         self.systems = list(systems)
         self.scheme = scheme
         self.integrator = SCHEMES[scheme]
@@ -149,7 +154,7 @@ class Engine:
         (``Model.inertia_factor`` m d^2), whether its angle may change (``SystemSpec.hold_angle``), the laws'
         constants, the starting spins, no contact remembered."""
         self.rot = rot
-        inertia = np.array([[s.model.inertia_factor * s.model.mass * s.model.diameter**2] * self.N
+        inertia = np.array([s.model.inertia_factor * s.grain_masses() * s.grain_diameters() ** 2
                             for s in self.systems])  # fmt: skip
         turns = np.array([np.ones(self.N) if s.hold_angle is None else np.where(s.hold_angle, 0.0, 1.0)
                           for s in self.systems])  # fmt: skip
@@ -556,7 +561,7 @@ class Engine:
             positions=r[0],
             velocities=r[1] / self.dts[system],
             forces=forces,
-            diameters=np.full(self.N, spec.model.diameter),
+            diameters=spec.grain_diameters(),
             types=np.asarray(spec.types),
             end=np.zeros(self.N, np.int32) if spec.end is None else np.asarray(spec.end),
         )

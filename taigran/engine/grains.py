@@ -156,6 +156,8 @@ class GrainsEngine(Engine):
         self.cutoffs = _resolve_cutoffs(systems, cutoff)
         self.diameters = np.array([s.model.diameter for s in systems], dtype=float)
         super().__init__(systems, dt, scheme, overlap_limit, dt_check, rc=self.cutoffs * self.diameters)
+        # Unequal grains: the largest pair's contact distance may lie beyond the binding cutoff; the list covers both
+        reach = pair.pair_range(self.rc, np.array([s.grain_diameters().max() for s in systems]))
         self.skin = float(skin)
         self.unroll = unroll
         self.nblk = -(-self.N // BLOCK)
@@ -179,8 +181,8 @@ class GrainsEngine(Engine):
             self.turning, self.turning_after = self.rot.now, self.rot.after
             self.rot.clear_pushes()
         self.acc.fill(0)  # the half sweep's invariant (zero between sweeps), whoever held the fields before
-        self.skip2.from_numpy((pair.pair_range(self.rc, self.diameters) ** 2 * (1 + 1e-5)).astype(self.st.np_real()))
-        self.nl = NeighbourList(self.B, self.N, self.rc, self.skin * self.diameters, ranges=n_ranges)
+        self.skip2.from_numpy((reach**2 * (1 + 1e-5)).astype(self.st.np_real()))
+        self.nl = NeighbourList(self.B, self.N, reach, self.skin * self.diameters, ranges=n_ranges)
         # The stride that gives every CPU thread its share of the loops over blocks (backend.spread: a loop of
         # fewer than 512 iterations a thread runs on fewer threads); the loops over ranges take the list's.
         self._spread_blocks = backend.spread(self.B * self.nblk) if on_cpu else 1

@@ -42,10 +42,37 @@ class SystemSpec:
     angular_velocities: np.ndarray | None = None
     # True where a grain's angle is held (it does not turn, whatever its torque); only with a tangential law
     hold_angle: np.ndarray | None = None
+    # Each grain's own diameter and mass (unequal grains: taigran.packing); None: the model's for every grain
+    diameters: np.ndarray | None = None
+    masses: np.ndarray | None = None
 
     @property
     def n(self) -> int:
         return len(self.positions)
+
+    def grain_diameters(self) -> np.ndarray:
+        """Each grain's diameter (N,): ``diameters``, or the model's for all."""
+        return _per_grain(self.diameters, self.model.diameter, self.n, "diameters")
+
+    def grain_masses(self) -> np.ndarray:
+        """Each grain's mass (N,): ``masses``, or the model's for all."""
+        return _per_grain(self.masses, self.model.mass, self.n, "masses")
+
+    @property
+    def unequal(self) -> bool:
+        """Whether the grains differ in diameter (the laws that assume one diameter refuse such a system)."""
+        d = self.grain_diameters()
+        return bool(np.any(d != d[0]))
+
+
+def _per_grain(values, default: float, n: int, name: str) -> np.ndarray:
+    if values is None:
+        return np.full(n, float(default))
+    v = np.asarray(values, dtype=float)
+    if v.shape != (n,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
+        shown = v.tolist() if v.size < 20 else f"{v.size} values, from {np.nanmin(v):g} to {np.nanmax(v):g}"
+        raise InputError(name, shown, f"{n} finite values > 0, one per grain")
+    return v
 
 
 class PackedSystems(NamedTuple):
@@ -82,8 +109,8 @@ def pack_systems(systems: Sequence[SystemSpec], dts: np.ndarray) -> PackedSystem
             shown = t.tolist() if t.size < 20 else f"{t.size} codes"
             raise InputError("types", shown, f"{N} grain types of system {b}, each 0..{N_TYPES - 1} ({names})")
         types[b] = t
-        mass[b] = m.mass
-        diam[b] = m.diameter
+        mass[b] = s.grain_masses()
+        diam[b] = s.grain_diameters()
         hold = np.zeros(N, np.int32) if s.hold is None else np.asarray(s.hold)
         free[b, hold == HOLD_X, 0] = 0.0
         free[b, hold == CLAMP, :] = 0.0

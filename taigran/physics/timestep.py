@@ -49,11 +49,12 @@ class Advice:
     safe_dt: float  # the largest dt at which no warning is given
 
 
-def case(dt: float, model) -> tuple[float, float, float, str]:
+def case(dt: float, model, mass: float | None = None) -> tuple[float, float, float, str]:
     """The case ``check`` judges for a step dt and a :class:`taigran.Model`: its contact's stiffness at the
-    law's reference overlap (``Model.time_scale``; k_r for the paper's spring), its mass, and k's name."""
+    law's reference overlap (``Model.time_scale``; k_r for the paper's spring), its mass (``mass``, where the
+    grains differ: the lightest, whose contact with another as light is the fastest), and k's name."""
     k, _, label = model.time_scale()
-    return (float(dt), k, float(model.mass), label)
+    return (float(dt), k, float(model.mass if mass is None else mass), label)
 
 
 def advise(dt: float, k_r: float, mass: float, scheme: str, label: str | None = None) -> Advice:

@@ -233,7 +233,7 @@ def end_columns(specs: list[SystemSpec]) -> tuple[list[np.ndarray], list[np.ndar
     """Each system's left and right end columns (masks, from ``SystemSpec.end``) and its grains' diameters."""
     lefts = [np.asarray(sp.end) == LEFT_END for sp in specs]
     rights = [np.asarray(sp.end) == RIGHT_END for sp in specs]
-    return lefts, rights, [np.full(sp.n, sp.model.diameter, float) for sp in specs]
+    return lefts, rights, [sp.grain_diameters() for sp in specs]
 
 
 def _length(x: np.ndarray, left: np.ndarray, right: np.ndarray) -> float:
