@@ -66,6 +66,17 @@ CASES = {
     "cycle": ("cycle", ["protocol.cycles=1", "protocol.increments=2", "output.checkpoint_every=20000"]),
     # the rest stage, then the hold in MD with friction, resumed mid-run with its sampled F series
     "relax": ("relax", ["protocol.t_hold=40", "output.checkpoint_every=2500"]),
+    # packings of unequal grains made again on resume (seeded), then FIRE resumed mid-run
+    "pack": (
+        "pack",
+        [
+            "protocol.grains=60",
+            "protocol.width=8.0",
+            "protocol.seeds=[0, 1]",
+            "model.cutoff=2.5",
+            "output.checkpoint_every=3000",
+        ],
+    ),  # fmt: skip
 }
 
 

@@ -251,11 +251,11 @@ def test_the_runner_writes_what_a_registered_protocol_writes(tmp_path, monkeypat
 
 
 def test_every_registered_protocol_has_its_section_run_and_writer():
-    assert set(protocols.PROTOCOLS) == {"collide", "strain", "reproduce", "pull", "cycle", "relax"}
+    assert set(protocols.PROTOCOLS) == {"collide", "strain", "reproduce", "pull", "cycle", "relax", "pack"}
     for kind, spec in protocols.PROTOCOLS.items():
         assert spec.kind == kind and spec.section().kind == kind and callable(spec.run)
     results = (protocols.CollideResult, protocols.StrainResult, protocols.ReproduceResult, protocols.PullResult,
-               protocols.CycleResult, protocols.RelaxResult)  # fmt: skip
+               protocols.CycleResult, protocols.RelaxResult, protocols.PackResult)  # fmt: skip
     for cls in results:
         assert callable(cls.write)
     with pytest.raises(InputError) as err:

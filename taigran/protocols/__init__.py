@@ -16,10 +16,11 @@ from __future__ import annotations
 
 from ..registry import PROTOCOLS, register
 from ..run import drive
-from . import collide, cycle, pull, relax, reproduce, strain
+from . import collide, cycle, pack, pull, relax, reproduce, strain
 from .base import ProtocolSpec
 from .collide import CollideProtocol, CollideResult
 from .cycle import CycleProtocol, CycleResult
+from .pack import PackProtocol, PackResult
 from .pull import PullProtocol, PullResult, pull_systems
 from .relax import RelaxProtocol, RelaxResult
 from .reproduce import ReproduceProtocol, ReproduceResult, fill_series, reproduction_variants
@@ -37,7 +38,7 @@ from .settle import (
 )
 from .strain import StrainProtocol, StrainResult
 
-for _module in (collide, strain, reproduce, pull, cycle, relax):
+for _module in (collide, strain, reproduce, pull, cycle, relax, pack):
     register(_module.PROTOCOL)
 
 __all__ = [
@@ -47,6 +48,8 @@ __all__ = [
     "CycleProtocol",
     "CycleResult",
     "Measured",
+    "PackProtocol",
+    "PackResult",
     "ProtocolSpec",
     "PullProtocol",
     "PullResult",
@@ -64,6 +67,7 @@ __all__ = [
     "fit_variants",
     "make_engine",
     "mode_dt",
+    "pack",
     "pull",
     "pull_systems",
     "random_config",
