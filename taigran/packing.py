@@ -34,12 +34,35 @@ MAX_REDRAWS = 1000  # rounds of redrawing a truncated distribution's outliers be
 RATTLER_CONTACTS = 3  # a grain held by fewer contacts than this (d + 1 in 2-D) carries no load: a rattler
 
 
+def check_sizes(distribution: str, mean: float = 1.0, std: float = 0.0, lo: float = 0.0, hi: float = math.inf,
+                sizes=(), field: str = "protocol", source: str | None = None) -> None:  # fmt: skip
+    """Refuse (InputError) a size distribution with no positive sizes, or bounds it cannot have: what
+    :func:`draw_diameters` needs of its arguments. ``field`` prefixes the fields' names in the message."""
+    finite = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)  # noqa: E731
+    if distribution not in DISTRIBUTIONS:
+        raise InputError(f"{field}.distribution", distribution, f"one of {', '.join(DISTRIBUTIONS)}", source)
+    if distribution == "list":
+        if not (len(sizes) and all(finite(v) and v > 0 for v in sizes)):
+            raise InputError(f"{field}.sizes", list(sizes), 'diameters > 0 to draw from (distribution = "list")',
+                             source)  # fmt: skip
+        return
+    if distribution != "uniform" and not (finite(mean) and mean > 0):
+        raise InputError(f"{field}.size_mean", mean, f"a diameter > 0 ({distribution} sizes)", source)
+    if distribution == "mono":
+        return
+    if not (finite(lo) and finite(hi) and 0 < lo < hi):
+        raise InputError(f"{field}.size_min / size_max", [lo, hi],
+                         f"bounds 0 < size_min < size_max ({distribution} sizes)", source)  # fmt: skip
+    if distribution != "uniform" and not (finite(std) and std > 0):
+        raise InputError(f"{field}.size_std", std, f"a standard deviation > 0 ({distribution} sizes)", source)
+
+
 def draw_diameters(n: int, rng: np.random.Generator, distribution: str, mean: float = 1.0, std: float = 0.0,
-                   lo: float = 0.0, hi: float = math.inf, sizes=(), field: str = "protocol") -> np.ndarray:  # fmt: skip
+                   lo: float = 0.0, hi: float = math.inf, sizes=(), field: str = "protocol",
+                   source: str | None = None) -> np.ndarray:  # fmt: skip
     """n diameters (module docstring); ``lo`` .. ``hi`` bound ``uniform`` (its range), ``normal`` and
     ``lognormal`` (``mean`` and ``std`` are the diameter's own, not its logarithm's)."""
-    if distribution not in DISTRIBUTIONS:
-        raise InputError(f"{field}.distribution", distribution, f"one of {', '.join(DISTRIBUTIONS)}")
+    check_sizes(distribution, mean, std, lo, hi, sizes, field, source)
     if distribution == "mono":
         return np.full(n, float(mean))
     if distribution == "list":
@@ -60,68 +83,93 @@ def draw_diameters(n: int, rng: np.random.Generator, distribution: str, mean: fl
         out[bad] = draw(int(bad.sum()))
     raise InputError(f"{field}.size_min / size_max", [lo, hi],
                      f"bounds that hold a fair part of the {distribution} distribution of mean {mean:g} and "
-                     f"std {std:g} ({MAX_REDRAWS} rounds of redrawing left grains outside)")  # fmt: skip
+                     f"std {std:g} ({MAX_REDRAWS} rounds of redrawing left grains outside)", source)  # fmt: skip
 
 
 def deposit(diameters: np.ndarray, width: float, rng: np.random.Generator) -> np.ndarray:
     """Centres (n, 2) of the grains deposited in the order given between walls at x = 0 and x = width onto a
     floor at y = 0 (module docstring)."""
     d = np.asarray(diameters, dtype=float)
-    if width < d.max():
+    if not width >= d.max():
         raise InputError("protocol.width", width, f"at least the largest diameter, {d.max():g}")
-    grid = _Columns(width, float(d.max()))
+    grid = _Grid(float(d.max()))
     out = np.zeros((d.size, 2))
     for k, dk in enumerate(d):
         r = 0.5 * dk
         x = rng.uniform(r, width - r) if width > dk else 0.5 * width
         out[k] = _settle_one(grid, out, d, r, x, width, rng)
-        grid.add(k, out[k, 0])
+        grid.add(k, out[k])
     return out
 
 
-class _Columns:
-    """The grains placed so far, by vertical strips of the width of the largest diameter (for nearby lookups)."""
+class _Grid:
+    """The grains placed so far in square cells of the largest diameter, and each column's highest occupied row:
+    a fall looks down its own columns from their top, a roll at the cells around its support."""
 
-    def __init__(self, width: float, d_max: float):
-        self.w = d_max
-        self.strips: list[list[int]] = [[] for _ in range(int(width // d_max) + 2)]
+    def __init__(self, w: float):
+        self.w = w
+        self.cells: dict[tuple[int, int], list[int]] = {}
+        self.top: dict[int, int] = {}
 
-    def add(self, k: int, x: float) -> None:
-        self.strips[self._strip(x)].append(k)
+    def cell(self, p) -> tuple[int, int]:
+        return int(p[0] // self.w), int(p[1] // self.w)
 
-    def _strip(self, x: float) -> int:
-        return min(max(int(x // self.w), 0), len(self.strips) - 1)
+    def add(self, k: int, p) -> None:
+        cx, cy = self.cell(p)
+        self.cells.setdefault((cx, cy), []).append(k)
+        self.top[cx] = max(self.top.get(cx, -1), cy)
 
-    def near(self, x0: float, x1: float) -> np.ndarray:
-        """The grains whose centres may lie within x0 .. x1 widened by a diameter."""
-        a, b = self._strip(x0 - self.w), self._strip(x1 + self.w)
-        got = [k for s in self.strips[a : b + 1] for k in s]
+    def around(self, p, reach: int) -> np.ndarray:
+        cx, cy = self.cell(p)
+        got = [k for i in range(cx - reach, cx + reach + 1) for j in range(cy - reach, cy + reach + 1)
+               for k in self.cells.get((i, j), ())]  # fmt: skip
         return np.asarray(got, dtype=np.int64)
 
+    def falling(self, x: float, y: float):
+        """Rows of grains below height y in the three columns around x, from the highest down: (row, grains)."""
+        cx = int(x // self.w)
+        cols = range(cx - 1, cx + 2)
+        start = max((self.top.get(c, -1) for c in cols), default=-1)
+        if math.isfinite(y):
+            start = min(start, int(y // self.w) + 1)
+        for row in range(start, -1, -1):
+            got = [k for c in cols for k in self.cells.get((c, row), ())]
+            if got:
+                yield row, np.asarray(got, dtype=np.int64)
 
-def _settle_one(grid: _Columns, x: np.ndarray, d: np.ndarray, r: float, x0: float, width: float, rng) -> np.ndarray:
+
+def _land(grid: _Grid, x: np.ndarray, d: np.ndarray, r: float, pos: np.ndarray, skip: int):
+    """The highest grain a grain of radius r falling straight down from ``pos`` lands on, and the height of its
+    centre there (-1 and -inf where it reaches no grain)."""
+    best_y, best = -math.inf, -1
+    for row, cand in grid.falling(pos[0], pos[1]):
+        if best >= 0 and best_y >= (row + 2) * grid.w:  # no grain of a lower row can hold it higher
+            break
+        cand = cand[cand != skip]
+        reach = r + 0.5 * d[cand]
+        dx = np.abs(x[cand, 0] - pos[0])
+        y_land = np.where(dx < reach, x[cand, 1] + np.sqrt(np.maximum(reach**2 - dx**2, 0.0)), -math.inf)
+        if math.isfinite(pos[1]):
+            y_land = np.where(y_land <= pos[1] + 1e-12 * max(1.0, abs(pos[1])), y_land, -math.inf)
+        if y_land.size and y_land.max() > best_y:
+            m = int(np.argmax(y_land))
+            best_y, best = float(y_land[m]), int(cand[m])
+    return best, best_y
+
+
+def _settle_one(grid: _Grid, x: np.ndarray, d: np.ndarray, r: float, x0: float, width: float, rng) -> np.ndarray:
     """Where one grain of radius r dropped at x0 comes to rest (fall, then roll over each support in turn)."""
     pos = np.array([x0, math.inf])
     skip = -1  # the grain just rolled off (falling from its side, it is touched but not landed on)
     for _ in range(10000):
-        # fall straight down: the highest landing among the grains below, or the floor
-        cand = grid.near(pos[0] - r, pos[0] + r)
-        cand = cand[cand != skip]
-        reach = r + 0.5 * d[cand]
-        dx = np.abs(x[cand, 0] - pos[0])
-        ok = dx < reach
-        y_land = np.where(ok, x[cand, 1] + np.sqrt(np.maximum(reach**2 - dx**2, 0.0)), -math.inf)
-        ok &= y_land <= pos[1] + 1e-12 * max(1.0, abs(pos[1]) if math.isfinite(pos[1]) else 1.0)
-        y_land = np.where(ok, y_land, -math.inf)
-        if not ok.any() or y_land.max() <= r:
+        j, y = _land(grid, x, d, r, pos, skip)
+        if j < 0 or y <= r:
             return np.array([pos[0], r])  # on the floor
-        j = int(cand[np.argmax(y_land)])
-        pos = np.array([pos[0], float(y_land.max())])
+        pos = np.array([pos[0], y])
         side = np.sign(pos[0] - x[j, 0]) or (1.0 if rng.random() < 0.5 else -1.0)
         # roll over j (and on, over the next support, while the centre is not between two)
         for _ in range(10000):
-            got = _roll(grid, x, d, r, pos, j, side, width)
-            kind, pos, k = got
+            kind, pos, k = _roll(grid, x, d, r, pos, j, side, width)
             if kind == "floor" or kind == "wall":
                 return pos
             if kind == "off":  # past j's side: fall again, not onto j
@@ -134,7 +182,7 @@ def _settle_one(grid: _Columns, x: np.ndarray, d: np.ndarray, r: float, x0: floa
     raise RuntimeError("deposit: a grain found no rest in 10000 moves")  # pragma: no cover
 
 
-def _roll(grid: _Columns, x: np.ndarray, d: np.ndarray, r: float, pos: np.ndarray, j: int, side: float,
+def _roll(grid: _Grid, x: np.ndarray, d: np.ndarray, r: float, pos: np.ndarray, j: int, side: float,
           width: float):  # fmt: skip
     """Roll the grain at ``pos`` (touching j) over j towards ``side`` until it meets a grain, the floor or a wall,
     or leaves j at its side: ("grain", pos, k), ("floor", pos, -1), ("wall", pos, -1) or ("off", pos, -1)."""
@@ -148,14 +196,16 @@ def _roll(grid: _Columns, x: np.ndarray, d: np.ndarray, r: float, pos: np.ndarra
         a = side * math.acos(min(max((r - c[1]) / R, -1.0), 1.0))
         if (a - a0) * side >= -1e-15 and (best - a) * side > 0:
             best, what = a, "floor"
-    # a wall: c_x + R sin(a) = r or width - r
+    # a wall: c_x + R sin(a) = r or width - r; a grain already at it (fallen along it) rests there
     wall = width - r if side > 0 else r
+    if (pos[0] - wall) * side >= -1e-12 * max(1.0, width):
+        return "wall", np.array([wall, pos[1]]), -1
     s = (wall - c[0]) / R
     if abs(s) <= 1.0:
         a = math.asin(s)
-        if (a - a0) * side >= -1e-15 and (best - a) * side > 0:
+        if (a - a0) * side >= -1e-12 and (best - a) * side > 0:
             best, what = a, "wall"
-    cand = grid.near(c[0] - R - r, c[0] + R + r)
+    cand = grid.around(c, 2)
     cand = cand[cand != j]
     if cand.size:
         p = x[cand] - c

@@ -36,6 +36,11 @@ def test_sizes_follow_their_distribution_within_their_bounds_and_their_seed():
                           packing.draw_diameters(99, rng(), "normal", 1, 0.2, 0.5, 1.5))  # fmt: skip
     with pytest.raises(InputError, match=r"size_min / size_max = \[5, 6\] is not valid: bounds that hold a fair part"):
         packing.draw_diameters(10, rng(), "normal", 1.0, 0.01, 5, 6)
+    bad = [(("uniform",), "size_min / size_max"), (("list",), "sizes"), (("lognormal", 0.0, 0.1, 0.5, 2), "size_mean"),
+           (("normal", 1.0, 0.0, 0.5, 2), "size_std")]  # fmt: skip
+    for args, field in bad:
+        with pytest.raises(InputError, match=f"protocol.{field} = "):
+            packing.draw_diameters(10, rng(), *args)
 
 
 # --------------------------------------------------------------- measures
@@ -100,11 +105,13 @@ def _supports(x, d, k, width):
     return any(a <= x[k, 0] <= b for a in xs for b in xs if a < b)
 
 
-@pytest.mark.parametrize("dist", ["mono", "uniform", "lognormal"])
-def test_a_deposit_overlaps_nowhere_and_every_grain_rests_on_two_supports_or_the_floor(dist):
+@pytest.mark.parametrize("dist, width", [("mono", 12.0), ("uniform", 12.0), ("lognormal", 12.0),
+                                         ("mono", 2.0), ("list", 1.5)])  # fmt: skip
+def test_a_deposit_overlaps_nowhere_and_every_grain_rests_on_two_supports_or_the_floor(dist, width):
+    """Also where the walls are exactly two grains apart (1 + 1, 1 + 0.5), so that a grain rolling off a support
+    falls along a wall."""
     rng = np.random.default_rng(11)
-    d = packing.draw_diameters(300, rng, dist, 1.0, 0.2, 0.6, 1.4)
-    width = 12.0
+    d = packing.draw_diameters(300, rng, dist, 1.0, 0.2, 0.6, 1.4, sizes=[1.0, 0.5])
     x = packing.deposit(d, width, rng)
     gap = np.hypot(*(x[:, None] - x[None]).transpose(2, 0, 1)) - (d[:, None] + d[None]) / 2
     np.fill_diagonal(gap, np.inf)
@@ -113,10 +120,11 @@ def test_a_deposit_overlaps_nowhere_and_every_grain_rests_on_two_supports_or_the
     assert np.all(x[:, 1] - d / 2 > -1e-12)
     assert all(_supports(x, d, k, width) for k in range(len(d)))
     again = np.random.default_rng(11)
-    packing.draw_diameters(300, again, dist, 1.0, 0.2, 0.6, 1.4)
+    packing.draw_diameters(300, again, dist, 1.0, 0.2, 0.6, 1.4, sizes=[1.0, 0.5])
     assert np.array_equal(packing.deposit(d, width, again), x)  # the seed's packing, to the bit
-    phi = packing.packing_fraction(x, d, packing.interior_window(x, d))
-    assert 0.75 < phi < math.pi / (2 * math.sqrt(3))
+    if width > 10:
+        phi = packing.packing_fraction(x, d, packing.interior_window(x, d))
+        assert 0.75 < phi < math.pi / (2 * math.sqrt(3))
 
 
 def test_types_by_count_or_concentration():
@@ -156,11 +164,14 @@ def test_the_pack_scene_deposits_settles_and_measures(tmp_path):
     [
         (["protocol.distribution=list", "protocol.sizes=[1.0, -0.5]"], "protocol.sizes"),
         (["protocol.size_min=0", "protocol.size_max=1"], "protocol.size_min / size_max"),
-        (["protocol.distribution=lognormal", "protocol.size_std=0"], "protocol.size_mean / size_std"),
+        (["protocol.distribution=lognormal", "protocol.size_std=0"], "protocol.size_std"),
         (["protocol.width=1.1"], "protocol.width"),
         (["protocol.size_min=0.05", "integrator.dt=0.02"], "integrator.dt"),
         (["protocol.seeds=[1, 1]"], "protocol.seeds"),
         (["model.normal=hertz"], "model.normal"),
+        (["model.normal=hertz", "protocol.distribution=mono", "protocol.size_mean=1.5"], "model.normal"),
+        (["protocol.interstitials=5"], "protocol.interstitials"),
+        (["protocol.distribution=normal", "protocol.size_min=5", "protocol.size_max=6"], "protocol.size_min"),
     ],
 )
 def test_bad_packings_are_refused_in_one_line_before_work(sets, field, tmp_path):

@@ -354,6 +354,7 @@ def test_a_bad_diameter_or_mass_is_refused_before_work():
     light = SystemSpec(x, np.array([A, A]), Model(), masses=np.array([1.0, 1e-4]))  # omega dt = 1 for the light one
     with pytest.raises(InputError, match=r"integrator.dt = 0.001 is not valid: .* m = 0.0001 gives omega dt = 1"):
         Simulation([light], dt=1e-3)
-    unequal = SystemSpec(x, np.array([A, A]), Model(normal="hertz"), diameters=np.array([1.0, 1.5]))
-    with pytest.raises(InputError, match=r'model.normal = .?hertz.? is not valid: "linear" for grains of unequal'):
-        Simulation([unequal], dt=1e-3)
+    for d in ([1.0, 1.5], [1.5, 1.5]):  # Hertz's stiffness is set for two grains of model.diameter
+        unequal = SystemSpec(x, np.array([A, A]), Model(normal="hertz"), diameters=np.array(d))
+        with pytest.raises(InputError, match=r'model.normal = .?hertz.? is not valid: "linear" for grains of diam'):
+            Simulation([unequal], dt=1e-3)

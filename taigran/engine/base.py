@@ -116,9 +116,11 @@ class Engine:
             scheme, dt_check,
         )  # fmt: skip
         for b, s in enumerate(systems):
-            if s.unequal and s.model.normal != "linear":  # Hertz's k holds R* = D / 4 (hertz_stiffness)
-                raise InputError("model.normal", s.model.normal, f'"linear" for grains of unequal diameters (system '
-                                 f"{b}): this law's stiffness is set for two grains of model.diameter")  # fmt: skip
+            if s.model.normal != "linear" and np.any(s.grain_diameters() != s.model.diameter):
+                # Hertz's k holds R* = D / 4 (hertz_stiffness)
+                raise InputError("model.normal", s.model.normal, f'"linear" for grains of diameters other than '
+                                 f"model.diameter (system {b}): this law's stiffness is set for two grains of "
+                                 "model.diameter")  # fmt: skip
         self.systems = list(systems)
         self.scheme = scheme
         self.integrator = SCHEMES[scheme]

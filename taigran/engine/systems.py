@@ -58,12 +58,6 @@ class SystemSpec:
         """Each grain's mass (N,): ``masses``, or the model's for all."""
         return _per_grain(self.masses, self.model.mass, self.n, "masses")
 
-    @property
-    def unequal(self) -> bool:
-        """Whether the grains differ in diameter (the laws that assume one diameter refuse such a system)."""
-        d = self.grain_diameters()
-        return bool(np.any(d != d[0]))
-
 
 def _per_grain(values, default: float, n: int, name: str) -> np.ndarray:
     if values is None:

@@ -36,6 +36,9 @@ from .base import ProtocolSpec
 from .pull import dash_or
 from .settle import make_engine
 
+# FIRE's iterations to settle a deposit, over the square root of its grains (the slowest packing of a batch sets the
+# batch's; measured on the pack scene, 2026-12-25: 60 grains 4,457 and 8,867, 400 grains 16,954 to 60,408)
+FIRE_ITERATIONS_PER_ROOT_GRAIN = 2000
 # Contacts are counted at this factor over their contact distance: a deposit's grains touch their supports only to
 # rounding (and so do a settled packing's, where nothing compresses them: no binding)
 TOUCH = 1 + 1e-9
@@ -79,31 +82,18 @@ class PackProtocol(ProtocolSection):
             raise InputError("protocol.concentration", self.concentration, "a fraction from 0 to 1", src)
         if self.interstitials is not None and not 0 <= self.interstitials <= self.grains:
             raise InputError("protocol.interstitials", self.interstitials, f"a count from 0 to {self.grains}", src)
+        if self.interstitials is not None and self.concentration != 0:
+            raise InputError("protocol.interstitials", self.interstitials,
+                             "unset where protocol.concentration is set (one of the two says how many)",
+                             src)  # fmt: skip
         if self.density is not None:
             positive(self, "density", src)
         self._validate_sizes(src)
 
     def _validate_sizes(self, src) -> None:
         """A distribution with no positive sizes, or bounds it cannot meet, is refused before work."""
-        dist, lo, hi = self.distribution, self.size_min, self.size_max
-        finite = lambda v: isinstance(v, (int, float)) and math.isfinite(v)  # noqa: E731
-        if dist == "list":
-            ok = self.sizes and all(finite(v) and v > 0 for v in self.sizes)
-            if not ok:
-                raise InputError("protocol.sizes", self.sizes, 'diameters > 0 to draw from (distribution = "list")',
-                                 src)  # fmt: skip
-            return
-        if dist == "mono":
-            if not (finite(self.size_mean) and self.size_mean > 0):
-                raise InputError("protocol.size_mean", self.size_mean, "a diameter > 0", src)
-            return
-        if not (finite(lo) and finite(hi) and 0 < lo < hi):
-            raise InputError("protocol.size_min / size_max", [lo, hi], f"bounds 0 < size_min < size_max ({dist} "
-                             "sizes, in units of model.diameter)", src)  # fmt: skip
-        if dist != "uniform":
-            if not (finite(self.size_mean) and self.size_mean > 0 and finite(self.size_std) and self.size_std > 0):
-                raise InputError("protocol.size_mean / size_std", [self.size_mean, self.size_std],
-                                 f"a mean and a standard deviation > 0 ({dist} sizes)", src)  # fmt: skip
+        packing.check_sizes(self.distribution, self.size_mean, self.size_std, self.size_min, self.size_max,
+                            self.sizes, "protocol", src)  # fmt: skip
 
     def size_bounds(self) -> tuple[float, float]:
         """The smallest and largest diameter a packing may draw (units of D)."""
@@ -115,9 +105,10 @@ class PackProtocol(ProtocolSection):
 
     def validate_scene(self, scene: Scene) -> None:
         m = scene.model
-        if m.normal != "linear" and self.size_bounds()[0] != self.size_bounds()[1]:
-            raise InputError("model.normal", m.normal, '"linear" for grains of unequal diameters (this law\'s '
-                             "stiffness is set for two grains of model.diameter)", scene.source)  # fmt: skip
+        if m.normal != "linear" and self.size_bounds() != (1.0, 1.0):
+            raise InputError("model.normal", m.normal, '"linear" for grains of diameters other than model.diameter '
+                             "(this law's stiffness is set for two grains of model.diameter)",
+                             scene.source)  # fmt: skip
         if self.width < self.size_bounds()[1]:
             raise InputError("protocol.width", self.width, f"at least the largest diameter, {self.size_bounds()[1]:g}",
                              scene.source)  # fmt: skip
@@ -141,11 +132,12 @@ class PackProtocol(ProtocolSection):
     def stages(self, scene: Scene) -> list:
         if self.settle == "none":
             return []
-        from ..estimate import Stage, fire_iterations
+        from ..estimate import Stage
 
         cap = math.ceil(self.t_final / scene.integrator.dt)
-        return [Stage("pack (FIRE)", len(self.seeds), self.grains, cap, scene.model.cutoff, True,
-                      min(cap, fire_iterations(scene)), rotating=False)]  # fmt: skip
+        typical = round(FIRE_ITERATIONS_PER_ROOT_GRAIN * math.sqrt(self.grains))
+        return [Stage("pack (FIRE)", len(self.seeds), self.grains, cap, scene.model.cutoff, True, min(cap, typical),
+                      rotating=False)]  # fmt: skip
 
 
 @dataclass
@@ -165,7 +157,7 @@ def make_packing(scene: Scene, seed: int) -> Made:
     D = scene.model.diameter
     rng = np.random.default_rng(seed)
     d = D * packing.draw_diameters(proto.grains, rng, proto.distribution, proto.size_mean, proto.size_std,
-                                   proto.size_min, proto.size_max, proto.sizes)  # fmt: skip
+                                   proto.size_min, proto.size_max, proto.sizes, source=scene.source)  # fmt: skip
     x = packing.deposit(d, proto.width * D, rng)
     types = packing.assign_types(proto.grains, rng, proto.concentration, proto.interstitials)
     return Made(seed, x, d, proto.mass_density(scene.model) * math.pi * d * d / 4, types)
@@ -222,7 +214,8 @@ class PackResult:
             lines.append(f"{sy['seed']:>6}{sy['grains']:>8}{sy['interstitials']:>6}"
                          f"{num(dep['packing_fraction'], '.4f'):>17}{phi:>9}{now['Z']:>8.3f}{z_mech:>8}"
                          f"{now['rattlers']:>10}  {ok}")  # fmt: skip
-        lines.append(f"{self.grains} grains a packing, {self.distribution} sizes, deposited {self.width:g} D wide"
+        lines.append(f"{self.grains} grains a packing, {self.distribution} sizes, deposited between walls "
+                     f"{self.width:g} apart"
                      + ("" if self.settle == "none" else ", settled by FIRE"))  # fmt: skip
         return "\n".join(lines + self.notes)
 
