@@ -64,6 +64,17 @@ CASES = {
     # the rest stage, then MD settles with friction: a checkpoint only between settles, the engine's state (the
     # contacts' displacements) carried in it
     "cycle": ("cycle", ["protocol.cycles=1", "protocol.increments=2", "output.checkpoint_every=20000"]),
+    # the rest stage, the start point settled, then MD with the end at a set rate, resumed mid-leg
+    "cycle_rate": (
+        "cycle",
+        [
+            "protocol.cycles=1",
+            "protocol.increments=4",
+            "protocol.rate=2e-5",
+            "protocol.move=end",
+            "output.checkpoint_every=3000",
+        ],
+    ),  # fmt: skip
     # the rest stage, then the hold in MD with friction, resumed mid-run with its sampled F series
     "relax": ("relax", ["protocol.t_hold=40", "output.checkpoint_every=2500"]),
     # packings of unequal grains made again on resume (seeded), then FIRE resumed mid-run

@@ -123,6 +123,35 @@ def test_a_frictional_strip_dissipates_in_its_first_cycle_and_less_in_its_second
         assert abs(c["hysteresis_relative"]) < first["hysteresis_relative"] / 100
 
 
+def _at_rate(rate: float):
+    """The frictionless strip with its dashpots (k_v = 0.5), cycled once at ``rate`` by its right end, 40 points a
+    branch, its start point settled by MD."""
+    scene = _frictionless(_scene(rate=rate, move="end", increments=40, cycles=1))
+    return cycle(scene)
+
+
+def test_at_a_set_rate_the_dashpots_open_a_loop_that_their_force_accounts_for():
+    """At a rate slow beside the strip's ring-down (t = 10, docs: relax), its response is elastic plus a viscous force
+    F_v proportional to the end's speed: the same moduli both ways (the quasi-static one, 43.494 with the end moved),
+    a force that does not come back at the cycle's end by F_v (the end then moving back at that speed), a loop area of
+    2 F_v times the length's range (loading and unloading each pay F_v over it, less the ring-downs after the
+    reversals, in which F_v builds up: measured 0.996 of it at rate 1e-6, 0.951 at 2e-6, 0.924 at 4e-6), all
+    doubling with the rate."""
+    out = {}
+    for rate, share in ((1e-6, 0.99), (2e-6, 0.94)):
+        res = _at_rate(rate)
+        (sy,) = res.systems
+        (c,) = sy["cycles"]
+        assert res.rate_run == pytest.approx(rate, rel=1e-9) and sy["points"] == 1 + 2 * 40
+        assert c["Y_loading"] == pytest.approx(43.494, rel=2e-4) and c["Y_unloading"] == pytest.approx(43.494, rel=2e-4)
+        span = np.ptp(res.curves[0]["L"])
+        F_v = -c["F_residual"]
+        assert F_v > 0 and share < c["hysteresis"] / (2 * F_v * span) < 1.0
+        out[rate] = c
+    assert out[2e-6]["hysteresis"] / out[1e-6]["hysteresis"] == pytest.approx(2.0, rel=0.07)
+    assert out[2e-6]["F_residual"] / out[1e-6]["F_residual"] == pytest.approx(2.0, rel=0.03)
+
+
 def test_the_cycle_scene_writes_its_points_its_cycles_and_its_plot(tmp_path):
     record = taigran.run_scene("cycle", ["protocol.cycles=1", "protocol.increments=2"], out=tmp_path)
     data = json.loads((tmp_path / "results.json").read_text())
@@ -148,6 +177,9 @@ def test_the_cycle_scene_writes_its_points_its_cycles_and_its_plot(tmp_path):
         (["model.k_v=0"], r"protocol\.settle = 'md'.*model\.k_v > 0 with a tangential law"),
         (["backend.precision=f32"], r"protocol\.force_tol.*3e-05 with backend\.precision = f32"),
         (["backend.precision=f32", "protocol.force_tol=3e-5"], r"protocol\.kinetic_tol.*1e-09"),
+        (["protocol.rate=1e-6"], r"protocol\.move = 'affine'.*\"end\" with protocol\.rate > 0"),
+        (["protocol.rate=-1"], r"protocol\.rate = -1.*a strain rate >= 0"),
+        (["protocol.rate=1e-12", "protocol.move=end"], r"protocol\.rate = 1e-12 .*at most 2147483647 steps"),
     ],
 )
 def test_bad_cycle_fields_are_refused_with_one_line(sets, field):

@@ -12,6 +12,13 @@ velocity, and settles: by damped MD to the force and kinetic tolerances (``proto
 the one settle that moves the angles: needed with a tangential law) or by FIRE (``"fire"``, frictionless models).
 F = (F_left - F_right) / 2 is measured at each settled point.
 
+At a set rate (``protocol.rate`` > 0, with ``protocol.move = "end"``) only the start point (strain_min) is settled,
+as above; from there MD runs throughout, the left end column held and the right one moved at a constant speed along
+each leg of the same path (``rate`` of the start length per unit time, reversed at each turning point;
+:meth:`taigran.engine.Engine.move_held`), and F and L are sampled at ``protocol.increments`` evenly spaced points a
+branch (:func:`rate_schedule`: whole steps, so the rate run is at most ``rate``, and reported). The loop's area
+then holds what the dashpots take at that rate too.
+
 Per cycle (``summarise_cycles``): the loading and unloading moduli (Eq. 15 fitted on each branch, its turning
 point included), the hysteresis, the loop integral of F dL over the cycle (the work the ends did on the strip:
 what it dissipated), that loop over its bounding box (F range times L range), F at the cycle's end less F at its
@@ -74,8 +81,11 @@ class CycleProtocol(ProtocolSection):
     check_every: int = 100  # md: steps between settle checks
     t_final: float = 5000.0  # cap per settle: t_final / integrator.dt steps (iterations)
     chunk_steps: int = 20000
+    rate: float = 0.0  # 0: quasi-static, settled at every point | > 0: MD, the right end at this strain rate
 
     def validate(self, src):
+        if not (isinstance(self.rate, (int, float)) and math.isfinite(self.rate) and self.rate >= 0):
+            raise InputError("protocol.rate", self.rate, "a strain rate >= 0 (0: quasi-static settles)", src)
         choice(self, "origin", ("rest", "lattice"), src)
         choice(self, "settle", ("md", "fire"), src)
         choice(self, "move", ("affine", "end"), src)
@@ -106,6 +116,11 @@ class CycleProtocol(ProtocolSection):
         b, n = self.batch_shape(scene)
         stages = rest_stage(scene, b, self.origin == "rest")
         points = len(cycle_path(self))
+        if self.rate > 0:
+            steps = (points - 1) * rate_schedule(self, scene.integrator.dt)
+            cap = math.ceil(self.t_final / scene.integrator.dt)
+            return [*stages, Stage("cycle (the start point settled)", b, n, cap, scene.model.cutoff, True),
+                    Stage("cycle (MD at a set rate)", b, n, steps, scene.model.cutoff, samples=points)]  # fmt: skip
         cap = math.ceil(self.t_final / scene.integrator.dt)
         typical = min(cap, fire_iterations(scene)) if self.settle == "fire" else None
         label = f"cycle ({self.settle.upper()} settle per increment)"
@@ -114,6 +129,13 @@ class CycleProtocol(ProtocolSection):
 
     def validate_scene(self, scene: Scene) -> None:
         m = scene.model
+        if self.rate > 0:
+            if self.move != "end":
+                raise InputError("protocol.move", self.move, '"end" with protocol.rate > 0 (MD moves the held right '
+                                 "end column at the rate; the interior follows)", scene.source)  # fmt: skip
+            if (len(cycle_path(self)) - 1) * rate_schedule(self, scene.integrator.dt) > MAX_I32:
+                raise InputError("protocol.rate", self.rate, f"a rate whose cycles take at most {MAX_I32} steps of "
+                                 "integrator.dt", scene.source)  # fmt: skip
         if self.settle == "fire" and m.rotates:
             raise InputError("protocol.settle", self.settle,
                              "md with a tangential law (model.tangential): FIRE does not move the grains' angles",
@@ -152,6 +174,47 @@ def cycle_path(proto: CycleProtocol) -> list[tuple[float, int, str]]:
     return path
 
 
+def rate_schedule(proto: CycleProtocol, dt: float) -> int:
+    """At a set rate: the steps between two points of a branch (whole steps: a branch's strain over ``increments``
+    samples at ``rate``, rounded up)."""
+    leg = proto.strain_max - proto.strain_min
+    return max(1, math.ceil(leg / (proto.rate * dt * proto.increments) - 1e-9))
+
+
+def settler(scene: Scene, sim) -> Fire | None:
+    """The minimiser that settles a point (``protocol.settle = "fire"``), or None: damped MD."""
+    proto: CycleProtocol = scene.protocol  # type: ignore[assignment]
+    if proto.settle != "fire":
+        return None
+    dt, t_c = scene.integrator.dt, min(contact_time(sp.model) for sp in sim.systems)
+    return Fire(sim, dt_start=min(dt * 10, t_c / 10), dt_max=t_c / 10, force_tol=proto.force_tol)
+
+
+def settle_point(scene: Scene, sim, fire: Fire | None, observers, label: str):
+    """Settle every system from where it is, by ``fire`` or by damped MD to the force and kinetic tolerances, each
+    capped at t_final; (whether each settled, the diagnostics after). A resume settles the point again."""
+    proto: CycleProtocol = scene.protocol  # type: ignore[assignment]
+    dt = scene.integrator.dt
+    cap = int(math.ceil(proto.t_final / dt))
+    with interrupts.redone_on_resume():  # a resume settles the point again from the accepted state
+        if fire is not None:
+            t_c = min(contact_time(sp.model) for sp in sim.systems)
+            fire.v.fill(0)
+            fire._init(min(dt * 10, t_c / 10))
+            drive(fire, cap, None, observers, proto.chunk_steps, label)
+        else:
+            criteria = SettleCriteria(proto.force_tol, proto.kinetic_tol, proto.check_every, None)
+            sim.rearm()
+            drive(
+                sim, sim.steps + cap, criteria, observers, proto.chunk_steps, label, raise_on_diverge=False
+            )  # fmt: skip (each system's own t_final from its own count)
+    if fire is not None:
+        fire.finish()
+        return np.asarray(fire.converged, bool), sim.diagnostics()
+    d = sim.diagnostics()
+    return np.array([status == "settled" for status in d.status]), d
+
+
 @dataclass
 class CycleCurve:
     """Every settled point of one system, in the path's order."""
@@ -180,6 +243,8 @@ def cycle_systems(
     Ctrl-C it raises RunInterrupted with that state; the point in flight is settled again.
     """
     proto: CycleProtocol = scene.protocol  # type: ignore[assignment]
+    if proto.rate > 0:
+        return cycle_at_rate(scene, specs, observers, resume)
     B = len(specs)
     lefts, rights, diams = end_columns(specs)
     x_acc = np.array([np.asarray(s.positions, float) for s in specs])
@@ -199,16 +264,10 @@ def cycle_systems(
         kept = {key.removeprefix("cycle_sim_"): v for key, v in resume["sim"].items() if key.startswith("cycle_sim_")}
         accepted = kept or None
     diverged = np.array([not np.isfinite(np.asarray(c.F, float)).all() for c in curves], bool)
-    dt = scene.integrator.dt
-    sim = make_engine(scene, specs, dt, energy_guard=None)  # (each step puts in energy the guard would count)
+    sim = make_engine(scene, specs, scene.integrator.dt, energy_guard=None)  # (each step puts in energy)
     if accepted is not None:
         sim.restore(accepted)
-    fire = None
-    t_c = min(contact_time(sp.model) for sp in specs)
-    if proto.settle == "fire":
-        fire = Fire(sim, dt_start=min(dt * 10, t_c / 10), dt_max=t_c / 10, force_tol=proto.force_tol)
-    criteria = SettleCriteria(proto.force_tol, proto.kinetic_tol, proto.check_every, None)
-    cap = int(math.ceil(proto.t_final / dt))
+    fire = settler(scene, sim)
 
     def state() -> dict:
         meta = {"stage": "cycle", "k": k, "curves": [asdict(c) for c in curves], "L_start": list(L_start)}
@@ -231,26 +290,11 @@ def cycle_systems(
         label = f"cycle (point {k + 1} of {len(path)}, {branch} {cycle + 1})"
         watching = observers if first else [_Compiled(a) for a in observers or []]
         try:
-            with interrupts.redone_on_resume():  # a resume settles the point again from the accepted state
-                if fire is not None:
-                    fire.v.fill(0)
-                    fire._init(min(dt * 10, t_c / 10))
-                    drive(fire, cap, None, watching, proto.chunk_steps, label)
-                else:
-                    sim.rearm()
-                    drive(
-                        sim, sim.steps + cap, criteria, watching, proto.chunk_steps, label, raise_on_diverge=False
-                    )  # fmt: skip (each system's own t_final from its own count)
+            ok, d = settle_point(scene, sim, fire, watching, label)
         except interrupts.RunInterrupted as exc:
             exc.state.update(state())
             raise
         first = False
-        if fire is not None:
-            fire.finish()
-            ok = np.asarray(fire.converged, bool)
-        d = sim.diagnostics()
-        if fire is None:
-            ok = np.array([status == "settled" for status in d.status])
         F = (d.f_left - d.f_right) / 2
         x_new = sim.positions()
         for b in range(B):  # a diverged system keeps its last settled state; its points after it are NaN
@@ -270,6 +314,96 @@ def cycle_systems(
         k += 1
         if fire is None:
             accepted = sim.checkpoint()
+    return curves, L_start, k
+
+
+def cycle_at_rate(
+    scene: Scene,
+    specs: list[SystemSpec],
+    observers: list[Attached] | None = None,
+    resume: dict | None = None,
+) -> tuple[list[CycleCurve], list[float], int]:
+    """``cycle_systems`` at a set rate (module docstring): the start point settled as the quasi-static path settles
+    it, then one MD run, the right end column's speed set at each leg, a point sampled every ``rate_schedule`` steps
+    of each system's own count. ``resume``: {"meta": the points so far, "sim": the engine's checkpoint where it
+    stopped}; the run goes on to the next point's step (the schedule is fixed in steps from the start point's)."""
+    proto: CycleProtocol = scene.protocol  # type: ignore[assignment]
+    B, dt = len(specs), scene.integrator.dt
+    lefts, rights, diams = end_columns(specs)
+    path = cycle_path(proto)
+    every = rate_schedule(proto, dt)
+    L_start = [_length(np.asarray(sp.positions, float), lefts[b], rights[b]) for b, sp in enumerate(specs)]
+    curves, k = [CycleCurve() for _ in range(B)], 0
+    meta = (resume or {}).get("meta") or {}
+    again = meta.get("stage") == "cycle_rate"
+    sim = make_engine(scene, specs, dt, energy_guard=None)  # (the moving end does work)
+    diverged = np.zeros(B, bool)
+
+    def record(s: float, cyc: int, branch: str, ok: np.ndarray, d) -> None:
+        F = (d.f_left - d.f_right) / 2
+        x = sim.positions()
+        for b, c in enumerate(curves):
+            diverged[b] |= d.status[b] == "diverged" or not bool(np.isfinite(x[b]).all())
+            c.strain.append(s)
+            c.L.append(math.nan if diverged[b] else _length(x[b], lefts[b], rights[b]))
+            c.F.append(math.nan if diverged[b] else float(F[b]))
+            c.contacts.append(0 if diverged[b] else _contacts(x[b], diams[b]))
+            c.converged.append(bool(ok[b]) and not diverged[b])
+            c.cycle.append(cyc)
+            c.branch.append(branch)
+
+    def leg_speed(j: int) -> None:
+        """Set the right end column moving along the leg that ends at point j (the integrator starts afresh)."""
+        velocity = np.zeros((B, specs[0].n, 2))
+        for b in range(B):
+            velocity[b, rights[b], 0] = (path[j][0] - path[j - 1][0]) * L_start[b] / (every * dt)
+        sim.move_held(velocity)
+
+    base = np.zeros(B, np.int64)  # each system's step at the start point, from which the schedule counts
+    if again:
+        curves = [CycleCurve(**c) for c in meta["curves"]]
+        for c in curves:  # (the checkpoint's JSON wrote a diverged system's NaN points as null)
+            c.F = [math.nan if f is None else f for f in c.F]
+            c.L = [math.nan if v is None else v for v in c.L]
+        k, L_start, base = int(meta["k"]), [float(v) for v in meta["L_start"]], np.asarray(meta["base"], np.int64)
+        diverged[:] = [not np.isfinite(np.asarray(c.F, float)).all() for c in curves]
+        if k > 0:
+            sim.restore(resume["sim"])  # mid-leg: the end's speed is in the state
+    if observers:
+        announce(observers, f"cycle (MD at strain rate {proto.rate:g}, {B} systems)", B, "step")
+
+    def state(exc_state: dict) -> None:
+        exc_state["meta"] = {"stage": "cycle_rate", "k": k, "curves": [asdict(c) for c in curves],
+                             "L_start": list(L_start), "base": base.tolist()}  # fmt: skip
+        if k == 0:  # in the start point's settle, which a resume runs again: from the start positions
+            exc_state["sim"] = {"cycle_x": np.array([np.asarray(sp.positions, float) for sp in specs])}
+
+    if k == 0:  # the start point, settled (FIRE or MD) at strain_min as the quasi-static path's first point
+        x = np.array([_stretch(np.asarray(sp.positions, float), lefts[b], rights[b], L_start[b],
+                               L_start[b] * (1 + path[0][0]), "end") for b, sp in enumerate(specs)])  # fmt: skip
+        place(sim, x)
+        try:
+            ok, d = settle_point(scene, sim, settler(scene, sim), observers, "cycle (the start point, settled)")
+        except interrupts.RunInterrupted as exc:
+            state(exc.state)
+            raise
+        base = np.asarray(sim.steps, np.int64).copy()
+        record(*path[0], ok, d)
+        k = 1
+        leg_speed(1)
+    while k < len(path):
+        s, cyc, branch = path[k]
+        sim.rearm()  # (each drive stops its systems capped at the point's step)
+        try:
+            drive(sim, base + (k * every), None, observers, proto.chunk_steps, f"cycle (MD, {branch} {cyc + 1})",
+                  raise_on_diverge=False)  # fmt: skip
+        except interrupts.RunInterrupted as exc:
+            state(exc.state)
+            raise
+        record(s, cyc, branch, np.ones(B, bool), sim.diagnostics())
+        k += 1
+        if k < len(path) and path[k][2] != branch:  # a turning point: the end reverses
+            leg_speed(k)
     return curves, L_start, k
 
 
@@ -331,10 +465,13 @@ class CycleResult:
     L0: float
     A0: float
     points: int = 0
+    rate: float = 0.0  # the rate asked for (0: quasi-static settles) ...
+    rate_run: float | None = None  # ... and the one run (whole steps a point: at most rate)
     wall_s: float = 0.0
     complete: bool = True
     notes: list[str] = field(default_factory=list)
     conventions: str = (
+        "at a set rate the points are MD samples, not settles (converged: the system had not diverged); "
         "strain = L / L_start - 1, L the end columns' x distance, L_start each system's start length (its rest "
         "length, origin = rest, or L0); F = (F_left - F_right) / 2, the tension; Y_loading, Y_unloading = Eq. 15 "
         "fitted on each branch, its turning point included; hysteresis = the loop integral of F dL over the cycle "
@@ -358,8 +495,10 @@ class CycleResult:
                     f"{num(cy['hysteresis'], '.3e'):>12}{num(cy['hysteresis_relative'], '.2e'):>10}"
                     f"{num(cy['F_residual'], '.2e'):>12}{num(cy['residual_strain'], '.2e'):>12}"
                 )
+        how = (f"settled steps a branch ({self.settle})" if not self.rate else
+               f"points a branch, MD at strain rate {self.rate_run:.4g}")  # fmt: skip
         lines.append(f"strain {self.strain_min:g} .. {self.strain_max:g} of each start length, {self.increments} "
-                     f"settled steps a branch ({self.settle}), {self.points} points")  # fmt: skip
+                     f"{how}, {self.points} points")  # fmt: skip
         return "\n".join(lines + self.notes)
 
     def write(self, out_dir: Path, scene: Scene) -> None:
@@ -436,17 +575,23 @@ def _result(scene: Scene, lattice: Lattice, specs, curves, L_start, start: float
     return CycleResult(
         systems=systems, curves=[asdict(c) for c in curves], origin=proto.origin, settle=proto.settle,
         move=proto.move, strain_min=proto.strain_min, strain_max=proto.strain_max, cycles=proto.cycles,
-        increments=proto.increments, L0=lattice.L0, A0=A0, points=int(points),
-        wall_s=time.perf_counter() - start, notes=notes,
+        increments=proto.increments, L0=lattice.L0, A0=A0, points=int(points), rate=proto.rate,
+        rate_run=_rate_run(proto, scene.integrator.dt), wall_s=time.perf_counter() - start, notes=notes,
     )  # fmt: skip
+
+
+def _rate_run(proto: CycleProtocol, dt: float) -> float | None:
+    if proto.rate <= 0:
+        return None
+    return (proto.strain_max - proto.strain_min) / (proto.increments * rate_schedule(proto, dt) * dt)
 
 
 def cycle(scene: Scene, observers: list[Attached] | None = None, resume: dict | None = None) -> CycleResult:
     """Cycle every configuration from its start state (module docstring)."""
     start = time.perf_counter()
     resume = resume or {}
-    lattice, specs, resumed, _ = started_systems(scene, observers, resume, ("cycle",))
-    if resumed:  # the start positions come from the checkpoint
+    lattice, specs, resumed, _ = started_systems(scene, observers, resume, ("cycle", "cycle_rate"))
+    if resumed and "cycle_x" in resume["sim"]:  # the start positions come from the checkpoint (at a rate: the engine's)
         for spec, x in zip(specs, np.asarray(resume["sim"]["cycle_x"]), strict=True):
             spec.positions = x.copy()
     try:
