@@ -5,8 +5,9 @@ A deposit (``taigran.packing``: uniform sizes 0.8-1.2 D, about as high as it is 
 order they fell: along x at random, so that a grain's neighbours lie anywhere in memory. Today's lattices are
 numbered column by column, already in spatial order. Both orders of the same packing are built as GrainsEngines
 (the paper's model, binding cut at 2.5 D, Gear-5 at dt = 1e-3, nothing held) and ``advance(steps)`` is timed
-alternately, best of ``--rounds``. ``--assembly block`` takes the large-scaling block (a hexagonal lattice, its
-end columns held) in its column order, shuffled at random (the worst case) and the shuffle sorted along the curve.
+alternately, best of ``--rounds``; each also numbered by vertical strips of about a grain's width, bottom up in each
+(the lattices' column order). ``--assembly block`` takes the large-scaling block (a hexagonal lattice, its end columns
+held) in its column order, shuffled at random (the worst case), and the shuffle sorted along the curve and by strips.
 
     python benchmarks/packing_order.py                                  # deposits of 1e4 and 1e5 grains
     python benchmarks/packing_order.py --assembly block --sizes 1000000 # the block, shuffled (seconds to build)
@@ -43,6 +44,12 @@ def morton_order(x: np.ndarray, bits: int = 16) -> np.ndarray:
     return np.argsort(code, kind="stable")
 
 
+def strip_order(x: np.ndarray, width: float = 1.0) -> np.ndarray:
+    from taigran.packing import strip_order as by_strips
+
+    return by_strips(x, width)
+
+
 def deposit(n: int, seed: int = 0):
     from taigran import packing
 
@@ -66,8 +73,9 @@ def orders(assembly: str, n: int) -> tuple[dict, float]:
     if assembly == "deposit":
         x, d = deposit(n)
         types = np.zeros(n, np.int32)
-        perm = morton_order(x)
-        return {"deposited": engine(x, d, types), "morton": engine(x[perm], d[perm], types)}, time.perf_counter() - t0
+        made = time.perf_counter() - t0
+        return {name: engine(x[p], d[p], types) for name, p in (("deposited", np.arange(n)),
+                ("morton", morton_order(x)), ("strips", strip_order(x)))}, made  # fmt: skip
     spec = _common.block_spec(_common.block_lattice(n))
     x, types, hold, end = spec.positions, spec.types, np.asarray(spec.hold), np.asarray(spec.end)
     d = np.ones(len(x))
@@ -75,7 +83,8 @@ def orders(assembly: str, n: int) -> tuple[dict, float]:
     sort = shuffle[morton_order(x[shuffle])]
     made = time.perf_counter() - t0
     return {name: engine(x[p], d[p], types[p], hold[p], end[p])
-            for name, p in (("columns", np.arange(len(x))), ("shuffled", shuffle), ("morton", sort))}, made  # fmt: skip
+            for name, p in (("columns", np.arange(len(x))), ("shuffled", shuffle), ("morton", sort),
+                            ("strips", shuffle[strip_order(x[shuffle], np.sqrt(3) / 2)]))}, made  # fmt: skip
 
 
 def main(argv=None) -> int:

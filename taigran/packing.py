@@ -232,6 +232,14 @@ def _roll(grid: _Grid, x: np.ndarray, d: np.ndarray, r: float, pos: np.ndarray, 
     return what, new, hit
 
 
+def strip_order(x: np.ndarray, width: float = 1.0) -> np.ndarray:
+    """The permutation that numbers points by vertical strips of ``width``, left to right, each from the bottom up:
+    the order the lattices are numbered in (their columns), in which the grains layout's neighbours lie near in
+    memory and its index ranges cut few contacts (benchmarks/packing_order.py: a deposit of 1e5 grains steps 1.09x
+    faster so than in the order it fell, a shuffled block 6x)."""
+    return np.lexsort((x[:, 1], np.floor((x[:, 0] - x[:, 0].min()) / width)))
+
+
 def assign_types(n: int, rng: np.random.Generator, concentration: float = 0.0, count: int | None = None) -> np.ndarray:
     """n grain types: ``count`` interstitials (or round(C n)), chosen by ``rng``, the rest adhesive."""
     types = np.full(n, A, dtype=np.int32)

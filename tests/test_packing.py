@@ -127,6 +127,15 @@ def test_a_deposit_overlaps_nowhere_and_every_grain_rests_on_two_supports_or_the
         assert 0.75 < phi < math.pi / (2 * math.sqrt(3))
 
 
+def test_strips_number_a_shuffled_lattice_column_by_column_bottom_up():
+    lat = Lattice(12, 7)
+    shuffle = np.random.default_rng(0).permutation(lat.n)
+    x = lat.positions[shuffle]
+    order = packing.strip_order(x, 0.8)  # a little narrower than the columns' spacing: one column a strip
+    column, y = lat.column[shuffle][order], x[order, 1]
+    assert np.all(np.diff(column) >= 0) and np.all(np.diff(y)[np.diff(column) == 0] > 0)
+
+
 def test_types_by_count_or_concentration():
     rng = np.random.default_rng(0)
     t = packing.assign_types(100, rng, concentration=0.23)

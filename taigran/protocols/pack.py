@@ -1,13 +1,14 @@
 """Packings of unequal grains: deposited, settled under the model's own forces, and measured.
 
 One system per seed (``protocol.seeds``), all in one engine batch. Each draws ``protocol.grains`` diameters
-(``protocol.distribution``, in units of ``model.diameter``; :func:`taigran.packing.draw_diameters`), deposits them
-between side walls ``protocol.width`` apart onto a floor (:func:`taigran.packing.deposit`; the walls and floor
-exist only while the packing is made), makes ``protocol.concentration`` of them (or ``protocol.interstitials``)
-interstitials and gives each the mass ``protocol.density`` x its area (default: the density at which a grain of
-``model.diameter`` has ``model.mass``). Then, with ``protocol.settle = "fire"``, every grain free, FIRE settles
-the batch under the contact and the binding to ``protocol.force_tol`` (capped at ``protocol.t_final``), as the
-strain experiment settles its blocks.
+(``protocol.distribution``, in units of ``model.diameter``; :func:`taigran.packing.draw_diameters`) and deposits
+them between side walls ``protocol.width`` apart onto a floor (:func:`taigran.packing.deposit`; the walls and floor
+exist only while the packing is made). It numbers them by strips one D wide, bottom up, as the lattices are
+numbered (:func:`taigran.packing.strip_order`: the grains layout steps them faster), makes
+``protocol.concentration`` of them (or ``protocol.interstitials``) interstitials and gives each the mass
+``protocol.density`` x its area (default: the density at which a grain of ``model.diameter`` has ``model.mass``).
+Then, with ``protocol.settle = "fire"``, every grain free, FIRE settles the batch under the contact and the binding
+to ``protocol.force_tol`` (capped at ``protocol.t_final``), as the strain experiment settles its blocks.
 
 Reported for each packing, as deposited and as settled: its packing fraction in the interior window
 (:func:`taigran.packing.interior_window`: ``protocol.margin`` largest diameters in from the sides, the bottom and
@@ -159,6 +160,8 @@ def make_packing(scene: Scene, seed: int) -> Made:
     d = D * packing.draw_diameters(proto.grains, rng, proto.distribution, proto.size_mean, proto.size_std,
                                    proto.size_min, proto.size_max, proto.sizes, source=scene.source)  # fmt: skip
     x = packing.deposit(d, proto.width * D, rng)
+    order = packing.strip_order(x, D)  # numbered as the lattices are: by strips one D wide, bottom up
+    x, d = x[order], d[order]
     types = packing.assign_types(proto.grains, rng, proto.concentration, proto.interstitials)
     return Made(seed, x, d, proto.mass_density(scene.model) * math.pi * d * d / 4, types)
 
