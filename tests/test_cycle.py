@@ -180,6 +180,17 @@ def test_the_cycle_scene_writes_its_points_its_cycles_and_its_plot(tmp_path):
         (["protocol.rate=1e-6"], r"protocol\.move = 'affine'.*\"end\" with protocol\.rate > 0"),
         (["protocol.rate=-1"], r"protocol\.rate = -1.*a strain rate >= 0"),
         (["protocol.rate=1e-12", "protocol.move=end"], r"protocol\.rate = 1e-12 .*at most 2147483647 steps"),
+        (["protocol.rate=true", "protocol.move=end"], r"protocol\.rate = True is not valid: a number"),
+        (
+            [
+                "protocol.rate=1e-6",
+                "protocol.move=end",
+                "backend.precision=f32",
+                "protocol.force_tol=3e-5",
+                "protocol.kinetic_tol=1e-9",
+            ],
+            r"protocol\.rate = 1e-06 .*with backend\.precision = f32",
+        ),
     ],
 )
 def test_bad_cycle_fields_are_refused_with_one_line(sets, field):

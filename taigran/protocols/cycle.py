@@ -119,7 +119,8 @@ class CycleProtocol(ProtocolSection):
         if self.rate > 0:
             steps = (points - 1) * rate_schedule(self, scene.integrator.dt)
             cap = math.ceil(self.t_final / scene.integrator.dt)
-            return [*stages, Stage("cycle (the start point settled)", b, n, cap, scene.model.cutoff, True),
+            typical = min(cap, fire_iterations(scene)) if self.settle == "fire" else None
+            return [*stages, Stage("cycle (the start point settled)", b, n, cap, scene.model.cutoff, True, typical),
                     Stage("cycle (MD at a set rate)", b, n, steps, scene.model.cutoff, samples=points)]  # fmt: skip
         cap = math.ceil(self.t_final / scene.integrator.dt)
         typical = min(cap, fire_iterations(scene)) if self.settle == "fire" else None
@@ -136,6 +137,12 @@ class CycleProtocol(ProtocolSection):
             if (len(cycle_path(self)) - 1) * rate_schedule(self, scene.integrator.dt) > MAX_I32:
                 raise InputError("protocol.rate", self.rate, f"a rate whose cycles take at most {MAX_I32} steps of "
                                  "integrator.dt", scene.source)  # fmt: skip
+            # the end moves by rate L dt a step, added to its x in the fields' precision: in float32 a step below a
+            # thousandth of L's last place would round away (the end stands still) or move unevenly
+            if scene.backend.precision == "f32" and self.rate * scene.integrator.dt < F32_RATE_STEP:
+                raise InputError("protocol.rate", self.rate, f"a rate x integrator.dt of at least {F32_RATE_STEP:g} "
+                                 "with backend.precision = f32 (float32 rounds a smaller step of the end away; "
+                                 "f64 takes any rate)", scene.source)  # fmt: skip
         if self.settle == "fire" and m.rotates:
             raise InputError("protocol.settle", self.settle,
                              "md with a tangential law (model.tangential): FIRE does not move the grains' angles",
@@ -172,6 +179,10 @@ def cycle_path(proto: CycleProtocol) -> list[tuple[float, int, str]]:
         path += [(float(s), c, "loading") for s in up[1:]]
         path += [(float(s), c, "unloading") for s in up[::-1][1:]]
     return path
+
+
+# The least rate x dt (the end's step over L) a float32 run takes: a thousand float32 ulps of L (2^-23 = 1.2e-7)
+F32_RATE_STEP = 1e3 * 2.0**-23
 
 
 def rate_schedule(proto: CycleProtocol, dt: float) -> int:
@@ -370,7 +381,9 @@ def cycle_at_rate(
         if k > 0:
             sim.restore(resume["sim"])  # mid-leg: the end's speed is in the state
     if observers:
-        announce(observers, f"cycle (MD at strain rate {proto.rate:g}, {B} systems)", B, "step")
+        announce(observers, f"cycle (MD at strain rate {proto.rate:g}, {B} systems)", B,
+                 "iteration" if proto.settle == "fire" and k == 0 else "step")  # fmt: skip
+    later = [_Compiled(a) for a in observers or []]  # the drives after the first: their kernels are compiled
 
     def state(exc_state: dict) -> None:
         exc_state["meta"] = {"stage": "cycle_rate", "k": k, "curves": [asdict(c) for c in curves],
@@ -395,7 +408,7 @@ def cycle_at_rate(
         s, cyc, branch = path[k]
         sim.rearm()  # (each drive stops its systems capped at the point's step)
         try:
-            drive(sim, base + (k * every), None, observers, proto.chunk_steps, f"cycle (MD, {branch} {cyc + 1})",
+            drive(sim, base + (k * every), None, later, proto.chunk_steps, f"cycle (MD, {branch} {cyc + 1})",
                   raise_on_diverge=False)  # fmt: skip
         except interrupts.RunInterrupted as exc:
             state(exc.state)
