@@ -85,7 +85,7 @@ CASES = {
             "protocol.width=8.0",
             "protocol.seeds=[0, 1]",
             "model.cutoff=2.5",
-            "output.checkpoint_every=3000",
+            "output.checkpoint_every=2000",
         ],
     ),  # fmt: skip
 }

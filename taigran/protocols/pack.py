@@ -37,9 +37,14 @@ from .base import ProtocolSpec
 from .pull import dash_or
 from .settle import make_engine
 
+# FIRE's largest step as a fraction of the lightest grains' contact time: a fifth (the strain experiment takes a tenth)
+# settles the pack scene's three deposits in 8,803 to 12,709 iterations against 18,599 to 33,132 (a third: 6,047
+# to 16,164), to the same spread of packing fractions (2026-12-25)
+FIRE_DT_MAX_PER_CONTACT = 5
 # FIRE's iterations to settle a deposit, over the square root of its grains (the slowest packing of a batch sets the
-# batch's; measured on the pack scene, 2026-12-25: 60 grains 4,457 and 8,867, 400 grains 16,954 to 60,408)
-FIRE_ITERATIONS_PER_ROOT_GRAIN = 2000
+# batch's; measured on the pack scene at FIRE_DT_MAX_PER_CONTACT, 2026-12-25: 60 grains 2,173 and 5,140, 400 grains
+# 8,803 to 23,031 over the scene's distributions)
+FIRE_ITERATIONS_PER_ROOT_GRAIN = 1000
 # Contacts are counted at this factor over their contact distance: a deposit's grains touch their supports only to
 # rounding (and so do a settled packing's, where nothing compresses them: no binding)
 TOUCH = 1 + 1e-9
@@ -294,9 +299,10 @@ def pack(scene: Scene, observers: list[Attached] | None = None, resume: dict | N
         if observers:
             announce(observers, f"pack (FIRE, {len(specs)} packings)", len(specs), "iteration")
         sim = make_engine(scene, specs, dt)
-        # the lightest grain's contact is the fastest: FIRE's step is a tenth of its duration
+        # the lightest grain's contact is the fastest: FIRE's steps are fractions of its duration
         t_c = contact_time(scene.model) * math.sqrt(min(float(mk.masses.min()) for mk in made) / scene.model.mass)
-        fire = Fire(sim, dt_start=min(dt * 10, t_c / 10), dt_max=t_c / 10, force_tol=proto.force_tol)
+        fire = Fire(sim, dt_start=min(dt * 10, t_c / 10), dt_max=t_c / FIRE_DT_MAX_PER_CONTACT,
+                    force_tol=proto.force_tol)  # fmt: skip
         if resume.get("sim") is not None:
             fire.restore(resume["sim"])
         try:
