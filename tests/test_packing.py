@@ -168,6 +168,19 @@ def test_the_pack_scene_deposits_settles_and_measures(tmp_path):
     assert (tmp_path / "p" / "packing.png").stat().st_size > 10000
 
 
+def test_a_packings_trajectory_carries_each_grains_own_diameter(tmp_path):
+    """ParaView's files (--traj) draw each grain at its own size: the vtu's diameters are packing.csv's."""
+    meshio = pytest.importorskip("meshio")
+    args = [sys.executable, "-m", "taigran.scene", "pack", "--quiet", "--out", str(tmp_path / "o"), "--traj",
+            str(tmp_path / "t"), "--set", "protocol.grains=60", "protocol.width=8.0", "protocol.seeds=[0]"]  # fmt: skip
+    p = subprocess.run(args, capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    rows = [line.split(",") for line in (tmp_path / "o" / "packing.csv").read_text().splitlines()[1:]]
+    last = sorted((tmp_path / "t").glob("grains_*.vtu"))[-1]
+    got = np.ravel(meshio.read(last).point_data["diameter"])
+    assert np.array_equal(got, [float(r[4]) for r in rows]) and np.ptp(got) > 0.2
+
+
 @pytest.mark.parametrize(
     "sets, field",
     [
