@@ -288,10 +288,17 @@ class Fire(FireStepping):
             self.mix, self.shrink, self.part = bf.mix, bf.shrink, bf.part
         self.dt_max = float(dt_max)
         self.max_move = float(max_move)
-        self._init(float(dt_start))
+        self.dt_start = float(dt_start)
+        self._init(self.dt_start)
 
     def _init(self, dt_start: float) -> None:
         _fire_init(self.fs, float(dt_start))
+
+    def restart(self) -> None:
+        """A fresh minimisation from where the grains are (the next round or point of a protocol): no velocity,
+        the start step and mixing again."""
+        self.v.fill(0)
+        self._init(self.dt_start)
 
     # The evolving FIRE state (everything else, mix, shrink, part, is rebuilt within an iteration): checkpoint
     # names, and where each is in _fire_read's arrays.

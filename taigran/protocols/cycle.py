@@ -42,7 +42,6 @@ from ..config import MAX_I32, ProtocolSection, Scene
 from ..engine import Fire, SettleCriteria, SystemSpec
 from ..errors import InputError
 from ..lattice import Lattice
-from ..model import contact_time
 from ..observers import Attached
 from ..run import announce, drive
 from ..validators import at_least, choice, positive
@@ -60,7 +59,7 @@ from .pull import (
     rest_settle,
     started_systems,
 )
-from .settle import make_engine
+from .settle import fire_for, make_engine
 from .strain import F32_FIRE_FORCE_TOL, F32_TOLS, StrainProtocol
 
 
@@ -195,10 +194,7 @@ def rate_schedule(proto: CycleProtocol, dt: float) -> int:
 def settler(scene: Scene, sim) -> Fire | None:
     """The minimiser that settles a point (``protocol.settle = "fire"``), or None: damped MD."""
     proto: CycleProtocol = scene.protocol  # type: ignore[assignment]
-    if proto.settle != "fire":
-        return None
-    dt, t_c = scene.integrator.dt, min(contact_time(sp.model) for sp in sim.systems)
-    return Fire(sim, dt_start=min(dt * 10, t_c / 10), dt_max=t_c / 10, force_tol=proto.force_tol)
+    return fire_for(sim, scene.integrator.dt, proto.force_tol) if proto.settle == "fire" else None
 
 
 def settle_point(scene: Scene, sim, fire: Fire | None, observers, label: str):
@@ -209,9 +205,7 @@ def settle_point(scene: Scene, sim, fire: Fire | None, observers, label: str):
     cap = int(math.ceil(proto.t_final / dt))
     with interrupts.redone_on_resume():  # a resume settles the point again from the accepted state
         if fire is not None:
-            t_c = min(contact_time(sp.model) for sp in sim.systems)
-            fire.v.fill(0)
-            fire._init(min(dt * 10, t_c / 10))
+            fire.restart()
             drive(fire, cap, None, observers, proto.chunk_steps, label)
         else:
             criteria = SettleCriteria(proto.force_tol, proto.kinetic_tol, proto.check_every, None)
@@ -224,6 +218,15 @@ def settle_point(scene: Scene, sim, fire: Fire | None, observers, label: str):
         return np.asarray(fire.converged, bool), sim.diagnostics()
     d = sim.diagnostics()
     return np.array([status == "settled" for status in d.status]), d
+
+
+def curves_from(meta: dict) -> list[CycleCurve]:
+    """The curves a checkpoint's meta holds (its JSON wrote a diverged system's NaN points as null)."""
+    curves = [CycleCurve(**c) for c in meta["curves"]]
+    for c in curves:
+        c.F = [math.nan if f is None else f for f in c.F]
+        c.L = [math.nan if v is None else v for v in c.L]
+    return curves
 
 
 @dataclass
@@ -267,10 +270,7 @@ def cycle_systems(
     meta = (resume or {}).get("meta") or {}
     if meta.get("stage") == "cycle":
         x_acc = np.asarray(resume["sim"]["cycle_x"], float)
-        curves = [CycleCurve(**c) for c in meta["curves"]]
-        for c in curves:  # (the checkpoint's JSON wrote a diverged system's NaN points as null)
-            c.F = [math.nan if f is None else f for f in c.F]
-            c.L = [math.nan if v is None else v for v in c.L]
+        curves = curves_from(meta)
         k, L_start = int(meta["k"]), [float(v) for v in meta["L_start"]]
         kept = {key.removeprefix("cycle_sim_"): v for key, v in resume["sim"].items() if key.startswith("cycle_sim_")}
         accepted = kept or None
@@ -372,10 +372,7 @@ def cycle_at_rate(
 
     base = np.zeros(B, np.int64)  # each system's step at the start point, from which the schedule counts
     if again:
-        curves = [CycleCurve(**c) for c in meta["curves"]]
-        for c in curves:  # (the checkpoint's JSON wrote a diverged system's NaN points as null)
-            c.F = [math.nan if f is None else f for f in c.F]
-            c.L = [math.nan if v is None else v for v in c.L]
+        curves = curves_from(meta)
         k, L_start, base = int(meta["k"]), [float(v) for v in meta["L_start"]], np.asarray(meta["base"], np.int64)
         diverged[:] = [not np.isfinite(np.asarray(c.F, float)).all() for c in curves]
         if k > 0:

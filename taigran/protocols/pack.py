@@ -26,16 +26,16 @@ import numpy as np
 
 from .. import interrupts, io, packing
 from ..config import MAX_GRAINS, MAX_I32, ProtocolSection, Scene
-from ..engine import Fire, SystemSpec
+from ..engine import SystemSpec
 from ..errors import InputError
-from ..model import I, contact_time
+from ..model import I
 from ..observers import Attached
 from ..physics import timestep
 from ..run import announce, drive
 from ..validators import at_least, choice, positive
 from .base import ProtocolSpec
 from .pull import dash_or
-from .settle import make_engine
+from .settle import fire_for, make_engine
 
 # FIRE's largest step as a fraction of the lightest grains' contact time: a fifth (the strain experiment takes a tenth)
 # settles the pack scene's three deposits in 8,803 to 12,709 iterations against 18,599 to 33,132 (a third: 6,047
@@ -299,10 +299,7 @@ def pack(scene: Scene, observers: list[Attached] | None = None, resume: dict | N
         if observers:
             announce(observers, f"pack (FIRE, {len(specs)} packings)", len(specs), "iteration")
         sim = make_engine(scene, specs, dt)
-        # the lightest grain's contact is the fastest: FIRE's steps are fractions of its duration
-        t_c = contact_time(scene.model) * math.sqrt(min(float(mk.masses.min()) for mk in made) / scene.model.mass)
-        fire = Fire(sim, dt_start=min(dt * 10, t_c / 10), dt_max=t_c / FIRE_DT_MAX_PER_CONTACT,
-                    force_tol=proto.force_tol)  # fmt: skip
+        fire = fire_for(sim, dt, proto.force_tol, FIRE_DT_MAX_PER_CONTACT)
         if resume.get("sim") is not None:
             fire.restore(resume["sim"])
         try:

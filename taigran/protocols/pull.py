@@ -52,16 +52,15 @@ import numpy as np
 
 from .. import analysis, interrupts, io
 from ..config import MAX_I32, ProtocolSection, Scene
-from ..engine import CLAMP, HOLD_X, LEFT_END, NOT_END, RIGHT_END, Fire, SystemSpec
+from ..engine import CLAMP, HOLD_X, LEFT_END, NOT_END, RIGHT_END, SystemSpec
 from ..errors import InputError
 from ..lattice import Lattice, concentration, enumerate_configs, parse_config
-from ..model import contact_time
 from ..observers import Attached
 from ..paper import TABLE1_Y1
 from ..run import announce, drive
 from ..validators import at_least, choice, positive
 from .base import ProtocolSpec
-from .settle import Variant, default_variants, make_engine, one_config_points, settle_and_measure
+from .settle import Variant, default_variants, fire_for, make_engine, one_config_points, settle_and_measure
 from .strain import F32_FIRE_FORCE_TOL, StrainProtocol, check_configs
 
 
@@ -334,8 +333,7 @@ def pull_systems(
         L_start = [float(v) for v in meta["L_start"]]  # not the checkpoint's lengths: those are stretched
     dt = scene.integrator.dt
     sim = make_engine(scene, specs, dt)
-    t_c = min(contact_time(sp.model) for sp in specs)
-    fire = Fire(sim, dt_start=min(dt * 10, t_c / 10), dt_max=t_c / 10, force_tol=proto.force_tol)
+    fire = fire_for(sim, dt, proto.force_tol)
     cap = int(math.ceil(proto.t_final / dt))
 
     def state() -> dict:
@@ -355,8 +353,7 @@ def pull_systems(
             L_old = L_start[b] * (1 + s[b])
             trial[b] = _stretch(x_acc[b], lefts[b], rights[b], L_old, L_start[b] * (1 + s[b] + step[b]), proto.move)
         place(sim, trial)
-        fire.v.fill(0)
-        fire._init(min(dt * 10, t_c / 10))
+        fire.restart()
         try:
             watching = observers if rounds == 0 else [_Compiled(a) for a in observers or []]
             with interrupts.redone_on_resume():  # a resume redoes the round from the accepted state

@@ -136,6 +136,14 @@ def make_engine(scene: Scene, specs: list[SystemSpec], dt: float | None = None, 
                       energy_guard=energy_guard)  # fmt: skip
 
 
+def fire_for(sim, dt: float, force_tol: float, per_contact: float = 10.0) -> Fire:
+    """FIRE over ``sim`` as the protocols settle with it: its start step the smaller of 10 dt and a tenth of the
+    fastest contact's duration (the lightest grains', where the grains' masses differ), its largest step
+    1 / ``per_contact`` of that duration."""
+    t_c = min(contact_time(s.model) * math.sqrt(s.grain_masses().min() / s.model.mass) for s in sim.systems)
+    return Fire(sim, dt_start=min(dt * 10, t_c / 10), dt_max=t_c / per_contact, force_tol=force_tol)
+
+
 def omega_dt_of(scene: Scene, dt: float) -> float:
     return timestep.advise(*timestep.case(dt, scene.model)[:3], scene.integrator.scheme).omega_dt
 
@@ -322,8 +330,7 @@ def _settle(scene: Scene, sim: Simulation, specs, mode: str, observers, resume=N
         steps = int(math.ceil(proto.t_final / dt))
         drive(sim, steps, criteria, observers, proto.chunk_steps, label or LABELS["md"], raise_on_diverge=False)
     else:
-        t_c = min(contact_time(s.model) for s in specs)
-        fire = Fire(sim, dt_start=min(dt * 10, t_c / 10), dt_max=t_c / 10, force_tol=proto.force_tol)
+        fire = fire_for(sim, dt, proto.force_tol)
         if resume is not None:  # the minimiser's state and the engine's, where the interruption left them
             fire.restore(resume)
         drive(fire, int(math.ceil(proto.t_final / dt)), None, observers, proto.chunk_steps, label or LABELS["fire"])
@@ -365,12 +372,14 @@ def binding_tension(scene: Scene, specs: list[SystemSpec], positions: np.ndarray
         shrink = BINDING_ONLY_SHRINK if m.cutoff is None else max(BINDING_ONLY_SHRINK, m.cutoff / MAX_CUTOFF)
         x = pos if good else spec.positions
         gaps = np.linalg.norm(x[:, None] - x[None, :], axis=-1)[np.triu_indices(len(x), 1)]
-        if gaps.size and gaps.min() <= m.diameter * shrink:
-            raise InputError("protocol.binding_force", True, f"grains farther apart than {m.diameter * shrink:g} "
+        reach = spec.grain_diameters().max() * shrink
+        if gaps.size and gaps.min() <= reach:
+            raise InputError("protocol.binding_force", True, f"grains farther apart than {reach:g} "
                              f"(two lie {gaps.min():.3g} apart: the binding alone cannot be separated)")  # fmt: skip
         small = dataclasses.replace(m, diameter=m.diameter * shrink,
                                     cutoff=None if m.cutoff is None else m.cutoff / shrink)  # fmt: skip
-        shrunk.append(dataclasses.replace(spec, positions=x, model=small))
+        own = None if spec.diameters is None else spec.grain_diameters() * shrink  # (each grain's own, if it has one)
+        shrunk.append(dataclasses.replace(spec, positions=x, model=small, diameters=own))
     d = make_engine(scene, shrunk, energy_guard=None).diagnostics()
     return np.where(ok, (d.f_left - d.f_right) / 2, np.nan)
 
