@@ -84,11 +84,12 @@ class Stage:
     typical_steps: int | None = None  # FIRE: the expected iterations (below the cap)
     rotating: bool | None = None  # the grains turn (a tangential law); None: as the scene's model (``stages_of``)
     samples: int = 0  # observations of the whole batch between chunks (a sampled F series), each US_PER_SAMPLE more
+    walls: bool = False  # the systems have flat walls (the plan keeps them off the grains layout)
 
     @property
     def layout(self) -> str:
         """The layout the engine plan gives this batch on the CPU (the arch these rates were measured on)."""
-        return plan(self.systems, self.grains, self.cutoff, arch="cpu", threads=1).layout
+        return plan(self.systems, self.grains, self.cutoff, arch="cpu", threads=1, walls=self.walls).layout
 
     @property
     def pairs(self) -> float:

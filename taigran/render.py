@@ -32,6 +32,7 @@ END_LINE = 0xB8B8B8
 TENSION = 0xD62728
 COMPRESSION = 0x1F2A7A
 ORIENTATION = 0x202020  # a turning grain's radius line
+WALL = 0x404040  # a flat wall (physics.wall)
 
 DEFAULT_SIZE = (800, 450)
 CHAR_WIDTH = 0.45  # width of a character of ti.GUI's font, in units of the font size (measured: 0.38-0.44)
@@ -267,6 +268,7 @@ def draw_frame(
     legend: bool = True,
     scale: ColorScale | None = None,
     angles: np.ndarray | None = None,
+    walls: dict[str, float] | None = None,
 ) -> View:
     """Draw one system on a ``ti.GUI`` canvas (not shown yet) and return the map used.
 
@@ -276,7 +278,8 @@ def draw_frame(
     |f| relative to the largest. ``view`` defaults to one fitted to these grains.
     ``scale`` fills the grains by a value on the colour map instead, and the legend
     shows its colour bar and range in place of the types. ``angles`` (radians, counter-clockwise;
-    where the grains turn) draws each grain's orientation as a radius line.
+    where the grains turn) draws each grain's orientation as a radius line. ``walls`` (a side's name to its
+    position: physics.wall.SIDES) draws each flat wall as a thick line across the frame.
     """
     p = np.asarray(positions, dtype=float).reshape(-1, 2)
     n = len(p)
@@ -303,6 +306,14 @@ def draw_frame(
             ends_px[:, 1] += (stick_out, -stick_out)
             a, b = _to_gui(ends_px, view)
             gui.line(a, b, radius=max(1.0, 0.04 * float(r.mean())), color=END_LINE)
+
+    for side, pos in (walls or {}).items():
+        # across the whole frame: a wall is a plane, and the grains may move along it
+        x_lo, x_hi = (0.0 - view.x0) / view.scale, (w - view.x0) / view.scale
+        y_lo, y_hi = (view.y0 - h) / view.scale, view.y0 / view.scale
+        ends_w = [[x_lo, pos], [x_hi, pos]] if side in ("bottom", "top") else [[pos, y_lo], [pos, y_hi]]
+        a, b = _to_gui(world_to_pixel(np.array(ends_w, dtype=float), view), view)
+        gui.line(a, b, radius=max(1.5, 0.08 * float(r.mean()) if n else 1.5), color=WALL)
 
     if scale is None:
         colors = np.array([TYPE_COLORS.get(int(t), UNKNOWN_COLOR) for t in types], dtype=np.uint32)
@@ -417,13 +428,14 @@ def render_png(
     gui=None,
     scale: ColorScale | None = None,
     angles: np.ndarray | None = None,
+    walls: dict[str, float] | None = None,
 ) -> View:
     """Draw one frame and write it as a PNG of ``size`` = (width, height) pixels, headless."""
     own = gui is None
     gui = gui or offscreen_gui(size)
     try:
         used = draw_frame(gui, positions, diameters, types, ends, info, view=view, bonds=bonds, scale=scale,
-                          angles=angles)  # fmt: skip
+                          angles=angles, walls=walls)  # fmt: skip
         gui.show(str(path))
     finally:
         if own:

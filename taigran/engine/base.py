@@ -20,6 +20,7 @@ from ..physics import timestep
 from ..physics.law import law_for
 from ..physics.pair import contact_distance, touching
 from ..physics.sums import stored_tangential_force, typed_pair_force
+from ..physics.wall import SIDES
 from .ledger import COLUMNS as LEDGER_COLUMNS
 from .ledger import NO_LEDGER, Ledger
 from .plan import Plan
@@ -43,6 +44,8 @@ from .systems import (
     default_energy_rise,
     pack_systems,
 )
+from .walls import anchors as wall_anchors
+from .walls import sides_of, summed, wall_pushes
 
 # Columns of a layout's per-system partial sums (``_diagnose``, state.DIAG_COLUMNS) are summed
 # over blocks, but for these two, maxed.
@@ -73,6 +76,8 @@ class Engine:
     """B systems of N grains, one integrator, one time step per system (see the module docstring)."""
 
     layout = ""
+    # Whether the layout's loops take flat walls (physics.wall; SystemSpec.walls)
+    WALLS = False
     # Whether the layout's loops carry rotation and each contact's tangential displacement (a tangential law).
     ROTATES = False
     # Where grains turn, the layout's turning fields (engine.rotation: angles theta[n, b, i], torque, inertia,
@@ -132,6 +137,10 @@ class Engine:
         if self.law.rotating and scheme == "gear5" and self.law.friction_variant == "conserving":
             # the tangential displacement grows by the midpoint rule under Gear-5 too (PairLaw.middle_rate)
             self.law = dataclasses.replace(self.law, middle_rate=True)
+        sides = sides_of(systems)
+        if sides:
+            self._refuse_walls(systems)
+            self.law = dataclasses.replace(self.law, walls=sides)
         self._refuse_rotation(type(self).__name__)
         for b, s in enumerate(systems):
             _check_turning(s, b)
@@ -141,6 +150,16 @@ class Engine:
         self.st = acquire_state(self.B, self.N, self)
         self._src = self.st.src
         self._load()
+
+    def _refuse_walls(self, systems: Sequence[SystemSpec]) -> None:
+        """Walls this layout or law cannot run: one line, before the State is made (a layout adds its own limits)."""
+        if not self.WALLS:
+            raise InputError("SystemSpec.walls", "given", f"none in the {type(self).__name__} layout: walls run in the "
+                             "register layout and the fields loop (taigran.Simulation, which make_engine picks for a "
+                             "batch with walls)")  # fmt: skip
+        if self.law.normal != "linear":  # Hertz's k holds two grains' R* = D / 4, a wall's contact has R* = D / 2
+            raise InputError("model.normal", self.law.normal, '"linear" with walls (the Hertz stiffness is set for '
+                             "two grains of model.diameter, not a grain and a wall)")  # fmt: skip
 
     def _refuse_rotation(self, layout: str) -> None:
         """A tangential law this layout cannot run (no rotation here; a layout adds its own limits): one line,
@@ -188,6 +207,8 @@ class Engine:
         sint[:, SYS["bad"]] = -1
         self.st.upload(pos.astype(real), greal.astype(real), gint, kbb.astype(real), sreal.astype(real))
         self.st.set_sys(sint)
+        if self.law.walls:
+            self.st.put_walls(*wall_anchors(self.systems))
         self._mass = mass
         self._free = free
         self._moving = bool(np.any(pos[1] != 0))
@@ -330,14 +351,81 @@ class Engine:
         energy[:, 2] = self.diagnostics().energy
         self.st.set_energy(energy)
 
-    def rearm(self) -> None:
-        """Every settled or capped system steps again: its status back to running, its settle step unset (a
-        protocol that moves a settled system's held grains and settles it once more: the cycle's increments).
-        A diverged system stays stopped."""
+    def rearm(self, which: np.ndarray | None = None) -> None:
+        """Every settled or capped system (of ``which``, a mask of the systems; default all) steps again: its status
+        back to running, its settle step unset (a protocol that moves a settled system's held grains and settles it
+        once more: the cycle's increments; a servo wall not yet at its force). A diverged system stays stopped."""
         sysv = self.st.get_sys()
         again = np.isin(sysv[:, SYS["status"]], (SETTLED, CAPPED))
+        if which is not None:
+            again &= np.asarray(which, bool)
         sysv[again, SYS["status"]] = RUNNING
         sysv[again, SYS["settle_step"]] = -1
+        self.st.set_sys(sysv)
+
+    # ------------------------------------------------------------------ walls
+    def _sides(self) -> list[str]:
+        return [SIDES[w] for w in self.law.walls]
+
+    def wall_positions(self) -> dict[str, np.ndarray]:
+        """Each wall's position now, by side (B,); {} without walls."""
+        if not self.law.walls:
+            return {}
+        _, at = self.st.get_walls()
+        return {SIDES[w]: at[:, w].astype(float) for w in self.law.walls}
+
+    def wall_forces(self) -> dict[str, np.ndarray]:
+        """The force each wall bears now along its outward normal, by side (B,): the sum of its pushes on the grains
+        (the law's own, ``physics.wall``), positive where the grains press on it; {} without walls."""
+        if not self.law.walls:
+            return {}
+        total = summed(self.wall_pushes())
+        return {SIDES[w]: total[:, w] for w in self.law.walls}
+
+    def wall_pushes(self, elastic: bool = False) -> np.ndarray:
+        """Each wall's push on each grain now along its inward normal (B, N, 4: sides in ``physics.wall.SIDES``
+        order; zero where a grain does not touch it, and at a side without a wall). ``elastic``: the law's elastic
+        term alone, without its dashpot (which reads the grain's and the wall's velocities)."""
+        pushes = np.zeros((self.B, self.N, len(SIDES)), self.st.np_real())
+        if self.law.walls:
+            wall_pushes(self.st, pushes, 0.0 if elastic else 1.0, self.law)
+        return pushes.astype(float)
+
+    def move_walls(self, velocity: dict[str, float | np.ndarray], which: np.ndarray | None = None) -> None:
+        """Move walls at a set velocity from now on, by side (a number or one per system, along the axis: + is +x or
+        +y), each re-anchored where it stands (in the systems of ``which``, a mask; default all); the other walls
+        keep theirs. A moving wall does work on the systems: build the engine with ``energy_guard=None``. The
+        integrator's start (after ``reset_motion``) probes the forces with the walls where they stand."""
+        if not isinstance(velocity, dict):
+            raise InputError("walls velocity", velocity, "a dict of a side's name to its velocity")
+        unknown = sorted(str(k) for k in set(velocity) - set(self._sides()))
+        if unknown:
+            raise InputError("walls", unknown[0], f"a side with a wall: {', '.join(self._sides()) or 'none'}")
+        which = np.ones(self.B, bool) if which is None else np.broadcast_to(np.asarray(which, bool), (self.B,))
+        anchor, at = self.st.get_walls()
+        anchor, at = anchor.astype(float), at.astype(float)
+        steps = self.steps.astype(float)
+        for side, v in velocity.items():
+            w = SIDES.index(side)
+            try:
+                v = np.broadcast_to(np.asarray(v, float), (self.B,))
+            except (TypeError, ValueError):
+                raise InputError(f"walls.{side} velocity", v, f"a number or {self.B} numbers, one per system") from None
+            if not np.all(np.isfinite(v)):
+                raise InputError(f"walls.{side} velocity", v.tolist(), "finite")
+            if np.any(v[which] != 0) and self.energy_guard is not None:
+                raise InputError(f"walls.{side} velocity", v.tolist(), "0 in an engine with the energy guard on: "
+                                 "build it with energy_guard=None (a moving wall does work)")  # fmt: skip
+            anchor[which, w] = np.stack([at[:, w], v * self.dts, steps], axis=1)[which]
+        self.st.put_walls(anchor, at)
+
+    def stop(self, which: np.ndarray) -> None:
+        """Stop the running systems of ``which`` (a mask) now: their status ``capped``, their cap their steps, so
+        that a checkpoint taken now resumes them stopped (a protocol that gives up on a system)."""
+        sysv = self.st.get_sys()
+        stop = np.asarray(which, bool) & (sysv[:, SYS["status"]] == RUNNING)
+        sysv[stop, SYS["status"]] = CAPPED
+        sysv[stop, SYS["max_steps"]] = sysv[stop, SYS["steps"]]
         self.st.set_sys(sysv)
 
     # ------------------------------------------------------------------ guards
@@ -406,6 +494,9 @@ class Engine:
             out.update({f"rotation_{k}": v for k, v in self.rot.checkpoint().items()})
         if self.law.ledger:
             out.update({f"ledger_{k}": v for k, v in self.led.checkpoint().items()})
+        if self.law.walls:
+            out["wall_anchor"], out["wall_at"] = self.st.get_walls()
+            out["wall_sides"] = np.array(self.law.walls, np.int32)
         return out
 
     def restore(self, state: dict[str, np.ndarray]) -> None:
@@ -424,7 +515,14 @@ class Engine:
                     f"a checkpoint of a {self.layout} engine with the same tangential law ({why})",
                 )
             self.rot.check_shapes(kept)
+        kept_sides = tuple(int(w) for w in np.asarray(state.get("wall_sides", ()), dtype=np.int64).ravel())
+        if kept_sides != tuple(self.law.walls) or (self.law.walls and not {"wall_anchor", "wall_at"} <= set(state)):
+            shown = ", ".join(SIDES[w] for w in kept_sides if 0 <= w < len(SIDES)) or "none"
+            raise InputError("checkpoint", f"walls at {shown}", "a checkpoint of an engine with walls at the same "
+                             f"sides ({', '.join(self._sides()) or 'none'})")  # fmt: skip
         self.st.restore(state)
+        if self.law.walls:
+            self.st.put_walls(state["wall_anchor"], state["wall_at"])
         if self.law.rotating:
             self.rot.restore(kept, self.st.np_real())
         if self.law.ledger:
@@ -490,6 +588,9 @@ class Engine:
         if getattr(self, "events", False):
             raise InputError("record_dissipation", "with integrator.events",
                              "a run without the event-aware step (its sub-steps are not booked)")  # fmt: skip
+        if self.law.walls:
+            raise InputError("record_dissipation", "with walls", "a run without walls (SystemSpec.walls): the ledger "
+                             "books the pairs' dashpots, not a wall's dashpot nor a moving wall's work")  # fmt: skip
         if not self.law.ledger:
             self.led = pooled(Ledger, self.B, self.N, self)
             self.led.clear()

@@ -20,11 +20,21 @@ from ..physics.contact.tangential import NO_ROLLING
 from ..physics.sums import dashpot_row, gather_all, gather_turning
 from . import registers as register_layout  # (``registers`` is also Simulation's argument)
 from .base import Engine
-from .checks import add_grain_terms, add_pair_terms, add_turning_terms, after_step, check_fields, next_step, not_finite
+from .checks import (
+    add_grain_terms,
+    add_pair_terms,
+    add_turning_terms,
+    add_wall_terms,
+    after_step,
+    check_fields,
+    next_step,
+    not_finite,
+)
 from .plan import register_kernel
 from .rotation import acquire_rotation, check_dense_memory, correct_angle
 from .state import free_axes, load_derivatives, load_scaled, store_derivatives, store_scaled
 from .systems import RUNNING, SYS, SettleCriteria, SystemSpec
+from .walls import place_walls
 
 
 @ti.data_oriented
@@ -33,6 +43,7 @@ class BatchedEngine(Engine):
 
     ROTATES = True  # the fields loop and the register layout's three kernels
     ROTATES_OFF_CPU = False  # these turn grains on the CPU only (the threads layout is the GPU's)
+    WALLS = True  # the fields loop and the register layout's registers and pairs kernels
 
     def __init__(
         self,
@@ -78,7 +89,12 @@ class BatchedEngine(Engine):
         if kernel is not None and not self.registers:
             raise InputError("kernel", kernel, f"left out for systems of more than {limit} grains")
         self._kernel_given = kernel
-        self.kernel = (kernel or register_kernel(self.B, self.events)) if self.registers else ""  # "": the fields loop
+        walls = bool(self.law.walls)
+        self.kernel = (kernel or register_kernel(self.B, self.events, walls=walls)) if self.registers else ""
+        if walls and (self.kernel == "lanes" or self.events):
+            why = "kernel = 'lanes'" if self.kernel == "lanes" else "integrator.events"
+            raise InputError("SystemSpec.walls", "given", f"none with {why}: walls run in the registers and pairs "
+                             "kernels and the fields loop")  # fmt: skip
         if self.kernel not in ("registers", "") and (self.events or backend.actual_arch() != "cpu"):
             why = "integrator.events" if self.events else f"backend.arch = {backend.actual_arch()}"
             raise InputError("kernel", kernel, f"'registers' with {why} (the {self.kernel} kernel is a CPU kernel)")
@@ -203,6 +219,7 @@ def _advance(st: ti.template(), rot: ti.template(), led: ti.template(), n_active
             status, k, go = next_step(status, steps, cap, k, n_steps)
             if not go:
                 break
+            place_walls(st, b, steps + 1, law)  # where the step's forces are taken
             for i in range(st.N):
                 r0, r1, r2, r3, r4, r5 = load_derivatives(st, b, i, order)
                 store_derivatives(st, b, i, order, SCHEMES[scheme].predict(r0, r1, r2, r3, r4, r5))
@@ -256,6 +273,7 @@ def _diagnose(st: ti.template(), rot: ti.template(), led: ti.template(), stride:
                 ke, pe, res = add_turning_terms(st, rot, b, i, inv_dt, ke, pe, res, law)
             for j in range(i + 1, st.N):
                 pe, mo = add_pair_terms(st, st.src, b, i, j, rc, pe, mo, law)
+            pe, mo = add_wall_terms(st, b, i, st.r[0, b, i], pe, mo, law)
         st.part[b, 0] = ti.Vector([ke, pe, res, fl, fr, mo])
 
 

@@ -11,6 +11,7 @@ import taichi as ti
 
 from ..physics.contact.tangential import rotational_energy
 from ..physics.pair import add_pair_energy, add_turning_energy, contact_distance, overlap, relative_overlap
+from ..physics.wall import wall_energy, wall_overlap, wall_relative_overlap
 from .state import free_axes
 from .systems import (
     CAPPED,
@@ -91,6 +92,27 @@ def add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, k_r, params, law
 
 
 @ti.func
+def add_wall_check(st: ti.template(), b, pe, worst, worst_i, x, d, i, law: ti.template()):
+    """Fold grain i's contacts with system b's walls (centre ``x``, diameter ``d``) into the potential energy and
+    the worst relative overlap, after its pairs (nothing compiled without walls)."""
+    for w in ti.static(law.walls):
+        pos = st.wall_at[b, w]
+        worst, worst_i = worse(worst, worst_i, wall_relative_overlap(x, d, pos, w), i)
+        pe += wall_energy(x, d, pos, st.k_r[b], w, law)
+    return pe, worst, worst_i
+
+
+@ti.func
+def add_wall_terms(st: ti.template(), b, i, x, pe, mo, law: ti.template()):
+    """Fold grain i's contacts with system b's walls into the diagnostics' potential energy and largest overlap."""
+    for w in ti.static(law.walls):
+        pos, d = st.wall_at[b, w], st.diam[b, i]
+        pe += wall_energy(x, d, pos, st.k_r[b], w, law)
+        mo = ti.max(mo, wall_overlap(x, d, pos, w))
+    return pe, mo
+
+
+@ti.func
 def judge(st: ti.template(), b, status, steps, worst, worst_i, overlap_limit, settle, res, ke, pe, booked, f_tol,
           ke_tol, guard, rise):  # fmt: skip
     """The periodic check, in this order: diverged on a runaway overlap; on a total energy ke + pe above
@@ -136,6 +158,7 @@ def check_fields(st: ti.template(), b, status, steps, overlap_limit, settle, f_t
             dist = (st.r[0, b, i] - st.r[0, b, j]).norm()
             pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, st.k_r[b],
                                                 st.pair_params[b], law)  # fmt: skip
+        pe, worst, worst_i = add_wall_check(st, b, pe, worst, worst_i, st.r[0, b, i], st.diam[b, i], i, law)
         res, ke = add_quiet(res, ke, st.force[b, i], free_axes(st, b, i), st.r[1, b, i], inv_dt, st.mass[b, i])
         if ti.static(law.rotating):
             ke, pe, res = add_turning_terms(st, rot, b, i, inv_dt, ke, pe, res, law)
@@ -176,6 +199,7 @@ def check_locals(st: ti.template(), b, status, steps, rx0: ti.template(), ry0: t
                 kbb_ij = kbb[gt[i], gt[j]]
             dist = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm()
             pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb_ij, rc, k_r, params, law)
+        pe, worst, worst_i = add_wall_check(st, b, pe, worst, worst_i, ti.Vector([rx0[i], ry0[i]]), diam[i], i, law)
         res, ke = add_quiet(res, ke, ti.Vector([fx[i], fy[i]]), ti.Vector([freex[i], freey[i]]),
                             ti.Vector([rx1[i], ry1[i]]), inv_dt, mass[i])  # fmt: skip
         if ti.static(law.rotating):

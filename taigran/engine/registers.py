@@ -17,11 +17,12 @@ from ..integrators import SCHEMES, verlet
 from ..integrators.gear5 import middle_rate
 from ..model import N_TYPES
 from ..physics.pair import BY_OVERLAP, contact_distance, touching
-from ..physics.sums import dashpot_once, pairs_once, tangential_once
+from ..physics.sums import dashpot_once, pairs_once, tangential_once, walls_once
 from . import pairs
 from .checks import after_step, check_locals, next_step, not_finite
 from .rotation import N_CONSTANTS
 from .state import free_axes
+from .walls import place_walls
 
 # Measured against the fields loop (Gear-5, one system, 2026-12-16): 3.7x faster at N = 8, 1.9x at
 # 15, 1.25x at 20, 1.04x at 24 and 0.8x at 32, where the local vectors no longer stay in registers.
@@ -195,6 +196,7 @@ def step(
             if ti.static(turning):
                 a0, a1, a2, a3, a4, a5 = SCHEMES[scheme].predict(a0, a1, a2, a3, a4, a5)
             tail = 1.0  # the fraction of the step left after a contact switch
+            place_walls(st, b, steps + 1, law)  # where the step's forces are taken
             # ---- forces
             if ti.static(lanes):
                 # The candidates stay complete while every grain is within 0.45 skin of where the list was built
@@ -239,6 +241,8 @@ def step(
                         pvx, pvy = rx1 + arx, ry1 + ary
                 fx, fy = pairs_once(rx0, ry0, pvx, pvy, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, -1, -1, BY_OVERLAP,
                                     N, law, events)  # fmt: skip
+            # the walls' pushes after the pairs, as the fields loop's gather adds them (no walls with events)
+            walls_once(st, b, rx0, ry0, rx1, ry1, diam, k_r, k_v, inv_dt, fx, fy, N, law)
             # the energy ledger's normal term, where it keeps one (no event-aware step: pvx is rx1 then)
             dashpot_once(rx0, ry0, rx1, ry1, diam, led, b, k_v, dt, inv_dt, N, law)
             if ti.static(turning):  # the tangential terms added as one sum, as the fields loop's gather adds them

@@ -32,7 +32,8 @@ def make_engine(
     systems (an end moved at a set speed). ``record_sliding``: the engine records whether the contacts slid
     (``Engine.record_sliding``); ``record_dissipation``: it books the work its dissipative terms do
     (``Engine.record_dissipation``)."""
-    layout = plan(len(specs), specs[0].n, cutoff, events).layout  # the one rule (engine.plan)
+    walls = any(s.walls for s in specs)
+    layout = plan(len(specs), specs[0].n, cutoff, events, walls=walls).layout  # the one rule (engine.plan)
     if layout == "grains":
         if events:
             raise InputError("integrator.events", True, f"false for {specs[0].n} grains (small systems only)")

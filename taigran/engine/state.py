@@ -15,8 +15,10 @@ from ..errors import InputError
 from ..model import N_TYPES
 from ..physics.pair import N_PAIR_PARAMS
 from ..physics.sums import StateSource
+from ..physics.wall import SIDES
 from .systems import ORDER, SYS
 
+N_SIDES = len(SIDES)
 DIAG_COLUMNS = ("kinetic", "potential", "residual", "f_left", "f_right", "max_overlap")
 # States of engines that are gone, by shape, for the next engine of that shape (see acquire_state).
 _FREE: dict[tuple, list] = {}
@@ -124,6 +126,11 @@ class State:
         fs.add("e_min", real, B)
         fs.add("e_fail", real, B)
         fs.add("part", real, (B, 1), len(DIAG_COLUMNS))  # per-system diagnostic sums
+        # Flat walls (physics.wall), one a side: each one's anchor (position, displacement a step, anchor step) and
+        # its position at the step whose forces were taken last (engine.walls.place_walls). Read only by kernels
+        # compiled for a batch with walls (PairLaw.walls).
+        fs.add("wall", real, (B, N_SIDES), 3)
+        fs.add("wall_at", real, (B, N_SIDES))
         fs.add("gtype", ti.i32, (B, N))
         fs.add("end", ti.i32, (B, N))
         fs.add("free", ti.f32, (B, N), 2)  # 1 where a coordinate may move, 0 where held (free_axes)
@@ -356,6 +363,31 @@ class State:
                 kind = np.int32 if name in self._SYS_INT32 else np.int64
                 sysv[:, SYS[name]] = value.astype(kind)
         self._put_parts(r=np.ascontiguousarray(values["r"], dtype=self.np_real()), sys=sysv, energy=energy)
+
+    # The walls' own transfers: compiled only where a batch has walls.
+    @ti.kernel
+    def _put_walls(self, anchor: ti.types.ndarray(), at: ti.types.ndarray()):
+        for b, w in ti.ndrange(self.B, N_SIDES):
+            self.wall[b, w] = ti.Vector([anchor[b, w, 0], anchor[b, w, 1], anchor[b, w, 2]])
+            self.wall_at[b, w] = at[b, w]
+
+    @ti.kernel
+    def _get_walls(self, anchor: ti.types.ndarray(), at: ti.types.ndarray()):
+        for b, w in ti.ndrange(self.B, N_SIDES):
+            for k in ti.static(range(3)):
+                anchor[b, w, k] = self.wall[b, w][k]
+            at[b, w] = self.wall_at[b, w]
+
+    def put_walls(self, anchor: np.ndarray, at: np.ndarray) -> None:
+        """Every wall's anchor (B, 4, 3: position, displacement a step, anchor step) and its position now (B, 4)."""
+        real = self.np_real()
+        self._put_walls(np.ascontiguousarray(anchor, dtype=real), np.ascontiguousarray(at, dtype=real))
+
+    def get_walls(self) -> tuple[np.ndarray, np.ndarray]:
+        """``put_walls``' arrays, in the fields' precision."""
+        anchor, at = np.zeros((self.B, N_SIDES, 3), self.np_real()), np.zeros((self.B, N_SIDES), self.np_real())
+        self._get_walls(anchor, at)
+        return anchor, at
 
 
 def _one(ndim: int, dtype) -> np.ndarray:

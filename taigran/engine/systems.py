@@ -45,6 +45,8 @@ class SystemSpec:
     # Each grain's own diameter and mass (unequal grains: taigran.packing); None: the model's for every grain
     diameters: np.ndarray | None = None
     masses: np.ndarray | None = None
+    # Flat walls, a side's name ("left", "right", "bottom", "top": physics.wall.SIDES) to its position; None: none
+    walls: dict[str, float] | None = None
 
     @property
     def n(self) -> int:

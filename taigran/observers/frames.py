@@ -166,6 +166,15 @@ class _SystemFrames:
             self.reference = reference_positions(sim, K, pos)
         shown = magnified(pos, self.reference, self.magnify)
         self._bounds = union_bounds(self._bounds, bounds_of(shown, s["diameters"]))
+        where = getattr(sim, "wall_positions", None)
+        walls = {side: float(at[K]) for side, at in where().items()} if where else {}
+        if walls:  # magnified about where they started, as the grains are; in the view
+            self._wall_start = getattr(self, "_wall_start", None) or dict(walls)
+            walls = {k: self._wall_start[k] + self.magnify * (v - self._wall_start[k]) for k, v in walls.items()}
+            for side, v in walls.items():
+                x0, y0, x1, y1 = self._bounds
+                self._bounds = (min(x0, v), y0, max(x1, v), y1) if side in ("left", "right") else \
+                    (x0, min(y0, v), x1, max(y1, v))  # fmt: skip
         bonds = scale = pairs = None
         if self.bonds or self.color_by == "force":
             pairs = sim.pair_forces(K)
@@ -193,6 +202,7 @@ class _SystemFrames:
             "bonds": bonds,
             "scale": scale,
             "angles": sim.angles()[K] if turning else None,  # each turning grain's radius line
+            "walls": walls or None,
         }
 
 

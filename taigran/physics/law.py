@@ -40,6 +40,9 @@ class PairLaw:
     # from Gear-5's predicted derivatives (integrators.gear5.middle_rate), not at its end: the engine sets it for
     # Gear-5 with the "conserving" variant, whose sticking contact then keeps its energy to second order in dt
     middle_rate: bool = False
+    # The sides (physics.wall.SIDES' indices) at which the batch's systems have a flat wall: the loops compile
+    # each one's contact (sums.add_walls), nothing where there is none
+    walls: tuple = ()
 
     def without_damping(self) -> "PairLaw":
         """The same law without its dissipative term (FIRE: its velocities are fictitious)."""

@@ -88,11 +88,18 @@ def normal_contact(rij, vij, dist, reach, k_r, k_v, law: ti.template()):
     """The contact's normal n = rij / |rij| and the magnitude of its normal force on i along n (the elastic term
     and its damping; negative where the dashpot pulls): ``engaged_contact_force`` and the friction's limit."""
     n = rij / dist
-    xi = overlap(dist, reach)
+    return n, normal_magnitude(overlap(dist, reach), -vij.dot(n), k_r, k_v, law)
+
+
+@ti.func
+def normal_magnitude(xi, xi_dot, k_r, k_v, law: ti.template()):
+    """The normal force's magnitude at overlap ``xi`` growing at ``xi_dot``: the law's elastic term and its
+    damping (negative where the dashpot pulls). A pair's contact (``normal_contact``) and a wall's
+    (``physics.wall``) both take it."""
     mag = normal_force(xi, k_r, law)
     if ti.static(law.damped):
-        mag += damping_force(xi, -vij.dot(n), k_v, law)
-    return n, mag
+        mag += damping_force(xi, xi_dot, k_v, law)
+    return mag
 
 
 @ti.func

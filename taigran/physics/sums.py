@@ -21,6 +21,7 @@ from .pair import (
     tangential_pair_force,
     touching,
 )
+from .wall import wall_force
 
 # The energy ledger's terms (engine.ledger.COLUMNS): its fields' components.
 LEDGER_NORMAL, LEDGER_TANGENTIAL = 0, 1
@@ -94,7 +95,30 @@ def gather_all(st: ti.template(), src: ti.template(), b, i, inv_dt, rc, law: ti.
     for j in range(st.N):
         if j != i:
             f += typed_pair_force(st, src, b, i, j, inv_dt, rc, k_r, k_v, params, law)
+    return add_walls(st, b, f, src.x(b, i), src.r1(b, i), st.diam[b, i], k_r, k_v, inv_dt, law)
+
+
+@ti.func
+def add_walls(st: ti.template(), b, f, x, r1, d, k_r, k_v, inv_dt, law: ti.template()):
+    """``f`` (a grain's pair sum) plus the force of each of system b's walls on the grain (centre ``x``, scaled
+    velocity ``r1``, diameter ``d``), the walls in side order after the pairs in every loop: the same bits in
+    each. Nothing is compiled where the batch has no walls (``law.walls``)."""
+    for w in ti.static(law.walls):
+        f += wall_force(x, r1, d, st.wall_at[b, w], st.wall[b, w][1], k_r, k_v, inv_dt, w, law)
     return f
+
+
+@ti.func
+def walls_once(st: ti.template(), b, rx0: ti.template(), ry0: ti.template(), rx1: ti.template(),
+               ry1: ti.template(), diam: ti.template(), k_r, k_v, inv_dt, fx: ti.template(), fy: ti.template(),
+               N: ti.template(), law: ti.template()):  # fmt: skip
+    """``add_walls`` for every grain of system b held in local vectors (x and y apart; the register loop), added
+    into ``fx``, ``fy`` after ``pairs_once``'s sums."""
+    if ti.static(len(law.walls) > 0):
+        for i in range(N):
+            f = add_walls(st, b, ti.Vector([fx[i], fy[i]]), ti.Vector([rx0[i], ry0[i]]),
+                          ti.Vector([rx1[i], ry1[i]]), diam[i], k_r, k_v, inv_dt, law)  # fmt: skip
+            fx[i], fy[i] = f.x, f.y
 
 
 @ti.func
@@ -332,7 +356,7 @@ def gather_list(st: ti.template(), src: ti.template(), nl: ti.template(), nbr: t
     f = sum_start(src.x(b, i))
     for k in range(nl.start[g], nl.start[g + 1]):
         f += typed_pair_force(st, src, b, i, nbr[k], inv_dt, rc, k_r, k_v, params, law)
-    return f
+    return add_walls(st, b, f, src.x(b, i), src.r1(b, i), st.diam[b, i], k_r, k_v, inv_dt, law)
 
 
 @ti.func
