@@ -190,7 +190,7 @@ def drive(
                 last_call[k] = due
                 if a.observer(engine, p):
                     return False
-        if finished:
+        if finished and not stepper.running.any():  # (an observer may set a stopped system going again)
             return True
         # after the observers, unlike a stop: the resume calls none at this step (a frame would be lost)
         if interrupts.checkpoint_due(at_start=False):

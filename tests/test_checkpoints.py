@@ -88,6 +88,11 @@ CASES = {
             "output.checkpoint_every=2000",
         ],
     ),  # fmt: skip
+    # the servo wall's MD, resumed mid-run: the walls' anchors (the servo's last velocities) in the engine's state
+    "confined": (
+        "confined",
+        ["protocol.pressures=[3e-3, 1e-2]", "protocol.strains=[-7e-4, -6e-4]", "output.checkpoint_every=4000"],
+    ),  # fmt: skip
 }
 
 

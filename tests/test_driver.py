@@ -251,7 +251,7 @@ def test_the_runner_writes_what_a_registered_protocol_writes(tmp_path, monkeypat
 
 
 def test_every_registered_protocol_has_its_section_run_and_writer():
-    assert set(protocols.PROTOCOLS) == {"collide", "strain", "reproduce", "pull", "cycle", "relax", "pack"}
+    assert set(protocols.PROTOCOLS) == {"collide", "strain", "reproduce", "pull", "cycle", "relax", "pack", "confined"}
     for kind, spec in protocols.PROTOCOLS.items():
         assert spec.kind == kind and spec.section().kind == kind and callable(spec.run)
     results = (protocols.CollideResult, protocols.StrainResult, protocols.ReproduceResult, protocols.PullResult,

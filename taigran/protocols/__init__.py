@@ -16,9 +16,10 @@ from __future__ import annotations
 
 from ..registry import PROTOCOLS, register
 from ..run import drive
-from . import collide, cycle, pack, pull, relax, reproduce, strain
+from . import collide, confined, cycle, pack, pull, relax, reproduce, strain
 from .base import ProtocolSpec
 from .collide import CollideProtocol, CollideResult
+from .confined import ConfinedProtocol, ConfinedResult
 from .cycle import CycleProtocol, CycleResult
 from .pack import PackProtocol, PackResult
 from .pull import PullProtocol, PullResult, pull_systems
@@ -38,13 +39,15 @@ from .settle import (
 )
 from .strain import StrainProtocol, StrainResult
 
-for _module in (collide, strain, reproduce, pull, cycle, relax, pack):
+for _module in (collide, strain, reproduce, pull, cycle, relax, pack, confined):
     register(_module.PROTOCOL)
 
 __all__ = [
     "PROTOCOLS",
     "CollideProtocol",
     "CollideResult",
+    "ConfinedProtocol",
+    "ConfinedResult",
     "CycleProtocol",
     "CycleResult",
     "Measured",
@@ -61,6 +64,7 @@ __all__ = [
     "StrainResult",
     "Variant",
     "collide",
+    "confined",
     "default_variants",
     "drive",
     "fill_series",
