@@ -19,7 +19,7 @@ import taichi as ti
 
 from .engine.systems import LEFT_END, NOT_END, RIGHT_END
 from .model import A, E, I
-from .physics.pair import contact_distance, touching
+from .physics.pair import contact_distance, minimum_image, touching
 
 # Colours (0xRRGGBB).
 BACKGROUND = 0xFFFFFF
@@ -138,7 +138,12 @@ def _to_gui(px: np.ndarray, view: View) -> np.ndarray:
 
 # ------------------------------------------------------------------- physics
 def bond_lines(
-    positions: np.ndarray, diameters: np.ndarray, pairs: np.ndarray, pair_force: np.ndarray, near: float = 1.2
+    positions: np.ndarray,
+    diameters: np.ndarray,
+    pairs: np.ndarray,
+    pair_force: np.ndarray,
+    near: float = 1.2,
+    box: tuple | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The bonds to draw: neighbour pairs (centre distance < ``near`` x contact distance) and the
     normal component of the force between them, ``f > 0`` compression (the pair pushes apart),
@@ -146,14 +151,15 @@ def bond_lines(
 
     ``pairs`` (P, 2) and ``pair_force`` (P, 2), the force on i from j, come from the engine's own
     pair law (``Engine.pair_forces`` / ``Engine.snapshot(pairs=True)``), so the lines show what the
-    engine computes, dashpot included.
+    engine computes, dashpot included. ``box``: a periodic box's periods (SystemSpec.box), a pair's
+    separation then its nearest image's, as the engine takes it.
     """
     p = np.asarray(positions, dtype=float)
     d = np.asarray(diameters, dtype=float)
     ij = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     fv = np.asarray(pair_force, dtype=float).reshape(-1, 2)
     i, j = ij[:, 0], ij[:, 1]
-    rij = p[i] - p[j]
+    rij = minimum_image(p[i] - p[j], box)
     dist = np.linalg.norm(rij, axis=1)
     keep = touching(dist, near * contact_distance(d[i], d[j]))
     i, j, rij, dist, fv = i[keep], j[keep], rij[keep], dist[keep], fv[keep]

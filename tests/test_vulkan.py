@@ -366,7 +366,7 @@ def test_no_two_fields_of_a_state_share_memory_on_vulkan(runs, precision):
     8-byte element at 4 mod 8 one slot low (Taichi issue 8803). Scanned at those shapes (B = 1 and 3 with
     N = 2, B = 1 with N = 3, B = 5 with N = 4)."""
     res = _case(runs, f"vulkan-{precision}", "alias_scan")
-    assert res["fields"] == 30
+    assert res["fields"] == 31
     assert res["clobbered"] == []
 
 

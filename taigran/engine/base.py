@@ -18,9 +18,10 @@ from ..integrators import SCHEMES, gear5, start_up
 from ..model import contact_time
 from ..physics import timestep
 from ..physics.law import law_for
-from ..physics.pair import contact_distance, touching
+from ..physics.pair import contact_distance, minimum_image, touching
 from ..physics.sums import stored_tangential_force, typed_pair_force
 from ..physics.wall import SIDES
+from .box import periodic_axes, periods_of
 from .ledger import COLUMNS as LEDGER_COLUMNS
 from .ledger import NO_LEDGER, Ledger
 from .plan import Plan
@@ -76,8 +77,9 @@ class Engine:
     """B systems of N grains, one integrator, one time step per system (see the module docstring)."""
 
     layout = ""
-    # Whether the layout's loops take flat walls (physics.wall; SystemSpec.walls)
+    # Whether the layout's loops take flat walls (physics.wall; SystemSpec.walls) and periodic boxes (SystemSpec.box)
     WALLS = False
+    PERIODIC = False
     # Whether the layout's loops carry rotation and each contact's tangential displacement (a tangential law).
     ROTATES = False
     # Where grains turn, the layout's turning fields (engine.rotation: angles theta[n, b, i], torque, inertia,
@@ -141,12 +143,20 @@ class Engine:
         if sides:
             self._refuse_walls(systems)
             self.law = dataclasses.replace(self.law, walls=sides)
+        periodic = periodic_axes(systems)
+        if any(periodic):
+            if not self.PERIODIC:
+                raise InputError("SystemSpec.box", "periodic", f"no periodic axis in the {type(self).__name__} "
+                                 "layout: periodic boxes run in the register loop and the fields loop "
+                                 "(taigran.Simulation, which make_engine picks for a periodic batch)")  # fmt: skip
+            self.law = dataclasses.replace(self.law, periodic=periodic)
         self._refuse_rotation(type(self).__name__)
         for b, s in enumerate(systems):
             _check_turning(s, b)
         if rc is None:
             rc = [np.inf if s.model.cutoff is None else s.model.cutoff * s.model.diameter for s in self.systems]
         self.rc = np.asarray(rc, dtype=float)
+        self._periods = periods_of(self.systems, self.rc)  # (B, 2), inf along an open axis
         self.st = acquire_state(self.B, self.N, self)
         self._src = self.st.src
         self._load()
@@ -209,6 +219,8 @@ class Engine:
         self.st.set_sys(sint)
         if self.law.walls:
             self.st.put_walls(*wall_anchors(self.systems))
+        if any(self.law.periodic):
+            self.st.put_box(np.where(np.isfinite(self._periods), self._periods, 0.0))
         self._mass = mass
         self._free = free
         self._moving = bool(np.any(pos[1] != 0))
@@ -497,6 +509,8 @@ class Engine:
         if self.law.walls:
             out["wall_anchor"], out["wall_at"] = self.st.get_walls()
             out["wall_sides"] = np.array(self.law.walls, np.int32)
+        if any(self.law.periodic):
+            out["box"] = self._periods.copy()
         return out
 
     def restore(self, state: dict[str, np.ndarray]) -> None:
@@ -520,6 +534,10 @@ class Engine:
             shown = ", ".join(SIDES[w] for w in kept_sides if 0 <= w < len(SIDES)) or "none"
             raise InputError("checkpoint", f"walls at {shown}", "a checkpoint of an engine with walls at the same "
                              f"sides ({', '.join(self._sides()) or 'none'})")  # fmt: skip
+        kept_box = np.asarray(state.get("box", np.full((self.B, 2), np.inf)), float)
+        if kept_box.shape != (self.B, 2) or not np.array_equal(kept_box, self._periods):
+            raise InputError("checkpoint", f"box {kept_box.tolist()}", "a checkpoint of an engine with the same "
+                             f"periodic box ({self._periods.tolist()}; inf: an open axis)")  # fmt: skip
         self.st.restore(state)
         if self.law.walls:
             self.st.put_walls(state["wall_anchor"], state["wall_at"])
@@ -588,6 +606,9 @@ class Engine:
         if getattr(self, "events", False):
             raise InputError("record_dissipation", "with integrator.events",
                              "a run without the event-aware step (its sub-steps are not booked)")  # fmt: skip
+        if any(self.law.periodic):
+            raise InputError("record_dissipation", "with a periodic box", "a run without a periodic axis "
+                             "(SystemSpec.box): the ledger's dashpot rows take no minimum image")  # fmt: skip
         if self.law.walls:
             raise InputError("record_dissipation", "with walls", "a run without walls (SystemSpec.walls): the ledger "
                              "books the pairs' dashpots, not a wall's dashpot nor a moving wall's work")  # fmt: skip
@@ -671,7 +692,8 @@ class Engine:
         if pairs:
             ij, f = self.pair_forces(system)
             x = snap.positions
-            dist = np.linalg.norm(x[ij[:, 0]] - x[ij[:, 1]], axis=1) if len(ij) else np.zeros(0)
+            rij = minimum_image(x[ij[:, 0]] - x[ij[:, 1]], spec.box)  # (periodic axes: the nearest image)
+            dist = np.linalg.norm(rij, axis=1) if len(ij) else np.zeros(0)
             reach = contact_distance(snap.diameters[ij[:, 0]], snap.diameters[ij[:, 1]])
             snap.pairs, snap.pair_force, snap.pair_contact = ij, f, touching(dist, reach)
         return snap

@@ -44,6 +44,7 @@ class BatchedEngine(Engine):
     ROTATES = True  # the fields loop and the register layout's three kernels
     ROTATES_OFF_CPU = False  # these turn grains on the CPU only (the threads layout is the GPU's)
     WALLS = True  # the fields loop and the register layout's registers and pairs kernels
+    PERIODIC = True  # the fields loop and the register loop
 
     def __init__(
         self,
@@ -90,7 +91,13 @@ class BatchedEngine(Engine):
             raise InputError("kernel", kernel, f"left out for systems of more than {limit} grains")
         self._kernel_given = kernel
         walls = bool(self.law.walls)
-        self.kernel = (kernel or register_kernel(self.B, self.events, walls=walls)) if self.registers else ""
+        periodic = any(self.law.periodic)
+        self.kernel = (kernel or register_kernel(self.B, self.events, walls=walls, periodic=periodic)) \
+            if self.registers else ""  # fmt: skip
+        if periodic and (self.kernel in ("lanes", "pairs") or self.events):
+            why = f"kernel = '{self.kernel}'" if self.kernel in ("lanes", "pairs") else "integrator.events"
+            raise InputError("SystemSpec.box", "periodic", f"no periodic axis with {why}: periodic boxes run in the "
+                             "register loop and the fields loop")  # fmt: skip
         if walls and (self.kernel == "lanes" or self.events):
             why = "kernel = 'lanes'" if self.kernel == "lanes" else "integrator.events"
             raise InputError("SystemSpec.walls", "given", f"none with {why}: walls run in the registers and pairs "

@@ -10,7 +10,7 @@ not depend on how its steps are split into ``advance(n)`` chunks."""
 import taichi as ti
 
 from ..physics.contact.tangential import rotational_energy
-from ..physics.pair import add_pair_energy, add_turning_energy, contact_distance, overlap, relative_overlap
+from ..physics.pair import add_pair_energy, add_turning_energy, contact_distance, overlap, relative_overlap, separation
 from ..physics.wall import wall_energy, wall_overlap, wall_relative_overlap
 from .state import free_axes
 from .systems import (
@@ -155,7 +155,7 @@ def check_fields(st: ti.template(), b, status, steps, overlap_limit, settle, f_t
             kbb = 0.0
             if ti.static(law.binding):
                 kbb = st.kbb[b, st.gtype[b, i], st.gtype[b, j]]
-            dist = (st.r[0, b, i] - st.r[0, b, j]).norm()
+            dist = separation(st.r[0, b, i], st.r[0, b, j], st.box[b], law).norm()
             pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, st.k_r[b],
                                                 st.pair_params[b], law)  # fmt: skip
         pe, worst, worst_i = add_wall_check(st, b, pe, worst, worst_i, st.r[0, b, i], st.diam[b, i], i, law)
@@ -197,7 +197,7 @@ def check_locals(st: ti.template(), b, status, steps, rx0: ti.template(), ry0: t
             kbb_ij = 0.0
             if ti.static(law.binding):
                 kbb_ij = kbb[gt[i], gt[j]]
-            dist = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]]).norm()
+            dist = separation(ti.Vector([rx0[i], ry0[i]]), ti.Vector([rx0[j], ry0[j]]), st.box[b], law).norm()
             pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb_ij, rc, k_r, params, law)
         pe, worst, worst_i = add_wall_check(st, b, pe, worst, worst_i, ti.Vector([rx0[i], ry0[i]]), diam[i], i, law)
         res, ke = add_quiet(res, ke, ti.Vector([fx[i], fy[i]]), ti.Vector([freex[i], freey[i]]),
@@ -262,7 +262,7 @@ def add_slot_terms(st: ti.template(), rot: ti.template(), b, i, inv_dt, ke, pe, 
 @ti.func
 def add_pair_terms(st: ti.template(), src: ti.template(), b, i, j, rc, pe, mo, law: ti.template()):
     """Fold pair (i, j) into the potential energy and the largest overlap."""
-    dist = (src.x(b, i) - src.x(b, j)).norm()
+    dist = separation(src.x(b, i), src.x(b, j), st.box[b], law).norm()
     reach = contact_distance(st.diam[b, i], st.diam[b, j])
     kbb = 0.0
     if ti.static(law.binding):

@@ -57,23 +57,25 @@ class Plan:
 
 
 def register_kernel(n_systems: int, events: bool = False, arch: str | None = None, threads: int | None = None,
-                    walls: bool = False) -> str:  # fmt: skip
+                    walls: bool = False, periodic: bool = False) -> str:  # fmt: skip
     """The fastest register-layout kernel for a batch, as measured (2 cores, 2026-12-17,
     benchmarks/lanes.py and single_strip.py): lanes from ``lanes.NARROW`` systems a thread on (1.2x the
     register loop at B = 8 on two threads, 1.3x at B = 4 on one, 2.0-2.8x from B = 16), below that pairs
     (1.37x the register loop on one strip); on a GPU arch, or with the event-aware step, the register loop.
     The same with a tangential law (benchmarks/friction_small.py, 2026-12-25, the law in lanes as selects: lanes
     2.1x pairs at B = 16 on two threads, 1.6x at 8, about even at 4; pairs 1.0-1.26x the register loop).
-    With ``walls`` (flat walls, physics.wall) pairs in place of lanes: the lanes kernel has no walls."""
+    With ``walls`` (flat walls, physics.wall) pairs in place of lanes: the lanes kernel has no walls. A periodic box:
+    the register loop (the pairs and lanes kernels have no minimum image)."""
     arch = arch or backend.actual_arch()
-    if events or arch != "cpu":
+    if events or arch != "cpu" or periodic:
         return "registers"
     threads = threads or backend.cpu_threads()
     return "lanes" if n_systems >= NARROW * threads and not walls else "pairs"
 
 
 def plan(n_systems: int, n_grains: int, cutoff: float | None = None, events: bool = False,
-         arch: str | None = None, threads: int | None = None, walls: bool = False) -> Plan:  # fmt: skip
+         arch: str | None = None, threads: int | None = None, walls: bool = False,
+         periodic: bool = False) -> Plan:  # fmt: skip
     """The layout, kernel and pair loop for ``n_systems`` systems of ``n_grains`` grains with a binding
     ``cutoff`` (units of D; None: every pair) on ``arch`` (default: the running backend's):
 
@@ -86,12 +88,14 @@ def plan(n_systems: int, n_grains: int, cutoff: float | None = None, events: boo
     With ``events`` (the event-aware step) a plan other than the register layout's cannot run it: the
     engine and the scene loader refuse it with that reason. With ``walls`` (flat walls) the register layout (no
     lanes kernel) or the fields loop, whatever the grain count: the grains and threads layouts have no walls yet.
+    With ``periodic`` (a periodic box) the same, with the register loop as the register layout's kernel.
     """
     arch = arch or backend.actual_arch()
-    if use_large(n_grains, cutoff) and not walls:
+    bounded = walls or periodic
+    if use_large(n_grains, cutoff) and not bounded:
         return Plan("grains", pair_loop=grains_pair_loop(arch))
-    if arch in DEVICE_ARCHES and not events and not walls and n_grains <= THREADS_MAX_GRAINS:
+    if arch in DEVICE_ARCHES and not events and not bounded and n_grains <= THREADS_MAX_GRAINS:
         return Plan("threads")
     if n_grains <= REGISTER_GRAINS:
-        return Plan("registers", kernel=register_kernel(n_systems, events, arch, threads, walls))
+        return Plan("registers", kernel=register_kernel(n_systems, events, arch, threads, walls, periodic))
     return Plan("batched")

@@ -139,6 +139,7 @@ def step(
         half_dt2 = 0.5 * dt * dt
         k_r, k_v, rc, c0 = st.k_r[b], st.k_v[b], st.rc[b], st.c0[b]
         params = st.pair_params[b]
+        box = st.box[b]  # the periods (read where the law has a periodic axis)
         status = st.status[b]
         steps = st.steps[b]
         cap = st.max_steps[b]
@@ -230,17 +231,17 @@ def step(
                         ex, vmx = verlet.to_switch(sx, svx, sax, th)  # vm: v dt at the sub-step's midpoint
                         ey, vmy = verlet.to_switch(sy, svy, say, th)
                         flx, fly = pairs_once(ex, ey, vmx + sax * th, vmy + say * th, gt, diam, kbb, rc, k_r, k_v,
-                                              inv_dt, params, ie, je, 1 - after, N, law, events)  # fmt: skip
+                                              inv_dt, params, ie, je, 1 - after, N, law, events, box)  # fmt: skip
                         vex = verlet.kick(vmx, h2m, flx, freex, th)
                         vey = verlet.kick(vmy, h2m, fly, freey, th)
                         frx, fry = pairs_once(ex, ey, vex, vey, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, ie, je,
-                                              after, N, law, events)  # fmt: skip
+                                              after, N, law, events, box)  # fmt: skip
                         tail = 1.0 - th
                         rx0, rx1, arx = verlet.from_switch(ex, vex, h2m, frx, freex, tail)
                         ry0, ry1, ary = verlet.from_switch(ey, vey, h2m, fry, freey, tail)
                         pvx, pvy = rx1 + arx, ry1 + ary
                 fx, fy = pairs_once(rx0, ry0, pvx, pvy, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, -1, -1, BY_OVERLAP,
-                                    N, law, events)  # fmt: skip
+                                    N, law, events, box)  # fmt: skip
             # the walls' pushes after the pairs, as the fields loop's gather adds them (no walls with events)
             walls_once(st, b, rx0, ry0, rx1, ry1, diam, k_r, k_v, inv_dt, fx, fy, N, law)
             # the energy ledger's normal term, where it keeps one (no event-aware step: pvx is rx1 then)
@@ -253,7 +254,7 @@ def step(
                     mx, my = middle_rate(rx1, rx2, rx3, rx4, rx5), middle_rate(ry1, ry2, ry3, ry4, ry5)
                     am = middle_rate(a1, a2, a3, a4, a5)
                 tangential_once(rx0, ry0, rx1, ry1, mx, my, am, diam, rot, led, b, tc, k_r, k_v, dt, inv_dt, tx, ty, tq,
-                                N, 1, 0, law)  # fmt: skip
+                                N, 1, 0, law, box)  # fmt: skip
                 fx, fy = fx + tx, fy + ty
             # ---- correct
             if ti.static(events):  # its kick scaled to the part of the step after a switch

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from ..errors import InputError
 from .base import Engine
 from .batched import BatchedEngine
+from .box import periodic_axes
 from .grains import GrainsEngine
 from .plan import plan
 from .systems import SystemSpec
@@ -33,7 +34,8 @@ def make_engine(
     (``Engine.record_sliding``); ``record_dissipation``: it books the work its dissipative terms do
     (``Engine.record_dissipation``)."""
     walls = any(s.walls for s in specs)
-    layout = plan(len(specs), specs[0].n, cutoff, events, walls=walls).layout  # the one rule (engine.plan)
+    periodic = any(periodic_axes(specs))
+    layout = plan(len(specs), specs[0].n, cutoff, events, walls=walls, periodic=periodic).layout  # the one rule
     if layout == "grains":
         if events:
             raise InputError("integrator.events", True, f"false for {specs[0].n} grains (small systems only)")

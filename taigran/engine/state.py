@@ -131,6 +131,7 @@ class State:
         # compiled for a batch with walls (PairLaw.walls).
         fs.add("wall", real, (B, N_SIDES), 3)
         fs.add("wall_at", real, (B, N_SIDES))
+        fs.add("box", real, B, 2)  # the periods of a periodic box (SystemSpec.box); read only along periodic axes
         fs.add("gtype", ti.i32, (B, N))
         fs.add("end", ti.i32, (B, N))
         fs.add("free", ti.f32, (B, N), 2)  # 1 where a coordinate may move, 0 where held (free_axes)
@@ -377,6 +378,15 @@ class State:
             for k in ti.static(range(3)):
                 anchor[b, w, k] = self.wall[b, w][k]
             at[b, w] = self.wall_at[b, w]
+
+    @ti.kernel
+    def _put_box(self, box: ti.types.ndarray()):
+        for b in range(self.B):
+            self.box[b] = ti.Vector([box[b, 0], box[b, 1]])
+
+    def put_box(self, box: np.ndarray) -> None:
+        """Each system's periods (B, 2; any value along an open axis): compiled only where a batch is periodic."""
+        self._put_box(np.ascontiguousarray(box, dtype=self.np_real()))
 
     def put_walls(self, anchor: np.ndarray, at: np.ndarray) -> None:
         """Every wall's anchor (B, 4, 3: position, displacement a step, anchor step) and its position now (B, 4)."""

@@ -47,6 +47,8 @@ class SystemSpec:
     masses: np.ndarray | None = None
     # Flat walls, a side's name ("left", "right", "bottom", "top": physics.wall.SIDES) to its position; None: none
     walls: dict[str, float] | None = None
+    # A periodic box: the period along x and along y, None where that axis is open; None: no periodic axis
+    box: tuple[float | None, float | None] | None = None
 
     @property
     def n(self) -> int:

@@ -70,6 +70,9 @@ class ThreadsEngine(BatchedEngine):
     """B systems of N grains, one thread per (system, grain) in each phase of a step."""
 
     ROTATES = True
+    # (its step places no walls and takes no minimum image: make_engine keeps such batches off it)
+    WALLS = False
+    PERIODIC = False
     ROTATES_OFF_CPU = True  # its turning is the fields loop's, phase by phase (the module docstring)
 
     def __init__(

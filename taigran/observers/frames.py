@@ -26,6 +26,7 @@ import taichi as ti
 from ..engine.systems import LEFT_END, RIGHT_END
 from ..errors import InputError
 from ..lattice import Lattice
+from ..physics.pair import minimum_image
 from ..render import (
     BACKGROUND,
     DEFAULT_SIZE,
@@ -179,7 +180,12 @@ class _SystemFrames:
         if self.bonds or self.color_by == "force":
             pairs = sim.pair_forces(K)
         if self.bonds:
-            bonds = bond_lines(pos, s["diameters"], *pairs)
+            box = getattr(sim.systems[K], "box", None) if hasattr(sim, "systems") else None
+            bonds = bond_lines(pos, s["diameters"], *pairs, box=box)
+            if box is not None:  # a bond through the box's edge would be drawn across the frame: not drawn
+                i, j, _ = bonds
+                inside = np.all(np.isclose(pos[i] - pos[j], minimum_image(pos[i] - pos[j], box)), axis=1)
+                bonds = tuple(a[inside] for a in bonds)
         turning = getattr(getattr(sim, "law", None), "rotating", False)
         if self.color_by != "type":
             if self.color_by == "displacement":

@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..physics.pair import contact_distance, touching
+from ..physics.pair import contact_distance, minimum_image, touching
 from ..render import bond_lines
 from . import Attached, Progress
 
@@ -111,7 +111,7 @@ def read_frame(sim, systems: list[int], progress: Progress | None = None, near: 
     own = engine_steps * np.asarray(sim.dts)
     furthest = max(systems, key=lambda b: (int(steps[b]), float(own[b])))
     # Pair ends become rows of the frame: system systems[k] starts at row k N.
-    pairs = [_network(pos[b], diam[b], sim.pair_forces(b), near, k * N) for k, b in enumerate(systems)]
+    pairs = [_network(pos[b], diam[b], sim.pair_forces(b), near, k * N, _box_of(sim, b)) for k, b in enumerate(systems)]
     cat = np.concatenate
     return Frame(
         step=int(steps[furthest]),
@@ -145,17 +145,24 @@ def _turning(sim, systems: list[int]) -> dict:
     }
 
 
-def _network(pos: np.ndarray, diam: np.ndarray, pairs, near: float, first: int) -> dict:
-    """One system's pairs within ``near`` contact distances: bond_lines on the engine's pair forces."""
+def _box_of(sim, b: int):
+    """System b's periodic box (SystemSpec.box), None without one."""
+    systems = getattr(sim, "systems", None)
+    return None if systems is None else getattr(systems[b], "box", None)
+
+
+def _network(pos: np.ndarray, diam: np.ndarray, pairs, near: float, first: int, box=None) -> dict:
+    """One system's pairs within ``near`` contact distances: bond_lines on the engine's pair forces (through the
+    nearest image along a periodic axis)."""
     ij, f = pairs
-    i, j, normal = bond_lines(pos, diam, ij, f, near)
+    i, j, normal = bond_lines(pos, diam, ij, f, near, box)
     # The vector force of each kept pair, looked up by its (i, j) among the engine's pairs (unique;
     # the layouts list them in order, which spares the sort: 80 ms of a 10^5-grain frame).
     key = ij[:, 0] * len(pos) + ij[:, 1]
     order = None if np.all(key[1:] > key[:-1]) else np.argsort(key, kind="stable")
     at = np.searchsorted(key if order is None else key[order], i * len(pos) + j)
     at = at if order is None else order[at]
-    dist = np.linalg.norm(pos[i] - pos[j], axis=1)
+    dist = np.linalg.norm(minimum_image(pos[i] - pos[j], box), axis=1)
     kind = np.where(touching(dist, contact_distance(diam[i], diam[j])), CONTACT, BINDING)
     return {"i": i + first, "j": j + first, "normal": normal, "pair_force": f[at].reshape(-1, 2), "kind": kind}
 

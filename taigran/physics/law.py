@@ -43,6 +43,9 @@ class PairLaw:
     # The sides (physics.wall.SIDES' indices) at which the batch's systems have a flat wall: the loops compile
     # each one's contact (sums.add_walls), nothing where there is none
     walls: tuple = ()
+    # Whether each axis (x, y) is periodic (SystemSpec.box): the loops compile the minimum image along it
+    # (pair.separation), nothing where neither is
+    periodic: tuple = (False, False)
 
     def without_damping(self) -> "PairLaw":
         """The same law without its dissipative term (FIRE: its velocities are fictitious)."""

@@ -57,6 +57,32 @@ def binds(kbb, dist, rc):
     return (kbb != 0) & (dist < rc)
 
 
+@ti.func
+def separation(x_i, x_j, box, law: ti.template()):
+    """``x_i - x_j`` by the minimum image along each periodic axis of the batch (``law.periodic``) of a box of periods
+    ``box`` (a 2-vector): the nearest of j's images. Exactly antisymmetric on the CPU (``ti.round`` rounds half away
+    from zero; a tie is a pair half a period apart, beyond every law's range), so a loop that takes each pair once
+    keeps its bits. Every loop takes a pair's separation here."""
+    rij = x_i - x_j
+    for a in ti.static(range(2)):
+        if ti.static(law.periodic[a]):
+            rij[a] -= box[a] * ti.round(rij[a] / box[a])
+    return rij
+
+
+def minimum_image(rij: np.ndarray, box) -> np.ndarray:
+    """``separation``'s rule on NumPy separations (..., 2) for the host's outputs (the force network's contact flags):
+    ``box`` per axis, None where open."""
+    rij = np.array(rij, dtype=float, copy=True)
+    for a, period in enumerate(box or (None, None)):
+        if period is not None:
+            q = rij[..., a] / period
+            whole = np.trunc(q)  # rounded half away from zero, as ti.round (floor(q + 0.5) rounds 0.5 - ulp up)
+            whole += np.sign(q) * (np.abs(q - whole) >= 0.5)
+            rij[..., a] -= period * whole
+    return rij
+
+
 def pair_range(rc, d_max):
     """The centre distance beyond which the contact and binding forces of grains of at most diameter ``d_max``
     are exactly zero (NumPy: per system): the larger of their contact distance and the binding cutoff rc."""

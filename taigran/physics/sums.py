@@ -18,6 +18,7 @@ from .pair import (
     dashpot_power,
     pair_force,
     reads_velocity,
+    separation,
     tangential_pair_force,
     touching,
 )
@@ -73,7 +74,7 @@ def typed_pair_force(st: ti.template(), src: ti.template(), b, i, j, inv_dt, rc,
                      law: ti.template()):  # fmt: skip
     """The pair law for grains i, j of system b, with their diameters and types; the system's constants
     (k_r, k_v, the pair parameters) are loaded by the caller once per grain, not once per pair."""
-    rij = src.x(b, i) - src.x(b, j)
+    rij = separation(src.x(b, i), src.x(b, j), st.box[b], law)
     reach = contact_distance(st.diam[b, i], st.diam[b, j])
     kbb = 0.0
     if ti.static(law.binding):
@@ -222,7 +223,7 @@ def gather_turning(st: ti.template(), rot: ti.template(), led: ti.template(), sr
     torque = 0.0
     for j in range(st.N):
         if j != i:
-            rij = src.x(b, i) - src.x(b, j)
+            rij = separation(src.x(b, i), src.x(b, j), st.box[b], law)
             d_j = st.diam[b, j]
             reach = contact_distance(d_i, d_j)
             dist = rij.norm()
@@ -254,7 +255,7 @@ def stored_tangential_force(st: ti.template(), rot: ti.template(), b, i, j, inv_
     """The tangential force on i from j at the State's positions and the grains' angular velocities, from the
     pair's displacements as stored (``rot.stored(b, i, j)``: the fields loop's dense rows or the grains layout's
     slots), not grown: the force network's tangential part (zero while apart)."""
-    rij = st.r[0, b, i] - st.r[0, b, j]
+    rij = separation(st.r[0, b, i], st.r[0, b, j], st.box[b], law)
     reach = contact_distance(st.diam[b, i], st.diam[b, j])
     dist = rij.norm()
     fs = ti.zero(rij)
@@ -291,7 +292,7 @@ def tangential_list(st: ti.template(), rot: ti.template(), led: ti.template(), s
     booked = i  # the ledger: contacts with partners up to this one are booked
     for k in range(nl.start[g], nl.start[g + 1]):
         j = nbr[k]
-        rij = src.x(b, i) - src.x(b, j)
+        rij = separation(src.x(b, i), src.x(b, j), st.box[b], law)
         d_j = st.diam[b, j]
         reach = contact_distance(d_i, d_j)
         dist = rij.norm()
@@ -364,7 +365,7 @@ def tangential_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), 
                     my: ti.template(), a1: ti.template(), diam: ti.template(), rot: ti.template(), led: ti.template(),
                     b, tc, k_r, k_v, dt, inv_dt, tx: ti.template(),
                     ty: ti.template(), tq: ti.template(), N: ti.template(), L: ti.template(), lane,
-                    law: ti.template()):  # fmt: skip
+                    law: ti.template(), box):  # fmt: skip
     """The tangential terms of every contact of system b from local arrays (x and y apart; ``mx``, ``my`` and ``a1``
     the scaled velocities and angular velocities the tangential law takes: ``rx1``, ``ry1`` and the angles' own, or
     the step's middle, ``scaled_rate``), indexed ``[grain * L + lane]``: L systems side by side, b in ``lane``
@@ -380,7 +381,7 @@ def tangential_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), 
         di = diam[qi]
         for j in range(i + 1, N):
             qj = j * L + lane
-            rij = ti.Vector([rx0[qi] - rx0[qj], ry0[qi] - ry0[qj]])
+            rij = separation(ti.Vector([rx0[qi], ry0[qi]]), ti.Vector([rx0[qj], ry0[qj]]), box, law)
             reach = contact_distance(di, diam[qj])
             dist = rij.norm()
             if touching(dist, reach):
@@ -409,12 +410,13 @@ def tangential_once(rx0: ti.template(), ry0: ti.template(), rx1: ti.template(), 
 
 @ti.func
 def pairs_once(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, ie, je, contact, N: ti.template(),
-               law: ti.template(), events: ti.template()):  # fmt: skip
+               law: ti.template(), events: ti.template(), box):  # fmt: skip
     """Every grain's force from local vectors (x and y apart): each pair once, the reaction by Newton's third law.
 
     Half the work of a gather and the same sums in the same order: grain j receives its terms
     k = 0..j-1 as reactions, then k = j+1..N-1 (the pair force is exactly antisymmetric). With
-    ``events``, pair (ie, je) takes the contact state ``contact``; every other pair goes by overlap.
+    ``events``, pair (ie, je) takes the contact state ``contact``; every other pair goes by overlap. ``box``: the
+    periods where the law has a periodic axis (``pair.separation``).
     """
     fx = ti.Vector.zero(float, N)
     fy = ti.Vector.zero(float, N)
@@ -426,7 +428,7 @@ def pairs_once(rx0, ry0, rx1, ry1, gt, diam, kbb, rc, k_r, k_v, inv_dt, params, 
             if ti.static(events):
                 if i == ie and j == je:
                     state = contact
-            rij = ti.Vector([rx0[i] - rx0[j], ry0[i] - ry0[j]])
+            rij = separation(ti.Vector([rx0[i], ry0[i]]), ti.Vector([rx0[j], ry0[j]]), box, law)
             dr1 = ti.Vector([rx1[i] - rx1[j], ry1[i] - ry1[j]])
             reach = contact_distance(di, diam[j])
             kb = kbb[ti_, gt[j]]
