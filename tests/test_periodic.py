@@ -122,8 +122,8 @@ def _one(box, model=CONTACT, walls=None):
 @pytest.mark.parametrize(
     "box, model, walls, why",
     [
-        ((None, 1.5), CONTACT, None, "at least"),  # smaller than twice the contact distance
-        ((None, 4.0), Model(k1=1e-2, k2=1e-3, cutoff=2.5), None, "at least"),  # smaller than twice the cutoff
+        ((None, 1.5), CONTACT, None, "more than"),  # smaller than twice the contact distance
+        ((None, 5.0), Model(k1=1e-2, k2=1e-3, cutoff=2.5), None, "more than"),  # smaller than twice the cutoff
         ((None, 10.0), Model(k1=1e-2, k2=1e-3), None, "model.cutoff"),  # every pair binds: no finite range
         ((None, -3.0), CONTACT, None, "period"),
         ((None, float("inf")), CONTACT, None, "period"),

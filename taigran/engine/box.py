@@ -1,10 +1,10 @@
 """A batch's periodic box (SystemSpec.box): which axes are periodic, and each system's periods, checked.
 
-Along a periodic axis every pair interacts through the nearest of its images (``physics.pair.separation``: the
-minimum image), which holds only where the box is at least twice the longest range of the laws, so that no pair
-reaches two images of a grain: the binding cutoff and the largest grains' contact distance. Positions are never
-wrapped: a grain that leaves the box keeps its coordinate, and outputs show it there (unwrapped, as OVITO reads).
-"""
+Along a periodic axis every pair interacts through the nearest of its images (``physics.pair.separation``: the minimum
+image), which holds only where the box is more than twice the longest range of the laws, so that no pair reaches two
+images of a grain (and the image of a pair in range is found without a tie): the binding cutoff and the largest grains'
+contact distance. Positions are never wrapped: a grain that leaves the box keeps its coordinate, and outputs show it
+there (unwrapped, as OVITO reads)."""
 
 import math
 from collections.abc import Sequence
@@ -45,7 +45,7 @@ def periodic_axes(systems: Sequence) -> tuple[bool, bool]:
 
 
 def periods_of(systems: Sequence, rc: np.ndarray) -> np.ndarray:
-    """Each system's periods (B, 2; inf along an open axis), each at least twice its laws' range (the binding cutoff
+    """Each system's periods (B, 2; inf along an open axis), each more than twice its laws' range (the binding cutoff
     ``rc``, where the model binds, and its largest grains' contact distance), and no wall across a periodic axis."""
     out = np.full((len(systems), 2), np.inf)
     for b, s in enumerate(systems):
@@ -67,8 +67,8 @@ def periods_of(systems: Sequence, rc: np.ndarray) -> np.ndarray:
         reach = float(pair_range(rc[b] if binds else 0.0, float(s.grain_diameters().max())))
         for a, p in enumerate(periods):
             if p is not None:
-                if p < 2 * reach:
-                    why = f"a period at least {2 * reach:g}, twice the laws' range (the minimum image: no pair may "
+                if not p > 2 * reach:
+                    why = f"a period more than {2 * reach:g}, twice the laws' range (the minimum image: no pair may "
                     raise InputError(f"SystemSpec.box[{a}]", p, why + f"reach two images; system {b})")
                 out[b, a] = p
     return out

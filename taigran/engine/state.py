@@ -131,7 +131,8 @@ class State:
         # compiled for a batch with walls (PairLaw.walls).
         fs.add("wall", real, (B, N_SIDES), 3)
         fs.add("wall_at", real, (B, N_SIDES))
-        fs.add("box", real, B, 2)  # the periods of a periodic box (SystemSpec.box); read only along periodic axes
+        # a periodic box's periods and their inverses (SystemSpec.box; pair.separation); read along periodic axes only
+        fs.add("box", real, B, 4)
         fs.add("gtype", ti.i32, (B, N))
         fs.add("end", ti.i32, (B, N))
         fs.add("free", ti.f32, (B, N), 2)  # 1 where a coordinate may move, 0 where held (free_axes)
@@ -382,11 +383,14 @@ class State:
     @ti.kernel
     def _put_box(self, box: ti.types.ndarray()):
         for b in range(self.B):
-            self.box[b] = ti.Vector([box[b, 0], box[b, 1]])
+            self.box[b] = ti.Vector([box[b, 0], box[b, 1], box[b, 2], box[b, 3]])
 
     def put_box(self, box: np.ndarray) -> None:
-        """Each system's periods (B, 2; any value along an open axis): compiled only where a batch is periodic."""
-        self._put_box(np.ascontiguousarray(box, dtype=self.np_real()))
+        """Each system's periods (B, 2; 0 along an open axis), with their inverses in the fields' precision:
+        compiled only where a batch is periodic."""
+        box = np.asarray(box, dtype=self.np_real())
+        inverse = np.divide(1, box, out=np.zeros_like(box), where=box != 0)
+        self._put_box(np.ascontiguousarray(np.concatenate([box, inverse], axis=1)))
 
     def put_walls(self, anchor: np.ndarray, at: np.ndarray) -> None:
         """Every wall's anchor (B, 4, 3: position, displacement a step, anchor step) and its position now (B, 4)."""

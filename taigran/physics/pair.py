@@ -60,13 +60,15 @@ def binds(kbb, dist, rc):
 @ti.func
 def separation(x_i, x_j, box, law: ti.template()):
     """``x_i - x_j`` by the minimum image along each periodic axis of the batch (``law.periodic``) of a box of periods
-    ``box`` (a 2-vector): the nearest of j's images. Exactly antisymmetric on the CPU (``ti.round`` rounds half away
-    from zero; a tie is a pair half a period apart, beyond every law's range), so a loop that takes each pair once
-    keeps its bits. Every loop takes a pair's separation here."""
+    ``box`` (a 4-vector: the periods, then their inverses, the State's ``box``): the nearest of j's images. The
+    inverses spare a division a pair (1.3x the open register loop's step, against 1.5x dividing; RESULTS 25).
+    Exactly antisymmetric (``ti.round`` rounds half away from zero), so a loop that takes each pair once keeps its
+    bits; and as the period is more than twice the laws' range (engine.box), a pair in range is never a tie between
+    two images. Every loop takes a pair's separation here."""
     rij = x_i - x_j
     for a in ti.static(range(2)):
         if ti.static(law.periodic[a]):
-            rij[a] -= box[a] * ti.round(rij[a] / box[a])
+            rij[a] -= box[a] * ti.round(rij[a] * box[2 + a])
     return rij
 
 
@@ -76,8 +78,8 @@ def minimum_image(rij: np.ndarray, box) -> np.ndarray:
     rij = np.array(rij, dtype=float, copy=True)
     for a, period in enumerate(box or (None, None)):
         if period is not None:
-            q = rij[..., a] / period
-            whole = np.trunc(q)  # rounded half away from zero, as ti.round (floor(q + 0.5) rounds 0.5 - ulp up)
+            q = rij[..., a] * (1.0 / period)
+            whole = np.trunc(q)  # rounded half away from zero, as ti.round
             whole += np.sign(q) * (np.abs(q - whole) >= 0.5)
             rij[..., a] -= period * whole
     return rij
