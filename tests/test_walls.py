@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from small_systems import apart, cluster, record
 
-from taigran.engine import CLAMP, GrainsEngine, Simulation, SystemSpec
+from taigran.engine import CLAMP, GrainsEngine, Simulation, SystemSpec, ThreadsEngine
 from taigran.engine.select import make_engine
 from taigran.errors import InputError
 from taigran.model import A, Model
@@ -161,8 +161,8 @@ def test_walls_are_refused_where_they_cannot_run():
         Simulation([_grain(model=Model(k1=0, k2=0, normal="hertz"))])
     with pytest.raises(InputError, match="lanes"):
         Simulation([_grain()], kernel="lanes")
-    with pytest.raises(InputError, match="walls run in the register layout"):
-        GrainsEngine([_grain()], cutoff=2.5)
+    with pytest.raises(InputError, match="walls run in the"):
+        ThreadsEngine([_grain()])
     sim = Simulation([_grain()])
     with pytest.raises(InputError, match="energy_guard=None"):
         sim.move_walls({"bottom": 0.1})
@@ -176,10 +176,36 @@ def test_the_plan_keeps_walls_off_the_lanes_kernel():
     assert make_engine(specs, dt=1e-3).plan.label == "registers/pairs"
 
 
-def test_fire_settles_a_grain_between_walls_and_make_engine_keeps_large_batches_off_the_grains_layout():
+@pytest.mark.parametrize("pair_loop", ["half", "gather"])
+def test_the_grains_layout_takes_walls_with_the_fields_loops_bits(pair_loop):
+    """The grains layout's half sweep and gather add the walls after a grain's pairs, as the fields loop does, and
+    place them each step from the step count of its launches: a box whose top wall moves in, the same bits."""
+    model = Model(k1=1e-2, k2=1e-3, cutoff=2.5)
+    specs = [_boxed(24, seed, model) for seed in (6, 7)]
+
+    def run(sim):
+        sim.move_walls({"top": -0.4, "right": -0.1})
+        pressed = 0.0
+        for n in (700, 1, 599, 700):  # (chunks of any length: the launches count each system's steps)
+            sim.advance(n)
+            pressed = max(pressed, sim.wall_forces()["top"].max())
+        rec = record(sim)
+        rec["walls"], rec["pressed"] = sim.wall_forces(), pressed
+        return rec
+
+    fields, grains = apart([lambda: Simulation(specs, registers=False, energy_guard=None),
+                            lambda: GrainsEngine(specs, energy_guard=None, pair_loop=pair_loop)], run)  # fmt: skip
+    assert grains["layout"] == "grains" and fields["pressed"] > 0.1
+    for key in ("derivatives", "force", "sys"):
+        np.testing.assert_array_equal(grains[key], fields[key], err_msg=key)
+    for side in ("top", "right"):
+        np.testing.assert_array_equal(grains["walls"][side], fields["walls"][side])
+
+
+def test_fire_settles_a_grain_between_walls_and_make_engine_gives_large_batches_the_grains_layout():
     """FIRE takes the walls' pushes with the pairs' (the same gather): a grain left pressed off-centre between two
     walls (the top one moved in by MD, then stopped) settles midway, each wall bearing k_r (d / 2 - gap / 2). 300
-    grains with a cutoff (the grains layout without walls) get the fields loop."""
+    grains with a cutoff and a wall get the grains layout, as without the wall."""
     from taigran.engine import Fire
 
     sim = Simulation([_grain(y=0.0, walls={"bottom": -0.5, "top": 0.5})], dt=1e-3, energy_guard=None, registers=False)
@@ -197,7 +223,7 @@ def test_fire_settles_a_grain_between_walls_and_make_engine_keeps_large_batches_
     assert forces["top"][0] == pytest.approx(want, rel=1e-8) and forces["bottom"][0] == pytest.approx(want, rel=1e-8)
     big = cluster(300, 1, Model(cutoff=2.5), speed=0.0)
     big.walls = {"bottom": float(big.positions[:, 1].min() - 0.6)}
-    assert make_engine([big], dt=1e-3, cutoff=2.5).plan.layout == "batched"
+    assert make_engine([big], dt=1e-3, cutoff=2.5).plan.layout == "grains"
 
 
 @pytest.mark.parametrize(

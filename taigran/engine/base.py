@@ -165,7 +165,7 @@ class Engine:
         """Walls this layout or law cannot run: one line, before the State is made (a layout adds its own limits)."""
         if not self.WALLS:
             raise InputError("SystemSpec.walls", "given", f"none in the {type(self).__name__} layout: walls run in the "
-                             "register layout and the fields loop (taigran.Simulation, which make_engine picks for a "
+                             "register layout, the fields loop and the grains layout (make_engine picks one for a "
                              "batch with walls)")  # fmt: skip
         if self.law.normal != "linear":  # Hertz's k holds two grains' R* = D / 4, a wall's contact has R* = D / 2
             raise InputError("model.normal", self.law.normal, '"linear" with walls (the Hertz stiffness is set for '

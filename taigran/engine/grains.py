@@ -44,6 +44,7 @@ from ..physics.contact.tangential import NO_ROLLING
 from ..physics.pair import BY_OVERLAP, pair_force, tangential_pair_force, touching
 from ..physics.sums import (
     StagedSource,
+    add_walls,
     book_broken,
     book_dashpot,
     book_turning,
@@ -57,7 +58,16 @@ from ..physics.sums import (
 from ..physics.truncation import validate_cutoff
 from .base import Engine
 from .cells import NeighbourList
-from .checks import add_grain_terms, add_pair_check, add_pair_terms, add_quiet, add_slot_terms, not_finite
+from .checks import (
+    add_grain_terms,
+    add_pair_check,
+    add_pair_terms,
+    add_quiet,
+    add_slot_terms,
+    add_wall_check,
+    add_wall_terms,
+    not_finite,
+)
 from .plan import grains_pair_loop
 from .rotation import CONSTANTS, MAX_CONTACTS, NO_ROTATION, acquire_slots, correct_angle
 from .state import field_bytes, free_axes, load_derivatives, load_scaled, pooled, store_derivatives, store_scaled
@@ -74,6 +84,7 @@ from .systems import (
     SettleCriteria,
     SystemSpec,
 )
+from .walls import place_walls
 
 DEFAULT_SKIN = 0.3  # in units of D
 DEFAULT_UNROLL = 4  # steps per kernel launch
@@ -85,7 +96,7 @@ PAIR_LOOPS = ("auto", "gather", "half")
 class GrainFields:
     """The grains layout's own fields for B systems of N grains (besides the State and the list)."""
 
-    FIELDS = ("px", "pv", "acc", "qx", "qv", "skip2", "_flags", "_go", "_done", "_p_real")
+    FIELDS = ("px", "pv", "acc", "qx", "qv", "skip2", "_flags", "_go", "_done", "_p_real", "wstep")
 
     def __init__(self, n_systems: int, n_grains: int):
         real = backend.real()
@@ -104,6 +115,7 @@ class GrainFields:
         self._go = ti.field(ti.i32, shape=())
         self._done = ti.field(ti.i32, shape=())
         self._p_real = ti.Vector.field(6, real, shape=(B, nb))  # per-block partial sums and maxima
+        self.wstep = ti.field(ti.i64, shape=B)  # each system's step inside a launch: where its walls stand
 
 
 # The part of memory_per_grain each of nbytes' fields belongs to (the rest: "state")
@@ -128,6 +140,7 @@ class GrainsEngine(Engine):
 
     layout = "grains"
     ROTATES = True  # each grain keeps its own contacts' slots (engine.rotation.ContactSlots), either pair loop
+    WALLS = True  # either pair loop: the walls' pushes after a grain's pairs, as the gather adds them
 
     def __init__(
         self,
@@ -380,6 +393,7 @@ class GrainsEngine(Engine):
                                                                             now, after)  # fmt: skip
             if ti.static(turn and self.law.ledger):  # the contacts after the last touching one that broke
                 self._book_broken(b, i, now, booked, N, tc)
+            f = add_walls(st, b, f, xi, gi[0], gi[1], c[3], c[4], c[0], self.law)  # (sums.gather_list's order)
             if ti.static(turn):
                 f = f + ft  # as the gather adds them: the normal and binding sum, then the tangential one
                 self.rot.torque[b, i] = tq
@@ -566,6 +580,11 @@ class GrainsEngine(Engine):
             if self._flags[None] == 0 and s < n:
                 self._go[None] = 1
                 self._done[None] += 1
+            if ti.static(len(self.law.walls) > 0):  # each running system's walls where this step's forces are taken
+                for b in range(self.B):
+                    if self._go[None] != 0 and self.st.status[b] == RUNNING:
+                        self.wstep[b] += 1
+                        place_walls(self.st, b, self.wstep[b], self.law)
             if ti.static(self.pair_loop == "half"):
                 # one loop a step: forces and the integrator, px -> qx on even steps, qx -> px on odd
                 if ti.static(s % 2 == 0):
@@ -627,6 +646,8 @@ class GrainsEngine(Engine):
                         dist = (self.st.r[0, b, i] - self.st.r[0, b, j]).norm()
                         pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, k_r, params,
                                                             self.law)  # fmt: skip
+                pe, worst, worst_i = add_wall_check(self.st, b, pe, worst, worst_i, self.st.r[0, b, i],
+                                                    self.st.diam[b, i], i, self.law)  # fmt: skip
             self._p_real[b, blk] = ti.Vector([worst, res, ke, ti.cast(worst_i, self.st.real), pe, 0.0])
 
     @ti.kernel
@@ -653,6 +674,7 @@ class GrainsEngine(Engine):
                     j = nbr[k]
                     if j > i:
                         pe, mo = add_pair_terms(self.st, self.staged, b, i, j, rc, pe, mo, self.law)
+                pe, mo = add_wall_terms(self.st, b, i, self.staged.x(b, i), pe, mo, self.law)
             self._p_real[b, blk] = ti.Vector([ke, pe, res, fl, fr, mo])
 
     def _diagnose(self) -> np.ndarray:
@@ -686,6 +708,8 @@ class GrainsEngine(Engine):
         steps = sysv[:, SYS["steps"]].copy()
         caps = sysv[:, SYS["max_steps"]]
         self._ensure_list(predicted=True)
+        if self.law.walls:  # the launches count each system's steps from here (_run: place_walls)
+            self.wstep.from_numpy(steps.astype(np.int64))
         left = n_steps
         while left > 0:
             run = status == RUNNING

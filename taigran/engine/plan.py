@@ -87,12 +87,12 @@ def plan(n_systems: int, n_grains: int, cutoff: float | None = None, events: boo
 
     With ``events`` (the event-aware step) a plan other than the register layout's cannot run it: the
     engine and the scene loader refuse it with that reason. With ``walls`` (flat walls) the register layout (no
-    lanes kernel) or the fields loop, whatever the grain count: the grains and threads layouts have no walls yet.
-    With ``periodic`` (a periodic box) the same, with the register loop as the register layout's kernel.
+    lanes kernel), the grains layout or the fields loop: the threads layout has no walls yet. With ``periodic`` (a
+    periodic box) the register loop or the fields loop, whatever the grain count (no periodic cell list yet).
     """
     arch = arch or backend.actual_arch()
     bounded = walls or periodic
-    if use_large(n_grains, cutoff) and not bounded:
+    if use_large(n_grains, cutoff) and not periodic:
         return Plan("grains", pair_loop=grains_pair_loop(arch))
     if arch in DEVICE_ARCHES and not events and not bounded and n_grains <= THREADS_MAX_GRAINS:
         return Plan("threads")
