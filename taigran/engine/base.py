@@ -141,7 +141,7 @@ class Engine:
             self.law = dataclasses.replace(self.law, middle_rate=True)
         sides = sides_of(systems)
         if sides:
-            self._refuse_walls(systems)
+            self._refuse_walls()
             self.law = dataclasses.replace(self.law, walls=sides)
         periodic = periodic_axes(systems)
         if any(periodic):
@@ -161,7 +161,7 @@ class Engine:
         self._src = self.st.src
         self._load()
 
-    def _refuse_walls(self, systems: Sequence[SystemSpec]) -> None:
+    def _refuse_walls(self) -> None:
         """Walls this layout or law cannot run: one line, before the State is made (a layout adds its own limits)."""
         if not self.WALLS:
             raise InputError("SystemSpec.walls", "given", f"none in the {type(self).__name__} layout: walls run in the "

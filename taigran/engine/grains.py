@@ -482,7 +482,7 @@ class GrainsEngine(Engine):
         ``sums.typed_pair_force`` with grain i's position, velocity, diameter and type (``gi``) loaded once
         per grain (after a store to acc the compiler would reload them per pair)."""
         st = self.st
-        rij = xi - src.x(b, j)
+        rij = pair.separation(xi, src.x(b, j), st.box[b], self.law)  # (the layout refuses periodic boxes yet)
         far = False
         t, dr1 = ti.zero(xi), ti.zero(xi)
         dist, reach = 0.0, 0.0
@@ -643,7 +643,7 @@ class GrainsEngine(Engine):
                         kbb = 0.0
                         if ti.static(self.law.binding):
                             kbb = self.st.kbb[b, self.st.gtype[b, i], self.st.gtype[b, j]]
-                        dist = (self.st.r[0, b, i] - self.st.r[0, b, j]).norm()
+                        dist = pair.separation(self.st.r[0, b, i], self.st.r[0, b, j], self.st.box[b], self.law).norm()
                         pe, worst, worst_i = add_pair_check(pe, worst, worst_i, dist, reach, i, kbb, rc, k_r, params,
                                                             self.law)  # fmt: skip
                 pe, worst, worst_i = add_wall_check(self.st, b, pe, worst, worst_i, self.st.r[0, b, i],

@@ -118,6 +118,7 @@ class _SystemFrames:
         self.view = None  # the map of the last frame
         self._static = None
         self._bounds = None
+        self._wall_start: dict[str, float] | None = None  # the walls' magnified positions are measured from here
         self._top = 0.0  # the colour range's top only grows, as the view does
         self._last_step = None
 
@@ -170,12 +171,12 @@ class _SystemFrames:
         where = getattr(sim, "wall_positions", None)
         walls = {side: float(at[K]) for side, at in where().items()} if where else {}
         if walls:  # magnified about where they started, as the grains are; in the view
-            self._wall_start = getattr(self, "_wall_start", None) or dict(walls)
+            self._wall_start = self._wall_start or dict(walls)
             walls = {k: self._wall_start[k] + self.magnify * (v - self._wall_start[k]) for k, v in walls.items()}
             for side, v in walls.items():
                 x0, y0, x1, y1 = self._bounds
-                self._bounds = (min(x0, v), y0, max(x1, v), y1) if side in ("left", "right") else \
-                    (x0, min(y0, v), x1, max(y1, v))  # fmt: skip
+                line = (v, y0, v, y1) if side in ("left", "right") else (x0, v, x1, v)
+                self._bounds = union_bounds(self._bounds, line)
         bonds = scale = pairs = None
         if self.bonds or self.color_by == "force":
             pairs = sim.pair_forces(K)

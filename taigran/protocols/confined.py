@@ -173,6 +173,10 @@ class Servo:
         pushes = sim.wall_pushes(elastic=True)
         return self.targets - summed(pushes)[:, TOP], np.count_nonzero(pushes[:, :, TOP] > 0, axis=1)
 
+    def met(self, walls: dict[str, np.ndarray]) -> np.ndarray:
+        """Which systems' walls (``Engine.wall_positions``) have come within ``closest`` of each other."""
+        return walls["top"] - walls["bottom"] < self.closest
+
     def at_target(self, sim) -> np.ndarray:
         return np.abs(self.errors(sim)[0]) <= self.tol
 
@@ -188,7 +192,7 @@ class Servo:
         if np.any(settled & ~at):
             sim.rearm(settled & ~at)
         walls = sim.wall_positions()
-        crushed = running & (walls["top"] - walls["bottom"] < self.closest)
+        crushed = running & self.met(walls)
         if crushed.any():
             sim.stop(crushed)
 
@@ -297,7 +301,7 @@ def _result(scene: Scene, lattice: Lattice, specs, sim, servo: Servo, start: flo
     F_wall = servo.targets - err
     A0 = analysis.A0_PER_D2 * scene.model.diameter**2
     systems, notes = [], []
-    crushed = walls["top"] - walls["bottom"] < servo.closest
+    crushed = servo.met(walls)
     for b, sp in enumerate(specs):
         status = d.status[b]
         diverged = status == "diverged"
